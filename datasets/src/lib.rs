@@ -1,0 +1,1 @@
+//! Reference sessions and their manifest (issue 6). Not filled yet.
