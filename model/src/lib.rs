@@ -8,7 +8,9 @@ pub mod chain;
 pub mod config;
 pub mod expm;
 pub mod riccati;
+pub mod sample;
 pub mod zoh;
 
 pub use chain::ChainModel;
+pub use sample::{ActuatorSample, SensorFrame};
 pub use config::{ActuatorTruth, ChainParams, ConfigError, RigConfig};
