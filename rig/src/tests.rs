@@ -1,0 +1,147 @@
+use super::*;
+use flexlab_model::{ChainModel, RigConfig};
+use nalgebra::{DMatrix, DVector};
+
+fn ideal(mut cfg: RigConfig) -> RigConfig {
+    cfg.truth.coulomb = 0.0;
+    cfg.truth.viscous = 0.0;
+    cfg.truth.ripple_amplitude = 0.0;
+    cfg.current_noise_rms = 0.0;
+    cfg
+}
+
+#[test]
+fn same_seed_and_commands_give_bit_identical_frames() {
+    let cfg = RigConfig::lab();
+    let mut a = Rig::new(&cfg, RigOptions::default()).unwrap();
+    let mut b = Rig::new(&cfg, RigOptions::default()).unwrap();
+    let mut other_seed = cfg.clone();
+    other_seed.seed = 2;
+    let mut c = Rig::new(&other_seed, RigOptions::default()).unwrap();
+    let mut differs = false;
+    for k in 0..2000 {
+        let u = 0.5 * (k as f64 * 0.01).sin();
+        let fa = a.step(u).clone();
+        let fb = b.step(u).clone();
+        let fc = c.step(u).clone();
+        assert_eq!(fa.actuator.current.to_bits(), fb.actuator.current.to_bits());
+        assert_eq!(fa.actuator.position.to_bits(), fb.actuator.position.to_bits());
+        assert_eq!(fa.actuator.velocity.to_bits(), fb.actuator.velocity.to_bits());
+        for (x, y) in fa.aux.iter().zip(&fb.aux) {
+            assert_eq!(x.to_bits(), y.to_bits());
+        }
+        differs |= fa.actuator.current != fc.actuator.current;
+    }
+    assert!(differs, "a different seed must give different noise");
+}
+
+/// Undamped, frictionless chain under a constant force: the modal closed form.
+#[test]
+fn rk4_matches_the_modal_closed_form_of_the_undamped_chain() {
+    let mut cfg = ideal(RigConfig::lab());
+    cfg.chain.damping = vec![0.0; 3];
+    let model = ChainModel::true_model(&cfg);
+    let current = 0.3;
+    let mut rig = Rig::new(&cfg, RigOptions::default()).unwrap();
+    let steps = 500;
+    for _ in 0..steps {
+        rig.step(current);
+    }
+    let t = steps as f64 * cfg.ts;
+    let m = model.mass_matrix();
+    let k = model.stiffness_matrix();
+    let p = m.nrows();
+    let mh = DMatrix::from_fn(p, p, |r, c| if r == c { 1.0 / m[(r, r)].sqrt() } else { 0.0 });
+    let eig = (&mh * &k * &mh).symmetric_eigen();
+    let mut f = DVector::zeros(p);
+    f[0] = model.kf * current;
+    let g = eig.eigenvectors.transpose() * (&mh * f);
+    let mut eta = DVector::zeros(p);
+    for i in 0..p {
+        let l = eig.eigenvalues[i];
+        eta[i] = if l.abs() < 1e-9 {
+            0.5 * g[i] * t * t
+        } else {
+            g[i] / l * (1.0 - (l.sqrt() * t).cos())
+        };
+    }
+    let x = &mh * (&eig.eigenvectors * eta);
+    for j in 0..p {
+        let err = (rig.true_state()[j] - x[j]).abs();
+        assert!(err < 1e-9 * x.amax(), "mass {j}: {} vs {}", rig.true_state()[j], x[j]);
+    }
+}
+
+#[test]
+fn measured_current_is_the_previous_interval_clipped() {
+    let cfg = ideal(RigConfig::lab());
+    let mut rig = Rig::new(&cfg, RigOptions::default()).unwrap();
+    assert_eq!(rig.frame().actuator.current, 0.0);
+    let f = rig.step(0.7).clone();
+    assert_eq!(f.actuator.current, 0.7);
+    assert_eq!(f.actuator.index, 1);
+    assert_eq!(f.actuator.time_ns, 1_000_000);
+    let f = rig.step(5.0).clone();
+    assert_eq!(f.actuator.current, cfg.current_limit);
+    assert!(rig.saturated());
+    let f = rig.step(f64::NAN).clone();
+    assert_eq!(f.actuator.current, 0.0);
+}
+
+#[test]
+fn current_noise_has_the_configured_rms() {
+    let cfg = RigConfig::lab();
+    let mut rig = Rig::new(&cfg, RigOptions::unloaded(0.0)).unwrap();
+    let n = 20000;
+    let mut sum2 = 0.0;
+    for _ in 0..n {
+        sum2 += rig.step(0.0).actuator.current.powi(2);
+    }
+    let rms = (sum2 / n as f64).sqrt();
+    assert!((rms / cfg.current_noise_rms - 1.0).abs() < 0.03, "rms {rms}");
+}
+
+#[test]
+fn encoders_are_quantised_and_drive_velocity_is_pseudo_differentiated() {
+    let cfg = RigConfig::lab();
+    let q = cfg.encoder_resolution;
+    let a_f = (-cfg.g_f * cfg.ts).exp();
+    let mut rig = Rig::new(&cfg, RigOptions::default()).unwrap();
+    let mut prev = rig.frame().clone();
+    for k in 0..1500 {
+        let f = rig.step(0.4 * (k as f64 * 0.02).sin()).clone();
+        for x in std::iter::once(f.actuator.position).chain(f.aux.iter().copied()) {
+            assert!(((x / q) - (x / q).round()).abs() < 1e-6, "{x} not on the grid");
+        }
+        let want = a_f * prev.actuator.velocity
+            + (1.0 - a_f) * (f.actuator.position - prev.actuator.position) / cfg.ts;
+        assert_eq!(f.actuator.velocity.to_bits(), want.to_bits());
+        prev = f;
+    }
+    assert!(prev.actuator.position.abs() > 1e-4, "the rig must have moved");
+}
+
+#[test]
+fn unloaded_actuator_accelerates_as_a_rigid_mass_and_the_chain_stays_put() {
+    let cfg = ideal(RigConfig::lab());
+    for cal in [0.0, 0.1] {
+        let mut rig = Rig::new(&cfg, RigOptions::unloaded(cal)).unwrap();
+        let steps = 200;
+        for _ in 0..steps {
+            rig.step(0.2);
+        }
+        let t = steps as f64 * cfg.ts;
+        let want = 0.5 * cfg.true_kf() * 0.2 / (cfg.true_mass() + cal) * t * t;
+        assert!((rig.true_state()[0] - want).abs() < 1e-12, "cal {cal}");
+        assert!(rig.frame().aux.iter().all(|&x| x == 0.0));
+        assert_eq!(rig.true_reaction_force(), 0.0);
+    }
+}
+
+#[test]
+fn invalid_options_are_errors_not_panics() {
+    assert!(Rig::new(&RigConfig::lab(), RigOptions::unloaded(-1.0)).is_err());
+    let mut cfg = RigConfig::lab();
+    cfg.substeps = 3;
+    assert!(Rig::new(&cfg, RigOptions::default()).is_err());
+}
