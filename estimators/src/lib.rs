@@ -1,1 +1,25 @@
-//! placeholder
+//! Estimators of the sensorless pipeline: pure, deterministic state machines
+//! (`step(&mut self, …) -> …`, allocation-free per sample, no I/O) and the offline
+//! identification that designs them. Online control and replay call the same code.
+//!
+//! | module | implements (docs/method.md) |
+//! |---|---|
+//! | [`filters`] | low-pass, pseudo-differentiator, exact-DC filtered acceleration, regressor path (§2) |
+//! | [`dob`] | disturbance observer on the nominal actuator (§3) |
+//! | [`actuator`] | the identified actuator's force model (§4) |
+//! | [`actuator_id`] | consistent-regressor actuator identification, one and two runs (§4) |
+//! | [`rfob`] | reaction-force observer with friction/cogging compensation (§5) |
+//! | [`chain_id`] | the paper's rigid-manoeuvre chain estimate and the output-error fit (§6) |
+//! | [`state_observer`] | action–reaction state observers `arso`, `encoder`, `arso-exact` (§7) |
+
+pub mod actuator;
+pub mod actuator_id;
+pub mod chain_id;
+pub mod dob;
+pub mod filters;
+pub mod rfob;
+pub mod state_observer;
+
+pub use actuator::ActuatorParams;
+pub use dob::DisturbanceObserver;
+pub use rfob::ReactionForceObserver;

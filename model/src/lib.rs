@@ -3,14 +3,31 @@
 //! discretisation ([`zoh`]) and discrete Riccati solvers ([`riccati`]).
 //!
 //! Nothing here does I/O or reads the clock.
+//!
+//! - [`chain`]: the linear actuator + chain model `ṡ = A·s + B·i`.
+//! - [`config`]: rig configurations and presets.
+//! - [`error`]: [`LinalgError`], the error of the linear-algebra routines.
+//! - [`expm`]: matrix exponential (scaling and squaring, Padé 13).
+//! - [`riccati`]: DARE (SDA + Newton refinement), steady-state Kalman gain, spectra.
+//! - [`sample`]: what the rig measures each sample.
+//! - [`zoh`]: zero-order-hold discretisation `(Φ, Γ)`.
 
 pub mod chain;
 pub mod config;
+pub mod excitation;
+pub mod error;
 pub mod expm;
 pub mod riccati;
 pub mod sample;
 pub mod zoh;
 
 pub use chain::ChainModel;
-pub use sample::{ActuatorSample, SensorFrame};
 pub use config::{ActuatorTruth, ChainParams, ConfigError, RigConfig};
+pub use error::LinalgError;
+pub use expm::expm;
+pub use riccati::{
+    dare_gain, dare_residual, discrete_eigenvalues, solve_dare, spectral_radius,
+    steady_state_kalman, DareSolution, KalmanGain, DARE_TOLERANCE,
+};
+pub use sample::{ActuatorSample, SensorFrame};
+pub use zoh::{zoh, Discrete};

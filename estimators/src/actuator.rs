@@ -1,0 +1,74 @@
+//! The actuator as identified: mass, force constant, friction and cogging
+//! (docs/method.md §4), and the force model the observers compensate with.
+//!
+//! ```text
+//! m·a0 = kf·i − f_reac − F_c·σ(v) − b_v·v + c_s·sin(2π·x/p) + c_c·cos(2π·x/p)
+//! σ(v) = tanh(v / v_s)        (smoothed sign; v_s is part of the model, not identified)
+//! ```
+
+use serde::{Deserialize, Serialize};
+
+/// Identified (or nominal) actuator parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ActuatorParams {
+    /// Mover mass `m` (kg).
+    pub mass: f64,
+    /// Force constant `kf` (N/A).
+    pub kf: f64,
+    /// Coulomb friction level `F_c` (N).
+    pub coulomb: f64,
+    /// Viscous friction `b_v` (N·s/m).
+    pub viscous: f64,
+    /// Cogging coefficient of `sin(2π·x/p)` (N).
+    pub cogging_sin: f64,
+    /// Cogging coefficient of `cos(2π·x/p)` (N).
+    pub cogging_cos: f64,
+    /// Magnet pitch `p` (m), known from the motor's data sheet.
+    pub pitch: f64,
+    /// Smoothing velocity `v_s` of the Coulomb sign (m/s).
+    pub sign_velocity: f64,
+}
+
+impl ActuatorParams {
+    /// Nominal actuator: mass and force constant only, no friction or cogging.
+    pub fn nominal(mass: f64, kf: f64, pitch: f64) -> Self {
+        Self {
+            mass,
+            kf,
+            coulomb: 0.0,
+            viscous: 0.0,
+            cogging_sin: 0.0,
+            cogging_cos: 0.0,
+            pitch,
+            sign_velocity: DEFAULT_SIGN_VELOCITY,
+        }
+    }
+
+    /// Smoothed sign used for the Coulomb term.
+    #[inline]
+    pub fn sign(&self, v: f64) -> f64 {
+        (v / self.sign_velocity).tanh()
+    }
+
+    /// Friction force `F_c·σ(v) + b_v·v` opposing the motion (N).
+    #[inline]
+    pub fn friction(&self, v: f64) -> f64 {
+        self.coulomb * self.sign(v) + self.viscous * v
+    }
+
+    /// Cogging force at position `x` (N).
+    #[inline]
+    pub fn cogging(&self, x: f64) -> f64 {
+        let th = 2.0 * std::f64::consts::PI * x / self.pitch;
+        self.cogging_sin * th.sin() + self.cogging_cos * th.cos()
+    }
+
+    /// The identified force on the mover besides `kf·i` and the chain: `−friction + cogging`.
+    #[inline]
+    pub fn parasitic_force(&self, x: f64, v: f64) -> f64 {
+        self.cogging(x) - self.friction(v)
+    }
+}
+
+/// Default Coulomb smoothing velocity (m/s).
+pub const DEFAULT_SIGN_VELOCITY: f64 = 2e-3;

@@ -1,0 +1,376 @@
+//! Actuator identification, offline, chain detached (docs/method.md §4).
+//!
+//! The paper regresses `d̂` on `[â, −ĩ]`; that is degenerate, because `d̂` *is*
+//! `kf_n·ĩ − m_mn·â` by construction, so least squares returns `m̂ = k̂f = 0` for any data
+//! ([`paper_regression`] keeps it only to show this). Here the physics is regressed:
+//!
+//! ```text
+//! m·â_k = kf·T(i)_k − F_c·T(σ(w))_k − b_v·T(w)_k + c_s·T(sin θ)_k + c_c·T(cos θ)_k
+//! w_k = (x_k − x_{k−1})/Ts      (interval velocity)      θ = 2π·(x_k + x_{k−1})/(2p)
+//! ```
+//!
+//! `â` is the exact-DC filtered acceleration of the drive velocity and `T` the consistent
+//! regressor path (interval average → drive low-pass → observer low-pass, §2): all signals
+//! see the same filters and timing. The equation is homogeneous in the unknowns, so **one
+//! run fixes only ratios** ([`identify_ratios`]); a second run with a known calibration mass
+//! `m_cal` on the mover, `(m + m_cal)·â = …`, makes it well posed ([`identify_two_runs`]).
+
+use nalgebra::{DMatrix, DVector};
+use serde::{Deserialize, Serialize};
+
+use crate::actuator::{ActuatorParams, DEFAULT_SIGN_VELOCITY};
+use crate::filters::{filtered_acceleration_from_rest, RegressorPath};
+
+/// Errors of the actuator identification.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum ActuatorIdError {
+    #[error("run `{run}`: current, position and velocity have {0}, {1}, {2} samples (must be equal)", .lens.0, .lens.1, .lens.2)]
+    Lengths {
+        run: String,
+        lens: (usize, usize, usize),
+    },
+    #[error("run `{run}`: {len} samples, need at least {min} after the {warmup}-sample warm-up")]
+    TooShort {
+        run: String,
+        len: usize,
+        min: usize,
+        warmup: usize,
+    },
+    #[error("run `{run}`: sample {index} of `{field}` is {value} (not finite)")]
+    NotFinite {
+        run: String,
+        field: &'static str,
+        index: usize,
+        value: f64,
+    },
+    #[error("calibration mass must differ between the runs and be finite and ≥ 0 (got {0} and {1} kg)")]
+    CalibrationMass(f64, f64),
+    #[error("the regression is singular: the excitation does not determine {0}")]
+    Singular(String),
+}
+
+/// One recorded unloaded run.
+#[derive(Debug, Clone, Copy)]
+pub struct ActuatorRun<'a> {
+    /// Name used in errors (a file or experiment name).
+    pub name: &'a str,
+    /// Measured current per sample (A), the interval current of §2.
+    pub current: &'a [f64],
+    /// Encoder position per sample (m).
+    pub position: &'a [f64],
+    /// Drive velocity per sample (m/s).
+    pub velocity: &'a [f64],
+    /// Calibration mass clamped on the mover during this run (kg).
+    pub calibration_mass: f64,
+}
+
+/// Settings of the regression.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ActuatorIdConfig {
+    /// Sampling period (s).
+    pub ts: f64,
+    /// Drive pseudo-differentiator corner (rad/s).
+    pub g_f: f64,
+    /// Acceleration filter corner (rad/s), usually `g_dist`.
+    pub g: f64,
+    /// Magnet pitch (m).
+    pub pitch: f64,
+    /// Coulomb smoothing velocity (m/s).
+    pub sign_velocity: f64,
+    /// Samples skipped at the start (filter transients).
+    pub warmup: usize,
+}
+
+impl ActuatorIdConfig {
+    /// Settings for a rig's filters and pitch.
+    pub fn for_rig(cfg: &flexlab_model::RigConfig) -> Self {
+        Self {
+            ts: cfg.ts,
+            g_f: cfg.g_f,
+            g: cfg.g_dist,
+            pitch: cfg.truth.ripple_pitch,
+            sign_velocity: DEFAULT_SIGN_VELOCITY,
+            warmup: 200,
+        }
+    }
+}
+
+/// Names of the six unknowns, in column order.
+pub const UNKNOWNS: [&str; 6] = [
+    "mass",
+    "kf",
+    "coulomb",
+    "viscous",
+    "cogging_sin",
+    "cogging_cos",
+];
+
+/// Result of one run: only ratios to the mover mass are determined.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RatioEstimate {
+    /// `kf/m` (N/A/kg).
+    pub kf_over_mass: f64,
+    /// `F_c/m`, `b_v/m`, `c_s/m`, `c_c/m`.
+    pub coulomb_over_mass: f64,
+    pub viscous_over_mass: f64,
+    pub cogging_sin_over_mass: f64,
+    pub cogging_cos_over_mass: f64,
+    /// One-σ of `kf/m`.
+    pub kf_over_mass_sigma: f64,
+    /// Condition number of the column-scaled regressor.
+    pub condition_number: f64,
+    /// What one run can and cannot say.
+    pub note: String,
+}
+
+/// Result of two runs: every parameter, with one-σ uncertainties.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ActuatorIdentification {
+    /// The identified actuator.
+    pub params: ActuatorParams,
+    /// One-σ of `[mass, kf, coulomb, viscous, cogging_sin, cogging_cos]`.
+    pub sigma: [f64; 6],
+    /// Condition number of the column-scaled stacked regressor.
+    pub condition_number: f64,
+    /// RMS equation residual (N).
+    pub rms_residual: f64,
+    /// Rows used.
+    pub samples: usize,
+}
+
+struct Columns {
+    acc: Vec<f64>,
+    cols: [Vec<f64>; 5],
+}
+
+fn check(run: &ActuatorRun<'_>, cfg: &ActuatorIdConfig) -> Result<(), ActuatorIdError> {
+    let lens = (run.current.len(), run.position.len(), run.velocity.len());
+    if lens.0 != lens.1 || lens.1 != lens.2 {
+        return Err(ActuatorIdError::Lengths {
+            run: run.name.to_string(),
+            lens,
+        });
+    }
+    let min = 100;
+    if lens.0 < cfg.warmup + min {
+        return Err(ActuatorIdError::TooShort {
+            run: run.name.to_string(),
+            len: lens.0,
+            min,
+            warmup: cfg.warmup,
+        });
+    }
+    for (field, s) in [
+        ("current", run.current),
+        ("position", run.position),
+        ("velocity", run.velocity),
+    ] {
+        if let Some((index, &value)) = s.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(ActuatorIdError::NotFinite {
+                run: run.name.to_string(),
+                field,
+                index,
+                value,
+            });
+        }
+    }
+    Ok(())
+}
+
+fn columns(run: &ActuatorRun<'_>, cfg: &ActuatorIdConfig) -> Columns {
+    let n = run.current.len();
+    let acc = filtered_acceleration_from_rest(cfg.g, cfg.ts, run.velocity);
+    let mut w = vec![0.0; n];
+    let mut sgn = vec![0.0; n];
+    let mut sin = vec![0.0; n];
+    let mut cos = vec![0.0; n];
+    let k2 = 2.0 * std::f64::consts::PI / cfg.pitch;
+    for k in 0..n {
+        let prev = if k == 0 { run.position[0] } else { run.position[k - 1] };
+        w[k] = (run.position[k] - prev) / cfg.ts;
+        sgn[k] = (w[k] / cfg.sign_velocity).tanh();
+        let th = k2 * 0.5 * (run.position[k] + prev);
+        sin[k] = th.sin();
+        cos[k] = th.cos();
+    }
+    let t = |u: &[f64]| RegressorPath::apply(cfg.g_f, cfg.g, cfg.ts, u);
+    Columns {
+        acc,
+        cols: [t(run.current), t(&sgn), t(&w), t(&sin), t(&cos)],
+    }
+}
+
+struct LsResult {
+    theta: DVector<f64>,
+    sigma: Vec<f64>,
+    cond: f64,
+    rms: f64,
+}
+
+/// Least squares with column scaling; σ from the residual variance.
+fn least_squares(a: DMatrix<f64>, b: DVector<f64>, names: &[&str]) -> Result<LsResult, ActuatorIdError> {
+    let (rows, cols) = a.shape();
+    let scale: Vec<f64> = (0..cols)
+        .map(|c| {
+            let n = a.column(c).norm();
+            if n > 0.0 {
+                n
+            } else {
+                1.0
+            }
+        })
+        .collect();
+    let mut an = a.clone();
+    for c in 0..cols {
+        an.column_mut(c).scale_mut(1.0 / scale[c]);
+    }
+    let svd = an.clone().svd(true, true);
+    let smax = svd.singular_values.max();
+    let smin = svd.singular_values.min();
+    if smin <= smax * 1e-13 {
+        let worst = svd
+            .singular_values
+            .iter()
+            .enumerate()
+            .min_by(|x, y| x.1.total_cmp(y.1))
+            .map(|(i, _)| i)
+            .unwrap_or(0);
+        let name = svd
+            .v_t
+            .as_ref()
+            .map(|vt| vt.row(worst).transpose().iamax())
+            .and_then(|i| names.get(i))
+            .map_or_else(|| "the parameters".to_string(), |s| s.to_string());
+        return Err(ActuatorIdError::Singular(name));
+    }
+    let z = svd
+        .solve(&b, 0.0)
+        .map_err(|e| ActuatorIdError::Singular(e.to_string()))?;
+    let theta = DVector::from_fn(cols, |c, _| z[c] / scale[c]);
+    let r = &a * &theta - &b;
+    let dof = (rows.saturating_sub(cols)).max(1) as f64;
+    let s2 = r.norm_squared() / dof;
+    let ata = an.transpose() * &an;
+    let inv = ata
+        .try_inverse()
+        .ok_or_else(|| ActuatorIdError::Singular("the parameters".into()))?;
+    let sigma = (0..cols)
+        .map(|c| (s2 * inv[(c, c)]).max(0.0).sqrt() / scale[c])
+        .collect();
+    Ok(LsResult {
+        theta,
+        sigma,
+        cond: smax / smin,
+        rms: (r.norm_squared() / rows as f64).sqrt(),
+    })
+}
+
+/// One unloaded run: the ratios of every parameter to the mover mass, and the statement
+/// that one run cannot separate `m` from `kf`.
+pub fn identify_ratios(
+    run: &ActuatorRun<'_>,
+    cfg: &ActuatorIdConfig,
+) -> Result<RatioEstimate, ActuatorIdError> {
+    check(run, cfg)?;
+    let c = columns(run, cfg);
+    let n = run.current.len() - cfg.warmup;
+    // â = (kf/m)·T(i) − (F_c/m)·T(σ) − (b_v/m)·T(w) + (c_s/m)·T(sin) + (c_c/m)·T(cos)
+    let signs = [1.0, -1.0, -1.0, 1.0, 1.0];
+    let a = DMatrix::from_fn(n, 5, |r, col| signs[col] * c.cols[col][r + cfg.warmup]);
+    let b = DVector::from_fn(n, |r, _| c.acc[r + cfg.warmup]);
+    let ls = least_squares(a, b, &UNKNOWNS[1..])?;
+    let m_total = run.calibration_mass;
+    Ok(RatioEstimate {
+        kf_over_mass: ls.theta[0],
+        coulomb_over_mass: ls.theta[1],
+        viscous_over_mass: ls.theta[2],
+        cogging_sin_over_mass: ls.theta[3],
+        cogging_cos_over_mass: ls.theta[4],
+        kf_over_mass_sigma: ls.sigma[0],
+        condition_number: ls.cond,
+        note: format!(
+            "one run identifies only ratios to the moving mass (kf/m etc.){}: the \
+             equation m·a = kf·i − … is homogeneous; add a run with a calibration mass",
+            if m_total > 0.0 {
+                " including the calibration mass"
+            } else {
+                ""
+            }
+        ),
+    })
+}
+
+/// Two unloaded runs with different calibration masses: `m`, `kf`, friction and cogging.
+pub fn identify_two_runs(
+    a: &ActuatorRun<'_>,
+    b: &ActuatorRun<'_>,
+    cfg: &ActuatorIdConfig,
+) -> Result<ActuatorIdentification, ActuatorIdError> {
+    check(a, cfg)?;
+    check(b, cfg)?;
+    let (ma, mb) = (a.calibration_mass, b.calibration_mass);
+    if !(ma.is_finite() && mb.is_finite() && ma >= 0.0 && mb >= 0.0) || (ma - mb).abs() < 1e-9 {
+        return Err(ActuatorIdError::CalibrationMass(ma, mb));
+    }
+    let runs = [(a, columns(a, cfg)), (b, columns(b, cfg))];
+    let rows: usize = runs.iter().map(|(r, _)| r.current.len() - cfg.warmup).sum();
+    let mut mat = DMatrix::zeros(rows, 6);
+    let mut rhs = DVector::zeros(rows);
+    let mut row = 0;
+    // m·â − kf·T(i) + F_c·T(σ) + b_v·T(w) − c_s·T(sin) − c_c·T(cos) = −m_cal·â
+    let signs = [-1.0, 1.0, 1.0, -1.0, -1.0];
+    for (run, c) in &runs {
+        for k in cfg.warmup..run.current.len() {
+            mat[(row, 0)] = c.acc[k];
+            for col in 0..5 {
+                mat[(row, col + 1)] = signs[col] * c.cols[col][k];
+            }
+            rhs[row] = -run.calibration_mass * c.acc[k];
+            row += 1;
+        }
+    }
+    let ls = least_squares(mat, rhs, &UNKNOWNS)?;
+    let t = &ls.theta;
+    Ok(ActuatorIdentification {
+        params: ActuatorParams {
+            mass: t[0],
+            kf: t[1],
+            coulomb: t[2],
+            viscous: t[3],
+            cogging_sin: t[4],
+            cogging_cos: t[5],
+            pitch: cfg.pitch,
+            sign_velocity: cfg.sign_velocity,
+        },
+        sigma: [
+            ls.sigma[0],
+            ls.sigma[1],
+            ls.sigma[2],
+            ls.sigma[3],
+            ls.sigma[4],
+            ls.sigma[5],
+        ],
+        condition_number: ls.cond,
+        rms_residual: ls.rms,
+        samples: rows,
+    })
+}
+
+/// The paper's regression (eq. 9), kept to show its degeneracy: it regresses the DOB
+/// output `d̂` on `[â, −ĩ]` (ĩ the low-passed current) and returns `(m̂, k̂f)` =
+/// `(m_mn + Δm̂, kf_n + Δk̂f)`. Because `d̂ ≡ kf_n·ĩ − m_mn·â`, the answer is `(0, 0)` for
+/// any data. Returns `None` when the two regressors are collinear.
+pub fn paper_regression(
+    dob: &[f64],
+    acc: &[f64],
+    filtered_current: &[f64],
+    kf_nominal: f64,
+    mass_nominal: f64,
+) -> Option<(f64, f64)> {
+    let n = dob.len().min(acc.len()).min(filtered_current.len());
+    let f = DMatrix::from_fn(n, 2, |r, c| if c == 0 { acc[r] } else { -filtered_current[r] });
+    let d = DVector::from_column_slice(&dob[..n]);
+    let z = f.svd(true, true).solve(&d, 1e-14).ok()?;
+    // Unloaded, d = kf_n·i − m_n·a = Δm·a − Δkf·i: coefficients (Δm, Δkf) on [â, −ĩ].
+    Some((mass_nominal + z[0], kf_nominal + z[1]))
+}

@@ -1,0 +1,189 @@
+//! Reaction-force observer (docs/method.md §5, paper eq. 10).
+//!
+//! A disturbance observer built on the identified actuator `m̂`, `k̂f`, optionally with the
+//! identified friction and cogging compensated:
+//!
+//! ```text
+//! f̂_reac,k = LPF_greac(k̂f·i_k + γ·m̂·v_k + c·f_par(x_k, v_k)) − γ·m̂·v_k
+//! f_par = cogging(x) − friction(v)            (c = 1 with compensation, 0 without)
+//! ```
+//!
+//! Without compensation `f̂_reac` carries friction and cogging (tens of mN on `lab`).
+
+use serde::{Deserialize, Serialize};
+
+use crate::actuator::ActuatorParams;
+use crate::filters::{exact_gamma, pole, LowPass};
+
+/// Which input path the observer uses (see the module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum RfobForm {
+    /// The paper's eq. 10: raw current against the drive velocity.
+    Paper,
+    /// The force input passes the drive's timing and low-pass first.
+    Consistent,
+}
+
+/// Reaction-force observer.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ReactionForceObserver {
+    params: ActuatorParams,
+    compensate: bool,
+    form: RfobForm,
+    gamma: f64,
+    lpf: LowPass,
+    a_f: f64,
+    ts: f64,
+    prev_force: f64,
+    prev_position: Option<f64>,
+    path: f64,
+}
+
+impl ReactionForceObserver {
+    /// Observer on the identified actuator with corner `g_reac` (rad/s).
+    pub fn new(params: ActuatorParams, g_reac: f64, ts: f64, compensate: bool) -> Self {
+        let a = pole(g_reac, ts);
+        Self {
+            params,
+            compensate,
+            form: RfobForm::Paper,
+            gamma: exact_gamma(a, ts),
+            lpf: LowPass::with_pole(a),
+            a_f: 0.0,
+            ts,
+            prev_force: 0.0,
+            prev_position: None,
+            path: 0.0,
+        }
+    }
+
+    /// The consistent form for a drive whose pseudo-differentiator corner is `g_f`.
+    /// Starts from rest, like the drive's velocity.
+    pub fn consistent(
+        params: ActuatorParams,
+        g_reac: f64,
+        g_f: f64,
+        ts: f64,
+        compensate: bool,
+    ) -> Self {
+        let mut o = Self::new(params, g_reac, ts, compensate);
+        o.form = RfobForm::Consistent;
+        o.a_f = pole(g_f, ts);
+        o.lpf.step(0.0);
+        o
+    }
+
+    /// One sample (measured current, encoder position, drive velocity) in, `f̂_reac` out.
+    #[inline]
+    pub fn step(&mut self, current: f64, position: f64, velocity: f64) -> f64 {
+        let gmv = self.gamma * self.params.mass * velocity;
+        match self.form {
+            RfobForm::Paper => {
+                let par = if self.compensate {
+                    self.params.parasitic_force(position, velocity)
+                } else {
+                    0.0
+                };
+                self.lpf.step(self.params.kf * current + gmv + par) - gmv
+            }
+            RfobForm::Consistent => {
+                let prev = self.prev_position.unwrap_or(position);
+                self.prev_position = Some(position);
+                let par = if self.compensate {
+                    let w = (position - prev) / self.ts;
+                    self.params.parasitic_force(0.5 * (position + prev), w)
+                } else {
+                    0.0
+                };
+                let force = self.params.kf * current + par;
+                let avg = 0.5 * (force + self.prev_force);
+                self.prev_force = force;
+                self.path = self.a_f * self.path + (1.0 - self.a_f) * avg;
+                self.lpf.step(self.path + gmv) - gmv
+            }
+        }
+    }
+
+    /// The input form.
+    pub fn form(&self) -> RfobForm {
+        self.form
+    }
+
+    /// The actuator model in use.
+    pub fn params(&self) -> &ActuatorParams {
+        &self.params
+    }
+
+    /// Whether friction and cogging are compensated.
+    pub fn compensates(&self) -> bool {
+        self.compensate
+    }
+
+    /// The filter pole and `γ` (exact f64, for the log).
+    pub fn coefficients(&self) -> (f64, f64) {
+        (self.lpf.a, self.gamma)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use flexlab_model::RigConfig;
+    use flexlab_rig::{Rig, RigOptions};
+
+    fn truth_params(cfg: &RigConfig) -> ActuatorParams {
+        let t = &cfg.truth;
+        ActuatorParams {
+            mass: cfg.true_mass(),
+            kf: cfg.true_kf(),
+            coulomb: t.coulomb,
+            viscous: t.viscous,
+            cogging_sin: t.ripple_amplitude * t.ripple_phase.cos(),
+            cogging_cos: t.ripple_amplitude * t.ripple_phase.sin(),
+            pitch: t.ripple_pitch,
+            sign_velocity: t.coulomb_velocity,
+        }
+    }
+
+    /// On the full simulated rig, the consistent compensated observer follows the true
+    /// reaction force passed through the same filters; without compensation the error is
+    /// the friction/cogging level, and the paper's form lags far behind.
+    #[test]
+    fn follows_the_rigs_true_reaction_force() {
+        let cfg = RigConfig::lab();
+        let mut rig = Rig::new(&cfg, RigOptions::default()).unwrap();
+        let p = truth_params(&cfg);
+        let mut comp = ReactionForceObserver::consistent(p, cfg.g_reac, cfg.g_f, cfg.ts, true);
+        let mut raw = ReactionForceObserver::consistent(p, cfg.g_reac, cfg.g_f, cfg.ts, false);
+        let mut paper = ReactionForceObserver::new(p, cfg.g_reac, cfg.ts, true);
+        let mut truth_f = LowPass::with_pole(pole(cfg.g_f, cfg.ts));
+        let mut truth_r = LowPass::with_pole(pole(cfg.g_reac, cfg.ts));
+        truth_f.step(0.0);
+        truth_r.step(0.0);
+        let mut prev_true = 0.0;
+        let (mut e_comp, mut e_raw, mut e_paper, mut peak) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+        for k in 0..6000 {
+            let t = k as f64 * cfg.ts;
+            let x = rig.frame().actuator;
+            let u = 40.0 * (0.01 * (0.5 * t).sin() - x.position) - 2.0 * x.velocity
+                + 0.3 * (2.0 * std::f64::consts::PI * 3.0 * t).sin();
+            let fc = comp.step(x.current, x.position, x.velocity);
+            let fr = raw.step(x.current, x.position, x.velocity);
+            let fp = paper.step(x.current, x.position, x.velocity);
+            let ft = truth_r.step(truth_f.step(prev_true));
+            prev_true = rig.true_reaction_force();
+            if k > 1000 {
+                e_comp = e_comp.max((fc - ft).abs());
+                e_raw = e_raw.max((fr - ft).abs());
+                e_paper = e_paper.max((fp - ft).abs());
+                peak = peak.max(ft.abs());
+            }
+            rig.step(u);
+        }
+        eprintln!("peak {peak:.4} N, errors: consistent {e_comp:.4}, uncompensated {e_raw:.4}, paper {e_paper:.4}");
+        assert!(peak > 0.2, "the chain must be loaded: peak {peak}");
+        assert!(e_comp < 0.03 * peak, "compensated error {e_comp} vs peak {peak}");
+        assert!(e_raw > 2.0 * e_comp, "compensation must help: {e_raw} vs {e_comp}");
+        assert!(e_paper > 2.0 * e_comp, "the paper form is inconsistent: {e_paper}");
+    }
+}

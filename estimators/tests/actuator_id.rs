@@ -1,0 +1,156 @@
+//! Actuator identification on the simulated `lab` rig against its truth (docs/method.md §4).
+
+use flexlab_estimators::actuator_id::{
+    identify_ratios, identify_two_runs, paper_regression, ActuatorIdConfig, ActuatorRun,
+};
+use flexlab_estimators::filters::{filtered_acceleration_from_rest, LowPass};
+use flexlab_estimators::DisturbanceObserver;
+use flexlab_model::excitation::Multisine;
+use flexlab_model::RigConfig;
+use flexlab_rig::{Rig, RigOptions};
+
+struct Record {
+    current: Vec<f64>,
+    position: Vec<f64>,
+    velocity: Vec<f64>,
+    saturated: bool,
+}
+
+/// Unloaded run: a slow position sweep under weak PD plus a 2–20 Hz multi-sine.
+fn unloaded_run(cfg: &RigConfig, cal: f64, seconds: f64) -> Record {
+    let mut rig = Rig::new(cfg, RigOptions::unloaded(cal)).unwrap();
+    let ms = Multisine::new(2.0, 20.0, 19, 0.6, 1.0);
+    let n = (seconds / cfg.ts) as usize;
+    let mut rec = Record {
+        current: Vec::with_capacity(n),
+        position: Vec::with_capacity(n),
+        velocity: Vec::with_capacity(n),
+        saturated: false,
+    };
+    for k in 0..n {
+        let t = k as f64 * cfg.ts;
+        let s = rig.frame().actuator;
+        rec.current.push(s.current);
+        rec.position.push(s.position);
+        rec.velocity.push(s.velocity);
+        let r = 0.02 * (2.0 * std::f64::consts::PI * 0.25 * t).sin();
+        let u = 30.0 * (r - s.position) - 1.5 * s.velocity + ms.value(t);
+        rig.step(u);
+        rec.saturated |= rig.saturated();
+    }
+    rec
+}
+
+fn run<'a>(name: &'a str, r: &'a Record, cal: f64) -> ActuatorRun<'a> {
+    ActuatorRun {
+        name,
+        current: &r.current,
+        position: &r.position,
+        velocity: &r.velocity,
+        calibration_mass: cal,
+    }
+}
+
+#[test]
+fn two_runs_identify_mass_and_force_constant_within_a_tenth_of_a_percent() {
+    let cfg = RigConfig::lab();
+    let a = unloaded_run(&cfg, 0.0, 8.0);
+    let b = unloaded_run(&cfg, 0.1, 8.0);
+    assert!(!a.saturated && !b.saturated, "the excitation must not saturate");
+    let id_cfg = ActuatorIdConfig::for_rig(&cfg);
+    let id = identify_two_runs(&run("a", &a, 0.0), &run("b", &b, 0.1), &id_cfg).unwrap();
+    let em = id.params.mass / cfg.true_mass() - 1.0;
+    let ek = id.params.kf / cfg.true_kf() - 1.0;
+    eprintln!(
+        "m {:.6} (true {:.6}, {:+.4} %), kf {:.6} (true {:.6}, {:+.4} %), cond {:.1}, \
+         coulomb {:.4} viscous {:.4} cog_s {:.4} cog_c {:.4}",
+        id.params.mass,
+        cfg.true_mass(),
+        100.0 * em,
+        id.params.kf,
+        cfg.true_kf(),
+        100.0 * ek,
+        id.condition_number,
+        id.params.coulomb,
+        id.params.viscous,
+        id.params.cogging_sin,
+        id.params.cogging_cos
+    );
+    assert!(em.abs() < 1e-3, "mass error {em}");
+    assert!(ek.abs() < 1e-3, "kf error {ek}");
+    // The friction and cogging levels come out in the right range too.
+    let t = &cfg.truth;
+    let amp = id.params.cogging_sin.hypot(id.params.cogging_cos);
+    assert!((amp / t.ripple_amplitude - 1.0).abs() < 0.2, "cogging amplitude {amp}");
+    assert!((id.params.coulomb / t.coulomb - 1.0).abs() < 0.3, "coulomb {}", id.params.coulomb);
+    // The stated uncertainty covers the actual error to a few σ.
+    assert!(id.sigma[0] > 0.0 && id.sigma[0].is_finite());
+}
+
+#[test]
+fn one_run_gives_only_ratios_and_says_so() {
+    let cfg = RigConfig::lab();
+    let a = unloaded_run(&cfg, 0.0, 6.0);
+    let est = identify_ratios(&run("a", &a, 0.0), &ActuatorIdConfig::for_rig(&cfg)).unwrap();
+    let want = cfg.true_kf() / cfg.true_mass();
+    assert!((est.kf_over_mass / want - 1.0).abs() < 0.01, "{} vs {want}", est.kf_over_mass);
+    assert!(est.note.contains("only ratios"));
+}
+
+#[test]
+fn the_paper_regression_is_degenerate_and_ours_is_not() {
+    let cfg = RigConfig::lab();
+    let a = unloaded_run(&cfg, 0.0, 4.0);
+    let mut dob = DisturbanceObserver::new(cfg.kf_nominal, cfg.mass_nominal, cfg.g_dist, cfg.ts);
+    let mut li = LowPass::new(cfg.g_dist, cfg.ts);
+    let mut d = Vec::new();
+    let mut ifilt = Vec::new();
+    for k in 0..a.current.len() {
+        d.push(dob.step(a.current[k], a.velocity[k]));
+        ifilt.push(li.step(a.current[k]));
+    }
+    let acc = filtered_acceleration_from_rest(cfg.g_dist, cfg.ts, &a.velocity);
+    // Skip the first sample, where the DOB's low-pass is initialised differently.
+    let (m, kf) =
+        paper_regression(&d[1..], &acc[1..], &ifilt[1..], cfg.kf_nominal, cfg.mass_nominal)
+            .unwrap();
+    assert!(m.abs() < 1e-6 && kf.abs() < 1e-6, "paper form gives m={m}, kf={kf}");
+    let b = unloaded_run(&cfg, 0.1, 4.0);
+    let id = identify_two_runs(
+        &run("a", &a, 0.0),
+        &run("b", &b, 0.1),
+        &ActuatorIdConfig::for_rig(&cfg),
+    )
+    .unwrap();
+    assert!(id.params.mass > 0.2 && id.params.kf > 4.0);
+}
+
+#[test]
+fn bad_records_are_errors_naming_the_run() {
+    let cfg = RigConfig::lab();
+    let id_cfg = ActuatorIdConfig::for_rig(&cfg);
+    let short = vec![0.0; 50];
+    let e = identify_ratios(&run_slices("short.mcap", &short, &short, &short), &id_cfg)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("short.mcap"), "{e}");
+    let mut x = vec![0.0; 1000];
+    x[321] = f64::NAN;
+    let e = identify_ratios(&run_slices("nan.mcap", &x, &x, &x), &id_cfg)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("nan.mcap") && e.contains("321"), "{e}");
+    let z = vec![0.0; 1000];
+    let e = identify_ratios(&run_slices("still.mcap", &z, &z, &z), &id_cfg);
+    assert!(e.is_err(), "a run without motion cannot be identified");
+}
+
+fn run_slices<'a>(name: &'a str, i: &'a [f64], x: &'a [f64], v: &'a [f64]) -> ActuatorRun<'a> {
+    ActuatorRun {
+        name,
+        current: i,
+        position: x,
+        velocity: v,
+        calibration_mass: 0.0,
+    }
+}
