@@ -1,1 +1,134 @@
-fn main() {}
+//! `flexlab`: the lab's command line.
+//!
+//! Exit codes: 0 success, 1 a run failed or a figure missed its target (`sim --check`),
+//! 2 bad usage or bad input (clap's own convention for usage errors).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::{Args, Parser, Subcommand};
+use flexlab_model::RigConfig;
+
+mod table;
+
+/// Sensorless motion control of flexible systems: simulate, design, identify, validate.
+#[derive(Debug, Parser)]
+#[command(name = "flexlab", version, about, long_about = None)]
+struct Cli {
+    /// Log verbosity (error, warn, info, debug, trace); also RUST_LOG.
+    #[arg(long, global = true, default_value = "warn")]
+    log: String,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run the identification experiments, observer validation and LQR vs PID on the
+    /// simulated rig in-process, and print every figure against the rig's truth.
+    Sim(SimArgs),
+    /// Print the designed model, weights, LQR gain and observer gain and eigenvalues.
+    Design(DesignArgs),
+}
+
+/// Which rig: a preset or a TOML file.
+#[derive(Debug, Args)]
+struct RigArgs {
+    /// Rig preset.
+    #[arg(long, default_value = "lab", value_parser = ["lab", "sim"], conflicts_with = "rig")]
+    preset: String,
+    /// Rig configuration file (TOML, the fields of `flexlab design --print-rig`).
+    #[arg(long, value_name = "FILE")]
+    rig: Option<PathBuf>,
+}
+
+impl RigArgs {
+    fn load(&self) -> anyhow::Result<RigConfig> {
+        match &self.rig {
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .with_context(|| format!("reading rig configuration {}", path.display()))?;
+                Ok(RigConfig::from_toml(&text, &path.display().to_string())?)
+            }
+            None => Ok(RigConfig::preset(&self.preset)?),
+        }
+    }
+}
+
+#[derive(Debug, Args)]
+struct SimArgs {
+    #[command(flatten)]
+    rig: RigArgs,
+    /// Print the figures as JSON instead of a table.
+    #[arg(long)]
+    json: bool,
+    /// Exit with status 1 if any figure misses its target.
+    #[arg(long)]
+    check: bool,
+}
+
+#[derive(Debug, Args)]
+struct DesignArgs {
+    #[command(flatten)]
+    rig: RigArgs,
+    /// Print as JSON (the only format with every matrix).
+    #[arg(long)]
+    json: bool,
+    /// Print the rig configuration as TOML (a starting point for `--rig FILE`) and exit.
+    #[arg(long)]
+    print_rig: bool,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(&cli.log));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
+    match run(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<ExitCode> {
+    match cli.command {
+        Command::Sim(args) => {
+            let cfg = args.rig.load()?;
+            let report = flexlab_pipeline::sim::run(&cfg)
+                .with_context(|| format!("simulating rig `{}`", cfg.name))?;
+            if args.json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                print!("{}", table::sim_report(&report));
+            }
+            let failed = report.checks.iter().filter(|c| !c.pass).count();
+            if args.check && failed > 0 {
+                eprintln!("{failed} figure(s) missed their target");
+                return Ok(ExitCode::from(1));
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Command::Design(args) => {
+            let cfg = args.rig.load()?;
+            if args.print_rig {
+                print!("{}", cfg.to_toml());
+                return Ok(ExitCode::SUCCESS);
+            }
+            let d = flexlab_pipeline::design::design_from_truth(&cfg)
+                .with_context(|| format!("designing for rig `{}`", cfg.name))?;
+            if args.json {
+                println!("{}", serde_json::to_string_pretty(&d)?);
+            } else {
+                print!("{}", table::design_summary(&d));
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}

@@ -43,7 +43,9 @@ pub enum ActuatorIdError {
         index: usize,
         value: f64,
     },
-    #[error("calibration mass must differ between the runs and be finite and ≥ 0 (got {0} and {1} kg)")]
+    #[error(
+        "calibration mass must differ between the runs and be finite and ≥ 0 (got {0} and {1} kg)"
+    )]
     CalibrationMass(f64, f64),
     #[error("the regression is singular: the excitation does not determine {0}")]
     Singular(String),
@@ -186,7 +188,11 @@ fn columns(run: &ActuatorRun<'_>, cfg: &ActuatorIdConfig) -> Columns {
     let mut cos = vec![0.0; n];
     let k2 = 2.0 * std::f64::consts::PI / cfg.pitch;
     for k in 0..n {
-        let prev = if k == 0 { run.position[0] } else { run.position[k - 1] };
+        let prev = if k == 0 {
+            run.position[0]
+        } else {
+            run.position[k - 1]
+        };
         w[k] = (run.position[k] - prev) / cfg.ts;
         sgn[k] = (w[k] / cfg.sign_velocity).tanh();
         let th = k2 * 0.5 * (run.position[k] + prev);
@@ -208,7 +214,11 @@ struct LsResult {
 }
 
 /// Least squares with column scaling; σ from the residual variance.
-fn least_squares(a: DMatrix<f64>, b: DVector<f64>, names: &[&str]) -> Result<LsResult, ActuatorIdError> {
+fn least_squares(
+    a: DMatrix<f64>,
+    b: DVector<f64>,
+    names: &[&str],
+) -> Result<LsResult, ActuatorIdError> {
     let (rows, cols) = a.shape();
     let scale: Vec<f64> = (0..cols)
         .map(|c| {
@@ -368,7 +378,11 @@ pub fn paper_regression(
     mass_nominal: f64,
 ) -> Option<(f64, f64)> {
     let n = dob.len().min(acc.len()).min(filtered_current.len());
-    let f = DMatrix::from_fn(n, 2, |r, c| if c == 0 { acc[r] } else { -filtered_current[r] });
+    let f = DMatrix::from_fn(
+        n,
+        2,
+        |r, c| if c == 0 { acc[r] } else { -filtered_current[r] },
+    );
     let d = DVector::from_column_slice(&dob[..n]);
     let z = f.svd(true, true).solve(&d, 1e-14).ok()?;
     // Unloaded, d = kf_n·i − m_n·a = Δm·a − Δkf·i: coefficients (Δm, Δkf) on [â, −ĩ].

@@ -259,7 +259,12 @@ mod tests {
         let acc = filtered_acceleration_from_rest(g, ts, &drive);
         let reg = RegressorPath::apply(g_f, g, ts, &measured);
         for k in 0..acc.len() {
-            assert!((m * acc[k] - reg[k]).abs() < 1e-9, "k={k}: {} vs {}", m * acc[k], reg[k]);
+            assert!(
+                (m * acc[k] - reg[k]).abs() < 1e-9,
+                "k={k}: {} vs {}",
+                m * acc[k],
+                reg[k]
+            );
         }
     }
 }

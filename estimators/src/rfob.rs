@@ -182,8 +182,17 @@ mod tests {
         }
         eprintln!("peak {peak:.4} N, errors: consistent {e_comp:.4}, uncompensated {e_raw:.4}, paper {e_paper:.4}");
         assert!(peak > 0.2, "the chain must be loaded: peak {peak}");
-        assert!(e_comp < 0.03 * peak, "compensated error {e_comp} vs peak {peak}");
-        assert!(e_raw > 2.0 * e_comp, "compensation must help: {e_raw} vs {e_comp}");
-        assert!(e_paper > 2.0 * e_comp, "the paper form is inconsistent: {e_paper}");
+        assert!(
+            e_comp < 0.03 * peak,
+            "compensated error {e_comp} vs peak {peak}"
+        );
+        assert!(
+            e_raw > 2.0 * e_comp,
+            "compensation must help: {e_raw} vs {e_comp}"
+        );
+        assert!(
+            e_paper > 2.0 * e_comp,
+            "the paper form is inconsistent: {e_paper}"
+        );
     }
 }

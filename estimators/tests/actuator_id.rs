@@ -56,7 +56,10 @@ fn two_runs_identify_mass_and_force_constant_within_a_tenth_of_a_percent() {
     let cfg = RigConfig::lab();
     let a = unloaded_run(&cfg, 0.0, 8.0);
     let b = unloaded_run(&cfg, 0.1, 8.0);
-    assert!(!a.saturated && !b.saturated, "the excitation must not saturate");
+    assert!(
+        !a.saturated && !b.saturated,
+        "the excitation must not saturate"
+    );
     let id_cfg = ActuatorIdConfig::for_rig(&cfg);
     let id = identify_two_runs(&run("a", &a, 0.0), &run("b", &b, 0.1), &id_cfg).unwrap();
     let em = id.params.mass / cfg.true_mass() - 1.0;
@@ -81,8 +84,15 @@ fn two_runs_identify_mass_and_force_constant_within_a_tenth_of_a_percent() {
     // The friction and cogging levels come out in the right range too.
     let t = &cfg.truth;
     let amp = id.params.cogging_sin.hypot(id.params.cogging_cos);
-    assert!((amp / t.ripple_amplitude - 1.0).abs() < 0.2, "cogging amplitude {amp}");
-    assert!((id.params.coulomb / t.coulomb - 1.0).abs() < 0.3, "coulomb {}", id.params.coulomb);
+    assert!(
+        (amp / t.ripple_amplitude - 1.0).abs() < 0.2,
+        "cogging amplitude {amp}"
+    );
+    assert!(
+        (id.params.coulomb / t.coulomb - 1.0).abs() < 0.3,
+        "coulomb {}",
+        id.params.coulomb
+    );
     // The stated uncertainty covers the actual error to a few σ.
     assert!(id.sigma[0] > 0.0 && id.sigma[0].is_finite());
 }
@@ -93,7 +103,11 @@ fn one_run_gives_only_ratios_and_says_so() {
     let a = unloaded_run(&cfg, 0.0, 6.0);
     let est = identify_ratios(&run("a", &a, 0.0), &ActuatorIdConfig::for_rig(&cfg)).unwrap();
     let want = cfg.true_kf() / cfg.true_mass();
-    assert!((est.kf_over_mass / want - 1.0).abs() < 0.01, "{} vs {want}", est.kf_over_mass);
+    assert!(
+        (est.kf_over_mass / want - 1.0).abs() < 0.01,
+        "{} vs {want}",
+        est.kf_over_mass
+    );
     assert!(est.note.contains("only ratios"));
 }
 
@@ -111,10 +125,18 @@ fn the_paper_regression_is_degenerate_and_ours_is_not() {
     }
     let acc = filtered_acceleration_from_rest(cfg.g_dist, cfg.ts, &a.velocity);
     // Skip the first sample, where the DOB's low-pass is initialised differently.
-    let (m, kf) =
-        paper_regression(&d[1..], &acc[1..], &ifilt[1..], cfg.kf_nominal, cfg.mass_nominal)
-            .unwrap();
-    assert!(m.abs() < 1e-6 && kf.abs() < 1e-6, "paper form gives m={m}, kf={kf}");
+    let (m, kf) = paper_regression(
+        &d[1..],
+        &acc[1..],
+        &ifilt[1..],
+        cfg.kf_nominal,
+        cfg.mass_nominal,
+    )
+    .unwrap();
+    assert!(
+        m.abs() < 1e-6 && kf.abs() < 1e-6,
+        "paper form gives m={m}, kf={kf}"
+    );
     let b = unloaded_run(&cfg, 0.1, 4.0);
     let id = identify_two_runs(
         &run("a", &a, 0.0),

@@ -134,7 +134,8 @@ impl ChainModel {
     pub fn energy_weight(&self) -> DMatrix<f64> {
         let p = self.n() + 1;
         let mut w = DMatrix::zeros(2 * p, 2 * p);
-        w.view_mut((0, 0), (p, p)).copy_from(&self.stiffness_matrix());
+        w.view_mut((0, 0), (p, p))
+            .copy_from(&self.stiffness_matrix());
         w.view_mut((p, p), (p, p)).copy_from(&self.mass_matrix());
         w
     }

@@ -258,17 +258,23 @@ impl RigConfig {
         }
         for (j, &m) in self.chain.masses.iter().enumerate() {
             if !(m.is_finite() && m > 0.0) {
-                return Err(bad(format!("chain.masses[{j}] = {m} must be finite and > 0")));
+                return Err(bad(format!(
+                    "chain.masses[{j}] = {m} must be finite and > 0"
+                )));
             }
         }
         for (j, &k) in self.chain.stiffness.iter().enumerate() {
             if !(k.is_finite() && k > 0.0) {
-                return Err(bad(format!("chain.stiffness[{j}] = {k} must be finite and > 0")));
+                return Err(bad(format!(
+                    "chain.stiffness[{j}] = {k} must be finite and > 0"
+                )));
             }
         }
         for (j, &b) in self.chain.damping.iter().enumerate() {
             if !(b.is_finite() && b >= 0.0) {
-                return Err(bad(format!("chain.damping[{j}] = {b} must be finite and ≥ 0")));
+                return Err(bad(format!(
+                    "chain.damping[{j}] = {b} must be finite and ≥ 0"
+                )));
             }
         }
         let nonneg = [
@@ -315,7 +321,10 @@ mod tests {
         cfg.chain.stiffness[1] = -3.0;
         let err = RigConfig::from_toml(&cfg.to_toml(), "rig.toml").unwrap_err();
         let msg = err.to_string();
-        assert!(msg.contains("rig.toml") && msg.contains("chain.stiffness[1]"), "{msg}");
+        assert!(
+            msg.contains("rig.toml") && msg.contains("chain.stiffness[1]"),
+            "{msg}"
+        );
         let err = RigConfig::from_toml("ts = [", "broken.toml").unwrap_err();
         assert!(err.to_string().contains("broken.toml"));
     }

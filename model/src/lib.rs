@@ -1,21 +1,21 @@
 //! Math core shared by every flexlab crate: the rig configuration ([`RigConfig`]),
 //! the linear chain model ([`ChainModel`], docs/method.md §1 and §7), zero-order-hold
-//! discretisation ([`zoh`]) and discrete Riccati solvers ([`riccati`]).
+//! discretisation ([`zoh`](mod@zoh)) and discrete Riccati solvers ([`riccati`]).
 //!
 //! Nothing here does I/O or reads the clock.
 //!
-//! - [`chain`]: the linear actuator + chain model `ṡ = A·s + B·i`.
-//! - [`config`]: rig configurations and presets.
-//! - [`error`]: [`LinalgError`], the error of the linear-algebra routines.
-//! - [`expm`]: matrix exponential (scaling and squaring, Padé 13).
-//! - [`riccati`]: DARE (SDA + Newton refinement), steady-state Kalman gain, spectra.
-//! - [`sample`]: what the rig measures each sample.
-//! - [`zoh`]: zero-order-hold discretisation `(Φ, Γ)`.
+//! - [`chain`] — the linear actuator + chain model `ṡ = A·s + B·i`.
+//! - [`config`] — rig configurations and presets.
+//! - [`error`] — [`LinalgError`], the error of the linear-algebra routines.
+//! - [`expm`](mod@expm) — matrix exponential (scaling and squaring, Padé 13).
+//! - [`riccati`] — DARE (SDA + Newton refinement), steady-state Kalman gain, spectra.
+//! - [`sample`] — what the rig measures each sample.
+//! - [`zoh`](mod@zoh) — zero-order-hold discretisation `(Φ, Γ)`.
 
 pub mod chain;
 pub mod config;
-pub mod excitation;
 pub mod error;
+pub mod excitation;
 pub mod expm;
 pub mod riccati;
 pub mod sample;

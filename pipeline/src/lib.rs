@@ -1,1 +1,15 @@
-//! placeholder
+//! The sensorless pipeline put together: the per-sample online [`online::Pipeline`], its
+//! [`design`], the [`experiment`]s that drive the simulated rig, the judged [`metrics`]
+//! (docs/method.md §9) and the in-process [`sim`] run behind `flexlab sim`.
+
+pub mod chain;
+pub mod design;
+pub mod experiment;
+pub mod metrics;
+pub mod online;
+pub mod sim;
+pub mod trace;
+
+pub use design::{Design, DesignError, LawKind, PipelineParams};
+pub use online::{ControlLaw, Pipeline, PipelineOutput};
+pub use trace::Trace;

@@ -194,8 +194,8 @@ impl Rig {
         let x = self.quantise(self.state[0]);
         let ts = self.cfg.ts;
         if self.index > 0 {
-            self.drive_velocity = self.a_f * self.drive_velocity
-                + (1.0 - self.a_f) * (x - self.prev_position) / ts;
+            self.drive_velocity =
+                self.a_f * self.drive_velocity + (1.0 - self.a_f) * (x - self.prev_position) / ts;
         }
         self.prev_position = x;
         self.frame.actuator = ActuatorSample {

@@ -25,8 +25,14 @@ fn same_seed_and_commands_give_bit_identical_frames() {
         let fb = b.step(u).clone();
         let fc = c.step(u).clone();
         assert_eq!(fa.actuator.current.to_bits(), fb.actuator.current.to_bits());
-        assert_eq!(fa.actuator.position.to_bits(), fb.actuator.position.to_bits());
-        assert_eq!(fa.actuator.velocity.to_bits(), fb.actuator.velocity.to_bits());
+        assert_eq!(
+            fa.actuator.position.to_bits(),
+            fb.actuator.position.to_bits()
+        );
+        assert_eq!(
+            fa.actuator.velocity.to_bits(),
+            fb.actuator.velocity.to_bits()
+        );
         for (x, y) in fa.aux.iter().zip(&fb.aux) {
             assert_eq!(x.to_bits(), y.to_bits());
         }
@@ -51,7 +57,11 @@ fn rk4_matches_the_modal_closed_form_of_the_undamped_chain() {
     let m = model.mass_matrix();
     let k = model.stiffness_matrix();
     let p = m.nrows();
-    let mh = DMatrix::from_fn(p, p, |r, c| if r == c { 1.0 / m[(r, r)].sqrt() } else { 0.0 });
+    let mh = DMatrix::from_fn(
+        p,
+        p,
+        |r, c| if r == c { 1.0 / m[(r, r)].sqrt() } else { 0.0 },
+    );
     let eig = (&mh * &k * &mh).symmetric_eigen();
     let mut f = DVector::zeros(p);
     f[0] = model.kf * current;
@@ -68,7 +78,12 @@ fn rk4_matches_the_modal_closed_form_of_the_undamped_chain() {
     let x = &mh * (&eig.eigenvectors * eta);
     for j in 0..p {
         let err = (rig.true_state()[j] - x[j]).abs();
-        assert!(err < 1e-9 * x.amax(), "mass {j}: {} vs {}", rig.true_state()[j], x[j]);
+        assert!(
+            err < 1e-9 * x.amax(),
+            "mass {j}: {} vs {}",
+            rig.true_state()[j],
+            x[j]
+        );
     }
 }
 
@@ -98,7 +113,10 @@ fn current_noise_has_the_configured_rms() {
         sum2 += rig.step(0.0).actuator.current.powi(2);
     }
     let rms = (sum2 / n as f64).sqrt();
-    assert!((rms / cfg.current_noise_rms - 1.0).abs() < 0.03, "rms {rms}");
+    assert!(
+        (rms / cfg.current_noise_rms - 1.0).abs() < 0.03,
+        "rms {rms}"
+    );
 }
 
 #[test]
@@ -111,14 +129,20 @@ fn encoders_are_quantised_and_drive_velocity_is_pseudo_differentiated() {
     for k in 0..1500 {
         let f = rig.step(0.4 * (k as f64 * 0.02).sin()).clone();
         for x in std::iter::once(f.actuator.position).chain(f.aux.iter().copied()) {
-            assert!(((x / q) - (x / q).round()).abs() < 1e-6, "{x} not on the grid");
+            assert!(
+                ((x / q) - (x / q).round()).abs() < 1e-6,
+                "{x} not on the grid"
+            );
         }
         let want = a_f * prev.actuator.velocity
             + (1.0 - a_f) * (f.actuator.position - prev.actuator.position) / cfg.ts;
         assert_eq!(f.actuator.velocity.to_bits(), want.to_bits());
         prev = f;
     }
-    assert!(prev.actuator.position.abs() > 1e-4, "the rig must have moved");
+    assert!(
+        prev.actuator.position.abs() > 1e-4,
+        "the rig must have moved"
+    );
 }
 
 #[test]

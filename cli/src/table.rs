@@ -1,0 +1,168 @@
+//! Plain-text tables for the terminal.
+
+use std::fmt::Write;
+
+use flexlab_pipeline::design::DesignReport;
+use flexlab_pipeline::sim::{Identified, SimReport};
+
+fn ident_row(out: &mut String, v: &Identified) {
+    let _ = writeln!(
+        out,
+        "  {:<22} {:>14.6e} {:>12.3e} {:>14.6e} {:>+10.4}",
+        v.name, v.value, v.sigma, v.truth, v.error_pct
+    );
+}
+
+/// The `flexlab sim` table.
+pub fn sim_report(r: &SimReport) -> String {
+    let mut o = String::new();
+    let _ = writeln!(o, "flexlab sim — rig `{}` ({} chain masses)\n", r.rig, r.n);
+    let _ = writeln!(o, "Actuator identification (chain detached)");
+    let _ = writeln!(
+        o,
+        "  {:<22} {:>14} {:>12} {:>14} {:>10}",
+        "parameter", "estimate", "1-σ", "truth", "error %"
+    );
+    ident_row(&mut o, &r.actuator.one_run_kf_over_mass);
+    let _ = writeln!(o, "  note: {}", r.actuator.one_run_note);
+    let _ = writeln!(
+        o,
+        "  two runs (calibration mass {} kg), condition number {:.1}:",
+        r.actuator.calibration_mass, r.actuator.condition_number
+    );
+    for v in &r.actuator.two_runs {
+        ident_row(&mut o, v);
+    }
+    let p = &r.chain.paper;
+    let _ = writeln!(o, "\nChain identification");
+    let _ = writeln!(
+        o,
+        "  paper rigid-move estimate: k = {:.3} N/m ({:.3} × true k0; centre-of-mass factor \
+         with perfect signals {:.4}), b = {:.4} N·s/m, cond {:.1}, peak force {:.4} N",
+        p.k, p.k_over_true_k0, p.com_factor, p.b, p.condition_number, p.peak_force
+    );
+    let _ = writeln!(
+        o,
+        "  output-error fit (relative residual {:.3}):",
+        r.chain.fit_relative_residual
+    );
+    for l in &r.chain.fit {
+        ident_row(&mut o, &l.stiffness);
+        ident_row(&mut o, &l.damping);
+    }
+    for n in &r.chain.notes {
+        let _ = writeln!(o, "  note: {n}");
+    }
+    let _ = writeln!(
+        o,
+        "\nObserver validation (identified parameters; errors after {} s, % of the {} mm step)",
+        r.observers
+            .first()
+            .map_or(0.0, |x| x.errors.convergence_time),
+        r.observers.first().map_or(0.0, |x| 1e3 * x.errors.step)
+    );
+    let _ = writeln!(
+        o,
+        "  {:<11} {:>4} {:>9} {:>9} {:>10} {:>10} {:>8} {:>9}",
+        "variant", "mass", "max x %", "rms x %", "max v %", "rms v %", "ρ", "τ_slow s"
+    );
+    for ob in &r.observers {
+        for m in &ob.errors.masses {
+            let _ = writeln!(
+                o,
+                "  {:<11} {:>4} {:>9.3} {:>9.3} {:>10.2} {:>10.2} {:>8.5} {:>9.3}",
+                ob.variant.to_string(),
+                m.mass,
+                m.max_position_pct,
+                m.rms_position_pct,
+                m.max_velocity_pct,
+                m.rms_velocity_pct,
+                ob.spectral_radius,
+                ob.slowest_time_constant
+            );
+        }
+    }
+    let _ = writeln!(o, "  best: {}", r.best_observer);
+    let c = &r.control;
+    let _ = writeln!(
+        o,
+        "\nControl, last mass to {} mm (observer {}; figures on true states)",
+        1e3 * c.lqr.target,
+        c.observer
+    );
+    let _ = writeln!(
+        o,
+        "  {:<11} {:>10} {:>11} {:>13} {:>13} {:>12} {:>10} {:>6}",
+        "law",
+        "settle s",
+        "overshoot %",
+        "resid RMS µm",
+        "resid p2p µm",
+        "energy J",
+        "peak A",
+        "sat"
+    );
+    for (name, m) in [
+        ("LQR", &c.lqr),
+        ("LQR-finite", &c.lqr_finite),
+        ("PID", &c.pid),
+    ] {
+        let settle = m
+            .settling_time
+            .map_or("never".to_string(), |s| format!("{s:.3}"));
+        let _ = writeln!(
+            o,
+            "  {:<11} {:>10} {:>11.3} {:>13.3} {:>13.3} {:>12.3e} {:>10.3} {:>6}",
+            name,
+            settle,
+            m.overshoot_pct,
+            1e6 * m.residual_rms,
+            1e6 * m.residual_p2p,
+            m.final_energy,
+            m.peak_current,
+            m.saturated_samples
+        );
+    }
+    let _ = writeln!(
+        o,
+        "  PID / LQR residual vibration: {:.1}×",
+        c.vibration_ratio
+    );
+    let _ = writeln!(o, "\nTargets");
+    for ch in &r.checks {
+        let _ = writeln!(
+            o,
+            "  [{}] {:<55} {:>12.4} (target {})",
+            if ch.pass { "pass" } else { "FAIL" },
+            ch.name,
+            ch.value,
+            ch.target
+        );
+    }
+    o
+}
+
+/// A short human summary of `flexlab design` (the matrices are in `--json`).
+pub fn design_summary(d: &DesignReport) -> String {
+    let mut o = String::new();
+    let _ = writeln!(o, "state: [{}]", d.state.join(", "));
+    let _ = writeln!(o, "LQR gain K: {:?}", d.lqr_gain);
+    let _ = writeln!(
+        o,
+        "DARE relative residual {:.2e}; closed-loop spectral radius {:.6}",
+        d.lqr_relative_residual, d.lqr_spectral_radius
+    );
+    let _ = writeln!(
+        o,
+        "observer `{}` outputs [{}]; error spectral radius {:.6}, slowest time constant {:.3} s",
+        d.observer_variant,
+        d.observer_outputs.join(", "),
+        d.observer_spectral_radius,
+        d.observer_slowest_time_constant
+    );
+    let _ = writeln!(
+        o,
+        "(use --json for Φ, Γ, Q, R, H, K, L and every eigenvalue)"
+    );
+    o
+}

@@ -1,0 +1,224 @@
+//! PID baseline on the actuator position, current out (docs/method.md §8, Fig. 4):
+//!
+//! ```text
+//! e_k = r − x0_k
+//! I_k = I_{k−1} + e_k·Ts            (only if it does not deepen a saturation)
+//! u_k = sat(kp·e_k + ki·I_k − kd·v0_k)
+//! ```
+//! The derivative acts on the measured drive velocity `v0` (no derivative kick on a
+//! set-point step). Anti-windup by conditional integration (clamping): the integral is
+//! frozen in a sample where the command with the updated integral would exceed the
+//! limit and the error has the same sign as that command.
+//!
+//! Gains: [`PidGains::sim`] = the paper's `(kp, ki, kd) = (50, 5, 20)` (Table 1, the
+//! `sim` preset). [`PidGains::lab`] = `(50, 5, 2)`: on `lab` the drive's velocity is the
+//! 20 rad/s pseudo-differentiated encoder, below the first mode, and a large `kd` through
+//! that lag leaves a lightly damped closed-loop pole pair, so `kd` is reduced tenfold.
+
+use serde::{Deserialize, Serialize};
+
+use crate::command::Command;
+use crate::error::{non_negative, positive, ControllerError};
+
+/// PID gains (A/m, A/(m·s), A·s/m).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PidGains {
+    /// Proportional gain.
+    pub kp: f64,
+    /// Integral gain.
+    pub ki: f64,
+    /// Derivative gain on the measured velocity.
+    pub kd: f64,
+}
+
+impl PidGains {
+    /// The paper's gains for the `sim` preset: `(50, 5, 20)`.
+    pub fn sim() -> Self {
+        Self {
+            kp: 50.0,
+            ki: 5.0,
+            kd: 20.0,
+        }
+    }
+
+    /// Gains for the `lab` preset: `(50, 5, 2)` (module docs).
+    pub fn lab() -> Self {
+        Self {
+            kp: 50.0,
+            ki: 5.0,
+            kd: 2.0,
+        }
+    }
+}
+
+/// The PID law with its integrator state.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Pid {
+    gains: PidGains,
+    limit: f64,
+    ts: f64,
+    integral: f64,
+}
+
+impl Pid {
+    /// A PID with non-negative finite gains, a current limit (A) and period `ts` (s).
+    pub fn new(gains: PidGains, current_limit: f64, ts: f64) -> Result<Self, ControllerError> {
+        non_negative("kp", gains.kp)?;
+        non_negative("ki", gains.ki)?;
+        non_negative("kd", gains.kd)?;
+        positive("current_limit", current_limit)?;
+        positive("ts", ts)?;
+        Ok(Self {
+            gains,
+            limit: current_limit,
+            ts,
+            integral: 0.0,
+        })
+    }
+
+    /// The gains.
+    pub fn gains(&self) -> PidGains {
+        self.gains
+    }
+
+    /// The integrator state `I_k = Σ e·Ts` (m·s).
+    pub fn integral(&self) -> f64 {
+        self.integral
+    }
+
+    /// Clear the integrator.
+    pub fn reset(&mut self) {
+        self.integral = 0.0;
+    }
+
+    /// One sample (module docs). Errors, leaving the integrator unchanged, on a
+    /// non-finite input.
+    pub fn try_step(
+        &mut self,
+        position: f64,
+        velocity: f64,
+        target: f64,
+    ) -> Result<Command, ControllerError> {
+        if !(position.is_finite() && velocity.is_finite() && target.is_finite()) {
+            return Err(ControllerError::Invalid {
+                what: "PID input",
+                why: "position, velocity and target must be finite",
+            });
+        }
+        let PidGains { kp, ki, kd } = self.gains;
+        let e = target - position;
+        let pd = kp * e - kd * velocity;
+        let candidate = self.integral + e * self.ts;
+        let u_candidate = pd + ki * candidate;
+        let winds_up = u_candidate.abs() > self.limit && e * u_candidate > 0.0;
+        if !winds_up {
+            self.integral = candidate;
+        }
+        Ok(Command::saturate(pd + ki * self.integral, self.limit))
+    }
+
+    /// [`try_step`](Self::try_step), fail-safe: zero current on a non-finite input.
+    pub fn step(&mut self, position: f64, velocity: f64, target: f64) -> Command {
+        self.try_step(position, velocity, target)
+            .unwrap_or_default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Unit double integrator `ẍ = u + d` under ZOH at `ts` with exact velocity
+    /// measurement; returns the trajectory of `x` and the final integral.
+    fn simulate(gains: PidGains, ts: f64, t_end: f64, r: f64, d: f64) -> (Vec<f64>, f64) {
+        let mut pid = Pid::new(gains, 1e9, ts).unwrap();
+        let (mut x, mut v) = (0.0, 0.0);
+        let mut xs = Vec::new();
+        for _ in 0..(t_end / ts).round() as usize {
+            let u = pid.step(x, v, r).current + d;
+            x += v * ts + 0.5 * u * ts * ts;
+            v += u * ts;
+            xs.push(x);
+        }
+        (xs, pid.integral())
+    }
+
+    /// Closed form of `ẍ + kd ẋ + kp x = kp r` from rest (underdamped).
+    fn second_order(kp: f64, kd: f64, r: f64, t: f64) -> f64 {
+        let w = kp.sqrt();
+        let z = kd / (2.0 * w);
+        let wd = w * (1.0 - z * z).sqrt();
+        r * (1.0 - (-z * w * t).exp() * ((wd * t).cos() + z * w / wd * (wd * t).sin()))
+    }
+
+    #[test]
+    fn pd_on_a_double_integrator_matches_the_closed_form_to_order_ts() {
+        let g = PidGains {
+            kp: 100.0,
+            ki: 0.0,
+            kd: 10.0,
+        }; // ω = 10 rad/s, ζ = 0.5
+        let err = |ts: f64| {
+            let (xs, _) = simulate(g, ts, 2.0, 1.0, 0.0);
+            xs.iter()
+                .enumerate()
+                .map(|(k, x)| (x - second_order(100.0, 10.0, 1.0, (k + 1) as f64 * ts)).abs())
+                .fold(0.0, f64::max)
+        };
+        let (e3, e4) = (err(1e-3), err(1e-4));
+        println!("PID vs closed form: Ts=1e-3 {e3:.2e}, 1e-4 {e4:.2e}");
+        assert!(e3 < 2e-2 && e4 < 2e-3, "{e3} {e4}");
+        assert!(e4 < e3 / 5.0);
+    }
+
+    #[test]
+    fn integral_action_cancels_a_constant_disturbance() {
+        // Steady state: e = v = 0 and ki·I + d = 0, so I = −d/ki.
+        let g = PidGains {
+            kp: 100.0,
+            ki: 50.0,
+            kd: 10.0,
+        };
+        let (xs, integral) = simulate(g, 1e-3, 30.0, 0.5, 3.0);
+        let x_end = xs.last().copied().unwrap_or(f64::NAN);
+        assert!((x_end - 0.5).abs() < 1e-6, "{x_end}");
+        assert!((integral + 3.0 / 50.0).abs() < 1e-6, "{integral}");
+    }
+
+    #[test]
+    fn integral_does_not_grow_while_saturated() {
+        let mut pid = Pid::new(PidGains::sim(), 2.0, 1e-3).unwrap();
+        // Unsaturated: the integral is exactly Σ e·Ts.
+        for _ in 0..10 {
+            let c = pid.step(0.0, 0.0, 0.01);
+            assert!(!c.saturated);
+        }
+        assert!((pid.integral() - 10.0 * 0.01 * 1e-3).abs() < 1e-18);
+        // A 1 m step saturates (kp·e = 50 A): the integral is frozen.
+        let frozen = pid.integral();
+        for _ in 0..1000 {
+            let c = pid.step(0.0, 0.0, 1.0);
+            assert_eq!(
+                c,
+                Command {
+                    current: 2.0,
+                    saturated: true
+                }
+            );
+        }
+        assert_eq!(pid.integral(), frozen);
+        // Saturated but the error opposes the command (moving fast towards the target):
+        // integrating unwinds, so it is allowed.
+        let before = pid.integral();
+        let c = pid.step(0.9, 0.5, 1.0); // e = +0.1, u = 5 − 10 + … < −2
+        assert!(c.saturated && c.current == -2.0);
+        assert!((pid.integral() - (before + 0.1 * 1e-3)).abs() < 1e-18);
+        // Derivative on the measured velocity only: no kick from the target.
+        pid.reset();
+        let c = pid.step(0.0, 0.05, 0.0);
+        assert!((c.current - (-20.0 * 0.05)).abs() < 1e-15);
+        assert_eq!(pid.step(f64::NAN, 0.0, 0.0), Command::default());
+        assert!(Pid::new(PidGains::lab(), 2.0, 0.0).is_err());
+        assert_eq!(PidGains::lab().kd, 2.0);
+    }
+}

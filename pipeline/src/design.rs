@@ -1,0 +1,301 @@
+//! Design of the whole pipeline from a set of parameters (identified or true):
+//! the ZOH model, the LQR weights and gain, the observer gain, and the report that
+//! `flexlab design --json` prints (docs/method.md §7, §8).
+
+use flexlab_controller::{
+    zoh, ControllerError, Discrete, EnergyWeights, GainSchedule, LqrDesign, Pid, PidGains,
+    StateFeedback, TerminalWeight,
+};
+use flexlab_estimators::state_observer::{
+    ObserverError, ObserverNoise, ObserverSpec, ObserverVariant, StateObserver,
+};
+use flexlab_estimators::{ActuatorParams, DisturbanceObserver, ReactionForceObserver};
+use flexlab_model::{ChainModel, ChainParams, LinalgError, RigConfig};
+use nalgebra::DMatrix;
+use serde::{Deserialize, Serialize};
+
+use crate::online::{ControlLaw, Pipeline};
+
+/// Errors designing a pipeline.
+#[derive(Debug, thiserror::Error)]
+pub enum DesignError {
+    #[error("discretisation: {0}")]
+    Linalg(#[from] LinalgError),
+    #[error("controller design: {0}")]
+    Controller(#[from] ControllerError),
+    #[error("observer design: {0}")]
+    Observer(#[from] ObserverError),
+}
+
+/// Which control law the pipeline ends with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum LawKind {
+    /// Infinite-horizon LQR.
+    Lqr,
+    /// Finite-horizon LQR gain schedule, then the infinite-horizon gain.
+    LqrFinite,
+    /// PID baseline on the actuator.
+    Pid,
+    /// No control.
+    Off,
+}
+
+/// Everything the pipeline is designed from. Stored in logs with exact f64 values.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PipelineParams {
+    /// Sampling period (s).
+    pub ts: f64,
+    /// Nominal force constant (N/A), for the disturbance observer.
+    pub kf_nominal: f64,
+    /// Nominal mover mass (kg), for the disturbance observer.
+    pub mass_nominal: f64,
+    /// DOB corner (rad/s).
+    pub g_dist: f64,
+    /// RFOB corner (rad/s).
+    pub g_reac: f64,
+    /// Drive velocity filter corner (rad/s).
+    pub g_f: f64,
+    /// Current limit (A).
+    pub current_limit: f64,
+    /// The actuator model (identified).
+    pub actuator: ActuatorParams,
+    /// The chain model (masses known, links identified).
+    pub chain: ChainParams,
+    /// LQR weights.
+    pub weights: EnergyWeights,
+    /// Terminal weight of the finite-horizon law.
+    pub terminal: TerminalWeight,
+    /// Horizon of the finite-horizon law (samples).
+    pub horizon: usize,
+    /// State observer variant.
+    pub observer: ObserverVariant,
+    /// Observer noise model.
+    pub noise: ObserverNoise,
+    /// Compensate identified friction and cogging in the RFOB and the observer.
+    pub compensate: bool,
+    /// PID baseline gains.
+    pub pid: PidGains,
+}
+
+impl PipelineParams {
+    /// Parameters with the given actuator and chain models on a rig's filters and limits.
+    pub fn with_models(cfg: &RigConfig, actuator: ActuatorParams, chain: ChainParams) -> Self {
+        let lab = cfg.name != "sim";
+        Self {
+            ts: cfg.ts,
+            kf_nominal: cfg.kf_nominal,
+            mass_nominal: cfg.mass_nominal,
+            g_dist: cfg.g_dist,
+            g_reac: cfg.g_reac,
+            g_f: cfg.g_f,
+            current_limit: cfg.current_limit,
+            actuator,
+            chain,
+            weights: EnergyWeights::lab(),
+            terminal: TerminalWeight::ScaledQ(10.0),
+            horizon: 600,
+            observer: ObserverVariant::Encoder,
+            noise: ObserverNoise::for_rig(cfg),
+            compensate: true,
+            pid: if lab {
+                PidGains::lab()
+            } else {
+                PidGains::sim()
+            },
+        }
+    }
+
+    /// Parameters from the rig's truth (for design checks; experiments use identified ones).
+    pub fn from_truth(cfg: &RigConfig) -> Self {
+        let t = &cfg.truth;
+        let actuator = ActuatorParams {
+            mass: cfg.true_mass(),
+            kf: cfg.true_kf(),
+            coulomb: t.coulomb,
+            viscous: t.viscous,
+            cogging_sin: t.ripple_amplitude * t.ripple_phase.cos(),
+            cogging_cos: t.ripple_amplitude * t.ripple_phase.sin(),
+            pitch: t.ripple_pitch,
+            sign_velocity: t.coulomb_velocity,
+        };
+        Self::with_models(cfg, actuator, cfg.chain.clone())
+    }
+
+    /// The linear model the design uses.
+    pub fn model(&self) -> ChainModel {
+        ChainModel::new(self.actuator.mass, self.actuator.kf, self.chain.clone())
+    }
+}
+
+/// A designed pipeline: model, LQR and observer.
+#[derive(Debug, Clone)]
+pub struct Design {
+    /// The parameters.
+    pub params: PipelineParams,
+    /// ZOH model of the identified plant.
+    pub discrete: Discrete,
+    /// State weight.
+    pub q: DMatrix<f64>,
+    /// Input weight.
+    pub r: DMatrix<f64>,
+    /// Terminal weight of the finite-horizon law.
+    pub h: DMatrix<f64>,
+    /// Infinite-horizon LQR.
+    pub lqr: LqrDesign,
+    /// The designed state observer (initial state: rest at the origin).
+    pub observer: StateObserver,
+}
+
+impl Design {
+    /// Design the LQR and the observer.
+    pub fn new(params: PipelineParams) -> Result<Self, DesignError> {
+        let model = params.model();
+        let discrete = zoh(&model.a_matrix(), &model.b_matrix(), params.ts)?;
+        params.weights.validate()?;
+        let q = params.weights.q_matrix(&model);
+        let r = params.weights.r_matrix();
+        let h = params.terminal.matrix(&discrete, &q, &r)?;
+        let lqr = LqrDesign::infinite(&discrete, &q, &r)?;
+        let spec = ObserverSpec {
+            variant: params.observer,
+            ts: params.ts,
+            g_reac: params.g_reac,
+            g_f: params.g_f,
+            noise: params.noise,
+            max_time_constant: None,
+        };
+        let observer = StateObserver::design(&model, &spec)?;
+        Ok(Self {
+            params,
+            discrete,
+            q,
+            r,
+            h,
+            lqr,
+            observer,
+        })
+    }
+
+    /// The same design with another observer variant.
+    pub fn with_observer(&self, variant: ObserverVariant) -> Result<Self, DesignError> {
+        let mut p = self.params.clone();
+        p.observer = variant;
+        Self::new(p)
+    }
+
+    /// A fresh pipeline (all filters and the observer at rest) ending in `law`.
+    pub fn pipeline(&self, law: LawKind, target: f64) -> Result<Pipeline, DesignError> {
+        let p = &self.params;
+        let law = match law {
+            LawKind::Lqr => {
+                ControlLaw::StateFeedback(StateFeedback::fixed(self.lqr.gain(), p.current_limit)?)
+            }
+            LawKind::LqrFinite => {
+                let s = GainSchedule::finite(&self.discrete, &self.q, &self.r, &self.h, p.horizon)?;
+                ControlLaw::StateFeedback(StateFeedback::scheduled(s, p.current_limit)?)
+            }
+            LawKind::Pid => ControlLaw::Pid(Pid::new(p.pid, p.current_limit, p.ts)?),
+            LawKind::Off => ControlLaw::Off,
+        };
+        Ok(Pipeline::new(
+            DisturbanceObserver::new(p.kf_nominal, p.mass_nominal, p.g_dist, p.ts),
+            ReactionForceObserver::consistent(p.actuator, p.g_reac, p.g_f, p.ts, p.compensate),
+            self.observer.clone(),
+            law,
+            p.actuator,
+            p.compensate,
+            p.ts,
+            target,
+        ))
+    }
+
+    /// The report `flexlab design --json` prints.
+    pub fn report(&self) -> DesignReport {
+        let rows = |m: &DMatrix<f64>| -> Vec<Vec<f64>> {
+            (0..m.nrows())
+                .map(|r| (0..m.ncols()).map(|c| m[(r, c)]).collect())
+                .collect()
+        };
+        let obs = self.observer.report();
+        let outputs = match self.params.observer {
+            ObserverVariant::Encoder => vec!["x0".to_string()],
+            _ => vec!["x0".to_string(), "f_reac".to_string()],
+        };
+        DesignReport {
+            params: self.params.clone(),
+            state: state_names(self.params.chain.len()),
+            phi: rows(&self.discrete.phi),
+            gamma: rows(&self.discrete.gamma),
+            q: rows(&self.q),
+            r: rows(&self.r),
+            h: rows(&self.h),
+            lqr_gain: self.lqr.gain().to_vec(),
+            lqr_relative_residual: self.lqr.relative_residual,
+            lqr_closed_loop_eigenvalues: self
+                .lqr
+                .closed_loop_eigenvalues
+                .iter()
+                .map(|c| [c.re, c.im])
+                .collect(),
+            lqr_spectral_radius: self.lqr.spectral_radius,
+            observer_variant: self.params.observer,
+            observer_gain: rows(&self.observer.gain()),
+            observer_outputs: outputs,
+            observer_eigenvalues: obs.eigenvalues.clone(),
+            observer_spectral_radius: obs.spectral_radius,
+            observer_slowest_time_constant: obs.slowest_time_constant,
+        }
+    }
+}
+
+/// Names of the state entries `[x0, x1..xn, v0, v1..vn]`.
+pub fn state_names(n: usize) -> Vec<String> {
+    (0..=n)
+        .map(|j| format!("x{j}"))
+        .chain((0..=n).map(|j| format!("v{j}")))
+        .collect()
+}
+
+/// The designed matrices, row-major, for checking with other tools.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DesignReport {
+    /// The parameters designed from.
+    pub params: PipelineParams,
+    /// State entry names.
+    pub state: Vec<String>,
+    /// ZOH `Φ` (rows).
+    pub phi: Vec<Vec<f64>>,
+    /// ZOH `Γ` (rows).
+    pub gamma: Vec<Vec<f64>>,
+    /// LQR `Q`.
+    pub q: Vec<Vec<f64>>,
+    /// LQR `R`.
+    pub r: Vec<Vec<f64>>,
+    /// Terminal weight `H` of the finite-horizon law.
+    pub h: Vec<Vec<f64>>,
+    /// Infinite-horizon gain `K` (`u = −K·(s − s_ref)`).
+    pub lqr_gain: Vec<f64>,
+    /// DARE relative residual.
+    pub lqr_relative_residual: f64,
+    /// Eigenvalues of `Φ − ΓK` as `[re, im]`.
+    pub lqr_closed_loop_eigenvalues: Vec<[f64; 2]>,
+    /// Spectral radius of `Φ − ΓK`.
+    pub lqr_spectral_radius: f64,
+    /// Observer variant.
+    pub observer_variant: ObserverVariant,
+    /// Observer gain `L` (rows over the observer's augmented state).
+    pub observer_gain: Vec<Vec<f64>>,
+    /// Observer output names.
+    pub observer_outputs: Vec<String>,
+    /// Error-dynamics eigenvalues `[re, im]`.
+    pub observer_eigenvalues: Vec<[f64; 2]>,
+    /// Spectral radius of the error dynamics.
+    pub observer_spectral_radius: f64,
+    /// Slowest error time constant (s).
+    pub observer_slowest_time_constant: f64,
+}
+
+/// Design from the rig's truth (what `flexlab design` prints for a preset).
+pub fn design_from_truth(cfg: &RigConfig) -> Result<DesignReport, DesignError> {
+    Ok(Design::new(PipelineParams::from_truth(cfg))?.report())
+}

@@ -1,0 +1,231 @@
+//! The identification and validation experiments, run in-process on the simulated rig
+//! (docs/method.md §4, §6, §7, §8). Online over zenoh the same drivers run in the loop.
+//!
+//! A [`Driver`] turns each measured [`ActuatorSample`] into the current command for the
+//! next interval; [`run`] steps the rig with it and records a [`Trace`].
+
+use flexlab_model::excitation::Multisine;
+use flexlab_model::{ActuatorSample, RigConfig};
+use flexlab_rig::{Rig, RigError, RigOptions};
+use serde::{Deserialize, Serialize};
+
+use crate::trace::Trace;
+
+/// Computes the command of each sample from what the actuator measured.
+pub trait Driver {
+    /// Command (A) for the interval after `sample`.
+    fn command(&mut self, sample: &ActuatorSample) -> f64;
+    /// The current state estimate and reaction-force estimate, if the driver has them.
+    fn estimate(&self) -> Option<(&[f64], f64)> {
+        None
+    }
+}
+
+/// Position reference of the actuator-side PD loops.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum Reference {
+    /// Hold the origin.
+    Hold,
+    /// A sine sweep `A·sin(2π·f·t)`.
+    Sine { amplitude: f64, frequency: f64 },
+    /// A step to `target` at `at` seconds.
+    Step { target: f64, at: f64 },
+    /// A minimum-jerk move of `distance` over `duration` starting at `at` (no energy near
+    /// the chain modes when the duration is long).
+    MinJerk {
+        distance: f64,
+        duration: f64,
+        at: f64,
+    },
+}
+
+impl Reference {
+    /// The reference at time `t`.
+    pub fn value(&self, t: f64) -> f64 {
+        match *self {
+            Self::Hold => 0.0,
+            Self::Sine {
+                amplitude,
+                frequency,
+            } => amplitude * (2.0 * std::f64::consts::PI * frequency * t).sin(),
+            Self::Step { target, at } => {
+                if t >= at {
+                    target
+                } else {
+                    0.0
+                }
+            }
+            Self::MinJerk {
+                distance,
+                duration,
+                at,
+            } => {
+                let s = ((t - at) / duration).clamp(0.0, 1.0);
+                distance * s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
+            }
+        }
+    }
+}
+
+/// PD on the actuator encoder plus an optional multi-sine on the current: the loop that
+/// keeps the rig near its reference during identification and validation runs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PdExcitation {
+    /// Proportional gain (A/m).
+    pub kp: f64,
+    /// Derivative gain on the drive velocity (A·s/m).
+    pub kd: f64,
+    /// Position reference.
+    pub reference: Reference,
+    /// Added current excitation.
+    pub multisine: Option<Multisine>,
+    /// Sampling period (s).
+    pub ts: f64,
+}
+
+impl Driver for PdExcitation {
+    fn command(&mut self, s: &ActuatorSample) -> f64 {
+        let t = s.index as f64 * self.ts;
+        let r = self.reference.value(t);
+        let u = self.kp * (r - s.position) - self.kd * s.velocity;
+        u + self.multisine.as_ref().map_or(0.0, |m| m.value(t))
+    }
+}
+
+/// The experiments of the method, with the parameters used on the simulated rigs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Experiment {
+    /// Chain detached, rich excitation, optional calibration mass (§4).
+    Actuator { calibration_mass: f64 },
+    /// The paper's slow manoeuvre for its chain estimate (§6).
+    RigidMove,
+    /// Closed loop plus a multi-sine covering the modes (§6, §7).
+    Excite,
+}
+
+impl Experiment {
+    /// Short name used for files and tables.
+    pub fn name(&self) -> String {
+        match self {
+            Self::Actuator { calibration_mass } if *calibration_mass > 0.0 => {
+                format!("actuator-cal{calibration_mass}")
+            }
+            Self::Actuator { .. } => "actuator".into(),
+            Self::RigidMove => "rigid-move".into(),
+            Self::Excite => "excite".into(),
+        }
+    }
+
+    /// Rig set-up of the experiment.
+    pub fn options(&self) -> RigOptions {
+        match self {
+            Self::Actuator { calibration_mass } => RigOptions::unloaded(*calibration_mass),
+            _ => RigOptions::default(),
+        }
+    }
+
+    /// Duration (s).
+    pub fn duration(&self) -> f64 {
+        match self {
+            Self::Actuator { .. } => 8.0,
+            Self::RigidMove => 6.0,
+            Self::Excite => 12.0,
+        }
+    }
+
+    /// The driver of the experiment on a rig with this configuration. The current
+    /// amplitudes scale with the nominal `m_mn·…/kf_n` so the `sim` rig sees the same motion.
+    pub fn driver(&self, cfg: &RigConfig) -> PdExcitation {
+        // Scale: current per unit force on the whole moving system, relative to `lab`.
+        let lab = RigConfig::lab();
+        let moving = |c: &RigConfig| (c.mass_nominal + c.chain.total_mass()) / c.kf_nominal;
+        let scale = moving(cfg) / moving(&lab);
+        let ts = cfg.ts;
+        match self {
+            Self::Actuator { .. } => PdExcitation {
+                kp: 30.0 * scale,
+                kd: 1.5 * scale,
+                reference: Reference::Sine {
+                    amplitude: 0.02,
+                    frequency: 0.25,
+                },
+                multisine: Some(Multisine::new(2.0, 20.0, 19, 0.6 * scale, 1.0)),
+                ts,
+            },
+            Self::RigidMove => PdExcitation {
+                kp: 40.0 * scale,
+                kd: 2.0 * scale,
+                reference: Reference::MinJerk {
+                    distance: 0.02,
+                    duration: 4.0,
+                    at: 0.5,
+                },
+                multisine: None,
+                ts,
+            },
+            Self::Excite => PdExcitation {
+                kp: 40.0 * scale,
+                kd: 2.0 * scale,
+                reference: Reference::Step {
+                    target: cfg.target,
+                    at: 0.2,
+                },
+                multisine: Some(Multisine::new(1.0, 14.0, 27, 0.35 * scale, 2.0)),
+                ts,
+            },
+        }
+    }
+}
+
+/// Run `driver` on a fresh rig for `seconds` and record everything.
+pub fn run(
+    cfg: &RigConfig,
+    opts: RigOptions,
+    name: &str,
+    seconds: f64,
+    driver: &mut dyn Driver,
+) -> Result<Trace, RigError> {
+    let mut rig = Rig::new(cfg, opts)?;
+    let samples = (seconds / cfg.ts).round() as usize;
+    let n = cfg.n();
+    let dim = 2 * (n + 1);
+    let mut tr = Trace {
+        name: name.to_string(),
+        ts: cfg.ts,
+        n,
+        calibration_mass: opts.calibration_mass,
+        chain_attached: opts.chain_attached,
+        ..Trace::default()
+    };
+    tr.current.reserve(samples);
+    tr.position.reserve(samples);
+    tr.velocity.reserve(samples);
+    tr.command.reserve(samples);
+    tr.aux.reserve(samples * n);
+    tr.truth.reserve(samples * dim);
+    for _ in 0..samples {
+        let frame = rig.frame();
+        let s = frame.actuator;
+        tr.current.push(s.current);
+        tr.position.push(s.position);
+        tr.velocity.push(s.velocity);
+        tr.aux.extend_from_slice(&frame.aux);
+        tr.truth.extend_from_slice(rig.true_state());
+        tr.true_reaction.push(rig.true_reaction_force());
+        let u = driver.command(&s);
+        if let Some((est, f)) = driver.estimate() {
+            tr.estimate.extend_from_slice(est);
+            tr.reaction_estimate.push(f);
+        }
+        tr.command.push(u);
+        rig.step(u);
+        tr.saturated.push(rig.saturated());
+    }
+    Ok(tr)
+}
+
+/// Run one of the standard experiments.
+pub fn run_experiment(cfg: &RigConfig, exp: &Experiment) -> Result<Trace, RigError> {
+    let mut d = exp.driver(cfg);
+    run(cfg, exp.options(), &exp.name(), exp.duration(), &mut d)
+}

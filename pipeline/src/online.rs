@@ -1,0 +1,145 @@
+//! The per-sample online pipeline (docs/method.md §3, §5, §7, §8): disturbance observer,
+//! reaction-force observer, state observer and control law, in that order, every sample.
+//!
+//! [`Pipeline::step`] is deterministic, allocation-free and does no I/O; online control and
+//! replay call exactly this code with the same coefficients, so they produce the same bits.
+
+use flexlab_controller::{Command, Pid, StateFeedback};
+use flexlab_estimators::state_observer::{ObserverInput, StateObserver};
+use flexlab_estimators::{ActuatorParams, DisturbanceObserver, ReactionForceObserver};
+use flexlab_model::ActuatorSample;
+use serde::{Deserialize, Serialize};
+
+use crate::experiment::Driver;
+
+/// The control law at the end of the pipeline.
+#[derive(Debug, Clone)]
+pub enum ControlLaw {
+    /// Saturated state feedback on the estimated state (LQR, fixed or scheduled gain).
+    StateFeedback(StateFeedback),
+    /// PID baseline on the actuator encoder.
+    Pid(Pid),
+    /// No control: the command is always zero (observation only).
+    Off,
+}
+
+/// What the pipeline computed at one sample (the state estimate is [`Pipeline::estimate`]).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct PipelineOutput {
+    /// Disturbance estimate `d̂` (N).
+    pub disturbance: f64,
+    /// Reaction-force estimate `f̂_reac` (N).
+    pub reaction_force: f64,
+    /// Friction/cogging compensation force fed to the observer (N).
+    pub compensation_force: f64,
+    /// The command for the next interval.
+    pub command: Command,
+}
+
+/// DOB → RFOB → state observer → control law.
+#[derive(Debug, Clone)]
+pub struct Pipeline {
+    dob: DisturbanceObserver,
+    rfob: ReactionForceObserver,
+    observer: StateObserver,
+    law: ControlLaw,
+    actuator: ActuatorParams,
+    compensate: bool,
+    ts: f64,
+    prev_position: Option<f64>,
+    target: f64,
+    out: PipelineOutput,
+}
+
+impl Pipeline {
+    /// Assemble a pipeline from designed parts. `compensate`: feed the identified friction
+    /// and cogging to the state observer as a known force.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        dob: DisturbanceObserver,
+        rfob: ReactionForceObserver,
+        observer: StateObserver,
+        law: ControlLaw,
+        actuator: ActuatorParams,
+        compensate: bool,
+        ts: f64,
+        target: f64,
+    ) -> Self {
+        Self {
+            dob,
+            rfob,
+            observer,
+            law,
+            actuator,
+            compensate,
+            ts,
+            prev_position: None,
+            target,
+            out: PipelineOutput::default(),
+        }
+    }
+
+    /// Change the set-point.
+    pub fn set_target(&mut self, target: f64) {
+        self.target = target;
+    }
+
+    /// The set-point.
+    pub fn target(&self) -> f64 {
+        self.target
+    }
+
+    /// One sample in, the command for the next interval out.
+    #[inline]
+    pub fn step(&mut self, s: &ActuatorSample) -> PipelineOutput {
+        let disturbance = self.dob.step(s.current, s.velocity);
+        let reaction_force = self.rfob.step(s.current, s.position, s.velocity);
+        let prev = self.prev_position.unwrap_or(s.position);
+        self.prev_position = Some(s.position);
+        let compensation_force = if self.compensate {
+            let w = (s.position - prev) / self.ts;
+            self.actuator.parasitic_force(0.5 * (s.position + prev), w)
+        } else {
+            0.0
+        };
+        let est = self.observer.step(&ObserverInput {
+            current: s.current,
+            position: s.position,
+            velocity: s.velocity,
+            reaction_force,
+            compensation_force,
+        });
+        let command = match &mut self.law {
+            ControlLaw::StateFeedback(f) => f.step(est, self.target),
+            ControlLaw::Pid(p) => p.step(s.position, s.velocity, self.target),
+            ControlLaw::Off => Command::default(),
+        };
+        self.out = PipelineOutput {
+            disturbance,
+            reaction_force,
+            compensation_force,
+            command,
+        };
+        self.out
+    }
+
+    /// The state estimate `ŝ_k` of the last step.
+    pub fn estimate(&self) -> &[f64] {
+        self.observer.estimate()
+    }
+
+    /// The last output.
+    pub fn output(&self) -> PipelineOutput {
+        self.out
+    }
+}
+
+impl Driver for Pipeline {
+    fn command(&mut self, sample: &ActuatorSample) -> f64 {
+        self.step(sample).command.current
+    }
+
+    fn estimate(&self) -> Option<(&[f64], f64)> {
+        Some((self.observer.estimate(), self.out.reaction_force))
+    }
+}

@@ -1,0 +1,402 @@
+//! `flexlab sim`: the whole method on the simulated rig, in-process, judged against the
+//! rig's truth (docs/method.md §4–§9).
+//!
+//! 1. Actuator identification from two unloaded runs (without and with a calibration
+//!    mass), and the one-run ratio estimate.
+//! 2. Chain identification: the paper's rigid-manoeuvre estimate and the output-error fit.
+//! 3. Observer validation: every variant, designed from the *identified* parameters, on
+//!    the closed-loop multi-sine run, against the auxiliary encoders.
+//! 4. Sensorless LQR (estimated chain states only) against the PID baseline.
+
+use flexlab_estimators::actuator_id::{
+    identify_ratios, identify_two_runs, ActuatorIdConfig, ActuatorIdError, ActuatorRun,
+};
+use flexlab_estimators::state_observer::ObserverVariant;
+use flexlab_estimators::ActuatorParams;
+use flexlab_model::{ChainModel, ChainParams, RigConfig};
+use flexlab_rig::{RigError, RigOptions};
+use serde::{Deserialize, Serialize};
+
+use crate::chain::{identify_chain, ChainError, ChainReport};
+use crate::design::{Design, DesignError, LawKind, PipelineParams};
+use crate::experiment::{run as run_driver, run_experiment, Experiment};
+use crate::metrics::{control_metrics, estimation_errors, ControlMetrics, EstimationErrors};
+use crate::trace::Trace;
+
+/// Errors of the simulated session.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error("rig: {0}")]
+    Rig(#[from] RigError),
+    #[error("actuator identification: {0}")]
+    ActuatorId(#[from] ActuatorIdError),
+    #[error("chain identification: {0}")]
+    Chain(#[from] ChainError),
+    #[error("design: {0}")]
+    Design(#[from] DesignError),
+}
+
+/// One identified value against the truth.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Identified {
+    /// Parameter name.
+    pub name: String,
+    /// Estimate.
+    pub value: f64,
+    /// One-σ uncertainty (0 where not computed).
+    pub sigma: f64,
+    /// The rig's true value.
+    pub truth: f64,
+    /// `(value − truth)/truth` in %.
+    pub error_pct: f64,
+}
+
+impl Identified {
+    /// A named estimate with its truth.
+    pub fn new(name: impl Into<String>, value: f64, sigma: f64, truth: f64) -> Self {
+        Self {
+            name: name.into(),
+            value,
+            sigma,
+            truth,
+            error_pct: 100.0 * (value - truth) / truth,
+        }
+    }
+}
+
+/// Actuator identification results.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ActuatorReport {
+    /// One run: `kf/m` only (and the statement why).
+    pub one_run_kf_over_mass: Identified,
+    /// What one run can say.
+    pub one_run_note: String,
+    /// Calibration mass of the second run (kg).
+    pub calibration_mass: f64,
+    /// Two runs: every parameter.
+    pub two_runs: Vec<Identified>,
+    /// Condition number of the two-run regression.
+    pub condition_number: f64,
+    /// The identified actuator used downstream.
+    pub params: ActuatorParams,
+}
+
+/// One observer variant on the validation run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ObserverReport {
+    /// Variant name.
+    pub variant: ObserverVariant,
+    /// Errors per chain mass.
+    pub errors: EstimationErrors,
+    /// Spectral radius of the error dynamics.
+    pub spectral_radius: f64,
+    /// Slowest error time constant (s).
+    pub slowest_time_constant: f64,
+}
+
+/// LQR against PID.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ControlReport {
+    /// Observer variant the sensorless LQR ran with.
+    pub observer: ObserverVariant,
+    /// Sensorless infinite-horizon LQR.
+    pub lqr: ControlMetrics,
+    /// Sensorless finite-horizon LQR (gain schedule with terminal weight).
+    pub lqr_finite: ControlMetrics,
+    /// PID baseline.
+    pub pid: ControlMetrics,
+    /// PID residual RMS / LQR residual RMS.
+    pub vibration_ratio: f64,
+}
+
+/// A judged figure and its target.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Check {
+    /// What is judged.
+    pub name: String,
+    /// The figure.
+    pub value: f64,
+    /// The target, as text (`≤ 0.1 %`).
+    pub target: String,
+    /// Whether the figure meets it.
+    pub pass: bool,
+}
+
+/// Everything `flexlab sim` prints.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SimReport {
+    /// Rig name.
+    pub rig: String,
+    /// Chain masses.
+    pub n: usize,
+    /// Actuator identification.
+    pub actuator: ActuatorReport,
+    /// Chain identification.
+    pub chain: ChainReport,
+    /// Observer validation, all variants.
+    pub observers: Vec<ObserverReport>,
+    /// The variant with the smallest worst-case position error.
+    pub best_observer: ObserverVariant,
+    /// LQR vs PID.
+    pub control: ControlReport,
+    /// Every judged figure against its target.
+    pub checks: Vec<Check>,
+}
+
+/// Calibration mass of the second actuator run: about half the nominal mover, in grams.
+pub fn calibration_mass(cfg: &RigConfig) -> f64 {
+    (0.45 * cfg.mass_nominal * 1000.0).round() / 1000.0
+}
+
+/// Convergence time before estimation errors are judged (s).
+pub const CONVERGENCE_TIME: f64 = 1.0;
+/// Duration of the regulation runs (s).
+pub const REGULATION_TIME: f64 = 3.0;
+
+fn actuator_run<'a>(t: &'a Trace) -> ActuatorRun<'a> {
+    ActuatorRun {
+        name: &t.name,
+        current: &t.current,
+        position: &t.position,
+        velocity: &t.velocity,
+        calibration_mass: t.calibration_mass,
+    }
+}
+
+/// Step 1: actuator identification.
+pub fn identify_actuator(cfg: &RigConfig) -> Result<ActuatorReport, SimError> {
+    let cal = calibration_mass(cfg);
+    let a = run_experiment(
+        cfg,
+        &Experiment::Actuator {
+            calibration_mass: 0.0,
+        },
+    )?;
+    let b = run_experiment(
+        cfg,
+        &Experiment::Actuator {
+            calibration_mass: cal,
+        },
+    )?;
+    let id_cfg = ActuatorIdConfig::for_rig(cfg);
+    let ratios = identify_ratios(&actuator_run(&a), &id_cfg)?;
+    let id = identify_two_runs(&actuator_run(&a), &actuator_run(&b), &id_cfg)?;
+    let t = &cfg.truth;
+    let p = id.params;
+    let s = id.sigma;
+    let two_runs = vec![
+        Identified::new("mass", p.mass, s[0], cfg.true_mass()),
+        Identified::new("kf", p.kf, s[1], cfg.true_kf()),
+        Identified::new("coulomb", p.coulomb, s[2], t.coulomb),
+        Identified::new("viscous", p.viscous, s[3], t.viscous),
+        Identified::new(
+            "cogging_amplitude",
+            p.cogging_sin.hypot(p.cogging_cos),
+            s[4].hypot(s[5]),
+            t.ripple_amplitude,
+        ),
+    ];
+    Ok(ActuatorReport {
+        one_run_kf_over_mass: Identified::new(
+            "kf/m (one run)",
+            ratios.kf_over_mass,
+            ratios.kf_over_mass_sigma,
+            cfg.true_kf() / cfg.true_mass(),
+        ),
+        one_run_note: ratios.note,
+        calibration_mass: cal,
+        two_runs,
+        condition_number: id.condition_number,
+        params: p,
+    })
+}
+
+/// Step 3: every observer variant on a recorded closed-loop run, replayed offline.
+pub fn validate_observers(
+    cfg: &RigConfig,
+    params: &PipelineParams,
+    excite: &Trace,
+) -> Result<Vec<ObserverReport>, SimError> {
+    let mut out = Vec::new();
+    for variant in [
+        ObserverVariant::Arso,
+        ObserverVariant::Encoder,
+        ObserverVariant::ArsoExact,
+    ] {
+        let mut p = params.clone();
+        p.observer = variant;
+        let design = Design::new(p)?;
+        let mut pipe = design.pipeline(LawKind::Off, 0.0)?;
+        let mut est = Vec::with_capacity(excite.truth.len());
+        for k in 0..excite.len() {
+            pipe.step(&excite.actuator(k));
+            est.extend_from_slice(pipe.estimate());
+        }
+        let errors = estimation_errors(
+            &excite.truth,
+            &est,
+            excite.n,
+            cfg.ts,
+            cfg.target.abs(),
+            CONVERGENCE_TIME,
+        );
+        let rep = design.observer.report();
+        out.push(ObserverReport {
+            variant,
+            errors,
+            spectral_radius: rep.spectral_radius,
+            slowest_time_constant: rep.slowest_time_constant,
+        });
+    }
+    Ok(out)
+}
+
+/// One closed-loop regulation run and its metrics on true states.
+pub fn regulate(
+    cfg: &RigConfig,
+    design: &Design,
+    law: LawKind,
+    name: &str,
+) -> Result<(Trace, ControlMetrics), SimError> {
+    let mut pipe = design.pipeline(law, cfg.target)?;
+    let tr = run_driver(cfg, RigOptions::default(), name, REGULATION_TIME, &mut pipe)?;
+    let n = cfg.n();
+    let tip = tr.true_position(n);
+    let model = ChainModel::true_model(cfg);
+    let dim = tr.dim();
+    let last = &tr.truth[tr.truth.len() - dim..];
+    // Energy relative to the target rest state (all positions at r, at rest).
+    let mut rel = nalgebra::DVector::from_column_slice(last);
+    for j in 0..=n {
+        rel[j] -= cfg.target;
+    }
+    let energy = model.energy(&rel);
+    let m = control_metrics(
+        &tip,
+        &tr.command,
+        tr.saturated_samples(),
+        cfg.target,
+        0,
+        cfg.ts,
+        energy,
+    );
+    Ok((tr, m))
+}
+
+fn check(name: &str, value: f64, target: &str, pass: bool) -> Check {
+    Check {
+        name: name.to_string(),
+        value,
+        target: target.to_string(),
+        pass,
+    }
+}
+
+/// Run the whole method on the simulated rig.
+pub fn run_sim(cfg: &RigConfig) -> Result<SimReport, SimError> {
+    let actuator = identify_actuator(cfg)?;
+    let rigid = run_experiment(cfg, &Experiment::RigidMove)?;
+    let excite = run_experiment(cfg, &Experiment::Excite)?;
+    let chain = identify_chain(cfg, &actuator.params, &rigid, &excite)?;
+    let identified_chain = ChainParams {
+        masses: cfg.chain.masses.clone(),
+        stiffness: chain.fit.iter().map(|l| l.stiffness.value).collect(),
+        damping: chain.fit.iter().map(|l| l.damping.value).collect(),
+    };
+    let params = PipelineParams::with_models(cfg, actuator.params, identified_chain);
+    let observers = validate_observers(cfg, &params, &excite)?;
+    let best = observers
+        .iter()
+        .min_by(|a, b| {
+            a.errors
+                .worst_max_pct()
+                .total_cmp(&b.errors.worst_max_pct())
+        })
+        .map_or(ObserverVariant::Encoder, |o| o.variant);
+    let mut p = params.clone();
+    p.observer = best;
+    let design = Design::new(p)?;
+    let (_, lqr) = regulate(cfg, &design, LawKind::Lqr, "regulate")?;
+    let (_, lqr_finite) = regulate(cfg, &design, LawKind::LqrFinite, "regulate-finite")?;
+    let (_, pid) = regulate(cfg, &design, LawKind::Pid, "pid")?;
+    let ratio = pid.residual_rms / lqr.residual_rms.max(f64::MIN_POSITIVE);
+    let control = ControlReport {
+        observer: best,
+        lqr,
+        lqr_finite,
+        pid,
+        vibration_ratio: ratio,
+    };
+
+    let mut checks = Vec::new();
+    for v in actuator.two_runs.iter().take(2) {
+        checks.push(check(
+            &format!("actuator {} error %", v.name),
+            v.error_pct.abs(),
+            "≤ 0.1",
+            v.error_pct.abs() <= 0.1,
+        ));
+    }
+    checks.extend(chain.checks.iter().cloned());
+    if let Some(o) = observers.iter().find(|o| o.variant == best) {
+        checks.push(check(
+            &format!("observer ({best}) worst max |x_j − x̂_j| % of step"),
+            o.errors.worst_max_pct(),
+            "≤ 1.5",
+            o.errors.worst_max_pct() <= 1.5,
+        ));
+        checks.push(check(
+            &format!("observer ({best}) worst RMS |x_j − x̂_j| % of step"),
+            o.errors.worst_rms_pct(),
+            "≤ 0.5",
+            o.errors.worst_rms_pct() <= 0.5,
+        ));
+    }
+    let c = &control.lqr;
+    let settle = c.settling_time.unwrap_or(f64::INFINITY);
+    checks.push(check(
+        "LQR settling time (2 %) s",
+        settle,
+        "≤ 0.6",
+        settle <= 0.6,
+    ));
+    checks.push(check(
+        "LQR overshoot %",
+        c.overshoot_pct,
+        "≤ 2",
+        c.overshoot_pct <= 2.0,
+    ));
+    checks.push(check(
+        "LQR residual RMS, last second, µm",
+        1e6 * c.residual_rms,
+        "≤ 5",
+        c.residual_rms <= 5e-6,
+    ));
+    checks.push(check(
+        "LQR saturated samples",
+        c.saturated_samples as f64,
+        "= 0",
+        c.saturated_samples == 0,
+    ));
+    checks.push(check(
+        "PID / LQR residual vibration",
+        ratio,
+        "≥ 10",
+        ratio >= 10.0,
+    ));
+    Ok(SimReport {
+        rig: cfg.name.clone(),
+        n: cfg.n(),
+        actuator,
+        chain,
+        observers,
+        best_observer: best,
+        control,
+        checks,
+    })
+}
+
+/// Alias used by the CLI.
+pub fn run(cfg: &RigConfig) -> Result<SimReport, SimError> {
+    run_sim(cfg)
+}
