@@ -91,6 +91,11 @@ impl StateFeedback {
         Self::new(Gains::Scheduled(schedule), current_limit)
     }
 
+    /// Current limit (A).
+    pub fn limit(&self) -> f64 {
+        self.limit
+    }
+
     /// State dimension `2(n+1)`.
     pub fn dim(&self) -> usize {
         2 * self.positions

@@ -269,3 +269,52 @@ fn diag_basin() {
         report(name, &cfg.chain, &fit);
     }
 }
+
+#[test]
+fn diag_stress() {
+    let chains = vec![
+        (vec![0.2, 0.1], vec![400.0, 150.0], vec![0.3, 0.1]),
+        (
+            vec![0.1, 0.1, 0.1, 0.1, 0.1],
+            vec![500.0, 400.0, 450.0, 300.0, 350.0],
+            vec![0.2, 0.2, 0.1, 0.3, 0.2],
+        ),
+        (vec![0.3], vec![600.0], vec![0.5]),
+        (
+            vec![0.15, 0.15, 0.15],
+            vec![150.0, 350.0, 250.0],
+            vec![0.4, 0.1, 0.2],
+        ),
+        (
+            vec![0.05, 0.2, 0.1],
+            vec![200.0, 300.0, 120.0],
+            vec![0.05, 0.3, 0.15],
+        ),
+    ];
+    for (i, (m, k, b)) in chains.into_iter().enumerate() {
+        let mut cfg = RigConfig::lab();
+        cfg.chain = ChainParams {
+            masses: m,
+            stiffness: k,
+            damping: b,
+        };
+        let model = ChainModel::true_model(&cfg);
+        eprintln!("chain {i}: free modes {:?}", model.free_modes_hz());
+        let ex = multisine(1.0, 14.0, 20, 0.4, 12.0, cfg.ts);
+        let run = closed_loop(&cfg, 50.0, 2.0, &ex);
+        eprintln!(
+            "chain {i}: saturated {} peak {:.3}",
+            run.saturated, run.peak_command
+        );
+        let t0 = Instant::now();
+        let fit = output_error_fit(
+            &run.record(),
+            &truth_params(&cfg),
+            &cfg.chain.masses,
+            &OutputErrorOptions::default(),
+        )
+        .expect("fit");
+        eprintln!("chain {i}: {:.2} s", t0.elapsed().as_secs_f64());
+        report(&format!("chain{i}"), &cfg.chain, &fit);
+    }
+}

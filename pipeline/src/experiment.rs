@@ -19,6 +19,10 @@ pub trait Driver {
     fn estimate(&self) -> Option<(&[f64], f64)> {
         None
     }
+    /// Whether the driver clipped its last command at the current limit.
+    fn saturated(&self) -> bool {
+        false
+    }
 }
 
 /// Position reference of the actuator-side PD loops.
@@ -219,7 +223,7 @@ pub fn run(
         }
         tr.command.push(u);
         rig.step(u);
-        tr.saturated.push(rig.saturated());
+        tr.saturated.push(rig.saturated() || driver.saturated());
     }
     Ok(tr)
 }

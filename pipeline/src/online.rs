@@ -110,7 +110,23 @@ impl Pipeline {
             compensation_force,
         });
         let command = match &mut self.law {
-            ControlLaw::StateFeedback(f) => f.step(est, self.target),
+            ControlLaw::StateFeedback(f) => {
+                let fb = f.step(est, self.target);
+                if self.compensate {
+                    // Cancel the identified cogging and friction at the estimated actuator
+                    // state, so a static force does not leave a set-point offset.
+                    let n1 = est.len() / 2;
+                    let ff = -self.actuator.parasitic_force(est[0], est[n1]) / self.actuator.kf;
+                    let limit = f.limit();
+                    let c = Command::saturate(fb.current + ff, limit);
+                    Command {
+                        current: c.current,
+                        saturated: c.saturated || fb.saturated,
+                    }
+                } else {
+                    fb
+                }
+            }
             ControlLaw::Pid(p) => p.step(s.position, s.velocity, self.target),
             ControlLaw::Off => Command::default(),
         };
@@ -141,5 +157,9 @@ impl Driver for Pipeline {
 
     fn estimate(&self) -> Option<(&[f64], f64)> {
         Some((self.observer.estimate(), self.out.reaction_force))
+    }
+
+    fn saturated(&self) -> bool {
+        self.out.command.saturated
     }
 }

@@ -31,7 +31,7 @@ pub struct Trace {
     pub true_reaction: Vec<f64>,
     /// Command computed at each sample (A, before the rig's limit).
     pub command: Vec<f64>,
-    /// Whether the rig clipped the command.
+    /// Whether the command was clipped at the current limit (by the law or the rig).
     pub saturated: Vec<bool>,
     /// State estimate per sample (flat, `2(n+1)` per sample) if the driver estimates.
     pub estimate: Vec<f64>,

@@ -132,6 +132,30 @@ impl ChainFoh {
     }
 }
 
+impl ChainFoh {
+    /// Free-response basis over `len` samples: column `i`, entry `t`, is the reaction
+    /// force `t` samples after a unit perturbation of chain state `i` (`x0` held):
+    /// `B(t, :) = c·Φ^t`, `c = −k0·e_x1ᵀ − b0·e_v1ᵀ`.
+    pub(crate) fn free_basis(&self, len: usize) -> Vec<Vec<f64>> {
+        let s = 2 * self.n;
+        let mut cols = vec![Vec::with_capacity(len); s];
+        let mut c = vec![0.0; s];
+        c[0] = -self.k0;
+        c[self.n] = -self.b0;
+        let mut next = vec![0.0; s];
+        for _ in 0..len {
+            for (col, v) in cols.iter_mut().zip(&c) {
+                col.push(*v);
+            }
+            for (j, nj) in next.iter_mut().enumerate() {
+                *nj = (0..s).map(|r| c[r] * self.phi[r * s + j]).sum();
+            }
+            std::mem::swap(&mut c, &mut next);
+        }
+        cols
+    }
+}
+
 /// Hold slopes `w[k] = (x0_k − x0_{k−1})/Ts`, `w[0] = 0` (at rest before the record).
 pub(crate) fn hold_slopes(x0: &[f64], ts: f64) -> Vec<f64> {
     let mut w = Vec::with_capacity(x0.len());

@@ -90,7 +90,10 @@ pub struct OutputErrorOptions {
     pub grid_first_mode_hz: (f64, f64),
     /// Range of the first mode's damping ratio spanned by the grid.
     pub grid_damping_ratio: (f64, f64),
-    /// Levenberg–Marquardt iterations at most.
+    /// Block length (s) of the first multiple-shooting stage (the second uses 4×);
+    /// 0 skips them.
+    pub segment_time: f64,
+    /// Levenberg–Marquardt iterations at most, per stage.
     pub max_iterations: usize,
     /// Relative σ above which a parameter is reported as poorly identified.
     pub poor_relative_sigma: f64,
@@ -105,6 +108,7 @@ impl Default for OutputErrorOptions {
             grid_damping: 6,
             grid_first_mode_hz: (0.5, 40.0),
             grid_damping_ratio: (0.002, 0.2),
+            segment_time: 0.1,
             max_iterations: 30,
             poor_relative_sigma: 0.3,
         }
@@ -337,7 +341,14 @@ struct Problem<'a> {
 }
 
 impl Problem<'_> {
-    fn residual(&self, stiffness: &[f64], damping: &[f64]) -> Result<Vec<f64>, ChainIdError> {
+    /// The filtered residual over the window; with `segment = Some(L)` (multiple
+    /// shooting) each block of `L` samples has its best-fitting free response removed.
+    fn residual(
+        &self,
+        stiffness: &[f64],
+        damping: &[f64],
+        segment: Option<usize>,
+    ) -> Result<Vec<f64>, ChainIdError> {
         let foh = ChainFoh::new(self.masses, stiffness, damping, self.ts)?;
         let mut f = Vec::with_capacity(self.x0.len());
         foh.reaction_force(self.x0, &self.w, &mut f);
@@ -347,7 +358,10 @@ impl Problem<'_> {
             .map(|(m, r)| r - m)
             .collect();
         self.filter.filtfilt(&mut d);
-        let out = d[self.lo..self.hi].to_vec();
+        let mut out = d[self.lo..self.hi].to_vec();
+        if let Some(len) = segment {
+            project_out_free_responses(&mut out, &foh.free_basis(len), len)?;
+        }
         if out.iter().all(|x| x.is_finite()) {
             Ok(out)
         } else {
@@ -355,15 +369,60 @@ impl Problem<'_> {
         }
     }
 
-    fn residual_theta(&self, theta: &[f64]) -> Result<Vec<f64>, ChainIdError> {
+    fn residual_theta(
+        &self,
+        theta: &[f64],
+        segment: Option<usize>,
+    ) -> Result<Vec<f64>, ChainIdError> {
         let n = self.masses.len();
-        let k: Vec<f64> = theta[..n].iter().map(|t| t.exp()).collect();
-        let b: Vec<f64> = theta[n..].iter().map(|t| t.exp()).collect();
+        let (k, b) = if theta.len() == 2 {
+            (vec![theta[0].exp(); n], vec![theta[1].exp(); n])
+        } else {
+            (
+                theta[..n].iter().map(|t| t.exp()).collect::<Vec<f64>>(),
+                theta[n..].iter().map(|t| t.exp()).collect::<Vec<f64>>(),
+            )
+        };
         if k.iter().chain(&b).any(|v| !(v.is_finite() && *v > 0.0)) {
             return Err(ChainIdError::Numerical("parameter out of range"));
         }
-        self.residual(&k, &b)
+        self.residual(&k, &b, segment)
     }
+}
+
+/// Multiple shooting: in each block of `len` samples (a shorter last block is dropped,
+/// i.e. zeroed), remove the least-squares fit of the free-response basis — the effect of
+/// an unknown chain state at the block's start — from the residual.
+fn project_out_free_responses(
+    r: &mut [f64],
+    basis: &[Vec<f64>],
+    len: usize,
+) -> Result<(), ChainIdError> {
+    let cols = basis.len();
+    let b = DMatrix::from_fn(len, cols, |t, c| basis[c][t]);
+    // Orthonormal basis of the free responses by a thin SVD (rank-revealing).
+    let svd = b.svd(true, false);
+    let Some(u) = svd.u else {
+        return Err(ChainIdError::Numerical("free-response basis"));
+    };
+    let smax = svd.singular_values.max();
+    let keep: Vec<usize> = (0..svd.singular_values.len())
+        .filter(|&i| svd.singular_values[i] > 1e-10 * smax)
+        .collect();
+    let mut chunks = r.chunks_exact_mut(len);
+    for block in &mut chunks {
+        for &i in &keep {
+            let ui = u.column(i);
+            let c: f64 = ui.iter().zip(block.iter()).map(|(a, b)| a * b).sum();
+            for (v, a) in block.iter_mut().zip(ui.iter()) {
+                *v -= c * a;
+            }
+        }
+    }
+    for v in chunks.into_remainder() {
+        *v = 0.0;
+    }
+    Ok(())
 }
 
 /// Smallest eigenvalue `λ_1` of `M⁻¹·K` for the unit-stiffness chain clamped at the
@@ -408,6 +467,12 @@ fn check_options(opts: &OutputErrorOptions, ts: f64) -> Result<(), ChainIdError>
             format!("{} must be in (0, {nyquist}) Hz", opts.cutoff_hz),
         );
     }
+    if !(opts.segment_time.is_finite() && opts.segment_time >= 0.0) {
+        return bad(
+            "segment_time",
+            format!("{} must be finite and ≥ 0", opts.segment_time),
+        );
+    }
     if !(opts.edge_time.is_finite() && opts.edge_time >= 0.0) {
         return bad(
             "edge_time",
@@ -440,6 +505,16 @@ fn check_options(opts: &OutputErrorOptions, ts: f64) -> Result<(), ChainIdError>
     Ok(())
 }
 
+fn lm_options(max_iterations: usize) -> LmOptions {
+    LmOptions {
+        max_iterations,
+        fd_step: 1e-4,
+        cost_tolerance: 1e-10,
+        step_tolerance: 1e-7,
+        max_step: 1.0,
+    }
+}
+
 /// Fit every `k_j`, `b_j` of the chain with known `masses` to a recorded run (module
 /// docs), starting from the best uniform chain of a grid. The run must start at rest and
 /// should excite the chain richly (a multi-sine covering its modes, under closed loop,
@@ -452,6 +527,12 @@ pub fn output_error_fit(
 ) -> Result<ChainFit, ChainIdError> {
     let problem = Problem::new(rec, act, masses, opts)?;
     let n = masses.len();
+    let short = problem.segment_samples(
+        std::env::var("CHAIN_ID_GRID")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(opts.segment_time),
+    );
     let lambda1 = unit_clamped_lambda(masses);
     let two_pi = 2.0 * std::f64::consts::PI;
     let mut best: Option<(f64, f64, f64)> = None;
@@ -468,15 +549,22 @@ pub fn output_error_fit(
             opts.grid_damping,
         ) {
             let b = 2.0 * zeta * k / omega;
-            let cost = sum_sq(&problem.residual(&vec![k; n], &vec![b; n])?);
+            let cost = sum_sq(&problem.residual(&vec![k; n], &vec![b; n], short)?);
             if cost.is_finite() && best.is_none_or(|(c, _, _)| cost < c) {
                 best = Some((cost, k, b));
             }
         }
     }
-    let Some((_, k_start, b_start)) = best else {
+    let Some((_, k_grid, b_grid)) = best else {
         return Err(ChainIdError::Numerical("grid search"));
     };
+    // The best uniform chain near the grid point (two parameters), then every link.
+    let out = levenberg_marquardt(
+        |t| problem.residual_theta(t, short),
+        vec![k_grid.ln(), b_grid.ln()],
+        lm_options(opts.max_iterations),
+    )?;
+    let (k_start, b_start) = (out.theta[0].exp(), out.theta[1].exp());
     let mut fit = problem.refine(&vec![k_start; n], &vec![b_start; n], opts)?;
     fit.grid_start = (k_start, b_start);
     Ok(fit)
@@ -550,6 +638,14 @@ impl<'a> Problem<'a> {
         Ok(problem)
     }
 
+    /// Block length of a multiple-shooting stage, `None` (plain output error) when
+    /// `seconds` is 0 or the window holds fewer than two blocks.
+    fn segment_samples(&self, seconds: f64) -> Option<usize> {
+        let len = (seconds / self.ts).round() as usize;
+        let p = 2 * self.masses.len();
+        (len > 4 * p && 2 * len <= self.hi - self.lo).then_some(len)
+    }
+
     fn rms_measured(&self) -> f64 {
         let mut filtered = self.measured.clone();
         self.filter.filtfilt(&mut filtered);
@@ -571,14 +667,43 @@ impl<'a> Problem<'a> {
             .chain(start_damping)
             .map(|v| v.ln())
             .collect();
-        let lm_opts = LmOptions {
-            max_iterations: opts.max_iterations,
-            fd_step: 1e-4,
-            cost_tolerance: 1e-10,
-            step_tolerance: 1e-7,
-            max_step: 1.0,
+        // Multiple shooting on short, then longer blocks, then the plain output error.
+        let mut stages: Vec<Option<usize>> = match std::env::var("CHAIN_ID_SCHED") {
+            Ok(v) => v
+                .split(',')
+                .map(|x| self.segment_samples(x.parse().unwrap_or(0.0)))
+                .collect(),
+            Err(_) => vec![
+                self.segment_samples(opts.segment_time),
+                self.segment_samples(4.0 * opts.segment_time),
+                self.segment_samples(16.0 * opts.segment_time),
+            ],
         };
-        let out = levenberg_marquardt(|t| self.residual_theta(t), theta0, lm_opts)?;
+        stages.push(None);
+        let mut theta = theta0;
+        let mut iterations = 0;
+        let mut last = None;
+        for segment in stages {
+            let out = levenberg_marquardt(
+                |t| self.residual_theta(t, segment),
+                theta,
+                lm_options(opts.max_iterations),
+            )?;
+            iterations += out.iterations;
+            theta = out.theta.clone();
+            if std::env::var_os("CHAIN_ID_DEBUG").is_some() {
+                let v: Vec<f64> = theta.iter().map(|t| t.exp()).collect();
+                eprintln!(
+                    "stage {segment:?}: cost {:.4e} it {} θ {v:.4?}",
+                    sum_sq(&out.residual),
+                    out.iterations
+                );
+            }
+            last = Some(out);
+        }
+        let Some(out) = last else {
+            return Err(ChainIdError::Numerical("output-error fit"));
+        };
         let stiffness: Vec<f64> = out.theta[..n].iter().map(|t| t.exp()).collect();
         let damping: Vec<f64> = out.theta[n..].iter().map(|t| t.exp()).collect();
         let m = out.residual.len();
@@ -629,7 +754,7 @@ impl<'a> Problem<'a> {
             rms_residual: (sum_sq(&out.residual) / m as f64).sqrt(),
             rms_measured: self.rms_measured(),
             samples: m,
-            iterations: out.iterations,
+            iterations,
             converged: out.converged,
             grid_start: (f64::NAN, f64::NAN),
             notes,

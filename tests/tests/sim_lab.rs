@@ -1,0 +1,76 @@
+//! The whole method on the simulated `lab` rig, judged against the rig's truth: the
+//! figures of issue 2 (docs/method.md §4–§9).
+
+use flexlab_estimators::state_observer::ObserverVariant;
+use flexlab_model::RigConfig;
+use flexlab_pipeline::sim::run_sim;
+
+#[test]
+fn lab_session_meets_every_target() {
+    let cfg = RigConfig::lab();
+    let r = run_sim(&cfg).expect("sim");
+    for c in &r.checks {
+        eprintln!(
+            "[{}] {} = {} (target {})",
+            c.pass, c.name, c.value, c.target
+        );
+    }
+    let failed: Vec<_> = r.checks.iter().filter(|c| !c.pass).collect();
+    assert!(failed.is_empty(), "missed targets: {failed:#?}");
+    assert!(r.checks.len() >= 11);
+
+    // Actuator: both values within 0.1 % (also in the checks, asserted directly here).
+    for v in &r.actuator.two_runs[..2] {
+        assert!(v.error_pct.abs() < 0.1, "{v:?}");
+    }
+    // One run: only the ratio, and it says so.
+    assert!(r.actuator.one_run_note.contains("only ratios"));
+    // Paper chain estimate: far from k0 on the real rig, and its perfect-signal factor is
+    // the centre-of-mass 9/14.
+    assert!((r.chain.paper.com_factor - 9.0 / 14.0).abs() < 1e-9);
+    assert!((r.chain.paper.k_over_true_k0 - 1.0).abs() > 0.2);
+    // Output-error fit: every k_j within 1 %, b_j within 10 %.
+    for l in &r.chain.fit {
+        assert!(l.stiffness.error_pct.abs() < 1.0 && l.damping.error_pct.abs() < 10.0);
+    }
+    // All three observer variants are reported; arso-exact equals encoder, arso is worse.
+    assert_eq!(r.observers.len(), 3);
+    let worst = |v: ObserverVariant| {
+        r.observers
+            .iter()
+            .find(|o| o.variant == v)
+            .map(|o| o.errors.worst_max_pct())
+            .unwrap()
+    };
+    let (enc, exact, arso) = (
+        worst(ObserverVariant::Encoder),
+        worst(ObserverVariant::ArsoExact),
+        worst(ObserverVariant::Arso),
+    );
+    assert!(
+        (enc - exact).abs() < 1e-3 * enc.max(1e-9),
+        "{enc} vs {exact}"
+    );
+    assert!(
+        arso > enc,
+        "the paper's arso trusts f̂_reac: {arso} vs {enc}"
+    );
+    // LQR vs PID on the same rig.
+    let c = &r.control;
+    assert!(c.lqr.settling_time.is_some_and(|t| t <= 0.6));
+    assert_eq!(c.lqr.saturated_samples, 0);
+    assert!(c.pid.residual_rms >= 10.0 * c.lqr.residual_rms);
+    assert!(c.lqr.final_energy < c.pid.final_energy);
+}
+
+#[test]
+fn the_session_is_deterministic() {
+    let cfg = RigConfig::lab();
+    let a = run_sim(&cfg).expect("sim");
+    let b = run_sim(&cfg).expect("sim");
+    assert_eq!(
+        a.control.lqr.residual_rms.to_bits(),
+        b.control.lqr.residual_rms.to_bits()
+    );
+    assert_eq!(a, b);
+}
