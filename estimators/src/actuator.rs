@@ -59,8 +59,8 @@ impl ActuatorParams {
     /// Cogging force at position `x` (N).
     #[inline]
     pub fn cogging(&self, x: f64) -> f64 {
-        let th = 2.0 * std::f64::consts::PI * x / self.pitch;
-        self.cogging_sin * th.sin() + self.cogging_cos * th.cos()
+        let (sin, cos) = (2.0 * std::f64::consts::PI * x / self.pitch).sin_cos();
+        self.cogging_sin * sin + self.cogging_cos * cos
     }
 
     /// The identified force on the mover besides `kf·i` and the chain: `−friction + cogging`.

@@ -231,8 +231,8 @@ fn least_squares(
         })
         .collect();
     let mut an = a.clone();
-    for c in 0..cols {
-        an.column_mut(c).scale_mut(1.0 / scale[c]);
+    for (c, &sc) in scale.iter().enumerate() {
+        an.column_mut(c).scale_mut(1.0 / sc);
     }
     let svd = an.clone().svd(true, true);
     let smax = svd.singular_values.max();

@@ -18,10 +18,13 @@
 //! Every routine validates its inputs (lengths, finiteness, record length) and returns a
 //! [`ChainIdError`] instead of panicking; all are deterministic.
 
+mod covariance;
 mod foh;
 mod lm;
 pub mod output_error;
 pub mod paper;
+mod problem;
+mod start;
 mod zero_phase;
 
 pub use output_error::{

@@ -37,6 +37,7 @@ pub struct ReactionForceObserver {
     prev_force: f64,
     prev_position: Option<f64>,
     path: f64,
+    parasitic: f64,
 }
 
 impl ReactionForceObserver {
@@ -54,6 +55,7 @@ impl ReactionForceObserver {
             prev_force: 0.0,
             prev_position: None,
             path: 0.0,
+            parasitic: 0.0,
         }
     }
 
@@ -95,6 +97,7 @@ impl ReactionForceObserver {
                 } else {
                     0.0
                 };
+                self.parasitic = par;
                 let force = self.params.kf * current + par;
                 let avg = 0.5 * (force + self.prev_force);
                 self.prev_force = force;
@@ -102,6 +105,12 @@ impl ReactionForceObserver {
                 self.lpf.step(self.path + gmv) - gmv
             }
         }
+    }
+
+    /// The compensated parasitic force of the last step (consistent form: at the
+    /// interval's mid-position and velocity; 0 without compensation or in the paper form).
+    pub fn parasitic_force(&self) -> f64 {
+        self.parasitic
     }
 
     /// The input form.

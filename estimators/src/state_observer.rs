@@ -399,6 +399,8 @@ pub struct StateObserver {
     ts: f64,
     kf: f64,
     phi: Vec<f64>,
+    /// `Φ` column-major, for the per-sample product (same values as `phi`).
+    phi_cols: Vec<f64>,
     gamma: Vec<f64>,
     c: Vec<f64>,
     l: Vec<f64>,
@@ -680,6 +682,17 @@ fn balanced_kalman(
     out.ok_or(ObserverError::Coefficients("no Kalman pass".into()))
 }
 
+/// The columns of a row-major `d×d` matrix, one after the other.
+fn columns_of(row_major: &[f64], d: usize) -> Vec<f64> {
+    let mut out = vec![0.0; d * d];
+    for i in 0..d {
+        for j in 0..d {
+            out[j * d + i] = row_major[i * d + j];
+        }
+    }
+    out
+}
+
 impl StateObserver {
     /// Design an observer for `model` (module docs): ZOH, the variant's augmented output
     /// model, the steady-state Kalman filter gain and the error-dynamics check.
@@ -717,6 +730,7 @@ impl StateObserver {
             ts: spec.ts,
             kf: model.kf,
             phi: flat(&dm.phi),
+            phi_cols: columns_of(&flat(&dm.phi), nz),
             gamma: flat(&dm.gamma),
             c: flat(&dm.c),
             l: flat(&l),
@@ -787,6 +801,7 @@ impl StateObserver {
             ts: c.ts,
             kf: c.kf,
             phi: c.phi.clone(),
+            phi_cols: columns_of(&c.phi, d),
             gamma: c.gamma.clone(),
             c: c.c.clone(),
             l: c.l.clone(),
@@ -842,13 +857,16 @@ impl StateObserver {
     pub fn step(&mut self, input: &ObserverInput) -> &[f64] {
         let d = self.dim;
         let u = input.current + input.compensation_force / self.kf;
+        // Column by column (`prior += Φ[:, j]·z_j`): the rows accumulate independently,
+        // so the products pipeline instead of forming one long dependency chain per row.
+        // The summation order is fixed, so the result is the same bits every time.
         for i in 0..d {
-            let row = &self.phi[i * d..(i + 1) * d];
-            let mut acc = self.gamma[i] * u;
-            for (a, z) in row.iter().zip(&self.z) {
-                acc += a * z;
+            self.prior[i] = self.gamma[i] * u;
+        }
+        for (col, &zj) in self.phi_cols.chunks_exact(d).zip(&self.z) {
+            for (p, &a) in self.prior.iter_mut().zip(col) {
+                *p += a * zj;
             }
-            self.prior[i] = acc;
         }
         let y = [input.position, input.reaction_force];
         let mut innov = [0.0f64; 2];

@@ -145,15 +145,17 @@ fn report(name: &str, chain: &ChainParams, fit: &ChainFit) -> (f64, f64) {
     }
     eprintln!(
         "{name}: rms residual {:.3e} N of {:.3e} N, {} samples, {} iterations (converged {}), \
-         grid start k {:.1} b {:.4}",
+         start k {:.1?}",
         fit.rms_residual,
         fit.rms_measured,
         fit.samples,
         fit.iterations,
         fit.converged,
-        fit.grid_start.0,
-        fit.grid_start.1
+        fit.start_stiffness,
     );
+    for w in &fit.warnings {
+        eprintln!("{name}: warning: {w}");
+    }
     for note in &fit.notes {
         eprintln!("{name}: note: {note}");
     }
@@ -316,5 +318,77 @@ fn diag_stress() {
         .expect("fit");
         eprintln!("chain {i}: {:.2} s", t0.elapsed().as_secs_f64());
         report(&format!("chain{i}"), &cfg.chain, &fit);
+    }
+}
+
+#[test]
+fn diag_random() {
+    let mut state = 12345u64;
+    let mut rnd = move || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let mut fails = 0;
+    for i in 0..10 {
+        let n = 2 + (rnd() * 3.0) as usize;
+        let m: Vec<f64> = (0..n).map(|_| 0.08 + 0.15 * rnd()).collect();
+        let k: Vec<f64> = (0..n).map(|_| 120.0 + 380.0 * rnd()).collect();
+        let b: Vec<f64> = (0..n).map(|_| 0.05 + 0.35 * rnd()).collect();
+        let mut cfg = RigConfig::lab();
+        cfg.chain = ChainParams {
+            masses: m,
+            stiffness: k,
+            damping: b,
+        };
+        let model = ChainModel::true_model(&cfg);
+        let ex = multisine(1.0, 14.0, 20, 0.4, 12.0, cfg.ts);
+        let run = closed_loop(&cfg, 50.0, 2.0, &ex);
+        let t0 = Instant::now();
+        let fit = output_error_fit(
+            &run.record(),
+            &truth_params(&cfg),
+            &cfg.chain.masses,
+            &OutputErrorOptions::default(),
+        )
+        .expect("fit");
+        let (ek, eb) = report(&format!("rnd{i}"), &cfg.chain, &fit);
+        eprintln!(
+            "rnd {i}: n {n} modes {:?} sat {} {:.2} s ek {ek:.2e} eb {eb:.2e}",
+            model.free_modes_hz(),
+            run.saturated,
+            t0.elapsed().as_secs_f64()
+        );
+        if ek > 0.01 {
+            fails += 1;
+        }
+    }
+    eprintln!("random fails: {fails}");
+}
+
+#[test]
+fn diag_one() {
+    let mut state = 12345u64;
+    let mut rnd = move || {
+        state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let want: usize = std::env::var("RND").ok().and_then(|v| v.parse().ok()).unwrap_or(7);
+    for i in 0..10 {
+        let n = 2 + (rnd() * 3.0) as usize;
+        let m: Vec<f64> = (0..n).map(|_| 0.08 + 0.15 * rnd()).collect();
+        let k: Vec<f64> = (0..n).map(|_| 120.0 + 380.0 * rnd()).collect();
+        let b: Vec<f64> = (0..n).map(|_| 0.05 + 0.35 * rnd()).collect();
+        if i != want { continue; }
+        let mut cfg = RigConfig::lab();
+        cfg.chain = ChainParams { masses: m, stiffness: k, damping: b };
+        eprintln!("truth {:?}", cfg.chain);
+        let ex = multisine(1.0, 14.0, 20, 0.4, 12.0, cfg.ts);
+        let run = closed_loop(&cfg, 50.0, 2.0, &ex);
+        let fit = output_error_fit(&run.record(), &truth_params(&cfg), &cfg.chain.masses, &OutputErrorOptions::default()).expect("fit");
+        report(&format!("rnd{i}"), &cfg.chain, &fit);
     }
 }

@@ -27,16 +27,26 @@ fn bench(c: &mut Criterion) {
     let input = samples(&cfg);
     let mut group = c.benchmark_group("pipeline");
     group.throughput(Throughput::Elements(input.len() as u64));
-    for (variant, law) in [
-        (ObserverVariant::Encoder, LawKind::Lqr),
-        (ObserverVariant::Arso, LawKind::Lqr),
-        (ObserverVariant::ArsoExact, LawKind::Lqr),
-        (ObserverVariant::Encoder, LawKind::LqrFinite),
+    for (variant, law, compensate) in [
+        (ObserverVariant::Encoder, LawKind::Lqr, true),
+        (ObserverVariant::Encoder, LawKind::Lqr, false),
+        (ObserverVariant::Arso, LawKind::Lqr, true),
+        (ObserverVariant::ArsoExact, LawKind::Lqr, true),
+        (ObserverVariant::Encoder, LawKind::LqrFinite, true),
+        (ObserverVariant::Encoder, LawKind::Pid, true),
     ] {
         let mut p = PipelineParams::from_truth(&cfg);
         p.observer = variant;
+        p.compensate = compensate;
         let design = Design::new(p).expect("design");
-        let name = format!("{variant}+{law:?}");
+        let name = format!(
+            "{variant}+{law:?}{}",
+            if compensate {
+                ""
+            } else {
+                " (no friction/cogging compensation)"
+            }
+        );
         group.bench_function(&name, |b| {
             b.iter_batched_ref(
                 || design.pipeline(law, 0.015).expect("pipeline"),

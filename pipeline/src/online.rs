@@ -46,7 +46,6 @@ pub struct Pipeline {
     actuator: ActuatorParams,
     compensate: bool,
     ts: f64,
-    prev_position: Option<f64>,
     target: f64,
     out: PipelineOutput,
 }
@@ -73,7 +72,6 @@ impl Pipeline {
             actuator,
             compensate,
             ts,
-            prev_position: None,
             target,
             out: PipelineOutput::default(),
         }
@@ -82,6 +80,11 @@ impl Pipeline {
     /// Change the set-point.
     pub fn set_target(&mut self, target: f64) {
         self.target = target;
+    }
+
+    /// Sampling period the pipeline was designed for (s).
+    pub fn ts(&self) -> f64 {
+        self.ts
     }
 
     /// The set-point.
@@ -94,11 +97,10 @@ impl Pipeline {
     pub fn step(&mut self, s: &ActuatorSample) -> PipelineOutput {
         let disturbance = self.dob.step(s.current, s.velocity);
         let reaction_force = self.rfob.step(s.current, s.position, s.velocity);
-        let prev = self.prev_position.unwrap_or(s.position);
-        self.prev_position = Some(s.position);
+        // The consistent RFOB already evaluated the identified cogging − friction at the
+        // interval's mid-point; the observer and the feedforward reuse that one value.
         let compensation_force = if self.compensate {
-            let w = (s.position - prev) / self.ts;
-            self.actuator.parasitic_force(0.5 * (s.position + prev), w)
+            self.rfob.parasitic_force()
         } else {
             0.0
         };
@@ -113,10 +115,9 @@ impl Pipeline {
             ControlLaw::StateFeedback(f) => {
                 let fb = f.step(est, self.target);
                 if self.compensate {
-                    // Cancel the identified cogging and friction at the estimated actuator
-                    // state, so a static force does not leave a set-point offset.
-                    let n1 = est.len() / 2;
-                    let ff = -self.actuator.parasitic_force(est[0], est[n1]) / self.actuator.kf;
+                    // Cancel the identified cogging and friction (last interval's value),
+                    // so a static force does not leave a set-point offset.
+                    let ff = -compensation_force / self.actuator.kf;
                     let limit = f.limit();
                     let c = Command::saturate(fb.current + ff, limit);
                     Command {

@@ -267,9 +267,7 @@ impl Params<'_> {
         let ripple = t.ripple_amplitude
             * (2.0 * std::f64::consts::PI * x0 / t.ripple_pitch + t.ripple_phase).sin();
         let f_reac = reaction(self.cfg, self.opts, n, s);
-        for j in 0..p {
-            ds[j] = s[p + j];
-        }
+        ds[..p].copy_from_slice(&s[p..2 * p]);
         ds[p] = (self.kf * self.current - f_reac - fric + ripple) / self.mover_mass;
         if !self.opts.chain_attached {
             for j in 1..p {

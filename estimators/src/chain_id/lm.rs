@@ -40,24 +40,37 @@ pub(crate) fn sum_sq(r: &[f64]) -> f64 {
     r.iter().map(|x| x * x).sum()
 }
 
-fn jacobian<F>(f: &mut F, theta: &[f64], h: f64) -> Result<Vec<Vec<f64>>, ChainIdError>
+/// Central differences; one-sided (against `r0 = r(θ)`) where one side is outside the
+/// admissible region (the residual reports [`ChainIdError::Numerical`] there).
+fn jacobian<F>(
+    f: &mut F,
+    theta: &[f64],
+    r0: &[f64],
+    h: f64,
+) -> Result<Vec<Vec<f64>>, ChainIdError>
 where
     F: FnMut(&[f64]) -> Result<Vec<f64>, ChainIdError>,
 {
     let mut cols = Vec::with_capacity(theta.len());
     let mut t = theta.to_vec();
+    let mut side = |t: &[f64]| match f(t) {
+        Ok(r) => Ok(Some(r)),
+        Err(ChainIdError::Numerical(_)) => Ok(None),
+        Err(e) => Err(e),
+    };
     for i in 0..theta.len() {
         t[i] = theta[i] + h;
-        let rp = f(&t)?;
+        let rp = side(&t)?;
         t[i] = theta[i] - h;
-        let rm = f(&t)?;
+        let rm = side(&t)?;
         t[i] = theta[i];
-        cols.push(
-            rp.iter()
-                .zip(&rm)
-                .map(|(a, b)| (a - b) / (2.0 * h))
-                .collect(),
-        );
+        let col: Vec<f64> = match (rp, rm) {
+            (Some(p), Some(m)) => p.iter().zip(&m).map(|(a, b)| (a - b) / (2.0 * h)).collect(),
+            (Some(p), None) => p.iter().zip(r0).map(|(a, b)| (a - b) / h).collect(),
+            (None, Some(m)) => r0.iter().zip(&m).map(|(a, b)| (a - b) / h).collect(),
+            (None, None) => return Err(ChainIdError::Numerical("finite-difference Jacobian")),
+        };
+        cols.push(col);
     }
     Ok(cols)
 }
@@ -95,7 +108,7 @@ where
     let mut converged = false;
     while iterations < opts.max_iterations {
         iterations += 1;
-        let cols = jacobian(&mut f, &theta, opts.fd_step)?;
+        let cols = jacobian(&mut f, &theta, &r, opts.fd_step)?;
         let (h, g) = normal_equations(&cols, &r);
         let dmax = (0..p).map(|i| h[(i, i)]).fold(0.0, f64::max);
         if !(dmax > 0.0 && dmax.is_finite()) {
@@ -148,7 +161,7 @@ where
             break;
         }
     }
-    let jacobian = jacobian(&mut f, &theta, opts.fd_step)?;
+    let jacobian = jacobian(&mut f, &theta, &r, opts.fd_step)?;
     Ok(LmOutcome {
         theta,
         residual: r,
