@@ -91,6 +91,11 @@ impl StateFeedback {
         Self::new(Gains::Scheduled(schedule), current_limit)
     }
 
+    /// The gains.
+    pub fn gains(&self) -> &Gains {
+        &self.gains
+    }
+
     /// Current limit (A).
     pub fn limit(&self) -> f64 {
         self.limit
@@ -156,13 +161,19 @@ impl StateFeedback {
         // estimate is known to be finite.
         let restart = self.target.map(f64::to_bits) != Some(target.to_bits());
         let index = if restart { 0 } else { self.index };
-        let mut u = 0.0;
+        // Positions and velocities accumulate separately (two short dependency chains
+        // instead of one long one); the order is fixed, so the bits are too.
+        let (kx, kv) = self.gains.row(index).split_at(self.positions);
+        let (sx, sv) = state_estimate.split_at(self.positions);
+        let mut ux = 0.0;
+        let mut uv = 0.0;
         let mut finite = true;
-        for (i, (&g, &s)) in self.gains.row(index).iter().zip(state_estimate).enumerate() {
-            finite &= s.is_finite();
-            let reference = if i < self.positions { target } else { 0.0 };
-            u -= g * (s - reference);
+        for ((&gx, &x), (&gv, &v)) in kx.iter().zip(sx).zip(kv.iter().zip(sv)) {
+            finite &= x.is_finite() & v.is_finite();
+            ux += gx * (x - target);
+            uv += gv * v;
         }
+        let u = -(ux + uv);
         if !finite {
             return Err(ControllerError::Invalid {
                 what: "state estimate",

@@ -76,6 +76,16 @@ impl Pid {
         })
     }
 
+    /// Current limit (A).
+    pub fn limit(&self) -> f64 {
+        self.limit
+    }
+
+    /// Sampling period (s).
+    pub fn ts(&self) -> f64 {
+        self.ts
+    }
+
     /// The gains.
     pub fn gains(&self) -> PidGains {
         self.gains

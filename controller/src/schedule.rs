@@ -85,6 +85,42 @@ impl GainSchedule {
         })
     }
 
+    /// Rebuild a schedule from logged gains: `gains` = `K_0..K_{N−1}` flat (`N·dim`),
+    /// `infinite` = `K_∞` (`dim`). `P_0` is not logged and is left empty (0×0).
+    pub fn from_gains(
+        gains: Vec<f64>,
+        infinite: Vec<f64>,
+        ts: f64,
+    ) -> Result<Self, ControllerError> {
+        let dim = infinite.len();
+        if dim == 0 || gains.len() % dim != 0 {
+            return Err(ControllerError::Dimension {
+                what: "logged gain schedule (a multiple of the gain length)",
+                expected: dim,
+                got: gains.len(),
+            });
+        }
+        if !gains.iter().chain(&infinite).all(|x| x.is_finite()) || !(ts.is_finite() && ts > 0.0) {
+            return Err(ControllerError::Invalid {
+                what: "logged gain schedule",
+                why: "non-finite gain or period",
+            });
+        }
+        Ok(Self {
+            steps: gains.len() / dim,
+            gains,
+            infinite,
+            dim,
+            p0: DMatrix::zeros(0, 0),
+            ts,
+        })
+    }
+
+    /// The flat gains `K_0..K_{N−1}` (`N·dim`).
+    pub fn gains_flat(&self) -> &[f64] {
+        &self.gains
+    }
+
     /// Horizon length `N` (steps).
     pub fn steps(&self) -> usize {
         self.steps

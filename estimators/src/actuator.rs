@@ -3,7 +3,7 @@
 //!
 //! ```text
 //! m·a0 = kf·i − f_reac − F_c·σ(v) − b_v·v + c_s·sin(2π·x/p) + c_c·cos(2π·x/p)
-//! σ(v) = tanh(v / v_s)        (smoothed sign; v_s is part of the model, not identified)
+//! σ(v) = (v/v_s) / √(1 + (v/v_s)²)   (smoothed sign; v_s is part of the model, not identified)
 //! ```
 
 use serde::{Deserialize, Serialize};
@@ -44,10 +44,11 @@ impl ActuatorParams {
         }
     }
 
-    /// Smoothed sign used for the Coulomb term.
+    /// Smoothed sign used for the Coulomb term: the algebraic sigmoid
+    /// `s/√(1 + s²)`, `s = v/v_s` (cheaper than `tanh` per sample, same shape).
     #[inline]
     pub fn sign(&self, v: f64) -> f64 {
-        (v / self.sign_velocity).tanh()
+        smoothed_sign(v, self.sign_velocity)
     }
 
     /// Friction force `F_c·σ(v) + b_v·v` opposing the motion (N).
@@ -68,6 +69,13 @@ impl ActuatorParams {
     pub fn parasitic_force(&self, x: f64, v: f64) -> f64 {
         self.cogging(x) - self.friction(v)
     }
+}
+
+/// The smoothed sign `s/√(1 + s²)`, `s = v/v_s`, of the Coulomb term.
+#[inline]
+pub fn smoothed_sign(v: f64, sign_velocity: f64) -> f64 {
+    let s = v / sign_velocity;
+    s / (1.0 + s * s).sqrt()
 }
 
 /// Default Coulomb smoothing velocity (m/s).

@@ -18,7 +18,7 @@
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
-use crate::actuator::{ActuatorParams, DEFAULT_SIGN_VELOCITY};
+use crate::actuator::{smoothed_sign, ActuatorParams, DEFAULT_SIGN_VELOCITY};
 use crate::filters::{filtered_acceleration_from_rest, RegressorPath};
 
 /// Errors of the actuator identification.
@@ -194,7 +194,7 @@ fn columns(run: &ActuatorRun<'_>, cfg: &ActuatorIdConfig) -> Columns {
             run.position[k - 1]
         };
         w[k] = (run.position[k] - prev) / cfg.ts;
-        sgn[k] = (w[k] / cfg.sign_velocity).tanh();
+        sgn[k] = smoothed_sign(w[k], cfg.sign_velocity);
         let th = k2 * 0.5 * (run.position[k] + prev);
         sin[k] = th.sin();
         cos[k] = th.cos();

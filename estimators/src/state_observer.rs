@@ -682,6 +682,45 @@ fn balanced_kalman(
     out.ok_or(ObserverError::Coefficients("no Kalman pass".into()))
 }
 
+/// `prior = Γ·u + Σ_j Φ[:, j]·z_j` for any dimension (Φ column-major).
+#[inline]
+fn predict(phi_cols: &[f64], gamma: &[f64], z: &[f64], u: f64, prior: &mut [f64]) {
+    let d = prior.len();
+    for (p, &g) in prior.iter_mut().zip(gamma) {
+        *p = g * u;
+    }
+    for (col, &zj) in phi_cols.chunks_exact(d).zip(z) {
+        for (p, &a) in prior.iter_mut().zip(col) {
+            *p += a * zj;
+        }
+    }
+}
+
+/// [`predict`] for a dimension known at compile time: the accumulators stay in
+/// registers. Same operations in the same order as [`predict`], so the same bits.
+#[inline]
+fn predict_fixed<const D: usize>(
+    phi_cols: &[f64],
+    gamma: &[f64],
+    z: &[f64],
+    u: f64,
+    prior: &mut [f64],
+) {
+    let (Some(gamma), Some(z)) = (gamma.get(..D), z.get(..D)) else {
+        return predict(phi_cols, gamma, z, u, prior);
+    };
+    let mut acc = [0.0f64; D];
+    for i in 0..D {
+        acc[i] = gamma[i] * u;
+    }
+    for (col, &zj) in phi_cols.chunks_exact(D).zip(z) {
+        for i in 0..D {
+            acc[i] += col[i] * zj;
+        }
+    }
+    prior[..D].copy_from_slice(&acc);
+}
+
 /// The columns of a row-major `d×d` matrix, one after the other.
 fn columns_of(row_major: &[f64], d: usize) -> Vec<f64> {
     let mut out = vec![0.0; d * d];
@@ -860,23 +899,27 @@ impl StateObserver {
         // Column by column (`prior += Φ[:, j]·z_j`): the rows accumulate independently,
         // so the products pipeline instead of forming one long dependency chain per row.
         // The summation order is fixed, so the result is the same bits every time.
-        for i in 0..d {
-            self.prior[i] = self.gamma[i] * u;
-        }
-        for (col, &zj) in self.phi_cols.chunks_exact(d).zip(&self.z) {
-            for (p, &a) in self.prior.iter_mut().zip(col) {
-                *p += a * zj;
-            }
+        match d {
+            8 => predict_fixed::<8>(&self.phi_cols, &self.gamma, &self.z, u, &mut self.prior),
+            9 => predict_fixed::<9>(&self.phi_cols, &self.gamma, &self.z, u, &mut self.prior),
+            12 => predict_fixed::<12>(&self.phi_cols, &self.gamma, &self.z, u, &mut self.prior),
+            _ => predict(&self.phi_cols, &self.gamma, &self.z, u, &mut self.prior),
         }
         let y = [input.position, input.reaction_force];
         let mut innov = [0.0f64; 2];
         for (r, inn) in innov.iter_mut().enumerate().take(self.outputs) {
             let row = &self.c[r * d..(r + 1) * d];
-            let mut acc = y[r];
-            for (c, z) in row.iter().zip(&self.prior) {
-                acc -= c * z;
+            // Two interleaved partial sums: shorter dependency chains, fixed order.
+            let (mut even, mut odd) = (0.0, 0.0);
+            let mut pairs = row.chunks_exact(2).zip(self.prior.chunks_exact(2));
+            for (c, z) in &mut pairs {
+                even += c[0] * z[0];
+                odd += c[1] * z[1];
             }
-            *inn = acc;
+            if d % 2 == 1 {
+                even += row[d - 1] * self.prior[d - 1];
+            }
+            *inn = y[r] - (even + odd);
         }
         let ny = self.outputs;
         for i in 0..d {
@@ -897,6 +940,19 @@ impl StateObserver {
     /// The whole augmented estimate `ẑ` (chain state, then the variant's output states).
     pub fn augmented_state(&self) -> &[f64] {
         &self.z
+    }
+
+    /// Set the whole augmented state (e.g. the logged initial state of an online run).
+    pub fn set_augmented_state(&mut self, z: &[f64]) -> Result<(), ObserverError> {
+        if z.len() != self.z.len() || z.iter().any(|x| !x.is_finite()) {
+            return Err(ObserverError::Coefficients(format!(
+                "augmented state has {} entries (need {}) or a non-finite entry",
+                z.len(),
+                self.z.len()
+            )));
+        }
+        self.z.copy_from_slice(z);
+        Ok(())
     }
 
     /// The variant.

@@ -197,7 +197,7 @@ impl Design {
             LawKind::Pid => ControlLaw::Pid(Pid::new(p.pid, p.current_limit, p.ts)?),
             LawKind::Off => ControlLaw::Off,
         };
-        Ok(Pipeline::new(
+        let mut pipe = Pipeline::new(
             DisturbanceObserver::new(p.kf_nominal, p.mass_nominal, p.g_dist, p.ts),
             ReactionForceObserver::consistent(p.actuator, p.g_reac, p.g_f, p.ts, p.compensate),
             self.observer.clone(),
@@ -206,7 +206,9 @@ impl Design {
             p.compensate,
             p.ts,
             target,
-        ))
+        );
+        pipe.set_params(p.clone());
+        Ok(pipe)
     }
 
     /// The report `flexlab design --json` prints.

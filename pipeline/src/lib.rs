@@ -3,6 +3,7 @@
 //! (docs/method.md §9) and the in-process [`sim`] run behind `flexlab sim`.
 
 pub mod chain;
+pub mod coefficients;
 pub mod design;
 pub mod experiment;
 pub mod metrics;
@@ -10,6 +11,7 @@ pub mod online;
 pub mod sim;
 pub mod trace;
 
+pub use coefficients::{LawCoefficients, PipelineCoefficients};
 pub use design::{Design, DesignError, LawKind, PipelineParams};
 pub use online::{ControlLaw, Pipeline, PipelineOutput};
 pub use trace::Trace;

@@ -10,6 +10,7 @@ use flexlab_estimators::{ActuatorParams, DisturbanceObserver, ReactionForceObser
 use flexlab_model::ActuatorSample;
 use serde::{Deserialize, Serialize};
 
+use crate::design::PipelineParams;
 use crate::experiment::Driver;
 
 /// The control law at the end of the pipeline.
@@ -39,14 +40,15 @@ pub struct PipelineOutput {
 /// DOB → RFOB → state observer → control law.
 #[derive(Debug, Clone)]
 pub struct Pipeline {
-    dob: DisturbanceObserver,
-    rfob: ReactionForceObserver,
-    observer: StateObserver,
-    law: ControlLaw,
-    actuator: ActuatorParams,
-    compensate: bool,
-    ts: f64,
-    target: f64,
+    pub(crate) dob: DisturbanceObserver,
+    pub(crate) rfob: ReactionForceObserver,
+    pub(crate) observer: StateObserver,
+    pub(crate) law: ControlLaw,
+    pub(crate) actuator: ActuatorParams,
+    pub(crate) compensate: bool,
+    pub(crate) ts: f64,
+    pub(crate) params: Option<PipelineParams>,
+    pub(crate) target: f64,
     out: PipelineOutput,
 }
 
@@ -72,9 +74,20 @@ impl Pipeline {
             actuator,
             compensate,
             ts,
+            params: None,
             target,
             out: PipelineOutput::default(),
         }
+    }
+
+    /// The parameters the pipeline was designed from, when known.
+    pub fn params(&self) -> Option<&PipelineParams> {
+        self.params.as_ref()
+    }
+
+    /// Record the parameters the pipeline was designed from (for the log).
+    pub fn set_params(&mut self, params: PipelineParams) {
+        self.params = Some(params);
     }
 
     /// Change the set-point.

@@ -1,0 +1,135 @@
+//! Every coefficient of a designed pipeline as exact `f64`s, for the log (docs/method.md
+//! §9, replay). [`Pipeline::from_coefficients`] rebuilds a pipeline that produces the same
+//! bits as the one the coefficients were taken from, without re-running any design code.
+//!
+//! Serialised as JSON: `serde_json` writes the shortest decimal that parses back to the
+//! same `f64`, so the text is exact.
+
+use flexlab_controller::{GainSchedule, Gains, Pid, PidGains, StateFeedback};
+use flexlab_estimators::state_observer::{ObserverCoefficients, StateObserver};
+use flexlab_estimators::{ActuatorParams, DisturbanceObserver, ReactionForceObserver};
+use serde::{Deserialize, Serialize};
+
+use crate::design::{DesignError, PipelineParams};
+use crate::online::{ControlLaw, Pipeline};
+
+/// The control law's coefficients.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum LawCoefficients {
+    /// Fixed LQR gain row.
+    Fixed { gain: Vec<f64>, limit: f64 },
+    /// Finite-horizon schedule `K_0..K_{N−1}` (flat) then `K_∞`.
+    Scheduled {
+        gains: Vec<f64>,
+        infinite: Vec<f64>,
+        ts: f64,
+        limit: f64,
+    },
+    /// PID gains.
+    Pid {
+        gains: PidGains,
+        limit: f64,
+        ts: f64,
+    },
+    /// No control.
+    Off,
+}
+
+/// A pipeline's complete coefficient set (and its initial filter states).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PipelineCoefficients {
+    /// The parameters it was designed from (for people; not used to rebuild).
+    pub params: Option<PipelineParams>,
+    /// Disturbance observer, initial state included.
+    pub dob: DisturbanceObserver,
+    /// Reaction-force observer, initial state included.
+    pub rfob: ReactionForceObserver,
+    /// State observer matrices.
+    pub observer: ObserverCoefficients,
+    /// Initial augmented observer state.
+    pub observer_state: Vec<f64>,
+    /// Control law.
+    pub law: LawCoefficients,
+    /// Actuator model used for the compensation.
+    pub actuator: ActuatorParams,
+    /// Friction/cogging compensation on.
+    pub compensate: bool,
+    /// Sampling period (s).
+    pub ts: f64,
+    /// Set-point at the start.
+    pub target: f64,
+}
+
+impl Pipeline {
+    /// Rebuild from logged coefficients.
+    pub fn from_coefficients(c: &PipelineCoefficients) -> Result<Self, DesignError> {
+        let mut observer = StateObserver::from_coefficients(&c.observer)?;
+        observer.set_augmented_state(&c.observer_state)?;
+        let law = match &c.law {
+            LawCoefficients::Fixed { gain, limit } => {
+                ControlLaw::StateFeedback(StateFeedback::fixed(gain, *limit)?)
+            }
+            LawCoefficients::Scheduled {
+                gains,
+                infinite,
+                ts,
+                limit,
+            } => ControlLaw::StateFeedback(StateFeedback::scheduled(
+                GainSchedule::from_gains(gains.clone(), infinite.clone(), *ts)?,
+                *limit,
+            )?),
+            LawCoefficients::Pid { gains, limit, ts } => {
+                ControlLaw::Pid(Pid::new(*gains, *limit, *ts)?)
+            }
+            LawCoefficients::Off => ControlLaw::Off,
+        };
+        let mut p = Pipeline::new(
+            c.dob,
+            c.rfob,
+            observer,
+            law,
+            c.actuator,
+            c.compensate,
+            c.ts,
+            c.target,
+        );
+        p.params = c.params.clone();
+        Ok(p)
+    }
+
+    /// The complete coefficient set of this pipeline in its current state.
+    pub fn coefficients(&self) -> PipelineCoefficients {
+        let law = match &self.law {
+            ControlLaw::StateFeedback(f) => match f.gains() {
+                Gains::Fixed(g) => LawCoefficients::Fixed {
+                    gain: g.clone(),
+                    limit: f.limit(),
+                },
+                Gains::Scheduled(s) => LawCoefficients::Scheduled {
+                    gains: s.gains_flat().to_vec(),
+                    infinite: s.infinite_gain().to_vec(),
+                    ts: s.ts(),
+                    limit: f.limit(),
+                },
+            },
+            ControlLaw::Pid(p) => LawCoefficients::Pid {
+                gains: p.gains(),
+                limit: p.limit(),
+                ts: p.ts(),
+            },
+            ControlLaw::Off => LawCoefficients::Off,
+        };
+        PipelineCoefficients {
+            params: self.params.clone(),
+            dob: self.dob,
+            rfob: self.rfob,
+            observer: self.observer.coefficients(),
+            observer_state: self.observer.augmented_state().to_vec(),
+            law,
+            actuator: self.actuator,
+            compensate: self.compensate,
+            ts: self.ts,
+            target: self.target,
+        }
+    }
+}
