@@ -1,1 +1,5 @@
-//! Replay of logged sessions through the estimators (issue 4). Not filled yet.
+//! Replay of logged sessions (issue 4): reassemble per-sample frames from interleaved
+//! channels ([`frames`]), run the same pipeline code as online, compare with the logged
+//! estimates bit for bit and with the auxiliary encoders.
+
+pub mod frames;

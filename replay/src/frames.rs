@@ -1,0 +1,467 @@
+//! Frame reassembly: an I/O-free state machine that turns interleaved per-channel records
+//! (in file or arrival order) into one [`Frame`] per sample index, in index order.
+//!
+//! Each sample's messages (current, encoder, auxiliary encoders, command, estimate) travel
+//! on separate channels and may interleave arbitrarily within a bounded window. A frame is
+//! released once a record `window` samples later has been seen (or at [`FrameAssembler::finish`]).
+//! A sample without both actuator signals is a **gap** and is reported as an exact index
+//! range, never bridged; duplicates, non-finite values and time going backwards are
+//! reported with the channel and record number. Memory is bounded by the window.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+/// One decoded record's content.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Signal {
+    /// Measured motor current (A).
+    Current(f64),
+    /// Actuator encoder position (m) and drive velocity (m/s).
+    Encoder { position: f64, velocity: f64 },
+    /// Auxiliary encoder positions (m), ground truth.
+    Aux(Vec<f64>),
+    /// Logged current command.
+    Command { current: f64, saturated: bool },
+    /// Logged controller estimate.
+    Estimate(LoggedEstimate),
+}
+
+/// What online control logged at one sample.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct LoggedEstimate {
+    /// Disturbance estimate (N).
+    pub disturbance: f64,
+    /// Reaction-force estimate (N).
+    pub reaction_force: f64,
+    /// State estimate `[x0..xn, v0..vn]`.
+    pub state: Vec<f64>,
+    /// Command (A).
+    pub command: f64,
+    /// Mode string.
+    pub mode: String,
+}
+
+/// Where a record came from, for messages.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RecordRef {
+    /// Channel (topic key).
+    pub channel: String,
+    /// Record number within the file (0-based message number).
+    pub record: u64,
+}
+
+impl std::fmt::Display for RecordRef {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "channel {}, record {}", self.channel, self.record)
+    }
+}
+
+/// One sample, all its channels.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Frame {
+    /// Sample index.
+    pub index: u64,
+    /// Sample time (ns).
+    pub time_ns: u64,
+    /// Measured current (A).
+    pub current: f64,
+    /// Encoder position (m).
+    pub position: f64,
+    /// Drive velocity (m/s).
+    pub velocity: f64,
+    /// Auxiliary encoders, if logged.
+    pub aux: Option<Vec<f64>>,
+    /// Logged command, if any.
+    pub command: Option<(f64, bool)>,
+    /// Logged estimate, if any.
+    pub estimate: Option<LoggedEstimate>,
+}
+
+/// Something wrong with the input, reported and survived.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Issue {
+    /// Samples `first..=last` are missing an actuator signal (or entirely).
+    Gap { first: u64, last: u64 },
+    /// A second record for a sample and signal already seen (the first one is kept).
+    Duplicate { index: u64, at: RecordRef },
+    /// A record for a sample already released (arrived too late for the window).
+    Late { index: u64, at: RecordRef },
+    /// A NaN or infinite value (the record is dropped).
+    NonFinite { index: u64, at: RecordRef },
+    /// Sample time not increasing with the index.
+    TimeBackwards {
+        index: u64,
+        time_ns: u64,
+        previous_ns: u64,
+    },
+}
+
+impl std::fmt::Display for Issue {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Gap { first, last } if first == last => write!(f, "gap: sample {first} missing"),
+            Self::Gap { first, last } => {
+                write!(
+                    f,
+                    "gap: samples {first}..={last} missing ({} samples)",
+                    last - first + 1
+                )
+            }
+            Self::Duplicate { index, at } => write!(f, "duplicate sample {index} ({at})"),
+            Self::Late { index, at } => write!(f, "sample {index} arrived after its window ({at})"),
+            Self::NonFinite { index, at } => write!(f, "non-finite value at sample {index} ({at})"),
+            Self::TimeBackwards {
+                index,
+                time_ns,
+                previous_ns,
+            } => write!(
+                f,
+                "time goes backwards at sample {index}: {time_ns} ns after {previous_ns} ns"
+            ),
+        }
+    }
+}
+
+/// What the assembler releases, in index order.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Event {
+    /// A complete sample.
+    Frame(Frame),
+    /// An input problem (gaps come in index order with the frames).
+    Issue(Issue),
+}
+
+#[derive(Debug, Default)]
+struct Partial {
+    time_ns: u64,
+    current: Option<f64>,
+    encoder: Option<(f64, f64)>,
+    aux: Option<Vec<f64>>,
+    command: Option<(f64, bool)>,
+    estimate: Option<LoggedEstimate>,
+}
+
+/// The reassembly state machine.
+#[derive(Debug)]
+pub struct FrameAssembler {
+    window: u64,
+    pending: BTreeMap<u64, Partial>,
+    /// Next index to release (None before the first record).
+    next: Option<u64>,
+    highest: Option<u64>,
+    last_time: Option<u64>,
+    out: std::collections::VecDeque<Event>,
+}
+
+impl FrameAssembler {
+    /// An assembler releasing a sample once a record `window` samples later was seen.
+    pub fn new(window: u64) -> Self {
+        Self {
+            window: window.max(1),
+            pending: BTreeMap::new(),
+            next: None,
+            highest: None,
+            last_time: None,
+            out: std::collections::VecDeque::new(),
+        }
+    }
+
+    /// Feed one record.
+    pub fn push(&mut self, index: u64, time_ns: u64, signal: Signal, at: RecordRef) {
+        let finite = match &signal {
+            Signal::Current(c) => c.is_finite(),
+            Signal::Encoder { position, velocity } => position.is_finite() && velocity.is_finite(),
+            Signal::Aux(v) => v.iter().all(|x| x.is_finite()),
+            Signal::Command { current, .. } => current.is_finite(),
+            Signal::Estimate(e) => {
+                e.state.iter().all(|x| x.is_finite())
+                    && e.disturbance.is_finite()
+                    && e.reaction_force.is_finite()
+                    && e.command.is_finite()
+            }
+        };
+        if !finite {
+            self.out
+                .push_back(Event::Issue(Issue::NonFinite { index, at }));
+            return;
+        }
+        if let Some(next) = self.next {
+            if index < next {
+                self.out.push_back(Event::Issue(Issue::Late { index, at }));
+                return;
+            }
+        } else {
+            self.next = Some(index);
+        }
+        let p = self.pending.entry(index).or_default();
+        p.time_ns = time_ns;
+        fn keep_first<T>(slot: &mut Option<T>, v: T) -> bool {
+            if slot.is_some() {
+                true
+            } else {
+                *slot = Some(v);
+                false
+            }
+        }
+        let dup = match signal {
+            Signal::Current(c) => keep_first(&mut p.current, c),
+            Signal::Encoder { position, velocity } => {
+                keep_first(&mut p.encoder, (position, velocity))
+            }
+            Signal::Aux(v) => keep_first(&mut p.aux, v),
+            Signal::Command { current, saturated } => {
+                keep_first(&mut p.command, (current, saturated))
+            }
+            Signal::Estimate(e) => keep_first(&mut p.estimate, e),
+        };
+        if dup {
+            self.out
+                .push_back(Event::Issue(Issue::Duplicate { index, at }));
+        }
+        self.highest = Some(self.highest.map_or(index, |h| h.max(index)));
+        let horizon = self.highest.unwrap_or(0).saturating_sub(self.window);
+        self.release_below(horizon);
+    }
+
+    /// No more input: release everything pending.
+    pub fn finish(&mut self) {
+        if let Some(h) = self.highest {
+            self.release_below(h.saturating_add(1));
+        }
+    }
+
+    /// The next released event, if any.
+    pub fn pop(&mut self) -> Option<Event> {
+        self.out.pop_front()
+    }
+
+    fn release_below(&mut self, end: u64) {
+        let Some(mut next) = self.next else { return };
+        while next < end {
+            // Skip straight over a run of missing samples.
+            let first_pending = self.pending.keys().next().copied();
+            match first_pending {
+                Some(k) if k == next => {
+                    let p = self.pending.remove(&k).unwrap_or_default();
+                    self.emit(k, p);
+                    next = k + 1;
+                }
+                Some(k) if k < end => {
+                    self.out.push_back(Event::Issue(Issue::Gap {
+                        first: next,
+                        last: k - 1,
+                    }));
+                    next = k;
+                }
+                _ => break,
+            }
+        }
+        self.next = Some(next);
+    }
+
+    fn emit(&mut self, index: u64, p: Partial) {
+        let (Some(current), Some((position, velocity))) = (p.current, p.encoder) else {
+            self.out.push_back(Event::Issue(Issue::Gap {
+                first: index,
+                last: index,
+            }));
+            return;
+        };
+        if let Some(prev) = self.last_time {
+            if p.time_ns <= prev {
+                self.out.push_back(Event::Issue(Issue::TimeBackwards {
+                    index,
+                    time_ns: p.time_ns,
+                    previous_ns: prev,
+                }));
+            }
+        }
+        self.last_time = Some(p.time_ns);
+        self.out.push_back(Event::Frame(Frame {
+            index,
+            time_ns: p.time_ns,
+            current,
+            position,
+            velocity,
+            aux: p.aux,
+            command: p.command,
+            estimate: p.estimate,
+        }));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(ch: &str, r: u64) -> RecordRef {
+        RecordRef {
+            channel: ch.into(),
+            record: r,
+        }
+    }
+
+    fn drain(a: &mut FrameAssembler) -> Vec<Event> {
+        std::iter::from_fn(|| a.pop()).collect()
+    }
+
+    #[test]
+    fn interleaved_channels_become_ordered_frames() {
+        let mut a = FrameAssembler::new(4);
+        let mut r = 0;
+        // Encoder runs 3 samples ahead of the current channel.
+        for k in 0..20u64 {
+            a.push(
+                k,
+                k * 1000,
+                Signal::Encoder {
+                    position: k as f64,
+                    velocity: 0.5,
+                },
+                at("enc", r),
+            );
+            r += 1;
+            if k >= 3 {
+                let j = k - 3;
+                a.push(j, j * 1000, Signal::Current(j as f64 * 0.1), at("cur", r));
+                r += 1;
+            }
+        }
+        for j in 17..20u64 {
+            a.push(j, j * 1000, Signal::Current(j as f64 * 0.1), at("cur", r));
+            r += 1;
+        }
+        a.finish();
+        let ev = drain(&mut a);
+        let frames: Vec<_> = ev
+            .iter()
+            .filter_map(|e| match e {
+                Event::Frame(f) => Some(f),
+                Event::Issue(i) => panic!("unexpected {i}"),
+            })
+            .collect();
+        assert_eq!(frames.len(), 20);
+        for (k, f) in frames.iter().enumerate() {
+            assert_eq!(f.index, k as u64);
+            assert_eq!(f.position, k as f64);
+            assert_eq!(f.current, k as f64 * 0.1);
+        }
+    }
+
+    #[test]
+    fn gaps_are_exact_ranges_and_never_bridged() {
+        let mut a = FrameAssembler::new(2);
+        for k in (0..10u64).chain(15..20).chain(std::iter::once(22)) {
+            a.push(k, k, Signal::Current(1.0), at("cur", k));
+            a.push(
+                k,
+                k,
+                Signal::Encoder {
+                    position: 0.0,
+                    velocity: 0.0,
+                },
+                at("enc", k),
+            );
+        }
+        // Sample 21 only has a current.
+        a.push(21, 21, Signal::Current(1.0), at("cur", 99));
+        a.finish();
+        let ev = drain(&mut a);
+        let gaps: Vec<_> = ev
+            .iter()
+            .filter_map(|e| match e {
+                Event::Issue(Issue::Gap { first, last }) => Some((*first, *last)),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(gaps, vec![(10, 14), (20, 20), (21, 21)]);
+        let frames = ev.iter().filter(|e| matches!(e, Event::Frame(_))).count();
+        assert_eq!(frames, 16);
+    }
+
+    #[test]
+    fn duplicates_late_records_nan_and_time_backwards_are_reported() {
+        let mut a = FrameAssembler::new(1);
+        a.push(0, 10, Signal::Current(1.0), at("cur", 0));
+        a.push(
+            0,
+            10,
+            Signal::Encoder {
+                position: 0.0,
+                velocity: 0.0,
+            },
+            at("enc", 1),
+        );
+        a.push(0, 10, Signal::Current(2.0), at("cur", 2));
+        a.push(1, 5, Signal::Current(1.0), at("cur", 3));
+        a.push(
+            1,
+            5,
+            Signal::Encoder {
+                position: f64::NAN,
+                velocity: 0.0,
+            },
+            at("enc", 4),
+        );
+        a.push(
+            1,
+            5,
+            Signal::Encoder {
+                position: 1.0,
+                velocity: 0.0,
+            },
+            at("enc", 5),
+        );
+        a.push(5, 50, Signal::Current(1.0), at("cur", 6));
+        a.push(0, 10, Signal::Current(3.0), at("cur", 7));
+        a.finish();
+        let ev = drain(&mut a);
+        let text: Vec<String> = ev
+            .iter()
+            .filter_map(|e| match e {
+                Event::Issue(i) => Some(i.to_string()),
+                _ => None,
+            })
+            .collect();
+        assert!(
+            text.iter()
+                .any(|t| t.contains("duplicate sample 0 (channel cur, record 2)")),
+            "{text:?}"
+        );
+        assert!(text
+            .iter()
+            .any(|t| t.contains("non-finite value at sample 1 (channel enc, record 4)")));
+        assert!(text
+            .iter()
+            .any(|t| t.contains("time goes backwards at sample 1")));
+        assert!(text
+            .iter()
+            .any(|t| t.contains("sample 0 arrived after its window")));
+        // The first value of a duplicate is kept.
+        let f0 = ev.iter().find_map(|e| match e {
+            Event::Frame(f) if f.index == 0 => Some(f.current),
+            _ => None,
+        });
+        assert_eq!(f0, Some(1.0));
+    }
+
+    #[test]
+    fn memory_stays_bounded_by_the_window() {
+        let mut a = FrameAssembler::new(16);
+        for k in 0..100_000u64 {
+            a.push(k, k, Signal::Current(0.0), at("cur", k));
+            a.push(
+                k,
+                k,
+                Signal::Encoder {
+                    position: 0.0,
+                    velocity: 0.0,
+                },
+                at("enc", k),
+            );
+            while a.pop().is_some() {}
+            assert!(a.pending.len() <= 17);
+        }
+    }
+}
