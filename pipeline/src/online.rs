@@ -153,6 +153,12 @@ impl Pipeline {
         self.out
     }
 
+    /// Restart the state observer at rest at `position` (after a gap in replay, or when
+    /// online control starts on a rig that is not at the origin).
+    pub fn restart_at(&mut self, position: f64) {
+        self.observer.reset_to(position);
+    }
+
     /// The state estimate `ŝ_k` of the last step.
     pub fn estimate(&self) -> &[f64] {
         self.observer.estimate()

@@ -2,4 +2,5 @@
 //! channels ([`frames`]), run the same pipeline code as online, compare with the logged
 //! estimates bit for bit and with the auxiliary encoders.
 
+pub mod engine;
 pub mod frames;

@@ -1,0 +1,274 @@
+//! The replay engine: runs the online pipeline (same code, same coefficients) over
+//! reassembled frames, compares what it computes with what online control logged (as
+//! `f64` bits, `--verify`) and with the auxiliary encoders (docs/method.md §9).
+//!
+//! Frames must come in index order (the [`crate::frames::FrameAssembler`] guarantees it).
+//! A gap is never bridged: the pipeline is rebuilt from its logged coefficients and
+//! restarted at rest at the next frame's encoder position, and the segment is counted.
+
+use flexlab_model::ActuatorSample;
+use flexlab_pipeline::{Pipeline, PipelineCoefficients, PipelineOutput};
+use serde::{Deserialize, Serialize};
+
+use crate::frames::Frame;
+
+/// Errors of the replay engine.
+#[derive(Debug, thiserror::Error)]
+pub enum EngineError {
+    #[error("pipeline coefficients: {0}")]
+    Coefficients(#[from] flexlab_pipeline::DesignError),
+    #[error("sample {index}: {what}")]
+    Shape { index: u64, what: String },
+}
+
+/// The first field where a recomputed value differs from the logged one.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Difference {
+    /// Sample index.
+    pub index: u64,
+    /// Field name (`command`, `disturbance`, `reaction_force`, `state[3]`).
+    pub field: String,
+    /// Logged value.
+    pub logged: f64,
+    /// Recomputed value.
+    pub replayed: f64,
+}
+
+impl std::fmt::Display for Difference {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "sample {}: {} logged {:e} (0x{:016x}), replayed {:e} (0x{:016x})",
+            self.index,
+            self.field,
+            self.logged,
+            self.logged.to_bits(),
+            self.replayed,
+            self.replayed.to_bits()
+        )
+    }
+}
+
+/// Per-mass error accumulator against the auxiliary encoders.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct MassAccumulator {
+    /// Samples judged.
+    pub count: u64,
+    /// Max |x_j − x̂_j| (m).
+    pub max: f64,
+    /// Σ (x_j − x̂_j)² (m²).
+    pub sum_sq: f64,
+}
+
+/// One replayed sample: what was measured, recomputed and known as truth.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReplayedSample<'a> {
+    /// The frame.
+    pub frame: &'a Frame,
+    /// The pipeline's output.
+    pub output: PipelineOutput,
+    /// The recomputed state estimate.
+    pub estimate: &'a [f64],
+}
+
+/// The engine.
+#[derive(Debug)]
+pub struct ReplayEngine {
+    coefficients: PipelineCoefficients,
+    pipeline: Pipeline,
+    n: usize,
+    convergence_samples: u64,
+    since_start: u64,
+    last_index: Option<u64>,
+    segments: u64,
+    frames: u64,
+    verified: u64,
+    first_difference: Option<Difference>,
+    masses: Vec<MassAccumulator>,
+    aux_frames: u64,
+}
+
+impl ReplayEngine {
+    /// An engine from logged coefficients; errors against the auxiliary encoders are
+    /// accumulated `convergence_time` seconds after each (re)start.
+    pub fn new(
+        coefficients: PipelineCoefficients,
+        convergence_time: f64,
+    ) -> Result<Self, EngineError> {
+        let pipeline = Pipeline::from_coefficients(&coefficients)?;
+        let n = coefficients.observer.n;
+        let convergence_samples = (convergence_time / coefficients.ts).ceil().max(0.0) as u64;
+        Ok(Self {
+            coefficients,
+            pipeline,
+            n,
+            convergence_samples,
+            since_start: 0,
+            last_index: None,
+            segments: 0,
+            frames: 0,
+            verified: 0,
+            first_difference: None,
+            masses: vec![MassAccumulator::default(); n],
+            aux_frames: 0,
+        })
+    }
+
+    /// Chain masses `n`.
+    pub fn n(&self) -> usize {
+        self.n
+    }
+
+    /// Replay one frame.
+    pub fn step<'a>(&'a mut self, frame: &'a Frame) -> Result<ReplayedSample<'a>, EngineError> {
+        let contiguous = self.last_index.is_some_and(|k| frame.index == k + 1);
+        if !contiguous {
+            if self.last_index.is_some() {
+                // A gap (or the first frame after one): restart, never bridge.
+                self.pipeline = Pipeline::from_coefficients(&self.coefficients)?;
+            }
+            if self.last_index.is_some() || frame.index != 0 {
+                self.pipeline.restart_at(frame.position);
+            }
+            self.segments += 1;
+            self.since_start = 0;
+        }
+        self.last_index = Some(frame.index);
+        self.frames += 1;
+        let sample = ActuatorSample {
+            index: frame.index,
+            time_ns: frame.time_ns,
+            current: frame.current,
+            position: frame.position,
+            velocity: frame.velocity,
+        };
+        let output = self.pipeline.step(&sample);
+        let est = self.pipeline.estimate();
+        if let Some(logged) = &frame.estimate {
+            if logged.state.len() != est.len() {
+                return Err(EngineError::Shape {
+                    index: frame.index,
+                    what: format!(
+                        "logged state has {} entries, the pipeline {}",
+                        logged.state.len(),
+                        est.len()
+                    ),
+                });
+            }
+            if self.first_difference.is_none() {
+                let mut diff = |field: String, a: f64, b: f64| {
+                    if a.to_bits() != b.to_bits() && self.first_difference.is_none() {
+                        self.first_difference = Some(Difference {
+                            index: frame.index,
+                            field,
+                            logged: a,
+                            replayed: b,
+                        });
+                    }
+                };
+                diff("disturbance".into(), logged.disturbance, output.disturbance);
+                diff(
+                    "reaction_force".into(),
+                    logged.reaction_force,
+                    output.reaction_force,
+                );
+                diff("command".into(), logged.command, output.command.current);
+                for (j, (a, b)) in logged.state.iter().zip(est).enumerate() {
+                    diff(format!("state[{j}]"), *a, *b);
+                }
+            }
+            self.verified += 1;
+        }
+        if let Some((current, _)) = frame.command {
+            if self.first_difference.is_none()
+                && current.to_bits() != output.command.current.to_bits()
+            {
+                self.first_difference = Some(Difference {
+                    index: frame.index,
+                    field: "command message".into(),
+                    logged: current,
+                    replayed: output.command.current,
+                });
+            }
+        }
+        if let Some(aux) = &frame.aux {
+            if aux.len() == self.n && self.since_start >= self.convergence_samples {
+                self.aux_frames += 1;
+                for (j, acc) in self.masses.iter_mut().enumerate() {
+                    let e = aux[j] - est[j + 1];
+                    acc.count += 1;
+                    acc.max = acc.max.max(e.abs());
+                    acc.sum_sq += e * e;
+                }
+            }
+        }
+        self.since_start += 1;
+        Ok(ReplayedSample {
+            frame,
+            output,
+            estimate: self.pipeline.estimate(),
+        })
+    }
+
+    /// Summary of the replay so far.
+    pub fn summary(&self, step: f64) -> ReplaySummary {
+        ReplaySummary {
+            frames: self.frames,
+            segments: self.segments,
+            verified_samples: self.verified,
+            first_difference: self.first_difference.clone(),
+            masses: self
+                .masses
+                .iter()
+                .enumerate()
+                .map(|(j, a)| {
+                    let rms = if a.count > 0 {
+                        (a.sum_sq / a.count as f64).sqrt()
+                    } else {
+                        0.0
+                    };
+                    MassSummary {
+                        mass: j + 1,
+                        samples: a.count,
+                        max_position: a.max,
+                        rms_position: rms,
+                        max_position_pct: 100.0 * a.max / step,
+                        rms_position_pct: 100.0 * rms / step,
+                    }
+                })
+                .collect(),
+        }
+    }
+}
+
+/// Per-mass position error against the auxiliary encoders.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MassSummary {
+    /// Mass `j`.
+    pub mass: usize,
+    /// Samples judged.
+    pub samples: u64,
+    /// Max error (m).
+    pub max_position: f64,
+    /// RMS error (m).
+    pub rms_position: f64,
+    /// Max error, % of the step.
+    pub max_position_pct: f64,
+    /// RMS error, % of the step.
+    pub rms_position_pct: f64,
+}
+
+/// What a replay found.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReplaySummary {
+    /// Frames replayed.
+    pub frames: u64,
+    /// Contiguous segments (1 + restarts after gaps).
+    pub segments: u64,
+    /// Samples whose logged estimate was compared.
+    pub verified_samples: u64,
+    /// The first bit difference, if any.
+    pub first_difference: Option<Difference>,
+    /// Errors per chain mass.
+    pub masses: Vec<MassSummary>,
+}
