@@ -6,6 +6,7 @@ pub mod chain;
 pub mod coefficients;
 pub mod design;
 pub mod experiment;
+pub mod identify;
 pub mod metrics;
 pub mod online;
 pub mod sim;

@@ -1,0 +1,185 @@
+//! Identification from recorded runs (docs/method.md §4, §6): what `flexlab identify`
+//! turns into `params.toml`. It refuses what the data cannot determine: a single unloaded
+//! run gives only ratios, no excitation run gives no chain.
+
+use flexlab_estimators::actuator_id::{
+    identify_ratios, identify_two_runs, ActuatorIdConfig, ActuatorIdError, ActuatorRun,
+};
+use flexlab_estimators::chain_id::{
+    output_error_fit, paper_rigid_estimate, ActuatorRecord, ChainIdError, OutputErrorOptions,
+};
+use flexlab_model::{ChainParams, RigConfig};
+use serde::{Deserialize, Serialize};
+
+use crate::design::PipelineParams;
+
+/// The kind of a recorded run, from its experiment metadata.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum RunKind {
+    /// Unloaded actuator run.
+    Actuator,
+    /// The paper's slow rigid move.
+    RigidMove,
+    /// Closed loop + multi-sine covering the modes.
+    Excite,
+}
+
+/// One recorded run's actuator-side signals.
+#[derive(Debug, Clone, Copy)]
+pub struct RunRecord<'a> {
+    /// Name for messages (a file name).
+    pub name: &'a str,
+    /// Kind.
+    pub kind: RunKind,
+    /// Calibration mass during the run (kg).
+    pub calibration_mass: f64,
+    /// Measured current per sample.
+    pub current: &'a [f64],
+    /// Encoder position per sample.
+    pub position: &'a [f64],
+    /// Drive velocity per sample.
+    pub velocity: &'a [f64],
+}
+
+/// Errors of the identification.
+#[derive(Debug, thiserror::Error)]
+pub enum IdentifyError {
+    #[error("actuator identification: {0}")]
+    Actuator(#[from] ActuatorIdError),
+    #[error("chain identification: {0}")]
+    Chain(#[from] ChainIdError),
+    #[error("{0}")]
+    Undetermined(String),
+}
+
+/// A value with its one-σ uncertainty.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Estimate {
+    /// Value.
+    pub value: f64,
+    /// One-σ.
+    pub sigma: f64,
+}
+
+/// What the runs determined, with uncertainties and conditioning.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Identification {
+    /// The parameters a pipeline is designed from (identified actuator and chain on the
+    /// rig's nominal filters and limits).
+    pub params: PipelineParams,
+    /// Mover mass.
+    pub mass: Estimate,
+    /// Force constant.
+    pub kf: Estimate,
+    /// Condition number of the actuator regression.
+    pub actuator_condition_number: f64,
+    /// `k_j` with σ.
+    pub stiffness: Vec<Estimate>,
+    /// `b_j` with σ.
+    pub damping: Vec<Estimate>,
+    /// The paper's rigid-move estimate `(k, b, condition number)`, if a rigid move was given.
+    pub paper_estimate: Option<(f64, f64, f64)>,
+    /// Notes: what is poorly determined.
+    pub notes: Vec<String>,
+}
+
+/// Identify actuator and chain from the runs. `nominal` supplies the nominal actuator, the
+/// chain masses, the filter corners and the magnet pitch; its `truth` is never read.
+pub fn identify<'a>(
+    nominal: &RigConfig,
+    runs: &[RunRecord<'a>],
+) -> Result<Identification, IdentifyError> {
+    let act: Vec<_> = runs
+        .iter()
+        .filter(|r| r.kind == RunKind::Actuator)
+        .collect();
+    fn as_run<'a>(r: &RunRecord<'a>) -> ActuatorRun<'a> {
+        ActuatorRun {
+            name: r.name,
+            current: r.current,
+            position: r.position,
+            velocity: r.velocity,
+            calibration_mass: r.calibration_mass,
+        }
+    }
+    let mut id_cfg = ActuatorIdConfig::for_rig(nominal);
+    id_cfg.pitch = nominal.truth.ripple_pitch;
+    let mut notes = Vec::new();
+    let plain = act.iter().find(|r| r.calibration_mass == 0.0);
+    let loaded = act.iter().find(|r| r.calibration_mass > 0.0);
+    let (Some(a), Some(b)) = (plain, loaded) else {
+        let msg = match act.first() {
+            Some(r) => {
+                let ratios = identify_ratios(&as_run(r), &id_cfg)?;
+                format!(
+                    "only one kind of actuator run ({}): kf/m = {:.6} is determined, m and kf \
+                     separately are not; {}",
+                    r.name, ratios.kf_over_mass, ratios.note
+                )
+            }
+            None => "no actuator run (experiment `actuator`) was given".to_string(),
+        };
+        return Err(IdentifyError::Undetermined(msg));
+    };
+    let id = identify_two_runs(&as_run(a), &as_run(b), &id_cfg)?;
+    let Some(excite) = runs.iter().find(|r| r.kind == RunKind::Excite) else {
+        return Err(IdentifyError::Undetermined(
+            "no excitation run (experiment `excite`): the chain's k_j, b_j are not determined"
+                .into(),
+        ));
+    };
+    let ts = nominal.ts;
+    let rec = |r: &RunRecord<'a>| ActuatorRecord {
+        ts,
+        current: r.current,
+        position: r.position,
+        velocity: r.velocity,
+    };
+    let masses = &nominal.chain.masses;
+    let fit = output_error_fit(
+        &rec(excite),
+        &id.params,
+        masses,
+        &OutputErrorOptions::default(),
+    )?;
+    notes.extend(fit.notes.iter().map(|n| n.to_string()));
+    let paper_estimate = match runs.iter().find(|r| r.kind == RunKind::RigidMove) {
+        Some(r) => {
+            let p = paper_rigid_estimate(&rec(r), &id.params, masses, nominal.g_reac)?;
+            notes.push(format!(
+                "the paper's rigid-move estimate k = {:.4} N/m is the centre-of-mass \
+                 compliance (×{:.4} of a uniform k even on perfect signals); not used",
+                p.k, p.com_factor
+            ));
+            Some((p.k, p.b, p.condition_number))
+        }
+        None => None,
+    };
+    let chain = ChainParams {
+        masses: masses.clone(),
+        stiffness: fit.stiffness.clone(),
+        damping: fit.damping.clone(),
+    };
+    let est = |v: &[f64], s: &[f64]| -> Vec<Estimate> {
+        v.iter()
+            .zip(s)
+            .map(|(&value, &sigma)| Estimate { value, sigma })
+            .collect()
+    };
+    Ok(Identification {
+        params: PipelineParams::with_models(nominal, id.params, chain),
+        mass: Estimate {
+            value: id.params.mass,
+            sigma: id.sigma[0],
+        },
+        kf: Estimate {
+            value: id.params.kf,
+            sigma: id.sigma[1],
+        },
+        actuator_condition_number: id.condition_number,
+        stiffness: est(&fit.stiffness, &fit.stiffness_sigma),
+        damping: est(&fit.damping, &fit.damping_sigma),
+        paper_estimate,
+        notes,
+    })
+}
