@@ -15,6 +15,11 @@
 //!   reaction force measured from the actuator's own balance, both sides through the
 //!   same timing and zero-phase filter. See [`output_error`].
 //!
+//! Internals: `foh` (exact first-order-hold discretisation of the chain driven by `x0`),
+//! `zero_phase` (forward–backward Butterworth), `problem` (the cost, multiple shooting,
+//! the staged fit), `start` (the grid of starting chains), `lm` (Levenberg–Marquardt),
+//! `covariance` (Newey–West and white-residual σ).
+//!
 //! Every routine validates its inputs (lengths, finiteness, record length) and returns a
 //! [`ChainIdError`] instead of panicking; all are deterministic.
 

@@ -95,6 +95,9 @@ mod tests {
         let (hac, wh) = (hac.expect("inv")[(0, 0)], wh.expect("inv")[(0, 0)]);
         // The mean of an MA(9) of unit white noise has variance ≈ 1/m, not (1/9)/m.
         assert!(wh < 0.2 * want, "white form {wh} vs {want}");
-        assert!((hac / want - 1.0).abs() < 0.25, "Newey–West {hac} vs {want}");
+        assert!(
+            (hac / want - 1.0).abs() < 0.25,
+            "Newey–West {hac} vs {want}"
+        );
     }
 }

@@ -42,12 +42,7 @@ pub(crate) fn sum_sq(r: &[f64]) -> f64 {
 
 /// Central differences; one-sided (against `r0 = r(θ)`) where one side is outside the
 /// admissible region (the residual reports [`ChainIdError::Numerical`] there).
-fn jacobian<F>(
-    f: &mut F,
-    theta: &[f64],
-    r0: &[f64],
-    h: f64,
-) -> Result<Vec<Vec<f64>>, ChainIdError>
+fn jacobian<F>(f: &mut F, theta: &[f64], r0: &[f64], h: f64) -> Result<Vec<Vec<f64>>, ChainIdError>
 where
     F: FnMut(&[f64]) -> Result<Vec<f64>, ChainIdError>,
 {

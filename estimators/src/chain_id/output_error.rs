@@ -32,14 +32,21 @@
 //!
 //! **Fit.** Minimise `Σ d_j²` over `θ = [ln k_0..ln k_{n−1}, ln b_0..ln b_{n−1}]`
 //! (positivity) by Levenberg–Marquardt with a central-difference Jacobian. Lightly damped
-//! modes make this cost rugged, so the fit is staged (see `problem` and `start`): a grid
-//! over simple chains (a geometric taper of the stiffness along the chain, the first
-//! clamped mode over `grid_first_mode_hz`, the first mode's damping ratio over
-//! `grid_damping_ratio`, stiffness-proportional damping) scored by multiple shooting on
-//! blocks of `segment_time`; from each of its best `starts` local minima: the best chain
-//! of that shape, then every `k_j` with proportional damping on blocks of `segment_time`
-//! and `4·segment_time`, then every `k_j`, `b_j` on the plain output error. The start
-//! whose final residual is smallest is kept. The last stage alone defines the estimate.
+//! modes make this cost rugged (every mismatched mode is a local minimum), so the fit is
+//! staged (see `start` and `problem`):
+//!
+//! 1. a grid over simple chains — a geometric taper of the stiffness along the chain
+//!    (`grid_tapers` up to `grid_taper_max`), the first clamped mode over
+//!    `grid_first_mode_hz`, its damping ratio over `grid_damping_ratio`,
+//!    stiffness-proportional damping — scored on the plain cost;
+//! 2. from each of the grid's best `starts` local minima: the best chain of that shape
+//!    (two parameters), then every `k_j` with proportional damping by multiple shooting
+//!    on blocks of `segment_time` and `4·segment_time`, then every `k_j`, `b_j` on the
+//!    plain cost;
+//! 3. the start whose final residual is smallest is kept (the loop stops early once a
+//!    fit leaves less than `accept_relative_residual` of the force unexplained).
+//!
+//! The last stage alone defines the estimate; the earlier ones only find its basin.
 //!
 //! **Uncertainty.** `σ` from the Newey–West sandwich on the final Jacobian (the plain
 //! Gauss–Newton `s²·(JᵀJ)⁻¹` is reported too; it assumes white residuals and understates
@@ -56,8 +63,8 @@ use serde::{Deserialize, Serialize};
 use super::covariance::covariances;
 use super::foh::{hold_slopes, ChainFoh};
 use super::lm::{sum_sq, LmOutcome};
-use super::problem::{measured_force, triangle, Form, Problem};
-use super::start::{log_space, shapes, Grid};
+use super::problem::{measured_force, min_record_len, triangle, Form, Problem};
+use super::start::{log_space, odd_link_shapes, shapes, Grid};
 use super::{check_finite, check_len, check_masses, check_ts, ActuatorRecord, ChainIdError};
 use crate::actuator::ActuatorParams;
 
@@ -97,11 +104,19 @@ pub struct OutputErrorOptions {
     pub grid_damping_ratio: (f64, f64),
     /// Largest taper `k_{n−1}/k_0` of the grid (and its inverse).
     pub grid_taper_max: f64,
+    /// The grid also holds uniform chains with one link this many times softer or
+    /// stiffer (1: none).
+    pub grid_odd_link_factor: f64,
     /// Block length (s) of the first multiple-shooting stage (the second uses 4×);
     /// 0 skips them.
     pub segment_time: f64,
+    /// Length of the record's beginning the grid is scored on (s).
+    pub grid_time: f64,
     /// Grid local minima to start from (the best final fit is kept).
     pub starts: usize,
+    /// Stop trying further starts once a fit's RMS residual is below this fraction of
+    /// the RMS measured force (local minima leave far more unexplained).
+    pub accept_relative_residual: f64,
     /// Levenberg–Marquardt iterations at most, per stage.
     pub max_iterations: usize,
     /// Relative σ above which a parameter is reported as poorly identified.
@@ -121,8 +136,11 @@ impl Default for OutputErrorOptions {
             grid_first_mode_hz: (0.5, 40.0),
             grid_damping_ratio: (0.002, 0.2),
             grid_taper_max: 4.0,
+            grid_odd_link_factor: 3.0,
             segment_time: 0.4,
-            starts: 3,
+            grid_time: 5.0,
+            starts: 6,
+            accept_relative_residual: 0.05,
             max_iterations: 30,
             poor_relative_sigma: 0.3,
             covariance_lag_time: 0.12,
@@ -201,6 +219,8 @@ pub struct ChainFit {
     pub converged: bool,
     /// The start chain of the kept fit: `k_j` after the grid and the fit of its shape.
     pub start_stiffness: Vec<f64>,
+    /// Grid starts tried (see [`OutputErrorOptions::starts`]).
+    pub starts_tried: usize,
     /// Parameters whose relative σ exceeds the options' threshold.
     pub notes: Vec<IdentifiabilityNote>,
     /// Other warnings (not converged, large residual), in words.
@@ -334,6 +354,8 @@ fn check_options(opts: &OutputErrorOptions, ts: f64) -> Result<(), ChainIdError>
         );
     }
     let finite_nonneg = [
+        ("accept_relative_residual", opts.accept_relative_residual),
+        ("grid_time", opts.grid_time),
         ("edge_time", opts.edge_time),
         ("segment_time", opts.segment_time),
         ("covariance_lag_time", opts.covariance_lag_time),
@@ -352,11 +374,13 @@ fn check_options(opts: &OutputErrorOptions, ts: f64) -> Result<(), ChainIdError>
             return bad(what, format!("({lo}, {hi}) must satisfy 0 < lo ≤ hi"));
         }
     }
-    if !(opts.grid_taper_max.is_finite() && opts.grid_taper_max >= 1.0) {
-        return bad(
-            "grid_taper_max",
-            format!("{} must be finite and ≥ 1", opts.grid_taper_max),
-        );
+    for (what, v) in [
+        ("grid_taper_max", opts.grid_taper_max),
+        ("grid_odd_link_factor", opts.grid_odd_link_factor),
+    ] {
+        if !(v.is_finite() && v >= 1.0) {
+            return bad(what, format!("{v} must be finite and ≥ 1"));
+        }
     }
     if opts.grid_stiffness == 0 || opts.grid_damping == 0 || opts.grid_tapers == 0 {
         return bad("grid", "the grid needs at least one point per axis".into());
@@ -387,15 +411,15 @@ fn setup<'a>(
     check_options(opts, rec.ts)?;
     check_masses(masses)?;
     check_actuator(act)?;
-    let p = 2 * masses.len();
     let edge = (opts.edge_time / rec.ts).ceil() as usize;
     rec.validate(
-        20 * p + 10 + 2 * edge + 4,
+        min_record_len(masses.len(), edge),
         "the output-error fit (edges plus 20 samples per parameter)",
     )?;
     let grid = Grid::new(
         masses,
         shapes(masses.len(), opts.grid_taper_max, opts.grid_tapers),
+        odd_link_shapes(masses.len(), opts.grid_odd_link_factor),
         log_space(
             opts.grid_first_mode_hz.0,
             opts.grid_first_mode_hz.1,
@@ -438,25 +462,51 @@ pub fn output_error_fit(
 ) -> Result<ChainFit, ChainIdError> {
     let (grid, problem) = setup(rec, act, masses, opts)?;
     let short = problem.segment_samples(opts.segment_time);
+    let rms = problem.rms_measured();
+    // The grid is scored on the plain cost over the first `grid_time` of the record (it
+    // only ranks): with free block states a soft chain (slow free responses) absorbs too
+    // much of any residual, which would bias the ranking.
+    let prefix = ((opts.grid_time / rec.ts).round() as usize).max(problem.min_len());
+    let starts = if prefix < rec.len() {
+        let head = ActuatorRecord {
+            ts: rec.ts,
+            current: &rec.current[..prefix],
+            position: &rec.position[..prefix],
+            velocity: &rec.velocity[..prefix],
+        };
+        let p = problem.with_record(&head, act);
+        grid.local_minima(&p, None, opts.starts)?
+    } else {
+        grid.local_minima(&problem, None, opts.starts)?
+    };
     let mut best: Option<(LmOutcome, usize, Vec<f64>)> = None;
-    for (shape, k, b) in grid.local_minima(&problem, short, opts.starts)? {
+    let mut tried = 0;
+    for (shape, k, b) in starts {
+        tried += 1;
         // The best chain of this shape, then the staged fit.
         let form = Form::Shaped(&grid.shapes[shape]);
         let (first, k, b) = problem.stage(form, short, &k, &b, opts.max_iterations)?;
         let (out, iterations) =
             problem.staged_fit(&k, &b, opts.segment_time, opts.max_iterations)?;
         let cost = sum_sq(&out.residual);
+        let explained =
+            (cost / out.residual.len() as f64).sqrt() <= opts.accept_relative_residual * rms;
         if best
             .as_ref()
             .is_none_or(|(o, _, _)| cost < sum_sq(&o.residual))
         {
             best = Some((out, iterations + first.iterations, k));
         }
+        if explained {
+            break;
+        }
     }
     let Some((out, iterations, start)) = best else {
         return Err(ChainIdError::Numerical("output-error fit"));
     };
-    Ok(finish(&problem, out, iterations, start, opts))
+    let mut fit = finish(&problem, out, iterations, start, opts);
+    fit.starts_tried = tried;
+    Ok(fit)
 }
 
 /// [`output_error_fit`] without the grid: the staged fit from a given chain
@@ -532,7 +582,7 @@ fn finish(
             (ChainParam::Damping(j), damping[j], damping_sigma[j]),
         ] {
             let relative_sigma = sigma / value;
-            if !(relative_sigma <= opts.poor_relative_sigma) {
+            if relative_sigma.is_nan() || relative_sigma > opts.poor_relative_sigma {
                 notes.push(IdentifiabilityNote {
                     param,
                     value,
@@ -551,10 +601,11 @@ fn finish(
         ));
     }
     let relative = rms_residual / rms_measured;
-    if relative > 0.05 {
+    if relative > opts.accept_relative_residual {
         warnings.push(format!(
-            "the fit leaves {:.1} % (RMS) of the reaction force unexplained: a local \
-             minimum, a wrong chain structure (masses) or an unmodelled effect",
+            "the fit leaves {:.1} % (RMS) of the reaction force unexplained: noise (a weak \
+             excitation), a local minimum, a wrong chain structure (masses) or an \
+             unmodelled effect",
             100.0 * relative
         ));
     }
@@ -572,6 +623,7 @@ fn finish(
         iterations,
         converged: out.converged,
         start_stiffness,
+        starts_tried: 1,
         notes,
         warnings,
     }

@@ -162,8 +162,8 @@ pub fn paper_rigid_fit(
         });
     }
     let mut ge = g.clone();
-    for c in 0..2 {
-        ge.column_mut(c).scale_mut(1.0 / norms[c]);
+    for (c, norm) in norms.iter().enumerate() {
+        ge.column_mut(c).scale_mut(1.0 / norm);
     }
     let svd = ge.svd(true, true);
     let (smax, smin) = (svd.singular_values.max(), svd.singular_values.min());
@@ -172,7 +172,7 @@ pub fn paper_rigid_fit(
     } else {
         f64::INFINITY
     };
-    if !(smin > 1e-12 * smax) {
+    if smin.is_nan() || smin <= 1e-12 * smax {
         return Err(ChainIdError::Degenerate {
             what: "paper rigid fit",
             why: format!("η and ζ are collinear (condition number {condition_number:.3e})"),

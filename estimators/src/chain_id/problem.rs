@@ -107,6 +107,11 @@ pub(crate) struct Problem<'a> {
     pub(crate) b_box: (f64, f64),
 }
 
+/// Shortest record for `n` masses and `edge` samples dropped at each end.
+pub(crate) fn min_record_len(n: usize, edge: usize) -> usize {
+    20 * 2 * n + 10 + 2 * edge + 4
+}
+
 /// `(f_{j−1} + 10·f_j + f_{j+1})/12` for `j = 1..N−3`.
 pub(crate) fn triangle(f: &[f64]) -> Vec<f64> {
     (1..f.len().saturating_sub(2))
@@ -160,6 +165,38 @@ impl<'a> Problem<'a> {
     /// Sampling period.
     pub(crate) fn ts(&self) -> f64 {
         self.ts
+    }
+
+    /// Shortest record this cost accepts (the edges plus some samples per parameter).
+    pub(crate) fn min_len(&self) -> usize {
+        min_record_len(self.masses.len(), self.lo)
+    }
+
+    /// The same cost (filter, edges, box) on another record of at least
+    /// [`Problem::min_len`] samples, e.g. a prefix.
+    pub(crate) fn with_record<'b>(
+        &self,
+        rec: &ActuatorRecord<'b>,
+        act: &ActuatorParams,
+    ) -> Problem<'b>
+    where
+        'a: 'b,
+    {
+        let mut measured = measured_force(rec, act);
+        measured.truncate(rec.len() - 3);
+        let aligned = measured.len();
+        Problem {
+            masses: self.masses,
+            x0: rec.position,
+            w: hold_slopes(rec.position, rec.ts),
+            ts: rec.ts,
+            measured,
+            filter: self.filter,
+            lo: self.lo,
+            hi: aligned - self.lo,
+            k_box: self.k_box,
+            b_box: self.b_box,
+        }
     }
 
     /// RMS of the filtered measured force over the window.
@@ -216,8 +253,7 @@ impl<'a> Problem<'a> {
     ) -> Result<Vec<f64>, ChainIdError> {
         let (k, b) = form.chain(theta, self.masses.len());
         let inside = |v: &f64, (lo, hi): (f64, f64)| v.is_finite() && *v >= lo && *v <= hi;
-        if !(k.iter().all(|v| inside(v, self.k_box)) && b.iter().all(|v| inside(v, self.b_box)))
-        {
+        if !(k.iter().all(|v| inside(v, self.k_box)) && b.iter().all(|v| inside(v, self.b_box))) {
             return Err(ChainIdError::Numerical("parameter out of range"));
         }
         self.residual(&k, &b, segment)

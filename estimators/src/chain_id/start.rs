@@ -52,7 +52,7 @@ pub(crate) fn log_space(lo: f64, hi: f64, count: usize) -> Vec<f64> {
         .collect()
 }
 
-/// The grid's chain shapes (module docs); one (uniform) shape for `n = 1`.
+/// The grid's tapered chain shapes (module docs); one (uniform) shape for `n = 1`.
 pub(crate) fn shapes(n: usize, taper_max: f64, count: usize) -> Vec<Vec<f64>> {
     if n == 1 {
         return vec![vec![1.0]];
@@ -67,9 +67,27 @@ pub(crate) fn shapes(n: usize, taper_max: f64, count: usize) -> Vec<Vec<f64>> {
         .collect()
 }
 
+/// Uniform chains with one link `factor` times softer, then one link `factor` times
+/// stiffer (`2n` shapes; none for `n = 1` or `factor = 1`).
+pub(crate) fn odd_link_shapes(n: usize, factor: f64) -> Vec<Vec<f64>> {
+    if n == 1 || factor == 1.0 {
+        return Vec::new();
+    }
+    [1.0 / factor, factor]
+        .iter()
+        .flat_map(|&f| (0..n).map(move |j| (0..n).map(|i| if i == j { f } else { 1.0 }).collect()))
+        .collect()
+}
+
+/// A start of the fit: `(shape index, k, b)`.
+pub(crate) type Start = (usize, Vec<f64>, Vec<f64>);
+
 /// The grid axes.
 pub(crate) struct Grid {
+    /// The shapes; the first `ordered` form an ordered axis (the tapers), the others are
+    /// separate (their own 2-D grid each).
     pub shapes: Vec<Vec<f64>>,
+    ordered: usize,
     pub first_mode_hz: Vec<f64>,
     pub damping_ratio: Vec<f64>,
     lambda: Vec<f64>,
@@ -78,16 +96,20 @@ pub(crate) struct Grid {
 impl Grid {
     pub(crate) fn new(
         masses: &[f64],
-        shapes: Vec<Vec<f64>>,
+        tapers: Vec<Vec<f64>>,
+        others: Vec<Vec<f64>>,
         first_mode_hz: Vec<f64>,
         damping_ratio: Vec<f64>,
     ) -> Self {
+        let ordered = tapers.len();
+        let shapes: Vec<Vec<f64>> = tapers.into_iter().chain(others).collect();
         let lambda = shapes
             .iter()
             .map(|s| lowest_clamped_lambda(masses, s))
             .collect();
         Self {
             shapes,
+            ordered,
             first_mode_hz,
             damping_ratio,
             lambda,
@@ -131,7 +153,7 @@ impl Grid {
         problem: &Problem<'_>,
         segment: Option<usize>,
         count: usize,
-    ) -> Result<Vec<(usize, Vec<f64>, Vec<f64>)>, ChainIdError> {
+    ) -> Result<Vec<Start>, ChainIdError> {
         let (ni, nj, nl) = (
             self.shapes.len(),
             self.first_mode_hz.len(),
@@ -160,7 +182,12 @@ impl Grid {
                         continue;
                     }
                     let mut is_min = true;
-                    for a in i.saturating_sub(1)..(i + 2).min(ni) {
+                    let shape_range = if i < self.ordered {
+                        i.saturating_sub(1)..(i + 2).min(self.ordered)
+                    } else {
+                        i..i + 1
+                    };
+                    for a in shape_range {
                         for bb in j.saturating_sub(1)..(j + 2).min(nj) {
                             for d in l.saturating_sub(1)..(l + 2).min(nl) {
                                 is_min &= c <= cost[idx(a, bb, d)];
@@ -194,9 +221,11 @@ mod tests {
         // Uniform fixed–free chain: λ_1 = (k/m)·2(1 − cos(π/(2n+1))).
         for n in 1..6 {
             let l = lowest_clamped_lambda(&vec![0.2; n], &vec![1.0; n]);
-            let want =
-                2.0 * (1.0 - (std::f64::consts::PI / (2 * n + 1) as f64).cos()) / 0.2;
-            assert!((l - want).abs() < 1e-12 * want.max(1.0), "n={n}: {l} vs {want}");
+            let want = 2.0 * (1.0 - (std::f64::consts::PI / (2 * n + 1) as f64).cos()) / 0.2;
+            assert!(
+                (l - want).abs() < 1e-12 * want.max(1.0),
+                "n={n}: {l} vs {want}"
+            );
         }
     }
 
