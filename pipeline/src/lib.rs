@@ -4,6 +4,7 @@
 
 pub mod chain;
 pub mod coefficients;
+pub mod control;
 pub mod design;
 pub mod experiment;
 pub mod identify;
