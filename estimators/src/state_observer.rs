@@ -714,6 +714,9 @@ fn predict_fixed<const D: usize>(
         acc[i] = gamma[i] * u;
     }
     for (col, &zj) in phi_cols.chunks_exact(D).zip(z) {
+        let Ok(col) = <&[f64; D]>::try_from(col) else {
+            continue;
+        };
         for i in 0..D {
             acc[i] += col[i] * zj;
         }
