@@ -10,6 +10,10 @@ use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 use flexlab_model::RigConfig;
 
+mod netargs;
+mod record;
+mod recover;
+mod rig;
 mod table;
 
 /// Sensorless motion control of flexible systems: simulate, design, identify, validate.
@@ -30,6 +34,12 @@ enum Command {
     Sim(SimArgs),
     /// Print the designed model, weights, LQR gain and observer gain and eigenvalues.
     Design(DesignArgs),
+    /// Run the simulated rig as a zenoh node (publishes every sample, applies commands).
+    Rig(rig::RigCmd),
+    /// Record a rig's zenoh messages into an MCAP session file.
+    Record(record::RecordCmd),
+    /// Rebuild an MCAP session cut short (e.g. a killed recorder): summary, indexes, report.
+    Recover(recover::RecoverCmd),
 }
 
 /// Which rig: a preset or a TOML file.
@@ -99,6 +109,9 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
+        Command::Rig(args) => rig::run(args),
+        Command::Record(args) => record::run(args),
+        Command::Recover(args) => recover::run(args),
         Command::Sim(args) => {
             let cfg = args.rig.load()?;
             let report = flexlab_pipeline::sim::run(&cfg)

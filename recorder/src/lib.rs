@@ -1,1 +1,31 @@
-//! zenoh → MCAP recorder (issue 3). Not filled yet: this crate exists so the workspace layout is complete.
+//! flexlab's log layer (issue 3): sessions as MCAP files that standard tools read.
+//!
+//! * [`GapTracker`]: per-channel sample-index accounting (missing ranges, duplicates,
+//!   out-of-order arrivals, rig restarts), a sans-io state machine.
+//! * [`SessionWriter`]: one channel per `flexlab/<rig-id>/<topic>` key, protobuf with the
+//!   schema embedded, zstd chunks bounded by size and by log time, CRCs, indexes and summary,
+//!   `flexlab.*` metadata records. The payload is written as received (never decoded).
+//! * [`SessionReader`] / [`read_session`]: a front-to-back reader that needs no summary and
+//!   names file, channel, message and byte offset in its errors.
+//! * [`recover`]: rebuild a complete file from a killed recorder's file.
+//!
+//! The core does no clock reading: receive times and start times are passed in. The zenoh
+//! side (subscribing, the CLI) lives elsewhere and feeds [`SessionWriter::write`].
+
+pub mod gaps;
+pub mod reader;
+pub mod recover;
+pub mod synthetic;
+pub mod writer;
+
+pub use gaps::{ChannelGaps, GapTracker, IndexRange, Observation, SegmentGaps};
+pub use reader::{
+    read_session, ChannelInfo, Location, ReadError, RecordedMessage, Session, SessionReader,
+};
+pub use recover::{recover, RecoverError, RecoveredChannel, RecoveryReport};
+pub use writer::{
+    metadata, ChannelSummary, Compression, SessionInfo, SessionSummary, SessionWriter, WriteError,
+    WriterOptions, RECORDER_VERSION,
+};
+
+pub use flexlab_schemas::Topic;

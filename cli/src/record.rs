@@ -1,0 +1,267 @@
+//! `flexlab record`: a rig's zenoh messages into an MCAP session file.
+
+use std::collections::BTreeMap;
+use std::io::{IsTerminal, Write};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use clap::Args;
+use flexlab_recorder::{SessionInfo, SessionSummary, SessionWriter};
+use flexlab_transport::record::{record, unix_time_ns, RecordOptions, RecordStats};
+use flexlab_transport::{Role, TransportError};
+
+use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
+
+/// Record a rig's messages (every flexlab/<rig-id>/** key) into an MCAP file.
+///
+/// One channel per key, protobuf with the schema embedded, zstd chunks of ≤ 1 MiB and
+/// ≤ 100 ms, summary and indexes at close, log time = receive time, publish time = sample
+/// time; the rig configuration, recorder version, host and start time as metadata; at close
+/// the per-channel counts and the gap report (missing / duplicated sample indices, rig
+/// restarts), also printed. Connects to tcp/127.0.0.1:7447 unless --connect/--zenoh-config
+/// say otherwise; may start before the rig. Stops after --duration or on SIGINT/SIGTERM and
+/// closes the file properly. Exit status 1 if the file could not be written.
+#[derive(Debug, Args)]
+pub struct RecordCmd {
+    /// Rig id to record (flexlab/<rig-id>/**).
+    #[arg(long, default_value = "lab1", value_name = "ID")]
+    rig_id: String,
+    /// Output MCAP file.
+    #[arg(long, short = 'o', value_name = "FILE")]
+    out: PathBuf,
+    /// Stop after this long (e.g. 30s, 5m); default: until SIGINT/SIGTERM.
+    #[arg(long, value_parser = parse_duration, value_name = "DURATION")]
+    duration: Option<Duration>,
+    /// Overwrite the output file if it exists.
+    #[arg(long)]
+    force: bool,
+    /// No live status line on stderr.
+    #[arg(long)]
+    quiet: bool,
+    /// Print the final summary (counts, gaps) as JSON on stdout.
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
+}
+
+fn host_name() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|s| s.trim().to_string())
+        .ok()
+        .filter(|s| !s.is_empty())
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .unwrap_or_else(|| "unknown".to_string())
+}
+
+pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
+    flexlab_schemas::validate_rig_id(&args.rig_id)?;
+    if args.out.exists() && !args.force {
+        anyhow::bail!("{} exists (use --force to overwrite)", args.out.display());
+    }
+    let stop = stop_flag()?;
+    let zopts = args.zenoh.options();
+    let session = zopts.open(Role::Connect).context("starting the recorder")?;
+
+    let mut info = SessionInfo::new(host_name(), unix_time_ns());
+    info.rig_id = Some(args.rig_id.clone());
+    let mut extra = BTreeMap::new();
+    extra.insert(
+        "command".to_string(),
+        std::env::args().collect::<Vec<_>>().join(" "),
+    );
+    let (listen, connect) = zopts.endpoints(Role::Connect);
+    if let Some(f) = &zopts.config_file {
+        extra.insert("zenoh_config".to_string(), f.display().to_string());
+    } else {
+        extra.insert("zenoh_listen".to_string(), listen.join(","));
+        extra.insert("zenoh_connect".to_string(), connect.join(","));
+    }
+    info.extra = extra;
+    let mut writer = match SessionWriter::create(&args.out, info) {
+        Ok(w) => w,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return Ok(ExitCode::from(1));
+        }
+    };
+
+    let mut opts = RecordOptions::new(args.rig_id.clone());
+    opts.duration = args.duration;
+    let mut status = Status::new(&args.out, !args.quiet);
+    let result = record(&session, &opts, &mut writer, &stop, unix_time_ns, |s| {
+        status.show(s)
+    });
+    status.clear();
+    if let Err(e) = zenoh::Wait::wait(session.close()) {
+        tracing::warn!("closing the zenoh session: {e}");
+    }
+    let stats = match result {
+        Ok(s) => s,
+        Err(TransportError::Log(e)) => {
+            eprintln!("error: writing {}: {e}", args.out.display());
+            return Ok(ExitCode::from(1));
+        }
+        Err(e) => {
+            // Close what was recorded, then report the transport error.
+            let _ = writer.finish();
+            return Err(e).context("recording");
+        }
+    };
+    let summary = match writer.finish() {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("error: closing {}: {e}", args.out.display());
+            return Ok(ExitCode::from(1));
+        }
+    };
+    if args.json {
+        let v = serde_json::json!({
+            "file": args.out.display().to_string(),
+            "elapsed_s": stats.elapsed_s,
+            "configs": stats.configs,
+            "unknown_keys": stats.unknown_keys,
+            "undecodable": stats.undecodable,
+            "summary": summary,
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        print!("{}", report(&args.out, &stats, &summary));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The end-of-recording report: per-channel counts and the gap report.
+fn report(out: &std::path::Path, stats: &RecordStats, s: &SessionSummary) -> String {
+    let mut t = String::new();
+    t += &format!(
+        "{}: {} messages in {} chunks, {:.1} KiB, {:.1} s{}\n",
+        out.display(),
+        s.messages,
+        s.chunks,
+        s.bytes as f64 / 1024.0,
+        stats.elapsed_s,
+        if stats.configs == 0 {
+            " (no rig configuration received)"
+        } else {
+            ""
+        }
+    );
+    t += &format!(
+        "{:<34} {:>9} {:>9} {:>8} {:>6} {:>8}\n",
+        "channel", "messages", "received", "missing", "dup", "restarts"
+    );
+    for c in &s.channels {
+        let g = &c.gaps;
+        t += &format!(
+            "{:<34} {:>9} {:>9} {:>8} {:>6} {:>8}\n",
+            c.key, c.messages, g.received, g.missing, g.duplicates, g.restarts
+        );
+        if c.topic == "events" {
+            continue;
+        }
+        for (i, seg) in g.segments.iter().enumerate() {
+            if g.segments.len() > 1 || !seg.missing.is_empty() {
+                let missing: Vec<String> = seg.missing.iter().map(|r| r.to_string()).collect();
+                t += &format!(
+                    "  segment {i}: indices [{}, {}], {} received{}\n",
+                    seg.first_index,
+                    seg.last_index,
+                    seg.received,
+                    if missing.is_empty() {
+                        String::new()
+                    } else {
+                        format!(", missing {}", missing.join(" "))
+                    }
+                );
+            }
+        }
+    }
+    if stats.unknown_keys > 0 || stats.undecodable > 0 {
+        t += &format!(
+            "skipped {} messages on unknown keys; {} without a readable index\n",
+            stats.unknown_keys, stats.undecodable
+        );
+    }
+    t
+}
+
+/// The live status line on stderr: rate per channel, missing / repeated indices, file size.
+struct Status {
+    path: PathBuf,
+    enabled: bool,
+    tty: bool,
+    last: Option<(Instant, BTreeMap<flexlab_schemas::Topic, u64>)>,
+    last_print: Option<Instant>,
+    shown: bool,
+}
+
+impl Status {
+    fn new(path: &std::path::Path, enabled: bool) -> Self {
+        Self {
+            path: path.to_path_buf(),
+            enabled,
+            tty: std::io::stderr().is_terminal(),
+            last: None,
+            last_print: None,
+            shown: false,
+        }
+    }
+
+    fn show(&mut self, s: &RecordStats) {
+        if !self.enabled {
+            return;
+        }
+        let now = Instant::now();
+        let counts: BTreeMap<_, _> = s.channels.iter().map(|(t, c)| (*t, c.messages)).collect();
+        let mut parts = Vec::new();
+        if let Some((t0, prev)) = &self.last {
+            let dt = now.duration_since(*t0).as_secs_f64().max(1e-3);
+            for (topic, n) in &counts {
+                let rate = (n - prev.get(topic).copied().unwrap_or(0)) as f64 / dt;
+                parts.push(format!("{topic} {rate:.0}/s"));
+            }
+        }
+        self.last = Some((now, counts));
+        // Not a terminal: one line every 5 s instead of a line redrawn twice a second.
+        if !self.tty
+            && self
+                .last_print
+                .is_some_and(|t| now.duration_since(t).as_secs() < 5)
+        {
+            return;
+        }
+        self.last_print = Some(now);
+        let size = std::fs::metadata(&self.path).map(|m| m.len()).unwrap_or(0);
+        let repeated: u64 = s.channels.values().map(|c| c.repeated).sum();
+        let line = format!(
+            "rec {:.1}s | {} | {} msgs, missing {}, repeated {} | {:.1} MiB",
+            s.elapsed_s,
+            if parts.is_empty() {
+                "waiting".to_string()
+            } else {
+                parts.join("  ")
+            },
+            s.messages(),
+            s.missing(),
+            repeated,
+            size as f64 / (1024.0 * 1024.0)
+        );
+        let mut err = std::io::stderr().lock();
+        if self.tty {
+            let _ = write!(err, "\r\x1b[2K{line}");
+        } else {
+            let _ = writeln!(err, "{line}");
+        }
+        let _ = err.flush();
+        self.shown = true;
+    }
+
+    fn clear(&mut self) {
+        if self.enabled && self.tty && self.shown {
+            let _ = write!(std::io::stderr(), "\r\x1b[2K");
+        }
+    }
+}

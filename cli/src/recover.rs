@@ -1,0 +1,116 @@
+//! `flexlab recover`: rebuild a session file cut short (a killed recorder, a torn tail, a
+//! damaged chunk) into a complete MCAP, and report what was kept and lost.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::Args;
+use flexlab_recorder::RecoveryReport;
+
+/// Rebuild an MCAP session file without summary (e.g. after `kill -9` of the recorder):
+/// every complete chunk is kept, the summary, indexes and gap report are rebuilt, and what
+/// was lost (torn tail, damaged chunks, missing sample indices) is reported.
+#[derive(Debug, Args)]
+pub struct RecoverCmd {
+    /// The damaged or unfinished session file.
+    #[arg(value_name = "IN")]
+    input: PathBuf,
+    /// Where to write the rebuilt file.
+    #[arg(value_name = "OUT")]
+    output: PathBuf,
+    /// Overwrite OUT if it exists.
+    #[arg(long)]
+    force: bool,
+    /// Print the report as JSON on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+pub fn run(args: RecoverCmd) -> anyhow::Result<ExitCode> {
+    if args.output.exists() && !args.force {
+        anyhow::bail!(
+            "{} exists (use --force to overwrite)",
+            args.output.display()
+        );
+    }
+    let report = match flexlab_recorder::recover(&args.input, &args.output) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: recovering {}: {e}", args.input.display());
+            return Ok(ExitCode::from(1));
+        }
+    };
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{}", text(&report));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn text(r: &RecoveryReport) -> String {
+    let mut t = format!(
+        "{} -> {}: kept {} messages from {} chunks{}\n",
+        r.input,
+        r.output,
+        r.messages(),
+        r.chunks_read,
+        if r.input_had_summary {
+            " (the input was complete)"
+        } else {
+            " (the input had no summary)"
+        }
+    );
+    t += &format!(
+        "readable up to byte {} of {}; lost {} bytes at the end{}\n",
+        r.readable_until,
+        r.input_bytes,
+        r.unreadable_bytes,
+        r.stopped_by
+            .as_ref()
+            .map(|s| format!(" ({s})"))
+            .unwrap_or_default()
+    );
+    for s in &r.skipped_chunks {
+        t += &format!("skipped a damaged chunk: {s}\n");
+    }
+    t += &format!(
+        "{:<34} {:>9} {:>10} {:>8} {:>8}\n",
+        "channel", "kept", "last index", "missing", "restarts"
+    );
+    for c in &r.channels {
+        let gaps = r.output_summary.channel(&c.key).map(|s| &s.gaps);
+        t += &format!(
+            "{:<34} {:>9} {:>10} {:>8} {:>8}\n",
+            c.key,
+            c.messages,
+            c.last_index.map_or_else(|| "-".into(), |i| i.to_string()),
+            gaps.map_or(0, |g| g.missing),
+            gaps.map_or(0, |g| g.restarts),
+        );
+        if let Some(g) = gaps {
+            if c.key.ends_with("/events") {
+                continue;
+            }
+            for (seg, range) in g.missing_ranges() {
+                t += &format!(
+                    "  missing {range} (segment {seg}, {} samples)\n",
+                    range.len()
+                );
+            }
+        }
+    }
+    let lost: u64 = r
+        .output_summary
+        .channels
+        .iter()
+        .filter(|c| !c.key.ends_with("/events"))
+        .map(|c| c.gaps.missing)
+        .sum();
+    t += &format!(
+        "lost: {} bytes of unfinished chunk at the end ({}), {lost} sample messages missing inside the kept range\n",
+        r.unreadable_bytes,
+        if r.unreadable_bytes == 0 { "none" } else { "the open chunk at the crash" },
+    );
+    t
+}

@@ -1,0 +1,425 @@
+//! `flexlab rig` and `flexlab record` as separate processes over loopback zenoh (each test
+//! on its own free port, so they run side by side):
+//!
+//! 1. every sample index arrives, with no gap, and the values equal an in-process `Rig`
+//!    run with the same seed and input, bit for bit;
+//! 2. `kill -9` of the recorder, then `flexlab recover`: everything up to at most one chunk
+//!    (100 ms) before the kill is there, contiguous;
+//! 3. the rig killed and restarted mid-recording: the gap report names the missing range.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use flexlab_model::RigConfig;
+use flexlab_recorder::{read_session, IndexRange, Session};
+use flexlab_rig::{Rig, RigOptions};
+use flexlab_schemas::{ActuatorEncoder, AuxEncoders, CurrentCommand, MotorCurrent, Topic};
+use flexlab_transport::net::{free_loopback_port, loopback_endpoint};
+use flexlab_transport::Excitation;
+
+const SAMPLE_TOPICS: [Topic; 4] = [
+    Topic::ActuatorCurrent,
+    Topic::ActuatorEncoder,
+    Topic::AuxEncoders,
+    Topic::CommandCurrent,
+];
+
+fn flexlab() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_flexlab"));
+    c.env_remove("RUST_LOG");
+    c
+}
+
+fn endpoint() -> String {
+    loopback_endpoint(free_loopback_port().expect("a free port"))
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("flexlab-record-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).expect("temp dir");
+    d
+}
+
+fn unix_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .expect("clock")
+        .as_nanos() as u64
+}
+
+fn spawn_recorder(rig_id: &str, out: &Path, ep: &str) -> Child {
+    flexlab()
+        .args([
+            "record",
+            "--rig-id",
+            rig_id,
+            "--quiet",
+            "--json",
+            "--connect",
+            ep,
+        ])
+        .arg("--out")
+        .arg(out)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawning flexlab record")
+}
+
+fn rig_command(rig_id: &str, ep: &str, extra: &[&str]) -> Command {
+    let mut c = flexlab();
+    c.args([
+        "rig", "--preset", "lab", "--rig-id", rig_id, "--listen", ep, "--json",
+    ])
+    .args(extra)
+    .stdout(Stdio::piped())
+    .stderr(Stdio::piped());
+    c
+}
+
+fn signal(child: &Child, sig: &str) {
+    let st = Command::new("kill")
+        .args([sig, &child.id().to_string()])
+        .status()
+        .expect("kill");
+    assert!(st.success(), "kill {sig} failed");
+}
+
+/// Wait for `child` at most `limit`; kill it and panic on timeout.
+fn wait_output(mut child: Child, limit: Duration, what: &str) -> Output {
+    let t0 = Instant::now();
+    loop {
+        if child.try_wait().expect("try_wait").is_some() {
+            return child.wait_with_output().expect("output");
+        }
+        if t0.elapsed() > limit {
+            let _ = child.kill();
+            let out = child.wait_with_output().expect("output");
+            panic!(
+                "{what} did not finish within {limit:?}; stderr:\n{}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn ok(out: &Output, what: &str) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "{what} failed ({:?}):\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!(
+            "{what}: stdout is not JSON ({e}):\n{}",
+            String::from_utf8_lossy(&out.stdout)
+        )
+    })
+}
+
+fn indices(s: &Session, topic: Topic) -> Vec<u64> {
+    s.messages_on(topic).map(|m| m.index).collect()
+}
+
+fn assert_contiguous(ix: &[u64], from: u64, what: &str) {
+    for (i, &k) in ix.iter().enumerate() {
+        assert_eq!(k, from + i as u64, "{what}: index {i} is {k}");
+    }
+}
+
+#[test]
+fn rig_and_recorder_over_loopback_bit_for_bit() {
+    let t0 = Instant::now();
+    let dir = temp_dir("bits");
+    let out = dir.join("session.mcap");
+    let ep = endpoint();
+    let n = 3000u64;
+    let rec = spawn_recorder("t1", &out, &ep);
+    let rig = rig_command(
+        "t1",
+        &ep,
+        &[
+            "--fast",
+            "--excite",
+            "multisine",
+            "--samples",
+            &n.to_string(),
+        ],
+    )
+    .args(["--wait-subscribers", "20s"])
+    .spawn()
+    .expect("spawning flexlab rig");
+    let rig_report = ok(&wait_output(rig, Duration::from_secs(20), "rig"), "rig");
+    assert_eq!(rig_report["samples"], n);
+    std::thread::sleep(Duration::from_millis(300));
+    signal(&rec, "-INT");
+    let rec_report = ok(
+        &wait_output(rec, Duration::from_secs(10), "recorder"),
+        "recorder",
+    );
+
+    // The recorder's own report: four sample channels, n each, clean.
+    let channels = rec_report["summary"]["channels"]
+        .as_array()
+        .expect("channels");
+    for topic in SAMPLE_TOPICS {
+        let key = topic.key("t1");
+        let c = channels
+            .iter()
+            .find(|c| c["key"] == key.as_str())
+            .unwrap_or_else(|| panic!("no channel {key}"));
+        assert_eq!(c["messages"], n, "{key}");
+        assert_eq!(c["gaps"]["missing"], 0, "{key}");
+        assert_eq!(c["gaps"]["duplicates"], 0, "{key}");
+    }
+
+    // The file, with the project's reader.
+    let s = read_session(&out).expect("reading the session");
+    assert!(s.finished, "the recorder closed the file");
+    let cfg = RigConfig::lab();
+    assert_eq!(s.rig_config(), Some(cfg.to_toml().as_str()));
+    for topic in SAMPLE_TOPICS {
+        let ix = indices(&s, topic);
+        assert_eq!(ix.len() as u64, n, "{topic}");
+        assert_contiguous(&ix, 0, topic.suffix());
+        for m in s.messages_on(topic) {
+            assert_eq!(m.time_ns, m.index * 1_000_000, "publish time = sample time");
+            assert!(m.log_time_ns > 1_600_000_000_000_000_000, "receive time");
+        }
+    }
+    // Values against an in-process rig: same seed, same input.
+    let cur = s.decode_all::<MotorCurrent>().expect("current");
+    let enc = s.decode_all::<ActuatorEncoder>().expect("encoder");
+    let aux = s.decode_all::<AuxEncoders>().expect("aux");
+    let cmd = s.decode_all::<CurrentCommand>().expect("command");
+    let ex = Excitation::multisine();
+    let mut rig = Rig::new(&cfg, RigOptions::default()).expect("rig");
+    for k in 0..n as usize {
+        let f = rig.frame().clone();
+        assert_eq!(
+            cur[k].current().to_bits(),
+            f.actuator.current.to_bits(),
+            "current {k}"
+        );
+        assert_eq!(
+            enc[k].position().to_bits(),
+            f.actuator.position.to_bits(),
+            "x0 {k}"
+        );
+        assert_eq!(
+            enc[k].velocity().to_bits(),
+            f.actuator.velocity.to_bits(),
+            "v0 {k}"
+        );
+        let a: Vec<u64> = aux[k].positions.iter().map(|x| x.to_bits()).collect();
+        let b: Vec<u64> = f.aux.iter().map(|x| x.to_bits()).collect();
+        assert_eq!(a, b, "aux {k}");
+        let u = ex.command(k as u64, cfg.ts);
+        assert_eq!(cmd[k].current().to_bits(), u.to_bits(), "command {k}");
+        rig.step(u);
+    }
+    eprintln!("bit-for-bit test: {:.1} s", t0.elapsed().as_secs_f64());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn killed_recorder_is_recovered_up_to_the_last_chunk() {
+    let t0 = Instant::now();
+    let dir = temp_dir("crash");
+    let out = dir.join("killed.mcap");
+    let fixed = dir.join("recovered.mcap");
+    let ep = endpoint();
+    let mut rec = spawn_recorder("t2", &out, &ep);
+    let rig = rig_command(
+        "t2",
+        &ep,
+        &["--realtime", "--excite", "multisine", "--duration", "20s"],
+    )
+    .args(["--wait-subscribers", "20s"])
+    .spawn()
+    .expect("spawning flexlab rig");
+    // Let the recorder receive for ~2 s (the rig starts once it is subscribed).
+    let started = Instant::now();
+    while std::fs::metadata(&out).map_or(0, |m| m.len()) < 20_000 {
+        assert!(
+            started.elapsed() < Duration::from_secs(10),
+            "no data recorded"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    std::thread::sleep(Duration::from_secs(2));
+    let kill_ns = unix_ns();
+    rec.kill().expect("kill -9 the recorder");
+    let _ = rec.wait();
+    signal(&rig, "-INT");
+    let rig_report = ok(&wait_output(rig, Duration::from_secs(10), "rig"), "rig");
+
+    // The project's reader takes the file as it is (no summary).
+    let raw = read_session(&out).expect("reading the killed recorder's file");
+    assert!(!raw.finished);
+
+    let rep = flexlab()
+        .args(["recover", "--json"])
+        .arg(&out)
+        .arg(&fixed)
+        .output()
+        .expect("flexlab recover");
+    let report = ok(&rep, "recover");
+    assert_eq!(report["input_had_summary"], false);
+
+    let s = read_session(&fixed).expect("reading the recovered file");
+    assert!(s.finished);
+    let mut lost_ms = 0.0_f64;
+    for topic in SAMPLE_TOPICS {
+        let ix = indices(&s, topic);
+        assert!(ix.len() > 1500, "{topic}: only {} samples kept", ix.len());
+        assert_contiguous(&ix, 0, topic.suffix());
+        let last = s.messages_on(topic).last().expect("a message");
+        let behind = kill_ns.saturating_sub(last.log_time_ns) as f64 * 1e-6;
+        lost_ms = lost_ms.max(behind);
+        // One chunk is at most 100 ms of receive time; the writer's tick runs every 10 ms.
+        assert!(
+            behind <= 120.0,
+            "{topic}: last kept sample received {behind:.1} ms before the kill"
+        );
+        let ch = report["channels"]
+            .as_array()
+            .expect("channels")
+            .iter()
+            .find(|c| c["key"] == topic.key("t2").as_str())
+            .expect("channel in the report");
+        assert_eq!(ch["messages"], ix.len() as u64);
+        assert_eq!(ch["last_index"], *ix.last().expect("an index"));
+    }
+    // The text report says what was kept and lost.
+    let text = flexlab()
+        .args(["recover", "--force"])
+        .arg(&out)
+        .arg(&fixed)
+        .output()
+        .expect("flexlab recover");
+    assert!(text.status.success());
+    let text = String::from_utf8_lossy(&text.stdout);
+    assert!(text.contains("lost:"), "{text}");
+    eprintln!(
+        "crash test: kept {} samples of {} published; newest kept sample received {lost_ms:.1} ms before the kill; {:.1} s\n{text}",
+        indices(&s, Topic::ActuatorEncoder).len(),
+        rig_report["samples"],
+        t0.elapsed().as_secs_f64()
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn restarted_rig_gap_is_reported_exactly() {
+    let t0 = Instant::now();
+    let dir = temp_dir("restart");
+    let out = dir.join("restart.mcap");
+    let ep = endpoint();
+    let rec = spawn_recorder("t3", &out, &ep);
+    let mut first = rig_command(
+        "t3",
+        &ep,
+        &["--realtime", "--excite", "multisine", "--duration", "20s"],
+    )
+    .args(["--wait-subscribers", "20s"])
+    .spawn()
+    .expect("spawning flexlab rig");
+    let started = Instant::now();
+    while std::fs::metadata(&out).map_or(0, |m| m.len()) < 20_000 {
+        assert!(
+            started.elapsed() < Duration::from_secs(10),
+            "no data recorded"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    std::thread::sleep(Duration::from_millis(1500));
+    first.kill().expect("kill -9 the rig");
+    let _ = first.wait();
+    std::thread::sleep(Duration::from_millis(200));
+    // The restarted rig does not wait for the recorder: what it sends before the recorder
+    // has reconnected is lost, and must be reported as exactly that range.
+    let second = rig_command(
+        "t3",
+        &ep,
+        &["--realtime", "--excite", "multisine", "--samples", "2000"],
+    )
+    .spawn()
+    .expect("spawning the second rig");
+    let second = ok(&wait_output(second, Duration::from_secs(15), "rig"), "rig");
+    std::thread::sleep(Duration::from_millis(300));
+    signal(&rec, "-INT");
+    let rec_report = ok(
+        &wait_output(rec, Duration::from_secs(10), "recorder"),
+        "recorder",
+    );
+
+    let s = read_session(&out).expect("reading the session");
+    assert!(s.finished);
+    let gaps = s.gaps().expect("gap metadata").expect("a gap report");
+    let channels = rec_report["summary"]["channels"]
+        .as_array()
+        .expect("channels");
+    for topic in SAMPLE_TOPICS {
+        let key = topic.key("t3");
+        let ix = indices(&s, topic);
+        // Split where the numbering went back.
+        let cut = ix
+            .windows(2)
+            .position(|w| w[1] <= w[0])
+            .map(|p| p + 1)
+            .expect("the restart in the file");
+        let (a, b) = ix.split_at(cut);
+        assert_contiguous(a, 0, &format!("{key} before the restart"));
+        let k = b[0];
+        assert_contiguous(b, k, &format!("{key} after the restart"));
+        assert_eq!(
+            *b.last().expect("last"),
+            1999,
+            "{key}: the second rig's last sample"
+        );
+        assert!(
+            k > 0,
+            "{key}: the recorder saw the second rig from its first sample"
+        );
+
+        let g = &gaps[&key];
+        assert_eq!(g.restarts, 1, "{key}");
+        assert_eq!(g.segments.len(), 2, "{key}");
+        assert!(g.segments[0].missing.is_empty(), "{key}");
+        assert_eq!(g.segments[0].last_index, *a.last().expect("last"), "{key}");
+        assert_eq!(
+            g.segments[1].missing,
+            vec![IndexRange {
+                first: 0,
+                last: k - 1
+            }],
+            "{key}: the missing range"
+        );
+        assert_eq!(g.missing, k, "{key}");
+        // The recorder printed the same report.
+        let c = channels
+            .iter()
+            .find(|c| c["key"] == key.as_str())
+            .expect("channel");
+        assert_eq!(
+            c["gaps"]["segments"][1]["missing"][0]["last"],
+            k - 1,
+            "{key}"
+        );
+    }
+    eprintln!(
+        "restart test: second rig's first recorded sample {} (rig's own estimate of unmatched: {}); {:.1} s",
+        indices(&s, Topic::ActuatorEncoder)
+            .windows(2)
+            .find(|w| w[1] <= w[0])
+            .map_or(0, |w| w[1]),
+        second["unmatched"],
+        t0.elapsed().as_secs_f64()
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

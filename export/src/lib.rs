@@ -1,0 +1,272 @@
+//! Streaming export of a replay's per-sample results (issue 4): Parquet and CSV through
+//! polars, a Rerun `.rrd` recording, and PNG plots of estimate against ground truth in the
+//! spirit of the paper's Figs. 6–9.
+//!
+//! Every writer is a [`RowSink`]: rows are pushed one at a time and buffered in bounded
+//! chunks (Parquet/CSV: [`CHUNK_ROWS`] rows, one Parquet row group each; `.rrd`:
+//! [`RRD_BATCH_ROWS`] rows per `send_columns` batch; plots: min/max decimation into a fixed
+//! number of buckets), so memory does not grow with the length of the replay.
+//!
+//! ```no_run
+//! use flexlab_export::{csv_writer, parquet_writer, ColumnSet, Fanout, Row, RowSink};
+//! # fn main() -> Result<(), flexlab_export::ExportError> {
+//! let columns = ColumnSet { n: 2, has_aux: true };
+//! let mut sink = Fanout::new(vec![
+//!     parquet_writer("out/replay.parquet", &columns)?,
+//!     csv_writer("out/replay.csv", &columns)?,
+//! ]);
+//! let estimate = [0.0; 6];
+//! let aux = [0.0; 2];
+//! sink.push(&Row {
+//!     index: 0,
+//!     time_s: 0.0,
+//!     current: 0.0,
+//!     position: 0.0,
+//!     velocity: 0.0,
+//!     disturbance: 0.0,
+//!     reaction_force: 0.0,
+//!     command: 0.0,
+//!     saturated: false,
+//!     estimate: &estimate,
+//!     aux: Some(&aux),
+//! })?;
+//! Box::new(sink).finish()?;
+//! # Ok(())
+//! # }
+//! ```
+
+use std::path::{Path, PathBuf};
+
+mod columns;
+mod plot;
+mod rrd;
+mod table;
+
+pub use plot::{plot_files, plot_writer, PlotOptions};
+pub use rrd::{rrd_writer, RRD_BATCH_ROWS};
+pub use table::{csv_writer, parquet_writer, CHUNK_ROWS};
+
+/// Which columns a replay produces.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ColumnSet {
+    /// Chain masses `n` (the estimate has `2(n + 1)` entries: `x0..xn, v0..vn`).
+    pub n: usize,
+    /// Whether the auxiliary encoders (ground truth `x1..xn`) were logged: adds the
+    /// `x{j}_true` and `x{j}_err` columns.
+    pub has_aux: bool,
+}
+
+impl ColumnSet {
+    /// Length of [`Row::estimate`]: `2(n + 1)`.
+    pub fn estimate_len(&self) -> usize {
+        2 * (self.n + 1)
+    }
+
+    /// Column names of the Parquet and CSV files, in order: `index, time_s, current,
+    /// position, velocity, disturbance, reaction_force, command, saturated, x0_hat..xn_hat,
+    /// v0_hat..vn_hat` and, with `has_aux`, `x1_true..xn_true, x1_err..xn_err`
+    /// (error = truth − estimate).
+    pub fn column_names(&self) -> Vec<String> {
+        let mut names: Vec<String> = [
+            "index",
+            "time_s",
+            "current",
+            "position",
+            "velocity",
+            "disturbance",
+            "reaction_force",
+            "command",
+            "saturated",
+        ]
+        .iter()
+        .map(|s| (*s).to_string())
+        .collect();
+        names.extend((0..=self.n).map(|j| format!("x{j}_hat")));
+        names.extend((0..=self.n).map(|j| format!("v{j}_hat")));
+        if self.has_aux {
+            names.extend((1..=self.n).map(|j| format!("x{j}_true")));
+            names.extend((1..=self.n).map(|j| format!("x{j}_err")));
+        }
+        names
+    }
+}
+
+/// One replayed sample, borrowed from the replay engine.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Row<'a> {
+    /// Sample index.
+    pub index: u64,
+    /// Sample time (s).
+    pub time_s: f64,
+    /// Measured motor current (A).
+    pub current: f64,
+    /// Measured actuator encoder position (m).
+    pub position: f64,
+    /// Measured drive velocity (m/s).
+    pub velocity: f64,
+    /// Disturbance estimate (N).
+    pub disturbance: f64,
+    /// Reaction-force estimate (N).
+    pub reaction_force: f64,
+    /// Current command for the next interval (A).
+    pub command: f64,
+    /// Whether the command saturated.
+    pub saturated: bool,
+    /// State estimate `[x0..xn, v0..vn]` (m, m/s), `2(n + 1)` entries.
+    pub estimate: &'a [f64],
+    /// Ground truth `x1..xn` (m) from the auxiliary encoders, when logged for this sample.
+    /// Written as null (Parquet/CSV) or left out (`.rrd`, plots) when `None` and the
+    /// [`ColumnSet`] has aux; ignored when it has not.
+    pub aux: Option<&'a [f64]>,
+}
+
+/// A streaming destination of rows.
+pub trait RowSink: Send {
+    /// Append one row.
+    fn push(&mut self, row: &Row<'_>) -> Result<(), ExportError>;
+    /// Write what is buffered and close the output (footers, flush). Must be called: a
+    /// sink dropped without it leaves an incomplete file.
+    fn finish(self: Box<Self>) -> Result<(), ExportError>;
+}
+
+/// Every row to several sinks (e.g. Parquet, CSV, `.rrd` and plots from one replay).
+pub struct Fanout {
+    sinks: Vec<Box<dyn RowSink>>,
+}
+
+impl Fanout {
+    /// Fan out to `sinks`, in order.
+    pub fn new(sinks: Vec<Box<dyn RowSink>>) -> Self {
+        Self { sinks }
+    }
+}
+
+impl RowSink for Fanout {
+    fn push(&mut self, row: &Row<'_>) -> Result<(), ExportError> {
+        self.sinks.iter_mut().try_for_each(|s| s.push(row))
+    }
+
+    /// Finishes every sink, even after one failed; returns the first error.
+    fn finish(self: Box<Self>) -> Result<(), ExportError> {
+        let mut first = Ok(());
+        for sink in self.sinks {
+            let r = sink.finish();
+            if first.is_ok() {
+                first = r;
+            }
+        }
+        first
+    }
+}
+
+/// Errors of the writers; each names the output file.
+#[derive(Debug, thiserror::Error)]
+pub enum ExportError {
+    /// Creating, writing or flushing the file.
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// polars (Parquet or CSV encoding).
+    #[error("{}: {source}", path.display())]
+    Polars {
+        path: PathBuf,
+        #[source]
+        source: polars::error::PolarsError,
+    },
+    /// The Rerun recording stream.
+    #[error("{}: rerun: {message}", path.display())]
+    Rerun { path: PathBuf, message: String },
+    /// Drawing or encoding a plot.
+    #[error("{}: plot: {message}", path.display())]
+    Plot { path: PathBuf, message: String },
+    /// A row that does not match the [`ColumnSet`].
+    #[error("{}: sample {index}: {what}", path.display())]
+    Shape {
+        path: PathBuf,
+        index: u64,
+        what: String,
+    },
+    /// A sink used after an earlier error left it unusable.
+    #[error("{}: writer unusable after an earlier error", path.display())]
+    Poisoned { path: PathBuf },
+}
+
+impl ExportError {
+    /// The output file (or plot) the error is about.
+    pub fn path(&self) -> &Path {
+        match self {
+            Self::Io { path, .. }
+            | Self::Polars { path, .. }
+            | Self::Rerun { path, .. }
+            | Self::Plot { path, .. }
+            | Self::Shape { path, .. }
+            | Self::Poisoned { path } => path,
+        }
+    }
+}
+
+/// Check a row against the column set.
+pub(crate) fn check_row(path: &Path, columns: &ColumnSet, row: &Row<'_>) -> Result<(), ExportError> {
+    let shape = |what: String| ExportError::Shape {
+        path: path.to_path_buf(),
+        index: row.index,
+        what,
+    };
+    if row.estimate.len() != columns.estimate_len() {
+        return Err(shape(format!(
+            "estimate has {} entries, expected 2(n+1) = {}",
+            row.estimate.len(),
+            columns.estimate_len()
+        )));
+    }
+    if columns.has_aux {
+        if let Some(aux) = row.aux {
+            if aux.len() != columns.n {
+                return Err(shape(format!(
+                    "aux has {} entries, expected n = {}",
+                    aux.len(),
+                    columns.n
+                )));
+            }
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn column_names_follow_the_contract() {
+        let names = ColumnSet { n: 2, has_aux: true }.column_names();
+        assert_eq!(
+            names,
+            [
+                "index",
+                "time_s",
+                "current",
+                "position",
+                "velocity",
+                "disturbance",
+                "reaction_force",
+                "command",
+                "saturated",
+                "x0_hat",
+                "x1_hat",
+                "x2_hat",
+                "v0_hat",
+                "v1_hat",
+                "v2_hat",
+                "x1_true",
+                "x2_true",
+                "x1_err",
+                "x2_err"
+            ]
+        );
+        assert_eq!(ColumnSet { n: 3, has_aux: false }.column_names().len(), 9 + 8);
+    }
+}

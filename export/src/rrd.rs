@@ -1,0 +1,266 @@
+//! A Rerun recording saved to an `.rrd` file. Scalars are sent column-wise in batches of
+//! [`RRD_BATCH_ROWS`] rows (`send_columns` with `Scalars` columns) on two timelines:
+//! `sample` (sequence, the sample index) and `time` (duration, the sample time).
+//!
+//! Entities (one scalar series each; the units are in the series names):
+//! - `/actuator/{current,command,saturated,position,velocity}`: measured current, the
+//!   command, saturation as 0/1, encoder position and drive velocity;
+//! - `/observer/{disturbance,reaction_force}`: the force estimates;
+//! - `/mass{j}/position/estimate`, `/mass{j}/velocity/estimate` for `j = 0..=n`;
+//! - with aux, `/mass{j}/position/{truth,error}` for `j = 1..=n` (error = truth −
+//!   estimate), only at the samples whose truth was logged.
+
+use std::path::{Path, PathBuf};
+
+use rerun::{RecordingStream, RecordingStreamBuilder, Scalars, SeriesLines, TimeColumn};
+
+use crate::{check_row, ColumnSet, ExportError, Row, RowSink};
+
+/// Rows per `send_columns` batch.
+pub const RRD_BATCH_ROWS: usize = 1 << 14;
+
+/// Batches between blocking flushes: bounds what is in flight between the caller, the
+/// SDK's batcher and the file-writer thread (the SDK's own queues allow far more).
+const FLUSH_EVERY_BATCHES: usize = 16;
+
+/// One scalar entity and its buffered values.
+struct Series {
+    entity: String,
+    values: Vec<f64>,
+}
+
+struct RrdSink {
+    path: PathBuf,
+    columns: ColumnSet,
+    rec: Option<RecordingStream>,
+    index: Vec<i64>,
+    time: Vec<f64>,
+    /// Every-sample series: actuator, observer, estimates.
+    series: Vec<Series>,
+    /// Samples with truth (own time columns).
+    aux_index: Vec<i64>,
+    aux_time: Vec<f64>,
+    /// `truth_j`, then `error_j`, for `j = 1..=n`.
+    aux_series: Vec<Series>,
+    batches: usize,
+    poisoned: bool,
+}
+
+fn entity_names(columns: &ColumnSet) -> (Vec<(String, String)>, Vec<(String, String)>) {
+    let mut every: Vec<(String, String)> = [
+        ("/actuator/current", "current (A)"),
+        ("/actuator/command", "command (A)"),
+        ("/actuator/saturated", "saturated (0/1)"),
+        ("/actuator/position", "encoder position (m)"),
+        ("/actuator/velocity", "drive velocity (m/s)"),
+        ("/observer/disturbance", "disturbance estimate (N)"),
+        ("/observer/reaction_force", "reaction force estimate (N)"),
+    ]
+    .iter()
+    .map(|(e, l)| ((*e).to_string(), (*l).to_string()))
+    .collect();
+    for j in 0..=columns.n {
+        every.push((
+            format!("/mass{j}/position/estimate"),
+            format!("x{j} estimate (m)"),
+        ));
+    }
+    for j in 0..=columns.n {
+        every.push((
+            format!("/mass{j}/velocity/estimate"),
+            format!("v{j} estimate (m/s)"),
+        ));
+    }
+    let mut aux = Vec::new();
+    if columns.has_aux {
+        for j in 1..=columns.n {
+            aux.push((
+                format!("/mass{j}/position/truth"),
+                format!("x{j} truth (m)"),
+            ));
+        }
+        for j in 1..=columns.n {
+            aux.push((
+                format!("/mass{j}/position/error"),
+                format!("x{j} error, truth - estimate (m)"),
+            ));
+        }
+    }
+    (every, aux)
+}
+
+impl RrdSink {
+    fn rerun_err(&self, e: impl std::fmt::Display) -> ExportError {
+        ExportError::Rerun {
+            path: self.path.clone(),
+            message: e.to_string(),
+        }
+    }
+
+    fn send_batch(&mut self) -> Result<(), ExportError> {
+        let Some(rec) = self.rec.as_ref() else {
+            return Err(ExportError::Poisoned {
+                path: self.path.clone(),
+            });
+        };
+        let send = |rec: &RecordingStream,
+                    index: &[i64],
+                    time: &[f64],
+                    series: &mut [Series]|
+         -> Result<(), String> {
+            if index.is_empty() {
+                return Ok(());
+            }
+            let sample = TimeColumn::new_sequence("sample", index.iter().copied());
+            let seconds = TimeColumn::new_duration_secs("time", time.iter().copied());
+            for s in series.iter_mut() {
+                let values = std::mem::take(&mut s.values);
+                let cols = Scalars::new(values)
+                    .columns_of_unit_batches()
+                    .map_err(|e| format!("{}: {e}", s.entity))?;
+                rec.send_columns(s.entity.as_str(), [sample.clone(), seconds.clone()], cols)
+                    .map_err(|e| format!("{}: {e}", s.entity))?;
+                s.values.reserve(RRD_BATCH_ROWS);
+            }
+            Ok(())
+        };
+        let result = send(rec, &self.index, &self.time, &mut self.series).and_then(|()| {
+            send(rec, &self.aux_index, &self.aux_time, &mut self.aux_series)
+        });
+        self.index.clear();
+        self.time.clear();
+        self.aux_index.clear();
+        self.aux_time.clear();
+        if let Err(e) = result {
+            self.poisoned = true;
+            return Err(self.rerun_err(e));
+        }
+        self.batches += 1;
+        if self.batches % FLUSH_EVERY_BATCHES == 0 {
+            if let Err(e) = rec.flush_blocking() {
+                self.poisoned = true;
+                return Err(self.rerun_err(e));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl RowSink for RrdSink {
+    fn push(&mut self, row: &Row<'_>) -> Result<(), ExportError> {
+        if self.poisoned {
+            return Err(ExportError::Poisoned {
+                path: self.path.clone(),
+            });
+        }
+        check_row(&self.path, &self.columns, row)?;
+        let index = i64::try_from(row.index).unwrap_or(i64::MAX);
+        self.index.push(index);
+        self.time.push(row.time_s);
+        let fixed = [
+            row.current,
+            row.command,
+            if row.saturated { 1.0 } else { 0.0 },
+            row.position,
+            row.velocity,
+            row.disturbance,
+            row.reaction_force,
+        ];
+        for (s, v) in self
+            .series
+            .iter_mut()
+            .zip(fixed.iter().chain(row.estimate))
+        {
+            s.values.push(*v);
+        }
+        if self.columns.has_aux {
+            if let Some(aux) = row.aux {
+                let n = self.columns.n;
+                self.aux_index.push(index);
+                self.aux_time.push(row.time_s);
+                let (truth, err) = self.aux_series.split_at_mut(n);
+                for j in 0..n {
+                    truth[j].values.push(aux[j]);
+                    err[j].values.push(aux[j] - row.estimate[j + 1]);
+                }
+            }
+        }
+        if self.index.len() >= RRD_BATCH_ROWS {
+            self.send_batch()?;
+        }
+        Ok(())
+    }
+
+    fn finish(mut self: Box<Self>) -> Result<(), ExportError> {
+        if self.poisoned {
+            return Err(ExportError::Poisoned {
+                path: self.path.clone(),
+            });
+        }
+        self.send_batch()?;
+        let Some(rec) = self.rec.take() else {
+            return Err(ExportError::Poisoned {
+                path: self.path.clone(),
+            });
+        };
+        rec.flush_blocking().map_err(|e| self.rerun_err(e))?;
+        // The last handle: dropping it ends the file-writer thread, which writes the footer.
+        drop(rec);
+        // The SDK's file sink reports write errors only in its log: check the result.
+        match std::fs::metadata(&self.path) {
+            Ok(m) if m.len() > 0 => Ok(()),
+            Ok(_) => Err(self.rerun_err("the recording file is empty")),
+            Err(source) => Err(ExportError::Io {
+                path: self.path.clone(),
+                source,
+            }),
+        }
+    }
+}
+
+/// A Rerun recording of every row, saved to `path` (`.rrd`), with application id `app_id`.
+/// Rerun's `RERUN=off` environment switch is overridden: the file is always written.
+pub fn rrd_writer(
+    path: impl AsRef<Path>,
+    app_id: &str,
+    columns: &ColumnSet,
+) -> Result<Box<dyn RowSink>, ExportError> {
+    let path = path.as_ref().to_path_buf();
+    let err = |message: String| ExportError::Rerun {
+        path: path.clone(),
+        message,
+    };
+    let app = rerun::ApplicationId::try_new(app_id)
+        .map_err(|e| err(format!("application id {app_id:?}: {e}")))?;
+    let rec = RecordingStreamBuilder::new(app)
+        .enabled(true)
+        .save(&path)
+        .map_err(|e| err(e.to_string()))?;
+    let (every, aux) = entity_names(columns);
+    for (entity, label) in every.iter().chain(&aux) {
+        rec.log_static(entity.as_str(), &SeriesLines::new().with_names([label.as_str()]))
+            .map_err(|e| err(format!("{entity}: {e}")))?;
+    }
+    let make = |names: Vec<(String, String)>| {
+        names
+            .into_iter()
+            .map(|(entity, _)| Series {
+                entity,
+                values: Vec::with_capacity(RRD_BATCH_ROWS),
+            })
+            .collect::<Vec<_>>()
+    };
+    Ok(Box::new(RrdSink {
+        columns: *columns,
+        rec: Some(rec),
+        index: Vec::with_capacity(RRD_BATCH_ROWS),
+        time: Vec::with_capacity(RRD_BATCH_ROWS),
+        series: make(every),
+        aux_index: Vec::with_capacity(RRD_BATCH_ROWS),
+        aux_time: Vec::with_capacity(RRD_BATCH_ROWS),
+        aux_series: make(aux),
+        batches: 0,
+        poisoned: false,
+        path,
+    }))
+}

@@ -1,0 +1,190 @@
+//! Parquet and CSV through polars' batched writers: rows are buffered into chunks of
+//! [`CHUNK_ROWS`] and each chunk is written (one Parquet row group per chunk), so memory
+//! stays bounded whatever the length of the replay.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use polars::prelude::*;
+
+use crate::columns::ColumnBuffer;
+use crate::{check_row, ColumnSet, ExportError, Row, RowSink};
+
+/// Rows per chunk (and per Parquet row group).
+pub const CHUNK_ROWS: usize = 1 << 16;
+
+/// A `Write` handle shared with the polars writer, so that the final flush of the
+/// buffered file is ours to check (polars' writers own their `W` and give it no way back).
+#[derive(Clone)]
+struct SharedFile(Arc<Mutex<BufWriter<File>>>);
+
+impl SharedFile {
+    fn create(path: &Path) -> Result<Self, ExportError> {
+        let file = File::create(path).map_err(|source| ExportError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Ok(Self(Arc::new(Mutex::new(BufWriter::with_capacity(
+            1 << 20,
+            file,
+        )))))
+    }
+
+    fn with<R>(&self, f: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<R>) -> std::io::Result<R> {
+        let mut guard = self
+            .0
+            .lock()
+            .map_err(|_| std::io::Error::other("file writer lock poisoned"))?;
+        f(&mut guard)
+    }
+}
+
+impl Write for SharedFile {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.with(|w| w.write(buf))
+    }
+
+    fn write_all(&mut self, buf: &[u8]) -> std::io::Result<()> {
+        self.with(|w| w.write_all(buf))
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.with(|w| w.flush())
+    }
+}
+
+/// The two polars batched writers behind one interface.
+enum Batched {
+    Parquet(polars::io::parquet::write::BatchedWriter<SharedFile>),
+    Csv(polars::io::csv::write::BatchedWriter<SharedFile>),
+}
+
+impl Batched {
+    fn write(&mut self, df: &DataFrame) -> PolarsResult<()> {
+        match self {
+            Self::Parquet(w) => w.write_batch(df),
+            Self::Csv(w) => w.write_batch(df),
+        }
+    }
+
+    fn finish(&mut self) -> PolarsResult<()> {
+        match self {
+            Self::Parquet(w) => w.finish().map(|_| ()),
+            Self::Csv(w) => w.finish(),
+        }
+    }
+}
+
+struct TableSink {
+    path: PathBuf,
+    columns: ColumnSet,
+    buffer: ColumnBuffer,
+    writer: Batched,
+    file: SharedFile,
+    poisoned: bool,
+}
+
+impl TableSink {
+    fn polars_err(&self, source: PolarsError) -> ExportError {
+        ExportError::Polars {
+            path: self.path.clone(),
+            source,
+        }
+    }
+
+    fn write_chunk(&mut self) -> Result<(), ExportError> {
+        if self.buffer.len() == 0 {
+            return Ok(());
+        }
+        let result = self
+            .buffer
+            .take_frame()
+            .and_then(|df| self.writer.write(&df));
+        result.map_err(|e| {
+            self.poisoned = true;
+            self.polars_err(e)
+        })
+    }
+}
+
+impl RowSink for TableSink {
+    fn push(&mut self, row: &Row<'_>) -> Result<(), ExportError> {
+        if self.poisoned {
+            return Err(ExportError::Poisoned {
+                path: self.path.clone(),
+            });
+        }
+        check_row(&self.path, &self.columns, row)?;
+        self.buffer.push(row);
+        if self.buffer.is_full() {
+            self.write_chunk()?;
+        }
+        Ok(())
+    }
+
+    fn finish(mut self: Box<Self>) -> Result<(), ExportError> {
+        if self.poisoned {
+            return Err(ExportError::Poisoned {
+                path: self.path.clone(),
+            });
+        }
+        self.write_chunk()?;
+        self.writer.finish().map_err(|e| self.polars_err(e))?;
+        let path = self.path.clone();
+        self.file.flush().map_err(|source| ExportError::Io { path, source })
+    }
+}
+
+fn table_sink(
+    path: &Path,
+    columns: &ColumnSet,
+    make: impl FnOnce(SharedFile, &Schema) -> PolarsResult<Batched>,
+) -> Result<Box<dyn RowSink>, ExportError> {
+    let buffer = ColumnBuffer::new(*columns, CHUNK_ROWS);
+    let file = SharedFile::create(path)?;
+    let writer = make(file.clone(), &buffer.schema()).map_err(|source| ExportError::Polars {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    Ok(Box::new(TableSink {
+        path: path.to_path_buf(),
+        columns: *columns,
+        buffer,
+        writer,
+        file,
+        poisoned: false,
+    }))
+}
+
+/// A Parquet file (zstd, statistics, one row group of [`CHUNK_ROWS`] rows per chunk) with
+/// the columns of [`ColumnSet::column_names`]: `index` u64, `saturated` boolean, the rest
+/// f64 (truth and error null where a row had no aux).
+pub fn parquet_writer(
+    path: impl AsRef<Path>,
+    columns: &ColumnSet,
+) -> Result<Box<dyn RowSink>, ExportError> {
+    table_sink(path.as_ref(), columns, |file, schema| {
+        ParquetWriter::new(file)
+            .with_row_group_size(Some(CHUNK_ROWS))
+            .batched(schema)
+            .map(Batched::Parquet)
+    })
+}
+
+/// A CSV file: header once, comma-separated, floats in the shortest form that reads back
+/// to the same `f64`, `saturated` as `true`/`false`, missing truth as an empty field.
+pub fn csv_writer(
+    path: impl AsRef<Path>,
+    columns: &ColumnSet,
+) -> Result<Box<dyn RowSink>, ExportError> {
+    table_sink(path.as_ref(), columns, |file, schema| {
+        CsvWriter::new(file)
+            .include_header(true)
+            .with_float_precision(None)
+            .with_float_scientific(None)
+            .batched(schema)
+            .map(Batched::Csv)
+    })
+}

@@ -1,0 +1,321 @@
+//! Each writer on a synthetic 100k-row replay: Parquet read back with polars and CSV parsed
+//! back bit for bit, the `.rrd` written (verified with `rerun rrd verify` when
+//! `FLEXLAB_RERUN_BIN` names the Rerun CLI, and read back with `tools/verify_rrd.py` when
+//! `FLEXLAB_RERUN_PYTHON` names a Python with `rerun-sdk==0.36.3`), the PNG plots written.
+//!
+//! `FLEXLAB_EXPORT_KEEP_DIR=DIR` keeps the outputs in `DIR` (for looking at the plots or
+//! checking the `.rrd` with other tools).
+
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use common::{expected, Synthetic};
+use flexlab_export::{
+    csv_writer, parquet_writer, plot_writer, rrd_writer, ColumnSet, ExportError, Fanout,
+    PlotOptions, Row, RowSink,
+};
+use polars::prelude::*;
+
+const ROWS: u64 = 100_000;
+const COLUMNS: ColumnSet = ColumnSet { n: 3, has_aux: true };
+
+/// A fresh output folder for one test.
+fn out_dir(test: &str) -> PathBuf {
+    let base = match std::env::var_os("FLEXLAB_EXPORT_KEEP_DIR") {
+        Some(d) => PathBuf::from(d),
+        None => std::env::temp_dir().join(format!("flexlab-export-{}", std::process::id())),
+    };
+    let dir = base.join(test);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("create the test folder");
+    dir
+}
+
+fn cleanup(dir: &Path) {
+    if std::env::var_os("FLEXLAB_EXPORT_KEEP_DIR").is_none() {
+        let _ = std::fs::remove_dir_all(dir);
+    }
+}
+
+fn write_rows(mut sink: Box<dyn RowSink>, columns: ColumnSet, rows: u64) {
+    let mut synth = Synthetic::new(columns);
+    for k in 0..rows {
+        sink.push(&synth.row(k)).expect("push");
+    }
+    sink.finish().expect("finish");
+}
+
+fn bits(v: Option<f64>) -> Option<u64> {
+    v.map(f64::to_bits)
+}
+
+#[test]
+fn parquet_reads_back_bit_exactly() {
+    let dir = out_dir("parquet");
+    let path = dir.join("replay.parquet");
+    write_rows(parquet_writer(&path, &COLUMNS).unwrap(), COLUMNS, ROWS);
+
+    let file = std::fs::File::open(&path).unwrap();
+    let df = ParquetReader::new(file).finish().unwrap();
+    let names: Vec<String> = df
+        .get_column_names()
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    assert_eq!(names, COLUMNS.column_names());
+    assert_eq!(df.height() as u64, ROWS);
+
+    let index = df.column("index").unwrap().u64().unwrap();
+    let saturated = df.column("saturated").unwrap().bool().unwrap();
+    let floats: Vec<_> = names[1..]
+        .iter()
+        .filter(|n| *n != "saturated")
+        .map(|n| df.column(n).unwrap().f64().unwrap().clone())
+        .collect();
+    let mut synth = Synthetic::new(COLUMNS);
+    let mut nulls = 0;
+    for k in 0..ROWS {
+        let row = synth.row(k);
+        let want = expected(&COLUMNS, &row);
+        let i = k as usize;
+        assert_eq!(index.get(i), Some(k));
+        assert_eq!(saturated.get(i), Some(row.saturated), "saturated at {k}");
+        let want_floats = want[1..8].iter().chain(&want[9..]);
+        for ((col, w), name) in floats.iter().zip(want_floats).zip(
+            names[1..].iter().filter(|n| *n != "saturated"),
+        ) {
+            assert_eq!(bits(col.get(i)), bits(*w), "{name} at sample {k}");
+            nulls += usize::from(w.is_none());
+        }
+    }
+    // Rows without truth are nulls, not NaN.
+    assert!(nulls > 0);
+    cleanup(&dir);
+}
+
+#[test]
+fn parquet_without_aux_has_no_truth_columns() {
+    let dir = out_dir("parquet-no-aux");
+    let path = dir.join("replay.parquet");
+    let columns = ColumnSet { n: 1, has_aux: false };
+    write_rows(parquet_writer(&path, &columns).unwrap(), columns, 1000);
+    let df = ParquetReader::new(std::fs::File::open(&path).unwrap())
+        .finish()
+        .unwrap();
+    let names: Vec<String> = df.get_column_names().iter().map(|s| s.to_string()).collect();
+    assert_eq!(names, columns.column_names());
+    assert!(!names.iter().any(|n| n.ends_with("_true") || n.ends_with("_err")));
+    assert_eq!(df.height(), 1000);
+    cleanup(&dir);
+}
+
+#[test]
+fn empty_parquet_has_the_schema() {
+    let dir = out_dir("parquet-empty");
+    let path = dir.join("replay.parquet");
+    write_rows(parquet_writer(&path, &COLUMNS).unwrap(), COLUMNS, 0);
+    let df = ParquetReader::new(std::fs::File::open(&path).unwrap())
+        .finish()
+        .unwrap();
+    assert_eq!(df.height(), 0);
+    assert_eq!(df.width(), COLUMNS.column_names().len());
+    cleanup(&dir);
+}
+
+#[test]
+fn csv_parses_back_to_the_same_f64s() {
+    let dir = out_dir("csv");
+    let path = dir.join("replay.csv");
+    write_rows(csv_writer(&path, &COLUMNS).unwrap(), COLUMNS, ROWS);
+
+    let text = std::fs::read_to_string(&path).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(lines.next(), Some(COLUMNS.column_names().join(",").as_str()));
+    let mut synth = Synthetic::new(COLUMNS);
+    let mut count = 0u64;
+    for (k, line) in lines.enumerate() {
+        let k = k as u64;
+        let row = synth.row(k);
+        let want = expected(&COLUMNS, &row);
+        let fields: Vec<&str> = line.split(',').collect();
+        assert_eq!(fields.len(), want.len(), "fields at sample {k}: {line}");
+        assert_eq!(fields[0].parse::<u64>().ok(), Some(k));
+        assert_eq!(fields[8], if row.saturated { "true" } else { "false" });
+        for (i, (f, w)) in fields.iter().zip(&want).enumerate() {
+            if i == 0 || i == 8 {
+                continue;
+            }
+            let got = if f.is_empty() {
+                None
+            } else {
+                Some(f.parse::<f64>().unwrap_or_else(|e| panic!("{f:?} at {k}: {e}")))
+            };
+            assert_eq!(bits(got), bits(*w), "column {i} ({f}) at sample {k}");
+            if let Some(v) = w.filter(|v| v.is_finite()) {
+                // Shortest round-trip: no longer than Rust's own shortest form.
+                let shortest = format!("{v:e}").len().min(format!("{v}").len());
+                assert!(f.len() <= shortest + 2, "{f} for {v:e}");
+            }
+        }
+        count += 1;
+    }
+    assert_eq!(count, ROWS);
+    cleanup(&dir);
+}
+
+#[test]
+fn parquet_and_csv_outputs_are_byte_identical_across_runs() {
+    let dir = out_dir("determinism");
+    let columns = ColumnSet { n: 2, has_aux: true };
+    let mut outputs = Vec::new();
+    for run in 0..2 {
+        let p = dir.join(format!("run{run}.parquet"));
+        let c = dir.join(format!("run{run}.csv"));
+        let sink = Fanout::new(vec![
+            parquet_writer(&p, &columns).unwrap(),
+            csv_writer(&c, &columns).unwrap(),
+        ]);
+        write_rows(Box::new(sink), columns, 70_000);
+        outputs.push((std::fs::read(&p).unwrap(), std::fs::read(&c).unwrap()));
+    }
+    assert!(outputs[0].0 == outputs[1].0, "parquet differs between runs");
+    assert!(outputs[0].1 == outputs[1].1, "csv differs between runs");
+    cleanup(&dir);
+}
+
+#[test]
+fn rrd_is_written_and_verifies() {
+    let dir = out_dir("rrd");
+    let path = dir.join("replay.rrd");
+    write_rows(
+        rrd_writer(&path, "flexlab_replay_test", &COLUMNS).unwrap(),
+        COLUMNS,
+        ROWS,
+    );
+    let len = std::fs::metadata(&path).unwrap().len();
+    assert!(len > 100_000, "{} has {len} bytes", path.display());
+    match std::env::var_os("FLEXLAB_RERUN_BIN") {
+        Some(bin) => {
+            let out = std::process::Command::new(&bin)
+                .args(["rrd", "verify"])
+                .arg(&path)
+                .output()
+                .expect("run the rerun CLI");
+            assert!(
+                out.status.success(),
+                "rerun rrd verify failed:\n{}\n{}",
+                String::from_utf8_lossy(&out.stdout),
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        None => eprintln!("FLEXLAB_RERUN_BIN not set: .rrd not checked with `rerun rrd verify`"),
+    }
+    match std::env::var_os("FLEXLAB_RERUN_PYTHON") {
+        Some(python) => {
+            let aux_rows = (0..ROWS).filter(|k| !common::aux_missing(*k)).count();
+            let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/verify_rrd.py");
+            let out = std::process::Command::new(&python)
+                .arg(&script)
+                .arg(&path)
+                .args([COLUMNS.n.to_string(), ROWS.to_string(), aux_rows.to_string()])
+                .output()
+                .expect("run the Python check");
+            assert!(
+                out.status.success(),
+                "verify_rrd.py failed:\n{}\n{}",
+                String::from_utf8_lossy(&out.stdout),
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        None => eprintln!("FLEXLAB_RERUN_PYTHON not set: .rrd not read back with rerun-sdk"),
+    }
+    cleanup(&dir);
+}
+
+#[test]
+fn plots_are_written() {
+    let dir = out_dir("plots");
+    let options = PlotOptions {
+        title: "synthetic".into(),
+        ..PlotOptions::default()
+    };
+    write_rows(
+        plot_writer(&dir, "replay", &COLUMNS, options).unwrap(),
+        COLUMNS,
+        ROWS,
+    );
+    let files = flexlab_export::plot_files(&dir, "replay", &COLUMNS);
+    assert_eq!(files.len(), COLUMNS.n + 2);
+    for f in &files {
+        let bytes = std::fs::read(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+        assert!(bytes.starts_with(b"\x89PNG\r\n\x1a\n"), "{} is not a PNG", f.display());
+        assert!(bytes.len() > 20_000, "{} is only {} bytes", f.display(), bytes.len());
+    }
+    cleanup(&dir);
+}
+
+#[test]
+fn plots_without_aux() {
+    let dir = out_dir("plots-no-aux");
+    let columns = ColumnSet { n: 1, has_aux: false };
+    write_rows(
+        plot_writer(&dir, "p", &columns, PlotOptions::default()).unwrap(),
+        columns,
+        5_000,
+    );
+    for f in flexlab_export::plot_files(&dir, "p", &columns) {
+        assert!(f.exists(), "{}", f.display());
+    }
+    cleanup(&dir);
+}
+
+#[test]
+fn errors_name_the_file() {
+    let dir = out_dir("errors");
+    // A file in a folder that does not exist.
+    let missing = dir.join("no-such-folder").join("replay.parquet");
+    let e = parquet_writer(&missing, &COLUMNS).err().expect("an error");
+    assert!(matches!(e, ExportError::Io { .. }), "{e}");
+    assert_eq!(e.path(), missing);
+    assert!(e.to_string().contains("no-such-folder/replay.parquet"), "{e}");
+
+    // A row that does not match the column set.
+    let path = dir.join("shape.csv");
+    let mut sink = csv_writer(&path, &COLUMNS).unwrap();
+    let estimate = [0.0; 3];
+    let row = Row {
+        index: 42,
+        time_s: 0.0,
+        current: 0.0,
+        position: 0.0,
+        velocity: 0.0,
+        disturbance: 0.0,
+        reaction_force: 0.0,
+        command: 0.0,
+        saturated: false,
+        estimate: &estimate,
+        aux: None,
+    };
+    let e = sink.push(&row).err().expect("a shape error");
+    let msg = e.to_string();
+    assert!(msg.contains("shape.csv") && msg.contains("sample 42"), "{msg}");
+    let aux = [0.0; 2];
+    let estimate = [0.0; 8];
+    let e = sink
+        .push(&Row {
+            estimate: &estimate,
+            aux: Some(&aux),
+            ..row
+        })
+        .err()
+        .expect("an aux shape error");
+    assert!(e.to_string().contains("aux has 2 entries"), "{e}");
+    sink.finish().unwrap();
+
+    let e = rrd_writer(dir.join("no-such-folder/x.rrd"), "flexlab_test", &COLUMNS)
+        .err()
+        .expect("an rrd error");
+    assert!(e.to_string().contains("no-such-folder/x.rrd"), "{e}");
+    cleanup(&dir);
+}

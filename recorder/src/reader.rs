@@ -1,0 +1,903 @@
+//! Reading flexlab sessions: a streaming [`SessionReader`] built on mcap's sans-io
+//! `LinearReader`, and [`read_session`] that loads a whole file.
+//!
+//! The reader goes through the file front to back and needs no summary, so it reads a file
+//! whose recorder was killed. Each chunk is decompressed, CRC-checked and parsed as a whole
+//! before any of its messages is yielded: a damaged chunk yields nothing. Errors name the
+//! file, the channel, the message number and the byte offset of the record; nothing in the
+//! file can make the reader panic or allocate more than the file's size (plus one chunk's
+//! declared size, capped at [`MAX_CHUNK_BYTES`]).
+
+use std::collections::{BTreeMap, BTreeSet, HashMap, VecDeque};
+use std::fmt;
+use std::fs::File;
+use std::io::{BufReader, Read, Seek, SeekFrom};
+use std::path::Path;
+use std::sync::Arc;
+
+use flexlab_schemas::{peek_stamp, FlexlabMessage, Topic, ENCODING};
+use mcap::records::{op, Metadata, Record};
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+
+use crate::gaps::ChannelGaps;
+use crate::writer::metadata;
+
+/// Largest chunk (uncompressed) or record the reader accepts: 256 MiB.
+pub const MAX_CHUNK_BYTES: u64 = 256 * 1024 * 1024;
+
+/// Where in a file something is.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Location {
+    /// Byte offset of the top-level record (a chunk, or a record outside chunks).
+    pub offset: u64,
+    /// Number of that top-level record (0 = the header).
+    pub record: u64,
+    /// Chunk number, when inside / about a chunk.
+    pub chunk: Option<u64>,
+    /// Record number inside the chunk.
+    pub chunk_record: Option<u64>,
+    /// The channel concerned.
+    pub channel: Option<String>,
+    /// The message number in the file (0-based, file order).
+    pub message: Option<u64>,
+    /// For a damaged chunk: the channels whose messages it holds (best effort).
+    pub channels: Vec<String>,
+    /// For a damaged chunk: how many messages it holds (best effort).
+    pub messages: Option<u64>,
+}
+
+impl fmt::Display for Location {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if let Some(c) = &self.channel {
+            write!(f, "channel {c}, ")?;
+        }
+        if let Some(m) = self.message {
+            write!(f, "message {m}, ")?;
+        }
+        match (self.chunk, self.chunk_record) {
+            (Some(chunk), Some(r)) => write!(
+                f,
+                "record {r} of chunk {chunk} (file record {}) at byte {}",
+                self.record, self.offset
+            )?,
+            (Some(chunk), None) => write!(
+                f,
+                "chunk {chunk} (file record {}) at byte {}",
+                self.record, self.offset
+            )?,
+            _ => write!(f, "record {} at byte {}", self.record, self.offset)?,
+        }
+        if !self.channels.is_empty() {
+            write!(
+                f,
+                " ({} messages on {})",
+                self.messages.unwrap_or(0),
+                self.channels.join(", ")
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// Why a session file cannot be read (every variant names the file).
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    #[error("{file}: {source}")]
+    Io {
+        file: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{file}: not an MCAP file (bad magic)")]
+    NotMcap { file: String },
+    #[error("{file}: truncated at byte {file_len}: {what} ({location}) is incomplete")]
+    Truncated {
+        file: String,
+        location: Box<Location>,
+        file_len: u64,
+        what: String,
+    },
+    #[error("{file}: {location}: {what}")]
+    Corrupt {
+        file: String,
+        location: Box<Location>,
+        what: String,
+    },
+    #[error("{file}: {location}: unknown schema `{schema}` (encoding `{encoding}`); flexlab reads protobuf `flexlab.*` schemas on flexlab/<rig-id>/… keys")]
+    UnknownSchema {
+        file: String,
+        location: Box<Location>,
+        schema: String,
+        encoding: String,
+    },
+    #[error("{file}: {location}: message on unknown channel id {channel_id}")]
+    UnknownChannel {
+        file: String,
+        location: Box<Location>,
+        channel_id: u16,
+    },
+    #[error("{file}: metadata `{name}`, entry `{key}`: {what}")]
+    Metadata {
+        file: String,
+        name: String,
+        key: String,
+        what: String,
+    },
+}
+
+impl ReadError {
+    /// Where the problem is, when it is in the file.
+    pub fn location(&self) -> Option<&Location> {
+        match self {
+            ReadError::Truncated { location, .. }
+            | ReadError::Corrupt { location, .. }
+            | ReadError::UnknownSchema { location, .. }
+            | ReadError::UnknownChannel { location, .. } => Some(location.as_ref()),
+            _ => None,
+        }
+    }
+}
+
+/// A channel of the file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ChannelInfo {
+    /// MCAP channel id.
+    pub id: u16,
+    /// `flexlab/<rig-id>/<topic>`.
+    pub key: String,
+    pub topic: Topic,
+    pub rig_id: String,
+    /// Schema name (`flexlab.…`).
+    pub schema: String,
+    /// Channel metadata.
+    pub metadata: BTreeMap<String, String>,
+}
+
+/// One message as recorded.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordedMessage {
+    pub channel: Arc<ChannelInfo>,
+    /// MCAP sequence (per-channel counter).
+    pub sequence: u32,
+    /// Rig sample index (from the payload).
+    pub index: u64,
+    /// Sample time (ns) = MCAP `publish_time`.
+    pub time_ns: u64,
+    /// Receive time (ns) = MCAP `log_time`.
+    pub log_time_ns: u64,
+    /// The encoded protobuf.
+    pub payload: Vec<u8>,
+    /// Message number in the file (0-based, file order).
+    pub number: u64,
+}
+
+impl RecordedMessage {
+    /// The topic.
+    pub fn topic(&self) -> Topic {
+        self.channel.topic
+    }
+
+    /// Decode the payload.
+    pub fn decode<M: prost::Message + Default>(&self) -> Result<M, prost::DecodeError> {
+        M::decode(self.payload.as_slice())
+    }
+}
+
+struct SchemaInfo {
+    name: String,
+    encoding: String,
+}
+
+/// Everything but the sans-io reader (so both can be borrowed at once).
+struct State {
+    file: String,
+    file_len: Option<u64>,
+    skip_damaged_chunks: bool,
+    /// Offset of the next top-level record.
+    offset: u64,
+    /// Number of the next top-level record.
+    record: u64,
+    /// End of the last top-level record handled without error.
+    good_until: u64,
+    chunks: u64,
+    messages: u64,
+    in_summary: bool,
+    finished: bool,
+    schemas: HashMap<u16, SchemaInfo>,
+    channels: HashMap<u16, Arc<ChannelInfo>>,
+    channel_order: Vec<Arc<ChannelInfo>>,
+    metadata: Vec<Metadata>,
+    pending: VecDeque<RecordedMessage>,
+    damaged: Vec<ReadError>,
+}
+
+/// Streams the messages of a session file, in file order (see the module doc).
+pub struct SessionReader<R: Read + Seek = BufReader<File>> {
+    src: R,
+    lin: LinearReader,
+    st: State,
+    done: bool,
+}
+
+impl SessionReader<BufReader<File>> {
+    /// Open a session file.
+    pub fn open(path: impl AsRef<Path>) -> Result<Self, ReadError> {
+        let path = path.as_ref();
+        let file = path.display().to_string();
+        let io = |source| ReadError::Io {
+            file: file.clone(),
+            source,
+        };
+        let f = File::open(path).map_err(io)?;
+        let len = f.metadata().map_err(io)?.len();
+        let mut r = Self::new(BufReader::with_capacity(1 << 20, f), file.clone());
+        r.st.file_len = Some(len);
+        Ok(r)
+    }
+}
+
+impl<R: Read + Seek> SessionReader<R> {
+    /// A reader over any stream positioned at the start of the file; `name` names it in
+    /// errors.
+    pub fn new(src: R, name: impl Into<String>) -> Self {
+        let opts = LinearReaderOptions::default()
+            .with_skip_end_magic(true)
+            .with_emit_chunks(true)
+            .with_validate_data_section_crc(true)
+            .with_validate_summary_section_crc(true)
+            .with_record_length_limit(MAX_CHUNK_BYTES as usize);
+        Self {
+            src,
+            lin: LinearReader::new_with_options(opts),
+            st: State {
+                file: name.into(),
+                file_len: None,
+                skip_damaged_chunks: false,
+                offset: 8,
+                record: 0,
+                good_until: 0,
+                chunks: 0,
+                messages: 0,
+                in_summary: false,
+                finished: false,
+                schemas: HashMap::new(),
+                channels: HashMap::new(),
+                channel_order: Vec::new(),
+                metadata: Vec::new(),
+                pending: VecDeque::new(),
+                damaged: Vec::new(),
+            },
+            done: false,
+        }
+    }
+
+    /// Skip a chunk that fails to decompress, its CRC or its parse (recording the error in
+    /// [`SessionReader::damaged`]) instead of stopping there. The file's framing must be
+    /// intact for this to help; a truncation still ends the reading.
+    pub fn skip_damaged_chunks(mut self, skip: bool) -> Self {
+        self.st.skip_damaged_chunks = skip;
+        self
+    }
+
+    /// Chunks skipped as damaged.
+    pub fn damaged(&self) -> &[ReadError] {
+        &self.st.damaged
+    }
+
+    /// The file name used in errors.
+    pub fn file_name(&self) -> &str {
+        &self.st.file
+    }
+
+    /// Byte offset up to which the file was read without error (end of the last good
+    /// top-level record).
+    pub fn good_until(&self) -> u64 {
+        self.st.good_until
+    }
+
+    /// True once the summary and footer were read (the file was closed properly).
+    pub fn finished(&self) -> bool {
+        self.st.finished
+    }
+
+    /// Chunks read.
+    pub fn chunks(&self) -> u64 {
+        self.st.chunks
+    }
+
+    /// Metadata records read so far.
+    pub fn metadata(&self) -> &[Metadata] {
+        &self.st.metadata
+    }
+
+    /// Channels read so far, in the order the file defines them.
+    pub fn channels(&self) -> &[Arc<ChannelInfo>] {
+        &self.st.channel_order
+    }
+
+    fn read_more(&mut self, need: usize) -> Result<(), ReadError> {
+        let mut want = need.clamp(1, 1 << 20);
+        if let Some(len) = self.st.file_len {
+            // Never buffer beyond the file's end, whatever length a record claims.
+            let pos = self.src.stream_position().map_err(|e| self.st.io(e))?;
+            want = want.min(len.saturating_sub(pos) as usize);
+        }
+        let n = if want == 0 {
+            0
+        } else {
+            let buf = self.lin.insert(want);
+            loop {
+                match self.src.read(buf) {
+                    Ok(n) => break n,
+                    Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                    Err(e) => return Err(self.st.io(e)),
+                }
+            }
+        };
+        self.lin.notify_read(n);
+        Ok(())
+    }
+
+    /// Describe the record at the current offset for a truncation / framing error.
+    fn describe_record_at(&mut self, offset: u64) -> String {
+        let mut head = [0u8; 9];
+        let got = self
+            .src
+            .seek(SeekFrom::Start(offset))
+            .and_then(|_| read_up_to(&mut self.src, &mut head));
+        match got {
+            Ok(9) => {
+                let len = u64::from_le_bytes([
+                    head[1], head[2], head[3], head[4], head[5], head[6], head[7], head[8],
+                ]);
+                format!("{} record (declares {len} bytes)", opcode_name(head[0]))
+            }
+            Ok(0) if offset < 8 => "the magic".into(),
+            Ok(n) if n > 0 => format!("{} record header", opcode_name(head[0])),
+            _ => "the next record".into(),
+        }
+    }
+
+    fn map_lin_error(&mut self, e: mcap::McapError) -> ReadError {
+        let location = self.st.here();
+        match e {
+            mcap::McapError::BadMagic if self.st.record == 0 => ReadError::NotMcap {
+                file: self.st.file.clone(),
+            },
+            mcap::McapError::UnexpectedEof => {
+                let offset = self.st.offset;
+                let mut location = location;
+                let what = match (self.st.record, self.st.file_len) {
+                    (0, Some(l)) if l < 8 => {
+                        location.offset = 0;
+                        "the magic".to_string()
+                    }
+                    (0, Some(8)) => "the header record".to_string(),
+                    _ => self.describe_record_at(offset),
+                };
+                ReadError::Truncated {
+                    file: self.st.file.clone(),
+                    location: Box::new(location),
+                    file_len: self.st.file_len.unwrap_or(0),
+                    what,
+                }
+            }
+            other => ReadError::Corrupt {
+                file: self.st.file.clone(),
+                location: Box::new(location),
+                what: other.to_string(),
+            },
+        }
+    }
+
+    fn next_inner(&mut self) -> Option<Result<RecordedMessage, ReadError>> {
+        loop {
+            if let Some(m) = self.st.pending.pop_front() {
+                return Some(Ok(m));
+            }
+            if self.done {
+                return None;
+            }
+            let step = match self.lin.next_event() {
+                None => {
+                    self.done = true;
+                    if self.st.record == 0 {
+                        // Not even a header record: an empty or cut-short file.
+                        let e = mcap::McapError::UnexpectedEof;
+                        return Some(Err(self.map_lin_error(e)));
+                    }
+                    return None;
+                }
+                Some(Err(e)) => Err(e),
+                Some(Ok(LinearReadEvent::ReadRequest(n))) => Ok(Some(n)),
+                Some(Ok(LinearReadEvent::Record { opcode, data })) => {
+                    match self.st.handle(opcode, data) {
+                        Ok(()) => Ok(None),
+                        Err(e) => {
+                            self.done = true;
+                            return Some(Err(e));
+                        }
+                    }
+                }
+            };
+            match step {
+                Ok(Some(n)) => {
+                    if let Err(e) = self.read_more(n) {
+                        self.done = true;
+                        return Some(Err(e));
+                    }
+                }
+                Ok(None) => {}
+                Err(e) => {
+                    self.done = true;
+                    return Some(Err(self.map_lin_error(e)));
+                }
+            }
+        }
+    }
+}
+
+impl<R: Read + Seek> Iterator for SessionReader<R> {
+    type Item = Result<RecordedMessage, ReadError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        self.next_inner()
+    }
+}
+
+fn read_up_to<R: Read>(r: &mut R, buf: &mut [u8]) -> std::io::Result<usize> {
+    let mut n = 0;
+    while n < buf.len() {
+        match r.read(&mut buf[n..]) {
+            Ok(0) => break,
+            Ok(k) => n += k,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(n)
+}
+
+fn opcode_name(op: u8) -> String {
+    match op {
+        op::HEADER => "header".into(),
+        op::FOOTER => "footer".into(),
+        op::SCHEMA => "schema".into(),
+        op::CHANNEL => "channel".into(),
+        op::MESSAGE => "message".into(),
+        op::CHUNK => "chunk".into(),
+        op::MESSAGE_INDEX => "message-index".into(),
+        op::CHUNK_INDEX => "chunk-index".into(),
+        op::ATTACHMENT => "attachment".into(),
+        op::ATTACHMENT_INDEX => "attachment-index".into(),
+        op::STATISTICS => "statistics".into(),
+        op::METADATA => "metadata".into(),
+        op::METADATA_INDEX => "metadata-index".into(),
+        op::SUMMARY_OFFSET => "summary-offset".into(),
+        op::DATA_END => "data-end".into(),
+        other => format!("opcode {other:#04x}"),
+    }
+}
+
+impl State {
+    fn io(&self, source: std::io::Error) -> ReadError {
+        ReadError::Io {
+            file: self.file.clone(),
+            source,
+        }
+    }
+
+    fn here(&self) -> Location {
+        Location {
+            offset: self.offset,
+            record: self.record,
+            ..Default::default()
+        }
+    }
+
+    fn corrupt(&self, location: Location, what: impl Into<String>) -> ReadError {
+        ReadError::Corrupt {
+            file: self.file.clone(),
+            location: Box::new(location),
+            what: what.into(),
+        }
+    }
+
+    /// Handle one top-level record.
+    fn handle(&mut self, opcode: u8, data: &[u8]) -> Result<(), ReadError> {
+        let loc = self.here();
+        let result = self.handle_inner(opcode, data, loc);
+        self.offset += 9 + data.len() as u64;
+        self.record += 1;
+        match result {
+            Ok(()) => {
+                self.good_until = self.offset;
+                Ok(())
+            }
+            // A foreign schema is not damage: it stops the reading even when skipping.
+            Err(e)
+                if opcode == op::CHUNK
+                    && self.skip_damaged_chunks
+                    && !matches!(e, ReadError::UnknownSchema { .. }) =>
+            {
+                self.damaged.push(e);
+                self.good_until = self.offset;
+                Ok(())
+            }
+            Err(e) => Err(e),
+        }
+    }
+
+    fn handle_inner(&mut self, opcode: u8, data: &[u8], loc: Location) -> Result<(), ReadError> {
+        if self.record == 0 && opcode != op::HEADER {
+            return Err(self.corrupt(
+                loc,
+                format!("first record is {}, not a header", opcode_name(opcode)),
+            ));
+        }
+        if opcode == op::CHUNK {
+            let chunk_no = self.chunks;
+            self.chunks += 1;
+            let loc = Location {
+                chunk: Some(chunk_no),
+                ..loc
+            };
+            let out = self.decode_chunk(data, &loc)?;
+            self.messages += out.len() as u64;
+            self.pending.extend(out);
+            return Ok(());
+        }
+        let record = mcap::parse_record(opcode, data)
+            .map_err(|e| self.corrupt(loc.clone(), e.to_string()))?;
+        match record {
+            Record::DataEnd(_) => self.in_summary = true,
+            Record::Footer(_) => self.finished = true,
+            // The summary repeats schemas and channels; the data section had them.
+            _ if self.in_summary => {}
+            Record::Metadata(m) => self.metadata.push(m),
+            Record::Schema { .. } | Record::Channel(_) => self.register(record, &loc)?,
+            Record::Message { header, data } => {
+                let m = self.message(header, &data, &loc, self.messages)?;
+                self.messages += 1;
+                self.pending.push_back(m);
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
+    fn register(&mut self, record: Record<'_>, loc: &Location) -> Result<(), ReadError> {
+        match record {
+            Record::Schema { header, .. } => {
+                let info = SchemaInfo {
+                    name: header.name,
+                    encoding: header.encoding,
+                };
+                if let Some(old) = self.schemas.get(&header.id) {
+                    if old.name != info.name || old.encoding != info.encoding {
+                        return Err(
+                            self.corrupt(loc.clone(), format!("schema id {} redefined", header.id))
+                        );
+                    }
+                    return Ok(());
+                }
+                self.schemas.insert(header.id, info);
+            }
+            Record::Channel(ch) => {
+                let location = Location {
+                    channel: Some(ch.topic.clone()),
+                    ..loc.clone()
+                };
+                let (schema, encoding) = match self.schemas.get(&ch.schema_id) {
+                    Some(s) => (s.name.clone(), s.encoding.clone()),
+                    None => (format!("(schema id {})", ch.schema_id), String::new()),
+                };
+                let topic = Topic::from_schema_name(&schema);
+                let keyed = Topic::from_key(&ch.topic);
+                let ok = encoding == ENCODING
+                    && ch.message_encoding == ENCODING
+                    && topic.is_some()
+                    && keyed.map(|(_, t)| t) == topic;
+                let (Some(topic), Some((rig_id, _)), true) = (topic, keyed, ok) else {
+                    return Err(ReadError::UnknownSchema {
+                        file: self.file.clone(),
+                        location: Box::new(location),
+                        schema,
+                        encoding: if encoding == ch.message_encoding {
+                            encoding
+                        } else {
+                            format!("{encoding}, messages {}", ch.message_encoding)
+                        },
+                    });
+                };
+                let info = Arc::new(ChannelInfo {
+                    id: ch.id,
+                    key: ch.topic.clone(),
+                    topic,
+                    rig_id: rig_id.to_string(),
+                    schema,
+                    metadata: ch.metadata.clone(),
+                });
+                if let Some(old) = self.channels.get(&ch.id) {
+                    if **old != *info {
+                        return Err(
+                            self.corrupt(location, format!("channel id {} redefined", ch.id))
+                        );
+                    }
+                    return Ok(());
+                }
+                self.channels.insert(ch.id, info.clone());
+                self.channel_order.push(info);
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
+    fn message(
+        &self,
+        header: mcap::records::MessageHeader,
+        data: &[u8],
+        loc: &Location,
+        number: u64,
+    ) -> Result<RecordedMessage, ReadError> {
+        let Some(channel) = self.channels.get(&header.channel_id) else {
+            return Err(ReadError::UnknownChannel {
+                file: self.file.clone(),
+                location: Box::new(Location {
+                    message: Some(number),
+                    ..loc.clone()
+                }),
+                channel_id: header.channel_id,
+            });
+        };
+        let stamp = peek_stamp(data).map_err(|e| {
+            self.corrupt(
+                Location {
+                    channel: Some(channel.key.clone()),
+                    message: Some(number),
+                    ..loc.clone()
+                },
+                e.to_string(),
+            )
+        })?;
+        Ok(RecordedMessage {
+            channel: channel.clone(),
+            sequence: header.sequence,
+            index: stamp.index,
+            time_ns: header.publish_time,
+            log_time_ns: header.log_time,
+            payload: data.to_vec(),
+            number,
+        })
+    }
+
+    /// Decompress, check and parse a whole chunk.
+    fn decode_chunk(
+        &mut self,
+        data: &[u8],
+        loc: &Location,
+    ) -> Result<Vec<RecordedMessage>, ReadError> {
+        let record = mcap::parse_record(op::CHUNK, data)
+            .map_err(|e| self.corrupt(loc.clone(), format!("chunk header: {e}")))?;
+        let Record::Chunk { header, data } = record else {
+            return Err(self.corrupt(loc.clone(), "not a chunk"));
+        };
+        if header.uncompressed_size > MAX_CHUNK_BYTES {
+            return Err(self.corrupt(
+                loc.clone(),
+                format!(
+                    "chunk declares {} bytes uncompressed (limit {MAX_CHUNK_BYTES})",
+                    header.uncompressed_size
+                ),
+            ));
+        }
+        let size = header.uncompressed_size as usize;
+        let records: std::borrow::Cow<'_, [u8]> = match header.compression.as_str() {
+            "" => data,
+            "zstd" => zstd::bulk::decompress(&data, size)
+                .map_err(|e| self.corrupt(loc.clone(), format!("zstd: {e}")))?
+                .into(),
+            other => {
+                return Err(self.corrupt(
+                    loc.clone(),
+                    format!("unsupported chunk compression `{other}`"),
+                ))
+            }
+        };
+        if records.len() != size {
+            return Err(self.corrupt(
+                loc.clone(),
+                format!(
+                    "chunk holds {} bytes, its header declares {size}",
+                    records.len()
+                ),
+            ));
+        }
+        if header.uncompressed_crc != 0 {
+            let crc = crc32fast::hash(&records);
+            if crc != header.uncompressed_crc {
+                let (channels, messages) = self.scan(&records);
+                return Err(self.corrupt(
+                    Location {
+                        channels,
+                        messages: Some(messages),
+                        ..loc.clone()
+                    },
+                    format!(
+                        "bad chunk CRC (stored {:08x}, computed {crc:08x})",
+                        header.uncompressed_crc
+                    ),
+                ));
+            }
+        }
+        let mut out = Vec::new();
+        let mut pos = 0usize;
+        let mut n = 0u64;
+        while pos < records.len() {
+            let rloc = Location {
+                chunk_record: Some(n),
+                ..loc.clone()
+            };
+            let (opcode, body, next) = split_record(&records, pos).ok_or_else(|| {
+                self.corrupt(
+                    rloc.clone(),
+                    format!("record at chunk byte {pos} overruns the chunk"),
+                )
+            })?;
+            let record = mcap::parse_record(opcode, body)
+                .map_err(|e| self.corrupt(rloc.clone(), format!("{}: {e}", opcode_name(opcode))))?;
+            match record {
+                Record::Schema { .. } | Record::Channel(_) => self.register(record, &rloc)?,
+                Record::Message { header, data } => {
+                    let number = self.messages + out.len() as u64;
+                    out.push(self.message(header, &data, &rloc, number)?);
+                }
+                _ => {}
+            }
+            pos = next;
+            n += 1;
+        }
+        Ok(out)
+    }
+
+    /// Best effort: the channels and message count of a chunk's records.
+    fn scan(&self, records: &[u8]) -> (Vec<String>, u64) {
+        let mut local: HashMap<u16, String> = HashMap::new();
+        let mut seen = BTreeSet::new();
+        let mut count = 0;
+        let mut pos = 0;
+        while let Some((opcode, body, next)) = split_record(records, pos) {
+            match mcap::parse_record(opcode, body) {
+                Ok(Record::Channel(ch)) => {
+                    local.insert(ch.id, ch.topic);
+                }
+                Ok(Record::Message { header, .. }) => {
+                    count += 1;
+                    let name = self
+                        .channels
+                        .get(&header.channel_id)
+                        .map(|c| c.key.clone())
+                        .or_else(|| local.get(&header.channel_id).cloned())
+                        .unwrap_or_else(|| format!("channel id {}", header.channel_id));
+                    seen.insert(name);
+                }
+                _ => {}
+            }
+            pos = next;
+        }
+        (seen.into_iter().collect(), count)
+    }
+}
+
+/// `(opcode, body, next position)` of the record at `pos`, if it fits.
+fn split_record(buf: &[u8], pos: usize) -> Option<(u8, &[u8], usize)> {
+    let head = buf.get(pos..pos.checked_add(9)?)?;
+    let mut len = [0u8; 8];
+    len.copy_from_slice(&head[1..]);
+    let len = usize::try_from(u64::from_le_bytes(len)).ok()?;
+    let start = pos + 9;
+    let end = start.checked_add(len)?;
+    let body = buf.get(start..end)?;
+    Some((head[0], body, end))
+}
+
+/// A whole session in memory.
+#[derive(Debug, Clone)]
+pub struct Session {
+    /// The file name.
+    pub file: String,
+    /// Channels in file order.
+    pub channels: Vec<Arc<ChannelInfo>>,
+    /// Every message, in file order.
+    pub messages: Vec<RecordedMessage>,
+    /// Every metadata record, in file order.
+    pub metadata: Vec<Metadata>,
+    /// The summary and footer were read (the recorder closed the file).
+    pub finished: bool,
+    /// Chunks read.
+    pub chunks: u64,
+}
+
+impl Session {
+    /// The last metadata record called `name`.
+    pub fn metadata(&self, name: &str) -> Option<&BTreeMap<String, String>> {
+        self.metadata
+            .iter()
+            .rev()
+            .find(|m| m.name == name)
+            .map(|m| &m.metadata)
+    }
+
+    /// The rig configuration TOML (last `flexlab.rig`), exactly as recorded.
+    pub fn rig_config(&self) -> Option<&str> {
+        self.metadata(metadata::RIG)
+            .and_then(|m| m.get("toml"))
+            .map(String::as_str)
+    }
+
+    /// `flexlab.recorder`.
+    pub fn recorder(&self) -> Option<&BTreeMap<String, String>> {
+        self.metadata(metadata::RECORDER)
+    }
+
+    /// The gap report written at close (`flexlab.gaps`), per channel key; `None` for a file
+    /// the recorder did not close.
+    pub fn gaps(&self) -> Result<Option<BTreeMap<String, ChannelGaps>>, ReadError> {
+        let Some(map) = self.metadata(metadata::GAPS) else {
+            return Ok(None);
+        };
+        let mut out = BTreeMap::new();
+        for (key, json) in map {
+            let gaps = serde_json::from_str(json).map_err(|e| ReadError::Metadata {
+                file: self.file.clone(),
+                name: metadata::GAPS.into(),
+                key: key.clone(),
+                what: e.to_string(),
+            })?;
+            out.insert(key.clone(), gaps);
+        }
+        Ok(Some(out))
+    }
+
+    /// The messages of one topic (any rig), in file order.
+    pub fn messages_on(&self, topic: Topic) -> impl Iterator<Item = &RecordedMessage> + '_ {
+        self.messages.iter().filter(move |m| m.topic() == topic)
+    }
+
+    /// Decode every message of `M`'s topic.
+    pub fn decode_all<M: FlexlabMessage>(&self) -> Result<Vec<M>, ReadError> {
+        self.messages_on(M::TOPIC)
+            .map(|m| {
+                m.decode::<M>().map_err(|e| ReadError::Corrupt {
+                    file: self.file.clone(),
+                    location: Box::new(Location {
+                        channel: Some(m.channel.key.clone()),
+                        message: Some(m.number),
+                        ..Default::default()
+                    }),
+                    what: format!("protobuf: {e}"),
+                })
+            })
+            .collect()
+    }
+}
+
+/// Read a whole session. Accepts a file without summary (the recorder was killed) as long
+/// as it ends on a record boundary; a truncated or damaged file is an error naming where
+/// (use [`crate::recover`] to keep what is readable).
+pub fn read_session(path: impl AsRef<Path>) -> Result<Session, ReadError> {
+    let mut reader = SessionReader::open(path)?;
+    let mut messages = Vec::new();
+    for m in reader.by_ref() {
+        messages.push(m?);
+    }
+    Ok(Session {
+        file: reader.st.file,
+        channels: reader.st.channel_order,
+        messages,
+        metadata: reader.st.metadata,
+        finished: reader.st.finished,
+        chunks: reader.st.chunks,
+    })
+}

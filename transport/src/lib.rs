@@ -1,0 +1,25 @@
+//! flexlab over zenoh: the zenoh configuration every node uses ([`net`]), the simulated rig
+//! as a zenoh node ([`node`]), its built-in open-loop inputs ([`excite`]) and the recorder
+//! loop that writes a rig's messages into a session file ([`record`]).
+//!
+//! Key space (from `flexlab-schemas`): `flexlab/<rig-id>/actuator/current`,
+//! `…/actuator/encoder`, `…/aux/encoders`, `…/command/current`, `…/controller/estimate`,
+//! `…/events`, `…/config`.
+//!
+//! The default link is loopback only: the rig listens on [`DEFAULT_ENDPOINT`]
+//! (`tcp/127.0.0.1:7447`), everything else connects to it; see [`net`].
+//!
+//! Nothing here reads a clock except where a wall clock is the point: the realtime pacing
+//! of the rig node and the receive time the recorder loop stamps on each message.
+
+pub mod error;
+pub mod excite;
+pub mod net;
+pub mod node;
+pub mod record;
+
+pub use error::TransportError;
+pub use excite::Excitation;
+pub use net::{Role, ZenohOptions, DEFAULT_ENDPOINT, DEFAULT_PORT};
+pub use node::{run_rig_node, Pace, RigNodeOptions, RigNodeReport};
+pub use record::{record, RecordOptions, RecordSink, RecordStats};
