@@ -4,3 +4,5 @@
 
 pub mod engine;
 pub mod frames;
+pub mod log;
+pub mod session;

@@ -1,0 +1,344 @@
+//! Replay of one MCAP session file, streaming (constant memory): read records with the
+//! log layer's reader, decode them, reassemble frames ([`crate::frames`]), run the pipeline
+//! ([`crate::engine`]) and hand every replayed sample to a sink.
+//!
+//! Parameters: the pipeline coefficients logged by online control (`flexlab.pipeline`
+//! metadata) unless overridden by `--params`; without either, the design from the rig
+//! configuration stored in the file, with a warning.
+
+use std::path::Path;
+
+use flexlab_estimators::state_observer::ObserverVariant;
+use flexlab_model::RigConfig;
+use flexlab_pipeline::{Design, LawKind, PipelineCoefficients, PipelineParams};
+use flexlab_recorder::{metadata, ReadError, RecordedMessage, SessionReader};
+use flexlab_schemas::{
+    ActuatorEncoder, AuxEncoders, ControllerEstimate, CurrentCommand, MotorCurrent, Topic,
+};
+use serde::{Deserialize, Serialize};
+
+use crate::engine::{EngineError, ReplayEngine, ReplaySummary, ReplayedSample};
+use crate::frames::{Event, FrameAssembler, Issue, LoggedEstimate, RecordRef, Signal};
+
+/// Metadata record with the online pipeline's coefficients (`coefficients`: JSON).
+pub const PIPELINE_METADATA: &str = "flexlab.pipeline";
+/// Metadata record naming the experiment (`name`, `parameters` JSON).
+pub const EXPERIMENT_METADATA: &str = "flexlab.experiment";
+
+/// Errors that stop a replay before it produced anything useful.
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    #[error("{0}")]
+    Read(#[from] ReadError),
+    #[error("{file}: {what}")]
+    Params { file: String, what: String },
+    #[error("{file}: {source}")]
+    Engine {
+        file: String,
+        #[source]
+        source: EngineError,
+    },
+    #[error("{file}: {what}")]
+    Design { file: String, what: String },
+}
+
+/// How to replay.
+#[derive(Debug, Clone, Default)]
+pub struct ReplayOptions {
+    /// Override the logged parameters (a `params.toml` from `flexlab identify`).
+    pub params: Option<PipelineParams>,
+    /// Override the observer variant (forces a redesign from parameters).
+    pub observer: Option<ObserverVariant>,
+    /// Seconds after each (re)start before errors are judged.
+    pub convergence_time: f64,
+    /// Reassembly window (samples).
+    pub window: u64,
+}
+
+/// Where the coefficients came from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum ParamsSource {
+    /// Logged by online control: a bit-exact verification is possible.
+    Logged,
+    /// `--params` or `--observer`: designed from parameters.
+    Designed,
+    /// The rig configuration in the file (true values of a simulated rig).
+    RigConfiguration,
+}
+
+/// What one file's replay found.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReplayReport {
+    /// The file.
+    pub file: String,
+    /// Experiment name from the metadata, if any.
+    pub experiment: Option<String>,
+    /// Where the coefficients came from.
+    pub params_source: ParamsSource,
+    /// Engine summary (frames, segments, verification, errors vs aux encoders).
+    pub summary: ReplaySummary,
+    /// Input issues (gaps, duplicates, …), first 100.
+    pub issues: Vec<String>,
+    /// Total number of issues.
+    pub issue_count: u64,
+    /// Gaps in the actuator samples (exact ranges).
+    pub gaps: Vec<(u64, u64)>,
+    /// Where reading stopped early (truncated or corrupt file), if it did.
+    pub read_error: Option<String>,
+    /// Warnings (parameter source etc.).
+    pub warnings: Vec<String>,
+}
+
+impl ReplayReport {
+    /// Whether the bit-exact verification found a difference.
+    pub fn verify_failed(&self) -> bool {
+        self.summary.first_difference.is_some()
+    }
+}
+
+fn signal(m: &RecordedMessage) -> Result<Option<Signal>, String> {
+    let bad = |e: prost::DecodeError| format!("undecodable payload: {e}");
+    let missing = |f: &str| format!("field `{f}` missing");
+    Ok(Some(match m.topic() {
+        Topic::ActuatorCurrent => {
+            let x: MotorCurrent = m.decode().map_err(bad)?;
+            Signal::Current(x.current.ok_or_else(|| missing("current"))?)
+        }
+        Topic::ActuatorEncoder => {
+            let x: ActuatorEncoder = m.decode().map_err(bad)?;
+            Signal::Encoder {
+                position: x.position.ok_or_else(|| missing("position"))?,
+                velocity: x.velocity.ok_or_else(|| missing("velocity"))?,
+            }
+        }
+        Topic::AuxEncoders => {
+            let x: AuxEncoders = m.decode().map_err(bad)?;
+            Signal::Aux(x.positions)
+        }
+        Topic::CommandCurrent => {
+            let x: CurrentCommand = m.decode().map_err(bad)?;
+            Signal::Command {
+                current: x.current.ok_or_else(|| missing("current"))?,
+                saturated: x.saturated,
+            }
+        }
+        Topic::ControllerEstimate => {
+            let x: ControllerEstimate = m.decode().map_err(bad)?;
+            Signal::Estimate(LoggedEstimate {
+                disturbance: x.disturbance.ok_or_else(|| missing("disturbance"))?,
+                reaction_force: x.reaction_force.ok_or_else(|| missing("reaction_force"))?,
+                state: x.state,
+                command: x.command.ok_or_else(|| missing("command"))?,
+                mode: x.mode,
+            })
+        }
+        Topic::Events | Topic::Config => return Ok(None),
+    }))
+}
+
+fn meta_value<'a>(md: &'a [mcap::records::Metadata], name: &str, key: &str) -> Option<&'a String> {
+    md.iter()
+        .find(|m| m.name == name)
+        .and_then(|m| m.metadata.get(key))
+}
+
+fn coefficients(
+    file: &str,
+    md: &[mcap::records::Metadata],
+    opts: &ReplayOptions,
+    warnings: &mut Vec<String>,
+) -> Result<(PipelineCoefficients, ParamsSource), ReplayError> {
+    let design = |p: PipelineParams| -> Result<PipelineCoefficients, ReplayError> {
+        let d = Design::new(p).map_err(|e| ReplayError::Design {
+            file: file.to_string(),
+            what: format!("parameters give no valid design: {e}"),
+        })?;
+        let law = LawKind::Off;
+        Ok(d.pipeline(law, 0.0)
+            .map_err(|e| ReplayError::Design {
+                file: file.to_string(),
+                what: e.to_string(),
+            })?
+            .coefficients())
+    };
+    let logged = meta_value(md, PIPELINE_METADATA, "coefficients");
+    if opts.params.is_none() && opts.observer.is_none() {
+        if let Some(json) = logged {
+            let c: PipelineCoefficients =
+                serde_json::from_str(json).map_err(|e| ReplayError::Params {
+                    file: file.to_string(),
+                    what: format!("metadata {PIPELINE_METADATA}: {e}"),
+                })?;
+            return Ok((c, ParamsSource::Logged));
+        }
+    }
+    let mut params = match (&opts.params, logged) {
+        (Some(p), _) => p.clone(),
+        (None, Some(json)) => {
+            let c: PipelineCoefficients =
+                serde_json::from_str(json).map_err(|e| ReplayError::Params {
+                    file: file.to_string(),
+                    what: format!("metadata {PIPELINE_METADATA}: {e}"),
+                })?;
+            c.params.ok_or_else(|| ReplayError::Params {
+                file: file.to_string(),
+                what: "logged pipeline has no parameters to redesign from; pass --params".into(),
+            })?
+        }
+        (None, None) => {
+            let toml =
+                meta_value(md, metadata::RIG, "toml").ok_or_else(|| ReplayError::Params {
+                    file: file.to_string(),
+                    what: format!(
+                        "no pipeline coefficients ({PIPELINE_METADATA}) and no rig configuration \
+                     ({}) in the file; pass --params",
+                        metadata::RIG
+                    ),
+                })?;
+            let cfg = RigConfig::from_toml(toml, &format!("{file} metadata {}", metadata::RIG))
+                .map_err(|e| ReplayError::Params {
+                    file: file.to_string(),
+                    what: e.to_string(),
+                })?;
+            warnings.push(format!(
+                "{file}: no logged pipeline; designed from the rig configuration in the file \
+                 (a simulated rig's true values) — pass --params from `flexlab identify` to \
+                 judge identified parameters"
+            ));
+            PipelineParams::from_truth(&cfg)
+        }
+    };
+    if let Some(v) = opts.observer {
+        params.observer = v;
+    }
+    let source = if opts.params.is_none() && logged.is_none() {
+        ParamsSource::RigConfiguration
+    } else {
+        ParamsSource::Designed
+    };
+    Ok((design(params)?, source))
+}
+
+/// Replay `path`, calling `sink` for every replayed sample in index order.
+pub fn replay_file(
+    path: &Path,
+    opts: &ReplayOptions,
+    mut sink: impl FnMut(&ReplayedSample<'_>),
+) -> Result<ReplayReport, ReplayError> {
+    let file = path.display().to_string();
+    let mut reader = SessionReader::open(path)?;
+    let mut assembler = FrameAssembler::new(if opts.window == 0 { 64 } else { opts.window });
+    let mut engine: Option<ReplayEngine> = None;
+    let mut report = ReplayReport {
+        file: file.clone(),
+        experiment: None,
+        params_source: ParamsSource::Logged,
+        summary: ReplaySummary {
+            frames: 0,
+            segments: 0,
+            verified_samples: 0,
+            first_difference: None,
+            masses: Vec::new(),
+        },
+        issues: Vec::new(),
+        issue_count: 0,
+        gaps: Vec::new(),
+        read_error: None,
+        warnings: Vec::new(),
+    };
+    let mut pending: Vec<RecordedMessage> = Vec::new();
+    let mut step = 0.015;
+    let mut drain = |assembler: &mut FrameAssembler,
+                     engine: &mut ReplayEngine,
+                     report: &mut ReplayReport|
+     -> Result<(), ReplayError> {
+        while let Some(ev) = assembler.pop() {
+            match ev {
+                Event::Frame(f) => {
+                    let s = engine.step(&f).map_err(|source| ReplayError::Engine {
+                        file: file.clone(),
+                        source,
+                    })?;
+                    sink(&s);
+                }
+                Event::Issue(i) => {
+                    if let Issue::Gap { first, last } = i {
+                        report.gaps.push((first, last));
+                    }
+                    report.issue_count += 1;
+                    if report.issues.len() < 100 {
+                        report.issues.push(format!("{}: {i}", report.file));
+                    }
+                }
+            }
+        }
+        Ok(())
+    };
+    loop {
+        let msg = match reader.next() {
+            None => break,
+            Some(Ok(m)) => m,
+            Some(Err(e)) => {
+                report.read_error = Some(format!("{e} — replayed what was readable before it"));
+                break;
+            }
+        };
+        if engine.is_none() {
+            // Coefficients come from metadata written before the first sample.
+            let (c, src) = coefficients(&file, reader.metadata(), opts, &mut report.warnings)?;
+            report.params_source = src;
+            // Percentages refer to the session's step: the logged target, else the rig's.
+            let rig_target = meta_value(reader.metadata(), metadata::RIG, "toml")
+                .and_then(|t| RigConfig::from_toml(t, &file).ok())
+                .map(|c| c.target);
+            step = [c.target, rig_target.unwrap_or(0.0), 0.015]
+                .into_iter()
+                .find(|x| x.abs() > 0.0)
+                .unwrap_or(0.015)
+                .abs();
+            report.experiment = meta_value(reader.metadata(), EXPERIMENT_METADATA, "name").cloned();
+            engine = Some(
+                ReplayEngine::new(c, opts.convergence_time).map_err(|source| {
+                    ReplayError::Engine {
+                        file: file.clone(),
+                        source,
+                    }
+                })?,
+            );
+        }
+        pending.push(msg);
+        let Some(eng) = engine.as_mut() else { continue };
+        for m in pending.drain(..) {
+            let at = RecordRef {
+                channel: m.channel.key.clone(),
+                record: m.number,
+            };
+            match signal(&m) {
+                Ok(Some(s)) => assembler.push(m.index, m.time_ns, s, at),
+                Ok(None) => {}
+                Err(what) => {
+                    report.issue_count += 1;
+                    if report.issues.len() < 100 {
+                        report
+                            .issues
+                            .push(format!("{file}: {at}: {what} (record skipped)"));
+                    }
+                }
+            }
+        }
+        drain(&mut assembler, eng, &mut report)?;
+    }
+    let Some(mut eng) = engine else {
+        return Err(ReplayError::Params {
+            file,
+            what: match report.read_error {
+                Some(e) => format!("no sample could be read: {e}"),
+                None => "the file holds no samples".into(),
+            },
+        });
+    };
+    assembler.finish();
+    drain(&mut assembler, &mut eng, &mut report)?;
+    report.summary = eng.summary(step);
+    Ok(report)
+}
