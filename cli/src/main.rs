@@ -11,8 +11,10 @@ use clap::{Args, Parser, Subcommand};
 use flexlab_model::RigConfig;
 
 mod netargs;
+mod outputs;
 mod record;
 mod recover;
+mod replay;
 mod rig;
 mod table;
 
@@ -40,6 +42,9 @@ enum Command {
     Record(record::RecordCmd),
     /// Rebuild an MCAP session cut short (e.g. a killed recorder): summary, indexes, report.
     Recover(recover::RecoverCmd),
+    /// Rerun the pipeline on logged sessions: verify bit-exactness, judge the estimates
+    /// against the auxiliary encoders, write Parquet/CSV/.rrd/PNG/metrics.
+    Replay(replay::ReplayCmd),
 }
 
 /// Which rig: a preset or a TOML file.
@@ -112,6 +117,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Rig(args) => rig::run(args),
         Command::Record(args) => record::run(args),
         Command::Recover(args) => recover::run(args),
+        Command::Replay(args) => replay::run(args),
         Command::Sim(args) => {
             let cfg = args.rig.load()?;
             let report = flexlab_pipeline::sim::run(&cfg)

@@ -1,0 +1,81 @@
+//! The files one replay writes into `--out DIR`: `<stem>.estimates.mcap` (the replayed
+//! estimates and commands with the measured and ground-truth signals, same schemas, for
+//! Foxglove), `<stem>.metrics.json`, and the exports of `flexlab-export` (Parquet, CSV,
+//! Rerun `.rrd`, PNG plots).
+
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use flexlab_model::{ActuatorSample, SensorFrame};
+use flexlab_recorder::SessionInfo;
+use flexlab_replay::engine::ReplayedSample;
+use flexlab_replay::log::SessionLog;
+use flexlab_replay::session::ReplayReport;
+
+/// Open output files of one replay.
+pub struct Outputs {
+    dir: PathBuf,
+    stem: String,
+    log: Option<SessionLog>,
+    frame: SensorFrame,
+}
+
+impl Outputs {
+    /// Create the outputs of replaying `source` under `dir` with file names `stem.*`.
+    pub fn create(dir: &Path, stem: &str, source: &Path) -> anyhow::Result<Self> {
+        let path = dir.join(format!("{stem}.estimates.mcap"));
+        let log = SessionLog::create(
+            &path,
+            "replay",
+            "",
+            "replay",
+            &serde_json::json!({ "source": source.display().to_string() }).to_string(),
+            None,
+            SessionInfo::new("replay", 0),
+        )
+        .with_context(|| format!("creating {}", path.display()))?;
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            stem: stem.to_string(),
+            log: Some(log),
+            frame: SensorFrame::default(),
+        })
+    }
+
+    /// One replayed sample.
+    pub fn push(&mut self, s: &ReplayedSample<'_>) -> anyhow::Result<()> {
+        let f = s.frame;
+        self.frame.actuator = ActuatorSample {
+            index: f.index,
+            time_ns: f.time_ns,
+            current: f.current,
+            position: f.position,
+            velocity: f.velocity,
+        };
+        self.frame.aux.clear();
+        if let Some(aux) = &f.aux {
+            self.frame.aux.extend_from_slice(aux);
+        }
+        if let Some(log) = self.log.as_mut() {
+            log.sample(
+                &self.frame,
+                f.time_ns,
+                Some((&s.output, s.estimate, "replay")),
+                Some((s.output.command.current, s.output.command.saturated)),
+            )
+            .context("writing the estimates MCAP")?;
+        }
+        Ok(())
+    }
+
+    /// Close every file and write the metrics.
+    pub fn finish(mut self, report: &ReplayReport) -> anyhow::Result<()> {
+        if let Some(log) = self.log.take() {
+            log.finish().context("closing the estimates MCAP")?;
+        }
+        let path = self.dir.join(format!("{}.metrics.json", self.stem));
+        std::fs::write(&path, serde_json::to_string_pretty(report)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+        Ok(())
+    }
+}

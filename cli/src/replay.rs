@@ -1,0 +1,301 @@
+//! `flexlab replay`: rerun the pipeline on logged sessions, verify bit-exactness, judge
+//! estimates against the auxiliary encoders. Several files (or a parameter sweep over one)
+//! run in parallel.
+//!
+//! Exit status: 0 success; 1 `--verify` found a difference; 2 bad input (nothing could be
+//! replayed, bad parameters); 3 a file was truncated or corrupt and only partly replayed.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{bail, Context};
+use clap::Args;
+use flexlab_estimators::state_observer::ObserverVariant;
+use flexlab_pipeline::PipelineParams;
+use flexlab_replay::session::{replay_file, ParamsSource, ReplayOptions, ReplayReport};
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::outputs::Outputs;
+
+#[derive(Debug, Args)]
+pub struct ReplayCmd {
+    /// Session files (MCAP). Several files replay in parallel.
+    #[arg(required = true, value_name = "SESSION")]
+    files: Vec<PathBuf>,
+    /// Pipeline parameters (TOML, as written by `flexlab identify`) instead of the file's.
+    #[arg(long, value_name = "FILE")]
+    params: Option<PathBuf>,
+    /// State observer variant (a redesign: not bit-comparable with the log).
+    #[arg(long, value_parser = ["arso", "encoder", "arso-exact"])]
+    observer: Option<String>,
+    /// Output folder: metrics JSON, estimates MCAP, Parquet, CSV, .rrd and PNG plots.
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Compare every recomputed estimate and command with the logged ones as f64 bits;
+    /// exit 1 on the first difference.
+    #[arg(long)]
+    verify: bool,
+    /// Sweep one parameter over values on each file, e.g.
+    /// `--sweep noise.process_force_std=1e-4,5e-4,2e-3` (a path into params.toml).
+    #[arg(long, value_name = "PATH=V1,V2,…")]
+    sweep: Option<String>,
+    /// Seconds after the start (and after each gap) before errors are judged.
+    #[arg(long, default_value_t = 1.0)]
+    convergence: f64,
+    /// Print the results as JSON.
+    #[arg(long)]
+    json: bool,
+    /// No progress bar or table (errors and warnings only).
+    #[arg(long)]
+    quiet: bool,
+}
+
+/// One replay job: a file, optionally with a swept parameter value.
+#[derive(Debug, Clone, Serialize)]
+struct JobResult {
+    file: String,
+    sweep: Option<(String, f64)>,
+    report: ReplayReport,
+}
+
+fn load_params(path: &Path) -> anyhow::Result<PipelineParams> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading parameters {}", path.display()))?;
+    let p: PipelineParams =
+        toml::from_str(&text).with_context(|| format!("parsing parameters {}", path.display()))?;
+    Ok(p)
+}
+
+/// Set `path` (dot-separated) in the parameters to `value`.
+fn with_value(p: &PipelineParams, path: &str, value: f64) -> anyhow::Result<PipelineParams> {
+    let mut v = serde_json::to_value(p)?;
+    let mut cur = &mut v;
+    for key in path.split('.') {
+        cur = cur
+            .get_mut(key)
+            .with_context(|| format!("--sweep: no parameter `{path}` (at `{key}`)"))?;
+    }
+    if !cur.is_number() {
+        bail!("--sweep: `{path}` is not a number");
+    }
+    *cur = serde_json::json!(value);
+    Ok(serde_json::from_value(v)?)
+}
+
+fn parse_sweep(s: &str) -> anyhow::Result<(String, Vec<f64>)> {
+    let (path, values) = s
+        .split_once('=')
+        .context("--sweep must look like PATH=V1,V2,…")?;
+    let values = values
+        .split(',')
+        .map(|x| {
+            x.trim()
+                .parse::<f64>()
+                .with_context(|| format!("--sweep: `{x}` is not a number"))
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    if values.is_empty() {
+        bail!("--sweep needs at least one value");
+    }
+    Ok((path.to_string(), values))
+}
+
+pub fn run(cmd: ReplayCmd) -> anyhow::Result<ExitCode> {
+    let observer: Option<ObserverVariant> = match &cmd.observer {
+        Some(s) => Some(s.parse().map_err(|e| anyhow::anyhow!("{e}"))?),
+        None => None,
+    };
+    let params = cmd.params.as_deref().map(load_params).transpose()?;
+    let sweep = cmd.sweep.as_deref().map(parse_sweep).transpose()?;
+    if sweep.is_some() && params.is_none() {
+        bail!("--sweep needs --params (the parameters to vary)");
+    }
+    if let Some(dir) = &cmd.out {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("creating output folder {}", dir.display()))?;
+    }
+    let mut jobs: Vec<(PathBuf, Option<(String, f64)>, Option<PipelineParams>)> = Vec::new();
+    for f in &cmd.files {
+        match (&sweep, &params) {
+            (Some((path, values)), Some(p)) => {
+                for &v in values {
+                    jobs.push((
+                        f.clone(),
+                        Some((path.clone(), v)),
+                        Some(with_value(p, path, v)?),
+                    ));
+                }
+            }
+            _ => jobs.push((f.clone(), None, params.clone())),
+        }
+    }
+    let bars = indicatif::MultiProgress::new();
+    if cmd.quiet || cmd.json {
+        bars.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let results: Vec<anyhow::Result<JobResult>> = jobs
+        .par_iter()
+        .map(|(file, sw, p)| {
+            let opts = ReplayOptions {
+                params: p.clone(),
+                observer,
+                convergence_time: cmd.convergence,
+                window: 64,
+            };
+            let bar = bars.add(indicatif::ProgressBar::new_spinner());
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{spinner} {msg} {pos} samples ({per_sec})",
+                )
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner()),
+            );
+            bar.set_message(file.display().to_string());
+            let stem = output_stem(file, sw.as_ref());
+            let mut outputs = match &cmd.out {
+                Some(dir) => Some(Outputs::create(dir, &stem, file)?),
+                None => None,
+            };
+            let mut out_err: Option<anyhow::Error> = None;
+            let report = replay_file(file, &opts, |s| {
+                bar.inc(1);
+                if let (Some(o), None) = (outputs.as_mut(), out_err.as_ref()) {
+                    if let Err(e) = o.push(s) {
+                        out_err = Some(e);
+                    }
+                }
+            })?;
+            bar.finish_and_clear();
+            if let Some(e) = out_err {
+                return Err(e);
+            }
+            if let Some(o) = outputs {
+                o.finish(&report)?;
+            }
+            Ok(JobResult {
+                file: file.display().to_string(),
+                sweep: sw.clone(),
+                report,
+            })
+        })
+        .collect();
+    let mut ok = Vec::new();
+    let mut failed = 0;
+    for r in results {
+        match r {
+            Ok(j) => ok.push(j),
+            Err(e) => {
+                failed += 1;
+                eprintln!("error: {e:#}");
+            }
+        }
+    }
+    for j in &ok {
+        for w in &j.report.warnings {
+            eprintln!("warning: {w}");
+        }
+        for i in &j.report.issues {
+            eprintln!("warning: {i}");
+        }
+        if let Some(e) = &j.report.read_error {
+            eprintln!("warning: {e}");
+        }
+    }
+    if cmd.json {
+        println!("{}", serde_json::to_string_pretty(&ok)?);
+    } else if !cmd.quiet {
+        print!("{}", table(&ok));
+    }
+    if let Some(dir) = &cmd.out {
+        let path = dir.join("summary.json");
+        std::fs::write(&path, serde_json::to_string_pretty(&ok)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    if cmd.verify {
+        let mut bad = false;
+        for j in &ok {
+            if j.report.params_source != ParamsSource::Logged {
+                eprintln!(
+                    "verify: {}: no logged pipeline coefficients (not a log written by online \
+                     control, or parameters overridden): nothing to verify against",
+                    j.file
+                );
+                bad = true;
+            } else if let Some(d) = &j.report.summary.first_difference {
+                eprintln!("verify: {}: FAILED at {d}", j.file);
+                bad = true;
+            } else if !cmd.quiet {
+                eprintln!(
+                    "verify: {}: {} samples identical to the log, bit for bit",
+                    j.file, j.report.summary.verified_samples
+                );
+            }
+        }
+        if bad {
+            return Ok(ExitCode::from(1));
+        }
+    }
+    if failed > 0 && ok.is_empty() {
+        return Ok(ExitCode::from(2));
+    }
+    if failed > 0 || ok.iter().any(|j| j.report.read_error.is_some()) {
+        return Ok(ExitCode::from(3));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn output_stem(file: &Path, sweep: Option<&(String, f64)>) -> String {
+    let stem = file
+        .file_stem()
+        .map_or("session".to_string(), |s| s.to_string_lossy().into_owned());
+    match sweep {
+        Some((p, v)) => format!("{stem}.{p}={v}"),
+        None => stem,
+    }
+}
+
+fn table(jobs: &[JobResult]) -> String {
+    use std::fmt::Write;
+    let mut o = String::new();
+    let _ = writeln!(
+        o,
+        "{:<40} {:>8} {:>5} {:>9} {:>5} {:>10} {:>10} {:>10}",
+        "session", "samples", "gaps", "params", "mass", "max x %", "rms x %", "max x µm"
+    );
+    for j in jobs {
+        let name = match &j.sweep {
+            Some((p, v)) => format!("{} [{p}={v}]", j.file),
+            None => j.file.clone(),
+        };
+        let src = match j.report.params_source {
+            ParamsSource::Logged => "logged",
+            ParamsSource::Designed => "designed",
+            ParamsSource::RigConfiguration => "rig",
+        };
+        if j.report.summary.masses.iter().all(|m| m.samples == 0) {
+            let _ = writeln!(
+                o,
+                "{:<40} {:>8} {:>5} {:>9}   (no auxiliary encoders: no ground truth)",
+                name,
+                j.report.summary.frames,
+                j.report.gaps.len(),
+                src
+            );
+        }
+        for m in j.report.summary.masses.iter().filter(|m| m.samples > 0) {
+            let _ = writeln!(
+                o,
+                "{:<40} {:>8} {:>5} {:>9} {:>5} {:>10.3} {:>10.3} {:>10.1}",
+                name,
+                j.report.summary.frames,
+                j.report.gaps.len(),
+                src,
+                m.mass,
+                m.max_position_pct,
+                m.rms_position_pct,
+                1e6 * m.max_position
+            );
+        }
+    }
+    o
+}
