@@ -10,6 +10,8 @@ use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 use flexlab_model::RigConfig;
 
+mod identify;
+mod inspect;
 mod netargs;
 mod outputs;
 mod record;
@@ -45,6 +47,10 @@ enum Command {
     /// Rerun the pipeline on logged sessions: verify bit-exactness, judge the estimates
     /// against the auxiliary encoders, write Parquet/CSV/.rrd/PNG/metrics.
     Replay(replay::ReplayCmd),
+    /// What a session file holds: channels, counts, time span, rate, gaps, configuration.
+    Inspect(inspect::InspectCmd),
+    /// Identify actuator and chain from identification-experiment logs; write params.toml.
+    Identify(identify::IdentifyCmd),
 }
 
 /// Which rig: a preset or a TOML file.
@@ -118,6 +124,8 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Record(args) => record::run(args),
         Command::Recover(args) => recover::run(args),
         Command::Replay(args) => replay::run(args),
+        Command::Inspect(args) => inspect::run(args),
+        Command::Identify(args) => identify::run(args),
         Command::Sim(args) => {
             let cfg = args.rig.load()?;
             let report = flexlab_pipeline::sim::run(&cfg)

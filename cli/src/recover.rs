@@ -61,16 +61,21 @@ fn text(r: &RecoveryReport) -> String {
             " (the input had no summary)"
         }
     );
-    t += &format!(
-        "readable up to byte {} of {}; lost {} bytes at the end{}\n",
-        r.readable_until,
-        r.input_bytes,
-        r.unreadable_bytes,
-        r.stopped_by
-            .as_ref()
-            .map(|s| format!(" ({s})"))
-            .unwrap_or_default()
-    );
+    let complete = r.input_had_summary && r.stopped_by.is_none();
+    if complete {
+        t += &format!("read to the end ({} bytes)\n", r.input_bytes);
+    } else {
+        t += &format!(
+            "readable up to byte {} of {}; {} bytes after it dropped{}\n",
+            r.readable_until,
+            r.input_bytes,
+            r.unreadable_bytes,
+            r.stopped_by
+                .as_ref()
+                .map(|s| format!(" ({s})"))
+                .unwrap_or_default()
+        );
+    }
     for s in &r.skipped_chunks {
         t += &format!("skipped a damaged chunk: {s}\n");
     }
@@ -108,9 +113,17 @@ fn text(r: &RecoveryReport) -> String {
         .map(|c| c.gaps.missing)
         .sum();
     t += &format!(
-        "lost: {} bytes of unfinished chunk at the end ({}), {lost} sample messages missing inside the kept range\n",
-        r.unreadable_bytes,
-        if r.unreadable_bytes == 0 { "none" } else { "the open chunk at the crash" },
+        "lost: {lost} sample messages missing inside the kept range, {} damaged chunks skipped, \
+         {} bytes of torn tail{}\n",
+        r.skipped_chunks.len(),
+        if complete { 0 } else { r.unreadable_bytes },
+        if r.input_had_summary {
+            String::new()
+        } else {
+            "; plus whatever the recorder held in its open chunk when it stopped (at most \
+             one chunk: 100 ms / 1 MiB), i.e. the samples after each channel's last index"
+                .to_string()
+        }
     );
     t
 }

@@ -155,7 +155,8 @@ pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
                 .map(|(a, b)| format!("[{a}, {b}]"))
                 .collect();
             eprintln!(
-                "  {} samples published with no subscriber: {}",
+                "  {} samples published while no subscriber matched (zenoh's view, to a few \
+                 samples when one joins): {}",
                 report.unmatched_samples(),
                 ranges.join(" ")
             );

@@ -19,7 +19,10 @@ use flexlab_export::{
 };
 
 fn run(writer: &str, rows: u64, out: PathBuf) -> Result<(), ExportError> {
-    let columns = ColumnSet { n: 3, has_aux: true };
+    let columns = ColumnSet {
+        n: 3,
+        has_aux: true,
+    };
     std::fs::create_dir_all(&out).map_err(|source| ExportError::Io {
         path: out.clone(),
         source,
@@ -36,10 +39,18 @@ fn run(writer: &str, rows: u64, out: PathBuf) -> Result<(), ExportError> {
         }
         "rrd" => {
             let p = out.join("throughput.rrd");
-            (Some(rrd_writer(&p, "flexlab_throughput", &columns)?), vec![p])
+            (
+                Some(rrd_writer(&p, "flexlab_throughput", &columns)?),
+                vec![p],
+            )
         }
         "plot" => (
-            Some(plot_writer(&out, "throughput", &columns, PlotOptions::default())?),
+            Some(plot_writer(
+                &out,
+                "throughput",
+                &columns,
+                PlotOptions::default(),
+            )?),
             plot_files(&out, "throughput", &columns),
         ),
         other => {
@@ -82,10 +93,14 @@ fn run(writer: &str, rows: u64, out: PathBuf) -> Result<(), ExportError> {
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let writer = args.first().map_or("parquet", String::as_str).to_string();
-    let rows = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(1_000_000);
-    let out = args
-        .get(2)
-        .map_or_else(|| std::env::temp_dir().join("flexlab-export-throughput"), PathBuf::from);
+    let rows = args
+        .get(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1_000_000);
+    let out = args.get(2).map_or_else(
+        || std::env::temp_dir().join("flexlab-export-throughput"),
+        PathBuf::from,
+    );
     match run(&writer, rows, out) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

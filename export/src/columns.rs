@@ -29,7 +29,8 @@ impl ColumnBuffer {
             .into_iter()
             .map(PlSmallStr::from)
             .collect();
-        let n_float = MEASURED + columns.estimate_len() + if columns.has_aux { 2 * columns.n } else { 0 };
+        let n_float =
+            MEASURED + columns.estimate_len() + if columns.has_aux { 2 * columns.n } else { 0 };
         Self {
             columns,
             names,

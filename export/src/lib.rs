@@ -209,7 +209,11 @@ impl ExportError {
 }
 
 /// Check a row against the column set.
-pub(crate) fn check_row(path: &Path, columns: &ColumnSet, row: &Row<'_>) -> Result<(), ExportError> {
+pub(crate) fn check_row(
+    path: &Path,
+    columns: &ColumnSet,
+    row: &Row<'_>,
+) -> Result<(), ExportError> {
     let shape = |what: String| ExportError::Shape {
         path: path.to_path_buf(),
         index: row.index,
@@ -242,7 +246,11 @@ mod tests {
 
     #[test]
     fn column_names_follow_the_contract() {
-        let names = ColumnSet { n: 2, has_aux: true }.column_names();
+        let names = ColumnSet {
+            n: 2,
+            has_aux: true,
+        }
+        .column_names();
         assert_eq!(
             names,
             [
@@ -267,6 +275,14 @@ mod tests {
                 "x2_err"
             ]
         );
-        assert_eq!(ColumnSet { n: 3, has_aux: false }.column_names().len(), 9 + 8);
+        assert_eq!(
+            ColumnSet {
+                n: 3,
+                has_aux: false
+            }
+            .column_names()
+            .len(),
+            9 + 8
+        );
     }
 }

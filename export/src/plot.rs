@@ -241,12 +241,8 @@ const FONT: &str = "sans-serif";
 fn register_font() -> Result<(), String> {
     static DONE: OnceLock<Result<(), String>> = OnceLock::new();
     DONE.get_or_init(|| {
-        plotters::style::register_font(
-            FONT,
-            FontStyle::Normal,
-            epaint_default_fonts::UBUNTU_LIGHT,
-        )
-        .map_err(|_| "the embedded font did not load".to_string())
+        plotters::style::register_font(FONT, FontStyle::Normal, epaint_default_fonts::UBUNTU_LIGHT)
+            .map_err(|_| "the embedded font did not load".to_string())
     })
     .clone()
 }
@@ -256,7 +252,13 @@ struct Curve<'a> {
     label: &'a str,
     color: RGBColor,
     lines: Vec<Vec<(f64, f64)>>,
+    /// Some value was beyond ±[`CLIP`] and drawn at the limit.
+    clipped: bool,
 }
+
+/// Values beyond ±`CLIP` (plot units) are drawn at the limit (and the panel title says
+/// so): plotters' axis ticks cannot span ranges near `f64::MAX`.
+const CLIP: f64 = 1e12;
 
 /// The y range of the curves, padded; symmetric around a constant.
 fn y_range(curves: &[Curve<'_>]) -> (f64, f64) {
@@ -276,6 +278,19 @@ fn y_range(curves: &[Curve<'_>]) -> (f64, f64) {
     (lo - 0.05 * span, hi + 0.05 * span)
 }
 
+/// A tick label: 6 significant digits, scientific outside 1e-3..1e5.
+fn tick_label(v: f64) -> String {
+    if v == 0.0 || !v.is_finite() {
+        return format!("{}", if v == 0.0 { 0.0 } else { v });
+    }
+    let rounded: f64 = format!("{v:.5e}").parse().unwrap_or(v);
+    if (1e-3..1e5).contains(&rounded.abs()) {
+        format!("{rounded}")
+    } else {
+        format!("{rounded:e}")
+    }
+}
+
 fn draw_panel(
     area: &DrawingArea<BitMapBackend<'_>, Shift>,
     title: &str,
@@ -284,6 +299,11 @@ fn draw_panel(
     curves: &[Curve<'_>],
 ) -> Result<(), String> {
     let (y0, y1) = y_range(curves);
+    let title = if curves.iter().any(|c| c.clipped) {
+        format!("{title} [values beyond ±{CLIP:e} clipped]")
+    } else {
+        title.to_string()
+    };
     let mut chart = ChartBuilder::on(area)
         .caption(title, (FONT, 26))
         .margin(12)
@@ -295,22 +315,23 @@ fn draw_panel(
         .configure_mesh()
         .x_desc("time (s)")
         .y_desc(y_desc)
+        .x_label_formatter(&|v| tick_label(*v))
+        .y_label_formatter(&|v| tick_label(*v))
         .label_style((FONT, 18))
         .axis_desc_style((FONT, 20))
         .light_line_style(RGBColor(235, 235, 235))
         .draw()
         .map_err(|e| e.to_string())?;
     for c in curves {
-        let style = c.color.stroke_width(2);
+        // One pixel wide: plotters joins wider polylines with unbounded miters, which
+        // draws spikes at the sharp turns of a min/max envelope.
+        let style = c.color.stroke_width(1);
+        let legend = c.color.stroke_width(3);
         chart
-            .draw_series(
-                c.lines
-                    .iter()
-                    .map(|l| PathElement::new(l.clone(), style)),
-            )
+            .draw_series(c.lines.iter().map(|l| PathElement::new(l.clone(), style)))
             .map_err(|e| e.to_string())?
             .label(c.label)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], style));
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], legend));
     }
     chart
         .configure_series_labels()
@@ -339,10 +360,19 @@ impl PlotSink {
     }
 
     fn curve<'a>(&self, label: &'a str, color: RGBColor, series: usize) -> Curve<'a> {
+        let mut lines = self.decimator.polylines(series);
+        let mut clipped = false;
+        for (_, v) in lines.iter_mut().flatten() {
+            if v.abs() > CLIP {
+                *v = v.clamp(-CLIP, CLIP);
+                clipped = true;
+            }
+        }
         Curve {
             label,
             color,
-            lines: self.decimator.polylines(series),
+            lines,
+            clipped,
         }
     }
 
@@ -357,8 +387,8 @@ impl PlotSink {
             message,
         };
         let t_range = self.decimator.time_range();
-        let root = BitMapBackend::new(path, (self.options.width, self.options.height))
-            .into_drawing_area();
+        let root =
+            BitMapBackend::new(path, (self.options.width, self.options.height)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
         let areas = root.split_evenly((panels.len().max(1), 1));
         for (area, (title, y_desc, curves)) in areas.iter().zip(panels) {
@@ -505,7 +535,11 @@ mod tests {
         }
         d.finish();
         let buckets = &d.done[0];
-        assert!(buckets.len() <= 101 && buckets.len() >= 50, "{}", buckets.len());
+        assert!(
+            buckets.len() <= 101 && buckets.len() >= 50,
+            "{}",
+            buckets.len()
+        );
         let pts: Vec<_> = d.polylines(0).into_iter().flatten().collect();
         assert!(pts.contains(&(777_777.0, 10.0)));
         assert!(pts.contains(&(12_345.0, -10.0)));

@@ -46,8 +46,12 @@ struct RrdSink {
     poisoned: bool,
 }
 
-fn entity_names(columns: &ColumnSet) -> (Vec<(String, String)>, Vec<(String, String)>) {
-    let mut every: Vec<(String, String)> = [
+/// Entity paths with their series names.
+type Entities = Vec<(String, String)>;
+
+/// The every-sample entities and the truth/error ones.
+fn entity_names(columns: &ColumnSet) -> (Entities, Entities) {
+    let mut every: Entities = [
         ("/actuator/current", "current (A)"),
         ("/actuator/command", "command (A)"),
         ("/actuator/saturated", "saturated (0/1)"),
@@ -124,9 +128,8 @@ impl RrdSink {
             }
             Ok(())
         };
-        let result = send(rec, &self.index, &self.time, &mut self.series).and_then(|()| {
-            send(rec, &self.aux_index, &self.aux_time, &mut self.aux_series)
-        });
+        let result = send(rec, &self.index, &self.time, &mut self.series)
+            .and_then(|()| send(rec, &self.aux_index, &self.aux_time, &mut self.aux_series));
         self.index.clear();
         self.time.clear();
         self.aux_index.clear();
@@ -136,7 +139,7 @@ impl RrdSink {
             return Err(self.rerun_err(e));
         }
         self.batches += 1;
-        if self.batches % FLUSH_EVERY_BATCHES == 0 {
+        if self.batches.is_multiple_of(FLUSH_EVERY_BATCHES) {
             if let Err(e) = rec.flush_blocking() {
                 self.poisoned = true;
                 return Err(self.rerun_err(e));
@@ -166,11 +169,7 @@ impl RowSink for RrdSink {
             row.disturbance,
             row.reaction_force,
         ];
-        for (s, v) in self
-            .series
-            .iter_mut()
-            .zip(fixed.iter().chain(row.estimate))
-        {
+        for (s, v) in self.series.iter_mut().zip(fixed.iter().chain(row.estimate)) {
             s.values.push(*v);
         }
         if self.columns.has_aux {
@@ -238,10 +237,13 @@ pub fn rrd_writer(
         .map_err(|e| err(e.to_string()))?;
     let (every, aux) = entity_names(columns);
     for (entity, label) in every.iter().chain(&aux) {
-        rec.log_static(entity.as_str(), &SeriesLines::new().with_names([label.as_str()]))
-            .map_err(|e| err(format!("{entity}: {e}")))?;
+        rec.log_static(
+            entity.as_str(),
+            &SeriesLines::new().with_names([label.as_str()]),
+        )
+        .map_err(|e| err(format!("{entity}: {e}")))?;
     }
-    let make = |names: Vec<(String, String)>| {
+    let make = |names: Entities| {
         names
             .into_iter()
             .map(|(entity, _)| Series {

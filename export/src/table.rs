@@ -32,7 +32,10 @@ impl SharedFile {
         )))))
     }
 
-    fn with<R>(&self, f: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<R>) -> std::io::Result<R> {
+    fn with<R>(
+        &self,
+        f: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<R>,
+    ) -> std::io::Result<R> {
         let mut guard = self
             .0
             .lock()
@@ -57,7 +60,7 @@ impl Write for SharedFile {
 
 /// The two polars batched writers behind one interface.
 enum Batched {
-    Parquet(polars::io::parquet::write::BatchedWriter<SharedFile>),
+    Parquet(Box<polars::io::parquet::write::BatchedWriter<SharedFile>>),
     Csv(polars::io::csv::write::BatchedWriter<SharedFile>),
 }
 
@@ -133,7 +136,9 @@ impl RowSink for TableSink {
         self.write_chunk()?;
         self.writer.finish().map_err(|e| self.polars_err(e))?;
         let path = self.path.clone();
-        self.file.flush().map_err(|source| ExportError::Io { path, source })
+        self.file
+            .flush()
+            .map_err(|source| ExportError::Io { path, source })
     }
 }
 
@@ -169,7 +174,7 @@ pub fn parquet_writer(
         ParquetWriter::new(file)
             .with_row_group_size(Some(CHUNK_ROWS))
             .batched(schema)
-            .map(Batched::Parquet)
+            .map(|w| Batched::Parquet(Box::new(w)))
     })
 }
 

@@ -18,7 +18,10 @@ use flexlab_export::{
 use polars::prelude::*;
 
 const ROWS: u64 = 100_000;
-const COLUMNS: ColumnSet = ColumnSet { n: 3, has_aux: true };
+const COLUMNS: ColumnSet = ColumnSet {
+    n: 3,
+    has_aux: true,
+};
 
 /// A fresh output folder for one test.
 fn out_dir(test: &str) -> PathBuf {
@@ -82,9 +85,11 @@ fn parquet_reads_back_bit_exactly() {
         assert_eq!(index.get(i), Some(k));
         assert_eq!(saturated.get(i), Some(row.saturated), "saturated at {k}");
         let want_floats = want[1..8].iter().chain(&want[9..]);
-        for ((col, w), name) in floats.iter().zip(want_floats).zip(
-            names[1..].iter().filter(|n| *n != "saturated"),
-        ) {
+        for ((col, w), name) in floats
+            .iter()
+            .zip(want_floats)
+            .zip(names[1..].iter().filter(|n| *n != "saturated"))
+        {
             assert_eq!(bits(col.get(i)), bits(*w), "{name} at sample {k}");
             nulls += usize::from(w.is_none());
         }
@@ -98,14 +103,23 @@ fn parquet_reads_back_bit_exactly() {
 fn parquet_without_aux_has_no_truth_columns() {
     let dir = out_dir("parquet-no-aux");
     let path = dir.join("replay.parquet");
-    let columns = ColumnSet { n: 1, has_aux: false };
+    let columns = ColumnSet {
+        n: 1,
+        has_aux: false,
+    };
     write_rows(parquet_writer(&path, &columns).unwrap(), columns, 1000);
     let df = ParquetReader::new(std::fs::File::open(&path).unwrap())
         .finish()
         .unwrap();
-    let names: Vec<String> = df.get_column_names().iter().map(|s| s.to_string()).collect();
+    let names: Vec<String> = df
+        .get_column_names()
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
     assert_eq!(names, columns.column_names());
-    assert!(!names.iter().any(|n| n.ends_with("_true") || n.ends_with("_err")));
+    assert!(!names
+        .iter()
+        .any(|n| n.ends_with("_true") || n.ends_with("_err")));
     assert_eq!(df.height(), 1000);
     cleanup(&dir);
 }
@@ -131,7 +145,10 @@ fn csv_parses_back_to_the_same_f64s() {
 
     let text = std::fs::read_to_string(&path).unwrap();
     let mut lines = text.lines();
-    assert_eq!(lines.next(), Some(COLUMNS.column_names().join(",").as_str()));
+    assert_eq!(
+        lines.next(),
+        Some(COLUMNS.column_names().join(",").as_str())
+    );
     let mut synth = Synthetic::new(COLUMNS);
     let mut count = 0u64;
     for (k, line) in lines.enumerate() {
@@ -149,7 +166,10 @@ fn csv_parses_back_to_the_same_f64s() {
             let got = if f.is_empty() {
                 None
             } else {
-                Some(f.parse::<f64>().unwrap_or_else(|e| panic!("{f:?} at {k}: {e}")))
+                Some(
+                    f.parse::<f64>()
+                        .unwrap_or_else(|e| panic!("{f:?} at {k}: {e}")),
+                )
             };
             assert_eq!(bits(got), bits(*w), "column {i} ({f}) at sample {k}");
             if let Some(v) = w.filter(|v| v.is_finite()) {
@@ -167,7 +187,10 @@ fn csv_parses_back_to_the_same_f64s() {
 #[test]
 fn parquet_and_csv_outputs_are_byte_identical_across_runs() {
     let dir = out_dir("determinism");
-    let columns = ColumnSet { n: 2, has_aux: true };
+    let columns = ColumnSet {
+        n: 2,
+        has_aux: true,
+    };
     let mut outputs = Vec::new();
     for run in 0..2 {
         let p = dir.join(format!("run{run}.parquet"));
@@ -218,7 +241,11 @@ fn rrd_is_written_and_verifies() {
             let out = std::process::Command::new(&python)
                 .arg(&script)
                 .arg(&path)
-                .args([COLUMNS.n.to_string(), ROWS.to_string(), aux_rows.to_string()])
+                .args([
+                    COLUMNS.n.to_string(),
+                    ROWS.to_string(),
+                    aux_rows.to_string(),
+                ])
                 .output()
                 .expect("run the Python check");
             assert!(
@@ -249,8 +276,17 @@ fn plots_are_written() {
     assert_eq!(files.len(), COLUMNS.n + 2);
     for f in &files {
         let bytes = std::fs::read(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
-        assert!(bytes.starts_with(b"\x89PNG\r\n\x1a\n"), "{} is not a PNG", f.display());
-        assert!(bytes.len() > 20_000, "{} is only {} bytes", f.display(), bytes.len());
+        assert!(
+            bytes.starts_with(b"\x89PNG\r\n\x1a\n"),
+            "{} is not a PNG",
+            f.display()
+        );
+        assert!(
+            bytes.len() > 20_000,
+            "{} is only {} bytes",
+            f.display(),
+            bytes.len()
+        );
     }
     cleanup(&dir);
 }
@@ -258,7 +294,10 @@ fn plots_are_written() {
 #[test]
 fn plots_without_aux() {
     let dir = out_dir("plots-no-aux");
-    let columns = ColumnSet { n: 1, has_aux: false };
+    let columns = ColumnSet {
+        n: 1,
+        has_aux: false,
+    };
     write_rows(
         plot_writer(&dir, "p", &columns, PlotOptions::default()).unwrap(),
         columns,
@@ -278,7 +317,10 @@ fn errors_name_the_file() {
     let e = parquet_writer(&missing, &COLUMNS).err().expect("an error");
     assert!(matches!(e, ExportError::Io { .. }), "{e}");
     assert_eq!(e.path(), missing);
-    assert!(e.to_string().contains("no-such-folder/replay.parquet"), "{e}");
+    assert!(
+        e.to_string().contains("no-such-folder/replay.parquet"),
+        "{e}"
+    );
 
     // A row that does not match the column set.
     let path = dir.join("shape.csv");
@@ -297,9 +339,12 @@ fn errors_name_the_file() {
         estimate: &estimate,
         aux: None,
     };
-    let e = sink.push(&row).err().expect("a shape error");
+    let e = sink.push(&row).expect_err("a shape error");
     let msg = e.to_string();
-    assert!(msg.contains("shape.csv") && msg.contains("sample 42"), "{msg}");
+    assert!(
+        msg.contains("shape.csv") && msg.contains("sample 42"),
+        "{msg}"
+    );
     let aux = [0.0; 2];
     let estimate = [0.0; 8];
     let e = sink
@@ -308,8 +353,7 @@ fn errors_name_the_file() {
             aux: Some(&aux),
             ..row
         })
-        .err()
-        .expect("an aux shape error");
+        .expect_err("an aux shape error");
     assert!(e.to_string().contains("aux has 2 entries"), "{e}");
     sink.finish().unwrap();
 

@@ -20,7 +20,10 @@ fn main() {
     let design = Design::new(PipelineParams::from_truth(&cfg)).expect("design");
     let mut pipe = design.pipeline(LawKind::Lqr, 0.015).expect("pipeline");
     let t0 = std::time::Instant::now();
-    let reps: usize = std::env::var("REPS").ok().and_then(|r| r.parse().ok()).unwrap_or(2000);
+    let reps: usize = std::env::var("REPS")
+        .ok()
+        .and_then(|r| r.parse().ok())
+        .unwrap_or(2000);
     for _ in 0..reps {
         for s in &input {
             black_box(pipe.step(black_box(s)));

@@ -342,3 +342,108 @@ pub fn replay_file(
     report.summary = eng.summary(step);
     Ok(report)
 }
+
+/// The actuator-side signals of a recorded run, for identification.
+#[derive(Debug, Clone)]
+pub struct RecordedRun {
+    /// The file.
+    pub file: String,
+    /// The rig configuration stored in the file.
+    pub rig: RigConfig,
+    /// Experiment name (`flexlab.experiment` metadata).
+    pub experiment: Option<String>,
+    /// Experiment parameters (JSON) from the metadata.
+    pub parameters: serde_json::Value,
+    /// Measured current per sample.
+    pub current: Vec<f64>,
+    /// Encoder position per sample.
+    pub position: Vec<f64>,
+    /// Drive velocity per sample.
+    pub velocity: Vec<f64>,
+    /// Gaps and other issues found.
+    pub issues: Vec<String>,
+}
+
+/// Read a run's actuator signals (current, encoder) in sample order. Identification
+/// needs a contiguous record: a gap is an error naming its range.
+pub fn read_run(path: &Path) -> Result<RecordedRun, ReplayError> {
+    let file = path.display().to_string();
+    let mut reader = SessionReader::open(path)?;
+    let mut assembler = FrameAssembler::new(64);
+    let mut run = RecordedRun {
+        file: file.clone(),
+        rig: RigConfig::lab(),
+        experiment: None,
+        parameters: serde_json::Value::Null,
+        current: Vec::new(),
+        position: Vec::new(),
+        velocity: Vec::new(),
+        issues: Vec::new(),
+    };
+    let mut gaps = Vec::new();
+    let mut take = |assembler: &mut FrameAssembler, run: &mut RecordedRun| {
+        while let Some(ev) = assembler.pop() {
+            match ev {
+                Event::Frame(f) => {
+                    run.current.push(f.current);
+                    run.position.push(f.position);
+                    run.velocity.push(f.velocity);
+                }
+                Event::Issue(i) => {
+                    if let Issue::Gap { first, last } = i {
+                        gaps.push((first, last));
+                    }
+                    run.issues.push(format!("{file}: {i}"));
+                }
+            }
+        }
+    };
+    for m in reader.by_ref() {
+        let m = m?;
+        let at = RecordRef {
+            channel: m.channel.key.clone(),
+            record: m.number,
+        };
+        match m.topic() {
+            Topic::ActuatorCurrent | Topic::ActuatorEncoder => match signal(&m) {
+                Ok(Some(s)) => assembler.push(m.index, m.time_ns, s, at),
+                Ok(None) => {}
+                Err(what) => {
+                    return Err(ReplayError::Params {
+                        file,
+                        what: format!("{at}: {what}"),
+                    })
+                }
+            },
+            _ => {}
+        }
+        take(&mut assembler, &mut run);
+    }
+    assembler.finish();
+    take(&mut assembler, &mut run);
+    let md = reader.metadata();
+    let toml = meta_value(md, metadata::RIG, "toml").ok_or_else(|| ReplayError::Params {
+        file: file.clone(),
+        what: format!("no rig configuration ({}) in the file", metadata::RIG),
+    })?;
+    run.rig =
+        RigConfig::from_toml(toml, &format!("{file} metadata {}", metadata::RIG)).map_err(|e| {
+            ReplayError::Params {
+                file: file.clone(),
+                what: e.to_string(),
+            }
+        })?;
+    run.experiment = meta_value(md, EXPERIMENT_METADATA, "name").cloned();
+    run.parameters = meta_value(md, EXPERIMENT_METADATA, "parameters")
+        .and_then(|p| serde_json::from_str(p).ok())
+        .unwrap_or(serde_json::Value::Null);
+    if let Some((a, b)) = gaps.first() {
+        return Err(ReplayError::Params {
+            file,
+            what: format!(
+                "samples {a}..={b} are missing: identification needs a contiguous record"
+            ),
+        });
+    }
+    Ok(run)
+}

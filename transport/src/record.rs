@@ -341,11 +341,26 @@ where
             }
         }
     }
-    // Stop receiving, then write what already arrived.
-    subscriber
-        .undeclare()
-        .wait()
-        .map_err(|e| TransportError::zenoh("undeclaring the subscriber", e))?;
+    // Stop receiving, then write what already arrived. The undeclaration runs on its own
+    // thread while this one keeps draining: a callback blocked on a full queue must not
+    // hold it up.
+    let undeclared = std::thread::scope(|scope| {
+        let undeclare = scope.spawn(move || subscriber.undeclare().wait());
+        let mut result: Result<(), TransportError> = Ok(());
+        while !undeclare.is_finished() {
+            match rx.recv_timeout(Duration::from_millis(1)) {
+                Ok(msg) if result.is_ok() => {
+                    result = handle(sink, rig_id, &mut stats, &mut last_config, msg);
+                }
+                _ => {}
+            }
+        }
+        let joined = undeclare
+            .join()
+            .unwrap_or_else(|_| Err("the undeclaring thread panicked".into()));
+        result.and(joined.map_err(|e| TransportError::zenoh("undeclaring the subscriber", e)))
+    });
+    undeclared?;
     while let Ok(msg) = rx.try_recv() {
         handle(sink, rig_id, &mut stats, &mut last_config, msg)?;
     }
@@ -411,11 +426,11 @@ fn handle<S: RecordSink + ?Sized>(
         &payload,
     )
     .map_err(TransportError::Log)?;
-    stats.channels.entry(topic).or_default().observe(
-        stamp.index,
-        payload.len(),
-        per_sample(topic),
-    );
+    stats
+        .channels
+        .entry(topic)
+        .or_default()
+        .observe(stamp.index, payload.len(), per_sample(topic));
     Ok(())
 }
 

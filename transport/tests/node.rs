@@ -159,3 +159,29 @@ fn lockstep_waits_for_each_command_and_reports_a_timeout() {
     assert_eq!(report.lockstep_timeouts, 1);
     assert_eq!(report.commands_received, n - 1);
 }
+
+#[test]
+fn a_late_recorder_gets_the_configuration_by_query() {
+    use flexlab_transport::record::{record, unix_time_ns, CountingSink, RecordOptions};
+    let (rig_session, peer) = pair();
+    let cfg = RigConfig::lab();
+    let mut opts = RigNodeOptions::new("t3");
+    opts.pace = Pace::Realtime;
+    opts.excite = Some(Excitation::Zero);
+    opts.samples = Some(1500);
+    let stop = Arc::new(AtomicBool::new(false));
+    let s2 = stop.clone();
+    let h = std::thread::spawn(move || run_rig_node(&rig_session, &cfg, &opts, &s2).unwrap());
+    // Join late: the rig's `put` on …/config is long gone.
+    std::thread::sleep(Duration::from_millis(300));
+    let mut sink = CountingSink::default();
+    let mut ropts = RecordOptions::new("t3");
+    ropts.duration = Some(Duration::from_millis(600));
+    let rstop = AtomicBool::new(false);
+    let stats = record(&peer, &ropts, &mut sink, &rstop, unix_time_ns, |_| {}).unwrap();
+    assert_eq!(sink.configs, 1);
+    assert_eq!(stats.configs, 1);
+    assert!(stats.messages() > 1000, "{}", stats.messages());
+    assert_eq!(stats.missing(), 0);
+    h.join().unwrap();
+}

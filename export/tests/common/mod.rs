@@ -54,7 +54,8 @@ impl Synthetic {
         let special = k % 10_007 == 3;
         let n = self.columns.n;
         for j in 0..=n {
-            self.estimate[j] = 0.1 * (1.0 - (-t / (0.2 + j as f64 * 0.1)).exp()) + 1e-6 * self.noise();
+            self.estimate[j] =
+                0.1 * (1.0 - (-t / (0.2 + j as f64 * 0.1)).exp()) + 1e-6 * self.noise();
             self.estimate[n + 1 + j] = 0.05 * (t * (j + 1) as f64).cos() + 1e-5 * self.noise();
         }
         for j in 0..n {
