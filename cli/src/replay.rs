@@ -51,6 +51,9 @@ pub struct ReplayCmd {
     quiet: bool,
 }
 
+/// One replay to run: file, swept value, parameters.
+type Job = (PathBuf, Option<(String, f64)>, Option<PipelineParams>);
+
 /// One replay job: a file, optionally with a swept parameter value.
 #[derive(Debug, Clone, Serialize)]
 struct JobResult {
@@ -115,7 +118,7 @@ pub fn run(cmd: ReplayCmd) -> anyhow::Result<ExitCode> {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("creating output folder {}", dir.display()))?;
     }
-    let mut jobs: Vec<(PathBuf, Option<(String, f64)>, Option<PipelineParams>)> = Vec::new();
+    let mut jobs: Vec<Job> = Vec::new();
     for f in &cmd.files {
         match (&sweep, &params) {
             (Some((path, values)), Some(p)) => {

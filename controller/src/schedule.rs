@@ -93,14 +93,15 @@ impl GainSchedule {
         ts: f64,
     ) -> Result<Self, ControllerError> {
         let dim = infinite.len();
-        if dim == 0 || gains.len() % dim != 0 {
+        if dim == 0 || !gains.len().is_multiple_of(dim) {
             return Err(ControllerError::Dimension {
                 what: "logged gain schedule (a multiple of the gain length)",
                 expected: dim,
                 got: gains.len(),
             });
         }
-        if !gains.iter().chain(&infinite).all(|x| x.is_finite()) || !(ts.is_finite() && ts > 0.0) {
+        let period_ok = ts.is_finite() && ts > 0.0;
+        if !gains.iter().chain(&infinite).all(|x| x.is_finite()) || !period_ok {
             return Err(ControllerError::Invalid {
                 what: "logged gain schedule",
                 why: "non-finite gain or period",

@@ -336,8 +336,8 @@ mod tests {
         let ev = drain(&mut a);
         let frames: Vec<_> = ev
             .iter()
-            .filter_map(|e| match e {
-                Event::Frame(f) => Some(f),
+            .map(|e| match e {
+                Event::Frame(f) => f,
                 Event::Issue(i) => panic!("unexpected {i}"),
             })
             .collect();
