@@ -209,6 +209,9 @@ struct State {
     metadata: Vec<Metadata>,
     pending: VecDeque<RecordedMessage>,
     damaged: Vec<ReadError>,
+    /// One zstd context for every chunk (creating one per chunk costs more than the
+    /// decompression of a small chunk).
+    zstd: Option<zstd::bulk::Decompressor<'static>>,
 }
 
 /// Streams the messages of a session file, in file order (see the module doc).
@@ -266,6 +269,7 @@ impl<R: Read + Seek> SessionReader<R> {
                 metadata: Vec::new(),
                 pending: VecDeque::new(),
                 damaged: Vec::new(),
+                zstd: None,
             },
             done: false,
         }
@@ -695,9 +699,19 @@ impl State {
         let size = header.uncompressed_size as usize;
         let records: std::borrow::Cow<'_, [u8]> = match header.compression.as_str() {
             "" => data,
-            "zstd" => zstd::bulk::decompress(&data, size)
-                .map_err(|e| self.corrupt(loc.clone(), format!("zstd: {e}")))?
-                .into(),
+            "zstd" => {
+                if self.zstd.is_none() {
+                    let d = zstd::bulk::Decompressor::new()
+                        .map_err(|e| self.corrupt(loc.clone(), format!("zstd: {e}")))?;
+                    self.zstd = Some(d);
+                }
+                let out = match self.zstd.as_mut() {
+                    Some(d) => d.decompress(&data, size),
+                    None => zstd::bulk::decompress(&data, size),
+                };
+                out.map_err(|e| self.corrupt(loc.clone(), format!("zstd: {e}")))?
+                    .into()
+            }
             other => {
                 return Err(self.corrupt(
                     loc.clone(),

@@ -142,6 +142,10 @@ impl ReplayEngine {
             position: frame.position,
             velocity: frame.velocity,
         };
+        if let Some(t) = frame.estimate.as_ref().and_then(|e| e.target) {
+            // Follow the logged set-point (sequences, trajectories).
+            self.pipeline.set_target(t);
+        }
         let output = self.pipeline.step(&sample);
         let est = self.pipeline.estimate();
         if let Some(logged) = &frame.estimate {

@@ -40,6 +40,8 @@ pub struct LoggedEstimate {
     pub command: f64,
     /// Mode string.
     pub mode: String,
+    /// Set-point the law used at this sample, if logged.
+    pub target: Option<f64>,
 }
 
 /// Where a record came from, for messages.

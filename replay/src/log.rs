@@ -20,6 +20,7 @@ pub struct SessionLog {
     writer: SessionWriter,
     rig_id: String,
     buf: Vec<u8>,
+    target: Option<f64>,
 }
 
 impl SessionLog {
@@ -55,6 +56,7 @@ impl SessionLog {
             writer,
             rig_id: rig_id.to_string(),
             buf: Vec::with_capacity(256),
+            target: coefficients.map(|c| c.target),
         })
     }
 
@@ -71,6 +73,12 @@ impl SessionLog {
         let _ = m.encode(&mut self.buf);
         self.writer
             .write(topic, &self.rig_id, log_ns, time_ns, index, &self.buf)
+    }
+
+    /// The set-point the pipeline uses from the next logged sample on (logged with every
+    /// estimate, so replay follows set-point sequences and trajectories exactly).
+    pub fn set_target(&mut self, target: f64) {
+        self.target = Some(target);
     }
 
     /// Log one sample: the rig's frame, and what the pipeline computed (if it runs).
@@ -122,6 +130,7 @@ impl SessionLog {
                 state: est.to_vec(),
                 command: Some(out.command.current),
                 mode: mode.to_string(),
+                target: self.target,
             };
             self.put(Topic::ControllerEstimate, log_ns, t, k, &e)?;
         }

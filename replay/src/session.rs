@@ -130,6 +130,7 @@ fn signal(m: &RecordedMessage) -> Result<Option<Signal>, String> {
                 state: x.state,
                 command: x.command.ok_or_else(|| missing("command"))?,
                 mode: x.mode,
+                target: x.target,
             })
         }
         Topic::Events | Topic::Config => return Ok(None),

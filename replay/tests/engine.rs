@@ -35,6 +35,7 @@ fn online_session(
                 state: pipe.estimate().to_vec(),
                 command: out.command.current,
                 mode: "lqr".into(),
+                target: Some(cfg.target),
             }),
         });
         rig.step(out.command.current);

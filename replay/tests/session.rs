@@ -35,6 +35,11 @@ fn write_online(path: &Path, samples: u64) -> RigConfig {
     .unwrap();
     let mut rig = Rig::new(&cfg, RigOptions::default()).unwrap();
     for k in 0..samples {
+        if k == 1500 {
+            // A set-point sequence: replay must follow the logged target.
+            pipe.set_target(0.5 * cfg.target);
+            log.set_target(0.5 * cfg.target);
+        }
         let frame = rig.frame().clone();
         let out = pipe.step(&frame.actuator);
         log.sample(

@@ -61,6 +61,7 @@ const MESSAGES: [(&str, &[FieldSpec]); 6] = [
             ("state", 5, Type::Double, Rep),
             ("command", 6, Type::Double, Opt),
             ("mode", 7, Type::String, Plain),
+            ("target", 8, Type::Double, Opt),
         ],
     ),
     (

@@ -119,6 +119,9 @@ pub struct ControllerEstimate {
     /// Observer / controller mode.
     #[prost(string, tag = "7")]
     pub mode: String,
+    /// Set-point the control law used at this sample (m).
+    #[prost(double, optional, tag = "8")]
+    pub target: Option<f64>,
 }
 
 /// A session event (start, stop, restart, experiment phase, …).
@@ -199,7 +202,14 @@ impl ControllerEstimate {
             state,
             command: Some(command),
             mode: mode.into(),
+            target: None,
         }
+    }
+
+    /// The same message with the set-point the law used.
+    pub fn with_target(mut self, target: f64) -> Self {
+        self.target = Some(target);
+        self
     }
 }
 

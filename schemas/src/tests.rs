@@ -131,6 +131,7 @@ fn descriptor_set_lists_every_message_with_the_right_field_types() {
                 ("state", 5, Type::Double, Label::Repeated, false),
                 ("command", 6, Type::Double, Label::Optional, true),
                 ("mode", 7, Type::String, Label::Optional, false),
+                ("target", 8, Type::Double, Label::Optional, true),
             ],
         ),
         (

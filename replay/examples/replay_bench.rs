@@ -1,0 +1,102 @@
+//! Replay benchmark (issue 4): writes a zstd MCAP session of N samples logged like online
+//! control (current, encoder, aux, command, estimate), then replays it end to end on one
+//! core and prints samples/s and the peak RSS.
+//!
+//! `cargo run --release -p flexlab-replay --example replay_bench -- [SAMPLES] [FILE]`
+//! (default 10 000 000 samples in target/replay-bench.mcap; the file is reused if present).
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use flexlab_model::RigConfig;
+use flexlab_pipeline::{Design, LawKind, PipelineParams};
+use flexlab_recorder::SessionInfo;
+use flexlab_replay::log::SessionLog;
+use flexlab_replay::session::{replay_file, ReplayOptions};
+use flexlab_rig::{Rig, RigOptions};
+
+fn peak_rss_mb() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| {
+                l.split_whitespace()
+                    .nth(1)
+                    .and_then(|v| v.parse::<f64>().ok())
+            })
+        })
+        .map_or(f64::NAN, |kb| kb / 1024.0)
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let mut args = std::env::args().skip(1);
+    let samples: u64 = args.next().map_or(Ok(10_000_000), |s| s.parse())?;
+    let path = PathBuf::from(
+        args.next()
+            .unwrap_or_else(|| "target/replay-bench.mcap".into()),
+    );
+    let cfg = RigConfig::lab();
+    let design = Design::new(PipelineParams::from_truth(&cfg))?;
+    if !path.exists() {
+        let t0 = Instant::now();
+        let mut pipe = design.pipeline(LawKind::Lqr, cfg.target)?;
+        let mut log = SessionLog::create(
+            &path,
+            "bench",
+            &cfg.to_toml(),
+            "regulate",
+            "{}",
+            Some(&pipe.coefficients()),
+            SessionInfo::new("bench", 0),
+        )?;
+        let mut rig = Rig::new(&cfg, RigOptions::default())?;
+        // A regulation move repeated: the set-point toggles every 2 s.
+        for k in 0..samples {
+            if k % 2000 == 0 {
+                let r = if (k / 2000) % 2 == 0 { cfg.target } else { 0.0 };
+                pipe.set_target(r);
+                log.set_target(r);
+            }
+            let frame = rig.frame().clone();
+            let o = pipe.step(&frame.actuator);
+            log.sample(
+                &frame,
+                k * 1_000_000,
+                Some((&o, pipe.estimate(), "lqr")),
+                Some((o.command.current, o.command.saturated)),
+            )?;
+            rig.step(o.command.current);
+        }
+        log.finish()?;
+        eprintln!(
+            "wrote {} ({} samples, {:.1} MB) in {:.1} s",
+            path.display(),
+            samples,
+            std::fs::metadata(&path)?.len() as f64 / 1e6,
+            t0.elapsed().as_secs_f64()
+        );
+    }
+    let rss_before = peak_rss_mb();
+    let t0 = Instant::now();
+    let mut n = 0u64;
+    let report = replay_file(&path, &ReplayOptions::default(), |_| n += 1)?;
+    let dt = t0.elapsed().as_secs_f64();
+    println!(
+        "replay {}: {} samples in {:.2} s = {:.2} M samples/s ({:.0}× real time at 1 kHz); \
+         verified {} samples, first difference {:?}; peak RSS {:.1} MB (before replay {:.1} MB)",
+        path.display(),
+        n,
+        dt,
+        n as f64 / dt / 1e6,
+        n as f64 / dt / 1000.0,
+        report.summary.verified_samples,
+        report
+            .summary
+            .first_difference
+            .as_ref()
+            .map(|d| d.to_string()),
+        peak_rss_mb(),
+        rss_before
+    );
+    Ok(())
+}
