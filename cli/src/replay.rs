@@ -278,7 +278,7 @@ fn table(jobs: &[JobResult]) -> String {
         if j.report.summary.masses.iter().all(|m| m.samples == 0) {
             let _ = writeln!(
                 o,
-                "{:<40} {:>8} {:>5} {:>9}   (no auxiliary encoders: no ground truth)",
+                "{:<40} {:>8} {:>5} {:>9}   (nothing judged: no auxiliary encoders, or shorter than --convergence)",
                 name,
                 j.report.summary.frames,
                 j.report.gaps.len(),

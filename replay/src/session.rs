@@ -227,7 +227,9 @@ pub fn replay_file(
     mut sink: impl FnMut(&ReplayedSample<'_>),
 ) -> Result<ReplayReport, ReplayError> {
     let file = path.display().to_string();
-    let mut reader = SessionReader::open(path)?;
+    // A damaged chunk (bad CRC, undecodable) is skipped and reported; its samples become
+    // a gap. A torn tail (a killed recorder) ends the replay with a warning.
+    let mut reader = SessionReader::open(path)?.skip_damaged_chunks(true);
     let mut assembler = FrameAssembler::new(if opts.window == 0 { 64 } else { opts.window });
     let mut engine: Option<ReplayEngine> = None;
     let mut report = ReplayReport {
@@ -340,6 +342,15 @@ pub fn replay_file(
     };
     assembler.finish();
     drain(&mut assembler, &mut eng, &mut report)?;
+    for d in reader.damaged() {
+        report.issue_count += 1;
+        report
+            .issues
+            .insert(0, format!("skipped a damaged chunk: {d}"));
+        if report.read_error.is_none() {
+            report.read_error = Some(format!("{d} — the chunk was skipped, the rest replayed"));
+        }
+    }
     report.summary = eng.summary(step);
     Ok(report)
 }

@@ -1,0 +1,101 @@
+//! The corpus of broken session files (`tests/corpus/`, written by
+//! `cargo run -p flexlab-replay --example broken_corpus -- tests/corpus`): each one gets a
+//! clear error or warning naming the file, the channel and the record — never a panic.
+
+use std::path::PathBuf;
+
+use flexlab_replay::session::{replay_file, ReplayOptions};
+
+fn corpus(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("corpus")
+        .join(name)
+}
+
+fn opts() -> ReplayOptions {
+    ReplayOptions {
+        convergence_time: 0.0,
+        ..Default::default()
+    }
+}
+
+#[test]
+fn unreadable_files_are_errors_naming_the_file() {
+    for (name, says) in [
+        ("empty.mcap", "truncated at byte 0"),
+        ("not-mcap.mcap", "not an MCAP file"),
+        ("unknown-schema.mcap", "unknown schema `acme.Thing`"),
+        ("bad-parameters.mcap", "chain.stiffness[1]"),
+    ] {
+        let e = replay_file(&corpus(name), &opts(), |_| {})
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(name) && e.contains(says), "{name}: {e}");
+    }
+    let e = replay_file(&corpus("unknown-schema.mcap"), &opts(), |_| {})
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("channel acme/thing") && e.contains("record 1"),
+        "{e}"
+    );
+}
+
+#[test]
+fn damaged_files_replay_what_is_readable_and_say_where() {
+    let r = replay_file(&corpus("truncated.mcap"), &opts(), |_| {}).unwrap();
+    let e = r.read_error.unwrap();
+    assert!(
+        e.contains("truncated.mcap") && e.contains("truncated at byte"),
+        "{e}"
+    );
+    assert!(r.summary.frames > 100 && r.summary.frames < 400);
+    assert!(
+        r.summary.first_difference.is_none(),
+        "what was read still verifies"
+    );
+
+    let r = replay_file(&corpus("corrupt-chunk.mcap"), &opts(), |_| {}).unwrap();
+    assert!(r.issues[0].contains("bad chunk CRC") && r.issues[0].contains("corrupt-chunk.mcap"));
+    assert!(
+        r.issues[0].contains("flexlab/lab1/actuator/current"),
+        "{}",
+        r.issues[0]
+    );
+    assert_eq!(
+        r.gaps,
+        vec![(200, 219)],
+        "the skipped chunk is an exact gap"
+    );
+    assert_eq!(r.summary.segments, 2, "the pipeline restarts after the gap");
+    assert_eq!(r.summary.frames, 380);
+}
+
+#[test]
+fn bad_values_are_warnings_naming_channel_and_record() {
+    let r = replay_file(&corpus("nan.mcap"), &opts(), |_| {}).unwrap();
+    let text = r.issues.join("\n");
+    assert!(
+        text.contains(
+            "non-finite value at sample 123 (channel flexlab/lab1/actuator/encoder, record 247)"
+        ),
+        "{text}"
+    );
+    assert_eq!(r.gaps, vec![(123, 123), (200, 200)]);
+
+    let r = replay_file(&corpus("time-backwards.mcap"), &opts(), |_| {}).unwrap();
+    assert!(r
+        .issues
+        .iter()
+        .any(|i| i.contains("time goes backwards at sample 150")));
+
+    let r = replay_file(&corpus("duplicates-and-gap.mcap"), &opts(), |_| {}).unwrap();
+    let dups = r
+        .issues
+        .iter()
+        .filter(|i| i.contains("duplicate sample"))
+        .count();
+    assert_eq!(dups, 10, "5 samples × 2 channels");
+    assert_eq!(r.gaps, vec![(200, 219)]);
+    assert_eq!(r.summary.frames, 280);
+}
