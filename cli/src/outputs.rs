@@ -6,6 +6,10 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
+use flexlab_export::{
+    csv_writer, parquet_writer, plot_writer, rrd_writer, ColumnSet, Fanout, PlotOptions, Row,
+    RowSink,
+};
 use flexlab_model::{ActuatorSample, SensorFrame};
 use flexlab_recorder::SessionInfo;
 use flexlab_replay::engine::ReplayedSample;
@@ -18,6 +22,7 @@ pub struct Outputs {
     stem: String,
     log: Option<SessionLog>,
     frame: SensorFrame,
+    exports: Option<Box<dyn RowSink>>,
 }
 
 impl Outputs {
@@ -39,12 +44,53 @@ impl Outputs {
             stem: stem.to_string(),
             log: Some(log),
             frame: SensorFrame::default(),
+            exports: None,
         })
+    }
+
+    fn open_exports(&self, n: usize, has_aux: bool) -> anyhow::Result<Box<dyn RowSink>> {
+        let cols = ColumnSet { n, has_aux };
+        let base = self.dir.join(&self.stem);
+        let with = |ext: &str| base.with_file_name(format!("{}.{ext}", self.stem));
+        let sinks: Vec<Box<dyn RowSink>> = vec![
+            parquet_writer(with("parquet"), &cols)?,
+            csv_writer(with("csv"), &cols)?,
+            rrd_writer(with("rrd"), "flexlab-replay", &cols)?,
+            plot_writer(
+                &self.dir,
+                &self.stem,
+                &cols,
+                PlotOptions {
+                    title: self.stem.clone(),
+                    ..PlotOptions::default()
+                },
+            )?,
+        ];
+        Ok(Box::new(Fanout::new(sinks)))
     }
 
     /// One replayed sample.
     pub fn push(&mut self, s: &ReplayedSample<'_>) -> anyhow::Result<()> {
         let f = s.frame;
+        if self.exports.is_none() {
+            let n = (s.estimate.len() / 2).saturating_sub(1);
+            self.exports = Some(self.open_exports(n, f.aux.is_some())?);
+        }
+        if let Some(e) = self.exports.as_mut() {
+            e.push(&Row {
+                index: f.index,
+                time_s: f.time_ns as f64 * 1e-9,
+                current: f.current,
+                position: f.position,
+                velocity: f.velocity,
+                disturbance: s.output.disturbance,
+                reaction_force: s.output.reaction_force,
+                command: s.output.command.current,
+                saturated: s.output.command.saturated,
+                estimate: s.estimate,
+                aux: f.aux.as_deref(),
+            })?;
+        }
         self.frame.actuator = ActuatorSample {
             index: f.index,
             time_ns: f.time_ns,
@@ -72,6 +118,9 @@ impl Outputs {
     pub fn finish(mut self, report: &ReplayReport) -> anyhow::Result<()> {
         if let Some(log) = self.log.take() {
             log.finish().context("closing the estimates MCAP")?;
+        }
+        if let Some(e) = self.exports.take() {
+            e.finish()?;
         }
         let path = self.dir.join(format!("{}.metrics.json", self.stem));
         std::fs::write(&path, serde_json::to_string_pretty(report)?)

@@ -146,16 +146,12 @@ fn main() -> Res<()> {
         )?;
         w.finish()?;
     }
-    // Parameters that give an unstable observer: a chain with a negative stiffness in the
-    // logged rig configuration (the design must refuse it).
+    // Parameters that give no valid design: a chain with a negative stiffness in the
+    // logged rig configuration (replay must refuse it with the field named).
     {
         let mut cfg = RigConfig::lab();
         cfg.chain.stiffness[1] = -250.0;
-        let mut text = cfg.to_toml();
-        text = text.replace(
-            "stiffness = [250.0, -250.0, 250.0]",
-            "stiffness = [250.0, -250.0, 250.0]",
-        );
+        let text = cfg.to_toml();
         let mut info = SessionInfo::new("corpus", 0);
         info.rig_id = Some("lab1".into());
         info.rig_config_toml = Some(text);
