@@ -21,7 +21,7 @@ pub const RRD_BATCH_ROWS: usize = 1 << 14;
 
 /// Batches between blocking flushes: bounds what is in flight between the caller, the
 /// SDK's batcher and the file-writer thread (the SDK's own queues allow far more).
-const FLUSH_EVERY_BATCHES: usize = 16;
+const FLUSH_EVERY_BATCHES: usize = 2;
 
 /// One scalar entity and its buffered values.
 struct Series {
