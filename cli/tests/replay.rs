@@ -1,0 +1,169 @@
+//! `flexlab replay` / `inspect` / `identify` as a user runs them on session files.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use flexlab_model::RigConfig;
+use flexlab_pipeline::{Design, LawKind, PipelineParams};
+use flexlab_recorder::SessionInfo;
+use flexlab_replay::log::SessionLog;
+use flexlab_rig::{Rig, RigOptions};
+
+fn flexlab() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_flexlab"))
+}
+
+fn dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("flexlab-cli-replay-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// An online LQR session; `flip` flips the lowest bit of one logged state entry.
+fn online(path: &Path, samples: u64, flip: Option<(u64, usize)>) {
+    let cfg = RigConfig::lab();
+    let design = Design::new(PipelineParams::from_truth(&cfg)).unwrap();
+    let mut pipe = design.pipeline(LawKind::Lqr, cfg.target).unwrap();
+    let c = pipe.coefficients();
+    let mut log = SessionLog::create(
+        path,
+        "lab1",
+        &cfg.to_toml(),
+        "regulate",
+        "{}",
+        Some(&c),
+        SessionInfo::new("t", 0),
+    )
+    .unwrap();
+    let mut rig = Rig::new(&cfg, RigOptions::default()).unwrap();
+    for k in 0..samples {
+        let f = rig.frame().clone();
+        let o = pipe.step(&f.actuator);
+        let mut est = pipe.estimate().to_vec();
+        if let Some((at, j)) = flip {
+            if at == k {
+                est[j] = f64::from_bits(est[j].to_bits() ^ 1);
+            }
+        }
+        log.sample(
+            &f,
+            k * 1_000_000,
+            Some((&o, &est, "lqr")),
+            Some((o.command.current, o.command.saturated)),
+        )
+        .unwrap();
+        rig.step(o.command.current);
+    }
+    log.finish().unwrap();
+}
+
+#[test]
+fn verify_passes_on_an_online_log_and_names_a_flipped_bit() {
+    let d = dir("verify");
+    let good = d.join("good.mcap");
+    let bad = d.join("bad.mcap");
+    online(&good, 1500, None);
+    online(&bad, 1500, Some((777, 6)));
+    let out = flexlab()
+        .args(["replay", "--verify", "--quiet"])
+        .arg(&good)
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = flexlab()
+        .args(["replay", "--verify", "--quiet"])
+        .arg(&bad)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("sample 777") && err.contains("state[6]"),
+        "{err}"
+    );
+}
+
+#[test]
+fn two_replays_write_identical_outputs_and_several_files_run_together() {
+    let d = dir("outputs");
+    let a = d.join("a.mcap");
+    let b = d.join("b.mcap");
+    online(&a, 1200, None);
+    online(&b, 800, None);
+    let run = |out: &Path| {
+        let o = flexlab()
+            .args(["replay", "--quiet", "--out"])
+            .arg(out)
+            .arg(&a)
+            .arg(&b)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    let (o1, o2) = (d.join("o1"), d.join("o2"));
+    run(&o1);
+    run(&o2);
+    let mut compared = 0;
+    for e in std::fs::read_dir(&o1).unwrap() {
+        let name = e.unwrap().file_name();
+        let n = name.to_string_lossy();
+        // Rerun stamps random recording and chunk ids into .rrd files.
+        if n.ends_with(".rrd") {
+            assert!(std::fs::metadata(o1.join(&name)).unwrap().len() > 1000);
+            continue;
+        }
+        assert_eq!(
+            std::fs::read(o1.join(&name)).unwrap(),
+            std::fs::read(o2.join(&name)).unwrap(),
+            "{n}"
+        );
+        compared += 1;
+    }
+    for f in [
+        "a.parquet",
+        "a.csv",
+        "a.estimates.mcap",
+        "a_mass3.png",
+        "b.metrics.json",
+        "summary.json",
+    ] {
+        assert!(o1.join(f).exists(), "{f}");
+    }
+    assert!(compared >= 18, "{compared}");
+    // The CSV has one row per sample and the expected columns.
+    let csv = std::fs::read_to_string(o1.join("b.csv")).unwrap();
+    let header = csv.lines().next().unwrap();
+    for c in ["index", "time_s", "current", "x3_hat", "x3_true", "x3_err"] {
+        assert!(header.split(',').any(|h| h == c), "{header}");
+    }
+    assert_eq!(csv.lines().count(), 801);
+}
+
+#[test]
+fn inspect_reports_channels_and_a_torn_file() {
+    let d = dir("inspect");
+    let f = d.join("s.mcap");
+    online(&f, 1000, None);
+    let out = flexlab()
+        .args(["inspect", "--json"])
+        .arg(&f)
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let enc = &v["channels"]["flexlab/lab1/actuator/encoder"];
+    assert_eq!(enc["messages"], 1000);
+    assert!((enc["rate_hz"].as_f64().unwrap() - 1000.0).abs() < 1.0);
+    assert!(v["metadata"]["flexlab.pipeline"]["coefficients"].is_string());
+    let bytes = std::fs::read(&f).unwrap();
+    let torn = d.join("torn.mcap");
+    std::fs::write(&torn, &bytes[..bytes.len() / 2]).unwrap();
+    let out = flexlab().arg("inspect").arg(&torn).output().unwrap();
+    assert_eq!(out.status.code(), Some(3));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("flexlab recover"));
+}
