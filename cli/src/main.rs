@@ -10,6 +10,8 @@ use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 use flexlab_model::RigConfig;
 
+mod control;
+mod experiment;
 mod identify;
 mod inspect;
 mod netargs;
@@ -51,6 +53,13 @@ enum Command {
     Inspect(inspect::InspectCmd),
     /// Identify actuator and chain from identification-experiment logs; write params.toml.
     Identify(identify::IdentifyCmd),
+    /// Sensorless control of a rig over zenoh (actuator keys only); safety stops with
+    /// distinct exit statuses (0 completed, 3 watchdog, 4 divergence, 130 interrupted).
+    Control(control::ControlCmd),
+    /// Run one of the method's experiments on a rig over zenoh and record it.
+    Experiment(experiment::ExperimentCmd),
+    /// The LQR-vs-PID table from recorded sessions, judged on their auxiliary encoders.
+    Compare(experiment::CompareCmd),
 }
 
 /// Which rig: a preset or a TOML file.
@@ -126,6 +135,9 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Replay(args) => replay::run(args),
         Command::Inspect(args) => inspect::run(args),
         Command::Identify(args) => identify::run(args),
+        Command::Control(args) => control::run(args),
+        Command::Experiment(args) => experiment::run(args),
+        Command::Compare(args) => experiment::compare(args),
         Command::Sim(args) => {
             let cfg = args.rig.load()?;
             let report = flexlab_pipeline::sim::run(&cfg)

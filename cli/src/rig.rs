@@ -58,6 +58,13 @@ pub struct RigCmd {
     #[arg(long, value_name = "TIMEOUT", num_args = 0..=1, default_missing_value = "30s",
           value_parser = parse_duration)]
     wait_subscribers: Option<Duration>,
+    /// Detach the chain from the mover (the unloaded actuator of `flexlab experiment
+    /// actuator`).
+    #[arg(long)]
+    detached: bool,
+    /// Clamp a calibration mass (kg) on the mover (`flexlab experiment actuator --cal-mass`).
+    #[arg(long, value_name = "KG", default_value_t = 0.0)]
+    cal_mass: f64,
     /// Override the rig configuration's noise seed.
     #[arg(long)]
     seed: Option<u64>,
@@ -100,6 +107,13 @@ pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
     opts.samples = samples;
     opts.start_index = args.start_index;
     opts.wait_subscribers = args.wait_subscribers;
+    if !(args.cal_mass.is_finite() && args.cal_mass >= 0.0) {
+        anyhow::bail!("--cal-mass {} must be a finite mass ≥ 0 kg", args.cal_mass);
+    }
+    opts.setup = flexlab_transport::RigOptions {
+        chain_attached: !args.detached,
+        calibration_mass: args.cal_mass,
+    };
 
     let stop = stop_flag()?;
     let session = args
@@ -128,6 +142,16 @@ pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
             "stale_commands": report.stale_commands,
             "elapsed_s": report.elapsed_s,
             "unmatched": report.unmatched.iter().map(|(a, b)| [a, b]).collect::<Vec<_>>(),
+            "aux_matched_samples": report.aux_matched_samples,
+            "setup": flexlab_transport::RigSetup::from(opts.setup),
+            "command_latency": {
+                "count": report.latency.count,
+                "p50_us": report.latency.p50_us,
+                "p99_us": report.latency.p99_us,
+                "p999_us": report.latency.p999_us,
+                "max_us": report.latency.max_us,
+                "missed_deadlines": report.latency.missed_deadlines,
+            },
         });
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else if !args.quiet {

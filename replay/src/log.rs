@@ -5,11 +5,12 @@
 
 use std::path::Path;
 
-use flexlab_model::SensorFrame;
+use flexlab_model::{ActuatorSample, SensorFrame};
 use flexlab_pipeline::{PipelineCoefficients, PipelineOutput};
 use flexlab_recorder::{SessionInfo, SessionSummary, SessionWriter, WriteError};
 use flexlab_schemas::{
-    ActuatorEncoder, AuxEncoders, ControllerEstimate, CurrentCommand, MotorCurrent, Topic,
+    ActuatorEncoder, AuxEncoders, ControllerEstimate, CurrentCommand, MotorCurrent, SessionEvent,
+    Topic,
 };
 use prost::Message;
 
@@ -135,6 +136,83 @@ impl SessionLog {
             self.put(Topic::ControllerEstimate, log_ns, t, k, &e)?;
         }
         Ok(())
+    }
+
+    /// Log one sample seen by the controller, which never reads the auxiliary encoders:
+    /// the actuator signals, and what the pipeline computed and commanded (if it ran).
+    pub fn actuator_sample(
+        &mut self,
+        s: &ActuatorSample,
+        log_ns: u64,
+        pipeline: Option<(&PipelineOutput, &[f64], &str)>,
+        command: Option<(f64, bool)>,
+    ) -> Result<(), WriteError> {
+        let (k, t) = (s.index, s.time_ns);
+        self.put(
+            Topic::ActuatorCurrent,
+            log_ns,
+            t,
+            k,
+            &MotorCurrent::new(k, t, s.current),
+        )?;
+        self.put(
+            Topic::ActuatorEncoder,
+            log_ns,
+            t,
+            k,
+            &ActuatorEncoder::new(k, t, s.position, s.velocity),
+        )?;
+        if let Some((current, saturated)) = command {
+            self.put(
+                Topic::CommandCurrent,
+                log_ns,
+                t,
+                k,
+                &CurrentCommand::new(k, t, current, saturated),
+            )?;
+        }
+        if let Some((out, est, mode)) = pipeline {
+            let mut e = ControllerEstimate::new(
+                k,
+                t,
+                out.disturbance,
+                out.reaction_force,
+                est.to_vec(),
+                out.command.current,
+                mode,
+            );
+            e.target = self.target;
+            self.put(Topic::ControllerEstimate, log_ns, t, k, &e)?;
+        }
+        Ok(())
+    }
+
+    /// Log a session event (start, set-point change, stop with its reason).
+    pub fn event(
+        &mut self,
+        log_ns: u64,
+        index: u64,
+        time_ns: u64,
+        kind: &str,
+        detail: &str,
+    ) -> Result<(), WriteError> {
+        // A set-point change (`target`, detail `target=<value>`) is also carried by every
+        // following estimate, which is what replay follows.
+        if kind == "target" {
+            if let Some(r) = detail
+                .strip_prefix("target=")
+                .and_then(|v| v.trim().parse::<f64>().ok())
+            {
+                self.set_target(r);
+            }
+        }
+        self.put(
+            Topic::Events,
+            log_ns,
+            time_ns,
+            index,
+            &SessionEvent::new(index, time_ns, kind, detail),
+        )
     }
 
     /// Close the file (summary, indexes, gap report).

@@ -12,14 +12,17 @@
 //! Nothing here reads a clock except where a wall clock is the point: the realtime pacing
 //! of the rig node and the receive time the recorder loop stamps on each message.
 
+pub mod control;
 pub mod error;
 pub mod excite;
+pub mod experiment;
 pub mod net;
 pub mod node;
 pub mod record;
 
 pub use error::TransportError;
 pub use excite::Excitation;
+pub use flexlab_rig::RigOptions;
 pub use net::{Role, ZenohOptions, DEFAULT_ENDPOINT, DEFAULT_PORT};
-pub use node::{run_rig_node, Pace, RigNodeOptions, RigNodeReport};
+pub use node::{run_rig_node, CommandLatency, Pace, RigNodeOptions, RigNodeReport, RigSetup};
 pub use record::{record, RecordOptions, RecordSink, RecordStats};

@@ -12,6 +12,14 @@
 //! (a recorder started later still gets it), and [`SessionEvent`]s `start` / `stop` (and
 //! `lockstep-timeout`) on `…/events`.
 //!
+//! The rig's set-up ([`RigNodeOptions::setup`]: chain attached or detached, calibration
+//! mass) is part of the start event's detail and travels with every `…/config` reply as a
+//! JSON attachment ([`RigSetup`]), so an experiment can refuse a rig set up for another one.
+//!
+//! Command latency: every command received on `…/command/current` is stamped on arrival (in
+//! the zenoh callback) and compared with the instant its sample was published; the report
+//! gives p50/p99/max and the commands that missed their deadline (the next sample's start).
+//!
 //! Pacing ([`Pace`]): `Realtime` — sample `k` at `t0 + k·Ts` on the monotonic clock
 //! (absolute deadlines, no drift; a sample that starts more than one period late counts as
 //! an overrun and the node catches up without skipping); `Lockstep` — sample `k+1` only
@@ -20,6 +28,7 @@
 //! (publishers block when a queue is full, so nothing is dropped).
 
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -30,6 +39,7 @@ use flexlab_schemas::{
     Topic,
 };
 use prost::Message;
+use serde::{Deserialize, Serialize};
 use zenoh::pubsub::Publisher;
 use zenoh::{Session, Wait};
 
@@ -82,6 +92,68 @@ pub struct RigNodeOptions {
     pub wait_subscribers: Option<Duration>,
     /// After the last sample, keep the session open this long so queued messages leave.
     pub linger: Duration,
+    /// How the simulated rig is set up (chain attached, calibration mass).
+    pub setup: RigOptions,
+}
+
+/// The rig's set-up as announced to peers (the JSON attachment of every `…/config` reply).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RigSetup {
+    /// The chain is attached to the mover.
+    pub chain_attached: bool,
+    /// Calibration mass on the mover (kg).
+    pub calibration_mass: f64,
+}
+
+impl From<RigOptions> for RigSetup {
+    fn from(o: RigOptions) -> Self {
+        Self {
+            chain_attached: o.chain_attached,
+            calibration_mass: o.calibration_mass,
+        }
+    }
+}
+
+impl From<RigSetup> for RigOptions {
+    fn from(s: RigSetup) -> Self {
+        Self {
+            chain_attached: s.chain_attached,
+            calibration_mass: s.calibration_mass,
+        }
+    }
+}
+
+impl std::fmt::Display for RigSetup {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "chain {}, calibration mass {} kg",
+            if self.chain_attached {
+                "attached"
+            } else {
+                "detached"
+            },
+            self.calibration_mass
+        )
+    }
+}
+
+/// Latency from publishing a sample to its command arriving back at the rig.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct CommandLatency {
+    /// Commands matched with a published sample.
+    pub count: u64,
+    /// Median (µs).
+    pub p50_us: f64,
+    /// 99th percentile (µs).
+    pub p99_us: f64,
+    /// 99.9th percentile (µs).
+    pub p999_us: f64,
+    /// Largest (µs).
+    pub max_us: f64,
+    /// Commands that arrived after their deadline (the start of the next sample), or
+    /// samples whose command never arrived.
+    pub missed_deadlines: u64,
 }
 
 impl RigNodeOptions {
@@ -95,6 +167,7 @@ impl RigNodeOptions {
             start_index: 0,
             wait_subscribers: None,
             linger: Duration::from_millis(300),
+            setup: RigOptions::default(),
         }
     }
 }
@@ -122,6 +195,10 @@ pub struct RigNodeReport {
     /// Index ranges `[first, last]` published while no subscriber matched
     /// `…/actuator/encoder` (those samples reached no one).
     pub unmatched: Vec<(u64, u64)>,
+    /// Samples published while some subscriber matched `…/aux/encoders` (zenoh's view).
+    pub aux_matched_samples: u64,
+    /// Command latency (commands received on `…/command/current` only).
+    pub latency: CommandLatency,
 }
 
 impl RigNodeReport {
@@ -193,7 +270,9 @@ pub fn run_rig_node(
     stop: &AtomicBool,
 ) -> Result<RigNodeReport, TransportError> {
     validate_rig_id(&opts.rig_id).map_err(|e| TransportError::Invalid(e.to_string()))?;
-    let mut rig = Rig::new(cfg, RigOptions::default())?;
+    let mut rig = Rig::new(cfg, opts.setup)?;
+    let setup = RigSetup::from(opts.setup);
+    let setup_json: Arc<str> = serde_json::to_string(&setup).unwrap_or_default().into();
     let id = opts.rig_id.as_str();
     let ts = cfg.ts;
     let ts_ns = (ts * 1e9).round() as u64;
@@ -213,29 +292,42 @@ pub fn run_rig_node(
     let config_key = Topic::Config.key(id);
     let toml: Arc<str> = cfg.to_toml().into();
     let reply_toml = toml.clone();
+    let reply_setup = setup_json.clone();
     let _queryable = session
         .declare_queryable(config_key.clone())
         .callback(move |query| {
             let key = query.key_expr().clone();
-            if let Err(e) = query.reply(key, reply_toml.as_bytes()).wait() {
+            let reply = query
+                .reply(key, reply_toml.as_bytes())
+                .attachment(reply_setup.as_bytes());
+            if let Err(e) = reply.wait() {
                 tracing::warn!("answering a configuration query: {e}");
             }
         })
         .wait()
         .map_err(|e| TransportError::zenoh(format!("declaring the queryable {config_key}"), e))?;
 
-    let commands = match opts.excite {
+    // Commands are stamped on arrival, in zenoh's callback, for the latency figures.
+    let (command_tx, command_rx) = std::sync::mpsc::channel::<Arrived>();
+    let _commands = match opts.excite {
         None => Some(
             session
                 .declare_subscriber(Topic::CommandCurrent.key(id))
+                .callback(move |sample| {
+                    // Fails only after the loop has ended.
+                    let _ = command_tx.send((Instant::now(), sample));
+                })
                 .wait()
                 .map_err(|e| TransportError::zenoh("subscribing to the command", e))?,
         ),
         Some(_) => None,
     };
+    let commands = opts.excite.is_none().then_some(&command_rx);
 
     if let Some(timeout) = opts.wait_subscribers {
-        wait_for_subscribers(&[&out.current, &out.encoder, &out.aux], timeout, stop)?;
+        // The actuator keys: every consumer needs them (a controller never subscribes to
+        // the auxiliary encoders; a recorder's wildcard matches all keys at once).
+        wait_for_subscribers(&[&out.current, &out.encoder], timeout, stop)?;
     }
 
     session
@@ -256,20 +348,27 @@ pub fn run_rig_node(
             time_ns: index_of(0) * ts_ns,
             kind: "start".into(),
             detail: format!(
-                "rig={} pace={} input={} start_index={}",
+                "rig={} pace={} input={} start_index={} chain={} calibration_mass={}",
                 cfg.name,
                 opts.pace.name(),
                 opts.excite
                     .as_ref()
                     .map(|e| e.name())
                     .unwrap_or("command/current"),
-                opts.start_index
+                opts.start_index,
+                if setup.chain_attached {
+                    "attached"
+                } else {
+                    "detached"
+                },
+                setup.calibration_mass
             ),
         }
         .encode_to_vec(),
     )?;
 
     let t0 = Instant::now();
+    let mut lat = LatencyTracker::new(t0, ts_ns);
     let mut held = 0.0_f64;
     let mut k: u64 = 0;
     loop {
@@ -302,7 +401,11 @@ pub fn run_rig_node(
                 _ => report.unmatched.push((index, index)),
             }
         }
+        if matching(&out.aux)? {
+            report.aux_matched_samples += 1;
+        }
         let f = rig.frame();
+        lat.published(index, k);
         put(
             &out.current,
             MotorCurrent::new(index, time_ns, f.actuator.current).encode_to_vec(),
@@ -333,7 +436,7 @@ pub fn run_rig_node(
             }
             (None, Some(sub)) => {
                 if let Pace::Lockstep { timeout } = opts.pace {
-                    match wait_command(sub, index, timeout, stop, &mut report)? {
+                    match wait_command(sub, index, timeout, stop, &mut report, &mut lat)? {
                         Some(u) => held = u,
                         None if stop.load(Ordering::Relaxed) => break,
                         None => {
@@ -358,10 +461,11 @@ pub fn run_rig_node(
                         }
                     }
                 } else {
-                    while let Ok(Some(sample)) = sub.try_recv() {
+                    while let Ok((at, sample)) = sub.try_recv() {
                         match CurrentCommand::decode(&*sample.payload().to_bytes()) {
                             Ok(c) => {
                                 report.commands_received += 1;
+                                lat.arrived(c.index, at);
                                 held = c.current();
                             }
                             Err(e) => tracing::warn!("undecodable command: {e}"),
@@ -392,16 +496,102 @@ pub fn run_rig_node(
         .encode_to_vec(),
     )?;
     std::thread::sleep(opts.linger);
+    // Commands that arrived while lingering still count for the latency figures.
+    if let Some(sub) = commands {
+        while let Ok((at, sample)) = sub.try_recv() {
+            if let Ok(c) = CurrentCommand::decode(&*sample.payload().to_bytes()) {
+                report.commands_received += 1;
+                lat.arrived(c.index, at);
+            }
+        }
+        report.latency = lat.finish(report.samples);
+    }
     Ok(report)
+}
+
+/// A command sample and the instant it arrived.
+type Arrived = (Instant, zenoh::sample::Sample);
+
+/// Publish instants of the recent samples and the latencies of their commands.
+struct LatencyTracker {
+    t0: Instant,
+    ts_ns: u64,
+    /// `(index, loop count k, published at)` by `index % RING`.
+    ring: Vec<Option<(u64, u64, Instant)>>,
+    latencies_ns: Vec<u64>,
+    late: u64,
+}
+
+impl LatencyTracker {
+    const RING: usize = 4096;
+
+    fn new(t0: Instant, ts_ns: u64) -> Self {
+        Self {
+            t0,
+            ts_ns,
+            ring: vec![None; Self::RING],
+            latencies_ns: Vec::with_capacity(1 << 16),
+            late: 0,
+        }
+    }
+
+    fn published(&mut self, index: u64, k: u64) {
+        self.ring[(index % Self::RING as u64) as usize] = Some((index, k, Instant::now()));
+    }
+
+    fn arrived(&mut self, index: u64, at: Instant) {
+        let slot = &mut self.ring[(index % Self::RING as u64) as usize];
+        let Some((i, k, published)) = *slot else {
+            return;
+        };
+        if i != index {
+            return;
+        }
+        // Only the first command of a sample counts.
+        *slot = None;
+        self.latencies_ns
+            .push(at.saturating_duration_since(published).as_nanos() as u64);
+        // The deadline: sample k+1's start on the realtime schedule, or one period after
+        // the publication when the node is behind that schedule (lockstep, free).
+        let scheduled = self.t0 + Duration::from_nanos((k + 1) * self.ts_ns);
+        let deadline = scheduled.max(published + Duration::from_nanos(self.ts_ns));
+        if at > deadline {
+            self.late += 1;
+        }
+    }
+
+    fn finish(mut self, samples: u64) -> CommandLatency {
+        let count = self.latencies_ns.len() as u64;
+        if count == 0 {
+            return CommandLatency {
+                missed_deadlines: samples,
+                ..CommandLatency::default()
+            };
+        }
+        self.latencies_ns.sort_unstable();
+        let q = |p: f64| {
+            let i = ((count as f64 - 1.0) * p).round() as usize;
+            self.latencies_ns[i] as f64 / 1e3
+        };
+        CommandLatency {
+            count,
+            p50_us: q(0.5),
+            p99_us: q(0.99),
+            p999_us: q(0.999),
+            max_us: q(1.0),
+            missed_deadlines: self.late + samples.saturating_sub(count),
+        }
+    }
 }
 
 /// Wait for the command of sample `index`; `None` on timeout or stop.
 fn wait_command(
-    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    sub: &Receiver<Arrived>,
     index: u64,
     timeout: Duration,
     stop: &AtomicBool,
     report: &mut RigNodeReport,
+    lat: &mut LatencyTracker,
 ) -> Result<Option<f64>, TransportError> {
     let deadline = Instant::now() + timeout;
     loop {
@@ -410,10 +600,15 @@ fn wait_command(
             return Ok(None);
         }
         let slice = (deadline - now).min(Duration::from_millis(50));
-        let sample = sub
-            .recv_timeout(slice)
-            .map_err(|e| TransportError::zenoh("receiving a command", e))?;
-        let Some(sample) = sample else { continue };
+        let (at, sample) = match sub.recv_timeout(slice) {
+            Ok(x) => x,
+            Err(RecvTimeoutError::Timeout) => continue,
+            Err(RecvTimeoutError::Disconnected) => {
+                return Err(TransportError::Invalid(
+                    "the command subscriber closed".into(),
+                ))
+            }
+        };
         let c = match CurrentCommand::decode(&*sample.payload().to_bytes()) {
             Ok(c) => c,
             Err(e) => {
@@ -422,6 +617,7 @@ fn wait_command(
             }
         };
         report.commands_received += 1;
+        lat.arrived(c.index, at);
         if c.index == index {
             return Ok(Some(c.current()));
         }

@@ -1,0 +1,373 @@
+//! `flexlab control`: sensorless control of a rig over zenoh (issue 5).
+//!
+//! Subscribes to `flexlab/<rig-id>/actuator/**` only — never the auxiliary encoders —,
+//! runs the pipeline (the `step()` code replay runs) on every sample, publishes the command
+//! on `…/command/current` and the estimate on `…/controller/estimate`. With `--record` it
+//! writes its own session (actuator signals, commands, estimates, events, and the exact
+//! pipeline coefficients as `flexlab.pipeline`), so `flexlab replay FILE --verify`
+//! reproduces every estimate and command bit for bit. The log has no auxiliary encoders: to
+//! judge against the ground truth, record in parallel with `flexlab record` or use
+//! `flexlab experiment regulate|pid|track`, the lab tool that records every channel.
+//!
+//! Exit status: 0 completed (`--duration` reached), 3 watchdog (no actuator sample for
+//! `--watchdog`, or no rig within `--wait-rig`), 4 estimator divergence, 130 interrupted
+//! (SIGINT/SIGTERM), 2 bad usage or input, 1 other failures. Every stop commands 0 A and
+//! is announced on `…/events` (and in the record) with its reason.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+use clap::Args;
+use flexlab_estimators::state_observer::ObserverVariant;
+use flexlab_model::{ActuatorSample, RigConfig};
+use flexlab_pipeline::control::SafetyLimits;
+use flexlab_pipeline::{Design, LawKind, PipelineOutput, PipelineParams};
+use flexlab_recorder::SessionInfo;
+use flexlab_replay::log::SessionLog;
+use flexlab_transport::control::{run_control, ControlOptions, ControlSink, TargetSchedule};
+use flexlab_transport::experiment::query_rig;
+use flexlab_transport::record::unix_time_ns;
+use flexlab_transport::{RigSetup, Role};
+
+use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
+
+/// Run the sensorless controller on a rig over zenoh.
+///
+/// Reads `flexlab/<rig-id>/actuator/**` only (never the auxiliary encoders), publishes
+/// `…/command/current` and `…/controller/estimate`. A --trajectory's set-point changes are
+/// logged as `target` events; `replay --verify` of such a log reports a difference from the
+/// first change on (replay runs at the logged start target).
+#[derive(Debug, Args)]
+pub struct ControlCmd {
+    /// Rig id: the key prefix is flexlab/<rig-id>/.
+    #[arg(long, default_value = "lab1", value_name = "ID")]
+    rig_id: String,
+    /// Pipeline parameters (TOML, as written by `flexlab identify`). Without it the design
+    /// uses the rig's published configuration — a simulated rig's true values (warned).
+    #[arg(long, value_name = "FILE")]
+    params: Option<PathBuf>,
+    /// Set-point of the last mass (m); default: the rig configuration's target. With
+    /// --trajectory: the set-point before the file's first row.
+    #[arg(long, value_name = "M")]
+    target: Option<f64>,
+    /// Set-point sequence / trajectory: CSV rows `time_s,target` (a header allowed); each
+    /// target holds from its time on.
+    #[arg(long, value_name = "FILE")]
+    trajectory: Option<PathBuf>,
+    /// Control law.
+    #[arg(long, default_value = "lqr", value_parser = ["lqr", "lqr-finite", "pid"])]
+    controller: String,
+    /// State observer variant (overrides the parameters').
+    #[arg(long, value_parser = ["arso", "encoder", "arso-exact"])]
+    observer: Option<String>,
+    /// Stop (completed, exit 0) after this much sample time; default: until stopped.
+    #[arg(long, value_parser = parse_duration, value_name = "DURATION")]
+    duration: Option<Duration>,
+    /// Write the session (MCAP) here: bit-exactly replayable with `flexlab replay --verify`.
+    #[arg(long, value_name = "FILE")]
+    record: Option<PathBuf>,
+    /// Watchdog: no actuator sample for this long → command 0 A and stop (exit 3). In real
+    /// time it bounds the sample period's jitter; in lockstep the rig waits for each
+    /// command, so it measures the rig's silence (a debug build or a loaded machine may need
+    /// a longer timeout there).
+    #[arg(long, default_value = "5ms", value_parser = parse_duration, value_name = "DURATION")]
+    watchdog: Duration,
+    /// How long to wait for the rig (its configuration and first sample) at start.
+    #[arg(long, default_value = "30s", value_parser = parse_duration, value_name = "DURATION")]
+    wait_rig: Duration,
+    /// Divergence: largest |estimated position| of any mass (m).
+    #[arg(long, default_value_t = 0.5, value_name = "M")]
+    max_position: f64,
+    /// Divergence: largest |estimated velocity| of any mass (m/s).
+    #[arg(long, default_value_t = 5.0, value_name = "M/S")]
+    max_velocity: f64,
+    /// Divergence: largest encoder innovation |x̂0 − x0| (m).
+    #[arg(long, default_value_t = 5e-3, value_name = "M")]
+    max_innovation: f64,
+    /// Print the report as JSON on stdout.
+    #[arg(long)]
+    json: bool,
+    /// No report at the end (errors and warnings only).
+    #[arg(long)]
+    quiet: bool,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
+}
+
+pub(crate) fn host_name() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .map(|s| s.trim().to_string())
+        .unwrap_or_else(|_| "unknown".into())
+}
+
+/// Read a `params.toml` from `flexlab identify`.
+pub(crate) fn load_params(path: &Path) -> anyhow::Result<PipelineParams> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading parameters {}", path.display()))?;
+    toml::from_str(&text).with_context(|| format!("parsing parameters {}", path.display()))
+}
+
+/// The rig's configuration and set-up, asked over zenoh.
+pub(crate) fn rig_config(
+    session: &zenoh::Session,
+    rig_id: &str,
+    wait: Duration,
+) -> anyhow::Result<(String, RigConfig, Option<RigSetup>)> {
+    let (toml, setup) = query_rig(session, rig_id, wait)?;
+    let cfg = RigConfig::from_toml(&toml, &format!("rig `{rig_id}` configuration"))?;
+    Ok((toml, cfg, setup))
+}
+
+/// Parameters from `--params`, else from the rig's configuration (warned), checked
+/// against the rig's sampling period; `observer` overrides the variant.
+pub(crate) fn pipeline_params(
+    params: Option<&Path>,
+    cfg: &RigConfig,
+    rig_id: &str,
+    observer: Option<&str>,
+) -> anyhow::Result<(PipelineParams, &'static str)> {
+    let (mut p, source) = match params {
+        Some(path) => (load_params(path)?, "params"),
+        None => {
+            eprintln!(
+                "warning: no --params: designing from rig `{rig_id}`'s published configuration \
+                 (a simulated rig's true values); pass --params from `flexlab identify` to \
+                 control with identified parameters"
+            );
+            (PipelineParams::from_truth(cfg), "rig-configuration")
+        }
+    };
+    if p.ts.to_bits() != cfg.ts.to_bits() {
+        bail!(
+            "the parameters are for Ts = {} s, rig `{rig_id}` samples at Ts = {} s",
+            p.ts,
+            cfg.ts
+        );
+    }
+    if p.chain.len() != cfg.n() {
+        bail!(
+            "the parameters model {} chain masses, rig `{rig_id}` has {}",
+            p.chain.len(),
+            cfg.n()
+        );
+    }
+    if let Some(o) = observer {
+        p.observer = o
+            .parse::<ObserverVariant>()
+            .map_err(|e| anyhow::anyhow!("--observer {o}: {e}"))?;
+    }
+    Ok((p, source))
+}
+
+/// Set-points from `--target` / `--trajectory`.
+pub(crate) fn targets(
+    target: Option<f64>,
+    trajectory: Option<&Path>,
+    cfg: &RigConfig,
+) -> anyhow::Result<TargetSchedule> {
+    if let Some(t) = target {
+        if !t.is_finite() {
+            bail!("--target {t} is not a finite position");
+        }
+    }
+    match trajectory {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading trajectory {}", path.display()))?;
+            Ok(TargetSchedule::from_csv(
+                &text,
+                target.unwrap_or(0.0),
+                &path.display().to_string(),
+            )?)
+        }
+        None => Ok(TargetSchedule::constant(target.unwrap_or(cfg.target))),
+    }
+}
+
+pub(crate) fn law_kind(name: &str) -> anyhow::Result<LawKind> {
+    Ok(match name {
+        "lqr" => LawKind::Lqr,
+        "lqr-finite" => LawKind::LqrFinite,
+        "pid" => LawKind::Pid,
+        other => bail!("unknown controller `{other}`"),
+    })
+}
+
+/// The session log as the control loop's sink.
+struct LogSink {
+    log: SessionLog,
+    mode: String,
+}
+
+impl ControlSink for LogSink {
+    fn sample(
+        &mut self,
+        log_ns: u64,
+        sample: &ActuatorSample,
+        pipeline: Option<(&PipelineOutput, &[f64])>,
+        command: Option<(f64, bool)>,
+    ) -> Result<(), String> {
+        self.log
+            .actuator_sample(
+                sample,
+                log_ns,
+                pipeline.map(|(o, e)| (o, e, self.mode.as_str())),
+                command,
+            )
+            .map_err(|e| e.to_string())
+    }
+    fn event(
+        &mut self,
+        log_ns: u64,
+        index: u64,
+        time_ns: u64,
+        kind: &str,
+        detail: &str,
+    ) -> Result<(), String> {
+        self.log
+            .event(log_ns, index, time_ns, kind, detail)
+            .map_err(|e| e.to_string())
+    }
+}
+
+pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
+    let stop = stop_flag()?;
+    let session = args
+        .zenoh
+        .options()
+        .open(Role::Connect)
+        .context("opening the zenoh session")?;
+    let (toml, cfg, setup) = rig_config(&session, &args.rig_id, args.wait_rig)?;
+    match setup {
+        Some(s) if !s.chain_attached || s.calibration_mass != 0.0 => bail!(
+            "rig `{}` is set up for an actuator experiment ({s}); the controller needs the \
+             chain attached and no calibration mass",
+            args.rig_id
+        ),
+        Some(_) => {}
+        None => eprintln!(
+            "warning: rig `{}` does not announce its set-up; assuming the chain is attached",
+            args.rig_id
+        ),
+    }
+    let (params, source) = pipeline_params(
+        args.params.as_deref(),
+        &cfg,
+        &args.rig_id,
+        args.observer.as_deref(),
+    )?;
+    let schedule = targets(args.target, args.trajectory.as_deref(), &cfg)?;
+    let law = law_kind(&args.controller)?;
+    let observer = params.observer;
+    let design = Design::new(params).context("designing the pipeline")?;
+    let pipeline = design
+        .pipeline(law, schedule.start())
+        .context("building the pipeline")?;
+    let samples = args
+        .duration
+        .map(|d| (d.as_secs_f64() / cfg.ts).round() as u64);
+    let mut limits = SafetyLimits {
+        watchdog_ns: args.watchdog.as_nanos() as u64,
+        max_position: args.max_position,
+        max_velocity: args.max_velocity,
+        max_innovation: args.max_innovation,
+    };
+    // A set-point beyond the position bound would stop at once.
+    if schedule.max_abs() >= limits.max_position {
+        limits.max_position = 2.0 * schedule.max_abs();
+    }
+    let mut opts = ControlOptions::new(args.rig_id.clone(), schedule.clone());
+    opts.limits = limits;
+    opts.samples = samples;
+    opts.wait_rig = args.wait_rig;
+    opts.mode = args.controller.clone();
+
+    let parameters = serde_json::json!({
+        "controller": args.controller,
+        "observer": observer.to_string(),
+        "target": schedule.start(),
+        "trajectory": args.trajectory.as_ref().map(|p| p.display().to_string()),
+        "set_points": schedule.points,
+        "duration_s": samples.map(|n| n as f64 * cfg.ts),
+        "watchdog_ms": args.watchdog.as_secs_f64() * 1e3,
+        "params_source": source,
+        "calibration_mass": 0.0,
+    });
+    let t0 = Instant::now();
+    let clock = move || t0.elapsed().as_nanos() as u64;
+    let report = match &args.record {
+        Some(path) => {
+            let info = SessionInfo::new(host_name(), unix_time_ns());
+            let log = SessionLog::create(
+                path,
+                &args.rig_id,
+                &toml,
+                "control",
+                &parameters.to_string(),
+                Some(&pipeline.coefficients()),
+                info,
+            )
+            .with_context(|| format!("creating {}", path.display()))?;
+            let mut sink = LogSink {
+                log,
+                mode: args.controller.clone(),
+            };
+            let r = run_control(&session, &opts, pipeline, &mut sink, &stop, clock)
+                .context("control loop")?;
+            sink.log
+                .finish()
+                .with_context(|| format!("closing {}", path.display()))?;
+            r
+        }
+        None => {
+            let mut sink = flexlab_transport::control::NoSink;
+            run_control(&session, &opts, pipeline, &mut sink, &stop, clock)
+                .context("control loop")?
+        }
+    };
+    // Let the zero command and the stop event leave before closing.
+    std::thread::sleep(Duration::from_millis(50));
+    if let Err(e) = zenoh::Wait::wait(session.close()) {
+        tracing::warn!("closing the zenoh session: {e}");
+    }
+    let code = report.stop.exit_code();
+    if args.json {
+        let v = serde_json::json!({
+            "rig_id": args.rig_id,
+            "controller": args.controller,
+            "stop": report.stop.to_string(),
+            "exit_code": code,
+            "steps": report.steps,
+            "first_index": report.first_index,
+            "last_index": report.last_index,
+            "received": report.received,
+            "dropped": report.dropped,
+            "undecodable": report.undecodable,
+            "peak_command": report.peak_command,
+            "saturated": report.saturated,
+            "target_changes": report.target_changes,
+            "safe_command": report.safe_command.map(|(k, c)| serde_json::json!({"index": k, "current": c})),
+            "record": args.record.as_ref().map(|p| p.display().to_string()),
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else if !args.quiet {
+        eprintln!(
+            "control {} ({}): {}; {} samples stepped [{}, {}], peak {:.3} A, {} saturated, \
+             exit {code}",
+            args.rig_id,
+            args.controller,
+            report.stop,
+            report.steps,
+            report.first_index.map_or("-".into(), |k| k.to_string()),
+            report.last_index.map_or("-".into(), |k| k.to_string()),
+            report.peak_command,
+            report.saturated,
+        );
+    }
+    if code != 0 {
+        eprintln!("stopped: {}", report.stop);
+    }
+    Ok(ExitCode::from(code))
+}

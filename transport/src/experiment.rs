@@ -1,0 +1,483 @@
+//! The scripted lab experiments over zenoh (`flexlab experiment`, issue 5): the drivers of
+//! `flexlab sim` (`flexlab_pipeline::experiment`) and the designed pipelines in the loop of
+//! a rig node, recording everything.
+//!
+//! This is a **lab tool**, not the controller: it subscribes to the actuator keys *and* the
+//! auxiliary encoders (`…/aux/encoders`), so its log holds the ground truth the LQR-vs-PID
+//! figures are judged on. The command of sample `k` is computed from the actuator signals
+//! alone, as soon as both arrived, and published on `…/command/current` (reliable,
+//! `CongestionControl::Block`); the auxiliary encoders only go to the log. With a pipeline
+//! law the estimate is published on `…/controller/estimate` and logged, so the log can be
+//! replayed with `--verify`.
+//!
+//! [`query_rig`] asks the rig for its configuration and set-up ([`RigSetup`], the JSON
+//! attachment of the `…/config` reply) so the caller can refuse a rig set up for another
+//! experiment.
+
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{sync_channel, RecvTimeoutError};
+use std::time::{Duration, Instant};
+
+use flexlab_model::{ActuatorSample, SensorFrame};
+use flexlab_pipeline::experiment::{Driver, PdExcitation};
+use flexlab_pipeline::{Pipeline, PipelineOutput};
+use flexlab_schemas::{
+    actuator_wildcard, validate_rig_id, ActuatorEncoder, AuxEncoders, ControllerEstimate,
+    CurrentCommand, MotorCurrent, SessionEvent, Topic,
+};
+use prost::Message;
+use zenoh::pubsub::Publisher;
+use zenoh::{Session, Wait};
+
+use crate::control::TargetSchedule;
+use crate::error::TransportError;
+use crate::net::CONGESTION_CONTROL;
+use crate::node::RigSetup;
+
+/// Where an experiment logs (the CLI implements it for the session log).
+pub trait ExperimentSink {
+    /// One sample: the rig's frame (auxiliary encoders included when they arrived), what
+    /// the pipeline computed (pipeline laws) and the command.
+    fn frame(
+        &mut self,
+        log_ns: u64,
+        frame: &SensorFrame,
+        pipeline: Option<(&PipelineOutput, &[f64])>,
+        command: (f64, bool),
+    ) -> Result<(), String>;
+    /// A session event.
+    fn event(
+        &mut self,
+        log_ns: u64,
+        index: u64,
+        time_ns: u64,
+        kind: &str,
+        detail: &str,
+    ) -> Result<(), String>;
+}
+
+/// What computes the commands.
+#[derive(Debug)]
+pub enum ExperimentLaw {
+    /// PD on the actuator encoder plus excitation (identification and validation runs).
+    Pd(PdExcitation),
+    /// A designed pipeline (sensorless LQR, PID), with its set-points.
+    Pipeline {
+        /// The pipeline at rest.
+        pipeline: Box<Pipeline>,
+        /// Set-points over time.
+        targets: TargetSchedule,
+    },
+}
+
+/// What an experiment run does.
+#[derive(Debug, Clone)]
+pub struct ExperimentOptions {
+    /// The rig.
+    pub rig_id: String,
+    /// Experiment name (events, estimate mode).
+    pub name: String,
+    /// Samples to drive.
+    pub samples: u64,
+    /// Sampling period (s) of the rig.
+    pub ts: f64,
+    /// Current limit (A): a PD command beyond it is flagged saturated (the rig clips it).
+    pub current_limit: f64,
+    /// How long to wait for the rig's first sample.
+    pub wait_rig: Duration,
+    /// After the first sample: the longest silence of the rig before the run fails.
+    pub silence: Duration,
+}
+
+/// What an experiment run did.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ExperimentReport {
+    /// Samples driven (commands published).
+    pub samples: u64,
+    /// First and last sample index.
+    pub first_index: Option<u64>,
+    pub last_index: Option<u64>,
+    /// Frames logged, and how many of them had the auxiliary encoders.
+    pub frames_logged: u64,
+    pub frames_with_aux: u64,
+    /// Records received per key.
+    pub received: BTreeMap<String, u64>,
+    /// Largest |command| (A).
+    pub peak_command: f64,
+    /// Commands at or beyond the current limit.
+    pub saturated: u64,
+    /// Wall time of the run (s).
+    pub elapsed_s: f64,
+}
+
+/// Ask rig `rig_id` for its configuration TOML and set-up (`None` when the rig does not
+/// announce one), retrying until `timeout`.
+pub fn query_rig(
+    session: &Session,
+    rig_id: &str,
+    timeout: Duration,
+) -> Result<(String, Option<RigSetup>), TransportError> {
+    validate_rig_id(rig_id).map_err(|e| TransportError::Invalid(e.to_string()))?;
+    let key = Topic::Config.key(rig_id);
+    let deadline = Instant::now() + timeout;
+    loop {
+        let replies = session
+            .get(key.clone())
+            .timeout(Duration::from_millis(500))
+            .wait()
+            .map_err(|e| TransportError::zenoh(format!("querying {key}"), e))?;
+        while let Ok(reply) = replies.recv() {
+            if let Ok(sample) = reply.result() {
+                let toml =
+                    String::from_utf8(sample.payload().to_bytes().to_vec()).map_err(|_| {
+                        TransportError::Decode {
+                            key: key.clone(),
+                            message: "the configuration is not UTF-8".into(),
+                        }
+                    })?;
+                let setup = sample
+                    .attachment()
+                    .and_then(|a| serde_json::from_slice::<RigSetup>(&a.to_bytes()).ok());
+                return Ok((toml, setup));
+            }
+        }
+        if Instant::now() >= deadline {
+            return Err(TransportError::Invalid(format!(
+                "rig `{rig_id}` did not answer {key} within {:.1} s (is `flexlab rig --rig-id \
+                 {rig_id}` running on the same endpoint?)",
+                timeout.as_secs_f64()
+            )));
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+#[derive(Debug, Default)]
+struct Pending {
+    time_ns: u64,
+    current: Option<f64>,
+    encoder: Option<(f64, f64)>,
+    aux: Option<Vec<f64>>,
+    /// Computed: command, saturated, pipeline output and estimate.
+    done: Option<Driven>,
+}
+
+/// What was computed for a sample: command, saturated, and the pipeline's output and
+/// estimate (pipeline laws).
+type Driven = (f64, bool, Option<(PipelineOutput, Vec<f64>)>);
+
+fn publisher<'a>(session: &'a Session, key: String) -> Result<Publisher<'a>, TransportError> {
+    session
+        .declare_publisher(key.clone())
+        .congestion_control(CONGESTION_CONTROL)
+        .wait()
+        .map_err(|e| TransportError::zenoh(format!("declaring a publisher on {key}"), e))
+}
+
+fn put(p: &Publisher<'_>, bytes: Vec<u8>) -> Result<(), TransportError> {
+    p.put(bytes)
+        .wait()
+        .map_err(|e| TransportError::zenoh(format!("publishing on {}", p.key_expr().as_str()), e))
+}
+
+/// Drive rig `opts.rig_id` with `law` for `opts.samples` samples, logging every frame.
+pub fn run_experiment<S: ExperimentSink + ?Sized>(
+    session: &Session,
+    opts: &ExperimentOptions,
+    mut law: ExperimentLaw,
+    sink: &mut S,
+    stop: &AtomicBool,
+) -> Result<ExperimentReport, TransportError> {
+    validate_rig_id(&opts.rig_id).map_err(|e| TransportError::Invalid(e.to_string()))?;
+    let id = opts.rig_id.as_str();
+    let ts_ns = (opts.ts * 1e9).round() as u64;
+    let command = publisher(session, Topic::CommandCurrent.key(id))?;
+    let estimate = publisher(session, Topic::ControllerEstimate.key(id))?;
+    let events = publisher(session, Topic::Events.key(id))?;
+    let log_err = TransportError::Log;
+    let now_ns = crate::record::unix_time_ns;
+
+    let (tx, rx) = sync_channel::<zenoh::sample::Sample>(1 << 14);
+    let tx2 = tx.clone();
+    let actuator = session
+        .declare_subscriber(actuator_wildcard(id))
+        .callback(move |s| {
+            let _ = tx.send(s);
+        })
+        .wait()
+        .map_err(|e| TransportError::zenoh("subscribing to the actuator keys", e))?;
+    let aux = session
+        .declare_subscriber(Topic::AuxEncoders.key(id))
+        .callback(move |s| {
+            let _ = tx2.send(s);
+        })
+        .wait()
+        .map_err(|e| TransportError::zenoh("subscribing to the auxiliary encoders", e))?;
+
+    let mode = opts.name.clone();
+    let mut pending: BTreeMap<u64, Pending> = BTreeMap::new();
+    let mut report = ExperimentReport::default();
+    let mut next_write: Option<u64> = None;
+    let t0 = Instant::now();
+    let mut last_rx = Instant::now();
+    let mut finishing: Option<Instant> = None;
+
+    let write_ready = |pending: &mut BTreeMap<u64, Pending>,
+                       report: &mut ExperimentReport,
+                       next_write: &mut Option<u64>,
+                       force: bool,
+                       sink: &mut S|
+     -> Result<(), TransportError> {
+        while let Some((&k, p)) = pending.iter().next() {
+            let newest = pending.keys().next_back().copied().unwrap_or(k);
+            let complete = p.done.is_some() && p.aux.is_some();
+            if !(complete || force || newest >= k + 64) {
+                break;
+            }
+            let Some(p) = pending.remove(&k) else { break };
+            let (Some(c), Some((pos, vel)), Some((u, sat, pipe))) = (p.current, p.encoder, p.done)
+            else {
+                continue; // incomplete sample: never driven, not logged
+            };
+            if next_write.is_some_and(|n| k < n) {
+                continue;
+            }
+            *next_write = Some(k + 1);
+            let has_aux = p.aux.is_some();
+            let frame = SensorFrame {
+                actuator: ActuatorSample {
+                    index: k,
+                    time_ns: p.time_ns,
+                    current: c,
+                    position: pos,
+                    velocity: vel,
+                },
+                aux: p.aux.unwrap_or_default(),
+            };
+            sink.frame(
+                now_ns(),
+                &frame,
+                pipe.as_ref().map(|(o, e)| (o, e.as_slice())),
+                (u, sat),
+            )
+            .map_err(log_err)?;
+            report.frames_logged += 1;
+            if has_aux {
+                report.frames_with_aux += 1;
+            }
+        }
+        Ok(())
+    };
+
+    let mut started = false;
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            return Err(TransportError::Invalid(format!(
+                "experiment `{}` interrupted after {} samples",
+                opts.name, report.samples
+            )));
+        }
+        if let Some(f) = finishing {
+            // The last frames' auxiliary encoders follow their actuator signals closely.
+            let all_aux = pending
+                .values()
+                .all(|p| p.aux.is_some() || p.done.is_none());
+            if all_aux || f.elapsed() > Duration::from_millis(500) {
+                break;
+            }
+        }
+        let msg = match rx.recv_timeout(Duration::from_millis(2)) {
+            Ok(m) => m,
+            Err(RecvTimeoutError::Timeout) => {
+                let silent = last_rx.elapsed();
+                if finishing.is_none() {
+                    if !started && silent > opts.wait_rig {
+                        return Err(TransportError::Invalid(format!(
+                            "no sample from rig `{id}` within {:.1} s",
+                            opts.wait_rig.as_secs_f64()
+                        )));
+                    }
+                    if started && silent > opts.silence {
+                        return Err(TransportError::Invalid(format!(
+                            "rig `{id}` silent for {:.1} s after sample {:?} ({} of {} samples \
+                             driven)",
+                            silent.as_secs_f64(),
+                            report.last_index,
+                            report.samples,
+                            opts.samples
+                        )));
+                    }
+                }
+                continue;
+            }
+            Err(RecvTimeoutError::Disconnected) => {
+                return Err(TransportError::Invalid("the subscribers closed".into()))
+            }
+        };
+        last_rx = Instant::now();
+        let key = msg.key_expr().as_str().to_string();
+        *report.received.entry(key.clone()).or_insert(0) += 1;
+        let Some((rig, topic)) = Topic::from_key(&key) else {
+            continue;
+        };
+        if rig != id {
+            continue;
+        }
+        let payload = msg.payload().to_bytes();
+        let bad = |what: &str| TransportError::Decode {
+            key: key.clone(),
+            message: what.to_string(),
+        };
+        let index = match topic {
+            Topic::ActuatorCurrent => {
+                let m = MotorCurrent::decode(&*payload).map_err(|e| bad(&e.to_string()))?;
+                let p = pending.entry(m.index).or_default();
+                p.time_ns = m.time_ns;
+                p.current = Some(m.current.ok_or_else(|| bad("no current"))?);
+                m.index
+            }
+            Topic::ActuatorEncoder => {
+                let m = ActuatorEncoder::decode(&*payload).map_err(|e| bad(&e.to_string()))?;
+                let p = pending.entry(m.index).or_default();
+                p.time_ns = m.time_ns;
+                p.encoder = Some((
+                    m.position.ok_or_else(|| bad("no position"))?,
+                    m.velocity.ok_or_else(|| bad("no velocity"))?,
+                ));
+                m.index
+            }
+            Topic::AuxEncoders => {
+                let m = AuxEncoders::decode(&*payload).map_err(|e| bad(&e.to_string()))?;
+                if next_write.is_some_and(|n| m.index < n) {
+                    continue;
+                }
+                pending.entry(m.index).or_default().aux = Some(m.positions);
+                write_ready(&mut pending, &mut report, &mut next_write, false, sink)?;
+                continue;
+            }
+            _ => continue,
+        };
+        if finishing.is_some() || next_write.is_some_and(|n| index < n) {
+            continue;
+        }
+        let Some(p) = pending.get_mut(&index) else {
+            continue;
+        };
+        let (Some(c), Some((pos, vel)), None) = (p.current, p.encoder, &p.done) else {
+            continue;
+        };
+        if report.last_index.is_some_and(|l| index <= l) {
+            continue;
+        }
+        let s = ActuatorSample {
+            index,
+            time_ns: p.time_ns,
+            current: c,
+            position: pos,
+            velocity: vel,
+        };
+        if !started {
+            started = true;
+            report.first_index = Some(index);
+            if let ExperimentLaw::Pipeline { pipeline, .. } = &mut law {
+                if index != 0 {
+                    // What replay does with the first frame of a log.
+                    pipeline.restart_at(pos);
+                }
+            }
+            let detail = format!("experiment={} first_sample={index}", opts.name);
+            put(
+                &events,
+                SessionEvent::new(index, s.time_ns, "start", detail.as_str()).encode_to_vec(),
+            )?;
+            sink.event(now_ns(), index, s.time_ns, "start", &detail)
+                .map_err(log_err)?;
+        }
+        let mut target_now = f64::NAN;
+        let (u, sat, pipe) = match &mut law {
+            ExperimentLaw::Pd(pd) => {
+                let u = pd.command(&s);
+                (u, u.abs() >= opts.current_limit, None)
+            }
+            ExperimentLaw::Pipeline { pipeline, targets } => {
+                let r = targets.at(s.time_ns as f64 * 1e-9);
+                if r.to_bits() != pipeline.target().to_bits() {
+                    pipeline.set_target(r);
+                    let detail = format!("target={r:e}");
+                    put(
+                        &events,
+                        SessionEvent::new(index, s.time_ns, "target", detail.as_str())
+                            .encode_to_vec(),
+                    )?;
+                    sink.event(now_ns(), index, s.time_ns, "target", &detail)
+                        .map_err(log_err)?;
+                }
+                target_now = pipeline.target();
+                let out = pipeline.step(&s);
+                (
+                    out.command.current,
+                    out.command.saturated,
+                    Some((out, pipeline.estimate().to_vec())),
+                )
+            }
+        };
+        put(
+            &command,
+            CurrentCommand::new(index, s.time_ns, u, sat).encode_to_vec(),
+        )?;
+        if let Some((out, est)) = &pipe {
+            put(
+                &estimate,
+                ControllerEstimate::new(
+                    index,
+                    s.time_ns,
+                    out.disturbance,
+                    out.reaction_force,
+                    est.clone(),
+                    u,
+                    mode.clone(),
+                )
+                .with_target(target_now)
+                .encode_to_vec(),
+            )?;
+        }
+        p.done = Some((u, sat, pipe));
+        report.samples += 1;
+        report.last_index = Some(index);
+        report.peak_command = report.peak_command.max(u.abs());
+        if sat {
+            report.saturated += 1;
+        }
+        if report.samples >= opts.samples {
+            // Hold zero from the next sample on; wait for the last frames' aux encoders.
+            let next = index + 1;
+            put(
+                &command,
+                CurrentCommand::new(next, next * ts_ns, 0.0, false).encode_to_vec(),
+            )?;
+            finishing = Some(Instant::now());
+        }
+        write_ready(&mut pending, &mut report, &mut next_write, false, sink)?;
+    }
+    write_ready(&mut pending, &mut report, &mut next_write, true, sink)?;
+    let end = report.last_index.map_or(0, |k| k + 1);
+    let detail = format!(
+        "experiment={} completed samples={} commanded 0 A from sample {end}",
+        opts.name, report.samples
+    );
+    put(
+        &events,
+        SessionEvent::new(end, end * ts_ns, "stop", detail.as_str()).encode_to_vec(),
+    )?;
+    sink.event(now_ns(), end, end * ts_ns, "stop", &detail)
+        .map_err(log_err)?;
+    drop(rx);
+    for s in [actuator, aux] {
+        if let Err(e) = s.undeclare().wait() {
+            tracing::warn!("undeclaring a subscriber: {e}");
+        }
+    }
+    report.elapsed_s = t0.elapsed().as_secs_f64();
+    Ok(report)
+}
