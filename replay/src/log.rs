@@ -82,7 +82,8 @@ impl SessionLog {
         self.target = Some(target);
     }
 
-    /// Log one sample: the rig's frame, and what the pipeline computed (if it runs).
+    /// Log one sample: the rig's frame (auxiliary encoders included), and what the
+    /// pipeline computed (if it runs).
     pub fn sample(
         &mut self,
         frame: &SensorFrame,
@@ -93,49 +94,13 @@ impl SessionLog {
         let s = frame.actuator;
         let (k, t) = (s.index, s.time_ns);
         self.put(
-            Topic::ActuatorCurrent,
-            log_ns,
-            t,
-            k,
-            &MotorCurrent::new(k, t, s.current),
-        )?;
-        self.put(
-            Topic::ActuatorEncoder,
-            log_ns,
-            t,
-            k,
-            &ActuatorEncoder::new(k, t, s.position, s.velocity),
-        )?;
-        self.put(
             Topic::AuxEncoders,
             log_ns,
             t,
             k,
             &AuxEncoders::new(k, t, frame.aux.clone()),
         )?;
-        if let Some((current, saturated)) = command {
-            self.put(
-                Topic::CommandCurrent,
-                log_ns,
-                t,
-                k,
-                &CurrentCommand::new(k, t, current, saturated),
-            )?;
-        }
-        if let Some((out, est, mode)) = pipeline {
-            let e = ControllerEstimate {
-                index: k,
-                time_ns: t,
-                disturbance: Some(out.disturbance),
-                reaction_force: Some(out.reaction_force),
-                state: est.to_vec(),
-                command: Some(out.command.current),
-                mode: mode.to_string(),
-                target: self.target,
-            };
-            self.put(Topic::ControllerEstimate, log_ns, t, k, &e)?;
-        }
-        Ok(())
+        self.actuator_sample(&s, log_ns, pipeline, command)
     }
 
     /// Log one sample seen by the controller, which never reads the auxiliary encoders:
