@@ -139,6 +139,7 @@ impl StateFeedback {
     ///
     /// Errors (and leaves the law unchanged) on a wrong-length or non-finite estimate or
     /// a non-finite target.
+    #[inline]
     pub fn try_step(
         &mut self,
         state_estimate: &[f64],
@@ -187,6 +188,7 @@ impl StateFeedback {
 
     /// [`try_step`](Self::try_step), fail-safe: on invalid input it commands zero current
     /// (motor off, `saturated = false`) and leaves the law unchanged.
+    #[inline]
     pub fn step(&mut self, state_estimate: &[f64], target: f64) -> Command {
         self.try_step(state_estimate, target).unwrap_or_default()
     }

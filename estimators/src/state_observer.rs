@@ -404,6 +404,8 @@ pub struct StateObserver {
     gamma: Vec<f64>,
     c: Vec<f64>,
     l: Vec<f64>,
+    /// The output is `x0` alone (`C = e_0`, one output): the fast innovation path.
+    y_is_x0: bool,
     actuator_mass: f64,
     a_reac: f64,
     a_f: f64,
@@ -724,6 +726,11 @@ fn predict_fixed<const D: usize>(
     prior[..D].copy_from_slice(&acc);
 }
 
+/// Whether the output matrix is the single row `e_0` (the encoder alone).
+fn output_is_x0(c: &[f64], outputs: usize) -> bool {
+    outputs == 1 && c.first() == Some(&1.0) && c[1..].iter().all(|&x| x == 0.0)
+}
+
 /// The columns of a row-major `d×d` matrix, one after the other.
 fn columns_of(row_major: &[f64], d: usize) -> Vec<f64> {
     let mut out = vec![0.0; d * d];
@@ -775,6 +782,7 @@ impl StateObserver {
             phi_cols: columns_of(&flat(&dm.phi), nz),
             gamma: flat(&dm.gamma),
             c: flat(&dm.c),
+            y_is_x0: output_is_x0(&flat(&dm.c), dm.c.nrows()),
             l: flat(&l),
             actuator_mass: model.actuator_mass,
             a_reac,
@@ -846,6 +854,7 @@ impl StateObserver {
             phi_cols: columns_of(&c.phi, d),
             gamma: c.gamma.clone(),
             c: c.c.clone(),
+            y_is_x0: output_is_x0(&c.c, y),
             l: c.l.clone(),
             actuator_mass: c.actuator_mass,
             a_reac: c.a_reac,
@@ -907,6 +916,14 @@ impl StateObserver {
             9 => predict_fixed::<9>(&self.phi_cols, &self.gamma, &self.z, u, &mut self.prior),
             12 => predict_fixed::<12>(&self.phi_cols, &self.gamma, &self.z, u, &mut self.prior),
             _ => predict(&self.phi_cols, &self.gamma, &self.z, u, &mut self.prior),
+        }
+        if self.y_is_x0 {
+            // y = x0 alone (`encoder`): the innovation is one subtraction.
+            let innov = input.position - self.prior[0];
+            for ((z, &p), &l) in self.z.iter_mut().zip(&self.prior).zip(&self.l) {
+                *z = p + l * innov;
+            }
+            return &self.z[..self.chain_dim];
         }
         let y = [input.position, input.reaction_force];
         let mut innov = [0.0f64; 2];

@@ -679,32 +679,3 @@ fn output_error_finds_random_non_uniform_chains() {
     }
     eprintln!("8 random chains: {:.1} s", t0.elapsed().as_secs_f64());
 }
-
-/// Run time of the fit on 20 s records (`cargo test --release -- --ignored timing`).
-#[test]
-#[ignore = "timing report, not a check"]
-fn timing_of_the_fit_on_20_s_records() {
-    let mut four = RigConfig::lab();
-    four.chain = ChainParams {
-        masses: vec![0.12, 0.15, 0.18, 0.1],
-        stiffness: vec![300.0, 220.0, 260.0, 180.0],
-        damping: vec![0.25, 0.15, 0.2, 0.1],
-    };
-    for (name, cfg, kp, kd, peak) in [
-        ("lab", RigConfig::lab(), 50.0, 2.0, 0.4),
-        ("four-mass", four, 50.0, 2.0, 0.4),
-        ("sim", RigConfig::sim(), 20.0, 0.3, 0.1),
-    ] {
-        let run = rich_run(&cfg, kp, kd, peak, 20.0);
-        let t0 = Instant::now();
-        let fit = output_error_fit(
-            &run.record(),
-            &truth_params(&cfg),
-            &cfg.chain.masses,
-            &OutputErrorOptions::default(),
-        )
-        .expect("fit");
-        eprintln!("{name}, 20 s: {:.2} s", t0.elapsed().as_secs_f64());
-        report(name, &cfg.chain, &fit);
-    }
-}
