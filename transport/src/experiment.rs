@@ -283,7 +283,7 @@ pub fn run_experiment<S: ExperimentSink + ?Sized>(
             let all_aux = pending
                 .values()
                 .all(|p| p.aux.is_some() || p.done.is_none());
-            if all_aux || f.elapsed() > Duration::from_millis(500) {
+            if all_aux || f.elapsed() > Duration::from_secs(3) {
                 break;
             }
         }
