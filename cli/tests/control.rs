@@ -341,10 +341,14 @@ fn watchdog_commands_zero_and_exits_3_when_the_rig_dies() {
         "zero for the sample after the last one answered"
     );
     let last_k = answered;
-    let (last_at, _) = *enc
+    // The kill may also cut the rig's link to this watcher before the last sample reached
+    // it: time from the newest sample it saw at or before the last one answered.
+    let (last_at, seen_k) = *enc
         .iter()
-        .find(|(_, k)| *k == answered)
-        .expect("the watcher saw the last answered sample");
+        .rev()
+        .find(|(_, k)| *k <= answered)
+        .expect("the watcher saw samples the controller answered");
+    let missed_ms = answered - seen_k;
     assert!(
         enc.last().is_some_and(|(_, k)| *k <= answered + 1),
         "the rig published at most one more sample than the controller answered"
@@ -353,7 +357,7 @@ fn watchdog_commands_zero_and_exits_3_when_the_rig_dies() {
     let after = zero_at.duration_since(last_at);
     assert!(
         after >= Duration::from_millis(watchdog_ms)
-            && after < Duration::from_millis(watchdog_ms + 250),
+            && after < Duration::from_millis(watchdog_ms + 250 + missed_ms),
         "zero command {after:?} after the last sample (watchdog {watchdog_ms} ms)"
     );
     // The controller's record: the stop with its reason, and what ran replays bit for bit.
