@@ -1,10 +1,7 @@
 //! The `flexlab` command as a user runs it.
 
-use std::process::Command;
-
-fn flexlab() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_flexlab"))
-}
+mod common;
+use common::*;
 
 #[test]
 fn design_json_has_every_matrix_with_consistent_shapes() {

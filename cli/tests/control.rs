@@ -10,14 +10,16 @@
 //!     timeout, the stop in the record, exit status 3;
 //! (d) divergence (a tight innovation bound) → exit status 4; SIGINT → 130.
 
-use std::path::{Path, PathBuf};
+mod common;
+use common::*;
+
+use std::path::Path;
 use std::process::{Child, Command, Output, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use flexlab_recorder::read_session;
 use flexlab_schemas::{ActuatorEncoder, CurrentCommand, SessionEvent, Topic};
-use flexlab_transport::net::{free_loopback_port, loopback_endpoint};
 use flexlab_transport::{Role, ZenohOptions};
 use prost::Message;
 use zenoh::Wait;
@@ -28,23 +30,6 @@ static SERIAL: Mutex<()> = Mutex::new(());
 
 fn serial() -> std::sync::MutexGuard<'static, ()> {
     SERIAL.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-fn flexlab() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_flexlab"));
-    c.env_remove("RUST_LOG");
-    c
-}
-
-fn endpoint() -> String {
-    loopback_endpoint(free_loopback_port().expect("a free port"))
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("flexlab-control-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).expect("temp dir");
-    d
 }
 
 fn spawn_rig(rig_id: &str, ep: &str, extra: &[&str]) -> Child {
@@ -76,25 +61,6 @@ fn spawn_control(rig_id: &str, ep: &str, extra: &[&str]) -> Child {
         .stderr(Stdio::piped())
         .spawn()
         .expect("spawning flexlab control")
-}
-
-/// Wait for `child` at most `limit`; kill it and panic on timeout.
-fn wait_output(mut child: Child, limit: Duration, what: &str) -> Output {
-    let t0 = Instant::now();
-    loop {
-        if child.try_wait().expect("try_wait").is_some() {
-            return child.wait_with_output().expect("output");
-        }
-        if t0.elapsed() > limit {
-            let _ = child.kill();
-            let out = child.wait_with_output().expect("output");
-            panic!(
-                "{what} did not finish within {limit:?}; stderr:\n{}",
-                String::from_utf8_lossy(&out.stderr)
-            );
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
 }
 
 fn json(out: &Output, what: &str) -> serde_json::Value {

@@ -11,42 +11,14 @@
 //! another experiment is refused; the rig's aux publisher matched the experiment (a lab
 //! tool records the ground truth); the regulate/pid logs replay bit for bit.
 
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+mod common;
+use common::*;
+
+use std::path::Path;
+use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
 use flexlab_transport::net::{free_loopback_port, loopback_endpoint};
-
-fn flexlab() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_flexlab"));
-    c.env_remove("RUST_LOG");
-    c
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("flexlab-chain-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).expect("temp dir");
-    d
-}
-
-fn wait_output(mut child: Child, limit: Duration, what: &str) -> Output {
-    let t0 = Instant::now();
-    loop {
-        if child.try_wait().expect("try_wait").is_some() {
-            return child.wait_with_output().expect("output");
-        }
-        if t0.elapsed() > limit {
-            let _ = child.kill();
-            let out = child.wait_with_output().expect("output");
-            panic!(
-                "{what} did not finish within {limit:?}; stderr:\n{}",
-                String::from_utf8_lossy(&out.stderr)
-            );
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-}
 
 /// A rig and an experiment against it, running.
 struct Run {

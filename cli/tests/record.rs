@@ -7,7 +7,10 @@
 //!    (100 ms) before the kill is there, contiguous;
 //! 3. the rig killed and restarted mid-recording: the gap report names the missing range.
 
-use std::path::{Path, PathBuf};
+mod common;
+use common::*;
+
+use std::path::Path;
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
@@ -15,7 +18,6 @@ use flexlab_model::RigConfig;
 use flexlab_recorder::{read_session, IndexRange, Session};
 use flexlab_rig::{Rig, RigOptions};
 use flexlab_schemas::{ActuatorEncoder, AuxEncoders, CurrentCommand, MotorCurrent, Topic};
-use flexlab_transport::net::{free_loopback_port, loopback_endpoint};
 use flexlab_transport::Excitation;
 
 const SAMPLE_TOPICS: [Topic; 4] = [
@@ -24,23 +26,6 @@ const SAMPLE_TOPICS: [Topic; 4] = [
     Topic::AuxEncoders,
     Topic::CommandCurrent,
 ];
-
-fn flexlab() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_flexlab"));
-    c.env_remove("RUST_LOG");
-    c
-}
-
-fn endpoint() -> String {
-    loopback_endpoint(free_loopback_port().expect("a free port"))
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("flexlab-record-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).expect("temp dir");
-    d
-}
 
 fn unix_ns() -> u64 {
     std::time::SystemTime::now()
@@ -85,25 +70,6 @@ fn signal(child: &Child, sig: &str) {
         .status()
         .expect("kill");
     assert!(st.success(), "kill {sig} failed");
-}
-
-/// Wait for `child` at most `limit`; kill it and panic on timeout.
-fn wait_output(mut child: Child, limit: Duration, what: &str) -> Output {
-    let t0 = Instant::now();
-    loop {
-        if child.try_wait().expect("try_wait").is_some() {
-            return child.wait_with_output().expect("output");
-        }
-        if t0.elapsed() > limit {
-            let _ = child.kill();
-            let out = child.wait_with_output().expect("output");
-            panic!(
-                "{what} did not finish within {limit:?}; stderr:\n{}",
-                String::from_utf8_lossy(&out.stderr)
-            );
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
 }
 
 fn ok(out: &Output, what: &str) -> serde_json::Value {

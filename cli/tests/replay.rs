@@ -1,23 +1,15 @@
 //! `flexlab replay` / `inspect` / `identify` as a user runs them on session files.
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+mod common;
+use common::*;
+
+use std::path::Path;
 
 use flexlab_model::RigConfig;
 use flexlab_pipeline::{Design, LawKind, PipelineParams};
 use flexlab_recorder::SessionInfo;
 use flexlab_replay::log::SessionLog;
 use flexlab_rig::{Rig, RigOptions};
-
-fn flexlab() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_flexlab"))
-}
-
-fn dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("flexlab-cli-replay-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
 
 /// An online LQR session; `flip` flips the lowest bit of one logged state entry.
 fn online(path: &Path, samples: u64, flip: Option<(u64, usize)>) {
@@ -59,7 +51,7 @@ fn online(path: &Path, samples: u64, flip: Option<(u64, usize)>) {
 
 #[test]
 fn verify_passes_on_an_online_log_and_names_a_flipped_bit() {
-    let d = dir("verify");
+    let d = temp_dir("verify");
     let good = d.join("good.mcap");
     let bad = d.join("bad.mcap");
     online(&good, 1500, None);
@@ -90,7 +82,7 @@ fn verify_passes_on_an_online_log_and_names_a_flipped_bit() {
 
 #[test]
 fn two_replays_write_identical_outputs_and_several_files_run_together() {
-    let d = dir("outputs");
+    let d = temp_dir("outputs");
     let a = d.join("a.mcap");
     let b = d.join("b.mcap");
     online(&a, 1200, None);
@@ -146,7 +138,7 @@ fn two_replays_write_identical_outputs_and_several_files_run_together() {
 
 #[test]
 fn inspect_reports_channels_and_a_torn_file() {
-    let d = dir("inspect");
+    let d = temp_dir("inspect");
     let f = d.join("s.mcap");
     online(&f, 1000, None);
     let out = flexlab()

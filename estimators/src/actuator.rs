@@ -44,6 +44,22 @@ impl ActuatorParams {
         }
     }
 
+    /// A simulated rig's true actuator written as identified parameters (ground truth for
+    /// tests and design checks): `A·sin(θ + φ) = A·cos φ·sin θ + A·sin φ·cos θ`.
+    pub fn from_rig_truth(cfg: &flexlab_model::RigConfig) -> Self {
+        let t = &cfg.truth;
+        ActuatorParams {
+            mass: cfg.true_mass(),
+            kf: cfg.true_kf(),
+            coulomb: t.coulomb,
+            viscous: t.viscous,
+            cogging_sin: t.ripple_amplitude * t.ripple_phase.cos(),
+            cogging_cos: t.ripple_amplitude * t.ripple_phase.sin(),
+            pitch: t.ripple_pitch,
+            sign_velocity: t.coulomb_velocity,
+        }
+    }
+
     /// Smoothed sign used for the Coulomb term: the algebraic sigmoid
     /// `s/√(1 + s²)`, `s = v/v_s` (cheaper than `tanh` per sample, same shape).
     #[inline]

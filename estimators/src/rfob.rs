@@ -140,20 +140,6 @@ mod tests {
     use flexlab_model::RigConfig;
     use flexlab_rig::{Rig, RigOptions};
 
-    fn truth_params(cfg: &RigConfig) -> ActuatorParams {
-        let t = &cfg.truth;
-        ActuatorParams {
-            mass: cfg.true_mass(),
-            kf: cfg.true_kf(),
-            coulomb: t.coulomb,
-            viscous: t.viscous,
-            cogging_sin: t.ripple_amplitude * t.ripple_phase.cos(),
-            cogging_cos: t.ripple_amplitude * t.ripple_phase.sin(),
-            pitch: t.ripple_pitch,
-            sign_velocity: t.coulomb_velocity,
-        }
-    }
-
     /// On the full simulated rig, the consistent compensated observer follows the true
     /// reaction force passed through the same filters; without compensation the error is
     /// the friction/cogging level, and the paper's form lags far behind.
@@ -161,7 +147,7 @@ mod tests {
     fn follows_the_rigs_true_reaction_force() {
         let cfg = RigConfig::lab();
         let mut rig = Rig::new(&cfg, RigOptions::default()).unwrap();
-        let p = truth_params(&cfg);
+        let p = ActuatorParams::from_rig_truth(&cfg);
         let mut comp = ReactionForceObserver::consistent(p, cfg.g_reac, cfg.g_f, cfg.ts, true);
         let mut raw = ReactionForceObserver::consistent(p, cfg.g_reac, cfg.g_f, cfg.ts, false);
         let mut paper = ReactionForceObserver::new(p, cfg.g_reac, cfg.ts, true);

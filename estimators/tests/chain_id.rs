@@ -12,21 +12,6 @@ use flexlab_estimators::ActuatorParams;
 use flexlab_model::{ChainModel, ChainParams, RigConfig};
 use flexlab_rig::{Rig, RigOptions};
 
-/// The rig's true actuator as identified parameters (`A·sin(θ+φ) = A cosφ sinθ + A sinφ cosθ`).
-fn truth_params(cfg: &RigConfig) -> ActuatorParams {
-    let t = &cfg.truth;
-    ActuatorParams {
-        mass: cfg.true_mass(),
-        kf: cfg.true_kf(),
-        coulomb: t.coulomb,
-        viscous: t.viscous,
-        cogging_sin: t.ripple_amplitude * t.ripple_phase.cos(),
-        cogging_cos: t.ripple_amplitude * t.ripple_phase.sin(),
-        pitch: t.ripple_pitch,
-        sign_velocity: t.coulomb_velocity,
-    }
-}
-
 /// A recorded run plus the truth to judge it.
 struct Run {
     ts: f64,
@@ -186,7 +171,8 @@ fn moving_average(v: &[f64], h: usize) -> Vec<f64> {
 fn measured_reaction_force_follows_the_rigs_truth() {
     let cfg = RigConfig::lab();
     let run = rich_run(&cfg, 50.0, 2.0, 0.4, 6.0);
-    let r = measured_reaction_force(&run.record(), &truth_params(&cfg)).expect("force");
+    let r = measured_reaction_force(&run.record(), &ActuatorParams::from_rig_truth(&cfg))
+        .expect("force");
     assert_eq!(r.start, 1);
     assert_eq!(r.values.len(), run.position.len() - 2);
     let truth: Vec<f64> = (0..r.values.len())
@@ -250,7 +236,7 @@ fn simulated_force_of_the_true_chain_follows_the_rigs_truth() {
 fn output_error_identifies_every_link_of_the_lab_chain() {
     let cfg = RigConfig::lab();
     let run = rich_run(&cfg, 50.0, 2.0, 0.4, 12.0);
-    let act = truth_params(&cfg);
+    let act = ActuatorParams::from_rig_truth(&cfg);
     let t0 = Instant::now();
     let fit = output_error_fit(
         &run.record(),
@@ -327,7 +313,7 @@ fn output_error_identifies_a_non_uniform_four_mass_chain() {
     let t0 = Instant::now();
     let fit = output_error_fit(
         &run.record(),
-        &truth_params(&cfg),
+        &ActuatorParams::from_rig_truth(&cfg),
         &cfg.chain.masses,
         &OutputErrorOptions::default(),
     )
@@ -348,8 +334,13 @@ fn sim_chain_damping_identifiability_is_reported() {
     let opts = OutputErrorOptions::default();
     for (label, peak) in [("rich", 0.1), ("weak", 0.006)] {
         let run = rich_run(&cfg, 20.0, 0.3, peak, 12.0);
-        let fit = output_error_fit(&run.record(), &truth_params(&cfg), &cfg.chain.masses, &opts)
-            .expect("fit");
+        let fit = output_error_fit(
+            &run.record(),
+            &ActuatorParams::from_rig_truth(&cfg),
+            &cfg.chain.masses,
+            &opts,
+        )
+        .expect("fit");
         let (ek, eb) = report(&format!("sim {label}"), &cfg.chain, &fit);
         // The notes are exactly the parameters whose relative σ exceeds the threshold.
         for j in 0..cfg.n() {
@@ -433,8 +424,13 @@ fn paper_estimate_collapses_on_the_simulated_rig() {
         position: &x,
         velocity: &v,
     };
-    let est = paper_rigid_estimate(&rec, &truth_params(&cfg), &cfg.chain.masses, cfg.g_reac)
-        .expect("paper");
+    let est = paper_rigid_estimate(
+        &rec,
+        &ActuatorParams::from_rig_truth(&cfg),
+        &cfg.chain.masses,
+        cfg.g_reac,
+    )
+    .expect("paper");
     let k = cfg.chain.stiffness[0];
     let true_peak = truth.iter().fold(0.0f64, |a, f| a.max(f.abs()));
     eprintln!(
@@ -459,7 +455,7 @@ fn paper_estimate_collapses_on_the_simulated_rig() {
 #[test]
 fn bad_inputs_are_errors() {
     let cfg = RigConfig::lab();
-    let act = truth_params(&cfg);
+    let act = ActuatorParams::from_rig_truth(&cfg);
     let m = &cfg.chain.masses;
     let opts = OutputErrorOptions::default();
     let z = vec![0.0; 2000];
@@ -537,7 +533,7 @@ fn a_single_mass_chain_is_identified_deterministically() {
     let go = || {
         output_error_fit(
             &run.record(),
-            &truth_params(&cfg),
+            &ActuatorParams::from_rig_truth(&cfg),
             &cfg.chain.masses,
             &OutputErrorOptions::default(),
         )
@@ -663,7 +659,7 @@ fn output_error_finds_random_non_uniform_chains() {
         let run = rich_run(&cfg, 50.0, 2.0, 0.4, 12.0);
         let fit = output_error_fit(
             &run.record(),
-            &truth_params(&cfg),
+            &ActuatorParams::from_rig_truth(&cfg),
             &cfg.chain.masses,
             &OutputErrorOptions::default(),
         )

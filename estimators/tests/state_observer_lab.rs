@@ -59,20 +59,6 @@ impl Multisine {
     }
 }
 
-fn truth_params(cfg: &RigConfig) -> ActuatorParams {
-    let t = &cfg.truth;
-    ActuatorParams {
-        mass: cfg.true_mass(),
-        kf: cfg.true_kf(),
-        coulomb: t.coulomb,
-        viscous: t.viscous,
-        cogging_sin: t.ripple_amplitude * t.ripple_phase.cos(),
-        cogging_cos: t.ripple_amplitude * t.ripple_phase.sin(),
-        pitch: t.ripple_pitch,
-        sign_velocity: t.coulomb_velocity,
-    }
-}
-
 /// Error statistics of one observer after the convergence time.
 #[derive(Debug, Clone)]
 struct Stats {
@@ -146,7 +132,7 @@ fn run(designs: Vec<(String, ObserverSpec, bool)>) -> Outcome {
     let cfg = RigConfig::lab();
     let model = ChainModel::true_model(&cfg);
     let p = model.n() + 1;
-    let params = truth_params(&cfg);
+    let params = ActuatorParams::from_rig_truth(&cfg);
     let mut rig = Rig::new(&cfg, RigOptions::default()).unwrap();
     let ms = Multisine::new(1.0, 14.0, 15, 0.3);
     let mut rfob = [

@@ -107,18 +107,7 @@ impl PipelineParams {
 
     /// Parameters from the rig's truth (for design checks; experiments use identified ones).
     pub fn from_truth(cfg: &RigConfig) -> Self {
-        let t = &cfg.truth;
-        let actuator = ActuatorParams {
-            mass: cfg.true_mass(),
-            kf: cfg.true_kf(),
-            coulomb: t.coulomb,
-            viscous: t.viscous,
-            cogging_sin: t.ripple_amplitude * t.ripple_phase.cos(),
-            cogging_cos: t.ripple_amplitude * t.ripple_phase.sin(),
-            pitch: t.ripple_pitch,
-            sign_velocity: t.coulomb_velocity,
-        };
-        Self::with_models(cfg, actuator, cfg.chain.clone())
+        Self::with_models(cfg, ActuatorParams::from_rig_truth(cfg), cfg.chain.clone())
     }
 
     /// The linear model the design uses.

@@ -38,7 +38,7 @@ use zenoh::pubsub::Publisher;
 use zenoh::{Session, Wait};
 
 use crate::error::TransportError;
-use crate::net::CONGESTION_CONTROL;
+use crate::net::{publisher, put};
 
 /// Where the control loop logs what it did (implemented by the CLI for the session log).
 pub trait ControlSink {
@@ -240,20 +240,6 @@ struct Outputs<'a> {
     command: Publisher<'a>,
     estimate: Publisher<'a>,
     events: Publisher<'a>,
-}
-
-fn publisher<'a>(session: &'a Session, key: String) -> Result<Publisher<'a>, TransportError> {
-    session
-        .declare_publisher(key.clone())
-        .congestion_control(CONGESTION_CONTROL)
-        .wait()
-        .map_err(|e| TransportError::zenoh(format!("declaring a publisher on {key}"), e))
-}
-
-fn put(p: &Publisher<'_>, bytes: Vec<u8>) -> Result<(), TransportError> {
-    p.put(bytes)
-        .wait()
-        .map_err(|e| TransportError::zenoh(format!("publishing on {}", p.key_expr().as_str()), e))
 }
 
 /// Nanoseconds since the Unix epoch (the log time of the records).

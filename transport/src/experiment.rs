@@ -27,12 +27,11 @@ use flexlab_schemas::{
     CurrentCommand, MotorCurrent, SessionEvent, Topic,
 };
 use prost::Message;
-use zenoh::pubsub::Publisher;
 use zenoh::{Session, Wait};
 
 use crate::control::TargetSchedule;
 use crate::error::TransportError;
-use crate::net::CONGESTION_CONTROL;
+use crate::net::{publisher, put};
 use crate::node::RigSetup;
 
 /// Where an experiment logs (the CLI implements it for the session log).
@@ -166,20 +165,6 @@ struct Pending {
 /// What was computed for a sample: command, saturated, and the pipeline's output and
 /// estimate (pipeline laws).
 type Driven = (f64, bool, Option<(PipelineOutput, Vec<f64>)>);
-
-fn publisher<'a>(session: &'a Session, key: String) -> Result<Publisher<'a>, TransportError> {
-    session
-        .declare_publisher(key.clone())
-        .congestion_control(CONGESTION_CONTROL)
-        .wait()
-        .map_err(|e| TransportError::zenoh(format!("declaring a publisher on {key}"), e))
-}
-
-fn put(p: &Publisher<'_>, bytes: Vec<u8>) -> Result<(), TransportError> {
-    p.put(bytes)
-        .wait()
-        .map_err(|e| TransportError::zenoh(format!("publishing on {}", p.key_expr().as_str()), e))
-}
 
 /// Drive rig `opts.rig_id` with `law` for `opts.samples` samples, logging every frame.
 pub fn run_experiment<S: ExperimentSink + ?Sized>(

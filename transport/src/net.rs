@@ -189,6 +189,26 @@ pub fn loopback_endpoint(port: u16) -> String {
     format!("tcp/127.0.0.1:{port}")
 }
 
+/// A publisher on `key` with flexlab's congestion control ([`CONGESTION_CONTROL`]: block,
+/// never drop).
+pub(crate) fn publisher<'a>(
+    session: &'a Session,
+    key: String,
+) -> Result<zenoh::pubsub::Publisher<'a>, TransportError> {
+    session
+        .declare_publisher(key.clone())
+        .congestion_control(CONGESTION_CONTROL)
+        .wait()
+        .map_err(|e| TransportError::zenoh(format!("declaring a publisher on {key}"), e))
+}
+
+/// Publish `bytes`, naming the key in the error.
+pub(crate) fn put(p: &zenoh::pubsub::Publisher<'_>, bytes: Vec<u8>) -> Result<(), TransportError> {
+    p.put(bytes)
+        .wait()
+        .map_err(|e| TransportError::zenoh(format!("publishing on {}", p.key_expr().as_str()), e))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

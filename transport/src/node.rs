@@ -46,6 +46,7 @@ use zenoh::{Session, Wait};
 use crate::error::TransportError;
 use crate::excite::Excitation;
 use crate::net::CONGESTION_CONTROL;
+use crate::net::{publisher, put};
 
 /// How the rig paces its samples.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -215,20 +216,6 @@ struct Outputs<'a> {
     aux: Publisher<'a>,
     command: Option<Publisher<'a>>,
     events: Publisher<'a>,
-}
-
-fn publisher<'a>(session: &'a Session, key: String) -> Result<Publisher<'a>, TransportError> {
-    session
-        .declare_publisher(key.clone())
-        .congestion_control(CONGESTION_CONTROL)
-        .wait()
-        .map_err(|e| TransportError::zenoh(format!("declaring a publisher on {key}"), e))
-}
-
-fn put(p: &Publisher<'_>, bytes: Vec<u8>) -> Result<(), TransportError> {
-    p.put(bytes)
-        .wait()
-        .map_err(|e| TransportError::zenoh(format!("publishing on {}", p.key_expr().as_str()), e))
 }
 
 fn matching(p: &Publisher<'_>) -> Result<bool, TransportError> {
