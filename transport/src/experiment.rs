@@ -160,6 +160,20 @@ struct Pending {
     aux: Option<Vec<f64>>,
     /// Computed: command, saturated, pipeline output and estimate.
     done: Option<Driven>,
+    /// When the first of the sample's messages arrived.
+    seen: Option<Instant>,
+}
+
+/// How long a driven sample waits for its auxiliary encoders before it is logged without
+/// them. The aux channel has its own subscriber queue, which can fall well behind the
+/// actuator signals on a loaded machine; a count of samples is no bound for that.
+const AUX_GRACE: Duration = Duration::from_secs(2);
+
+/// The pending slot of sample `index`, stamped with when its first message arrived.
+fn slot(pending: &mut BTreeMap<u64, Pending>, index: u64) -> &mut Pending {
+    let p = pending.entry(index).or_default();
+    p.seen.get_or_insert_with(Instant::now);
+    p
 }
 
 /// What was computed for a sample: command, saturated, and the pipeline's output and
@@ -185,13 +199,8 @@ pub fn run_experiment<S: ExperimentSink + ?Sized>(
 
     let (tx, rx) = sync_channel::<zenoh::sample::Sample>(1 << 14);
     let tx2 = tx.clone();
-    let actuator = session
-        .declare_subscriber(actuator_wildcard(id))
-        .callback(move |s| {
-            let _ = tx.send(s);
-        })
-        .wait()
-        .map_err(|e| TransportError::zenoh("subscribing to the actuator keys", e))?;
+    // The aux subscriber first: a rig starts once it sees the actuator subscribers, and
+    // declarations travel in order, so by then it routes the aux encoders here too.
     let aux = session
         .declare_subscriber(Topic::AuxEncoders.key(id))
         .callback(move |s| {
@@ -199,6 +208,13 @@ pub fn run_experiment<S: ExperimentSink + ?Sized>(
         })
         .wait()
         .map_err(|e| TransportError::zenoh("subscribing to the auxiliary encoders", e))?;
+    let actuator = session
+        .declare_subscriber(actuator_wildcard(id))
+        .callback(move |s| {
+            let _ = tx.send(s);
+        })
+        .wait()
+        .map_err(|e| TransportError::zenoh("subscribing to the actuator keys", e))?;
 
     let mode = opts.name.clone();
     let mut pending: BTreeMap<u64, Pending> = BTreeMap::new();
@@ -215,9 +231,9 @@ pub fn run_experiment<S: ExperimentSink + ?Sized>(
                        sink: &mut S|
      -> Result<(), TransportError> {
         while let Some((&k, p)) = pending.iter().next() {
-            let newest = pending.keys().next_back().copied().unwrap_or(k);
             let complete = p.done.is_some() && p.aux.is_some();
-            if !(complete || force || newest >= k + 64) {
+            let stale = p.seen.is_some_and(|t| t.elapsed() > AUX_GRACE);
+            if !(complete || force || stale) {
                 break;
             }
             let Some(p) = pending.remove(&k) else { break };
@@ -268,7 +284,7 @@ pub fn run_experiment<S: ExperimentSink + ?Sized>(
             let all_aux = pending
                 .values()
                 .all(|p| p.aux.is_some() || p.done.is_none());
-            if all_aux || f.elapsed() > Duration::from_secs(3) {
+            if all_aux || f.elapsed() > AUX_GRACE + Duration::from_secs(1) {
                 break;
             }
         }
@@ -317,14 +333,14 @@ pub fn run_experiment<S: ExperimentSink + ?Sized>(
         let index = match topic {
             Topic::ActuatorCurrent => {
                 let m = MotorCurrent::decode(&*payload).map_err(|e| bad(&e.to_string()))?;
-                let p = pending.entry(m.index).or_default();
+                let p = slot(&mut pending, m.index);
                 p.time_ns = m.time_ns;
                 p.current = Some(m.current.ok_or_else(|| bad("no current"))?);
                 m.index
             }
             Topic::ActuatorEncoder => {
                 let m = ActuatorEncoder::decode(&*payload).map_err(|e| bad(&e.to_string()))?;
-                let p = pending.entry(m.index).or_default();
+                let p = slot(&mut pending, m.index);
                 p.time_ns = m.time_ns;
                 p.encoder = Some((
                     m.position.ok_or_else(|| bad("no position"))?,
@@ -337,7 +353,7 @@ pub fn run_experiment<S: ExperimentSink + ?Sized>(
                 if next_write.is_some_and(|n| m.index < n) {
                     continue;
                 }
-                pending.entry(m.index).or_default().aux = Some(m.positions);
+                slot(&mut pending, m.index).aux = Some(m.positions);
                 write_ready(&mut pending, &mut report, &mut next_write, false, sink)?;
                 continue;
             }
