@@ -20,24 +20,19 @@ use std::time::Duration;
 
 use anyhow::{bail, Context};
 use clap::{Args, Subcommand};
-use flexlab_model::{ChainParams, RigConfig, SensorFrame};
+use flexlab_model::{ChainParams, RigConfig};
 use flexlab_pipeline::experiment::Experiment;
 use flexlab_pipeline::metrics::{control_metrics, ControlMetrics};
-use flexlab_pipeline::sim::REGULATION_TIME;
-use flexlab_pipeline::{Design, PipelineCoefficients, PipelineOutput};
+use flexlab_pipeline::PipelineCoefficients;
 use flexlab_recorder::{read_session, SessionInfo};
-use flexlab_replay::log::SessionLog;
 use flexlab_replay::session::{EXPERIMENT_METADATA, PIPELINE_METADATA};
 use flexlab_schemas::{ActuatorEncoder, AuxEncoders, CurrentCommand};
-use flexlab_transport::control::TargetSchedule;
-use flexlab_transport::experiment::{
-    run_experiment, ExperimentLaw, ExperimentOptions, ExperimentSink,
-};
+use flexlab_transport::experiment::{run_experiment, ClosedLoop, ExperimentPlan};
 use flexlab_transport::record::unix_time_ns;
 use flexlab_transport::{RigOptions, RigSetup, Role};
 use serde::Serialize;
 
-use crate::control::{host_name, law_kind, pipeline_params, rig_config, targets};
+use crate::control::{host_name, pipeline_params, rig_config, targets};
 use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 
 /// Run one of the method's experiments on a rig over zenoh and record it.
@@ -132,42 +127,6 @@ struct LawArgs {
     observer: Option<String>,
 }
 
-struct LogSink {
-    log: SessionLog,
-    mode: String,
-}
-
-impl ExperimentSink for LogSink {
-    fn frame(
-        &mut self,
-        log_ns: u64,
-        frame: &SensorFrame,
-        pipeline: Option<(&PipelineOutput, &[f64])>,
-        command: (f64, bool),
-    ) -> Result<(), String> {
-        self.log
-            .sample(
-                frame,
-                log_ns,
-                pipeline.map(|(o, e)| (o, e, self.mode.as_str())),
-                Some(command),
-            )
-            .map_err(|e| e.to_string())
-    }
-    fn event(
-        &mut self,
-        log_ns: u64,
-        index: u64,
-        time_ns: u64,
-        kind: &str,
-        detail: &str,
-    ) -> Result<(), String> {
-        self.log
-            .event(log_ns, index, time_ns, kind, detail)
-            .map_err(|e| e.to_string())
-    }
-}
-
 fn rig_flags(setup: RigOptions) -> String {
     let mut s = String::from("flexlab rig --lockstep");
     if !setup.chain_attached {
@@ -197,20 +156,39 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
     let (toml, cfg, setup) = rig_config(&session, &common.rig_id, common.wait_rig)?;
 
     // The experiment: its rig set-up, law, duration, metadata.
-    let pd = match &cmd.kind {
+    let seconds = common.duration.map(|d| d.as_secs_f64());
+    let plan = match &cmd.kind {
         Kind::Actuator { cal_mass, .. } => {
             if !(cal_mass.is_finite() && *cal_mass >= 0.0) {
                 bail!("--cal-mass {cal_mass} must be a finite mass ≥ 0 kg");
             }
-            Some(Experiment::Actuator {
+            let exp = Experiment::Actuator {
                 calibration_mass: *cal_mass,
-            })
+            };
+            ExperimentPlan::driven(&exp, &cfg, seconds)
         }
-        Kind::RigidMove { .. } => Some(Experiment::RigidMove),
-        Kind::Excite { .. } => Some(Experiment::Excite),
-        _ => None,
+        Kind::RigidMove { .. } => ExperimentPlan::driven(&Experiment::RigidMove, &cfg, seconds),
+        Kind::Excite { .. } => ExperimentPlan::driven(&Experiment::Excite, &cfg, seconds),
+        Kind::Regulate { law, .. } | Kind::Pid { law, .. } | Kind::Track { law, .. } => {
+            let (kind, trajectory) = match &cmd.kind {
+                Kind::Pid { .. } => (ClosedLoop::Pid, None),
+                Kind::Track { trajectory, .. } => (ClosedLoop::Track, trajectory.as_deref()),
+                _ => (ClosedLoop::Regulate, None),
+            };
+            let (params, source) = pipeline_params(
+                law.params.as_deref(),
+                &cfg,
+                &common.rig_id,
+                law.observer.as_deref(),
+            )?;
+            let schedule = match trajectory {
+                Some(_) => targets(law.target, trajectory, &cfg)?,
+                None => kind.default_schedule(targets(law.target, None, &cfg)?.start()),
+            };
+            ExperimentPlan::closed_loop(kind, params, source, schedule, cfg.ts, seconds)?
+        }
     };
-    let needed = pd.as_ref().map_or(RigOptions::default(), |e| e.options());
+    let needed = plan.setup;
     match setup {
         Some(s) if RigOptions::from(s) != needed => bail!(
             "rig `{}` is set up with {s}; experiment `{name_arg}` needs {} — restart it as \
@@ -227,102 +205,18 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
             RigSetup::from(needed)
         ),
     }
-
-    let (law, name, parameters, coefficients, default_seconds) = match (&cmd.kind, &pd) {
-        (_, Some(exp)) => {
-            let driver = exp.driver(&cfg);
-            let params = serde_json::json!({
-                "calibration_mass": needed.calibration_mass,
-                "chain_attached": needed.chain_attached,
-                "driver": driver,
-            });
-            (
-                ExperimentLaw::Pd(driver),
-                exp.name(),
-                params,
-                None::<PipelineCoefficients>,
-                exp.duration(),
-            )
-        }
-        (Kind::Regulate { law, .. }, None)
-        | (Kind::Pid { law, .. }, None)
-        | (Kind::Track { law, .. }, None) => {
-            let (controller, trajectory) = match &cmd.kind {
-                Kind::Pid { .. } => ("pid", None),
-                Kind::Track { trajectory, .. } => ("lqr", trajectory.as_deref()),
-                _ => ("lqr", None),
-            };
-            let (params, source) = pipeline_params(
-                law.params.as_deref(),
-                &cfg,
-                &common.rig_id,
-                law.observer.as_deref(),
-            )?;
-            let mut schedule = targets(law.target, trajectory, &cfg)?;
-            if matches!(cmd.kind, Kind::Track { .. }) && trajectory.is_none() {
-                let r = schedule.start();
-                schedule = TargetSchedule {
-                    initial: r,
-                    points: vec![(0.0, r), (1.5, 0.5 * r)],
-                };
-            }
-            let observer = params.observer;
-            let design = Design::new(params).context("designing the pipeline")?;
-            let pipeline = design
-                .pipeline(law_kind(controller)?, schedule.start())
-                .context("building the pipeline")?;
-            let coefficients = pipeline.coefficients();
-            let p = serde_json::json!({
-                "calibration_mass": 0.0,
-                "chain_attached": true,
-                "controller": controller,
-                "observer": observer.to_string(),
-                "target": schedule.start(),
-                "set_points": schedule.points,
-                "params_source": source,
-            });
-            (
-                ExperimentLaw::Pipeline {
-                    pipeline: Box::new(pipeline),
-                    targets: schedule,
-                },
-                name_arg.to_string(),
-                p,
-                Some(coefficients),
-                REGULATION_TIME,
-            )
-        }
-        _ => bail!("unreachable experiment kind"),
-    };
-    let seconds = common.duration.map_or(default_seconds, |d| d.as_secs_f64());
-    let samples = (seconds / cfg.ts).round() as u64;
-    let mut parameters = parameters;
-    parameters["duration_s"] = serde_json::json!(samples as f64 * cfg.ts);
-    parameters["samples"] = serde_json::json!(samples);
-
-    let log = SessionLog::create(
-        &common.out,
-        &common.rig_id,
-        &toml,
-        &name,
-        &parameters.to_string(),
-        coefficients.as_ref(),
-        SessionInfo::new(host_name(), unix_time_ns()),
-    )
-    .with_context(|| format!("creating {}", common.out.display()))?;
-    let mut sink = LogSink {
-        log,
-        mode: name.clone(),
-    };
-    let opts = ExperimentOptions {
-        rig_id: common.rig_id.clone(),
-        name: name.clone(),
-        samples,
-        ts: cfg.ts,
-        current_limit: cfg.current_limit,
-        wait_rig: common.wait_rig,
-        silence: Duration::from_secs(2),
-    };
+    let name = plan.name.clone();
+    let samples = plan.samples;
+    let mut sink = plan
+        .create_log(
+            &common.out,
+            &common.rig_id,
+            &toml,
+            SessionInfo::new(host_name(), unix_time_ns()),
+        )
+        .with_context(|| format!("creating {}", common.out.display()))?;
+    let opts = plan.options(&common.rig_id, &cfg, common.wait_rig);
+    let law = plan.law;
     eprintln!(
         "experiment {name}: {samples} samples on rig `{}` (start it as `{} --rig-id {} \
          --samples {samples} --wait-subscribers`)",
