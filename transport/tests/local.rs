@@ -15,10 +15,13 @@ use flexlab_transport::experiment::{
 use flexlab_transport::net::{free_loopback_port, loopback_endpoint};
 use flexlab_transport::{run_rig_node, Pace, RigNodeOptions, Role, ZenohOptions};
 
+/// One logged frame as bits: index, time, signals, pipeline output and estimate, command.
+type FrameBits = (u64, u64, Vec<u64>, Vec<u64>, (u64, bool));
+
 /// Everything a sink receives except the log times, as bits.
 #[derive(Default, Debug, PartialEq)]
 struct Capture {
-    frames: Vec<(u64, u64, Vec<u64>, Vec<u64>, (u64, bool))>,
+    frames: Vec<FrameBits>,
     events: Vec<(u64, u64, String, String)>,
 }
 
