@@ -14,23 +14,18 @@
 //! (`get` on `…/config`) and refuses a mismatch, naming the `flexlab rig` flags to use.
 
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
 use anyhow::{bail, Context};
 use clap::{Args, Subcommand};
-use flexlab_model::{ChainParams, RigConfig};
 use flexlab_pipeline::experiment::Experiment;
-use flexlab_pipeline::metrics::{control_metrics, ControlMetrics};
-use flexlab_pipeline::PipelineCoefficients;
-use flexlab_recorder::{read_session, SessionInfo};
-use flexlab_replay::session::{EXPERIMENT_METADATA, PIPELINE_METADATA};
-use flexlab_schemas::{ActuatorEncoder, AuxEncoders, CurrentCommand};
+use flexlab_recorder::SessionInfo;
+use flexlab_replay::compare::{control_checks, session_metrics};
 use flexlab_transport::experiment::{run_experiment, ClosedLoop, ExperimentPlan};
 use flexlab_transport::record::unix_time_ns;
 use flexlab_transport::{RigOptions, RigSetup, Role};
-use serde::Serialize;
 
 use crate::control::{host_name, pipeline_params, rig_config, targets};
 use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
@@ -294,187 +289,14 @@ pub struct CompareCmd {
     check: bool,
 }
 
-#[derive(Debug, Clone, Serialize)]
-struct Row {
-    file: String,
-    experiment: String,
-    controller: String,
-    samples: usize,
-    metrics: ControlMetrics,
-    energy_model: String,
-}
-
-#[derive(Debug, Clone, Serialize)]
-struct Check {
-    name: String,
-    value: f64,
-    target: String,
-    pass: bool,
-}
-
-fn session_metrics(path: &Path) -> anyhow::Result<Row> {
-    let s = read_session(path).with_context(|| format!("reading {}", path.display()))?;
-    let file = path.display().to_string();
-    let toml = s
-        .rig_config()
-        .with_context(|| format!("{file}: no rig configuration"))?;
-    let cfg = RigConfig::from_toml(toml, &file)?;
-    let exp = s.metadata(EXPERIMENT_METADATA);
-    let experiment = exp.and_then(|m| m.get("name")).cloned().unwrap_or_default();
-    let parameters: serde_json::Value = exp
-        .and_then(|m| m.get("parameters"))
-        .and_then(|p| serde_json::from_str(p).ok())
-        .unwrap_or(serde_json::Value::Null);
-    let coefficients: Option<PipelineCoefficients> = s
-        .metadata(PIPELINE_METADATA)
-        .and_then(|m| m.get("coefficients"))
-        .map(|j| serde_json::from_str(j))
-        .transpose()
-        .with_context(|| format!("{file}: metadata {PIPELINE_METADATA}"))?;
-    let target = coefficients
-        .as_ref()
-        .map(|c| c.target)
-        .or_else(|| parameters["target"].as_f64())
-        .unwrap_or(cfg.target);
-    let n = cfg.n();
-    let mut aux: std::collections::BTreeMap<u64, Vec<f64>> = Default::default();
-    for m in s.decode_all::<AuxEncoders>()? {
-        aux.entry(m.index).or_insert(m.positions);
-    }
-    if aux.is_empty() {
-        bail!(
-            "{file}: no auxiliary encoders (a `flexlab control --record` log has none: record \
-             with `flexlab record` in parallel, or use `flexlab experiment regulate|pid`)"
-        );
-    }
-    let mut x0: std::collections::BTreeMap<u64, f64> = Default::default();
-    for m in s.decode_all::<ActuatorEncoder>()? {
-        x0.entry(m.index).or_insert(m.position());
-    }
-    let mut cmd: std::collections::BTreeMap<u64, (f64, bool)> = Default::default();
-    for m in s.decode_all::<CurrentCommand>()? {
-        cmd.entry(m.index).or_insert((m.current(), m.saturated));
-    }
-    // Samples with every signal, contiguous from the first.
-    let first = *aux.keys().next().unwrap_or(&0);
-    let mut tip = Vec::new();
-    let mut states: Vec<Vec<f64>> = Vec::new();
-    let mut commands = Vec::new();
-    let mut saturated = 0usize;
-    for k in first.. {
-        let (Some(a), Some(&p)) = (aux.get(&k), x0.get(&k)) else {
-            break;
-        };
-        if a.len() != n {
-            bail!(
-                "{file}: sample {k} has {} aux encoders, the rig {n}",
-                a.len()
-            );
-        }
-        tip.push(a[n - 1]);
-        let mut x = Vec::with_capacity(n + 1);
-        x.push(p);
-        x.extend_from_slice(a);
-        states.push(x);
-        if let Some(&(c, sat)) = cmd.get(&k) {
-            commands.push(c);
-            saturated += usize::from(sat);
-        }
-    }
-    if tip.len() < (1.5 / cfg.ts) as usize {
-        bail!("{file}: only {} contiguous samples", tip.len());
-    }
-    // Final energy relative to the target rest, positions measured, velocities differenced.
-    let (chain, mover, energy_model): (ChainParams, f64, String) =
-        match coefficients.as_ref().and_then(|c| c.params.as_ref()) {
-            Some(p) => (p.chain.clone(), p.actuator.mass, "logged parameters".into()),
-            None => (
-                cfg.chain.clone(),
-                cfg.true_mass(),
-                "rig configuration".into(),
-            ),
-        };
-    let lag = 10usize;
-    let last = &states[states.len() - 1];
-    let back = &states[states.len() - 1 - lag];
-    let mut energy = 0.0;
-    for j in 0..=n {
-        let v = (last[j] - back[j]) / (lag as f64 * cfg.ts);
-        let m = if j == 0 { mover } else { chain.masses[j - 1] };
-        energy += 0.5 * m * v * v;
-    }
-    for j in 0..n {
-        let dx = (last[j] - target) - (last[j + 1] - target);
-        energy += 0.5 * chain.stiffness[j] * dx * dx;
-    }
-    let metrics = control_metrics(&tip, &commands, saturated, target, 0, cfg.ts, energy);
-    let controller = parameters["controller"]
-        .as_str()
-        .map(str::to_string)
-        .unwrap_or_else(|| experiment.clone());
-    Ok(Row {
-        file,
-        experiment,
-        controller,
-        samples: tip.len(),
-        metrics,
-        energy_model,
-    })
-}
-
 pub fn compare(cmd: CompareCmd) -> anyhow::Result<ExitCode> {
     let rows = cmd
         .files
         .iter()
         .map(|f| session_metrics(f))
-        .collect::<anyhow::Result<Vec<_>>>()?;
+        .collect::<Result<Vec<_>, _>>()?;
     let lqr = &rows[0].metrics;
-    let mut checks = Vec::new();
-    let mut check = |name: String, value: f64, target: &str, pass: bool| {
-        checks.push(Check {
-            name,
-            value,
-            target: target.into(),
-            pass,
-        })
-    };
-    let settle = lqr.settling_time.unwrap_or(f64::INFINITY);
-    check(
-        format!("{} settling time (2 %) s", rows[0].controller),
-        settle,
-        "≤ 0.6",
-        settle <= 0.6,
-    );
-    check(
-        format!("{} overshoot %", rows[0].controller),
-        lqr.overshoot_pct,
-        "≤ 2",
-        lqr.overshoot_pct <= 2.0,
-    );
-    check(
-        format!("{} residual RMS, last second, µm", rows[0].controller),
-        1e6 * lqr.residual_rms,
-        "≤ 5",
-        lqr.residual_rms <= 5e-6,
-    );
-    check(
-        format!("{} saturated samples", rows[0].controller),
-        lqr.saturated_samples as f64,
-        "= 0",
-        lqr.saturated_samples == 0,
-    );
-    for r in &rows[1..] {
-        let ratio = r.metrics.residual_rms / lqr.residual_rms.max(f64::MIN_POSITIVE);
-        check(
-            format!(
-                "{} / {} residual vibration",
-                r.controller, rows[0].controller
-            ),
-            ratio,
-            "≥ 10",
-            ratio >= 10.0,
-        );
-    }
+    let checks = control_checks(&rows);
     if cmd.json {
         let v = serde_json::json!({ "sessions": rows, "checks": checks });
         println!("{}", serde_json::to_string_pretty(&v)?);

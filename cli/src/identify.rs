@@ -9,8 +9,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::Args;
-use flexlab_pipeline::identify::{identify, IdentifyError, RunKind, RunRecord};
-use flexlab_replay::session::read_run;
+use flexlab_replay::identify::{identify_sessions, params_toml, SessionIdentifyError};
 
 #[derive(Debug, Args)]
 pub struct IdentifyCmd {
@@ -25,74 +24,24 @@ pub struct IdentifyCmd {
     json: bool,
 }
 
-fn kind_of(name: &str) -> Option<RunKind> {
-    if name.starts_with("actuator") {
-        Some(RunKind::Actuator)
-    } else if name == "rigid-move" {
-        Some(RunKind::RigidMove)
-    } else if name == "excite" {
-        Some(RunKind::Excite)
-    } else {
-        None
-    }
-}
-
 pub fn run(cmd: IdentifyCmd) -> anyhow::Result<ExitCode> {
-    let mut runs = Vec::new();
-    for f in &cmd.files {
-        let r = read_run(f)?;
-        let name = r.experiment.clone().unwrap_or_default();
-        let Some(kind) = kind_of(&name) else {
-            eprintln!(
-                "warning: {}: experiment `{name}` is not an identification experiment; skipped",
-                f.display()
-            );
-            continue;
-        };
-        let cal = r.parameters["calibration_mass"].as_f64().unwrap_or(0.0);
-        runs.push((kind, cal, r));
-    }
-    let Some((_, _, first)) = runs.first() else {
-        eprintln!("error: no identification experiment among the files");
-        return Ok(ExitCode::from(2));
-    };
-    let nominal = first.rig.clone();
-    let records: Vec<RunRecord<'_>> = runs
-        .iter()
-        .map(|(kind, cal, r)| RunRecord {
-            name: &r.file,
-            kind: *kind,
-            calibration_mass: *cal,
-            current: &r.current,
-            position: &r.position,
-            velocity: &r.velocity,
-        })
-        .collect();
-    let id = match identify(&nominal, &records) {
-        Ok(id) => id,
-        Err(IdentifyError::Undetermined(why)) => {
-            eprintln!("error: cannot identify: {why}");
+    let found = match identify_sessions(&cmd.files) {
+        Ok(f) => f,
+        Err(e @ (SessionIdentifyError::NoRuns | SessionIdentifyError::Undetermined(_))) => {
+            eprintln!("error: {e}");
             return Ok(ExitCode::from(2));
         }
         Err(e) => return Err(e.into()),
     };
-    let text = toml::to_string(&id.params).context("serialising the parameters")?;
-    let header = format!(
-        "# flexlab identify: pipeline parameters identified from {}\n\
-         # mass {:.6e} ± {:.1e} kg, kf {:.6e} ± {:.1e} N/A, actuator condition number {:.1}\n",
-        cmd.files
-            .iter()
-            .map(|f| f.display().to_string())
-            .collect::<Vec<_>>()
-            .join(", "),
-        id.mass.value,
-        id.mass.sigma,
-        id.kf.value,
-        id.kf.sigma,
-        id.actuator_condition_number
-    );
-    std::fs::write(&cmd.out, format!("{header}{text}"))
-        .with_context(|| format!("writing {}", cmd.out.display()))?;
+    for (file, name) in &found.skipped {
+        eprintln!(
+            "warning: {file}: experiment `{name}` is not an identification experiment; skipped"
+        );
+    }
+    let id = found.identification;
+    let names: Vec<String> = cmd.files.iter().map(|f| f.display().to_string()).collect();
+    let text = params_toml(&id, &names).context("serialising the parameters")?;
+    std::fs::write(&cmd.out, text).with_context(|| format!("writing {}", cmd.out.display()))?;
     if cmd.json {
         println!("{}", serde_json::to_string_pretty(&id)?);
     } else {

@@ -2,7 +2,9 @@
 //! channels ([`frames`]), run the same pipeline code as online, compare with the logged
 //! estimates bit for bit and with the auxiliary encoders.
 
+pub mod compare;
 pub mod engine;
 pub mod frames;
+pub mod identify;
 pub mod log;
 pub mod session;

@@ -1,0 +1,229 @@
+//! Judging regulation sessions on their ground truth (docs/method.md §9): the figures of
+//! `flexlab compare`, the demo report and the dataset manifest, from the recorded
+//! auxiliary encoders and commands, and the targets the sensorless LQR must meet.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use flexlab_model::{ChainParams, RigConfig};
+use flexlab_pipeline::metrics::{control_metrics, ControlMetrics};
+use flexlab_pipeline::PipelineCoefficients;
+use flexlab_recorder::{read_session, ReadError};
+use flexlab_schemas::{ActuatorEncoder, AuxEncoders, CurrentCommand};
+use serde::{Deserialize, Serialize};
+
+use crate::session::{EXPERIMENT_METADATA, PIPELINE_METADATA};
+
+/// Errors of judging a session.
+#[derive(Debug, thiserror::Error)]
+pub enum CompareError {
+    #[error("{0}")]
+    Read(#[from] ReadError),
+    #[error("{file}: {what}")]
+    Invalid { file: String, what: String },
+}
+
+/// One regulation session judged on its auxiliary encoders.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SessionControl {
+    /// The file.
+    pub file: String,
+    /// Experiment name.
+    pub experiment: String,
+    /// Controller (`lqr`, `pid`), from the experiment parameters.
+    pub controller: String,
+    /// Contiguous samples judged.
+    pub samples: usize,
+    /// The figures.
+    pub metrics: ControlMetrics,
+    /// Which chain model the final energy uses.
+    pub energy_model: String,
+}
+
+/// A figure against its target.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Check {
+    /// What is measured, with its unit.
+    pub name: String,
+    /// The figure.
+    pub value: f64,
+    /// The target, as text (`≤ 0.6`).
+    pub target: String,
+    /// Whether the figure meets it.
+    pub pass: bool,
+}
+
+/// Judge a recorded regulation session (docs/method.md §9) on its auxiliary encoders:
+/// settling (±2 %, staying in ≥ 0.5 s), overshoot, residual RMS and peak-to-peak of
+/// `x_n − r` over the last second, peak current and saturated samples from the logged
+/// commands, and the final chain energy from the measured positions (actuator encoder and
+/// auxiliary encoders), velocities differenced over the last 10 samples, on the chain model
+/// of the logged parameters (the rig configuration's when the file has none).
+pub fn session_metrics(path: &Path) -> Result<SessionControl, CompareError> {
+    let s = read_session(path)?;
+    let file = path.display().to_string();
+    let bad = |what: String| CompareError::Invalid {
+        file: file.clone(),
+        what,
+    };
+    let toml = s
+        .rig_config()
+        .ok_or_else(|| bad("no rig configuration".into()))?;
+    let cfg = RigConfig::from_toml(toml, &file).map_err(|e| bad(e.to_string()))?;
+    let exp = s.metadata(EXPERIMENT_METADATA);
+    let experiment = exp.and_then(|m| m.get("name")).cloned().unwrap_or_default();
+    let parameters: serde_json::Value = exp
+        .and_then(|m| m.get("parameters"))
+        .and_then(|p| serde_json::from_str(p).ok())
+        .unwrap_or(serde_json::Value::Null);
+    let coefficients: Option<PipelineCoefficients> = s
+        .metadata(PIPELINE_METADATA)
+        .and_then(|m| m.get("coefficients"))
+        .map(|j| serde_json::from_str(j))
+        .transpose()
+        .map_err(|e| bad(format!("metadata {PIPELINE_METADATA}: {e}")))?;
+    let target = coefficients
+        .as_ref()
+        .map(|c| c.target)
+        .or_else(|| parameters["target"].as_f64())
+        .unwrap_or(cfg.target);
+    let n = cfg.n();
+    let mut aux: BTreeMap<u64, Vec<f64>> = Default::default();
+    for m in s.decode_all::<AuxEncoders>()? {
+        aux.entry(m.index).or_insert(m.positions);
+    }
+    if aux.is_empty() {
+        return Err(bad(
+            "no auxiliary encoders (a `flexlab control --record` log has none: record with \
+             `flexlab record` in parallel, or use `flexlab experiment regulate|pid`)"
+                .into(),
+        ));
+    }
+    let mut x0: BTreeMap<u64, f64> = Default::default();
+    for m in s.decode_all::<ActuatorEncoder>()? {
+        x0.entry(m.index).or_insert(m.position());
+    }
+    let mut cmd: BTreeMap<u64, (f64, bool)> = Default::default();
+    for m in s.decode_all::<CurrentCommand>()? {
+        cmd.entry(m.index).or_insert((m.current(), m.saturated));
+    }
+    // Samples with every signal, contiguous from the first.
+    let first = *aux.keys().next().unwrap_or(&0);
+    let mut tip = Vec::new();
+    let mut states: Vec<Vec<f64>> = Vec::new();
+    let mut commands = Vec::new();
+    let mut saturated = 0usize;
+    for k in first.. {
+        let (Some(a), Some(&p)) = (aux.get(&k), x0.get(&k)) else {
+            break;
+        };
+        if a.len() != n {
+            return Err(bad(format!(
+                "sample {k} has {} aux encoders, the rig {n}",
+                a.len()
+            )));
+        }
+        tip.push(a[n - 1]);
+        let mut x = Vec::with_capacity(n + 1);
+        x.push(p);
+        x.extend_from_slice(a);
+        states.push(x);
+        if let Some(&(c, sat)) = cmd.get(&k) {
+            commands.push(c);
+            saturated += usize::from(sat);
+        }
+    }
+    if tip.len() < (1.5 / cfg.ts) as usize {
+        return Err(bad(format!("only {} contiguous samples", tip.len())));
+    }
+    // Final energy relative to the target rest, positions measured, velocities differenced.
+    let (chain, mover, energy_model): (ChainParams, f64, String) =
+        match coefficients.as_ref().and_then(|c| c.params.as_ref()) {
+            Some(p) => (p.chain.clone(), p.actuator.mass, "logged parameters".into()),
+            None => (
+                cfg.chain.clone(),
+                cfg.true_mass(),
+                "rig configuration".into(),
+            ),
+        };
+    let lag = 10usize;
+    let last = &states[states.len() - 1];
+    let back = &states[states.len() - 1 - lag];
+    let mut energy = 0.0;
+    for j in 0..=n {
+        let v = (last[j] - back[j]) / (lag as f64 * cfg.ts);
+        let m = if j == 0 { mover } else { chain.masses[j - 1] };
+        energy += 0.5 * m * v * v;
+    }
+    for j in 0..n {
+        let dx = (last[j] - target) - (last[j + 1] - target);
+        energy += 0.5 * chain.stiffness[j] * dx * dx;
+    }
+    let metrics = control_metrics(&tip, &commands, saturated, target, 0, cfg.ts, energy);
+    let controller = parameters["controller"]
+        .as_str()
+        .map(str::to_string)
+        .unwrap_or_else(|| experiment.clone());
+    Ok(SessionControl {
+        file,
+        experiment,
+        controller,
+        samples: tip.len(),
+        metrics,
+        energy_model,
+    })
+}
+
+/// The targets, the first session being the sensorless LQR: settling ≤ 0.6 s, overshoot
+/// ≤ 2 %, residual RMS ≤ 5 µm, no saturation; every other session's residual RMS ≥ 10× the
+/// first's.
+pub fn control_checks(rows: &[SessionControl]) -> Vec<Check> {
+    let Some(first) = rows.first() else {
+        return Vec::new();
+    };
+    let lqr = &first.metrics;
+    let mut checks = Vec::new();
+    let mut check = |name: String, value: f64, target: &str, pass: bool| {
+        checks.push(Check {
+            name,
+            value,
+            target: target.into(),
+            pass,
+        })
+    };
+    let settle = lqr.settling_time.unwrap_or(f64::INFINITY);
+    check(
+        format!("{} settling time (2 %) s", first.controller),
+        settle,
+        "≤ 0.6",
+        settle <= 0.6,
+    );
+    check(
+        format!("{} overshoot %", first.controller),
+        lqr.overshoot_pct,
+        "≤ 2",
+        lqr.overshoot_pct <= 2.0,
+    );
+    check(
+        format!("{} residual RMS, last second, µm", first.controller),
+        1e6 * lqr.residual_rms,
+        "≤ 5",
+        lqr.residual_rms <= 5e-6,
+    );
+    check(
+        format!("{} saturated samples", first.controller),
+        lqr.saturated_samples as f64,
+        "= 0",
+        lqr.saturated_samples == 0,
+    );
+    for r in &rows[1..] {
+        let ratio = r.metrics.residual_rms / lqr.residual_rms.max(f64::MIN_POSITIVE);
+        check(
+            format!("{} / {} residual vibration", r.controller, first.controller),
+            ratio,
+            "≥ 10",
+            ratio >= 10.0,
+        );
+    }
+    checks
+}

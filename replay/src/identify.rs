@@ -1,0 +1,104 @@
+//! Identification from session files (docs/method.md §4, §6): read the runs of the
+//! identification experiments (`actuator`, `actuator` with a calibration mass, `excite`,
+//! optionally `rigid-move`) and identify actuator and chain from their actuator signals.
+//! What `flexlab identify`, the demo and the reference datasets call.
+
+use std::path::Path;
+
+use flexlab_pipeline::identify::{identify, Identification, IdentifyError, RunKind, RunRecord};
+
+use crate::session::{read_run, ReplayError};
+
+/// Errors of identifying from files.
+#[derive(Debug, thiserror::Error)]
+pub enum SessionIdentifyError {
+    #[error("{0}")]
+    Read(#[from] ReplayError),
+    #[error("no identification experiment among the files")]
+    NoRuns,
+    /// The data cannot determine the parameters (the reason says what is missing).
+    #[error("cannot identify: {0}")]
+    Undetermined(String),
+    #[error("{0}")]
+    Identify(IdentifyError),
+}
+
+/// The kind of identification run an experiment name is, if any.
+pub fn run_kind(name: &str) -> Option<RunKind> {
+    if name.starts_with("actuator") {
+        Some(RunKind::Actuator)
+    } else if name == "rigid-move" {
+        Some(RunKind::RigidMove)
+    } else if name == "excite" {
+        Some(RunKind::Excite)
+    } else {
+        None
+    }
+}
+
+/// What [`identify_sessions`] found.
+#[derive(Debug, Clone)]
+pub struct SessionIdentification {
+    /// The identification.
+    pub identification: Identification,
+    /// Files that are not identification experiments (skipped), with their experiment.
+    pub skipped: Vec<(String, String)>,
+}
+
+/// Identify actuator and chain from the identification runs among `files`. The nominal
+/// values (chain masses, filters, pitch) come from the first run's stored configuration.
+pub fn identify_sessions<P: AsRef<Path>>(
+    files: &[P],
+) -> Result<SessionIdentification, SessionIdentifyError> {
+    let mut runs = Vec::new();
+    let mut skipped = Vec::new();
+    for f in files {
+        let r = read_run(f.as_ref())?;
+        let name = r.experiment.clone().unwrap_or_default();
+        let Some(kind) = run_kind(&name) else {
+            skipped.push((r.file.clone(), name));
+            continue;
+        };
+        let cal = r.parameters["calibration_mass"].as_f64().unwrap_or(0.0);
+        runs.push((kind, cal, r));
+    }
+    let Some((_, _, first)) = runs.first() else {
+        return Err(SessionIdentifyError::NoRuns);
+    };
+    let nominal = first.rig.clone();
+    let records: Vec<RunRecord<'_>> = runs
+        .iter()
+        .map(|(kind, cal, r)| RunRecord {
+            name: &r.file,
+            kind: *kind,
+            calibration_mass: *cal,
+            current: &r.current,
+            position: &r.position,
+            velocity: &r.velocity,
+        })
+        .collect();
+    match identify(&nominal, &records) {
+        Ok(identification) => Ok(SessionIdentification {
+            identification,
+            skipped,
+        }),
+        Err(IdentifyError::Undetermined(why)) => Err(SessionIdentifyError::Undetermined(why)),
+        Err(e) => Err(SessionIdentifyError::Identify(e)),
+    }
+}
+
+/// `params.toml` as `flexlab identify` writes it: a comment header naming the files and
+/// the actuator figures, then the pipeline parameters (exact f64).
+pub fn params_toml(id: &Identification, files: &[String]) -> Result<String, toml::ser::Error> {
+    let text = toml::to_string(&id.params)?;
+    Ok(format!(
+        "# flexlab identify: pipeline parameters identified from {}\n\
+         # mass {:.6e} ± {:.1e} kg, kf {:.6e} ± {:.1e} N/A, actuator condition number {:.1}\n{text}",
+        files.join(", "),
+        id.mass.value,
+        id.mass.sigma,
+        id.kf.value,
+        id.kf.sigma,
+        id.actuator_condition_number
+    ))
+}
