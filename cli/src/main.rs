@@ -11,6 +11,8 @@ use clap::{Args, Parser, Subcommand};
 use flexlab_model::RigConfig;
 
 mod control;
+mod datasets;
+mod demo;
 mod experiment;
 mod identify;
 mod inspect;
@@ -19,6 +21,7 @@ mod outputs;
 mod record;
 mod recover;
 mod replay;
+mod report;
 mod rig;
 mod table;
 
@@ -35,6 +38,10 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// The whole method in one command on a simulated rig over loopback zenoh: record the
+    /// experiments, identify from the logs, validate the observers by replay, run LQR and
+    /// PID online, verify replay bit for bit, and write a report (HTML, Markdown, JSON, PNG).
+    Demo(demo::DemoCmd),
     /// Run the identification experiments, observer validation and LQR vs PID on the
     /// simulated rig in-process, and print every figure against the rig's truth.
     Sim(SimArgs),
@@ -60,11 +67,13 @@ enum Command {
     Experiment(experiment::ExperimentCmd),
     /// The LQR-vs-PID table from recorded sessions, judged on their auxiliary encoders.
     Compare(experiment::CompareCmd),
+    /// Rebuild the reference sessions bit for bit, or check them against their manifest.
+    Datasets(datasets::DatasetsCmd),
 }
 
 /// Which rig: a preset or a TOML file.
 #[derive(Debug, Args)]
-struct RigArgs {
+pub(crate) struct RigArgs {
     /// Rig preset.
     #[arg(long, default_value = "lab", value_parser = ["lab", "sim"], conflicts_with = "rig")]
     preset: String,
@@ -74,7 +83,7 @@ struct RigArgs {
 }
 
 impl RigArgs {
-    fn load(&self) -> anyhow::Result<RigConfig> {
+    pub(crate) fn load(&self) -> anyhow::Result<RigConfig> {
         match &self.rig {
             Some(path) => {
                 let text = std::fs::read_to_string(path)
@@ -129,6 +138,7 @@ fn main() -> ExitCode {
 
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
+        Command::Demo(args) => demo::run(args),
         Command::Rig(args) => rig::run(args),
         Command::Record(args) => record::run(args),
         Command::Recover(args) => recover::run(args),
@@ -138,6 +148,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Control(args) => control::run(args),
         Command::Experiment(args) => experiment::run(args),
         Command::Compare(args) => experiment::compare(args),
+        Command::Datasets(args) => datasets::run(args),
         Command::Sim(args) => {
             let cfg = args.rig.load()?;
             let report = flexlab_pipeline::sim::run(&cfg)

@@ -366,6 +366,33 @@ pub fn identify_two_runs(
     })
 }
 
+/// Both sides of the identified equation on one run, sample by sample after the warm-up:
+/// the inertial force `(m + m_cal)·â_k` and the model's force
+/// `kf·T(i)_k − F_c·T(σ(w))_k − b_v·T(w)_k + c_s·T(sin θ)_k + c_c·T(cos θ)_k` (N), with
+/// `params` (e.g. identified by [`identify_two_runs`]). What a fit plot shows: they agree
+/// up to noise when the identification holds. Returns `(sample index, inertial, model)`.
+pub fn equation_sides(
+    run: &ActuatorRun<'_>,
+    params: &ActuatorParams,
+    cfg: &ActuatorIdConfig,
+) -> Result<Vec<(usize, f64, f64)>, ActuatorIdError> {
+    check(run, cfg)?;
+    let c = columns(run, cfg);
+    let coef = [
+        params.kf,
+        -params.coulomb,
+        -params.viscous,
+        params.cogging_sin,
+        params.cogging_cos,
+    ];
+    Ok((cfg.warmup..run.current.len())
+        .map(|k| {
+            let model: f64 = (0..5).map(|i| coef[i] * c.cols[i][k]).sum();
+            (k, (params.mass + run.calibration_mass) * c.acc[k], model)
+        })
+        .collect())
+}
+
 /// The paper's regression (eq. 9), kept to show its degeneracy: it regresses the DOB
 /// output `d̂` on `[â, −ĩ]` (ĩ the low-passed current) and returns `(m̂, k̂f)` =
 /// `(m_mn + Δm̂, kf_n + Δk̂f)`. Because `d̂ ≡ kf_n·ĩ − m_mn·â`, the answer is `(0, 0)` for

@@ -42,7 +42,7 @@ mod plot;
 mod rrd;
 mod table;
 
-pub use plot::{plot_files, plot_writer, PlotOptions};
+pub use plot::{chart_png, plot_files, plot_writer, Panel, PlotOptions, Series};
 pub use rrd::{rrd_writer, RRD_BATCH_ROWS};
 pub use table::{csv_writer, parquet_writer, CHUNK_ROWS};
 

@@ -280,6 +280,9 @@ fn y_range(curves: &[Curve<'_>]) -> (f64, f64) {
 
 /// A tick label: 6 significant digits, scientific outside 1e-3..1e5.
 fn tick_label(v: f64) -> String {
+    // Tick positions are computed in floating point: a tick meant to be 0 can land at
+    // ±1e-17. No plotted quantity (mm, µm, N, A, s) has meaningful ticks that small.
+    let v = if v.abs() < 1e-12 { 0.0 } else { v };
     if v == 0.0 || !v.is_finite() {
         return format!("{}", if v == 0.0 { 0.0 } else { v });
     }
@@ -294,7 +297,7 @@ fn tick_label(v: f64) -> String {
 fn draw_panel(
     area: &DrawingArea<BitMapBackend<'_>, Shift>,
     title: &str,
-    y_desc: &str,
+    (x_desc, y_desc): (&str, &str),
     t_range: (f64, f64),
     curves: &[Curve<'_>],
 ) -> Result<(), String> {
@@ -313,7 +316,7 @@ fn draw_panel(
         .map_err(|e| e.to_string())?;
     chart
         .configure_mesh()
-        .x_desc("time (s)")
+        .x_desc(x_desc)
         .y_desc(y_desc)
         .x_label_formatter(&|v| tick_label(*v))
         .y_label_formatter(&|v| tick_label(*v))
@@ -392,7 +395,7 @@ impl PlotSink {
         root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
         let areas = root.split_evenly((panels.len().max(1), 1));
         for (area, (title, y_desc, curves)) in areas.iter().zip(panels) {
-            draw_panel(area, title, y_desc, t_range, curves).map_err(err)?;
+            draw_panel(area, title, ("time (s)", y_desc), t_range, curves).map_err(err)?;
         }
         root.present().map_err(|e| err(e.to_string()))
     }
@@ -484,6 +487,113 @@ impl RowSink for PlotSink {
         )];
         self.draw_file(&files[self.columns.n + 1], &force)
     }
+}
+
+/// The colours of [`Series::color`], in order: blue, black, red, orange, green, purple.
+const PALETTE: [RGBColor; 6] = [
+    BLUE_EST,
+    BLACK_TRUTH,
+    RED_ERR,
+    ORANGE,
+    GREEN,
+    RGBColor(148, 103, 189),
+];
+
+/// One curve of a [`Panel`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct Series {
+    /// Legend label.
+    pub label: String,
+    /// Index into the palette (blue, black, red, orange, green, purple; wraps).
+    pub color: usize,
+    /// `(x, y)` points; non-finite `y` splits the line.
+    pub points: Vec<(f64, f64)>,
+}
+
+impl Series {
+    /// A series from its label, colour and points.
+    pub fn new(label: impl Into<String>, color: usize, points: Vec<(f64, f64)>) -> Self {
+        Self {
+            label: label.into(),
+            color,
+            points,
+        }
+    }
+}
+
+/// One panel of a chart: title, axis labels with units, curves.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Panel {
+    /// Title.
+    pub title: String,
+    /// x-axis label with its unit.
+    pub x_label: String,
+    /// y-axis label with its unit.
+    pub y_label: String,
+    /// Curves.
+    pub series: Vec<Series>,
+}
+
+/// Draw `panels` stacked into one PNG of `width`×`height` at `path` (the report's
+/// identification fits and control responses; the same look as the replay plots).
+pub fn chart_png(
+    path: impl AsRef<Path>,
+    (width, height): (u32, u32),
+    panels: &[Panel],
+) -> Result<(), ExportError> {
+    let path = path.as_ref();
+    let err = |message: String| ExportError::Plot {
+        path: path.to_path_buf(),
+        message,
+    };
+    register_font().map_err(err)?;
+    let root = BitMapBackend::new(path, (width, height)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+    let areas = root.split_evenly((panels.len().max(1), 1));
+    for (area, p) in areas.iter().zip(panels) {
+        let curves: Vec<Curve<'_>> = p
+            .series
+            .iter()
+            .map(|s| {
+                let mut lines = vec![Vec::new()];
+                let mut clipped = false;
+                for &(x, y) in &s.points {
+                    if x.is_finite() && y.is_finite() {
+                        clipped |= y.abs() > CLIP;
+                        if let Some(l) = lines.last_mut() {
+                            l.push((x, y.clamp(-CLIP, CLIP)));
+                        }
+                    } else if lines.last().is_some_and(|l| !l.is_empty()) {
+                        lines.push(Vec::new());
+                    }
+                }
+                lines.retain(|l| !l.is_empty());
+                Curve {
+                    label: &s.label,
+                    color: PALETTE[s.color % PALETTE.len()],
+                    lines,
+                    clipped,
+                }
+            })
+            .collect();
+        let (mut x0, mut x1) = (f64::INFINITY, f64::NEG_INFINITY);
+        for (x, _) in curves.iter().flat_map(|c| c.lines.iter().flatten()) {
+            x0 = x0.min(*x);
+            x1 = x1.max(*x);
+        }
+        if !(x0.is_finite() && x1 > x0) {
+            (x0, x1) = (0.0, 1.0);
+        }
+        draw_panel(
+            area,
+            &p.title,
+            (p.x_label.as_str(), p.y_label.as_str()),
+            (x0, x1),
+            &curves,
+        )
+        .map_err(err)?;
+    }
+    root.present().map_err(|e| err(e.to_string()))
 }
 
 /// PNG plots of the replay in `dir` (created if missing), file names starting with

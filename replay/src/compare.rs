@@ -38,6 +38,9 @@ pub struct SessionControl {
     pub metrics: ControlMetrics,
     /// Which chain model the final energy uses.
     pub energy_model: String,
+    /// The step judged: time (s) and the set-point before it (m). A set-point sequence is
+    /// judged on its last step (settling from it, overshoot and band relative to its size).
+    pub step: (f64, f64),
 }
 
 /// A figure against its target.
@@ -87,6 +90,12 @@ pub fn session_metrics(path: &Path) -> Result<SessionControl, CompareError> {
         .map(|c| c.target)
         .or_else(|| parameters["target"].as_f64())
         .unwrap_or(cfg.target);
+    // A set-point sequence ends on its last set-point.
+    let target = parameters["set_points"]
+        .as_array()
+        .and_then(|p| p.last())
+        .and_then(|p| p[1].as_f64())
+        .unwrap_or(target);
     let n = cfg.n();
     let mut aux: BTreeMap<u64, Vec<f64>> = Default::default();
     for m in s.decode_all::<AuxEncoders>()? {
@@ -159,7 +168,34 @@ pub fn session_metrics(path: &Path) -> Result<SessionControl, CompareError> {
         let dx = (last[j] - target) - (last[j + 1] - target);
         energy += 0.5 * chain.stiffness[j] * dx * dx;
     }
-    let metrics = control_metrics(&tip, &commands, saturated, target, 0, cfg.ts, energy);
+    // The step judged: the last set-point change of a sequence, else the one at 0.
+    let mut step = (0.0, 0.0);
+    if let Some(points) = parameters["set_points"].as_array() {
+        let mut prev = coefficients.as_ref().map_or(0.0, |c| c.target);
+        for p in points {
+            if let (Some(t), Some(r)) = (p[0].as_f64(), p[1].as_f64()) {
+                if t > 0.0 && r.to_bits() != prev.to_bits() {
+                    step = (t, prev);
+                }
+                prev = r;
+            }
+        }
+    }
+    let from = ((step.0 / cfg.ts).round() as u64).saturating_sub(first) as usize;
+    let shifted: Vec<f64> = tip[from.min(tip.len())..]
+        .iter()
+        .map(|x| x - step.1)
+        .collect();
+    let mut metrics = control_metrics(
+        &shifted,
+        &commands,
+        saturated,
+        target - step.1,
+        0,
+        cfg.ts,
+        energy,
+    );
+    metrics.target = target;
     let controller = parameters["controller"]
         .as_str()
         .map(str::to_string)
@@ -171,6 +207,7 @@ pub fn session_metrics(path: &Path) -> Result<SessionControl, CompareError> {
         samples: tip.len(),
         metrics,
         energy_model,
+        step,
     })
 }
 

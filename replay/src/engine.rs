@@ -86,6 +86,7 @@ pub struct ReplayEngine {
     first_difference: Option<Difference>,
     masses: Vec<MassAccumulator>,
     aux_frames: u64,
+    verify: bool,
 }
 
 impl ReplayEngine {
@@ -111,7 +112,15 @@ impl ReplayEngine {
             first_difference: None,
             masses: vec![MassAccumulator::default(); n],
             aux_frames: 0,
+            verify: true,
         })
+    }
+
+    /// Whether to compare the replayed estimates and commands with the logged ones, bit
+    /// for bit (on by default). Off when the coefficients are not the logged ones (a
+    /// redesign from parameters): there is nothing to verify against.
+    pub fn set_verify(&mut self, verify: bool) {
+        self.verify = verify;
     }
 
     /// Chain masses `n`.
@@ -148,7 +157,7 @@ impl ReplayEngine {
         }
         let output = self.pipeline.step(&sample);
         let est = self.pipeline.estimate();
-        if let Some(logged) = &frame.estimate {
+        if let Some(logged) = frame.estimate.as_ref().filter(|_| self.verify) {
             if logged.state.len() != est.len() {
                 return Err(EngineError::Shape {
                     index: frame.index,
@@ -183,7 +192,7 @@ impl ReplayEngine {
             }
             self.verified += 1;
         }
-        if let Some((current, _)) = frame.command {
+        if let Some((current, _)) = frame.command.filter(|_| self.verify) {
             if self.first_difference.is_none()
                 && current.to_bits() != output.command.current.to_bits()
             {

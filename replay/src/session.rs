@@ -300,14 +300,14 @@ pub fn replay_file(
                 .unwrap_or(0.015)
                 .abs();
             report.experiment = meta_value(reader.metadata(), EXPERIMENT_METADATA, "name").cloned();
-            engine = Some(
-                ReplayEngine::new(c, opts.convergence_time).map_err(|source| {
-                    ReplayError::Engine {
-                        file: file.clone(),
-                        source,
-                    }
-                })?,
-            );
+            let mut e = ReplayEngine::new(c, opts.convergence_time).map_err(|source| {
+                ReplayError::Engine {
+                    file: file.clone(),
+                    source,
+                }
+            })?;
+            e.set_verify(report.params_source == ParamsSource::Logged);
+            engine = Some(e);
         }
         pending.push(msg);
         let Some(eng) = engine.as_mut() else { continue };

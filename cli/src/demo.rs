@@ -1,0 +1,463 @@
+//! `flexlab demo`: the whole method in one command, on the embedded default — the
+//! simulated `lab` rig, zenoh on loopback, files in a local folder.
+//!
+//! 1. Starts simulated rig nodes (lockstep) and runs the identification experiments
+//!    against them over zenoh, recording each into a session (`sessions/*.mcap`).
+//! 2. Identifies actuator and chain from those logs alone (`params.toml`).
+//! 3. Validates the observers by replaying the excitation log against its auxiliary
+//!    encoders (every variant; the best drives the controller).
+//! 4. Runs sensorless LQR, the PID baseline and a set-point sequence online over zenoh.
+//! 5. Replays the closed-loop logs and verifies them bit for bit.
+//! 6. Writes the report (`report.html`, `report.md`, `report.json`, PNG plots) linking
+//!    the MCAP, Parquet, CSV and `.rrd` files, and prints a summary.
+//!
+//! Exit status: 0 every figure met its target; 1 a figure missed it (the report says
+//! which); 2 the demo could not run.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+use clap::Args;
+use flexlab_datasets::{identification_experiments, CLOSED_LOOP};
+use flexlab_estimators::state_observer::ObserverVariant;
+use flexlab_model::RigConfig;
+use flexlab_pipeline::PipelineParams;
+use flexlab_recorder::SessionInfo;
+use flexlab_replay::compare::{control_checks, session_metrics, Check};
+use flexlab_replay::identify::{identify_sessions, params_toml};
+use flexlab_replay::session::{replay_file, ReplayOptions, ReplayReport};
+use flexlab_transport::experiment::{run_experiment, ExperimentPlan, ExperimentReport};
+use flexlab_transport::net::{free_loopback_port, loopback_endpoint};
+use flexlab_transport::{run_rig_node, Pace, RigNodeOptions, Role, ZenohOptions};
+
+use crate::outputs::Outputs;
+use crate::report::{self, DemoReport, ExperimentRun, IdentifiedValue, ObserverRun};
+use crate::RigArgs;
+
+/// Run the whole method on a simulated rig over loopback zenoh and write a report.
+#[derive(Debug, Args)]
+pub struct DemoCmd {
+    #[command(flatten)]
+    rig: RigArgs,
+    /// Output folder (sessions, parameters, replays, plots, report).
+    #[arg(long, default_value = "flexlab-demo", value_name = "DIR")]
+    out: PathBuf,
+    /// zenoh endpoint the simulated rigs listen on (default: a free loopback port).
+    #[arg(long, value_name = "ENDPOINT")]
+    listen: Option<String>,
+    /// Print the report's figures as JSON on stdout instead of the summary.
+    #[arg(long)]
+    json: bool,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+/// Seconds after each start before the estimates are judged.
+const CONVERGENCE: f64 = 1.0;
+
+struct Progress {
+    bar: indicatif::ProgressBar,
+}
+
+impl Progress {
+    fn new(steps: u64, hidden: bool) -> Self {
+        let bar = if hidden {
+            indicatif::ProgressBar::hidden()
+        } else {
+            indicatif::ProgressBar::new(steps)
+        };
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} {msg}",
+            )
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        bar.enable_steady_tick(Duration::from_millis(120));
+        Self { bar }
+    }
+    fn step(&self, what: &str) {
+        self.bar.set_message(what.to_string());
+    }
+    fn done(&self) {
+        self.bar.inc(1);
+    }
+}
+
+/// Run `plans` side by side, each against its own simulated rig node (lockstep, the set-up
+/// the experiment needs) on the shared loopback sessions, recording each into `dir`.
+fn run_over_zenoh(
+    cfg: &RigConfig,
+    rig_session: &zenoh::Session,
+    client: &zenoh::Session,
+    plans: Vec<(String, ExperimentPlan)>,
+    dir: &Path,
+) -> anyhow::Result<Vec<(String, PathBuf, ExperimentReport)>> {
+    let toml = cfg.to_toml();
+    std::thread::scope(|scope| {
+        let mut handles = Vec::new();
+        for (stem, plan) in plans {
+            let rig_id = format!("demo-{stem}");
+            let path = dir.join(format!("{stem}.mcap"));
+            let mut node = RigNodeOptions::new(rig_id.clone());
+            node.pace = Pace::Lockstep {
+                timeout: Duration::from_secs(10),
+            };
+            node.samples = Some(plan.samples);
+            node.wait_subscribers = Some(Duration::from_secs(30));
+            node.linger = Duration::from_millis(200);
+            node.setup = plan.setup;
+            let rig = scope.spawn(move || {
+                let stop = AtomicBool::new(false);
+                run_rig_node(rig_session, cfg, &node, &stop)
+            });
+            let toml = toml.as_str();
+            let exp = scope.spawn(move || -> anyhow::Result<_> {
+                let mut sink = plan
+                    .create_log(
+                        &path,
+                        &rig_id,
+                        toml,
+                        SessionInfo::new(crate::control::host_name(), {
+                            flexlab_transport::record::unix_time_ns()
+                        }),
+                    )
+                    .with_context(|| format!("creating {}", path.display()))?;
+                let opts = plan.options(&rig_id, cfg, Duration::from_secs(30));
+                let stop = AtomicBool::new(false);
+                let report = run_experiment(client, &opts, plan.law, &mut sink, &stop);
+                let closed = sink.log.finish();
+                let report = report.with_context(|| format!("experiment {stem}"))?;
+                closed.with_context(|| format!("closing {}", path.display()))?;
+                Ok((stem, path, report))
+            });
+            handles.push((rig, exp));
+        }
+        let mut out = Vec::new();
+        for (rig, exp) in handles {
+            let r = exp
+                .join()
+                .map_err(|_| anyhow::anyhow!("an experiment thread panicked"))??;
+            let node = rig
+                .join()
+                .map_err(|_| anyhow::anyhow!("a rig thread panicked"))?
+                .with_context(|| format!("rig node of {}", r.0))?;
+            if node.lockstep_timeouts > 0 {
+                bail!(
+                    "{}: the rig waited in vain for {} commands",
+                    r.0,
+                    node.lockstep_timeouts
+                );
+            }
+            if r.2.frames_with_aux < r.2.samples {
+                bail!(
+                    "{}: {} of {} samples were logged with their auxiliary encoders",
+                    r.0,
+                    r.2.frames_with_aux,
+                    r.2.samples
+                );
+            }
+            out.push(r);
+        }
+        Ok(out)
+    })
+}
+
+/// Replay `file`, optionally writing Parquet/CSV/.rrd/PNG outputs named `stem` in `dir`.
+fn replay(
+    file: &Path,
+    opts: &ReplayOptions,
+    outputs: Option<(&Path, &str)>,
+) -> anyhow::Result<ReplayReport> {
+    let mut out = match outputs {
+        Some((dir, stem)) => Some(Outputs::create(dir, stem, file)?),
+        None => None,
+    };
+    let mut err: Option<anyhow::Error> = None;
+    let report = replay_file(file, opts, |s| {
+        if let (Some(o), None) = (out.as_mut(), err.as_ref()) {
+            if let Err(e) = o.push(s) {
+                err = Some(e);
+            }
+        }
+    })
+    .with_context(|| format!("replaying {}", file.display()))?;
+    if let Some(e) = err {
+        return Err(e);
+    }
+    if let Some(o) = out {
+        o.finish(&report)?;
+    }
+    if let Some(e) = &report.read_error {
+        bail!("{}: {e}", file.display());
+    }
+    Ok(report)
+}
+
+fn pct_error(value: f64, truth: f64) -> f64 {
+    100.0 * (value - truth) / truth
+}
+
+fn check(name: impl Into<String>, value: f64, target: &str, pass: bool) -> Check {
+    Check {
+        name: name.into(),
+        value,
+        target: target.into(),
+        pass,
+    }
+}
+
+pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
+    let t0 = Instant::now();
+    let cfg = cmd.rig.load()?;
+    let out = cmd.out.clone();
+    let sessions = out.join("sessions");
+    let replays = out.join("replay");
+    let plots = out.join("plots");
+    for d in [&sessions, &replays, &plots] {
+        std::fs::create_dir_all(d).with_context(|| format!("creating {}", d.display()))?;
+    }
+    let progress = Progress::new(8, cmd.quiet || cmd.json);
+
+    // zenoh on loopback: one listening session for the rig nodes, one for the lab side.
+    progress.step("opening zenoh on loopback");
+    let endpoint = match &cmd.listen {
+        Some(e) => e.clone(),
+        None => loopback_endpoint(free_loopback_port().context("finding a free loopback port")?),
+    };
+    let rig_session = ZenohOptions::listen_on(endpoint.clone())
+        .open(Role::Listen)
+        .with_context(|| format!("listening on {endpoint}"))?;
+    let client = ZenohOptions::connect_to(endpoint.clone())
+        .open(Role::Connect)
+        .with_context(|| format!("connecting to {endpoint}"))?;
+
+    // 1. Identification experiments, side by side, recorded.
+    progress.step("identification experiments over zenoh (actuator ×2, rigid move, excite)");
+    let plans: Vec<(String, ExperimentPlan)> = identification_experiments()
+        .into_iter()
+        .map(|(stem, exp)| (stem.to_string(), ExperimentPlan::driven(&exp, &cfg, None)))
+        .collect();
+    let mut experiments: Vec<ExperimentRun> = Vec::new();
+    let id_runs = run_over_zenoh(&cfg, &rig_session, &client, plans, &sessions)?;
+    for (stem, path, r) in &id_runs {
+        experiments.push(ExperimentRun::new(stem, path, &out, r));
+    }
+    progress.done();
+
+    // 2. Identification from the logs alone.
+    progress.step("identifying actuator and chain from the logs");
+    let files: Vec<PathBuf> = id_runs.iter().map(|r| r.1.clone()).collect();
+    let found = identify_sessions(&files)?;
+    let id = found.identification;
+    let params_path = out.join("params.toml");
+    let names: Vec<String> = files.iter().map(|f| report::relative(f, &out)).collect();
+    std::fs::write(&params_path, params_toml(&id, &names)?)
+        .with_context(|| format!("writing {}", params_path.display()))?;
+    let truth_m = cfg.true_mass();
+    let truth_kf = cfg.true_kf();
+    let mut identified = vec![
+        IdentifiedValue::new("mover mass m (kg)", id.mass.value, id.mass.sigma, truth_m),
+        IdentifiedValue::new(
+            "force constant kf (N/A)",
+            id.kf.value,
+            id.kf.sigma,
+            truth_kf,
+        ),
+    ];
+    for (j, (k, b)) in id.stiffness.iter().zip(&id.damping).enumerate() {
+        identified.push(IdentifiedValue::new(
+            format!("stiffness k{} (N/m)", j + 1),
+            k.value,
+            k.sigma,
+            cfg.chain.stiffness[j],
+        ));
+        identified.push(IdentifiedValue::new(
+            format!("damping b{} (N·s/m)", j + 1),
+            b.value,
+            b.sigma,
+            cfg.chain.damping[j],
+        ));
+    }
+    let mut checks = vec![
+        check(
+            "actuator mass error %",
+            pct_error(id.mass.value, truth_m).abs(),
+            "≤ 0.1",
+            pct_error(id.mass.value, truth_m).abs() <= 0.1,
+        ),
+        check(
+            "actuator kf error %",
+            pct_error(id.kf.value, truth_kf).abs(),
+            "≤ 0.1",
+            pct_error(id.kf.value, truth_kf).abs() <= 0.1,
+        ),
+    ];
+    let worst = |v: &[flexlab_pipeline::identify::Estimate], t: &[f64]| {
+        v.iter()
+            .zip(t)
+            .map(|(e, &t)| pct_error(e.value, t).abs())
+            .fold(0.0, f64::max)
+    };
+    let wk = worst(&id.stiffness, &cfg.chain.stiffness);
+    let wb = worst(&id.damping, &cfg.chain.damping);
+    checks.push(check("chain fit worst k_j error %", wk, "≤ 1", wk <= 1.0));
+    checks.push(check("chain fit worst b_j error %", wb, "≤ 10", wb <= 10.0));
+    progress.done();
+
+    // 3. Observer validation: replay the excitation log against its auxiliary encoders.
+    progress.step("validating the observers by replay against the auxiliary encoders");
+    let excite = sessions.join("excite.mcap");
+    let mut observers = Vec::new();
+    for variant in ObserverVariant::ALL {
+        let mut p = id.params.clone();
+        p.observer = variant;
+        let opts = ReplayOptions {
+            params: Some(p),
+            observer: None,
+            convergence_time: CONVERGENCE,
+            window: 64,
+        };
+        let stem = format!("excite-{variant}");
+        let r = replay(&excite, &opts, Some((&replays, &stem)))?;
+        observers.push(ObserverRun::new(variant, &stem, &r));
+    }
+    let best = observers
+        .iter()
+        .min_by(|a, b| a.worst_max_pct().total_cmp(&b.worst_max_pct()))
+        .map(|o| o.variant)
+        .unwrap_or(ObserverVariant::Encoder);
+    if let Some(o) = observers.iter().find(|o| o.variant == best) {
+        checks.push(check(
+            format!("observer ({best}) worst max |x_j − x̂_j| % of step"),
+            o.worst_max_pct(),
+            "≤ 1.5",
+            o.worst_max_pct() <= 1.5,
+        ));
+        checks.push(check(
+            format!("observer ({best}) worst RMS |x_j − x̂_j| % of step"),
+            o.worst_rms_pct(),
+            "≤ 0.5",
+            o.worst_rms_pct() <= 0.5,
+        ));
+    }
+    progress.done();
+
+    // 4. Online control over zenoh with the identified parameters.
+    progress.step("sensorless LQR, PID and a set-point sequence online over zenoh");
+    let mut params: PipelineParams = id.params.clone();
+    params.observer = best;
+    let plans = CLOSED_LOOP
+        .iter()
+        .map(|&kind| -> anyhow::Result<_> {
+            Ok((
+                kind.name().to_string(),
+                ExperimentPlan::closed_loop(
+                    kind,
+                    params.clone(),
+                    "params",
+                    kind.default_schedule(cfg.target),
+                    cfg.ts,
+                    None,
+                )?,
+            ))
+        })
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let control_runs = run_over_zenoh(&cfg, &rig_session, &client, plans, &sessions)?;
+    for (stem, path, r) in &control_runs {
+        experiments.push(ExperimentRun::new(stem, path, &out, r));
+    }
+    drop(client);
+    drop(rig_session);
+    progress.done();
+
+    // 5. Replay the closed-loop logs: bit-exact verification, exports.
+    progress.step("replaying the closed-loop logs, verifying bit for bit");
+    let mut verified = Vec::new();
+    for (stem, path, _) in &control_runs {
+        let opts = ReplayOptions {
+            params: None,
+            observer: None,
+            convergence_time: CONVERGENCE,
+            window: 64,
+        };
+        let r = replay(path, &opts, Some((&replays, stem)))?;
+        let exact = r.summary.first_difference.is_none()
+            && r.summary.verified_samples == r.summary.frames
+            && r.summary.frames > 0;
+        checks.push(check(
+            format!("{stem}: replay bit-exact, samples verified"),
+            r.summary.verified_samples as f64,
+            &format!("= {} (all), no difference", r.summary.frames),
+            exact,
+        ));
+        verified.push((stem.clone(), r));
+    }
+    progress.done();
+
+    // 6. Compare LQR and PID on the ground truth.
+    progress.step("judging LQR and PID on the auxiliary encoders");
+    let control: Vec<_> = ["regulate", "pid", "track"]
+        .iter()
+        .map(|s| session_metrics(&sessions.join(format!("{s}.mcap"))))
+        .collect::<Result<_, _>>()?;
+    checks.extend(control_checks(&control[..2]));
+    progress.done();
+
+    // 7. Plots and the report.
+    progress.step("plots and report");
+    let mut figures = report::draw_figures(&cfg, &id, &sessions, &plots, &out)?;
+    // The replay's own plots: estimate against ground truth per mass (chosen observer).
+    let est_figures: Vec<report::Figure> = (1..=cfg.n())
+        .map(|j| report::Figure {
+            title: format!("Estimate vs ground truth, mass {j} ({best} observer)"),
+            file: format!("replay/excite-{best}_mass{j}.png"),
+            caption: format!(
+                "Position of mass {j} estimated from the motor's current and encoder only, \
+                 against its auxiliary encoder, on the excitation log; below, the error."
+            ),
+        })
+        .collect();
+    figures.splice(2..2, est_figures);
+    progress.done();
+    let demo = DemoReport {
+        rig: cfg.name.clone(),
+        endpoint,
+        convergence_s: CONVERGENCE,
+        elapsed_s: t0.elapsed().as_secs_f64(),
+        experiments,
+        identification: identified,
+        identification_notes: id.notes.clone(),
+        paper_estimate: id.paper_estimate,
+        observers,
+        chosen_observer: best.to_string(),
+        control,
+        verified: verified
+            .iter()
+            .map(|(s, r)| report::Verified::new(s, r))
+            .collect(),
+        checks,
+        figures,
+        replay_outputs: report::replay_outputs(&replays, &out),
+        params_file: report::relative(&params_path, &out),
+    };
+    let page = report::write(&demo, &out)?;
+    progress.done();
+    progress.bar.finish_and_clear();
+
+    let failed = demo.checks.iter().filter(|c| !c.pass).count();
+    if cmd.json {
+        println!("{}", serde_json::to_string_pretty(&demo)?);
+    } else {
+        print!("{}", report::summary(&demo));
+        println!("report: {}", page.display());
+    }
+    if failed > 0 {
+        eprintln!("{failed} figure(s) missed their target (see the report)");
+        return Ok(ExitCode::from(1));
+    }
+    Ok(ExitCode::SUCCESS)
+}
