@@ -234,10 +234,11 @@ pub fn write_session(
     Ok(())
 }
 
-/// What replay gives on `path`: with the logged coefficients (closed-loop runs: bit-exact
+/// What replay gives on `path` (named `name` in the figures, e.g. `lab/pid.mcap`): with the logged coefficients (closed-loop runs: bit-exact
 /// verification) or the identified parameters `params` (identification runs).
 pub fn figures(
     path: &Path,
+    name: &str,
     params: &flexlab_pipeline::PipelineParams,
     closed_loop: bool,
     chain_attached: bool,
@@ -256,7 +257,9 @@ pub fn figures(
         });
     }
     let control = if closed_loop {
-        Some(session_metrics(path)?)
+        let mut c = session_metrics(path)?;
+        c.file = name.to_string();
+        Some(c)
     } else {
         None
     };
@@ -340,7 +343,7 @@ pub fn regenerate(
             experiment: run.experiment.clone().unwrap_or_default(),
             parameters: run.parameters.clone(),
             samples: run.current.len() as u64,
-            figures: figures(&path, &id.params, *closed_loop, *attached)?,
+            figures: figures(&path, file, &id.params, *closed_loop, *attached)?,
         });
     }
     Ok(RigEntry {
@@ -418,7 +421,7 @@ pub fn check(
             if replay {
                 let closed_loop = f.figures.control.is_some();
                 let attached = !f.figures.position_error_pct.is_empty();
-                let got = figures(&path, &params, closed_loop, attached)?;
+                let got = figures(&path, &f.file, &params, closed_loop, attached)?;
                 if got != f.figures {
                     out.push(Mismatch {
                         file: f.file.clone(),
