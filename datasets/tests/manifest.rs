@@ -76,10 +76,23 @@ fn the_manifest_covers_every_experiment_and_meets_the_targets() {
         let id = &rig.identification;
         let err = |v: f64, t: f64| 100.0 * ((v - t) / t).abs();
         let limit = if rig.preset == "lab" { 0.1 } else { 1.0 };
-        assert!(err(id.mass.value, rig.rig.true_mass()) <= limit, "{}", rig.preset);
-        assert!(err(id.kf.value, rig.rig.true_kf()) <= limit, "{}", rig.preset);
+        assert!(
+            err(id.mass.value, rig.rig.true_mass()) <= limit,
+            "{}",
+            rig.preset
+        );
+        assert!(
+            err(id.kf.value, rig.rig.true_kf()) <= limit,
+            "{}",
+            rig.preset
+        );
         for (k, t) in id.stiffness.iter().zip(&rig.rig.chain.stiffness) {
-            assert!(err(k.value, *t) <= 1.0, "{}: k {} vs {t}", rig.preset, k.value);
+            assert!(
+                err(k.value, *t) <= 1.0,
+                "{}: k {} vs {t}",
+                rig.preset,
+                k.value
+            );
         }
     }
     // The lab rig meets the control targets on its reference sessions.
