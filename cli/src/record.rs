@@ -21,7 +21,8 @@ use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 /// time; the rig configuration, recorder version, host and start time as metadata; at close
 /// the per-channel counts and the gap report (missing / duplicated sample indices, rig
 /// restarts), also printed. Connects to tcp/127.0.0.1:7447 unless --connect/--zenoh-config
-/// say otherwise; may start before the rig. Stops after --duration or on SIGINT/SIGTERM and
+/// say otherwise; may start before the rig. Stops after --duration, at the rig's `stop` event
+/// (--until-stop), or on SIGINT/SIGTERM, and
 /// closes the file properly. Exit status 1 if the file could not be written.
 #[derive(Debug, Args)]
 pub struct RecordCmd {
@@ -34,6 +35,10 @@ pub struct RecordCmd {
     /// Stop after this long (e.g. 30s, 5m); default: until SIGINT/SIGTERM.
     #[arg(long, value_parser = parse_duration, value_name = "DURATION")]
     duration: Option<Duration>,
+    /// Stop when the rig (or an experiment) announces the end of its run (a `stop` event),
+    /// after 0.5 s for the messages still in flight.
+    #[arg(long)]
+    until_stop: bool,
     /// Overwrite the output file if it exists.
     #[arg(long)]
     force: bool,
@@ -90,6 +95,7 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
 
     let mut opts = RecordOptions::new(args.rig_id.clone());
     opts.duration = args.duration;
+    opts.until_stop = args.until_stop;
     let mut status = Status::new(&args.out, !args.quiet);
     let result = record(&session, &opts, &mut writer, &stop, unix_time_ns, |s| {
         status.show(s)

@@ -389,3 +389,48 @@ fn restarted_rig_gap_is_reported_exactly() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn until_stop_ends_the_recording_with_the_rig_and_keeps_every_sample() {
+    let dir = temp_dir("until-stop");
+    let out = dir.join("s.mcap");
+    let ep = endpoint();
+    let rec = flexlab()
+        .args(["record", "--rig-id", "us1", "--quiet", "--until-stop"])
+        .args(["--connect", &ep, "--out"])
+        .arg(&out)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("recorder");
+    let rig = rig_command(
+        "us1",
+        &ep,
+        &[
+            "--realtime",
+            "--samples",
+            "1500",
+            "--excite",
+            "multisine",
+            "--wait-subscribers",
+            "30s",
+        ],
+    )
+    .output()
+    .expect("rig");
+    ok(&rig, "flexlab rig");
+    // The recorder ends by itself (no signal, no --duration).
+    let rec = wait_output(rec, Duration::from_secs(30), "flexlab record --until-stop");
+    assert!(
+        rec.status.success(),
+        "{}",
+        String::from_utf8_lossy(&rec.stderr)
+    );
+    let s = read_session(&out).expect("recorded session");
+    for t in SAMPLE_TOPICS {
+        let ix = indices(&s, t);
+        assert_eq!(ix.len(), 1500, "{t:?}");
+        assert_contiguous(&ix, 0, &format!("{t:?}"));
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -22,7 +22,8 @@ use std::sync::mpsc::{sync_channel, TryRecvError};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use flexlab_schemas::{peek_stamp, rig_wildcard, validate_rig_id, Topic};
+use flexlab_schemas::{peek_stamp, rig_wildcard, validate_rig_id, SessionEvent, Topic};
+use prost::Message;
 use zenoh::{Session, Wait};
 
 use crate::error::TransportError;
@@ -124,6 +125,23 @@ pub struct RecordOptions {
     pub queue: usize,
     /// How often the status callback is called.
     pub status_interval: Duration,
+    /// Stop once the rig (or an experiment) announces the end of its run — a `stop` event
+    /// on `…/events` — after [`STOP_LINGER`] for the messages still in flight.
+    pub until_stop: bool,
+}
+
+/// After a `stop` event (with [`RecordOptions::until_stop`]), how long the recorder keeps
+/// receiving before it closes.
+pub const STOP_LINGER: Duration = Duration::from_millis(500);
+
+/// Whether `msg` is a `stop` event of rig `rig_id`.
+fn is_stop_event(msg: &Received, rig_id: &str) -> bool {
+    match Topic::from_key(msg.sample.key_expr().as_str()) {
+        Some((id, Topic::Events)) if id == rig_id => {
+            SessionEvent::decode(&*msg.sample.payload().to_bytes()).is_ok_and(|e| e.kind == "stop")
+        }
+        _ => false,
+    }
 }
 
 impl RecordOptions {
@@ -136,6 +154,7 @@ impl RecordOptions {
             config_timeout: Duration::from_secs(2),
             queue: 1 << 16,
             status_interval: Duration::from_millis(500),
+            until_stop: false,
         }
     }
 }
@@ -292,7 +311,7 @@ where
     query_config()?;
     let mut next_query = Instant::now() + CONFIG_REQUERY;
 
-    let end = opts.duration.map(|d| start + d);
+    let mut end = opts.duration.map(|d| start + d);
     let mut next_status = Instant::now() + opts.status_interval;
     let mut next_tick = Instant::now() + TICK;
     loop {
@@ -319,6 +338,10 @@ where
         loop {
             match rx.try_recv() {
                 Ok(msg) => {
+                    if opts.until_stop && is_stop_event(&msg, rig_id) {
+                        let linger = Instant::now() + STOP_LINGER;
+                        end = Some(end.map_or(linger, |e| e.min(linger)));
+                    }
                     handle(sink, rig_id, &mut stats, &mut last_config, msg)?;
                     drained += 1;
                     if drained == 8192 {
