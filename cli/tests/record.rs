@@ -27,6 +27,14 @@ const SAMPLE_TOPICS: [Topic; 4] = [
     Topic::CommandCurrent,
 ];
 
+/// The tests here run real-time rigs: one at a time, so they do not share the two cores
+/// with each other (a poisoned lock from a failed test still serialises the rest).
+static REALTIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    REALTIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn unix_ns() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
@@ -99,6 +107,7 @@ fn assert_contiguous(ix: &[u64], from: u64, what: &str) {
 
 #[test]
 fn rig_and_recorder_over_loopback_bit_for_bit() {
+    let _serial = one_at_a_time();
     let t0 = Instant::now();
     let dir = temp_dir("bits");
     let out = dir.join("session.mcap");
@@ -194,6 +203,7 @@ fn rig_and_recorder_over_loopback_bit_for_bit() {
 
 #[test]
 fn killed_recorder_is_recovered_up_to_the_last_chunk() {
+    let _serial = one_at_a_time();
     let t0 = Instant::now();
     let dir = temp_dir("crash");
     let out = dir.join("killed.mcap");
@@ -248,9 +258,13 @@ fn killed_recorder_is_recovered_up_to_the_last_chunk() {
         let behind = kill_ns.saturating_sub(last.log_time_ns) as f64 * 1e-6;
         lost_ms = lost_ms.max(behind);
         // One chunk is at most 100 ms of receive time; the writer's tick runs every 10 ms.
+        // A rig that stalled (a loaded machine) published nothing meanwhile: its longest
+        // lateness is added, so only what the recorder lost counts.
+        let stall_ms = rig_report["max_late_us"].as_f64().unwrap_or(0.0) * 1e-3;
         assert!(
-            behind <= 120.0,
-            "{topic}: last kept sample received {behind:.1} ms before the kill"
+            behind <= 120.0 + stall_ms,
+            "{topic}: last kept sample received {behind:.1} ms before the kill (rig stalls up \
+             to {stall_ms:.1} ms)"
         );
         let ch = report["channels"]
             .as_array()
@@ -282,6 +296,7 @@ fn killed_recorder_is_recovered_up_to_the_last_chunk() {
 
 #[test]
 fn restarted_rig_gap_is_reported_exactly() {
+    let _serial = one_at_a_time();
     let t0 = Instant::now();
     let dir = temp_dir("restart");
     let out = dir.join("restart.mcap");
@@ -392,6 +407,7 @@ fn restarted_rig_gap_is_reported_exactly() {
 
 #[test]
 fn until_stop_ends_the_recording_with_the_rig_and_keeps_every_sample() {
+    let _serial = one_at_a_time();
     let dir = temp_dir("until-stop");
     let out = dir.join("s.mcap");
     let ep = endpoint();
