@@ -1,7 +1,8 @@
 //! Actuator identification on the simulated `lab` rig against its truth (docs/method.md §4).
 
 use flexlab_estimators::actuator_id::{
-    identify_ratios, identify_two_runs, paper_regression, ActuatorIdConfig, ActuatorRun,
+    equation_sides, identify_ratios, identify_two_runs, paper_regression, ActuatorIdConfig,
+    ActuatorRun,
 };
 use flexlab_estimators::filters::{filtered_acceleration_from_rest, LowPass};
 use flexlab_estimators::DisturbanceObserver;
@@ -175,4 +176,38 @@ fn run_slices<'a>(name: &'a str, i: &'a [f64], x: &'a [f64], v: &'a [f64]) -> Ac
         velocity: v,
         calibration_mass: 0.0,
     }
+}
+
+#[test]
+fn equation_sides_reproduce_the_least_squares_residual() {
+    // The fit plot's two sides, recomputed from the identified parameters, leave exactly
+    // the residual the regression reports (an independent path through the same equation).
+    let cfg = RigConfig::lab();
+    let a = unloaded_run(&cfg, 0.0, 4.0);
+    let b = unloaded_run(&cfg, 0.1, 4.0);
+    let id_cfg = ActuatorIdConfig::for_rig(&cfg);
+    let (ra, rb) = (run("a", &a, 0.0), run("b", &b, 0.1));
+    let id = identify_two_runs(&ra, &rb, &id_cfg).unwrap();
+    let mut sq = 0.0;
+    let mut rows = 0usize;
+    let mut inertial_sq = 0.0;
+    for r in [&ra, &rb] {
+        let sides = equation_sides(r, &id.params, &id_cfg).unwrap();
+        assert_eq!(sides.len(), r.current.len() - id_cfg.warmup);
+        assert_eq!(sides[0].0, id_cfg.warmup);
+        for (_, inertial, model) in sides {
+            sq += (inertial - model).powi(2);
+            inertial_sq += inertial * inertial;
+            rows += 1;
+        }
+    }
+    assert_eq!(rows, id.samples);
+    let rms = (sq / rows as f64).sqrt();
+    assert!(
+        (rms / id.rms_residual - 1.0).abs() < 1e-6,
+        "{rms} vs {}",
+        id.rms_residual
+    );
+    // And the model explains the force: the residual is a small part of it.
+    assert!(rms < 0.01 * (inertial_sq / rows as f64).sqrt());
 }

@@ -103,7 +103,7 @@ fn online_session_verifies_bit_for_bit() {
 }
 
 #[test]
-fn a_different_observer_is_a_redesign_and_fails_verification() {
+fn a_different_observer_is_a_redesign_and_is_not_verified() {
     let path = temp("redesign");
     write_online(&path, 1500);
     let opts = ReplayOptions {
@@ -111,13 +111,29 @@ fn a_different_observer_is_a_redesign_and_fails_verification() {
         convergence_time: 0.5,
         ..Default::default()
     };
-    let r = replay_file(&path, &opts, |_| {}).unwrap();
+    // The redesign computes other bits than the log…
+    let mut differing = 0u64;
+    let r = replay_file(&path, &opts, |s| {
+        let logged = s.frame.estimate.as_ref().expect("a logged estimate");
+        if logged
+            .state
+            .iter()
+            .zip(s.estimate)
+            .any(|(a, b)| a.to_bits() != b.to_bits())
+        {
+            differing += 1;
+        }
+    })
+    .unwrap();
+    assert!(differing > 1000, "{differing} of 1500 samples differ");
+    // …so nothing is verified against it (`--verify` refuses such a replay).
     assert_eq!(r.params_source, ParamsSource::Designed);
-    let d = r
-        .summary
-        .first_difference
-        .expect("another observer computes other bits");
-    assert_eq!(d.index, 0);
+    assert_eq!(r.summary.verified_samples, 0);
+    assert_eq!(r.summary.first_difference, None);
+    // With the logged coefficients every sample is verified.
+    let logged = replay_file(&path, &ReplayOptions::default(), |_| {}).unwrap();
+    assert_eq!(logged.params_source, ParamsSource::Logged);
+    assert_eq!(logged.summary.verified_samples, 1500);
 }
 
 #[test]
