@@ -169,25 +169,31 @@ impl ReplayEngine {
                 });
             }
             if self.first_difference.is_none() {
-                let mut diff = |field: String, a: f64, b: f64| {
+                // Field names are only built for the difference found (formatting one per
+                // state entry and sample would cost more than the pipeline step).
+                let mut diff = |field: &dyn Fn() -> String, a: f64, b: f64| {
                     if a.to_bits() != b.to_bits() && self.first_difference.is_none() {
                         self.first_difference = Some(Difference {
                             index: frame.index,
-                            field,
+                            field: field(),
                             logged: a,
                             replayed: b,
                         });
                     }
                 };
-                diff("disturbance".into(), logged.disturbance, output.disturbance);
                 diff(
-                    "reaction_force".into(),
+                    &|| "disturbance".into(),
+                    logged.disturbance,
+                    output.disturbance,
+                );
+                diff(
+                    &|| "reaction_force".into(),
                     logged.reaction_force,
                     output.reaction_force,
                 );
-                diff("command".into(), logged.command, output.command.current);
+                diff(&|| "command".into(), logged.command, output.command.current);
                 for (j, (a, b)) in logged.state.iter().zip(est).enumerate() {
-                    diff(format!("state[{j}]"), *a, *b);
+                    diff(&|| format!("state[{j}]"), *a, *b);
                 }
             }
             self.verified += 1;

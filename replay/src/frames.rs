@@ -171,6 +171,18 @@ impl FrameAssembler {
 
     /// Feed one record.
     pub fn push(&mut self, index: u64, time_ns: u64, signal: Signal, at: RecordRef) {
+        self.push_with(index, time_ns, signal, || at)
+    }
+
+    /// [`FrameAssembler::push`] with the record's reference built only if an issue needs
+    /// it (the replay's hot path: no allocation per record).
+    pub fn push_with(
+        &mut self,
+        index: u64,
+        time_ns: u64,
+        signal: Signal,
+        at: impl FnOnce() -> RecordRef,
+    ) {
         let finite = match &signal {
             Signal::Current(c) => c.is_finite(),
             Signal::Encoder { position, velocity } => position.is_finite() && velocity.is_finite(),
@@ -185,12 +197,13 @@ impl FrameAssembler {
         };
         if !finite {
             self.out
-                .push_back(Event::Issue(Issue::NonFinite { index, at }));
+                .push_back(Event::Issue(Issue::NonFinite { index, at: at() }));
             return;
         }
         if let Some(next) = self.next {
             if index < next {
-                self.out.push_back(Event::Issue(Issue::Late { index, at }));
+                self.out
+                    .push_back(Event::Issue(Issue::Late { index, at: at() }));
                 return;
             }
         } else {
@@ -219,7 +232,7 @@ impl FrameAssembler {
         };
         if dup {
             self.out
-                .push_back(Event::Issue(Issue::Duplicate { index, at }));
+                .push_back(Event::Issue(Issue::Duplicate { index, at: at() }));
         }
         self.highest = Some(self.highest.map_or(index, |h| h.max(index)));
         let horizon = self.highest.unwrap_or(0).saturating_sub(self.window);

@@ -312,19 +312,19 @@ pub fn replay_file(
         pending.push(msg);
         let Some(eng) = engine.as_mut() else { continue };
         for m in pending.drain(..) {
-            let at = RecordRef {
+            let at = || RecordRef {
                 channel: m.channel.key.clone(),
                 record: m.number,
             };
             match signal(&m) {
-                Ok(Some(s)) => assembler.push(m.index, m.time_ns, s, at),
+                Ok(Some(s)) => assembler.push_with(m.index, m.time_ns, s, at),
                 Ok(None) => {}
                 Err(what) => {
                     report.issue_count += 1;
                     if report.issues.len() < 100 {
                         report
                             .issues
-                            .push(format!("{file}: {at}: {what} (record skipped)"));
+                            .push(format!("{file}: {}: {what} (record skipped)", at()));
                     }
                 }
             }
