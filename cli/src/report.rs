@@ -64,27 +64,8 @@ impl ExperimentRun {
     }
 }
 
-/// An identified value against the simulated rig's truth.
-#[derive(Debug, Clone, Serialize)]
-pub struct IdentifiedValue {
-    pub name: String,
-    pub value: f64,
-    pub sigma: f64,
-    pub truth: f64,
-    pub error_pct: f64,
-}
-
-impl IdentifiedValue {
-    pub fn new(name: impl Into<String>, value: f64, sigma: f64, truth: f64) -> Self {
-        Self {
-            name: name.into(),
-            value,
-            sigma,
-            truth,
-            error_pct: 100.0 * (value - truth) / truth,
-        }
-    }
-}
+/// An identified value against the simulated rig's truth (as `flexlab sim` reports it).
+pub use flexlab_pipeline::sim::Identified as IdentifiedValue;
 
 /// One observer variant replayed on the excitation log.
 #[derive(Debug, Clone, Serialize)]

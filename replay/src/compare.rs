@@ -43,18 +43,8 @@ pub struct SessionControl {
     pub step: (f64, f64),
 }
 
-/// A figure against its target.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Check {
-    /// What is measured, with its unit.
-    pub name: String,
-    /// The figure.
-    pub value: f64,
-    /// The target, as text (`≤ 0.6`).
-    pub target: String,
-    /// Whether the figure meets it.
-    pub pass: bool,
-}
+/// A figure against its target (the same record `flexlab sim` reports).
+pub use flexlab_pipeline::sim::Check;
 
 /// Judge a recorded regulation session (docs/method.md §9) on its auxiliary encoders:
 /// settling (±2 %, staying in ≥ 0.5 s), overshoot, residual RMS and peak-to-peak of
