@@ -189,7 +189,7 @@ pub fn run(cmd: ReplayCmd) -> anyhow::Result<ExitCode> {
             Ok(j) => ok.push(j),
             Err(e) => {
                 failed += 1;
-                eprintln!("error: {e:#}");
+                eprintln!("error: {}", crate::error_chain(&e));
             }
         }
     }
@@ -206,7 +206,7 @@ pub fn run(cmd: ReplayCmd) -> anyhow::Result<ExitCode> {
     }
     if cmd.json {
         println!("{}", serde_json::to_string_pretty(&ok)?);
-    } else if !cmd.quiet {
+    } else if !cmd.quiet && !ok.is_empty() {
         print!("{}", table(&ok));
     }
     if let Some(dir) = &cmd.out {
