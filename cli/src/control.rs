@@ -21,13 +21,13 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context};
 use clap::Args;
 use flexlab_estimators::state_observer::ObserverVariant;
-use flexlab_model::{ActuatorSample, RigConfig};
+use flexlab_model::RigConfig;
 use flexlab_pipeline::control::SafetyLimits;
-use flexlab_pipeline::{Design, LawKind, PipelineOutput, PipelineParams};
+use flexlab_pipeline::{Design, LawKind, PipelineParams};
 use flexlab_recorder::SessionInfo;
 use flexlab_replay::log::SessionLog;
-use flexlab_transport::control::{run_control, ControlOptions, ControlSink, TargetSchedule};
-use flexlab_transport::experiment::query_rig;
+use flexlab_transport::control::{run_control, ControlOptions, TargetSchedule};
+use flexlab_transport::experiment::{query_rig, SessionLogSink};
 use flexlab_transport::record::unix_time_ns;
 use flexlab_transport::{RigSetup, Role};
 
@@ -195,43 +195,6 @@ pub(crate) fn law_kind(name: &str) -> anyhow::Result<LawKind> {
     })
 }
 
-/// The session log as the control loop's sink.
-struct LogSink {
-    log: SessionLog,
-    mode: String,
-}
-
-impl ControlSink for LogSink {
-    fn sample(
-        &mut self,
-        log_ns: u64,
-        sample: &ActuatorSample,
-        pipeline: Option<(&PipelineOutput, &[f64])>,
-        command: Option<(f64, bool)>,
-    ) -> Result<(), String> {
-        self.log
-            .actuator_sample(
-                sample,
-                log_ns,
-                pipeline.map(|(o, e)| (o, e, self.mode.as_str())),
-                command,
-            )
-            .map_err(|e| e.to_string())
-    }
-    fn event(
-        &mut self,
-        log_ns: u64,
-        index: u64,
-        time_ns: u64,
-        kind: &str,
-        detail: &str,
-    ) -> Result<(), String> {
-        self.log
-            .event(log_ns, index, time_ns, kind, detail)
-            .map_err(|e| e.to_string())
-    }
-}
-
 pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
     let stop = stop_flag()?;
     let session = args
@@ -310,7 +273,7 @@ pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
                 info,
             )
             .with_context(|| format!("creating {}", path.display()))?;
-            let mut sink = LogSink {
+            let mut sink = SessionLogSink {
                 log,
                 mode: args.controller.clone(),
             };

@@ -28,12 +28,12 @@ use flexlab_pipeline::PipelineParams;
 use flexlab_recorder::SessionInfo;
 use flexlab_replay::compare::{control_checks, session_metrics, Check};
 use flexlab_replay::identify::{identify_sessions, params_toml};
-use flexlab_replay::session::{replay_file, ReplayOptions, ReplayReport};
+use flexlab_replay::session::{ReplayOptions, ReplayReport};
 use flexlab_transport::experiment::{run_experiment, ExperimentPlan, ExperimentReport};
 use flexlab_transport::net::{free_loopback_port, loopback_endpoint};
 use flexlab_transport::{run_rig_node, Pace, RigNodeOptions, Role, ZenohOptions};
 
-use crate::outputs::Outputs;
+use crate::outputs::replay_with_outputs;
 use crate::report::{self, DemoReport, ExperimentRun, IdentifiedValue, ObserverRun};
 use crate::RigArgs;
 
@@ -166,31 +166,15 @@ fn run_over_zenoh(
     })
 }
 
-/// Replay `file`, optionally writing Parquet/CSV/.rrd/PNG outputs named `stem` in `dir`.
+/// Replay `file`, optionally writing Parquet/CSV/.rrd/PNG outputs named `stem` in `dir`;
+/// a file the demo itself wrote must read to its end.
 fn replay(
     file: &Path,
     opts: &ReplayOptions,
     outputs: Option<(&Path, &str)>,
 ) -> anyhow::Result<ReplayReport> {
-    let mut out = match outputs {
-        Some((dir, stem)) => Some(Outputs::create(dir, stem, file)?),
-        None => None,
-    };
-    let mut err: Option<anyhow::Error> = None;
-    let report = replay_file(file, opts, |s| {
-        if let (Some(o), None) = (out.as_mut(), err.as_ref()) {
-            if let Err(e) = o.push(s) {
-                err = Some(e);
-            }
-        }
-    })
-    .with_context(|| format!("replaying {}", file.display()))?;
-    if let Some(e) = err {
-        return Err(e);
-    }
-    if let Some(o) = out {
-        o.finish(&report)?;
-    }
+    let report = replay_with_outputs(file, opts, outputs, || {})
+        .with_context(|| format!("replaying {}", file.display()))?;
     if let Some(e) = &report.read_error {
         bail!("{}: {e}", file.display());
     }
@@ -199,15 +183,6 @@ fn replay(
 
 fn pct_error(value: f64, truth: f64) -> f64 {
     100.0 * (value - truth) / truth
-}
-
-fn check(name: impl Into<String>, value: f64, target: &str, pass: bool) -> Check {
-    Check {
-        name: name.into(),
-        value,
-        target: target.into(),
-        pass,
-    }
 }
 
 pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
@@ -283,13 +258,13 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
         ));
     }
     let mut checks = vec![
-        check(
+        Check::new(
             "actuator mass error %",
             pct_error(id.mass.value, truth_m).abs(),
             "≤ 0.1",
             pct_error(id.mass.value, truth_m).abs() <= 0.1,
         ),
-        check(
+        Check::new(
             "actuator kf error %",
             pct_error(id.kf.value, truth_kf).abs(),
             "≤ 0.1",
@@ -304,8 +279,18 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
     };
     let wk = worst(&id.stiffness, &cfg.chain.stiffness);
     let wb = worst(&id.damping, &cfg.chain.damping);
-    checks.push(check("chain fit worst k_j error %", wk, "≤ 1", wk <= 1.0));
-    checks.push(check("chain fit worst b_j error %", wb, "≤ 10", wb <= 10.0));
+    checks.push(Check::new(
+        "chain fit worst k_j error %",
+        wk,
+        "≤ 1",
+        wk <= 1.0,
+    ));
+    checks.push(Check::new(
+        "chain fit worst b_j error %",
+        wb,
+        "≤ 10",
+        wb <= 10.0,
+    ));
     progress.done();
 
     // 3. Observer validation: replay the excitation log against its auxiliary encoders.
@@ -331,13 +316,13 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
         .map(|o| o.variant)
         .unwrap_or(ObserverVariant::Encoder);
     if let Some(o) = observers.iter().find(|o| o.variant == best) {
-        checks.push(check(
+        checks.push(Check::new(
             format!("observer ({best}) worst max |x_j − x̂_j| % of step"),
             o.worst_max_pct(),
             "≤ 1.5",
             o.worst_max_pct() <= 1.5,
         ));
-        checks.push(check(
+        checks.push(Check::new(
             format!("observer ({best}) worst RMS |x_j − x̂_j| % of step"),
             o.worst_rms_pct(),
             "≤ 0.5",
@@ -388,10 +373,10 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
         let exact = r.summary.first_difference.is_none()
             && r.summary.verified_samples == r.summary.frames
             && r.summary.frames > 0;
-        checks.push(check(
+        checks.push(Check::new(
             format!("{stem}: replay bit-exact, samples verified"),
             r.summary.verified_samples as f64,
-            &format!("= {} (all), no difference", r.summary.frames),
+            format!("= {} (all), no difference", r.summary.frames),
             exact,
         ));
         verified.push((stem.clone(), r));

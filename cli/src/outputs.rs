@@ -14,7 +14,7 @@ use flexlab_model::{ActuatorSample, SensorFrame};
 use flexlab_recorder::SessionInfo;
 use flexlab_replay::engine::ReplayedSample;
 use flexlab_replay::log::SessionLog;
-use flexlab_replay::session::ReplayReport;
+use flexlab_replay::session::{replay_file, ReplayOptions, ReplayReport};
 
 /// Open output files of one replay.
 pub struct Outputs {
@@ -127,4 +127,35 @@ impl Outputs {
             .with_context(|| format!("writing {}", path.display()))?;
         Ok(())
     }
+}
+
+/// Replay `file`, writing the outputs named `stem` into `dir` when `outputs` is given;
+/// `on_sample` hears every replayed sample (a progress bar). A file cut short still gives
+/// its report (with `read_error` set).
+pub fn replay_with_outputs(
+    file: &Path,
+    opts: &ReplayOptions,
+    outputs: Option<(&Path, &str)>,
+    mut on_sample: impl FnMut(),
+) -> anyhow::Result<ReplayReport> {
+    let mut out = match outputs {
+        Some((dir, stem)) => Some(Outputs::create(dir, stem, file)?),
+        None => None,
+    };
+    let mut err: Option<anyhow::Error> = None;
+    let report = replay_file(file, opts, |s| {
+        on_sample();
+        if let (Some(o), None) = (out.as_mut(), err.as_ref()) {
+            if let Err(e) = o.push(s) {
+                err = Some(e);
+            }
+        }
+    })?;
+    if let Some(e) = err {
+        return Err(e);
+    }
+    if let Some(o) = out {
+        o.finish(&report)?;
+    }
+    Ok(report)
 }

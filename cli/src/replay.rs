@@ -12,11 +12,11 @@ use anyhow::{bail, Context};
 use clap::Args;
 use flexlab_estimators::state_observer::ObserverVariant;
 use flexlab_pipeline::PipelineParams;
-use flexlab_replay::session::{replay_file, ParamsSource, ReplayOptions, ReplayReport};
+use flexlab_replay::session::{ParamsSource, ReplayOptions, ReplayReport};
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::outputs::Outputs;
+use crate::outputs::replay_with_outputs;
 
 #[derive(Debug, Args)]
 pub struct ReplayCmd {
@@ -155,26 +155,13 @@ pub fn run(cmd: ReplayCmd) -> anyhow::Result<ExitCode> {
             );
             bar.set_message(file.display().to_string());
             let stem = output_stem(file, sw.as_ref());
-            let mut outputs = match &cmd.out {
-                Some(dir) => Some(Outputs::create(dir, &stem, file)?),
-                None => None,
-            };
-            let mut out_err: Option<anyhow::Error> = None;
-            let report = replay_file(file, &opts, |s| {
-                bar.inc(1);
-                if let (Some(o), None) = (outputs.as_mut(), out_err.as_ref()) {
-                    if let Err(e) = o.push(s) {
-                        out_err = Some(e);
-                    }
-                }
-            })?;
+            let report = replay_with_outputs(
+                file,
+                &opts,
+                cmd.out.as_deref().map(|d| (d, stem.as_str())),
+                || bar.inc(1),
+            )?;
             bar.finish_and_clear();
-            if let Some(e) = out_err {
-                return Err(e);
-            }
-            if let Some(o) = outputs {
-                o.finish(&report)?;
-            }
             Ok(JobResult {
                 file: file.display().to_string(),
                 sweep: sw.clone(),

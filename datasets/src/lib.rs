@@ -50,19 +50,19 @@ pub enum DatasetError {
     },
     #[error("{file}: {what}")]
     Invalid { file: String, what: String },
-    #[error("{0}")]
+    #[error(transparent)]
     Write(#[from] flexlab_recorder::WriteError),
-    #[error("{0}")]
+    #[error(transparent)]
     Transport(#[from] flexlab_transport::TransportError),
-    #[error("{0}")]
+    #[error(transparent)]
     Replay(#[from] flexlab_replay::session::ReplayError),
-    #[error("{0}")]
+    #[error(transparent)]
     Identify(#[from] flexlab_replay::identify::SessionIdentifyError),
-    #[error("{0}")]
+    #[error(transparent)]
     Compare(#[from] flexlab_replay::compare::CompareError),
-    #[error("{0}")]
+    #[error(transparent)]
     Rig(#[from] flexlab_rig::RigError),
-    #[error("{0}")]
+    #[error(transparent)]
     Config(#[from] flexlab_model::ConfigError),
 }
 
@@ -293,22 +293,39 @@ pub fn regenerate(
     let rig_id = format!("ref-{preset}");
     let dir = root.join(preset);
     std::fs::create_dir_all(&dir).map_err(io(&dir))?;
-    let rel = |stem: &str| format!("{preset}/{stem}.mcap");
-    let mut made: Vec<(String, String, bool, bool)> = Vec::new();
+    // What each session is, from its plan (the file stores the same).
+    struct Made {
+        file: String,
+        experiment: String,
+        parameters: serde_json::Value,
+        samples: u64,
+        closed_loop: bool,
+        attached: bool,
+    }
+    let mut made: Vec<Made> = Vec::new();
+    let write = |stem: &str, plan: ExperimentPlan| -> Result<Made, DatasetError> {
+        let m = Made {
+            file: format!("{preset}/{stem}.mcap"),
+            experiment: plan.name.clone(),
+            parameters: plan.parameters.clone(),
+            samples: plan.samples,
+            closed_loop: plan.coefficients.is_some(),
+            attached: plan.setup.chain_attached,
+        };
+        write_session(&cfg, &rig_id, plan, &root.join(&m.file))?;
+        Ok(m)
+    };
 
     for (stem, exp) in identification_experiments() {
         progress(&format!("{preset}: {stem}"));
-        let plan = ExperimentPlan::driven(&exp, &cfg, None);
-        let attached = plan.setup.chain_attached;
-        write_session(&cfg, &rig_id, plan, &root.join(rel(stem)))?;
-        made.push((stem.to_string(), rel(stem), false, attached));
+        made.push(write(stem, ExperimentPlan::driven(&exp, &cfg, None))?);
     }
 
     progress(&format!("{preset}: identification"));
-    let id_files: Vec<PathBuf> = made.iter().map(|m| root.join(&m.1)).collect();
+    let id_files: Vec<PathBuf> = made.iter().map(|m| root.join(&m.file)).collect();
     let id = identify_sessions(&id_files)?.identification;
     let params_file = format!("{preset}/params.toml");
-    let names: Vec<String> = made.iter().map(|m| m.1.clone()).collect();
+    let names: Vec<String> = made.iter().map(|m| m.file.clone()).collect();
     let text = params_toml(&id, &names).map_err(|e| DatasetError::Invalid {
         file: params_file.clone(),
         what: e.to_string(),
@@ -317,8 +334,7 @@ pub fn regenerate(
     std::fs::write(&params_path, text).map_err(io(&params_path))?;
 
     for kind in CLOSED_LOOP {
-        let stem = kind.name();
-        progress(&format!("{preset}: {stem}"));
+        progress(&format!("{preset}: {}", kind.name()));
         let plan = ExperimentPlan::closed_loop(
             kind,
             id.params.clone(),
@@ -327,23 +343,21 @@ pub fn regenerate(
             cfg.ts,
             None,
         )?;
-        write_session(&cfg, &rig_id, plan, &root.join(rel(stem)))?;
-        made.push((stem.to_string(), rel(stem), true, true));
+        made.push(write(kind.name(), plan)?);
     }
 
     let mut files = Vec::new();
-    for (_, file, closed_loop, attached) in &made {
-        progress(&format!("{file}: replay"));
-        let path = root.join(file);
-        let run = flexlab_replay::session::read_run(&path)?;
+    for m in made {
+        progress(&format!("{}: replay", m.file));
+        let path = root.join(&m.file);
         files.push(FileEntry {
-            file: file.clone(),
             sha256: sha256_file(&path)?,
             bytes: std::fs::metadata(&path).map_err(io(&path))?.len(),
-            experiment: run.experiment.clone().unwrap_or_default(),
-            parameters: run.parameters.clone(),
-            samples: run.current.len() as u64,
-            figures: figures(&path, file, &id.params, *closed_loop, *attached)?,
+            figures: figures(&path, &m.file, &id.params, m.closed_loop, m.attached)?,
+            file: m.file,
+            experiment: m.experiment,
+            parameters: m.parameters,
+            samples: m.samples,
         });
     }
     Ok(RigEntry {

@@ -283,13 +283,20 @@ pub fn regulate(
     Ok((tr, m))
 }
 
-fn check(name: &str, value: f64, target: &str, pass: bool) -> Check {
-    Check {
-        name: name.to_string(),
-        value,
-        target: target.to_string(),
-        pass,
+impl Check {
+    /// A figure `value` named `name`, judged against `target` (`pass`: whether it meets it).
+    pub fn new(name: impl Into<String>, value: f64, target: impl Into<String>, pass: bool) -> Self {
+        Self {
+            name: name.into(),
+            value,
+            target: target.into(),
+            pass,
+        }
     }
+}
+
+fn check(name: &str, value: f64, target: &str, pass: bool) -> Check {
+    Check::new(name, value, target, pass)
 }
 
 /// Run the whole method on the simulated rig.

@@ -17,7 +17,7 @@ use crate::session::{EXPERIMENT_METADATA, PIPELINE_METADATA};
 /// Errors of judging a session.
 #[derive(Debug, thiserror::Error)]
 pub enum CompareError {
-    #[error("{0}")]
+    #[error(transparent)]
     Read(#[from] ReadError),
     #[error("{file}: {what}")]
     Invalid { file: String, what: String },
@@ -211,12 +211,7 @@ pub fn control_checks(rows: &[SessionControl]) -> Vec<Check> {
     let lqr = &first.metrics;
     let mut checks = Vec::new();
     let mut check = |name: String, value: f64, target: &str, pass: bool| {
-        checks.push(Check {
-            name,
-            value,
-            target: target.into(),
-            pass,
-        })
+        checks.push(Check::new(name, value, target, pass))
     };
     let settle = lqr.settling_time.unwrap_or(f64::INFINITY);
     check(

@@ -12,7 +12,7 @@ use crate::session::{read_run, ReplayError};
 /// Errors of identifying from files.
 #[derive(Debug, thiserror::Error)]
 pub enum SessionIdentifyError {
-    #[error("{0}")]
+    #[error(transparent)]
     Read(#[from] ReplayError),
     #[error("no identification experiment among the files")]
     NoRuns,

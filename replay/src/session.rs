@@ -28,7 +28,7 @@ pub const EXPERIMENT_METADATA: &str = "flexlab.experiment";
 /// Errors that stop a replay before it produced anything useful.
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
-    #[error("{0}")]
+    #[error(transparent)]
     Read(#[from] ReadError),
     #[error("{file}: {what}")]
     Params { file: String, what: String },

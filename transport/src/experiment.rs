@@ -56,14 +56,29 @@ pub trait ExperimentSink {
     ) -> Result<(), String>;
 }
 
-/// The sink that writes an experiment into a self-describing session
-/// ([`SessionLog`](flexlab_replay::log::SessionLog)); estimates carry the experiment name as
-/// their mode.
+/// The sink that writes an experiment or a control run into a self-describing session
+/// ([`SessionLog`](flexlab_replay::log::SessionLog)); estimates carry `mode` (the
+/// experiment name, or the controller).
 pub struct SessionLogSink {
     /// The session being written.
     pub log: flexlab_replay::log::SessionLog,
     /// The estimates' mode (the experiment name).
     pub mode: String,
+}
+
+impl SessionLogSink {
+    fn log_event(
+        &mut self,
+        log_ns: u64,
+        index: u64,
+        time_ns: u64,
+        kind: &str,
+        detail: &str,
+    ) -> Result<(), String> {
+        self.log
+            .event(log_ns, index, time_ns, kind, detail)
+            .map_err(|e| e.to_string())
+    }
 }
 
 impl ExperimentSink for SessionLogSink {
@@ -91,9 +106,38 @@ impl ExperimentSink for SessionLogSink {
         kind: &str,
         detail: &str,
     ) -> Result<(), String> {
+        self.log_event(log_ns, index, time_ns, kind, detail)
+    }
+}
+
+/// The controller logs what it sees: the actuator signals only (never the auxiliary
+/// encoders).
+impl crate::control::ControlSink for SessionLogSink {
+    fn sample(
+        &mut self,
+        log_ns: u64,
+        sample: &ActuatorSample,
+        pipeline: Option<(&PipelineOutput, &[f64])>,
+        command: Option<(f64, bool)>,
+    ) -> Result<(), String> {
         self.log
-            .event(log_ns, index, time_ns, kind, detail)
+            .actuator_sample(
+                sample,
+                log_ns,
+                pipeline.map(|(o, e)| (o, e, self.mode.as_str())),
+                command,
+            )
             .map_err(|e| e.to_string())
+    }
+    fn event(
+        &mut self,
+        log_ns: u64,
+        index: u64,
+        time_ns: u64,
+        kind: &str,
+        detail: &str,
+    ) -> Result<(), String> {
+        self.log_event(log_ns, index, time_ns, kind, detail)
     }
 }
 
