@@ -14,8 +14,17 @@ pub struct Command {
 
 impl Command {
     /// `sat(u)`: clip `u` to `±limit` and flag the clipping.
+    #[inline]
     pub fn saturate(u: f64, limit: f64) -> Self {
-        let current = u.clamp(-limit, limit);
+        // `limit` is positive (every law checks it), so this is `clamp` without its
+        // assertion; a NaN passes through unchanged, as with `clamp`.
+        let current = if u > limit {
+            limit
+        } else if u < -limit {
+            -limit
+        } else {
+            u
+        };
         Self {
             current,
             saturated: current != u,

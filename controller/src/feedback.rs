@@ -24,6 +24,7 @@ pub enum Gains {
 }
 
 impl Gains {
+    #[inline]
     fn dim(&self) -> usize {
         match self {
             Self::Fixed(k) => k.len(),
@@ -31,6 +32,7 @@ impl Gains {
         }
     }
 
+    #[inline]
     fn row(&self, k: usize) -> &[f64] {
         match self {
             Self::Fixed(g) => g,
@@ -97,11 +99,13 @@ impl StateFeedback {
     }
 
     /// Current limit (A).
+    #[inline]
     pub fn limit(&self) -> f64 {
         self.limit
     }
 
     /// State dimension `2(n+1)`.
+    #[inline]
     pub fn dim(&self) -> usize {
         2 * self.positions
     }
@@ -162,23 +166,26 @@ impl StateFeedback {
         // estimate is known to be finite.
         let restart = self.target.map(f64::to_bits) != Some(target.to_bits());
         let index = if restart { 0 } else { self.index };
-        // Positions and velocities accumulate separately (two short dependency chains
-        // instead of one long one); the order is fixed, so the bits are too.
-        let (kx, kv) = self.gains.row(index).split_at(self.positions);
-        let (sx, sv) = state_estimate.split_at(self.positions);
-        let mut ux = 0.0;
-        let mut uv = 0.0;
-        let mut finite = true;
-        for ((&gx, &x), (&gv, &v)) in kx.iter().zip(sx).zip(kv.iter().zip(sv)) {
-            finite &= x.is_finite() & v.is_finite();
-            ux += gx * (x - target);
-            uv += gv * v;
-        }
-        let u = -(ux + uv);
-        if !finite {
+        let row = self.gains.row(index);
+        let u = match (
+            <&[f64; 8]>::try_from(row),
+            <&[f64; 8]>::try_from(state_estimate),
+        ) {
+            // The 3-mass chain, unrolled.
+            (Ok(k), Ok(s)) => feedback_3_masses(k, s, target),
+            _ => {
+                let (kx, kv) = row.split_at(self.positions);
+                let (sx, sv) = state_estimate.split_at(self.positions);
+                feedback(kx, kv, sx, sv, target)
+            }
+        };
+        // The gains and the target are finite, so `u` is finite exactly when every entry of
+        // the estimate is (a NaN or an infinity survives every product and sum, even with a
+        // zero gain) — short of an overflow, which is refused as well.
+        if !u.is_finite() {
             return Err(ControllerError::Invalid {
                 what: "state estimate",
-                why: "non-finite entry",
+                why: "non-finite entry (or a feedback that overflows)",
             });
         }
         self.target = Some(target);
@@ -192,6 +199,32 @@ impl StateFeedback {
     pub fn step(&mut self, state_estimate: &[f64], target: f64) -> Command {
         self.try_step(state_estimate, target).unwrap_or_default()
     }
+}
+
+/// `−(Σ_j Kx_j·(x̂_j − r) + Σ_j Kv_j·v̂_j)`: positions and velocities accumulate
+/// separately (two short dependency chains instead of one long one), in a fixed order.
+#[inline(always)]
+fn feedback(kx: &[f64], kv: &[f64], sx: &[f64], sv: &[f64], target: f64) -> f64 {
+    let mut ux = 0.0;
+    let mut uv = 0.0;
+    for ((&gx, &x), (&gv, &v)) in kx.iter().zip(sx).zip(kv.iter().zip(sv)) {
+        ux += gx * (x - target);
+        uv += gv * v;
+    }
+    -(ux + uv)
+}
+
+/// [`feedback`] for four positions and four velocities: the same operations in the same
+/// order, so the same bits.
+#[inline(always)]
+fn feedback_3_masses(k: &[f64; 8], s: &[f64; 8], target: f64) -> f64 {
+    let mut ux = 0.0;
+    let mut uv = 0.0;
+    for j in 0..4 {
+        ux += k[j] * (s[j] - target);
+        uv += k[4 + j] * s[4 + j];
+    }
+    -(ux + uv)
 }
 
 #[cfg(test)]
@@ -282,6 +315,41 @@ mod tests {
         let idx = law.index();
         assert!(law.try_step(&[0.0; 7], r).is_err());
         assert!(law.try_step(&[f64::NAN; 8], r).is_err());
+        // One bad entry anywhere is refused, also where the gain is zero (0·∞ = NaN)
+        // and where two infinities of opposite sign meet.
+        let mut zero_gain = k;
+        zero_gain[5] = 0.0;
+        let mut law0 = StateFeedback::fixed(&zero_gain, 2.0).unwrap();
+        for i in 0..8 {
+            for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+                let mut e = s;
+                e[i] = bad;
+                assert!(law.try_step(&e, r).is_err(), "entry {i} = {bad}");
+                assert!(
+                    law0.try_step(&e, r).is_err(),
+                    "zero gain, entry {i} = {bad}"
+                );
+            }
+        }
+        let mut opposite = s;
+        opposite[0] = f64::INFINITY;
+        opposite[1] = f64::NEG_INFINITY;
+        assert!(law.try_step(&opposite, r).is_err());
+        assert_eq!(law0.index(), 0);
+        // The unrolled 3-mass sum and the general one agree to the bit (a 2-mass law
+        // takes the general path).
+        let k6 = [1.0, 2.0, 3.0, 10.0, 20.0, 30.0];
+        let s6 = [0.01, 0.02, 0.0, 0.01, 0.0, -0.01];
+        let general = -((1.0 * (0.01 - r) + 2.0 * (0.02 - r))
+            + 3.0 * (0.0 - r)
+            + ((10.0 * 0.01 + 20.0 * 0.0) + 30.0 * -0.01));
+        let c6 = StateFeedback::fixed(&k6, 2.0).unwrap().step(&s6, r);
+        assert_eq!(c6.current.to_bits(), general.to_bits());
+        let sum8 = -((((1.0 * (0.01 - r) + 2.0 * (0.02 - r)) + 3.0 * (0.0 - r))
+            + 4.0 * (-0.01 - r))
+            + (((10.0 * 0.01 + 20.0 * 0.0) + 30.0 * 0.0) + 40.0 * -0.01));
+        let c8 = StateFeedback::fixed(&k, 2.0).unwrap().step(&s, r);
+        assert_eq!(c8.current.to_bits(), sum8.to_bits());
         assert_eq!(law.step(&[0.0; 3], r), Command::default());
         assert_eq!(law.index(), idx);
         assert!(StateFeedback::fixed(&[1.0; 5], 2.0).is_err());

@@ -138,6 +138,7 @@ impl GainSchedule {
     }
 
     /// Gain row for step `k`: `K_k` for `k < N`, `K_∞` for `k ≥ N` (module docs).
+    #[inline]
     pub fn gain(&self, k: usize) -> &[f64] {
         if k < self.steps {
             &self.gains[k * self.dim..(k + 1) * self.dim]

@@ -76,7 +76,7 @@ impl ActuatorParams {
     /// Cogging force at position `x` (N).
     #[inline]
     pub fn cogging(&self, x: f64) -> f64 {
-        let (sin, cos) = (2.0 * std::f64::consts::PI * x / self.pitch).sin_cos();
+        let (sin, cos) = crate::turns::sin_cos_turns(x / self.pitch);
         self.cogging_sin * sin + self.cogging_cos * cos
     }
 

@@ -186,7 +186,6 @@ fn columns(run: &ActuatorRun<'_>, cfg: &ActuatorIdConfig) -> Columns {
     let mut sgn = vec![0.0; n];
     let mut sin = vec![0.0; n];
     let mut cos = vec![0.0; n];
-    let k2 = 2.0 * std::f64::consts::PI / cfg.pitch;
     for k in 0..n {
         let prev = if k == 0 {
             run.position[0]
@@ -195,9 +194,8 @@ fn columns(run: &ActuatorRun<'_>, cfg: &ActuatorIdConfig) -> Columns {
         };
         w[k] = (run.position[k] - prev) / cfg.ts;
         sgn[k] = smoothed_sign(w[k], cfg.sign_velocity);
-        let th = k2 * 0.5 * (run.position[k] + prev);
-        sin[k] = th.sin();
-        cos[k] = th.cos();
+        // The same basis the compensation evaluates online (`ActuatorParams::cogging`).
+        (sin[k], cos[k]) = crate::turns::sin_cos_turns(0.5 * (run.position[k] + prev) / cfg.pitch);
     }
     let t = |u: &[f64]| RegressorPath::apply(cfg.g_f, cfg.g, cfg.ts, u);
     Columns {

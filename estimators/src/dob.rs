@@ -15,11 +15,46 @@ use crate::filters::{exact_gamma, pole, LowPass};
 
 /// Disturbance observer on the nominal actuator.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(from = "DobWire", into = "DobWire")]
 pub struct DisturbanceObserver {
     kf: f64,
     mass: f64,
     gamma: f64,
+    /// `γ·m_mn`, once (the product the step would form first anyway; not logged).
+    gamma_mass: f64,
     lpf: LowPass,
+}
+
+/// What a [`DisturbanceObserver`] logs (`γ·m_mn` is recomputed on reading).
+#[derive(Serialize, Deserialize)]
+struct DobWire {
+    kf: f64,
+    mass: f64,
+    gamma: f64,
+    lpf: LowPass,
+}
+
+impl From<DobWire> for DisturbanceObserver {
+    fn from(w: DobWire) -> Self {
+        Self {
+            kf: w.kf,
+            mass: w.mass,
+            gamma: w.gamma,
+            gamma_mass: w.gamma * w.mass,
+            lpf: w.lpf,
+        }
+    }
+}
+
+impl From<DisturbanceObserver> for DobWire {
+    fn from(d: DisturbanceObserver) -> Self {
+        Self {
+            kf: d.kf,
+            mass: d.mass,
+            gamma: d.gamma,
+            lpf: d.lpf,
+        }
+    }
 }
 
 impl DisturbanceObserver {
@@ -30,6 +65,7 @@ impl DisturbanceObserver {
             kf: kf_nominal,
             mass: mass_nominal,
             gamma: exact_gamma(a, ts),
+            gamma_mass: exact_gamma(a, ts) * mass_nominal,
             lpf: LowPass::with_pole(a),
         }
     }
@@ -37,13 +73,13 @@ impl DisturbanceObserver {
     /// One sample (measured current, drive velocity) in, `d̂` out.
     #[inline]
     pub fn step(&mut self, current: f64, velocity: f64) -> f64 {
-        let gmv = self.gamma * self.mass * velocity;
+        let gmv = self.gamma_mass * velocity;
         self.lpf.step(self.kf * current + gmv) - gmv
     }
 
     /// The filter pole and `γ` (exact f64, for the log).
     pub fn coefficients(&self) -> (f64, f64) {
-        (self.lpf.a, self.gamma)
+        (self.lpf.pole(), self.gamma)
     }
 }
 

@@ -23,11 +23,43 @@ pub fn exact_gamma(a: f64, ts: f64) -> f64 {
 
 /// First-order low-pass `y_k = a·y_{k−1} + (1 − a)·u_k`; the first input initialises it.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(from = "LowPassWire", into = "LowPassWire")]
 pub struct LowPass {
     /// Pole `a`.
-    pub a: f64,
+    a: f64,
+    /// `1 − a`, once (not logged: derived from `a`).
+    b: f64,
     y: f64,
     primed: bool,
+}
+
+/// What a [`LowPass`] logs (the derived `1 − a` is recomputed on reading).
+#[derive(Serialize, Deserialize)]
+struct LowPassWire {
+    a: f64,
+    y: f64,
+    primed: bool,
+}
+
+impl From<LowPassWire> for LowPass {
+    fn from(w: LowPassWire) -> Self {
+        Self {
+            a: w.a,
+            b: 1.0 - w.a,
+            y: w.y,
+            primed: w.primed,
+        }
+    }
+}
+
+impl From<LowPass> for LowPassWire {
+    fn from(l: LowPass) -> Self {
+        Self {
+            a: l.a,
+            y: l.y,
+            primed: l.primed,
+        }
+    }
 }
 
 impl LowPass {
@@ -40,9 +72,15 @@ impl LowPass {
     pub fn with_pole(a: f64) -> Self {
         Self {
             a,
+            b: 1.0 - a,
             y: 0.0,
             primed: false,
         }
+    }
+
+    /// The pole `a`.
+    pub fn pole(&self) -> f64 {
+        self.a
     }
 
     /// Filter one sample.
@@ -52,7 +90,7 @@ impl LowPass {
             self.y = u;
             self.primed = true;
         } else {
-            self.y = self.a * self.y + (1.0 - self.a) * u;
+            self.y = self.a * self.y + self.b * u;
         }
         self.y
     }
@@ -118,7 +156,7 @@ impl FilteredAcceleration {
     pub fn new(g: f64, ts: f64) -> Self {
         let lpf = LowPass::new(g, ts);
         Self {
-            gamma: exact_gamma(lpf.a, ts),
+            gamma: exact_gamma(lpf.pole(), ts),
             lpf,
         }
     }

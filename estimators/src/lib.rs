@@ -11,6 +11,7 @@
 //! | [`rfob`] | reaction-force observer with friction/cogging compensation (§5) |
 //! | [`chain_id`] | the paper's rigid-manoeuvre chain estimate and the output-error fit (§6) |
 //! | [`state_observer`] | action–reaction state observers `arso`, `encoder`, `arso-exact` (§7) |
+//! | [`turns`] | bit-reproducible `sin`/`cos` of an angle in turns, the cogging basis (§4) |
 
 pub mod actuator;
 pub mod actuator_id;
@@ -19,6 +20,7 @@ pub mod dob;
 pub mod filters;
 pub mod rfob;
 pub mod state_observer;
+pub mod turns;
 
 pub use actuator::ActuatorParams;
 pub use dob::DisturbanceObserver;

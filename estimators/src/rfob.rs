@@ -26,7 +26,28 @@ pub enum RfobForm {
 
 /// Reaction-force observer.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(from = "RfobWire", into = "RfobWire")]
 pub struct ReactionForceObserver {
+    params: ActuatorParams,
+    compensate: bool,
+    form: RfobForm,
+    gamma: f64,
+    /// `γ·m̂`, once (the product the step would form first anyway; not logged).
+    gamma_mass: f64,
+    lpf: LowPass,
+    a_f: f64,
+    /// `1 − a_f`, once (not logged).
+    b_f: f64,
+    ts: f64,
+    prev_force: f64,
+    prev_position: Option<f64>,
+    path: f64,
+    parasitic: f64,
+}
+
+/// What a [`ReactionForceObserver`] logs (the derived products are recomputed on reading).
+#[derive(Serialize, Deserialize)]
+struct RfobWire {
     params: ActuatorParams,
     compensate: bool,
     form: RfobForm,
@@ -40,6 +61,44 @@ pub struct ReactionForceObserver {
     parasitic: f64,
 }
 
+impl From<RfobWire> for ReactionForceObserver {
+    fn from(w: RfobWire) -> Self {
+        Self {
+            params: w.params,
+            compensate: w.compensate,
+            form: w.form,
+            gamma: w.gamma,
+            gamma_mass: w.gamma * w.params.mass,
+            lpf: w.lpf,
+            a_f: w.a_f,
+            b_f: 1.0 - w.a_f,
+            ts: w.ts,
+            prev_force: w.prev_force,
+            prev_position: w.prev_position,
+            path: w.path,
+            parasitic: w.parasitic,
+        }
+    }
+}
+
+impl From<ReactionForceObserver> for RfobWire {
+    fn from(r: ReactionForceObserver) -> Self {
+        Self {
+            params: r.params,
+            compensate: r.compensate,
+            form: r.form,
+            gamma: r.gamma,
+            lpf: r.lpf,
+            a_f: r.a_f,
+            ts: r.ts,
+            prev_force: r.prev_force,
+            prev_position: r.prev_position,
+            path: r.path,
+            parasitic: r.parasitic,
+        }
+    }
+}
+
 impl ReactionForceObserver {
     /// Observer on the identified actuator with corner `g_reac` (rad/s).
     pub fn new(params: ActuatorParams, g_reac: f64, ts: f64, compensate: bool) -> Self {
@@ -49,8 +108,10 @@ impl ReactionForceObserver {
             compensate,
             form: RfobForm::Paper,
             gamma: exact_gamma(a, ts),
+            gamma_mass: exact_gamma(a, ts) * params.mass,
             lpf: LowPass::with_pole(a),
             a_f: 0.0,
+            b_f: 1.0,
             ts,
             prev_force: 0.0,
             prev_position: None,
@@ -71,6 +132,7 @@ impl ReactionForceObserver {
         let mut o = Self::new(params, g_reac, ts, compensate);
         o.form = RfobForm::Consistent;
         o.a_f = pole(g_f, ts);
+        o.b_f = 1.0 - o.a_f;
         o.lpf.step(0.0);
         o
     }
@@ -78,7 +140,7 @@ impl ReactionForceObserver {
     /// One sample (measured current, encoder position, drive velocity) in, `f̂_reac` out.
     #[inline]
     pub fn step(&mut self, current: f64, position: f64, velocity: f64) -> f64 {
-        let gmv = self.gamma * self.params.mass * velocity;
+        let gmv = self.gamma_mass * velocity;
         match self.form {
             RfobForm::Paper => {
                 let par = if self.compensate {
@@ -101,7 +163,7 @@ impl ReactionForceObserver {
                 let force = self.params.kf * current + par;
                 let avg = 0.5 * (force + self.prev_force);
                 self.prev_force = force;
-                self.path = self.a_f * self.path + (1.0 - self.a_f) * avg;
+                self.path = self.a_f * self.path + self.b_f * avg;
                 self.lpf.step(self.path + gmv) - gmv
             }
         }
@@ -130,7 +192,7 @@ impl ReactionForceObserver {
 
     /// The filter pole and `γ` (exact f64, for the log).
     pub fn coefficients(&self) -> (f64, f64) {
-        (self.lpf.a, self.gamma)
+        (self.lpf.pole(), self.gamma)
     }
 }
 

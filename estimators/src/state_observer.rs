@@ -108,6 +108,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::filters::{exact_gamma, pole};
 
+mod kernel;
+use kernel::{Kernel, Parts};
+
 /// Fraction `ε_r` of the encoder noise standard deviation that the `arso-exact` design
 /// keeps as measurement noise (the rest is the state the drive differentiates), so the
 /// otherwise noise-free measurement is well posed (module docs).
@@ -414,6 +417,8 @@ pub struct StateObserver {
     report: DesignReport,
     z: Vec<f64>,
     prior: Vec<f64>,
+    /// The fixed-size update for the common dimensions (built from the fields above).
+    kernel: Kernel,
 }
 
 /// Indices of the augmented states of `arso-exact` relative to the chain dimension.
@@ -698,34 +703,6 @@ fn predict(phi_cols: &[f64], gamma: &[f64], z: &[f64], u: f64, prior: &mut [f64]
     }
 }
 
-/// [`predict`] for a dimension known at compile time: the accumulators stay in
-/// registers. Same operations in the same order as [`predict`], so the same bits.
-#[inline]
-fn predict_fixed<const D: usize>(
-    phi_cols: &[f64],
-    gamma: &[f64],
-    z: &[f64],
-    u: f64,
-    prior: &mut [f64],
-) {
-    let (Some(gamma), Some(z)) = (gamma.get(..D), z.get(..D)) else {
-        return predict(phi_cols, gamma, z, u, prior);
-    };
-    let mut acc = [0.0f64; D];
-    for i in 0..D {
-        acc[i] = gamma[i] * u;
-    }
-    for (col, &zj) in phi_cols.chunks_exact(D).zip(z) {
-        let Ok(col) = <&[f64; D]>::try_from(col) else {
-            continue;
-        };
-        for i in 0..D {
-            acc[i] += col[i] * zj;
-        }
-    }
-    prior[..D].copy_from_slice(&acc);
-}
-
 /// Whether the output matrix is the single row `e_0` (the encoder alone).
 fn output_is_x0(c: &[f64], outputs: usize) -> bool {
     outputs == 1 && c.first() == Some(&1.0) && c[1..].iter().all(|&x| x == 0.0)
@@ -792,7 +769,9 @@ impl StateObserver {
             report,
             z: vec![0.0; nz],
             prior: vec![0.0; nz],
+            kernel: Kernel::General,
         };
+        obs.build_kernel();
         obs.reset_to(0.0);
         Ok(obs)
     }
@@ -864,7 +843,9 @@ impl StateObserver {
             report,
             z: vec![0.0; d],
             prior: vec![0.0; d],
+            kernel: Kernel::General,
         };
+        obs.build_kernel();
         obs.reset_to(0.0);
         Ok(obs)
     }
@@ -890,6 +871,21 @@ impl StateObserver {
         }
     }
 
+    /// (Re)build the fixed-size kernel from the stored coefficients.
+    fn build_kernel(&mut self) {
+        self.kernel = Kernel::new(
+            self.dim,
+            &Parts {
+                phi_cols: &self.phi_cols,
+                gamma: &self.gamma,
+                c: &self.c,
+                l: &self.l,
+                outputs: self.outputs,
+                y_is_x0: self.y_is_x0,
+            },
+        );
+    }
+
     /// Initialise at rest at `position`: every `x̂_j = position`, every `v̂_j = 0`, the
     /// low-passed reaction force 0; for `arso-exact` the previous encoder reading is
     /// `position` and the drive velocity 0 (a drive started at rest). The next
@@ -905,27 +901,49 @@ impl StateObserver {
 
     /// One sample: `ẑ⁻ = Φ_z·ẑ + Γ_z·u`, `u = i + f_comp/k̂f`, `ẑ = ẑ⁻ + L·(y − C·ẑ⁻)`;
     /// returns the chain estimate `[x̂0..x̂n, v̂0..v̂n]`. Allocation-free.
+    #[inline]
     pub fn step(&mut self, input: &ObserverInput) -> &[f64] {
-        let d = self.dim;
         let u = input.current + input.compensation_force / self.kf;
+        let y = [input.position, input.reaction_force];
+        match &self.kernel {
+            Kernel::Fixed8(k) => {
+                if let Ok(z) = <&mut [f64; 8]>::try_from(self.z.as_mut_slice()) {
+                    k.step(z, u, y);
+                    return &self.z[..self.chain_dim];
+                }
+            }
+            Kernel::Fixed9(k) => {
+                if let Ok(z) = <&mut [f64; 9]>::try_from(self.z.as_mut_slice()) {
+                    k.step(z, u, y);
+                    return &self.z[..self.chain_dim];
+                }
+            }
+            Kernel::Fixed12(k) => {
+                if let Ok(z) = <&mut [f64; 12]>::try_from(self.z.as_mut_slice()) {
+                    k.step(z, u, y);
+                    return &self.z[..self.chain_dim];
+                }
+            }
+            Kernel::General => {}
+        }
+        self.step_general(u, y)
+    }
+
+    /// [`StateObserver::step`] for any dimension, on the slices.
+    fn step_general(&mut self, u: f64, y: [f64; 2]) -> &[f64] {
+        let d = self.dim;
         // Column by column (`prior += Φ[:, j]·z_j`): the rows accumulate independently,
         // so the products pipeline instead of forming one long dependency chain per row.
         // The summation order is fixed, so the result is the same bits every time.
-        match d {
-            8 => predict_fixed::<8>(&self.phi_cols, &self.gamma, &self.z, u, &mut self.prior),
-            9 => predict_fixed::<9>(&self.phi_cols, &self.gamma, &self.z, u, &mut self.prior),
-            12 => predict_fixed::<12>(&self.phi_cols, &self.gamma, &self.z, u, &mut self.prior),
-            _ => predict(&self.phi_cols, &self.gamma, &self.z, u, &mut self.prior),
-        }
+        predict(&self.phi_cols, &self.gamma, &self.z, u, &mut self.prior);
         if self.y_is_x0 {
             // y = x0 alone (`encoder`): the innovation is one subtraction.
-            let innov = input.position - self.prior[0];
+            let innov = y[0] - self.prior[0];
             for ((z, &p), &l) in self.z.iter_mut().zip(&self.prior).zip(&self.l) {
                 *z = p + l * innov;
             }
             return &self.z[..self.chain_dim];
         }
-        let y = [input.position, input.reaction_force];
         let mut innov = [0.0f64; 2];
         for (r, inn) in innov.iter_mut().enumerate().take(self.outputs) {
             let row = &self.c[r * d..(r + 1) * d];
@@ -1138,6 +1156,67 @@ mod tests {
         assert!(StateObserver::design(&model, &arso).is_err());
         let empty = ChainModel::new(0.2, 4.0, ChainParams::uniform(0, 0.1, 1.0, 0.0));
         assert!(StateObserver::design(&empty, &spec).is_err());
+    }
+
+    #[test]
+    fn fixed_kernels_give_the_general_paths_bits() {
+        // The fixed-size kernels (AVX where the processor has it, and the baseline build)
+        // against the general slice code, for every variant on the 3-mass chain (8, 9 and
+        // 12 states); and the general code against the textbook update in nalgebra.
+        let (cfg, model) = lab_model();
+        for variant in ObserverVariant::ALL {
+            let designed =
+                StateObserver::design(&model, &ObserverSpec::for_rig(&cfg, variant)).unwrap();
+            let (fixed, avx) = designed.kernel.describe();
+            assert!(fixed, "{variant}: the lab chain must use a fixed kernel");
+            eprintln!("{variant}: fixed kernel, AVX {avx}");
+            let mut portable = designed.clone();
+            portable.kernel = designed.kernel.portable();
+            let mut general = designed.clone();
+            general.kernel = Kernel::General;
+            let mut fast = designed.clone();
+            let d = designed.dim;
+            let phi = DMatrix::from_row_slice(d, d, &designed.phi);
+            let gamma = DMatrix::from_row_slice(d, 1, &designed.gamma);
+            let c = DMatrix::from_row_slice(designed.outputs, d, &designed.c);
+            let l = DMatrix::from_row_slice(d, designed.outputs, &designed.l);
+            for o in [&mut fast, &mut portable, &mut general] {
+                o.reset_to(2e-3);
+            }
+            let mut z = DMatrix::from_column_slice(d, 1, &general.z);
+            for k in 0..3000 {
+                let t = k as f64 * 1e-3;
+                let input = ObserverInput {
+                    current: 0.4 * (13.0 * t).sin() + 0.1 * (57.0 * t).cos(),
+                    position: 2e-3 + 1e-6 * ((0.01 * (7.0 * t).sin()) / 1e-6).round(),
+                    velocity: 0.07 * (7.0 * t).cos(),
+                    reaction_force: 0.05 * (19.0 * t).sin(),
+                    compensation_force: 0.02 * (3.0 * t).cos(),
+                };
+                let bits = |o: &mut StateObserver| -> Vec<u64> {
+                    o.step(&input);
+                    o.augmented_state().iter().map(|x| x.to_bits()).collect()
+                };
+                let g = bits(&mut general);
+                assert_eq!(bits(&mut fast), g, "{variant} k={k}: fixed kernel");
+                assert_eq!(bits(&mut portable), g, "{variant} k={k}: baseline build");
+                let u = input.current + input.compensation_force / designed.kf;
+                let prior = &phi * &z + &gamma * u;
+                let y = DMatrix::from_column_slice(
+                    designed.outputs,
+                    1,
+                    &[input.position, input.reaction_force][..designed.outputs],
+                );
+                z = &prior + &l * (y - &c * &prior);
+                for (i, (&gi, &zi)) in general.z.iter().zip(z.iter()).enumerate() {
+                    let scale = zi.abs().max(1e-6);
+                    assert!(
+                        (gi - zi).abs() <= 1e-9 * scale,
+                        "{variant} k={k} state {i}: {gi} vs {zi}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]

@@ -17,7 +17,10 @@ fn main() {
             s
         })
         .collect();
-    let design = Design::new(PipelineParams::from_truth(&cfg)).expect("design");
+    let mut params = PipelineParams::from_truth(&cfg);
+    // COMPENSATE=0: without the friction/cogging compensation.
+    params.compensate = std::env::var("COMPENSATE").map_or(true, |v| v != "0");
+    let design = Design::new(params).expect("design");
     let mut pipe = design.pipeline(LawKind::Lqr, 0.015).expect("pipeline");
     let t0 = std::time::Instant::now();
     let reps: usize = std::env::var("REPS")

@@ -35,9 +35,23 @@ pub enum LawCoefficients {
     Off,
 }
 
+/// Revision of the per-sample arithmetic (the order and kind of floating-point operations
+/// in `step`). Logs carry the revision that wrote them; a log of another revision replays,
+/// but its `--verify` cannot match bit for bit. 1: the platform's `sin_cos` in the cogging
+/// compensation (logs without the field); 2: the table-based
+/// [`sin_cos_turns`](flexlab_estimators::turns::sin_cos_turns).
+pub const NUMERICS_REVISION: u32 = 2;
+
+fn legacy_numerics() -> u32 {
+    1
+}
+
 /// A pipeline's complete coefficient set (and its initial filter states).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PipelineCoefficients {
+    /// [`NUMERICS_REVISION`] of the build that wrote them.
+    #[serde(default = "legacy_numerics")]
+    pub numerics: u32,
     /// The parameters it was designed from (for people; not used to rebuild).
     pub params: Option<PipelineParams>,
     /// Disturbance observer, initial state included.
@@ -120,6 +134,7 @@ impl Pipeline {
             ControlLaw::Off => LawCoefficients::Off,
         };
         PipelineCoefficients {
+            numerics: NUMERICS_REVISION,
             params: self.params.clone(),
             dob: self.dob,
             rfob: self.rfob,

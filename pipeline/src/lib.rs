@@ -13,7 +13,7 @@ pub mod online;
 pub mod sim;
 pub mod trace;
 
-pub use coefficients::{LawCoefficients, PipelineCoefficients};
+pub use coefficients::{LawCoefficients, PipelineCoefficients, NUMERICS_REVISION};
 pub use design::{Design, DesignError, LawKind, PipelineParams};
 pub use online::{ControlLaw, Pipeline, PipelineOutput};
 pub use trace::Trace;

@@ -55,3 +55,30 @@ fn corrupted_coefficients_are_errors() {
     c.observer_state.pop();
     assert!(Pipeline::from_coefficients(&c).is_err());
 }
+
+#[test]
+fn the_log_format_carries_the_numerics_revision_and_no_derived_values() {
+    let cfg = RigConfig::lab();
+    let design = Design::new(PipelineParams::from_truth(&cfg)).unwrap();
+    let c = design
+        .pipeline(LawKind::Lqr, cfg.target)
+        .unwrap()
+        .coefficients();
+    let mut json: serde_json::Value = serde_json::to_value(&c).unwrap();
+    assert_eq!(json["numerics"], flexlab_pipeline::NUMERICS_REVISION);
+    let text = json.to_string();
+    for derived in ["\"b\":", "gamma_mass", "b_f"] {
+        assert!(!text.contains(derived), "{derived} must not be logged");
+    }
+    // A log written before the revision existed reads as revision 1, same values.
+    json.as_object_mut().unwrap().remove("numerics");
+    let legacy: PipelineCoefficients = serde_json::from_value(json).unwrap();
+    assert_eq!(legacy.numerics, 1);
+    assert_eq!(
+        PipelineCoefficients {
+            numerics: c.numerics,
+            ..legacy
+        },
+        c
+    );
+}

@@ -10,7 +10,7 @@ use std::path::Path;
 
 use flexlab_estimators::state_observer::ObserverVariant;
 use flexlab_model::RigConfig;
-use flexlab_pipeline::{Design, LawKind, PipelineCoefficients, PipelineParams};
+use flexlab_pipeline::{Design, LawKind, PipelineCoefficients, PipelineParams, NUMERICS_REVISION};
 use flexlab_recorder::{metadata, ReadError, RecordedMessage, SessionReader};
 use flexlab_schemas::{
     ActuatorEncoder, AuxEncoders, ControllerEstimate, CurrentCommand, MotorCurrent, Topic,
@@ -290,6 +290,14 @@ pub fn replay_file(
             // Coefficients come from metadata written before the first sample.
             let (c, src) = coefficients(&file, reader.metadata(), opts, &mut report.warnings)?;
             report.params_source = src;
+            if report.params_source == ParamsSource::Logged && c.numerics != NUMERICS_REVISION {
+                report.warnings.push(format!(
+                    "{file}: logged by a pipeline of numerics revision {} (this build: \
+                     {NUMERICS_REVISION}); the replay uses the logged coefficients, but a bit-exact \
+                     verification can only match a log of the same revision",
+                    c.numerics
+                ));
+            }
             // Percentages refer to the session's step: the logged target, else the rig's.
             let rig_target = meta_value(reader.metadata(), metadata::RIG, "toml")
                 .and_then(|t| RigConfig::from_toml(t, &file).ok())

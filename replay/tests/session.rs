@@ -19,10 +19,20 @@ fn temp(name: &str) -> PathBuf {
 
 /// An online LQR session of `samples` samples, logged like `flexlab control --record`.
 fn write_online(path: &Path, samples: u64) -> RigConfig {
+    write_online_with(path, samples, |_| {})
+}
+
+/// [`write_online`] with the logged coefficients changed by `tweak` first.
+fn write_online_with(
+    path: &Path,
+    samples: u64,
+    tweak: impl FnOnce(&mut flexlab_pipeline::PipelineCoefficients),
+) -> RigConfig {
     let cfg = RigConfig::lab();
     let design = Design::new(PipelineParams::from_truth(&cfg)).unwrap();
     let mut pipe = design.pipeline(LawKind::Lqr, cfg.target).unwrap();
-    let coefficients = pipe.coefficients();
+    let mut coefficients = pipe.coefficients();
+    tweak(&mut coefficients);
     let mut log = SessionLog::create(
         path,
         "lab1",
@@ -100,6 +110,22 @@ fn online_session_verifies_bit_for_bit() {
     .unwrap();
     assert_eq!(report, again);
     let _ = cfg;
+}
+
+#[test]
+fn a_log_of_another_numerics_revision_says_so() {
+    let path = temp("revision");
+    write_online_with(&path, 300, |c| c.numerics = 1);
+    let report = replay_file(&path, &ReplayOptions::default(), |_| {}).unwrap();
+    let w = report.warnings.join("\n");
+    assert!(
+        w.contains("numerics revision 1") && w.contains("revision.mcap"),
+        "{w}"
+    );
+    let path = temp("same-revision");
+    write_online(&path, 300);
+    let report = replay_file(&path, &ReplayOptions::default(), |_| {}).unwrap();
+    assert!(report.warnings.is_empty(), "{:?}", report.warnings);
 }
 
 #[test]
