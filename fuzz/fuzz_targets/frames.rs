@@ -11,16 +11,18 @@ fuzz_target!(|data: &[u8]| {
     for (n, c) in data.chunks_exact(4).enumerate() {
         let index = u64::from(u16::from_le_bytes([c[0], c[1]]));
         let value = f64::from(c[2] as i8) / 7.0;
+        let aux = vec![value; (c[3] % 5) as usize];
         let signal = match c[3] % 3 {
             0 => Signal::Current(value),
             1 => Signal::Encoder { position: value, velocity: -value },
-            _ => Signal::Aux(vec![value; (c[3] % 5) as usize]),
+            _ => Signal::Aux(&aux),
         };
         a.push(index, index * 1000, signal, RecordRef { channel: "fuzz".into(), record: n as u64 });
         while let Some(e) = a.pop() {
             if let Event::Frame(f) = e {
                 assert!(last.is_none_or(|l| f.index > l), "frames out of order");
                 last = Some(f.index);
+                a.recycle(f);
             }
         }
     }

@@ -7,8 +7,12 @@
 //! file, the channel, the message number and the byte offset of the record; nothing in the
 //! file can make the reader panic or allocate more than the file's size (plus one chunk's
 //! declared size, capped at [`MAX_CHUNK_BYTES`]).
+//!
+//! Two ways to consume it: [`SessionReader::next_view`] lends each message as a
+//! [`MessageView`] borrowing the decompressed chunk (no copy, no allocation per message:
+//! the replay's hot path), and the [`Iterator`] yields owned [`RecordedMessage`]s.
 
-use std::collections::{BTreeMap, BTreeSet, HashMap, VecDeque};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::fmt;
 use std::fs::File;
 use std::io::{BufReader, Read, Seek, SeekFrom};
@@ -183,6 +187,59 @@ impl RecordedMessage {
     }
 }
 
+/// One message lent by [`SessionReader::next_view`]: the payload borrows the reader's
+/// decompressed chunk and is valid until the next call.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MessageView<'a> {
+    pub channel: &'a Arc<ChannelInfo>,
+    /// MCAP sequence (per-channel counter).
+    pub sequence: u32,
+    /// Rig sample index (from the payload).
+    pub index: u64,
+    /// Sample time (ns) = MCAP `publish_time`.
+    pub time_ns: u64,
+    /// Receive time (ns) = MCAP `log_time`.
+    pub log_time_ns: u64,
+    /// The encoded protobuf.
+    pub payload: &'a [u8],
+    /// Message number in the file (0-based, file order).
+    pub number: u64,
+}
+
+impl MessageView<'_> {
+    /// The topic.
+    pub fn topic(&self) -> Topic {
+        self.channel.topic
+    }
+
+    /// An owned copy.
+    pub fn to_owned(&self) -> RecordedMessage {
+        RecordedMessage {
+            channel: self.channel.clone(),
+            sequence: self.sequence,
+            index: self.index,
+            time_ns: self.time_ns,
+            log_time_ns: self.log_time_ns,
+            payload: self.payload.to_vec(),
+            number: self.number,
+        }
+    }
+}
+
+/// A validated message of the current buffer (offsets into it).
+#[derive(Debug, Clone, Copy)]
+struct ViewMeta {
+    /// Index into `channel_order`.
+    channel: usize,
+    sequence: u32,
+    index: u64,
+    time_ns: u64,
+    log_time_ns: u64,
+    start: usize,
+    end: usize,
+    number: u64,
+}
+
 struct SchemaInfo {
     name: String,
     encoding: String,
@@ -207,7 +264,14 @@ struct State {
     channels: HashMap<u16, Arc<ChannelInfo>>,
     channel_order: Vec<Arc<ChannelInfo>>,
     metadata: Vec<Metadata>,
-    pending: VecDeque<RecordedMessage>,
+    /// Channel id → index into `channel_order` (the per-message lookup).
+    by_id: Vec<Option<usize>>,
+    /// The decompressed records of the current chunk (or a copied top-level message),
+    /// reused from chunk to chunk.
+    buf: Vec<u8>,
+    /// Its messages, all validated before the first is lent; `next` is the next to lend.
+    views: Vec<ViewMeta>,
+    next: usize,
     damaged: Vec<ReadError>,
     /// One zstd context for every chunk (creating one per chunk costs more than the
     /// decompression of a small chunk).
@@ -267,7 +331,10 @@ impl<R: Read + Seek> SessionReader<R> {
                 channels: HashMap::new(),
                 channel_order: Vec::new(),
                 metadata: Vec::new(),
-                pending: VecDeque::new(),
+                by_id: Vec::new(),
+                buf: Vec::new(),
+                views: Vec::new(),
+                next: 0,
                 damaged: Vec::new(),
                 zstd: None,
             },
@@ -394,10 +461,11 @@ impl<R: Read + Seek> SessionReader<R> {
         }
     }
 
-    fn next_inner(&mut self) -> Option<Result<RecordedMessage, ReadError>> {
+    /// Make `st.views[st.next]` the next message: `Some(Ok(()))` when one is ready.
+    fn fill(&mut self) -> Option<Result<(), ReadError>> {
         loop {
-            if let Some(m) = self.st.pending.pop_front() {
-                return Some(Ok(m));
+            if self.st.next < self.st.views.len() {
+                return Some(Ok(()));
             }
             if self.done {
                 return None;
@@ -439,13 +507,35 @@ impl<R: Read + Seek> SessionReader<R> {
             }
         }
     }
+
+    /// The next message, lent without a copy (module docs); `None` at the end.
+    pub fn next_view(&mut self) -> Option<Result<MessageView<'_>, ReadError>> {
+        match self.fill()? {
+            Ok(()) => {}
+            Err(e) => return Some(Err(e)),
+        }
+        let st = &mut self.st;
+        let m = st.views[st.next];
+        st.next += 1;
+        let channel = st.channel_order.get(m.channel)?;
+        let payload = st.buf.get(m.start..m.end)?;
+        Some(Ok(MessageView {
+            channel,
+            sequence: m.sequence,
+            index: m.index,
+            time_ns: m.time_ns,
+            log_time_ns: m.log_time_ns,
+            payload,
+            number: m.number,
+        }))
+    }
 }
 
 impl<R: Read + Seek> Iterator for SessionReader<R> {
     type Item = Result<RecordedMessage, ReadError>;
 
     fn next(&mut self) -> Option<Self::Item> {
-        self.next_inner()
+        Some(self.next_view()?.map(|v| v.to_owned()))
     }
 }
 
@@ -546,9 +636,19 @@ impl State {
                 chunk: Some(chunk_no),
                 ..loc
             };
-            let out = self.decode_chunk(data, &loc)?;
-            self.messages += out.len() as u64;
-            self.pending.extend(out);
+            self.load_chunk(data, &loc)?;
+            return Ok(());
+        }
+        if matches!(
+            opcode,
+            op::MESSAGE_INDEX
+                | op::CHUNK_INDEX
+                | op::ATTACHMENT_INDEX
+                | op::METADATA_INDEX
+                | op::STATISTICS
+                | op::SUMMARY_OFFSET
+        ) {
+            // Indexes and statistics: a front-to-back reader needs none of them.
             return Ok(());
         }
         let record = mcap::parse_record(opcode, data)
@@ -561,9 +661,19 @@ impl State {
             Record::Metadata(m) => self.metadata.push(m),
             Record::Schema { .. } | Record::Channel(_) => self.register(record, &loc)?,
             Record::Message { header, data } => {
-                let m = self.message(header, &data, &loc, self.messages)?;
+                // Outside chunks: the message gets the buffer to itself.
+                self.views.clear();
+                self.next = 0;
+                self.buf.clear();
+                self.buf.extend_from_slice(&data);
+                let m = self.message(
+                    &MessageHead::from(&header),
+                    (0, self.buf.len()),
+                    &loc,
+                    self.messages,
+                )?;
+                self.views.push(m);
                 self.messages += 1;
-                self.pending.push_back(m);
             }
             _ => {}
         }
@@ -631,6 +741,11 @@ impl State {
                     return Ok(());
                 }
                 self.channels.insert(ch.id, info.clone());
+                let slot = usize::from(ch.id);
+                if self.by_id.len() <= slot {
+                    self.by_id.resize(slot + 1, None);
+                }
+                self.by_id[slot] = Some(self.channel_order.len());
                 self.channel_order.push(info);
             }
             _ => {}
@@ -638,14 +753,20 @@ impl State {
         Ok(())
     }
 
+    /// Validate one message whose payload is `buf[span.0..span.1]`.
     fn message(
         &self,
-        header: mcap::records::MessageHeader,
-        data: &[u8],
+        header: &MessageHead,
+        span: (usize, usize),
         loc: &Location,
         number: u64,
-    ) -> Result<RecordedMessage, ReadError> {
-        let Some(channel) = self.channels.get(&header.channel_id) else {
+    ) -> Result<ViewMeta, ReadError> {
+        let slot = self
+            .by_id
+            .get(usize::from(header.channel_id))
+            .copied()
+            .flatten();
+        let Some(channel) = slot else {
             return Err(ReadError::UnknownChannel {
                 file: self.file.clone(),
                 location: Box::new(Location {
@@ -655,33 +776,44 @@ impl State {
                 channel_id: header.channel_id,
             });
         };
+        let data = self.buf.get(span.0..span.1).unwrap_or_default();
         let stamp = peek_stamp(data).map_err(|e| {
             self.corrupt(
                 Location {
-                    channel: Some(channel.key.clone()),
+                    channel: self.channel_order.get(channel).map(|c| c.key.clone()),
                     message: Some(number),
                     ..loc.clone()
                 },
                 e.to_string(),
             )
         })?;
-        Ok(RecordedMessage {
-            channel: channel.clone(),
+        Ok(ViewMeta {
+            channel,
             sequence: header.sequence,
             index: stamp.index,
             time_ns: header.publish_time,
             log_time_ns: header.log_time,
-            payload: data.to_vec(),
+            start: span.0,
+            end: span.1,
             number,
         })
     }
 
-    /// Decompress, check and parse a whole chunk.
-    fn decode_chunk(
-        &mut self,
-        data: &[u8],
-        loc: &Location,
-    ) -> Result<Vec<RecordedMessage>, ReadError> {
+    /// Decompress, check and parse a whole chunk into `buf` and `views`; on any error
+    /// nothing of it is lent.
+    fn load_chunk(&mut self, data: &[u8], loc: &Location) -> Result<(), ReadError> {
+        self.views.clear();
+        self.next = 0;
+        let result = self.load_chunk_inner(data, loc);
+        if result.is_err() {
+            self.views.clear();
+        } else {
+            self.messages += self.views.len() as u64;
+        }
+        result
+    }
+
+    fn load_chunk_inner(&mut self, data: &[u8], loc: &Location) -> Result<(), ReadError> {
         let record = mcap::parse_record(op::CHUNK, data)
             .map_err(|e| self.corrupt(loc.clone(), format!("chunk header: {e}")))?;
         let Record::Chunk { header, data } = record else {
@@ -697,28 +829,35 @@ impl State {
             ));
         }
         let size = header.uncompressed_size as usize;
-        let records: std::borrow::Cow<'_, [u8]> = match header.compression.as_str() {
-            "" => data,
+        let mut buf = std::mem::take(&mut self.buf);
+        buf.clear();
+        let unpacked = match header.compression.as_str() {
+            "" => {
+                buf.extend_from_slice(&data);
+                Ok(())
+            }
             "zstd" => {
                 if self.zstd.is_none() {
-                    let d = zstd::bulk::Decompressor::new()
-                        .map_err(|e| self.corrupt(loc.clone(), format!("zstd: {e}")))?;
-                    self.zstd = Some(d);
+                    match zstd::bulk::Decompressor::new() {
+                        Ok(d) => self.zstd = Some(d),
+                        Err(e) => {
+                            self.buf = buf;
+                            return Err(self.corrupt(loc.clone(), format!("zstd: {e}")));
+                        }
+                    }
                 }
-                let out = match self.zstd.as_mut() {
-                    Some(d) => d.decompress(&data, size),
-                    None => zstd::bulk::decompress(&data, size),
-                };
-                out.map_err(|e| self.corrupt(loc.clone(), format!("zstd: {e}")))?
-                    .into()
+                buf.reserve(size);
+                match self.zstd.as_mut() {
+                    Some(d) => d.decompress_to_buffer(&data, &mut buf).map(|_| ()),
+                    None => Ok(()),
+                }
+                .map_err(|e| format!("zstd: {e}"))
             }
-            other => {
-                return Err(self.corrupt(
-                    loc.clone(),
-                    format!("unsupported chunk compression `{other}`"),
-                ))
-            }
+            other => Err(format!("unsupported chunk compression `{other}`")),
         };
+        self.buf = buf;
+        unpacked.map_err(|what| self.corrupt(loc.clone(), what))?;
+        let records = &self.buf;
         if records.len() != size {
             return Err(self.corrupt(
                 loc.clone(),
@@ -729,9 +868,9 @@ impl State {
             ));
         }
         if header.uncompressed_crc != 0 {
-            let crc = crc32fast::hash(&records);
+            let crc = crc32fast::hash(records);
             if crc != header.uncompressed_crc {
-                let (channels, messages) = self.scan(&records);
+                let (channels, messages) = self.scan(records);
                 return Err(self.corrupt(
                     Location {
                         channels,
@@ -745,34 +884,44 @@ impl State {
                 ));
             }
         }
-        let mut out = Vec::new();
         let mut pos = 0usize;
         let mut n = 0u64;
-        while pos < records.len() {
-            let rloc = Location {
-                chunk_record: Some(n),
-                ..loc.clone()
-            };
-            let (opcode, body, next) = split_record(&records, pos).ok_or_else(|| {
-                self.corrupt(
-                    rloc.clone(),
+        let rloc = |n: u64| Location {
+            chunk_record: Some(n),
+            ..loc.clone()
+        };
+        while pos < self.buf.len() {
+            let Some((opcode, (start, end), next)) = split_record(&self.buf, pos) else {
+                return Err(self.corrupt(
+                    rloc(n),
                     format!("record at chunk byte {pos} overruns the chunk"),
-                )
-            })?;
-            let record = mcap::parse_record(opcode, body)
-                .map_err(|e| self.corrupt(rloc.clone(), format!("{}: {e}", opcode_name(opcode))))?;
-            match record {
-                Record::Schema { .. } | Record::Channel(_) => self.register(record, &rloc)?,
-                Record::Message { header, data } => {
-                    let number = self.messages + out.len() as u64;
-                    out.push(self.message(header, &data, &rloc, number)?);
-                }
-                _ => {}
+                ));
+            };
+            if opcode == op::MESSAGE {
+                // The message header by hand (the hot path): channel, sequence, log and
+                // publish time, then the payload.
+                let Some(head) = MessageHead::parse(&self.buf[start..end]) else {
+                    return Err(self.corrupt(
+                        rloc(n),
+                        format!(
+                            "message: record of {} bytes is shorter than a message header",
+                            end - start
+                        ),
+                    ));
+                };
+                let number = self.messages + self.views.len() as u64;
+                let m = self.message(&head, (start + MessageHead::LEN, end), &rloc(n), number)?;
+                self.views.push(m);
+            } else if opcode == op::SCHEMA || opcode == op::CHANNEL {
+                let body = self.buf[start..end].to_vec();
+                let record = mcap::parse_record(opcode, &body)
+                    .map_err(|e| self.corrupt(rloc(n), format!("{}: {e}", opcode_name(opcode))))?;
+                self.register(record, &rloc(n))?;
             }
             pos = next;
             n += 1;
         }
-        Ok(out)
+        Ok(())
     }
 
     /// Best effort: the channels and message count of a chunk's records.
@@ -781,8 +930,8 @@ impl State {
         let mut seen = BTreeSet::new();
         let mut count = 0;
         let mut pos = 0;
-        while let Some((opcode, body, next)) = split_record(records, pos) {
-            match mcap::parse_record(opcode, body) {
+        while let Some((opcode, (start, end), next)) = split_record(records, pos) {
+            match mcap::parse_record(opcode, &records[start..end]) {
                 Ok(Record::Channel(ch)) => {
                     local.insert(ch.id, ch.topic);
                 }
@@ -804,16 +953,53 @@ impl State {
     }
 }
 
-/// `(opcode, body, next position)` of the record at `pos`, if it fits.
-fn split_record(buf: &[u8], pos: usize) -> Option<(u8, &[u8], usize)> {
+/// `(opcode, body span, next position)` of the record at `pos`, if it fits.
+fn split_record(buf: &[u8], pos: usize) -> Option<(u8, (usize, usize), usize)> {
     let head = buf.get(pos..pos.checked_add(9)?)?;
     let mut len = [0u8; 8];
     len.copy_from_slice(&head[1..]);
     let len = usize::try_from(u64::from_le_bytes(len)).ok()?;
     let start = pos + 9;
     let end = start.checked_add(len)?;
-    let body = buf.get(start..end)?;
-    Some((head[0], body, end))
+    buf.get(start..end)?;
+    Some((head[0], (start, end), end))
+}
+
+/// The fixed part of an MCAP message record.
+#[derive(Debug, Clone, Copy)]
+struct MessageHead {
+    channel_id: u16,
+    sequence: u32,
+    log_time: u64,
+    publish_time: u64,
+}
+
+impl MessageHead {
+    /// Bytes before the payload.
+    const LEN: usize = 2 + 4 + 8 + 8;
+
+    fn parse(body: &[u8]) -> Option<Self> {
+        let head: &[u8; Self::LEN] = body.get(..Self::LEN)?.try_into().ok()?;
+        let [c0, c1, s0, s1, s2, s3, l0, l1, l2, l3, l4, l5, l6, l7, p0, p1, p2, p3, p4, p5, p6, p7] =
+            *head;
+        Some(Self {
+            channel_id: u16::from_le_bytes([c0, c1]),
+            sequence: u32::from_le_bytes([s0, s1, s2, s3]),
+            log_time: u64::from_le_bytes([l0, l1, l2, l3, l4, l5, l6, l7]),
+            publish_time: u64::from_le_bytes([p0, p1, p2, p3, p4, p5, p6, p7]),
+        })
+    }
+}
+
+impl From<&mcap::records::MessageHeader> for MessageHead {
+    fn from(h: &mcap::records::MessageHeader) -> Self {
+        Self {
+            channel_id: h.channel_id,
+            sequence: h.sequence,
+            log_time: h.log_time,
+            publish_time: h.publish_time,
+        }
+    }
 }
 
 /// A whole session in memory.

@@ -12,19 +12,31 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-/// One decoded record's content.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Signal {
+/// One decoded record's content, borrowed from the decoder (the assembler copies what it
+/// keeps into buffers it reuses, so reassembly allocates nothing per sample).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Signal<'a> {
     /// Measured motor current (A).
     Current(f64),
     /// Actuator encoder position (m) and drive velocity (m/s).
     Encoder { position: f64, velocity: f64 },
     /// Auxiliary encoder positions (m), ground truth.
-    Aux(Vec<f64>),
+    Aux(&'a [f64]),
     /// Logged current command.
     Command { current: f64, saturated: bool },
     /// Logged controller estimate.
-    Estimate(LoggedEstimate),
+    Estimate(EstimateRef<'a>),
+}
+
+/// A logged controller estimate as decoded (see [`LoggedEstimate`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EstimateRef<'a> {
+    pub disturbance: f64,
+    pub reaction_force: f64,
+    pub state: &'a [f64],
+    pub command: f64,
+    pub mode: &'a str,
+    pub target: Option<f64>,
 }
 
 /// What online control logged at one sample.
@@ -154,7 +166,13 @@ pub struct FrameAssembler {
     highest: Option<u64>,
     last_time: Option<u64>,
     out: std::collections::VecDeque<Event>,
+    /// Buffers of frames handed back with [`FrameAssembler::recycle`].
+    spare_aux: Vec<Vec<f64>>,
+    spare_estimates: Vec<LoggedEstimate>,
 }
+
+/// Spare buffers kept at most (a window's worth is all reassembly ever holds).
+const MAX_SPARE: usize = 256;
 
 impl FrameAssembler {
     /// An assembler releasing a sample once a record `window` samples later was seen.
@@ -166,11 +184,49 @@ impl FrameAssembler {
             highest: None,
             last_time: None,
             out: std::collections::VecDeque::new(),
+            spare_aux: Vec::new(),
+            spare_estimates: Vec::new(),
         }
     }
 
+    /// Hand a released frame back so its buffers serve the next samples (optional: a
+    /// frame not handed back is simply dropped).
+    pub fn recycle(&mut self, frame: Frame) {
+        if let Some(mut aux) = frame.aux {
+            if self.spare_aux.len() < MAX_SPARE {
+                aux.clear();
+                self.spare_aux.push(aux);
+            }
+        }
+        if let Some(e) = frame.estimate {
+            if self.spare_estimates.len() < MAX_SPARE {
+                self.spare_estimates.push(e);
+            }
+        }
+    }
+
+    fn aux_buffer(&mut self, values: &[f64]) -> Vec<f64> {
+        let mut v = self.spare_aux.pop().unwrap_or_default();
+        v.clear();
+        v.extend_from_slice(values);
+        v
+    }
+
+    fn estimate_buffer(&mut self, e: &EstimateRef<'_>) -> LoggedEstimate {
+        let mut out = self.spare_estimates.pop().unwrap_or_default();
+        out.disturbance = e.disturbance;
+        out.reaction_force = e.reaction_force;
+        out.state.clear();
+        out.state.extend_from_slice(e.state);
+        out.command = e.command;
+        out.mode.clear();
+        out.mode.push_str(e.mode);
+        out.target = e.target;
+        out
+    }
+
     /// Feed one record.
-    pub fn push(&mut self, index: u64, time_ns: u64, signal: Signal, at: RecordRef) {
+    pub fn push(&mut self, index: u64, time_ns: u64, signal: Signal<'_>, at: RecordRef) {
         self.push_with(index, time_ns, signal, || at)
     }
 
@@ -180,7 +236,7 @@ impl FrameAssembler {
         &mut self,
         index: u64,
         time_ns: u64,
-        signal: Signal,
+        signal: Signal<'_>,
         at: impl FnOnce() -> RecordRef,
     ) {
         let finite = match &signal {
@@ -209,27 +265,34 @@ impl FrameAssembler {
         } else {
             self.next = Some(index);
         }
+        // Copy what the record carries into a reused buffer only if the slot is free.
+        let taken = self.pending.get(&index).is_some_and(|p| match signal {
+            Signal::Current(_) => p.current.is_some(),
+            Signal::Encoder { .. } => p.encoder.is_some(),
+            Signal::Aux(_) => p.aux.is_some(),
+            Signal::Command { .. } => p.command.is_some(),
+            Signal::Estimate(_) => p.estimate.is_some(),
+        });
+        let aux = match (&signal, taken) {
+            (Signal::Aux(v), false) => Some(self.aux_buffer(v)),
+            _ => None,
+        };
+        let estimate = match (&signal, taken) {
+            (Signal::Estimate(e), false) => Some(self.estimate_buffer(e)),
+            _ => None,
+        };
         let p = self.pending.entry(index).or_default();
         p.time_ns = time_ns;
-        fn keep_first<T>(slot: &mut Option<T>, v: T) -> bool {
-            if slot.is_some() {
-                true
-            } else {
-                *slot = Some(v);
-                false
+        if !taken {
+            match signal {
+                Signal::Current(c) => p.current = Some(c),
+                Signal::Encoder { position, velocity } => p.encoder = Some((position, velocity)),
+                Signal::Aux(_) => p.aux = aux,
+                Signal::Command { current, saturated } => p.command = Some((current, saturated)),
+                Signal::Estimate(_) => p.estimate = estimate,
             }
         }
-        let dup = match signal {
-            Signal::Current(c) => keep_first(&mut p.current, c),
-            Signal::Encoder { position, velocity } => {
-                keep_first(&mut p.encoder, (position, velocity))
-            }
-            Signal::Aux(v) => keep_first(&mut p.aux, v),
-            Signal::Command { current, saturated } => {
-                keep_first(&mut p.command, (current, saturated))
-            }
-            Signal::Estimate(e) => keep_first(&mut p.estimate, e),
-        };
+        let dup = taken;
         if dup {
             self.out
                 .push_back(Event::Issue(Issue::Duplicate { index, at: at() }));

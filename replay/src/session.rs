@@ -11,14 +11,14 @@ use std::path::Path;
 use flexlab_estimators::state_observer::ObserverVariant;
 use flexlab_model::RigConfig;
 use flexlab_pipeline::{Design, LawKind, PipelineCoefficients, PipelineParams, NUMERICS_REVISION};
-use flexlab_recorder::{metadata, ReadError, RecordedMessage, SessionReader};
+use flexlab_recorder::{metadata, MessageView, ReadError, SessionReader};
 use flexlab_schemas::{
     ActuatorEncoder, AuxEncoders, ControllerEstimate, CurrentCommand, MotorCurrent, Topic,
 };
 use serde::{Deserialize, Serialize};
 
 use crate::engine::{EngineError, ReplayEngine, ReplaySummary, ReplayedSample};
-use crate::frames::{Event, FrameAssembler, Issue, LoggedEstimate, RecordRef, Signal};
+use crate::frames::{EstimateRef, Event, FrameAssembler, Issue, RecordRef, Signal};
 
 /// Metadata record with the online pipeline's coefficients (`coefficients`: JSON).
 pub const PIPELINE_METADATA: &str = "flexlab.pipeline";
@@ -96,45 +96,59 @@ impl ReplayReport {
     }
 }
 
-fn signal(m: &RecordedMessage) -> Result<Option<Signal>, String> {
-    let bad = |e: prost::DecodeError| format!("undecodable payload: {e}");
-    let missing = |f: &str| format!("field `{f}` missing");
-    Ok(Some(match m.topic() {
-        Topic::ActuatorCurrent => {
-            let x: MotorCurrent = m.decode().map_err(bad)?;
-            Signal::Current(x.current.ok_or_else(|| missing("current"))?)
-        }
-        Topic::ActuatorEncoder => {
-            let x: ActuatorEncoder = m.decode().map_err(bad)?;
-            Signal::Encoder {
-                position: x.position.ok_or_else(|| missing("position"))?,
-                velocity: x.velocity.ok_or_else(|| missing("velocity"))?,
+/// Decodes payloads into messages it keeps and reuses, so a replay allocates nothing per
+/// record once warm; the [`Signal`] borrows from it until the next record.
+#[derive(Debug, Default)]
+struct Decoder {
+    aux: AuxEncoders,
+    estimate: ControllerEstimate,
+}
+
+impl Decoder {
+    fn signal(&mut self, topic: Topic, payload: &[u8]) -> Result<Option<Signal<'_>>, String> {
+        use prost::Message;
+        let bad = |e: prost::DecodeError| format!("undecodable payload: {e}");
+        let missing = |f: &str| format!("field `{f}` missing");
+        Ok(Some(match topic {
+            Topic::ActuatorCurrent => {
+                let x = MotorCurrent::decode(payload).map_err(bad)?;
+                Signal::Current(x.current.ok_or_else(|| missing("current"))?)
             }
-        }
-        Topic::AuxEncoders => {
-            let x: AuxEncoders = m.decode().map_err(bad)?;
-            Signal::Aux(x.positions)
-        }
-        Topic::CommandCurrent => {
-            let x: CurrentCommand = m.decode().map_err(bad)?;
-            Signal::Command {
-                current: x.current.ok_or_else(|| missing("current"))?,
-                saturated: x.saturated,
+            Topic::ActuatorEncoder => {
+                let x = ActuatorEncoder::decode(payload).map_err(bad)?;
+                Signal::Encoder {
+                    position: x.position.ok_or_else(|| missing("position"))?,
+                    velocity: x.velocity.ok_or_else(|| missing("velocity"))?,
+                }
             }
-        }
-        Topic::ControllerEstimate => {
-            let x: ControllerEstimate = m.decode().map_err(bad)?;
-            Signal::Estimate(LoggedEstimate {
-                disturbance: x.disturbance.ok_or_else(|| missing("disturbance"))?,
-                reaction_force: x.reaction_force.ok_or_else(|| missing("reaction_force"))?,
-                state: x.state,
-                command: x.command.ok_or_else(|| missing("command"))?,
-                mode: x.mode,
-                target: x.target,
-            })
-        }
-        Topic::Events | Topic::Config => return Ok(None),
-    }))
+            Topic::AuxEncoders => {
+                self.aux.clear();
+                self.aux.merge(payload).map_err(bad)?;
+                Signal::Aux(&self.aux.positions)
+            }
+            Topic::CommandCurrent => {
+                let x = CurrentCommand::decode(payload).map_err(bad)?;
+                Signal::Command {
+                    current: x.current.ok_or_else(|| missing("current"))?,
+                    saturated: x.saturated,
+                }
+            }
+            Topic::ControllerEstimate => {
+                self.estimate.clear();
+                self.estimate.merge(payload).map_err(bad)?;
+                let x = &self.estimate;
+                Signal::Estimate(EstimateRef {
+                    disturbance: x.disturbance.ok_or_else(|| missing("disturbance"))?,
+                    reaction_force: x.reaction_force.ok_or_else(|| missing("reaction_force"))?,
+                    state: &x.state,
+                    command: x.command.ok_or_else(|| missing("command"))?,
+                    mode: &x.mode,
+                    target: x.target,
+                })
+            }
+            Topic::Events | Topic::Config => return Ok(None),
+        }))
+    }
 }
 
 fn meta_value<'a>(md: &'a [mcap::records::Metadata], name: &str, key: &str) -> Option<&'a String> {
@@ -249,7 +263,7 @@ pub fn replay_file(
         read_error: None,
         warnings: Vec::new(),
     };
-    let mut pending: Vec<RecordedMessage> = Vec::new();
+    let mut decoder = Decoder::default();
     let mut step = 0.015;
     let mut drain = |assembler: &mut FrameAssembler,
                      engine: &mut ReplayEngine,
@@ -263,6 +277,7 @@ pub fn replay_file(
                         source,
                     })?;
                     sink(&s);
+                    assembler.recycle(f);
                 }
                 Event::Issue(i) => {
                     if let Issue::Gap { first, last } = i {
@@ -277,67 +292,90 @@ pub fn replay_file(
         }
         Ok(())
     };
+    // One record into the assembler (a bad payload is an issue, the record skipped).
+    let feed = |m: &MessageView<'_>,
+                decoder: &mut Decoder,
+                assembler: &mut FrameAssembler,
+                report: &mut ReplayReport| {
+        let at = || RecordRef {
+            channel: m.channel.key.clone(),
+            record: m.number,
+        };
+        match decoder.signal(m.topic(), m.payload) {
+            Ok(Some(s)) => assembler.push_with(m.index, m.time_ns, s, at),
+            Ok(None) => {}
+            Err(what) => {
+                report.issue_count += 1;
+                if report.issues.len() < 100 {
+                    report.issues.push(format!(
+                        "{}: {}: {what} (record skipped)",
+                        report.file,
+                        at()
+                    ));
+                }
+            }
+        }
+    };
     loop {
-        let msg = match reader.next() {
+        if let Some(eng) = engine.as_mut() {
+            match reader.next_view() {
+                None => break,
+                Some(Ok(m)) => feed(&m, &mut decoder, &mut assembler, &mut report),
+                Some(Err(e)) => {
+                    report.read_error = Some(format!("{e} — replayed what was readable before it"));
+                    break;
+                }
+            }
+            drain(&mut assembler, eng, &mut report)?;
+            continue;
+        }
+        // The first message: the coefficients come from metadata written before it.
+        let first = match reader.next_view() {
             None => break,
-            Some(Ok(m)) => m,
+            Some(Ok(m)) => m.to_owned(),
             Some(Err(e)) => {
                 report.read_error = Some(format!("{e} — replayed what was readable before it"));
                 break;
             }
         };
-        if engine.is_none() {
-            // Coefficients come from metadata written before the first sample.
-            let (c, src) = coefficients(&file, reader.metadata(), opts, &mut report.warnings)?;
-            report.params_source = src;
-            if report.params_source == ParamsSource::Logged && c.numerics != NUMERICS_REVISION {
-                report.warnings.push(format!(
-                    "{file}: logged by a pipeline of numerics revision {} (this build: \
-                     {NUMERICS_REVISION}); the replay uses the logged coefficients, but a bit-exact \
-                     verification can only match a log of the same revision",
-                    c.numerics
-                ));
-            }
-            // Percentages refer to the session's step: the logged target, else the rig's.
-            let rig_target = meta_value(reader.metadata(), metadata::RIG, "toml")
-                .and_then(|t| RigConfig::from_toml(t, &file).ok())
-                .map(|c| c.target);
-            step = [c.target, rig_target.unwrap_or(0.0), 0.015]
-                .into_iter()
-                .find(|x| x.abs() > 0.0)
-                .unwrap_or(0.015)
-                .abs();
-            report.experiment = meta_value(reader.metadata(), EXPERIMENT_METADATA, "name").cloned();
-            let mut e = ReplayEngine::new(c, opts.convergence_time).map_err(|source| {
-                ReplayError::Engine {
-                    file: file.clone(),
-                    source,
-                }
+        let (c, src) = coefficients(&file, reader.metadata(), opts, &mut report.warnings)?;
+        report.params_source = src;
+        if report.params_source == ParamsSource::Logged && c.numerics != NUMERICS_REVISION {
+            report.warnings.push(format!(
+                "{file}: logged by a pipeline of numerics revision {} (this build: \
+                 {NUMERICS_REVISION}); the replay uses the logged coefficients, but a bit-exact \
+                 verification can only match a log of the same revision",
+                c.numerics
+            ));
+        }
+        // Percentages refer to the session's step: the logged target, else the rig's.
+        let rig_target = meta_value(reader.metadata(), metadata::RIG, "toml")
+            .and_then(|t| RigConfig::from_toml(t, &file).ok())
+            .map(|c| c.target);
+        step = [c.target, rig_target.unwrap_or(0.0), 0.015]
+            .into_iter()
+            .find(|x| x.abs() > 0.0)
+            .unwrap_or(0.015)
+            .abs();
+        report.experiment = meta_value(reader.metadata(), EXPERIMENT_METADATA, "name").cloned();
+        let mut e =
+            ReplayEngine::new(c, opts.convergence_time).map_err(|source| ReplayError::Engine {
+                file: file.clone(),
+                source,
             })?;
-            e.set_verify(report.params_source == ParamsSource::Logged);
-            engine = Some(e);
-        }
-        pending.push(msg);
-        let Some(eng) = engine.as_mut() else { continue };
-        for m in pending.drain(..) {
-            let at = || RecordRef {
-                channel: m.channel.key.clone(),
-                record: m.number,
-            };
-            match signal(&m) {
-                Ok(Some(s)) => assembler.push_with(m.index, m.time_ns, s, at),
-                Ok(None) => {}
-                Err(what) => {
-                    report.issue_count += 1;
-                    if report.issues.len() < 100 {
-                        report
-                            .issues
-                            .push(format!("{file}: {}: {what} (record skipped)", at()));
-                    }
-                }
-            }
-        }
-        drain(&mut assembler, eng, &mut report)?;
+        e.set_verify(report.params_source == ParamsSource::Logged);
+        let view = MessageView {
+            channel: &first.channel,
+            sequence: first.sequence,
+            index: first.index,
+            time_ns: first.time_ns,
+            log_time_ns: first.log_time_ns,
+            payload: &first.payload,
+            number: first.number,
+        };
+        feed(&view, &mut decoder, &mut assembler, &mut report);
+        drain(&mut assembler, &mut e, &mut report)?;
+        engine = Some(e);
     }
     let Some(mut eng) = engine else {
         return Err(ReplayError::Params {
@@ -418,23 +456,26 @@ pub fn read_run(path: &Path) -> Result<RecordedRun, ReplayError> {
             }
         }
     };
-    for m in reader.by_ref() {
+    let mut decoder = Decoder::default();
+    while let Some(m) = reader.next_view() {
         let m = m?;
         let at = RecordRef {
             channel: m.channel.key.clone(),
             record: m.number,
         };
         match m.topic() {
-            Topic::ActuatorCurrent | Topic::ActuatorEncoder => match signal(&m) {
-                Ok(Some(s)) => assembler.push(m.index, m.time_ns, s, at),
-                Ok(None) => {}
-                Err(what) => {
-                    return Err(ReplayError::Params {
-                        file,
-                        what: format!("{at}: {what}"),
-                    })
+            Topic::ActuatorCurrent | Topic::ActuatorEncoder => {
+                match decoder.signal(m.topic(), m.payload) {
+                    Ok(Some(s)) => assembler.push(m.index, m.time_ns, s, at),
+                    Ok(None) => {}
+                    Err(what) => {
+                        return Err(ReplayError::Params {
+                            file,
+                            what: format!("{at}: {what}"),
+                        })
+                    }
                 }
-            },
+            }
             _ => {}
         }
         take(&mut assembler, &mut run);
