@@ -26,6 +26,9 @@ use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use crate::gaps::ChannelGaps;
 use crate::writer::metadata;
 
+/// Bytes asked of the source at a time (at least).
+const READ_AHEAD: usize = 1 << 20;
+
 /// Largest chunk (uncompressed) or record the reader accepts: 256 MiB.
 pub const MAX_CHUNK_BYTES: u64 = 256 * 1024 * 1024;
 
@@ -297,7 +300,7 @@ impl SessionReader<BufReader<File>> {
         };
         let f = File::open(path).map_err(io)?;
         let len = f.metadata().map_err(io)?.len();
-        let mut r = Self::new(BufReader::with_capacity(1 << 20, f), file.clone());
+        let mut r = Self::new(BufReader::with_capacity(1 << 16, f), file.clone());
         r.st.file_len = Some(len);
         Ok(r)
     }
@@ -387,7 +390,9 @@ impl<R: Read + Seek> SessionReader<R> {
     }
 
     fn read_more(&mut self, need: usize) -> Result<(), ReadError> {
-        let mut want = need.clamp(1, 1 << 20);
+        // Read ahead a large block: fewer system calls, and the reads bypass the small
+        // `BufReader` buffer, so the bytes are copied once, straight into the reader's.
+        let mut want = need.clamp(READ_AHEAD, 16 * READ_AHEAD);
         if let Some(len) = self.st.file_len {
             // Never buffer beyond the file's end, whatever length a record claims.
             let pos = self.src.stream_position().map_err(|e| self.st.io(e))?;

@@ -7,8 +7,13 @@
 //! A sample without both actuator signals is a **gap** and is reported as an exact index
 //! range, never bridged; duplicates, non-finite values and time going backwards are
 //! reported with the channel and record number. Memory is bounded by the window.
+//!
+//! The pending samples are a ring of slots, one per index from the first unreleased one
+//! (no search, no allocation per sample). A record more than [`DENSE_LIMIT`] samples
+//! beyond everything pending releases all of it and reports the run in between as a gap
+//! at once; records later arriving inside that run are late.
 
-use std::collections::BTreeMap;
+use std::collections::VecDeque;
 
 use serde::{Deserialize, Serialize};
 
@@ -148,6 +153,8 @@ pub enum Event {
 
 #[derive(Debug, Default)]
 struct Partial {
+    /// Some record for this index arrived.
+    seen: bool,
     time_ns: u64,
     current: Option<f64>,
     encoder: Option<(f64, f64)>,
@@ -160,7 +167,9 @@ struct Partial {
 #[derive(Debug)]
 pub struct FrameAssembler {
     window: u64,
-    pending: BTreeMap<u64, Partial>,
+    /// Samples `base, base + 1, …` not yet released (`base` = `next` while not empty).
+    slots: VecDeque<Partial>,
+    base: u64,
     /// Next index to release (None before the first record).
     next: Option<u64>,
     highest: Option<u64>,
@@ -174,12 +183,17 @@ pub struct FrameAssembler {
 /// Spare buffers kept at most (a window's worth is all reassembly ever holds).
 const MAX_SPARE: usize = 256;
 
+/// Largest jump ahead (samples) bridged by empty slots; beyond it the pending samples are
+/// released and the run in between reported as a gap straight away.
+pub const DENSE_LIMIT: u64 = 4096;
+
 impl FrameAssembler {
     /// An assembler releasing a sample once a record `window` samples later was seen.
     pub fn new(window: u64) -> Self {
         Self {
             window: window.max(1),
-            pending: BTreeMap::new(),
+            slots: VecDeque::new(),
+            base: 0,
             next: None,
             highest: None,
             last_time: None,
@@ -256,23 +270,49 @@ impl FrameAssembler {
                 .push_back(Event::Issue(Issue::NonFinite { index, at: at() }));
             return;
         }
-        if let Some(next) = self.next {
-            if index < next {
+        let next = match self.next {
+            Some(next) if index < next => {
                 self.out
                     .push_back(Event::Issue(Issue::Late { index, at: at() }));
                 return;
             }
-        } else {
-            self.next = Some(index);
+            Some(next) => next,
+            None => {
+                self.next = Some(index);
+                index
+            }
+        };
+        if self.slots.is_empty() {
+            self.base = next;
         }
+        let mut offset = index - self.base;
+        let len = self.slots.len() as u64;
+        if offset >= len && offset - len > DENSE_LIMIT {
+            // Far ahead: everything pending is below the horizon this record sets.
+            let end = self.base + len;
+            self.release_below(end);
+            self.out.push_back(Event::Issue(Issue::Gap {
+                first: end,
+                last: index - 1,
+            }));
+            self.next = Some(index);
+            self.base = index;
+            offset = 0;
+        }
+        while self.slots.len() as u64 <= offset {
+            self.slots.push_back(Partial::default());
+        }
+        let Some(slot) = self.slots.get(offset as usize) else {
+            return;
+        };
         // Copy what the record carries into a reused buffer only if the slot is free.
-        let taken = self.pending.get(&index).is_some_and(|p| match signal {
-            Signal::Current(_) => p.current.is_some(),
-            Signal::Encoder { .. } => p.encoder.is_some(),
-            Signal::Aux(_) => p.aux.is_some(),
-            Signal::Command { .. } => p.command.is_some(),
-            Signal::Estimate(_) => p.estimate.is_some(),
-        });
+        let taken = match signal {
+            Signal::Current(_) => slot.current.is_some(),
+            Signal::Encoder { .. } => slot.encoder.is_some(),
+            Signal::Aux(_) => slot.aux.is_some(),
+            Signal::Command { .. } => slot.command.is_some(),
+            Signal::Estimate(_) => slot.estimate.is_some(),
+        };
         let aux = match (&signal, taken) {
             (Signal::Aux(v), false) => Some(self.aux_buffer(v)),
             _ => None,
@@ -281,7 +321,10 @@ impl FrameAssembler {
             (Signal::Estimate(e), false) => Some(self.estimate_buffer(e)),
             _ => None,
         };
-        let p = self.pending.entry(index).or_default();
+        let Some(p) = self.slots.get_mut(offset as usize) else {
+            return;
+        };
+        p.seen = true;
         p.time_ns = time_ns;
         if !taken {
             match signal {
@@ -316,26 +359,32 @@ impl FrameAssembler {
 
     fn release_below(&mut self, end: u64) {
         let Some(mut next) = self.next else { return };
+        // `slots[0]` is sample `next`.
         while next < end {
-            // Skip straight over a run of missing samples.
-            let first_pending = self.pending.keys().next().copied();
-            match first_pending {
-                Some(k) if k == next => {
-                    let p = self.pending.remove(&k).unwrap_or_default();
-                    self.emit(k, p);
-                    next = k + 1;
-                }
-                Some(k) if k < end => {
-                    self.out.push_back(Event::Issue(Issue::Gap {
-                        first: next,
-                        last: k - 1,
-                    }));
-                    next = k;
-                }
-                _ => break,
+            // Skip straight over a run of samples without any record (a gap, reported
+            // once the sample that ends it is released).
+            let Some(pos) = self.slots.iter().position(|p| p.seen) else {
+                break;
+            };
+            let k = next + pos as u64;
+            if k >= end {
+                break;
             }
+            if pos > 0 {
+                self.out.push_back(Event::Issue(Issue::Gap {
+                    first: next,
+                    last: k - 1,
+                }));
+                self.slots.drain(..pos);
+            }
+            let Some(p) = self.slots.pop_front() else {
+                break;
+            };
+            self.emit(k, p);
+            next = k + 1;
         }
         self.next = Some(next);
+        self.base = next;
     }
 
     fn emit(&mut self, index: u64, p: Partial) {
@@ -525,6 +574,64 @@ mod tests {
     }
 
     #[test]
+    fn jumps_far_ahead_are_exact_gaps_without_filling_the_ring() {
+        let mut a = FrameAssembler::new(64);
+        let both = |a: &mut FrameAssembler, k: u64| {
+            a.push(k, k, Signal::Current(1.0), at("cur", k));
+            a.push(
+                k,
+                k,
+                Signal::Encoder {
+                    position: 0.0,
+                    velocity: 0.0,
+                },
+                at("enc", k),
+            );
+        };
+        for k in 0..10 {
+            both(&mut a, k);
+        }
+        // A jump of a billion samples, then a record inside the skipped run.
+        both(&mut a, 1_000_000_010);
+        assert!(a.slots.len() <= 1, "the ring must not span the jump");
+        a.push(500, 500, Signal::Current(1.0), at("cur", 500));
+        // A jump inside the dense limit, filled in out of order within the window.
+        both(&mut a, 1_000_000_100);
+        both(&mut a, 1_000_000_050);
+        a.finish();
+        let ev = drain(&mut a);
+        let gaps: Vec<_> = ev
+            .iter()
+            .filter_map(|e| match e {
+                Event::Issue(Issue::Gap { first, last }) => Some((*first, *last)),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(
+            gaps,
+            vec![
+                (10, 1_000_000_009),
+                (1_000_000_011, 1_000_000_049),
+                (1_000_000_051, 1_000_000_099)
+            ]
+        );
+        let frames: Vec<u64> = ev
+            .iter()
+            .filter_map(|e| match e {
+                Event::Frame(f) => Some(f.index),
+                _ => None,
+            })
+            .collect();
+        let mut want: Vec<u64> = (0..10).collect();
+        want.extend([1_000_000_010, 1_000_000_050, 1_000_000_100]);
+        assert_eq!(frames, want);
+        assert!(ev.iter().any(|e| matches!(
+            e,
+            Event::Issue(Issue::Late { index: 500, .. })
+        )));
+    }
+
+    #[test]
     fn memory_stays_bounded_by_the_window() {
         let mut a = FrameAssembler::new(16);
         for k in 0..100_000u64 {
@@ -539,7 +646,7 @@ mod tests {
                 at("enc", k),
             );
             while a.pop().is_some() {}
-            assert!(a.pending.len() <= 17);
+            assert!(a.slots.len() <= 17);
         }
     }
 }

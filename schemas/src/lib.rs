@@ -458,8 +458,16 @@ pub enum WireError {
     },
 }
 
+#[inline(always)]
 fn read_varint(buf: &[u8], pos: &mut usize) -> Result<u64, WireError> {
     let start = *pos;
+    // One byte (tags, small values): the common case.
+    if let Some(&byte) = buf.get(start) {
+        if byte < 0x80 {
+            *pos = start + 1;
+            return Ok(u64::from(byte));
+        }
+    }
     let mut value: u64 = 0;
     for shift in 0..10 {
         let Some(&byte) = buf.get(*pos) else {
@@ -476,6 +484,7 @@ fn read_varint(buf: &[u8], pos: &mut usize) -> Result<u64, WireError> {
 
 /// Read `index` (field 1) and `time_ns` (field 2) from any encoded flexlab message, walking
 /// the protobuf wire format (absent fields are 0, as in proto3). Never panics.
+#[inline]
 pub fn peek_stamp(payload: &[u8]) -> Result<Stamp, WireError> {
     let mut stamp = Stamp::default();
     let mut pos = 0;
