@@ -33,7 +33,7 @@ pub const EPOCH_NS: u64 = 1_767_225_600_000_000_000;
 /// The host name stored in the reference sessions.
 pub const HOST: &str = "flexlab-datasets";
 /// zstd level of the reference sessions (smaller files than the recorder's default 3).
-pub const COMPRESSION_LEVEL: u32 = 15;
+pub const COMPRESSION_LEVEL: i32 = 15;
 /// The manifest's file name, in the datasets folder.
 pub const MANIFEST: &str = "manifest.json";
 /// Seconds after the start before estimation errors are judged.

@@ -26,7 +26,7 @@ pub use reader::{
 pub use recover::{recover, RecoverError, RecoveredChannel, RecoveryReport};
 pub use writer::{
     metadata, ChannelSummary, Compression, SessionInfo, SessionSummary, SessionWriter, WriteError,
-    WriterOptions, RECORDER_VERSION,
+    WriterOptions, DEFAULT_ZSTD_LEVEL, RECORDER_VERSION,
 };
 
 pub use flexlab_schemas::Topic;

@@ -674,7 +674,7 @@ impl State {
                 let m = self.message(
                     &MessageHead::from(&header),
                     (0, self.buf.len()),
-                    &loc,
+                    || loc.clone(),
                     self.messages,
                 )?;
                 self.views.push(m);
@@ -763,7 +763,7 @@ impl State {
         &self,
         header: &MessageHead,
         span: (usize, usize),
-        loc: &Location,
+        loc: impl Fn() -> Location,
         number: u64,
     ) -> Result<ViewMeta, ReadError> {
         let slot = self
@@ -776,7 +776,7 @@ impl State {
                 file: self.file.clone(),
                 location: Box::new(Location {
                     message: Some(number),
-                    ..loc.clone()
+                    ..loc()
                 }),
                 channel_id: header.channel_id,
             });
@@ -787,7 +787,7 @@ impl State {
                 Location {
                     channel: self.channel_order.get(channel).map(|c| c.key.clone()),
                     message: Some(number),
-                    ..loc.clone()
+                    ..loc()
                 },
                 e.to_string(),
             )
@@ -915,7 +915,7 @@ impl State {
                     ));
                 };
                 let number = self.messages + self.views.len() as u64;
-                let m = self.message(&head, (start + MessageHead::LEN, end), &rloc(n), number)?;
+                let m = self.message(&head, (start + MessageHead::LEN, end), || rloc(n), number)?;
                 self.views.push(m);
             } else if opcode == op::SCHEMA || opcode == op::CHANNEL {
                 let body = self.buf[start..end].to_vec();

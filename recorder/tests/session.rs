@@ -671,3 +671,32 @@ fn garbage_truncation_and_flipped_bytes_never_panic() {
         let _ = recover(&probe, &out);
     }
 }
+
+#[test]
+fn zstd_levels_reach_the_compressor_negative_ones_included() {
+    // The default is zstd's fast level 1 (`-1`): a little larger than level 3 and much
+    // faster to decompress. Were the level lost or mangled on its way through the mcap
+    // writer (a `u32` there), -1 would come out as level 3 or as the maximum level 22,
+    // both smaller than level 3's file, not larger.
+    let dir = TempDir::new("levels");
+    let n = 20_000;
+    let mut size = BTreeMap::new();
+    for level in [-1, 3, 19] {
+        let path = dir.path(&format!("level{level}.mcap"));
+        let mut i = info();
+        i.options.compression_level = level;
+        synthetic::write_session(&path, RIG, n, i).expect("write");
+        let back = read_session(&path).expect("read");
+        assert_eq!(
+            back.messages_on(Topic::ActuatorCurrent).count() as u64,
+            n,
+            "level {level}"
+        );
+        size.insert(level, std::fs::metadata(&path).expect("size").len());
+    }
+    assert_eq!(
+        WriterOptions::default().compression_level,
+        flexlab_recorder::DEFAULT_ZSTD_LEVEL
+    );
+    assert!(size[&-1] > size[&3] && size[&3] > size[&19], "{size:?}");
+}

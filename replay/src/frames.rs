@@ -625,10 +625,9 @@ mod tests {
         let mut want: Vec<u64> = (0..10).collect();
         want.extend([1_000_000_010, 1_000_000_050, 1_000_000_100]);
         assert_eq!(frames, want);
-        assert!(ev.iter().any(|e| matches!(
-            e,
-            Event::Issue(Issue::Late { index: 500, .. })
-        )));
+        assert!(ev
+            .iter()
+            .any(|e| matches!(e, Event::Issue(Issue::Late { index: 500, .. }))));
     }
 
     #[test]

@@ -106,16 +106,19 @@ struct Decoder {
 
 impl Decoder {
     fn signal(&mut self, topic: Topic, payload: &[u8]) -> Result<Option<Signal<'_>>, String> {
+        use flexlab_schemas::wire::WireMerge;
         use prost::Message;
-        let bad = |e: prost::DecodeError| format!("undecodable payload: {e}");
+        let bad = |e: flexlab_schemas::WireError| format!("undecodable payload: {e}");
         let missing = |f: &str| format!("field `{f}` missing");
         Ok(Some(match topic {
             Topic::ActuatorCurrent => {
-                let x = MotorCurrent::decode(payload).map_err(bad)?;
+                let mut x = MotorCurrent::default();
+                x.merge_wire(payload).map_err(bad)?;
                 Signal::Current(x.current.ok_or_else(|| missing("current"))?)
             }
             Topic::ActuatorEncoder => {
-                let x = ActuatorEncoder::decode(payload).map_err(bad)?;
+                let mut x = ActuatorEncoder::default();
+                x.merge_wire(payload).map_err(bad)?;
                 Signal::Encoder {
                     position: x.position.ok_or_else(|| missing("position"))?,
                     velocity: x.velocity.ok_or_else(|| missing("velocity"))?,
@@ -123,11 +126,12 @@ impl Decoder {
             }
             Topic::AuxEncoders => {
                 self.aux.clear();
-                self.aux.merge(payload).map_err(bad)?;
+                self.aux.merge_wire(payload).map_err(bad)?;
                 Signal::Aux(&self.aux.positions)
             }
             Topic::CommandCurrent => {
-                let x = CurrentCommand::decode(payload).map_err(bad)?;
+                let mut x = CurrentCommand::default();
+                x.merge_wire(payload).map_err(bad)?;
                 Signal::Command {
                     current: x.current.ok_or_else(|| missing("current"))?,
                     saturated: x.saturated,
@@ -135,7 +139,7 @@ impl Decoder {
             }
             Topic::ControllerEstimate => {
                 self.estimate.clear();
-                self.estimate.merge(payload).map_err(bad)?;
+                self.estimate.merge_wire(payload).map_err(bad)?;
                 let x = &self.estimate;
                 Signal::Estimate(EstimateRef {
                     disturbance: x.disturbance.ok_or_else(|| missing("disturbance"))?,

@@ -18,6 +18,7 @@
 //!   `flexlab/<rig-id>/actuator/**` and never see the ground truth.
 
 mod descriptor;
+pub mod wire;
 
 pub use descriptor::{file_descriptor_proto, file_descriptor_set, PROTO_FILE_NAME, PROTO_SOURCE};
 
@@ -456,39 +457,76 @@ pub enum WireError {
         name: &'static str,
         wire_type: u8,
     },
+    #[error("protobuf string at byte {0} is not UTF-8")]
+    Utf8(usize),
+    #[error("protobuf field number out of range at byte {0}")]
+    FieldNumber(usize),
 }
 
 #[inline(always)]
 fn read_varint(buf: &[u8], pos: &mut usize) -> Result<u64, WireError> {
     let start = *pos;
+    let bytes = buf.get(start..).unwrap_or_default();
     // One byte (tags, small values): the common case.
-    if let Some(&byte) = buf.get(start) {
+    if let Some(&byte) = bytes.first() {
         if byte < 0x80 {
             *pos = start + 1;
             return Ok(u64::from(byte));
         }
     }
+    // Two to eight bytes, eight at a time: find the first byte without the continuation
+    // bit, keep the bytes up to it and pack their 7-bit groups.
+    if let Some(word) = bytes.get(..8) {
+        let mut w = [0u8; 8];
+        w.copy_from_slice(word);
+        let word = u64::from_le_bytes(w);
+        let ends = !word & 0x8080_8080_8080_8080;
+        if ends != 0 {
+            let len = (ends.trailing_zeros() / 8 + 1) as usize;
+            let keep = if len == 8 {
+                u64::MAX
+            } else {
+                (1u64 << (8 * len)) - 1
+            };
+            let mut x = word & keep & 0x7f7f_7f7f_7f7f_7f7f;
+            x = (x & 0x007f_007f_007f_007f) | ((x & 0x7f00_7f00_7f00_7f00) >> 1);
+            x = (x & 0x0000_3fff_0000_3fff) | ((x & 0x3fff_0000_3fff_0000) >> 2);
+            x = (x & 0x0000_0000_0fff_ffff) | ((x & 0x0fff_ffff_0000_0000) >> 4);
+            *pos = start + len;
+            return Ok(x);
+        }
+    }
     let mut value: u64 = 0;
-    for shift in 0..10 {
-        let Some(&byte) = buf.get(*pos) else {
-            return Err(WireError::Truncated(start));
-        };
-        *pos += 1;
-        value |= u64::from(byte & 0x7f) << (7 * shift);
-        if byte & 0x80 == 0 {
+    for (i, &byte) in bytes.iter().take(10).enumerate() {
+        if i == 9 && byte > 1 {
+            // Bits beyond 64.
+            return Err(WireError::VarintOverflow(start));
+        }
+        value |= u64::from(byte & 0x7f) << (7 * i);
+        if byte < 0x80 {
+            *pos = start + i + 1;
             return Ok(value);
         }
     }
-    Err(WireError::VarintOverflow(start))
+    if bytes.len() < 10 {
+        Err(WireError::Truncated(start))
+    } else {
+        Err(WireError::VarintOverflow(start))
+    }
 }
 
 /// Read `index` (field 1) and `time_ns` (field 2) from any encoded flexlab message, walking
 /// the protobuf wire format (absent fields are 0, as in proto3). Never panics.
+///
+/// The walk stops once both fields were read (flexlab writes them first, once each; a
+/// repeated stamp field counts at its first occurrence), so the rest of the payload is
+/// left to the decoder of its type.
 #[inline]
 pub fn peek_stamp(payload: &[u8]) -> Result<Stamp, WireError> {
     let mut stamp = Stamp::default();
     let mut pos = 0;
-    while pos < payload.len() {
+    let (mut seen_index, mut seen_time) = (false, false);
+    while pos < payload.len() && !(seen_index && seen_time) {
         let at = pos;
         let tag = read_varint(payload, &mut pos)?;
         let field = tag >> 3;
@@ -502,10 +540,12 @@ pub fn peek_stamp(payload: &[u8]) -> Result<Stamp, WireError> {
                 });
             }
             let v = read_varint(payload, &mut pos)?;
-            if field == 1 {
+            if field == 1 && !seen_index {
                 stamp.index = v;
-            } else {
+                seen_index = true;
+            } else if field == 2 && !seen_time {
                 stamp.time_ns = v;
+                seen_time = true;
             }
             continue;
         }

@@ -435,4 +435,171 @@ fn peek_stamp_never_panics_on_garbage() {
     ));
     assert_eq!(peek_stamp(&[0x08]), Err(WireError::Truncated(1)));
     assert_eq!(peek_stamp(&[0xff; 11]), Err(WireError::VarintOverflow(0)));
+    // Index 0 is not on the wire (proto3): the walk reads the whole payload for it.
+    let first = ControllerEstimate {
+        index: 0,
+        time_ns: 7,
+        state: vec![2.0; 3],
+        ..Default::default()
+    }
+    .encode_to_vec();
+    assert_eq!(
+        peek_stamp(&first),
+        Ok(Stamp {
+            index: 0,
+            time_ns: 7
+        })
+    );
+    // Once both are read the rest is not looked at (a damaged tail is the decoder's to
+    // report); a repeated stamp field counts at its first occurrence.
+    let mut tail = good.clone();
+    tail.extend_from_slice(&[0xff; 11]);
+    assert_eq!(peek_stamp(&tail).map(|s| s.index), Ok(123_456));
+    let mut again = good.clone();
+    again.extend_from_slice(&[0x08, 0x05]);
+    assert_eq!(peek_stamp(&again).map(|s| s.index), Ok(123_456));
+}
+
+/// Both decoders on `bytes`: the same message, or both refuse.
+fn same_as_prost<M>(bytes: &[u8]) -> bool
+where
+    M: prost::Message + Default + crate::wire::WireMerge + PartialEq + std::fmt::Debug,
+{
+    let mut fast = M::default();
+    let fast_result = fast.merge_wire(bytes);
+    match (fast_result, M::decode(bytes)) {
+        (Ok(()), Ok(slow)) => {
+            // Compared re-encoded: bit for bit, NaNs included.
+            assert_eq!(
+                fast.encode_to_vec(),
+                slow.encode_to_vec(),
+                "{fast:?} vs {slow:?} from {bytes:02x?}"
+            );
+            true
+        }
+        (Err(_), Err(_)) => false,
+        (f, p) => panic!("wire {f:?} vs prost {p:?} on {bytes:02x?}"),
+    }
+}
+
+#[test]
+fn wire_decoders_agree_with_prost() {
+    let mut x: u64 = 0x2545_f491_4f6c_dd1d;
+    let mut next = move || {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        x
+    };
+    let mut valid = 0;
+    let mut refused = 0;
+    for trial in 0..3000u64 {
+        let r = next();
+        let maybe = |bit: u64, v: f64| (r >> bit & 1 == 1).then_some(v);
+        let state: Vec<f64> = (0..(r % 10)).map(|i| i as f64 * 0.25 - 1.0).collect();
+        let messages: Vec<Vec<u8>> = vec![
+            MotorCurrent {
+                index: r % 1_000_000,
+                time_ns: r >> 20,
+                current: maybe(1, -0.5),
+            }
+            .encode_to_vec(),
+            ActuatorEncoder {
+                index: r >> 40,
+                time_ns: r,
+                position: maybe(2, 1e-3),
+                velocity: maybe(3, f64::NAN),
+            }
+            .encode_to_vec(),
+            AuxEncoders {
+                index: trial,
+                time_ns: 0,
+                positions: state.clone(),
+            }
+            .encode_to_vec(),
+            CurrentCommand {
+                index: trial,
+                time_ns: r,
+                current: maybe(4, 2.0),
+                saturated: r >> 5 & 1 == 1,
+            }
+            .encode_to_vec(),
+            ControllerEstimate {
+                index: trial,
+                time_ns: r,
+                disturbance: maybe(6, 0.1),
+                reaction_force: maybe(7, -0.2),
+                state,
+                command: maybe(8, 0.3),
+                mode: ["lqr", "pid", "", "é"][(r >> 9) as usize % 4].into(),
+                target: maybe(10, 0.015),
+            }
+            .encode_to_vec(),
+        ];
+        for (kind, good) in messages.iter().enumerate() {
+            // The message itself, two of them merged, an unknown field and an unknown
+            // group appended, then damaged copies: cut short, a byte flipped.
+            let mut variants = vec![
+                good.clone(),
+                [good.clone(), messages[kind].clone()].concat(),
+            ];
+            variants.push([good.as_slice(), &[0x98, 0x06, 0x2a]].concat()); // field 99 = 42
+            variants.push([good.as_slice(), &[0x9b, 0x06, 0x08, 0x01, 0x9c, 0x06]].concat());
+            if !good.is_empty() {
+                variants.push(good[..(r as usize % good.len())].to_vec());
+                let mut flipped = good.clone();
+                let at = (r >> 16) as usize % good.len();
+                flipped[at] ^= 1 << (r >> 30 & 7);
+                variants.push(flipped);
+            }
+            variants.push((0..(r % 24)).map(|_| next() as u8).collect());
+            for v in &variants {
+                let ok = match kind {
+                    0 => same_as_prost::<MotorCurrent>(v),
+                    1 => same_as_prost::<ActuatorEncoder>(v),
+                    2 => same_as_prost::<AuxEncoders>(v),
+                    3 => same_as_prost::<CurrentCommand>(v),
+                    _ => same_as_prost::<ControllerEstimate>(v),
+                };
+                if ok {
+                    valid += 1;
+                } else {
+                    refused += 1;
+                }
+            }
+        }
+    }
+    // Both kinds of input were exercised.
+    assert!(
+        valid > 30_000 && refused > 3_000,
+        "{valid} decoded, {refused} refused"
+    );
+}
+
+#[test]
+fn varints_of_every_length_read_back() {
+    // Against prost's encoder, at every length from 1 to 10 bytes, with and without
+    // trailing bytes (the eight-at-a-time path needs eight readable bytes).
+    let mut values = vec![0u64, 1, 127, 128, 300, u64::MAX, u64::MAX - 1];
+    for bits in 0..64 {
+        values.push(1u64 << bits);
+        values.push((1u64 << bits) - 1);
+        values.push((1u64 << bits) | 0x55);
+    }
+    for v in values {
+        let mut enc = Vec::new();
+        prost::encoding::encode_varint(v, &mut enc);
+        for pad in [0usize, 3, 9] {
+            let mut buf = enc.clone();
+            buf.extend(std::iter::repeat_n(0xffu8, pad));
+            let mut pos = 0;
+            assert_eq!(crate::read_varint(&buf, &mut pos), Ok(v), "{v} pad {pad}");
+            assert_eq!(pos, enc.len(), "{v} pad {pad}");
+        }
+    }
+    // Cut short, at every length: an error, never a wrong value.
+    for len in 1..10 {
+        let buf = vec![0x80u8; len];
+        assert!(crate::read_varint(&buf, &mut 0).is_err(), "{len}");
+    }
 }
