@@ -179,6 +179,21 @@ pub struct RecordedMessage {
 }
 
 impl RecordedMessage {
+    /// A view of this message, as [`SessionReader::next_view`] lends them.
+    pub fn view(&self) -> MessageView<'_> {
+        let lead = peek_stamp(&self.payload).map_or(0, |s| s.lead);
+        MessageView {
+            channel: &self.channel,
+            sequence: self.sequence,
+            index: self.index,
+            time_ns: self.time_ns,
+            log_time_ns: self.log_time_ns,
+            payload: &self.payload,
+            body: self.payload.get(lead..).unwrap_or_default(),
+            number: self.number,
+        }
+    }
+
     /// The topic.
     pub fn topic(&self) -> Topic {
         self.channel.topic
@@ -205,6 +220,9 @@ pub struct MessageView<'a> {
     pub log_time_ns: u64,
     /// The encoded protobuf.
     pub payload: &'a [u8],
+    /// The payload without the stamp fields it starts with (`index`, `time_ns`, already
+    /// read into `index` and `time_ns`): what a decoder needs for the rest.
+    pub body: &'a [u8],
     /// Message number in the file (0-based, file order).
     pub number: u64,
 }
@@ -239,6 +257,8 @@ struct ViewMeta {
     time_ns: u64,
     log_time_ns: u64,
     start: usize,
+    /// Where the body starts (after the leading stamp fields).
+    body: usize,
     end: usize,
     number: u64,
 }
@@ -524,6 +544,7 @@ impl<R: Read + Seek> SessionReader<R> {
         st.next += 1;
         let channel = st.channel_order.get(m.channel)?;
         let payload = st.buf.get(m.start..m.end)?;
+        let body = st.buf.get(m.body..m.end)?;
         Some(Ok(MessageView {
             channel,
             sequence: m.sequence,
@@ -531,6 +552,7 @@ impl<R: Read + Seek> SessionReader<R> {
             time_ns: m.time_ns,
             log_time_ns: m.log_time_ns,
             payload,
+            body,
             number: m.number,
         }))
     }
@@ -799,6 +821,7 @@ impl State {
             time_ns: header.publish_time,
             log_time_ns: header.log_time,
             start: span.0,
+            body: span.0 + stamp.lead,
             end: span.1,
             number,
         })

@@ -168,7 +168,12 @@ impl ReplayEngine {
                     ),
                 });
             }
-            if self.first_difference.is_none() {
+            let same = |a: f64, b: f64| a.to_bits() == b.to_bits();
+            let all_same = same(logged.disturbance, output.disturbance)
+                && same(logged.reaction_force, output.reaction_force)
+                && same(logged.command, output.command.current)
+                && logged.state.iter().zip(est).all(|(a, b)| same(*a, *b));
+            if self.first_difference.is_none() && !all_same {
                 // Field names are only built for the difference found (formatting one per
                 // state entry and sample would cost more than the pipeline step).
                 let mut diff = |field: &dyn Fn() -> String, a: f64, b: f64| {

@@ -305,7 +305,8 @@ pub fn replay_file(
             channel: m.channel.key.clone(),
             record: m.number,
         };
-        match decoder.signal(m.topic(), m.payload) {
+        // The stamp is in the view already: decode the rest.
+        match decoder.signal(m.topic(), m.body) {
             Ok(Some(s)) => assembler.push_with(m.index, m.time_ns, s, at),
             Ok(None) => {}
             Err(what) => {
@@ -368,15 +369,7 @@ pub fn replay_file(
                 source,
             })?;
         e.set_verify(report.params_source == ParamsSource::Logged);
-        let view = MessageView {
-            channel: &first.channel,
-            sequence: first.sequence,
-            index: first.index,
-            time_ns: first.time_ns,
-            log_time_ns: first.log_time_ns,
-            payload: &first.payload,
-            number: first.number,
-        };
+        let view = first.view();
         feed(&view, &mut decoder, &mut assembler, &mut report);
         drain(&mut assembler, &mut e, &mut report)?;
         engine = Some(e);
@@ -469,7 +462,7 @@ pub fn read_run(path: &Path) -> Result<RecordedRun, ReplayError> {
         };
         match m.topic() {
             Topic::ActuatorCurrent | Topic::ActuatorEncoder => {
-                match decoder.signal(m.topic(), m.payload) {
+                match decoder.signal(m.topic(), m.body) {
                     Ok(Some(s)) => assembler.push(m.index, m.time_ns, s, at),
                     Ok(None) => {}
                     Err(what) => {

@@ -436,6 +436,9 @@ pub struct Stamp {
     pub index: u64,
     /// Field 2, `time_ns`.
     pub time_ns: u64,
+    /// Bytes of stamp fields the payload starts with: `payload[lead..]` holds every field
+    /// but those (what a decoder that has the stamp already needs to read).
+    pub lead: usize,
 }
 
 /// Why [`peek_stamp`] could not read a payload.
@@ -526,6 +529,7 @@ pub fn peek_stamp(payload: &[u8]) -> Result<Stamp, WireError> {
     let mut stamp = Stamp::default();
     let mut pos = 0;
     let (mut seen_index, mut seen_time) = (false, false);
+    let mut leading = true;
     while pos < payload.len() && !(seen_index && seen_time) {
         let at = pos;
         let tag = read_varint(payload, &mut pos)?;
@@ -547,8 +551,12 @@ pub fn peek_stamp(payload: &[u8]) -> Result<Stamp, WireError> {
                 stamp.time_ns = v;
                 seen_time = true;
             }
+            if leading {
+                stamp.lead = pos;
+            }
             continue;
         }
+        leading = false;
         let skip = match wire_type {
             0 => {
                 read_varint(payload, &mut pos)?;

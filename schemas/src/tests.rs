@@ -411,7 +411,8 @@ fn peek_stamp_never_panics_on_garbage() {
         peek_stamp(&good),
         Ok(Stamp {
             index: 123_456,
-            time_ns: 123_456_000_000
+            time_ns: 123_456_000_000,
+            lead: 11,
         })
     );
     for cut in 0..good.len() {
@@ -447,9 +448,14 @@ fn peek_stamp_never_panics_on_garbage() {
         peek_stamp(&first),
         Ok(Stamp {
             index: 0,
-            time_ns: 7
+            time_ns: 7,
+            lead: 2
         })
     );
+    // What follows the leading stamp fields decodes to the rest of the message.
+    let rest = ControllerEstimate::decode(&first[2..]).expect("rest");
+    assert_eq!(rest.state, vec![2.0; 3]);
+    assert_eq!((rest.index, rest.time_ns), (0, 0));
     // Once both are read the rest is not looked at (a damaged tail is the decoder's to
     // report); a repeated stamp field counts at its first occurrence.
     let mut tail = good.clone();
