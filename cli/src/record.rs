@@ -17,7 +17,8 @@ use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 /// Record a rig's messages (every flexlab/<rig-id>/** key) into an MCAP file.
 ///
 /// One channel per key, protobuf with the schema embedded, zstd chunks of ≤ 1 MiB and
-/// ≤ 100 ms, summary and indexes at close, log time = receive time, publish time = sample
+/// ≤ 100 ms (--chunk-span; a killed recorder loses at most the open chunk), summary and
+/// indexes at close, log time = receive time, publish time = sample
 /// time; the rig configuration, recorder version, host and start time as metadata; at close
 /// the per-channel counts and the gap report (missing / duplicated sample indices, rig
 /// restarts), also printed. Connects to tcp/127.0.0.1:7447 unless --connect/--zenoh-config
@@ -48,6 +49,16 @@ pub struct RecordCmd {
     /// Print the final summary (counts, gaps) as JSON on stdout.
     #[arg(long)]
     json: bool,
+    /// zstd level of the chunks: negative = zstd's fast levels, up to 22. The default, the
+    /// fast level 1, writes ≈ 3 % more than level 3 and decompresses about twice as fast.
+    #[arg(long, default_value_t = flexlab_recorder::DEFAULT_ZSTD_LEVEL, value_name = "LEVEL",
+          allow_negative_numbers = true,
+          value_parser = clap::value_parser!(i32).range(-7..=22))]
+    zstd_level: i32,
+    /// Longest span of receive time in one chunk (e.g. 100ms, 1s): what a killed recorder
+    /// can lose at most. Longer chunks compress and replay a little better.
+    #[arg(long, value_parser = parse_duration, value_name = "DURATION", default_value = "100ms")]
+    chunk_span: Duration,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -85,6 +96,10 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
         extra.insert("zenoh_connect".to_string(), connect.join(","));
     }
     info.extra = extra;
+    info.options.compression_level = args.zstd_level;
+    info.options.chunk_max_span_ns = u64::try_from(args.chunk_span.as_nanos())
+        .unwrap_or(u64::MAX)
+        .max(1);
     let mut writer = match SessionWriter::create(&args.out, info) {
         Ok(w) => w,
         Err(e) => {

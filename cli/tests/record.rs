@@ -413,6 +413,7 @@ fn until_stop_ends_the_recording_with_the_rig_and_keeps_every_sample() {
     let ep = endpoint();
     let rec = flexlab()
         .args(["record", "--rig-id", "us1", "--quiet", "--until-stop"])
+        .args(["--zstd-level", "-3", "--chunk-span", "250ms"])
         .args(["--connect", &ep, "--out"])
         .arg(&out)
         .stdout(Stdio::piped())
@@ -448,5 +449,17 @@ fn until_stop_ends_the_recording_with_the_rig_and_keeps_every_sample() {
         assert_eq!(ix.len(), 1500, "{t:?}");
         assert_contiguous(&ix, 0, &format!("{t:?}"));
     }
+    // The writer settings asked for are the ones used, and the file says so.
+    let recorder = s.recorder().expect("recorder metadata");
+    assert_eq!(recorder["compression_level"], "-3", "{recorder:?}");
+    assert_eq!(recorder["chunk_max_span_ns"], "250000000", "{recorder:?}");
+    // Out of range: a usage error, nothing written.
+    let bad = flexlab()
+        .args(["record", "--zstd-level", "23", "--out"])
+        .arg(dir.join("never.mcap"))
+        .output()
+        .expect("flexlab record");
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(!dir.join("never.mcap").exists());
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -140,6 +140,7 @@ impl SessionInfo {
         let o = &self.options;
         m.insert("chunk_max_bytes".into(), o.chunk_max_bytes.to_string());
         m.insert("chunk_max_span_ns".into(), o.chunk_max_span_ns.to_string());
+        m.insert("compression_level".into(), o.compression_level.to_string());
         m.insert(
             "compression".into(),
             match o.compression {
