@@ -6,7 +6,8 @@
 //!   schema embedded, zstd chunks bounded by size and by log time, CRCs, indexes and summary,
 //!   `flexlab.*` metadata records. The payload is written as received (never decoded).
 //! * [`SessionReader`] / [`read_session`]: a front-to-back reader that needs no summary and
-//!   names file, channel, message and byte offset in its errors.
+//!   names file, channel, message and byte offset in its errors; it lends each message
+//!   ([`MessageView`], no copy) or yields it owned ([`RecordedMessage`]).
 //! * [`recover`]: rebuild a complete file from a killed recorder's file.
 //!
 //! The core does no clock reading: receive times and start times are passed in. The zenoh
