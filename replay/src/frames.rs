@@ -93,8 +93,8 @@ pub struct Frame {
     pub aux: Option<Vec<f64>>,
     /// Logged command, if any.
     pub command: Option<(f64, bool)>,
-    /// Logged estimate, if any.
-    pub estimate: Option<LoggedEstimate>,
+    /// Logged estimate, if any (boxed: frames move through the release queue).
+    pub estimate: Option<Box<LoggedEstimate>>,
 }
 
 /// Something wrong with the input, reported and survived.
@@ -160,7 +160,7 @@ struct Partial {
     encoder: Option<(f64, f64)>,
     aux: Option<Vec<f64>>,
     command: Option<(f64, bool)>,
-    estimate: Option<LoggedEstimate>,
+    estimate: Option<Box<LoggedEstimate>>,
 }
 
 /// The reassembly state machine.
@@ -177,7 +177,7 @@ pub struct FrameAssembler {
     out: std::collections::VecDeque<Event>,
     /// Buffers of frames handed back with [`FrameAssembler::recycle`].
     spare_aux: Vec<Vec<f64>>,
-    spare_estimates: Vec<LoggedEstimate>,
+    spare_estimates: Vec<Box<LoggedEstimate>>,
 }
 
 /// Spare buffers kept at most (a window's worth is all reassembly ever holds).
@@ -226,7 +226,7 @@ impl FrameAssembler {
         v
     }
 
-    fn estimate_buffer(&mut self, e: &EstimateRef<'_>) -> LoggedEstimate {
+    fn estimate_buffer(&mut self, e: &EstimateRef<'_>) -> Box<LoggedEstimate> {
         let mut out = self.spare_estimates.pop().unwrap_or_default();
         out.disturbance = e.disturbance;
         out.reaction_force = e.reaction_force;

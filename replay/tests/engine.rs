@@ -29,14 +29,14 @@ fn online_session(
             velocity: s.velocity,
             aux: Some(f.aux.clone()),
             command: Some((out.command.current, out.command.saturated)),
-            estimate: Some(LoggedEstimate {
+            estimate: Some(Box::new(LoggedEstimate {
                 disturbance: out.disturbance,
                 reaction_force: out.reaction_force,
                 state: pipe.estimate().to_vec(),
                 command: out.command.current,
                 mode: "lqr".into(),
                 target: Some(cfg.target),
-            }),
+            })),
         });
         rig.step(out.command.current);
     }
