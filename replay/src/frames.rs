@@ -177,6 +177,8 @@ pub struct FrameAssembler {
     out: std::collections::VecDeque<Event>,
     /// Buffers of frames handed back with [`FrameAssembler::recycle`].
     spare_aux: Vec<Vec<f64>>,
+    // The boxes themselves are what is recycled (a frame carries one): no allocation.
+    #[allow(clippy::vec_box)]
     spare_estimates: Vec<Box<LoggedEstimate>>,
 }
 
