@@ -526,6 +526,23 @@ fn read_varint(buf: &[u8], pos: &mut usize) -> Result<u64, WireError> {
 /// left to the decoder of its type.
 #[inline]
 pub fn peek_stamp(payload: &[u8]) -> Result<Stamp, WireError> {
+    // The layout flexlab writes: `index` (tag 0x08) then `time_ns` (tag 0x10).
+    if payload.first() == Some(&0x08) {
+        let mut pos = 1;
+        if let Ok(index) = read_varint(payload, &mut pos) {
+            if payload.get(pos) == Some(&0x10) {
+                pos += 1;
+                if let Ok(time_ns) = read_varint(payload, &mut pos) {
+                    return Ok(Stamp {
+                        index,
+                        time_ns,
+                        lead: pos,
+                    });
+                }
+            }
+        }
+    }
+    // Anything else (index 0 is not on the wire, other orders, errors): the general walk.
     let mut stamp = Stamp::default();
     let mut pos = 0;
     let (mut seen_index, mut seen_time) = (false, false);

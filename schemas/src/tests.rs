@@ -466,6 +466,15 @@ fn peek_stamp_never_panics_on_garbage() {
     assert_eq!(peek_stamp(&again).map(|s| s.index), Ok(123_456));
 }
 
+/// Fields 1 and 2 of any flexlab message.
+#[derive(Clone, PartialEq, prost::Message)]
+struct StampOnly {
+    #[prost(uint64, tag = "1")]
+    index: u64,
+    #[prost(uint64, tag = "2")]
+    time_ns: u64,
+}
+
 /// Both decoders on `bytes`: the same message, or both refuse.
 fn same_as_prost<M>(bytes: &[u8]) -> bool
 where
@@ -542,6 +551,17 @@ fn wire_decoders_agree_with_prost() {
             }
             .encode_to_vec(),
         ];
+        for good in &messages {
+            // The stamp peek against a decode of the stamp fields alone; the bytes before
+            // `lead` hold the whole stamp and those after it none of it.
+            let full = StampOnly::decode(good.as_slice()).expect("decodes");
+            let stamp = peek_stamp(good).expect("peek");
+            assert_eq!((stamp.index, stamp.time_ns), (full.index, full.time_ns));
+            let head = StampOnly::decode(&good[..stamp.lead]).expect("head");
+            assert_eq!((head.index, head.time_ns), (full.index, full.time_ns));
+            let rest = StampOnly::decode(&good[stamp.lead..]).expect("rest");
+            assert_eq!((rest.index, rest.time_ns), (0, 0));
+        }
         for (kind, good) in messages.iter().enumerate() {
             // The message itself, two of them merged, an unknown field and an unknown
             // group appended, then damaged copies: cut short, a byte flipped.
