@@ -435,6 +435,30 @@ mod tests {
         std::iter::from_fn(|| a.pop()).collect()
     }
 
+    /// The gap ranges among released events.
+    fn gaps_of(ev: &[Event]) -> Vec<(u64, u64)> {
+        ev.iter()
+            .filter_map(|e| match e {
+                Event::Issue(Issue::Gap { first, last }) => Some((*first, *last)),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// Both actuator signals of sample `k` (current 1 A, encoder at rest at 0).
+    fn push_both(a: &mut FrameAssembler, k: u64) {
+        a.push(k, k, Signal::Current(1.0), at("cur", k));
+        a.push(
+            k,
+            k,
+            Signal::Encoder {
+                position: 0.0,
+                velocity: 0.0,
+            },
+            at("enc", k),
+        );
+    }
+
     #[test]
     fn interleaved_channels_become_ordered_frames() {
         let mut a = FrameAssembler::new(4);
@@ -482,28 +506,13 @@ mod tests {
     fn gaps_are_exact_ranges_and_never_bridged() {
         let mut a = FrameAssembler::new(2);
         for k in (0..10u64).chain(15..20).chain(std::iter::once(22)) {
-            a.push(k, k, Signal::Current(1.0), at("cur", k));
-            a.push(
-                k,
-                k,
-                Signal::Encoder {
-                    position: 0.0,
-                    velocity: 0.0,
-                },
-                at("enc", k),
-            );
+            push_both(&mut a, k);
         }
         // Sample 21 only has a current.
         a.push(21, 21, Signal::Current(1.0), at("cur", 99));
         a.finish();
         let ev = drain(&mut a);
-        let gaps: Vec<_> = ev
-            .iter()
-            .filter_map(|e| match e {
-                Event::Issue(Issue::Gap { first, last }) => Some((*first, *last)),
-                _ => None,
-            })
-            .collect();
+        let gaps = gaps_of(&ev);
         assert_eq!(gaps, vec![(10, 14), (20, 20), (21, 21)]);
         let frames = ev.iter().filter(|e| matches!(e, Event::Frame(_))).count();
         assert_eq!(frames, 16);
@@ -578,37 +587,19 @@ mod tests {
     #[test]
     fn jumps_far_ahead_are_exact_gaps_without_filling_the_ring() {
         let mut a = FrameAssembler::new(64);
-        let both = |a: &mut FrameAssembler, k: u64| {
-            a.push(k, k, Signal::Current(1.0), at("cur", k));
-            a.push(
-                k,
-                k,
-                Signal::Encoder {
-                    position: 0.0,
-                    velocity: 0.0,
-                },
-                at("enc", k),
-            );
-        };
         for k in 0..10 {
-            both(&mut a, k);
+            push_both(&mut a, k);
         }
         // A jump of a billion samples, then a record inside the skipped run.
-        both(&mut a, 1_000_000_010);
+        push_both(&mut a, 1_000_000_010);
         assert!(a.slots.len() <= 1, "the ring must not span the jump");
         a.push(500, 500, Signal::Current(1.0), at("cur", 500));
         // A jump inside the dense limit, filled in out of order within the window.
-        both(&mut a, 1_000_000_100);
-        both(&mut a, 1_000_000_050);
+        push_both(&mut a, 1_000_000_100);
+        push_both(&mut a, 1_000_000_050);
         a.finish();
         let ev = drain(&mut a);
-        let gaps: Vec<_> = ev
-            .iter()
-            .filter_map(|e| match e {
-                Event::Issue(Issue::Gap { first, last }) => Some((*first, *last)),
-                _ => None,
-            })
-            .collect();
+        let gaps = gaps_of(&ev);
         assert_eq!(
             gaps,
             vec![

@@ -232,91 +232,108 @@ pub trait WireMerge {
     fn merge_wire(&mut self, buf: &[u8]) -> Result<(), WireError>;
 }
 
+/// Walk the fields of `buf`: the stamp (`index`, `time_ns`, fields 1 and 2 of every
+/// flexlab message) into its two places, every other field to `other`.
+#[inline(always)]
+fn merge_stamped(
+    buf: &[u8],
+    index: &mut u64,
+    time_ns: &mut u64,
+    mut other: impl FnMut(u64, &WireValue<'_>, usize) -> Result<(), WireError>,
+) -> Result<(), WireError> {
+    for f in Fields::new(buf) {
+        let (field, v, at) = f?;
+        match field {
+            1 => *index = uint64(field, &v, at)?,
+            2 => *time_ns = uint64(field, &v, at)?,
+            _ => other(field, &v, at)?,
+        }
+    }
+    Ok(())
+}
+
 impl WireMerge for MotorCurrent {
     fn merge_wire(&mut self, buf: &[u8]) -> Result<(), WireError> {
-        for f in Fields::new(buf) {
-            let (field, v, at) = f?;
-            match field {
-                1 => self.index = uint64(field, &v, at)?,
-                2 => self.time_ns = uint64(field, &v, at)?,
-                3 => self.current = Some(double(field, &v, at)?),
-                _ => {}
+        let current = &mut self.current;
+        merge_stamped(buf, &mut self.index, &mut self.time_ns, |field, v, at| {
+            if field == 3 {
+                *current = Some(double(field, v, at)?);
             }
-        }
-        Ok(())
+            Ok(())
+        })
     }
 }
 
 impl WireMerge for ActuatorEncoder {
     fn merge_wire(&mut self, buf: &[u8]) -> Result<(), WireError> {
-        for f in Fields::new(buf) {
-            let (field, v, at) = f?;
+        let (position, velocity) = (&mut self.position, &mut self.velocity);
+        merge_stamped(buf, &mut self.index, &mut self.time_ns, |field, v, at| {
             match field {
-                1 => self.index = uint64(field, &v, at)?,
-                2 => self.time_ns = uint64(field, &v, at)?,
-                3 => self.position = Some(double(field, &v, at)?),
-                4 => self.velocity = Some(double(field, &v, at)?),
+                3 => *position = Some(double(field, v, at)?),
+                4 => *velocity = Some(double(field, v, at)?),
                 _ => {}
             }
-        }
-        Ok(())
+            Ok(())
+        })
     }
 }
 
 impl WireMerge for AuxEncoders {
     fn merge_wire(&mut self, buf: &[u8]) -> Result<(), WireError> {
-        for f in Fields::new(buf) {
-            let (field, v, at) = f?;
-            match field {
-                1 => self.index = uint64(field, &v, at)?,
-                2 => self.time_ns = uint64(field, &v, at)?,
-                3 => doubles(field, &v, at, &mut self.positions)?,
-                _ => {}
+        let positions = &mut self.positions;
+        merge_stamped(buf, &mut self.index, &mut self.time_ns, |field, v, at| {
+            if field == 3 {
+                doubles(field, v, at, positions)?;
             }
-        }
-        Ok(())
+            Ok(())
+        })
     }
 }
 
 impl WireMerge for CurrentCommand {
     fn merge_wire(&mut self, buf: &[u8]) -> Result<(), WireError> {
-        for f in Fields::new(buf) {
-            let (field, v, at) = f?;
+        let (current, saturated) = (&mut self.current, &mut self.saturated);
+        merge_stamped(buf, &mut self.index, &mut self.time_ns, |field, v, at| {
             match field {
-                1 => self.index = uint64(field, &v, at)?,
-                2 => self.time_ns = uint64(field, &v, at)?,
-                3 => self.current = Some(double(field, &v, at)?),
-                4 => self.saturated = uint64(field, &v, at)? != 0,
+                3 => *current = Some(double(field, v, at)?),
+                4 => *saturated = uint64(field, v, at)? != 0,
                 _ => {}
             }
-        }
-        Ok(())
+            Ok(())
+        })
     }
 }
 
 impl WireMerge for ControllerEstimate {
     fn merge_wire(&mut self, buf: &[u8]) -> Result<(), WireError> {
-        for f in Fields::new(buf) {
-            let (field, v, at) = f?;
+        let Self {
+            index,
+            time_ns,
+            disturbance,
+            reaction_force,
+            state,
+            command,
+            mode,
+            target,
+        } = self;
+        merge_stamped(buf, index, time_ns, |field, v, at| {
             match field {
-                1 => self.index = uint64(field, &v, at)?,
-                2 => self.time_ns = uint64(field, &v, at)?,
-                3 => self.disturbance = Some(double(field, &v, at)?),
-                4 => self.reaction_force = Some(double(field, &v, at)?),
-                5 => doubles(field, &v, at, &mut self.state)?,
-                6 => self.command = Some(double(field, &v, at)?),
-                7 => match v {
+                3 => *disturbance = Some(double(field, v, at)?),
+                4 => *reaction_force = Some(double(field, v, at)?),
+                5 => doubles(field, v, at, state)?,
+                6 => *command = Some(double(field, v, at)?),
+                7 => match *v {
                     WireValue::Bytes(b) => {
                         let s = std::str::from_utf8(b).map_err(|_| WireError::Utf8(at))?;
-                        self.mode.clear();
-                        self.mode.push_str(s);
+                        mode.clear();
+                        mode.push_str(s);
                     }
-                    _ => return Err(mistyped(field, &v, at)),
+                    _ => return Err(mistyped(field, v, at)),
                 },
-                8 => self.target = Some(double(field, &v, at)?),
+                8 => *target = Some(double(field, v, at)?),
                 _ => {}
             }
-        }
-        Ok(())
+            Ok(())
+        })
     }
 }
