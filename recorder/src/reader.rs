@@ -284,7 +284,6 @@ struct State {
     in_summary: bool,
     finished: bool,
     schemas: HashMap<u16, SchemaInfo>,
-    channels: HashMap<u16, Arc<ChannelInfo>>,
     channel_order: Vec<Arc<ChannelInfo>>,
     metadata: Vec<Metadata>,
     /// Channel id → index into `channel_order` (the per-message lookup).
@@ -351,7 +350,6 @@ impl<R: Read + Seek> SessionReader<R> {
                 in_summary: false,
                 finished: false,
                 schemas: HashMap::new(),
-                channels: HashMap::new(),
                 channel_order: Vec::new(),
                 metadata: Vec::new(),
                 by_id: Vec::new(),
@@ -601,6 +599,16 @@ fn opcode_name(op: u8) -> String {
 }
 
 impl State {
+    /// Where in `channel_order` the channel registered under `id` is.
+    fn slot(&self, id: u16) -> Option<usize> {
+        self.by_id.get(usize::from(id)).copied().flatten()
+    }
+
+    /// The channel registered under `id`.
+    fn channel(&self, id: u16) -> Option<&Arc<ChannelInfo>> {
+        self.channel_order.get(self.slot(id)?)
+    }
+
     fn io(&self, source: std::io::Error) -> ReadError {
         ReadError::Io {
             file: self.file.clone(),
@@ -759,7 +767,7 @@ impl State {
                     schema,
                     metadata: ch.metadata.clone(),
                 });
-                if let Some(old) = self.channels.get(&ch.id) {
+                if let Some(old) = self.channel(ch.id) {
                     if **old != *info {
                         return Err(
                             self.corrupt(location, format!("channel id {} redefined", ch.id))
@@ -767,7 +775,6 @@ impl State {
                     }
                     return Ok(());
                 }
-                self.channels.insert(ch.id, info.clone());
                 let slot = usize::from(ch.id);
                 if self.by_id.len() <= slot {
                     self.by_id.resize(slot + 1, None);
@@ -788,12 +795,7 @@ impl State {
         loc: impl Fn() -> Location,
         number: u64,
     ) -> Result<ViewMeta, ReadError> {
-        let slot = self
-            .by_id
-            .get(usize::from(header.channel_id))
-            .copied()
-            .flatten();
-        let Some(channel) = slot else {
+        let Some(channel) = self.slot(header.channel_id) else {
             return Err(ReadError::UnknownChannel {
                 file: self.file.clone(),
                 location: Box::new(Location {
@@ -966,8 +968,7 @@ impl State {
                 Ok(Record::Message { header, .. }) => {
                     count += 1;
                     let name = self
-                        .channels
-                        .get(&header.channel_id)
+                        .channel(header.channel_id)
                         .map(|c| c.key.clone())
                         .or_else(|| local.get(&header.channel_id).cloned())
                         .unwrap_or_else(|| format!("channel id {}", header.channel_id));

@@ -40,8 +40,22 @@ use zenoh::{Session, Wait};
 use crate::error::TransportError;
 use crate::net::{publisher, put};
 
+/// Where session events go (`start`, `target`, `stop`, experiment phases): shared by the
+/// control loop's and the experiments' sinks.
+pub trait EventSink {
+    /// A session event.
+    fn event(
+        &mut self,
+        log_ns: u64,
+        index: u64,
+        time_ns: u64,
+        kind: &str,
+        detail: &str,
+    ) -> Result<(), String>;
+}
+
 /// Where the control loop logs what it did (implemented by the CLI for the session log).
-pub trait ControlSink {
+pub trait ControlSink: EventSink {
     /// One stepped sample: what was measured, what the pipeline computed (`None` for a
     /// sample answered by a safety stop: then only the measurement is logged) and the
     /// command published.
@@ -51,15 +65,6 @@ pub trait ControlSink {
         sample: &ActuatorSample,
         pipeline: Option<(&PipelineOutput, &[f64])>,
         command: Option<(f64, bool)>,
-    ) -> Result<(), String>;
-    /// A session event (`start`, `target`, `stop`).
-    fn event(
-        &mut self,
-        log_ns: u64,
-        index: u64,
-        time_ns: u64,
-        kind: &str,
-        detail: &str,
     ) -> Result<(), String>;
 }
 
@@ -77,6 +82,9 @@ impl ControlSink for NoSink {
     ) -> Result<(), String> {
         Ok(())
     }
+}
+
+impl EventSink for NoSink {
     fn event(&mut self, _: u64, _: u64, _: u64, _: &str, _: &str) -> Result<(), String> {
         Ok(())
     }

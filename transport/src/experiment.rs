@@ -29,13 +29,13 @@ use flexlab_schemas::{
 use prost::Message;
 use zenoh::{Session, Wait};
 
-use crate::control::TargetSchedule;
+use crate::control::{EventSink, TargetSchedule};
 use crate::error::TransportError;
 use crate::net::{publisher, put};
 use crate::node::RigSetup;
 
 /// Where an experiment logs (the CLI implements it for the session log).
-pub trait ExperimentSink {
+pub trait ExperimentSink: EventSink {
     /// One sample: the rig's frame (auxiliary encoders included when they arrived), what
     /// the pipeline computed (pipeline laws) and the command.
     fn frame(
@@ -44,15 +44,6 @@ pub trait ExperimentSink {
         frame: &SensorFrame,
         pipeline: Option<(&PipelineOutput, &[f64])>,
         command: (f64, bool),
-    ) -> Result<(), String>;
-    /// A session event.
-    fn event(
-        &mut self,
-        log_ns: u64,
-        index: u64,
-        time_ns: u64,
-        kind: &str,
-        detail: &str,
     ) -> Result<(), String>;
 }
 
@@ -66,8 +57,8 @@ pub struct SessionLogSink {
     pub mode: String,
 }
 
-impl SessionLogSink {
-    fn log_event(
+impl EventSink for SessionLogSink {
+    fn event(
         &mut self,
         log_ns: u64,
         index: u64,
@@ -98,16 +89,6 @@ impl ExperimentSink for SessionLogSink {
             )
             .map_err(|e| e.to_string())
     }
-    fn event(
-        &mut self,
-        log_ns: u64,
-        index: u64,
-        time_ns: u64,
-        kind: &str,
-        detail: &str,
-    ) -> Result<(), String> {
-        self.log_event(log_ns, index, time_ns, kind, detail)
-    }
 }
 
 /// The controller logs what it sees: the actuator signals only (never the auxiliary
@@ -128,16 +109,6 @@ impl crate::control::ControlSink for SessionLogSink {
                 command,
             )
             .map_err(|e| e.to_string())
-    }
-    fn event(
-        &mut self,
-        log_ns: u64,
-        index: u64,
-        time_ns: u64,
-        kind: &str,
-        detail: &str,
-    ) -> Result<(), String> {
-        self.log_event(log_ns, index, time_ns, kind, detail)
     }
 }
 

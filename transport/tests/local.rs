@@ -9,6 +9,7 @@ use flexlab_model::{RigConfig, SensorFrame};
 use flexlab_pipeline::experiment::Experiment;
 use flexlab_pipeline::{PipelineOutput, PipelineParams};
 use flexlab_rig::Rig;
+use flexlab_transport::control::EventSink;
 use flexlab_transport::experiment::{
     run_experiment, run_local, ClosedLoop, ExperimentPlan, ExperimentSink,
 };
@@ -54,6 +55,9 @@ impl ExperimentSink for Capture {
         ));
         Ok(())
     }
+}
+
+impl EventSink for Capture {
     fn event(
         &mut self,
         _log_ns: u64,
