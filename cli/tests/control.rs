@@ -320,9 +320,13 @@ fn watchdog_commands_zero_and_exits_3_when_the_rig_dies() {
         "the rig published at most one more sample than the controller answered"
     );
     // Within the timeout (plus the loop's poll tick and scheduling on a loaded machine).
+    // The watcher stamps the sample when it reaches *this* process, which can be a little
+    // after it reached the controller (whose clock the watchdog runs on): a CI run saw
+    // 499.86 ms. The early bound keeps a 20 ms allowance for that delivery skew.
     let after = zero_at.duration_since(last_at);
+    let skew = Duration::from_millis(20);
     assert!(
-        after >= Duration::from_millis(watchdog_ms)
+        after + skew >= Duration::from_millis(watchdog_ms)
             && after < Duration::from_millis(watchdog_ms + 250 + missed_ms),
         "zero command {after:?} after the last sample (watchdog {watchdog_ms} ms)"
     );
