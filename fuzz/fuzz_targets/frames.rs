@@ -22,7 +22,6 @@ fuzz_target!(|data: &[u8]| {
             if let Event::Frame(f) = e {
                 assert!(last.is_none_or(|l| f.index > l), "frames out of order");
                 last = Some(f.index);
-                a.recycle(f);
             }
         }
     }

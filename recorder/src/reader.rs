@@ -485,7 +485,17 @@ impl<R: Read + Seek> SessionReader<R> {
     }
 
     /// Make `st.views[st.next]` the next message: `Some(Ok(()))` when one is ready.
+    #[inline]
     fn fill(&mut self) -> Option<Result<(), ReadError>> {
+        if self.st.next < self.st.views.len() {
+            return Some(Ok(()));
+        }
+        self.refill()
+    }
+
+    /// [`SessionReader::fill`] once the current chunk's messages are all lent: read on.
+    #[inline(never)]
+    fn refill(&mut self) -> Option<Result<(), ReadError>> {
         loop {
             if self.st.next < self.st.views.len() {
                 return Some(Ok(()));
@@ -532,6 +542,11 @@ impl<R: Read + Seek> SessionReader<R> {
     }
 
     /// The next message, lent without a copy (module docs); `None` at the end.
+    ///
+    /// Inlined: the view then stays in registers instead of being returned through
+    /// memory (its fields are written narrow and read back wide: a store-forwarding stall
+    /// on every message).
+    #[inline]
     pub fn next_view(&mut self) -> Option<Result<MessageView<'_>, ReadError>> {
         match self.fill()? {
             Ok(()) => {}

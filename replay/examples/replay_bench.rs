@@ -1,6 +1,7 @@
 //! Replay benchmark (issue 4): writes a zstd MCAP session of N samples logged like online
 //! control (current, encoder, aux, command, estimate), then replays it end to end on one
-//! core and prints samples/s and the peak RSS.
+//! core and prints samples/s and the peak RSS (`REPS` replays, default 3: each, the best and
+//! the median).
 //!
 //! `cargo run --release -p flexlab-replay --example replay_bench -- [SAMPLES] [FILE]`
 //! (default 10 000 000 samples in target/replay-bench.mcap; the file is reused if present).
@@ -76,27 +77,46 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             t0.elapsed().as_secs_f64()
         );
     }
+    // Replays of the same file, one after the other (REPS, default 3): this VM's timings
+    // vary by ±15 % from run to run, so each is printed with the best and the median.
+    let reps: usize = std::env::var("REPS")
+        .ok()
+        .and_then(|r| r.parse().ok())
+        .unwrap_or(3)
+        .max(1);
     let rss_before = peak_rss_mb();
-    let t0 = Instant::now();
-    let mut n = 0u64;
-    let report = replay_file(&path, &ReplayOptions::default(), |_| n += 1)?;
-    let dt = t0.elapsed().as_secs_f64();
+    let mut rates = Vec::with_capacity(reps);
+    for rep in 0..reps {
+        let t0 = Instant::now();
+        let mut n = 0u64;
+        let report = replay_file(&path, &ReplayOptions::default(), |_| n += 1)?;
+        let dt = t0.elapsed().as_secs_f64();
+        rates.push(n as f64 / dt / 1e6);
+        println!(
+            "replay {} (run {}/{reps}): {} samples in {:.2} s = {:.2} M samples/s ({:.0}× real \
+             time at 1 kHz); verified {} samples, first difference {:?}; peak RSS {:.1} MB \
+             (before replay {:.1} MB)",
+            path.display(),
+            rep + 1,
+            n,
+            dt,
+            n as f64 / dt / 1e6,
+            n as f64 / dt / 1000.0,
+            report.summary.verified_samples,
+            report
+                .summary
+                .first_difference
+                .as_ref()
+                .map(|d| d.to_string()),
+            peak_rss_mb(),
+            rss_before
+        );
+    }
+    rates.sort_by(f64::total_cmp);
     println!(
-        "replay {}: {} samples in {:.2} s = {:.2} M samples/s ({:.0}× real time at 1 kHz); \
-         verified {} samples, first difference {:?}; peak RSS {:.1} MB (before replay {:.1} MB)",
-        path.display(),
-        n,
-        dt,
-        n as f64 / dt / 1e6,
-        n as f64 / dt / 1000.0,
-        report.summary.verified_samples,
-        report
-            .summary
-            .first_difference
-            .as_ref()
-            .map(|d| d.to_string()),
-        peak_rss_mb(),
-        rss_before
+        "replay: best {:.2} M samples/s, median {:.2} M samples/s over {reps} runs",
+        rates[reps - 1],
+        rates[reps / 2]
     );
     Ok(())
 }

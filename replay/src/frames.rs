@@ -151,39 +151,92 @@ pub enum Event {
     Issue(Issue),
 }
 
+/// A released event with the frame lent from the assembler's ring: valid until the next
+/// call on the assembler, which then reuses the slot and its buffers.
+#[derive(Debug, Clone, PartialEq)]
+pub enum EventRef<'a> {
+    /// A complete sample.
+    Frame(&'a Frame),
+    /// An input problem.
+    Issue(Issue),
+}
+
+impl EventRef<'_> {
+    /// The event with the frame copied out.
+    pub fn into_owned(self) -> Event {
+        match self {
+            Self::Frame(f) => Event::Frame(f.clone()),
+            Self::Issue(i) => Event::Issue(i),
+        }
+    }
+}
+
+/// What a slot holds: bits of [`Slot::flags`].
+mod has {
+    /// Some record for the sample arrived.
+    pub const SEEN: u8 = 1;
+    pub const CURRENT: u8 = 2;
+    pub const ENCODER: u8 = 4;
+    pub const AUX: u8 = 8;
+    pub const COMMAND: u8 = 16;
+    pub const ESTIMATE: u8 = 32;
+    /// Released as a frame, waiting to be lent.
+    pub const FRAME: u8 = 64;
+}
+
+/// One sample being assembled, in place: the slot and its buffers serve sample after
+/// sample, so nothing is moved or allocated per record.
 #[derive(Debug, Default)]
-struct Partial {
-    /// Some record for this index arrived.
-    seen: bool,
-    time_ns: u64,
-    current: Option<f64>,
-    encoder: Option<(f64, f64)>,
-    aux: Option<Vec<f64>>,
-    command: Option<(f64, bool)>,
-    estimate: Option<Box<LoggedEstimate>>,
+struct Slot {
+    flags: u8,
+    frame: Frame,
+    /// Buffers of the slot's earlier samples, reused.
+    spare_aux: Option<Vec<f64>>,
+    spare_estimate: Option<Box<LoggedEstimate>>,
+}
+
+impl Slot {
+    fn reset(&mut self) {
+        self.flags = 0;
+        if let Some(v) = self.frame.aux.take() {
+            self.spare_aux = Some(v);
+        }
+        if let Some(e) = self.frame.estimate.take() {
+            self.spare_estimate = Some(e);
+        }
+        self.frame.command = None;
+    }
+}
+
+/// What the release queue holds: an issue, or "the oldest released frame".
+#[derive(Debug)]
+enum Out {
+    Frame,
+    Issue(Issue),
 }
 
 /// The reassembly state machine.
+///
+/// The slots live in a ring (a power-of-two `Vec`, grown when full): from `head`, first
+/// `released` slots already released (frames waiting to be lent, and samples released
+/// as gaps behind them), then the pending samples `next, next + 1, …` (contiguous).
 #[derive(Debug)]
 pub struct FrameAssembler {
     window: u64,
-    /// Samples `base, base + 1, …` not yet released (`base` = `next` while not empty).
-    slots: VecDeque<Partial>,
-    base: u64,
-    /// Next index to release (None before the first record).
+    ring: Vec<Slot>,
+    head: usize,
+    len: usize,
+    released: usize,
+    /// Released frames not yet lent (the slot at `head` is one whenever this is > 0).
+    waiting: usize,
+    /// The slot at `head` was lent by [`FrameAssembler::next_event`].
+    lent: bool,
+    /// Index of the first pending slot (None before the first record).
     next: Option<u64>,
     highest: Option<u64>,
     last_time: Option<u64>,
-    out: std::collections::VecDeque<Event>,
-    /// Buffers of frames handed back with [`FrameAssembler::recycle`].
-    spare_aux: Vec<Vec<f64>>,
-    // The boxes themselves are what is recycled (a frame carries one): no allocation.
-    #[allow(clippy::vec_box)]
-    spare_estimates: Vec<Box<LoggedEstimate>>,
+    out: VecDeque<Out>,
 }
-
-/// Spare buffers kept at most (a window's worth is all reassembly ever holds).
-const MAX_SPARE: usize = 256;
 
 /// Largest jump ahead (samples) bridged by empty slots; beyond it the pending samples are
 /// released and the run in between reported as a gap straight away.
@@ -192,53 +245,80 @@ pub const DENSE_LIMIT: u64 = 4096;
 impl FrameAssembler {
     /// An assembler releasing a sample once a record `window` samples later was seen.
     pub fn new(window: u64) -> Self {
+        let window = window.max(1);
+        let capacity = usize::try_from(window.saturating_add(2))
+            .unwrap_or(usize::MAX)
+            .clamp(16, 1 << 16)
+            .next_power_of_two();
+        let mut ring = Vec::with_capacity(capacity);
+        ring.resize_with(capacity, Slot::default);
         Self {
-            window: window.max(1),
-            slots: VecDeque::new(),
-            base: 0,
+            window,
+            ring,
+            head: 0,
+            len: 0,
+            released: 0,
+            waiting: 0,
+            lent: false,
             next: None,
             highest: None,
             last_time: None,
-            out: std::collections::VecDeque::new(),
-            spare_aux: Vec::new(),
-            spare_estimates: Vec::new(),
+            out: VecDeque::new(),
         }
     }
 
-    /// Hand a released frame back so its buffers serve the next samples (optional: a
-    /// frame not handed back is simply dropped).
-    pub fn recycle(&mut self, frame: Frame) {
-        if let Some(mut aux) = frame.aux {
-            if self.spare_aux.len() < MAX_SPARE {
-                aux.clear();
-                self.spare_aux.push(aux);
+    fn pos(&self, i: usize) -> usize {
+        (self.head + i) & (self.ring.len() - 1)
+    }
+
+    /// Pending samples (not yet released).
+    fn pending(&self) -> usize {
+        self.len - self.released
+    }
+
+    /// Append a cleared slot at the end of the ring, doubling it when full.
+    fn push_slot(&mut self) {
+        if self.len == self.ring.len() {
+            let mut ring = Vec::with_capacity(self.ring.len() * 2);
+            for i in 0..self.len {
+                let p = self.pos(i);
+                ring.push(std::mem::take(&mut self.ring[p]));
             }
+            ring.resize_with(self.ring.len() * 2, Slot::default);
+            self.ring = ring;
+            self.head = 0;
         }
-        if let Some(e) = frame.estimate {
-            if self.spare_estimates.len() < MAX_SPARE {
-                self.spare_estimates.push(e);
-            }
+        let p = self.pos(self.len);
+        self.ring[p].reset();
+        self.len += 1;
+    }
+
+    /// Drop the slot at `head`.
+    fn pop_slot(&mut self) {
+        let h = self.head;
+        self.ring[h].reset();
+        self.head = self.pos(1);
+        self.len -= 1;
+    }
+
+    /// The lent frame is done with: its slot, and the gap samples released behind it up
+    /// to the next waiting frame, are free again.
+    #[inline]
+    fn return_lent(&mut self) {
+        if self.lent {
+            self.free_lent();
         }
     }
 
-    fn aux_buffer(&mut self, values: &[f64]) -> Vec<f64> {
-        let mut v = self.spare_aux.pop().unwrap_or_default();
-        v.clear();
-        v.extend_from_slice(values);
-        v
-    }
-
-    fn estimate_buffer(&mut self, e: &EstimateRef<'_>) -> Box<LoggedEstimate> {
-        let mut out = self.spare_estimates.pop().unwrap_or_default();
-        out.disturbance = e.disturbance;
-        out.reaction_force = e.reaction_force;
-        out.state.clear();
-        out.state.extend_from_slice(e.state);
-        out.command = e.command;
-        out.mode.clear();
-        out.mode.push_str(e.mode);
-        out.target = e.target;
-        out
+    fn free_lent(&mut self) {
+        self.lent = false;
+        self.pop_slot();
+        self.released -= 1;
+        self.waiting -= 1;
+        while self.released > 0 && self.ring[self.head].flags & has::FRAME == 0 {
+            self.pop_slot();
+            self.released -= 1;
+        }
     }
 
     /// Feed one record.
@@ -255,6 +335,7 @@ impl FrameAssembler {
         signal: Signal<'_>,
         at: impl FnOnce() -> RecordRef,
     ) {
+        self.return_lent();
         let finite = match &signal {
             Signal::Current(c) => c.is_finite(),
             Signal::Encoder { position, velocity } => position.is_finite() && velocity.is_finite(),
@@ -268,14 +349,12 @@ impl FrameAssembler {
             }
         };
         if !finite {
-            self.out
-                .push_back(Event::Issue(Issue::NonFinite { index, at: at() }));
+            self.issue(Issue::NonFinite { index, at: at() });
             return;
         }
         let next = match self.next {
             Some(next) if index < next => {
-                self.out
-                    .push_back(Event::Issue(Issue::Late { index, at: at() }));
+                self.issue(Issue::Late { index, at: at() });
                 return;
             }
             Some(next) => next,
@@ -284,139 +363,177 @@ impl FrameAssembler {
                 index
             }
         };
-        if self.slots.is_empty() {
-            self.base = next;
-        }
-        let mut offset = index - self.base;
-        let len = self.slots.len() as u64;
-        if offset >= len && offset - len > DENSE_LIMIT {
+        let mut offset = index - next;
+        let pending = self.pending() as u64;
+        if offset >= pending && offset - pending > DENSE_LIMIT {
             // Far ahead: everything pending is below the horizon this record sets.
-            let end = self.base + len;
+            let end = next + pending;
             self.release_below(end);
-            self.out.push_back(Event::Issue(Issue::Gap {
+            self.issue(Issue::Gap {
                 first: end,
                 last: index - 1,
-            }));
+            });
             self.next = Some(index);
-            self.base = index;
             offset = 0;
         }
-        while self.slots.len() as u64 <= offset {
-            self.slots.push_back(Partial::default());
+        // `offset` ≤ DENSE_LIMIT + pending here.
+        let offset = offset as usize;
+        while self.pending() <= offset {
+            self.push_slot();
         }
-        let Some(slot) = self.slots.get(offset as usize) else {
-            return;
+        let p = self.pos(self.released + offset);
+        let slot = &mut self.ring[p];
+        let bit = match signal {
+            Signal::Current(_) => has::CURRENT,
+            Signal::Encoder { .. } => has::ENCODER,
+            Signal::Aux(_) => has::AUX,
+            Signal::Command { .. } => has::COMMAND,
+            Signal::Estimate(_) => has::ESTIMATE,
         };
-        // Copy what the record carries into a reused buffer only if the slot is free.
-        let taken = match signal {
-            Signal::Current(_) => slot.current.is_some(),
-            Signal::Encoder { .. } => slot.encoder.is_some(),
-            Signal::Aux(_) => slot.aux.is_some(),
-            Signal::Command { .. } => slot.command.is_some(),
-            Signal::Estimate(_) => slot.estimate.is_some(),
-        };
-        let aux = match (&signal, taken) {
-            (Signal::Aux(v), false) => Some(self.aux_buffer(v)),
-            _ => None,
-        };
-        let estimate = match (&signal, taken) {
-            (Signal::Estimate(e), false) => Some(self.estimate_buffer(e)),
-            _ => None,
-        };
-        let Some(p) = self.slots.get_mut(offset as usize) else {
-            return;
-        };
-        p.seen = true;
-        p.time_ns = time_ns;
-        if !taken {
+        let taken = slot.flags & bit != 0;
+        slot.flags |= has::SEEN | bit;
+        slot.frame.time_ns = time_ns;
+        if taken {
+            self.issue(Issue::Duplicate { index, at: at() });
+        } else {
+            let f = &mut slot.frame;
             match signal {
-                Signal::Current(c) => p.current = Some(c),
-                Signal::Encoder { position, velocity } => p.encoder = Some((position, velocity)),
-                Signal::Aux(_) => p.aux = aux,
-                Signal::Command { current, saturated } => p.command = Some((current, saturated)),
-                Signal::Estimate(_) => p.estimate = estimate,
+                Signal::Current(c) => f.current = c,
+                Signal::Encoder { position, velocity } => {
+                    f.position = position;
+                    f.velocity = velocity;
+                }
+                Signal::Aux(v) => {
+                    let mut b = slot.spare_aux.take().unwrap_or_default();
+                    b.clear();
+                    b.extend_from_slice(v);
+                    f.aux = Some(b);
+                }
+                Signal::Command { current, saturated } => f.command = Some((current, saturated)),
+                Signal::Estimate(e) => {
+                    let mut b = slot.spare_estimate.take().unwrap_or_default();
+                    b.disturbance = e.disturbance;
+                    b.reaction_force = e.reaction_force;
+                    b.state.clear();
+                    b.state.extend_from_slice(e.state);
+                    b.command = e.command;
+                    b.mode.clear();
+                    b.mode.push_str(e.mode);
+                    b.target = e.target;
+                    f.estimate = Some(b);
+                }
             }
         }
-        let dup = taken;
-        if dup {
-            self.out
-                .push_back(Event::Issue(Issue::Duplicate { index, at: at() }));
-        }
-        self.highest = Some(self.highest.map_or(index, |h| h.max(index)));
-        let horizon = self.highest.unwrap_or(0).saturating_sub(self.window);
-        self.release_below(horizon);
+        let highest = self.highest.map_or(index, |h| h.max(index));
+        self.highest = Some(highest);
+        self.release_below(highest.saturating_sub(self.window));
     }
 
     /// No more input: release everything pending.
     pub fn finish(&mut self) {
+        self.return_lent();
         if let Some(h) = self.highest {
             self.release_below(h.saturating_add(1));
         }
     }
 
-    /// The next released event, if any.
+    /// The next released event, the frame lent until the next call (the replay's hot
+    /// path: no copy, no allocation).
+    pub fn next_event(&mut self) -> Option<EventRef<'_>> {
+        self.return_lent();
+        match self.out.pop_front()? {
+            Out::Issue(i) => Some(EventRef::Issue(i)),
+            Out::Frame => {
+                self.lent = true;
+                Some(EventRef::Frame(&self.ring[self.head].frame))
+            }
+        }
+    }
+
+    /// The next released event, the frame copied out.
     pub fn pop(&mut self) -> Option<Event> {
-        self.out.pop_front()
+        self.next_event().map(EventRef::into_owned)
+    }
+
+    fn issue(&mut self, issue: Issue) {
+        self.out.push_back(Out::Issue(issue));
+    }
+
+    /// Release the first pending slot, as a frame or as a gap sample.
+    fn release_front(&mut self, frame: bool) {
+        if frame {
+            let p = self.pos(self.released);
+            self.ring[p].flags |= has::FRAME;
+            self.released += 1;
+            self.waiting += 1;
+            self.out.push_back(Out::Frame);
+        } else if self.waiting == 0 {
+            // Nothing waiting before it (then nothing is released at all): free it now.
+            self.pop_slot();
+        } else {
+            let p = self.pos(self.released);
+            self.ring[p].reset();
+            self.released += 1;
+        }
     }
 
     fn release_below(&mut self, end: u64) {
         let Some(mut next) = self.next else { return };
-        // `slots[0]` is sample `next`.
         while next < end {
             // Skip straight over a run of samples without any record (a gap, reported
             // once the sample that ends it is released).
-            let Some(pos) = self.slots.iter().position(|p| p.seen) else {
+            let pending = self.pending();
+            let mut skip = 0;
+            while skip < pending && self.ring[self.pos(self.released + skip)].flags == 0 {
+                skip += 1;
+            }
+            if skip == pending {
                 break;
-            };
-            let k = next + pos as u64;
+            }
+            let k = next + skip as u64;
             if k >= end {
                 break;
             }
-            if pos > 0 {
-                self.out.push_back(Event::Issue(Issue::Gap {
+            if skip > 0 {
+                self.issue(Issue::Gap {
                     first: next,
                     last: k - 1,
-                }));
-                self.slots.drain(..pos);
+                });
+                for _ in 0..skip {
+                    self.release_front(false);
+                }
             }
-            let Some(p) = self.slots.pop_front() else {
-                break;
-            };
-            self.emit(k, p);
+            self.emit(k);
             next = k + 1;
         }
         self.next = Some(next);
-        self.base = next;
     }
 
-    fn emit(&mut self, index: u64, p: Partial) {
-        let (Some(current), Some((position, velocity))) = (p.current, p.encoder) else {
-            self.out.push_back(Event::Issue(Issue::Gap {
+    /// Release the first pending slot, sample `index`.
+    fn emit(&mut self, index: u64) {
+        let p = self.pos(self.released);
+        let flags = self.ring[p].flags;
+        if flags & (has::CURRENT | has::ENCODER) != has::CURRENT | has::ENCODER {
+            self.issue(Issue::Gap {
                 first: index,
                 last: index,
-            }));
+            });
+            self.release_front(false);
             return;
-        };
+        }
+        let time_ns = self.ring[p].frame.time_ns;
         if let Some(prev) = self.last_time {
-            if p.time_ns <= prev {
-                self.out.push_back(Event::Issue(Issue::TimeBackwards {
+            if time_ns <= prev {
+                self.issue(Issue::TimeBackwards {
                     index,
-                    time_ns: p.time_ns,
+                    time_ns,
                     previous_ns: prev,
-                }));
+                });
             }
         }
-        self.last_time = Some(p.time_ns);
-        self.out.push_back(Event::Frame(Frame {
-            index,
-            time_ns: p.time_ns,
-            current,
-            position,
-            velocity,
-            aux: p.aux,
-            command: p.command,
-            estimate: p.estimate,
-        }));
+        self.last_time = Some(time_ns);
+        self.ring[p].frame.index = index;
+        self.release_front(true);
     }
 }
 
@@ -592,7 +709,10 @@ mod tests {
         }
         // A jump of a billion samples, then a record inside the skipped run.
         push_both(&mut a, 1_000_000_010);
-        assert!(a.slots.len() <= 1, "the ring must not span the jump");
+        assert!(
+            a.pending() <= 1 && a.ring.len() <= 128,
+            "the ring must not span the jump"
+        );
         a.push(500, 500, Signal::Current(1.0), at("cur", 500));
         // A jump inside the dense limit, filled in out of order within the window.
         push_both(&mut a, 1_000_000_100);
@@ -638,7 +758,123 @@ mod tests {
                 at("enc", k),
             );
             while a.pop().is_some() {}
-            assert!(a.slots.len() <= 17);
+            assert!(a.len <= 17 && a.ring.len() <= 32);
+        }
+    }
+
+    /// A small deterministic generator (xorshift64*), so the test needs no dependency.
+    struct Xorshift(u64);
+
+    impl Xorshift {
+        fn below(&mut self, n: u64) -> u64 {
+            self.0 ^= self.0 >> 12;
+            self.0 ^= self.0 << 25;
+            self.0 ^= self.0 >> 27;
+            self.0.wrapping_mul(0x2545_f491_4f6c_dd1d) % n
+        }
+    }
+
+    /// Random sessions against a direct computation of what they must give: samples with
+    /// a random subset of signals (some with none), records shuffled within half the
+    /// window, drained after every record or only now and then (so released frames wait
+    /// in the ring with released gap samples behind them).
+    #[test]
+    fn random_sessions_give_exactly_the_complete_samples_and_the_gaps() {
+        for seed in 1..=40u64 {
+            let mut rng = Xorshift(seed * 0x9e37_79b9_7f4a_7c15);
+            let window = 1 + rng.below(12);
+            let n = 300 + rng.below(300);
+            // Per sample: which signals it has (bit 0 current, 1 encoder, 2 aux).
+            let mut has: Vec<u64> = (0..n)
+                .map(|_| match rng.below(10) {
+                    0 => 0,
+                    1 => rng.below(8),
+                    _ => 7,
+                })
+                .collect();
+            has[0] = 7;
+            // A long run without records, and one of incomplete samples.
+            let run = rng.below(n - 60);
+            for h in &mut has[run as usize..run as usize + 25] {
+                *h = 0;
+            }
+            for h in &mut has[run as usize + 30..run as usize + 50] {
+                *h = 1;
+            }
+            let last = (0..n).rev().find(|&k| has[k as usize] != 0).unwrap_or(0);
+            let mut records = Vec::new();
+            for k in 0..n {
+                for bit in 0..3 {
+                    if has[k as usize] & (1 << bit) != 0 {
+                        let jitter = if k == 0 { 0 } else { rng.below(window / 2 + 1) };
+                        records.push((k + jitter, k, bit));
+                    }
+                }
+            }
+            records.sort_by_key(|&(key, k, _)| (key, k));
+            let value = |k: u64, bit: u64| (k * 3 + bit) as f64;
+            let drain_every = 1 + rng.below(4) * rng.below(8);
+            let mut a = FrameAssembler::new(window);
+            let mut events = Vec::new();
+            let mut take = |a: &mut FrameAssembler| {
+                while let Some(e) = a.next_event() {
+                    events.push(e.into_owned());
+                }
+            };
+            for (r, &(_, k, bit)) in records.iter().enumerate() {
+                let aux = [value(k, 2), -value(k, 2)];
+                let signal = match bit {
+                    0 => Signal::Current(value(k, 0)),
+                    1 => Signal::Encoder {
+                        position: value(k, 1),
+                        velocity: -value(k, 1),
+                    },
+                    _ => Signal::Aux(&aux),
+                };
+                a.push(k, k * 10, signal, at("r", r as u64));
+                if (r as u64).is_multiple_of(drain_every) {
+                    take(&mut a);
+                }
+                // Pending: the window, the shuffle, and the run without records (released
+                // only with the sample that ends it).
+                assert!(
+                    a.pending() as u64 <= window + window / 2 + 27,
+                    "seed {seed}"
+                );
+            }
+            a.finish();
+            take(&mut a);
+            // What the session must give, computed directly.
+            let mut want = Vec::new();
+            let mut k = 0;
+            while k <= last {
+                let h = has[k as usize];
+                if h == 0 {
+                    let first = k;
+                    while has[k as usize] == 0 {
+                        k += 1;
+                    }
+                    want.push(Event::Issue(Issue::Gap { first, last: k - 1 }));
+                    continue;
+                }
+                if h & 3 != 3 {
+                    want.push(Event::Issue(Issue::Gap { first: k, last: k }));
+                } else {
+                    want.push(Event::Frame(Frame {
+                        index: k,
+                        time_ns: k * 10,
+                        current: value(k, 0),
+                        position: value(k, 1),
+                        velocity: -value(k, 1),
+                        aux: (h & 4 != 0).then(|| vec![value(k, 2), -value(k, 2)]),
+                        command: None,
+                        estimate: None,
+                    }));
+                }
+                k += 1;
+            }
+            assert_eq!(events, want, "seed {seed}, window {window}");
+            assert_eq!(a.len, 0, "seed {seed}: slots left after the last event");
         }
     }
 }

@@ -18,7 +18,7 @@ use flexlab_schemas::{
 use serde::{Deserialize, Serialize};
 
 use crate::engine::{EngineError, ReplayEngine, ReplaySummary, ReplayedSample};
-use crate::frames::{EstimateRef, Event, FrameAssembler, Issue, RecordRef, Signal};
+use crate::frames::{EstimateRef, EventRef, FrameAssembler, Issue, RecordRef, Signal};
 
 /// Metadata record with the online pipeline's coefficients (`coefficients`: JSON).
 pub const PIPELINE_METADATA: &str = "flexlab.pipeline";
@@ -273,17 +273,16 @@ pub fn replay_file(
                      engine: &mut ReplayEngine,
                      report: &mut ReplayReport|
      -> Result<(), ReplayError> {
-        while let Some(ev) = assembler.pop() {
+        while let Some(ev) = assembler.next_event() {
             match ev {
-                Event::Frame(f) => {
-                    let s = engine.step(&f).map_err(|source| ReplayError::Engine {
+                EventRef::Frame(f) => {
+                    let s = engine.step(f).map_err(|source| ReplayError::Engine {
                         file: file.clone(),
                         source,
                     })?;
                     sink(&s);
-                    assembler.recycle(f);
                 }
-                Event::Issue(i) => {
+                EventRef::Issue(i) => {
                     if let Issue::Gap { first, last } = i {
                         report.gaps.push((first, last));
                     }
@@ -437,14 +436,14 @@ pub fn read_run(path: &Path) -> Result<RecordedRun, ReplayError> {
     };
     let mut gaps = Vec::new();
     let mut take = |assembler: &mut FrameAssembler, run: &mut RecordedRun| {
-        while let Some(ev) = assembler.pop() {
+        while let Some(ev) = assembler.next_event() {
             match ev {
-                Event::Frame(f) => {
+                EventRef::Frame(f) => {
                     run.current.push(f.current);
                     run.position.push(f.position);
                     run.velocity.push(f.velocity);
                 }
-                Event::Issue(i) => {
+                EventRef::Issue(i) => {
                     if let Issue::Gap { first, last } = i {
                         gaps.push((first, last));
                     }
