@@ -144,13 +144,16 @@ impl Pipeline {
             ControlLaw::Pid(p) => p.step(s.position, s.velocity, self.target),
             ControlLaw::Off => Command::default(),
         };
-        self.out = PipelineOutput {
+        let out = PipelineOutput {
             disturbance,
             reaction_force,
             compensation_force,
             command,
         };
-        self.out
+        // Returned from the local, not read back from `self.out`: the read-back of the
+        // `saturated` byte just stored, as a wider word, stalled store forwarding.
+        self.out = out;
+        out
     }
 
     /// Restart the state observer at rest at `position` (after a gap in replay, or when

@@ -327,7 +327,9 @@ impl FrameAssembler {
     }
 
     /// [`FrameAssembler::push`] with the record's reference built only if an issue needs
-    /// it (the replay's hot path: no allocation per record).
+    /// it (the replay's hot path: no allocation per record). Inlined, so that the signal
+    /// a decoder just built is not stored and read back wider (a store-forwarding stall).
+    #[inline]
     pub fn push_with(
         &mut self,
         index: u64,
@@ -437,8 +439,16 @@ impl FrameAssembler {
         }
     }
 
+    /// Whether [`FrameAssembler::next_event`] has something (a cheap test for the hot
+    /// loop: most records release nothing).
+    #[inline]
+    pub fn has_events(&self) -> bool {
+        !self.out.is_empty()
+    }
+
     /// The next released event, the frame lent until the next call (the replay's hot
     /// path: no copy, no allocation).
+    #[inline]
     pub fn next_event(&mut self) -> Option<EventRef<'_>> {
         self.return_lent();
         match self.out.pop_front()? {

@@ -105,6 +105,7 @@ struct Decoder {
 }
 
 impl Decoder {
+    #[inline]
     fn signal(&mut self, topic: Topic, payload: &[u8]) -> Result<Option<Signal<'_>>, String> {
         use flexlab_schemas::wire::WireMerge;
         use prost::Message;
@@ -330,7 +331,9 @@ pub fn replay_file(
                     break;
                 }
             }
-            drain(&mut assembler, eng, &mut report)?;
+            if assembler.has_events() {
+                drain(&mut assembler, eng, &mut report)?;
+            }
             continue;
         }
         // The first message: the coefficients come from metadata written before it.
