@@ -74,6 +74,11 @@ pub struct ControlCmd {
     /// a longer timeout there).
     #[arg(long, default_value = "5ms", value_parser = parse_duration, value_name = "DURATION")]
     watchdog: Duration,
+    /// Wait for each actuator sample by polling (a busy core) instead of sleeping: no
+    /// thread wake-up per sample, about half the median sample → command latency. For a
+    /// machine with a core to spare for the loop.
+    #[arg(long)]
+    busy_poll: bool,
     /// How long to wait for the rig (its configuration and first sample) at start.
     #[arg(long, default_value = "30s", value_parser = parse_duration, value_name = "DURATION")]
     wait_rig: Duration,
@@ -246,6 +251,7 @@ pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
     opts.samples = samples;
     opts.wait_rig = args.wait_rig;
     opts.mode = args.controller.clone();
+    opts.busy_poll = args.busy_poll;
 
     let parameters = serde_json::json!({
         "controller": args.controller,
@@ -255,6 +261,7 @@ pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
         "set_points": schedule.points,
         "duration_s": samples.map(|n| n as f64 * cfg.ts),
         "watchdog_ms": args.watchdog.as_secs_f64() * 1e3,
+        "busy_poll": args.busy_poll,
         "params_source": source,
         "calibration_mass": 0.0,
     });

@@ -110,6 +110,8 @@ fn lockstep_closed_loop_replays_bit_for_bit() {
             "2.5s",
             "--watchdog",
             "2s",
+            // The polling wait (the watchdog test below covers the sleeping one).
+            "--busy-poll",
             "--record",
             rec.to_str().expect("utf-8 path"),
         ],

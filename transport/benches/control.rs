@@ -13,7 +13,8 @@
 //!
 //! `--rt-priority P` runs both children under `SCHED_FIFO` at priority `P` (needs the
 //! privilege; what a lab PC running the loop would do); `--watchdog-ms` sets the
-//! controller's watchdog (default 5 ms).
+//! controller's watchdog (default 5 ms); `--busy-poll` makes the controller poll its queue
+//! instead of sleeping on it (`flexlab control --busy-poll`).
 //!
 //! Reported: missed deadlines — commands that arrived after the next sample's start, or
 //! never (target 0) — and the rig's own overruns (a sample started more than a period
@@ -42,13 +43,14 @@ fn main() {
         let samples: u64 = args[i + 3].parse().expect("samples");
         let watchdog_ns: u64 = args[i + 4].parse().expect("watchdog");
         let priority: i32 = args[i + 5].parse().expect("priority");
+        let busy_poll = args.get(i + 6).is_some_and(|a| a == "busy-poll");
         if priority > 0 {
             // Before zenoh starts its threads, so they inherit the policy.
             realtime_priority(priority);
         }
         match role {
             "rig" => child_rig(&endpoint, samples),
-            "control" => child_control(&endpoint, samples, watchdog_ns),
+            "control" => child_control(&endpoint, samples, watchdog_ns, busy_poll),
             other => panic!("unknown child role {other}"),
         }
         return;
@@ -75,18 +77,24 @@ fn main() {
                 .expect("--rt-priority takes an integer 1..99")
         })
         .unwrap_or(0);
+    let busy_poll = args.iter().any(|a| a == "--busy-poll");
     let cfg = RigConfig::lab();
     let samples = (seconds / cfg.ts).round() as u64;
     let ep = loopback_endpoint(free_loopback_port().expect("a free port"));
     println!(
         "online control over loopback zenoh: rig --realtime at {:.0} Hz and the controller as \
          separate processes, {seconds} s ({samples} samples), watchdog {watchdog_ms} ms, {}, \
-         {} cores",
+         controller {}, {} cores",
         1.0 / cfg.ts,
         if priority > 0 {
             format!("SCHED_FIFO priority {priority}")
         } else {
             "normal scheduling".to_string()
+        },
+        if busy_poll {
+            "busy-polling its queue"
+        } else {
+            "sleeping on its queue"
         },
         std::thread::available_parallelism().map_or(1, |n| n.get())
     );
@@ -99,6 +107,7 @@ fn main() {
                 &samples.to_string(),
                 &watchdog_ns.to_string(),
                 &priority.to_string(),
+                if busy_poll { "busy-poll" } else { "sleep" },
             ])
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
@@ -201,7 +210,7 @@ fn child_rig(endpoint: &str, samples: u64) {
     let _ = session.close().wait();
 }
 
-fn child_control(endpoint: &str, samples: u64, watchdog_ns: u64) {
+fn child_control(endpoint: &str, samples: u64, watchdog_ns: u64, busy_poll: bool) {
     let session = ZenohOptions::connect_to(endpoint)
         .open(Role::Connect)
         .expect("controller session");
@@ -211,6 +220,7 @@ fn child_control(endpoint: &str, samples: u64, watchdog_ns: u64) {
     let mut opts = ControlOptions::new(RIG_ID, TargetSchedule::constant(cfg.target));
     opts.samples = Some(samples);
     opts.limits.watchdog_ns = watchdog_ns;
+    opts.busy_poll = busy_poll;
     opts.wait_rig = Duration::from_secs(60);
     let stop = AtomicBool::new(false);
     let t0 = Instant::now();
