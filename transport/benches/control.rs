@@ -16,7 +16,8 @@
 //! controller's watchdog (default 5 ms); `--busy-poll` makes the controller poll its queue
 //! instead of sleeping on it (`flexlab control --busy-poll`).
 //!
-//! Reported: missed deadlines — commands that arrived after the next sample's start, or
+//! First, a machine baseline: 10 s of a bare 1 kHz sleep loop in this process, nothing
+//! else running — the deadlines the machine itself misses. Then, reported: missed deadlines — commands that arrived after the next sample's start, or
 //! never (target 0) — and the rig's own overruns (a sample started more than a period
 //! late); latency p50 / p99 / p99.9 / max from the rig publishing a sample to the command
 //! for that sample arriving at the rig (target p99 ≤ 200 µs); the controller's stop reason.
@@ -114,6 +115,7 @@ fn main() {
             .spawn()
             .expect("spawning a child")
     };
+    timer_baseline(cfg.ts, 10.0);
     let t0 = Instant::now();
     let mut control = spawn("control");
     let mut rig = spawn("rig");
@@ -236,4 +238,32 @@ fn child_control(endpoint: &str, samples: u64, watchdog_ns: u64, busy_poll: bool
     println!("CONTROL {v}");
     std::thread::sleep(Duration::from_millis(100));
     let _ = session.close().wait();
+}
+
+/// What the machine itself allows: a loop in this process sleeping to absolute deadlines
+/// every `ts` for `seconds`, nothing else running — how late it wakes up. Deadlines it
+/// misses are beyond anything zenoh or the controller can do.
+fn timer_baseline(ts: f64, seconds: f64) {
+    let period = Duration::from_secs_f64(ts);
+    let n = (seconds / ts).round() as usize;
+    let mut late = Vec::with_capacity(n);
+    let start = Instant::now();
+    for k in 1..=n {
+        let deadline = start + period * k as u32;
+        if let Some(d) = deadline.checked_duration_since(Instant::now()) {
+            std::thread::sleep(d);
+        }
+        late.push(Instant::now().saturating_duration_since(deadline));
+    }
+    late.sort();
+    let q = |p: f64| late[((late.len() - 1) as f64 * p) as usize].as_secs_f64() * 1e6;
+    let missed = late.iter().filter(|l| **l > period).count();
+    println!(
+        "  machine baseline ({seconds} s of a bare {:.0} Hz sleep loop): wake-up late p50 {:.1} µs, \
+         p99 {:.1} µs, max {:.1} µs; {missed} of {n} wake-ups more than a period late",
+        1.0 / ts,
+        q(0.5),
+        q(0.99),
+        q(1.0),
+    );
 }
