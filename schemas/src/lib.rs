@@ -524,7 +524,7 @@ fn read_varint(buf: &[u8], pos: &mut usize) -> Result<u64, WireError> {
 /// The walk stops once both fields were read (flexlab writes them first, once each; a
 /// repeated stamp field counts at its first occurrence), so the rest of the payload is
 /// left to the decoder of its type.
-#[inline]
+#[inline(always)]
 pub fn peek_stamp(payload: &[u8]) -> Result<Stamp, WireError> {
     // The layout flexlab writes: `index` (tag 0x08) then `time_ns` (tag 0x10).
     if payload.first() == Some(&0x08) {
@@ -543,6 +543,13 @@ pub fn peek_stamp(payload: &[u8]) -> Result<Stamp, WireError> {
         }
     }
     // Anything else (index 0 is not on the wire, other orders, errors): the general walk.
+    peek_stamp_walk(payload)
+}
+
+/// [`peek_stamp`] for any layout: walk the fields until both stamp fields were read (out
+/// of line: the fast path above is inlined into every reader's per-message loop).
+#[inline(never)]
+fn peek_stamp_walk(payload: &[u8]) -> Result<Stamp, WireError> {
     let mut stamp = Stamp::default();
     let mut pos = 0;
     let (mut seen_index, mut seen_time) = (false, false);
