@@ -208,13 +208,6 @@ impl Slot {
     }
 }
 
-/// What the release queue holds: an issue, or "the oldest released frame".
-#[derive(Debug)]
-enum Out {
-    Frame,
-    Issue(Issue),
-}
-
 /// The reassembly state machine.
 ///
 /// The slots live in a ring (a power-of-two `Vec`, grown when full): from `head`, first
@@ -235,7 +228,12 @@ pub struct FrameAssembler {
     next: Option<u64>,
     highest: Option<u64>,
     last_time: Option<u64>,
-    out: VecDeque<Out>,
+    /// Issues in release order, each with the number of frames released before it (the
+    /// frames themselves are the `waiting` slots at the front of the ring: no queue).
+    issues: VecDeque<(u64, Issue)>,
+    /// Frames released so far, and lent so far.
+    released_frames: u64,
+    lent_frames: u64,
 }
 
 /// Largest jump ahead (samples) bridged by empty slots; beyond it the pending samples are
@@ -263,7 +261,9 @@ impl FrameAssembler {
             next: None,
             highest: None,
             last_time: None,
-            out: VecDeque::new(),
+            issues: VecDeque::new(),
+            released_frames: 0,
+            lent_frames: 0,
         }
     }
 
@@ -443,7 +443,7 @@ impl FrameAssembler {
     /// loop: most records release nothing).
     #[inline]
     pub fn has_events(&self) -> bool {
-        !self.out.is_empty()
+        self.waiting > 0 || !self.issues.is_empty()
     }
 
     /// The next released event, the frame lent until the next call (the replay's hot
@@ -451,13 +451,19 @@ impl FrameAssembler {
     #[inline]
     pub fn next_event(&mut self) -> Option<EventRef<'_>> {
         self.return_lent();
-        match self.out.pop_front()? {
-            Out::Issue(i) => Some(EventRef::Issue(i)),
-            Out::Frame => {
-                self.lent = true;
-                Some(EventRef::Frame(&self.ring[self.head].frame))
-            }
+        if self
+            .issues
+            .front()
+            .is_some_and(|(before, _)| *before == self.lent_frames)
+        {
+            return self.issues.pop_front().map(|(_, i)| EventRef::Issue(i));
         }
+        if self.waiting == 0 {
+            return None;
+        }
+        self.lent = true;
+        self.lent_frames += 1;
+        Some(EventRef::Frame(&self.ring[self.head].frame))
     }
 
     /// The next released event, the frame copied out.
@@ -466,7 +472,7 @@ impl FrameAssembler {
     }
 
     fn issue(&mut self, issue: Issue) {
-        self.out.push_back(Out::Issue(issue));
+        self.issues.push_back((self.released_frames, issue));
     }
 
     /// Release the first pending slot, as a frame or as a gap sample.
@@ -476,7 +482,7 @@ impl FrameAssembler {
             self.ring[p].flags |= has::FRAME;
             self.released += 1;
             self.waiting += 1;
-            self.out.push_back(Out::Frame);
+            self.released_frames += 1;
         } else if self.waiting == 0 {
             // Nothing waiting before it (then nothing is released at all): free it now.
             self.pop_slot();
