@@ -797,7 +797,7 @@ mod tests {
     #[test]
     fn random_sessions_give_exactly_the_complete_samples_and_the_gaps() {
         for seed in 1..=40u64 {
-            let mut rng = Xorshift(seed * 0x9e37_79b9_7f4a_7c15);
+            let mut rng = Xorshift(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15));
             let window = 1 + rng.below(12);
             let n = 300 + rng.below(300);
             // Per sample: which signals it has (bit 0 current, 1 encoder, 2 aux).
