@@ -104,9 +104,29 @@ fn two_replays_write_identical_outputs_and_several_files_run_together() {
     for e in std::fs::read_dir(&o1).unwrap() {
         let name = e.unwrap().file_name();
         let n = name.to_string_lossy();
-        // Rerun stamps random recording and chunk ids into .rrd files.
+        // Rerun stamps its own time-and-random ids (recording, chunks, rows) into .rrd
+        // files and batches chunks asynchronously: the bytes differ, the content must not.
+        // With the Rerun CLI of the matching version (`FLEXLAB_RERUN_BIN`, set by CI), its
+        // own comparison judges that, ignoring the order of chunks.
         if n.ends_with(".rrd") {
             assert!(std::fs::metadata(o1.join(&name)).unwrap().len() > 1000);
+            match std::env::var_os("FLEXLAB_RERUN_BIN") {
+                Some(rerun) => {
+                    let c = std::process::Command::new(rerun)
+                        .args(["rrd", "compare", "--unordered"])
+                        .arg(o1.join(&name))
+                        .arg(o2.join(&name))
+                        .output()
+                        .expect("running rerun rrd compare");
+                    assert!(
+                        c.status.success(),
+                        "{n}: the two replays' recordings differ:\n{}",
+                        String::from_utf8_lossy(&c.stderr)
+                    );
+                    compared += 1;
+                }
+                None => eprintln!("FLEXLAB_RERUN_BIN not set: {n} not compared"),
+            }
             continue;
         }
         assert_eq!(
