@@ -8,8 +8,11 @@
 //! range, never bridged; duplicates, non-finite values and time going backwards are
 //! reported with the channel and record number. Memory is bounded by the window.
 //!
-//! The pending samples are a ring of slots, one per index from the first unreleased one
-//! (no search, no allocation per sample). A record more than [`DENSE_LIMIT`] samples
+//! The samples live in a ring of slots, one per index from the first unreleased one (no
+//! search, no allocation per sample): a record is copied into its sample's slot, and a
+//! released frame is lent from its slot by [`FrameAssembler::next_event`] until the next
+//! call — frames are never moved or copied on the hot path ([`FrameAssembler::pop`] gives
+//! owned copies for callers that keep them). A record more than [`DENSE_LIMIT`] samples
 //! beyond everything pending releases all of it and reports the run in between as a gap
 //! at once; records later arriving inside that run are late.
 
