@@ -223,8 +223,6 @@ pub struct FrameAssembler {
     head: usize,
     len: usize,
     released: usize,
-    /// Released frames not yet lent (the slot at `head` is one whenever this is > 0).
-    waiting: usize,
     /// The slot at `head` was lent by [`FrameAssembler::next_event`].
     lent: bool,
     /// Index of the first pending slot (None before the first record).
@@ -232,9 +230,10 @@ pub struct FrameAssembler {
     highest: Option<u64>,
     last_time: Option<u64>,
     /// Issues in release order, each with the number of frames released before it (the
-    /// frames themselves are the `waiting` slots at the front of the ring: no queue).
+    /// frames themselves are the released slots at the front of the ring: no queue).
     issues: VecDeque<(u64, Issue)>,
-    /// Frames released so far, and lent so far.
+    /// Frames released so far, and lent so far (the difference: frames waiting to be
+    /// lent; the slot at `head` is one whenever there is any, or the lent one).
     released_frames: u64,
     lent_frames: u64,
 }
@@ -259,7 +258,6 @@ impl FrameAssembler {
             head: 0,
             len: 0,
             released: 0,
-            waiting: 0,
             lent: false,
             next: None,
             highest: None,
@@ -296,10 +294,8 @@ impl FrameAssembler {
         self.len += 1;
     }
 
-    /// Drop the slot at `head`.
+    /// Drop the slot at `head` (it is cleared when [`FrameAssembler::push_slot`] reuses it).
     fn pop_slot(&mut self) {
-        let h = self.head;
-        self.ring[h].reset();
         self.head = self.pos(1);
         self.len -= 1;
     }
@@ -317,7 +313,6 @@ impl FrameAssembler {
         self.lent = false;
         self.pop_slot();
         self.released -= 1;
-        self.waiting -= 1;
         while self.released > 0 && self.ring[self.head].flags & has::FRAME == 0 {
             self.pop_slot();
             self.released -= 1;
@@ -446,7 +441,7 @@ impl FrameAssembler {
     /// loop: most records release nothing).
     #[inline]
     pub fn has_events(&self) -> bool {
-        self.waiting > 0 || !self.issues.is_empty()
+        self.released_frames > self.lent_frames || !self.issues.is_empty()
     }
 
     /// The next released event, the frame lent until the next call (the replay's hot
@@ -461,7 +456,7 @@ impl FrameAssembler {
         {
             return self.issues.pop_front().map(|(_, i)| EventRef::Issue(i));
         }
-        if self.waiting == 0 {
+        if self.released_frames == self.lent_frames {
             return None;
         }
         self.lent = true;
@@ -484,14 +479,14 @@ impl FrameAssembler {
             let p = self.pos(self.released);
             self.ring[p].flags |= has::FRAME;
             self.released += 1;
-            self.waiting += 1;
             self.released_frames += 1;
-        } else if self.waiting == 0 {
-            // Nothing waiting before it (then nothing is released at all): free it now.
+        } else if self.released == 0 {
+            // No frame waits before it: free it now.
             self.pop_slot();
         } else {
+            // Behind a waiting frame: released, not a frame (freed with that frame).
             let p = self.pos(self.released);
-            self.ring[p].reset();
+            self.ring[p].flags = 0;
             self.released += 1;
         }
     }
