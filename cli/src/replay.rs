@@ -263,9 +263,14 @@ fn table(jobs: &[JobResult]) -> String {
             ParamsSource::RigConfiguration => "rig",
         };
         if j.report.summary.masses.iter().all(|m| m.samples == 0) {
+            let why = if j.report.chain_detached {
+                "the chain was detached in this session"
+            } else {
+                "no auxiliary encoders, or shorter than --convergence"
+            };
             let _ = writeln!(
                 o,
-                "{:<40} {:>8} {:>5} {:>9}   (nothing judged: no auxiliary encoders, or shorter than --convergence)",
+                "{:<40} {:>8} {:>5} {:>9}   (nothing judged: {why})",
                 name,
                 j.report.summary.frames,
                 j.report.gaps.len(),

@@ -463,3 +463,70 @@ fn until_stop_ends_the_recording_with_the_rig_and_keeps_every_sample() {
     assert!(!dir.join("never.mcap").exists());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A recording of a rig run with the chain detached (an actuator experiment set up by
+/// hand): the rig's `start` event says so, and replay does not judge the chain estimates
+/// (the masses stand still while the observer models them attached, errors of 100s of %).
+#[test]
+fn a_detached_chain_recorded_by_hand_is_not_judged_by_replay() {
+    let _serial = one_at_a_time();
+    let dir = temp_dir("detached");
+    let out = dir.join("d.mcap");
+    let ep = endpoint();
+    let rec = flexlab()
+        .args(["record", "--rig-id", "dt1", "--quiet", "--until-stop"])
+        .args(["--connect", &ep, "--out"])
+        .arg(&out)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("recorder");
+    let rig = rig_command(
+        "dt1",
+        &ep,
+        &[
+            "--fast",
+            "--detached",
+            "--samples",
+            "2000",
+            "--excite",
+            "multisine",
+            "--wait-subscribers",
+            "30s",
+        ],
+    )
+    .output()
+    .expect("rig");
+    ok(&rig, "flexlab rig");
+    let rec = wait_output(rec, Duration::from_secs(30), "flexlab record --until-stop");
+    assert!(
+        rec.status.success(),
+        "{}",
+        String::from_utf8_lossy(&rec.stderr)
+    );
+    // The truth the claim rests on: the auxiliary encoders never move.
+    let s = read_session(&out).expect("recorded session");
+    let aux: Vec<AuxEncoders> = s.decode_all().expect("aux encoders");
+    assert_eq!(aux.len(), 2000);
+    assert!(aux.iter().all(|a| a.positions.iter().all(|&x| x == 0.0)));
+    let replay = flexlab()
+        .args(["replay", "--quiet", "--json", "--out"])
+        .arg(dir.join("replay"))
+        .arg(&out)
+        .output()
+        .expect("flexlab replay");
+    let v = ok(&replay, "flexlab replay");
+    let report = &v[0]["report"];
+    assert_eq!(report["chain_detached"], true, "{report}");
+    assert_eq!(report["summary"]["frames"], 2000, "{report}");
+    let masses = report["summary"]["masses"].as_array().expect("masses");
+    assert_eq!(masses.len(), 3);
+    assert!(masses.iter().all(|m| m["samples"] == 0), "{report}");
+    let warned = report["warnings"]
+        .as_array()
+        .expect("warnings")
+        .iter()
+        .any(|w| w.as_str().is_some_and(|w| w.contains("chain was detached")));
+    assert!(warned, "{report}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -87,6 +87,7 @@ pub struct ReplayEngine {
     masses: Vec<MassAccumulator>,
     aux_frames: u64,
     verify: bool,
+    judge_chain: bool,
 }
 
 impl ReplayEngine {
@@ -113,6 +114,7 @@ impl ReplayEngine {
             masses: vec![MassAccumulator::default(); n],
             aux_frames: 0,
             verify: true,
+            judge_chain: true,
         })
     }
 
@@ -121,6 +123,19 @@ impl ReplayEngine {
     /// redesign from parameters): there is nothing to verify against.
     pub fn set_verify(&mut self, verify: bool) {
         self.verify = verify;
+    }
+
+    /// Whether to judge the chain-state estimates against the auxiliary encoders (on by
+    /// default). Off for a session run with the chain detached from the mover (an actuator
+    /// experiment): the masses then stand still while the observer, which models the chain
+    /// attached, sees the mover move them, so the comparison means nothing. Turning it off
+    /// discards what was judged so far.
+    pub fn set_judge_chain(&mut self, judge: bool) {
+        self.judge_chain = judge;
+        if !judge {
+            self.masses.fill(MassAccumulator::default());
+            self.aux_frames = 0;
+        }
     }
 
     /// Chain masses `n`.
@@ -216,7 +231,10 @@ impl ReplayEngine {
             }
         }
         if let Some(aux) = &frame.aux {
-            if aux.len() == self.n && self.since_start >= self.convergence_samples {
+            if self.judge_chain
+                && aux.len() == self.n
+                && self.since_start >= self.convergence_samples
+            {
                 self.aux_frames += 1;
                 for (j, acc) in self.masses.iter_mut().enumerate() {
                     let e = aux[j] - est[j + 1];

@@ -13,7 +13,8 @@ use flexlab_model::RigConfig;
 use flexlab_pipeline::{Design, LawKind, PipelineCoefficients, PipelineParams, NUMERICS_REVISION};
 use flexlab_recorder::{metadata, MessageView, ReadError, SessionReader};
 use flexlab_schemas::{
-    ActuatorEncoder, AuxEncoders, ControllerEstimate, CurrentCommand, MotorCurrent, Topic,
+    ActuatorEncoder, AuxEncoders, ControllerEstimate, CurrentCommand, MotorCurrent, SessionEvent,
+    Topic,
 };
 use serde::{Deserialize, Serialize};
 
@@ -87,6 +88,10 @@ pub struct ReplayReport {
     pub read_error: Option<String>,
     /// Warnings (parameter source etc.).
     pub warnings: Vec<String>,
+    /// The session ran with the chain detached from the mover (its experiment parameters
+    /// or the rig's `start` event say so): the chain estimates were not judged against the
+    /// auxiliary encoders, and [`ReplaySummary::masses`] counts no samples.
+    pub chain_detached: bool,
 }
 
 impl ReplayReport {
@@ -102,6 +107,41 @@ impl ReplayReport {
 struct Decoder {
     aux: AuxEncoders,
     estimate: ControllerEstimate,
+    /// A rig `start` event said the chain is detached (see [`start_says_detached`]).
+    chain_detached: bool,
+}
+
+/// Whether a session event is the rig's `start` announcing a detached chain: the rig node
+/// writes its set-up into the detail as `… chain=detached calibration_mass=…`.
+fn start_says_detached(event: &SessionEvent) -> bool {
+    event.kind == "start"
+        && event
+            .detail
+            .split_whitespace()
+            .any(|w| w == "chain=detached")
+}
+
+/// Whether the experiment parameters (`flexlab.experiment` metadata) say the chain was
+/// detached (`"chain_attached": false`, as the actuator experiments write).
+fn plan_says_detached(md: &[mcap::records::Metadata]) -> bool {
+    meta_value(md, EXPERIMENT_METADATA, "parameters")
+        .and_then(|p| serde_json::from_str::<serde_json::Value>(p).ok())
+        .and_then(|v| v.get("chain_attached").and_then(serde_json::Value::as_bool))
+        == Some(false)
+}
+
+/// Stop judging the chain of a session that ran with it detached, once, saying why.
+fn chain_detached(report: &mut ReplayReport, engine: &mut ReplayEngine, why: &str) {
+    if report.chain_detached {
+        return;
+    }
+    report.chain_detached = true;
+    engine.set_judge_chain(false);
+    report.warnings.push(format!(
+        "{}: the chain was detached in this session ({why}): its chain estimates are not \
+         judged against the auxiliary encoders",
+        report.file
+    ));
 }
 
 impl Decoder {
@@ -151,7 +191,16 @@ impl Decoder {
                     target: x.target,
                 })
             }
-            Topic::Events | Topic::Config => return Ok(None),
+            Topic::Events => {
+                // Rare: decoded in full (the body lacks only the stamp, which is not needed).
+                let e = SessionEvent::decode(payload)
+                    .map_err(|e| format!("undecodable payload: {e}"))?;
+                if start_says_detached(&e) {
+                    self.chain_detached = true;
+                }
+                return Ok(None);
+            }
+            Topic::Config => return Ok(None),
         }))
     }
 }
@@ -267,6 +316,7 @@ pub fn replay_file(
         gaps: Vec::new(),
         read_error: None,
         warnings: Vec::new(),
+        chain_detached: false,
     };
     let mut decoder = Decoder::default();
     let mut step = 0.015;
@@ -325,7 +375,12 @@ pub fn replay_file(
         if let Some(eng) = engine.as_mut() {
             match reader.next_view() {
                 None => break,
-                Some(Ok(m)) => feed(&m, &mut decoder, &mut assembler, &mut report),
+                Some(Ok(m)) => {
+                    feed(&m, &mut decoder, &mut assembler, &mut report);
+                    if decoder.chain_detached && !report.chain_detached {
+                        chain_detached(&mut report, eng, "the rig's start event");
+                    }
+                }
                 Some(Err(e)) => {
                     report.read_error = Some(format!("{e} — replayed what was readable before it"));
                     break;
@@ -371,8 +426,18 @@ pub fn replay_file(
                 source,
             })?;
         e.set_verify(report.params_source == ParamsSource::Logged);
+        if plan_says_detached(reader.metadata()) {
+            chain_detached(
+                &mut report,
+                &mut e,
+                "experiment parameters: chain_attached = false",
+            );
+        }
         let view = first.view();
         feed(&view, &mut decoder, &mut assembler, &mut report);
+        if decoder.chain_detached {
+            chain_detached(&mut report, &mut e, "the rig's start event");
+        }
         drain(&mut assembler, &mut e, &mut report)?;
         engine = Some(e);
     }

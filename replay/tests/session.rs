@@ -184,3 +184,31 @@ fn a_truncated_file_replays_what_is_readable_and_says_where() {
     let e = replay_file(&junk, &ReplayOptions::default(), |_| {}).unwrap_err();
     assert!(e.to_string().contains("junk.mcap"), "{e}");
 }
+
+/// The reference actuator sessions ran with the chain detached (their experiment
+/// parameters say `chain_attached: false`): replay does not judge their chain estimates,
+/// while the excitation session of the same rig is judged, and well.
+#[test]
+fn sessions_with_the_chain_detached_are_not_judged_on_the_chain() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets/lab");
+    let opts = ReplayOptions::default();
+    for name in ["actuator.mcap", "actuator-cal.mcap"] {
+        let r = replay_file(&root.join(name), &opts, |_| {}).unwrap();
+        assert!(r.chain_detached, "{name}: {r:?}");
+        assert_eq!(r.summary.frames, 8000, "{name}");
+        assert_eq!(r.summary.masses.len(), 3, "{name}");
+        assert!(r.summary.masses.iter().all(|m| m.samples == 0), "{name}");
+        assert!(
+            r.warnings
+                .iter()
+                .any(|w| w.contains("chain_attached = false")),
+            "{name}: {:?}",
+            r.warnings
+        );
+    }
+    let r = replay_file(&root.join("excite.mcap"), &opts, |_| {}).unwrap();
+    assert!(!r.chain_detached);
+    for m in &r.summary.masses {
+        assert!(m.samples > 10_000 && m.max_position_pct < 0.1, "{m:?}");
+    }
+}
