@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Args;
-use flexlab_recorder::{metadata, GapTracker, SessionReader};
+use flexlab_recorder::{metadata, GapTracker, ReadError, SessionReader};
 use serde::Serialize;
 
 #[derive(Debug, Args)]
@@ -53,6 +53,8 @@ pub fn run(cmd: InspectCmd) -> anyhow::Result<ExitCode> {
     for m in reader.by_ref() {
         let m = match m {
             Ok(m) => m,
+            // Not a session at all (or unreadable): an error, not a damaged session.
+            Err(e @ (ReadError::NotMcap { .. } | ReadError::Io { .. })) => return Err(e.into()),
             Err(e) => {
                 read_error = Some(e.to_string());
                 break;

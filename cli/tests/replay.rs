@@ -179,3 +179,28 @@ fn inspect_reports_channels_and_a_torn_file() {
     assert_eq!(out.status.code(), Some(3));
     assert!(String::from_utf8_lossy(&out.stdout).contains("flexlab recover"));
 }
+
+/// What is not a session file at all (a folder, another kind of file) is a usage error
+/// (exit 2) that says what the argument is, from `replay` and `inspect` alike — not a
+/// damaged session to recover or a partial replay.
+#[test]
+fn a_folder_or_a_file_of_another_kind_is_a_clear_usage_error() {
+    let d = temp_dir("not-sessions");
+    let other = d.join("notes.txt");
+    std::fs::write(&other, "not a recording\n").unwrap();
+    for cmd in ["replay", "inspect"] {
+        let out = flexlab().arg(cmd).arg(&d).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{cmd} folder: {err}");
+        assert!(err.contains("a folder, not a session file"), "{cmd}: {err}");
+        let out = flexlab().arg(cmd).arg(&other).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{cmd} text file: {err}");
+        assert!(err.contains("not an MCAP file"), "{cmd}: {err}");
+        assert!(!err.contains("replayed what was readable"), "{cmd}: {err}");
+        assert!(
+            !String::from_utf8_lossy(&out.stdout).contains("recover"),
+            "{cmd}"
+        );
+    }
+}

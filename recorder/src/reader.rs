@@ -97,6 +97,8 @@ pub enum ReadError {
     },
     #[error("{file}: not an MCAP file (bad magic)")]
     NotMcap { file: String },
+    #[error("{file}: a folder, not a session file (pass the files in it, e.g. {file}/*.mcap)")]
+    Folder { file: String },
     #[error("{file}: truncated at byte {file_len}: {what} ({location}) is incomplete")]
     Truncated {
         file: String,
@@ -318,7 +320,11 @@ impl SessionReader<BufReader<File>> {
             source,
         };
         let f = File::open(path).map_err(io)?;
-        let len = f.metadata().map_err(io)?.len();
+        let meta = f.metadata().map_err(io)?;
+        if meta.is_dir() {
+            return Err(ReadError::Folder { file });
+        }
+        let len = meta.len();
         let mut r = Self::new(BufReader::with_capacity(1 << 16, f), file.clone());
         r.st.file_len = Some(len);
         Ok(r)

@@ -395,10 +395,8 @@ pub fn replay_file(
         let first = match reader.next_view() {
             None => break,
             Some(Ok(m)) => m.to_owned(),
-            Some(Err(e)) => {
-                report.read_error = Some(format!("{e} — replayed what was readable before it"));
-                break;
-            }
+            // Nothing was replayed: the read error is the whole answer.
+            Some(Err(e)) => return Err(ReplayError::Read(e)),
         };
         let (c, src) = coefficients(&file, reader.metadata(), opts, &mut report.warnings)?;
         report.params_source = src;
@@ -444,10 +442,7 @@ pub fn replay_file(
     let Some(mut eng) = engine else {
         return Err(ReplayError::Params {
             file,
-            what: match report.read_error {
-                Some(e) => format!("no sample could be read: {e}"),
-                None => "the file holds no samples".into(),
-            },
+            what: "the file holds no samples".into(),
         });
     };
     assembler.finish();
