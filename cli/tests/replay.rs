@@ -5,48 +5,18 @@ use common::*;
 
 use std::path::Path;
 
-use flexlab_model::RigConfig;
-use flexlab_pipeline::{Design, LawKind, PipelineParams};
-use flexlab_recorder::SessionInfo;
-use flexlab_replay::log::SessionLog;
-use flexlab_rig::{Rig, RigOptions};
+use flexlab_replay::simulated::SimulatedSession;
 
 /// An online LQR session; `flip` flips the lowest bit of one logged state entry.
 fn online(path: &Path, samples: u64, flip: Option<(u64, usize)>) {
-    let cfg = RigConfig::lab();
-    let design = Design::new(PipelineParams::from_truth(&cfg)).unwrap();
-    let mut pipe = design.pipeline(LawKind::Lqr, cfg.target).unwrap();
-    let c = pipe.coefficients();
-    let mut log = SessionLog::create(
-        path,
-        "lab1",
-        &cfg.to_toml(),
-        "regulate",
-        "{}",
-        Some(&c),
-        SessionInfo::new("t", 0),
-    )
-    .unwrap();
-    let mut rig = Rig::new(&cfg, RigOptions::default()).unwrap();
-    for k in 0..samples {
-        let f = rig.frame().clone();
-        let o = pipe.step(&f.actuator);
-        let mut est = pipe.estimate().to_vec();
-        if let Some((at, j)) = flip {
-            if at == k {
+    SimulatedSession::lab("lab1", "t")
+        .tamper_estimates(|k, est| {
+            if let Some((_, j)) = flip.filter(|&(at, _)| at == k) {
                 est[j] = f64::from_bits(est[j].to_bits() ^ 1);
             }
-        }
-        log.sample(
-            &f,
-            k * 1_000_000,
-            Some((&o, &est, "lqr")),
-            Some((o.command.current, o.command.saturated)),
-        )
+        })
+        .write(path, samples)
         .unwrap();
-        rig.step(o.command.current);
-    }
-    log.finish().unwrap();
 }
 
 #[test]

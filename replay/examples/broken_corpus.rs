@@ -5,44 +5,18 @@
 use std::path::{Path, PathBuf};
 
 use flexlab_model::RigConfig;
-use flexlab_pipeline::{Design, LawKind, PipelineParams};
 use flexlab_recorder::{SessionInfo, SessionWriter, Topic};
-use flexlab_replay::log::SessionLog;
-use flexlab_rig::{Rig, RigOptions};
+use flexlab_replay::simulated::SimulatedSession;
 use flexlab_schemas::{ActuatorEncoder, MotorCurrent};
 use prost::Message;
 
 type Res<T> = Result<T, Box<dyn std::error::Error>>;
 
 fn good(path: &Path, samples: u64) -> Res<()> {
-    let cfg = RigConfig::lab();
-    let design = Design::new(PipelineParams::from_truth(&cfg))?;
-    let mut pipe = design.pipeline(LawKind::Lqr, cfg.target)?;
-    let mut info = SessionInfo::new("corpus", 0);
+    let mut session = SimulatedSession::lab("lab1", "corpus");
     // Small chunks, so a cut or a flipped byte hits the middle of the data.
-    info.options.chunk_max_span_ns = 20_000_000;
-    let mut log = SessionLog::create(
-        path,
-        "lab1",
-        &cfg.to_toml(),
-        "regulate",
-        "{}",
-        Some(&pipe.coefficients()),
-        info,
-    )?;
-    let mut rig = Rig::new(&cfg, RigOptions::default())?;
-    for k in 0..samples {
-        let f = rig.frame().clone();
-        let o = pipe.step(&f.actuator);
-        log.sample(
-            &f,
-            k * 1_000_000,
-            Some((&o, pipe.estimate(), "lqr")),
-            Some((o.command.current, o.command.saturated)),
-        )?;
-        rig.step(o.command.current);
-    }
-    log.finish()?;
+    session.info.options.chunk_max_span_ns = 20_000_000;
+    session.write(path, samples)?;
     Ok(())
 }
 

@@ -9,12 +9,8 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use flexlab_model::RigConfig;
-use flexlab_pipeline::{Design, LawKind, PipelineParams};
-use flexlab_recorder::SessionInfo;
-use flexlab_replay::log::SessionLog;
 use flexlab_replay::session::{replay_file, ReplayOptions};
-use flexlab_rig::{Rig, RigOptions};
+use flexlab_replay::simulated::SimulatedSession;
 
 fn peak_rss_mb() -> f64 {
     std::fs::read_to_string("/proc/self/status")
@@ -36,39 +32,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         args.next()
             .unwrap_or_else(|| "target/replay-bench.mcap".into()),
     );
-    let cfg = RigConfig::lab();
-    let design = Design::new(PipelineParams::from_truth(&cfg))?;
     if !path.exists() {
         let t0 = Instant::now();
-        let mut pipe = design.pipeline(LawKind::Lqr, cfg.target)?;
-        let mut log = SessionLog::create(
-            &path,
-            "bench",
-            &cfg.to_toml(),
-            "regulate",
-            "{}",
-            Some(&pipe.coefficients()),
-            SessionInfo::new("bench", 0),
-        )?;
-        let mut rig = Rig::new(&cfg, RigOptions::default())?;
+        let session = SimulatedSession::lab("bench", "bench");
         // A regulation move repeated: the set-point toggles every 2 s.
-        for k in 0..samples {
-            if k % 2000 == 0 {
-                let r = if (k / 2000) % 2 == 0 { cfg.target } else { 0.0 };
-                pipe.set_target(r);
-                log.set_target(r);
-            }
-            let frame = rig.frame().clone();
-            let o = pipe.step(&frame.actuator);
-            log.sample(
-                &frame,
-                k * 1_000_000,
-                Some((&o, pipe.estimate(), "lqr")),
-                Some((o.command.current, o.command.saturated)),
-            )?;
-            rig.step(o.command.current);
-        }
-        log.finish()?;
+        let target = session.cfg.target;
+        session
+            .set_points(|k| {
+                (k % 2000 == 0).then_some(if (k / 2000) % 2 == 0 { target } else { 0.0 })
+            })
+            .write(&path, samples)?;
         eprintln!(
             "wrote {} ({} samples, {:.1} MB) in {:.1} s",
             path.display(),

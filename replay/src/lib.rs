@@ -8,3 +8,4 @@ pub mod frames;
 pub mod identify;
 pub mod log;
 pub mod session;
+pub mod simulated;

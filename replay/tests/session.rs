@@ -5,11 +5,8 @@
 use std::path::{Path, PathBuf};
 
 use flexlab_model::RigConfig;
-use flexlab_pipeline::{Design, LawKind, PipelineParams};
-use flexlab_recorder::SessionInfo;
-use flexlab_replay::log::SessionLog;
 use flexlab_replay::session::{replay_file, ParamsSource, ReplayOptions};
-use flexlab_rig::{Rig, RigOptions};
+use flexlab_replay::simulated::SimulatedSession;
 
 fn temp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("flexlab-replay-{}-{name}", std::process::id()));
@@ -28,40 +25,17 @@ fn write_online_with(
     samples: u64,
     tweak: impl FnOnce(&mut flexlab_pipeline::PipelineCoefficients),
 ) -> RigConfig {
-    let cfg = RigConfig::lab();
-    let design = Design::new(PipelineParams::from_truth(&cfg)).unwrap();
-    let mut pipe = design.pipeline(LawKind::Lqr, cfg.target).unwrap();
-    let mut coefficients = pipe.coefficients();
-    tweak(&mut coefficients);
-    let mut log = SessionLog::create(
-        path,
-        "lab1",
-        &cfg.to_toml(),
-        "regulate",
-        "{}",
-        Some(&coefficients),
-        SessionInfo::new("test", 0),
-    )
-    .unwrap();
-    let mut rig = Rig::new(&cfg, RigOptions::default()).unwrap();
-    for k in 0..samples {
-        if k == 1500 {
-            // A set-point sequence: replay must follow the logged target.
-            pipe.set_target(0.5 * cfg.target);
-            log.set_target(0.5 * cfg.target);
-        }
-        let frame = rig.frame().clone();
-        let out = pipe.step(&frame.actuator);
-        log.sample(
-            &frame,
-            k * 1_000_000 + 30_000,
-            Some((&out, pipe.estimate(), "lqr")),
-            Some((out.command.current, out.command.saturated)),
-        )
+    let mut session = SimulatedSession::lab("lab1", "test");
+    // Sample stamps off the millisecond grid, as a real recording's are.
+    session.time_offset_ns = 30_000;
+    let cfg = session.cfg.clone();
+    // A set-point sequence: replay must follow the logged target.
+    let half = 0.5 * cfg.target;
+    session
+        .tweak_coefficients(tweak)
+        .set_points(|k| (k == 1500).then_some(half))
+        .write(path, samples)
         .unwrap();
-        rig.step(out.command.current);
-    }
-    log.finish().unwrap();
     cfg
 }
 
