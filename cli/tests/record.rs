@@ -405,24 +405,39 @@ fn restarted_rig_gap_is_reported_exactly() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// `flexlab record --until-stop` (with `recorder_args`) of rig `rig_id` while `flexlab rig`
+/// (with `rig_args`) runs to its end: both must succeed, the recorder stopping by itself.
+fn record_until_stop(rig_id: &str, out: &Path, recorder_args: &[&str], rig_args: &[&str]) {
+    let ep = endpoint();
+    let rec = flexlab()
+        .args(["record", "--rig-id", rig_id, "--quiet", "--until-stop"])
+        .args(recorder_args)
+        .args(["--connect", &ep, "--out"])
+        .arg(out)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("recorder");
+    let rig = rig_command(rig_id, &ep, rig_args).output().expect("rig");
+    ok(&rig, "flexlab rig");
+    // The recorder ends by itself (no signal, no --duration).
+    let rec = wait_output(rec, Duration::from_secs(30), "flexlab record --until-stop");
+    assert!(
+        rec.status.success(),
+        "{}",
+        String::from_utf8_lossy(&rec.stderr)
+    );
+}
+
 #[test]
 fn until_stop_ends_the_recording_with_the_rig_and_keeps_every_sample() {
     let _serial = one_at_a_time();
     let dir = temp_dir("until-stop");
     let out = dir.join("s.mcap");
-    let ep = endpoint();
-    let rec = flexlab()
-        .args(["record", "--rig-id", "us1", "--quiet", "--until-stop"])
-        .args(["--zstd-level", "-3", "--chunk-span", "250ms"])
-        .args(["--connect", &ep, "--out"])
-        .arg(&out)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("recorder");
-    let rig = rig_command(
+    record_until_stop(
         "us1",
-        &ep,
+        &out,
+        &["--zstd-level", "-3", "--chunk-span", "250ms"],
         &[
             "--realtime",
             "--samples",
@@ -432,16 +447,6 @@ fn until_stop_ends_the_recording_with_the_rig_and_keeps_every_sample() {
             "--wait-subscribers",
             "30s",
         ],
-    )
-    .output()
-    .expect("rig");
-    ok(&rig, "flexlab rig");
-    // The recorder ends by itself (no signal, no --duration).
-    let rec = wait_output(rec, Duration::from_secs(30), "flexlab record --until-stop");
-    assert!(
-        rec.status.success(),
-        "{}",
-        String::from_utf8_lossy(&rec.stderr)
     );
     let s = read_session(&out).expect("recorded session");
     for t in SAMPLE_TOPICS {
@@ -472,18 +477,10 @@ fn a_detached_chain_recorded_by_hand_is_not_judged_by_replay() {
     let _serial = one_at_a_time();
     let dir = temp_dir("detached");
     let out = dir.join("d.mcap");
-    let ep = endpoint();
-    let rec = flexlab()
-        .args(["record", "--rig-id", "dt1", "--quiet", "--until-stop"])
-        .args(["--connect", &ep, "--out"])
-        .arg(&out)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("recorder");
-    let rig = rig_command(
+    record_until_stop(
         "dt1",
-        &ep,
+        &out,
+        &[],
         &[
             "--fast",
             "--detached",
@@ -494,15 +491,6 @@ fn a_detached_chain_recorded_by_hand_is_not_judged_by_replay() {
             "--wait-subscribers",
             "30s",
         ],
-    )
-    .output()
-    .expect("rig");
-    ok(&rig, "flexlab rig");
-    let rec = wait_output(rec, Duration::from_secs(30), "flexlab record --until-stop");
-    assert!(
-        rec.status.success(),
-        "{}",
-        String::from_utf8_lossy(&rec.stderr)
     );
     // The truth the claim rests on: the auxiliary encoders never move.
     let s = read_session(&out).expect("recorded session");
