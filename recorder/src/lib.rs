@@ -14,6 +14,7 @@
 //! side (subscribing, the CLI) lives elsewhere and feeds [`SessionWriter::write`].
 
 pub mod gaps;
+mod lengths;
 pub mod reader;
 pub mod recover;
 pub mod synthetic;

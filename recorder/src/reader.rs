@@ -707,8 +707,7 @@ impl State {
             // Indexes and statistics: a front-to-back reader needs none of them.
             return Ok(());
         }
-        let record = mcap::parse_record(opcode, data)
-            .map_err(|e| self.corrupt(loc.clone(), e.to_string()))?;
+        let record = parse_record(opcode, data).map_err(|e| self.corrupt(loc.clone(), e))?;
         match record {
             Record::DataEnd(_) => self.in_summary = true,
             Record::Footer(_) => self.finished = true,
@@ -865,7 +864,7 @@ impl State {
     }
 
     fn load_chunk_inner(&mut self, data: &[u8], loc: &Location) -> Result<(), ReadError> {
-        let record = mcap::parse_record(op::CHUNK, data)
+        let record = parse_record(op::CHUNK, data)
             .map_err(|e| self.corrupt(loc.clone(), format!("chunk header: {e}")))?;
         let Record::Chunk { header, data } = record else {
             return Err(self.corrupt(loc.clone(), "not a chunk"));
@@ -965,7 +964,7 @@ impl State {
                 self.views.push(m);
             } else if opcode == op::SCHEMA || opcode == op::CHANNEL {
                 let body = self.buf[start..end].to_vec();
-                let record = mcap::parse_record(opcode, &body)
+                let record = parse_record(opcode, &body)
                     .map_err(|e| self.corrupt(rloc(n), format!("{}: {e}", opcode_name(opcode))))?;
                 self.register(record, &rloc(n))?;
             }
@@ -982,7 +981,7 @@ impl State {
         let mut count = 0;
         let mut pos = 0;
         while let Some((opcode, (start, end), next)) = split_record(records, pos) {
-            match mcap::parse_record(opcode, &records[start..end]) {
+            match parse_record(opcode, &records[start..end]) {
                 Ok(Record::Channel(ch)) => {
                     local.insert(ch.id, ch.topic);
                 }
@@ -1004,6 +1003,13 @@ impl State {
 }
 
 /// `(opcode, body span, next position)` of the record at `pos`, if it fits.
+/// `mcap::parse_record` once the record's length prefixes are known to fit in it (mcap
+/// reserves what a prefix declares before reading: see [`crate::lengths`]).
+fn parse_record(opcode: u8, body: &[u8]) -> Result<Record<'_>, String> {
+    crate::lengths::lengths_fit(opcode, body)?;
+    mcap::parse_record(opcode, body).map_err(|e| e.to_string())
+}
+
 fn split_record(buf: &[u8], pos: usize) -> Option<(u8, (usize, usize), usize)> {
     let head = buf.get(pos..pos.checked_add(9)?)?;
     let mut len = [0u8; 8];

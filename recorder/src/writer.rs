@@ -640,6 +640,11 @@ impl<W: Write + Seek> SessionWriter<W> {
         self.finish_with(BTreeMap::new()).map(|(s, _)| s)
     }
 
+    /// [`SessionWriter::finish`], returning the stream too (a session written to memory).
+    pub fn finish_into_inner(self) -> Result<(SessionSummary, W), WriteError> {
+        self.finish_with(BTreeMap::new())
+    }
+
     /// [`SessionWriter::finish`] with more metadata records written just before the gaps,
     /// returning the stream too.
     pub(crate) fn finish_with(

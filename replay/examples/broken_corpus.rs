@@ -81,6 +81,17 @@ fn main() -> Res<()> {
     )?;
     // Empty file.
     std::fs::write(dir.join("empty.mcap"), b"")?;
+    // A metadata record whose name claims 4 GiB in an 8-byte record (the reader once
+    // reserved what such a prefix declares: found by the `reader` fuzz target).
+    let mut huge = b"\x89MCAP0\r\n".to_vec();
+    huge.push(0x01); // header: empty profile and library
+    huge.extend(8u64.to_le_bytes());
+    huge.extend([0u8; 8]);
+    huge.push(0x0C); // metadata
+    huge.extend(8u64.to_le_bytes());
+    huge.extend(u32::MAX.to_le_bytes());
+    huge.extend([0u8; 4]);
+    std::fs::write(dir.join("huge-length.mcap"), &huge)?;
     // NaN / Inf in the actuator signals.
     raw(&dir.join("nan.mcap"), 300, |k| {
         let x = if k == 123 {

@@ -292,12 +292,22 @@ fn coefficients(
 pub fn replay_file(
     path: &Path,
     opts: &ReplayOptions,
+    sink: impl FnMut(&ReplayedSample<'_>),
+) -> Result<ReplayReport, ReplayError> {
+    replay_session(SessionReader::open(path)?, opts, sink)
+}
+
+/// [`replay_file`] from any reader (a file, a buffer): what is named in errors is the
+/// reader's [`SessionReader::file_name`].
+pub fn replay_session<R: std::io::Read + std::io::Seek>(
+    reader: SessionReader<R>,
+    opts: &ReplayOptions,
     mut sink: impl FnMut(&ReplayedSample<'_>),
 ) -> Result<ReplayReport, ReplayError> {
-    let file = path.display().to_string();
+    let file = reader.file_name().to_string();
     // A damaged chunk (bad CRC, undecodable) is skipped and reported; its samples become
     // a gap. A torn tail (a killed recorder) ends the replay with a warning.
-    let mut reader = SessionReader::open(path)?.skip_damaged_chunks(true);
+    let mut reader = reader.skip_damaged_chunks(true);
     let mut assembler = FrameAssembler::new(if opts.window == 0 { 64 } else { opts.window });
     let mut engine: Option<ReplayEngine> = None;
     let mut report = ReplayReport {

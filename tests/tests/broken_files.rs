@@ -26,6 +26,10 @@ fn unreadable_files_are_errors_naming_the_file() {
         ("not-mcap.mcap", "not an MCAP file"),
         ("unknown-schema.mcap", "unknown schema `acme.Thing`"),
         ("bad-parameters.mcap", "chain.stiffness[1]"),
+        (
+            "huge-length.mcap",
+            "record 1 at byte 25: metadata name declares 4294967295 bytes, the record has 4 left",
+        ),
     ] {
         let e = replay_file(&corpus(name), &opts(), |_| {})
             .unwrap_err()
