@@ -277,9 +277,9 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
 /// ≥ 10× the first's).
 #[derive(Debug, Args)]
 pub struct CompareCmd {
-    /// Sessions; the first is the reference (the sensorless LQR), e.g. regulate.mcap
-    /// pid.mcap.
-    #[arg(required = true, num_args = 2.., value_name = "SESSION")]
+    /// Sessions, at least two (quoted glob patterns are expanded, sorted); the first is the
+    /// reference (the sensorless LQR), e.g. regulate.mcap pid.mcap.
+    #[arg(required = true, num_args = 1.., value_name = "SESSION")]
     files: Vec<PathBuf>,
     /// Print as JSON.
     #[arg(long)]
@@ -290,8 +290,15 @@ pub struct CompareCmd {
 }
 
 pub fn compare(cmd: CompareCmd) -> anyhow::Result<ExitCode> {
-    let rows = cmd
-        .files
+    let files = crate::files::expand(&cmd.files)?;
+    if files.len() < 2 {
+        anyhow::bail!(
+            "compare needs at least two sessions (the LQR run first, then what it is compared \
+             with), got {}",
+            files.len()
+        );
+    }
+    let rows = files
         .iter()
         .map(|f| session_metrics(f))
         .collect::<Result<Vec<_>, _>>()?;

@@ -13,7 +13,7 @@ use flexlab_replay::identify::{identify_sessions, params_toml, SessionIdentifyEr
 
 #[derive(Debug, Args)]
 pub struct IdentifyCmd {
-    /// Session files of the identification experiments.
+    /// Session files of the identification experiments (or quoted glob patterns).
     #[arg(required = true, value_name = "SESSION")]
     files: Vec<PathBuf>,
     /// Where to write the parameters.
@@ -25,7 +25,8 @@ pub struct IdentifyCmd {
 }
 
 pub fn run(cmd: IdentifyCmd) -> anyhow::Result<ExitCode> {
-    let found = match identify_sessions(&cmd.files) {
+    let files = crate::files::expand(&cmd.files)?;
+    let found = match identify_sessions(&files) {
         Ok(f) => f,
         Err(e @ (SessionIdentifyError::NoRuns | SessionIdentifyError::Undetermined(_))) => {
             eprintln!("error: {e}");
@@ -39,7 +40,7 @@ pub fn run(cmd: IdentifyCmd) -> anyhow::Result<ExitCode> {
         );
     }
     let id = found.identification;
-    let names: Vec<String> = cmd.files.iter().map(|f| f.display().to_string()).collect();
+    let names: Vec<String> = files.iter().map(|f| f.display().to_string()).collect();
     let text = params_toml(&id, &names).context("serialising the parameters")?;
     std::fs::write(&cmd.out, text).with_context(|| format!("writing {}", cmd.out.display()))?;
     if cmd.json {

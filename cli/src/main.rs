@@ -14,6 +14,7 @@ mod control;
 mod datasets;
 mod demo;
 mod experiment;
+mod files;
 mod identify;
 mod inspect;
 mod netargs;

@@ -12,9 +12,10 @@ use flexlab_export::{
 };
 use flexlab_model::{ActuatorSample, SensorFrame};
 use flexlab_recorder::SessionInfo;
+use flexlab_recorder::SessionReader;
 use flexlab_replay::engine::ReplayedSample;
 use flexlab_replay::log::SessionLog;
-use flexlab_replay::session::{replay_file, ReplayOptions, ReplayReport};
+use flexlab_replay::session::{replay_session, ReplayOptions, ReplayReport};
 
 /// Open output files of one replay.
 pub struct Outputs {
@@ -115,6 +116,15 @@ impl Outputs {
     }
 
     /// Close every file and write the metrics.
+    /// Remove what was written (the replay failed: no outputs of a file that gave none).
+    fn discard(mut self) {
+        drop(self.log.take());
+        drop(self.exports.take());
+        for ext in ["estimates.mcap", "parquet", "csv", "rrd"] {
+            let _ = std::fs::remove_file(self.dir.join(format!("{}.{ext}", self.stem)));
+        }
+    }
+
     pub fn finish(mut self, report: &ReplayReport) -> anyhow::Result<()> {
         if let Some(log) = self.log.take() {
             log.finish().context("closing the estimates MCAP")?;
@@ -138,19 +148,30 @@ pub fn replay_with_outputs(
     outputs: Option<(&Path, &str)>,
     mut on_sample: impl FnMut(),
 ) -> anyhow::Result<ReplayReport> {
+    // A file that cannot be opened gets no outputs at all.
+    let reader = SessionReader::open(file)?;
     let mut out = match outputs {
         Some((dir, stem)) => Some(Outputs::create(dir, stem, file)?),
         None => None,
     };
     let mut err: Option<anyhow::Error> = None;
-    let report = replay_file(file, opts, |s| {
+    let replayed = replay_session(reader, opts, |s| {
         on_sample();
         if let (Some(o), None) = (out.as_mut(), err.as_ref()) {
             if let Err(e) = o.push(s) {
                 err = Some(e);
             }
         }
-    })?;
+    });
+    let report = match replayed {
+        Ok(r) => r,
+        Err(e) => {
+            if let Some(o) = out {
+                o.discard();
+            }
+            return Err(e.into());
+        }
+    };
     if let Some(e) = err {
         return Err(e);
     }

@@ -20,7 +20,8 @@ use crate::outputs::replay_with_outputs;
 
 #[derive(Debug, Args)]
 pub struct ReplayCmd {
-    /// Session files (MCAP). Several files replay in parallel.
+    /// Session files (MCAP), or quoted glob patterns ('sessions/*.mcap'). Several files
+    /// replay in parallel.
     #[arg(required = true, value_name = "SESSION")]
     files: Vec<PathBuf>,
     /// Pipeline parameters (TOML, as written by `flexlab identify`) instead of the file's.
@@ -114,12 +115,13 @@ pub fn run(cmd: ReplayCmd) -> anyhow::Result<ExitCode> {
     if sweep.is_some() && params.is_none() {
         bail!("--sweep needs --params (the parameters to vary)");
     }
+    let files = crate::files::expand(&cmd.files)?;
     if let Some(dir) = &cmd.out {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("creating output folder {}", dir.display()))?;
     }
     let mut jobs: Vec<Job> = Vec::new();
-    for f in &cmd.files {
+    for f in &files {
         match (&sweep, &params) {
             (Some((path, values)), Some(p)) => {
                 for &v in values {

@@ -174,3 +174,54 @@ fn a_folder_or_a_file_of_another_kind_is_a_clear_usage_error() {
         );
     }
 }
+
+/// A quoted glob is expanded by flexlab itself (sorted; an error when nothing matches), and
+/// a file that gives no replay leaves no outputs behind.
+#[test]
+fn a_quoted_glob_replays_its_matches_and_a_failed_file_leaves_no_outputs() {
+    let d = temp_dir("glob");
+    online(&d.join("b.mcap"), 300, None);
+    online(&d.join("a.mcap"), 200, None);
+    std::fs::write(d.join("notes.mcap"), "not a recording\n").unwrap();
+    let pattern = d.join("[ab].mcap");
+    let out = flexlab()
+        .args(["replay", "--quiet", "--json", "--out"])
+        .arg(d.join("out"))
+        .arg(&pattern)
+        .arg(d.join("notes.mcap"))
+        .output()
+        .unwrap();
+    // Two replays and one failure: exit 3 (some files failed).
+    assert_eq!(
+        out.status.code(),
+        Some(3),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let files: Vec<&str> = v
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|j| j["file"].as_str().unwrap())
+        .collect();
+    let a = d.join("a.mcap").display().to_string();
+    let b = d.join("b.mcap").display().to_string();
+    assert_eq!(files, [a.as_str(), b.as_str()]);
+    assert_eq!(v[0]["report"]["summary"]["frames"], 200);
+    assert!(d.join("out/a.parquet").exists() && d.join("out/b.rrd").exists());
+    let stray: Vec<_> = std::fs::read_dir(d.join("out"))
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with("notes"))
+        .collect();
+    assert!(stray.is_empty(), "outputs of the failed file: {stray:?}");
+    let none = flexlab()
+        .args(["replay", "--quiet"])
+        .arg(d.join("*.parquet"))
+        .output()
+        .unwrap();
+    assert_eq!(none.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&none.stderr).contains("no file matches"));
+}
