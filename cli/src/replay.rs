@@ -24,7 +24,8 @@ pub struct ReplayCmd {
     /// replay in parallel.
     #[arg(required = true, value_name = "SESSION")]
     files: Vec<PathBuf>,
-    /// Pipeline parameters (TOML, as written by `flexlab identify`) instead of the file's.
+    /// Pipeline parameters (TOML, as written by `flexlab identify`) to design from, instead of
+    /// the coefficients or rig configuration stored in the file.
     #[arg(long, value_name = "FILE")]
     params: Option<PathBuf>,
     /// State observer variant (a redesign: not bit-comparable with the log).
