@@ -1,14 +1,9 @@
-//! Any bytes through the session reader: errors, never a panic or a hang.
+//! Any bytes through the session reader: errors, never a panic, a hang or an allocation
+//! beyond what the input holds. The body is `flexlab_tests::fuzz_bodies::read_any`.
 #![no_main]
 
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    let reader = flexlab_recorder::SessionReader::new(std::io::Cursor::new(data.to_vec()), "fuzz")
-        .skip_damaged_chunks(true);
-    for m in reader.take(100_000) {
-        if m.is_err() {
-            break;
-        }
-    }
+    let _ = flexlab_tests::fuzz_bodies::read_any(data);
 });

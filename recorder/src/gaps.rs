@@ -150,7 +150,11 @@ impl Segment {
     }
 
     fn missing_count(&self) -> u64 {
-        self.missing.iter().map(|(f, l)| l - f + 1).sum()
+        // Saturating: a range may span all of u64 (indexes are whatever arrived).
+        self.missing
+            .iter()
+            .map(|(f, l)| (l - f).saturating_add(1))
+            .fold(0, u64::saturating_add)
     }
 
     /// Remove `index` from the missing ranges; true if it was missing.
@@ -264,7 +268,7 @@ impl GapTracker {
             return Observation::InOrder;
         };
         if index == seg.next {
-            seg.next += 1;
+            seg.next = seg.next.saturating_add(1);
             seg.received += 1;
             return Observation::InOrder;
         }
@@ -293,8 +297,10 @@ impl GapTracker {
             || index < seg.first_index;
         if !restarted {
             let run = match dup_run {
-                Some((first, next, at, len)) if next == index => (first, index + 1, at, len + 1),
-                _ => (index, index + 1, arrival, 1),
+                Some((first, next, at, len)) if next == index => {
+                    (first, index.saturating_add(1), at, len + 1)
+                }
+                _ => (index, index.saturating_add(1), arrival, 1),
             };
             if run.3 < RESTART_RUN {
                 self.duplicates += 1;
@@ -338,7 +344,11 @@ impl GapTracker {
             received: self.segments.iter().map(|s| s.received).sum(),
             duplicates: self.duplicates,
             out_of_order: self.out_of_order,
-            missing: self.segments.iter().map(Segment::missing_count).sum(),
+            missing: self
+                .segments
+                .iter()
+                .map(Segment::missing_count)
+                .fold(0, u64::saturating_add),
             restarts: self.segments.len().saturating_sub(1) as u64,
             segments,
         }
@@ -496,5 +506,25 @@ mod tests {
             json.contains("\"missing\":[{\"first\":1,\"last\":1}]"),
             "{json}"
         );
+    }
+
+    #[test]
+    fn indexes_at_the_end_of_u64_saturate_instead_of_overflowing() {
+        // Indexes are whatever a rig (or a damaged log) sends: the largest ones too.
+        let mut t = GapTracker::new();
+        feed(&mut t, [0, u64::MAX, u64::MAX, u64::MAX - 1]);
+        let g = t.report();
+        // 1..=MAX-1 went missing, MAX-1 then arrived late: 1..=MAX-2 still missing.
+        assert_eq!(g.segments[0].missing, vec![r(1, u64::MAX - 2)]);
+        assert_eq!(g.missing, u64::MAX - 2);
+        assert_eq!((g.received, g.out_of_order), (4, 1));
+        // A range over all of u64 counts as u64::MAX (saturated), not a wrapped 0.
+        let mut t = GapTracker::expecting_from(0);
+        feed(&mut t, [u64::MAX]);
+        assert_eq!(t.report().missing, u64::MAX);
+        let mut t = GapTracker::new();
+        feed(&mut t, [0, u64::MAX, 5, u64::MAX]);
+        // 1..=4 and 6..=MAX-1.
+        assert_eq!(t.report().missing, 4 + (u64::MAX - 6));
     }
 }
