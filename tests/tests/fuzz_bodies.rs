@@ -118,7 +118,7 @@ fn random_and_mutated_inputs_give_errors_that_name_their_source() {
             let at = (rng.next() % bytes.len() as u64) as usize;
             bytes[at] = rng.next() as u8;
         }
-        if rng.next() % 4 == 0 {
+        if rng.next().is_multiple_of(4) {
             bytes.truncate((rng.next() % bytes.len() as u64) as usize);
         }
         if let (_, Some(e)) = read_any(&bytes) {
