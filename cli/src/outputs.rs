@@ -11,8 +11,7 @@ use flexlab_export::{
     RowSink,
 };
 use flexlab_model::{ActuatorSample, SensorFrame};
-use flexlab_recorder::SessionInfo;
-use flexlab_recorder::SessionReader;
+use flexlab_recorder::{SessionInfo, SessionReader};
 use flexlab_replay::engine::ReplayedSample;
 use flexlab_replay::log::SessionLog;
 use flexlab_replay::session::{replay_session, ReplayOptions, ReplayReport};
@@ -26,10 +25,19 @@ pub struct Outputs {
     exports: Option<Box<dyn RowSink>>,
 }
 
+/// The files of one replay that are open while it runs (`<stem>.<ext>`); the PNG plots and
+/// the metrics are written only at the end.
+const STREAMED: [&str; 4] = [ESTIMATES, "parquet", "csv", "rrd"];
+const ESTIMATES: &str = "estimates.mcap";
+
+fn output(dir: &Path, stem: &str, ext: &str) -> PathBuf {
+    dir.join(format!("{stem}.{ext}"))
+}
+
 impl Outputs {
     /// Create the outputs of replaying `source` under `dir` with file names `stem.*`.
     pub fn create(dir: &Path, stem: &str, source: &Path) -> anyhow::Result<Self> {
-        let path = dir.join(format!("{stem}.estimates.mcap"));
+        let path = output(dir, stem, ESTIMATES);
         let log = SessionLog::create(
             &path,
             "replay",
@@ -51,8 +59,7 @@ impl Outputs {
 
     fn open_exports(&self, n: usize, has_aux: bool) -> anyhow::Result<Box<dyn RowSink>> {
         let cols = ColumnSet { n, has_aux };
-        let base = self.dir.join(&self.stem);
-        let with = |ext: &str| base.with_file_name(format!("{}.{ext}", self.stem));
+        let with = |ext: &str| output(&self.dir, &self.stem, ext);
         let sinks: Vec<Box<dyn RowSink>> = vec![
             parquet_writer(with("parquet"), &cols)?,
             csv_writer(with("csv"), &cols)?,
@@ -115,16 +122,16 @@ impl Outputs {
         Ok(())
     }
 
-    /// Close every file and write the metrics.
     /// Remove what was written (the replay failed: no outputs of a file that gave none).
     fn discard(mut self) {
         drop(self.log.take());
         drop(self.exports.take());
-        for ext in ["estimates.mcap", "parquet", "csv", "rrd"] {
-            let _ = std::fs::remove_file(self.dir.join(format!("{}.{ext}", self.stem)));
+        for ext in STREAMED {
+            let _ = std::fs::remove_file(output(&self.dir, &self.stem, ext));
         }
     }
 
+    /// Close every file and write the metrics.
     pub fn finish(mut self, report: &ReplayReport) -> anyhow::Result<()> {
         if let Some(log) = self.log.take() {
             log.finish().context("closing the estimates MCAP")?;
@@ -132,7 +139,7 @@ impl Outputs {
         if let Some(e) = self.exports.take() {
             e.finish()?;
         }
-        let path = self.dir.join(format!("{}.metrics.json", self.stem));
+        let path = output(&self.dir, &self.stem, "metrics.json");
         std::fs::write(&path, serde_json::to_string_pretty(report)?)
             .with_context(|| format!("writing {}", path.display()))?;
         Ok(())

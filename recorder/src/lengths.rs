@@ -16,73 +16,52 @@ struct Walk<'a> {
     pos: usize,
 }
 
-impl Walk<'_> {
+/// Widths of the length prefixes: strings, maps and most byte arrays have a `u32`, chunk
+/// records and attachment data a `u64`.
+const U32: usize = 4;
+const U64: usize = 8;
+
+impl<'a> Walk<'a> {
     fn left(&self) -> usize {
         self.body.len() - self.pos
     }
 
-    fn skip(&mut self, n: usize, what: &str) -> Result<(), String> {
+    /// The next `n` bytes (a fixed-size field, `what`).
+    fn take(&mut self, n: usize, what: &str) -> Result<&'a [u8], String> {
         if n > self.left() {
             return Err(format!(
                 "{what} needs {n} bytes, the record has {} left",
                 self.left()
             ));
         }
+        let field = &self.body[self.pos..self.pos + n];
         self.pos += n;
-        Ok(())
+        Ok(field)
     }
 
-    fn u32(&mut self, what: &str) -> Result<u32, String> {
-        let at = self.pos;
-        self.skip(4, what)?;
-        let b = &self.body[at..at + 4];
-        Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-    }
-
-    fn u64(&mut self, what: &str) -> Result<u64, String> {
-        let at = self.pos;
-        self.skip(8, what)?;
-        let b = &self.body[at..at + 8];
-        Ok(u64::from_le_bytes([
-            b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7],
-        ]))
-    }
-
-    /// A `u32`-prefixed string or byte array.
-    fn prefixed32(&mut self, what: &str) -> Result<(), String> {
-        let n = self.u32(what)?;
-        self.declared(u64::from(n), what)
-    }
-
-    /// A `u64`-prefixed byte array.
-    fn prefixed64(&mut self, what: &str) -> Result<(), String> {
-        let n = self.u64(what)?;
-        self.declared(n, what)
-    }
-
-    fn declared(&mut self, n: u64, what: &str) -> Result<(), String> {
+    /// A field of `width`-byte little-endian length, then that many bytes.
+    fn prefixed(&mut self, width: usize, what: &str) -> Result<&'a [u8], String> {
+        let mut len = [0u8; 8];
+        len[..width].copy_from_slice(self.take(width, what)?);
+        let n = u64::from_le_bytes(len);
         if n > self.left() as u64 {
             return Err(format!(
                 "{what} declares {n} bytes, the record has {} left",
                 self.left()
             ));
         }
-        self.pos += n as usize;
-        Ok(())
+        self.take(n as usize, what)
     }
 
     /// A `Map<string, string>`: a `u32` byte length, then key/value strings within it.
     fn string_map(&mut self, what: &str) -> Result<(), String> {
-        let n = self.u32(what)?;
-        let at = self.pos;
-        self.declared(u64::from(n), what)?;
         let mut inner = Walk {
-            body: &self.body[at..at + n as usize],
+            body: self.prefixed(U32, what)?,
             pos: 0,
         };
         while inner.left() > 0 {
-            inner.prefixed32(&format!("{what} key"))?;
-            inner.prefixed32(&format!("{what} value"))?;
+            inner.prefixed(U32, &format!("{what} key"))?;
+            inner.prefixed(U32, &format!("{what} value"))?;
         }
         Ok(())
     }
@@ -94,34 +73,34 @@ pub(crate) fn lengths_fit(opcode: u8, body: &[u8]) -> Result<(), String> {
     let mut w = Walk { body, pos: 0 };
     match opcode {
         op::HEADER => {
-            w.prefixed32("header profile")?;
-            w.prefixed32("header library")?;
+            w.prefixed(U32, "header profile")?;
+            w.prefixed(U32, "header library")?;
         }
         op::SCHEMA => {
-            w.skip(2, "schema id")?;
-            w.prefixed32("schema name")?;
-            w.prefixed32("schema encoding")?;
-            w.prefixed32("schema data")?;
+            w.take(2, "schema id")?;
+            w.prefixed(U32, "schema name")?;
+            w.prefixed(U32, "schema encoding")?;
+            w.prefixed(U32, "schema data")?;
         }
         op::CHANNEL => {
-            w.skip(4, "channel ids")?;
-            w.prefixed32("channel topic")?;
-            w.prefixed32("channel message encoding")?;
+            w.take(4, "channel ids")?;
+            w.prefixed(U32, "channel topic")?;
+            w.prefixed(U32, "channel message encoding")?;
             w.string_map("channel metadata")?;
         }
         op::CHUNK => {
-            w.skip(28, "chunk times, size and CRC")?;
-            w.prefixed32("chunk compression")?;
-            w.prefixed64("chunk records")?;
+            w.take(28, "chunk times, size and CRC")?;
+            w.prefixed(U32, "chunk compression")?;
+            w.prefixed(U64, "chunk records")?;
         }
         op::ATTACHMENT => {
-            w.skip(16, "attachment times")?;
-            w.prefixed32("attachment name")?;
-            w.prefixed32("attachment media type")?;
-            w.prefixed64("attachment data")?;
+            w.take(16, "attachment times")?;
+            w.prefixed(U32, "attachment name")?;
+            w.prefixed(U32, "attachment media type")?;
+            w.prefixed(U64, "attachment data")?;
         }
         op::METADATA => {
-            w.prefixed32("metadata name")?;
+            w.prefixed(U32, "metadata name")?;
             w.string_map("metadata")?;
         }
         _ => {}

@@ -1002,7 +1002,6 @@ impl State {
     }
 }
 
-/// `(opcode, body span, next position)` of the record at `pos`, if it fits.
 /// `mcap::parse_record` once the record's length prefixes are known to fit in it (mcap
 /// reserves what a prefix declares before reading: see [`crate::lengths`]).
 fn parse_record(opcode: u8, body: &[u8]) -> Result<Record<'_>, String> {
@@ -1010,6 +1009,7 @@ fn parse_record(opcode: u8, body: &[u8]) -> Result<Record<'_>, String> {
     mcap::parse_record(opcode, body).map_err(|e| e.to_string())
 }
 
+/// `(opcode, body span, next position)` of the record at `pos`, if it fits.
 fn split_record(buf: &[u8], pos: usize) -> Option<(u8, (usize, usize), usize)> {
     let head = buf.get(pos..pos.checked_add(9)?)?;
     let mut len = [0u8; 8];

@@ -637,7 +637,7 @@ impl<W: Write + Seek> SessionWriter<W> {
     /// Write `flexlab.gaps` and `flexlab.summary`, the summary section and the footer, flush,
     /// and report what the file holds.
     pub fn finish(self) -> Result<SessionSummary, WriteError> {
-        self.finish_with(BTreeMap::new()).map(|(s, _)| s)
+        self.finish_into_inner().map(|(s, _)| s)
     }
 
     /// [`SessionWriter::finish`], returning the stream too (a session written to memory).

@@ -1,7 +1,6 @@
 //! Writes an in-process online LQR session on the simulated `lab` rig, logged exactly as
 //! online control logs it: `cargo run -p flexlab-replay --example online_session -- OUT.mcap [SECONDS]`.
 
-use flexlab_model::RigConfig;
 use flexlab_replay::simulated::SimulatedSession;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -11,7 +10,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .ok_or("usage: online_session OUT.mcap [SECONDS]")?;
     let seconds: f64 = args.next().map_or(Ok(3.0), |s| s.parse())?;
     let mut session = SimulatedSession::lab("lab1", "example");
-    session.experiment_json = format!("{{\"target\":{}}}", RigConfig::lab().target);
+    session.experiment_json = format!("{{\"target\":{}}}", session.cfg.target);
     let samples = (seconds / session.cfg.ts).round() as u64;
     let s = session.write(std::path::Path::new(&out), samples)?;
     println!("{out}: {} messages", s.messages);

@@ -85,7 +85,6 @@ pub struct ReplayEngine {
     verified: u64,
     first_difference: Option<Difference>,
     masses: Vec<MassAccumulator>,
-    aux_frames: u64,
     verify: bool,
     judge_chain: bool,
 }
@@ -112,7 +111,6 @@ impl ReplayEngine {
             verified: 0,
             first_difference: None,
             masses: vec![MassAccumulator::default(); n],
-            aux_frames: 0,
             verify: true,
             judge_chain: true,
         })
@@ -134,7 +132,6 @@ impl ReplayEngine {
         self.judge_chain = judge;
         if !judge {
             self.masses.fill(MassAccumulator::default());
-            self.aux_frames = 0;
         }
     }
 
@@ -235,7 +232,6 @@ impl ReplayEngine {
                 && aux.len() == self.n
                 && self.since_start >= self.convergence_samples
             {
-                self.aux_frames += 1;
                 for (j, acc) in self.masses.iter_mut().enumerate() {
                     let e = aux[j] - est[j + 1];
                     acc.count += 1;

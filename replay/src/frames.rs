@@ -96,7 +96,8 @@ pub struct Frame {
     pub aux: Option<Vec<f64>>,
     /// Logged command, if any.
     pub command: Option<(f64, bool)>,
-    /// Logged estimate, if any (boxed: frames move through the release queue).
+    /// Logged estimate, if any (boxed, so a frame stays small; its slot reuses the box from
+    /// sample to sample).
     pub estimate: Option<Box<LoggedEstimate>>,
 }
 

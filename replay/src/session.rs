@@ -107,18 +107,9 @@ impl ReplayReport {
 struct Decoder {
     aux: AuxEncoders,
     estimate: ControllerEstimate,
-    /// A rig `start` event said the chain is detached (see [`start_says_detached`]).
+    /// The record just decoded was the rig's `start` event saying the chain is detached
+    /// ([`SessionEvent::says_chain_detached`]); taken by the caller.
     chain_detached: bool,
-}
-
-/// Whether a session event is the rig's `start` announcing a detached chain: the rig node
-/// writes its set-up into the detail as `… chain=detached calibration_mass=…`.
-fn start_says_detached(event: &SessionEvent) -> bool {
-    event.kind == "start"
-        && event
-            .detail
-            .split_whitespace()
-            .any(|w| w == "chain=detached")
 }
 
 /// Whether the experiment parameters (`flexlab.experiment` metadata) say the chain was
@@ -195,9 +186,7 @@ impl Decoder {
                 // Rare: decoded in full (the body lacks only the stamp, which is not needed).
                 let e = SessionEvent::decode(payload)
                     .map_err(|e| format!("undecodable payload: {e}"))?;
-                if start_says_detached(&e) {
-                    self.chain_detached = true;
-                }
+                self.chain_detached = e.says_chain_detached();
                 return Ok(None);
             }
             Topic::Config => return Ok(None),
@@ -360,6 +349,7 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
     let feed = |m: &MessageView<'_>,
                 decoder: &mut Decoder,
                 assembler: &mut FrameAssembler,
+                engine: &mut ReplayEngine,
                 report: &mut ReplayReport| {
         let at = || RecordRef {
             channel: m.channel.key.clone(),
@@ -368,7 +358,12 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
         // The stamp is in the view already: decode the rest.
         match decoder.signal(m.topic(), m.body) {
             Ok(Some(s)) => assembler.push_with(m.index, m.time_ns, s, at),
-            Ok(None) => {}
+            // Not a sample (an event): the one place a detached chain is announced.
+            Ok(None) => {
+                if std::mem::take(&mut decoder.chain_detached) {
+                    chain_detached(report, engine, "the rig's start event");
+                }
+            }
             Err(what) => {
                 report.issue_count += 1;
                 if report.issues.len() < 100 {
@@ -385,12 +380,7 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
         if let Some(eng) = engine.as_mut() {
             match reader.next_view() {
                 None => break,
-                Some(Ok(m)) => {
-                    feed(&m, &mut decoder, &mut assembler, &mut report);
-                    if decoder.chain_detached && !report.chain_detached {
-                        chain_detached(&mut report, eng, "the rig's start event");
-                    }
-                }
+                Some(Ok(m)) => feed(&m, &mut decoder, &mut assembler, eng, &mut report),
                 Some(Err(e)) => {
                     report.read_error = Some(format!("{e} — replayed what was readable before it"));
                     break;
@@ -442,10 +432,7 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
             );
         }
         let view = first.view();
-        feed(&view, &mut decoder, &mut assembler, &mut report);
-        if decoder.chain_detached {
-            chain_detached(&mut report, &mut e, "the rig's start event");
-        }
+        feed(&view, &mut decoder, &mut assembler, &mut e, &mut report);
         drain(&mut assembler, &mut e, &mut report)?;
         engine = Some(e);
     }

@@ -229,6 +229,26 @@ impl SessionEvent {
             detail: detail.into(),
         }
     }
+
+    /// The word a rig's `start` event carries in its detail for its set-up:
+    /// `chain=attached` or `chain=detached`.
+    pub fn chain_word(attached: bool) -> &'static str {
+        if attached {
+            "chain=attached"
+        } else {
+            "chain=detached"
+        }
+    }
+
+    /// Whether this is a rig's `start` event announcing a detached chain (an actuator
+    /// experiment set up by hand).
+    pub fn says_chain_detached(&self) -> bool {
+        self.kind == "start"
+            && self
+                .detail
+                .split_whitespace()
+                .any(|w| w == Self::chain_word(false))
+    }
 }
 
 /// A flexlab message type: its schema name and the topic it is published on.

@@ -137,7 +137,10 @@ pub fn fuzzed_session(flags: u8, records: &[u8]) -> Vec<u8> {
                     0 => ("target", format!("target={v}")),
                     1 => (
                         "start",
-                        "rig=lab chain=detached calibration_mass=0".to_string(),
+                        format!(
+                            "rig=lab {} calibration_mass=0",
+                            SessionEvent::chain_word(false)
+                        ),
                     ),
                     _ => ("stop", format!("reason={v}")),
                 };

@@ -17,10 +17,11 @@
 //! instead of sleeping on it (`flexlab control --busy-poll`).
 //!
 //! First, a machine baseline: 10 s of a bare 1 kHz sleep loop in this process, nothing
-//! else running — the deadlines the machine itself misses. Then, reported: missed deadlines — commands that arrived after the next sample's start, or
-//! never (target 0) — and the rig's own overruns (a sample started more than a period
-//! late); latency p50 / p99 / p99.9 / max from the rig publishing a sample to the command
-//! for that sample arriving at the rig (target p99 ≤ 200 µs); the controller's stop reason.
+//! else running — the deadlines the machine itself misses. Then, reported: missed
+//! deadlines — commands that arrived after the next sample's start, or never (target 0) —
+//! and the rig's own overruns (a sample started more than a period late); latency p50 /
+//! p99 / p99.9 / max from the rig publishing a sample to the command for that sample
+//! arriving at the rig (target p99 ≤ 200 µs); the controller's stop reason.
 
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};

@@ -335,7 +335,7 @@ pub fn run_rig_node(
             time_ns: index_of(0) * ts_ns,
             kind: "start".into(),
             detail: format!(
-                "rig={} pace={} input={} start_index={} chain={} calibration_mass={}",
+                "rig={} pace={} input={} start_index={} {} calibration_mass={}",
                 cfg.name,
                 opts.pace.name(),
                 opts.excite
@@ -343,11 +343,7 @@ pub fn run_rig_node(
                     .map(|e| e.name())
                     .unwrap_or("command/current"),
                 opts.start_index,
-                if setup.chain_attached {
-                    "attached"
-                } else {
-                    "detached"
-                },
+                SessionEvent::chain_word(setup.chain_attached),
                 setup.calibration_mass
             ),
         }
