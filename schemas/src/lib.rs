@@ -18,6 +18,7 @@
 //!   `flexlab/<rig-id>/actuator/**` and never see the ground truth.
 
 mod descriptor;
+pub mod presence;
 pub mod wire;
 
 pub use descriptor::{file_descriptor_proto, file_descriptor_set, PROTO_FILE_NAME, PROTO_SOURCE};
