@@ -9,7 +9,8 @@
 //! judge against the ground truth, record in parallel with `flexlab record` or use
 //! `flexlab experiment regulate|pid|track`, the lab tool that records every channel.
 //!
-//! Exit status: 0 completed (`--duration` reached), 3 watchdog (no actuator sample for
+//! Exit status: 0 completed (`--duration` reached), 1 a fault (the loop failed; 0 A was
+//! still commanded), 3 watchdog (no actuator sample for
 //! `--watchdog`, or no rig within `--wait-rig`), 4 estimator divergence, 130 interrupted
 //! (SIGINT/SIGTERM), 2 bad usage or input, 1 other failures. Every stop commands 0 A and
 //! is announced on `…/events` (and in the record) with its reason.
@@ -200,6 +201,21 @@ pub(crate) fn law_kind(name: &str) -> anyhow::Result<LawKind> {
     })
 }
 
+/// The loop failed (transport or log): it has already commanded 0 A and announced the
+/// stop (`reason=fault`); say so and exit 1.
+fn loop_failed(
+    session: &zenoh::Session,
+    e: flexlab_transport::TransportError,
+) -> anyhow::Result<ExitCode> {
+    eprintln!("error: control loop: {e}");
+    eprintln!("stopped: fault (0 A commanded and the stop announced on the way out)");
+    std::thread::sleep(Duration::from_millis(50));
+    if let Err(e) = zenoh::Wait::wait(session.close()) {
+        tracing::warn!("closing the zenoh session: {e}");
+    }
+    Ok(ExitCode::from(1))
+}
+
 pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
     let stop = stop_flag()?;
     let session = args
@@ -241,6 +257,7 @@ pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
         max_position: args.max_position,
         max_velocity: args.max_velocity,
         max_innovation: args.max_innovation,
+        ..SafetyLimits::default()
     };
     // A set-point beyond the position bound would stop at once.
     if schedule.max_abs() >= limits.max_position {
@@ -284,17 +301,24 @@ pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
                 log,
                 mode: args.controller.clone(),
             };
-            let r = run_control(&session, &opts, pipeline, &mut sink, &stop, clock)
-                .context("control loop")?;
-            sink.log
+            let r = run_control(&session, &opts, pipeline, &mut sink, &stop, clock);
+            // The log is closed whatever the loop's outcome (what it holds stays readable).
+            let closed = sink
+                .log
                 .finish()
-                .with_context(|| format!("closing {}", path.display()))?;
-            r
+                .with_context(|| format!("closing {}", path.display()));
+            match (r, closed) {
+                (Ok(r), Ok(())) => r,
+                (Err(e), _) => return loop_failed(&session, e),
+                (Ok(_), Err(e)) => return Err(e),
+            }
         }
         None => {
             let mut sink = flexlab_transport::control::NoSink;
-            run_control(&session, &opts, pipeline, &mut sink, &stop, clock)
-                .context("control loop")?
+            match run_control(&session, &opts, pipeline, &mut sink, &stop, clock) {
+                Ok(r) => r,
+                Err(e) => return loop_failed(&session, e),
+            }
         }
     };
     // Let the zero command and the stop event leave before closing.
@@ -315,6 +339,7 @@ pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
             "received": report.received,
             "dropped": report.dropped,
             "undecodable": report.undecodable,
+            "rejected": report.rejected,
             "peak_command": report.peak_command,
             "saturated": report.saturated,
             "target_changes": report.target_changes,
@@ -334,6 +359,21 @@ pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
             report.last_index.map_or("-".into(), |k| k.to_string()),
             report.peak_command,
             report.saturated,
+        );
+    }
+    let refused = report.rejected.total() + report.undecodable;
+    if refused > 0 {
+        let r = report.rejected;
+        eprintln!(
+            "warning: {refused} actuator records refused (none reached the pipeline): {} \
+             undecodable, {} stale, {} with an implausible index, {} non-finite, {} \
+             conflicting (a second publisher on the key?), {} duplicated",
+            report.undecodable,
+            r.stale,
+            r.implausible_index,
+            r.non_finite,
+            r.conflicting,
+            r.duplicate
         );
     }
     if code != 0 {

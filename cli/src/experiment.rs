@@ -239,6 +239,8 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
             "received": report.received,
             "peak_command": report.peak_command,
             "saturated": report.saturated,
+            "undecodable": report.undecodable,
+            "rejected": report.rejected,
             "elapsed_s": report.elapsed_s,
         });
         println!("{}", serde_json::to_string_pretty(&v)?);
@@ -253,6 +255,15 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
             report.peak_command,
             report.saturated,
             common.out.display()
+        );
+    }
+    if report.undecodable + report.rejected > 0 {
+        eprintln!(
+            "warning: {} records refused and not driven ({} undecodable, {} with a \
+             non-finite value or an index outside the run)",
+            report.undecodable + report.rejected,
+            report.undecodable,
+            report.rejected
         );
     }
     if report.frames_logged < report.samples {

@@ -26,14 +26,18 @@ pub enum StopReason {
     Completed { samples: u64 },
     /// Stopped by the operator (signal).
     Interrupted,
+    /// The loop around the session failed (transport or log error, a panic): the command
+    /// was set to zero on the way out.
+    Fault { what: String },
 }
 
 impl StopReason {
-    /// Process exit status for this reason: 0 completed, 3 watchdog, 4 divergence,
-    /// 130 interrupted (the shell convention for SIGINT).
+    /// Process exit status for this reason: 0 completed, 1 fault, 3 watchdog,
+    /// 4 divergence, 130 interrupted (the shell convention for SIGINT).
     pub fn exit_code(&self) -> u8 {
         match self {
             Self::Completed { .. } => 0,
+            Self::Fault { .. } => 1,
             Self::Watchdog { .. } => 3,
             Self::Divergence { .. } => 4,
             Self::Interrupted => 130,
@@ -58,6 +62,7 @@ impl std::fmt::Display for StopReason {
             }
             Self::Completed { samples } => write!(f, "completed after {samples} samples"),
             Self::Interrupted => write!(f, "interrupted"),
+            Self::Fault { what } => write!(f, "fault: {what}"),
         }
     }
 }
@@ -73,17 +78,57 @@ pub struct SafetyLimits {
     pub max_velocity: f64,
     /// Largest |x̂0 − x0| (m): the encoder innovation.
     pub max_innovation: f64,
+    /// Largest forward jump of the sample index accepted after the last stepped sample
+    /// (samples). A record further ahead is not a sample of this run — a forged or
+    /// corrupted index — and is rejected and counted ([`Rejected::implausible_index`]),
+    /// never adopted: adopting it would make every genuine sample look stale. A genuine
+    /// gap that long has tripped the watchdog long before.
+    #[serde(default = "default_max_index_jump")]
+    pub max_index_jump: u64,
+}
+
+fn default_max_index_jump() -> u64 {
+    1000
 }
 
 impl Default for SafetyLimits {
-    /// 5 ms watchdog, ±0.5 m, ±5 m/s, 5 mm innovation.
+    /// 5 ms watchdog, ±0.5 m, ±5 m/s, 5 mm innovation, index jumps of at most 1000 samples.
     fn default() -> Self {
         Self {
             watchdog_ns: 5_000_000,
             max_position: 0.5,
             max_velocity: 5.0,
             max_innovation: 5e-3,
+            max_index_jump: default_max_index_jump(),
         }
+    }
+}
+
+/// Actuator records the session refused, by reason. None of them reached the pipeline.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Rejected {
+    /// Index at or below the last stepped sample, or below the sample being assembled
+    /// (already answered, or overtaken).
+    pub stale: u64,
+    /// Index more than [`SafetyLimits::max_index_jump`] ahead of the last stepped sample.
+    pub implausible_index: u64,
+    /// A current, position or velocity that is NaN or infinite.
+    pub non_finite: u64,
+    /// A second, different value of the same signal for the same sample (two publishers
+    /// on one key); the first is kept.
+    pub conflicting: u64,
+    /// The same value of the same signal for the same sample again.
+    pub duplicate: u64,
+}
+
+impl Rejected {
+    /// Every refused record.
+    pub fn total(&self) -> u64 {
+        self.stale
+            .saturating_add(self.implausible_index)
+            .saturating_add(self.non_finite)
+            .saturating_add(self.conflicting)
+            .saturating_add(self.duplicate)
     }
 }
 
@@ -94,6 +139,8 @@ pub struct ControlStep {
     pub index: u64,
     /// Sample time (ns).
     pub time_ns: u64,
+    /// The measurement the step answers (what the pipeline was given).
+    pub sample: ActuatorSample,
     /// Pipeline output (command included).
     pub output: PipelineOutput,
 }
@@ -117,6 +164,7 @@ pub struct ControlSession {
     stopped: Option<StopReason>,
     steps: u64,
     dropped: u64,
+    rejected: Rejected,
 }
 
 impl ControlSession {
@@ -131,6 +179,7 @@ impl ControlSession {
             stopped: None,
             steps: 0,
             dropped: 0,
+            rejected: Rejected::default(),
         }
     }
 
@@ -159,6 +208,20 @@ impl ControlSession {
         self.dropped
     }
 
+    /// Records refused, by reason.
+    pub fn rejected(&self) -> Rejected {
+        self.rejected
+    }
+
+    /// Whether a record of sample `index` could belong to this run: above the last
+    /// stepped sample and at most [`SafetyLimits::max_index_jump`] ahead of it (any index
+    /// before the first step). What a caller checks before acting on a record's other
+    /// fields (its sample time picks the set-point).
+    pub fn plausible(&self, index: u64) -> bool {
+        self.last_index
+            .is_none_or(|last| index > last && index - last <= self.limits.max_index_jump)
+    }
+
     /// Stop now (completion or interruption); the command is zero from here on.
     pub fn stop(&mut self, reason: StopReason) {
         if self.stopped.is_none() {
@@ -174,9 +237,19 @@ impl ControlSession {
         current: f64,
         now_ns: u64,
     ) -> Option<ControlStep> {
-        self.slot(index, time_ns);
-        if self.pending.index == index {
-            self.pending.current = Some(current);
+        if !current.is_finite() {
+            self.rejected.non_finite += 1;
+            return None;
+        }
+        if !self.slot(index, time_ns) {
+            return None;
+        }
+        match self.pending.current {
+            None => self.pending.current = Some(current),
+            Some(c) => {
+                self.count_repeat(c.to_bits() == current.to_bits());
+                return None;
+            }
         }
         self.try_step(now_ns)
     }
@@ -190,11 +263,31 @@ impl ControlSession {
         velocity: f64,
         now_ns: u64,
     ) -> Option<ControlStep> {
-        self.slot(index, time_ns);
-        if self.pending.index == index {
-            self.pending.encoder = Some((position, velocity));
+        if !(position.is_finite() && velocity.is_finite()) {
+            self.rejected.non_finite += 1;
+            return None;
+        }
+        if !self.slot(index, time_ns) {
+            return None;
+        }
+        match self.pending.encoder {
+            None => self.pending.encoder = Some((position, velocity)),
+            Some((p, v)) => {
+                self.count_repeat(
+                    p.to_bits() == position.to_bits() && v.to_bits() == velocity.to_bits(),
+                );
+                return None;
+            }
         }
         self.try_step(now_ns)
+    }
+
+    fn count_repeat(&mut self, same: bool) {
+        if same {
+            self.rejected.duplicate += 1;
+        } else {
+            self.rejected.conflicting += 1;
+        }
     }
 
     /// The clock ticked: check the watchdog. Returns the stop reason when it fires.
@@ -213,9 +306,22 @@ impl ControlSession {
         self.stopped.as_ref()
     }
 
-    fn slot(&mut self, index: u64, time_ns: u64) {
+    /// Place a record of sample `index`: true when it belongs to the sample being
+    /// assembled (a newer index starts a new one, dropping an incomplete older one);
+    /// false, counted, when it is stale or implausible.
+    fn slot(&mut self, index: u64, time_ns: u64) -> bool {
+        if let Some(last) = self.last_index {
+            if index <= last {
+                self.rejected.stale += 1;
+                return false;
+            }
+            if index - last > self.limits.max_index_jump {
+                self.rejected.implausible_index += 1;
+                return false;
+            }
+        }
         let fresh = self.pending.current.is_none() && self.pending.encoder.is_none();
-        if index > self.pending.index || fresh && self.last_index.is_none_or(|k| index > k) {
+        if fresh || index > self.pending.index {
             if !fresh {
                 self.dropped += 1;
             }
@@ -225,7 +331,15 @@ impl ControlSession {
                 current: None,
                 encoder: None,
             };
+            return true;
         }
+        if index == self.pending.index {
+            return true;
+        }
+        // Newer than the last stepped sample but older than the one being assembled: it
+        // lost the race, and its sample can no longer be answered in order.
+        self.rejected.stale += 1;
+        false
     }
 
     fn try_step(&mut self, now_ns: u64) -> Option<ControlStep> {
@@ -242,9 +356,6 @@ impl ControlSession {
         }
         self.last_index = Some(index);
         self.last_sample_ns = Some(now_ns);
-        if self.stopped.is_some() {
-            return Some(self.zero(index));
-        }
         let sample = ActuatorSample {
             index,
             time_ns: self.pending.time_ns,
@@ -252,25 +363,30 @@ impl ControlSession {
             position,
             velocity,
         };
+        if self.stopped.is_some() {
+            return Some(self.zero(sample));
+        }
         let output = self.pipeline.step(&sample);
         self.steps += 1;
         if let Some(what) = self.diverged(position) {
             self.stopped = Some(StopReason::Divergence { index, what });
-            return Some(self.zero(index));
+            return Some(self.zero(sample));
         }
         Some(ControlStep {
             index,
             time_ns: sample.time_ns,
+            sample,
             output,
         })
     }
 
-    fn zero(&self, index: u64) -> ControlStep {
+    fn zero(&self, sample: ActuatorSample) -> ControlStep {
         let mut output = self.pipeline.output();
         output.command = flexlab_controller::Command::default();
         ControlStep {
-            index,
-            time_ns: self.pending.time_ns,
+            index: sample.index,
+            time_ns: sample.time_ns,
+            sample,
             output,
         }
     }

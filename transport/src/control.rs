@@ -16,6 +16,19 @@
 //!   completed, watchdog, divergence, interrupted — publishes a zero command for the next
 //!   sample, a [`SessionEvent`] `stop` on `…/events` (reason and exit status in the detail)
 //!   and the same event to the sink; [`StopReason::exit_code`] gives 0/3/4/130.
+//! - The safe stop is a guard, not a hope: a transport or log error ends the session as
+//!   [`StopReason::Fault`] through the same stop (zero command, `stop` event) before the
+//!   error is returned, and if the loop unwinds (a panic) the loop's `Drop` publishes the
+//!   zero command and a `stop` event (`reason=panic`) on the way out. A real drive must
+//!   still have its own command watchdog (`docs/bridge.md`): a process killed outright
+//!   sends nothing.
+//! - Hostile input: every record goes through [`ControlSession`]'s checks (stale,
+//!   implausible index jump, non-finite values, a second publisher on the same key) and is
+//!   counted in [`ControlReport::rejected`] when refused; a record's sample time moves the
+//!   set-point only when its index is plausible; index and time arithmetic saturates.
+//! - Presence: the controller holds a liveliness token
+//!   `flexlab/<rig-id>/alive/controller/<session id>` while it runs
+//!   (`flexlab_schemas::presence`), so a rig can wait for it by name.
 //!
 //! The only clock read here is the monotonic one the caller passes in (`clock`, ns): the
 //! receive time of each record, fed to the session; the session itself reads no clock.
@@ -27,11 +40,13 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use flexlab_model::ActuatorSample;
-use flexlab_pipeline::control::{ControlSession, ControlStep, SafetyLimits, StopReason};
+use flexlab_pipeline::control::{ControlSession, ControlStep, Rejected, SafetyLimits, StopReason};
 use flexlab_pipeline::{Pipeline, PipelineOutput};
 use flexlab_schemas::{
-    actuator_wildcard, validate_rig_id, ActuatorEncoder, ControllerEstimate, CurrentCommand,
-    MotorCurrent, SessionEvent, Topic,
+    actuator_wildcard,
+    presence::{participant_token, Role},
+    validate_rig_id, ActuatorEncoder, ControllerEstimate, CurrentCommand, MotorCurrent,
+    SessionEvent, Topic,
 };
 use prost::Message;
 use zenoh::pubsub::Publisher;
@@ -39,6 +54,7 @@ use zenoh::{Session, Wait};
 
 use crate::error::TransportError;
 use crate::net::{publisher, put};
+use crate::safe_stop::SafeStop;
 
 /// Where session events go (`start`, `target`, `stop`, experiment phases): shared by the
 /// control loop's and the experiments' sinks.
@@ -234,8 +250,10 @@ pub struct ControlReport {
     pub received: BTreeMap<String, u64>,
     /// Records dropped by the session (a sample left incomplete).
     pub dropped: u64,
-    /// Records that could not be decoded.
+    /// Records that could not be decoded (or lacked a value).
     pub undecodable: u64,
+    /// Records refused by the session, by reason (none reached the pipeline).
+    pub rejected: Rejected,
     /// Largest |command| published (A).
     pub peak_command: f64,
     /// Commands clipped at the current limit.
@@ -266,7 +284,9 @@ fn unix_ns() -> u64 {
 /// measurement per signal, and the pre-start pairing.
 struct Loop<'s, 'o, S: ControlSink + ?Sized> {
     opts: &'o ControlOptions,
-    out: Outputs<'s>,
+    out: &'o Outputs<'s>,
+    /// Commands zero if the loop is left without [`Loop::finish`] (a panic unwinding).
+    guard: SafeStop<'o, 's>,
     sink: &'o mut S,
     pipeline: Option<Pipeline>,
     session: Option<ControlSession>,
@@ -276,6 +296,19 @@ struct Loop<'s, 'o, S: ControlSink + ?Sized> {
     current: Option<(u64, u64, f64)>,
     encoder: Option<(u64, u64, f64, f64)>,
     report: ControlReport,
+    /// Records refused before the session started (non-finite first samples).
+    before_start: Rejected,
+}
+
+/// Two counts of refused records added up.
+fn combined(a: Rejected, b: Rejected) -> Rejected {
+    Rejected {
+        stale: a.stale.saturating_add(b.stale),
+        implausible_index: a.implausible_index.saturating_add(b.implausible_index),
+        non_finite: a.non_finite.saturating_add(b.non_finite),
+        conflicting: a.conflicting.saturating_add(b.conflicting),
+        duplicate: a.duplicate.saturating_add(b.duplicate),
+    }
 }
 
 impl<S: ControlSink + ?Sized> Loop<'_, '_, S> {
@@ -297,6 +330,16 @@ impl<S: ControlSink + ?Sized> Loop<'_, '_, S> {
         self.sink
             .event(unix_ns(), index, time_ns, kind, detail)
             .map_err(Self::log_err)
+    }
+
+    /// The sample a stop commands zero for: after the last one answered (the divergence
+    /// stop answered its own sample with zero already).
+    fn next_index(&self, divergence_at: Option<u64>) -> u64 {
+        match (divergence_at, self.report.last_index) {
+            (Some(index), _) => index,
+            (None, Some(k)) => k.saturating_add(1),
+            (None, None) => self.report.first_index.unwrap_or(0),
+        }
     }
 
     /// Apply the set-point for a record of sample time `time_ns`.
@@ -345,7 +388,11 @@ impl<S: ControlSink + ?Sized> Loop<'_, '_, S> {
             },
             _ => return Ok(None),
         };
-        self.retarget(index, time_ns)?;
+        // Only a record that can belong to the run may move the set-point (its sample time
+        // picks it); the session refuses and counts the others below.
+        if self.session.as_ref().is_none_or(|s| s.plausible(index)) {
+            self.retarget(index, time_ns)?;
+        }
         if self.session.is_none() {
             // Pre-start: wait for the first sample with both signals, then start the
             // session there (at rest at its encoder position unless it is sample 0 — what
@@ -354,6 +401,14 @@ impl<S: ControlSink + ?Sized> Loop<'_, '_, S> {
                 return Ok(None);
             };
             if ci != ei {
+                return Ok(None);
+            }
+            let finite = |x: f64| x.is_finite();
+            if !(self.current.is_some_and(|c| finite(c.2))
+                && self.encoder.is_some_and(|e| finite(e.2) && finite(e.3)))
+            {
+                // Not a sample to start from: refused like the session refuses it.
+                self.before_start.non_finite += 1;
                 return Ok(None);
             }
             let Some(mut pipeline) = self.pipeline.take() else {
@@ -385,7 +440,7 @@ impl<S: ControlSink + ?Sized> Loop<'_, '_, S> {
         let Some(s) = self.session.as_mut() else {
             return Ok(None);
         };
-        Ok(match topic {
+        let step = match topic {
             Topic::ActuatorCurrent => {
                 let (k, t, c) = self.current.unwrap_or_default();
                 s.on_current(k, t, c, now_ns)
@@ -394,7 +449,9 @@ impl<S: ControlSink + ?Sized> Loop<'_, '_, S> {
                 let (k, t, p, v) = self.encoder.unwrap_or_default();
                 s.on_encoder(k, t, p, v, now_ns)
             }
-        })
+        };
+        self.report.rejected = combined(self.before_start, s.rejected());
+        Ok(step)
     }
 
     /// Publish and log one step.
@@ -403,26 +460,14 @@ impl<S: ControlSink + ?Sized> Loop<'_, '_, S> {
             return Ok(());
         };
         let (k, t) = (step.index, step.time_ns);
-        let sample = match (self.current, self.encoder) {
-            (Some((ci, _, c)), Some((ei, _, p, v))) if ci == k && ei == k => ActuatorSample {
-                index: k,
-                time_ns: t,
-                current: c,
-                position: p,
-                velocity: v,
-            },
-            _ => ActuatorSample {
-                index: k,
-                time_ns: t,
-                ..ActuatorSample::default()
-            },
-        };
+        let sample: ActuatorSample = step.sample;
         let cmd = step.output.command;
         // The command first: it is what the rig waits for.
         put(
             &self.out.command,
             CurrentCommand::new(k, t, cmd.current, cmd.saturated).encode_to_vec(),
         )?;
+        self.guard.answered(k);
         self.report.last_index = Some(k);
         self.report.peak_command = self.report.peak_command.max(cmd.current.abs());
         if cmd.saturated {
@@ -464,8 +509,10 @@ impl<S: ControlSink + ?Sized> Loop<'_, '_, S> {
             .map_err(Self::log_err)
     }
 
-    /// Stop: zero for the next sample, the event, the report.
+    /// Stop: zero for the next sample, the event, the report. Runs once; every step is
+    /// attempted even when an earlier one fails (the first error is returned).
     fn finish(&mut self, reason: StopReason) -> Result<(), TransportError> {
+        self.guard.disarm();
         if let Some(s) = self.session.as_mut() {
             s.stop(reason.clone());
         }
@@ -476,36 +523,40 @@ impl<S: ControlSink + ?Sized> Loop<'_, '_, S> {
             .unwrap_or(reason);
         // A divergence stop already answered its sample with zero; every other stop
         // commands zero for the sample after the last one answered.
-        let next = match (&reason, self.report.last_index) {
-            (StopReason::Divergence { index, .. }, _) => *index,
-            (_, Some(k)) => k + 1,
-            (_, None) => self.report.first_index.unwrap_or(0),
+        let divergence_at = match &reason {
+            StopReason::Divergence { index, .. } => Some(*index),
+            _ => None,
         };
-        let time_ns = next * self.ts_ns;
-        if !matches!(reason, StopReason::Divergence { .. }) {
+        let next = self.next_index(divergence_at);
+        let time_ns = next.saturating_mul(self.ts_ns);
+        let zero = if divergence_at.is_none() {
             put(
                 &self.out.command,
                 CurrentCommand::new(next, time_ns, 0.0, false).encode_to_vec(),
-            )?;
-        }
+            )
+        } else {
+            Ok(())
+        };
         self.report.safe_command = Some((next, 0.0));
         let kind = match reason {
             StopReason::Completed { .. } => "completed",
             StopReason::Watchdog { .. } => "watchdog",
             StopReason::Divergence { .. } => "divergence",
             StopReason::Interrupted => "interrupted",
+            StopReason::Fault { .. } => "fault",
         };
         let detail = format!(
             "reason={kind} exit={} commanded 0 A from sample {next}: {reason}",
             reason.exit_code()
         );
-        self.event(next, time_ns, "stop", &detail)?;
+        let event = self.event(next, time_ns, "stop", &detail);
         if let Some(s) = self.session.as_ref() {
             self.report.steps = s.steps();
             self.report.dropped = s.dropped();
+            self.report.rejected = combined(self.before_start, s.rejected());
         }
         self.report.stop = reason;
-        Ok(())
+        zero.and(event)
     }
 }
 
@@ -568,12 +619,23 @@ where
         .wait()
         .map_err(|e| TransportError::zenoh(format!("subscribing to {wildcard}"), e))?;
 
+    // Presence: the rig (or an operator) can see this controller by name.
+    let token_key = participant_token(id, Role::Controller, &session.zid().to_string())
+        .map_err(|e| TransportError::Invalid(e.to_string()))?;
+    let _token = session
+        .liveliness()
+        .declare_token(token_key.clone())
+        .wait()
+        .map_err(|e| TransportError::zenoh(format!("declaring the token {token_key}"), e))?;
+
     let target = opts.targets.start();
     let mut pipeline = pipeline;
     pipeline.set_target(target);
+    let guard = SafeStop::new(&out.command, &out.events, ts_ns);
     let mut lp = Loop {
         opts,
-        out,
+        out: &out,
+        guard,
         sink,
         pipeline: Some(pipeline),
         session: None,
@@ -589,72 +651,88 @@ where
             received: BTreeMap::new(),
             dropped: 0,
             undecodable: 0,
+            rejected: Rejected::default(),
             peak_command: 0.0,
             saturated: 0,
             target_changes: 0,
             safe_command: None,
         },
+        before_start: Rejected::default(),
     };
     // Poll the watchdog several times per timeout (but no faster than every 100 µs).
     let tick = Duration::from_nanos((opts.limits.watchdog_ns / 5).clamp(100_000, 1_000_000));
     let started = clock();
     let wait_rig_ns = opts.wait_rig.as_nanos() as u64;
-    let reason = loop {
-        if stop.load(Ordering::Relaxed) {
-            break StopReason::Interrupted;
-        }
-        let received = if opts.busy_poll {
-            poll_queue(&rx, tick)
-        } else {
-            rx.recv_timeout(tick)
-        };
-        let msg = match received {
-            Ok(m) => Some(m),
-            Err(RecvTimeoutError::Timeout) => None,
-            Err(RecvTimeoutError::Disconnected) => {
-                return Err(TransportError::Invalid(
-                    "the actuator subscriber closed".into(),
-                ))
+    let mut run = || -> Result<StopReason, TransportError> {
+        Ok(loop {
+            if stop.load(Ordering::Relaxed) {
+                break StopReason::Interrupted;
             }
-        };
-        if let Some(m) = msg {
-            let key = m.sample.key_expr().as_str();
-            *lp.report.received.entry(key.to_string()).or_insert(0) += 1;
-            let topic = match Topic::from_key(key) {
-                Some((rig, t)) if rig == id => t,
-                _ => continue,
+            let received = if opts.busy_poll {
+                poll_queue(&rx, tick)
+            } else {
+                rx.recv_timeout(tick)
             };
-            let payload = m.sample.payload().to_bytes();
-            if let Some(step) = lp.record(topic, &payload, m.at_ns)? {
-                lp.stepped(step)?;
-            }
-            if let Some(s) = lp.session.as_ref() {
-                if let Some(r) = s.stopped() {
-                    break r.clone();
+            let msg = match received {
+                Ok(m) => Some(m),
+                Err(RecvTimeoutError::Timeout) => None,
+                Err(RecvTimeoutError::Disconnected) => {
+                    return Err(TransportError::Invalid(
+                        "the actuator subscriber closed".into(),
+                    ))
                 }
-                if opts.samples.is_some_and(|n| s.steps() >= n) {
-                    break StopReason::Completed { samples: s.steps() };
+            };
+            if let Some(m) = msg {
+                let key = m.sample.key_expr().as_str();
+                *lp.report.received.entry(key.to_string()).or_insert(0) += 1;
+                let topic = match Topic::from_key(key) {
+                    Some((rig, t)) if rig == id => t,
+                    _ => continue,
+                };
+                let payload = m.sample.payload().to_bytes();
+                if let Some(step) = lp.record(topic, &payload, m.at_ns)? {
+                    lp.stepped(step)?;
+                }
+                if let Some(s) = lp.session.as_ref() {
+                    if let Some(r) = s.stopped() {
+                        break r.clone();
+                    }
+                    if opts.samples.is_some_and(|n| s.steps() >= n) {
+                        break StopReason::Completed { samples: s.steps() };
+                    }
                 }
             }
-        }
-        let now = clock();
-        match lp.session.as_mut() {
-            Some(s) => {
-                if let Some(r) = s.on_tick(now) {
-                    break r.clone();
+            let now = clock();
+            match lp.session.as_mut() {
+                Some(s) => {
+                    if let Some(r) = s.on_tick(now) {
+                        break r.clone();
+                    }
+                }
+                None => {
+                    if now.saturating_sub(started) > wait_rig_ns {
+                        break StopReason::Watchdog {
+                            last_index: None,
+                            silent_ns: now.saturating_sub(started),
+                        };
+                    }
                 }
             }
-            None => {
-                if now.saturating_sub(started) > wait_rig_ns {
-                    break StopReason::Watchdog {
-                        last_index: None,
-                        silent_ns: now.saturating_sub(started),
-                    };
-                }
-            }
-        }
+        })
     };
-    lp.finish(reason)?;
+    // Every way out of the loop goes through the safe stop: an error ends the session as a
+    // fault (zero command, stop event) before it is returned.
+    match run() {
+        Ok(reason) => lp.finish(reason)?,
+        Err(e) => {
+            if let Err(stop_error) = lp.finish(StopReason::Fault {
+                what: e.to_string(),
+            }) {
+                tracing::error!("the safe stop after `{e}` failed too: {stop_error}");
+            }
+            return Err(e);
+        }
+    }
     // Records still queued are counted, not stepped. Then close the queue (a callback
     // blocked on it returns) and stop receiving.
     while let Ok(m) = rx.try_recv() {

@@ -33,6 +33,7 @@ use crate::control::{EventSink, TargetSchedule};
 use crate::error::TransportError;
 use crate::net::{publisher, put};
 use crate::node::RigSetup;
+use crate::safe_stop::SafeStop;
 
 /// Where an experiment logs (the CLI implements it for the session log).
 pub trait ExperimentSink: EventSink {
@@ -235,9 +236,23 @@ pub struct ExperimentReport {
     pub peak_command: f64,
     /// Commands at or beyond the current limit.
     pub saturated: u64,
+    /// Records that did not decode, or lacked a value.
+    pub undecodable: u64,
+    /// Records refused: non-finite values, indexes that cannot belong to the run (at or
+    /// below the last driven sample, or more than [`MAX_INDEX_JUMP`] ahead of it), or more
+    /// samples waiting than [`MAX_PENDING`].
+    pub rejected: u64,
     /// Wall time of the run (s).
     pub elapsed_s: f64,
 }
+
+/// Largest forward jump of the sample index accepted after the last driven sample: a
+/// record further ahead is a forged or corrupted index, not a sample of the run.
+pub const MAX_INDEX_JUMP: u64 = 1000;
+
+/// Most samples waiting to be completed or logged at once (a flood of distinct indexes
+/// cannot grow memory without bound).
+pub const MAX_PENDING: usize = 1 << 16;
 
 /// Ask rig `rig_id` for its configuration TOML and set-up (`None` when the rig does not
 /// announce one), retrying until `timeout`.
@@ -278,6 +293,24 @@ pub fn query_rig(
             )));
         }
         std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// One decoded record's values.
+enum Signal {
+    Current(f64),
+    Encoder(f64, f64),
+    Aux(Vec<f64>),
+}
+
+impl Signal {
+    /// Whether a measurement's values are finite (the ground truth is not judged here).
+    fn is_finite(&self) -> bool {
+        match self {
+            Signal::Current(c) => c.is_finite(),
+            Signal::Encoder(x, v) => x.is_finite() && v.is_finite(),
+            Signal::Aux(_) => true,
+        }
     }
 }
 
@@ -323,6 +356,9 @@ pub fn run_experiment<S: ExperimentSink + ?Sized>(
     let command = publisher(session, Topic::CommandCurrent.key(id))?;
     let estimate = publisher(session, Topic::ControllerEstimate.key(id))?;
     let events = publisher(session, Topic::Events.key(id))?;
+    // Whatever way this function is left before its own stop (an error, an interruption,
+    // a panic), the guard commands 0 A after the last answered sample.
+    let mut guard = SafeStop::new(&command, &events, ts_ns);
     let log_err = TransportError::Log;
     let now_ns = crate::record::unix_time_ns;
 
@@ -373,7 +409,7 @@ pub fn run_experiment<S: ExperimentSink + ?Sized>(
             if next_write.is_some_and(|n| k < n) {
                 continue;
             }
-            *next_write = Some(k + 1);
+            *next_write = Some(k.saturating_add(1));
             let has_aux = p.aux.is_some();
             let frame = SensorFrame {
                 actuator: ActuatorSample {
@@ -403,6 +439,7 @@ pub fn run_experiment<S: ExperimentSink + ?Sized>(
     let mut started = false;
     loop {
         if stop.load(Ordering::Relaxed) {
+            guard.because("interrupted");
             return Err(TransportError::Invalid(format!(
                 "experiment `{}` interrupted after {} samples",
                 opts.name, report.samples
@@ -455,39 +492,68 @@ pub fn run_experiment<S: ExperimentSink + ?Sized>(
             continue;
         }
         let payload = msg.payload().to_bytes();
-        let bad = |what: &str| TransportError::Decode {
-            key: key.clone(),
-            message: what.to_string(),
+        // Hostile input is counted and skipped, never an error that would end the run:
+        // records that do not decode, lack a value, carry a non-finite one, or whose index
+        // cannot belong to the run.
+        let record = match topic {
+            Topic::ActuatorCurrent => MotorCurrent::decode(&*payload)
+                .ok()
+                .and_then(|m| Some((m.index, m.time_ns, Signal::Current(m.current?)))),
+            Topic::ActuatorEncoder => ActuatorEncoder::decode(&*payload).ok().and_then(|m| {
+                Some((
+                    m.index,
+                    m.time_ns,
+                    Signal::Encoder(m.position?, m.velocity?),
+                ))
+            }),
+            Topic::AuxEncoders => AuxEncoders::decode(&*payload)
+                .ok()
+                .map(|m| (m.index, m.time_ns, Signal::Aux(m.positions))),
+            _ => continue,
         };
-        let index = match topic {
-            Topic::ActuatorCurrent => {
-                let m = MotorCurrent::decode(&*payload).map_err(|e| bad(&e.to_string()))?;
-                let p = slot(&mut pending, m.index);
-                p.time_ns = m.time_ns;
-                p.current = Some(m.current.ok_or_else(|| bad("no current"))?);
-                m.index
+        let Some((index, time_ns, signal)) = record else {
+            report.undecodable += 1;
+            if report.undecodable == 1 {
+                tracing::warn!(key, "skipping an undecodable record (counted)");
             }
-            Topic::ActuatorEncoder => {
-                let m = ActuatorEncoder::decode(&*payload).map_err(|e| bad(&e.to_string()))?;
-                let p = slot(&mut pending, m.index);
-                p.time_ns = m.time_ns;
-                p.encoder = Some((
-                    m.position.ok_or_else(|| bad("no position"))?,
-                    m.velocity.ok_or_else(|| bad("no velocity"))?,
-                ));
-                m.index
+            continue;
+        };
+        let ahead_ok = report
+            .last_index
+            .is_none_or(|last| index <= last.saturating_add(MAX_INDEX_JUMP));
+        let plausible = ahead_ok
+            && match (&signal, report.last_index) {
+                (Signal::Aux(_), _) => next_write.is_none_or(|n| index >= n),
+                (_, Some(last)) => index > last,
+                (_, None) => true,
+            };
+        // Non-finite ground truth is logged as it came (it judges nothing); a non-finite
+        // measurement is never driven.
+        let finite = matches!(signal, Signal::Aux(_)) || signal.is_finite();
+        if !(plausible && finite) {
+            report.rejected += 1;
+            continue;
+        }
+        if pending.len() >= MAX_PENDING && !pending.contains_key(&index) {
+            report.rejected += 1;
+            continue;
+        }
+        let p = slot(&mut pending, index);
+        match signal {
+            Signal::Current(c) => {
+                p.time_ns = time_ns;
+                p.current = Some(c);
             }
-            Topic::AuxEncoders => {
-                let m = AuxEncoders::decode(&*payload).map_err(|e| bad(&e.to_string()))?;
-                if next_write.is_some_and(|n| m.index < n) {
-                    continue;
-                }
-                slot(&mut pending, m.index).aux = Some(m.positions);
+            Signal::Encoder(x, v) => {
+                p.time_ns = time_ns;
+                p.encoder = Some((x, v));
+            }
+            Signal::Aux(positions) => {
+                p.aux = Some(positions);
                 write_ready(&mut pending, &mut report, &mut next_write, false, sink)?;
                 continue;
             }
-            _ => continue,
-        };
+        }
         if finishing.is_some() || next_write.is_some_and(|n| index < n) {
             continue;
         }
@@ -540,6 +606,7 @@ pub fn run_experiment<S: ExperimentSink + ?Sized>(
             &command,
             CurrentCommand::new(index, s.time_ns, u, sat).encode_to_vec(),
         )?;
+        guard.answered(index);
         if let Some((out, est)) = &pipe {
             put(
                 &estimate,
@@ -565,23 +632,25 @@ pub fn run_experiment<S: ExperimentSink + ?Sized>(
         }
         if report.samples >= opts.samples {
             // Hold zero from the next sample on; wait for the last frames' aux encoders.
-            let next = index + 1;
+            let next = index.saturating_add(1);
             put(
                 &command,
-                CurrentCommand::new(next, next * ts_ns, 0.0, false).encode_to_vec(),
+                CurrentCommand::new(next, next.saturating_mul(ts_ns), 0.0, false).encode_to_vec(),
             )?;
             finishing = Some(Instant::now());
         }
         write_ready(&mut pending, &mut report, &mut next_write, false, sink)?;
     }
     write_ready(&mut pending, &mut report, &mut next_write, true, sink)?;
-    let end = report.last_index.map_or(0, |k| k + 1);
+    let end = report.last_index.map_or(0, |k| k.saturating_add(1));
+    let end_ns = end.saturating_mul(ts_ns);
     let detail = stop_detail(&opts.name, report.samples, end);
     put(
         &events,
-        SessionEvent::new(end, end * ts_ns, "stop", detail.as_str()).encode_to_vec(),
+        SessionEvent::new(end, end_ns, "stop", detail.as_str()).encode_to_vec(),
     )?;
-    sink.event(now_ns(), end, end * ts_ns, "stop", &detail)
+    guard.disarm();
+    sink.event(now_ns(), end, end_ns, "stop", &detail)
         .map_err(log_err)?;
     drop(rx);
     for s in [actuator, aux] {

@@ -19,6 +19,7 @@ pub mod experiment;
 pub mod net;
 pub mod node;
 pub mod record;
+mod safe_stop;
 
 pub use error::TransportError;
 pub use excite::Excitation;
