@@ -15,13 +15,42 @@
 //! - connecting retries quickly (100 ms, backing off to 1 s) and forever, in the background:
 //!   a recorder may start before the rig, and reconnects when the rig restarts.
 //!
+//! - a message blocked on a full queue waits up to [`BLOCK_WAIT_BEFORE_CLOSE_US`] (60 s)
+//!   before zenoh gives up and closes the link (see *Congestion* below).
+//!
 //! `--listen`, `--connect` replace the default endpoints of that side; `--zenoh-config
 //! FILE` starts from a zenoh JSON5 file instead of these defaults (only explicit
-//! `--listen`/`--connect` are applied on top of it).
+//! `--listen`/`--connect` are applied on top of it, and the congestion wait when the file
+//! does not set it). The lab configuration in `config/zenoh/` (one file per role, with
+//! user/password authentication and access control by key) is described in
+//! `docs/lab-network.md`; the defaults here stay loopback-only and credential-free.
+//!
+//! # Congestion
 //!
 //! Publishers are declared [`reliable`](zenoh::qos::Reliability::Reliable) (zenoh's default)
 //! with [`CongestionControl::Block`]: a full queue slows the publisher instead of dropping
-//! samples.
+//! samples. zenoh bounds that wait by
+//! `transport/link/tx/queue/congestion_control/block/wait_before_close`: a message that
+//! finds no free batch for that long makes zenoh log "Unable to push non droppable network
+//! message … Closing transport!" and close the link, losing everything queued on it. zenoh's
+//! 5 s was exceeded on a loaded machine (a recorder stalled by a competing build), so flexlab
+//! sets 60 s:
+//!
+//! - while a message waits, the publishing thread (the rig's sample loop, a controller's
+//!   command) is blocked, and so is every other publisher on that link's priority queue; a
+//!   long wait delays the run, a close loses data and the recorder's file has a hole;
+//! - the wait matters only for a peer whose link is up but which does not read. A peer that
+//!   died is not waited for: a killed process's socket closes and a vanished machine stops
+//!   sending keep-alives, so its link drops (at once, or after the 10 s lease of
+//!   `transport/link/tx/lease`), and zenoh wakes the blocked publisher with an error when the
+//!   link's transmit task ends. The lease is left at zenoh's 10 s so that a vanished machine
+//!   is still noticed in seconds;
+//! - a negative value (zenoh reads it as "forever") makes zenoh's pipeline compute
+//!   `Instant::now() + Duration::MAX` and panic on the first congestion, so a file with a
+//!   negative congestion wait is refused ([`check_congestion_waits`]).
+//!
+//! A real drive must therefore not rely on the publishing thread for its safety: its own
+//! watchdog, independent of this process, zeroes the current when commands stop.
 
 use std::path::PathBuf;
 
@@ -42,6 +71,26 @@ pub const EPHEMERAL_LOOPBACK: &str = "tcp/127.0.0.1:0";
 
 /// The congestion control of every flexlab publisher.
 pub const CONGESTION_CONTROL: CongestionControl = CongestionControl::Block;
+
+/// The zenoh configuration key of the longest wait of a blocked message before the link is
+/// closed (microseconds).
+pub const WAIT_BEFORE_CLOSE_KEY: &str =
+    "transport/link/tx/queue/congestion_control/block/wait_before_close";
+
+/// flexlab's [`WAIT_BEFORE_CLOSE_KEY`]: 60 s, in microseconds (see the module doc).
+pub const BLOCK_WAIT_BEFORE_CLOSE_US: i64 = 60_000_000;
+
+/// zenoh's own default for [`WAIT_BEFORE_CLOSE_KEY`] (5 s): a configuration file that leaves
+/// this value and does not name the key gets [`BLOCK_WAIT_BEFORE_CLOSE_US`] instead.
+pub const ZENOH_DEFAULT_WAIT_BEFORE_CLOSE_US: i64 = 5_000_000;
+
+/// The congestion waits zenoh turns into deadlines (microseconds; negative means "forever"
+/// to zenoh, which then overflows `Instant + Duration::MAX`).
+const CONGESTION_WAIT_KEYS: [&str; 3] = [
+    WAIT_BEFORE_CLOSE_KEY,
+    "transport/link/tx/queue/congestion_control/drop/wait_before_drop",
+    "transport/link/tx/queue/congestion_control/drop/max_wait_before_drop_fragments",
+];
 
 /// Which side of the default link a node is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -105,10 +154,36 @@ impl ZenohOptions {
     /// The zenoh configuration for `role`.
     pub fn config(&self, role: Role) -> Result<Config, TransportError> {
         let mut config = match &self.config_file {
-            Some(path) => Config::from_file(path).map_err(|e| TransportError::ConfigFile {
-                path: path.clone(),
-                message: e.to_string(),
-            })?,
+            Some(path) => {
+                let mut c =
+                    Config::from_file(path).map_err(|e| TransportError::ConfigFile {
+                        path: path.clone(),
+                        message: e.to_string(),
+                    })?;
+                check_congestion_waits(&c).map_err(|message| TransportError::ConfigFile {
+                    path: path.clone(),
+                    message,
+                })?;
+                let text = std::fs::read_to_string(path).map_err(|e| {
+                    TransportError::ConfigFile {
+                        path: path.clone(),
+                        message: e.to_string(),
+                    }
+                })?;
+                if !sets_wait_before_close(&c, &text) {
+                    tracing::debug!(
+                        file = %path.display(),
+                        "the zenoh configuration leaves {WAIT_BEFORE_CLOSE_KEY} at zenoh's \
+                         default: using flexlab's {BLOCK_WAIT_BEFORE_CLOSE_US} µs"
+                    );
+                    insert(
+                        &mut c,
+                        WAIT_BEFORE_CLOSE_KEY,
+                        &BLOCK_WAIT_BEFORE_CLOSE_US.to_string(),
+                    )?;
+                }
+                c
+            }
             None => {
                 let mut c = Config::default();
                 let (listen, connect) = self.endpoints(role);
@@ -126,6 +201,11 @@ impl ZenohOptions {
                     &mut c,
                     "connect/retry",
                     "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}",
+                )?;
+                insert(
+                    &mut c,
+                    WAIT_BEFORE_CLOSE_KEY,
+                    &BLOCK_WAIT_BEFORE_CLOSE_US.to_string(),
                 )?;
                 return Ok(c);
             }
@@ -148,6 +228,35 @@ impl ZenohOptions {
             .wait()
             .map_err(|e| TransportError::zenoh("opening the zenoh session", e))
     }
+}
+
+/// An integer value of `config` (`None` if the key is absent or not an integer).
+fn get_i64(config: &Config, key: &str) -> Option<i64> {
+    config.get_json(key).ok()?.trim().parse().ok()
+}
+
+/// Refuse negative congestion waits (zenoh would panic on the first congestion, see the
+/// module doc); the message names the key.
+pub fn check_congestion_waits(config: &Config) -> Result<(), String> {
+    for key in CONGESTION_WAIT_KEYS {
+        if let Some(v) = get_i64(config, key) {
+            if v < 0 {
+                return Err(format!(
+                    "`{key}` = {v}: a negative wait is not supported (zenoh would overflow a \
+                     deadline and panic); give microseconds, e.g. {BLOCK_WAIT_BEFORE_CLOSE_US}"
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Whether a configuration file chose the block wait itself: its value differs from zenoh's
+/// default (set here or in an included file), or the file's text names the key (set to
+/// zenoh's default on purpose). A file whose comments name the key counts as choosing it.
+fn sets_wait_before_close(config: &Config, text: &str) -> bool {
+    get_i64(config, WAIT_BEFORE_CLOSE_KEY) != Some(ZENOH_DEFAULT_WAIT_BEFORE_CLOSE_US)
+        || text.contains("wait_before_close")
 }
 
 fn insert(config: &mut Config, key: &str, value: &str) -> Result<(), TransportError> {
@@ -239,6 +348,136 @@ mod tests {
         let cfg = o.config(Role::Listen).unwrap();
         assert!(cfg.get_json("listen/endpoints").unwrap().contains("9000"));
         assert!(cfg.get_json("connect/endpoints").unwrap().contains("9001"));
+    }
+
+    #[test]
+    fn defaults_set_the_block_wait() {
+        for role in [Role::Listen, Role::Connect] {
+            let cfg = ZenohOptions::default().config(role).unwrap();
+            assert_eq!(
+                get_i64(&cfg, WAIT_BEFORE_CLOSE_KEY),
+                Some(BLOCK_WAIT_BEFORE_CLOSE_US)
+            );
+        }
+        // zenoh's own default is what a file that says nothing gets from zenoh.
+        assert_eq!(
+            get_i64(&Config::default(), WAIT_BEFORE_CLOSE_KEY),
+            Some(ZENOH_DEFAULT_WAIT_BEFORE_CLOSE_US)
+        );
+    }
+
+    /// A scratch zenoh file with `body`, unique per test.
+    fn scratch_file(name: &str, body: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("flexlab-net-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join(name);
+        std::fs::write(&path, body).unwrap();
+        path
+    }
+
+    fn file_options(path: PathBuf) -> ZenohOptions {
+        ZenohOptions {
+            config_file: Some(path),
+            ..ZenohOptions::default()
+        }
+    }
+
+    #[test]
+    fn a_file_gets_the_block_wait_unless_it_sets_one() {
+        let silent = scratch_file("silent.json5", "{ mode: \"peer\" }");
+        let cfg = file_options(silent).config(Role::Connect).unwrap();
+        assert_eq!(
+            get_i64(&cfg, WAIT_BEFORE_CLOSE_KEY),
+            Some(BLOCK_WAIT_BEFORE_CLOSE_US)
+        );
+        for (name, us) in [("five.json5", 5_000_000i64), ("seven.json5", 7_000_000)] {
+            let body = format!(
+                "{{ transport: {{ link: {{ tx: {{ queue: {{ congestion_control: \
+                 {{ block: {{ wait_before_close: {us} }} }} }} }} }} }} }}"
+            );
+            let cfg = file_options(scratch_file(name, &body))
+                .config(Role::Connect)
+                .unwrap();
+            assert_eq!(get_i64(&cfg, WAIT_BEFORE_CLOSE_KEY), Some(us), "{name}");
+        }
+    }
+
+    #[test]
+    fn a_negative_congestion_wait_is_refused() {
+        for (name, section) in [
+            ("close.json5", "block: { wait_before_close: -1 }"),
+            ("drop.json5", "drop: { wait_before_drop: -5 }"),
+        ] {
+            let body = format!(
+                "{{ transport: {{ link: {{ tx: {{ queue: {{ congestion_control: {{ {section} }} }} }} }} }} }}"
+            );
+            let e = file_options(scratch_file(name, &body))
+                .config(Role::Connect)
+                .unwrap_err();
+            assert!(matches!(e, TransportError::ConfigFile { .. }), "{e}");
+            assert!(e.to_string().contains("negative"), "{e}");
+        }
+    }
+
+    /// The lab configuration shipped in `config/zenoh/`.
+    fn lab_files() -> Vec<PathBuf> {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/zenoh");
+        let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|x| x == "json5"))
+            .collect();
+        files.sort();
+        files
+    }
+
+    #[test]
+    fn every_lab_file_parses_and_sets_the_congestion_wait() {
+        let files = lab_files();
+        let names: Vec<String> = files
+            .iter()
+            .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(names, ["controller.json5", "recorder.json5", "rig.json5"]);
+        for path in &files {
+            // zenoh's own reader, and the value written in the file itself (not flexlab's
+            // fallback for files that do not set it).
+            let cfg = Config::from_file(path).unwrap_or_else(|e| panic!("{path:?}: {e}"));
+            assert_eq!(
+                get_i64(&cfg, WAIT_BEFORE_CLOSE_KEY),
+                Some(BLOCK_WAIT_BEFORE_CLOSE_US),
+                "{path:?}"
+            );
+            check_congestion_waits(&cfg).unwrap();
+            assert_eq!(cfg.get_json("scouting/multicast/enabled").unwrap(), "false");
+            assert_eq!(cfg.get_json("scouting/gossip/enabled").unwrap(), "false");
+            let role = if path.ends_with("rig.json5") {
+                assert_eq!(cfg.get_json("mode").unwrap(), "\"router\"");
+                assert_eq!(cfg.get_json("access_control/enabled").unwrap(), "true");
+                assert_eq!(
+                    cfg.get_json("access_control/default_permission").unwrap(),
+                    "\"deny\""
+                );
+                assert_ne!(
+                    cfg.get_json("transport/auth/usrpwd/dictionary_file").unwrap(),
+                    "null"
+                );
+                Role::Listen
+            } else {
+                assert_eq!(cfg.get_json("mode").unwrap(), "\"peer\"");
+                // Nobody can connect to a recorder or a controller.
+                assert_eq!(cfg.get_json("listen/endpoints").unwrap(), "[]");
+                assert_ne!(cfg.get_json("transport/auth/usrpwd/user").unwrap(), "null");
+                assert_ne!(
+                    cfg.get_json("transport/auth/usrpwd/password").unwrap(),
+                    "null"
+                );
+                assert!(cfg.get_json("connect/retry").unwrap().contains("100"));
+                Role::Connect
+            };
+            // Through flexlab's loader too.
+            file_options(path.clone()).config(role).unwrap();
+        }
     }
 
     #[test]
