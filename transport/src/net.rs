@@ -155,21 +155,19 @@ impl ZenohOptions {
     pub fn config(&self, role: Role) -> Result<Config, TransportError> {
         let mut config = match &self.config_file {
             Some(path) => {
-                let mut c =
-                    Config::from_file(path).map_err(|e| TransportError::ConfigFile {
-                        path: path.clone(),
-                        message: e.to_string(),
-                    })?;
+                let mut c = Config::from_file(path).map_err(|e| TransportError::ConfigFile {
+                    path: path.clone(),
+                    message: e.to_string(),
+                })?;
                 check_congestion_waits(&c).map_err(|message| TransportError::ConfigFile {
                     path: path.clone(),
                     message,
                 })?;
-                let text = std::fs::read_to_string(path).map_err(|e| {
-                    TransportError::ConfigFile {
+                let text =
+                    std::fs::read_to_string(path).map_err(|e| TransportError::ConfigFile {
                         path: path.clone(),
                         message: e.to_string(),
-                    }
-                })?;
+                    })?;
                 if !sets_wait_before_close(&c, &text) {
                     tracing::debug!(
                         file = %path.display(),
@@ -459,12 +457,13 @@ mod tests {
                     "\"deny\""
                 );
                 assert_ne!(
-                    cfg.get_json("transport/auth/usrpwd/dictionary_file").unwrap(),
+                    cfg.get_json("transport/auth/usrpwd/dictionary_file")
+                        .unwrap(),
                     "null"
                 );
                 Role::Listen
             } else {
-                assert_eq!(cfg.get_json("mode").unwrap(), "\"peer\"");
+                assert_eq!(cfg.get_json("mode").unwrap(), "\"client\"");
                 // Nobody can connect to a recorder or a controller.
                 assert_eq!(cfg.get_json("listen/endpoints").unwrap(), "[]");
                 assert_ne!(cfg.get_json("transport/auth/usrpwd/user").unwrap(), "null");
