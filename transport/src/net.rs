@@ -13,8 +13,7 @@
 //!   controller) learn each other's address through it and talk directly (peers do not
 //!   forward each other's traffic);
 //! - connecting retries quickly (100 ms, backing off to 1 s) and forever, in the background:
-//!   a recorder may start before the rig, and reconnects when the rig restarts.
-//!
+//!   a recorder may start before the rig, and reconnects when the rig restarts;
 //! - a message blocked on a full queue waits up to [`BLOCK_WAIT_BEFORE_CLOSE_US`] (60 s)
 //!   before zenoh gives up and closes the link (see *Congestion* below).
 //!
