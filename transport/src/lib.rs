@@ -24,5 +24,9 @@ pub use error::TransportError;
 pub use excite::Excitation;
 pub use flexlab_rig::RigOptions;
 pub use net::{Role, ZenohOptions, DEFAULT_ENDPOINT, DEFAULT_PORT};
-pub use node::{run_rig_node, CommandLatency, Pace, RigNodeOptions, RigNodeReport, RigSetup};
+pub use node::commands::RejectedCommands;
+pub use node::{
+    run_rig_node, sample_channels, CommandLatency, Pace, RigNodeOptions, RigNodeReport, RigSetup,
+    DEFAULT_COMMAND_WATCHDOG, DEFAULT_DRAIN_TIMEOUT,
+};
 pub use record::{record, RecordOptions, RecordSink, RecordStats};

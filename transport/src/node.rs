@@ -24,8 +24,29 @@
 //! (absolute deadlines, no drift; a sample that starts more than one period late counts as
 //! an overrun and the node catches up without skipping); `Lockstep` — sample `k+1` only
 //! after the command for sample `k` arrived (or the timeout, which is counted, announced as
-//! an event, and the held command kept); `Free` — as fast as the transport takes it
-//! (publishers block when a queue is full, so nothing is dropped).
+//! an event, and the held command kept — zero once the command watchdog has tripped);
+//! `Free` — as fast as the transport takes it (publishers block when a queue is full, so
+//! nothing is dropped).
+//!
+//! Received commands are applied only when valid ([`commands`]: finite, not absurd, for a
+//! plausible sample, the first one of their sample); every other one is counted by reason
+//! in the report and the `stop` event. The command watchdog
+//! ([`RigNodeOptions::command_watchdog`]) applies zero current when no valid command has
+//! arrived for that long (events `command-watchdog`, `command-resumed`): the drive-side
+//! watchdog `docs/bridge.md` requires of every bridge.
+//!
+//! Presence and drain ([`drain`]): the node holds the rig's liveliness token
+//! (`flexlab/<rig>/alive/rig`) while it runs and follows the recorders' tokens. After the
+//! last sample it publishes its `stop` event (`last_index=<N>` in the detail), then asks
+//! the recorders until every one present has received sample N on every per-sample
+//! channel, or [`RigNodeOptions::drain_timeout`]; the report names the ones that did not.
+//!
+//! Index and time arithmetic is checked: a `start_index`, `samples` and `ts` whose sample
+//! times (index × Ts in ns) do not fit in u64 are refused before anything is published.
+
+pub mod commands;
+pub mod drain;
+mod latency;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
@@ -34,6 +55,7 @@ use std::time::{Duration, Instant};
 
 use flexlab_model::RigConfig;
 use flexlab_rig::{Rig, RigOptions};
+use flexlab_schemas::presence::rig_token;
 use flexlab_schemas::{
     validate_rig_id, ActuatorEncoder, AuxEncoders, CurrentCommand, MotorCurrent, SessionEvent,
     Topic,
@@ -47,6 +69,21 @@ use crate::error::TransportError;
 use crate::excite::Excitation;
 use crate::net::CONGESTION_CONTROL;
 use crate::net::{publisher, put};
+use commands::{CommandGate, CommandWatchdog, RejectedCommands, Trip, Verdict};
+use drain::Presence;
+use latency::LatencyTracker;
+
+/// The default [`RigNodeOptions::command_watchdog`]: 20 ms, twenty periods of the lab's
+/// 1 kHz loop. Long enough not to trip on a controller's scheduling hiccup on a loaded
+/// machine (the silence only counts from the first sample the controller has not answered,
+/// so the rig's own lateness never trips it; lockstep waits for each command), short
+/// enough that a dead controller's last command drives the motor for no more than a few
+/// hundredths of a second. The controller's own actuator watchdog (5 ms by default) stops
+/// it first when the rig goes silent; this one covers a controller that dies.
+pub const DEFAULT_COMMAND_WATCHDOG: Duration = Duration::from_millis(20);
+
+/// The default [`RigNodeOptions::drain_timeout`].
+pub const DEFAULT_DRAIN_TIMEOUT: Duration = Duration::from_secs(10);
 
 /// How the rig paces its samples.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -91,8 +128,17 @@ pub struct RigNodeOptions {
     /// Before the first sample, wait (up to this long) until each sample key has a matching
     /// subscriber, so no early sample is lost.
     pub wait_subscribers: Option<Duration>,
-    /// After the last sample, keep the session open this long so queued messages leave.
+    /// Before the first sample, wait (up to the duration) until this many recorders are
+    /// present (their liveliness tokens).
+    pub wait_recorders: Option<(usize, Duration)>,
+    /// Keep the session open at least this long after the `stop` event (the drain counts
+    /// towards it), for peers outside the drain (a controller, a plain subscriber).
     pub linger: Duration,
+    /// Without a built-in input: apply zero current when no valid command arrived for this
+    /// long (armed by the first valid command; `None`: hold the last command forever).
+    pub command_watchdog: Option<Duration>,
+    /// How long the end-of-run drain waits for the recorders to confirm the last sample.
+    pub drain_timeout: Duration,
     /// How the simulated rig is set up (chain attached, calibration mass).
     pub setup: RigOptions,
 }
@@ -167,7 +213,10 @@ impl RigNodeOptions {
             samples: None,
             start_index: 0,
             wait_subscribers: None,
+            wait_recorders: None,
             linger: Duration::from_millis(300),
+            command_watchdog: Some(DEFAULT_COMMAND_WATCHDOG),
+            drain_timeout: DEFAULT_DRAIN_TIMEOUT,
             setup: RigOptions::default(),
         }
     }
@@ -187,10 +236,34 @@ pub struct RigNodeReport {
     pub max_late_us: f64,
     /// Lockstep: commands that did not arrive within the timeout.
     pub lockstep_timeouts: u64,
-    /// Commands received on `…/command/current` (and applied).
+    /// Messages received on `…/command/current`, whatever they held.
     pub commands_received: u64,
-    /// Commands received that were for an earlier sample (dropped).
+    /// Commands applied.
+    pub commands_applied: u64,
+    /// Valid commands dropped because a command for a later sample was applied already.
     pub stale_commands: u64,
+    /// Repeats of a command already received (same sample, same current).
+    pub duplicate_commands: u64,
+    /// Different commands for a sample that already had one (the first is kept; a second
+    /// publisher on the command key).
+    pub conflicting_commands: u64,
+    /// Applied commands beyond the current limit (applied saturated).
+    pub saturated_commands: u64,
+    /// Commands refused, by reason.
+    pub rejected_commands: RejectedCommands,
+    /// Times the command watchdog applied zero current.
+    pub watchdog_trips: u64,
+    /// The current (A) the rig applied over its last sample interval, after the limit
+    /// (0 when the watchdog had tripped).
+    pub final_command: f64,
+    /// Recorders that confirmed the last sample on every channel.
+    pub drained: Vec<String>,
+    /// Recorders that did not within the drain timeout: `(name, what they had)`.
+    pub undrained: Vec<(String, String)>,
+    /// Recorders that were present during the run and left before its end.
+    pub departed_recorders: Vec<String>,
+    /// Time from the `stop` event to the end of the drain (s).
+    pub drain_s: f64,
     /// Wall-clock time of the sample loop (s).
     pub elapsed_s: f64,
     /// Index ranges `[first, last]` published while no subscriber matched
@@ -205,7 +278,10 @@ pub struct RigNodeReport {
 impl RigNodeReport {
     /// Samples published while no subscriber matched.
     pub fn unmatched_samples(&self) -> u64 {
-        self.unmatched.iter().map(|(a, b)| b - a + 1).sum()
+        self.unmatched
+            .iter()
+            .map(|(a, b)| b.saturating_sub(*a).saturating_add(1))
+            .fold(0, u64::saturating_add)
     }
 }
 
@@ -249,6 +325,74 @@ pub fn wait_for_subscribers(
     Ok(())
 }
 
+/// The per-sample channels a rig publishes (key suffixes): what the drain asks recorders
+/// to confirm.
+pub fn sample_channels(built_in_input: bool) -> Vec<&'static str> {
+    let mut c = vec![
+        Topic::ActuatorCurrent.suffix(),
+        Topic::ActuatorEncoder.suffix(),
+        Topic::AuxEncoders.suffix(),
+    ];
+    if built_in_input {
+        c.push(Topic::CommandCurrent.suffix());
+    }
+    c
+}
+
+/// Published sample indexes and times, checked: `index = start + k`, `time = index · Ts`.
+#[derive(Debug, Clone, Copy)]
+struct Timeline {
+    start: u64,
+    ts_ns: u64,
+}
+
+impl Timeline {
+    /// Refuse a period, first index and sample count whose times do not fit in u64 (the
+    /// `stop` event names the index after the last sample, so that one must fit too).
+    fn new(ts: f64, start: u64, samples: Option<u64>) -> Result<Self, TransportError> {
+        let ns = ts * 1e9;
+        if !(ns.is_finite() && ns >= 1.0 && ns < u64::MAX as f64) {
+            return Err(TransportError::Invalid(format!(
+                "the sample period ts = {ts} s is not between 1 ns and 584 years"
+            )));
+        }
+        let ts_ns = ns.round() as u64;
+        let tl = Self { start, ts_ns };
+        let after_last = samples.unwrap_or(1);
+        if tl.at(after_last).is_none() {
+            let count = match samples {
+                Some(n) => format!("{n} samples"),
+                None => "no sample limit".to_string(),
+            };
+            return Err(TransportError::Invalid(format!(
+                "start index {start} with {count} at ts = {ts} s: the sample times \
+                 (index × {ts_ns} ns) overflow u64; the indexes must stay at most {}",
+                u64::MAX / ts_ns
+            )));
+        }
+        Ok(tl)
+    }
+
+    /// `(index, time_ns)` of loop count `k`; `None` when it does not fit.
+    fn at(&self, k: u64) -> Option<(u64, u64)> {
+        let index = self.start.checked_add(k)?;
+        Some((index, index.checked_mul(self.ts_ns)?))
+    }
+}
+
+/// Publish a [`SessionEvent`] on `…/events`.
+fn event(
+    out: &Outputs<'_>,
+    (index, time_ns): (u64, u64),
+    kind: &str,
+    detail: String,
+) -> Result<(), TransportError> {
+    put(
+        &out.events,
+        SessionEvent::new(index, time_ns, kind, detail).encode_to_vec(),
+    )
+}
+
 /// Run the rig node on `session` until `opts.samples` are published or `stop` is set.
 pub fn run_rig_node(
     session: &Session,
@@ -257,12 +401,13 @@ pub fn run_rig_node(
     stop: &AtomicBool,
 ) -> Result<RigNodeReport, TransportError> {
     validate_rig_id(&opts.rig_id).map_err(|e| TransportError::Invalid(e.to_string()))?;
+    let ts = cfg.ts;
+    let tl = Timeline::new(ts, opts.start_index, opts.samples)?;
+    let ts_ns = tl.ts_ns;
     let mut rig = Rig::new(cfg, opts.setup)?;
     let setup = RigSetup::from(opts.setup);
     let setup_json: Arc<str> = serde_json::to_string(&setup).unwrap_or_default().into();
     let id = opts.rig_id.as_str();
-    let ts = cfg.ts;
-    let ts_ns = (ts * 1e9).round() as u64;
 
     let out = Outputs {
         current: publisher(session, Topic::ActuatorCurrent.key(id))?,
@@ -274,6 +419,15 @@ pub fn run_rig_node(
         },
         events: publisher(session, Topic::Events.key(id))?,
     };
+
+    // Presence: the rig's token for as long as the node runs; the recorders' tokens.
+    let token_key = rig_token(id);
+    let _token = session
+        .liveliness()
+        .declare_token(token_key.clone())
+        .wait()
+        .map_err(|e| TransportError::zenoh(format!("declaring the token {token_key}"), e))?;
+    let presence = Presence::follow(session, id)?;
 
     // The configuration: answered to `get` for as long as the node runs.
     let config_key = Topic::Config.key(id);
@@ -309,12 +463,26 @@ pub fn run_rig_node(
         ),
         Some(_) => None,
     };
-    let commands = opts.excite.is_none().then_some(&command_rx);
+    let mut input = opts.excite.is_none().then(|| CommandInput {
+        rx: &command_rx,
+        gate: CommandGate::new(
+            cfg.current_limit,
+            late_window(opts.command_watchdog, ts_ns),
+            opts.start_index,
+        ),
+        watchdog: CommandWatchdog::new(opts.command_watchdog),
+        held: 0.0,
+        first_conflict: None,
+        pending: Vec::new(),
+    });
 
     if let Some(timeout) = opts.wait_subscribers {
         // The actuator keys: every consumer needs them (a controller never subscribes to
         // the auxiliary encoders; a recorder's wildcard matches all keys at once).
         wait_for_subscribers(&[&out.current, &out.encoder], timeout, stop)?;
+    }
+    if let Some((n, timeout)) = opts.wait_recorders {
+        wait_for_recorders(&presence, id, n, timeout, stop)?;
     }
 
     session
@@ -327,40 +495,43 @@ pub fn run_rig_node(
         first_index: opts.start_index,
         ..RigNodeReport::default()
     };
-    let index_of = |k: u64| opts.start_index + k;
-    put(
-        &out.events,
-        SessionEvent {
-            index: index_of(0),
-            time_ns: index_of(0) * ts_ns,
-            kind: "start".into(),
-            detail: format!(
-                "rig={} pace={} input={} start_index={} {} calibration_mass={}",
-                cfg.name,
-                opts.pace.name(),
-                opts.excite
-                    .as_ref()
-                    .map(|e| e.name())
-                    .unwrap_or("command/current"),
-                opts.start_index,
-                SessionEvent::chain_word(setup.chain_attached),
-                setup.calibration_mass
-            ),
-        }
-        .encode_to_vec(),
+    // Validated above: sample 0 and the one after the last fit.
+    let first = tl.at(0).unwrap_or((u64::MAX, u64::MAX));
+    event(
+        &out,
+        first,
+        "start",
+        format!(
+            "rig={} pace={} input={} start_index={} {} calibration_mass={}",
+            cfg.name,
+            opts.pace.name(),
+            opts.excite
+                .as_ref()
+                .map(|e| e.name())
+                .unwrap_or("command/current"),
+            opts.start_index,
+            SessionEvent::chain_word(setup.chain_attached),
+            setup.calibration_mass
+        ),
     )?;
 
     let t0 = Instant::now();
     let mut lat = LatencyTracker::new(t0, ts_ns);
-    let mut held = 0.0_f64;
     let mut k: u64 = 0;
     loop {
         if stop.load(Ordering::Relaxed) || opts.samples.is_some_and(|n| k >= n) {
             break;
         }
+        // This sample and the one after it (the stop event's) must have a time.
+        let (Some((index, time_ns)), Some(_)) = (tl.at(k), k.checked_add(1).and_then(|n| tl.at(n)))
+        else {
+            tracing::warn!(k, "the next sample time would overflow u64: stopping");
+            break;
+        };
         if opts.pace == Pace::Realtime {
-            let deadline = t0 + Duration::from_nanos(k * ts_ns);
+            let offset = Duration::from_nanos(k.saturating_mul(ts_ns));
             let now = Instant::now();
+            let deadline = t0.checked_add(offset).unwrap_or(now);
             if now < deadline {
                 std::thread::sleep(deadline - now);
             } else {
@@ -375,12 +546,10 @@ pub fn run_rig_node(
             }
         }
 
-        let index = index_of(k);
-        let time_ns = index * ts_ns;
         // Whether anyone listens, as zenoh's routing tables say just before the puts.
         if !matching(&out.encoder)? {
             match report.unmatched.last_mut() {
-                Some((_, last)) if *last + 1 == index => *last = index,
+                Some((_, last)) if last.checked_add(1) == Some(index) => *last = index,
                 _ => report.unmatched.push((index, index)),
             }
         }
@@ -405,7 +574,7 @@ pub fn run_rig_node(
         report.samples += 1;
         report.last_index = Some(index);
 
-        let command = match (&opts.excite, &commands) {
+        let command = match (&opts.excite, input.as_mut()) {
             (Some(excite), _) => {
                 let u = excite.command(k, ts);
                 if let Some(p) = &out.command {
@@ -417,202 +586,348 @@ pub fn run_rig_node(
                 }
                 u
             }
-            (None, Some(sub)) => {
-                if let Pace::Lockstep { timeout } = opts.pace {
-                    match wait_command(sub, index, timeout, stop, &mut report, &mut lat)? {
-                        Some(u) => held = u,
-                        None if stop.load(Ordering::Relaxed) => break,
-                        None => {
-                            report.lockstep_timeouts += 1;
-                            tracing::warn!(
-                                index,
-                                "lockstep: no command within {timeout:?}; holding {held} A"
-                            );
-                            put(
-                                &out.events,
-                                SessionEvent {
-                                    index,
-                                    time_ns,
-                                    kind: "lockstep-timeout".into(),
-                                    detail: format!(
-                                        "no command for sample {index} within {} ms; held {held} A",
-                                        timeout.as_millis()
-                                    ),
-                                }
-                                .encode_to_vec(),
-                            )?;
-                        }
+            (None, Some(input)) => {
+                let waited = match opts.pace {
+                    Pace::Lockstep { timeout } => input.wait(index, timeout, stop, &mut lat)?,
+                    Pace::Realtime | Pace::Free => {
+                        input.poll(index, &mut lat);
+                        Waited::Command
                     }
-                } else {
-                    while let Ok((at, sample)) = sub.try_recv() {
-                        match CurrentCommand::decode(&*sample.payload().to_bytes()) {
-                            Ok(c) => {
-                                report.commands_received += 1;
-                                lat.arrived(c.index, at);
-                                held = c.current();
-                            }
-                            Err(e) => tracing::warn!("undecodable command: {e}"),
-                        }
+                };
+                if let Some(trip) = input.check_watchdog(index, &lat) {
+                    tracing::warn!(
+                        index,
+                        last_index = trip.last.index,
+                        "command watchdog: no valid command for {} ms after {} A; applying 0 A",
+                        trip.silence.as_millis(),
+                        trip.last.current
+                    );
+                    event(&out, (index, time_ns), "command-watchdog", trip_detail(&trip))?;
+                }
+                for (kind, detail) in input.pending.drain(..) {
+                    event(&out, (index, time_ns), kind, detail)?;
+                }
+                match waited {
+                    Waited::Command => {}
+                    Waited::Stopped => break,
+                    Waited::Timeout { timeout } => {
+                        let applied = input.applied();
+                        report.lockstep_timeouts += 1;
+                        tracing::warn!(
+                            index,
+                            "lockstep: no command within {timeout:?}; holding {applied} A"
+                        );
+                        event(
+                            &out,
+                            (index, time_ns),
+                            "lockstep-timeout",
+                            format!(
+                                "no command for sample {index} within {} ms; held {applied} A",
+                                timeout.as_millis()
+                            ),
+                        )?;
                     }
                 }
-                held
+                input.applied()
             }
-            (None, None) => held,
+            (None, None) => 0.0,
         };
         rig.step(command);
         k += 1;
     }
     report.elapsed_s = t0.elapsed().as_secs_f64();
+    report.final_command = if report.samples > 0 {
+        rig.applied_current()
+    } else {
+        0.0
+    };
 
-    let end = index_of(k);
-    put(
-        &out.events,
-        SessionEvent {
-            index: end,
-            time_ns: end * ts_ns,
-            kind: "stop".into(),
-            detail: format!(
-                "samples={} overruns={} lockstep_timeouts={}",
-                report.samples, report.overruns, report.lockstep_timeouts
-            ),
+    // Validated: the index after the last sample has a time.
+    let end = tl.at(k).unwrap_or((u64::MAX, u64::MAX));
+    if let Some(input) = input.as_mut() {
+        // Commands still queued are judged against the last sample.
+        input.poll(report.last_index.unwrap_or(opts.start_index), &mut lat);
+        input.pending.clear();
+        fill_command_counts(&mut report, input);
+        if let Some((index, kept, refused)) = input.first_conflict {
+            event(
+                &out,
+                end,
+                "conflicting-command",
+                format!(
+                    "count={} first for sample {index}: kept {kept} A, refused {refused} A \
+                     (another publisher on the command key)",
+                    report.conflicting_commands
+                ),
+            )?;
         }
-        .encode_to_vec(),
+    }
+    let last_word = report
+        .last_index
+        .map_or_else(|| "none".to_string(), |l| l.to_string());
+    event(
+        &out,
+        end,
+        "stop",
+        format!(
+            "samples={} overruns={} lockstep_timeouts={} last_index={last_word} \
+             commands_applied={} watchdog_trips={} final_command={} rejected_commands={} \
+             rejected_by_reason={} conflicting_commands={} duplicate_commands={} \
+             stale_commands={} saturated_commands={}",
+            report.samples,
+            report.overruns,
+            report.lockstep_timeouts,
+            report.commands_applied,
+            report.watchdog_trips,
+            report.final_command,
+            report.rejected_commands.total(),
+            report.rejected_commands.by_reason(),
+            report.conflicting_commands,
+            report.duplicate_commands,
+            report.stale_commands,
+            report.saturated_commands,
+        ),
     )?;
-    std::thread::sleep(opts.linger);
-    // Commands that arrived while lingering still count for the latency figures.
-    if let Some(sub) = commands {
-        while let Ok((at, sample)) = sub.try_recv() {
-            if let Ok(c) = CurrentCommand::decode(&*sample.payload().to_bytes()) {
-                report.commands_received += 1;
-                lat.arrived(c.index, at);
-            }
-        }
+    let stopped_at = Instant::now();
+
+    // Drain: every recorder present confirms the last sample, or the timeout.
+    let channels = sample_channels(opts.excite.is_some());
+    let outcome = drain::drain(
+        session,
+        id,
+        &presence,
+        &channels,
+        report.last_index,
+        opts.drain_timeout,
+    );
+    report.drain_s = outcome.elapsed.as_secs_f64();
+    for (name, had) in &outcome.undrained {
+        tracing::warn!(
+            recorder = %name,
+            "did not confirm sample {last_word} within {:?}: {had}",
+            opts.drain_timeout
+        );
+    }
+    report.drained = outcome.drained;
+    report.undrained = outcome.undrained;
+    report.departed_recorders = outcome.departed;
+    if let Some(rest) = opts.linger.checked_sub(stopped_at.elapsed()) {
+        std::thread::sleep(rest);
+    }
+
+    // Commands that arrived while draining still count for the latency figures.
+    if let Some(input) = input.as_mut() {
+        input.poll(report.last_index.unwrap_or(opts.start_index), &mut lat);
+        fill_command_counts(&mut report, input);
         report.latency = lat.finish(report.samples);
     }
     Ok(report)
 }
 
+/// How many samples late a command may be: the watchdog's length in periods (an older
+/// command is one the watchdog would already have cut), at least 1; 1000 without a
+/// watchdog.
+fn late_window(watchdog: Option<Duration>, ts_ns: u64) -> u64 {
+    match watchdog {
+        None => 1000,
+        Some(w) => u64::try_from(w.as_nanos().div_ceil(u128::from(ts_ns.max(1))))
+            .unwrap_or(u64::MAX)
+            .max(1),
+    }
+}
+
+fn trip_detail(trip: &Trip) -> String {
+    format!(
+        "last_index={} last_current={} silence_ms={}: no valid command; applying 0 A",
+        trip.last.index,
+        trip.last.current,
+        trip.silence.as_millis()
+    )
+}
+
+fn fill_command_counts(report: &mut RigNodeReport, input: &CommandInput<'_>) {
+    let c = input.gate.counts();
+    report.commands_received = c.received;
+    report.commands_applied = c.applied;
+    report.stale_commands = c.stale;
+    report.duplicate_commands = c.duplicate;
+    report.conflicting_commands = c.conflicting;
+    report.saturated_commands = c.saturated;
+    report.rejected_commands = c.rejected;
+    report.watchdog_trips = input.watchdog.trips();
+}
+
+/// Wait until `n` recorders of `rig_id` are present, or `timeout`.
+fn wait_for_recorders(
+    presence: &Presence,
+    rig_id: &str,
+    n: usize,
+    timeout: Duration,
+    stop: &AtomicBool,
+) -> Result<(), TransportError> {
+    let started = Instant::now();
+    loop {
+        let present = presence.recorders().present.len();
+        if present >= n || stop.load(Ordering::Relaxed) {
+            return Ok(());
+        }
+        if started.elapsed() >= timeout {
+            return Err(TransportError::Invalid(format!(
+                "{present} of {n} recorders present on {}/{rig_id}/alive/recorder/* after {:.1} s",
+                flexlab_schemas::KEY_PREFIX,
+                timeout.as_secs_f64()
+            )));
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
 /// A command sample and the instant it arrived.
 type Arrived = (Instant, zenoh::sample::Sample);
 
-/// Publish instants of the recent samples and the latencies of their commands.
-struct LatencyTracker {
-    t0: Instant,
-    ts_ns: u64,
-    /// `(index, loop count k, published at)` by `index % RING`.
-    ring: Vec<Option<(u64, u64, Instant)>>,
-    latencies_ns: Vec<u64>,
-    late: u64,
+/// How a lockstep wait ended.
+enum Waited {
+    /// A command for the sample (or the next one) was applied.
+    Command,
+    /// The timeout passed.
+    Timeout { timeout: Duration },
+    /// `stop` was set.
+    Stopped,
 }
 
-impl LatencyTracker {
-    const RING: usize = 4096;
+/// The received commands: judged, applied, watched.
+struct CommandInput<'r> {
+    rx: &'r Receiver<Arrived>,
+    gate: CommandGate,
+    watchdog: CommandWatchdog,
+    /// The newest applied command (A).
+    held: f64,
+    /// The first conflict: `(index, kept, refused)`.
+    first_conflict: Option<(u64, f64, f64)>,
+    /// Events to publish: `(kind, detail)`.
+    pending: Vec<(&'static str, String)>,
+}
 
-    fn new(t0: Instant, ts_ns: u64) -> Self {
-        Self {
-            t0,
-            ts_ns,
-            ring: vec![None; Self::RING],
-            latencies_ns: Vec::with_capacity(1 << 16),
-            late: 0,
+impl CommandInput<'_> {
+    /// The current to apply now: the held command, or zero after a watchdog trip.
+    fn applied(&self) -> f64 {
+        if self.watchdog.tripped() {
+            0.0
+        } else {
+            self.held
         }
     }
 
-    fn published(&mut self, index: u64, k: u64) {
-        self.ring[(index % Self::RING as u64) as usize] = Some((index, k, Instant::now()));
+    /// Judge one received command while deciding sample `k`; the index it applied.
+    fn take(&mut self, (at, sample): Arrived, k: u64, lat: &mut LatencyTracker) -> Option<u64> {
+        let verdict = self.gate.judge_payload(&sample.payload().to_bytes(), k);
+        match verdict {
+            Verdict::Apply {
+                index,
+                current,
+                saturated,
+            } => {
+                lat.arrived(index, at);
+                self.held = current;
+                if saturated {
+                    tracing::debug!(index, current, "command beyond the current limit");
+                }
+                if let Some(trip) = self.watchdog.valid(index, current, at) {
+                    let silence = at.saturating_duration_since(trip.last.at);
+                    tracing::info!(index, "valid commands again: {current} A");
+                    self.pending.push((
+                        "command-resumed",
+                        format!(
+                            "index={index} current={current} silence_ms={} after the watchdog \
+                             applied 0 A from last_index={}",
+                            silence.as_millis(),
+                            trip.last.index
+                        ),
+                    ));
+                }
+                Some(index)
+            }
+            Verdict::Stale { index } => {
+                lat.arrived(index, at);
+                None
+            }
+            Verdict::Duplicate { .. } => None,
+            Verdict::Conflicting {
+                index,
+                kept,
+                refused,
+            } => {
+                if self.first_conflict.is_none() {
+                    tracing::warn!(
+                        index,
+                        "a different command for a sample that already had one (another \
+                         publisher?): kept {kept} A, refused {refused} A"
+                    );
+                    self.first_conflict = Some((index, kept, refused));
+                }
+                None
+            }
+            Verdict::Rejected(why) => {
+                if self.gate.counts().rejected.total() == 1 {
+                    tracing::warn!(k, "refused a command ({why:?}); further ones are counted");
+                }
+                None
+            }
+        }
     }
 
-    fn arrived(&mut self, index: u64, at: Instant) {
-        let slot = &mut self.ring[(index % Self::RING as u64) as usize];
-        let Some((i, k, published)) = *slot else {
-            return;
-        };
-        if i != index {
-            return;
-        }
-        // Only the first command of a sample counts.
-        *slot = None;
-        self.latencies_ns
-            .push(at.saturating_duration_since(published).as_nanos() as u64);
-        // The deadline: sample k+1's start on the realtime schedule, or one period after
-        // the publication when the node is behind that schedule (lockstep, free).
-        let scheduled = self.t0 + Duration::from_nanos((k + 1) * self.ts_ns);
-        let deadline = scheduled.max(published + Duration::from_nanos(self.ts_ns));
-        if at > deadline {
-            self.late += 1;
+    /// Judge every command received so far, deciding sample `k`.
+    fn poll(&mut self, k: u64, lat: &mut LatencyTracker) {
+        while let Ok(arrived) = self.rx.try_recv() {
+            self.take(arrived, k, lat);
         }
     }
 
-    fn finish(mut self, samples: u64) -> CommandLatency {
-        let count = self.latencies_ns.len() as u64;
-        if count == 0 {
-            return CommandLatency {
-                missed_deadlines: samples,
-                ..CommandLatency::default()
+    /// Lockstep: wait for the command of sample `index`.
+    fn wait(
+        &mut self,
+        index: u64,
+        timeout: Duration,
+        stop: &AtomicBool,
+        lat: &mut LatencyTracker,
+    ) -> Result<Waited, TransportError> {
+        // Already answered (a valid command for this sample came with the previous one).
+        if self.gate.newest().is_some_and(|n| n >= index) {
+            return Ok(Waited::Command);
+        }
+        let deadline = Instant::now() + timeout;
+        loop {
+            let now = Instant::now();
+            if stop.load(Ordering::Relaxed) {
+                return Ok(Waited::Stopped);
+            }
+            if now >= deadline {
+                return Ok(Waited::Timeout { timeout });
+            }
+            let slice = (deadline - now).min(Duration::from_millis(50));
+            let arrived = match self.rx.recv_timeout(slice) {
+                Ok(x) => x,
+                Err(RecvTimeoutError::Timeout) => continue,
+                Err(RecvTimeoutError::Disconnected) => {
+                    return Err(TransportError::Invalid(
+                        "the command subscriber closed".into(),
+                    ))
+                }
             };
-        }
-        self.latencies_ns.sort_unstable();
-        let q = |p: f64| {
-            let i = ((count as f64 - 1.0) * p).round() as usize;
-            self.latencies_ns[i] as f64 / 1e3
-        };
-        CommandLatency {
-            count,
-            p50_us: q(0.5),
-            p99_us: q(0.99),
-            p999_us: q(0.999),
-            max_us: q(1.0),
-            missed_deadlines: self.late + samples.saturating_sub(count),
+            if self.take(arrived, index, lat).is_some_and(|i| i >= index) {
+                return Ok(Waited::Command);
+            }
         }
     }
-}
 
-/// Wait for the command of sample `index`; `None` on timeout or stop.
-fn wait_command(
-    sub: &Receiver<Arrived>,
-    index: u64,
-    timeout: Duration,
-    stop: &AtomicBool,
-    report: &mut RigNodeReport,
-    lat: &mut LatencyTracker,
-) -> Result<Option<f64>, TransportError> {
-    let deadline = Instant::now() + timeout;
-    loop {
-        let now = Instant::now();
-        if now >= deadline || stop.load(Ordering::Relaxed) {
-            return Ok(None);
-        }
-        let slice = (deadline - now).min(Duration::from_millis(50));
-        let (at, sample) = match sub.recv_timeout(slice) {
-            Ok(x) => x,
-            Err(RecvTimeoutError::Timeout) => continue,
-            Err(RecvTimeoutError::Disconnected) => {
-                return Err(TransportError::Invalid(
-                    "the command subscriber closed".into(),
-                ))
-            }
-        };
-        let c = match CurrentCommand::decode(&*sample.payload().to_bytes()) {
-            Ok(c) => c,
-            Err(e) => {
-                tracing::warn!("undecodable command: {e}");
-                continue;
-            }
-        };
-        report.commands_received += 1;
-        lat.arrived(c.index, at);
-        if c.index == index {
-            return Ok(Some(c.current()));
-        }
-        if c.index < index {
-            report.stale_commands += 1;
-            continue;
-        }
-        tracing::warn!(
-            expected = index,
-            got = c.index,
-            "command for a future sample; applying it"
-        );
-        return Ok(Some(c.current()));
+    /// Check the watchdog after sample `published` was published.
+    fn check_watchdog(&mut self, published: u64, lat: &LatencyTracker) -> Option<Trip> {
+        let last = self.watchdog.last()?;
+        let due = last
+            .index
+            .checked_add(1)
+            .filter(|&next| next <= published)
+            .map(|next| lat.published_at(next).unwrap_or(last.at));
+        self.watchdog.check(Instant::now(), due)
     }
 }
