@@ -151,12 +151,16 @@ fn lockstep_waits_for_each_command_and_reports_a_timeout() {
                 .wait()
                 .unwrap();
             held = u;
+        } else {
+            // The timeout outlasts the command watchdog: the rig holds zero.
+            held = 0.0;
         }
         reference.step(held);
     }
     let report = h.join().unwrap();
     assert_eq!(report.samples, n);
     assert_eq!(report.lockstep_timeouts, 1);
+    assert_eq!(report.watchdog_trips, 1);
     assert_eq!(report.commands_received, n - 1);
 }
 
