@@ -15,8 +15,17 @@ use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 /// `…/config` (also answered to `get`) and `…/events` (start, stop); applies the latest
 /// command on `…/command/current`, or runs a built-in open-loop input (`--excite`). Listens
 /// on tcp/127.0.0.1:7447 unless `--listen`/`--zenoh-config` say otherwise. Stops after
-/// `--samples`/`--duration`, or on SIGINT/SIGTERM. Exit status 1 if a lockstep command
-/// timed out.
+/// `--samples`/`--duration`, or on SIGINT/SIGTERM.
+///
+/// Received commands are applied only when valid (finite, at most 100× the current limit,
+/// for the current sample, the next or a recent one, the first for their sample); the
+/// others are counted by reason. With no valid command for `--command-watchdog` the rig
+/// applies zero current (event `command-watchdog`). At the end it publishes its `stop`
+/// event (with `last_index=N`) and waits until every recorder present confirms sample N
+/// on every channel, or `--drain-timeout`.
+///
+/// Exit status: 0 ok; 1 a recorder did not confirm every sample, or a lockstep command
+/// timed out; 2 bad input (or the transport failed).
 #[derive(Debug, Args)]
 #[command(group(ArgGroup::new("pace").args(["realtime", "lockstep", "fast"])))]
 pub struct RigCmd {
@@ -58,6 +67,17 @@ pub struct RigCmd {
     #[arg(long, value_name = "TIMEOUT", num_args = 0..=1, default_missing_value = "30s",
           value_parser = parse_duration)]
     wait_subscribers: Option<Duration>,
+    /// Before the first sample, wait until N recorders are present (their liveliness
+    /// tokens), at most the --wait-subscribers timeout (30s without it).
+    #[arg(long, value_name = "N")]
+    wait_recorders: Option<usize>,
+    /// Without --excite: apply zero current when no valid command arrived for this long
+    /// (armed by the first valid command; `off` holds the last command forever).
+    #[arg(long, default_value = "20ms", value_parser = parse_watchdog, value_name = "DURATION")]
+    command_watchdog: Watchdog,
+    /// How long the end-of-run drain waits for the recorders to confirm the last sample.
+    #[arg(long, default_value = "10s", value_parser = parse_duration, value_name = "DURATION")]
+    drain_timeout: Duration,
     /// Detach the chain from the mover (the unloaded actuator of `flexlab experiment
     /// actuator`).
     #[arg(long)]
@@ -76,6 +96,21 @@ pub struct RigCmd {
     quiet: bool,
     #[command(flatten)]
     zenoh: ZenohArgs,
+}
+
+/// `--command-watchdog`: a duration > 0, or `off`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Watchdog(Option<Duration>);
+
+fn parse_watchdog(s: &str) -> Result<Watchdog, String> {
+    if s.trim() == "off" {
+        return Ok(Watchdog(None));
+    }
+    let d = parse_duration(s)?;
+    if d.is_zero() {
+        return Err("the command watchdog must be longer than 0 (or `off`)".into());
+    }
+    Ok(Watchdog(Some(d)))
 }
 
 pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
@@ -107,6 +142,11 @@ pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
     opts.samples = samples;
     opts.start_index = args.start_index;
     opts.wait_subscribers = args.wait_subscribers;
+    opts.wait_recorders = args
+        .wait_recorders
+        .map(|n| (n, args.wait_subscribers.unwrap_or(Duration::from_secs(30))));
+    opts.command_watchdog = args.command_watchdog.0;
+    opts.drain_timeout = args.drain_timeout;
     if !(args.cal_mass.is_finite() && args.cal_mass >= 0.0) {
         anyhow::bail!("--cal-mass {} must be a finite mass ≥ 0 kg", args.cal_mass);
     }
@@ -139,7 +179,27 @@ pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
             "max_late_us": report.max_late_us,
             "lockstep_timeouts": report.lockstep_timeouts,
             "commands_received": report.commands_received,
+            "commands_applied": report.commands_applied,
             "stale_commands": report.stale_commands,
+            "duplicate_commands": report.duplicate_commands,
+            "conflicting_commands": report.conflicting_commands,
+            "saturated_commands": report.saturated_commands,
+            "rejected_commands": {
+                "total": report.rejected_commands.total(),
+                "undecodable": report.rejected_commands.undecodable,
+                "non_finite": report.rejected_commands.non_finite,
+                "out_of_range": report.rejected_commands.out_of_range,
+                "future": report.rejected_commands.future,
+                "past": report.rejected_commands.past,
+            },
+            "watchdog_trips": report.watchdog_trips,
+            "final_command": report.final_command,
+            "drained": report.drained,
+            "undrained": report.undrained.iter().map(|(n, had)| {
+                serde_json::json!({"recorder": n, "had": had})
+            }).collect::<Vec<_>>(),
+            "departed_recorders": report.departed_recorders,
+            "drain_s": report.drain_s,
             "elapsed_s": report.elapsed_s,
             "unmatched": report.unmatched.iter().map(|(a, b)| [a, b]).collect::<Vec<_>>(),
             "aux_matched_samples": report.aux_matched_samples,
@@ -172,6 +232,41 @@ pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
             report.commands_received,
             report.lockstep_timeouts,
         );
+        if opts.excite.is_none() {
+            let r = &report.rejected_commands;
+            eprintln!(
+                "  commands: {} applied ({} beyond the limit, applied saturated), {} refused \
+                 ({} undecodable, {} non-finite, {} absurd, {} future, {} too old), {} \
+                 conflicting, {} duplicate, {} stale; watchdog zeroed the current {} times; \
+                 final current {} A",
+                report.commands_applied,
+                report.saturated_commands,
+                r.total(),
+                r.undecodable,
+                r.non_finite,
+                r.out_of_range,
+                r.future,
+                r.past,
+                report.conflicting_commands,
+                report.duplicate_commands,
+                report.stale_commands,
+                report.watchdog_trips,
+                report.final_command,
+            );
+        }
+        if !report.drained.is_empty() {
+            eprintln!(
+                "  drained in {:.2} s: {}",
+                report.drain_s,
+                report.drained.join(" ")
+            );
+        }
+        if !report.departed_recorders.is_empty() {
+            eprintln!(
+                "  recorders that left during the run: {}",
+                report.departed_recorders.join(" ")
+            );
+        }
         if !report.unmatched.is_empty() {
             let ranges: Vec<String> = report
                 .unmatched
@@ -186,9 +281,23 @@ pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
             );
         }
     }
-    Ok(if report.lockstep_timeouts > 0 {
-        ExitCode::from(1)
-    } else {
-        ExitCode::SUCCESS
-    })
+    // Where the user looks even with --quiet or --json: a recorder missing the tail.
+    for (name, had) in &report.undrained {
+        eprintln!(
+            "rig {}: recorder {name} did not confirm sample {} on every channel within {:.1} \
+             s (it had: {had})",
+            args.rig_id,
+            report
+                .last_index
+                .map_or_else(|| "-".to_string(), |l| l.to_string()),
+            args.drain_timeout.as_secs_f64()
+        );
+    }
+    Ok(
+        if report.lockstep_timeouts > 0 || !report.undrained.is_empty() {
+            ExitCode::from(1)
+        } else {
+            ExitCode::SUCCESS
+        },
+    )
 }

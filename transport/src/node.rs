@@ -307,13 +307,14 @@ pub fn wait_for_subscribers(
     timeout: Duration,
     stop: &AtomicBool,
 ) -> Result<(), TransportError> {
-    let deadline = Instant::now() + timeout;
+    // A timeout past the end of the clock waits forever.
+    let deadline = Instant::now().checked_add(timeout);
     for p in publishers {
         loop {
             if matching(p)? || stop.load(Ordering::Relaxed) {
                 break;
             }
-            if Instant::now() >= deadline {
+            if deadline.is_some_and(|d| Instant::now() >= d) {
                 return Err(TransportError::NoSubscriber {
                     key: p.key_expr().as_str().to_string(),
                     seconds: timeout.as_secs_f64(),
@@ -602,7 +603,12 @@ pub fn run_rig_node(
                         trip.silence.as_millis(),
                         trip.last.current
                     );
-                    event(&out, (index, time_ns), "command-watchdog", trip_detail(&trip))?;
+                    event(
+                        &out,
+                        (index, time_ns),
+                        "command-watchdog",
+                        trip_detail(&trip),
+                    )?;
                 }
                 for (kind, detail) in input.pending.drain(..) {
                     event(&out, (index, time_ns), kind, detail)?;
@@ -895,16 +901,19 @@ impl CommandInput<'_> {
         if self.gate.newest().is_some_and(|n| n >= index) {
             return Ok(Waited::Command);
         }
-        let deadline = Instant::now() + timeout;
+        // A timeout past the end of the clock waits forever.
+        let deadline = Instant::now().checked_add(timeout);
         loop {
             let now = Instant::now();
             if stop.load(Ordering::Relaxed) {
                 return Ok(Waited::Stopped);
             }
-            if now >= deadline {
+            if deadline.is_some_and(|d| now >= d) {
                 return Ok(Waited::Timeout { timeout });
             }
-            let slice = (deadline - now).min(Duration::from_millis(50));
+            let slice = deadline
+                .map_or(Duration::MAX, |d| d - now)
+                .min(Duration::from_millis(50));
             let arrived = match self.rx.recv_timeout(slice) {
                 Ok(x) => x,
                 Err(RecvTimeoutError::Timeout) => continue,

@@ -26,7 +26,9 @@ use zenoh::{Session, Wait};
 static SERIAL: Mutex<()> = Mutex::new(());
 
 fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+    SERIAL
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 type Sub = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
@@ -78,7 +80,10 @@ fn spawn_rig(
 fn next_encoder(sub: &Sub, wait: Duration) -> Option<ActuatorEncoder> {
     loop {
         let s = sub.recv_timeout(wait).ok().flatten()?;
-        if s.key_expr().as_str().ends_with(Topic::ActuatorEncoder.suffix()) {
+        if s.key_expr()
+            .as_str()
+            .ends_with(Topic::ActuatorEncoder.suffix())
+        {
             return Some(ActuatorEncoder::decode(&*s.payload().to_bytes()).expect("an encoder"));
         }
     }
@@ -173,7 +178,10 @@ fn lockstep_rig_zeroes_the_current_of_a_silent_controller() {
     assert_watchdog_zeroed(&report, &ev, 99);
     let timeouts: Vec<_> = ev.iter().filter(|e| e.kind == "lockstep-timeout").collect();
     assert_eq!(timeouts.len(), 6);
-    assert!(timeouts.iter().all(|e| e.detail.ends_with("held 0 A")), "{timeouts:?}");
+    assert!(
+        timeouts.iter().all(|e| e.detail.ends_with("held 0 A")),
+        "{timeouts:?}"
+    );
 
     // Positive control: without the watchdog the rig holds the dead controller's 1.9 A.
     let (report, ev) = silent_controller(pace, 106, 100, None, "w2");
@@ -292,7 +300,9 @@ fn forged_and_absurd_commands_are_refused_and_counted() {
     let cfg = RigConfig::lab();
     let mut reference = Rig::new(&cfg, RigOptions::default()).expect("reference rig");
     let put = |p: &zenoh::pubsub::Publisher<'_>, bytes: Vec<u8>| p.put(bytes).wait().expect("put");
-    let c = |i: u64, u: f64| CurrentCommand::new(i, i.wrapping_mul(1_000_000), u, false).encode_to_vec();
+    let c = |i: u64, u: f64| {
+        CurrentCommand::new(i, i.wrapping_mul(1_000_000), u, false).encode_to_vec()
+    };
     let (mut last_genuine, mut duplicates, mut saturated, mut past) = (0.0, 0u64, 0u64, 0u64);
     let mut mismatch = None;
     for k in 0..n {
@@ -371,7 +381,10 @@ fn forged_and_absurd_commands_are_refused_and_counted() {
         n + duplicates + r.total() + report.conflicting_commands
     );
     // One conflict event for the whole run, with the count.
-    let conflicts: Vec<_> = ev.iter().filter(|e| e.kind == "conflicting-command").collect();
+    let conflicts: Vec<_> = ev
+        .iter()
+        .filter(|e| e.kind == "conflicting-command")
+        .collect();
     assert_eq!(conflicts.len(), 1, "{ev:?}");
     assert!(
         conflicts[0].detail.starts_with(&format!("count={}", m - 1)),
@@ -460,7 +473,14 @@ fn the_rig_ends_only_after_its_recorders_confirmed_the_last_sample() {
     let (rig, peers) = sessions(1);
     // Lagging for 300 ms after the first query, then at the last sample.
     let slow = fake_recorder(&peers[0], id, "slow", move |since| {
-        Some(at("slow", if since < Duration::from_millis(300) { n - 40 } else { n - 1 }))
+        Some(at(
+            "slow",
+            if since < Duration::from_millis(300) {
+                n - 40
+            } else {
+                n - 1
+            },
+        ))
     });
     let report = spawn_rig(rig, drain_rig(id, n, Duration::from_secs(10), 1))
         .join()
@@ -544,7 +564,10 @@ fn overflowing_indexes_and_times_are_refused_before_anything_runs() {
         (u64::MAX / ts_ns - 9, Some(10)),
     ] {
         let m = refused(run(&cfg, start, samples));
-        assert!(m.contains("overflow u64") && m.contains(&start.to_string()), "{m}");
+        assert!(
+            m.contains("overflow u64") && m.contains(&start.to_string()),
+            "{m}"
+        );
     }
     // The last representable run: its stop event's index is u64::MAX / Ts.
     let start = u64::MAX / ts_ns - 10;

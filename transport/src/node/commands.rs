@@ -442,6 +442,20 @@ mod tests {
     }
 
     #[test]
+    fn commands_from_before_the_first_index_are_past() {
+        // A rig restarted at index 1000: a controller still answering the previous run.
+        let mut g = CommandGate::new(2.0, 20, 1000);
+        assert_eq!(
+            g.judge(&cmd(999, 1.0), 1000),
+            Verdict::Rejected(Rejection::Past)
+        );
+        assert!(matches!(
+            g.judge(&cmd(1000, 1.0), 1000),
+            Verdict::Apply { .. }
+        ));
+    }
+
+    #[test]
     fn indexes_at_the_ends_of_u64_do_not_overflow() {
         for k in [0, 1, u64::MAX - 1, u64::MAX] {
             let mut g = CommandGate::new(2.0, u64::MAX, 0);

@@ -42,7 +42,11 @@ pub struct Presence {
 impl Presence {
     /// Follow the recorders of `rig_id` on `session` (tokens already declared included).
     pub fn follow(session: &Session, rig_id: &str) -> Result<Self, TransportError> {
-        let key = format!("{}/{}/alive/recorder/*", flexlab_schemas::KEY_PREFIX, rig_id);
+        let key = format!(
+            "{}/{}/alive/recorder/*",
+            flexlab_schemas::KEY_PREFIX,
+            rig_id
+        );
         let recorders = Arc::new(Mutex::new(Recorders::default()));
         let r = recorders.clone();
         let rig = rig_id.to_string();
@@ -136,10 +140,11 @@ pub fn drain(
     loop {
         let recorders = presence.recorders();
         ever.extend(recorders.present.iter().cloned());
-        let reached = |name: &String, replies: &BTreeMap<String, DrainReply>| match last_index
-        {
+        let reached = |name: &String, replies: &BTreeMap<String, DrainReply>| match last_index {
             None => true,
-            Some(n) => replies.get(name).is_some_and(|r| r.has_reached(channels, n)),
+            Some(n) => replies
+                .get(name)
+                .is_some_and(|r| r.has_reached(channels, n)),
         };
         let waiting: Vec<&String> = recorders
             .present
@@ -192,7 +197,12 @@ pub fn drain(
 }
 
 /// One drain query: the replies, by the name in their key, into `replies`.
-fn ask(session: &Session, key: &str, timeout: Duration, replies: &mut BTreeMap<String, DrainReply>) {
+fn ask(
+    session: &Session,
+    key: &str,
+    timeout: Duration,
+    replies: &mut BTreeMap<String, DrainReply>,
+) {
     let got = session
         .get(key)
         .target(QueryTarget::All)
