@@ -128,7 +128,6 @@ fn lockstep_waits_for_each_command_and_reports_a_timeout() {
     }
     // A closed loop on the received encoder sample; no command for sample 50.
     let mut reference = Rig::new(&cfg, RigOptions::default()).unwrap();
-    let mut held = 0.0;
     for k in 0..n {
         let s = loop {
             let s = enc
@@ -146,15 +145,15 @@ fn lockstep_waits_for_each_command_and_reports_a_timeout() {
             reference.frame().actuator.position.to_bits()
         );
         let u = 0.5 + 10.0 * m.position();
-        if k != 50 {
+        let held = if k != 50 {
             cmd.put(CurrentCommand::new(k, m.time_ns, u, false).encode_to_vec())
                 .wait()
                 .unwrap();
-            held = u;
+            u
         } else {
             // The timeout outlasts the command watchdog: the rig holds zero.
-            held = 0.0;
-        }
+            0.0
+        };
         reference.step(held);
     }
     let report = h.join().unwrap();
