@@ -28,6 +28,10 @@ use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 /// timed out; 2 bad input (or the transport failed).
 #[derive(Debug, Args)]
 #[command(group(ArgGroup::new("pace").args(["realtime", "lockstep", "fast"])))]
+#[command(
+    after_help = "Exit status: 0 ok; 1 a recorder did not confirm every sample within \
+    --drain-timeout, or a lockstep command timed out; 2 bad input (or the transport failed)."
+)]
 pub struct RigCmd {
     #[command(flatten)]
     rig: crate::RigArgs,
