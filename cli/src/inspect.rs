@@ -1,13 +1,22 @@
 //! `flexlab inspect SESSION`: what a session file holds — channels, message counts, time
 //! span, sample rate, gaps, rig configuration, experiment — like `mcap info`, plus the
 //! gap report computed from the sample indices. Streams the file (constant memory).
+//!
+//! A message that does not decode is counted on its channel (`undecodable`) and kept out of
+//! the index accounting; it says nothing about whether the file is complete (the summary
+//! does). A rig's `start` event after samples is a restart: the accounting of every channel
+//! begins a new run there, so a restarted rig's samples are not duplicates.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Args;
-use flexlab_recorder::{metadata, GapTracker, ReadError, SessionReader};
+use flexlab_recorder::{metadata, ChannelGaps, GapTracker, ReadError, SessionReader, Topic};
+use flexlab_schemas::{
+    ActuatorEncoder, AuxEncoders, ControllerEstimate, CurrentCommand, MotorCurrent, SessionEvent,
+};
+use prost::Message;
 use serde::Serialize;
 
 #[derive(Debug, Args)]
@@ -30,6 +39,8 @@ struct ChannelStats {
     rate_hz: f64,
     missing: u64,
     duplicates: u64,
+    /// Messages that do not decode (skipped, not counted in `messages`).
+    undecodable: u64,
     gaps: Vec<(u64, u64)>,
 }
 
@@ -40,16 +51,64 @@ struct Inspection {
     finished: bool,
     chunks: u64,
     read_error: Option<String>,
+    /// Rig restarts (its `start` event after samples).
+    restarts: u64,
+    /// Messages that do not decode, over all channels.
+    undecodable: u64,
+    /// The first of them, each naming its channel, message number and record.
+    undecodable_first: Vec<String>,
     channels: BTreeMap<String, ChannelStats>,
     metadata: BTreeMap<String, BTreeMap<String, String>>,
+}
+
+/// Whether `payload` decodes as its topic's message.
+fn decode_error(topic: Topic, payload: &[u8]) -> Option<prost::DecodeError> {
+    match topic {
+        Topic::ActuatorCurrent => MotorCurrent::decode(payload).err(),
+        Topic::ActuatorEncoder => ActuatorEncoder::decode(payload).err(),
+        Topic::AuxEncoders => AuxEncoders::decode(payload).err(),
+        Topic::CommandCurrent => CurrentCommand::decode(payload).err(),
+        Topic::ControllerEstimate => ControllerEstimate::decode(payload).err(),
+        Topic::Events => SessionEvent::decode(payload).err(),
+        _ => None,
+    }
+}
+
+/// Index accounting per channel, run by run (a rig restart closes a run).
+#[derive(Default)]
+struct Runs {
+    current: BTreeMap<String, GapTracker>,
+    done: BTreeMap<String, Vec<ChannelGaps>>,
+    /// A per-sample message arrived in the current run.
+    samples: bool,
+    restarts: u64,
+}
+
+impl Runs {
+    fn restart(&mut self) {
+        for (key, t) in std::mem::take(&mut self.current) {
+            self.done.entry(key).or_default().push(t.report());
+        }
+        self.samples = false;
+        self.restarts += 1;
+    }
+
+    fn reports(mut self) -> BTreeMap<String, Vec<ChannelGaps>> {
+        for (key, t) in self.current {
+            self.done.entry(key).or_default().push(t.report());
+        }
+        self.done
+    }
 }
 
 pub fn run(cmd: InspectCmd) -> anyhow::Result<ExitCode> {
     let bytes = std::fs::metadata(&cmd.file).map(|m| m.len()).unwrap_or(0);
     let mut reader = SessionReader::open(&cmd.file)?;
     let mut stats: BTreeMap<String, ChannelStats> = BTreeMap::new();
-    let mut trackers: BTreeMap<String, GapTracker> = BTreeMap::new();
+    let mut runs = Runs::default();
     let mut read_error = None;
+    let mut undecodable_first = Vec::new();
+    let mut undecodable = 0u64;
     for m in reader.by_ref() {
         let m = match m {
             Ok(m) => m,
@@ -65,13 +124,33 @@ pub fn run(cmd: InspectCmd) -> anyhow::Result<ExitCode> {
         if s.schema.is_empty() {
             s.schema = m.channel.schema.clone();
         }
+        if let Some(e) = decode_error(m.topic(), &m.payload) {
+            s.undecodable += 1;
+            undecodable += 1;
+            if undecodable_first.len() < 20 {
+                undecodable_first.push(format!(
+                    "channel {key}, message {}: undecodable message, skipped: {e}",
+                    m.number
+                ));
+            }
+            continue;
+        }
         s.messages += 1;
         s.first_index.get_or_insert(m.index);
         s.last_index = Some(m.index);
         s.first_time_ns.get_or_insert(m.time_ns);
         s.last_time_ns = Some(m.time_ns);
-        let tracker = trackers.entry(key).or_insert_with(|| {
-            if m.channel.topic.is_per_sample() {
+        let per_sample = m.channel.topic.is_per_sample();
+        if m.topic() == Topic::Events
+            && runs.samples
+            && SessionEvent::decode(m.payload.as_slice()).is_ok_and(|e| e.kind == "start")
+        {
+            // The rig restarted: a new run of every channel begins with its start event.
+            runs.restart();
+        }
+        runs.samples |= per_sample;
+        let tracker = runs.current.entry(key).or_insert_with(|| {
+            if per_sample {
                 GapTracker::expecting_from(m.index)
             } else {
                 GapTracker::sparse()
@@ -79,16 +158,28 @@ pub fn run(cmd: InspectCmd) -> anyhow::Result<ExitCode> {
         });
         tracker.observe(m.index);
     }
-    for (key, t) in &trackers {
-        let r = t.report();
-        if let Some(s) = stats.get_mut(key) {
-            s.missing = r.missing;
-            s.duplicates = r.duplicates;
-            s.gaps = r
-                .segments
-                .iter()
-                .flat_map(|seg| seg.missing.iter().map(|g| (g.first, g.last)))
-                .collect();
+    // What the reader skipped (a stamp that is not protobuf, an undefined channel).
+    for e in reader.bad_messages() {
+        if let Some(c) = e.location().and_then(|l| l.channel.as_ref()) {
+            stats.entry(c.clone()).or_default().undecodable += 1;
+        }
+        if undecodable_first.len() < 20 {
+            undecodable_first.push(e.to_string());
+        }
+    }
+    undecodable += reader.bad_message_count();
+    let restarts = runs.restarts;
+    for (key, reports) in runs.reports() {
+        if let Some(s) = stats.get_mut(&key) {
+            for r in &reports {
+                s.missing += r.missing;
+                s.duplicates += r.duplicates;
+                s.gaps.extend(
+                    r.segments
+                        .iter()
+                        .flat_map(|seg| seg.missing.iter().map(|g| (g.first, g.last))),
+                );
+            }
             if let (Some(a), Some(b)) = (s.first_time_ns, s.last_time_ns) {
                 if b > a && s.messages > 1 {
                     s.rate_hz = (s.messages - 1) as f64 / ((b - a) as f64 * 1e-9);
@@ -107,6 +198,9 @@ pub fn run(cmd: InspectCmd) -> anyhow::Result<ExitCode> {
         finished: reader.finished(),
         chunks: reader.chunks(),
         read_error,
+        restarts,
+        undecodable,
+        undecodable_first,
         channels: stats,
         metadata,
     };
@@ -142,30 +236,49 @@ fn text(i: &Inspection) -> String {
     if let Some(e) = &i.read_error {
         let _ = writeln!(o, "stops:    {e}");
     }
+    if i.restarts > 0 {
+        let _ = writeln!(
+            o,
+            "restarts: {} (the rig's start event after samples; each channel's accounting \
+             begins a new run there)",
+            i.restarts
+        );
+    }
+    if i.undecodable > 0 {
+        let _ = writeln!(
+            o,
+            "skipped:  {} undecodable messages (not counted below; the rest of the file is read)",
+            i.undecodable
+        );
+        for e in &i.undecodable_first {
+            let _ = writeln!(o, "    {e}");
+        }
+    }
     let start = i.channels.values().filter_map(|c| c.first_time_ns).min();
     let end = i.channels.values().filter_map(|c| c.last_time_ns).max();
     if let (Some(a), Some(b)) = (start, end) {
         let _ = writeln!(
             o,
             "span:     {:.3} s of sample time ({} ns … {} ns)",
-            (b - a) as f64 * 1e-9,
+            b.saturating_sub(a) as f64 * 1e-9,
             a,
             b
         );
     }
     let _ = writeln!(
         o,
-        "\n{:<40} {:<26} {:>9} {:>10} {:>9} {:>6}",
-        "channel", "schema", "messages", "rate Hz", "missing", "dups"
+        "\n{:<40} {:<26} {:>9} {:>10} {:>9} {:>6} {:>6}",
+        "channel", "schema", "messages", "rate Hz", "missing", "dups", "undec"
     );
     for (k, c) in &i.channels {
         let _ = writeln!(
             o,
-            "{:<40} {:<26} {:>9} {:>10.1} {:>9} {:>6}",
-            k, c.schema, c.messages, c.rate_hz, c.missing, c.duplicates
+            "{:<40} {:<26} {:>9} {:>10.1} {:>9} {:>6} {:>6}",
+            k, c.schema, c.messages, c.rate_hz, c.missing, c.duplicates, c.undecodable
         );
         for (a, b) in c.gaps.iter().take(20) {
-            let _ = writeln!(o, "    gap: samples {a}..={b} ({} missing)", b - a + 1);
+            let n = b.saturating_sub(*a).saturating_add(1);
+            let _ = writeln!(o, "    gap: samples {a}..={b} ({n} missing)");
         }
         if c.gaps.len() > 20 {
             let _ = writeln!(o, "    … {} more gaps", c.gaps.len() - 20);

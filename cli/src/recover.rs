@@ -79,6 +79,15 @@ fn text(r: &RecoveryReport) -> String {
     for s in &r.skipped_chunks {
         t += &format!("skipped a damaged chunk: {s}\n");
     }
+    if r.skipped_messages > 0 {
+        t += &format!(
+            "skipped {} undecodable messages (the rest of their chunks kept):\n",
+            r.skipped_messages
+        );
+        for s in &r.skipped_message_errors {
+            t += &format!("  {s}\n");
+        }
+    }
     t += &format!(
         "{:<34} {:>9} {:>10} {:>8} {:>8}\n",
         "channel", "kept", "last index", "missing", "restarts"

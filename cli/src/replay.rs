@@ -252,8 +252,17 @@ fn table(jobs: &[JobResult]) -> String {
     let mut o = String::new();
     let _ = writeln!(
         o,
-        "{:<40} {:>8} {:>5} {:>9} {:>5} {:>10} {:>10} {:>10}",
-        "session", "samples", "gaps", "params", "mass", "max x %", "rms x %", "max x µm"
+        "{:<40} {:>8} {:>5} {:>5} {:>8} {:>9} {:>5} {:>10} {:>10} {:>10}",
+        "session",
+        "samples",
+        "gaps",
+        "segs",
+        "restarts",
+        "params",
+        "mass",
+        "max x %",
+        "rms x %",
+        "max x µm"
     );
     for j in jobs {
         let name = match &j.sweep {
@@ -273,20 +282,24 @@ fn table(jobs: &[JobResult]) -> String {
             };
             let _ = writeln!(
                 o,
-                "{:<40} {:>8} {:>5} {:>9}   (nothing judged: {why})",
+                "{:<40} {:>8} {:>5} {:>5} {:>8} {:>9}   (nothing judged: {why})",
                 name,
                 j.report.summary.frames,
                 j.report.gaps.len(),
+                j.report.summary.segments,
+                j.report.summary.restarts,
                 src
             );
         }
         for m in j.report.summary.masses.iter().filter(|m| m.samples > 0) {
             let _ = writeln!(
                 o,
-                "{:<40} {:>8} {:>5} {:>9} {:>5} {:>10.3} {:>10.3} {:>10.1}",
+                "{:<40} {:>8} {:>5} {:>5} {:>8} {:>9} {:>5} {:>10.3} {:>10.3} {:>10.1}",
                 name,
                 j.report.summary.frames,
                 j.report.gaps.len(),
+                j.report.summary.segments,
+                j.report.summary.restarts,
                 src,
                 m.mass,
                 m.max_position_pct,

@@ -3,10 +3,20 @@
 //!
 //! The reader goes through the file front to back and needs no summary, so it reads a file
 //! whose recorder was killed. Each chunk is decompressed, CRC-checked and parsed as a whole
-//! before any of its messages is yielded: a damaged chunk yields nothing. Errors name the
+//! before any of its messages is yielded: a damaged chunk yields nothing. One message that
+//! does not decode (its payload's stamp is not protobuf, or its channel id was never
+//! defined) is not damage to the chunk: it is skipped and counted
+//! ([`SessionReader::bad_messages`]), and every other message of its chunk is yielded — one
+//! bad message never costs the genuine ones around it. Errors name the
 //! file, the channel, the message number and the byte offset of the record; nothing in the
 //! file can make the reader panic or allocate more than the file's size (plus one chunk's
 //! declared size, capped at [`MAX_CHUNK_BYTES`]).
+//!
+//! The metadata records a front-to-back reader has met so far are
+//! [`SessionReader::metadata`]; [`SessionReader::all_metadata`] finds every one in the file
+//! wherever it is (after the first data message, too), from the summary's metadata index
+//! when the file has one, otherwise by a pass over the top-level records that does not
+//! decompress the chunks (constant memory).
 //!
 //! Two ways to consume it: [`SessionReader::next_view`] lends each message as a
 //! [`MessageView`] borrowing the decompressed chunk (no copy, no allocation per message:
@@ -31,6 +41,10 @@ const READ_AHEAD: usize = 1 << 20;
 
 /// Largest chunk (uncompressed) or record the reader accepts: 256 MiB.
 pub const MAX_CHUNK_BYTES: u64 = 256 * 1024 * 1024;
+
+/// How many skipped messages [`SessionReader::bad_messages`] keeps the errors of (all are
+/// counted).
+pub const MAX_BAD_KEPT: usize = 100;
 
 /// Where in a file something is.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
@@ -297,6 +311,10 @@ struct State {
     views: Vec<ViewMeta>,
     next: usize,
     damaged: Vec<ReadError>,
+    /// Messages skipped because they do not decode (the first [`MAX_BAD_KEPT`]), and how
+    /// many there were in all.
+    bad: Vec<ReadError>,
+    bad_count: u64,
     /// One zstd context for every chunk (creating one per chunk costs more than the
     /// decompression of a small chunk).
     zstd: Option<zstd::bulk::Decompressor<'static>>,
@@ -363,6 +381,8 @@ impl<R: Read + Seek> SessionReader<R> {
                 views: Vec::new(),
                 next: 0,
                 damaged: Vec::new(),
+                bad: Vec::new(),
+                bad_count: 0,
                 zstd: None,
             },
             done: false,
@@ -380,6 +400,18 @@ impl<R: Read + Seek> SessionReader<R> {
     /// Chunks skipped as damaged.
     pub fn damaged(&self) -> &[ReadError] {
         &self.st.damaged
+    }
+
+    /// Messages skipped so far because they do not decode (the first [`MAX_BAD_KEPT`]; each
+    /// error names the channel, the message number and the record). The rest of their chunk
+    /// was read.
+    pub fn bad_messages(&self) -> &[ReadError] {
+        &self.st.bad
+    }
+
+    /// How many messages were skipped so far because they do not decode.
+    pub fn bad_message_count(&self) -> u64 {
+        self.st.bad_count
     }
 
     /// The file name used in errors.
@@ -411,6 +443,138 @@ impl<R: Read + Seek> SessionReader<R> {
     /// Channels read so far, in the order the file defines them.
     pub fn channels(&self) -> &[Arc<ChannelInfo>] {
         &self.st.channel_order
+    }
+
+    /// Every metadata record of the file, in file order, wherever it is — also those after
+    /// the first data message (a recorder started before the rig gets the rig's
+    /// configuration late). From the summary's metadata index when the file has one;
+    /// otherwise (a file whose recorder was killed) a pass over the top-level records that
+    /// leaves the chunks compressed, stopping where the file stops being readable. Memory
+    /// stays bounded by one record. The reading position is unchanged.
+    pub fn all_metadata(&mut self) -> Result<Vec<Metadata>, ReadError> {
+        let here = self.src.stream_position().map_err(|e| self.st.io(e))?;
+        let found = match self.metadata_from_summary() {
+            Some(md) => md,
+            None => self.metadata_by_scan(),
+        };
+        self.src
+            .seek(SeekFrom::Start(here))
+            .map_err(|e| self.st.io(e))?;
+        Ok(found)
+    }
+
+    /// The metadata records the summary's metadata index points at; `None` when the file
+    /// has no (readable) summary or the summary indexes no metadata.
+    fn metadata_from_summary(&mut self) -> Option<Vec<Metadata>> {
+        const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
+        const FOOTER: u64 = 1 + 8 + 20;
+        let len = self.src.seek(SeekFrom::End(0)).ok()?;
+        let footer_at = len.checked_sub(8 + FOOTER)?;
+        let mut tail = [0u8; (FOOTER + 8) as usize];
+        self.src.seek(SeekFrom::Start(footer_at)).ok()?;
+        if read_up_to(&mut self.src, &mut tail).ok()? != tail.len() || &tail[FOOTER as usize..] != MAGIC
+        {
+            return None;
+        }
+        let Ok(Record::Footer(footer)) = parse_record(op::FOOTER, &tail[9..FOOTER as usize]) else {
+            return None;
+        };
+        if tail[0] != op::FOOTER || footer.summary_start == 0 || footer.summary_start >= footer_at {
+            return None;
+        }
+        let size = footer_at - footer.summary_start;
+        if size > MAX_CHUNK_BYTES {
+            return None;
+        }
+        let mut summary = vec![0u8; usize::try_from(size).ok()?];
+        self.src.seek(SeekFrom::Start(footer.summary_start)).ok()?;
+        if read_up_to(&mut self.src, &mut summary).ok()? != summary.len() {
+            return None;
+        }
+        let mut places = Vec::new();
+        let mut pos = 0;
+        while let Some((opcode, (start, end), next)) = split_record(&summary, pos) {
+            if opcode == op::METADATA_INDEX {
+                let Ok(Record::MetadataIndex(ix)) = parse_record(opcode, &summary[start..end])
+                else {
+                    return None;
+                };
+                places.push((ix.offset, ix.length));
+            }
+            pos = next;
+        }
+        if places.is_empty() {
+            return None;
+        }
+        places.sort_unstable();
+        let mut out = Vec::with_capacity(places.len());
+        let mut record = Vec::new();
+        for (offset, length) in places {
+            if length < 9 || length > MAX_CHUNK_BYTES || offset.checked_add(length)? > footer_at {
+                return None;
+            }
+            record.resize(usize::try_from(length).ok()?, 0);
+            self.src.seek(SeekFrom::Start(offset)).ok()?;
+            if read_up_to(&mut self.src, &mut record).ok()? != record.len()
+                || record[0] != op::METADATA
+            {
+                return None;
+            }
+            let Ok(Record::Metadata(m)) = parse_record(op::METADATA, &record[9..]) else {
+                return None;
+            };
+            out.push(m);
+        }
+        Some(out)
+    }
+
+    /// The metadata records met by a front-to-back pass over the top-level records (the
+    /// chunks are neither decompressed nor checked), up to where the file stops being
+    /// readable.
+    fn metadata_by_scan(&mut self) -> Vec<Metadata> {
+        let mut out = Vec::new();
+        let len = self.src.seek(SeekFrom::End(0)).ok();
+        if self.src.seek(SeekFrom::Start(0)).is_err() {
+            return out;
+        }
+        let opts = LinearReaderOptions::default()
+            .with_skip_end_magic(true)
+            .with_emit_chunks(true)
+            .with_record_length_limit(MAX_CHUNK_BYTES as usize);
+        let mut lin = LinearReader::new_with_options(opts);
+        let mut pos = 0u64;
+        while let Some(Ok(event)) = lin.next_event() {
+            match event {
+                LinearReadEvent::ReadRequest(need) => {
+                    let mut want = need.clamp(READ_AHEAD, 16 * READ_AHEAD);
+                    if let Some(len) = len {
+                        want = want.min(len.saturating_sub(pos) as usize);
+                    }
+                    let n = if want == 0 {
+                        0
+                    } else {
+                        let buf = lin.insert(want);
+                        match read_up_to(&mut self.src, buf) {
+                            Ok(n) => n,
+                            Err(_) => 0,
+                        }
+                    };
+                    pos = pos.saturating_add(n as u64);
+                    lin.notify_read(n);
+                    if n == 0 {
+                        // The end of the file inside a record: the rest is not readable.
+                        break;
+                    }
+                }
+                LinearReadEvent::Record { opcode, data } => {
+                    if opcode == op::DATA_END {
+                        break;
+                    }
+                    push_metadata(&mut out, opcode, data);
+                }
+            }
+        }
+        out
     }
 
     fn read_more(&mut self, need: usize) -> Result<(), ReadError> {
@@ -585,6 +749,15 @@ impl<R: Read + Seek> Iterator for SessionReader<R> {
     }
 }
 
+/// Keep `data` if it is a readable metadata record.
+fn push_metadata(out: &mut Vec<Metadata>, opcode: u8, data: &[u8]) {
+    if opcode == op::METADATA {
+        if let Ok(Record::Metadata(m)) = parse_record(opcode, data) {
+            out.push(m);
+        }
+    }
+}
+
 fn read_up_to<R: Read>(r: &mut R, buf: &mut [u8]) -> std::io::Result<usize> {
     let mut n = 0;
     while n < buf.len() {
@@ -721,14 +894,17 @@ impl State {
                 self.next = 0;
                 self.buf.clear();
                 self.buf.extend_from_slice(&data);
-                let m = self.message(
+                let number = self.messages;
+                self.messages = self.messages.saturating_add(1);
+                match self.message(
                     &MessageHead::from(&header),
                     (0, self.buf.len()),
                     || loc.clone(),
-                    self.messages,
-                )?;
-                self.views.push(m);
-                self.messages += 1;
+                    number,
+                ) {
+                    Ok(m) => self.views.push(m),
+                    Err(e) => self.skip_bad(e),
+                }
             }
             _ => {}
         }
@@ -833,7 +1009,7 @@ impl State {
                     message: Some(number),
                     ..loc()
                 },
-                e.to_string(),
+                format!("undecodable message, skipped: {e}"),
             )
         })?;
         Ok(ViewMeta {
@@ -854,16 +1030,36 @@ impl State {
     fn load_chunk(&mut self, data: &[u8], loc: &Location) -> Result<(), ReadError> {
         self.views.clear();
         self.next = 0;
-        let result = self.load_chunk_inner(data, loc);
+        let (bad_kept, bad_count) = (self.bad.len(), self.bad_count);
+        let mut chunk_messages = 0u64;
+        let result = self.load_chunk_inner(data, loc, &mut chunk_messages);
         if result.is_err() {
+            // A damaged chunk is reported as a whole: nothing of it is lent, and the bad
+            // messages found in it before the damage are not counted twice.
             self.views.clear();
+            self.bad.truncate(bad_kept);
+            self.bad_count = bad_count;
         } else {
-            self.messages += self.views.len() as u64;
+            self.messages = self.messages.saturating_add(chunk_messages);
         }
         result
     }
 
-    fn load_chunk_inner(&mut self, data: &[u8], loc: &Location) -> Result<(), ReadError> {
+    /// Skip one message that does not decode: counted, its error kept (the first
+    /// [`MAX_BAD_KEPT`]).
+    fn skip_bad(&mut self, e: ReadError) {
+        self.bad_count = self.bad_count.saturating_add(1);
+        if self.bad.len() < MAX_BAD_KEPT {
+            self.bad.push(e);
+        }
+    }
+
+    fn load_chunk_inner(
+        &mut self,
+        data: &[u8],
+        loc: &Location,
+        chunk_messages: &mut u64,
+    ) -> Result<(), ReadError> {
         let record = parse_record(op::CHUNK, data)
             .map_err(|e| self.corrupt(loc.clone(), format!("chunk header: {e}")))?;
         let Record::Chunk { header, data } = record else {
@@ -950,18 +1146,29 @@ impl State {
             if opcode == op::MESSAGE {
                 // The message header by hand (the hot path): channel, sequence, log and
                 // publish time, then the payload.
-                let Some(head) = MessageHead::parse(&self.buf[start..end]) else {
-                    return Err(self.corrupt(
-                        rloc(n),
+                // Every message record takes a number, a skipped one too: the others keep
+                // their place in the file.
+                let number = self.messages.saturating_add(*chunk_messages);
+                *chunk_messages += 1;
+                let m = match MessageHead::parse(&self.buf[start..end]) {
+                    Some(head) => {
+                        self.message(&head, (start + MessageHead::LEN, end), || rloc(n), number)
+                    }
+                    None => Err(self.corrupt(
+                        Location {
+                            message: Some(number),
+                            ..rloc(n)
+                        },
                         format!(
                             "message: record of {} bytes is shorter than a message header",
                             end - start
                         ),
-                    ));
+                    )),
                 };
-                let number = self.messages + self.views.len() as u64;
-                let m = self.message(&head, (start + MessageHead::LEN, end), || rloc(n), number)?;
-                self.views.push(m);
+                match m {
+                    Ok(m) => self.views.push(m),
+                    Err(e) => self.skip_bad(e),
+                }
             } else if opcode == op::SCHEMA || opcode == op::CHANNEL {
                 let body = self.buf[start..end].to_vec();
                 let record = parse_record(opcode, &body)

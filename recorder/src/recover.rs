@@ -50,6 +50,12 @@ pub struct RecoveryReport {
     pub stopped_by: Option<String>,
     /// Damaged chunks skipped on the way (their framing was intact).
     pub skipped_chunks: Vec<String>,
+    /// Messages skipped because they do not decode (the rest of their chunk is kept).
+    #[serde(default)]
+    pub skipped_messages: u64,
+    /// The first of them, each naming its channel, message number and record.
+    #[serde(default)]
+    pub skipped_message_errors: Vec<String>,
     /// The input had its summary (it was closed properly).
     pub input_had_summary: bool,
     /// Chunks of the input that were read.
@@ -68,7 +74,8 @@ impl RecoveryReport {
 }
 
 /// Read every complete, valid chunk and record of `input` (no summary needed; damaged
-/// chunks whose framing is intact are skipped, reading stops at a torn record) and write a
+/// chunks whose framing is intact are skipped, a message that does not decode is skipped
+/// alone and counted, reading stops at a torn record) and write a
 /// complete MCAP to `output`: schemas, channels, metadata, the messages with their original
 /// times and sequence numbers, `flexlab.recovery`, `flexlab.gaps`, `flexlab.summary`,
 /// summary and indexes.
@@ -162,6 +169,18 @@ pub fn recover(
     for (i, s) in skipped_chunks.iter().enumerate() {
         rec.insert(format!("skipped_chunk_{i}"), s.clone());
     }
+    let skipped_messages = reader.bad_message_count();
+    let skipped_message_errors: Vec<String> =
+        reader.bad_messages().iter().map(|e| e.to_string()).collect();
+    if skipped_messages > 0 {
+        rec.insert(
+            "skipped_messages".to_string(),
+            skipped_messages.to_string(),
+        );
+        for (i, s) in skipped_message_errors.iter().enumerate() {
+            rec.insert(format!("skipped_message_{i}"), s.clone());
+        }
+    }
     let mut more = BTreeMap::new();
     more.insert(metadata::RECOVERY.to_string(), rec);
     let (output_summary, _) = w.finish_with(more)?;
@@ -173,6 +192,8 @@ pub fn recover(
         unreadable_bytes: input_bytes.saturating_sub(readable_until),
         stopped_by,
         skipped_chunks,
+        skipped_messages,
+        skipped_message_errors,
         input_had_summary,
         chunks_read: reader.chunks(),
         channels,

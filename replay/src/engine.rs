@@ -5,6 +5,8 @@
 //! Frames must come in index order (the [`crate::frames::FrameAssembler`] guarantees it).
 //! A gap is never bridged: the pipeline is rebuilt from its logged coefficients and
 //! restarted at rest at the next frame's encoder position, and the segment is counted.
+//! A rig restart ([`ReplayEngine::start_run`]) does the same even when the new run's
+//! indexes go on from the old one's: two runs are never spliced into one segment.
 
 use flexlab_model::ActuatorSample;
 use flexlab_pipeline::{Pipeline, PipelineCoefficients, PipelineOutput};
@@ -80,6 +82,9 @@ pub struct ReplayEngine {
     convergence_samples: u64,
     since_start: u64,
     last_index: Option<u64>,
+    /// The next frame is the first of a new run of the rig (a restart).
+    new_run: bool,
+    restarts: u64,
     segments: u64,
     frames: u64,
     verified: u64,
@@ -106,6 +111,8 @@ impl ReplayEngine {
             convergence_samples,
             since_start: 0,
             last_index: None,
+            new_run: false,
+            restarts: 0,
             segments: 0,
             frames: 0,
             verified: 0,
@@ -140,22 +147,37 @@ impl ReplayEngine {
         self.n
     }
 
+    /// The rig restarted: the next frame begins a new run — a new segment, the pipeline
+    /// built afresh as at the start of a session (at rest at the frame's encoder position
+    /// unless the run starts at sample 0), whatever its index. Counted as a restart once
+    /// frames of the previous run were replayed.
+    pub fn start_run(&mut self) {
+        if self.last_index.is_some() && !self.new_run {
+            self.restarts = self.restarts.saturating_add(1);
+        }
+        self.new_run = self.last_index.is_some();
+    }
+
     /// Replay one frame.
     pub fn step<'a>(&'a mut self, frame: &'a Frame) -> Result<ReplayedSample<'a>, EngineError> {
-        let contiguous = self.last_index.is_some_and(|k| frame.index == k + 1);
+        let contiguous = !self.new_run
+            && self
+                .last_index
+                .is_some_and(|k| k.checked_add(1) == Some(frame.index));
         if !contiguous {
             if self.last_index.is_some() {
-                // A gap (or the first frame after one): restart, never bridge.
+                // A gap, a restart (or the first frame after one): restart, never bridge.
                 self.pipeline = Pipeline::from_coefficients(&self.coefficients)?;
             }
-            if self.last_index.is_some() || frame.index != 0 {
+            if (self.last_index.is_some() && !self.new_run) || frame.index != 0 {
                 self.pipeline.restart_at(frame.position);
             }
-            self.segments += 1;
+            self.new_run = false;
+            self.segments = self.segments.saturating_add(1);
             self.since_start = 0;
         }
         self.last_index = Some(frame.index);
-        self.frames += 1;
+        self.frames = self.frames.saturating_add(1);
         let sample = ActuatorSample {
             index: frame.index,
             time_ns: frame.time_ns,
@@ -240,7 +262,7 @@ impl ReplayEngine {
                 }
             }
         }
-        self.since_start += 1;
+        self.since_start = self.since_start.saturating_add(1);
         Ok(ReplayedSample {
             frame,
             output,
@@ -253,6 +275,7 @@ impl ReplayEngine {
         ReplaySummary {
             frames: self.frames,
             segments: self.segments,
+            restarts: self.restarts,
             verified_samples: self.verified,
             first_difference: self.first_difference.clone(),
             masses: self
@@ -301,8 +324,11 @@ pub struct MassSummary {
 pub struct ReplaySummary {
     /// Frames replayed.
     pub frames: u64,
-    /// Contiguous segments (1 + restarts after gaps).
+    /// Contiguous segments (1 + restarts after gaps and rig restarts).
     pub segments: u64,
+    /// Rig restarts (its `start` event after samples): each began a new segment.
+    #[serde(default)]
+    pub restarts: u64,
     /// Samples whose logged estimate was compared.
     pub verified_samples: u64,
     /// The first bit difference, if any.

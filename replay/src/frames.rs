@@ -15,6 +15,15 @@
 //! owned copies for callers that keep them). A record more than [`DENSE_LIMIT`] samples
 //! beyond everything pending releases all of it and reports the run in between as a gap
 //! at once; records later arriving inside that run are late.
+//!
+//! Nothing received is adopted blindly: a record more than [`MAX_JUMP`] samples beyond the
+//! highest accepted index (a forged or corrupted index, 2^63 say) is rejected and counted,
+//! unless [`JUMP_CONFIRM`] records in a row agree on the new place (the rig really jumped).
+//! A rig restart ([`FrameAssembler::restart`], on the rig's `start` event) releases
+//! everything pending and starts the index sequence afresh, so a restarted rig's samples
+//! (numbered on, or from 0 again) are neither spliced onto the previous run nor late.
+//! Every record pushed is accounted exactly once ([`AssemblyCounts`]); index arithmetic is
+//! checked, so no index sequence can overflow it.
 
 use std::collections::VecDeque;
 
@@ -118,6 +127,12 @@ pub enum Issue {
         time_ns: u64,
         previous_ns: u64,
     },
+    /// A record implausibly far beyond the highest accepted sample (more than
+    /// [`MAX_JUMP`] samples): rejected, not adopted.
+    Rejected { index: u64, after: u64, at: RecordRef },
+    /// The rig restarted (its `start` event): what came before was released, and the next
+    /// frame begins a new run and a new segment.
+    Restart { at: RecordRef },
 }
 
 impl std::fmt::Display for Issue {
@@ -128,7 +143,7 @@ impl std::fmt::Display for Issue {
                 write!(
                     f,
                     "gap: samples {first}..={last} missing ({} samples)",
-                    last - first + 1
+                    last.saturating_sub(*first).saturating_add(1)
                 )
             }
             Self::Duplicate { index, at } => write!(f, "duplicate sample {index} ({at})"),
@@ -141,6 +156,15 @@ impl std::fmt::Display for Issue {
             } => write!(
                 f,
                 "time goes backwards at sample {index}: {time_ns} ns after {previous_ns} ns"
+            ),
+            Self::Rejected { index, after, at } => write!(
+                f,
+                "sample {index} is implausibly far beyond sample {after} (more than {MAX_JUMP} \
+                 samples ahead): rejected ({at})"
+            ),
+            Self::Restart { at } => write!(
+                f,
+                "the rig restarted ({at}): a new run and segment begin, nothing spliced"
             ),
         }
     }
@@ -193,6 +217,8 @@ mod has {
 #[derive(Debug, Default)]
 struct Slot {
     flags: u8,
+    /// Records kept in the slot (one per signal: duplicates are counted apart).
+    records: u8,
     frame: Frame,
     /// Buffers of the slot's earlier samples, reused.
     spare_aux: Option<Vec<f64>>,
@@ -202,6 +228,7 @@ struct Slot {
 impl Slot {
     fn reset(&mut self) {
         self.flags = 0;
+        self.records = 0;
         if let Some(v) = self.frame.aux.take() {
             self.spare_aux = Some(v);
         }
@@ -210,6 +237,39 @@ impl Slot {
         }
         self.frame.command = None;
     }
+}
+
+/// What became of every record pushed: after [`FrameAssembler::finish`],
+/// `records = framed + incomplete + duplicates + late + non_finite + rejected`; before, the
+/// difference is the records still pending ([`FrameAssembler::pending_records`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct AssemblyCounts {
+    /// Records pushed.
+    pub records: u64,
+    /// Records released in a frame.
+    pub framed: u64,
+    /// Records of samples released as gaps (a sample without both actuator signals).
+    pub incomplete: u64,
+    /// Second records for a sample and signal.
+    pub duplicates: u64,
+    /// Records for a sample already released.
+    pub late: u64,
+    /// Records with a NaN or infinite value.
+    pub non_finite: u64,
+    /// Records implausibly far ahead ([`Issue::Rejected`]).
+    pub rejected: u64,
+    /// Frames released.
+    pub frames: u64,
+    /// Rig restarts ([`FrameAssembler::restart`]).
+    pub restarts: u64,
+}
+
+/// A candidate jump far ahead, waiting for confirmation: the first index of it, and the
+/// records in a row that agreed.
+#[derive(Debug, Clone, Copy)]
+struct JumpCandidate {
+    first: u64,
+    agreeing: u32,
 }
 
 /// The reassembly state machine.
@@ -237,7 +297,22 @@ pub struct FrameAssembler {
     /// lent; the slot at `head` is one whenever there is any, or the lent one).
     released_frames: u64,
     lent_frames: u64,
+    /// The sample at `u64::MAX` was released: nothing can follow in this run.
+    exhausted: bool,
+    /// Records far ahead waiting to be confirmed as a real jump.
+    jump: Option<JumpCandidate>,
+    counts: AssemblyCounts,
 }
+
+/// Largest jump ahead of the highest accepted sample taken on the word of one record: 2^32
+/// samples (50 days at 1 kHz). Beyond it a record is rejected, unless [`JUMP_CONFIRM`] in a
+/// row agree.
+pub const MAX_JUMP: u64 = 1 << 32;
+
+/// Records in a row, all within [`DENSE_LIMIT`] of each other and beyond [`MAX_JUMP`], that
+/// make a jump real (the first ones are counted as rejected; the one that confirms it is
+/// kept).
+pub const JUMP_CONFIRM: u32 = 16;
 
 /// Largest jump ahead (samples) bridged by empty slots; beyond it the pending samples are
 /// released and the run in between reported as a gap straight away.
@@ -266,7 +341,22 @@ impl FrameAssembler {
             issues: VecDeque::new(),
             released_frames: 0,
             lent_frames: 0,
+            exhausted: false,
+            jump: None,
+            counts: AssemblyCounts::default(),
         }
+    }
+
+    /// What became of the records so far.
+    pub fn counts(&self) -> AssemblyCounts {
+        self.counts
+    }
+
+    /// Records held in pending samples (not yet released nor counted otherwise).
+    pub fn pending_records(&self) -> u64 {
+        (0..self.pending())
+            .map(|i| u64::from(self.ring[self.pos(self.released + i)].records))
+            .sum()
     }
 
     fn pos(&self, i: usize) -> usize {
@@ -349,12 +439,15 @@ impl FrameAssembler {
                     && e.command.is_finite()
             }
         };
+        self.counts.records = self.counts.records.saturating_add(1);
         if !finite {
+            self.counts.non_finite = self.counts.non_finite.saturating_add(1);
             self.issue(Issue::NonFinite { index, at: at() });
             return;
         }
         let next = match self.next {
-            Some(next) if index < next => {
+            Some(next) if index < next || self.exhausted => {
+                self.counts.late = self.counts.late.saturating_add(1);
                 self.issue(Issue::Late { index, at: at() });
                 return;
             }
@@ -364,12 +457,27 @@ impl FrameAssembler {
                 index
             }
         };
+        if let Some(after) = self.highest.filter(|&h| index.saturating_sub(h) > MAX_JUMP) {
+            if !self.confirm_jump(index) {
+                self.counts.rejected = self.counts.rejected.saturating_add(1);
+                self.issue(Issue::Rejected {
+                    index,
+                    after,
+                    at: at(),
+                });
+                return;
+            }
+        } else {
+            self.jump = None;
+        }
+        // `index ≥ next` here.
         let mut offset = index - next;
         let pending = self.pending() as u64;
         if offset >= pending && offset - pending > DENSE_LIMIT {
-            // Far ahead: everything pending is below the horizon this record sets.
+            // Far ahead: everything pending is below the horizon this record sets (pending
+            // samples are `next..next + pending`, all below `index`: no overflow).
             let end = next + pending;
-            self.release_below(end);
+            self.release_all();
             self.issue(Issue::Gap {
                 first: end,
                 last: index - 1,
@@ -395,8 +503,10 @@ impl FrameAssembler {
         slot.flags |= has::SEEN | bit;
         slot.frame.time_ns = time_ns;
         if taken {
+            self.counts.duplicates = self.counts.duplicates.saturating_add(1);
             self.issue(Issue::Duplicate { index, at: at() });
         } else {
+            slot.records += 1;
             let f = &mut slot.frame;
             match signal {
                 Signal::Current(c) => f.current = c,
@@ -430,12 +540,50 @@ impl FrameAssembler {
         self.release_below(highest.saturating_sub(self.window));
     }
 
+    /// Whether `index`, beyond [`MAX_JUMP`], is the [`JUMP_CONFIRM`]th record in a row of a
+    /// real jump (then it is taken, and the jump with it).
+    fn confirm_jump(&mut self, index: u64) -> bool {
+        let agreeing = match self.jump {
+            Some(j) if index.abs_diff(j.first) <= DENSE_LIMIT => j.agreeing.saturating_add(1),
+            _ => 1,
+        };
+        if agreeing >= JUMP_CONFIRM {
+            self.jump = None;
+            return true;
+        }
+        let first = self
+            .jump
+            .filter(|_| agreeing > 1)
+            .map_or(index, |j| j.first);
+        self.jump = Some(JumpCandidate { first, agreeing });
+        false
+    }
+
     /// No more input: release everything pending.
     pub fn finish(&mut self) {
         self.return_lent();
-        if let Some(h) = self.highest {
-            self.release_below(h.saturating_add(1));
+        self.release_all();
+    }
+
+    /// The rig restarted (its `start` event): release everything pending, as at the end,
+    /// and take the next record as the first of a new run, whatever its index — numbered
+    /// on from the last run or from 0 again. An [`Issue::Restart`] marks the place among
+    /// the released events (the replay starts a new segment there). A `start` event before
+    /// any record of the run was accepted is the run's own start, not a restart: nothing
+    /// happens and `false` is returned.
+    pub fn restart(&mut self, at: impl FnOnce() -> RecordRef) -> bool {
+        if self.next.is_none() {
+            return false;
         }
+        self.finish();
+        self.next = None;
+        self.highest = None;
+        self.last_time = None;
+        self.exhausted = false;
+        self.jump = None;
+        self.counts.restarts = self.counts.restarts.saturating_add(1);
+        self.issue(Issue::Restart { at: at() });
+        true
     }
 
     /// Whether [`FrameAssembler::next_event`] has something (a cheap test for the hot
@@ -492,9 +640,21 @@ impl FrameAssembler {
         }
     }
 
+    /// Release every pending sample.
+    fn release_all(&mut self) {
+        self.release_until(None);
+    }
+
+    /// Release the pending samples below `end`.
     fn release_below(&mut self, end: u64) {
+        self.release_until(Some(end));
+    }
+
+    /// Release the pending samples below `end` (all of them for `None`).
+    fn release_until(&mut self, end: Option<u64>) {
         let Some(mut next) = self.next else { return };
-        while next < end {
+        let below = |k: u64| end.is_none_or(|e| k < e);
+        while below(next) && !self.exhausted {
             // Skip straight over a run of samples without any record (a gap, reported
             // once the sample that ends it is released).
             let pending = self.pending();
@@ -505,8 +665,11 @@ impl FrameAssembler {
             if skip == pending {
                 break;
             }
-            let k = next + skip as u64;
-            if k >= end {
+            // A pending slot's index is at most `u64::MAX`.
+            let Some(k) = next.checked_add(skip as u64) else {
+                break;
+            };
+            if !below(k) {
                 break;
             }
             if skip > 0 {
@@ -519,7 +682,14 @@ impl FrameAssembler {
                 }
             }
             self.emit(k);
-            next = k + 1;
+            match k.checked_add(1) {
+                Some(n) => next = n,
+                None => {
+                    // The last index there is: the run cannot go on.
+                    next = k;
+                    self.exhausted = true;
+                }
+            }
         }
         self.next = Some(next);
     }
@@ -528,7 +698,9 @@ impl FrameAssembler {
     fn emit(&mut self, index: u64) {
         let p = self.pos(self.released);
         let flags = self.ring[p].flags;
+        let records = u64::from(self.ring[p].records);
         if flags & (has::CURRENT | has::ENCODER) != has::CURRENT | has::ENCODER {
+            self.counts.incomplete = self.counts.incomplete.saturating_add(records);
             self.issue(Issue::Gap {
                 first: index,
                 last: index,
@@ -548,6 +720,8 @@ impl FrameAssembler {
         }
         self.last_time = Some(time_ns);
         self.ring[p].frame.index = index;
+        self.counts.framed = self.counts.framed.saturating_add(records);
+        self.counts.frames = self.counts.frames.saturating_add(1);
         self.release_front(true);
     }
 }
@@ -891,5 +1065,236 @@ mod tests {
             assert_eq!(events, want, "seed {seed}, window {window}");
             assert_eq!(a.len, 0, "seed {seed}: slots left after the last event");
         }
+    }
+
+    /// One index drawn from the edge values of `u64` and around the previous one: 0, 1,
+    /// `u64::MAX` (and −1), 2^63 (±1), last ± 1, repeats, small and large jumps, random.
+    fn edge_index(rng: &mut Xorshift, last: u64) -> u64 {
+        match rng.below(16) {
+            0 => 0,
+            1 => 1,
+            2 => u64::MAX,
+            3 => u64::MAX - 1,
+            4 => 1 << 63,
+            5 => (1 << 63) + 1,
+            6 => (1 << 63) - 1,
+            7 => last,
+            8 => last.saturating_sub(1),
+            9 => last.saturating_sub(rng.below(100)),
+            10 => last.saturating_add(rng.below(DENSE_LIMIT * 2)),
+            11 => last.saturating_add(MAX_JUMP + rng.below(1000)),
+            12 => (rng.below(u64::MAX) << 1) ^ rng.below(2),
+            _ => last.saturating_add(1),
+        }
+    }
+
+    /// Seeded property test: arbitrary `u64` index sequences (edge values mixed with runs
+    /// of ordinary samples, restarts now and then) never panic (overflow checks are on in
+    /// the test profile), account for every record exactly once, release frames in
+    /// increasing index order within a run, and never wrap a count.
+    #[test]
+    fn arbitrary_index_sequences_keep_every_invariant() {
+        for seed in 1..=300u64 {
+            let mut rng = Xorshift(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1);
+            let window = 1 + rng.below(70);
+            let mut a = FrameAssembler::new(window);
+            let mut last = 0u64;
+            let mut pushed = 0u64;
+            let mut previous = AssemblyCounts::default();
+            let mut last_frame: Option<u64> = None;
+            let (mut frames, mut dups, mut late, mut nonfinite, mut rejected, mut restarts) =
+                (0u64, 0u64, 0u64, 0u64, 0u64, 0u64);
+            let mut take = |a: &mut FrameAssembler, last_frame: &mut Option<u64>| {
+                while let Some(e) = a.next_event() {
+                    match e {
+                        EventRef::Frame(f) => {
+                            assert!(
+                                last_frame.is_none_or(|l| f.index > l),
+                                "seed {seed}: frame {} after {last_frame:?}",
+                                f.index
+                            );
+                            *last_frame = Some(f.index);
+                            frames += 1;
+                        }
+                        EventRef::Issue(Issue::Restart { .. }) => {
+                            *last_frame = None;
+                            restarts += 1;
+                        }
+                        EventRef::Issue(Issue::Duplicate { .. }) => dups += 1,
+                        EventRef::Issue(Issue::Late { .. }) => late += 1,
+                        EventRef::Issue(Issue::NonFinite { .. }) => nonfinite += 1,
+                        EventRef::Issue(Issue::Rejected { .. }) => rejected += 1,
+                        EventRef::Issue(i @ Issue::Gap { .. }) => {
+                            let _ = i.to_string();
+                        }
+                        EventRef::Issue(_) => {}
+                    }
+                }
+            };
+            let n = 200 + rng.below(2000);
+            for r in 0..n {
+                // Mostly ordinary samples; edge values one record in eight.
+                let index = if rng.below(8) == 0 {
+                    edge_index(&mut rng, last)
+                } else {
+                    last.saturating_add(rng.below(3))
+                };
+                if rng.below(400) == 0 {
+                    a.restart(|| at("events", r));
+                }
+                let value = if rng.below(50) == 0 { f64::NAN } else { 1.0 };
+                let aux = [value; 3];
+                let signal = match rng.below(3) {
+                    0 => Signal::Current(value),
+                    1 => Signal::Encoder {
+                        position: value,
+                        velocity: 0.0,
+                    },
+                    _ => Signal::Aux(&aux),
+                };
+                a.push(index, index.wrapping_mul(1000), signal, at("r", r));
+                pushed += 1;
+                last = index;
+                if rng.below(3) == 0 {
+                    take(&mut a, &mut last_frame);
+                }
+                let c = a.counts();
+                assert_eq!(c.records, pushed, "seed {seed}");
+                assert_eq!(
+                    c.records,
+                    c.framed
+                        + c.incomplete
+                        + c.duplicates
+                        + c.late
+                        + c.non_finite
+                        + c.rejected
+                        + a.pending_records(),
+                    "seed {seed}, record {r}: {c:?}"
+                );
+                // Counts only grow (none wraps).
+                for (now, before) in [
+                    (c.framed, previous.framed),
+                    (c.incomplete, previous.incomplete),
+                    (c.duplicates, previous.duplicates),
+                    (c.late, previous.late),
+                    (c.non_finite, previous.non_finite),
+                    (c.rejected, previous.rejected),
+                    (c.frames, previous.frames),
+                    (c.restarts, previous.restarts),
+                ] {
+                    assert!(now >= before, "seed {seed}: {c:?} after {previous:?}");
+                }
+                previous = c;
+                assert!(a.ring.len() <= 1 << 16, "seed {seed}: ring {}", a.ring.len());
+            }
+            a.finish();
+            take(&mut a, &mut last_frame);
+            let c = a.counts();
+            assert_eq!(a.pending_records(), 0, "seed {seed}");
+            assert_eq!(
+                c.records,
+                c.framed + c.incomplete + c.duplicates + c.late + c.non_finite + c.rejected,
+                "seed {seed}: {c:?}"
+            );
+            assert_eq!(
+                (c.frames, c.duplicates, c.late, c.non_finite, c.rejected, c.restarts),
+                (frames, dups, late, nonfinite, rejected, restarts),
+                "seed {seed}: the counts are the events released"
+            );
+            assert!(c.framed >= 2 * c.frames, "seed {seed}: a frame has both signals");
+            assert_eq!(a.len, 0, "seed {seed}: slots left after the last event");
+        }
+    }
+
+    #[test]
+    fn the_last_index_there_is_is_released_and_nothing_follows_it() {
+        let mut a = FrameAssembler::new(4);
+        push_both(&mut a, u64::MAX - 1);
+        push_both(&mut a, u64::MAX);
+        push_both(&mut a, u64::MAX);
+        a.finish();
+        let ev = drain(&mut a);
+        let frames: Vec<u64> = ev
+            .iter()
+            .filter_map(|e| match e {
+                Event::Frame(f) => Some(f.index),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(frames, vec![u64::MAX - 1, u64::MAX]);
+        push_both(&mut a, u64::MAX);
+        a.finish();
+        assert!(drain(&mut a)
+            .iter()
+            .all(|e| matches!(e, Event::Issue(Issue::Late { .. }))));
+        let c = a.counts();
+        assert_eq!((c.framed, c.duplicates, c.late), (4, 2, 2));
+    }
+
+    /// A forged index far ahead (2^63, `u64::MAX`) is rejected, not adopted: the genuine
+    /// samples after it are all framed. A real jump (many records agreeing) is taken.
+    #[test]
+    fn implausible_jumps_are_rejected_unless_confirmed() {
+        let mut a = FrameAssembler::new(8);
+        for k in 0..100 {
+            push_both(&mut a, k);
+            if k == 50 {
+                push_both(&mut a, 1 << 63);
+                a.push(u64::MAX, 0, Signal::Current(1.0), at("cur", 999));
+            }
+        }
+        a.finish();
+        let ev = drain(&mut a);
+        let frames = ev.iter().filter(|e| matches!(e, Event::Frame(_))).count();
+        assert_eq!(frames, 100);
+        assert!(gaps_of(&ev).is_empty());
+        assert_eq!(a.counts().rejected, 3);
+        let text: Vec<String> = ev
+            .iter()
+            .filter_map(|e| match e {
+                Event::Issue(i) => Some(i.to_string()),
+                _ => None,
+            })
+            .collect();
+        assert!(
+            text[0].contains("sample 9223372036854775808 is implausibly far beyond sample 50"),
+            "{text:?}"
+        );
+        // A real jump: every record from then on agrees.
+        let far = 10 * MAX_JUMP;
+        for k in far..far + 100 {
+            push_both(&mut a, k);
+        }
+        a.finish();
+        let ev = drain(&mut a);
+        let frames = ev.iter().filter(|e| matches!(e, Event::Frame(_))).count();
+        assert_eq!(frames, 100 - JUMP_CONFIRM as usize / 2);
+        assert_eq!(a.counts().rejected, 3 + u64::from(JUMP_CONFIRM) - 1);
+    }
+
+    /// A rig restart releases the old run and takes the new one afresh: numbered from 0
+    /// again, its samples are neither duplicates nor late.
+    #[test]
+    fn a_restart_starts_the_index_sequence_afresh() {
+        let mut a = FrameAssembler::new(8);
+        assert!(!a.restart(|| at("events", 0)), "a run's own start is no restart");
+        for k in 0..50 {
+            push_both(&mut a, k);
+        }
+        assert!(a.restart(|| at("events", 100)));
+        for k in 0..50 {
+            push_both(&mut a, k);
+        }
+        a.finish();
+        let ev = drain(&mut a);
+        let frames = ev.iter().filter(|e| matches!(e, Event::Frame(_))).count();
+        assert_eq!(frames, 100);
+        let restart = ev
+            .iter()
+            .position(|e| matches!(e, Event::Issue(Issue::Restart { .. })))
+            .unwrap();
+        assert_eq!(restart, 50, "the restart comes after the first run's frames");
+        let c = a.counts();
+        assert_eq!((c.late, c.duplicates, c.restarts), (0, 0, 1));
     }
 }

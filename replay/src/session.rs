@@ -4,7 +4,16 @@
 //!
 //! Parameters: the pipeline coefficients logged by online control (`flexlab.pipeline`
 //! metadata) unless overridden by `--params`; without either, the design from the rig
-//! configuration stored in the file, with a warning.
+//! configuration stored in the file, with a warning. The metadata is found wherever it is in
+//! the file ([`SessionReader::all_metadata`]): a recorder started before the rig writes the
+//! rig's configuration after the first samples.
+//!
+//! A message that does not decode is skipped and counted, never more than it: the
+//! reader skips one whose stamp is not protobuf, the decoder one whose body is not (both
+//! are issues naming the channel and the message number). A `start` event of the rig after
+//! samples is a restart: the frames before it are released, and the next run — numbered on
+//! or from 0 again — is a new segment ([`FrameAssembler::restart`],
+//! [`ReplayEngine::start_run`]).
 
 use std::path::Path;
 
@@ -19,7 +28,9 @@ use flexlab_schemas::{
 use serde::{Deserialize, Serialize};
 
 use crate::engine::{EngineError, ReplayEngine, ReplaySummary, ReplayedSample};
-use crate::frames::{EstimateRef, EventRef, FrameAssembler, Issue, RecordRef, Signal};
+use crate::frames::{
+    AssemblyCounts, EstimateRef, EventRef, FrameAssembler, Issue, RecordRef, Signal,
+};
 
 /// Metadata record with the online pipeline's coefficients (`coefficients`: JSON).
 pub const PIPELINE_METADATA: &str = "flexlab.pipeline";
@@ -92,6 +103,13 @@ pub struct ReplayReport {
     /// or the rig's `start` event say so): the chain estimates were not judged against the
     /// auxiliary encoders, and [`ReplaySummary::masses`] counts no samples.
     pub chain_detached: bool,
+    /// Messages skipped because they do not decode (each one an issue naming it); the
+    /// rest of their chunk was replayed.
+    #[serde(default)]
+    pub undecodable: u64,
+    /// What became of every sample record (framed, incomplete, duplicate, late, rejected).
+    #[serde(default)]
+    pub records: AssemblyCounts,
 }
 
 impl ReplayReport {
@@ -110,6 +128,9 @@ struct Decoder {
     /// The record just decoded was the rig's `start` event saying the chain is detached
     /// ([`SessionEvent::says_chain_detached`]); taken by the caller.
     chain_detached: bool,
+    /// The record just decoded was a `start` event (a run of the rig begins); taken by the
+    /// caller.
+    start: bool,
 }
 
 /// Whether the experiment parameters (`flexlab.experiment` metadata) say the chain was
@@ -187,6 +208,7 @@ impl Decoder {
                 let e = SessionEvent::decode(payload)
                     .map_err(|e| format!("undecodable payload: {e}"))?;
                 self.chain_detached = e.says_chain_detached();
+                self.start = e.kind == "start";
                 return Ok(None);
             }
             Topic::Config => return Ok(None),
@@ -306,6 +328,7 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
         summary: ReplaySummary {
             frames: 0,
             segments: 0,
+            restarts: 0,
             verified_samples: 0,
             first_difference: None,
             masses: Vec::new(),
@@ -316,7 +339,11 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
         read_error: None,
         warnings: Vec::new(),
         chain_detached: false,
+        undecodable: 0,
+        records: AssemblyCounts::default(),
     };
+    // The metadata wherever it is in the file (the summary's index, or a first pass).
+    let all_metadata = reader.all_metadata()?;
     let mut decoder = Decoder::default();
     let mut step = 0.015;
     let mut drain = |assembler: &mut FrameAssembler,
@@ -333,8 +360,10 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
                     sink(&s);
                 }
                 EventRef::Issue(i) => {
-                    if let Issue::Gap { first, last } = i {
-                        report.gaps.push((first, last));
+                    match i {
+                        Issue::Gap { first, last } => report.gaps.push((first, last)),
+                        Issue::Restart { .. } => engine.start_run(),
+                        _ => {}
                     }
                     report.issue_count += 1;
                     if report.issues.len() < 100 {
@@ -360,11 +389,17 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
             Ok(Some(s)) => assembler.push_with(m.index, m.time_ns, s, at),
             // Not a sample (an event): the one place a detached chain is announced.
             Ok(None) => {
+                if std::mem::take(&mut decoder.start) {
+                    // A run begins: after samples, the rig restarted (the assembler marks
+                    // the place; the engine starts a new segment there).
+                    assembler.restart(at);
+                }
                 if std::mem::take(&mut decoder.chain_detached) {
                     chain_detached(report, engine, "the rig's start event");
                 }
             }
             Err(what) => {
+                report.undecodable += 1;
                 report.issue_count += 1;
                 if report.issues.len() < 100 {
                     report.issues.push(format!(
@@ -376,6 +411,25 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
             }
         }
     };
+    // Messages the reader skipped as undecodable, reported as they come.
+    let mut bad_seen = 0u64;
+    let note_bad = |reader: &SessionReader<R>, bad_seen: &mut u64, report: &mut ReplayReport| {
+        let count = reader.bad_message_count();
+        if count == *bad_seen {
+            return;
+        }
+        let kept = reader.bad_messages();
+        let from = usize::try_from(*bad_seen).unwrap_or(usize::MAX);
+        for e in kept.iter().skip(from) {
+            if report.issues.len() < 100 {
+                report.issues.push(format!("{e} (message skipped)"));
+            }
+        }
+        let new = count - *bad_seen;
+        report.undecodable = report.undecodable.saturating_add(new);
+        report.issue_count = report.issue_count.saturating_add(new);
+        *bad_seen = count;
+    };
     loop {
         if let Some(eng) = engine.as_mut() {
             match reader.next_view() {
@@ -385,6 +439,9 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
                     report.read_error = Some(format!("{e} — replayed what was readable before it"));
                     break;
                 }
+            }
+            if reader.bad_message_count() != bad_seen {
+                note_bad(&reader, &mut bad_seen, &mut report);
             }
             if assembler.has_events() {
                 drain(&mut assembler, eng, &mut report)?;
@@ -398,7 +455,14 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
             // Nothing was replayed: the read error is the whole answer.
             Some(Err(e)) => return Err(ReplayError::Read(e)),
         };
-        let (c, src) = coefficients(&file, reader.metadata(), opts, &mut report.warnings)?;
+        note_bad(&reader, &mut bad_seen, &mut report);
+        // Everything in the file, or (if that pass found nothing) what was read so far.
+        let md = if all_metadata.is_empty() {
+            reader.metadata()
+        } else {
+            &all_metadata
+        };
+        let (c, src) = coefficients(&file, md, opts, &mut report.warnings)?;
         report.params_source = src;
         if report.params_source == ParamsSource::Logged && c.numerics != NUMERICS_REVISION {
             report.warnings.push(format!(
@@ -409,7 +473,7 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
             ));
         }
         // Percentages refer to the session's step: the logged target, else the rig's.
-        let rig_target = meta_value(reader.metadata(), metadata::RIG, "toml")
+        let rig_target = meta_value(md, metadata::RIG, "toml")
             .and_then(|t| RigConfig::from_toml(t, &file).ok())
             .map(|c| c.target);
         step = [c.target, rig_target.unwrap_or(0.0), 0.015]
@@ -417,14 +481,14 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
             .find(|x| x.abs() > 0.0)
             .unwrap_or(0.015)
             .abs();
-        report.experiment = meta_value(reader.metadata(), EXPERIMENT_METADATA, "name").cloned();
+        report.experiment = meta_value(md, EXPERIMENT_METADATA, "name").cloned();
         let mut e =
             ReplayEngine::new(c, opts.convergence_time).map_err(|source| ReplayError::Engine {
                 file: file.clone(),
                 source,
             })?;
         e.set_verify(report.params_source == ParamsSource::Logged);
-        if plan_says_detached(reader.metadata()) {
+        if plan_says_detached(md) {
             chain_detached(
                 &mut report,
                 &mut e,
@@ -436,6 +500,7 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
         drain(&mut assembler, &mut e, &mut report)?;
         engine = Some(e);
     }
+    note_bad(&reader, &mut bad_seen, &mut report);
     let Some(mut eng) = engine else {
         return Err(ReplayError::Params {
             file,
@@ -444,6 +509,7 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
     };
     assembler.finish();
     drain(&mut assembler, &mut eng, &mut report)?;
+    report.records = assembler.counts();
     for d in reader.damaged() {
         report.issue_count += 1;
         report
@@ -532,9 +598,24 @@ pub fn read_run(path: &Path) -> Result<RecordedRun, ReplayError> {
                     }
                 }
             }
+            Topic::Events => {
+                let _ = decoder.signal(m.topic(), m.body);
+                if std::mem::take(&mut decoder.start) && assembler.restart(|| at.clone()) {
+                    return Err(ReplayError::Params {
+                        file,
+                        what: format!(
+                            "the rig restarted ({at}): identification needs one run of the \
+                             rig; split the file"
+                        ),
+                    });
+                }
+            }
             _ => {}
         }
         take(&mut assembler, &mut run);
+    }
+    for e in reader.bad_messages() {
+        run.issues.push(format!("{e} (message skipped)"));
     }
     assembler.finish();
     take(&mut assembler, &mut run);

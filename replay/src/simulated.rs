@@ -53,6 +53,9 @@ pub struct SimulatedSession<'h> {
     /// Edits sample `k`'s estimate after the pipeline computed it and before it is logged
     /// (a flipped bit, say); the controller itself is unaffected.
     tamper: Option<Tamper<'h>>,
+    /// A rig restart: after this many samples a new rig (and controller) starts, numbering
+    /// from the given index (see [`SimulatedSession::restart_after`]).
+    restart: Option<(u64, u64)>,
 }
 
 impl<'h> SimulatedSession<'h> {
@@ -72,7 +75,18 @@ impl<'h> SimulatedSession<'h> {
             tweak: None,
             set_point: None,
             tamper: None,
+            restart: None,
         }
+    }
+
+    /// A rig restarted mid-session, as the rig node does it: its `start` event
+    /// (`start_index=0`) before the first sample; after `samples` samples a second `start`
+    /// event (`start_index=<start_index>`), then a new rig and a new controller (at rest at
+    /// the first encoder position unless the run starts at 0) numbering from `start_index`
+    /// — on from the first run, or from 0 again. Sample times are `index·ts` (+ offset).
+    pub fn restart_after(mut self, samples: u64, start_index: u64) -> Self {
+        self.restart = Some((samples, start_index));
+        self
     }
 
     /// Change the logged coefficients before they are written.
@@ -114,12 +128,36 @@ impl<'h> SimulatedSession<'h> {
         let mut rig = Rig::new(cfg, RigOptions::default())?;
         let ts_ns = (cfg.ts * 1e9).round() as u64;
         let mut estimate = Vec::new();
+        let start = |log: &mut SessionLog, index: u64| {
+            let t = index.saturating_mul(ts_ns);
+            let detail = format!("rig={} pace=fast input=command/current start_index={index} chain=attached calibration_mass=0", cfg.name);
+            log.event(t, index, t, "start", &detail)
+        };
+        // The first index of the current run, and where the run began (in samples).
+        let (mut first, mut began) = (0u64, 0u64);
+        if self.restart.is_some() {
+            start(&mut log, 0)?;
+        }
         for k in 0..samples {
+            if let Some((after, start_index)) = self.restart.filter(|&(a, _)| a == k && k > 0) {
+                start(&mut log, start_index)?;
+                rig = Rig::new(cfg, RigOptions::default())?;
+                pipe = design.pipeline(LawKind::Lqr, cfg.target)?;
+                if start_index != 0 {
+                    pipe.restart_at(rig.frame().actuator.position);
+                }
+                (first, began) = (start_index, after);
+            }
             if let Some(r) = self.set_point.as_mut().and_then(|f| f(k)) {
                 pipe.set_target(r);
                 log.set_target(r);
             }
-            let frame = rig.frame().clone();
+            let mut frame = rig.frame().clone();
+            if self.restart.is_some() {
+                // Numbered as the rig node numbers a run (`start_index + k`, time `index·ts`).
+                frame.actuator.index = first.saturating_add(k - began);
+                frame.actuator.time_ns = frame.actuator.index.saturating_mul(ts_ns);
+            }
             let out = pipe.step(&frame.actuator);
             estimate.clear();
             estimate.extend_from_slice(pipe.estimate());
@@ -128,7 +166,11 @@ impl<'h> SimulatedSession<'h> {
             }
             log.sample(
                 &frame,
-                k * ts_ns + self.time_offset_ns,
+                if self.restart.is_some() {
+                    frame.actuator.time_ns
+                } else {
+                    k * ts_ns
+                } + self.time_offset_ns,
                 Some((&out, &estimate, "lqr")),
                 Some((out.command.current, out.command.saturated)),
             )?;
