@@ -12,11 +12,12 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Args;
-use flexlab_recorder::{metadata, ChannelGaps, GapTracker, ReadError, SessionReader, Topic};
+use flexlab_recorder::{
+    metadata, ChannelGaps, GapTracker, ReadError, RecordedMessage, SessionReader, Topic,
+};
 use flexlab_schemas::{
     ActuatorEncoder, AuxEncoders, ControllerEstimate, CurrentCommand, MotorCurrent, SessionEvent,
 };
-use prost::Message;
 use serde::Serialize;
 
 #[derive(Debug, Args)]
@@ -42,6 +43,12 @@ struct ChannelStats {
     /// Messages that do not decode (skipped, not counted in `messages`).
     undecodable: u64,
     gaps: Vec<(u64, u64)>,
+    /// For the rate: the previous sample time of the current run, and the time and number
+    /// of the steps forward (a restart or time going backwards is no step).
+    #[serde(skip)]
+    previous_ns: Option<u64>,
+    #[serde(skip)]
+    steps: (u64, u64),
 }
 
 #[derive(Debug, Serialize)]
@@ -61,17 +68,18 @@ struct Inspection {
     metadata: BTreeMap<String, BTreeMap<String, String>>,
 }
 
-/// Whether `payload` decodes as its topic's message.
-fn decode_error(topic: Topic, payload: &[u8]) -> Option<prost::DecodeError> {
-    match topic {
-        Topic::ActuatorCurrent => MotorCurrent::decode(payload).err(),
-        Topic::ActuatorEncoder => ActuatorEncoder::decode(payload).err(),
-        Topic::AuxEncoders => AuxEncoders::decode(payload).err(),
-        Topic::CommandCurrent => CurrentCommand::decode(payload).err(),
-        Topic::ControllerEstimate => ControllerEstimate::decode(payload).err(),
-        Topic::Events => SessionEvent::decode(payload).err(),
+/// Why a message does not decode as its topic's message, if it does not.
+fn decode_error(m: &RecordedMessage) -> Option<String> {
+    let e = match m.topic() {
+        Topic::ActuatorCurrent => m.decode::<MotorCurrent>().err(),
+        Topic::ActuatorEncoder => m.decode::<ActuatorEncoder>().err(),
+        Topic::AuxEncoders => m.decode::<AuxEncoders>().err(),
+        Topic::CommandCurrent => m.decode::<CurrentCommand>().err(),
+        Topic::ControllerEstimate => m.decode::<ControllerEstimate>().err(),
+        Topic::Events => m.decode::<SessionEvent>().err(),
         _ => None,
-    }
+    };
+    e.map(|e| e.to_string())
 }
 
 /// Index accounting per channel, run by run (a rig restart closes a run).
@@ -124,7 +132,7 @@ pub fn run(cmd: InspectCmd) -> anyhow::Result<ExitCode> {
         if s.schema.is_empty() {
             s.schema = m.channel.schema.clone();
         }
-        if let Some(e) = decode_error(m.topic(), &m.payload) {
+        if let Some(e) = decode_error(&m) {
             s.undecodable += 1;
             undecodable += 1;
             if undecodable_first.len() < 20 {
@@ -140,13 +148,20 @@ pub fn run(cmd: InspectCmd) -> anyhow::Result<ExitCode> {
         s.last_index = Some(m.index);
         s.first_time_ns.get_or_insert(m.time_ns);
         s.last_time_ns = Some(m.time_ns);
+        if let Some(dt) = s.previous_ns.and_then(|p| m.time_ns.checked_sub(p)) {
+            s.steps = (s.steps.0.saturating_add(dt), s.steps.1 + 1);
+        }
+        s.previous_ns = Some(m.time_ns);
         let per_sample = m.channel.topic.is_per_sample();
         if m.topic() == Topic::Events
             && runs.samples
-            && SessionEvent::decode(m.payload.as_slice()).is_ok_and(|e| e.kind == "start")
+            && m.decode::<SessionEvent>().is_ok_and(|e| e.kind == "start")
         {
             // The rig restarted: a new run of every channel begins with its start event.
             runs.restart();
+            for s in stats.values_mut() {
+                s.previous_ns = None;
+            }
         }
         runs.samples |= per_sample;
         let tracker = runs.current.entry(key).or_insert_with(|| {
@@ -180,10 +195,9 @@ pub fn run(cmd: InspectCmd) -> anyhow::Result<ExitCode> {
                         .flat_map(|seg| seg.missing.iter().map(|g| (g.first, g.last))),
                 );
             }
-            if let (Some(a), Some(b)) = (s.first_time_ns, s.last_time_ns) {
-                if b > a && s.messages > 1 {
-                    s.rate_hz = (s.messages - 1) as f64 / ((b - a) as f64 * 1e-9);
-                }
+            let (span_ns, steps) = s.steps;
+            if span_ns > 0 {
+                s.rate_hz = steps as f64 / (span_ns as f64 * 1e-9);
             }
         }
     }

@@ -20,12 +20,29 @@ fn good(path: &Path, samples: u64) -> Res<()> {
     Ok(())
 }
 
+/// One sample's records: (index, time, current, position, velocity).
+type Edit = Vec<(u64, u64, f64, f64, f64)>;
+
 /// A rig session written record by record, with `edit` deciding each sample's values.
-fn raw(path: &Path, samples: u64, edit: impl Fn(u64) -> Vec<(u64, u64, f64, f64, f64)>) -> Res<()> {
+fn raw(path: &Path, samples: u64, edit: impl Fn(u64) -> Edit) -> Res<()> {
+    raw_hooked(path, samples, true, edit, |_, _| Ok(()))
+}
+
+/// [`raw`], the rig configuration in the header metadata if `config_first`, and `hook`
+/// called after each sample's records (to write more: foreign messages, late metadata).
+fn raw_hooked(
+    path: &Path,
+    samples: u64,
+    config_first: bool,
+    edit: impl Fn(u64) -> Edit,
+    hook: impl Fn(u64, &mut SessionWriter) -> Res<()>,
+) -> Res<()> {
     let cfg = RigConfig::lab();
     let mut info = SessionInfo::new("corpus", 0);
     info.rig_id = Some("lab1".into());
-    info.rig_config_toml = Some(cfg.to_toml());
+    if config_first {
+        info.rig_config_toml = Some(cfg.to_toml());
+    }
     let mut w = SessionWriter::create(path, info)?;
     let mut buf = Vec::new();
     for k in 0..samples {
@@ -51,8 +68,20 @@ fn raw(path: &Path, samples: u64, edit: impl Fn(u64) -> Vec<(u64, u64, f64, f64,
                 &buf,
             )?;
         }
+        hook(k, &mut w)?;
     }
     w.finish()?;
+    Ok(())
+}
+
+/// Both actuator messages of a sample, as a forger would write them at `index`.
+fn forged(w: &mut SessionWriter, index: u64, time_ns: u64) -> Res<()> {
+    let mut buf = Vec::new();
+    MotorCurrent::new(index, time_ns, 9.0).encode(&mut buf)?;
+    w.write(Topic::ActuatorCurrent, "lab1", time_ns, time_ns, index, &buf)?;
+    buf.clear();
+    ActuatorEncoder::new(index, time_ns, 9.0, 9.0).encode(&mut buf)?;
+    w.write(Topic::ActuatorEncoder, "lab1", time_ns, time_ns, index, &buf)?;
     Ok(())
 }
 
@@ -148,6 +177,71 @@ fn main() -> Res<()> {
             w.write(Topic::ActuatorCurrent, "lab1", k, k * 1_000_000, k, &buf)?;
         }
         w.finish()?;
+    }
+    // Two messages that do not decode among genuine ones (a foreign writer, or a recorder
+    // from before undecodable messages were quarantined): after sample 150 a payload whose
+    // stamp is not protobuf (message 302), after sample 200 a current whose body is cut
+    // (message 403). Each costs itself only: all 300 samples replay.
+    raw_hooked(
+        &dir.join("undecodable-message.mcap"),
+        300,
+        true,
+        |k| vec![(k, k * 1_000_000, 0.0, 0.0, 0.0)],
+        |k, w| {
+            let t = k * 1_000_000;
+            match k {
+                150 => w.write(Topic::ActuatorCurrent, "lab1", t, t, k, &[0xff; 4])?,
+                200 => {
+                    let mut buf = Vec::new();
+                    MotorCurrent::new(k, t, 1.0).encode(&mut buf)?;
+                    buf.extend([0x1a, 0x7f]);
+                    w.write(Topic::ActuatorCurrent, "lab1", t, t, k, &buf)?;
+                }
+                _ => {}
+            }
+            Ok(())
+        },
+    )?;
+    // The rig configuration and the experiment recorded after the first samples (the
+    // recorder started before the rig): replay finds them.
+    raw_hooked(
+        &dir.join("late-metadata.mcap"),
+        300,
+        false,
+        |k| vec![(k, k * 1_000_000, 0.0, 0.0, 0.0)],
+        |k, w| {
+            if k == 20 {
+                w.set_rig_config(&RigConfig::lab().to_toml())?;
+                let exp = [
+                    ("name".to_string(), "late".to_string()),
+                    ("parameters".to_string(), "{}".to_string()),
+                ];
+                w.write_raw_metadata("flexlab.experiment", exp.into())?;
+            }
+            Ok(())
+        },
+    )?;
+    // Forged samples far ahead (2^63, then u64::MAX) after sample 100: rejected, never
+    // adopted; every genuine sample replays.
+    raw_hooked(
+        &dir.join("forged-index.mcap"),
+        300,
+        true,
+        |k| vec![(k, k * 1_000_000, 0.0, 0.0, 0.0)],
+        |k, w| {
+            if k == 100 {
+                forged(w, 1 << 63, k * 1_000_000)?;
+                forged(w, u64::MAX, k * 1_000_000)?;
+            }
+            Ok(())
+        },
+    )?;
+    // A rig restarted after 200 samples (its `start` events), numbering on (200, 201, …)
+    // or from 0 again: two segments, nothing spliced, nothing late.
+    for (name, start_index) in [("restart-numbered-on.mcap", 200), ("restart-from-zero.mcap", 0)] {
+        let mut session = SimulatedSession::lab("lab1", "corpus").restart_after(200, start_index);
+        session.info.options.chunk_max_span_ns = 20_000_000;
+        session.write(&dir.join(name), 400)?;
     }
     println!("corpus written to {}", dir.display());
     Ok(())

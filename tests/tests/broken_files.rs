@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 
-use flexlab_replay::session::{replay_file, ReplayOptions};
+use flexlab_replay::session::{replay_file, ParamsSource, ReplayOptions};
 
 fn corpus(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -102,4 +102,66 @@ fn bad_values_are_warnings_naming_channel_and_record() {
     assert_eq!(dups, 10, "5 samples × 2 channels");
     assert_eq!(r.gaps, vec![(200, 219)]);
     assert_eq!(r.summary.frames, 280);
+}
+
+#[test]
+fn an_undecodable_message_costs_only_itself() {
+    let r = replay_file(&corpus("undecodable-message.mcap"), &opts(), |_| {}).unwrap();
+    assert_eq!(r.summary.frames, 300, "{:?}", r.issues);
+    assert!(r.gaps.is_empty() && r.read_error.is_none(), "{r:?}");
+    assert_eq!(r.undecodable, 2);
+    let text = r.issues.join("\n");
+    assert!(
+        text.contains("channel flexlab/lab1/actuator/current, message 302")
+            && text.contains("undecodable message, skipped"),
+        "{text}"
+    );
+    assert!(
+        text.contains("channel flexlab/lab1/actuator/current, record 403: undecodable payload"),
+        "{text}"
+    );
+}
+
+#[test]
+fn metadata_after_the_first_samples_is_found() {
+    let r = replay_file(&corpus("late-metadata.mcap"), &opts(), |_| {}).unwrap();
+    assert_eq!(r.params_source, ParamsSource::RigConfiguration);
+    assert_eq!(r.experiment.as_deref(), Some("late"));
+    assert_eq!(r.summary.frames, 300);
+}
+
+#[test]
+fn forged_indexes_far_ahead_are_rejected_not_adopted() {
+    let r = replay_file(&corpus("forged-index.mcap"), &opts(), |_| {}).unwrap();
+    assert_eq!(r.summary.frames, 300);
+    assert_eq!(r.summary.segments, 1);
+    assert!(r.gaps.is_empty(), "{:?}", r.gaps);
+    assert_eq!(r.records.rejected, 4);
+    assert!(
+        r.issues[0].contains(
+            "sample 9223372036854775808 is implausibly far beyond sample 100 (more than \
+             4294967296 samples ahead): rejected (channel flexlab/lab1/actuator/current, record 202)"
+        ),
+        "{:?}",
+        r.issues
+    );
+}
+
+#[test]
+fn a_restarted_rig_is_two_segments_never_spliced() {
+    for name in ["restart-numbered-on.mcap", "restart-from-zero.mcap"] {
+        let r = replay_file(&corpus(name), &opts(), |_| {}).unwrap();
+        assert_eq!(r.summary.frames, 400, "{name}: {:?}", r.issues);
+        assert_eq!((r.summary.segments, r.summary.restarts), (2, 1), "{name}");
+        assert!(r.summary.first_difference.is_none(), "{name}");
+        assert_eq!(r.issues.len(), 1, "{name}: {:?}", r.issues);
+        assert!(
+            r.issues[0].contains(
+                "the rig restarted (channel flexlab/lab1/events, record 1001): a new run and \
+                 segment begin, nothing spliced"
+            ),
+            "{name}: {:?}",
+            r.issues
+        );
+    }
 }
