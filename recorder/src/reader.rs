@@ -1280,6 +1280,10 @@ pub struct Session {
     pub finished: bool,
     /// Chunks read.
     pub chunks: u64,
+    /// Messages skipped because they do not decode (the first [`MAX_BAD_KEPT`], each
+    /// naming its channel and place), and how many there were.
+    pub skipped: Vec<String>,
+    pub skipped_count: u64,
 }
 
 impl Session {
@@ -1348,7 +1352,8 @@ impl Session {
 
 /// Read a whole session. Accepts a file without summary (the recorder was killed) as long
 /// as it ends on a record boundary; a truncated or damaged file is an error naming where
-/// (use [`crate::recover`] to keep what is readable).
+/// (use [`crate::recover`] to keep what is readable). A message that does not decode is
+/// not damage: it is skipped and listed in [`Session::skipped`].
 pub fn read_session(path: impl AsRef<Path>) -> Result<Session, ReadError> {
     let mut reader = SessionReader::open(path)?;
     let mut messages = Vec::new();
@@ -1362,5 +1367,7 @@ pub fn read_session(path: impl AsRef<Path>) -> Result<Session, ReadError> {
         metadata: reader.st.metadata,
         finished: reader.st.finished,
         chunks: reader.st.chunks,
+        skipped: reader.st.bad.iter().map(|e| e.to_string()).collect(),
+        skipped_count: reader.st.bad_count,
     })
 }

@@ -479,9 +479,13 @@ fn bad_payload_names_channel_and_message() {
         &[0x08],
     )
     .expect("write");
+    synthetic::write_samples(&mut w, RIG, 22..30).expect("write");
     w.finish().expect("finish");
-    let err = read_session(&path).expect_err("bad payload");
-    let msg = err.to_string();
+    // Skipped alone, named; the rest of its chunk is read.
+    let s = read_session(&path).expect("one bad message is no damage");
+    assert_eq!(s.skipped_count, 1);
+    assert_eq!(s.messages_on(Topic::ActuatorEncoder).count(), 28);
+    let msg = s.skipped[0].clone();
     assert!(
         msg.contains("channel flexlab/lab1/actuator/encoder, message 101, record "),
         "{msg}"
