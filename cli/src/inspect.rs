@@ -155,7 +155,8 @@ pub fn run(cmd: InspectCmd) -> anyhow::Result<ExitCode> {
         let per_sample = m.channel.topic.is_per_sample();
         if m.topic() == Topic::Events
             && runs.samples
-            && m.decode::<SessionEvent>().is_ok_and(|e| e.kind == "start")
+            && m.decode::<SessionEvent>()
+                .is_ok_and(|e| flexlab_replay::session::is_rig_start(&e))
         {
             // The rig restarted: a new run of every channel begins with its start event.
             runs.restart();

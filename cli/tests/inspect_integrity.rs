@@ -29,7 +29,10 @@ fn an_undecodable_message_does_not_make_a_file_incomplete() {
         .unwrap();
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let cur = &v["channels"]["flexlab/lab1/actuator/current"];
-    assert_eq!((cur["messages"].as_u64(), cur["undecodable"].as_u64()), (Some(300), Some(2)));
+    assert_eq!(
+        (cur["messages"].as_u64(), cur["undecodable"].as_u64()),
+        (Some(300), Some(2))
+    );
     assert_eq!(cur["missing"], 0);
     assert_eq!(cur["duplicates"], 0);
     // Replay: every sample, exit 0, the skipped messages named.
@@ -40,7 +43,10 @@ fn an_undecodable_message_does_not_make_a_file_incomplete() {
         .unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(0), "{err}");
-    assert!(err.contains("message 302") && err.contains("undecodable"), "{err}");
+    assert!(
+        err.contains("message 302") && err.contains("undecodable"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -59,12 +65,23 @@ fn a_restart_is_counted_as_a_restart_not_as_duplicates() {
         assert_eq!(c["missing"], 0, "{key}");
     }
     let enc = &v["channels"]["flexlab/lab1/actuator/encoder"];
-    assert!((enc["rate_hz"].as_f64().unwrap() - 1000.0).abs() < 1.0, "{enc}");
-    let out = flexlab().arg("replay").arg("--verify").arg(&f).output().unwrap();
+    assert!(
+        (enc["rate_hz"].as_f64().unwrap() - 1000.0).abs() < 1.0,
+        "{enc}"
+    );
+    let out = flexlab()
+        .arg("replay")
+        .arg("--verify")
+        .arg(&f)
+        .output()
+        .unwrap();
     let table = String::from_utf8_lossy(&out.stdout);
     assert_eq!(out.status.code(), Some(0), "{table}");
     let header = table.lines().next().unwrap();
-    assert!(header.contains("segs") && header.contains("restarts"), "{header}");
+    assert!(
+        header.contains("segs") && header.contains("restarts"),
+        "{header}"
+    );
     let row: Vec<&str> = table.lines().nth(1).unwrap().split_whitespace().collect();
     // session, samples, gaps, segments, restarts
     assert_eq!(&row[1..5], ["400", "0", "2", "1"], "{table}");

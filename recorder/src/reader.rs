@@ -472,7 +472,8 @@ impl<R: Read + Seek> SessionReader<R> {
         let footer_at = len.checked_sub(8 + FOOTER)?;
         let mut tail = [0u8; (FOOTER + 8) as usize];
         self.src.seek(SeekFrom::Start(footer_at)).ok()?;
-        if read_up_to(&mut self.src, &mut tail).ok()? != tail.len() || &tail[FOOTER as usize..] != MAGIC
+        if read_up_to(&mut self.src, &mut tail).ok()? != tail.len()
+            || &tail[FOOTER as usize..] != MAGIC
         {
             return None;
         }
@@ -510,7 +511,7 @@ impl<R: Read + Seek> SessionReader<R> {
         let mut out = Vec::with_capacity(places.len());
         let mut record = Vec::new();
         for (offset, length) in places {
-            if length < 9 || length > MAX_CHUNK_BYTES || offset.checked_add(length)? > footer_at {
+            if !(9..=MAX_CHUNK_BYTES).contains(&length) || offset.checked_add(length)? > footer_at {
                 return None;
             }
             record.resize(usize::try_from(length).ok()?, 0);
@@ -554,10 +555,7 @@ impl<R: Read + Seek> SessionReader<R> {
                         0
                     } else {
                         let buf = lin.insert(want);
-                        match read_up_to(&mut self.src, buf) {
-                            Ok(n) => n,
-                            Err(_) => 0,
-                        }
+                        read_up_to(&mut self.src, buf).unwrap_or_default()
                     };
                     pos = pos.saturating_add(n as u64);
                     lin.notify_read(n);

@@ -170,13 +170,13 @@ pub fn recover(
         rec.insert(format!("skipped_chunk_{i}"), s.clone());
     }
     let skipped_messages = reader.bad_message_count();
-    let skipped_message_errors: Vec<String> =
-        reader.bad_messages().iter().map(|e| e.to_string()).collect();
+    let skipped_message_errors: Vec<String> = reader
+        .bad_messages()
+        .iter()
+        .map(|e| e.to_string())
+        .collect();
     if skipped_messages > 0 {
-        rec.insert(
-            "skipped_messages".to_string(),
-            skipped_messages.to_string(),
-        );
+        rec.insert("skipped_messages".to_string(), skipped_messages.to_string());
         for (i, s) in skipped_message_errors.iter().enumerate() {
             rec.insert(format!("skipped_message_{i}"), s.clone());
         }

@@ -78,10 +78,24 @@ fn raw_hooked(
 fn forged(w: &mut SessionWriter, index: u64, time_ns: u64) -> Res<()> {
     let mut buf = Vec::new();
     MotorCurrent::new(index, time_ns, 9.0).encode(&mut buf)?;
-    w.write(Topic::ActuatorCurrent, "lab1", time_ns, time_ns, index, &buf)?;
+    w.write(
+        Topic::ActuatorCurrent,
+        "lab1",
+        time_ns,
+        time_ns,
+        index,
+        &buf,
+    )?;
     buf.clear();
     ActuatorEncoder::new(index, time_ns, 9.0, 9.0).encode(&mut buf)?;
-    w.write(Topic::ActuatorEncoder, "lab1", time_ns, time_ns, index, &buf)?;
+    w.write(
+        Topic::ActuatorEncoder,
+        "lab1",
+        time_ns,
+        time_ns,
+        index,
+        &buf,
+    )?;
     Ok(())
 }
 
@@ -238,7 +252,10 @@ fn main() -> Res<()> {
     )?;
     // A rig restarted after 200 samples (its `start` events), numbering on (200, 201, …)
     // or from 0 again: two segments, nothing spliced, nothing late.
-    for (name, start_index) in [("restart-numbered-on.mcap", 200), ("restart-from-zero.mcap", 0)] {
+    for (name, start_index) in [
+        ("restart-numbered-on.mcap", 200),
+        ("restart-from-zero.mcap", 0),
+    ] {
         let mut session = SimulatedSession::lab("lab1", "corpus").restart_after(200, start_index);
         session.info.options.chunk_max_span_ns = 20_000_000;
         session.write(&dir.join(name), 400)?;

@@ -235,7 +235,7 @@ impl ReplayEngine {
                     diff(&|| format!("state[{j}]"), *a, *b);
                 }
             }
-            self.verified += 1;
+            self.verified = self.verified.saturating_add(1);
         }
         if let Some((current, _)) = frame.command.filter(|_| self.verify) {
             if self.first_difference.is_none()
@@ -256,7 +256,7 @@ impl ReplayEngine {
             {
                 for (j, acc) in self.masses.iter_mut().enumerate() {
                     let e = aux[j] - est[j + 1];
-                    acc.count += 1;
+                    acc.count = acc.count.saturating_add(1);
                     acc.max = acc.max.max(e.abs());
                     acc.sum_sq += e * e;
                 }

@@ -129,7 +129,11 @@ pub enum Issue {
     },
     /// A record implausibly far beyond the highest accepted sample (more than
     /// [`MAX_JUMP`] samples): rejected, not adopted.
-    Rejected { index: u64, after: u64, at: RecordRef },
+    Rejected {
+        index: u64,
+        after: u64,
+        at: RecordRef,
+    },
     /// The rig restarted (its `start` event): what came before was released, and the next
     /// frame begins a new run and a new segment.
     Restart { at: RecordRef },
@@ -1185,7 +1189,11 @@ mod tests {
                     assert!(now >= before, "seed {seed}: {c:?} after {previous:?}");
                 }
                 previous = c;
-                assert!(a.ring.len() <= 1 << 16, "seed {seed}: ring {}", a.ring.len());
+                assert!(
+                    a.ring.len() <= 1 << 16,
+                    "seed {seed}: ring {}",
+                    a.ring.len()
+                );
             }
             a.finish();
             take(&mut a, &mut last_frame);
@@ -1197,11 +1205,21 @@ mod tests {
                 "seed {seed}: {c:?}"
             );
             assert_eq!(
-                (c.frames, c.duplicates, c.late, c.non_finite, c.rejected, c.restarts),
+                (
+                    c.frames,
+                    c.duplicates,
+                    c.late,
+                    c.non_finite,
+                    c.rejected,
+                    c.restarts
+                ),
                 (frames, dups, late, nonfinite, rejected, restarts),
                 "seed {seed}: the counts are the events released"
             );
-            assert!(c.framed >= 2 * c.frames, "seed {seed}: a frame has both signals");
+            assert!(
+                c.framed >= 2 * c.frames,
+                "seed {seed}: a frame has both signals"
+            );
             assert_eq!(a.len, 0, "seed {seed}: slots left after the last event");
         }
     }
@@ -1277,7 +1295,10 @@ mod tests {
     #[test]
     fn a_restart_starts_the_index_sequence_afresh() {
         let mut a = FrameAssembler::new(8);
-        assert!(!a.restart(|| at("events", 0)), "a run's own start is no restart");
+        assert!(
+            !a.restart(|| at("events", 0)),
+            "a run's own start is no restart"
+        );
         for k in 0..50 {
             push_both(&mut a, k);
         }
@@ -1293,7 +1314,10 @@ mod tests {
             .iter()
             .position(|e| matches!(e, Event::Issue(Issue::Restart { .. })))
             .unwrap();
-        assert_eq!(restart, 50, "the restart comes after the first run's frames");
+        assert_eq!(
+            restart, 50,
+            "the restart comes after the first run's frames"
+        );
         let c = a.counts();
         assert_eq!((c.late, c.duplicates, c.restarts), (0, 0, 1));
     }

@@ -10,8 +10,8 @@
 //!
 //! A message that does not decode is skipped and counted, never more than it: the
 //! reader skips one whose stamp is not protobuf, the decoder one whose body is not (both
-//! are issues naming the channel and the message number). A `start` event of the rig after
-//! samples is a restart: the frames before it are released, and the next run — numbered on
+//! are issues naming the channel and the message number). A rig's `start` event
+//! ([`is_rig_start`]) after samples is a restart: the frames before it are released, and the next run — numbered on
 //! or from 0 again — is a new segment ([`FrameAssembler::restart`],
 //! [`ReplayEngine::start_run`]).
 
@@ -36,6 +36,16 @@ use crate::frames::{
 pub const PIPELINE_METADATA: &str = "flexlab.pipeline";
 /// Metadata record naming the experiment (`name`, `parameters` JSON).
 pub const EXPERIMENT_METADATA: &str = "flexlab.experiment";
+
+/// Whether `e` is a rig's `start` event: kind `start` with a `start_index=<n>` word in its
+/// detail, as the rig node sends it when a run begins. A controller's or an experiment's
+/// own `start` event (`controller=…`, `experiment=…`) is not: they start on a running rig.
+pub fn is_rig_start(e: &SessionEvent) -> bool {
+    e.kind == "start"
+        && e.detail
+            .split_whitespace()
+            .any(|w| w.starts_with("start_index="))
+}
 
 /// Errors that stop a replay before it produced anything useful.
 #[derive(Debug, thiserror::Error)]
@@ -128,8 +138,8 @@ struct Decoder {
     /// The record just decoded was the rig's `start` event saying the chain is detached
     /// ([`SessionEvent::says_chain_detached`]); taken by the caller.
     chain_detached: bool,
-    /// The record just decoded was a `start` event (a run of the rig begins); taken by the
-    /// caller.
+    /// The record just decoded was a rig's `start` event ([`is_rig_start`]: a run of the
+    /// rig begins); taken by the caller.
     start: bool,
 }
 
@@ -208,7 +218,7 @@ impl Decoder {
                 let e = SessionEvent::decode(payload)
                     .map_err(|e| format!("undecodable payload: {e}"))?;
                 self.chain_detached = e.says_chain_detached();
-                self.start = e.kind == "start";
+                self.start = is_rig_start(&e);
                 return Ok(None);
             }
             Topic::Config => return Ok(None),

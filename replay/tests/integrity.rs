@@ -9,7 +9,7 @@ use flexlab_replay::session::{
     replay_file, ParamsSource, ReplayOptions, EXPERIMENT_METADATA, PIPELINE_METADATA,
 };
 use flexlab_replay::simulated::SimulatedSession;
-use flexlab_schemas::{MotorCurrent, Topic};
+use flexlab_schemas::{MotorCurrent, SessionEvent, Topic};
 use prost::Message;
 
 fn temp(name: &str) -> PathBuf {
@@ -115,6 +115,27 @@ fn all_metadata_leaves_the_reading_position_alone() {
     rewrite_late(&good, &late, 100, |_, _| {});
     let torn = temp("pos-torn");
     without_summary(&late, &torn);
+    // The framing broken before the late metadata (the first chunk's length made absurd):
+    // a pass front to back stops there, the summary's metadata index still finds it all.
+    let broken = temp("pos-broken");
+    {
+        let mut bytes = std::fs::read(&late).unwrap();
+        let mut pos = 8;
+        while bytes[pos] != 0x06 {
+            let len = u64::from_le_bytes(bytes[pos + 1..pos + 9].try_into().unwrap());
+            pos += 9 + len as usize;
+        }
+        bytes[pos + 1..pos + 9].copy_from_slice(&(u64::MAX / 2).to_le_bytes());
+        std::fs::write(&broken, &bytes).unwrap();
+        let mut reader = SessionReader::open(&broken).unwrap();
+        let names: Vec<String> = reader
+            .all_metadata()
+            .unwrap()
+            .into_iter()
+            .map(|m| m.name)
+            .collect();
+        assert!(names.iter().any(|n| n == PIPELINE_METADATA), "{names:?}");
+    }
     for path in [&late, &torn] {
         let mut reader = SessionReader::open(path).unwrap();
         let first = reader.next().unwrap().unwrap();
@@ -128,7 +149,10 @@ fn all_metadata_leaves_the_reading_position_alone() {
             assert!(names.iter().any(|n| n == want), "{path:?}: {names:?}");
         }
         assert!(
-            reader.metadata().iter().all(|m| m.name != PIPELINE_METADATA),
+            reader
+                .metadata()
+                .iter()
+                .all(|m| m.name != PIPELINE_METADATA),
             "not read yet by the front-to-back reader"
         );
         let rest = reader.by_ref().map(|m| m.unwrap()).count();
@@ -142,6 +166,26 @@ fn all_metadata_leaves_the_reading_position_alone() {
 /// and both runs verify bit for bit (each one's controller started afresh).
 #[test]
 fn a_restarted_rig_is_a_new_segment() {
+    // A controller's or an experiment's own `start` event (on a running rig) is no restart.
+    let good = temp("controller-start-src");
+    SimulatedSession::lab("lab1", "test")
+        .write(&good, 1000)
+        .unwrap();
+    let with_starts = temp("controller-start");
+    rewrite_late(&good, &with_starts, 0, |n, w| {
+        let detail = match n {
+            500 => "controller=lqr first_sample=100 target=1.5e-2 watchdog_ms=50",
+            2500 => "experiment=regulate first_sample=500",
+            _ => return,
+        };
+        let e = SessionEvent::new(n / 5, n * 200_000, "start", detail).encode_to_vec();
+        w.write(Topic::Events, "lab1", n, n * 200_000, n / 5, &e)
+            .unwrap();
+    });
+    let r = replay_file(&with_starts, &opts(), |_| {}).unwrap();
+    assert_eq!((r.summary.segments, r.summary.restarts), (1, 0), "{r:?}");
+    assert!(r.summary.first_difference.is_none());
+
     for start_index in [2281, 0] {
         let path = temp(&format!("restart-{start_index}"));
         SimulatedSession::lab("lab1", "test")
