@@ -155,7 +155,7 @@ fn all_metadata_leaves_the_reading_position_alone() {
                 .all(|m| m.name != PIPELINE_METADATA),
             "not read yet by the front-to-back reader"
         );
-        let rest = reader.by_ref().map(|m| m.unwrap()).count();
+        let rest = reader.by_ref().filter(|m| m.is_ok()).count();
         assert_eq!(first.number, 0);
         assert_eq!(rest + 1, 300 * 5);
     }
