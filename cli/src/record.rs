@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use clap::Args;
 use flexlab_recorder::{SessionInfo, SessionSummary, SessionWriter};
-use flexlab_transport::record::{record, unix_time_ns, RecordOptions, RecordStats};
+use flexlab_transport::record::{record, unix_time_ns, Ending, RecordOptions, RecordStats};
 use flexlab_transport::{Role, TransportError};
 
 use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
@@ -36,10 +36,21 @@ pub struct RecordCmd {
     /// Stop after this long (e.g. 30s, 5m); default: until SIGINT/SIGTERM.
     #[arg(long, value_parser = parse_duration, value_name = "DURATION")]
     duration: Option<Duration>,
-    /// Stop when the rig (or an experiment) announces the end of its run (a `stop` event),
-    /// after 0.5 s for the messages still in flight.
+    /// Stop when the rig (or an experiment) announces the end of its run (a `stop` event
+    /// that fits the samples received), after 0.5 s for the messages still in flight; or
+    /// when the rig vanishes without one (exit status 3).
     #[arg(long)]
     until_stop: bool,
+    /// Give up (exit status 2) when neither the rig's liveliness token nor any message of the
+    /// rig appeared within this long; 0: wait for ever.
+    #[arg(long, value_parser = parse_duration, value_name = "DURATION", default_value = "30s")]
+    wait_rig: Duration,
+    /// Plausibility window: a sample more than this many indices ahead of (or behind) the
+    /// last one accepted on its channel is quarantined, unless the rig's `start` event
+    /// announced a new run there (or 16 samples follow in sequence).
+    #[arg(long, value_name = "SAMPLES", default_value_t = flexlab_transport::record::DEFAULT_MAX_JUMP,
+          value_parser = clap::value_parser!(u64).range(1..))]
+    max_jump: u64,
     /// Overwrite the output file if it exists.
     #[arg(long)]
     force: bool,
@@ -111,7 +122,23 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
     let mut opts = RecordOptions::new(args.rig_id.clone());
     opts.duration = args.duration;
     opts.until_stop = args.until_stop;
-    let mut status = Status::new(&args.out, !args.quiet);
+    opts.max_jump = args.max_jump;
+    opts.wait_rig = (!args.wait_rig.is_zero()).then_some(args.wait_rig);
+    let where_ = if let Some(f) = &zopts.config_file {
+        format!("the endpoints of {}", f.display())
+    } else {
+        listen
+            .iter()
+            .map(|l| format!("listen {l}"))
+            .chain(connect.iter().cloned())
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let mut status = Status::new(
+        &args.out,
+        !args.quiet,
+        format!("waiting for rig {} on {where_}", args.rig_id),
+    );
     let result = record(&session, &opts, &mut writer, &stop, unix_time_ns, |s| {
         status.show(s)
     });
@@ -138,6 +165,19 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
             return Ok(ExitCode::from(1));
         }
     };
+    if let Ending::NoRig { waited_s } = stats.ending {
+        // Nothing was recorded: leave no file behind, as for any other bad input.
+        let _ = std::fs::remove_file(&args.out);
+        eprintln!(
+            "error: no rig `{}` within {waited_s:.1} s on {where_}: no liveliness token {} and no message on flexlab/{}/** (is the rig running, on this endpoint, with this rig id?)",
+            args.rig_id,
+            flexlab_schemas::presence::rig_token(&args.rig_id),
+            args.rig_id
+        );
+        return Ok(ExitCode::from(2));
+    }
+    let lost = lost_samples(&summary);
+    let quarantined = stats.quarantined_total();
     if args.json {
         let v = serde_json::json!({
             "file": args.out.display().to_string(),
@@ -145,13 +185,58 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
             "configs": stats.configs,
             "unknown_keys": stats.unknown_keys,
             "undecodable": stats.undecodable,
+            "quarantined": stats.quarantined,
+            "stops_ignored": stats.stops_ignored,
+            "stops_revoked": stats.stops_revoked,
+            "rig_vanished": stats.rig_vanished,
+            "rig_gone_without_stop": stats.rig_gone_without_stop,
+            "rig_last_index": stats.rig_last_index,
+            "joined_late": stats.joined_late,
+            "recorder_name": stats.recorder_name,
+            "ending": ending_word(&stats.ending),
+            "lost": lost,
             "summary": summary,
         });
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         print!("{}", report(&args.out, &stats, &summary));
     }
+    let vanished = matches!(stats.ending, Ending::RigVanished { .. }) || stats.rig_gone_without_stop;
+    if vanished {
+        let after = stats
+            .rig_highest
+            .map_or("before any sample".to_string(), |k| format!("after sample {k}"));
+        eprintln!(
+            "error: rig {} vanished {after} without a stop event; samples after it were not received",
+            args.rig_id
+        );
+        return Ok(ExitCode::from(3));
+    }
+    if lost > 0 || quarantined > 0 {
+        eprintln!(
+            "warning: {lost} samples missing, {quarantined} messages quarantined (see the report)"
+        );
+        return Ok(ExitCode::from(1));
+    }
     Ok(ExitCode::SUCCESS)
+}
+
+/// Missing sample indices over the per-sample channels.
+fn lost_samples(s: &SessionSummary) -> u64 {
+    s.channels
+        .iter()
+        .filter(|c| c.topic != "events")
+        .fold(0, |a, c| a.saturating_add(c.gaps.missing))
+}
+
+fn ending_word(e: &Ending) -> &'static str {
+    match e {
+        Ending::Stopped => "signal",
+        Ending::Duration => "duration",
+        Ending::RunStop => "stop-event",
+        Ending::RigVanished { .. } => "rig-vanished",
+        Ending::NoRig { .. } => "no-rig",
+    }
 }
 
 /// The end-of-recording report: per-channel counts and the gap report.
@@ -171,15 +256,18 @@ fn report(out: &std::path::Path, stats: &RecordStats, s: &SessionSummary) -> Str
         }
     );
     t += &format!(
-        "{:<34} {:>9} {:>9} {:>8} {:>6} {:>8}\n",
-        "channel", "messages", "received", "missing", "dup", "restarts"
+        "{:<34} {:>9} {:>9} {:>8} {:>6} {:>8} {:>11}\n",
+        "channel", "messages", "received", "missing", "dup", "restarts", "quarantined"
     );
     for c in &s.channels {
         let g = &c.gaps;
         t += &format!(
-            "{:<34} {:>9} {:>9} {:>8} {:>6} {:>8}\n",
-            c.key, c.messages, g.received, g.missing, g.duplicates, g.restarts
+            "{:<34} {:>9} {:>9} {:>8} {:>6} {:>8} {:>11}\n",
+            c.key, c.messages, g.received, g.missing, g.duplicates, g.restarts, g.quarantined
         );
+        for (reason, n) in &c.quarantined {
+            t += &format!("  quarantined {n}: {reason}\n");
+        }
         if c.topic == "events" {
             continue;
         }
@@ -202,9 +290,21 @@ fn report(out: &std::path::Path, stats: &RecordStats, s: &SessionSummary) -> Str
     }
     if stats.unknown_keys > 0 || stats.undecodable > 0 {
         t += &format!(
-            "skipped {} messages on unknown keys; {} without a readable index\n",
+            "quarantined {} messages on unknown keys; {} that could not be read or decoded\n",
             stats.unknown_keys, stats.undecodable
         );
+    }
+    if let Some(n) = stats.rig_last_index {
+        t += &format!("the rig's stop event names its last index {n}\n");
+    }
+    if stats.stops_ignored > 0 || stats.stops_revoked > 0 {
+        t += &format!(
+            "stop events ignored: {} implausible, {} contradicted by later samples\n",
+            stats.stops_ignored, stats.stops_revoked
+        );
+    }
+    if stats.joined_late {
+        t += "joined after the start of the run: samples before the first one received are not counted\n";
     }
     t
 }
@@ -213,6 +313,7 @@ fn report(out: &std::path::Path, stats: &RecordStats, s: &SessionSummary) -> Str
 struct Status {
     path: PathBuf,
     enabled: bool,
+    waiting: String,
     tty: bool,
     last: Option<(Instant, BTreeMap<flexlab_schemas::Topic, u64>)>,
     last_print: Option<Instant>,
@@ -220,10 +321,11 @@ struct Status {
 }
 
 impl Status {
-    fn new(path: &std::path::Path, enabled: bool) -> Self {
+    fn new(path: &std::path::Path, enabled: bool, waiting: String) -> Self {
         Self {
             path: path.to_path_buf(),
             enabled,
+            waiting,
             tty: std::io::stderr().is_terminal(),
             last: None,
             last_print: None,
@@ -241,7 +343,7 @@ impl Status {
         if let Some((t0, prev)) = &self.last {
             let dt = now.duration_since(*t0).as_secs_f64().max(1e-3);
             for (topic, n) in &counts {
-                let rate = (n - prev.get(topic).copied().unwrap_or(0)) as f64 / dt;
+                let rate = n.saturating_sub(prev.get(topic).copied().unwrap_or(0)) as f64 / dt;
                 parts.push(format!("{topic} {rate:.0}/s"));
             }
         }
@@ -256,18 +358,22 @@ impl Status {
         }
         self.last_print = Some(now);
         let size = std::fs::metadata(&self.path).map(|m| m.len()).unwrap_or(0);
-        let repeated: u64 = s.channels.values().map(|c| c.repeated).sum();
+        let repeated = s
+            .channels
+            .values()
+            .fold(0u64, |a, c| a.saturating_add(c.repeated));
         let line = format!(
-            "rec {:.1}s | {} | {} msgs, missing {}, repeated {} | {:.1} MiB",
+            "rec {:.1}s | {} | {} msgs, missing {}, repeated {}, quarantined {} | {:.1} MiB",
             s.elapsed_s,
-            if parts.is_empty() {
-                "waiting".to_string()
+            if parts.is_empty() || !s.rig_seen {
+                self.waiting.clone()
             } else {
                 parts.join("  ")
             },
             s.messages(),
             s.missing(),
             repeated,
+            s.quarantined_total(),
             size as f64 / (1024.0 * 1024.0)
         );
         let mut err = std::io::stderr().lock();

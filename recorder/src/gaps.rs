@@ -16,6 +16,13 @@
 //! The first segment's indices below its first arrival are not counted as missing (the
 //! recorder may join a running rig), unless the tracker was built with
 //! [`GapTracker::expecting_from`]. Everything is exact: ranges are inclusive `[first, last]`.
+//!
+//! The recorder also tells the tracker what the rig itself announced:
+//! [`GapTracker::start_run`] (the rig's `start` event: the next arrival begins a new segment,
+//! counted as a restart, not as duplicates, and indices from the announced first index on
+//! are expected) and [`GapTracker::expect_last`] (the rig's `stop` event names its last
+//! index: what did not arrive up to it is missing, the tail included). Every count saturates:
+//! indices are whatever arrived, the ends of `u64` included.
 
 use std::collections::BTreeMap;
 
@@ -35,9 +42,9 @@ pub struct IndexRange {
 }
 
 impl IndexRange {
-    /// Number of indices in the range.
+    /// Number of indices in the range (saturating: `[0, u64::MAX]` counts `u64::MAX`).
     pub fn len(&self) -> u64 {
-        self.last - self.first + 1
+        self.last.saturating_sub(self.first).saturating_add(1)
     }
 
     /// Never true: a range holds at least one index.
@@ -102,6 +109,10 @@ pub struct ChannelGaps {
     pub missing: u64,
     /// Rig restarts seen (segments − 1).
     pub restarts: u64,
+    /// Messages kept off this channel by the recorder (unreadable, undecodable or
+    /// implausible; filled in by the writer, by reason in its summary).
+    #[serde(default)]
+    pub quarantined: u64,
     /// Every segment, in order.
     pub segments: Vec<SegmentGaps>,
 }
@@ -130,6 +141,9 @@ struct Segment {
     received: u64,
     /// Missing ranges keyed by first index → last index.
     missing: BTreeMap<u64, u64>,
+    /// The last index the rig announced for this run (its `stop` event): indices after the
+    /// highest received, up to this one, are missing.
+    expected_last: Option<u64>,
 }
 
 impl Segment {
@@ -146,14 +160,41 @@ impl Segment {
             next: index.saturating_add(1),
             received: 1,
             missing,
+            expected_last: None,
         }
+    }
+
+    /// A segment announced (the rig's `start` event at `first`) in which nothing arrived.
+    fn empty(first_arrival: u64, first: u64) -> Self {
+        Self {
+            first_arrival,
+            first_index: first,
+            next: first,
+            received: 0,
+            missing: BTreeMap::new(),
+            expected_last: None,
+        }
+    }
+
+    /// The tail `[next, expected_last]` that the rig announced and that did not arrive.
+    fn tail(&self) -> Option<IndexRange> {
+        let last = self.expected_last?;
+        // `next` saturates at u64::MAX: then u64::MAX itself was received.
+        if self.received > 0 && self.next == u64::MAX {
+            return None;
+        }
+        (last >= self.next).then_some(IndexRange {
+            first: self.next,
+            last,
+        })
     }
 
     fn missing_count(&self) -> u64 {
         // Saturating: a range may span all of u64 (indexes are whatever arrived).
         self.missing
             .iter()
-            .map(|(f, l)| (l - f).saturating_add(1))
+            .map(|(f, l)| l.saturating_sub(*f).saturating_add(1))
+            .chain(self.tail().map(|r| r.len()))
             .fold(0, u64::saturating_add)
     }
 
@@ -179,12 +220,17 @@ impl Segment {
         SegmentGaps {
             first_arrival: self.first_arrival,
             first_index: self.first_index,
-            last_index: self.next.saturating_sub(1),
+            last_index: if self.received == 0 {
+                self.first_index
+            } else {
+                self.next.saturating_sub(1)
+            },
             received: self.received,
             missing: self
                 .missing
                 .iter()
                 .map(|(&first, &last)| IndexRange { first, last })
+                .chain(self.tail())
                 .collect(),
         }
     }
@@ -202,6 +248,9 @@ pub struct GapTracker {
     sparse: bool,
     /// A run of in-sequence duplicates: (first index, next index, first arrival, length).
     dup_run: Option<(u64, u64, u64, u64)>,
+    /// A run announced by the rig ([`GapTracker::start_run`]) whose first sample has not
+    /// arrived yet: `Some(first index announced)`, or `Some(None)` when none was.
+    pending_run: Option<Option<u64>>,
 }
 
 impl Default for GapTracker {
@@ -223,6 +272,7 @@ impl GapTracker {
             segments: Vec::new(),
             sparse: false,
             dup_run: None,
+            pending_run: None,
         }
     }
 
@@ -256,17 +306,85 @@ impl GapTracker {
         self.restart_window
     }
 
+    /// The rig announced a new run (its `start` event), numbered from `first` when the
+    /// announcement says so: the next arrival begins a new segment (a restart, never
+    /// duplicates), and indices from `first` up to it are missing (the recorder missed the
+    /// head of the run). On a sparse channel `first` is not used for missing indices.
+    pub fn start_run(&mut self, first: Option<u64>) {
+        self.dup_run = None;
+        // An announced run in which nothing arrived yet: keep it as an empty segment if it
+        // was given an expected last index, else the newer announcement replaces it.
+        self.pending_run = Some(first);
+    }
+
+    /// The rig announced the last index of its current run (its `stop` event): the indices
+    /// after the highest received, up to `last`, are missing (a later arrival still fills
+    /// them). A run announced with [`GapTracker::start_run`] in which nothing arrived is
+    /// then missing from its first index to `last`. Ignored on sparse channels.
+    pub fn expect_last(&mut self, last: u64) {
+        if self.sparse {
+            return;
+        }
+        if let Some(first) = self.pending_run {
+            let first = first.or(if self.segments.is_empty() {
+                self.expect_first
+            } else {
+                None
+            });
+            let Some(first) = first else {
+                // Nothing says where the run began: nothing can be counted.
+                return;
+            };
+            self.pending_run = None;
+            self.segments.push(Segment::empty(self.arrivals, first));
+        } else if self.segments.is_empty() {
+            let Some(first) = self.expect_first else {
+                return;
+            };
+            self.segments.push(Segment::empty(self.arrivals, first));
+        }
+        if let Some(seg) = self.segments.last_mut() {
+            seg.expected_last = Some(seg.expected_last.map_or(last, |l| l.max(last)));
+        }
+    }
+
     /// Feed the next arrival's sample index.
     pub fn observe(&mut self, index: u64) -> Observation {
         let arrival = self.arrivals;
-        self.arrivals += 1;
+        self.arrivals = self.arrivals.saturating_add(1);
         let window = self.restart_window;
         let dup_run = self.dup_run.take();
+        if let Some(first) = self.pending_run.take() {
+            let lead = if self.sparse {
+                None
+            } else if self.segments.is_empty() {
+                first.or(self.expect_first)
+            } else {
+                first
+            };
+            let previous_last = self.last_index();
+            self.segments.push(Segment::new(arrival, index, lead));
+            return match previous_last {
+                Some(previous_last) => Observation::Restart { previous_last },
+                None => Observation::InOrder,
+            };
+        }
         let Some(seg) = self.segments.last_mut() else {
             self.segments
                 .push(Segment::new(arrival, index, self.expect_first));
             return Observation::InOrder;
         };
+        if seg.received == 0 {
+            // An announced run's first arrival (see `expect_last`).
+            let from = seg.next;
+            if index > from {
+                seg.missing.insert(from, index - 1);
+            }
+            seg.first_index = from.min(index);
+            seg.next = index.saturating_add(1);
+            seg.received = 1;
+            return Observation::InOrder;
+        }
         if index == seg.next {
             seg.next = seg.next.saturating_add(1);
             seg.received += 1;
@@ -309,7 +427,7 @@ impl GapTracker {
             }
             // The run was a restarted rig counting again: re-count its earlier samples.
             let (first, next, at, len) = run;
-            self.duplicates -= len - 1;
+            self.duplicates = self.duplicates.saturating_sub(len - 1);
             let mut seg = Segment::new(at, first, (!self.sparse).then_some(0));
             seg.next = next;
             seg.received = len;
@@ -331,9 +449,13 @@ impl GapTracker {
         self.arrivals
     }
 
-    /// The highest index of the current segment.
+    /// The highest index received in the current segment.
     pub fn last_index(&self) -> Option<u64> {
-        self.segments.last().map(|s| s.next.saturating_sub(1))
+        self.segments
+            .iter()
+            .rev()
+            .find(|s| s.received > 0)
+            .map(|s| s.next.saturating_sub(1))
     }
 
     /// The report so far.
@@ -341,7 +463,11 @@ impl GapTracker {
         let segments: Vec<SegmentGaps> = self.segments.iter().map(Segment::report).collect();
         ChannelGaps {
             arrivals: self.arrivals,
-            received: self.segments.iter().map(|s| s.received).sum(),
+            received: self
+                .segments
+                .iter()
+                .map(|s| s.received)
+                .fold(0, u64::saturating_add),
             duplicates: self.duplicates,
             out_of_order: self.out_of_order,
             missing: self
@@ -350,6 +476,7 @@ impl GapTracker {
                 .map(Segment::missing_count)
                 .fold(0, u64::saturating_add),
             restarts: self.segments.len().saturating_sub(1) as u64,
+            quarantined: 0,
             segments,
         }
     }

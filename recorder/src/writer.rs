@@ -42,6 +42,10 @@ pub mod metadata {
     pub const SUMMARY: &str = "flexlab.summary";
     /// Written by `recover`: where the source stopped being readable and why.
     pub const RECOVERY: &str = "flexlab.recovery";
+    /// At close, when the recorder kept messages off the sample channels: one entry per
+    /// `<key> <reason>` with its count, and up to [`super::QUARANTINE_EXAMPLES`] examples
+    /// (`example.<n>`: key, reason, log time and the first bytes of the payload in hex).
+    pub const QUARANTINE: &str = "flexlab.quarantine";
 }
 
 /// Chunk compression.
@@ -241,6 +245,10 @@ pub struct ChannelSummary {
     pub payload_bytes: u64,
     /// Sample-index accounting.
     pub gaps: ChannelGaps,
+    /// Messages on this key kept off the channel, by reason (see
+    /// [`SessionWriter::quarantine`]).
+    #[serde(default)]
+    pub quarantined: BTreeMap<String, u64>,
 }
 
 /// What [`SessionWriter::finish`] wrote.
@@ -256,6 +264,20 @@ pub struct SessionSummary {
     pub log_time_range: Option<(u64, u64)>,
     /// Per channel, in creation order.
     pub channels: Vec<ChannelSummary>,
+    /// Every quarantined message count by `(key, reason)`, channels and other keys alike.
+    #[serde(default)]
+    pub quarantined: Vec<QuarantineCount>,
+}
+
+/// Messages on one key kept off the sample channels for one reason.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct QuarantineCount {
+    /// The zenoh key they arrived on.
+    pub key: String,
+    /// Why (`stamp`, `decode`, `ahead`, `behind`, `stop-implausible`, …).
+    pub reason: String,
+    /// How many.
+    pub count: u64,
 }
 
 impl SessionSummary {
@@ -286,6 +308,16 @@ struct OpenChunk {
     used: bool,
 }
 
+/// Quarantined messages whose first bytes are kept as examples in `flexlab.quarantine`.
+pub const QUARANTINE_EXAMPLES: usize = 16;
+
+/// Payload bytes kept per quarantine example.
+const QUARANTINE_EXAMPLE_BYTES: usize = 64;
+
+/// At most this many distinct `(key, reason)` pairs are counted apart; the rest are
+/// counted under the key `(other keys)` (a peer flooding random keys cannot grow the map).
+const QUARANTINE_KEYS: usize = 256;
+
 /// Record sizes inside a chunk (opcode + length + body), as the MCAP spec lays them out.
 fn message_record_len(payload: usize) -> u64 {
     1 + 8 + 2 + 4 + 8 + 8 + payload as u64
@@ -305,6 +337,8 @@ pub struct SessionWriter<W: Write + Seek = BufWriter<File>> {
     rig_config: Option<String>,
     rig_id: Option<String>,
     rig_revision: u64,
+    quarantine: BTreeMap<(String, String), u64>,
+    quarantine_examples: Vec<String>,
 }
 
 impl SessionWriter<BufWriter<File>> {
@@ -361,6 +395,8 @@ impl<W: Write + Seek> SessionWriter<W> {
             rig_config: None,
             rig_id: info.rig_id.clone(),
             rig_revision: 0,
+            quarantine: BTreeMap::new(),
+            quarantine_examples: Vec::new(),
         };
         if let Some(rig) = &info.rig_id {
             validate_rig_id(rig).map_err(|source| WriteError::RigId {
@@ -595,8 +631,8 @@ impl<W: Write + Seek> SessionWriter<W> {
             publish_time: publish_time_ns,
         };
         ch.sequence = sequence.wrapping_add(1);
-        ch.messages += 1;
-        ch.payload_bytes += payload.len() as u64;
+        ch.messages = ch.messages.saturating_add(1);
+        ch.payload_bytes = ch.payload_bytes.saturating_add(payload.len() as u64);
         ch.gaps.observe(index);
         let r = self.mcap.write_to_known_channel(&header, payload);
         r.map_err(|e| self.mcap_err(e))?;
@@ -609,6 +645,64 @@ impl<W: Write + Seek> SessionWriter<W> {
             Some((a, b)) => (a.min(log_time_ns), b.max(log_time_ns)),
         });
         Ok(())
+    }
+
+    /// The rig `rig_id` announced a new run (its `start` event), numbered from `first`
+    /// when it said so: every channel of the rig begins a new segment at its next message
+    /// (counted as a restart, not as duplicates); on the per-sample channels the indices
+    /// from `first` up to their first message are missing. Call it before writing the
+    /// `start` event itself.
+    pub fn start_run(&mut self, rig_id: &str, first: Option<u64>) -> Result<(), WriteError> {
+        if !self.channels.iter().any(|c| c.rig_id == rig_id) {
+            self.declare_rig(rig_id)?;
+        }
+        for c in self.channels.iter_mut().filter(|c| c.rig_id == rig_id) {
+            c.gaps
+                .start_run(if c.topic.is_per_sample() { first } else { None });
+        }
+        Ok(())
+    }
+
+    /// The rig `rig_id` announced `last` as the last index of its run on `topic` (its
+    /// `stop` event): what did not arrive up to it counts as missing, the tail after the
+    /// last message received included.
+    pub fn expect_last(&mut self, rig_id: &str, topic: Topic, last: u64) -> Result<(), WriteError> {
+        let ci = self.channel_index(topic, rig_id)?;
+        self.channels[ci].gaps.expect_last(last);
+        Ok(())
+    }
+
+    /// Count a message the recorder kept off the sample channels (unreadable stamp,
+    /// undecodable, implausible index, …): by key and reason, in the summary and in
+    /// `flexlab.quarantine` at close, with the first few as examples. `log_time_ns` is its
+    /// receive time.
+    pub fn quarantine(&mut self, key: &str, reason: &str, log_time_ns: u64, payload: &[u8]) {
+        let entry = (key.to_string(), reason.to_string());
+        let entry = if self.quarantine.contains_key(&entry)
+            || self.quarantine.len() < QUARANTINE_KEYS
+        {
+            entry
+        } else {
+            ("(other keys)".to_string(), reason.to_string())
+        };
+        let n = self.quarantine.entry(entry).or_insert(0);
+        *n = n.saturating_add(1);
+        if self.quarantine_examples.len() < QUARANTINE_EXAMPLES {
+            let hex: String = payload
+                .iter()
+                .take(QUARANTINE_EXAMPLE_BYTES)
+                .map(|b| format!("{b:02x}"))
+                .collect();
+            self.quarantine_examples.push(format!(
+                "key={key} reason={reason} log_time_ns={log_time_ns} bytes={} head={hex}",
+                payload.len()
+            ));
+        }
+    }
+
+    /// Messages quarantined so far, by `(key, reason)`.
+    pub fn quarantined(&self) -> &BTreeMap<(String, String), u64> {
+        &self.quarantine
     }
 
     /// Gap accounting so far, per channel key (for a live status line).
@@ -655,18 +749,47 @@ impl<W: Write + Seek> SessionWriter<W> {
         for (name, map) in more {
             self.write_metadata(&name, map)?;
         }
+        let quarantine = &self.quarantine;
         let channels: Vec<ChannelSummary> = self
             .channels
             .iter()
-            .map(|c| ChannelSummary {
-                key: c.key.clone(),
-                rig_id: c.rig_id.clone(),
-                topic: c.topic.suffix().to_string(),
-                messages: c.messages,
-                payload_bytes: c.payload_bytes,
-                gaps: c.gaps.report(),
+            .map(|c| {
+                let quarantined: BTreeMap<String, u64> = quarantine
+                    .iter()
+                    .filter(|((k, _), _)| *k == c.key)
+                    .map(|((_, r), n)| (r.clone(), *n))
+                    .collect();
+                let mut gaps = c.gaps.report();
+                gaps.quarantined = quarantined.values().fold(0, |a, n| a.saturating_add(*n));
+                ChannelSummary {
+                    key: c.key.clone(),
+                    rig_id: c.rig_id.clone(),
+                    topic: c.topic.suffix().to_string(),
+                    messages: c.messages,
+                    payload_bytes: c.payload_bytes,
+                    gaps,
+                    quarantined,
+                }
             })
             .collect();
+        let quarantined: Vec<QuarantineCount> = quarantine
+            .iter()
+            .map(|((key, reason), &count)| QuarantineCount {
+                key: key.clone(),
+                reason: reason.clone(),
+                count,
+            })
+            .collect();
+        if !quarantined.is_empty() {
+            let mut m: BTreeMap<String, String> = quarantined
+                .iter()
+                .map(|q| (format!("{} {}", q.key, q.reason), q.count.to_string()))
+                .collect();
+            for (i, e) in self.quarantine_examples.iter().enumerate() {
+                m.insert(format!("example.{i:02}"), e.clone());
+            }
+            self.write_metadata(metadata::QUARANTINE, m)?;
+        }
         let mut gaps = BTreeMap::new();
         let mut counts = BTreeMap::new();
         for c in &channels {
@@ -691,6 +814,10 @@ impl<W: Write + Seek> SessionWriter<W> {
                 source,
             })?,
         );
+        if !quarantined.is_empty() {
+            let total = quarantined.iter().fold(0, |a: u64, q| a.saturating_add(q.count));
+            summary.insert("quarantined".to_string(), total.to_string());
+        }
         if let Some((a, b)) = self.log_time_range {
             summary.insert("first_log_time_ns".to_string(), a.to_string());
             summary.insert("last_log_time_ns".to_string(), b.to_string());
@@ -714,6 +841,7 @@ impl<W: Write + Seek> SessionWriter<W> {
                 bytes,
                 log_time_range,
                 channels,
+                quarantined,
             },
             w,
         ))

@@ -25,4 +25,4 @@ pub use excite::Excitation;
 pub use flexlab_rig::RigOptions;
 pub use net::{Role, ZenohOptions, DEFAULT_ENDPOINT, DEFAULT_PORT};
 pub use node::{run_rig_node, CommandLatency, Pace, RigNodeOptions, RigNodeReport, RigSetup};
-pub use record::{record, RecordOptions, RecordSink, RecordStats};
+pub use record::{record, Ending, RecordOptions, RecordSink, RecordStats};
