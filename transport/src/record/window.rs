@@ -202,8 +202,9 @@ mod tests {
         for i in [0, u64::MAX, u64::MAX, 0, u64::MAX - 1, u64::MAX] {
             c.observe(i, 10, true);
         }
-        assert_eq!(c.missing, u64::MAX - 1);
-        assert_eq!(c.repeated, 3);
+        // MAX − 1 skipped, then MAX − 2 more: saturated, not wrapped.
+        assert_eq!(c.missing, u64::MAX);
+        assert_eq!(c.repeated, 2);
     }
 
     #[test]
