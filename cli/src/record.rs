@@ -201,11 +201,14 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
     } else {
         print!("{}", report(&args.out, &stats, &summary));
     }
-    let vanished = matches!(stats.ending, Ending::RigVanished { .. }) || stats.rig_gone_without_stop;
+    let vanished =
+        matches!(stats.ending, Ending::RigVanished { .. }) || stats.rig_gone_without_stop;
     if vanished {
         let after = stats
             .rig_highest
-            .map_or("before any sample".to_string(), |k| format!("after sample {k}"));
+            .map_or("before any sample".to_string(), |k| {
+                format!("after sample {k}")
+            });
         eprintln!(
             "error: rig {} vanished {after} without a stop event; samples after it were not received",
             args.rig_id

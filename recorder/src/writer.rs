@@ -678,13 +678,12 @@ impl<W: Write + Seek> SessionWriter<W> {
     /// receive time.
     pub fn quarantine(&mut self, key: &str, reason: &str, log_time_ns: u64, payload: &[u8]) {
         let entry = (key.to_string(), reason.to_string());
-        let entry = if self.quarantine.contains_key(&entry)
-            || self.quarantine.len() < QUARANTINE_KEYS
-        {
-            entry
-        } else {
-            ("(other keys)".to_string(), reason.to_string())
-        };
+        let entry =
+            if self.quarantine.contains_key(&entry) || self.quarantine.len() < QUARANTINE_KEYS {
+                entry
+            } else {
+                ("(other keys)".to_string(), reason.to_string())
+            };
         let n = self.quarantine.entry(entry).or_insert(0);
         *n = n.saturating_add(1);
         if self.quarantine_examples.len() < QUARANTINE_EXAMPLES {
@@ -815,7 +814,9 @@ impl<W: Write + Seek> SessionWriter<W> {
             })?,
         );
         if !quarantined.is_empty() {
-            let total = quarantined.iter().fold(0, |a: u64, q| a.saturating_add(q.count));
+            let total = quarantined
+                .iter()
+                .fold(0, |a: u64, q| a.saturating_add(q.count));
             summary.insert("quarantined".to_string(), total.to_string());
         }
         if let Some((a, b)) = self.log_time_range {

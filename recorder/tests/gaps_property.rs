@@ -48,8 +48,16 @@ fn check(g: &ChannelGaps, what: &str) {
         g.received.saturating_add(g.duplicates),
         "{what}: {g:?}"
     );
-    assert_eq!(g.restarts, g.segments.len().saturating_sub(1) as u64, "{what}");
-    let received: u64 = g.segments.iter().map(|s| s.received).fold(0, u64::saturating_add);
+    assert_eq!(
+        g.restarts,
+        g.segments.len().saturating_sub(1) as u64,
+        "{what}"
+    );
+    let received: u64 = g
+        .segments
+        .iter()
+        .map(|s| s.received)
+        .fold(0, u64::saturating_add);
     assert_eq!(received, g.received, "{what}");
     let mut missing = 0u64;
     for s in &g.segments {
@@ -63,7 +71,10 @@ fn check(g: &ChannelGaps, what: &str) {
             missing = missing.saturating_add(r.len());
         }
     }
-    assert_eq!(missing, g.missing, "{what}: missing is the sum of the ranges");
+    assert_eq!(
+        missing, g.missing,
+        "{what}: missing is the sum of the ranges"
+    );
     assert!(g.out_of_order <= g.received, "{what}");
 }
 
@@ -102,7 +113,15 @@ fn arbitrary_index_sequences_keep_the_counts_consistent() {
 
 #[test]
 fn edge_sequences_do_not_overflow() {
-    let edges = [0, 1, u64::MAX, 1 << 63, u64::MAX - 1, (1 << 63) - 1, (1 << 63) + 1];
+    let edges = [
+        0,
+        1,
+        u64::MAX,
+        1 << 63,
+        u64::MAX - 1,
+        (1 << 63) - 1,
+        (1 << 63) + 1,
+    ];
     for &a in &edges {
         for &b in &edges {
             for &c in &edges {

@@ -241,8 +241,7 @@ fn hostile_messages_are_quarantined_and_every_genuine_sample_is_recorded() {
                 while let Ok(reply) = tokens.recv_timeout(Duration::from_secs(2)) {
                     let Some(reply) = reply else { break };
                     if let Ok(s) = reply.result() {
-                        if let Some((_, Role::Recorder, nm)) = parse_token(s.key_expr().as_str())
-                        {
+                        if let Some((_, Role::Recorder, nm)) = parse_token(s.key_expr().as_str()) {
                             name = Some(nm.to_string());
                         }
                     }
@@ -270,7 +269,10 @@ fn hostile_messages_are_quarantined_and_every_genuine_sample_is_recorded() {
     assert_eq!(stats.ending, Ending::RunStop, "{stats:?}");
     let drain = drain.expect("a drain reply");
     assert!(
-        drain.has_reached(&["actuator/current", "actuator/encoder", "aux/encoders"], 399),
+        drain.has_reached(
+            &["actuator/current", "actuator/encoder", "aux/encoders"],
+            399
+        ),
         "{drain:?}"
     );
     // The reply names nothing that was not received (and never a forged index).
@@ -278,22 +280,50 @@ fn hostile_messages_are_quarantined_and_every_genuine_sample_is_recorded() {
 
     for t in SAMPLE_TOPICS {
         let ix = indices(&path, t);
-        assert_eq!(ix, (0..n).collect::<Vec<_>>(), "{t}: every genuine sample, nothing else");
+        assert_eq!(
+            ix,
+            (0..n).collect::<Vec<_>>(),
+            "{t}: every genuine sample, nothing else"
+        );
         let c = summary.channel(&t.key(rig_id)).expect("channel");
         assert_eq!(c.gaps.missing, 0, "{t}");
         assert_eq!(c.gaps.duplicates, 0, "{t}");
         assert_eq!(c.gaps.restarts, 0, "{t}");
     }
     let key = |t: Topic| t.key(rig_id);
-    assert_eq!(quarantined(&summary, &key(Topic::ActuatorCurrent), "index-ahead"), 1);
-    assert_eq!(quarantined(&summary, &key(Topic::ActuatorCurrent), "incomplete"), 1);
-    assert_eq!(quarantined(&summary, &key(Topic::ActuatorEncoder), "index-ahead"), 1);
-    assert_eq!(quarantined(&summary, &key(Topic::ActuatorEncoder), "decode"), 1);
+    assert_eq!(
+        quarantined(&summary, &key(Topic::ActuatorCurrent), "index-ahead"),
+        1
+    );
+    assert_eq!(
+        quarantined(&summary, &key(Topic::ActuatorCurrent), "incomplete"),
+        1
+    );
+    assert_eq!(
+        quarantined(&summary, &key(Topic::ActuatorEncoder), "index-ahead"),
+        1
+    );
+    assert_eq!(
+        quarantined(&summary, &key(Topic::ActuatorEncoder), "decode"),
+        1
+    );
     assert_eq!(quarantined(&summary, &key(Topic::AuxEncoders), "stamp"), 1);
-    assert_eq!(quarantined(&summary, &format!("flexlab/{rig_id}/bogus"), "unknown-key"), 1);
-    assert_eq!(quarantined(&summary, &key(Topic::Events), "stop-implausible"), 2);
-    assert_eq!(quarantined(&summary, &key(Topic::Events), "stop-malformed"), 1);
-    assert_eq!(quarantined(&summary, &key(Topic::Events), "stop-contradicted"), 1);
+    assert_eq!(
+        quarantined(&summary, &format!("flexlab/{rig_id}/bogus"), "unknown-key"),
+        1
+    );
+    assert_eq!(
+        quarantined(&summary, &key(Topic::Events), "stop-implausible"),
+        2
+    );
+    assert_eq!(
+        quarantined(&summary, &key(Topic::Events), "stop-malformed"),
+        1
+    );
+    assert_eq!(
+        quarantined(&summary, &key(Topic::Events), "stop-contradicted"),
+        1
+    );
     assert_eq!((stats.stops_ignored, stats.stops_revoked), (3, 1));
     assert_eq!(stats.quarantined_total(), 10, "{:?}", stats.quarantined);
     assert_eq!(stats.rig_last_index, Some(n - 1));
@@ -301,11 +331,19 @@ fn hostile_messages_are_quarantined_and_every_genuine_sample_is_recorded() {
     let s = read_session(&path).expect("read");
     let events: Vec<SessionEvent> = s.decode_all().expect("events");
     assert_eq!(
-        events.iter().map(|e| (e.index, e.kind.as_str())).collect::<Vec<_>>(),
+        events
+            .iter()
+            .map(|e| (e.index, e.kind.as_str()))
+            .collect::<Vec<_>>(),
         vec![(0, "start"), (n, "stop")]
     );
-    let q = s.metadata("flexlab.quarantine").expect("flexlab.quarantine");
-    assert_eq!(q[&format!("{} index-ahead", key(Topic::ActuatorCurrent))], "1");
+    let q = s
+        .metadata("flexlab.quarantine")
+        .expect("flexlab.quarantine");
+    assert_eq!(
+        q[&format!("{} index-ahead", key(Topic::ActuatorCurrent))],
+        "1"
+    );
     assert!(q.keys().any(|k| k.starts_with("example.")), "{q:?}");
     let _ = std::fs::remove_file(&path);
 }
@@ -433,10 +471,17 @@ fn a_restart_announced_by_the_rig_is_a_new_segment_not_duplicates() {
     assert_eq!(stats.quarantined_total(), 0, "{:?}", stats.quarantined);
     for t in SAMPLE_TOPICS {
         let g = &summary.channel(&t.key(rig_id)).expect("channel").gaps;
-        assert_eq!((g.restarts, g.duplicates, g.missing), (2, 0, 0), "{t}: {g:?}");
+        assert_eq!(
+            (g.restarts, g.duplicates, g.missing),
+            (2, 0, 0),
+            "{t}: {g:?}"
+        );
         assert_eq!(g.received, 500, "{t}");
     }
-    let ev = &summary.channel(&Topic::Events.key(rig_id)).expect("events").gaps;
+    let ev = &summary
+        .channel(&Topic::Events.key(rig_id))
+        .expect("events")
+        .gaps;
     assert_eq!((ev.restarts, ev.duplicates), (2, 0), "{ev:?}");
     let _ = std::fs::remove_file(&path);
 }

@@ -70,10 +70,17 @@ fn arbitrary_sequences_are_accepted_or_quarantined_never_wrapped() {
                 Verdict::Resync => c.observe(last, 10, true),
                 Verdict::Ahead | Verdict::Behind => c.quarantine(),
             }
-            assert!(c.missing >= written_max_missing, "seed {seed}: missing wrapped");
+            assert!(
+                c.missing >= written_max_missing,
+                "seed {seed}: missing wrapped"
+            );
             written_max_missing = c.missing;
         }
-        assert_eq!(c.received(), n, "seed {seed}: accepted + quarantined = received");
+        assert_eq!(
+            c.received(),
+            n,
+            "seed {seed}: accepted + quarantined = received"
+        );
         assert!(c.repeated <= c.messages, "seed {seed}");
     }
 }

@@ -164,7 +164,6 @@ impl RecordSink for CountingSink {
     }
 }
 
-
 /// What the recorder loop does.
 #[derive(Debug, Clone)]
 pub struct RecordOptions {
@@ -434,7 +433,11 @@ impl<S: RecordSink + ?Sized> Recorder<'_, S> {
         log_time_ns: u64,
         payload: &[u8],
     ) {
-        let n = self.stats.quarantined.entry(reason.to_string()).or_insert(0);
+        let n = self
+            .stats
+            .quarantined
+            .entry(reason.to_string())
+            .or_insert(0);
         *n = n.saturating_add(1);
         if let Some(t) = topic {
             self.stats.channels.entry(t).or_default().quarantine();
@@ -462,11 +465,11 @@ impl<S: RecordSink + ?Sized> Recorder<'_, S> {
                 payload,
             )
             .map_err(TransportError::Log)?;
-        self.stats
-            .channels
-            .entry(topic)
-            .or_default()
-            .observe(stamp.index, payload.len(), per_sample(topic));
+        self.stats.channels.entry(topic).or_default().observe(
+            stamp.index,
+            payload.len(),
+            per_sample(topic),
+        );
         Ok(())
     }
 
@@ -494,9 +497,9 @@ impl<S: RecordSink + ?Sized> Recorder<'_, S> {
             Some(HeldStop {
                 rig: Some(last), ..
             }) => RIG_SAMPLE_TOPICS.contains(&topic) && last.is_none_or(|n| index > n),
-            Some(HeldStop { rig: None, stamp, .. }) => {
-                topic == Topic::CommandCurrent && index > stamp.index
-            }
+            Some(HeldStop {
+                rig: None, stamp, ..
+            }) => topic == Topic::CommandCurrent && index > stamp.index,
             None => false,
         };
         if !revoked {
@@ -606,8 +609,7 @@ impl<S: RecordSink + ?Sized> Recorder<'_, S> {
         self.drain.written(topic, index);
         self.run_highest = Some(self.run_highest.map_or(index, |h| h.max(index)));
         if RIG_SAMPLE_TOPICS.contains(&topic) {
-            if self.stats.rig_highest.is_none() && self.run_start.is_none() && !self.warned_late
-            {
+            if self.stats.rig_highest.is_none() && self.run_start.is_none() && !self.warned_late {
                 self.warned_late = true;
                 self.stats.joined_late = true;
                 tracing::warn!(

@@ -66,17 +66,18 @@ pub fn classify(ev: &SessionEvent) -> RunEvent {
                     "none" => RunEvent::RigStop { last: None },
                     v => v
                         .parse::<u64>()
-                        .map_or(RunEvent::BadRigStop, |n| RunEvent::RigStop { last: Some(n) }),
+                        .map_or(RunEvent::BadRigStop, |n| RunEvent::RigStop {
+                            last: Some(n),
+                        }),
                 };
             }
             if ev.detail.starts_with("samples=") {
                 // The older rig form: the event index is one past the last sample.
                 return match word(&ev.detail, "samples").map(str::parse::<u64>) {
                     Some(Ok(0)) => RunEvent::RigStop { last: None },
-                    Some(Ok(_)) => ev
-                        .index
-                        .checked_sub(1)
-                        .map_or(RunEvent::BadRigStop, |n| RunEvent::RigStop { last: Some(n) }),
+                    Some(Ok(_)) => ev.index.checked_sub(1).map_or(RunEvent::BadRigStop, |n| {
+                        RunEvent::RigStop { last: Some(n) }
+                    }),
                     _ => RunEvent::BadRigStop,
                 };
             }
@@ -151,7 +152,11 @@ mod tests {
             RunEvent::Other
         );
         assert_eq!(
-            classify(&ev(1500, "stop", "samples=1500 overruns=0 lockstep_timeouts=0")),
+            classify(&ev(
+                1500,
+                "stop",
+                "samples=1500 overruns=0 lockstep_timeouts=0"
+            )),
             RunEvent::RigStop { last: Some(1499) }
         );
         assert_eq!(
@@ -190,7 +195,12 @@ mod tests {
         assert!(rig_stop_plausible(Some(1999), Some(1499), Some(0), 1000));
         // A forged stop at a third of the session.
         assert!(!rig_stop_plausible(Some(500), Some(1499), Some(0), 1000));
-        assert!(!rig_stop_plausible(Some(u64::MAX), Some(1499), Some(0), 1000));
+        assert!(!rig_stop_plausible(
+            Some(u64::MAX),
+            Some(1499),
+            Some(0),
+            1000
+        ));
         assert!(!rig_stop_plausible(None, Some(3), None, 1000));
         assert!(rig_stop_plausible(None, None, None, 1000));
         assert!(participant_stop_plausible(300, Some(300), Some(305)));

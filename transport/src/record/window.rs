@@ -229,10 +229,16 @@ mod tests {
         assert_eq!(w.judge(2000, Some(Anchor::Start(5)), 1000), Verdict::Ahead);
         assert_eq!(w.judge(5, Some(Anchor::Start(5)), 1000), Verdict::Accept);
         let mut w = IndexWindow::default();
-        assert_eq!(w.judge(u64::MAX, Some(Anchor::Near(7)), 1000), Verdict::Ahead);
+        assert_eq!(
+            w.judge(u64::MAX, Some(Anchor::Near(7)), 1000),
+            Verdict::Ahead
+        );
         // u64::MAX repeated never re-anchors by overflowing.
         for _ in 0..100 {
-            assert_eq!(w.judge(u64::MAX, Some(Anchor::Near(7)), 1000), Verdict::Ahead);
+            assert_eq!(
+                w.judge(u64::MAX, Some(Anchor::Near(7)), 1000),
+                Verdict::Ahead
+            );
         }
     }
 }
