@@ -334,9 +334,19 @@ fn restarted_rig_gap_is_reported_exactly() {
     let second = ok(&wait_output(second, Duration::from_secs(15), "rig"), "rig");
     std::thread::sleep(Duration::from_millis(300));
     signal(&rec, "-INT");
-    let rec_report = ok(
-        &wait_output(rec, Duration::from_secs(10), "recorder"),
-        "recorder",
+    // Samples were lost (the restarted rig's first ones): exit status 1, the report says it.
+    let rec_out = wait_output(rec, Duration::from_secs(10), "recorder");
+    assert_eq!(
+        rec_out.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&rec_out.stderr)
+    );
+    let rec_report: serde_json::Value =
+        serde_json::from_slice(&rec_out.stdout).expect("the recorder's JSON report");
+    assert!(
+        rec_report["lost"].as_u64().is_some_and(|n| n > 0),
+        "{rec_report}"
     );
 
     let s = read_session(&out).expect("reading the session");

@@ -430,7 +430,7 @@ fn the_lost_head_and_tail_of_a_run_count_as_missing() {
         rig.sample(k);
     }
     rig.event(150, "stop", "samples=150 overruns=0 lockstep_timeouts=0");
-    let (stats, summary, _path2) = rec.join_within(Duration::from_secs(15));
+    let (stats, summary, path2) = rec.join_within(Duration::from_secs(15));
     rig.close();
     assert_eq!(stats.rig_last_index, Some(149));
     let g = &summary
@@ -439,7 +439,7 @@ fn the_lost_head_and_tail_of_a_run_count_as_missing() {
         .gaps;
     assert_eq!(g.missing, 50, "{g:?}");
     let _ = std::fs::remove_file(&path);
-    let _ = std::fs::remove_file(&_path2);
+    let _ = std::fs::remove_file(&path2);
 }
 
 #[test]
