@@ -30,4 +30,4 @@ pub use node::{
     run_rig_node, sample_channels, CommandLatency, Pace, RigNodeOptions, RigNodeReport, RigSetup,
     DEFAULT_COMMAND_WATCHDOG, DEFAULT_DRAIN_TIMEOUT,
 };
-pub use record::{record, RecordOptions, RecordSink, RecordStats};
+pub use record::{record, Ending, RecordOptions, RecordSink, RecordStats};
