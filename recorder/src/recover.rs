@@ -5,6 +5,8 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
+use flexlab_schemas::{SessionEvent, Topic};
+use prost::Message;
 
 use crate::reader::{ReadError, SessionReader};
 use crate::writer::{metadata, SessionInfo, SessionSummary, SessionWriter, WriteError};
@@ -118,6 +120,15 @@ pub fn recover(
         let w = ensure_writer(&mut writer, &reader, output)?;
         // Metadata read so far goes out before the messages that follow it.
         copy_metadata(w, &reader, &mut copied_meta)?;
+        // A rig's `start` event begins a new run in the gap accounting (what the live
+        // recorder does), so a restarted rig's samples are not counted as duplicates.
+        if m.topic() == Topic::Events {
+            if let Ok(e) = SessionEvent::decode(&*m.payload) {
+                if e.is_rig_start() {
+                    w.start_run(&m.channel.rig_id, e.rig_start_index())?;
+                }
+            }
+        }
         w.write_inner(
             m.topic(),
             &m.channel.rig_id,

@@ -41,10 +41,7 @@ pub const EXPERIMENT_METADATA: &str = "flexlab.experiment";
 /// detail, as the rig node sends it when a run begins. A controller's or an experiment's
 /// own `start` event (`controller=…`, `experiment=…`) is not: they start on a running rig.
 pub fn is_rig_start(e: &SessionEvent) -> bool {
-    e.kind == "start"
-        && e.detail
-            .split_whitespace()
-            .any(|w| w.starts_with("start_index="))
+    e.is_rig_start()
 }
 
 /// Errors that stop a replay before it produced anything useful.

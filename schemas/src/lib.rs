@@ -250,6 +250,29 @@ impl SessionEvent {
                 .split_whitespace()
                 .any(|w| w == Self::chain_word(false))
     }
+
+    /// The value of a `name=<value>` word of the detail.
+    pub fn detail_word(&self, name: &str) -> Option<&str> {
+        self.detail
+            .split_whitespace()
+            .find_map(|w| w.strip_prefix(name)?.strip_prefix('='))
+    }
+
+    /// Whether this is a rig's `start` event (kind `start` with a `start_index=<n>` word,
+    /// as the rig node sends it when a run begins); a controller's or an experiment's own
+    /// `start` (`controller=…`, `experiment=…`) is not: they start on a running rig.
+    pub fn is_rig_start(&self) -> bool {
+        self.kind == "start" && self.detail_word("start_index").is_some()
+    }
+
+    /// The first sample index of the run a rig's `start` event begins (`None` for any
+    /// other event, or a `start_index` that is not a u64).
+    pub fn rig_start_index(&self) -> Option<u64> {
+        if self.kind != "start" {
+            return None;
+        }
+        self.detail_word("start_index")?.parse().ok()
+    }
 }
 
 /// A flexlab message type: its schema name and the topic it is published on.
