@@ -10,6 +10,11 @@
 //!
 //! Friction and cogging are not part of the linear model; estimators compensate them
 //! as known inputs where they are identified.
+//!
+//! The chain is expected valid ([`ChainParams::check`]: `n ≥ 1` masses and `n` values of
+//! each link parameter); the matrices are sized by the masses whatever it holds, a missing
+//! link value counting as 0 and a surplus one ignored, so a bad chain gives a wrong model
+//! (that the design then refuses), never a panic.
 
 use nalgebra::{DMatrix, DVector, RowDVector};
 
@@ -62,10 +67,11 @@ impl ChainModel {
         m
     }
 
-    fn laplacian(links: &[f64]) -> DMatrix<f64> {
-        let n = links.len();
+    /// The path-graph Laplacian of the `n` links (`n` = the number of masses).
+    fn laplacian(&self, links: &[f64]) -> DMatrix<f64> {
+        let n = self.n();
         let mut l = DMatrix::zeros(n + 1, n + 1);
-        for (j, &k) in links.iter().enumerate() {
+        for (j, &k) in links.iter().take(n).enumerate() {
             l[(j, j)] += k;
             l[(j + 1, j + 1)] += k;
             l[(j, j + 1)] -= k;
@@ -76,12 +82,12 @@ impl ChainModel {
 
     /// Stiffness matrix `K` (`½ xᵀKx` is the potential energy of the links).
     pub fn stiffness_matrix(&self) -> DMatrix<f64> {
-        Self::laplacian(&self.chain.stiffness)
+        self.laplacian(&self.chain.stiffness)
     }
 
     /// Damping matrix `D` of the link dampers.
     pub fn damping_matrix(&self) -> DMatrix<f64> {
-        Self::laplacian(&self.chain.damping)
+        self.laplacian(&self.chain.damping)
     }
 
     /// Continuous-time system matrix `A`.
@@ -115,10 +121,16 @@ impl ChainModel {
     pub fn c_reaction(&self) -> RowDVector<f64> {
         let p = self.n() + 1;
         let mut c = RowDVector::zeros(2 * p);
-        c[0] = self.chain.stiffness[0];
-        c[1] = -self.chain.stiffness[0];
-        c[p] = self.chain.damping[0];
-        c[p + 1] = -self.chain.damping[0];
+        if p < 2 {
+            // No chain: no link, no reaction force.
+            return c;
+        }
+        let k0 = self.chain.stiffness.first().copied().unwrap_or(0.0);
+        let b0 = self.chain.damping.first().copied().unwrap_or(0.0);
+        c[0] = k0;
+        c[1] = -k0;
+        c[p] = b0;
+        c[p + 1] = -b0;
         c
     }
 
@@ -150,6 +162,9 @@ impl ChainModel {
     /// (`x0 = 0`), ascending.
     pub fn clamped_modes_hz(&self) -> Vec<f64> {
         let n = self.n();
+        if n == 0 {
+            return Vec::new();
+        }
         let k = self.stiffness_matrix();
         let mut km = DMatrix::zeros(n, n);
         for r in 0..n {
@@ -186,7 +201,9 @@ impl ChainModel {
             .map(|l| l.max(0.0).sqrt() / (2.0 * std::f64::consts::PI))
             .collect();
         w.sort_by(f64::total_cmp);
-        w.remove(0);
+        if !w.is_empty() {
+            w.remove(0);
+        }
         w
     }
 }
@@ -216,6 +233,31 @@ mod tests {
         let e = m.energy(&s);
         let want = 0.5 * 250.0 * 0.01f64.powi(2) + 0.5 * 0.15 * 0.25;
         assert!((e - want).abs() < 1e-15, "{e} vs {want}");
+    }
+
+    #[test]
+    fn chains_of_inconsistent_sizes_give_matrices_not_panics() {
+        for chain in [
+            ChainParams {
+                masses: vec![0.15; 3],
+                stiffness: vec![250.0; 2],
+                damping: vec![0.2; 4],
+            },
+            ChainParams::uniform(0, 0.15, 250.0, 0.2),
+            ChainParams {
+                masses: vec![],
+                stiffness: vec![250.0],
+                damping: vec![],
+            },
+        ] {
+            let m = ChainModel::new(0.24, 4.1, chain);
+            let dim = m.dim();
+            assert_eq!(m.a_matrix().shape(), (dim, dim));
+            assert_eq!(m.energy_weight().shape(), (dim, dim));
+            assert_eq!(m.c_reaction().len(), dim);
+            assert_eq!(m.free_modes_hz().len(), m.n());
+            assert_eq!(m.clamped_modes_hz().len(), m.n());
+        }
     }
 
     #[test]

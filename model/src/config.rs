@@ -8,6 +8,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::validate::{number, ranges, Checker};
+
 /// Errors from building or validating a rig configuration.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -25,13 +27,18 @@ pub enum ConfigError {
 
 /// The flexible chain: masses `m_1..m_n`, link `j` (`j = 0..n-1`) joins mass `j`
 /// (mass 0 is the actuator) to mass `j+1` with stiffness `k_j` and damping `b_j`.
+///
+/// Valid ([`ChainParams::check`]): `1 ≤ n ≤ 100` masses and exactly `n` stiffness and `n`
+/// damping values; every mass in `(0, 1e4]` kg, every stiffness in `(0, 1e9]` N/m, every
+/// damping in `[0, 1e6]` N·s/m.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ChainParams {
-    /// `m_1..m_n` in kg.
+    /// `m_1..m_n` in kg, each in `(0, 1e4]`.
     pub masses: Vec<f64>,
-    /// `k_0..k_{n-1}` in N/m.
+    /// `k_0..k_{n-1}` in N/m, each in `(0, 1e9]`.
     pub stiffness: Vec<f64>,
-    /// `b_0..b_{n-1}` in N·s/m.
+    /// `b_0..b_{n-1}` in N·s/m, each in `[0, 1e6]`.
     pub damping: Vec<f64>,
 }
 
@@ -59,61 +66,103 @@ impl ChainParams {
     pub fn total_mass(&self) -> f64 {
         self.masses.iter().sum()
     }
+
+    /// Check the chain's sizes and values (the ranges in the type's doc), naming the
+    /// fields under `prefix` (`chain` gives `chain.stiffness[2]`).
+    pub fn check(&self, prefix: &str, c: &mut Checker) {
+        let n = self.masses.len();
+        if n == 0 {
+            c.fail(format!(
+                "{prefix}.masses is empty: a chain needs n ≥ 1 masses"
+            ));
+        } else if n > ranges::MAX_CHAIN_MASSES {
+            c.fail(format!(
+                "{prefix}.masses has {n} masses: at most {} are supported",
+                ranges::MAX_CHAIN_MASSES
+            ));
+        }
+        if self.stiffness.len() != n || self.damping.len() != n {
+            c.fail(format!(
+                "{prefix} has {n} masses but {} stiffness and {} damping values (need {n} each)",
+                self.stiffness.len(),
+                self.damping.len()
+            ));
+        }
+        c.reals(&format!("{prefix}.masses"), &self.masses, ranges::MASS);
+        c.reals(
+            &format!("{prefix}.stiffness"),
+            &self.stiffness,
+            ranges::STIFFNESS,
+        );
+        c.reals(&format!("{prefix}.damping"), &self.damping, ranges::DAMPING);
+    }
 }
 
 /// What the simulated rig really is, beyond the nominal values the controller knows.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ActuatorTruth {
-    /// `Δm`: true mover mass is `m_mn + Δm` (kg).
+    /// `Δm`: true mover mass is `m_mn + Δm` (kg); `m_mn + Δm` must be in `(0, 1e4]` kg.
     pub mass_deviation: f64,
-    /// `Δkf`: true force constant is `kf_n + Δkf` (N/A).
+    /// `Δkf`: true force constant is `kf_n + Δkf` (N/A); `kf_n + Δkf` must be in
+    /// `(0, 1000]` N/A.
     pub kf_deviation: f64,
-    /// Coulomb friction level (N), smoothed over [`ActuatorTruth::coulomb_velocity`].
+    /// Coulomb friction level (N), smoothed over [`ActuatorTruth::coulomb_velocity`];
+    /// `[0, 1e4]`.
     pub coulomb: f64,
-    /// Velocity (m/s) over which the Coulomb term goes from 0 to its level (tanh).
+    /// Velocity (m/s) over which the Coulomb term goes from 0 to its level (tanh);
+    /// `(0, 10]`.
     pub coulomb_velocity: f64,
-    /// Viscous friction (N·s/m).
+    /// Viscous friction (N·s/m); `[0, 1e4]`.
     pub viscous: f64,
-    /// Cogging / ripple force amplitude (N).
+    /// Cogging / ripple force amplitude (N); `[-1e4, 1e4]`.
     pub ripple_amplitude: f64,
-    /// Magnet pitch `p` of the cogging force (m).
+    /// Magnet pitch `p` of the cogging force (m); `(0, 1]`.
     pub ripple_pitch: f64,
-    /// Phase of the cogging force (rad): `f_ripple = A·sin(2π·x0/p + φ)`.
+    /// Phase of the cogging force (rad): `f_ripple = A·sin(2π·x0/p + φ)`; `[-2π, 2π]`.
     pub ripple_phase: f64,
 }
 
 /// A complete rig: chain, actuator, sensors, limits and the pipeline's filter corners.
+///
+/// Every field has a range ([`RigConfig::validate`], stated on each field); unknown keys in
+/// a TOML file are refused. Beyond the ranges, the RK4 sub-step `Ts/substeps` must resolve
+/// the fastest dynamics of the chain and the smoothed Coulomb friction (a bound on
+/// `|λ|·Ts/substeps ≤ 2.5`, inside RK4's stability region).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct RigConfig {
-    /// Human-readable name (`lab`, `sim`, or a file's own).
+    /// Human-readable name (`lab`, `sim`, or a file's own): 1 to 64 characters, no
+    /// control characters.
     pub name: String,
-    /// Sampling period `Ts` (s).
+    /// Sampling period `Ts` (s); `[1e-6, 1]`.
     pub ts: f64,
-    /// Nominal force constant `kf_n` (N/A), known to the controller.
+    /// Nominal force constant `kf_n` (N/A), known to the controller; `(0, 1000]`.
     pub kf_nominal: f64,
-    /// Nominal mover mass `m_mn` (kg), known to the controller.
+    /// Nominal mover mass `m_mn` (kg), known to the controller; `(0, 1e4]`.
     pub mass_nominal: f64,
     /// The true actuator and its unmodelled effects (simulator only).
     pub truth: ActuatorTruth,
     /// The chain (true values on a simulated rig).
     pub chain: ChainParams,
-    /// Disturbance-observer corner `g_dist` (rad/s).
+    /// Disturbance-observer corner `g_dist` (rad/s); `(0, π/Ts]`.
     pub g_dist: f64,
-    /// Reaction-force-observer corner `g_reac` (rad/s).
+    /// Reaction-force-observer corner `g_reac` (rad/s); `(0, π/Ts]`.
     pub g_reac: f64,
-    /// Drive's pseudo-differentiator corner `g_f` (rad/s).
+    /// Drive's pseudo-differentiator corner `g_f` (rad/s); `(0, π/Ts]`.
     pub g_f: f64,
-    /// Current limit (A), symmetric.
+    /// Current limit (A), symmetric; `(0, 1000]`.
     pub current_limit: f64,
-    /// RMS of the current-measurement noise (A).
+    /// RMS of the current-measurement noise (A); `[0, current_limit]`.
     pub current_noise_rms: f64,
-    /// Encoder resolution (m), for the actuator and the auxiliary encoders.
+    /// Encoder resolution (m), for the actuator and the auxiliary encoders; `(0, 0.01]`.
     pub encoder_resolution: f64,
-    /// RK4 sub-steps per sample (≥ 10).
+    /// RK4 sub-steps per sample; `10..=1000`.
     pub substeps: usize,
-    /// Seed of the rig's noise generator.
+    /// Seed of the rig's noise generator; `0..=2^63−1` (a TOML integer is a signed 64-bit
+    /// one: the configuration travels as TOML).
     pub seed: u64,
-    /// Regulation target used by the experiments (m).
+    /// Regulation target used by the experiments (m); `[-10, 10]`.
     pub target: f64,
 }
 
@@ -222,82 +271,173 @@ impl RigConfig {
         self.chain.len()
     }
 
-    /// Check every field is physically meaningful.
+    /// Sampling period in integer nanoseconds (`round(Ts·1e9)`), the unit of every sample
+    /// time: `sample time = index · ts_ns`.
+    pub fn ts_ns(&self) -> u64 {
+        // A validated Ts ≤ 1 s is ≤ 1e9 ns; the cast saturates on anything else.
+        (self.ts * 1e9).round() as u64
+    }
+
+    /// Check that a run numbering its samples from `start_index` can stamp them all: the
+    /// time of the sample after the last one, `(start_index + samples)·ts_ns`, must fit
+    /// `u64` nanoseconds. `samples = None` (until stopped) checks the first sample only.
+    pub fn check_index_span(&self, start_index: u64, samples: Option<u64>) -> Result<(), String> {
+        let ts_ns = self.ts_ns().max(1);
+        let largest = u64::MAX / ts_ns;
+        let end = start_index.checked_add(samples.unwrap_or(1));
+        match end {
+            Some(end) if end <= largest => Ok(()),
+            _ => Err(format!(
+                "start index {start_index}{}: sample times (index × {ts_ns} ns) would not fit                  u64 nanoseconds; at Ts = {} s the last sample index must stay ≤ {largest}",
+                samples.map_or(String::new(), |n| format!(" with {n} samples")),
+                number(self.ts)
+            )),
+        }
+    }
+
+    /// Check every field is finite, in its range (the fields' docs), and that the sizes of
+    /// the chain agree; every problem is listed, each naming its field (TOML path), value
+    /// and allowed range.
     pub fn validate(&self, origin: &str) -> Result<(), ConfigError> {
-        let bad = |what: String| ConfigError::Invalid {
+        let mut c = Checker::new();
+        self.check(&mut c);
+        c.finish().map_err(|what| ConfigError::Invalid {
             origin: origin.to_string(),
             what,
+        })
+    }
+
+    /// [`RigConfig::validate`]'s checks, into `c`.
+    pub fn check(&self, c: &mut Checker) {
+        if self.name.is_empty()
+            || self.name.chars().count() > 64
+            || self.name.chars().any(char::is_control)
+        {
+            c.fail(format!(
+                "name = {:?} must be 1 to 64 characters without control characters",
+                self.name
+            ));
+        }
+        c.real("ts", self.ts, ranges::TS);
+        c.real("kf_nominal", self.kf_nominal, ranges::FORCE_CONSTANT);
+        c.real("mass_nominal", self.mass_nominal, ranges::MASS);
+        let t = &self.truth;
+        if !t.mass_deviation.is_finite() {
+            c.fail(format!(
+                "truth.mass_deviation = {} must be finite",
+                number(t.mass_deviation)
+            ));
+        } else if self.mass_nominal.is_finite() {
+            c.real(
+                "true mover mass mass_nominal + truth.mass_deviation",
+                self.true_mass(),
+                ranges::MASS,
+            );
+        }
+        if !t.kf_deviation.is_finite() {
+            c.fail(format!(
+                "truth.kf_deviation = {} must be finite",
+                number(t.kf_deviation)
+            ));
+        } else if self.kf_nominal.is_finite() {
+            c.real(
+                "true force constant kf_nominal + truth.kf_deviation",
+                self.true_kf(),
+                ranges::FORCE_CONSTANT,
+            );
+        }
+        c.real("truth.coulomb", t.coulomb, ranges::FORCE);
+        c.real(
+            "truth.coulomb_velocity",
+            t.coulomb_velocity,
+            ranges::SIGN_VELOCITY,
+        );
+        c.real("truth.viscous", t.viscous, ranges::VISCOUS);
+        c.real(
+            "truth.ripple_amplitude",
+            t.ripple_amplitude,
+            ranges::SIGNED_FORCE,
+        );
+        c.real("truth.ripple_pitch", t.ripple_pitch, ranges::PITCH);
+        c.real("truth.ripple_phase", t.ripple_phase, ranges::PHASE);
+        self.chain.check("chain", c);
+        let corner = ranges::corner(self.ts);
+        c.real("g_dist", self.g_dist, corner);
+        c.real("g_reac", self.g_reac, corner);
+        c.real("g_f", self.g_f, corner);
+        c.real("current_limit", self.current_limit, ranges::CURRENT_LIMIT);
+        let noise_max = if ranges::CURRENT_LIMIT.contains(self.current_limit) {
+            self.current_limit
+        } else {
+            1e3
         };
-        let n = self.chain.masses.len();
-        if n == 0 {
-            return Err(bad("chain.masses is empty: a rig needs n ≥ 1 masses".into()));
+        c.real(
+            "current_noise_rms",
+            self.current_noise_rms,
+            crate::validate::Range::closed(0.0, noise_max, "A (up to current_limit)"),
+        );
+        c.real(
+            "encoder_resolution",
+            self.encoder_resolution,
+            ranges::ENCODER_RESOLUTION,
+        );
+        c.integer(
+            "substeps",
+            u64::try_from(self.substeps).unwrap_or(u64::MAX),
+            10,
+            1000,
+            "RK4 sub-steps per sample",
+        );
+        c.integer("seed", self.seed, 0, i64::MAX as u64, "");
+        c.real("target", self.target, ranges::POSITION);
+        if c.is_clean() {
+            self.check_integration(c);
         }
-        if self.chain.stiffness.len() != n || self.chain.damping.len() != n {
-            return Err(bad(format!(
-                "chain has {n} masses but {} stiffness and {} damping values (need {n} each)",
-                self.chain.stiffness.len(),
-                self.chain.damping.len()
-            )));
-        }
-        let positive = [
-            ("ts", self.ts),
-            ("kf_nominal", self.kf_nominal),
-            ("mass_nominal", self.mass_nominal),
-            ("g_dist", self.g_dist),
-            ("g_reac", self.g_reac),
-            ("g_f", self.g_f),
-            ("current_limit", self.current_limit),
-            ("encoder_resolution", self.encoder_resolution),
-            ("truth.ripple_pitch", self.truth.ripple_pitch),
-            ("truth.coulomb_velocity", self.truth.coulomb_velocity),
-        ];
-        for (name, v) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(bad(format!("{name} = {v} must be finite and > 0")));
+    }
+
+    /// The RK4 sub-step must resolve the fastest dynamics. For `λ²·M + λ·D + K` (with the
+    /// Coulomb term's slope `F_c/v_c` as damping on the mover), every eigenvalue has
+    /// `|λ| ≤ max(ρ(M⁻¹D), √ρ(M⁻¹K))`, each spectral radius bounded by its largest
+    /// Gershgorin row sum; `|λ|·h ≤ 2.5` keeps `λ·h` inside RK4's stability region.
+    fn check_integration(&self, c: &mut Checker) {
+        let n = self.chain.len();
+        let masses: Vec<f64> = std::iter::once(self.true_mass())
+            .chain(self.chain.masses.iter().copied())
+            .collect();
+        let link = |v: &[f64], j: usize| if j < n { v[j] } else { 0.0 };
+        let (mut rho_k, mut rho_d) = (0.0f64, 0.0f64);
+        for (i, &m) in masses.iter().enumerate() {
+            let (k_left, b_left) = if i == 0 {
+                (0.0, 0.0)
+            } else {
+                (
+                    link(&self.chain.stiffness, i - 1),
+                    link(&self.chain.damping, i - 1),
+                )
+            };
+            let k = 2.0 * (k_left + link(&self.chain.stiffness, i));
+            let mut d = 2.0 * (b_left + link(&self.chain.damping, i));
+            if i == 0 {
+                d += self.truth.viscous + self.truth.coulomb / self.truth.coulomb_velocity;
             }
+            rho_k = rho_k.max(k / m);
+            rho_d = rho_d.max(d / m);
         }
-        for (j, &m) in self.chain.masses.iter().enumerate() {
-            if !(m.is_finite() && m > 0.0) {
-                return Err(bad(format!(
-                    "chain.masses[{j}] = {m} must be finite and > 0"
-                )));
-            }
+        let lambda = rho_d.max(rho_k.sqrt());
+        let h = self.ts / self.substeps as f64;
+        if !(lambda * h <= 2.5) {
+            let need = (lambda * self.ts / 2.5).ceil();
+            c.fail(format!(
+                "substeps = {} too few for this rig: its fastest dynamics (|λ| up to {} 1/s, \
+                 from the chain's k/m, b/m and the Coulomb slope truth.coulomb / \
+                 truth.coulomb_velocity) need Ts/substeps ≤ 2.5/|λ|, i.e. substeps ≥ {} at \
+                 Ts = {} s",
+                self.substeps,
+                number(lambda),
+                number(need),
+                number(self.ts)
+            ));
         }
-        for (j, &k) in self.chain.stiffness.iter().enumerate() {
-            if !(k.is_finite() && k > 0.0) {
-                return Err(bad(format!(
-                    "chain.stiffness[{j}] = {k} must be finite and > 0"
-                )));
-            }
-        }
-        for (j, &b) in self.chain.damping.iter().enumerate() {
-            if !(b.is_finite() && b >= 0.0) {
-                return Err(bad(format!(
-                    "chain.damping[{j}] = {b} must be finite and ≥ 0"
-                )));
-            }
-        }
-        let nonneg = [
-            ("truth.coulomb", self.truth.coulomb),
-            ("truth.viscous", self.truth.viscous),
-            ("truth.ripple_amplitude", self.truth.ripple_amplitude.abs()),
-            ("current_noise_rms", self.current_noise_rms),
-        ];
-        for (name, v) in nonneg {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(bad(format!("{name} = {v} must be finite and ≥ 0")));
-            }
-        }
-        if !(self.true_mass() > 0.0 && self.true_kf() > 0.0) {
-            return Err(bad("true mass and force constant must stay > 0".into()));
-        }
-        if self.substeps < 10 {
-            return Err(bad(format!("substeps = {} must be ≥ 10", self.substeps)));
-        }
-        if !self.target.is_finite() {
-            return Err(bad("target must be finite".into()));
-        }
-        Ok(())
     }
 }
 
@@ -327,5 +467,249 @@ mod tests {
         );
         let err = RigConfig::from_toml("ts = [", "broken.toml").unwrap_err();
         assert!(err.to_string().contains("broken.toml"));
+    }
+
+    /// Set one field of the lab preset's TOML to `value` (a TOML literal).
+    fn lab_with(section: Option<&str>, key: &str, value: &str) -> String {
+        let text = RigConfig::lab().to_toml();
+        let mut out = String::new();
+        let mut current: Option<String> = None;
+        let mut done = false;
+        for line in text.lines() {
+            if let Some(name) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+                current = Some(name.to_string());
+            }
+            if current.as_deref() == section && line.starts_with(&format!("{key} = ")) {
+                out.push_str(&format!("{key} = {value}\n"));
+                done = true;
+            } else {
+                out.push_str(line);
+                out.push('\n');
+            }
+        }
+        assert!(done, "no {key} in {section:?}");
+        out
+    }
+
+    #[test]
+    fn every_preset_and_its_printed_toml_is_accepted() {
+        for cfg in [RigConfig::lab(), RigConfig::sim()] {
+            cfg.validate("preset").unwrap();
+            RigConfig::from_toml(&cfg.to_toml(), "printed").unwrap();
+        }
+        // A 1-mass and a stiff, non-uniform 4-mass chain still fit.
+        let mut cfg = RigConfig::lab();
+        cfg.chain = ChainParams::uniform(1, 0.3, 600.0, 0.5);
+        cfg.validate("one").unwrap();
+        cfg.chain = ChainParams {
+            masses: vec![0.12, 0.15, 0.18, 0.1],
+            stiffness: vec![300.0, 220.0, 260.0, 180.0],
+            damping: vec![0.25, 0.15, 0.2, 0.1],
+        };
+        cfg.validate("four").unwrap();
+    }
+
+    #[test]
+    fn each_bad_field_is_refused_with_its_path_value_and_range() {
+        let cases: &[(Option<&str>, &str, &str, &str)] = &[
+            (None, "ts", "1e12", "ts = 1e12 is outside [1e-6, 1] s"),
+            (None, "ts", "1e-12", "ts = 1e-12 is outside [1e-6, 1] s"),
+            (None, "ts", "nan", "ts = NaN"),
+            (None, "ts", "0.0", "ts = 0"),
+            (None, "kf_nominal", "-4.3", "kf_nominal = -4.3"),
+            (None, "mass_nominal", "1e5", "mass_nominal = 1e5"),
+            (None, "g_dist", "-50.0", "g_dist = -50"),
+            (None, "g_reac", "inf", "g_reac = inf"),
+            (None, "g_f", "5000.0", "g_f = 5000 is outside (0, 3141.59"),
+            (
+                None,
+                "current_limit",
+                "1e300",
+                "current_limit = 1e300 is outside (0, 1000] A",
+            ),
+            (
+                None,
+                "current_noise_rms",
+                "-0.1",
+                "current_noise_rms = -0.1",
+            ),
+            (None, "current_noise_rms", "3.0", "current_noise_rms = 3"),
+            (None, "encoder_resolution", "0.0", "encoder_resolution = 0"),
+            (
+                None,
+                "substeps",
+                "100000000",
+                "substeps = 100000000 is outside 10..=1000",
+            ),
+            (None, "substeps", "3", "substeps = 3"),
+            (None, "target", "nan", "target = NaN"),
+            (None, "target", "100.0", "target = 100"),
+            (None, "name", "\"\"", "name = \"\""),
+            (Some("truth"), "mass_deviation", "-1.0", "true mover mass"),
+            (
+                Some("truth"),
+                "mass_deviation",
+                "nan",
+                "truth.mass_deviation = NaN",
+            ),
+            (Some("truth"), "kf_deviation", "-5.0", "true force constant"),
+            (Some("truth"), "coulomb", "-0.05", "truth.coulomb = -0.05"),
+            (
+                Some("truth"),
+                "coulomb_velocity",
+                "0.0",
+                "truth.coulomb_velocity = 0",
+            ),
+            (Some("truth"), "viscous", "nan", "truth.viscous = NaN"),
+            (
+                Some("truth"),
+                "ripple_amplitude",
+                "1e9",
+                "truth.ripple_amplitude = 1e9",
+            ),
+            (
+                Some("truth"),
+                "ripple_pitch",
+                "0.0",
+                "truth.ripple_pitch = 0",
+            ),
+            (
+                Some("truth"),
+                "ripple_phase",
+                "nan",
+                "truth.ripple_phase = NaN",
+            ),
+            (
+                Some("truth"),
+                "ripple_phase",
+                "100.0",
+                "truth.ripple_phase = 100",
+            ),
+            (
+                Some("chain"),
+                "masses",
+                "[0.15, 0.0, 0.15]",
+                "chain.masses[1] = 0 is outside (0, 1e4] kg",
+            ),
+            (
+                Some("chain"),
+                "stiffness",
+                "[250.0, 250.0, nan]",
+                "chain.stiffness[2] = NaN",
+            ),
+            (
+                Some("chain"),
+                "damping",
+                "[0.2, -0.2, 0.2]",
+                "chain.damping[1] = -0.2",
+            ),
+            (Some("chain"), "masses", "[]", "chain.masses is empty"),
+            (
+                Some("chain"),
+                "stiffness",
+                "[250.0, 250.0]",
+                "chain has 3 masses but 2 stiffness and 3 damping values",
+            ),
+            // Fine ranges, but RK4 at 10 sub-steps of 1 ms cannot follow this chain.
+            (
+                Some("chain"),
+                "stiffness",
+                "[250.0, 1e8, 250.0]",
+                "substeps = 10 too few",
+            ),
+            (
+                Some("truth"),
+                "coulomb_velocity",
+                "1e-9",
+                "substeps = 10 too few",
+            ),
+        ];
+        for &(section, key, value, want) in cases {
+            let text = lab_with(section, key, value);
+            let err = RigConfig::from_toml(&text, "bad.toml")
+                .expect_err(&format!("{key} = {value} accepted"))
+                .to_string();
+            assert!(
+                err.contains("bad.toml") && err.contains(want),
+                "{key} = {value}: {err}"
+            );
+        }
+    }
+
+    #[test]
+    fn every_problem_of_a_file_is_listed() {
+        let mut cfg = RigConfig::lab();
+        cfg.ts = 1e12;
+        cfg.truth.ripple_phase = f64::NAN;
+        cfg.current_limit = 1e300;
+        let err = cfg.validate("rig.toml").unwrap_err().to_string();
+        for want in [
+            "ts = 1e12",
+            "truth.ripple_phase = NaN",
+            "current_limit = 1e300",
+        ] {
+            assert!(err.contains(want), "{err}");
+        }
+    }
+
+    #[test]
+    fn unknown_keys_are_refused_by_name() {
+        for (text, key) in [
+            (
+                format!("bogus = 3\n{}", RigConfig::lab().to_toml()),
+                "bogus",
+            ),
+            (
+                lab_with(Some("truth"), "ripple_phase", "0.3\nripple_phse = 0.3"),
+                "ripple_phse",
+            ),
+            (
+                lab_with(Some("chain"), "masses", "[0.15, 0.15, 0.15]\nlinks = 3"),
+                "links",
+            ),
+        ] {
+            let err = RigConfig::from_toml(&text, "extra.toml")
+                .unwrap_err()
+                .to_string();
+            assert!(
+                err.contains("extra.toml") && err.contains(&format!("unknown field `{key}`")),
+                "{err}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_seed_beyond_toml_integers_is_refused() {
+        let mut cfg = RigConfig::lab();
+        cfg.seed = i64::MAX as u64;
+        cfg.validate("x").unwrap();
+        assert!(RigConfig::from_toml(&cfg.to_toml(), "x").is_ok());
+        cfg.seed = u64::MAX;
+        let err = cfg.validate("x").unwrap_err().to_string();
+        assert!(err.contains("seed = 18446744073709551615"), "{err}");
+    }
+
+    #[test]
+    fn sample_times_of_the_index_span_must_fit_u64_nanoseconds() {
+        let cfg = RigConfig::lab();
+        assert_eq!(cfg.ts_ns(), 1_000_000);
+        let largest = u64::MAX / 1_000_000;
+        assert!(cfg.check_index_span(0, None).is_ok());
+        assert!(cfg.check_index_span(0, Some(u64::MAX / 2_000_000)).is_ok());
+        assert!(cfg.check_index_span(largest - 10, Some(10)).is_ok());
+        for (start, n) in [
+            (largest - 10, Some(11)),
+            (18_500_000_000_000, Some(10)),
+            (18_500_000_000_000, None),
+            (u64::MAX, None),
+            (1, Some(u64::MAX)),
+            (1 << 63, Some(1)),
+        ] {
+            let err = cfg.check_index_span(start, n).unwrap_err();
+            assert!(
+                err.contains(&start.to_string()) && err.contains(&largest.to_string()),
+                "{err}"
+            );
+        }
     }
 }

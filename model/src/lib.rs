@@ -10,6 +10,7 @@
 //! - [`expm`](mod@expm) — matrix exponential (scaling and squaring, Padé 13).
 //! - [`riccati`] — DARE (SDA + Newton refinement), steady-state Kalman gain, spectra.
 //! - [`sample`] — what the rig measures each sample.
+//! - [`validate`] — range checks of values read from files, unknown-key detection.
 //! - [`zoh`](mod@zoh) — zero-order-hold discretisation `(Φ, Γ)`.
 
 pub mod chain;
@@ -19,6 +20,7 @@ pub mod excitation;
 pub mod expm;
 pub mod riccati;
 pub mod sample;
+pub mod validate;
 pub mod zoh;
 
 pub use chain::ChainModel;
