@@ -107,11 +107,15 @@ pub(crate) fn host_name() -> String {
         .unwrap_or_else(|_| "unknown".into())
 }
 
-/// Read a `params.toml` from `flexlab identify`.
+/// Read and check a `params.toml` from `flexlab identify` (unknown keys and values out of
+/// range refused, `flexlab_pipeline::params`): done before anything waits for a rig.
 pub(crate) fn load_params(path: &Path) -> anyhow::Result<PipelineParams> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("reading parameters {}", path.display()))?;
-    toml::from_str(&text).with_context(|| format!("parsing parameters {}", path.display()))
+    Ok(PipelineParams::from_toml(
+        &text,
+        &path.display().to_string(),
+    )?)
 }
 
 /// The rig's configuration and set-up, asked over zenoh.
@@ -125,16 +129,20 @@ pub(crate) fn rig_config(
     Ok((toml, cfg, setup))
 }
 
-/// Parameters from `--params`, else from the rig's configuration (warned), checked
-/// against the rig's sampling period; `observer` overrides the variant.
+/// Parameters from `--params` (read by [`load_params`] before the rig was asked), else from
+/// the rig's configuration (warned), checked against the rig's sampling period and chain;
+/// `observer` overrides the variant.
 pub(crate) fn pipeline_params(
-    params: Option<&Path>,
+    params: Option<(&Path, &PipelineParams)>,
     cfg: &RigConfig,
     rig_id: &str,
     observer: Option<&str>,
 ) -> anyhow::Result<(PipelineParams, &'static str)> {
     let (mut p, source) = match params {
-        Some(path) => (load_params(path)?, "params"),
+        Some((path, p)) => {
+            p.check_rig(&path.display().to_string(), cfg, &format!("rig `{rig_id}`"))?;
+            (p.clone(), "params")
+        }
         None => {
             eprintln!(
                 "warning: no --params: designing from rig `{rig_id}`'s published configuration \
@@ -144,20 +152,6 @@ pub(crate) fn pipeline_params(
             (PipelineParams::from_truth(cfg), "rig-configuration")
         }
     };
-    if p.ts.to_bits() != cfg.ts.to_bits() {
-        bail!(
-            "the parameters are for Ts = {} s, rig `{rig_id}` samples at Ts = {} s",
-            p.ts,
-            cfg.ts
-        );
-    }
-    if p.chain.len() != cfg.n() {
-        bail!(
-            "the parameters model {} chain masses, rig `{rig_id}` has {}",
-            p.chain.len(),
-            cfg.n()
-        );
-    }
     if let Some(o) = observer {
         p.observer = o
             .parse::<ObserverVariant>()
@@ -166,29 +160,48 @@ pub(crate) fn pipeline_params(
     Ok((p, source))
 }
 
-/// Set-points from `--target` / `--trajectory`.
+/// Set-points from `--target` / `--trajectory`, read and checked before the rig is asked
+/// (every set-point in `[-10, 10]` m); `None`: the rig configuration's target.
 pub(crate) fn targets(
     target: Option<f64>,
     trajectory: Option<&Path>,
-    cfg: &RigConfig,
-) -> anyhow::Result<TargetSchedule> {
+) -> anyhow::Result<Option<TargetSchedule>> {
+    let position = flexlab_model::validate::ranges::POSITION;
     if let Some(t) = target {
-        if !t.is_finite() {
-            bail!("--target {t} is not a finite position");
+        if !position.contains(t) {
+            bail!("--target {t} is outside {position}");
         }
     }
     match trajectory {
         Some(path) => {
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("reading trajectory {}", path.display()))?;
-            Ok(TargetSchedule::from_csv(
+            let s = TargetSchedule::from_csv(
                 &text,
                 target.unwrap_or(0.0),
                 &path.display().to_string(),
-            )?)
+            )?;
+            if let Some(&(t, r)) = s.points.iter().find(|(_, r)| !position.contains(*r)) {
+                bail!(
+                    "{}: the set-point {r} m at {t} s is outside {position}",
+                    path.display()
+                );
+            }
+            Ok(Some(s))
         }
-        None => Ok(TargetSchedule::constant(target.unwrap_or(cfg.target))),
+        None => Ok(target.map(TargetSchedule::constant)),
     }
+}
+
+/// `--max-position`, `--max-velocity`, `--max-innovation`: each finite and > 0 (a NaN
+/// bound would never trip).
+pub(crate) fn check_bounds(bounds: &[(&str, f64)]) -> anyhow::Result<()> {
+    for &(name, v) in bounds {
+        if !(v.is_finite() && v > 0.0) {
+            bail!("--{name} {v} must be a finite bound > 0");
+        }
+    }
+    Ok(())
 }
 
 pub(crate) fn law_kind(name: &str) -> anyhow::Result<LawKind> {
@@ -201,6 +214,15 @@ pub(crate) fn law_kind(name: &str) -> anyhow::Result<LawKind> {
 }
 
 pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
+    // Every file and option is checked before anything waits for the rig.
+    let params = args.params.as_deref().map(load_params).transpose()?;
+    let early_schedule = targets(args.target, args.trajectory.as_deref())?;
+    let law = law_kind(&args.controller)?;
+    check_bounds(&[
+        ("max-position", args.max_position),
+        ("max-velocity", args.max_velocity),
+        ("max-innovation", args.max_innovation),
+    ])?;
     let stop = stop_flag()?;
     let session = args
         .zenoh
@@ -221,13 +243,12 @@ pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
         ),
     }
     let (params, source) = pipeline_params(
-        args.params.as_deref(),
+        args.params.as_deref().zip(params.as_ref()),
         &cfg,
         &args.rig_id,
         args.observer.as_deref(),
     )?;
-    let schedule = targets(args.target, args.trajectory.as_deref(), &cfg)?;
-    let law = law_kind(&args.controller)?;
+    let schedule = early_schedule.unwrap_or_else(|| TargetSchedule::constant(cfg.target));
     let observer = params.observer;
     let design = Design::new(params).context("designing the pipeline")?;
     let pipeline = design

@@ -27,7 +27,7 @@ use flexlab_transport::experiment::{run_experiment, ClosedLoop, ExperimentPlan};
 use flexlab_transport::record::unix_time_ns;
 use flexlab_transport::{RigOptions, RigSetup, Role};
 
-use crate::control::{host_name, pipeline_params, rig_config, targets};
+use crate::control::{host_name, load_params, pipeline_params, rig_config, targets};
 use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 
 /// Run one of the method's experiments on a rig over zenoh and record it.
@@ -122,6 +122,14 @@ struct LawArgs {
     observer: Option<String>,
 }
 
+/// `--cal-mass`: a finite mass in `[0, 1e4]` kg.
+pub(crate) fn check_cal_mass(kg: f64) -> anyhow::Result<()> {
+    if !(kg.is_finite() && (0.0..=1e4).contains(&kg)) {
+        bail!("--cal-mass {kg} must be a finite mass in [0, 1e4] kg");
+    }
+    Ok(())
+}
+
 fn rig_flags(setup: RigOptions) -> String {
     let mut s = String::from("flexlab rig --lockstep");
     if !setup.chain_attached {
@@ -142,6 +150,22 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
         Kind::Pid { common, .. } => (common, "pid"),
         Kind::Track { common, .. } => (common, "track"),
     };
+    // Every file and option is checked before anything waits for the rig.
+    let early = match &cmd.kind {
+        Kind::Actuator { cal_mass, .. } => {
+            check_cal_mass(*cal_mass)?;
+            None
+        }
+        Kind::Regulate { law, .. } | Kind::Pid { law, .. } | Kind::Track { law, .. } => {
+            let trajectory = match &cmd.kind {
+                Kind::Track { trajectory, .. } => trajectory.as_deref(),
+                _ => None,
+            };
+            let params = law.params.as_deref().map(load_params).transpose()?;
+            Some((params, targets(law.target, trajectory)?))
+        }
+        _ => None,
+    };
     let stop = stop_flag()?;
     let session = common
         .zenoh
@@ -154,9 +178,6 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
     let seconds = common.duration.map(|d| d.as_secs_f64());
     let plan = match &cmd.kind {
         Kind::Actuator { cal_mass, .. } => {
-            if !(cal_mass.is_finite() && *cal_mass >= 0.0) {
-                bail!("--cal-mass {cal_mass} must be a finite mass ≥ 0 kg");
-            }
             let exp = Experiment::Actuator {
                 calibration_mass: *cal_mass,
             };
@@ -170,15 +191,19 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
                 Kind::Track { trajectory, .. } => (ClosedLoop::Track, trajectory.as_deref()),
                 _ => (ClosedLoop::Regulate, None),
             };
+            let (params, schedule) = match &early {
+                Some((p, s)) => (p.as_ref(), s.clone()),
+                None => (None, None),
+            };
             let (params, source) = pipeline_params(
-                law.params.as_deref(),
+                law.params.as_deref().zip(params),
                 &cfg,
                 &common.rig_id,
                 law.observer.as_deref(),
             )?;
-            let schedule = match trajectory {
-                Some(_) => targets(law.target, trajectory, &cfg)?,
-                None => kind.default_schedule(targets(law.target, None, &cfg)?.start()),
+            let schedule = match (trajectory, schedule) {
+                (Some(_), Some(s)) => s,
+                _ => kind.default_schedule(law.target.unwrap_or(cfg.target)),
             };
             ExperimentPlan::closed_loop(kind, params, source, schedule, cfg.ts, seconds)?
         }

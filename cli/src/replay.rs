@@ -11,11 +11,14 @@ use std::process::ExitCode;
 use anyhow::{bail, Context};
 use clap::Args;
 use flexlab_estimators::state_observer::ObserverVariant;
+use flexlab_model::RigConfig;
 use flexlab_pipeline::PipelineParams;
+use flexlab_recorder::{metadata, SessionReader};
 use flexlab_replay::session::{ParamsSource, ReplayOptions, ReplayReport};
 use rayon::prelude::*;
 use serde::Serialize;
 
+use crate::control::load_params;
 use crate::outputs::replay_with_outputs;
 
 #[derive(Debug, Args)]
@@ -64,12 +67,29 @@ struct JobResult {
     report: ReplayReport,
 }
 
-fn load_params(path: &Path) -> anyhow::Result<PipelineParams> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("reading parameters {}", path.display()))?;
-    let p: PipelineParams =
-        toml::from_str(&text).with_context(|| format!("parsing parameters {}", path.display()))?;
-    Ok(p)
+/// How many messages [`session_rig`] reads at most looking for the rig configuration.
+const RIG_SEARCH_MESSAGES: usize = 200_000;
+
+/// The rig configuration a session file carries (its last `flexlab.rig` metadata record
+/// among the first [`RIG_SEARCH_MESSAGES`] messages), if any and valid: what `--params` is
+/// checked against before any replay starts. A file that cannot be read or carries no
+/// configuration is left to the replay itself to report.
+fn session_rig(path: &Path) -> Option<RigConfig> {
+    let mut reader = SessionReader::open(path).ok()?;
+    let mut text: Option<String> = None;
+    for _ in 0..RIG_SEARCH_MESSAGES {
+        let more = matches!(reader.next_view(), Some(Ok(_)));
+        text = reader
+            .metadata()
+            .iter()
+            .rev()
+            .find(|m| m.name == metadata::RIG)
+            .and_then(|m| m.metadata.get("toml").cloned());
+        if text.is_some() || !more {
+            break;
+        }
+    }
+    RigConfig::from_toml(&text?, &path.display().to_string()).ok()
 }
 
 /// Set `path` (dot-separated) in the parameters to `value`.
@@ -85,7 +105,10 @@ fn with_value(p: &PipelineParams, path: &str, value: f64) -> anyhow::Result<Pipe
         bail!("--sweep: `{path}` is not a number");
     }
     *cur = serde_json::json!(value);
-    Ok(serde_json::from_value(v)?)
+    let p: PipelineParams = serde_json::from_value(v)
+        .with_context(|| format!("--sweep: `{path}` cannot be {value}"))?;
+    p.validate(&format!("--sweep {path}={value}"))?;
+    Ok(p)
 }
 
 fn parse_sweep(s: &str) -> anyhow::Result<(String, Vec<f64>)> {
@@ -116,7 +139,25 @@ pub fn run(cmd: ReplayCmd) -> anyhow::Result<ExitCode> {
     if sweep.is_some() && params.is_none() {
         bail!("--sweep needs --params (the parameters to vary)");
     }
+    if !(cmd.convergence.is_finite() && cmd.convergence >= 0.0) {
+        bail!(
+            "--convergence {} must be a finite time ≥ 0 s",
+            cmd.convergence
+        );
+    }
     let files = crate::files::expand(&cmd.files)?;
+    // Parameters for another rig are refused before anything is replayed.
+    if let (Some(p), Some(path)) = (&params, &cmd.params) {
+        for f in &files {
+            if let Some(cfg) = session_rig(f) {
+                p.check_rig(
+                    &path.display().to_string(),
+                    &cfg,
+                    &format!("the rig of session {}", f.display()),
+                )?;
+            }
+        }
+    }
     if let Some(dir) = &cmd.out {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("creating output folder {}", dir.display()))?;

@@ -82,6 +82,7 @@ pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
     let mut cfg = args.rig.load()?;
     if let Some(seed) = args.seed {
         cfg.seed = seed;
+        cfg.validate("--seed")?;
     }
     let pace = if args.lockstep {
         Pace::Lockstep {
@@ -107,9 +108,10 @@ pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
     opts.samples = samples;
     opts.start_index = args.start_index;
     opts.wait_subscribers = args.wait_subscribers;
-    if !(args.cal_mass.is_finite() && args.cal_mass >= 0.0) {
-        anyhow::bail!("--cal-mass {} must be a finite mass ≥ 0 kg", args.cal_mass);
-    }
+    // Checked before the rig starts: every sample's time (index × Ts in ns) must fit u64.
+    cfg.check_index_span(args.start_index, samples)
+        .map_err(|e| anyhow::anyhow!("--start-index: {e}"))?;
+    crate::experiment::check_cal_mass(args.cal_mass)?;
     opts.setup = flexlab_transport::RigOptions {
         chain_attached: !args.detached,
         calibration_mass: args.cal_mass,

@@ -288,7 +288,8 @@ impl RigConfig {
         match end {
             Some(end) if end <= largest => Ok(()),
             _ => Err(format!(
-                "start index {start_index}{}: sample times (index × {ts_ns} ns) would not fit                  u64 nanoseconds; at Ts = {} s the last sample index must stay ≤ {largest}",
+                "start index {start_index}{}: sample times (index × {ts_ns} ns) would not fit \
+                 u64 nanoseconds; at Ts = {} s the last sample index must stay below {largest}",
                 samples.map_or(String::new(), |n| format!(" with {n} samples")),
                 number(self.ts)
             )),

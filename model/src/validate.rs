@@ -83,11 +83,24 @@ impl fmt::Display for Range {
             Bound::Included(h) => (']', h),
             Bound::Excluded(h) => (')', h),
         };
-        write!(f, "{open}{}, {}{close}", number(lo), number(hi))?;
+        write!(f, "{open}{}, {}{close}", bound(lo), bound(hi))?;
         if !self.unit.is_empty() {
             write!(f, " {}", self.unit)?;
         }
         Ok(())
+    }
+}
+
+/// A range's end for a message: [`number`], at most 7 significant digits.
+fn bound(v: f64) -> String {
+    let plain = number(v);
+    if plain.len() <= 10 || !v.is_finite() {
+        return plain;
+    }
+    let short = format!("{v:.7e}");
+    match short.parse::<f64>() {
+        Ok(r) => number(r),
+        Err(_) => plain,
     }
 }
 
@@ -216,13 +229,11 @@ pub mod ranges {
     pub const MAX_CHAIN_MASSES: usize = 100;
 
     /// A filter corner `g` (rad/s) at sampling period `ts`: `(0, π/Ts]`, up to the Nyquist
-    /// frequency (at least `(0, π]` when `ts` is itself out of range).
+    /// frequency (`(0, π·1e6]` when `ts` is itself out of range).
     pub fn corner(ts: f64) -> Range {
-        let nyquist = if TS.contains(ts) {
-            std::f64::consts::PI / ts
-        } else {
-            std::f64::consts::PI
-        };
+        // With `ts` itself out of range (refused on its own), the widest Nyquist bound.
+        let ts = if TS.contains(ts) { ts } else { 1e-6 };
+        let nyquist = std::f64::consts::PI / ts;
         Range::above(0.0, nyquist, "rad/s (up to π/Ts, the Nyquist frequency)")
     }
 }

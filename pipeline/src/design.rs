@@ -25,6 +25,9 @@ pub enum DesignError {
     Controller(#[from] ControllerError),
     #[error("observer design: {0}")]
     Observer(#[from] ObserverError),
+    /// A parameter out of its range ([`crate::params`]), named by its path.
+    #[error("parameters: {0}")]
+    Params(String),
 }
 
 /// Which control law the pipeline ends with.
@@ -136,8 +139,12 @@ pub struct Design {
 }
 
 impl Design {
-    /// Design the LQR and the observer.
+    /// Design the LQR and the observer, from parameters that pass
+    /// [`PipelineParams::validate`] (refused otherwise, naming every field out of range).
     pub fn new(params: PipelineParams) -> Result<Self, DesignError> {
+        let mut check = flexlab_model::validate::Checker::new();
+        params.check(&mut check);
+        check.finish().map_err(DesignError::Params)?;
         let model = params.model();
         let discrete = zoh(&model.a_matrix(), &model.b_matrix(), params.ts)?;
         params.weights.validate()?;

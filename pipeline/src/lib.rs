@@ -1,6 +1,7 @@
 //! The sensorless pipeline put together: the per-sample online [`online::Pipeline`], its
 //! [`design`], the [`experiment`]s that drive the simulated rig, the judged [`metrics`]
-//! (docs/method.md §9) and the in-process [`sim`] run behind `flexlab sim`.
+//! (docs/method.md §9), the in-process [`sim`] run behind `flexlab sim` and the [`params`]
+//! file (`params.toml`: parsing, ranges, agreement with a rig).
 
 pub mod chain;
 pub mod coefficients;
@@ -10,10 +11,12 @@ pub mod experiment;
 pub mod identify;
 pub mod metrics;
 pub mod online;
+pub mod params;
 pub mod sim;
 pub mod trace;
 
 pub use coefficients::{LawCoefficients, PipelineCoefficients, NUMERICS_REVISION};
 pub use design::{Design, DesignError, LawKind, PipelineParams};
 pub use online::{ControlLaw, Pipeline, PipelineOutput};
+pub use params::ParamsError;
 pub use trace::Trace;

@@ -1,0 +1,395 @@
+//! The pipeline parameters as a file (`params.toml`, written by `flexlab identify`): parsing
+//! that refuses unknown keys, the range of every field, and the agreement with the rig the
+//! parameters are used on (sampling period, number of chain masses).
+//!
+//! Ranges (beyond being finite), shared with the rig configuration where the field is the
+//! same ([`flexlab_model::validate::ranges`]):
+//!
+//! | field | range |
+//! |---|---|
+//! | `ts` | `[1e-6, 1]` s |
+//! | `kf_nominal`, `actuator.kf` | `(0, 1000]` N/A |
+//! | `mass_nominal`, `actuator.mass`, `chain.masses[j]` | `(0, 1e4]` kg |
+//! | `g_dist`, `g_reac`, `g_f` | `(0, π/Ts]` rad/s |
+//! | `current_limit` | `(0, 1000]` A |
+//! | `actuator.coulomb` | `[0, 1e4]` N |
+//! | `actuator.viscous` | `[0, 1e4]` N·s/m |
+//! | `actuator.cogging_sin`, `actuator.cogging_cos` | `[-1e4, 1e4]` N |
+//! | `actuator.pitch` | `(0, 1]` m |
+//! | `actuator.sign_velocity` | `(0, 10]` m/s |
+//! | `chain` | `1..=100` masses, as many stiffness and damping values |
+//! | `chain.stiffness[j]` | `(0, 1e9]` N/m |
+//! | `chain.damping[j]` | `[0, 1e6]` N·s/m |
+//! | `weights.energy_scale`, `weights.tip_weight` | `[0, 1e12]` |
+//! | `weights.r` | `(0, 1e12]` 1/A² |
+//! | `terminal.ScaledQ` | `[0, 1e12]` |
+//! | `horizon` | `1..=100000` samples |
+//! | `noise.process_force_std` | `(0, 1e4]` N |
+//! | `noise.actuator_force_std` | `[0, 1e4]` N |
+//! | `noise.position_std` | `(0, 0.01]` m |
+//! | `noise.reaction_std` | `[0, 1e4]` N, `> 0` for the `arso` observer |
+//! | `pid.kp`, `pid.ki`, `pid.kd` | `[0, 1e9]` |
+
+use flexlab_controller::TerminalWeight;
+use flexlab_estimators::state_observer::ObserverVariant;
+use flexlab_model::validate::{from_toml_listing_unknown, number, ranges, Checker, Range};
+use flexlab_model::RigConfig;
+
+use crate::design::PipelineParams;
+
+/// Longest finite horizon (samples): the schedule holds one gain row per sample.
+pub const MAX_HORIZON: usize = 100_000;
+
+const WEIGHT: Range = Range::closed(0.0, 1e12, "");
+const POSITIVE_WEIGHT: Range = Range::above(0.0, 1e12, "1/A²");
+const NOISE_FORCE: Range = Range::above(0.0, 1e4, "N");
+const NOISE_FORCE_OR_ZERO: Range = Range::closed(0.0, 1e4, "N");
+const NOISE_POSITION: Range = Range::above(0.0, 1e-2, "m");
+const PID_GAIN: Range = Range::closed(0.0, 1e9, "");
+
+/// Errors of a parameter file or of parameters that do not fit a rig.
+#[derive(Debug, thiserror::Error)]
+pub enum ParamsError {
+    /// Not TOML, or not the shape of the parameters.
+    #[error("pipeline parameters {origin}: {what}")]
+    Parse { origin: String, what: String },
+    /// Keys the parameters do not have (a typo would otherwise be ignored).
+    #[error(
+        "pipeline parameters {origin}: unknown key{} {} (not a pipeline parameter: a typo?)",
+        if keys.len() == 1 { "" } else { "s" },
+        keys.iter().map(|k| format!("`{k}`")).collect::<Vec<_>>().join(", ")
+    )]
+    UnknownKeys { origin: String, keys: Vec<String> },
+    /// A value out of its range, or chain sizes that disagree.
+    #[error("pipeline parameters {origin}: {what}")]
+    Invalid { origin: String, what: String },
+    /// Valid parameters for another rig.
+    #[error("pipeline parameters {origin}: {what}")]
+    Mismatch {
+        origin: String,
+        rig: String,
+        what: String,
+    },
+}
+
+impl PipelineParams {
+    /// Parse a `params.toml` (comments allowed) and check it: unknown keys and every value
+    /// out of its range (module docs) are refused; `origin` (a path) names it in errors.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, ParamsError> {
+        let (p, unknown): (Self, _) =
+            from_toml_listing_unknown(text).map_err(|e| ParamsError::Parse {
+                origin: origin.to_string(),
+                what: e.to_string(),
+            })?;
+        if !unknown.is_empty() {
+            return Err(ParamsError::UnknownKeys {
+                origin: origin.to_string(),
+                keys: unknown,
+            });
+        }
+        p.validate(origin)?;
+        Ok(p)
+    }
+
+    /// Check every field against its range (module docs), listing every problem.
+    pub fn validate(&self, origin: &str) -> Result<(), ParamsError> {
+        let mut c = Checker::new();
+        self.check(&mut c);
+        c.finish().map_err(|what| ParamsError::Invalid {
+            origin: origin.to_string(),
+            what,
+        })
+    }
+
+    /// [`PipelineParams::validate`]'s checks, into `c`.
+    pub fn check(&self, c: &mut Checker) {
+        c.real("ts", self.ts, ranges::TS);
+        c.real("kf_nominal", self.kf_nominal, ranges::FORCE_CONSTANT);
+        c.real("mass_nominal", self.mass_nominal, ranges::MASS);
+        let corner = ranges::corner(self.ts);
+        c.real("g_dist", self.g_dist, corner);
+        c.real("g_reac", self.g_reac, corner);
+        c.real("g_f", self.g_f, corner);
+        c.real("current_limit", self.current_limit, ranges::CURRENT_LIMIT);
+        let a = &self.actuator;
+        c.real("actuator.mass", a.mass, ranges::MASS);
+        c.real("actuator.kf", a.kf, ranges::FORCE_CONSTANT);
+        c.real("actuator.coulomb", a.coulomb, ranges::FORCE);
+        c.real("actuator.viscous", a.viscous, ranges::VISCOUS);
+        c.real("actuator.cogging_sin", a.cogging_sin, ranges::SIGNED_FORCE);
+        c.real("actuator.cogging_cos", a.cogging_cos, ranges::SIGNED_FORCE);
+        c.real("actuator.pitch", a.pitch, ranges::PITCH);
+        c.real(
+            "actuator.sign_velocity",
+            a.sign_velocity,
+            ranges::SIGN_VELOCITY,
+        );
+        self.chain.check("chain", c);
+        let w = &self.weights;
+        c.real("weights.energy_scale", w.energy_scale, WEIGHT);
+        c.real("weights.tip_weight", w.tip_weight, WEIGHT);
+        c.real("weights.r", w.r, POSITIVE_WEIGHT);
+        if let TerminalWeight::ScaledQ(h) = self.terminal {
+            c.real("terminal.ScaledQ", h, WEIGHT);
+        }
+        c.integer(
+            "horizon",
+            u64::try_from(self.horizon).unwrap_or(u64::MAX),
+            1,
+            MAX_HORIZON as u64,
+            "samples",
+        );
+        let n = &self.noise;
+        c.real("noise.process_force_std", n.process_force_std, NOISE_FORCE);
+        c.real(
+            "noise.actuator_force_std",
+            n.actuator_force_std,
+            NOISE_FORCE_OR_ZERO,
+        );
+        c.real("noise.position_std", n.position_std, NOISE_POSITION);
+        let reaction = if self.observer == ObserverVariant::Arso {
+            NOISE_FORCE
+        } else {
+            NOISE_FORCE_OR_ZERO
+        };
+        c.real("noise.reaction_std", n.reaction_std, reaction);
+        c.real("pid.kp", self.pid.kp, PID_GAIN);
+        c.real("pid.ki", self.pid.ki, PID_GAIN);
+        c.real("pid.kd", self.pid.kd, PID_GAIN);
+    }
+
+    /// Check that these parameters are for `cfg`'s rig (named `rig` in errors, e.g.
+    /// ``rig `lab1` `` or `the session's rig`): the same sampling period (bit for bit) and
+    /// the same number of chain masses.
+    pub fn check_rig(&self, origin: &str, cfg: &RigConfig, rig: &str) -> Result<(), ParamsError> {
+        let mismatch = |what: String| ParamsError::Mismatch {
+            origin: origin.to_string(),
+            rig: rig.to_string(),
+            what,
+        };
+        if self.chain.len() != cfg.n() {
+            return Err(mismatch(format!(
+                "they model a chain of {} masses, {rig} has {}",
+                self.chain.len(),
+                cfg.n()
+            )));
+        }
+        if self.ts.to_bits() != cfg.ts.to_bits() {
+            return Err(mismatch(format!(
+                "they are for Ts = {} s, {rig} samples at Ts = {} s",
+                number(self.ts),
+                number(cfg.ts)
+            )));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lab_text() -> String {
+        toml::to_string(&PipelineParams::from_truth(&RigConfig::lab())).unwrap()
+    }
+
+    /// `text` with the line `key = …` of `[section]` (or the top level) set to `value`.
+    fn with(text: &str, section: Option<&str>, key: &str, value: &str) -> String {
+        let mut out = String::new();
+        let mut current: Option<String> = None;
+        let mut done = false;
+        for line in text.lines() {
+            if let Some(name) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+                current = Some(name.to_string());
+            }
+            if current.as_deref() == section && line.starts_with(&format!("{key} = ")) {
+                out.push_str(&format!("{key} = {value}\n"));
+                done = true;
+            } else {
+                out.push_str(line);
+                out.push('\n');
+            }
+        }
+        assert!(done, "no {key} in {section:?}:\n{text}");
+        out
+    }
+
+    #[test]
+    fn the_parameters_of_both_presets_and_the_shipped_files_are_accepted() {
+        for cfg in [RigConfig::lab(), RigConfig::sim()] {
+            let p = PipelineParams::from_truth(&cfg);
+            let text = toml::to_string(&p).unwrap();
+            assert_eq!(PipelineParams::from_toml(&text, "t").unwrap(), p);
+            p.check_rig("t", &cfg, "the rig").unwrap();
+        }
+        for rig in ["lab", "sim"] {
+            let path = format!(
+                "{}/../datasets/{rig}/params.toml",
+                env!("CARGO_MANIFEST_DIR")
+            );
+            let text = std::fs::read_to_string(&path).unwrap();
+            let p = PipelineParams::from_toml(&text, &path).unwrap();
+            p.check_rig(&path, &RigConfig::preset(rig).unwrap(), rig)
+                .unwrap();
+        }
+    }
+
+    #[test]
+    fn each_bad_field_is_refused_with_its_path() {
+        let text = lab_text();
+        let cases: &[(Option<&str>, &str, &str, &str)] = &[
+            (None, "ts", "1e12", "ts = 1e12"),
+            (None, "ts", "1e-12", "ts = 1e-12"),
+            (None, "kf_nominal", "0.0", "kf_nominal = 0"),
+            (None, "mass_nominal", "nan", "mass_nominal = NaN"),
+            (None, "g_dist", "-50.0", "g_dist = -50 is outside (0, "),
+            (None, "g_reac", "inf", "g_reac = inf"),
+            (None, "g_f", "1e7", "g_f = 1e7"),
+            (None, "current_limit", "1e300", "current_limit = 1e300"),
+            (
+                None,
+                "horizon",
+                "0",
+                "horizon = 0 is outside 1..=100000 samples",
+            ),
+            (None, "horizon", "1000000000", "horizon = 1000000000"),
+            (Some("actuator"), "mass", "-0.2", "actuator.mass = -0.2"),
+            (Some("actuator"), "kf", "nan", "actuator.kf = NaN"),
+            (Some("actuator"), "coulomb", "-1.0", "actuator.coulomb = -1"),
+            (Some("actuator"), "viscous", "inf", "actuator.viscous = inf"),
+            (
+                Some("actuator"),
+                "cogging_sin",
+                "1e5",
+                "actuator.cogging_sin = 1e5",
+            ),
+            (
+                Some("actuator"),
+                "cogging_cos",
+                "nan",
+                "actuator.cogging_cos = NaN",
+            ),
+            (Some("actuator"), "pitch", "0.0", "actuator.pitch = 0"),
+            (
+                Some("actuator"),
+                "sign_velocity",
+                "0.0",
+                "actuator.sign_velocity = 0",
+            ),
+            (Some("chain"), "masses", "[]", "chain.masses is empty"),
+            (
+                Some("chain"),
+                "masses",
+                "[0.15, 0.15]",
+                "chain has 2 masses but 3 stiffness",
+            ),
+            (
+                Some("chain"),
+                "stiffness",
+                "[250.0, -1.0, 250.0]",
+                "chain.stiffness[1] = -1",
+            ),
+            (
+                Some("chain"),
+                "damping",
+                "[0.2, 0.2, nan]",
+                "chain.damping[2] = NaN",
+            ),
+            (
+                Some("weights"),
+                "energy_scale",
+                "-1.0",
+                "weights.energy_scale = -1",
+            ),
+            (
+                Some("weights"),
+                "tip_weight",
+                "nan",
+                "weights.tip_weight = NaN",
+            ),
+            (Some("weights"), "r", "0.0", "weights.r = 0"),
+            (
+                Some("noise"),
+                "process_force_std",
+                "0.0",
+                "noise.process_force_std = 0",
+            ),
+            (
+                Some("noise"),
+                "actuator_force_std",
+                "-1.0",
+                "noise.actuator_force_std = -1",
+            ),
+            (
+                Some("noise"),
+                "position_std",
+                "nan",
+                "noise.position_std = NaN",
+            ),
+            (
+                Some("noise"),
+                "reaction_std",
+                "-0.02",
+                "noise.reaction_std = -0.02",
+            ),
+            (Some("pid"), "kp", "-50.0", "pid.kp = -50"),
+            (Some("pid"), "ki", "nan", "pid.ki = NaN"),
+            (Some("pid"), "kd", "1e300", "pid.kd = 1e300"),
+        ];
+        for &(section, key, value, want) in cases {
+            let bad = with(&text, section, key, value);
+            let err = PipelineParams::from_toml(&bad, "p.toml")
+                .expect_err(&format!("{key} = {value} accepted"))
+                .to_string();
+            assert!(
+                err.contains("p.toml") && err.contains(want),
+                "{key} = {value}: {err}"
+            );
+        }
+        let bad = with(&text, Some("terminal"), "ScaledQ", "nan");
+        let err = PipelineParams::from_toml(&bad, "p.toml").unwrap_err();
+        assert!(err.to_string().contains("terminal.ScaledQ = NaN"), "{err}");
+    }
+
+    #[test]
+    fn unknown_keys_are_refused_with_their_paths() {
+        let text = lab_text();
+        let bad = with(&text, None, "horizon", "600\nhorizn = 5");
+        let bad = with(&bad, Some("weights"), "r", "0.1\ntip_wieght = 3.0");
+        let err = PipelineParams::from_toml(&bad, "p.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("p.toml") && err.contains("`horizn`, `weights.tip_wieght`"),
+            "{err}"
+        );
+        let err = PipelineParams::from_toml("ts = [", "broken.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("broken.toml"), "{err}");
+    }
+
+    #[test]
+    fn parameters_for_another_rig_are_refused_naming_both_sizes() {
+        let mut p = PipelineParams::from_truth(&RigConfig::lab());
+        let mut four = RigConfig::lab();
+        four.chain = flexlab_model::ChainParams::uniform(4, 0.15, 250.0, 0.2);
+        let err = p
+            .check_rig("p.toml", &four, "the session's rig")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("chain of 3 masses, the session's rig has 4"),
+            "{err}"
+        );
+        p.ts = 2e-3;
+        let err = p
+            .check_rig("p.toml", &RigConfig::lab(), "rig `lab1`")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("Ts = 0.002 s, rig `lab1` samples at Ts = 0.001 s"),
+            "{err}"
+        );
+    }
+}
