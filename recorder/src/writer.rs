@@ -208,6 +208,18 @@ pub enum WriteError {
         #[source]
         source: std::io::Error,
     },
+    /// Writing to the file failed (a full disk, a quota, an I/O error): the OS error is
+    /// named, and the chunks completed before it are in the file.
+    #[error(
+        "{file}: writing failed: {}; the chunks completed before the failure are in the \
+         file: `flexlab recover {file}` rebuilds a readable session from them",
+        os_error_text(source)
+    )]
+    Write {
+        file: String,
+        #[source]
+        source: std::io::Error,
+    },
     #[error("{file}: {source}")]
     RigId {
         file: String,
@@ -225,6 +237,60 @@ pub enum WriteError {
         #[source]
         source: serde_json::Error,
     },
+}
+
+/// An I/O error as a person reads it: its text with the OS error's symbolic name
+/// (`No space left on device (os error 28, ENOSPC)`).
+fn os_error_text(e: &std::io::Error) -> String {
+    let name = match e.raw_os_error() {
+        Some(28) => Some("ENOSPC"),
+        Some(122) => Some("EDQUOT"),
+        Some(27) => Some("EFBIG"),
+        Some(5) => Some("EIO"),
+        Some(30) => Some("EROFS"),
+        _ => None,
+    };
+    match (name, e.kind()) {
+        (Some(name), _) => {
+            let text = e.to_string();
+            match text.strip_suffix(')') {
+                Some(head) if head.contains("(os error") => format!("{head}, {name})"),
+                _ => format!("{text} ({name})"),
+            }
+        }
+        (None, std::io::ErrorKind::StorageFull) => {
+            format!("{e} (no space left on device, ENOSPC)")
+        }
+        _ => e.to_string(),
+    }
+}
+
+/// The writer's error for an `mcap` one: its own I/O failures (a full disk) as
+/// [`WriteError::Write`], naming the OS error.
+fn write_error(file: String, source: mcap::McapError) -> WriteError {
+    match source {
+        mcap::McapError::Io(source) => WriteError::Write { file, source },
+        source => match io_cause(&source) {
+            Some(source) => WriteError::Write { file, source },
+            None => WriteError::Mcap { file, source },
+        },
+    }
+}
+
+/// The I/O error under another error (mcap's record encoder wraps the writer's), rebuilt
+/// with the same OS code or kind.
+fn io_cause(e: &(dyn std::error::Error + 'static)) -> Option<std::io::Error> {
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        if let Some(io) = c.downcast_ref::<std::io::Error>() {
+            return Some(match io.raw_os_error() {
+                Some(code) => std::io::Error::from_raw_os_error(code),
+                None => std::io::Error::new(io.kind(), io.to_string()),
+            });
+        }
+        cause = c.source();
+    }
+    None
 }
 
 /// What one channel held at close.
@@ -344,10 +410,7 @@ impl<W: Write + Seek> SessionWriter<W> {
             .calculate_chunk_crcs(true)
             .calculate_data_section_crc(true)
             .calculate_summary_section_crc(true);
-        let mcap = mcap::Writer::with_options(w, opts).map_err(|source| WriteError::Mcap {
-            file: file.clone(),
-            source,
-        })?;
+        let mcap = mcap::Writer::with_options(w, opts).map_err(|e| write_error(file.clone(), e))?;
         let mut writer = Self {
             mcap,
             file,
@@ -380,10 +443,7 @@ impl<W: Write + Seek> SessionWriter<W> {
     }
 
     fn mcap_err(&self, source: mcap::McapError) -> WriteError {
-        WriteError::Mcap {
-            file: self.file.clone(),
-            source,
-        }
+        write_error(self.file.clone(), source)
     }
 
     fn write_metadata(
@@ -701,7 +761,7 @@ impl<W: Write + Seek> SessionWriter<W> {
         let file = self.file.clone();
         let (messages, chunks, log_time_range) = (self.messages, self.chunks, self.log_time_range);
         let mut w = self.mcap.into_inner();
-        let io = |source| WriteError::Io {
+        let io = |source| WriteError::Write {
             file: file.clone(),
             source,
         };
