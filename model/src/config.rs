@@ -426,7 +426,8 @@ impl RigConfig {
         }
         let lambda = rho_d.max(rho_k.sqrt());
         let h = self.ts / self.substeps as f64;
-        if !(lambda * h <= 2.5) {
+        let reach = lambda * h;
+        if reach.is_nan() || reach > 2.5 {
             let need = (lambda * self.ts / 2.5).ceil();
             c.fail(format!(
                 "substeps = {} too few for this rig: its fastest dynamics (|λ| up to {} 1/s, \
