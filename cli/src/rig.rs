@@ -121,6 +121,7 @@ pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
     let mut cfg = args.rig.load()?;
     if let Some(seed) = args.seed {
         cfg.seed = seed;
+        cfg.validate("--seed")?;
     }
     let pace = if args.lockstep {
         Pace::Lockstep {
@@ -151,9 +152,10 @@ pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
         .map(|n| (n, args.wait_subscribers.unwrap_or(Duration::from_secs(30))));
     opts.command_watchdog = args.command_watchdog.0;
     opts.drain_timeout = args.drain_timeout;
-    if !(args.cal_mass.is_finite() && args.cal_mass >= 0.0) {
-        anyhow::bail!("--cal-mass {} must be a finite mass ≥ 0 kg", args.cal_mass);
-    }
+    // Checked before the rig starts: every sample's time (index × Ts in ns) must fit u64.
+    cfg.check_index_span(args.start_index, samples)
+        .map_err(|e| anyhow::anyhow!("--start-index: {e}"))?;
+    crate::experiment::check_cal_mass(args.cal_mass)?;
     opts.setup = flexlab_transport::RigOptions {
         chain_attached: !args.detached,
         calibration_mass: args.cal_mass,
