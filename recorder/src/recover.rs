@@ -4,9 +4,9 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use serde::{Deserialize, Serialize};
 use flexlab_schemas::{SessionEvent, Topic};
 use prost::Message;
+use serde::{Deserialize, Serialize};
 
 use crate::reader::{ReadError, SessionReader};
 use crate::writer::{metadata, SessionInfo, SessionSummary, SessionWriter, WriteError};
