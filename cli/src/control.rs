@@ -329,7 +329,7 @@ pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
                 .finish()
                 .with_context(|| format!("closing {}", path.display()));
             match (r, closed) {
-                (Ok(r), Ok(())) => r,
+                (Ok(r), Ok(_)) => r,
                 (Err(e), _) => return loop_failed(&session, e),
                 (Ok(_), Err(e)) => return Err(e),
             }

@@ -528,3 +528,79 @@ fn a_detached_chain_recorded_by_hand_is_not_judged_by_replay() {
     assert!(warned, "{report}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A rig killed with `kill -9` mid-run: the recorder notices (the rig's liveliness token
+/// goes with its link), ends `--until-stop` by itself with exit status 3 and a report that
+/// says so, and the file holds every sample received, contiguous from 0.
+#[test]
+fn a_rig_killed_mid_run_ends_the_recording_with_status_3() {
+    let _serial = one_at_a_time();
+    let dir = temp_dir("killed-rig");
+    let out = dir.join("s.mcap");
+    let ep = endpoint();
+    let rec = flexlab()
+        .args(["record", "--rig-id", "kr1", "--json", "--until-stop"])
+        .args(["--connect", &ep, "--out"])
+        .arg(&out)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("recorder");
+    let mut rig = rig_command(
+        "kr1",
+        &ep,
+        &[
+            "--realtime",
+            "--duration",
+            "60s",
+            "--excite",
+            "multisine",
+            "--wait-subscribers",
+            "30s",
+        ],
+    )
+    .spawn()
+    .expect("rig");
+    // Let it run for a while (its first samples wait for the recorder), then kill it.
+    std::thread::sleep(Duration::from_secs(4));
+    signal(&rig, "-KILL");
+    let _ = rig.wait();
+    let t_kill = Instant::now();
+    let rec = wait_output(rec, Duration::from_secs(30), "flexlab record --until-stop");
+    let stderr = String::from_utf8_lossy(&rec.stderr);
+    assert_eq!(rec.status.code(), Some(3), "{stderr}");
+    assert!(stderr.contains("vanished"), "{stderr}");
+    // Noticed from the link, not from a time-out of its own.
+    assert!(t_kill.elapsed() < Duration::from_secs(20));
+    let s = read_session(&out).expect("the recorded session is readable");
+    let ix = indices(&s, Topic::ActuatorEncoder);
+    assert!(ix.len() > 500, "{} samples recorded", ix.len());
+    assert_contiguous(&ix, 0, "encoder");
+
+    // No rig at all: the recorder gives up after --wait-rig naming the rig and the
+    // endpoint, exit 2.
+    let none = flexlab()
+        .args([
+            "record",
+            "--rig-id",
+            "nobody",
+            "--wait-rig",
+            "2s",
+            "--until-stop",
+        ])
+        .args(["--connect", &endpoint(), "--out"])
+        .arg(dir.join("none.mcap"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("recorder");
+    let none = wait_output(
+        none,
+        Duration::from_secs(30),
+        "flexlab record without a rig",
+    );
+    let stderr = String::from_utf8_lossy(&none.stderr);
+    assert_eq!(none.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("nobody"), "{stderr}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
