@@ -82,6 +82,8 @@ struct Run {
     commands: Vec<(u64, u64)>,
     observed: Observed,
     forged: u64,
+    /// The current the rig applied over its last interval (its own report).
+    final_command: f64,
 }
 
 /// A forger: reads the rig's progress from `actuator/encoder` and, while the run is in
@@ -92,11 +94,14 @@ fn forge(session: zenoh::Session, rig_id: String, done: Arc<AtomicBool>) -> u64 
     let _sub = session
         .declare_subscriber(Topic::ActuatorEncoder.key(&rig_id))
         .callback(move |s| {
-            // The rig's index moves one sample at a time; the forger's own records (which
-            // this session also receives) jump.
+            // The rig's index moves one sample at a time with finite positions; the
+            // forger's own records (which this session also receives) jump or are not
+            // finite. (Following its own records, its "stale" ones would become plausible
+            // samples ahead of the rig: a forgery only access control can stop.)
             if let Ok(m) = ActuatorEncoder::decode(&*s.payload().to_bytes()) {
                 let k = seen2.load(Ordering::Relaxed);
-                if m.index > k && m.index <= k + 50 {
+                let finite = m.position.is_some_and(f64::is_finite);
+                if finite && m.index > k && m.index <= k + 50 {
                     seen2.store(m.index, Ordering::Relaxed);
                 }
             }
@@ -253,7 +258,7 @@ fn run(rig_id: &str, hostile: bool, fail: Fail) -> Run {
     std::thread::sleep(Duration::from_millis(300));
     rig_stop.store(true, Ordering::Relaxed);
     let (rig_report, _rig_session) = rig.join().expect("rig thread");
-    rig_report.expect("rig node");
+    let rig_report = rig_report.expect("rig node");
     // Let the last command and event reach the observers.
     std::thread::sleep(Duration::from_millis(200));
     let observed = std::mem::take(&mut *observed.lock().unwrap());
@@ -262,6 +267,7 @@ fn run(rig_id: &str, hostile: bool, fail: Fail) -> Run {
         commands: sink.commands,
         observed,
         forged,
+        final_command: rig_report.final_command,
     }
 }
 
@@ -273,7 +279,7 @@ fn last_command_and_stop(o: &Observed) -> (CurrentCommand, SessionEvent) {
         .events
         .iter()
         .rev()
-        .find(|e| e.kind == "stop" && e.detail.contains("reason="))
+        .find(|e| e.kind == "stop" && e.detail.starts_with("reason="))
         .expect("the controller's stop event");
     (last.clone(), stop.clone())
 }
@@ -312,6 +318,10 @@ fn a_forger_on_the_actuator_keys_changes_no_command_and_everything_it_sends_is_c
     let (last, stop) = last_command_and_stop(&hostile.observed);
     assert_eq!((last.index, last.current()), (STEPS, 0.0));
     assert!(stop.detail.contains("reason=completed"), "{}", stop.detail);
+    assert_eq!(
+        hostile.final_command, 0.0,
+        "the rig's applied current at the end"
+    );
 }
 
 #[test]
@@ -326,10 +336,18 @@ fn a_failing_or_panicking_log_still_commands_zero_and_announces_the_stop() {
     assert_eq!((last.index, last.current()), (301, 0.0));
     assert!(stop.detail.contains("reason=fault"), "{}", stop.detail);
     assert!(stop.detail.contains("disk gone"), "{}", stop.detail);
+    assert_eq!(
+        failed.final_command, 0.0,
+        "the rig's applied current at the end"
+    );
 
     let panicked = run("hostile-panic", false, Fail::PanicAt(300));
     assert!(panicked.result.is_err(), "the sink's panic unwinds");
     let (last, stop) = last_command_and_stop(&panicked.observed);
     assert_eq!((last.index, last.current()), (301, 0.0));
+    assert_eq!(
+        panicked.final_command, 0.0,
+        "the rig's applied current at the end"
+    );
     assert!(stop.detail.contains("reason=fault"), "{}", stop.detail);
 }

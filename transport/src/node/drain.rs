@@ -227,13 +227,19 @@ fn ask(
         let Ok(sample) = reply.result() else {
             continue;
         };
+        // The recorder is named by its drain key's last segment (its token's name).
         let Some(name) = sample.key_expr().as_str().rsplit('/').next() else {
             continue;
         };
         match DrainReply::decode(&sample.payload().to_bytes()) {
-            Some(r) => {
+            Some(r) if r.name == name => {
                 replies.insert(name.to_string(), r);
             }
+            Some(r) => tracing::warn!(
+                "a drain reply on {} names another recorder ({})",
+                sample.key_expr(),
+                r.name
+            ),
             None => tracing::warn!("undecodable drain reply on {}", sample.key_expr()),
         }
     }

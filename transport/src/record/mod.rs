@@ -818,12 +818,13 @@ where
             .wait()
             .map_err(|e| TransportError::zenoh(format!("declaring {token_key}"), e))?;
         let key = drain_key(rig_id, &name);
-        let (reply_drain, reply_name) = (drain.clone(), name.clone());
+        let (reply_drain, reply_name, reply_key) = (drain.clone(), name.clone(), key.clone());
         let queryable = session
             .declare_queryable(key.clone())
             .callback(move |query| {
                 let text = reply_drain.reply(&reply_name).encode();
-                if let Err(e) = query.reply(query.key_expr().clone(), text).wait() {
+                // On this recorder's own key (the query's is the rig's wildcard).
+                if let Err(e) = query.reply(reply_key.clone(), text).wait() {
                     tracing::warn!("answering a drain query: {e}");
                 }
             })
