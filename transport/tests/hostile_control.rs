@@ -162,7 +162,7 @@ fn forge(session: zenoh::Session, rig_id: String, done: Arc<AtomicBool>) -> u64 
         put(&encoder, vec![0x08]);
         put(&current, Vec::new());
         // Every tenth round, a burst of stale records.
-        if round % 10 == 0 {
+        if round.is_multiple_of(10) {
             for _ in 0..100 {
                 put(
                     &encoder,
