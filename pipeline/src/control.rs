@@ -122,6 +122,17 @@ pub struct Rejected {
 }
 
 impl Rejected {
+    /// Both counts added up (saturating).
+    pub fn plus(self, o: Rejected) -> Rejected {
+        Rejected {
+            stale: self.stale.saturating_add(o.stale),
+            implausible_index: self.implausible_index.saturating_add(o.implausible_index),
+            non_finite: self.non_finite.saturating_add(o.non_finite),
+            conflicting: self.conflicting.saturating_add(o.conflicting),
+            duplicate: self.duplicate.saturating_add(o.duplicate),
+        }
+    }
+
     /// Every refused record.
     pub fn total(&self) -> u64 {
         self.stale

@@ -300,17 +300,6 @@ struct Loop<'s, 'o, S: ControlSink + ?Sized> {
     before_start: Rejected,
 }
 
-/// Two counts of refused records added up.
-fn combined(a: Rejected, b: Rejected) -> Rejected {
-    Rejected {
-        stale: a.stale.saturating_add(b.stale),
-        implausible_index: a.implausible_index.saturating_add(b.implausible_index),
-        non_finite: a.non_finite.saturating_add(b.non_finite),
-        conflicting: a.conflicting.saturating_add(b.conflicting),
-        duplicate: a.duplicate.saturating_add(b.duplicate),
-    }
-}
-
 impl<S: ControlSink + ?Sized> Loop<'_, '_, S> {
     fn log_err(e: String) -> TransportError {
         TransportError::Log(e)
@@ -440,7 +429,7 @@ impl<S: ControlSink + ?Sized> Loop<'_, '_, S> {
         let Some(s) = self.session.as_mut() else {
             return Ok(None);
         };
-        let step = match topic {
+        Ok(match topic {
             Topic::ActuatorCurrent => {
                 let (k, t, c) = self.current.unwrap_or_default();
                 s.on_current(k, t, c, now_ns)
@@ -449,9 +438,7 @@ impl<S: ControlSink + ?Sized> Loop<'_, '_, S> {
                 let (k, t, p, v) = self.encoder.unwrap_or_default();
                 s.on_encoder(k, t, p, v, now_ns)
             }
-        };
-        self.report.rejected = combined(self.before_start, s.rejected());
-        Ok(step)
+        })
     }
 
     /// Publish and log one step.
@@ -550,11 +537,13 @@ impl<S: ControlSink + ?Sized> Loop<'_, '_, S> {
             reason.exit_code()
         );
         let event = self.event(next, time_ns, "stop", &detail);
-        if let Some(s) = self.session.as_ref() {
+        // The counts are the session's, read once here (not kept up to date per record).
+        let during = self.session.as_ref().map(|s| {
             self.report.steps = s.steps();
             self.report.dropped = s.dropped();
-            self.report.rejected = combined(self.before_start, s.rejected());
-        }
+            s.rejected()
+        });
+        self.report.rejected = self.before_start.plus(during.unwrap_or_default());
         self.report.stop = reason;
         zero.and(event)
     }

@@ -527,10 +527,8 @@ pub fn run_experiment<S: ExperimentSink + ?Sized>(
                 (_, Some(last)) => index > last,
                 (_, None) => true,
             };
-        // Non-finite ground truth is logged as it came (it judges nothing); a non-finite
-        // measurement is never driven.
-        let finite = matches!(signal, Signal::Aux(_)) || signal.is_finite();
-        if !(plausible && finite) {
+        // A non-finite measurement is never driven (the ground truth is logged as it came).
+        if !(plausible && signal.is_finite()) {
             report.rejected += 1;
             continue;
         }

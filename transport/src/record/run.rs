@@ -42,26 +42,20 @@ pub enum RunEvent {
     Other,
 }
 
-/// `key=value` of one whitespace-separated word of `detail`.
-fn word<'a>(detail: &'a str, key: &str) -> Option<&'a str> {
-    detail
-        .split_whitespace()
-        .find_map(|w| w.strip_prefix(key)?.strip_prefix('='))
-}
-
 /// What `ev` means for the run.
 pub fn classify(ev: &SessionEvent) -> RunEvent {
     match ev.kind.as_str() {
-        "start" => match word(&ev.detail, "start_index").map(str::parse::<u64>) {
-            Some(Ok(start_index)) => RunEvent::RigStart {
+        "start" => match ev.rig_start_index() {
+            Some(start_index) => RunEvent::RigStart {
                 start_index,
-                publishes_command: word(&ev.detail, "input")
+                publishes_command: ev
+                    .detail_word("input")
                     .is_some_and(|i| i != "command/current"),
             },
             _ => RunEvent::Other,
         },
         "stop" => {
-            if let Some(v) = word(&ev.detail, "last_index") {
+            if let Some(v) = ev.detail_word("last_index") {
                 return match v {
                     "none" => RunEvent::RigStop { last: None },
                     v => v
@@ -73,7 +67,7 @@ pub fn classify(ev: &SessionEvent) -> RunEvent {
             }
             if ev.detail.starts_with("samples=") {
                 // The older rig form: the event index is one past the last sample.
-                return match word(&ev.detail, "samples").map(str::parse::<u64>) {
+                return match ev.detail_word("samples").map(str::parse::<u64>) {
                     Some(Ok(0)) => RunEvent::RigStop { last: None },
                     Some(Ok(_)) => ev.index.checked_sub(1).map_or(RunEvent::BadRigStop, |n| {
                         RunEvent::RigStop { last: Some(n) }
