@@ -604,3 +604,95 @@ fn a_rig_killed_mid_run_ends_the_recording_with_status_3() {
     assert!(stderr.contains("nobody"), "{stderr}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A recorder that stops answering before the rig's last sample (here: `SIGSTOP`, as a
+/// machine frozen by swapping would): the rig waits `--drain-timeout` for it, names it, and
+/// exits 1, because it cannot know that the tail arrived. Resumed, the recorder accounts for
+/// what it got: all of it, or a tail it names as lost (exit 3).
+#[test]
+fn a_recorder_that_does_not_confirm_the_tail_makes_the_rig_exit_1() {
+    let _serial = one_at_a_time();
+    let dir = temp_dir("undrained");
+    let out = dir.join("s.mcap");
+    let ep = endpoint();
+    let rec = flexlab()
+        .args(["record", "--rig-id", "ud1", "--json", "--until-stop"])
+        .args(["--connect", &ep, "--out"])
+        .arg(&out)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("recorder");
+    let rig = rig_command(
+        "ud1",
+        &ep,
+        &[
+            "--realtime",
+            "--duration",
+            "3s",
+            "--excite",
+            "multisine",
+            "--wait-recorders",
+            "1",
+            "--wait-subscribers",
+            "30s",
+            "--drain-timeout",
+            "2s",
+        ],
+    )
+    .spawn()
+    .expect("rig");
+    // Freeze the recorder 0.3 s before the rig's last sample, so that what it has not read
+    // (≈ 1 200 messages, 70 kB) waits in the sockets and does not block the rig. The rig's
+    // start is seen in the recorder's file: its first chunk (100 ms of samples).
+    let started = Instant::now();
+    let size = || std::fs::metadata(&out).map(|m| m.len()).unwrap_or(0);
+    while size() == 0 && started.elapsed() < Duration::from_secs(30) {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let empty = size();
+    while size() <= empty && started.elapsed() < Duration::from_secs(30) {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let running = Instant::now();
+    std::thread::sleep(Duration::from_millis(2600));
+    signal(&rec, "-STOP");
+    let rig_out = wait_output(rig, Duration::from_secs(90), "flexlab rig");
+    let rig_stderr = String::from_utf8_lossy(&rig_out.stderr).to_string();
+    signal(&rec, "-CONT");
+    assert_eq!(rig_out.status.code(), Some(1), "{rig_stderr}");
+    assert!(
+        rig_stderr.contains("did not confirm sample 2999"),
+        "{rig_stderr}"
+    );
+    let rig_report: serde_json::Value =
+        serde_json::from_slice(&rig_out.stdout).expect("rig --json report");
+    assert_eq!(rig_report["undrained"].as_array().map(Vec::len), Some(1));
+    // Bounded: the frozen reader can hold the rig's publisher back for at most zenoh's
+    // `wait_before_close` (60 s), then the drain timeout; no wait of its own beyond them.
+    assert!(
+        running.elapsed() < Duration::from_secs(75),
+        "the rig ended {:.1} s after it started:\n{rig_report}\n{rig_stderr}",
+        running.elapsed().as_secs_f64()
+    );
+    let rec = wait_output(rec, Duration::from_secs(30), "flexlab record --until-stop");
+    let stderr = String::from_utf8_lossy(&rec.stderr);
+    let s = read_session(&out).expect("the recorded session is readable");
+    let ix = indices(&s, Topic::ActuatorEncoder);
+    assert_contiguous(&ix, 0, "encoder");
+    // Resumed, the recorder either still gets the whole run (the tail waited in the
+    // sockets) and ends normally, or the rig closed with the tail unsent: then it says so,
+    // exit 3, and its file ends exactly at the sample it names. Never a short file with 0.
+    match rec.status.code() {
+        Some(0) => assert_eq!(ix.len(), 3000, "exit 0 with a short file:\n{stderr}"),
+        Some(3) => {
+            let last = ix.last().copied().unwrap_or(0);
+            assert!(
+                stderr.contains(&format!("vanished after sample {last} ")),
+                "the recorder's last sample is {last}:\n{stderr}"
+            );
+        }
+        other => panic!("recorder exit {other:?}:\n{stderr}"),
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
