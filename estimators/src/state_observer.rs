@@ -1025,6 +1025,39 @@ mod tests {
         (cfg, m)
     }
 
+    /// The `sim` preset's `arso-exact` design is a Riccati problem whose relative residual
+    /// rounding keeps just above `1e-12` (it is accepted on its backward error,
+    /// `flexlab_model::riccati`): its filter gain agrees with a second algorithm, the
+    /// Kalman covariance recursion `P⁻ ← ΦP⁻Φᵀ + W − ΦP⁻Cᵀ(CP⁻Cᵀ + V)⁻¹CP⁻Φᵀ` run from
+    /// `P⁻ = W` until the gain stops changing, and the error dynamics are stable.
+    #[test]
+    fn sim_arso_exact_gain_matches_the_covariance_recursion() {
+        let cfg = RigConfig::sim();
+        let model = ChainModel::true_model(&cfg);
+        let spec = ObserverSpec::for_rig(&cfg, ObserverVariant::ArsoExact);
+        let dm = design_model(&model, &spec).unwrap();
+        let (l, _, residual) = balanced_kalman(&dm.phi, &dm.c, &dm.w, &dm.v).unwrap();
+        let mut p = dm.w.clone();
+        let mut l_old = DMatrix::zeros(l.nrows(), l.ncols());
+        let mut steps = 0;
+        let l_rec = loop {
+            let s = &dm.c * &p * dm.c.transpose() + &dm.v;
+            let l_k = &p * dm.c.transpose() * s.clone().try_inverse().unwrap();
+            let next = &dm.phi * (&p - &l_k * &dm.c * &p) * dm.phi.transpose() + &dm.w;
+            p = (&next + next.transpose()) * 0.5;
+            steps += 1;
+            if (&l_k - &l_old).amax() <= 1e-14 * l_k.amax() || steps == 200_000 {
+                break l_k;
+            }
+            l_old = l_k;
+        };
+        let err = (&l - &l_rec).amax() / l_rec.amax();
+        println!("sim arso-exact: DARE residual {residual:.2e}, L vs recursion ({steps} steps) {err:.2e}");
+        assert!(steps < 200_000, "the recursion did not settle");
+        assert!(err <= 1e-6, "{err}");
+        assert!(StateObserver::design(&model, &spec).is_ok());
+    }
+
     #[test]
     fn variant_names_round_trip() {
         for v in ObserverVariant::ALL {

@@ -28,8 +28,8 @@ pub use config::{ActuatorTruth, ChainParams, ConfigError, RigConfig};
 pub use error::LinalgError;
 pub use expm::expm;
 pub use riccati::{
-    dare_gain, dare_residual, discrete_eigenvalues, solve_dare, spectral_radius,
-    steady_state_kalman, DareSolution, KalmanGain, DARE_TOLERANCE,
+    dare_backward_error, dare_gain, dare_residual, discrete_eigenvalues, solve_dare,
+    spectral_radius, steady_state_kalman, DareSolution, KalmanGain, DARE_TOLERANCE,
 };
 pub use sample::{ActuatorSample, SensorFrame};
 pub use zoh::{zoh, Discrete};

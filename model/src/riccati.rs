@@ -21,6 +21,15 @@
 //! Newton (Hewer / Kleinman) correction steps `Δ − A_cᵀ Δ A_c = Res(P)`,
 //! `A_c = Φ − ΓK(P)`, `P ← P + Δ`, each Stein equation solved by Smith doubling.
 //!
+//! That relative residual compares the residual with `P` itself. When the terms of the
+//! equation are much larger than `P` (a lightly damped, finely sampled chain whose
+//! `ΦᵀPΦ` and `P` nearly cancel), rounding alone leaves it above `1e-12` however exact `P`
+//! is. A solution is then accepted on its backward error, the residual relative to the
+//! terms it is the difference of,
+//! `‖Res(P)‖_F / (‖ΦᵀPΦ‖_F + ‖P‖_F + ‖ΦᵀPΓK‖_F + ‖Q‖_F)` ≤ [`DARE_BACKWARD_TOLERANCE`]
+//! (the scale-aware test of LAPACK-style solvers), once the Newton steps have stopped
+//! improving it. Either way the gain must stabilise `Φ − ΓK`.
+//!
 //! The steady-state Kalman filter is the dual DARE on `(Φᵀ, Cᵀ, W, V)`: its solution is
 //! the a-priori error covariance `P⁻` of `ŝ_k⁻`, the filter gain
 //! `L = P⁻Cᵀ(CP⁻Cᵀ + V)⁻¹` updates `ŝ_k = ŝ_k⁻ + L(y_k − Cŝ_k⁻)` and the predictor gain
@@ -32,6 +41,9 @@ use crate::error::{expect_finite, expect_shape, LinalgError};
 
 /// Required relative residual of a returned DARE solution.
 pub const DARE_TOLERANCE: f64 = 1e-12;
+/// Accepted backward error (module docs) of a solution whose relative residual rounding
+/// keeps above [`DARE_TOLERANCE`]: a few hundred units of rounding of the equation's terms.
+pub const DARE_BACKWARD_TOLERANCE: f64 = 1e-13;
 const SDA_MAX_ITERATIONS: usize = 100;
 const NEWTON_MAX_STEPS: usize = 8;
 const SMITH_MAX_ITERATIONS: usize = 80;
@@ -43,8 +55,11 @@ pub struct DareSolution {
     pub p: DMatrix<f64>,
     /// The gain `K = (R + ΓᵀPΓ)⁻¹ΓᵀPΦ` (m×n); `Φ − ΓK` is stable.
     pub k: DMatrix<f64>,
-    /// Relative residual (module docs) of `p`, ≤ [`DARE_TOLERANCE`].
+    /// Relative residual (module docs) of `p`: ≤ [`DARE_TOLERANCE`], or above it only when
+    /// the backward error is ≤ [`DARE_BACKWARD_TOLERANCE`].
     pub relative_residual: f64,
+    /// Backward error (module docs) of `p`.
+    pub backward_error: f64,
     /// SDA doubling steps plus Newton correction steps performed.
     pub iterations: usize,
 }
@@ -183,6 +198,36 @@ pub fn dare_residual(
     }
 }
 
+/// Backward error of a DARE solution: the residual relative to the terms of the equation,
+/// `‖ΦᵀPΦ − P − ΦᵀPΓK + Q‖_F / (‖ΦᵀPΦ‖_F + ‖P‖_F + ‖ΦᵀPΓK‖_F + ‖Q‖_F)`, `K = K(P)`.
+///
+/// `f64::INFINITY` when the data do not fit or `R + ΓᵀPΓ` is not positive definite.
+pub fn dare_backward_error(
+    phi: &DMatrix<f64>,
+    gamma: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    p: &DMatrix<f64>,
+) -> f64 {
+    if check_dare(phi, gamma, q, r).is_err() || p.shape() != phi.shape() {
+        return f64::INFINITY;
+    }
+    let Ok(k) = gain_of(phi, gamma, r, p) else {
+        return f64::INFINITY;
+    };
+    let ptp = phi.transpose() * p;
+    let quad = &ptp * phi;
+    let cross = (&ptp * gamma) * k;
+    let mut res = &quad - p - &cross + q;
+    symmetrise(&mut res);
+    let scale = quad.norm() + p.norm() + cross.norm() + q.norm();
+    if scale > 0.0 {
+        res.norm() / scale
+    } else {
+        res.norm()
+    }
+}
+
 /// SDA iteration (module docs); returns `(P, doubling steps)`.
 fn sda(
     phi: &DMatrix<f64>,
@@ -301,7 +346,9 @@ pub fn solve_dare(
     symmetrise(&mut p);
     let (p, residual, steps) = newton_refine(phi, gamma, q, r, p)?;
     iterations += steps;
-    if residual.is_nan() || residual > DARE_TOLERANCE {
+    let backward_error = dare_backward_error(phi, gamma, q, r, &p);
+    let accepted = residual <= DARE_TOLERANCE || backward_error <= DARE_BACKWARD_TOLERANCE;
+    if residual.is_nan() || !accepted {
         return Err(LinalgError::NotConverged {
             what: "DARE (SDA + Newton refinement)",
             iterations,
@@ -320,6 +367,7 @@ pub fn solve_dare(
         p,
         k,
         relative_residual: residual,
+        backward_error,
         iterations,
     })
 }
@@ -448,6 +496,9 @@ mod tests {
         let (p, after, steps) = newton_refine(&d.phi, &d.gamma, &q, &r, p0).unwrap();
         println!("Newton refinement: residual {before:.2e} -> {after:.2e} in {steps} steps");
         assert!(before > 1e-6 && after <= 1e-12 && (1..=4).contains(&steps));
+        // The backward error does not accept the perturbed solution either.
+        assert!(dare_backward_error(&d.phi, &d.gamma, &q, &r, &(&sol.p * (1.0 + 1e-4))) > 1e-7);
+        assert!(sol.backward_error <= sol.relative_residual);
         assert!((&p - &sol.p).amax() <= 1e-10 * sol.p.amax());
     }
 
