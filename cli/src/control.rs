@@ -11,8 +11,8 @@
 //!
 //! Exit status: 0 completed (`--duration` reached), 1 a fault (the loop failed; 0 A was
 //! still commanded), 3 watchdog (no actuator sample for
-//! `--watchdog`, or no rig within `--wait-rig`), 4 estimator divergence, 130 interrupted
-//! (SIGINT/SIGTERM), 2 bad usage or input, 1 other failures. Every stop commands 0 A and
+//! `--watchdog`), 4 estimator divergence, 130 interrupted (SIGINT/SIGTERM), 2 bad usage or
+//! input (no rig within `--wait-rig`, a `--record` file that exists without `--force`). Every stop commands 0 A and
 //! is announced on `…/events` (and in the record) with its reason.
 
 use std::path::{Path, PathBuf};
@@ -69,6 +69,9 @@ pub struct ControlCmd {
     /// Write the session (MCAP) here: bit-exactly replayable with `flexlab replay --verify`.
     #[arg(long, value_name = "FILE")]
     record: Option<PathBuf>,
+    /// Replace the --record file if it exists (otherwise refused, exit 2).
+    #[arg(long)]
+    force: bool,
     /// Watchdog: no actuator sample for this long → command 0 A and stop (exit 3). In real
     /// time it bounds the sample period's jitter; in lockstep the rig waits for each
     /// command, so it measures the rig's silence (a debug build or a loaded machine may need
@@ -239,12 +242,11 @@ pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
         ("max-velocity", args.max_velocity),
         ("max-innovation", args.max_innovation),
     ])?;
+    if let Some(path) = &args.record {
+        crate::files::check_output(path, args.force, "--record")?;
+    }
     let stop = stop_flag()?;
-    let session = args
-        .zenoh
-        .options()
-        .open(Role::Connect)
-        .context("opening the zenoh session")?;
+    let session = args.zenoh.open(Role::Connect, "starting the controller")?;
     let (toml, cfg, setup) = rig_config(&session, &args.rig_id, args.wait_rig)?;
     match setup {
         Some(s) if !s.chain_attached || s.calibration_mass != 0.0 => bail!(

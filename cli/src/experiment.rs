@@ -12,6 +12,11 @@
 //!
 //! The rig must run in lockstep with the experiment's set-up: the experiment asks the rig
 //! (`get` on `…/config`) and refuses a mismatch, naming the `flexlab rig` flags to use.
+//!
+//! Exit status (experiment): 0 ok; 2 bad input (an `--out` that exists without `--force`,
+//! a missing folder, a rig set up otherwise); 130 SIGINT/SIGTERM (0 A commanded, the stop
+//! announced, the session closed: complete up to the stop). Compare: 0 ok; 1 a figure
+//! missed its target (`--check`); 2 bad input (a session that is not a control run).
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
@@ -94,6 +99,9 @@ struct Common {
     /// The session file to write (MCAP).
     #[arg(long, value_name = "FILE")]
     out: PathBuf,
+    /// Replace --out if it exists (otherwise refused, exit 2).
+    #[arg(long)]
+    force: bool,
     /// Sample time to drive; default: the experiment's (actuator 8 s, rigid-move 6 s,
     /// excite 12 s, regulate/pid/track 3 s).
     #[arg(long, value_parser = parse_duration, value_name = "DURATION")]
@@ -166,12 +174,9 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
         }
         _ => None,
     };
+    crate::files::check_output(&common.out, common.force, "--out")?;
     let stop = stop_flag()?;
-    let session = common
-        .zenoh
-        .options()
-        .open(Role::Connect)
-        .context("opening the zenoh session")?;
+    let session = common.zenoh.open(Role::Connect, "starting the experiment")?;
     let (toml, cfg, setup) = rig_config(&session, &common.rig_id, common.wait_rig)?;
 
     // The experiment: its rig set-up, law, duration, metadata.
@@ -297,6 +302,15 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
             report.samples - report.frames_logged
         );
     }
+    if stop.load(std::sync::atomic::Ordering::SeqCst) {
+        eprintln!(
+            "experiment {name}: interrupted after {} samples (0 A commanded, stop announced); \
+             {} is closed and holds the run up to the stop",
+            report.samples,
+            common.out.display()
+        );
+        return Ok(crate::exit::Status::Interrupted.into());
+    }
     Ok(ExitCode::SUCCESS)
 }
 
@@ -325,6 +339,9 @@ pub struct CompareCmd {
     check: bool,
 }
 
+/// The controllers a session judged by `compare` may name.
+const CONTROL_LAWS: [&str; 3] = ["lqr", "lqr-finite", "pid"];
+
 pub fn compare(cmd: CompareCmd) -> anyhow::Result<ExitCode> {
     let files = crate::files::expand(&cmd.files)?;
     if files.len() < 2 {
@@ -338,6 +355,20 @@ pub fn compare(cmd: CompareCmd) -> anyhow::Result<ExitCode> {
         .iter()
         .map(|f| session_metrics(f))
         .collect::<Result<Vec<_>, _>>()?;
+    // Only control runs are compared: an identification experiment (or a file that names
+    // no controller) has no regulation to judge.
+    for r in &rows {
+        if !CONTROL_LAWS.contains(&r.controller.as_str()) {
+            bail!(
+                "{}: not a control run (experiment `{}`, controller `{}`); compare takes the \
+                 sessions of `flexlab experiment regulate|pid|track` (controller {})",
+                r.file,
+                r.experiment,
+                r.controller,
+                CONTROL_LAWS.join(", ")
+            );
+        }
+    }
     let lqr = &rows[0].metrics;
     let checks = control_checks(&rows);
     if cmd.json {

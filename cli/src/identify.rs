@@ -2,7 +2,8 @@
 //! identification experiments (`actuator`, `actuator --cal-mass`, `excite`, optionally
 //! `rigid-move`); writes `params.toml` (the pipeline parameters, exact f64) and prints the
 //! values with their uncertainties and condition numbers. Refuses what the data cannot
-//! determine (exit status 2, with the reason).
+//! determine (exit status 2, with the reason), and an `-o` file that exists unless
+//! `--force`.
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -19,12 +20,16 @@ pub struct IdentifyCmd {
     /// Where to write the parameters.
     #[arg(long, short, default_value = "params.toml", value_name = "FILE")]
     out: PathBuf,
+    /// Replace --out if it exists (otherwise refused, exit 2).
+    #[arg(long)]
+    force: bool,
     /// Print the identification as JSON too.
     #[arg(long)]
     json: bool,
 }
 
 pub fn run(cmd: IdentifyCmd) -> anyhow::Result<ExitCode> {
+    crate::files::check_output(&cmd.out, cmd.force, "-o")?;
     let files = crate::files::expand(&cmd.files)?;
     let found = match identify_sessions(&files) {
         Ok(f) => f,
@@ -42,7 +47,7 @@ pub fn run(cmd: IdentifyCmd) -> anyhow::Result<ExitCode> {
     let id = found.identification;
     let names: Vec<String> = files.iter().map(|f| f.display().to_string()).collect();
     let text = params_toml(&id, &names).context("serialising the parameters")?;
-    std::fs::write(&cmd.out, text).with_context(|| format!("writing {}", cmd.out.display()))?;
+    crate::files::write_whole(&cmd.out, text.as_bytes())?;
     if cmd.json {
         println!("{}", serde_json::to_string_pretty(&id)?);
     } else {

@@ -1,7 +1,9 @@
 //! `flexlab`: the lab's command line.
 //!
-//! Exit codes: 0 success, 1 a run failed or a figure missed its target (`sim --check`),
-//! 2 bad usage or bad input (clap's own convention for usage errors).
+//! One convention for every command (the README's "Conventions"): exit statuses in
+//! [`exit`] (0 ok, 1 a check failed, 2 bad input or usage — clap's own status for usage
+//! errors —, 3 damaged input used in part, 130 interrupted); SIGINT/SIGTERM in
+//! [`interrupt`]; outputs refused when they exist unless `--force`, in [`files`].
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -10,13 +12,16 @@ use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 use flexlab_model::RigConfig;
 
+mod completions;
 mod control;
 mod datasets;
 mod demo;
+mod exit;
 mod experiment;
 mod files;
 mod identify;
 mod inspect;
+mod interrupt;
 mod netargs;
 mod outputs;
 mod record;
@@ -29,7 +34,10 @@ mod table;
 /// Sensorless motion control of flexible systems: simulate, design, identify, validate.
 #[derive(Debug, Parser)]
 #[command(name = "flexlab", version, about, long_about = None)]
-struct Cli {
+#[command(after_help = "Exit status (every command): 0 ok, 1 a check failed, 2 bad input or \
+usage, 3 damaged input used in part, 130 interrupted (SIGINT/SIGTERM); `control` also 3 \
+watchdog, 4 divergence. Outputs that exist are replaced only with --force.")]
+pub(crate) struct Cli {
     /// Log verbosity (error, warn, info, debug, trace); also RUST_LOG.
     #[arg(long, global = true, default_value = "warn")]
     log: String,
@@ -70,6 +78,10 @@ enum Command {
     Compare(experiment::CompareCmd),
     /// Rebuild the reference sessions bit for bit, or check them against their manifest.
     Datasets(datasets::DatasetsCmd),
+    /// Print a shell completion script (bash, zsh, fish, elvish, powershell).
+    Completions(completions::CompletionsCmd),
+    /// Write the man pages (`flexlab.1` and one per subcommand), or print `flexlab.1`.
+    Man(completions::ManCmd),
 }
 
 /// Which rig: a preset or a TOML file.
@@ -128,11 +140,20 @@ fn main() -> ExitCode {
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
         .init();
+    if let Err(e) = interrupt::install() {
+        eprintln!("error: {}", error_chain(&e));
+        return exit::Status::BadInput.into();
+    }
     match run(cli) {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {}", error_chain(&e));
-            ExitCode::from(2)
+            let status = exit::status_of(&e);
+            let word = match status {
+                exit::Status::Interrupted => "interrupted",
+                _ => "error",
+            };
+            eprintln!("{word}: {}", error_chain(&e));
+            status.into()
         }
     }
 }
@@ -167,6 +188,8 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Experiment(args) => experiment::run(args),
         Command::Compare(args) => experiment::compare(args),
         Command::Datasets(args) => datasets::run(args),
+        Command::Completions(args) => completions::completions(args),
+        Command::Man(args) => completions::man(args),
         Command::Sim(args) => {
             let cfg = args.rig.load()?;
             let report = flexlab_pipeline::sim::run(&cfg)

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use clap::Args;
-use flexlab_transport::ZenohOptions;
+use flexlab_transport::{Role, ZenohOptions};
 
 /// zenoh endpoints. By default the rig listens on tcp/127.0.0.1:7447 and every other
 /// command connects there (loopback only, no multicast scouting).
@@ -32,6 +32,60 @@ impl ZenohArgs {
             config_file: self.zenoh_config.clone(),
         }
     }
+
+    /// Open the zenoh session for `role`; an error names the endpoints and says what is
+    /// wrong in words (zenoh's own text, without the source locations it carries).
+    pub fn open(&self, role: Role, what: &str) -> anyhow::Result<zenoh::Session> {
+        let opts = self.options();
+        opts.open(role).map_err(|e| {
+            let (listen, connect) = opts.endpoints(role);
+            let mut on = Vec::new();
+            if let Some(f) = &opts.config_file {
+                on.push(format!("the configuration {}", f.display()));
+            }
+            if !listen.is_empty() {
+                on.push(format!("listening on {}", listen.join(", ")));
+            }
+            if role == Role::Connect || !self.connect.is_empty() {
+                on.push(format!("connecting to {}", connect.join(", ")));
+            }
+            let text = clean_zenoh_message(&e.to_string());
+            let hint = if text.contains("in use") {
+                " (another process already listens there, e.g. a rig started before: stop \
+                 it or pick another --listen endpoint)"
+            } else if text.contains("not available") || text.contains("Cannot assign") {
+                " (not an address of this machine)"
+            } else {
+                ""
+            };
+            anyhow::anyhow!("{what}: cannot open zenoh {}: {text}{hint}", on.join(", "))
+        })
+    }
+}
+
+/// zenoh's error text without the source locations it carries (`at
+/// /…/zenoh-…/src/….rs:123.` or a bare `…/src/….rs:123`), and without the repeated
+/// `zenoh:` prefix of the transport error.
+pub fn clean_zenoh_message(text: &str) -> String {
+    let is_location = |w: &str| {
+        let w = w.trim_matches(|c: char| matches!(c, '.' | ',' | ')' | '(' | '[' | ']' | ';'));
+        w.contains(".rs:") || (w.contains(".rs") && w.contains('/'))
+    };
+    let words: Vec<&str> = text.split_whitespace().collect();
+    let mut kept: Vec<&str> = Vec::with_capacity(words.len());
+    for (i, w) in words.iter().enumerate() {
+        if is_location(w) {
+            continue;
+        }
+        // "at <location>": the `at` goes with it.
+        if *w == "at" && words.get(i + 1).is_some_and(|n| is_location(n)) {
+            continue;
+        }
+        kept.push(w);
+    }
+    let s = kept.join(" ");
+    let s = s.strip_prefix("zenoh: ").unwrap_or(&s).to_string();
+    s.trim_end_matches([' ', '.', ':']).to_string()
 }
 
 /// A humantime duration (`30s`, `1m 30s`, `500ms`); a bare number is seconds.
@@ -47,19 +101,10 @@ pub fn parse_duration(s: &str) -> Result<Duration, String> {
         .map_err(|e| format!("`{s}` is not a duration ({e}); e.g. 30s, 2m, 500ms"))
 }
 
-/// Install SIGINT / SIGTERM handlers that set the returned flag.
+/// The SIGINT / SIGTERM flag the command polls to stop safely (`crate::interrupt`; a
+/// second signal ends the process at once).
 pub fn stop_flag() -> anyhow::Result<std::sync::Arc<std::sync::atomic::AtomicBool>> {
-    use std::sync::atomic::{AtomicBool, Ordering};
-    let stop = std::sync::Arc::new(AtomicBool::new(false));
-    let s = stop.clone();
-    ctrlc::set_handler(move || {
-        if s.swap(true, Ordering::SeqCst) {
-            // Second signal: give up at once.
-            std::process::exit(130);
-        }
-    })
-    .map_err(|e| anyhow::anyhow!("installing the SIGINT/SIGTERM handler: {e}"))?;
-    Ok(stop)
+    Ok(crate::interrupt::cooperate())
 }
 
 #[cfg(test)]
@@ -74,5 +119,19 @@ mod tests {
         assert_eq!(parse_duration("250ms").unwrap(), Duration::from_millis(250));
         assert!(parse_duration("soon").is_err());
         assert!(parse_duration("-1").is_err());
+    }
+
+    #[test]
+    fn zenoh_messages_lose_their_source_locations() {
+        let raw = "zenoh: opening the zenoh session: Can not create a new TCP listener bound \
+                   to tcp/127.0.0.1:7447: Address already in use (os error 98) at \
+                   /root/.cargo/registry/src/index.crates.io-1/zenoh-link-tcp-1.1.0/src/unicast.rs:383.";
+        let clean = clean_zenoh_message(raw);
+        assert_eq!(
+            clean,
+            "opening the zenoh session: Can not create a new TCP listener bound to \
+             tcp/127.0.0.1:7447: Address already in use (os error 98)"
+        );
+        assert_eq!(clean_zenoh_message("plain text."), "plain text");
     }
 }

@@ -2,42 +2,101 @@
 //! estimates and commands with the measured and ground-truth signals, same schemas, for
 //! Foxglove), `<stem>.metrics.json`, and the exports of `flexlab-export` (Parquet, CSV,
 //! Rerun `.rrd`, PNG plots).
+//!
+//! Every file is written into a temporary folder beside them (`DIR/.<stem>.partial-<pid>`)
+//! and renamed into `DIR` only when all are complete: an interrupted or failed replay
+//! leaves no file of a final name half-written (no `.rrd` without its footer), and the
+//! temporary folder is removed.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use flexlab_export::{
-    csv_writer, parquet_writer, plot_writer, rrd_writer, ColumnSet, Fanout, PlotOptions, Row,
-    RowSink,
+    csv_writer, parquet_writer, plot_writer, rrd_writer, ColumnSet, PlotOptions, Row, RowSink,
 };
 use flexlab_model::{ActuatorSample, SensorFrame};
-use flexlab_recorder::{SessionInfo, SessionReader};
+use flexlab_recorder::{metadata, SessionInfo, SessionReader};
 use flexlab_replay::engine::ReplayedSample;
 use flexlab_replay::log::SessionLog;
 use flexlab_replay::session::{replay_session, ReplayOptions, ReplayReport};
 
+use crate::interrupt;
+
 /// Open output files of one replay.
 pub struct Outputs {
     dir: PathBuf,
+    work: PathBuf,
     stem: String,
     log: Option<SessionLog>,
     frame: SensorFrame,
-    exports: Option<Box<dyn RowSink>>,
+    exports: Option<Vec<(&'static str, Box<dyn RowSink>)>>,
 }
 
 /// The files of one replay that are open while it runs (`<stem>.<ext>`); the PNG plots and
 /// the metrics are written only at the end.
 const STREAMED: [&str; 4] = [ESTIMATES, "parquet", "csv", "rrd"];
 const ESTIMATES: &str = "estimates.mcap";
+const METRICS: &str = "metrics.json";
+
+/// The steps of writing one replay's outputs at its end (one per output, the plots as
+/// one): what a progress bar counts.
+pub const FINISH_STEPS: u64 = 6;
 
 fn output(dir: &Path, stem: &str, ext: &str) -> PathBuf {
     dir.join(format!("{stem}.{ext}"))
 }
 
+/// The files of `dir` a replay named `stem` would replace: the fixed names and every PNG
+/// plot `<stem>_*.png` already there.
+pub fn existing_outputs(dir: &Path, stem: &str) -> Vec<PathBuf> {
+    let mut found: Vec<PathBuf> = STREAMED
+        .iter()
+        .chain(&[METRICS])
+        .map(|ext| output(dir, stem, ext))
+        .filter(|p| p.exists())
+        .collect();
+    if let Ok(entries) = std::fs::read_dir(dir) {
+        let prefix = format!("{stem}_");
+        let mut plots: Vec<PathBuf> = entries
+            .filter_map(|e| e.ok())
+            .map(|e| e.path())
+            .filter(|p| {
+                p.file_name().is_some_and(|n| {
+                    let n = n.to_string_lossy();
+                    n.starts_with(&prefix) && n.ends_with(".png")
+                })
+            })
+            .collect();
+        plots.sort();
+        found.extend(plots);
+    }
+    found
+}
+
+/// How many samples `file` holds, from the per-channel counts its recorder wrote at close
+/// (the actuator current channel); `None` for a file without them (cut short).
+pub fn expected_samples(file: &Path) -> Option<u64> {
+    let mut reader = SessionReader::open(file).ok()?;
+    let md = reader.all_metadata().ok()?;
+    let summary = md.iter().rev().find(|m| m.name == metadata::SUMMARY)?;
+    let counts: std::collections::BTreeMap<String, u64> =
+        serde_json::from_str(summary.metadata.get("messages_per_channel")?).ok()?;
+    counts
+        .iter()
+        .filter(|(k, _)| k.ends_with("/actuator/current"))
+        .map(|(_, n)| *n)
+        .max()
+}
+
 impl Outputs {
     /// Create the outputs of replaying `source` under `dir` with file names `stem.*`.
     pub fn create(dir: &Path, stem: &str, source: &Path) -> anyhow::Result<Self> {
-        let path = output(dir, stem, ESTIMATES);
+        let work = crate::files::temporary(&dir.join(stem));
+        let _ = std::fs::remove_dir_all(&work);
+        interrupt::register(&work);
+        std::fs::create_dir(&work)
+            .with_context(|| format!("creating the temporary folder {}", work.display()))?;
+        let path = output(&work, stem, ESTIMATES);
         let log = SessionLog::create(
             &path,
             "replay",
@@ -50,6 +109,7 @@ impl Outputs {
         .with_context(|| format!("creating {}", path.display()))?;
         Ok(Self {
             dir: dir.to_path_buf(),
+            work,
             stem: stem.to_string(),
             log: Some(log),
             frame: SensorFrame::default(),
@@ -57,24 +117,30 @@ impl Outputs {
         })
     }
 
-    fn open_exports(&self, n: usize, has_aux: bool) -> anyhow::Result<Box<dyn RowSink>> {
+    fn open_exports(
+        &self,
+        n: usize,
+        has_aux: bool,
+    ) -> anyhow::Result<Vec<(&'static str, Box<dyn RowSink>)>> {
         let cols = ColumnSet { n, has_aux };
-        let with = |ext: &str| output(&self.dir, &self.stem, ext);
-        let sinks: Vec<Box<dyn RowSink>> = vec![
-            parquet_writer(with("parquet"), &cols)?,
-            csv_writer(with("csv"), &cols)?,
-            rrd_writer(with("rrd"), "flexlab-replay", &cols)?,
-            plot_writer(
-                &self.dir,
+        let with = |ext: &str| output(&self.work, &self.stem, ext);
+        Ok(vec![
+            ("Parquet", parquet_writer(with("parquet"), &cols)?),
+            ("CSV", csv_writer(with("csv"), &cols)?),
+            ("Rerun .rrd", rrd_writer(with("rrd"), "flexlab-replay", &cols)?),
+            (
+                "PNG plots",
+                plot_writer(
+                    &self.work,
                 &self.stem,
                 &cols,
-                PlotOptions {
-                    title: self.stem.clone(),
-                    ..PlotOptions::default()
-                },
-            )?,
-        ];
-        Ok(Box::new(Fanout::new(sinks)))
+                    PlotOptions {
+                        title: self.stem.clone(),
+                        ..PlotOptions::default()
+                    },
+                )?,
+            ),
+        ])
     }
 
     /// One replayed sample.
@@ -84,8 +150,8 @@ impl Outputs {
             let n = (s.estimate.len() / 2).saturating_sub(1);
             self.exports = Some(self.open_exports(n, f.aux.is_some())?);
         }
-        if let Some(e) = self.exports.as_mut() {
-            e.push(&Row {
+        if let Some(sinks) = self.exports.as_mut() {
+            let row = Row {
                 index: f.index,
                 time_s: f.time_ns as f64 * 1e-9,
                 current: f.current,
@@ -97,7 +163,10 @@ impl Outputs {
                 saturated: s.output.command.saturated,
                 estimate: s.estimate,
                 aux: f.aux.as_deref(),
-            })?;
+            };
+            for (_, sink) in sinks.iter_mut() {
+                sink.push(&row)?;
+            }
         }
         self.frame.actuator = ActuatorSample {
             index: f.index,
@@ -122,26 +191,59 @@ impl Outputs {
         Ok(())
     }
 
-    /// Remove what was written (the replay failed: no outputs of a file that gave none).
-    fn discard(mut self) {
+    /// Remove what was written (the replay failed or was interrupted); the folder removed.
+    fn discard(mut self) -> PathBuf {
         drop(self.log.take());
         drop(self.exports.take());
-        for ext in STREAMED {
-            let _ = std::fs::remove_file(output(&self.dir, &self.stem, ext));
-        }
+        let _ = std::fs::remove_dir_all(&self.work);
+        interrupt::unregister(&self.work);
+        self.work
     }
 
-    /// Close every file and write the metrics.
-    pub fn finish(mut self, report: &ReplayReport) -> anyhow::Result<()> {
-        if let Some(log) = self.log.take() {
-            log.finish().context("closing the estimates MCAP")?;
+    /// Close every file and write the metrics, `stage` told before each step; then move
+    /// them all into place. An interrupt between steps removes everything instead.
+    pub fn finish(mut self, report: &ReplayReport, stage: &mut dyn FnMut(&str)) -> anyhow::Result<()> {
+        let steps = (|| -> anyhow::Result<()> {
+            if let Some(log) = self.log.take() {
+                stage("estimates MCAP");
+                log.finish().context("closing the estimates MCAP")?;
+            }
+            for (name, sink) in self.exports.take().unwrap_or_default() {
+                if interrupt::requested() {
+                    return Ok(());
+                }
+                stage(name);
+                sink.finish()?;
+            }
+            stage("metrics");
+            let path = output(&self.work, &self.stem, METRICS);
+            std::fs::write(&path, serde_json::to_string_pretty(report)?)
+                .with_context(|| format!("writing {}", path.display()))?;
+            Ok(())
+        })();
+        if let Err(e) = steps {
+            self.discard();
+            return Err(e);
         }
-        if let Some(e) = self.exports.take() {
-            e.finish()?;
+        if interrupt::requested() {
+            let stem = self.stem.clone();
+            let work = self.discard();
+            return Err(crate::exit::interrupted(format!(
+                "the outputs {stem}.* were not written (removed the partial ones, {})",
+                work.display()
+            )));
         }
-        let path = output(&self.dir, &self.stem, "metrics.json");
-        std::fs::write(&path, serde_json::to_string_pretty(report)?)
-            .with_context(|| format!("writing {}", path.display()))?;
+        let entries = std::fs::read_dir(&self.work)
+            .with_context(|| format!("reading {}", self.work.display()))?;
+        for e in entries {
+            let from = e?.path();
+            if let Some(name) = from.file_name() {
+                let to = self.dir.join(name);
+                std::fs::rename(&from, &to)
+                    .with_context(|| format!("moving {} to {}", from.display(), to.display()))?;
+            }
+        }
+        self.discard();
         Ok(())
     }
 }
@@ -153,7 +255,20 @@ pub fn replay_with_outputs(
     file: &Path,
     opts: &ReplayOptions,
     outputs: Option<(&Path, &str)>,
+    on_sample: impl FnMut(),
+) -> anyhow::Result<ReplayReport> {
+    replay_with_progress(file, opts, outputs, on_sample, &mut |_| {})
+}
+
+/// [`replay_with_outputs`], with `on_stage` told each step of writing the outputs at the
+/// end. On SIGINT/SIGTERM (when the command [`interrupt::cooperate`]s) the replay stops
+/// writing, removes its temporary outputs and returns an interrupted [`crate::exit::Exit`].
+pub fn replay_with_progress(
+    file: &Path,
+    opts: &ReplayOptions,
+    outputs: Option<(&Path, &str)>,
     mut on_sample: impl FnMut(),
+    on_stage: &mut dyn FnMut(&str),
 ) -> anyhow::Result<ReplayReport> {
     // A file that cannot be opened gets no outputs at all.
     let reader = SessionReader::open(file)?;
@@ -162,8 +277,15 @@ pub fn replay_with_outputs(
         None => None,
     };
     let mut err: Option<anyhow::Error> = None;
+    let mut stopped = false;
     let replayed = replay_session(reader, opts, |s| {
         on_sample();
+        if !stopped && interrupt::requested() {
+            stopped = true;
+        }
+        if stopped {
+            return;
+        }
         if let (Some(o), None) = (out.as_mut(), err.as_ref()) {
             if let Err(e) = o.push(s) {
                 err = Some(e);
@@ -179,11 +301,23 @@ pub fn replay_with_outputs(
             return Err(e.into());
         }
     };
+    if stopped {
+        let removed = out
+            .map(|o| format!("; removed its partial outputs ({})", o.discard().display()))
+            .unwrap_or_default();
+        return Err(crate::exit::interrupted(format!(
+            "{}: replay stopped{removed}",
+            file.display()
+        )));
+    }
     if let Some(e) = err {
+        if let Some(o) = out {
+            o.discard();
+        }
         return Err(e);
     }
     if let Some(o) = out {
-        o.finish(&report)?;
+        o.finish(&report, on_stage)?;
     }
     Ok(report)
 }

@@ -12,6 +12,7 @@ use flexlab_recorder::{SessionInfo, SessionSummary, SessionWriter};
 use flexlab_transport::record::{record, unix_time_ns, Ending, RecordOptions, RecordStats};
 use flexlab_transport::{Role, TransportError};
 
+use crate::exit::Status;
 use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 
 /// Record a rig's messages (every flexlab/<rig-id>/** key) into an MCAP file.
@@ -24,7 +25,13 @@ use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 /// restarts), also printed. Connects to tcp/127.0.0.1:7447 unless --connect/--zenoh-config
 /// say otherwise; may start before the rig. Stops after --duration, at the rig's `stop` event
 /// (--until-stop), or on SIGINT/SIGTERM, and
-/// closes the file properly. Exit status 1 if the file could not be written.
+/// closes the file properly.
+///
+/// Exit status: 0 nothing lost; 1 samples missing or quarantined (each counted), or the
+/// file could not be written; 2 bad input (no rig within --wait-rig, an output that exists
+/// without --force, a missing folder); 3 the rig vanished before its stop event; 130
+/// stopped by SIGINT/SIGTERM (the file is closed and complete; use --duration or
+/// --until-stop for an end with status 0).
 #[derive(Debug, Args)]
 pub struct RecordCmd {
     /// Rig id to record (flexlab/<rig-id>/**).
@@ -85,12 +92,10 @@ fn host_name() -> String {
 
 pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
     flexlab_schemas::validate_rig_id(&args.rig_id)?;
-    if args.out.exists() && !args.force {
-        anyhow::bail!("{} exists (use --force to overwrite)", args.out.display());
-    }
+    crate::files::check_output(&args.out, args.force, "--out")?;
     let stop = stop_flag()?;
     let zopts = args.zenoh.options();
-    let session = zopts.open(Role::Connect).context("starting the recorder")?;
+    let session = args.zenoh.open(Role::Connect, "starting the recorder")?;
 
     let mut info = SessionInfo::new(host_name(), unix_time_ns());
     info.rig_id = Some(args.rig_id.clone());
@@ -134,8 +139,9 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
             .collect::<Vec<_>>()
             .join(", ")
     };
-    let mut status = Status::new(
+    let mut status = StatusLine::new(
         &args.out,
+        &args.rig_id,
         !args.quiet,
         format!("waiting for rig {} on {where_}", args.rig_id),
     );
@@ -219,7 +225,17 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
         eprintln!(
             "warning: {lost} samples missing, {quarantined} messages quarantined (see the report)"
         );
-        return Ok(ExitCode::from(1));
+    }
+    if matches!(stats.ending, Ending::Stopped) {
+        eprintln!(
+            "record: interrupted after {:.1} s; {} closed and complete",
+            stats.elapsed_s,
+            args.out.display()
+        );
+        return Ok(Status::Interrupted.into());
+    }
+    if lost > 0 || quarantined > 0 {
+        return Ok(Status::CheckFailed.into());
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -313,8 +329,9 @@ fn report(out: &std::path::Path, stats: &RecordStats, s: &SessionSummary) -> Str
 }
 
 /// The live status line on stderr: rate per channel, missing / repeated indices, file size.
-struct Status {
+struct StatusLine {
     path: PathBuf,
+    rig_id: String,
     enabled: bool,
     waiting: String,
     tty: bool,
@@ -323,10 +340,11 @@ struct Status {
     shown: bool,
 }
 
-impl Status {
-    fn new(path: &std::path::Path, enabled: bool, waiting: String) -> Self {
+impl StatusLine {
+    fn new(path: &std::path::Path, rig_id: &str, enabled: bool, waiting: String) -> Self {
         Self {
             path: path.to_path_buf(),
+            rig_id: rig_id.to_string(),
             enabled,
             waiting,
             tty: std::io::stderr().is_terminal(),
@@ -341,16 +359,6 @@ impl Status {
             return;
         }
         let now = Instant::now();
-        let counts: BTreeMap<_, _> = s.channels.iter().map(|(t, c)| (*t, c.messages)).collect();
-        let mut parts = Vec::new();
-        if let Some((t0, prev)) = &self.last {
-            let dt = now.duration_since(*t0).as_secs_f64().max(1e-3);
-            for (topic, n) in &counts {
-                let rate = n.saturating_sub(prev.get(topic).copied().unwrap_or(0)) as f64 / dt;
-                parts.push(format!("{topic} {rate:.0}/s"));
-            }
-        }
-        self.last = Some((now, counts));
         // Not a terminal: one line every 5 s instead of a line redrawn twice a second.
         if !self.tty
             && self
@@ -360,6 +368,21 @@ impl Status {
             return;
         }
         self.last_print = Some(now);
+        let counts: BTreeMap<_, _> = s.channels.iter().map(|(t, c)| (*t, c.messages)).collect();
+        // Rates over the time since the last line shown (the first line: since the start).
+        let (t0, prev) = match &self.last {
+            Some((t0, prev)) => (now.duration_since(*t0).as_secs_f64(), Some(prev)),
+            None => (s.elapsed_s, None),
+        };
+        let dt = t0.max(1e-3);
+        let parts: Vec<String> = counts
+            .iter()
+            .map(|(topic, n)| {
+                let before = prev.and_then(|p| p.get(topic).copied()).unwrap_or(0);
+                format!("{topic} {:.0}/s", n.saturating_sub(before) as f64 / dt)
+            })
+            .collect();
+        self.last = Some((now, counts));
         let size = std::fs::metadata(&self.path).map(|m| m.len()).unwrap_or(0);
         let repeated = s
             .channels
@@ -368,8 +391,11 @@ impl Status {
         let line = format!(
             "rec {:.1}s | {} | {} msgs, missing {}, repeated {}, quarantined {} | {:.1} MiB",
             s.elapsed_s,
-            if parts.is_empty() || !s.rig_seen {
+            // Waiting only while nothing has come: the rates as soon as data arrives.
+            if s.messages() == 0 && !s.rig_seen {
                 self.waiting.clone()
+            } else if parts.is_empty() {
+                format!("rig {} present, no sample yet", self.rig_id)
             } else {
                 parts.join("  ")
             },

@@ -27,19 +27,29 @@ pub struct RecoverCmd {
 }
 
 pub fn run(args: RecoverCmd) -> anyhow::Result<ExitCode> {
-    if args.output.exists() && !args.force {
-        anyhow::bail!(
-            "{} exists (use --force to overwrite)",
-            args.output.display()
-        );
+    crate::files::check_output(&args.output, args.force, "OUT")?;
+    // Written under a temporary name and renamed when complete: an interrupted or failed
+    // recovery leaves no half-written OUT.
+    let tmp = crate::files::temporary(&args.output);
+    crate::interrupt::register(&tmp);
+    let recovered = flexlab_recorder::recover(&args.input, &tmp);
+    let placed = match &recovered {
+        Ok(_) => std::fs::rename(&tmp, &args.output),
+        Err(_) => Ok(()),
+    };
+    if recovered.is_err() || placed.is_err() {
+        let _ = std::fs::remove_file(&tmp);
     }
-    let report = match flexlab_recorder::recover(&args.input, &args.output) {
+    crate::interrupt::unregister(&tmp);
+    let mut report = match recovered {
         Ok(r) => r,
         Err(e) => {
             eprintln!("error: recovering {}: {e}", args.input.display());
             return Ok(ExitCode::from(1));
         }
     };
+    placed.map_err(|e| anyhow::anyhow!("writing {}: {e}", args.output.display()))?;
+    report.output = args.output.display().to_string();
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {

@@ -3,7 +3,10 @@
 //! run in parallel.
 //!
 //! Exit status: 0 success; 1 `--verify` found a difference; 2 bad input (nothing could be
-//! replayed, bad parameters); 3 a file was truncated or corrupt and only partly replayed.
+//! replayed: a file that cannot be read, or one with no sample to replay; bad parameters;
+//! outputs that exist without `--force`); 3 a file was truncated or corrupt and only partly
+//! replayed (also when that left no sample); 130 interrupted (the outputs not yet complete
+//! are removed, none of a final name is left half-written).
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -19,7 +22,8 @@ use rayon::prelude::*;
 use serde::Serialize;
 
 use crate::control::load_params;
-use crate::outputs::replay_with_outputs;
+use crate::exit::{status_of, Status};
+use crate::outputs::{existing_outputs, expected_samples, replay_with_progress, FINISH_STEPS};
 
 #[derive(Debug, Args)]
 pub struct ReplayCmd {
@@ -34,9 +38,13 @@ pub struct ReplayCmd {
     /// State observer variant (a redesign: not bit-comparable with the log).
     #[arg(long, value_parser = ["arso", "encoder", "arso-exact"])]
     observer: Option<String>,
-    /// Output folder: metrics JSON, estimates MCAP, Parquet, CSV, .rrd and PNG plots.
+    /// Output folder (created if missing, in an existing folder): metrics JSON, estimates
+    /// MCAP, Parquet, CSV, .rrd and PNG plots, each moved into place once complete.
     #[arg(long, value_name = "DIR")]
     out: Option<PathBuf>,
+    /// Replace outputs that exist in --out (otherwise refused, exit 2).
+    #[arg(long)]
+    force: bool,
     /// Compare every recomputed estimate and command with the logged ones as f64 bits;
     /// exit 1 on the first difference.
     #[arg(long)]
@@ -130,6 +138,7 @@ fn parse_sweep(s: &str) -> anyhow::Result<(String, Vec<f64>)> {
 }
 
 pub fn run(cmd: ReplayCmd) -> anyhow::Result<ExitCode> {
+    crate::interrupt::cooperate();
     let observer: Option<ObserverVariant> = match &cmd.observer {
         Some(s) => Some(s.parse().map_err(|e| anyhow::anyhow!("{e}"))?),
         None => None,
@@ -158,10 +167,6 @@ pub fn run(cmd: ReplayCmd) -> anyhow::Result<ExitCode> {
             }
         }
     }
-    if let Some(dir) = &cmd.out {
-        std::fs::create_dir_all(dir)
-            .with_context(|| format!("creating output folder {}", dir.display()))?;
-    }
     let mut jobs: Vec<Job> = Vec::new();
     for f in &files {
         match (&sweep, &params) {
@@ -177,6 +182,16 @@ pub fn run(cmd: ReplayCmd) -> anyhow::Result<ExitCode> {
             _ => jobs.push((f.clone(), None, params.clone())),
         }
     }
+    // The outputs: the folder must be creatable, and nothing in it replaced without --force.
+    if let Some(dir) = &cmd.out {
+        crate::files::output_folder(dir, "--out")?;
+        let mut existing: Vec<PathBuf> = jobs
+            .iter()
+            .flat_map(|(f, sw, _)| existing_outputs(dir, &output_stem(f, sw.as_ref())))
+            .collect();
+        existing.push(dir.join("summary.json"));
+        crate::files::check_outputs(&existing, cmd.force)?;
+    }
     let bars = indicatif::MultiProgress::new();
     if cmd.quiet || cmd.json {
         bars.set_draw_target(indicatif::ProgressDrawTarget::hidden());
@@ -190,22 +205,30 @@ pub fn run(cmd: ReplayCmd) -> anyhow::Result<ExitCode> {
                 convergence_time: cmd.convergence,
                 window: 64,
             };
-            let bar = bars.add(indicatif::ProgressBar::new_spinner());
-            bar.set_style(
-                indicatif::ProgressStyle::with_template(
-                    "{spinner} {msg} {pos} samples ({per_sec})",
-                )
-                .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner()),
-            );
-            bar.set_message(file.display().to_string());
+            let bar = bars.add(samples_bar(file));
             let stem = output_stem(file, sw.as_ref());
-            let report = replay_with_outputs(
+            let mut staged = false;
+            let mut stage = |name: &str| {
+                if !staged {
+                    staged = true;
+                    bar.set_style(stage_style());
+                    bar.set_length(FINISH_STEPS);
+                    bar.set_position(0);
+                    bar.reset_eta();
+                } else {
+                    bar.inc(1);
+                }
+                bar.set_message(format!("{}: writing {name}", file.display()));
+            };
+            let report = replay_with_progress(
                 file,
                 &opts,
                 cmd.out.as_deref().map(|d| (d, stem.as_str())),
                 || bar.inc(1),
-            )?;
+                &mut stage,
+            );
             bar.finish_and_clear();
+            let report = report?;
             Ok(JobResult {
                 file: file.display().to_string(),
                 sweep: sw.clone(),
@@ -215,14 +238,32 @@ pub fn run(cmd: ReplayCmd) -> anyhow::Result<ExitCode> {
         .collect();
     let mut ok = Vec::new();
     let mut failed = 0;
+    let mut interrupted = Vec::new();
     for r in results {
         match r {
             Ok(j) => ok.push(j),
+            Err(e) if status_of(&e) == Status::Interrupted => {
+                interrupted.push(crate::error_chain(&e));
+            }
             Err(e) => {
                 failed += 1;
                 eprintln!("error: {}", crate::error_chain(&e));
             }
         }
+    }
+    if crate::interrupt::requested() {
+        // Outputs that were complete and moved into place stay; the others were removed.
+        for i in &interrupted {
+            eprintln!("interrupted: {i}");
+        }
+        if cmd.out.is_some() && !ok.is_empty() {
+            let done: Vec<&str> = ok.iter().map(|j| j.file.as_str()).collect();
+            eprintln!(
+                "interrupted: the outputs of {} are complete; no summary.json written",
+                done.join(", ")
+            );
+        }
+        return Ok(Status::Interrupted.into());
     }
     for j in &ok {
         for w in &j.report.warnings {
@@ -242,8 +283,7 @@ pub fn run(cmd: ReplayCmd) -> anyhow::Result<ExitCode> {
     }
     if let Some(dir) = &cmd.out {
         let path = dir.join("summary.json");
-        std::fs::write(&path, serde_json::to_string_pretty(&ok)?)
-            .with_context(|| format!("writing {}", path.display()))?;
+        crate::files::write_whole(&path, serde_json::to_string_pretty(&ok)?.as_bytes())?;
     }
     if cmd.verify {
         let mut bad = false;
@@ -269,13 +309,58 @@ pub fn run(cmd: ReplayCmd) -> anyhow::Result<ExitCode> {
             return Ok(ExitCode::from(1));
         }
     }
-    if failed > 0 && ok.is_empty() {
-        return Ok(ExitCode::from(2));
+    let damaged = ok.iter().any(|j| j.report.read_error.is_some());
+    // A file that gave no sample: nothing was replayed (damaged: 3; else bad input: 2).
+    let empty: Vec<&JobResult> = ok.iter().filter(|j| j.report.summary.frames == 0).collect();
+    for j in &empty {
+        eprintln!(
+            "error: {}: no sample to replay{}",
+            j.file,
+            if j.report.read_error.is_some() {
+                " (the file is damaged before its first sample)"
+            } else {
+                " (no actuator current and encoder messages of one sample index)"
+            }
+        );
     }
-    if failed > 0 || ok.iter().any(|j| j.report.read_error.is_some()) {
-        return Ok(ExitCode::from(3));
+    if damaged {
+        return Ok(Status::Partial.into());
+    }
+    if (failed > 0 && ok.is_empty()) || !empty.is_empty() {
+        return Ok(Status::BadInput.into());
+    }
+    if failed > 0 {
+        return Ok(Status::Partial.into());
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The bar of one replay: the samples replayed out of the file's count (a spinner when the
+/// file does not say), then the steps of writing its outputs. Drawn only on a terminal.
+fn samples_bar(file: &Path) -> indicatif::ProgressBar {
+    let (bar, template) = match expected_samples(file) {
+        Some(n) => (
+            indicatif::ProgressBar::new(n),
+            "{msg} [{bar:30}] {percent:>3}% {pos}/{len} samples ({per_sec}, eta {eta})",
+        ),
+        None => (
+            indicatif::ProgressBar::new_spinner(),
+            "{spinner} {msg} {pos} samples ({per_sec})",
+        ),
+    };
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(template)
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    bar.set_message(file.display().to_string());
+    bar
+}
+
+fn stage_style() -> indicatif::ProgressStyle {
+    indicatif::ProgressStyle::with_template("{msg} [{bar:30}] {pos}/{len} outputs ({elapsed})")
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+        .progress_chars("=> ")
 }
 
 fn output_stem(file: &Path, sweep: Option<&(String, f64)>) -> String {
@@ -288,12 +373,27 @@ fn output_stem(file: &Path, sweep: Option<&(String, f64)>) -> String {
     }
 }
 
+/// The session column of one row: the file, with the swept value.
+fn row_name(j: &JobResult) -> String {
+    match &j.sweep {
+        Some((p, v)) => format!("{} [{p}={v}]", j.file),
+        None => j.file.clone(),
+    }
+}
+
 fn table(jobs: &[JobResult]) -> String {
     use std::fmt::Write;
+    // The session column as wide as its longest name (a sweep's names are long).
+    let w = jobs
+        .iter()
+        .map(|j| row_name(j).chars().count())
+        .chain([40])
+        .max()
+        .unwrap_or(40);
     let mut o = String::new();
     let _ = writeln!(
         o,
-        "{:<40} {:>8} {:>5} {:>5} {:>8} {:>9} {:>5} {:>10} {:>10} {:>10}",
+        "{:<w$} {:>8} {:>5} {:>5} {:>8} {:>9} {:>5} {:>10} {:>10} {:>10}",
         "session",
         "samples",
         "gaps",
@@ -306,10 +406,7 @@ fn table(jobs: &[JobResult]) -> String {
         "max x µm"
     );
     for j in jobs {
-        let name = match &j.sweep {
-            Some((p, v)) => format!("{} [{p}={v}]", j.file),
-            None => j.file.clone(),
-        };
+        let name = row_name(j);
         let src = match j.report.params_source {
             ParamsSource::Logged => "logged",
             ParamsSource::Designed => "designed",
@@ -323,7 +420,7 @@ fn table(jobs: &[JobResult]) -> String {
             };
             let _ = writeln!(
                 o,
-                "{:<40} {:>8} {:>5} {:>5} {:>8} {:>9}   (nothing judged: {why})",
+                "{:<w$} {:>8} {:>5} {:>5} {:>8} {:>9}   (nothing judged: {why})",
                 name,
                 j.report.summary.frames,
                 j.report.gaps.len(),
@@ -335,7 +432,7 @@ fn table(jobs: &[JobResult]) -> String {
         for m in j.report.summary.masses.iter().filter(|m| m.samples > 0) {
             let _ = writeln!(
                 o,
-                "{:<40} {:>8} {:>5} {:>5} {:>8} {:>9} {:>5} {:>10.3} {:>10.3} {:>10.1}",
+                "{:<w$} {:>8} {:>5} {:>5} {:>8} {:>9} {:>5} {:>10.3} {:>10.3} {:>10.1}",
                 name,
                 j.report.summary.frames,
                 j.report.gaps.len(),

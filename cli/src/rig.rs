@@ -7,6 +7,7 @@ use anyhow::Context;
 use clap::{ArgGroup, Args};
 use flexlab_transport::{run_rig_node, Excitation, Pace, RigNodeOptions, Role};
 
+use crate::exit::Status;
 use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 
 /// Run the simulated rig as a zenoh node: publish every sample, apply the commands.
@@ -25,12 +26,16 @@ use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 /// on every channel, or `--drain-timeout`.
 ///
 /// Exit status: 0 ok; 1 a recorder did not confirm every sample, or a lockstep command
-/// timed out; 2 bad input (or the transport failed).
+/// timed out (`--lockstep-timeout`: the rig held the last command and went on); 2 bad
+/// input (or the transport failed); 130 SIGINT/SIGTERM (after the stop event and the
+/// drain, like any end of a run).
 #[derive(Debug, Args)]
 #[command(group(ArgGroup::new("pace").args(["realtime", "lockstep", "fast"])))]
 #[command(
     after_help = "Exit status: 0 ok; 1 a recorder did not confirm every sample within \
-    --drain-timeout, or a lockstep command timed out; 2 bad input (or the transport failed)."
+    --drain-timeout, or a lockstep command timed out (--lockstep-timeout); 2 bad input (or \
+    the transport failed); 130 interrupted by SIGINT/SIGTERM, after the stop event and the \
+    drain."
 )]
 pub struct RigCmd {
     #[command(flatten)]
@@ -46,7 +51,11 @@ pub struct RigCmd {
     /// inside the rig and nothing is awaited.
     #[arg(long)]
     lockstep: bool,
-    /// As fast as the subscribers take the samples (publishers block, nothing is dropped).
+    /// As fast as the transport takes the samples: a publisher blocks while a subscriber's
+    /// queue is full, so a connected subscriber loses none; samples published before a
+    /// subscriber matches are not delivered to it (use --wait-subscribers / --wait-recorders,
+    /// the report counts them), and zenoh closes a link blocked longer than its
+    /// wait_before_close (60 s).
     #[arg(long)]
     fast: bool,
     /// How long --lockstep waits for each command; a timeout holds the last command, is
@@ -162,11 +171,7 @@ pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
     };
 
     let stop = stop_flag()?;
-    let session = args
-        .zenoh
-        .options()
-        .open(Role::Listen)
-        .context("starting the rig node")?;
+    let session = args.zenoh.open(Role::Listen, "starting the rig node")?;
     tracing::info!(rig_id = %args.rig_id, pace = pace.name(), "rig node running");
     let report = run_rig_node(&session, &cfg, &opts, &stop)
         .with_context(|| format!("rig node `{}`", args.rig_id))?;
@@ -299,9 +304,25 @@ pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
             args.drain_timeout.as_secs_f64()
         );
     }
+    if report.lockstep_timeouts > 0 {
+        eprintln!(
+            "rig {}: {} lockstep timeouts: no command within {:.3} s for those samples (the \
+             last command was held); exit status 1",
+            args.rig_id,
+            report.lockstep_timeouts,
+            args.lockstep_timeout.as_secs_f64()
+        );
+    }
+    if stop.load(std::sync::atomic::Ordering::SeqCst) {
+        eprintln!(
+            "rig {}: interrupted after {} samples; stop event published, recorders drained",
+            args.rig_id, report.samples
+        );
+        return Ok(Status::Interrupted.into());
+    }
     Ok(
         if report.lockstep_timeouts > 0 || !report.undrained.is_empty() {
-            ExitCode::from(1)
+            Status::CheckFailed.into()
         } else {
             ExitCode::SUCCESS
         },

@@ -95,6 +95,23 @@ fn ok(out: &Output, what: &str) -> serde_json::Value {
     })
 }
 
+/// A command stopped by SIGINT: exit status 130, and its JSON report.
+fn stopped(out: &Output, what: &str) -> serde_json::Value {
+    assert_eq!(
+        out.status.code(),
+        Some(130),
+        "{what} ({:?}):\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!(
+            "{what}: stdout is not JSON ({e}):\n{}",
+            String::from_utf8_lossy(&out.stdout)
+        )
+    })
+}
+
 fn indices(s: &Session, topic: Topic) -> Vec<u64> {
     s.messages_on(topic).map(|m| m.index).collect()
 }
@@ -132,7 +149,7 @@ fn rig_and_recorder_over_loopback_bit_for_bit() {
     assert_eq!(rig_report["samples"], n);
     std::thread::sleep(Duration::from_millis(300));
     signal(&rec, "-INT");
-    let rec_report = ok(
+    let rec_report = stopped(
         &wait_output(rec, Duration::from_secs(10), "recorder"),
         "recorder",
     );
@@ -232,7 +249,7 @@ fn killed_recorder_is_recovered_up_to_the_last_chunk() {
     rec.kill().expect("kill -9 the recorder");
     let _ = rec.wait();
     signal(&rig, "-INT");
-    let rig_report = ok(&wait_output(rig, Duration::from_secs(10), "rig"), "rig");
+    let rig_report = stopped(&wait_output(rig, Duration::from_secs(10), "rig"), "rig");
 
     // The project's reader takes the file as it is (no summary).
     let raw = read_session(&out).expect("reading the killed recorder's file");
@@ -334,11 +351,13 @@ fn restarted_rig_gap_is_reported_exactly() {
     let second = ok(&wait_output(second, Duration::from_secs(15), "rig"), "rig");
     std::thread::sleep(Duration::from_millis(300));
     signal(&rec, "-INT");
-    // Samples were lost (the restarted rig's first ones): exit status 1, the report says it.
+    // Samples were lost (the restarted rig's first ones): the report says it (stopped by
+    // SIGINT: exit status 130, with the warning).
     let rec_out = wait_output(rec, Duration::from_secs(10), "recorder");
+    assert!(String::from_utf8_lossy(&rec_out.stderr).contains("samples missing"));
     assert_eq!(
         rec_out.status.code(),
-        Some(1),
+        Some(130),
         "{}",
         String::from_utf8_lossy(&rec_out.stderr)
     );
