@@ -42,7 +42,7 @@ pub fn completions(cmd: CompletionsCmd) -> anyhow::Result<ExitCode> {
 
 /// `cmd` and its subcommands, each with its man page name (`flexlab-experiment-regulate`).
 fn pages(cmd: &clap::Command, name: String, out: &mut Vec<(String, clap::Command)>) {
-    let page = cmd.clone().name(name.clone());
+    let page = cmd.clone().display_name(name.clone());
     out.push((name.clone(), page));
     for sub in cmd.get_subcommands().filter(|s| s.get_name() != "help") {
         pages(sub, format!("{name}-{}", sub.get_name()), out);

@@ -134,8 +134,15 @@ struct DesignArgs {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    // zenoh's own warning for an endpoint it cannot listen on carries its source paths;
+    // the command's error names the endpoint in words instead (unless asked for zenoh's).
+    let directives = if cli.log == "warn" {
+        "warn,zenoh::net::runtime::orchestrator=error".to_string()
+    } else {
+        cli.log.clone()
+    };
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(&cli.log));
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(&directives));
     tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)

@@ -58,7 +58,10 @@ impl ZenohArgs {
             } else {
                 ""
             };
-            anyhow::anyhow!("{what}: cannot open zenoh {}: {text}{hint}", on.join(", "))
+            anyhow::anyhow!(
+                "{what}: cannot open the zenoh session ({}): {text}{hint}",
+                on.join(", ")
+            )
         })
     }
 }
@@ -72,19 +75,30 @@ pub fn clean_zenoh_message(text: &str) -> String {
         w.contains(".rs:") || (w.contains(".rs") && w.contains('/'))
     };
     let words: Vec<&str> = text.split_whitespace().collect();
-    let mut kept: Vec<&str> = Vec::with_capacity(words.len());
+    let mut kept: Vec<String> = Vec::with_capacity(words.len());
     for (i, w) in words.iter().enumerate() {
         if is_location(w) {
+            // Keep the brackets it closes (`…/tcp.rs:61.]`).
+            let closing: String = w
+                .trim_end_matches('.')
+                .chars()
+                .rev()
+                .take_while(|c| matches!(c, ')' | ']'))
+                .collect();
+            if let Some(last) = kept.last_mut() {
+                last.push_str(&closing);
+            }
             continue;
         }
         // "at <location>": the `at` goes with it.
         if *w == "at" && words.get(i + 1).is_some_and(|n| is_location(n)) {
             continue;
         }
-        kept.push(w);
+        kept.push((*w).to_string());
     }
     let s = kept.join(" ");
-    let s = s.strip_prefix("zenoh: ").unwrap_or(&s).to_string();
+    let s = s.strip_prefix("zenoh: ").unwrap_or(&s);
+    let s = s.strip_prefix("opening the zenoh session: ").unwrap_or(s);
     s.trim_end_matches([' ', '.', ':']).to_string()
 }
 
@@ -123,14 +137,17 @@ mod tests {
 
     #[test]
     fn zenoh_messages_lose_their_source_locations() {
+        // zenoh 1.10's text for a port another process listens on.
         let raw = "zenoh: opening the zenoh session: Can not create a new TCP listener bound \
-                   to tcp/127.0.0.1:7447: Address already in use (os error 98) at \
-                   /root/.cargo/registry/src/index.crates.io-1/zenoh-link-tcp-1.1.0/src/unicast.rs:383.";
+                   to tcp/127.0.0.1:47123: [127.0.0.1:47123: Address already in use (os error \
+                   98) at /root/.cargo/registry/src/index.crates.io-1949cf8c6b5b557f/\
+                   zenoh-link-commons-1.10.2/src/tcp.rs:61.] at /root/.cargo/registry/src/\
+                   index.crates.io-1949cf8c6b5b557f/zenoh-link-tcp-1.10.2/src/unicast.rs:338.";
         let clean = clean_zenoh_message(raw);
         assert_eq!(
             clean,
-            "opening the zenoh session: Can not create a new TCP listener bound to \
-             tcp/127.0.0.1:7447: Address already in use (os error 98)"
+            "Can not create a new TCP listener bound to tcp/127.0.0.1:47123: \
+             [127.0.0.1:47123: Address already in use (os error 98)]"
         );
         assert_eq!(clean_zenoh_message("plain text."), "plain text");
     }
