@@ -56,6 +56,32 @@ fn session(path: &Path, samples: u64) {
         .expect("writing a session");
 }
 
+/// A session of the `lab` rig holding only auxiliary-encoder samples.
+fn aux_only_session(path: &Path) {
+    use flexlab_recorder::{SessionInfo, SessionWriter};
+    use prost::Message;
+    let cfg = flexlab_model::RigConfig::preset("lab").expect("the lab preset");
+    let mut w = SessionWriter::create(path, SessionInfo::new("t", 0)).expect("writer");
+    w.set_rig_config(&cfg.to_toml()).expect("rig config");
+    for k in 0..200u64 {
+        let m = flexlab_schemas::AuxEncoders {
+            index: k,
+            time_ns: k * 1_000_000,
+            positions: vec![0.0; cfg.n()],
+        };
+        w.write(
+            flexlab_schemas::Topic::AuxEncoders,
+            "lab1",
+            k * 1_000_000,
+            k * 1_000_000,
+            k,
+            &m.encode_to_vec(),
+        )
+        .expect("write");
+    }
+    w.finish().expect("finish");
+}
+
 #[test]
 fn every_writing_command_refuses_an_existing_output_without_force() {
     let d = temp_dir("force");
@@ -188,10 +214,18 @@ fn a_missing_output_folder_and_bad_input_exit_2() {
         assert!(!gone.exists(), "{a:?} created the missing folder");
     }
 
-    // A session with no sample: nothing to replay.
+    // A session with no sample, or with samples of which none is a whole actuator frame
+    // (auxiliary encoders only): nothing to replay.
     let empty = d.join("empty.mcap");
     session(&empty, 0);
-    refused(&[os("replay"), empty.as_os_str()], "no sample to replay", None);
+    refused(&[os("replay"), empty.as_os_str()], "no samples", None);
+    let aux_only = d.join("aux-only.mcap");
+    aux_only_session(&aux_only);
+    refused(
+        &[os("replay"), aux_only.as_os_str()],
+        "aux-only.mcap: no sample to replay",
+        None,
+    );
 
     // compare: an identification run is not a control run; the error names the file.
     let act = lab("actuator.mcap");
