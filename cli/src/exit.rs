@@ -84,7 +84,10 @@ mod tests {
     fn an_exit_keeps_its_status_through_context_and_others_are_bad_input() {
         let e = Err::<(), _>(interrupted("stopped")).context("replaying a.mcap");
         assert_eq!(status_of(&e.unwrap_err()), Status::Interrupted);
-        assert_eq!(status_of(&anyhow::anyhow!("no such file")), Status::BadInput);
+        assert_eq!(
+            status_of(&anyhow::anyhow!("no such file")),
+            Status::BadInput
+        );
         assert_eq!(Status::Interrupted.code(), 130);
         assert_eq!(Status::Partial.code(), 3);
     }

@@ -176,7 +176,9 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
     };
     crate::files::check_output(&common.out, common.force, "--out")?;
     let stop = stop_flag()?;
-    let session = common.zenoh.open(Role::Connect, "starting the experiment")?;
+    let session = common
+        .zenoh
+        .open(Role::Connect, "starting the experiment")?;
     let (toml, cfg, setup) = rig_config(&session, &common.rig_id, common.wait_rig)?;
 
     // The experiment: its rig set-up, law, duration, metadata.

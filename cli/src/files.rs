@@ -170,8 +170,8 @@ mod tests {
         assert!(output_folder(&d.join("a/b"), "--out").is_err());
         output_folder(&d.join("a"), "--out").unwrap();
         assert!(d.join("a").is_dir());
-        assert!(check_outputs(&[f.clone()], false).is_err());
-        check_outputs(&[f.clone()], true).unwrap();
+        assert!(check_outputs(std::slice::from_ref(&f), false).is_err());
+        check_outputs(std::slice::from_ref(&f), true).unwrap();
         assert_eq!(std::fs::read(&f).unwrap(), b"a");
         let left: Vec<_> = std::fs::read_dir(&d).unwrap().collect();
         assert_eq!(left.len(), 2, "no temporary left: {left:?}");

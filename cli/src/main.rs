@@ -34,9 +34,11 @@ mod table;
 /// Sensorless motion control of flexible systems: simulate, design, identify, validate.
 #[derive(Debug, Parser)]
 #[command(name = "flexlab", version, about, long_about = None)]
-#[command(after_help = "Exit status (every command): 0 ok, 1 a check failed, 2 bad input or \
+#[command(
+    after_help = "Exit status (every command): 0 ok, 1 a check failed, 2 bad input or \
 usage, 3 damaged input used in part, 130 interrupted (SIGINT/SIGTERM); `control` also 3 \
-watchdog, 4 divergence. Outputs that exist are replaced only with --force.")]
+watchdog, 4 divergence. Outputs that exist are replaced only with --force."
+)]
 pub(crate) struct Cli {
     /// Log verbosity (error, warn, info, debug, trace); also RUST_LOG.
     #[arg(long, global = true, default_value = "warn")]

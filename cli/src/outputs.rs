@@ -127,13 +127,16 @@ impl Outputs {
         Ok(vec![
             ("Parquet", parquet_writer(with("parquet"), &cols)?),
             ("CSV", csv_writer(with("csv"), &cols)?),
-            ("Rerun .rrd", rrd_writer(with("rrd"), "flexlab-replay", &cols)?),
+            (
+                "Rerun .rrd",
+                rrd_writer(with("rrd"), "flexlab-replay", &cols)?,
+            ),
             (
                 "PNG plots",
                 plot_writer(
                     &self.work,
-                &self.stem,
-                &cols,
+                    &self.stem,
+                    &cols,
                     PlotOptions {
                         title: self.stem.clone(),
                         ..PlotOptions::default()
@@ -202,7 +205,11 @@ impl Outputs {
 
     /// Close every file and write the metrics, `stage` told before each step; then move
     /// them all into place. An interrupt between steps removes everything instead.
-    pub fn finish(mut self, report: &ReplayReport, stage: &mut dyn FnMut(&str)) -> anyhow::Result<()> {
+    pub fn finish(
+        mut self,
+        report: &ReplayReport,
+        stage: &mut dyn FnMut(&str),
+    ) -> anyhow::Result<()> {
         let steps = (|| -> anyhow::Result<()> {
             if let Some(log) = self.log.take() {
                 stage("estimates MCAP");

@@ -41,7 +41,11 @@ fn refused(args: &[&std::ffi::OsStr], want: &str, kept: Option<&Path>) {
     assert_eq!(code(&out), Some(2), "{args:?}: {err}");
     assert!(err.contains(want), "{args:?}: wanted `{want}` in:\n{err}");
     if let (Some(p), Some(b)) = (kept, before) {
-        assert_eq!(std::fs::read(p).expect("kept file"), b, "{args:?} touched it");
+        assert_eq!(
+            std::fs::read(p).expect("kept file"),
+            b,
+            "{args:?} touched it"
+        );
     }
 }
 
@@ -92,7 +96,11 @@ fn every_writing_command_refuses_an_existing_output_without_force() {
     let no_rig = ["--wait-rig", "1s", "--connect", ep.as_str()];
 
     // identify -o: refused, then written with --force.
-    let ids = [lab("actuator.mcap"), lab("actuator-cal.mcap"), lab("excite.mcap")];
+    let ids = [
+        lab("actuator.mcap"),
+        lab("actuator-cal.mcap"),
+        lab("excite.mcap"),
+    ];
     let mut args: Vec<&std::ffi::OsStr> = vec![os("identify")];
     args.extend(ids.iter().map(|p| p.as_os_str()));
     args.extend([os("-o"), o]);
@@ -115,7 +123,10 @@ fn every_writing_command_refuses_an_existing_output_without_force() {
         a.extend(no_rig.iter().map(|s| os(s)));
         let t0 = Instant::now();
         refused(&a, "--force", Some(&old));
-        assert!(t0.elapsed() < Duration::from_secs(5), "{a:?} waited for a rig");
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "{a:?} waited for a rig"
+        );
         a.push(os("--force"));
         let out = flexlab().args(&a).output().unwrap();
         let err = stderr(&out);
@@ -165,7 +176,12 @@ fn every_writing_command_refuses_an_existing_output_without_force() {
     // man --out.
     let man = d.join("man");
     std::fs::create_dir(&man).unwrap();
-    let out = flexlab().arg("man").arg("--out").arg(&man).output().unwrap();
+    let out = flexlab()
+        .arg("man")
+        .arg("--out")
+        .arg(&man)
+        .output()
+        .unwrap();
     assert_eq!(code(&out), Some(0), "{}", stderr(&out));
     let page = man.join("flexlab.1");
     refused(
@@ -184,7 +200,12 @@ fn every_writing_command_refuses_an_existing_output_without_force() {
     std::fs::create_dir(&ds).unwrap();
     std::fs::write(ds.join("manifest.json"), b"{}").unwrap();
     refused(
-        &[os("datasets"), os("regenerate"), os("--dir"), ds.as_os_str()],
+        &[
+            os("datasets"),
+            os("regenerate"),
+            os("--dir"),
+            ds.as_os_str(),
+        ],
         "--force",
         Some(&ds.join("manifest.json")),
     );
@@ -246,7 +267,11 @@ fn assert_no_temporaries(dir: &Path) {
                 .collect()
         })
         .unwrap_or_default();
-    assert!(left.is_empty(), "temporaries left in {}: {left:?}", dir.display());
+    assert!(
+        left.is_empty(),
+        "temporaries left in {}: {left:?}",
+        dir.display()
+    );
 }
 
 /// Send `sig` to `pid`.
@@ -273,7 +298,10 @@ fn wait_started(child: &mut Child, dir: &Path) {
             child.try_wait().expect("try_wait").is_none(),
             "the replay ended before it was interrupted"
         );
-        assert!(t0.elapsed() < Duration::from_secs(30), "the replay did not start");
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the replay did not start"
+        );
         std::thread::sleep(Duration::from_millis(5));
     }
 }
@@ -302,7 +330,14 @@ fn assert_complete_or_absent(dir: &Path, stems: &[&str]) {
 fn interrupted_replay(name: &str, launch: impl FnOnce(&mut Command)) {
     let d = temp_dir(name);
     let out = d.join("out");
-    let stems = ["excite", "actuator", "rigid-move", "regulate", "pid", "track"];
+    let stems = [
+        "excite",
+        "actuator",
+        "rigid-move",
+        "regulate",
+        "pid",
+        "track",
+    ];
     let mut cmd = Command::new("sh");
     cmd.arg("-c");
     launch(&mut cmd);
@@ -323,7 +358,10 @@ fn interrupted_replay(name: &str, launch: impl FnOnce(&mut Command)) {
     assert_eq!(code(&o), Some(130), "{err}");
     assert!(err.contains("interrupted"), "{err}");
     assert_complete_or_absent(&out, &stems);
-    assert!(!out.join("summary.json").exists(), "a summary of an interrupted run");
+    assert!(
+        !out.join("summary.json").exists(),
+        "a summary of an interrupted run"
+    );
 }
 
 #[test]
@@ -356,18 +394,32 @@ fn the_rig_exits_130_after_its_stop_and_a_busy_endpoint_is_named_cleanly() {
     let t0 = Instant::now();
     while std::net::TcpStream::connect(&addr).is_err() {
         assert!(rig.try_wait().unwrap().is_none(), "the rig ended");
-        assert!(t0.elapsed() < Duration::from_secs(20), "the rig does not listen");
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "the rig does not listen"
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
     let second = flexlab()
-        .args(["rig", "--rig-id", "conv2", "--samples", "10", "--listen", &ep])
+        .args([
+            "rig",
+            "--rig-id",
+            "conv2",
+            "--samples",
+            "10",
+            "--listen",
+            &ep,
+        ])
         .output()
         .unwrap();
     let err = stderr(&second);
     assert_eq!(code(&second), Some(2), "{err}");
     assert!(err.contains(&ep), "the endpoint is named: {err}");
     assert!(!err.contains(".rs:"), "no source locations: {err}");
-    assert!(rig.try_wait().unwrap().is_none(), "the first rig still runs");
+    assert!(
+        rig.try_wait().unwrap().is_none(),
+        "the first rig still runs"
+    );
     kill("-INT", rig.id());
     let o = wait_output(rig, Duration::from_secs(20), "interrupted rig");
     let err = stderr(&o);
@@ -400,11 +452,17 @@ fn completions_and_man_pages_come_from_the_command_definition() {
     for sub in ["replay", "record", "rig", "identify", "completions", "man"] {
         assert!(script.contains(sub), "no `{sub}` in the bash completions");
     }
-    assert!(script.contains("complete -F"), "not a bash completion script");
+    assert!(
+        script.contains("complete -F"),
+        "not a bash completion script"
+    );
     for shell in ["zsh", "fish", "elvish", "powershell"] {
         let out = flexlab().args(["completions", shell]).output().unwrap();
         assert_eq!(code(&out), Some(0), "{shell}: {}", stderr(&out));
-        assert!(String::from_utf8_lossy(&out.stdout).contains("replay"), "{shell}");
+        assert!(
+            String::from_utf8_lossy(&out.stdout).contains("replay"),
+            "{shell}"
+        );
     }
     let bad = flexlab().args(["completions", "tcsh"]).output().unwrap();
     assert_eq!(code(&bad), Some(2));
@@ -415,7 +473,10 @@ fn completions_and_man_pages_come_from_the_command_definition() {
     let page = std::fs::read_to_string(d.join("flexlab.1")).expect("flexlab.1");
     assert!(page.contains(".TH") && page.contains("replay"), "{page}");
     let replay = std::fs::read_to_string(d.join("flexlab-replay.1")).expect("flexlab-replay.1");
-    assert!(replay.contains("\\-\\-force") || replay.contains("--force"), "{replay}");
+    assert!(
+        replay.contains("\\-\\-force") || replay.contains("--force"),
+        "{replay}"
+    );
     assert!(d.join("flexlab-experiment-regulate.1").exists());
     assert_no_temporaries(&d);
 }
