@@ -245,9 +245,11 @@ pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
     if let Some(path) = &args.record {
         crate::files::check_output(path, args.force, "--record")?;
     }
-    let stop = stop_flag()?;
     let session = args.zenoh.open(Role::Connect, "starting the controller")?;
     let (toml, cfg, setup) = rig_config(&session, &args.rig_id, args.wait_rig)?;
+    // From here on a signal is the loop's to handle (safe stop, exit 130); while waiting
+    // for the rig above, it ends the command at once.
+    let stop = stop_flag()?;
     match setup {
         Some(s) if !s.chain_attached || s.calibration_mass != 0.0 => bail!(
             "rig `{}` is set up for an actuator experiment ({s}); the controller needs the \

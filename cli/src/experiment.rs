@@ -175,11 +175,13 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
         _ => None,
     };
     crate::files::check_output(&common.out, common.force, "--out")?;
-    let stop = stop_flag()?;
     let session = common
         .zenoh
         .open(Role::Connect, "starting the experiment")?;
     let (toml, cfg, setup) = rig_config(&session, &common.rig_id, common.wait_rig)?;
+    // From here on a signal is the loop's to handle (safe stop, exit 130); while waiting
+    // for the rig above, it ends the command at once.
+    let stop = stop_flag()?;
 
     // The experiment: its rig set-up, law, duration, metadata.
     let seconds = common.duration.map(|d| d.as_secs_f64());
