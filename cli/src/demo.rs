@@ -245,13 +245,13 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
     ];
     for (j, (k, b)) in id.stiffness.iter().zip(&id.damping).enumerate() {
         identified.push(IdentifiedValue::new(
-            format!("stiffness k{} (N/m)", j + 1),
+            format!("stiffness k{} (N/m)", report::subscript(j)),
             k.value,
             k.sigma,
             cfg.chain.stiffness[j],
         ));
         identified.push(IdentifiedValue::new(
-            format!("damping b{} (N·s/m)", j + 1),
+            format!("damping b{} (N·s/m)", report::subscript(j)),
             b.value,
             b.sigma,
             cfg.chain.damping[j],
@@ -280,13 +280,13 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
     let wk = worst(&id.stiffness, &cfg.chain.stiffness);
     let wb = worst(&id.damping, &cfg.chain.damping);
     checks.push(Check::new(
-        "chain fit worst k_j error %",
+        "chain fit worst kⱼ error %",
         wk,
         "≤ 1",
         wk <= 1.0,
     ));
     checks.push(Check::new(
-        "chain fit worst b_j error %",
+        "chain fit worst bⱼ error %",
         wb,
         "≤ 10",
         wb <= 10.0,
@@ -317,13 +317,13 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
         .unwrap_or(ObserverVariant::Encoder);
     if let Some(o) = observers.iter().find(|o| o.variant == best) {
         checks.push(Check::new(
-            format!("observer ({best}) worst max |x_j − x̂_j| % of step"),
+            format!("observer ({best}) worst max |xⱼ − x̂ⱼ| % of step"),
             o.worst_max_pct(),
             "≤ 1.5",
             o.worst_max_pct() <= 1.5,
         ));
         checks.push(Check::new(
-            format!("observer ({best}) worst RMS |x_j − x̂_j| % of step"),
+            format!("observer ({best}) worst RMS |xⱼ − x̂ⱼ| % of step"),
             o.worst_rms_pct(),
             "≤ 0.5",
             o.worst_rms_pct() <= 0.5,
@@ -395,18 +395,30 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
     // 7. Plots and the report.
     progress.step("plots and report");
     let mut figures = report::draw_figures(&cfg, &id, &sessions, &plots, &out)?;
-    // The replay's own plots: estimate against ground truth per mass (chosen observer).
-    let est_figures: Vec<report::Figure> = (1..=cfg.n())
+    // The replay's own plots: estimate against ground truth per mass (chosen observer),
+    // then the velocity and reaction-force estimates against the encoders.
+    let mut estimation: Vec<report::Figure> = (1..=cfg.n())
         .map(|j| report::Figure {
-            title: format!("Estimate vs ground truth, mass {j} ({best} observer)"),
+            section: report::Section::Observers.key().into(),
+            title: format!("Estimate vs encoder, mass {j} ({best} observer)"),
             file: format!("replay/excite-{best}_mass{j}.png"),
             caption: format!(
-                "Position of mass {j} estimated from the motor's current and encoder only, \
-                 against its auxiliary encoder, on the excitation log; below, the error."
+                "Position of mass {j} estimated from the motor's current and encoder only (thin \
+                 line) against its auxiliary encoder (wide light band), on the excitation log; \
+                 below, the error truth − estimate in µm."
             ),
         })
         .collect();
-    figures.splice(2..2, est_figures);
+    let mut chosen = id.params.clone();
+    chosen.observer = best;
+    let (more, truth) =
+        report::estimation_figures(&cfg, &chosen, CONVERGENCE, &sessions, &plots, &out)?;
+    estimation.extend(more);
+    let at = figures
+        .iter()
+        .position(|f| f.section != report::Section::Identification.key())
+        .unwrap_or(figures.len());
+    figures.splice(at..at, estimation);
     progress.done();
     let demo = DemoReport {
         rig: cfg.name.clone(),
@@ -419,6 +431,7 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
         paper_estimate: id.paper_estimate,
         observers,
         chosen_observer: best.to_string(),
+        estimation: Some(truth),
         control,
         verified: verified
             .iter()

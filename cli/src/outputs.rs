@@ -97,6 +97,17 @@ impl Outputs {
                 saturated: s.output.command.saturated,
                 estimate: s.estimate,
                 aux: f.aux.as_deref(),
+                segment: s.segment,
+                mode: s.mode,
+                target: s.target,
+                reference: s.reference.map(|r| flexlab_export::Reference {
+                    index: r.index,
+                    time_s: r.time_ns as f64 * 1e-9,
+                    velocity: &r.velocity,
+                    velocity_estimate: &r.velocity_estimate,
+                    reaction_force: r.reaction_force,
+                    reaction_force_estimate: r.reaction_force_estimate,
+                }),
             })?;
         }
         self.frame.actuator = ActuatorSample {

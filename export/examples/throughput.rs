@@ -4,7 +4,8 @@
 //! cargo run --release -p flexlab-export --example throughput -- parquet 10000000 /tmp/out
 //! ```
 //! Writers: `none` (row generation only), `parquet`, `csv`, `rrd`, `plot`. Prints one line:
-//! writer, rows, seconds, rows/s, output bytes, and VmHWM (peak RSS) from /proc/self/status.
+//! writer, rows, seconds, rows/s, output bytes, VmHWM (peak RSS) from /proc/self/status,
+//! the files written and the seconds per file (per PNG for `plot`).
 
 #[path = "../tests/common/mod.rs"]
 mod common;
@@ -83,9 +84,11 @@ fn run(writer: &str, rows: u64, out: PathBuf) -> Result<(), ExportError> {
         .sum();
     let hwm = common::peak_rss_kb().unwrap_or(0);
     println!(
-        "writer={writer} rows={rows} secs={secs:.3} rows_per_s={:.0} bytes={bytes} peak_rss_mb={:.1}",
+        "writer={writer} rows={rows} secs={secs:.3} rows_per_s={:.0} bytes={bytes} peak_rss_mb={:.1} files={} secs_per_file={:.3}",
         rows as f64 / secs,
-        hwm as f64 / 1024.0
+        hwm as f64 / 1024.0,
+        files.len(),
+        secs / files.len().max(1) as f64
     );
     Ok(())
 }

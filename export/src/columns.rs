@@ -7,11 +7,19 @@ use crate::{ColumnSet, Row};
 /// Buffers up to a chunk of rows column by column and turns them into a [`DataFrame`].
 pub(crate) struct ColumnBuffer {
     columns: ColumnSet,
+    /// Names in [`ColumnSet::column_names`] order (the CSV writer passes its header).
     names: Vec<PlSmallStr>,
     index: Vec<u64>,
+    segment: Vec<u64>,
+    /// Per row, an index into `modes`.
+    mode: Vec<u32>,
+    /// The distinct modes seen (a handful per replay).
+    modes: Vec<String>,
+    target: Vec<Option<f64>>,
     saturated: Vec<bool>,
-    /// `time_s, current, position, velocity, disturbance, reaction_force, command`, the
-    /// estimate, then (with aux) truth and error, in [`ColumnSet::column_names`] order.
+    /// `time_s`, then `current, position, velocity, disturbance, reaction_force, command`.
+    measured: Vec<Vec<f64>>,
+    /// The estimate, then (with aux) truth and error.
     floats: Vec<Vec<f64>>,
     /// Per row: whether the truth was known (only kept with aux).
     aux_valid: Vec<bool>,
@@ -19,23 +27,35 @@ pub(crate) struct ColumnBuffer {
     capacity: usize,
 }
 
-/// Float columns before the estimate.
+/// `time_s` and the six measured/estimated actuator columns.
 const MEASURED: usize = 7;
 
+/// Data types in [`ColumnSet::column_names`] order.
+fn dtype(name: &str) -> DataType {
+    match name {
+        "index" | "segment" => DataType::UInt64,
+        "mode" => DataType::String,
+        "saturated" => DataType::Boolean,
+        _ => DataType::Float64,
+    }
+}
+
 impl ColumnBuffer {
-    pub(crate) fn new(columns: ColumnSet, capacity: usize) -> Self {
-        let names = columns
-            .column_names()
-            .into_iter()
-            .map(PlSmallStr::from)
-            .collect();
-        let n_float =
-            MEASURED + columns.estimate_len() + if columns.has_aux { 2 * columns.n } else { 0 };
+    /// A buffer writing columns named `names` (one per [`ColumnSet::column_names`], in
+    /// its order).
+    pub(crate) fn new(columns: ColumnSet, capacity: usize, names: Vec<String>) -> Self {
+        let names = names.into_iter().map(PlSmallStr::from).collect();
+        let n_float = columns.estimate_len() + if columns.has_aux { 2 * columns.n } else { 0 };
         Self {
             columns,
             names,
             index: Vec::with_capacity(capacity),
+            segment: Vec::with_capacity(capacity),
+            mode: Vec::with_capacity(capacity),
+            modes: Vec::new(),
+            target: Vec::with_capacity(capacity),
             saturated: Vec::with_capacity(capacity),
+            measured: (0..MEASURED).map(|_| Vec::with_capacity(capacity)).collect(),
             floats: (0..n_float).map(|_| Vec::with_capacity(capacity)).collect(),
             aux_valid: Vec::with_capacity(if columns.has_aux { capacity } else { 0 }),
             any_missing_aux: false,
@@ -47,15 +67,8 @@ impl ColumnBuffer {
     pub(crate) fn schema(&self) -> Schema {
         self.names
             .iter()
-            .enumerate()
-            .map(|(i, name)| {
-                let dtype = match i {
-                    0 => DataType::UInt64,
-                    8 => DataType::Boolean,
-                    _ => DataType::Float64,
-                };
-                Field::new(name.clone(), dtype)
-            })
+            .zip(self.columns.column_names())
+            .map(|(name, plain)| Field::new(name.clone(), dtype(&plain)))
             .collect()
     }
 
@@ -70,6 +83,16 @@ impl ColumnBuffer {
     /// Append a row already checked against the column set.
     pub(crate) fn push(&mut self, row: &Row<'_>) {
         self.index.push(row.index);
+        self.segment.push(row.segment);
+        let mode = match self.modes.iter().position(|m| m == row.mode) {
+            Some(i) => i,
+            None => {
+                self.modes.push(row.mode.to_string());
+                self.modes.len() - 1
+            }
+        };
+        self.mode.push(u32::try_from(mode).unwrap_or(u32::MAX));
+        self.target.push(row.target);
         self.saturated.push(row.saturated);
         let measured = [
             row.time_s,
@@ -80,11 +103,10 @@ impl ColumnBuffer {
             row.reaction_force,
             row.command,
         ];
-        let (head, rest) = self.floats.split_at_mut(MEASURED);
-        for (col, v) in head.iter_mut().zip(measured) {
+        for (col, v) in self.measured.iter_mut().zip(measured) {
             col.push(v);
         }
-        let (est, aux_cols) = rest.split_at_mut(self.columns.estimate_len());
+        let (est, aux_cols) = self.floats.split_at_mut(self.columns.estimate_len());
         for (col, v) in est.iter_mut().zip(row.estimate) {
             col.push(*v);
         }
@@ -115,17 +137,45 @@ impl ColumnBuffer {
     /// leaving the buffer empty with its capacity.
     pub(crate) fn take_frame(&mut self) -> PolarsResult<DataFrame> {
         let height = self.index.len();
+        let cap = self.capacity;
         let mut out = Vec::with_capacity(self.names.len());
         let mut names = self.names.iter().cloned();
         let mut next_name = || names.next().unwrap_or_default();
+        let take_f64 = |col: &mut Vec<f64>| std::mem::replace(col, Vec::with_capacity(cap));
         out.push(Column::new(
             next_name(),
-            std::mem::replace(&mut self.index, Vec::with_capacity(self.capacity)),
+            std::mem::replace(&mut self.index, Vec::with_capacity(cap)),
         ));
-        let aux_start = MEASURED + self.columns.estimate_len();
-        let mut floats = self.floats.iter_mut().enumerate();
-        let float_column = |name: PlSmallStr, (i, col): (usize, &mut Vec<f64>)| {
-            let values = std::mem::replace(col, Vec::with_capacity(self.capacity));
+        let mut measured = self.measured.iter_mut();
+        if let Some(time) = measured.next() {
+            out.push(Column::new(next_name(), take_f64(time)));
+        }
+        out.push(Column::new(
+            next_name(),
+            std::mem::replace(&mut self.segment, Vec::with_capacity(cap)),
+        ));
+        let modes: Vec<&str> = self
+            .mode
+            .iter()
+            .map(|&i| self.modes.get(i as usize).map_or("", String::as_str))
+            .collect();
+        out.push(Column::new(next_name(), modes));
+        self.mode.clear();
+        out.push(Column::new(
+            next_name(),
+            std::mem::replace(&mut self.target, Vec::with_capacity(cap)),
+        ));
+        for col in measured {
+            out.push(Column::new(next_name(), take_f64(col)));
+        }
+        out.push(Column::new(
+            next_name(),
+            std::mem::replace(&mut self.saturated, Vec::with_capacity(cap)),
+        ));
+        let aux_start = self.columns.estimate_len();
+        for (i, col) in self.floats.iter_mut().enumerate() {
+            let name = next_name();
+            let values = take_f64(col);
             if i >= aux_start && self.any_missing_aux {
                 let ca = Float64Chunked::from_iter_options(
                     name,
@@ -134,22 +184,10 @@ impl ColumnBuffer {
                         .zip(&self.aux_valid)
                         .map(|(v, ok)| ok.then_some(v)),
                 );
-                ca.into_column()
+                out.push(ca.into_column());
             } else {
-                Column::new(name, values)
+                out.push(Column::new(name, values));
             }
-        };
-        for _ in 0..MEASURED {
-            if let Some(c) = floats.next() {
-                out.push(float_column(next_name(), c));
-            }
-        }
-        out.push(Column::new(
-            next_name(),
-            std::mem::replace(&mut self.saturated, Vec::with_capacity(self.capacity)),
-        ));
-        for c in floats {
-            out.push(float_column(next_name(), c));
         }
         self.aux_valid.clear();
         self.any_missing_aux = false;

@@ -29,6 +29,10 @@
 //!     saturated: false,
 //!     estimate: &estimate,
 //!     aux: Some(&aux),
+//!     segment: 1,
+//!     mode: "lqr",
+//!     target: Some(0.015),
+//!     reference: None,
 //! })?;
 //! Box::new(sink).finish()?;
 //! # Ok(())
@@ -42,7 +46,10 @@ mod plot;
 mod rrd;
 mod table;
 
-pub use plot::{chart_png, plot_files, plot_writer, Panel, PlotOptions, Series};
+pub use plot::{
+    chart_png, decimate_per_column, plot_files, plot_writer, split_at_gaps, Look, Panel, PlotOptions,
+    Series,
+};
 pub use rrd::{rrd_writer, RRD_BATCH_ROWS};
 pub use table::{csv_writer, parquet_writer, CHUNK_ROWS};
 
@@ -62,33 +69,81 @@ impl ColumnSet {
         2 * (self.n + 1)
     }
 
-    /// Column names of the Parquet and CSV files, in order: `index, time_s, current,
-    /// position, velocity, disturbance, reaction_force, command, saturated, x0_hat..xn_hat,
-    /// v0_hat..vn_hat` and, with `has_aux`, `x1_true..xn_true, x1_err..xn_err`
-    /// (error = truth − estimate).
+    /// Column names of the Parquet and CSV files, in order: `index, time_s, segment, mode,
+    /// target, current, position, velocity, disturbance, reaction_force, command, saturated,
+    /// x0_hat..xn_hat, v0_hat..vn_hat` and, with `has_aux`, `x1_true..xn_true,
+    /// x1_err..xn_err` (error = truth − estimate). Units: [`ColumnSet::columns`].
     pub fn column_names(&self) -> Vec<String> {
-        let mut names: Vec<String> = [
-            "index",
-            "time_s",
-            "current",
-            "position",
-            "velocity",
-            "disturbance",
-            "reaction_force",
-            "command",
-            "saturated",
+        self.columns().into_iter().map(|(name, _)| name).collect()
+    }
+
+    /// Every column with its unit (SI; empty for a count, a flag or a label), in
+    /// [`ColumnSet::column_names`] order. The Parquet file carries them as metadata
+    /// ([`UNITS_METADATA`]), the CSV header as `name [unit]`.
+    pub fn columns(&self) -> Vec<(String, &'static str)> {
+        let mut cols: Vec<(String, &'static str)> = [
+            ("index", ""),
+            ("time_s", "s"),
+            ("segment", ""),
+            ("mode", ""),
+            ("target", "m"),
+            ("current", "A"),
+            ("position", "m"),
+            ("velocity", "m/s"),
+            ("disturbance", "N"),
+            ("reaction_force", "N"),
+            ("command", "A"),
+            ("saturated", ""),
         ]
         .iter()
-        .map(|s| (*s).to_string())
+        .map(|(s, u)| ((*s).to_string(), *u))
         .collect();
-        names.extend((0..=self.n).map(|j| format!("x{j}_hat")));
-        names.extend((0..=self.n).map(|j| format!("v{j}_hat")));
+        cols.extend((0..=self.n).map(|j| (format!("x{j}_hat"), "m")));
+        cols.extend((0..=self.n).map(|j| (format!("v{j}_hat"), "m/s")));
         if self.has_aux {
-            names.extend((1..=self.n).map(|j| format!("x{j}_true")));
-            names.extend((1..=self.n).map(|j| format!("x{j}_err")));
+            cols.extend((1..=self.n).map(|j| (format!("x{j}_true"), "m")));
+            cols.extend((1..=self.n).map(|j| (format!("x{j}_err"), "m")));
         }
-        names
+        cols
     }
+
+    /// The CSV header: `name [unit]`, or the bare name for a column without a unit
+    /// (`index`, `segment`, `mode`, `saturated`).
+    pub fn csv_header(&self) -> Vec<String> {
+        self.columns()
+            .into_iter()
+            .map(|(name, unit)| {
+                if unit.is_empty() {
+                    name
+                } else {
+                    format!("{name} [{unit}]")
+                }
+            })
+            .collect()
+    }
+}
+
+/// Key of the Parquet file metadata holding the units: a JSON object from column name to
+/// unit (`{"index": "", "time_s": "s", …, "x3_err": "m"}`).
+pub const UNITS_METADATA: &str = "flexlab.units";
+
+/// The reference velocities and reaction force of one sample (formed by the replay from
+/// the encoders; it lags the row it comes with by a few samples), with the estimates at
+/// that sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Reference<'a> {
+    /// Sample index.
+    pub index: u64,
+    /// Sample time (s).
+    pub time_s: f64,
+    /// Reference velocities `v0..vn` (m/s), `n + 1` entries.
+    pub velocity: &'a [f64],
+    /// Estimated velocities `v̂0..v̂n` (m/s), `n + 1` entries.
+    pub velocity_estimate: &'a [f64],
+    /// Reference reaction force (N), if formed.
+    pub reaction_force: Option<f64>,
+    /// Reaction-force estimate (N).
+    pub reaction_force_estimate: f64,
 }
 
 /// One replayed sample, borrowed from the replay engine.
@@ -118,6 +173,16 @@ pub struct Row<'a> {
     /// Written as null (Parquet/CSV) or left out (`.rrd`, plots) when `None` and the
     /// [`ColumnSet`] has aux; ignored when it has not.
     pub aux: Option<&'a [f64]>,
+    /// Contiguous segment (1-based): a gap or a rig restart begins the next one. The
+    /// plots never draw a line across two segments or an index jump.
+    pub segment: u64,
+    /// Controller mode (the logged one, else the replayed law; may be empty).
+    pub mode: &'a str,
+    /// Set-point the law used (m); `None` (null) without a control law.
+    pub target: Option<f64>,
+    /// Reference velocities and reaction force of an earlier sample, when formed (plots
+    /// only).
+    pub reference: Option<Reference<'a>>,
 }
 
 /// A streaming destination of rows.
@@ -226,6 +291,16 @@ pub(crate) fn check_row(
             columns.estimate_len()
         )));
     }
+    if let Some(r) = &row.reference {
+        if r.velocity.len() != columns.n + 1 || r.velocity_estimate.len() != columns.n + 1 {
+            return Err(shape(format!(
+                "reference has {} and {} velocities, expected n + 1 = {}",
+                r.velocity.len(),
+                r.velocity_estimate.len(),
+                columns.n + 1
+            )));
+        }
+    }
     if columns.has_aux {
         if let Some(aux) = row.aux {
             if aux.len() != columns.n {
@@ -256,6 +331,9 @@ mod tests {
             [
                 "index",
                 "time_s",
+                "segment",
+                "mode",
+                "target",
                 "current",
                 "position",
                 "velocity",
@@ -282,7 +360,34 @@ mod tests {
             }
             .column_names()
             .len(),
-            9 + 8
+            12 + 8
         );
+    }
+
+    #[test]
+    fn every_physical_column_has_its_unit_in_the_csv_header() {
+        let c = ColumnSet {
+            n: 3,
+            has_aux: true,
+        };
+        let header = c.csv_header();
+        assert_eq!(header.len(), c.column_names().len());
+        for want in [
+            "index",
+            "time_s [s]",
+            "segment",
+            "mode",
+            "target [m]",
+            "current [A]",
+            "velocity [m/s]",
+            "reaction_force [N]",
+            "saturated",
+            "x3_hat [m]",
+            "v0_hat [m/s]",
+            "x3_true [m]",
+            "x3_err [m]",
+        ] {
+            assert!(header.iter().any(|h| h == want), "{want} not in {header:?}");
+        }
     }
 }

@@ -5,12 +5,25 @@
 //! Memory is bounded: every series is min/max-decimated while streaming into at most
 //! [`PlotOptions::buckets`] buckets (each keeps its minimum and maximum with their times;
 //! when the buckets fill up, neighbours are merged and the bucket width doubles), so the
-//! drawn envelope keeps every peak whatever the length of the replay.
+//! drawn envelope keeps every peak whatever the length of the replay. At drawing, each
+//! polyline is reduced once more to at most four points per pixel column
+//! ([`decimate_per_column`]).
+//!
+//! A line never bridges missing data: a sample whose index does not follow the previous
+//! one, or which begins a new segment (a gap, a rig restart), starts a new polyline
+//! ([`split_at_gaps`] for whole series; the streaming decimator does the same).
+//!
+//! Ground truth is drawn as a wide, light band underneath and the estimate as a thin dark
+//! line on top, so both stay visible where they agree; the legend shows both. Errors are
+//! in µm (positions), mm/s (velocities) and mN (forces).
 //!
 //! Files, in `dir`: `{prefix}_mass{j}.png` for `j = 1..=n` (position estimate against the
-//! truth, and the error truth − estimate, in mm), `{prefix}_actuator.png` (current and
-//! command in A; encoder position and its estimate in mm) and `{prefix}_force.png`
-//! (reaction-force and disturbance estimates in N). See [`plot_files`].
+//! truth in mm, and the error truth − estimate in µm), `{prefix}_velocity{j}.png` (velocity
+//! estimate against the reference velocity from the encoders, and the error, mm/s),
+//! `{prefix}_actuator.png` (current and command in A; encoder position and its estimate
+//! in mm) and `{prefix}_force.png` (reaction-force estimate against the reference from the
+//! encoders and the first link, its error in mN, and the disturbance estimate). See
+//! [`plot_files`].
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -50,9 +63,70 @@ pub fn plot_files(dir: impl AsRef<Path>, prefix: &str, columns: &ColumnSet) -> V
     let mut files: Vec<PathBuf> = (1..=columns.n)
         .map(|j| dir.join(format!("{prefix}_mass{j}.png")))
         .collect();
+    files.extend((1..=columns.n).map(|j| dir.join(format!("{prefix}_velocity{j}.png"))));
     files.push(dir.join(format!("{prefix}_actuator.png")));
     files.push(dir.join(format!("{prefix}_force.png")));
     files
+}
+
+/// Split a series of samples `(index, segment, x, y)` into polylines: a new one begins
+/// where the index does not follow the previous sample's (a gap), where the segment
+/// changes (a restart, even with the numbering going on), and around a non-finite `x` or
+/// `y` (left out).
+pub fn split_at_gaps(samples: &[(u64, u64, f64, f64)]) -> Vec<Vec<(f64, f64)>> {
+    let mut lines: Vec<Vec<(f64, f64)>> = Vec::new();
+    let mut line = Vec::new();
+    let mut prev: Option<(u64, u64)> = None;
+    for &(index, segment, x, y) in samples {
+        let follows = prev.is_some_and(|(i, s)| s == segment && i.checked_add(1) == Some(index));
+        prev = Some((index, segment));
+        if !follows || !(x.is_finite() && y.is_finite()) {
+            if !line.is_empty() {
+                lines.push(std::mem::take(&mut line));
+            }
+        }
+        if x.is_finite() && y.is_finite() {
+            line.push((x, y));
+        }
+    }
+    if !line.is_empty() {
+        lines.push(line);
+    }
+    lines
+}
+
+/// Reduce a polyline in pixel coordinates to at most four points per pixel column (the
+/// first, the lowest and the highest in the order they occur, and the last): what a
+/// 1-px line can show of the column.
+pub fn decimate_per_column(line: &[(i32, i32)]) -> Vec<(i32, i32)> {
+    let mut out = Vec::with_capacity(line.len().min(4096));
+    let mut i = 0;
+    while i < line.len() {
+        let x = line[i].0;
+        let mut j = i;
+        let (mut lo, mut hi) = (i, i);
+        while j < line.len() && line[j].0 == x {
+            if line[j].1 < line[lo].1 {
+                lo = j;
+            }
+            if line[j].1 > line[hi].1 {
+                hi = j;
+            }
+            j += 1;
+        }
+        let last = j - 1;
+        let mut picks = [i, lo.min(hi), lo.max(hi), last];
+        picks.sort_unstable();
+        let mut prev = usize::MAX;
+        for k in picks {
+            if k != prev {
+                out.push(line[k]);
+                prev = k;
+            }
+        }
+        i = j;
+    }
+    out
 }
 
 /// Minimum and maximum of a run of samples, with their times.
@@ -102,6 +176,16 @@ fn merge_opt(a: Option<Bucket>, b: Option<Bucket>) -> Option<Bucket> {
     }
 }
 
+/// Where a closed bucket stands against the gaps in the data.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+struct Joint {
+    /// The bucket's first sample does not follow the previous bucket's last.
+    break_before: bool,
+    /// Two buckets with a gap between them were merged into this one: it is drawn on its
+    /// own, joined to neither neighbour.
+    straddles: bool,
+}
+
 /// Streaming min/max decimation of several series sampled together.
 #[derive(Debug, Clone)]
 struct Decimator {
@@ -109,9 +193,12 @@ struct Decimator {
     per_bucket: u64,
     filled: u64,
     current: Vec<Option<Bucket>>,
+    current_break: bool,
     done: Vec<Vec<Option<Bucket>>>,
+    joints: Vec<Joint>,
     t_first: Option<f64>,
     t_last: f64,
+    last: Option<(u64, u64)>,
 }
 
 impl Decimator {
@@ -122,14 +209,28 @@ impl Decimator {
             per_bucket: 1,
             filled: 0,
             current: vec![None; series],
+            current_break: false,
             done: (0..series).map(|_| Vec::with_capacity(cap)).collect(),
+            joints: Vec::with_capacity(cap),
             t_first: None,
             t_last: 0.0,
+            last: None,
         }
     }
 
-    /// One sample of every series (non-finite values are skipped).
-    fn push(&mut self, t: f64, values: &[f64]) {
+    /// One sample of every series (non-finite values are skipped), with its index and
+    /// segment: a sample that does not follow the previous one begins a new polyline.
+    fn push(&mut self, index: u64, segment: u64, t: f64, values: &[f64]) {
+        let follows = self
+            .last
+            .is_some_and(|(i, s)| s == segment && i.checked_add(1) == Some(index));
+        if self.last.is_some() && !follows {
+            if self.filled > 0 {
+                self.close_bucket();
+            }
+            self.current_break = true;
+        }
+        self.last = Some((index, segment));
         if t.is_finite() {
             self.t_first.get_or_insert(t);
             self.t_last = t;
@@ -141,18 +242,8 @@ impl Decimator {
             }
         }
         self.filled += 1;
-        if self.filled == self.per_bucket {
+        if self.filled >= self.per_bucket {
             self.close_bucket();
-            if self.done.first().map_or(0, Vec::len) >= self.cap {
-                for d in &mut self.done {
-                    let half = d.len() / 2;
-                    for i in 0..half {
-                        d[i] = merge_opt(d[2 * i], d[2 * i + 1]);
-                    }
-                    d.truncate(half);
-                }
-                self.per_bucket *= 2;
-            }
         }
     }
 
@@ -160,7 +251,30 @@ impl Decimator {
         for (d, c) in self.done.iter_mut().zip(self.current.iter_mut()) {
             d.push(c.take());
         }
+        self.joints.push(Joint {
+            break_before: std::mem::take(&mut self.current_break),
+            straddles: false,
+        });
         self.filled = 0;
+        if self.joints.len() >= self.cap {
+            for d in &mut self.done {
+                let half = d.len() / 2;
+                for i in 0..half {
+                    d[i] = merge_opt(d[2 * i], d[2 * i + 1]);
+                }
+                d.truncate(half);
+            }
+            let half = self.joints.len() / 2;
+            for i in 0..half {
+                let (a, b) = (self.joints[2 * i], self.joints[2 * i + 1]);
+                self.joints[i] = Joint {
+                    break_before: a.break_before,
+                    straddles: a.straddles || b.straddles || b.break_before,
+                };
+            }
+            self.joints.truncate(half);
+            self.per_bucket *= 2;
+        }
     }
 
     /// Close the partial last bucket.
@@ -170,11 +284,30 @@ impl Decimator {
         }
     }
 
-    /// The decimated series as polylines (split where a bucket had no finite value).
+    /// The decimated series as polylines (split at gaps and where a bucket had no finite
+    /// value).
     fn polylines(&self, series: usize) -> Vec<Vec<(f64, f64)>> {
         let mut lines = Vec::new();
         let mut line = Vec::new();
-        for b in &self.done[series] {
+        let mut end = |line: &mut Vec<(f64, f64)>, lines: &mut Vec<Vec<(f64, f64)>>| {
+            if !line.is_empty() {
+                lines.push(std::mem::take(line));
+            }
+        };
+        for (b, joint) in self.done[series].iter().zip(&self.joints) {
+            if joint.break_before || joint.straddles {
+                end(&mut line, &mut lines);
+            }
+            if joint.straddles {
+                // Data from both sides of a gap: its extremes as dots, joined to nothing.
+                if let Some(b) = b {
+                    lines.push(vec![(b.tmin, b.vmin)]);
+                    if (b.tmax, b.vmax) != (b.tmin, b.vmin) {
+                        lines.push(vec![(b.tmax, b.vmax)]);
+                    }
+                }
+                continue;
+            }
             match b {
                 Some(b) => {
                     if b.tmin <= b.tmax {
@@ -187,17 +320,15 @@ impl Decimator {
                         line.push((b.tmin, b.vmin));
                     }
                 }
-                None => {
-                    if !line.is_empty() {
-                        lines.push(std::mem::take(&mut line));
-                    }
-                }
+                None => end(&mut line, &mut lines),
             }
         }
-        if !line.is_empty() {
-            lines.push(line);
-        }
+        end(&mut line, &mut lines);
         lines
+    }
+
+    fn seen(&self) -> bool {
+        self.t_first.is_some()
     }
 
     fn time_range(&self) -> (f64, f64) {
@@ -209,7 +340,7 @@ impl Decimator {
     }
 }
 
-/// Series indices in the decimator.
+/// Series indices in the row decimator.
 const CURRENT: usize = 0;
 const COMMAND: usize = 1;
 const POSITION: usize = 2;
@@ -217,14 +348,25 @@ const X0_HAT: usize = 3;
 const REACTION: usize = 4;
 const DISTURBANCE: usize = 5;
 const FIXED: usize = 6;
-/// Per chain mass `j ≥ 1`: estimate, truth, error.
-fn mass_series(j: usize) -> [usize; 3] {
-    let b = FIXED + 3 * (j - 1);
-    [b, b + 1, b + 2]
+/// Per chain mass `j ≥ 1`: position estimate, truth, error; velocity estimate.
+fn mass_series(j: usize) -> [usize; 4] {
+    let b = FIXED + 4 * (j - 1);
+    [b, b + 1, b + 2, b + 3]
+}
+/// Series indices in the reference decimator: reaction force, its estimate at the same
+/// sample, the error; then per mass `j ≥ 1` the reference velocity and the error.
+const F_REF: usize = 0;
+const F_HAT: usize = 1;
+const F_ERR: usize = 2;
+fn velocity_series(j: usize) -> [usize; 2] {
+    let b = 3 + 2 * (j - 1);
+    [b, b + 1]
 }
 
-/// Metres to millimetres in the plots.
+/// Metres to millimetres, metres to micrometres, N to mN, m/s to mm/s.
 const MM: f64 = 1e3;
+const UM: f64 = 1e6;
+const MN: f64 = 1e3;
 
 struct PlotSink {
     dir: PathBuf,
@@ -233,6 +375,11 @@ struct PlotSink {
     options: PlotOptions,
     decimator: Decimator,
     values: Vec<f64>,
+    reference: Decimator,
+    reference_values: Vec<f64>,
+    /// Segment of the last row (the reference follows the rows' segments).
+    segment: u64,
+    any_force_reference: bool,
 }
 
 const FONT: &str = "sans-serif";
@@ -247,10 +394,22 @@ fn register_font() -> Result<(), String> {
     .clone()
 }
 
+/// How a curve is drawn.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Look {
+    /// A thin (1 px) line in the curve's colour.
+    #[default]
+    Line,
+    /// Ground truth or a reference: a 5 px band in a light tint of the colour, drawn
+    /// before (under) every line.
+    Band,
+}
+
 /// A curve on a panel.
 struct Curve<'a> {
     label: &'a str,
     color: RGBColor,
+    look: Look,
     lines: Vec<Vec<(f64, f64)>>,
     /// Some value was beyond ±[`CLIP`] and drawn at the limit.
     clipped: bool,
@@ -278,6 +437,24 @@ fn y_range(curves: &[Curve<'_>]) -> (f64, f64) {
     (lo - 0.05 * span, hi + 0.05 * span)
 }
 
+/// The y range of the curves on a log axis: positive values only, padded by a factor.
+fn log_range(curves: &[Curve<'_>]) -> (f64, f64) {
+    let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+    for (_, v) in curves.iter().flat_map(|c| c.lines.iter().flatten()) {
+        if *v > 0.0 {
+            lo = lo.min(*v);
+            hi = hi.max(*v);
+        }
+    }
+    if !(lo.is_finite() && hi.is_finite()) {
+        return (0.1, 10.0);
+    }
+    if hi <= lo * 1.01 {
+        return (lo / 2.0, hi * 2.0);
+    }
+    (lo / 1.5, hi * 1.5)
+}
+
 /// A tick label: 6 significant digits, scientific outside 1e-3..1e5.
 fn tick_label(v: f64) -> String {
     // Tick positions are computed in floating point: a tick meant to be 0 can land at
@@ -294,57 +471,213 @@ fn tick_label(v: f64) -> String {
     }
 }
 
+/// A light tint of `c` (for bands).
+fn tint(c: RGBColor) -> RGBColor {
+    let t = |v: u8| (f64::from(v) + 0.62 * (255.0 - f64::from(v))).round() as u8;
+    RGBColor(t(c.0), t(c.1), t(c.2))
+}
+
+/// Pixel offsets that turn a 1 px polyline into a ≈5 px band with no miter spikes (plotters
+/// joins wider polylines with unbounded miters, which spike at the sharp turns of a
+/// min/max envelope).
+const BAND: [(i32, i32); 9] = [
+    (0, 0),
+    (0, -1),
+    (0, 1),
+    (0, -2),
+    (0, 2),
+    (-1, 0),
+    (1, 0),
+    (-2, 0),
+    (2, 0),
+];
+
+/// Draw the curves in pixel space (bands first), and a legend in the upper right corner.
+fn draw_curves<DB: DrawingBackend>(
+    screen: &DrawingArea<DB, Shift>,
+    (xr, yr): (std::ops::Range<i32>, std::ops::Range<i32>),
+    map: &dyn Fn((f64, f64)) -> (i32, i32),
+    curves: &[Curve<'_>],
+) -> Result<(), String> {
+    let clampx = |x: i32| x.clamp(xr.start, xr.end.saturating_sub(1).max(xr.start));
+    let clampy = |y: i32| y.clamp(yr.start, yr.end.saturating_sub(1).max(yr.start));
+    let order = curves
+        .iter()
+        .filter(|c| c.look == Look::Band)
+        .chain(curves.iter().filter(|c| c.look == Look::Line));
+    for c in order {
+        for line in &c.lines {
+            let px: Vec<(i32, i32)> = line
+                .iter()
+                .map(|&p| {
+                    let (x, y) = map(p);
+                    (clampx(x), clampy(y))
+                })
+                .collect();
+            let px = decimate_per_column(&px);
+            if let [(x, y)] = px[..] {
+                // A lone point (the extremes of a bucket that spans a gap): a dot.
+                let size = if c.look == Look::Band { 2 } else { 1 };
+                let color = if c.look == Look::Band {
+                    tint(c.color)
+                } else {
+                    c.color
+                };
+                screen
+                    .draw(&Rectangle::new(
+                        [(x - size, y - size), (x + size, y + size)],
+                        color.filled(),
+                    ))
+                    .map_err(|e| e.to_string())?;
+                continue;
+            }
+            match c.look {
+                Look::Line => {
+                    screen
+                        .draw(&PathElement::new(px, c.color.stroke_width(1)))
+                        .map_err(|e| e.to_string())?;
+                }
+                Look::Band => {
+                    let style = tint(c.color).stroke_width(1);
+                    for (dx, dy) in BAND {
+                        let moved: Vec<(i32, i32)> = px
+                            .iter()
+                            .map(|&(x, y)| (clampx(x + dx), clampy(y + dy)))
+                            .collect();
+                        screen
+                            .draw(&PathElement::new(moved, style))
+                            .map_err(|e| e.to_string())?;
+                    }
+                }
+            }
+        }
+    }
+    // The legend.
+    let font: TextStyle = (FONT, 18).into();
+    let row_h = 24;
+    let text_w = curves
+        .iter()
+        .map(|c| {
+            screen
+                .estimate_text_size(c.label, &font)
+                .map_or(10 * c.label.len() as u32, |s| s.0)
+        })
+        .max()
+        .unwrap_or(0) as i32;
+    let w = text_w + 56;
+    let h = row_h * curves.len() as i32 + 10;
+    let x1 = xr.end - 10;
+    let x0 = x1 - w;
+    let y0 = yr.start + 10;
+    if curves.is_empty() {
+        return Ok(());
+    }
+    screen
+        .draw(&Rectangle::new(
+            [(x0, y0), (x1, y0 + h)],
+            WHITE.mix(0.85).filled(),
+        ))
+        .map_err(|e| e.to_string())?;
+    screen
+        .draw(&Rectangle::new(
+            [(x0, y0), (x1, y0 + h)],
+            BLACK.stroke_width(1),
+        ))
+        .map_err(|e| e.to_string())?;
+    for (i, c) in curves.iter().enumerate() {
+        let y = y0 + 5 + row_h * i as i32 + row_h / 2;
+        let (lx0, lx1) = (x0 + 8, x0 + 40);
+        match c.look {
+            Look::Line => screen
+                .draw(&PathElement::new(
+                    vec![(lx0, y), (lx1, y)],
+                    c.color.stroke_width(2),
+                ))
+                .map_err(|e| e.to_string())?,
+            Look::Band => screen
+                .draw(&Rectangle::new(
+                    [(lx0, y - 3), (lx1, y + 3)],
+                    tint(c.color).filled(),
+                ))
+                .map_err(|e| e.to_string())?,
+        }
+        screen
+            .draw(&Text::new(
+                c.label.to_string(),
+                (x0 + 48, y - 10),
+                font.clone(),
+            ))
+            .map_err(|e| e.to_string())?;
+    }
+    Ok(())
+}
+
 fn draw_panel(
     area: &DrawingArea<BitMapBackend<'_>, Shift>,
     title: &str,
     (x_desc, y_desc): (&str, &str),
     t_range: (f64, f64),
     curves: &[Curve<'_>],
+    log_y: bool,
 ) -> Result<(), String> {
-    let (y0, y1) = y_range(curves);
     let title = if curves.iter().any(|c| c.clipped) {
         format!("{title} [values beyond ±{CLIP:e} clipped]")
     } else {
         title.to_string()
     };
-    let mut chart = ChartBuilder::on(area)
+    let mut builder = ChartBuilder::on(area);
+    builder
         .caption(title, (FONT, 26))
         .margin(12)
         .x_label_area_size(50)
-        .y_label_area_size(90)
-        .build_cartesian_2d(t_range.0..t_range.1, y0..y1)
-        .map_err(|e| e.to_string())?;
-    chart
-        .configure_mesh()
-        .x_desc(x_desc)
-        .y_desc(y_desc)
-        .x_label_formatter(&|v| tick_label(*v))
-        .y_label_formatter(&|v| tick_label(*v))
-        .label_style((FONT, 18))
-        .axis_desc_style((FONT, 20))
-        .light_line_style(RGBColor(235, 235, 235))
-        .draw()
-        .map_err(|e| e.to_string())?;
-    for c in curves {
-        // One pixel wide: plotters joins wider polylines with unbounded miters, which
-        // draws spikes at the sharp turns of a min/max envelope.
-        let style = c.color.stroke_width(1);
-        let legend = c.color.stroke_width(3);
-        chart
-            .draw_series(c.lines.iter().map(|l| PathElement::new(l.clone(), style)))
-            .map_err(|e| e.to_string())?
-            .label(c.label)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], legend));
+        .y_label_area_size(90);
+    // The mesh, then the curves through the chart's own mapping to pixels.
+    macro_rules! finish {
+        ($chart:expr) => {{
+            let mut chart = $chart;
+            chart
+                .configure_mesh()
+                .x_desc(x_desc)
+                .y_desc(y_desc)
+                .x_label_formatter(&|v| tick_label(*v))
+                .y_label_formatter(&|v| tick_label(*v))
+                .label_style((FONT, 18))
+                .axis_desc_style((FONT, 20))
+                .light_line_style(RGBColor(235, 235, 235))
+                .draw()
+                .map_err(|e| e.to_string())?;
+            let pa = chart.plotting_area();
+            let range = pa.get_pixel_range();
+            let screen = pa.use_screen_coord();
+            draw_curves(&screen, range, &|p| chart.backend_coord(&p), curves)
+        }};
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .label_font((FONT, 18))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()
-        .map_err(|e| e.to_string())?;
-    Ok(())
+    if log_y {
+        let (lo, hi) = log_range(curves);
+        let floored: Vec<Curve<'_>> = curves
+            .iter()
+            .map(|c| Curve {
+                label: c.label,
+                color: c.color,
+                look: c.look,
+                lines: c
+                    .lines
+                    .iter()
+                    .map(|l| l.iter().map(|&(x, y)| (x, y.max(lo))).collect())
+                    .collect(),
+                clipped: c.clipped,
+            })
+            .collect();
+        let curves = &floored[..];
+        finish!(builder
+            .build_cartesian_2d(t_range.0..t_range.1, (lo..hi).log_scale())
+            .map_err(|e| e.to_string())?)
+    } else {
+        let (y0, y1) = y_range(curves);
+        finish!(builder
+            .build_cartesian_2d(t_range.0..t_range.1, y0..y1)
+            .map_err(|e| e.to_string())?)
+    }
 }
 
 const BLUE_EST: RGBColor = RGBColor(31, 119, 180);
@@ -352,6 +685,9 @@ const BLACK_TRUTH: RGBColor = RGBColor(20, 20, 20);
 const RED_ERR: RGBColor = RGBColor(214, 39, 40);
 const ORANGE: RGBColor = RGBColor(255, 127, 14);
 const GREEN: RGBColor = RGBColor(44, 160, 44);
+
+/// One panel of a replay plot: title, y label, curves.
+type PanelSpec<'a> = (String, &'static str, Vec<Curve<'a>>);
 
 impl PlotSink {
     fn title(&self, what: &str) -> String {
@@ -362,8 +698,14 @@ impl PlotSink {
         }
     }
 
-    fn curve<'a>(&self, label: &'a str, color: RGBColor, series: usize) -> Curve<'a> {
-        let mut lines = self.decimator.polylines(series);
+    fn curve_of<'a>(
+        d: &Decimator,
+        label: &'a str,
+        color: RGBColor,
+        look: Look,
+        series: usize,
+    ) -> Curve<'a> {
+        let mut lines = d.polylines(series);
         let mut clipped = false;
         for (_, v) in lines.iter_mut().flatten() {
             if v.abs() > CLIP {
@@ -374,17 +716,32 @@ impl PlotSink {
         Curve {
             label,
             color,
+            look,
             lines,
             clipped,
         }
     }
 
-    /// Draw one file with one panel per entry of `panels`: (title, y label, curves).
-    fn draw_file(
+    fn curve<'a>(&self, label: &'a str, color: RGBColor, series: usize) -> Curve<'a> {
+        Self::curve_of(&self.decimator, label, color, Look::Line, series)
+    }
+
+    fn band<'a>(&self, label: &'a str, color: RGBColor, series: usize) -> Curve<'a> {
+        Self::curve_of(&self.decimator, label, color, Look::Band, series)
+    }
+
+    fn reference_curve<'a>(
         &self,
-        path: &Path,
-        panels: &[(String, &str, Vec<Curve<'_>>)],
-    ) -> Result<(), ExportError> {
+        label: &'a str,
+        color: RGBColor,
+        look: Look,
+        series: usize,
+    ) -> Curve<'a> {
+        Self::curve_of(&self.reference, label, color, look, series)
+    }
+
+    /// Draw one file with one panel per entry of `panels`.
+    fn draw_file(&self, path: &Path, panels: &[PanelSpec<'_>]) -> Result<(), ExportError> {
         let err = |message: String| ExportError::Plot {
             path: path.to_path_buf(),
             message,
@@ -395,7 +752,7 @@ impl PlotSink {
         root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
         let areas = root.split_evenly((panels.len().max(1), 1));
         for (area, (title, y_desc, curves)) in areas.iter().zip(panels) {
-            draw_panel(area, title, ("time (s)", y_desc), t_range, curves).map_err(err)?;
+            draw_panel(area, title, ("time (s)", y_desc), t_range, curves, false).map_err(err)?;
         }
         root.present().map_err(|e| err(e.to_string()))
     }
@@ -404,6 +761,7 @@ impl PlotSink {
 impl RowSink for PlotSink {
     fn push(&mut self, row: &Row<'_>) -> Result<(), ExportError> {
         check_row(&self.dir, &self.columns, row)?;
+        let n = self.columns.n;
         let v = &mut self.values;
         v[CURRENT] = row.current;
         v[COMMAND] = row.command;
@@ -411,14 +769,15 @@ impl RowSink for PlotSink {
         v[X0_HAT] = MM * row.estimate[0];
         v[REACTION] = row.reaction_force;
         v[DISTURBANCE] = row.disturbance;
-        for j in 1..=self.columns.n {
-            let [e, t, r] = mass_series(j);
+        for j in 1..=n {
+            let [e, t, r, ve] = mass_series(j);
             let est = row.estimate[j];
             v[e] = MM * est;
+            v[ve] = MM * row.estimate[n + 1 + j];
             match row.aux.filter(|_| self.columns.has_aux) {
                 Some(aux) => {
                     v[t] = MM * aux[j - 1];
-                    v[r] = MM * (aux[j - 1] - est);
+                    v[r] = UM * (aux[j - 1] - est);
                 }
                 None => {
                     v[t] = f64::NAN;
@@ -426,44 +785,99 @@ impl RowSink for PlotSink {
                 }
             }
         }
-        self.decimator.push(row.time_s, &self.values);
+        self.decimator
+            .push(row.index, row.segment, row.time_s, &self.values);
+        self.segment = row.segment;
+        if let Some(r) = &row.reference {
+            let rv = &mut self.reference_values;
+            match r.reaction_force {
+                Some(f) => {
+                    self.any_force_reference = true;
+                    rv[F_REF] = f;
+                    rv[F_HAT] = r.reaction_force_estimate;
+                    rv[F_ERR] = MN * (f - r.reaction_force_estimate);
+                }
+                None => {
+                    rv[F_REF] = f64::NAN;
+                    rv[F_HAT] = f64::NAN;
+                    rv[F_ERR] = f64::NAN;
+                }
+            }
+            for j in 1..=n {
+                let [vr, ve] = velocity_series(j);
+                rv[vr] = MM * r.velocity[j];
+                rv[ve] = MM * (r.velocity[j] - r.velocity_estimate[j]);
+            }
+            self.reference
+                .push(r.index, self.segment, r.time_s, &self.reference_values);
+        }
         Ok(())
     }
 
     fn finish(mut self: Box<Self>) -> Result<(), ExportError> {
         self.decimator.finish();
+        self.reference.finish();
+        let n = self.columns.n;
         let files = plot_files(&self.dir, &self.prefix, &self.columns);
-        for j in 1..=self.columns.n {
-            let [e, t, r] = mass_series(j);
-            let mut top = vec![self.curve("estimate", BLUE_EST, e)];
+        for j in 1..=n {
+            let [e, t, r, _] = mass_series(j);
             let mut panels = Vec::new();
             if self.columns.has_aux {
-                top.insert(0, self.curve("truth (encoder)", BLACK_TRUTH, t));
                 panels.push((
                     self.title(&format!("mass {j}: position, estimate vs truth")),
                     "position (mm)",
-                    top,
+                    vec![
+                        self.band("truth (auxiliary encoder)", BLACK_TRUTH, t),
+                        self.curve("estimate", BLUE_EST, e),
+                    ],
                 ));
                 panels.push((
-                    self.title(&format!("mass {j}: position error (truth - estimate)")),
-                    "error (mm)",
+                    self.title(&format!("mass {j}: position error (truth − estimate)")),
+                    "error (µm)",
                     vec![self.curve("error", RED_ERR, r)],
                 ));
             } else {
                 panels.push((
                     self.title(&format!("mass {j}: position estimate")),
                     "position (mm)",
-                    top,
+                    vec![self.curve("estimate", BLUE_EST, e)],
                 ));
             }
             self.draw_file(&files[j - 1], &panels)?;
+        }
+        for j in 1..=n {
+            let [_, _, _, ve] = mass_series(j);
+            let [vr, verr] = velocity_series(j);
+            let mut top = Vec::new();
+            if self.reference.seen() {
+                top.push(self.reference_curve(
+                    "reference (encoders, central difference)",
+                    BLACK_TRUTH,
+                    Look::Band,
+                    vr,
+                ));
+            }
+            top.push(self.curve("estimate", BLUE_EST, ve));
+            let mut panels = vec![(
+                self.title(&format!("mass {j}: velocity, estimate vs reference")),
+                "velocity (mm/s)",
+                top,
+            )];
+            if self.reference.seen() {
+                panels.push((
+                    self.title(&format!("mass {j}: velocity error (reference − estimate)")),
+                    "error (mm/s)",
+                    vec![self.reference_curve("error", RED_ERR, Look::Line, verr)],
+                ));
+            }
+            self.draw_file(&files[n + j - 1], &panels)?;
         }
         let actuator = vec![
             (
                 self.title("actuator: current and command"),
                 "current (A)",
                 vec![
-                    self.curve("measured current", BLACK_TRUTH, CURRENT),
+                    self.band("measured current", BLACK_TRUTH, CURRENT),
                     self.curve("command", ORANGE, COMMAND),
                 ],
             ),
@@ -471,21 +885,54 @@ impl RowSink for PlotSink {
                 self.title("actuator: position"),
                 "position (mm)",
                 vec![
-                    self.curve("encoder", BLACK_TRUTH, POSITION),
-                    self.curve("estimate x0", BLUE_EST, X0_HAT),
+                    self.band("encoder", BLACK_TRUTH, POSITION),
+                    self.curve("estimate x̂₀", BLUE_EST, X0_HAT),
                 ],
             ),
         ];
-        self.draw_file(&files[self.columns.n], &actuator)?;
-        let force = vec![(
-            self.title("reaction-force and disturbance estimates"),
-            "force (N)",
+        self.draw_file(&files[2 * n], &actuator)?;
+        let force = if self.any_force_reference {
             vec![
-                self.curve("reaction force estimate", BLUE_EST, REACTION),
-                self.curve("disturbance estimate", GREEN, DISTURBANCE),
-            ],
-        )];
-        self.draw_file(&files[self.columns.n + 1], &force)
+                (
+                    self.title("reaction force: estimate vs reference"),
+                    "force (N)",
+                    vec![
+                        self.reference_curve(
+                            "reference k₀(x₀ − x₁) + b₀(v₀ − v₁) (encoders)",
+                            BLACK_TRUTH,
+                            Look::Band,
+                            F_REF,
+                        ),
+                        self.reference_curve(
+                            "reaction-force estimate f̂",
+                            BLUE_EST,
+                            Look::Line,
+                            F_HAT,
+                        ),
+                    ],
+                ),
+                (
+                    self.title("reaction force error (reference − estimate)"),
+                    "error (mN)",
+                    vec![self.reference_curve("error", RED_ERR, Look::Line, F_ERR)],
+                ),
+                (
+                    self.title("disturbance estimate"),
+                    "force (N)",
+                    vec![self.curve("disturbance estimate d̂", GREEN, DISTURBANCE)],
+                ),
+            ]
+        } else {
+            vec![(
+                self.title("reaction-force and disturbance estimates"),
+                "force (N)",
+                vec![
+                    self.curve("reaction force estimate f̂", BLUE_EST, REACTION),
+                    self.curve("disturbance estimate d̂", GREEN, DISTURBANCE),
+                ],
+            )]
+        };
+        self.draw_file(&files[2 * n + 1], &force)
     }
 }
 
@@ -506,17 +953,54 @@ pub struct Series {
     pub label: String,
     /// Index into the palette (blue, black, red, orange, green, purple; wraps).
     pub color: usize,
-    /// `(x, y)` points; non-finite `y` splits the line.
+    /// `(x, y)` points; a non-finite `x` or `y` splits the line (see
+    /// [`Series::from_samples`]).
     pub points: Vec<(f64, f64)>,
+    /// Thin line or light band underneath ([`Look`]).
+    pub look: Look,
 }
 
 impl Series {
-    /// A series from its label, colour and points.
+    /// A thin line from its label, colour and points.
     pub fn new(label: impl Into<String>, color: usize, points: Vec<(f64, f64)>) -> Self {
         Self {
             label: label.into(),
             color,
             points,
+            look: Look::Line,
+        }
+    }
+
+    /// A wide light band drawn under the lines (ground truth, a reference).
+    pub fn band(label: impl Into<String>, color: usize, points: Vec<(f64, f64)>) -> Self {
+        Self {
+            look: Look::Band,
+            ..Self::new(label, color, points)
+        }
+    }
+
+    /// A line from samples `(index, segment, x, y)`, broken where the data are
+    /// ([`split_at_gaps`]).
+    pub fn from_samples(
+        label: impl Into<String>,
+        color: usize,
+        samples: &[(u64, u64, f64, f64)],
+    ) -> Self {
+        let mut points = Vec::with_capacity(samples.len() + 8);
+        for (i, line) in split_at_gaps(samples).into_iter().enumerate() {
+            if i > 0 {
+                points.push((f64::NAN, f64::NAN));
+            }
+            points.extend(line);
+        }
+        Self::new(label, color, points)
+    }
+
+    /// The same series drawn as a band.
+    pub fn as_band(self) -> Self {
+        Self {
+            look: Look::Band,
+            ..self
         }
     }
 }
@@ -532,6 +1016,34 @@ pub struct Panel {
     pub y_label: String,
     /// Curves.
     pub series: Vec<Series>,
+    /// Logarithmic y axis (values ≤ 0 are drawn at its bottom).
+    pub log_y: bool,
+}
+
+impl Panel {
+    /// A panel with a linear y axis.
+    pub fn new(
+        title: impl Into<String>,
+        x_label: impl Into<String>,
+        y_label: impl Into<String>,
+        series: Vec<Series>,
+    ) -> Self {
+        Self {
+            title: title.into(),
+            x_label: x_label.into(),
+            y_label: y_label.into(),
+            series,
+            log_y: false,
+        }
+    }
+
+    /// The same panel on a logarithmic y axis.
+    pub fn log(self) -> Self {
+        Self {
+            log_y: true,
+            ..self
+        }
+    }
 }
 
 /// Draw `panels` stacked into one PNG of `width`×`height` at `path` (the report's
@@ -571,6 +1083,7 @@ pub fn chart_png(
                 Curve {
                     label: &s.label,
                     color: PALETTE[s.color % PALETTE.len()],
+                    look: s.look,
                     lines,
                     clipped,
                 }
@@ -590,6 +1103,7 @@ pub fn chart_png(
             (p.x_label.as_str(), p.y_label.as_str()),
             (x0, x1),
             &curves,
+            p.log_y,
         )
         .map_err(err)?;
     }
@@ -613,14 +1127,19 @@ pub fn plot_writer(
         path: dir.clone(),
         message,
     })?;
-    let series = FIXED + 3 * columns.n;
+    let series = FIXED + 4 * columns.n;
+    let reference_series = 3 + 2 * columns.n;
     Ok(Box::new(PlotSink {
         decimator: Decimator::new(series, options.buckets),
+        reference: Decimator::new(reference_series, options.buckets),
         dir,
         prefix: prefix.to_string(),
         columns: *columns,
         options,
         values: vec![0.0; series],
+        reference_values: vec![0.0; reference_series],
+        segment: 0,
+        any_force_reference: false,
     }))
 }
 
@@ -641,7 +1160,7 @@ mod tests {
             } else {
                 (t * 1e-4).sin()
             };
-            d.push(t, &[v]);
+            d.push(k, 1, t, &[v]);
         }
         d.finish();
         let buckets = &d.done[0];
@@ -650,7 +1169,9 @@ mod tests {
             "{}",
             buckets.len()
         );
-        let pts: Vec<_> = d.polylines(0).into_iter().flatten().collect();
+        let lines = d.polylines(0);
+        assert_eq!(lines.len(), 1, "no gap, one line");
+        let pts: Vec<_> = lines.into_iter().flatten().collect();
         assert!(pts.contains(&(777_777.0, 10.0)));
         assert!(pts.contains(&(12_345.0, -10.0)));
         // Points are in time order.
@@ -663,9 +1184,98 @@ mod tests {
         let mut d = Decimator::new(1, 8);
         for k in 0..6 {
             let v = if k == 3 { f64::NAN } else { k as f64 };
-            d.push(k as f64, &[v]);
+            d.push(k, 1, k as f64, &[v]);
         }
         d.finish();
         assert_eq!(d.polylines(0).len(), 2);
+    }
+
+    /// No point of one polyline lies on both sides of `gap` (time).
+    fn no_line_bridges(lines: &[Vec<(f64, f64)>], gap: (f64, f64)) -> bool {
+        lines.iter().all(|l| {
+            let before = l.iter().any(|p| p.0 <= gap.0);
+            let after = l.iter().any(|p| p.0 >= gap.1);
+            !(before && after)
+        })
+    }
+
+    #[test]
+    fn an_index_jump_or_a_new_segment_breaks_the_streamed_line() {
+        // Few buckets, so buckets merge across the gap: still never bridged.
+        for buckets in [4, 8, 1000] {
+            let mut d = Decimator::new(1, buckets);
+            for k in (0..500u64).chain(600..1000) {
+                d.push(k, 1, k as f64, &[(k as f64).sin()]);
+            }
+            d.finish();
+            let lines = d.polylines(0);
+            assert!(lines.len() >= 2, "buckets {buckets}: {}", lines.len());
+            assert!(no_line_bridges(&lines, (499.0, 600.0)), "buckets {buckets}");
+            // Contiguous numbering but a new segment (a rig restart numbered on).
+            let mut d = Decimator::new(1, buckets);
+            for k in 0..1000u64 {
+                d.push(k, if k < 500 { 1 } else { 2 }, k as f64, &[1.0]);
+            }
+            d.finish();
+            let lines = d.polylines(0);
+            assert!(no_line_bridges(&lines, (499.0, 500.0)), "buckets {buckets}");
+        }
+    }
+
+    #[test]
+    fn split_at_gaps_breaks_at_index_jumps_segments_and_non_finite_values() {
+        let s = |i: u64, seg: u64, y: f64| (i, seg, i as f64, y);
+        let samples = [
+            s(0, 1, 0.0),
+            s(1, 1, 1.0),
+            s(2, 1, 2.0),
+            // gap: 3..=4 missing
+            s(5, 1, 5.0),
+            s(6, 1, 6.0),
+            // restart numbered on
+            s(7, 2, 7.0),
+            s(8, 2, f64::NAN),
+            s(9, 2, 9.0),
+            // index wraps at the end of u64: no overflow, a gap
+            (u64::MAX, 2, 10.0, 10.0),
+            (0, 2, 11.0, 11.0),
+        ];
+        let lines = split_at_gaps(&samples);
+        let xs: Vec<Vec<f64>> = lines
+            .iter()
+            .map(|l| l.iter().map(|p| p.0).collect())
+            .collect();
+        assert_eq!(
+            xs,
+            vec![
+                vec![0.0, 1.0, 2.0],
+                vec![5.0, 6.0],
+                vec![7.0],
+                vec![9.0],
+                vec![10.0],
+                vec![11.0]
+            ]
+        );
+        assert!(split_at_gaps(&[]).is_empty());
+        // Series::from_samples separates the pieces with a non-finite point.
+        let series = Series::from_samples("x", 0, &samples[..5]);
+        assert_eq!(series.points.iter().filter(|p| p.0.is_nan()).count(), 1);
+    }
+
+    #[test]
+    fn per_column_decimation_keeps_the_first_extremes_and_last() {
+        let line: Vec<(i32, i32)> = (0..1000).map(|k| (k / 100, (k * 37) % 101)).collect();
+        let d = decimate_per_column(&line);
+        assert!(d.len() <= 40, "{}", d.len());
+        for col in 0..10 {
+            let pts: Vec<i32> = line.iter().filter(|p| p.0 == col).map(|p| p.1).collect();
+            let kept: Vec<i32> = d.iter().filter(|p| p.0 == col).map(|p| p.1).collect();
+            assert_eq!(kept.first(), pts.first());
+            assert_eq!(kept.last(), pts.last());
+            assert!(kept.contains(pts.iter().max().unwrap_or(&0)));
+            assert!(kept.contains(pts.iter().min().unwrap_or(&0)));
+        }
+        assert!(decimate_per_column(&[]).is_empty());
+        assert_eq!(decimate_per_column(&[(3, 4)]), vec![(3, 4)]);
     }
 }

@@ -7,10 +7,11 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
+use polars::io::parquet::write::KeyValueMetadata;
 use polars::prelude::*;
 
 use crate::columns::ColumnBuffer;
-use crate::{check_row, ColumnSet, ExportError, Row, RowSink};
+use crate::{check_row, ColumnSet, ExportError, Row, RowSink, UNITS_METADATA};
 
 /// Rows per chunk (and per Parquet row group).
 pub const CHUNK_ROWS: usize = 1 << 16;
@@ -145,9 +146,10 @@ impl RowSink for TableSink {
 fn table_sink(
     path: &Path,
     columns: &ColumnSet,
+    names: Vec<String>,
     make: impl FnOnce(SharedFile, &Schema) -> PolarsResult<Batched>,
 ) -> Result<Box<dyn RowSink>, ExportError> {
-    let buffer = ColumnBuffer::new(*columns, CHUNK_ROWS);
+    let buffer = ColumnBuffer::new(*columns, CHUNK_ROWS, names);
     let file = SharedFile::create(path)?;
     let writer = make(file.clone(), &buffer.schema()).map_err(|source| ExportError::Polars {
         path: path.to_path_buf(),
@@ -163,28 +165,49 @@ fn table_sink(
     }))
 }
 
+/// The units as the JSON object of [`UNITS_METADATA`] (names and units are plain ASCII
+/// identifiers and SI symbols: nothing to escape).
+pub(crate) fn units_json(columns: &ColumnSet) -> String {
+    let body: Vec<String> = columns
+        .columns()
+        .iter()
+        .map(|(name, unit)| format!("\"{name}\": \"{unit}\""))
+        .collect();
+    format!("{{{}}}", body.join(", "))
+}
+
 /// A Parquet file (zstd, statistics, one row group of [`CHUNK_ROWS`] rows per chunk) with
-/// the columns of [`ColumnSet::column_names`]: `index` u64, `saturated` boolean, the rest
-/// f64 (truth and error null where a row had no aux).
+/// the columns of [`ColumnSet::column_names`]: `index` and `segment` u64, `mode` string,
+/// `saturated` boolean, the rest f64 (`target` null without a control law; truth and
+/// error null where a row had no aux). The file metadata [`UNITS_METADATA`] holds every
+/// column's unit (pyarrow: `pq.read_schema(f).metadata[b"flexlab.units"]`).
 pub fn parquet_writer(
     path: impl AsRef<Path>,
     columns: &ColumnSet,
 ) -> Result<Box<dyn RowSink>, ExportError> {
-    table_sink(path.as_ref(), columns, |file, schema| {
+    let units = KeyValueMetadata::from_static(vec![(
+        UNITS_METADATA.to_string(),
+        units_json(columns),
+    )]);
+    table_sink(path.as_ref(), columns, columns.column_names(), |file, schema| {
         ParquetWriter::new(file)
             .with_row_group_size(Some(CHUNK_ROWS))
+            .with_key_value_metadata(Some(units))
             .batched(schema)
             .map(|w| Batched::Parquet(Box::new(w)))
     })
 }
 
-/// A CSV file: header once, comma-separated, floats in the shortest form that reads back
-/// to the same `f64`, `saturated` as `true`/`false`, missing truth as an empty field.
+/// A CSV file: one header line with the units in it ([`ColumnSet::csv_header`]:
+/// `time_s [s]`, `x3_hat [m]`, bare `index`, `segment`, `mode`, `saturated`), then
+/// comma-separated rows: floats in the shortest form that reads back to the same `f64`,
+/// `saturated` as `true`/`false`, a missing target or truth as an empty field. pandas and
+/// polars read it as it is (`pd.read_csv(f)["x3_hat [m]"]`).
 pub fn csv_writer(
     path: impl AsRef<Path>,
     columns: &ColumnSet,
 ) -> Result<Box<dyn RowSink>, ExportError> {
-    table_sink(path.as_ref(), columns, |file, schema| {
+    table_sink(path.as_ref(), columns, columns.csv_header(), |file, schema| {
         CsvWriter::new(file)
             .include_header(true)
             .with_float_precision(None)

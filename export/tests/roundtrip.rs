@@ -10,7 +10,7 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
-use common::{expected, Synthetic};
+use common::{expected, Cell, Synthetic};
 use flexlab_export::{
     csv_writer, parquet_writer, plot_writer, rrd_writer, ColumnSet, ExportError, Fanout,
     PlotOptions, Row, RowSink,
@@ -69,33 +69,70 @@ fn parquet_reads_back_bit_exactly() {
     assert_eq!(names, COLUMNS.column_names());
     assert_eq!(df.height() as u64, ROWS);
 
-    let index = df.column("index").unwrap().u64().unwrap();
-    let saturated = df.column("saturated").unwrap().bool().unwrap();
-    let floats: Vec<_> = names[1..]
-        .iter()
-        .filter(|n| *n != "saturated")
-        .map(|n| df.column(n).unwrap().f64().unwrap().clone())
-        .collect();
     let mut synth = Synthetic::new(COLUMNS);
     let mut nulls = 0;
+    let cols: Vec<&Column> = names.iter().map(|n| df.column(n).unwrap()).collect();
     for k in 0..ROWS {
         let row = synth.row(k);
         let want = expected(&COLUMNS, &row);
         let i = k as usize;
-        assert_eq!(index.get(i), Some(k));
-        assert_eq!(saturated.get(i), Some(row.saturated), "saturated at {k}");
-        let want_floats = want[1..8].iter().chain(&want[9..]);
-        for ((col, w), name) in floats
-            .iter()
-            .zip(want_floats)
-            .zip(names[1..].iter().filter(|n| *n != "saturated"))
-        {
-            assert_eq!(bits(col.get(i)), bits(*w), "{name} at sample {k}");
-            nulls += usize::from(w.is_none());
+        for ((col, w), name) in cols.iter().zip(&want).zip(&names) {
+            match w {
+                Cell::U(u) => assert_eq!(col.u64().unwrap().get(i), Some(*u), "{name} at {k}"),
+                Cell::S(m) => assert_eq!(col.str().unwrap().get(i), Some(m.as_str()), "{name}"),
+                Cell::B(b) => assert_eq!(col.bool().unwrap().get(i), Some(*b), "{name} at {k}"),
+                Cell::F(w) => {
+                    assert_eq!(bits(col.f64().unwrap().get(i)), bits(*w), "{name} at {k}");
+                    nulls += usize::from(w.is_none());
+                }
+            }
         }
     }
     // Rows without truth are nulls, not NaN.
     assert!(nulls > 0);
+    cleanup(&dir);
+}
+
+#[test]
+fn parquet_carries_the_units_and_the_new_columns() {
+    let dir = out_dir("parquet-units");
+    let path = dir.join("replay.parquet");
+    write_rows(parquet_writer(&path, &COLUMNS).unwrap(), COLUMNS, 70_000);
+    let mut reader = ParquetReader::new(std::fs::File::open(&path).unwrap());
+    let md = reader.get_metadata().unwrap().clone();
+    let kv = md.key_value_metadata().clone().unwrap_or_default();
+    let units = kv
+        .iter()
+        .find(|kv| kv.key == flexlab_export::UNITS_METADATA)
+        .and_then(|kv| kv.value.clone())
+        .expect("units metadata");
+    for (name, unit) in COLUMNS.columns() {
+        assert!(
+            units.contains(&format!("\"{name}\": \"{unit}\"")),
+            "{name} [{unit}] not in {units}"
+        );
+    }
+    assert!(units.contains("\"x3_hat\": \"m\""), "{units}");
+    assert!(units.contains("\"v2_hat\": \"m/s\""), "{units}");
+    assert!(units.contains("\"reaction_force\": \"N\""), "{units}");
+    // Read back with polars: the set-point, mode and segment columns, and the column names
+    // CI's pyarrow check relies on, unchanged.
+    let df = ParquetReader::new(std::fs::File::open(&path).unwrap())
+        .finish()
+        .unwrap();
+    for name in ["index", "time_s", "current", "position", "x3_hat", "x3_true", "x3_err"] {
+        assert!(df.column(name).is_ok(), "{name}");
+    }
+    let segment = df.column("segment").unwrap().u64().unwrap();
+    assert_eq!(segment.get(0), Some(1));
+    assert_eq!(segment.get(69_999), Some(common::segment(69_999)));
+    assert_eq!(segment.n_unique().unwrap(), 3);
+    let mode = df.column("mode").unwrap().str().unwrap();
+    assert_eq!(mode.get(30_000), Some(common::mode(30_000)));
+    let target = df.column("target").unwrap().f64().unwrap();
+    assert_eq!(target.get(0), Some(0.015));
+    assert_eq!(target.get(5), None);
+    assert_eq!(target.get(60_000), Some(0.0075));
     cleanup(&dir);
 }
 
@@ -145,10 +182,8 @@ fn csv_parses_back_to_the_same_f64s() {
 
     let text = std::fs::read_to_string(&path).unwrap();
     let mut lines = text.lines();
-    assert_eq!(
-        lines.next(),
-        Some(COLUMNS.column_names().join(",").as_str())
-    );
+    // One header line, with the units.
+    assert_eq!(lines.next(), Some(COLUMNS.csv_header().join(",").as_str()));
     let mut synth = Synthetic::new(COLUMNS);
     let mut count = 0u64;
     for (k, line) in lines.enumerate() {
@@ -157,12 +192,22 @@ fn csv_parses_back_to_the_same_f64s() {
         let want = expected(&COLUMNS, &row);
         let fields: Vec<&str> = line.split(',').collect();
         assert_eq!(fields.len(), want.len(), "fields at sample {k}: {line}");
-        assert_eq!(fields[0].parse::<u64>().ok(), Some(k));
-        assert_eq!(fields[8], if row.saturated { "true" } else { "false" });
         for (i, (f, w)) in fields.iter().zip(&want).enumerate() {
-            if i == 0 || i == 8 {
-                continue;
-            }
+            let w = match w {
+                Cell::U(u) => {
+                    assert_eq!(f.parse::<u64>().ok(), Some(*u), "column {i} at {k}");
+                    continue;
+                }
+                Cell::S(m) => {
+                    assert_eq!(f, m, "column {i} at {k}");
+                    continue;
+                }
+                Cell::B(b) => {
+                    assert_eq!(*f, if *b { "true" } else { "false" }, "column {i} at {k}");
+                    continue;
+                }
+                Cell::F(w) => w,
+            };
             let got = if f.is_empty() {
                 None
             } else {
@@ -273,7 +318,7 @@ fn plots_are_written() {
         ROWS,
     );
     let files = flexlab_export::plot_files(&dir, "replay", &COLUMNS);
-    assert_eq!(files.len(), COLUMNS.n + 2);
+    assert_eq!(files.len(), 2 * COLUMNS.n + 2);
     for f in &files {
         let bytes = std::fs::read(f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
         assert!(
@@ -338,6 +383,10 @@ fn errors_name_the_file() {
         saturated: false,
         estimate: &estimate,
         aux: None,
+        segment: 1,
+        mode: "",
+        target: None,
+        reference: None,
     };
     let e = sink.push(&row).expect_err("a shape error");
     let msg = e.to_string();

@@ -60,6 +60,193 @@ pub struct MassAccumulator {
     pub max: f64,
     /// Σ (x_j − x̂_j)² (m²).
     pub sum_sq: f64,
+    /// Samples whose velocity was judged against the reference ([`ChainReference`]).
+    #[serde(default)]
+    pub velocity_count: u64,
+    /// Max |v_j − v̂_j| (m/s), `v_j` the reference velocity.
+    #[serde(default)]
+    pub velocity_max: f64,
+    /// Σ (v_j − v̂_j)² (m²/s²).
+    #[serde(default)]
+    pub velocity_sum_sq: f64,
+    /// Peak |v_j| of the reference over the judged samples (m/s).
+    #[serde(default)]
+    pub velocity_peak: f64,
+}
+
+/// Reaction-force error accumulator against the reference ([`ChainReference`]).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct ForceAccumulator {
+    /// Samples judged.
+    pub count: u64,
+    /// Max |f − f̂| (N).
+    pub max: f64,
+    /// Σ (f − f̂)² (N²).
+    pub sum_sq: f64,
+    /// Σ f² (N²), for the error relative to the force's RMS.
+    pub sum_sq_reference: f64,
+}
+
+/// Half the span of the central difference of [`ChainReference`] (samples).
+pub const REFERENCE_HALF_SPAN: usize = 2;
+const SPAN: usize = 2 * REFERENCE_HALF_SPAN + 1;
+
+/// The ground truth a replay can form beyond the positions, at one sample.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ReferenceSample {
+    /// Sample index (it lags the sample being replayed by [`REFERENCE_HALF_SPAN`]).
+    pub index: u64,
+    /// Sample time (ns).
+    pub time_ns: u64,
+    /// Reference velocities `v0..vn` (m/s): central differences of the actuator encoder
+    /// (`v0`) and the auxiliary encoders over ±[`REFERENCE_HALF_SPAN`] samples.
+    pub velocity: Vec<f64>,
+    /// The estimated velocities `v̂0..v̂n` at that sample (m/s).
+    pub velocity_estimate: Vec<f64>,
+    /// Reference reaction force `k0·(x0 − x1) + b0·(v0 − v1)` (N, docs/method.md §1) from
+    /// the encoders and the reference velocities, when the first link's `k0`, `b0` are known.
+    pub reaction_force: Option<f64>,
+    /// The reaction-force estimate `f̂` at that sample (N).
+    pub reaction_force_estimate: f64,
+}
+
+/// Reference signals from the encoders, for judging velocity and reaction-force estimates
+/// (docs/method.md §9).
+///
+/// The rig publishes the positions of every mass (the actuator encoder and the auxiliary
+/// encoders, quantised to the encoder resolution) and nothing else of its true state: the
+/// velocities and the reaction force are formed here. A velocity is the central difference
+/// `(x_{k+2} − x_{k−2})/(t_{k+2} − t_{k−2})`: no lag, quantisation noise `q/(√6·4·Ts)`
+/// (0.1 mm/s at 1 µm and 1 ms) and a bias below 0.5 % at the `lab` rig's 11.9 Hz mode. The
+/// reaction force is the first link's spring and damper (§1) on those positions and
+/// velocities. The reference of sample `k` is known once sample `k + 2` has come; a gap,
+/// a restart or a sample without auxiliary encoders starts it afresh.
+#[derive(Debug, Clone)]
+pub struct ChainReference {
+    n: usize,
+    link: Option<(f64, f64)>,
+    len: usize,
+    last_index: u64,
+    index: [u64; SPAN],
+    time_ns: [u64; SPAN],
+    /// `SPAN` rows of `x0..xn`.
+    x: Vec<f64>,
+    /// `SPAN` rows of `v̂0..v̂n`.
+    v_hat: Vec<f64>,
+    f_hat: [f64; SPAN],
+    out: ReferenceSample,
+    ready: bool,
+}
+
+impl ChainReference {
+    /// For a chain of `n` masses; `link`: the first link's `(k0, b0)` (N/m, N·s/m) for the
+    /// reaction force, or `None` (velocities only).
+    pub fn new(n: usize, link: Option<(f64, f64)>) -> Self {
+        Self {
+            n,
+            link: link.filter(|(k, b)| k.is_finite() && b.is_finite()),
+            len: 0,
+            last_index: 0,
+            index: [0; SPAN],
+            time_ns: [0; SPAN],
+            x: vec![0.0; SPAN * (n + 1)],
+            v_hat: vec![0.0; SPAN * (n + 1)],
+            f_hat: [0.0; SPAN],
+            out: ReferenceSample {
+                velocity: vec![0.0; n + 1],
+                velocity_estimate: vec![0.0; n + 1],
+                ..ReferenceSample::default()
+            },
+            ready: false,
+        }
+    }
+
+    /// The first link's `(k0, b0)` the reaction force is formed with.
+    pub fn link(&self) -> Option<(f64, f64)> {
+        self.link
+    }
+
+    /// Forget the history (a gap or a restart).
+    pub fn reset(&mut self) {
+        self.len = 0;
+        self.ready = false;
+    }
+
+    /// One sample: the actuator encoder position `x0`, the auxiliary encoders `x1..xn` (if
+    /// logged), the state estimate `[x̂0..x̂n, v̂0..v̂n]` and `f̂`. Returns the reference of
+    /// the sample [`REFERENCE_HALF_SPAN`] earlier once it is known.
+    pub fn push(
+        &mut self,
+        index: u64,
+        time_ns: u64,
+        x0: f64,
+        aux: Option<&[f64]>,
+        estimate: &[f64],
+        f_hat: f64,
+    ) -> Option<&ReferenceSample> {
+        let w = self.n + 1;
+        let aux = match aux {
+            Some(a) if a.len() == self.n && estimate.len() == 2 * w => a,
+            _ => {
+                self.reset();
+                return None;
+            }
+        };
+        if self.len > 0 && self.last_index.checked_add(1) != Some(index) {
+            self.reset();
+        }
+        self.last_index = index;
+        if self.len == SPAN {
+            self.index.copy_within(1.., 0);
+            self.time_ns.copy_within(1.., 0);
+            self.f_hat.copy_within(1.., 0);
+            self.x.copy_within(w.., 0);
+            self.v_hat.copy_within(w.., 0);
+            self.len -= 1;
+        }
+        let r = self.len;
+        self.index[r] = index;
+        self.time_ns[r] = time_ns;
+        self.f_hat[r] = f_hat;
+        self.x[r * w] = x0;
+        self.x[r * w + 1..(r + 1) * w].copy_from_slice(aux);
+        self.v_hat[r * w..(r + 1) * w].copy_from_slice(&estimate[w..]);
+        self.len += 1;
+        self.ready = false;
+        if self.len < SPAN {
+            return None;
+        }
+        let dt = self.time_ns[SPAN - 1].saturating_sub(self.time_ns[0]) as f64 * 1e-9;
+        if dt <= 0.0 {
+            return None;
+        }
+        let c = REFERENCE_HALF_SPAN;
+        let last = (SPAN - 1) * w;
+        for j in 0..w {
+            self.out.velocity[j] = (self.x[last + j] - self.x[j]) / dt;
+        }
+        self.out
+            .velocity_estimate
+            .copy_from_slice(&self.v_hat[c * w..(c + 1) * w]);
+        self.out.index = self.index[c];
+        self.out.time_ns = self.time_ns[c];
+        self.out.reaction_force_estimate = self.f_hat[c];
+        self.out.reaction_force = match self.link {
+            Some((k0, b0)) if self.n >= 1 => {
+                let x = &self.x[c * w..];
+                let v = &self.out.velocity;
+                Some(k0 * (x[0] - x[1]) + b0 * (v[0] - v[1]))
+            }
+            _ => None,
+        };
+        self.ready = true;
+        Some(&self.out)
+    }
+
+    /// The reference returned by the last [`ChainReference::push`], if it returned one.
+    pub fn current(&self) -> Option<&ReferenceSample> {
+        self.ready.then_some(&self.out)
+    }
 }
 
 /// One replayed sample: what was measured, recomputed and known as truth.
@@ -71,6 +258,16 @@ pub struct ReplayedSample<'a> {
     pub output: PipelineOutput,
     /// The recomputed state estimate.
     pub estimate: &'a [f64],
+    /// The set-point the law used at this sample (m); `None` without a control law.
+    pub target: Option<f64>,
+    /// The controller mode: the logged one, else the replayed law (`lqr`, `lqr-finite`,
+    /// `pid`, `off`).
+    pub mode: &'a str,
+    /// Contiguous segment (1-based): a gap or a rig restart begins the next one.
+    pub segment: u64,
+    /// The reference velocities and reaction force of an earlier sample, once known
+    /// ([`ChainReference`]; not formed while the chain is not judged).
+    pub reference: Option<&'a ReferenceSample>,
 }
 
 /// The engine.
@@ -92,6 +289,19 @@ pub struct ReplayEngine {
     masses: Vec<MassAccumulator>,
     verify: bool,
     judge_chain: bool,
+    reference: ChainReference,
+    force: ForceAccumulator,
+}
+
+/// The name of a law, as the `mode` of samples that logged none.
+fn law_name(law: &flexlab_pipeline::LawCoefficients) -> &'static str {
+    use flexlab_pipeline::LawCoefficients as L;
+    match law {
+        L::Fixed { .. } => "lqr",
+        L::Scheduled { .. } => "lqr-finite",
+        L::Pid { .. } => "pid",
+        L::Off => "off",
+    }
 }
 
 impl ReplayEngine {
@@ -104,7 +314,12 @@ impl ReplayEngine {
         let pipeline = Pipeline::from_coefficients(&coefficients)?;
         let n = coefficients.observer.n;
         let convergence_samples = (convergence_time / coefficients.ts).ceil().max(0.0) as u64;
+        let link = coefficients.params.as_ref().and_then(|p| {
+            Some((*p.chain.stiffness.first()?, *p.chain.damping.first()?))
+        });
         Ok(Self {
+            reference: ChainReference::new(n, link),
+            force: ForceAccumulator::default(),
             coefficients,
             pipeline,
             n,
@@ -139,7 +354,22 @@ impl ReplayEngine {
         self.judge_chain = judge;
         if !judge {
             self.masses.fill(MassAccumulator::default());
+            self.force = ForceAccumulator::default();
+            self.reference.reset();
         }
+    }
+
+    /// The first link's `(k0, b0)` the reference reaction force is formed with (by default
+    /// those of the parameters the coefficients were designed from, when logged: an
+    /// identified model; a simulated rig's true values are better when known). `None`:
+    /// no reference reaction force.
+    pub fn set_reference_link(&mut self, link: Option<(f64, f64)>) {
+        self.reference = ChainReference::new(self.n, link);
+    }
+
+    /// The first link's `(k0, b0)` of the reference reaction force, if any.
+    pub fn reference_link(&self) -> Option<(f64, f64)> {
+        self.reference.link()
     }
 
     /// Chain masses `n`.
@@ -175,6 +405,7 @@ impl ReplayEngine {
             self.new_run = false;
             self.segments = self.segments.saturating_add(1);
             self.since_start = 0;
+            self.reference.reset();
         }
         self.last_index = Some(frame.index);
         self.frames = self.frames.saturating_add(1);
@@ -262,11 +493,64 @@ impl ReplayEngine {
                 }
             }
         }
+        // The reference of the sample REFERENCE_HALF_SPAN back, judged once that sample is
+        // past the convergence time.
+        let judged = self.judge_chain
+            && self
+                .reference
+                .push(
+                    frame.index,
+                    frame.time_ns,
+                    frame.position,
+                    frame.aux.as_deref(),
+                    self.pipeline.estimate(),
+                    output.reaction_force,
+                )
+                .is_some();
+        let settled = self
+            .convergence_samples
+            .saturating_add(REFERENCE_HALF_SPAN as u64);
+        if judged && self.since_start >= settled {
+            if let Some(r) = self.reference.current() {
+                for (j, acc) in self.masses.iter_mut().enumerate() {
+                    let v = r.velocity[j + 1];
+                    let e = v - r.velocity_estimate[j + 1];
+                    acc.velocity_count = acc.velocity_count.saturating_add(1);
+                    acc.velocity_max = acc.velocity_max.max(e.abs());
+                    acc.velocity_sum_sq += e * e;
+                    acc.velocity_peak = acc.velocity_peak.max(v.abs());
+                }
+                if let Some(f) = r.reaction_force {
+                    let e = f - r.reaction_force_estimate;
+                    let a = &mut self.force;
+                    a.count = a.count.saturating_add(1);
+                    a.max = a.max.max(e.abs());
+                    a.sum_sq += e * e;
+                    a.sum_sq_reference += f * f;
+                }
+            }
+        }
         self.since_start = self.since_start.saturating_add(1);
+        let target = match self.coefficients.law {
+            flexlab_pipeline::LawCoefficients::Off => None,
+            _ => Some(self.pipeline.target()),
+        };
+        let this: &'a Self = self;
         Ok(ReplayedSample {
             frame,
             output,
-            estimate: self.pipeline.estimate(),
+            estimate: this.pipeline.estimate(),
+            target,
+            mode: frame
+                .estimate
+                .as_ref()
+                .map_or(law_name(&this.coefficients.law), |e| e.mode.as_str()),
+            segment: this.segments,
+            reference: if judged {
+                this.reference.current()
+            } else {
+                None
+            },
         })
     }
 
@@ -278,6 +562,25 @@ impl ReplayEngine {
             restarts: self.restarts,
             verified_samples: self.verified,
             first_difference: self.first_difference.clone(),
+            reaction_force: (self.force.count > 0).then(|| {
+                let a = &self.force;
+                let rms = (a.sum_sq / a.count as f64).sqrt();
+                let rms_ref = (a.sum_sq_reference / a.count as f64).sqrt();
+                let (k0, b0) = self.reference.link().unwrap_or((0.0, 0.0));
+                ReactionForceSummary {
+                    samples: a.count,
+                    max_error: a.max,
+                    rms_error: rms,
+                    rms_reference: rms_ref,
+                    rms_error_pct: if rms_ref > 0.0 {
+                        100.0 * rms / rms_ref
+                    } else {
+                        0.0
+                    },
+                    k0,
+                    b0,
+                }
+            }),
             masses: self
                 .masses
                 .iter()
@@ -288,6 +591,18 @@ impl ReplayEngine {
                     } else {
                         0.0
                     };
+                    let rms_v = if a.velocity_count > 0 {
+                        (a.velocity_sum_sq / a.velocity_count as f64).sqrt()
+                    } else {
+                        0.0
+                    };
+                    let of_peak = |v: f64| {
+                        if a.velocity_peak > 0.0 {
+                            100.0 * v / a.velocity_peak
+                        } else {
+                            0.0
+                        }
+                    };
                     MassSummary {
                         mass: j + 1,
                         samples: a.count,
@@ -295,6 +610,12 @@ impl ReplayEngine {
                         rms_position: rms,
                         max_position_pct: 100.0 * a.max / step,
                         rms_position_pct: 100.0 * rms / step,
+                        velocity_samples: a.velocity_count,
+                        max_velocity: a.velocity_max,
+                        rms_velocity: rms_v,
+                        peak_velocity: a.velocity_peak,
+                        max_velocity_pct: of_peak(a.velocity_max),
+                        rms_velocity_pct: of_peak(rms_v),
                     }
                 })
                 .collect(),
@@ -317,6 +638,45 @@ pub struct MassSummary {
     pub max_position_pct: f64,
     /// RMS error, % of the step.
     pub rms_position_pct: f64,
+    /// Samples whose velocity was judged against the reference velocity
+    /// ([`ChainReference`]: central differences of the auxiliary encoder).
+    #[serde(default)]
+    pub velocity_samples: u64,
+    /// Max |v_j − v̂_j| (m/s).
+    #[serde(default)]
+    pub max_velocity: f64,
+    /// RMS |v_j − v̂_j| (m/s).
+    #[serde(default)]
+    pub rms_velocity: f64,
+    /// Peak |v_j| of the reference (m/s).
+    #[serde(default)]
+    pub peak_velocity: f64,
+    /// Max velocity error, % of the peak velocity (docs/method.md §9).
+    #[serde(default)]
+    pub max_velocity_pct: f64,
+    /// RMS velocity error, % of the peak velocity.
+    #[serde(default)]
+    pub rms_velocity_pct: f64,
+}
+
+/// The reaction-force estimate against the reference reaction force ([`ChainReference`]:
+/// the first link's spring and damper on the encoders).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReactionForceSummary {
+    /// Samples judged.
+    pub samples: u64,
+    /// Max |f − f̂| (N).
+    pub max_error: f64,
+    /// RMS |f − f̂| (N).
+    pub rms_error: f64,
+    /// RMS of the reference force (N).
+    pub rms_reference: f64,
+    /// RMS error, % of the reference force's RMS.
+    pub rms_error_pct: f64,
+    /// The first link's stiffness the reference used (N/m).
+    pub k0: f64,
+    /// The first link's damping the reference used (N·s/m).
+    pub b0: f64,
 }
 
 /// What a replay found.
@@ -335,4 +695,8 @@ pub struct ReplaySummary {
     pub first_difference: Option<Difference>,
     /// Errors per chain mass.
     pub masses: Vec<MassSummary>,
+    /// The reaction-force estimate against its reference, when the first link is known
+    /// and the chain was judged.
+    #[serde(default)]
+    pub reaction_force: Option<ReactionForceSummary>,
 }

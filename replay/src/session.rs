@@ -339,6 +339,7 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
             verified_samples: 0,
             first_difference: None,
             masses: Vec::new(),
+            reaction_force: None,
         },
         issues: Vec::new(),
         issue_count: 0,

@@ -1,7 +1,7 @@
 //! Synthetic replay rows for the tests and the `throughput` example.
 #![allow(dead_code)]
 
-use flexlab_export::{ColumnSet, Row};
+use flexlab_export::{ColumnSet, Reference, Row};
 
 /// Deterministic rows: smooth signals with full-precision noise, and at a few samples
 /// awkward values (extremes, subnormals, −0, infinities) that must survive round trips.
@@ -10,6 +10,22 @@ pub struct Synthetic {
     state: u64,
     estimate: Vec<f64>,
     aux: Vec<f64>,
+    velocity: Vec<f64>,
+}
+
+/// The segment of sample `k` (a new one every 30 000 samples).
+pub fn segment(k: u64) -> u64 {
+    1 + k / 30_000
+}
+
+/// The mode of sample `k` (changes with the segment).
+pub fn mode(k: u64) -> &'static str {
+    ["lqr", "pid", "track"][(segment(k) % 3) as usize]
+}
+
+/// The set-point of sample `k`: none (null) at a few samples, else steps.
+pub fn target(k: u64) -> Option<f64> {
+    (k % 1009 != 5).then_some(if k < 50_000 { 0.015 } else { 0.0075 })
 }
 
 /// Samples where aux is missing (to exercise nulls).
@@ -35,6 +51,7 @@ impl Synthetic {
             state: 0x9E37_79B9_7F4A_7C15,
             estimate: vec![0.0; columns.estimate_len()],
             aux: vec![0.0; columns.n],
+            velocity: vec![0.0; columns.n + 1],
         }
     }
 
@@ -81,6 +98,17 @@ impl Synthetic {
         } else {
             None
         };
+        for j in 0..=n {
+            self.velocity[j] = self.estimate[n + 1 + j] + 1e-4 * (t * 7.0).sin();
+        }
+        let reference = aux.map(|_| Reference {
+            index: k,
+            time_s: t,
+            velocity: &self.velocity,
+            velocity_estimate: &self.estimate[n + 1..],
+            reaction_force: Some(f[4] + 0.01),
+            reaction_force_estimate: f[4],
+        });
         Row {
             index: k,
             time_s: t,
@@ -93,33 +121,53 @@ impl Synthetic {
             saturated: f[5].abs() >= 0.8,
             estimate: &self.estimate,
             aux,
+            segment: segment(k),
+            mode: mode(k),
+            target: target(k),
+            reference,
         }
     }
 }
 
-/// The expected value of every column at a row, in `ColumnSet::column_names` order
-/// (index and saturated as f64; `None` for a null).
-pub fn expected(columns: &ColumnSet, row: &Row<'_>) -> Vec<Option<f64>> {
+/// One cell of a table.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Cell {
+    /// `index`, `segment`.
+    U(u64),
+    /// `mode`.
+    S(String),
+    /// `saturated`.
+    B(bool),
+    /// Every other column (`None`: null).
+    F(Option<f64>),
+}
+
+/// The expected value of every column at a row, in `ColumnSet::column_names` order.
+pub fn expected(columns: &ColumnSet, row: &Row<'_>) -> Vec<Cell> {
+    let f = |v: f64| Cell::F(Some(v));
     let mut v = vec![
-        Some(row.index as f64),
-        Some(row.time_s),
-        Some(row.current),
-        Some(row.position),
-        Some(row.velocity),
-        Some(row.disturbance),
-        Some(row.reaction_force),
-        Some(row.command),
-        Some(if row.saturated { 1.0 } else { 0.0 }),
+        Cell::U(row.index),
+        f(row.time_s),
+        Cell::U(row.segment),
+        Cell::S(row.mode.to_string()),
+        Cell::F(row.target),
+        f(row.current),
+        f(row.position),
+        f(row.velocity),
+        f(row.disturbance),
+        f(row.reaction_force),
+        f(row.command),
+        Cell::B(row.saturated),
     ];
-    v.extend(row.estimate.iter().map(|x| Some(*x)));
+    v.extend(row.estimate.iter().map(|x| f(*x)));
     if columns.has_aux {
         let n = columns.n;
         match row.aux {
             Some(aux) => {
-                v.extend(aux.iter().map(|x| Some(*x)));
-                v.extend((0..n).map(|j| Some(aux[j] - row.estimate[j + 1])));
+                v.extend(aux.iter().map(|x| f(*x)));
+                v.extend((0..n).map(|j| f(aux[j] - row.estimate[j + 1])));
             }
-            None => v.extend((0..2 * n).map(|_| None)),
+            None => v.extend((0..2 * n).map(|_| Cell::F(None))),
         }
     }
     v
