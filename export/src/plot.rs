@@ -289,7 +289,7 @@ impl Decimator {
     fn polylines(&self, series: usize) -> Vec<Vec<(f64, f64)>> {
         let mut lines = Vec::new();
         let mut line = Vec::new();
-        let mut end = |line: &mut Vec<(f64, f64)>, lines: &mut Vec<Vec<(f64, f64)>>| {
+        let end = |line: &mut Vec<(f64, f64)>, lines: &mut Vec<Vec<(f64, f64)>>| {
             if !line.is_empty() {
                 lines.push(std::mem::take(line));
             }
@@ -633,7 +633,7 @@ fn draw_panel(
         .y_label_area_size(90);
     // The mesh, then the curves through the chart's own mapping to pixels.
     macro_rules! finish {
-        ($chart:expr) => {{
+        ($chart:expr, $curves:expr) => {{
             let mut chart = $chart;
             chart
                 .configure_mesh()
@@ -649,7 +649,7 @@ fn draw_panel(
             let pa = chart.plotting_area();
             let range = pa.get_pixel_range();
             let screen = pa.use_screen_coord();
-            draw_curves(&screen, range, &|p| chart.backend_coord(&p), curves)
+            draw_curves(&screen, range, &|p| chart.backend_coord(&p), $curves)
         }};
     }
     if log_y {
@@ -668,15 +668,20 @@ fn draw_panel(
                 clipped: c.clipped,
             })
             .collect();
-        let curves = &floored[..];
-        finish!(builder
-            .build_cartesian_2d(t_range.0..t_range.1, (lo..hi).log_scale())
-            .map_err(|e| e.to_string())?)
+        finish!(
+            builder
+                .build_cartesian_2d(t_range.0..t_range.1, (lo..hi).log_scale())
+                .map_err(|e| e.to_string())?,
+            &floored
+        )
     } else {
         let (y0, y1) = y_range(curves);
-        finish!(builder
-            .build_cartesian_2d(t_range.0..t_range.1, y0..y1)
-            .map_err(|e| e.to_string())?)
+        finish!(
+            builder
+                .build_cartesian_2d(t_range.0..t_range.1, y0..y1)
+                .map_err(|e| e.to_string())?,
+            curves
+        )
     }
 }
 

@@ -700,3 +700,86 @@ pub struct ReplaySummary {
     #[serde(default)]
     pub reaction_force: Option<ReactionForceSummary>,
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use flexlab_model::RigConfig;
+    use flexlab_rig::{Rig, RigOptions};
+
+    /// The references against the simulated rig's true state, which the log does not hold:
+    /// velocities within the quantisation bound plus a percent of the peak, the reaction
+    /// force within what that bound gives through the first link.
+    #[test]
+    fn references_follow_the_rigs_true_velocities_and_reaction_force() {
+        let cfg = RigConfig::lab();
+        let n = cfg.n();
+        let mut rig = Rig::new(&cfg, RigOptions::default()).expect("rig");
+        let (k0, b0) = (cfg.chain.stiffness[0], cfg.chain.damping[0]);
+        let mut reference = ChainReference::new(n, Some((k0, b0)));
+        let estimate = vec![0.0; 2 * (n + 1)];
+        let mut truth: Vec<(Vec<f64>, f64)> = Vec::new();
+        let (mut err_v, mut peak_v, mut err_f, mut peak_f, mut count) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0);
+        for k in 0..3000u64 {
+            let f = rig.frame().clone();
+            truth.push((rig.true_state().to_vec(), rig.true_reaction_force()));
+            if let Some(r) = reference.push(
+                f.actuator.index,
+                f.actuator.time_ns,
+                f.actuator.position,
+                Some(&f.aux),
+                &estimate,
+                0.0,
+            ) {
+                let (state, force) = &truth[r.index as usize];
+                for j in 0..=n {
+                    err_v = err_v.max((r.velocity[j] - state[n + 1 + j]).abs());
+                    peak_v = peak_v.max(state[n + 1 + j].abs());
+                }
+                let fr = r.reaction_force.expect("the link is known");
+                err_f = err_f.max((fr - force).abs());
+                peak_f = peak_f.max(force.abs());
+                assert_eq!(r.index + REFERENCE_HALF_SPAN as u64, f.actuator.index);
+                count += 1;
+            }
+            let t = k as f64 * cfg.ts;
+            let tau = std::f64::consts::TAU;
+            rig.step(0.3 * (tau * 3.0 * t).sin() + 0.2 * (tau * 11.0 * t).sin());
+        }
+        assert_eq!(count, 3000 - 2 * REFERENCE_HALF_SPAN);
+        let q = cfg.encoder_resolution;
+        let v_bound = q / (2.0 * REFERENCE_HALF_SPAN as f64 * cfg.ts) + 0.01 * peak_v;
+        assert!(peak_v > 0.01, "the chain moved: {peak_v} m/s");
+        assert!(err_v < v_bound, "velocity error {err_v} m/s, bound {v_bound}");
+        let f_bound = k0 * q + 2.0 * b0 * v_bound + 0.01 * peak_f;
+        assert!(err_f < f_bound, "force error {err_f} N, bound {f_bound} (peak {peak_f})");
+    }
+
+    #[test]
+    fn the_reference_starts_afresh_after_a_gap_and_without_aux() {
+        let mut r = ChainReference::new(1, None);
+        let est = [0.0; 4];
+        let mut out = Vec::new();
+        let push = |r: &mut ChainReference, k: u64, aux: Option<&[f64]>, out: &mut Vec<u64>| {
+            if let Some(s) = r.push(k, k * 1_000_000, k as f64 * 1e-3, aux, &est, 0.0) {
+                assert_eq!(s.reaction_force, None, "no link, no force");
+                assert!((s.velocity[0] - 1.0).abs() < 1e-9, "{:?}", s.velocity);
+                out.push(s.index);
+            }
+        };
+        let aux = [0.0];
+        for k in (0..8).chain(20..26) {
+            push(&mut r, k, Some(&aux), &mut out);
+        }
+        // A sample without its auxiliary encoders breaks the run too.
+        push(&mut r, 26, None, &mut out);
+        for k in 27..32 {
+            push(&mut r, k, Some(&aux), &mut out);
+        }
+        // Indexes at the end of u64: no overflow.
+        for k in u64::MAX - 5..=u64::MAX {
+            let _ = r.push(k, 0, 0.0, Some(&aux), &est, 0.0);
+        }
+        assert_eq!(out, vec![2, 3, 4, 5, 22, 23, 29]);
+    }
+}
