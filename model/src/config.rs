@@ -23,6 +23,13 @@ pub enum ConfigError {
     },
     #[error("rig configuration {origin}: {what}")]
     Invalid { origin: String, what: String },
+    /// A command that simulates the rig was given a real rig's description.
+    #[error(
+        "rig `{name}` has no simulator section ([truth], current_noise_rms, substeps, seed): \
+         it describes a real rig, and {needs} needs a simulated one (start from \
+         `flexlab design --print-rig`)"
+    )]
+    NotSimulated { name: String, needs: String },
 }
 
 /// The flexible chain: masses `m_1..m_n`, link `j` (`j = 0..n-1`) joins mass `j`
@@ -123,14 +130,36 @@ pub struct ActuatorTruth {
     pub ripple_phase: f64,
 }
 
-/// A complete rig: chain, actuator, sensors, limits and the pipeline's filter corners.
+/// The simulated rig's own section: what only a simulator has (the true actuator and its
+/// unmodelled effects, the current noise, the integration and the noise seed). A real rig's
+/// description has none of it ([`RigConfig::simulator`] is `None`).
+///
+/// In TOML the section keeps the layout every rig file and every recorded `flexlab.rig`
+/// has always had — the `[truth]` table and the top-level keys `current_noise_rms`,
+/// `substeps` and `seed` — so files written before and after it read alike. All four are
+/// given together, or none.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SimulatorConfig {
+    /// The true actuator and its unmodelled effects.
+    pub truth: ActuatorTruth,
+    /// RMS of the current-measurement noise (A); `[0, current_limit]`.
+    pub current_noise_rms: f64,
+    /// RK4 sub-steps per sample; `10..=1000`.
+    pub substeps: usize,
+    /// Seed of the rig's noise generator; `0..=2^63−1` (a TOML integer is a signed 64-bit
+    /// one: the configuration travels as TOML).
+    pub seed: u64,
+}
+
+/// A rig: chain, actuator, sensors, limits and the pipeline's filter corners — what a lab
+/// knows of its rig — and, for a simulated rig, the simulator's own section.
 ///
 /// Every field has a range ([`RigConfig::validate`], stated on each field); unknown keys in
-/// a TOML file are refused. Beyond the ranges, the RK4 sub-step `Ts/substeps` must resolve
-/// the fastest dynamics of the chain and the smoothed Coulomb friction (a bound on
-/// `|λ|·Ts/substeps ≤ 2.5`, inside RK4's stability region).
+/// a TOML file are refused. Beyond the ranges, on a simulated rig the RK4 sub-step
+/// `Ts/substeps` must resolve the fastest dynamics of the chain and the smoothed Coulomb
+/// friction (a bound on `|λ|·Ts/substeps ≤ 2.5`, inside RK4's stability region).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(try_from = "RigFile", into = "RigFile")]
 pub struct RigConfig {
     /// Human-readable name (`lab`, `sim`, or a file's own): 1 to 64 characters, no
     /// control characters.
@@ -141,9 +170,8 @@ pub struct RigConfig {
     pub kf_nominal: f64,
     /// Nominal mover mass `m_mn` (kg), known to the controller; `(0, 1e4]`.
     pub mass_nominal: f64,
-    /// The true actuator and its unmodelled effects (simulator only).
-    pub truth: ActuatorTruth,
-    /// The chain (true values on a simulated rig).
+    /// The chain: its size and masses (nominal on a real rig, true on a simulated one),
+    /// stiffness and damping.
     pub chain: ChainParams,
     /// Disturbance-observer corner `g_dist` (rad/s); `(0, π/Ts]`.
     pub g_dist: f64,
@@ -153,17 +181,119 @@ pub struct RigConfig {
     pub g_f: f64,
     /// Current limit (A), symmetric; `(0, 1000]`.
     pub current_limit: f64,
-    /// RMS of the current-measurement noise (A); `[0, current_limit]`.
-    pub current_noise_rms: f64,
     /// Encoder resolution (m), for the actuator and the auxiliary encoders; `(0, 0.01]`.
     pub encoder_resolution: f64,
-    /// RK4 sub-steps per sample; `10..=1000`.
-    pub substeps: usize,
-    /// Seed of the rig's noise generator; `0..=2^63−1` (a TOML integer is a signed 64-bit
-    /// one: the configuration travels as TOML).
-    pub seed: u64,
     /// Regulation target used by the experiments (m); `[-10, 10]`.
     pub target: f64,
+    /// Magnet pitch `p` of the motor's cogging (m), from its data sheet; `(0, 1]`.
+    /// Optional: identification needs it (docs/method.md §4); a simulated rig without it
+    /// uses its `truth.ripple_pitch`.
+    pub magnet_pitch: Option<f64>,
+    /// The simulator's own section; `None` for a real rig.
+    pub simulator: Option<SimulatorConfig>,
+}
+
+/// The TOML layout of a rig file (and of the `flexlab.rig` metadata): the simulator's
+/// fields flat, each optional, as they always were.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RigFile {
+    name: String,
+    ts: f64,
+    kf_nominal: f64,
+    mass_nominal: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    truth: Option<ActuatorTruth>,
+    chain: ChainParams,
+    g_dist: f64,
+    g_reac: f64,
+    g_f: f64,
+    current_limit: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    current_noise_rms: Option<f64>,
+    encoder_resolution: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    substeps: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    seed: Option<u64>,
+    target: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    magnet_pitch: Option<f64>,
+}
+
+impl TryFrom<RigFile> for RigConfig {
+    type Error = String;
+
+    fn try_from(f: RigFile) -> Result<Self, String> {
+        let simulator = match (f.truth, f.current_noise_rms, f.substeps, f.seed) {
+            (Some(truth), Some(current_noise_rms), Some(substeps), Some(seed)) => {
+                Some(SimulatorConfig {
+                    truth,
+                    current_noise_rms,
+                    substeps,
+                    seed,
+                })
+            }
+            (None, None, None, None) => None,
+            (truth, noise, substeps, seed) => {
+                let (mut has, mut lacks) = (Vec::new(), Vec::new());
+                for (name, present) in [
+                    ("[truth]", truth.is_some()),
+                    ("current_noise_rms", noise.is_some()),
+                    ("substeps", substeps.is_some()),
+                    ("seed", seed.is_some()),
+                ] {
+                    if present { has.push(name) } else { lacks.push(name) }
+                }
+                return Err(format!(
+                    "the simulator section is incomplete: it has {} but not {} (a simulated \
+                     rig gives all four of [truth], current_noise_rms, substeps and seed; a \
+                     real rig none)",
+                    has.join(", "),
+                    lacks.join(", ")
+                ));
+            }
+        };
+        Ok(Self {
+            name: f.name,
+            ts: f.ts,
+            kf_nominal: f.kf_nominal,
+            mass_nominal: f.mass_nominal,
+            chain: f.chain,
+            g_dist: f.g_dist,
+            g_reac: f.g_reac,
+            g_f: f.g_f,
+            current_limit: f.current_limit,
+            encoder_resolution: f.encoder_resolution,
+            target: f.target,
+            magnet_pitch: f.magnet_pitch,
+            simulator,
+        })
+    }
+}
+
+impl From<RigConfig> for RigFile {
+    fn from(c: RigConfig) -> Self {
+        let sim = c.simulator;
+        Self {
+            name: c.name,
+            ts: c.ts,
+            kf_nominal: c.kf_nominal,
+            mass_nominal: c.mass_nominal,
+            truth: sim.as_ref().map(|s| s.truth.clone()),
+            chain: c.chain,
+            g_dist: c.g_dist,
+            g_reac: c.g_reac,
+            g_f: c.g_f,
+            current_limit: c.current_limit,
+            current_noise_rms: sim.as_ref().map(|s| s.current_noise_rms),
+            encoder_resolution: c.encoder_resolution,
+            substeps: sim.as_ref().map(|s| s.substeps),
+            seed: sim.as_ref().map(|s| s.seed),
+            target: c.target,
+            magnet_pitch: c.magnet_pitch,
+        }
+    }
 }
 
 impl RigConfig {
@@ -176,7 +306,8 @@ impl RigConfig {
             ts: 1e-3,
             kf_nominal: kf_n,
             mass_nominal: m_mn,
-            truth: ActuatorTruth {
+            simulator: Some(SimulatorConfig {
+                truth: ActuatorTruth {
                 mass_deviation: 0.08 * m_mn,
                 kf_deviation: -0.04 * kf_n,
                 coulomb: 0.05,
@@ -185,16 +316,18 @@ impl RigConfig {
                 ripple_amplitude: 0.03,
                 ripple_pitch: 0.030,
                 ripple_phase: 0.3,
-            },
+                },
+                current_noise_rms: 2e-3,
+                substeps: 10,
+                seed: 1,
+            }),
+            magnet_pitch: None,
             chain: ChainParams::uniform(3, 0.15, 250.0, 0.2),
             g_dist: 50.0,
             g_reac: 50.0,
             g_f: 20.0,
             current_limit: 2.0,
-            current_noise_rms: 2e-3,
             encoder_resolution: 1e-6,
-            substeps: 10,
-            seed: 1,
             target: 0.015,
         }
     }
@@ -208,7 +341,8 @@ impl RigConfig {
             ts: 1e-3,
             kf_nominal: kf_n,
             mass_nominal: m_mn,
-            truth: ActuatorTruth {
+            simulator: Some(SimulatorConfig {
+                truth: ActuatorTruth {
                 mass_deviation: 0.08 * m_mn,
                 kf_deviation: -0.04 * kf_n,
                 coulomb: 0.05 / 8.0,
@@ -217,16 +351,18 @@ impl RigConfig {
                 ripple_amplitude: 0.03 / 8.0,
                 ripple_pitch: 0.030,
                 ripple_phase: 0.3,
-            },
+                },
+                current_noise_rms: 2e-3,
+                substeps: 10,
+                seed: 1,
+            }),
+            magnet_pitch: None,
             chain: ChainParams::uniform(3, 0.019, 30.0, 0.03),
             g_dist: 100.0,
             g_reac: 100.0,
             g_f: 100.0,
             current_limit: 2.0,
-            current_noise_rms: 2e-3,
             encoder_resolution: 1e-6,
-            substeps: 10,
-            seed: 1,
             target: 0.015,
         }
     }
@@ -256,14 +392,39 @@ impl RigConfig {
         toml::to_string(self).unwrap_or_default()
     }
 
-    /// True mover mass `m_m = m_mn + Δm`.
+    /// True mover mass `m_m = m_mn + Δm` of a simulated rig; on a real rig, whose truth
+    /// nobody knows, the nominal `m_mn`.
     pub fn true_mass(&self) -> f64 {
-        self.mass_nominal + self.truth.mass_deviation
+        self.mass_nominal + self.simulator.as_ref().map_or(0.0, |s| s.truth.mass_deviation)
     }
 
-    /// True force constant `kf = kf_n + Δkf`.
+    /// True force constant `kf = kf_n + Δkf` of a simulated rig; on a real rig the nominal
+    /// `kf_n`.
     pub fn true_kf(&self) -> f64 {
-        self.kf_nominal + self.truth.kf_deviation
+        self.kf_nominal + self.simulator.as_ref().map_or(0.0, |s| s.truth.kf_deviation)
+    }
+
+    /// Whether this describes a simulated rig (it has the simulator's section).
+    pub fn is_simulated(&self) -> bool {
+        self.simulator.is_some()
+    }
+
+    /// The simulator's section, or an error naming it and what needs it (`needs`: "`flexlab
+    /// rig`", "the in-process simulation") for a real rig's description.
+    pub fn simulator(&self, needs: &str) -> Result<&SimulatorConfig, ConfigError> {
+        self.simulator
+            .as_ref()
+            .ok_or_else(|| ConfigError::NotSimulated {
+                name: self.name.clone(),
+                needs: needs.to_string(),
+            })
+    }
+
+    /// The motor's magnet pitch (m): [`RigConfig::magnet_pitch`] when given, else a
+    /// simulated rig's `truth.ripple_pitch`; `None` for a real rig that does not state it.
+    pub fn pitch(&self) -> Option<f64> {
+        self.magnet_pitch
+            .or_else(|| self.simulator.as_ref().map(|s| s.truth.ripple_pitch))
     }
 
     /// Number of chain masses `n`.
@@ -322,7 +483,32 @@ impl RigConfig {
         c.real("ts", self.ts, ranges::TS);
         c.real("kf_nominal", self.kf_nominal, ranges::FORCE_CONSTANT);
         c.real("mass_nominal", self.mass_nominal, ranges::MASS);
-        let t = &self.truth;
+        self.chain.check("chain", c);
+        let corner = ranges::corner(self.ts);
+        c.real("g_dist", self.g_dist, corner);
+        c.real("g_reac", self.g_reac, corner);
+        c.real("g_f", self.g_f, corner);
+        c.real("current_limit", self.current_limit, ranges::CURRENT_LIMIT);
+        c.real(
+            "encoder_resolution",
+            self.encoder_resolution,
+            ranges::ENCODER_RESOLUTION,
+        );
+        c.real("target", self.target, ranges::POSITION);
+        if let Some(p) = self.magnet_pitch {
+            c.real("magnet_pitch", p, ranges::PITCH);
+        }
+        if let Some(sim) = &self.simulator {
+            self.check_simulator(sim, c);
+            if c.is_clean() {
+                self.check_integration(sim, c);
+            }
+        }
+    }
+
+    /// The simulator section's checks.
+    fn check_simulator(&self, sim: &SimulatorConfig, c: &mut Checker) {
+        let t = &sim.truth;
         if !t.mass_deviation.is_finite() {
             c.fail(format!(
                 "truth.mass_deviation = {} must be finite",
@@ -361,12 +547,6 @@ impl RigConfig {
         );
         c.real("truth.ripple_pitch", t.ripple_pitch, ranges::PITCH);
         c.real("truth.ripple_phase", t.ripple_phase, ranges::PHASE);
-        self.chain.check("chain", c);
-        let corner = ranges::corner(self.ts);
-        c.real("g_dist", self.g_dist, corner);
-        c.real("g_reac", self.g_reac, corner);
-        c.real("g_f", self.g_f, corner);
-        c.real("current_limit", self.current_limit, ranges::CURRENT_LIMIT);
         let noise_max = if ranges::CURRENT_LIMIT.contains(self.current_limit) {
             self.current_limit
         } else {
@@ -374,33 +554,24 @@ impl RigConfig {
         };
         c.real(
             "current_noise_rms",
-            self.current_noise_rms,
+            sim.current_noise_rms,
             crate::validate::Range::closed(0.0, noise_max, "A (up to current_limit)"),
-        );
-        c.real(
-            "encoder_resolution",
-            self.encoder_resolution,
-            ranges::ENCODER_RESOLUTION,
         );
         c.integer(
             "substeps",
-            u64::try_from(self.substeps).unwrap_or(u64::MAX),
+            u64::try_from(sim.substeps).unwrap_or(u64::MAX),
             10,
             1000,
             "RK4 sub-steps per sample",
         );
-        c.integer("seed", self.seed, 0, i64::MAX as u64, "");
-        c.real("target", self.target, ranges::POSITION);
-        if c.is_clean() {
-            self.check_integration(c);
-        }
+        c.integer("seed", sim.seed, 0, i64::MAX as u64, "");
     }
 
     /// The RK4 sub-step must resolve the fastest dynamics. For `λ²·M + λ·D + K` (with the
     /// Coulomb term's slope `F_c/v_c` as damping on the mover), every eigenvalue has
     /// `|λ| ≤ max(ρ(M⁻¹D), √ρ(M⁻¹K))`, each spectral radius bounded by its largest
     /// Gershgorin row sum; `|λ|·h ≤ 2.5` keeps `λ·h` inside RK4's stability region.
-    fn check_integration(&self, c: &mut Checker) {
+    fn check_integration(&self, sim: &SimulatorConfig, c: &mut Checker) {
         let n = self.chain.len();
         let masses: Vec<f64> = std::iter::once(self.true_mass())
             .chain(self.chain.masses.iter().copied())
@@ -419,13 +590,13 @@ impl RigConfig {
             let k = 2.0 * (k_left + link(&self.chain.stiffness, i));
             let mut d = 2.0 * (b_left + link(&self.chain.damping, i));
             if i == 0 {
-                d += self.truth.viscous + self.truth.coulomb / self.truth.coulomb_velocity;
+                d += sim.truth.viscous + sim.truth.coulomb / sim.truth.coulomb_velocity;
             }
             rho_k = rho_k.max(k / m);
             rho_d = rho_d.max(d / m);
         }
         let lambda = rho_d.max(rho_k.sqrt());
-        let h = self.ts / self.substeps as f64;
+        let h = self.ts / sim.substeps as f64;
         let reach = lambda * h;
         if reach.is_nan() || reach > 2.5 {
             let need = (lambda * self.ts / 2.5).ceil();
@@ -434,7 +605,7 @@ impl RigConfig {
                  from the chain's k/m, b/m and the Coulomb slope truth.coulomb / \
                  truth.coulomb_velocity) need Ts/substeps ≤ 2.5/|λ|, i.e. substeps ≥ {} at \
                  Ts = {} s",
-                self.substeps,
+                sim.substeps,
                 number(lambda),
                 number(need),
                 number(self.ts)
@@ -642,7 +813,7 @@ mod tests {
     fn every_problem_of_a_file_is_listed() {
         let mut cfg = RigConfig::lab();
         cfg.ts = 1e12;
-        cfg.truth.ripple_phase = f64::NAN;
+        cfg.simulator.as_mut().expect("simulated").truth.ripple_phase = f64::NAN;
         cfg.current_limit = 1e300;
         let err = cfg.validate("rig.toml").unwrap_err().to_string();
         for want in [
@@ -683,10 +854,13 @@ mod tests {
     #[test]
     fn a_seed_beyond_toml_integers_is_refused() {
         let mut cfg = RigConfig::lab();
-        cfg.seed = i64::MAX as u64;
+        fn seed(cfg: &mut RigConfig) -> &mut u64 {
+            &mut cfg.simulator.as_mut().expect("simulated").seed
+        }
+        *seed(&mut cfg) = i64::MAX as u64;
         cfg.validate("x").unwrap();
         assert!(RigConfig::from_toml(&cfg.to_toml(), "x").is_ok());
-        cfg.seed = u64::MAX;
+        *seed(&mut cfg) = u64::MAX;
         let err = cfg.validate("x").unwrap_err().to_string();
         assert!(err.contains("seed = 18446744073709551615"), "{err}");
     }
@@ -713,5 +887,74 @@ mod tests {
                 "{err}"
             );
         }
+    }
+
+    /// What a lab knows of a real rig: no simulator section.
+    pub(crate) const REAL_RIG: &str = r#"
+name = "bench"
+ts = 0.001
+kf_nominal = 4.3
+mass_nominal = 0.222
+g_dist = 50.0
+g_reac = 50.0
+g_f = 20.0
+current_limit = 2.0
+encoder_resolution = 1e-6
+target = 0.015
+magnet_pitch = 0.03
+
+[chain]
+masses = [0.15, 0.15, 0.15]
+stiffness = [250.0, 250.0, 250.0]
+damping = [0.2, 0.2, 0.2]
+"#;
+
+    #[test]
+    fn a_real_rig_needs_no_simulator_section() {
+        let cfg = RigConfig::from_toml(REAL_RIG, "real.toml").expect("a real rig reads");
+        assert!(!cfg.is_simulated() && cfg.simulator.is_none());
+        assert_eq!(cfg.true_mass(), cfg.mass_nominal, "no truth: the nominal");
+        assert_eq!(cfg.true_kf(), cfg.kf_nominal);
+        assert_eq!(cfg.pitch(), Some(0.03));
+        let err = cfg.simulator("`flexlab rig`").unwrap_err().to_string();
+        assert!(
+            err.contains("bench") && err.contains("[truth]") && err.contains("`flexlab rig`"),
+            "{err}"
+        );
+        // It prints without the simulator's keys and reads back the same.
+        let text = cfg.to_toml();
+        assert!(!text.contains("truth") && !text.contains("seed"), "{text}");
+        assert_eq!(RigConfig::from_toml(&text, "again").unwrap(), cfg);
+        // A simulated rig's pitch is its truth's.
+        assert_eq!(RigConfig::lab().pitch(), Some(0.03));
+        assert_eq!(RigConfig::lab().magnet_pitch, None);
+    }
+
+    #[test]
+    fn a_partial_simulator_section_is_refused_naming_what_lacks() {
+        let text = format!("{REAL_RIG}\n").replace("target = 0.015", "target = 0.015\nseed = 3");
+        let err = RigConfig::from_toml(&text, "half.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("half.toml")
+                && err.contains("has seed but not [truth], current_noise_rms, substeps"),
+            "{err}"
+        );
+        let bad = REAL_RIG.replace("magnet_pitch = 0.03", "magnet_pitch = 0.0");
+        let err = RigConfig::from_toml(&bad, "p.toml").unwrap_err().to_string();
+        assert!(err.contains("magnet_pitch = 0"), "{err}");
+    }
+
+    #[test]
+    fn the_presets_print_exactly_the_layout_recorded_files_hold() {
+        // The `flexlab.rig` metadata of every committed session has this layout: the
+        // simulator's fields flat, no new key. Older readers (which refuse unknown keys and
+        // need every simulator field) read what this build writes for a simulated rig.
+        let text = RigConfig::lab().to_toml();
+        for key in ["current_noise_rms = ", "substeps = ", "seed = ", "[truth]"] {
+            assert!(text.contains(key), "{key}: {text}");
+        }
+        assert!(!text.contains("magnet_pitch") && !text.contains("simulator"), "{text}");
     }
 }

@@ -24,7 +24,7 @@ pub mod validate;
 pub mod zoh;
 
 pub use chain::ChainModel;
-pub use config::{ActuatorTruth, ChainParams, ConfigError, RigConfig};
+pub use config::{ActuatorTruth, ChainParams, ConfigError, RigConfig, SimulatorConfig};
 pub use error::LinalgError;
 pub use expm::expm;
 pub use riccati::{

@@ -15,7 +15,7 @@
 //! `v_k = a_f·v_{k−1} + (1 − a_f)·(x_k − x_{k−1})/Ts` on the quantised actuator position.
 //! Same configuration, seed and commands → bit-identical frames.
 
-use flexlab_model::{ActuatorSample, ConfigError, RigConfig, SensorFrame};
+use flexlab_model::{ActuatorSample, ConfigError, RigConfig, SensorFrame, SimulatorConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -61,6 +61,8 @@ pub enum RigError {
 #[derive(Debug, Clone)]
 pub struct Rig {
     cfg: RigConfig,
+    /// The configuration's simulator section (a real rig's description has none).
+    sim: SimulatorConfig,
     opts: RigOptions,
     n: usize,
     mover_mass: f64,
@@ -83,16 +85,20 @@ pub struct Rig {
 }
 
 impl Rig {
-    /// A rig at rest at the origin.
+    /// A rig at rest at the origin. The configuration must be a simulated rig's (have its
+    /// simulator section: [`RigConfig::simulator`]).
     pub fn new(cfg: &RigConfig, opts: RigOptions) -> Result<Self, RigError> {
         cfg.validate(&cfg.name)?;
+        let sim = cfg.simulator("the simulated rig")?.clone();
         if !(opts.calibration_mass.is_finite() && opts.calibration_mass >= 0.0) {
             return Err(RigError::CalibrationMass(opts.calibration_mass));
         }
         let n = cfg.n();
         let dim = 2 * (n + 1);
+        let seed = sim.seed;
         let mut rig = Self {
             cfg: cfg.clone(),
+            sim,
             opts,
             n,
             mover_mass: cfg.true_mass() + opts.calibration_mass,
@@ -103,7 +109,7 @@ impl Rig {
             k3: vec![0.0; dim],
             k4: vec![0.0; dim],
             tmp: vec![0.0; dim],
-            rng: ChaCha8Rng::seed_from_u64(cfg.seed),
+            rng: ChaCha8Rng::seed_from_u64(seed),
             index: 0,
             ts_ns: (cfg.ts * 1e9).round() as u64,
             a_f: (-cfg.g_f * cfg.ts).exp(),
@@ -168,8 +174,8 @@ impl Rig {
         let c = if command.is_finite() { command } else { 0.0 };
         self.saturated = c.abs() > lim;
         self.held_current = c.clamp(-lim, lim);
-        let h = self.cfg.ts / self.cfg.substeps as f64;
-        for _ in 0..self.cfg.substeps {
+        let h = self.cfg.ts / self.sim.substeps as f64;
+        for _ in 0..self.sim.substeps {
             self.rk4(h);
         }
         self.index += 1;
@@ -190,7 +196,7 @@ impl Rig {
     }
 
     fn measure(&mut self) {
-        let noise = self.cfg.current_noise_rms * self.gaussian();
+        let noise = self.sim.current_noise_rms * self.gaussian();
         let x = self.quantise(self.state[0]);
         let ts = self.cfg.ts;
         if self.index > 0 {
@@ -214,6 +220,7 @@ impl Rig {
         let dim = self.state.len();
         let p = Params {
             cfg: &self.cfg,
+            truth: &self.sim.truth,
             opts: self.opts,
             n: self.n,
             mover_mass: self.mover_mass,
@@ -250,6 +257,7 @@ fn reaction(cfg: &RigConfig, opts: RigOptions, n: usize, s: &[f64]) -> f64 {
 
 struct Params<'a> {
     cfg: &'a RigConfig,
+    truth: &'a flexlab_model::ActuatorTruth,
     opts: RigOptions,
     n: usize,
     mover_mass: f64,
@@ -261,7 +269,7 @@ impl Params<'_> {
     fn deriv(&self, s: &[f64], ds: &mut [f64]) {
         let n = self.n;
         let p = n + 1;
-        let t = &self.cfg.truth;
+        let t = self.truth;
         let (x0, v0) = (s[0], s[p]);
         let fric = t.coulomb * (v0 / t.coulomb_velocity).tanh() + t.viscous * v0;
         let ripple = t.ripple_amplitude

@@ -2,11 +2,16 @@ use super::*;
 use flexlab_model::{ChainModel, RigConfig};
 use nalgebra::{DMatrix, DVector};
 
+fn sim(cfg: &mut RigConfig) -> &mut SimulatorConfig {
+    cfg.simulator.as_mut().expect("a simulated rig")
+}
+
 fn ideal(mut cfg: RigConfig) -> RigConfig {
-    cfg.truth.coulomb = 0.0;
-    cfg.truth.viscous = 0.0;
-    cfg.truth.ripple_amplitude = 0.0;
-    cfg.current_noise_rms = 0.0;
+    let s = sim(&mut cfg);
+    s.truth.coulomb = 0.0;
+    s.truth.viscous = 0.0;
+    s.truth.ripple_amplitude = 0.0;
+    s.current_noise_rms = 0.0;
     cfg
 }
 
@@ -16,7 +21,7 @@ fn same_seed_and_commands_give_bit_identical_frames() {
     let mut a = Rig::new(&cfg, RigOptions::default()).unwrap();
     let mut b = Rig::new(&cfg, RigOptions::default()).unwrap();
     let mut other_seed = cfg.clone();
-    other_seed.seed = 2;
+    sim(&mut other_seed).seed = 2;
     let mut c = Rig::new(&other_seed, RigOptions::default()).unwrap();
     let mut differs = false;
     for k in 0..2000 {
@@ -114,7 +119,7 @@ fn current_noise_has_the_configured_rms() {
     }
     let rms = (sum2 / n as f64).sqrt();
     assert!(
-        (rms / cfg.current_noise_rms - 1.0).abs() < 0.03,
+        (rms / cfg.simulator.as_ref().expect("simulated").current_noise_rms - 1.0).abs() < 0.03,
         "rms {rms}"
     );
 }
@@ -166,6 +171,14 @@ fn unloaded_actuator_accelerates_as_a_rigid_mass_and_the_chain_stays_put() {
 fn invalid_options_are_errors_not_panics() {
     assert!(Rig::new(&RigConfig::lab(), RigOptions::unloaded(-1.0)).is_err());
     let mut cfg = RigConfig::lab();
-    cfg.substeps = 3;
+    sim(&mut cfg).substeps = 3;
     assert!(Rig::new(&cfg, RigOptions::default()).is_err());
+}
+
+#[test]
+fn a_real_rig_description_is_refused_naming_the_simulator_section() {
+    let mut cfg = RigConfig::lab();
+    cfg.simulator = None;
+    let err = Rig::new(&cfg, RigOptions::default()).unwrap_err().to_string();
+    assert!(err.contains("no simulator section ([truth]"), "{err}");
 }
