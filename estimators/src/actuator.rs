@@ -45,9 +45,18 @@ impl ActuatorParams {
     }
 
     /// A simulated rig's true actuator written as identified parameters (ground truth for
-    /// tests and design checks): `A·sin(θ + φ) = A·cos φ·sin θ + A·sin φ·cos θ`.
+    /// tests and design checks): `A·sin(θ + φ) = A·cos φ·sin θ + A·sin φ·cos θ`. A real
+    /// rig's description has no truth: its nominal actuator (no friction, no cogging; the
+    /// stated magnet pitch, or [`NO_PITCH`] where none is stated and none is needed).
     pub fn from_rig_truth(cfg: &flexlab_model::RigConfig) -> Self {
-        let t = &cfg.truth;
+        let Some(sim) = &cfg.simulator else {
+            return Self::nominal(
+                cfg.mass_nominal,
+                cfg.kf_nominal,
+                cfg.magnet_pitch.unwrap_or(NO_PITCH),
+            );
+        };
+        let t = &sim.truth;
         ActuatorParams {
             mass: cfg.true_mass(),
             kf: cfg.true_kf(),
@@ -93,6 +102,10 @@ pub fn smoothed_sign(v: f64, sign_velocity: f64) -> f64 {
     let s = v / sign_velocity;
     s / (1.0 + s * s).sqrt()
 }
+
+/// The pitch (m) of a nominal actuator whose rig states none: any finite value will do,
+/// its cogging coefficients are zero.
+pub const NO_PITCH: f64 = 1.0;
 
 /// Default Coulomb smoothing velocity (m/s).
 pub const DEFAULT_SIGN_VELOCITY: f64 = 2e-3;

@@ -84,13 +84,16 @@ pub struct ActuatorIdConfig {
 }
 
 impl ActuatorIdConfig {
-    /// Settings for a rig's filters and pitch.
+    /// Settings for a rig's filters and pitch ([`RigConfig::pitch`]; NaN, which no
+    /// regression accepts, when the rig states none: set [`ActuatorIdConfig::pitch`]).
+    ///
+    /// [`RigConfig::pitch`]: flexlab_model::RigConfig::pitch
     pub fn for_rig(cfg: &flexlab_model::RigConfig) -> Self {
         Self {
             ts: cfg.ts,
             g_f: cfg.g_f,
             g: cfg.g_dist,
-            pitch: cfg.truth.ripple_pitch,
+            pitch: cfg.pitch().unwrap_or(f64::NAN),
             sign_velocity: DEFAULT_SIGN_VELOCITY,
             warmup: 200,
         }

@@ -12,6 +12,7 @@
 //! | [`chain_id`] | the paper's rigid-manoeuvre chain estimate and the output-error fit (§6) |
 //! | [`state_observer`] | action–reaction state observers `arso`, `encoder`, `arso-exact` (§7) |
 //! | [`turns`] | bit-reproducible `sin`/`cos` of an angle in turns, the cogging basis (§4) |
+//! | [`velocity`] | the drive's velocity estimate from the encoder position, for sessions without it (§2) |
 
 pub mod actuator;
 pub mod actuator_id;
@@ -21,7 +22,9 @@ pub mod filters;
 pub mod rfob;
 pub mod state_observer;
 pub mod turns;
+pub mod velocity;
 
 pub use actuator::ActuatorParams;
 pub use dob::DisturbanceObserver;
 pub use rfob::ReactionForceObserver;
+pub use velocity::VelocityEstimate;

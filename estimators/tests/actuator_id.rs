@@ -83,7 +83,7 @@ fn two_runs_identify_mass_and_force_constant_within_a_tenth_of_a_percent() {
     assert!(em.abs() < 1e-3, "mass error {em}");
     assert!(ek.abs() < 1e-3, "kf error {ek}");
     // The friction and cogging levels come out in the right range too.
-    let t = &cfg.truth;
+    let t = &cfg.simulator.as_ref().expect("simulated").truth;
     let amp = id.params.cogging_sin.hypot(id.params.cogging_cos);
     assert!(
         (amp / t.ripple_amplitude - 1.0).abs() < 0.2,

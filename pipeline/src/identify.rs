@@ -84,7 +84,8 @@ pub struct Identification {
 }
 
 /// Identify actuator and chain from the runs. `nominal` supplies the nominal actuator, the
-/// chain masses, the filter corners and the magnet pitch; its `truth` is never read.
+/// chain masses, the filter corners and the magnet pitch ([`RigConfig::pitch`]); a
+/// simulated rig's truth is never read (only its `ripple_pitch` when no `magnet_pitch` is given).
 pub fn identify<'a>(
     nominal: &RigConfig,
     runs: &[RunRecord<'a>],
@@ -103,7 +104,13 @@ pub fn identify<'a>(
         }
     }
     let mut id_cfg = ActuatorIdConfig::for_rig(nominal);
-    id_cfg.pitch = nominal.truth.ripple_pitch;
+    id_cfg.pitch = nominal.pitch().ok_or_else(|| {
+        IdentifyError::Undetermined(format!(
+            "rig `{}` states no magnet pitch: the cogging regressors (docs/method.md §4) need \
+             the motor's `magnet_pitch` (m, from its data sheet) in the rig file",
+            nominal.name
+        ))
+    })?;
     let mut notes = Vec::new();
     let plain = act.iter().find(|r| r.calibration_mass == 0.0);
     let loaded = act.iter().find(|r| r.calibration_mass > 0.0);

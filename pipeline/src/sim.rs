@@ -181,7 +181,10 @@ pub fn identify_actuator(cfg: &RigConfig) -> Result<ActuatorReport, SimError> {
     let id_cfg = ActuatorIdConfig::for_rig(cfg);
     let ratios = identify_ratios(&actuator_run(&a), &id_cfg)?;
     let id = identify_two_runs(&actuator_run(&a), &actuator_run(&b), &id_cfg)?;
-    let t = &cfg.truth;
+    let t = &cfg
+        .simulator("the in-process simulation")
+        .map_err(|e| SimError::Rig(e.into()))?
+        .truth;
     let p = id.params;
     let s = id.sigma;
     let two_runs = vec![
@@ -301,6 +304,8 @@ fn check(name: &str, value: f64, target: &str, pass: bool) -> Check {
 
 /// Run the whole method on the simulated rig.
 pub fn run_sim(cfg: &RigConfig) -> Result<SimReport, SimError> {
+    cfg.simulator("the in-process simulation (`flexlab sim`)")
+        .map_err(|e| SimError::Rig(e.into()))?;
     let actuator = identify_actuator(cfg)?;
     let rigid = run_experiment(cfg, &Experiment::RigidMove)?;
     let excite = run_experiment(cfg, &Experiment::Excite)?;

@@ -22,8 +22,8 @@ pub mod writer;
 
 pub use gaps::{ChannelGaps, GapTracker, IndexRange, Observation, SegmentGaps};
 pub use reader::{
-    read_session, ChannelInfo, Location, MessageView, ReadError, RecordedMessage, Session,
-    SessionReader,
+    read_session, AnyMessage, ChannelInfo, ForeignChannel, ForeignView, Location, MessageView,
+    ReadError, RecordedMessage, Session, SessionReader,
 };
 pub use recover::{recover, RecoverError, RecoveredChannel, RecoveryReport};
 pub use writer::{

@@ -12,6 +12,14 @@
 //! file can make the reader panic or allocate more than the file's size (plus one chunk's
 //! declared size, capped at [`MAX_CHUNK_BYTES`]).
 //!
+//! Foreign content is not damage either. A channel that is not flexlab's — another schema
+//! or encoding (a ROS 2 bag's `ros2msg`/`cdr`, a JSON annotation channel), no schema at
+//! all (schema id 0), or a key outside `flexlab/<rig-id>/…` — is listed
+//! ([`SessionReader::foreign_channels`], with why it is foreign and how many messages it
+//! holds) and its messages are skipped: [`SessionReader::next_view`] and the iterator
+//! yield flexlab's messages only. [`SessionReader::next_any`] yields the foreign ones too,
+//! for a tool that copies a file whole (`recover`).
+//!
 //! The metadata records a front-to-back reader has met so far are
 //! [`SessionReader::metadata`]; [`SessionReader::all_metadata`] finds every one in the file
 //! wherever it is (after the first data message, too), from the summary's metadata index
@@ -176,6 +184,58 @@ pub struct ChannelInfo {
     pub metadata: BTreeMap<String, String>,
 }
 
+/// A channel of the file that is not flexlab's (module docs): listed, its messages counted
+/// and skipped.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct ForeignChannel {
+    /// MCAP channel id.
+    pub id: u16,
+    /// The channel's topic (key).
+    pub topic: String,
+    /// MCAP schema id (0: the channel has no schema).
+    pub schema_id: u16,
+    /// Schema name (empty without a schema).
+    pub schema: String,
+    /// Schema encoding (`ros2msg`, `jsonschema`, …; empty without a schema).
+    pub schema_encoding: String,
+    /// Message encoding (`cdr`, `json`, …).
+    pub message_encoding: String,
+    /// Channel metadata.
+    pub metadata: BTreeMap<String, String>,
+    /// Why flexlab does not read it.
+    pub why: String,
+    /// Messages on it read so far.
+    pub messages: u64,
+    /// The schema's bytes (empty without a schema), so that a copy can keep the channel.
+    #[serde(skip)]
+    pub schema_data: Vec<u8>,
+}
+
+/// One message of a foreign channel, lent by [`SessionReader::next_any`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ForeignView<'a> {
+    pub channel: &'a ForeignChannel,
+    /// MCAP sequence.
+    pub sequence: u32,
+    /// MCAP `publish_time` (ns).
+    pub publish_time_ns: u64,
+    /// MCAP `log_time` (ns).
+    pub log_time_ns: u64,
+    /// The payload, as written.
+    pub payload: &'a [u8],
+    /// Message number in the file (0-based, file order).
+    pub number: u64,
+}
+
+/// A message of either kind, lent by [`SessionReader::next_any`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum AnyMessage<'a> {
+    /// On a flexlab channel.
+    Flexlab(MessageView<'a>),
+    /// On a foreign channel.
+    Foreign(ForeignView<'a>),
+}
+
 /// One message as recorded.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RecordedMessage {
@@ -266,8 +326,10 @@ impl MessageView<'_> {
 /// A validated message of the current buffer (offsets into it).
 #[derive(Debug, Clone, Copy)]
 struct ViewMeta {
-    /// Index into `channel_order`.
+    /// Index into `channel_order` (into `foreign` when `foreign`).
     channel: usize,
+    /// On a foreign channel (lent by `next_any` only).
+    foreign: bool,
     sequence: u32,
     index: u64,
     time_ns: u64,
@@ -282,6 +344,7 @@ struct ViewMeta {
 struct SchemaInfo {
     name: String,
     encoding: String,
+    data: Vec<u8>,
 }
 
 /// Everything but the sans-io reader (so both can be borrowed at once).
@@ -304,6 +367,12 @@ struct State {
     metadata: Vec<Metadata>,
     /// Channel id → index into `channel_order` (the per-message lookup).
     by_id: Vec<Option<usize>>,
+    /// Channels that are not flexlab's, and channel id → index into it.
+    foreign: Vec<ForeignChannel>,
+    foreign_by_id: HashMap<u16, usize>,
+    foreign_messages: u64,
+    /// Lend foreign messages too (`next_any`); otherwise they are only counted.
+    keep_foreign: bool,
     /// The decompressed records of the current chunk (or a copied top-level message),
     /// reused from chunk to chunk.
     buf: Vec<u8>,
@@ -377,6 +446,10 @@ impl<R: Read + Seek> SessionReader<R> {
                 channel_order: Vec::new(),
                 metadata: Vec::new(),
                 by_id: Vec::new(),
+                foreign: Vec::new(),
+                foreign_by_id: HashMap::new(),
+                foreign_messages: 0,
+                keep_foreign: false,
                 buf: Vec::new(),
                 views: Vec::new(),
                 next: 0,
@@ -395,6 +468,25 @@ impl<R: Read + Seek> SessionReader<R> {
     pub fn skip_damaged_chunks(mut self, skip: bool) -> Self {
         self.st.skip_damaged_chunks = skip;
         self
+    }
+
+    /// Lend the messages of foreign channels as well, through
+    /// [`SessionReader::next_any`] (they are counted either way; [`SessionReader::next_view`]
+    /// and the iterator never yield them).
+    pub fn keep_foreign(mut self, keep: bool) -> Self {
+        self.st.keep_foreign = keep;
+        self
+    }
+
+    /// The channels met so far that are not flexlab's (module docs), each with why and how
+    /// many messages were skipped on it.
+    pub fn foreign_channels(&self) -> &[ForeignChannel] {
+        &self.st.foreign
+    }
+
+    /// Messages on foreign channels read (and skipped) so far.
+    pub fn foreign_message_count(&self) -> u64 {
+        self.st.foreign_messages
     }
 
     /// Chunks skipped as damaged.
@@ -716,6 +808,26 @@ impl<R: Read + Seek> SessionReader<R> {
     /// on every message).
     #[inline]
     pub fn next_view(&mut self) -> Option<Result<MessageView<'_>, ReadError>> {
+        loop {
+            match self.fill()? {
+                Ok(()) => {}
+                Err(e) => return Some(Err(e)),
+            }
+            if !self.st.views[self.st.next].foreign {
+                break;
+            }
+            // A foreign message (lent by `next_any` only).
+            self.st.next += 1;
+        }
+        let st = &mut self.st;
+        let m = st.views[st.next];
+        st.next += 1;
+        st.view(&m).map(Ok)
+    }
+
+    /// The next message of any channel, flexlab's or foreign (lent only when
+    /// [`SessionReader::keep_foreign`] is on); `None` at the end.
+    pub fn next_any(&mut self) -> Option<Result<AnyMessage<'_>, ReadError>> {
         match self.fill()? {
             Ok(()) => {}
             Err(e) => return Some(Err(e)),
@@ -723,19 +835,17 @@ impl<R: Read + Seek> SessionReader<R> {
         let st = &mut self.st;
         let m = st.views[st.next];
         st.next += 1;
-        let channel = st.channel_order.get(m.channel)?;
-        let payload = st.buf.get(m.start..m.end)?;
-        let body = st.buf.get(m.body..m.end)?;
-        Some(Ok(MessageView {
-            channel,
+        if !m.foreign {
+            return st.view(&m).map(|v| Ok(AnyMessage::Flexlab(v)));
+        }
+        Some(Ok(AnyMessage::Foreign(ForeignView {
+            channel: st.foreign.get(m.channel)?,
             sequence: m.sequence,
-            index: m.index,
-            time_ns: m.time_ns,
+            publish_time_ns: m.time_ns,
             log_time_ns: m.log_time_ns,
-            payload,
-            body,
+            payload: st.buf.get(m.start..m.end)?,
             number: m.number,
-        }))
+        })))
     }
 }
 
@@ -791,6 +901,36 @@ fn opcode_name(op: u8) -> String {
 }
 
 impl State {
+    /// The view of a validated flexlab message of the buffer.
+    #[inline]
+    fn view(&self, m: &ViewMeta) -> Option<MessageView<'_>> {
+        Some(MessageView {
+            channel: self.channel_order.get(m.channel)?,
+            sequence: m.sequence,
+            index: m.index,
+            time_ns: m.time_ns,
+            log_time_ns: m.log_time_ns,
+            payload: self.buf.get(m.start..m.end)?,
+            body: self.buf.get(m.body..m.end)?,
+            number: m.number,
+        })
+    }
+
+    /// Keep a validated message: a flexlab one always, a foreign one when lent too.
+    #[inline]
+    fn keep(&mut self, m: ViewMeta) {
+        if m.foreign {
+            if let Some(c) = self.foreign.get_mut(m.channel) {
+                c.messages = c.messages.saturating_add(1);
+            }
+            self.foreign_messages = self.foreign_messages.saturating_add(1);
+            if !self.keep_foreign {
+                return;
+            }
+        }
+        self.views.push(m);
+    }
+
     /// Where in `channel_order` the channel registered under `id` is.
     fn slot(&self, id: u16) -> Option<usize> {
         self.by_id.get(usize::from(id)).copied().flatten()
@@ -900,7 +1040,7 @@ impl State {
                     || loc.clone(),
                     number,
                 ) {
-                    Ok(m) => self.views.push(m),
+                    Ok(m) => self.keep(m),
                     Err(e) => self.skip_bad(e),
                 }
             }
@@ -911,10 +1051,11 @@ impl State {
 
     fn register(&mut self, record: Record<'_>, loc: &Location) -> Result<(), ReadError> {
         match record {
-            Record::Schema { header, .. } => {
+            Record::Schema { header, data } => {
                 let info = SchemaInfo {
                     name: header.name,
                     encoding: header.encoding,
+                    data: data.into_owned(),
                 };
                 if let Some(old) = self.schemas.get(&header.id) {
                     if old.name != info.name || old.encoding != info.encoding {
@@ -933,7 +1074,7 @@ impl State {
                 };
                 let (schema, encoding) = match self.schemas.get(&ch.schema_id) {
                     Some(s) => (s.name.clone(), s.encoding.clone()),
-                    None => (format!("(schema id {})", ch.schema_id), String::new()),
+                    None => (String::new(), String::new()),
                 };
                 let topic = Topic::from_schema_name(&schema);
                 let keyed = Topic::from_key(&ch.topic);
@@ -942,17 +1083,46 @@ impl State {
                     && topic.is_some()
                     && keyed.map(|(_, t)| t) == topic;
                 let (Some(topic), Some((rig_id, _)), true) = (topic, keyed, ok) else {
-                    return Err(ReadError::UnknownSchema {
-                        file: self.file.clone(),
-                        location: Box::new(location),
+                    let why = if ch.schema_id == 0 {
+                        "no schema (schema id 0)".to_string()
+                    } else if !self.schemas.contains_key(&ch.schema_id) {
+                        format!("schema id {} is not defined in the file", ch.schema_id)
+                    } else if encoding != ENCODING || ch.message_encoding != ENCODING {
+                        format!(
+                            "schema `{schema}` is `{encoding}`, messages `{}`: flexlab reads \
+                             `{ENCODING}`",
+                            ch.message_encoding
+                        )
+                    } else if topic.is_none() {
+                        format!("schema `{schema}` is not one of flexlab's")
+                    } else {
+                        format!(
+                            "key `{}` is not flexlab/<rig-id>/… with schema `{schema}`'s topic",
+                            ch.topic
+                        )
+                    };
+                    let data = self
+                        .schemas
+                        .get(&ch.schema_id)
+                        .map(|s| s.data.clone())
+                        .unwrap_or_default();
+                    let info = ForeignChannel {
+                        id: ch.id,
+                        topic: ch.topic.clone(),
+                        schema_id: ch.schema_id,
                         schema,
-                        encoding: if encoding == ch.message_encoding {
-                            encoding
-                        } else {
-                            format!("{encoding}, messages {}", ch.message_encoding)
-                        },
-                    });
+                        schema_encoding: encoding,
+                        message_encoding: ch.message_encoding.clone(),
+                        metadata: ch.metadata.clone(),
+                        why,
+                        messages: 0,
+                        schema_data: data,
+                    };
+                    return self.register_foreign(info, location);
                 };
+                if self.foreign_by_id.contains_key(&ch.id) {
+                    return Err(self.corrupt(location, format!("channel id {} redefined", ch.id)));
+                }
                 let info = Arc::new(ChannelInfo {
                     id: ch.id,
                     key: ch.topic.clone(),
@@ -981,6 +1151,26 @@ impl State {
         Ok(())
     }
 
+    /// Register a foreign channel (the same definition again is no change).
+    fn register_foreign(&mut self, info: ForeignChannel, location: Location) -> Result<(), ReadError> {
+        if self.slot(info.id).is_some() {
+            return Err(self.corrupt(location, format!("channel id {} redefined", info.id)));
+        }
+        if let Some(&i) = self.foreign_by_id.get(&info.id) {
+            let old = &self.foreign[i];
+            if old.topic != info.topic
+                || old.schema_id != info.schema_id
+                || old.message_encoding != info.message_encoding
+            {
+                return Err(self.corrupt(location, format!("channel id {} redefined", info.id)));
+            }
+            return Ok(());
+        }
+        self.foreign_by_id.insert(info.id, self.foreign.len());
+        self.foreign.push(info);
+        Ok(())
+    }
+
     /// Validate one message whose payload is `buf[span.0..span.1]`.
     fn message(
         &self,
@@ -990,6 +1180,20 @@ impl State {
         number: u64,
     ) -> Result<ViewMeta, ReadError> {
         let Some(channel) = self.slot(header.channel_id) else {
+            if let Some(&i) = self.foreign_by_id.get(&header.channel_id) {
+                return Ok(ViewMeta {
+                    channel: i,
+                    foreign: true,
+                    sequence: header.sequence,
+                    index: 0,
+                    time_ns: header.publish_time,
+                    log_time_ns: header.log_time,
+                    start: span.0,
+                    body: span.0,
+                    end: span.1,
+                    number,
+                });
+            }
             return Err(ReadError::UnknownChannel {
                 file: self.file.clone(),
                 location: Box::new(Location {
@@ -1012,6 +1216,7 @@ impl State {
         })?;
         Ok(ViewMeta {
             channel,
+            foreign: false,
             sequence: header.sequence,
             index: stamp.index,
             time_ns: header.publish_time,
@@ -1029,14 +1234,20 @@ impl State {
         self.views.clear();
         self.next = 0;
         let (bad_kept, bad_count) = (self.bad.len(), self.bad_count);
+        let foreign: Vec<u64> = self.foreign.iter().map(|c| c.messages).collect();
+        let foreign_count = self.foreign_messages;
         let mut chunk_messages = 0u64;
         let result = self.load_chunk_inner(data, loc, &mut chunk_messages);
         if result.is_err() {
             // A damaged chunk is reported as a whole: nothing of it is lent, and the bad
-            // messages found in it before the damage are not counted twice.
+            // (or foreign) messages found in it before the damage are not counted twice.
             self.views.clear();
             self.bad.truncate(bad_kept);
             self.bad_count = bad_count;
+            for (c, n) in self.foreign.iter_mut().zip(foreign) {
+                c.messages = n;
+            }
+            self.foreign_messages = foreign_count;
         } else {
             self.messages = self.messages.saturating_add(chunk_messages);
         }
@@ -1164,7 +1375,7 @@ impl State {
                     )),
                 };
                 match m {
-                    Ok(m) => self.views.push(m),
+                    Ok(m) => self.keep(m),
                     Err(e) => self.skip_bad(e),
                 }
             } else if opcode == op::SCHEMA || opcode == op::CHANNEL {
@@ -1282,6 +1493,9 @@ pub struct Session {
     /// naming its channel and place), and how many there were.
     pub skipped: Vec<String>,
     pub skipped_count: u64,
+    /// Channels that are not flexlab's, with their message counts (their messages are not
+    /// in [`Session::messages`]).
+    pub foreign: Vec<ForeignChannel>,
 }
 
 impl Session {
@@ -1367,5 +1581,6 @@ pub fn read_session(path: impl AsRef<Path>) -> Result<Session, ReadError> {
         chunks: reader.st.chunks,
         skipped: reader.st.bad.iter().map(|e| e.to_string()).collect(),
         skipped_count: reader.st.bad_count,
+        foreign: reader.st.foreign,
     })
 }

@@ -1,5 +1,10 @@
 //! `recover`: rebuild a complete MCAP from a file without summary (the recorder was killed)
 //! or with a damaged tail or chunk.
+//!
+//! Every record that reads is kept, a foreign channel's too (another schema or encoding,
+//! no schema: [`crate::reader`]'s module docs): its schema, channel and messages are copied
+//! as they are and listed in [`RecoveryReport::foreign`]. Only what does not read — a torn
+//! record at the end, a damaged chunk — is lost.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -8,7 +13,7 @@ use flexlab_schemas::{SessionEvent, Topic};
 use prost::Message;
 use serde::{Deserialize, Serialize};
 
-use crate::reader::{ReadError, SessionReader};
+use crate::reader::{AnyMessage, ForeignChannel, ReadError, SessionReader};
 use crate::writer::{metadata, SessionInfo, SessionSummary, SessionWriter, WriteError};
 
 /// Errors of [`recover`].
@@ -64,14 +69,18 @@ pub struct RecoveryReport {
     pub chunks_read: u64,
     /// Per channel, in file order.
     pub channels: Vec<RecoveredChannel>,
+    /// Channels that are not flexlab's, copied as they were (`messages`: how many).
+    #[serde(default)]
+    pub foreign: Vec<ForeignChannel>,
     /// The rebuilt file (its gaps are the kept messages' sample-index accounting).
     pub output_summary: SessionSummary,
 }
 
 impl RecoveryReport {
-    /// Messages kept over all channels.
+    /// Messages kept over all channels, foreign ones included.
     pub fn messages(&self) -> u64 {
-        self.channels.iter().map(|c| c.messages).sum()
+        self.channels.iter().map(|c| c.messages).sum::<u64>()
+            + self.foreign.iter().map(|c| c.messages).sum::<u64>()
     }
 }
 
@@ -98,14 +107,17 @@ pub fn recover(
             source,
         })?
         .len();
-    let mut reader = SessionReader::open(input)?.skip_damaged_chunks(true);
+    let mut reader = SessionReader::open(input)?
+        .skip_damaged_chunks(true)
+        .keep_foreign(true);
     let mut writer: Option<SessionWriter> = None;
     let mut copied_meta = 0usize;
     let mut channels: Vec<RecoveredChannel> = Vec::new();
     let mut stopped_by = None;
+    let mut foreign_payload = Vec::new();
 
     loop {
-        let m = match reader.next() {
+        let m = match reader.next_any() {
             None => break,
             Some(Err(e)) => {
                 // A file that does not even start right is not recoverable.
@@ -115,7 +127,19 @@ pub fn recover(
                 stopped_by = Some(e.to_string());
                 break;
             }
-            Some(Ok(m)) => m,
+            Some(Ok(AnyMessage::Foreign(f))) => {
+                let (id, sequence, log, publish) =
+                    (f.channel.id, f.sequence, f.log_time_ns, f.publish_time_ns);
+                foreign_payload.clear();
+                foreign_payload.extend_from_slice(f.payload);
+                let w = ensure_writer(&mut writer, &reader, output)?;
+                copy_metadata(w, &reader, &mut copied_meta)?;
+                if let Some(channel) = reader.foreign_channels().iter().find(|c| c.id == id) {
+                    w.write_foreign(channel, sequence, log, publish, &foreign_payload)?;
+                }
+                continue;
+            }
+            Some(Ok(AnyMessage::Flexlab(m))) => m.to_owned(),
         };
         let w = ensure_writer(&mut writer, &reader, output)?;
         // Metadata read so far goes out before the messages that follow it.
@@ -208,6 +232,7 @@ pub fn recover(
         input_had_summary,
         chunks_read: reader.chunks(),
         channels,
+        foreign: reader.foreign_channels().to_vec(),
         output_summary,
     })
 }

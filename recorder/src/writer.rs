@@ -405,6 +405,8 @@ pub struct SessionWriter<W: Write + Seek = BufWriter<File>> {
     rig_revision: u64,
     quarantine: BTreeMap<(String, String), u64>,
     quarantine_examples: Vec<String>,
+    /// Foreign channels copied by recovery: the source's channel id → this file's.
+    foreign_ids: BTreeMap<u16, u16>,
 }
 
 impl SessionWriter<BufWriter<File>> {
@@ -460,6 +462,7 @@ impl<W: Write + Seek> SessionWriter<W> {
             rig_revision: 0,
             quarantine: BTreeMap::new(),
             quarantine_examples: Vec::new(),
+            foreign_ids: BTreeMap::new(),
         };
         if let Some(rig) = &info.rig_id {
             validate_rig_id(rig).map_err(|source| WriteError::RigId {
@@ -694,6 +697,64 @@ impl<W: Write + Seek> SessionWriter<W> {
         ch.messages = ch.messages.saturating_add(1);
         ch.payload_bytes = ch.payload_bytes.saturating_add(payload.len() as u64);
         ch.gaps.observe(index);
+        let r = self.mcap.write_to_known_channel(&header, payload);
+        r.map_err(|e| self.mcap_err(e))?;
+        self.messages += 1;
+        self.chunk.used = true;
+        self.chunk.bytes += rec;
+        self.chunk.first_log_time.get_or_insert(log_time_ns);
+        self.log_time_range = Some(match self.log_time_range {
+            None => (log_time_ns, log_time_ns),
+            Some((a, b)) => (a.min(log_time_ns), b.max(log_time_ns)),
+        });
+        Ok(())
+    }
+
+    /// Write one message of a channel that is not flexlab's (recovery keeps them; an
+    /// importer may keep a source's own channels): the channel (and its schema, unless
+    /// `schema_id` is 0) is defined on its first message under `channel.id`, with its own
+    /// topic, encodings and metadata; the message keeps its times and sequence. Not counted
+    /// in the gap accounting or the per-channel summary, which are flexlab's channels'.
+    pub fn write_foreign(
+        &mut self,
+        channel: &crate::reader::ForeignChannel,
+        sequence: u32,
+        log_time_ns: u64,
+        publish_time_ns: u64,
+        payload: &[u8],
+    ) -> Result<(), WriteError> {
+        let id = match self.foreign_ids.get(&channel.id) {
+            Some(&id) => id,
+            None => {
+                let schema_id = if channel.schema_id == 0 {
+                    0
+                } else {
+                    let r = self.mcap.add_schema(
+                        &channel.schema,
+                        &channel.schema_encoding,
+                        &channel.schema_data,
+                    );
+                    r.map_err(|e| self.mcap_err(e))?
+                };
+                let r = self.mcap.add_channel(
+                    schema_id,
+                    &channel.topic,
+                    &channel.message_encoding,
+                    &channel.metadata,
+                );
+                let id = r.map_err(|e| self.mcap_err(e))?;
+                self.foreign_ids.insert(channel.id, id);
+                id
+            }
+        };
+        let rec = message_record_len(payload.len());
+        self.make_room(rec)?;
+        let header = mcap::records::MessageHeader {
+            channel_id: id,
+            sequence,
+            log_time: log_time_ns,
+            publish_time: publish_time_ns,
+        };
         let r = self.mcap.write_to_known_channel(&header, payload);
         r.map_err(|e| self.mcap_err(e))?;
         self.messages += 1;

@@ -497,7 +497,7 @@ fn bad_payload_names_channel_and_message() {
 }
 
 #[test]
-fn unknown_schema_is_a_clear_error() {
+fn a_flexlab_key_with_another_schema_is_a_foreign_channel() {
     let dir = TempDir::new("schema");
     let path = dir.path("foreign.mcap");
     {
@@ -523,26 +523,23 @@ fn unknown_schema_is_a_clear_error() {
         w.write_to_known_channel(&h, b"{}").expect("message");
         w.finish().expect("finish");
     }
-    let err = read_session(&path).expect_err("unknown schema");
-    let msg = err.to_string();
-    assert!(matches!(err, ReadError::UnknownSchema { .. }), "{msg}");
-    assert!(
-        msg.contains("foo.Bar") && msg.contains("jsonschema"),
-        "{msg}"
-    );
-    assert!(
-        msg.contains("channel flexlab/lab1/actuator/current"),
-        "{msg}"
-    );
-    assert!(msg.contains(&path.display().to_string()), "{msg}");
-    // Recovery cannot make it a flexlab session either, and says why.
+    // Not damage: the channel is listed as foreign, with what it is and why, its message
+    // counted and skipped.
+    let s = read_session(&path).expect("a foreign channel is no error");
+    assert!(s.messages.is_empty() && s.finished);
+    assert_eq!(s.foreign.len(), 1, "{:?}", s.foreign);
+    let f = &s.foreign[0];
+    assert_eq!(f.topic, "flexlab/lab1/actuator/current");
+    assert_eq!((f.schema.as_str(), f.schema_encoding.as_str()), ("foo.Bar", "jsonschema"));
+    assert_eq!(f.messages, 1);
+    assert!(f.why.contains("jsonschema") && f.why.contains("protobuf"), "{}", f.why);
+    // Recovery keeps it as it was.
     let report = recover(&path, dir.path("out.mcap")).expect("recover runs");
-    assert_eq!(report.messages(), 0);
-    assert!(report
-        .stopped_by
-        .as_deref()
-        .unwrap_or("")
-        .contains("foo.Bar"));
+    assert_eq!(report.messages(), 1);
+    assert!(report.stopped_by.is_none(), "{:?}", report.stopped_by);
+    let back = read_session(dir.path("out.mcap")).expect("recovered");
+    assert_eq!(back.foreign.len(), 1);
+    assert_eq!(back.foreign[0].messages, 1);
 }
 
 #[test]
