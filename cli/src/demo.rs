@@ -188,6 +188,7 @@ fn pct_error(value: f64, truth: f64) -> f64 {
 pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
     let t0 = Instant::now();
     let cfg = cmd.rig.load()?;
+    cfg.simulator("`flexlab demo`")?;
     let out = cmd.out.clone();
     let sessions = out.join("sessions");
     let replays = out.join("replay");

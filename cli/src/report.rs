@@ -227,7 +227,7 @@ pub fn draw_figures(
     // Actuator identification fit, on the calibration-mass run.
     let cal = read_run(&sessions.join("actuator-cal.mcap"))?;
     let mut id_cfg = ActuatorIdConfig::for_rig(&cal.rig);
-    id_cfg.pitch = cal.rig.truth.ripple_pitch;
+    id_cfg.pitch = cal.rig.pitch().unwrap_or(f64::NAN);
     let cal_mass = cal.parameters["calibration_mass"].as_f64().unwrap_or(0.0);
     let sides = equation_sides(
         &ActuatorRun {

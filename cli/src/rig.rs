@@ -119,8 +119,9 @@ fn parse_watchdog(s: &str) -> Result<Watchdog, String> {
 
 pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
     let mut cfg = args.rig.load()?;
-    if let Some(seed) = args.seed {
-        cfg.seed = seed;
+    cfg.simulator("`flexlab rig`")?;
+    if let (Some(seed), Some(sim)) = (args.seed, cfg.simulator.as_mut()) {
+        sim.seed = seed;
         cfg.validate("--seed")?;
     }
     let pace = if args.lockstep {
