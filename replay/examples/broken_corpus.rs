@@ -1,11 +1,16 @@
 //! Writes the corpus of broken session files in `tests/corpus/` (committed; the test
 //! `tests/tests/broken_files.rs` replays every one):
 //! `cargo run -p flexlab-replay --example broken_corpus -- tests/corpus`.
+//!
+//! Also the files with foreign content (not broken: read, their foreign channels listed
+//! and skipped): `ros2-bag.mcap` (a ROS 2 bag as rosbag2 writes it), `annotation-channel.mcap`
+//! (a session with an extra JSON channel), `schemaless-channel.mcap` (a channel with schema
+//! id 0).
 
 use std::path::{Path, PathBuf};
 
 use flexlab_model::RigConfig;
-use flexlab_recorder::{SessionInfo, SessionWriter, Topic};
+use flexlab_recorder::{ForeignChannel, SessionInfo, SessionWriter, Topic};
 use flexlab_replay::simulated::SimulatedSession;
 use flexlab_schemas::{ActuatorEncoder, MotorCurrent};
 use prost::Message;
@@ -95,6 +100,127 @@ fn forged(w: &mut SessionWriter, index: u64, time_ns: u64) -> Res<()> {
         time_ns,
         index,
         &buf,
+    )?;
+    Ok(())
+}
+
+/// A CDR-encoded `std_msgs/msg/String`: encapsulation header (little endian), length with
+/// the terminating NUL, the bytes, padding to 4.
+fn cdr_string(text: &str) -> Vec<u8> {
+    let mut b = vec![0x00, 0x01, 0x00, 0x00];
+    b.extend_from_slice(&(text.len() as u32 + 1).to_le_bytes());
+    b.extend_from_slice(text.as_bytes());
+    b.push(0);
+    while b.len() % 4 != 0 {
+        b.push(0);
+    }
+    b
+}
+
+/// The files with foreign content (module docs).
+fn foreign_corpus(dir: &Path) -> Res<()> {
+    // A ROS 2 bag as rosbag2's MCAP storage plugin writes it: profile `ros2`, `ros2msg`
+    // schemas, `cdr` messages, zstd chunks, summary and indexes, a metadata record.
+    // 2000 messages on /chatter (1 kHz), 200 on /rosout.
+    {
+        let f = std::io::BufWriter::new(std::fs::File::create(dir.join("ros2-bag.mcap"))?);
+        let opts = mcap::WriteOptions::new()
+            .profile("ros2")
+            .library("flexlab broken_corpus (rosbag2-like)")
+            .chunk_size(Some(16 * 1024));
+        let mut w = opts.create(f)?;
+        let s = w.add_schema("std_msgs/msg/String", "ros2msg", b"string data")?;
+        let log = w.add_schema(
+            "rcl_interfaces/msg/Log",
+            "ros2msg",
+            b"byte DEBUG=10\nbyte INFO=20\nbuiltin_interfaces/Time stamp\nuint8 level\n\
+              string name\nstring msg\nstring file\nstring function\nuint32 line",
+        )?;
+        let mut md = std::collections::BTreeMap::new();
+        md.insert(
+            "offered_qos_profiles".to_string(),
+            "- history: 3\n  depth: 0\n  reliability: 1\n  durability: 2".to_string(),
+        );
+        let chatter = w.add_channel(s, "/chatter", "cdr", &md)?;
+        let rosout = w.add_channel(log, "/rosout", "cdr", &md)?;
+        for k in 0..2000u64 {
+            let t = 1_767_225_600_000_000_000 + k * 1_000_000;
+            let header = |channel_id, sequence| mcap::records::MessageHeader {
+                channel_id,
+                sequence,
+                log_time: t,
+                publish_time: t,
+            };
+            w.write_to_known_channel(
+                &header(chatter, k as u32),
+                &cdr_string(&format!("hello world: {k}")),
+            )?;
+            if k % 10 == 0 {
+                w.write_to_known_channel(&header(rosout, (k / 10) as u32), &cdr_string("tick"))?;
+            }
+        }
+        let mut meta = std::collections::BTreeMap::new();
+        meta.insert("ros_distro".to_string(), "jazzy".to_string());
+        w.write_metadata(&mcap::records::Metadata {
+            name: "rosbag2".into(),
+            metadata: meta,
+        })?;
+        w.finish()?;
+    }
+    let channel = |id, topic: &str, schema: Option<(&str, &str)>, encoding: &str| {
+        let (schema_id, name, schema_encoding) = match schema {
+            Some((n, e)) => (1, n.to_string(), e.to_string()),
+            None => (0, String::new(), String::new()),
+        };
+        ForeignChannel {
+            id,
+            topic: topic.to_string(),
+            schema_id,
+            schema: name,
+            schema_encoding,
+            message_encoding: encoding.to_string(),
+            metadata: Default::default(),
+            why: String::new(),
+            messages: 0,
+            schema_data: br#"{"type":"object","properties":{"note":{"type":"string"}}}"#.to_vec(),
+        }
+    };
+    // A flexlab session of 300 samples with a JSON annotation channel (a message every 10
+    // samples), as a lab's own tool would add to it.
+    let json = channel(
+        40,
+        "lab/annotations",
+        Some(("lab.Annotation", "jsonschema")),
+        "json",
+    );
+    raw_hooked(
+        &dir.join("annotation-channel.mcap"),
+        300,
+        true,
+        |k| vec![(k, k * 1_000_000, 0.0, 0.0, 0.0)],
+        |k, w| {
+            if k % 10 == 0 {
+                let t = k * 1_000_000;
+                let note = format!(r#"{{"note":"sample {k}"}}"#);
+                w.write_foreign(&json, (k / 10) as u32, t, t, note.as_bytes())?;
+            }
+            Ok(())
+        },
+    )?;
+    // The same with a channel that has no schema (schema id 0): raw bytes every 30 samples.
+    let raw_bytes = channel(41, "/camera/raw", None, "application/octet-stream");
+    raw_hooked(
+        &dir.join("schemaless-channel.mcap"),
+        300,
+        true,
+        |k| vec![(k, k * 1_000_000, 0.0, 0.0, 0.0)],
+        |k, w| {
+            if k % 30 == 0 {
+                let t = k * 1_000_000;
+                w.write_foreign(&raw_bytes, (k / 30) as u32, t, t, &[0xde, 0xad, 0xbe, 0xef])?;
+            }
+            Ok(())
+        },
     )?;
     Ok(())
 }
@@ -260,6 +386,7 @@ fn main() -> Res<()> {
         session.info.options.chunk_max_span_ns = 20_000_000;
         session.write(&dir.join(name), 400)?;
     }
+    foreign_corpus(&dir)?;
     println!("corpus written to {}", dir.display());
     Ok(())
 }

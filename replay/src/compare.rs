@@ -41,6 +41,9 @@ pub struct SessionControl {
     /// The step judged: time (s) and the set-point before it (m). A set-point sequence is
     /// judged on its last step (settling from it, overshoot and band relative to its size).
     pub step: (f64, f64),
+    /// What the reading skipped: channels that are not flexlab's (named, with counts).
+    #[serde(default)]
+    pub notes: Vec<String>,
 }
 
 /// A figure against its target (the same record `flexlab sim` reports).
@@ -190,6 +193,16 @@ pub fn session_metrics(path: &Path) -> Result<SessionControl, CompareError> {
         .as_str()
         .map(str::to_string)
         .unwrap_or_else(|| experiment.clone());
+    let notes = s
+        .foreign
+        .iter()
+        .map(|f| {
+            format!(
+                "{file}: skipped foreign channel {} ({} messages): {}",
+                f.topic, f.messages, f.why
+            )
+        })
+        .collect();
     Ok(SessionControl {
         file,
         experiment,
@@ -198,6 +211,7 @@ pub fn session_metrics(path: &Path) -> Result<SessionControl, CompareError> {
         metrics,
         energy_model,
         step,
+        notes,
     })
 }
 

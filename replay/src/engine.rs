@@ -8,6 +8,7 @@
 //! A rig restart ([`ReplayEngine::start_run`]) does the same even when the new run's
 //! indexes go on from the old one's: two runs are never spliced into one segment.
 
+use flexlab_estimators::VelocityEstimate;
 use flexlab_model::ActuatorSample;
 use flexlab_pipeline::{Pipeline, PipelineCoefficients, PipelineOutput};
 use serde::{Deserialize, Serialize};
@@ -92,6 +93,10 @@ pub struct ReplayEngine {
     masses: Vec<MassAccumulator>,
     verify: bool,
     judge_chain: bool,
+    /// The drive's velocity estimate for frames whose encoder record has none (stepped on
+    /// every frame, so it is current when one comes), and how many frames used it.
+    velocity: Option<VelocityEstimate>,
+    velocity_derived: u64,
 }
 
 impl ReplayEngine {
@@ -120,7 +125,17 @@ impl ReplayEngine {
             masses: vec![MassAccumulator::default(); n],
             verify: true,
             judge_chain: true,
+            velocity: None,
+            velocity_derived: 0,
         })
+    }
+
+    /// Derive the velocity of frames that have none (NaN: an encoder record without
+    /// `velocity`) with the drive's estimate `v` (docs/method.md §2), restarted from rest
+    /// at every segment; the frames that used it are counted
+    /// ([`ReplaySummary::velocity_derived`]).
+    pub fn derive_missing_velocity(&mut self, v: VelocityEstimate) {
+        self.velocity = Some(v);
     }
 
     /// Whether to compare the replayed estimates and commands with the logged ones, bit
@@ -175,15 +190,26 @@ impl ReplayEngine {
             self.new_run = false;
             self.segments = self.segments.saturating_add(1);
             self.since_start = 0;
+            if let Some(v) = self.velocity.as_mut() {
+                v.restart();
+            }
         }
         self.last_index = Some(frame.index);
         self.frames = self.frames.saturating_add(1);
+        let mut velocity = frame.velocity;
+        if let Some(v) = self.velocity.as_mut() {
+            let derived = v.step(frame.position);
+            if velocity.is_nan() {
+                velocity = derived;
+                self.velocity_derived = self.velocity_derived.saturating_add(1);
+            }
+        }
         let sample = ActuatorSample {
             index: frame.index,
             time_ns: frame.time_ns,
             current: frame.current,
             position: frame.position,
-            velocity: frame.velocity,
+            velocity,
         };
         if let Some(t) = frame.estimate.as_ref().and_then(|e| e.target) {
             // Follow the logged set-point (sequences, trajectories).
@@ -278,6 +304,7 @@ impl ReplayEngine {
             restarts: self.restarts,
             verified_samples: self.verified,
             first_difference: self.first_difference.clone(),
+            velocity_derived: self.velocity_derived,
             masses: self
                 .masses
                 .iter()
@@ -333,6 +360,10 @@ pub struct ReplaySummary {
     pub verified_samples: u64,
     /// The first bit difference, if any.
     pub first_difference: Option<Difference>,
+    /// Frames whose encoder record had no `velocity`: the replay derived it from the
+    /// encoder position with the drive's estimate (docs/method.md §2).
+    #[serde(default)]
+    pub velocity_derived: u64,
     /// Errors per chain mass.
     pub masses: Vec<MassSummary>,
 }

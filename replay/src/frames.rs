@@ -37,6 +37,9 @@ pub enum Signal<'a> {
     Current(f64),
     /// Actuator encoder position (m) and drive velocity (m/s).
     Encoder { position: f64, velocity: f64 },
+    /// Actuator encoder position (m) of a record without the drive velocity: the frame's
+    /// `velocity` is NaN, for the replay to derive (`VelocityEstimate`, docs/method.md §2).
+    Position(f64),
     /// Auxiliary encoder positions (m), ground truth.
     Aux(&'a [f64]),
     /// Logged current command.
@@ -99,7 +102,8 @@ pub struct Frame {
     pub current: f64,
     /// Encoder position (m).
     pub position: f64,
-    /// Drive velocity (m/s).
+    /// Drive velocity (m/s); NaN when the encoder record carried none
+    /// ([`Signal::Position`]): never a recorded value, which must be finite.
     pub velocity: f64,
     /// Auxiliary encoders, if logged.
     pub aux: Option<Vec<f64>>,
@@ -434,6 +438,7 @@ impl FrameAssembler {
         let finite = match &signal {
             Signal::Current(c) => c.is_finite(),
             Signal::Encoder { position, velocity } => position.is_finite() && velocity.is_finite(),
+            Signal::Position(position) => position.is_finite(),
             Signal::Aux(v) => v.iter().all(|x| x.is_finite()),
             Signal::Command { current, .. } => current.is_finite(),
             Signal::Estimate(e) => {
@@ -498,7 +503,7 @@ impl FrameAssembler {
         let slot = &mut self.ring[p];
         let bit = match signal {
             Signal::Current(_) => has::CURRENT,
-            Signal::Encoder { .. } => has::ENCODER,
+            Signal::Encoder { .. } | Signal::Position(_) => has::ENCODER,
             Signal::Aux(_) => has::AUX,
             Signal::Command { .. } => has::COMMAND,
             Signal::Estimate(_) => has::ESTIMATE,
@@ -517,6 +522,10 @@ impl FrameAssembler {
                 Signal::Encoder { position, velocity } => {
                     f.position = position;
                     f.velocity = velocity;
+                }
+                Signal::Position(position) => {
+                    f.position = position;
+                    f.velocity = f64::NAN;
                 }
                 Signal::Aux(v) => {
                     let mut b = slot.spare_aux.take().unwrap_or_default();

@@ -52,8 +52,10 @@ pub fn identify_sessions<P: AsRef<Path>>(
 ) -> Result<SessionIdentification, SessionIdentifyError> {
     let mut runs = Vec::new();
     let mut skipped = Vec::new();
+    let mut notes = Vec::new();
     for f in files {
         let r = read_run(f.as_ref())?;
+        notes.extend(r.notes.iter().cloned());
         let name = r.experiment.clone().unwrap_or_default();
         let Some(kind) = run_kind(&name) else {
             skipped.push((r.file.clone(), name));
@@ -78,10 +80,16 @@ pub fn identify_sessions<P: AsRef<Path>>(
         })
         .collect();
     match identify(&nominal, &records) {
-        Ok(identification) => Ok(SessionIdentification {
-            identification,
-            skipped,
-        }),
+        Ok(mut identification) => {
+            // What the reading adapted (foreign channels skipped, velocities derived) comes
+            // first among the notes.
+            notes.append(&mut identification.notes);
+            identification.notes = notes;
+            Ok(SessionIdentification {
+                identification,
+                skipped,
+            })
+        }
         Err(IdentifyError::Undetermined(why)) => Err(SessionIdentifyError::Undetermined(why)),
         Err(e) => Err(SessionIdentifyError::Identify(e)),
     }

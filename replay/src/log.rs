@@ -180,6 +180,20 @@ impl SessionLog {
         )
     }
 
+    /// Write one message of a channel that is not flexlab's (an annotation channel, a
+    /// source's own topic): see [`SessionWriter::write_foreign`].
+    pub fn foreign(
+        &mut self,
+        channel: &flexlab_recorder::ForeignChannel,
+        sequence: u32,
+        log_ns: u64,
+        time_ns: u64,
+        payload: &[u8],
+    ) -> Result<(), WriteError> {
+        self.writer
+            .write_foreign(channel, sequence, log_ns, time_ns, payload)
+    }
+
     /// Close the file (summary, indexes, gap report).
     pub fn finish(self) -> Result<SessionSummary, WriteError> {
         self.writer.finish()

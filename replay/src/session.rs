@@ -8,6 +8,12 @@
 //! the file ([`SessionReader::all_metadata`]): a recorder started before the rig writes the
 //! rig's configuration after the first samples.
 //!
+//! Foreign channels (another schema or encoding, no schema: a JSON annotation channel, a
+//! ROS 2 topic) are skipped by the reader and named in the report's warnings with their
+//! message counts. An encoder record without `velocity` gets the drive's estimate from
+//! the encoder position ([`VelocityEstimate`], docs/method.md §2), counted
+//! ([`ReplaySummary::velocity_derived`]) and stated in the warnings.
+//!
 //! A message that does not decode is skipped and counted, never more than it: the
 //! reader skips one whose stamp is not protobuf, the decoder one whose body is not (both
 //! are issues naming the channel and the message number). A rig's `start` event
@@ -18,6 +24,7 @@
 use std::path::Path;
 
 use flexlab_estimators::state_observer::ObserverVariant;
+use flexlab_estimators::VelocityEstimate;
 use flexlab_model::RigConfig;
 use flexlab_pipeline::{Design, LawKind, PipelineCoefficients, PipelineParams, NUMERICS_REVISION};
 use flexlab_recorder::{metadata, MessageView, ReadError, SessionReader};
@@ -117,6 +124,10 @@ pub struct ReplayReport {
     /// What became of every sample record (framed, incomplete, duplicate, late, rejected).
     #[serde(default)]
     pub records: AssemblyCounts,
+    /// Messages on channels that are not flexlab's (each channel named in the warnings),
+    /// skipped.
+    #[serde(default)]
+    pub foreign_messages: u64,
 }
 
 impl ReplayReport {
@@ -138,6 +149,9 @@ struct Decoder {
     /// The record just decoded was a rig's `start` event ([`is_rig_start`]: a run of the
     /// rig begins); taken by the caller.
     start: bool,
+    /// An encoder record without `velocity` is a [`Signal::Position`] (its velocity is
+    /// derived downstream); otherwise it is undecodable.
+    derive_velocity: bool,
 }
 
 /// Whether the experiment parameters (`flexlab.experiment` metadata) say the chain was
@@ -179,9 +193,11 @@ impl Decoder {
             Topic::ActuatorEncoder => {
                 let mut x = ActuatorEncoder::default();
                 x.merge_wire(payload).map_err(bad)?;
-                Signal::Encoder {
-                    position: x.position.ok_or_else(|| missing("position"))?,
-                    velocity: x.velocity.ok_or_else(|| missing("velocity"))?,
+                let position = x.position.ok_or_else(|| missing("position"))?;
+                match x.velocity {
+                    Some(velocity) => Signal::Encoder { position, velocity },
+                    None if self.derive_velocity => Signal::Position(position),
+                    None => return Err(missing("velocity")),
                 }
             }
             Topic::AuxEncoders => {
@@ -221,6 +237,40 @@ impl Decoder {
             Topic::Config => return Ok(None),
         }))
     }
+}
+
+/// The drive's velocity estimate of a session (docs/method.md §2): the rig's `g_f` and
+/// `ts` from its configuration, else from the parameters the coefficients were designed
+/// from.
+fn drive_velocity(rig: Option<&RigConfig>, c: &PipelineCoefficients) -> Option<(f64, f64)> {
+    rig.map(|r| (r.g_f, r.ts))
+        .or_else(|| c.params.as_ref().map(|p| (p.g_f, p.ts)))
+}
+
+/// The note for `n` samples whose velocity was derived.
+pub fn velocity_note(file: &str, n: u64, g_f: f64, ts: f64) -> String {
+    format!(
+        "{file}: {n} encoder records had no `velocity`: derived from the encoder position \
+         with the drive's estimate v_k = a_f·v_(k−1) + (1 − a_f)·(x_k − x_(k−1))/Ts \
+         (docs/method.md §2; g_f = {g_f} rad/s, Ts = {ts} s, from rest at each segment)"
+    )
+}
+
+/// One note per foreign channel the reader skipped.
+pub fn foreign_notes<R: std::io::Read + std::io::Seek>(reader: &SessionReader<R>) -> Vec<String> {
+    reader
+        .foreign_channels()
+        .iter()
+        .map(|f| {
+            format!(
+                "{}: skipped foreign channel {} ({} messages): {}",
+                reader.file_name(),
+                f.topic,
+                f.messages,
+                f.why
+            )
+        })
+        .collect()
 }
 
 fn meta_value<'a>(md: &'a [mcap::records::Metadata], name: &str, key: &str) -> Option<&'a String> {
@@ -289,8 +339,12 @@ fn coefficients(
                 })?;
             warnings.push(format!(
                 "{file}: no logged pipeline; designed from the rig configuration in the file \
-                 (a simulated rig's true values) — pass --params from `flexlab identify` to \
-                 judge identified parameters"
+                 ({}) — pass --params from `flexlab identify` to judge identified parameters",
+                if cfg.is_simulated() {
+                    "a simulated rig's true values"
+                } else {
+                    "a real rig's nominal values"
+                }
             ));
             PipelineParams::from_truth(&cfg)
         }
@@ -338,6 +392,7 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
             restarts: 0,
             verified_samples: 0,
             first_difference: None,
+            velocity_derived: 0,
             masses: Vec::new(),
         },
         issues: Vec::new(),
@@ -348,11 +403,13 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
         chain_detached: false,
         undecodable: 0,
         records: AssemblyCounts::default(),
+        foreign_messages: 0,
     };
     // The metadata wherever it is in the file (the summary's index, or a first pass).
     let all_metadata = reader.all_metadata()?;
     let mut decoder = Decoder::default();
     let mut step = 0.015;
+    let mut corner = None;
     let mut drain = |assembler: &mut FrameAssembler,
                      engine: &mut ReplayEngine,
                      report: &mut ReplayReport|
@@ -480,9 +537,10 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
             ));
         }
         // Percentages refer to the session's step: the logged target, else the rig's.
-        let rig_target = meta_value(md, metadata::RIG, "toml")
-            .and_then(|t| RigConfig::from_toml(t, &file).ok())
-            .map(|c| c.target);
+        let rig = meta_value(md, metadata::RIG, "toml")
+            .and_then(|t| RigConfig::from_toml(t, &file).ok());
+        let rig_target = rig.as_ref().map(|c| c.target);
+        corner = drive_velocity(rig.as_ref(), &c);
         step = [c.target, rig_target.unwrap_or(0.0), 0.015]
             .into_iter()
             .find(|x| x.abs() > 0.0)
@@ -495,6 +553,10 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
                 source,
             })?;
         e.set_verify(report.params_source == ParamsSource::Logged);
+        if let Some((g_f, ts)) = corner {
+            e.derive_missing_velocity(VelocityEstimate::new(g_f, ts));
+            decoder.derive_velocity = true;
+        }
         if plan_says_detached(md) {
             chain_detached(
                 &mut report,
@@ -508,12 +570,25 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
         engine = Some(e);
     }
     note_bad(&reader, &mut bad_seen, &mut report);
+    let foreign = foreign_notes(&reader);
     let Some(mut eng) = engine else {
-        return Err(ReplayError::Params {
-            file,
-            what: "the file holds no samples".into(),
-        });
+        let what = if foreign.is_empty() {
+            "the file holds no samples".to_string()
+        } else {
+            format!(
+                "the file holds no flexlab samples, only foreign channels: {}",
+                reader
+                    .foreign_channels()
+                    .iter()
+                    .map(|f| format!("{} ({})", f.topic, f.why))
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            )
+        };
+        return Err(ReplayError::Params { file, what });
     };
+    report.foreign_messages = reader.foreign_message_count();
+    report.warnings.extend(foreign);
     assembler.finish();
     drain(&mut assembler, &mut eng, &mut report)?;
     report.records = assembler.counts();
@@ -527,6 +602,9 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
         }
     }
     report.summary = eng.summary(step);
+    if let (n @ 1.., Some((g_f, ts))) = (report.summary.velocity_derived, corner) {
+        report.warnings.push(velocity_note(&file, n, g_f, ts));
+    }
     Ok(report)
 }
 
@@ -545,10 +623,15 @@ pub struct RecordedRun {
     pub current: Vec<f64>,
     /// Encoder position per sample.
     pub position: Vec<f64>,
-    /// Drive velocity per sample.
+    /// Drive velocity per sample (derived from the positions where the records have none).
     pub velocity: Vec<f64>,
     /// Gaps and other issues found.
     pub issues: Vec<String>,
+    /// Samples whose velocity was derived from the encoder position (docs/method.md §2).
+    pub velocity_derived: u64,
+    /// What the reading adapted and the user should know: foreign channels skipped,
+    /// velocities derived.
+    pub notes: Vec<String>,
 }
 
 /// Read a run's actuator signals (current, encoder) in sample order. Identification
@@ -566,6 +649,8 @@ pub fn read_run(path: &Path) -> Result<RecordedRun, ReplayError> {
         position: Vec::new(),
         velocity: Vec::new(),
         issues: Vec::new(),
+        velocity_derived: 0,
+        notes: Vec::new(),
     };
     let mut gaps = Vec::new();
     let mut take = |assembler: &mut FrameAssembler, run: &mut RecordedRun| {
@@ -585,7 +670,12 @@ pub fn read_run(path: &Path) -> Result<RecordedRun, ReplayError> {
             }
         }
     };
-    let mut decoder = Decoder::default();
+    // A missing velocity is derived once the rig's configuration (its `g_f`) is known,
+    // after the reading: the record is contiguous (a gap or restart is refused below).
+    let mut decoder = Decoder {
+        derive_velocity: true,
+        ..Decoder::default()
+    };
     while let Some(m) = reader.next_view() {
         let m = m?;
         let at = RecordRef {
@@ -638,6 +728,23 @@ pub fn read_run(path: &Path) -> Result<RecordedRun, ReplayError> {
                 what: e.to_string(),
             }
         })?;
+    run.notes = foreign_notes(&reader);
+    if run.velocity.iter().any(|v| v.is_nan()) {
+        let mut est = VelocityEstimate::new(run.rig.g_f, run.rig.ts);
+        for (v, &x) in run.velocity.iter_mut().zip(&run.position) {
+            let derived = est.step(x);
+            if v.is_nan() {
+                *v = derived;
+                run.velocity_derived += 1;
+            }
+        }
+        run.notes.push(velocity_note(
+            &file,
+            run.velocity_derived,
+            run.rig.g_f,
+            run.rig.ts,
+        ));
+    }
     run.experiment = meta_value(md, EXPERIMENT_METADATA, "name").cloned();
     run.parameters = meta_value(md, EXPERIMENT_METADATA, "parameters")
         .and_then(|p| serde_json::from_str(p).ok())

@@ -24,7 +24,16 @@ fn unreadable_files_are_errors_naming_the_file() {
     for (name, says) in [
         ("empty.mcap", "truncated at byte 0"),
         ("not-mcap.mcap", "not an MCAP file"),
-        ("unknown-schema.mcap", "unknown schema `acme.Thing`"),
+        (
+            "unknown-schema.mcap",
+            "no flexlab samples, only foreign channels: acme/thing (schema `acme.Thing` is \
+             `jsonschema`, messages `json`",
+        ),
+        (
+            "ros2-bag.mcap",
+            "no flexlab samples, only foreign channels: /chatter (schema \
+             `std_msgs/msg/String` is `ros2msg`, messages `cdr`",
+        ),
         ("bad-parameters.mcap", "chain.stiffness[1]"),
         (
             "huge-length.mcap",
@@ -36,13 +45,35 @@ fn unreadable_files_are_errors_naming_the_file() {
             .to_string();
         assert!(e.contains(name) && e.contains(says), "{name}: {e}");
     }
-    let e = replay_file(&corpus("unknown-schema.mcap"), &opts(), |_| {})
-        .unwrap_err()
-        .to_string();
-    assert!(
-        e.contains("channel acme/thing") && e.contains("record 1"),
-        "{e}"
-    );
+}
+
+#[test]
+fn foreign_channels_are_skipped_with_a_note() {
+    for (name, channel, messages, why) in [
+        (
+            "annotation-channel.mcap",
+            "lab/annotations",
+            30,
+            "schema `lab.Annotation` is `jsonschema`, messages `json`",
+        ),
+        (
+            "schemaless-channel.mcap",
+            "/camera/raw",
+            10,
+            "no schema (schema id 0)",
+        ),
+    ] {
+        let r = replay_file(&corpus(name), &opts(), |_| {}).unwrap();
+        assert_eq!(r.summary.frames, 300, "{name}: {:?}", r.issues);
+        assert!(r.read_error.is_none() && r.gaps.is_empty(), "{name}: {r:?}");
+        assert_eq!((r.foreign_messages, r.undecodable), (messages, 0), "{name}");
+        let note = format!("skipped foreign channel {channel} ({messages} messages): {why}");
+        assert!(
+            r.warnings.iter().any(|w| w.contains(name) && w.contains(&note)),
+            "{name}: {:?}",
+            r.warnings
+        );
+    }
 }
 
 #[test]
