@@ -49,6 +49,12 @@ pub struct ControlCmd {
     /// uses the rig's published configuration — a simulated rig's true values (warned).
     #[arg(long, value_name = "FILE")]
     params: Option<PathBuf>,
+    /// The rig's description (TOML: what a lab knows of its rig; no simulator section
+    /// needed, `docs/session-format.md`) instead of the configuration the rig publishes.
+    /// Read and checked before anything waits; its `ts` and chain size must match the
+    /// rig's when the rig publishes one.
+    #[arg(long, value_name = "FILE")]
+    rig_file: Option<PathBuf>,
     /// Set-point of the last mass (m); default: the rig configuration's target. With
     /// --trajectory: the set-point before the file's first row.
     #[arg(long, value_name = "M")]
@@ -117,6 +123,15 @@ pub(crate) fn load_params(path: &Path) -> anyhow::Result<PipelineParams> {
         &text,
         &path.display().to_string(),
     )?)
+}
+
+/// `--rig-file`: the rig's description, read and checked (a real rig's needs no simulator
+/// section).
+pub(crate) fn load_rig_file(path: &Path) -> anyhow::Result<(String, RigConfig)> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading rig description {}", path.display()))?;
+    let cfg = RigConfig::from_toml(&text, &path.display().to_string())?;
+    Ok((text, cfg))
 }
 
 /// The rig's configuration and set-up, asked over zenoh.
@@ -232,6 +247,7 @@ fn loop_failed(
 pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
     // Every file and option is checked before anything waits for the rig.
     let params = args.params.as_deref().map(load_params).transpose()?;
+    let rig_file = args.rig_file.as_deref().map(load_rig_file).transpose()?;
     let early_schedule = targets(args.target, args.trajectory.as_deref())?;
     let law = law_kind(&args.controller)?;
     check_bounds(&[
@@ -246,6 +262,23 @@ pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
         .open(Role::Connect)
         .context("opening the zenoh session")?;
     let (toml, cfg, setup) = rig_config(&session, &args.rig_id, args.wait_rig)?;
+    let (toml, cfg) = match rig_file {
+        Some((text, file)) => {
+            if file.ts.to_bits() != cfg.ts.to_bits() || file.n() != cfg.n() {
+                bail!(
+                    "--rig-file: ts = {} s with {} chain masses, but rig `{}` publishes ts = {} \
+                     s with {}",
+                    file.ts,
+                    file.n(),
+                    args.rig_id,
+                    cfg.ts,
+                    cfg.n()
+                );
+            }
+            (text, file)
+        }
+        None => (toml, cfg),
+    };
     match setup {
         Some(s) if !s.chain_attached || s.calibration_mass != 0.0 => bail!(
             "rig `{}` is set up for an actuator experiment ({s}); the controller needs the \

@@ -338,6 +338,9 @@ pub fn compare(cmd: CompareCmd) -> anyhow::Result<ExitCode> {
         .iter()
         .map(|f| session_metrics(f))
         .collect::<Result<Vec<_>, _>>()?;
+    for n in rows.iter().flat_map(|r| &r.notes) {
+        eprintln!("note: {n}");
+    }
     let lqr = &rows[0].metrics;
     let checks = control_checks(&rows);
     if cmd.json {

@@ -65,6 +65,9 @@ struct Inspection {
     /// The first of them, each naming its channel, message number and record.
     undecodable_first: Vec<String>,
     channels: BTreeMap<String, ChannelStats>,
+    /// Channels that are not flexlab's (another schema or encoding, no schema): listed with
+    /// their message counts, not read.
+    foreign_channels: Vec<flexlab_recorder::ForeignChannel>,
     metadata: BTreeMap<String, BTreeMap<String, String>>,
 }
 
@@ -217,6 +220,7 @@ pub fn run(cmd: InspectCmd) -> anyhow::Result<ExitCode> {
         undecodable,
         undecodable_first,
         channels: stats,
+        foreign_channels: reader.foreign_channels().to_vec(),
         metadata,
     };
     if cmd.json {
@@ -244,6 +248,8 @@ fn text(i: &Inspection) -> String {
         "complete: {}",
         if i.finished {
             "yes (summary and indexes present)"
+        } else if i.read_error.is_some() {
+            "NO — reading stopped (below): run `flexlab recover`"
         } else {
             "NO — no summary (recorder killed?): run `flexlab recover`"
         }
@@ -297,6 +303,35 @@ fn text(i: &Inspection) -> String {
         }
         if c.gaps.len() > 20 {
             let _ = writeln!(o, "    … {} more gaps", c.gaps.len() - 20);
+        }
+    }
+    if !i.foreign_channels.is_empty() {
+        let _ = writeln!(
+            o,
+            "\nforeign channels (not flexlab's: listed, not read; replay, identify and compare \
+             skip them)"
+        );
+        let _ = writeln!(
+            o,
+            "{:<40} {:<26} {:<22} {:>9}  why",
+            "channel", "schema", "encoding", "messages"
+        );
+        for f in &i.foreign_channels {
+            let schema = if f.schema_id == 0 {
+                "(none)".to_string()
+            } else {
+                f.schema.clone()
+            };
+            let encoding = if f.schema_encoding.is_empty() {
+                f.message_encoding.clone()
+            } else {
+                format!("{}/{}", f.schema_encoding, f.message_encoding)
+            };
+            let _ = writeln!(
+                o,
+                "{:<40} {:<26} {:<22} {:>9}  {}",
+                f.topic, schema, encoding, f.messages, f.why
+            );
         }
     }
     for (name, md) in &i.metadata {

@@ -88,6 +88,12 @@ fn text(r: &RecoveryReport) -> String {
             t += &format!("  {s}\n");
         }
     }
+    for f in &r.foreign {
+        t += &format!(
+            "kept foreign channel {} ({} messages; not flexlab's: {}), copied as it was\n",
+            f.topic, f.messages, f.why
+        );
+    }
     t += &format!(
         "{:<34} {:>9} {:>10} {:>8} {:>8}\n",
         "channel", "kept", "last index", "missing", "restarts"
