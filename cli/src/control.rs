@@ -159,6 +159,10 @@ pub(crate) fn pipeline_params(
             p.check_rig(&path.display().to_string(), cfg, &format!("rig `{rig_id}`"))?;
             (p.clone(), "params")
         }
+        None if !cfg.chain.links_known() => bail!(
+            "rig `{rig_id}`'s description states no chain stiffness and damping to design from: \
+             pass --params from `flexlab identify`"
+        ),
         None => {
             eprintln!(
                 "warning: no --params: designing from rig `{rig_id}`'s published configuration \

@@ -66,7 +66,10 @@ fn recover_keeps_every_record_of_a_ros2_bag() {
     assert!(o.contains("kept 2200 messages"), "{o}");
     assert!(o.contains("read to the end"), "{o}");
     assert!(o.contains("0 bytes of torn tail"), "{o}");
-    assert!(o.contains("kept foreign channel /chatter (2000 messages"), "{o}");
+    assert!(
+        o.contains("kept foreign channel /chatter (2000 messages"),
+        "{o}"
+    );
     // The rebuilt file lists the same channels and counts.
     let again = flexlab()
         .args(["inspect", "--json"])
@@ -84,7 +87,11 @@ fn recover_keeps_every_record_of_a_ros2_bag() {
 fn an_extra_channel_does_not_stop_replay() {
     for (file, channel, why) in [
         ("annotation-channel.mcap", "lab/annotations", "json"),
-        ("schemaless-channel.mcap", "/camera/raw", "no schema (schema id 0)"),
+        (
+            "schemaless-channel.mcap",
+            "/camera/raw",
+            "no schema (schema id 0)",
+        ),
     ] {
         let out = flexlab()
             .args(["replay", "--json"])

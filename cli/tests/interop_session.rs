@@ -38,14 +38,19 @@ fn a_session_written_by_the_official_python_packages_replays() {
         String::from_utf8_lossy(&out.stderr)
     );
 
-    let out = flexlab().arg("inspect").arg(&file).output().expect("inspect");
+    let out = flexlab()
+        .arg("inspect")
+        .arg(&file)
+        .output()
+        .expect("inspect");
     let o = String::from_utf8_lossy(&out.stdout);
     assert_eq!(out.status.code(), Some(0), "{o}");
     assert!(o.contains("complete: yes"), "{o}");
     assert!(
-        o.lines().any(|l| l.starts_with("flexlab/py-bench/actuator/encoder")
-            && l.contains("flexlab.ActuatorEncoder")
-            && l.contains(" 2000 ")),
+        o.lines()
+            .any(|l| l.starts_with("flexlab/py-bench/actuator/encoder")
+                && l.contains("flexlab.ActuatorEncoder")
+                && l.contains(" 2000 ")),
         "{o}"
     );
 
@@ -69,6 +74,9 @@ fn a_session_written_by_the_official_python_packages_replays() {
     // The chain is judged against the auxiliary encoders the script recorded.
     let masses = r["summary"]["masses"].as_array().expect("masses");
     assert_eq!(masses.len(), 3);
-    assert!(masses.iter().all(|m| m["samples"].as_u64() >= Some(500)), "{r}");
+    assert!(
+        masses.iter().all(|m| m["samples"].as_u64() >= Some(500)),
+        "{r}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

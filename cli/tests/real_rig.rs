@@ -53,6 +53,11 @@ fn text(b: &[u8]) -> String {
 /// `src` as the lab's recorder would have written it: `rig_toml` as `flexlab.rig`, the
 /// encoder records without `velocity`, the other metadata and messages as they were.
 fn as_lab_recorded(src: &Path, dst: &Path, rig_toml: &str) {
+    as_recorded(src, dst, rig_toml, true)
+}
+
+/// [`as_lab_recorded`], without the online pipeline's coefficients unless `pipeline`.
+fn as_recorded(src: &Path, dst: &Path, rig_toml: &str, pipeline: bool) {
     let mut r = SessionReader::open(src).expect("open");
     let md = r.all_metadata().expect("metadata");
     let rig_id = md
@@ -65,7 +70,7 @@ fn as_lab_recorded(src: &Path, dst: &Path, rig_toml: &str) {
     info.rig_config_toml = Some(rig_toml.to_string());
     let mut w = SessionWriter::create(dst, info).expect("create");
     for m in &md {
-        if matches!(m.name.as_str(), "flexlab.experiment" | "flexlab.pipeline") {
+        if m.name == "flexlab.experiment" || (pipeline && m.name == "flexlab.pipeline") {
             w.write_raw_metadata(&m.name, m.metadata.clone())
                 .expect("metadata");
         }
@@ -78,8 +83,15 @@ fn as_lab_recorded(src: &Path, dst: &Path, rig_toml: &str) {
             e.velocity = None;
             payload = e.encode_to_vec();
         }
-        w.write(m.topic(), &rig_id, m.log_time_ns, m.time_ns, m.index, &payload)
-            .expect("write");
+        w.write(
+            m.topic(),
+            &rig_id,
+            m.log_time_ns,
+            m.time_ns,
+            m.index,
+            &payload,
+        )
+        .expect("write");
     }
     w.finish().expect("finish");
 }
@@ -99,7 +111,14 @@ fn run(args: &[&str], files: &[&Path]) -> Output {
 fn identify_replay_and_compare_run_on_a_real_rigs_sessions() {
     let dir = temp_dir("real-sessions");
     let mut runs = Vec::new();
-    for name in ["actuator", "actuator-cal", "rigid-move", "excite", "regulate", "pid"] {
+    for name in [
+        "actuator",
+        "actuator-cal",
+        "rigid-move",
+        "excite",
+        "regulate",
+        "pid",
+    ] {
         let dst = dir.join(format!("{name}.mcap"));
         as_lab_recorded(&datasets(&format!("{name}.mcap")), &dst, REAL_RIG);
         runs.push(dst);
@@ -124,13 +143,20 @@ fn identify_replay_and_compare_run_on_a_real_rigs_sessions() {
     };
     let got = std::fs::read_to_string(&params).expect("params");
     let want = std::fs::read_to_string(datasets("params.toml")).expect("committed params");
-    assert_eq!(body(&got), body(&want), "identified from the real rig's sessions");
+    assert_eq!(
+        body(&got),
+        body(&want),
+        "identified from the real rig's sessions"
+    );
 
     // replay: the logged pipeline, the velocity derived, bit for bit.
     let out = run(&["replay", "--verify", "--json"], &[&runs[4]]);
     let (o, e) = (text(&out.stdout), text(&out.stderr));
     assert_eq!(out.status.code(), Some(0), "replay:\n{e}");
-    assert!(e.contains("3000 samples identical to the log, bit for bit"), "{e}");
+    assert!(
+        e.contains("3000 samples identical to the log, bit for bit"),
+        "{e}"
+    );
     assert!(e.contains("3000 encoder records had no `velocity`"), "{e}");
     let v: serde_json::Value = serde_json::from_str(&o).expect("json");
     assert_eq!(v[0]["report"]["summary"]["velocity_derived"], 3000);
@@ -151,6 +177,59 @@ fn identify_replay_and_compare_run_on_a_real_rigs_sessions() {
 }
 
 #[test]
+fn a_rig_known_by_its_chain_masses_only_is_identified() {
+    let masses_only = REAL_RIG
+        .replace("stiffness = [250.0, 250.0, 250.0]\n", "")
+        .replace("damping = [0.2, 0.2, 0.2]\n", "");
+    let dir = temp_dir("masses-only");
+    let mut runs = Vec::new();
+    for name in ["actuator", "actuator-cal", "excite"] {
+        let dst = dir.join(format!("{name}.mcap"));
+        as_recorded(
+            &datasets(&format!("{name}.mcap")),
+            &dst,
+            &masses_only,
+            false,
+        );
+        runs.push(dst);
+    }
+    let params = dir.join("params.toml");
+    let out = run(
+        &["identify", "-o", params.to_str().expect("utf-8")],
+        &[&runs[0], &runs[1], &runs[2]],
+    );
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "identify: {}",
+        text(&out.stderr)
+    );
+    let body = |t: &str| -> String {
+        t.lines()
+            .filter(|l| !l.starts_with('#'))
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
+    let got = std::fs::read_to_string(&params).expect("params");
+    let want = std::fs::read_to_string(datasets("params.toml")).expect("committed params");
+    assert_eq!(body(&got), body(&want));
+    // Without logged coefficients there is nothing to design from but --params.
+    let out = run(&["replay"], &[&runs[2]]);
+    let e = text(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{e}");
+    assert!(
+        e.contains("states no chain stiffness and damping to design from: pass --params"),
+        "{e}"
+    );
+    let out = run(
+        &["replay", "--params", params.to_str().expect("utf-8")],
+        &[&runs[2]],
+    );
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn the_simulating_commands_refuse_a_real_rig_naming_the_missing_section() {
     let dir = temp_dir("refuse");
     let rig = dir.join("bench.toml");
@@ -160,24 +239,37 @@ fn the_simulating_commands_refuse_a_real_rig_naming_the_missing_section() {
     for args in [
         vec!["rig", "--rig", rig_s, "--lockstep", "--samples", "10"],
         vec!["sim", "--rig", rig_s],
-        vec!["demo", "--rig", rig_s, "--out", out_dir.to_str().expect("utf-8")],
+        vec![
+            "demo",
+            "--rig",
+            rig_s,
+            "--out",
+            out_dir.to_str().expect("utf-8"),
+        ],
     ] {
         let out = run(&args, &[]);
         let e = text(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{args:?}: {e}");
         assert!(
-            e.contains("rig `bench-3` has no simulator section ([truth], current_noise_rms, \
-                        substeps, seed)")
-                && !e.contains("panicked"),
+            e.contains(
+                "rig `bench-3` has no simulator section ([truth], current_noise_rms, \
+                        substeps, seed)"
+            ) && !e.contains("panicked"),
             "{args:?}: {e}"
         );
     }
-    assert!(!out_dir.join("sessions").exists(), "the demo started nothing");
+    assert!(
+        !out_dir.join("sessions").exists(),
+        "the demo started nothing"
+    );
     // What does not simulate takes it: the design, and the printed description.
     let out = run(&["design", "--rig", rig_s, "--print-rig"], &[]);
     assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
     let printed = text(&out.stdout);
-    assert!(!printed.contains("truth") && printed.contains("magnet_pitch = 0.03"), "{printed}");
+    assert!(
+        !printed.contains("truth") && printed.contains("magnet_pitch = 0.03"),
+        "{printed}"
+    );
     let out = run(&["design", "--rig", rig_s, "--json"], &[]);
     assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
     let _ = std::fs::remove_dir_all(&dir);
@@ -192,8 +284,17 @@ fn control_runs_with_a_real_rig_description() {
     let ep = endpoint();
     // The drive is the simulated lab rig; the controller knows only the lab's description.
     let rig = flexlab()
-        .args(["rig", "--preset", "lab", "--rig-id", "real1", "--listen", &ep])
-        .args(["--lockstep", "--samples", "1000", "--wait-subscribers", "30s", "--quiet"])
+        .args([
+            "rig", "--preset", "lab", "--rig-id", "real1", "--listen", &ep,
+        ])
+        .args([
+            "--lockstep",
+            "--samples",
+            "1000",
+            "--wait-subscribers",
+            "30s",
+            "--quiet",
+        ])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -225,14 +326,30 @@ fn control_runs_with_a_real_rig_description() {
     std::fs::write(&bad, REAL_RIG.replace("ts = 0.001", "ts = 0.002")).expect("write");
     let ep = endpoint();
     let mut rig = flexlab()
-        .args(["rig", "--preset", "lab", "--rig-id", "real2", "--listen", &ep])
-        .args(["--lockstep", "--samples", "100", "--wait-subscribers", "10s", "--quiet"])
+        .args([
+            "rig", "--preset", "lab", "--rig-id", "real2", "--listen", &ep,
+        ])
+        .args([
+            "--lockstep",
+            "--samples",
+            "100",
+            "--wait-subscribers",
+            "10s",
+            "--quiet",
+        ])
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .expect("rig");
     let ctl = flexlab()
-        .args(["control", "--rig-id", "real2", "--connect", &ep, "--rig-file"])
+        .args([
+            "control",
+            "--rig-id",
+            "real2",
+            "--connect",
+            &ep,
+            "--rig-file",
+        ])
         .arg(&bad)
         .arg("--params")
         .arg(&params)

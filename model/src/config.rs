@@ -37,15 +37,18 @@ pub enum ConfigError {
 ///
 /// Valid ([`ChainParams::check`]): `1 ≤ n ≤ 100` masses and exactly `n` stiffness and `n`
 /// damping values; every mass in `(0, 1e4]` kg, every stiffness in `(0, 1e9]` N/m, every
-/// damping in `[0, 1e6]` N·s/m.
+/// damping in `[0, 1e6]` N·s/m. A real rig's description may leave the links out (both
+/// empty: not known before identification, [`ChainParams::links_known`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ChainParams {
     /// `m_1..m_n` in kg, each in `(0, 1e4]`.
     pub masses: Vec<f64>,
     /// `k_0..k_{n-1}` in N/m, each in `(0, 1e9]`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub stiffness: Vec<f64>,
     /// `b_0..b_{n-1}` in N·s/m, each in `[0, 1e6]`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub damping: Vec<f64>,
 }
 
@@ -67,6 +70,12 @@ impl ChainParams {
     /// True when the chain has no mass (never valid for a rig).
     pub fn is_empty(&self) -> bool {
         self.masses.is_empty()
+    }
+
+    /// Whether the links' stiffness and damping are given (a real rig's description may
+    /// state the masses only).
+    pub fn links_known(&self) -> bool {
+        !(self.stiffness.is_empty() && self.damping.is_empty())
     }
 
     /// Total chain mass `M_c = Σ m_j`.
@@ -243,7 +252,11 @@ impl TryFrom<RigFile> for RigConfig {
                     ("substeps", substeps.is_some()),
                     ("seed", seed.is_some()),
                 ] {
-                    if present { has.push(name) } else { lacks.push(name) }
+                    if present {
+                        has.push(name)
+                    } else {
+                        lacks.push(name)
+                    }
                 }
                 return Err(format!(
                     "the simulator section is incomplete: it has {} but not {} (a simulated \
@@ -308,14 +321,14 @@ impl RigConfig {
             mass_nominal: m_mn,
             simulator: Some(SimulatorConfig {
                 truth: ActuatorTruth {
-                mass_deviation: 0.08 * m_mn,
-                kf_deviation: -0.04 * kf_n,
-                coulomb: 0.05,
-                coulomb_velocity: 1e-3,
-                viscous: 0.1,
-                ripple_amplitude: 0.03,
-                ripple_pitch: 0.030,
-                ripple_phase: 0.3,
+                    mass_deviation: 0.08 * m_mn,
+                    kf_deviation: -0.04 * kf_n,
+                    coulomb: 0.05,
+                    coulomb_velocity: 1e-3,
+                    viscous: 0.1,
+                    ripple_amplitude: 0.03,
+                    ripple_pitch: 0.030,
+                    ripple_phase: 0.3,
                 },
                 current_noise_rms: 2e-3,
                 substeps: 10,
@@ -343,14 +356,14 @@ impl RigConfig {
             mass_nominal: m_mn,
             simulator: Some(SimulatorConfig {
                 truth: ActuatorTruth {
-                mass_deviation: 0.08 * m_mn,
-                kf_deviation: -0.04 * kf_n,
-                coulomb: 0.05 / 8.0,
-                coulomb_velocity: 1e-3,
-                viscous: 0.1 / 8.0,
-                ripple_amplitude: 0.03 / 8.0,
-                ripple_pitch: 0.030,
-                ripple_phase: 0.3,
+                    mass_deviation: 0.08 * m_mn,
+                    kf_deviation: -0.04 * kf_n,
+                    coulomb: 0.05 / 8.0,
+                    coulomb_velocity: 1e-3,
+                    viscous: 0.1 / 8.0,
+                    ripple_amplitude: 0.03 / 8.0,
+                    ripple_pitch: 0.030,
+                    ripple_phase: 0.3,
                 },
                 current_noise_rms: 2e-3,
                 substeps: 10,
@@ -395,13 +408,21 @@ impl RigConfig {
     /// True mover mass `m_m = m_mn + Δm` of a simulated rig; on a real rig, whose truth
     /// nobody knows, the nominal `m_mn`.
     pub fn true_mass(&self) -> f64 {
-        self.mass_nominal + self.simulator.as_ref().map_or(0.0, |s| s.truth.mass_deviation)
+        self.mass_nominal
+            + self
+                .simulator
+                .as_ref()
+                .map_or(0.0, |s| s.truth.mass_deviation)
     }
 
     /// True force constant `kf = kf_n + Δkf` of a simulated rig; on a real rig the nominal
     /// `kf_n`.
     pub fn true_kf(&self) -> f64 {
-        self.kf_nominal + self.simulator.as_ref().map_or(0.0, |s| s.truth.kf_deviation)
+        self.kf_nominal
+            + self
+                .simulator
+                .as_ref()
+                .map_or(0.0, |s| s.truth.kf_deviation)
     }
 
     /// Whether this describes a simulated rig (it has the simulator's section).
@@ -483,7 +504,17 @@ impl RigConfig {
         c.real("ts", self.ts, ranges::TS);
         c.real("kf_nominal", self.kf_nominal, ranges::FORCE_CONSTANT);
         c.real("mass_nominal", self.mass_nominal, ranges::MASS);
-        self.chain.check("chain", c);
+        if self.chain.links_known() || self.simulator.is_some() {
+            self.chain.check("chain", c);
+        } else {
+            // A real rig's chain of known masses, links to be identified.
+            let masses = ChainParams {
+                masses: self.chain.masses.clone(),
+                stiffness: self.chain.masses.iter().map(|_| 1.0).collect(),
+                damping: self.chain.masses.iter().map(|_| 0.0).collect(),
+            };
+            masses.check("chain", c);
+        }
         let corner = ranges::corner(self.ts);
         c.real("g_dist", self.g_dist, corner);
         c.real("g_reac", self.g_reac, corner);
@@ -813,7 +844,11 @@ mod tests {
     fn every_problem_of_a_file_is_listed() {
         let mut cfg = RigConfig::lab();
         cfg.ts = 1e12;
-        cfg.simulator.as_mut().expect("simulated").truth.ripple_phase = f64::NAN;
+        cfg.simulator
+            .as_mut()
+            .expect("simulated")
+            .truth
+            .ripple_phase = f64::NAN;
         cfg.current_limit = 1e300;
         let err = cfg.validate("rig.toml").unwrap_err().to_string();
         for want in [
@@ -931,6 +966,27 @@ damping = [0.2, 0.2, 0.2]
     }
 
     #[test]
+    fn a_real_rig_may_state_its_chain_masses_only() {
+        let text = REAL_RIG
+            .replace("stiffness = [250.0, 250.0, 250.0]\n", "")
+            .replace("damping = [0.2, 0.2, 0.2]\n", "");
+        let cfg = RigConfig::from_toml(&text, "masses.toml").expect("masses only");
+        assert_eq!(cfg.n(), 3);
+        assert!(!cfg.chain.links_known());
+        assert_eq!(RigConfig::from_toml(&cfg.to_toml(), "again").unwrap(), cfg);
+        // One of the two is still an error, and so is a simulated rig without links.
+        let half = REAL_RIG.replace("damping = [0.2, 0.2, 0.2]\n", "");
+        let err = RigConfig::from_toml(&half, "half.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("0 damping values"), "{err}");
+        let mut sim = RigConfig::lab();
+        sim.chain.stiffness.clear();
+        sim.chain.damping.clear();
+        assert!(sim.validate("sim").is_err());
+    }
+
+    #[test]
     fn a_partial_simulator_section_is_refused_naming_what_lacks() {
         let text = format!("{REAL_RIG}\n").replace("target = 0.015", "target = 0.015\nseed = 3");
         let err = RigConfig::from_toml(&text, "half.toml")
@@ -942,7 +998,9 @@ damping = [0.2, 0.2, 0.2]
             "{err}"
         );
         let bad = REAL_RIG.replace("magnet_pitch = 0.03", "magnet_pitch = 0.0");
-        let err = RigConfig::from_toml(&bad, "p.toml").unwrap_err().to_string();
+        let err = RigConfig::from_toml(&bad, "p.toml")
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("magnet_pitch = 0"), "{err}");
     }
 
@@ -955,6 +1013,9 @@ damping = [0.2, 0.2, 0.2]
         for key in ["current_noise_rms = ", "substeps = ", "seed = ", "[truth]"] {
             assert!(text.contains(key), "{key}: {text}");
         }
-        assert!(!text.contains("magnet_pitch") && !text.contains("simulator"), "{text}");
+        assert!(
+            !text.contains("magnet_pitch") && !text.contains("simulator"),
+            "{text}"
+        );
     }
 }

@@ -1152,7 +1152,11 @@ impl State {
     }
 
     /// Register a foreign channel (the same definition again is no change).
-    fn register_foreign(&mut self, info: ForeignChannel, location: Location) -> Result<(), ReadError> {
+    fn register_foreign(
+        &mut self,
+        info: ForeignChannel,
+        location: Location,
+    ) -> Result<(), ReadError> {
         if self.slot(info.id).is_some() {
             return Err(self.corrupt(location, format!("channel id {} redefined", info.id)));
         }

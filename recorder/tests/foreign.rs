@@ -65,7 +65,10 @@ fn write_ros2_bag(path: &Path, chatter: u64) {
         )
         .expect("schema");
     let mut md = BTreeMap::new();
-    md.insert("offered_qos_profiles".to_string(), "- history: 3".to_string());
+    md.insert(
+        "offered_qos_profiles".to_string(),
+        "- history: 3".to_string(),
+    );
     let a = w.add_channel(s, "/chatter", "cdr", &md).expect("channel");
     let b = w.add_channel(log, "/rosout", "cdr", &md).expect("channel");
     for k in 0..chatter {
@@ -113,10 +116,17 @@ fn a_ros2_bag_is_complete_its_channels_listed_and_recovery_keeps_every_message()
     assert_eq!((f[1].topic.as_str(), f[1].messages), ("/rosout", 200));
     assert_eq!(f[0].schema, "std_msgs/msg/String");
     assert_eq!(
-        (f[0].schema_encoding.as_str(), f[0].message_encoding.as_str()),
+        (
+            f[0].schema_encoding.as_str(),
+            f[0].message_encoding.as_str()
+        ),
         ("ros2msg", "cdr")
     );
-    assert!(f[0].why.contains("ros2msg") && f[0].why.contains("cdr"), "{}", f[0].why);
+    assert!(
+        f[0].why.contains("ros2msg") && f[0].why.contains("cdr"),
+        "{}",
+        f[0].why
+    );
     assert_eq!(r.foreign_message_count(), 2200);
     assert_eq!(r.bad_message_count(), 0, "foreign is not undecodable");
 
@@ -181,8 +191,14 @@ fn session_with(path: &Path, samples: u64, extra: &ForeignChannel) {
         synthetic::write_samples(&mut w, "lab1", k..k + 1).expect("samples");
         if k % 10 == 0 {
             let t = k * synthetic::TS_NS;
-            w.write_foreign(extra, (k / 10) as u32, t, t, br#"{"note":"operator pressed A"}"#)
-                .expect("foreign message");
+            w.write_foreign(
+                extra,
+                (k / 10) as u32,
+                t,
+                t,
+                br#"{"note":"operator pressed A"}"#,
+            )
+            .expect("foreign message");
         }
     }
     w.finish().expect("finish");
@@ -202,11 +218,19 @@ fn an_annotation_channel_is_listed_and_skipped_the_session_read_whole() {
     let s = read_session(&path).expect("a session with an annotation channel reads");
     assert!(s.finished);
     let events = 500u64.div_ceil(EVENT_EVERY);
-    assert_eq!(s.messages.len() as u64, 500 * 5 + events, "every flexlab message");
+    assert_eq!(
+        s.messages.len() as u64,
+        500 * 5 + events,
+        "every flexlab message"
+    );
     assert_eq!(s.foreign.len(), 1);
     let f = &s.foreign[0];
     assert_eq!((f.topic.as_str(), f.messages), ("annotations", 50));
-    assert!(f.why.contains("jsonschema") && f.why.contains("json"), "{}", f.why);
+    assert!(
+        f.why.contains("jsonschema") && f.why.contains("json"),
+        "{}",
+        f.why
+    );
     // Recovery keeps both kinds.
     let report = recover(&path, dir.path("out.mcap")).expect("recover");
     assert!(report.stopped_by.is_none(), "{:?}", report.stopped_by);
@@ -232,7 +256,10 @@ fn a_channel_without_schema_is_listed_as_such() {
     let report = recover(&path, dir.path("out.mcap")).expect("recover");
     assert_eq!(report.foreign[0].messages, 20);
     assert_eq!(
-        read_session(dir.path("out.mcap")).expect("recovered").foreign[0].schema_id,
+        read_session(dir.path("out.mcap"))
+            .expect("recovered")
+            .foreign[0]
+            .schema_id,
         0
     );
 }

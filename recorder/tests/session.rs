@@ -530,9 +530,16 @@ fn a_flexlab_key_with_another_schema_is_a_foreign_channel() {
     assert_eq!(s.foreign.len(), 1, "{:?}", s.foreign);
     let f = &s.foreign[0];
     assert_eq!(f.topic, "flexlab/lab1/actuator/current");
-    assert_eq!((f.schema.as_str(), f.schema_encoding.as_str()), ("foo.Bar", "jsonschema"));
+    assert_eq!(
+        (f.schema.as_str(), f.schema_encoding.as_str()),
+        ("foo.Bar", "jsonschema")
+    );
     assert_eq!(f.messages, 1);
-    assert!(f.why.contains("jsonschema") && f.why.contains("protobuf"), "{}", f.why);
+    assert!(
+        f.why.contains("jsonschema") && f.why.contains("protobuf"),
+        "{}",
+        f.why
+    );
     // Recovery keeps it as it was.
     let report = recover(&path, dir.path("out.mcap")).expect("recover runs");
     assert_eq!(report.messages(), 1);

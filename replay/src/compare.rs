@@ -142,10 +142,20 @@ pub fn session_metrics(path: &Path) -> Result<SessionControl, CompareError> {
     let (chain, mover, energy_model): (ChainParams, f64, String) =
         match coefficients.as_ref().and_then(|c| c.params.as_ref()) {
             Some(p) => (p.chain.clone(), p.actuator.mass, "logged parameters".into()),
-            None => (
+            None if cfg.chain.links_known() => (
                 cfg.chain.clone(),
                 cfg.true_mass(),
                 "rig configuration".into(),
+            ),
+            // A real rig described by its masses only: the kinetic energy alone.
+            None => (
+                ChainParams {
+                    masses: cfg.chain.masses.clone(),
+                    stiffness: vec![0.0; n],
+                    damping: vec![0.0; n],
+                },
+                cfg.true_mass(),
+                "rig configuration, kinetic only (it states no stiffness)".into(),
             ),
         };
     let lag = 10usize;

@@ -337,6 +337,17 @@ fn coefficients(
                     file: file.to_string(),
                     what: e.to_string(),
                 })?;
+            if !cfg.chain.links_known() {
+                return Err(ReplayError::Params {
+                    file: file.to_string(),
+                    what: format!(
+                        "no pipeline coefficients ({PIPELINE_METADATA}) in the file, and rig \
+                         `{}`'s description states no chain stiffness and damping to design \
+                         from: pass --params from `flexlab identify`",
+                        cfg.name
+                    ),
+                });
+            }
             warnings.push(format!(
                 "{file}: no logged pipeline; designed from the rig configuration in the file \
                  ({}) — pass --params from `flexlab identify` to judge identified parameters",
@@ -537,8 +548,8 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
             ));
         }
         // Percentages refer to the session's step: the logged target, else the rig's.
-        let rig = meta_value(md, metadata::RIG, "toml")
-            .and_then(|t| RigConfig::from_toml(t, &file).ok());
+        let rig =
+            meta_value(md, metadata::RIG, "toml").and_then(|t| RigConfig::from_toml(t, &file).ok());
         let rig_target = rig.as_ref().map(|c| c.target);
         corner = drive_velocity(rig.as_ref(), &c);
         step = [c.target, rig_target.unwrap_or(0.0), 0.015]

@@ -32,8 +32,13 @@ fn rewrite(src: &Path, dst: &Path, strip: bool, annotate: bool) {
     let mut w = SessionWriter::create(dst, info).unwrap();
     for m in &md {
         if m.name.starts_with("flexlab.")
-            && ![metadata::RIG, metadata::RECORDER, metadata::GAPS, metadata::SUMMARY]
-                .contains(&m.name.as_str())
+            && ![
+                metadata::RIG,
+                metadata::RECORDER,
+                metadata::GAPS,
+                metadata::SUMMARY,
+            ]
+            .contains(&m.name.as_str())
         {
             w.write_raw_metadata(&m.name, m.metadata.clone()).unwrap();
         }
@@ -59,8 +64,15 @@ fn rewrite(src: &Path, dst: &Path, strip: bool, annotate: bool) {
             e.velocity = None;
             payload = e.encode_to_vec();
         }
-        w.write(m.topic(), &rig_id, m.log_time_ns, m.time_ns, m.index, &payload)
-            .unwrap();
+        w.write(
+            m.topic(),
+            &rig_id,
+            m.log_time_ns,
+            m.time_ns,
+            m.index,
+            &payload,
+        )
+        .unwrap();
         if annotate && m.topic() == Topic::ActuatorCurrent && m.index % 10 == 0 {
             w.write_foreign(&json, seq, m.log_time_ns, m.time_ns, br#"{"note":"tap"}"#)
                 .unwrap();
@@ -144,7 +156,10 @@ fn a_missing_velocity_is_derived_from_the_encoder_counted_and_still_verifies() {
         assert_eq!(a.to_bits(), b.to_bits(), "sample {k}: {a} vs {b}");
     }
     assert!(
-        without.notes.iter().any(|n| n.contains("had no `velocity`")),
+        without
+            .notes
+            .iter()
+            .any(|n| n.contains("had no `velocity`")),
         "{:?}",
         without.notes
     );

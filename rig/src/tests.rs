@@ -179,6 +179,8 @@ fn invalid_options_are_errors_not_panics() {
 fn a_real_rig_description_is_refused_naming_the_simulator_section() {
     let mut cfg = RigConfig::lab();
     cfg.simulator = None;
-    let err = Rig::new(&cfg, RigOptions::default()).unwrap_err().to_string();
+    let err = Rig::new(&cfg, RigOptions::default())
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("no simulator section ([truth]"), "{err}");
 }

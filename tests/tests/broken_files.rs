@@ -69,7 +69,9 @@ fn foreign_channels_are_skipped_with_a_note() {
         assert_eq!((r.foreign_messages, r.undecodable), (messages, 0), "{name}");
         let note = format!("skipped foreign channel {channel} ({messages} messages): {why}");
         assert!(
-            r.warnings.iter().any(|w| w.contains(name) && w.contains(&note)),
+            r.warnings
+                .iter()
+                .any(|w| w.contains(name) && w.contains(&note)),
             "{name}: {:?}",
             r.warnings
         );
