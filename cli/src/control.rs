@@ -49,6 +49,12 @@ pub struct ControlCmd {
     /// uses the rig's published configuration — a simulated rig's true values (warned).
     #[arg(long, value_name = "FILE")]
     params: Option<PathBuf>,
+    /// The rig's description (TOML: what a lab knows of its rig; no simulator section
+    /// needed, `docs/session-format.md`) instead of the configuration the rig publishes.
+    /// Read and checked before anything waits; its `ts` and chain size must match the
+    /// rig's when the rig publishes one.
+    #[arg(long, value_name = "FILE")]
+    rig_file: Option<PathBuf>,
     /// Set-point of the last mass (m); default: the rig configuration's target. With
     /// --trajectory: the set-point before the file's first row.
     #[arg(long, value_name = "M")]
@@ -122,6 +128,15 @@ pub(crate) fn load_params(path: &Path) -> anyhow::Result<PipelineParams> {
     )?)
 }
 
+/// `--rig-file`: the rig's description, read and checked (a real rig's needs no simulator
+/// section).
+pub(crate) fn load_rig_file(path: &Path) -> anyhow::Result<(String, RigConfig)> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("reading rig description {}", path.display()))?;
+    let cfg = RigConfig::from_toml(&text, &path.display().to_string())?;
+    Ok((text, cfg))
+}
+
 /// The rig's configuration and set-up, asked over zenoh.
 pub(crate) fn rig_config(
     session: &zenoh::Session,
@@ -147,6 +162,10 @@ pub(crate) fn pipeline_params(
             p.check_rig(&path.display().to_string(), cfg, &format!("rig `{rig_id}`"))?;
             (p.clone(), "params")
         }
+        None if !cfg.chain.links_known() => bail!(
+            "rig `{rig_id}`'s description states no chain stiffness and damping to design from: \
+             pass --params from `flexlab identify`"
+        ),
         None => {
             eprintln!(
                 "warning: no --params: designing from rig `{rig_id}`'s published configuration \
@@ -235,6 +254,7 @@ fn loop_failed(
 pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
     // Every file and option is checked before anything waits for the rig.
     let params = args.params.as_deref().map(load_params).transpose()?;
+    let rig_file = args.rig_file.as_deref().map(load_rig_file).transpose()?;
     let early_schedule = targets(args.target, args.trajectory.as_deref())?;
     let law = law_kind(&args.controller)?;
     check_bounds(&[
@@ -247,6 +267,23 @@ pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
     }
     let session = args.zenoh.open(Role::Connect, "starting the controller")?;
     let (toml, cfg, setup) = rig_config(&session, &args.rig_id, args.wait_rig)?;
+    let (toml, cfg) = match rig_file {
+        Some((text, file)) => {
+            if file.ts.to_bits() != cfg.ts.to_bits() || file.n() != cfg.n() {
+                bail!(
+                    "--rig-file: ts = {} s with {} chain masses, but rig `{}` publishes ts = {} \
+                     s with {}",
+                    file.ts,
+                    file.n(),
+                    args.rig_id,
+                    cfg.ts,
+                    cfg.n()
+                );
+            }
+            (text, file)
+        }
+        None => (toml, cfg),
+    };
     // From here on a signal is the loop's to handle (safe stop, exit 130); while waiting
     // for the rig above, it ends the command at once.
     let stop = stop_flag()?;

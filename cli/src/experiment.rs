@@ -373,6 +373,9 @@ pub fn compare(cmd: CompareCmd) -> anyhow::Result<ExitCode> {
             );
         }
     }
+    for n in rows.iter().flat_map(|r| &r.notes) {
+        eprintln!("note: {n}");
+    }
     let lqr = &rows[0].metrics;
     let checks = control_checks(&rows);
     if cmd.json {

@@ -41,6 +41,9 @@ pub struct SessionControl {
     /// The step judged: time (s) and the set-point before it (m). A set-point sequence is
     /// judged on its last step (settling from it, overshoot and band relative to its size).
     pub step: (f64, f64),
+    /// What the reading skipped: channels that are not flexlab's (named, with counts).
+    #[serde(default)]
+    pub notes: Vec<String>,
 }
 
 /// A figure against its target (the same record `flexlab sim` reports).
@@ -139,10 +142,20 @@ pub fn session_metrics(path: &Path) -> Result<SessionControl, CompareError> {
     let (chain, mover, energy_model): (ChainParams, f64, String) =
         match coefficients.as_ref().and_then(|c| c.params.as_ref()) {
             Some(p) => (p.chain.clone(), p.actuator.mass, "logged parameters".into()),
-            None => (
+            None if cfg.chain.links_known() => (
                 cfg.chain.clone(),
                 cfg.true_mass(),
                 "rig configuration".into(),
+            ),
+            // A real rig described by its masses only: the kinetic energy alone.
+            None => (
+                ChainParams {
+                    masses: cfg.chain.masses.clone(),
+                    stiffness: vec![0.0; n],
+                    damping: vec![0.0; n],
+                },
+                cfg.true_mass(),
+                "rig configuration, kinetic only (it states no stiffness)".into(),
             ),
         };
     let lag = 10usize;
@@ -190,6 +203,16 @@ pub fn session_metrics(path: &Path) -> Result<SessionControl, CompareError> {
         .as_str()
         .map(str::to_string)
         .unwrap_or_else(|| experiment.clone());
+    let notes = s
+        .foreign
+        .iter()
+        .map(|f| {
+            format!(
+                "{file}: skipped foreign channel {} ({} messages): {}",
+                f.topic, f.messages, f.why
+            )
+        })
+        .collect();
     Ok(SessionControl {
         file,
         experiment,
@@ -198,6 +221,7 @@ pub fn session_metrics(path: &Path) -> Result<SessionControl, CompareError> {
         metrics,
         energy_model,
         step,
+        notes,
     })
 }
 
