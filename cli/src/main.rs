@@ -16,6 +16,7 @@ mod demo;
 mod experiment;
 mod files;
 mod identify;
+mod import;
 mod inspect;
 mod netargs;
 mod outputs;
@@ -70,6 +71,8 @@ enum Command {
     Compare(experiment::CompareCmd),
     /// Rebuild the reference sessions bit for bit, or check them against their manifest.
     Datasets(datasets::DatasetsCmd),
+    /// Import a lab log (CSV, Parquet, ROS 2 bag) into a session, mapped by a TOML file.
+    Import(import::ImportCmd),
 }
 
 /// Which rig: a preset or a TOML file.
@@ -167,6 +170,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Experiment(args) => experiment::run(args),
         Command::Compare(args) => experiment::compare(args),
         Command::Datasets(args) => datasets::run(args),
+        Command::Import(args) => import::run(args),
         Command::Sim(args) => {
             let cfg = args.rig.load()?;
             let report = flexlab_pipeline::sim::run(&cfg)
