@@ -270,13 +270,13 @@ pub fn import(
         .or_else(|| mapping.rig_id.clone())
         .unwrap_or_else(|| rig.name.clone());
     let mut info = SessionInfo::new("import", 0);
+    info.rig_id = Some(rig_id.clone());
+    info.rig_config_toml = Some(opts.rig.toml.clone());
     info.extra
         .insert("imported_from".into(), input.display().to_string());
     let truth = mapping.truth_start()..mapping.truth_start() + mapping.truth;
     let mut out = SessionOut::create(
         output,
-        &rig_id,
-        &opts.rig.toml,
         &name,
         &parameters.to_string(),
         mapping.command_index(),

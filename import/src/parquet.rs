@@ -23,7 +23,7 @@ pub const BATCH_ROWS: usize = 1 << 16;
 pub struct ParquetSource {
     path: PathBuf,
     file: String,
-    metadata: polars::io::parquet::read::FileMetadataRef,
+    metadata: polars::io::parquet::metadata::FileMetadataRef,
     /// Row groups as (first row, rows), cut into batches.
     batches: Vec<(usize, usize)>,
     next_batch: usize,
@@ -68,7 +68,7 @@ impl ParquetSource {
         })?;
         let names: Vec<String> = schema.iter_names().map(|n| n.to_string()).collect();
         let mut columns = Vec::new();
-        let mut check = |name: &str, key: &str| {
+        let check = |name: &str, key: &str| {
             if names.iter().any(|n| n == name) {
                 Ok(())
             } else {
@@ -160,7 +160,9 @@ impl ParquetSource {
                     out.extend_from_slice(arr.values());
                 }
             } else {
-                out.extend(ca.into_iter().map(|v| v.unwrap_or(f64::NAN)));
+                for arr in ca.downcast_iter() {
+                    out.extend(arr.iter().map(|v| v.copied().unwrap_or(f64::NAN)));
+                }
             }
             if out.len() != len {
                 return Err(ImportError::Format {

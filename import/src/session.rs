@@ -35,19 +35,17 @@ pub struct SessionOut {
 }
 
 impl SessionOut {
-    /// Create `path` for rig `rig_id` with its configuration and the experiment.
+    /// Create `path` for the rig `info` names (its id and configuration TOML) with the
+    /// experiment; `command` and `truth` say where those signals are in a sample's values.
     pub fn create(
         path: &Path,
-        rig_id: &str,
-        rig_toml: &str,
         experiment: &str,
         parameters_json: &str,
         command: Option<usize>,
         truth: std::ops::Range<usize>,
-        mut info: SessionInfo,
+        info: SessionInfo,
     ) -> Result<Self, WriteError> {
-        info.rig_id = Some(rig_id.to_string());
-        info.rig_config_toml = Some(rig_toml.to_string());
+        let rig_id = info.rig_id.clone().unwrap_or_default();
         let mut writer = SessionWriter::create(path, info)?;
         let mut exp = BTreeMap::new();
         exp.insert("name".to_string(), experiment.to_string());
@@ -55,7 +53,7 @@ impl SessionOut {
         writer.write_raw_metadata(EXPERIMENT_METADATA, exp)?;
         Ok(Self {
             writer,
-            rig_id: rig_id.to_string(),
+            rig_id,
             buf: Vec::with_capacity(256),
             command,
             truth,

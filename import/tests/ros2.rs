@@ -133,7 +133,7 @@ fn a_bag_imports_and_replays_to_the_same_figures() {
     }
     let (a, b) = (replay(&orig), replay(&out));
     assert_eq!(a.summary, b.summary);
-    assert!(a.summary.masses.iter().all(|m| m.count > 0));
+    assert!(a.summary.masses.iter().all(|m| m.samples > 0));
     assert_eq!(b.experiment.as_deref(), Some("regulate"));
 }
 
@@ -161,8 +161,12 @@ fn missing_messages_in_a_bag_are_reported_and_rejected() {
     assert_eq!(r.timing.missing_ranges, vec![(100, 102)]);
     let rep = replay(&out);
     assert_eq!(rep.gaps, vec![(100, 102)]);
-    // A topic the bag does not have is named.
+    // A topic the bag does not have: `reject` stops at the first row without its value,
+    // `keep` reads on and names the topic at the end.
     let wrong = MAPPING.replace("/motor/command", "/motor/cmd");
     let e = import_with(&bag, &wrong, rig_of(&orig), &out).unwrap_err().to_string();
-    assert!(e.contains("no topic `/motor/cmd`"), "{e}");
+    assert!(e.contains("message 1 on /joint_states: no value for `/motor/cmd data`"), "{e}");
+    let wrong = keep.replace("/motor/command", "/motor/cmd");
+    let e = import_with(&bag, &wrong, rig_of(&orig), &out).unwrap_err().to_string();
+    assert!(e.contains("no topic `/motor/cmd` in the bag"), "{e}");
 }

@@ -113,7 +113,7 @@ pub fn compile(def: &MsgDef, path: &str, joint: Option<&str>) -> Result<Path, St
     for part in path.split('.') {
         if let Some(f) = pending.take() {
             match &f.ty {
-                Ty::Msg(m) => cur = m,
+                Ty::Msg(m) => cur = m.as_ref(),
                 Ty::Prim(_) => {
                     return Err(format!("`{}` is a {:?}, it has no field `{part}`", f.name, f.ty))
                 }
