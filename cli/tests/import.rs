@@ -105,7 +105,7 @@ fn replay_outputs_imported_back_replay_to_the_same_figures() {
     std::fs::write(&mapping, REPLAY_COLUMNS).unwrap();
     let want = metrics(&s.out.join("orig.metrics.json"));
     let want_csv = std::fs::read(s.out.join("orig.csv")).unwrap();
-    assert!(want["summary"]["masses"][0]["count"].as_u64().unwrap() > 0);
+    assert!(want["summary"]["masses"][0]["samples"].as_u64().unwrap() > 0);
     for ext in ["parquet", "csv"] {
         let session = s.dir.join(format!("from-{ext}.mcap"));
         let o = import(&s.out.join(format!("orig.{ext}")), &mapping, &s.rig, &session, &[]);
