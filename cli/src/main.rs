@@ -20,6 +20,7 @@ mod exit;
 mod experiment;
 mod files;
 mod identify;
+mod import;
 mod inspect;
 mod interrupt;
 mod netargs;
@@ -84,6 +85,8 @@ enum Command {
     Completions(completions::CompletionsCmd),
     /// Write the man pages (`flexlab.1` and one per subcommand), or print `flexlab.1`.
     Man(completions::ManCmd),
+    /// Import a lab log (CSV, Parquet, ROS 2 bag) into a session, mapped by a TOML file.
+    Import(import::ImportCmd),
 }
 
 /// Which rig: a preset or a TOML file.
@@ -199,6 +202,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Datasets(args) => datasets::run(args),
         Command::Completions(args) => completions::completions(args),
         Command::Man(args) => completions::man(args),
+        Command::Import(args) => import::run(args),
         Command::Sim(args) => {
             let cfg = args.rig.load()?;
             let report = flexlab_pipeline::sim::run(&cfg)
