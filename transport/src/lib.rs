@@ -1,6 +1,7 @@
 //! flexlab over zenoh: the zenoh configuration every node uses ([`net`]), the simulated rig
 //! as a zenoh node ([`node`]), its built-in open-loop inputs ([`excite`]) and the recorder
-//! loop that writes a rig's messages into a session file ([`record`]).
+//! loop that writes a rig's messages into a session file ([`record`]), and live bridges that
+//! put a real rig's own interface on the same key space ([`bridge`]).
 //!
 //! Key space (from `flexlab-schemas`): `flexlab/<rig-id>/actuator/current`,
 //! `…/actuator/encoder`, `…/aux/encoders`, `…/command/current`, `…/controller/estimate`,
@@ -12,6 +13,7 @@
 //! Nothing here reads a clock except where a wall clock is the point: the realtime pacing
 //! of the rig node and the receive time the recorder loop stamps on each message.
 
+pub mod bridge;
 pub mod control;
 pub mod error;
 pub mod excite;
@@ -26,6 +28,7 @@ pub use excite::Excitation;
 pub use flexlab_rig::RigOptions;
 pub use net::{Role, ZenohOptions, DEFAULT_ENDPOINT, DEFAULT_PORT};
 pub use node::commands::RejectedCommands;
+pub use node::handshake::Participant;
 pub use node::{
     run_rig_node, sample_channels, CommandLatency, Pace, RigNodeOptions, RigNodeReport, RigSetup,
     DEFAULT_COMMAND_WATCHDOG, DEFAULT_DRAIN_TIMEOUT,

@@ -46,6 +46,7 @@
 
 pub mod commands;
 pub mod drain;
+pub mod handshake;
 mod latency;
 
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -71,6 +72,7 @@ use crate::net::CONGESTION_CONTROL;
 use crate::net::{publisher, put};
 use commands::{CommandGate, CommandWatchdog, RejectedCommands, Trip, Verdict};
 use drain::Presence;
+use handshake::{Participant, Participants};
 use latency::LatencyTracker;
 
 /// The default [`RigNodeOptions::command_watchdog`]: 20 ms, twenty periods of the lab's
@@ -131,6 +133,10 @@ pub struct RigNodeOptions {
     /// Before the first sample, wait (up to the duration) until this many recorders are
     /// present (their liveliness tokens).
     pub wait_recorders: Option<(usize, Duration)>,
+    /// Before the first sample, wait (up to the duration) until these participants are
+    /// present by their liveliness tokens ([`handshake`]: `recorder/<name>`,
+    /// `controller/<name>`, or a role alone for any one of it).
+    pub wait_for: Option<(Vec<Participant>, Duration)>,
     /// Keep the session open at least this long after the `stop` event (the drain counts
     /// towards it), for peers outside the drain (a controller, a plain subscriber).
     pub linger: Duration,
@@ -214,6 +220,7 @@ impl RigNodeOptions {
             start_index: 0,
             wait_subscribers: None,
             wait_recorders: None,
+            wait_for: None,
             linger: Duration::from_millis(300),
             command_watchdog: Some(DEFAULT_COMMAND_WATCHDOG),
             drain_timeout: DEFAULT_DRAIN_TIMEOUT,
@@ -429,6 +436,10 @@ pub fn run_rig_node(
         .wait()
         .map_err(|e| TransportError::zenoh(format!("declaring the token {token_key}"), e))?;
     let presence = Presence::follow(session, id)?;
+    let participants = match &opts.wait_for {
+        Some(_) => Some(Participants::follow(session, id)?),
+        None => None,
+    };
 
     // The configuration: answered to `get` for as long as the node runs.
     let config_key = Topic::Config.key(id);
@@ -484,6 +495,9 @@ pub fn run_rig_node(
     }
     if let Some((n, timeout)) = opts.wait_recorders {
         wait_for_recorders(&presence, id, n, timeout, stop)?;
+    }
+    if let (Some((wanted, timeout)), Some(p)) = (&opts.wait_for, &participants) {
+        p.wait_for(id, wanted, *timeout, stop)?;
     }
 
     session
