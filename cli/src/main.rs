@@ -10,6 +10,7 @@ use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 use flexlab_model::RigConfig;
 
+mod bridge;
 mod control;
 mod datasets;
 mod demo;
@@ -70,6 +71,8 @@ enum Command {
     Compare(experiment::CompareCmd),
     /// Rebuild the reference sessions bit for bit, or check them against their manifest.
     Datasets(datasets::DatasetsCmd),
+    /// Put a real rig on the key space: `bridge udp` for a real-time target's datagrams.
+    Bridge(bridge::BridgeCmd),
 }
 
 /// Which rig: a preset or a TOML file.
@@ -167,6 +170,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Experiment(args) => experiment::run(args),
         Command::Compare(args) => experiment::compare(args),
         Command::Datasets(args) => datasets::run(args),
+        Command::Bridge(args) => bridge::run(args),
         Command::Sim(args) => {
             let cfg = args.rig.load()?;
             let report = flexlab_pipeline::sim::run(&cfg)

@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::{ArgGroup, Args};
-use flexlab_transport::{run_rig_node, Excitation, Pace, RigNodeOptions, Role};
+use flexlab_transport::{run_rig_node, Excitation, Pace, Participant, RigNodeOptions, Role};
 
 use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 
@@ -75,6 +75,17 @@ pub struct RigCmd {
     /// tokens), at most the --wait-subscribers timeout (30s without it).
     #[arg(long, value_name = "N")]
     wait_recorders: Option<usize>,
+    /// Before the first sample, wait until these participants are present by their
+    /// liveliness tokens: recorder/<NAME>, controller/<NAME> (the name in the token: a
+    /// flexlab recorder's or controller's zenoh session id, a bridge's own), or a role alone
+    /// for any one of it; comma-separated or repeated; at most the --wait-subscribers
+    /// timeout (30s without it).
+    #[arg(long, value_name = "ROLE[/NAME]", value_delimiter = ',',
+          value_parser = Participant::parse)]
+    wait_for: Vec<Participant>,
+    /// The same as --wait-for controller: start once a controller is present.
+    #[arg(long)]
+    wait_controller: bool,
     /// Without --excite: apply zero current when no valid command arrived for this long
     /// (armed by the first valid command; `off` holds the last command forever).
     #[arg(long, default_value = "20ms", value_parser = parse_watchdog, value_name = "DURATION")]
@@ -104,7 +115,12 @@ pub struct RigCmd {
 
 /// `--command-watchdog`: a duration > 0, or `off`.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Watchdog(Option<Duration>);
+pub struct Watchdog(pub Option<Duration>);
+
+/// `--command-watchdog` of the other rig-side commands (`flexlab bridge`).
+pub(crate) fn parse_watchdog_arg(s: &str) -> Result<Watchdog, String> {
+    parse_watchdog(s)
+}
 
 fn parse_watchdog(s: &str) -> Result<Watchdog, String> {
     if s.trim() == "off" {
@@ -150,6 +166,16 @@ pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
     opts.wait_recorders = args
         .wait_recorders
         .map(|n| (n, args.wait_subscribers.unwrap_or(Duration::from_secs(30))));
+    let mut wanted = args.wait_for.clone();
+    if args.wait_controller {
+        wanted.push(Participant::parse("controller").map_err(anyhow::Error::msg)?);
+    }
+    opts.wait_for = (!wanted.is_empty()).then(|| {
+        (
+            wanted,
+            args.wait_subscribers.unwrap_or(Duration::from_secs(30)),
+        )
+    });
     opts.command_watchdog = args.command_watchdog.0;
     opts.drain_timeout = args.drain_timeout;
     // Checked before the rig starts: every sample's time (index × Ts in ns) must fit u64.

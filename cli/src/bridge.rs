@@ -1,0 +1,277 @@
+//! `flexlab bridge`: live bridges between a real rig's own interface and the flexlab key
+//! space (`docs/bridge.md`).
+
+use std::net::SocketAddr;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::{Args, Subcommand};
+use flexlab_transport::bridge::layout::Layout;
+use flexlab_transport::bridge::udp::{run_udp_bridge, BridgeEnd, UdpBridgeOptions};
+use flexlab_transport::{Participant, RigSetup, Role};
+
+use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
+
+/// Put a real rig on the flexlab key space.
+#[derive(Debug, Args)]
+pub struct BridgeCmd {
+    #[command(subcommand)]
+    kind: BridgeKind,
+}
+
+#[derive(Debug, Subcommand)]
+enum BridgeKind {
+    /// A real-time target that sends one fixed-layout datagram per sample and applies the
+    /// command datagrams it gets back (Simulink/dSPACE "UDP Send"/"UDP Receive").
+    Udp(UdpCmd),
+}
+
+/// Bridge a UDP real-time target: each sample datagram from the target is published on
+/// flexlab/<rig-id>/actuator/{current,encoder} (and …/aux/encoders when the layout has
+/// them); each valid command on …/command/current goes back as a datagram. Publishes and
+/// answers …/config from the rig file, start/stop events, holds the rig's liveliness token
+/// and drains the recorders at the end, as `flexlab rig` does. Wrong-length, non-finite,
+/// repeated, reordered, far-jumping and foreign datagrams are refused and counted; lost
+/// ones are counted. With no valid command for --command-watchdog the bridge sends 0 A
+/// datagrams (event command-watchdog); at the end it sends a 0 A datagram.
+///
+/// Exit status: 0 ok; 1 datagrams were lost or refused, or a recorder did not confirm
+/// every sample; 2 bad input (or the transport failed); 3 the target fell silent.
+#[derive(Debug, Args)]
+#[command(
+    after_help = "Exit status: 0 ok; 1 datagrams lost or refused, or a recorder did not \
+    confirm every sample; 2 bad input (or the transport failed); 3 the target fell silent \
+    (--target-timeout) before --samples."
+)]
+pub struct UdpCmd {
+    #[command(flatten)]
+    rig: crate::RigArgs,
+    /// Rig id: the key prefix is flexlab/<rig-id>/.
+    #[arg(long, default_value = "lab1", value_name = "ID")]
+    rig_id: String,
+    /// Datagram layout file (TOML; default: little-endian doubles [index, current,
+    /// position, velocity, aux_1…aux_n] in, [index, current] out; --print-layout shows it).
+    #[arg(long, value_name = "FILE")]
+    layout: Option<std::path::PathBuf>,
+    /// Print the layout in use (the default, or --layout's) as TOML and exit.
+    #[arg(long)]
+    print_layout: bool,
+    /// UDP address the bridge receives the sample datagrams on.
+    #[arg(long, value_name = "ADDR", default_value = "127.0.0.1:25000")]
+    listen_udp: SocketAddr,
+    /// UDP address of the target: command datagrams go there; sample datagrams from
+    /// another IP address are refused.
+    #[arg(long, value_name = "ADDR", default_value = "127.0.0.1:25001")]
+    target: SocketAddr,
+    /// Stop after this many published samples.
+    #[arg(long, value_name = "N")]
+    samples: Option<u64>,
+    /// Stop after this much sample time (e.g. 30s).
+    #[arg(long, conflicts_with = "samples", value_parser = parse_duration,
+          value_name = "DURATION")]
+    duration: Option<Duration>,
+    /// Before the first sample, wait until a subscriber matches the actuator keys (at most
+    /// TIMEOUT, default 30s).
+    #[arg(long, value_name = "TIMEOUT", num_args = 0..=1, default_missing_value = "30s",
+          value_parser = parse_duration)]
+    wait_subscribers: Option<Duration>,
+    /// Before the first sample, wait until these participants are present by their
+    /// liveliness tokens (recorder/<NAME>, controller/<NAME>, or a role alone for any one),
+    /// at most the --wait-subscribers timeout (30s without it).
+    #[arg(long, value_name = "ROLE[/NAME]", value_delimiter = ',',
+          value_parser = Participant::parse)]
+    wait_for: Vec<Participant>,
+    /// How long to wait for the target's first datagram after the handshake.
+    #[arg(long, default_value = "30s", value_parser = parse_duration, value_name = "DURATION")]
+    wait_target: Duration,
+    /// End the run when the target sent nothing for this long.
+    #[arg(long, default_value = "1s", value_parser = parse_duration, value_name = "DURATION")]
+    target_timeout: Duration,
+    /// Refuse a datagram whose index is more than N ahead of the last accepted one.
+    #[arg(long, default_value_t = 1000, value_name = "N")]
+    max_jump: u64,
+    /// Send 0 A datagrams when no valid command arrived for this long (armed by the first
+    /// valid command; `off`: never).
+    #[arg(long, default_value = "20ms", value_parser = crate::rig::parse_watchdog_arg,
+          value_name = "DURATION")]
+    command_watchdog: crate::rig::Watchdog,
+    /// How long the end-of-run drain waits for the recorders.
+    #[arg(long, default_value = "10s", value_parser = parse_duration, value_name = "DURATION")]
+    drain_timeout: Duration,
+    /// Announce the chain as detached (actuator experiments).
+    #[arg(long)]
+    detached: bool,
+    /// Announce a calibration mass (kg) on the mover.
+    #[arg(long, value_name = "KG", default_value_t = 0.0)]
+    cal_mass: f64,
+    /// Print the final report as JSON on stdout.
+    #[arg(long)]
+    json: bool,
+    /// No report at the end.
+    #[arg(long)]
+    quiet: bool,
+    #[command(flatten)]
+    zenoh: ZenohArgs,
+}
+
+pub fn run(args: BridgeCmd) -> anyhow::Result<ExitCode> {
+    match args.kind {
+        BridgeKind::Udp(a) => udp(a),
+    }
+}
+
+fn udp(args: UdpCmd) -> anyhow::Result<ExitCode> {
+    let cfg = args.rig.load()?;
+    let layout = match &args.layout {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            Layout::from_toml(
+                &text,
+                &path.display().to_string(),
+                cfg.chain.len(),
+                cfg.current_limit,
+            )?
+        }
+        None => Layout::simulink_doubles(cfg.chain.len()),
+    };
+    if args.print_layout {
+        print!("{}", layout.to_toml());
+        return Ok(ExitCode::SUCCESS);
+    }
+    crate::experiment::check_cal_mass(args.cal_mass)?;
+    let mut opts = UdpBridgeOptions::new(args.rig_id.clone(), args.listen_udp, args.target);
+    opts.samples = match (args.samples, args.duration) {
+        (Some(n), _) => Some(n),
+        (None, Some(d)) => Some((d.as_secs_f64() / cfg.ts).round() as u64),
+        (None, None) => None,
+    };
+    opts.wait_subscribers = args.wait_subscribers;
+    opts.wait_for = (!args.wait_for.is_empty()).then(|| {
+        (
+            args.wait_for.clone(),
+            args.wait_subscribers.unwrap_or(Duration::from_secs(30)),
+        )
+    });
+    opts.wait_target = args.wait_target;
+    opts.target_timeout = args.target_timeout;
+    opts.max_jump = args.max_jump;
+    opts.command_watchdog = args.command_watchdog.0;
+    opts.drain_timeout = args.drain_timeout;
+    opts.setup = RigSetup {
+        chain_attached: !args.detached,
+        calibration_mass: args.cal_mass,
+    };
+
+    let stop = stop_flag()?;
+    let session = args
+        .zenoh
+        .options()
+        .open(Role::Listen)
+        .context("starting the UDP bridge")?;
+    let report = run_udp_bridge(&session, &cfg, &layout, &opts, &stop)
+        .with_context(|| format!("UDP bridge `{}`", args.rig_id))?;
+    if let Err(e) = zenoh::Wait::wait(session.close()) {
+        tracing::warn!("closing the zenoh session: {e}");
+    }
+    let d = &report.datagrams;
+    if args.json {
+        let c = &report.commands;
+        let v = serde_json::json!({
+            "rig_id": args.rig_id,
+            "end": report.end.word(),
+            "first_index": report.first_index,
+            "last_index": report.last_index,
+            "datagrams": {
+                "received": d.received,
+                "published": d.published,
+                "before_start": d.before_start,
+                "wrong_length": d.wrong_length,
+                "non_finite": d.non_finite,
+                "bad_index": d.bad_index,
+                "index_jumps": d.index_jumps,
+                "duplicates": d.duplicates,
+                "late": d.late,
+                "foreign": d.foreign,
+                "skipped": d.skipped,
+                "lost": d.lost(),
+            },
+            "gaps": report.gaps.iter().map(|(a, b)| [a, b]).collect::<Vec<_>>(),
+            "commands": {
+                "received": c.received,
+                "applied": c.applied,
+                "saturated": c.saturated,
+                "stale": c.stale,
+                "duplicate": c.duplicate,
+                "conflicting": c.conflicting,
+                "rejected": c.rejected.total(),
+                "before_start": report.commands_before_start,
+            },
+            "command_datagrams": report.command_datagrams,
+            "watchdog_trips": report.watchdog_trips,
+            "watchdog_zero_datagrams": report.watchdog_zero_datagrams,
+            "unfit_commands": report.unfit_commands,
+            "send_errors": report.send_errors,
+            "final_command": report.final_command,
+            "round_trip": {
+                "count": report.round_trip.count,
+                "p50_us": report.round_trip.p50_us,
+                "p99_us": report.round_trip.p99_us,
+                "max_us": report.round_trip.max_us,
+            },
+            "drained": report.drained,
+            "undrained": report.undrained.iter().map(|(n, had)| {
+                serde_json::json!({"recorder": n, "had": had})
+            }).collect::<Vec<_>>(),
+            "elapsed_s": report.elapsed_s,
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else if !args.quiet {
+        let idx = |i: Option<u64>| i.map_or_else(|| "-".to_string(), |i| i.to_string());
+        eprintln!(
+            "bridge udp {}: {} ({}), {} samples [{}, {}] in {:.2} s; datagrams: {} received, \
+             {} skipped ({} late, {} lost), {} refused ({} wrong length, {} non-finite, {} bad \
+             index, {} jumps, {} duplicates, {} foreign), {} before start",
+            args.rig_id,
+            report.end.word(),
+            args.listen_udp,
+            d.published,
+            idx(report.first_index),
+            idx(report.last_index),
+            report.elapsed_s,
+            d.received,
+            d.skipped,
+            d.late,
+            d.lost(),
+            d.refused(),
+            d.wrong_length,
+            d.non_finite,
+            d.bad_index,
+            d.index_jumps,
+            d.duplicates,
+            d.foreign,
+            d.before_start,
+        );
+        eprintln!(
+            "  commands: {} received, {} sent to {} ({} rejected), {} watchdog trips ({} zero \
+             datagrams), final {} A; round trip in the bridge p50 {:.0} µs, p99 {:.0} µs",
+            report.commands.received,
+            report.command_datagrams,
+            args.target,
+            report.commands.rejected.total(),
+            report.watchdog_trips,
+            report.watchdog_zero_datagrams,
+            report.final_command,
+            report.round_trip.p50_us,
+            report.round_trip.p99_us,
+        );
+    }
+    Ok(ExitCode::from(if report.end == BridgeEnd::TargetSilent {
+        3
+    } else if d.refused() > 0 || d.lost() > 0 || !report.undrained.is_empty() {
+        1
+    } else {
+        0
+    }))
+}
