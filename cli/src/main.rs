@@ -13,6 +13,7 @@ use clap::{Args, Parser, Subcommand};
 use flexlab_model::RigConfig;
 
 mod completions;
+mod bridge;
 mod control;
 mod datasets;
 mod demo;
@@ -87,6 +88,8 @@ enum Command {
     Man(completions::ManCmd),
     /// Import a lab log (CSV, Parquet, ROS 2 bag) into a session, mapped by a TOML file.
     Import(import::ImportCmd),
+    /// Put a real rig on the key space: `bridge udp` for a real-time target's datagrams.
+    Bridge(bridge::BridgeCmd),
 }
 
 /// Which rig: a preset or a TOML file.
@@ -203,6 +206,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Completions(args) => completions::completions(args),
         Command::Man(args) => completions::man(args),
         Command::Import(args) => import::run(args),
+        Command::Bridge(args) => bridge::run(args),
         Command::Sim(args) => {
             let cfg = args.rig.load()?;
             let report = flexlab_pipeline::sim::run(&cfg)
