@@ -99,17 +99,10 @@ pub fn run(cmd: ImportCmd) -> anyhow::Result<ExitCode> {
     if !cmd.input.is_file() {
         bail!("{}: no such file", cmd.input.display());
     }
-    if cmd.out.exists() {
-        if !cmd.force {
-            bail!(
-                "{} exists: pass --force to replace it",
-                cmd.out.display()
-            );
-        }
-        let same = std::fs::canonicalize(&cmd.out).ok() == std::fs::canonicalize(&cmd.input).ok();
-        if same {
-            bail!("{}: the output is the input", cmd.out.display());
-        }
+    crate::files::check_output(&cmd.out, cmd.force, "--out")?;
+    let same = std::fs::canonicalize(&cmd.out).ok() == std::fs::canonicalize(&cmd.input).ok();
+    if same {
+        bail!("{}: the output is the input", cmd.out.display());
     }
     let opts = ImportOptions {
         rig,
@@ -128,7 +121,24 @@ pub fn run(cmd: ImportCmd) -> anyhow::Result<ExitCode> {
             controller: cmd.controller.clone(),
         },
     };
-    let report = import(&cmd.input, &mapping, &opts, &cmd.out)?;
+    // Written under a temporary name and moved into place when whole: a refused or
+    // interrupted import leaves no session behind (nor replaces an existing one).
+    let tmp = crate::files::temporary(&cmd.out);
+    crate::interrupt::register(&tmp);
+    let report = import(&cmd.input, &mapping, &opts, &tmp)
+        .map_err(anyhow::Error::from)
+        .and_then(|r| {
+            std::fs::rename(&tmp, &cmd.out).with_context(|| {
+                format!("moving the session into place as {}", cmd.out.display())
+            })?;
+            Ok(r)
+        });
+    if report.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    crate::interrupt::unregister(&tmp);
+    let mut report = report?;
+    report.output = cmd.out.display().to_string();
     if cmd.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
@@ -179,7 +189,11 @@ pub fn text(r: &ImportReport) -> String {
             s,
             "missing samples stay gaps in the session (replay reports them): {}{}",
             ranges.join(", "),
-            if t.missing_ranges.len() > 5 { ", …" } else { "" }
+            if t.missing_ranges.len() > 5 {
+                ", …"
+            } else {
+                ""
+            }
         );
     }
     for d in &t.first_defects {

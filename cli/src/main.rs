@@ -12,8 +12,8 @@ use anyhow::Context;
 use clap::{Args, Parser, Subcommand};
 use flexlab_model::RigConfig;
 
-mod completions;
 mod bridge;
+mod completions;
 mod control;
 mod datasets;
 mod demo;

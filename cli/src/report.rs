@@ -306,7 +306,10 @@ fn response(path: &Path, ts: f64) -> anyhow::Result<Response> {
 
 /// `samples` with the value mapped.
 fn scaled(samples: &Samples, f: impl Fn(f64) -> f64) -> Samples {
-    samples.iter().map(|&(i, s, t, v)| (i, s, t, f(v))).collect()
+    samples
+        .iter()
+        .map(|&(i, s, t, v)| (i, s, t, f(v)))
+        .collect()
 }
 
 fn rms(v: impl Iterator<Item = f64>) -> f64 {
@@ -606,7 +609,12 @@ pub fn draw_figures(
     let (pid_last, lqr_last) = (last_second(&pid.tip), last_second(&lqr.tip));
     let abs_floor = |v: &Samples| scaled(v, |x| x.abs().max(floor));
     let path = plots.join("control_residual.png");
-    let span = |v: &Samples| (v.first().map_or(0.0, |p| p.2), v.last().map_or(1.0, |p| p.2));
+    let span = |v: &Samples| {
+        (
+            v.first().map_or(0.0, |p| p.2),
+            v.last().map_or(1.0, |p| p.2),
+        )
+    };
     let (t0, t1) = span(&lqr_last);
     chart_png(
         &path,
@@ -620,7 +628,11 @@ pub fn draw_figures(
             "|x − r| (µm, log)",
             vec![
                 Series::from_samples("PID |x − r|", 3, &abs_floor(&pid_last)).as_band(),
-                Series::from_samples("PID envelope (±50 ms)", 3, &envelope(&pid_last, half, floor)),
+                Series::from_samples(
+                    "PID envelope (±50 ms)",
+                    3,
+                    &envelope(&pid_last, half, floor),
+                ),
                 Series::from_samples("LQR |x − r|", 0, &abs_floor(&lqr_last)).as_band(),
                 Series::from_samples(
                     "LQR envelope (±50 ms)",
@@ -628,10 +640,7 @@ pub fn draw_figures(
                     &envelope(&lqr_last, half, floor),
                 ),
                 Series::new(
-                    format!(
-                        "encoder resolution ({} µm)",
-                        1e6 * cfg.encoder_resolution
-                    ),
+                    format!("encoder resolution ({} µm)", 1e6 * cfg.encoder_resolution),
                     1,
                     vec![(t0, 2.0 * floor), (t1, 2.0 * floor)],
                 ),
@@ -998,7 +1007,13 @@ fn observer_tables(d: &DemoReport) -> Vec<Table> {
                  encoders, after {} s",
                 e.observer, d.convergence_s
             ),
-            strings(["estimate", "max error", "RMS error", "size", "RMS error, relative"]),
+            strings([
+                "estimate",
+                "max error",
+                "RMS error",
+                "size",
+                "RMS error, relative",
+            ]),
             rows,
         ));
     }

@@ -26,7 +26,9 @@ struct Setup {
 fn setup(name: &str, samples: u64) -> Setup {
     let dir = temp_dir(name);
     let orig = dir.join("orig.mcap");
-    SimulatedSession::lab("lab1", "t").write(&orig, samples).unwrap();
+    SimulatedSession::lab("lab1", "t")
+        .write(&orig, samples)
+        .unwrap();
     let s = flexlab_recorder::read_session(&orig).unwrap();
     let rig = dir.join("rig.toml");
     std::fs::write(&rig, s.rig_config().unwrap()).unwrap();
@@ -79,7 +81,13 @@ column = "x2_true"
 column = "x3_true"
 "#;
 
-fn import(input: &Path, mapping: &Path, rig: &Path, out: &Path, extra: &[&str]) -> std::process::Output {
+fn import(
+    input: &Path,
+    mapping: &Path,
+    rig: &Path,
+    out: &Path,
+    extra: &[&str],
+) -> std::process::Output {
     flexlab()
         .arg("import")
         .arg(input)
@@ -94,6 +102,23 @@ fn import(input: &Path, mapping: &Path, rig: &Path, out: &Path, extra: &[&str]) 
         .unwrap()
 }
 
+/// The CSV `text` with the column named `name` removed from every row.
+fn without_column(text: &str, name: &str) -> Vec<Vec<String>> {
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+    let drop = header.iter().position(|h| *h == name).expect("the column");
+    std::iter::once(header.join(","))
+        .chain(lines.map(str::to_string))
+        .map(|l| {
+            l.split(',')
+                .enumerate()
+                .filter(|(i, _)| *i != drop)
+                .map(|(_, f)| f.to_string())
+                .collect()
+        })
+        .collect()
+}
+
 fn metrics(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
@@ -104,14 +129,27 @@ fn replay_outputs_imported_back_replay_to_the_same_figures() {
     let mapping = s.dir.join("map.toml");
     std::fs::write(&mapping, REPLAY_COLUMNS).unwrap();
     let want = metrics(&s.out.join("orig.metrics.json"));
-    let want_csv = std::fs::read(s.out.join("orig.csv")).unwrap();
+    let want_csv = std::fs::read_to_string(s.out.join("orig.csv")).unwrap();
     assert!(want["summary"]["masses"][0]["samples"].as_u64().unwrap() > 0);
     for ext in ["parquet", "csv"] {
         let session = s.dir.join(format!("from-{ext}.mcap"));
-        let o = import(&s.out.join(format!("orig.{ext}")), &mapping, &s.rig, &session, &[]);
-        assert!(o.status.success(), "{ext}: {}", String::from_utf8_lossy(&o.stderr));
+        let o = import(
+            &s.out.join(format!("orig.{ext}")),
+            &mapping,
+            &s.rig,
+            &session,
+            &[],
+        );
+        assert!(
+            o.status.success(),
+            "{ext}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
         let text = String::from_utf8_lossy(&o.stdout);
-        assert!(text.contains("1500 samples") && text.contains("0 missing samples"), "{text}");
+        assert!(
+            text.contains("1500 samples") && text.contains("0 missing samples"),
+            "{text}"
+        );
         let out = s.dir.join(format!("from-{ext}-out"));
         replay_out(&session, &s.params, &out);
         let got = metrics(&out.join(format!("from-{ext}.metrics.json")));
@@ -120,9 +158,13 @@ fn replay_outputs_imported_back_replay_to_the_same_figures() {
         assert_eq!(got["summary"], want["summary"], "{ext}");
         assert_eq!(got["gaps"], want["gaps"], "{ext}");
         assert_eq!(got["experiment"], "regulate");
+        // Every column bit for bit but `mode`: the controller's mode is logged on its
+        // estimate channel, which a lab log does not carry (the replay of the import names
+        // its own law instead).
+        let got_csv = std::fs::read_to_string(out.join(format!("from-{ext}.csv"))).unwrap();
         assert_eq!(
-            std::fs::read(out.join(format!("from-{ext}.csv"))).unwrap(),
-            want_csv,
+            without_column(&got_csv, "mode"),
+            without_column(&want_csv, "mode"),
             "{ext}: the replayed samples differ"
         );
     }
@@ -163,21 +205,43 @@ fn timing_defects_fail_reject_with_exit_2_and_outputs_need_force() {
     );
     assert!(!out.exists());
     // Resampled instead: a regular session, the filled samples said.
-    let o = import(&gappy, &mapping, &s.rig, &out, &["--timing", "resample-linear"]);
+    let o = import(
+        &gappy,
+        &mapping,
+        &s.rig,
+        &out,
+        &["--timing", "resample-linear"],
+    );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let text = String::from_utf8_lossy(&o.stdout);
-    assert!(text.contains("5 samples interpolated, 5 of them in gaps"), "{text}");
+    assert!(
+        text.contains("5 samples interpolated, 5 of them in gaps"),
+        "{text}"
+    );
     // The output exists now: refused without --force, replaced with it.
     let o = import(&gappy, &mapping, &s.rig, &out, &["--timing", "keep"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--force"));
-    let o = import(&gappy, &mapping, &s.rig, &out, &["--timing", "keep", "--force", "--json"]);
+    let o = import(
+        &gappy,
+        &mapping,
+        &s.rig,
+        &out,
+        &["--timing", "keep", "--force", "--json"],
+    );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(r["timing"]["missing"], 5);
-    assert_eq!(r["timing"]["missing_ranges"][0], serde_json::json!([100, 104]));
+    assert_eq!(
+        r["timing"]["missing_ranges"][0],
+        serde_json::json!([100, 104])
+    );
     // A mapping error names the file and the key, exit 2.
-    std::fs::write(&mapping, REPLAY_COLUMNS.replace("policy = \"reject\"", "policy = \"drop\"")).unwrap();
+    std::fs::write(
+        &mapping,
+        REPLAY_COLUMNS.replace("policy = \"reject\"", "policy = \"drop\""),
+    )
+    .unwrap();
     let o = import(&gappy, &mapping, &s.rig, &s.dir.join("x.mcap"), &[]);
     assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
@@ -207,6 +271,8 @@ with open(dst, "wb") as f:
     epoch = 1_700_000_000 * 10**9
     with open(src) as c:
         for seq, row in enumerate(csv.DictReader(c)):
+            # flexlab's CSV names each column with its unit: `current [A]` → `current`.
+            row = {k.split(" [")[0]: v for k, v in row.items()}
             t = epoch + round(float(row["time_s"]) * 1e9)
             stamp = {"sec": t // 10**9, "nanosec": t % 10**9}
             w.write_message("/joint_states", js, {
@@ -275,21 +341,35 @@ fn a_bag_from_the_python_ros2_writer_imports_and_replays() {
         .arg(&bag)
         .output()
         .unwrap();
-    assert!(o.status.success(), "the Python writer: {}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "the Python writer: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     let mapping = s.dir.join("bag.toml");
     std::fs::write(&mapping, BAG_MAPPING).unwrap();
     let session = s.dir.join("from-bag.mcap");
     let o = import(&bag, &mapping, &s.rig, &session, &[]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let text = String::from_utf8_lossy(&o.stdout);
-    assert!(text.contains("800 samples") && text.contains("/chain/positions: 800 messages"), "{text}");
+    assert!(
+        text.contains("800 samples") && text.contains("/chain/positions: 800 messages"),
+        "{text}"
+    );
     let out = s.dir.join("from-bag-out");
     replay_out(&session, &s.params, &out);
     let got = metrics(&out.join("from-bag.metrics.json"));
     let want = metrics(&s.out.join("orig.metrics.json"));
     assert_eq!(got["summary"], want["summary"]);
+    // Every column bit for bit but the controller's `mode` (see above).
     assert_eq!(
-        std::fs::read(out.join("from-bag.csv")).unwrap(),
-        std::fs::read(s.out.join("orig.csv")).unwrap()
+        without_column(
+            &std::fs::read_to_string(out.join("from-bag.csv")).unwrap(),
+            "mode"
+        ),
+        without_column(
+            &std::fs::read_to_string(s.out.join("orig.csv")).unwrap(),
+            "mode"
+        )
     );
 }

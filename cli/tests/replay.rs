@@ -121,7 +121,13 @@ fn two_replays_write_identical_outputs_and_several_files_run_together() {
     let csv = std::fs::read_to_string(o1.join("b.csv")).unwrap();
     let header = csv.lines().next().unwrap();
     for c in ["index", "time_s", "current", "x3_hat", "x3_true", "x3_err"] {
-        assert!(header.split(',').any(|h| h == c), "{header}");
+        // Each column named with its unit, `name [unit]`, where it has one.
+        assert!(
+            header
+                .split(',')
+                .any(|h| h == c || h.strip_prefix(c).is_some_and(|u| u.starts_with(" ["))),
+            "{header}"
+        );
     }
     assert_eq!(csv.lines().count(), 801);
 }

@@ -55,7 +55,9 @@ impl ColumnBuffer {
             modes: Vec::new(),
             target: Vec::with_capacity(capacity),
             saturated: Vec::with_capacity(capacity),
-            measured: (0..MEASURED).map(|_| Vec::with_capacity(capacity)).collect(),
+            measured: (0..MEASURED)
+                .map(|_| Vec::with_capacity(capacity))
+                .collect(),
             floats: (0..n_float).map(|_| Vec::with_capacity(capacity)).collect(),
             aux_valid: Vec::with_capacity(if columns.has_aux { capacity } else { 0 }),
             any_missing_aux: false,

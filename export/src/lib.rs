@@ -47,8 +47,8 @@ mod rrd;
 mod table;
 
 pub use plot::{
-    chart_png, decimate_per_column, plot_files, plot_writer, split_at_gaps, Look, Panel, PlotOptions,
-    Series,
+    chart_png, decimate_per_column, plot_files, plot_writer, split_at_gaps, Look, Panel,
+    PlotOptions, Series,
 };
 pub use rrd::{rrd_writer, RRD_BATCH_ROWS};
 pub use table::{csv_writer, parquet_writer, CHUNK_ROWS};

@@ -185,17 +185,20 @@ pub fn parquet_writer(
     path: impl AsRef<Path>,
     columns: &ColumnSet,
 ) -> Result<Box<dyn RowSink>, ExportError> {
-    let units = KeyValueMetadata::from_static(vec![(
-        UNITS_METADATA.to_string(),
-        units_json(columns),
-    )]);
-    table_sink(path.as_ref(), columns, columns.column_names(), |file, schema| {
-        ParquetWriter::new(file)
-            .with_row_group_size(Some(CHUNK_ROWS))
-            .with_key_value_metadata(Some(units))
-            .batched(schema)
-            .map(|w| Batched::Parquet(Box::new(w)))
-    })
+    let units =
+        KeyValueMetadata::from_static(vec![(UNITS_METADATA.to_string(), units_json(columns))]);
+    table_sink(
+        path.as_ref(),
+        columns,
+        columns.column_names(),
+        |file, schema| {
+            ParquetWriter::new(file)
+                .with_row_group_size(Some(CHUNK_ROWS))
+                .with_key_value_metadata(Some(units))
+                .batched(schema)
+                .map(|w| Batched::Parquet(Box::new(w)))
+        },
+    )
 }
 
 /// A CSV file: one header line with the units in it ([`ColumnSet::csv_header`]:
@@ -207,12 +210,17 @@ pub fn csv_writer(
     path: impl AsRef<Path>,
     columns: &ColumnSet,
 ) -> Result<Box<dyn RowSink>, ExportError> {
-    table_sink(path.as_ref(), columns, columns.csv_header(), |file, schema| {
-        CsvWriter::new(file)
-            .include_header(true)
-            .with_float_precision(None)
-            .with_float_scientific(None)
-            .batched(schema)
-            .map(Batched::Csv)
-    })
+    table_sink(
+        path.as_ref(),
+        columns,
+        columns.csv_header(),
+        |file, schema| {
+            CsvWriter::new(file)
+                .include_header(true)
+                .with_float_precision(None)
+                .with_float_scientific(None)
+                .batched(schema)
+                .map(Batched::Csv)
+        },
+    )
 }

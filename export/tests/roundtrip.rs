@@ -120,7 +120,9 @@ fn parquet_carries_the_units_and_the_new_columns() {
     let df = ParquetReader::new(std::fs::File::open(&path).unwrap())
         .finish()
         .unwrap();
-    for name in ["index", "time_s", "current", "position", "x3_hat", "x3_true", "x3_err"] {
+    for name in [
+        "index", "time_s", "current", "position", "x3_hat", "x3_true", "x3_err",
+    ] {
         assert!(df.column(name).is_ok(), "{name}");
     }
     let segment = df.column("segment").unwrap().u64().unwrap();

@@ -21,9 +21,11 @@ fn vm(key: &str) -> f64 {
     std::fs::read_to_string("/proc/self/status")
         .ok()
         .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with(key))
-                .and_then(|l| l.split_whitespace().nth(1).and_then(|v| v.parse::<f64>().ok()))
+            s.lines().find(|l| l.starts_with(key)).and_then(|l| {
+                l.split_whitespace()
+                    .nth(1)
+                    .and_then(|v| v.parse::<f64>().ok())
+            })
         })
         .map_or(f64::NAN, |kb| kb / 1024.0)
 }
@@ -65,7 +67,11 @@ fn write_parquet(path: &Path, samples: usize, ts: f64, n: usize) -> PolarsResult
         .map(|(i, name)| {
             Field::new(
                 name.as_str().into(),
-                if i == 0 { DataType::UInt64 } else { DataType::Float64 },
+                if i == 0 {
+                    DataType::UInt64
+                } else {
+                    DataType::Float64
+                },
             )
         })
         .collect();
@@ -147,7 +153,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     std::fs::create_dir_all(&dir)?;
     let rig = Rig::preset("lab")?;
     let (ts, n) = (rig.config.ts, rig.config.n());
-    let profile = if cfg!(debug_assertions) { "dev" } else { "release" };
+    let profile = if cfg!(debug_assertions) {
+        "dev"
+    } else {
+        "release"
+    };
     println!("import bench: {samples} samples, rig lab ({n} chain masses), {profile} profile, one thread");
     let map = Mapping::parse(&mapping(n), "bench mapping")?;
     let opts = ImportOptions {

@@ -47,12 +47,11 @@ impl CsvSource {
             file: file.clone(),
             source,
         })?;
-        let (clock, time_name) = TableClock::new(&mapping.time, rig_period_ns).map_err(|what| {
-            ImportError::Format {
+        let (clock, time_name) =
+            TableClock::new(&mapping.time, rig_period_ns).map_err(|what| ImportError::Format {
                 file: file.clone(),
                 what,
-            }
-        })?;
+            })?;
         let mut s = Self {
             file,
             reader: BufReader::with_capacity(1 << 20, f),
@@ -79,13 +78,17 @@ impl CsvSource {
             .map(|(a, b)| field_text(&s.line[a..b]).to_string())
             .collect();
         let find = |name: &str, key: &str| {
-            header.iter().position(|h| h == name).ok_or_else(|| ImportError::Format {
-                file: s.file.clone(),
-                what: format!(
-                    "no column `{name}` (mapping `{key}`); the header has: {}",
-                    header.join(", ")
-                ),
-            })
+            header
+                .iter()
+                .position(|h| h == name)
+                .or_else(|| header.iter().position(|h| names_column(h, name)))
+                .ok_or_else(|| ImportError::Format {
+                    file: s.file.clone(),
+                    what: format!(
+                        "no column `{name}` (mapping `{key}`); the header has: {}",
+                        header.join(", ")
+                    ),
+                })
         };
         let mut columns = Vec::new();
         for sig in &mapping.signals {
@@ -257,5 +260,27 @@ mod tests {
         // Shortest round-trip text reads back bit for bit.
         let v = 0.1f64 + 0.2;
         assert_eq!(parse_value(&v.to_string()).unwrap().to_bits(), v.to_bits());
+    }
+}
+
+/// Whether the header `h` names column `name` with its unit, `name [unit]` (as flexlab's
+/// own CSV exports and many loggers write it). An exact match is preferred to this.
+fn names_column(h: &str, name: &str) -> bool {
+    h.strip_prefix(name)
+        .and_then(|rest| rest.strip_prefix(" ["))
+        .is_some_and(|unit| unit.ends_with(']'))
+}
+
+#[cfg(test)]
+mod header_tests {
+    use super::names_column;
+
+    #[test]
+    fn a_column_is_found_by_its_name_with_a_unit() {
+        assert!(names_column("current [A]", "current"));
+        assert!(names_column("velocity [m/s]", "velocity"));
+        assert!(!names_column("current_ref [A]", "current"));
+        assert!(!names_column("current [A", "current"));
+        assert!(!names_column("current", "current"));
     }
 }

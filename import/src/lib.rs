@@ -176,7 +176,10 @@ pub fn experiment(
             what: format!("--target {target} is not a set-point in [-10, 10] m"),
         });
     }
-    let controller = flags.controller.clone().or_else(|| mapping.controller.clone());
+    let controller = flags
+        .controller
+        .clone()
+        .or_else(|| mapping.controller.clone());
     let name = if kind == "actuator" && cal > 0.0 {
         format!("actuator-cal{cal}")
     } else {
@@ -203,7 +206,9 @@ fn check_rate(mapping: &Mapping, rig: &RigConfig) -> Result<(), ImportError> {
     };
     if let Some(r) = rate {
         let rig_rate = 1.0 / rig.ts;
-        if (r - rig_rate).abs() > 1e-9 * rig_rate && !matches!(mapping.policy, TimingPolicy::Resample(_)) {
+        if (r - rig_rate).abs() > 1e-9 * rig_rate
+            && !matches!(mapping.policy, TimingPolicy::Resample(_))
+        {
             return Err(ImportError::Rig {
                 what: format!(
                     "mapping {}: `time.rate_hz` = {r} Hz but the rig `{}` samples at {rig_rate} Hz \
@@ -336,11 +341,22 @@ fn run(
             s.spec
                 .column
                 .clone()
-                .or_else(|| s.spec.topic.clone().map(|t| format!("{t} {}", s.spec.field.as_deref().unwrap_or(""))))
+                .or_else(|| {
+                    s.spec
+                        .topic
+                        .clone()
+                        .map(|t| format!("{t} {}", s.spec.field.as_deref().unwrap_or("")))
+                })
                 .unwrap_or_else(|| s.key.clone())
         })
         .collect();
-    let mut timing = Timing::new(mapping.policy, period_ns, mapping.jitter_tolerance, required, names);
+    let mut timing = Timing::new(
+        mapping.policy,
+        period_ns,
+        mapping.jitter_tolerance,
+        required,
+        names,
+    );
     let mut row = RawRow::default();
     let mut first = true;
     let mut emit = |s: &timing::Sample| out.sample(s);

@@ -361,13 +361,11 @@ impl Mapping {
             key: key.to_string(),
             what,
         };
-        let one_char = |key: &str, s: &Option<String>, default: Option<u8>| {
-            match s.as_deref() {
-                None => Ok(default),
-                Some("") => Ok(None),
-                Some(s) if s.len() == 1 && s.is_ascii() => Ok(Some(s.as_bytes()[0])),
-                Some(s) => Err(bad(key, format!("`{s}` is not one ASCII character"))),
-            }
+        let one_char = |key: &str, s: &Option<String>, default: Option<u8>| match s.as_deref() {
+            None => Ok(default),
+            Some("") => Ok(None),
+            Some(s) if s.len() == 1 && s.is_ascii() => Ok(Some(s.as_bytes()[0])),
+            Some(s) => Err(bad(key, format!("`{s}` is not one ASCII character"))),
         };
         let delimiter = one_char("source.delimiter", &raw.source.delimiter, Some(b','))?
             .ok_or_else(|| bad("source.delimiter", "must not be empty".into()))?;
@@ -467,7 +465,10 @@ impl Mapping {
             if r.is_finite() && r > 0.0 && r <= 1e7 {
                 Ok(r)
             } else {
-                Err(bad("time.rate_hz", format!("{r} is not a rate in (0, 1e7] Hz")))
+                Err(bad(
+                    "time.rate_hz",
+                    format!("{r} is not a rate in (0, 1e7] Hz"),
+                ))
             }
         };
         let chosen = [
@@ -634,8 +635,7 @@ impl Mapping {
 pub fn check_kind(k: &str) -> Result<(), String> {
     if !k.is_empty()
         && k.len() <= 64
-        && k
-            .chars()
+        && k.chars()
             .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '.')
     {
         Ok(())
@@ -687,20 +687,44 @@ column = "x1"
         assert_eq!(m.truth, 1);
         assert_eq!(m.signals[1].spec.convert(1000.0), -1e-3);
         // The identity conversion keeps −0.0.
-        assert_eq!(m.signals[2].spec.convert(-0.0).to_bits(), (-0.0f64).to_bits());
+        assert_eq!(
+            m.signals[2].spec.convert(-0.0).to_bits(),
+            (-0.0f64).to_bits()
+        );
     }
 
     #[test]
     fn errors_name_the_key() {
         let cases = [
-            (CSV.replace("sign = -1", "sign = 2"), "signals.position.sign"),
-            (CSV.replace("policy = \"reject\"", "policy = \"resample\""), "timing.method"),
-            (CSV.replace("[timing]\npolicy = \"reject\"", ""), "timing.policy"),
-            (CSV.replace("scale = 1e-3", "scale = 0.0"), "signals.current.scale"),
+            (
+                CSV.replace("sign = -1", "sign = 2"),
+                "signals.position.sign",
+            ),
+            (
+                CSV.replace("policy = \"reject\"", "policy = \"resample\""),
+                "timing.method",
+            ),
+            (
+                CSV.replace("[timing]\npolicy = \"reject\"", ""),
+                "timing.policy",
+            ),
+            (
+                CSV.replace("scale = 1e-3", "scale = 0.0"),
+                "signals.current.scale",
+            ),
             (CSV.replace("column = \"v\"", ""), "signals.velocity"),
-            (CSV.replace("column = \"t\"", "column = \"t\"\nrate_hz = 1000.0"), "time.rate_hz"),
-            (CSV.replace("kind = \"excite\"", "kind = \"a b\""), "experiment.kind"),
-            (CSV.replace("[time]\ncolumn = \"t\"\nunit = \"ms\"", ""), "time"),
+            (
+                CSV.replace("column = \"t\"", "column = \"t\"\nrate_hz = 1000.0"),
+                "time.rate_hz",
+            ),
+            (
+                CSV.replace("kind = \"excite\"", "kind = \"a b\""),
+                "experiment.kind",
+            ),
+            (
+                CSV.replace("[time]\ncolumn = \"t\"\nunit = \"ms\"", ""),
+                "time",
+            ),
         ];
         for (text, key) in cases {
             let e = Mapping::parse(&text, "m.toml").unwrap_err().to_string();
@@ -742,9 +766,12 @@ field = "velocity[0]"
                 topic: "/motor/current".into()
             }
         );
-        let e = Mapping::parse(&text.replace("stamp = \"header\"", "rate_hz = 1000.0"), "r.toml")
-            .unwrap_err()
-            .to_string();
+        let e = Mapping::parse(
+            &text.replace("stamp = \"header\"", "rate_hz = 1000.0"),
+            "r.toml",
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("`time.stamp`"), "{e}");
         let e = Mapping::parse(&text.replace("field = \"data\"", ""), "r.toml")
             .unwrap_err()

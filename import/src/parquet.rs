@@ -60,12 +60,11 @@ impl ParquetSource {
             .map_err(|e| polars_err(&file, e))?
             .clone();
         let schema = reader.schema().map_err(|e| polars_err(&file, e))?;
-        let (clock, time_name) = TableClock::new(&mapping.time, rig_period_ns).map_err(|what| {
-            ImportError::Format {
+        let (clock, time_name) =
+            TableClock::new(&mapping.time, rig_period_ns).map_err(|what| ImportError::Format {
                 file: file.clone(),
                 what,
-            }
-        })?;
+            })?;
         let names: Vec<String> = schema.iter_names().map(|n| n.to_string()).collect();
         let mut columns = Vec::new();
         let check = |name: &str, key: &str| {

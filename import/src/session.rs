@@ -66,8 +66,14 @@ impl SessionOut {
         self.buf.clear();
         // Encoding into a Vec cannot run out of space.
         let _ = m.encode(&mut self.buf);
-        self.writer
-            .write(topic, &self.rig_id, s.time_ns, s.time_ns, s.index, &self.buf)
+        self.writer.write(
+            topic,
+            &self.rig_id,
+            s.time_ns,
+            s.time_ns,
+            s.index,
+            &self.buf,
+        )
     }
 
     /// Write one sample (in the order the recorder receives a rig's: aux, current,
@@ -110,7 +116,10 @@ impl SessionOut {
     }
 
     /// Write the `flexlab.import` record and close the file.
-    pub fn finish(mut self, import: BTreeMap<String, String>) -> Result<SessionSummary, WriteError> {
+    pub fn finish(
+        mut self,
+        import: BTreeMap<String, String>,
+    ) -> Result<SessionSummary, WriteError> {
         self.writer.write_raw_metadata(IMPORT_METADATA, import)?;
         self.writer.finish()
     }

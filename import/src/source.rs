@@ -36,10 +36,7 @@ pub(crate) enum TableClock {
     /// A time column, `unit_ns` ns per unit.
     Column { unit_ns: f64, first: Option<f64> },
     /// A sample counter at `period_ns`.
-    Index {
-        period_ns: f64,
-        first: Option<u64>,
-    },
+    Index { period_ns: f64, first: Option<u64> },
     /// Row k at k · period.
     Rate { period_ns: f64, rows: u64 },
 }
@@ -47,7 +44,10 @@ pub(crate) enum TableClock {
 impl TableClock {
     /// The clock of a table's time base; `rig_period_ns` is the rate of a counter without
     /// its own.
-    pub(crate) fn new(base: &TimeBase, rig_period_ns: f64) -> Result<(Self, Option<String>), String> {
+    pub(crate) fn new(
+        base: &TimeBase,
+        rig_period_ns: f64,
+    ) -> Result<(Self, Option<String>), String> {
         Ok(match base {
             TimeBase::Column { column, unit_ns } => (
                 Self::Column {
@@ -71,9 +71,11 @@ impl TableClock {
                 None,
             ),
             TimeBase::Stamp { .. } => {
-                return Err("a ROS 2 stamp is no time base for a table: set `time.column`, \
+                return Err(
+                    "a ROS 2 stamp is no time base for a table: set `time.column`, \
                             `time.index_column` or `time.rate_hz`"
-                    .into())
+                        .into(),
+                )
             }
         })
     }

@@ -140,12 +140,19 @@ impl Timing {
         self.first_index = k;
     }
 
-    fn defect(&mut self, row: u64, name: impl FnOnce() -> String, what: String) -> Result<(), Rejection> {
+    fn defect(
+        &mut self,
+        row: u64,
+        name: impl FnOnce() -> String,
+        what: String,
+    ) -> Result<(), Rejection> {
         if self.policy == TimingPolicy::Reject {
             return Err(Rejection { row, what });
         }
         if self.report.first_defects.len() < 10 {
-            self.report.first_defects.push(format!("{}: {what}", name()));
+            self.report
+                .first_defects
+                .push(format!("{}: {what}", name()));
         }
         Ok(())
     }
@@ -162,7 +169,10 @@ impl Timing {
         emit: &mut impl FnMut(&Sample) -> Result<(), E>,
     ) -> Result<(), Pushed<E>> {
         self.report.rows += 1;
-        if let Some(j) = row.values[..self.required].iter().position(|v| !v.is_finite()) {
+        if let Some(j) = row.values[..self.required]
+            .iter()
+            .position(|v| !v.is_finite())
+        {
             self.report.missing_values += 1;
             let what = format!(
                 "no value for `{}` ({})",
@@ -209,9 +219,13 @@ impl Timing {
                     rel * 1e-9,
                     self.period_text()
                 );
-                self.defect(row.row, &name, what).map_err(Pushed::Rejected)?;
+                self.defect(row.row, &name, what)
+                    .map_err(Pushed::Rejected)?;
             }
-            let n = self.report.rows.saturating_sub(1 + self.report.missing_values + self.report.not_advancing);
+            let n = self
+                .report
+                .rows
+                .saturating_sub(1 + self.report.missing_values + self.report.not_advancing);
             if n > 0 {
                 self.report.mean_interval_s = rel * 1e-9 / n as f64;
             }
@@ -229,7 +243,8 @@ impl Timing {
                 self.period_text(),
                 self.tol * self.period_ns * 1e-3
             );
-            self.defect(row.row, &name, what).map_err(Pushed::Rejected)?;
+            self.defect(row.row, &name, what)
+                .map_err(Pushed::Rejected)?;
         }
         self.last_slot = Some(slot);
         self.last_t = rel;
@@ -292,7 +307,10 @@ impl Timing {
         Ok(())
     }
 
-    fn emit_grid<E>(&mut self, emit: &mut impl FnMut(&Sample) -> Result<(), E>) -> Result<(), Pushed<E>> {
+    fn emit_grid<E>(
+        &mut self,
+        emit: &mut impl FnMut(&Sample) -> Result<(), E>,
+    ) -> Result<(), Pushed<E>> {
         let k = self.first_index.saturating_add(self.next_slot);
         self.out.index = k;
         self.out.time_ns = (k as f64 * self.period_ns).round() as u64;
@@ -347,8 +365,17 @@ mod tests {
             .collect()
     }
 
-    fn run(policy: TimingPolicy, times_ms: &[f64]) -> (Result<(), Rejection>, Vec<Sample>, TimingReport) {
-        let mut t = Timing::new(policy, 1e6, 0.1, 3, vec!["a".into(), "b".into(), "c".into()]);
+    fn run(
+        policy: TimingPolicy,
+        times_ms: &[f64],
+    ) -> (Result<(), Rejection>, Vec<Sample>, TimingReport) {
+        let mut t = Timing::new(
+            policy,
+            1e6,
+            0.1,
+            3,
+            vec!["a".into(), "b".into(), "c".into()],
+        );
         let mut out = Vec::new();
         let mut emit = |s: &Sample| -> Result<(), ()> {
             out.push(s.clone());
@@ -373,7 +400,10 @@ mod tests {
         assert_eq!(out[3].index, 3);
         assert_eq!(out[3].time_ns, 3_000_000);
         assert!(!rep.has_defects());
-        let (_, res, rep) = run(TimingPolicy::Resample(Method::Linear), &[0.0, 1.0, 2.0, 3.0]);
+        let (_, res, rep) = run(
+            TimingPolicy::Resample(Method::Linear),
+            &[0.0, 1.0, 2.0, 3.0],
+        );
         assert_eq!(res, out);
         assert_eq!(rep.interpolated, 0);
     }
@@ -401,7 +431,10 @@ mod tests {
 
     #[test]
     fn resampling_fills_the_grid_and_says_how() {
-        let (_, out, rep) = run(TimingPolicy::Resample(Method::Linear), &[0.0, 1.0, 3.0, 4.4, 5.0]);
+        let (_, out, rep) = run(
+            TimingPolicy::Resample(Method::Linear),
+            &[0.0, 1.0, 3.0, 4.4, 5.0],
+        );
         let idx: Vec<u64> = out.iter().map(|s| s.index).collect();
         assert_eq!(idx, [0, 1, 2, 3, 4, 5]);
         // Linear between 1 ms and 3 ms at 2 ms: the mean; between 3 and 4.4 at 4.
@@ -409,9 +442,15 @@ mod tests {
         assert!((out[4].values[0] - 4.0).abs() < 1e-12);
         assert_eq!(rep.interpolated, 2);
         assert_eq!(rep.filled, 1);
-        let (_, out, _) = run(TimingPolicy::Resample(Method::Hold), &[0.0, 1.0, 3.0, 4.4, 5.0]);
+        let (_, out, _) = run(
+            TimingPolicy::Resample(Method::Hold),
+            &[0.0, 1.0, 3.0, 4.4, 5.0],
+        );
         assert_eq!(out[2].values[0], 1.0);
         assert_eq!(out[4].values[0], 3.0);
-        assert!(out.iter().enumerate().all(|(k, s)| s.time_ns == k as u64 * 1_000_000));
+        assert!(out
+            .iter()
+            .enumerate()
+            .all(|(k, s)| s.time_ns == k as u64 * 1_000_000));
     }
 }

@@ -24,13 +24,30 @@ fn cdr(f: impl FnOnce(&mut CdrWriter<'_, LittleEndian>)) -> Vec<u8> {
 
 /// Write `rows` as a bag; `skip` drops the JointState of those indexes.
 fn write_bag(path: &Path, rows: &[Row], skip: &[u64]) {
-    let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(path).unwrap())).unwrap();
+    let mut w = mcap::Writer::new(std::io::BufWriter::new(
+        std::fs::File::create(path).unwrap(),
+    ))
+    .unwrap();
     let js = w
-        .add_schema("sensor_msgs/msg/JointState", "ros2msg", known::joint_state().as_bytes())
+        .add_schema(
+            "sensor_msgs/msg/JointState",
+            "ros2msg",
+            known::joint_state().as_bytes(),
+        )
         .unwrap();
-    let f64s = w.add_schema("std_msgs/msg/Float64", "ros2msg", known::float64().as_bytes()).unwrap();
+    let f64s = w
+        .add_schema(
+            "std_msgs/msg/Float64",
+            "ros2msg",
+            known::float64().as_bytes(),
+        )
+        .unwrap();
     let arr = w
-        .add_schema("std_msgs/msg/Float64MultiArray", "ros2msg", known::float64_multi_array().as_bytes())
+        .add_schema(
+            "std_msgs/msg/Float64MultiArray",
+            "ros2msg",
+            known::float64_multi_array().as_bytes(),
+        )
         .unwrap();
     let md = BTreeMap::new();
     let c_js = w.add_channel(js, "/joint_states", "cdr", &md).unwrap();
@@ -149,7 +166,9 @@ fn missing_messages_in_a_bag_are_reported_and_rejected() {
     let bag = d.join("gappy.mcap");
     write_bag(&bag, &rows, &[100, 101, 102]);
     let out = d.join("imported.mcap");
-    let e = import_with(&bag, MAPPING, rig_of(&orig), &out).unwrap_err().to_string();
+    let e = import_with(&bag, MAPPING, rig_of(&orig), &out)
+        .unwrap_err()
+        .to_string();
     assert!(
         e.contains("3 sample(s) missing") && e.contains("on /joint_states"),
         "{e}"
@@ -164,9 +183,16 @@ fn missing_messages_in_a_bag_are_reported_and_rejected() {
     // A topic the bag does not have: `reject` stops at the first row without its value,
     // `keep` reads on and names the topic at the end.
     let wrong = MAPPING.replace("/motor/command", "/motor/cmd");
-    let e = import_with(&bag, &wrong, rig_of(&orig), &out).unwrap_err().to_string();
-    assert!(e.contains("message 1 on /joint_states: no value for `/motor/cmd data`"), "{e}");
+    let e = import_with(&bag, &wrong, rig_of(&orig), &out)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("message 1 on /joint_states: no value for `/motor/cmd data`"),
+        "{e}"
+    );
     let wrong = keep.replace("/motor/command", "/motor/cmd");
-    let e = import_with(&bag, &wrong, rig_of(&orig), &out).unwrap_err().to_string();
+    let e = import_with(&bag, &wrong, rig_of(&orig), &out)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("no topic `/motor/cmd` in the bag"), "{e}");
 }

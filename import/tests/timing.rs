@@ -67,8 +67,16 @@ fn missing_rows_and_jitter_are_reported_rejected_or_resampled() {
     assert_eq!((t.rows, t.samples), (397, 397));
     assert_eq!((t.missing, t.jittered), (3, 1));
     assert_eq!(t.missing_ranges, vec![(50, 52)]);
-    assert!((t.max_deviation_s - 0.3e-3).abs() < 1e-9, "{}", t.max_deviation_s);
-    assert!(t.first_defects.iter().any(|d| d.contains("line 80")), "{:?}", t.first_defects);
+    assert!(
+        (t.max_deviation_s - 0.3e-3).abs() < 1e-9,
+        "{}",
+        t.max_deviation_s
+    );
+    assert!(
+        t.first_defects.iter().any(|d| d.contains("line 80")),
+        "{:?}",
+        t.first_defects
+    );
     assert_eq!(replay(&out).gaps, vec![(50, 52)]);
     // Units converted: mA → A, µm → m.
     let got = rows_of(&out);
@@ -76,16 +84,26 @@ fn missing_rows_and_jitter_are_reported_rejected_or_resampled() {
 
     // reject: exit with the first bad line (a comment and the header first: index 53, the 51st row, is on line 53).
     let reject = MAPPING.replace("\"keep\"", "\"reject\"");
-    let e = import_with(&csv, &reject, rig_of(&orig), &out).unwrap_err().to_string();
-    assert!(e.contains("run.csv line 53") && e.contains("3 sample(s) missing"), "{e}");
+    let e = import_with(&csv, &reject, rig_of(&orig), &out)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("run.csv line 53") && e.contains("3 sample(s) missing"),
+        "{e}"
+    );
     assert!(!out.exists());
     write_csv(&csv, &rows, &[], Some(80));
-    let e = import_with(&csv, &reject, rig_of(&orig), &out).unwrap_err().to_string();
+    let e = import_with(&csv, &reject, rig_of(&orig), &out)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("line 83") && e.contains("off its slot"), "{e}");
 
     // resample: a regular session, the interpolated samples counted.
     write_csv(&csv, &rows, &[50, 51, 52], Some(80));
-    let lin = MAPPING.replace("policy = \"keep\"", "policy = \"resample\"\nmethod = \"linear\"");
+    let lin = MAPPING.replace(
+        "policy = \"keep\"",
+        "policy = \"resample\"\nmethod = \"linear\"",
+    );
     let r = import_with(&csv, &lin, rig_of(&orig), &out).unwrap();
     assert_eq!(r.timing.samples, 400);
     assert_eq!((r.timing.interpolated, r.timing.filled), (4, 3));
@@ -93,7 +111,10 @@ fn missing_rows_and_jitter_are_reported_rejected_or_resampled() {
     assert!(rep.gaps.is_empty());
     assert_eq!(rep.summary.frames, 400);
     let got = rows_of(&out);
-    assert!(got.iter().enumerate().all(|(k, r)| r.index == k as u64 && r.time_ns == k as u64 * 1_000_000));
+    assert!(got
+        .iter()
+        .enumerate()
+        .all(|(k, r)| r.index == k as u64 && r.time_ns == k as u64 * 1_000_000));
 }
 
 fn rows_of(p: &Path) -> Vec<Row> {
@@ -114,14 +135,29 @@ fn bad_values_and_columns_are_named() {
     lines[7] = f.join(",");
     std::fs::write(&csv, lines.join("\n")).unwrap();
     let out = d.join("s.mcap");
-    let e = import_with(&csv, MAPPING, rig_of(&orig), &out).unwrap_err().to_string();
-    assert!(e.contains("run.csv line 8, column `x0_um`") && e.contains("`12abc`"), "{e}");
-    let e = import_with(&csv, &MAPPING.replace("\"v0\"", "\"vel\""), rig_of(&orig), &out)
+    let e = import_with(&csv, MAPPING, rig_of(&orig), &out)
         .unwrap_err()
         .to_string();
-    assert!(e.contains("no column `vel`") && e.contains("signals.velocity.column"), "{e}");
+    assert!(
+        e.contains("run.csv line 8, column `x0_um`") && e.contains("`12abc`"),
+        "{e}"
+    );
+    let e = import_with(
+        &csv,
+        &MAPPING.replace("\"v0\"", "\"vel\""),
+        rig_of(&orig),
+        &out,
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        e.contains("no column `vel`") && e.contains("signals.velocity.column"),
+        "{e}"
+    );
     // Two truth columns for a rig of three masses.
     let two = MAPPING.replace("[[signals.truth]]\ncolumn = \"x3\"\n", "");
-    let e = import_with(&csv, &two, rig_of(&orig), &out).unwrap_err().to_string();
+    let e = import_with(&csv, &two, rig_of(&orig), &out)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("`signals.truth` names 2 chain masses"), "{e}");
 }

@@ -10,7 +10,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .ok_or("usage: online_session OUT.mcap [SECONDS]")?;
     let seconds: f64 = args.next().map_or(Ok(3.0), |s| s.parse())?;
     let mut session = SimulatedSession::lab("lab1", "example");
-    session.experiment_json = format!("{{\"target\":{}}}", session.cfg.target);
+    session.experiment_json = format!(
+        "{{\"controller\":\"lqr\",\"target\":{}}}",
+        session.cfg.target
+    );
     let samples = (seconds / session.cfg.ts).round() as u64;
     let s = session.write(std::path::Path::new(&out), samples)?;
     println!("{out}: {} messages", s.messages);

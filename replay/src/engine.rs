@@ -319,9 +319,10 @@ impl ReplayEngine {
         let pipeline = Pipeline::from_coefficients(&coefficients)?;
         let n = coefficients.observer.n;
         let convergence_samples = (convergence_time / coefficients.ts).ceil().max(0.0) as u64;
-        let link = coefficients.params.as_ref().and_then(|p| {
-            Some((*p.chain.stiffness.first()?, *p.chain.damping.first()?))
-        });
+        let link = coefficients
+            .params
+            .as_ref()
+            .and_then(|p| Some((*p.chain.stiffness.first()?, *p.chain.damping.first()?)));
         Ok(Self {
             reference: ChainReference::new(n, link),
             force: ForceAccumulator::default(),
@@ -750,7 +751,8 @@ mod tests {
         let mut reference = ChainReference::new(n, Some((k0, b0)));
         let estimate = vec![0.0; 2 * (n + 1)];
         let mut truth: Vec<(Vec<f64>, f64)> = Vec::new();
-        let (mut err_v, mut peak_v, mut err_f, mut peak_f, mut count) = (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0);
+        let (mut err_v, mut peak_v, mut err_f, mut peak_f, mut count) =
+            (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0);
         for k in 0..3000u64 {
             let f = rig.frame().clone();
             truth.push((rig.true_state().to_vec(), rig.true_reaction_force()));
@@ -781,9 +783,15 @@ mod tests {
         let q = cfg.encoder_resolution;
         let v_bound = q / (2.0 * REFERENCE_HALF_SPAN as f64 * cfg.ts) + 0.01 * peak_v;
         assert!(peak_v > 0.01, "the chain moved: {peak_v} m/s");
-        assert!(err_v < v_bound, "velocity error {err_v} m/s, bound {v_bound}");
+        assert!(
+            err_v < v_bound,
+            "velocity error {err_v} m/s, bound {v_bound}"
+        );
         let f_bound = k0 * q + 2.0 * b0 * v_bound + 0.01 * peak_f;
-        assert!(err_f < f_bound, "force error {err_f} N, bound {f_bound} (peak {peak_f})");
+        assert!(
+            err_f < f_bound,
+            "force error {err_f} N, bound {f_bound} (peak {peak_f})"
+        );
     }
 
     #[test]

@@ -273,6 +273,34 @@ pub fn foreign_notes<R: std::io::Read + std::io::Seek>(reader: &SessionReader<R>
         .collect()
 }
 
+/// A warning when the file holds more than one distinct record `name` (entry `key`): a rig
+/// restarted with another configuration, or a controller restarted with other coefficients,
+/// in one recording. The replay uses the first for every segment, and says so.
+fn differing_metadata(
+    file: &str,
+    md: &[mcap::records::Metadata],
+    name: &str,
+    key: &str,
+) -> Option<String> {
+    let mut distinct: Vec<&String> = Vec::new();
+    for v in md
+        .iter()
+        .filter(|m| m.name == name)
+        .filter_map(|m| m.metadata.get(key))
+    {
+        if !distinct.contains(&v) {
+            distinct.push(v);
+        }
+    }
+    (distinct.len() > 1).then(|| {
+        format!(
+            "{file}: {} differing `{name}` records (a restart with another configuration?); \
+             every segment is replayed with the first",
+            distinct.len()
+        )
+    })
+}
+
 fn meta_value<'a>(md: &'a [mcap::records::Metadata], name: &str, key: &str) -> Option<&'a String> {
     md.iter()
         .find(|m| m.name == name)
@@ -538,6 +566,11 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
         } else {
             &all_metadata
         };
+        for (name, key) in [(metadata::RIG, "toml"), (PIPELINE_METADATA, "coefficients")] {
+            report
+                .warnings
+                .extend(differing_metadata(&file, md, name, key));
+        }
         let (c, src) = coefficients(&file, md, opts, &mut report.warnings)?;
         report.params_source = src;
         if report.params_source == ParamsSource::Logged && c.numerics != NUMERICS_REVISION {

@@ -69,7 +69,7 @@ impl<'h> SimulatedSession<'h> {
         Self {
             cfg,
             rig_id: rig_id.to_string(),
-            experiment_json: "{}".into(),
+            experiment_json: r#"{"controller":"lqr"}"#.into(),
             info: SessionInfo::new(host, 0),
             time_offset_ns: 0,
             tweak: None,

@@ -256,3 +256,53 @@ fn an_undecodable_message_costs_only_itself() {
         "{text}"
     );
 }
+
+/// A file holding two differing rig configurations (a rig restarted with another one, in
+/// one recording) is replayed with the first, and the report says so; the same record
+/// written twice is no warning.
+#[test]
+fn differing_rig_configurations_in_one_file_are_warned() {
+    let good = temp("two-rigs-src");
+    SimulatedSession::lab("lab1", "test")
+        .write(&good, 1000)
+        .unwrap();
+    let toml = {
+        let mut reader = SessionReader::open(&good).unwrap();
+        reader
+            .all_metadata()
+            .unwrap()
+            .iter()
+            .find(|m| m.name == metadata::RIG)
+            .expect("rig record")
+            .metadata["toml"]
+            .clone()
+    };
+    for (name, other) in [
+        ("two-rigs-same", toml.clone()),
+        (
+            "two-rigs-differ",
+            format!("{toml}\n# the rig restarted with another file\n"),
+        ),
+    ] {
+        let path = temp(name);
+        rewrite_late(&good, &path, 0, |n, w| {
+            if n == 2500 {
+                let md = [("toml".to_string(), other.clone())].into_iter().collect();
+                w.write_raw_metadata(metadata::RIG, md).unwrap();
+            }
+        });
+        let r = replay_file(&path, &opts(), |_| {}).unwrap();
+        let warned: Vec<_> = r
+            .warnings
+            .iter()
+            .filter(|w| w.contains("2 differing `flexlab.rig` records"))
+            .collect();
+        assert_eq!(
+            warned.len(),
+            usize::from(name == "two-rigs-differ"),
+            "{name}: {:?}",
+            r.warnings
+        );
+        assert_eq!(r.summary.frames, 1000, "{name}");
+    }
+}

@@ -80,9 +80,14 @@ fn main() {
         opts.samples = Some(samples);
         opts.wait_rig = Duration::from_secs(60);
         let t0 = Instant::now();
-        run_control(&ctl_session, &opts, pipeline, &mut NoSink, &AtomicBool::new(false), move || {
-            t0.elapsed().as_nanos() as u64
-        })
+        run_control(
+            &ctl_session,
+            &opts,
+            pipeline,
+            &mut NoSink,
+            &AtomicBool::new(false),
+            move || t0.elapsed().as_nanos() as u64,
+        )
         .expect("control loop")
     });
 

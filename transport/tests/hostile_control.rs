@@ -120,16 +120,28 @@ fn forge(session: zenoh::Session, rig_id: String, done: Arc<AtomicBool>) -> u64 
     let encoder = publisher(Topic::ActuatorEncoder);
     let mut sent = 0u64;
     let mut round = 0u64;
+    // At most two rounds per genuine sample, and none in the last 200 samples: what it
+    // sent has reached the controller before the run ends, however loaded the machine
+    // (records still in flight when the controller stops could not be counted).
+    let (mut last_k, mut rounds_at_k) = (0u64, 0u32);
     let deadline = Instant::now() + Duration::from_secs(120);
     while !done.load(Ordering::Relaxed) && Instant::now() < deadline {
         let k = seen.load(Ordering::Relaxed);
-        if !(100..900).contains(&k) {
+        if !(100..800).contains(&k) {
             std::thread::sleep(Duration::from_millis(1));
-            if k >= 900 {
+            if k >= 800 {
                 break;
             }
             continue;
         }
+        if k != last_k {
+            (last_k, rounds_at_k) = (k, 0);
+        }
+        if rounds_at_k >= 2 {
+            std::thread::sleep(Duration::from_micros(100));
+            continue;
+        }
+        rounds_at_k += 1;
         round += 1;
         let mut put = |p: &zenoh::pubsub::Publisher<'_>, bytes: Vec<u8>| {
             p.put(bytes).wait().expect("forged put");

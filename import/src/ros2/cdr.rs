@@ -22,7 +22,10 @@ pub enum Value {
 /// Decode `payload` (encapsulation header included) as `def`: one value per field.
 pub fn decode(def: &MsgDef, payload: &[u8]) -> Result<Vec<Value>, String> {
     let Some((head, body)) = payload.split_first_chunk::<4>() else {
-        return Err(format!("{} bytes: no CDR encapsulation header", payload.len()));
+        return Err(format!(
+            "{} bytes: no CDR encapsulation header",
+            payload.len()
+        ));
     };
     match (head[0], head[1]) {
         (0, 1) => decode_msg(&mut CdrReader::<LittleEndian>::new(body), def),
@@ -37,7 +40,10 @@ fn err(field: &Field, e: re_cdr::Error) -> String {
     format!("field `{}`: {e}", field.name)
 }
 
-fn decode_msg<BO: ByteOrder>(r: &mut CdrReader<'_, BO>, def: &MsgDef) -> Result<Vec<Value>, String> {
+fn decode_msg<BO: ByteOrder>(
+    r: &mut CdrReader<'_, BO>,
+    def: &MsgDef,
+) -> Result<Vec<Value>, String> {
     let mut out = Vec::with_capacity(def.fields.len());
     for f in &def.fields {
         out.push(decode_field(r, f)?);
@@ -115,7 +121,10 @@ pub fn compile(def: &MsgDef, path: &str, joint: Option<&str>) -> Result<Path, St
             match &f.ty {
                 Ty::Msg(m) => cur = m.as_ref(),
                 Ty::Prim(_) => {
-                    return Err(format!("`{}` is a {:?}, it has no field `{part}`", f.name, f.ty))
+                    return Err(format!(
+                        "`{}` is a {:?}, it has no field `{part}`",
+                        f.name, f.ty
+                    ))
                 }
             }
         }
@@ -138,7 +147,11 @@ pub fn compile(def: &MsgDef, path: &str, joint: Option<&str>) -> Result<Path, St
                 format!(
                     "{} has no field `{name}` (fields: {})",
                     cur.name,
-                    cur.fields.iter().map(|f| f.name.as_str()).collect::<Vec<_>>().join(", ")
+                    cur.fields
+                        .iter()
+                        .map(|f| f.name.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
                 )
             })?;
         steps.push(Step::Field(fi));
@@ -165,7 +178,9 @@ pub fn compile(def: &MsgDef, path: &str, joint: Option<&str>) -> Result<Path, St
                 .fields
                 .iter()
                 .position(|f| f.name == "name" && f.arity != Arity::One)
-                .ok_or_else(|| format!("{} has no `name` array to find joint `{j}` in", def.name))?;
+                .ok_or_else(|| {
+                    format!("{} has no `name` array to find joint `{j}` in", def.name)
+                })?;
             Some((ni, j.to_string()))
         }
     };
@@ -215,7 +230,14 @@ mod tests {
     use re_cdr::CdrWriter;
 
     /// A JointState as a ROS 2 publisher serialises it (little-endian CDR).
-    pub(crate) fn joint_state(sec: i32, nanosec: u32, names: &[&str], pos: &[f64], vel: &[f64], eff: &[f64]) -> Vec<u8> {
+    pub(crate) fn joint_state(
+        sec: i32,
+        nanosec: u32,
+        names: &[&str],
+        pos: &[f64],
+        vel: &[f64],
+        eff: &[f64],
+    ) -> Vec<u8> {
         let mut buf = vec![0u8, 1, 0, 0];
         let mut body = Vec::new();
         let mut w = CdrWriter::<LittleEndian>::new(&mut body);
@@ -241,7 +263,8 @@ mod tests {
         let def = parse("sensor_msgs/msg/JointState", &known::joint_state()).unwrap();
         let p = joint_state(3, 5, &["slider", "tip"], &[0.25, -1.5], &[2.0, 3.0], &[]);
         let v = decode(&def, &p).unwrap();
-        let at = |path: &str, joint: Option<&str>| extract(&v, &compile(&def, path, joint).unwrap());
+        let at =
+            |path: &str, joint: Option<&str>| extract(&v, &compile(&def, path, joint).unwrap());
         assert_eq!(at("position[1]", None), Some(-1.5));
         assert_eq!(at("velocity", Some("tip")), Some(3.0));
         assert_eq!(at("velocity", Some("nope")), None);
@@ -249,7 +272,9 @@ mod tests {
         assert_eq!(at("header.stamp.sec", None), Some(3.0));
         assert_eq!(at("header.stamp.nanosec", None), Some(5.0));
         assert!(compile(&def, "header.frame_id", None).is_err());
-        assert!(compile(&def, "positions", None).unwrap_err().contains("fields: header"));
+        assert!(compile(&def, "positions", None)
+            .unwrap_err()
+            .contains("fields: header"));
         // Truncated or hostile payloads are errors, never panics or huge allocations.
         for cut in 0..p.len() {
             assert!(decode(&def, &p[..cut]).is_err(), "cut at {cut}");
@@ -265,7 +290,11 @@ mod tests {
 
     #[test]
     fn float64_multi_array_and_big_endian() {
-        let def = parse("std_msgs/msg/Float64MultiArray", &known::float64_multi_array()).unwrap();
+        let def = parse(
+            "std_msgs/msg/Float64MultiArray",
+            &known::float64_multi_array(),
+        )
+        .unwrap();
         let mut body = Vec::new();
         let mut w = CdrWriter::<BigEndian>::new(&mut body);
         w.write_sequence_length(1);
@@ -280,7 +309,10 @@ mod tests {
         let mut p = vec![0u8, 0, 0, 0];
         p.extend_from_slice(&body);
         let v = decode(&def, &p).unwrap();
-        assert_eq!(extract(&v, &compile(&def, "data[2]", None).unwrap()), Some(3.5));
+        assert_eq!(
+            extract(&v, &compile(&def, "data[2]", None).unwrap()),
+            Some(3.5)
+        );
         assert_eq!(
             extract(&v, &compile(&def, "layout.dim[0].size", None).unwrap()),
             Some(3.0)

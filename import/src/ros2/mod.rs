@@ -129,7 +129,10 @@ impl Ros2Source {
             return Ok(());
         };
         let (name, encoding, text) = self.schemas.get(&ch.schema_id).cloned().ok_or_else(|| {
-            self.format_err(format!("topic `{}`: its schema {} is not in the bag", ch.topic, ch.schema_id))
+            self.format_err(format!(
+                "topic `{}`: its schema {} is not in the bag",
+                ch.topic, ch.schema_id
+            ))
         })?;
         if encoding != "ros2msg" {
             return Err(self.format_err(format!(
@@ -146,8 +149,9 @@ impl Ros2Source {
         }
         let text = String::from_utf8(text)
             .map_err(|_| self.format_err(format!("schema `{name}` is not UTF-8 text")))?;
-        let def = msgdef::parse(&name, &text)
-            .map_err(|e| self.format_err(format!("schema `{name}` of topic `{}`: {e}", ch.topic)))?;
+        let def = msgdef::parse(&name, &text).map_err(|e| {
+            self.format_err(format!("schema `{name}` of topic `{}`: {e}", ch.topic))
+        })?;
         let mut reads = Vec::new();
         for i in signals {
             let s = &self.specs[i];
@@ -220,7 +224,11 @@ impl Ros2Source {
         self.ready.push_back((t, number, values));
     }
 
-    fn message(&mut self, h: &mcap::records::MessageHeader, data: &[u8]) -> Result<(), ImportError> {
+    fn message(
+        &mut self,
+        h: &mcap::records::MessageHeader,
+        data: &[u8],
+    ) -> Result<(), ImportError> {
         self.messages += 1;
         let Some(plan) = self.plans.get_mut(&h.channel_id) else {
             return Ok(());
@@ -278,7 +286,9 @@ impl Ros2Source {
                     self.eof = true;
                     break;
                 }
-                Some(Err(e)) => return Err(self.format_err(format!("not a readable MCAP file: {e}"))),
+                Some(Err(e)) => {
+                    return Err(self.format_err(format!("not a readable MCAP file: {e}")))
+                }
                 Some(Ok(e)) => e,
             };
             match event {
@@ -298,8 +308,10 @@ impl Ros2Source {
                     let result = match rec {
                         Err(e) => Err(self.format_err(format!("bad record: {e}"))),
                         Ok(Record::Schema { header, data }) => {
-                            self.schemas
-                                .insert(header.id, (header.name, header.encoding, data.into_owned()));
+                            self.schemas.insert(
+                                header.id,
+                                (header.name, header.encoding, data.into_owned()),
+                            );
                             Ok(())
                         }
                         Ok(Record::Channel(ch)) => self.channel(ch),

@@ -104,7 +104,10 @@ fn parse_fields(text: &str, type_name: &str) -> Result<Vec<RawField>, String> {
         }
         let mut words = line.split_whitespace();
         let (Some(ty), Some(name)) = (words.next(), words.next()) else {
-            return Err(format!("{type_name} line {}: `{line}` is not `type name`", i + 1));
+            return Err(format!(
+                "{type_name} line {}: `{line}` is not `type name`",
+                i + 1
+            ));
         };
         // A constant: `int32 X=1` or `int32 X = 1`.
         if name.contains('=') || words.next().is_some_and(|w| w.starts_with('=')) {
@@ -133,7 +136,9 @@ fn parse_fields(text: &str, type_name: &str) -> Result<Vec<RawField>, String> {
         // Bounded strings `string<=N`.
         let base = base.split("<=").next().unwrap_or(base);
         if base == "wstring" {
-            return Err(format!("{type_name}: field `{name}`: wstring is not supported"));
+            return Err(format!(
+                "{type_name}: field `{name}`: wstring is not supported"
+            ));
         }
         out.push(RawField {
             ty: base.to_string(),
@@ -168,7 +173,11 @@ pub fn parse(type_name: &str, text: &str) -> Result<MsgDef, String> {
     resolve(&main, &sections, 0)
 }
 
-fn resolve(name: &str, sections: &BTreeMap<String, String>, depth: usize) -> Result<MsgDef, String> {
+fn resolve(
+    name: &str,
+    sections: &BTreeMap<String, String>,
+    depth: usize,
+) -> Result<MsgDef, String> {
     if depth > MAX_DEPTH {
         return Err(format!("{name}: nested more than {MAX_DEPTH} deep"));
     }
@@ -210,7 +219,8 @@ pub mod known {
     pub const TIME: &str = "int32 sec\nuint32 nanosec\n";
     /// `std_msgs/msg/Header` with its dependency.
     pub const HEADER: &str = "builtin_interfaces/Time stamp\nstring frame_id\n";
-    const SEP: &str = "\n================================================================================\n";
+    const SEP: &str =
+        "\n================================================================================\n";
 
     /// `sensor_msgs/msg/JointState`.
     pub fn joint_state() -> String {
@@ -257,7 +267,11 @@ mod tests {
     #[test]
     fn short_names_constants_bounds_and_comments() {
         let text = "# a comment\nint32 FOO=3\nfloat64[3] v  # trailing\nstring<=8 s\nuint8[<=4] b\nMultiArrayLayout layout\n";
-        let d = parse("std_msgs/msg/X", &format!("{text}\n====\nMSG: std_msgs/MultiArrayLayout\nuint32 data_offset\n")).unwrap();
+        let d = parse(
+            "std_msgs/msg/X",
+            &format!("{text}\n====\nMSG: std_msgs/MultiArrayLayout\nuint32 data_offset\n"),
+        )
+        .unwrap();
         assert_eq!(d.fields.len(), 4);
         assert_eq!(d.fields[0].arity, Arity::Fixed(3));
         assert_eq!(d.fields[1].ty, Ty::Prim(Prim::String));

@@ -38,7 +38,9 @@ pub struct Row {
 
 /// A simulated online session of the `lab` rig (LQR, auxiliary encoders).
 pub fn original(path: &Path, samples: u64) -> Vec<Row> {
-    SimulatedSession::lab("lab1", "t").write(path, samples).unwrap();
+    SimulatedSession::lab("lab1", "t")
+        .write(path, samples)
+        .unwrap();
     rows(path)
 }
 
