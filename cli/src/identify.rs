@@ -55,9 +55,11 @@ pub fn run(cmd: IdentifyCmd) -> anyhow::Result<ExitCode> {
             "actuator: mass {:.6e} ± {:.2e} kg, kf {:.6e} ± {:.2e} N/A (condition number {:.1})",
             id.mass.value, id.mass.sigma, id.kf.value, id.kf.sigma, id.actuator_condition_number
         );
+        // Links numbered as docs/method.md §1 and the report number them: link j (k_j,
+        // b_j) joins mass j to mass j+1, mass 0 the mover.
         for (j, (k, b)) in id.stiffness.iter().zip(&id.damping).enumerate() {
             println!(
-                "link {j}: k = {:.5e} ± {:.1e} N/m, b = {:.4e} ± {:.1e} N·s/m",
+                "link {j}: k{j} = {:.5e} ± {:.1e} N/m, b{j} = {:.4e} ± {:.1e} N·s/m",
                 k.value, k.sigma, b.value, b.sigma
             );
         }

@@ -325,6 +325,11 @@ fn rms(v: impl Iterator<Item = f64>) -> f64 {
     }
 }
 
+/// One reference sample of the excitation replay: index, segment, time (s), the chain's
+/// velocities v₁..vₙ from the encoders and their estimates, the reaction force from the
+/// encoders and its estimate.
+type ReferenceRow = (u64, u64, f64, Vec<f64>, Vec<f64>, f64, f64);
+
 /// The upper envelope of |v| over a centred window of `half` samples either side, floored
 /// at `floor` (for a log axis).
 fn envelope(samples: &Samples, half: usize, floor: f64) -> Samples {
@@ -733,8 +738,7 @@ pub fn estimation_figures(
         convergence_time: convergence,
         window: 64,
     };
-    // Per reference sample: index, segment, t, v[1..=n], v̂[1..=n], f, f̂.
-    let mut rows: Vec<(u64, u64, f64, Vec<f64>, Vec<f64>, f64, f64)> = Vec::new();
+    let mut rows: Vec<ReferenceRow> = Vec::new();
     let mut segment = 0;
     let replayed = replay_file(&excite, &opts, |s| {
         if s.segment != segment {
@@ -800,7 +804,7 @@ pub fn estimation_figures(
         )
     });
     let observer = params.observer.to_string();
-    let series = |f: &dyn Fn(&(u64, u64, f64, Vec<f64>, Vec<f64>, f64, f64)) -> f64| -> Samples {
+    let series = |f: &dyn Fn(&ReferenceRow) -> f64| -> Samples {
         rows.iter().map(|r| (r.0, r.1, r.2, f(r))).collect()
     };
     let mut figures = Vec::new();

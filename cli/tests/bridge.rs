@@ -265,9 +265,10 @@ fn a_udp_target_through_the_bridge_is_controlled_and_recorded() {
     assert_eq!(idx.len(), 2000);
     assert_eq!((idx[0], idx[1999]), (first, last));
     assert_eq!(last - first + 1 - 2000, skipped);
-    assert_eq!(
-        file.messages_on(Topic::CommandCurrent).count() as u64 >= applied,
-        true
+    let recorded = file.messages_on(Topic::CommandCurrent).count() as u64;
+    assert!(
+        recorded >= applied,
+        "{recorded} commands recorded, {applied} applied"
     );
     let replay = flexlab()
         .args(["replay", &rec_s, "--quiet"])

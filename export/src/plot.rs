@@ -80,12 +80,13 @@ pub fn split_at_gaps(samples: &[(u64, u64, f64, f64)]) -> Vec<Vec<(f64, f64)>> {
     for &(index, segment, x, y) in samples {
         let follows = prev.is_some_and(|(i, s)| s == segment && i.checked_add(1) == Some(index));
         prev = Some((index, segment));
-        if !follows || !(x.is_finite() && y.is_finite()) {
-            if !line.is_empty() {
-                lines.push(std::mem::take(&mut line));
-            }
+        let finite = x.is_finite() && y.is_finite();
+        // A gap, a new segment or a missing value ends the line drawn so far.
+        let continues = follows && finite;
+        if !continues && !line.is_empty() {
+            lines.push(std::mem::take(&mut line));
         }
-        if x.is_finite() && y.is_finite() {
+        if finite {
             line.push((x, y));
         }
     }

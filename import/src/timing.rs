@@ -187,7 +187,7 @@ impl Timing {
         // grid time exactly.
         let rel = (t - first).round();
         let slot_f = (rel / self.period_ns).round();
-        let slot = if slot_f.is_finite() && slot_f >= 0.0 && slot_f < 9.0e15 {
+        let slot = if slot_f.is_finite() && (0.0..9.0e15).contains(&slot_f) {
             slot_f as u64
         } else {
             0

@@ -247,7 +247,10 @@ fn a_channel_without_schema_is_listed_as_such() {
     let raw = foreign(901, "/raw_bytes", None, "application/octet-stream");
     session_with(&path, 200, &raw);
     let mut r = SessionReader::open(&path).expect("open");
-    let n = r.by_ref().map(|m| m.expect("reads")).count();
+    let n = r
+        .by_ref()
+        .inspect(|m| assert!(m.is_ok(), "reads: {m:?}"))
+        .count();
     assert_eq!(n as u64, 200 * 5 + 1);
     assert!(r.finished());
     let f = &r.foreign_channels()[0];

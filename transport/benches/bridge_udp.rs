@@ -29,7 +29,6 @@ use flexlab_transport::bridge::udp::{run_udp_bridge, UdpBridgeOptions};
 use flexlab_transport::control::{run_control, ControlOptions, NoSink, TargetSchedule};
 use flexlab_transport::net::{free_loopback_port, loopback_endpoint};
 use flexlab_transport::{Participant, Role, ZenohOptions};
-use zenoh::Wait;
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();

@@ -220,7 +220,7 @@ impl Raw {
 
     fn index(self) -> Option<u64> {
         match self {
-            Raw::F(v) => (v.is_finite() && v >= 0.0 && v <= F64_INDEX_MAX && v.fract() == 0.0)
+            Raw::F(v) => (v.is_finite() && (0.0..=F64_INDEX_MAX).contains(&v) && v.fract() == 0.0)
                 .then_some(v as u64),
             Raw::I(v) => u64::try_from(v).ok(),
             Raw::U(v) => Some(v),
@@ -404,7 +404,9 @@ impl Layout {
         if let Some(f) = self.command.iter().find(|f| f.field == FieldKind::Current) {
             let raw = current_limit / f.scale.unwrap_or(1.0);
             let (lo, hi) = f.ty.range();
-            if !f.ty.is_float() && !(raw.abs() <= hi && -raw.abs() >= lo) {
+            // An integer field must hold ±raw (a NaN raw fails the comparisons: refused).
+            let holds = raw.abs() <= hi && -raw.abs() >= lo;
+            if !f.ty.is_float() && !holds {
                 return Err(err(format!(
                     "command: the current limit {current_limit} A at scale {} is {raw} raw, \
                      which a `{:?}` does not hold (±{} needed)",
