@@ -4,8 +4,10 @@
 //! 1. Starts simulated rig nodes (lockstep) and runs the identification experiments
 //!    against them over zenoh, recording each into a session (`sessions/*.mcap`).
 //! 2. Identifies actuator and chain from those logs alone (`params.toml`).
-//! 3. Validates the observers by replaying the excitation log against its auxiliary
-//!    encoders (every variant; the best drives the controller).
+//! 3. Validates the observers by replaying the validation log (`validate`: recorded with
+//!    the identification runs but not used by identification, its own multi-sine and
+//!    noise — out of sample, docs/method.md §9) against its auxiliary encoders (every
+//!    variant; the best drives the controller).
 //! 4. Runs sensorless LQR, the PID baseline and a set-point sequence online over zenoh.
 //! 5. Replays the closed-loop logs and verifies them bit for bit.
 //! 6. Writes the report (`report.html`, `report.md`, `report.json`, PNG plots) linking
@@ -21,7 +23,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context};
 use clap::Args;
-use flexlab_datasets::{identification_experiments, CLOSED_LOOP};
+use flexlab_datasets::{identification_experiments, validation_experiments, CLOSED_LOOP};
 use flexlab_estimators::state_observer::ObserverVariant;
 use flexlab_model::RigConfig;
 use flexlab_pipeline::PipelineParams;
@@ -96,10 +98,13 @@ fn run_over_zenoh(
     plans: Vec<(String, ExperimentPlan)>,
     dir: &Path,
 ) -> anyhow::Result<Vec<(String, PathBuf, ExperimentReport)>> {
-    let toml = cfg.to_toml();
     std::thread::scope(|scope| {
         let mut handles = Vec::new();
         for (stem, plan) in plans {
+            // Each experiment's rig draws its own noise (docs/method.md §1); the session
+            // stores the configuration that rig ran, its seed included.
+            let rig_cfg = flexlab_pipeline::experiment::experiment_config(cfg, &plan.name);
+            let toml = rig_cfg.to_toml();
             let rig_id = format!("demo-{stem}");
             let path = dir.join(format!("{stem}.mcap"));
             let mut node = RigNodeOptions::new(rig_id.clone());
@@ -112,15 +117,14 @@ fn run_over_zenoh(
             node.setup = plan.setup;
             let rig = scope.spawn(move || {
                 let stop = AtomicBool::new(false);
-                run_rig_node(rig_session, cfg, &node, &stop)
+                run_rig_node(rig_session, &rig_cfg, &node, &stop)
             });
-            let toml = toml.as_str();
             let exp = scope.spawn(move || -> anyhow::Result<_> {
                 let mut sink = plan
                     .create_log(
                         &path,
                         &rig_id,
-                        toml,
+                        &toml,
                         SessionInfo::new(crate::control::host_name(), {
                             flexlab_transport::record::unix_time_ns()
                         }),
@@ -212,16 +216,24 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
         .with_context(|| format!("connecting to {endpoint}"))?;
 
     // 1. Identification experiments, side by side, recorded.
-    progress.step("identification experiments over zenoh (actuator ×2, rigid move, excite)");
-    let plans: Vec<(String, ExperimentPlan)> = identification_experiments()
+    // The validation run is recorded alongside, and never given to identification.
+    progress.step(
+        "identification experiments over zenoh (actuator ×2, rigid move, excite) and the \
+         validation run",
+    );
+    let id_stems: Vec<(&str, _)> = identification_experiments();
+    let n_id = id_stems.len();
+    let plans: Vec<(String, ExperimentPlan)> = id_stems
         .into_iter()
+        .chain(validation_experiments())
         .map(|(stem, exp)| (stem.to_string(), ExperimentPlan::driven(&exp, &cfg, None)))
         .collect();
     let mut experiments: Vec<ExperimentRun> = Vec::new();
-    let id_runs = run_over_zenoh(&cfg, &rig_session, &client, plans, &sessions)?;
+    let mut id_runs = run_over_zenoh(&cfg, &rig_session, &client, plans, &sessions)?;
     for (stem, path, r) in &id_runs {
         experiments.push(ExperimentRun::new(stem, path, &out, r));
     }
+    let validation_runs = id_runs.split_off(n_id);
     progress.done();
 
     // 2. Identification from the logs alone.
@@ -272,9 +284,12 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
             pct_error(id.kf.value, truth_kf).abs() <= 0.1,
         ),
     ];
+    // Relative errors of the parameters whose truth is not 0 (a zero truth has only an
+    // absolute error: in the identification notes).
     let worst = |v: &[flexlab_pipeline::identify::Estimate], t: &[f64]| {
         v.iter()
             .zip(t)
+            .filter(|(_, &t)| t != 0.0)
             .map(|(e, &t)| pct_error(e.value, t).abs())
             .fold(0.0, f64::max)
     };
@@ -294,9 +309,17 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
     ));
     progress.done();
 
-    // 3. Observer validation: replay the excitation log against its auxiliary encoders.
+    // 3. Observer validation, out of sample: replay the validation log (not one
+    // identification read) against its auxiliary encoders.
     progress.step("validating the observers by replay against the auxiliary encoders");
-    let excite = sessions.join("excite.mcap");
+    let (val_stem, validation, _) = validation_runs.first().context("no validation run")?;
+    if files.contains(validation) {
+        bail!(
+            "{}: the validation session is an identification session",
+            validation.display()
+        );
+    }
+    let identified_on: Vec<&str> = id_runs.iter().map(|r| r.0.as_str()).collect();
     let mut observers = Vec::new();
     for variant in ObserverVariant::ALL {
         let mut p = id.params.clone();
@@ -307,8 +330,8 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
             convergence_time: CONVERGENCE,
             window: 64,
         };
-        let stem = format!("excite-{variant}");
-        let r = replay(&excite, &opts, Some((&replays, &stem)))?;
+        let stem = format!("{val_stem}-{variant}");
+        let r = replay(validation, &opts, Some((&replays, &stem)))?;
         observers.push(ObserverRun::new(variant, &stem, &r));
     }
     let best = observers
@@ -318,13 +341,13 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
         .unwrap_or(ObserverVariant::Encoder);
     if let Some(o) = observers.iter().find(|o| o.variant == best) {
         checks.push(Check::new(
-            format!("observer ({best}) worst max |xⱼ − x̂ⱼ| % of step"),
+            format!("observer ({best}) worst max |xⱼ − x̂ⱼ| % of step, on {val_stem}"),
             o.worst_max_pct(),
             "≤ 1.5",
             o.worst_max_pct() <= 1.5,
         ));
         checks.push(Check::new(
-            format!("observer ({best}) worst RMS |xⱼ − x̂ⱼ| % of step"),
+            format!("observer ({best}) worst RMS |xⱼ − x̂ⱼ| % of step, on {val_stem}"),
             o.worst_rms_pct(),
             "≤ 0.5",
             o.worst_rms_pct() <= 0.5,
@@ -402,11 +425,12 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
         .map(|j| report::Figure {
             section: report::Section::Observers.key().into(),
             title: format!("Estimate vs encoder, mass {j} ({best} observer)"),
-            file: format!("replay/excite-{best}_mass{j}.png"),
+            file: format!("replay/{val_stem}-{best}_mass{j}.png"),
             caption: format!(
                 "Position of mass {j} estimated from the motor's current and encoder only (thin \
-                 line) against its auxiliary encoder (wide light band), on the excitation log; \
-                 below, the error truth − estimate in µm."
+                 line) against its auxiliary encoder (wide light band), on the validation log \
+                 `{val_stem}` (identified on {}); below, the error truth − estimate in µm.",
+                identified_on.join(", ")
             ),
         })
         .collect();
@@ -421,6 +445,18 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
         .unwrap_or(figures.len());
     figures.splice(at..at, estimation);
     progress.done();
+    let identification_notes: Vec<String> = id
+        .notes
+        .iter()
+        .cloned()
+        .chain(identified.iter().filter_map(IdentifiedValue::absolute_note))
+        .chain([format!(
+            "identified on {}; observers judged on {val_stem} (out of sample); control judged \
+             on {}",
+            identified_on.join(", "),
+            CLOSED_LOOP.map(|k| k.name()).join(", ")
+        )])
+        .collect();
     let demo = DemoReport {
         rig: cfg.name.clone(),
         endpoint,
@@ -428,7 +464,7 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
         elapsed_s: t0.elapsed().as_secs_f64(),
         experiments,
         identification: identified,
-        identification_notes: id.notes.clone(),
+        identification_notes,
         paper_estimate: id.paper_estimate,
         observers,
         chosen_observer: best.to_string(),

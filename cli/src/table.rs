@@ -6,10 +6,16 @@ use flexlab_pipeline::design::DesignReport;
 use flexlab_pipeline::sim::{Identified, SimReport};
 
 fn ident_row(out: &mut String, v: &Identified) {
+    // A zero truth has no relative error: the absolute one, marked.
+    let error = if v.absolute {
+        format!("{:+.3e} abs", v.error)
+    } else {
+        format!("{:+.4}", v.error_pct)
+    };
     let _ = writeln!(
         out,
-        "  {:<22} {:>14.6e} {:>12.3e} {:>14.6e} {:>+10.4}",
-        v.name, v.value, v.sigma, v.truth, v.error_pct
+        "  {:<22} {:>14.6e} {:>12.3e} {:>14.6e} {:>10}",
+        v.name, v.value, v.sigma, v.truth, error
     );
 }
 
@@ -17,7 +23,19 @@ fn ident_row(out: &mut String, v: &Identified) {
 pub fn sim_report(r: &SimReport) -> String {
     let mut o = String::new();
     let _ = writeln!(o, "flexlab sim — rig `{}` ({} chain masses)\n", r.rig, r.n);
-    let _ = writeln!(o, "Actuator identification (chain detached)");
+    let _ = writeln!(o, "Sessions");
+    let _ = writeln!(o, "  identified on: {}", r.identified_on.join(", "));
+    let _ = writeln!(
+        o,
+        "  observers judged on: {} (out of sample); control judged on: {}\n",
+        r.validated_on,
+        r.control.judged_on.join(", ")
+    );
+    let _ = writeln!(
+        o,
+        "Actuator identification (chain detached; identified on {}; judged on the rig's truth)",
+        r.actuator.identified_on.join(", ")
+    );
     let _ = writeln!(
         o,
         "  {:<22} {:>14} {:>12} {:>14} {:>10}",
@@ -32,6 +50,9 @@ pub fn sim_report(r: &SimReport) -> String {
     );
     for v in &r.actuator.two_runs {
         ident_row(&mut o, v);
+    }
+    for n in &r.actuator.notes {
+        let _ = writeln!(o, "  note: {n}");
     }
     let p = &r.chain.paper;
     let _ = writeln!(o, "\nChain identification");
@@ -55,7 +76,10 @@ pub fn sim_report(r: &SimReport) -> String {
     }
     let _ = writeln!(
         o,
-        "\nObserver validation (identified parameters; errors after {} s, % of the {} mm step)",
+        "\nObserver validation on `{}` (parameters identified on {}; errors after {} s, % of \
+         the {} mm step)",
+        r.validated_on,
+        r.identified_on.join(", "),
         r.observers
             .first()
             .map_or(0.0, |x| x.errors.convergence_time),
@@ -86,9 +110,10 @@ pub fn sim_report(r: &SimReport) -> String {
     let c = &r.control;
     let _ = writeln!(
         o,
-        "\nControl, last mass to {} mm (observer {}; figures on true states)",
+        "\nControl, last mass to {} mm (observer {}; figures on true states; judged on {})",
         1e3 * c.lqr.target,
-        c.observer
+        c.observer,
+        c.judged_on.join(", ")
     );
     let _ = writeln!(
         o,

@@ -22,7 +22,7 @@ use flexlab_recorder::SessionInfo;
 use flexlab_replay::compare::{session_metrics, SessionControl};
 use flexlab_replay::identify::{identify_sessions, params_toml};
 use flexlab_replay::session::{replay_file, ParamsSource, ReplayOptions};
-use flexlab_rig::Rig;
+use flexlab_rig::{experiment_config, Rig};
 use flexlab_transport::experiment::{run_local, ClosedLoop, ExperimentPlan};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
@@ -91,6 +91,12 @@ pub fn identification_experiments() -> Vec<(&'static str, Experiment)> {
         ("rigid-move", Experiment::RigidMove),
         ("excite", Experiment::Excite),
     ]
+}
+
+/// The validation experiments (docs/method.md §9): recorded like the identification runs,
+/// never given to identification; the observers are judged on them.
+pub fn validation_experiments() -> Vec<(&'static str, Experiment)> {
+    vec![("validate", Experiment::Validate)]
 }
 
 /// The closed-loop experiments, in the order they run.
@@ -216,15 +222,18 @@ pub fn session_info() -> SessionInfo {
     info
 }
 
-/// Run `plan` in process on a fresh rig of configuration `cfg` and write it to `path`.
+/// Run `plan` in process on a fresh rig of configuration `cfg` and write it to `path`. The
+/// rig draws the experiment's own noise ([`experiment_config`]`(cfg, plan.name)`,
+/// docs/method.md §1) and the session stores that configuration, its seed included.
 pub fn write_session(
     cfg: &RigConfig,
     rig_id: &str,
     plan: ExperimentPlan,
     path: &Path,
 ) -> Result<(), DatasetError> {
-    let mut rig = Rig::new(cfg, plan.setup)?;
-    let toml = cfg.to_toml();
+    let rig_cfg = experiment_config(cfg, &plan.name);
+    let mut rig = Rig::new(&rig_cfg, plan.setup)?;
+    let toml = rig_cfg.to_toml();
     let mut sink = plan.create_log(path, rig_id, &toml, session_info())?;
     let opts = plan.options(rig_id, cfg, std::time::Duration::ZERO);
     let run = run_local(&mut rig, &opts, plan.law, &mut sink, EPOCH_NS);
@@ -332,6 +341,12 @@ pub fn regenerate(
     })?;
     let params_path = root.join(&params_file);
     std::fs::write(&params_path, text).map_err(io(&params_path))?;
+
+    // Out of sample: recorded after identification, which never reads it.
+    for (stem, exp) in validation_experiments() {
+        progress(&format!("{preset}: {stem}"));
+        made.push(write(stem, ExperimentPlan::driven(&exp, &cfg, None))?);
+    }
 
     for kind in CLOSED_LOOP {
         progress(&format!("{preset}: {}", kind.name()));

@@ -59,6 +59,7 @@ fn the_manifest_covers_every_experiment_and_meets_the_targets() {
             "actuator-cal",
             "rigid-move",
             "excite",
+            "validate",
             "regulate",
             "pid",
             "track",
@@ -120,5 +121,25 @@ fn the_manifest_covers_every_experiment_and_meets_the_targets() {
     assert_eq!(excite.figures.position_error_pct.len(), lab.rig.n());
     for (max, rms) in &excite.figures.position_error_pct {
         assert!(*max <= 1.5 && *rms <= 0.5, "{max} {rms}");
+    }
+    // Out of sample (docs/method.md §9): the validation session, which identification did
+    // not read, recorded with its own noise seed.
+    let validate = lab
+        .files
+        .iter()
+        .find(|f| f.file == "lab/validate.mcap")
+        .expect("validate");
+    assert_eq!(validate.experiment, "validate");
+    assert_eq!(validate.figures.position_error_pct.len(), lab.rig.n());
+    for (max, rms) in &validate.figures.position_error_pct {
+        assert!(*max <= 1.5 && *rms <= 0.5, "validate: {max} {rms}");
+    }
+    for rig in &m.rigs {
+        let params = std::fs::read_to_string(committed().join(&rig.params_file)).expect("params");
+        assert!(
+            !params.contains("validate"),
+            "{}: identification read the validation session",
+            rig.preset
+        );
     }
 }

@@ -99,28 +99,36 @@ pub fn identify_chain(
             ),
         })
         .collect();
-    let worst_k = links
-        .iter()
-        .map(|l| l.stiffness.error_pct.abs())
-        .fold(0.0, f64::max);
-    let worst_b = links
-        .iter()
-        .map(|l| l.damping.error_pct.abs())
-        .fold(0.0, f64::max);
-    let checks = vec![
-        Check {
-            name: "chain fit worst k_j error %".into(),
-            value: worst_k,
-            target: "≤ 1".into(),
-            pass: worst_k <= 1.0,
-        },
-        Check {
-            name: "chain fit worst b_j error %".into(),
-            value: worst_b,
-            target: "≤ 10".into(),
-            pass: worst_b <= 10.0,
-        },
-    ];
+    // Relative targets judge the parameters whose truth is not 0; the others (zero
+    // damping, say) have an absolute error, stated in the notes.
+    let worst = |v: &mut dyn Iterator<Item = &Identified>| {
+        v.filter_map(Identified::relative_error_pct)
+            .map(f64::abs)
+            .fold(None, |w: Option<f64>, e| Some(w.map_or(e, |w| w.max(e))))
+    };
+    let worst_k = worst(&mut links.iter().map(|l| &l.stiffness));
+    let worst_b = worst(&mut links.iter().map(|l| &l.damping));
+    let mut checks = Vec::new();
+    for (name, w, limit, target) in [
+        ("chain fit worst k_j error %", worst_k, 1.0, "≤ 1"),
+        ("chain fit worst b_j error %", worst_b, 10.0, "≤ 10"),
+    ] {
+        if let Some(w) = w {
+            checks.push(Check {
+                name: name.into(),
+                value: w,
+                target: target.into(),
+                pass: w <= limit,
+            });
+        }
+    }
+    let mut notes: Vec<String> = fit.notes.iter().map(|n| n.to_string()).collect();
+    notes.extend(
+        links
+            .iter()
+            .flat_map(|l| [&l.stiffness, &l.damping])
+            .filter_map(Identified::absolute_note),
+    );
     Ok(ChainReport {
         paper: PaperReport {
             k: paper.k,
@@ -132,7 +140,7 @@ pub fn identify_chain(
         },
         fit: links,
         fit_relative_residual: fit.rms_residual / fit.rms_measured.max(f64::MIN_POSITIVE),
-        notes: fit.notes.iter().map(|n| n.to_string()).collect(),
+        notes,
         checks,
     })
 }

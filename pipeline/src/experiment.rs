@@ -2,11 +2,17 @@
 //! (docs/method.md §4, §6, §7, §8). Online over zenoh the same drivers run in the loop.
 //!
 //! A [`Driver`] turns each measured [`ActuatorSample`] into the current command for the
-//! next interval; [`run`] steps the rig with it and records a [`Trace`].
+//! next interval; [`run`] steps the rig with it and records a [`Trace`]. Each run draws its
+//! own current noise: its rig is seeded with
+//! [`experiment_seed`](flexlab_rig::experiment_seed)`(seed, name)` (docs/method.md §1).
 
 use flexlab_model::excitation::Multisine;
 use flexlab_model::{ActuatorSample, RigConfig};
 use flexlab_rig::{Rig, RigError, RigOptions};
+
+/// The noise-seed rule of docs/method.md §1, re-exported for the callers that run
+/// experiments on rig nodes (`flexlab demo`).
+pub use flexlab_rig::{experiment_config, experiment_seed};
 use serde::{Deserialize, Serialize};
 
 use crate::trace::Trace;
@@ -105,6 +111,44 @@ pub enum Experiment {
     RigidMove,
     /// Closed loop plus a multi-sine covering the modes (§6, §7).
     Excite,
+    /// Out-of-sample observer validation (§9): closed loop like [`Experiment::Excite`], a
+    /// multi-sine on another frequency grid with seeded random phases
+    /// ([`VALIDATION_MULTISINE_SEED`]) and another amplitude, and — by its name — its own
+    /// current noise. Never used for identification.
+    Validate,
+}
+
+/// Seed of the validation multi-sine's random phases.
+pub const VALIDATION_MULTISINE_SEED: u64 = 7;
+
+/// A multi-sine of `count` frequencies from `f_lo` to `f_hi` with phases drawn uniformly
+/// from `[0, 2π)` by SplitMix64 from `seed`, scaled to the peak `peak` over the first
+/// `horizon` seconds (sampled at 1 kHz, as [`Multisine::new`]).
+pub fn random_phase_multisine(
+    f_lo: f64,
+    f_hi: f64,
+    count: usize,
+    peak: f64,
+    horizon: f64,
+    seed: u64,
+) -> Multisine {
+    let mut ms = Multisine::new(f_lo, f_hi, count, 1.0, horizon);
+    let mut state = seed;
+    for p in ms.phases.iter_mut() {
+        state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^= z >> 31;
+        *p = 2.0 * std::f64::consts::PI * ((z >> 11) as f64 / (1u64 << 53) as f64);
+    }
+    ms.component_amplitude = 1.0;
+    let samples = (horizon * 1000.0).ceil().max(1.0) as usize;
+    let max = (0..samples)
+        .map(|k| ms.value(k as f64 * 1e-3).abs())
+        .fold(0.0, f64::max);
+    ms.component_amplitude = if max > 0.0 { peak / max } else { 0.0 };
+    ms
 }
 
 impl Experiment {
@@ -117,6 +161,7 @@ impl Experiment {
             Self::Actuator { .. } => "actuator".into(),
             Self::RigidMove => "rigid-move".into(),
             Self::Excite => "excite".into(),
+            Self::Validate => "validate".into(),
         }
     }
 
@@ -134,6 +179,7 @@ impl Experiment {
             Self::Actuator { .. } => 8.0,
             Self::RigidMove => 6.0,
             Self::Excite => 12.0,
+            Self::Validate => 8.0,
         }
     }
 
@@ -177,11 +223,29 @@ impl Experiment {
                 multisine: Some(Multisine::new(1.0, 14.0, 27, 0.35 * scale, 2.0)),
                 ts,
             },
+            Self::Validate => PdExcitation {
+                kp: 40.0 * scale,
+                kd: 2.0 * scale,
+                reference: Reference::Step {
+                    target: cfg.target,
+                    at: 0.2,
+                },
+                multisine: Some(random_phase_multisine(
+                    1.3,
+                    15.7,
+                    23,
+                    0.45 * scale,
+                    8.0,
+                    VALIDATION_MULTISINE_SEED,
+                )),
+                ts,
+            },
         }
     }
 }
 
-/// Run `driver` on a fresh rig for `seconds` and record everything.
+/// Run `driver` on a fresh rig for `seconds` and record everything. The rig is
+/// [`experiment_config`]`(cfg, name)`: its noise is the experiment's own.
 pub fn run(
     cfg: &RigConfig,
     opts: RigOptions,
@@ -189,7 +253,7 @@ pub fn run(
     seconds: f64,
     driver: &mut dyn Driver,
 ) -> Result<Trace, RigError> {
-    let mut rig = Rig::new(cfg, opts)?;
+    let mut rig = Rig::new(&experiment_config(cfg, name), opts)?;
     let samples = (seconds / cfg.ts).round() as usize;
     let n = cfg.n();
     let dim = 2 * (n + 1);

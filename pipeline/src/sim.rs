@@ -5,7 +5,8 @@
 //!    mass), and the one-run ratio estimate.
 //! 2. Chain identification: the paper's rigid-manoeuvre estimate and the output-error fit.
 //! 3. Observer validation: every variant, designed from the *identified* parameters, on
-//!    the closed-loop multi-sine run, against the auxiliary encoders.
+//!    the separate `validate` run (its own multi-sine and noise: out of sample, §9),
+//!    against the auxiliary encoders.
 //! 4. Sensorless LQR (estimated chain states only) against the PID baseline.
 
 use flexlab_estimators::actuator_id::{
@@ -34,6 +35,8 @@ pub enum SimError {
     Chain(#[from] ChainError),
     #[error("design: {0}")]
     Design(#[from] DesignError),
+    #[error("observer validation on `{0}`, a session identification used: not out of sample")]
+    InSample(String),
 }
 
 /// One identified value against the truth.
@@ -47,30 +50,67 @@ pub struct Identified {
     pub sigma: f64,
     /// The rig's true value.
     pub truth: f64,
-    /// `(value − truth)/truth` in %.
+    /// `(value − truth)/truth` in % — except where the truth is 0 ([`Identified::absolute`]):
+    /// then no relative error exists and this is `value − truth` in the parameter's unit.
     pub error_pct: f64,
+    /// `value − truth`, in the parameter's unit.
+    #[serde(default)]
+    pub error: f64,
+    /// The truth is 0: `error_pct` holds the absolute error, and no relative target judges it.
+    #[serde(default)]
+    pub absolute: bool,
 }
 
 impl Identified {
-    /// A named estimate with its truth.
+    /// A named estimate with its truth. A zero truth gives an absolute error
+    /// ([`Identified::absolute`]) instead of a division by zero.
     pub fn new(name: impl Into<String>, value: f64, sigma: f64, truth: f64) -> Self {
+        let error = value - truth;
+        let absolute = truth == 0.0;
         Self {
             name: name.into(),
             value,
             sigma,
             truth,
-            error_pct: 100.0 * (value - truth) / truth,
+            error_pct: if absolute {
+                error
+            } else {
+                100.0 * error / truth
+            },
+            error,
+            absolute,
         }
+    }
+
+    /// The relative error in %, `None` where the truth is 0.
+    pub fn relative_error_pct(&self) -> Option<f64> {
+        (!self.absolute).then_some(self.error_pct)
+    }
+
+    /// A note for the report where the error is absolute (truth 0), `None` otherwise.
+    pub fn absolute_note(&self) -> Option<String> {
+        self.absolute.then(|| {
+            format!(
+                "{}: the true value is 0, so its error is absolute ({:+.3e} in the parameter's \
+                 unit), not a percentage, and no relative target judges it",
+                self.name, self.error
+            )
+        })
     }
 }
 
 /// Actuator identification results.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ActuatorReport {
+    /// The sessions the actuator was identified on (judged on the rig's truth).
+    pub identified_on: Vec<String>,
     /// One run: `kf/m` only (and the statement why).
     pub one_run_kf_over_mass: Identified,
     /// What one run can say.
     pub one_run_note: String,
+    /// Parameters whose truth is 0: their error is absolute (see [`Identified::absolute`]).
+    #[serde(default)]
+    pub notes: Vec<String>,
     /// Calibration mass of the second run (kg).
     pub calibration_mass: f64,
     /// Two runs: every parameter.
@@ -86,6 +126,10 @@ pub struct ActuatorReport {
 pub struct ObserverReport {
     /// Variant name.
     pub variant: ObserverVariant,
+    /// The sessions the observer's model was identified on.
+    pub identified_on: Vec<String>,
+    /// The session the errors were measured on (never one of `identified_on`).
+    pub judged_on: String,
     /// Errors per chain mass.
     pub errors: EstimationErrors,
     /// Spectral radius of the error dynamics.
@@ -99,6 +143,10 @@ pub struct ObserverReport {
 pub struct ControlReport {
     /// Observer variant the sensorless LQR ran with.
     pub observer: ObserverVariant,
+    /// The sessions the controllers' model was identified on.
+    pub identified_on: Vec<String>,
+    /// The sessions of `lqr`, `lqr_finite` and `pid`, in that order.
+    pub judged_on: Vec<String>,
     /// Sensorless infinite-horizon LQR.
     pub lqr: ControlMetrics,
     /// Sensorless finite-horizon LQR (gain schedule with terminal weight).
@@ -133,6 +181,10 @@ pub struct SimReport {
     pub actuator: ActuatorReport,
     /// Chain identification.
     pub chain: ChainReport,
+    /// Every session identification used (actuator, chain).
+    pub identified_on: Vec<String>,
+    /// The observer validation session (not one of `identified_on`).
+    pub validated_on: String,
     /// Observer validation, all variants.
     pub observers: Vec<ObserverReport>,
     /// The variant with the smallest worst-case position error.
@@ -163,7 +215,34 @@ fn actuator_run<'a>(t: &'a Trace) -> ActuatorRun<'a> {
     }
 }
 
-/// Step 1: actuator identification.
+/// The identification runs, in order: actuator, actuator with the calibration mass,
+/// rigid move, excitation.
+pub fn identification_runs(cfg: &RigConfig) -> Result<[Trace; 4], SimError> {
+    let cal = calibration_mass(cfg);
+    Ok([
+        run_experiment(
+            cfg,
+            &Experiment::Actuator {
+                calibration_mass: 0.0,
+            },
+        )?,
+        run_experiment(
+            cfg,
+            &Experiment::Actuator {
+                calibration_mass: cal,
+            },
+        )?,
+        run_experiment(cfg, &Experiment::RigidMove)?,
+        run_experiment(cfg, &Experiment::Excite)?,
+    ])
+}
+
+/// The observer validation run ([`Experiment::Validate`]): not an identification run.
+pub fn validation_run(cfg: &RigConfig) -> Result<Trace, SimError> {
+    Ok(run_experiment(cfg, &Experiment::Validate)?)
+}
+
+/// Step 1: actuator identification (runs its two experiments).
 pub fn identify_actuator(cfg: &RigConfig) -> Result<ActuatorReport, SimError> {
     let cal = calibration_mass(cfg);
     let a = run_experiment(
@@ -178,9 +257,19 @@ pub fn identify_actuator(cfg: &RigConfig) -> Result<ActuatorReport, SimError> {
             calibration_mass: cal,
         },
     )?;
+    identify_actuator_runs(cfg, &a, &b)
+}
+
+/// Step 1 on recorded runs: `a` unloaded, `b` with its calibration mass.
+pub fn identify_actuator_runs(
+    cfg: &RigConfig,
+    a: &Trace,
+    b: &Trace,
+) -> Result<ActuatorReport, SimError> {
+    let cal = b.calibration_mass;
     let id_cfg = ActuatorIdConfig::for_rig(cfg);
-    let ratios = identify_ratios(&actuator_run(&a), &id_cfg)?;
-    let id = identify_two_runs(&actuator_run(&a), &actuator_run(&b), &id_cfg)?;
+    let ratios = identify_ratios(&actuator_run(a), &id_cfg)?;
+    let id = identify_two_runs(&actuator_run(a), &actuator_run(b), &id_cfg)?;
     let t = &cfg
         .simulator("the in-process simulation")
         .map_err(|e| SimError::Rig(e.into()))?
@@ -200,6 +289,7 @@ pub fn identify_actuator(cfg: &RigConfig) -> Result<ActuatorReport, SimError> {
         ),
     ];
     Ok(ActuatorReport {
+        identified_on: vec![a.name.clone(), b.name.clone()],
         one_run_kf_over_mass: Identified::new(
             "kf/m (one run)",
             ratios.kf_over_mass,
@@ -207,6 +297,10 @@ pub fn identify_actuator(cfg: &RigConfig) -> Result<ActuatorReport, SimError> {
             cfg.true_kf() / cfg.true_mass(),
         ),
         one_run_note: ratios.note,
+        notes: two_runs
+            .iter()
+            .filter_map(Identified::absolute_note)
+            .collect(),
         calibration_mass: cal,
         two_runs,
         condition_number: id.condition_number,
@@ -214,12 +308,18 @@ pub fn identify_actuator(cfg: &RigConfig) -> Result<ActuatorReport, SimError> {
     })
 }
 
-/// Step 3: every observer variant on a recorded closed-loop run, replayed offline.
+/// Step 3: every observer variant on a recorded closed-loop run (`excite`: the validation
+/// run), replayed offline; `identified_on` names the runs `params` came from. A validation
+/// run that is one of them is refused ([`SimError::InSample`]).
 pub fn validate_observers(
     cfg: &RigConfig,
     params: &PipelineParams,
     excite: &Trace,
+    identified_on: &[String],
 ) -> Result<Vec<ObserverReport>, SimError> {
+    if identified_on.contains(&excite.name) {
+        return Err(SimError::InSample(excite.name.clone()));
+    }
     let mut out = Vec::new();
     for variant in [
         ObserverVariant::Arso,
@@ -246,6 +346,8 @@ pub fn validate_observers(
         let rep = design.observer.report();
         out.push(ObserverReport {
             variant,
+            identified_on: identified_on.to_vec(),
+            judged_on: excite.name.clone(),
             errors,
             spectral_radius: rep.spectral_radius,
             slowest_time_constant: rep.slowest_time_constant,
@@ -306,17 +408,21 @@ fn check(name: &str, value: f64, target: &str, pass: bool) -> Check {
 pub fn run_sim(cfg: &RigConfig) -> Result<SimReport, SimError> {
     cfg.simulator("the in-process simulation (`flexlab sim`)")
         .map_err(|e| SimError::Rig(e.into()))?;
-    let actuator = identify_actuator(cfg)?;
-    let rigid = run_experiment(cfg, &Experiment::RigidMove)?;
-    let excite = run_experiment(cfg, &Experiment::Excite)?;
+    let [a, b, rigid, excite] = identification_runs(cfg)?;
+    let identified_on: Vec<String> = [&a, &b, &rigid, &excite]
+        .iter()
+        .map(|t| t.name.clone())
+        .collect();
+    let actuator = identify_actuator_runs(cfg, &a, &b)?;
     let chain = identify_chain(cfg, &actuator.params, &rigid, &excite)?;
+    let validate = validation_run(cfg)?;
     let identified_chain = ChainParams {
         masses: cfg.chain.masses.clone(),
         stiffness: chain.fit.iter().map(|l| l.stiffness.value).collect(),
         damping: chain.fit.iter().map(|l| l.damping.value).collect(),
     };
     let params = PipelineParams::with_models(cfg, actuator.params, identified_chain);
-    let observers = validate_observers(cfg, &params, &excite)?;
+    let observers = validate_observers(cfg, &params, &validate, &identified_on)?;
     let best = observers
         .iter()
         .min_by(|a, b| {
@@ -334,6 +440,11 @@ pub fn run_sim(cfg: &RigConfig) -> Result<SimReport, SimError> {
     let ratio = pid.residual_rms / lqr.residual_rms.max(f64::MIN_POSITIVE);
     let control = ControlReport {
         observer: best,
+        identified_on: identified_on.clone(),
+        judged_on: ["regulate", "regulate-finite", "pid"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect(),
         lqr,
         lqr_finite,
         pid,
@@ -342,23 +453,32 @@ pub fn run_sim(cfg: &RigConfig) -> Result<SimReport, SimError> {
 
     let mut checks = Vec::new();
     for v in actuator.two_runs.iter().take(2) {
+        // Mass and kf of a rig are never 0 (the configuration refuses it); a zero truth
+        // would give an absolute error, judged as a miss.
+        let e = v.relative_error_pct().map_or(f64::INFINITY, f64::abs);
         checks.push(check(
             &format!("actuator {} error %", v.name),
-            v.error_pct.abs(),
+            if v.absolute { v.error.abs() } else { e },
             "≤ 0.1",
-            v.error_pct.abs() <= 0.1,
+            e <= 0.1,
         ));
     }
     checks.extend(chain.checks.iter().cloned());
     if let Some(o) = observers.iter().find(|o| o.variant == best) {
         checks.push(check(
-            &format!("observer ({best}) worst max |x_j − x̂_j| % of step"),
+            &format!(
+                "observer ({best}) worst max |x_j − x̂_j| % of step, on {}",
+                o.judged_on
+            ),
             o.errors.worst_max_pct(),
             "≤ 1.5",
             o.errors.worst_max_pct() <= 1.5,
         ));
         checks.push(check(
-            &format!("observer ({best}) worst RMS |x_j − x̂_j| % of step"),
+            &format!(
+                "observer ({best}) worst RMS |x_j − x̂_j| % of step, on {}",
+                o.judged_on
+            ),
             o.errors.worst_rms_pct(),
             "≤ 0.5",
             o.errors.worst_rms_pct() <= 0.5,
@@ -401,6 +521,8 @@ pub fn run_sim(cfg: &RigConfig) -> Result<SimReport, SimError> {
         n: cfg.n(),
         actuator,
         chain,
+        validated_on: validate.name.clone(),
+        identified_on,
         observers,
         best_observer: best,
         control,

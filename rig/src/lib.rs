@@ -19,6 +19,41 @@ use flexlab_model::{ActuatorSample, ConfigError, RigConfig, SensorFrame, Simulat
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+/// The noise seed of experiment `experiment` on a rig whose configuration gives `seed`
+/// (docs/method.md §1, "Noise per experiment"): the 64-bit FNV-1a hash of the experiment's
+/// name (its UTF-8 bytes; offset basis `0xcbf2_9ce4_8422_2325`, prime `0x0100_0000_01b3`),
+/// combined with the seed as `splitmix64(seed ^ splitmix64(fnv)) >> 1` (the shift keeps it a
+/// TOML integer, ≤ 2⁶³ − 1, as a configuration's seed must be). Stable across platforms and
+/// releases: the reference sessions depend on it.
+pub fn experiment_seed(seed: u64, experiment: &str) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for b in experiment.as_bytes() {
+        h ^= u64::from(*b);
+        h = h.wrapping_mul(0x0100_0000_01b3);
+    }
+    splitmix64(seed ^ splitmix64(h)) >> 1
+}
+
+/// One step of SplitMix64 (Steele, Lea, Flood 2014): the finaliser of its output.
+fn splitmix64(x: u64) -> u64 {
+    let mut z = x.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+/// `cfg` as the rig that runs experiment `experiment`: the same configuration with the
+/// simulator's seed replaced by [`experiment_seed`] (a configuration without a simulator
+/// section is returned unchanged). Every in-process run of an experiment builds its rig
+/// from this, so each experiment draws its own current-noise realisation.
+pub fn experiment_config(cfg: &RigConfig, experiment: &str) -> RigConfig {
+    let mut c = cfg.clone();
+    if let Some(sim) = c.simulator.as_mut() {
+        sim.seed = experiment_seed(sim.seed, experiment);
+    }
+    c
+}
+
 /// How the rig is set up for an experiment.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RigOptions {

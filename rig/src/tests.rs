@@ -184,3 +184,45 @@ fn a_real_rig_description_is_refused_naming_the_simulator_section() {
         .to_string();
     assert!(err.contains("no simulator section ([truth]"), "{err}");
 }
+
+#[test]
+fn each_experiment_draws_its_own_noise_by_a_stable_rule() {
+    // The rule is part of the reference sessions: pin its values.
+    assert_eq!(experiment_seed(1, "excite"), experiment_seed(1, "excite"));
+    assert_ne!(experiment_seed(1, "excite"), experiment_seed(1, "validate"));
+    assert_ne!(experiment_seed(1, "excite"), experiment_seed(2, "excite"));
+    assert_ne!(experiment_seed(1, ""), 1);
+    // FNV-1a of "" is its offset basis; of "a" the published test vector.
+    assert_eq!(
+        experiment_seed(0, ""),
+        splitmix64(splitmix64(0xcbf2_9ce4_8422_2325)) >> 1
+    );
+    assert_eq!(
+        experiment_seed(0, "a"),
+        splitmix64(splitmix64(0xaf63_dc4c_8601_ec8c)) >> 1
+    );
+    assert!(experiment_seed(i64::MAX as u64, "track") <= i64::MAX as u64);
+    // SplitMix64 from state 0: its first output is 0xe220a8397b1dcdaf.
+    assert_eq!(splitmix64(0), 0xe220_a839_7b1d_cdaf);
+    // Two experiments on one configuration: different current noise.
+    let cfg = RigConfig::lab();
+    let a = experiment_config(&cfg, "excite");
+    let b = experiment_config(&cfg, "validate");
+    assert_eq!(
+        a.simulator.as_ref().unwrap().seed,
+        experiment_seed(1, "excite")
+    );
+    let mut ra = Rig::new(&a, RigOptions::default()).unwrap();
+    let mut rb = Rig::new(&b, RigOptions::default()).unwrap();
+    let mut same = 0;
+    for _ in 0..1000 {
+        let x = ra.step(0.1).actuator.current;
+        let y = rb.step(0.1).actuator.current;
+        same += usize::from(x == y);
+    }
+    assert!(same < 10, "{same} of 1000 noisy currents equal");
+    // A configuration without a simulator section is unchanged.
+    let mut real = cfg.clone();
+    real.simulator = None;
+    assert_eq!(experiment_config(&real, "excite"), real);
+}
