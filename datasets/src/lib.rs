@@ -85,7 +85,7 @@ pub fn identification_experiments() -> Vec<(&'static str, Experiment)> {
         (
             "actuator-cal",
             Experiment::Actuator {
-                calibration_mass: 0.1,
+                calibration_mass: flexlab_pipeline::sim::CALIBRATION_MASS,
             },
         ),
         ("rigid-move", Experiment::RigidMove),

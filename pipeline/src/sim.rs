@@ -195,10 +195,16 @@ pub struct SimReport {
     pub checks: Vec<Check>,
 }
 
-/// Calibration mass of the second actuator run: about half the nominal mover, in grams.
-pub fn calibration_mass(cfg: &RigConfig) -> f64 {
-    (0.45 * cfg.mass_nominal * 1000.0).round() / 1000.0
+/// Calibration mass of the second actuator run (kg): [`CALIBRATION_MASS`] on every rig, the
+/// one value `flexlab sim`, `flexlab demo` and the reference datasets use (docs/method.md
+/// §4). It used to be `round(0.45·m_nominal)` here (0.027 kg on `sim`) while the demo and
+/// the datasets clamped 0.1 kg.
+pub fn calibration_mass(_cfg: &RigConfig) -> f64 {
+    CALIBRATION_MASS
 }
+
+/// The calibration mass of the second actuator run (kg).
+pub const CALIBRATION_MASS: f64 = 0.1;
 
 /// Convergence time before estimation errors are judged (s).
 pub const CONVERGENCE_TIME: f64 = 1.0;
@@ -533,4 +539,26 @@ pub fn run_sim(cfg: &RigConfig) -> Result<SimReport, SimError> {
 /// Alias used by the CLI.
 pub fn run(cfg: &RigConfig) -> Result<SimReport, SimError> {
     run_sim(cfg)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_zero_truth_gives_an_absolute_error_not_a_division_by_zero() {
+        let z = Identified::new("b0", 1.5e-4, 3e-4, 0.0);
+        assert!(z.absolute);
+        assert_eq!(z.error_pct, 1.5e-4);
+        assert_eq!(z.relative_error_pct(), None);
+        assert!(z.absolute_note().is_some_and(|n| n.contains("absolute")));
+        let r = Identified::new("b1", 0.21, 0.0, 0.2);
+        assert!(!r.absolute && r.absolute_note().is_none());
+        assert!((r.error_pct - 5.0).abs() < 1e-9, "{r:?}");
+        assert!((r.error - 0.01).abs() < 1e-15, "{r:?}");
+        // Every number is finite: nothing becomes `null` in the JSON report.
+        for v in [&z, &r] {
+            assert!(v.error_pct.is_finite() && v.error.is_finite());
+        }
+    }
 }
