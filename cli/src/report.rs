@@ -1,6 +1,6 @@
 //! The demo's report: the figures (`report.json`), one HTML page and its Markdown twin,
 //! laid out as a lab reads it: the targets, then one section per experiment set —
-//! identification (actuator runs and excitation), estimation (the excitation log replayed
+//! identification (actuator runs and excitation), estimation (the validation log replayed
 //! against the encoders), regulation (LQR against PID), the set-point sequence — each
 //! with its tables, its figures and its sessions, and the links to every export.
 //!
@@ -78,7 +78,7 @@ impl ExperimentRun {
 /// An identified value against the simulated rig's truth (as `flexlab sim` reports it).
 pub use flexlab_pipeline::sim::Identified as IdentifiedValue;
 
-/// One observer variant replayed on the excitation log.
+/// One observer variant replayed on the validation log.
 #[derive(Debug, Clone, Serialize)]
 pub struct ObserverRun {
     pub variant: ObserverVariant,
@@ -150,7 +150,7 @@ pub struct Figure {
 pub enum Section {
     /// The actuator runs and the excitation: identification.
     Identification,
-    /// The excitation log replayed: the observers against the encoders.
+    /// The validation log replayed: the observers against the encoders (out of sample).
     Observers,
     /// Regulation: sensorless LQR against PID.
     Control,
@@ -179,7 +179,9 @@ impl Section {
     fn heading(self) -> &'static str {
         match self {
             Self::Identification => "1. Identification: actuator runs and excitation",
-            Self::Observers => "2. Estimation: the excitation log replayed against the encoders",
+            Self::Observers => {
+                "2. Estimation: the validation log replayed against the encoders (out of sample)"
+            }
             Self::Control => "3. Regulation: sensorless LQR against PID",
             Self::Track => "4. Set-point sequence (sensorless LQR)",
         }
@@ -189,7 +191,7 @@ impl Section {
     fn experiments(self) -> &'static [&'static str] {
         match self {
             Self::Identification => &["actuator", "actuator-cal", "rigid-move", "excite"],
-            Self::Observers => &[],
+            Self::Observers => &["validate"],
             Self::Control => &["regulate", "pid"],
             Self::Track => &["track"],
         }
@@ -203,7 +205,7 @@ pub struct ReplayOutput {
     pub files: Vec<String>,
 }
 
-/// Velocity and reaction-force estimates of the chosen observer on the excitation log,
+/// Velocity and reaction-force estimates of the chosen observer on the validation log,
 /// against references formed from the encoders and the rig's true first link
 /// ([`ChainReference`]), after the convergence time.
 #[derive(Debug, Clone, Serialize)]
@@ -702,7 +704,7 @@ pub fn subscript(j: usize) -> String {
         .collect()
 }
 
-/// Replay the excitation log with the chosen observer's parameters and judge its velocity
+/// Replay the validation log with the chosen observer's parameters and judge its velocity
 /// and reaction-force estimates against references from the encoders and the rig's true
 /// first link; draw them. Returns the figures (section [`Section::Observers`]) and the
 /// figures of merit.
@@ -717,7 +719,8 @@ pub fn estimation_figures(
     let n = cfg.n();
     let link = (cfg.chain.stiffness[0], cfg.chain.damping[0]);
     let mut reference = ChainReference::new(n, Some(link));
-    let excite = sessions.join("excite.mcap");
+    // Out of sample: the validation session, which identification did not read.
+    let excite = sessions.join("validate.mcap");
     let opts = ReplayOptions {
         params: Some(params.clone()),
         observer: None,
@@ -957,7 +960,7 @@ fn observer_tables(d: &DemoReport) -> Vec<Table> {
     }
     let mut t = vec![(
         format!(
-            "Position estimates on the excitation log, after {} s (chosen: {})",
+            "Position estimates on the validation log, after {} s (chosen: {})",
             d.convergence_s, d.chosen_observer
         ),
         strings([
@@ -1128,9 +1131,10 @@ fn section_intro(d: &DemoReport, s: Section) -> String {
             ),
         ),
         Section::Observers => format!(
-            "The excitation log replayed with the identified parameters through every observer \
-             variant (docs/method.md §7), judged against the auxiliary encoders the controller \
-             never reads; the {} observer drives the controllers.",
+            "The validation log (`validate`: its own multi-sine and noise, never read by \
+             identification; docs/method.md §9) replayed with the identified parameters through \
+             every observer variant (docs/method.md §7), judged against the auxiliary encoders \
+             the controller never reads; the {} observer drives the controllers.",
             d.chosen_observer
         ),
         Section::Control => "Sensorless LQR (docs/method.md §8) and the PID baseline on the \
