@@ -106,7 +106,25 @@ pub fn sim_report(r: &SimReport) -> String {
             );
         }
     }
-    let _ = writeln!(o, "  best: {}", r.best_observer);
+    // Every variant against the observer targets (the checks judge only the one used).
+    for ob in &r.observers {
+        let (max, rms) = (ob.errors.worst_max_pct(), ob.errors.worst_rms_pct());
+        let meets = max <= 1.5 && rms <= 0.5;
+        let _ = writeln!(
+            o,
+            "  {:<11} on {}: worst max {:.4} %, worst RMS {:.4} % — {} the targets (≤ 1.5, ≤ 0.5)",
+            ob.variant.to_string(),
+            ob.judged_on,
+            max,
+            rms,
+            if meets { "meets" } else { "MISSES" }
+        );
+    }
+    let _ = writeln!(
+        o,
+        "  best (used online): {} — the smallest worst-case max error on {}",
+        r.best_observer, r.validated_on
+    );
     let c = &r.control;
     let _ = writeln!(
         o,
