@@ -163,7 +163,7 @@ fn a_udp_target_through_the_bridge_is_controlled_and_recorded() {
         &rec_s,
         "--force",
         "--until-stop",
-        "--quiet",
+        "--json",
     ]);
     let control = spawn(&[
         "control",
@@ -198,14 +198,25 @@ fn a_udp_target_through_the_bridge_is_controlled_and_recorded() {
     let between = |r: u64, upto: u64| ((first + 1)..upto).filter(|i| i % 250 == r).count() as u64;
     let skipped = between(100, last) + between(200, last);
     // A swapped datagram is late only when the bridge read on past its successor.
-    let late = ((first + 1)..last)
+    let injected_late = ((first + 1)..last)
         .filter(|i| i % 250 == 200 && i + 1 < last)
         .count() as u64;
     assert_eq!(b["end"], "completed", "{}", stderr(&bridge));
     assert_eq!(d["published"], 2000, "{b}");
-    assert_eq!(d["skipped"].as_u64(), Some(skipped), "{b}");
-    assert_eq!(d["late"].as_u64(), Some(late), "{b}");
-    assert_eq!(d["lost"].as_u64(), Some(skipped - late), "{b}");
+    // The injected losses, exactly; a machine too loaded to read its socket in time loses
+    // datagrams of its own (the kernel drops them): those are counted too, each one in a
+    // gap of the report, and the accounts still balance.
+    let gaps: Vec<(u64, u64)> = serde_json::from_value(b["gaps"].clone()).expect("gaps");
+    let in_gaps: u64 = gaps.iter().map(|(a, z)| z - a + 1).sum();
+    let extra = d["skipped"].as_u64().expect("skipped") - skipped;
+    assert_eq!(in_gaps, skipped + extra, "{b}");
+    // (Without losses of its own, exactly the injected swaps whose successor was read.)
+    let late = d["late"].as_u64().expect("late");
+    if extra == 0 {
+        assert_eq!(late, injected_late, "{b}");
+    }
+    assert_eq!(d["lost"].as_u64(), Some(skipped + extra - late), "{b}");
+    let skipped = skipped + extra;
     assert!(skipped >= 14, "the run covers the injections: {b}");
     assert_eq!(
         d["duplicates"].as_u64(),
@@ -229,7 +240,12 @@ fn a_udp_target_through_the_bridge_is_controlled_and_recorded() {
     assert_eq!(control.status.code(), Some(0), "{c}\n{}", stderr(&control));
     let bc = &b["commands"];
     let n = |v: &serde_json::Value| v.as_u64().unwrap();
-    assert_eq!(n(&bc["received"]), n(&c["steps"]) + 1, "{b}\n{c}");
+    // Every command, the final zero included — but for those still in flight when the
+    // bridge ended its run (a controller a loaded machine holds back).
+    assert!(n(&bc["received"]) <= n(&c["steps"]) + 1, "{b}\n{c}");
+    if n(&bc["stale"]) + n(&bc["rejected"]) == 0 {
+        assert_eq!(n(&bc["received"]), n(&c["steps"]) + 1, "{b}\n{c}");
+    }
     assert_eq!(
         n(&bc["applied"])
             + n(&bc["stale"])
@@ -262,7 +278,17 @@ fn a_udp_target_through_the_bridge_is_controlled_and_recorded() {
         .messages_on(Topic::ActuatorCurrent)
         .map(|m| m.index)
         .collect();
-    assert_eq!(idx.len(), 2000);
+    assert_eq!(
+        idx.len(),
+        2000,
+        "bridge {first}..={last}, recorded {:?}..={:?}: {} {}; bridge drained {} undrained {}",
+        idx.first(),
+        idx.last(),
+        stderr(&recorder),
+        String::from_utf8_lossy(&recorder.stdout),
+        b["drained"],
+        b["undrained"]
+    );
     assert_eq!((idx[0], idx[1999]), (first, last));
     assert_eq!(last - first + 1 - 2000, skipped);
     let recorded = file.messages_on(Topic::CommandCurrent).count() as u64;

@@ -25,7 +25,9 @@
 //!   `wait_rig` gives [`Ending::NoRig`]. The rig's `stop` event names its last index: what
 //!   did not arrive up to it, the tail included, is missing in the gap report.
 //! - Stops when `stop` is set (SIGINT / SIGTERM in the CLI), after `duration`, at the rig's
-//!   stop (`until_stop`), when the rig vanished (`until_stop`) or when no rig appeared;
+//!   stop (`until_stop`; a controller's or an experiment's stop ends it only once the
+//!   rig's samples have stopped too, so a rig running on past its controller is not cut
+//!   off), when the rig vanished (`until_stop`) or when no rig appeared;
 //!   messages already received are written before it returns ([`RecordStats::ending`]
 //!   says which).
 
@@ -422,6 +424,8 @@ struct Recorder<'a, S: RecordSink + ?Sized> {
     /// When a vanished rig ends the recording (`until_stop`).
     vanish_end: Option<Instant>,
     warned_late: bool,
+    /// Whether the note that the rig runs on after a participant's stop was given.
+    warned_runs_on: bool,
 }
 
 impl<S: RecordSink + ?Sized> Recorder<'_, S> {
@@ -503,6 +507,24 @@ impl<S: RecordSink + ?Sized> Recorder<'_, S> {
             None => false,
         };
         if !revoked {
+            // A participant's stop (a controller's, an experiment's) ends the recording
+            // only once the rig has stopped publishing too: while its samples still come,
+            // the linger starts again, so a rig that runs on past the controller is
+            // recorded to its own stop (or until it falls silent), never cut off unseen.
+            if self.held.as_ref().is_some_and(|h| h.rig.is_none())
+                && RIG_SAMPLE_TOPICS.contains(&topic)
+                && self.opts.until_stop
+            {
+                if !self.warned_runs_on {
+                    self.warned_runs_on = true;
+                    tracing::info!(
+                        "the rig runs on after a participant's stop: recording until it stops \
+                         or falls silent for {} ms",
+                        STOP_LINGER.as_millis()
+                    );
+                }
+                self.stop_end = Some(Instant::now() + STOP_LINGER);
+            }
             return;
         }
         if let Some(h) = self.held.take() {
@@ -856,6 +878,7 @@ where
         stop_end: None,
         vanish_end: None,
         warned_late: false,
+        warned_runs_on: false,
     };
 
     // The configuration: asked for at start and again every `CONFIG_REQUERY` (a rig that
