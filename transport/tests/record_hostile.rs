@@ -485,3 +485,47 @@ fn a_restart_announced_by_the_rig_is_a_new_segment_not_duplicates() {
     assert_eq!((ev.restarts, ev.duplicates), (2, 0), "{ev:?}");
     let _ = std::fs::remove_file(&path);
 }
+
+/// A controller that stops while the rig runs on (a free-running rig, a bridge to a
+/// real-time target) does not end `--until-stop`: the rig's samples after it are recorded
+/// up to the rig's own stop, here 1.5 s later (the recorder's linger is 0.5 s).
+#[test]
+fn a_controllers_stop_does_not_cut_off_a_rig_that_runs_on() {
+    let rig_id = "runs-on";
+    let mut opts = RecordOptions::new(rig_id);
+    opts.until_stop = true;
+    let rec = start_recorder("runs-on.mcap", opts);
+    let rig = FakeRig::connect(&rec.endpoint, rig_id, true);
+    rig.start(0);
+    for k in 0..300 {
+        rig.sample(k);
+        if k < 200 {
+            rig.put(
+                Topic::CommandCurrent,
+                flexlab_schemas::CurrentCommand::new(k, k * 1_000_000, 0.1, false).encode_to_vec(),
+            );
+        }
+    }
+    // The controller's own stop: its zero command for sample 200.
+    rig.put(
+        Topic::CommandCurrent,
+        flexlab_schemas::CurrentCommand::new(200, 200_000_000, 0.0, false).encode_to_vec(),
+    );
+    rig.event(200, "stop", "reason=completed steps=200");
+    // The rig runs on at 1 kHz for 1.5 s, then stops.
+    for k in 300..1800 {
+        rig.sample(k);
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    rig.event(1800, "stop", "samples=1800 last_index=1799");
+    let (stats, summary, path) = rec.join_within(Duration::from_secs(20));
+    rig.close();
+    assert_eq!(stats.ending, Ending::RunStop);
+    assert_eq!(stats.rig_last_index, Some(1799));
+    for t in SAMPLE_TOPICS {
+        let g = &summary.channel(&t.key(rig_id)).expect("channel").gaps;
+        assert_eq!(g.missing, 0, "{t}: {g:?}");
+        assert_eq!(indices(&path, t), (0..1800).collect::<Vec<_>>(), "{t}");
+    }
+    let _ = std::fs::remove_file(&path);
+}
