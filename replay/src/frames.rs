@@ -307,6 +307,8 @@ pub struct FrameAssembler {
     lent_frames: u64,
     /// The sample at `u64::MAX` was released: nothing can follow in this run.
     exhausted: bool,
+    /// Set while [`FrameAssembler::finish`] releases what is pending at the end of input.
+    finishing: bool,
     /// Records far ahead waiting to be confirmed as a real jump.
     jump: Option<JumpCandidate>,
     counts: AssemblyCounts,
@@ -350,6 +352,7 @@ impl FrameAssembler {
             released_frames: 0,
             lent_frames: 0,
             exhausted: false,
+            finishing: false,
             jump: None,
             counts: AssemblyCounts::default(),
         }
@@ -575,7 +578,9 @@ impl FrameAssembler {
     /// No more input: release everything pending.
     pub fn finish(&mut self) {
         self.return_lent();
+        self.finishing = true;
         self.release_all();
+        self.finishing = false;
     }
 
     /// The rig restarted (its `start` event): release everything pending, as at the end,
@@ -714,6 +719,14 @@ impl FrameAssembler {
         let records = u64::from(self.ring[p].records);
         if flags & (has::CURRENT | has::ENCODER) != has::CURRENT | has::ENCODER {
             self.counts.incomplete = self.counts.incomplete.saturating_add(records);
+            // The last sample of the input holding only commands (and estimates) is the
+            // controller's 0 A for the sample after the rig's last: the end of the run,
+            // not a missing sample. Its records are counted (incomplete), no gap reported.
+            let sensors = has::CURRENT | has::ENCODER | has::AUX;
+            if self.finishing && self.pending() == 1 && flags & sensors == 0 {
+                self.release_front(false);
+                return;
+            }
             self.issue(Issue::Gap {
                 first: index,
                 last: index,
@@ -835,6 +848,31 @@ mod tests {
         assert_eq!(gaps, vec![(10, 14), (20, 20), (21, 21)]);
         let frames = ev.iter().filter(|e| matches!(e, Event::Frame(_))).count();
         assert_eq!(frames, 16);
+    }
+
+    /// The controller's final 0 A, a command for the sample after the rig's last, ends the
+    /// input without a gap (its record counted as incomplete); a command-only sample
+    /// before the end is a gap.
+    #[test]
+    fn the_final_command_after_the_last_sample_is_no_gap() {
+        for (tail, want) in [(false, vec![]), (true, vec![(10, 10)])] {
+            let mut a = FrameAssembler::new(2);
+            for k in 0..10u64 {
+                push_both(&mut a, k);
+            }
+            let zero = Signal::Command {
+                current: 0.0,
+                saturated: false,
+            };
+            a.push(10, 10, zero, at("cmd", 50));
+            if tail {
+                push_both(&mut a, 11);
+            }
+            a.finish();
+            let ev = drain(&mut a);
+            assert_eq!(gaps_of(&ev), want, "tail {tail}");
+            assert_eq!(a.counts().incomplete, 1, "tail {tail}");
+        }
     }
 
     #[test]
