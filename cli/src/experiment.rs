@@ -429,10 +429,10 @@ pub fn compare(cmd: CompareCmd) -> anyhow::Result<ExitCode> {
         for c in &checks {
             let _ = writeln!(
                 o,
-                "  [{}] {:<45} {:>12.4} (target {})",
+                "  [{}] {:<45} {:>12} (target {})",
                 if c.pass { "pass" } else { "FAIL" },
                 c.name,
-                c.value,
+                crate::report::fmt(c.value),
                 c.target
             );
         }
