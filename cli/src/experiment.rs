@@ -390,11 +390,13 @@ pub fn compare(cmd: CompareCmd) -> anyhow::Result<ExitCode> {
         );
         let _ = writeln!(
             o,
-            "  {:<11} {:>10} {:>11} {:>13} {:>13} {:>12} {:>10} {:>6}  session",
+            "  {:<11} {:>10} {:>11} {:>13} {:>10} {:>11} {:>13} {:>12} {:>10} {:>6}  session",
             "law",
             "settle s",
             "overshoot %",
             "resid RMS µm",
+            "offset µm",
+            "vib RMS µm",
             "resid p2p µm",
             "energy J",
             "peak A",
@@ -407,11 +409,13 @@ pub fn compare(cmd: CompareCmd) -> anyhow::Result<ExitCode> {
                 .map_or("never".to_string(), |s| format!("{s:.3}"));
             let _ = writeln!(
                 o,
-                "  {:<11} {:>10} {:>11.3} {:>13.3} {:>13.3} {:>12.3e} {:>10.3} {:>6}  {}",
+                "  {:<11} {:>10} {:>11.3} {:>13.3} {:>10.3} {:>11.3} {:>13.3} {:>12.3e} {:>10.3} {:>6}  {}",
                 r.controller,
                 settle,
                 m.overshoot_pct,
                 1e6 * m.residual_rms,
+                1e6 * m.residual_mean,
+                1e6 * m.vibration_rms,
                 1e6 * m.residual_p2p,
                 m.final_energy,
                 m.peak_current,

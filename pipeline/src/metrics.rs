@@ -108,10 +108,19 @@ pub struct ControlMetrics {
     pub settling_time: Option<f64>,
     /// Overshoot of the last mass beyond the target, % of the target.
     pub overshoot_pct: f64,
-    /// RMS of `x_n − r` over the last second (m).
+    /// RMS of `x_n − r` over the last second (m): the vibration and the mean offset
+    /// together (`residual_rms² = vibration_rms² + residual_mean²`).
     pub residual_rms: f64,
     /// Peak-to-peak of `x_n − r` over the last second (m).
     pub residual_p2p: f64,
+    /// Mean of `x_n − r` over the last second (m): the static offset, reported apart from
+    /// the vibration.
+    #[serde(default)]
+    pub residual_mean: f64,
+    /// RMS of `x_n` about its own mean over the last second (m): the residual vibration
+    /// alone, without the offset.
+    #[serde(default)]
+    pub vibration_rms: f64,
     /// Mechanical energy left at the end, on true states (J), relative to the target rest.
     pub final_energy: f64,
     /// Largest |current| commanded (A).
@@ -154,6 +163,13 @@ pub fn control_metrics(
     let tail = &tip[last..];
     let count = tail.len().max(1) as f64;
     let residual_rms = (tail.iter().map(|x| (x - target).powi(2)).sum::<f64>() / count).sqrt();
+    let residual_mean = tail.iter().map(|x| x - target).sum::<f64>() / count;
+    let vibration_rms = (tail
+        .iter()
+        .map(|x| (x - target - residual_mean).powi(2))
+        .sum::<f64>()
+        / count)
+        .sqrt();
     let (lo, hi) = tail
         .iter()
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &x| {
@@ -165,6 +181,8 @@ pub fn control_metrics(
         overshoot_pct: 100.0 * peak / target.abs().max(f64::MIN_POSITIVE),
         residual_rms,
         residual_p2p: if tail.is_empty() { 0.0 } else { hi - lo },
+        residual_mean,
+        vibration_rms,
         final_energy,
         peak_current: commands.iter().fold(0.0f64, |m, c| m.max(c.abs())),
         saturated_samples,
@@ -216,6 +234,31 @@ mod tests {
         let m = control_metrics(&tip, &[], 0, 0.015, 0, 1e-3, 0.0);
         assert!(m.settling_time.is_none());
         assert!((m.residual_p2p - 0.002).abs() < 1e-5);
+    }
+
+    /// A sine of amplitude a about an offset d over the last second: the offset is the
+    /// mean, the vibration RMS a/√2 alone, and the residual RMS both together.
+    #[test]
+    fn the_offset_and_the_vibration_are_reported_apart() {
+        let (ts, r, d, a) = (1e-3, 0.015, 3e-6, 2e-6);
+        // Whole periods of 10 Hz in the last second (1000 samples).
+        let tip: Vec<f64> = (0..2000)
+            .map(|k| r + d + a * (2.0 * std::f64::consts::PI * 10.0 * k as f64 * ts).sin())
+            .collect();
+        let m = control_metrics(&tip, &[], 0, r, 0, ts, 0.0);
+        assert!((m.residual_mean - d).abs() < 1e-12, "{}", m.residual_mean);
+        let want_vib = a / 2f64.sqrt();
+        assert!(
+            (m.vibration_rms - want_vib).abs() < 1e-11,
+            "{}",
+            m.vibration_rms
+        );
+        let want_rms = (d * d + want_vib * want_vib).sqrt();
+        assert!(
+            (m.residual_rms - want_rms).abs() < 1e-11,
+            "{}",
+            m.residual_rms
+        );
     }
 
     #[test]
