@@ -208,8 +208,10 @@ pub const CALIBRATION_MASS: f64 = 0.1;
 
 /// Convergence time before estimation errors are judged (s).
 pub const CONVERGENCE_TIME: f64 = 1.0;
-/// Duration of the regulation runs (s).
-pub const REGULATION_TIME: f64 = 3.0;
+/// Duration of the regulation runs (s): long enough for the slowest law judged (the PID
+/// baseline settles in about 2.3 s on `lab`) to have settled before the last second, over
+/// which the residual vibration is measured (docs/method.md §9).
+pub const REGULATION_TIME: f64 = 5.0;
 
 fn actuator_run<'a>(t: &'a Trace) -> ActuatorRun<'a> {
     ActuatorRun {
