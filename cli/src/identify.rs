@@ -1,6 +1,8 @@
 //! `flexlab identify SESSION…`: actuator and chain identification from the logs of the
 //! identification experiments (`actuator`, `actuator --cal-mass`, `excite`, optionally
-//! `rigid-move`); writes `params.toml` (the pipeline parameters, exact f64) and prints the
+//! `rigid-move`); then the observer noise of every variant tuned on the `excite` session
+//! and the online variant chosen there with `--tune-noise` (docs/method.md §7.1; without
+//! it the defaults, which `flexlab demo` and the reference datasets still use); writes `params.toml` (the pipeline parameters, exact f64) and prints the
 //! values with their uncertainties and condition numbers. Refuses what the data cannot
 //! determine (exit status 2, with the reason), and an `-o` file that exists unless
 //! `--force`.
@@ -10,7 +12,9 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::Args;
+use flexlab_pipeline::tuning::{tune_observers, TuningReport, TuningRun};
 use flexlab_replay::identify::{identify_sessions, params_toml, SessionIdentifyError};
+use flexlab_replay::session::read_run;
 
 #[derive(Debug, Args)]
 pub struct IdentifyCmd {
@@ -26,6 +30,33 @@ pub struct IdentifyCmd {
     /// Print the identification as JSON too.
     #[arg(long)]
     json: bool,
+    /// Tune the observer noise of every variant on the `excite` session and use the
+    /// variant that predicts the encoder best there (docs/method.md §7.1); without it the
+    /// defaults (as `flexlab demo` and the reference datasets).
+    #[arg(long)]
+    tune_noise: bool,
+}
+
+/// Tune the observer noise on the `excite` session among `files` (docs/method.md §7.1).
+fn tune(
+    files: &[PathBuf],
+    params: &flexlab_pipeline::PipelineParams,
+) -> anyhow::Result<Option<TuningReport>> {
+    for f in files {
+        let r = read_run(f).with_context(|| format!("reading {}", f.display()))?;
+        if r.experiment.as_deref() != Some("excite") {
+            continue;
+        }
+        let run = TuningRun {
+            name: "excite",
+            ts: r.rig.ts,
+            current: &r.current,
+            position: &r.position,
+            velocity: &r.velocity,
+        };
+        return Ok(Some(tune_observers(params, &run)?));
+    }
+    Ok(None)
 }
 
 pub fn run(cmd: IdentifyCmd) -> anyhow::Result<ExitCode> {
@@ -44,7 +75,16 @@ pub fn run(cmd: IdentifyCmd) -> anyhow::Result<ExitCode> {
             "warning: {file}: experiment `{name}` is not an identification experiment; skipped"
         );
     }
-    let id = found.identification;
+    let mut id = found.identification;
+    let tuning = if cmd.tune_noise {
+        tune(&files, &id.params)?
+    } else {
+        None
+    };
+    if let Some(t) = &tuning {
+        id.params = t.apply(&id.params);
+    }
+    id.observer_tuning = tuning.clone();
     let names: Vec<String> = files.iter().map(|f| f.display().to_string()).collect();
     let text = params_toml(&id, &names).context("serialising the parameters")?;
     crate::files::write_whole(&cmd.out, text.as_bytes())?;
@@ -68,6 +108,30 @@ pub fn run(cmd: IdentifyCmd) -> anyhow::Result<ExitCode> {
         }
         for n in &id.notes {
             println!("note: {n}");
+        }
+        match &tuning {
+            Some(t) => {
+                for v in &t.variants {
+                    let n = &v.noise;
+                    println!(
+                        "observer noise ({}, tuned on {}): process_force_std {:.3e} N, \
+                         actuator_force_std {:.3e} N, reaction_std {:.3e} N (innovation NLL \
+                         {:.4}, encoder NLL {:.4} nats/sample)",
+                        v.variant,
+                        t.tuned_on,
+                        n.process_force_std,
+                        n.actuator_force_std,
+                        n.reaction_std,
+                        v.score.nll,
+                        v.score.encoder_nll
+                    );
+                }
+                println!("observer used online: {}", t.reason);
+            }
+            None if !cmd.tune_noise => {
+                println!("observer noise: defaults (tune with --tune-noise)")
+            }
+            None => println!("observer noise: defaults (no `excite` session to tune on)"),
         }
         println!("wrote {}", cmd.out.display());
     }

@@ -120,11 +120,59 @@ pub fn sim_report(r: &SimReport) -> String {
             if meets { "meets" } else { "MISSES" }
         );
     }
+    for ob in &r.observers_default_noise {
+        let _ = writeln!(
+            o,
+            "  {:<11} default noise (untuned), on {}: worst max {:.4} %, worst RMS {:.4} %",
+            ob.variant.to_string(),
+            ob.judged_on,
+            ob.errors.worst_max_pct(),
+            ob.errors.worst_rms_pct()
+        );
+    }
+    let t = &r.tuning;
     let _ = writeln!(
         o,
-        "  best (used online): {} — the smallest worst-case max error on {}",
-        r.best_observer, r.validated_on
+        "\nObserver noise tuned on `{}` (innovation NLL over a log grid, docs/method.md §7.1; \
+         the validation run is not used)",
+        t.tuned_on
     );
+    let _ = writeln!(
+        o,
+        "  {:<11} {:>11} {:>11} {:>11} {:>11} {:>10} {:>10} {:>7} {:>10}",
+        "variant", "σ_F N", "σ_A N", "σ_r N", "σ_x m", "NLL", "enc NLL", "NIS", "ν_f rms N"
+    );
+    for v in &t.variants {
+        let n = &v.noise;
+        let _ = writeln!(
+            o,
+            "  {:<11} {:>11.3e} {:>11.3e} {:>11.3e} {:>11.3e} {:>10.4} {:>10.4} {:>7.3} {:>10.3e}",
+            v.variant.to_string(),
+            n.process_force_std,
+            n.actuator_force_std,
+            n.reaction_std,
+            n.position_std,
+            v.score.nll,
+            v.score.encoder_nll,
+            v.score.nis,
+            v.score.reaction_innovation_rms
+        );
+        if let Some(d) = &v.default_score {
+            let _ = writeln!(
+                o,
+                "  {:<11} default noise: NLL {:.4}, encoder NLL {:.4}, NIS {:.3} ({} candidates, \
+                 {} failed; tuned {})",
+                "",
+                d.nll,
+                d.encoder_nll,
+                d.nis,
+                v.candidates,
+                v.failed,
+                v.tuned.join(", ")
+            );
+        }
+    }
+    let _ = writeln!(o, "  used online: {}", t.reason);
     let c = &r.control;
     let _ = writeln!(
         o,

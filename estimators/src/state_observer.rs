@@ -415,6 +415,9 @@ pub struct StateObserver {
     rfob_gamma: f64,
     noise: ObserverNoise,
     report: DesignReport,
+    /// Predicted innovation covariance `S = C·P⁻·Cᵀ + V` (`outputs×outputs`, row-major) of
+    /// the design; empty when rebuilt from coefficients (not logged).
+    innovation_cov: Vec<f64>,
     z: Vec<f64>,
     prior: Vec<f64>,
     /// The fixed-size update for the common dimensions (built from the fields above).
@@ -729,7 +732,8 @@ impl StateObserver {
     pub fn design(model: &ChainModel, spec: &ObserverSpec) -> Result<Self, ObserverError> {
         check_spec(model, spec)?;
         let dm = design_model(model, spec)?;
-        let (l, _p, residual) = balanced_kalman(&dm.phi, &dm.c, &dm.w, &dm.v)?;
+        let (l, p_pred, residual) = balanced_kalman(&dm.phi, &dm.c, &dm.w, &dm.v)?;
+        let s_cov = &dm.c * &p_pred * dm.c.transpose() + &dm.v;
         let nz = dm.phi.nrows();
         let e = (DMatrix::identity(nz, nz) - &l * &dm.c) * &dm.phi;
         let report = DesignReport::from_error_dynamics(&e, spec.ts, residual)?;
@@ -767,6 +771,7 @@ impl StateObserver {
             rfob_gamma: exact_gamma(a_reac, spec.ts),
             noise: spec.noise,
             report,
+            innovation_cov: flat(&s_cov),
             z: vec![0.0; nz],
             prior: vec![0.0; nz],
             kernel: Kernel::General,
@@ -841,6 +846,7 @@ impl StateObserver {
             rfob_gamma: c.rfob_gamma,
             noise: c.noise,
             report,
+            innovation_cov: Vec::new(),
             z: vec![0.0; d],
             prior: vec![0.0; d],
             kernel: Kernel::General,
@@ -1006,6 +1012,34 @@ impl StateObserver {
     /// Number of chain masses `n`.
     pub fn n(&self) -> usize {
         self.n
+    }
+
+    /// The predicted innovation covariance `S = C·P⁻·Cᵀ + V` (`outputs×outputs`) of the
+    /// steady-state filter, `None` for an observer rebuilt from coefficients (they do not
+    /// hold `P⁻`). Used to score noise models by the innovations' likelihood
+    /// (docs/method.md §7.1).
+    pub fn innovation_covariance(&self) -> Option<DMatrix<f64>> {
+        (self.innovation_cov.len() == self.outputs * self.outputs)
+            .then(|| DMatrix::from_row_slice(self.outputs, self.outputs, &self.innovation_cov))
+    }
+
+    /// The innovation `y_k − C·(Φ_z·ẑ_{k−1} + Γ_z·u_k)` that the next
+    /// [`StateObserver::step`] with `input` would apply (entries past
+    /// [`ObserverVariant::outputs`] are 0). Does not change the observer; the general loop,
+    /// so not bit-for-bit the kernel's (it is a score, not an estimate).
+    pub fn innovation(&self, input: &ObserverInput) -> [f64; 2] {
+        let u = input.current + input.compensation_force / self.kf;
+        let y = [input.position, input.reaction_force];
+        let d = self.dim;
+        let mut prior = vec![0.0; d];
+        predict(&self.phi_cols, &self.gamma, &self.z, u, &mut prior);
+        let mut innov = [0.0; 2];
+        for (r, inn) in innov.iter_mut().enumerate().take(self.outputs) {
+            let row = &self.c[r * d..(r + 1) * d];
+            let cz: f64 = row.iter().zip(&prior).map(|(c, z)| c * z).sum();
+            *inn = y[r] - cz;
+        }
+        innov
     }
 
     /// The filter gain `L` (`dim×outputs`) as a matrix.

@@ -81,6 +81,10 @@ pub struct Identification {
     pub paper_estimate: Option<(f64, f64, f64)>,
     /// Notes: what is poorly determined.
     pub notes: Vec<String>,
+    /// The observer noise tuning applied to `params` (docs/method.md §7.1), if any:
+    /// [`identify`] leaves it `None`; `flexlab identify --tune-noise` fills it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub observer_tuning: Option<crate::tuning::TuningReport>,
 }
 
 /// Identify actuator and chain from the runs. `nominal` supplies the nominal actuator, the
@@ -188,5 +192,6 @@ pub fn identify<'a>(
         damping: est(&fit.damping, &fit.damping_sigma),
         paper_estimate,
         notes,
+        observer_tuning: None,
     })
 }

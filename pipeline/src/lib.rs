@@ -14,6 +14,7 @@ pub mod online;
 pub mod params;
 pub mod sim;
 pub mod trace;
+pub mod tuning;
 
 pub use coefficients::{LawCoefficients, PipelineCoefficients, NUMERICS_REVISION};
 pub use design::{Design, DesignError, LawKind, PipelineParams};

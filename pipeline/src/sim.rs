@@ -23,6 +23,7 @@ use crate::design::{Design, DesignError, LawKind, PipelineParams};
 use crate::experiment::{run as run_driver, run_experiment, Experiment};
 use crate::metrics::{control_metrics, estimation_errors, ControlMetrics, EstimationErrors};
 use crate::trace::Trace;
+use crate::tuning::{tune_observers, TuningError, TuningReport, TuningRun};
 
 /// Errors of the simulated session.
 #[derive(Debug, thiserror::Error)]
@@ -37,6 +38,8 @@ pub enum SimError {
     Design(#[from] DesignError),
     #[error("observer validation on `{0}`, a session identification used: not out of sample")]
     InSample(String),
+    #[error("{0}")]
+    Tuning(#[from] TuningError),
 }
 
 /// One identified value against the truth.
@@ -185,9 +188,17 @@ pub struct SimReport {
     pub identified_on: Vec<String>,
     /// The observer validation session (not one of `identified_on`).
     pub validated_on: String,
-    /// Observer validation, all variants.
+    /// Observer noise tuned on an identification run (docs/method.md §7.1), every variant,
+    /// and the variant used online (chosen there, not on the validation run).
+    pub tuning: TuningReport,
+    /// Observer validation, all variants, each with its tuned noise.
     pub observers: Vec<ObserverReport>,
-    /// The variant with the smallest worst-case position error.
+    /// Observer validation, all variants, with the default noise
+    /// (`ObserverNoise::for_rig`), for comparison.
+    #[serde(default)]
+    pub observers_default_noise: Vec<ObserverReport>,
+    /// The variant used online: [`TuningReport::used`] (the smallest encoder-innovation
+    /// NLL on the tuning run), not the best on validation.
     pub best_observer: ObserverVariant,
     /// LQR vs PID.
     pub control: ControlReport,
@@ -323,6 +334,17 @@ pub fn validate_observers(
     excite: &Trace,
     identified_on: &[String],
 ) -> Result<Vec<ObserverReport>, SimError> {
+    validate_observers_tuned(cfg, params, None, excite, identified_on)
+}
+
+/// [`validate_observers`] with each variant's noise from `tuning` (where it has one).
+pub fn validate_observers_tuned(
+    cfg: &RigConfig,
+    params: &PipelineParams,
+    tuning: Option<&TuningReport>,
+    excite: &Trace,
+    identified_on: &[String],
+) -> Result<Vec<ObserverReport>, SimError> {
     if identified_on.contains(&excite.name) {
         return Err(SimError::InSample(excite.name.clone()));
     }
@@ -334,6 +356,9 @@ pub fn validate_observers(
     ] {
         let mut p = params.clone();
         p.observer = variant;
+        if let Some(t) = tuning.and_then(|t| t.get(variant)) {
+            p.noise = t.noise;
+        }
         let design = Design::new(p)?;
         let mut pipe = design.pipeline(LawKind::Off, 0.0)?;
         let mut est = Vec::with_capacity(excite.truth.len());
@@ -428,18 +453,14 @@ pub fn run_sim(cfg: &RigConfig) -> Result<SimReport, SimError> {
         damping: chain.fit.iter().map(|l| l.damping.value).collect(),
     };
     let params = PipelineParams::with_models(cfg, actuator.params, identified_chain);
-    let observers = validate_observers(cfg, &params, &validate, &identified_on)?;
-    let best = observers
-        .iter()
-        .min_by(|a, b| {
-            a.errors
-                .worst_max_pct()
-                .total_cmp(&b.errors.worst_max_pct())
-        })
-        .map_or(ObserverVariant::Encoder, |o| o.variant);
-    let mut p = params.clone();
-    p.observer = best;
-    let design = Design::new(p)?;
+    // Noise tuned on the identification run `excite` (docs/method.md §7.1); the variant
+    // used online is chosen there, never on the validation run.
+    let tuning = tune_observers(&params, &tuning_run(&excite))?;
+    let observers =
+        validate_observers_tuned(cfg, &params, Some(&tuning), &validate, &identified_on)?;
+    let observers_default_noise = validate_observers(cfg, &params, &validate, &identified_on)?;
+    let best = tuning.used;
+    let design = Design::new(tuning.apply(&params))?;
     let (_, lqr) = regulate(cfg, &design, LawKind::Lqr, "regulate")?;
     let (_, lqr_finite) = regulate(cfg, &design, LawKind::LqrFinite, "regulate-finite")?;
     let (_, pid) = regulate(cfg, &design, LawKind::Pid, "pid")?;
@@ -529,11 +550,24 @@ pub fn run_sim(cfg: &RigConfig) -> Result<SimReport, SimError> {
         chain,
         validated_on: validate.name.clone(),
         identified_on,
+        tuning,
         observers,
+        observers_default_noise,
         best_observer: best,
         control,
         checks,
     })
+}
+
+/// The measured signals of a trace as a tuning run.
+pub fn tuning_run(t: &Trace) -> TuningRun<'_> {
+    TuningRun {
+        name: &t.name,
+        ts: t.ts,
+        current: &t.current,
+        position: &t.position,
+        velocity: &t.velocity,
+    }
 }
 
 /// Alias used by the CLI.
