@@ -1,0 +1,135 @@
+//! Observer noise tuned from identification data (docs/method.md §7.1): never on the
+//! validation session, and the tuned `reaction_std` is what the RFOB's error against the
+//! truth actually is, which is what makes `arso` meet its targets on the validation run.
+
+use flexlab_estimators::state_observer::ObserverVariant;
+use flexlab_model::{ChainParams, RigConfig};
+use flexlab_pipeline::chain::identify_chain;
+use flexlab_pipeline::sim::{
+    identification_runs, identify_actuator_runs, run_sim, tuning_run, validate_observers,
+    validate_observers_tuned, validation_run,
+};
+use flexlab_pipeline::tuning::{tune_observer_noise, tune_observers, TuningError, SCORE_SKIP_TIME};
+use flexlab_pipeline::{LawKind, PipelineParams, Trace};
+
+fn identified(cfg: &RigConfig) -> ([Trace; 4], PipelineParams) {
+    let runs = identification_runs(cfg).unwrap();
+    let [a, b, rigid, excite] = &runs;
+    let act = identify_actuator_runs(cfg, a, b).unwrap();
+    let chain = identify_chain(cfg, &act.params, rigid, excite).unwrap();
+    let params = PipelineParams::with_models(
+        cfg,
+        act.params,
+        ChainParams {
+            masses: cfg.chain.masses.clone(),
+            stiffness: chain.fit.iter().map(|l| l.stiffness.value).collect(),
+            damping: chain.fit.iter().map(|l| l.damping.value).collect(),
+        },
+    );
+    (runs, params)
+}
+
+#[test]
+fn tuning_refuses_the_validation_session_and_sim_tunes_on_an_identification_run() {
+    let cfg = RigConfig::lab();
+    let params = PipelineParams::from_truth(&cfg);
+    let validate = validation_run(&cfg).unwrap();
+    assert_eq!(validate.name, "validate");
+    let err = tune_observers(&params, &tuning_run(&validate)).unwrap_err();
+    assert!(matches!(err, TuningError::ValidationSession(_)), "{err}");
+    let err =
+        tune_observer_noise(&params, ObserverVariant::Arso, &tuning_run(&validate)).unwrap_err();
+    assert!(matches!(err, TuningError::ValidationSession(_)), "{err}");
+
+    let r = run_sim(&cfg).unwrap();
+    assert_eq!(r.tuning.tuned_on, "excite");
+    assert!(
+        r.identified_on.contains(&r.tuning.tuned_on),
+        "{:?}",
+        r.identified_on
+    );
+    assert_ne!(r.tuning.tuned_on, r.validated_on);
+    // The online variant is the tuning's choice, and every variant was validated with its
+    // own tuned noise.
+    assert_eq!(r.best_observer, r.tuning.used);
+    assert_eq!(r.control.observer, r.tuning.used);
+    assert_eq!(r.tuning.variants.len(), 3);
+    assert_eq!(r.observers.len(), 3);
+    assert_eq!(r.observers_default_noise.len(), 3);
+}
+
+/// `LPF_greac(C_f·s)` on the true states: the quantity `arso`'s output model says `f̂_reac`
+/// measures (docs/method.md §7).
+fn true_filtered_reaction(cfg: &RigConfig, t: &Trace) -> Vec<f64> {
+    let n = t.n;
+    let dim = t.dim();
+    let (k0, b0) = (cfg.chain.stiffness[0], cfg.chain.damping[0]);
+    let a = (-cfg.g_reac * cfg.ts).exp();
+    let mut phi = 0.0;
+    (0..t.len())
+        .map(|k| {
+            let s = &t.truth[k * dim..(k + 1) * dim];
+            let f = k0 * (s[0] - s[1]) + b0 * (s[n + 1] - s[n + 2]);
+            phi = a * phi + (1.0 - a) * f;
+            phi
+        })
+        .collect()
+}
+
+#[test]
+fn tuned_reaction_std_matches_the_rfob_error_against_truth_and_arso_then_meets_its_targets() {
+    let cfg = RigConfig::lab();
+    let (runs, params) = identified(&cfg);
+    let excite = &runs[3];
+    let tuning = tune_observers(&params, &tuning_run(excite)).unwrap();
+    let arso = tuning.get(ObserverVariant::Arso).unwrap();
+
+    // The RFOB's actual error against the truth (as arso's output model sees it).
+    let mut p = params.clone();
+    p.observer = ObserverVariant::Arso;
+    let design = flexlab_pipeline::Design::new(p).unwrap();
+    let mut pipe = design.pipeline(LawKind::Off, 0.0).unwrap();
+    let truth = true_filtered_reaction(&cfg, excite);
+    let skip = (SCORE_SKIP_TIME / cfg.ts).round() as usize;
+    let mut sq = 0.0;
+    for (k, f) in truth.iter().enumerate() {
+        let out = pipe.step(&excite.actuator(k));
+        if k >= skip {
+            sq += (out.reaction_force - f).powi(2);
+        }
+    }
+    let actual = (sq / (truth.len() - skip) as f64).sqrt();
+    let ratio = arso.noise.reaction_std / actual;
+    eprintln!(
+        "tuned reaction_std {} N, RFOB error against truth {actual} N (ratio {ratio})",
+        arso.noise.reaction_std
+    );
+    assert!(
+        (1.0 / 3.0..=3.0).contains(&ratio),
+        "tuned reaction_std {} N vs the RFOB's error against truth {actual} N (×{ratio})",
+        arso.noise.reaction_std
+    );
+    // The default (20 mN) is far from it: that is why arso missed.
+    assert!(params.noise.reaction_std < actual / 3.0, "{actual}");
+
+    // Judged on the validation run: arso with the tuned noise meets the observer targets
+    // and beats its default-noise figure.
+    let validate = validation_run(&cfg).unwrap();
+    let ids: Vec<String> = runs.iter().map(|t| t.name.clone()).collect();
+    let tuned = validate_observers_tuned(&cfg, &params, Some(&tuning), &validate, &ids).unwrap();
+    let default = validate_observers(&cfg, &params, &validate, &ids).unwrap();
+    let worst = |v: &[flexlab_pipeline::sim::ObserverReport]| {
+        v.iter()
+            .find(|o| o.variant == ObserverVariant::Arso)
+            .map(|o| (o.errors.worst_max_pct(), o.errors.worst_rms_pct()))
+            .unwrap()
+    };
+    let (t_max, t_rms) = worst(&tuned);
+    let (d_max, _) = worst(&default);
+    eprintln!("arso on validate: tuned {t_max} % max / {t_rms} % RMS, default {d_max} % max");
+    assert!(
+        t_max <= 1.5 && t_rms <= 0.5,
+        "tuned arso {t_max} % / {t_rms} %"
+    );
+    assert!(t_max < d_max, "tuned {t_max} % vs default {d_max} %");
+}
