@@ -56,6 +56,12 @@ pub struct DemoCmd {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    /// Tune the observer noise of every variant on the `excite` log and drive the
+    /// controller with the variant chosen there (docs/method.md §7.1), as
+    /// `flexlab identify --tune-noise`; without it the default noise and the variant best
+    /// on validation (what the reference datasets hold).
+    #[arg(long)]
+    tune_noise: bool,
 }
 
 /// Seconds after each start before the estimates are judged.
@@ -240,7 +246,16 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
     progress.step("identifying actuator and chain from the logs");
     let files: Vec<PathBuf> = id_runs.iter().map(|r| r.1.clone()).collect();
     let found = identify_sessions(&files)?;
-    let id = found.identification;
+    let mut id = found.identification;
+    let tuning = if cmd.tune_noise {
+        crate::identify::tune(&files, &id.params)?
+    } else {
+        None
+    };
+    if let Some(t) = &tuning {
+        id.params = t.apply(&id.params);
+        id.observer_tuning = Some(t.clone());
+    }
     let params_path = out.join("params.toml");
     let names: Vec<String> = files.iter().map(|f| report::relative(f, &out)).collect();
     std::fs::write(&params_path, params_toml(&id, &names)?)
@@ -324,6 +339,9 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
     for variant in ObserverVariant::ALL {
         let mut p = id.params.clone();
         p.observer = variant;
+        if let Some(t) = tuning.as_ref().and_then(|t| t.get(variant)) {
+            p.noise = t.noise;
+        }
         let opts = ReplayOptions {
             params: Some(p),
             observer: None,
@@ -334,11 +352,16 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
         let r = replay(validation, &opts, Some((&replays, &stem)))?;
         observers.push(ObserverRun::new(variant, &stem, &r));
     }
-    let best = observers
-        .iter()
-        .min_by(|a, b| a.worst_max_pct().total_cmp(&b.worst_max_pct()))
-        .map(|o| o.variant)
-        .unwrap_or(ObserverVariant::Encoder);
+    // Tuned: the variant chosen on the identification run (docs/method.md §7.1); untuned
+    // (the reference datasets): the best on validation, as before.
+    let best = match &tuning {
+        Some(t) => t.used,
+        None => observers
+            .iter()
+            .min_by(|a, b| a.worst_max_pct().total_cmp(&b.worst_max_pct()))
+            .map(|o| o.variant)
+            .unwrap_or(ObserverVariant::Encoder),
+    };
     if let Some(o) = observers.iter().find(|o| o.variant == best) {
         checks.push(Check::new(
             format!("observer ({best}) worst max |xⱼ − x̂ⱼ| % of step, on {val_stem}"),

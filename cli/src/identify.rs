@@ -37,8 +37,9 @@ pub struct IdentifyCmd {
     tune_noise: bool,
 }
 
-/// Tune the observer noise on the `excite` session among `files` (docs/method.md §7.1).
-fn tune(
+/// Tune the observer noise on the `excite` session among `files` (docs/method.md §7.1);
+/// `None` without one.
+pub(crate) fn tune(
     files: &[PathBuf],
     params: &flexlab_pipeline::PipelineParams,
 ) -> anyhow::Result<Option<TuningReport>> {
