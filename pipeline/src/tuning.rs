@@ -26,6 +26,9 @@ pub const SCORE_SKIP_TIME: f64 = 1.0;
 /// Candidates of `actuator_force_std` (N): 0.63 mN … 0.2 N, half-decade steps.
 pub const ACTUATOR_FORCE_GRID: [f64; 6] = [6.32e-4, 2e-3, 6.32e-3, 2e-2, 6.32e-2, 0.2];
 
+/// Factors of the refinement around the coarse minimum: a quarter decade either side.
+pub const REFINE: [f64; 3] = [0.562_341_325_190_349, 1.0, 1.778_279_410_038_923];
+
 /// Encoder-innovation NLL differences (nats per sample) below this are ties, which go to the
 /// variant with fewer outputs (`encoder`, then `arso`, then `arso-exact`): 1e-4 nats per
 /// sample is about one nat over a 10 s run, no evidence for either.
@@ -254,27 +257,55 @@ pub fn tune_observer_noise(
     let mut p = params.clone();
     p.observer = variant;
     let default_score = score_noise(&p, run).ok();
-    let (cands, tuned) = candidates(variant, params.noise);
+    let (coarse, tuned) = candidates(variant, params.noise);
     let mut best: Option<(ObserverNoise, InnovationScore)> = None;
     let mut failed = 0;
     let mut last = String::new();
-    for noise in &cands {
-        p.noise = *noise;
-        match score_noise(&p, run) {
-            Ok(s) if s.nll.is_finite() => {
-                if best.as_ref().is_none_or(|(_, b)| s.nll < b.nll) {
-                    best = Some((*noise, s));
+    let mut scored = 0;
+    let mut consider =
+        |cands: &[ObserverNoise], best: &mut Option<(ObserverNoise, InnovationScore)>| {
+            for noise in cands {
+                p.noise = *noise;
+                scored += 1;
+                match score_noise(&p, run) {
+                    Ok(s) if s.nll.is_finite() => {
+                        if best.as_ref().is_none_or(|(_, b)| s.nll < b.nll) {
+                            *best = Some((*noise, s));
+                        }
+                    }
+                    Ok(s) => {
+                        failed += 1;
+                        last = format!("score {}", s.nll);
+                    }
+                    Err(e) => {
+                        failed += 1;
+                        last = e.to_string();
+                    }
                 }
             }
-            Ok(s) => {
-                failed += 1;
-                last = format!("score {}", s.nll);
-            }
-            Err(e) => {
-                failed += 1;
-                last = e.to_string();
+        };
+    consider(&coarse, &mut best);
+    // Refinement: quarter-decade steps around the coarse minimum, in every tuned field.
+    if let Some((centre, _)) = best {
+        let force_output = variant != ObserverVariant::Encoder;
+        let mut fine = Vec::new();
+        for da in REFINE {
+            for dr in if force_output {
+                &REFINE[..]
+            } else {
+                &REFINE[1..2]
+            } {
+                if da == 1.0 && *dr == 1.0 {
+                    continue;
+                }
+                fine.push(ObserverNoise {
+                    actuator_force_std: centre.actuator_force_std * da,
+                    reaction_std: centre.reaction_std * dr,
+                    ..centre
+                });
             }
         }
+        consider(&fine, &mut best);
     }
     let (noise, score) = best.ok_or(TuningError::NoCandidate { variant, last })?;
     Ok(ObserverTuning {
@@ -283,7 +314,7 @@ pub fn tune_observer_noise(
         score,
         default_score,
         tuned,
-        candidates: cands.len(),
+        candidates: scored,
         failed,
     })
 }
