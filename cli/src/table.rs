@@ -168,7 +168,11 @@ pub fn sim_report(r: &SimReport) -> String {
                 d.nis,
                 v.candidates,
                 v.failed,
-                v.tuned.join(", ")
+                if v.tuned.is_empty() {
+                    "nothing: no free noise parameter, the defaults".to_string()
+                } else {
+                    v.tuned.join(", ")
+                }
             );
         }
     }

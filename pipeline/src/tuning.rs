@@ -213,15 +213,15 @@ pub fn score_noise(
     })
 }
 
-/// The candidate noise models of `variant` around `base` (module docs): every variant
-/// searches `actuator_force_std` (the force noise on the mover, which the encoder
-/// innovation measures); `arso` and `arso-exact` also `reaction_std` (their force output's
-/// noise; `encoder` has no force output). `process_force_std` (the force noise on the
-/// unsensed chain masses) and `position_std` (the encoder's quantisation, known physics)
-/// stay `base`'s: the former is not identifiable from the innovations (docs/method.md §7.1).
+/// The candidate noise models of `variant` around `base` (module docs): `arso` and
+/// `arso-exact` search `reaction_std` (their force output's noise) over [`REACTION_GRID`];
+/// with `actuator` also `actuator_force_std` over [`ACTUATOR_FORCE_GRID`] (not the default:
+/// docs/method.md §7.1 gives the measured reason). `process_force_std` and `position_std`
+/// stay `base`'s. `encoder` without `actuator` has the one candidate `base`.
 pub fn candidates(
     variant: ObserverVariant,
     base: ObserverNoise,
+    actuator: bool,
 ) -> (Vec<ObserverNoise>, Vec<String>) {
     let force_output = variant != ObserverVariant::Encoder;
     let reaction: Vec<f64> = if force_output {
@@ -229,8 +229,13 @@ pub fn candidates(
     } else {
         vec![base.reaction_std]
     };
+    let act: Vec<f64> = if actuator {
+        ACTUATOR_FORCE_GRID.to_vec()
+    } else {
+        vec![base.actuator_force_std]
+    };
     let mut out = Vec::new();
-    for &af in &ACTUATOR_FORCE_GRID {
+    for &af in &act {
         for &r in &reaction {
             out.push(ObserverNoise {
                 process_force_std: base.process_force_std,
@@ -240,7 +245,10 @@ pub fn candidates(
             });
         }
     }
-    let mut tuned = vec!["actuator_force_std".to_string()];
+    let mut tuned = Vec::new();
+    if actuator {
+        tuned.push("actuator_force_std".to_string());
+    }
     if force_output {
         tuned.push("reaction_std".to_string());
     }
@@ -253,11 +261,21 @@ pub fn tune_observer_noise(
     variant: ObserverVariant,
     run: &TuningRun<'_>,
 ) -> Result<ObserverTuning, TuningError> {
+    tune_observer_noise_with(params, variant, run, false)
+}
+
+/// [`tune_observer_noise`], with `actuator`: also search `actuator_force_std`.
+pub fn tune_observer_noise_with(
+    params: &PipelineParams,
+    variant: ObserverVariant,
+    run: &TuningRun<'_>,
+    actuator: bool,
+) -> Result<ObserverTuning, TuningError> {
     check_run(run)?;
     let mut p = params.clone();
     p.observer = variant;
     let default_score = score_noise(&p, run).ok();
-    let (coarse, tuned) = candidates(variant, params.noise);
+    let (coarse, tuned) = candidates(variant, params.noise, actuator);
     let mut best: Option<(ObserverNoise, InnovationScore)> = None;
     let mut failed = 0;
     let mut last = String::new();
@@ -288,14 +306,12 @@ pub fn tune_observer_noise(
     // Refinement: quarter-decade steps around the coarse minimum, in every tuned field.
     if let Some((centre, _)) = best {
         let force_output = variant != ObserverVariant::Encoder;
+        let act: &[f64] = if actuator { &REFINE } else { &REFINE[1..2] };
+        let reac: &[f64] = if force_output { &REFINE } else { &REFINE[1..2] };
         let mut fine = Vec::new();
-        for da in REFINE {
-            for dr in if force_output {
-                &REFINE[..]
-            } else {
-                &REFINE[1..2]
-            } {
-                if da == 1.0 && *dr == 1.0 {
+        for &da in act {
+            for &dr in reac {
+                if da == 1.0 && dr == 1.0 {
                     continue;
                 }
                 fine.push(ObserverNoise {

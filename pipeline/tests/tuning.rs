@@ -133,3 +133,26 @@ fn tuned_reaction_std_matches_the_rfob_error_against_truth_and_arso_then_meets_i
     );
     assert!(t_max < d_max, "tuned {t_max} % vs default {d_max} %");
 }
+
+#[test]
+fn the_grid_searches_reaction_std_for_the_force_output_variants_only() {
+    use flexlab_pipeline::tuning::{candidates, ACTUATOR_FORCE_GRID, REACTION_GRID};
+    let base = PipelineParams::from_truth(&RigConfig::lab()).noise;
+    let (enc, tuned) = candidates(ObserverVariant::Encoder, base, false);
+    assert_eq!(enc, vec![base]);
+    assert!(tuned.is_empty());
+    for v in [ObserverVariant::Arso, ObserverVariant::ArsoExact] {
+        let (c, tuned) = candidates(v, base, false);
+        assert_eq!(c.len(), REACTION_GRID.len());
+        assert_eq!(tuned, vec!["reaction_std".to_string()]);
+        // Only reaction_std moves; the other fields stay the base's.
+        for n in &c {
+            assert_eq!(n.process_force_std, base.process_force_std);
+            assert_eq!(n.actuator_force_std, base.actuator_force_std);
+            assert_eq!(n.position_std, base.position_std);
+        }
+        let (c, tuned) = candidates(v, base, true);
+        assert_eq!(c.len(), REACTION_GRID.len() * ACTUATOR_FORCE_GRID.len());
+        assert_eq!(tuned.len(), 2);
+    }
+}
