@@ -56,12 +56,11 @@ pub struct DemoCmd {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
-    /// Tune the observer noise of every variant on the `excite` log and drive the
-    /// controller with the variant chosen there (docs/method.md §7.1), as
-    /// `flexlab identify --tune-noise`; without it the default noise and the variant best
-    /// on validation (what the reference datasets hold).
+    /// Keep the default observer noise, and drive the controller with the variant best on
+    /// validation, instead of tuning the noise of every variant on the `excite` log and
+    /// using the variant chosen there (docs/method.md §7.1), as `flexlab identify` does.
     #[arg(long)]
-    tune_noise: bool,
+    no_tune_noise: bool,
 }
 
 /// Seconds after each start before the estimates are judged.
@@ -247,10 +246,10 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
     let files: Vec<PathBuf> = id_runs.iter().map(|r| r.1.clone()).collect();
     let found = identify_sessions(&files)?;
     let mut id = found.identification;
-    let tuning = if cmd.tune_noise {
-        crate::identify::tune(&files, &id.params)?
-    } else {
+    let tuning = if cmd.no_tune_noise {
         None
+    } else {
+        crate::identify::tune(&files, &id.params)?
     };
     if let Some(t) = &tuning {
         id.params = t.apply(&id.params);
@@ -352,8 +351,8 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
         let r = replay(validation, &opts, Some((&replays, &stem)))?;
         observers.push(ObserverRun::new(variant, &stem, &r));
     }
-    // Tuned: the variant chosen on the identification run (docs/method.md §7.1); untuned
-    // (the reference datasets): the best on validation, as before.
+    // Tuned: the variant chosen on the identification run (docs/method.md §7.1); with
+    // --no-tune-noise: the best on validation, as before the tuning existed.
     let best = match &tuning {
         Some(t) => t.used,
         None => observers

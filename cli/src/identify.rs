@@ -1,8 +1,8 @@
 //! `flexlab identify SESSION…`: actuator and chain identification from the logs of the
 //! identification experiments (`actuator`, `actuator --cal-mass`, `excite`, optionally
 //! `rigid-move`); then the observer noise of every variant tuned on the `excite` session
-//! and the online variant chosen there with `--tune-noise` (docs/method.md §7.1; without
-//! it the defaults, which `flexlab demo` and the reference datasets still use); writes `params.toml` (the pipeline parameters, exact f64) and prints the
+//! and the online variant chosen there (docs/method.md §7.1; `--no-tune-noise` keeps the
+//! defaults, as the reference datasets do); writes `params.toml` (the pipeline parameters, exact f64) and prints the
 //! values with their uncertainties and condition numbers. Refuses what the data cannot
 //! determine (exit status 2, with the reason), and an `-o` file that exists unless
 //! `--force`.
@@ -30,11 +30,11 @@ pub struct IdentifyCmd {
     /// Print the identification as JSON too.
     #[arg(long)]
     json: bool,
-    /// Tune the observer noise of every variant on the `excite` session and use the
-    /// variant that predicts the encoder best there (docs/method.md §7.1); without it the
-    /// defaults (as `flexlab demo` and the reference datasets).
+    /// Keep the default observer noise and variant instead of tuning the noise of every
+    /// variant on the `excite` session and using the variant that predicts the encoder best
+    /// there (docs/method.md §7.1).
     #[arg(long)]
-    tune_noise: bool,
+    no_tune_noise: bool,
 }
 
 /// Tune the observer noise on the `excite` session among `files` (docs/method.md §7.1);
@@ -77,10 +77,10 @@ pub fn run(cmd: IdentifyCmd) -> anyhow::Result<ExitCode> {
         );
     }
     let mut id = found.identification;
-    let tuning = if cmd.tune_noise {
-        tune(&files, &id.params)?
-    } else {
+    let tuning = if cmd.no_tune_noise {
         None
+    } else {
+        tune(&files, &id.params)?
     };
     if let Some(t) = &tuning {
         id.params = t.apply(&id.params);
@@ -129,8 +129,8 @@ pub fn run(cmd: IdentifyCmd) -> anyhow::Result<ExitCode> {
                 }
                 println!("observer used online: {}", t.reason);
             }
-            None if !cmd.tune_noise => {
-                println!("observer noise: defaults (tune with --tune-noise)")
+            None if cmd.no_tune_noise => {
+                println!("observer noise: defaults (--no-tune-noise)")
             }
             None => println!("observer noise: defaults (no `excite` session to tune on)"),
         }

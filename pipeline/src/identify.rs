@@ -82,7 +82,8 @@ pub struct Identification {
     /// Notes: what is poorly determined.
     pub notes: Vec<String>,
     /// The observer noise tuning applied to `params` (docs/method.md §7.1), if any:
-    /// [`identify`] leaves it `None`; `flexlab identify --tune-noise` fills it.
+    /// [`identify`] leaves it `None`; `flexlab identify` and `flexlab demo` fill it (unless
+    /// `--no-tune-noise`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub observer_tuning: Option<crate::tuning::TuningReport>,
 }
