@@ -3,7 +3,9 @@
 //! negative log-likelihood of the observer's innovations (one-step prediction errors of the
 //! measured outputs: encoder position and, for `arso`/`arso-exact`, the RFOB reaction
 //! force) with their predicted covariance `S = C·P⁻·Cᵀ + V`, replayed on an identification
-//! run (`excite`). The minimum wins. The variant used online is the one whose encoder
+//! run (`excite`). The minimum wins. By default only `reaction_std` is searched (the
+//! variants with a force output; `encoder` keeps the defaults); `actuator_force_std` with
+//! [`tune_observer_noise_with`] (§7.1 gives why not by default). The variant used online is the one whose encoder
 //! channel is predicted best (the smallest encoder-innovation NLL), a score every variant
 //! shares. Pure and deterministic: a fixed grid, a fixed order, ties to the first.
 //!
