@@ -1357,12 +1357,21 @@ pub fn write(d: &DemoReport, out: &Path) -> anyhow::Result<PathBuf> {
 pub fn summary(d: &DemoReport) -> String {
     let mut o = String::new();
     let _ = writeln!(o, "{}", intro(d, &backticks));
+    // The name column as wide as its longest name (counted in characters: `ⱼ`, `x̂`).
+    let width = d
+        .checks
+        .iter()
+        .map(|c| c.name.chars().count())
+        .max()
+        .unwrap_or(0);
     for c in &d.checks {
+        let pad = width.saturating_sub(c.name.chars().count());
         let _ = writeln!(
             o,
-            "  [{}] {:<52} {:>12} (target {})",
+            "  [{}] {}{} {:>12} (target {})",
             if c.pass { "pass" } else { "FAIL" },
             c.name,
+            " ".repeat(pad),
             fmt(c.value),
             c.target
         );
