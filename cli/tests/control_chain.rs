@@ -169,11 +169,11 @@ fn experiments_identify_regulate_and_compare_on_logs_only() {
     let params = f("params.toml");
     let p = params.to_str().expect("utf-8 path");
     let runs = [
-        start(&[], 3000, &["regulate", "--params", p], &f("regulate.mcap")),
-        start(&[], 3000, &["pid", "--params", p], &f("pid.mcap")),
+        start(&[], 5000, &["regulate", "--params", p], &f("regulate.mcap")),
+        start(&[], 5000, &["pid", "--params", p], &f("pid.mcap")),
     ];
     for r in runs {
-        finish(r, 3000);
+        finish(r, 5000);
     }
 
     for name in ["regulate.mcap", "pid.mcap"] {
