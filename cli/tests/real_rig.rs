@@ -154,12 +154,12 @@ fn identify_replay_and_compare_run_on_a_real_rigs_sessions() {
     let (o, e) = (text(&out.stdout), text(&out.stderr));
     assert_eq!(out.status.code(), Some(0), "replay:\n{e}");
     assert!(
-        e.contains("3000 samples identical to the log, bit for bit"),
+        e.contains("5000 samples identical to the log, bit for bit"),
         "{e}"
     );
-    assert!(e.contains("3000 encoder records had no `velocity`"), "{e}");
+    assert!(e.contains("5000 encoder records had no `velocity`"), "{e}");
     let v: serde_json::Value = serde_json::from_str(&o).expect("json");
-    assert_eq!(v[0]["report"]["summary"]["velocity_derived"], 3000);
+    assert_eq!(v[0]["report"]["summary"]["velocity_derived"], 5000);
 
     // replay with the identified parameters.
     let out = run(

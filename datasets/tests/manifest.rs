@@ -112,7 +112,7 @@ fn the_manifest_covers_every_experiment_and_meets_the_targets() {
     assert!(lqr.overshoot_pct <= 2.0, "{lqr:?}");
     assert!(lqr.residual_rms <= 5e-6, "{lqr:?}");
     assert_eq!(lqr.saturated_samples, 0);
-    assert!(pid.residual_rms >= 10.0 * lqr.residual_rms, "{pid:?}");
+    assert!(pid.vibration_rms >= 10.0 * lqr.vibration_rms, "{pid:?}");
     let excite = lab
         .files
         .iter()

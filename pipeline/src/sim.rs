@@ -156,7 +156,7 @@ pub struct ControlReport {
     pub lqr_finite: ControlMetrics,
     /// PID baseline.
     pub pid: ControlMetrics,
-    /// PID residual RMS / LQR residual RMS.
+    /// PID vibration RMS / LQR vibration RMS over the last second, each about its mean.
     pub vibration_ratio: f64,
 }
 
@@ -466,7 +466,9 @@ pub fn run_sim(cfg: &RigConfig) -> Result<SimReport, SimError> {
     let (_, lqr) = regulate(cfg, &design, LawKind::Lqr, "regulate")?;
     let (_, lqr_finite) = regulate(cfg, &design, LawKind::LqrFinite, "regulate-finite")?;
     let (_, pid) = regulate(cfg, &design, LawKind::Pid, "pid")?;
-    let ratio = pid.residual_rms / lqr.residual_rms.max(f64::MIN_POSITIVE);
+    // Vibration against vibration: each about its own mean (the offsets are reported
+    // apart, docs/method.md §9).
+    let ratio = pid.vibration_rms / lqr.vibration_rms.max(f64::MIN_POSITIVE);
     let control = ControlReport {
         observer: best,
         identified_on: identified_on.clone(),

@@ -263,7 +263,8 @@ pub fn control_checks(rows: &[SessionControl]) -> Vec<Check> {
         lqr.saturated_samples == 0,
     );
     for r in &rows[1..] {
-        let ratio = r.metrics.residual_rms / lqr.residual_rms.max(f64::MIN_POSITIVE);
+        // Vibration against vibration: each about its own mean (docs/method.md §9).
+        let ratio = r.metrics.vibration_rms / lqr.vibration_rms.max(f64::MIN_POSITIVE);
         check(
             format!("{} / {} residual vibration", r.controller, first.controller),
             ratio,

@@ -51,9 +51,13 @@ fn lab_session_meets_every_target() {
         (enc - exact).abs() < 1e-3 * enc.max(1e-9),
         "{enc} vs {exact}"
     );
+    // The paper's arso with its reaction-force noise tuned on the excitation run
+    // (docs/method.md §7.1): the tuned noise no longer trusts f̂_reac more than the
+    // encoder-only observer, and the two agree within 5 % on the validation run (with the
+    // default noise arso was 2 % of the step, 100× worse).
     assert!(
-        arso > enc,
-        "the paper's arso trusts f̂_reac: {arso} vs {enc}"
+        (arso - enc).abs() <= 0.05 * enc,
+        "tuned arso against the encoder observer: {arso} vs {enc}"
     );
     // LQR vs PID on the same rig.
     let c = &r.control;
