@@ -123,9 +123,17 @@ struct SimArgs {
     /// Print the figures as JSON instead of a table.
     #[arg(long)]
     json: bool,
-    /// Exit with status 1 if any figure misses its target.
+    /// Exit with status 1 if any figure misses its target (with --seeds: on any seed).
     #[arg(long)]
     check: bool,
+    /// Run the method on N seeds (the rig's seed set to FIRST, FIRST+1, …) and print every
+    /// figure's mean, worst and pass count and the σ coverage of every identified
+    /// parameter, as Markdown (docs/seeds.md is this output).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..=1000))]
+    seeds: Option<u64>,
+    /// The first seed of --seeds.
+    #[arg(long, value_name = "FIRST", default_value_t = 1, requires = "seeds")]
+    first_seed: u64,
 }
 
 #[derive(Debug, Args)]
@@ -207,6 +215,29 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Man(args) => completions::man(args),
         Command::Import(args) => import::run(args),
         Command::Bridge(args) => bridge::run(args),
+        Command::Sim(args) if args.seeds.is_some() => {
+            let cfg = args.rig.load()?;
+            cfg.simulator("flexlab sim --seeds")?;
+            let n = args.seeds.unwrap_or(1);
+            let seeds: Vec<u64> = (0..n).map(|i| args.first_seed.saturating_add(i)).collect();
+            let study = flexlab_pipeline::seeds::over_seeds(&cfg, &seeds)
+                .with_context(|| format!("simulating rig `{}` over {n} seeds", cfg.name))?;
+            if args.json {
+                println!("{}", serde_json::to_string_pretty(&study)?);
+            } else {
+                print!("{}", study.markdown());
+            }
+            let missed = study
+                .figures
+                .iter()
+                .filter(|f| f.passed < seeds.len())
+                .count();
+            if args.check && missed > 0 {
+                eprintln!("{missed} figure(s) missed their target on some seed");
+                return Ok(ExitCode::from(1));
+            }
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Sim(args) => {
             let cfg = args.rig.load()?;
             let report = flexlab_pipeline::sim::run(&cfg)

@@ -12,6 +12,7 @@ pub mod identify;
 pub mod metrics;
 pub mod online;
 pub mod params;
+pub mod seeds;
 pub mod sim;
 pub mod trace;
 pub mod tuning;

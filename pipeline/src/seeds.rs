@@ -1,0 +1,244 @@
+//! The whole simulated method over many noise seeds (docs/method.md §9, "over seeds"): every
+//! judged figure's mean and worst value and how often it meets its target, and for every
+//! identified parameter with an uncertainty how often the truth lies within 1σ and 2σ of the
+//! estimate (the coverage; a Gaussian σ that matches the observed error covers 68 % and
+//! 95 %).
+//!
+//! Seed `s` is the rig's simulator seed set to `s`; each experiment then draws its own noise
+//! from it (§1), so the runs of one seed are as independent of another's as of each other.
+
+use flexlab_model::RigConfig;
+use serde::{Deserialize, Serialize};
+
+use crate::sim::{run, Identified, SimError, SimReport};
+
+/// One judged figure over the seeds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FigureOverSeeds {
+    /// The check's name (as `flexlab sim` prints it).
+    pub name: String,
+    /// The target, as text.
+    pub target: String,
+    /// Mean over the seeds.
+    pub mean: f64,
+    /// The worst value: the largest for an upper bound, the smallest for a lower bound
+    /// (`≥`), either way the one nearest to failing.
+    pub worst: f64,
+    /// Seeds on which the figure met its target.
+    pub passed: usize,
+}
+
+/// One identified parameter over the seeds.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CoverageOverSeeds {
+    /// The parameter.
+    pub name: String,
+    /// Mean relative error (%).
+    pub mean_error_pct: f64,
+    /// Largest |relative error| (%).
+    pub worst_error_pct: f64,
+    /// Mean reported σ relative to the truth (%).
+    pub mean_sigma_pct: f64,
+    /// RMS of the error over the seeds divided by the RMS of the reported σ: 1 when σ
+    /// matches the observed error, above 1 when σ understates it.
+    pub error_over_sigma: f64,
+    /// Fraction of seeds with |estimate − truth| ≤ σ.
+    pub within_1_sigma: f64,
+    /// Fraction of seeds with |estimate − truth| ≤ 2σ.
+    pub within_2_sigma: f64,
+}
+
+/// `flexlab sim --seeds N`: the method on seeds `first..first + count`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SeedStudy {
+    /// Rig name.
+    pub rig: String,
+    /// The seeds run.
+    pub seeds: Vec<u64>,
+    /// Every judged figure.
+    pub figures: Vec<FigureOverSeeds>,
+    /// Every identified parameter with an uncertainty.
+    pub coverage: Vec<CoverageOverSeeds>,
+}
+
+/// The identified parameters with a reported σ, in a fixed order.
+fn with_sigma(r: &SimReport) -> Vec<&Identified> {
+    r.actuator
+        .two_runs
+        .iter()
+        .chain(r.chain.fit.iter().flat_map(|l| [&l.stiffness, &l.damping]))
+        .filter(|p| p.sigma > 0.0 && p.truth != 0.0)
+        .collect()
+}
+
+/// Run [`run`] on `cfg` with each seed of `seeds` (the rig must simulate).
+pub fn over_seeds(cfg: &RigConfig, seeds: &[u64]) -> Result<SeedStudy, SimError> {
+    let mut reports = Vec::with_capacity(seeds.len());
+    for &s in seeds {
+        let mut c = cfg.clone();
+        if let Some(sim) = c.simulator.as_mut() {
+            sim.seed = s;
+        }
+        reports.push(run(&c)?);
+    }
+    Ok(summarise(&cfg.name, seeds, &reports))
+}
+
+/// The study of `reports` (one per seed, same rig).
+pub fn summarise(rig: &str, seeds: &[u64], reports: &[SimReport]) -> SeedStudy {
+    let mut figures = Vec::new();
+    if let Some(first) = reports.first() {
+        for (i, c) in first.checks.iter().enumerate() {
+            let values: Vec<(f64, bool)> = reports
+                .iter()
+                .filter_map(|r| r.checks.get(i).filter(|x| x.name == c.name))
+                .map(|x| (x.value, x.pass))
+                .collect();
+            let lower_bound = c.target.trim_start().starts_with('≥');
+            let worst = values.iter().map(|v| v.0).fold(
+                if lower_bound {
+                    f64::INFINITY
+                } else {
+                    f64::NEG_INFINITY
+                },
+                |w, v| if lower_bound { w.min(v) } else { w.max(v) },
+            );
+            figures.push(FigureOverSeeds {
+                name: c.name.clone(),
+                target: c.target.clone(),
+                mean: values.iter().map(|v| v.0).sum::<f64>() / values.len().max(1) as f64,
+                worst,
+                passed: values.iter().filter(|v| v.1).count(),
+            });
+        }
+    }
+    let mut coverage = Vec::new();
+    if let Some(first) = reports.first() {
+        for (i, p) in with_sigma(first).into_iter().enumerate() {
+            let all: Vec<&Identified> = reports
+                .iter()
+                .filter_map(|r| with_sigma(r).get(i).copied().filter(|q| q.name == p.name))
+                .collect();
+            let k = all.len().max(1) as f64;
+            let err = |q: &Identified| q.value - q.truth;
+            let within =
+                |m: f64| all.iter().filter(|q| err(q).abs() <= m * q.sigma).count() as f64 / k;
+            let rms_err = (all.iter().map(|q| err(q).powi(2)).sum::<f64>() / k).sqrt();
+            let rms_sigma = (all.iter().map(|q| q.sigma.powi(2)).sum::<f64>() / k).sqrt();
+            coverage.push(CoverageOverSeeds {
+                name: p.name.clone(),
+                mean_error_pct: all.iter().map(|q| q.error_pct).sum::<f64>() / k,
+                worst_error_pct: all.iter().map(|q| q.error_pct.abs()).fold(0.0, f64::max),
+                mean_sigma_pct: all
+                    .iter()
+                    .map(|q| 100.0 * q.sigma / q.truth.abs())
+                    .sum::<f64>()
+                    / k,
+                error_over_sigma: rms_err / rms_sigma.max(f64::MIN_POSITIVE),
+                within_1_sigma: within(1.0),
+                within_2_sigma: within(2.0),
+            });
+        }
+    }
+    SeedStudy {
+        rig: rig.to_string(),
+        seeds: seeds.to_vec(),
+        figures,
+        coverage,
+    }
+}
+
+impl SeedStudy {
+    /// The study as a Markdown section (what `docs/seeds.md` holds).
+    pub fn markdown(&self) -> String {
+        use std::fmt::Write;
+        let mut o = String::new();
+        let (a, b) = (
+            self.seeds.first().copied().unwrap_or(0),
+            self.seeds.last().copied().unwrap_or(0),
+        );
+        let _ = writeln!(
+            o,
+            "## Rig `{}`, seeds {a}–{b} ({} runs of `flexlab sim`)\n",
+            self.rig,
+            self.seeds.len()
+        );
+        let _ = writeln!(o, "| figure | target | mean | worst | met |");
+        let _ = writeln!(o, "|---|---|---:|---:|---:|");
+        for f in &self.figures {
+            let _ = writeln!(
+                o,
+                "| {} | {} | {} | {} | {}/{} |",
+                f.name.replace('|', "\\|"),
+                f.target,
+                fmt(f.mean),
+                fmt(f.worst),
+                f.passed,
+                self.seeds.len()
+            );
+        }
+        let _ = writeln!(
+            o,
+            "\n| parameter | mean error % | worst \\|error\\| % | mean σ % | RMS error / RMS σ | within 1σ | within 2σ |"
+        );
+        let _ = writeln!(o, "|---|---:|---:|---:|---:|---:|---:|");
+        for c in &self.coverage {
+            let _ = writeln!(
+                o,
+                "| {} | {:+.4} | {:.4} | {:.4} | {:.2} | {:.0} % | {:.0} % |",
+                c.name,
+                c.mean_error_pct,
+                c.worst_error_pct,
+                c.mean_sigma_pct,
+                c.error_over_sigma,
+                100.0 * c.within_1_sigma,
+                100.0 * c.within_2_sigma
+            );
+        }
+        o
+    }
+}
+
+/// Four significant decimals, or scientific for very small or large values.
+fn fmt(v: f64) -> String {
+    if v == 0.0 {
+        "0".into()
+    } else if v.fract() == 0.0 && v.abs() < 1e15 {
+        format!("{v:.0}")
+    } else if v.abs() >= 1e4 || v.abs() < 1e-3 {
+        format!("{v:.3e}")
+    } else {
+        format!("{v:.4}")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Coverage counted against a hand computation on made-up reports: two seeds, the
+    /// truth within 1σ on one and within 2σ on the other.
+    #[test]
+    fn coverage_counts_the_seeds_within_one_and_two_sigma() {
+        let cfg = RigConfig::lab();
+        let base = run(&cfg).expect("sim");
+        let mut a = base.clone();
+        let mut b = base.clone();
+        for (r, k) in [(&mut a, 0.5), (&mut b, 1.5)] {
+            let p = &mut r.actuator.two_runs[0];
+            p.sigma = 0.01 * p.truth.abs();
+            p.value = p.truth + k * p.sigma;
+            p.error_pct = 100.0 * (p.value - p.truth) / p.truth;
+        }
+        let s = summarise("lab", &[1, 2], &[a, b]);
+        let c = &s.coverage[0];
+        assert_eq!(c.name, base.actuator.two_runs[0].name);
+        assert_eq!((c.within_1_sigma, c.within_2_sigma), (0.5, 1.0));
+        // RMS error (√((0.5² + 1.5²)/2) σ) over RMS σ.
+        assert!((c.error_over_sigma - (1.25f64).sqrt()).abs() < 1e-9);
+        // Every figure counted on both seeds, and an upper bound's worst is its largest.
+        assert!(s.figures.iter().all(|f| f.passed <= 2));
+        let f = &s.figures[0];
+        assert!(f.worst >= f.mean - 1e-12 || f.target.starts_with('≥'));
+    }
+}
