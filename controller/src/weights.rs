@@ -41,6 +41,20 @@ impl EnergyWeights {
         }
     }
 
+    /// The `sim` preset's weights: `(1.0, 30.0, 0.1)`. Its chain (19 g masses on 30 N/m
+    /// links) under `lab`'s tip weight of 300 overshoots 7 %; a tenth of it gives 0.1–0.2 %
+    /// and settles in 0.39 s (seeds 1–5, `flexlab sim --preset sim --seeds 5`). The
+    /// residual vibration stays 6.5–12 µm for every weighting tried (energy 0.1–100, tip
+    /// 3–300, r 0.1–10): a floor set by the estimates on this light chain, not by the
+    /// weights.
+    pub fn sim() -> Self {
+        Self {
+            energy_scale: 1.0,
+            tip_weight: 30.0,
+            r: 0.1,
+        }
+    }
+
     /// Check every weight is finite, `energy_scale, tip_weight ≥ 0`, `r > 0`.
     pub fn validate(&self) -> Result<(), ControllerError> {
         non_negative("energy_scale", self.energy_scale)?;

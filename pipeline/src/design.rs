@@ -94,7 +94,11 @@ impl PipelineParams {
             current_limit: cfg.current_limit,
             actuator,
             chain,
-            weights: EnergyWeights::lab(),
+            weights: if lab {
+                EnergyWeights::lab()
+            } else {
+                EnergyWeights::sim()
+            },
             terminal: TerminalWeight::ScaledQ(10.0),
             horizon: 600,
             observer: ObserverVariant::Encoder,
