@@ -903,15 +903,7 @@ pub fn estimation_figures(
 
 /// A figure's value: integers (counts) without decimals, else 4 decimals or scientific.
 pub fn fmt(v: f64) -> String {
-    if v == 0.0 {
-        "0".into()
-    } else if v.fract() == 0.0 && v.abs() < 1e15 {
-        format!("{v:.0}")
-    } else if v.abs() >= 1e4 || v.abs() < 1e-3 {
-        format!("{v:.4e}")
-    } else {
-        format!("{v:.4}")
-    }
+    flexlab_pipeline::metrics::format_figure(v)
 }
 
 /// A table: title, header, rows.

@@ -155,6 +155,24 @@ pub fn dare_gain(
     gain_of(phi, gamma, r, p)
 }
 
+/// The signed residual matrix `ΦᵀPΦ − P − ΦᵀPΓ K(P) + Q`, with the Frobenius norms of
+/// its terms `ΦᵀPΦ` and `ΦᵀPΓK` (the scale of the backward error).
+fn residual_terms(
+    phi: &DMatrix<f64>,
+    gamma: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+    r: &DMatrix<f64>,
+    p: &DMatrix<f64>,
+) -> Result<(DMatrix<f64>, f64, f64), LinalgError> {
+    let k = gain_of(phi, gamma, r, p)?;
+    let ptp = phi.transpose() * p;
+    let quad = &ptp * phi;
+    let cross = (&ptp * gamma) * k;
+    let mut res = &quad - p - &cross + q;
+    symmetrise(&mut res);
+    Ok((res, quad.norm(), cross.norm()))
+}
+
 /// The signed residual matrix `ΦᵀPΦ − P − ΦᵀPΓ K(P) + Q`.
 fn residual_matrix(
     phi: &DMatrix<f64>,
@@ -163,11 +181,7 @@ fn residual_matrix(
     r: &DMatrix<f64>,
     p: &DMatrix<f64>,
 ) -> Result<DMatrix<f64>, LinalgError> {
-    let k = gain_of(phi, gamma, r, p)?;
-    let ptp = phi.transpose() * p;
-    let mut res = &ptp * phi - p - (&ptp * gamma) * k + q;
-    symmetrise(&mut res);
-    Ok(res)
+    residual_terms(phi, gamma, q, r, p).map(|(res, _, _)| res)
 }
 
 /// Relative DARE residual
@@ -212,15 +226,10 @@ pub fn dare_backward_error(
     if check_dare(phi, gamma, q, r).is_err() || p.shape() != phi.shape() {
         return f64::INFINITY;
     }
-    let Ok(k) = gain_of(phi, gamma, r, p) else {
+    let Ok((res, quad, cross)) = residual_terms(phi, gamma, q, r, p) else {
         return f64::INFINITY;
     };
-    let ptp = phi.transpose() * p;
-    let quad = &ptp * phi;
-    let cross = (&ptp * gamma) * k;
-    let mut res = &quad - p - &cross + q;
-    symmetrise(&mut res);
-    let scale = quad.norm() + p.norm() + cross.norm() + q.norm();
+    let scale = quad + p.norm() + cross + q.norm();
     if scale > 0.0 {
         res.norm() / scale
     } else {

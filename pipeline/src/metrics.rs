@@ -189,6 +189,20 @@ pub fn control_metrics(
     }
 }
 
+/// A judged figure as the tables print it: integers (counts) without decimals, else four
+/// decimals, or scientific notation for very small or large values.
+pub fn format_figure(v: f64) -> String {
+    if v == 0.0 {
+        "0".into()
+    } else if v.fract() == 0.0 && v.abs() < 1e15 {
+        format!("{v:.0}")
+    } else if v.abs() >= 1e4 || v.abs() < 1e-3 {
+        format!("{v:.4e}")
+    } else {
+        format!("{v:.4}")
+    }
+}
+
 /// Relative error `(estimate − truth)/truth`.
 pub fn relative_error(estimate: f64, truth: f64) -> f64 {
     (estimate - truth) / truth

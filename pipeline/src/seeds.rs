@@ -10,6 +10,7 @@
 use flexlab_model::RigConfig;
 use serde::{Deserialize, Serialize};
 
+use crate::metrics::format_figure;
 use crate::sim::{run, Identified, SimError, SimReport};
 
 /// One judged figure over the seeds.
@@ -113,11 +114,12 @@ pub fn summarise(rig: &str, seeds: &[u64], reports: &[SimReport]) -> SeedStudy {
         }
     }
     let mut coverage = Vec::new();
-    if let Some(first) = reports.first() {
-        for (i, p) in with_sigma(first).into_iter().enumerate() {
-            let all: Vec<&Identified> = reports
+    let per_report: Vec<Vec<&Identified>> = reports.iter().map(with_sigma).collect();
+    if let Some(first) = per_report.first() {
+        for (i, p) in first.iter().enumerate() {
+            let all: Vec<&Identified> = per_report
                 .iter()
-                .filter_map(|r| with_sigma(r).get(i).copied().filter(|q| q.name == p.name))
+                .filter_map(|ps| ps.get(i).copied().filter(|q| q.name == p.name))
                 .collect();
             let k = all.len().max(1) as f64;
             let err = |q: &Identified| q.value - q.truth;
@@ -171,8 +173,8 @@ impl SeedStudy {
                 "| {} | {} | {} | {} | {}/{} |",
                 f.name.replace('|', "\\|"),
                 f.target,
-                fmt(f.mean),
-                fmt(f.worst),
+                format_figure(f.mean),
+                format_figure(f.worst),
                 f.passed,
                 self.seeds.len()
             );
@@ -196,19 +198,6 @@ impl SeedStudy {
             );
         }
         o
-    }
-}
-
-/// Four significant decimals, or scientific for very small or large values.
-fn fmt(v: f64) -> String {
-    if v == 0.0 {
-        "0".into()
-    } else if v.fract() == 0.0 && v.abs() < 1e15 {
-        format!("{v:.0}")
-    } else if v.abs() >= 1e4 || v.abs() < 1e-3 {
-        format!("{v:.3e}")
-    } else {
-        format!("{v:.4}")
     }
 }
 

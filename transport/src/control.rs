@@ -45,8 +45,7 @@ use flexlab_pipeline::{Pipeline, PipelineOutput};
 use flexlab_schemas::{
     actuator_wildcard,
     presence::{participant_token, Role},
-    validate_rig_id, ActuatorEncoder, ControllerEstimate, CurrentCommand, MotorCurrent,
-    SessionEvent, Topic,
+    validate_rig_id, ActuatorEncoder, ControllerEstimate, CurrentCommand, MotorCurrent, Topic,
 };
 use prost::Message;
 use zenoh::pubsub::Publisher;
@@ -312,10 +311,7 @@ impl<S: ControlSink + ?Sized> Loop<'_, '_, S> {
         kind: &str,
         detail: &str,
     ) -> Result<(), TransportError> {
-        put(
-            &self.out.events,
-            SessionEvent::new(index, time_ns, kind, detail).encode_to_vec(),
-        )?;
+        crate::net::put_event(&self.out.events, index, time_ns, kind, detail)?;
         self.sink
             .event(unix_ns(), index, time_ns, kind, detail)
             .map_err(Self::log_err)

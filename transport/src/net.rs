@@ -315,6 +315,22 @@ pub(crate) fn put(p: &zenoh::pubsub::Publisher<'_>, bytes: Vec<u8>) -> Result<()
         .map_err(|e| TransportError::zenoh(format!("publishing on {}", p.key_expr().as_str()), e))
 }
 
+/// Publish a [`flexlab_schemas::SessionEvent`] on `events` (a rig's, a bridge's or a
+/// controller's `…/events` publisher).
+pub(crate) fn put_event(
+    events: &zenoh::pubsub::Publisher<'_>,
+    index: u64,
+    time_ns: u64,
+    kind: &str,
+    detail: impl Into<String>,
+) -> Result<(), TransportError> {
+    use prost::Message;
+    put(
+        events,
+        flexlab_schemas::SessionEvent::new(index, time_ns, kind, detail).encode_to_vec(),
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

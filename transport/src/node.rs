@@ -395,10 +395,7 @@ fn event(
     kind: &str,
     detail: String,
 ) -> Result<(), TransportError> {
-    put(
-        &out.events,
-        SessionEvent::new(index, time_ns, kind, detail).encode_to_vec(),
-    )
+    crate::net::put_event(&out.events, index, time_ns, kind, detail)
 }
 
 /// Run the rig node on `session` until `opts.samples` are published or `stop` is set.

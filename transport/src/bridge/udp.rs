@@ -315,10 +315,7 @@ impl Outputs<'_> {
         kind: &str,
         detail: String,
     ) -> Result<(), TransportError> {
-        put(
-            &self.events,
-            SessionEvent::new(index, time_ns, kind, detail).encode_to_vec(),
-        )
+        crate::net::put_event(&self.events, index, time_ns, kind, detail)
     }
 }
 
