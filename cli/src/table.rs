@@ -197,11 +197,15 @@ pub fn sim_report(r: &SimReport) -> String {
         "peak A",
         "sat"
     );
-    for (name, m) in [
+    let mut rows = vec![
         ("LQR", &c.lqr),
         ("LQR-finite", &c.lqr_finite),
-        ("PID", &c.pid),
-    ] {
+        ("PID tuned", &c.pid),
+    ];
+    if let Some(u) = &c.pid_untuned {
+        rows.push(("PID untuned", u));
+    }
+    for (name, m) in rows {
         let settle = m
             .settling_time
             .map_or("never".to_string(), |s| format!("{s:.3}"));
@@ -218,10 +222,25 @@ pub fn sim_report(r: &SimReport) -> String {
             m.saturated_samples
         );
     }
+    let g = &c.pid_gains;
     let _ = writeln!(
         o,
-        "  PID / LQR residual vibration: {:.1}×",
-        c.vibration_ratio
+        "  PID tuned on the identified model (method §8): kp {:.4}, ki {:.4}, kd {:.4}",
+        g.kp, g.ki, g.kd
+    );
+    if let Some(g) = &c.pid_untuned_gains {
+        let _ = writeln!(
+            o,
+            "  PID untuned (hand-set gains): kp {}, ki {}, kd {}",
+            g.kp, g.ki, g.kd
+        );
+    }
+    let _ = writeln!(
+        o,
+        "  PID / LQR residual vibration: {:.1}× tuned{}",
+        c.vibration_ratio,
+        c.vibration_ratio_untuned
+            .map_or(String::new(), |r| format!(", {r:.1}× untuned"))
     );
     let _ = writeln!(o, "\nTargets");
     for ch in &r.checks {

@@ -7,6 +7,7 @@
 //! - [`hamiltonian`] — the paper's continuous Hamiltonian-transition form (cross-check).
 //! - [`feedback`] — the online law `u_k = sat(−K_k(ŝ_k − s_ref))`.
 //! - [`pid`] — PID on the actuator position with anti-windup (Fig. 4 baseline).
+//! - [`pid_tuning`] — the PID's gains from the identified model by pole placement.
 //! - [`command`] — the saturated current command the online laws return.
 //! - [`error`] — [`ControllerError`].
 
@@ -16,6 +17,7 @@ pub mod feedback;
 pub mod hamiltonian;
 pub mod lqr;
 pub mod pid;
+pub mod pid_tuning;
 pub mod schedule;
 pub mod weights;
 
@@ -25,6 +27,7 @@ pub use feedback::{Gains, StateFeedback};
 pub use hamiltonian::{continuous_weights, HamiltonianSchedule};
 pub use lqr::LqrDesign;
 pub use pid::{Pid, PidGains};
+pub use pid_tuning::{PidTuning, RigidBodyLoop};
 pub use schedule::GainSchedule;
 pub use weights::{EnergyWeights, TerminalWeight};
 

@@ -3,10 +3,13 @@
 //! ```text
 //! e_k = r − x0_k
 //! I_k = I_{k−1} + e_k·Ts            (only if it does not deepen a saturation)
-//! u_k = sat(kp·e_k + ki·I_k − kd·v0_k)
+//! u_k = sat(kp·(b·r − x0_k) + ki·I_k − kd·v0_k)
 //! ```
 //! The derivative acts on the measured drive velocity `v0` (no derivative kick on a
-//! set-point step). Anti-windup by conditional integration (clamping): the integral is
+//! set-point step). `b` is the set-point weight of the proportional term: `b = 1` is the
+//! textbook PID (the hand-set gains); `b = 0` (I-PD) lets the set-point in through the
+//! integrator alone, so a step meets no zero of the law and the tuned loop's real poles
+//! give no overshoot ([`crate::pid_tuning`]). Anti-windup by conditional integration (clamping): the integral is
 //! frozen in a sample where the command with the updated integral would exceed the
 //! limit and the error has the same sign as that command.
 //!
@@ -29,6 +32,14 @@ pub struct PidGains {
     pub ki: f64,
     /// Derivative gain on the measured velocity.
     pub kd: f64,
+    /// Set-point weight `b` of the proportional term, `[0, 1]` (module docs); 1 where a
+    /// file does not give it (the gains written before it existed).
+    #[serde(default = "unit_weight")]
+    pub setpoint_weight: f64,
+}
+
+fn unit_weight() -> f64 {
+    1.0
 }
 
 impl PidGains {
@@ -38,6 +49,7 @@ impl PidGains {
             kp: 50.0,
             ki: 5.0,
             kd: 20.0,
+            setpoint_weight: 1.0,
         }
     }
 
@@ -47,6 +59,7 @@ impl PidGains {
             kp: 50.0,
             ki: 5.0,
             kd: 2.0,
+            setpoint_weight: 1.0,
         }
     }
 }
@@ -66,6 +79,12 @@ impl Pid {
         non_negative("kp", gains.kp)?;
         non_negative("ki", gains.ki)?;
         non_negative("kd", gains.kd)?;
+        if !(0.0..=1.0).contains(&gains.setpoint_weight) {
+            return Err(ControllerError::Invalid {
+                what: "setpoint_weight",
+                why: "must be in [0, 1]",
+            });
+        }
         positive("current_limit", current_limit)?;
         positive("ts", ts)?;
         Ok(Self {
@@ -115,9 +134,15 @@ impl Pid {
                 why: "position, velocity and target must be finite",
             });
         }
-        let PidGains { kp, ki, kd } = self.gains;
+        let PidGains {
+            kp,
+            ki,
+            kd,
+            setpoint_weight: b,
+        } = self.gains;
         let e = target - position;
-        let pd = kp * e - kd * velocity;
+        // b·r is r itself for b = 1 (bit for bit): the textbook law's arithmetic.
+        let pd = kp * (b * target - position) - kd * velocity;
         let candidate = self.integral + e * self.ts;
         let u_candidate = pd + ki * candidate;
         let winds_up = u_candidate.abs() > self.limit && e * u_candidate > 0.0;
@@ -167,6 +192,7 @@ mod tests {
             kp: 100.0,
             ki: 0.0,
             kd: 10.0,
+            setpoint_weight: 1.0,
         }; // ω = 10 rad/s, ζ = 0.5
         let err = |ts: f64| {
             let (xs, _) = simulate(g, ts, 2.0, 1.0, 0.0);
@@ -188,11 +214,36 @@ mod tests {
             kp: 100.0,
             ki: 50.0,
             kd: 10.0,
+            setpoint_weight: 1.0,
         };
         let (xs, integral) = simulate(g, 1e-3, 30.0, 0.5, 3.0);
         let x_end = xs.last().copied().unwrap_or(f64::NAN);
         assert!((x_end - 0.5).abs() < 1e-6, "{x_end}");
         assert!((integral + 3.0 / 50.0).abs() < 1e-6, "{integral}");
+    }
+
+    #[test]
+    fn without_set_point_weight_a_step_enters_through_the_integrator_only() {
+        // b = 0: at the first sample after a step (x = v = 0) the command is ki·e·Ts alone;
+        // b = 1 adds kp·e. Both settle at the target (integral action).
+        let g = PidGains {
+            kp: 100.0,
+            ki: 50.0,
+            kd: 10.0,
+            setpoint_weight: 0.0,
+        };
+        let mut pid = Pid::new(g, 1e9, 1e-3).unwrap();
+        let c = pid.step(0.0, 0.0, 0.5);
+        assert_eq!(c.current, 50.0 * (0.5 * 1e-3));
+        let (xs, _) = simulate(g, 1e-3, 30.0, 0.5, 0.0);
+        assert!((xs.last().copied().unwrap_or(f64::NAN) - 0.5).abs() < 1e-6);
+        for bad in [-0.1, 1.5, f64::NAN] {
+            let g = PidGains {
+                setpoint_weight: bad,
+                ..g
+            };
+            assert!(Pid::new(g, 2.0, 1e-3).is_err(), "{bad}");
+        }
     }
 
     #[test]

@@ -25,11 +25,14 @@ pub enum LawCoefficients {
         ts: f64,
         limit: f64,
     },
-    /// PID gains.
+    /// PID gains; `feedforward`: the friction and cogging feedforward added to its
+    /// command (false in logs written before it existed, whose PID had none).
     Pid {
         gains: PidGains,
         limit: f64,
         ts: f64,
+        #[serde(default)]
+        feedforward: bool,
     },
     /// No control.
     Off,
@@ -92,9 +95,15 @@ impl Pipeline {
                 GainSchedule::from_gains(gains.clone(), infinite.clone(), *ts)?,
                 *limit,
             )?),
-            LawCoefficients::Pid { gains, limit, ts } => {
-                ControlLaw::Pid(Pid::new(*gains, *limit, *ts)?)
-            }
+            LawCoefficients::Pid {
+                gains,
+                limit,
+                ts,
+                feedforward,
+            } => ControlLaw::Pid {
+                law: Pid::new(*gains, *limit, *ts)?,
+                feedforward: *feedforward,
+            },
             LawCoefficients::Off => ControlLaw::Off,
         };
         let mut p = Pipeline::new(
@@ -126,10 +135,11 @@ impl Pipeline {
                     limit: f.limit(),
                 },
             },
-            ControlLaw::Pid(p) => LawCoefficients::Pid {
-                gains: p.gains(),
-                limit: p.limit(),
-                ts: p.ts(),
+            ControlLaw::Pid { law, feedforward } => LawCoefficients::Pid {
+                gains: law.gains(),
+                limit: law.limit(),
+                ts: law.ts(),
+                feedforward: *feedforward,
             },
             ControlLaw::Off => LawCoefficients::Off,
         };

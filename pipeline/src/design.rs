@@ -4,7 +4,7 @@
 
 use flexlab_controller::{
     zoh, ControllerError, Discrete, EnergyWeights, GainSchedule, LqrDesign, Pid, PidGains,
-    StateFeedback, TerminalWeight,
+    PidTuning, RigidBodyLoop, StateFeedback, TerminalWeight,
 };
 use flexlab_estimators::state_observer::{
     ObserverError, ObserverNoise, ObserverSpec, ObserverVariant, StateObserver,
@@ -76,8 +76,12 @@ pub struct PipelineParams {
     pub noise: ObserverNoise,
     /// Compensate identified friction and cogging in the RFOB and the observer.
     pub compensate: bool,
-    /// PID baseline gains.
+    /// PID baseline gains: tuned on the model by [`tuned_pid`] unless set by hand.
     pub pid: PidGains,
+    /// Add the identified friction and cogging feedforward to the PID's command, as the
+    /// LQR's (with `compensate`); false where a file does not say (the untuned baseline).
+    #[serde(default)]
+    pub pid_feedforward: bool,
 }
 
 impl PipelineParams {
@@ -92,8 +96,6 @@ impl PipelineParams {
             g_reac: cfg.g_reac,
             g_f: cfg.g_f,
             current_limit: cfg.current_limit,
-            actuator,
-            chain,
             weights: if lab {
                 EnergyWeights::lab()
             } else {
@@ -104,12 +106,19 @@ impl PipelineParams {
             observer: ObserverVariant::Encoder,
             noise: ObserverNoise::for_rig(cfg),
             compensate: true,
-            pid: if lab {
-                PidGains::lab()
-            } else {
-                PidGains::sim()
-            },
+            pid: tuned_pid(&actuator, &chain, cfg.g_f)
+                .map_or_else(|_| untuned_pid(cfg), |t| t.gains),
+            pid_feedforward: true,
+            actuator,
+            chain,
         }
+    }
+
+    /// The model the rule of [`flexlab_controller::pid_tuning`] tunes the PID on: the
+    /// rigid body `m̂ + Σ m_j` pushed by `k̂f`, seen through the drive's velocity filter, below
+    /// the chain's lowest clamped mode (the antiresonance of the actuator's response).
+    pub fn rigid_body_loop(&self) -> RigidBodyLoop {
+        rigid_body_loop(&self.actuator, &self.chain, self.g_f)
     }
 
     /// Parameters from the rig's truth (for design checks; experiments use identified ones).
@@ -120,6 +129,43 @@ impl PipelineParams {
     /// The linear model the design uses.
     pub fn model(&self) -> ChainModel {
         ChainModel::new(self.actuator.mass, self.actuator.kf, self.chain.clone())
+    }
+}
+
+/// The PID's model (see [`PipelineParams::rigid_body_loop`]).
+fn rigid_body_loop(actuator: &ActuatorParams, chain: &ChainParams, g_f: f64) -> RigidBodyLoop {
+    let model = ChainModel::new(actuator.mass, actuator.kf, chain.clone());
+    let first_mode = model
+        .clamped_modes_hz()
+        .first()
+        .map_or(f64::INFINITY, |hz| 2.0 * std::f64::consts::PI * hz);
+    RigidBodyLoop {
+        total_mass: actuator.mass + chain.masses.iter().sum::<f64>(),
+        kf: actuator.kf,
+        g_f,
+        first_mode,
+    }
+}
+
+/// The PID gains tuned on the identified actuator and chain by the rule of
+/// [`flexlab_controller::pid_tuning`] (docs/method.md §8): what `flexlab identify` writes and
+/// the baseline `flexlab sim` and `flexlab demo` judge the LQR against.
+pub fn tuned_pid(
+    actuator: &ActuatorParams,
+    chain: &ChainParams,
+    g_f: f64,
+) -> Result<PidTuning, ControllerError> {
+    rigid_body_loop(actuator, chain, g_f).tune()
+}
+
+/// The hand-set gains the PID baseline had before it was tuned on the model ("untuned"):
+/// [`PidGains::lab`] on `lab` and files derived from it, [`PidGains::sim`] on `sim` (the
+/// paper's). Kept as a second baseline: the tuned PID is the fair one.
+pub fn untuned_pid(cfg: &RigConfig) -> PidGains {
+    if cfg.name == "sim" {
+        PidGains::sim()
+    } else {
+        PidGains::lab()
     }
 }
 
@@ -194,7 +240,10 @@ impl Design {
                 let s = GainSchedule::finite(&self.discrete, &self.q, &self.r, &self.h, p.horizon)?;
                 ControlLaw::StateFeedback(StateFeedback::scheduled(s, p.current_limit)?)
             }
-            LawKind::Pid => ControlLaw::Pid(Pid::new(p.pid, p.current_limit, p.ts)?),
+            LawKind::Pid => ControlLaw::Pid {
+                law: Pid::new(p.pid, p.current_limit, p.ts)?,
+                feedforward: p.pid_feedforward,
+            },
             LawKind::Off => ControlLaw::Off,
         };
         let mut pipe = Pipeline::new(

@@ -18,8 +18,9 @@ use crate::experiment::Driver;
 pub enum ControlLaw {
     /// Saturated state feedback on the estimated state (LQR, fixed or scheduled gain).
     StateFeedback(StateFeedback),
-    /// PID baseline on the actuator encoder.
-    Pid(Pid),
+    /// PID baseline on the actuator encoder; `feedforward`: plus the same identified
+    /// friction and cogging feedforward the state feedback gets (docs/method.md §8).
+    Pid { law: Pid, feedforward: bool },
     /// No control: the command is always zero (observation only).
     Off,
 }
@@ -124,24 +125,35 @@ impl Pipeline {
             reaction_force,
             compensation_force,
         });
+        // Cancel the identified cogging and friction (last interval's value), so a static
+        // force does not leave a set-point offset.
+        let feedforward = |fb: Command, limit: f64| {
+            let c = Command::saturate(fb.current - compensation_force / self.actuator.kf, limit);
+            Command {
+                current: c.current,
+                saturated: c.saturated || fb.saturated,
+            }
+        };
         let command = match &mut self.law {
             ControlLaw::StateFeedback(f) => {
                 let fb = f.step(est, self.target);
                 if self.compensate {
-                    // Cancel the identified cogging and friction (last interval's value),
-                    // so a static force does not leave a set-point offset.
-                    let ff = -compensation_force / self.actuator.kf;
-                    let limit = f.limit();
-                    let c = Command::saturate(fb.current + ff, limit);
-                    Command {
-                        current: c.current,
-                        saturated: c.saturated || fb.saturated,
-                    }
+                    feedforward(fb, f.limit())
                 } else {
                     fb
                 }
             }
-            ControlLaw::Pid(p) => p.step(s.position, s.velocity, self.target),
+            ControlLaw::Pid {
+                law,
+                feedforward: ff,
+            } => {
+                let fb = law.step(s.position, s.velocity, self.target);
+                if *ff && self.compensate {
+                    feedforward(fb, law.limit())
+                } else {
+                    fb
+                }
+            }
             ControlLaw::Off => Command::default(),
         };
         let out = PipelineOutput {

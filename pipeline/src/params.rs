@@ -29,6 +29,7 @@
 //! | `noise.position_std` | `(0, 0.01]` m |
 //! | `noise.reaction_std` | `[0, 1e4]` N, `> 0` for the `arso` observer |
 //! | `pid.kp`, `pid.ki`, `pid.kd` | `[0, 1e9]` |
+//! | `pid.setpoint_weight` | `[0, 1]` (1 when absent) |
 
 use flexlab_controller::TerminalWeight;
 use flexlab_estimators::state_observer::ObserverVariant;
@@ -46,6 +47,7 @@ const NOISE_FORCE: Range = Range::above(0.0, 1e4, "N");
 const NOISE_FORCE_OR_ZERO: Range = Range::closed(0.0, 1e4, "N");
 const NOISE_POSITION: Range = Range::above(0.0, 1e-2, "m");
 const PID_GAIN: Range = Range::closed(0.0, 1e9, "");
+const SETPOINT_WEIGHT: Range = Range::closed(0.0, 1.0, "");
 
 /// Errors of a parameter file or of parameters that do not fit a rig.
 #[derive(Debug, thiserror::Error)]
@@ -156,6 +158,7 @@ impl PipelineParams {
         c.real("pid.kp", self.pid.kp, PID_GAIN);
         c.real("pid.ki", self.pid.ki, PID_GAIN);
         c.real("pid.kd", self.pid.kd, PID_GAIN);
+        c.real("pid.setpoint_weight", self.pid.setpoint_weight, SETPOINT_WEIGHT);
     }
 
     /// Check that these parameters are for `cfg`'s rig (named `rig` in errors, e.g.
@@ -335,6 +338,12 @@ mod tests {
             (Some("pid"), "kp", "-50.0", "pid.kp = -50"),
             (Some("pid"), "ki", "nan", "pid.ki = NaN"),
             (Some("pid"), "kd", "1e300", "pid.kd = 1e300"),
+            (
+                Some("pid"),
+                "setpoint_weight",
+                "1.5",
+                "pid.setpoint_weight = 1.5",
+            ),
         ];
         for &(section, key, value, want) in cases {
             let bad = with(&text, section, key, value);

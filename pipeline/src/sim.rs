@@ -19,7 +19,7 @@ use flexlab_rig::{RigError, RigOptions};
 use serde::{Deserialize, Serialize};
 
 use crate::chain::{identify_chain, ChainError, ChainReport};
-use crate::design::{Design, DesignError, LawKind, PipelineParams};
+use crate::design::{untuned_pid, Design, DesignError, LawKind, PipelineParams};
 use crate::experiment::{run as run_driver, run_experiment, Experiment};
 use crate::metrics::{control_metrics, estimation_errors, ControlMetrics, EstimationErrors};
 use crate::trace::Trace;
@@ -148,16 +148,28 @@ pub struct ControlReport {
     pub observer: ObserverVariant,
     /// The sessions the controllers' model was identified on.
     pub identified_on: Vec<String>,
-    /// The sessions of `lqr`, `lqr_finite` and `pid`, in that order.
+    /// The sessions of `lqr`, `lqr_finite`, `pid` and `pid_untuned`, in that order.
     pub judged_on: Vec<String>,
     /// Sensorless infinite-horizon LQR.
     pub lqr: ControlMetrics,
     /// Sensorless finite-horizon LQR (gain schedule with terminal weight).
     pub lqr_finite: ControlMetrics,
-    /// PID baseline.
+    /// PID baseline, tuned on the identified model ([`crate::design::tuned_pid`]).
     pub pid: ControlMetrics,
-    /// PID vibration RMS / LQR vibration RMS over the last second, each about its mean.
+    /// The tuned PID's gains.
+    #[serde(default = "flexlab_controller::PidGains::lab")]
+    pub pid_gains: flexlab_controller::PidGains,
+    /// The PID with the hand-set gains it had before tuning ([`crate::design::untuned_pid`]).
+    #[serde(default)]
+    pub pid_untuned: Option<ControlMetrics>,
+    /// The untuned PID's gains.
+    #[serde(default)]
+    pub pid_untuned_gains: Option<flexlab_controller::PidGains>,
+    /// Tuned-PID vibration RMS / LQR vibration RMS over the last second, each about its mean.
     pub vibration_ratio: f64,
+    /// The same against the untuned PID.
+    #[serde(default)]
+    pub vibration_ratio_untuned: Option<f64>,
 }
 
 /// A judged figure and its target.
@@ -466,20 +478,31 @@ pub fn run_sim(cfg: &RigConfig) -> Result<SimReport, SimError> {
     let (_, lqr) = regulate(cfg, &design, LawKind::Lqr, "regulate")?;
     let (_, lqr_finite) = regulate(cfg, &design, LawKind::LqrFinite, "regulate-finite")?;
     let (_, pid) = regulate(cfg, &design, LawKind::Pid, "pid")?;
+    // The hand-set gains the baseline had before it was tuned on the model, as a second
+    // baseline (docs/method.md §8).
+    let mut untuned = design.params.clone();
+    untuned.pid = untuned_pid(cfg);
+    untuned.pid_feedforward = false;
+    let (_, pid_untuned) = regulate(cfg, &Design::new(untuned)?, LawKind::Pid, "pid-untuned")?;
     // Vibration against vibration: each about its own mean (the offsets are reported
     // apart, docs/method.md §9).
     let ratio = pid.vibration_rms / lqr.vibration_rms.max(f64::MIN_POSITIVE);
+    let ratio_untuned = pid_untuned.vibration_rms / lqr.vibration_rms.max(f64::MIN_POSITIVE);
     let control = ControlReport {
         observer: best,
         identified_on: identified_on.clone(),
-        judged_on: ["regulate", "regulate-finite", "pid"]
+        judged_on: ["regulate", "regulate-finite", "pid", "pid-untuned"]
             .iter()
             .map(|s| s.to_string())
             .collect(),
         lqr,
         lqr_finite,
         pid,
+        pid_gains: design.params.pid,
+        pid_untuned: Some(pid_untuned),
+        pid_untuned_gains: Some(untuned_pid(cfg)),
         vibration_ratio: ratio,
+        vibration_ratio_untuned: Some(ratio_untuned),
     };
 
     let mut checks = Vec::new();
@@ -542,7 +565,7 @@ pub fn run_sim(cfg: &RigConfig) -> Result<SimReport, SimError> {
         c.saturated_samples == 0,
     ));
     checks.push(check(
-        "PID / LQR residual vibration",
+        "PID (tuned) / LQR residual vibration",
         ratio,
         "≥ 10",
         ratio >= 10.0,
