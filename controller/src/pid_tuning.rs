@@ -194,10 +194,7 @@ mod tests {
                 kf: f64::NAN,
                 ..lab()
             },
-            RigidBodyLoop {
-                g_f: -1.0,
-                ..lab()
-            },
+            RigidBodyLoop { g_f: -1.0, ..lab() },
             RigidBodyLoop {
                 first_mode: 0.0,
                 ..lab()

@@ -75,6 +75,13 @@ pub struct PipelineCoefficients {
     pub ts: f64,
     /// Set-point at the start.
     pub target: f64,
+    /// The observer's input rule ([`Pipeline::set_command_input`]): `None` (the measured
+    /// current) in logs written before it existed.
+    #[serde(default)]
+    pub command_input: Option<f64>,
+    /// The last command (A), the observer's next input under the command rule.
+    #[serde(default)]
+    pub last_command: f64,
 }
 
 impl Pipeline {
@@ -117,6 +124,8 @@ impl Pipeline {
             c.target,
         );
         p.params = c.params.clone();
+        p.command_input = c.command_input;
+        p.out.command.current = c.last_command;
         Ok(p)
     }
 
@@ -155,6 +164,8 @@ impl Pipeline {
             compensate: self.compensate,
             ts: self.ts,
             target: self.target,
+            command_input: self.command_input,
+            last_command: self.out.command.current,
         }
     }
 }

@@ -82,6 +82,11 @@ pub struct PipelineParams {
     /// LQR's (with `compensate`); false where a file does not say (the untuned baseline).
     #[serde(default)]
     pub pid_feedforward: bool,
+    /// Drive the state observer with the law's own command, falling back to the measured
+    /// current where the two differ by more than this (A) ([`Pipeline::set_command_input`],
+    /// docs/method.md §7); absent: the measured current (files written before it existed).
+    #[serde(default)]
+    pub command_input_tolerance: Option<f64>,
 }
 
 impl PipelineParams {
@@ -109,6 +114,7 @@ impl PipelineParams {
             pid: tuned_pid(&actuator, &chain, cfg.g_f)
                 .map_or_else(|_| untuned_pid(cfg), |t| t.gains),
             pid_feedforward: true,
+            command_input_tolerance: Some(COMMAND_INPUT_TOLERANCE * cfg.current_limit),
             actuator,
             chain,
         }
@@ -131,6 +137,10 @@ impl PipelineParams {
         ChainModel::new(self.actuator.mass, self.actuator.kf, self.chain.clone())
     }
 }
+
+/// The default tolerance of the observer's command input, as a fraction of the current
+/// limit (0.1 A on `lab`: 50 times its current sensor's noise, 10 times the noisy rig's).
+pub const COMMAND_INPUT_TOLERANCE: f64 = 0.05;
 
 /// The PID's model (see [`PipelineParams::rigid_body_loop`]).
 fn rigid_body_loop(actuator: &ActuatorParams, chain: &ChainParams, g_f: f64) -> RigidBodyLoop {
@@ -257,6 +267,7 @@ impl Design {
             target,
         );
         pipe.set_params(p.clone());
+        pipe.set_command_input(p.command_input_tolerance);
         Ok(pipe)
     }
 

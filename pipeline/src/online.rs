@@ -50,7 +50,14 @@ pub struct Pipeline {
     pub(crate) ts: f64,
     pub(crate) params: Option<PipelineParams>,
     pub(crate) target: f64,
-    out: PipelineOutput,
+    /// `Some(tolerance)`: the state observer's input current is the law's own last command
+    /// unless the measured current differs from it by more than `tolerance` (A)
+    /// ([`Pipeline::step`]); `None`: the measured current.
+    pub(crate) command_input: Option<f64>,
+    /// Samples where the measured current disagreed with the command beyond the tolerance
+    /// and the observer took the measurement.
+    pub(crate) input_fallbacks: u64,
+    pub(crate) out: PipelineOutput,
 }
 
 impl Pipeline {
@@ -77,8 +84,27 @@ impl Pipeline {
             ts,
             params: None,
             target,
+            command_input: None,
+            input_fallbacks: 0,
             out: PipelineOutput::default(),
         }
+    }
+
+    /// Drive the state observer with the law's own command instead of the measured current
+    /// (`Some(tolerance)`, A), or with the measurement (`None`): see [`Pipeline::step`].
+    pub fn set_command_input(&mut self, tolerance: Option<f64>) {
+        self.command_input = tolerance;
+    }
+
+    /// The observer's input rule ([`Pipeline::set_command_input`]).
+    pub fn command_input(&self) -> Option<f64> {
+        self.command_input
+    }
+
+    /// Samples where the measured current disagreed with the command by more than the
+    /// tolerance, so the observer took the measurement (0 with the measured input).
+    pub fn input_fallbacks(&self) -> u64 {
+        self.input_fallbacks
     }
 
     /// The parameters the pipeline was designed from, when known.
@@ -107,6 +133,16 @@ impl Pipeline {
     }
 
     /// One sample in, the command for the next interval out.
+    ///
+    /// The state observer's input (docs/method.md §7, "The observer's input current"): the
+    /// current that flowed over `[t_{k−1}, t_k)` is the command this pipeline returned at
+    /// the previous sample, exactly and without the current sensor's noise, on a drive whose
+    /// current loop follows its command — so with [`Pipeline::set_command_input`] and a
+    /// control law, the observer takes that command, unless the measured current differs from
+    /// it by more than the tolerance (a lost or overridden command, a drive that limits
+    /// below the law): then the measurement, counted in [`Pipeline::input_fallbacks`]. The
+    /// disturbance and reaction-force observers always take the measurement. Without a law
+    /// (`Off`) the command is not this pipeline's, and the measurement is used.
     #[inline]
     pub fn step(&mut self, s: &ActuatorSample) -> PipelineOutput {
         let disturbance = self.dob.step(s.current, s.velocity);
@@ -118,8 +154,22 @@ impl Pipeline {
         } else {
             0.0
         };
+        let current = match self.command_input {
+            Some(tolerance) if !matches!(self.law, ControlLaw::Off) => {
+                let commanded = self.out.command.current;
+                // A NaN measurement fails the comparison too: the observer then gets it and
+                // the session's plausibility checks see it.
+                if (s.current - commanded).abs() <= tolerance {
+                    commanded
+                } else {
+                    self.input_fallbacks = self.input_fallbacks.saturating_add(1);
+                    s.current
+                }
+            }
+            _ => s.current,
+        };
         let est = self.observer.step(&ObserverInput {
-            current: s.current,
+            current,
             position: s.position,
             velocity: s.velocity,
             reaction_force,

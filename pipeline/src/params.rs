@@ -30,6 +30,7 @@
 //! | `noise.reaction_std` | `[0, 1e4]` N, `> 0` for the `arso` observer |
 //! | `pid.kp`, `pid.ki`, `pid.kd` | `[0, 1e9]` |
 //! | `pid.setpoint_weight` | `[0, 1]` (1 when absent) |
+//! | `command_input_tolerance` | `(0, current_limit]` A, or absent (measured current) |
 
 use flexlab_controller::TerminalWeight;
 use flexlab_estimators::state_observer::ObserverVariant;
@@ -158,7 +159,18 @@ impl PipelineParams {
         c.real("pid.kp", self.pid.kp, PID_GAIN);
         c.real("pid.ki", self.pid.ki, PID_GAIN);
         c.real("pid.kd", self.pid.kd, PID_GAIN);
-        c.real("pid.setpoint_weight", self.pid.setpoint_weight, SETPOINT_WEIGHT);
+        c.real(
+            "pid.setpoint_weight",
+            self.pid.setpoint_weight,
+            SETPOINT_WEIGHT,
+        );
+        if let Some(t) = self.command_input_tolerance {
+            c.real(
+                "command_input_tolerance",
+                t,
+                Range::above(0.0, self.current_limit.max(f64::MIN_POSITIVE), "A"),
+            );
+        }
     }
 
     /// Check that these parameters are for `cfg`'s rig (named `rig` in errors, e.g.
