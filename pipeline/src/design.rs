@@ -68,8 +68,15 @@ pub struct PipelineParams {
     pub weights: EnergyWeights,
     /// Terminal weight of the finite-horizon law.
     pub terminal: TerminalWeight,
-    /// Horizon of the finite-horizon law (samples).
-    pub horizon: usize,
+    /// Horizon of the finite-horizon law (s): the schedule has `round(horizon_time/ts)` gain
+    /// rows ([`PipelineParams::horizon_samples`]), so it covers the same time at any sampling
+    /// rate. Absent in files written before it (they give `horizon`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub horizon_time: Option<f64>,
+    /// The horizon in samples, as files written before `horizon_time` gave it: read, never
+    /// written by flexlab; a file gives one of the two.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub horizon: Option<usize>,
     /// State observer variant.
     pub observer: ObserverVariant,
     /// Observer noise model.
@@ -107,7 +114,8 @@ impl PipelineParams {
                 EnergyWeights::sim()
             },
             terminal: TerminalWeight::ScaledQ(10.0),
-            horizon: 600,
+            horizon_time: Some(FINITE_HORIZON_TIME),
+            horizon: None,
             observer: ObserverVariant::Encoder,
             noise: ObserverNoise::for_rig(cfg),
             compensate: true,
@@ -117,6 +125,21 @@ impl PipelineParams {
             command_input_tolerance: Some(COMMAND_INPUT_TOLERANCE * cfg.current_limit),
             actuator,
             chain,
+        }
+    }
+
+    /// Gain rows of the finite-horizon schedule: `round(horizon_time/ts)`, or a legacy file's
+    /// `horizon`, or [`FINITE_HORIZON_TIME`] when neither is given. Range-checked by
+    /// [`PipelineParams::validate`] (1 to [`crate::params::MAX_HORIZON`]).
+    pub fn horizon_samples(&self) -> usize {
+        match (self.horizon_time, self.horizon) {
+            (_, Some(h)) => h,
+            (t, None) => {
+                let rows = (t.unwrap_or(FINITE_HORIZON_TIME) / self.ts).round();
+                // Saturating float → integer: a NaN or absurd value is refused by the range
+                // check, never wrapped.
+                rows as usize
+            }
         }
     }
 
@@ -137,6 +160,10 @@ impl PipelineParams {
         ChainModel::new(self.actuator.mass, self.actuator.kf, self.chain.clone())
     }
 }
+
+/// Default horizon of the finite-horizon LQR (s): the time the schedule covers, 600 gain rows
+/// at 1 kHz, 1200 at 2 kHz (docs/method.md §8).
+pub const FINITE_HORIZON_TIME: f64 = 0.6;
 
 /// The default tolerance of the observer's command input, as a fraction of the current
 /// limit (0.1 A on `lab`: 50 times its current sensor's noise, 10 times the noisy rig's).
@@ -247,7 +274,13 @@ impl Design {
                 ControlLaw::StateFeedback(StateFeedback::fixed(self.lqr.gain(), p.current_limit)?)
             }
             LawKind::LqrFinite => {
-                let s = GainSchedule::finite(&self.discrete, &self.q, &self.r, &self.h, p.horizon)?;
+                let s = GainSchedule::finite(
+                    &self.discrete,
+                    &self.q,
+                    &self.r,
+                    &self.h,
+                    p.horizon_samples(),
+                )?;
                 ControlLaw::StateFeedback(StateFeedback::scheduled(s, p.current_limit)?)
             }
             LawKind::Pid => ControlLaw::Pid {

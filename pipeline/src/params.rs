@@ -23,7 +23,8 @@
 //! | `weights.energy_scale`, `weights.tip_weight` | `[0, 1e12]` |
 //! | `weights.r` | `(0, 1e12]` 1/A² |
 //! | `terminal.ScaledQ` | `[0, 1e12]` |
-//! | `horizon` | `1..=100000` samples |
+//! | `horizon_time` | `(0, 100]` s, and `1..=100000` samples at `ts` |
+//! | `horizon` (older files, instead of `horizon_time`) | `1..=100000` samples |
 //! | `noise.process_force_std` | `(0, 1e4]` N |
 //! | `noise.actuator_force_std` | `[0, 1e4]` N |
 //! | `noise.position_std` | `(0, 0.01]` m |
@@ -49,6 +50,7 @@ const NOISE_FORCE_OR_ZERO: Range = Range::closed(0.0, 1e4, "N");
 const NOISE_POSITION: Range = Range::above(0.0, 1e-2, "m");
 const PID_GAIN: Range = Range::closed(0.0, 1e9, "");
 const SETPOINT_WEIGHT: Range = Range::closed(0.0, 1.0, "");
+const HORIZON_TIME: Range = Range::above(0.0, 100.0, "s");
 
 /// Errors of a parameter file or of parameters that do not fit a rig.
 #[derive(Debug, thiserror::Error)]
@@ -135,13 +137,31 @@ impl PipelineParams {
         if let TerminalWeight::ScaledQ(h) = self.terminal {
             c.real("terminal.ScaledQ", h, WEIGHT);
         }
-        c.integer(
-            "horizon",
-            u64::try_from(self.horizon).unwrap_or(u64::MAX),
-            1,
-            MAX_HORIZON as u64,
-            "samples",
-        );
+        match (self.horizon_time, self.horizon) {
+            (Some(_), Some(_)) => c.fail(
+                "`horizon_time` (s) and `horizon` (samples, the older key) both given: give one",
+            ),
+            (Some(t), None) => {
+                c.real("horizon_time", t, HORIZON_TIME);
+                if HORIZON_TIME.contains(t) && self.ts.is_finite() && self.ts > 0.0 {
+                    c.integer(
+                        "horizon_time / ts",
+                        u64::try_from(self.horizon_samples()).unwrap_or(u64::MAX),
+                        1,
+                        MAX_HORIZON as u64,
+                        "samples",
+                    );
+                }
+            }
+            (None, Some(h)) => c.integer(
+                "horizon",
+                u64::try_from(h).unwrap_or(u64::MAX),
+                1,
+                MAX_HORIZON as u64,
+                "samples",
+            ),
+            (None, None) => {}
+        }
         let n = &self.noise;
         c.real("noise.process_force_std", n.process_force_std, NOISE_FORCE);
         c.real(
@@ -250,6 +270,38 @@ mod tests {
     }
 
     #[test]
+    fn the_horizon_is_a_time_and_older_files_give_samples() {
+        // The default covers 0.6 s at any rate: 600 rows at 1 kHz, 1200 at 2 kHz.
+        let lab = PipelineParams::from_truth(&RigConfig::lab());
+        assert_eq!(lab.horizon_samples(), 600);
+        let mut fast = RigConfig::lab();
+        fast.ts = 5e-4;
+        assert_eq!(PipelineParams::from_truth(&fast).horizon_samples(), 1200);
+        // A file written before `horizon_time` gives `horizon` in samples.
+        let text = lab_text();
+        assert!(text.contains("horizon_time = 0.6"), "{text}");
+        let legacy = text.replace("horizon_time = 0.6", "horizon = 450");
+        let p = PipelineParams::from_toml(&legacy, "old.toml").unwrap();
+        assert_eq!((p.horizon, p.horizon_time), (Some(450), None));
+        assert_eq!(p.horizon_samples(), 450);
+        assert!(!toml::to_string(&lab).unwrap().contains("horizon ="));
+        // Both is ambiguous; out of range in samples is refused, naming the key.
+        let both = text.replace("horizon_time = 0.6", "horizon_time = 0.6\nhorizon = 450");
+        let e = PipelineParams::from_toml(&both, "both.toml").unwrap_err();
+        assert!(e.to_string().contains("both given"), "{e}");
+        let zero = text.replace("horizon_time = 0.6", "horizon = 0");
+        let e = PipelineParams::from_toml(&zero, "zero.toml").unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("horizon = 0 is outside 1..=100000 samples"),
+            "{e}"
+        );
+        let tiny = text.replace("horizon_time = 0.6", "horizon_time = 1e-5");
+        let e = PipelineParams::from_toml(&tiny, "tiny.toml").unwrap_err();
+        assert!(e.to_string().contains("horizon_time / ts = 0"), "{e}");
+    }
+
+    #[test]
     fn each_bad_field_is_refused_with_its_path() {
         let text = lab_text();
         let cases: &[(Option<&str>, &str, &str, &str)] = &[
@@ -263,11 +315,12 @@ mod tests {
             (None, "current_limit", "1e300", "current_limit = 1e300"),
             (
                 None,
-                "horizon",
-                "0",
-                "horizon = 0 is outside 1..=100000 samples",
+                "horizon_time",
+                "0.0",
+                "horizon_time = 0 is outside (0, 100] s",
             ),
-            (None, "horizon", "1000000000", "horizon = 1000000000"),
+            (None, "horizon_time", "1e9", "horizon_time = 1e9"),
+            (None, "horizon_time", "nan", "horizon_time = NaN"),
             (Some("actuator"), "mass", "-0.2", "actuator.mass = -0.2"),
             (Some("actuator"), "kf", "nan", "actuator.kf = NaN"),
             (Some("actuator"), "coulomb", "-1.0", "actuator.coulomb = -1"),
@@ -375,7 +428,7 @@ mod tests {
     #[test]
     fn unknown_keys_are_refused_with_their_paths() {
         let text = lab_text();
-        let bad = with(&text, None, "horizon", "600\nhorizn = 5");
+        let bad = with(&text, None, "horizon_time", "0.6\nhorizn = 5");
         let bad = with(&bad, Some("weights"), "r", "0.1\ntip_wieght = 3.0");
         let err = PipelineParams::from_toml(&bad, "p.toml")
             .unwrap_err()
