@@ -184,11 +184,17 @@ impl Experiment {
     }
 
     /// The driver of the experiment on a rig with this configuration. The current
-    /// amplitudes scale with the nominal `m_mn·…/kf_n` so the `sim` rig sees the same motion.
+    /// amplitudes and PD gains scale with the nominal moving mass over `kf_n` (relative to
+    /// `lab`), so every rig sees the same motion: the mover and its calibration mass in the
+    /// actuator runs (the chain is detached), mover and chain in the others.
     pub fn driver(&self, cfg: &RigConfig) -> PdExcitation {
-        // Scale: current per unit force on the whole moving system, relative to `lab`.
         let lab = RigConfig::lab();
-        let moving = |c: &RigConfig| (c.mass_nominal + c.chain.total_mass()) / c.kf_nominal;
+        let moving = |c: &RigConfig| match self {
+            Self::Actuator { calibration_mass } => {
+                (c.mass_nominal + calibration_mass) / c.kf_nominal
+            }
+            _ => (c.mass_nominal + c.chain.total_mass()) / c.kf_nominal,
+        };
         let scale = moving(cfg) / moving(&lab);
         let ts = cfg.ts;
         match self {
