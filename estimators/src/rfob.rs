@@ -169,6 +169,18 @@ impl ReactionForceObserver {
         }
     }
 
+    /// One sample of the paper form (MODEL.md §5) with the parasitic force given by the caller
+    /// instead of evaluated here: `f̂ = LPF(kf·i + γ·m·v + parasitic) − γ·m·v`. What the
+    /// `arso-exact` observer's output model describes when `i` and `parasitic` are the
+    /// observer's own input current and compensation force (docs/method.md §7). The form and
+    /// the `compensate` flag of this observer are not consulted.
+    #[inline]
+    pub fn step_with_parasitic(&mut self, current: f64, velocity: f64, parasitic: f64) -> f64 {
+        let gmv = self.gamma_mass * velocity;
+        self.parasitic = parasitic;
+        self.lpf.step(self.params.kf * current + gmv + parasitic) - gmv
+    }
+
     /// The compensated parasitic force of the last step (consistent form: at the
     /// interval's mid-position and velocity; 0 without compensation or in the paper form).
     pub fn parasitic_force(&self) -> f64 {

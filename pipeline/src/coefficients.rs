@@ -82,6 +82,10 @@ pub struct PipelineCoefficients {
     /// The last command (A), the observer's next input under the command rule.
     #[serde(default)]
     pub last_command: f64,
+    /// The paper-form RFOB feeding an `arso-exact` observer, initial state included
+    /// (`None`: the observer gets the reported RFOB's force, as in logs before it existed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub exact_rfob: Option<ReactionForceObserver>,
 }
 
 impl Pipeline {
@@ -126,6 +130,7 @@ impl Pipeline {
         p.params = c.params.clone();
         p.command_input = c.command_input;
         p.out.command.current = c.last_command;
+        p.exact_rfob = c.exact_rfob;
         Ok(p)
     }
 
@@ -166,6 +171,7 @@ impl Pipeline {
             target: self.target,
             command_input: self.command_input,
             last_command: self.out.command.current,
+            exact_rfob: self.exact_rfob,
         }
     }
 }

@@ -301,6 +301,15 @@ impl Design {
         );
         pipe.set_params(p.clone());
         pipe.set_command_input(p.command_input_tolerance);
+        if p.observer == ObserverVariant::ArsoExact {
+            // The RFOB form arso-exact's output model is written for (docs/method.md §7).
+            pipe.set_exact_rfob(Some(ReactionForceObserver::new(
+                p.actuator,
+                p.g_reac,
+                p.ts,
+                p.compensate,
+            )));
+        }
         Ok(pipe)
     }
 

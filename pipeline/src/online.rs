@@ -58,6 +58,9 @@ pub struct Pipeline {
     /// and the observer took the measurement.
     pub(crate) input_fallbacks: u64,
     pub(crate) out: PipelineOutput,
+    /// For `arso-exact`: the paper-form RFOB whose output its model describes (`None`: the
+    /// observer gets the reported RFOB's force, as logs written before it did).
+    pub(crate) exact_rfob: Option<ReactionForceObserver>,
 }
 
 impl Pipeline {
@@ -87,6 +90,7 @@ impl Pipeline {
             command_input: None,
             input_fallbacks: 0,
             out: PipelineOutput::default(),
+            exact_rfob: None,
         }
     }
 
@@ -94,6 +98,12 @@ impl Pipeline {
     /// (`Some(tolerance)`, A), or with the measurement (`None`): see [`Pipeline::step`].
     pub fn set_command_input(&mut self, tolerance: Option<f64>) {
         self.command_input = tolerance;
+    }
+
+    /// Feed the state observer the force of `rfob` (a paper-form RFOB, for `arso-exact`)
+    /// instead of the reported one; `None` for the reported one.
+    pub fn set_exact_rfob(&mut self, rfob: Option<ReactionForceObserver>) {
+        self.exact_rfob = rfob;
     }
 
     /// The observer's input rule ([`Pipeline::set_command_input`]).
@@ -145,36 +155,9 @@ impl Pipeline {
     /// (`Off`) the command is not this pipeline's, and the measurement is used.
     #[inline]
     pub fn step(&mut self, s: &ActuatorSample) -> PipelineOutput {
-        let disturbance = self.dob.step(s.current, s.velocity);
-        let reaction_force = self.rfob.step(s.current, s.position, s.velocity);
-        // The consistent RFOB already evaluated the identified cogging − friction at the
-        // interval's mid-point; the observer and the feedforward reuse that one value.
-        let compensation_force = if self.compensate {
-            self.rfob.parasitic_force()
-        } else {
-            0.0
-        };
-        let current = match self.command_input {
-            Some(tolerance) if !matches!(self.law, ControlLaw::Off) => {
-                let commanded = self.out.command.current;
-                // A NaN measurement fails the comparison too: the observer then gets it and
-                // the session's plausibility checks see it.
-                if (s.current - commanded).abs() <= tolerance {
-                    commanded
-                } else {
-                    self.input_fallbacks = self.input_fallbacks.saturating_add(1);
-                    s.current
-                }
-            }
-            _ => s.current,
-        };
-        let est = self.observer.step(&ObserverInput {
-            current,
-            position: s.position,
-            velocity: s.velocity,
-            reaction_force,
-            compensation_force,
-        });
+        let (disturbance, reaction_force, input) = self.filters(s);
+        let compensation_force = input.compensation_force;
+        let est = self.observer.step(&input);
         // Cancel the identified cogging and friction (last interval's value), so a static
         // force does not leave a set-point offset.
         let feedforward = |fb: Command, limit: f64| {
@@ -216,6 +199,54 @@ impl Pipeline {
         // `saturated` byte just stored, as a wider word, stalled store forwarding.
         self.out = out;
         out
+    }
+
+    /// The filters before the state observer, one sample: the disturbance estimate, the
+    /// reaction-force estimate (the reported one, the consistent RFOB of §5) and the state
+    /// observer's input ([`Pipeline::step`]'s rules for the current; for `arso-exact`, the
+    /// force from the paper-form RFOB its output model describes, fed with the observer's own
+    /// input current and compensation force, docs/method.md §7). Advances those filters;
+    /// the state observer itself is not stepped.
+    #[inline]
+    pub(crate) fn filters(&mut self, s: &ActuatorSample) -> (f64, f64, ObserverInput) {
+        let disturbance = self.dob.step(s.current, s.velocity);
+        let reaction_force = self.rfob.step(s.current, s.position, s.velocity);
+        // The consistent RFOB already evaluated the identified cogging − friction at the
+        // interval's mid-point; the observer and the feedforward reuse that one value.
+        let compensation_force = if self.compensate {
+            self.rfob.parasitic_force()
+        } else {
+            0.0
+        };
+        let current = match self.command_input {
+            Some(tolerance) if !matches!(self.law, ControlLaw::Off) => {
+                let commanded = self.out.command.current;
+                // A NaN measurement fails the comparison too: the observer then gets it and
+                // the session's plausibility checks see it.
+                if (s.current - commanded).abs() <= tolerance {
+                    commanded
+                } else {
+                    self.input_fallbacks = self.input_fallbacks.saturating_add(1);
+                    s.current
+                }
+            }
+            _ => s.current,
+        };
+        let observed_force = match self.exact_rfob.as_mut() {
+            Some(r) => r.step_with_parasitic(current, s.velocity, compensation_force),
+            None => reaction_force,
+        };
+        (
+            disturbance,
+            reaction_force,
+            ObserverInput {
+                current,
+                position: s.position,
+                velocity: s.velocity,
+                reaction_force: observed_force,
+                compensation_force,
+            },
+        )
     }
 
     /// Restart the state observer at rest at `position` (after a gap in replay, or when

@@ -12,7 +12,7 @@
 //! The validation session (`validate`) is never an input: [`tune_observers`] refuses a run
 //! of that name ([`TuningError::ValidationSession`]).
 
-use flexlab_estimators::state_observer::{ObserverInput, ObserverNoise, ObserverVariant};
+use flexlab_estimators::state_observer::{ObserverNoise, ObserverVariant};
 use flexlab_model::ActuatorSample;
 use serde::{Deserialize, Serialize};
 
@@ -170,24 +170,8 @@ pub fn score_noise(
             position: run.position[k],
             velocity: run.velocity[k],
         };
-        // The observer's input as `Pipeline::step` forms it.
-        let disturbance = pipe.dob.step(sample.current, sample.velocity);
-        let _ = disturbance;
-        let reaction_force = pipe
-            .rfob
-            .step(sample.current, sample.position, sample.velocity);
-        let compensation_force = if pipe.compensate {
-            pipe.rfob.parasitic_force()
-        } else {
-            0.0
-        };
-        let input = ObserverInput {
-            current: sample.current,
-            position: sample.position,
-            velocity: sample.velocity,
-            reaction_force,
-            compensation_force,
-        };
+        // The observer's input exactly as `Pipeline::step` forms it.
+        let (_, _, input) = pipe.filters(&sample);
         if k >= skip {
             let nu = pipe.observer.innovation(&input);
             let mut q = 0.0;

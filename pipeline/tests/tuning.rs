@@ -156,3 +156,30 @@ fn the_grid_searches_reaction_std_for_the_force_output_variants_only() {
         assert_eq!(tuned.len(), 2);
     }
 }
+
+#[test]
+fn arso_exact_predicts_the_rfob_it_is_fed() {
+    // arso-exact's output model is the paper-form RFOB fed with the observer's own input
+    // (docs/method.md §7): its force innovation is then below a millinewton, not the 0.8 N RMS
+    // it had when the consistent RFOB's force was compared with the paper form's model. `arso`,
+    // whose model is a plain low-pass, keeps a real force innovation.
+    let cfg = RigConfig::lab();
+    let (runs, params) = identified(&cfg);
+    let excite = &runs[3];
+    let tuning = tune_observers(&params, &tuning_run(excite)).unwrap();
+    let exact = tuning.get(ObserverVariant::ArsoExact).unwrap();
+    let arso = tuning.get(ObserverVariant::Arso).unwrap();
+    let default = exact
+        .default_score
+        .as_ref()
+        .expect("scored with the default noise");
+    println!(
+        "force innovation RMS on excite: arso-exact {:.2e} N (default noise {:.2e}), arso {:.3} N",
+        exact.score.reaction_innovation_rms,
+        default.reaction_innovation_rms,
+        arso.score.reaction_innovation_rms
+    );
+    assert!(default.reaction_innovation_rms < 1e-3);
+    assert!(default.nis < 2.0, "{}", default.nis);
+    assert!(arso.score.reaction_innovation_rms > 0.1);
+}
