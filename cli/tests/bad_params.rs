@@ -111,7 +111,7 @@ fn replay_refuses_params_for_another_chain_or_a_broken_chain() {
             "short.toml",
         ),
         (
-            lab_params(None, "horizon", "horizon = 0"),
+            lab_params(None, "horizon_time", "horizon = 0"),
             vec!["horizon.toml", "horizon = 0 is outside 1..=100000"],
             "horizon.toml",
         ),
@@ -121,7 +121,7 @@ fn replay_refuses_params_for_another_chain_or_a_broken_chain() {
             "gdist.toml",
         ),
         (
-            lab_params(None, "horizon", "horizon = 600\nhorizn = 60"),
+            lab_params(None, "horizon_time", "horizon_time = 0.6\nhorizn = 60"),
             vec!["typo.toml", "unknown key `horizn`"],
             "typo.toml",
         ),
