@@ -8,6 +8,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::physics::PhysicsConfig;
 use crate::validate::{number, ranges, Checker};
 
 /// Errors from building or validating a rig configuration.
@@ -146,7 +147,8 @@ pub struct ActuatorTruth {
 /// In TOML the section keeps the layout every rig file and every recorded `flexlab.rig`
 /// has always had — the `[truth]` table and the top-level keys `current_noise_rms`,
 /// `substeps` and `seed` — so files written before and after it read alike. All four are
-/// given together, or none.
+/// given together, or none. The optional `[physics]` table ([`PhysicsConfig`]) belongs to
+/// it too: a real rig's description may not have one.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SimulatorConfig {
     /// The true actuator and its unmodelled effects.
@@ -158,6 +160,9 @@ pub struct SimulatorConfig {
     /// Seed of the rig's noise generator; `0..=2^63−1` (a TOML integer is a signed 64-bit
     /// one: the configuration travels as TOML).
     pub seed: u64,
+    /// Physics the model does not have (docs/method.md §1): the `[physics]` table, `None`
+    /// when absent (the rig exactly as it always was).
+    pub physics: Option<PhysicsConfig>,
 }
 
 /// A rig: chain, actuator, sensors, limits and the pipeline's filter corners — what a lab
@@ -228,6 +233,8 @@ struct RigFile {
     target: f64,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     magnet_pitch: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    physics: Option<PhysicsConfig>,
 }
 
 impl TryFrom<RigFile> for RigConfig {
@@ -241,7 +248,16 @@ impl TryFrom<RigFile> for RigConfig {
                     current_noise_rms,
                     substeps,
                     seed,
+                    physics: f.physics,
                 })
+            }
+            (None, None, None, None) if f.physics.is_some() => {
+                return Err(
+                    "the [physics] table describes a simulated rig's physics, but \
+                     this rig has no simulator section ([truth], current_noise_rms, substeps, \
+                     seed): a real rig's description has no [physics]"
+                        .to_string(),
+                );
             }
             (None, None, None, None) => None,
             (truth, noise, substeps, seed) => {
@@ -305,6 +321,7 @@ impl From<RigConfig> for RigFile {
             seed: sim.as_ref().map(|s| s.seed),
             target: c.target,
             magnet_pitch: c.magnet_pitch,
+            physics: sim.and_then(|s| s.physics),
         }
     }
 }
@@ -333,6 +350,7 @@ impl RigConfig {
                 current_noise_rms: 2e-3,
                 substeps: 10,
                 seed: 1,
+                physics: None,
             }),
             magnet_pitch: None,
             chain: ChainParams::uniform(3, 0.15, 250.0, 0.2),
@@ -368,6 +386,7 @@ impl RigConfig {
                 current_noise_rms: 2e-3,
                 substeps: 10,
                 seed: 1,
+                physics: None,
             }),
             magnet_pitch: None,
             chain: ChainParams::uniform(3, 0.019, 30.0, 0.03),
@@ -596,37 +615,64 @@ impl RigConfig {
             "RK4 sub-steps per sample",
         );
         c.integer("seed", sim.seed, 0, i64::MAX as u64, "");
+        if let Some(p) = &sim.physics {
+            p.check(c);
+        }
     }
 
     /// The RK4 sub-step must resolve the fastest dynamics. For `λ²·M + λ·D + K` (with the
-    /// Coulomb term's slope `F_c/v_c` as damping on the mover), every eigenvalue has
-    /// `|λ| ≤ max(ρ(M⁻¹D), √ρ(M⁻¹K))`, each spectral radius bounded by its largest
-    /// Gershgorin row sum; `|λ|·h ≤ 2.5` keeps `λ·h` inside RK4's stability region.
+    /// friction curve's steepest slope as damping on the mover,
+    /// [`PhysicsConfig::friction_slope`]: `F_c/v_c`, more with a Stribeck term), every
+    /// eigenvalue has `|λ| ≤ max(ρ(M⁻¹D), √ρ(M⁻¹K))`, each spectral radius bounded by its
+    /// largest Gershgorin row sum; `|λ|·h ≤ 2.5` keeps `λ·h` inside RK4's stability region.
+    ///
+    /// With a `[physics]` table (docs/method.md §1, "Physics the model does not have"):
+    /// a compliant mount adds the stator's row (`k_s/m_s`, and the friction then damps the
+    /// mover *against the stator*, `2·(b_v + slope)` on both rows, plus `b_s` on the
+    /// stator's); hardening links count with their tangent stiffness `k_j·(1 + 3h·δ_j²)` at
+    /// `δ_j = 2·kf·i_max/k_j` (twice the static deflection of the largest motor force: a
+    /// step's dynamic peak); the current loop's bandwidth `ω` must be resolved too
+    /// (`|λ| ≥ ω`: the sub-steps sample its `e^{−ω·t}`).
     fn check_integration(&self, sim: &SimulatorConfig, c: &mut Checker) {
         let n = self.chain.len();
+        let off = PhysicsConfig::default();
+        let phys = sim.physics.as_ref().unwrap_or(&off);
         let masses: Vec<f64> = std::iter::once(self.true_mass())
             .chain(self.chain.masses.iter().copied())
             .collect();
+        let max_force = self.true_kf() * self.current_limit;
+        let stiffness: Vec<f64> = self
+            .chain
+            .stiffness
+            .iter()
+            .map(|&k| k * phys.hardening_factor(2.0 * max_force / k))
+            .collect();
         let link = |v: &[f64], j: usize| if j < n { v[j] } else { 0.0 };
+        let slope = phys.friction_slope(sim.truth.coulomb, sim.truth.coulomb_velocity);
+        let mount = phys.mount();
         let (mut rho_k, mut rho_d) = (0.0f64, 0.0f64);
         for (i, &m) in masses.iter().enumerate() {
             let (k_left, b_left) = if i == 0 {
                 (0.0, 0.0)
             } else {
-                (
-                    link(&self.chain.stiffness, i - 1),
-                    link(&self.chain.damping, i - 1),
-                )
+                (link(&stiffness, i - 1), link(&self.chain.damping, i - 1))
             };
-            let k = 2.0 * (k_left + link(&self.chain.stiffness, i));
+            let k = 2.0 * (k_left + link(&stiffness, i));
             let mut d = 2.0 * (b_left + link(&self.chain.damping, i));
             if i == 0 {
-                d += sim.truth.viscous + sim.truth.coulomb / sim.truth.coulomb_velocity;
+                d += match mount {
+                    None => sim.truth.viscous + slope,
+                    Some(_) => 2.0 * (sim.truth.viscous + slope),
+                };
             }
             rho_k = rho_k.max(k / m);
             rho_d = rho_d.max(d / m);
         }
-        let lambda = rho_d.max(rho_k.sqrt());
+        if let Some(s) = mount {
+            rho_k = rho_k.max(s.stiffness / s.mass);
+            rho_d = rho_d.max((s.damping + 2.0 * (sim.truth.viscous + slope)) / s.mass);
+        }
+        let lambda = rho_d.max(rho_k.sqrt()).max(phys.fastest_rate());
         let h = self.ts / sim.substeps as f64;
         let reach = lambda * h;
         if reach.is_nan() || reach > 2.5 {
@@ -634,10 +680,16 @@ impl RigConfig {
             c.fail(format!(
                 "substeps = {} too few for this rig: its fastest dynamics (|λ| up to {} 1/s, \
                  from the chain's k/m, b/m and the Coulomb slope truth.coulomb / \
-                 truth.coulomb_velocity) need Ts/substeps ≤ 2.5/|λ|, i.e. substeps ≥ {} at \
+                 truth.coulomb_velocity{}) need Ts/substeps ≤ 2.5/|λ|, i.e. substeps ≥ {} at \
                  Ts = {} s",
                 sim.substeps,
                 number(lambda),
+                if phys.is_off() {
+                    ""
+                } else {
+                    ", and the [physics] table's Stribeck slope, hardening links, mount \
+                     (√(k_s/m_s), b_s/m_s) and current bandwidth"
+                },
                 number(need),
                 number(self.ts)
             ));
@@ -1002,6 +1054,141 @@ damping = [0.2, 0.2, 0.2]
             .unwrap_err()
             .to_string();
         assert!(err.contains("magnet_pitch = 0"), "{err}");
+    }
+
+    /// The `lab` preset with a `[physics]` table of `lines` (TOML `key = value` lines).
+    fn lab_with_physics(lines: &str) -> String {
+        format!("{}\n[physics]\n{lines}\n", RigConfig::lab().to_toml())
+    }
+
+    #[test]
+    fn a_physics_table_round_trips_exactly_and_only_on_a_simulated_rig() {
+        let text = lab_with_physics(
+            "stribeck_force = 0.05\nstribeck_velocity = 0.005\ncurrent_bandwidth = \
+             3141.592653589793\ndelay_samples = 2\nspring_hardening = 1e4\nmount_mass = 1.0\n\
+             mount_stiffness = 252661.87\nmount_damping = 0.1",
+        );
+        let cfg = RigConfig::from_toml(&text, "phys.toml").expect("every option");
+        let p = cfg.simulator.as_ref().unwrap().physics.clone().unwrap();
+        assert_eq!(p.current_bandwidth, Some(std::f64::consts::PI * 1000.0));
+        assert_eq!(p.delay(), 2);
+        assert_eq!(p.mount().unwrap().damping, 0.1);
+        assert!(!p.is_off());
+        let back = RigConfig::from_toml(&cfg.to_toml(), "again").unwrap();
+        assert_eq!(back, cfg);
+        assert_eq!(back.to_toml(), cfg.to_toml());
+        // An empty table stays an (empty) table; no table stays none, and prints no key.
+        let empty = RigConfig::from_toml(&lab_with_physics(""), "empty").unwrap();
+        let p = empty.simulator.as_ref().unwrap().physics.clone();
+        assert_eq!(p, Some(PhysicsConfig::default()));
+        assert!(p.unwrap().is_off());
+        assert_eq!(RigConfig::from_toml(&empty.to_toml(), "e").unwrap(), empty);
+        assert!(!RigConfig::lab().to_toml().contains("physics"));
+        // On a real rig's description the table is refused, naming why.
+        let real = format!("{REAL_RIG}\n[physics]\ndelay_samples = 1\n");
+        let err = RigConfig::from_toml(&real, "real.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("real.toml") && err.contains("[physics]") && err.contains("no simulator"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn each_bad_physics_value_is_refused_naming_its_field_and_range() {
+        let cases: &[(&str, &str)] = &[
+            (
+                "stribeck_force = -0.1\nstribeck_velocity = 0.005",
+                "physics.stribeck_force = -0.1 is outside [0, 1e4] N",
+            ),
+            (
+                "stribeck_force = 0.1\nstribeck_velocity = 0.0",
+                "physics.stribeck_velocity = 0 is outside (0, 10] m/s",
+            ),
+            (
+                "stribeck_force = 0.1",
+                "physics.stribeck_force is given without physics.stribeck_velocity",
+            ),
+            (
+                "stribeck_velocity = 0.1",
+                "physics.stribeck_velocity is given without physics.stribeck_force",
+            ),
+            (
+                "current_bandwidth = -5.0",
+                "physics.current_bandwidth = -5 is outside (0, 1e7] rad/s",
+            ),
+            ("current_bandwidth = nan", "physics.current_bandwidth = NaN"),
+            (
+                "delay_samples = 11",
+                "physics.delay_samples = 11 is outside 0..=10 samples",
+            ),
+            (
+                "spring_hardening = -1.0",
+                "physics.spring_hardening = -1 is outside [0, 1e8] 1/m²",
+            ),
+            ("spring_hardening = inf", "physics.spring_hardening = inf"),
+            (
+                "mount_mass = 0.0\nmount_stiffness = 1e5",
+                "physics.mount_mass = 0 is outside (0, 1e4] kg",
+            ),
+            (
+                "mount_mass = 1.0\nmount_stiffness = -1e5",
+                "physics.mount_stiffness = -1e5 is outside (0, 1e9] N/m",
+            ),
+            (
+                "mount_mass = 1.0\nmount_stiffness = 1e5\nmount_damping = -2.0",
+                "physics.mount_damping = -2 is outside [0, 1e6] N·s/m",
+            ),
+            (
+                "mount_mass = 1.0",
+                "physics.mount_mass is given without physics.mount_stiffness",
+            ),
+            (
+                "mount_damping = 1.0",
+                "physics.mount_damping is given without physics.mount_mass",
+            ),
+            // Fine ranges, but 10 sub-steps of 0.1 ms cannot follow them (docs/method.md §1).
+            ("current_bandwidth = 1e6", "substeps = 10 too few"),
+            (
+                "mount_mass = 0.01\nmount_stiffness = 1e8",
+                "substeps = 10 too few",
+            ),
+            (
+                "stribeck_force = 10.0\nstribeck_velocity = 1e-6",
+                "substeps = 10 too few",
+            ),
+            ("spring_hardening = 1e8", "substeps = 10 too few"),
+        ];
+        for &(lines, want) in cases {
+            let err = RigConfig::from_toml(&lab_with_physics(lines), "bad.toml")
+                .expect_err(&format!("{lines} accepted"))
+                .to_string();
+            assert!(
+                err.contains("bad.toml") && err.contains(want),
+                "{lines}: {err}"
+            );
+        }
+        // The levels `flexlab sim --physics-study` uses pass at the presets' 10 sub-steps.
+        for lines in [
+            "current_bandwidth = 628.3185307179587",
+            "mount_mass = 1.0\nmount_stiffness = 24674.011002723397\nmount_damping = 6.28",
+            "spring_hardening = 1e5",
+            "stribeck_force = 0.15\nstribeck_velocity = 0.005",
+        ] {
+            RigConfig::from_toml(&lab_with_physics(lines), "ok.toml").expect(lines);
+        }
+    }
+
+    #[test]
+    fn unknown_physics_keys_are_refused_by_name() {
+        let err = RigConfig::from_toml(&lab_with_physics("delay = 1"), "x.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("x.toml") && err.contains("unknown field `delay`"),
+            "{err}"
+        );
     }
 
     #[test]
