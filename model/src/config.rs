@@ -630,8 +630,9 @@ impl RigConfig {
     /// a compliant mount adds the stator's row (`k_s/m_s`, and the friction then damps the
     /// mover *against the stator*, `2·(b_v + slope)` on both rows, plus `b_s` on the
     /// stator's); hardening links count with their tangent stiffness `k_j·(1 + 3h·δ_j²)` at
-    /// `δ_j = 2·kf·i_max/k_j` (twice the static deflection of the largest motor force: a
-    /// step's dynamic peak); the current loop's bandwidth `ω` must be resolved too
+    /// the deflection `δ_j` twice the largest motor force gives them (a step's dynamic
+    /// peak), `k_j·δ_j·(1 + h·δ_j²) = 2·kf·i_max`; the current loop's bandwidth `ω` must be
+    /// resolved too
     /// (`|λ| ≥ ω`: the sub-steps sample its `e^{−ω·t}`).
     fn check_integration(&self, sim: &SimulatorConfig, c: &mut Checker) {
         let n = self.chain.len();
@@ -645,7 +646,7 @@ impl RigConfig {
             .chain
             .stiffness
             .iter()
-            .map(|&k| k * phys.hardening_factor(2.0 * max_force / k))
+            .map(|&k| k * phys.hardening_factor(phys.deflection(k, 2.0 * max_force)))
             .collect();
         let link = |v: &[f64], j: usize| if j < n { v[j] } else { 0.0 };
         let slope = phys.friction_slope(sim.truth.coulomb, sim.truth.coulomb_velocity);
@@ -1158,7 +1159,6 @@ damping = [0.2, 0.2, 0.2]
                 "stribeck_force = 10.0\nstribeck_velocity = 1e-6",
                 "substeps = 10 too few",
             ),
-            ("spring_hardening = 1e8", "substeps = 10 too few"),
         ];
         for &(lines, want) in cases {
             let err = RigConfig::from_toml(&lab_with_physics(lines), "bad.toml")

@@ -208,9 +208,76 @@ impl PhysicsConfig {
         1.0 + 3.0 * self.spring_hardening.unwrap_or(0.0) * deflection * deflection
     }
 
+    /// The deflection `δ ≥ 0` of a link of stiffness `k` under the force `force ≥ 0`:
+    /// the root of `k·δ·(1 + h·δ²) = force` (`force/k` without hardening), by bisection on
+    /// `[0, force/k]` (the left side increases with `δ`).
+    pub fn deflection(&self, k: f64, force: f64) -> f64 {
+        let linear = force / k;
+        let h = self.spring_hardening.unwrap_or(0.0);
+        if h == 0.0 || !(linear.is_finite() && linear > 0.0) {
+            return linear;
+        }
+        let (mut lo, mut hi) = (0.0, linear);
+        for _ in 0..200 {
+            let mid = 0.5 * (lo + hi);
+            if k * mid * (1.0 + h * mid * mid) > force {
+                hi = mid;
+            } else {
+                lo = mid;
+            }
+        }
+        0.5 * (lo + hi)
+    }
+
     /// A rate (1/s) the RK4 sub-step must resolve besides the mechanical modes: the current
     /// loop's bandwidth `ω` (the sub-steps sample its exponential `e^{−ω·t}`), 0 without it.
     pub fn fastest_rate(&self) -> f64 {
         self.current_bandwidth.unwrap_or(0.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_hardening_links_deflection_solves_its_cubic() {
+        let off = PhysicsConfig::default();
+        assert_eq!(off.deflection(250.0, 5.0), 0.02);
+        assert_eq!(off.hardening_factor(0.02), 1.0);
+        let p = PhysicsConfig {
+            spring_hardening: Some(1e5),
+            ..PhysicsConfig::default()
+        };
+        let d = p.deflection(250.0, 5.0);
+        // k·δ·(1 + h·δ²) = F, and δ below the linear spring's F/k.
+        assert!(
+            (250.0 * d * (1.0 + 1e5 * d * d) / 5.0 - 1.0).abs() < 1e-12,
+            "{d}"
+        );
+        assert!(d < 0.02);
+        assert!((p.hardening_factor(d) - (1.0 + 3e5 * d * d)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_friction_slope_grows_with_the_stribeck_term() {
+        let off = PhysicsConfig::default();
+        assert_eq!(off.friction_slope(0.05, 1e-3), 50.0);
+        let p = PhysicsConfig {
+            stribeck_force: Some(0.05),
+            stribeck_velocity: Some(5e-3),
+            ..PhysicsConfig::default()
+        };
+        // Against a numerical derivative of the curve: the bound holds everywhere.
+        let f = |v: f64| (0.05 + 0.05 * (-(v / 5e-3) * (v / 5e-3)).exp()) * (v / 1e-3).tanh();
+        let steepest = (0..100_000)
+            .map(|i| i as f64 * 1e-7)
+            .map(|v| (f(v + 1e-9) - f(v)) / 1e-9)
+            .fold(0.0f64, |a, s| a.max(s.abs()));
+        let bound = p.friction_slope(0.05, 1e-3);
+        assert!(
+            steepest <= bound && steepest > 0.5 * bound,
+            "{steepest} vs {bound}"
+        );
     }
 }
