@@ -26,6 +26,7 @@ mod inspect;
 mod interrupt;
 mod netargs;
 mod outputs;
+mod physics;
 mod record;
 mod recover;
 mod replay;
@@ -134,6 +135,13 @@ struct SimArgs {
     /// The first seed of --seeds.
     #[arg(long, value_name = "FIRST", default_value_t = 1, requires = "seeds")]
     first_seed: u64,
+    /// The physics degradation study (docs/physics.md is its output): the method on the rig
+    /// without a [physics] table and with each option at two or three stated levels (Stribeck
+    /// friction, current-loop bandwidth, command delay, hardening springs, compliant motor
+    /// mount), on --seeds N seeds (default 3), as Markdown tables of every figure's mean,
+    /// worst and pass count (--json: the figures; --check: exit 1 if a level misses).
+    #[arg(long)]
+    physics_study: bool,
 }
 
 #[derive(Debug, Args)]
@@ -215,6 +223,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Man(args) => completions::man(args),
         Command::Import(args) => import::run(args),
         Command::Bridge(args) => bridge::run(args),
+        Command::Sim(args) if args.physics_study => physics::run(args),
         Command::Sim(args) if args.seeds.is_some() => {
             let cfg = args.rig.load()?;
             cfg.simulator("flexlab sim --seeds")?;

@@ -1,7 +1,8 @@
 //! The sensorless pipeline put together: the per-sample online [`online::Pipeline`], its
 //! [`design`], the [`experiment`]s that drive the simulated rig, the judged [`metrics`]
-//! (docs/method.md §9), the in-process [`sim`] run behind `flexlab sim` and the [`params`]
-//! file (`params.toml`: parsing, ranges, agreement with a rig).
+//! (docs/method.md §9), the in-process [`sim`] run behind `flexlab sim` (over [`seeds`],
+//! and on rigs with [`physics`] the model does not have) and the [`params`] file
+//! (`params.toml`: parsing, ranges, agreement with a rig).
 
 pub mod chain;
 pub mod coefficients;
@@ -12,6 +13,7 @@ pub mod identify;
 pub mod metrics;
 pub mod online;
 pub mod params;
+pub mod physics;
 pub mod seeds;
 pub mod sim;
 pub mod trace;

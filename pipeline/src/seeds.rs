@@ -72,15 +72,21 @@ fn with_sigma(r: &SimReport) -> Vec<&Identified> {
         .collect()
 }
 
+/// `cfg` with its simulator seed set to `seed` (seed `s` of a study; unchanged for a
+/// configuration without a simulator section).
+pub fn seeded(cfg: &RigConfig, seed: u64) -> RigConfig {
+    let mut c = cfg.clone();
+    if let Some(sim) = c.simulator.as_mut() {
+        sim.seed = seed;
+    }
+    c
+}
+
 /// Run [`run`] on `cfg` with each seed of `seeds` (the rig must simulate).
 pub fn over_seeds(cfg: &RigConfig, seeds: &[u64]) -> Result<SeedStudy, SimError> {
     let mut reports = Vec::with_capacity(seeds.len());
     for &s in seeds {
-        let mut c = cfg.clone();
-        if let Some(sim) = c.simulator.as_mut() {
-            sim.seed = s;
-        }
-        reports.push(run(&c)?);
+        reports.push(run(&seeded(cfg, s))?);
     }
     Ok(summarise(&cfg.name, seeds, &reports))
 }
