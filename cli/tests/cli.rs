@@ -102,6 +102,59 @@ fn a_rig_file_runs_and_bad_files_are_clear_errors() {
 }
 
 #[test]
+fn a_rig_file_with_a_physics_table_runs_prints_back_and_refuses_bad_values() {
+    let dir = std::env::temp_dir().join(format!("flexlab-cli-physics-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = flexlab()
+        .args(["design", "--preset", "lab", "--print-rig"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let lab = String::from_utf8(out.stdout).unwrap();
+    let rig = dir.join("delayed.toml");
+    std::fs::write(&rig, format!("{lab}\n[physics]\ndelay_samples = 1\n")).unwrap();
+    let out = flexlab()
+        .args(["design", "--print-rig", "--rig"])
+        .arg(&rig)
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let printed = String::from_utf8(out.stdout).unwrap();
+    assert!(
+        printed.contains("[physics]\ndelay_samples = 1"),
+        "{printed}"
+    );
+    let out = flexlab()
+        .args(["sim", "--json", "--rig"])
+        .arg(&rig)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["n"], 3);
+    let bad = dir.join("bad-physics.toml");
+    std::fs::write(&bad, format!("{lab}\n[physics]\ndelay_samples = 11\n")).unwrap();
+    for args in [
+        &["sim", "--rig"][..],
+        &["sim", "--physics-study", "--rig"][..],
+    ] {
+        let out = flexlab().args(args).arg(&bad).output().unwrap();
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains("bad-physics.toml")
+                && err.contains("physics.delay_samples = 11 is outside 0..=10"),
+            "{err}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn sim_table_reports_every_section() {
     let out = flexlab()
         .args(["sim", "--preset", "lab", "--check"])

@@ -239,6 +239,7 @@ fn the_simulating_commands_refuse_a_real_rig_naming_the_missing_section() {
     for args in [
         vec!["rig", "--rig", rig_s, "--lockstep", "--samples", "10"],
         vec!["sim", "--rig", rig_s],
+        vec!["sim", "--physics-study", "--rig", rig_s],
         vec![
             "demo",
             "--rig",

@@ -171,7 +171,8 @@ pub struct SimulatorConfig {
 /// Every field has a range ([`RigConfig::validate`], stated on each field); unknown keys in
 /// a TOML file are refused. Beyond the ranges, on a simulated rig the RK4 sub-step
 /// `Ts/substeps` must resolve the fastest dynamics of the chain and the smoothed Coulomb
-/// friction (a bound on `|λ|·Ts/substeps ≤ 2.5`, inside RK4's stability region).
+/// friction, and those the `[physics]` table adds (a bound on `|λ|·Ts/substeps ≤ 2.5`,
+/// inside RK4's stability region; docs/method.md §1).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(try_from = "RigFile", into = "RigFile")]
 pub struct RigConfig {
