@@ -298,10 +298,10 @@ impl PhysicsStudy {
     pub fn misses(&self) -> Vec<(String, Vec<String>)> {
         let n = self.seeds.len();
         let mut out = Vec::new();
-        for (option, l) in std::iter::once(("baseline", &self.baseline)).chain(
+        for (option, l) in std::iter::once((None, &self.baseline)).chain(
             self.options
                 .iter()
-                .flat_map(|o| o.levels.iter().map(move |l| (o.option.as_str(), l))),
+                .flat_map(|o| o.levels.iter().map(move |l| (Some(o.option.as_str()), l))),
         ) {
             let mut missed: Vec<String> = l
                 .figures
@@ -313,7 +313,11 @@ impl PhysicsStudy {
                 missed.push(format!("{} run(s) failed", l.failures.len()));
             }
             if !missed.is_empty() {
-                out.push((format!("{option}: {}", l.level.label), missed));
+                let level = match option {
+                    None => l.level.label.clone(),
+                    Some(option) => format!("{option}: {}", l.level.label),
+                };
+                out.push((level, missed));
             }
         }
         out
