@@ -128,6 +128,12 @@ pub fn run(cmd: IdentifyCmd) -> anyhow::Result<ExitCode> {
                     );
                 }
                 println!("observer used online: {}", t.reason);
+                if let (Some(s), Some(tol)) = (t.current_noise_std, t.command_input_tolerance) {
+                    println!(
+                        "current sensor noise {s:.3e} A RMS on {} (third differences): the observer takes the command where the measured current is within {tol:.3e} A of it (method §7)",
+                        t.tuned_on
+                    );
+                }
             }
             None if cmd.no_tune_noise => {
                 println!("observer noise: defaults (--no-tune-noise)")

@@ -166,13 +166,14 @@ impl PipelineParams {
 pub const FINITE_HORIZON_TIME: f64 = 0.6;
 
 /// The default tolerance of the observer's command input, as a fraction of the current
-/// limit: 0.01 A on `lab` and `sim`, five times their current sensors' 2 mA of noise, so that
+/// limit, where the observer tuning (which sets five times the sensor noise it estimates,
+/// [`crate::tuning::current_noise_std`]) did not run: 0.01 A on `lab` and `sim`, five times
+/// their current sensors' 2 mA of noise, so that
 /// a sample is taken as the command only where the drive visibly follows it. Looser (0.05 of
 /// the limit, 0.1 A) the observer takes the command also while a lagging or delayed drive
 /// has not caught up: on `sim` with a one-sample delay the LQR residual was 10.6 µm against
 /// 1.9 µm at this value, with a 30 Hz current loop 17.4 against 3.7 µm, and 1.40 µm either way
-/// on the ideal drive (docs/method.md §7). A lab with a noisier sensor sets about five times
-/// its noise (`command_input_tolerance`).
+/// on the ideal drive (docs/method.md §7).
 pub const COMMAND_INPUT_TOLERANCE: f64 = 0.005;
 
 /// The PID's model (see [`PipelineParams::rigid_body_loop`]).

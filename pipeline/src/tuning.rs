@@ -119,6 +119,35 @@ pub struct TuningReport {
     pub used: ObserverVariant,
     /// Why (a sentence for the report).
     pub reason: String,
+    /// The current sensor's noise estimated on `tuned_on` ([`current_noise_std`], A RMS).
+    #[serde(default)]
+    pub current_noise_std: Option<f64>,
+    /// The tolerance of the observer's command input set from it:
+    /// `COMMAND_TOLERANCE_SIGMAS·σ̂`, within `(0, current_limit]` (A).
+    #[serde(default)]
+    pub command_input_tolerance: Option<f64>,
+}
+
+/// The command-input tolerance in current-noise standard deviations (docs/method.md §7).
+pub const COMMAND_TOLERANCE_SIGMAS: f64 = 5.0;
+
+/// The white noise on a measured current, from the run itself (docs/method.md §7.1): the
+/// third difference `Δ³i_k = i_k − 3i_{k−1} + 3i_{k−2} − i_{k−3}` of white noise of standard
+/// deviation σ has standard deviation `√20·σ`, while the drive's smooth current (multi-sines
+/// below 20 Hz at 1 kHz) contributes `(2πf·Ts)³` of its amplitude, thousandths of the noise.
+/// Robust to the steps and the odd outlier: `σ̂ = 1.4826·median|Δ³i| / √20`. `None` with
+/// fewer than 100 samples or a non-finite current.
+pub fn current_noise_std(current: &[f64]) -> Option<f64> {
+    if current.len() < 100 || current.iter().any(|c| !c.is_finite()) {
+        return None;
+    }
+    let mut d: Vec<f64> = current
+        .windows(4)
+        .map(|w| (w[3] - 3.0 * w[2] + 3.0 * w[1] - w[0]).abs())
+        .collect();
+    let mid = d.len() / 2;
+    let (_, median, _) = d.select_nth_unstable_by(mid, f64::total_cmp);
+    Some(1.4826 * *median / 20f64.sqrt())
 }
 
 impl TuningReport {
@@ -133,6 +162,11 @@ impl TuningReport {
         p.observer = self.used;
         if let Some(t) = self.get(self.used) {
             p.noise = t.noise;
+        }
+        if p.command_input_tolerance.is_some() {
+            if let Some(t) = self.command_input_tolerance {
+                p.command_input_tolerance = Some(t);
+            }
         }
         p
     }
@@ -375,10 +409,18 @@ pub fn tune_observers(
         run.name,
         scores.join(", ")
     );
+    let current_noise_std = current_noise_std(run.current);
+    // A tolerance inside (0, limit]; the floor only guards a noise-free current (then the
+    // command and the measurement agree exactly, and any positive tolerance will do).
+    let command_input_tolerance = current_noise_std.map(|s| {
+        (COMMAND_TOLERANCE_SIGMAS * s).clamp(1e-9 * params.current_limit, params.current_limit)
+    });
     Ok(TuningReport {
         tuned_on: run.name.to_string(),
         variants,
         used,
         reason,
+        current_noise_std,
+        command_input_tolerance,
     })
 }

@@ -183,3 +183,55 @@ fn arso_exact_predicts_the_rfob_it_is_fed() {
     assert!(default.nis < 2.0, "{}", default.nis);
     assert!(arso.score.reaction_innovation_rms > 0.1);
 }
+
+#[test]
+fn the_current_sensors_noise_is_estimated_from_the_run_and_sets_the_command_tolerance() {
+    // Independent of the rig: white noise of known σ on a 0.35 A multi-sine up to 14 Hz,
+    // with a 0.5 A step in it (what an excitation's current looks like at 1 kHz).
+    use flexlab_pipeline::tuning::{current_noise_std, COMMAND_TOLERANCE_SIGMAS};
+    let mut state = 0x2545_f491_4f6c_dd1du64;
+    let mut normal = || {
+        let mut u = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 + 1e-16
+        };
+        let (u1, u2) = (u(), u());
+        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+    };
+    for sigma in [0.002, 0.01] {
+        let current: Vec<f64> = (0..12_000)
+            .map(|k| {
+                let t = k as f64 * 1e-3;
+                let smooth: f64 = (1..=14)
+                    .map(|f| 0.35 / 14.0 * (2.0 * std::f64::consts::PI * f as f64 * t).sin())
+                    .sum();
+                smooth + if k > 6000 { 0.5 } else { 0.0 } + sigma * normal()
+            })
+            .collect();
+        let est = current_noise_std(&current).unwrap();
+        assert!(
+            (est / sigma - 1.0).abs() < 0.05,
+            "σ {sigma}: estimated {est}"
+        );
+    }
+    assert_eq!(current_noise_std(&[0.0; 50]), None);
+    assert_eq!(current_noise_std(&[f64::NAN; 500]), None);
+    // On the simulated lab rig's excite run (2 mA sensor noise) the tuning finds it and the
+    // tuned parameters carry five times it as the command-input tolerance.
+    let cfg = RigConfig::lab();
+    let (runs, params) = identified(&cfg);
+    let tuning = tune_observers(&params, &tuning_run(&runs[3])).unwrap();
+    let s = tuning.current_noise_std.unwrap();
+    assert!((s / 2e-3 - 1.0).abs() < 0.05, "{s}");
+    let tuned = tuning.apply(&params);
+    assert_eq!(
+        tuned.command_input_tolerance,
+        Some(COMMAND_TOLERANCE_SIGMAS * s)
+    );
+    // A parameter set that asks for the measured current keeps it.
+    let mut measured = params.clone();
+    measured.command_input_tolerance = None;
+    assert_eq!(tuning.apply(&measured).command_input_tolerance, None);
+}
