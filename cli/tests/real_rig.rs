@@ -135,13 +135,17 @@ fn identify_replay_and_compare_run_on_a_real_rigs_sessions() {
         o.contains("note:") && o.contains("encoder records had no `velocity`"),
         "{o}"
     );
+    // The committed parameters are identification alone (docs/method.md §7.1); identify also
+    // tunes, which sets the command-input tolerance from the current noise it estimates
+    // (5σ̂, σ = 2 mA on this rig): checked apart, the rest must agree exactly.
     let body = |t: &str| -> String {
         t.lines()
-            .filter(|l| !l.starts_with('#'))
+            .filter(|l| !l.starts_with('#') && !l.starts_with("command_input_tolerance"))
             .collect::<Vec<_>>()
             .join("\n")
     };
     let got = std::fs::read_to_string(&params).expect("params");
+    assert_tolerance_from_noise(&got);
     let want = std::fs::read_to_string(datasets("params.toml")).expect("committed params");
     assert_eq!(
         body(&got),
@@ -204,13 +208,17 @@ fn a_rig_known_by_its_chain_masses_only_is_identified() {
         "identify: {}",
         text(&out.stderr)
     );
+    // The committed parameters are identification alone (docs/method.md §7.1); identify also
+    // tunes, which sets the command-input tolerance from the current noise it estimates
+    // (5σ̂, σ = 2 mA on this rig): checked apart, the rest must agree exactly.
     let body = |t: &str| -> String {
         t.lines()
-            .filter(|l| !l.starts_with('#'))
+            .filter(|l| !l.starts_with('#') && !l.starts_with("command_input_tolerance"))
             .collect::<Vec<_>>()
             .join("\n")
     };
     let got = std::fs::read_to_string(&params).expect("params");
+    assert_tolerance_from_noise(&got);
     let want = std::fs::read_to_string(datasets("params.toml")).expect("committed params");
     assert_eq!(body(&got), body(&want));
     // Without logged coefficients there is nothing to design from but --params.
@@ -366,4 +374,14 @@ fn control_runs_with_a_real_rig_description() {
     let _ = rig.kill();
     let _ = rig.wait();
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The tuned command-input tolerance: five times the 2 mA current noise, within 5 %.
+fn assert_tolerance_from_noise(params: &str) {
+    let tol: f64 = params
+        .lines()
+        .find_map(|l| l.strip_prefix("command_input_tolerance = "))
+        .and_then(|v| v.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no command_input_tolerance in\n{params}"));
+    assert!((tol / 0.01 - 1.0).abs() < 0.05, "{tol}");
 }
