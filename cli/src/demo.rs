@@ -249,7 +249,7 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
     let tuning = if cmd.no_tune_noise {
         None
     } else {
-        crate::identify::tune(&files, &id.params)?
+        crate::identify::tune(found.excite.as_ref(), &id.params)?
     };
     if let Some(t) = &tuning {
         id.params = t.apply(&id.params);

@@ -14,7 +14,7 @@ use anyhow::Context;
 use clap::Args;
 use flexlab_pipeline::tuning::{tune_observers, TuningReport, TuningRun};
 use flexlab_replay::identify::{identify_sessions, params_toml, SessionIdentifyError};
-use flexlab_replay::session::read_run;
+use flexlab_replay::session::RecordedRun;
 
 #[derive(Debug, Args)]
 pub struct IdentifyCmd {
@@ -37,27 +37,23 @@ pub struct IdentifyCmd {
     no_tune_noise: bool,
 }
 
-/// Tune the observer noise on the `excite` session among `files` (docs/method.md §7.1);
-/// `None` without one.
+/// Tune the observer noise on the `excite` session identification read (docs/method.md
+/// §7.1); `None` without one.
 pub(crate) fn tune(
-    files: &[PathBuf],
+    excite: Option<&RecordedRun>,
     params: &flexlab_pipeline::PipelineParams,
 ) -> anyhow::Result<Option<TuningReport>> {
-    for f in files {
-        let r = read_run(f).with_context(|| format!("reading {}", f.display()))?;
-        if r.experiment.as_deref() != Some("excite") {
-            continue;
-        }
-        let run = TuningRun {
-            name: "excite",
-            ts: r.rig.ts,
-            current: &r.current,
-            position: &r.position,
-            velocity: &r.velocity,
-        };
-        return Ok(Some(tune_observers(params, &run)?));
-    }
-    Ok(None)
+    let Some(r) = excite else {
+        return Ok(None);
+    };
+    let run = TuningRun {
+        name: "excite",
+        ts: r.rig.ts,
+        current: &r.current,
+        position: &r.position,
+        velocity: &r.velocity,
+    };
+    Ok(Some(tune_observers(params, &run)?))
 }
 
 pub fn run(cmd: IdentifyCmd) -> anyhow::Result<ExitCode> {
@@ -80,7 +76,7 @@ pub fn run(cmd: IdentifyCmd) -> anyhow::Result<ExitCode> {
     let tuning = if cmd.no_tune_noise {
         None
     } else {
-        tune(&files, &id.params)?
+        tune(found.excite.as_ref(), &id.params)?
     };
     if let Some(t) = &tuning {
         id.params = t.apply(&id.params);

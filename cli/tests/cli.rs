@@ -3,6 +3,21 @@
 mod common;
 use common::*;
 
+/// `flexlab sim --json --rig RIG`, which must succeed, as JSON.
+fn sim_json(rig: &std::path::Path) -> serde_json::Value {
+    let out = flexlab()
+        .args(["sim", "--json", "--rig"])
+        .arg(rig)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
 #[test]
 fn design_json_has_every_matrix_with_consistent_shapes() {
     let out = flexlab()
@@ -66,17 +81,7 @@ fn a_rig_file_runs_and_bad_files_are_clear_errors() {
     assert!(text.contains("[0.12, 0.15, 0.18, 0.1]"), "{text}");
     let rig = dir.join("four.toml");
     std::fs::write(&rig, &text).unwrap();
-    let out = flexlab()
-        .args(["sim", "--json", "--rig"])
-        .arg(&rig)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = sim_json(&rig);
     assert_eq!(v["n"], 4);
     assert_eq!(v["chain"]["fit"].as_array().unwrap().len(), 4);
 
@@ -124,17 +129,7 @@ fn a_rig_file_with_a_physics_table_runs_prints_back_and_refuses_bad_values() {
         printed.contains("[physics]\ndelay_samples = 1"),
         "{printed}"
     );
-    let out = flexlab()
-        .args(["sim", "--json", "--rig"])
-        .arg(&rig)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = sim_json(&rig);
     assert_eq!(v["n"], 3);
     let bad = dir.join("bad-physics.toml");
     std::fs::write(&bad, format!("{lab}\n[physics]\ndelay_samples = 11\n")).unwrap();

@@ -143,13 +143,6 @@ impl PipelineParams {
         }
     }
 
-    /// The model the rule of [`flexlab_controller::pid_tuning`] tunes the PID on: the
-    /// rigid body `m̂ + Σ m_j` pushed by `k̂f`, seen through the drive's velocity filter, below
-    /// the chain's lowest clamped mode (the antiresonance of the actuator's response).
-    pub fn rigid_body_loop(&self) -> RigidBodyLoop {
-        rigid_body_loop(&self.actuator, &self.chain, self.g_f)
-    }
-
     /// Parameters from the rig's truth (for design checks; experiments use identified ones).
     pub fn from_truth(cfg: &RigConfig) -> Self {
         Self::with_models(cfg, ActuatorParams::from_rig_truth(cfg), cfg.chain.clone())
@@ -168,15 +161,17 @@ pub const FINITE_HORIZON_TIME: f64 = 0.6;
 /// The default tolerance of the observer's command input, as a fraction of the current
 /// limit, where the observer tuning (which sets five times the sensor noise it estimates,
 /// [`crate::tuning::current_noise_std`]) did not run: 0.01 A on `lab` and `sim`, five times
-/// their current sensors' 2 mA of noise, so that
-/// a sample is taken as the command only where the drive visibly follows it. Looser (0.05 of
-/// the limit, 0.1 A) the observer takes the command also while a lagging or delayed drive
-/// has not caught up: on `sim` with a one-sample delay the LQR residual was 10.6 µm against
-/// 1.9 µm at this value, with a 30 Hz current loop 17.4 against 3.7 µm, and 1.40 µm either way
-/// on the ideal drive (docs/method.md §7).
+/// their current sensors' 2 mA of noise, so that a sample is taken as the command only where
+/// the drive visibly follows it. Looser (0.05 of the limit, 0.1 A) the observer takes the
+/// command also while a lagging or delayed drive has not caught up: on `sim` with a
+/// one-sample delay the LQR residual was 10.6 µm against 1.9 µm at this value, with a 30 Hz
+/// current loop 17.4 against 3.7 µm, and 1.40 µm either way on the ideal drive
+/// (docs/method.md §7).
 pub const COMMAND_INPUT_TOLERANCE: f64 = 0.005;
 
-/// The PID's model (see [`PipelineParams::rigid_body_loop`]).
+/// The model the rule of [`flexlab_controller::pid_tuning`] tunes the PID on: the rigid
+/// body `m̂ + Σ m_j` pushed by `k̂f`, seen through the drive's velocity filter, below the
+/// chain's lowest clamped mode (the antiresonance of the actuator's response).
 fn rigid_body_loop(actuator: &ActuatorParams, chain: &ChainParams, g_f: f64) -> RigidBodyLoop {
     let model = ChainModel::new(actuator.mass, actuator.kf, chain.clone());
     let first_mode = model

@@ -480,10 +480,11 @@ pub fn run_sim(cfg: &RigConfig) -> Result<SimReport, SimError> {
     let (_, pid) = regulate(cfg, &design, LawKind::Pid, "pid")?;
     // The hand-set gains the baseline had before it was tuned on the model, as a second
     // baseline (docs/method.md §8).
-    let mut untuned = design.params.clone();
-    untuned.pid = untuned_pid(cfg);
-    untuned.pid_feedforward = false;
-    let (_, pid_untuned) = regulate(cfg, &Design::new(untuned)?, LawKind::Pid, "pid-untuned")?;
+    // The PID's gains touch neither the LQR nor the observer: the same design, other gains.
+    let mut untuned = design.clone();
+    untuned.params.pid = untuned_pid(cfg);
+    untuned.params.pid_feedforward = false;
+    let (_, pid_untuned) = regulate(cfg, &untuned, LawKind::Pid, "pid-untuned")?;
     // Vibration against vibration: each about its own mean (the offsets are reported
     // apart, docs/method.md §9).
     let ratio = pid.vibration_rms / lqr.vibration_rms.max(f64::MIN_POSITIVE);

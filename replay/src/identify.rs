@@ -7,7 +7,7 @@ use std::path::Path;
 
 use flexlab_pipeline::identify::{identify, Identification, IdentifyError, RunKind, RunRecord};
 
-use crate::session::{read_run, ReplayError};
+use crate::session::{read_run, RecordedRun, ReplayError};
 
 /// Errors of identifying from files.
 #[derive(Debug, thiserror::Error)]
@@ -43,6 +43,9 @@ pub struct SessionIdentification {
     pub identification: Identification,
     /// Files that are not identification experiments (skipped), with their experiment.
     pub skipped: Vec<(String, String)>,
+    /// The `excite` run identification used (the observer tuning's run, docs/method.md
+    /// §7.1), as read: callers tune on it without reading the file again.
+    pub excite: Option<RecordedRun>,
 }
 
 /// Identify actuator and chain from the identification runs among `files`. The nominal
@@ -79,7 +82,13 @@ pub fn identify_sessions<P: AsRef<Path>>(
             velocity: &r.velocity,
         })
         .collect();
-    match identify(&nominal, &records) {
+    let result = identify(&nominal, &records);
+    drop(records);
+    let excite = runs
+        .into_iter()
+        .find(|(kind, _, _)| *kind == RunKind::Excite)
+        .map(|(_, _, r)| r);
+    match result {
         Ok(mut identification) => {
             // What the reading adapted (foreign channels skipped, velocities derived) comes
             // first among the notes.
@@ -88,6 +97,7 @@ pub fn identify_sessions<P: AsRef<Path>>(
             Ok(SessionIdentification {
                 identification,
                 skipped,
+                excite,
             })
         }
         Err(IdentifyError::Undetermined(why)) => Err(SessionIdentifyError::Undetermined(why)),

@@ -5,22 +5,10 @@ use super::*;
 use flexlab_model::{expm, riccati::discrete_eigenvalues};
 use nalgebra::{DMatrix, DVector};
 
-fn sim(cfg: &mut RigConfig) -> &mut SimulatorConfig {
-    cfg.simulator.as_mut().expect("a simulated rig")
-}
+use crate::tests::{ideal, sim};
 
 fn physics(cfg: &mut RigConfig) -> &mut PhysicsConfig {
     sim(cfg).physics.get_or_insert_with(PhysicsConfig::default)
-}
-
-/// No friction, cogging or noise.
-fn ideal(mut cfg: RigConfig) -> RigConfig {
-    let s = sim(&mut cfg);
-    s.truth.coulomb = 0.0;
-    s.truth.viscous = 0.0;
-    s.truth.ripple_amplitude = 0.0;
-    s.current_noise_rms = 0.0;
-    cfg
 }
 
 /// FNV-1a over the bits of every frame and true state of a 3000-sample run of the `lab`

@@ -2,11 +2,13 @@ use super::*;
 use flexlab_model::{ChainModel, RigConfig};
 use nalgebra::{DMatrix, DVector};
 
-fn sim(cfg: &mut RigConfig) -> &mut SimulatorConfig {
+/// The simulator section of a simulated rig's configuration.
+pub(crate) fn sim(cfg: &mut RigConfig) -> &mut SimulatorConfig {
     cfg.simulator.as_mut().expect("a simulated rig")
 }
 
-fn ideal(mut cfg: RigConfig) -> RigConfig {
+/// No friction, cogging or noise.
+pub(crate) fn ideal(mut cfg: RigConfig) -> RigConfig {
     let s = sim(&mut cfg);
     s.truth.coulomb = 0.0;
     s.truth.viscous = 0.0;
