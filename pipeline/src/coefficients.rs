@@ -11,6 +11,7 @@ use flexlab_estimators::{ActuatorParams, DisturbanceObserver, ReactionForceObser
 use serde::{Deserialize, Serialize};
 
 use crate::design::{DesignError, PipelineParams};
+use crate::disturbance::ActuatorDisturbance;
 use crate::online::{ControlLaw, Pipeline};
 
 /// The control law's coefficients.
@@ -86,6 +87,10 @@ pub struct PipelineCoefficients {
     /// (`None`: the observer gets the reported RFOB's force, as in logs before it existed).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub exact_rfob: Option<ReactionForceObserver>,
+    /// The unmodelled-actuator-force estimate the state feedback compensates, its state
+    /// included (`None`: not compensated, as in logs before it existed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub disturbance: Option<ActuatorDisturbance>,
 }
 
 impl Pipeline {
@@ -131,6 +136,7 @@ impl Pipeline {
         p.command_input = c.command_input;
         p.out.command.current = c.last_command;
         p.exact_rfob = c.exact_rfob;
+        p.disturbance = c.disturbance;
         Ok(p)
     }
 
@@ -172,6 +178,7 @@ impl Pipeline {
             command_input: self.command_input,
             last_command: self.out.command.current,
             exact_rfob: self.exact_rfob,
+            disturbance: self.disturbance,
         }
     }
 }

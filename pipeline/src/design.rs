@@ -14,6 +14,7 @@ use flexlab_model::{ChainModel, ChainParams, LinalgError, RigConfig};
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
+use crate::disturbance::ActuatorDisturbance;
 use crate::online::{ControlLaw, Pipeline};
 
 /// Errors designing a pipeline.
@@ -94,6 +95,11 @@ pub struct PipelineParams {
     /// docs/method.md §7); absent: the measured current (files written before it existed).
     #[serde(default)]
     pub command_input_tolerance: Option<f64>,
+    /// Corner `g_d` (rad/s) of the unmodelled-actuator-force estimate the state-feedback law
+    /// compensates ([`crate::disturbance`], docs/method.md §8); absent: not compensated
+    /// (files written before it existed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub disturbance_bandwidth: Option<f64>,
 }
 
 impl PipelineParams {
@@ -117,12 +123,16 @@ impl PipelineParams {
             horizon_time: Some(FINITE_HORIZON_TIME),
             horizon: None,
             observer: ObserverVariant::Encoder,
-            noise: ObserverNoise::for_rig(cfg),
+            noise: ObserverNoise {
+                actuator_force_std: actuator_force_budget(&actuator),
+                ..ObserverNoise::for_rig(cfg)
+            },
             compensate: true,
             pid: tuned_pid(&actuator, &chain, cfg.g_f)
                 .map_or_else(|_| untuned_pid(cfg), |t| t.gains),
             pid_feedforward: true,
             command_input_tolerance: Some(COMMAND_INPUT_TOLERANCE * cfg.current_limit),
+            disturbance_bandwidth: Some(DISTURBANCE_BANDWIDTH),
             actuator,
             chain,
         }
@@ -168,6 +178,31 @@ pub const FINITE_HORIZON_TIME: f64 = 0.6;
 /// current loop 17.4 against 3.7 µm, and 1.40 µm either way on the ideal drive
 /// (docs/method.md §7).
 pub const COMMAND_INPUT_TOLERANCE: f64 = 0.005;
+
+/// The state observer's force noise on the mover per newton of identified Coulomb friction
+/// (docs/method.md §7.1): the default budget (20 mN) is this fraction of `lab`'s 50 mN.
+pub const ACTUATOR_FORCE_PER_COULOMB: f64 = 0.4;
+
+/// The state observer's force noise on the mover, `σ_A = max(σ_A,default,
+/// 0.4·F̂_c)` (docs/method.md §7.1): at standstill the Coulomb force can be anything in
+/// `[−F_c, F_c]` and the smoothed sign is only a guess there, so the mover's unmodelled
+/// force grows with the friction identification found; never below the default budget.
+pub fn actuator_force_budget(actuator: &ActuatorParams) -> f64 {
+    let scaled = ACTUATOR_FORCE_PER_COULOMB * actuator.coulomb;
+    let floor = ObserverNoise::default().actuator_force_std;
+    // `max` of a NaN (refused by the range check later) keeps the floor.
+    floor.max(scaled)
+}
+
+/// Default corner of the unmodelled-actuator-force estimate (rad/s): a time constant of
+/// 1 s, an order below the LQR's closed-loop bandwidth and the chain's lowest mode
+/// (docs/method.md §8).
+pub const DISTURBANCE_BANDWIDTH: f64 = 1.0;
+
+/// Bound on the compensated unmodelled force, as a fraction of the force at the current
+/// limit (`d_max = 0.25·k̂f·i_max`): what a wrong chain model or a blocked mover can wind
+/// the estimate up to.
+pub const DISTURBANCE_BOUND: f64 = 0.25;
 
 /// The model the rule of [`flexlab_controller::pid_tuning`] tunes the PID on: the rigid
 /// body `m̂ + Σ m_j` pushed by `k̂f`, seen through the drive's velocity filter, below the
@@ -303,6 +338,25 @@ impl Design {
         );
         pipe.set_params(p.clone());
         pipe.set_command_input(p.command_input_tolerance);
+        if let Some(g) = p.disturbance_bandwidth {
+            pipe.set_disturbance(Some(
+                ActuatorDisturbance::for_chain(
+                    &p.chain,
+                    p.g_f,
+                    p.g_reac,
+                    g,
+                    DISTURBANCE_BOUND * p.actuator.kf * p.current_limit,
+                    p.ts,
+                )
+                .with_own_rfob(ReactionForceObserver::consistent(
+                    p.actuator,
+                    p.g_reac,
+                    p.g_f,
+                    p.ts,
+                    p.compensate,
+                )),
+            ));
+        }
         if p.observer == ObserverVariant::ArsoExact {
             // The RFOB form arso-exact's output model is written for (docs/method.md §7).
             pipe.set_exact_rfob(Some(ReactionForceObserver::new(

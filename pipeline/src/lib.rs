@@ -8,6 +8,7 @@ pub mod chain;
 pub mod coefficients;
 pub mod control;
 pub mod design;
+pub mod disturbance;
 pub mod experiment;
 pub mod identify;
 pub mod metrics;

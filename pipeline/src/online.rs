@@ -11,6 +11,7 @@ use flexlab_model::ActuatorSample;
 use serde::{Deserialize, Serialize};
 
 use crate::design::PipelineParams;
+use crate::disturbance::ActuatorDisturbance;
 use crate::experiment::Driver;
 
 /// The control law at the end of the pipeline.
@@ -61,6 +62,9 @@ pub struct Pipeline {
     /// For `arso-exact`: the paper-form RFOB whose output its model describes (`None`: the
     /// observer gets the reported RFOB's force, as logs written before it did).
     pub(crate) exact_rfob: Option<ReactionForceObserver>,
+    /// The unmodelled actuator force, estimated and compensated with the law
+    /// ([`crate::disturbance`]); `None`: not compensated.
+    pub(crate) disturbance: Option<ActuatorDisturbance>,
 }
 
 impl Pipeline {
@@ -91,7 +95,13 @@ impl Pipeline {
             input_fallbacks: 0,
             out: PipelineOutput::default(),
             exact_rfob: None,
+            disturbance: None,
         }
+    }
+
+    /// Estimate and compensate the unmodelled actuator force ([`crate::disturbance`]), or not.
+    pub fn set_disturbance(&mut self, d: Option<ActuatorDisturbance>) {
+        self.disturbance = d;
     }
 
     /// Drive the state observer with the law's own command instead of the measured current
@@ -155,11 +165,24 @@ impl Pipeline {
     /// (`Off`) the command is not this pipeline's, and the measurement is used.
     #[inline]
     pub fn step(&mut self, s: &ActuatorSample) -> PipelineOutput {
-        let (disturbance, reaction_force, input) = self.filters(s);
+        let (disturbance, reaction_force, mut input) = self.filters(s);
+        // The unmodelled actuator force (from the previous estimate) joins the known ones:
+        // the observer adds it to its input, the state feedback cancels it.
+        if let (Some(d), ControlLaw::StateFeedback(_), true) =
+            (self.disturbance.as_mut(), &self.law, self.compensate)
+        {
+            input.compensation_force += d.step_inputs(
+                input.current,
+                s.position,
+                s.velocity,
+                reaction_force,
+                self.observer.estimate(),
+            );
+        }
         let compensation_force = input.compensation_force;
         let est = self.observer.step(&input);
-        // Cancel the identified cogging and friction (last interval's value), so a static
-        // force does not leave a set-point offset.
+        // Cancel the identified cogging and friction (last interval's value) and the
+        // estimated unmodelled force, so a static force does not leave a set-point offset.
         let feedforward = |fb: Command, limit: f64| {
             let c = Command::saturate(fb.current - compensation_force / self.actuator.kf, limit);
             Command {

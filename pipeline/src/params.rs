@@ -32,6 +32,7 @@
 //! | `pid.kp`, `pid.ki`, `pid.kd` | `[0, 1e9]` |
 //! | `pid.setpoint_weight` | `[0, 1]` (1 when absent) |
 //! | `command_input_tolerance` | `(0, current_limit]` A, or absent (measured current) |
+//! | `disturbance_bandwidth` | `(0, g_reac]` rad/s, or absent (not compensated) |
 
 use flexlab_controller::TerminalWeight;
 use flexlab_estimators::state_observer::ObserverVariant;
@@ -191,6 +192,14 @@ impl PipelineParams {
                 Range::above(0.0, self.current_limit.max(f64::MIN_POSITIVE), "A"),
             );
         }
+        if let Some(g) = self.disturbance_bandwidth {
+            // Below the RFOB it is estimated from: faster, it would follow the RFOB's noise.
+            c.real(
+                "disturbance_bandwidth",
+                g,
+                Range::above(0.0, self.g_reac.max(f64::MIN_POSITIVE), "rad/s"),
+            );
+        }
     }
 
     /// Check that these parameters are for `cfg`'s rig (named `rig` in errors, e.g.
@@ -320,6 +329,19 @@ mod tests {
                 "horizon_time = 0 is outside (0, 100] s",
             ),
             (None, "horizon_time", "1e9", "horizon_time = 1e9"),
+            (
+                None,
+                "disturbance_bandwidth",
+                "0.0",
+                "disturbance_bandwidth = 0 is outside (0, ",
+            ),
+            // Above the RFOB's corner (50 rad/s) it is estimated from.
+            (
+                None,
+                "disturbance_bandwidth",
+                "60.0",
+                "disturbance_bandwidth = 60",
+            ),
             (None, "horizon_time", "nan", "horizon_time = NaN"),
             (Some("actuator"), "mass", "-0.2", "actuator.mass = -0.2"),
             (Some("actuator"), "kf", "nan", "actuator.kf = NaN"),

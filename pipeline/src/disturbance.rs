@@ -1,0 +1,187 @@
+//! Compensation of the actuator force no model explains (docs/method.md §8,
+//! "Disturbance compensation").
+//!
+//! The reaction-force observer measures every force on the mover that `k̂f·i`, `m̂·a` and
+//! the identified friction and cogging do not explain; the state observer's chain model
+//! says which part of it the first link pushes back with, `C_f·ŝ = k0·(x̂0 − x̂1) +
+//! b0·(v̂0 − v̂1)`. Passed through the RFOB's own low-pass (so the two are compared as the
+//! RFOB computes its estimate), their difference is the force on the mover that nothing
+//! models, with its sign reversed:
+//!
+//! ```text
+//! φ_k = a·φ_{k−1} + (1 − a)·C_f·ŝ_{k−1}           a   = e^{−g_reac·Ts}
+//! d̂_k = a_d·d̂_{k−1} + (1 − a_d)·(φ_k − f̂_reac,k)   a_d = e^{−g_d·Ts},  |d̂| ≤ d_max
+//! ```
+//!
+//! `d̂` joins the identified friction and cogging as a known force: the law cancels it and
+//! the state observer adds it to its input, so a static force error (a friction or cogging
+//! law that is not the rig's) leaves no set-point offset. `g_d` is well below the LQR's
+//! bandwidth and the chain's modes, so what `d̂` removes is the slow part of the error; the
+//! bound `d_max` keeps a wrong chain model or a blocked mover from winding it up.
+
+use flexlab_estimators::ReactionForceObserver;
+use serde::{Deserialize, Serialize};
+
+/// Estimate of the unmodelled actuator force (module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ActuatorDisturbance {
+    /// Its own reaction-force observer, fed the state observer's input current (the law's
+    /// command, without the current sensor's noise, docs/method.md §7); `None`: the
+    /// pipeline's RFOB output is given to [`ActuatorDisturbance::step`].
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    rfob: Option<ReactionForceObserver>,
+    /// First link stiffness `k0` (N/m) and damping `b0` (N·s/m) of the chain model.
+    k0: f64,
+    b0: f64,
+    /// Drive velocity filter pole `a_f` and RFOB pole `a`.
+    a_drive: f64,
+    a_reac: f64,
+    /// The drive-filtered modelled force.
+    path: f64,
+    /// Estimator pole `a_d`.
+    a_slow: f64,
+    /// Bound `d_max` on `|d̂|` (N).
+    bound: f64,
+    /// `φ`.
+    phi: f64,
+    /// `d̂` (N): the unmodelled force on the mover, positive along `x`.
+    estimate: f64,
+}
+
+impl ActuatorDisturbance {
+    /// An estimator for a chain whose first link is `(k0, b0)`, behind an RFOB with corner
+    /// `g_reac`, with its own corner `g_d` (rad/s) and bound `d_max` (N), at period `ts`.
+    pub fn new(k0: f64, b0: f64, g_f: f64, g_reac: f64, g_d: f64, d_max: f64, ts: f64) -> Self {
+        Self {
+            rfob: None,
+            k0,
+            b0,
+            a_drive: (-g_f * ts).exp(),
+            path: 0.0,
+            a_reac: (-g_reac * ts).exp(),
+            a_slow: (-g_d * ts).exp(),
+            bound: d_max,
+            phi: 0.0,
+            estimate: 0.0,
+        }
+    }
+
+    /// [`ActuatorDisturbance::new`] for the first link of `chain` (a chain without links:
+    /// no modelled reaction, `k0 = b0 = 0`).
+    pub fn for_chain(
+        chain: &flexlab_model::ChainParams,
+        g_f: f64,
+        g_reac: f64,
+        g_d: f64,
+        d_max: f64,
+        ts: f64,
+    ) -> Self {
+        let k0 = chain.stiffness.first().copied().unwrap_or(0.0);
+        let b0 = chain.damping.first().copied().unwrap_or(0.0);
+        Self::new(k0, b0, g_f, g_reac, g_d, d_max, ts)
+    }
+
+    /// Estimate from an RFOB of its own (a copy of `rfob` at rest) fed the observer's input
+    /// current, instead of the pipeline's RFOB on the measured current.
+    pub fn with_own_rfob(mut self, rfob: ReactionForceObserver) -> Self {
+        self.rfob = Some(rfob);
+        self
+    }
+
+    /// One sample with its own RFOB ([`ActuatorDisturbance::with_own_rfob`]): the input
+    /// current, encoder position and drive velocity of sample `k` and the chain state estimate
+    /// of `k − 1`; without one, `fallback` (the pipeline's `f̂_reac,k`) is the RFOB estimate.
+    #[inline]
+    pub fn step_inputs(
+        &mut self,
+        current: f64,
+        position: f64,
+        velocity: f64,
+        fallback: f64,
+        state: &[f64],
+    ) -> f64 {
+        let reaction = match self.rfob.as_mut() {
+            Some(r) => r.step(current, position, velocity),
+            None => fallback,
+        };
+        self.step(reaction, state)
+    }
+
+    /// One sample: the RFOB's estimate at `k` and the chain state estimate of `k − 1`
+    /// (`[x0..xn, v0..vn]`); returns `d̂_k`, the force to add to the known ones.
+    #[inline]
+    pub fn step(&mut self, reaction_force: f64, state: &[f64]) -> f64 {
+        let p = state.len() / 2;
+        let modelled = if p >= 2 {
+            self.k0 * (state[0] - state[1]) + self.b0 * (state[p] - state[p + 1])
+        } else {
+            0.0
+        };
+        self.path = self.a_drive * self.path + (1.0 - self.a_drive) * modelled;
+        self.phi = self.a_reac * self.phi + (1.0 - self.a_reac) * self.path;
+        let r = self.phi - reaction_force;
+        let d = self.a_slow * self.estimate + (1.0 - self.a_slow) * r;
+        // A NaN input leaves the last estimate (the session's plausibility checks see it).
+        if d.is_finite() {
+            self.estimate = d.clamp(-self.bound, self.bound);
+        }
+        self.estimate
+    }
+
+    /// The last estimate `d̂` (N).
+    pub fn estimate(&self) -> f64 {
+        self.estimate
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TS: f64 = 1e-3;
+
+    /// An RFOB that reports `F − e` against a first link loaded with `F`: `d̂` → `e`. With
+    /// the link unloaded (`φ = 0` throughout) the estimate is exactly the first-order
+    /// response `e·(1 − a_d^k)`.
+    #[test]
+    fn a_constant_unmodelled_force_is_recovered_at_the_estimators_rate() {
+        let (k0, b0, g_d, e) = (250.0, 0.2, 1.0, 0.012);
+        let mut unloaded = ActuatorDisturbance::new(k0, b0, 20.0, 50.0, g_d, 1.0, TS);
+        let a_d = (-g_d * TS).exp();
+        for k in 1..=1000 {
+            let out = unloaded.step(-e, &[0.0; 4]);
+            let expected = e * (1.0 - a_d.powi(k));
+            assert!((out - expected).abs() < 1e-12, "k={k}: {out} vs {expected}");
+        }
+        let force = 0.3;
+        // x0 − x1 such that k0·(x0 − x1) = F; velocities 0.
+        let state = [force / k0, 0.0, 0.0, 0.0];
+        let mut loaded = ActuatorDisturbance::new(k0, b0, 20.0, 50.0, g_d, 1.0, TS);
+        for _ in 0..15_000 {
+            loaded.step(force - e, &state);
+        }
+        assert!(
+            (loaded.estimate() - e).abs() < 1e-4 * e,
+            "{} vs {e}",
+            loaded.estimate()
+        );
+    }
+
+    #[test]
+    fn the_estimate_is_bounded_and_ignores_a_non_finite_input() {
+        let mut d = ActuatorDisturbance::new(250.0, 0.2, 20.0, 50.0, 5.0, 0.1, TS);
+        let state = [0.0; 4];
+        for _ in 0..20_000 {
+            d.step(-10.0, &state);
+        }
+        assert_eq!(d.estimate(), 0.1, "clamped at d_max");
+        let before = d.estimate();
+        assert_eq!(d.step(f64::NAN, &state), before);
+        // A chain with no links has no modelled reaction.
+        let mut none = ActuatorDisturbance::new(0.0, 0.0, 20.0, 50.0, 5.0, 1.0, TS);
+        for _ in 0..20_000 {
+            none.step(-0.05, &[0.0, 0.0]);
+        }
+        assert!((none.estimate() - 0.05).abs() < 1e-9);
+    }
+}
