@@ -405,6 +405,7 @@ pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
             "peak_command": report.peak_command,
             "saturated": report.saturated,
             "target_changes": report.target_changes,
+            "input_fallbacks": report.input_fallbacks,
             "safe_command": report.safe_command.map(|(k, c)| serde_json::json!({"index": k, "current": c})),
             "record": args.record.as_ref().map(|p| p.display().to_string()),
         });
@@ -436,6 +437,14 @@ pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
             r.non_finite,
             r.conflicting,
             r.duplicate
+        );
+    }
+    if report.input_fallbacks > 0 {
+        eprintln!(
+            "warning: on {} of {} samples the measured current differed from the command by \
+             more than the tolerance: the observer took the measurement there (a drive limiting \
+             below the law, or a lost command; docs/method.md §7)",
+            report.input_fallbacks, report.steps
         );
     }
     if code != 0 {

@@ -122,6 +122,8 @@ pub struct Verified {
     pub frames: u64,
     pub verified_samples: u64,
     pub first_difference: Option<String>,
+    /// Samples where the observer took the measured current instead of the command.
+    pub input_fallbacks: u64,
 }
 
 impl Verified {
@@ -131,6 +133,7 @@ impl Verified {
             frames: r.summary.frames,
             verified_samples: r.summary.verified_samples,
             first_difference: r.summary.first_difference.as_ref().map(|d| d.to_string()),
+            input_fallbacks: r.summary.input_fallbacks,
         }
     }
 }
@@ -1067,6 +1070,7 @@ fn verified_table(d: &DemoReport, experiments: &[&str]) -> Table {
             "frames",
             "verified bit for bit",
             "first difference",
+            "observer input: measured, not commanded",
         ]),
         d.verified
             .iter()
@@ -1077,6 +1081,7 @@ fn verified_table(d: &DemoReport, experiments: &[&str]) -> Table {
                     v.frames.to_string(),
                     v.verified_samples.to_string(),
                     v.first_difference.clone().unwrap_or_else(|| "none".into()),
+                    v.input_fallbacks.to_string(),
                 ]
             })
             .collect(),

@@ -294,6 +294,8 @@ pub struct ReplayEngine {
     /// every frame, so it is current when one comes), and how many frames used it.
     velocity: Option<VelocityEstimate>,
     velocity_derived: u64,
+    /// Input fallbacks of the pipelines of earlier segments (each segment starts a new one).
+    earlier_fallbacks: u64,
     reference: ChainReference,
     force: ForceAccumulator,
 }
@@ -343,6 +345,7 @@ impl ReplayEngine {
             judge_chain: true,
             velocity: None,
             velocity_derived: 0,
+            earlier_fallbacks: 0,
         })
     }
 
@@ -413,6 +416,9 @@ impl ReplayEngine {
         if !contiguous {
             if self.last_index.is_some() {
                 // A gap, a restart (or the first frame after one): restart, never bridge.
+                self.earlier_fallbacks = self
+                    .earlier_fallbacks
+                    .saturating_add(self.pipeline.input_fallbacks());
                 self.pipeline = Pipeline::from_coefficients(&self.coefficients)?;
             }
             if (self.last_index.is_some() && !self.new_run) || frame.index != 0 {
@@ -609,6 +615,9 @@ impl ReplayEngine {
                 }
             }),
             velocity_derived: self.velocity_derived,
+            input_fallbacks: self
+                .earlier_fallbacks
+                .saturating_add(self.pipeline.input_fallbacks()),
             masses: self
                 .masses
                 .iter()
@@ -725,6 +734,10 @@ pub struct ReplaySummary {
     /// encoder position with the drive's estimate (docs/method.md §2).
     #[serde(default)]
     pub velocity_derived: u64,
+    /// Samples where the measured current differed from the logged command by more than the
+    /// pipeline's tolerance, so the state observer took the measurement (docs/method.md §7).
+    #[serde(default)]
+    pub input_fallbacks: u64,
     /// Errors per chain mass.
     pub masses: Vec<MassSummary>,
     /// The reaction-force estimate against its reference, when the first link is known

@@ -432,6 +432,7 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
             verified_samples: 0,
             first_difference: None,
             velocity_derived: 0,
+            input_fallbacks: 0,
             masses: Vec::new(),
             reaction_force: None,
         },
@@ -649,6 +650,14 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
     report.summary = eng.summary(step);
     if let (n @ 1.., Some((g_f, ts))) = (report.summary.velocity_derived, corner) {
         report.warnings.push(velocity_note(&file, n, g_f, ts));
+    }
+    if report.summary.input_fallbacks > 0 {
+        report.warnings.push(format!(
+            "{file}: on {} of {} samples the measured current differed from the command by \
+             more than the pipeline's tolerance; the observer took the measurement there (a \
+             drive limiting below the law, or a lost command; docs/method.md §7)",
+            report.summary.input_fallbacks, report.summary.frames
+        ));
     }
     Ok(report)
 }

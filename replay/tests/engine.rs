@@ -93,3 +93,66 @@ fn a_gap_restarts_the_pipeline_instead_of_bridging() {
         .expect("restart must differ from the online run");
     assert_eq!(d.index, 750);
 }
+
+/// Samples where the drive did not follow the command (the measured current differs by more
+/// than the pipeline's tolerance) are counted by the replay as online, and the count
+/// survives a gap, after which the pipeline is rebuilt.
+#[test]
+fn input_fallbacks_are_counted_as_online_across_a_gap() {
+    let cfg = RigConfig::lab();
+    let design = Design::new(PipelineParams::from_truth(&cfg)).unwrap();
+    let tolerance = design.params.command_input_tolerance.expect("default on");
+    let mut pipe = design.pipeline(LawKind::Lqr, cfg.target).unwrap();
+    let coefficients = pipe.coefficients();
+    let mut rig = Rig::new(&cfg, RigOptions::default()).unwrap();
+    let mut frames = Vec::new();
+    for k in 0..1500u64 {
+        let mut s = rig.frame().actuator;
+        // A drive that limits below the law for 10 samples.
+        if (300..310).contains(&k) {
+            s.current += 10.0 * tolerance;
+        }
+        let out = pipe.step(&s);
+        frames.push(Frame {
+            index: s.index,
+            time_ns: s.time_ns,
+            current: s.current,
+            position: s.position,
+            velocity: s.velocity,
+            aux: None,
+            command: Some((out.command.current, out.command.saturated)),
+            estimate: None,
+        });
+        rig.step(out.command.current);
+    }
+    assert_eq!(pipe.input_fallbacks(), 10);
+    let mut engine = ReplayEngine::new(coefficients.clone(), 0.5).unwrap();
+    for f in &frames {
+        engine.step(f).unwrap();
+    }
+    assert_eq!(engine.summary(cfg.target).input_fallbacks, 10);
+    // The same log with samples 600..700 lost: the fallbacks before the gap still count.
+    let mut engine = ReplayEngine::new(coefficients, 0.5).unwrap();
+    for f in frames.iter().filter(|f| !(600..700).contains(&f.index)) {
+        engine.step(f).unwrap();
+    }
+    let s = engine.summary(cfg.target);
+    assert_eq!(s.segments, 2);
+    // The second segment alone, from a fresh engine (the same rebuild and restart).
+    let mut after = ReplayEngine::new(
+        design
+            .pipeline(LawKind::Lqr, cfg.target)
+            .unwrap()
+            .coefficients(),
+        0.5,
+    )
+    .unwrap();
+    for f in frames.iter().filter(|f| f.index >= 700) {
+        after.step(f).unwrap();
+    }
+    assert_eq!(
+        s.input_fallbacks,
+        10 + after.summary(cfg.target).input_fallbacks,
+        "the first segment's 10 are kept"
+    );
+}

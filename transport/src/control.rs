@@ -261,6 +261,10 @@ pub struct ControlReport {
     pub target_changes: u64,
     /// The zero command published at the stop: `(index, current)`.
     pub safe_command: Option<(u64, f64)>,
+    /// Samples where the measured current differed from the law's command by more than the
+    /// pipeline's tolerance, so the state observer took the measurement instead of the
+    /// command (docs/method.md §7): a drive limiting below the law, or a lost command.
+    pub input_fallbacks: u64,
 }
 
 struct Received {
@@ -537,6 +541,7 @@ impl<S: ControlSink + ?Sized> Loop<'_, '_, S> {
         let during = self.session.as_ref().map(|s| {
             self.report.steps = s.steps();
             self.report.dropped = s.dropped();
+            self.report.input_fallbacks = s.pipeline().input_fallbacks();
             s.rejected()
         });
         self.report.rejected = self.before_start.plus(during.unwrap_or_default());
@@ -641,6 +646,7 @@ where
             saturated: 0,
             target_changes: 0,
             safe_command: None,
+            input_fallbacks: 0,
         },
         before_start: Rejected::default(),
     };
