@@ -205,7 +205,7 @@ impl Experiment {
                     amplitude: 0.02,
                     frequency: 0.25,
                 },
-                multisine: Some(Multisine::new(2.0, 20.0, 19, 0.6 * scale, 1.0)),
+                multisine: Some(Multisine::new(2.0, 20.0, 19, 1.0 * scale, 1.0)),
                 ts,
             },
             Self::RigidMove => PdExcitation {
