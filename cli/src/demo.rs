@@ -26,12 +26,13 @@ use clap::Args;
 use flexlab_datasets::{identification_experiments, validation_experiments, CLOSED_LOOP};
 use flexlab_estimators::state_observer::ObserverVariant;
 use flexlab_model::RigConfig;
+use flexlab_pipeline::design::untuned_pid;
 use flexlab_pipeline::PipelineParams;
 use flexlab_recorder::SessionInfo;
 use flexlab_replay::compare::{control_checks, session_metrics, Check};
 use flexlab_replay::identify::{identify_sessions, params_toml};
 use flexlab_replay::session::{ReplayOptions, ReplayReport};
-use flexlab_transport::experiment::{run_experiment, ExperimentPlan, ExperimentReport};
+use flexlab_transport::experiment::{run_experiment, ClosedLoop, ExperimentPlan, ExperimentReport};
 use flexlab_transport::net::{free_loopback_port, loopback_endpoint};
 use flexlab_transport::{run_rig_node, Pace, RigNodeOptions, Role, ZenohOptions};
 
@@ -65,6 +66,9 @@ pub struct DemoCmd {
 
 /// Seconds after each start before the estimates are judged.
 const CONVERGENCE: f64 = 1.0;
+
+/// The session of the untuned PID baseline (the hand-set gains, no feedforward).
+pub const PID_UNTUNED: &str = "pid-untuned";
 
 struct Progress {
     bar: indicatif::ProgressBar,
@@ -397,6 +401,22 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
             ))
         })
         .collect::<anyhow::Result<Vec<_>>>()?;
+    // The second baseline: the PID's hand-set gains from before it was tuned on the model,
+    // without feedforward (docs/method.md §8), in the table beside the tuned one.
+    let mut plans = plans;
+    let mut untuned = params.clone();
+    untuned.pid = untuned_pid(&cfg);
+    untuned.pid_feedforward = false;
+    let mut untuned_plan = ExperimentPlan::closed_loop(
+        ClosedLoop::Pid,
+        untuned,
+        "params, PID gains hand-set (untuned)",
+        ClosedLoop::Pid.default_schedule(cfg.target),
+        cfg.ts,
+        None,
+    )?;
+    untuned_plan.name = PID_UNTUNED.to_string();
+    plans.push((PID_UNTUNED.to_string(), untuned_plan));
     let control_runs = run_over_zenoh(&cfg, &rig_session, &client, plans, &sessions)?;
     for (stem, path, r) in &control_runs {
         experiments.push(ExperimentRun::new(stem, path, &out, r));
@@ -431,7 +451,7 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
 
     // 6. Compare LQR and PID on the ground truth.
     progress.step("judging LQR and PID on the auxiliary encoders");
-    let control: Vec<_> = ["regulate", "pid", "track"]
+    let control: Vec<_> = ["regulate", "pid", "track", PID_UNTUNED]
         .iter()
         .map(|s| session_metrics(&sessions.join(format!("{s}.mcap"))))
         .collect::<Result<_, _>>()?;
@@ -476,7 +496,12 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
             "identified on {}; observers judged on {val_stem} (out of sample); control judged \
              on {}",
             identified_on.join(", "),
-            CLOSED_LOOP.map(|k| k.name()).join(", ")
+            CLOSED_LOOP
+                .map(|k| k.name())
+                .into_iter()
+                .chain([PID_UNTUNED])
+                .collect::<Vec<_>>()
+                .join(", ")
         )])
         .collect();
     let demo = DemoReport {

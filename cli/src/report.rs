@@ -195,7 +195,7 @@ impl Section {
         match self {
             Self::Identification => &["actuator", "actuator-cal", "rigid-move", "excite"],
             Self::Observers => &["validate"],
-            Self::Control => &["regulate", "pid"],
+            Self::Control => &["regulate", "pid", crate::demo::PID_UNTUNED],
             Self::Track => &["track"],
         }
     }
