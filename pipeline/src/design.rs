@@ -132,7 +132,7 @@ impl PipelineParams {
                 .map_or_else(|_| untuned_pid(cfg), |t| t.gains),
             pid_feedforward: true,
             command_input_tolerance: Some(COMMAND_INPUT_TOLERANCE * cfg.current_limit),
-            disturbance_bandwidth: Some(DISTURBANCE_BANDWIDTH),
+            disturbance_bandwidth: Some(disturbance_bandwidth(&actuator, &chain, cfg.g_reac)),
             actuator,
             chain,
         }
@@ -194,10 +194,31 @@ pub fn actuator_force_budget(actuator: &ActuatorParams) -> f64 {
     floor.max(scaled)
 }
 
-/// Default corner of the unmodelled-actuator-force estimate (rad/s): a time constant of
-/// 1 s, an order below the LQR's closed-loop bandwidth and the chain's lowest mode
-/// (docs/method.md §8).
+/// The unmodelled-actuator-force estimate's corner is the chain's lowest clamped mode over
+/// this (docs/method.md §8): a decade below the slowest dynamics the LQR damps.
+pub const DISTURBANCE_SEPARATION: f64 = 10.0;
+
+/// The corner when the chain has no mode to place it by (rad/s): a time constant of 1 s.
 pub const DISTURBANCE_BANDWIDTH: f64 = 1.0;
+
+/// Corner `g_d` of the unmodelled-actuator-force estimate (docs/method.md §8): the identified
+/// chain's lowest clamped mode `ω₁` over [`DISTURBANCE_SEPARATION`] (1.8 rad/s on `lab` and
+/// `sim`), [`DISTURBANCE_BANDWIDTH`] without one, never above the RFOB's corner `g_reac` it is
+/// estimated behind.
+pub fn disturbance_bandwidth(actuator: &ActuatorParams, chain: &ChainParams, g_reac: f64) -> f64 {
+    let model = ChainModel::new(actuator.mass, actuator.kf, chain.clone());
+    let g = model
+        .clamped_modes_hz()
+        .first()
+        .map(|hz| 2.0 * std::f64::consts::PI * hz / DISTURBANCE_SEPARATION)
+        .filter(|g| g.is_finite() && *g > 0.0)
+        .unwrap_or(DISTURBANCE_BANDWIDTH);
+    if g_reac > 0.0 {
+        g.min(g_reac)
+    } else {
+        g
+    }
+}
 
 /// Bound on the compensated unmodelled force, as a fraction of the force at the current
 /// limit (`d_max = 0.25·k̂f·i_max`): what a wrong chain model or a blocked mover can wind
@@ -348,6 +369,7 @@ impl Design {
                     DISTURBANCE_BOUND * p.actuator.kf * p.current_limit,
                     p.ts,
                 )
+                .learning_below(p.actuator.sign_velocity)
                 .with_own_rfob(ReactionForceObserver::consistent(
                     p.actuator,
                     p.g_reac,

@@ -18,6 +18,12 @@
 //! law that is not the rig's) leaves no set-point offset. `g_d` is well below the LQR's
 //! bandwidth and the chain's modes, so what `d̂` removes is the slow part of the error; the
 //! bound `d_max` keeps a wrong chain model or a blocked mover from winding it up.
+//!
+//! `d̂` learns only at standstill, `|v_k| ≤ v_gate` (the drive velocity; the pipeline uses the
+//! identified Coulomb smoothing velocity `v_s`), and holds its value while the mover moves
+//! faster: what it is for is the force that holds the mover at rest, and the velocity-
+//! dependent errors of a moving mover (a breakaway force while it creeps in, the chain's
+//! transients) would otherwise be learned and unwound only slowly after it stops.
 
 use flexlab_estimators::ReactionForceObserver;
 use serde::{Deserialize, Serialize};
@@ -46,6 +52,9 @@ pub struct ActuatorDisturbance {
     phi: f64,
     /// `d̂` (N): the unmodelled force on the mover, positive along `x`.
     estimate: f64,
+    /// `v_gate` (m/s): `d̂` learns only where `|v| ≤ v_gate` (`None`: always).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    gate_velocity: Option<f64>,
 }
 
 impl ActuatorDisturbance {
@@ -63,7 +72,15 @@ impl ActuatorDisturbance {
             bound: d_max,
             phi: 0.0,
             estimate: 0.0,
+            gate_velocity: None,
         }
+    }
+
+    /// Learn only where the drive velocity is at most `v_gate` (m/s) in magnitude, and hold
+    /// `d̂` elsewhere (module docs).
+    pub fn learning_below(mut self, v_gate: f64) -> Self {
+        self.gate_velocity = Some(v_gate);
+        self
     }
 
     /// [`ActuatorDisturbance::new`] for the first link of `chain` (a chain without links:
@@ -104,7 +121,17 @@ impl ActuatorDisturbance {
             Some(r) => r.step(current, position, velocity),
             None => fallback,
         };
-        self.step(reaction, state)
+        match self.gate_velocity {
+            None => self.step(reaction, state),
+            Some(gate) if velocity.abs() <= gate => self.step(reaction, state),
+            // Moving: the filters advance, the estimate holds (a NaN velocity holds too).
+            Some(_) => {
+                let held = self.estimate;
+                self.step(reaction, state);
+                self.estimate = held;
+                held
+            }
+        }
     }
 
     /// One sample: the RFOB's estimate at `k` and the chain state estimate of `k − 1`
@@ -165,6 +192,33 @@ mod tests {
             "{} vs {e}",
             loaded.estimate()
         );
+    }
+
+    /// With a gate, the estimate learns only at standstill: it holds through samples whose
+    /// drive velocity exceeds the gate (and a NaN velocity), and resumes below it.
+    #[test]
+    fn with_a_gate_it_learns_only_at_standstill() {
+        let e = 0.01;
+        let mut gated =
+            ActuatorDisturbance::new(250.0, 0.2, 20.0, 50.0, 2.0, 1.0, TS).learning_below(2e-3);
+        let mut free = ActuatorDisturbance::new(250.0, 0.2, 20.0, 50.0, 2.0, 1.0, TS);
+        let state = [0.0; 4];
+        for _ in 0..500 {
+            gated.step_inputs(0.0, 0.0, 0.0, -e, &state);
+            free.step_inputs(0.0, 0.0, 0.0, -e, &state);
+        }
+        assert_eq!(gated.estimate().to_bits(), free.estimate().to_bits());
+        let learned = gated.estimate();
+        assert!(learned > 0.5 * e, "{learned}");
+        // Moving at 5 mm/s with a different force: held.
+        for v in [5e-3, -5e-3, f64::NAN] {
+            for _ in 0..200 {
+                assert_eq!(gated.step_inputs(0.0, 0.0, v, 10.0 * e, &state), learned);
+            }
+        }
+        // Below the gate again: it learns.
+        gated.step_inputs(0.0, 0.0, 1e-3, -e, &state);
+        assert!(gated.estimate() > learned);
     }
 
     #[test]

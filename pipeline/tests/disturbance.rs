@@ -104,3 +104,33 @@ fn the_movers_force_noise_follows_the_identified_friction() {
     actuator.coulomb = f64::NAN;
     assert_eq!(actuator_force_budget(&actuator), 0.02);
 }
+
+/// The estimate's corner is a decade below the identified chain's lowest clamped mode
+/// (docs/method.md §8), computed here independently from the chain's clamped modes.
+#[test]
+fn the_corner_is_a_decade_below_the_lowest_clamped_mode() {
+    use flexlab_pipeline::design::disturbance_bandwidth;
+    for cfg in [RigConfig::lab(), RigConfig::sim()] {
+        let params = PipelineParams::from_truth(&cfg);
+        // The lowest mode of a uniform chain clamped at the mover: 2·√(k/m)·sin(π/(2(2n+1))).
+        let (k, m, n) = (
+            cfg.chain.stiffness[0],
+            cfg.chain.masses[0],
+            cfg.chain.masses.len() as f64,
+        );
+        let omega = 2.0 * (k / m).sqrt() * (std::f64::consts::PI / (2.0 * (2.0 * n + 1.0))).sin();
+        let g = disturbance_bandwidth(&params.actuator, &params.chain, cfg.g_reac);
+        assert!(
+            (g - omega / 10.0).abs() < 1e-9 * omega,
+            "{}: {g} vs {}",
+            cfg.name,
+            omega / 10.0
+        );
+        assert_eq!(params.disturbance_bandwidth, Some(g));
+        // Never above the RFOB's corner.
+        assert_eq!(
+            disturbance_bandwidth(&params.actuator, &params.chain, 0.5),
+            0.5
+        );
+    }
+}
