@@ -165,20 +165,7 @@ impl Pipeline {
     /// (`Off`) the command is not this pipeline's, and the measurement is used.
     #[inline]
     pub fn step(&mut self, s: &ActuatorSample) -> PipelineOutput {
-        let (disturbance, reaction_force, mut input) = self.filters(s);
-        // The unmodelled actuator force (from the previous estimate) joins the known ones:
-        // the observer adds it to its input, the state feedback cancels it.
-        if let (Some(d), ControlLaw::StateFeedback(_), true) =
-            (self.disturbance.as_mut(), &self.law, self.compensate)
-        {
-            input.compensation_force += d.step_inputs(
-                input.current,
-                s.position,
-                s.velocity,
-                reaction_force,
-                self.observer.estimate(),
-            );
-        }
+        let (disturbance, reaction_force, input) = self.filters(s);
         let compensation_force = input.compensation_force;
         let est = self.observer.step(&input);
         // Cancel the identified cogging and friction (last interval's value) and the
@@ -226,10 +213,11 @@ impl Pipeline {
 
     /// The filters before the state observer, one sample: the disturbance estimate, the
     /// reaction-force estimate (the reported one, the consistent RFOB of §5) and the state
-    /// observer's input ([`Pipeline::step`]'s rules for the current; for `arso-exact`, the
-    /// force from the paper-form RFOB its output model describes, fed with the observer's own
-    /// input current and compensation force, docs/method.md §7). Advances those filters;
-    /// the state observer itself is not stepped.
+    /// observer's input ([`Pipeline::step`]'s rules for the current; the compensation force
+    /// with the estimated unmodelled force added under the state feedback, docs/method.md §8;
+    /// for `arso-exact`, the force from the paper-form RFOB its output model describes, fed
+    /// with the observer's own input current and compensation force, §7). Advances those
+    /// filters; the state observer itself is not stepped.
     #[inline]
     pub(crate) fn filters(&mut self, s: &ActuatorSample) -> (f64, f64, ObserverInput) {
         let disturbance = self.dob.step(s.current, s.velocity);
@@ -254,6 +242,22 @@ impl Pipeline {
                 }
             }
             _ => s.current,
+        };
+        // The unmodelled actuator force (from the previous estimate) joins the known ones:
+        // the observer adds it to its input, the state feedback cancels it, and the
+        // paper-form RFOB of `arso-exact` compensates it as well.
+        let compensation_force = match (self.disturbance.as_mut(), &self.law, self.compensate) {
+            (Some(d), ControlLaw::StateFeedback(_), true) => {
+                compensation_force
+                    + d.step_inputs(
+                        current,
+                        s.position,
+                        s.velocity,
+                        reaction_force,
+                        self.observer.estimate(),
+                    )
+            }
+            _ => compensation_force,
         };
         let observed_force = match self.exact_rfob.as_mut() {
             Some(r) => r.step_with_parasitic(current, s.velocity, compensation_force),
