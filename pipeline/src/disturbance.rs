@@ -4,14 +4,18 @@
 //! The reaction-force observer measures every force on the mover that `k̂f·i`, `m̂·a` and
 //! the identified friction and cogging do not explain; the state observer's chain model
 //! says which part of it the first link pushes back with, `C_f·ŝ = k0·(x̂0 − x̂1) +
-//! b0·(v̂0 − v̂1)`. Passed through the RFOB's own low-pass (so the two are compared as the
-//! RFOB computes its estimate), their difference is the force on the mover that nothing
-//! models, with its sign reversed:
+//! b0·(v̂0 − v̂1)`. Passed through the consistent RFOB's drive and observer low-passes (so
+//! the two are compared as the RFOB computes its estimate), their difference is the force on
+//! the mover that nothing models:
 //!
 //! ```text
-//! φ_k = a·φ_{k−1} + (1 − a)·C_f·ŝ_{k−1}           a   = e^{−g_reac·Ts}
+//! p_k = a_f·p_{k−1} + (1 − a_f)·C_f·ŝ_{k−1}        a_f = e^{−g_f·Ts}
+//! φ_k = a·φ_{k−1} + (1 − a)·p_k                    a   = e^{−g_reac·Ts}
 //! d̂_k = a_d·d̂_{k−1} + (1 − a_d)·(φ_k − f̂_reac,k)   a_d = e^{−g_d·Ts},  |d̂| ≤ d_max
 //! ```
+//!
+//! `f̂_reac` comes from an RFOB of the estimator's own, fed the state observer's input current
+//! (the law's command, without the current sensor's noise, docs/method.md §7).
 //!
 //! `d̂` joins the identified friction and cogging as a known force: the law cancels it and
 //! the state observer adds it to its input, so a static force error (a friction or cogging
