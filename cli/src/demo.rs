@@ -385,7 +385,7 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
     progress.step("sensorless LQR, PID and a set-point sequence online over zenoh");
     let mut params: PipelineParams = id.params.clone();
     params.observer = best;
-    let plans = CLOSED_LOOP
+    let mut plans = CLOSED_LOOP
         .iter()
         .map(|&kind| -> anyhow::Result<_> {
             Ok((
@@ -403,7 +403,6 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
         .collect::<anyhow::Result<Vec<_>>>()?;
     // The second baseline: the PID's hand-set gains from before it was tuned on the model,
     // without feedforward (docs/method.md §8), in the table beside the tuned one.
-    let mut plans = plans;
     let mut untuned = params.clone();
     untuned.pid = untuned_pid(&cfg);
     untuned.pid_feedforward = false;
@@ -417,6 +416,9 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
     )?;
     untuned_plan.name = PID_UNTUNED.to_string();
     plans.push((PID_UNTUNED.to_string(), untuned_plan));
+    // Every closed-loop session, in the order they ran (regulate and pid first: the
+    // LQR-vs-PID checks judge those two).
+    let judged: Vec<String> = plans.iter().map(|(name, _)| name.clone()).collect();
     let control_runs = run_over_zenoh(&cfg, &rig_session, &client, plans, &sessions)?;
     for (stem, path, r) in &control_runs {
         experiments.push(ExperimentRun::new(stem, path, &out, r));
@@ -451,7 +453,7 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
 
     // 6. Compare LQR and PID on the ground truth.
     progress.step("judging LQR and PID on the auxiliary encoders");
-    let control: Vec<_> = ["regulate", "pid", "track", PID_UNTUNED]
+    let control: Vec<_> = judged
         .iter()
         .map(|s| session_metrics(&sessions.join(format!("{s}.mcap"))))
         .collect::<Result<_, _>>()?;
@@ -496,12 +498,7 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
             "identified on {}; observers judged on {val_stem} (out of sample); control judged \
              on {}",
             identified_on.join(", "),
-            CLOSED_LOOP
-                .map(|k| k.name())
-                .into_iter()
-                .chain([PID_UNTUNED])
-                .collect::<Vec<_>>()
-                .join(", ")
+            judged.join(", ")
         )])
         .collect();
     let demo = DemoReport {

@@ -53,18 +53,22 @@ fn design_json_has_every_matrix_with_consistent_shapes() {
     assert!((row0 - 1.0).abs() < 1e-12, "{row0}");
 }
 
-#[test]
-fn a_rig_file_runs_and_bad_files_are_clear_errors() {
-    let dir = std::env::temp_dir().join(format!("flexlab-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    // Start from the printed lab rig, make it a non-uniform 4-mass chain.
+/// The `lab` preset as a rig file (`flexlab design --print-rig`).
+fn printed_lab_rig() -> String {
     let out = flexlab()
         .args(["design", "--preset", "lab", "--print-rig"])
         .output()
         .unwrap();
     assert!(out.status.success());
-    let text = String::from_utf8(out.stdout).unwrap();
-    let text = text
+    String::from_utf8(out.stdout).unwrap()
+}
+
+#[test]
+fn a_rig_file_runs_and_bad_files_are_clear_errors() {
+    let dir = std::env::temp_dir().join(format!("flexlab-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    // Start from the printed lab rig, make it a non-uniform 4-mass chain.
+    let text = printed_lab_rig()
         .replace(
             "masses = [0.15, 0.15, 0.15]",
             "masses = [0.12, 0.15, 0.18, 0.1]",
@@ -110,12 +114,7 @@ fn a_rig_file_runs_and_bad_files_are_clear_errors() {
 fn a_rig_file_with_a_physics_table_runs_prints_back_and_refuses_bad_values() {
     let dir = std::env::temp_dir().join(format!("flexlab-cli-physics-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let out = flexlab()
-        .args(["design", "--preset", "lab", "--print-rig"])
-        .output()
-        .unwrap();
-    assert!(out.status.success());
-    let lab = String::from_utf8(out.stdout).unwrap();
+    let lab = printed_lab_rig();
     let rig = dir.join("delayed.toml");
     std::fs::write(&rig, format!("{lab}\n[physics]\ndelay_samples = 1\n")).unwrap();
     let out = flexlab()

@@ -152,21 +152,42 @@ impl ReactionForceObserver {
             }
             RfobForm::Consistent => {
                 let prev = self.prev_position.unwrap_or(position);
-                self.prev_position = Some(position);
                 let par = if self.compensate {
                     let w = (position - prev) / self.ts;
                     self.params.parasitic_force(0.5 * (position + prev), w)
                 } else {
                     0.0
                 };
-                self.parasitic = par;
-                let force = self.params.kf * current + par;
-                let avg = 0.5 * (force + self.prev_force);
-                self.prev_force = force;
-                self.path = self.a_f * self.path + self.b_f * avg;
-                self.lpf.step(self.path + gmv) - gmv
+                self.consistent_filters(current, position, gmv, par)
             }
         }
+    }
+
+    /// One sample of the consistent form with the parasitic force given by the caller
+    /// instead of evaluated here (an RFOB on another current but the same encoder and model
+    /// takes the value a first one evaluated: the same bits, once). The form and the
+    /// `compensate` flag of this observer are not consulted.
+    #[inline]
+    pub fn step_consistent_with_parasitic(
+        &mut self,
+        current: f64,
+        position: f64,
+        velocity: f64,
+        parasitic: f64,
+    ) -> f64 {
+        self.consistent_filters(current, position, self.gamma_mass * velocity, parasitic)
+    }
+
+    /// The consistent form's filters, `gmv = γ·m̂·v` and the parasitic force `par` given.
+    #[inline(always)]
+    fn consistent_filters(&mut self, current: f64, position: f64, gmv: f64, par: f64) -> f64 {
+        self.prev_position = Some(position);
+        self.parasitic = par;
+        let force = self.params.kf * current + par;
+        let avg = 0.5 * (force + self.prev_force);
+        self.prev_force = force;
+        self.path = self.a_f * self.path + self.b_f * avg;
+        self.lpf.step(self.path + gmv) - gmv
     }
 
     /// One sample of the paper form (MODEL.md §5) with the parasitic force given by the caller
@@ -200,6 +221,12 @@ impl ReactionForceObserver {
     /// Whether friction and cogging are compensated.
     pub fn compensates(&self) -> bool {
         self.compensate
+    }
+
+    /// The drive's pseudo-differentiator pole `a_f` of the consistent form (0 in the paper
+    /// form).
+    pub fn drive_pole(&self) -> f64 {
+        self.a_f
     }
 
     /// The filter pole and `γ` (exact f64, for the log).

@@ -206,11 +206,8 @@ pub const DISTURBANCE_BANDWIDTH: f64 = 1.0;
 /// `sim`), [`DISTURBANCE_BANDWIDTH`] without one, never above the RFOB's corner `g_reac` it is
 /// estimated behind.
 pub fn disturbance_bandwidth(actuator: &ActuatorParams, chain: &ChainParams, g_reac: f64) -> f64 {
-    let model = ChainModel::new(actuator.mass, actuator.kf, chain.clone());
-    let g = model
-        .clamped_modes_hz()
-        .first()
-        .map(|hz| 2.0 * std::f64::consts::PI * hz / DISTURBANCE_SEPARATION)
+    let g = lowest_clamped_mode(actuator, chain)
+        .map(|omega| omega / DISTURBANCE_SEPARATION)
         .filter(|g| g.is_finite() && *g > 0.0)
         .unwrap_or(DISTURBANCE_BANDWIDTH);
     if g_reac > 0.0 {
@@ -229,17 +226,22 @@ pub const DISTURBANCE_BOUND: f64 = 0.25;
 /// body `m̂ + Σ m_j` pushed by `k̂f`, seen through the drive's velocity filter, below the
 /// chain's lowest clamped mode (the antiresonance of the actuator's response).
 fn rigid_body_loop(actuator: &ActuatorParams, chain: &ChainParams, g_f: f64) -> RigidBodyLoop {
-    let model = ChainModel::new(actuator.mass, actuator.kf, chain.clone());
-    let first_mode = model
-        .clamped_modes_hz()
-        .first()
-        .map_or(f64::INFINITY, |hz| 2.0 * std::f64::consts::PI * hz);
     RigidBodyLoop {
         total_mass: actuator.mass + chain.masses.iter().sum::<f64>(),
         kf: actuator.kf,
         g_f,
-        first_mode,
+        first_mode: lowest_clamped_mode(actuator, chain).unwrap_or(f64::INFINITY),
     }
+}
+
+/// The lowest mode of the chain with the actuator clamped (rad/s, undamped; the
+/// antiresonance of the actuator's response), of the model `actuator` and `chain`.
+fn lowest_clamped_mode(actuator: &ActuatorParams, chain: &ChainParams) -> Option<f64> {
+    let model = ChainModel::new(actuator.mass, actuator.kf, chain.clone());
+    model
+        .clamped_modes_hz()
+        .first()
+        .map(|hz| 2.0 * std::f64::consts::PI * hz)
 }
 
 /// The PID gains tuned on the identified actuator and chain by the rule of
@@ -347,9 +349,12 @@ impl Design {
             },
             LawKind::Off => ControlLaw::Off,
         };
+        // The reported RFOB; the disturbance compensation reads a copy of it at rest.
+        let rfob =
+            ReactionForceObserver::consistent(p.actuator, p.g_reac, p.g_f, p.ts, p.compensate);
         let mut pipe = Pipeline::new(
             DisturbanceObserver::new(p.kf_nominal, p.mass_nominal, p.g_dist, p.ts),
-            ReactionForceObserver::consistent(p.actuator, p.g_reac, p.g_f, p.ts, p.compensate),
+            rfob,
             self.observer.clone(),
             law,
             p.actuator,
@@ -360,23 +365,10 @@ impl Design {
         pipe.set_params(p.clone());
         pipe.set_command_input(p.command_input_tolerance);
         if let Some(g) = p.disturbance_bandwidth {
+            let bound = DISTURBANCE_BOUND * p.actuator.kf * p.current_limit;
             pipe.set_disturbance(Some(
-                ActuatorDisturbance::for_chain(
-                    &p.chain,
-                    p.g_f,
-                    p.g_reac,
-                    g,
-                    DISTURBANCE_BOUND * p.actuator.kf * p.current_limit,
-                    p.ts,
-                )
-                .learning_below(p.actuator.sign_velocity)
-                .with_own_rfob(ReactionForceObserver::consistent(
-                    p.actuator,
-                    p.g_reac,
-                    p.g_f,
-                    p.ts,
-                    p.compensate,
-                )),
+                ActuatorDisturbance::for_chain(rfob, &p.chain, g, bound, p.ts)
+                    .learning_below(p.actuator.sign_velocity),
             ));
         }
         if p.observer == ObserverVariant::ArsoExact {

@@ -35,11 +35,10 @@ use serde::{Deserialize, Serialize};
 /// Estimate of the unmodelled actuator force (module docs).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ActuatorDisturbance {
-    /// Its own reaction-force observer, fed the state observer's input current (the law's
-    /// command, without the current sensor's noise, docs/method.md §7); `None`: the
-    /// pipeline's RFOB output is given to [`ActuatorDisturbance::step`].
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    rfob: Option<ReactionForceObserver>,
+    /// Its own consistent reaction-force observer, fed the state observer's input current
+    /// (the law's command, without the current sensor's noise, docs/method.md §7) and the
+    /// parasitic force the pipeline's RFOB evaluated.
+    rfob: ReactionForceObserver,
     /// First link stiffness `k0` (N/m) and damping `b0` (N·s/m) of the chain model.
     k0: f64,
     b0: f64,
@@ -62,21 +61,29 @@ pub struct ActuatorDisturbance {
 }
 
 impl ActuatorDisturbance {
-    /// An estimator for a chain whose first link is `(k0, b0)`, behind an RFOB with corner
-    /// `g_reac`, with its own corner `g_d` (rad/s) and bound `d_max` (N), at period `ts`.
-    pub fn new(k0: f64, b0: f64, g_f: f64, g_reac: f64, g_d: f64, d_max: f64, ts: f64) -> Self {
+    /// An estimator reading its own copy of `rfob` (a consistent RFOB at rest: its drive and
+    /// observer poles are the ones `φ` is filtered with), for a chain whose first link is
+    /// `(k0, b0)`, with its own corner `g_d` (rad/s) and bound `d_max` (N), at period `ts`.
+    pub fn new(
+        rfob: ReactionForceObserver,
+        k0: f64,
+        b0: f64,
+        g_d: f64,
+        d_max: f64,
+        ts: f64,
+    ) -> Self {
         Self {
-            rfob: None,
             k0,
             b0,
-            a_drive: (-g_f * ts).exp(),
+            a_drive: rfob.drive_pole(),
             path: 0.0,
-            a_reac: (-g_reac * ts).exp(),
+            a_reac: rfob.coefficients().0,
             a_slow: (-g_d * ts).exp(),
             bound: d_max,
             phi: 0.0,
             estimate: 0.0,
             gate_velocity: None,
+            rfob,
         }
     }
 
@@ -90,58 +97,56 @@ impl ActuatorDisturbance {
     /// [`ActuatorDisturbance::new`] for the first link of `chain` (a chain without links:
     /// no modelled reaction, `k0 = b0 = 0`).
     pub fn for_chain(
+        rfob: ReactionForceObserver,
         chain: &flexlab_model::ChainParams,
-        g_f: f64,
-        g_reac: f64,
         g_d: f64,
         d_max: f64,
         ts: f64,
     ) -> Self {
         let k0 = chain.stiffness.first().copied().unwrap_or(0.0);
         let b0 = chain.damping.first().copied().unwrap_or(0.0);
-        Self::new(k0, b0, g_f, g_reac, g_d, d_max, ts)
+        Self::new(rfob, k0, b0, g_d, d_max, ts)
     }
 
-    /// Estimate from an RFOB of its own (a copy of `rfob` at rest) fed the observer's input
-    /// current, instead of the pipeline's RFOB on the measured current.
-    pub fn with_own_rfob(mut self, rfob: ReactionForceObserver) -> Self {
-        self.rfob = Some(rfob);
-        self
-    }
-
-    /// One sample with its own RFOB ([`ActuatorDisturbance::with_own_rfob`]): the input
-    /// current, encoder position and drive velocity of sample `k` and the chain state estimate
-    /// of `k − 1`; without one, `fallback` (the pipeline's `f̂_reac,k`) is the RFOB estimate.
+    /// One sample: the observer's input current, the encoder position and drive velocity of
+    /// sample `k`, the parasitic force the pipeline's RFOB evaluated for it, and the chain
+    /// state estimate of `k − 1` (`[x0..xn, v0..vn]`); returns `d̂_k`, the force to add to
+    /// the known ones.
     #[inline]
-    pub fn step_inputs(
+    pub fn step(
         &mut self,
         current: f64,
         position: f64,
         velocity: f64,
-        fallback: f64,
+        parasitic: f64,
         state: &[f64],
     ) -> f64 {
-        let reaction = match self.rfob.as_mut() {
-            Some(r) => r.step(current, position, velocity),
-            None => fallback,
-        };
+        let reaction = self
+            .rfob
+            .step_consistent_with_parasitic(current, position, velocity, parasitic);
+        self.learn(reaction, velocity, state)
+    }
+
+    /// [`ActuatorDisturbance::update`] under the standstill gate: moving, the filters advance
+    /// and the estimate holds (a NaN velocity holds too).
+    #[inline]
+    fn learn(&mut self, reaction_force: f64, velocity: f64, state: &[f64]) -> f64 {
         match self.gate_velocity {
-            None => self.step(reaction, state),
-            Some(gate) if velocity.abs() <= gate => self.step(reaction, state),
-            // Moving: the filters advance, the estimate holds (a NaN velocity holds too).
+            None => self.update(reaction_force, state),
+            Some(gate) if velocity.abs() <= gate => self.update(reaction_force, state),
             Some(_) => {
                 let held = self.estimate;
-                self.step(reaction, state);
+                self.update(reaction_force, state);
                 self.estimate = held;
                 held
             }
         }
     }
 
-    /// One sample: the RFOB's estimate at `k` and the chain state estimate of `k − 1`
-    /// (`[x0..xn, v0..vn]`); returns `d̂_k`, the force to add to the known ones.
+    /// The estimator's filters on the RFOB's estimate at `k` and the chain state estimate of
+    /// `k − 1`; returns `d̂_k`.
     #[inline]
-    pub fn step(&mut self, reaction_force: f64, state: &[f64]) -> f64 {
+    fn update(&mut self, reaction_force: f64, state: &[f64]) -> f64 {
         let p = state.len() / 2;
         let modelled = if p >= 2 {
             self.k0 * (state[0] - state[1]) + self.b0 * (state[p] - state[p + 1])
@@ -171,25 +176,33 @@ mod tests {
 
     const TS: f64 = 1e-3;
 
+    /// An estimator behind a consistent RFOB with 20 rad/s drive and 50 rad/s observer
+    /// corners (its RFOB is not read: the tests feed the reaction force).
+    fn estimator(k0: f64, b0: f64, g_d: f64, d_max: f64) -> ActuatorDisturbance {
+        let actuator = flexlab_estimators::ActuatorParams::nominal(0.24, 4.3, 0.03);
+        let rfob = ReactionForceObserver::consistent(actuator, 50.0, 20.0, TS, false);
+        ActuatorDisturbance::new(rfob, k0, b0, g_d, d_max, TS)
+    }
+
     /// An RFOB that reports `F − e` against a first link loaded with `F`: `d̂` → `e`. With
     /// the link unloaded (`φ = 0` throughout) the estimate is exactly the first-order
     /// response `e·(1 − a_d^k)`.
     #[test]
     fn a_constant_unmodelled_force_is_recovered_at_the_estimators_rate() {
         let (k0, b0, g_d, e) = (250.0, 0.2, 1.0, 0.012);
-        let mut unloaded = ActuatorDisturbance::new(k0, b0, 20.0, 50.0, g_d, 1.0, TS);
+        let mut unloaded = estimator(k0, b0, g_d, 1.0);
         let a_d = (-g_d * TS).exp();
         for k in 1..=1000 {
-            let out = unloaded.step(-e, &[0.0; 4]);
+            let out = unloaded.update(-e, &[0.0; 4]);
             let expected = e * (1.0 - a_d.powi(k));
             assert!((out - expected).abs() < 1e-12, "k={k}: {out} vs {expected}");
         }
         let force = 0.3;
         // x0 − x1 such that k0·(x0 − x1) = F; velocities 0.
         let state = [force / k0, 0.0, 0.0, 0.0];
-        let mut loaded = ActuatorDisturbance::new(k0, b0, 20.0, 50.0, g_d, 1.0, TS);
+        let mut loaded = estimator(k0, b0, g_d, 1.0);
         for _ in 0..15_000 {
-            loaded.step(force - e, &state);
+            loaded.update(force - e, &state);
         }
         assert!(
             (loaded.estimate() - e).abs() < 1e-4 * e,
@@ -203,13 +216,12 @@ mod tests {
     #[test]
     fn with_a_gate_it_learns_only_at_standstill() {
         let e = 0.01;
-        let mut gated =
-            ActuatorDisturbance::new(250.0, 0.2, 20.0, 50.0, 2.0, 1.0, TS).learning_below(2e-3);
-        let mut free = ActuatorDisturbance::new(250.0, 0.2, 20.0, 50.0, 2.0, 1.0, TS);
+        let mut gated = estimator(250.0, 0.2, 2.0, 1.0).learning_below(2e-3);
+        let mut free = estimator(250.0, 0.2, 2.0, 1.0);
         let state = [0.0; 4];
         for _ in 0..500 {
-            gated.step_inputs(0.0, 0.0, 0.0, -e, &state);
-            free.step_inputs(0.0, 0.0, 0.0, -e, &state);
+            gated.learn(-e, 0.0, &state);
+            free.learn(-e, 0.0, &state);
         }
         assert_eq!(gated.estimate().to_bits(), free.estimate().to_bits());
         let learned = gated.estimate();
@@ -217,28 +229,28 @@ mod tests {
         // Moving at 5 mm/s with a different force: held.
         for v in [5e-3, -5e-3, f64::NAN] {
             for _ in 0..200 {
-                assert_eq!(gated.step_inputs(0.0, 0.0, v, 10.0 * e, &state), learned);
+                assert_eq!(gated.learn(10.0 * e, v, &state), learned);
             }
         }
         // Below the gate again: it learns.
-        gated.step_inputs(0.0, 0.0, 1e-3, -e, &state);
+        gated.learn(-e, 1e-3, &state);
         assert!(gated.estimate() > learned);
     }
 
     #[test]
     fn the_estimate_is_bounded_and_ignores_a_non_finite_input() {
-        let mut d = ActuatorDisturbance::new(250.0, 0.2, 20.0, 50.0, 5.0, 0.1, TS);
+        let mut d = estimator(250.0, 0.2, 5.0, 0.1);
         let state = [0.0; 4];
         for _ in 0..20_000 {
-            d.step(-10.0, &state);
+            d.update(-10.0, &state);
         }
         assert_eq!(d.estimate(), 0.1, "clamped at d_max");
         let before = d.estimate();
-        assert_eq!(d.step(f64::NAN, &state), before);
+        assert_eq!(d.update(f64::NAN, &state), before);
         // A chain with no links has no modelled reaction.
-        let mut none = ActuatorDisturbance::new(0.0, 0.0, 20.0, 50.0, 5.0, 1.0, TS);
+        let mut none = estimator(0.0, 0.0, 5.0, 1.0);
         for _ in 0..20_000 {
-            none.step(-0.05, &[0.0, 0.0]);
+            none.update(-0.05, &[0.0, 0.0]);
         }
         assert!((none.estimate() - 0.05).abs() < 1e-9);
     }

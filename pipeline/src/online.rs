@@ -249,11 +249,11 @@ impl Pipeline {
         let compensation_force = match (self.disturbance.as_mut(), &self.law, self.compensate) {
             (Some(d), ControlLaw::StateFeedback(_), true) => {
                 compensation_force
-                    + d.step_inputs(
+                    + d.step(
                         current,
                         s.position,
                         s.velocity,
-                        reaction_force,
+                        compensation_force,
                         self.observer.estimate(),
                     )
             }

@@ -163,10 +163,9 @@ impl TuningReport {
         if let Some(t) = self.get(self.used) {
             p.noise = t.noise;
         }
-        if p.command_input_tolerance.is_some() {
-            if let Some(t) = self.command_input_tolerance {
-                p.command_input_tolerance = Some(t);
-            }
+        // Only where the command rule is on (a file that turned it off keeps it off).
+        if let (Some(_), Some(t)) = (p.command_input_tolerance, self.command_input_tolerance) {
+            p.command_input_tolerance = Some(t);
         }
         p
     }

@@ -1,7 +1,7 @@
 //! Replay of an in-process online-control run: bit-exact verification, one flipped bit
 //! detected and named, and observer errors against the auxiliary encoders.
 
-use flexlab_model::RigConfig;
+use flexlab_model::{ActuatorSample, RigConfig};
 use flexlab_pipeline::{Design, LawKind, PipelineParams};
 use flexlab_replay::engine::ReplayEngine;
 use flexlab_replay::frames::{Frame, LoggedEstimate};
@@ -12,14 +12,26 @@ fn online_session(
     cfg: &RigConfig,
     samples: usize,
 ) -> (Vec<Frame>, flexlab_pipeline::PipelineCoefficients) {
+    let (frames, coefficients, _) = online_session_measuring(cfg, samples, |_, _| {});
+    (frames, coefficients)
+}
+
+/// [`online_session`] with `measure` changing what the drive reports at sample `k` before
+/// the pipeline (and the log) sees it; also the online pipeline's input fallbacks.
+fn online_session_measuring(
+    cfg: &RigConfig,
+    samples: usize,
+    measure: impl Fn(u64, &mut ActuatorSample),
+) -> (Vec<Frame>, flexlab_pipeline::PipelineCoefficients, u64) {
     let design = Design::new(PipelineParams::from_truth(cfg)).unwrap();
     let mut pipe = design.pipeline(LawKind::Lqr, cfg.target).unwrap();
     let coefficients = pipe.coefficients();
     let mut rig = Rig::new(cfg, RigOptions::default()).unwrap();
     let mut frames = Vec::new();
-    for _ in 0..samples {
+    for k in 0..samples as u64 {
         let f = rig.frame().clone();
-        let s = f.actuator;
+        let mut s = f.actuator;
+        measure(k, &mut s);
         let out = pipe.step(&s);
         frames.push(Frame {
             index: s.index,
@@ -40,7 +52,7 @@ fn online_session(
         });
         rig.step(out.command.current);
     }
-    (frames, coefficients)
+    (frames, coefficients, pipe.input_fallbacks())
 }
 
 #[test]
@@ -102,51 +114,27 @@ fn input_fallbacks_are_counted_as_online_across_a_gap() {
     let cfg = RigConfig::lab();
     let design = Design::new(PipelineParams::from_truth(&cfg)).unwrap();
     let tolerance = design.params.command_input_tolerance.expect("default on");
-    let mut pipe = design.pipeline(LawKind::Lqr, cfg.target).unwrap();
-    let coefficients = pipe.coefficients();
-    let mut rig = Rig::new(&cfg, RigOptions::default()).unwrap();
-    let mut frames = Vec::new();
-    for k in 0..1500u64 {
-        let mut s = rig.frame().actuator;
-        // A drive that limits below the law for 10 samples.
+    // A drive that limits below the law for 10 samples.
+    let (frames, coefficients, online) = online_session_measuring(&cfg, 1500, |k, s| {
         if (300..310).contains(&k) {
             s.current += 10.0 * tolerance;
         }
-        let out = pipe.step(&s);
-        frames.push(Frame {
-            index: s.index,
-            time_ns: s.time_ns,
-            current: s.current,
-            position: s.position,
-            velocity: s.velocity,
-            aux: None,
-            command: Some((out.command.current, out.command.saturated)),
-            estimate: None,
-        });
-        rig.step(out.command.current);
-    }
-    assert_eq!(pipe.input_fallbacks(), 10);
+    });
+    assert_eq!(online, 10);
     let mut engine = ReplayEngine::new(coefficients.clone(), 0.5).unwrap();
     for f in &frames {
         engine.step(f).unwrap();
     }
     assert_eq!(engine.summary(cfg.target).input_fallbacks, 10);
     // The same log with samples 600..700 lost: the fallbacks before the gap still count.
-    let mut engine = ReplayEngine::new(coefficients, 0.5).unwrap();
+    let mut engine = ReplayEngine::new(coefficients.clone(), 0.5).unwrap();
     for f in frames.iter().filter(|f| !(600..700).contains(&f.index)) {
         engine.step(f).unwrap();
     }
     let s = engine.summary(cfg.target);
     assert_eq!(s.segments, 2);
     // The second segment alone, from a fresh engine (the same rebuild and restart).
-    let mut after = ReplayEngine::new(
-        design
-            .pipeline(LawKind::Lqr, cfg.target)
-            .unwrap()
-            .coefficients(),
-        0.5,
-    )
-    .unwrap();
+    let mut after = ReplayEngine::new(coefficients, 0.5).unwrap();
     for f in frames.iter().filter(|f| f.index >= 700) {
         after.step(f).unwrap();
     }
