@@ -386,11 +386,17 @@ pub fn draw_figures(
         &ActuatorRun {
             name: &cal.file,
             current: &cal.current,
+            command: (!cal.command.is_empty()).then_some(&cal.command[..]),
             position: &cal.position,
             velocity: &cal.velocity,
             calibration_mass: cal_mass,
         },
         &id.params.actuator,
+        id.actuator_current.get(1).ok_or_else(|| {
+            anyhow::anyhow!(
+                "the identification records no regressor current for the calibration run"
+            )
+        })?,
         &id_cfg,
     )?;
     let path = plots.join("identification_actuator.png");

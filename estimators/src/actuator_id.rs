@@ -14,11 +14,16 @@
 //! see the same filters and timing. The equation is homogeneous in the unknowns, so **one
 //! run fixes only ratios** ([`identify_ratios`]); a second run with a known calibration mass
 //! `m_cal` on the mover, `(m + m_cal)·â = …`, makes it well posed ([`identify_two_runs`]).
+//!
+//! `i` is the current the drive delivered as its command predicts it, where the runs
+//! recorded their commands and the drive follows them ([`crate::drive_current`]): the
+//! current sensor's noise then stays out of the regressor. Otherwise the measured current.
 
 use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
 use crate::actuator::{smoothed_sign, ActuatorParams, DEFAULT_SIGN_VELOCITY};
+use crate::drive_current::{delivered_currents, CurrentRecord, CurrentSource, DeliveredCurrent};
 use crate::filters::{filtered_acceleration_from_rest, RegressorPath};
 
 /// Errors of the actuator identification.
@@ -58,6 +63,9 @@ pub struct ActuatorRun<'a> {
     pub name: &'a str,
     /// Measured current per sample (A), the interval current of §2.
     pub current: &'a [f64],
+    /// The command sent at each sample (A, before the limit; held over the next interval),
+    /// if recorded; non-finite where a sample has none.
+    pub command: Option<&'a [f64]>,
     /// Encoder position per sample (m).
     pub position: &'a [f64],
     /// Drive velocity per sample (m/s).
@@ -81,6 +89,13 @@ pub struct ActuatorIdConfig {
     pub sign_velocity: f64,
     /// Samples skipped at the start (filter transients).
     pub warmup: usize,
+    /// The drive's current limit (A): a command beyond it delivers the limit.
+    #[serde(default = "unlimited")]
+    pub current_limit: f64,
+}
+
+fn unlimited() -> f64 {
+    f64::INFINITY
 }
 
 impl ActuatorIdConfig {
@@ -96,9 +111,14 @@ impl ActuatorIdConfig {
             pitch: cfg.pitch().unwrap_or(f64::NAN),
             sign_velocity: DEFAULT_SIGN_VELOCITY,
             warmup: 200,
+            current_limit: cfg.current_limit,
         }
     }
 }
+
+/// How far the true Coulomb smoothing velocity may lie from the assumed one (a factor,
+/// either way): [`identify_two_runs`] adds the estimates' spread over that range to σ.
+pub const SIGN_VELOCITY_FACTOR: f64 = 2.0;
 
 /// Names of the six unknowns, in column order.
 pub const UNKNOWNS: [&str; 6] = [
@@ -126,6 +146,8 @@ pub struct RatioEstimate {
     pub condition_number: f64,
     /// What one run can and cannot say.
     pub note: String,
+    /// Where the regressor current came from.
+    pub current: DeliveredCurrent,
 }
 
 /// Result of two runs: every parameter, with one-σ uncertainties.
@@ -141,6 +163,8 @@ pub struct ActuatorIdentification {
     pub rms_residual: f64,
     /// Rows used.
     pub samples: usize,
+    /// Where each run's regressor current came from (the runs in order).
+    pub current: Vec<DeliveredCurrent>,
 }
 
 struct Columns {
@@ -182,7 +206,31 @@ fn check(run: &ActuatorRun<'_>, cfg: &ActuatorIdConfig) -> Result<(), ActuatorId
     Ok(())
 }
 
-fn columns(run: &ActuatorRun<'_>, cfg: &ActuatorIdConfig) -> Columns {
+/// The regressor current of each run ([`crate::drive_current`]): one drive, fitted over
+/// all of them.
+fn regressor_currents(
+    runs: &[&ActuatorRun<'_>],
+    cfg: &ActuatorIdConfig,
+) -> Vec<(Vec<f64>, DeliveredCurrent)> {
+    let records: Vec<CurrentRecord<'_>> = runs
+        .iter()
+        .map(|r| CurrentRecord {
+            measured: r.current,
+            command: r.command,
+        })
+        .collect();
+    delivered_currents(&records, cfg.current_limit, cfg.warmup)
+}
+
+/// `σ(k̂f)` with the command model's gain uncertainty: `k̂f` scales as `1/γ̂`.
+fn kf_sigma(kf: f64, sigma: f64, current: &[DeliveredCurrent]) -> f64 {
+    match current.first() {
+        Some(d) if d.source == CurrentSource::Command => sigma.hypot(kf * d.gain_sigma / d.gain),
+        _ => sigma,
+    }
+}
+
+fn columns(run: &ActuatorRun<'_>, current: &[f64], cfg: &ActuatorIdConfig) -> Columns {
     let n = run.current.len();
     let acc = filtered_acceleration_from_rest(cfg.g, cfg.ts, run.velocity);
     let mut w = vec![0.0; n];
@@ -203,7 +251,7 @@ fn columns(run: &ActuatorRun<'_>, cfg: &ActuatorIdConfig) -> Columns {
     let t = |u: &[f64]| RegressorPath::apply(cfg.g_f, cfg.g, cfg.ts, u);
     Columns {
         acc,
-        cols: [t(run.current), t(&sgn), t(&w), t(&sin), t(&cos)],
+        cols: [t(current), t(&sgn), t(&w), t(&sin), t(&cos)],
     }
 }
 
@@ -212,6 +260,7 @@ struct LsResult {
     sigma: Vec<f64>,
     cond: f64,
     rms: f64,
+    rows: usize,
 }
 
 /// Samples per block of the batch-means σ ([`least_squares`]): ten time constants of the
@@ -310,6 +359,7 @@ fn least_squares(
         sigma,
         cond: smax / smin,
         rms: (r.norm_squared() / rows as f64).sqrt(),
+        rows,
     })
 }
 
@@ -352,7 +402,8 @@ pub fn identify_ratios(
     cfg: &ActuatorIdConfig,
 ) -> Result<RatioEstimate, ActuatorIdError> {
     check(run, cfg)?;
-    let c = columns(run, cfg);
+    let (current, delivered) = regressor_currents(&[run], cfg).remove(0);
+    let c = columns(run, &current, cfg);
     let n = run.current.len() - cfg.warmup;
     // â = (kf/m)·T(i) − (F_c/m)·T(σ) − (b_v/m)·T(w) + (c_s/m)·T(sin) + (c_c/m)·T(cos)
     let signs = [1.0, -1.0, -1.0, 1.0, 1.0];
@@ -366,7 +417,7 @@ pub fn identify_ratios(
         viscous_over_mass: ls.theta[2],
         cogging_sin_over_mass: ls.theta[3],
         cogging_cos_over_mass: ls.theta[4],
-        kf_over_mass_sigma: ls.sigma[0],
+        kf_over_mass_sigma: kf_sigma(ls.theta[0], ls.sigma[0], std::slice::from_ref(&delivered)),
         condition_number: ls.cond,
         note: format!(
             "one run identifies only ratios to the moving mass (kf/m etc.){}: the \
@@ -377,6 +428,7 @@ pub fn identify_ratios(
                 ""
             }
         ),
+        current: delivered,
     })
 }
 
@@ -392,7 +444,84 @@ pub fn identify_two_runs(
     if !(ma.is_finite() && mb.is_finite() && ma >= 0.0 && mb >= 0.0) || (ma - mb).abs() < 1e-9 {
         return Err(ActuatorIdError::CalibrationMass(ma, mb));
     }
-    let runs = [(a, columns(a, cfg)), (b, columns(b, cfg))];
+    let mut currents = regressor_currents(&[a, b], cfg);
+    let (cur_b, delivered_b) = currents.remove(1);
+    let (cur_a, delivered_a) = currents.remove(0);
+    let current = vec![delivered_a, delivered_b];
+    let solve = |sign_velocity: f64| {
+        let cfg = ActuatorIdConfig {
+            sign_velocity,
+            ..*cfg
+        };
+        two_run_least_squares(
+            [(a, columns(a, &cur_a, &cfg)), (b, columns(b, &cur_b, &cfg))],
+            &cfg,
+        )
+    };
+    let ls = solve(cfg.sign_velocity)?;
+    // The smoothing velocity is assumed, not identified: its uncertainty (a factor
+    // SIGN_VELOCITY_FACTOR either way) joins σ as the spread of the estimates it moves.
+    let low = solve(cfg.sign_velocity / SIGN_VELOCITY_FACTOR)?;
+    let high = solve(cfg.sign_velocity * SIGN_VELOCITY_FACTOR)?;
+    let structural = |j: usize| (high.theta[j] - low.theta[j]).abs() / 12f64.sqrt();
+    // The drive model's lag, where fitted, is uncertain by σ(β): the estimates' shift when
+    // `î` moves by σ(β)·Δu joins σ (docs/method.md §4, "The current regressor").
+    let lag_shift = match current.first() {
+        Some(d) if d.source == CurrentSource::Command && d.lag_sigma > 0.0 => {
+            let moved = |run: &ActuatorRun<'_>, cur: &[f64]| -> Vec<f64> {
+                let du = d.lag_regressor(
+                    &CurrentRecord {
+                        measured: run.current,
+                        command: run.command,
+                    },
+                    cfg.current_limit,
+                );
+                cur.iter()
+                    .zip(&du)
+                    .map(|(i, u)| i + d.lag_sigma * u)
+                    .collect()
+            };
+            let (ma, mb) = (moved(a, &cur_a), moved(b, &cur_b));
+            let shifted =
+                two_run_least_squares([(a, columns(a, &ma, cfg)), (b, columns(b, &mb, cfg))], cfg)?;
+            Some(shifted.theta)
+        }
+        _ => None,
+    };
+    let lag = |j: usize| lag_shift.as_ref().map_or(0.0, |t| t[j] - ls.theta[j]);
+    let sigma = |j: usize| ls.sigma[j].hypot(structural(j)).hypot(lag(j));
+    let t = &ls.theta;
+    Ok(ActuatorIdentification {
+        params: ActuatorParams {
+            mass: t[0],
+            kf: t[1],
+            coulomb: t[2],
+            viscous: t[3],
+            cogging_sin: t[4],
+            cogging_cos: t[5],
+            pitch: cfg.pitch,
+            sign_velocity: cfg.sign_velocity,
+        },
+        sigma: [
+            sigma(0),
+            kf_sigma(t[1], sigma(1), &current),
+            sigma(2),
+            sigma(3),
+            sigma(4),
+            sigma(5),
+        ],
+        condition_number: ls.cond,
+        rms_residual: ls.rms,
+        samples: ls.rows,
+        current,
+    })
+}
+
+/// The stacked regression of [`identify_two_runs`] on the runs' columns.
+fn two_run_least_squares(
+    runs: [(&ActuatorRun<'_>, Columns); 2],
+    cfg: &ActuatorIdConfig,
+) -> Result<LsResult, ActuatorIdError> {
     let rows: usize = runs.iter().map(|(r, _)| r.current.len() - cfg.warmup).sum();
     let mut mat = DMatrix::zeros(rows, 6);
     let mut rhs = DVector::zeros(rows);
@@ -413,34 +542,12 @@ pub fn identify_two_runs(
         .iter()
         .map(|(r, _)| r.current.len() - cfg.warmup)
         .collect();
-    let ls = least_squares(mat, rhs, &UNKNOWNS, &segments, sigma_block(cfg))?;
-    let t = &ls.theta;
-    Ok(ActuatorIdentification {
-        params: ActuatorParams {
-            mass: t[0],
-            kf: t[1],
-            coulomb: t[2],
-            viscous: t[3],
-            cogging_sin: t[4],
-            cogging_cos: t[5],
-            pitch: cfg.pitch,
-            sign_velocity: cfg.sign_velocity,
-        },
-        sigma: [
-            ls.sigma[0],
-            ls.sigma[1],
-            ls.sigma[2],
-            ls.sigma[3],
-            ls.sigma[4],
-            ls.sigma[5],
-        ],
-        condition_number: ls.cond,
-        rms_residual: ls.rms,
-        samples: rows,
-    })
+    least_squares(mat, rhs, &UNKNOWNS, &segments, sigma_block(cfg))
 }
 
-/// Both sides of the identified equation on one run, sample by sample after the warm-up:
+/// Both sides of the identified equation on one run, sample by sample after the warm-up,
+/// with the regressor current `drive` gives it (the identification's entry for this run,
+/// [`ActuatorIdentification::current`]):
 /// the inertial force `(m + m_cal)·â_k` and the model's force
 /// `kf·T(i)_k − F_c·T(σ(w))_k − b_v·T(w)_k + c_s·T(sin θ)_k + c_c·T(cos θ)_k` (N), with
 /// `params` (e.g. identified by [`identify_two_runs`]). What a fit plot shows: they agree
@@ -448,10 +555,18 @@ pub fn identify_two_runs(
 pub fn equation_sides(
     run: &ActuatorRun<'_>,
     params: &ActuatorParams,
+    drive: &DeliveredCurrent,
     cfg: &ActuatorIdConfig,
 ) -> Result<Vec<(usize, f64, f64)>, ActuatorIdError> {
     check(run, cfg)?;
-    let c = columns(run, cfg);
+    let current = drive.current(
+        &CurrentRecord {
+            measured: run.current,
+            command: run.command,
+        },
+        cfg.current_limit,
+    );
+    let c = columns(run, &current, cfg);
     let coef = [
         params.kf,
         -params.coulomb,

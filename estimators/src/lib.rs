@@ -5,6 +5,7 @@
 //! | module | implements (docs/method.md) |
 //! |---|---|
 //! | [`filters`] | low-pass, pseudo-differentiator, exact-DC filtered acceleration, regressor path (§2) |
+//! | [`drive_current`] | the current the drive delivered, from its command: the regressor current (§4) |
 //! | [`dob`] | disturbance observer on the nominal actuator (§3) |
 //! | [`actuator`] | the identified actuator's force model (§4) |
 //! | [`actuator_id`] | consistent-regressor actuator identification, one and two runs (§4) |
@@ -18,6 +19,7 @@ pub mod actuator;
 pub mod actuator_id;
 pub mod chain_id;
 pub mod dob;
+pub mod drive_current;
 pub mod filters;
 pub mod rfob;
 pub mod state_observer;

@@ -4,6 +4,7 @@ use flexlab_estimators::actuator_id::{
     equation_sides, identify_ratios, identify_two_runs, paper_regression, ActuatorIdConfig,
     ActuatorRun,
 };
+use flexlab_estimators::drive_current::CurrentSource;
 use flexlab_estimators::filters::{filtered_acceleration_from_rest, LowPass};
 use flexlab_estimators::DisturbanceObserver;
 use flexlab_model::excitation::Multisine;
@@ -12,6 +13,7 @@ use flexlab_rig::{Rig, RigOptions};
 
 struct Record {
     current: Vec<f64>,
+    command: Vec<f64>,
     position: Vec<f64>,
     velocity: Vec<f64>,
     saturated: bool,
@@ -24,6 +26,7 @@ fn unloaded_run(cfg: &RigConfig, cal: f64, seconds: f64) -> Record {
     let n = (seconds / cfg.ts) as usize;
     let mut rec = Record {
         current: Vec::with_capacity(n),
+        command: Vec::with_capacity(n),
         position: Vec::with_capacity(n),
         velocity: Vec::with_capacity(n),
         saturated: false,
@@ -36,6 +39,7 @@ fn unloaded_run(cfg: &RigConfig, cal: f64, seconds: f64) -> Record {
         rec.velocity.push(s.velocity);
         let r = 0.02 * (2.0 * std::f64::consts::PI * 0.25 * t).sin();
         let u = 30.0 * (r - s.position) - 1.5 * s.velocity + ms.value(t);
+        rec.command.push(u);
         rig.step(u);
         rec.saturated |= rig.saturated();
     }
@@ -46,6 +50,7 @@ fn run<'a>(name: &'a str, r: &'a Record, cal: f64) -> ActuatorRun<'a> {
     ActuatorRun {
         name,
         current: &r.current,
+        command: Some(&r.command),
         position: &r.position,
         velocity: &r.velocity,
         calibration_mass: cal,
@@ -96,6 +101,65 @@ fn two_runs_identify_mass_and_force_constant_within_a_tenth_of_a_percent() {
     );
     // The stated uncertainty covers the actual error to a few σ.
     assert!(id.sigma[0] > 0.0 && id.sigma[0].is_finite());
+}
+
+/// Five times `lab`'s current noise: regressing on the measured current spreads `m̂`, `k̂f`
+/// by about its σ (0.1 %), regressing on the current the command predicts does not — the
+/// command carries no sensor noise. Judged over four seeds against the rig's truth.
+#[test]
+fn the_command_keeps_the_current_sensors_noise_out_of_the_regression() {
+    let mut worst = [0.0f64; 2];
+    let mut sigma = [0.0f64; 2];
+    for seed in 1..=4u64 {
+        let mut cfg = RigConfig::lab();
+        let sim = cfg.simulator.as_mut().expect("simulated");
+        sim.current_noise_rms *= 5.0;
+        sim.seed = seed;
+        let a = unloaded_run(&cfg, 0.0, 8.0);
+        sim_seed(&mut cfg, seed + 100);
+        let b = unloaded_run(&cfg, 0.1, 8.0);
+        let id_cfg = ActuatorIdConfig::for_rig(&cfg);
+        for (j, with_command) in [false, true].into_iter().enumerate() {
+            let (mut ra, mut rb) = (run("a", &a, 0.0), run("b", &b, 0.1));
+            if !with_command {
+                ra.command = None;
+                rb.command = None;
+            }
+            let id = identify_two_runs(&ra, &rb, &id_cfg).unwrap();
+            let source = id.current[0].source;
+            assert_eq!(
+                source == CurrentSource::Command,
+                with_command,
+                "{}",
+                id.current[0].why
+            );
+            let e = (id.params.mass / cfg.true_mass() - 1.0)
+                .abs()
+                .max((id.params.kf / cfg.true_kf() - 1.0).abs());
+            worst[j] = worst[j].max(e);
+            sigma[j] = sigma[j].max(id.sigma[1] / id.params.kf);
+            eprintln!(
+                "seed {seed} command {with_command}: worst |error| {:.4} %: {}",
+                100.0 * e,
+                id.current[0].why
+            );
+        }
+    }
+    // What is left is mostly the fitted sensor gain's σ (0.028 % here), which k̂f carries.
+    assert!(
+        worst[1] < 6e-4,
+        "with the command: {:.4} %",
+        100.0 * worst[1]
+    );
+    assert!(
+        worst[1] < 0.5 * worst[0],
+        "the command gains nothing: {worst:?}"
+    );
+    assert!(sigma[1] < 0.5 * sigma[0], "σ does not follow: {sigma:?}");
+}
+
+fn sim_seed(cfg: &mut RigConfig, seed: u64) {
+    cfg.simulator.as_mut().expect("simulated").seed = seed;
 }
 
 #[test]
@@ -172,6 +236,7 @@ fn run_slices<'a>(name: &'a str, i: &'a [f64], x: &'a [f64], v: &'a [f64]) -> Ac
     ActuatorRun {
         name,
         current: i,
+        command: None,
         position: x,
         velocity: v,
         calibration_mass: 0.0,
@@ -191,8 +256,8 @@ fn equation_sides_reproduce_the_least_squares_residual() {
     let mut sq = 0.0;
     let mut rows = 0usize;
     let mut inertial_sq = 0.0;
-    for r in [&ra, &rb] {
-        let sides = equation_sides(r, &id.params, &id_cfg).unwrap();
+    for (r, drive) in [&ra, &rb].into_iter().zip(&id.current) {
+        let sides = equation_sides(r, &id.params, drive, &id_cfg).unwrap();
         assert_eq!(sides.len(), r.current.len() - id_cfg.warmup);
         assert_eq!(sides[0].0, id_cfg.warmup);
         for (_, inertial, model) in sides {

@@ -8,6 +8,7 @@ use flexlab_estimators::actuator_id::{
 use flexlab_estimators::chain_id::{
     output_error_fit, paper_rigid_estimate, ActuatorRecord, ChainIdError, OutputErrorOptions,
 };
+use flexlab_estimators::drive_current::DeliveredCurrent;
 use flexlab_model::{ChainParams, RigConfig};
 use serde::{Deserialize, Serialize};
 
@@ -35,6 +36,9 @@ pub struct RunRecord<'a> {
     pub calibration_mass: f64,
     /// Measured current per sample.
     pub current: &'a [f64],
+    /// The command sent at each sample (A, held over the next interval), if recorded;
+    /// non-finite where a sample has none.
+    pub command: Option<&'a [f64]>,
     /// Encoder position per sample.
     pub position: &'a [f64],
     /// Drive velocity per sample.
@@ -73,6 +77,10 @@ pub struct Identification {
     pub kf: Estimate,
     /// Condition number of the actuator regression.
     pub actuator_condition_number: f64,
+    /// Where each actuator run's regressor current came from (docs/method.md §4, "The
+    /// current regressor"): the unloaded run, then the one with the calibration mass.
+    #[serde(default)]
+    pub actuator_current: Vec<DeliveredCurrent>,
     /// `k_j` with σ.
     pub stiffness: Vec<Estimate>,
     /// `b_j` with σ.
@@ -86,6 +94,23 @@ pub struct Identification {
     /// `--no-tune-noise`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub observer_tuning: Option<crate::tuning::TuningReport>,
+}
+
+/// One note per actuator run (named by its file name, without the directory, so the notes
+/// of the same files read the same wherever they lie): where its regressor current came
+/// from, how many of its samples were commanded beyond the current limit and kept their
+/// measurement.
+pub fn current_notes(names: &[&str], current: &[DeliveredCurrent]) -> Vec<String> {
+    names
+        .iter()
+        .zip(current)
+        .map(|(name, d)| {
+            let short = std::path::Path::new(name)
+                .file_name()
+                .map_or(*name, |f| f.to_str().unwrap_or(name));
+            format!("actuator run `{short}`: {}", d.why)
+        })
+        .collect()
 }
 
 /// Identify actuator and chain from the runs. `nominal` supplies the nominal actuator, the
@@ -103,6 +128,7 @@ pub fn identify<'a>(
         ActuatorRun {
             name: r.name,
             current: r.current,
+            command: r.command,
             position: r.position,
             velocity: r.velocity,
             calibration_mass: r.calibration_mass,
@@ -134,6 +160,7 @@ pub fn identify<'a>(
         return Err(IdentifyError::Undetermined(msg));
     };
     let id = identify_two_runs(&as_run(a), &as_run(b), &id_cfg)?;
+    notes.extend(current_notes(&[a.name, b.name], &id.current));
     let Some(excite) = runs.iter().find(|r| r.kind == RunKind::Excite) else {
         return Err(IdentifyError::Undetermined(
             "no excitation run (experiment `excite`): the chain's k_j, b_j are not determined"
@@ -189,6 +216,7 @@ pub fn identify<'a>(
             sigma: id.sigma[1],
         },
         actuator_condition_number: id.condition_number,
+        actuator_current: id.current.clone(),
         stiffness: est(&fit.stiffness, &fit.stiffness_sigma),
         damping: est(&fit.damping, &fit.damping_sigma),
         paper_estimate,

@@ -12,6 +12,7 @@
 use flexlab_estimators::actuator_id::{
     identify_ratios, identify_two_runs, ActuatorIdConfig, ActuatorIdError, ActuatorRun,
 };
+use flexlab_estimators::drive_current::DeliveredCurrent;
 use flexlab_estimators::state_observer::ObserverVariant;
 use flexlab_estimators::ActuatorParams;
 use flexlab_model::{ChainModel, ChainParams, RigConfig};
@@ -21,6 +22,7 @@ use serde::{Deserialize, Serialize};
 use crate::chain::{identify_chain, ChainError, ChainReport};
 use crate::design::{untuned_pid, Design, DesignError, LawKind, PipelineParams};
 use crate::experiment::{run as run_driver, run_experiment, Experiment};
+use crate::identify::current_notes;
 use crate::metrics::{control_metrics, estimation_errors, ControlMetrics, EstimationErrors};
 use crate::trace::Trace;
 use crate::tuning::{tune_observers, TuningError, TuningReport, TuningRun};
@@ -122,6 +124,10 @@ pub struct ActuatorReport {
     pub condition_number: f64,
     /// The identified actuator used downstream.
     pub params: ActuatorParams,
+    /// Where each run's regressor current came from (docs/method.md §4, "The current
+    /// regressor"), in the order of `identified_on`.
+    #[serde(default)]
+    pub current: Vec<DeliveredCurrent>,
 }
 
 /// One observer variant on the validation run.
@@ -240,6 +246,7 @@ fn actuator_run<'a>(t: &'a Trace) -> ActuatorRun<'a> {
     ActuatorRun {
         name: &t.name,
         current: &t.current,
+        command: Some(&t.command),
         position: &t.position,
         velocity: &t.velocity,
         calibration_mass: t.calibration_mass,
@@ -331,11 +338,13 @@ pub fn identify_actuator_runs(
         notes: two_runs
             .iter()
             .filter_map(Identified::absolute_note)
+            .chain(current_notes(&[&a.name, &b.name], &id.current))
             .collect(),
         calibration_mass: cal,
         two_runs,
         condition_number: id.condition_number,
         params: p,
+        current: id.current,
     })
 }
 

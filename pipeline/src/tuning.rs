@@ -131,24 +131,7 @@ pub struct TuningReport {
 /// The command-input tolerance in current-noise standard deviations (docs/method.md §7).
 pub const COMMAND_TOLERANCE_SIGMAS: f64 = 5.0;
 
-/// The white noise on a measured current, from the run itself (docs/method.md §7.1): the
-/// third difference `Δ³i_k = i_k − 3i_{k−1} + 3i_{k−2} − i_{k−3}` of white noise of standard
-/// deviation σ has standard deviation `√20·σ`, while the drive's smooth current (multi-sines
-/// below 20 Hz at 1 kHz) contributes `(2πf·Ts)³` of its amplitude, thousandths of the noise.
-/// Robust to the steps and the odd outlier: `σ̂ = 1.4826·median|Δ³i| / √20`. `None` with
-/// fewer than 100 samples or a non-finite current.
-pub fn current_noise_std(current: &[f64]) -> Option<f64> {
-    if current.len() < 100 || current.iter().any(|c| !c.is_finite()) {
-        return None;
-    }
-    let mut d: Vec<f64> = current
-        .windows(4)
-        .map(|w| (w[3] - 3.0 * w[2] + 3.0 * w[1] - w[0]).abs())
-        .collect();
-    let mid = d.len() / 2;
-    let (_, median, _) = d.select_nth_unstable_by(mid, f64::total_cmp);
-    Some(1.4826 * *median / 20f64.sqrt())
-}
+pub use flexlab_estimators::drive_current::current_noise_std;
 
 impl TuningReport {
     /// The tuning of `variant`.

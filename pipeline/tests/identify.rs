@@ -12,6 +12,7 @@ fn rec(t: &Trace, kind: RunKind) -> RunRecord<'_> {
         kind,
         calibration_mass: t.calibration_mass,
         current: &t.current,
+        command: Some(&t.command),
         position: &t.position,
         velocity: &t.velocity,
     }

@@ -675,6 +675,9 @@ pub struct RecordedRun {
     pub parameters: serde_json::Value,
     /// Measured current per sample.
     pub current: Vec<f64>,
+    /// The command logged at each sample (A, NaN where a sample has none); empty when the
+    /// file logs no commands.
+    pub command: Vec<f64>,
     /// Encoder position per sample.
     pub position: Vec<f64>,
     /// Drive velocity per sample (derived from the positions where the records have none).
@@ -700,6 +703,7 @@ pub fn read_run(path: &Path) -> Result<RecordedRun, ReplayError> {
         experiment: None,
         parameters: serde_json::Value::Null,
         current: Vec::new(),
+        command: Vec::new(),
         position: Vec::new(),
         velocity: Vec::new(),
         issues: Vec::new(),
@@ -712,6 +716,7 @@ pub fn read_run(path: &Path) -> Result<RecordedRun, ReplayError> {
             match ev {
                 EventRef::Frame(f) => {
                     run.current.push(f.current);
+                    run.command.push(f.command.map_or(f64::NAN, |c| c.0));
                     run.position.push(f.position);
                     run.velocity.push(f.velocity);
                 }
@@ -737,7 +742,7 @@ pub fn read_run(path: &Path) -> Result<RecordedRun, ReplayError> {
             record: m.number,
         };
         match m.topic() {
-            Topic::ActuatorCurrent | Topic::ActuatorEncoder => {
+            Topic::ActuatorCurrent | Topic::ActuatorEncoder | Topic::CommandCurrent => {
                 match decoder.signal(m.topic(), m.body) {
                     Ok(Some(s)) => assembler.push(m.index, m.time_ns, s, at),
                     Ok(None) => {}
@@ -770,6 +775,9 @@ pub fn read_run(path: &Path) -> Result<RecordedRun, ReplayError> {
     }
     assembler.finish();
     take(&mut assembler, &mut run);
+    if run.command.iter().all(|c| c.is_nan()) {
+        run.command.clear();
+    }
     let md = reader.metadata();
     let toml = meta_value(md, metadata::RIG, "toml").ok_or_else(|| ReplayError::Params {
         file: file.clone(),
