@@ -1029,8 +1029,13 @@ fn observer_tables(d: &DemoReport) -> Vec<Table> {
 }
 
 fn control_table(d: &DemoReport, experiments: &[&str]) -> Table {
+    let resolution = d.control.first().map_or(0.0, |c| c.resolution_rms);
     (
-        "Judged on the auxiliary encoders".to_string(),
+        format!(
+            "Judged on the auxiliary encoders (an RMS below their quantisation q/√12 = {:.3} µm \
+             is not resolved)",
+            1e6 * resolution
+        ),
         strings([
             "session",
             "controller",

@@ -41,9 +41,14 @@ pub struct SessionControl {
     /// The step judged: time (s) and the set-point before it (m). A set-point sequence is
     /// judged on its last step (settling from it, overshoot and band relative to its size).
     pub step: (f64, f64),
-    /// What the reading skipped: channels that are not flexlab's (named, with counts).
+    /// What the reading skipped: channels that are not flexlab's (named, with counts), and
+    /// figures below what the encoders resolve.
     #[serde(default)]
     pub notes: Vec<String>,
+    /// The RMS the auxiliary encoders resolve: their quantisation error `q/√12` (m) — a
+    /// residual or vibration below it is "below `q/√12`", not its value.
+    #[serde(default)]
+    pub resolution_rms: f64,
 }
 
 /// A figure against its target (the same record `flexlab sim` reports).
@@ -203,7 +208,7 @@ pub fn session_metrics(path: &Path) -> Result<SessionControl, CompareError> {
         .as_str()
         .map(str::to_string)
         .unwrap_or_else(|| experiment.clone());
-    let notes = s
+    let mut notes: Vec<String> = s
         .foreign
         .iter()
         .map(|f| {
@@ -213,6 +218,20 @@ pub fn session_metrics(path: &Path) -> Result<SessionControl, CompareError> {
             )
         })
         .collect();
+    let resolution_rms = cfg.encoder_resolution / 12f64.sqrt();
+    if metrics.residual_rms < resolution_rms || metrics.vibration_rms < resolution_rms {
+        notes.push(format!(
+            "{file}: the residual ({:.3} µm RMS) or the vibration ({:.3} µm RMS) is below what \
+             the auxiliary encoders resolve (q/√12 = {:.3} µm at q = {} µm): it says \
+             \"below {:.3} µm\", not its value; ratios against it use {:.3} µm",
+            1e6 * metrics.residual_rms,
+            1e6 * metrics.vibration_rms,
+            1e6 * resolution_rms,
+            1e6 * cfg.encoder_resolution,
+            1e6 * resolution_rms,
+            1e6 * resolution_rms,
+        ));
+    }
     Ok(SessionControl {
         file,
         experiment,
@@ -222,6 +241,7 @@ pub fn session_metrics(path: &Path) -> Result<SessionControl, CompareError> {
         energy_model,
         step,
         notes,
+        resolution_rms,
     })
 }
 
@@ -262,15 +282,71 @@ pub fn control_checks(rows: &[SessionControl]) -> Vec<Check> {
         "= 0",
         lqr.saturated_samples == 0,
     );
+    // Vibration against vibration, each about its own mean (docs/method.md §9); a
+    // vibration the encoders do not resolve counts as their resolution, so the ratio is
+    // one the measurement supports.
+    let floor = first.resolution_rms.max(f64::MIN_POSITIVE);
+    let floored = lqr.vibration_rms < floor;
     for r in &rows[1..] {
-        // Vibration against vibration: each about its own mean (docs/method.md §9).
-        let ratio = r.metrics.vibration_rms / lqr.vibration_rms.max(f64::MIN_POSITIVE);
-        check(
-            format!("{} / {} residual vibration", r.controller, first.controller),
-            ratio,
-            "≥ 10",
-            ratio >= 10.0,
-        );
+        let ratio = r.metrics.vibration_rms / lqr.vibration_rms.max(floor);
+        let name = if floored {
+            format!(
+                "{} / {} residual vibration ({}'s below the encoders' q/√12, taken as it)",
+                r.controller, first.controller, first.controller
+            )
+        } else {
+            format!("{} / {} residual vibration", r.controller, first.controller)
+        };
+        check(name, ratio, "≥ 10", ratio >= 10.0);
     }
     checks
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn session(controller: &str, vibration_rms: f64) -> SessionControl {
+        SessionControl {
+            file: format!("{controller}.mcap"),
+            experiment: controller.into(),
+            controller: controller.into(),
+            samples: 5000,
+            metrics: ControlMetrics {
+                target: 0.015,
+                settling_time: Some(0.3),
+                overshoot_pct: 0.5,
+                residual_rms: vibration_rms,
+                residual_p2p: 0.0,
+                residual_mean: 0.0,
+                vibration_rms,
+                final_energy: 0.0,
+                peak_current: 0.5,
+                saturated_samples: 0,
+            },
+            energy_model: "rig configuration".into(),
+            step: (0.0, 0.0),
+            notes: Vec::new(),
+            // A 10 µm encoder.
+            resolution_rms: 10e-6 / 12f64.sqrt(),
+        }
+    }
+
+    #[test]
+    fn a_vibration_below_the_encoders_resolution_counts_as_the_resolution() {
+        // The LQR's tip inside one encoder bin: a vibration of 0 as measured.
+        let checks = control_checks(&[session("lqr", 0.0), session("pid", 40e-6)]);
+        let ratio = checks.last().expect("the ratio check");
+        // 40 µm against q/√12 = 2.887 µm, not against 0.
+        assert!(
+            (ratio.value - 40.0 / (10.0 / 12f64.sqrt())).abs() < 1e-9,
+            "{ratio:?}"
+        );
+        assert!(ratio.name.contains("q/√12"), "{}", ratio.name);
+        // Resolved vibrations are compared as measured.
+        let checks = control_checks(&[session("lqr", 4e-6), session("pid", 40e-6)]);
+        let ratio = checks.last().expect("the ratio check");
+        assert!((ratio.value - 10.0).abs() < 1e-9 && ratio.pass);
+        assert_eq!(ratio.name, "pid / lqr residual vibration");
+    }
 }
