@@ -278,7 +278,7 @@ fn fit(runs: &[CurrentRecord<'_>], limit: f64, skip: usize) -> Result<Fit, Strin
     }
     let noise = noise.ok_or("no run")?;
     // A noise-free current agrees with its command exactly; any tolerance above rounding.
-    let tol = (OUTLIER_SIGMAS * noise).max(1e-9 * limit);
+    let tol = (OUTLIER_SIGMAS * noise).max(rounding(runs));
     // Every delay on the same samples (those with MAX_DELAY + 1 commands before them).
     let skip = skip.max(MAX_DELAY + 2);
     // The delay: a pure delay at each `d`, scored by the residual with outliers counted at
@@ -370,6 +370,16 @@ fn predict(
         })
         .collect();
     (out, kept, at_limit)
+}
+
+/// What "agrees exactly" means for a noise-free current: 1e−9 of the largest measured
+/// current (finite: the runs passed the regression's finiteness check), never 0.
+fn rounding(runs: &[CurrentRecord<'_>]) -> f64 {
+    let peak = runs
+        .iter()
+        .flat_map(|r| r.measured.iter())
+        .fold(0.0f64, |m, i| m.max(i.abs()));
+    (1e-9 * peak).max(f64::MIN_POSITIVE)
 }
 
 fn effective_limit(limit: f64) -> f64 {
@@ -478,10 +488,10 @@ pub fn delivered_currents(
         Ok(f) => f,
         Err(why) => return runs.iter().map(|r| measured(r, &why, None)).collect(),
     };
-    let floor = f.noise.max(1e-9 * limit);
+    let floor = f.noise.max(rounding(runs));
     // Written so that a NaN anywhere refuses the model.
     let describes = f.rms <= MAX_RESIDUAL_RATIO * floor
-        && (f.in_band <= MAX_IN_BAND_RATIO || f.noise < 1e-9 * limit)
+        && (f.in_band <= MAX_IN_BAND_RATIO || f.noise < rounding(runs))
         && f.theta[0].abs() > 0.0;
     if !describes {
         let why = format!(
@@ -696,6 +706,41 @@ mod tests {
         );
         assert_eq!(bad[0].1.source, CurrentSource::Measured, "{}", bad[0].1.why);
         assert_eq!(bad[0].0, odd);
+    }
+
+    #[test]
+    fn without_a_stated_limit_the_tests_still_judge_and_a_noise_free_drive_is_exact() {
+        let cmd = commands(4000);
+        // Unclipped: no limit stated (a configuration without `current_limit`).
+        let exact: Vec<f64> = (0..cmd.len())
+            .map(|k| k.checked_sub(1).map_or(0.0, |j| cmd[j]))
+            .collect();
+        let rec = |m: &'_ [f64]| {
+            delivered_currents(
+                &[CurrentRecord {
+                    measured: m,
+                    command: Some(&cmd),
+                }],
+                f64::INFINITY,
+                0,
+            )
+            .remove(0)
+        };
+        let (cur, d) = rec(&exact);
+        assert_eq!(d.source, CurrentSource::Command, "{}", d.why);
+        let worst = cur
+            .iter()
+            .zip(&exact)
+            .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+        assert!(worst < 1e-12, "{worst}");
+        let mut odd = exact.clone();
+        for (k, v) in odd.iter_mut().enumerate() {
+            if (k / 500) % 2 == 1 {
+                *v = 0.3;
+            }
+        }
+        let (_, d) = rec(&odd);
+        assert_eq!(d.source, CurrentSource::Measured, "{}", d.why);
     }
 
     #[test]
