@@ -9,21 +9,25 @@
 //! the drive,
 //!
 //! ```text
-//! i_k = γ·u_{k−d} + β·(u_{k−d} − u_{k−d−1}) + c + n_k,    u_k = sat(c_{k−1})
+//! i_k = γ·y_{k−d} + β·(y_{k−d} − y_{k−d−1}) + c + n_k,
+//! y_k = the mean over [t_{k−1}, t_k) of a first-order current loop of time constant τ
+//!       driven by u_k = sat(c_{k−1}), the command held over that interval (y = u at τ = 0)
 //! ```
 //!
-//! (`u_k` the command held over `[t_{k−1}, t_k)`, `sat` the current limit; `γ` the sensor's
-//! gain relative to the command; `d` a transport delay in whole samples; `β` a lag, so that
-//! `d − β/γ` is the drive's mean delay — a fast current loop is `β ≈ −γ·τ/Ts`; `c` the
-//! sensor's offset). `d` is the pure delay (`β = 0`) of least residual over `0..=MAX_DELAY`,
-//! outliers counted at the tolerance; `β` is then fitted only if it exceeds
-//! [`LAG_SIGNIFICANCE`] of its σ — its estimate's noise moves the friction and cogging
-//! coefficients (±1 % of `F_c` on `sim`), so a drive without a lag keeps `β = 0`, and where
-//! it is fitted the identification adds its effect to σ. The regression then uses
-//! `î_k = γ·u_{k−d} + β·(u_{k−d} − u_{k−d−1})` (two-stage least squares), without `c`: an
-//! offset of the sensor is not a force (and its estimate's noise would be one). Few
-//! parameters on thousands of samples: a free impulse response of 16 taps, tried first,
-//! was ill-conditioned on the smooth commands, and its noisy taps moved the viscous
+//! (`sat` the current limit; `γ` the sensor's gain relative to the command; `d` a transport
+//! delay in whole samples; `τ` the current loop's time constant; `β` a residual lag, so that
+//! `d + τ − β/γ` is the drive's mean delay; `c` the sensor's offset). First the pure delay
+//! (`τ = 0`, `β = 0`) of least residual over `0..=MAX_DELAY` (outliers counted at the
+//! tolerance); then a current loop at every delay up to that one, `τ` on a grid of factors
+//! `√2` from a quarter sample to [`LOOP_TIME_CONSTANT_MAX`] refined by golden section, kept
+//! only if it lowers the residual by an F statistic above [`LOOP_SIGNIFICANCE`]²; then `β`,
+//! kept only if it exceeds [`LAG_SIGNIFICANCE`] of its σ — its estimate's noise moves the
+//! friction and cogging coefficients (±1 % of `F_c` on `sim`), so a drive without a lag keeps
+//! `β = 0`, and where it is fitted the identification adds its effect to σ. The regression
+//! then uses `î_k = γ·y_{k−d} + β·(y_{k−d} − y_{k−d−1})` (two-stage least squares), without
+//! `c`: an offset of the sensor is not a force (and its estimate's noise would be one). Few
+//! parameters on thousands of samples: a free impulse response of 16 taps, tried first, was
+//! ill-conditioned on the smooth commands, and its noisy taps moved the viscous
 //! coefficient by up to 4 % on `sim`. A sample whose measurement differs from the fit by
 //! more than [`OUTLIER_SIGMAS`]·σ̂ (a command the drive did not carry out) keeps its
 //! measurement and is counted; σ̂ is the sensor's white noise from the run
@@ -60,6 +64,11 @@ const FIT_PASSES: usize = 4;
 pub const MAX_DELAY: usize = 8;
 /// The lag `β` is fitted only if its estimate exceeds this many of its σ.
 pub const LAG_SIGNIFICANCE: f64 = 4.0;
+/// The longest current-loop time constant searched (samples).
+pub const LOOP_TIME_CONSTANT_MAX: f64 = 16.0;
+/// A current loop is fitted only if it explains more than a pure delay by an F statistic
+/// above this squared (one more parameter; its time constant chosen from a search).
+pub const LOOP_SIGNIFICANCE: f64 = 5.0;
 
 /// The white noise on a measured current, from the run itself (docs/method.md §7.1): the
 /// third difference `Δ³i_k = i_k − 3i_{k−1} + 3i_{k−2} − i_{k−3}` of white noise of standard
@@ -111,7 +120,10 @@ pub struct DeliveredCurrent {
     pub offset: f64,
     /// The whole-sample delay `d` of the fit (0 when not fitted).
     pub delay_samples: usize,
-    /// The drive's mean delay `d − β/γ` (samples; NaN when not fitted).
+    /// The current loop's time constant `τ` (samples; 0: none fitted).
+    #[serde(default)]
+    pub time_constant: f64,
+    /// The drive's mean delay `d + τ − β/γ` (samples; NaN when not fitted).
     pub mean_delay: f64,
     /// One-σ of `γ` and of `β` (0 when `β` was not fitted).
     pub gain_sigma: f64,
@@ -138,6 +150,7 @@ pub struct DeliveredCurrent {
 struct Fit {
     theta: Vector3<f64>,
     delay: usize,
+    tau: f64,
     gain_sigma: f64,
     lag_sigma: f64,
     rms: f64,
@@ -146,26 +159,54 @@ struct Fit {
     tol: f64,
 }
 
-fn held(command: &[f64], k: usize, limit: f64) -> Option<f64> {
-    let c = *command.get(k.checked_sub(1)?)?;
-    c.is_finite().then(|| c.clamp(-limit, limit))
+/// The current a first-order current loop of time constant `tau` samples delivers over
+/// each interval `[t_{k−1}, t_k)` (its mean there), driven by the command held over it,
+/// `sat(c_{k−1})`; `tau = 0`: the held command itself. NaN where there is no command (the
+/// loop's state carries over).
+fn loop_response(command: Option<&[f64]>, n: usize, limit: f64, tau: f64) -> Vec<f64> {
+    let command = command.unwrap_or(&[]);
+    let (p, phi) = if tau > 0.0 {
+        let x = 1.0 / tau;
+        ((-x).exp(), -(-x).exp_m1() / x)
+    } else {
+        (0.0, 0.0)
+    };
+    let mut state = 0.0;
+    (0..n)
+        .map(|k| {
+            let u = k
+                .checked_sub(1)
+                .and_then(|j| command.get(j))
+                .copied()
+                .filter(|c| c.is_finite())
+                .map(|c| c.clamp(-limit, limit));
+            match u {
+                Some(u) => {
+                    let y = u + (state - u) * phi;
+                    state = u + (state - u) * p;
+                    y
+                }
+                None => f64::NAN,
+            }
+        })
+        .collect()
 }
 
-/// `(u_{k−d}, u_{k−d} − u_{k−d−1}, 1)` where both commands exist.
-fn regressors(command: &[f64], k: usize, d: usize, limit: f64) -> Option<Vector3<f64>> {
+/// `(y_{k−d}, y_{k−d} − y_{k−d−1}, 1)` where both exist (`y` a [`loop_response`]).
+fn regressors(series: &[f64], k: usize, d: usize) -> Option<Vector3<f64>> {
     let j = k.checked_sub(d)?;
-    let u = held(command, j, limit)?;
-    let prev = held(command, j.checked_sub(1)?, limit)?;
-    Some(Vector3::new(u, u - prev, 1.0))
+    let u = *series.get(j)?;
+    let prev = *series.get(j.checked_sub(1)?)?;
+    (u.is_finite() && prev.is_finite()).then(|| Vector3::new(u, u - prev, 1.0))
 }
 
 /// The fit at delay `d`: four passes from the drive that follows its command exactly, each
 /// without the outliers of the one before; `(θ, (AᵀA)⁻¹, rows)`.
 fn fit_at(
     runs: &[CurrentRecord<'_>],
+    series: &[Vec<f64>],
     d: usize,
     lag: bool,
-    limit: f64,
     skip: usize,
     tol: f64,
 ) -> Option<(Vector3<f64>, Matrix3<f64>, usize)> {
@@ -176,10 +217,9 @@ fn fit_at(
         let mut ata = Matrix3::<f64>::zeros();
         let mut atb = Vector3::<f64>::zeros();
         let mut n = 0usize;
-        for r in runs {
-            let cmd = r.command.unwrap_or(&[]);
+        for (r, y) in runs.iter().zip(series) {
             for k in skip..r.measured.len() {
-                let Some(mut a) = regressors(cmd, k, d, limit) else {
+                let Some(mut a) = regressors(y, k, d) else {
                     continue;
                 };
                 if !lag {
@@ -212,9 +252,9 @@ fn fit_at(
 /// [`BAND_BLOCK`] consecutive inliers against `σ̂²/BAND_BLOCK`).
 fn residuals(
     runs: &[CurrentRecord<'_>],
+    series: &[Vec<f64>],
     theta: &Vector3<f64>,
     d: usize,
-    limit: f64,
     skip: usize,
     tol: f64,
     noise: f64,
@@ -222,11 +262,10 @@ fn residuals(
     let mut ss = 0.0;
     let (mut block_sq, mut blocks) = (0.0, 0usize);
     let mut candidates = 0usize;
-    for r in runs {
-        let cmd = r.command.unwrap_or(&[]);
+    for (r, y) in runs.iter().zip(series) {
         let (mut sum, mut count) = (0.0, 0usize);
         for k in skip..r.measured.len() {
-            let e = regressors(cmd, k, d, limit).map(|a| r.measured[k] - a.dot(theta));
+            let e = regressors(y, k, d).map(|a| r.measured[k] - a.dot(theta));
             candidates += usize::from(e.is_some());
             let e = e.filter(|e| e.abs() <= tol);
             match e {
@@ -281,48 +320,101 @@ fn fit(runs: &[CurrentRecord<'_>], limit: f64, skip: usize) -> Result<Fit, Strin
     let tol = (OUTLIER_SIGMAS * noise).max(rounding(runs));
     // Every delay on the same samples (those with MAX_DELAY + 1 commands before them).
     let skip = skip.max(MAX_DELAY + 2);
-    // The delay: a pure delay at each `d`, scored by the residual with outliers counted at
-    // the tolerance (a wrong delay that rejects samples is not favoured by fitting fewer).
-    let mut best: Option<(f64, usize)> = None;
-    for d in 0..=MAX_DELAY {
-        let Some((theta, _, rows)) = fit_at(runs, d, false, limit, skip, tol) else {
-            continue;
-        };
+    let series_of = |tau: f64| -> Vec<Vec<f64>> {
+        runs.iter()
+            .map(|r| loop_response(r.command, r.measured.len(), limit, tau))
+            .collect()
+    };
+    // A model's score: the residual's sum of squares with outliers counted at the tolerance
+    // (one that rejects samples is not favoured by fitting fewer), and its sample count.
+    let score = |series: &[Vec<f64>], d: usize| -> Option<(f64, usize)> {
+        let (theta, _, rows) = fit_at(runs, series, d, false, skip, tol)?;
         if rows < 100 {
-            continue;
+            return None;
         }
-        let r = residuals(runs, &theta, d, limit, skip, tol, noise);
-        let score = (r.ss + r.candidates.saturating_sub(rows) as f64 * tol * tol)
-            / r.candidates.max(1) as f64;
-        if best.is_none_or(|b| score < b.0) {
-            best = Some((score, d));
+        let r = residuals(runs, series, &theta, d, skip, tol, noise);
+        Some((
+            r.ss + r.candidates.saturating_sub(rows) as f64 * tol * tol,
+            r.candidates,
+        ))
+    };
+    // 1. The pure delay (no loop, β = 0) of least score.
+    let plain = series_of(0.0);
+    let mut best: Option<(f64, usize, usize)> = None;
+    for d in 0..=MAX_DELAY {
+        if let Some((sc, n)) = score(&plain, d) {
+            if best.is_none_or(|b| sc < b.0) {
+                best = Some((sc, n, d));
+            }
         }
     }
-    let Some((_, delay)) = best else {
+    let Some((plain_score, candidates, plain_delay)) = best else {
         return Err(
-            "the commands do not determine the drive (constant, missing, or no \
-                    sample agrees with its command)"
+            "the commands do not determine the drive (constant, missing, or no sample agrees \
+             with its command)"
                 .into(),
         );
     };
+    // 2. A first-order current loop: its time constant on a grid (factors √2 from a quarter
+    // sample to LOOP_TIME_CONSTANT_MAX) at every delay up to the pure delay's (the loop's
+    // lag accounts for some of it), refined between the grid neighbours (golden section).
+    let grid: Vec<f64> = (0..)
+        .map(|j| 0.25 * std::f64::consts::SQRT_2.powi(j))
+        .take_while(|t| *t <= LOOP_TIME_CONSTANT_MAX)
+        .collect();
+    let grid_series: Vec<Vec<Vec<f64>>> = grid.iter().map(|&t| series_of(t)).collect();
+    // Per delay: the grid's best time constant, refined; the best over the delays.
+    let mut loop_best: Option<(f64, usize, f64)> = None;
+    for d in 0..=plain_delay {
+        let mut at: Option<(f64, usize)> = None;
+        for (i, series) in grid_series.iter().enumerate() {
+            if let Some((sc, _)) = score(series, d) {
+                if at.is_none_or(|b| sc < b.0) {
+                    at = Some((sc, i));
+                }
+            }
+        }
+        let Some((_, i)) = at else { continue };
+        let lo = grid[i.saturating_sub(1)].ln();
+        let hi = grid[(i + 1).min(grid.len() - 1)].ln();
+        let f = |ln_tau: f64| score(&series_of(ln_tau.exp()), d).map_or(f64::INFINITY, |s| s.0);
+        let (ln_tau, sc) = golden_section(f, lo, hi, 10);
+        if loop_best.is_none_or(|b| sc < b.0) {
+            loop_best = Some((sc, d, ln_tau.exp()));
+        }
+    }
+    // Kept only if it explains significantly more than the pure delay: one more parameter,
+    // an F statistic above LOOP_SIGNIFICANCE².
+    let (delay, tau) = match loop_best {
+        Some((sc, d, tau))
+            if plain_score - sc
+                > LOOP_SIGNIFICANCE * LOOP_SIGNIFICANCE * sc
+                    / candidates.saturating_sub(4).max(1) as f64 =>
+        {
+            (d, tau)
+        }
+        _ => (plain_delay, 0.0),
+    };
+    let series = series_of(tau);
     // The lag only where the data ask for it: its estimate's noise moves the friction and
     // cogging coefficients (±1 % of F_c on `sim` at 2 mA), so an insignificant β stays 0.
     let sigma_of = |theta: &Vector3<f64>, inv: &Matrix3<f64>, rows: usize, j: usize| {
-        let r = residuals(runs, theta, delay, limit, skip, tol, noise);
+        let r = residuals(runs, &series, theta, delay, skip, tol, noise);
         let s2 = r.ss / (rows.saturating_sub(3)).max(1) as f64;
         (s2 * inv[(j, j)]).max(0.0).sqrt()
     };
-    let pure = fit_at(runs, delay, false, limit, skip, tol);
-    let lagged = fit_at(runs, delay, true, limit, skip, tol)
+    let pure = fit_at(runs, &series, delay, false, skip, tol);
+    let lagged = fit_at(runs, &series, delay, true, skip, tol)
         .filter(|(t, inv, rows)| t[1].abs() > LAG_SIGNIFICANCE * sigma_of(t, inv, *rows, 1));
     let Some((theta, inv, rows)) = lagged.or(pure) else {
         return Err("the commands do not determine the drive".into());
     };
-    let r = residuals(runs, &theta, delay, limit, skip, tol, noise);
+    let r = residuals(runs, &series, &theta, delay, skip, tol, noise);
     let s2 = r.ss / (rows.saturating_sub(3)).max(1) as f64;
     Ok(Fit {
         theta,
         delay,
+        tau,
         gain_sigma: (s2 * inv[(0, 0)]).max(0.0).sqrt(),
         lag_sigma: (s2 * inv[(1, 1)]).max(0.0).sqrt(),
         rms: (r.ss / rows as f64).sqrt(),
@@ -332,17 +424,48 @@ fn fit(runs: &[CurrentRecord<'_>], limit: f64, skip: usize) -> Result<Fit, Strin
     })
 }
 
+/// The minimum of `f` on `[lo, hi]` by golden section (`iterations` steps): `(x, f(x))`.
+fn golden_section(f: impl Fn(f64) -> f64, lo: f64, hi: f64, iterations: usize) -> (f64, f64) {
+    let r = (5f64.sqrt() - 1.0) / 2.0;
+    let (mut a, mut b) = (lo, hi);
+    let mut c = b - r * (b - a);
+    let mut d = a + r * (b - a);
+    let (mut fc, mut fd) = (f(c), f(d));
+    for _ in 0..iterations {
+        if fc < fd {
+            b = d;
+            d = c;
+            fd = fc;
+            c = b - r * (b - a);
+            fc = f(c);
+        } else {
+            a = c;
+            c = d;
+            fc = fd;
+            d = a + r * (b - a);
+            fd = f(d);
+        }
+    }
+    if fc < fd {
+        (c, fc)
+    } else {
+        (d, fd)
+    }
+}
+
 /// `î` of one run where the measurement agrees with it within `tol`, else the
 /// measurement; with the number of samples that kept their measurement and that were
 /// commanded beyond the limit.
 fn predict(
     theta: &Vector3<f64>,
     d: usize,
+    tau: f64,
     tol: f64,
     r: &CurrentRecord<'_>,
     limit: f64,
 ) -> (Vec<f64>, usize, usize) {
     let cmd = r.command.unwrap_or(&[]);
+    let series = loop_response(r.command, r.measured.len(), limit, tau);
     let mut kept = 0usize;
     let mut at_limit = 0usize;
     let out = (0..r.measured.len())
@@ -351,7 +474,7 @@ fn predict(
             if k > 0 && cmd.get(k - 1).is_some_and(|c| c.abs() > limit) {
                 at_limit += 1;
             }
-            match regressors(cmd, k, d, limit) {
+            match regressors(&series, k, d) {
                 Some(a) => {
                     // The outlier test against the fit; the regressor without the offset.
                     let p = a.dot(theta);
@@ -395,11 +518,11 @@ impl DeliveredCurrent {
     /// how `î` moves per unit of `β` (for the σ the lag's uncertainty adds downstream).
     pub fn lag_regressor(&self, r: &CurrentRecord<'_>, limit: f64) -> Vec<f64> {
         let limit = effective_limit(limit);
-        let cmd = r.command.unwrap_or(&[]);
+        let series = loop_response(r.command, r.measured.len(), limit, self.time_constant);
         let theta = Vector3::new(self.gain, self.lag, self.offset);
         (0..r.measured.len())
             .map(
-                |k| match (self.source, regressors(cmd, k, self.delay_samples, limit)) {
+                |k| match (self.source, regressors(&series, k, self.delay_samples)) {
                     (CurrentSource::Command, Some(a))
                         if (r.measured[k] - a.dot(&theta)).abs() <= self.tolerance =>
                     {
@@ -420,6 +543,7 @@ impl DeliveredCurrent {
                 predict(
                     &theta,
                     self.delay_samples,
+                    self.time_constant,
                     self.tolerance,
                     r,
                     effective_limit(limit),
@@ -449,7 +573,8 @@ pub fn delivered_currents(
             lag: f.map_or(nan, |f| f.theta[1]),
             offset: f.map_or(nan, |f| f.theta[2]),
             delay_samples: f.map_or(0, |f| f.delay),
-            mean_delay: f.map_or(nan, |f| f.delay as f64 - f.theta[1] / f.theta[0]),
+            time_constant: f.map_or(0.0, |f| f.tau),
+            mean_delay: f.map_or(nan, |f| f.delay as f64 + f.tau - f.theta[1] / f.theta[0]),
             gain_sigma: f.map_or(nan, |f| f.gain_sigma),
             lag_sigma: f.map_or(nan, |f| f.lag_sigma),
             residual_rms: f.map_or(nan, |f| f.rms),
@@ -504,7 +629,7 @@ pub fn delivered_currents(
     }
     let predicted: Vec<(Vec<f64>, usize, usize)> = runs
         .iter()
-        .map(|r| predict(&f.theta, f.delay, f.tol, r, limit))
+        .map(|r| predict(&f.theta, f.delay, f.tau, f.tol, r, limit))
         .collect();
     let total: usize = runs.iter().map(|r| r.measured.len()).sum();
     let kept: usize = predicted.iter().map(|p| p.1).sum();
@@ -521,14 +646,17 @@ pub fn delivered_currents(
         .map(|((out, kept, at_limit), r)| {
             let why = format!(
                 "regressed on the current predicted from the command (gain {:.5} ± {:.1e}, \
-                 mean delay {:.2} samples, offset {:.2e} A; residual {:.3e} A RMS, sensor \
+                 delay {} samples, current loop τ {:.2} samples, mean delay {:.2} samples, \
+                 offset {:.2e} A; residual {:.3e} A RMS, sensor \
                  noise {:.3e} A, in-band residual {:.2}× the noise's); {at_limit} of {} \
                  samples commanded beyond the current limit, {kept} kept their measurement \
                  (no commands before them, or more than {OUTLIER_SIGMAS}σ̂ from the \
                  prediction)",
                 f.theta[0],
                 f.gain_sigma,
-                f.delay as f64 - f.theta[1] / f.theta[0],
+                f.delay,
+                f.tau,
+                f.delay as f64 + f.tau - f.theta[1] / f.theta[0],
                 f.theta[2],
                 f.rms,
                 f.noise,
@@ -672,6 +800,34 @@ mod tests {
         let d = rec(&lagged);
         assert_eq!(d.source, CurrentSource::Measured, "{}", d.why);
         assert!(d.why.contains("does not describe the drive"), "{}", d.why);
+    }
+
+    #[test]
+    fn a_current_loop_behind_a_delay_is_fitted() {
+        let cmd = commands(8000);
+        // A 3-sample loop (2π·53 Hz at 1 kHz) one sample late, 5 mA of noise.
+        let clean = loop_response(Some(&cmd), cmd.len(), 2.0, 3.0);
+        let mut rng = Normal(11);
+        let meas: Vec<f64> = (0..cmd.len())
+            .map(|k| {
+                let y = k.checked_sub(1).map_or(0.0, |j| clean[j]);
+                (if y.is_finite() { y } else { 0.0 }) + 0.005 * rng.next()
+            })
+            .collect();
+        let d = delivered_currents(
+            &[CurrentRecord {
+                measured: &meas,
+                command: Some(&cmd),
+            }],
+            2.0,
+            0,
+        )
+        .remove(0)
+        .1;
+        assert_eq!(d.source, CurrentSource::Command, "{}", d.why);
+        assert_eq!(d.delay_samples, 1, "{}", d.why);
+        assert!((d.time_constant - 3.0).abs() < 0.05, "{}", d.why);
+        assert!((d.mean_delay - 4.0).abs() < 0.05, "{}", d.why);
     }
 
     #[test]
