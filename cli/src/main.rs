@@ -142,6 +142,43 @@ struct SimArgs {
     /// worst and pass count (--json: the figures; --check: exit 1 if a level misses).
     #[arg(long)]
     physics_study: bool,
+    /// Design study: the disturbance compensation's corner g_d in rad/s instead of the
+    /// rule's ω₁/10, or `off` (docs/method.md §8, docs/robustness.md).
+    #[arg(long, value_name = "RAD_PER_S|off", value_parser = parse_bandwidth, conflicts_with = "physics_study")]
+    disturbance_bandwidth: Option<Bandwidth>,
+    /// Design study: the compensation learns only while the drive velocity is at most this
+    /// (m/s) instead of the identified Coulomb smoothing velocity; 10 learns on every sample.
+    #[arg(long, value_name = "M_PER_S", value_parser = parse_positive, conflicts_with = "physics_study")]
+    disturbance_gate: Option<f64>,
+}
+
+/// `--disturbance-bandwidth`: a corner or off.
+#[derive(Debug, Clone, Copy)]
+struct Bandwidth(Option<f64>);
+
+fn parse_positive(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        Ok(v) => Err(format!("{v} is not a finite positive number")),
+        Err(e) => Err(format!("`{s}`: {e}")),
+    }
+}
+
+fn parse_bandwidth(s: &str) -> Result<Bandwidth, String> {
+    if s.eq_ignore_ascii_case("off") {
+        Ok(Bandwidth(None))
+    } else {
+        parse_positive(s).map(|g| Bandwidth(Some(g)))
+    }
+}
+
+impl SimArgs {
+    fn overrides(&self) -> flexlab_pipeline::sim::DesignOverrides {
+        flexlab_pipeline::sim::DesignOverrides {
+            disturbance_bandwidth: self.disturbance_bandwidth.map(|b| b.0),
+            disturbance_gate: self.disturbance_gate,
+        }
+    }
 }
 
 #[derive(Debug, Args)]
@@ -229,7 +266,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             cfg.simulator("flexlab sim --seeds")?;
             let n = args.seeds.unwrap_or(1);
             let seeds: Vec<u64> = (0..n).map(|i| args.first_seed.saturating_add(i)).collect();
-            let study = flexlab_pipeline::seeds::over_seeds(&cfg, &seeds)
+            let study = flexlab_pipeline::seeds::over_seeds_with(&cfg, &seeds, &args.overrides())
                 .with_context(|| format!("simulating rig `{}` over {n} seeds", cfg.name))?;
             if args.json {
                 println!("{}", serde_json::to_string_pretty(&study)?);
@@ -249,7 +286,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         }
         Command::Sim(args) => {
             let cfg = args.rig.load()?;
-            let report = flexlab_pipeline::sim::run(&cfg)
+            let report = flexlab_pipeline::sim::run_sim_with(&cfg, &args.overrides())
                 .with_context(|| format!("simulating rig `{}`", cfg.name))?;
             if args.json {
                 println!("{}", serde_json::to_string_pretty(&report)?);

@@ -100,6 +100,11 @@ pub struct PipelineParams {
     /// (files written before it existed).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub disturbance_bandwidth: Option<f64>,
+    /// The estimate learns only while the drive velocity is at most this (m/s) in magnitude
+    /// (docs/method.md §8); absent: the identified Coulomb smoothing velocity `v_s`. A value
+    /// above any velocity of the rig (10 m/s, say) learns on every sample.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub disturbance_gate: Option<f64>,
 }
 
 impl PipelineParams {
@@ -133,6 +138,7 @@ impl PipelineParams {
             pid_feedforward: true,
             command_input_tolerance: Some(COMMAND_INPUT_TOLERANCE * cfg.current_limit),
             disturbance_bandwidth: Some(disturbance_bandwidth(&actuator, &chain, cfg.g_reac)),
+            disturbance_gate: None,
             actuator,
             chain,
         }
@@ -368,7 +374,7 @@ impl Design {
             let bound = DISTURBANCE_BOUND * p.actuator.kf * p.current_limit;
             pipe.set_disturbance(Some(
                 ActuatorDisturbance::for_chain(rfob, &p.chain, g, bound, p.ts)
-                    .learning_below(p.actuator.sign_velocity),
+                    .learning_below(p.disturbance_gate.unwrap_or(p.actuator.sign_velocity)),
             ));
         }
         if p.observer == ObserverVariant::ArsoExact {

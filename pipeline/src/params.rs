@@ -33,6 +33,7 @@
 //! | `pid.setpoint_weight` | `[0, 1]` (1 when absent) |
 //! | `command_input_tolerance` | `(0, current_limit]` A, or absent (measured current) |
 //! | `disturbance_bandwidth` | `(0, g_reac]` rad/s, or absent (not compensated) |
+//! | `disturbance_gate` | `(0, 100]` m/s, or absent (the identified `actuator.sign_velocity`) |
 
 use flexlab_controller::TerminalWeight;
 use flexlab_estimators::state_observer::ObserverVariant;
@@ -191,6 +192,9 @@ impl PipelineParams {
                 t,
                 Range::above(0.0, self.current_limit.max(f64::MIN_POSITIVE), "A"),
             );
+        }
+        if let Some(v) = self.disturbance_gate {
+            c.real("disturbance_gate", v, Range::above(0.0, 100.0, "m/s"));
         }
         if let Some(g) = self.disturbance_bandwidth {
             // Below the RFOB it is estimated from: faster, it would follow the RFOB's noise.
@@ -442,6 +446,31 @@ mod tests {
                 "{key} = {value}: {err}"
             );
         }
+        // The gate, absent from the presets' files: after the bandwidth.
+        for (value, want) in [
+            (
+                "-0.002",
+                "disturbance_gate = -0.002 is outside (0, 100] m/s",
+            ),
+            ("inf", "disturbance_gate = inf"),
+        ] {
+            let bad = with(
+                &text,
+                None,
+                "disturbance_bandwidth",
+                &format!("1.8\ndisturbance_gate = {value}"),
+            );
+            let err = PipelineParams::from_toml(&bad, "p.toml").unwrap_err();
+            assert!(err.to_string().contains(want), "{err}");
+        }
+        let good = with(
+            &text,
+            None,
+            "disturbance_bandwidth",
+            "1.8\ndisturbance_gate = 10.0",
+        );
+        let p = PipelineParams::from_toml(&good, "p.toml").expect("a gate of 10 m/s");
+        assert_eq!(p.disturbance_gate, Some(10.0));
         let bad = with(&text, Some("terminal"), "ScaledQ", "nan");
         let err = PipelineParams::from_toml(&bad, "p.toml").unwrap_err();
         assert!(err.to_string().contains("terminal.ScaledQ = NaN"), "{err}");

@@ -11,7 +11,7 @@ use flexlab_model::RigConfig;
 use serde::{Deserialize, Serialize};
 
 use crate::metrics::format_figure;
-use crate::sim::{run, Identified, SimError, SimReport};
+use crate::sim::{run_sim_with, DesignOverrides, Identified, SimError, SimReport};
 
 /// One judged figure over the seeds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -82,11 +82,20 @@ pub fn seeded(cfg: &RigConfig, seed: u64) -> RigConfig {
     c
 }
 
-/// Run [`run`] on `cfg` with each seed of `seeds` (the rig must simulate).
+/// Run [`crate::sim::run`] on `cfg` with each seed of `seeds` (the rig must simulate).
 pub fn over_seeds(cfg: &RigConfig, seeds: &[u64]) -> Result<SeedStudy, SimError> {
+    over_seeds_with(cfg, seeds, &DesignOverrides::default())
+}
+
+/// [`over_seeds`] with design choices overridden (a study of variants).
+pub fn over_seeds_with(
+    cfg: &RigConfig,
+    seeds: &[u64],
+    overrides: &DesignOverrides,
+) -> Result<SeedStudy, SimError> {
     let mut reports = Vec::with_capacity(seeds.len());
     for &s in seeds {
-        reports.push(run(&seeded(cfg, s))?);
+        reports.push(run_sim_with(&seeded(cfg, s), overrides)?);
     }
     Ok(summarise(&cfg.name, seeds, &reports))
 }
@@ -216,7 +225,7 @@ mod tests {
     #[test]
     fn coverage_counts_the_seeds_within_one_and_two_sigma() {
         let cfg = RigConfig::lab();
-        let base = run(&cfg).expect("sim");
+        let base = crate::sim::run(&cfg).expect("sim");
         let mut a = base.clone();
         let mut b = base.clone();
         for (r, k) in [(&mut a, 0.5), (&mut b, 1.5)] {

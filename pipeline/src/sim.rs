@@ -42,6 +42,33 @@ pub enum SimError {
     InSample(String),
     #[error("{0}")]
     Tuning(#[from] TuningError),
+    #[error("{0}")]
+    Params(#[from] crate::params::ParamsError),
+}
+
+/// Design choices a study sets instead of the pipeline's rules (`flexlab sim
+/// --disturbance-bandwidth`, `--disturbance-gate`; docs/robustness.md). The default
+/// overrides nothing.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct DesignOverrides {
+    /// The disturbance compensation's corner `g_d` (docs/method.md §8): `Some(None)` off,
+    /// `Some(Some(g))` at `g` rad/s.
+    pub disturbance_bandwidth: Option<Option<f64>>,
+    /// Its standstill gate (m/s): learn only below it.
+    pub disturbance_gate: Option<f64>,
+}
+
+impl DesignOverrides {
+    /// `params` with the overrides, validated like a parameter file (named `origin`).
+    pub fn apply(&self, params: &mut PipelineParams, origin: &str) -> Result<(), SimError> {
+        if let Some(g) = self.disturbance_bandwidth {
+            params.disturbance_bandwidth = g;
+        }
+        if let Some(v) = self.disturbance_gate {
+            params.disturbance_gate = Some(v);
+        }
+        Ok(params.validate(origin)?)
+    }
 }
 
 /// One identified value against the truth.
@@ -460,6 +487,11 @@ fn check(name: &str, value: f64, target: &str, pass: bool) -> Check {
 
 /// Run the whole method on the simulated rig.
 pub fn run_sim(cfg: &RigConfig) -> Result<SimReport, SimError> {
+    run_sim_with(cfg, &DesignOverrides::default())
+}
+
+/// [`run_sim`] with design choices overridden (a study of variants).
+pub fn run_sim_with(cfg: &RigConfig, overrides: &DesignOverrides) -> Result<SimReport, SimError> {
     cfg.simulator("the in-process simulation (`flexlab sim`)")
         .map_err(|e| SimError::Rig(e.into()))?;
     let [a, b, rigid, excite] = identification_runs(cfg)?;
@@ -475,7 +507,11 @@ pub fn run_sim(cfg: &RigConfig) -> Result<SimReport, SimError> {
         stiffness: chain.fit.iter().map(|l| l.stiffness.value).collect(),
         damping: chain.fit.iter().map(|l| l.damping.value).collect(),
     };
-    let params = PipelineParams::with_models(cfg, actuator.params, identified_chain);
+    let mut params = PipelineParams::with_models(cfg, actuator.params, identified_chain);
+    overrides.apply(
+        &mut params,
+        "from --disturbance-bandwidth/--disturbance-gate",
+    )?;
     // Noise tuned on the identification run `excite` (docs/method.md §7.1); the variant
     // used online is chosen there, never on the validation run.
     let tuning = tune_observers(&params, &tuning_run(&excite))?;

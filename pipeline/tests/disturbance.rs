@@ -134,3 +134,46 @@ fn the_corner_is_a_decade_below_the_lowest_clamped_mode() {
         );
     }
 }
+
+/// `flexlab sim --disturbance-bandwidth/--disturbance-gate` (a design study): the overrides
+/// reach the law and nothing before it, and a value a parameter file could not hold is
+/// refused naming the key.
+#[test]
+fn the_design_overrides_change_the_law_only_and_are_validated() {
+    use flexlab_pipeline::sim::{run_sim_with, DesignOverrides};
+    let cfg = RigConfig::lab();
+    let rule = run_sim_with(&cfg, &DesignOverrides::default()).unwrap();
+    let off = run_sim_with(
+        &cfg,
+        &DesignOverrides {
+            disturbance_bandwidth: Some(None),
+            ..DesignOverrides::default()
+        },
+    )
+    .unwrap();
+    let ungated = run_sim_with(
+        &cfg,
+        &DesignOverrides {
+            disturbance_gate: Some(10.0),
+            ..DesignOverrides::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(rule.actuator.params, off.actuator.params);
+    assert_eq!(rule.observers, off.observers);
+    let residual = |r: &flexlab_pipeline::sim::SimReport| r.control.lqr.residual_rms;
+    assert_ne!(residual(&rule), residual(&off));
+    assert_ne!(residual(&rule), residual(&ungated));
+    // The PID has no compensation: untouched.
+    assert_eq!(rule.control.pid, off.control.pid);
+    let e = run_sim_with(
+        &cfg,
+        &DesignOverrides {
+            disturbance_bandwidth: Some(Some(500.0)),
+            ..DesignOverrides::default()
+        },
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("disturbance_bandwidth = 500"), "{e}");
+}
