@@ -386,7 +386,7 @@ pub fn draw_figures(
         &ActuatorRun {
             name: &cal.file,
             current: &cal.current,
-            command: (!cal.command.is_empty()).then_some(&cal.command[..]),
+            command: cal.commands(),
             position: &cal.position,
             velocity: &cal.velocity,
             calibration_mass: cal_mass,

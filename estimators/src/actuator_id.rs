@@ -167,9 +167,44 @@ pub struct ActuatorIdentification {
     pub current: Vec<DeliveredCurrent>,
 }
 
+#[derive(Clone)]
 struct Columns {
     acc: Vec<f64>,
     cols: [Vec<f64>; 5],
+    /// The interval velocity `w` before the path (the Coulomb column's argument).
+    w: Vec<f64>,
+}
+
+impl Columns {
+    /// These columns with the Coulomb column at smoothing velocity `v_s`.
+    fn with_sign_velocity(&self, v_s: f64, cfg: &ActuatorIdConfig) -> Self {
+        let sgn: Vec<f64> = self.w.iter().map(|&w| smoothed_sign(w, v_s)).collect();
+        let mut c = self.clone();
+        c.cols[1] = regressor_path(&sgn, cfg);
+        c
+    }
+
+    /// These columns with another regressor current.
+    fn with_current(&self, current: &[f64], cfg: &ActuatorIdConfig) -> Self {
+        let mut c = self.clone();
+        c.cols[0] = regressor_path(current, cfg);
+        c
+    }
+}
+
+/// The consistent regressor path `T` of §2 on one signal.
+fn regressor_path(u: &[f64], cfg: &ActuatorIdConfig) -> Vec<f64> {
+    RegressorPath::apply(cfg.g_f, cfg.g, cfg.ts, u)
+}
+
+impl ActuatorRun<'_> {
+    /// The run's currents for [`crate::drive_current`].
+    fn current_record(&self) -> CurrentRecord<'_> {
+        CurrentRecord {
+            measured: self.current,
+            command: self.command,
+        }
+    }
 }
 
 fn check(run: &ActuatorRun<'_>, cfg: &ActuatorIdConfig) -> Result<(), ActuatorIdError> {
@@ -212,13 +247,7 @@ fn regressor_currents(
     runs: &[&ActuatorRun<'_>],
     cfg: &ActuatorIdConfig,
 ) -> Vec<(Vec<f64>, DeliveredCurrent)> {
-    let records: Vec<CurrentRecord<'_>> = runs
-        .iter()
-        .map(|r| CurrentRecord {
-            measured: r.current,
-            command: r.command,
-        })
-        .collect();
+    let records: Vec<CurrentRecord<'_>> = runs.iter().map(|r| r.current_record()).collect();
     delivered_currents(&records, cfg.current_limit, cfg.warmup)
 }
 
@@ -248,10 +277,11 @@ fn columns(run: &ActuatorRun<'_>, current: &[f64], cfg: &ActuatorIdConfig) -> Co
         // The same basis the compensation evaluates online (`ActuatorParams::cogging`).
         (sin[k], cos[k]) = crate::turns::sin_cos_turns(0.5 * (run.position[k] + prev) / cfg.pitch);
     }
-    let t = |u: &[f64]| RegressorPath::apply(cfg.g_f, cfg.g, cfg.ts, u);
+    let t = |u: &[f64]| regressor_path(u, cfg);
     Columns {
         acc,
         cols: [t(current), t(&sgn), t(&w), t(&sin), t(&cos)],
+        w,
     }
 }
 
@@ -448,42 +478,36 @@ pub fn identify_two_runs(
     let (cur_b, delivered_b) = currents.remove(1);
     let (cur_a, delivered_a) = currents.remove(0);
     let current = vec![delivered_a, delivered_b];
-    let solve = |sign_velocity: f64| {
-        let cfg = ActuatorIdConfig {
-            sign_velocity,
-            ..*cfg
-        };
-        two_run_least_squares(
-            [(a, columns(a, &cur_a, &cfg)), (b, columns(b, &cur_b, &cfg))],
-            &cfg,
-        )
-    };
-    let ls = solve(cfg.sign_velocity)?;
+    // The columns once; the variants below change one column each.
+    let (ca, cb) = (columns(a, &cur_a, cfg), columns(b, &cur_b, cfg));
+    let ls = two_run_least_squares([(a, &ca), (b, &cb)], cfg)?;
     // The smoothing velocity is assumed, not identified: its uncertainty (a factor
     // SIGN_VELOCITY_FACTOR either way) joins σ as the spread of the estimates it moves.
-    let low = solve(cfg.sign_velocity / SIGN_VELOCITY_FACTOR)?;
-    let high = solve(cfg.sign_velocity * SIGN_VELOCITY_FACTOR)?;
+    let at_sign_velocity = |v_s: f64| {
+        let (va, vb) = (
+            ca.with_sign_velocity(v_s, cfg),
+            cb.with_sign_velocity(v_s, cfg),
+        );
+        two_run_least_squares([(a, &va), (b, &vb)], cfg)
+    };
+    let low = at_sign_velocity(cfg.sign_velocity / SIGN_VELOCITY_FACTOR)?;
+    let high = at_sign_velocity(cfg.sign_velocity * SIGN_VELOCITY_FACTOR)?;
     let structural = |j: usize| (high.theta[j] - low.theta[j]).abs() / 12f64.sqrt();
     // The drive model's lag, where fitted, is uncertain by σ(β): the estimates' shift when
     // `î` moves by σ(β)·Δu joins σ (docs/method.md §4, "The current regressor").
     let lag_shift = match current.first() {
         Some(d) if d.source == CurrentSource::Command && d.lag_sigma > 0.0 => {
-            let moved = |run: &ActuatorRun<'_>, cur: &[f64]| -> Vec<f64> {
-                let du = d.lag_regressor(
-                    &CurrentRecord {
-                        measured: run.current,
-                        command: run.command,
-                    },
-                    cfg.current_limit,
-                );
-                cur.iter()
+            let moved = |run: &ActuatorRun<'_>, cur: &[f64], c: &Columns| {
+                let du = d.lag_regressor(&run.current_record(), cfg.current_limit);
+                let shifted: Vec<f64> = cur
+                    .iter()
                     .zip(&du)
                     .map(|(i, u)| i + d.lag_sigma * u)
-                    .collect()
+                    .collect();
+                c.with_current(&shifted, cfg)
             };
-            let (ma, mb) = (moved(a, &cur_a), moved(b, &cur_b));
-            let shifted =
-                two_run_least_squares([(a, columns(a, &ma, cfg)), (b, columns(b, &mb, cfg))], cfg)?;
+            let (ma, mb) = (moved(a, &cur_a, &ca), moved(b, &cur_b, &cb));
+            let shifted = two_run_least_squares([(a, &ma), (b, &mb)], cfg)?;
             Some(shifted.theta)
         }
         _ => None,
@@ -519,7 +543,7 @@ pub fn identify_two_runs(
 
 /// The stacked regression of [`identify_two_runs`] on the runs' columns.
 fn two_run_least_squares(
-    runs: [(&ActuatorRun<'_>, Columns); 2],
+    runs: [(&ActuatorRun<'_>, &Columns); 2],
     cfg: &ActuatorIdConfig,
 ) -> Result<LsResult, ActuatorIdError> {
     let rows: usize = runs.iter().map(|(r, _)| r.current.len() - cfg.warmup).sum();
@@ -559,13 +583,7 @@ pub fn equation_sides(
     cfg: &ActuatorIdConfig,
 ) -> Result<Vec<(usize, f64, f64)>, ActuatorIdError> {
     check(run, cfg)?;
-    let current = drive.current(
-        &CurrentRecord {
-            measured: run.current,
-            command: run.command,
-        },
-        cfg.current_limit,
-    );
+    let current = drive.current(&run.current_record(), cfg.current_limit);
     let c = columns(run, &current, cfg);
     let coef = [
         params.kf,

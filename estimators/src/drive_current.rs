@@ -159,6 +159,13 @@ struct Fit {
     tol: f64,
 }
 
+impl Fit {
+    /// `d + τ − β/γ` (samples).
+    fn mean_delay(&self) -> f64 {
+        self.delay as f64 + self.tau - self.theta[1] / self.theta[0]
+    }
+}
+
 /// The current a first-order current loop of time constant `tau` samples delivers over
 /// each interval `[t_{k−1}, t_k)` (its mean there), driven by the command held over it,
 /// `sat(c_{k−1})`; `tau = 0`: the held command itself. NaN where there is no command (the
@@ -305,7 +312,7 @@ struct Residuals {
     candidates: usize,
 }
 
-fn fit(runs: &[CurrentRecord<'_>], limit: f64, skip: usize) -> Result<Fit, String> {
+fn fit(runs: &[CurrentRecord<'_>], limit: f64, skip: usize, rounding: f64) -> Result<Fit, String> {
     let mut noise: Option<f64> = None;
     for r in runs {
         if r.command.is_none() {
@@ -317,7 +324,7 @@ fn fit(runs: &[CurrentRecord<'_>], limit: f64, skip: usize) -> Result<Fit, Strin
     }
     let noise = noise.ok_or("no run")?;
     // A noise-free current agrees with its command exactly; any tolerance above rounding.
-    let tol = (OUTLIER_SIGMAS * noise).max(rounding(runs));
+    let tol = (OUTLIER_SIGMAS * noise).max(rounding);
     // Every delay on the same samples (those with MAX_DELAY + 1 commands before them).
     let skip = skip.max(MAX_DELAY + 2);
     let series_of = |tau: f64| -> Vec<Vec<f64>> {
@@ -398,19 +405,19 @@ fn fit(runs: &[CurrentRecord<'_>], limit: f64, skip: usize) -> Result<Fit, Strin
     let series = series_of(tau);
     // The lag only where the data ask for it: its estimate's noise moves the friction and
     // cogging coefficients (±1 % of F_c on `sim` at 2 mA), so an insignificant β stays 0.
-    let sigma_of = |theta: &Vector3<f64>, inv: &Matrix3<f64>, rows: usize, j: usize| {
-        let r = residuals(runs, &series, theta, delay, skip, tol, noise);
+    // A candidate with its residual variance `s²` (three parameters).
+    let candidate = |lag: bool| {
+        let (theta, inv, rows) = fit_at(runs, &series, delay, lag, skip, tol)?;
+        let r = residuals(runs, &series, &theta, delay, skip, tol, noise);
         let s2 = r.ss / (rows.saturating_sub(3)).max(1) as f64;
-        (s2 * inv[(j, j)]).max(0.0).sqrt()
+        Some((theta, inv, rows, r, s2))
     };
-    let pure = fit_at(runs, &series, delay, false, skip, tol);
-    let lagged = fit_at(runs, &series, delay, true, skip, tol)
-        .filter(|(t, inv, rows)| t[1].abs() > LAG_SIGNIFICANCE * sigma_of(t, inv, *rows, 1));
-    let Some((theta, inv, rows)) = lagged.or(pure) else {
+    let lagged = candidate(true).filter(|(t, inv, _, _, s2)| {
+        t[1].abs() > LAG_SIGNIFICANCE * (s2 * inv[(1, 1)]).max(0.0).sqrt()
+    });
+    let Some((theta, inv, rows, r, s2)) = lagged.or_else(|| candidate(false)) else {
         return Err("the commands do not determine the drive".into());
     };
-    let r = residuals(runs, &series, &theta, delay, skip, tol, noise);
-    let s2 = r.ss / (rows.saturating_sub(3)).max(1) as f64;
     Ok(Fit {
         theta,
         delay,
@@ -453,46 +460,47 @@ fn golden_section(f: impl Fn(f64) -> f64, lo: f64, hi: f64, iterations: usize) -
     }
 }
 
-/// `î` of one run where the measurement agrees with it within `tol`, else the
-/// measurement; with the number of samples that kept their measurement and that were
-/// commanded beyond the limit.
-fn predict(
+/// The regressor rows `(y_{k−d}, Δy_{k−d}, 1)` of `r` under a fit, at the samples that take
+/// the prediction: where the rows exist and the measurement agrees with `θ·row` within
+/// `tol`; `None` where the sample keeps its measurement.
+fn inlier_rows(
     theta: &Vector3<f64>,
     d: usize,
     tau: f64,
     tol: f64,
     r: &CurrentRecord<'_>,
     limit: f64,
-) -> (Vec<f64>, usize, usize) {
-    let cmd = r.command.unwrap_or(&[]);
+) -> Vec<Option<Vector3<f64>>> {
     let series = loop_response(r.command, r.measured.len(), limit, tau);
-    let mut kept = 0usize;
-    let mut at_limit = 0usize;
-    let out = (0..r.measured.len())
-        .map(|k| {
-            let i = r.measured[k];
-            if k > 0 && cmd.get(k - 1).is_some_and(|c| c.abs() > limit) {
-                at_limit += 1;
-            }
-            match regressors(&series, k, d) {
-                Some(a) => {
-                    // The outlier test against the fit; the regressor without the offset.
-                    let p = a.dot(theta);
-                    if (i - p).abs() <= tol {
-                        p - theta[2]
-                    } else {
-                        kept += 1;
-                        i
-                    }
-                }
-                None => {
-                    kept += 1;
-                    i
-                }
-            }
-        })
+    (0..r.measured.len())
+        .map(|k| regressors(&series, k, d).filter(|a| (r.measured[k] - a.dot(theta)).abs() <= tol))
+        .collect()
+}
+
+/// The regressor current from [`inlier_rows`]: `î = θ·row` without the offset `c` where the
+/// prediction is taken, the measurement elsewhere; and how many kept their measurement.
+fn regressor_current(
+    theta: &Vector3<f64>,
+    rows: &[Option<Vector3<f64>>],
+    measured: &[f64],
+) -> (Vec<f64>, usize) {
+    let kept = rows.iter().filter(|a| a.is_none()).count();
+    let out = rows
+        .iter()
+        .zip(measured)
+        .map(|(a, &i)| a.map_or(i, |a| a.dot(theta) - theta[2]))
         .collect();
-    (out, kept, at_limit)
+    (out, kept)
+}
+
+/// Samples of `r` whose command (held over the interval before them) exceeded the limit.
+fn at_limit(r: &CurrentRecord<'_>, limit: f64) -> usize {
+    r.command.map_or(0, |c| {
+        c.iter()
+            .take(r.measured.len().saturating_sub(1))
+            .filter(|c| c.abs() > limit)
+            .count()
+    })
 }
 
 /// What "agrees exactly" means for a noise-free current: 1e−9 of the largest measured
@@ -514,44 +522,39 @@ fn effective_limit(limit: f64) -> f64 {
 }
 
 impl DeliveredCurrent {
-    /// `u_{k−d} − u_{k−d−1}` on the samples whose regressor is the prediction, 0 elsewhere:
+    /// `(γ, β, c)`.
+    fn theta(&self) -> Vector3<f64> {
+        Vector3::new(self.gain, self.lag, self.offset)
+    }
+
+    /// [`inlier_rows`] of `r` under this fitted drive; all `None` on the measured current.
+    fn rows(&self, r: &CurrentRecord<'_>, limit: f64) -> Vec<Option<Vector3<f64>>> {
+        match self.source {
+            CurrentSource::Command => inlier_rows(
+                &self.theta(),
+                self.delay_samples,
+                self.time_constant,
+                self.tolerance,
+                r,
+                effective_limit(limit),
+            ),
+            CurrentSource::Measured => vec![None; r.measured.len()],
+        }
+    }
+
+    /// `y_{k−d} − y_{k−d−1}` on the samples whose regressor is the prediction, 0 elsewhere:
     /// how `î` moves per unit of `β` (for the σ the lag's uncertainty adds downstream).
     pub fn lag_regressor(&self, r: &CurrentRecord<'_>, limit: f64) -> Vec<f64> {
-        let limit = effective_limit(limit);
-        let series = loop_response(r.command, r.measured.len(), limit, self.time_constant);
-        let theta = Vector3::new(self.gain, self.lag, self.offset);
-        (0..r.measured.len())
-            .map(
-                |k| match (self.source, regressors(&series, k, self.delay_samples)) {
-                    (CurrentSource::Command, Some(a))
-                        if (r.measured[k] - a.dot(&theta)).abs() <= self.tolerance =>
-                    {
-                        a[1]
-                    }
-                    _ => 0.0,
-                },
-            )
+        self.rows(r, limit)
+            .iter()
+            .map(|a| a.map_or(0.0, |a| a[1]))
             .collect()
     }
 
     /// The regressor current of `r` under this fitted drive (the same rule as
     /// [`delivered_currents`], e.g. for one run of several the drive was fitted on).
     pub fn current(&self, r: &CurrentRecord<'_>, limit: f64) -> Vec<f64> {
-        match self.source {
-            CurrentSource::Command => {
-                let theta = Vector3::new(self.gain, self.lag, self.offset);
-                predict(
-                    &theta,
-                    self.delay_samples,
-                    self.time_constant,
-                    self.tolerance,
-                    r,
-                    effective_limit(limit),
-                )
-                .0
-            }
-            CurrentSource::Measured => r.measured.to_vec(),
-        }
+        regressor_current(&self.theta(), &self.rows(r, limit), r.measured).0
     }
 }
 
@@ -565,6 +568,7 @@ pub fn delivered_currents(
     skip: usize,
 ) -> Vec<(Vec<f64>, DeliveredCurrent)> {
     let limit = effective_limit(limit);
+    let rounding = rounding(runs);
     let describe = |r: &CurrentRecord<'_>, source, why: String, f: Option<&Fit>, kept, at| {
         let nan = f64::NAN;
         DeliveredCurrent {
@@ -574,7 +578,7 @@ pub fn delivered_currents(
             offset: f.map_or(nan, |f| f.theta[2]),
             delay_samples: f.map_or(0, |f| f.delay),
             time_constant: f.map_or(0.0, |f| f.tau),
-            mean_delay: f.map_or(nan, |f| f.delay as f64 + f.tau - f.theta[1] / f.theta[0]),
+            mean_delay: f.map_or(nan, Fit::mean_delay),
             gain_sigma: f.map_or(nan, |f| f.gain_sigma),
             lag_sigma: f.map_or(nan, |f| f.lag_sigma),
             residual_rms: f.map_or(nan, |f| f.rms),
@@ -588,12 +592,7 @@ pub fn delivered_currents(
         }
     };
     let measured = |r: &CurrentRecord<'_>, why: &str, f: Option<&Fit>| {
-        let at_limit = r.command.map_or(0, |c| {
-            c.iter()
-                .take(r.measured.len().saturating_sub(1))
-                .filter(|c| c.abs() > limit)
-                .count()
-        });
+        let at_limit = at_limit(r, limit);
         let why = format!(
             "regressed on the measured current: {why}; {at_limit} of {} samples commanded \
              beyond the current limit",
@@ -609,14 +608,13 @@ pub fn delivered_currents(
         );
         (r.measured.to_vec(), d)
     };
-    let f = match fit(runs, limit, skip) {
+    let f = match fit(runs, limit, skip, rounding) {
         Ok(f) => f,
         Err(why) => return runs.iter().map(|r| measured(r, &why, None)).collect(),
     };
-    let floor = f.noise.max(rounding(runs));
     // Written so that a NaN anywhere refuses the model.
-    let describes = f.rms <= MAX_RESIDUAL_RATIO * floor
-        && (f.in_band <= MAX_IN_BAND_RATIO || f.noise < rounding(runs))
+    let describes = f.rms <= MAX_RESIDUAL_RATIO * f.noise.max(rounding)
+        && (f.in_band <= MAX_IN_BAND_RATIO || f.noise < rounding)
         && f.theta[0].abs() > 0.0;
     if !describes {
         let why = format!(
@@ -629,7 +627,11 @@ pub fn delivered_currents(
     }
     let predicted: Vec<(Vec<f64>, usize, usize)> = runs
         .iter()
-        .map(|r| predict(&f.theta, f.delay, f.tau, f.tol, r, limit))
+        .map(|r| {
+            let rows = inlier_rows(&f.theta, f.delay, f.tau, f.tol, r, limit);
+            let (out, kept) = regressor_current(&f.theta, &rows, r.measured);
+            (out, kept, at_limit(r, limit))
+        })
         .collect();
     let total: usize = runs.iter().map(|r| r.measured.len()).sum();
     let kept: usize = predicted.iter().map(|p| p.1).sum();
@@ -656,7 +658,7 @@ pub fn delivered_currents(
                 f.gain_sigma,
                 f.delay,
                 f.tau,
-                f.delay as f64 + f.tau - f.theta[1] / f.theta[0],
+                f.mean_delay(),
                 f.theta[2],
                 f.rms,
                 f.noise,
@@ -672,6 +674,16 @@ pub fn delivered_currents(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// One run through [`delivered_currents`].
+    fn one(
+        measured: &[f64],
+        command: Option<&[f64]>,
+        limit: f64,
+        skip: usize,
+    ) -> (Vec<f64>, DeliveredCurrent) {
+        delivered_currents(&[CurrentRecord { measured, command }], limit, skip).remove(0)
+    }
 
     /// A seeded normal stream (Box–Muller on an LCG), enough for the tests.
     struct Normal(u64);
@@ -717,15 +729,8 @@ mod tests {
         let cmd = commands(8000);
         let meas = drive(&cmd, 1.0, 0, 0.0, 0.01);
         let truth = drive(&cmd, 1.0, 0, 0.0, 0.0);
-        let out = delivered_currents(
-            &[CurrentRecord {
-                measured: &meas,
-                command: Some(&cmd),
-            }],
-            2.0,
-            200,
-        );
-        let (cur, d) = &out[0];
+        let out = one(&meas, Some(&cmd), 2.0, 200);
+        let (cur, d) = &out;
         assert_eq!(d.source, CurrentSource::Command, "{}", d.why);
         assert!((d.gain - 1.0).abs() < 4.0 * d.gain_sigma, "{}", d.why);
         assert!(
@@ -752,15 +757,8 @@ mod tests {
     fn gain_offset_and_a_transport_delay_are_fitted() {
         let cmd = commands(8000);
         let meas = drive(&cmd, 0.98, 1, 0.003, 0.005);
-        let out = delivered_currents(
-            &[CurrentRecord {
-                measured: &meas,
-                command: Some(&cmd),
-            }],
-            2.0,
-            0,
-        );
-        let d = &out[0].1;
+        let out = one(&meas, Some(&cmd), 2.0, 0);
+        let d = &out.1;
         // i_k = γ·u_{k−1}: d = 1, or d = 0 with β = −γ (the same model).
         assert_eq!(d.source, CurrentSource::Command, "{}", d.why);
         assert!((d.gain - 0.98).abs() < 1e-3, "{}", d.why);
@@ -772,22 +770,11 @@ mod tests {
     fn a_three_sample_delay_is_fitted_and_a_slow_current_loop_is_refused() {
         let cmd = commands(8000);
         let meas = drive(&cmd, 1.0, 3, 0.0, 0.005);
-        let rec = |m: &'_ [f64]| {
-            delivered_currents(
-                &[CurrentRecord {
-                    measured: m,
-                    command: Some(&cmd),
-                }],
-                2.0,
-                0,
-            )
-            .remove(0)
-            .1
-        };
+        let rec = |m: &'_ [f64]| one(m, Some(&cmd), 2.0, 0).1;
         let d = rec(&meas);
         assert_eq!(d.source, CurrentSource::Command, "{}", d.why);
         assert!((d.mean_delay - 3.0).abs() < 1e-2, "{}", d.why);
-        // A first-order current loop of 20 ms (8 Hz): its tail outlasts the taps.
+        // A first-order current loop of 20 ms (8 Hz): beyond the searched time constants.
         let ideal = drive(&cmd, 1.0, 0, 0.0, 0.0);
         let a = (-1.0f64 / 20.0).exp();
         let mut lagged = Vec::with_capacity(ideal.len());
@@ -814,16 +801,7 @@ mod tests {
                 (if y.is_finite() { y } else { 0.0 }) + 0.005 * rng.next()
             })
             .collect();
-        let d = delivered_currents(
-            &[CurrentRecord {
-                measured: &meas,
-                command: Some(&cmd),
-            }],
-            2.0,
-            0,
-        )
-        .remove(0)
-        .1;
+        let d = one(&meas, Some(&cmd), 2.0, 0).1;
         assert_eq!(d.source, CurrentSource::Command, "{}", d.why);
         assert_eq!(d.delay_samples, 1, "{}", d.why);
         assert!((d.time_constant - 3.0).abs() < 0.05, "{}", d.why);
@@ -834,17 +812,10 @@ mod tests {
     fn without_a_command_or_with_a_drive_it_does_not_describe_the_measurement_is_used() {
         let cmd = commands(4000);
         let meas = drive(&cmd, 1.0, 0, 0.0, 0.01);
-        let none = delivered_currents(
-            &[CurrentRecord {
-                measured: &meas,
-                command: None,
-            }],
-            2.0,
-            0,
-        );
-        assert_eq!(none[0].1.source, CurrentSource::Measured);
-        assert_eq!(none[0].0, meas);
-        assert!(none[0].1.why.contains("no command"));
+        let none = one(&meas, None, 2.0, 0);
+        assert_eq!(none.1.source, CurrentSource::Measured);
+        assert_eq!(none.0, meas);
+        assert!(none.1.why.contains("no command"));
         // A drive that ignores its command half the time.
         let mut odd = meas.clone();
         for (k, v) in odd.iter_mut().enumerate() {
@@ -852,16 +823,9 @@ mod tests {
                 *v = 0.3;
             }
         }
-        let bad = delivered_currents(
-            &[CurrentRecord {
-                measured: &odd,
-                command: Some(&cmd),
-            }],
-            2.0,
-            0,
-        );
-        assert_eq!(bad[0].1.source, CurrentSource::Measured, "{}", bad[0].1.why);
-        assert_eq!(bad[0].0, odd);
+        let bad = one(&odd, Some(&cmd), 2.0, 0);
+        assert_eq!(bad.1.source, CurrentSource::Measured, "{}", bad.1.why);
+        assert_eq!(bad.0, odd);
     }
 
     #[test]
@@ -871,17 +835,7 @@ mod tests {
         let exact: Vec<f64> = (0..cmd.len())
             .map(|k| k.checked_sub(1).map_or(0.0, |j| cmd[j]))
             .collect();
-        let rec = |m: &'_ [f64]| {
-            delivered_currents(
-                &[CurrentRecord {
-                    measured: m,
-                    command: Some(&cmd),
-                }],
-                f64::INFINITY,
-                0,
-            )
-            .remove(0)
-        };
+        let rec = |m: &'_ [f64]| one(m, Some(&cmd), f64::INFINITY, 0);
         let (cur, d) = rec(&exact);
         assert_eq!(d.source, CurrentSource::Command, "{}", d.why);
         let worst = cur
@@ -906,15 +860,8 @@ mod tests {
         for k in (1000..1100).chain(5000..5020) {
             meas[k] = 0.0;
         }
-        let out = delivered_currents(
-            &[CurrentRecord {
-                measured: &meas,
-                command: Some(&cmd),
-            }],
-            2.0,
-            0,
-        );
-        let (cur, d) = &out[0];
+        let out = one(&meas, Some(&cmd), 2.0, 0);
+        let (cur, d) = &out;
         assert_eq!(d.source, CurrentSource::Command, "{}", d.why);
         assert!(
             d.measured_samples >= 60 && d.measured_samples <= 140,

@@ -61,6 +61,9 @@ pub struct DesignOverrides {
 impl DesignOverrides {
     /// `params` with the overrides, validated like a parameter file (named `origin`).
     pub fn apply(&self, params: &mut PipelineParams, origin: &str) -> Result<(), SimError> {
+        if *self == Self::default() {
+            return Ok(());
+        }
         if let Some(g) = self.disturbance_bandwidth {
             params.disturbance_bandwidth = g;
         }

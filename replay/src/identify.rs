@@ -78,7 +78,7 @@ pub fn identify_sessions<P: AsRef<Path>>(
             kind: *kind,
             calibration_mass: *cal,
             current: &r.current,
-            command: (!r.command.is_empty()).then_some(&r.command[..]),
+            command: r.commands(),
             position: &r.position,
             velocity: &r.velocity,
         })

@@ -691,6 +691,13 @@ pub struct RecordedRun {
     pub notes: Vec<String>,
 }
 
+impl RecordedRun {
+    /// The logged commands, `None` when the file logs none.
+    pub fn commands(&self) -> Option<&[f64]> {
+        (!self.command.is_empty()).then_some(&self.command[..])
+    }
+}
+
 /// Read a run's actuator signals (current, encoder) in sample order. Identification
 /// needs a contiguous record: a gap is an error naming its range.
 pub fn read_run(path: &Path) -> Result<RecordedRun, ReplayError> {
