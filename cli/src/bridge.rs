@@ -31,18 +31,20 @@ enum BridgeKind {
 /// flexlab/<rig-id>/actuator/{current,encoder} (and …/aux/encoders when the layout has
 /// them); each valid command on …/command/current goes back as a datagram. Publishes and
 /// answers …/config from the rig file, start/stop events, holds the rig's liveliness token
-/// and drains the recorders at the end, as `flexlab rig` does. Wrong-length, non-finite,
-/// repeated, reordered, far-jumping and foreign datagrams are refused and counted; lost
-/// ones are counted. With no valid command for --command-watchdog the bridge sends 0 A
-/// datagrams (event command-watchdog); at the end it sends a 0 A datagram.
-///
-/// Exit status: 0 ok; 1 datagrams were lost or refused, or a recorder did not confirm
-/// every sample; 2 bad input (or the transport failed); 3 the target fell silent.
+/// and drains the recorders at the end, as `flexlab rig` does. Datagrams from another
+/// address, of the wrong length, non-finite, repeated, conflicting, reordered, or further
+/// ahead than the time since the last accepted sample allows are refused and counted (no
+/// refused datagram makes the bridge refuse a genuine one); lost ones are counted. When no
+/// valid command has gone to the target for --command-watchdog, the bridge sends 0 A on its
+/// own clock, whatever arrives (event command-watchdog), until valid commands resume; on
+/// every way out it sends a 0 A datagram. The run ends after --samples, on an interrupt, or
+/// when the target stops sending for --target-timeout.
 #[derive(Debug, Args)]
 #[command(
-    after_help = "Exit status: 0 ok; 1 datagrams lost or refused, or a recorder did not \
-    confirm every sample; 2 bad input (or the transport failed); 3 the target fell silent \
-    (--target-timeout) before --samples."
+    after_help = "Exit status: 0 ok; 1 datagrams lost or refused, the command watchdog \
+    tripped, or a recorder did not confirm every sample; 2 bad input (or the transport \
+    failed); 3 the target fell silent (--target-timeout) before --samples. Without \
+    --samples, the target falling silent is the run's normal end. See docs/bridge.md."
 )]
 pub struct UdpCmd {
     #[command(flatten)]
@@ -88,11 +90,13 @@ pub struct UdpCmd {
     /// End the run when the target sent nothing for this long.
     #[arg(long, default_value = "1s", value_parser = parse_duration, value_name = "DURATION")]
     target_timeout: Duration,
-    /// Refuse a datagram whose index is more than N ahead of the last accepted one.
+    /// Never accept a datagram more than N ahead of the last accepted one (within N, a
+    /// datagram is accepted only as far ahead as the time since the last accepted one
+    /// allows).
     #[arg(long, default_value_t = 1000, value_name = "N")]
     max_jump: u64,
-    /// Send 0 A datagrams when no valid command arrived for this long (armed by the first
-    /// valid command; `off`: never).
+    /// Send 0 A datagrams when no valid command went to the target for this long (armed by
+    /// the first valid command; `off`: never).
     #[arg(long, default_value = "20ms", value_parser = crate::rig::parse_watchdog_arg,
           value_name = "DURATION")]
     command_watchdog: crate::rig::Watchdog,
@@ -190,8 +194,10 @@ fn udp(args: UdpCmd) -> anyhow::Result<ExitCode> {
                 "wrong_length": d.wrong_length,
                 "non_finite": d.non_finite,
                 "bad_index": d.bad_index,
-                "index_jumps": d.index_jumps,
+                "ahead": d.ahead,
                 "duplicates": d.duplicates,
+                "conflicts": d.conflicts,
+                "behind": d.behind,
                 "late": d.late,
                 "foreign": d.foreign,
                 "skipped": d.skipped,
@@ -211,6 +217,7 @@ fn udp(args: UdpCmd) -> anyhow::Result<ExitCode> {
             "command_datagrams": report.command_datagrams,
             "watchdog_trips": report.watchdog_trips,
             "watchdog_zero_datagrams": report.watchdog_zero_datagrams,
+            "longest_command_gap_ms": report.longest_command_gap_ms,
             "unfit_commands": report.unfit_commands,
             "send_errors": report.send_errors,
             "final_command": report.final_command,
@@ -232,7 +239,8 @@ fn udp(args: UdpCmd) -> anyhow::Result<ExitCode> {
         eprintln!(
             "bridge udp {}: {} ({}), {} samples [{}, {}] in {:.2} s; datagrams: {} received, \
              {} skipped ({} late, {} lost), {} refused ({} wrong length, {} non-finite, {} bad \
-             index, {} jumps, {} duplicates, {} foreign), {} before start",
+             index, {} ahead, {} duplicates, {} conflicts, {} behind, {} foreign), {} before \
+             start",
             args.rig_id,
             report.end.word(),
             args.listen_udp,
@@ -248,20 +256,24 @@ fn udp(args: UdpCmd) -> anyhow::Result<ExitCode> {
             d.wrong_length,
             d.non_finite,
             d.bad_index,
-            d.index_jumps,
+            d.ahead,
             d.duplicates,
+            d.conflicts,
+            d.behind,
             d.foreign,
             d.before_start,
         );
         eprintln!(
             "  commands: {} received, {} sent to {} ({} rejected), {} watchdog trips ({} zero \
-             datagrams), final {} A; round trip in the bridge p50 {:.0} µs, p99 {:.0} µs",
+             datagrams, longest {:.1} ms without a command), final {} A; round trip in the \
+             bridge p50 {:.0} µs, p99 {:.0} µs",
             report.commands.received,
             report.command_datagrams,
             args.target,
             report.commands.rejected.total(),
             report.watchdog_trips,
             report.watchdog_zero_datagrams,
+            report.longest_command_gap_ms,
             report.final_command,
             report.round_trip.p50_us,
             report.round_trip.p99_us,
@@ -269,7 +281,11 @@ fn udp(args: UdpCmd) -> anyhow::Result<ExitCode> {
     }
     Ok(ExitCode::from(if report.end == BridgeEnd::TargetSilent {
         3
-    } else if d.refused() > 0 || d.lost() > 0 || !report.undrained.is_empty() {
+    } else if d.refused() > 0
+        || d.lost() > 0
+        || report.watchdog_trips > 0
+        || !report.undrained.is_empty()
+    {
         1
     } else {
         0

@@ -180,7 +180,7 @@ fn hostile_datagrams_are_counted_and_a_silent_controller_gets_zero() {
         "{report:?}"
     );
     assert_eq!((d.late, d.skipped, d.lost()), (1, 2, 1), "{report:?}");
-    assert_eq!((d.index_jumps, d.foreign), (1, 1), "{report:?}");
+    assert_eq!((d.ahead, d.foreign), (1, 1), "{report:?}");
     assert_eq!(report.gaps, vec![(50, 50), (60, 60)]);
     assert_eq!(
         (report.first_index, report.last_index),

@@ -8,26 +8,30 @@
 //! target at once as a datagram `[index, current]`, clipped to the current limit. Like
 //! `flexlab rig` it holds the rig's liveliness token, publishes and answers `…/config` (the
 //! rig file's TOML, the set-up as attachment), announces `start` and `stop` (with
-//! `last_index`) on `…/events`, and drains the recorders at the end.
+//! `last_index` and the final counts) on `…/events`, and drains the recorders at the end.
 //!
-//! Every datagram is hostile input: a wrong length, a non-finite value, an index that is
-//! not a non-negative integer, a repeat, an index more than [`UdpBridgeOptions::max_jump`]
-//! ahead, or a datagram from another host than the target is refused and counted by reason
-//! ([`DatagramCounts`]). Indexes the target skipped are counted as `skipped`; a skipped
-//! index that arrives afterwards (a reordered datagram) is counted as `late` and refused
-//! (the samples after it were published already), so `lost = skipped − late` never came.
+//! Every datagram is hostile input. Refused and counted by reason ([`DatagramCounts`]):
+//! a datagram from another address than the target's (another IP; once the first sample
+//! was accepted, another source port), a wrong length, a non-finite value, an index that is
+//! not a non-negative integer, and every index that does not continue the target's own
+//! sequence ([`TargetSequence`]: a repeat, a conflicting copy, a late one, one further ahead
+//! than the time since the last accepted sample allows). The sequence's window moves only
+//! with accepted samples, so no forged datagram, however far ahead and however many, makes
+//! the bridge refuse a genuine one. Indexes the target skipped are counted as `skipped`; a
+//! skipped index that arrives afterwards is `late` (refused), so `lost = skipped − late`.
 //!
 //! Commands are judged exactly as the rig node judges them (`node::commands`: finite, not
-//! absurd, for a plausible sample, the first for their sample). The bridge's own watchdog:
-//! once armed by a valid command, when none has come for
-//! [`UdpBridgeOptions::command_watchdog`] since the first unanswered sample, the bridge
-//! sends 0 A command datagrams for every sample until valid commands resume, and says so
-//! with `command-watchdog` / `command-resumed` events. When the bridge ends (its sample
-//! count, an interrupt, or the target falling silent) it sends a 0 A datagram for the
-//! sample after the last. The target must still have its own watchdog: a bridge that is
-//! killed sends nothing (`docs/bridge.md`).
+//! absurd, for a plausible sample, the first for their sample). **The command watchdog runs
+//! on the clock**, on its own thread, whatever arrives or does not: once armed by the first
+//! valid command, when no valid command has gone to the target for
+//! [`UdpBridgeOptions::command_watchdog`], the bridge sends 0 A, then a 0 A datagram for
+//! every sample it publishes and at least every half watchdog period, until valid commands
+//! resume; `command-watchdog` / `command-resumed` events say so, and the report counts the
+//! trips, the zero datagrams and the longest time the target went without a command
+//! datagram. On every way out of the run (its sample count, an interrupt, the target falling
+//! silent, an error) it sends a 0 A datagram for the sample after the last. The target must
+//! still have its own watchdog: a bridge that is killed sends nothing (`docs/bridge.md`).
 
-use std::collections::VecDeque;
 use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, PoisonError};
@@ -42,7 +46,8 @@ use prost::Message;
 use zenoh::pubsub::Publisher;
 use zenoh::{Session, Wait};
 
-use super::layout::{Layout, Refusal};
+use super::layout::{Layout, Refusal, SampleDatagram};
+use super::sequence::{digest, Judgement, TargetSequence};
 use crate::error::TransportError;
 use crate::net::{publisher, put, CONGESTION_CONTROL};
 use crate::node::commands::{CommandCounts, CommandGate, CommandWatchdog, Verdict};
@@ -52,7 +57,7 @@ use crate::node::{
     wait_for_subscribers, RigSetup, DEFAULT_COMMAND_WATCHDOG, DEFAULT_DRAIN_TIMEOUT,
 };
 
-/// How many recent samples the bridge remembers (arrival instants, skipped indexes).
+/// How many recent samples the bridge remembers the arrival of (for the round trip).
 const RECENT: usize = 4096;
 
 /// What a UDP bridge does.
@@ -65,8 +70,8 @@ pub struct UdpBridgeOptions {
     /// Where it sends the command datagrams; sample datagrams from another IP address are
     /// refused.
     pub target: SocketAddr,
-    /// Stop after this many published samples (`None`: until stopped or the target falls
-    /// silent).
+    /// Stop after this many published samples (`None`: until stopped or the target stops
+    /// sending).
     pub samples: Option<u64>,
     /// Before the first sample is published, wait until the actuator keys have a
     /// subscriber (at most this long).
@@ -77,10 +82,11 @@ pub struct UdpBridgeOptions {
     pub wait_target: Duration,
     /// End the run when the target has sent nothing for this long after its first sample.
     pub target_timeout: Duration,
-    /// Refuse a sample whose index is more than this ahead of the last accepted one.
+    /// Never accept a sample more than this ahead of the last accepted one, whatever the
+    /// time since ([`TargetSequence`]).
     pub max_jump: u64,
-    /// Send 0 A when no valid command came for this long (armed by the first; `None`:
-    /// never).
+    /// Send 0 A when no valid command went to the target for this long (armed by the
+    /// first; `None`: never).
     pub command_watchdog: Option<Duration>,
     /// How long the end-of-run drain waits for the recorders.
     pub drain_timeout: Duration,
@@ -129,13 +135,20 @@ pub struct DatagramCounts {
     pub non_finite: u64,
     /// Refused: an index that is not a non-negative integer, or whose time overflows.
     pub bad_index: u64,
-    /// Refused: more than `max_jump` ahead of the last accepted index.
-    pub index_jumps: u64,
-    /// Refused: an index already published.
+    /// Refused: further ahead of the last accepted index than the time since allows (or
+    /// than `max_jump`).
+    pub ahead: u64,
+    /// Refused: an index already published, the same bytes again.
     pub duplicates: u64,
+    /// Refused: an index already published with different bytes (the first is kept).
+    pub conflicts: u64,
+    /// Refused: an index older than the last accepted one that was neither skipped nor
+    /// recent enough to compare.
+    pub behind: u64,
     /// Refused: a skipped index that arrived after later ones (reordered).
     pub late: u64,
-    /// Refused: from another IP address than the target's.
+    /// Refused: from another address than the target's (IP, or the source port of its
+    /// first accepted sample).
     pub foreign: u64,
     /// Indexes skipped between accepted samples (lost or reordered).
     pub skipped: u64,
@@ -153,13 +166,30 @@ impl DatagramCounts {
             self.wrong_length,
             self.non_finite,
             self.bad_index,
-            self.index_jumps,
+            self.ahead,
             self.duplicates,
+            self.conflicts,
+            self.behind,
             self.late,
             self.foreign,
         ]
         .into_iter()
         .fold(0, u64::saturating_add)
+    }
+
+    fn count(&mut self, j: Judgement) {
+        let n = match j {
+            Judgement::Accept { gap } => {
+                self.skipped = self.skipped.saturating_add(gap);
+                return;
+            }
+            Judgement::Late => &mut self.late,
+            Judgement::Duplicate => &mut self.duplicates,
+            Judgement::Conflict => &mut self.conflicts,
+            Judgement::Ahead => &mut self.ahead,
+            Judgement::Behind => &mut self.behind,
+        };
+        *n = n.saturating_add(1);
     }
 }
 
@@ -171,16 +201,20 @@ pub enum BridgeEnd {
     Completed,
     /// `stop` was set.
     Interrupted,
-    /// The target sent nothing for the target timeout.
+    /// The target stopped sending (for the target timeout) and no sample count was set:
+    /// the target's run is over.
+    TargetEnded,
+    /// The target sent nothing for the target timeout before the sample count.
     TargetSilent,
 }
 
 impl BridgeEnd {
-    /// `completed`, `interrupted`, `target-silent`.
+    /// `completed`, `interrupted`, `target-ended`, `target-silent`.
     pub fn word(self) -> &'static str {
         match self {
             BridgeEnd::Completed => "completed",
             BridgeEnd::Interrupted => "interrupted",
+            BridgeEnd::TargetEnded => "target-ended",
             BridgeEnd::TargetSilent => "target-silent",
         }
     }
@@ -216,6 +250,9 @@ pub struct UdpBridgeReport {
     pub watchdog_zero_datagrams: u64,
     /// Times the watchdog tripped.
     pub watchdog_trips: u64,
+    /// The longest time between two command datagrams sent to the target (ms), from the
+    /// first to the final zero.
+    pub longest_command_gap_ms: f64,
     /// Commands whose index the layout's index field cannot hold (not sent).
     pub unfit_commands: u64,
     /// Sends that failed (the OS refused the datagram).
@@ -230,14 +267,15 @@ pub struct UdpBridgeReport {
     pub elapsed_s: f64,
 }
 
-/// The command side, shared between zenoh's callback and the sample loop.
-struct Commands {
+/// The command side, shared between zenoh's callback, the sample loop and the watchdog.
+struct Link {
     gate: Option<CommandGate>,
     watchdog: CommandWatchdog,
     /// The newest published index (the sample being decided).
     decided: u64,
-    /// `(index, received at)` of recent published samples.
-    recent: VecDeque<(u64, Instant)>,
+    /// `(index, received at)` of recent published samples, by `index % RECENT`.
+    recent: Vec<Option<(u64, Instant)>>,
+    /// Events for the sample loop to publish: `(kind, detail)`.
     pending: Vec<(&'static str, String)>,
     before_start: u64,
     datagrams: u64,
@@ -245,17 +283,49 @@ struct Commands {
     unfit: u64,
     send_errors: u64,
     last_sent: f64,
+    /// When the last command datagram went out, and the longest time between two.
+    last_sent_at: Option<Instant>,
+    longest_gap: Duration,
     round_trip_ns: Vec<u64>,
+    /// The gate's counts, kept when the gate is closed at the end.
+    final_counts: Option<CommandCounts>,
 }
 
-impl Commands {
-    fn received_at(&self, index: u64) -> Option<Instant> {
-        self.recent
-            .iter()
-            .rev()
-            .find(|(i, _)| *i == index)
-            .map(|(_, t)| *t)
+impl Link {
+    fn new(watchdog: Option<Duration>) -> Self {
+        Self {
+            gate: None,
+            watchdog: CommandWatchdog::new(watchdog),
+            decided: 0,
+            recent: vec![None; RECENT],
+            pending: Vec::new(),
+            before_start: 0,
+            datagrams: 0,
+            zero_datagrams: 0,
+            unfit: 0,
+            send_errors: 0,
+            last_sent: 0.0,
+            last_sent_at: None,
+            longest_gap: Duration::ZERO,
+            round_trip_ns: Vec::new(),
+            final_counts: None,
+        }
     }
+
+    fn received_at(&self, index: u64) -> Option<Instant> {
+        match self.recent[(index % RECENT as u64) as usize] {
+            Some((i, t)) if i == index => Some(t),
+            _ => None,
+        }
+    }
+
+    fn arrived(&mut self, index: u64, at: Instant) {
+        self.recent[(index % RECENT as u64) as usize] = Some((index, at));
+    }
+}
+
+fn lock(c: &Mutex<Link>) -> std::sync::MutexGuard<'_, Link> {
+    c.lock().unwrap_or_else(PoisonError::into_inner)
 }
 
 /// The socket and layout the command datagrams go out on.
@@ -266,13 +336,18 @@ struct Sender {
 }
 
 impl Sender {
-    fn send(&self, c: &mut Commands, index: u64, current: f64) -> bool {
+    fn send(&self, c: &mut Link, index: u64, current: f64) -> bool {
         let Some(bytes) = self.layout.encode_command(index, current) else {
             c.unfit = c.unfit.saturating_add(1);
             return false;
         };
         match self.socket.send_to(&bytes, self.target) {
             Ok(_) => {
+                let now = Instant::now();
+                if let Some(t) = c.last_sent_at {
+                    c.longest_gap = c.longest_gap.max(now.saturating_duration_since(t));
+                }
+                c.last_sent_at = Some(now);
                 c.datagrams = c.datagrams.saturating_add(1);
                 c.last_sent = current;
                 true
@@ -286,10 +361,104 @@ impl Sender {
             }
         }
     }
+
+    /// A 0 A datagram from the watchdog for `index`.
+    fn zero(&self, c: &mut Link, index: u64) {
+        if self.send(c, index, 0.0) {
+            c.zero_datagrams = c.zero_datagrams.saturating_add(1);
+        }
+    }
 }
 
-fn lock(c: &Mutex<Commands>) -> std::sync::MutexGuard<'_, Commands> {
-    c.lock().unwrap_or_else(PoisonError::into_inner)
+/// The command watchdog's thread: checks the link on the clock, sends the zeros, and on
+/// every way out of the run (drop included) leaves the target at 0 A.
+struct Watchdog {
+    link: Arc<Mutex<Link>>,
+    sender: Arc<Sender>,
+    done: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+    ended: bool,
+}
+
+impl Watchdog {
+    fn start(link: Arc<Mutex<Link>>, sender: Arc<Sender>, limit: Option<Duration>) -> Self {
+        let done = Arc::new(AtomicBool::new(false));
+        let thread = limit.map(|limit| {
+            let (link, sender, done) = (link.clone(), sender.clone(), done.clone());
+            // Checked ten times per period (at most every 2 ms, at least every 0.2 ms).
+            let tick = (limit / 10).clamp(Duration::from_micros(200), Duration::from_millis(2));
+            std::thread::spawn(move || {
+                while !done.load(Ordering::Relaxed) {
+                    std::thread::sleep(tick);
+                    watch(&mut lock(&link), &sender, limit, Instant::now());
+                }
+            })
+        });
+        Self {
+            link,
+            sender,
+            done,
+            thread,
+            ended: false,
+        }
+    }
+
+    /// Stop the thread and send the final 0 A for `index`; no command is sent after it.
+    fn end(&mut self, index: u64) {
+        self.done.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            if t.join().is_err() {
+                tracing::error!("the command watchdog's thread panicked");
+            }
+        }
+        if !self.ended {
+            self.ended = true;
+            let mut c = lock(&self.link);
+            self.sender.send(&mut c, index, 0.0);
+            c.final_counts = c.gate.take().map(|g| g.counts());
+        }
+    }
+}
+
+impl Drop for Watchdog {
+    fn drop(&mut self) {
+        let next = lock(&self.link).decided.saturating_add(1);
+        self.end(next);
+    }
+}
+
+/// One check of the link at `now`: trip when no valid command went out for `limit`;
+/// while tripped, keep a 0 A datagram going at least every half period.
+fn watch(c: &mut Link, sender: &Sender, limit: Duration, now: Instant) {
+    if c.gate.is_none() {
+        return;
+    }
+    let last_valid = c.watchdog.last().map(|l| l.at);
+    if let Some(trip) = c.watchdog.check(now, last_valid) {
+        let index = c.decided;
+        sender.zero(c, index);
+        tracing::warn!(
+            index,
+            "command watchdog: no valid command for {} ms after {} A; sending 0 A",
+            trip.silence.as_millis(),
+            trip.last.current
+        );
+        c.pending.push((
+            "command-watchdog",
+            format!(
+                "last_index={} last_current={} silence_ms={}: no valid command; sending 0 A",
+                trip.last.index,
+                trip.last.current,
+                trip.silence.as_millis()
+            ),
+        ));
+    } else if c.watchdog.tripped()
+        && c.last_sent_at
+            .is_none_or(|t| now.saturating_duration_since(t) >= limit / 2)
+    {
+        let index = c.decided;
+        sender.zero(c, index);
+    }
 }
 
 fn percentile(sorted: &[u64], q: f64) -> f64 {
@@ -317,6 +486,56 @@ impl Outputs<'_> {
     ) -> Result<(), TransportError> {
         crate::net::put_event(&self.events, index, time_ns, kind, detail)
     }
+
+    fn sample(&self, s: &SampleDatagram, time_ns: u64) -> Result<(), TransportError> {
+        put(
+            &self.current,
+            MotorCurrent::new(s.index, time_ns, s.current).encode_to_vec(),
+        )?;
+        put(
+            &self.encoder,
+            ActuatorEncoder::new(s.index, time_ns, s.position, s.velocity).encode_to_vec(),
+        )?;
+        if let Some(p) = &self.aux {
+            put(
+                p,
+                AuxEncoders::new(s.index, time_ns, s.aux.clone()).encode_to_vec(),
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// The valid commands received on `…/command/current`: judged by the gate against the
+/// sample being decided and sent to the target at once.
+fn on_command(c: &mut Link, sender: &Sender, payload: &[u8], limit: f64) {
+    let at = Instant::now();
+    let decided = c.decided;
+    let Some(gate) = c.gate.as_mut() else {
+        c.before_start = c.before_start.saturating_add(1);
+        return;
+    };
+    let Verdict::Apply { index, current, .. } = gate.judge_payload(payload, decided) else {
+        return;
+    };
+    let applied = current.clamp(-limit, limit);
+    if let Some(trip) = c.watchdog.valid(index, applied, at) {
+        c.pending.push((
+            "command-resumed",
+            format!(
+                "index={index} current={applied} silence_ms={} after the watchdog sent 0 A \
+                 from last_index={}",
+                at.saturating_duration_since(trip.last.at).as_millis(),
+                trip.last.index
+            ),
+        ));
+    }
+    if sender.send(c, index, applied) {
+        if let Some(rx) = c.received_at(index) {
+            let ns = Instant::now().saturating_duration_since(rx).as_nanos();
+            c.round_trip_ns.push(u64::try_from(ns).unwrap_or(u64::MAX));
+        }
+    }
 }
 
 /// Run the bridge on `session` for the rig `cfg` (its TOML is what `…/config` announces:
@@ -333,14 +552,12 @@ pub fn run_udp_bridge(
     layout
         .check("", cfg.chain.len(), cfg.current_limit)
         .map_err(|e| TransportError::Invalid(e.to_string()))?;
-    let ts_ns = (cfg.ts * 1e9).round() as u64;
     let id = opts.rig_id.as_str();
     let socket = UdpSocket::bind(opts.listen)
         .map_err(|e| TransportError::Invalid(format!("binding UDP {}: {e}", opts.listen)))?;
     let out_socket = socket
         .try_clone()
         .map_err(|e| TransportError::Invalid(format!("the UDP socket: {e}")))?;
-    let io = |e: std::io::Error| TransportError::Invalid(format!("the UDP socket: {e}"));
 
     let out = Outputs {
         current: publisher(session, Topic::ActuatorCurrent.key(id))?,
@@ -383,58 +600,18 @@ pub fn run_udp_bridge(
         .wait()
         .map_err(|e| TransportError::zenoh(format!("declaring the queryable {config_key}"), e))?;
 
-    let commands = Arc::new(Mutex::new(Commands {
-        gate: None,
-        watchdog: CommandWatchdog::new(opts.command_watchdog),
-        decided: 0,
-        recent: VecDeque::with_capacity(RECENT),
-        pending: Vec::new(),
-        before_start: 0,
-        datagrams: 0,
-        zero_datagrams: 0,
-        unfit: 0,
-        send_errors: 0,
-        last_sent: 0.0,
-        round_trip_ns: Vec::new(),
-    }));
+    let link = Arc::new(Mutex::new(Link::new(opts.command_watchdog)));
     let sender = Arc::new(Sender {
         socket: out_socket,
         target: opts.target,
         layout: layout.clone(),
     });
     let limit = cfg.current_limit;
-    let (c2, s2) = (commands.clone(), sender.clone());
+    let (c2, s2) = (link.clone(), sender.clone());
     let _subscriber = session
         .declare_subscriber(Topic::CommandCurrent.key(id))
         .callback(move |sample| {
-            let at = Instant::now();
-            let mut c = lock(&c2);
-            let decided = c.decided;
-            let Some(gate) = c.gate.as_mut() else {
-                c.before_start = c.before_start.saturating_add(1);
-                return;
-            };
-            let verdict = gate.judge_payload(&sample.payload().to_bytes(), decided);
-            if let Verdict::Apply { index, current, .. } = verdict {
-                let applied = current.clamp(-limit, limit);
-                if let Some(trip) = c.watchdog.valid(index, applied, at) {
-                    c.pending.push((
-                        "command-resumed",
-                        format!(
-                            "index={index} current={applied} silence_ms={} after the watchdog \
-                             sent 0 A from last_index={}",
-                            at.saturating_duration_since(trip.last.at).as_millis(),
-                            trip.last.index
-                        ),
-                    ));
-                }
-                if s2.send(&mut c, index, applied) {
-                    if let Some(rx) = c.received_at(index) {
-                        let ns = Instant::now().saturating_duration_since(rx).as_nanos();
-                        c.round_trip_ns.push(u64::try_from(ns).unwrap_or(u64::MAX));
-                    }
-                }
-            }
+            on_command(&mut lock(&c2), &s2, &sample.payload().to_bytes(), limit);
         })
         .wait()
         .map_err(|e| TransportError::zenoh("subscribing to the command", e))?;
@@ -447,267 +624,47 @@ pub fn run_udp_bridge(
         p.wait_for(id, wanted, *timeout, stop)?;
     }
     let mut report = UdpBridgeReport::default();
-    // What the target sent during the handshake is stale: discard it, counted.
-    socket.set_nonblocking(true).map_err(io)?;
-    let mut buf = vec![0u8; 65_536];
-    while socket.recv_from(&mut buf).is_ok() {
-        report.datagrams.received += 1;
-        report.datagrams.before_start += 1;
-    }
-    socket.set_nonblocking(false).map_err(io)?;
-    socket
-        .set_read_timeout(Some(Duration::from_millis(5)))
-        .map_err(io)?;
-
+    report.datagrams.before_start = discard_stale(&socket)?;
+    report.datagrams.received = report.datagrams.before_start;
     session
         .put(config_key.clone(), toml.as_bytes())
         .congestion_control(CONGESTION_CONTROL)
         .wait()
         .map_err(|e| TransportError::zenoh(format!("publishing {config_key}"), e))?;
 
-    let waiting_since = Instant::now();
-    let mut last_rx = Instant::now();
-    let mut t0: Option<Instant> = None;
-    let mut last: Option<u64> = None;
-    let mut skipped: VecDeque<u64> = VecDeque::new();
-    let mut published: u64 = 0;
-    loop {
-        if stop.load(Ordering::Relaxed) {
-            report.end = BridgeEnd::Interrupted;
-            break;
-        }
-        if opts.samples.is_some_and(|n| published >= n) {
-            report.end = BridgeEnd::Completed;
-            break;
-        }
-        let (n, from) = match socket.recv_from(&mut buf) {
-            Ok(x) => x,
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                ) =>
-            {
-                if last.is_some() && last_rx.elapsed() > opts.target_timeout {
-                    tracing::warn!(
-                        "the target sent nothing for {:?}: ending the run",
-                        opts.target_timeout
-                    );
-                    report.end = BridgeEnd::TargetSilent;
-                    break;
-                }
-                if last.is_none() && waiting_since.elapsed() > opts.wait_target {
-                    return Err(TransportError::Invalid(format!(
-                        "no sample datagram on UDP {} within {:.1} s (target {})",
-                        opts.listen,
-                        opts.wait_target.as_secs_f64(),
-                        opts.target
-                    )));
-                }
-                continue;
-            }
-            Err(e) => {
-                // An ICMP "port unreachable" from a command datagram surfaces here on some
-                // systems; the link is datagram-based, so it is counted, not fatal.
-                tracing::debug!("receiving a datagram: {e}");
-                continue;
-            }
-        };
-        let at = Instant::now();
-        let d = &mut report.datagrams;
-        d.received += 1;
-        if from.ip() != opts.target.ip() {
-            if d.foreign == 0 {
-                tracing::warn!(
-                    "a datagram from {from}, not the target {}: refused",
-                    opts.target
-                );
-            }
-            d.foreign += 1;
-            continue;
-        }
-        let s = match layout.decode_sample(&buf[..n]) {
-            Ok(s) => s,
-            Err(r) => {
-                match r {
-                    Refusal::WrongLength { .. } => d.wrong_length += 1,
-                    Refusal::NonFinite => d.non_finite += 1,
-                    Refusal::BadIndex => d.bad_index += 1,
-                }
-                continue;
-            }
-        };
-        let Some(time_ns) = s
-            .index
-            .checked_mul(ts_ns)
-            .filter(|t| t.checked_add(ts_ns).is_some())
-        else {
-            d.bad_index += 1;
-            continue;
-        };
-        last_rx = at;
-        if let Some(l) = last {
-            if s.index <= l {
-                if let Some(pos) = skipped.iter().position(|&i| i == s.index) {
-                    skipped.remove(pos);
-                    d.late += 1;
-                } else {
-                    d.duplicates += 1;
-                }
-                continue;
-            }
-            if s.index - l > opts.max_jump {
-                d.index_jumps += 1;
-                continue;
-            }
-            let gap = s.index - l - 1;
-            if gap > 0 {
-                d.skipped += gap;
-                if report.gaps.len() < 100 {
-                    report.gaps.push((l + 1, s.index - 1));
-                }
-                for i in (l + 1)..s.index {
-                    if skipped.len() == RECENT {
-                        skipped.pop_front();
-                    }
-                    skipped.push_back(i);
-                }
-            }
-        }
-        if last.is_none() {
-            // The run starts at the target's first accepted index.
-            report.first_index = Some(s.index);
-            t0 = Some(at);
-            let late_window = match opts.command_watchdog {
-                None => 1000,
-                Some(w) => u64::try_from(w.as_nanos().div_ceil(u128::from(ts_ns.max(1))))
-                    .unwrap_or(u64::MAX)
-                    .max(1),
-            };
-            lock(&commands).gate = Some(CommandGate::new(limit, late_window, s.index));
-            out.event(
-                s.index,
-                time_ns,
-                "start",
-                format!(
-                    "rig={} pace=bridge-udp input=command/current start_index={} {} \
-                     calibration_mass={} target={} layout_bytes={}",
-                    cfg.name,
-                    s.index,
-                    SessionEvent::chain_word(opts.setup.chain_attached),
-                    opts.setup.calibration_mass,
-                    opts.target,
-                    layout.sample_len()
-                ),
-            )?;
-        }
-        // Record the arrival before publishing, so a command that comes back at once finds it.
-        {
-            let mut c = lock(&commands);
-            if c.recent.len() == RECENT {
-                c.recent.pop_front();
-            }
-            c.recent.push_back((s.index, at));
-        }
-        put(
-            &out.current,
-            MotorCurrent::new(s.index, time_ns, s.current).encode_to_vec(),
-        )?;
-        put(
-            &out.encoder,
-            ActuatorEncoder::new(s.index, time_ns, s.position, s.velocity).encode_to_vec(),
-        )?;
-        if let Some(p) = &out.aux {
-            put(p, AuxEncoders::new(s.index, time_ns, s.aux).encode_to_vec())?;
-        }
-        last = Some(s.index);
-        published += 1;
-        report.datagrams.published += 1;
-
-        // The sample being decided is this one; the watchdog's zeros.
-        let (trip, pending) = {
-            let mut c = lock(&commands);
-            c.decided = s.index;
-            let due = c.watchdog.last().and_then(|l| {
-                let next = l.index.checked_add(1)?;
-                (next <= s.index).then(|| c.received_at(next).unwrap_or(l.at))
-            });
-            let trip = c.watchdog.check(Instant::now(), due);
-            if c.watchdog.tripped() && sender.send(&mut c, s.index, 0.0) {
-                c.zero_datagrams += 1;
-            }
-            (trip, std::mem::take(&mut c.pending))
-        };
-        if let Some(trip) = trip {
-            tracing::warn!(
-                index = s.index,
-                "command watchdog: no valid command for {} ms after {} A; sending 0 A",
-                trip.silence.as_millis(),
-                trip.last.current
-            );
-            out.event(
-                s.index,
-                time_ns,
-                "command-watchdog",
-                format!(
-                    "last_index={} last_current={} silence_ms={}: no valid command; sending 0 A",
-                    trip.last.index,
-                    trip.last.current,
-                    trip.silence.as_millis()
-                ),
-            )?;
-        }
-        for (kind, detail) in pending {
-            out.event(s.index, time_ns, kind, detail)?;
-        }
-    }
+    // From here on the target is left at 0 A on every way out, errors included.
+    let mut watchdog = Watchdog::start(link.clone(), sender.clone(), opts.command_watchdog);
+    let run = Run {
+        socket: &socket,
+        cfg,
+        layout,
+        opts,
+        stop,
+        out: &out,
+        link: &link,
+        sender: &sender,
+    };
+    let t0 = run_samples(&run, &mut report)?;
     report.elapsed_s = t0.map_or(0.0, |t| t.elapsed().as_secs_f64());
-    report.last_index = last;
 
     // Leave the target at zero: a 0 A command for the sample after the last.
+    let last = report.last_index;
     let end_index = last.map_or(0, |l| l.saturating_add(1));
-    let end_time = end_index.saturating_mul(ts_ns);
-    {
-        let mut c = lock(&commands);
-        sender.send(&mut c, end_index, 0.0);
-        report.commands = c.gate.as_ref().map(|g| g.counts()).unwrap_or_default();
-        // No command is sent after the end.
-        c.gate = None;
+    watchdog.end(end_index);
+    fill(&mut report, &link);
+    for (kind, detail) in std::mem::take(&mut lock(&link).pending) {
+        out.event(
+            end_index,
+            end_index.saturating_mul(ts_ns(cfg)),
+            kind,
+            detail,
+        )?;
     }
-    fill(&mut report, &commands);
-    let d = &report.datagrams;
-    let last_word = last.map_or_else(|| "none".to_string(), |l| l.to_string());
     out.event(
         end_index,
-        end_time,
+        end_index.saturating_mul(ts_ns(cfg)),
         "stop",
-        format!(
-            "reason={} samples={} last_index={last_word} datagrams={} skipped={} late={} \
-             lost={} duplicates={} wrong_length={} non_finite={} bad_index={} index_jumps={} \
-             foreign={} before_start={} commands_applied={} watchdog_trips={} \
-             watchdog_zero_datagrams={} final_command={} rejected_commands={} \
-             rejected_by_reason={} conflicting_commands={}",
-            report.end.word(),
-            d.published,
-            d.received,
-            d.skipped,
-            d.late,
-            d.lost(),
-            d.duplicates,
-            d.wrong_length,
-            d.non_finite,
-            d.bad_index,
-            d.index_jumps,
-            d.foreign,
-            d.before_start,
-            report.commands.applied,
-            report.watchdog_trips,
-            report.watchdog_zero_datagrams,
-            report.final_command,
-            report.commands.rejected.total(),
-            report.commands.rejected.by_reason(),
-            report.commands.conflicting,
-        ),
+        stop_detail(&report),
     )?;
     let stopped_at = Instant::now();
     let mut channels = vec![
@@ -718,6 +675,7 @@ pub fn run_udp_bridge(
         channels.push(Topic::AuxEncoders.suffix());
     }
     let outcome = drain::drain(session, id, &presence, &channels, last, opts.drain_timeout);
+    let last_word = last.map_or_else(|| "none".to_string(), |l| l.to_string());
     for (name, had) in &outcome.undrained {
         tracing::warn!(recorder = %name, "did not confirm sample {last_word}: {had}");
     }
@@ -729,13 +687,280 @@ pub fn run_udp_bridge(
     Ok(report)
 }
 
-/// Copy the command side's counts into the report (the gate's counts were taken before).
-fn fill(report: &mut UdpBridgeReport, commands: &Mutex<Commands>) {
-    let mut c = lock(commands);
+fn ts_ns(cfg: &RigConfig) -> u64 {
+    (cfg.ts * 1e9).round() as u64
+}
+
+/// What the target sent during the handshake is stale: discard it, counted.
+fn discard_stale(socket: &UdpSocket) -> Result<u64, TransportError> {
+    let io = |e: std::io::Error| TransportError::Invalid(format!("the UDP socket: {e}"));
+    socket.set_nonblocking(true).map_err(io)?;
+    let mut buf = [0u8; 2048];
+    let mut n = 0u64;
+    while socket.recv_from(&mut buf).is_ok() {
+        n = n.saturating_add(1);
+    }
+    socket.set_nonblocking(false).map_err(io)?;
+    socket
+        .set_read_timeout(Some(Duration::from_millis(2)))
+        .map_err(io)?;
+    Ok(n)
+}
+
+/// What the sample loop works with.
+struct Run<'a> {
+    socket: &'a UdpSocket,
+    cfg: &'a RigConfig,
+    layout: &'a Layout,
+    opts: &'a UdpBridgeOptions,
+    stop: &'a AtomicBool,
+    out: &'a Outputs<'a>,
+    link: &'a Mutex<Link>,
+    sender: &'a Sender,
+}
+
+/// The sample loop: receive, judge, publish, until the run ends (`report.end`); returns
+/// when the first sample was accepted.
+fn run_samples(
+    r: &Run<'_>,
+    report: &mut UdpBridgeReport,
+) -> Result<Option<Instant>, TransportError> {
+    let Run {
+        socket,
+        cfg,
+        layout,
+        opts,
+        stop,
+        out,
+        link,
+        sender,
+    } = *r;
+    let ts_ns = ts_ns(cfg);
+    let mut sequence = TargetSequence::new(ts_ns, opts.max_jump);
+    // The source port of the target's first accepted sample: later samples come from it.
+    let mut source: Option<SocketAddr> = None;
+    let waiting_since = Instant::now();
+    let mut last_rx = Instant::now();
+    let mut t0: Option<Instant> = None;
+    let mut buf = vec![0u8; 65_536];
+    loop {
+        let (decided, pending) = {
+            let mut c = lock(link);
+            (c.decided, std::mem::take(&mut c.pending))
+        };
+        for (kind, detail) in pending {
+            out.event(decided, decided.saturating_mul(ts_ns), kind, detail)?;
+        }
+        if stop.load(Ordering::Relaxed) {
+            report.end = BridgeEnd::Interrupted;
+            break;
+        }
+        if opts
+            .samples
+            .is_some_and(|n| report.datagrams.published >= n)
+        {
+            report.end = BridgeEnd::Completed;
+            break;
+        }
+        let (n, from) = match socket.recv_from(&mut buf) {
+            Ok(x) => x,
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) =>
+            {
+                if t0.is_some() && last_rx.elapsed() > opts.target_timeout {
+                    report.end = match opts.samples {
+                        Some(_) => BridgeEnd::TargetSilent,
+                        None => BridgeEnd::TargetEnded,
+                    };
+                    tracing::info!(
+                        "the target sent nothing for {:?}: ending the run ({})",
+                        opts.target_timeout,
+                        report.end.word()
+                    );
+                    break;
+                }
+                if t0.is_none() && waiting_since.elapsed() > opts.wait_target {
+                    return Err(TransportError::Invalid(format!(
+                        "no sample datagram on UDP {} within {:.1} s (target {})",
+                        opts.listen,
+                        opts.wait_target.as_secs_f64(),
+                        opts.target
+                    )));
+                }
+                continue;
+            }
+            Err(e) => {
+                // An ICMP "port unreachable" from a command datagram surfaces here on some
+                // systems; the link is datagram-based, so it is not fatal.
+                tracing::debug!("receiving a datagram: {e}");
+                continue;
+            }
+        };
+        let at = Instant::now();
+        let d = &mut report.datagrams;
+        d.received = d.received.saturating_add(1);
+        let from_target = from.ip() == opts.target.ip() && source.is_none_or(|s| s == from);
+        if !from_target {
+            if d.foreign == 0 {
+                tracing::warn!(
+                    "a datagram from {from}, not the target {} ({}): refused",
+                    opts.target,
+                    source.map_or_else(|| "any port".into(), |s| format!("sending from {s}"))
+                );
+            }
+            d.foreign = d.foreign.saturating_add(1);
+            continue;
+        }
+        let s = match layout.decode_sample(&buf[..n]) {
+            Ok(s) => s,
+            Err(r) => {
+                let n = match r {
+                    Refusal::WrongLength { .. } => &mut d.wrong_length,
+                    Refusal::NonFinite => &mut d.non_finite,
+                    Refusal::BadIndex => &mut d.bad_index,
+                };
+                *n = n.saturating_add(1);
+                continue;
+            }
+        };
+        let Some(time_ns) = s
+            .index
+            .checked_mul(ts_ns)
+            .filter(|t| t.checked_add(ts_ns).is_some())
+        else {
+            d.bad_index = d.bad_index.saturating_add(1);
+            continue;
+        };
+        // Only the target's own sequence keeps the run alive.
+        let previous = sequence.last();
+        let judgement = sequence.judge(s.index, digest(&buf[..n]), at);
+        d.count(judgement);
+        let Judgement::Accept { gap } = judgement else {
+            continue;
+        };
+        last_rx = at;
+        if let (Some(l), true) = (previous, gap > 0) {
+            if report.gaps.len() < 100 {
+                report.gaps.push((l + 1, s.index - 1));
+            }
+        }
+        if t0.is_none() {
+            // The run starts at the target's first accepted index.
+            source = Some(from);
+            t0 = Some(at);
+            lock(link).gate = Some(CommandGate::new(
+                cfg.current_limit,
+                late_window(opts.command_watchdog, ts_ns),
+                s.index,
+            ));
+            out.event(
+                s.index,
+                time_ns,
+                "start",
+                start_detail(cfg, layout, opts, s.index, from),
+            )?;
+            report.first_index = Some(s.index);
+        }
+        // Record the arrival before publishing, so a command that comes back at once finds it.
+        lock(link).arrived(s.index, at);
+        out.sample(&s, time_ns)?;
+        report.last_index = Some(s.index);
+        report.datagrams.published = report.datagrams.published.saturating_add(1);
+        // The sample being decided is this one; a tripped watchdog answers it with 0 A.
+        let mut c = lock(link);
+        c.decided = s.index;
+        if c.watchdog.tripped() {
+            sender.zero(&mut c, s.index);
+        }
+    }
+    Ok(t0)
+}
+
+/// How old a command may be (in samples) and still be applied: the watchdog's length.
+fn late_window(watchdog: Option<Duration>, ts_ns: u64) -> u64 {
+    match watchdog {
+        None => 1000,
+        Some(w) => u64::try_from(w.as_nanos().div_ceil(u128::from(ts_ns.max(1))))
+            .unwrap_or(u64::MAX)
+            .max(1),
+    }
+}
+
+fn start_detail(
+    cfg: &RigConfig,
+    layout: &Layout,
+    opts: &UdpBridgeOptions,
+    first: u64,
+    from: SocketAddr,
+) -> String {
+    format!(
+        "rig={} pace=bridge-udp input=command/current start_index={first} {} \
+         calibration_mass={} target={} source={from} layout_bytes={}",
+        cfg.name,
+        SessionEvent::chain_word(opts.setup.chain_attached),
+        opts.setup.calibration_mass,
+        opts.target,
+        layout.sample_len()
+    )
+}
+
+/// The `stop` event's detail: the run's final counts (the final zero included).
+fn stop_detail(report: &UdpBridgeReport) -> String {
+    let d = &report.datagrams;
+    let last_word = report
+        .last_index
+        .map_or_else(|| "none".to_string(), |l| l.to_string());
+    format!(
+        "reason={} samples={} last_index={last_word} datagrams={} skipped={} late={} \
+         lost={} duplicates={} conflicts={} behind={} wrong_length={} non_finite={} \
+         bad_index={} ahead={} foreign={} before_start={} commands_applied={} \
+         command_datagrams={} watchdog_trips={} watchdog_zero_datagrams={} \
+         longest_command_gap_ms={:.1} final_command={} rejected_commands={} \
+         rejected_by_reason={} conflicting_commands={}",
+        report.end.word(),
+        d.published,
+        d.received,
+        d.skipped,
+        d.late,
+        d.lost(),
+        d.duplicates,
+        d.conflicts,
+        d.behind,
+        d.wrong_length,
+        d.non_finite,
+        d.bad_index,
+        d.ahead,
+        d.foreign,
+        d.before_start,
+        report.commands.applied,
+        report.command_datagrams,
+        report.watchdog_trips,
+        report.watchdog_zero_datagrams,
+        report.longest_command_gap_ms,
+        report.final_command,
+        report.commands.rejected.total(),
+        report.commands.rejected.by_reason(),
+        report.commands.conflicting,
+    )
+}
+
+/// Copy the command side's counts into the report.
+fn fill(report: &mut UdpBridgeReport, link: &Mutex<Link>) {
+    let mut c = lock(link);
+    report.commands = c
+        .gate
+        .as_ref()
+        .map(|g| g.counts())
+        .or(c.final_counts)
+        .unwrap_or_default();
     report.commands_before_start = c.before_start;
     report.command_datagrams = c.datagrams;
     report.watchdog_zero_datagrams = c.zero_datagrams;
     report.watchdog_trips = c.watchdog.trips();
+    report.longest_command_gap_ms = c.longest_gap.as_secs_f64() * 1e3;
     report.unfit_commands = c.unfit;
     report.send_errors = c.send_errors;
     report.final_command = c.last_sent;
