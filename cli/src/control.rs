@@ -1,4 +1,4 @@
-//! `flexlab control`: sensorless control of a rig over zenoh (issue 5).
+//! `flexlab control`: sensorless control of a rig over zenoh.
 //!
 //! Subscribes to `flexlab/<rig-id>/actuator/**` only — never the auxiliary encoders —,
 //! runs the pipeline (the `step()` code replay runs) on every sample, publishes the command

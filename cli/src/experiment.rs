@@ -1,5 +1,5 @@
 //! `flexlab experiment`: the method's experiments on a rig over zenoh, each recorded into a
-//! self-describing session (issue 5); and `flexlab compare`: the LQR-vs-PID table from two
+//! self-describing session; and `flexlab compare`: the LQR-vs-PID table from two
 //! recorded sessions, judged on their auxiliary encoders.
 //!
 //! The experiment drives the rig with the drivers of `flexlab sim` (`actuator`,

@@ -32,7 +32,7 @@ impl Default for EnergyWeights {
 }
 
 impl EnergyWeights {
-    /// MODEL.md §8 starting point on `lab`: `(1.0, 300.0, 0.1)`.
+    /// The starting point on `lab` of docs/method.md §8: `(1.0, 300.0, 0.1)`.
     pub fn lab() -> Self {
         Self {
             energy_scale: 1.0,

@@ -1,4 +1,4 @@
-//! The reference sessions (issue 6): every experiment of the method on the simulated `lab`
+//! The reference sessions: every experiment of the method on the simulated `lab`
 //! and `sim` rigs, as a lab would run them — the identification runs, identification from
 //! their logs, then the closed-loop runs with the identified parameters — written as
 //! self-describing zstd MCAP sessions, with a manifest (`manifest.json`): per file its

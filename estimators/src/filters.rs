@@ -268,7 +268,7 @@ mod tests {
             last = (a_hat, a_naive);
         }
         assert!((last.0 - acc).abs() < 1e-9, "exact γ gives {}", last.0);
-        // γ = g has the DC gain g·Ts·a/(1 − a) = 0.975 at 50 rad/s (MODEL.md §2).
+        // γ = g has the DC gain g·Ts·a/(1 − a) = 0.975 at 50 rad/s (docs/method.md §2).
         let a = pole(g, ts);
         let dc = g * ts * a / (1.0 - a);
         assert!((last.1 / acc - dc).abs() < 1e-9 && (dc - 0.975).abs() < 1e-3);

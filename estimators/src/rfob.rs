@@ -190,7 +190,7 @@ impl ReactionForceObserver {
         self.lpf.step(self.path + gmv) - gmv
     }
 
-    /// One sample of the paper form (MODEL.md §5) with the parasitic force given by the caller
+    /// One sample of the paper form (docs/method.md §5) with the parasitic force given by the caller
     /// instead of evaluated here: `f̂ = LPF(kf·i + γ·m·v + parasitic) − γ·m·v`. What the
     /// `arso-exact` observer's output model describes when `i` and `parasitic` are the
     /// observer's own input current and compensation force (docs/method.md §7). The form and

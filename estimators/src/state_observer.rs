@@ -7,7 +7,7 @@
 //! `ṡ = A·s + B·i` of a [`ChainModel`] (actuator mass `m̂`, force constant `k̂f`, links
 //! `k_j`, `b_j`), discretised by zero-order hold: `Φ = e^{A·Ts}`, `Γ = ∫₀^Ts e^{Aτ}dτ·B`.
 //! The current *measured* at sample `k` is the current that flowed over `[t_{k−1}, t_k)`
-//! (MODEL.md §2), so it is the input that carries `s_{k−1}` to `s_k`:
+//! (docs/method.md §2), so it is the input that carries `s_{k−1}` to `s_k`:
 //!
 //! ```text
 //! s_k = Φ·s_{k−1} + Γ·u_k + w_k,      u_k = i_k + f_comp,k / k̂f
@@ -51,7 +51,7 @@
 //!   RFOB's timing, so `f̂_reac` is *not* `LPF(C_f·s)` on a real drive: with a small `σ_r`
 //!   the observer trusts a wrong equation and its estimates get worse.
 //! - [`ObserverVariant::ArsoExact`]: the output model of `f̂_reac` is the RFOB as it is
-//!   computed (MODEL.md §5, [`crate::rfob::ReactionForceObserver::new`], the paper form),
+//!   computed (docs/method.md §5, [`crate::rfob::ReactionForceObserver::new`], the paper form),
 //!   from the drive's pseudo-differentiated *encoder reading*:
 //!
 //!   ```text
@@ -86,7 +86,7 @@
 //! actuator (Coulomb 50 mN, cogging 30 mN, current noise `k̂f·2 mA ≈ 8 mN` act there),
 //! `σ_x = 1 µm/√12`, `σ_r = 20 mN`. With the true `lab` model: `encoder` and `arso-exact`
 //! have `ρ = 0.99960`, `τ = 2.5 s` (the slowest pair is a lightly damped chain mode the
-//! encoder barely corrects; MODEL.md's `|λ| ≈ 0.998` corresponds to `σ_F ≈ 1 mN`,
+//! encoder barely corrects; docs/method.md §7's `|λ| ≈ 0.998` corresponds to `σ_F ≈ 1 mN`,
 //! `σ_A ≈ 10 mN`), `arso` `ρ = 0.99947`, `τ = 1.9 s`. Smaller `σ_F` trusts the chain
 //! model more: more accurate on a perfect model, slower (`τ` up to the open-loop ~7 s).
 //!

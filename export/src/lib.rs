@@ -1,4 +1,4 @@
-//! Streaming export of a replay's per-sample results (issue 4): Parquet and CSV through
+//! Streaming export of a replay's per-sample results: Parquet and CSV through
 //! polars, a Rerun `.rrd` recording, and PNG plots of estimate against ground truth in the
 //! spirit of the paper's Figs. 6–9.
 //!

@@ -214,7 +214,8 @@ mod tests {
 
     #[test]
     fn lab_free_modes_match_the_design_note() {
-        // MODEL.md §1: lab free modes ≈ 4.6, 8.8, 11.9 Hz (true actuator mass).
+        // docs/method.md §1: lab free modes ≈ 4.5, 8.8, 11.9 Hz with the true actuator mass
+        // (4.56 Hz with the nominal one); the tolerance covers both.
         let m = ChainModel::true_model(&RigConfig::lab());
         let f = m.free_modes_hz();
         assert_eq!(f.len(), 3);

@@ -1,6 +1,6 @@
 //! Rig configuration: the physical chain, the actuator's nominal and true values, the
 //! unmodelled effects, the sensors and the observer corner frequencies
-//! (docs/method.md §1, MODEL.md §1 table).
+//! (docs/method.md §1 and its table of presets).
 //!
 //! A rig is a configuration, not a preset: any `n ≥ 1` chain with per-mass `m_j` and
 //! per-link `k_j`, `b_j`. The presets [`RigConfig::lab`] and [`RigConfig::sim`] are two
@@ -328,7 +328,7 @@ impl From<RigConfig> for RigFile {
 }
 
 impl RigConfig {
-    /// The `lab` preset (paper Table 2, MODEL.md §1).
+    /// The `lab` preset (paper Table 2, docs/method.md §1).
     pub fn lab() -> Self {
         let kf_n = 4.3;
         let m_mn = 0.222;
@@ -364,7 +364,7 @@ impl RigConfig {
         }
     }
 
-    /// The `sim` preset (paper Table 1, MODEL.md §1); friction and ripple scaled down ~8×.
+    /// The `sim` preset (paper Table 1, docs/method.md §1); friction and ripple scaled down ~8×.
     pub fn sim() -> Self {
         let kf_n = 6.43;
         let m_mn = 0.059;

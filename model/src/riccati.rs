@@ -440,7 +440,7 @@ mod tests {
         DMatrix::from_element(1, 1, x)
     }
 
-    /// MODEL.md §8 weights: `Q = blockdiag(K, M) + 300·e_xn·e_xnᵀ`, `R = 0.1`.
+    /// The `lab` weights of docs/method.md §8: `Q = blockdiag(K, M) + 300·e_xn·e_xnᵀ`, `R = 0.1`.
     fn lab_weights(model: &ChainModel) -> (DMatrix<f64>, DMatrix<f64>) {
         let mut q = model.energy_weight();
         q[(model.n(), model.n())] += 300.0;

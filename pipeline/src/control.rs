@@ -1,4 +1,4 @@
-//! Online control as an I/O-free state machine (docs/method.md §8, issue 5): actuator
+//! Online control as an I/O-free state machine (docs/method.md §8): actuator
 //! records in (current and encoder arrive as separate messages, in any order), one
 //! pipeline step per complete sample out, and the safety logic — watchdog and divergence
 //! stop — with time passed in, never read from the OS.

@@ -1,4 +1,4 @@
-//! flexlab's log layer (issue 3): sessions as MCAP files that standard tools read.
+//! flexlab's log layer: sessions as MCAP files that standard tools read.
 //!
 //! * [`GapTracker`]: per-channel sample-index accounting (missing ranges, duplicates,
 //!   out-of-order arrivals, rig restarts), a sans-io state machine.

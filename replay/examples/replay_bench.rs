@@ -1,4 +1,4 @@
-//! Replay benchmark (issue 4): writes a zstd MCAP session of N samples logged like online
+//! Replay benchmark: writes a zstd MCAP session of N samples logged like online
 //! control (current, encoder, aux, command, estimate), then replays it end to end on one
 //! core and prints samples/s and the peak RSS (`REPS` replays, default 3: each, the best and
 //! the median).

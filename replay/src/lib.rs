@@ -1,4 +1,4 @@
-//! Replay of logged sessions (issue 4): reassemble per-sample frames from interleaved
+//! Replay of logged sessions: reassemble per-sample frames from interleaved
 //! channels ([`frames`]), run the same pipeline code as online, compare with the logged
 //! estimates bit for bit and with the auxiliary encoders.
 

@@ -1,4 +1,4 @@
-//! flexlab message schemas and the zenoh key space (issue 3).
+//! flexlab message schemas and the zenoh key space.
 //!
 //! * The messages are protobuf, defined in `schemas/proto/flexlab.proto` (package `flexlab`).
 //!   The Rust types are `prost` derives written here, and [`file_descriptor_set`] is the

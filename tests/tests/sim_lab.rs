@@ -1,5 +1,5 @@
 //! The whole method on the simulated `lab` rig, judged against the rig's truth: the
-//! figures of issue 2 (docs/method.md §4–§9).
+//! figures of docs/method.md §4–§9.
 
 use flexlab_estimators::state_observer::ObserverVariant;
 use flexlab_model::RigConfig;

@@ -1,4 +1,4 @@
-//! Online sensorless control over zenoh (`flexlab control`, issue 5): the transport around
+//! Online sensorless control over zenoh (`flexlab control`): the transport around
 //! the I/O-free [`ControlSession`] of `flexlab-pipeline`.
 //!
 //! - Subscribes to `flexlab/<rig-id>/actuator/**` **only** (measured current and actuator

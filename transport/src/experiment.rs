@@ -1,4 +1,4 @@
-//! The scripted lab experiments over zenoh (`flexlab experiment`, issue 5): the drivers of
+//! The scripted lab experiments over zenoh (`flexlab experiment`): the drivers of
 //! `flexlab sim` (`flexlab_pipeline::experiment`) and the designed pipelines in the loop of
 //! a rig node, recording everything.
 //!
