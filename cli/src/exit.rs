@@ -1,5 +1,5 @@
-//! The exit statuses of every `flexlab` command, one table for the whole CLI (the README's
-//! "Conventions" section prints it).
+//! The exit statuses of every `flexlab` command, one table for the whole CLI (the "Conventions"
+//! section of docs/cli.md prints it).
 //!
 //! | status | meaning |
 //! |---|---|

@@ -1,6 +1,6 @@
 //! `flexlab`: the lab's command line.
 //!
-//! One convention for every command (the README's "Conventions"): exit statuses in
+//! One convention for every command (docs/cli.md, "Conventions"): exit statuses in
 //! [`exit`] (0 ok, 1 a check failed, 2 bad input or usage — clap's own status for usage
 //! errors —, 3 damaged input used in part, 130 interrupted); SIGINT/SIGTERM in
 //! [`interrupt`]; outputs refused when they exist unless `--force`, in [`files`].
