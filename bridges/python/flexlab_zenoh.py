@@ -1,7 +1,7 @@
 """The zenoh side of a flexlab participant in Python (`eclipse-zenoh`, the zenoh version of
 the Rust side: 1.10.2): the configuration, the key space and the presence tokens.
 
-flexlab's own configuration (transport/src/net.rs): peer mode, multicast scouting off,
+flexlab's own configuration (nodes/src/net.rs): peer mode, multicast scouting off,
 gossip on; the rig listens (`tcp/127.0.0.1:7447` by default) and everyone else connects to
 it and listens on an ephemeral loopback port, so that two participants that meet through
 the rig can link directly. Publishers are reliable with congestion control BLOCK.

@@ -7,9 +7,9 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::{Args, Subcommand};
-use flexlab_transport::bridge::layout::Layout;
-use flexlab_transport::bridge::udp::{run_udp_bridge, BridgeEnd, UdpBridgeOptions};
-use flexlab_transport::{Participant, RigSetup, Role};
+use flexlab_nodes::bridge::layout::Layout;
+use flexlab_nodes::bridge::udp::{run_udp_bridge, BridgeEnd, UdpBridgeOptions};
+use flexlab_nodes::{Participant, RigSetup, Role};
 
 use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 

@@ -23,14 +23,14 @@ use anyhow::{bail, Context};
 use clap::Args;
 use flexlab_estimators::state_observer::ObserverVariant;
 use flexlab_model::RigConfig;
+use flexlab_nodes::control::{run_control, ControlOptions, TargetSchedule};
+use flexlab_nodes::experiment::{query_rig, SessionLogSink};
+use flexlab_nodes::record::unix_time_ns;
+use flexlab_nodes::{RigSetup, Role};
 use flexlab_pipeline::control::SafetyLimits;
 use flexlab_pipeline::{Design, LawKind, PipelineParams};
 use flexlab_recorder::SessionInfo;
 use flexlab_replay::log::SessionLog;
-use flexlab_transport::control::{run_control, ControlOptions, TargetSchedule};
-use flexlab_transport::experiment::{query_rig, SessionLogSink};
-use flexlab_transport::record::unix_time_ns;
-use flexlab_transport::{RigSetup, Role};
 
 use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 
@@ -238,10 +238,7 @@ pub(crate) fn law_kind(name: &str) -> anyhow::Result<LawKind> {
 
 /// The loop failed (transport or log): it has already commanded 0 A and announced the
 /// stop (`reason=fault`); say so and exit 1.
-fn loop_failed(
-    session: &zenoh::Session,
-    e: flexlab_transport::TransportError,
-) -> anyhow::Result<ExitCode> {
+fn loop_failed(session: &zenoh::Session, e: flexlab_nodes::NodeError) -> anyhow::Result<ExitCode> {
     eprintln!("error: control loop: {e}");
     eprintln!("stopped: fault (0 A commanded and the stop announced on the way out)");
     std::thread::sleep(Duration::from_millis(50));
@@ -376,7 +373,7 @@ pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
             }
         }
         None => {
-            let mut sink = flexlab_transport::control::NoSink;
+            let mut sink = flexlab_nodes::control::NoSink;
             match run_control(&session, &opts, pipeline, &mut sink, &stop, clock) {
                 Ok(r) => r,
                 Err(e) => return loop_failed(&session, e),

@@ -26,15 +26,15 @@ use clap::Args;
 use flexlab_datasets::{identification_experiments, validation_experiments, CLOSED_LOOP};
 use flexlab_estimators::state_observer::ObserverVariant;
 use flexlab_model::RigConfig;
+use flexlab_nodes::experiment::{run_experiment, ClosedLoop, ExperimentPlan, ExperimentReport};
+use flexlab_nodes::net::{free_loopback_port, loopback_endpoint};
+use flexlab_nodes::{run_rig_node, Pace, RigNodeOptions, Role, ZenohOptions};
 use flexlab_pipeline::design::untuned_pid;
 use flexlab_pipeline::PipelineParams;
 use flexlab_recorder::SessionInfo;
 use flexlab_replay::compare::{control_checks, session_metrics, Check};
 use flexlab_replay::identify::{identify_sessions, params_toml};
 use flexlab_replay::session::{ReplayOptions, ReplayReport};
-use flexlab_transport::experiment::{run_experiment, ClosedLoop, ExperimentPlan, ExperimentReport};
-use flexlab_transport::net::{free_loopback_port, loopback_endpoint};
-use flexlab_transport::{run_rig_node, Pace, RigNodeOptions, Role, ZenohOptions};
 
 use crate::outputs::replay_with_outputs;
 use crate::report::{self, DemoReport, ExperimentRun, IdentifiedValue, ObserverRun};
@@ -135,7 +135,7 @@ fn run_over_zenoh(
                         &rig_id,
                         &toml,
                         SessionInfo::new(crate::control::host_name(), {
-                            flexlab_transport::record::unix_time_ns()
+                            flexlab_nodes::record::unix_time_ns()
                         }),
                     )
                     .with_context(|| format!("creating {}", path.display()))?;

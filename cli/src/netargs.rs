@@ -4,7 +4,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use clap::Args;
-use flexlab_transport::{Role, ZenohOptions};
+use flexlab_nodes::{Role, ZenohOptions};
 
 /// zenoh endpoints. By default the rig listens on tcp/127.0.0.1:7447 and every other
 /// command connects there (loopback only, no multicast scouting).

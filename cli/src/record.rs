@@ -8,9 +8,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use clap::Args;
+use flexlab_nodes::record::{record, unix_time_ns, Ending, RecordOptions, RecordStats};
+use flexlab_nodes::{NodeError, Role};
 use flexlab_recorder::{SessionInfo, SessionSummary, SessionWriter};
-use flexlab_transport::record::{record, unix_time_ns, Ending, RecordOptions, RecordStats};
-use flexlab_transport::{Role, TransportError};
 
 use crate::exit::Status;
 use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
@@ -55,7 +55,7 @@ pub struct RecordCmd {
     /// Plausibility window: a sample more than this many indices ahead of (or behind) the
     /// last one accepted on its channel is quarantined, unless the rig's `start` event
     /// announced a new run there (or 16 samples follow in sequence).
-    #[arg(long, value_name = "SAMPLES", default_value_t = flexlab_transport::record::DEFAULT_MAX_JUMP,
+    #[arg(long, value_name = "SAMPLES", default_value_t = flexlab_nodes::record::DEFAULT_MAX_JUMP,
           value_parser = clap::value_parser!(u64).range(1..))]
     max_jump: u64,
     /// Overwrite the output file if it exists.
@@ -154,7 +154,7 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
     }
     let stats = match result {
         Ok(s) => s,
-        Err(TransportError::Log(e)) => {
+        Err(NodeError::Log(e)) => {
             eprintln!("error: writing {}: {e}", args.out.display());
             return Ok(ExitCode::from(1));
         }

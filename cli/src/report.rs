@@ -27,6 +27,7 @@ use flexlab_estimators::chain_id::{
 use flexlab_estimators::state_observer::ObserverVariant;
 use flexlab_export::{chart_png, Panel, Series};
 use flexlab_model::RigConfig;
+use flexlab_nodes::experiment::ExperimentReport;
 use flexlab_pipeline::identify::Identification;
 use flexlab_pipeline::PipelineParams;
 use flexlab_recorder::read_session;
@@ -34,7 +35,6 @@ use flexlab_replay::compare::{Check, SessionControl};
 use flexlab_replay::engine::{ChainReference, REFERENCE_HALF_SPAN};
 use flexlab_replay::session::{read_run, replay_file, ReplayOptions, ReplayReport};
 use flexlab_schemas::{AuxEncoders, ControllerEstimate, CurrentCommand};
-use flexlab_transport::experiment::ExperimentReport;
 use serde::Serialize;
 
 /// `path` relative to `base` (for links in the report), `/`-separated.

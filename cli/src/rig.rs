@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::{ArgGroup, Args};
-use flexlab_transport::{run_rig_node, Excitation, Pace, Participant, RigNodeOptions, Role};
+use flexlab_nodes::{run_rig_node, Excitation, Pace, Participant, RigNodeOptions, Role};
 
 use crate::exit::Status;
 use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
@@ -192,7 +192,7 @@ pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
     cfg.check_index_span(args.start_index, samples)
         .map_err(|e| anyhow::anyhow!("--start-index: {e}"))?;
     crate::experiment::check_cal_mass(args.cal_mass)?;
-    opts.setup = flexlab_transport::RigOptions {
+    opts.setup = flexlab_nodes::RigOptions {
         chain_attached: !args.detached,
         calibration_mass: args.cal_mass,
     };
@@ -241,7 +241,7 @@ pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
             "elapsed_s": report.elapsed_s,
             "unmatched": report.unmatched.iter().map(|(a, b)| [a, b]).collect::<Vec<_>>(),
             "aux_matched_samples": report.aux_matched_samples,
-            "setup": flexlab_transport::RigSetup::from(opts.setup),
+            "setup": flexlab_nodes::RigSetup::from(opts.setup),
             "command_latency": {
                 "count": report.latency.count,
                 "p50_us": report.latency.p50_us,

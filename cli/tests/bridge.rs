@@ -19,10 +19,10 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use flexlab_model::RigConfig;
+use flexlab_nodes::bridge::layout::{Layout, SampleDatagram};
 use flexlab_recorder::read_session;
 use flexlab_rig::{Rig, RigOptions};
 use flexlab_schemas::Topic;
-use flexlab_transport::bridge::layout::{Layout, SampleDatagram};
 
 fn spawn(args: &[&str]) -> Child {
     flexlab()

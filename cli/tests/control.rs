@@ -18,9 +18,9 @@ use std::process::{Child, Command, Output, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use flexlab_nodes::{Role, ZenohOptions};
 use flexlab_recorder::read_session;
 use flexlab_schemas::{ActuatorEncoder, CurrentCommand, SessionEvent, Topic};
-use flexlab_transport::{Role, ZenohOptions};
 use prost::Message;
 use zenoh::Wait;
 

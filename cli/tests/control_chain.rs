@@ -18,7 +18,7 @@ use std::path::Path;
 use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
-use flexlab_transport::net::{free_loopback_port, loopback_endpoint};
+use flexlab_nodes::net::{free_loopback_port, loopback_endpoint};
 
 /// A rig and an experiment against it, running.
 struct Run {

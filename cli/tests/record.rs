@@ -15,10 +15,10 @@ use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use flexlab_model::RigConfig;
+use flexlab_nodes::Excitation;
 use flexlab_recorder::{read_session, IndexRange, Session};
 use flexlab_rig::{Rig, RigOptions};
 use flexlab_schemas::{ActuatorEncoder, AuxEncoders, CurrentCommand, MotorCurrent, Topic};
-use flexlab_transport::Excitation;
 
 const SAMPLE_TOPICS: [Topic; 4] = [
     Topic::ActuatorCurrent,

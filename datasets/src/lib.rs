@@ -6,7 +6,7 @@
 //! true parameters and what identification found.
 //!
 //! Regeneration is bit-identical: the experiments run in process
-//! ([`run_local`](flexlab_transport::experiment::run_local), which logs exactly what a
+//! ([`run_local`](flexlab_nodes::experiment::run_local), which logs exactly what a
 //! lockstep zenoh run logs), log times are [`EPOCH_NS`] plus the sample time, and the host
 //! and start time in the files are fixed. `flexlab datasets regenerate` calls [`regenerate`];
 //! `flexlab datasets check` compares files and figures with the manifest.
@@ -16,6 +16,7 @@ use std::io::Read;
 use std::path::{Path, PathBuf};
 
 use flexlab_model::RigConfig;
+use flexlab_nodes::experiment::{run_local, ClosedLoop, ExperimentPlan};
 use flexlab_pipeline::experiment::Experiment;
 use flexlab_pipeline::identify::Identification;
 use flexlab_recorder::SessionInfo;
@@ -23,7 +24,6 @@ use flexlab_replay::compare::{session_metrics, SessionControl};
 use flexlab_replay::identify::{identify_sessions, params_toml};
 use flexlab_replay::session::{replay_file, ParamsSource, ReplayOptions};
 use flexlab_rig::{experiment_config, Rig};
-use flexlab_transport::experiment::{run_local, ClosedLoop, ExperimentPlan};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 
@@ -53,7 +53,7 @@ pub enum DatasetError {
     #[error(transparent)]
     Write(#[from] flexlab_recorder::WriteError),
     #[error(transparent)]
-    Transport(#[from] flexlab_transport::TransportError),
+    Transport(#[from] flexlab_nodes::NodeError),
     #[error(transparent)]
     Replay(#[from] flexlab_replay::session::ReplayError),
     #[error(transparent)]

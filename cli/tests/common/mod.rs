@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::process::{Child, Command, Output};
 use std::time::{Duration, Instant};
 
-use flexlab_transport::net::{free_loopback_port, loopback_endpoint};
+use flexlab_nodes::net::{free_loopback_port, loopback_endpoint};
 
 /// The `flexlab` binary under test, without the caller's `RUST_LOG`.
 pub fn flexlab() -> Command {
