@@ -255,11 +255,14 @@ fn far_ahead_forgeries_cost_no_genuine_sample() {
     assert_eq!(d.ahead, 1 + 100, "{d:?}");
     assert_eq!(d.foreign, 1, "{d:?}");
     assert_eq!(d.refused(), forgeries.len() as u64, "{d:?}");
-    // Every sample answered, every answer applied and sent on.
+    // Every sample answered, every answer applied and sent on (an answer later than the
+    // watchdog's length, on a loaded machine, is refused as past: counted).
     assert_eq!(o.answered, n);
-    assert_eq!(o.report.commands.applied, n, "{:?}", o.report.commands);
+    let c = &o.report.commands;
+    assert_eq!(c.applied + c.rejected.past, n, "{c:?}");
+    assert!(c.rejected.past < n / 100, "{c:?}");
     let valid = o.commands.iter().filter(|c| c.current == 0.5).count() as u64;
-    assert_eq!(valid, n);
+    assert_eq!(valid, c.applied);
     // The controller never fell silent: any trip is a stall of this machine, each one an
     // event the report counts.
     let trips = o

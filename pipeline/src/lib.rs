@@ -10,6 +10,7 @@ pub mod control;
 pub mod design;
 pub mod disturbance;
 pub mod experiment;
+pub mod gate;
 pub mod identify;
 pub mod metrics;
 pub mod online;

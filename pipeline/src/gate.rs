@@ -1,0 +1,431 @@
+//! Which received samples belong to the rig's own stream: one gate for every reader of
+//! sample indexes (the recorder's channels, the replay's frame assembly).
+//!
+//! Indexes come from the wire or a file: anyone on the network can publish a sample with
+//! the rig's key, any index and any payload. A rig's stream has one property no single
+//! forged message can fake: **it continues**. [`SampleGate`] follows the stream it has,
+//! and treats everything that does not continue it as a *candidate* stream, held aside
+//! and decided as a unit:
+//!
+//! - a sample at `last < i ≤ last + continuity` continues the stream: it is passed at once;
+//!   if a candidate was pending, the candidate is **refuted** (the genuine stream went on
+//!   while it claimed to be elsewhere) and handed back whole, to be quarantined;
+//! - a sample at or just below `last` (within the memory of recent indexes) is a
+//!   [`Refusal::Duplicate`] (same digest as the one passed), a [`Refusal::Conflict`]
+//!   (another payload for an index that had one: a forger, a second publisher, a corrupted
+//!   copy; the first is kept), or [`Refusal::Behind`] (backwards, never passed);
+//! - any other index (far ahead, far behind: a restart numbered from 0 whose `start` event
+//!   was lost) starts or extends a candidate: held, not passed. A candidate of at least
+//!   `confirm_run` samples in sequence that has outlived the stream's silence by
+//!   `confirm_ns` (no sample of the stream came meanwhile) is **adopted**: its held samples
+//!   are handed back in order to be passed, and the stream continues from it. A candidate
+//!   that is broken off by another one, or outgrows `hold_limit`, is refuted.
+//!
+//! So a far-ahead sample, a flood of them, or a burst of in-sequence forged samples costs no
+//! genuine sample: each is held until the genuine stream's next sample refutes it. A rig
+//! that really jumped (a link that dropped more than `continuity` samples, a restart
+//! without a `start` event) is followed after `confirm_ns`, losing nothing. What a forger
+//! can still do without access control is send the stream's own next index first (its copy
+//! is passed and the rig's is a conflict): counted, never silent.
+//!
+//! Pure and deterministic: the time (`at_ns`, a receive or log time) is passed in.
+
+/// How many recent passed indexes the gate remembers (digests, for repeats and conflicts).
+const RECENT: usize = 4096;
+
+/// Why a sample was not passed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Refusal {
+    /// An index already passed, the same digest again.
+    Duplicate,
+    /// An index already passed with another digest (the first is kept).
+    Conflict,
+    /// Backwards: at or below the last passed index, not a repeat the gate can compare.
+    Behind,
+}
+
+impl Refusal {
+    /// `duplicate`, `conflict`, `index-behind`.
+    pub fn reason(self) -> &'static str {
+        match self {
+            Refusal::Duplicate => "duplicate",
+            Refusal::Conflict => "conflict",
+            Refusal::Behind => "index-behind",
+        }
+    }
+}
+
+/// What the gate made of one sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Judgement {
+    /// It continues the stream: pass it now.
+    Pass,
+    /// It belongs to a candidate stream: give it to [`SampleGate::hold`].
+    Hold,
+    /// Refused.
+    Refuse(Refusal),
+}
+
+/// A candidate stream decided: held samples to pass (adopted) or to quarantine (refuted).
+#[derive(Debug, PartialEq)]
+pub enum Settled<T> {
+    /// The stream continues from these, in order: pass them.
+    Adopted(Vec<(u64, T)>),
+    /// Not the rig's stream: quarantine them, as a unit.
+    Refuted(Vec<(u64, T)>),
+}
+
+/// How the gate decides (see the module documentation).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GateLimits {
+    /// A sample at most this far ahead of the last passed one continues the stream.
+    pub continuity: u64,
+    /// A candidate needs this many samples in sequence to be adopted.
+    pub confirm_run: u64,
+    /// … and must have outlived the stream's silence by this long (ns).
+    pub confirm_ns: u64,
+    /// A candidate holding more than this many samples is refuted (memory bound).
+    pub hold_limit: usize,
+}
+
+impl Default for GateLimits {
+    /// 1 000 samples of continuity (1 s at 1 kHz), 16 in sequence and 50 ms to adopt a
+    /// candidate, 65 536 held at most.
+    fn default() -> Self {
+        Self {
+            continuity: 1000,
+            confirm_run: 16,
+            confirm_ns: 50_000_000,
+            hold_limit: 1 << 16,
+        }
+    }
+}
+
+#[derive(Debug)]
+struct Candidate<T> {
+    /// The next index that extends it.
+    next: u64,
+    /// When its first sample arrived (ns).
+    since_ns: u64,
+    held: Vec<(u64, T)>,
+}
+
+/// One channel's gate (see the module documentation). `T` is what the caller holds per
+/// sample (a payload with its stamps, a decoded record).
+#[derive(Debug)]
+pub struct SampleGate<T> {
+    limits: GateLimits,
+    last: Option<u64>,
+    candidate: Option<Candidate<T>>,
+    settled: Option<Settled<T>>,
+    /// `(index, digest)` of recently passed samples, by `index % RECENT`.
+    digests: Vec<Option<(u64, u64)>>,
+    adopted: u64,
+    refuted: u64,
+}
+
+impl<T> SampleGate<T> {
+    /// A gate with no stream yet.
+    pub fn new(limits: GateLimits) -> Self {
+        Self {
+            limits,
+            last: None,
+            candidate: None,
+            settled: None,
+            digests: vec![None; RECENT],
+            adopted: 0,
+            refuted: 0,
+        }
+    }
+
+    /// The last passed index.
+    pub fn last(&self) -> Option<u64> {
+        self.last
+    }
+
+    /// Candidates adopted and refuted so far.
+    pub fn adopted(&self) -> u64 {
+        self.adopted
+    }
+
+    /// Candidates refuted so far.
+    pub fn refuted(&self) -> u64 {
+        self.refuted
+    }
+
+    /// Samples held in a pending candidate.
+    pub fn holding(&self) -> usize {
+        self.candidate.as_ref().map_or(0, |c| c.held.len())
+    }
+
+    /// A new run (the rig's `start` event): forget the stream; a pending candidate is
+    /// refuted (collect it with [`SampleGate::settle`]).
+    pub fn reset(&mut self) {
+        self.refute();
+        self.last = None;
+        self.digests.iter_mut().for_each(|d| *d = None);
+    }
+
+    /// Judge the sample `index` (its payload hashed to `digest`) arriving at `at_ns`. With
+    /// no stream yet, `anchor` (`(first plausible, last plausible)`: the run's announced
+    /// start, or where the rig's other channels are) says where the stream may begin;
+    /// `None` takes the first sample. After it, call [`SampleGate::settle`].
+    pub fn judge(
+        &mut self,
+        index: u64,
+        digest: u64,
+        at_ns: u64,
+        anchor: Option<(u64, u64)>,
+    ) -> Judgement {
+        let Some(last) = self.last else {
+            if anchor.is_none_or(|(lo, hi)| (lo..=hi).contains(&index)) {
+                self.refute();
+                self.pass(index, digest);
+                return Judgement::Pass;
+            }
+            return self.candidate_for(index, at_ns);
+        };
+        if index > last && index - last <= self.limits.continuity {
+            self.refute();
+            self.pass(index, digest);
+            return Judgement::Pass;
+        }
+        if index <= last && last - index < RECENT as u64 {
+            return Judgement::Refuse(match self.digests[slot(index)] {
+                Some((i, d)) if i == index && d == digest => Refusal::Duplicate,
+                Some((i, _)) if i == index => Refusal::Conflict,
+                _ => Refusal::Behind,
+            });
+        }
+        self.candidate_for(index, at_ns)
+    }
+
+    /// Hold `item` for the sample just judged [`Judgement::Hold`].
+    pub fn hold(&mut self, index: u64, item: T) {
+        if let Some(c) = self.candidate.as_mut() {
+            c.held.push((index, item));
+            if c.held.len() > self.limits.hold_limit {
+                self.refute();
+            }
+        }
+    }
+
+    /// A candidate decided since the last call, if any: refuted by the stream, or adopted
+    /// now (`at_ns`) because it outlived the stream's silence. Call after every
+    /// [`SampleGate::judge`] (and [`SampleGate::hold`]) and on the clock.
+    pub fn settle(&mut self, at_ns: u64) -> Option<Settled<T>> {
+        if let Some(s) = self.settled.take() {
+            return Some(s);
+        }
+        let c = self.candidate.as_ref()?;
+        let run = u64::try_from(c.held.len()).unwrap_or(u64::MAX);
+        if run < self.limits.confirm_run
+            || at_ns.saturating_sub(c.since_ns) < self.limits.confirm_ns
+        {
+            return None;
+        }
+        self.adopt()
+    }
+
+    /// The end of the input: a pending candidate long enough is adopted (nothing refuted
+    /// it), a shorter one refuted.
+    pub fn finish(&mut self) -> Option<Settled<T>> {
+        if let Some(s) = self.settled.take() {
+            return Some(s);
+        }
+        let c = self.candidate.as_ref()?;
+        if u64::try_from(c.held.len()).unwrap_or(u64::MAX) >= self.limits.confirm_run {
+            self.adopt()
+        } else {
+            self.refute();
+            self.settled.take()
+        }
+    }
+
+    fn adopt(&mut self) -> Option<Settled<T>> {
+        let c = self.candidate.take()?;
+        self.adopted = self.adopted.saturating_add(1);
+        self.last = None;
+        self.digests.iter_mut().for_each(|d| *d = None);
+        if let Some(&(i, _)) = c.held.last() {
+            self.last = Some(i);
+        }
+        // Their digests are unknown to the gate; repeats of them are judged `behind`.
+        Some(Settled::Adopted(c.held))
+    }
+
+    fn candidate_for(&mut self, index: u64, at_ns: u64) -> Judgement {
+        if self.candidate.as_ref().is_some_and(|c| c.next != index) {
+            self.refute();
+        }
+        let c = self.candidate.get_or_insert_with(|| Candidate {
+            next: index,
+            since_ns: at_ns,
+            held: Vec::new(),
+        });
+        // At u64::MAX no next index exists: such a candidate cannot grow.
+        c.next = index.saturating_add(1);
+        Judgement::Hold
+    }
+
+    fn refute(&mut self) {
+        if let Some(c) = self.candidate.take() {
+            self.refuted = self.refuted.saturating_add(1);
+            // An undrained earlier decision is kept first (the caller settles after every
+            // judgement, so at most one is pending).
+            match self.settled.as_mut() {
+                Some(Settled::Refuted(v)) => v.extend(c.held),
+                _ => self.settled = Some(Settled::Refuted(c.held)),
+            }
+        }
+    }
+
+    fn pass(&mut self, index: u64, digest: u64) {
+        self.digests[slot(index)] = Some((index, digest));
+        self.last = Some(index);
+    }
+}
+
+fn slot(index: u64) -> usize {
+    (index % RECENT as u64) as usize
+}
+
+/// FNV-1a over a payload: tells a repeat from a conflicting copy.
+pub fn digest(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
+        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MS: u64 = 1_000_000;
+
+    /// Feed `(index, digest, at)` and collect what was passed and what quarantined.
+    fn feed(g: &mut SampleGate<u64>, items: &[(u64, u64, u64)]) -> (Vec<u64>, Vec<u64>) {
+        let (mut passed, mut quarantined) = (Vec::new(), Vec::new());
+        for &(i, d, at) in items {
+            match g.judge(i, d, at, None) {
+                Judgement::Pass => passed.push(i),
+                Judgement::Hold => g.hold(i, i),
+                Judgement::Refuse(_) => quarantined.push(i),
+            }
+            match g.settle(at) {
+                Some(Settled::Adopted(v)) => passed.extend(v.into_iter().map(|x| x.0)),
+                Some(Settled::Refuted(v)) => quarantined.extend(v.into_iter().map(|x| x.0)),
+                None => {}
+            }
+        }
+        (passed, quarantined)
+    }
+
+    #[test]
+    fn one_far_ahead_sample_costs_nothing_genuine() {
+        let mut g = SampleGate::new(GateLimits::default());
+        let mut items: Vec<(u64, u64, u64)> = (0..100).map(|k| (k, 0, k * MS)).collect();
+        items.push((100 + 100_000, 1, 100 * MS));
+        items.extend((100..200).map(|k| (k, 0, k * MS)));
+        let (passed, quarantined) = feed(&mut g, &items);
+        assert_eq!(passed, (0..200).collect::<Vec<_>>());
+        assert_eq!(quarantined, vec![100_100]);
+        assert_eq!((g.adopted(), g.refuted()), (0, 1));
+    }
+
+    #[test]
+    fn an_in_sequence_forged_burst_is_quarantined_as_a_unit() {
+        // 16 forged samples at 2^63 in one burst between two genuine ones, then the same
+        // at u64::MAX − 15 … u64::MAX.
+        let mut g = SampleGate::new(GateLimits::default());
+        let mut items: Vec<(u64, u64, u64)> = (0..50).map(|k| (k, 0, k * MS)).collect();
+        items.extend((0..16).map(|j| ((1 << 63) + j, 1, 50 * MS)));
+        items.extend((50..100).map(|k| (k, 0, k * MS)));
+        items.extend((0..16).map(|j| (u64::MAX - 15 + j, 1, 100 * MS)));
+        items.extend((100..150).map(|k| (k, 0, k * MS)));
+        let (passed, quarantined) = feed(&mut g, &items);
+        assert_eq!(passed, (0..150).collect::<Vec<_>>());
+        assert_eq!(quarantined.len(), 32);
+        assert_eq!(g.refuted(), 2);
+    }
+
+    #[test]
+    fn a_genuine_jump_is_followed_losing_nothing() {
+        // The rig restarts numbering from 0 without a start event, then jumps 5000 ahead.
+        let mut g = SampleGate::new(GateLimits::default());
+        let mut items: Vec<(u64, u64, u64)> = (10_000..10_100).map(|k| (k, 0, k * MS)).collect();
+        let t = 10_100 * MS;
+        items.extend((0..100).map(|k| (k, 0, t + k * MS)));
+        let t = t + 100 * MS;
+        items.extend((5_100..5_200).map(|k| (k, 0, t + (k - 5_100) * MS)));
+        let (passed, quarantined) = feed(&mut g, &items);
+        let expected: Vec<u64> = (10_000..10_100).chain(0..100).chain(5_100..5_200).collect();
+        assert_eq!(passed, expected);
+        assert!(quarantined.is_empty());
+        assert_eq!(g.adopted(), 2);
+    }
+
+    #[test]
+    fn repeats_conflicts_and_backwards_indexes_are_refused() {
+        let mut g: SampleGate<u64> = SampleGate::new(GateLimits::default());
+        for k in 0..10 {
+            assert_eq!(g.judge(k, k, k * MS, None), Judgement::Pass);
+        }
+        assert_eq!(
+            g.judge(9, 9, 10 * MS, None),
+            Judgement::Refuse(Refusal::Duplicate)
+        );
+        assert_eq!(
+            g.judge(9, 99, 10 * MS, None),
+            Judgement::Refuse(Refusal::Conflict)
+        );
+        assert_eq!(
+            g.judge(3, 3, 10 * MS, None),
+            Judgement::Refuse(Refusal::Duplicate)
+        );
+        // A gap skipped by the stream is never filled afterwards: behind.
+        assert_eq!(g.judge(12, 12, 11 * MS, None), Judgement::Pass);
+        assert_eq!(
+            g.judge(11, 11, 11 * MS, None),
+            Judgement::Refuse(Refusal::Behind)
+        );
+        assert_eq!(g.last(), Some(12));
+    }
+
+    #[test]
+    fn the_anchor_decides_where_a_run_begins() {
+        let mut g: SampleGate<u64> = SampleGate::new(GateLimits::default());
+        // Announced start 1000: a forged 5 is held, the genuine 1000 passes and refutes it.
+        assert_eq!(g.judge(5, 0, 0, Some((1000, 2000))), Judgement::Hold);
+        g.hold(5, 5);
+        assert_eq!(g.judge(1000, 0, MS, Some((1000, 2000))), Judgement::Pass);
+        assert_eq!(g.settle(MS), Some(Settled::Refuted(vec![(5, 5)])));
+        // A short candidate left at the end of the input is refuted; a confirmed run's
+        // length is adopted.
+        assert_eq!(g.judge(90_000, 0, MS, None), Judgement::Hold);
+        g.hold(90_000, 90_000);
+        assert_eq!(g.finish(), Some(Settled::Refuted(vec![(90_000, 90_000)])));
+        for k in 0..16 {
+            assert_eq!(g.judge(50_000 + k, 0, MS, None), Judgement::Hold);
+            g.hold(50_000 + k, k);
+        }
+        assert!(matches!(g.finish(), Some(Settled::Adopted(v)) if v.len() == 16));
+        assert_eq!(g.last(), Some(50_015));
+    }
+
+    #[test]
+    fn a_held_candidate_is_bounded() {
+        let limits = GateLimits {
+            hold_limit: 8,
+            ..GateLimits::default()
+        };
+        let mut g = SampleGate::new(limits);
+        let mut items: Vec<(u64, u64, u64)> = vec![(0, 0, 0)];
+        // A forged run that never stops, all at t = 0 (never outlives any silence).
+        items.extend((0..12).map(|j| (1_000_000 + j, 1, 0)));
+        let (passed, quarantined) = feed(&mut g, &items);
+        assert_eq!(passed, vec![0]);
+        assert_eq!(quarantined.len(), 9, "refuted when it outgrew the bound");
+        assert_eq!(g.holding(), 3);
+    }
+}
