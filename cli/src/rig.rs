@@ -25,17 +25,17 @@ use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 /// event (with `last_index=N`) and waits until every recorder present confirms sample N
 /// on every channel, or `--drain-timeout`.
 ///
-/// Exit status: 0 ok; 1 a recorder did not confirm every sample, or a lockstep command
-/// timed out (`--lockstep-timeout`: the rig held the last command and went on); 2 bad
-/// input (or the transport failed); 130 SIGINT/SIGTERM (after the stop event and the
-/// drain, like any end of a run).
+/// Exit status: 0 ok; 1 a recorder did not confirm every sample (or left during the run
+/// before confirming the end), or a lockstep command timed out (`--lockstep-timeout`: the
+/// rig held the last command and went on); 2 bad input (or the transport failed); 130
+/// SIGINT/SIGTERM (after the stop event and the drain, like any end of a run).
 #[derive(Debug, Args)]
 #[command(group(ArgGroup::new("pace").args(["realtime", "lockstep", "fast"])))]
 #[command(
     after_help = "Exit status: 0 ok; 1 a recorder did not confirm every sample within \
-    --drain-timeout, or a lockstep command timed out (--lockstep-timeout); 2 bad input (or \
-    the transport failed); 130 interrupted by SIGINT/SIGTERM, after the stop event and the \
-    drain."
+    --drain-timeout (or left during the run before confirming the end), or a lockstep \
+    command timed out (--lockstep-timeout); 2 bad input (or the transport failed); 130 \
+    interrupted by SIGINT/SIGTERM, after the stop event and the drain."
 )]
 pub struct RigCmd {
     #[command(flatten)]
@@ -237,6 +237,7 @@ pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
                 serde_json::json!({"recorder": n, "had": had})
             }).collect::<Vec<_>>(),
             "departed_recorders": report.departed_recorders,
+            "commands_after_stop": report.commands_after_stop,
             "drain_s": report.drain_s,
             "elapsed_s": report.elapsed_s,
             "unmatched": report.unmatched.iter().map(|(a, b)| [a, b]).collect::<Vec<_>>(),
@@ -299,10 +300,10 @@ pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
                 report.drained.join(" ")
             );
         }
-        if !report.departed_recorders.is_empty() {
+        if report.commands_after_stop > 0 {
             eprintln!(
-                "  recorders that left during the run: {}",
-                report.departed_recorders.join(" ")
+                "  {} commands arrived after the stop event (not applied)",
+                report.commands_after_stop
             );
         }
         if !report.unmatched.is_empty() {
@@ -340,6 +341,13 @@ pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
             args.lockstep_timeout.as_secs_f64()
         );
     }
+    for name in &report.departed_recorders {
+        eprintln!(
+            "rig {}: recorder {name} left during the run before confirming its end (killed, \
+             or its disk full?): its file may lack the tail; exit status 1",
+            args.rig_id
+        );
+    }
     if stop.load(std::sync::atomic::Ordering::SeqCst) {
         eprintln!(
             "rig {}: interrupted after {} samples; stop event published, recorders drained",
@@ -348,7 +356,10 @@ pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
         return Ok(Status::Interrupted.into());
     }
     Ok(
-        if report.lockstep_timeouts > 0 || !report.undrained.is_empty() {
+        if report.lockstep_timeouts > 0
+            || !report.undrained.is_empty()
+            || !report.departed_recorders.is_empty()
+        {
             Status::CheckFailed.into()
         } else {
             ExitCode::SUCCESS

@@ -311,6 +311,45 @@ fn killed_recorder_is_recovered_up_to_the_last_chunk() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A recorder that joined and left mid-run (killed) makes the rig's normal end exit 1,
+/// naming it: the rig does not claim a complete recording it cannot vouch for.
+#[test]
+fn a_recorder_that_left_mid_run_makes_the_rig_exit_1() {
+    let _serial = one_at_a_time();
+    let dir = temp_dir("left");
+    let out = dir.join("left.mcap");
+    let ep = endpoint();
+    let mut rec = spawn_recorder("t6", &out, &ep);
+    let rig = rig_command("t6", &ep, &["--realtime", "--duration", "3s"])
+        .args(["--wait-recorders", "1", "--wait-subscribers", "20s"])
+        .spawn()
+        .expect("spawning flexlab rig");
+    let started = Instant::now();
+    while std::fs::metadata(&out).map_or(0, |m| m.len()) < 5_000 {
+        assert!(
+            started.elapsed() < Duration::from_secs(10),
+            "no data recorded"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    rec.kill().expect("kill -9 the recorder");
+    let _ = rec.wait();
+    let done = wait_output(rig, Duration::from_secs(30), "rig");
+    let err = String::from_utf8_lossy(&done.stderr);
+    assert_eq!(done.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("left during the run before confirming its end"),
+        "{err}"
+    );
+    let report: serde_json::Value = serde_json::from_slice(&done.stdout).expect("JSON");
+    assert_eq!(
+        report["departed_recorders"].as_array().map(Vec::len),
+        Some(1),
+        "{report}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn restarted_rig_gap_is_reported_exactly() {
     let _serial = one_at_a_time();

@@ -243,8 +243,11 @@ pub struct RigNodeReport {
     pub max_late_us: f64,
     /// Lockstep: commands that did not arrive within the timeout.
     pub lockstep_timeouts: u64,
-    /// Messages received on `…/command/current`, whatever they held.
+    /// Messages received on `…/command/current` up to the `stop` event, whatever they held.
     pub commands_received: u64,
+    /// Messages received on `…/command/current` after the `stop` event (during the drain:
+    /// not applied, not in the other counts).
+    pub commands_after_stop: u64,
     /// Commands applied.
     pub commands_applied: u64,
     /// Valid commands dropped because a command for a later sample was applied already.
@@ -732,10 +735,15 @@ pub fn run_rig_node(
         std::thread::sleep(rest);
     }
 
-    // Commands that arrived while draining still count for the latency figures.
+    // Commands that arrived while draining still count for the latency figures; the
+    // counts stay those of the `stop` event (the run's), the late ones counted apart.
     if let Some(input) = input.as_mut() {
         input.poll(report.last_index.unwrap_or(opts.start_index), &mut lat);
-        fill_command_counts(&mut report, input);
+        report.commands_after_stop = input
+            .gate
+            .counts()
+            .received
+            .saturating_sub(report.commands_received);
         report.latency = lat.finish(report.samples);
     }
     Ok(report)

@@ -277,7 +277,8 @@ fn far_ahead_forgeries_cost_no_genuine_sample() {
     assert_eq!(o.report.final_command, 0.0);
     let stop = o.events.iter().find(|e| e.kind == "stop").expect("stop");
     assert!(
-        stop.detail.contains(&format!("commands_applied={n} ")),
+        stop.detail
+            .contains(&format!("commands_applied={} ", c.applied)),
         "{}",
         stop.detail
     );

@@ -292,7 +292,7 @@ fn hostile_messages_are_quarantined_and_every_genuine_sample_is_recorded() {
     }
     let key = |t: Topic| t.key(rig_id);
     assert_eq!(
-        quarantined(&summary, &key(Topic::ActuatorCurrent), "index-ahead"),
+        quarantined(&summary, &key(Topic::ActuatorCurrent), "refuted-run"),
         1
     );
     assert_eq!(
@@ -300,7 +300,7 @@ fn hostile_messages_are_quarantined_and_every_genuine_sample_is_recorded() {
         1
     );
     assert_eq!(
-        quarantined(&summary, &key(Topic::ActuatorEncoder), "index-ahead"),
+        quarantined(&summary, &key(Topic::ActuatorEncoder), "refuted-run"),
         1
     );
     assert_eq!(
@@ -341,10 +341,105 @@ fn hostile_messages_are_quarantined_and_every_genuine_sample_is_recorded() {
         .metadata("flexlab.quarantine")
         .expect("flexlab.quarantine");
     assert_eq!(
-        q[&format!("{} index-ahead", key(Topic::ActuatorCurrent))],
+        q[&format!("{} refuted-run", key(Topic::ActuatorCurrent))],
         "1"
     );
     assert!(q.keys().any(|k| k.starts_with("example.")), "{q:?}");
+    let _ = std::fs::remove_file(&path);
+}
+
+#[test]
+fn forged_runs_conflicts_and_backwards_indexes_cost_no_genuine_sample() {
+    let rig_id = "forged1";
+    let mut opts = RecordOptions::new(rig_id);
+    opts.until_stop = true;
+    opts.wait_rig = Some(Duration::from_secs(20));
+    let rec = start_recorder("forged.mcap", opts);
+    let rig = FakeRig::connect(&rec.endpoint, rig_id, true);
+    let n = 3000u64;
+    let current =
+        |k: u64, a: f64| MotorCurrent::new(k, k.saturating_mul(1_000_000), a).encode_to_vec();
+    rig.start(0);
+    let mut forged = 0u64;
+    for k in 0..n {
+        rig.sample(k);
+        match k {
+            // One well-formed sample 100 000 ahead.
+            300 => {
+                rig.put(Topic::ActuatorCurrent, current(k + 100_000, 0.1));
+                forged += 1;
+            }
+            // 20 samples 300 ahead, one beside each genuine one (in sequence).
+            600..=619 => {
+                rig.put(Topic::ActuatorCurrent, current(k + 300, 9.0));
+                forged += 1;
+            }
+            // 16 in sequence at 2^63, in one burst; then at u64::MAX − 15 ….
+            900 | 1200 => {
+                let base = if k == 900 { 1 << 63 } else { u64::MAX - 15 };
+                for j in 0..16 {
+                    rig.put(Topic::ActuatorCurrent, current(base + j, 0.1));
+                    forged += 1;
+                }
+            }
+            // Backwards indexes (a copy, another payload), a conflicting copy, a repeat, an
+            // empty aux payload.
+            1500 => {
+                rig.put(Topic::ActuatorCurrent, current(10, 0.1));
+                rig.put(Topic::ActuatorCurrent, current(1400, 0.3));
+                rig.put(Topic::ActuatorCurrent, current(k, 5.0));
+                rig.put(Topic::ActuatorCurrent, current(k, 0.1));
+                rig.put(
+                    Topic::AuxEncoders,
+                    AuxEncoders::new(k, k * 1_000_000, Vec::new()).encode_to_vec(),
+                );
+                forged += 4;
+            }
+            _ => {}
+        }
+    }
+    rig.event(n, "stop", &format!("samples={n} last_index={}", n - 1));
+    std::thread::sleep(Duration::from_millis(300));
+    let (stats, summary, path) = rec.join_within(Duration::from_secs(30));
+    rig.close();
+
+    // The rig's own stop is believed: the recording ends at its run's end, nothing lost.
+    assert_eq!(stats.ending, Ending::RunStop, "{stats:?}");
+    assert_eq!(stats.rig_last_index, Some(n - 1));
+    assert_eq!(stats.stops_ignored, 0, "{stats:?}");
+    for t in SAMPLE_TOPICS {
+        assert_eq!(
+            indices(&path, t),
+            (0..n).collect::<Vec<_>>(),
+            "{t}: every genuine sample, nothing else"
+        );
+        let c = summary.channel(&t.key(rig_id)).expect("channel");
+        assert_eq!(
+            (c.gaps.missing, c.gaps.duplicates, c.gaps.restarts),
+            (0, 0, 0),
+            "{t}"
+        );
+    }
+    let s = read_session(&path).expect("read");
+    let values: Vec<MotorCurrent> = s.decode_all().expect("currents");
+    assert!(
+        values.iter().all(|m| m.current == Some(0.1)),
+        "a forged value was written"
+    );
+    // Every forged message counted, by reason.
+    let cur = Topic::ActuatorCurrent.key(rig_id);
+    assert_eq!(quarantined(&summary, &cur, "refuted-run"), 1 + 20 + 32);
+    assert_eq!(quarantined(&summary, &cur, "conflict"), 2);
+    assert_eq!(quarantined(&summary, &cur, "duplicate"), 2);
+    let aux = Topic::AuxEncoders.key(rig_id);
+    assert_eq!(quarantined(&summary, &aux, "incomplete"), 1);
+    assert_eq!(
+        stats.quarantined_total(),
+        forged + 1,
+        "{:?}",
+        stats.quarantined
+    );
+    assert_eq!(stats.runs_followed, 0);
     let _ = std::fs::remove_file(&path);
 }
 

@@ -89,11 +89,13 @@ pub struct GateLimits {
 }
 
 impl Default for GateLimits {
-    /// 1 000 samples of continuity (1 s at 1 kHz), 16 in sequence and 50 ms to adopt a
-    /// candidate, 65 536 held at most.
+    /// Only the next index continues the stream (a forged sample a few indexes ahead would
+    /// otherwise pass and make the genuine ones behind it refused); 16 in sequence and
+    /// 50 ms to adopt a candidate (a stream that lost samples is followed that much later,
+    /// losing nothing more); 65 536 held at most.
     fn default() -> Self {
         Self {
-            continuity: 1000,
+            continuity: 1,
             confirm_run: 16,
             confirm_ns: 50_000_000,
             hold_limit: 1 << 16,
@@ -383,13 +385,23 @@ mod tests {
             g.judge(3, 3, 10 * MS, None),
             Judgement::Refuse(Refusal::Duplicate)
         );
-        // A gap skipped by the stream is never filled afterwards: behind.
+        // With a continuity of 4, a gap skipped by the stream is never filled afterwards:
+        // behind.
+        let mut g: SampleGate<u64> = SampleGate::new(GateLimits {
+            continuity: 4,
+            ..GateLimits::default()
+        });
+        assert_eq!(g.judge(9, 9, 10 * MS, None), Judgement::Pass);
         assert_eq!(g.judge(12, 12, 11 * MS, None), Judgement::Pass);
         assert_eq!(
             g.judge(11, 11, 11 * MS, None),
             Judgement::Refuse(Refusal::Behind)
         );
         assert_eq!(g.last(), Some(12));
+        // With the default, 12 after 9 is a candidate (held until it outlives the silence).
+        let mut g: SampleGate<u64> = SampleGate::new(GateLimits::default());
+        assert_eq!(g.judge(9, 9, 10 * MS, None), Judgement::Pass);
+        assert_eq!(g.judge(12, 12, 11 * MS, None), Judgement::Hold);
     }
 
     #[test]

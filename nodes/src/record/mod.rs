@@ -14,11 +14,19 @@
 //!   sample indices as seen on arrival. The authoritative gap report is the log layer's,
 //!   at close.
 //! - Nothing received is adopted blindly: a message whose stamp cannot be read, that does
-//!   not decode as its channel's protobuf message, or whose index is implausible
-//!   ([`window`]) is kept off the sample channels, counted by key and reason
-//!   ([`RecordSink::quarantine`], [`RecordStats::quarantined`]). A `stop` event is believed
-//!   only when it fits what arrived, and revoked when a later sample contradicts it
-//!   ([`run`]); the rig's `start` events begin new runs in the gap accounting.
+//!   not decode as its channel's protobuf message or lacks its values (an `aux/encoders`
+//!   message without one position per chain mass), is kept off the sample channels,
+//!   counted by key and reason ([`RecordSink::quarantine`], [`RecordStats::quarantined`]).
+//!   Each sample channel's indexes go through the one gate for sample streams
+//!   (`flexlab_pipeline::gate::SampleGate`): a sample that continues the channel's stream
+//!   is written; a repeat, a conflicting copy (another payload for an index written) or a
+//!   backwards index is quarantined; anything else (far ahead, far behind) is held as a
+//!   candidate and decided as a unit — quarantined (`refuted-run`) when the stream's next
+//!   sample shows it was not the rig's, written when it outlives the stream's silence (a
+//!   rig that really jumped loses nothing). So no forged sample, however many, costs a
+//!   genuine one. A `stop` event is believed only when it fits what was written, and
+//!   revoked when a later sample contradicts it ([`run`]); the rig's `start` events begin
+//!   new runs in the gap accounting.
 //! - Presence ([`presence`]): the recorder declares its liveliness token and answers the
 //!   rig's drain query; it follows the rig's token, so a rig that vanishes (killed, link
 //!   lost) ends an `until_stop` recording with [`Ending::RigVanished`], and no rig within
@@ -31,9 +39,9 @@
 //!   messages already received are written before it returns ([`RecordStats::ending`]
 //!   says which).
 
+pub mod counters;
 pub mod presence;
 pub mod run;
-pub mod window;
 
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -52,9 +60,14 @@ use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
 use crate::error::NodeError;
+pub use counters::ChannelCounters;
+use flexlab_pipeline::gate::{digest, GateLimits, Judgement, SampleGate, Settled};
 use presence::DrainState;
 use run::{classify, participant_stop_plausible, rig_stop_plausible, RunEvent};
-pub use window::{Anchor, ChannelCounters, IndexWindow, Verdict, DEFAULT_MAX_JUMP, RESYNC_RUN};
+
+/// Default [`RecordOptions::max_jump`]: about 17 minutes at 1 kHz, far beyond any genuine
+/// start of a run, far below the 2^63 of a forged index.
+pub const DEFAULT_MAX_JUMP: u64 = 1_000_000;
 
 /// Where the recorder loop writes (implemented for the log layer's session writer).
 pub trait RecordSink {
@@ -184,7 +197,9 @@ pub struct RecordOptions {
     /// in flight; or once the rig vanished without one, after `vanish_linger`
     /// ([`Ending::RigVanished`]).
     pub until_stop: bool,
-    /// Plausibility window of sample indices ([`window`]).
+    /// Where a channel's first sample of a run may be: within this many indexes of the
+    /// run's announced start (or of the rig's other channels). Later samples are judged by
+    /// the sample gate.
     pub max_jump: u64,
     /// Give up ([`Ending::NoRig`]) when neither the rig's liveliness token nor any message
     /// of the rig appeared within this long (`None`: wait for ever).
@@ -258,6 +273,10 @@ pub struct RecordStats {
     pub stops_ignored: u64,
     /// `stop` events believed, then contradicted by a later sample.
     pub stops_revoked: u64,
+    /// Candidate streams the sample gates quarantined as a unit (refuted by the stream).
+    pub runs_refuted: u64,
+    /// Candidate streams the sample gates followed (a rig that jumped).
+    pub runs_followed: u64,
     /// Rig runs begun (`start` events with `start_index=`).
     pub runs: u64,
     /// The rig's liveliness token or a message of the rig was seen.
@@ -347,9 +366,18 @@ struct HeldStop {
     rig: Option<Option<u64>>,
 }
 
+/// A sample held by its channel's gate as part of a candidate stream.
+struct HeldSample {
+    log_time_ns: u64,
+    stamp: Stamp,
+    payload: Vec<u8>,
+}
+
 /// Decoders reused for the structural check of every sample (no allocation per message).
 #[derive(Default)]
 struct Decoders {
+    /// Masses of the chain, from the rig's configuration (`None` until it arrives).
+    chain_masses: Option<usize>,
     current: MotorCurrent,
     encoder: ActuatorEncoder,
     aux: AuxEncoders,
@@ -358,7 +386,9 @@ struct Decoders {
 }
 
 impl Decoders {
-    /// Whether `payload` is `topic`'s message with its values: `Err(reason)` otherwise.
+    /// Whether `payload` is `topic`'s message with its values: `Err(reason)` otherwise. An
+    /// `aux/encoders` message has one position per chain mass (at least one while the
+    /// configuration is not known).
     fn check(&mut self, topic: Topic, payload: &[u8]) -> Result<(), &'static str> {
         fn merge<M: WireMerge + Message>(m: &mut M, p: &[u8]) -> Result<(), &'static str> {
             m.clear();
@@ -375,7 +405,8 @@ impl Decoders {
             }
             Topic::AuxEncoders => {
                 merge(&mut self.aux, payload)?;
-                true
+                let n = self.aux.positions.len();
+                self.chain_masses.map_or(n > 0, |m| n == m)
             }
             Topic::CommandCurrent => {
                 merge(&mut self.command, payload)?;
@@ -405,7 +436,7 @@ struct Recorder<'a, S: RecordSink + ?Sized> {
     opts: &'a RecordOptions,
     stats: RecordStats,
     last_config: Option<String>,
-    windows: [IndexWindow; 7],
+    gates: [SampleGate<HeldSample>; 7],
     decoders: Decoders,
     drain: Arc<DrainState>,
     /// The current run's announced first index.
@@ -609,24 +640,41 @@ impl<S: RecordSink + ?Sized> Recorder<'_, S> {
             self.quarantine(key, Some(topic), reason, log_time_ns, &payload);
             return Ok(());
         }
-        let w = &mut self.windows[slot(topic)];
-        let anchor = match (w.last(), self.run_start) {
+        let gate = &mut self.gates[slot(topic)];
+        let max_jump = self.opts.max_jump;
+        let anchor = match (gate.last(), self.run_start) {
             (Some(_), _) => None,
-            (None, Some(s)) if self.run_highest.is_none() => Some(Anchor::Start(s)),
-            (None, _) => self.run_highest.map(Anchor::Near),
+            (None, Some(s)) if self.run_highest.is_none() => Some((s, s.saturating_add(max_jump))),
+            (None, _) => self
+                .run_highest
+                .map(|h| (h.saturating_sub(max_jump), h.saturating_add(max_jump))),
         };
-        let verdict = w.judge(stamp.index, anchor, self.opts.max_jump);
-        if !verdict.accepted() {
-            self.quarantine(key, Some(topic), verdict.reason(), log_time_ns, &payload);
-            return Ok(());
+        match gate.judge(stamp.index, digest(&payload), log_time_ns, anchor) {
+            Judgement::Pass => self.accept(topic, log_time_ns, stamp, &payload)?,
+            Judgement::Hold => gate.hold(
+                stamp.index,
+                HeldSample {
+                    log_time_ns,
+                    stamp,
+                    payload: payload.to_vec(),
+                },
+            ),
+            Judgement::Refuse(r) => {
+                self.quarantine(key, Some(topic), r.reason(), log_time_ns, &payload);
+            }
         }
-        if verdict == Verdict::Resync {
-            tracing::warn!(
-                index = stamp.index,
-                "{topic}: {RESYNC_RUN} samples in sequence far from the last accepted index; following them"
-            );
-        }
-        self.write(topic, log_time_ns, stamp, &payload)?;
+        self.settle(topic, log_time_ns)
+    }
+
+    /// Write a sample its channel's gate passed.
+    fn accept(
+        &mut self,
+        topic: Topic,
+        log_time_ns: u64,
+        stamp: Stamp,
+        payload: &[u8],
+    ) -> Result<(), NodeError> {
+        self.write(topic, log_time_ns, stamp, payload)?;
         let index = stamp.index;
         self.drain.written(topic, index);
         self.run_highest = Some(self.run_highest.map_or(index, |h| h.max(index)));
@@ -644,6 +692,68 @@ impl<S: RecordSink + ?Sized> Recorder<'_, S> {
             self.command_highest = Some(self.command_highest.map_or(index, |h| h.max(index)));
         }
         self.check_revocation(topic, index);
+        Ok(())
+    }
+
+    /// What `topic`'s gate decided at `now_ns`: an adopted candidate is written, a refuted
+    /// one quarantined as a unit.
+    fn settle(&mut self, topic: Topic, now_ns: u64) -> Result<(), NodeError> {
+        let settled = self.gates[slot(topic)].settle(now_ns);
+        self.apply(topic, settled)
+    }
+
+    fn apply(
+        &mut self,
+        topic: Topic,
+        settled: Option<Settled<HeldSample>>,
+    ) -> Result<(), NodeError> {
+        match settled {
+            None => Ok(()),
+            Some(Settled::Adopted(held)) => {
+                if let (Some((first, _)), Some((last, _))) = (held.first(), held.last()) {
+                    tracing::warn!(
+                        "{topic}: the stream went on at {first}..={last}, away from its last \
+                         index, and nothing contradicted it: following it"
+                    );
+                }
+                self.stats.runs_followed = self.stats.runs_followed.saturating_add(1);
+                for (_, h) in held {
+                    self.accept(topic, h.log_time_ns, h.stamp, &h.payload)?;
+                }
+                Ok(())
+            }
+            Some(Settled::Refuted(held)) => {
+                self.stats.runs_refuted = self.stats.runs_refuted.saturating_add(1);
+                if let (Some((first, _)), Some((last, _))) = (held.first(), held.last()) {
+                    tracing::warn!(
+                        "{topic}: {} samples at {first}..={last} were not the rig's stream (it \
+                         went on without them): quarantined",
+                        held.len()
+                    );
+                }
+                let key = topic.key(&self.opts.rig_id);
+                for (_, h) in held {
+                    self.quarantine(&key, Some(topic), "refuted-run", h.log_time_ns, &h.payload);
+                }
+                Ok(())
+            }
+        }
+    }
+
+    /// Every gate at `now_ns` (on the clock: a candidate can outlive a silent stream).
+    fn settle_all(&mut self, now_ns: u64) -> Result<(), NodeError> {
+        for topic in Topic::ALL {
+            self.settle(topic, now_ns)?;
+        }
+        Ok(())
+    }
+
+    /// The end of the input: every gate's pending candidate decided.
+    fn finish_gates(&mut self) -> Result<(), NodeError> {
+        for topic in Topic::ALL {
+            let settled = self.gates[slot(topic)].finish();
+            self.apply(topic, settled)?;
+        }
         Ok(())
     }
 
@@ -676,8 +786,10 @@ impl<S: RecordSink + ?Sized> Recorder<'_, S> {
                 self.stats.rig_highest = None;
                 self.run_stopped = false;
                 self.rig_publishes_command = publishes_command;
-                for w in &mut self.windows {
-                    w.reset();
+                for topic in Topic::ALL {
+                    self.gates[slot(topic)].reset();
+                    let settled = self.gates[slot(topic)].settle(log_time_ns);
+                    self.apply(topic, settled)?;
                 }
                 self.drain.reset();
                 self.sink
@@ -755,6 +867,11 @@ impl<S: RecordSink + ?Sized> Recorder<'_, S> {
         if self.last_config.as_deref() == Some(text.as_str()) {
             return Ok(());
         }
+        // The chain's size tells a complete `aux/encoders` message; a configuration that
+        // does not parse says nothing about it (it is still logged, as received).
+        self.decoders.chain_masses = flexlab_model::RigConfig::from_toml(&text, "the rig's config")
+            .ok()
+            .map(|c| c.chain.len());
         if self.last_config.is_some() {
             tracing::warn!("the rig configuration changed during the recording");
         }
@@ -866,7 +983,7 @@ where
             ..RecordStats::default()
         },
         last_config: None,
-        windows: Default::default(),
+        gates: std::array::from_fn(|_| SampleGate::new(GateLimits::default())),
         decoders: Decoders::default(),
         drain,
         run_start: None,
@@ -931,7 +1048,9 @@ where
             };
         }
         if now >= next_tick {
-            rec.sink.tick(clock()).map_err(NodeError::Log)?;
+            let now_ns = clock();
+            rec.settle_all(now_ns)?;
+            rec.sink.tick(now_ns).map_err(NodeError::Log)?;
             next_tick = now + TICK;
         }
         if now >= next_query {
@@ -998,6 +1117,7 @@ where
     while let Ok(item) = rx.try_recv() {
         rec.item(item)?;
     }
+    rec.finish_gates()?;
     rec.release_held()?;
     // The recorder leaves the rig's key space: its token goes, the drain stops answering.
     drop(presence);
