@@ -52,9 +52,10 @@ pub struct RecordCmd {
     /// rig appeared within this long; 0: wait for ever.
     #[arg(long, value_parser = parse_duration, value_name = "DURATION", default_value = "30s")]
     wait_rig: Duration,
-    /// Plausibility window: a sample more than this many indices ahead of (or behind) the
-    /// last one accepted on its channel is quarantined, unless the rig's `start` event
-    /// announced a new run there (or 16 samples follow in sequence).
+    /// Where a channel's first sample of a run may be: within this many indices of the
+    /// run's announced start (or of the rig's other channels). After it, a sample that does
+    /// not continue its channel's stream is held and decided as a unit: quarantined when the
+    /// stream goes on without it, written when it outlives the stream's silence (docs/reliability.md).
     #[arg(long, value_name = "SAMPLES", default_value_t = flexlab_nodes::record::DEFAULT_MAX_JUMP,
           value_parser = clap::value_parser!(u64).range(1..))]
     max_jump: u64,

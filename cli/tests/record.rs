@@ -19,6 +19,7 @@ use flexlab_nodes::Excitation;
 use flexlab_recorder::{read_session, IndexRange, Session};
 use flexlab_rig::{Rig, RigOptions};
 use flexlab_schemas::{ActuatorEncoder, AuxEncoders, CurrentCommand, MotorCurrent, Topic};
+use prost::Message;
 
 const SAMPLE_TOPICS: [Topic; 4] = [
     Topic::ActuatorCurrent,
@@ -308,6 +309,134 @@ fn killed_recorder_is_recovered_up_to_the_last_chunk() {
         rig_report["samples"],
         t0.elapsed().as_secs_f64()
     );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A forger beside a genuine `flexlab rig`, on the same zenoh network: one well-formed
+/// current sample 100 000 ahead, 20 samples 300 ahead (one beside each genuine one), a burst
+/// of 16 in sequence at 2^63. The recorder writes every genuine sample and nothing forged,
+/// believes the rig's own stop, counts every forged message, and exits 1 (quarantined);
+/// replay of the file frames every sample.
+#[test]
+fn forged_samples_beside_a_genuine_rig_cost_no_genuine_sample() {
+    use zenoh::Wait;
+    let _serial = one_at_a_time();
+    let dir = temp_dir("forger");
+    let out = dir.join("forged.mcap");
+    let ep = endpoint();
+    let n = 3000u64;
+    let rec = flexlab()
+        .args([
+            "record",
+            "--rig-id",
+            "t7",
+            "--quiet",
+            "--json",
+            "--until-stop",
+        ])
+        .args(["--connect", &ep, "--out"])
+        .arg(&out)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawning flexlab record");
+    let rig = rig_command(
+        "t7",
+        &ep,
+        &[
+            "--realtime",
+            "--excite",
+            "multisine",
+            "--samples",
+            &n.to_string(),
+        ],
+    )
+    .args(["--wait-recorders", "1", "--wait-subscribers", "20s"])
+    .spawn()
+    .expect("spawning flexlab rig");
+    // The forger: a plain zenoh client on the lab network, watching the rig's samples.
+    let forger = flexlab_nodes::ZenohOptions::connect_to(ep.clone())
+        .open(flexlab_nodes::Role::Connect)
+        .expect("forger session");
+    let key = Topic::ActuatorCurrent.key("t7");
+    let (f2, k2) = (forger.clone(), key.clone());
+    let sent = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+    let s2 = sent.clone();
+    let _watch = forger
+        .declare_subscriber(key.clone())
+        .callback(move |s| {
+            let Ok(m) = MotorCurrent::decode(&*s.payload().to_bytes()) else {
+                return;
+            };
+            let k = m.index;
+            let forged: Vec<u64> = match k {
+                500 => vec![k + 100_000],
+                1000..=1019 => vec![k + 300],
+                1500 => (0..16).map(|j| (1u64 << 63) + j).collect(),
+                _ => Vec::new(),
+            };
+            for i in forged {
+                let msg = MotorCurrent::new(i, i.saturating_mul(1_000_000), 9.0);
+                if f2.put(&k2, msg.encode_to_vec()).wait().is_ok() {
+                    s2.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+                }
+            }
+        })
+        .wait()
+        .expect("forger subscriber");
+    let rig_out = wait_output(rig, Duration::from_secs(30), "rig");
+    let rec_out = wait_output(rec, Duration::from_secs(30), "recorder");
+    let _ = forger.close().wait();
+    let sent = sent.load(std::sync::atomic::Ordering::SeqCst);
+    assert_eq!(sent, 1 + 20 + 16, "the forger ran");
+    assert_eq!(
+        rig_out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&rig_out.stderr)
+    );
+    let err = String::from_utf8_lossy(&rec_out.stderr);
+    assert_eq!(rec_out.status.code(), Some(1), "quarantined: exit 1\n{err}");
+    let report: serde_json::Value = serde_json::from_slice(&rec_out.stdout).expect("JSON");
+    let s = read_session(&out).expect("reading the session");
+    for topic in SAMPLE_TOPICS {
+        assert_contiguous(&indices(&s, topic), 0, topic.suffix());
+        assert_eq!(indices(&s, topic).len() as u64, n, "{topic}");
+    }
+    assert!(
+        s.decode_all::<MotorCurrent>()
+            .expect("current")
+            .iter()
+            .all(|m| m.current() != 9.0),
+        "a forged value was written"
+    );
+    let text = report.to_string();
+    assert!(text.contains("refuted-run"), "{report}");
+    let q = s
+        .metadata("flexlab.quarantine")
+        .expect("flexlab.quarantine");
+    assert_eq!(q[&format!("{key} refuted-run")], sent.to_string(), "{q:?}");
+    // Replay frames every genuine sample, nothing else.
+    let rep = flexlab()
+        .args(["replay", "--quiet", "--json"])
+        .arg(&out)
+        .output()
+        .expect("flexlab replay");
+    let r: serde_json::Value = serde_json::from_slice(&rep.stdout).unwrap_or_else(|e| {
+        panic!(
+            "replay JSON ({e}): {}",
+            String::from_utf8_lossy(&rep.stderr)
+        )
+    });
+    let text = r.to_string();
+    for want in [
+        format!("\"frames\":{n}"),
+        "\"late\":0".into(),
+        "\"incomplete\":0".into(),
+        "\"gaps\":[]".into(),
+    ] {
+        assert!(text.contains(&want), "{want}: {r}");
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 
