@@ -411,11 +411,11 @@ fn forged_samples_beside_a_genuine_rig_cost_no_genuine_sample() {
         "a forged value was written"
     );
     let text = report.to_string();
-    assert!(text.contains("refuted-run"), "{report}");
+    assert!(text.contains("index-ahead"), "{report}");
     let q = s
         .metadata("flexlab.quarantine")
         .expect("flexlab.quarantine");
-    assert_eq!(q[&format!("{key} refuted-run")], sent.to_string(), "{q:?}");
+    assert_eq!(q[&format!("{key} index-ahead")], sent.to_string(), "{q:?}");
     // Replay frames every genuine sample, nothing else.
     let rep = flexlab()
         .args(["replay", "--quiet", "--json"])

@@ -292,7 +292,7 @@ fn hostile_messages_are_quarantined_and_every_genuine_sample_is_recorded() {
     }
     let key = |t: Topic| t.key(rig_id);
     assert_eq!(
-        quarantined(&summary, &key(Topic::ActuatorCurrent), "refuted-run"),
+        quarantined(&summary, &key(Topic::ActuatorCurrent), "index-ahead"),
         1
     );
     assert_eq!(
@@ -300,7 +300,7 @@ fn hostile_messages_are_quarantined_and_every_genuine_sample_is_recorded() {
         1
     );
     assert_eq!(
-        quarantined(&summary, &key(Topic::ActuatorEncoder), "refuted-run"),
+        quarantined(&summary, &key(Topic::ActuatorEncoder), "index-ahead"),
         1
     );
     assert_eq!(
@@ -341,7 +341,7 @@ fn hostile_messages_are_quarantined_and_every_genuine_sample_is_recorded() {
         .metadata("flexlab.quarantine")
         .expect("flexlab.quarantine");
     assert_eq!(
-        q[&format!("{} refuted-run", key(Topic::ActuatorCurrent))],
+        q[&format!("{} index-ahead", key(Topic::ActuatorCurrent))],
         "1"
     );
     assert!(q.keys().any(|k| k.starts_with("example.")), "{q:?}");
@@ -428,7 +428,7 @@ fn forged_runs_conflicts_and_backwards_indexes_cost_no_genuine_sample() {
     );
     // Every forged message counted, by reason.
     let cur = Topic::ActuatorCurrent.key(rig_id);
-    assert_eq!(quarantined(&summary, &cur, "refuted-run"), 1 + 20 + 32);
+    assert_eq!(quarantined(&summary, &cur, "index-ahead"), 1 + 20 + 32);
     assert_eq!(quarantined(&summary, &cur, "conflict"), 2);
     assert_eq!(quarantined(&summary, &cur, "duplicate"), 2);
     let aux = Topic::AuxEncoders.key(rig_id);

@@ -10,16 +10,21 @@
 //! - a sample at `last < i ≤ last + continuity` continues the stream: it is passed at once;
 //!   if a candidate was pending, the candidate is **refuted** (the genuine stream went on
 //!   while it claimed to be elsewhere) and handed back whole, to be quarantined;
-//! - a sample at or just below `last` (within the memory of recent indexes) is a
-//!   [`Refusal::Duplicate`] (same digest as the one passed), a [`Refusal::Conflict`]
-//!   (another payload for an index that had one: a forger, a second publisher, a corrupted
-//!   copy; the first is kept), or [`Refusal::Behind`] (backwards, never passed);
-//! - any other index (far ahead, far behind: a restart numbered from 0 whose `start` event
-//!   was lost) starts or extends a candidate: held, not passed. A candidate of at least
-//!   `confirm_run` samples in sequence that has outlived the stream's silence by
-//!   `confirm_ns` (no sample of the stream came meanwhile) is **adopted**: its held samples
-//!   are handed back in order to be passed, and the stream continues from it. A candidate
-//!   that is broken off by another one, or outgrows `hold_limit`, is refuted.
+//! - any other index starts or extends a candidate: far ahead ([`Refusal::Ahead`] if it is
+//!   refuted), or backwards — a [`Refusal::Duplicate`] (the digest of the sample passed at
+//!   that index), a [`Refusal::Conflict`] (another payload for an index that had one: a
+//!   forger, a second publisher, a corrupted copy; the first is kept), [`Refusal::Behind`]
+//!   (older than the digests remember) — or a rig restarted from 0 whose `start` event was
+//!   lost, which looks the same until it goes on. A candidate ahead of the stream extends
+//!   over gaps of up to 1 000 indexes (the stream may lose samples again while held), a
+//!   backwards one only in sequence; a repeat inside it is refused at once
+//!   ([`Judgement::Refuse`]). A candidate that begins right after a sample
+//!   of the stream is the stream's own continuation (a swapped pair) and is adopted at
+//!   once. Otherwise a candidate of at least `confirm_run` samples that has outlived the
+//!   stream's silence by `confirm_ns` (no sample of the stream came meanwhile) is
+//!   **adopted**: its held samples are handed back in order to be passed, and the stream
+//!   continues from it. A candidate that is broken off by another one, or outgrows
+//!   `hold_limit`, is refuted, with the reason of its first sample.
 //!
 //! So a far-ahead sample, a flood of them, or a burst of in-sequence forged samples costs no
 //! genuine sample: each is held until the genuine stream's next sample refutes it. A rig
@@ -36,6 +41,8 @@ const RECENT: usize = 4096;
 /// Why a sample was not passed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Refusal {
+    /// Further ahead than the stream's next index, and the stream went on without it.
+    Ahead,
     /// An index already passed, the same digest again.
     Duplicate,
     /// An index already passed with another digest (the first is kept).
@@ -45,9 +52,10 @@ pub enum Refusal {
 }
 
 impl Refusal {
-    /// `duplicate`, `conflict`, `index-behind`.
+    /// `index-ahead`, `duplicate`, `conflict`, `index-behind`.
     pub fn reason(self) -> &'static str {
         match self {
+            Refusal::Ahead => "index-ahead",
             Refusal::Duplicate => "duplicate",
             Refusal::Conflict => "conflict",
             Refusal::Behind => "index-behind",
@@ -71,8 +79,8 @@ pub enum Judgement {
 pub enum Settled<T> {
     /// The stream continues from these, in order: pass them.
     Adopted(Vec<(u64, T)>),
-    /// Not the rig's stream: quarantine them, as a unit.
-    Refuted(Vec<(u64, T)>),
+    /// Not the rig's stream: quarantine them, as a unit; the reason is its first sample's.
+    Refuted(Vec<(u64, T)>, Refusal),
 }
 
 /// How the gate decides (see the module documentation).
@@ -103,10 +111,17 @@ impl Default for GateLimits {
     }
 }
 
+/// How far past its last index a candidate still extends (a stream that lost samples
+/// again while it was held).
+const CANDIDATE_GAP: u64 = 1000;
+
 #[derive(Debug)]
 struct Candidate<T> {
-    /// The next index that extends it.
-    next: u64,
+    /// Its first and last index.
+    first: u64,
+    last: u64,
+    /// What its first sample was to the stream (reported if it is refuted).
+    why: Refusal,
     /// When its first sample arrived (ns).
     since_ns: u64,
     held: Vec<(u64, T)>,
@@ -185,21 +200,40 @@ impl<T> SampleGate<T> {
                 self.pass(index, digest);
                 return Judgement::Pass;
             }
-            return self.candidate_for(index, at_ns);
+            return self.candidate_for(index, at_ns, Refusal::Ahead);
         };
         if index > last && index - last <= self.limits.continuity {
-            self.refute();
             self.pass(index, digest);
+            // A candidate that begins right after it is the stream's own continuation (a
+            // pair that arrived swapped): the stream has caught up with it. Any other is
+            // refuted: the stream went on without it.
+            let joins = self
+                .candidate
+                .as_ref()
+                .is_some_and(|c| c.first > index && c.first - index <= self.limits.continuity);
+            if joins {
+                if let Some(c) = self.candidate.take() {
+                    self.adopted = self.adopted.saturating_add(1);
+                    self.last = Some(c.last);
+                    self.settled = Some(Settled::Adopted(c.held));
+                }
+            } else {
+                self.refute();
+            }
             return Judgement::Pass;
         }
-        if index <= last && last - index < RECENT as u64 {
-            return Judgement::Refuse(match self.digests[slot(index)] {
+        // Backwards (a repeat, a conflicting copy, a rig restarted from 0 whose `start`
+        // event was lost) or far ahead: a candidate, as any other.
+        let why = if index > last {
+            Refusal::Ahead
+        } else {
+            match self.digests[slot(index)] {
                 Some((i, d)) if i == index && d == digest => Refusal::Duplicate,
                 Some((i, _)) if i == index => Refusal::Conflict,
                 _ => Refusal::Behind,
-            });
-        }
-        self.candidate_for(index, at_ns)
+            }
+        };
+        self.candidate_for(index, at_ns, why)
     }
 
     /// Hold `item` for the sample just judged [`Judgement::Hold`].
@@ -249,24 +283,38 @@ impl<T> SampleGate<T> {
         self.adopted = self.adopted.saturating_add(1);
         self.last = None;
         self.digests.iter_mut().for_each(|d| *d = None);
-        if let Some(&(i, _)) = c.held.last() {
-            self.last = Some(i);
-        }
+        self.last = Some(c.last);
         // Their digests are unknown to the gate; repeats of them are judged `behind`.
         Some(Settled::Adopted(c.held))
     }
 
-    fn candidate_for(&mut self, index: u64, at_ns: u64) -> Judgement {
-        if self.candidate.as_ref().is_some_and(|c| c.next != index) {
+    fn candidate_for(&mut self, index: u64, at_ns: u64, why: Refusal) -> Judgement {
+        let stream = self.last;
+        if let Some(c) = self.candidate.as_mut() {
+            // It extends the candidate: ahead of the stream, over a gap the stream may have
+            // had meanwhile; backwards (a restart replaying its indexes), only in sequence.
+            let ahead = stream.is_none_or(|l| c.first > l);
+            let reach = if ahead { CANDIDATE_GAP } else { 1 };
+            if index > c.last && index - c.last <= reach {
+                c.last = index;
+                return Judgement::Hold;
+            }
+            // Inside it: a repeat, never held twice.
+            if (c.first..=c.last).contains(&index) {
+                return Judgement::Refuse(match why {
+                    Refusal::Ahead => Refusal::Duplicate,
+                    other => other,
+                });
+            }
             self.refute();
         }
-        let c = self.candidate.get_or_insert_with(|| Candidate {
-            next: index,
+        self.candidate = Some(Candidate {
+            first: index,
+            last: index,
+            why,
             since_ns: at_ns,
             held: Vec::new(),
         });
-        // At u64::MAX no next index exists: such a candidate cannot grow.
-        c.next = index.saturating_add(1);
         Judgement::Hold
     }
 
@@ -276,8 +324,8 @@ impl<T> SampleGate<T> {
             // An undrained earlier decision is kept first (the caller settles after every
             // judgement, so at most one is pending).
             match self.settled.as_mut() {
-                Some(Settled::Refuted(v)) => v.extend(c.held),
-                _ => self.settled = Some(Settled::Refuted(c.held)),
+                Some(Settled::Refuted(v, _)) => v.extend(c.held),
+                _ => self.settled = Some(Settled::Refuted(c.held, c.why)),
             }
         }
     }
@@ -316,7 +364,7 @@ mod tests {
             }
             match g.settle(at) {
                 Some(Settled::Adopted(v)) => passed.extend(v.into_iter().map(|x| x.0)),
-                Some(Settled::Refuted(v)) => quarantined.extend(v.into_iter().map(|x| x.0)),
+                Some(Settled::Refuted(v, _)) => quarantined.extend(v.into_iter().map(|x| x.0)),
                 None => {}
             }
         }
@@ -368,40 +416,84 @@ mod tests {
     }
 
     #[test]
-    fn repeats_conflicts_and_backwards_indexes_are_refused() {
+    fn a_swapped_pair_and_a_gap_while_held_lose_nothing() {
+        let mut g = SampleGate::new(GateLimits::default());
+        // 0..200, then 201 before 200, then 202..; 300 lost, and 350 lost while 301.. is
+        // held (before it outlived the silence).
+        let mut items: Vec<(u64, u64, u64)> = (0..200).map(|k| (k, 0, k * MS)).collect();
+        items.push((201, 0, 200 * MS));
+        items.push((200, 0, 200 * MS));
+        items.extend((202..300).map(|k| (k, 0, k * MS)));
+        items.extend((301..350).map(|k| (k, 0, 300 * MS + (k - 301) * MS / 10)));
+        items.extend((351..500).map(|k| (k, 0, k * MS)));
+        let (passed, quarantined) = feed(&mut g, &items);
+        let expected: Vec<u64> = (0..500).filter(|k| *k != 300 && *k != 350).collect();
+        assert_eq!(passed, expected);
+        assert!(quarantined.is_empty(), "{quarantined:?}");
+        assert_eq!((g.adopted(), g.refuted()), (2, 0));
+    }
+
+    #[test]
+    fn repeats_conflicts_and_backwards_indexes_are_refuted_with_their_reason() {
         let mut g: SampleGate<u64> = SampleGate::new(GateLimits::default());
         for k in 0..10 {
             assert_eq!(g.judge(k, k, k * MS, None), Judgement::Pass);
         }
+        // Each is held until the stream's next sample refutes it, with its reason.
+        for (index, digest, why) in [
+            (9, 9, Refusal::Duplicate),
+            (9, 99, Refusal::Conflict),
+            (3, 3, Refusal::Duplicate),
+        ] {
+            assert_eq!(g.judge(index, digest, 10 * MS, None), Judgement::Hold);
+            g.hold(index, index);
+            assert_eq!(g.settle(10 * MS), None);
+            let next = g.last().unwrap() + 1;
+            assert_eq!(g.judge(next, next, 10 * MS, None), Judgement::Pass);
+            assert_eq!(
+                g.settle(10 * MS),
+                Some(Settled::Refuted(vec![(index, index)], why))
+            );
+        }
+        // A repeat inside a candidate is refused at once.
+        assert_eq!(g.judge(50_000, 0, 11 * MS, None), Judgement::Hold);
+        g.hold(50_000, 0);
         assert_eq!(
-            g.judge(9, 9, 10 * MS, None),
+            g.judge(50_000, 0, 11 * MS, None),
             Judgement::Refuse(Refusal::Duplicate)
         );
-        assert_eq!(
-            g.judge(9, 99, 10 * MS, None),
-            Judgement::Refuse(Refusal::Conflict)
-        );
-        assert_eq!(
-            g.judge(3, 3, 10 * MS, None),
-            Judgement::Refuse(Refusal::Duplicate)
-        );
-        // With a continuity of 4, a gap skipped by the stream is never filled afterwards:
-        // behind.
+        // With a continuity of 4, a gap skipped by the stream and filled afterwards is
+        // a candidate refuted as behind.
         let mut g: SampleGate<u64> = SampleGate::new(GateLimits {
             continuity: 4,
             ..GateLimits::default()
         });
         assert_eq!(g.judge(9, 9, 10 * MS, None), Judgement::Pass);
         assert_eq!(g.judge(12, 12, 11 * MS, None), Judgement::Pass);
+        assert_eq!(g.judge(11, 11, 11 * MS, None), Judgement::Hold);
+        g.hold(11, 11);
+        assert_eq!(g.judge(13, 13, 12 * MS, None), Judgement::Pass);
         assert_eq!(
-            g.judge(11, 11, 11 * MS, None),
-            Judgement::Refuse(Refusal::Behind)
+            g.settle(12 * MS),
+            Some(Settled::Refuted(vec![(11, 11)], Refusal::Behind))
         );
-        assert_eq!(g.last(), Some(12));
         // With the default, 12 after 9 is a candidate (held until it outlives the silence).
         let mut g: SampleGate<u64> = SampleGate::new(GateLimits::default());
         assert_eq!(g.judge(9, 9, 10 * MS, None), Judgement::Pass);
         assert_eq!(g.judge(12, 12, 11 * MS, None), Judgement::Hold);
+    }
+
+    #[test]
+    fn a_rig_restarted_from_zero_without_its_start_event_is_followed() {
+        // The same payloads again (a deterministic simulator), from index 200 on.
+        let mut g = SampleGate::new(GateLimits::default());
+        let mut items: Vec<(u64, u64, u64)> = (0..3000).map(|k| (k, k, k * MS)).collect();
+        let t = 3500 * MS;
+        items.extend((200..400).map(|k| (k, k, t + (k - 200) * MS)));
+        let (passed, quarantined) = feed(&mut g, &items);
+        let expected: Vec<u64> = (0..3000).chain(200..400).collect();
+        assert_eq!(passed, expected);
+        assert!(quarantined.is_empty());
     }
 
     #[test]
@@ -411,12 +503,18 @@ mod tests {
         assert_eq!(g.judge(5, 0, 0, Some((1000, 2000))), Judgement::Hold);
         g.hold(5, 5);
         assert_eq!(g.judge(1000, 0, MS, Some((1000, 2000))), Judgement::Pass);
-        assert_eq!(g.settle(MS), Some(Settled::Refuted(vec![(5, 5)])));
+        assert_eq!(
+            g.settle(MS),
+            Some(Settled::Refuted(vec![(5, 5)], Refusal::Ahead))
+        );
         // A short candidate left at the end of the input is refuted; a confirmed run's
         // length is adopted.
         assert_eq!(g.judge(90_000, 0, MS, None), Judgement::Hold);
         g.hold(90_000, 90_000);
-        assert_eq!(g.finish(), Some(Settled::Refuted(vec![(90_000, 90_000)])));
+        assert_eq!(
+            g.finish(),
+            Some(Settled::Refuted(vec![(90_000, 90_000)], Refusal::Ahead))
+        );
         for k in 0..16 {
             assert_eq!(g.judge(50_000 + k, 0, MS, None), Judgement::Hold);
             g.hold(50_000 + k, k);

@@ -51,7 +51,7 @@ impl Tally {
     fn settled(&mut self, s: Option<Settled<u64>>) {
         match s {
             Some(Settled::Adopted(v)) => self.adopted += v.len() as u64,
-            Some(Settled::Refuted(v)) => self.refuted += v.len() as u64,
+            Some(Settled::Refuted(v, _)) => self.refuted += v.len() as u64,
             None => {}
         }
     }
@@ -134,7 +134,7 @@ fn a_forged_extreme_index_inside_a_run_never_passes() {
             }
             if let Some(s) = g.settle(now) {
                 match s {
-                    Settled::Refuted(v) => refuted += v.len(),
+                    Settled::Refuted(v, _) => refuted += v.len(),
                     Settled::Adopted(v) => panic!("forged run adopted: {:?}", &v[..3]),
                 }
             }

@@ -19,10 +19,11 @@
 //!   counted by key and reason ([`RecordSink::quarantine`], [`RecordStats::quarantined`]).
 //!   Each sample channel's indexes go through the one gate for sample streams
 //!   (`flexlab_pipeline::gate::SampleGate`): a sample that continues the channel's stream
-//!   is written; a repeat, a conflicting copy (another payload for an index written) or a
-//!   backwards index is quarantined; anything else (far ahead, far behind) is held as a
-//!   candidate and decided as a unit — quarantined (`refuted-run`) when the stream's next
-//!   sample shows it was not the rig's, written when it outlives the stream's silence (a
+//!   is written; anything else (far ahead; backwards: a repeat, a conflicting copy, a rig
+//!   restarted from 0 whose `start` event was lost) is held as a
+//!   candidate and decided as a unit — quarantined (`index-ahead`, `duplicate`, `conflict`,
+//!   `index-behind`: its first sample's reason) when the stream's next sample shows it was
+//!   not the rig's, written when it outlives the stream's silence (a
 //!   rig that really jumped loses nothing). So no forged sample, however many, costs a
 //!   genuine one. A `stop` event is believed only when it fits what was written, and
 //!   revoked when a later sample contradicts it ([`run`]); the rig's `start` events begin
@@ -711,7 +712,8 @@ impl<S: RecordSink + ?Sized> Recorder<'_, S> {
             None => Ok(()),
             Some(Settled::Adopted(held)) => {
                 if let (Some((first, _)), Some((last, _))) = (held.first(), held.last()) {
-                    tracing::warn!(
+                    // A gap of the rig's own stream (the gap report counts it).
+                    tracing::debug!(
                         "{topic}: the stream went on at {first}..={last}, away from its last \
                          index, and nothing contradicted it: following it"
                     );
@@ -722,9 +724,12 @@ impl<S: RecordSink + ?Sized> Recorder<'_, S> {
                 }
                 Ok(())
             }
-            Some(Settled::Refuted(held)) => {
+            Some(Settled::Refuted(held, why)) => {
                 self.stats.runs_refuted = self.stats.runs_refuted.saturating_add(1);
-                if let (Some((first, _)), Some((last, _))) = (held.first(), held.last()) {
+                let first_ones = self.stats.runs_refuted <= 3;
+                if let (Some((first, _)), Some((last, _)), true) =
+                    (held.first(), held.last(), first_ones)
+                {
                     tracing::warn!(
                         "{topic}: {} samples at {first}..={last} were not the rig's stream (it \
                          went on without them): quarantined",
@@ -733,7 +738,7 @@ impl<S: RecordSink + ?Sized> Recorder<'_, S> {
                 }
                 let key = topic.key(&self.opts.rig_id);
                 for (_, h) in held {
-                    self.quarantine(&key, Some(topic), "refuted-run", h.log_time_ns, &h.payload);
+                    self.quarantine(&key, Some(topic), why.reason(), h.log_time_ns, &h.payload);
                 }
                 Ok(())
             }
