@@ -44,6 +44,7 @@
 //! Index and time arithmetic is checked: a `start_index`, `samples` and `ts` whose sample
 //! times (index × Ts in ns) do not fit in u64 are refused before anything is published.
 
+pub mod announce;
 pub mod commands;
 pub mod drain;
 pub mod handshake;
@@ -51,12 +52,10 @@ mod latency;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use flexlab_model::RigConfig;
 use flexlab_rig::{Rig, RigOptions};
-use flexlab_schemas::presence::rig_token;
 use flexlab_schemas::{
     validate_rig_id, ActuatorEncoder, AuxEncoders, CurrentCommand, MotorCurrent, SessionEvent,
     Topic,
@@ -68,11 +67,11 @@ use zenoh::{Session, Wait};
 
 use crate::error::NodeError;
 use crate::excite::Excitation;
-use crate::net::CONGESTION_CONTROL;
 use crate::net::{publisher, put};
+use announce::{Handshake, RigAnnouncement};
 use commands::{CommandGate, CommandWatchdog, RejectedCommands, Trip, Verdict};
-use drain::Presence;
-use handshake::{Participant, Participants};
+use handshake::Participant;
+use handshake::Participants;
 use latency::LatencyTracker;
 
 /// The default [`RigNodeOptions::command_watchdog`]: 20 ms, twenty periods of the lab's
@@ -414,7 +413,6 @@ pub fn run_rig_node(
     let ts_ns = tl.ts_ns;
     let mut rig = Rig::new(cfg, opts.setup)?;
     let setup = RigSetup::from(opts.setup);
-    let setup_json: Arc<str> = serde_json::to_string(&setup).unwrap_or_default().into();
     let id = opts.rig_id.as_str();
 
     let out = Outputs {
@@ -428,37 +426,13 @@ pub fn run_rig_node(
         events: publisher(session, Topic::Events.key(id))?,
     };
 
-    // Presence: the rig's token for as long as the node runs; the recorders' tokens.
-    let token_key = rig_token(id);
-    let _token = session
-        .liveliness()
-        .declare_token(token_key.clone())
-        .wait()
-        .map_err(|e| NodeError::zenoh(format!("declaring the token {token_key}"), e))?;
-    let presence = Presence::follow(session, id)?;
-    let participants = match &opts.wait_for {
-        Some(_) => Some(Participants::follow(session, id)?),
-        None => None,
+    // Presence and configuration, for as long as the node runs.
+    let handshake = Handshake {
+        subscribers: opts.wait_subscribers,
+        recorders: opts.wait_recorders,
+        participants: opts.wait_for.clone(),
     };
-
-    // The configuration: answered to `get` for as long as the node runs.
-    let config_key = Topic::Config.key(id);
-    let toml: Arc<str> = cfg.to_toml().into();
-    let reply_toml = toml.clone();
-    let reply_setup = setup_json.clone();
-    let _queryable = session
-        .declare_queryable(config_key.clone())
-        .callback(move |query| {
-            let key = query.key_expr().clone();
-            let reply = query
-                .reply(key, reply_toml.as_bytes())
-                .attachment(reply_setup.as_bytes());
-            if let Err(e) = reply.wait() {
-                tracing::warn!("answering a configuration query: {e}");
-            }
-        })
-        .wait()
-        .map_err(|e| NodeError::zenoh(format!("declaring the queryable {config_key}"), e))?;
+    let announcement = RigAnnouncement::declare(session, id, cfg.to_toml(), &setup)?;
 
     // Commands are stamped on arrival, in zenoh's callback, for the latency figures.
     let (command_tx, command_rx) = std::sync::mpsc::channel::<Arrived>();
@@ -488,23 +462,8 @@ pub fn run_rig_node(
         pending: Vec::new(),
     });
 
-    if let Some(timeout) = opts.wait_subscribers {
-        // The actuator keys: every consumer needs them (a controller never subscribes to
-        // the auxiliary encoders; a recorder's wildcard matches all keys at once).
-        wait_for_subscribers(&[&out.current, &out.encoder], timeout, stop)?;
-    }
-    if let Some((n, timeout)) = opts.wait_recorders {
-        wait_for_recorders(&presence, id, n, timeout, stop)?;
-    }
-    if let (Some((wanted, timeout)), Some(p)) = (&opts.wait_for, &participants) {
-        p.wait_for(id, wanted, *timeout, stop)?;
-    }
-
-    session
-        .put(config_key.clone(), toml.as_bytes())
-        .congestion_control(CONGESTION_CONTROL)
-        .wait()
-        .map_err(|e| NodeError::zenoh(format!("publishing {config_key}"), e))?;
+    announcement.handshake(&[&out.current, &out.encoder], &handshake, stop)?;
+    announcement.publish_config(session)?;
 
     let mut report = RigNodeReport {
         first_index: opts.start_index,
@@ -715,7 +674,7 @@ pub fn run_rig_node(
     let outcome = drain::drain(
         session,
         id,
-        &presence,
+        &announcement.presence,
         &channels,
         report.last_index,
         opts.drain_timeout,
@@ -784,7 +743,7 @@ fn fill_command_counts(report: &mut RigNodeReport, input: &CommandInput<'_>) {
 
 /// Wait until `n` recorders of `rig_id` are present, or `timeout`.
 fn wait_for_recorders(
-    presence: &Presence,
+    presence: &Participants,
     rig_id: &str,
     n: usize,
     timeout: Duration,

@@ -110,10 +110,9 @@ fn arbitrary_sequences_are_accounted_exactly_once() {
 fn a_forged_extreme_index_inside_a_run_never_passes() {
     for forged in [u64::MAX, 1 << 63, (1 << 63) + 12345, u64::MAX - 1, 0] {
         let mut g = SampleGate::new(GateLimits::default());
-        let mut k = 1_000u64;
         let mut passed = Vec::new();
         let mut refuted = 0;
-        for i in 0..10_000u64 {
+        for (k, i) in (1_000u64..).zip(0..10_000u64) {
             let now = i * 1_000_000;
             // Every 97th message a forged one; every 500th a burst of 20 in sequence.
             let burst: Vec<u64> = match i % 500 {
@@ -138,7 +137,6 @@ fn a_forged_extreme_index_inside_a_run_never_passes() {
                     Settled::Adopted(v) => panic!("forged run adopted: {:?}", &v[..3]),
                 }
             }
-            k += 1;
         }
         assert_eq!(passed, (1_000..11_000).collect::<Vec<_>>());
         assert!(refuted > 100, "{refuted}");

@@ -134,13 +134,6 @@ fn slot(index: u64) -> usize {
     (index % RECENT as u64) as usize
 }
 
-/// FNV-1a over the datagram's bytes: tells a repeat from a conflicting copy.
-pub fn digest(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, &b| {
-        (h ^ u64::from(b)).wrapping_mul(0x0000_0100_0000_01b3)
-    })
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -195,8 +188,8 @@ mod tests {
     fn repeats_and_conflicts_are_told_apart() {
         let t0 = Instant::now();
         let mut s = TargetSequence::new(TS, 1000);
-        let a = digest(&[1, 2, 3]);
-        let b = digest(&[1, 2, 4]);
+        let a = flexlab_pipeline::gate::digest(&[1, 2, 3]);
+        let b = flexlab_pipeline::gate::digest(&[1, 2, 4]);
         assert_ne!(a, b);
         s.judge(5, a, t0);
         assert_eq!(s.judge(5, a, t0), Judgement::Duplicate);

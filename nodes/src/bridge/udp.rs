@@ -38,7 +38,6 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
 use flexlab_model::RigConfig;
-use flexlab_schemas::presence::rig_token;
 use flexlab_schemas::{
     validate_rig_id, ActuatorEncoder, AuxEncoders, MotorCurrent, SessionEvent, Topic,
 };
@@ -47,15 +46,15 @@ use zenoh::pubsub::Publisher;
 use zenoh::{Session, Wait};
 
 use super::layout::{Layout, Refusal, SampleDatagram};
-use super::sequence::{digest, Judgement, TargetSequence};
+use super::sequence::{Judgement, TargetSequence};
 use crate::error::NodeError;
-use crate::net::{publisher, put, CONGESTION_CONTROL};
+use crate::net::{publisher, put};
+use crate::node::announce::{Handshake, RigAnnouncement};
 use crate::node::commands::{CommandCounts, CommandGate, CommandWatchdog, Verdict};
-use crate::node::drain::{self, Presence};
-use crate::node::handshake::{Participant, Participants};
-use crate::node::{
-    wait_for_subscribers, RigSetup, DEFAULT_COMMAND_WATCHDOG, DEFAULT_DRAIN_TIMEOUT,
-};
+use crate::node::drain;
+use crate::node::handshake::Participant;
+use crate::node::{RigSetup, DEFAULT_COMMAND_WATCHDOG, DEFAULT_DRAIN_TIMEOUT};
+use flexlab_pipeline::gate::digest;
 
 /// How many recent samples the bridge remembers the arrival of (for the round trip).
 const RECENT: usize = 4096;
@@ -562,37 +561,12 @@ pub fn run_udp_bridge(
         },
         events: publisher(session, Topic::Events.key(id))?,
     };
-    let token_key = rig_token(id);
-    let _token = session
-        .liveliness()
-        .declare_token(token_key.clone())
-        .wait()
-        .map_err(|e| NodeError::zenoh(format!("declaring the token {token_key}"), e))?;
-    let presence = Presence::follow(session, id)?;
-    let participants = match &opts.wait_for {
-        Some(_) => Some(Participants::follow(session, id)?),
-        None => None,
+    let handshake = Handshake {
+        subscribers: opts.wait_subscribers,
+        recorders: None,
+        participants: opts.wait_for.clone(),
     };
-
-    let config_key = Topic::Config.key(id);
-    let toml: Arc<str> = cfg.to_toml().into();
-    let setup_json: Arc<str> = serde_json::to_string(&opts.setup)
-        .unwrap_or_default()
-        .into();
-    let (reply_toml, reply_setup) = (toml.clone(), setup_json.clone());
-    let _queryable = session
-        .declare_queryable(config_key.clone())
-        .callback(move |query| {
-            let key = query.key_expr().clone();
-            let reply = query
-                .reply(key, reply_toml.as_bytes())
-                .attachment(reply_setup.as_bytes());
-            if let Err(e) = reply.wait() {
-                tracing::warn!("answering a configuration query: {e}");
-            }
-        })
-        .wait()
-        .map_err(|e| NodeError::zenoh(format!("declaring the queryable {config_key}"), e))?;
+    let announcement = RigAnnouncement::declare(session, id, cfg.to_toml(), &opts.setup)?;
 
     let link = Arc::new(Mutex::new(Link::new(opts.command_watchdog)));
     let sender = Arc::new(Sender {
@@ -610,21 +584,12 @@ pub fn run_udp_bridge(
         .wait()
         .map_err(|e| NodeError::zenoh("subscribing to the command", e))?;
 
-    // The start handshake, as the rig node's.
-    if let Some(timeout) = opts.wait_subscribers {
-        wait_for_subscribers(&[&out.current, &out.encoder], timeout, stop)?;
-    }
-    if let (Some((wanted, timeout)), Some(p)) = (&opts.wait_for, &participants) {
-        p.wait_for(id, wanted, *timeout, stop)?;
-    }
+    // The start handshake, as the rig node's; what the target sent meanwhile is stale.
+    announcement.handshake(&[&out.current, &out.encoder], &handshake, stop)?;
     let mut report = UdpBridgeReport::default();
     report.datagrams.before_start = discard_stale(&socket)?;
     report.datagrams.received = report.datagrams.before_start;
-    session
-        .put(config_key.clone(), toml.as_bytes())
-        .congestion_control(CONGESTION_CONTROL)
-        .wait()
-        .map_err(|e| NodeError::zenoh(format!("publishing {config_key}"), e))?;
+    announcement.publish_config(session)?;
 
     // From here on the target is left at 0 A on every way out, errors included.
     let mut watchdog = Watchdog::start(link.clone(), sender.clone(), opts.command_watchdog);
@@ -668,7 +633,14 @@ pub fn run_udp_bridge(
     if layout.has_aux() {
         channels.push(Topic::AuxEncoders.suffix());
     }
-    let outcome = drain::drain(session, id, &presence, &channels, last, opts.drain_timeout);
+    let outcome = drain::drain(
+        session,
+        id,
+        &announcement.presence,
+        &channels,
+        last,
+        opts.drain_timeout,
+    );
     let last_word = last.map_or_else(|| "none".to_string(), |l| l.to_string());
     for (name, had) in &outcome.undrained {
         tracing::warn!(recorder = %name, "did not confirm sample {last_word}: {had}");

@@ -1,96 +1,26 @@
 //! Who records this rig, and the drain at the end of a run.
 //!
-//! The node follows the recorders' liveliness tokens (`flexlab/<rig>/alive/recorder/*`,
-//! with history, from its start) in a [`Presence`]. After its `stop` event it asks
+//! The node follows the participants' liveliness tokens (`flexlab/<rig>/alive/…`, with
+//! history, from its start) in [`Participants`], the recorders among them. After its
+//! `stop` event it asks
 //! `flexlab/<rig>/drain/*` every [`DRAIN_POLL`] until every recorder still present has
 //! received its last sample on every per-sample channel it published, or the drain
 //! timeout; the ones that did not are reported with what they had ([`drain`]).
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::sync::{Arc, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
-use flexlab_schemas::presence::{drain_wildcard, parse_token, DrainReply, Role};
+use flexlab_schemas::presence::{drain_wildcard, DrainReply};
 use zenoh::query::{ConsolidationMode, QueryTarget};
-use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
-use crate::error::NodeError;
+use super::handshake::Participants;
 
 /// How often the drain asks the recorders.
 pub const DRAIN_POLL: Duration = Duration::from_millis(20);
 
 /// How long one drain query waits for its replies at most.
 const QUERY_TIMEOUT: Duration = Duration::from_millis(500);
-
-/// The recorders of a rig as their liveliness tokens say.
-#[derive(Debug, Default, Clone, PartialEq, Eq)]
-pub struct Recorders {
-    /// Present now.
-    pub present: BTreeSet<String>,
-    /// Were present during the run and left (their token withdrawn: the session closed or
-    /// its link dropped).
-    pub departed: BTreeSet<String>,
-}
-
-/// Follows the recorders' liveliness tokens for as long as it lives.
-pub struct Presence {
-    recorders: Arc<Mutex<Recorders>>,
-    _subscriber: zenoh::pubsub::Subscriber<()>,
-}
-
-impl Presence {
-    /// Follow the recorders of `rig_id` on `session` (tokens already declared included).
-    pub fn follow(session: &Session, rig_id: &str) -> Result<Self, NodeError> {
-        let key = format!(
-            "{}/{}/alive/recorder/*",
-            flexlab_schemas::KEY_PREFIX,
-            rig_id
-        );
-        let recorders = Arc::new(Mutex::new(Recorders::default()));
-        let r = recorders.clone();
-        let rig = rig_id.to_string();
-        let subscriber = session
-            .liveliness()
-            .declare_subscriber(key.clone())
-            .history(true)
-            .callback(move |sample| {
-                let Some((id, Role::Recorder, name)) = parse_token(sample.key_expr().as_str())
-                else {
-                    return;
-                };
-                if id != rig {
-                    return;
-                }
-                let mut r = r.lock().unwrap_or_else(PoisonError::into_inner);
-                match sample.kind() {
-                    SampleKind::Put => {
-                        r.departed.remove(name);
-                        r.present.insert(name.to_string());
-                    }
-                    SampleKind::Delete => {
-                        if r.present.remove(name) {
-                            r.departed.insert(name.to_string());
-                        }
-                    }
-                }
-            })
-            .wait()
-            .map_err(|e| NodeError::zenoh(format!("following the liveliness of {key}"), e))?;
-        Ok(Self {
-            recorders,
-            _subscriber: subscriber,
-        })
-    }
-
-    /// The recorders now.
-    pub fn recorders(&self) -> Recorders {
-        self.recorders
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .clone()
-    }
-}
 
 /// How the drain ended.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -127,7 +57,7 @@ fn had(reply: Option<&DrainReply>) -> String {
 pub fn drain(
     session: &Session,
     rig_id: &str,
-    presence: &Presence,
+    presence: &Participants,
     channels: &[&str],
     last_index: Option<u64>,
     timeout: Duration,

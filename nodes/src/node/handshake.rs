@@ -113,9 +113,28 @@ pub fn missing(wanted: &[Participant], present: &BTreeSet<(Role, String)>) -> Ve
     out
 }
 
-/// Follows every participant token of a rig (`flexlab/<rig>/alive/**`).
+/// Who is and who was present, by `(role, name)`.
+#[derive(Debug, Default)]
+struct Seen {
+    present: BTreeSet<(Role, String)>,
+    /// Were present and left (their token withdrawn: the session closed or its link
+    /// dropped), and are not back.
+    departed: BTreeSet<(Role, String)>,
+}
+
+/// The recorders of a rig as their liveliness tokens say.
+#[derive(Debug, Default, Clone, PartialEq, Eq)]
+pub struct Recorders {
+    /// Present now.
+    pub present: BTreeSet<String>,
+    /// Were present during the run and left, and are not back.
+    pub departed: BTreeSet<String>,
+}
+
+/// Follows every participant token of a rig (`flexlab/<rig>/alive/**`) for as long as it
+/// lives: the start handshake waits on it, the drain asks the recorders among it.
 pub struct Participants {
-    present: Arc<Mutex<BTreeSet<(Role, String)>>>,
+    seen: Arc<Mutex<Seen>>,
     _subscriber: zenoh::pubsub::Subscriber<()>,
 }
 
@@ -123,8 +142,8 @@ impl Participants {
     /// Follow the participants of `rig_id` on `session` (tokens already declared included).
     pub fn follow(session: &Session, rig_id: &str) -> Result<Self, NodeError> {
         let key = alive_wildcard(rig_id);
-        let present = Arc::new(Mutex::new(BTreeSet::new()));
-        let p = present.clone();
+        let seen = Arc::new(Mutex::new(Seen::default()));
+        let p = seen.clone();
         let rig = rig_id.to_string();
         let subscriber = session
             .liveliness()
@@ -138,25 +157,49 @@ impl Participants {
                     return;
                 }
                 let mut p = p.lock().unwrap_or_else(PoisonError::into_inner);
+                let who = (role, name.to_string());
                 match sample.kind() {
-                    SampleKind::Put => p.insert((role, name.to_string())),
-                    SampleKind::Delete => p.remove(&(role, name.to_string())),
-                };
+                    SampleKind::Put => {
+                        p.departed.remove(&who);
+                        p.present.insert(who);
+                    }
+                    SampleKind::Delete => {
+                        if p.present.remove(&who) {
+                            p.departed.insert(who);
+                        }
+                    }
+                }
             })
             .wait()
             .map_err(|e| NodeError::zenoh(format!("following the liveliness of {key}"), e))?;
         Ok(Self {
-            present,
+            seen,
             _subscriber: subscriber,
         })
     }
 
     /// Who is present now: `(role, name)`.
     pub fn present(&self) -> BTreeSet<(Role, String)> {
-        self.present
+        self.seen
             .lock()
             .unwrap_or_else(PoisonError::into_inner)
+            .present
             .clone()
+    }
+
+    /// The recorders now, and those that left.
+    pub fn recorders(&self) -> Recorders {
+        let seen = self.seen.lock().unwrap_or_else(PoisonError::into_inner);
+        let names = |s: &BTreeSet<(Role, String)>| {
+            s.iter()
+                .filter(|(r, _)| *r == Role::Recorder)
+                .map(|(_, n)| n.clone())
+                .collect()
+        };
+        Recorders {
+            present: names(&seen.present),
+            departed: names(&seen.departed),
+        }
     }
 
     /// Wait until every one of `wanted` is present, or `timeout` (an error naming the
