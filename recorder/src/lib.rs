@@ -13,21 +13,24 @@
 //! The core does no clock reading: receive times and start times are passed in. The zenoh
 //! side (subscribing, the CLI) lives elsewhere and feeds [`SessionWriter::write`].
 
+pub mod foreign;
 pub mod gaps;
 mod lengths;
+pub mod metadata;
 pub mod reader;
 pub mod recover;
 pub mod synthetic;
 pub mod writer;
 
+pub use foreign::ForeignChannel;
 pub use gaps::{ChannelGaps, GapTracker, IndexRange, Observation, SegmentGaps};
 pub use reader::{
-    read_session, AnyMessage, ChannelInfo, ForeignChannel, ForeignView, Location, MessageView,
-    ReadError, RecordedMessage, Session, SessionReader,
+    read_session, AnyMessage, ChannelInfo, ForeignView, Location, MessageView, ReadError,
+    RecordedMessage, Session, SessionReader,
 };
 pub use recover::{recover, RecoverError, RecoveredChannel, RecoveryReport};
 pub use writer::{
-    metadata, ChannelSummary, Compression, SessionInfo, SessionSummary, SessionWriter, WriteError,
+    ChannelSummary, Compression, SessionInfo, SessionSummary, SessionWriter, WriteError,
     WriterOptions, DEFAULT_ZSTD_LEVEL, RECORDER_VERSION,
 };
 

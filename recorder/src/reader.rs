@@ -41,8 +41,9 @@ use flexlab_schemas::{peek_stamp, FlexlabMessage, Topic, ENCODING};
 use mcap::records::{op, Metadata, Record};
 use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
+use crate::foreign::ForeignChannel;
 use crate::gaps::ChannelGaps;
-use crate::writer::metadata;
+use crate::metadata;
 
 /// Bytes asked of the source at a time (at least).
 const READ_AHEAD: usize = 1 << 20;
@@ -182,33 +183,6 @@ pub struct ChannelInfo {
     pub schema: String,
     /// Channel metadata.
     pub metadata: BTreeMap<String, String>,
-}
-
-/// A channel of the file that is not flexlab's (module docs): listed, its messages counted
-/// and skipped.
-#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-pub struct ForeignChannel {
-    /// MCAP channel id.
-    pub id: u16,
-    /// The channel's topic (key).
-    pub topic: String,
-    /// MCAP schema id (0: the channel has no schema).
-    pub schema_id: u16,
-    /// Schema name (empty without a schema).
-    pub schema: String,
-    /// Schema encoding (`ros2msg`, `jsonschema`, …; empty without a schema).
-    pub schema_encoding: String,
-    /// Message encoding (`cdr`, `json`, …).
-    pub message_encoding: String,
-    /// Channel metadata.
-    pub metadata: BTreeMap<String, String>,
-    /// Why flexlab does not read it.
-    pub why: String,
-    /// Messages on it read so far.
-    pub messages: u64,
-    /// The schema's bytes (empty without a schema), so that a copy can keep the channel.
-    #[serde(skip)]
-    pub schema_data: Vec<u8>,
 }
 
 /// One message of a foreign channel, lent by [`SessionReader::next_any`].

@@ -13,8 +13,10 @@ use flexlab_schemas::{SessionEvent, Topic};
 use prost::Message;
 use serde::{Deserialize, Serialize};
 
-use crate::reader::{AnyMessage, ForeignChannel, ReadError, SessionReader};
-use crate::writer::{metadata, SessionInfo, SessionSummary, SessionWriter, WriteError};
+use crate::foreign::ForeignChannel;
+use crate::metadata;
+use crate::reader::{AnyMessage, ReadError, SessionReader};
+use crate::writer::{SessionInfo, SessionSummary, SessionWriter, WriteError};
 
 /// Errors of [`recover`].
 #[derive(Debug, thiserror::Error)]

@@ -25,28 +25,12 @@ use std::path::Path;
 use flexlab_schemas::{file_descriptor_set, validate_rig_id, RigIdError, Topic, ENCODING};
 use serde::{Deserialize, Serialize};
 
+use crate::foreign::ForeignChannel;
 use crate::gaps::{ChannelGaps, GapTracker};
+use crate::metadata;
 
 /// Version of this crate, written into `flexlab.recorder`.
 pub const RECORDER_VERSION: &str = env!("CARGO_PKG_VERSION");
-
-/// Metadata record names.
-pub mod metadata {
-    /// The rig configuration: `toml` (exact text), `rig_id`, `revision`.
-    pub const RIG: &str = "flexlab.rig";
-    /// The recorder: `version`, `host`, `start_time_ns`, chunking options, extras.
-    pub const RECORDER: &str = "flexlab.recorder";
-    /// At close: one entry per channel key, the channel's `ChannelGaps` as JSON.
-    pub const GAPS: &str = "flexlab.gaps";
-    /// At close: counts, chunks, time bounds (`channels` holds per-channel counts as JSON).
-    pub const SUMMARY: &str = "flexlab.summary";
-    /// Written by `recover`: where the source stopped being readable and why.
-    pub const RECOVERY: &str = "flexlab.recovery";
-    /// At close, when the recorder kept messages off the sample channels: one entry per
-    /// `<key> <reason>` with its count, and up to [`super::QUARANTINE_EXAMPLES`] examples
-    /// (`example.<n>`: key, reason, log time and the first bytes of the payload in hex).
-    pub const QUARANTINE: &str = "flexlab.quarantine";
-}
 
 /// Chunk compression.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -717,7 +701,7 @@ impl<W: Write + Seek> SessionWriter<W> {
     /// in the gap accounting or the per-channel summary, which are flexlab's channels'.
     pub fn write_foreign(
         &mut self,
-        channel: &crate::reader::ForeignChannel,
+        channel: &ForeignChannel,
         sequence: u32,
         log_time_ns: u64,
         publish_time_ns: u64,
