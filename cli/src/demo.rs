@@ -37,7 +37,7 @@ use flexlab_replay::identify::{identify_sessions, params_toml};
 use flexlab_replay::session::{ReplayOptions, ReplayReport};
 
 use crate::outputs::replay_with_outputs;
-use crate::report::{self, DemoReport, ExperimentRun, IdentifiedValue, ObserverRun};
+use crate::report::{self, DemoReport, ExperimentRun, IdentifiedValue, ObserverRun, PID_UNTUNED};
 use crate::RigArgs;
 
 /// Run the whole method on a simulated rig over loopback zenoh and write a report.
@@ -66,9 +66,6 @@ pub struct DemoCmd {
 
 /// Seconds after each start before the estimates are judged.
 const CONVERGENCE: f64 = 1.0;
-
-/// The session of the untuned PID baseline (the hand-set gains, no feedforward).
-pub const PID_UNTUNED: &str = "pid-untuned";
 
 struct Progress {
     bar: indicatif::ProgressBar,

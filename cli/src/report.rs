@@ -148,6 +148,10 @@ pub struct Figure {
     pub caption: String,
 }
 
+/// The session of the untuned PID baseline (the hand-set gains, no feedforward): the demo
+/// runs it, the report's control section lists it.
+pub const PID_UNTUNED: &str = "pid-untuned";
+
 /// The report's sections, one per experiment set, in order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Section {
@@ -195,7 +199,7 @@ impl Section {
         match self {
             Self::Identification => &["actuator", "actuator-cal", "rigid-move", "excite"],
             Self::Observers => &["validate"],
-            Self::Control => &["regulate", "pid", crate::demo::PID_UNTUNED],
+            Self::Control => &["regulate", "pid", PID_UNTUNED],
             Self::Track => &["track"],
         }
     }
