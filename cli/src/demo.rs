@@ -30,6 +30,7 @@ use flexlab_nodes::experiment::{run_experiment, ClosedLoop, ExperimentPlan, Expe
 use flexlab_nodes::net::{free_loopback_port, loopback_endpoint};
 use flexlab_nodes::{run_rig_node, Pace, RigNodeOptions, Role, ZenohOptions};
 use flexlab_pipeline::design::untuned_pid;
+use flexlab_pipeline::targets::{CONVERGENCE_TIME, TARGETS};
 use flexlab_pipeline::PipelineParams;
 use flexlab_recorder::SessionInfo;
 use flexlab_replay::compare::{control_checks, session_metrics, Check};
@@ -63,9 +64,6 @@ pub struct DemoCmd {
     #[arg(long)]
     no_tune_noise: bool,
 }
-
-/// Seconds after each start before the estimates are judged.
-const CONVERGENCE: f64 = 1.0;
 
 struct Progress {
     bar: indicatif::ProgressBar,
@@ -285,18 +283,15 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
             cfg.chain.damping[j],
         ));
     }
+    let targets = &TARGETS;
     let mut checks = vec![
-        Check::new(
+        targets.actuator_error_pct.judge(
             "actuator mass error %",
             pct_error(id.mass.value, truth_m).abs(),
-            "≤ 0.1",
-            pct_error(id.mass.value, truth_m).abs() <= 0.1,
         ),
-        Check::new(
+        targets.actuator_error_pct.judge(
             "actuator kf error %",
             pct_error(id.kf.value, truth_kf).abs(),
-            "≤ 0.1",
-            pct_error(id.kf.value, truth_kf).abs() <= 0.1,
         ),
     ];
     // Relative errors of the parameters whose truth is not 0 (a zero truth has only an
@@ -310,18 +305,16 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
     };
     let wk = worst(&id.stiffness, &cfg.chain.stiffness);
     let wb = worst(&id.damping, &cfg.chain.damping);
-    checks.push(Check::new(
-        "chain fit worst kⱼ error %",
-        wk,
-        "≤ 1",
-        wk <= 1.0,
-    ));
-    checks.push(Check::new(
-        "chain fit worst bⱼ error %",
-        wb,
-        "≤ 10",
-        wb <= 10.0,
-    ));
+    checks.push(
+        targets
+            .chain_stiffness_error_pct
+            .judge("chain fit worst kⱼ error %", wk),
+    );
+    checks.push(
+        targets
+            .chain_damping_error_pct
+            .judge("chain fit worst bⱼ error %", wb),
+    );
     progress.done();
 
     // 3. Observer validation, out of sample: replay the validation log (not one
@@ -345,7 +338,7 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
         let opts = ReplayOptions {
             params: Some(p),
             observer: None,
-            convergence_time: CONVERGENCE,
+            convergence_time: CONVERGENCE_TIME,
             window: 64,
         };
         let stem = format!("{val_stem}-{variant}");
@@ -363,17 +356,13 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
             .unwrap_or(ObserverVariant::Encoder),
     };
     if let Some(o) = observers.iter().find(|o| o.variant == best) {
-        checks.push(Check::new(
+        checks.push(targets.observer_max_error_pct.judge(
             format!("observer ({best}) worst max |xⱼ − x̂ⱼ| % of step, on {val_stem}"),
             o.worst_max_pct(),
-            "≤ 1.5",
-            o.worst_max_pct() <= 1.5,
         ));
-        checks.push(Check::new(
+        checks.push(targets.observer_rms_error_pct.judge(
             format!("observer ({best}) worst RMS |xⱼ − x̂ⱼ| % of step, on {val_stem}"),
             o.worst_rms_pct(),
-            "≤ 0.5",
-            o.worst_rms_pct() <= 0.5,
         ));
     }
     progress.done();
@@ -431,7 +420,7 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
         let opts = ReplayOptions {
             params: None,
             observer: None,
-            convergence_time: CONVERGENCE,
+            convergence_time: CONVERGENCE_TIME,
             window: 64,
         };
         let r = replay(path, &opts, Some((&replays, stem)))?;
@@ -478,7 +467,7 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
     let mut chosen = id.params.clone();
     chosen.observer = best;
     let (more, truth) =
-        report::estimation_figures(&cfg, &chosen, CONVERGENCE, &sessions, &plots, &out)?;
+        report::estimation_figures(&cfg, &chosen, CONVERGENCE_TIME, &sessions, &plots, &out)?;
     estimation.extend(more);
     let at = figures
         .iter()
@@ -501,7 +490,7 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
     let demo = DemoReport {
         rig: cfg.name.clone(),
         endpoint,
-        convergence_s: CONVERGENCE,
+        convergence_s: CONVERGENCE_TIME,
         elapsed_s: t0.elapsed().as_secs_f64(),
         experiments,
         identification: identified,

@@ -76,7 +76,7 @@ impl ExperimentRun {
 }
 
 /// An identified value against the simulated rig's truth (as `flexlab sim` reports it).
-pub use flexlab_pipeline::sim::Identified as IdentifiedValue;
+pub use flexlab_pipeline::metrics::Identified as IdentifiedValue;
 
 /// One observer variant replayed on the validation log.
 #[derive(Debug, Clone, Serialize)]

@@ -3,7 +3,9 @@
 use std::fmt::Write;
 
 use flexlab_pipeline::design::DesignReport;
-use flexlab_pipeline::sim::{Identified, SimReport};
+use flexlab_pipeline::metrics::Identified;
+use flexlab_pipeline::sim::SimReport;
+use flexlab_pipeline::targets::TARGETS;
 
 fn ident_row(out: &mut String, v: &Identified) {
     // A zero truth has no relative error: the absolute one, marked.
@@ -109,15 +111,21 @@ pub fn sim_report(r: &SimReport) -> String {
     // Every variant against the observer targets (the checks judge only the one used).
     for ob in &r.observers {
         let (max, rms) = (ob.errors.worst_max_pct(), ob.errors.worst_rms_pct());
-        let meets = max <= 1.5 && rms <= 0.5;
+        let (max_target, rms_target) = (
+            &TARGETS.observer_max_error_pct,
+            &TARGETS.observer_rms_error_pct,
+        );
+        let meets = max_target.met(max) && rms_target.met(rms);
         let _ = writeln!(
             o,
-            "  {:<11} on {}: worst max {:.4} %, worst RMS {:.4} % — {} the targets (≤ 1.5, ≤ 0.5)",
+            "  {:<11} on {}: worst max {:.4} %, worst RMS {:.4} % — {} the targets ({}, {})",
             ob.variant.to_string(),
             ob.judged_on,
             max,
             rms,
-            if meets { "meets" } else { "MISSES" }
+            if meets { "meets" } else { "MISSES" },
+            max_target.text(),
+            rms_target.text()
         );
     }
     for ob in &r.observers_default_noise {

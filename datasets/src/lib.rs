@@ -36,8 +36,9 @@ pub const HOST: &str = "flexlab-datasets";
 pub const COMPRESSION_LEVEL: i32 = 15;
 /// The manifest's file name, in the datasets folder.
 pub const MANIFEST: &str = "manifest.json";
-/// Seconds after the start before estimation errors are judged.
-pub const CONVERGENCE_TIME: f64 = 1.0;
+/// Seconds after the start before estimation errors are judged: the method's
+/// ([`flexlab_pipeline::targets::CONVERGENCE_TIME`]).
+pub use flexlab_pipeline::targets::CONVERGENCE_TIME;
 
 /// Errors of building or checking the datasets.
 #[derive(Debug, thiserror::Error)]

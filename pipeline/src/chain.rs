@@ -8,7 +8,8 @@ use flexlab_estimators::ActuatorParams;
 use flexlab_model::RigConfig;
 use serde::{Deserialize, Serialize};
 
-use crate::sim::{Check, Identified};
+use crate::metrics::Identified;
+use crate::targets::{Check, TARGETS};
 use crate::trace::Trace;
 
 /// Errors of the chain identification step.
@@ -109,17 +110,20 @@ pub fn identify_chain(
     let worst_k = worst(&mut links.iter().map(|l| &l.stiffness));
     let worst_b = worst(&mut links.iter().map(|l| &l.damping));
     let mut checks = Vec::new();
-    for (name, w, limit, target) in [
-        ("chain fit worst k_j error %", worst_k, 1.0, "≤ 1"),
-        ("chain fit worst b_j error %", worst_b, 10.0, "≤ 10"),
+    for (name, w, target) in [
+        (
+            "chain fit worst k_j error %",
+            worst_k,
+            &TARGETS.chain_stiffness_error_pct,
+        ),
+        (
+            "chain fit worst b_j error %",
+            worst_b,
+            &TARGETS.chain_damping_error_pct,
+        ),
     ] {
         if let Some(w) = w {
-            checks.push(Check {
-                name: name.into(),
-                value: w,
-                target: target.into(),
-                pass: w <= limit,
-            });
+            checks.push(target.judge(name, w));
         }
     }
     let mut notes: Vec<String> = fit.notes.iter().map(|n| n.to_string()).collect();

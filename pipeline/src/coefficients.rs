@@ -10,9 +10,10 @@ use flexlab_estimators::state_observer::{ObserverCoefficients, StateObserver};
 use flexlab_estimators::{ActuatorParams, DisturbanceObserver, ReactionForceObserver};
 use serde::{Deserialize, Serialize};
 
-use crate::design::{DesignError, PipelineParams};
+use crate::design::DesignError;
 use crate::disturbance::ActuatorDisturbance;
 use crate::online::{ControlLaw, Pipeline};
+use crate::params::PipelineParams;
 
 /// The control law's coefficients.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::disturbance::ActuatorDisturbance;
 use crate::online::{ControlLaw, Pipeline};
+use crate::params::PipelineParams;
 
 /// Errors designing a pipeline.
 #[derive(Debug, thiserror::Error)]
@@ -42,69 +43,6 @@ pub enum LawKind {
     Pid,
     /// No control.
     Off,
-}
-
-/// Everything the pipeline is designed from. Stored in logs with exact f64 values.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct PipelineParams {
-    /// Sampling period (s).
-    pub ts: f64,
-    /// Nominal force constant (N/A), for the disturbance observer.
-    pub kf_nominal: f64,
-    /// Nominal mover mass (kg), for the disturbance observer.
-    pub mass_nominal: f64,
-    /// DOB corner (rad/s).
-    pub g_dist: f64,
-    /// RFOB corner (rad/s).
-    pub g_reac: f64,
-    /// Drive velocity filter corner (rad/s).
-    pub g_f: f64,
-    /// Current limit (A).
-    pub current_limit: f64,
-    /// The actuator model (identified).
-    pub actuator: ActuatorParams,
-    /// The chain model (masses known, links identified).
-    pub chain: ChainParams,
-    /// LQR weights.
-    pub weights: EnergyWeights,
-    /// Terminal weight of the finite-horizon law.
-    pub terminal: TerminalWeight,
-    /// Horizon of the finite-horizon law (s): the schedule has `round(horizon_time/ts)` gain
-    /// rows ([`PipelineParams::horizon_samples`]), so it covers the same time at any sampling
-    /// rate. Absent in files written before it (they give `horizon`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub horizon_time: Option<f64>,
-    /// The horizon in samples, as files written before `horizon_time` gave it: read, never
-    /// written by flexlab; a file gives one of the two.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub horizon: Option<usize>,
-    /// State observer variant.
-    pub observer: ObserverVariant,
-    /// Observer noise model.
-    pub noise: ObserverNoise,
-    /// Compensate identified friction and cogging in the RFOB and the observer.
-    pub compensate: bool,
-    /// PID baseline gains: tuned on the model by [`tuned_pid`] unless set by hand.
-    pub pid: PidGains,
-    /// Add the identified friction and cogging feedforward to the PID's command, as the
-    /// LQR's (with `compensate`); false where a file does not say (the untuned baseline).
-    #[serde(default)]
-    pub pid_feedforward: bool,
-    /// Drive the state observer with the law's own command, falling back to the measured
-    /// current where the two differ by more than this (A) ([`Pipeline::set_command_input`],
-    /// docs/method.md §7); absent: the measured current (files written before it existed).
-    #[serde(default)]
-    pub command_input_tolerance: Option<f64>,
-    /// Corner `g_d` (rad/s) of the unmodelled-actuator-force estimate the state-feedback law
-    /// compensates ([`crate::disturbance`], docs/method.md §8); absent: not compensated
-    /// (files written before it existed).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub disturbance_bandwidth: Option<f64>,
-    /// The estimate learns only while the drive velocity is at most this (m/s) in magnitude
-    /// (docs/method.md §8); absent: the identified Coulomb smoothing velocity `v_s`. A value
-    /// above any velocity of the rig (10 m/s, say) learns on every sample.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub disturbance_gate: Option<f64>,
 }
 
 impl PipelineParams {

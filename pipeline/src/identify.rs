@@ -12,7 +12,7 @@ use flexlab_estimators::drive_current::DeliveredCurrent;
 use flexlab_model::{ChainParams, RigConfig};
 use serde::{Deserialize, Serialize};
 
-use crate::design::PipelineParams;
+use crate::params::PipelineParams;
 
 /// The kind of a recorded run, from its experiment metadata.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

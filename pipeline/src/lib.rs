@@ -17,11 +17,12 @@ pub mod params;
 pub mod physics;
 pub mod seeds;
 pub mod sim;
+pub mod targets;
 pub mod trace;
 pub mod tuning;
 
 pub use coefficients::{LawCoefficients, PipelineCoefficients, NUMERICS_REVISION};
-pub use design::{Design, DesignError, LawKind, PipelineParams};
+pub use design::{Design, DesignError, LawKind};
 pub use online::{ControlLaw, Pipeline, PipelineOutput};
-pub use params::ParamsError;
+pub use params::{ParamsError, PipelineParams};
 pub use trace::Trace;

@@ -208,6 +208,66 @@ pub fn relative_error(estimate: f64, truth: f64) -> f64 {
     (estimate - truth) / truth
 }
 
+/// One identified value against the truth.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Identified {
+    /// Parameter name.
+    pub name: String,
+    /// Estimate.
+    pub value: f64,
+    /// One-σ uncertainty (0 where not computed).
+    pub sigma: f64,
+    /// The rig's true value.
+    pub truth: f64,
+    /// `(value − truth)/truth` in % — except where the truth is 0 ([`Identified::absolute`]):
+    /// then no relative error exists and this is `value − truth` in the parameter's unit.
+    pub error_pct: f64,
+    /// `value − truth`, in the parameter's unit.
+    #[serde(default)]
+    pub error: f64,
+    /// The truth is 0: `error_pct` holds the absolute error, and no relative target judges it.
+    #[serde(default)]
+    pub absolute: bool,
+}
+
+impl Identified {
+    /// A named estimate with its truth. A zero truth gives an absolute error
+    /// ([`Identified::absolute`]) instead of a division by zero.
+    pub fn new(name: impl Into<String>, value: f64, sigma: f64, truth: f64) -> Self {
+        let error = value - truth;
+        let absolute = truth == 0.0;
+        Self {
+            name: name.into(),
+            value,
+            sigma,
+            truth,
+            error_pct: if absolute {
+                error
+            } else {
+                100.0 * error / truth
+            },
+            error,
+            absolute,
+        }
+    }
+
+    /// The relative error in %, `None` where the truth is 0.
+    pub fn relative_error_pct(&self) -> Option<f64> {
+        (!self.absolute).then_some(self.error_pct)
+    }
+
+    /// A note for the report where the error is absolute (truth 0), `None` otherwise.
+    pub fn absolute_note(&self) -> Option<String> {
+        self.absolute.then(|| {
+            format!(
+                "{}: the true value is 0, so its error is absolute ({:+.3e} in the parameter's \
+                 unit), not a percentage, and no relative target judges it",
+                self.name, self.error
+            )
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -291,5 +351,22 @@ mod tests {
         assert!((e.masses[1].max_position_pct - 1.0).abs() < 1e-9);
         assert!((e.masses[1].rms_velocity_pct - 10.0).abs() < 1e-9);
         assert_eq!(e.masses[0].max_position, 0.0);
+    }
+
+    #[test]
+    fn a_zero_truth_gives_an_absolute_error_not_a_division_by_zero() {
+        let z = Identified::new("b0", 1.5e-4, 3e-4, 0.0);
+        assert!(z.absolute);
+        assert_eq!(z.error_pct, 1.5e-4);
+        assert_eq!(z.relative_error_pct(), None);
+        assert!(z.absolute_note().is_some_and(|n| n.contains("absolute")));
+        let r = Identified::new("b1", 0.21, 0.0, 0.2);
+        assert!(!r.absolute && r.absolute_note().is_none());
+        assert!((r.error_pct - 5.0).abs() < 1e-9, "{r:?}");
+        assert!((r.error - 0.01).abs() < 1e-15, "{r:?}");
+        // Every number is finite: nothing becomes `null` in the JSON report.
+        for v in [&z, &r] {
+            assert!(v.error_pct.is_finite() && v.error.is_finite());
+        }
     }
 }

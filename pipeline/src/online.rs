@@ -10,9 +10,9 @@ use flexlab_estimators::{ActuatorParams, DisturbanceObserver, ReactionForceObser
 use flexlab_model::ActuatorSample;
 use serde::{Deserialize, Serialize};
 
-use crate::design::PipelineParams;
 use crate::disturbance::ActuatorDisturbance;
 use crate::experiment::Driver;
+use crate::params::PipelineParams;
 
 /// The control law at the end of the pipeline.
 #[derive(Debug, Clone)]

@@ -18,7 +18,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::metrics::format_figure;
 use crate::seeds::{seeded, summarise, FigureOverSeeds};
-use crate::sim::{run, Check, SimReport};
+use crate::sim::{run, SimReport};
+use crate::targets::TARGETS;
 
 /// One rig variant of the study: a `[physics]` table (none for the baseline).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -187,8 +188,8 @@ pub struct PhysicsStudy {
 const ONLINE: &str = "online variant";
 
 /// `r`'s checks, normalised for the study: the online observer's named by role, and the
-/// worst max error of every variant on the validation run added (target `≤ 1.5`, the
-/// online one's).
+/// worst max error of every variant on the validation run added (against the online one's
+/// target, [`Targets::observer_max_error_pct`](crate::targets::Targets::observer_max_error_pct)).
 fn study_checks(r: &SimReport) -> SimReport {
     let mut out = r.clone();
     let best = format!("({})", r.best_observer);
@@ -199,15 +200,12 @@ fn study_checks(r: &SimReport) -> SimReport {
     }
     for v in ObserverVariant::ALL {
         if let Some(o) = r.observers.iter().find(|o| o.variant == v) {
-            let w = o.errors.worst_max_pct();
-            out.checks.push(Check::new(
+            out.checks.push(TARGETS.observer_max_error_pct.judge(
                 format!(
                     "observer ({v}) worst max |x_j − x̂_j| % of step, on {}",
                     o.judged_on
                 ),
-                w,
-                "≤ 1.5",
-                w <= 1.5,
+                o.errors.worst_max_pct(),
             ));
         }
     }

@@ -11,7 +11,8 @@ use flexlab_model::RigConfig;
 use serde::{Deserialize, Serialize};
 
 use crate::metrics::format_figure;
-use crate::sim::{run_sim_with, DesignOverrides, Identified, SimError, SimReport};
+use crate::metrics::Identified;
+use crate::sim::{run_sim_with, DesignOverrides, SimError, SimReport};
 
 /// One judged figure over the seeds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -20,10 +20,14 @@ use flexlab_rig::{RigError, RigOptions};
 use serde::{Deserialize, Serialize};
 
 use crate::chain::{identify_chain, ChainError, ChainReport};
-use crate::design::{untuned_pid, Design, DesignError, LawKind, PipelineParams};
+use crate::design::{untuned_pid, Design, DesignError, LawKind};
 use crate::experiment::{run as run_driver, run_experiment, Experiment};
 use crate::identify::current_notes;
-use crate::metrics::{control_metrics, estimation_errors, ControlMetrics, EstimationErrors};
+use crate::metrics::{
+    control_metrics, estimation_errors, ControlMetrics, EstimationErrors, Identified,
+};
+use crate::params::PipelineParams;
+use crate::targets::{Check, CONVERGENCE_TIME, TARGETS};
 use crate::trace::Trace;
 use crate::tuning::{tune_observers, TuningError, TuningReport, TuningRun};
 
@@ -71,66 +75,6 @@ impl DesignOverrides {
             params.disturbance_gate = Some(v);
         }
         Ok(params.validate(origin)?)
-    }
-}
-
-/// One identified value against the truth.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Identified {
-    /// Parameter name.
-    pub name: String,
-    /// Estimate.
-    pub value: f64,
-    /// One-σ uncertainty (0 where not computed).
-    pub sigma: f64,
-    /// The rig's true value.
-    pub truth: f64,
-    /// `(value − truth)/truth` in % — except where the truth is 0 ([`Identified::absolute`]):
-    /// then no relative error exists and this is `value − truth` in the parameter's unit.
-    pub error_pct: f64,
-    /// `value − truth`, in the parameter's unit.
-    #[serde(default)]
-    pub error: f64,
-    /// The truth is 0: `error_pct` holds the absolute error, and no relative target judges it.
-    #[serde(default)]
-    pub absolute: bool,
-}
-
-impl Identified {
-    /// A named estimate with its truth. A zero truth gives an absolute error
-    /// ([`Identified::absolute`]) instead of a division by zero.
-    pub fn new(name: impl Into<String>, value: f64, sigma: f64, truth: f64) -> Self {
-        let error = value - truth;
-        let absolute = truth == 0.0;
-        Self {
-            name: name.into(),
-            value,
-            sigma,
-            truth,
-            error_pct: if absolute {
-                error
-            } else {
-                100.0 * error / truth
-            },
-            error,
-            absolute,
-        }
-    }
-
-    /// The relative error in %, `None` where the truth is 0.
-    pub fn relative_error_pct(&self) -> Option<f64> {
-        (!self.absolute).then_some(self.error_pct)
-    }
-
-    /// A note for the report where the error is absolute (truth 0), `None` otherwise.
-    pub fn absolute_note(&self) -> Option<String> {
-        self.absolute.then(|| {
-            format!(
-                "{}: the true value is 0, so its error is absolute ({:+.3e} in the parameter's \
-                 unit), not a percentage, and no relative target judges it",
-                self.name, self.error
-            )
-        })
     }
 }
 
@@ -208,19 +152,6 @@ pub struct ControlReport {
     pub vibration_ratio_untuned: Option<f64>,
 }
 
-/// A judged figure and its target.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Check {
-    /// What is judged.
-    pub name: String,
-    /// The figure.
-    pub value: f64,
-    /// The target, as text (`≤ 0.1 %`).
-    pub target: String,
-    /// Whether the figure meets it.
-    pub pass: bool,
-}
-
 /// Everything `flexlab sim` prints.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SimReport {
@@ -265,8 +196,6 @@ pub fn calibration_mass(_cfg: &RigConfig) -> f64 {
 /// The calibration mass of the second actuator run (kg).
 pub const CALIBRATION_MASS: f64 = 0.1;
 
-/// Convergence time before estimation errors are judged (s).
-pub const CONVERGENCE_TIME: f64 = 1.0;
 /// Duration of the regulation runs (s): long enough for the slowest law judged (the PID
 /// baseline settles in about 2.3 s on `lab`) to have settled before the last second, over
 /// which the residual vibration is measured (docs/method.md §9).
@@ -472,22 +401,6 @@ pub fn regulate(
     Ok((tr, m))
 }
 
-impl Check {
-    /// A figure `value` named `name`, judged against `target` (`pass`: whether it meets it).
-    pub fn new(name: impl Into<String>, value: f64, target: impl Into<String>, pass: bool) -> Self {
-        Self {
-            name: name.into(),
-            value,
-            target: target.into(),
-            pass,
-        }
-    }
-}
-
-fn check(name: &str, value: f64, target: &str, pass: bool) -> Check {
-    Check::new(name, value, target, pass)
-}
-
 /// Run the whole method on the simulated rig.
 pub fn run_sim(cfg: &RigConfig) -> Result<SimReport, SimError> {
     run_sim_with(cfg, &DesignOverrides::default())
@@ -554,71 +467,57 @@ pub fn run_sim_with(cfg: &RigConfig, overrides: &DesignOverrides) -> Result<SimR
         vibration_ratio_untuned: Some(ratio_untuned),
     };
 
+    let t = &TARGETS;
     let mut checks = Vec::new();
     for v in actuator.two_runs.iter().take(2) {
         // Mass and kf of a rig are never 0 (the configuration refuses it); a zero truth
         // would give an absolute error, judged as a miss.
         let e = v.relative_error_pct().map_or(f64::INFINITY, f64::abs);
-        checks.push(check(
-            &format!("actuator {} error %", v.name),
+        checks.push(Check::new(
+            format!("actuator {} error %", v.name),
             if v.absolute { v.error.abs() } else { e },
-            "≤ 0.1",
-            e <= 0.1,
+            t.actuator_error_pct.text(),
+            t.actuator_error_pct.met(e),
         ));
     }
     checks.extend(chain.checks.iter().cloned());
     if let Some(o) = observers.iter().find(|o| o.variant == best) {
-        checks.push(check(
-            &format!(
+        checks.push(t.observer_max_error_pct.judge(
+            format!(
                 "observer ({best}) worst max |x_j − x̂_j| % of step, on {}",
                 o.judged_on
             ),
             o.errors.worst_max_pct(),
-            "≤ 1.5",
-            o.errors.worst_max_pct() <= 1.5,
         ));
-        checks.push(check(
-            &format!(
+        checks.push(t.observer_rms_error_pct.judge(
+            format!(
                 "observer ({best}) worst RMS |x_j − x̂_j| % of step, on {}",
                 o.judged_on
             ),
             o.errors.worst_rms_pct(),
-            "≤ 0.5",
-            o.errors.worst_rms_pct() <= 0.5,
         ));
     }
     let c = &control.lqr;
-    let settle = c.settling_time.unwrap_or(f64::INFINITY);
-    checks.push(check(
+    checks.push(t.lqr_settling_time.judge(
         "LQR settling time (2 %) s",
-        settle,
-        "≤ 0.6",
-        settle <= 0.6,
+        c.settling_time.unwrap_or(f64::INFINITY),
     ));
-    checks.push(check(
-        "LQR overshoot %",
-        c.overshoot_pct,
-        "≤ 2",
-        c.overshoot_pct <= 2.0,
-    ));
-    checks.push(check(
-        "LQR residual RMS, last second, µm",
-        1e6 * c.residual_rms,
-        "≤ 5",
-        c.residual_rms <= 5e-6,
-    ));
-    checks.push(check(
-        "LQR saturated samples",
-        c.saturated_samples as f64,
-        "= 0",
-        c.saturated_samples == 0,
-    ));
-    checks.push(check(
-        "PID (tuned) / LQR residual vibration",
-        ratio,
-        "≥ 10",
-        ratio >= 10.0,
-    ));
+    checks.push(
+        t.lqr_overshoot_pct
+            .judge("LQR overshoot %", c.overshoot_pct),
+    );
+    checks.push(
+        t.lqr_residual_rms
+            .judge("LQR residual RMS, last second, µm", c.residual_rms),
+    );
+    checks.push(
+        t.lqr_saturated_samples
+            .judge("LQR saturated samples", c.saturated_samples as f64),
+    );
+    checks.push(
+        t.baseline_vibration_ratio
+            .judge("PID (tuned) / LQR residual vibration", ratio),
+    );
     Ok(SimReport {
         rig: cfg.name.clone(),
         n: cfg.n(),
@@ -649,26 +548,4 @@ pub fn tuning_run(t: &Trace) -> TuningRun<'_> {
 /// Alias used by the CLI.
 pub fn run(cfg: &RigConfig) -> Result<SimReport, SimError> {
     run_sim(cfg)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_zero_truth_gives_an_absolute_error_not_a_division_by_zero() {
-        let z = Identified::new("b0", 1.5e-4, 3e-4, 0.0);
-        assert!(z.absolute);
-        assert_eq!(z.error_pct, 1.5e-4);
-        assert_eq!(z.relative_error_pct(), None);
-        assert!(z.absolute_note().is_some_and(|n| n.contains("absolute")));
-        let r = Identified::new("b1", 0.21, 0.0, 0.2);
-        assert!(!r.absolute && r.absolute_note().is_none());
-        assert!((r.error_pct - 5.0).abs() < 1e-9, "{r:?}");
-        assert!((r.error - 0.01).abs() < 1e-15, "{r:?}");
-        // Every number is finite: nothing becomes `null` in the JSON report.
-        for v in [&z, &r] {
-            assert!(v.error_pct.is_finite() && v.error.is_finite());
-        }
-    }
 }

@@ -16,7 +16,8 @@ use flexlab_estimators::state_observer::{ObserverNoise, ObserverVariant};
 use flexlab_model::ActuatorSample;
 use serde::{Deserialize, Serialize};
 
-use crate::design::{Design, DesignError, LawKind, PipelineParams};
+use crate::design::{Design, DesignError, LawKind};
+use crate::params::PipelineParams;
 
 /// Name of the validation experiment: tuning on it would not be out of sample.
 pub const VALIDATION_SESSION: &str = "validate";

@@ -7,6 +7,7 @@ use std::path::Path;
 
 use flexlab_model::{ChainParams, RigConfig};
 use flexlab_pipeline::metrics::{control_metrics, ControlMetrics};
+use flexlab_pipeline::targets::TARGETS;
 use flexlab_pipeline::PipelineCoefficients;
 use flexlab_recorder::{read_session, ReadError};
 use flexlab_schemas::{ActuatorEncoder, AuxEncoders, CurrentCommand};
@@ -52,7 +53,7 @@ pub struct SessionControl {
 }
 
 /// A figure against its target (the same record `flexlab sim` reports).
-pub use flexlab_pipeline::sim::Check;
+pub use flexlab_pipeline::targets::Check;
 
 /// Judge a recorded regulation session (docs/method.md §9) on its auxiliary encoders:
 /// settling (±2 %, staying in ≥ 0.5 s), overshoot, residual RMS and peak-to-peak of
@@ -245,43 +246,33 @@ pub fn session_metrics(path: &Path) -> Result<SessionControl, CompareError> {
     })
 }
 
-/// The targets, the first session being the sensorless LQR: settling ≤ 0.6 s, overshoot
-/// ≤ 2 %, residual RMS ≤ 5 µm, no saturation; every other session's residual RMS ≥ 10× the
-/// first's.
+/// The targets ([`TARGETS`]), the first session being the sensorless LQR: settling time,
+/// overshoot, residual RMS and saturated samples against the LQR's targets; every other
+/// session's residual vibration over the first's against the baseline ratio.
 pub fn control_checks(rows: &[SessionControl]) -> Vec<Check> {
     let Some(first) = rows.first() else {
         return Vec::new();
     };
     let lqr = &first.metrics;
-    let mut checks = Vec::new();
-    let mut check = |name: String, value: f64, target: &str, pass: bool| {
-        checks.push(Check::new(name, value, target, pass))
-    };
-    let settle = lqr.settling_time.unwrap_or(f64::INFINITY);
-    check(
-        format!("{} settling time (2 %) s", first.controller),
-        settle,
-        "≤ 0.6",
-        settle <= 0.6,
-    );
-    check(
-        format!("{} overshoot %", first.controller),
-        lqr.overshoot_pct,
-        "≤ 2",
-        lqr.overshoot_pct <= 2.0,
-    );
-    check(
-        format!("{} residual RMS, last second, µm", first.controller),
-        1e6 * lqr.residual_rms,
-        "≤ 5",
-        lqr.residual_rms <= 5e-6,
-    );
-    check(
-        format!("{} saturated samples", first.controller),
-        lqr.saturated_samples as f64,
-        "= 0",
-        lqr.saturated_samples == 0,
-    );
+    let t = &TARGETS;
+    let mut checks = vec![
+        t.lqr_settling_time.judge(
+            format!("{} settling time (2 %) s", first.controller),
+            lqr.settling_time.unwrap_or(f64::INFINITY),
+        ),
+        t.lqr_overshoot_pct.judge(
+            format!("{} overshoot %", first.controller),
+            lqr.overshoot_pct,
+        ),
+        t.lqr_residual_rms.judge(
+            format!("{} residual RMS, last second, µm", first.controller),
+            lqr.residual_rms,
+        ),
+        t.lqr_saturated_samples.judge(
+            format!("{} saturated samples", first.controller),
+            lqr.saturated_samples as f64,
+        ),
+    ];
     // Vibration against vibration, each about its own mean (docs/method.md §9); a
     // vibration the encoders do not resolve counts as their resolution, so the ratio is
     // one the measurement supports.
@@ -297,7 +288,7 @@ pub fn control_checks(rows: &[SessionControl]) -> Vec<Check> {
         } else {
             format!("{} / {} residual vibration", r.controller, first.controller)
         };
-        check(name, ratio, "≥ 10", ratio >= 10.0);
+        checks.push(t.baseline_vibration_ratio.judge(name, ratio));
     }
     checks
 }
