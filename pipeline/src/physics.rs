@@ -497,7 +497,11 @@ mod tests {
             for i in 0..all[option].levels.len() {
                 for name in [mass, kf] {
                     let v = fig(level(option, i), name);
-                    assert!(v <= 0.1, "{}: {name} {v}", all[option].levels[i].label);
+                    assert!(
+                        TARGETS.actuator_error_pct.met(v),
+                        "{}: {name} {v}",
+                        all[option].levels[i].label
+                    );
                 }
             }
         }
@@ -505,13 +509,14 @@ mod tests {
         // and misses its 1 % at h = 1e3; the actuator, identified unloaded, is untouched.
         let k = "chain fit worst k_j error %";
         assert!(fig(b, k) < fig(level(3, 0), k) && fig(level(3, 0), k) < fig(level(3, 1), k));
-        assert!(fig(level(3, 1), k) > 1.0);
+        assert!(!TARGETS.chain_stiffness_error_pct.met(fig(level(3, 1), k)));
         assert_eq!(fig(level(3, 1), mass), fig(b, mass));
         // A mount moves the encoder's scale with the reaction of every unloaded run: the
         // softer mount, the larger the actuator's error, beyond 0.1 % at 25 Hz.
         for name in [mass, kf] {
             assert!(
-                fig(level(4, 1), name) > fig(level(4, 0), name).max(0.1),
+                fig(level(4, 1), name) > fig(level(4, 0), name)
+                    && !TARGETS.actuator_error_pct.met(fig(level(4, 1), name)),
                 "{name}"
             );
         }
