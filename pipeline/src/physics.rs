@@ -18,7 +18,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::metrics::format_figure;
 use crate::seeds::{seeded, summarise, FigureOverSeeds};
-use crate::sim::{run, Check, SimReport};
+use crate::sim::{run, SimReport};
+use crate::targets::TARGETS;
 
 /// One rig variant of the study: a `[physics]` table (none for the baseline).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -187,8 +188,8 @@ pub struct PhysicsStudy {
 const ONLINE: &str = "online variant";
 
 /// `r`'s checks, normalised for the study: the online observer's named by role, and the
-/// worst max error of every variant on the validation run added (target `≤ 1.5`, the
-/// online one's).
+/// worst max error of every variant on the validation run added (against the online one's
+/// target, [`Targets::observer_max_error_pct`](crate::targets::Targets::observer_max_error_pct)).
 fn study_checks(r: &SimReport) -> SimReport {
     let mut out = r.clone();
     let best = format!("({})", r.best_observer);
@@ -199,15 +200,12 @@ fn study_checks(r: &SimReport) -> SimReport {
     }
     for v in ObserverVariant::ALL {
         if let Some(o) = r.observers.iter().find(|o| o.variant == v) {
-            let w = o.errors.worst_max_pct();
-            out.checks.push(Check::new(
+            out.checks.push(TARGETS.observer_max_error_pct.judge(
                 format!(
                     "observer ({v}) worst max |x_j − x̂_j| % of step, on {}",
                     o.judged_on
                 ),
-                w,
-                "≤ 1.5",
-                w <= 1.5,
+                o.errors.worst_max_pct(),
             ));
         }
     }
@@ -499,7 +497,11 @@ mod tests {
             for i in 0..all[option].levels.len() {
                 for name in [mass, kf] {
                     let v = fig(level(option, i), name);
-                    assert!(v <= 0.1, "{}: {name} {v}", all[option].levels[i].label);
+                    assert!(
+                        TARGETS.actuator_error_pct.met(v),
+                        "{}: {name} {v}",
+                        all[option].levels[i].label
+                    );
                 }
             }
         }
@@ -507,13 +509,14 @@ mod tests {
         // and misses its 1 % at h = 1e3; the actuator, identified unloaded, is untouched.
         let k = "chain fit worst k_j error %";
         assert!(fig(b, k) < fig(level(3, 0), k) && fig(level(3, 0), k) < fig(level(3, 1), k));
-        assert!(fig(level(3, 1), k) > 1.0);
+        assert!(!TARGETS.chain_stiffness_error_pct.met(fig(level(3, 1), k)));
         assert_eq!(fig(level(3, 1), mass), fig(b, mass));
         // A mount moves the encoder's scale with the reaction of every unloaded run: the
         // softer mount, the larger the actuator's error, beyond 0.1 % at 25 Hz.
         for name in [mass, kf] {
             assert!(
-                fig(level(4, 1), name) > fig(level(4, 0), name).max(0.1),
+                fig(level(4, 1), name) > fig(level(4, 0), name)
+                    && !TARGETS.actuator_error_pct.met(fig(level(4, 1), name)),
                 "{name}"
             );
         }
