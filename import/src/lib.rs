@@ -19,7 +19,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use flexlab_model::RigConfig;
-use flexlab_recorder::{SessionInfo, WriteError};
+use flexlab_recorder::{ReadError, SessionInfo, WriteError};
 use serde::Serialize;
 
 use crate::mapping::{ExperimentSpec, Format, Mapping, MappingError, TimeBase, TimingPolicy};
@@ -62,6 +62,10 @@ pub enum ImportError {
     Rig { what: String },
     #[error(transparent)]
     Write(#[from] WriteError),
+    /// A bag the reader refuses (damaged, cut short, not MCAP); the error names the file
+    /// and the record.
+    #[error(transparent)]
+    Read(#[from] ReadError),
 }
 
 /// The rig the log comes from.

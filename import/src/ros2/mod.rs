@@ -1,7 +1,14 @@
-//! ROS 2 bags (rosbag2 in MCAP): read front to back with the `mcap` crate's sans-io
-//! reader (constant memory), decode the messages of the mapped topics from the `ros2msg`
-//! schema text the bag carries ([`msgdef`]) and their CDR payloads ([`cdr`]), and turn
-//! them into rows.
+//! ROS 2 bags (rosbag2 in MCAP): read front to back through the recorder's
+//! [`SessionReader`] (constant memory), decode the messages of the mapped topics from the
+//! `ros2msg` schema text the bag carries ([`msgdef`]) and their CDR payloads ([`cdr`]), and
+//! turn them into rows.
+//!
+//! The bag is read through the same guarded path as `flexlab inspect`, `replay` and
+//! `recover` (`docs/import.md`, "What holds on hostile input"): the reader takes whole
+//! chunk records from mcap's linear reader, checks their CRC and splits the records inside
+//! itself, checking every length against the chunk before any record is parsed. mcap's own
+//! descent into uncompressed chunks trusts a record's length (`UPSTREAM-mcap-linear-reader.md`
+//! in this crate), so the importer never lets it read inside a chunk.
 //!
 //! Each ROS 2 topic is its own stream. A row is made per message of the clock topic
 //! (`time.topic`, by default the current's), at its stamp (`time.stamp`); every signal
@@ -14,24 +21,24 @@
 //! `log_time` always is); a message stamped before the previous one on its topic is
 //! counted. With `stamp = "header"`, a topic whose type has no header (`std_msgs/Float64`)
 //! is stamped with its log time.
+//!
+//! A bag that is damaged anywhere (a chunk that fails its CRC or overruns, a record cut
+//! short, a message on a channel never defined, no footer) is refused whole: an import is
+//! all or nothing.
 
 pub mod cdr;
 pub mod msgdef;
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
-use std::io::Read;
+use std::io::BufReader;
 use std::path::Path;
 
-use mcap::records::Record;
-use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+use flexlab_recorder::{AnyMessage, ForeignChannel, ForeignView, SessionReader};
 
 use crate::mapping::{Mapping, SignalSpec, Stamp, TimeBase};
 use crate::source::{RawRow, Source};
 use crate::ImportError;
-
-/// A record longer than this is refused (the reader would buffer it whole).
-const RECORD_LIMIT: usize = 256 << 20;
 
 struct Plan {
     topic: String,
@@ -48,14 +55,18 @@ struct Plan {
 
 /// A bag being read.
 pub struct Ros2Source {
+    reader: SessionReader<BufReader<File>>,
+    dec: Decoder,
+}
+
+/// Everything but the reader (so a message lent by the reader can be decoded in place).
+struct Decoder {
     file: String,
-    reader: File,
-    lin: LinearReader,
     eof: bool,
     stamp: Stamp,
     clock_topic: String,
-    schemas: HashMap<u16, (String, String, Vec<u8>)>,
-    plans: HashMap<u16, Plan>,
+    /// The plan of each channel id met: `None` for a channel no signal reads.
+    plans: HashMap<u16, Option<Plan>>,
     /// Mapped topics, for the check at the end that each was found.
     wanted: BTreeMap<String, Vec<usize>>,
     specs: Vec<SignalSpec>,
@@ -65,8 +76,6 @@ pub struct Ros2Source {
     pending: Option<(i128, u64)>,
     first_stamp: Option<i128>,
     period_ns: f64,
-    messages: u64,
-    buf: Vec<u8>,
     /// Rows ready (stamp, message number).
     ready: std::collections::VecDeque<(i128, u64, Vec<f64>)>,
 }
@@ -75,10 +84,6 @@ impl Ros2Source {
     /// Open a bag; `rig_period_ns` sets how old a held-over value may be.
     pub fn open(path: &Path, mapping: &Mapping, rig_period_ns: f64) -> Result<Self, ImportError> {
         let file = path.display().to_string();
-        let reader = File::open(path).map_err(|source| ImportError::Io {
-            file: file.clone(),
-            source,
-        })?;
         let TimeBase::Stamp { stamp, topic } = &mapping.time else {
             return Err(ImportError::Format {
                 file,
@@ -86,6 +91,7 @@ impl Ros2Source {
                     .into(),
             });
         };
+        let reader = SessionReader::open(path)?.keep_foreign(true);
         let mut wanted: BTreeMap<String, Vec<usize>> = BTreeMap::new();
         for (i, s) in mapping.signals.iter().enumerate() {
             wanted
@@ -95,28 +101,85 @@ impl Ros2Source {
         }
         wanted.entry(topic.clone()).or_default();
         Ok(Self {
-            file,
             reader,
-            lin: LinearReader::new_with_options(
-                LinearReaderOptions::default().with_record_length_limit(RECORD_LIMIT),
-            ),
-            eof: false,
-            stamp: *stamp,
-            clock_topic: topic.clone(),
-            schemas: HashMap::new(),
-            plans: HashMap::new(),
-            wanted,
-            specs: mapping.signals.iter().map(|s| s.spec.clone()).collect(),
-            latest: vec![None; mapping.signals.len()],
-            pending: None,
-            first_stamp: None,
-            period_ns: rig_period_ns,
-            messages: 0,
-            buf: Vec::new(),
-            ready: Default::default(),
+            dec: Decoder {
+                file,
+                eof: false,
+                stamp: *stamp,
+                clock_topic: topic.clone(),
+                plans: HashMap::new(),
+                wanted,
+                specs: mapping.signals.iter().map(|s| s.spec.clone()).collect(),
+                latest: vec![None; mapping.signals.len()],
+                pending: None,
+                first_stamp: None,
+                period_ns: rig_period_ns,
+                ready: Default::default(),
+            },
         })
     }
 
+    /// Read on until a row is ready or the bag ends.
+    fn pump(&mut self) -> Result<(), ImportError> {
+        while self.dec.ready.is_empty() && !self.dec.eof {
+            match self.reader.next_any() {
+                None => self.dec.eof = true,
+                Some(Err(e)) => return Err(e.into()),
+                // A flexlab channel in a bag: no ROS 2 signal reads it.
+                Some(Ok(AnyMessage::Flexlab(_))) => {}
+                Some(Ok(AnyMessage::Foreign(m))) => self.dec.message(&m)?,
+            }
+            // The reader skips a message it cannot place (a channel id never defined) and
+            // reads on; an import takes the bag whole or not at all.
+            if let Some(e) = self.reader.bad_messages().first() {
+                return Err(self.dec.format_err(format!(
+                    "{} damaged message(s), the first: {}",
+                    self.reader.bad_message_count(),
+                    strip_file(&e.to_string(), &self.dec.file)
+                )));
+            }
+        }
+        if self.dec.eof {
+            if !self.reader.finished() {
+                return Err(self.dec.format_err(format!(
+                    "the bag ends at byte {} without its footer: cut short (a recording that \
+                     was killed; `flexlab recover` copies what it holds)",
+                    self.reader.good_until()
+                )));
+            }
+            // Mapped channels without any message are checked too.
+            for ch in self.reader.foreign_channels() {
+                if !self.dec.plans.contains_key(&ch.id) {
+                    self.dec.plan(ch)?;
+                }
+            }
+            if let Some((topic, _)) = self.dec.wanted.iter().next() {
+                let flexlab = self.reader.channels().iter().any(|c| &c.key == topic);
+                return Err(self.dec.format_err(if flexlab {
+                    format!(
+                        "topic `{topic}` is a flexlab channel, not a ROS 2 topic (a flexlab \
+                         session needs no import)"
+                    )
+                } else {
+                    format!(
+                        "no topic `{topic}` in the bag (mapping `signals.*.topic` / `time.topic`)"
+                    )
+                }));
+            }
+            self.dec.release_before(None);
+        }
+        Ok(())
+    }
+}
+
+/// `text` without its leading `file: ` (the error around it names the file already).
+fn strip_file<'a>(text: &'a str, file: &str) -> &'a str {
+    text.strip_prefix(file)
+        .and_then(|t| t.strip_prefix(": "))
+        .unwrap_or(text)
+}
+
+impl Decoder {
     fn format_err(&self, what: String) -> ImportError {
         ImportError::Format {
             file: self.file.clone(),
@@ -124,16 +187,25 @@ impl Ros2Source {
         }
     }
 
-    fn channel(&mut self, ch: mcap::records::Channel) -> Result<(), ImportError> {
+    /// The plan of a channel met for the first time.
+    fn plan(&mut self, ch: &ForeignChannel) -> Result<(), ImportError> {
         let Some(signals) = self.wanted.get(&ch.topic).cloned() else {
+            self.plans.insert(ch.id, None);
             return Ok(());
         };
-        let (name, encoding, text) = self.schemas.get(&ch.schema_id).cloned().ok_or_else(|| {
-            self.format_err(format!(
+        if ch.schema_id == 0 {
+            return Err(self.format_err(format!(
+                "topic `{}` has no schema (schema id 0): its messages cannot be decoded",
+                ch.topic
+            )));
+        }
+        if ch.schema_encoding.is_empty() && ch.schema.is_empty() {
+            return Err(self.format_err(format!(
                 "topic `{}`: its schema {} is not in the bag",
                 ch.topic, ch.schema_id
-            ))
-        })?;
+            )));
+        }
+        let (name, encoding) = (&ch.schema, &ch.schema_encoding);
         if encoding != "ros2msg" {
             return Err(self.format_err(format!(
                 "topic `{}` ({name}): schema encoding `{encoding}`; only `ros2msg` is read \
@@ -147,9 +219,9 @@ impl Ros2Source {
                 ch.topic, ch.message_encoding
             )));
         }
-        let text = String::from_utf8(text)
+        let text = std::str::from_utf8(&ch.schema_data)
             .map_err(|_| self.format_err(format!("schema `{name}` is not UTF-8 text")))?;
-        let def = msgdef::parse(&name, &text).map_err(|e| {
+        let def = msgdef::parse(name, text).map_err(|e| {
             self.format_err(format!("schema `{name}` of topic `{}`: {e}", ch.topic))
         })?;
         let mut reads = Vec::new();
@@ -180,7 +252,7 @@ impl Ros2Source {
         };
         self.plans.insert(
             ch.id,
-            Plan {
+            Some(Plan {
                 topic: ch.topic.clone(),
                 def,
                 reads,
@@ -190,7 +262,7 @@ impl Ros2Source {
                 backwards: 0,
                 held: 0,
                 messages: 0,
-            },
+            }),
         );
         self.wanted.remove(&ch.topic);
         Ok(())
@@ -212,7 +284,9 @@ impl Ros2Source {
                 Some((s, v)) => {
                     if t - s > half {
                         let topic = self.specs[i].topic.as_deref().unwrap_or("");
-                        if let Some(p) = self.plans.values_mut().find(|p| p.topic == topic) {
+                        if let Some(p) =
+                            self.plans.values_mut().flatten().find(|p| p.topic == topic)
+                        {
                             p.held += 1;
                         }
                     }
@@ -224,13 +298,11 @@ impl Ros2Source {
         self.ready.push_back((t, number, values));
     }
 
-    fn message(
-        &mut self,
-        h: &mcap::records::MessageHeader,
-        data: &[u8],
-    ) -> Result<(), ImportError> {
-        self.messages += 1;
-        let Some(plan) = self.plans.get_mut(&h.channel_id) else {
+    fn message(&mut self, m: &ForeignView<'_>) -> Result<(), ImportError> {
+        if !self.plans.contains_key(&m.channel.id) {
+            self.plan(m.channel)?;
+        }
+        let Some(Some(plan)) = self.plans.get_mut(&m.channel.id) else {
             return Ok(());
         };
         plan.messages += 1;
@@ -241,16 +313,16 @@ impl Ros2Source {
             column: plan.topic.clone(),
             what,
         };
-        let values = cdr::decode(&plan.def, data).map_err(&at)?;
+        let values = cdr::decode(&plan.def, m.payload).map_err(&at)?;
         let stamp: i128 = match (self.stamp, &plan.header) {
-            (Stamp::LogTime, _) => i128::from(h.log_time),
-            (Stamp::PublishTime, _) => i128::from(h.publish_time),
+            (Stamp::LogTime, _) => i128::from(m.log_time_ns),
+            (Stamp::PublishTime, _) => i128::from(m.publish_time_ns),
             (Stamp::Header, Some((sec, ns))) => {
                 let s = cdr::extract(&values, sec).unwrap_or(0.0) as i128;
                 let n = cdr::extract(&values, ns).unwrap_or(0.0) as i128;
                 s * 1_000_000_000 + n
             }
-            (Stamp::Header, None) => i128::from(h.log_time),
+            (Stamp::Header, None) => i128::from(m.log_time_ns),
         };
         if plan.last_stamp.is_some_and(|l| stamp < l) {
             plan.backwards += 1;
@@ -277,71 +349,15 @@ impl Ros2Source {
         }
         Ok(())
     }
-
-    /// Read on until a row is ready or the bag ends.
-    fn pump(&mut self) -> Result<(), ImportError> {
-        while self.ready.is_empty() && !self.eof {
-            let event = match self.lin.next_event() {
-                None => {
-                    self.eof = true;
-                    break;
-                }
-                Some(Err(e)) => {
-                    return Err(self.format_err(format!("not a readable MCAP file: {e}")))
-                }
-                Some(Ok(e)) => e,
-            };
-            match event {
-                LinearReadEvent::ReadRequest(n) => {
-                    let dst = self.lin.insert(n.min(1 << 22));
-                    let got = self.reader.read(dst).map_err(|source| ImportError::Io {
-                        file: self.file.clone(),
-                        source,
-                    })?;
-                    self.lin.notify_read(got);
-                }
-                LinearReadEvent::Record { opcode, data } => {
-                    self.buf.clear();
-                    self.buf.extend_from_slice(data);
-                    let buf = std::mem::take(&mut self.buf);
-                    let rec = mcap::parse_record(opcode, &buf);
-                    let result = match rec {
-                        Err(e) => Err(self.format_err(format!("bad record: {e}"))),
-                        Ok(Record::Schema { header, data }) => {
-                            self.schemas.insert(
-                                header.id,
-                                (header.name, header.encoding, data.into_owned()),
-                            );
-                            Ok(())
-                        }
-                        Ok(Record::Channel(ch)) => self.channel(ch),
-                        Ok(Record::Message { header, data }) => self.message(&header, &data),
-                        Ok(_) => Ok(()),
-                    };
-                    self.buf = buf;
-                    result?;
-                }
-            }
-        }
-        if self.eof {
-            if let Some((topic, _)) = self.wanted.iter().next() {
-                return Err(self.format_err(format!(
-                    "no topic `{topic}` in the bag (mapping `signals.*.topic` / `time.topic`)"
-                )));
-            }
-            self.release_before(None);
-        }
-        Ok(())
-    }
 }
 
 impl Source for Ros2Source {
     fn next_row(&mut self, row: &mut RawRow) -> Result<bool, ImportError> {
         self.pump()?;
-        let Some((t, number, values)) = self.ready.pop_front() else {
+        let Some((t, number, values)) = self.dec.ready.pop_front() else {
             return Ok(false);
         };
-        let first = *self.first_stamp.get_or_insert(t);
+        let first = *self.dec.first_stamp.get_or_insert(t);
         row.row = number;
         row.t_ns = (t - first) as f64;
         row.values = values;
@@ -353,11 +369,11 @@ impl Source for Ros2Source {
     }
 
     fn row_name(&self, row: u64) -> String {
-        format!("message {row} on {}", self.clock_topic)
+        format!("message {row} on {}", self.dec.clock_topic)
     }
 
     fn notes(&self) -> Vec<String> {
-        let mut plans: Vec<&Plan> = self.plans.values().collect();
+        let mut plans: Vec<&Plan> = self.dec.plans.values().flatten().collect();
         plans.sort_by(|a, b| a.topic.cmp(&b.topic));
         plans
             .iter()
