@@ -72,7 +72,8 @@ fn rig(cmd: &ImportCmd, mapping: &Mapping) -> anyhow::Result<Rig> {
     });
     match (file, &cmd.preset) {
         (Some(path), _) => {
-            let text = std::fs::read_to_string(&path)
+            let text = flexlab_import::mapping::read_bounded(&path)
+                .map_err(anyhow::Error::msg)
                 .with_context(|| format!("reading rig configuration {}", path.display()))?;
             Ok(Rig::from_toml(&text, &path.display().to_string())?)
         }

@@ -7,6 +7,12 @@
 //! (`#`) and blank lines are skipped. An empty field (or `NaN`, `null`, `NA`) is a missing
 //! value.
 //!
+//! A line is at most [`MAX_LINE_BYTES`] (1 MiB, so is any field): a longer one is an error
+//! naming the line and quoting its first [`crate::QUOTE_CHARS`] characters, read no further
+//! than the limit — the memory a file costs is the reader's buffer and one line, whatever
+//! the file holds (docs/import.md, "What holds on hostile input"). Errors quote fields and
+//! header names the same way.
+//!
 //! polars 0.55's eager API (the one this workspace builds) reads a CSV file whole; its
 //! batched CSV reading lives in the lazy engine, which costs minutes more to build. This
 //! reader streams, and names the line and column of every bad value.
@@ -17,7 +23,14 @@ use std::path::Path;
 
 use crate::mapping::Mapping;
 use crate::source::{RawRow, Source, TableClock};
-use crate::ImportError;
+use crate::{quote, ImportError};
+
+/// Longest line a CSV file may have, in bytes, without its line break (docs/import.md,
+/// "Sources"); a field is within a line, so this bounds fields too.
+pub const MAX_LINE_BYTES: usize = 1 << 20;
+
+/// How many header names an error lists at most.
+const NAMES_LISTED: usize = 20;
 
 /// A CSV file being read.
 pub struct CsvSource {
@@ -74,20 +87,30 @@ impl CsvSource {
                 what: "empty: no header row".into(),
             });
         }
-        let header: Vec<String> = split(&s.line, s.delimiter)
-            .map(|(a, b)| field_text(&s.line[a..b]).to_string())
-            .collect();
+        let header = std::mem::take(&mut s.line);
+        let names: Vec<(usize, usize)> = split(&header, s.delimiter).collect();
+        let name_of = |r: &(usize, usize)| field_text(&header[r.0..r.1]);
         let find = |name: &str, key: &str| {
-            header
+            names
                 .iter()
-                .position(|h| h == name)
-                .or_else(|| header.iter().position(|h| names_column(h, name)))
-                .ok_or_else(|| ImportError::Format {
-                    file: s.file.clone(),
-                    what: format!(
-                        "no column `{name}` (mapping `{key}`); the header has: {}",
-                        header.join(", ")
-                    ),
+                .position(|r| name_of(r) == name)
+                .or_else(|| names.iter().position(|r| names_column(name_of(r), name)))
+                .ok_or_else(|| {
+                    let mut listed: Vec<String> = names
+                        .iter()
+                        .take(NAMES_LISTED)
+                        .map(|r| quote(name_of(r)))
+                        .collect();
+                    if names.len() > NAMES_LISTED {
+                        listed.push(format!("… ({} columns in all)", names.len()));
+                    }
+                    ImportError::Format {
+                        file: s.file.clone(),
+                        what: format!(
+                            "no column `{name}` (mapping `{key}`); the header has: {}",
+                            listed.join(", ")
+                        ),
+                    }
                 })
         };
         let mut columns = Vec::new();
@@ -107,6 +130,7 @@ impl CsvSource {
             .max()
             .unwrap_or(0);
         s.columns = columns;
+        s.line = header;
         Ok(s)
     }
 
@@ -114,25 +138,75 @@ impl CsvSource {
     fn read_line(&mut self) -> Result<bool, ImportError> {
         loop {
             self.line.clear();
-            let n = self
-                .reader
-                .read_until(b'\n', &mut self.line)
-                .map_err(|source| ImportError::Io {
-                    file: self.file.clone(),
-                    source,
-                })?;
-            if n == 0 {
+            if !self.read_bounded()? {
                 return Ok(false);
             }
             self.line_no += 1;
             while matches!(self.line.last(), Some(b'\n' | b'\r')) {
                 self.line.pop();
             }
+            if self.line.len() > MAX_LINE_BYTES {
+                return Err(self.too_long());
+            }
             let blank = self.line.iter().all(u8::is_ascii_whitespace);
             let comment = self.comment.is_some() && self.line.first() == self.comment.as_ref();
             if !blank && !comment {
                 return Ok(true);
             }
+        }
+    }
+
+    /// One line (with its break) appended to `self.line`, reading at most
+    /// [`MAX_LINE_BYTES`] + 2 bytes of it: `Ok(false)` at the end of the file. A longer line
+    /// is an error as soon as the limit is passed (the rest is never read).
+    fn read_bounded(&mut self) -> Result<bool, ImportError> {
+        let mut any = false;
+        loop {
+            let buf = match self.reader.fill_buf() {
+                Ok(b) => b,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                Err(source) => {
+                    return Err(ImportError::Io {
+                        file: self.file.clone(),
+                        source,
+                    })
+                }
+            };
+            if buf.is_empty() {
+                return Ok(any);
+            }
+            any = true;
+            let (upto, done) = match buf.iter().position(|&b| b == b'\n') {
+                Some(i) => (i + 1, true),
+                None => (buf.len(), false),
+            };
+            // Room for the longest line, a `\r` and the `\n`.
+            let room = (MAX_LINE_BYTES + 2).saturating_sub(self.line.len());
+            if upto > room {
+                self.line.extend_from_slice(&buf[..room]);
+                self.reader.consume(room);
+                self.line_no += 1;
+                return Err(self.too_long());
+            }
+            self.line.extend_from_slice(&buf[..upto]);
+            self.reader.consume(upto);
+            if done {
+                return Ok(true);
+            }
+        }
+    }
+
+    /// The error for the line `self.line_no`, longer than the limit.
+    fn too_long(&self) -> ImportError {
+        let start = &self.line[..self.line.len().min(4 * crate::QUOTE_CHARS)];
+        ImportError::Format {
+            file: self.file.clone(),
+            what: format!(
+                "line {} is longer than {MAX_LINE_BYTES} bytes, the limit of a CSV line \
+                 (docs/import.md): `{}`",
+                self.line_no,
+                quote(&String::from_utf8_lossy(start))
+            ),
         }
     }
 }
@@ -208,7 +282,7 @@ impl Source for CsvSource {
                 file: self.file.clone(),
                 at: format!("line {at}"),
                 column: self.names[i].clone(),
-                what: format!("`{text}` is not a number"),
+                what: format!("`{}` is not a number", quote(text)),
             })?;
             row.values.push(self.converters[i].convert(v));
         }
@@ -220,7 +294,7 @@ impl Source for CsvSource {
                     file: self.file.clone(),
                     at: format!("line {at}"),
                     column: self.time_name.clone(),
-                    what: format!("time `{text}` is not a number"),
+                    what: format!("time `{}` is not a number", quote(text)),
                 })?
             }
             None => 0.0,

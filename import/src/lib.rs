@@ -27,6 +27,24 @@ use crate::session::SessionOut;
 use crate::source::{RawRow, Source};
 use crate::timing::{Pushed, Timing, TimingReport};
 
+/// How many characters of a received text (a line, a field, a name) an error message
+/// quotes at most (docs/import.md, "What holds on hostile input").
+pub const QUOTE_CHARS: usize = 80;
+
+/// At most [`QUOTE_CHARS`] characters of `text`, for an error message: control characters
+/// shown as `\u{fffd}`, `…` marking a cut.
+pub fn quote(text: &str) -> String {
+    let mut out: String = text
+        .chars()
+        .take(QUOTE_CHARS)
+        .map(|c| if c.is_control() { '\u{fffd}' } else { c })
+        .collect();
+    if text.chars().nth(QUOTE_CHARS).is_some() {
+        out.push('…');
+    }
+    out
+}
+
 /// Why an import failed. Each names the file and, for bad data, the row and column.
 #[derive(Debug, thiserror::Error)]
 pub enum ImportError {
@@ -284,6 +302,13 @@ pub fn import(
     info.extra
         .insert("imported_from".into(), input.display().to_string());
     let truth = mapping.truth_start()..mapping.truth_start() + mapping.truth;
+    // From here on the output exists (or may): every way out but success removes it — an
+    // error return, and a panic unwinding through here too (docs/import.md, "What holds on
+    // hostile input").
+    let mut output_guard = RemoveOnDrop {
+        path: output,
+        armed: true,
+    };
     let mut out = SessionOut::create(
         output,
         &name,
@@ -293,27 +318,18 @@ pub fn import(
         info,
     )?;
     let input_name = input.display().to_string();
-    let result = run(source.as_mut(), mapping, period_ns, &mut out, &input_name);
-    let finished = result.and_then(|timing| {
-        let truth_missing = out.truth_missing;
-        let mut md = BTreeMap::new();
-        md.insert("source".into(), input.display().to_string());
-        md.insert("format".into(), format_name(format).into());
-        md.insert("mapping".into(), mapping.text.clone());
-        md.insert(
-            "timing".into(),
-            serde_json::to_string(&timing).unwrap_or_default(),
-        );
-        let summary = out.finish(md)?;
-        Ok((timing, truth_missing, summary))
-    });
-    let (timing, truth_missing, summary) = match finished {
-        Ok(x) => x,
-        Err(e) => {
-            let _ = std::fs::remove_file(output);
-            return Err(e);
-        }
-    };
+    let timing = run(source.as_mut(), mapping, period_ns, &mut out, &input_name)?;
+    let truth_missing = out.truth_missing;
+    let mut md = BTreeMap::new();
+    md.insert("source".into(), input.display().to_string());
+    md.insert("format".into(), format_name(format).into());
+    md.insert("mapping".into(), mapping.text.clone());
+    md.insert(
+        "timing".into(),
+        serde_json::to_string(&timing).unwrap_or_default(),
+    );
+    let summary = out.finish(md)?;
+    output_guard.armed = false;
     Ok(ImportReport {
         input: input.display().to_string(),
         output: output.display().to_string(),
@@ -327,6 +343,20 @@ pub fn import(
         messages: summary.messages,
         notes: source.notes(),
     })
+}
+
+/// Removes `path` when dropped armed: the partial output of an import that did not finish.
+struct RemoveOnDrop<'a> {
+    path: &'a Path,
+    armed: bool,
+}
+
+impl Drop for RemoveOnDrop<'_> {
+    fn drop(&mut self) {
+        if self.armed {
+            let _ = std::fs::remove_file(self.path);
+        }
+    }
 }
 
 /// Rows through the timing check into the session.
@@ -363,6 +393,8 @@ fn run(
     );
     let mut row = RawRow::default();
     let mut first = true;
+    // The latest time of a row so far (time since the first row, ns).
+    let mut latest_t = 0.0f64;
     let mut emit = |s: &timing::Sample| out.sample(s);
     while source.next_row(&mut row)? {
         if first {
@@ -370,6 +402,29 @@ fn run(
             first = false;
         }
         let r = row.row;
+        if let TimingPolicy::Resample(_) = mapping.policy {
+            // Resampling writes a sample per period of a gap: a time that jumps far ahead
+            // (a damaged stamp) must not turn into unbounded output (docs/import.md, "What
+            // holds on hostile input").
+            let periods = (row.t_ns - latest_t) / period_ns;
+            if periods > timing::MAX_RESAMPLED_GAP as f64 {
+                return Err(ImportError::Row {
+                    file: file.to_string(),
+                    at: source.row_name(r),
+                    column: "(time)".into(),
+                    what: format!(
+                        "time jumps {:.3} s ahead of the latest row ({periods:.0} periods): \
+                         resampling fills at most {} samples in a gap; `timing.policy = \
+                         \"keep\"` keeps it as a gap",
+                        (row.t_ns - latest_t) * 1e-9,
+                        timing::MAX_RESAMPLED_GAP
+                    ),
+                });
+            }
+            if row.t_ns > latest_t {
+                latest_t = row.t_ns;
+            }
+        }
         match timing.push(&row, || source.row_name(r), &mut emit) {
             Ok(()) => {}
             Err(Pushed::Sink(e)) => return Err(e.into()),

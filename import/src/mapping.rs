@@ -326,6 +326,26 @@ pub struct Mapping {
 }
 
 /// Index of the current, position and velocity in [`Mapping::signals`].
+/// Largest mapping (or rig) file read, in bytes: a configuration file is a few kB
+/// (docs/import.md, "What holds on hostile input").
+pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
+
+/// A text configuration file of at most [`MAX_CONFIG_BYTES`], never reading more of it.
+pub fn read_bounded(path: &Path) -> Result<String, String> {
+    use std::io::Read;
+    let f = std::fs::File::open(path).map_err(|e| format!("cannot read: {e}"))?;
+    let mut bytes = Vec::new();
+    f.take(MAX_CONFIG_BYTES + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| format!("cannot read: {e}"))?;
+    if bytes.len() as u64 > MAX_CONFIG_BYTES {
+        return Err(format!(
+            "larger than {MAX_CONFIG_BYTES} bytes, the limit of a configuration file"
+        ));
+    }
+    String::from_utf8(bytes).map_err(|e| format!("not UTF-8 text: {e}"))
+}
+
 pub const CURRENT: usize = 0;
 pub const POSITION: usize = 1;
 pub const VELOCITY: usize = 2;
@@ -334,10 +354,10 @@ impl Mapping {
     /// Read and validate a mapping file.
     pub fn load(path: &Path) -> Result<Self, MappingError> {
         let file = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| MappingError::Invalid {
+        let text = read_bounded(path).map_err(|what| MappingError::Invalid {
             file: file.clone(),
             key: "(file)".into(),
-            what: format!("cannot read: {e}"),
+            what,
         })?;
         let mut m = Self::parse(&text, &file)?;
         if let Some(r) = &m.rig {

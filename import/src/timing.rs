@@ -21,6 +21,10 @@ use serde::Serialize;
 use crate::mapping::{Method, TimingPolicy};
 use crate::source::RawRow;
 
+/// The most samples resampling fills into one gap of the input (2^20: 17 minutes at
+/// 1 kHz); a longer gap is an error (docs/import.md, "Time base and timing").
+pub const MAX_RESAMPLED_GAP: u64 = 1 << 20;
+
 /// One session sample.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Sample {

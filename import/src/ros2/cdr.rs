@@ -67,7 +67,17 @@ fn decode_field<BO: ByteOrder>(r: &mut CdrReader<'_, BO>, f: &Field) -> Result<V
     }
     let mut v = Vec::with_capacity(count);
     for _ in 0..count {
+        let before = r.remaining();
         v.push(decode_one(r, f)?);
+        // An element of no bytes (a message type without fields) would let nested arrays
+        // multiply into work the payload does not bound (docs/import.md, "What holds on
+        // hostile input").
+        if r.remaining() == before {
+            return Err(format!(
+                "field `{}`: an array of elements that take no bytes",
+                f.name
+            ));
+        }
     }
     Ok(Value::Seq(v))
 }

@@ -10,6 +10,8 @@
 
 use std::collections::BTreeMap;
 
+use crate::quote;
+
 /// A primitive type.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Prim {
@@ -62,6 +64,11 @@ pub struct MsgDef {
 /// Nesting bound (a recursive or absurd definition is refused, not followed).
 const MAX_DEPTH: usize = 16;
 
+/// Bound on the fields of a definition, nested messages' included: a message of ten fields
+/// of a type of ten fields … sixteen deep would otherwise take 10^16 steps to resolve
+/// (docs/import.md, "What holds on hostile input").
+const MAX_FIELDS: usize = 4096;
+
 fn prim(name: &str) -> Option<Prim> {
     Some(match name {
         "bool" => Prim::Bool,
@@ -96,6 +103,7 @@ struct RawField {
 }
 
 fn parse_fields(text: &str, type_name: &str) -> Result<Vec<RawField>, String> {
+    let type_name = &quote(type_name);
     let mut out = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let line = line.split('#').next().unwrap_or("").trim();
@@ -105,8 +113,9 @@ fn parse_fields(text: &str, type_name: &str) -> Result<Vec<RawField>, String> {
         let mut words = line.split_whitespace();
         let (Some(ty), Some(name)) = (words.next(), words.next()) else {
             return Err(format!(
-                "{type_name} line {}: `{line}` is not `type name`",
-                i + 1
+                "{type_name} line {}: `{}` is not `type name`",
+                i + 1,
+                quote(line)
             ));
         };
         // A constant: `int32 X=1` or `int32 X = 1`.
@@ -118,15 +127,18 @@ fn parse_fields(text: &str, type_name: &str) -> Result<Vec<RawField>, String> {
             Some(p) => {
                 let inner = ty[p + 1..]
                     .strip_suffix(']')
-                    .ok_or_else(|| format!("{type_name}: bad array type `{ty}`"))?;
+                    .ok_or_else(|| format!("{type_name}: bad array type `{}`", quote(ty)))?;
                 let arity = if inner.is_empty() || inner.starts_with("<=") {
                     Arity::Sequence
                 } else {
                     let n: usize = inner
                         .parse()
-                        .map_err(|_| format!("{type_name}: bad array size in `{ty}`"))?;
+                        .map_err(|_| format!("{type_name}: bad array size in `{}`", quote(ty)))?;
                     if n > 1 << 20 {
-                        return Err(format!("{type_name}: array size {n} in `{ty}` is absurd"));
+                        return Err(format!(
+                            "{type_name}: array size {n} in `{}` is absurd",
+                            quote(ty)
+                        ));
                     }
                     Arity::Fixed(n)
                 };
@@ -137,7 +149,8 @@ fn parse_fields(text: &str, type_name: &str) -> Result<Vec<RawField>, String> {
         let base = base.split("<=").next().unwrap_or(base);
         if base == "wstring" {
             return Err(format!(
-                "{type_name}: field `{name}`: wstring is not supported"
+                "{type_name}: field `{}`: wstring is not supported",
+                quote(name)
             ));
         }
         out.push(RawField {
@@ -170,23 +183,34 @@ pub fn parse(type_name: &str, text: &str) -> Result<MsgDef, String> {
     }
     sections.insert(current, body);
     sections.remove("");
-    resolve(&main, &sections, 0)
+    let mut budget = MAX_FIELDS;
+    resolve(&main, &sections, 0, &mut budget)
 }
 
 fn resolve(
     name: &str,
     sections: &BTreeMap<String, String>,
     depth: usize,
+    budget: &mut usize,
 ) -> Result<MsgDef, String> {
     if depth > MAX_DEPTH {
-        return Err(format!("{name}: nested more than {MAX_DEPTH} deep"));
+        return Err(format!(
+            "{}: nested more than {MAX_DEPTH} deep",
+            quote(name)
+        ));
     }
     let text = sections
         .get(name)
-        .ok_or_else(|| format!("the schema does not define `{name}`"))?;
+        .ok_or_else(|| format!("the schema does not define `{}`", quote(name)))?;
     let pkg = name.split('/').next().unwrap_or("");
     let mut fields = Vec::new();
     for f in parse_fields(text, name)? {
+        *budget = budget.checked_sub(1).ok_or_else(|| {
+            format!(
+                "{}: more than {MAX_FIELDS} fields in all, nested ones included",
+                quote(name)
+            )
+        })?;
         let ty = match prim(&f.ty) {
             Some(p) => Ty::Prim(p),
             None => {
@@ -197,7 +221,7 @@ fn resolve(
                 } else {
                     format!("{pkg}/{}", f.ty)
                 };
-                Ty::Msg(Box::new(resolve(&full, sections, depth + 1)?))
+                Ty::Msg(Box::new(resolve(&full, sections, depth + 1, budget)?))
             }
         };
         fields.push(Field {
