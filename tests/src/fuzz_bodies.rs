@@ -2,7 +2,11 @@
 //! more than "no panic".
 
 use std::io::Cursor;
+use std::path::Path;
 use std::sync::OnceLock;
+
+use flexlab_import::mapping::{ExperimentSpec, Mapping};
+use flexlab_import::{import, ImportError, ImportOptions, ImportReport, Rig};
 
 use flexlab_model::RigConfig;
 use flexlab_pipeline::{Design, LawKind, PipelineParams};
@@ -170,4 +174,52 @@ pub fn replay_fuzzed(data: &[u8]) -> Option<Result<ReplayReport, ReplayError>> {
     };
     let reader = SessionReader::new(Cursor::new(bytes), NAME);
     Some(replay_session(reader, &opts, |_| {}))
+}
+
+/// The mappings [`import_bag`] uses, parsed once: `keep`, `reject`, `resample`.
+fn bag_mappings() -> &'static [Mapping; 3] {
+    static M: OnceLock<[Mapping; 3]> = OnceLock::new();
+    M.get_or_init(|| {
+        ["keep", "reject", "resample"].map(|p| {
+            Mapping::parse(&crate::ros2_bag::mapping(p), "fuzz-mapping.toml").expect("mapping")
+        })
+    })
+}
+
+/// `import`: any bytes as a ROS 2 bag through [`flexlab_import::import`], the call
+/// `flexlab import` makes (the `lab` rig, the mapping of [`crate::ros2_bag::mapping`] with
+/// the timing policy the input's length picks, so all three run), from
+/// `dir/fuzz-bag.mcap` into a temporary output as the CLI names it. Panics if an error does
+/// not name the input or leaves the output behind: what the command guarantees
+/// (docs/import.md, "What holds on hostile input").
+pub fn import_bag(data: &[u8], dir: &Path) -> Result<ImportReport, ImportError> {
+    static RIG: OnceLock<Rig> = OnceLock::new();
+    let rig = RIG.get_or_init(|| Rig::preset("lab").expect("lab rig"));
+    let input = dir.join("fuzz-bag.mcap");
+    let output = dir.join(".fuzz-out.mcap.partial-0");
+    std::fs::write(&input, data).expect("writing the input");
+    let _ = std::fs::remove_file(&output);
+    let opts = ImportOptions {
+        rig: rig.clone(),
+        rig_id: None,
+        experiment: ExperimentSpec::default(),
+    };
+    let mapping = &bag_mappings()[data.len() % 3];
+    let r = import(&input, mapping, &opts, &output);
+    match &r {
+        Ok(report) => {
+            assert!(output.is_file(), "an import that succeeded wrote nothing");
+            assert!(report.timing.samples > 0, "{report:?}");
+        }
+        Err(e) => {
+            assert!(!output.exists(), "a failed import left its output: {e}");
+            let name = input.display().to_string();
+            assert!(
+                matches!(e, ImportError::Write(_)) || e.to_string().contains(&name),
+                "the error does not name {name}: {e}"
+            );
+        }
+    }
+    let _ = std::fs::remove_file(&output);
+    r
 }

@@ -3,3 +3,4 @@
 //! the broken-file corpus and seeded random inputs) and they cannot rot unbuilt.
 
 pub mod fuzz_bodies;
+pub mod ros2_bag;
