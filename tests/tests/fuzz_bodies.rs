@@ -4,7 +4,10 @@
 
 use std::path::PathBuf;
 
-use flexlab_tests::fuzz_bodies::{assemble_any, fuzzed_session, read_any, replay_fuzzed, NAME};
+use flexlab_tests::fuzz_bodies::{
+    assemble_any, fuzzed_session, import_bag, read_any, replay_fuzzed, NAME,
+};
+use flexlab_tests::ros2_bag::{bag, message_length_fields};
 
 /// xorshift64*: a seeded stream of bytes, the same on every machine.
 struct Bytes(u64);
@@ -133,4 +136,36 @@ fn random_and_mutated_inputs_give_errors_that_name_their_source() {
             Some(Err(e)) => assert!(e.to_string().starts_with(NAME), "{e}"),
         }
     }
+}
+
+#[test]
+fn the_reader_and_import_bodies_take_uncompressed_ros2_bags_and_their_mutants() {
+    let good = bag(120, 2048);
+    // The reader: a bag is all foreign channels (no flexlab message, no error).
+    assert!(matches!(read_any(&good), (0, None)));
+    let dir = std::env::temp_dir().join(format!("flexlab-fuzz-bodies-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let r = import_bag(&good, &dir).expect("the bag imports");
+    assert_eq!(r.timing.samples, 120);
+    let lengths = message_length_fields(&good);
+    let mut rng = Bytes(0x0b06_5eed);
+    for n in 0..120 {
+        let mut bytes = good.clone();
+        if n % 2 == 0 {
+            // A message record's length, one byte changed.
+            let at = lengths[(rng.next() % lengths.len() as u64) as usize] + n % 8;
+            bytes[at] ^= 1 + (rng.next() % 255) as u8;
+            let e = import_bag(&bytes, &dir).expect_err("a changed length is refused");
+            assert!(e.to_string().contains("fuzz-bag.mcap"), "{e}");
+        } else {
+            let at = (rng.next() % bytes.len() as u64) as usize;
+            bytes[at] = rng.next() as u8;
+            // The body itself asserts: no leftover output, errors naming the bag.
+            let _ = import_bag(&bytes, &dir);
+        }
+        if let (_, Some(e)) = read_any(&bytes) {
+            assert!(e.to_string().starts_with(NAME), "{e}");
+        }
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
 }
