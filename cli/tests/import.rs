@@ -373,3 +373,161 @@ fn a_bag_from_the_python_ros2_writer_imports_and_replays() {
         )
     );
 }
+
+/// A ROS 2 bag with **uncompressed chunks** and no CRCs, written here byte by byte (the
+/// MCAP specification's records; no mcap crate among this crate's dependencies):
+/// `std_msgs/msg/Float64` on `/current`, `/position` and `/velocity`, one message each per
+/// millisecond, 50 samples a chunk. Returns the bag and the offset of the length field of
+/// the last message record of the first chunk.
+fn uncompressed_bag(samples: u64) -> (Vec<u8>, usize) {
+    fn record(out: &mut Vec<u8>, opcode: u8, body: &[u8]) {
+        out.push(opcode);
+        out.extend_from_slice(&(body.len() as u64).to_le_bytes());
+        out.extend_from_slice(body);
+    }
+    fn string(out: &mut Vec<u8>, s: &str) {
+        out.extend_from_slice(&(s.len() as u32).to_le_bytes());
+        out.extend_from_slice(s.as_bytes());
+    }
+    const MAGIC: &[u8] = b"\x89MCAP0\r\n";
+    let mut f = MAGIC.to_vec();
+    let mut b = Vec::new();
+    string(&mut b, "ros2");
+    string(&mut b, "flexlab cli test");
+    record(&mut f, 0x01, &b);
+    b.clear();
+    b.extend_from_slice(&1u16.to_le_bytes());
+    string(&mut b, "std_msgs/msg/Float64");
+    string(&mut b, "ros2msg");
+    string(&mut b, "float64 data");
+    record(&mut f, 0x03, &b);
+    let topics = ["/current", "/position", "/velocity"];
+    for (id, topic) in (1u16..).zip(topics) {
+        b.clear();
+        b.extend_from_slice(&id.to_le_bytes());
+        b.extend_from_slice(&1u16.to_le_bytes());
+        string(&mut b, topic);
+        string(&mut b, "cdr");
+        b.extend_from_slice(&0u32.to_le_bytes()); // no channel metadata
+        record(&mut f, 0x04, &b);
+    }
+    let mut length_field = 0;
+    for chunk_start in (0..samples).step_by(50) {
+        let mut records = Vec::new();
+        let ks = chunk_start..samples.min(chunk_start + 50);
+        let (t0, t1) = (ks.start * 1_000_000, (ks.end - 1) * 1_000_000);
+        for k in ks {
+            let t = 1_767_225_600_000_000_000 + k * 1_000_000;
+            for (id, scale) in (1u16..).zip([0.1, 1e-3, -1e-2]) {
+                b.clear();
+                b.extend_from_slice(&id.to_le_bytes());
+                b.extend_from_slice(&(k as u32).to_le_bytes());
+                b.extend_from_slice(&t.to_le_bytes());
+                b.extend_from_slice(&t.to_le_bytes());
+                b.extend_from_slice(&[0, 1, 0, 0]);
+                b.extend_from_slice(&(scale * (k as f64 * 0.01).sin()).to_le_bytes());
+                if chunk_start == 0 {
+                    // Where this record's length will be in the file: after the chunk's
+                    // record head (9 bytes) and fixed fields (40), and the records so far.
+                    length_field = f.len() + 9 + 40 + records.len() + 1;
+                }
+                record(&mut records, 0x05, &b);
+            }
+        }
+        let mut chunk = Vec::new();
+        chunk.extend_from_slice(&(1_767_225_600_000_000_000 + t0).to_le_bytes());
+        chunk.extend_from_slice(&(1_767_225_600_000_000_000 + t1).to_le_bytes());
+        chunk.extend_from_slice(&(records.len() as u64).to_le_bytes());
+        chunk.extend_from_slice(&0u32.to_le_bytes()); // CRC: not computed
+        string(&mut chunk, ""); // uncompressed
+        chunk.extend_from_slice(&(records.len() as u64).to_le_bytes());
+        chunk.extend_from_slice(&records);
+        record(&mut f, 0x06, &chunk);
+    }
+    record(&mut f, 0x0f, &0u32.to_le_bytes()); // data end
+    record(&mut f, 0x02, &[0u8; 20]); // footer, no summary
+    f.extend_from_slice(MAGIC);
+    (f, length_field)
+}
+
+const UNCOMPRESSED_BAG_MAPPING: &str = r#"
+[source]
+format = "ros2"
+[time]
+stamp = "log_time"
+topic = "/current"
+[timing]
+policy = "reject"
+[experiment]
+kind = "regulate"
+[signals.current]
+topic = "/current"
+field = "data"
+[signals.position]
+topic = "/position"
+field = "data"
+[signals.velocity]
+topic = "/velocity"
+field = "data"
+"#;
+
+/// Names in `dir` that are not in `keep`: what a command left behind.
+fn left_in(dir: &Path, keep: &[&Path]) -> Vec<PathBuf> {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| !keep.contains(&p.as_path()))
+        .collect()
+}
+
+#[test]
+fn a_bag_with_a_changed_message_length_is_refused_with_exit_2_and_nothing_left() {
+    let dir = temp_dir("bag-length");
+    let mapping = dir.join("bag.toml");
+    std::fs::write(&mapping, UNCOMPRESSED_BAG_MAPPING).unwrap();
+    let (good, at) = uncompressed_bag(200);
+    // The field found is a message record's length (22 bytes of header, 12 of payload).
+    assert_eq!(good[at - 1], 0x05);
+    assert_eq!(u64::from_le_bytes(good[at..at + 8].try_into().unwrap()), 34);
+    let run = |bag: &Path, out: &Path| {
+        flexlab()
+            .arg("import")
+            .arg(bag)
+            .arg("--mapping")
+            .arg(&mapping)
+            .args(["--preset", "lab", "--out"])
+            .arg(out)
+            .output()
+            .unwrap()
+    };
+    // The bag as written imports whole.
+    let bag = dir.join("good.mcap");
+    std::fs::write(&bag, &good).unwrap();
+    let out = dir.join("good.o.mcap");
+    let o = run(&bag, &out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        String::from_utf8_lossy(&o.stdout).contains("200 samples"),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
+    std::fs::remove_file(&out).unwrap();
+    // One byte of the last message record of the first chunk changed: its length now runs
+    // 256 bytes past the chunk, into the next (mcap 0.26's reader panicked on it,
+    // `import/UPSTREAM-mcap-linear-reader.md`).
+    let mut bad = good.clone();
+    bad[at + 1] = 1;
+    let bag = dir.join("bad.mcap");
+    std::fs::write(&bag, &bad).unwrap();
+    let out = dir.join("bad.o.mcap");
+    let o = run(&bag, &out);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(
+        stderr.contains(&bag.display().to_string()) && stderr.contains("overruns the chunk"),
+        "{stderr}"
+    );
+    let left = left_in(&dir, &[&mapping, &dir.join("good.mcap"), &bag]);
+    assert!(left.is_empty(), "left behind: {left:?}");
+}
