@@ -74,8 +74,18 @@ impl ParquetSource {
                 Err(ImportError::Format {
                     file: file.clone(),
                     what: format!(
-                        "no column `{name}` (mapping `{key}`); the file has: {}",
-                        names.join(", ")
+                        "no column `{name}` (mapping `{key}`); the file has: {}{}",
+                        names
+                            .iter()
+                            .take(20)
+                            .map(|n| crate::quote(n))
+                            .collect::<Vec<_>>()
+                            .join(", "),
+                        if names.len() > 20 {
+                            format!(", … ({} columns in all)", names.len())
+                        } else {
+                            String::new()
+                        }
                     ),
                 })
             }
