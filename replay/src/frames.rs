@@ -27,6 +27,7 @@
 
 use std::collections::VecDeque;
 
+use flexlab_pipeline::gate::{GateLimits, Judgement, Refusal, SampleGate, Settled};
 use serde::{Deserialize, Serialize};
 
 /// One decoded record's content, borrowed from the decoder (the assembler copies what it
@@ -131,12 +132,25 @@ pub enum Issue {
         time_ns: u64,
         previous_ns: u64,
     },
-    /// A record implausibly far beyond the highest accepted sample (more than
-    /// [`MAX_JUMP`] samples): rejected, not adopted.
-    Rejected {
-        index: u64,
-        after: u64,
+    /// Records of one channel that did not continue its stream (a candidate the channel's
+    /// [`SampleGate`] held and the stream's next sample refuted: forged or corrupted
+    /// indexes): samples `first..=last`, `count` records from `at` to record `last_record`,
+    /// quarantined as a unit (never framed, never a cost to the genuine samples).
+    Quarantined {
+        first: u64,
+        last: u64,
+        count: u64,
         at: RecordRef,
+        last_record: u64,
+    },
+    /// Two different records for one channel and sample index (`first` the one placed,
+    /// `second` the copy that conflicts with it): which one was used, if any. With
+    /// [`Kept::Replayed`] the first one's record number is no longer known (`u64::MAX`).
+    Conflict {
+        index: u64,
+        first: RecordRef,
+        second: RecordRef,
+        kept: Kept,
     },
     /// The rig restarted (its `start` event): what came before was released, and the next
     /// frame begins a new run and a new segment.
@@ -165,17 +179,87 @@ impl std::fmt::Display for Issue {
                 f,
                 "time goes backwards at sample {index}: {time_ns} ns after {previous_ns} ns"
             ),
-            Self::Rejected { index, after, at } => write!(
-                f,
-                "sample {index} is implausibly far beyond sample {after} (more than {MAX_JUMP} \
-                 samples ahead): rejected ({at})"
-            ),
+            Self::Quarantined {
+                first,
+                last,
+                count,
+                at,
+                last_record,
+            } => {
+                let samples = if first == last {
+                    format!("sample {first}")
+                } else {
+                    format!("samples {first}..={last}")
+                };
+                write!(
+                    f,
+                    "quarantined {count} record(s) at {samples} that did not continue the \
+                     channel's stream ({at}{}): not replayed",
+                    if *count > 1 {
+                        format!(" to {last_record}")
+                    } else {
+                        String::new()
+                    }
+                )
+            }
+            Self::Conflict {
+                index,
+                first,
+                second,
+                kept,
+            } => {
+                write!(
+                    f,
+                    "conflicting records for sample {index} on channel {}: ",
+                    first.channel
+                )?;
+                if *kept == Kept::Replayed {
+                    return write!(
+                        f,
+                        "record {} differs from the record sample {index} was already \
+                         replayed with",
+                        second.record
+                    );
+                }
+                write!(f, "records {} and {}", first.record, second.record)?;
+                match kept {
+                    Kept::First => write!(
+                        f,
+                        " differ; record {} used (the rig's other channels stamp its time)",
+                        first.record
+                    ),
+                    Kept::Second => write!(
+                        f,
+                        " differ; record {} used (the rig's other channels stamp its time)",
+                        second.record
+                    ),
+                    Kept::Neither => write!(
+                        f,
+                        " differ and nothing tells which is the rig's: sample {index} left out \
+                         (a gap)"
+                    ),
+                    Kept::Replayed => Ok(()),
+                }
+            }
             Self::Restart { at } => write!(
                 f,
                 "the rig restarted ({at}): a new run and segment begin, nothing spliced"
             ),
         }
     }
+}
+
+/// Which of two conflicting records a sample was replayed with ([`Issue::Conflict`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Kept {
+    /// The first copy: the rig's other channels stamp its sample time, not the second's.
+    First,
+    /// The second copy (it replaced the first): the other channels stamp its time.
+    Second,
+    /// Neither: both or none agree with the other channels; the sample is a gap.
+    Neither,
+    /// The second copy came after the sample was replayed with the first.
+    Replayed,
 }
 
 /// What the assembler releases, in index order.
@@ -218,7 +302,15 @@ mod has {
     pub const ESTIMATE: u8 = 32;
     /// Released as a frame, waiting to be lent.
     pub const FRAME: u8 = 64;
+    /// Conflicting copies of a signal that nothing decided: released as a gap.
+    pub const CONFLICT: u8 = 128;
+    /// The signal bits, in the order of [`super::CHANNELS`].
+    pub const SIGNALS: [u8; 5] = [CURRENT, ENCODER, AUX, COMMAND, ESTIMATE];
 }
+
+/// The per-sample channels, each with its own [`SampleGate`]: current, encoder, auxiliary
+/// encoders, command, estimate.
+const CHANNELS: usize = 5;
 
 /// One sample being assembled, in place: the slot and its buffers serve sample after
 /// sample, so nothing is moved or allocated per record.
@@ -228,14 +320,35 @@ struct Slot {
     /// Records kept in the slot (one per signal: duplicates are counted apart).
     records: u8,
     frame: Frame,
+    /// Per signal (by [`has::SIGNALS`] position): the kept record's digest, sample time
+    /// and record number (to tell a repeat from a conflict, and to name both).
+    digest: [u64; CHANNELS],
+    time: [u64; CHANNELS],
+    number: [u64; CHANNELS],
     /// Buffers of the slot's earlier samples, reused.
     spare_aux: Option<Vec<f64>>,
     spare_estimate: Option<Box<LoggedEstimate>>,
+    /// The second copy of a conflicting signal, decided when the sample is released.
+    alt: Option<Box<Alternative>>,
+}
+
+/// A record conflicting with the one a slot holds for its signal (see
+/// [`FrameAssembler::conflict`]).
+#[derive(Debug)]
+struct Alternative {
+    ch: usize,
+    time_ns: u64,
+    digest: u64,
+    signal: OwnedSignal,
+    at: RecordRef,
+    /// Yet another copy came: nothing can be decided, the sample is a gap.
+    ambiguous: bool,
 }
 
 impl Slot {
     fn reset(&mut self) {
         self.flags = 0;
+        self.alt = None;
         self.records = 0;
         if let Some(v) = self.frame.aux.take() {
             self.spare_aux = Some(v);
@@ -248,8 +361,9 @@ impl Slot {
 }
 
 /// What became of every record pushed: after [`FrameAssembler::finish`],
-/// `records = framed + incomplete + duplicates + late + non_finite + rejected`; before, the
-/// difference is the records still pending ([`FrameAssembler::pending_records`]).
+/// `records = framed + incomplete + duplicates + late + non_finite + quarantined +
+/// conflicts`; before, the difference is the records still pending (in a sample or held by
+/// a gate: [`FrameAssembler::pending_records`]).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct AssemblyCounts {
     /// Records pushed.
@@ -264,20 +378,133 @@ pub struct AssemblyCounts {
     pub late: u64,
     /// Records with a NaN or infinite value.
     pub non_finite: u64,
-    /// Records implausibly far ahead ([`Issue::Rejected`]).
-    pub rejected: u64,
+    /// Records that did not continue their channel's stream, refuted and quarantined
+    /// ([`Issue::Quarantined`]): forged or corrupted indexes.
+    #[serde(default)]
+    pub quarantined: u64,
+    /// Records conflicting with another record of their channel and index that were not
+    /// used ([`Issue::Conflict`]; with [`Kept::Neither`] the kept copy is counted
+    /// `incomplete`, its sample being a gap).
+    #[serde(default)]
+    pub conflicts: u64,
     /// Frames released.
     pub frames: u64,
     /// Rig restarts ([`FrameAssembler::restart`]).
     pub restarts: u64,
 }
 
-/// A candidate jump far ahead, waiting for confirmation: the first index of it, and the
-/// records in a row that agreed.
-#[derive(Debug, Clone, Copy)]
-struct JumpCandidate {
-    first: u64,
-    agreeing: u32,
+/// A record's signal owned, while its channel's gate holds it.
+#[derive(Debug, Clone, PartialEq)]
+enum OwnedSignal {
+    Current(f64),
+    Encoder { position: f64, velocity: f64 },
+    Position(f64),
+    Aux(Vec<f64>),
+    Command { current: f64, saturated: bool },
+    Estimate(LoggedEstimate),
+}
+
+impl OwnedSignal {
+    fn new(s: &Signal<'_>) -> Self {
+        match *s {
+            Signal::Current(c) => Self::Current(c),
+            Signal::Encoder { position, velocity } => Self::Encoder { position, velocity },
+            Signal::Position(p) => Self::Position(p),
+            Signal::Aux(v) => Self::Aux(v.to_vec()),
+            Signal::Command { current, saturated } => Self::Command { current, saturated },
+            Signal::Estimate(e) => Self::Estimate(LoggedEstimate {
+                disturbance: e.disturbance,
+                reaction_force: e.reaction_force,
+                state: e.state.to_vec(),
+                command: e.command,
+                mode: e.mode.to_string(),
+                target: e.target,
+            }),
+        }
+    }
+
+    fn signal(&self) -> Signal<'_> {
+        match self {
+            Self::Current(c) => Signal::Current(*c),
+            Self::Encoder { position, velocity } => Signal::Encoder {
+                position: *position,
+                velocity: *velocity,
+            },
+            Self::Position(p) => Signal::Position(*p),
+            Self::Aux(v) => Signal::Aux(v),
+            Self::Command { current, saturated } => Signal::Command {
+                current: *current,
+                saturated: *saturated,
+            },
+            Self::Estimate(e) => Signal::Estimate(EstimateRef {
+                disturbance: e.disturbance,
+                reaction_force: e.reaction_force,
+                state: &e.state,
+                command: e.command,
+                mode: &e.mode,
+                target: e.target,
+            }),
+        }
+    }
+}
+
+/// A record its channel's gate holds (a candidate stream's), until it is decided.
+#[derive(Debug, Clone)]
+struct Held {
+    time_ns: u64,
+    digest: u64,
+    signal: OwnedSignal,
+    at: RecordRef,
+}
+
+/// The channel of a signal: its position in [`has::SIGNALS`].
+fn channel_of(s: &Signal<'_>) -> usize {
+    match s {
+        Signal::Current(_) => 0,
+        Signal::Encoder { .. } | Signal::Position(_) => 1,
+        Signal::Aux(_) => 2,
+        Signal::Command { .. } => 3,
+        Signal::Estimate(_) => 4,
+    }
+}
+
+/// A digest of a record's content (its sample time and values, bit for bit): tells a
+/// repeat from a conflicting copy. Not cryptographic: a forger who wants a conflict gets
+/// one anyway by sending other values.
+fn digest_of(time_ns: u64, s: &Signal<'_>) -> u64 {
+    #[inline]
+    fn mix(h: u64, x: u64) -> u64 {
+        (h ^ x).wrapping_mul(0x9e37_79b9_7f4a_7c15).rotate_left(29)
+    }
+    let mut h = mix(0xcbf2_9ce4_8422_2325, time_ns);
+    match s {
+        Signal::Current(c) => h = mix(mix(h, 1), c.to_bits()),
+        Signal::Encoder { position, velocity } => {
+            h = mix(mix(mix(h, 2), position.to_bits()), velocity.to_bits());
+        }
+        Signal::Position(p) => h = mix(mix(h, 3), p.to_bits()),
+        Signal::Aux(v) => {
+            h = mix(h, 4);
+            for x in v.iter() {
+                h = mix(h, x.to_bits());
+            }
+        }
+        Signal::Command { current, saturated } => {
+            h = mix(mix(mix(h, 5), current.to_bits()), u64::from(*saturated));
+        }
+        Signal::Estimate(e) => {
+            h = mix(h, 6);
+            for x in [e.disturbance, e.reaction_force, e.command] {
+                h = mix(h, x.to_bits());
+            }
+            for x in e.state {
+                h = mix(h, x.to_bits());
+            }
+            h = mix(h, e.target.map_or(1, |t| t.to_bits() ^ 0x5555));
+            h = mix(h, flexlab_pipeline::gate::digest(e.mode.as_bytes()));
+        }
+    }
+    h
 }
 
 /// The reassembly state machine.
@@ -309,24 +536,36 @@ pub struct FrameAssembler {
     exhausted: bool,
     /// Set while [`FrameAssembler::finish`] releases what is pending at the end of input.
     finishing: bool,
-    /// Records far ahead waiting to be confirmed as a real jump.
-    jump: Option<JumpCandidate>,
+    /// One gate per channel (see the module documentation), and the first index of the
+    /// candidate each holds.
+    gates: Vec<SampleGate<Held>>,
+    held_first: [Option<u64>; CHANNELS],
     counts: AssemblyCounts,
 }
 
-/// Largest jump ahead of the highest accepted sample taken on the word of one record: 2^32
-/// samples (50 days at 1 kHz). Beyond it a record is rejected, unless [`JUMP_CONFIRM`] in a
-/// row agree.
-pub const MAX_JUMP: u64 = 1 << 32;
-
-/// Records in a row, all within [`DENSE_LIMIT`] of each other and beyond [`MAX_JUMP`], that
-/// make a jump real (the first ones are counted as rejected; the one that confirms it is
-/// kept).
-pub const JUMP_CONFIRM: u32 = 16;
-
 /// Largest jump ahead (samples) bridged by empty slots; beyond it the pending samples are
-/// released and the run in between reported as a gap straight away.
+/// released and the run in between reported as a gap straight away (only an adopted jump
+/// gets that far: the gates hold everything else).
 pub const DENSE_LIMIT: u64 = 4096;
+
+/// How far (samples) below the release horizon a channel's held candidate may keep the
+/// samples from its first index on pending, so that an adopted jump on one channel does
+/// not find the others' samples released as gaps: beyond it they are released anyway
+/// (memory stays bounded; the candidate's samples, if adopted, are then late).
+pub const HOLD_BACK_LIMIT: u64 = 4096;
+
+/// The gates' limits for a reassembly `window` (docs/replay.md, "Forged and conflicting
+/// records"): a channel's sample at most `window` (at least 16) ahead of its last continues it; a
+/// candidate is adopted after 16 samples in sequence and 50 ms of the stream's silence (log
+/// time); at most 4096 records held per channel.
+pub fn gate_limits(window: u64) -> GateLimits {
+    GateLimits {
+        continuity: window.max(16),
+        confirm_run: 16,
+        confirm_ns: 50_000_000,
+        hold_limit: 4096,
+    }
+}
 
 impl FrameAssembler {
     /// An assembler releasing a sample once a record `window` samples later was seen.
@@ -353,7 +592,10 @@ impl FrameAssembler {
             lent_frames: 0,
             exhausted: false,
             finishing: false,
-            jump: None,
+            gates: (0..CHANNELS)
+                .map(|_| SampleGate::new(gate_limits(window)))
+                .collect(),
+            held_first: [None; CHANNELS],
             counts: AssemblyCounts::default(),
         }
     }
@@ -363,11 +605,14 @@ impl FrameAssembler {
         self.counts
     }
 
-    /// Records held in pending samples (not yet released nor counted otherwise).
+    /// Records held in pending samples or by a gate (not yet released nor counted
+    /// otherwise).
     pub fn pending_records(&self) -> u64 {
+        let held: usize = self.gates.iter().map(SampleGate::holding).sum();
         (0..self.pending())
             .map(|i| u64::from(self.ring[self.pos(self.released + i)].records))
-            .sum()
+            .sum::<u64>()
+            + held as u64
     }
 
     fn pos(&self, i: usize) -> usize {
@@ -421,19 +666,24 @@ impl FrameAssembler {
         }
     }
 
-    /// Feed one record.
+    /// Feed one record, its log time taken to be its sample time (tests, identification).
     pub fn push(&mut self, index: u64, time_ns: u64, signal: Signal<'_>, at: RecordRef) {
-        self.push_with(index, time_ns, signal, || at)
+        let number = at.record;
+        self.push_with(index, time_ns, time_ns, number, signal, || at)
     }
 
-    /// [`FrameAssembler::push`] with the record's reference built only if an issue needs
-    /// it (the replay's hot path: no allocation per record). Inlined, so that the signal
-    /// a decoder just built is not stored and read back wider (a store-forwarding stall).
+    /// Feed one record: sample `index` at sample time `time_ns`, logged (received) at
+    /// `log_ns`, message `number` of the file; the record's reference is built only if an
+    /// issue needs it (the replay's hot path: no allocation per record). Inlined, so that
+    /// the signal a decoder just built is not stored and read back wider (a store-forwarding
+    /// stall).
     #[inline]
     pub fn push_with(
         &mut self,
         index: u64,
         time_ns: u64,
+        log_ns: u64,
+        number: u64,
         signal: Signal<'_>,
         at: impl FnOnce() -> RecordRef,
     ) {
@@ -457,10 +707,144 @@ impl FrameAssembler {
             self.issue(Issue::NonFinite { index, at: at() });
             return;
         }
+        let ch = channel_of(&signal);
+        let digest = digest_of(time_ns, &signal);
+        let anchor = self.anchor();
+        match self.gates[ch].judge(index, digest, log_ns, anchor) {
+            Judgement::Hold => {
+                if self.gates[ch].holding() == 0 {
+                    self.held_first[ch] = Some(index);
+                }
+                let held = Held {
+                    time_ns,
+                    digest,
+                    signal: OwnedSignal::new(&signal),
+                    at: at(),
+                };
+                self.gates[ch].hold(index, held);
+            }
+            Judgement::Pass => self.place(index, time_ns, digest, number, signal, None, at),
+            Judgement::Refuse(r) => self.place(index, time_ns, digest, number, signal, Some(r), at),
+        }
+        self.settle(log_ns, false);
+    }
+
+    /// Where a channel without a stream may begin: around the samples the other channels
+    /// placed (a forged first record elsewhere is held until the channel's own first
+    /// sample refutes it); `None` before any record of the run.
+    fn anchor(&self) -> Option<(u64, u64)> {
+        let h = self.highest?;
+        let lo = self.next.unwrap_or(h).min(h).saturating_sub(self.window);
+        Some((lo, h.saturating_add(self.window)))
+    }
+
+    /// Collect what the gates decided (at log time `at_ns`; at the end of the input with
+    /// `end`): adopted records are placed, refuted ones quarantined.
+    fn settle(&mut self, at_ns: u64, end: bool) {
+        for ch in 0..CHANNELS {
+            if self.held_first[ch].is_none() {
+                continue;
+            }
+            loop {
+                let settled = if end {
+                    self.gates[ch].finish()
+                } else {
+                    self.gates[ch].settle(at_ns)
+                };
+                match settled {
+                    Some(Settled::Adopted(held)) => self.adopt(held),
+                    Some(Settled::Refuted(held)) => self.quarantine(held),
+                    None => break,
+                }
+            }
+            if self.gates[ch].holding() == 0 {
+                self.held_first[ch] = None;
+            }
+        }
+    }
+
+    /// A candidate stream adopted (the rig really jumped, or restarted without a `start`
+    /// event): its records are placed in order; one that begins behind the samples
+    /// released so far begins a new run, as a restart does.
+    fn adopt(&mut self, held: Vec<(u64, Held)>) {
+        if let (Some(&(first, ref h)), Some(next)) = (held.first(), self.next) {
+            if first < next {
+                let at = h.at.clone();
+                self.new_run(at);
+            }
+        }
+        for (index, h) in held {
+            let number = h.at.record;
+            let Held {
+                time_ns,
+                digest,
+                signal,
+                at,
+            } = h;
+            self.place(index, time_ns, digest, number, signal.signal(), None, || at);
+        }
+    }
+
+    /// A candidate stream refuted: its records are quarantined as a unit, one issue per
+    /// channel's candidate.
+    fn quarantine(&mut self, held: Vec<(u64, Held)>) {
+        let (Some((first, h)), Some((last, l))) = (held.first(), held.last()) else {
+            return;
+        };
+        let count = held.len() as u64;
+        self.counts.quarantined = self.counts.quarantined.saturating_add(count);
+        let (first, last) = (*first, *last);
+        let (lo, hi) = (first.min(last), first.max(last));
+        self.issue(Issue::Quarantined {
+            first: lo,
+            last: hi,
+            count,
+            at: h.at.clone(),
+            last_record: l.at.record,
+        });
+    }
+
+    /// Put a record its gate let through (or refused: `refusal`) into its sample's slot.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn place(
+        &mut self,
+        index: u64,
+        time_ns: u64,
+        digest: u64,
+        number: u64,
+        signal: Signal<'_>,
+        refusal: Option<Refusal>,
+        at: impl FnOnce() -> RecordRef,
+    ) {
         let next = match self.next {
             Some(next) if index < next || self.exhausted => {
-                self.counts.late = self.counts.late.saturating_add(1);
-                self.issue(Issue::Late { index, at: at() });
+                // Released already: a repeat, a conflict or a late record, as its gate
+                // remembers the channel's stream.
+                match refusal {
+                    Some(Refusal::Duplicate) => {
+                        self.counts.duplicates = self.counts.duplicates.saturating_add(1);
+                        self.issue(Issue::Duplicate { index, at: at() });
+                    }
+                    Some(Refusal::Conflict) => {
+                        self.counts.conflicts = self.counts.conflicts.saturating_add(1);
+                        let second = at();
+                        let first = RecordRef {
+                            channel: second.channel.clone(),
+                            record: u64::MAX,
+                        };
+                        self.issue(Issue::Conflict {
+                            index,
+                            first,
+                            second,
+                            kept: Kept::Replayed,
+                        });
+                    }
+                    _ => {
+                        self.counts.late = self.counts.late.saturating_add(1);
+                        self.issue(Issue::Late { index, at: at() });
+                    }
+                }
                 return;
             }
             Some(next) => next,
@@ -469,25 +853,13 @@ impl FrameAssembler {
                 index
             }
         };
-        if let Some(after) = self.highest.filter(|&h| index.saturating_sub(h) > MAX_JUMP) {
-            if !self.confirm_jump(index) {
-                self.counts.rejected = self.counts.rejected.saturating_add(1);
-                self.issue(Issue::Rejected {
-                    index,
-                    after,
-                    at: at(),
-                });
-                return;
-            }
-        } else {
-            self.jump = None;
-        }
         // `index ≥ next` here.
         let mut offset = index - next;
         let pending = self.pending() as u64;
         if offset >= pending && offset - pending > DENSE_LIMIT {
-            // Far ahead: everything pending is below the horizon this record sets (pending
-            // samples are `next..next + pending`, all below `index`: no overflow).
+            // Far ahead (an adopted jump): everything pending is below the horizon this
+            // record sets (pending samples are `next..next + pending`, all below `index`:
+            // no overflow).
             let end = next + pending;
             self.release_all();
             self.issue(Issue::Gap {
@@ -503,81 +875,184 @@ impl FrameAssembler {
             self.push_slot();
         }
         let p = self.pos(self.released + offset);
+        let ch = channel_of(&signal);
+        let bit = has::SIGNALS[ch];
         let slot = &mut self.ring[p];
-        let bit = match signal {
-            Signal::Current(_) => has::CURRENT,
-            Signal::Encoder { .. } | Signal::Position(_) => has::ENCODER,
-            Signal::Aux(_) => has::AUX,
-            Signal::Command { .. } => has::COMMAND,
-            Signal::Estimate(_) => has::ESTIMATE,
-        };
         let taken = slot.flags & bit != 0;
+        let same = slot.digest[ch] == digest;
         slot.flags |= has::SEEN | bit;
-        slot.frame.time_ns = time_ns;
         if taken {
-            self.counts.duplicates = self.counts.duplicates.saturating_add(1);
-            self.issue(Issue::Duplicate { index, at: at() });
+            if same {
+                self.counts.duplicates = self.counts.duplicates.saturating_add(1);
+                self.issue(Issue::Duplicate { index, at: at() });
+            } else {
+                self.conflict(p, ch, time_ns, digest, signal, at());
+            }
         } else {
             slot.records += 1;
-            let f = &mut slot.frame;
-            match signal {
-                Signal::Current(c) => f.current = c,
-                Signal::Encoder { position, velocity } => {
-                    f.position = position;
-                    f.velocity = velocity;
-                }
-                Signal::Position(position) => {
-                    f.position = position;
-                    f.velocity = f64::NAN;
-                }
-                Signal::Aux(v) => {
-                    let mut b = slot.spare_aux.take().unwrap_or_default();
-                    b.clear();
-                    b.extend_from_slice(v);
-                    f.aux = Some(b);
-                }
-                Signal::Command { current, saturated } => f.command = Some((current, saturated)),
-                Signal::Estimate(e) => {
-                    let mut b = slot.spare_estimate.take().unwrap_or_default();
-                    b.disturbance = e.disturbance;
-                    b.reaction_force = e.reaction_force;
-                    b.state.clear();
-                    b.state.extend_from_slice(e.state);
-                    b.command = e.command;
-                    b.mode.clear();
-                    b.mode.push_str(e.mode);
-                    b.target = e.target;
-                    f.estimate = Some(b);
-                }
-            }
+            Self::store(slot, ch, time_ns, digest, number, signal);
         }
         let highest = self.highest.map_or(index, |h| h.max(index));
         self.highest = Some(highest);
-        self.release_below(highest.saturating_sub(self.window));
+        self.release_below(self.horizon(highest));
     }
 
-    /// Whether `index`, beyond [`MAX_JUMP`], is the [`JUMP_CONFIRM`]th record in a row of a
-    /// real jump (then it is taken, and the jump with it).
-    fn confirm_jump(&mut self, index: u64) -> bool {
-        let agreeing = match self.jump {
-            Some(j) if index.abs_diff(j.first) <= DENSE_LIMIT => j.agreeing.saturating_add(1),
-            _ => 1,
-        };
-        if agreeing >= JUMP_CONFIRM {
-            self.jump = None;
-            return true;
+    /// Below which index pending samples are released: `window` below the highest, but
+    /// not past a candidate a gate holds (up to [`HOLD_BACK_LIMIT`] below the horizon).
+    #[inline]
+    fn horizon(&self, highest: u64) -> u64 {
+        let end = highest.saturating_sub(self.window);
+        let next = self.next.unwrap_or(0);
+        self.held_first
+            .iter()
+            .flatten()
+            .filter(|&&f| f >= next && f < end && end - f <= HOLD_BACK_LIMIT)
+            .fold(end, |e, &f| e.min(f))
+    }
+
+    /// Copy a record into its slot as the kept one of its signal.
+    fn store(
+        slot: &mut Slot,
+        ch: usize,
+        time_ns: u64,
+        digest: u64,
+        number: u64,
+        signal: Signal<'_>,
+    ) {
+        slot.digest[ch] = digest;
+        slot.time[ch] = time_ns;
+        slot.number[ch] = number;
+        slot.frame.time_ns = time_ns;
+        let f = &mut slot.frame;
+        match signal {
+            Signal::Current(c) => f.current = c,
+            Signal::Encoder { position, velocity } => {
+                f.position = position;
+                f.velocity = velocity;
+            }
+            Signal::Position(position) => {
+                f.position = position;
+                f.velocity = f64::NAN;
+            }
+            Signal::Aux(v) => {
+                let mut b = slot
+                    .spare_aux
+                    .take()
+                    .or_else(|| f.aux.take())
+                    .unwrap_or_default();
+                b.clear();
+                b.extend_from_slice(v);
+                f.aux = Some(b);
+            }
+            Signal::Command { current, saturated } => f.command = Some((current, saturated)),
+            Signal::Estimate(e) => {
+                let mut b = slot
+                    .spare_estimate
+                    .take()
+                    .or_else(|| f.estimate.take())
+                    .unwrap_or_default();
+                b.disturbance = e.disturbance;
+                b.reaction_force = e.reaction_force;
+                b.state.clear();
+                b.state.extend_from_slice(e.state);
+                b.command = e.command;
+                b.mode.clear();
+                b.mode.push_str(e.mode);
+                b.target = e.target;
+                f.estimate = Some(b);
+            }
         }
-        let first = self
-            .jump
-            .filter(|_| agreeing > 1)
-            .map_or(index, |j| j.first);
-        self.jump = Some(JumpCandidate { first, agreeing });
-        false
     }
 
-    /// No more input: release everything pending.
+    /// A second, different record for a signal the slot at `p` holds: kept aside until the
+    /// sample is released, when [`FrameAssembler::decide`] uses the copy whose sample time
+    /// the rig's other channels stamp at this index, or neither (a gap).
+    fn conflict(
+        &mut self,
+        p: usize,
+        ch: usize,
+        time_ns: u64,
+        digest: u64,
+        signal: Signal<'_>,
+        at: RecordRef,
+    ) {
+        self.counts.conflicts = self.counts.conflicts.saturating_add(1);
+        let slot = &mut self.ring[p];
+        slot.flags |= has::CONFLICT;
+        match slot.alt.as_mut() {
+            Some(alt) if alt.ch == ch && alt.digest == digest => {}
+            Some(alt) => alt.ambiguous = true,
+            None => {
+                slot.alt = Some(Box::new(Alternative {
+                    ch,
+                    time_ns,
+                    digest,
+                    signal: OwnedSignal::new(&signal),
+                    at,
+                    ambiguous: false,
+                }));
+            }
+        }
+    }
+
+    /// Decide the conflict of the slot at `p` (sample `index`), being released: the copy
+    /// whose sample time all the other signals of the sample agree on is used; if both or
+    /// neither (or more than two copies came), the sample is left out. Says which.
+    fn decide(&mut self, p: usize, index: u64) -> bool {
+        let slot = &mut self.ring[p];
+        slot.flags &= !has::CONFLICT;
+        let Some(alt) = slot.alt.take() else {
+            return true;
+        };
+        let ch = alt.ch;
+        // The sample time the other signals' records agree on, if they do.
+        let mut support: Option<Option<u64>> = None;
+        for (c, &b) in has::SIGNALS.iter().enumerate() {
+            if c != ch && slot.flags & b != 0 {
+                let t = slot.time[c];
+                support = Some(match support {
+                    None => Some(t),
+                    Some(s) => s.filter(|&s| s == t),
+                });
+            }
+        }
+        let support = support.flatten();
+        let first_ok = support == Some(slot.time[ch]);
+        let second_ok = support == Some(alt.time_ns);
+        let first = RecordRef {
+            channel: alt.at.channel.clone(),
+            record: slot.number[ch],
+        };
+        let kept = match (first_ok, second_ok, alt.ambiguous) {
+            (true, false, false) => Kept::First,
+            (false, true, false) => {
+                let number = alt.at.record;
+                Self::store(
+                    slot,
+                    ch,
+                    alt.time_ns,
+                    alt.digest,
+                    number,
+                    alt.signal.signal(),
+                );
+                Kept::Second
+            }
+            _ => Kept::Neither,
+        };
+        self.issue(Issue::Conflict {
+            index,
+            first,
+            second: alt.at,
+            kept,
+        });
+        kept != Kept::Neither
+    }
+
+    /// No more input: a candidate a gate still holds is decided (adopted if long enough,
+    /// else quarantined), then everything pending is released.
     pub fn finish(&mut self) {
         self.return_lent();
+        self.settle(u64::MAX, true);
         self.finishing = true;
         self.release_all();
         self.finishing = false;
@@ -585,23 +1060,35 @@ impl FrameAssembler {
 
     /// The rig restarted (its `start` event): release everything pending, as at the end,
     /// and take the next record as the first of a new run, whatever its index — numbered
-    /// on from the last run or from 0 again. An [`Issue::Restart`] marks the place among
-    /// the released events (the replay starts a new segment there). A `start` event before
-    /// any record of the run was accepted is the run's own start, not a restart: nothing
-    /// happens and `false` is returned.
+    /// on from the last run or from 0 again; every channel's gate starts afresh. An
+    /// [`Issue::Restart`] marks the place among the released events (the replay starts a
+    /// new segment there). A `start` event before any record of the run was accepted is the
+    /// run's own start, not a restart: nothing happens and `false` is returned.
     pub fn restart(&mut self, at: impl FnOnce() -> RecordRef) -> bool {
         if self.next.is_none() {
             return false;
         }
         self.finish();
+        for g in &mut self.gates {
+            g.reset();
+        }
+        // `finish` decided every candidate: nothing is held, nothing refuted by the reset.
+        self.held_first = [None; CHANNELS];
+        self.new_run(at());
+        true
+    }
+
+    /// Release everything pending and begin a new run at the next record.
+    fn new_run(&mut self, at: RecordRef) {
+        self.finishing = true;
+        self.release_all();
+        self.finishing = false;
         self.next = None;
         self.highest = None;
         self.last_time = None;
         self.exhausted = false;
-        self.jump = None;
         self.counts.restarts = self.counts.restarts.saturating_add(1);
-        self.issue(Issue::Restart { at: at() });
-        true
+        self.issue(Issue::Restart { at });
     }
 
     /// Whether [`FrameAssembler::next_event`] has something (a cheap test for the hot
@@ -715,9 +1202,10 @@ impl FrameAssembler {
     /// Release the first pending slot, sample `index`.
     fn emit(&mut self, index: u64) {
         let p = self.pos(self.released);
+        let decided = self.ring[p].flags & has::CONFLICT == 0 || self.decide(p, index);
         let flags = self.ring[p].flags;
         let records = u64::from(self.ring[p].records);
-        if flags & (has::CURRENT | has::ENCODER) != has::CURRENT | has::ENCODER {
+        if flags & (has::CURRENT | has::ENCODER) != has::CURRENT | has::ENCODER || !decided {
             self.counts.incomplete = self.counts.incomplete.saturating_add(records);
             // The last sample of the input holding only commands (and estimates) is the
             // controller's 0 A for the sample after the rig's last: the end of the run,
@@ -779,10 +1267,11 @@ mod tests {
 
     /// Both actuator signals of sample `k` (current 1 A, encoder at rest at 0).
     fn push_both(a: &mut FrameAssembler, k: u64) {
-        a.push(k, k, Signal::Current(1.0), at("cur", k));
+        let t = k.wrapping_mul(1_000_000);
+        a.push(k, t, Signal::Current(1.0), at("cur", k));
         a.push(
             k,
-            k,
+            t,
             Signal::Encoder {
                 position: 0.0,
                 velocity: 0.0,
@@ -836,7 +1325,7 @@ mod tests {
 
     #[test]
     fn gaps_are_exact_ranges_and_never_bridged() {
-        let mut a = FrameAssembler::new(2);
+        let mut a = FrameAssembler::new(8);
         for k in (0..10u64).chain(15..20).chain(std::iter::once(22)) {
             push_both(&mut a, k);
         }
@@ -878,38 +1367,26 @@ mod tests {
     #[test]
     fn duplicates_late_records_nan_and_time_backwards_are_reported() {
         let mut a = FrameAssembler::new(1);
+        let enc = |position: f64| Signal::Encoder {
+            position,
+            velocity: 0.0,
+        };
         a.push(0, 10, Signal::Current(1.0), at("cur", 0));
-        a.push(
-            0,
-            10,
-            Signal::Encoder {
-                position: 0.0,
-                velocity: 0.0,
-            },
-            at("enc", 1),
-        );
-        a.push(0, 10, Signal::Current(2.0), at("cur", 2));
-        a.push(1, 5, Signal::Current(1.0), at("cur", 3));
-        a.push(
-            1,
-            5,
-            Signal::Encoder {
-                position: f64::NAN,
-                velocity: 0.0,
-            },
-            at("enc", 4),
-        );
-        a.push(
-            1,
-            5,
-            Signal::Encoder {
-                position: 1.0,
-                velocity: 0.0,
-            },
-            at("enc", 5),
-        );
-        a.push(5, 50, Signal::Current(1.0), at("cur", 6));
-        a.push(0, 10, Signal::Current(3.0), at("cur", 7));
+        a.push(0, 10, enc(0.0), at("enc", 1));
+        // The same record again: a duplicate.
+        a.push(0, 10, Signal::Current(1.0), at("cur", 2));
+        a.push(1, 5, enc(f64::NAN), at("enc", 3));
+        a.push(1, 5, enc(1.0), at("enc", 4));
+        a.push(1, 5, Signal::Current(1.0), at("cur", 5));
+        // The encoder skips sample 2: its record for it, after sample 3, is behind.
+        a.push(3, 30, enc(3.0), at("enc", 6));
+        a.push(2, 20, Signal::Current(1.0), at("cur", 7));
+        a.push(3, 30, Signal::Current(1.0), at("cur", 8));
+        a.push(4, 40, Signal::Current(1.0), at("cur", 9));
+        a.push(4, 40, enc(4.0), at("enc", 10));
+        a.push(2, 20, enc(2.0), at("enc", 11));
+        // Another value for sample 0, long replayed.
+        a.push(0, 10, Signal::Current(3.0), at("cur", 12));
         a.finish();
         let ev = drain(&mut a);
         let text: Vec<String> = ev
@@ -919,55 +1396,58 @@ mod tests {
                 _ => None,
             })
             .collect();
-        assert!(
-            text.iter()
-                .any(|t| t.contains("duplicate sample 0 (channel cur, record 2)")),
-            "{text:?}"
-        );
-        assert!(text
-            .iter()
-            .any(|t| t.contains("non-finite value at sample 1 (channel enc, record 4)")));
-        assert!(text
-            .iter()
-            .any(|t| t.contains("time goes backwards at sample 1")));
-        assert!(text
-            .iter()
-            .any(|t| t.contains("sample 0 arrived after its window")));
+        for want in [
+            "duplicate sample 0 (channel cur, record 2)",
+            "non-finite value at sample 1 (channel enc, record 3)",
+            "time goes backwards at sample 1",
+            "sample 2 arrived after its window (channel enc, record 11)",
+            "conflicting records for sample 0 on channel cur: record 12 differs from the \
+             record sample 0 was already replayed with",
+        ] {
+            assert!(text.iter().any(|t| t.contains(want)), "{want}: {text:?}");
+        }
         // The first value of a duplicate is kept.
         let f0 = ev.iter().find_map(|e| match e {
             Event::Frame(f) if f.index == 0 => Some(f.current),
             _ => None,
         });
         assert_eq!(f0, Some(1.0));
+        let c = a.counts();
+        assert_eq!(
+            (c.duplicates, c.non_finite, c.late, c.conflicts),
+            (1, 1, 1, 1)
+        );
     }
 
     #[test]
     fn jumps_far_ahead_are_exact_gaps_without_filling_the_ring() {
         let mut a = FrameAssembler::new(64);
+        let ms = 1_000_000;
         for k in 0..10 {
             push_both(&mut a, k);
         }
-        // A jump of a billion samples, then a record inside the skipped run.
-        push_both(&mut a, 1_000_000_010);
-        assert!(
-            a.pending() <= 1 && a.ring.len() <= 128,
-            "the ring must not span the jump"
-        );
-        a.push(500, 500, Signal::Current(1.0), at("cur", 500));
-        // A jump inside the dense limit, filled in out of order within the window.
-        push_both(&mut a, 1_000_000_100);
-        push_both(&mut a, 1_000_000_050);
+        // A jump of a billion samples (the rig's numbering really jumped: 1 ms a sample,
+        // nothing of the old numbering since), then a record inside the skipped run.
+        let far = 1_000_000_010;
+        for k in far..far + 60 {
+            let t = (k - far + 10) * ms;
+            a.push(k, t, Signal::Current(1.0), at("cur", k));
+            let enc = Signal::Encoder {
+                position: 0.0,
+                velocity: 0.0,
+            };
+            a.push(k, t, enc, at("enc", k));
+            if k == far + 55 {
+                assert!(
+                    a.pending() <= 64 && a.ring.len() <= 128,
+                    "the ring must not span the jump"
+                );
+            }
+        }
+        a.push(500, 70 * ms, Signal::Current(1.0), at("cur", 500));
         a.finish();
         let ev = drain(&mut a);
-        let gaps = gaps_of(&ev);
-        assert_eq!(
-            gaps,
-            vec![
-                (10, 1_000_000_009),
-                (1_000_000_011, 1_000_000_049),
-                (1_000_000_051, 1_000_000_099)
-            ]
-        );
+        assert_eq!(gaps_of(&ev), vec![(10, far - 1)]);
         let frames: Vec<u64> = ev
             .iter()
             .filter_map(|e| match e {
@@ -975,12 +1455,12 @@ mod tests {
                 _ => None,
             })
             .collect();
-        let mut want: Vec<u64> = (0..10).collect();
-        want.extend([1_000_000_010, 1_000_000_050, 1_000_000_100]);
+        let want: Vec<u64> = (0..10).chain(far..far + 60).collect();
         assert_eq!(frames, want);
+        // Sample 500 is far behind the stream: held, and quarantined at the end.
         assert!(ev
             .iter()
-            .any(|e| matches!(e, Event::Issue(Issue::Late { index: 500, .. }))));
+            .any(|e| matches!(e, Event::Issue(Issue::Quarantined { first: 500, .. }))));
     }
 
     #[test]
@@ -1033,12 +1513,14 @@ mod tests {
                 })
                 .collect();
             has[0] = 7;
-            // A long run without records, and one of incomplete samples.
+            // A run without records (within what continues a channel's stream: a longer
+            // one is a candidate for the gates, see the tests of jumps), and one of
+            // incomplete samples.
             let run = rng.below(n - 60);
-            for h in &mut has[run as usize..run as usize + 25] {
+            for h in &mut has[run as usize..run as usize + 6] {
                 *h = 0;
             }
-            for h in &mut has[run as usize + 30..run as usize + 50] {
+            for h in &mut has[run as usize + 30..run as usize + 36] {
                 *h = 1;
             }
             let last = (0..n).rev().find(|&k| has[k as usize] != 0).unwrap_or(0);
@@ -1133,7 +1615,7 @@ mod tests {
             8 => last.saturating_sub(1),
             9 => last.saturating_sub(rng.below(100)),
             10 => last.saturating_add(rng.below(DENSE_LIMIT * 2)),
-            11 => last.saturating_add(MAX_JUMP + rng.below(1000)),
+            11 => last.saturating_add((1 << 32) + rng.below(1000)),
             12 => (rng.below(u64::MAX) << 1) ^ rng.below(2),
             _ => last.saturating_add(1),
         }
@@ -1155,6 +1637,7 @@ mod tests {
             let mut last_frame: Option<u64> = None;
             let (mut frames, mut dups, mut late, mut nonfinite, mut rejected, mut restarts) =
                 (0u64, 0u64, 0u64, 0u64, 0u64, 0u64);
+            let mut conflicts = 0u64;
             let mut take = |a: &mut FrameAssembler, last_frame: &mut Option<u64>| {
                 while let Some(e) = a.next_event() {
                     match e {
@@ -1174,7 +1657,8 @@ mod tests {
                         EventRef::Issue(Issue::Duplicate { .. }) => dups += 1,
                         EventRef::Issue(Issue::Late { .. }) => late += 1,
                         EventRef::Issue(Issue::NonFinite { .. }) => nonfinite += 1,
-                        EventRef::Issue(Issue::Rejected { .. }) => rejected += 1,
+                        EventRef::Issue(Issue::Quarantined { count, .. }) => rejected += count,
+                        EventRef::Issue(Issue::Conflict { .. }) => conflicts += 1,
                         EventRef::Issue(i @ Issue::Gap { .. }) => {
                             let _ = i.to_string();
                         }
@@ -1218,7 +1702,8 @@ mod tests {
                         + c.duplicates
                         + c.late
                         + c.non_finite
-                        + c.rejected
+                        + c.quarantined
+                        + c.conflicts
                         + a.pending_records(),
                     "seed {seed}, record {r}: {c:?}"
                 );
@@ -1229,7 +1714,8 @@ mod tests {
                     (c.duplicates, previous.duplicates),
                     (c.late, previous.late),
                     (c.non_finite, previous.non_finite),
-                    (c.rejected, previous.rejected),
+                    (c.quarantined, previous.quarantined),
+                    (c.conflicts, previous.conflicts),
                     (c.frames, previous.frames),
                     (c.restarts, previous.restarts),
                 ] {
@@ -1248,7 +1734,13 @@ mod tests {
             assert_eq!(a.pending_records(), 0, "seed {seed}");
             assert_eq!(
                 c.records,
-                c.framed + c.incomplete + c.duplicates + c.late + c.non_finite + c.rejected,
+                c.framed
+                    + c.incomplete
+                    + c.duplicates
+                    + c.late
+                    + c.non_finite
+                    + c.quarantined
+                    + c.conflicts,
                 "seed {seed}: {c:?}"
             );
             assert_eq!(
@@ -1257,10 +1749,11 @@ mod tests {
                     c.duplicates,
                     c.late,
                     c.non_finite,
-                    c.rejected,
+                    c.quarantined,
+                    c.conflicts,
                     c.restarts
                 ),
-                (frames, dups, late, nonfinite, rejected, restarts),
+                (frames, dups, late, nonfinite, rejected, conflicts, restarts),
                 "seed {seed}: the counts are the events released"
             );
             assert!(
@@ -1291,15 +1784,17 @@ mod tests {
         a.finish();
         assert!(drain(&mut a)
             .iter()
-            .all(|e| matches!(e, Event::Issue(Issue::Late { .. }))));
+            .all(|e| matches!(e, Event::Issue(Issue::Duplicate { .. }))));
         let c = a.counts();
-        assert_eq!((c.framed, c.duplicates, c.late), (4, 2, 2));
+        assert_eq!((c.framed, c.duplicates, c.late), (4, 4, 0));
     }
 
-    /// A forged index far ahead (2^63, `u64::MAX`) is rejected, not adopted: the genuine
-    /// samples after it are all framed. A real jump (many records agreeing) is taken.
+    /// A forged index far ahead (2^63, `u64::MAX`) is held and quarantined when the
+    /// channel's next sample refutes it: the genuine samples after it are all framed. A
+    /// real jump (a run of samples in sequence that outlives the stream's silence) is
+    /// followed, losing nothing.
     #[test]
-    fn implausible_jumps_are_rejected_unless_confirmed() {
+    fn forged_jumps_are_quarantined_and_real_ones_followed() {
         let mut a = FrameAssembler::new(8);
         for k in 0..100 {
             push_both(&mut a, k);
@@ -1313,7 +1808,7 @@ mod tests {
         let frames = ev.iter().filter(|e| matches!(e, Event::Frame(_))).count();
         assert_eq!(frames, 100);
         assert!(gaps_of(&ev).is_empty());
-        assert_eq!(a.counts().rejected, 3);
+        assert_eq!(a.counts().quarantined, 3);
         let text: Vec<String> = ev
             .iter()
             .filter_map(|e| match e {
@@ -1322,19 +1817,136 @@ mod tests {
             })
             .collect();
         assert!(
-            text[0].contains("sample 9223372036854775808 is implausibly far beyond sample 50"),
+            text[0].contains(
+                "quarantined 1 record(s) at sample 9223372036854775808 that did not continue \
+                 the channel's stream (channel cur, record 9223372036854775808)"
+            ),
             "{text:?}"
         );
-        // A real jump: every record from then on agrees.
-        let far = 10 * MAX_JUMP;
+        // A real jump: samples in sequence far ahead, 1 ms apart, nothing from the old
+        // numbering any more: adopted once they outlived 50 ms, every one of them framed.
+        let far = 10u64 << 32;
         for k in far..far + 100 {
-            push_both(&mut a, k);
+            let t = 100_000_000 + (k - far) * 1_000_000;
+            a.push(k, t, Signal::Current(1.0), at("cur", k));
+            let enc = Signal::Encoder {
+                position: 0.0,
+                velocity: 0.0,
+            };
+            a.push(k, t, enc, at("enc", k));
         }
         a.finish();
         let ev = drain(&mut a);
         let frames = ev.iter().filter(|e| matches!(e, Event::Frame(_))).count();
-        assert_eq!(frames, 100 - JUMP_CONFIRM as usize / 2);
-        assert_eq!(a.counts().rejected, 3 + u64::from(JUMP_CONFIRM) - 1);
+        assert_eq!(frames, 100);
+        assert_eq!(gaps_of(&ev), vec![(100, far - 1)]);
+        assert_eq!(a.counts().quarantined, 3);
+    }
+
+    /// A forged burst a few hundred samples ahead (within what reassembly bridges) is
+    /// quarantined too, and costs no genuine frame; its values are never replayed.
+    #[test]
+    fn a_forged_burst_near_ahead_costs_nothing() {
+        let mut a = FrameAssembler::new(64);
+        let mut frames = Vec::new();
+        for k in 0..1000u64 {
+            let t = k * 1_000_000;
+            a.push(k, t, Signal::Current(1.0), at("cur", 2 * k));
+            if k == 400 {
+                for j in 0..20 {
+                    a.push(k + 300 + j, t, Signal::Current(9.0), at("cur", 5000 + j));
+                }
+            }
+            let enc = Signal::Encoder {
+                position: 0.0,
+                velocity: 0.0,
+            };
+            a.push(k, t, enc, at("enc", 2 * k + 1));
+            while let Some(e) = a.pop() {
+                if let Event::Frame(f) = e {
+                    frames.push((f.index, f.current));
+                }
+            }
+        }
+        a.finish();
+        while let Some(e) = a.pop() {
+            if let Event::Frame(f) = e {
+                frames.push((f.index, f.current));
+            }
+        }
+        assert_eq!(frames.len(), 1000);
+        assert!(frames
+            .iter()
+            .enumerate()
+            .all(|(k, &(i, c))| i == k as u64 && c == 1.0));
+        let c = a.counts();
+        assert_eq!((c.quarantined, c.late, c.framed), (20, 0, 2000));
+    }
+
+    /// Two different records for one channel and index: the one whose time the other
+    /// channels stamp is used; when nothing tells them apart, the sample is a gap. Either
+    /// way an issue names both records.
+    #[test]
+    fn conflicting_records_are_decided_by_the_other_channels_or_left_out() {
+        let mut a = FrameAssembler::new(8);
+        for k in 0..30u64 {
+            let t = k * 1000;
+            a.push(k, t, Signal::Current(1.0), at("cur", 10 * k));
+            match k {
+                // A forged copy with another time stamp: the encoder's time refutes it.
+                10 => a.push(k, t + 7, Signal::Current(5.0), at("cur", 10 * k + 1)),
+                // A forged copy with the same stamp: nothing tells which is the rig's.
+                20 => a.push(k, t, Signal::Current(5.0), at("cur", 10 * k + 1)),
+                _ => {}
+            }
+            let enc = Signal::Encoder {
+                position: 0.0,
+                velocity: 0.0,
+            };
+            a.push(k, t, enc, at("enc", 10 * k + 2));
+            // The forger's copy first, the rig's second: the rig's is used.
+            if k == 25 {
+                a.push(26, 26_000 + 3, Signal::Current(5.0), at("cur", 999));
+            }
+        }
+        a.finish();
+        let ev = drain(&mut a);
+        let frames: Vec<(u64, f64)> = ev
+            .iter()
+            .filter_map(|e| match e {
+                Event::Frame(f) => Some((f.index, f.current)),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(frames.len(), 29, "{ev:?}");
+        assert!(frames.iter().all(|&(_, c)| c == 1.0), "{frames:?}");
+        assert_eq!(gaps_of(&ev), vec![(20, 20)]);
+        let text: Vec<String> = ev
+            .iter()
+            .filter_map(|e| match e {
+                Event::Issue(i @ Issue::Conflict { .. }) => Some(i.to_string()),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(text.len(), 3, "{text:?}");
+        assert!(
+            text[0]
+                .contains("sample 10 on channel cur: records 100 and 101 differ; record 100 used"),
+            "{text:?}"
+        );
+        assert!(
+            text[1]
+                .contains("sample 20 on channel cur: records 200 and 201 differ and nothing tells"),
+            "{text:?}"
+        );
+        assert!(
+            text[2]
+                .contains("sample 26 on channel cur: records 999 and 260 differ; record 260 used"),
+            "{text:?}"
+        );
+        let c = a.counts();
+        assert_eq!(c.conflicts, 3);
+        assert_eq!(c.records, c.framed + c.incomplete + c.conflicts);
     }
 
     /// A rig restart releases the old run and takes the new one afresh: numbered from 0

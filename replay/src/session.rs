@@ -111,6 +111,12 @@ pub struct ReplayReport {
     pub gaps: Vec<(u64, u64)>,
     /// Where reading stopped early (truncated or corrupt file), if it did.
     pub read_error: Option<String>,
+    /// The file ends without its summary and footer (its recorder did not close it: killed,
+    /// or the file was cut short), read to its last whole record: the same test as
+    /// `flexlab inspect`'s "complete" ([`SessionReader::finished`]). `flexlab recover`
+    /// writes a complete copy.
+    #[serde(default)]
+    pub incomplete: bool,
     /// Warnings (parameter source etc.).
     pub warnings: Vec<String>,
     /// The session ran with the chain detached from the mover (its experiment parameters
@@ -440,6 +446,7 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
         issue_count: 0,
         gaps: Vec::new(),
         read_error: None,
+        incomplete: false,
         warnings: Vec::new(),
         chain_detached: false,
         undecodable: 0,
@@ -491,7 +498,7 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
         };
         // The stamp is in the view already: decode the rest.
         match decoder.signal(m.topic(), m.body) {
-            Ok(Some(s)) => assembler.push_with(m.index, m.time_ns, s, at),
+            Ok(Some(s)) => assembler.push_with(m.index, m.time_ns, m.log_time_ns, m.number, s, at),
             // Not a sample (an event): the one place a detached chain is announced.
             Ok(None) => {
                 if std::mem::take(&mut decoder.start) {
@@ -646,6 +653,32 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
         if report.read_error.is_none() {
             report.read_error = Some(format!("{d} — the chunk was skipped, the rest replayed"));
         }
+    }
+    if !reader.finished() && report.read_error.is_none() {
+        report.incomplete = true;
+        report.warnings.push(format!(
+            "{file}: the file is incomplete: it ends without its summary and footer (the \
+             recorder did not close it: killed?, or the file was cut short); replayed to its \
+             last whole record. `flexlab recover {file} FIXED.mcap` writes a complete copy"
+        ));
+    }
+    let c = report.records;
+    if c.quarantined > 0 {
+        report.warnings.push(format!(
+            "{file}: {} record(s) did not continue their channel's stream and were \
+             quarantined, not replayed (forged or corrupted indexes; each named in the issues; \
+             docs/replay.md, \"Forged and conflicting records\")",
+            c.quarantined
+        ));
+    }
+    if c.conflicts > 0 {
+        report.warnings.push(format!(
+            "{file}: {} record(s) conflict with another record of their channel and sample \
+             index (two different payloads: a forger or a second publisher); each conflict is \
+             an issue saying which copy was used or that the sample was left out \
+             (docs/replay.md, \"Forged and conflicting records\")",
+            c.conflicts
+        ));
     }
     report.summary = eng.summary(step);
     if let (n @ 1.., Some((g_f, ts))) = (report.summary.velocity_derived, corner) {
