@@ -164,16 +164,16 @@ fn metadata_after_the_first_samples_is_found() {
 }
 
 #[test]
-fn forged_indexes_far_ahead_are_rejected_not_adopted() {
+fn forged_indexes_far_ahead_are_quarantined_not_adopted() {
     let r = replay_file(&corpus("forged-index.mcap"), &opts(), |_| {}).unwrap();
     assert_eq!(r.summary.frames, 300);
     assert_eq!(r.summary.segments, 1);
     assert!(r.gaps.is_empty(), "{:?}", r.gaps);
-    assert_eq!(r.records.rejected, 4);
+    assert_eq!(r.records.quarantined, 4);
     assert!(
         r.issues[0].contains(
-            "sample 9223372036854775808 is implausibly far beyond sample 100 (more than \
-             4294967296 samples ahead): rejected (channel flexlab/lab1/actuator/current, record 202)"
+            "quarantined 1 record(s) at sample 9223372036854775808 that did not continue the \
+             channel's stream (channel flexlab/lab1/actuator/current, record 202)"
         ),
         "{:?}",
         r.issues
