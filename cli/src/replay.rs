@@ -5,8 +5,14 @@
 //! Exit status: 0 success; 1 `--verify` found a difference; 2 bad input (nothing could be
 //! replayed: a file that cannot be read, or one with no sample to replay; bad parameters;
 //! outputs that exist without `--force`); 3 a file was truncated or corrupt and only partly
-//! replayed (also when that left no sample); 130 interrupted (the outputs not yet complete
-//! are removed, none of a final name is left half-written).
+//! replayed (also when that left no sample), a file ends without its summary (cut short: a
+//! killed recorder's; `flexlab recover` completes it), or a file holds conflicting records
+//! (two payloads for one channel and sample index: the one the rig's other channels support
+//! was used, or the sample left out; docs/replay.md, "Forged and conflicting records"); 130
+//! interrupted (the outputs not yet complete are removed, none of a final name is left
+//! half-written). Records that did not continue their channel's stream (forged indexes) are
+//! quarantined, counted and named, and cost no genuine sample: by themselves they leave the
+//! status 0.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -26,6 +32,14 @@ use crate::exit::{status_of, Status};
 use crate::outputs::{existing_outputs, expected_samples, replay_with_progress, FINISH_STEPS};
 
 #[derive(Debug, Args)]
+#[command(
+    after_help = "Exit status: 0 ok (records that did not continue their channel's stream, \
+forged indexes, are quarantined and named: no genuine sample is lost); 1 --verify found a \
+difference; 2 bad input (nothing replayed); 3 a file was truncated or corrupt and replayed \
+only in part, a file ends without its summary (cut short: run `flexlab recover`), or a file \
+holds conflicting records for a sample (the copy the rig's other channels support was used, \
+or the sample left out as a gap; each named); 130 interrupted."
+)]
 pub struct ReplayCmd {
     /// Session files (MCAP), or quoted glob patterns ('sessions/*.mcap'). Several files
     /// replay in parallel.
@@ -309,7 +323,11 @@ pub fn run(cmd: ReplayCmd) -> anyhow::Result<ExitCode> {
             return Ok(ExitCode::from(1));
         }
     }
-    let damaged = ok.iter().any(|j| j.report.read_error.is_some());
+    // Damaged: a read error, a file cut short (no summary: the test `inspect` makes for
+    // "complete"), or conflicting records (replay had to decide between two payloads).
+    let damaged = ok.iter().any(|j| {
+        j.report.read_error.is_some() || j.report.incomplete || j.report.records.conflicts > 0
+    });
     // A file that gave no sample: nothing was replayed (damaged: 3; else bad input: 2).
     let empty: Vec<&JobResult> = ok.iter().filter(|j| j.report.summary.frames == 0).collect();
     for j in &empty {

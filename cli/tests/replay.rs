@@ -231,3 +231,220 @@ fn a_quoted_glob_replays_its_matches_and_a_failed_file_leaves_no_outputs() {
     assert_eq!(none.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&none.stderr).contains("no file matches"));
 }
+
+/// The online session `src` rewritten into `dst` as a recorder that let forged records
+/// through writes it (every record kept, times and indexes as received), `inject(m, w)`
+/// called after each genuine record `m`. Without `close`, the file is left as a killed
+/// recorder leaves it: every chunk whole, no summary and no footer.
+fn forged_copy(
+    src: &Path,
+    dst: &Path,
+    close: bool,
+    inject: impl Fn(&flexlab_recorder::RecordedMessage, &mut flexlab_recorder::SessionWriter),
+) {
+    use flexlab_recorder::{metadata, SessionInfo, SessionReader, SessionWriter};
+    let mut reader = SessionReader::open(src).unwrap();
+    let messages: Vec<_> = reader.by_ref().map(|m| m.unwrap()).collect();
+    let md = reader.metadata().to_vec();
+    let mut info = SessionInfo::new("hostile", 0);
+    info.rig_id = Some("lab1".into());
+    let mut w = SessionWriter::create(dst, info).unwrap();
+    for r in &md {
+        match r.name.as_str() {
+            metadata::RIG => w.set_rig_config(&r.metadata["toml"]).unwrap(),
+            "flexlab.experiment" | "flexlab.pipeline" => {
+                w.write_raw_metadata(&r.name, r.metadata.clone()).unwrap()
+            }
+            _ => {}
+        }
+    }
+    for m in &messages {
+        w.write(
+            m.topic(),
+            "lab1",
+            m.log_time_ns,
+            m.time_ns,
+            m.index,
+            &m.payload,
+        )
+        .unwrap();
+        inject(m, &mut w);
+    }
+    if close {
+        w.finish().unwrap();
+        return;
+    }
+    w.flush().unwrap();
+    drop(w);
+    // Cut before the data-end record, should the writer have written more.
+    let bytes = std::fs::read(dst).unwrap();
+    let mut pos = 8;
+    while pos + 9 <= bytes.len() && bytes[pos] != 0x0F {
+        let len = u64::from_le_bytes(bytes[pos + 1..pos + 9].try_into().unwrap());
+        pos += 9 + len as usize;
+    }
+    std::fs::write(dst, &bytes[..pos.min(bytes.len())]).unwrap();
+}
+
+/// A forged actuator record (current, encoder) at `index`, received with `m`.
+fn forge(
+    w: &mut flexlab_recorder::SessionWriter,
+    m: &flexlab_recorder::RecordedMessage,
+    topic: flexlab_recorder::Topic,
+    index: u64,
+    time_ns: u64,
+    value: f64,
+) {
+    use flexlab_schemas::{ActuatorEncoder, MotorCurrent};
+    use prost::Message;
+    let payload = match topic {
+        flexlab_recorder::Topic::ActuatorCurrent => {
+            MotorCurrent::new(index, time_ns, value).encode_to_vec()
+        }
+        _ => ActuatorEncoder::new(index, time_ns, value, 0.0).encode_to_vec(),
+    };
+    w.write(topic, "lab1", m.log_time_ns, time_ns, index, &payload)
+        .unwrap();
+}
+
+/// `flexlab replay --verify --json` of `path`: exit status, report, stderr.
+fn replay_json(path: &Path) -> (Option<i32>, serde_json::Value, String) {
+    let out = flexlab()
+        .args(["replay", "--verify", "--json", "--convergence", "0"])
+        .arg(path)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    let v: serde_json::Value =
+        serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{e}: {err}"));
+    (out.status.code(), v[0]["report"].clone(), err)
+}
+
+const GENUINE: u64 = 2000;
+const TS_NS: u64 = 1_000_000;
+
+/// Forged records that do not continue the stream — one current far ahead, a burst of 20
+/// forged samples 300 ahead with other values — are quarantined and counted, and cost no
+/// genuine frame: every sample replays, bit for bit as logged (exit 0).
+#[test]
+fn forged_records_cost_no_genuine_frame() {
+    use flexlab_recorder::Topic;
+    let d = temp_dir("forged");
+    let good = d.join("good.mcap");
+    online(&good, GENUINE, None);
+    let far = d.join("far.mcap");
+    forged_copy(&good, &far, true, |m, w| {
+        if m.topic() == Topic::ActuatorCurrent && m.index == 700 {
+            let k = m.index + 100_000;
+            forge(w, m, Topic::ActuatorCurrent, k, k * TS_NS, 0.3);
+        }
+    });
+    let burst = d.join("burst.mcap");
+    forged_copy(&good, &burst, true, |m, w| {
+        if m.topic() == Topic::ActuatorEncoder && m.index == 900 {
+            for j in 0..20 {
+                let k = m.index + 300 + j;
+                forge(w, m, Topic::ActuatorCurrent, k, k * TS_NS, 2.0);
+                forge(w, m, Topic::ActuatorEncoder, k, k * TS_NS, 0.05);
+            }
+        }
+    });
+    for (file, forged) in [(&far, 1), (&burst, 40)] {
+        let (status, r, err) = replay_json(file);
+        assert_eq!(status, Some(0), "{file:?}: {err}");
+        assert_eq!(r["summary"]["frames"], GENUINE, "{file:?}: {err}");
+        assert_eq!(r["summary"]["verified_samples"], GENUINE, "{file:?}");
+        assert!(r["summary"]["first_difference"].is_null(), "{file:?}");
+        assert_eq!(
+            r["gaps"].as_array().unwrap().len(),
+            0,
+            "{file:?}: {}",
+            r["gaps"]
+        );
+        let c = &r["records"];
+        assert_eq!(c["quarantined"], forged, "{file:?}: {c}");
+        assert_eq!(
+            (c["late"].as_u64(), c["conflicts"].as_u64()),
+            (Some(0), Some(0))
+        );
+        let sum: u64 = [
+            "framed",
+            "incomplete",
+            "duplicates",
+            "late",
+            "non_finite",
+            "quarantined",
+            "conflicts",
+        ]
+        .iter()
+        .map(|k| c[*k].as_u64().unwrap())
+        .sum();
+        assert_eq!(c["records"].as_u64(), Some(sum), "{file:?}: {c}");
+        assert!(
+            err.contains("quarantined") && err.contains("flexlab/lab1/actuator/current"),
+            "{file:?}: {err}"
+        );
+    }
+}
+
+/// A conflicting payload for one index (a forged copy of the current stamped like the
+/// rig's): counted as a conflict, the sample left out as a gap, said with the channel and
+/// both records, exit 3. Never picked silently.
+#[test]
+fn a_conflicting_payload_is_never_picked_silently() {
+    use flexlab_recorder::Topic;
+    let d = temp_dir("conflict");
+    let good = d.join("good.mcap");
+    online(&good, GENUINE, None);
+    let bad = d.join("conflict.mcap");
+    forged_copy(&good, &bad, true, |m, w| {
+        if m.topic() == Topic::ActuatorCurrent && m.index == 1234 {
+            forge(w, m, Topic::ActuatorCurrent, m.index, m.time_ns, 0.25);
+        }
+    });
+    let out = flexlab()
+        .args(["replay", "--json", "--convergence", "0"])
+        .arg(&bad)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(3), "{err}");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let r = &v[0]["report"];
+    assert_eq!(r["records"]["conflicts"], 1);
+    assert_eq!(r["summary"]["frames"], GENUINE - 1);
+    assert_eq!(r["gaps"], serde_json::json!([[1234, 1234]]));
+    assert!(
+        err.contains(
+            "conflicting records for sample 1234 on channel flexlab/lab1/actuator/current: records"
+        ) && err.contains("sample 1234 left out (a gap)"),
+        "{err}"
+    );
+}
+
+/// A killed recorder's file (no summary, no footer): replayed in full, but exit 3 with a
+/// warning that the file is incomplete and how to complete it — as `inspect` says
+/// "complete: NO".
+#[test]
+fn a_file_without_summary_replays_with_status_3_and_says_so() {
+    let d = temp_dir("no-summary");
+    let good = d.join("good.mcap");
+    online(&good, GENUINE, None);
+    let cut = d.join("cut.mcap");
+    forged_copy(&good, &cut, false, |_, _| {});
+    let inspect = flexlab().arg("inspect").arg(&cut).output().unwrap();
+    assert!(String::from_utf8_lossy(&inspect.stdout).contains("complete: NO"));
+    let (status, r, err) = replay_json(&cut);
+    assert_eq!(status, Some(3), "{err}");
+    assert_eq!(r["incomplete"], true);
+    assert_eq!(r["summary"]["verified_samples"], GENUINE, "{err}");
+    assert!(
+        err.contains("the file is incomplete") && err.contains("flexlab recover"),
+        "{err}"
+    );
+    // The complete file: exit 0, no such warning.
+    let (status, r, err) = replay_json(&good);
+    assert_eq!(status, Some(0), "{err}");
+    assert_eq!(r["incomplete"], false);
+    assert!(!err.contains("incomplete"), "{err}");
+}
