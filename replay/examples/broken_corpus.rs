@@ -361,7 +361,7 @@ fn main() -> Res<()> {
             Ok(())
         },
     )?;
-    // Forged samples far ahead (2^63, then u64::MAX) after sample 100: rejected, never
+    // Forged samples far ahead (2^63, then u64::MAX) after sample 100: quarantined, never
     // adopted; every genuine sample replays.
     raw_hooked(
         &dir.join("forged-index.mcap"),

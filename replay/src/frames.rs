@@ -5,25 +5,42 @@
 //! on separate channels and may interleave arbitrarily within a bounded window. A frame is
 //! released once a record `window` samples later has been seen (or at [`FrameAssembler::finish`]).
 //! A sample without both actuator signals is a **gap** and is reported as an exact index
-//! range, never bridged; duplicates, non-finite values and time going backwards are
-//! reported with the channel and record number. Memory is bounded by the window.
+//! range, never bridged; duplicates, conflicts, non-finite values and time going backwards
+//! are reported with the channel and record number. Memory is bounded by the window.
 //!
 //! The samples live in a ring of slots, one per index from the first unreleased one (no
 //! search, no allocation per sample): a record is copied into its sample's slot, and a
 //! released frame is lent from its slot by [`FrameAssembler::next_event`] until the next
 //! call — frames are never moved or copied on the hot path ([`FrameAssembler::pop`] gives
-//! owned copies for callers that keep them). A record more than [`DENSE_LIMIT`] samples
-//! beyond everything pending releases all of it and reports the run in between as a gap
-//! at once; records later arriving inside that run are late.
+//! owned copies for callers that keep them). An adopted jump more than [`DENSE_LIMIT`]
+//! samples beyond everything pending releases all of it and reports the run in between as
+//! a gap at once.
 //!
-//! Nothing received is adopted blindly: a record more than [`MAX_JUMP`] samples beyond the
-//! highest accepted index (a forged or corrupted index, 2^63 say) is rejected and counted,
-//! unless [`JUMP_CONFIRM`] records in a row agree on the new place (the rig really jumped).
+//! Nothing received is adopted blindly. Every record passes its channel's
+//! [`SampleGate`] (the project's one gate for sample indexes, `flexlab_pipeline::gate`)
+//! before it reaches a slot, judged at the record's log time. **One gate per channel**, not
+//! one per rig: each channel is one publisher's stream, in order in the file, and a forged
+//! record sits on one channel — its own stream's next sample is what refutes it, and
+//! repeats and conflicts are per channel and index. The rig's other channels enter as the
+//! gate's anchor (where a channel without a stream yet may begin) and as the support that
+//! decides a conflict. A record that continues its channel (at most `window`, at least 16,
+//! samples ahead of the channel's last: [`gate_limits`]) is placed; anything else is held
+//! as a candidate, decided as a unit: refuted by the channel's next sample it is
+//! quarantined ([`Issue::Quarantined`], counted `quarantined`), so one far-ahead sample or
+//! a forged burst costs no genuine frame; a candidate of 16 samples in sequence that
+//! outlives the channel's silence by 50 ms is adopted (the rig really jumped: followed,
+//! losing nothing; while a channel holds one, the samples from its first index on are not
+//! released, up to [`HOLD_BACK_LIMIT`]). Two different records for one channel and index
+//! are a conflict, decided when the sample is released: the copy whose sample time the
+//! sample's other signals agree on is used, else the sample is left out as a gap — an
+//! [`Issue::Conflict`] names both records and says which (docs/replay.md, "Forged and
+//! conflicting records").
 //! A rig restart ([`FrameAssembler::restart`], on the rig's `start` event) releases
 //! everything pending and starts the index sequence afresh, so a restarted rig's samples
 //! (numbered on, or from 0 again) are neither spliced onto the previous run nor late.
 //! Every record pushed is accounted exactly once ([`AssemblyCounts`]); index arithmetic is
-//! checked, so no index sequence can overflow it.
+//! checked, so no index sequence can overflow it; what a gate holds is bounded (4096
+//! records a channel).
 
 use std::collections::VecDeque;
 
@@ -1635,7 +1652,7 @@ mod tests {
             let mut pushed = 0u64;
             let mut previous = AssemblyCounts::default();
             let mut last_frame: Option<u64> = None;
-            let (mut frames, mut dups, mut late, mut nonfinite, mut rejected, mut restarts) =
+            let (mut frames, mut dups, mut late, mut nonfinite, mut quarantined, mut restarts) =
                 (0u64, 0u64, 0u64, 0u64, 0u64, 0u64);
             let mut conflicts = 0u64;
             let mut take = |a: &mut FrameAssembler, last_frame: &mut Option<u64>| {
@@ -1657,7 +1674,7 @@ mod tests {
                         EventRef::Issue(Issue::Duplicate { .. }) => dups += 1,
                         EventRef::Issue(Issue::Late { .. }) => late += 1,
                         EventRef::Issue(Issue::NonFinite { .. }) => nonfinite += 1,
-                        EventRef::Issue(Issue::Quarantined { count, .. }) => rejected += count,
+                        EventRef::Issue(Issue::Quarantined { count, .. }) => quarantined += count,
                         EventRef::Issue(Issue::Conflict { .. }) => conflicts += 1,
                         EventRef::Issue(i @ Issue::Gap { .. }) => {
                             let _ = i.to_string();
@@ -1753,7 +1770,15 @@ mod tests {
                     c.conflicts,
                     c.restarts
                 ),
-                (frames, dups, late, nonfinite, rejected, conflicts, restarts),
+                (
+                    frames,
+                    dups,
+                    late,
+                    nonfinite,
+                    quarantined,
+                    conflicts,
+                    restarts
+                ),
                 "seed {seed}: the counts are the events released"
             );
             assert!(

@@ -127,7 +127,7 @@ pub struct ReplayReport {
     /// rest of their chunk was replayed.
     #[serde(default)]
     pub undecodable: u64,
-    /// What became of every sample record (framed, incomplete, duplicate, late, rejected).
+    /// What became of every sample record (framed, incomplete, duplicate, late, non-finite, quarantined, conflicting).
     #[serde(default)]
     pub records: AssemblyCounts,
     /// Messages on channels that are not flexlab's (each channel named in the warnings),

@@ -100,6 +100,8 @@ fn metadata_recorded_after_the_first_samples_is_found() {
         assert_eq!(r.summary.verified_samples, 1000);
         assert!(r.summary.first_difference.is_none(), "{r:?}");
         assert!(r.read_error.is_none(), "{:?}", r.read_error);
+        // Cut short (no summary): said, as `inspect` says "complete: NO".
+        assert_eq!(r.incomplete, path == &torn, "{path:?}");
     }
 }
 
