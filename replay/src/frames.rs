@@ -770,7 +770,10 @@ impl FrameAssembler {
                 };
                 match settled {
                     Some(Settled::Adopted(held)) => self.adopt(held),
-                    Some(Settled::Refuted(held)) => self.quarantine(held),
+                    Some(Settled::Refuted(held, Refusal::Ahead)) => self.quarantine(held),
+                    // A repeat, a conflicting copy, a late one: placed as such, so that a
+                    // conflict is decided by the sample's other channels, never silently.
+                    Some(Settled::Refuted(held, why)) => self.refused(held, why),
                     None => break,
                 }
             }
@@ -799,6 +802,29 @@ impl FrameAssembler {
                 at,
             } = h;
             self.place(index, time_ns, digest, number, signal.signal(), None, || at);
+        }
+    }
+
+    /// Backwards records the channel's stream went on without: each placed as the repeat,
+    /// conflict or late record it is.
+    fn refused(&mut self, held: Vec<(u64, Held)>, why: Refusal) {
+        for (index, h) in held {
+            let number = h.at.record;
+            let Held {
+                time_ns,
+                digest,
+                signal,
+                at,
+            } = h;
+            self.place(
+                index,
+                time_ns,
+                digest,
+                number,
+                signal.signal(),
+                Some(why),
+                || at,
+            );
         }
     }
 
