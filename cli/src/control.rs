@@ -23,14 +23,16 @@ use anyhow::{bail, Context};
 use clap::Args;
 use flexlab_estimators::state_observer::ObserverVariant;
 use flexlab_model::RigConfig;
-use flexlab_nodes::control::{run_control, ControlOptions, TargetSchedule};
-use flexlab_nodes::experiment::{query_rig, SessionLogSink};
+use flexlab_nodes::control::{run_control, ControlOptions};
+use flexlab_nodes::experiment::query_rig;
 use flexlab_nodes::record::unix_time_ns;
 use flexlab_nodes::{RigSetup, Role};
 use flexlab_pipeline::control::SafetyLimits;
+use flexlab_pipeline::experiment::schedule::TargetSchedule;
 use flexlab_pipeline::{Design, LawKind, PipelineParams};
 use flexlab_recorder::SessionInfo;
 use flexlab_replay::log::SessionLog;
+use flexlab_replay::sink::SessionLogSink;
 
 use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 

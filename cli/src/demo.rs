@@ -26,15 +26,17 @@ use clap::Args;
 use flexlab_datasets::{identification_experiments, validation_experiments, CLOSED_LOOP};
 use flexlab_estimators::state_observer::ObserverVariant;
 use flexlab_model::RigConfig;
-use flexlab_nodes::experiment::{run_experiment, ClosedLoop, ExperimentPlan, ExperimentReport};
+use flexlab_nodes::experiment::{run_experiment, ExperimentReport};
 use flexlab_nodes::net::{free_loopback_port, loopback_endpoint};
 use flexlab_nodes::{run_rig_node, Pace, RigNodeOptions, Role, ZenohOptions};
 use flexlab_pipeline::design::untuned_pid;
+use flexlab_pipeline::experiment::plan::{ClosedLoop, ExperimentPlan};
 use flexlab_pipeline::PipelineParams;
 use flexlab_recorder::SessionInfo;
 use flexlab_replay::compare::{control_checks, session_metrics, Check};
 use flexlab_replay::identify::{identify_sessions, params_toml};
 use flexlab_replay::session::{ReplayOptions, ReplayReport};
+use flexlab_replay::sink::PlanLog;
 
 use crate::outputs::replay_with_outputs;
 use crate::report::{self, DemoReport, ExperimentRun, IdentifiedValue, ObserverRun};

@@ -25,12 +25,14 @@ use std::time::Duration;
 
 use anyhow::{bail, Context};
 use clap::{Args, Subcommand};
-use flexlab_nodes::experiment::{run_experiment, ClosedLoop, ExperimentPlan};
+use flexlab_nodes::experiment::run_experiment;
 use flexlab_nodes::record::unix_time_ns;
 use flexlab_nodes::{RigOptions, RigSetup, Role};
+use flexlab_pipeline::experiment::plan::{ClosedLoop, ExperimentPlan};
 use flexlab_pipeline::experiment::Experiment;
 use flexlab_recorder::SessionInfo;
 use flexlab_replay::compare::{control_checks, session_metrics};
+use flexlab_replay::sink::PlanLog;
 
 use crate::control::{host_name, load_params, pipeline_params, rig_config, targets};
 use crate::netargs::{parse_duration, stop_flag, ZenohArgs};

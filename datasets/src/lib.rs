@@ -6,8 +6,8 @@
 //! true parameters and what identification found.
 //!
 //! Regeneration is bit-identical: the experiments run in process
-//! ([`run_local`](flexlab_nodes::experiment::run_local), which logs exactly what a
-//! lockstep zenoh run logs), log times are [`EPOCH_NS`] plus the sample time, and the host
+//! ([`run_local`](flexlab_pipeline::experiment::lockstep::run_local), which logs exactly
+//! what a lockstep zenoh run logs), log times are [`EPOCH_NS`] plus the sample time, and the host
 //! and start time in the files are fixed. `flexlab datasets regenerate` calls [`regenerate`];
 //! `flexlab datasets check` compares files and figures with the manifest.
 
@@ -16,13 +16,15 @@ use std::io::Read;
 use std::path::{Path, PathBuf};
 
 use flexlab_model::RigConfig;
-use flexlab_nodes::experiment::{run_local, ClosedLoop, ExperimentPlan};
+use flexlab_pipeline::experiment::lockstep::{run_local, LocalRun};
+use flexlab_pipeline::experiment::plan::{ClosedLoop, ExperimentPlan};
 use flexlab_pipeline::experiment::Experiment;
 use flexlab_pipeline::identify::Identification;
 use flexlab_recorder::SessionInfo;
 use flexlab_replay::compare::{session_metrics, SessionControl};
 use flexlab_replay::identify::{identify_sessions, params_toml};
 use flexlab_replay::session::{replay_file, ParamsSource, ReplayOptions};
+use flexlab_replay::sink::PlanLog;
 use flexlab_rig::{experiment_config, Rig};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
@@ -53,7 +55,9 @@ pub enum DatasetError {
     #[error(transparent)]
     Write(#[from] flexlab_recorder::WriteError),
     #[error(transparent)]
-    Transport(#[from] flexlab_nodes::NodeError),
+    Plan(#[from] flexlab_pipeline::experiment::plan::PlanError),
+    #[error(transparent)]
+    Log(#[from] flexlab_pipeline::experiment::lockstep::LogError),
     #[error(transparent)]
     Replay(#[from] flexlab_replay::session::ReplayError),
     #[error(transparent)]
@@ -236,7 +240,13 @@ pub fn write_session(
     let toml = rig_cfg.to_toml();
     let mut sink = plan.create_log(path, rig_id, &toml, session_info())?;
     let opts = plan.options(rig_id, cfg, std::time::Duration::ZERO);
-    let run = run_local(&mut rig, &opts, plan.law, &mut sink, EPOCH_NS);
+    let run = run_local(
+        &mut rig,
+        &opts,
+        plan.law,
+        &mut sink,
+        &LocalRun::at(EPOCH_NS),
+    );
     let closed = sink.log.finish();
     run?;
     closed?;

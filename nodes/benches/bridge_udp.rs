@@ -24,9 +24,10 @@ use std::time::{Duration, Instant};
 use flexlab_model::RigConfig;
 use flexlab_nodes::bridge::layout::{Layout, SampleDatagram};
 use flexlab_nodes::bridge::udp::{run_udp_bridge, UdpBridgeOptions};
-use flexlab_nodes::control::{run_control, ControlOptions, NoSink, TargetSchedule};
+use flexlab_nodes::control::{run_control, ControlOptions, NoSink};
 use flexlab_nodes::net::{free_loopback_port, loopback_endpoint};
 use flexlab_nodes::{Participant, Role, ZenohOptions};
+use flexlab_pipeline::experiment::schedule::TargetSchedule;
 use flexlab_pipeline::{Design, LawKind, PipelineParams};
 use flexlab_rig::{Rig, RigOptions};
 

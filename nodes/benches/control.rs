@@ -29,9 +29,10 @@ use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
 use flexlab_model::RigConfig;
-use flexlab_nodes::control::{run_control, ControlOptions, NoSink, TargetSchedule};
+use flexlab_nodes::control::{run_control, ControlOptions, NoSink};
 use flexlab_nodes::net::{free_loopback_port, loopback_endpoint};
 use flexlab_nodes::{run_rig_node, Pace, RigNodeOptions, Role, ZenohOptions};
+use flexlab_pipeline::experiment::schedule::TargetSchedule;
 use flexlab_pipeline::{Design, LawKind, PipelineParams};
 use zenoh::Wait;
 

@@ -1,6 +1,7 @@
-//! The scripted lab experiments over zenoh (`flexlab experiment`): the drivers of
-//! `flexlab sim` (`flexlab_pipeline::experiment`) and the designed pipelines in the loop of
-//! a rig node, recording everything.
+//! The scripted lab experiments over zenoh (`flexlab experiment`): the plans of
+//! `flexlab_pipeline::experiment::plan` (the drivers of `flexlab sim` and the designed
+//! pipelines) in the loop of a rig node, recording everything. In process the same plans run
+//! through `flexlab_pipeline::experiment::lockstep`, which logs what this loop logs.
 //!
 //! This is a **lab tool**, not the controller: it subscribes to the actuator keys *and* the
 //! auxiliary encoders (`…/aux/encoders`), so its log holds the ground truth the LQR-vs-PID
@@ -20,8 +21,11 @@ use std::sync::mpsc::{sync_channel, RecvTimeoutError};
 use std::time::{Duration, Instant};
 
 use flexlab_model::{ActuatorSample, SensorFrame};
-use flexlab_pipeline::experiment::{Driver, PdExcitation};
-use flexlab_pipeline::{Pipeline, PipelineOutput};
+use flexlab_pipeline::experiment::events::{start_detail, stop_detail, target_detail};
+use flexlab_pipeline::experiment::law::{ExperimentLaw, LawStep};
+use flexlab_pipeline::experiment::plan::{ExperimentOptions, RunSummary};
+use flexlab_pipeline::sink::ExperimentSink;
+use flexlab_pipeline::PipelineOutput;
 use flexlab_schemas::{
     actuator_wildcard, validate_rig_id, ActuatorEncoder, AuxEncoders, ControllerEstimate,
     CurrentCommand, MotorCurrent, SessionEvent, Topic,
@@ -29,213 +33,19 @@ use flexlab_schemas::{
 use prost::Message;
 use zenoh::{Session, Wait};
 
-use crate::control::{EventSink, TargetSchedule};
 use crate::error::NodeError;
 use crate::net::{publisher, put};
 use crate::node::RigSetup;
 use crate::safe_stop::SafeStop;
 
-/// Where an experiment logs (the CLI implements it for the session log).
-pub trait ExperimentSink: EventSink {
-    /// One sample: the rig's frame (auxiliary encoders included when they arrived), what
-    /// the pipeline computed (pipeline laws) and the command.
-    fn frame(
-        &mut self,
-        log_ns: u64,
-        frame: &SensorFrame,
-        pipeline: Option<(&PipelineOutput, &[f64])>,
-        command: (f64, bool),
-    ) -> Result<(), String>;
-}
-
-/// The sink that writes an experiment or a control run into a self-describing session
-/// ([`SessionLog`](flexlab_replay::log::SessionLog)); estimates carry `mode` (the
-/// experiment name, or the controller).
-pub struct SessionLogSink {
-    /// The session being written.
-    pub log: flexlab_replay::log::SessionLog,
-    /// The estimates' mode (the experiment name).
-    pub mode: String,
-}
-
-impl EventSink for SessionLogSink {
-    fn event(
-        &mut self,
-        log_ns: u64,
-        index: u64,
-        time_ns: u64,
-        kind: &str,
-        detail: &str,
-    ) -> Result<(), String> {
-        self.log
-            .event(log_ns, index, time_ns, kind, detail)
-            .map_err(|e| e.to_string())
-    }
-}
-
-impl ExperimentSink for SessionLogSink {
-    fn frame(
-        &mut self,
-        log_ns: u64,
-        frame: &SensorFrame,
-        pipeline: Option<(&PipelineOutput, &[f64])>,
-        command: (f64, bool),
-    ) -> Result<(), String> {
-        self.log
-            .sample(
-                frame,
-                log_ns,
-                pipeline.map(|(o, e)| (o, e, self.mode.as_str())),
-                Some(command),
-            )
-            .map_err(|e| e.to_string())
-    }
-}
-
-/// The controller logs what it sees: the actuator signals only (never the auxiliary
-/// encoders).
-impl crate::control::ControlSink for SessionLogSink {
-    fn sample(
-        &mut self,
-        log_ns: u64,
-        sample: &ActuatorSample,
-        pipeline: Option<(&PipelineOutput, &[f64])>,
-        command: Option<(f64, bool)>,
-    ) -> Result<(), String> {
-        self.log
-            .actuator_sample(
-                sample,
-                log_ns,
-                pipeline.map(|(o, e)| (o, e, self.mode.as_str())),
-                command,
-            )
-            .map_err(|e| e.to_string())
-    }
-}
-
-/// What computes the commands.
-#[derive(Debug)]
-pub enum ExperimentLaw {
-    /// PD on the actuator encoder plus excitation (identification and validation runs).
-    Pd(PdExcitation),
-    /// A designed pipeline (sensorless LQR, PID), with its set-points.
-    Pipeline {
-        /// The pipeline at rest.
-        pipeline: Box<Pipeline>,
-        /// Set-points over time.
-        targets: TargetSchedule,
-    },
-}
-
-/// What a law computed for one sample.
-#[derive(Debug, Clone)]
-pub struct LawStep {
-    /// Command (A), before the rig's current limit.
-    pub command: f64,
-    /// Whether the command is at or beyond the current limit.
-    pub saturated: bool,
-    /// The pipeline's output and state estimate (pipeline laws).
-    pub pipeline: Option<(PipelineOutput, Vec<f64>)>,
-    /// The set-point in force (pipeline laws; NaN otherwise).
-    pub target: f64,
-    /// A set-point change taking effect at this sample (logged as a `target` event).
-    pub new_target: Option<f64>,
-}
-
-impl ExperimentLaw {
-    /// Before the first sample `s`: a pipeline starting on a later sample than 0 restarts
-    /// at the measured position (what replay does with the first frame of a log).
-    pub fn begin(&mut self, s: &ActuatorSample) {
-        if let ExperimentLaw::Pipeline { pipeline, .. } = self {
-            if s.index != 0 {
-                pipeline.restart_at(s.position);
-            }
-        }
-    }
-
-    /// The command for sample `s` (sans-io: the zenoh and in-process runners share it).
-    pub fn step(&mut self, s: &ActuatorSample, current_limit: f64) -> LawStep {
-        match self {
-            ExperimentLaw::Pd(pd) => {
-                let u = pd.command(s);
-                LawStep {
-                    command: u,
-                    saturated: u.abs() >= current_limit,
-                    pipeline: None,
-                    target: f64::NAN,
-                    new_target: None,
-                }
-            }
-            ExperimentLaw::Pipeline { pipeline, targets } => {
-                let r = targets.at(s.time_ns as f64 * 1e-9);
-                let new_target = (r.to_bits() != pipeline.target().to_bits()).then(|| {
-                    pipeline.set_target(r);
-                    r
-                });
-                let out = pipeline.step(s);
-                LawStep {
-                    command: out.command.current,
-                    saturated: out.command.saturated,
-                    target: pipeline.target(),
-                    pipeline: Some((out, pipeline.estimate().to_vec())),
-                    new_target,
-                }
-            }
-        }
-    }
-}
-
-/// The `start` event's detail.
-fn start_detail(name: &str, index: u64) -> String {
-    format!("experiment={name} first_sample={index}")
-}
-
-/// A `target` event's detail (parsed back by the session log and replay).
-fn target_detail(r: f64) -> String {
-    format!("target={r:e}")
-}
-
-/// The `stop` event's detail.
-fn stop_detail(name: &str, samples: u64, end: u64) -> String {
-    format!("experiment={name} completed samples={samples} commanded 0 A from sample {end}")
-}
-
-/// What an experiment run does.
-#[derive(Debug, Clone)]
-pub struct ExperimentOptions {
-    /// The rig.
-    pub rig_id: String,
-    /// Experiment name (events, estimate mode).
-    pub name: String,
-    /// Samples to drive.
-    pub samples: u64,
-    /// Sampling period (s) of the rig.
-    pub ts: f64,
-    /// Current limit (A): a PD command beyond it is flagged saturated (the rig clips it).
-    pub current_limit: f64,
-    /// How long to wait for the rig's first sample.
-    pub wait_rig: Duration,
-    /// After the first sample: the longest silence of the rig before the run fails.
-    pub silence: Duration,
-}
-
-/// What an experiment run did.
+/// What an experiment run over zenoh did: what it drove and logged, and what the
+/// network delivered.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct ExperimentReport {
-    /// Samples driven (commands published).
-    pub samples: u64,
-    /// First and last sample index.
-    pub first_index: Option<u64>,
-    pub last_index: Option<u64>,
-    /// Frames logged, and how many of them had the auxiliary encoders.
-    pub frames_logged: u64,
-    pub frames_with_aux: u64,
+    /// Samples driven and frames logged (what an in-process run reports too).
+    pub run: RunSummary,
     /// Records received per key.
     pub received: BTreeMap<String, u64>,
-    /// Largest |command| (A).
-    pub peak_command: f64,
-    /// Commands at or beyond the current limit.
-    pub saturated: u64,
     /// Records that did not decode, or lacked a value.
     pub undecodable: u64,
     /// Records refused: non-finite values, indexes that cannot belong to the run (at or
@@ -244,6 +54,19 @@ pub struct ExperimentReport {
     pub rejected: u64,
     /// Wall time of the run (s).
     pub elapsed_s: f64,
+}
+
+impl std::ops::Deref for ExperimentReport {
+    type Target = RunSummary;
+    fn deref(&self) -> &RunSummary {
+        &self.run
+    }
+}
+
+impl std::ops::DerefMut for ExperimentReport {
+    fn deref_mut(&mut self) -> &mut RunSummary {
+        &mut self.run
+    }
 }
 
 /// Largest forward jump of the sample index accepted after the last driven sample: a
@@ -580,7 +403,7 @@ pub fn run_experiment<S: ExperimentSink + ?Sized>(
                 &events,
                 SessionEvent::new(index, s.time_ns, "start", detail.as_str()).encode_to_vec(),
             )?;
-            sink.event(now_ns(), index, s.time_ns, "start", &detail)
+            sink.started(now_ns(), index, s.time_ns, &detail)
                 .map_err(log_err)?;
         }
         let step = law.step(&s, opts.current_limit);
@@ -590,7 +413,7 @@ pub fn run_experiment<S: ExperimentSink + ?Sized>(
                 &events,
                 SessionEvent::new(index, s.time_ns, "target", detail.as_str()).encode_to_vec(),
             )?;
-            sink.event(now_ns(), index, s.time_ns, "target", &detail)
+            sink.target(now_ns(), index, s.time_ns, r)
                 .map_err(log_err)?;
         }
         let LawStep {
@@ -648,7 +471,7 @@ pub fn run_experiment<S: ExperimentSink + ?Sized>(
         SessionEvent::new(end, end_ns, "stop", detail.as_str()).encode_to_vec(),
     )?;
     guard.disarm();
-    sink.event(now_ns(), end, end_ns, "stop", &detail)
+    sink.stopped(now_ns(), end, end_ns, &detail)
         .map_err(log_err)?;
     drop(rx);
     for s in [actuator, aux] {
@@ -658,260 +481,4 @@ pub fn run_experiment<S: ExperimentSink + ?Sized>(
     }
     report.elapsed_s = t0.elapsed().as_secs_f64();
     Ok(report)
-}
-
-/// Run an experiment in-process on `rig` (no transport): the lockstep loop of a rig node
-/// and [`run_experiment`] fused, logging exactly what [`run_experiment`] logs from a
-/// lockstep `flexlab rig` (same frames, commands, estimates and events, same f64 bits).
-/// Log times are `epoch_ns` plus the sample time, so the log is a pure function of the
-/// rig, the law and `epoch_ns` (the reference datasets regenerate bit for bit).
-pub fn run_local<S: ExperimentSink + ?Sized>(
-    rig: &mut flexlab_rig::Rig,
-    opts: &ExperimentOptions,
-    mut law: ExperimentLaw,
-    sink: &mut S,
-    epoch_ns: u64,
-) -> Result<ExperimentReport, NodeError> {
-    let log_err = NodeError::Log;
-    let ts_ns = (opts.ts * 1e9).round() as u64;
-    let mut report = ExperimentReport::default();
-    let mut frame = SensorFrame::default();
-    for k in 0..opts.samples {
-        let time_ns = k * ts_ns;
-        let f = rig.frame();
-        frame.actuator = ActuatorSample {
-            index: k,
-            time_ns,
-            ..f.actuator
-        };
-        frame.aux.clear();
-        frame.aux.extend_from_slice(&f.aux);
-        let s = frame.actuator;
-        let log_ns = epoch_ns + time_ns;
-        if k == 0 {
-            law.begin(&s);
-            report.first_index = Some(k);
-            sink.event(log_ns, k, time_ns, "start", &start_detail(&opts.name, k))
-                .map_err(log_err)?;
-        }
-        let step = law.step(&s, opts.current_limit);
-        if let Some(r) = step.new_target {
-            sink.event(log_ns, k, time_ns, "target", &target_detail(r))
-                .map_err(log_err)?;
-        }
-        sink.frame(
-            log_ns,
-            &frame,
-            step.pipeline.as_ref().map(|(o, e)| (o, e.as_slice())),
-            (step.command, step.saturated),
-        )
-        .map_err(log_err)?;
-        report.samples += 1;
-        report.frames_logged += 1;
-        report.frames_with_aux += 1;
-        report.last_index = Some(k);
-        report.peak_command = report.peak_command.max(step.command.abs());
-        report.saturated += u64::from(step.saturated);
-        rig.step(step.command);
-    }
-    let end = opts.samples;
-    sink.event(
-        epoch_ns + end * ts_ns,
-        end,
-        end * ts_ns,
-        "stop",
-        &stop_detail(&opts.name, report.samples, end),
-    )
-    .map_err(log_err)?;
-    Ok(report)
-}
-
-/// Everything one experiment needs besides the rig: its name, the rig set-up it needs, the
-/// law, the parameters logged as `flexlab.experiment` metadata, the pipeline coefficients
-/// logged as `flexlab.pipeline` (pipeline laws) and the number of samples. The CLI, the
-/// demo and the datasets build experiments through it, so their logs agree.
-#[derive(Debug)]
-pub struct ExperimentPlan {
-    /// Experiment name (`actuator`, `excite`, `regulate`, …).
-    pub name: String,
-    /// The rig set-up it needs.
-    pub setup: flexlab_rig::RigOptions,
-    /// What computes the commands.
-    pub law: ExperimentLaw,
-    /// `flexlab.experiment` parameters (JSON).
-    pub parameters: serde_json::Value,
-    /// The pipeline's exact coefficients (pipeline laws).
-    pub coefficients: Option<flexlab_pipeline::PipelineCoefficients>,
-    /// Samples to drive.
-    pub samples: u64,
-}
-
-/// A closed-loop experiment's controller.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum ClosedLoop {
-    /// Sensorless LQR to one set-point (`regulate`).
-    Regulate,
-    /// The PID baseline on the actuator encoder (`pid`).
-    Pid,
-    /// Sensorless LQR through a set-point sequence (`track`).
-    Track,
-}
-
-impl ClosedLoop {
-    /// The experiment name.
-    pub fn name(self) -> &'static str {
-        match self {
-            ClosedLoop::Regulate => "regulate",
-            ClosedLoop::Pid => "pid",
-            ClosedLoop::Track => "track",
-        }
-    }
-
-    /// The controller name logged in the parameters.
-    pub fn controller(self) -> &'static str {
-        match self {
-            ClosedLoop::Pid => "pid",
-            _ => "lqr",
-        }
-    }
-
-    /// The default set-points: the target; for `track`, the target then half of it from
-    /// 1.5 s.
-    pub fn default_schedule(self, target: f64) -> TargetSchedule {
-        match self {
-            ClosedLoop::Track => TargetSchedule {
-                initial: target,
-                points: vec![(0.0, target), (1.5, 0.5 * target)],
-            },
-            _ => TargetSchedule::constant(target),
-        }
-    }
-}
-
-impl ExperimentPlan {
-    fn samples(seconds: f64, ts: f64) -> u64 {
-        (seconds / ts).round() as u64
-    }
-
-    fn finish_parameters(&mut self, ts: f64) {
-        self.parameters["duration_s"] = serde_json::json!(self.samples as f64 * ts);
-        self.parameters["samples"] = serde_json::json!(self.samples);
-    }
-
-    /// An open-loop-driven identification or validation experiment (PD plus excitation)
-    /// for `seconds` (default: the experiment's own duration).
-    pub fn driven(
-        exp: &flexlab_pipeline::experiment::Experiment,
-        cfg: &flexlab_model::RigConfig,
-        seconds: Option<f64>,
-    ) -> Self {
-        let setup = exp.options();
-        let driver = exp.driver(cfg);
-        let parameters = serde_json::json!({
-            "calibration_mass": setup.calibration_mass,
-            "chain_attached": setup.chain_attached,
-            "driver": driver,
-        });
-        let mut plan = Self {
-            name: exp.name(),
-            setup,
-            law: ExperimentLaw::Pd(driver),
-            parameters,
-            coefficients: None,
-            samples: Self::samples(seconds.unwrap_or_else(|| exp.duration()), cfg.ts),
-        };
-        plan.finish_parameters(cfg.ts);
-        plan
-    }
-
-    /// A closed-loop experiment with the pipeline designed from `params` (`source` says
-    /// where they came from: `params`, `rig-configuration`, …), for `seconds` (default
-    /// [`REGULATION_TIME`](flexlab_pipeline::sim::REGULATION_TIME)).
-    pub fn closed_loop(
-        kind: ClosedLoop,
-        params: flexlab_pipeline::PipelineParams,
-        source: &str,
-        schedule: TargetSchedule,
-        ts: f64,
-        seconds: Option<f64>,
-    ) -> Result<Self, NodeError> {
-        use flexlab_pipeline::{Design, LawKind};
-        let observer = params.observer;
-        let design = Design::new(params)
-            .map_err(|e| NodeError::Invalid(format!("designing the pipeline: {e}")))?;
-        let law = match kind {
-            ClosedLoop::Pid => LawKind::Pid,
-            _ => LawKind::Lqr,
-        };
-        let pipeline = design
-            .pipeline(law, schedule.start())
-            .map_err(|e| NodeError::Invalid(format!("building the pipeline: {e}")))?;
-        let coefficients = pipeline.coefficients();
-        let parameters = serde_json::json!({
-            "calibration_mass": 0.0,
-            "chain_attached": true,
-            "controller": kind.controller(),
-            "observer": observer.to_string(),
-            "target": schedule.start(),
-            "set_points": schedule.points,
-            "params_source": source,
-        });
-        let mut plan = Self {
-            name: kind.name().to_string(),
-            setup: flexlab_rig::RigOptions::default(),
-            law: ExperimentLaw::Pipeline {
-                pipeline: Box::new(pipeline),
-                targets: schedule,
-            },
-            parameters,
-            coefficients: Some(coefficients),
-            samples: Self::samples(
-                seconds.unwrap_or(flexlab_pipeline::sim::REGULATION_TIME),
-                ts,
-            ),
-        };
-        plan.finish_parameters(ts);
-        Ok(plan)
-    }
-
-    /// The run options on rig `rig_id` of configuration `cfg`.
-    pub fn options(
-        &self,
-        rig_id: &str,
-        cfg: &flexlab_model::RigConfig,
-        wait_rig: Duration,
-    ) -> ExperimentOptions {
-        ExperimentOptions {
-            rig_id: rig_id.to_string(),
-            name: self.name.clone(),
-            samples: self.samples,
-            ts: cfg.ts,
-            current_limit: cfg.current_limit,
-            wait_rig,
-            silence: Duration::from_secs(2),
-        }
-    }
-
-    /// Create the session log for this experiment on rig `rig_id` (configuration `toml`).
-    pub fn create_log(
-        &self,
-        path: &std::path::Path,
-        rig_id: &str,
-        toml: &str,
-        info: flexlab_recorder::SessionInfo,
-    ) -> Result<SessionLogSink, flexlab_recorder::WriteError> {
-        let log = flexlab_replay::log::SessionLog::create(
-            path,
-            rig_id,
-            toml,
-            &self.name,
-            &self.parameters.to_string(),
-            self.coefficients.as_ref(),
-            info,
-        )?;
-        Ok(SessionLogSink {
-            log,
-            mode: self.name.clone(),
-        })
-    }
 }

@@ -9,7 +9,7 @@
 //! without one it applies the latest command received there.
 //!
 //! It publishes its configuration TOML on `…/config` at start and answers `get` on that key
-//! (a recorder started later still gets it), and [`SessionEvent`]s `start` / `stop` (and
+//! (a recorder started later still gets it), and [`SessionEvent`](flexlab_schemas::SessionEvent)s `start` / `stop` (and
 //! `lockstep-timeout`) on `…/events`.
 //!
 //! The rig's set-up ([`RigNodeOptions::setup`]: chain attached or detached, calibration
@@ -55,11 +55,11 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use flexlab_model::RigConfig;
+use flexlab_pipeline::experiment::events::rig_start_detail;
 use flexlab_rig::{Rig, RigOptions};
 use flexlab_schemas::presence::rig_token;
 use flexlab_schemas::{
-    validate_rig_id, ActuatorEncoder, AuxEncoders, CurrentCommand, MotorCurrent, SessionEvent,
-    Topic,
+    validate_rig_id, ActuatorEncoder, AuxEncoders, CurrentCommand, MotorCurrent, Topic,
 };
 use prost::Message;
 use serde::{Deserialize, Serialize};
@@ -391,7 +391,7 @@ impl Timeline {
     }
 }
 
-/// Publish a [`SessionEvent`] on `…/events`.
+/// Publish a [`SessionEvent`](flexlab_schemas::SessionEvent) on `…/events`.
 fn event(
     out: &Outputs<'_>,
     (index, time_ns): (u64, u64),
@@ -516,17 +516,15 @@ pub fn run_rig_node(
         &out,
         first,
         "start",
-        format!(
-            "rig={} pace={} input={} start_index={} {} calibration_mass={}",
-            cfg.name,
+        rig_start_detail(
+            &cfg.name,
             opts.pace.name(),
             opts.excite
                 .as_ref()
                 .map(|e| e.name())
                 .unwrap_or("command/current"),
             opts.start_index,
-            SessionEvent::chain_word(setup.chain_attached),
-            setup.calibration_mass
+            &opts.setup,
         ),
     )?;
 

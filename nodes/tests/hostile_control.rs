@@ -15,12 +15,12 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use flexlab_model::{ActuatorSample, RigConfig};
-use flexlab_nodes::control::{
-    run_control, ControlOptions, ControlReport, ControlSink, EventSink, TargetSchedule,
-};
+use flexlab_nodes::control::{run_control, ControlOptions, ControlReport};
 use flexlab_nodes::net::{free_loopback_port, loopback_endpoint};
 use flexlab_nodes::{run_rig_node, Pace, RigNodeOptions, Role, ZenohOptions};
 use flexlab_pipeline::control::StopReason;
+use flexlab_pipeline::experiment::schedule::TargetSchedule;
+use flexlab_pipeline::sink::{ControlSink, EventSink};
 use flexlab_pipeline::{Design, LawKind, PipelineOutput, PipelineParams};
 use flexlab_schemas::{ActuatorEncoder, CurrentCommand, MotorCurrent, SessionEvent, Topic};
 use prost::Message;

@@ -1,4 +1,4 @@
-//! The in-process experiment runner ([`run_local`]) logs exactly what the zenoh experiment
+//! The in-process lockstep loop ([`run_local`]) logs exactly what the zenoh experiment
 //! logs from a lockstep rig node: same frames, commands, estimates and events, bit for bit
 //! (only the log times differ: wall clock over zenoh, sample time in process).
 
@@ -6,13 +6,13 @@ use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
 use flexlab_model::{RigConfig, SensorFrame};
-use flexlab_nodes::control::EventSink;
-use flexlab_nodes::experiment::{
-    run_experiment, run_local, ClosedLoop, ExperimentPlan, ExperimentSink,
-};
+use flexlab_nodes::experiment::run_experiment;
 use flexlab_nodes::net::{free_loopback_port, loopback_endpoint};
 use flexlab_nodes::{run_rig_node, Pace, RigNodeOptions, Role, ZenohOptions};
+use flexlab_pipeline::experiment::lockstep::{run_local, LocalRun};
+use flexlab_pipeline::experiment::plan::{ClosedLoop, ExperimentPlan};
 use flexlab_pipeline::experiment::Experiment;
+use flexlab_pipeline::sink::{EventSink, ExperimentSink};
 use flexlab_pipeline::{PipelineOutput, PipelineParams};
 use flexlab_rig::Rig;
 
@@ -106,7 +106,7 @@ fn local(cfg: &RigConfig, plan: ExperimentPlan) -> Capture {
     let mut rig = Rig::new(cfg, plan.setup).expect("rig");
     let opts = plan.options("local", cfg, Duration::from_secs(1));
     let mut cap = Capture::default();
-    run_local(&mut rig, &opts, plan.law, &mut cap, 7).expect("local run");
+    run_local(&mut rig, &opts, plan.law, &mut cap, &LocalRun::at(7)).expect("local run");
     cap
 }
 

@@ -1,5 +1,6 @@
 //! The sensorless pipeline put together: the per-sample online [`online::Pipeline`], its
-//! [`design`], the [`experiment`]s that drive the simulated rig, the judged [`metrics`]
+//! [`design`], the [`experiment`]s (their plan and the in-process lockstep loop that drives
+//! the simulated rig), the [`sink`]s runs log into, the judged [`metrics`]
 //! (docs/method.md §9), the in-process [`sim`] run behind `flexlab sim` (over [`seeds`],
 //! and on rigs with [`physics`] the model does not have) and the [`params`] file
 //! (`params.toml`: parsing, ranges, agreement with a rig).
@@ -18,6 +19,7 @@ pub mod params;
 pub mod physics;
 pub mod seeds;
 pub mod sim;
+pub mod sink;
 pub mod trace;
 pub mod tuning;
 

@@ -12,7 +12,6 @@ use serde::{Deserialize, Serialize};
 
 use crate::design::PipelineParams;
 use crate::disturbance::ActuatorDisturbance;
-use crate::experiment::Driver;
 
 /// The control law at the end of the pipeline.
 #[derive(Debug, Clone)]
@@ -290,19 +289,5 @@ impl Pipeline {
     /// The last output.
     pub fn output(&self) -> PipelineOutput {
         self.out
-    }
-}
-
-impl Driver for Pipeline {
-    fn command(&mut self, sample: &ActuatorSample) -> f64 {
-        self.step(sample).command.current
-    }
-
-    fn estimate(&self) -> Option<(&[f64], f64)> {
-        Some((self.observer.estimate(), self.out.reaction_force))
-    }
-
-    fn saturated(&self) -> bool {
-        self.out.command.saturated
     }
 }

@@ -447,8 +447,8 @@ pub fn regulate(
     law: LawKind,
     name: &str,
 ) -> Result<(Trace, ControlMetrics), SimError> {
-    let mut pipe = design.pipeline(law, cfg.target)?;
-    let tr = run_driver(cfg, RigOptions::default(), name, REGULATION_TIME, &mut pipe)?;
+    let pipe = design.pipeline(law, cfg.target)?;
+    let tr = run_driver(cfg, RigOptions::default(), name, REGULATION_TIME, pipe)?;
     let n = cfg.n();
     let tip = tr.true_position(n);
     let model = ChainModel::true_model(cfg);

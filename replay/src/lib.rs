@@ -9,3 +9,4 @@ pub mod identify;
 pub mod log;
 pub mod session;
 pub mod simulated;
+pub mod sink;

@@ -1,14 +1,23 @@
 //! A simulated online-control session written to a file: the rig simulator and the online
-//! LQR pipeline in lockstep, each sample logged through [`SessionLog`] exactly as
-//! `flexlab control --record` logs a run (actuator signals, auxiliary encoders, command,
-//! estimate; the pipeline's coefficients in the metadata). The replay tests, the broken-file
+//! LQR pipeline in the in-process lockstep loop
+//! ([`run_local`](flexlab_pipeline::experiment::lockstep::run_local)), each sample logged
+//! through [`SessionLog`] exactly as `flexlab control --record` logs a run (actuator
+//! signals, auxiliary encoders, command, estimate; the pipeline's coefficients in the
+//! metadata; the rig's own `start` events of a restarted rig). The replay tests, the broken-file
 //! corpus, the examples and the replay benchmark make their logs with it; each varies it
 //! through the fields and the per-sample hooks of [`SimulatedSession`].
 
 use std::path::Path;
 
-use flexlab_model::RigConfig;
-use flexlab_pipeline::{Design, DesignError, LawKind, PipelineCoefficients, PipelineParams};
+use flexlab_model::{RigConfig, SensorFrame};
+use flexlab_pipeline::experiment::law::ExperimentLaw;
+use flexlab_pipeline::experiment::lockstep::{run_local, LocalRun, LogError};
+use flexlab_pipeline::experiment::plan::ExperimentOptions;
+use flexlab_pipeline::experiment::schedule::TargetSchedule;
+use flexlab_pipeline::sink::{EventSink, ExperimentSink};
+use flexlab_pipeline::{
+    Design, DesignError, LawKind, PipelineCoefficients, PipelineOutput, PipelineParams,
+};
 use flexlab_recorder::{SessionInfo, SessionSummary, WriteError};
 use flexlab_rig::{Rig, RigError, RigOptions};
 
@@ -23,6 +32,8 @@ pub enum SimulatedError {
     Rig(#[from] RigError),
     #[error(transparent)]
     Write(#[from] WriteError),
+    #[error(transparent)]
+    Log(#[from] LogError),
 }
 
 /// Changes the coefficients before they are logged.
@@ -111,12 +122,11 @@ impl<'h> SimulatedSession<'h> {
     pub fn write(mut self, path: &Path, samples: u64) -> Result<SessionSummary, SimulatedError> {
         let cfg = &self.cfg;
         let design = Design::new(PipelineParams::from_truth(cfg))?;
-        let mut pipe = design.pipeline(LawKind::Lqr, cfg.target)?;
-        let mut coefficients = pipe.coefficients();
+        let mut coefficients = design.pipeline(LawKind::Lqr, cfg.target)?.coefficients();
         if let Some(tweak) = self.tweak.take() {
             tweak(&mut coefficients);
         }
-        let mut log = SessionLog::create(
+        let log = SessionLog::create(
             path,
             &self.rig_id,
             &cfg.to_toml(),
@@ -125,57 +135,119 @@ impl<'h> SimulatedSession<'h> {
             Some(&coefficients),
             self.info.clone(),
         )?;
-        let mut rig = Rig::new(cfg, RigOptions::default())?;
         let ts_ns = (cfg.ts * 1e9).round() as u64;
-        let mut estimate = Vec::new();
-        let start = |log: &mut SessionLog, index: u64| {
-            let t = index.saturating_mul(ts_ns);
-            let detail = format!("rig={} pace=fast input=command/current start_index={index} chain=attached calibration_mass=0", cfg.name);
-            log.event(t, index, t, "start", &detail)
+        // The rig's runs: (first index, samples); a restart ends the first run early.
+        let runs = match self.restart {
+            Some((after, start_index)) if after > 0 && after < samples => {
+                vec![(0, after), (start_index, samples - after)]
+            }
+            _ => vec![(0, samples)],
         };
-        // The first index of the current run, and where the run began (in samples).
-        let (mut first, mut began) = (0u64, 0u64);
-        if self.restart.is_some() {
-            start(&mut log, 0)?;
-        }
-        for k in 0..samples {
-            if let Some((after, start_index)) = self.restart.filter(|&(a, _)| a == k && k > 0) {
-                start(&mut log, start_index)?;
-                rig = Rig::new(cfg, RigOptions::default())?;
-                pipe = design.pipeline(LawKind::Lqr, cfg.target)?;
-                if start_index != 0 {
-                    pipe.restart_at(rig.frame().actuator.position);
+        let mut sink = ControllerView {
+            log,
+            tamper: self.tamper.take(),
+            frames: 0,
+            estimate: Vec::new(),
+        };
+        let mut began = 0u64;
+        for (start_index, n) in runs {
+            // Set-point changes by sample time, exactly at the sample they were given for.
+            let mut targets = TargetSchedule::constant(cfg.target);
+            if let Some(f) = self.set_point.as_mut() {
+                for i in 0..n {
+                    if let Some(r) = f(began + i) {
+                        let t = start_index.saturating_add(i).saturating_mul(ts_ns);
+                        targets.points.push((t as f64 * 1e-9, r));
+                    }
                 }
-                (first, began) = (start_index, after);
             }
-            if let Some(r) = self.set_point.as_mut().and_then(|f| f(k)) {
-                pipe.set_target(r);
-                log.set_target(r);
-            }
-            let mut frame = rig.frame().clone();
-            if self.restart.is_some() {
-                // Numbered as the rig node numbers a run (`start_index + k`, time `index·ts`).
-                frame.actuator.index = first.saturating_add(k - began);
-                frame.actuator.time_ns = frame.actuator.index.saturating_mul(ts_ns);
-            }
-            let out = pipe.step(&frame.actuator);
-            estimate.clear();
-            estimate.extend_from_slice(pipe.estimate());
-            if let Some(f) = self.tamper.as_mut() {
-                f(k, &mut estimate);
-            }
-            log.sample(
-                &frame,
-                if self.restart.is_some() {
-                    frame.actuator.time_ns
-                } else {
-                    k * ts_ns
-                } + self.time_offset_ns,
-                Some((&out, &estimate, "lqr")),
-                Some((out.command.current, out.command.saturated)),
-            )?;
-            rig.step(out.command.current);
+            let law = ExperimentLaw::Pipeline {
+                pipeline: Box::new(design.pipeline(LawKind::Lqr, cfg.target)?),
+                targets,
+            };
+            let opts = ExperimentOptions {
+                rig_id: self.rig_id.clone(),
+                name: "regulate".into(),
+                samples: n,
+                ts: cfg.ts,
+                current_limit: cfg.current_limit,
+                wait_rig: std::time::Duration::ZERO,
+                silence: std::time::Duration::ZERO,
+            };
+            let run = LocalRun {
+                epoch_ns: self.time_offset_ns,
+                start_index,
+                rig_start: self
+                    .restart
+                    .is_some()
+                    .then(|| (cfg.name.clone(), RigOptions::default())),
+            };
+            let mut rig = Rig::new(cfg, RigOptions::default())?;
+            run_local(&mut rig, &opts, law, &mut sink, &run)?;
+            began += n;
         }
-        Ok(log.finish()?)
+        Ok(sink.log.finish()?)
+    }
+}
+
+/// The session log as the controller writes it: no experiment events (a set-point change
+/// is carried by the estimates), estimates in mode `lqr`, each edited by the tamper hook.
+struct ControllerView<'h> {
+    log: SessionLog,
+    tamper: Option<Tamper<'h>>,
+    /// Frames logged so far (the tamper hook's sample count).
+    frames: u64,
+    estimate: Vec<f64>,
+}
+
+impl EventSink for ControllerView<'_> {
+    fn event(
+        &mut self,
+        log_ns: u64,
+        index: u64,
+        time_ns: u64,
+        kind: &str,
+        detail: &str,
+    ) -> Result<(), String> {
+        self.log
+            .event(log_ns, index, time_ns, kind, detail)
+            .map_err(|e| e.to_string())
+    }
+}
+
+impl ExperimentSink for ControllerView<'_> {
+    fn started(&mut self, _: u64, _: u64, _: u64, _: &str) -> Result<(), String> {
+        Ok(())
+    }
+
+    fn target(&mut self, _: u64, _: u64, _: u64, r: f64) -> Result<(), String> {
+        self.log.set_target(r);
+        Ok(())
+    }
+
+    fn stopped(&mut self, _: u64, _: u64, _: u64, _: &str) -> Result<(), String> {
+        Ok(())
+    }
+
+    fn frame(
+        &mut self,
+        log_ns: u64,
+        frame: &SensorFrame,
+        pipeline: Option<(&PipelineOutput, &[f64])>,
+        command: (f64, bool),
+    ) -> Result<(), String> {
+        let k = self.frames;
+        self.frames += 1;
+        let pipeline = pipeline.map(|(out, est)| {
+            self.estimate.clear();
+            self.estimate.extend_from_slice(est);
+            if let Some(f) = self.tamper.as_mut() {
+                f(k, &mut self.estimate);
+            }
+            (out, self.estimate.as_slice(), "lqr")
+        });
+        self.log
+            .sample(frame, log_ns, pipeline, Some(command))
+            .map_err(|e| e.to_string())
     }
 }

@@ -1,10 +1,24 @@
-//! The identification and validation experiments, run in-process on the simulated rig
-//! (docs/method.md §4, §6, §7, §8). Online over zenoh the same drivers run in the loop.
+//! The identification and validation experiments and the experiment plan (docs/method.md
+//! §4, §6, §7, §8, §9), run in-process on the simulated rig or online over zenoh with the
+//! same laws.
 //!
-//! A [`Driver`] turns each measured [`ActuatorSample`] into the current command for the
-//! next interval; [`run`] steps the rig with it and records a [`Trace`]. Each run draws its
-//! own current noise: its rig is seeded with
+//! - [`Experiment`]: the method's experiments and their PD-plus-excitation drivers.
+//! - [`law`]: what computes each command ([`law::ExperimentLaw`]).
+//! - [`schedule`]: set-points over time ([`schedule::TargetSchedule`]).
+//! - [`plan`]: one experiment's name, set-up, law, logged parameters and run options.
+//! - [`events`]: the texts of the session events runs log.
+//! - [`lockstep`]: the in-process lockstep loop every in-process run goes through;
+//!   [`run`] records a [`Trace`] with it ([`recording`]).
+//!
+//! Each run draws its own current noise: its rig is seeded with
 //! [`experiment_seed`](flexlab_rig::experiment_seed)`(seed, name)` (docs/method.md §1).
+
+pub mod events;
+pub mod law;
+pub mod lockstep;
+pub mod plan;
+mod recording;
+pub mod schedule;
 
 use flexlab_model::excitation::Multisine;
 use flexlab_model::{ActuatorSample, RigConfig};
@@ -16,20 +30,9 @@ pub use flexlab_rig::{experiment_config, experiment_seed};
 use serde::{Deserialize, Serialize};
 
 use crate::trace::Trace;
-
-/// Computes the command of each sample from what the actuator measured.
-pub trait Driver {
-    /// Command (A) for the interval after `sample`.
-    fn command(&mut self, sample: &ActuatorSample) -> f64;
-    /// The current state estimate and reaction-force estimate, if the driver has them.
-    fn estimate(&self) -> Option<(&[f64], f64)> {
-        None
-    }
-    /// Whether the driver clipped its last command at the current limit.
-    fn saturated(&self) -> bool {
-        false
-    }
-}
+use law::ExperimentLaw;
+use lockstep::{run_local, LocalRun};
+use plan::ExperimentOptions;
 
 /// Position reference of the actuator-side PD loops.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -93,8 +96,9 @@ pub struct PdExcitation {
     pub ts: f64,
 }
 
-impl Driver for PdExcitation {
-    fn command(&mut self, s: &ActuatorSample) -> f64 {
+impl PdExcitation {
+    /// Command (A) for the interval after sample `s`.
+    pub fn command(&mut self, s: &ActuatorSample) -> f64 {
         let t = s.index as f64 * self.ts;
         let r = self.reference.value(t);
         let u = self.kp * (r - s.position) - self.kd * s.velocity;
@@ -250,56 +254,41 @@ impl Experiment {
     }
 }
 
-/// Run `driver` on a fresh rig for `seconds` and record everything. The rig is
-/// [`experiment_config`]`(cfg, name)`: its noise is the experiment's own.
+/// Run `law` on a fresh rig for `seconds` through the lockstep loop and record
+/// everything. The rig is [`experiment_config`]`(cfg, name)`: its noise is the
+/// experiment's own.
 pub fn run(
     cfg: &RigConfig,
     opts: RigOptions,
     name: &str,
     seconds: f64,
-    driver: &mut dyn Driver,
+    law: impl Into<ExperimentLaw>,
 ) -> Result<Trace, RigError> {
     let mut rig = Rig::new(&experiment_config(cfg, name), opts)?;
-    let samples = (seconds / cfg.ts).round() as usize;
-    let n = cfg.n();
-    let dim = 2 * (n + 1);
-    let mut tr = Trace {
+    let samples = (seconds / cfg.ts).round() as u64;
+    let run = ExperimentOptions {
+        rig_id: String::new(),
         name: name.to_string(),
+        samples,
         ts: cfg.ts,
-        n,
-        calibration_mass: opts.calibration_mass,
-        chain_attached: opts.chain_attached,
-        ..Trace::default()
+        current_limit: cfg.current_limit,
+        wait_rig: std::time::Duration::ZERO,
+        silence: std::time::Duration::ZERO,
     };
-    tr.current.reserve(samples);
-    tr.position.reserve(samples);
-    tr.velocity.reserve(samples);
-    tr.command.reserve(samples);
-    tr.aux.reserve(samples * n);
-    tr.truth.reserve(samples * dim);
-    for _ in 0..samples {
-        let frame = rig.frame();
-        let s = frame.actuator;
-        tr.current.push(s.current);
-        tr.position.push(s.position);
-        tr.velocity.push(s.velocity);
-        tr.aux.extend_from_slice(&frame.aux);
-        tr.truth.extend_from_slice(rig.true_state());
-        tr.true_reaction.push(rig.true_reaction_force());
-        let u = driver.command(&s);
-        if let Some((est, f)) = driver.estimate() {
-            tr.estimate.extend_from_slice(est);
-            tr.reaction_estimate.push(f);
-        }
-        tr.command.push(u);
-        rig.step(u);
-        tr.saturated.push(rig.saturated() || driver.saturated());
+    let mut rec = recording::TraceRecorder::new(cfg, opts, name, samples as usize);
+    match run_local(&mut rig, &run, law.into(), &mut rec, &LocalRun::default()) {
+        Ok(_) => Ok(rec.into_trace()),
+        Err(e) => unreachable!("recording a trace cannot fail: {e}"),
     }
-    Ok(tr)
 }
 
 /// Run one of the standard experiments.
 pub fn run_experiment(cfg: &RigConfig, exp: &Experiment) -> Result<Trace, RigError> {
-    let mut d = exp.driver(cfg);
-    run(cfg, exp.options(), &exp.name(), exp.duration(), &mut d)
+    run(
+        cfg,
+        exp.options(),
+        &exp.name(),
+        exp.duration(),
+        exp.driver(cfg),
+    )
 }
