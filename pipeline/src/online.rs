@@ -11,7 +11,6 @@ use flexlab_model::ActuatorSample;
 use serde::{Deserialize, Serialize};
 
 use crate::disturbance::ActuatorDisturbance;
-use crate::experiment::Driver;
 use crate::params::PipelineParams;
 
 /// The control law at the end of the pipeline.
@@ -290,19 +289,5 @@ impl Pipeline {
     /// The last output.
     pub fn output(&self) -> PipelineOutput {
         self.out
-    }
-}
-
-impl Driver for Pipeline {
-    fn command(&mut self, sample: &ActuatorSample) -> f64 {
-        self.step(sample).command.current
-    }
-
-    fn estimate(&self) -> Option<(&[f64], f64)> {
-        Some((self.observer.estimate(), self.out.reaction_force))
-    }
-
-    fn saturated(&self) -> bool {
-        self.out.command.saturated
     }
 }
