@@ -23,6 +23,8 @@
 //! p99 / p99.9 / max from the rig publishing a sample to the command for that sample
 //! arriving at the rig (target p99 ≤ 200 µs); the controller's stop reason.
 
+mod common;
+use common::timer_baseline;
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::sync::atomic::AtomicBool;
@@ -240,32 +242,4 @@ fn child_control(endpoint: &str, samples: u64, watchdog_ns: u64, busy_poll: bool
     println!("CONTROL {v}");
     std::thread::sleep(Duration::from_millis(100));
     let _ = session.close().wait();
-}
-
-/// What the machine itself allows: a loop in this process sleeping to absolute deadlines
-/// every `ts` for `seconds`, nothing else running — how late it wakes up. Deadlines it
-/// misses are beyond anything zenoh or the controller can do.
-fn timer_baseline(ts: f64, seconds: f64) {
-    let period = Duration::from_secs_f64(ts);
-    let n = (seconds / ts).round() as usize;
-    let mut late = Vec::with_capacity(n);
-    let start = Instant::now();
-    for k in 1..=n {
-        let deadline = start + period * k as u32;
-        if let Some(d) = deadline.checked_duration_since(Instant::now()) {
-            std::thread::sleep(d);
-        }
-        late.push(Instant::now().saturating_duration_since(deadline));
-    }
-    late.sort();
-    let q = |p: f64| late[((late.len() - 1) as f64 * p) as usize].as_secs_f64() * 1e6;
-    let missed = late.iter().filter(|l| **l > period).count();
-    println!(
-        "  machine baseline ({seconds} s of a bare {:.0} Hz sleep loop): wake-up late p50 {:.1} µs, \
-         p99 {:.1} µs, max {:.1} µs; {missed} of {n} wake-ups more than a period late",
-        1.0 / ts,
-        q(0.5),
-        q(0.99),
-        q(1.0),
-    );
 }

@@ -770,10 +770,13 @@ impl FrameAssembler {
                 };
                 match settled {
                     Some(Settled::Adopted(held)) => self.adopt(held),
-                    Some(Settled::Refuted(held, Refusal::Ahead)) => self.quarantine(held),
-                    // A repeat, a conflicting copy, a late one: placed as such, so that a
-                    // conflict is decided by the sample's other channels, never silently.
-                    Some(Settled::Refuted(held, why)) => self.refused(held, why),
+                    // A repeat or a conflicting copy: placed as such, so that a conflict is
+                    // decided by the sample's other channels, never silently.
+                    Some(Settled::Refuted(
+                        held,
+                        why @ (Refusal::Duplicate | Refusal::Conflict),
+                    )) => self.refused(held, why),
+                    Some(Settled::Refuted(held, _)) => self.quarantine(held),
                     None => break,
                 }
             }
@@ -805,8 +808,8 @@ impl FrameAssembler {
         }
     }
 
-    /// Backwards records the channel's stream went on without: each placed as the repeat,
-    /// conflict or late record it is.
+    /// Repeats and conflicting copies the channel's stream went on without: each placed as
+    /// the repeat or conflict it is.
     fn refused(&mut self, held: Vec<(u64, Held)>, why: Refusal) {
         for (index, h) in held {
             let number = h.at.record;

@@ -46,7 +46,7 @@ pub mod run;
 
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{sync_channel, TryRecvError};
+use std::sync::mpsc::{sync_channel, Receiver, TryRecvError};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -57,6 +57,8 @@ use flexlab_schemas::{
     CurrentCommand, MotorCurrent, SessionEvent, Stamp, Topic,
 };
 use prost::Message;
+use zenoh::liveliness::LivelinessToken;
+use zenoh::query::Queryable;
 use zenoh::sample::SampleKind;
 use zenoh::{Session, Wait};
 
@@ -886,6 +888,37 @@ impl<S: RecordSink + ?Sized> Recorder<'_, S> {
         Ok(())
     }
 
+    /// Whether the recording ends at `now`, and why.
+    fn ending(
+        &self,
+        now: Instant,
+        stop: &AtomicBool,
+        end: Option<Instant>,
+        give_up: Option<Instant>,
+        start: Instant,
+    ) -> Option<Ending> {
+        if stop.load(Ordering::Relaxed) {
+            return Some(Ending::Stopped);
+        }
+        if end.is_some_and(|e| now >= e) {
+            return Some(Ending::Duration);
+        }
+        if self.stop_end.is_some_and(|e| now >= e) {
+            return Some(Ending::RunStop);
+        }
+        if self.vanish_end.is_some_and(|e| now >= e) {
+            return Some(Ending::RigVanished {
+                after: self.stats.rig_highest,
+            });
+        }
+        if !self.stats.rig_seen && give_up.is_some_and(|g| now >= g) {
+            return Some(Ending::NoRig {
+                waited_s: start.elapsed().as_secs_f64(),
+            });
+        }
+        None
+    }
+
     fn item(&mut self, item: Item) -> Result<(), NodeError> {
         match item {
             Item::Message(m) => self.handle(m),
@@ -895,6 +928,37 @@ impl<S: RecordSink + ?Sized> Recorder<'_, S> {
             }
         }
     }
+}
+
+/// The recorder's liveliness token and the queryable that answers the rig's drain query
+/// with what this recorder has received (held for as long as it records).
+fn declare_presence(
+    session: &Session,
+    rig_id: &str,
+    name: &str,
+    drain: &Arc<DrainState>,
+) -> Result<(LivelinessToken, Queryable<()>), NodeError> {
+    let token_key = participant_token(rig_id, Role::Recorder, name)
+        .map_err(|e| NodeError::Invalid(e.to_string()))?;
+    let token = session
+        .liveliness()
+        .declare_token(token_key.clone())
+        .wait()
+        .map_err(|e| NodeError::zenoh(format!("declaring {token_key}"), e))?;
+    let key = drain_key(rig_id, name);
+    let (reply_drain, reply_name, reply_key) = (drain.clone(), name.to_string(), key.clone());
+    let queryable = session
+        .declare_queryable(key.clone())
+        .callback(move |query| {
+            let text = reply_drain.reply(&reply_name).encode();
+            // On this recorder's own key (the query's is the rig's wildcard).
+            if let Err(e) = query.reply(reply_key.clone(), text).wait() {
+                tracing::warn!("answering a drain query: {e}");
+            }
+        })
+        .wait()
+        .map_err(|e| NodeError::zenoh(format!("declaring the queryable {key}"), e))?;
+    Ok((token, queryable))
 }
 
 /// Record `opts.rig_id` from `session` into `sink` until `stop`, the duration, or (with
@@ -953,30 +1017,9 @@ where
 
     let name = session.zid().to_string();
     let drain = Arc::new(DrainState::default());
-    let presence = if opts.presence {
-        let token_key = participant_token(rig_id, Role::Recorder, &name)
-            .map_err(|e| NodeError::Invalid(e.to_string()))?;
-        let token = session
-            .liveliness()
-            .declare_token(token_key.clone())
-            .wait()
-            .map_err(|e| NodeError::zenoh(format!("declaring {token_key}"), e))?;
-        let key = drain_key(rig_id, &name);
-        let (reply_drain, reply_name, reply_key) = (drain.clone(), name.clone(), key.clone());
-        let queryable = session
-            .declare_queryable(key.clone())
-            .callback(move |query| {
-                let text = reply_drain.reply(&reply_name).encode();
-                // On this recorder's own key (the query's is the rig's wildcard).
-                if let Err(e) = query.reply(reply_key.clone(), text).wait() {
-                    tracing::warn!("answering a drain query: {e}");
-                }
-            })
-            .wait()
-            .map_err(|e| NodeError::zenoh(format!("declaring the queryable {key}"), e))?;
-        Some((token, queryable))
-    } else {
-        None
+    let presence = match opts.presence {
+        true => Some(declare_presence(session, rig_id, &name, &drain)?),
+        false => None,
     };
 
     let start = Instant::now();
@@ -1033,24 +1076,8 @@ where
     let mut next_tick = Instant::now() + TICK;
     let ending = loop {
         let now = Instant::now();
-        if stop.load(Ordering::Relaxed) {
-            break Ending::Stopped;
-        }
-        if end.is_some_and(|e| now >= e) {
-            break Ending::Duration;
-        }
-        if rec.stop_end.is_some_and(|e| now >= e) {
-            break Ending::RunStop;
-        }
-        if rec.vanish_end.is_some_and(|e| now >= e) {
-            break Ending::RigVanished {
-                after: rec.stats.rig_highest,
-            };
-        }
-        if !rec.stats.rig_seen && give_up.is_some_and(|g| now >= g) {
-            break Ending::NoRig {
-                waited_s: start.elapsed().as_secs_f64(),
-            };
+        if let Some(ending) = rec.ending(now, stop, end, give_up, start) {
+            break ending;
         }
         if now >= next_tick {
             let now_ns = clock();
@@ -1095,9 +1122,26 @@ where
             }
         }
     };
-    // Stop receiving, then write what already arrived. The undeclarations run on their own
-    // thread while this one keeps draining: a callback blocked on a full queue must not
-    // hold them up.
+    // Stop receiving, then write what already arrived.
+    drain_after_undeclaring(&mut rec, &rx, alive, subscriber)?;
+    rec.finish_gates()?;
+    rec.release_held()?;
+    // The recorder leaves the rig's key space: its token goes, the drain stops answering.
+    drop(presence);
+    rec.stats.elapsed_s = start.elapsed().as_secs_f64();
+    rec.stats.ending = ending;
+    Ok(rec.stats)
+}
+
+/// Undeclare the subscribers while writing what is still queued, then the rest: the
+/// undeclarations run on their own thread while this one keeps draining, since a callback
+/// blocked on a full queue must not hold them up.
+fn drain_after_undeclaring<S: RecordSink + ?Sized>(
+    rec: &mut Recorder<'_, S>,
+    rx: &Receiver<Item>,
+    alive: zenoh::pubsub::Subscriber<()>,
+    subscriber: zenoh::pubsub::Subscriber<()>,
+) -> Result<(), NodeError> {
     let undeclared = std::thread::scope(|scope| {
         let undeclare = scope.spawn(move || {
             let a = alive.undeclare().wait();
@@ -1122,11 +1166,5 @@ where
     while let Ok(item) = rx.try_recv() {
         rec.item(item)?;
     }
-    rec.finish_gates()?;
-    rec.release_held()?;
-    // The recorder leaves the rig's key space: its token goes, the drain stops answering.
-    drop(presence);
-    rec.stats.elapsed_s = start.elapsed().as_secs_f64();
-    rec.stats.ending = ending;
-    Ok(rec.stats)
+    Ok(())
 }
