@@ -770,13 +770,8 @@ impl FrameAssembler {
                 };
                 match settled {
                     Some(Settled::Adopted(held)) => self.adopt(held),
-                    // A repeat or a conflicting copy: placed as such, so that a conflict is
-                    // decided by the sample's other channels, never silently.
-                    Some(Settled::Refuted(
-                        held,
-                        why @ (Refusal::Duplicate | Refusal::Conflict),
-                    )) => self.refused(held, why),
-                    Some(Settled::Refuted(held, _)) => self.quarantine(held),
+                    Some(Settled::Refuted(held, Refusal::Ahead)) => self.quarantine(held),
+                    Some(Settled::Refuted(held, why)) => self.refused(held, why),
                     None => break,
                 }
             }
@@ -808,10 +803,20 @@ impl FrameAssembler {
         }
     }
 
-    /// Repeats and conflicting copies the channel's stream went on without: each placed as
-    /// the repeat or conflict it is.
+    /// Backwards records the channel's stream went on without. A repeat, a conflicting copy
+    /// or a late record within the reassembly window is placed as what it is (a conflict is
+    /// then decided by the sample's other channels, never silently); one further behind is
+    /// quarantined with the rest of its run.
     fn refused(&mut self, held: Vec<(u64, Held)>, why: Refusal) {
-        for (index, h) in held {
+        let (next, window) = (self.next, self.window);
+        let near = |index: u64| next.is_none_or(|n| index.saturating_add(window) >= n);
+        let (near_ones, far): (Vec<_>, Vec<_>) = held
+            .into_iter()
+            .partition(|(i, _)| why != Refusal::Behind || near(*i));
+        if !far.is_empty() {
+            self.quarantine(far);
+        }
+        for (index, h) in near_ones {
             let number = h.at.record;
             let Held {
                 time_ns,
