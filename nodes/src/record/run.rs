@@ -2,14 +2,15 @@
 //! believes.
 //!
 //! - A rig `start` event (kind `start`, detail with `start_index=<n>`) begins a run: the
-//!   gap accounting starts a new segment there and the plausibility windows re-anchor at
-//!   `n`. Experiments and controllers also publish `start` events (`experiment=…`,
+//!   gap accounting starts a new segment there and every channel's sample gate starts a new
+//!   stream, its first sample expected at `n`. Experiments and controllers also publish `start` events (`experiment=…`,
 //!   `controller=…`, no `start_index=`): they begin no run.
 //! - A rig `stop` event names the last index of the run: `last_index=<N>` (or
 //!   `last_index=none`) in its detail, or, in the older form (detail `samples=<n> …`), one
 //!   past the last sample in its event index. The rig publishes it after its last sample,
-//!   on the same session, so a genuine one is not below the highest index received from the
-//!   rig in this run, nor more than `max_jump` above it; a later sample above it proves it
+//!   on the same session, so a genuine one is not below the highest index written from the
+//!   rig in this run (forged samples are never written: the sample gates hold them), nor
+//!   more than `max_jump` above it; a later sample above it proves it
 //!   was not the rig's (it is then revoked).
 //! - An experiment's or a controller's `stop` event (any other `stop`) comes right after its
 //!   last command (the zero command of the safe stop is numbered like the event): it is
