@@ -20,8 +20,9 @@ use prost::Message;
 use zenoh::Wait;
 
 const WATCHDOG: Duration = Duration::from_millis(50);
-/// What a loaded 2-core machine may add to the watchdog's own tick (2 ms) before the zero
-/// goes out; the failure this guards against is a silence of hundreds of milliseconds.
+/// What a loaded 2-core machine's scheduling may add before the zero goes out (the
+/// watchdog trips one check before its period); the failure this guards against is a
+/// silence of hundreds of milliseconds.
 const SCHEDULING: Duration = Duration::from_millis(30);
 
 fn sample(index: u64) -> SampleDatagram {

@@ -24,7 +24,8 @@
 //! absurd, for a plausible sample, the first for their sample). **The command watchdog runs
 //! on the clock**, on its own thread, whatever arrives or does not: once armed by the first
 //! valid command, when no valid command has gone to the target for
-//! [`UdpBridgeOptions::command_watchdog`], the bridge sends 0 A, then a 0 A datagram for
+//! [`UdpBridgeOptions::command_watchdog`] (less one check, so the zero reaches the target
+//! within the period), the bridge sends 0 A, then a 0 A datagram for
 //! every sample it publishes and at least every half watchdog period, until valid commands
 //! resume; `command-watchdog` / `command-resumed` events say so, and the report counts the
 //! trips, the zero datagrams and the longest time the target went without a command
@@ -384,8 +385,7 @@ impl Watchdog {
         let done = Arc::new(AtomicBool::new(false));
         let thread = limit.map(|limit| {
             let (link, sender, done) = (link.clone(), sender.clone(), done.clone());
-            // Checked ten times per period (at most every 2 ms, at least every 0.2 ms).
-            let tick = (limit / 10).clamp(Duration::from_micros(200), Duration::from_millis(2));
+            let tick = watchdog_tick(limit);
             std::thread::spawn(move || {
                 while !done.load(Ordering::Relaxed) {
                     std::thread::sleep(tick);
@@ -424,6 +424,12 @@ impl Drop for Watchdog {
         let next = lock(&self.link).decided.saturating_add(1);
         self.end(next);
     }
+}
+
+/// How often the watchdog checks the link: ten times per period, at most every 2 ms, at
+/// least every 0.2 ms.
+fn watchdog_tick(limit: Duration) -> Duration {
+    (limit / 10).clamp(Duration::from_micros(200), Duration::from_millis(2))
 }
 
 /// One check of the link at `now`: trip when no valid command went out for `limit`;
@@ -568,7 +574,12 @@ pub fn run_udp_bridge(
     };
     let announcement = RigAnnouncement::declare(session, id, cfg.to_toml(), &opts.setup)?;
 
-    let link = Arc::new(Mutex::new(Link::new(opts.command_watchdog)));
+    // The watchdog trips one check before its period ends, so that the zero reaches the
+    // target within the period.
+    let trip_after = opts
+        .command_watchdog
+        .map(|w| w.saturating_sub(watchdog_tick(w)));
+    let link = Arc::new(Mutex::new(Link::new(trip_after)));
     let sender = Arc::new(Sender {
         socket: out_socket,
         target: opts.target,
