@@ -501,50 +501,10 @@ pub fn run_rig_node(
             break;
         };
         if opts.pace == Pace::Realtime {
-            let offset = Duration::from_nanos(k.saturating_mul(ts_ns));
-            let now = Instant::now();
-            let deadline = t0.checked_add(offset).unwrap_or(now);
-            if now < deadline {
-                std::thread::sleep(deadline - now);
-            } else {
-                let late = now - deadline;
-                let late_us = late.as_secs_f64() * 1e6;
-                if late_us > report.max_late_us {
-                    report.max_late_us = late_us;
-                }
-                if late > Duration::from_nanos(ts_ns) {
-                    report.overruns += 1;
-                }
-            }
+            pace_realtime(t0, k, ts_ns, &mut report);
         }
-
-        // Whether anyone listens, as zenoh's routing tables say just before the puts.
-        if !matching(&out.encoder)? {
-            match report.unmatched.last_mut() {
-                Some((_, last)) if last.checked_add(1) == Some(index) => *last = index,
-                _ => report.unmatched.push((index, index)),
-            }
-        }
-        if matching(&out.aux)? {
-            report.aux_matched_samples += 1;
-        }
-        let f = rig.frame();
         lat.published(index, k);
-        put(
-            &out.current,
-            MotorCurrent::new(index, time_ns, f.actuator.current).encode_to_vec(),
-        )?;
-        put(
-            &out.encoder,
-            ActuatorEncoder::new(index, time_ns, f.actuator.position, f.actuator.velocity)
-                .encode_to_vec(),
-        )?;
-        put(
-            &out.aux,
-            AuxEncoders::new(index, time_ns, f.aux.clone()).encode_to_vec(),
-        )?;
-        report.samples += 1;
-        report.last_index = Some(index);
+        publish_frame(&out, rig.frame(), index, time_ns, &mut report)?;
 
         let command = match (&opts.excite, input.as_mut()) {
             (Some(excite), _) => {
@@ -559,53 +519,11 @@ pub fn run_rig_node(
                 u
             }
             (None, Some(input)) => {
-                let waited = match opts.pace {
-                    Pace::Lockstep { timeout } => input.wait(index, timeout, stop, &mut lat)?,
-                    Pace::Realtime | Pace::Free => {
-                        input.poll(index, &mut lat);
-                        Waited::Command
-                    }
-                };
-                if let Some(trip) = input.check_watchdog(index, &lat) {
-                    tracing::warn!(
-                        index,
-                        last_index = trip.last.index,
-                        "command watchdog: no valid command for {} ms after {} A; applying 0 A",
-                        trip.silence.as_millis(),
-                        trip.last.current
-                    );
-                    event(
-                        &out,
-                        (index, time_ns),
-                        "command-watchdog",
-                        trip_detail(&trip),
-                    )?;
+                let at = (index, time_ns);
+                match received_command(input, opts.pace, at, stop, &out, &mut lat, &mut report)? {
+                    Some(applied) => applied,
+                    None => break,
                 }
-                for (kind, detail) in input.pending.drain(..) {
-                    event(&out, (index, time_ns), kind, detail)?;
-                }
-                match waited {
-                    Waited::Command => {}
-                    Waited::Stopped => break,
-                    Waited::Timeout { timeout } => {
-                        let applied = input.applied();
-                        report.lockstep_timeouts += 1;
-                        tracing::warn!(
-                            index,
-                            "lockstep: no command within {timeout:?}; holding {applied} A"
-                        );
-                        event(
-                            &out,
-                            (index, time_ns),
-                            "lockstep-timeout",
-                            format!(
-                                "no command for sample {index} within {} ms; held {applied} A",
-                                timeout.as_millis()
-                            ),
-                        )?;
-                    }
-                }
-                input.applied()
             }
             (None, None) => 0.0,
         };
@@ -642,52 +560,18 @@ pub fn run_rig_node(
     let last_word = report
         .last_index
         .map_or_else(|| "none".to_string(), |l| l.to_string());
-    event(
-        &out,
-        end,
-        "stop",
-        format!(
-            "samples={} overruns={} lockstep_timeouts={} last_index={last_word} \
-             commands_applied={} watchdog_trips={} final_command={} rejected_commands={} \
-             rejected_by_reason={} conflicting_commands={} duplicate_commands={} \
-             stale_commands={} saturated_commands={}",
-            report.samples,
-            report.overruns,
-            report.lockstep_timeouts,
-            report.commands_applied,
-            report.watchdog_trips,
-            report.final_command,
-            report.rejected_commands.total(),
-            report.rejected_commands.by_reason(),
-            report.conflicting_commands,
-            report.duplicate_commands,
-            report.stale_commands,
-            report.saturated_commands,
-        ),
-    )?;
+    event(&out, end, "stop", stop_detail(&report, &last_word))?;
     let stopped_at = Instant::now();
 
     // Drain: every recorder present confirms the last sample, or the timeout.
-    let channels = sample_channels(opts.excite.is_some());
-    let outcome = drain::drain(
+    drain_recorders(
         session,
         id,
         &announcement.presence,
-        &channels,
-        report.last_index,
-        opts.drain_timeout,
+        opts,
+        &mut report,
+        &last_word,
     );
-    report.drain_s = outcome.elapsed.as_secs_f64();
-    for (name, had) in &outcome.undrained {
-        tracing::warn!(
-            recorder = %name,
-            "did not confirm sample {last_word} within {:?}: {had}",
-            opts.drain_timeout
-        );
-    }
-    report.drained = outcome.drained;
-    report.undrained = outcome.undrained;
-    report.departed_recorders = outcome.departed;
     if let Some(rest) = opts.linger.checked_sub(stopped_at.elapsed()) {
         std::thread::sleep(rest);
     }
@@ -704,6 +588,171 @@ pub fn run_rig_node(
         report.latency = lat.finish(report.samples);
     }
     Ok(report)
+}
+
+/// After the `stop` event: every recorder present confirms the last sample on every
+/// channel, or the drain timeout; the report names who did, who did not, who left.
+fn drain_recorders(
+    session: &Session,
+    id: &str,
+    presence: &Participants,
+    opts: &RigNodeOptions,
+    report: &mut RigNodeReport,
+    last_word: &str,
+) {
+    let channels = sample_channels(opts.excite.is_some());
+    let outcome = drain::drain(
+        session,
+        id,
+        presence,
+        &channels,
+        report.last_index,
+        opts.drain_timeout,
+    );
+    report.drain_s = outcome.elapsed.as_secs_f64();
+    for (name, had) in &outcome.undrained {
+        tracing::warn!(
+            recorder = %name,
+            "did not confirm sample {last_word} within {:?}: {had}",
+            opts.drain_timeout
+        );
+    }
+    report.drained = outcome.drained;
+    report.undrained = outcome.undrained;
+    report.departed_recorders = outcome.departed;
+}
+
+/// Real-time pacing: sleep until sample `k`'s deadline from `t0`, or count how late it is.
+fn pace_realtime(t0: Instant, k: u64, ts_ns: u64, report: &mut RigNodeReport) {
+    let offset = Duration::from_nanos(k.saturating_mul(ts_ns));
+    let now = Instant::now();
+    let deadline = t0.checked_add(offset).unwrap_or(now);
+    if now < deadline {
+        std::thread::sleep(deadline - now);
+        return;
+    }
+    let late = now - deadline;
+    let late_us = late.as_secs_f64() * 1e6;
+    if late_us > report.max_late_us {
+        report.max_late_us = late_us;
+    }
+    if late > Duration::from_nanos(ts_ns) {
+        report.overruns += 1;
+    }
+}
+
+/// Publish the rig's frame as sample `index` (current, encoder, auxiliary encoders), noting
+/// first whether anyone listens, as zenoh's routing tables say just before the puts.
+fn publish_frame(
+    out: &Outputs<'_>,
+    f: &flexlab_model::SensorFrame,
+    index: u64,
+    time_ns: u64,
+    report: &mut RigNodeReport,
+) -> Result<(), NodeError> {
+    if !matching(&out.encoder)? {
+        match report.unmatched.last_mut() {
+            Some((_, last)) if last.checked_add(1) == Some(index) => *last = index,
+            _ => report.unmatched.push((index, index)),
+        }
+    }
+    if matching(&out.aux)? {
+        report.aux_matched_samples += 1;
+    }
+    put(
+        &out.current,
+        MotorCurrent::new(index, time_ns, f.actuator.current).encode_to_vec(),
+    )?;
+    put(
+        &out.encoder,
+        ActuatorEncoder::new(index, time_ns, f.actuator.position, f.actuator.velocity)
+            .encode_to_vec(),
+    )?;
+    put(
+        &out.aux,
+        AuxEncoders::new(index, time_ns, f.aux.clone()).encode_to_vec(),
+    )?;
+    report.samples += 1;
+    report.last_index = Some(index);
+    Ok(())
+}
+
+/// The command for sample `at` from the controller: waited for (lockstep) or polled, the
+/// watchdog checked, its events published. `None`: `stop` was set while waiting.
+fn received_command(
+    input: &mut CommandInput<'_>,
+    pace: Pace,
+    at: (u64, u64),
+    stop: &AtomicBool,
+    out: &Outputs<'_>,
+    lat: &mut LatencyTracker,
+    report: &mut RigNodeReport,
+) -> Result<Option<f64>, NodeError> {
+    let index = at.0;
+    let waited = match pace {
+        Pace::Lockstep { timeout } => input.wait(index, timeout, stop, lat)?,
+        Pace::Realtime | Pace::Free => {
+            input.poll(index, lat);
+            Waited::Command
+        }
+    };
+    if let Some(trip) = input.check_watchdog(index, lat) {
+        tracing::warn!(
+            index,
+            last_index = trip.last.index,
+            "command watchdog: no valid command for {} ms after {} A; applying 0 A",
+            trip.silence.as_millis(),
+            trip.last.current
+        );
+        event(out, at, "command-watchdog", trip_detail(&trip))?;
+    }
+    for (kind, detail) in input.pending.drain(..) {
+        event(out, at, kind, detail)?;
+    }
+    match waited {
+        Waited::Command => {}
+        Waited::Stopped => return Ok(None),
+        Waited::Timeout { timeout } => {
+            let applied = input.applied();
+            report.lockstep_timeouts += 1;
+            tracing::warn!(
+                index,
+                "lockstep: no command within {timeout:?}; holding {applied} A"
+            );
+            event(
+                out,
+                at,
+                "lockstep-timeout",
+                format!(
+                    "no command for sample {index} within {} ms; held {applied} A",
+                    timeout.as_millis()
+                ),
+            )?;
+        }
+    }
+    Ok(Some(input.applied()))
+}
+
+/// The `stop` event's detail: the run's final counts.
+fn stop_detail(report: &RigNodeReport, last_word: &str) -> String {
+    format!(
+        "samples={} overruns={} lockstep_timeouts={} last_index={last_word} \
+         commands_applied={} watchdog_trips={} final_command={} rejected_commands={} \
+         rejected_by_reason={} conflicting_commands={} duplicate_commands={} \
+         stale_commands={} saturated_commands={}",
+        report.samples,
+        report.overruns,
+        report.lockstep_timeouts,
+        report.commands_applied,
+        report.watchdog_trips,
+        report.final_command,
+        report.rejected_commands.total(),
+        report.rejected_commands.by_reason(),
+        report.conflicting_commands,
+        report.duplicate_commands,
+        report.stale_commands,
+        report.saturated_commands,
+    )
 }
 
 /// How many samples late a command may be: the watchdog's length in periods (an older
