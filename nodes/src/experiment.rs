@@ -24,6 +24,8 @@ use flexlab_model::{ActuatorSample, SensorFrame};
 use flexlab_pipeline::experiment::events::{start_detail, stop_detail, target_detail};
 use flexlab_pipeline::experiment::law::{ExperimentLaw, LawStep};
 use flexlab_pipeline::experiment::plan::{ExperimentOptions, RunSummary};
+use flexlab_pipeline::gate::digest;
+use flexlab_pipeline::sequence::{Judgement, TargetSequence};
 use flexlab_pipeline::sink::ExperimentSink;
 use flexlab_pipeline::PipelineOutput;
 use flexlab_schemas::{
@@ -49,8 +51,10 @@ pub struct ExperimentReport {
     /// Records that did not decode, or lacked a value.
     pub undecodable: u64,
     /// Records refused: non-finite values, indexes that cannot belong to the run (at or
-    /// below the last driven sample, or more than [`MAX_INDEX_JUMP`] ahead of it), or more
-    /// samples waiting than [`MAX_PENDING`].
+    /// below the last driven sample, more than [`MAX_INDEX_JUMP`] ahead of it, or not
+    /// continuing their channel's sequence: a repeat, or further ahead than the time since
+    /// the channel's last record allows, `flexlab_pipeline::sequence`), or more samples
+    /// waiting than [`MAX_PENDING`].
     pub rejected: u64,
     /// Wall time of the run (s).
     pub elapsed_s: f64,
@@ -205,6 +209,11 @@ pub fn run_experiment<S: ExperimentSink + ?Sized>(
         .map_err(|e| NodeError::zenoh("subscribing to the actuator keys", e))?;
 
     let mode = opts.name.clone();
+    // The actuator channels' own sequences: a forged record far ahead of what the time
+    // since the channel's last one allows is refused and moves nothing, so it can never
+    // make the loop drive it and refuse the genuine samples behind it.
+    let mut current_seq = TargetSequence::new(ts_ns, MAX_INDEX_JUMP);
+    let mut encoder_seq = TargetSequence::new(ts_ns, MAX_INDEX_JUMP);
     let mut pending: BTreeMap<u64, Pending> = BTreeMap::new();
     let mut report = ExperimentReport::default();
     let mut next_write: Option<u64> = None;
@@ -344,11 +353,18 @@ pub fn run_experiment<S: ExperimentSink + ?Sized>(
         let ahead_ok = report
             .last_index
             .is_none_or(|last| index <= last.saturating_add(MAX_INDEX_JUMP));
+        let in_sequence = |seq: &mut TargetSequence| {
+            matches!(
+                seq.judge(index, digest(&payload), last_rx),
+                Judgement::Accept { .. }
+            )
+        };
         let plausible = ahead_ok
             && match (&signal, report.last_index) {
                 (Signal::Aux(_), _) => next_write.is_none_or(|n| index >= n),
-                (_, Some(last)) => index > last,
-                (_, None) => true,
+                (_, Some(last)) if index <= last => false,
+                (Signal::Current(_), _) => in_sequence(&mut current_seq),
+                (Signal::Encoder(..), _) => in_sequence(&mut encoder_seq),
             };
         // A non-finite measurement is never driven (the ground truth is logged as it came).
         if !(plausible && signal.is_finite()) {

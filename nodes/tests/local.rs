@@ -15,6 +15,9 @@ use flexlab_pipeline::experiment::Experiment;
 use flexlab_pipeline::sink::{EventSink, ExperimentSink};
 use flexlab_pipeline::{PipelineOutput, PipelineParams};
 use flexlab_rig::Rig;
+use flexlab_schemas::{ActuatorEncoder, MotorCurrent, Topic};
+use prost::Message;
+use zenoh::Wait;
 
 /// One logged frame as bits: index, time, signals, pipeline output and estimate, command.
 type FrameBits = (u64, u64, Vec<u64>, Vec<u64>, (u64, bool));
@@ -73,6 +76,18 @@ impl EventSink for Capture {
 }
 
 fn over_zenoh(cfg: &RigConfig, plan: ExperimentPlan, id: &str) -> Capture {
+    over_zenoh_beside(cfg, plan, id, false).0
+}
+
+/// The experiment over zenoh; with `forger`, a peer that answers genuine samples 100 and
+/// 200 with a forged complete sample (current and encoder) 500 and 50 ahead. Returns the
+/// capture and the records the experiment refused.
+fn over_zenoh_beside(
+    cfg: &RigConfig,
+    plan: ExperimentPlan,
+    id: &str,
+    forger: bool,
+) -> (Capture, u64) {
     let ep = loopback_endpoint(free_loopback_port().expect("a free port"));
     let rig_session = ZenohOptions::listen_on(ep.clone())
         .open(Role::Listen)
@@ -94,12 +109,55 @@ fn over_zenoh(cfg: &RigConfig, plan: ExperimentPlan, id: &str) -> Capture {
         run_rig_node(&rig_session, &cfg2, &node, &stop)
     });
     let opts = plan.options(id, cfg, Duration::from_secs(20));
+    let _forger = forger.then(|| {
+        let (s, rig) = (peer.clone(), id.to_string());
+        peer.declare_subscriber(Topic::ActuatorCurrent.key(id))
+            .callback(move |m| {
+                let Ok(c) = MotorCurrent::decode(&*m.payload().to_bytes()) else {
+                    return;
+                };
+                let ahead = match c.index {
+                    100 => 500,
+                    200 => 50,
+                    _ => return,
+                };
+                let i = c.index + ahead;
+                let t = i * 1_000_000;
+                let cur = MotorCurrent::new(i, t, 1.5).encode_to_vec();
+                let enc = ActuatorEncoder::new(i, t, 0.01, 0.1).encode_to_vec();
+                let _ = s.put(Topic::ActuatorCurrent.key(&rig), cur).wait();
+                let _ = s.put(Topic::ActuatorEncoder.key(&rig), enc).wait();
+            })
+            .wait()
+            .expect("forger")
+    });
     let mut cap = Capture::default();
     let report = run_experiment(&peer, &opts, plan.law, &mut cap, &stop).expect("experiment");
     let node = h.join().expect("rig thread").expect("rig node");
     assert_eq!(report.frames_with_aux, opts.samples);
     assert_eq!(node.lockstep_timeouts, 0);
-    cap
+    (cap, report.rejected)
+}
+
+#[test]
+fn forged_complete_samples_ahead_leave_the_experiment_bit_identical() {
+    let cfg = RigConfig::lab();
+    let exp = Experiment::Actuator {
+        calibration_mass: 0.1,
+    };
+    let (a, rejected) = over_zenoh_beside(
+        &cfg,
+        ExperimentPlan::driven(&exp, &cfg, Some(0.4)),
+        "loc3",
+        true,
+    );
+    let b = local(&cfg, ExperimentPlan::driven(&exp, &cfg, Some(0.4)));
+    assert_eq!(a.frames.len(), 400);
+    assert_eq!(
+        a, b,
+        "every genuine sample driven and logged as without the forger"
+    );
+    assert_eq!(rejected, 4, "the forged current and encoder records, twice");
 }
 
 fn local(cfg: &RigConfig, plan: ExperimentPlan) -> Capture {

@@ -18,6 +18,7 @@ pub mod online;
 pub mod params;
 pub mod physics;
 pub mod seeds;
+pub mod sequence;
 pub mod sim;
 pub mod sink;
 pub mod targets;

@@ -4,9 +4,8 @@
 //!
 //! - [`udp`]: a real-time target (Simulink Real-Time, dSPACE, a microcontroller) that
 //!   sends one fixed-layout datagram per sample and applies the command datagrams it gets
-//!   back; the layout is described in [`layout`], which datagrams continue the target's
-//!   own sequence in [`sequence`].
+//!   back; the layout is described in [`layout`]; which datagrams continue the target's
+//!   own sequence is `flexlab_pipeline::sequence`.
 
 pub mod layout;
-pub mod sequence;
 pub mod udp;

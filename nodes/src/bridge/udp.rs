@@ -47,7 +47,6 @@ use zenoh::pubsub::Publisher;
 use zenoh::{Session, Wait};
 
 use super::layout::{Layout, Refusal, SampleDatagram};
-use super::sequence::{Judgement, TargetSequence};
 use crate::error::NodeError;
 use crate::net::{publisher, put};
 use crate::node::announce::{Handshake, RigAnnouncement};
@@ -56,6 +55,7 @@ use crate::node::drain;
 use crate::node::handshake::Participant;
 use crate::node::{RigSetup, DEFAULT_COMMAND_WATCHDOG, DEFAULT_DRAIN_TIMEOUT};
 use flexlab_pipeline::gate::digest;
+use flexlab_pipeline::sequence::{Judgement, TargetSequence};
 
 /// How many recent samples the bridge remembers the arrival of (for the round trip).
 const RECENT: usize = 4096;

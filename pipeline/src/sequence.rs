@@ -1,11 +1,13 @@
-//! Which sample datagrams belong to the target's own sequence.
+//! Which received samples continue a sender's own sequence, for the loops that cannot hold
+//! a sample back: the UDP bridge (a real-time target's datagrams) and the closed loops that
+//! answer each sample at once (an experiment over zenoh). What may be held and decided
+//! later is judged by [`crate::gate::SampleGate`] instead.
 //!
-//! A real-time target sends one datagram per sample, its index one more than the last.
-//! Datagrams can be lost (a gap) or reordered (a skipped index that arrives after later
-//! ones); a datagram can also be forged by anyone who can reach the bridge's port, with
-//! the target's source address spoofed or not. [`TargetSequence`] decides which datagrams
-//! continue the target's sequence so that no forged datagram, however many, makes the
-//! bridge refuse a genuine one:
+//! A sender publishes one sample per period, its index one more than the last. Samples can
+//! be lost (a gap) or reordered (a skipped index that arrives after later ones); one can
+//! also be forged by anyone who can reach the receiver. [`TargetSequence`] decides which
+//! samples continue the sender's sequence so that no forged one, however many, makes the
+//! receiver refuse a genuine one:
 //!
 //! - **The window follows time, not datagrams.** An index `i` is plausible after the last
 //!   accepted index `k` (received at `t_k`) when `k < i ≤ k + 1 + SLACK + ⌈1.5 (t − t_k) / Ts⌉`,
@@ -188,8 +190,8 @@ mod tests {
     fn repeats_and_conflicts_are_told_apart() {
         let t0 = Instant::now();
         let mut s = TargetSequence::new(TS, 1000);
-        let a = flexlab_pipeline::gate::digest(&[1, 2, 3]);
-        let b = flexlab_pipeline::gate::digest(&[1, 2, 4]);
+        let a = crate::gate::digest(&[1, 2, 3]);
+        let b = crate::gate::digest(&[1, 2, 4]);
         assert_ne!(a, b);
         s.judge(5, a, t0);
         assert_eq!(s.judge(5, a, t0), Judgement::Duplicate);
