@@ -20,9 +20,9 @@
 //!   backwards one only in sequence; a repeat inside it is refused at once
 //!   ([`Judgement::Refuse`]). A candidate that begins right after a sample
 //!   of the stream is the stream's own continuation (a swapped pair) and is adopted at
-//!   once. Otherwise a candidate of at least `confirm_run` samples that has outlived the
-//!   stream's silence by `confirm_ns` (no sample of the stream came meanwhile) is
-//!   **adopted**: its held samples are handed back in order to be passed, and the stream
+//!   once. Otherwise a candidate of at least `confirm_run` samples that kept coming for
+//!   `confirm_ns` (by its own arrival times; no sample of the stream came meanwhile, or it
+//!   would have been refuted) is **adopted**: its held samples are handed back in order to be passed, and the stream
 //!   continues from it. A candidate that is broken off by another one, or outgrows
 //!   `hold_limit`, is refuted, with the reason of its first sample.
 //!
@@ -90,7 +90,7 @@ pub struct GateLimits {
     pub continuity: u64,
     /// A candidate needs this many samples in sequence to be adopted.
     pub confirm_run: u64,
-    /// … and must have outlived the stream's silence by this long (ns).
+    /// … that kept coming for this long (ns, by their own arrival times).
     pub confirm_ns: u64,
     /// A candidate holding more than this many samples is refuted (memory bound).
     pub hold_limit: usize,
@@ -122,9 +122,19 @@ struct Candidate<T> {
     last: u64,
     /// What its first sample was to the stream (reported if it is refuted).
     why: Refusal,
-    /// When its first sample arrived (ns).
+    /// When its first and its last sample arrived (ns).
     since_ns: u64,
+    last_at_ns: u64,
     held: Vec<(u64, T)>,
+}
+
+impl<T> Candidate<T> {
+    /// Whether it is a stream of its own: `confirm_run` samples that kept coming for
+    /// `confirm_ns` (a burst, however long, never is).
+    fn confirmed(&self, limits: &GateLimits) -> bool {
+        u64::try_from(self.held.len()).unwrap_or(u64::MAX) >= limits.confirm_run
+            && self.last_at_ns.saturating_sub(self.since_ns) >= limits.confirm_ns
+    }
 }
 
 /// One channel's gate (see the module documentation). `T` is what the caller holds per
@@ -247,30 +257,27 @@ impl<T> SampleGate<T> {
     }
 
     /// A candidate decided since the last call, if any: refuted by the stream, or adopted
-    /// now (`at_ns`) because it outlived the stream's silence. Call after every
-    /// [`SampleGate::judge`] (and [`SampleGate::hold`]) and on the clock.
-    pub fn settle(&mut self, at_ns: u64) -> Option<Settled<T>> {
+    /// because it kept coming for `confirm_ns` while the stream was silent. Call after every
+    /// [`SampleGate::judge`] (and [`SampleGate::hold`]) and on the clock (`_at_ns`: the
+    /// decision rests on the candidate's own arrival times, so a stall of the receiver
+    /// never adopts a burst).
+    pub fn settle(&mut self, _at_ns: u64) -> Option<Settled<T>> {
         if let Some(s) = self.settled.take() {
             return Some(s);
         }
-        let c = self.candidate.as_ref()?;
-        let run = u64::try_from(c.held.len()).unwrap_or(u64::MAX);
-        if run < self.limits.confirm_run
-            || at_ns.saturating_sub(c.since_ns) < self.limits.confirm_ns
-        {
+        if !self.candidate.as_ref()?.confirmed(&self.limits) {
             return None;
         }
         self.adopt()
     }
 
-    /// The end of the input: a pending candidate long enough is adopted (nothing refuted
-    /// it), a shorter one refuted.
+    /// The end of the input: a pending candidate that is a stream of its own is adopted
+    /// (nothing refuted it), any other refuted.
     pub fn finish(&mut self) -> Option<Settled<T>> {
         if let Some(s) = self.settled.take() {
             return Some(s);
         }
-        let c = self.candidate.as_ref()?;
-        if u64::try_from(c.held.len()).unwrap_or(u64::MAX) >= self.limits.confirm_run {
+        if self.candidate.as_ref()?.confirmed(&self.limits) {
             self.adopt()
         } else {
             self.refute();
@@ -297,6 +304,7 @@ impl<T> SampleGate<T> {
             let reach = if ahead { CANDIDATE_GAP } else { 1 };
             if index > c.last && index - c.last <= reach {
                 c.last = index;
+                c.last_at_ns = c.last_at_ns.max(at_ns);
                 return Judgement::Hold;
             }
             // Inside it: a repeat, never held twice.
@@ -313,6 +321,7 @@ impl<T> SampleGate<T> {
             last: index,
             why,
             since_ns: at_ns,
+            last_at_ns: at_ns,
             held: Vec::new(),
         });
         Judgement::Hold
@@ -515,12 +524,21 @@ mod tests {
             g.finish(),
             Some(Settled::Refuted(vec![(90_000, 90_000)], Refusal::Ahead))
         );
+        // A burst of 16 is not a stream of its own; 16 over 60 ms is.
         for k in 0..16 {
             assert_eq!(g.judge(50_000 + k, 0, MS, None), Judgement::Hold);
             g.hold(50_000 + k, k);
         }
+        assert!(matches!(g.finish(), Some(Settled::Refuted(v, Refusal::Ahead)) if v.len() == 16));
+        for k in 0..16 {
+            assert_eq!(
+                g.judge(60_000 + k, 0, MS + k * 4 * MS, None),
+                Judgement::Hold
+            );
+            g.hold(60_000 + k, k);
+        }
         assert!(matches!(g.finish(), Some(Settled::Adopted(v)) if v.len() == 16));
-        assert_eq!(g.last(), Some(50_015));
+        assert_eq!(g.last(), Some(60_015));
     }
 
     #[test]

@@ -28,7 +28,7 @@
 //! as a candidate, decided as a unit: refuted by the channel's next sample it is
 //! quarantined ([`Issue::Quarantined`], counted `quarantined`), so one far-ahead sample or
 //! a forged burst costs no genuine frame; a candidate of 16 samples in sequence that
-//! outlives the channel's silence by 50 ms is adopted (the rig really jumped: followed,
+//! keeps coming for 50 ms of the channel's silence is adopted (the rig really jumped: followed,
 //! losing nothing; while a channel holds one, the samples from its first index on are not
 //! released, up to [`HOLD_BACK_LIMIT`]). Two different records for one channel and index
 //! are a conflict, decided when the sample is released: the copy whose sample time the

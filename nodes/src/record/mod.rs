@@ -23,7 +23,7 @@
 //!   restarted from 0 whose `start` event was lost) is held as a
 //!   candidate and decided as a unit — quarantined (`index-ahead`, `duplicate`, `conflict`,
 //!   `index-behind`: its first sample's reason) when the stream's next sample shows it was
-//!   not the rig's, written when it outlives the stream's silence (a
+//!   not the rig's, written when it keeps coming for 50 ms while the stream is silent (a
 //!   rig that really jumped loses nothing). So no forged sample, however many, costs a
 //!   genuine one. A `stop` event is believed only when it fits what was written, and
 //!   revoked when a later sample contradicts it ([`run`]); the rig's `start` events begin
@@ -747,7 +747,7 @@ impl<S: RecordSink + ?Sized> Recorder<'_, S> {
         }
     }
 
-    /// Every gate at `now_ns` (on the clock: a candidate can outlive a silent stream).
+    /// Every gate at `now_ns` (on the clock as well as on arrival).
     fn settle_all(&mut self, now_ns: u64) -> Result<(), NodeError> {
         for topic in Topic::ALL {
             self.settle(topic, now_ns)?;
