@@ -271,13 +271,15 @@ impl<T> SampleGate<T> {
         self.adopt()
     }
 
-    /// The end of the input: a pending candidate that is a stream of its own is adopted
-    /// (nothing refuted it), any other refuted.
+    /// The end of the input: a pending candidate of at least `confirm_run` samples is
+    /// adopted (nothing refuted it: the tail of a stream that lost a sample shortly before
+    /// its end has had no time to keep coming for `confirm_ns`), a shorter one refuted.
     pub fn finish(&mut self) -> Option<Settled<T>> {
         if let Some(s) = self.settled.take() {
             return Some(s);
         }
-        if self.candidate.as_ref()?.confirmed(&self.limits) {
+        let c = self.candidate.as_ref()?;
+        if u64::try_from(c.held.len()).unwrap_or(u64::MAX) >= self.limits.confirm_run {
             self.adopt()
         } else {
             self.refute();
@@ -524,17 +526,23 @@ mod tests {
             g.finish(),
             Some(Settled::Refuted(vec![(90_000, 90_000)], Refusal::Ahead))
         );
-        // A burst of 16 is not a stream of its own; 16 over 60 ms is.
+        // While the input goes on, a burst of 16 is not adopted, however long the receiver
+        // waits; 16 that kept coming for 60 ms are.
         for k in 0..16 {
             assert_eq!(g.judge(50_000 + k, 0, MS, None), Judgement::Hold);
             g.hold(50_000 + k, k);
         }
-        assert!(matches!(g.finish(), Some(Settled::Refuted(v, Refusal::Ahead)) if v.len() == 16));
+        assert_eq!(g.settle(MS + 10_000 * MS), None);
+        assert_eq!(g.judge(50_016, 0, 2 * MS, None), Judgement::Hold);
+        g.hold(50_016, 16);
+        assert_eq!(g.settle(2 * MS), None);
+        assert_eq!(g.judge(50_017, 0, 61 * MS, None), Judgement::Hold);
+        g.hold(50_017, 17);
+        assert!(matches!(g.settle(61 * MS), Some(Settled::Adopted(v)) if v.len() == 18));
+        assert_eq!(g.last(), Some(50_017));
+        // At the end of the input, 16 are adopted (a stream's tail after a lost sample).
         for k in 0..16 {
-            assert_eq!(
-                g.judge(60_000 + k, 0, MS + k * 4 * MS, None),
-                Judgement::Hold
-            );
+            assert_eq!(g.judge(60_000 + k, 0, 70 * MS, None), Judgement::Hold);
             g.hold(60_000 + k, k);
         }
         assert!(matches!(g.finish(), Some(Settled::Adopted(v)) if v.len() == 16));
