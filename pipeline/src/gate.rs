@@ -129,10 +129,15 @@ struct Candidate<T> {
 }
 
 impl<T> Candidate<T> {
-    /// Whether it is a stream of its own: `confirm_run` samples that kept coming for
-    /// `confirm_ns` (a burst, however long, never is).
-    fn confirmed(&self, limits: &GateLimits) -> bool {
+    /// Whether it holds `confirm_run` samples.
+    fn long_enough(&self, limits: &GateLimits) -> bool {
         u64::try_from(self.held.len()).unwrap_or(u64::MAX) >= limits.confirm_run
+    }
+
+    /// Whether it is a stream of its own: long enough, and it kept coming for `confirm_ns`
+    /// (a burst, however long, never is).
+    fn confirmed(&self, limits: &GateLimits) -> bool {
+        self.long_enough(limits)
             && self.last_at_ns.saturating_sub(self.since_ns) >= limits.confirm_ns
     }
 }
@@ -258,10 +263,10 @@ impl<T> SampleGate<T> {
 
     /// A candidate decided since the last call, if any: refuted by the stream, or adopted
     /// because it kept coming for `confirm_ns` while the stream was silent. Call after every
-    /// [`SampleGate::judge`] (and [`SampleGate::hold`]) and on the clock (`_at_ns`: the
-    /// decision rests on the candidate's own arrival times, so a stall of the receiver
-    /// never adopts a burst).
-    pub fn settle(&mut self, _at_ns: u64) -> Option<Settled<T>> {
+    /// [`SampleGate::judge`] (and [`SampleGate::hold`]): the decision rests on the
+    /// candidate's own arrival times, so nothing changes between samples and a stall of the
+    /// receiver never adopts a burst.
+    pub fn settle(&mut self) -> Option<Settled<T>> {
         if let Some(s) = self.settled.take() {
             return Some(s);
         }
@@ -278,8 +283,7 @@ impl<T> SampleGate<T> {
         if let Some(s) = self.settled.take() {
             return Some(s);
         }
-        let c = self.candidate.as_ref()?;
-        if u64::try_from(c.held.len()).unwrap_or(u64::MAX) >= self.limits.confirm_run {
+        if self.candidate.as_ref()?.long_enough(&self.limits) {
             self.adopt()
         } else {
             self.refute();
@@ -373,7 +377,7 @@ mod tests {
                 Judgement::Hold => g.hold(i, i),
                 Judgement::Refuse(_) => quarantined.push(i),
             }
-            match g.settle(at) {
+            match g.settle() {
                 Some(Settled::Adopted(v)) => passed.extend(v.into_iter().map(|x| x.0)),
                 Some(Settled::Refuted(v, _)) => quarantined.extend(v.into_iter().map(|x| x.0)),
                 None => {}
@@ -458,11 +462,11 @@ mod tests {
         ] {
             assert_eq!(g.judge(index, digest, 10 * MS, None), Judgement::Hold);
             g.hold(index, index);
-            assert_eq!(g.settle(10 * MS), None);
+            assert_eq!(g.settle(), None);
             let next = g.last().unwrap() + 1;
             assert_eq!(g.judge(next, next, 10 * MS, None), Judgement::Pass);
             assert_eq!(
-                g.settle(10 * MS),
+                g.settle(),
                 Some(Settled::Refuted(vec![(index, index)], why))
             );
         }
@@ -485,7 +489,7 @@ mod tests {
         g.hold(11, 11);
         assert_eq!(g.judge(13, 13, 12 * MS, None), Judgement::Pass);
         assert_eq!(
-            g.settle(12 * MS),
+            g.settle(),
             Some(Settled::Refuted(vec![(11, 11)], Refusal::Behind))
         );
         // With the default, 12 after 9 is a candidate (held until it outlives the silence).
@@ -515,7 +519,7 @@ mod tests {
         g.hold(5, 5);
         assert_eq!(g.judge(1000, 0, MS, Some((1000, 2000))), Judgement::Pass);
         assert_eq!(
-            g.settle(MS),
+            g.settle(),
             Some(Settled::Refuted(vec![(5, 5)], Refusal::Ahead))
         );
         // A short candidate left at the end of the input is refuted; a confirmed run's
@@ -532,13 +536,13 @@ mod tests {
             assert_eq!(g.judge(50_000 + k, 0, MS, None), Judgement::Hold);
             g.hold(50_000 + k, k);
         }
-        assert_eq!(g.settle(MS + 10_000 * MS), None);
+        assert_eq!(g.settle(), None);
         assert_eq!(g.judge(50_016, 0, 2 * MS, None), Judgement::Hold);
         g.hold(50_016, 16);
-        assert_eq!(g.settle(2 * MS), None);
+        assert_eq!(g.settle(), None);
         assert_eq!(g.judge(50_017, 0, 61 * MS, None), Judgement::Hold);
         g.hold(50_017, 17);
-        assert!(matches!(g.settle(61 * MS), Some(Settled::Adopted(v)) if v.len() == 18));
+        assert!(matches!(g.settle(), Some(Settled::Adopted(v)) if v.len() == 18));
         assert_eq!(g.last(), Some(50_017));
         // At the end of the input, 16 are adopted (a stream's tail after a lost sample).
         for k in 0..16 {

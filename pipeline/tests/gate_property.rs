@@ -75,7 +75,7 @@ fn arbitrary_sequences_are_accounted_exactly_once() {
         for _ in 0..n {
             if rng.below(50) == 0 {
                 g.reset();
-                t.settled(g.settle(now));
+                t.settled(g.settle());
             }
             last = index(&mut rng, last);
             let step = 1 << rng.below(40);
@@ -94,7 +94,7 @@ fn arbitrary_sequences_are_accounted_exactly_once() {
                 Judgement::Hold => g.hold(last, last),
                 Judgement::Refuse(_) => t.refused += 1,
             }
-            t.settled(g.settle(now));
+            t.settled(g.settle());
         }
         t.settled(g.finish());
         assert_eq!(g.holding(), 0, "seed {seed}");
@@ -131,7 +131,7 @@ fn a_forged_extreme_index_inside_a_run_never_passes() {
                 Judgement::Pass => passed.push(k),
                 other => panic!("genuine {k}: {other:?}"),
             }
-            if let Some(s) = g.settle(now) {
+            if let Some(s) = g.settle() {
                 match s {
                     Settled::Refuted(v, _) => refuted += v.len(),
                     Settled::Adopted(v) => panic!("forged run adopted: {:?}", &v[..3]),

@@ -743,7 +743,7 @@ impl FrameAssembler {
             Judgement::Pass => self.place(index, time_ns, digest, number, signal, None, at),
             Judgement::Refuse(r) => self.place(index, time_ns, digest, number, signal, Some(r), at),
         }
-        self.settle(log_ns, false);
+        self.settle(false);
     }
 
     /// Where a channel without a stream may begin: around the samples the other channels
@@ -755,9 +755,9 @@ impl FrameAssembler {
         Some((lo, h.saturating_add(self.window)))
     }
 
-    /// Collect what the gates decided (at log time `at_ns`; at the end of the input with
-    /// `end`): adopted records are placed, refuted ones quarantined.
-    fn settle(&mut self, at_ns: u64, end: bool) {
+    /// Collect what the gates decided (at the end of the input with `end`): adopted records
+    /// are placed, refuted ones quarantined or placed as the repeats they are.
+    fn settle(&mut self, end: bool) {
         for ch in 0..CHANNELS {
             if self.held_first[ch].is_none() {
                 continue;
@@ -766,7 +766,7 @@ impl FrameAssembler {
                 let settled = if end {
                     self.gates[ch].finish()
                 } else {
-                    self.gates[ch].settle(at_ns)
+                    self.gates[ch].settle()
                 };
                 match settled {
                     Some(Settled::Adopted(held)) => self.adopt(held),
@@ -792,15 +792,28 @@ impl FrameAssembler {
             }
         }
         for (index, h) in held {
-            let number = h.at.record;
-            let Held {
-                time_ns,
-                digest,
-                signal,
-                at,
-            } = h;
-            self.place(index, time_ns, digest, number, signal.signal(), None, || at);
+            self.place_held(index, h, None);
         }
+    }
+
+    /// Place a record a gate held, as if it arrived now (`refusal`: what it was refused as).
+    fn place_held(&mut self, index: u64, h: Held, refusal: Option<Refusal>) {
+        let number = h.at.record;
+        let Held {
+            time_ns,
+            digest,
+            signal,
+            at,
+        } = h;
+        self.place(
+            index,
+            time_ns,
+            digest,
+            number,
+            signal.signal(),
+            refusal,
+            || at,
+        );
     }
 
     /// Backwards records the channel's stream went on without. A repeat, a conflicting copy
@@ -817,22 +830,7 @@ impl FrameAssembler {
             self.quarantine(far);
         }
         for (index, h) in near_ones {
-            let number = h.at.record;
-            let Held {
-                time_ns,
-                digest,
-                signal,
-                at,
-            } = h;
-            self.place(
-                index,
-                time_ns,
-                digest,
-                number,
-                signal.signal(),
-                Some(why),
-                || at,
-            );
+            self.place_held(index, h, Some(why));
         }
     }
 
@@ -1103,7 +1101,7 @@ impl FrameAssembler {
     /// else quarantined), then everything pending is released.
     pub fn finish(&mut self) {
         self.return_lent();
-        self.settle(u64::MAX, true);
+        self.settle(true);
         self.finishing = true;
         self.release_all();
         self.finishing = false;

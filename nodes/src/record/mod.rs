@@ -666,7 +666,7 @@ impl<S: RecordSink + ?Sized> Recorder<'_, S> {
                 self.quarantine(key, Some(topic), r.reason(), log_time_ns, &payload);
             }
         }
-        self.settle(topic, log_time_ns)
+        self.settle(topic)
     }
 
     /// Write a sample its channel's gate passed.
@@ -698,10 +698,10 @@ impl<S: RecordSink + ?Sized> Recorder<'_, S> {
         Ok(())
     }
 
-    /// What `topic`'s gate decided at `now_ns`: an adopted candidate is written, a refuted
-    /// one quarantined as a unit.
-    fn settle(&mut self, topic: Topic, now_ns: u64) -> Result<(), NodeError> {
-        let settled = self.gates[slot(topic)].settle(now_ns);
+    /// What `topic`'s gate decided: an adopted candidate is written, a refuted one
+    /// quarantined as a unit.
+    fn settle(&mut self, topic: Topic) -> Result<(), NodeError> {
+        let settled = self.gates[slot(topic)].settle();
         self.apply(topic, settled)
     }
 
@@ -747,14 +747,6 @@ impl<S: RecordSink + ?Sized> Recorder<'_, S> {
         }
     }
 
-    /// Every gate at `now_ns` (on the clock as well as on arrival).
-    fn settle_all(&mut self, now_ns: u64) -> Result<(), NodeError> {
-        for topic in Topic::ALL {
-            self.settle(topic, now_ns)?;
-        }
-        Ok(())
-    }
-
     /// The end of the input: every gate's pending candidate decided.
     fn finish_gates(&mut self) -> Result<(), NodeError> {
         for topic in Topic::ALL {
@@ -795,8 +787,7 @@ impl<S: RecordSink + ?Sized> Recorder<'_, S> {
                 self.rig_publishes_command = publishes_command;
                 for topic in Topic::ALL {
                     self.gates[slot(topic)].reset();
-                    let settled = self.gates[slot(topic)].settle(log_time_ns);
-                    self.apply(topic, settled)?;
+                    self.settle(topic)?;
                 }
                 self.drain.reset();
                 self.sink
@@ -1080,9 +1071,7 @@ where
             break ending;
         }
         if now >= next_tick {
-            let now_ns = clock();
-            rec.settle_all(now_ns)?;
-            rec.sink.tick(now_ns).map_err(NodeError::Log)?;
+            rec.sink.tick(clock()).map_err(NodeError::Log)?;
             next_tick = now + TICK;
         }
         if now >= next_query {
