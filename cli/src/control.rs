@@ -23,11 +23,13 @@ use anyhow::{bail, Context};
 use clap::Args;
 use flexlab_estimators::state_observer::ObserverVariant;
 use flexlab_model::RigConfig;
-use flexlab_nodes::control::{run_control, ControlOptions};
-use flexlab_nodes::experiment::query_rig;
+use flexlab_nodes::lab::{query_rig, NoSink};
 use flexlab_nodes::record::unix_time_ns;
+use flexlab_nodes::{run_lab, LabOptions, LabReport};
 use flexlab_nodes::{RigSetup, Role};
 use flexlab_pipeline::control::SafetyLimits;
+use flexlab_pipeline::experiment::law::ExperimentLaw;
+use flexlab_pipeline::experiment::plan::closed_loop_parameters;
 use flexlab_pipeline::experiment::schedule::TargetSchedule;
 use flexlab_pipeline::{Design, LawKind, PipelineParams};
 use flexlab_recorder::SessionInfo;
@@ -250,11 +252,19 @@ fn loop_failed(session: &zenoh::Session, e: flexlab_nodes::NodeError) -> anyhow:
     Ok(ExitCode::from(1))
 }
 
-pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
-    // Every file and option is checked before anything waits for the rig.
+/// What is read and checked before anything waits for the rig.
+struct Checked {
+    params: Option<PipelineParams>,
+    rig_file: Option<(String, RigConfig)>,
+    schedule: Option<TargetSchedule>,
+    law: LawKind,
+}
+
+/// Every file and option, checked before anything waits for the rig.
+fn check(args: &ControlCmd) -> anyhow::Result<Checked> {
     let params = args.params.as_deref().map(load_params).transpose()?;
     let rig_file = args.rig_file.as_deref().map(load_rig_file).transpose()?;
-    let early_schedule = targets(args.target, args.trajectory.as_deref())?;
+    let schedule = targets(args.target, args.trajectory.as_deref())?;
     let law = law_kind(&args.controller)?;
     check_bounds(&[
         ("max-position", args.max_position),
@@ -264,8 +274,22 @@ pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
     if let Some(path) = &args.record {
         crate::files::check_output(path, args.force, "--record")?;
     }
-    let session = args.zenoh.open(Role::Connect, "starting the controller")?;
-    let (toml, cfg, setup) = rig_config(&session, &args.rig_id, args.wait_rig)?;
+    Ok(Checked {
+        params,
+        rig_file,
+        schedule,
+        law,
+    })
+}
+
+/// The rig's configuration (the one it publishes, or `--rig-file` when it agrees on the
+/// period and the chain size) and its set-up, which must have the chain attached.
+fn connect_rig(
+    args: &ControlCmd,
+    session: &zenoh::Session,
+    rig_file: Option<(String, RigConfig)>,
+) -> anyhow::Result<(String, RigConfig)> {
+    let (toml, cfg, setup) = rig_config(session, &args.rig_id, args.wait_rig)?;
     let (toml, cfg) = match rig_file {
         Some((text, file)) => {
             if file.ts.to_bits() != cfg.ts.to_bits() || file.n() != cfg.n() {
@@ -283,9 +307,6 @@ pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
         }
         None => (toml, cfg),
     };
-    // From here on a signal is the loop's to handle (safe stop, exit 130); while waiting
-    // for the rig above, it ends the command at once.
-    let stop = stop_flag()?;
     match setup {
         Some(s) if !s.chain_attached || s.calibration_mass != 0.0 => bail!(
             "rig `{}` is set up for an actuator experiment ({s}); the controller needs the \
@@ -298,17 +319,32 @@ pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
             args.rig_id
         ),
     }
+    Ok((toml, cfg))
+}
+
+/// The controller's run: the law, the lab node's options and what the log records.
+struct Planned {
+    law: ExperimentLaw,
+    opts: LabOptions,
+    parameters: serde_json::Value,
+    coefficients: flexlab_pipeline::PipelineCoefficients,
+}
+
+/// Design the pipeline and set the limits, the options and the logged parameters.
+fn plan(args: &ControlCmd, checked: Checked, cfg: &RigConfig) -> anyhow::Result<Planned> {
     let (params, source) = pipeline_params(
-        args.params.as_deref().zip(params.as_ref()),
-        &cfg,
+        args.params.as_deref().zip(checked.params.as_ref()),
+        cfg,
         &args.rig_id,
         args.observer.as_deref(),
     )?;
-    let schedule = early_schedule.unwrap_or_else(|| TargetSchedule::constant(cfg.target));
+    let schedule = checked
+        .schedule
+        .unwrap_or_else(|| TargetSchedule::constant(cfg.target));
     let observer = params.observer;
     let design = Design::new(params).context("designing the pipeline")?;
     let pipeline = design
-        .pipeline(law, schedule.start())
+        .pipeline(checked.law, schedule.start())
         .context("building the pipeline")?;
     let samples = args
         .duration
@@ -324,37 +360,58 @@ pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
     if schedule.max_abs() >= limits.max_position {
         limits.max_position = 2.0 * schedule.max_abs();
     }
-    let mut opts = ControlOptions::new(args.rig_id.clone(), schedule.clone());
+    let mut opts = LabOptions::controller(args.rig_id.clone(), args.controller.clone());
     opts.limits = limits;
     opts.samples = samples;
     opts.wait_rig = args.wait_rig;
-    opts.mode = args.controller.clone();
     opts.busy_poll = args.busy_poll;
+    opts.current_limit = cfg.current_limit;
+    let mut parameters = closed_loop_parameters(&args.controller, observer, &schedule, source);
+    parameters["trajectory"] =
+        serde_json::json!(args.trajectory.as_ref().map(|p| p.display().to_string()));
+    parameters["duration_s"] = serde_json::json!(samples.map(|n| n as f64 * cfg.ts));
+    parameters["watchdog_ms"] = serde_json::json!(args.watchdog.as_secs_f64() * 1e3);
+    parameters["busy_poll"] = serde_json::json!(args.busy_poll);
+    let coefficients = pipeline.coefficients();
+    let law = ExperimentLaw::Pipeline {
+        pipeline: Box::new(pipeline),
+        targets: schedule,
+    };
+    Ok(Planned {
+        law,
+        opts,
+        parameters,
+        coefficients,
+    })
+}
 
-    let parameters = serde_json::json!({
-        "controller": args.controller,
-        "observer": observer.to_string(),
-        "target": schedule.start(),
-        "trajectory": args.trajectory.as_ref().map(|p| p.display().to_string()),
-        "set_points": schedule.points,
-        "duration_s": samples.map(|n| n as f64 * cfg.ts),
-        "watchdog_ms": args.watchdog.as_secs_f64() * 1e3,
-        "busy_poll": args.busy_poll,
-        "params_source": source,
-        "calibration_mass": 0.0,
-    });
+/// Run the lab node as the controller, logging into `--record` when given (the log is
+/// closed whatever the loop's outcome). `Err(Ok(code))`: the loop failed and was reported.
+fn run_loop(
+    args: &ControlCmd,
+    session: &zenoh::Session,
+    toml: &str,
+    planned: Planned,
+    stop: &std::sync::atomic::AtomicBool,
+) -> anyhow::Result<Result<LabReport, ExitCode>> {
+    let Planned {
+        law,
+        opts,
+        parameters,
+        coefficients,
+    } = planned;
     let t0 = Instant::now();
     let clock = move || t0.elapsed().as_nanos() as u64;
-    let report = match &args.record {
+    Ok(match &args.record {
         Some(path) => {
             let info = SessionInfo::new(host_name(), unix_time_ns());
             let log = SessionLog::create(
                 path,
                 &args.rig_id,
-                &toml,
+                toml,
                 "control",
                 &parameters.to_string(),
-                Some(&pipeline.coefficients()),
+                Some(&coefficients),
                 info,
             )
             .with_context(|| format!("creating {}", path.display()))?;
@@ -362,31 +419,46 @@ pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
                 log,
                 mode: args.controller.clone(),
             };
-            let r = run_control(&session, &opts, pipeline, &mut sink, &stop, clock);
-            // The log is closed whatever the loop's outcome (what it holds stays readable).
+            let r = run_lab(session, &opts, law, &mut sink, stop, clock);
             let closed = sink
                 .log
                 .finish()
                 .with_context(|| format!("closing {}", path.display()));
             match (r, closed) {
-                (Ok(r), Ok(_)) => r,
-                (Err(e), _) => return loop_failed(&session, e),
+                (Ok(r), Ok(_)) => Ok(r),
+                (Err(e), _) => Err(loop_failed(session, e)?),
                 (Ok(_), Err(e)) => return Err(e),
             }
         }
-        None => {
-            let mut sink = flexlab_nodes::control::NoSink;
-            match run_control(&session, &opts, pipeline, &mut sink, &stop, clock) {
-                Ok(r) => r,
-                Err(e) => return loop_failed(&session, e),
-            }
-        }
+        None => match run_lab(session, &opts, law, &mut NoSink, stop, clock) {
+            Ok(r) => Ok(r),
+            Err(e) => Err(loop_failed(session, e)?),
+        },
+    })
+}
+
+pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
+    let mut checked = check(&args)?;
+    let session = args.zenoh.open(Role::Connect, "starting the controller")?;
+    let (toml, cfg) = connect_rig(&args, &session, checked.rig_file.take())?;
+    // From here on a signal is the loop's to handle (safe stop, exit 130); while waiting
+    // for the rig above, it ends the command at once.
+    let stop = stop_flag()?;
+    let planned = plan(&args, checked, &cfg)?;
+    let report = match run_loop(&args, &session, &toml, planned, &stop)? {
+        Ok(r) => r,
+        Err(code) => return Ok(code),
     };
     // Let the zero command and the stop event leave before closing.
     std::thread::sleep(Duration::from_millis(50));
     if let Err(e) = zenoh::Wait::wait(session.close()) {
         tracing::warn!("closing the zenoh session: {e}");
     }
+    print_report(&args, &report)
+}
+
+/// The report (JSON or a line), the warnings, and the exit status of the stop.
+fn print_report(args: &ControlCmd, report: &LabReport) -> anyhow::Result<ExitCode> {
     let code = report.stop.exit_code();
     if args.json {
         let v = serde_json::json!({
@@ -394,7 +466,7 @@ pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
             "controller": args.controller,
             "stop": report.stop.to_string(),
             "exit_code": code,
-            "steps": report.steps,
+            "steps": report.samples,
             "first_index": report.first_index,
             "last_index": report.last_index,
             "received": report.received,
@@ -416,7 +488,7 @@ pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
             args.rig_id,
             args.controller,
             report.stop,
-            report.steps,
+            report.samples,
             report.first_index.map_or("-".into(), |k| k.to_string()),
             report.last_index.map_or("-".into(), |k| k.to_string()),
             report.peak_command,
@@ -443,7 +515,7 @@ pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
             "warning: on {} of {} samples the measured current differed from the command by \
              more than the tolerance: the observer took the measurement there (a drive limiting \
              below the law, or a lost command; docs/method.md §7)",
-            report.input_fallbacks, report.steps
+            report.input_fallbacks, report.samples
         );
     }
     if code != 0 {

@@ -26,8 +26,8 @@ use clap::Args;
 use flexlab_datasets::{identification_experiments, validation_experiments, CLOSED_LOOP};
 use flexlab_estimators::state_observer::ObserverVariant;
 use flexlab_model::RigConfig;
-use flexlab_nodes::experiment::{run_experiment, ExperimentReport};
 use flexlab_nodes::net::{free_loopback_port, loopback_endpoint};
+use flexlab_nodes::{run_lab, LabOptions, LabReport};
 use flexlab_nodes::{run_rig_node, Pace, RigNodeOptions, Role, ZenohOptions};
 use flexlab_pipeline::design::untuned_pid;
 use flexlab_pipeline::experiment::plan::{ClosedLoop, ExperimentPlan};
@@ -103,7 +103,7 @@ fn run_over_zenoh(
     client: &zenoh::Session,
     plans: Vec<(String, ExperimentPlan)>,
     dir: &Path,
-) -> anyhow::Result<Vec<(String, PathBuf, ExperimentReport)>> {
+) -> anyhow::Result<Vec<(String, PathBuf, LabReport)>> {
     std::thread::scope(|scope| {
         let mut handles = Vec::new();
         for (stem, plan) in plans {
@@ -138,10 +138,16 @@ fn run_over_zenoh(
                     .with_context(|| format!("creating {}", path.display()))?;
                 let opts = plan.options(&rig_id, cfg, Duration::from_secs(30));
                 let stop = AtomicBool::new(false);
-                let report = run_experiment(client, &opts, plan.law, &mut sink, &stop);
+                let t0 = std::time::Instant::now();
+                let clock = move || t0.elapsed().as_nanos() as u64;
+                let opts = LabOptions::experiment(&opts);
+                let report = run_lab(client, &opts, plan.law, &mut sink, &stop, clock);
                 let closed = sink.log.finish();
                 let report = report.with_context(|| format!("experiment {stem}"))?;
                 closed.with_context(|| format!("closing {}", path.display()))?;
+                if report.stop.exit_code() != 0 {
+                    bail!("experiment {stem}: {}", report.stop);
+                }
                 Ok((stem, path, report))
             });
             handles.push((rig, exp));

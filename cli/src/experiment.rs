@@ -13,9 +13,12 @@
 //! The rig must run in lockstep with the experiment's set-up: the experiment asks the rig
 //! (`get` on `…/config`) and refuses a mismatch, naming the `flexlab rig` flags to use.
 //!
-//! Exit status (experiment): 0 ok; 2 bad input (an `--out` that exists without `--force`,
-//! a missing folder, a rig set up otherwise); 130 SIGINT/SIGTERM (0 A commanded, the stop
-//! announced, the session closed: complete up to the stop). Compare: 0 ok; 1 a figure
+//! Exit status (experiment), as `flexlab control`'s: 0 completed; 1 a fault (the loop
+//! failed; 0 A was still commanded); 2 bad input (an `--out` that exists without `--force`,
+//! a missing folder, a rig set up otherwise); 3 watchdog (the rig silent for 2 s, or not
+//! there within `--wait-rig`); 4 estimator divergence (pipeline experiments); 130
+//! SIGINT/SIGTERM. Every stop commands 0 A, is announced, and the session is closed
+//! complete up to the stop. Compare: 0 ok; 1 a figure
 //! missed its target (`--check`); 2 bad input (a session that is not a control run).
 
 use std::fmt::Write as _;
@@ -25,11 +28,13 @@ use std::time::Duration;
 
 use anyhow::{bail, Context};
 use clap::{Args, Subcommand};
-use flexlab_nodes::experiment::run_experiment;
+use flexlab_model::RigConfig;
 use flexlab_nodes::record::unix_time_ns;
-use flexlab_nodes::{RigOptions, RigSetup, Role};
+use flexlab_nodes::{run_lab, LabOptions, LabReport, RigOptions, RigSetup, Role};
 use flexlab_pipeline::experiment::plan::{ClosedLoop, ExperimentPlan};
+use flexlab_pipeline::experiment::schedule::TargetSchedule;
 use flexlab_pipeline::experiment::Experiment;
+use flexlab_pipeline::PipelineParams;
 use flexlab_recorder::SessionInfo;
 use flexlab_replay::compare::{control_checks, session_metrics};
 use flexlab_replay::sink::PlanLog;
@@ -151,17 +156,13 @@ fn rig_flags(setup: RigOptions) -> String {
     s
 }
 
-pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
-    let (common, name_arg) = match &cmd.kind {
-        Kind::Actuator { common, .. } => (common, "actuator"),
-        Kind::RigidMove { common } => (common, "rigid-move"),
-        Kind::Excite { common } => (common, "excite"),
-        Kind::Regulate { common, .. } => (common, "regulate"),
-        Kind::Pid { common, .. } => (common, "pid"),
-        Kind::Track { common, .. } => (common, "track"),
-    };
-    // Every file and option is checked before anything waits for the rig.
-    let early = match &cmd.kind {
+/// The law's inputs (`--params`, the set-points), read and checked before anything waits
+/// for the rig.
+type LawInputs = Option<(Option<PipelineParams>, Option<TargetSchedule>)>;
+
+/// Every file and option of the experiment, checked before anything waits for the rig.
+fn check(cmd: &ExperimentCmd) -> anyhow::Result<LawInputs> {
+    Ok(match &cmd.kind {
         Kind::Actuator { cal_mass, .. } => {
             check_cal_mass(*cal_mass)?;
             None
@@ -175,27 +176,27 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
             Some((params, targets(law.target, trajectory)?))
         }
         _ => None,
-    };
-    crate::files::check_output(&common.out, common.force, "--out")?;
-    let session = common
-        .zenoh
-        .open(Role::Connect, "starting the experiment")?;
-    let (toml, cfg, setup) = rig_config(&session, &common.rig_id, common.wait_rig)?;
-    // From here on a signal is the loop's to handle (safe stop, exit 130); while waiting
-    // for the rig above, it ends the command at once.
-    let stop = stop_flag()?;
+    })
+}
 
-    // The experiment: its rig set-up, law, duration, metadata.
+/// The experiment's plan on rig configuration `cfg`: its rig set-up, law, duration and
+/// metadata.
+fn plan(
+    cmd: &ExperimentCmd,
+    common: &Common,
+    early: &LawInputs,
+    cfg: &RigConfig,
+) -> anyhow::Result<ExperimentPlan> {
     let seconds = common.duration.map(|d| d.as_secs_f64());
-    let plan = match &cmd.kind {
+    Ok(match &cmd.kind {
         Kind::Actuator { cal_mass, .. } => {
             let exp = Experiment::Actuator {
                 calibration_mass: *cal_mass,
             };
-            ExperimentPlan::driven(&exp, &cfg, seconds)
+            ExperimentPlan::driven(&exp, cfg, seconds)
         }
-        Kind::RigidMove { .. } => ExperimentPlan::driven(&Experiment::RigidMove, &cfg, seconds),
-        Kind::Excite { .. } => ExperimentPlan::driven(&Experiment::Excite, &cfg, seconds),
+        Kind::RigidMove { .. } => ExperimentPlan::driven(&Experiment::RigidMove, cfg, seconds),
+        Kind::Excite { .. } => ExperimentPlan::driven(&Experiment::Excite, cfg, seconds),
         Kind::Regulate { law, .. } | Kind::Pid { law, .. } | Kind::Track { law, .. } => {
             let (kind, trajectory) = match &cmd.kind {
                 Kind::Pid { .. } => (ClosedLoop::Pid, None),
@@ -208,7 +209,7 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
             };
             let (params, source) = pipeline_params(
                 law.params.as_deref().zip(params),
-                &cfg,
+                cfg,
                 &common.rig_id,
                 law.observer.as_deref(),
             )?;
@@ -218,8 +219,17 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
             };
             ExperimentPlan::closed_loop(kind, params, source, schedule, cfg.ts, seconds)?
         }
-    };
-    let needed = plan.setup;
+    })
+}
+
+/// Refuse a rig set up otherwise than experiment `name_arg` needs (naming the flags to
+/// restart it with); warn when the rig does not say.
+fn check_setup(
+    common: &Common,
+    name_arg: &str,
+    needed: RigOptions,
+    setup: Option<RigSetup>,
+) -> anyhow::Result<()> {
     match setup {
         Some(s) if RigOptions::from(s) != needed => bail!(
             "rig `{}` is set up with {s}; experiment `{name_arg}` needs {} — restart it as \
@@ -236,6 +246,31 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
             RigSetup::from(needed)
         ),
     }
+    Ok(())
+}
+
+pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
+    let (common, name_arg) = match &cmd.kind {
+        Kind::Actuator { common, .. } => (common, "actuator"),
+        Kind::RigidMove { common } => (common, "rigid-move"),
+        Kind::Excite { common } => (common, "excite"),
+        Kind::Regulate { common, .. } => (common, "regulate"),
+        Kind::Pid { common, .. } => (common, "pid"),
+        Kind::Track { common, .. } => (common, "track"),
+    };
+    let early = check(&cmd)?;
+    crate::files::check_output(&common.out, common.force, "--out")?;
+    let session = common
+        .zenoh
+        .open(Role::Connect, "starting the experiment")?;
+    let (toml, cfg, setup) = rig_config(&session, &common.rig_id, common.wait_rig)?;
+    // From here on a signal is the loop's to handle (safe stop, exit 130); while waiting
+    // for the rig above, it ends the command at once.
+    let stop = stop_flag()?;
+
+    let plan = plan(&cmd, common, &early, &cfg)?;
+    let needed = plan.setup;
+    check_setup(common, name_arg, needed, setup)?;
     let name = plan.name.clone();
     let samples = plan.samples;
     let mut sink = plan
@@ -255,14 +290,41 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
         rig_flags(needed),
         common.rig_id
     );
-    let report = run_experiment(&session, &opts, law, &mut sink, &stop);
+    let t0 = std::time::Instant::now();
+    let clock = move || t0.elapsed().as_nanos() as u64;
+    let report = run_lab(
+        &session,
+        &LabOptions::experiment(&opts),
+        law,
+        &mut sink,
+        &stop,
+        clock,
+    );
     let summary = sink.log.finish();
     std::thread::sleep(Duration::from_millis(50));
     if let Err(e) = zenoh::Wait::wait(session.close()) {
         tracing::warn!("closing the zenoh session: {e}");
     }
-    let report = report.with_context(|| format!("experiment {name}"))?;
+    let report = match report {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: experiment {name}: {e}");
+            eprintln!("stopped: fault (0 A commanded and the stop announced on the way out)");
+            return Ok(ExitCode::from(1));
+        }
+    };
     summary.with_context(|| format!("closing {}", common.out.display()))?;
+    let code = report.stop.exit_code();
+    print_report(common, &name, &report, code)
+}
+
+/// The report (JSON or a line), the warnings, and the exit status of the stop.
+fn print_report(
+    common: &Common,
+    name: &str,
+    report: &LabReport,
+    code: u8,
+) -> anyhow::Result<ExitCode> {
     if common.json {
         let v = serde_json::json!({
             "experiment": name,
@@ -277,6 +339,9 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
             "saturated": report.saturated,
             "undecodable": report.undecodable,
             "rejected": report.rejected,
+            "aux_rejected": report.aux_rejected,
+            "stop": report.stop.to_string(),
+            "exit_code": code,
             "elapsed_s": report.elapsed_s,
         });
         println!("{}", serde_json::to_string_pretty(&v)?);
@@ -293,13 +358,20 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
             common.out.display()
         );
     }
-    if report.undecodable + report.rejected > 0 {
+    if report.refused() > 0 {
+        let r = report.rejected;
         eprintln!(
-            "warning: {} records refused and not driven ({} undecodable, {} with a \
-             non-finite value or an index outside the run)",
-            report.undecodable + report.rejected,
+            "warning: {} records refused and not driven: {} undecodable, {} stale, {} with an \
+             implausible index, {} non-finite, {} conflicting (a second publisher on the \
+             key?), {} duplicated, {} auxiliary-encoder records not of a sample still to log",
+            report.refused(),
             report.undecodable,
-            report.rejected
+            r.stale,
+            r.implausible_index,
+            r.non_finite,
+            r.conflicting,
+            r.duplicate,
+            report.aux_rejected
         );
     }
     if report.frames_logged < report.samples {
@@ -308,16 +380,16 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
             report.samples - report.frames_logged
         );
     }
-    if stop.load(std::sync::atomic::Ordering::SeqCst) {
+    if code != 0 {
         eprintln!(
-            "experiment {name}: interrupted after {} samples (0 A commanded, stop announced); \
+            "experiment {name}: stopped after {} samples: {} (0 A commanded, stop announced); \
              {} is closed and holds the run up to the stop",
             report.samples,
+            report.stop,
             common.out.display()
         );
-        return Ok(crate::exit::Status::Interrupted.into());
     }
-    Ok(ExitCode::SUCCESS)
+    Ok(ExitCode::from(code))
 }
 
 /// Print the LQR-vs-PID table from recorded regulation sessions, judged on their auxiliary

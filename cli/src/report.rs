@@ -27,7 +27,7 @@ use flexlab_estimators::chain_id::{
 use flexlab_estimators::state_observer::ObserverVariant;
 use flexlab_export::{chart_png, Panel, Series};
 use flexlab_model::RigConfig;
-use flexlab_nodes::experiment::ExperimentReport;
+use flexlab_nodes::LabReport;
 use flexlab_pipeline::identify::Identification;
 use flexlab_pipeline::PipelineParams;
 use flexlab_recorder::read_session;
@@ -61,7 +61,7 @@ pub struct ExperimentRun {
 }
 
 impl ExperimentRun {
-    pub fn new(name: &str, path: &Path, out: &Path, r: &ExperimentReport) -> Self {
+    pub fn new(name: &str, path: &Path, out: &Path, r: &LabReport) -> Self {
         Self {
             name: name.to_string(),
             file: relative(path, out),

@@ -8,8 +8,8 @@
 //! In one process, three threads: a simulated target (the `lab` rig of `flexlab-rig`)
 //! sending one sample datagram per period to absolute 1 kHz deadlines and applying the
 //! command datagrams it gets back; the bridge (`run_udp_bridge`, default layout) on its own
-//! zenoh session; the controller (`run_control`, the sensorless LQR designed from the rig's
-//! truth, 5 ms watchdog) on another session, connected over loopback TCP. Reported: the
+//! zenoh session; the controller (`run_lab` as a controller, the sensorless LQR designed
+//! from the rig's truth, 5 ms watchdog) on another session, connected over loopback TCP. Reported: the
 //! round trip the target sees, from sending sample k's datagram to receiving the command
 //! datagram for k (datagram in → keys out → controller → command key → datagram back);
 //! the part of it inside the bridge (sample datagram received → command datagram sent);
@@ -26,10 +26,10 @@ use std::time::{Duration, Instant};
 use flexlab_model::RigConfig;
 use flexlab_nodes::bridge::layout::{Layout, SampleDatagram};
 use flexlab_nodes::bridge::udp::{run_udp_bridge, UdpBridgeOptions};
-use flexlab_nodes::control::{run_control, ControlOptions, NoSink};
+use flexlab_nodes::lab::NoSink;
 use flexlab_nodes::net::{free_loopback_port, loopback_endpoint};
+use flexlab_nodes::{run_lab, LabOptions};
 use flexlab_nodes::{Participant, Role, ZenohOptions};
-use flexlab_pipeline::experiment::schedule::TargetSchedule;
 use flexlab_pipeline::{Design, LawKind, PipelineParams};
 use flexlab_rig::{Rig, RigOptions};
 
@@ -78,11 +78,11 @@ fn main() {
     let controller = std::thread::spawn(move || {
         let design = Design::new(PipelineParams::from_truth(&c3)).expect("design");
         let pipeline = design.pipeline(LawKind::Lqr, c3.target).expect("pipeline");
-        let mut opts = ControlOptions::new("bench", TargetSchedule::constant(c3.target));
+        let mut opts = LabOptions::controller("bench", "lqr");
         opts.samples = Some(samples);
         opts.wait_rig = Duration::from_secs(60);
         let t0 = Instant::now();
-        run_control(
+        run_lab(
             &ctl_session,
             &opts,
             pipeline,
@@ -171,6 +171,6 @@ fn main() {
         report.datagrams.refused(),
         report.watchdog_trips,
         control.stop,
-        control.steps
+        control.samples
     );
 }

@@ -7,7 +7,7 @@
 //!
 //! Two child processes (this binary re-executed): the rig node paced in real time at the
 //! `lab` rig's 1 kHz (`Pace::Realtime`, absolute deadlines), and the controller
-//! (`run_control`: actuator keys only, the sensorless LQR designed from the rig's
+//! (`run_lab` as a controller: actuator keys only, the sensorless LQR designed from the rig's
 //! configuration, the default 5 ms watchdog, no log). The rig stamps every command on
 //! arrival (in zenoh's callback) against the instant it published that command's sample.
 //!
@@ -31,10 +31,10 @@ use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
 use flexlab_model::RigConfig;
-use flexlab_nodes::control::{run_control, ControlOptions, NoSink};
+use flexlab_nodes::lab::NoSink;
 use flexlab_nodes::net::{free_loopback_port, loopback_endpoint};
+use flexlab_nodes::{run_lab, LabOptions};
 use flexlab_nodes::{run_rig_node, Pace, RigNodeOptions, Role, ZenohOptions};
-use flexlab_pipeline::experiment::schedule::TargetSchedule;
 use flexlab_pipeline::{Design, LawKind, PipelineParams};
 use zenoh::Wait;
 
@@ -223,20 +223,20 @@ fn child_control(endpoint: &str, samples: u64, watchdog_ns: u64, busy_poll: bool
     let cfg = RigConfig::lab();
     let design = Design::new(PipelineParams::from_truth(&cfg)).expect("design");
     let pipeline = design.pipeline(LawKind::Lqr, cfg.target).expect("pipeline");
-    let mut opts = ControlOptions::new(RIG_ID, TargetSchedule::constant(cfg.target));
+    let mut opts = LabOptions::controller(RIG_ID, "lqr");
     opts.samples = Some(samples);
     opts.limits.watchdog_ns = watchdog_ns;
     opts.busy_poll = busy_poll;
     opts.wait_rig = Duration::from_secs(60);
     let stop = AtomicBool::new(false);
     let t0 = Instant::now();
-    let r = run_control(&session, &opts, pipeline, &mut NoSink, &stop, move || {
+    let r = run_lab(&session, &opts, pipeline, &mut NoSink, &stop, move || {
         t0.elapsed().as_nanos() as u64
     })
     .expect("control loop");
     let v = serde_json::json!({
         "stop": r.stop.to_string(),
-        "steps": r.steps,
+        "steps": r.samples,
         "dropped": r.dropped,
     });
     println!("CONTROL {v}");

@@ -1,8 +1,8 @@
 //! flexlab's nodes on zenoh: the zenoh configuration every node uses ([`net`]), the
 //! simulated rig as a zenoh node ([`node`]) with its built-in open-loop inputs
 //! ([`excite`]), the recorder node that writes a rig's messages into a session file
-//! ([`record`]), the controller's closed loop ([`control`]) and the identification
-//! experiments ([`experiment`]), and live bridges that put a real rig's own interface on the
+//! ([`record`]), the lab node — the one closed loop, for the controller and the
+//! experiments ([`lab`]) — and live bridges that put a real rig's own interface on the
 //! same key space ([`bridge`]).
 //!
 //! Key space (from `flexlab-schemas`): `flexlab/<rig-id>/actuator/current`,
@@ -16,10 +16,9 @@
 //! of the rig node and the receive time the recorder loop stamps on each message.
 
 pub mod bridge;
-pub mod control;
 pub mod error;
 pub mod excite;
-pub mod experiment;
+pub mod lab;
 pub mod net;
 pub mod node;
 pub mod record;
@@ -28,6 +27,7 @@ mod safe_stop;
 pub use error::NodeError;
 pub use excite::Excitation;
 pub use flexlab_rig::RigOptions;
+pub use lab::{run_lab, LabOptions, LabReport, LabRole};
 pub use net::{Role, ZenohOptions, DEFAULT_ENDPOINT, DEFAULT_PORT};
 pub use node::commands::RejectedCommands;
 pub use node::handshake::Participant;

@@ -1,6 +1,6 @@
-//! The safe stop as a guard: whatever way a command loop is left — an error returned with
-//! `?`, an interruption, a panic unwinding through it — the guard's `Drop` commands 0 A for
-//! the sample after the last one answered and announces the `stop` on `…/events`, unless
+//! The safe stop as a guard: whatever way the lab node's loop is left without its own stop
+//! — a panic unwinding through it — the guard's `Drop` commands 0 A for the sample after
+//! the last one answered and announces the `stop` (`reason=panic`) on `…/events`, unless
 //! the loop disarmed it after stopping properly itself.
 //!
 //! It only publishes over zenoh (a sink or log may be what failed). A process killed
@@ -20,8 +20,6 @@ pub(crate) struct SafeStop<'p, 's> {
     ts_ns: u64,
     /// The sample the zero is for (after the last answered one).
     next: u64,
-    /// What the stop event says (`reason=<why>`).
-    why: &'static str,
     armed: bool,
 }
 
@@ -34,7 +32,6 @@ impl<'p, 's> SafeStop<'p, 's> {
             events,
             ts_ns,
             next: 0,
-            why: "fault",
             armed: true,
         }
     }
@@ -42,11 +39,6 @@ impl<'p, 's> SafeStop<'p, 's> {
     /// A command for sample `index` went out: the zero is for the one after it.
     pub(crate) fn answered(&mut self, index: u64) {
         self.next = index.saturating_add(1);
-    }
-
-    /// Why the loop is being left (the stop event's `reason=`).
-    pub(crate) fn because(&mut self, why: &'static str) {
-        self.why = why;
     }
 
     /// The loop stopped properly (zero commanded, stop announced): nothing left to do.
@@ -66,16 +58,15 @@ impl Drop for SafeStop<'_, '_> {
             self.command,
             CurrentCommand::new(next, time_ns, 0.0, false).encode_to_vec(),
         );
-        let detail = format!(
-            "reason={} commanded 0 A from sample {next}: the loop ended early",
-            self.why
-        );
+        let detail = format!("reason=panic commanded 0 A from sample {next}: the loop ended early");
         let event = put(
             self.events,
             SessionEvent::new(next, time_ns, "stop", &detail).encode_to_vec(),
         );
         match zero.and(event) {
-            Ok(()) => tracing::warn!("safe stop: commanded 0 A from sample {next} ({})", self.why),
+            Ok(()) => {
+                tracing::warn!("safe stop: commanded 0 A from sample {next} (the loop panicked)")
+            }
             Err(e) => tracing::error!("the safe stop could not be published: {e}"),
         }
     }

@@ -2,10 +2,11 @@
 //! (each test on its own free port):
 //!
 //! (a) a forger publishing on `actuator/current` and `actuator/encoder` — indexes u64::MAX
-//!     and 2^63, far ahead, stale, NaN/∞ values, garbage and empty payloads, bursts —
-//!     changes no command: the closed loop against a lockstep rig gives the same command
-//!     bits as the same run without the forger, every forged record is counted, and the
-//!     motor ends at zero;
+//!     and 2^63, far ahead, a complete sample 500 ahead (inside the index jump limit, ahead
+//!     of the time since the rig's last one), stale, NaN/∞ values, garbage and empty
+//!     payloads, bursts — changes no command: the lab node's closed loop against a lockstep
+//!     rig, as a controller and as an experiment, gives the same command bits as the same
+//!     run without the forger, every forged record is counted, and the motor ends at zero;
 //! (b) a log that fails mid-run (an error) and one that panics: either way 0 A is
 //!     commanded for the next sample and a `stop` event says why.
 
@@ -14,13 +15,12 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use flexlab_model::{ActuatorSample, RigConfig};
-use flexlab_nodes::control::{run_control, ControlOptions, ControlReport};
+use flexlab_model::{ActuatorSample, RigConfig, SensorFrame};
 use flexlab_nodes::net::{free_loopback_port, loopback_endpoint};
+use flexlab_nodes::{run_lab, LabOptions, LabReport, LabRole};
 use flexlab_nodes::{run_rig_node, Pace, RigNodeOptions, Role, ZenohOptions};
 use flexlab_pipeline::control::StopReason;
-use flexlab_pipeline::experiment::schedule::TargetSchedule;
-use flexlab_pipeline::sink::{ControlSink, EventSink};
+use flexlab_pipeline::sink::{ControlSink, EventSink, ExperimentSink};
 use flexlab_pipeline::{Design, LawKind, PipelineOutput, PipelineParams};
 use flexlab_schemas::{ActuatorEncoder, CurrentCommand, MotorCurrent, SessionEvent, Topic};
 use prost::Message;
@@ -52,15 +52,34 @@ impl ControlSink for Capture {
         _: Option<(&PipelineOutput, &[f64])>,
         command: Option<(f64, bool)>,
     ) -> Result<(), String> {
+        self.answered(s.index, command)
+    }
+}
+
+impl Capture {
+    fn answered(&mut self, index: u64, command: Option<(f64, bool)>) -> Result<(), String> {
         match self.fail {
-            Fail::ErrorAt(k) if s.index == k => return Err("disk gone".into()),
-            Fail::PanicAt(k) if s.index == k => panic!("the log panicked at sample {k}"),
+            Fail::ErrorAt(k) if index == k => return Err("disk gone".into()),
+            Fail::PanicAt(k) if index == k => panic!("the log panicked at sample {k}"),
             _ => {}
         }
         if let Some((c, _)) = command {
-            self.commands.push((s.index, c.to_bits()));
+            self.commands.push((index, c.to_bits()));
         }
         Ok(())
+    }
+}
+
+/// An experiment logs frames (the ground truth with each sample).
+impl ExperimentSink for Capture {
+    fn frame(
+        &mut self,
+        _: u64,
+        f: &SensorFrame,
+        _: Option<(&PipelineOutput, &[f64])>,
+        command: (f64, bool),
+    ) -> Result<(), String> {
+        self.answered(f.actuator.index, Some(command))
     }
 }
 
@@ -78,7 +97,7 @@ struct Observed {
 }
 
 struct Run {
-    result: std::thread::Result<Result<ControlReport, flexlab_nodes::NodeError>>,
+    result: std::thread::Result<Result<LabReport, flexlab_nodes::NodeError>>,
     commands: Vec<(u64, u64)>,
     observed: Observed,
     forged: u64,
@@ -155,6 +174,13 @@ fn forge(session: zenoh::Session, rig_id: String, done: Arc<AtomicBool>) -> u64 
                 ActuatorEncoder::new(i, i, 0.0, 0.0).encode_to_vec(),
             );
         }
+        // A complete sample inside the index jump limit, but ahead of the time since the
+        // rig's last one: it must not be taken for the next sample.
+        put(&current, MotorCurrent::new(k + 500, 0, 1.5).encode_to_vec());
+        put(
+            &encoder,
+            ActuatorEncoder::new(k + 500, 0, 0.0, 0.0).encode_to_vec(),
+        );
         // Stale: already answered.
         put(
             &current,
@@ -187,7 +213,7 @@ fn forge(session: zenoh::Session, rig_id: String, done: Arc<AtomicBool>) -> u64 
     sent
 }
 
-fn run(rig_id: &str, hostile: bool, fail: Fail) -> Run {
+fn run(rig_id: &str, role: LabRole, hostile: bool, fail: Fail) -> Run {
     let ep = loopback_endpoint(free_loopback_port().expect("a free port"));
     let rig_session = ZenohOptions::listen_on(ep.clone())
         .open(Role::Listen)
@@ -243,7 +269,9 @@ fn run(rig_id: &str, hostile: bool, fail: Fail) -> Run {
 
     let design = Design::new(PipelineParams::from_truth(&cfg)).expect("design");
     let pipeline = design.pipeline(LawKind::Lqr, cfg.target).expect("pipeline");
-    let mut opts = ControlOptions::new(rig_id, TargetSchedule::constant(cfg.target));
+    let mut opts = LabOptions::controller(rig_id, "lqr");
+    opts.role = role;
+    opts.current_limit = cfg.current_limit;
     opts.samples = Some(STEPS);
     // Lockstep over loopback in a debug build with a forger beside it: the watchdog
     // guards against a dead rig, not against this machine's scheduling.
@@ -255,7 +283,7 @@ fn run(rig_id: &str, hostile: bool, fail: Fail) -> Run {
     };
     let t0 = Instant::now();
     let result = catch_unwind(AssertUnwindSafe(|| {
-        run_control(
+        run_lab(
             &control_session,
             &opts,
             pipeline,
@@ -291,24 +319,45 @@ fn last_command_and_stop(o: &Observed) -> (CurrentCommand, SessionEvent) {
         .events
         .iter()
         .rev()
-        .find(|e| e.kind == "stop" && e.detail.starts_with("reason="))
+        .find(|e| {
+            e.kind == "stop"
+                && (e.detail.starts_with("reason=") || e.detail.starts_with("experiment="))
+        })
         .expect("the controller's stop event");
     (last.clone(), stop.clone())
 }
 
 #[test]
 fn a_forger_on_the_actuator_keys_changes_no_command_and_everything_it_sends_is_counted() {
-    let clean = run("hostile-clean", false, Fail::Never);
-    let hostile = run("hostile-forged", true, Fail::Never);
-    let clean_report = clean.result.expect("no panic").expect("clean run");
-    let report = hostile.result.expect("no panic").expect("hostile run");
-
+    let clean = run("hostile-clean", LabRole::Controller, false, Fail::Never);
+    let clean_report = clean
+        .result
+        .as_ref()
+        .expect("no panic")
+        .as_ref()
+        .expect("clean run");
     assert_eq!(clean_report.stop, StopReason::Completed { samples: STEPS });
+    for (id, role) in [
+        ("hostile-forged", LabRole::Controller),
+        ("hostile-forged-experiment", LabRole::Experiment),
+    ] {
+        let hostile = run(id, role, true, Fail::Never);
+        let report = hostile
+            .result
+            .as_ref()
+            .expect("no panic")
+            .as_ref()
+            .expect("hostile run");
+        forged_records_were_refused(&clean, &hostile, report, role);
+    }
+}
+
+fn forged_records_were_refused(clean: &Run, hostile: &Run, report: &LabReport, role: LabRole) {
     assert_eq!(report.stop, StopReason::Completed { samples: STEPS });
-    assert_eq!(report.steps, STEPS);
+    assert_eq!(report.samples, STEPS);
     eprintln!(
-        "forged {} records; refused {:?}, {} undecodable",
-        hostile.forged, report.rejected, report.undecodable
+        "forged {} records; refused {:?}, {} undecodable, {} dropped, received {:?}",
+        hostile.forged, report.rejected, report.undecodable, report.dropped, report.received
     );
     // The forger ran and sent every kind of record.
     assert!(hostile.forged > 500, "forged {}", hostile.forged);
@@ -320,7 +369,8 @@ fn a_forger_on_the_actuator_keys_changes_no_command_and_everything_it_sends_is_c
         hostile.forged, report.rejected, report.undecodable
     );
     assert!(report.rejected.implausible_index > 0);
-    assert!(report.rejected.stale > 0);
+    // Stale records: other bytes for samples already taken (the channel remembers them).
+    assert!(report.rejected.conflicting > 0);
     assert!(report.rejected.non_finite > 0);
     assert!(report.undecodable > 0);
     // The same command bits as without the forger.
@@ -329,7 +379,11 @@ fn a_forger_on_the_actuator_keys_changes_no_command_and_everything_it_sends_is_c
     // The motor ends at zero: the last command for the sample after the last one stepped.
     let (last, stop) = last_command_and_stop(&hostile.observed);
     assert_eq!((last.index, last.current()), (STEPS, 0.0));
-    assert!(stop.detail.contains("reason=completed"), "{}", stop.detail);
+    let completed = match role {
+        LabRole::Controller => "reason=completed",
+        LabRole::Experiment => "completed samples=1200",
+    };
+    assert!(stop.detail.contains(completed), "{}", stop.detail);
     assert_eq!(
         hostile.final_command, 0.0,
         "the rig's applied current at the end"
@@ -338,7 +392,12 @@ fn a_forger_on_the_actuator_keys_changes_no_command_and_everything_it_sends_is_c
 
 #[test]
 fn a_failing_or_panicking_log_still_commands_zero_and_announces_the_stop() {
-    let failed = run("hostile-error", false, Fail::ErrorAt(300));
+    let failed = run(
+        "hostile-error",
+        LabRole::Controller,
+        false,
+        Fail::ErrorAt(300),
+    );
     let e = failed
         .result
         .expect("an error, not a panic")
@@ -353,7 +412,12 @@ fn a_failing_or_panicking_log_still_commands_zero_and_announces_the_stop() {
         "the rig's applied current at the end"
     );
 
-    let panicked = run("hostile-panic", false, Fail::PanicAt(300));
+    let panicked = run(
+        "hostile-panic",
+        LabRole::Experiment,
+        false,
+        Fail::PanicAt(300),
+    );
     assert!(panicked.result.is_err(), "the sink's panic unwinds");
     let (last, stop) = last_command_and_stop(&panicked.observed);
     assert_eq!((last.index, last.current()), (301, 0.0));
@@ -361,5 +425,5 @@ fn a_failing_or_panicking_log_still_commands_zero_and_announces_the_stop() {
         panicked.final_command, 0.0,
         "the rig's applied current at the end"
     );
-    assert!(stop.detail.contains("reason=fault"), "{}", stop.detail);
+    assert!(stop.detail.contains("reason=panic"), "{}", stop.detail);
 }

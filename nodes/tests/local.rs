@@ -5,14 +5,14 @@
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
-use flexlab_model::{RigConfig, SensorFrame};
-use flexlab_nodes::experiment::run_experiment;
+use flexlab_model::{ActuatorSample, RigConfig, SensorFrame};
 use flexlab_nodes::net::{free_loopback_port, loopback_endpoint};
+use flexlab_nodes::{run_lab, LabOptions};
 use flexlab_nodes::{run_rig_node, Pace, RigNodeOptions, Role, ZenohOptions};
 use flexlab_pipeline::experiment::lockstep::{run_local, LocalRun};
 use flexlab_pipeline::experiment::plan::{ClosedLoop, ExperimentPlan};
 use flexlab_pipeline::experiment::Experiment;
-use flexlab_pipeline::sink::{EventSink, ExperimentSink};
+use flexlab_pipeline::sink::{ControlSink, EventSink, ExperimentSink};
 use flexlab_pipeline::{PipelineOutput, PipelineParams};
 use flexlab_rig::Rig;
 use flexlab_schemas::{ActuatorEncoder, MotorCurrent, Topic};
@@ -57,6 +57,19 @@ impl ExperimentSink for Capture {
             (command.0.to_bits(), command.1),
         ));
         Ok(())
+    }
+}
+
+/// An experiment logs frames, never a controller's samples.
+impl ControlSink for Capture {
+    fn sample(
+        &mut self,
+        _: u64,
+        s: &ActuatorSample,
+        _: Option<(&PipelineOutput, &[f64])>,
+        _: Option<(f64, bool)>,
+    ) -> Result<(), String> {
+        Err(format!("sample {} logged as a controller's", s.index))
     }
 }
 
@@ -132,11 +145,20 @@ fn over_zenoh_beside(
             .expect("forger")
     });
     let mut cap = Capture::default();
-    let report = run_experiment(&peer, &opts, plan.law, &mut cap, &stop).expect("experiment");
+    let t0 = std::time::Instant::now();
+    let report = run_lab(
+        &peer,
+        &LabOptions::experiment(&opts),
+        plan.law,
+        &mut cap,
+        &stop,
+        move || t0.elapsed().as_nanos() as u64,
+    )
+    .expect("experiment");
     let node = h.join().expect("rig thread").expect("rig node");
     assert_eq!(report.frames_with_aux, opts.samples);
     assert_eq!(node.lockstep_timeouts, 0);
-    (cap, report.rejected)
+    (cap, report.rejected.total())
 }
 
 #[test]

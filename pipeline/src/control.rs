@@ -1,16 +1,26 @@
-//! Online control as an I/O-free state machine (docs/method.md §8): actuator
-//! records in (current and encoder arrive as separate messages, in any order), one
-//! pipeline step per complete sample out, and the safety logic — watchdog and divergence
-//! stop — with time passed in, never read from the OS.
+//! A closed loop as an I/O-free state machine (docs/method.md §8): actuator records in
+//! (current and encoder arrive as separate messages, in any order), one step of the law per
+//! complete sample out, and the safety logic — watchdog and divergence stop — with time
+//! passed in, never read from the OS.
 //!
-//! The transport (zenoh) feeds [`ControlSession::on_current`] / [`ControlSession::on_encoder`]
-//! and calls [`ControlSession::on_tick`] with its clock; replay can drive the same machine
-//! from a file.
+//! [`ControlSession`] is the one gate every closed loop puts received actuator records
+//! through: the lab node over zenoh (control and experiments alike) feeds
+//! [`ControlSession::on_current`] / [`ControlSession::on_encoder`] and calls
+//! [`ControlSession::on_tick`] with its clock. A record is refused, and counted by reason
+//! in [`Rejected`], when it is non-finite, at or below the last stepped sample, further
+//! ahead than [`SafetyLimits::max_index_jump`], further ahead than the time since its
+//! channel's last record allows (the sender's own sequence,
+//! [`crate::sequence::TargetSequence`]), or a repeat or a conflicting copy of a record
+//! already taken. Before the first step any record may start the assembly of a sample, so
+//! a stray record cannot keep the run from starting on the rig's own samples.
 
 use flexlab_model::ActuatorSample;
 use serde::{Deserialize, Serialize};
 
-use crate::online::{Pipeline, PipelineOutput};
+use crate::experiment::law::{ExperimentLaw, LawStep};
+use crate::gate::digest;
+use crate::online::Pipeline;
+use crate::sequence::{Judgement, TargetSequence};
 
 /// Why control stopped.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -32,6 +42,17 @@ pub enum StopReason {
 }
 
 impl StopReason {
+    /// The stop's kind, as the `stop` event's `reason=` names it.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Self::Completed { .. } => "completed",
+            Self::Watchdog { .. } => "watchdog",
+            Self::Divergence { .. } => "divergence",
+            Self::Interrupted => "interrupted",
+            Self::Fault { .. } => "fault",
+        }
+    }
+
     /// Process exit status for this reason: 0 completed, 1 fault, 3 watchdog,
     /// 4 divergence, 130 interrupted (the shell convention for SIGINT).
     pub fn exit_code(&self) -> u8 {
@@ -110,7 +131,8 @@ pub struct Rejected {
     /// Index at or below the last stepped sample, or below the sample being assembled
     /// (already answered, or overtaken).
     pub stale: u64,
-    /// Index more than [`SafetyLimits::max_index_jump`] ahead of the last stepped sample.
+    /// Index more than [`SafetyLimits::max_index_jump`] ahead of the last stepped sample,
+    /// or further ahead of its channel's last record than the time since allows.
     pub implausible_index: u64,
     /// A current, position or velocity that is NaN or infinite.
     pub non_finite: u64,
@@ -144,16 +166,26 @@ impl Rejected {
 }
 
 /// One control step's result.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct ControlStep {
     /// Sample index the command answers.
     pub index: u64,
     /// Sample time (ns).
     pub time_ns: u64,
-    /// The measurement the step answers (what the pipeline was given).
+    /// The measurement the step answers (what the law was given).
     pub sample: ActuatorSample,
-    /// Pipeline output (command included).
-    pub output: PipelineOutput,
+    /// What the law computed; after a stop the command is zero and there is no pipeline
+    /// output ([`ControlStep::stopped`]).
+    pub law: LawStep,
+    /// Whether a safety stop answered this sample (with zero).
+    pub stopped: bool,
+}
+
+impl ControlStep {
+    /// The command (A) published for the sample.
+    pub fn command(&self) -> f64 {
+        self.law.command
+    }
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -164,14 +196,21 @@ struct Half {
     encoder: Option<(f64, f64)>,
 }
 
-/// The online control state machine.
+/// The closed loop's state machine: the gate for received actuator records, the law, and
+/// the safety stops.
 #[derive(Debug)]
 pub struct ControlSession {
-    pipeline: Pipeline,
+    law: ExperimentLaw,
     limits: SafetyLimits,
+    current_limit: f64,
     pending: Half,
+    /// Each actuator channel's own sequence (checked once the run has started).
+    current_seq: TargetSequence,
+    encoder_seq: TargetSequence,
     last_index: Option<u64>,
     last_sample_ns: Option<u64>,
+    /// Before the first step: when the session began waiting and for how long it may.
+    waiting: Option<(u64, u64)>,
     stopped: Option<StopReason>,
     steps: u64,
     dropped: u64,
@@ -179,14 +218,20 @@ pub struct ControlSession {
 }
 
 impl ControlSession {
-    /// A session running `pipeline` under `limits`; `now_ns` starts the watchdog.
-    pub fn new(pipeline: Pipeline, limits: SafetyLimits, now_ns: u64) -> Self {
+    /// A session running `law` under `limits`; `now_ns` starts the watchdog.
+    pub fn new(law: impl Into<ExperimentLaw>, limits: SafetyLimits, now_ns: u64) -> Self {
+        let law = law.into();
+        let ts_ns = ((law.ts() * 1e9).round() as u64).max(1);
         Self {
-            pipeline,
+            law,
             limits,
+            current_limit: f64::INFINITY,
             pending: Half::default(),
+            current_seq: TargetSequence::new(ts_ns, limits.max_index_jump),
+            encoder_seq: TargetSequence::new(ts_ns, limits.max_index_jump),
             last_index: None,
             last_sample_ns: Some(now_ns),
+            waiting: None,
             stopped: None,
             steps: 0,
             dropped: 0,
@@ -194,14 +239,28 @@ impl ControlSession {
         }
     }
 
-    /// The pipeline (estimate, coefficients).
-    pub fn pipeline(&self) -> &Pipeline {
-        &self.pipeline
+    /// Wait up to `wait_ns` from `now_ns` for the first complete sample (the rig may not
+    /// have started yet); the watchdog is armed at the first step.
+    pub fn waiting_for_the_rig(mut self, now_ns: u64, wait_ns: u64) -> Self {
+        self.last_sample_ns = None;
+        self.waiting = Some((now_ns, wait_ns));
+        self
     }
 
-    /// Change the set-point (trajectories, set-point sequences).
-    pub fn set_target(&mut self, target: f64) {
-        self.pipeline.set_target(target);
+    /// The rig's current limit (A): a PD command at or beyond it is flagged saturated.
+    pub fn with_current_limit(mut self, current_limit: f64) -> Self {
+        self.current_limit = current_limit;
+        self
+    }
+
+    /// The law (its pipeline, estimate, set-point).
+    pub fn law(&self) -> &ExperimentLaw {
+        &self.law
+    }
+
+    /// The pipeline (pipeline laws).
+    pub fn pipeline(&self) -> Option<&Pipeline> {
+        self.law.pipeline()
     }
 
     /// Why the session stopped, if it did. After a stop the command is zero.
@@ -214,6 +273,11 @@ impl ControlSession {
         self.steps
     }
 
+    /// The index of the last sample stepped (or answered with zero after a stop).
+    pub fn last_index(&self) -> Option<u64> {
+        self.last_index
+    }
+
     /// Records dropped because their sample was incomplete when a newer one started.
     pub fn dropped(&self) -> u64 {
         self.dropped
@@ -222,15 +286,6 @@ impl ControlSession {
     /// Records refused, by reason.
     pub fn rejected(&self) -> Rejected {
         self.rejected
-    }
-
-    /// Whether a record of sample `index` could belong to this run: above the last
-    /// stepped sample and at most [`SafetyLimits::max_index_jump`] ahead of it (any index
-    /// before the first step). What a caller checks before acting on a record's other
-    /// fields (its sample time picks the set-point).
-    pub fn plausible(&self, index: u64) -> bool {
-        self.last_index
-            .is_none_or(|last| index > last && index - last <= self.limits.max_index_jump)
     }
 
     /// Stop now (completion or interruption); the command is zero from here on.
@@ -252,7 +307,8 @@ impl ControlSession {
             self.rejected.non_finite += 1;
             return None;
         }
-        if !self.slot(index, time_ns) {
+        let d = record_digest(time_ns, &[current]);
+        if !self.in_sequence(Channel::Current, index, d, now_ns) || !self.slot(index, time_ns) {
             return None;
         }
         match self.pending.current {
@@ -278,7 +334,8 @@ impl ControlSession {
             self.rejected.non_finite += 1;
             return None;
         }
-        if !self.slot(index, time_ns) {
+        let d = record_digest(time_ns, &[position, velocity]);
+        if !self.in_sequence(Channel::Encoder, index, d, now_ns) || !self.slot(index, time_ns) {
             return None;
         }
         match self.pending.encoder {
@@ -301,7 +358,40 @@ impl ControlSession {
         }
     }
 
-    /// The clock ticked: check the watchdog. Returns the stop reason when it fires.
+    /// Whether a record continues its channel's own sequence (judged once the run has
+    /// started; before, the first complete sample seeds both sequences). Refusals are
+    /// counted by reason.
+    fn in_sequence(&mut self, channel: Channel, index: u64, digest: u64, now_ns: u64) -> bool {
+        if self.last_index.is_none() {
+            return true;
+        }
+        let seq = match channel {
+            Channel::Current => &mut self.current_seq,
+            Channel::Encoder => &mut self.encoder_seq,
+        };
+        match seq.judge(index, digest, now_ns) {
+            Judgement::Accept { .. } => true,
+            Judgement::Ahead => {
+                self.rejected.implausible_index += 1;
+                false
+            }
+            Judgement::Late | Judgement::Behind => {
+                self.rejected.stale += 1;
+                false
+            }
+            Judgement::Duplicate => {
+                self.rejected.duplicate += 1;
+                false
+            }
+            Judgement::Conflict => {
+                self.rejected.conflicting += 1;
+                false
+            }
+        }
+    }
+
+    /// The clock ticked: check the watchdog (and, before the first sample, the wait for
+    /// the rig). Returns the stop reason when it fires.
     pub fn on_tick(&mut self, now_ns: u64) -> Option<&StopReason> {
         if self.stopped.is_none() {
             if let Some(last) = self.last_sample_ns {
@@ -312,14 +402,23 @@ impl ControlSession {
                         silent_ns: silent,
                     });
                 }
+            } else if let Some((since, wait)) = self.waiting {
+                let silent = now_ns.saturating_sub(since);
+                if silent > wait {
+                    self.stopped = Some(StopReason::Watchdog {
+                        last_index: None,
+                        silent_ns: silent,
+                    });
+                }
             }
         }
         self.stopped.as_ref()
     }
 
     /// Place a record of sample `index`: true when it belongs to the sample being
-    /// assembled (a newer index starts a new one, dropping an incomplete older one);
-    /// false, counted, when it is stale or implausible.
+    /// assembled (a newer index starts a new one, dropping an incomplete older one; before
+    /// the first step any other index does); false, counted, when it is stale or
+    /// implausible.
     fn slot(&mut self, index: u64, time_ns: u64) -> bool {
         if let Some(last) = self.last_index {
             if index <= last {
@@ -332,7 +431,10 @@ impl ControlSession {
             }
         }
         let fresh = self.pending.current.is_none() && self.pending.encoder.is_none();
-        if fresh || index > self.pending.index {
+        if index == self.pending.index && !fresh {
+            return true;
+        }
+        if fresh || index > self.pending.index || self.last_index.is_none() {
             if !fresh {
                 self.dropped += 1;
             }
@@ -342,9 +444,6 @@ impl ControlSession {
                 current: None,
                 encoder: None,
             };
-            return true;
-        }
-        if index == self.pending.index {
             return true;
         }
         // Newer than the last stepped sample but older than the one being assembled: it
@@ -365,8 +464,6 @@ impl ControlSession {
         if self.last_index.is_some_and(|k| index <= k) {
             return None;
         }
-        self.last_index = Some(index);
-        self.last_sample_ns = Some(now_ns);
         let sample = ActuatorSample {
             index,
             time_ns: self.pending.time_ns,
@@ -374,10 +471,23 @@ impl ControlSession {
             position,
             velocity,
         };
+        if self.last_index.is_none() {
+            // The first sample: it seeds both channels' sequences, and a law starting on
+            // a later sample than 0 restarts at its position (docs/method.md §8).
+            let t = sample.time_ns;
+            self.current_seq
+                .judge(index, record_digest(t, &[current]), now_ns);
+            self.encoder_seq
+                .judge(index, record_digest(t, &[position, velocity]), now_ns);
+            self.law.begin(&sample);
+            self.waiting = None;
+        }
+        self.last_index = Some(index);
+        self.last_sample_ns = Some(now_ns);
         if self.stopped.is_some() {
             return Some(self.zero(sample));
         }
-        let output = self.pipeline.step(&sample);
+        let law = self.law.step(&sample, self.current_limit);
         self.steps += 1;
         if let Some(what) = self.diverged(position) {
             self.stopped = Some(StopReason::Divergence { index, what });
@@ -387,23 +497,31 @@ impl ControlSession {
             index,
             time_ns: sample.time_ns,
             sample,
-            output,
+            law,
+            stopped: false,
         })
     }
 
     fn zero(&self, sample: ActuatorSample) -> ControlStep {
-        let mut output = self.pipeline.output();
-        output.command = flexlab_controller::Command::default();
         ControlStep {
             index: sample.index,
             time_ns: sample.time_ns,
             sample,
-            output,
+            law: LawStep {
+                command: 0.0,
+                saturated: false,
+                pipeline: None,
+                target: self.law.pipeline().map_or(f64::NAN, |p| p.target()),
+                new_target: None,
+            },
+            stopped: true,
         }
     }
 
+    /// A pipeline law's estimate out of its bounds (docs/method.md §8): a position or
+    /// velocity beyond the limits, non-finite, or an encoder innovation beyond its bound.
     fn diverged(&self, position: f64) -> Option<String> {
-        let est = self.pipeline.estimate();
+        let est = self.law.estimate()?;
         let half = est.len() / 2;
         for (j, x) in est.iter().enumerate() {
             let (limit, name) = if j < half {
@@ -415,7 +533,7 @@ impl ControlSession {
                 return Some(format!("{name} = {x} beyond ±{limit}"));
             }
         }
-        let innovation = (est[0] - position).abs();
+        let innovation = (est.first()? - position).abs();
         if innovation > self.limits.max_innovation {
             return Some(format!(
                 "encoder innovation |x̂0 − x0| = {innovation:e} m beyond {:e} m",
@@ -424,4 +542,21 @@ impl ControlSession {
         }
         None
     }
+}
+
+#[derive(Debug, Clone, Copy)]
+enum Channel {
+    Current,
+    Encoder,
+}
+
+/// The digest of one record's sample time and values (repeats and conflicts tell apart by
+/// it).
+fn record_digest(time_ns: u64, values: &[f64]) -> u64 {
+    let mut bytes = [0u8; 24];
+    bytes[..8].copy_from_slice(&time_ns.to_le_bytes());
+    for (chunk, v) in bytes[8..].chunks_exact_mut(8).zip(values) {
+        chunk.copy_from_slice(&v.to_bits().to_le_bytes());
+    }
+    digest(&bytes[..8 + 8 * values.len().min(2)])
 }

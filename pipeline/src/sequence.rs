@@ -21,10 +21,10 @@
 //!   same bytes is a [`Judgement::Duplicate`]; with other bytes, a [`Judgement::Conflict`]
 //!   (a forger or a second sender: the first one is kept).
 //!
-//! Pure and deterministic: the arrival time is passed in.
+//! Pure and deterministic: the arrival time is passed in (ns of the receiver's monotonic
+//! clock).
 
 use std::collections::VecDeque;
-use std::time::Instant;
 
 /// How many indexes beyond what the elapsed time allows are still plausible (a target's
 /// send jitter, a reordered pair).
@@ -55,7 +55,7 @@ pub enum Judgement {
 pub struct TargetSequence {
     ts_ns: u64,
     max_jump: u64,
-    last: Option<(u64, Instant)>,
+    last: Option<(u64, u64)>,
     skipped: VecDeque<u64>,
     /// `(index, digest)` of recently accepted datagrams, by `index % RECENT`.
     digests: Vec<Option<(u64, u64)>>,
@@ -78,20 +78,21 @@ impl TargetSequence {
         self.last.map(|(i, _)| i)
     }
 
-    /// How far ahead of the last accepted index a datagram arriving at `at` may be.
-    pub fn allowed_ahead(&self, at: Instant) -> u64 {
+    /// How far ahead of the last accepted index a datagram arriving at `at_ns` may be.
+    pub fn allowed_ahead(&self, at_ns: u64) -> u64 {
         let Some((_, t)) = self.last else {
             return u64::MAX;
         };
-        let elapsed = at.saturating_duration_since(t).as_nanos();
+        let elapsed = u128::from(at_ns.saturating_sub(t));
         let by_time = (elapsed * 3).div_ceil(2 * u128::from(self.ts_ns));
         let by_time = u64::try_from(by_time).unwrap_or(u64::MAX);
         by_time.saturating_add(1 + SLACK).min(self.max_jump.max(1))
     }
 
-    /// Judge the datagram carrying `index` (its bytes hashed to `digest`), received at `at`;
-    /// an accepted one becomes the last.
-    pub fn judge(&mut self, index: u64, digest: u64, at: Instant) -> Judgement {
+    /// Judge the datagram carrying `index` (its bytes hashed to `digest`), received at
+    /// `at_ns`; an accepted one becomes the last.
+    pub fn judge(&mut self, index: u64, digest: u64, at_ns: u64) -> Judgement {
+        let at = at_ns;
         let Some((last, _)) = self.last else {
             self.accept(index, digest, at);
             return Judgement::Accept { gap: 0 };
@@ -126,7 +127,7 @@ impl TargetSequence {
         Judgement::Accept { gap }
     }
 
-    fn accept(&mut self, index: u64, digest: u64, at: Instant) {
+    fn accept(&mut self, index: u64, digest: u64, at: u64) {
         self.digests[slot(index)] = Some((index, digest));
         self.last = Some((index, at));
     }
@@ -139,17 +140,16 @@ fn slot(index: u64) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::time::Duration;
 
     const TS: u64 = 1_000_000;
 
-    fn ms(n: u64) -> Duration {
-        Duration::from_millis(n)
+    fn ms(n: u64) -> u64 {
+        n * 1_000_000
     }
 
     #[test]
     fn one_far_ahead_datagram_moves_nothing() {
-        let t0 = Instant::now();
+        let t0 = 7_000_000_000u64;
         let mut s = TargetSequence::new(TS, 1000);
         for k in 0..10 {
             assert_eq!(s.judge(k, k, t0 + ms(k)), Judgement::Accept { gap: 0 });
@@ -169,7 +169,7 @@ mod tests {
 
     #[test]
     fn a_genuine_gap_fits_the_time_it_took() {
-        let t0 = Instant::now();
+        let t0 = 7_000_000_000u64;
         let mut s = TargetSequence::new(TS, 1000);
         s.judge(0, 0, t0);
         // 300 datagrams lost: the next arrives 301 ms later.
@@ -188,7 +188,7 @@ mod tests {
 
     #[test]
     fn repeats_and_conflicts_are_told_apart() {
-        let t0 = Instant::now();
+        let t0 = 7_000_000_000u64;
         let mut s = TargetSequence::new(TS, 1000);
         let a = crate::gate::digest(&[1, 2, 3]);
         let b = crate::gate::digest(&[1, 2, 4]);
@@ -205,7 +205,7 @@ mod tests {
 
     #[test]
     fn indexes_at_the_end_of_u64_do_not_overflow() {
-        let t0 = Instant::now();
+        let t0 = 7_000_000_000u64;
         let mut s = TargetSequence::new(1, u64::MAX);
         s.judge(u64::MAX - 2, 0, t0);
         assert_eq!(

@@ -86,3 +86,9 @@ pub trait ControlSink: EventSink {
         command: Option<(f64, bool)>,
     ) -> Result<(), String>;
 }
+
+/// What the lab node logs through: an experiment's frames (with the auxiliary encoders)
+/// and a controller's samples (the actuator signals only), with their events.
+pub trait LabSink: ExperimentSink + ControlSink {}
+
+impl<T: ExperimentSink + ControlSink + ?Sized> LabSink for T {}

@@ -34,13 +34,10 @@ fn control_session_equals_the_pipeline_and_meets_the_move() {
         }
         .expect("a complete sample steps");
         let want = direct.step(&s);
-        assert_eq!(
-            step.output.command.current.to_bits(),
-            want.command.current.to_bits()
-        );
+        assert_eq!(step.command().to_bits(), want.command.current.to_bits());
         assert_eq!(step.index, k);
         assert!(session.on_tick(now + 100_000).is_none());
-        rig.step(step.output.command.current);
+        rig.step(step.command());
     }
     assert!((rig.true_state()[3] - cfg.target).abs() < 0.02 * cfg.target);
     assert_eq!(session.steps(), 2000);
@@ -58,10 +55,7 @@ fn watchdog_stops_and_commands_zero() {
     let s = session.on_current(0, 0, 0.0, 100);
     assert!(s.is_none());
     let s = session.on_encoder(0, 0, 0.0, 0.0, 200).unwrap();
-    assert!(
-        s.output.command.current.abs() > 0.1,
-        "a real command before the stop"
-    );
+    assert!(s.command().abs() > 0.1, "a real command before the stop");
     assert!(session.on_tick(4_000_000).is_none());
     let r = session
         .on_tick(5_300_000)
@@ -80,7 +74,7 @@ fn watchdog_stops_and_commands_zero() {
     let z = session
         .on_encoder(1, 1_000_000, 0.0, 0.0, 6_000_000)
         .unwrap();
-    assert_eq!(z.output.command.current, 0.0);
+    assert_eq!(z.command(), 0.0);
 }
 
 #[test]
@@ -100,7 +94,7 @@ fn divergence_is_a_safe_stop_with_its_own_status() {
     // An encoder jump of 10 cm: the innovation bound trips.
     session.on_current(10, 10, 0.0, 10);
     let z = session.on_encoder(10, 10, 0.1, 0.0, 10).unwrap();
-    assert_eq!(z.output.command.current, 0.0);
+    assert_eq!(z.command(), 0.0);
     let r = session.stopped().unwrap();
     assert!(matches!(r, StopReason::Divergence { index: 10, .. }), "{r}");
     assert_eq!(r.exit_code(), 4);
@@ -204,13 +198,13 @@ fn hostile_records_are_refused_and_counted_and_change_no_command() {
                 .expect("the genuine sample steps");
             let want = direct.step(&s);
             assert_eq!(
-                step.output.command.current.to_bits(),
+                step.command().to_bits(),
                 want.command.current.to_bits(),
                 "seed {seed} sample {k}"
             );
             assert_eq!(step.sample, s);
             last = Some(k);
-            rig.step(step.output.command.current);
+            rig.step(step.command());
         }
         assert!(session.stopped().is_none(), "seed {seed}");
         assert_eq!(session.steps(), 1500);
@@ -265,4 +259,79 @@ fn arbitrary_index_sequences_are_accounted_for_exactly_once() {
             "seed {seed}: {waiting} records unaccounted for"
         );
     }
+}
+
+/// A forged complete sample (current and encoder) 500 samples ahead — inside the index
+/// jump limit, but further ahead than the 1 ms since the channel's last record allows — is
+/// refused on both channels, and every genuine sample after it is still stepped with the
+/// bits of the pipeline driven alone.
+#[test]
+fn a_forged_sample_ahead_of_time_is_refused_and_the_genuine_ones_step() {
+    let cfg = RigConfig::lab();
+    let design = Design::new(PipelineParams::from_truth(&cfg)).unwrap();
+    let mut direct = design.pipeline(LawKind::Lqr, cfg.target).unwrap();
+    let mut session = ControlSession::new(
+        design.pipeline(LawKind::Lqr, cfg.target).unwrap(),
+        SafetyLimits::default(),
+        0,
+    );
+    let mut rig = Rig::new(&cfg, RigOptions::default()).unwrap();
+    for k in 0..300u64 {
+        let s = rig.frame().actuator;
+        let now = k * 1_000_000;
+        if k >= 10 && k % 10 == 0 {
+            let f = k + 500;
+            assert!(session.on_current(f, f * 1_000_000, 2.0, now).is_none());
+            assert!(session
+                .on_encoder(f, f * 1_000_000, 0.0, 0.0, now)
+                .is_none());
+        }
+        session.on_current(s.index, s.time_ns, s.current, now);
+        let step = session
+            .on_encoder(s.index, s.time_ns, s.position, s.velocity, now)
+            .expect("the genuine sample steps");
+        assert_eq!(
+            step.command().to_bits(),
+            direct.step(&s).command.current.to_bits()
+        );
+        rig.step(step.command());
+    }
+    assert_eq!(session.steps(), 300);
+    let r = session.rejected();
+    assert_eq!(r.implausible_index, 2 * 29, "{r:?}");
+    assert_eq!(r.total(), 2 * 29);
+}
+
+/// Before the first step a stray record far ahead does not hold the assembly: the rig's
+/// first complete sample starts the run.
+#[test]
+fn a_stray_record_before_the_start_does_not_keep_the_run_from_starting() {
+    let cfg = RigConfig::lab();
+    let design = Design::new(PipelineParams::from_truth(&cfg)).unwrap();
+    let mut session = ControlSession::new(
+        design.pipeline(LawKind::Lqr, cfg.target).unwrap(),
+        SafetyLimits::default(),
+        0,
+    )
+    .waiting_for_the_rig(0, 1_000_000_000);
+    assert!(session.on_current(1 << 40, 0, 0.5, 10).is_none());
+    assert!(
+        session.on_tick(500_000_000).is_none(),
+        "still waiting for the rig"
+    );
+    assert!(session.on_current(0, 0, 0.0, 20).is_none());
+    let step = session
+        .on_encoder(0, 0, 0.0, 0.0, 30)
+        .expect("sample 0 steps");
+    assert_eq!(step.index, 0);
+    assert_eq!(session.dropped(), 1);
+    // Armed at the first step: 5 ms of silence trips it.
+    assert!(session.on_tick(4_000_000).is_none());
+    assert!(matches!(
+        session.on_tick(5_100_000),
+        Some(StopReason::Watchdog {
+            last_index: Some(0),
+            ..
+        })
+    ));
 }

@@ -810,7 +810,9 @@ fn run_samples(r: &Run<'_>, report: &mut UdpBridgeReport) -> Result<Option<Insta
         };
         // Only the target's own sequence keeps the run alive.
         let previous = sequence.last();
-        let judgement = sequence.judge(s.index, digest(&buf[..n]), at);
+        let at_ns = u64::try_from(at.saturating_duration_since(waiting_since).as_nanos())
+            .unwrap_or(u64::MAX);
+        let judgement = sequence.judge(s.index, digest(&buf[..n]), at_ns);
         d.count(judgement);
         let Judgement::Accept { gap } = judgement else {
             continue;

@@ -6,6 +6,8 @@
 use flexlab_rig::RigOptions;
 use flexlab_schemas::SessionEvent;
 
+use crate::control::StopReason;
+
 /// The rig's `start` event detail: rig `rig` (its preset name) paced by `pace`, driven by
 /// `input` (`command/current`, or a built-in excitation), numbering its samples from
 /// `start_index`, set up as `setup`.
@@ -36,4 +38,20 @@ pub fn target_detail(r: f64) -> String {
 /// An experiment's `stop` event detail: `samples` driven, 0 A from sample `end` on.
 pub fn stop_detail(name: &str, samples: u64, end: u64) -> String {
     format!("experiment={name} completed samples={samples} commanded 0 A from sample {end}")
+}
+
+/// A controller's `start` event detail: law `mode` from sample `index` on, set-point
+/// `target`, watchdog `watchdog_ms`.
+pub fn control_start_detail(mode: &str, index: u64, target: f64, watchdog_ms: f64) -> String {
+    format!("controller={mode} first_sample={index} target={target:e} watchdog_ms={watchdog_ms}")
+}
+
+/// The `stop` event detail of a closed loop stopped for `reason`, 0 A from sample `next` on
+/// (its `reason=` and `exit=` are the stop's kind and exit status).
+pub fn safety_stop_detail(reason: &StopReason, next: u64) -> String {
+    format!(
+        "reason={} exit={} commanded 0 A from sample {next}: {reason}",
+        reason.kind(),
+        reason.exit_code()
+    )
 }

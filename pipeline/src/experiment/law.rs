@@ -24,14 +24,15 @@ pub enum ExperimentLaw {
 }
 
 /// What a law computed for one sample.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct LawStep {
     /// Command (A), before the rig's current limit.
     pub command: f64,
     /// Whether the command is at or beyond the current limit.
     pub saturated: bool,
-    /// The pipeline's output and state estimate (pipeline laws).
-    pub pipeline: Option<(PipelineOutput, Vec<f64>)>,
+    /// The pipeline's output (pipeline laws); its state estimate is
+    /// [`ExperimentLaw::estimate`].
+    pub pipeline: Option<PipelineOutput>,
     /// The set-point in force (pipeline laws; NaN otherwise).
     pub target: f64,
     /// A set-point change taking effect at this sample (logged as a `target` event).
@@ -56,6 +57,35 @@ impl From<Pipeline> for ExperimentLaw {
 }
 
 impl ExperimentLaw {
+    /// The sampling period (s) the law was designed for.
+    pub fn ts(&self) -> f64 {
+        match self {
+            ExperimentLaw::Pd(pd) => pd.ts,
+            ExperimentLaw::Pipeline { pipeline, .. } => pipeline.ts(),
+        }
+    }
+
+    /// The pipeline (pipeline laws).
+    pub fn pipeline(&self) -> Option<&Pipeline> {
+        match self {
+            ExperimentLaw::Pd(_) => None,
+            ExperimentLaw::Pipeline { pipeline, .. } => Some(pipeline),
+        }
+    }
+
+    /// The pipeline's state estimate after the last step (pipeline laws).
+    pub fn estimate(&self) -> Option<&[f64]> {
+        self.pipeline().map(|p| p.estimate())
+    }
+
+    /// The set-point in force before any sample (pipeline laws; NaN otherwise).
+    pub fn start_target(&self) -> f64 {
+        match self {
+            ExperimentLaw::Pd(_) => f64::NAN,
+            ExperimentLaw::Pipeline { targets, .. } => targets.start(),
+        }
+    }
+
     /// Before the first sample `s`: a pipeline starting on a later sample than 0 restarts
     /// at the measured position (what replay does with the first frame of a log).
     pub fn begin(&mut self, s: &ActuatorSample) {
@@ -91,7 +121,7 @@ impl ExperimentLaw {
                     command: out.command.current,
                     saturated: out.command.saturated,
                     target: pipeline.target(),
-                    pipeline: Some((out, pipeline.estimate().to_vec())),
+                    pipeline: Some(out),
                     new_target,
                 }
             }

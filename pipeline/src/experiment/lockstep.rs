@@ -98,7 +98,7 @@ pub fn run_local<S: ExperimentSink + ?Sized>(
         sink.frame(
             log_ns,
             &frame,
-            step.pipeline.as_ref().map(|(o, e)| (o, e.as_slice())),
+            step.pipeline.as_ref().zip(law.estimate()),
             (step.command, step.saturated),
         )
         .map_err(LogError)?;

@@ -76,6 +76,25 @@ pub struct ExperimentPlan {
     pub samples: u64,
 }
 
+/// The `flexlab.experiment` parameters every closed-loop run logs (the experiments and
+/// `flexlab control`): the controller, the observer variant, the set-points and where the
+/// pipeline parameters came from, on a rig without calibration mass.
+pub fn closed_loop_parameters(
+    controller: &str,
+    observer: flexlab_estimators::state_observer::ObserverVariant,
+    schedule: &TargetSchedule,
+    source: &str,
+) -> serde_json::Value {
+    serde_json::json!({
+        "calibration_mass": 0.0,
+        "controller": controller,
+        "observer": observer.to_string(),
+        "target": schedule.start(),
+        "set_points": schedule.points,
+        "params_source": source,
+    })
+}
+
 /// A closed-loop experiment's controller.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ClosedLoop {
@@ -172,15 +191,8 @@ impl ExperimentPlan {
             .pipeline(law, schedule.start())
             .map_err(PlanError::Build)?;
         let coefficients = pipeline.coefficients();
-        let parameters = serde_json::json!({
-            "calibration_mass": 0.0,
-            "chain_attached": true,
-            "controller": kind.controller(),
-            "observer": observer.to_string(),
-            "target": schedule.start(),
-            "set_points": schedule.points,
-            "params_source": source,
-        });
+        let mut parameters = closed_loop_parameters(kind.controller(), observer, &schedule, source);
+        parameters["chain_attached"] = serde_json::json!(true);
         let mut plan = Self {
             name: kind.name().to_string(),
             setup: flexlab_rig::RigOptions::default(),
