@@ -12,9 +12,7 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::Args;
-use flexlab_pipeline::tuning::{tune_observers, TuningReport, TuningRun};
 use flexlab_replay::identify::{identify_sessions, params_toml, SessionIdentifyError};
-use flexlab_replay::session::RecordedRun;
 
 #[derive(Debug, Args)]
 pub struct IdentifyCmd {
@@ -37,25 +35,6 @@ pub struct IdentifyCmd {
     no_tune_noise: bool,
 }
 
-/// Tune the observer noise on the `excite` session identification read (docs/method.md
-/// §7.1); `None` without one.
-pub(crate) fn tune(
-    excite: Option<&RecordedRun>,
-    params: &flexlab_pipeline::PipelineParams,
-) -> anyhow::Result<Option<TuningReport>> {
-    let Some(r) = excite else {
-        return Ok(None);
-    };
-    let run = TuningRun {
-        name: "excite",
-        ts: r.rig.ts,
-        current: &r.current,
-        position: &r.position,
-        velocity: &r.velocity,
-    };
-    Ok(Some(tune_observers(params, &run)?))
-}
-
 pub fn run(cmd: IdentifyCmd) -> anyhow::Result<ExitCode> {
     crate::files::check_output(&cmd.out, cmd.force, "-o")?;
     let files = crate::files::expand(&cmd.files)?;
@@ -76,7 +55,7 @@ pub fn run(cmd: IdentifyCmd) -> anyhow::Result<ExitCode> {
     let tuning = if cmd.no_tune_noise {
         None
     } else {
-        tune(found.excite.as_ref(), &id.params)?
+        flexlab_report::identify::tune_noise(found.excite.as_ref(), &id.params)?
     };
     if let Some(t) = &tuning {
         id.params = t.apply(&id.params);

@@ -32,7 +32,6 @@ mod recover;
 mod replay;
 mod report;
 mod rig;
-mod table;
 
 /// Sensorless motion control of flexible systems: simulate, design, identify, validate.
 #[derive(Debug, Parser)]
@@ -291,7 +290,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             if args.json {
                 println!("{}", serde_json::to_string_pretty(&report)?);
             } else {
-                print!("{}", table::sim_report(&report));
+                print!("{}", flexlab_report::sim_table::sim_report(&report));
             }
             let failed = report.checks.iter().filter(|c| !c.pass).count();
             if args.check && failed > 0 {
@@ -311,7 +310,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             if args.json {
                 println!("{}", serde_json::to_string_pretty(&d)?);
             } else {
-                print!("{}", table::design_summary(&d));
+                print!("{}", flexlab_report::sim_table::design_summary(&d));
             }
             Ok(ExitCode::SUCCESS)
         }

@@ -267,25 +267,26 @@ impl Outputs {
 }
 
 /// Replay `file`, writing the outputs named `stem` into `dir` when `outputs` is given;
-/// `on_sample` hears every replayed sample (a progress bar). A file cut short still gives
-/// its report (with `read_error` set).
-pub fn replay_with_outputs(
-    file: &Path,
-    opts: &ReplayOptions,
-    outputs: Option<(&Path, &str)>,
-    on_sample: impl FnMut(),
-) -> anyhow::Result<ReplayReport> {
-    replay_with_progress(file, opts, outputs, on_sample, &mut |_| {})
-}
-
-/// [`replay_with_outputs`], with `on_stage` told each step of writing the outputs at the
-/// end. On SIGINT/SIGTERM (when the command [`interrupt::cooperate`]s) the replay stops
+/// `on_sample` hears every replayed sample (a progress bar), `on_stage` each step of
+/// writing the outputs at the end. A file cut short still gives its report (with
+/// `read_error` set). On SIGINT/SIGTERM (when the command [`interrupt::cooperate`]s) the replay stops
 /// writing, removes its temporary outputs and returns an interrupted [`crate::exit::Exit`].
 pub fn replay_with_progress(
     file: &Path,
     opts: &ReplayOptions,
     outputs: Option<(&Path, &str)>,
     mut on_sample: impl FnMut(),
+    on_stage: &mut dyn FnMut(&str),
+) -> anyhow::Result<ReplayReport> {
+    replay_with_samples(file, opts, outputs, &mut |_| on_sample(), on_stage)
+}
+
+/// [`replay_with_progress`], with `on_sample` given every replayed sample.
+pub fn replay_with_samples(
+    file: &Path,
+    opts: &ReplayOptions,
+    outputs: Option<(&Path, &str)>,
+    on_sample: &mut dyn FnMut(&ReplayedSample<'_>),
     on_stage: &mut dyn FnMut(&str),
 ) -> anyhow::Result<ReplayReport> {
     // A file that cannot be opened gets no outputs at all.
@@ -297,7 +298,7 @@ pub fn replay_with_progress(
     let mut err: Option<anyhow::Error> = None;
     let mut stopped = false;
     let replayed = replay_session(reader, opts, |s| {
-        on_sample();
+        on_sample(s);
         if !stopped && interrupt::requested() {
             stopped = true;
         }

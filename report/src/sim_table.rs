@@ -1,4 +1,5 @@
-//! Plain-text tables for the terminal.
+//! The plain-text tables of `flexlab sim` ([`sim_report`]) and `flexlab design`
+//! ([`design_summary`]) for the terminal; `--json` prints the same reports as JSON instead.
 
 use std::fmt::Write;
 
@@ -21,9 +22,20 @@ fn ident_row(out: &mut String, v: &Identified) {
     );
 }
 
-/// The `flexlab sim` table.
+/// The `flexlab sim` table: the sessions, then one block per step of the method.
 pub fn sim_report(r: &SimReport) -> String {
     let mut o = String::new();
+    sessions_and_actuator(&mut o, r);
+    chain(&mut o, r);
+    observers(&mut o, r);
+    tuning(&mut o, r);
+    control(&mut o, r);
+    targets(&mut o, r);
+    o
+}
+
+/// The sessions each step used, and the actuator identification against the rig's truth.
+fn sessions_and_actuator(o: &mut String, r: &SimReport) {
     let _ = writeln!(o, "flexlab sim — rig `{}` ({} chain masses)\n", r.rig, r.n);
     let _ = writeln!(o, "Sessions");
     let _ = writeln!(o, "  identified on: {}", r.identified_on.join(", "));
@@ -43,7 +55,7 @@ pub fn sim_report(r: &SimReport) -> String {
         "  {:<22} {:>14} {:>12} {:>14} {:>10}",
         "parameter", "estimate", "1-σ", "truth", "error %"
     );
-    ident_row(&mut o, &r.actuator.one_run_kf_over_mass);
+    ident_row(o, &r.actuator.one_run_kf_over_mass);
     let _ = writeln!(o, "  note: {}", r.actuator.one_run_note);
     let _ = writeln!(
         o,
@@ -51,11 +63,15 @@ pub fn sim_report(r: &SimReport) -> String {
         r.actuator.calibration_mass, r.actuator.condition_number
     );
     for v in &r.actuator.two_runs {
-        ident_row(&mut o, v);
+        ident_row(o, v);
     }
     for n in &r.actuator.notes {
         let _ = writeln!(o, "  note: {n}");
     }
+}
+
+/// Chain identification: the paper's rigid-move estimate and the output-error fit.
+fn chain(o: &mut String, r: &SimReport) {
     let p = &r.chain.paper;
     let _ = writeln!(o, "\nChain identification");
     let _ = writeln!(
@@ -70,12 +86,16 @@ pub fn sim_report(r: &SimReport) -> String {
         r.chain.fit_relative_residual
     );
     for l in &r.chain.fit {
-        ident_row(&mut o, &l.stiffness);
-        ident_row(&mut o, &l.damping);
+        ident_row(o, &l.stiffness);
+        ident_row(o, &l.damping);
     }
     for n in &r.chain.notes {
         let _ = writeln!(o, "  note: {n}");
     }
+}
+
+/// Observer validation: every variant's errors on the validation run, against the observer targets.
+fn observers(o: &mut String, r: &SimReport) {
     let _ = writeln!(
         o,
         "\nObserver validation on `{}` (parameters identified on {}; errors after {} s, % of \
@@ -138,6 +158,10 @@ pub fn sim_report(r: &SimReport) -> String {
             ob.errors.worst_rms_pct()
         );
     }
+}
+
+/// The observer noise tuned on the excitation run (docs/method.md §7.1).
+fn tuning(o: &mut String, r: &SimReport) {
     let t = &r.tuning;
     let _ = writeln!(
         o,
@@ -185,6 +209,10 @@ pub fn sim_report(r: &SimReport) -> String {
         }
     }
     let _ = writeln!(o, "  used online: {}", t.reason);
+}
+
+/// Control: LQR, finite-horizon LQR and PID on the true states (docs/method.md §8).
+fn control(o: &mut String, r: &SimReport) {
     let c = &r.control;
     let _ = writeln!(
         o,
@@ -250,6 +278,10 @@ pub fn sim_report(r: &SimReport) -> String {
         c.vibration_ratio_untuned
             .map_or(String::new(), |r| format!(", {r:.1}× untuned"))
     );
+}
+
+/// Every check against its target.
+fn targets(o: &mut String, r: &SimReport) {
     let _ = writeln!(o, "\nTargets");
     for ch in &r.checks {
         let _ = writeln!(
@@ -261,7 +293,6 @@ pub fn sim_report(r: &SimReport) -> String {
             ch.target
         );
     }
-    o
 }
 
 /// A short human summary of `flexlab design` (the matrices are in `--json`).
