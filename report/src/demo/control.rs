@@ -58,13 +58,16 @@ pub fn plans(cfg: &RigConfig, params: &PipelineParams) -> Result<Vec<(String, Ex
     Ok(plans)
 }
 
+/// One closed-loop log replayed: its stem and the replay's report.
+pub type Replayed = (String, ReplayReport);
+
 /// Replay every closed-loop log with its logged coefficients (outputs into `replays`) and
 /// check it bit for bit; returns each replay with its stem, and the checks.
 pub fn verify(
     runs: &[LabRun],
     replays: &Path,
     replayer: &mut dyn Replayer,
-) -> Result<(Vec<(String, ReplayReport)>, Vec<Check>)> {
+) -> Result<(Vec<Replayed>, Vec<Check>)> {
     let mut verified = Vec::new();
     let mut checks = Vec::new();
     for run in runs {

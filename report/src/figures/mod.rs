@@ -91,6 +91,7 @@ pub(crate) fn figure(
 mod tests {
     use super::*;
 
+    #[test]
     fn the_envelope_bounds_the_values_and_respects_the_floor() {
         let s: Samples = (0..100u64)
             .map(|k| (k, 1, k as f64, (k as f64 * 0.3).sin() * 5.0))
