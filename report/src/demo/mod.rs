@@ -12,7 +12,8 @@
 //! 4. Runs sensorless LQR, the PID baseline and a set-point sequence online over zenoh.
 //! 5. Replays the closed-loop logs and verifies them bit for bit — [`control`].
 //! 6. Judges LQR and PID on the auxiliary encoders.
-//! 7. Draws the figures from those steps' results ([`crate::figures`]) and writes the
+//! 7. Draws the figures from those steps' results ([`crate::figures`], put together in
+//!    `assemble`) and writes the
 //!    report (`report.html`, `report.md`, `report.json`) linking the MCAP, Parquet, CSV
 //!    and `.rrd` files ([`crate::page`]).
 //!
@@ -24,28 +25,23 @@ use std::time::Instant;
 
 use flexlab_datasets::{identification_experiments, validation_experiments};
 use flexlab_model::RigConfig;
-use flexlab_pipeline::experiment::plan::{ClosedLoop, ExperimentPlan};
+use flexlab_pipeline::experiment::plan::ExperimentPlan;
 use flexlab_pipeline::experiment::Experiment;
 use flexlab_pipeline::targets::CONVERGENCE_TIME;
 use flexlab_replay::engine::ReplayedSample;
-use flexlab_replay::session::{read_run, ReplayOptions, ReplayReport};
+use flexlab_replay::session::{ReplayOptions, ReplayReport};
 
-use crate::content::{
-    relative, replay_outputs, DemoReport, ExperimentRun, Figure, IdentifiedValue, Section, Verified,
-};
+use crate::content::{relative, replay_outputs, DemoReport, Verified};
 use crate::error::{other, BoxError, Context, Error, Result};
-use crate::figures::{
-    control_figures, estimation_figures, identification_figures, ControlLogs, IdentificationInputs,
-};
 
+mod assemble;
 pub mod control;
 pub mod identify;
 pub mod lab;
 pub mod observers;
 
-use identify::Identified;
-use lab::{Lab, LabRun};
-use observers::Validated;
+use assemble::{draw, experiments, identification_notes, Runs};
+use lab::Lab;
 
 /// What the demo runs on.
 #[derive(Debug, Clone)]
@@ -257,138 +253,4 @@ pub fn run_demo(
     let page = crate::page::write(&report, &dirs.out)?;
     progress.done();
     Ok(Demo { report, page })
-}
-
-/// The runs of one demo, by role.
-struct Runs<'a> {
-    identification: &'a [LabRun],
-    validation: &'a LabRun,
-    control: &'a [LabRun],
-    /// The stem of the calibration-mass actuator run.
-    calibration: &'a str,
-}
-
-impl Runs<'_> {
-    /// The closed-loop run of `kind`.
-    fn control(&self, kind: ClosedLoop) -> Result<&Path> {
-        self.control
-            .iter()
-            .find(|r| r.stem == kind.name())
-            .map(|r| r.path.as_path())
-            .context(|| format!("no `{}` run", kind.name()))
-    }
-
-    fn stems(runs: &[LabRun]) -> String {
-        runs.iter()
-            .map(|r| r.stem.as_str())
-            .collect::<Vec<_>>()
-            .join(", ")
-    }
-}
-
-/// Every recorded experiment, in the order they ran.
-fn experiments(runs: &Runs<'_>, out: &Path) -> Vec<ExperimentRun> {
-    runs.identification
-        .iter()
-        .chain([runs.validation])
-        .chain(runs.control)
-        .map(|r| ExperimentRun::new(&r.stem, &r.path, out, &r.tally))
-        .collect()
-}
-
-/// Identification's own notes, the absolute errors of zero truths, and which sessions
-/// each step was judged on.
-fn identification_notes(identified: &Identified, runs: &Runs<'_>) -> Vec<String> {
-    identified
-        .id
-        .notes
-        .iter()
-        .cloned()
-        .chain(
-            identified
-                .values
-                .iter()
-                .filter_map(IdentifiedValue::absolute_note),
-        )
-        .chain([format!(
-            "identified on {}; observers judged on {} (out of sample); control judged on {}",
-            Runs::stems(runs.identification),
-            runs.validation.stem,
-            Runs::stems(runs.control)
-        )])
-        .collect()
-}
-
-/// Every figure of the report, in its order: identification, estimation (the replay's
-/// per-mass plots of the chosen observer, then velocities and reaction force), control.
-fn draw(
-    cfg: &RigConfig,
-    identified: &Identified,
-    validated: &Validated,
-    runs: &Runs<'_>,
-    dirs: &Folders,
-) -> Result<(Vec<Figure>, crate::content::EstimationTruth)> {
-    let calibration = runs
-        .identification
-        .iter()
-        .find(|r| r.stem == runs.calibration)
-        .context(|| "no calibration-mass actuator run".into())?;
-    // Identification did not keep the calibration run: read again from its session.
-    let calibration = read_run(&calibration.path)
-        .context(|| format!("reading {}", calibration.path.display()))?;
-    let excite = identified
-        .excite
-        .as_ref()
-        .context(|| "identification read no `excite` run".into())?;
-    let inputs = IdentificationInputs {
-        cfg,
-        id: &identified.id,
-        calibration: &calibration,
-        excite,
-    };
-    let mut figures = identification_figures(&inputs, &dirs.plots, &dirs.out)?;
-    figures.extend(replay_mass_figures(cfg, validated, runs, dirs));
-    let (more, truth) = estimation_figures(
-        cfg,
-        &validated.rows,
-        validated.best,
-        CONVERGENCE_TIME,
-        &dirs.plots,
-        &dirs.out,
-    )?;
-    figures.extend(more);
-    let logs = ControlLogs {
-        lqr: runs.control(ClosedLoop::Regulate)?,
-        pid: runs.control(ClosedLoop::Pid)?,
-        track: runs.control(ClosedLoop::Track)?,
-    };
-    figures.extend(control_figures(cfg, &logs, &dirs.plots, &dirs.out)?);
-    Ok((figures, truth))
-}
-
-/// The replay's own plots of the validation log: estimate against ground truth per mass
-/// (chosen observer).
-fn replay_mass_figures(
-    cfg: &RigConfig,
-    validated: &Validated,
-    runs: &Runs<'_>,
-    dirs: &Folders,
-) -> Vec<Figure> {
-    let (best, stem) = (validated.best, &runs.validation.stem);
-    (1..=cfg.n())
-        .map(|j| Figure {
-            section: Section::Observers.key().into(),
-            title: format!("Estimate vs encoder, mass {j} ({best} observer)"),
-            file: relative(
-                &dirs.replays.join(format!("{stem}-{best}_mass{j}.png")),
-                &dirs.out,
-            ),
-            caption: format!(
-                "Position of mass {j} estimated from the motor's current and encoder only (thin \
-                 line) against its auxiliary encoder (wide light band), on the validation log \
-                 `{stem}` (identified on {}); below, the error truth − estimate in µm.",
-                Runs::stems(runs.identification)
-            ),
-        })
-        .collect()
 }
