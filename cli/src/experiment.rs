@@ -510,7 +510,7 @@ pub fn compare(cmd: CompareCmd) -> anyhow::Result<ExitCode> {
                 "  [{}] {:<45} {:>12} (target {})",
                 if c.pass { "pass" } else { "FAIL" },
                 c.name,
-                crate::report::fmt(c.value),
+                flexlab_report::text::fmt(c.value),
                 c.target
             );
         }
