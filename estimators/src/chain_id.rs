@@ -16,9 +16,9 @@
 //!   same timing and zero-phase filter. See [`output_error`].
 //!
 //! Internals: `foh` (exact first-order-hold discretisation of the chain driven by `x0`),
-//! `zero_phase` (forward–backward Butterworth), `problem` (the cost, multiple shooting,
-//! the staged fit), `start` (the grid of starting chains), `lm` (Levenberg–Marquardt),
-//! `covariance` (Newey–West and white-residual σ).
+//! `problem` (the cost, multiple shooting, the staged fit; its zero-phase Butterworth is
+//! `filters::zero_phase`, shared with [`crate::axis_id`]), `start` (the grid of starting
+//! chains), `lm` (Levenberg–Marquardt), `covariance` (Newey–West and white-residual σ).
 //!
 //! Every routine validates its inputs (lengths, finiteness, record length) and returns a
 //! [`ChainIdError`] instead of panicking; all are deterministic.
@@ -30,7 +30,6 @@ pub mod output_error;
 pub mod paper;
 mod problem;
 mod start;
-mod zero_phase;
 
 pub use output_error::{
     measured_reaction_force, output_error_fit, output_error_fit_from, simulate_reaction_force,

@@ -8,8 +8,12 @@
 //! - [`RegressorPath`]: the path a current-like signal takes so it matches the filtered
 //!   acceleration of a drive velocity: half-sample average of the interval values, the
 //!   pseudo-differentiator's low-pass, then the observer's low-pass.
+//! - `zero_phase` (crate-internal): the forward–backward Butterworth of the offline fits
+//!   (docs/method.md §4.1, §6).
 
 use serde::{Deserialize, Serialize};
+
+pub(crate) mod zero_phase;
 
 /// Pole `a = exp(−g·Ts)` of a first-order low-pass with corner `g` (rad/s).
 pub fn pole(g: f64, ts: f64) -> f64 {

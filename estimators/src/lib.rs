@@ -9,6 +9,7 @@
 //! | [`dob`] | disturbance observer on the nominal actuator (§3) |
 //! | [`actuator`] | the identified actuator's force model (§4) |
 //! | [`actuator_id`] | consistent-regressor actuator identification, one and two runs (§4) |
+//! | [`axis_id`] | a rigid axis with a known force constant: IDIM-LS, per-direction friction (§4.1) |
 //! | [`rfob`] | reaction-force observer with friction/cogging compensation (§5) |
 //! | [`chain_id`] | the paper's rigid-manoeuvre chain estimate and the output-error fit (§6) |
 //! | [`state_observer`] | action–reaction state observers `arso`, `encoder`, `arso-exact` (§7) |
@@ -17,10 +18,12 @@
 
 pub mod actuator;
 pub mod actuator_id;
+pub mod axis_id;
 pub mod chain_id;
 pub mod dob;
 pub mod drive_current;
 pub mod filters;
+mod regression;
 pub mod rfob;
 pub mod state_observer;
 pub mod turns;

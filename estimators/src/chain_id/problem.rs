@@ -23,9 +23,9 @@ use nalgebra::DMatrix;
 
 use super::foh::{hold_slopes, ChainFoh};
 use super::lm::{levenberg_marquardt, sum_sq, LmOptions, LmOutcome};
-use super::zero_phase::Butter2;
 use super::{ActuatorRecord, ChainIdError};
 use crate::actuator::ActuatorParams;
+use crate::filters::zero_phase::Butter2;
 
 /// How `θ` maps to the chain in a stage (module docs).
 #[derive(Debug, Clone, Copy, PartialEq)]

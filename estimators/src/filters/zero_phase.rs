@@ -1,5 +1,5 @@
-//! Zero-phase low-pass for offline comparison (docs/method.md §6): a second-order
-//! Butterworth section run forward then backward.
+//! Zero-phase low-pass for offline comparison and regression (docs/method.md §6, §4.1): a
+//! second-order Butterworth section run forward then backward.
 //!
 //! Bilinear transform with pre-warping, `K = tan(π·f_c·Ts)`, `q = 1 + √2·K + K²`:
 //!
