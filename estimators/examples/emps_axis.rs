@@ -52,7 +52,11 @@ fn print(id: &AxisIdentification) {
             coulomb_neg,
             viscous_pos,
             viscous_neg,
+            level_pos,
+            level_neg,
         } => {
+            println!("  Fc+ + c      {} N", show(level_pos));
+            println!("  Fc− − c      {} N", show(level_neg));
             println!("  coulomb +    {} N", show(coulomb_pos));
             println!("  coulomb −    {} N", show(coulomb_neg));
             println!("  viscous +    {} N·s/m", show(viscous_pos));

@@ -93,8 +93,13 @@ pub struct AxisIdConfig {
     /// Keep every `decimation`-th filtered sample; 0: `⌊1/(5·f_c·Ts)⌋` (at least 1), so the
     /// decimated rate is at least five times the corner.
     pub decimation: usize,
-    /// Half-width of the rest band `v_0` as a fraction of the largest filtered speed over
-    /// all runs; inside it the sign regressor is the ramp `q̇/v_0`.
+    /// The friction columns are built from a wider-band velocity `q̇_G` (the same
+    /// zero-phase Butterworth at this factor times the corner, at most 0.4/Ts) and then
+    /// filtered like the force: the sign of the narrow-band velocity would switch later and
+    /// slower than the filtered force does at every start and stop.
+    pub velocity_cutoff_factor: f64,
+    /// Half-width of the rest band `v_0` as a fraction of the largest speed `|q̇_G|` over
+    /// all runs; inside it the sign regressor is the ramp `q̇_G/v_0`.
     pub rest_fraction: f64,
     /// Block length of the batch-means σ (s).
     pub sigma_block_s: f64,
@@ -113,18 +118,22 @@ pub const CUTOFF_PER_BANDWIDTH: f64 = 2.0;
 /// sample, which a moving axis is not in.
 pub const EDGE_PERIODS: f64 = 3.0;
 
+/// The rest band's width is uncertain by this factor either way ([`Estimate::sigma_rest_band`]).
+pub const REST_BAND_FACTOR: f64 = 2.0;
+
 /// Fewest decimated rows a run must give.
 pub const MIN_ROWS: usize = 20;
 
 impl AxisIdConfig {
     /// The defaults for an axis whose position loop has a bandwidth of `bandwidth_hz`:
-    /// corner [`CUTOFF_PER_BANDWIDTH`]·bandwidth, automatic decimation, a rest band of 1 %
-    /// of the peak speed, σ blocks of 0.5 s, friction chosen at α = 1 %.
+    /// corner [`CUTOFF_PER_BANDWIDTH`]·bandwidth, the friction columns' velocity at four times
+    /// that, automatic decimation, a rest band of 0.1 % of the peak speed, σ blocks of 0.5 s, friction chosen at α = 1 %.
     pub fn for_bandwidth(bandwidth_hz: f64) -> Self {
         Self {
             cutoff_hz: CUTOFF_PER_BANDWIDTH * bandwidth_hz,
             decimation: 0,
-            rest_fraction: 0.01,
+            velocity_cutoff_factor: 4.0,
+            rest_fraction: 0.001,
             sigma_block_s: 0.5,
             friction: FrictionChoice::Auto,
             significance: 0.01,
@@ -136,13 +145,8 @@ impl AxisIdConfig {
         if self.decimation > 0 {
             return self.decimation;
         }
-        let d = (1.0 / (5.0 * self.cutoff_hz * ts)).floor();
-        if d.is_finite() && d >= 1.0 {
-            // Saturating conversion; a validated corner gives a small factor.
-            (d as usize).max(1)
-        } else {
-            1
-        }
+        // `as` saturates (NaN gives 0): at least 1.
+        (((1.0 / (5.0 * self.cutoff_hz * ts)).floor()) as usize).max(1)
     }
 
     fn validate(&self) -> Result<(), AxisIdError> {
@@ -151,6 +155,12 @@ impl AxisIdConfig {
             return bad(format!(
                 "cutoff_hz = {} (must be finite, > 0)",
                 self.cutoff_hz
+            ));
+        }
+        if !(self.velocity_cutoff_factor.is_finite() && self.velocity_cutoff_factor >= 1.0) {
+            return bad(format!(
+                "velocity_cutoff_factor = {} (must be finite, ≥ 1)",
+                self.velocity_cutoff_factor
             ));
         }
         if !(self.rest_fraction.is_finite() && self.rest_fraction > 0.0 && self.rest_fraction < 1.0)
@@ -213,12 +223,15 @@ pub enum AxisIdError {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Estimate {
     pub value: f64,
-    /// Total one-σ: `√(σ_regression² + σ_kf²)`.
+    /// Total one-σ: `√(σ_regression² + σ_kf² + σ_rest_band²)`.
     pub sigma: f64,
     /// The batch-means sandwich σ of the regression (docs/method.md §4, §4.1).
     pub sigma_regression: f64,
     /// The share of the force constant's σ (the estimate scales with `kf`).
     pub sigma_kf: f64,
+    /// The share of the rest band's width, assumed and not identified: the spread of the
+    /// estimate over `v_0/2 … 2·v_0` over √12 (as §4 treats its smoothing velocity).
+    pub sigma_rest_band: f64,
 }
 
 /// The identified friction, in the law that was chosen.
@@ -235,6 +248,11 @@ pub enum FrictionEstimate {
         coulomb_neg: Estimate,
         viscous_pos: Estimate,
         viscous_neg: Estimate,
+        /// `F_c+ + c`: the force at `q̇ → 0+` (viscous aside). Motion alone determines
+        /// it; `F_c+` and `c` apart need samples at rest (docs/method.md §4.1).
+        level_pos: Estimate,
+        /// `F_c− − c`: the magnitude of the force at `q̇ → 0−`, determined by motion alone.
+        level_neg: Estimate,
     },
 }
 
@@ -300,6 +318,9 @@ pub struct AxisIdentification {
     pub residual_pct: f64,
     /// Rows of the regression (after edges and decimation, all runs).
     pub samples: usize,
+    /// Of them, rows inside the rest band `|q̇_G| < v_0`: what separates the offset from
+    /// asymmetric Coulomb levels.
+    pub rest_rows: usize,
     /// `"IDIM-LS"`: inverse dynamics, parallel zero-phase filtering, least squares.
     pub method: String,
     pub cutoff_hz: f64,
@@ -320,21 +341,36 @@ fn ramp_sign(v: f64, v0: f64) -> f64 {
     }
 }
 
-/// Filtered, decimated signals of one run.
+/// One run after the linear steps: the filtered force and acceleration on the kept
+/// (decimated) rows, and the wide-band velocity on every sample.
+struct Prepared {
+    acc: Vec<f64>,
+    force: Vec<f64>,
+    /// `q̇_G`, the velocity the friction columns are built from (every sample).
+    vel_wide: Vec<f64>,
+    /// Peak `|q̇_G|` over the rows kept (between the edges).
+    peak: f64,
+    /// The kept sample indices.
+    rows: Vec<usize>,
+    decimation: usize,
+}
+
+/// The regression's columns of one run on the kept rows, each through the same zero-phase
+/// low-pass as the force: `H·q̈`, `H[max(q̇_G, 0)]`, `H[min(q̇_G, 0)]`, `H[max(s, 0)]`,
+/// `H[min(s, 0)]`, and `H·F̄`.
 struct Filtered {
     acc: Vec<f64>,
-    vel: Vec<f64>,
+    vel_pos: Vec<f64>,
+    vel_neg: Vec<f64>,
+    sign_pos: Vec<f64>,
+    sign_neg: Vec<f64>,
     force: Vec<f64>,
     decimation: usize,
 }
 
 fn edge_samples(cfg: &AxisIdConfig, ts: f64) -> usize {
-    let e = (EDGE_PERIODS / (cfg.cutoff_hz * ts)).ceil();
-    if e.is_finite() && e >= 1.0 {
-        (e as usize).max(1)
-    } else {
-        1
-    }
+    // `as` saturates: an absurdly low corner asks for more samples than any run has.
+    ((EDGE_PERIODS / (cfg.cutoff_hz * ts)).ceil() as usize).max(1)
 }
 
 fn check_run(run: &AxisRun<'_>, cfg: &AxisIdConfig) -> Result<(), AxisIdError> {
@@ -389,16 +425,33 @@ fn check_run(run: &AxisRun<'_>, cfg: &AxisIdConfig) -> Result<(), AxisIdError> {
     Ok(())
 }
 
-/// Steps 1–3 of the module doc on one (checked) run.
-fn filter_run(run: &AxisRun<'_>, cfg: &AxisIdConfig) -> Filtered {
+/// The corner of the wide-band velocity `q̇_G` ([`AxisIdConfig::velocity_cutoff_factor`]
+/// times the corner, at most 0.4/Ts).
+fn wide_cutoff(cfg: &AxisIdConfig, ts: f64) -> f64 {
+    (cfg.velocity_cutoff_factor * cfg.cutoff_hz).min(0.4 / ts)
+}
+
+/// Steps 1–3 of the module doc on one (checked) run, the linear part; an overflow (finite
+/// samples whose differences or filtered values are not) is an error, not a NaN in the
+/// regression.
+fn prepare_run(run: &AxisRun<'_>, cfg: &AxisIdConfig) -> Result<Prepared, AxisIdError> {
     let n = run.position.len();
     let ts = run.ts;
     let lp = Butter2::new(cfg.cutoff_hz, ts);
-    // Relative to the first sample: the filter is linear, and small numbers keep the
+    let wide = Butter2::new(wide_cutoff(cfg, ts), ts);
+    // Relative to the first sample: the filters are linear, and small numbers keep the
     // second differences' rounding small.
     let q0 = run.position[0];
-    let mut q: Vec<f64> = run.position.iter().map(|x| x - q0).collect();
+    let raw: Vec<f64> = run.position.iter().map(|x| x - q0).collect();
+    let mut q = raw.clone();
     lp.filtfilt(&mut q);
+    let mut qw = raw;
+    wide.filtfilt(&mut qw);
+    let central = |x: &[f64], k: usize| {
+        let (lo, hi) = (k.saturating_sub(1), (k + 1).min(n - 1));
+        (x[hi] - x[lo]) / ((hi - lo).max(1) as f64 * ts)
+    };
+    let vel_wide: Vec<f64> = (0..n).map(|k| central(&qw, k)).collect();
     // F̄_k: the mean force over [t_{k−1}, t_{k+1}), the span the second central difference
     // at t_k sees (docs/method.md §2, §4.1); the end samples take their one neighbour.
     let u = run.drive;
@@ -414,19 +467,52 @@ fn filter_run(run: &AxisRun<'_>, cfg: &AxisIdConfig) -> Filtered {
     lp.filtfilt(&mut force);
     let edge = edge_samples(cfg, ts);
     let d = cfg.decimation_at(ts);
-    let (mut acc, mut vel, mut f) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut acc, mut f, mut rows) = (Vec::new(), Vec::new(), Vec::new());
+    let mut peak = 0.0f64;
     let mut k = edge.max(1);
-    while k + edge < n && k + 1 < n {
-        vel.push((q[k + 1] - q[k - 1]) / (2.0 * ts));
+    while k.saturating_add(edge) < n && k + 1 < n {
         acc.push((q[k + 1] - 2.0 * q[k] + q[k - 1]) / (ts * ts));
         f.push(force[k]);
-        k += d;
+        rows.push(k);
+        k = k.saturating_add(d);
     }
-    Filtered {
+    for v in &vel_wide[edge.min(n)..n.saturating_sub(edge)] {
+        peak = peak.max(v.abs());
+    }
+    let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+    if !(finite(&acc) && finite(&vel_wide) && finite(&f) && peak.is_finite()) {
+        return Err(AxisIdError::InvalidRun {
+            run: run.name.to_string(),
+            what: "the filtered position or force overflows (samples too large)".into(),
+        });
+    }
+    Ok(Prepared {
         acc,
-        vel,
         force: f,
+        vel_wide,
+        peak,
+        rows,
         decimation: d,
+    })
+}
+
+/// Step 3's parallel filtering of the friction columns: built from `q̇_G` on every sample,
+/// then through the force's low-pass, then kept on the same rows.
+fn friction_columns(p: &Prepared, v0: f64, cfg: &AxisIdConfig, ts: f64) -> Filtered {
+    let lp = Butter2::new(cfg.cutoff_hz, ts);
+    let column = |g: &dyn Fn(f64) -> f64| {
+        let mut c: Vec<f64> = p.vel_wide.iter().map(|&v| g(v)).collect();
+        lp.filtfilt(&mut c);
+        p.rows.iter().map(|&k| c[k]).collect::<Vec<f64>>()
+    };
+    Filtered {
+        acc: p.acc.clone(),
+        vel_pos: column(&|v| v.max(0.0)),
+        vel_neg: column(&|v| v.min(0.0)),
+        sign_pos: column(&|v| ramp_sign(v, v0).max(0.0)),
+        sign_neg: column(&|v| ramp_sign(v, v0).min(0.0)),
+        force: p.force.clone(),
+        decimation: p.decimation,
     }
 }
 
@@ -441,7 +527,7 @@ const ASYMMETRIC: [&str; 6] = [
     "offset",
 ];
 
-fn regressor(runs: &[Filtered], law: FrictionModel, v0: f64) -> (DMatrix<f64>, DVector<f64>) {
+fn regressor(runs: &[Filtered], law: FrictionModel) -> (DMatrix<f64>, DVector<f64>) {
     let rows: usize = runs.iter().map(|r| r.acc.len()).sum();
     let cols = match law {
         FrictionModel::Symmetric => 4,
@@ -452,13 +538,17 @@ fn regressor(runs: &[Filtered], law: FrictionModel, v0: f64) -> (DMatrix<f64>, D
     let mut row = 0;
     for r in runs {
         for k in 0..r.acc.len() {
-            let (acc, vel) = (r.acc[k], r.vel[k]);
-            let s = ramp_sign(vel, v0);
+            let (acc, vp, vn, sp, sn) = (
+                r.acc[k],
+                r.vel_pos[k],
+                r.vel_neg[k],
+                r.sign_pos[k],
+                r.sign_neg[k],
+            );
+            // The symmetric columns are the sums: the filter is linear.
             let entries: &[f64] = match law {
-                FrictionModel::Symmetric => &[acc, vel, s, 1.0],
-                FrictionModel::Asymmetric => {
-                    &[acc, vel.max(0.0), vel.min(0.0), s.max(0.0), s.min(0.0), 1.0]
-                }
+                FrictionModel::Symmetric => &[acc, vp + vn, sp + sn, 1.0],
+                FrictionModel::Asymmetric => &[acc, vp, vn, sp, sn, 1.0],
             };
             for (c, &e) in entries.iter().enumerate() {
                 a[(row, c)] = e;
@@ -476,6 +566,10 @@ struct LawFit {
     /// Covariance from the force constants' σ.
     kf_cov: DMatrix<f64>,
     residual_pct: f64,
+    /// Rows whose `|q̇_G|` is inside the rest band.
+    rest_rows: usize,
+    /// `θ(v_0·f) − θ(v_0/f)`, `f` = [`REST_BAND_FACTOR`] (zero until set).
+    rest_shift: DVector<f64>,
 }
 
 fn run_names(runs: &[AxisRun<'_>]) -> String {
@@ -487,11 +581,17 @@ fn run_names(runs: &[AxisRun<'_>]) -> String {
 
 fn fit_law(
     runs: &[AxisRun<'_>],
-    filtered: &[Filtered],
+    prepared: &[Prepared],
     law: FrictionModel,
     v0: f64,
     cfg: &AxisIdConfig,
 ) -> Result<LawFit, AxisIdError> {
+    let filtered: Vec<Filtered> = prepared
+        .iter()
+        .zip(runs)
+        .map(|(p, r)| friction_columns(p, v0, cfg, r.ts))
+        .collect();
+    let filtered = &filtered[..];
     let names: &[&str] = match law {
         FrictionModel::Symmetric => &SYMMETRIC,
         FrictionModel::Asymmetric => &ASYMMETRIC,
@@ -502,7 +602,7 @@ fn fit_law(
             .and_then(|i| names.get(i))
             .map_or_else(|| "the parameters".to_string(), |s| s.to_string()),
     };
-    let (a, b) = regressor(filtered, law, v0);
+    let (a, b) = regressor(filtered, law);
     let segments: Vec<usize> = filtered.iter().map(|f| f.acc.len()).collect();
     // Blocks of `sigma_block_s` in decimated rows of the first run (all runs of one axis
     // are normally sampled alike).
@@ -553,22 +653,45 @@ fn fit_law(
     } else {
         f64::INFINITY
     };
+    let rest_rows = prepared
+        .iter()
+        .map(|p| p.rows.iter().filter(|&&k| p.vel_wide[k].abs() < v0).count())
+        .sum();
     Ok(LawFit {
         law,
         fit,
         kf_cov,
         residual_pct,
+        rest_rows,
+        rest_shift: DVector::zeros(cols),
     })
 }
 
-fn estimate(f: &LawFit, j: usize) -> Estimate {
-    let sr = f.fit.sigma[j];
-    let sk = f.kf_cov[(j, j)].max(0.0).sqrt();
+/// The estimate of `Σ w_j·θ_j` (one unknown, or a sum such as `F_c+ + c`).
+fn estimate(f: &LawFit, w: &[(usize, f64)]) -> Estimate {
+    let quad = |m: &DMatrix<f64>| {
+        let mut v = 0.0;
+        for &(i, a) in w {
+            for &(j, b) in w {
+                v += a * b * m[(i, j)];
+            }
+        }
+        v.max(0.0).sqrt()
+    };
+    let value = w.iter().map(|&(j, a)| a * f.fit.theta[j]).sum();
+    let (sr, sk) = (quad(&f.fit.cov), quad(&f.kf_cov));
+    let sb = w
+        .iter()
+        .map(|&(j, a)| a * f.rest_shift[j])
+        .sum::<f64>()
+        .abs()
+        / 12f64.sqrt();
     Estimate {
-        value: f.fit.theta[j],
-        sigma: sr.hypot(sk),
+        value,
+        sigma: sr.hypot(sk).hypot(sb),
         sigma_regression: sr,
         sigma_kf: sk,
+        sigma_rest_band: sb,
     }
 }
 
@@ -607,11 +730,11 @@ pub fn identify_axis(
     for r in runs {
         check_run(r, cfg)?;
     }
-    let filtered: Vec<Filtered> = runs.iter().map(|r| filter_run(r, cfg)).collect();
-    let peak = filtered
+    let prepared = runs
         .iter()
-        .flat_map(|f| f.vel.iter())
-        .fold(0.0f64, |m, v| m.max(v.abs()));
+        .map(|r| prepare_run(r, cfg))
+        .collect::<Result<Vec<_>, _>>()?;
+    let peak = prepared.iter().fold(0.0f64, |m, p| m.max(p.peak));
     if !(peak > 0.0 && peak.is_finite()) {
         return Err(AxisIdError::Singular {
             runs: run_names(runs),
@@ -619,17 +742,23 @@ pub fn identify_axis(
         });
     }
     let v0 = cfg.rest_fraction * peak;
-    let asym = fit_law(runs, &filtered, FrictionModel::Asymmetric, v0, cfg);
+    let fit = |law, v0| fit_law(runs, &prepared, law, v0, cfg);
+    let asym = fit(FrictionModel::Asymmetric, v0);
     let test = asym.as_ref().ok().and_then(|f| wald(f, cfg.significance));
-    let chosen = match cfg.friction {
+    let mut chosen = match cfg.friction {
         FrictionChoice::Asymmetric => asym?,
-        FrictionChoice::Symmetric => fit_law(runs, &filtered, FrictionModel::Symmetric, v0, cfg)?,
+        FrictionChoice::Symmetric => fit(FrictionModel::Symmetric, v0)?,
         FrictionChoice::Auto => match asym {
             Ok(f) if test.is_some_and(|t| t.asymmetric) => f,
-            _ => fit_law(runs, &filtered, FrictionModel::Symmetric, v0, cfg)?,
+            _ => fit(FrictionModel::Symmetric, v0)?,
         },
     };
-    let e = |j| estimate(&chosen, j);
+    // The rest band is a modelling choice: its share of σ is the estimates' spread over
+    // v_0/f … v_0·f.
+    let wide = fit(chosen.law, v0 * REST_BAND_FACTOR)?.fit.theta;
+    let narrow = fit(chosen.law, v0 / REST_BAND_FACTOR)?.fit.theta;
+    chosen.rest_shift = wide - narrow;
+    let e = |j| estimate(&chosen, &[(j, 1.0)]);
     let (mass, friction, offset, model) = match chosen.law {
         FrictionModel::Symmetric => {
             let (m, fv, fc, c) = (e(0), e(1), e(2), e(3));
@@ -661,6 +790,8 @@ pub fn identify_axis(
                     coulomb_neg: fcn,
                     viscous_pos: fvp,
                     viscous_neg: fvn,
+                    level_pos: estimate(&chosen, &[(3, 1.0), (5, 1.0)]),
+                    level_neg: estimate(&chosen, &[(4, 1.0), (5, -1.0)]),
                 },
                 c,
                 AxisModel {
@@ -686,9 +817,10 @@ pub fn identify_axis(
         condition_number: chosen.fit.cond,
         residual_pct: chosen.residual_pct,
         samples: chosen.fit.rows,
+        rest_rows: chosen.rest_rows,
         method: "IDIM-LS".into(),
         cutoff_hz: cfg.cutoff_hz,
-        decimation: filtered.iter().map(|f| f.decimation).collect(),
+        decimation: prepared.iter().map(|p| p.decimation).collect(),
     })
 }
 
@@ -703,10 +835,16 @@ pub fn force_error(
 ) -> Result<(f64, usize), AxisIdError> {
     cfg.validate()?;
     check_run(run, cfg)?;
-    let f = filter_run(run, cfg);
+    let f = friction_columns(&prepare_run(run, cfg)?, model.rest_velocity, cfg, run.ts);
     let (mut num, mut den) = (0.0, 0.0);
     for k in 0..f.acc.len() {
-        let e = f.force[k] - model.force(f.acc[k], f.vel[k]);
+        let fit = model.mass * f.acc[k]
+            + model.viscous_pos * f.vel_pos[k]
+            + model.viscous_neg * f.vel_neg[k]
+            + model.coulomb_pos * f.sign_pos[k]
+            + model.coulomb_neg * f.sign_neg[k]
+            + model.offset;
+        let e = f.force[k] - fit;
         num += e * e;
         den += f.force[k] * f.force[k];
     }

@@ -42,8 +42,8 @@ pub(crate) struct Singular {
 /// the `g_b` nearly independent, so `S` estimates the long-run variance of the scores at
 /// O(rows·cols). With `B ≤ cols` the white-noise `s²·(AᵀA)⁻¹` is returned.
 ///
-/// Singular (smallest singular value of the scaled regressor ≤ 1e-13 of the largest, or a
-/// non-finite decomposition): `Err`, never a panic.
+/// Singular (smallest singular value of the scaled regressor ≤ 1e-13 of the largest, fewer
+/// rows than columns, or a non-finite entry): `Err`, never a panic.
 pub(crate) fn scaled_least_squares(
     a: &DMatrix<f64>,
     b: &DVector<f64>,
@@ -51,7 +51,12 @@ pub(crate) fn scaled_least_squares(
     block: usize,
 ) -> Result<LsFit, Singular> {
     let (rows, cols) = a.shape();
-    if rows < cols || cols == 0 || b.len() != rows {
+    // A non-finite entry would leave the SVD's iteration without a convergence criterion.
+    if rows < cols
+        || cols == 0
+        || b.len() != rows
+        || !a.iter().chain(b.iter()).all(|v| v.is_finite())
+    {
         return Err(Singular { column: None });
     }
     let scale: Vec<f64> = (0..cols)
