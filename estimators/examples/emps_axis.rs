@@ -37,7 +37,10 @@ fn read(path: &str) -> Result<(Vec<f64>, Vec<f64>, f64), String> {
 }
 
 fn show(e: &flexlab_estimators::axis_id::Estimate) -> String {
-    format!("{:10.4} ± {:.4}", e.value, e.sigma)
+    format!(
+        "{:10.4} ± {:.4}  (regression {:.4}, rest band {:.4}, kf {:.4})",
+        e.value, e.sigma, e.sigma_regression, e.sigma_rest_band, e.sigma_kf
+    )
 }
 
 fn print(id: &AxisIdentification) {
@@ -78,10 +81,12 @@ fn print(id: &AxisIdentification) {
         );
     }
     println!(
-        "  cond {:.1}, residual {:.3} %, {} rows, {} at {} Hz, decimation {:?}, rest band {:.2e} m/s",
+        "  cond {:.1}, residual {:.3} %, {} rows ({} at rest), {} at {} Hz, decimation {:?}, \
+         rest band {:.2e} m/s",
         id.condition_number,
         id.residual_pct,
         id.samples,
+        id.rest_rows,
         id.method,
         id.cutoff_hz,
         id.decimation,
@@ -115,10 +120,13 @@ fn main() {
     };
     let q: &'static [f64] = Vec::leak(q);
     let u: &'static [f64] = Vec::leak(u);
+    // EMPS's position loop: √(kp·kv·gtau/M) = 121 rad/s ≈ 19 Hz at 95 kg; 20 Hz stated.
+    let base = AxisIdConfig::for_bandwidth(20.0);
+    // Other corners for a sensitivity study: EMPS_CUTOFFS=20,40,80 (Hz).
     let cutoffs: Vec<f64> = std::env::var("EMPS_CUTOFFS")
         .ok()
         .map(|s| s.split(',').filter_map(|v| v.parse().ok()).collect())
-        .unwrap_or_else(|| vec![20.0]);
+        .unwrap_or_else(|| vec![base.cutoff_hz]);
     for fc in cutoffs {
         for friction in [
             FrictionChoice::Auto,
@@ -128,7 +136,7 @@ fn main() {
             let cfg = AxisIdConfig {
                 cutoff_hz: fc,
                 friction,
-                ..AxisIdConfig::for_bandwidth(10.0)
+                ..base
             };
             let start = Instant::now();
             let id = identify_axis(&[run("DATA_EMPS", q, u)], &cfg);

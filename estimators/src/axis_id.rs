@@ -17,12 +17,15 @@
 //!    central difference of the position at `t_k` sees the mean force over
 //!    `[t_{k−1}, t_{k+1})`, `F̄_k = kf·(u_{k−1} + u_k)/2` for a command held over the next
 //!    interval and `kf·(u_k + u_{k+1})/2` for a measured interval current;
-//! 2. low-pass the position with a zero-phase (forward–backward) Butterworth at
-//!    [`AxisIdConfig::cutoff_hz`] and take central differences for `q̇` and `q̈`;
-//! 3. apply the same zero-phase low-pass to `F̄` (parallel filtering), drop the filter's
-//!    edges, decimate both sides by [`AxisIdConfig::decimation`];
+//! 2. low-pass the position with a zero-phase (forward–backward) Butterworth `H` at
+//!    [`AxisIdConfig::cutoff_hz`] and take the central second difference for `q̈`;
+//! 3. build the friction columns from a wider-band velocity `q̇_G` (the same filter at
+//!    [`AxisIdConfig::velocity_cutoff_factor`]·f_c, central difference) and pass them and
+//!    `F̄` through the same `H` (parallel filtering), drop the filter's edges, decimate
+//!    every column by [`AxisIdConfig::decimation`];
 //! 4. ordinary least squares on the column-scaled regressor, σ the batch-means sandwich
-//!    of §4 plus the propagated σ of `kf` (every unknown scales with `kf`);
+//!    of §4, the propagated σ of `kf` (every unknown scales with `kf`) and the spread over
+//!    the assumed rest band `v_0/2 … 2·v_0`;
 //! 5. symmetric against asymmetric friction by a Wald test on `(F_v+ − F_v−, F_c+ − F_c−)`
 //!    with the sandwich covariance ([`FrictionChoice::Auto`]), or as the caller forces it.
 //!
@@ -848,7 +851,7 @@ pub fn force_error(
         num += e * e;
         den += f.force[k] * f.force[k];
     }
-    if !(den > 0.0) || !num.is_finite() {
+    if den <= 0.0 || !den.is_finite() || !num.is_finite() {
         return Err(AxisIdError::InvalidRun {
             run: run.name.to_string(),
             what: "the drive force is zero throughout: no relative error exists".into(),

@@ -76,7 +76,7 @@ pub(crate) fn scaled_least_squares(
     let svd = an.clone().svd(true, true);
     let smax = svd.singular_values.max();
     let smin = svd.singular_values.min();
-    if !(smin > smax * 1e-13) || !smax.is_finite() {
+    if smin.is_nan() || smin <= smax * 1e-13 || !smax.is_finite() {
         let worst = svd
             .singular_values
             .iter()

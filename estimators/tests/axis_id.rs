@@ -101,11 +101,11 @@ fn simulate(truth: &Truth, seed: u64, n: usize) -> (Vec<f64>, Vec<f64>) {
     let mut qm_prev = 0.0;
     let sub = 10;
     let h = TS / sub as f64;
-    for k in 0..n {
+    for (k, &target) in qg.iter().enumerate() {
         let qm = ((q + 2e-8 * rng.normal()) / QUANTUM).round() * QUANTUM;
         let qf = 0.5 * (qm + if k == 0 { qm } else { qm_prev });
         let dqf = if k == 0 { 0.0 } else { (qf - qf_prev) / TS };
-        let u = KP * KV * (qg[k] - qm) - KV * dqf;
+        let u = KP * KV * (target - qm) - KV * dqf;
         pos.push(qm);
         cmd.push(u);
         (qm_prev, qf_prev) = (qm, qf);
