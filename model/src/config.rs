@@ -68,7 +68,9 @@ impl ChainParams {
         self.masses.len()
     }
 
-    /// True when the chain has no mass (never valid for a rig).
+    /// True when the chain has no mass: a rigid axis (the actuator alone), valid for a real
+    /// rig's description, never for a simulated rig or a pipeline (their observers and
+    /// LQR need a chain).
     pub fn is_empty(&self) -> bool {
         self.masses.is_empty()
     }
@@ -90,7 +92,8 @@ impl ChainParams {
         let n = self.masses.len();
         if n == 0 {
             c.fail(format!(
-                "{prefix}.masses is empty: a chain needs n ≥ 1 masses"
+                "{prefix}.masses is empty: the observers and the LQR need a chain of n ≥ 1 \
+                 masses (a rigid axis has none: `flexlab identify` gives its actuator model)"
             ));
         } else if n > ranges::MAX_CHAIN_MASSES {
             c.fail(format!(
@@ -204,6 +207,11 @@ pub struct RigConfig {
     /// Optional: identification needs it (docs/method.md §4); a simulated rig without it
     /// uses its `truth.ripple_pitch`.
     pub magnet_pitch: Option<f64>,
+    /// One-σ of `kf_nominal` (N/A) when the force constant is known — from a data sheet or a
+    /// separate test — rather than to be identified; `[0, kf_nominal]`. With it, one
+    /// actuator run identifies the mass, friction and offset (docs/method.md §4); without
+    /// it, the calibration-mass protocol identifies `kf` too.
+    pub kf_sigma: Option<f64>,
     /// The simulator's own section; `None` for a real rig.
     pub simulator: Option<SimulatorConfig>,
 }
@@ -234,6 +242,8 @@ struct RigFile {
     target: f64,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     magnet_pitch: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    kf_sigma: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     physics: Option<PhysicsConfig>,
 }
@@ -297,6 +307,7 @@ impl TryFrom<RigFile> for RigConfig {
             encoder_resolution: f.encoder_resolution,
             target: f.target,
             magnet_pitch: f.magnet_pitch,
+            kf_sigma: f.kf_sigma,
             simulator,
         })
     }
@@ -322,6 +333,7 @@ impl From<RigConfig> for RigFile {
             seed: sim.as_ref().map(|s| s.seed),
             target: c.target,
             magnet_pitch: c.magnet_pitch,
+            kf_sigma: c.kf_sigma,
             physics: sim.and_then(|s| s.physics),
         }
     }
@@ -354,6 +366,7 @@ impl RigConfig {
                 physics: None,
             }),
             magnet_pitch: None,
+            kf_sigma: None,
             chain: ChainParams::uniform(3, 0.15, 250.0, 0.2),
             g_dist: 50.0,
             g_reac: 50.0,
@@ -390,6 +403,7 @@ impl RigConfig {
                 physics: None,
             }),
             magnet_pitch: None,
+            kf_sigma: None,
             chain: ChainParams::uniform(3, 0.019, 30.0, 0.03),
             g_dist: 100.0,
             g_reac: 100.0,
@@ -526,8 +540,9 @@ impl RigConfig {
         c.real("mass_nominal", self.mass_nominal, ranges::MASS);
         if self.chain.links_known() || self.simulator.is_some() {
             self.chain.check("chain", c);
-        } else {
-            // A real rig's chain of known masses, links to be identified.
+        } else if !self.chain.is_empty() {
+            // A real rig's chain of known masses, links to be identified (none at all: a
+            // rigid axis, the actuator alone).
             let masses = ChainParams {
                 masses: self.chain.masses.clone(),
                 stiffness: self.chain.masses.iter().map(|_| 1.0).collect(),
@@ -548,6 +563,19 @@ impl RigConfig {
         c.real("target", self.target, ranges::POSITION);
         if let Some(p) = self.magnet_pitch {
             c.real("magnet_pitch", p, ranges::PITCH);
+        }
+        if let Some(s) = self.kf_sigma {
+            c.real(
+                "kf_sigma",
+                s,
+                crate::validate::Range::closed(0.0, 1e3, "N/A"),
+            );
+            if s > self.kf_nominal {
+                c.fail(format!(
+                    "kf_sigma = {s} is larger than kf_nominal = {}",
+                    self.kf_nominal
+                ));
+            }
         }
         if let Some(sim) = &self.simulator {
             self.check_simulator(sim, c);
