@@ -75,6 +75,23 @@ pub struct MassAccumulator {
     pub velocity_peak: f64,
 }
 
+impl MassAccumulator {
+    /// One position error `x_j − x̂_j` (m).
+    fn add_position(&mut self, e: f64) {
+        self.count = self.count.saturating_add(1);
+        self.max = self.max.max(e.abs());
+        self.sum_sq += e * e;
+    }
+
+    /// One reference velocity `v_j` and its error `v_j − v̂_j` (m/s).
+    fn add_velocity(&mut self, v: f64, e: f64) {
+        self.velocity_count = self.velocity_count.saturating_add(1);
+        self.velocity_max = self.velocity_max.max(e.abs());
+        self.velocity_sum_sq += e * e;
+        self.velocity_peak = self.velocity_peak.max(v.abs());
+    }
+}
+
 /// Reaction-force error accumulator against the reference ([`ChainReference`]).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct ForceAccumulator {
@@ -86,6 +103,16 @@ pub struct ForceAccumulator {
     pub sum_sq: f64,
     /// Σ f² (N²), for the error relative to the force's RMS.
     pub sum_sq_reference: f64,
+}
+
+impl ForceAccumulator {
+    /// One reference force `f` and its error `f − f̂` (N).
+    fn add(&mut self, f: f64, e: f64) {
+        self.count = self.count.saturating_add(1);
+        self.max = self.max.max(e.abs());
+        self.sum_sq += e * e;
+        self.sum_sq_reference += f * f;
+    }
 }
 
 /// Half the span of the central difference of [`ChainReference`] (samples).
@@ -311,6 +338,60 @@ fn law_name(law: &flexlab_pipeline::LawCoefficients) -> &'static str {
     }
 }
 
+/// The first field of a logged estimate that differs from the replayed one as `f64` bits
+/// (disturbance, reaction force, command, then the state in order), if any. Field names
+/// are only built for the difference found (formatting one per state entry and sample
+/// would cost more than the pipeline step).
+fn estimate_difference(
+    index: u64,
+    logged: &crate::frames::LoggedEstimate,
+    output: &PipelineOutput,
+    est: &[f64],
+) -> Option<Difference> {
+    let same = |a: f64, b: f64| a.to_bits() == b.to_bits();
+    let all_same = same(logged.disturbance, output.disturbance)
+        && same(logged.reaction_force, output.reaction_force)
+        && same(logged.command, output.command.current)
+        && logged.state.iter().zip(est).all(|(a, b)| same(*a, *b));
+    if all_same {
+        return None;
+    }
+    let difference = |field: String, logged: f64, replayed: f64| Difference {
+        index,
+        field,
+        logged,
+        replayed,
+    };
+    if !same(logged.disturbance, output.disturbance) {
+        return Some(difference(
+            "disturbance".into(),
+            logged.disturbance,
+            output.disturbance,
+        ));
+    }
+    if !same(logged.reaction_force, output.reaction_force) {
+        return Some(difference(
+            "reaction_force".into(),
+            logged.reaction_force,
+            output.reaction_force,
+        ));
+    }
+    if !same(logged.command, output.command.current) {
+        return Some(difference(
+            "command".into(),
+            logged.command,
+            output.command.current,
+        ));
+    }
+    let (j, (a, b)) = logged
+        .state
+        .iter()
+        .zip(est)
+        .enumerate()
+        .find(|(_, (a, b))| !same(**a, **b))?;
+    Some(difference(format!("state[{j}]"), *a, *b))
+}
+
 impl ReplayEngine {
     /// An engine from logged coefficients; errors against the auxiliary encoders are
     /// accumulated `convergence_time` seconds after each (re)start.
@@ -407,8 +488,53 @@ impl ReplayEngine {
         self.new_run = self.last_index.is_some();
     }
 
-    /// Replay one frame.
+    /// Replay one frame: begin a segment where the frames are not contiguous, form the
+    /// actuator sample, step the pipeline, verify it against the log, judge the chain and
+    /// hand back what was computed. Allocates nothing unless a first difference is found.
     pub fn step<'a>(&'a mut self, frame: &'a Frame) -> Result<ReplayedSample<'a>, EngineError> {
+        self.continue_or_begin_segment(frame)?;
+        self.frames = self.frames.saturating_add(1);
+        let sample = self.actuator_sample(frame);
+        if let Some(t) = frame.estimate.as_ref().and_then(|e| e.target) {
+            // Follow the logged set-point (sequences, trajectories).
+            self.pipeline.set_target(t);
+        }
+        let output = self.pipeline.step(&sample);
+        if self.verify {
+            self.verify_against_log(frame, &output)?;
+        }
+        self.judge_positions(frame);
+        let judged = self.judge_reference(frame, &output);
+        self.since_start = self.since_start.saturating_add(1);
+        let target = match self.coefficients.law {
+            flexlab_pipeline::LawCoefficients::Off => None,
+            _ => Some(self.pipeline.target()),
+        };
+        let this: &'a Self = self;
+        Ok(ReplayedSample {
+            frame,
+            output,
+            estimate: this.pipeline.estimate(),
+            target,
+            mode: frame
+                .estimate
+                .as_ref()
+                .map_or(law_name(&this.coefficients.law), |e| e.mode.as_str()),
+            segment: this.segments,
+            reference: if judged {
+                this.reference.current()
+            } else {
+                None
+            },
+        })
+    }
+
+    /// Take `frame` as the next one: where it does not continue the previous frame's index
+    /// (a gap, a rig restart, or the first frame), begin a new segment — the pipeline
+    /// rebuilt from its coefficients after a first segment and restarted at rest at the
+    /// frame's encoder position (a run that starts at sample 0 starts where the pipeline
+    /// does), the convergence time, reference and velocity estimate started afresh.
+    fn continue_or_begin_segment(&mut self, frame: &Frame) -> Result<(), EngineError> {
         let contiguous = !self.new_run
             && self
                 .last_index
@@ -433,7 +559,13 @@ impl ReplayEngine {
             }
         }
         self.last_index = Some(frame.index);
-        self.frames = self.frames.saturating_add(1);
+        Ok(())
+    }
+
+    /// The pipeline's input of `frame`: its velocity, or where the record had none (NaN)
+    /// the drive's estimate from the encoder position (docs/method.md §2), counted. The
+    /// estimate is stepped on every frame so it is current when a record lacks one.
+    fn actuator_sample(&mut self, frame: &Frame) -> ActuatorSample {
         let mut velocity = frame.velocity;
         if let Some(v) = self.velocity.as_mut() {
             let derived = v.step(frame.position);
@@ -442,20 +574,27 @@ impl ReplayEngine {
                 self.velocity_derived = self.velocity_derived.saturating_add(1);
             }
         }
-        let sample = ActuatorSample {
+        ActuatorSample {
             index: frame.index,
             time_ns: frame.time_ns,
             current: frame.current,
             position: frame.position,
             velocity,
-        };
-        if let Some(t) = frame.estimate.as_ref().and_then(|e| e.target) {
-            // Follow the logged set-point (sequences, trajectories).
-            self.pipeline.set_target(t);
         }
-        let output = self.pipeline.step(&sample);
+    }
+
+    /// Compare what the pipeline computed for `frame` with what online control logged, as
+    /// `f64` bits: the logged estimate (disturbance, reaction force, command, state) counts
+    /// as a verified sample, and the first field that differs — there or in the logged
+    /// command message — is kept ([`Difference`]). A logged state of another length is an
+    /// error.
+    fn verify_against_log(
+        &mut self,
+        frame: &Frame,
+        output: &PipelineOutput,
+    ) -> Result<(), EngineError> {
         let est = self.pipeline.estimate();
-        if let Some(logged) = frame.estimate.as_ref().filter(|_| self.verify) {
+        if let Some(logged) = frame.estimate.as_ref() {
             if logged.state.len() != est.len() {
                 return Err(EngineError::Shape {
                     index: frame.index,
@@ -466,42 +605,12 @@ impl ReplayEngine {
                     ),
                 });
             }
-            let same = |a: f64, b: f64| a.to_bits() == b.to_bits();
-            let all_same = same(logged.disturbance, output.disturbance)
-                && same(logged.reaction_force, output.reaction_force)
-                && same(logged.command, output.command.current)
-                && logged.state.iter().zip(est).all(|(a, b)| same(*a, *b));
-            if self.first_difference.is_none() && !all_same {
-                // Field names are only built for the difference found (formatting one per
-                // state entry and sample would cost more than the pipeline step).
-                let mut diff = |field: &dyn Fn() -> String, a: f64, b: f64| {
-                    if a.to_bits() != b.to_bits() && self.first_difference.is_none() {
-                        self.first_difference = Some(Difference {
-                            index: frame.index,
-                            field: field(),
-                            logged: a,
-                            replayed: b,
-                        });
-                    }
-                };
-                diff(
-                    &|| "disturbance".into(),
-                    logged.disturbance,
-                    output.disturbance,
-                );
-                diff(
-                    &|| "reaction_force".into(),
-                    logged.reaction_force,
-                    output.reaction_force,
-                );
-                diff(&|| "command".into(), logged.command, output.command.current);
-                for (j, (a, b)) in logged.state.iter().zip(est).enumerate() {
-                    diff(&|| format!("state[{j}]"), *a, *b);
-                }
+            if self.first_difference.is_none() {
+                self.first_difference = estimate_difference(frame.index, logged, output, est);
             }
             self.verified = self.verified.saturating_add(1);
         }
-        if let Some((current, _)) = frame.command.filter(|_| self.verify) {
+        if let Some((current, _)) = frame.command {
             if self.first_difference.is_none()
                 && current.to_bits() != output.command.current.to_bits()
             {
@@ -513,21 +622,28 @@ impl ReplayEngine {
                 });
             }
         }
-        if let Some(aux) = &frame.aux {
-            if self.judge_chain
-                && aux.len() == self.n
-                && self.since_start >= self.convergence_samples
-            {
-                for (j, acc) in self.masses.iter_mut().enumerate() {
-                    let e = aux[j] - est[j + 1];
-                    acc.count = acc.count.saturating_add(1);
-                    acc.max = acc.max.max(e.abs());
-                    acc.sum_sq += e * e;
-                }
+        Ok(())
+    }
+
+    /// The position estimates `x̂1..x̂n` of `frame` against its auxiliary encoders, once the
+    /// segment is past the convergence time and while the chain is judged.
+    fn judge_positions(&mut self, frame: &Frame) {
+        let Some(aux) = &frame.aux else {
+            return;
+        };
+        if self.judge_chain && aux.len() == self.n && self.since_start >= self.convergence_samples {
+            let est = self.pipeline.estimate();
+            for (j, acc) in self.masses.iter_mut().enumerate() {
+                acc.add_position(aux[j] - est[j + 1]);
             }
         }
-        // The reference of the sample REFERENCE_HALF_SPAN back, judged once that sample is
-        // past the convergence time.
+    }
+
+    /// Push `frame` into the reference ([`ChainReference`]) while the chain is judged, and
+    /// judge the velocity and reaction-force estimates of the sample
+    /// [`REFERENCE_HALF_SPAN`] back once that sample is past the convergence time. Whether
+    /// the reference gave a sample.
+    fn judge_reference(&mut self, frame: &Frame, output: &PipelineOutput) -> bool {
         let judged = self.judge_chain
             && self
                 .reference
@@ -547,44 +663,14 @@ impl ReplayEngine {
             if let Some(r) = self.reference.current() {
                 for (j, acc) in self.masses.iter_mut().enumerate() {
                     let v = r.velocity[j + 1];
-                    let e = v - r.velocity_estimate[j + 1];
-                    acc.velocity_count = acc.velocity_count.saturating_add(1);
-                    acc.velocity_max = acc.velocity_max.max(e.abs());
-                    acc.velocity_sum_sq += e * e;
-                    acc.velocity_peak = acc.velocity_peak.max(v.abs());
+                    acc.add_velocity(v, v - r.velocity_estimate[j + 1]);
                 }
                 if let Some(f) = r.reaction_force {
-                    let e = f - r.reaction_force_estimate;
-                    let a = &mut self.force;
-                    a.count = a.count.saturating_add(1);
-                    a.max = a.max.max(e.abs());
-                    a.sum_sq += e * e;
-                    a.sum_sq_reference += f * f;
+                    self.force.add(f, f - r.reaction_force_estimate);
                 }
             }
         }
-        self.since_start = self.since_start.saturating_add(1);
-        let target = match self.coefficients.law {
-            flexlab_pipeline::LawCoefficients::Off => None,
-            _ => Some(self.pipeline.target()),
-        };
-        let this: &'a Self = self;
-        Ok(ReplayedSample {
-            frame,
-            output,
-            estimate: this.pipeline.estimate(),
-            target,
-            mode: frame
-                .estimate
-                .as_ref()
-                .map_or(law_name(&this.coefficients.law), |e| e.mode.as_str()),
-            segment: this.segments,
-            reference: if judged {
-                this.reference.current()
-            } else {
-                None
-            },
-        })
+        judged
     }
 
     /// Summary of the replay so far.
