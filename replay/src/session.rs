@@ -27,7 +27,7 @@ use flexlab_estimators::state_observer::ObserverVariant;
 use flexlab_estimators::VelocityEstimate;
 use flexlab_model::RigConfig;
 use flexlab_pipeline::{Design, LawKind, PipelineCoefficients, PipelineParams, NUMERICS_REVISION};
-use flexlab_recorder::{metadata, MessageView, ReadError, SessionReader};
+use flexlab_recorder::{metadata, ForeignChannel, MessageView, ReadError, SessionReader};
 use flexlab_schemas::{
     ActuatorEncoder, AuxEncoders, ControllerEstimate, CurrentCommand, MotorCurrent, SessionEvent,
     Topic,
@@ -267,16 +267,17 @@ pub fn foreign_notes<R: std::io::Read + std::io::Seek>(reader: &SessionReader<R>
     reader
         .foreign_channels()
         .iter()
-        .map(|f| {
-            format!(
-                "{}: skipped foreign channel {} ({} messages): {}",
-                reader.file_name(),
-                f.topic,
-                f.messages,
-                f.why
-            )
-        })
+        .map(|f| foreign_note(reader.file_name(), f))
         .collect()
+}
+
+/// The note for a foreign channel `f` of `file` that was skipped: its topic, its message
+/// count and why flexlab does not read it.
+pub fn foreign_note(file: &str, f: &ForeignChannel) -> String {
+    format!(
+        "{file}: skipped foreign channel {} ({} messages): {}",
+        f.topic, f.messages, f.why
+    )
 }
 
 /// A warning when the file holds more than one distinct record `name` (entry `key`): a rig
@@ -419,161 +420,124 @@ pub fn replay_file(
 pub fn replay_session<R: std::io::Read + std::io::Seek>(
     reader: SessionReader<R>,
     opts: &ReplayOptions,
-    mut sink: impl FnMut(&ReplayedSample<'_>),
+    sink: impl FnMut(&ReplayedSample<'_>),
 ) -> Result<ReplayReport, ReplayError> {
-    let file = reader.file_name().to_string();
     // A damaged chunk (bad CRC, undecodable) is skipped and reported; its samples become
     // a gap. A torn tail (a killed recorder) ends the replay with a warning.
     let mut reader = reader.skip_damaged_chunks(true);
-    let mut assembler = FrameAssembler::new(if opts.window == 0 { 64 } else { opts.window });
-    let mut engine: Option<ReplayEngine> = None;
-    let mut report = ReplayReport {
-        file: file.clone(),
-        experiment: None,
-        params_source: ParamsSource::Logged,
-        summary: ReplaySummary {
-            frames: 0,
-            segments: 0,
-            restarts: 0,
-            verified_samples: 0,
-            first_difference: None,
-            velocity_derived: 0,
-            input_fallbacks: 0,
-            masses: Vec::new(),
-            reaction_force: None,
-        },
-        issues: Vec::new(),
-        issue_count: 0,
-        gaps: Vec::new(),
-        read_error: None,
-        incomplete: false,
-        warnings: Vec::new(),
-        chain_detached: false,
-        undecodable: 0,
-        records: AssemblyCounts::default(),
-        foreign_messages: 0,
-    };
     // The metadata wherever it is in the file (the summary's index, or a first pass).
     let all_metadata = reader.all_metadata()?;
-    let mut decoder = Decoder::default();
-    let mut step = 0.015;
-    let mut corner = None;
-    let mut drain = |assembler: &mut FrameAssembler,
-                     engine: &mut ReplayEngine,
-                     report: &mut ReplayReport|
-     -> Result<(), ReplayError> {
-        while let Some(ev) = assembler.next_event() {
-            match ev {
-                EventRef::Frame(f) => {
-                    let s = engine.step(f).map_err(|source| ReplayError::Engine {
-                        file: file.clone(),
-                        source,
-                    })?;
-                    sink(&s);
-                }
-                EventRef::Issue(i) => {
-                    match i {
-                        Issue::Gap { first, last } => report.gaps.push((first, last)),
-                        Issue::Restart { .. } => engine.start_run(),
-                        _ => {}
-                    }
-                    report.issue_count += 1;
-                    if report.issues.len() < 100 {
-                        report.issues.push(format!("{}: {i}", report.file));
-                    }
-                }
-            }
-        }
-        Ok(())
+    let mut replay = Replay::new(reader.file_name().to_string(), opts.window, sink);
+    // The first message: the coefficients come from metadata written before it.
+    let first = match reader.next_view() {
+        None => None,
+        Some(Ok(m)) => Some(m.to_owned()),
+        // Nothing was replayed: the read error is the whole answer.
+        Some(Err(e)) => return Err(ReplayError::Read(e)),
     };
-    // One record into the assembler (a bad payload is an issue, the record skipped).
-    let feed = |m: &MessageView<'_>,
-                decoder: &mut Decoder,
-                assembler: &mut FrameAssembler,
-                engine: &mut ReplayEngine,
-                report: &mut ReplayReport| {
-        let at = || RecordRef {
-            channel: m.channel.key.clone(),
-            record: m.number,
-        };
-        // The stamp is in the view already: decode the rest.
-        match decoder.signal(m.topic(), m.body) {
-            Ok(Some(s)) => assembler.push_with(m.index, m.time_ns, m.log_time_ns, m.number, s, at),
-            // Not a sample (an event): the one place a detached chain is announced.
-            Ok(None) => {
-                if std::mem::take(&mut decoder.start) {
-                    // A run begins: after samples, the rig restarted (the assembler marks
-                    // the place; the engine starts a new segment there).
-                    assembler.restart(at);
-                }
-                if std::mem::take(&mut decoder.chain_detached) {
-                    chain_detached(report, engine, "the rig's start event");
-                }
-            }
-            Err(what) => {
-                report.undecodable += 1;
-                report.issue_count += 1;
-                if report.issues.len() < 100 {
-                    report.issues.push(format!(
-                        "{}: {}: {what} (record skipped)",
-                        report.file,
-                        at()
-                    ));
-                }
-            }
+    let engine = match first {
+        None => None,
+        Some(first) => {
+            replay.note_skipped(&reader);
+            // Everything in the file, or (if that pass found nothing) what was read so far.
+            let md = if all_metadata.is_empty() {
+                reader.metadata()
+            } else {
+                &all_metadata
+            };
+            let mut engine = replay.start(md, opts)?;
+            replay.feed(&first.view(), &mut engine);
+            replay.drain(&mut engine)?;
+            replay.read_rest(&mut reader, &mut engine)?;
+            Some(engine)
         }
     };
-    // Messages the reader skipped as undecodable, reported as they come.
-    let mut bad_seen = 0u64;
-    let note_bad = |reader: &SessionReader<R>, bad_seen: &mut u64, report: &mut ReplayReport| {
-        let count = reader.bad_message_count();
-        if count == *bad_seen {
-            return;
+    replay.finish(&reader, engine)
+}
+
+/// How many issues a [`ReplayReport`] keeps word for word (all are counted).
+const KEPT_ISSUES: usize = 100;
+
+impl ReplayReport {
+    /// The report of `file` before anything was read.
+    fn empty(file: String) -> Self {
+        ReplayReport {
+            file,
+            experiment: None,
+            params_source: ParamsSource::Logged,
+            summary: ReplaySummary {
+                frames: 0,
+                segments: 0,
+                restarts: 0,
+                verified_samples: 0,
+                first_difference: None,
+                velocity_derived: 0,
+                input_fallbacks: 0,
+                masses: Vec::new(),
+                reaction_force: None,
+            },
+            issues: Vec::new(),
+            issue_count: 0,
+            gaps: Vec::new(),
+            read_error: None,
+            incomplete: false,
+            warnings: Vec::new(),
+            chain_detached: false,
+            undecodable: 0,
+            records: AssemblyCounts::default(),
+            foreign_messages: 0,
         }
-        let kept = reader.bad_messages();
-        let from = usize::try_from(*bad_seen).unwrap_or(usize::MAX);
-        for e in kept.iter().skip(from) {
-            if report.issues.len() < 100 {
-                report.issues.push(format!("{e} (message skipped)"));
-            }
+    }
+
+    /// Count one issue, and keep its text (`what` of the file name) among the first
+    /// [`KEPT_ISSUES`].
+    fn issue(&mut self, what: impl FnOnce(&str) -> String) {
+        self.issue_count += 1;
+        if self.issues.len() < KEPT_ISSUES {
+            let text = what(&self.file);
+            self.issues.push(text);
         }
-        let new = count - *bad_seen;
-        report.undecodable = report.undecodable.saturating_add(new);
-        report.issue_count = report.issue_count.saturating_add(new);
-        *bad_seen = count;
-    };
-    loop {
-        if let Some(eng) = engine.as_mut() {
-            match reader.next_view() {
-                None => break,
-                Some(Ok(m)) => feed(&m, &mut decoder, &mut assembler, eng, &mut report),
-                Some(Err(e)) => {
-                    report.read_error = Some(format!("{e} — replayed what was readable before it"));
-                    break;
-                }
-            }
-            if reader.bad_message_count() != bad_seen {
-                note_bad(&reader, &mut bad_seen, &mut report);
-            }
-            if assembler.has_events() {
-                drain(&mut assembler, eng, &mut report)?;
-            }
-            continue;
+    }
+}
+
+/// One file's replay under way: the records go through the decoder into the assembler, its
+/// frames through the engine into the sink, and what was found into the report.
+struct Replay<F> {
+    assembler: FrameAssembler,
+    decoder: Decoder,
+    report: ReplayReport,
+    /// Messages the reader skipped as undecodable that are in the report.
+    bad_seen: u64,
+    /// The session's step (m): what the percentages of the summary refer to.
+    step: f64,
+    /// The drive's velocity estimate's `(g_f, ts)`, when missing velocities are derived.
+    corner: Option<(f64, f64)>,
+    sink: F,
+}
+
+impl<F: FnMut(&ReplayedSample<'_>)> Replay<F> {
+    fn new(file: String, window: u64, sink: F) -> Self {
+        Replay {
+            assembler: FrameAssembler::new(if window == 0 { 64 } else { window }),
+            decoder: Decoder::default(),
+            report: ReplayReport::empty(file),
+            bad_seen: 0,
+            step: 0.015,
+            corner: None,
+            sink,
         }
-        // The first message: the coefficients come from metadata written before it.
-        let first = match reader.next_view() {
-            None => break,
-            Some(Ok(m)) => m.to_owned(),
-            // Nothing was replayed: the read error is the whole answer.
-            Some(Err(e)) => return Err(ReplayError::Read(e)),
-        };
-        note_bad(&reader, &mut bad_seen, &mut report);
-        // Everything in the file, or (if that pass found nothing) what was read so far.
-        let md = if all_metadata.is_empty() {
-            reader.metadata()
-        } else {
-            &all_metadata
-        };
+    }
+
+    /// The engine of the session from its metadata `md`: the coefficients (logged, or
+    /// designed as `opts` say), the step, the experiment, the velocity derivation and
+    /// whether the chain is judged, each adaptation stated in the warnings.
+    fn start(
+        &mut self,
+        md: &[mcap::records::Metadata],
+        opts: &ReplayOptions,
+    ) -> Result<ReplayEngine, ReplayError> {
+        let report = &mut self.report;
+        let file = report.file.clone();
         for (name, key) in [(metadata::RIG, "toml"), (PIPELINE_METADATA, "coefficients")] {
             report
                 .warnings
@@ -589,16 +553,10 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
                 c.numerics
             ));
         }
-        // Percentages refer to the session's step: the logged target, else the rig's.
         let rig =
             meta_value(md, metadata::RIG, "toml").and_then(|t| RigConfig::from_toml(t, &file).ok());
-        let rig_target = rig.as_ref().map(|c| c.target);
-        corner = drive_velocity(rig.as_ref(), &c);
-        step = [c.target, rig_target.unwrap_or(0.0), 0.015]
-            .into_iter()
-            .find(|x| x.abs() > 0.0)
-            .unwrap_or(0.015)
-            .abs();
+        self.corner = drive_velocity(rig.as_ref(), &c);
+        self.step = session_step(&c, rig.as_ref());
         report.experiment = meta_value(md, EXPERIMENT_METADATA, "name").cloned();
         let mut e =
             ReplayEngine::new(c, opts.convergence_time).map_err(|source| ReplayError::Engine {
@@ -606,45 +564,194 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
                 source,
             })?;
         e.set_verify(report.params_source == ParamsSource::Logged);
-        if let Some((g_f, ts)) = corner {
+        if let Some((g_f, ts)) = self.corner {
             e.derive_missing_velocity(VelocityEstimate::new(g_f, ts));
-            decoder.derive_velocity = true;
+            self.decoder.derive_velocity = true;
         }
         if plan_says_detached(md) {
             chain_detached(
-                &mut report,
+                report,
                 &mut e,
                 "experiment parameters: chain_attached = false",
             );
         }
-        let view = first.view();
-        feed(&view, &mut decoder, &mut assembler, &mut e, &mut report);
-        drain(&mut assembler, &mut e, &mut report)?;
-        engine = Some(e);
+        Ok(e)
     }
-    note_bad(&reader, &mut bad_seen, &mut report);
-    let foreign = foreign_notes(&reader);
-    let Some(mut eng) = engine else {
-        let what = if foreign.is_empty() {
-            "the file holds no samples".to_string()
-        } else {
-            format!(
-                "the file holds no flexlab samples, only foreign channels: {}",
-                reader
-                    .foreign_channels()
-                    .iter()
-                    .map(|f| format!("{} ({})", f.topic, f.why))
-                    .collect::<Vec<_>>()
-                    .join("; ")
-            )
+
+    /// Replay the messages after the first, to the end of the file or its first read
+    /// error (kept in the report: what was readable before it is replayed).
+    fn read_rest<R: std::io::Read + std::io::Seek>(
+        &mut self,
+        reader: &mut SessionReader<R>,
+        engine: &mut ReplayEngine,
+    ) -> Result<(), ReplayError> {
+        loop {
+            match reader.next_view() {
+                None => break,
+                Some(Ok(m)) => self.feed(&m, engine),
+                Some(Err(e)) => {
+                    self.report.read_error =
+                        Some(format!("{e} — replayed what was readable before it"));
+                    break;
+                }
+            }
+            self.note_skipped(reader);
+            if self.assembler.has_events() {
+                self.drain(engine)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// One record into the assembler (a bad payload is an issue, the record skipped). A
+    /// rig's `start` event marks a restart; the one saying the chain is detached stops the
+    /// chain's judging.
+    fn feed(&mut self, m: &MessageView<'_>, engine: &mut ReplayEngine) {
+        let at = || RecordRef {
+            channel: m.channel.key.clone(),
+            record: m.number,
         };
-        return Err(ReplayError::Params { file, what });
+        // The stamp is in the view already: decode the rest.
+        match self.decoder.signal(m.topic(), m.body) {
+            Ok(Some(s)) => {
+                self.assembler
+                    .push_with(m.index, m.time_ns, m.log_time_ns, m.number, s, at)
+            }
+            // Not a sample (an event): the one place a detached chain is announced.
+            Ok(None) => {
+                if std::mem::take(&mut self.decoder.start) {
+                    // A run begins: after samples, the rig restarted (the assembler marks
+                    // the place; the engine starts a new segment there).
+                    self.assembler.restart(at);
+                }
+                if std::mem::take(&mut self.decoder.chain_detached) {
+                    chain_detached(&mut self.report, engine, "the rig's start event");
+                }
+            }
+            Err(what) => {
+                self.report.undecodable += 1;
+                self.report
+                    .issue(|file| format!("{file}: {}: {what} (record skipped)", at()));
+            }
+        }
+    }
+
+    /// The assembler's events so far: frames through the engine into the sink, issues into
+    /// the report (a gap kept as its range, a restart begun in the engine).
+    fn drain(&mut self, engine: &mut ReplayEngine) -> Result<(), ReplayError> {
+        while let Some(ev) = self.assembler.next_event() {
+            match ev {
+                EventRef::Frame(f) => {
+                    let s = engine.step(f).map_err(|source| ReplayError::Engine {
+                        file: self.report.file.clone(),
+                        source,
+                    })?;
+                    (self.sink)(&s);
+                }
+                EventRef::Issue(i) => {
+                    match i {
+                        Issue::Gap { first, last } => self.report.gaps.push((first, last)),
+                        Issue::Restart { .. } => engine.start_run(),
+                        _ => {}
+                    }
+                    self.report.issue(|file| format!("{file}: {i}"));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// The messages the reader skipped as undecodable since the last call, into the report
+    /// (counted, each kept among the first [`KEPT_ISSUES`]).
+    fn note_skipped<R: std::io::Read + std::io::Seek>(&mut self, reader: &SessionReader<R>) {
+        let count = reader.bad_message_count();
+        if count == self.bad_seen {
+            return;
+        }
+        let report = &mut self.report;
+        let from = usize::try_from(self.bad_seen).unwrap_or(usize::MAX);
+        for e in reader.bad_messages().iter().skip(from) {
+            if report.issues.len() < KEPT_ISSUES {
+                report.issues.push(format!("{e} (message skipped)"));
+            }
+        }
+        let new = count - self.bad_seen;
+        report.undecodable = report.undecodable.saturating_add(new);
+        report.issue_count = report.issue_count.saturating_add(new);
+        self.bad_seen = count;
+    }
+
+    /// The end of the file: the assembler's last frames replayed, and the report completed
+    /// with what the reader skipped (foreign channels, damaged chunks, a missing summary),
+    /// the records' fate and the engine's summary. A file that gave no engine (no message)
+    /// is an error naming what it holds.
+    fn finish<R: std::io::Read + std::io::Seek>(
+        mut self,
+        reader: &SessionReader<R>,
+        engine: Option<ReplayEngine>,
+    ) -> Result<ReplayReport, ReplayError> {
+        self.note_skipped(reader);
+        let foreign = foreign_notes(reader);
+        let Some(mut engine) = engine else {
+            return Err(no_samples(reader, foreign.is_empty()));
+        };
+        self.report.foreign_messages = reader.foreign_message_count();
+        self.report.warnings.extend(foreign);
+        self.assembler.finish();
+        self.drain(&mut engine)?;
+        let mut report = self.report;
+        report.records = self.assembler.counts();
+        note_damaged(&mut report, reader);
+        record_warnings(&mut report);
+        report.summary = engine.summary(self.step);
+        summary_warnings(&mut report, self.corner);
+        Ok(report)
+    }
+}
+
+/// The step of a session (m), which the summary's percentages refer to: the logged
+/// target, else the rig's, else 15 mm.
+fn session_step(c: &PipelineCoefficients, rig: Option<&RigConfig>) -> f64 {
+    let rig_target = rig.map(|c| c.target);
+    [c.target, rig_target.unwrap_or(0.0), 0.015]
+        .into_iter()
+        .find(|x| x.abs() > 0.0)
+        .unwrap_or(0.015)
+        .abs()
+}
+
+/// The error of a file that gave no message to replay: it holds no samples, or only
+/// foreign channels (named).
+fn no_samples<R: std::io::Read + std::io::Seek>(
+    reader: &SessionReader<R>,
+    no_foreign: bool,
+) -> ReplayError {
+    let what = if no_foreign {
+        "the file holds no samples".to_string()
+    } else {
+        format!(
+            "the file holds no flexlab samples, only foreign channels: {}",
+            reader
+                .foreign_channels()
+                .iter()
+                .map(|f| format!("{} ({})", f.topic, f.why))
+                .collect::<Vec<_>>()
+                .join("; ")
+        )
     };
-    report.foreign_messages = reader.foreign_message_count();
-    report.warnings.extend(foreign);
-    assembler.finish();
-    drain(&mut assembler, &mut eng, &mut report)?;
-    report.records = assembler.counts();
+    ReplayError::Params {
+        file: reader.file_name().to_string(),
+        what,
+    }
+}
+
+/// The damaged chunks the reader skipped (each an issue, first in the list; the first is
+/// the read error when there is none), and a file that ends without its summary and footer
+/// ([`ReplayReport::incomplete`]).
+fn note_damaged<R: std::io::Read + std::io::Seek>(
+    report: &mut ReplayReport,
+    reader: &SessionReader<R>,
+) {
     for d in reader.damaged() {
         report.issue_count += 1;
         report
@@ -657,12 +764,18 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
     if !reader.finished() && report.read_error.is_none() {
         report.incomplete = true;
         report.warnings.push(format!(
-            "{file}: the file is incomplete: it ends without its summary and footer (the \
+            "{}: the file is incomplete: it ends without its summary and footer (the \
              recorder did not close it: killed?, or the file was cut short); replayed to its \
-             last whole record. `flexlab recover {file} FIXED.mcap` writes a complete copy"
+             last whole record. `flexlab recover {} FIXED.mcap` writes a complete copy",
+            report.file, report.file
         ));
     }
+}
+
+/// The warnings of quarantined and conflicting records ([`ReplayReport::records`]).
+fn record_warnings(report: &mut ReplayReport) {
     let c = report.records;
+    let file = &report.file;
     if c.quarantined > 0 {
         report.warnings.push(format!(
             "{file}: {} record(s) did not continue their channel's stream and were \
@@ -680,9 +793,14 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
             c.conflicts
         ));
     }
-    report.summary = eng.summary(step);
+}
+
+/// The warnings of the engine's summary: velocities derived (with the estimate's `corner`,
+/// `(g_f, ts)`) and input fallbacks (docs/method.md §7).
+fn summary_warnings(report: &mut ReplayReport, corner: Option<(f64, f64)>) {
+    let file = &report.file;
     if let (n @ 1.., Some((g_f, ts))) = (report.summary.velocity_derived, corner) {
-        report.warnings.push(velocity_note(&file, n, g_f, ts));
+        report.warnings.push(velocity_note(file, n, g_f, ts));
     }
     if report.summary.input_fallbacks > 0 {
         report.warnings.push(format!(
@@ -692,7 +810,6 @@ pub fn replay_session<R: std::io::Read + std::io::Seek>(
             report.summary.input_fallbacks, report.summary.frames
         ));
     }
-    Ok(report)
 }
 
 /// The actuator-side signals of a recorded run, for identification.
