@@ -9,11 +9,11 @@ use flexlab_model::{ChainParams, RigConfig};
 use flexlab_pipeline::metrics::{control_metrics, ControlMetrics};
 use flexlab_pipeline::targets::TARGETS;
 use flexlab_pipeline::PipelineCoefficients;
-use flexlab_recorder::{read_session, ReadError};
+use flexlab_recorder::{read_session, ReadError, Session};
 use flexlab_schemas::{ActuatorEncoder, AuxEncoders, CurrentCommand};
 use serde::{Deserialize, Serialize};
 
-use crate::session::{EXPERIMENT_METADATA, PIPELINE_METADATA};
+use crate::session::{foreign_note, EXPERIMENT_METADATA, PIPELINE_METADATA};
 
 /// Errors of judging a session.
 #[derive(Debug, thiserror::Error)]
@@ -68,85 +68,115 @@ pub fn session_metrics(path: &Path) -> Result<SessionControl, CompareError> {
         file: file.clone(),
         what,
     };
-    let toml = s
-        .rig_config()
-        .ok_or_else(|| bad("no rig configuration".into()))?;
-    let cfg = RigConfig::from_toml(toml, &file).map_err(|e| bad(e.to_string()))?;
-    let exp = s.metadata(EXPERIMENT_METADATA);
-    let experiment = exp.and_then(|m| m.get("name")).cloned().unwrap_or_default();
-    let parameters: serde_json::Value = exp
-        .and_then(|m| m.get("parameters"))
-        .and_then(|p| serde_json::from_str(p).ok())
-        .unwrap_or(serde_json::Value::Null);
-    let coefficients: Option<PipelineCoefficients> = s
-        .metadata(PIPELINE_METADATA)
-        .and_then(|m| m.get("coefficients"))
-        .map(|j| serde_json::from_str(j))
-        .transpose()
-        .map_err(|e| bad(format!("metadata {PIPELINE_METADATA}: {e}")))?;
-    let target = coefficients
-        .as_ref()
-        .map(|c| c.target)
-        .or_else(|| parameters["target"].as_f64())
-        .unwrap_or(cfg.target);
-    // A set-point sequence ends on its last set-point.
-    let target = parameters["set_points"]
-        .as_array()
-        .and_then(|p| p.last())
-        .and_then(|p| p[1].as_f64())
-        .unwrap_or(target);
-    let n = cfg.n();
-    let mut aux: BTreeMap<u64, Vec<f64>> = Default::default();
-    for m in s.decode_all::<AuxEncoders>()? {
-        aux.entry(m.index).or_insert(m.positions);
+    let meta = SessionMeta::read(&s, &file)?;
+    let cfg = &meta.cfg;
+    let target = meta.final_target();
+    let judged = Judged::read(&s, cfg.n(), &file)?;
+    if judged.tip.len() < (1.5 / cfg.ts) as usize {
+        return Err(bad(format!("only {} contiguous samples", judged.tip.len())));
     }
-    if aux.is_empty() {
-        return Err(bad(
-            "no auxiliary encoders (a `flexlab control --record` log has none: record with \
-             `flexlab record` in parallel, or use `flexlab experiment regulate|pid`)"
-                .into(),
-        ));
-    }
-    let mut x0: BTreeMap<u64, f64> = Default::default();
-    for m in s.decode_all::<ActuatorEncoder>()? {
-        x0.entry(m.index).or_insert(m.position());
-    }
-    let mut cmd: BTreeMap<u64, (f64, bool)> = Default::default();
-    for m in s.decode_all::<CurrentCommand>()? {
-        cmd.entry(m.index).or_insert((m.current(), m.saturated));
-    }
-    // Samples with every signal, contiguous from the first.
-    let first = *aux.keys().next().unwrap_or(&0);
-    let mut tip = Vec::new();
-    let mut states: Vec<Vec<f64>> = Vec::new();
-    let mut commands = Vec::new();
-    let mut saturated = 0usize;
-    for k in first.. {
-        let (Some(a), Some(&p)) = (aux.get(&k), x0.get(&k)) else {
-            break;
+    let (chain, mover, energy_model) = meta.energy_model();
+    let energy = final_energy(&judged.states, &chain, mover, target, cfg.ts);
+    let step = meta.judged_step();
+    let from = ((step.0 / cfg.ts).round() as u64).saturating_sub(judged.first) as usize;
+    let shifted: Vec<f64> = judged.tip[from.min(judged.tip.len())..]
+        .iter()
+        .map(|x| x - step.1)
+        .collect();
+    let mut metrics = control_metrics(
+        &shifted,
+        &judged.commands,
+        judged.saturated,
+        target - step.1,
+        0,
+        cfg.ts,
+        energy,
+    );
+    metrics.target = target;
+    let controller = meta.parameters["controller"]
+        .as_str()
+        .map(str::to_string)
+        .unwrap_or_else(|| meta.experiment.clone());
+    let mut notes: Vec<String> = s.foreign.iter().map(|f| foreign_note(&file, f)).collect();
+    let resolution_rms = cfg.encoder_resolution / 12f64.sqrt();
+    notes.extend(resolution_note(&file, &metrics, cfg.encoder_resolution));
+    Ok(SessionControl {
+        file,
+        experiment: meta.experiment,
+        controller,
+        samples: judged.tip.len(),
+        metrics,
+        energy_model,
+        step,
+        notes,
+        resolution_rms,
+    })
+}
+
+/// What a session's metadata says about judging it: the rig, the experiment and the
+/// logged coefficients.
+struct SessionMeta {
+    cfg: RigConfig,
+    experiment: String,
+    /// The experiment parameters (JSON; `Null` without).
+    parameters: serde_json::Value,
+    coefficients: Option<PipelineCoefficients>,
+}
+
+impl SessionMeta {
+    /// The metadata of `s` (`file` its name in errors): a rig configuration is needed, the
+    /// logged coefficients must parse when present.
+    fn read(s: &Session, file: &str) -> Result<Self, CompareError> {
+        let bad = |what: String| CompareError::Invalid {
+            file: file.to_string(),
+            what,
         };
-        if a.len() != n {
-            return Err(bad(format!(
-                "sample {k} has {} aux encoders, the rig {n}",
-                a.len()
-            )));
-        }
-        tip.push(a[n - 1]);
-        let mut x = Vec::with_capacity(n + 1);
-        x.push(p);
-        x.extend_from_slice(a);
-        states.push(x);
-        if let Some(&(c, sat)) = cmd.get(&k) {
-            commands.push(c);
-            saturated += usize::from(sat);
-        }
+        let toml = s
+            .rig_config()
+            .ok_or_else(|| bad("no rig configuration".into()))?;
+        let cfg = RigConfig::from_toml(toml, file).map_err(|e| bad(e.to_string()))?;
+        let exp = s.metadata(EXPERIMENT_METADATA);
+        let experiment = exp.and_then(|m| m.get("name")).cloned().unwrap_or_default();
+        let parameters: serde_json::Value = exp
+            .and_then(|m| m.get("parameters"))
+            .and_then(|p| serde_json::from_str(p).ok())
+            .unwrap_or(serde_json::Value::Null);
+        let coefficients: Option<PipelineCoefficients> = s
+            .metadata(PIPELINE_METADATA)
+            .and_then(|m| m.get("coefficients"))
+            .map(|j| serde_json::from_str(j))
+            .transpose()
+            .map_err(|e| bad(format!("metadata {PIPELINE_METADATA}: {e}")))?;
+        Ok(SessionMeta {
+            cfg,
+            experiment,
+            parameters,
+            coefficients,
+        })
     }
-    if tip.len() < (1.5 / cfg.ts) as usize {
-        return Err(bad(format!("only {} contiguous samples", tip.len())));
+
+    /// The set-point the session ends on (m): a sequence's last, else the logged
+    /// coefficients' target, the experiment's, the rig's.
+    fn final_target(&self) -> f64 {
+        let target = self
+            .coefficients
+            .as_ref()
+            .map(|c| c.target)
+            .or_else(|| self.parameters["target"].as_f64())
+            .unwrap_or(self.cfg.target);
+        self.parameters["set_points"]
+            .as_array()
+            .and_then(|p| p.last())
+            .and_then(|p| p[1].as_f64())
+            .unwrap_or(target)
     }
-    // Final energy relative to the target rest, positions measured, velocities differenced.
-    let (chain, mover, energy_model): (ChainParams, f64, String) =
-        match coefficients.as_ref().and_then(|c| c.params.as_ref()) {
+
+    /// The chain model of the final energy, the mover's mass and the model's name: the
+    /// logged parameters', else the rig configuration's (its masses alone, kinetic energy
+    /// only, when it states no stiffness).
+    fn energy_model(&self) -> (ChainParams, f64, String) {
+        let cfg = &self.cfg;
+        match self.coefficients.as_ref().and_then(|c| c.params.as_ref()) {
             Some(p) => (p.chain.clone(), p.actuator.mass, "logged parameters".into()),
             None if cfg.chain.links_known() => (
                 cfg.chain.clone(),
@@ -157,19 +187,120 @@ pub fn session_metrics(path: &Path) -> Result<SessionControl, CompareError> {
             None => (
                 ChainParams {
                     masses: cfg.chain.masses.clone(),
-                    stiffness: vec![0.0; n],
-                    damping: vec![0.0; n],
+                    stiffness: vec![0.0; cfg.n()],
+                    damping: vec![0.0; cfg.n()],
                 },
                 cfg.true_mass(),
                 "rig configuration, kinetic only (it states no stiffness)".into(),
             ),
+        }
+    }
+
+    /// The step judged: time (s) and the set-point before it (m) — the last set-point
+    /// change of a sequence, else the one at 0.
+    fn judged_step(&self) -> (f64, f64) {
+        let mut step = (0.0, 0.0);
+        if let Some(points) = self.parameters["set_points"].as_array() {
+            let mut prev = self.coefficients.as_ref().map_or(0.0, |c| c.target);
+            for p in points {
+                if let (Some(t), Some(r)) = (p[0].as_f64(), p[1].as_f64()) {
+                    if t > 0.0 && r.to_bits() != prev.to_bits() {
+                        step = (t, prev);
+                    }
+                    prev = r;
+                }
+            }
+        }
+        step
+    }
+}
+
+/// The samples judged: those with every signal (actuator encoder and auxiliary encoders),
+/// contiguous from the first auxiliary sample.
+struct Judged {
+    /// The first sample's index.
+    first: u64,
+    /// The tip's position `x_n` per sample (m).
+    tip: Vec<f64>,
+    /// The measured positions `x0..xn` per sample (m).
+    states: Vec<Vec<f64>>,
+    /// The logged commands of those samples (A).
+    commands: Vec<f64>,
+    /// How many of them were saturated.
+    saturated: usize,
+}
+
+impl Judged {
+    /// The judged samples of `s`, a rig of `n` masses (the first record of a sample index
+    /// counts; `file` its name in errors). An error: a record that does not decode, no
+    /// auxiliary encoders, or a sample with another number of them.
+    fn read(s: &Session, n: usize, file: &str) -> Result<Self, CompareError> {
+        let bad = |what: String| CompareError::Invalid {
+            file: file.to_string(),
+            what,
         };
+        let mut aux: BTreeMap<u64, Vec<f64>> = Default::default();
+        for m in s.decode_all::<AuxEncoders>()? {
+            aux.entry(m.index).or_insert(m.positions);
+        }
+        if aux.is_empty() {
+            return Err(bad(
+                "no auxiliary encoders (a `flexlab control --record` log has none: record \
+                 with `flexlab record` in parallel, or use `flexlab experiment regulate|pid`)"
+                    .into(),
+            ));
+        }
+        let mut x0: BTreeMap<u64, f64> = Default::default();
+        for m in s.decode_all::<ActuatorEncoder>()? {
+            x0.entry(m.index).or_insert(m.position());
+        }
+        let mut cmd: BTreeMap<u64, (f64, bool)> = Default::default();
+        for m in s.decode_all::<CurrentCommand>()? {
+            cmd.entry(m.index).or_insert((m.current(), m.saturated));
+        }
+        let first = *aux.keys().next().unwrap_or(&0);
+        let mut judged = Judged {
+            first,
+            tip: Vec::new(),
+            states: Vec::new(),
+            commands: Vec::new(),
+            saturated: 0,
+        };
+        for k in first.. {
+            let (Some(a), Some(&p)) = (aux.get(&k), x0.get(&k)) else {
+                break;
+            };
+            if a.len() != n {
+                return Err(bad(format!(
+                    "sample {k} has {} aux encoders, the rig {n}",
+                    a.len()
+                )));
+            }
+            judged.tip.push(a[n - 1]);
+            let mut x = Vec::with_capacity(n + 1);
+            x.push(p);
+            x.extend_from_slice(a);
+            judged.states.push(x);
+            if let Some(&(c, sat)) = cmd.get(&k) {
+                judged.commands.push(c);
+                judged.saturated += usize::from(sat);
+            }
+        }
+        Ok(judged)
+    }
+}
+
+/// The chain's final energy relative to its rest at `target` (docs/method.md §9): the
+/// measured positions of the last sample of `states`, velocities differenced over the last
+/// 10 samples at the sample period `ts`, on `chain` with the mover of mass `mover`.
+fn final_energy(states: &[Vec<f64>], chain: &ChainParams, mover: f64, target: f64, ts: f64) -> f64 {
     let lag = 10usize;
     let last = &states[states.len() - 1];
     let back = &states[states.len() - 1 - lag];
+    let n = last.len() - 1;
     let mut energy = 0.0;
     for j in 0..=n {
-        let v = (last[j] - back[j]) / (lag as f64 * cfg.ts);
+        let v = (last[j] - back[j]) / (lag as f64 * ts);
         let m = if j == 0 { mover } else { chain.masses[j - 1] };
         energy += 0.5 * m * v * v;
     }
@@ -177,72 +308,25 @@ pub fn session_metrics(path: &Path) -> Result<SessionControl, CompareError> {
         let dx = (last[j] - target) - (last[j + 1] - target);
         energy += 0.5 * chain.stiffness[j] * dx * dx;
     }
-    // The step judged: the last set-point change of a sequence, else the one at 0.
-    let mut step = (0.0, 0.0);
-    if let Some(points) = parameters["set_points"].as_array() {
-        let mut prev = coefficients.as_ref().map_or(0.0, |c| c.target);
-        for p in points {
-            if let (Some(t), Some(r)) = (p[0].as_f64(), p[1].as_f64()) {
-                if t > 0.0 && r.to_bits() != prev.to_bits() {
-                    step = (t, prev);
-                }
-                prev = r;
-            }
-        }
-    }
-    let from = ((step.0 / cfg.ts).round() as u64).saturating_sub(first) as usize;
-    let shifted: Vec<f64> = tip[from.min(tip.len())..]
-        .iter()
-        .map(|x| x - step.1)
-        .collect();
-    let mut metrics = control_metrics(
-        &shifted,
-        &commands,
-        saturated,
-        target - step.1,
-        0,
-        cfg.ts,
-        energy,
-    );
-    metrics.target = target;
-    let controller = parameters["controller"]
-        .as_str()
-        .map(str::to_string)
-        .unwrap_or_else(|| experiment.clone());
-    let mut notes: Vec<String> = s
-        .foreign
-        .iter()
-        .map(|f| {
-            format!(
-                "{file}: skipped foreign channel {} ({} messages): {}",
-                f.topic, f.messages, f.why
-            )
-        })
-        .collect();
-    let resolution_rms = cfg.encoder_resolution / 12f64.sqrt();
-    if metrics.residual_rms < resolution_rms || metrics.vibration_rms < resolution_rms {
-        notes.push(format!(
+    energy
+}
+
+/// A note when the residual or the vibration of `metrics` is below what auxiliary encoders
+/// of resolution `q` (m) resolve, `q/√12`.
+fn resolution_note(file: &str, metrics: &ControlMetrics, q: f64) -> Option<String> {
+    let resolution_rms = q / 12f64.sqrt();
+    (metrics.residual_rms < resolution_rms || metrics.vibration_rms < resolution_rms).then(|| {
+        format!(
             "{file}: the residual ({:.3} µm RMS) or the vibration ({:.3} µm RMS) is below what \
              the auxiliary encoders resolve (q/√12 = {:.3} µm at q = {} µm): it says \
              \"below {:.3} µm\", not its value; ratios against it use {:.3} µm",
             1e6 * metrics.residual_rms,
             1e6 * metrics.vibration_rms,
             1e6 * resolution_rms,
-            1e6 * cfg.encoder_resolution,
+            1e6 * q,
             1e6 * resolution_rms,
             1e6 * resolution_rms,
-        ));
-    }
-    Ok(SessionControl {
-        file,
-        experiment,
-        controller,
-        samples: tip.len(),
-        metrics,
-        energy_model,
-        step,
-        notes,
-        resolution_rms,
+        )
     })
 }
 
