@@ -5,7 +5,9 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::{ArgGroup, Args};
-use flexlab_nodes::{run_rig_node, Excitation, Pace, Participant, RigNodeOptions, Role};
+use flexlab_nodes::{
+    run_rig_node, Excitation, Pace, Participant, RigNodeOptions, RigNodeReport, Role,
+};
 
 use crate::exit::Status;
 use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
@@ -143,12 +145,57 @@ fn parse_watchdog(s: &str) -> Result<Watchdog, String> {
 }
 
 pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
+    let cfg = rig_config(&args)?;
+    let opts = node_options(&args, &cfg)?;
+    let stop = stop_flag()?;
+    let session = args.zenoh.open(Role::Listen, "starting the rig node")?;
+    tracing::info!(rig_id = %args.rig_id, pace = opts.pace.name(), "rig node running");
+    let report = run_rig_node(&session, &cfg, &opts, &stop)
+        .with_context(|| format!("rig node `{}`", args.rig_id))?;
+    if let Err(e) = zenoh::Wait::wait(session.close()) {
+        tracing::warn!("closing the zenoh session: {e}");
+    }
+    if args.json {
+        let v = json_report(&args.rig_id, &opts, &report);
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else if !args.quiet {
+        print_report(&args.rig_id, &opts, &report);
+    }
+    warn_failures(&args, &report);
+    if stop.load(std::sync::atomic::Ordering::SeqCst) {
+        eprintln!(
+            "rig {}: interrupted after {} samples; stop event published, recorders drained",
+            args.rig_id, report.samples
+        );
+        return Ok(Status::Interrupted.into());
+    }
+    Ok(
+        if report.lockstep_timeouts > 0
+            || !report.undrained.is_empty()
+            || !report.departed_recorders.is_empty()
+        {
+            Status::CheckFailed.into()
+        } else {
+            ExitCode::SUCCESS
+        },
+    )
+}
+
+/// The simulated rig's configuration: `--rig`/`--preset`, with `--seed`.
+fn rig_config(args: &RigCmd) -> anyhow::Result<flexlab_model::RigConfig> {
     let mut cfg = args.rig.load()?;
     cfg.simulator("`flexlab rig`")?;
     if let (Some(seed), Some(sim)) = (args.seed, cfg.simulator.as_mut()) {
         sim.seed = seed;
         cfg.validate("--seed")?;
     }
+    Ok(cfg)
+}
+
+/// The rig node's options from the arguments, checked before the rig starts: the pace,
+/// the input, the sample count (`--duration` in samples of `cfg`), whom to wait for, the
+/// watchdog, the drain and the mechanical set-up.
+fn node_options(args: &RigCmd, cfg: &flexlab_model::RigConfig) -> anyhow::Result<RigNodeOptions> {
     let pace = if args.lockstep {
         Pace::Lockstep {
             timeout: args.lockstep_timeout,
@@ -173,22 +220,16 @@ pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
     opts.samples = samples;
     opts.start_index = args.start_index;
     opts.wait_subscribers = args.wait_subscribers;
-    opts.wait_recorders = args
-        .wait_recorders
-        .map(|n| (n, args.wait_subscribers.unwrap_or(Duration::from_secs(30))));
+    let wait = args.wait_subscribers.unwrap_or(Duration::from_secs(30));
+    opts.wait_recorders = args.wait_recorders.map(|n| (n, wait));
     let mut wanted = args.wait_for.clone();
     if args.wait_controller {
         wanted.push(Participant::parse("controller").map_err(anyhow::Error::msg)?);
     }
-    opts.wait_for = (!wanted.is_empty()).then(|| {
-        (
-            wanted,
-            args.wait_subscribers.unwrap_or(Duration::from_secs(30)),
-        )
-    });
+    opts.wait_for = (!wanted.is_empty()).then_some((wanted, wait));
     opts.command_watchdog = args.command_watchdog.0;
     opts.drain_timeout = args.drain_timeout;
-    // Checked before the rig starts: every sample's time (index × Ts in ns) must fit u64.
+    // Every sample's time (index × Ts in ns) must fit u64.
     cfg.check_index_span(args.start_index, samples)
         .map_err(|e| anyhow::anyhow!("--start-index: {e}"))?;
     crate::experiment::check_cal_mass(args.cal_mass)?;
@@ -196,139 +237,134 @@ pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
         chain_attached: !args.detached,
         calibration_mass: args.cal_mass,
     };
+    Ok(opts)
+}
 
-    let stop = stop_flag()?;
-    let session = args.zenoh.open(Role::Listen, "starting the rig node")?;
-    tracing::info!(rig_id = %args.rig_id, pace = pace.name(), "rig node running");
-    let report = run_rig_node(&session, &cfg, &opts, &stop)
-        .with_context(|| format!("rig node `{}`", args.rig_id))?;
-    if let Err(e) = zenoh::Wait::wait(session.close()) {
-        tracing::warn!("closing the zenoh session: {e}");
-    }
+/// The node's report as the JSON of `--json`.
+fn json_report(rig_id: &str, opts: &RigNodeOptions, report: &RigNodeReport) -> serde_json::Value {
+    serde_json::json!({
+        "rig_id": rig_id,
+        "pace": opts.pace.name(),
+        "samples": report.samples,
+        "first_index": report.first_index,
+        "last_index": report.last_index,
+        "overruns": report.overruns,
+        "max_late_us": report.max_late_us,
+        "lockstep_timeouts": report.lockstep_timeouts,
+        "commands_received": report.commands_received,
+        "commands_applied": report.commands_applied,
+        "stale_commands": report.stale_commands,
+        "duplicate_commands": report.duplicate_commands,
+        "conflicting_commands": report.conflicting_commands,
+        "saturated_commands": report.saturated_commands,
+        "rejected_commands": {
+            "total": report.rejected_commands.total(),
+            "undecodable": report.rejected_commands.undecodable,
+            "non_finite": report.rejected_commands.non_finite,
+            "out_of_range": report.rejected_commands.out_of_range,
+            "future": report.rejected_commands.future,
+            "past": report.rejected_commands.past,
+        },
+        "watchdog_trips": report.watchdog_trips,
+        "final_command": report.final_command,
+        "drained": report.drained,
+        "undrained": report.undrained.iter().map(|(n, had)| {
+            serde_json::json!({"recorder": n, "had": had})
+        }).collect::<Vec<_>>(),
+        "departed_recorders": report.departed_recorders,
+        "commands_after_stop": report.commands_after_stop,
+        "drain_s": report.drain_s,
+        "elapsed_s": report.elapsed_s,
+        "unmatched": report.unmatched.iter().map(|(a, b)| [a, b]).collect::<Vec<_>>(),
+        "aux_matched_samples": report.aux_matched_samples,
+        "setup": flexlab_nodes::RigSetup::from(opts.setup),
+        "command_latency": {
+            "count": report.latency.count,
+            "p50_us": report.latency.p50_us,
+            "p99_us": report.latency.p99_us,
+            "p999_us": report.latency.p999_us,
+            "max_us": report.latency.max_us,
+            "missed_deadlines": report.latency.missed_deadlines,
+        },
+    })
+}
 
-    if args.json {
-        let v = serde_json::json!({
-            "rig_id": args.rig_id,
-            "pace": pace.name(),
-            "samples": report.samples,
-            "first_index": report.first_index,
-            "last_index": report.last_index,
-            "overruns": report.overruns,
-            "max_late_us": report.max_late_us,
-            "lockstep_timeouts": report.lockstep_timeouts,
-            "commands_received": report.commands_received,
-            "commands_applied": report.commands_applied,
-            "stale_commands": report.stale_commands,
-            "duplicate_commands": report.duplicate_commands,
-            "conflicting_commands": report.conflicting_commands,
-            "saturated_commands": report.saturated_commands,
-            "rejected_commands": {
-                "total": report.rejected_commands.total(),
-                "undecodable": report.rejected_commands.undecodable,
-                "non_finite": report.rejected_commands.non_finite,
-                "out_of_range": report.rejected_commands.out_of_range,
-                "future": report.rejected_commands.future,
-                "past": report.rejected_commands.past,
-            },
-            "watchdog_trips": report.watchdog_trips,
-            "final_command": report.final_command,
-            "drained": report.drained,
-            "undrained": report.undrained.iter().map(|(n, had)| {
-                serde_json::json!({"recorder": n, "had": had})
-            }).collect::<Vec<_>>(),
-            "departed_recorders": report.departed_recorders,
-            "commands_after_stop": report.commands_after_stop,
-            "drain_s": report.drain_s,
-            "elapsed_s": report.elapsed_s,
-            "unmatched": report.unmatched.iter().map(|(a, b)| [a, b]).collect::<Vec<_>>(),
-            "aux_matched_samples": report.aux_matched_samples,
-            "setup": flexlab_nodes::RigSetup::from(opts.setup),
-            "command_latency": {
-                "count": report.latency.count,
-                "p50_us": report.latency.p50_us,
-                "p99_us": report.latency.p99_us,
-                "p999_us": report.latency.p999_us,
-                "max_us": report.latency.max_us,
-                "missed_deadlines": report.latency.missed_deadlines,
-            },
-        });
-        println!("{}", serde_json::to_string_pretty(&v)?);
-    } else if !args.quiet {
-        let last = report
-            .last_index
-            .map_or_else(|| "-".to_string(), |l| l.to_string());
+/// The node's report for a reader, on stderr: the samples and their pace, the commands
+/// by fate (without `--excite`), the drain, late commands and samples no subscriber saw.
+fn print_report(rig_id: &str, opts: &RigNodeOptions, report: &RigNodeReport) {
+    eprintln!(
+        "rig {}: {} samples [{}, {}] in {:.2} s ({}), {} overruns (max late {:.0} µs), \
+         {} commands received, {} lockstep timeouts",
+        rig_id,
+        report.samples,
+        report.first_index,
+        last_index(report),
+        report.elapsed_s,
+        opts.pace.name(),
+        report.overruns,
+        report.max_late_us,
+        report.commands_received,
+        report.lockstep_timeouts,
+    );
+    if opts.excite.is_none() {
+        let r = &report.rejected_commands;
         eprintln!(
-            "rig {}: {} samples [{}, {}] in {:.2} s ({}), {} overruns (max late {:.0} µs), \
-             {} commands received, {} lockstep timeouts",
-            args.rig_id,
-            report.samples,
-            report.first_index,
-            last,
-            report.elapsed_s,
-            pace.name(),
-            report.overruns,
-            report.max_late_us,
-            report.commands_received,
-            report.lockstep_timeouts,
+            "  commands: {} applied ({} beyond the limit, applied saturated), {} refused \
+             ({} undecodable, {} non-finite, {} absurd, {} future, {} too old), {} \
+             conflicting, {} duplicate, {} stale; watchdog zeroed the current {} times; \
+             final current {} A",
+            report.commands_applied,
+            report.saturated_commands,
+            r.total(),
+            r.undecodable,
+            r.non_finite,
+            r.out_of_range,
+            r.future,
+            r.past,
+            report.conflicting_commands,
+            report.duplicate_commands,
+            report.stale_commands,
+            report.watchdog_trips,
+            report.final_command,
         );
-        if opts.excite.is_none() {
-            let r = &report.rejected_commands;
-            eprintln!(
-                "  commands: {} applied ({} beyond the limit, applied saturated), {} refused \
-                 ({} undecodable, {} non-finite, {} absurd, {} future, {} too old), {} \
-                 conflicting, {} duplicate, {} stale; watchdog zeroed the current {} times; \
-                 final current {} A",
-                report.commands_applied,
-                report.saturated_commands,
-                r.total(),
-                r.undecodable,
-                r.non_finite,
-                r.out_of_range,
-                r.future,
-                r.past,
-                report.conflicting_commands,
-                report.duplicate_commands,
-                report.stale_commands,
-                report.watchdog_trips,
-                report.final_command,
-            );
-        }
-        if !report.drained.is_empty() {
-            eprintln!(
-                "  drained in {:.2} s: {}",
-                report.drain_s,
-                report.drained.join(" ")
-            );
-        }
-        if report.commands_after_stop > 0 {
-            eprintln!(
-                "  {} commands arrived after the stop event (not applied)",
-                report.commands_after_stop
-            );
-        }
-        if !report.unmatched.is_empty() {
-            let ranges: Vec<String> = report
-                .unmatched
-                .iter()
-                .map(|(a, b)| format!("[{a}, {b}]"))
-                .collect();
-            eprintln!(
-                "  {} samples published while no subscriber matched (zenoh's view, to a few \
-                 samples when one joins): {}",
-                report.unmatched_samples(),
-                ranges.join(" ")
-            );
-        }
     }
-    // Where the user looks even with --quiet or --json: a recorder missing the tail.
+    if !report.drained.is_empty() {
+        eprintln!(
+            "  drained in {:.2} s: {}",
+            report.drain_s,
+            report.drained.join(" ")
+        );
+    }
+    if report.commands_after_stop > 0 {
+        eprintln!(
+            "  {} commands arrived after the stop event (not applied)",
+            report.commands_after_stop
+        );
+    }
+    if !report.unmatched.is_empty() {
+        let ranges: Vec<String> = report
+            .unmatched
+            .iter()
+            .map(|(a, b)| format!("[{a}, {b}]"))
+            .collect();
+        eprintln!(
+            "  {} samples published while no subscriber matched (zenoh's view, to a few \
+             samples when one joins): {}",
+            report.unmatched_samples(),
+            ranges.join(" ")
+        );
+    }
+}
+
+/// What fails the run (exit status 1), on stderr even with `--quiet` or `--json`: a
+/// recorder missing the tail, lockstep timeouts, a recorder that left during the run.
+fn warn_failures(args: &RigCmd, report: &RigNodeReport) {
     for (name, had) in &report.undrained {
         eprintln!(
             "rig {}: recorder {name} did not confirm sample {} on every channel within {:.1} \
              s (it had: {had})",
             args.rig_id,
-            report
-                .last_index
-                .map_or_else(|| "-".to_string(), |l| l.to_string()),
+            last_index(report),
             args.drain_timeout.as_secs_f64()
         );
     }
@@ -348,21 +384,11 @@ pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
             args.rig_id
         );
     }
-    if stop.load(std::sync::atomic::Ordering::SeqCst) {
-        eprintln!(
-            "rig {}: interrupted after {} samples; stop event published, recorders drained",
-            args.rig_id, report.samples
-        );
-        return Ok(Status::Interrupted.into());
-    }
-    Ok(
-        if report.lockstep_timeouts > 0
-            || !report.undrained.is_empty()
-            || !report.departed_recorders.is_empty()
-        {
-            Status::CheckFailed.into()
-        } else {
-            ExitCode::SUCCESS
-        },
-    )
+}
+
+/// The last sample's index as printed (`-` when none was published).
+fn last_index(report: &RigNodeReport) -> String {
+    report
+        .last_index
+        .map_or_else(|| "-".to_string(), |l| l.to_string())
 }
