@@ -169,21 +169,54 @@ pub fn run(cmd: ReplayCmd) -> anyhow::Result<ExitCode> {
         );
     }
     let files = crate::files::expand(&cmd.files)?;
-    // Parameters for another rig are refused before anything is replayed.
     if let (Some(p), Some(path)) = (&params, &cmd.params) {
-        for f in &files {
-            if let Some(cfg) = session_rig(f) {
-                p.check_rig(
-                    &path.display().to_string(),
-                    &cfg,
-                    &format!("the rig of session {}", f.display()),
-                )?;
-            }
+        check_params_rig(p, path, &files)?;
+    }
+    let jobs = jobs(&files, sweep.as_ref(), params.as_ref())?;
+    if let Some(dir) = &cmd.out {
+        check_out(dir, &jobs, cmd.force)?;
+    }
+    let results = run_jobs(&cmd, &jobs, observer);
+    let Outcomes {
+        ok,
+        failed,
+        interrupted,
+    } = Outcomes::sort(results);
+    if crate::interrupt::requested() {
+        report_interrupted(&interrupted, &ok, cmd.out.is_some());
+        return Ok(Status::Interrupted.into());
+    }
+    report_results(&cmd, &ok)?;
+    if cmd.verify && !verify(&ok, cmd.quiet) {
+        return Ok(ExitCode::from(1));
+    }
+    Ok(exit_status(&ok, failed))
+}
+
+/// Refuse parameters `p` (read from `path`) for another rig than any of the sessions
+/// `files` carry, before anything is replayed.
+fn check_params_rig(p: &PipelineParams, path: &Path, files: &[PathBuf]) -> anyhow::Result<()> {
+    for f in files {
+        if let Some(cfg) = session_rig(f) {
+            p.check_rig(
+                &path.display().to_string(),
+                &cfg,
+                &format!("the rig of session {}", f.display()),
+            )?;
         }
     }
+    Ok(())
+}
+
+/// The replays to run: each file once with `params`, or once per swept value.
+fn jobs(
+    files: &[PathBuf],
+    sweep: Option<&(String, Vec<f64>)>,
+    params: Option<&PipelineParams>,
+) -> anyhow::Result<Vec<Job>> {
     let mut jobs: Vec<Job> = Vec::new();
-    for f in &files {
-        match (&sweep, &params) {
+    for f in files {
+        match (sweep, params) {
             (Some((path, values)), Some(p)) => {
                 for &v in values {
                     jobs.push((
@@ -193,25 +226,36 @@ pub fn run(cmd: ReplayCmd) -> anyhow::Result<ExitCode> {
                     ));
                 }
             }
-            _ => jobs.push((f.clone(), None, params.clone())),
+            _ => jobs.push((f.clone(), None, params.cloned())),
         }
     }
-    // The outputs: the folder must be creatable, and nothing in it replaced without --force.
-    if let Some(dir) = &cmd.out {
-        crate::files::output_folder(dir, "--out")?;
-        let mut existing: Vec<PathBuf> = jobs
-            .iter()
-            .flat_map(|(f, sw, _)| existing_outputs(dir, &output_stem(f, sw.as_ref())))
-            .collect();
-        existing.push(dir.join("summary.json"));
-        crate::files::check_outputs(&existing, cmd.force)?;
-    }
+    Ok(jobs)
+}
+
+/// The outputs of `jobs` in `dir`: the folder must be creatable, and nothing in it
+/// replaced without `force`.
+fn check_out(dir: &Path, jobs: &[Job], force: bool) -> anyhow::Result<()> {
+    crate::files::output_folder(dir, "--out")?;
+    let mut existing: Vec<PathBuf> = jobs
+        .iter()
+        .flat_map(|(f, sw, _)| existing_outputs(dir, &output_stem(f, sw.as_ref())))
+        .collect();
+    existing.push(dir.join("summary.json"));
+    crate::files::check_outputs(&existing, force)
+}
+
+/// Run the `jobs` in parallel, each with its progress bar (hidden with `--quiet` or
+/// `--json`), its outputs written to `--out`.
+fn run_jobs(
+    cmd: &ReplayCmd,
+    jobs: &[Job],
+    observer: Option<ObserverVariant>,
+) -> Vec<anyhow::Result<JobResult>> {
     let bars = indicatif::MultiProgress::new();
     if cmd.quiet || cmd.json {
         bars.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
-    let results: Vec<anyhow::Result<JobResult>> = jobs
-        .par_iter()
+    jobs.par_iter()
         .map(|(file, sw, p)| {
             let opts = ReplayOptions {
                 params: p.clone(),
@@ -221,65 +265,91 @@ pub fn run(cmd: ReplayCmd) -> anyhow::Result<ExitCode> {
             };
             let bar = bars.add(samples_bar(file));
             let stem = output_stem(file, sw.as_ref());
-            let mut staged = false;
-            let mut stage = |name: &str| {
-                if !staged {
-                    staged = true;
-                    bar.set_style(stage_style());
-                    bar.set_length(FINISH_STEPS);
-                    bar.set_position(0);
-                    bar.reset_eta();
-                } else {
-                    bar.inc(1);
-                }
-                bar.set_message(format!("{}: writing {name}", file.display()));
-            };
             let report = replay_with_progress(
                 file,
                 &opts,
                 cmd.out.as_deref().map(|d| (d, stem.as_str())),
                 || bar.inc(1),
-                &mut stage,
+                &mut stage_progress(&bar, file),
             );
             bar.finish_and_clear();
-            let report = report?;
             Ok(JobResult {
                 file: file.display().to_string(),
                 sweep: sw.clone(),
-                report,
+                report: report?,
             })
         })
-        .collect();
-    let mut ok = Vec::new();
-    let mut failed = 0;
-    let mut interrupted = Vec::new();
-    for r in results {
-        match r {
-            Ok(j) => ok.push(j),
-            Err(e) if status_of(&e) == Status::Interrupted => {
-                interrupted.push(crate::error_chain(&e));
-            }
-            Err(e) => {
-                failed += 1;
-                eprintln!("error: {}", crate::error_chain(&e));
-            }
+        .collect()
+}
+
+/// The progress of writing `file`'s outputs on its `bar`: the first stage turns the bar
+/// from samples into output steps, each stage after it is one step.
+fn stage_progress<'a>(bar: &'a indicatif::ProgressBar, file: &'a Path) -> impl FnMut(&str) + 'a {
+    let mut staged = false;
+    move |name: &str| {
+        if !staged {
+            staged = true;
+            bar.set_style(stage_style());
+            bar.set_length(FINISH_STEPS);
+            bar.set_position(0);
+            bar.reset_eta();
+        } else {
+            bar.inc(1);
         }
+        bar.set_message(format!("{}: writing {name}", file.display()));
     }
-    if crate::interrupt::requested() {
-        // Outputs that were complete and moved into place stay; the others were removed.
-        for i in &interrupted {
-            eprintln!("interrupted: {i}");
+}
+
+/// The jobs' results sorted: replayed, failed (each error printed as it is sorted),
+/// interrupted.
+struct Outcomes {
+    ok: Vec<JobResult>,
+    failed: usize,
+    interrupted: Vec<String>,
+}
+
+impl Outcomes {
+    fn sort(results: Vec<anyhow::Result<JobResult>>) -> Self {
+        let mut o = Outcomes {
+            ok: Vec::new(),
+            failed: 0,
+            interrupted: Vec::new(),
+        };
+        for r in results {
+            match r {
+                Ok(j) => o.ok.push(j),
+                Err(e) if status_of(&e) == Status::Interrupted => {
+                    o.interrupted.push(crate::error_chain(&e));
+                }
+                Err(e) => {
+                    o.failed += 1;
+                    eprintln!("error: {}", crate::error_chain(&e));
+                }
+            }
         }
-        if cmd.out.is_some() && !ok.is_empty() {
-            let done: Vec<&str> = ok.iter().map(|j| j.file.as_str()).collect();
-            eprintln!(
-                "interrupted: the outputs of {} are complete; no summary.json written",
-                done.join(", ")
-            );
-        }
-        return Ok(Status::Interrupted.into());
+        o
     }
-    for j in &ok {
+}
+
+/// An interrupted run: what was interrupted, and which outputs are complete (those moved
+/// into place stay; the others were removed). No summary is written.
+fn report_interrupted(interrupted: &[String], ok: &[JobResult], out: bool) {
+    for i in interrupted {
+        eprintln!("interrupted: {i}");
+    }
+    if out && !ok.is_empty() {
+        let done: Vec<&str> = ok.iter().map(|j| j.file.as_str()).collect();
+        eprintln!(
+            "interrupted: the outputs of {} are complete; no summary.json written",
+            done.join(", ")
+        );
+    }
+}
+
+/// The replays' warnings, issues and read errors on stderr; the results as JSON or a
+/// table on stdout; `summary.json` in `--out`.
+fn report_results(cmd: &ReplayCmd, ok: &[JobResult]) -> anyhow::Result<()> {
+    for j in ok {
         for w in &j.report.warnings {
             eprintln!("warning: {w}");
         }
@@ -293,36 +363,43 @@ pub fn run(cmd: ReplayCmd) -> anyhow::Result<ExitCode> {
     if cmd.json {
         println!("{}", serde_json::to_string_pretty(&ok)?);
     } else if !cmd.quiet && !ok.is_empty() {
-        print!("{}", table(&ok));
+        print!("{}", table(ok));
     }
     if let Some(dir) = &cmd.out {
         let path = dir.join("summary.json");
         crate::files::write_whole(&path, serde_json::to_string_pretty(&ok)?.as_bytes())?;
     }
-    if cmd.verify {
-        let mut bad = false;
-        for j in &ok {
-            if j.report.params_source != ParamsSource::Logged {
-                eprintln!(
-                    "verify: {}: no logged pipeline coefficients (not a log written by online \
-                     control, or parameters overridden): nothing to verify against",
-                    j.file
-                );
-                bad = true;
-            } else if let Some(d) = &j.report.summary.first_difference {
-                eprintln!("verify: {}: FAILED at {d}", j.file);
-                bad = true;
-            } else if !cmd.quiet {
-                eprintln!(
-                    "verify: {}: {} samples identical to the log, bit for bit",
-                    j.file, j.report.summary.verified_samples
-                );
-            }
-        }
-        if bad {
-            return Ok(ExitCode::from(1));
+    Ok(())
+}
+
+/// `--verify`: whether every replay ran on logged coefficients and matched the log bit
+/// for bit (each file's verdict on stderr; the matches only unless `quiet`).
+fn verify(ok: &[JobResult], quiet: bool) -> bool {
+    let mut good = true;
+    for j in ok {
+        if j.report.params_source != ParamsSource::Logged {
+            eprintln!(
+                "verify: {}: no logged pipeline coefficients (not a log written by online \
+                 control, or parameters overridden): nothing to verify against",
+                j.file
+            );
+            good = false;
+        } else if let Some(d) = &j.report.summary.first_difference {
+            eprintln!("verify: {}: FAILED at {d}", j.file);
+            good = false;
+        } else if !quiet {
+            eprintln!(
+                "verify: {}: {} samples identical to the log, bit for bit",
+                j.file, j.report.summary.verified_samples
+            );
         }
     }
+    good
+}
+
+/// The exit status of the replays `ok` and `failed` (module docs); a file that gave no
+/// sample is named as an error.
+fn exit_status(ok: &[JobResult], failed: usize) -> ExitCode {
     // Damaged: a read error, a file cut short (no summary: the test `inspect` makes for
     // "complete"), or conflicting records (replay had to decide between two payloads).
     let damaged = ok.iter().any(|j| {
@@ -342,15 +419,15 @@ pub fn run(cmd: ReplayCmd) -> anyhow::Result<ExitCode> {
         );
     }
     if damaged {
-        return Ok(Status::Partial.into());
+        return Status::Partial.into();
     }
     if (failed > 0 && ok.is_empty()) || !empty.is_empty() {
-        return Ok(Status::BadInput.into());
+        return Status::BadInput.into();
     }
     if failed > 0 {
-        return Ok(Status::Partial.into());
+        return Status::Partial.into();
     }
-    Ok(ExitCode::SUCCESS)
+    ExitCode::SUCCESS
 }
 
 /// The bar of one replay: the samples replayed out of the file's count (a spinner when the
