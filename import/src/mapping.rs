@@ -370,26 +370,16 @@ impl Mapping {
         Ok(m)
     }
 
-    /// Parse and validate mapping text; `file` names it in errors.
+    /// Parse and validate mapping text; `file` names it in errors. The sections are
+    /// checked in order — `[source]`, `rig_id`, `[signals]`, `[time]`, `[timing]`,
+    /// `[experiment]` — and the first error is returned.
     pub fn parse(text: &str, file: &str) -> Result<Self, MappingError> {
         let raw: MappingFile = toml::from_str(text).map_err(|source| MappingError::Toml {
             file: file.to_string(),
             source,
         })?;
-        let bad = |key: &str, what: String| MappingError::Invalid {
-            file: file.to_string(),
-            key: key.to_string(),
-            what,
-        };
-        let one_char = |key: &str, s: &Option<String>, default: Option<u8>| match s.as_deref() {
-            None => Ok(default),
-            Some("") => Ok(None),
-            Some(s) if s.len() == 1 && s.is_ascii() => Ok(Some(s.as_bytes()[0])),
-            Some(s) => Err(bad(key, format!("`{s}` is not one ASCII character"))),
-        };
-        let delimiter = one_char("source.delimiter", &raw.source.delimiter, Some(b','))?
-            .ok_or_else(|| bad("source.delimiter", "must not be empty".into()))?;
-        let comment = one_char("source.comment", &raw.source.comment, Some(b'#'))?;
+        let bad = |key: &str, what: String| invalid(file, key, what);
+        let (delimiter, comment) = separators(&raw.source).map_err(|(k, w)| bad(k, w))?;
         if let Some(id) = &raw.rig_id {
             if id.is_empty() || id.contains(['/', '*', '$', '#', '?']) {
                 return Err(bad(
@@ -398,225 +388,18 @@ impl Mapping {
                 ));
             }
         }
-        // Signals.
         let signals_spec = raw
             .signals
             .ok_or_else(|| bad("signals", "missing: the mapping names no signal".into()))?;
         let ros2 = raw.source.format == Some(Format::Ros2)
             || (raw.source.format.is_none() && raw.time.stamp.is_some());
-        let mut signals = Vec::new();
-        let mut check = |key: String, s: SignalSpec| -> Result<(), MappingError> {
-            if !s.scale.is_finite() || s.scale == 0.0 {
-                return Err(bad(
-                    &format!("{key}.scale"),
-                    format!("{} is not a finite, non-zero factor", s.scale),
-                ));
-            }
-            if !s.offset.is_finite() {
-                return Err(bad(
-                    &format!("{key}.offset"),
-                    format!("{} is not finite", s.offset),
-                ));
-            }
-            if s.sign != 1 && s.sign != -1 {
-                return Err(bad(
-                    &format!("{key}.sign"),
-                    format!("{} is neither 1 nor -1", s.sign),
-                ));
-            }
-            match (&s.column, &s.topic) {
-                (Some(_), Some(_)) => {
-                    return Err(bad(
-                        &key,
-                        "names both a `column` and a `topic`: one source per signal".into(),
-                    ))
-                }
-                (None, None) => {
-                    return Err(bad(
-                        &key,
-                        "names no `column` (CSV, Parquet) nor `topic` + `field` (ROS 2)".into(),
-                    ))
-                }
-                (Some(c), None) if c.is_empty() => {
-                    return Err(bad(&format!("{key}.column"), "empty".into()))
-                }
-                (None, Some(_)) if s.field.as_deref().unwrap_or("").is_empty() => {
-                    return Err(bad(
-                        &format!("{key}.field"),
-                        "missing: a topic signal names the message field (`data`, \
-                         `position[0]`, …)"
-                            .into(),
-                    ))
-                }
-                (Some(_), None) if s.field.is_some() || s.joint.is_some() => {
-                    return Err(bad(
-                        &key,
-                        "`field` and `joint` belong to ROS 2 topics, not to columns".into(),
-                    ))
-                }
-                _ => {}
-            }
-            if ros2 && s.topic.is_none() {
-                return Err(bad(&key, "a ROS 2 bag's signal names a `topic`".into()));
-            }
-            signals.push(Signal { key, spec: s });
-            Ok(())
-        };
-        for (name, s) in [
-            ("current", signals_spec.current),
-            ("position", signals_spec.position),
-            ("velocity", signals_spec.velocity),
-        ] {
-            let key = format!("signals.{name}");
-            let s = s.ok_or_else(|| bad(&key, "missing: replay needs it".into()))?;
-            check(key, s)?;
-        }
         let has_command = signals_spec.command.is_some();
-        if let Some(c) = signals_spec.command {
-            check("signals.command".into(), c)?;
-        }
         let truth = signals_spec.truth.len();
-        for (j, t) in signals_spec.truth.into_iter().enumerate() {
-            check(format!("signals.truth[{j}]"), t)?;
-        }
-        // Time base.
-        let t = &raw.time;
-        let rate_ok = |r: f64| {
-            if r.is_finite() && r > 0.0 && r <= 1e7 {
-                Ok(r)
-            } else {
-                Err(bad(
-                    "time.rate_hz",
-                    format!("{r} is not a rate in (0, 1e7] Hz"),
-                ))
-            }
-        };
-        let chosen = [
-            t.column.is_some(),
-            t.index_column.is_some(),
-            t.stamp.is_some(),
-        ]
-        .iter()
-        .filter(|x| **x)
-        .count();
-        if chosen > 1 {
-            return Err(bad(
-                "time",
-                "names more than one of `column`, `index_column`, `stamp`: one time base".into(),
-            ));
-        }
-        let time = if let Some(c) = &t.column {
-            if t.rate_hz.is_some() {
-                return Err(bad(
-                    "time.rate_hz",
-                    "a time column gives the times; `rate_hz` goes with `index_column` or alone"
-                        .into(),
-                ));
-            }
-            TimeBase::Column {
-                column: c.clone(),
-                unit_ns: t.unit.unwrap_or(TimeUnit::Seconds).ns(),
-            }
-        } else if let Some(c) = &t.index_column {
-            TimeBase::Index {
-                column: c.clone(),
-                rate_hz: t.rate_hz.map(rate_ok).transpose()?,
-            }
-        } else if let Some(stamp) = t.stamp {
-            let topic = t
-                .topic
-                .clone()
-                .or_else(|| signals.first().and_then(|s| s.spec.topic.clone()))
-                .ok_or_else(|| bad("time.topic", "missing".into()))?;
-            TimeBase::Stamp { stamp, topic }
-        } else if let Some(r) = t.rate_hz {
-            TimeBase::Rate {
-                rate_hz: rate_ok(r)?,
-            }
-        } else {
-            return Err(bad(
-                "time",
-                "no time base: set `column` (a time column), `index_column` (a sample \
-                 counter), `rate_hz` (a sample rate) or, for a ROS 2 bag, `stamp`"
-                    .into(),
-            ));
-        };
-        if t.unit.is_some() && t.column.is_none() {
-            return Err(bad("time.unit", "goes with `time.column`".into()));
-        }
-        if t.topic.is_some() && t.stamp.is_none() {
-            return Err(bad("time.topic", "goes with `time.stamp` (ROS 2)".into()));
-        }
-        if ros2 && !matches!(time, TimeBase::Stamp { .. }) {
-            return Err(bad(
-                "time.stamp",
-                "missing: a ROS 2 bag's time base is a stamp (`log_time`, `publish_time`, \
-                 `header`)"
-                    .into(),
-            ));
-        }
-        if !ros2 && matches!(time, TimeBase::Stamp { .. }) && raw.source.format.is_some() {
-            return Err(bad("time.stamp", "belongs to ROS 2 bags".into()));
-        }
-        let jitter_tolerance = t.jitter_tolerance.unwrap_or(0.1);
-        if !(jitter_tolerance.is_finite() && jitter_tolerance > 0.0 && jitter_tolerance < 0.5) {
-            return Err(bad(
-                "time.jitter_tolerance",
-                format!("{jitter_tolerance} is not a fraction of the period in (0, 0.5)"),
-            ));
-        }
-        // Timing policy: explicit.
-        let timing = raw.timing.ok_or_else(|| {
-            bad(
-                "timing.policy",
-                "missing: say what to do with timing defects: `reject`, `keep` or \
-                 `resample` (with `method = \"linear\"` or `\"hold\"`)"
-                    .into(),
-            )
-        })?;
-        let policy = match (timing.policy, timing.method) {
-            (None, _) => {
-                return Err(bad(
-                    "timing.policy",
-                    "missing: `reject`, `keep` or `resample`".into(),
-                ))
-            }
-            (Some(Policy::Resample), Some(m)) => TimingPolicy::Resample(m),
-            (Some(Policy::Resample), None) => {
-                return Err(bad(
-                    "timing.method",
-                    "missing: resampling names its method, `linear` or `hold`".into(),
-                ))
-            }
-            (Some(_), Some(_)) => {
-                return Err(bad(
-                    "timing.method",
-                    "goes with `policy = \"resample\"` only".into(),
-                ))
-            }
-            (Some(Policy::Reject), None) => TimingPolicy::Reject,
-            (Some(Policy::Keep), None) => TimingPolicy::Keep,
-        };
-        let e = &raw.experiment;
-        if let Some(m) = e.calibration_mass {
-            if !(m.is_finite() && (0.0..=100.0).contains(&m)) {
-                return Err(bad(
-                    "experiment.calibration_mass",
-                    format!("{m} is not a mass in [0, 100] kg"),
-                ));
-            }
-        }
-        if let Some(r) = e.target {
-            if !(r.is_finite() && r.abs() <= 10.0) {
-                return Err(bad(
-                    "experiment.target",
-                    format!("{r} is not a set-point in [-10, 10] m"),
-                ));
-            }
-        }
-        if let Some(k) = &e.kind {
-            check_kind(k).map_err(|what| bad("experiment.kind", what))?;
-        }
+        let signals = signals(signals_spec, ros2).map_err(|(k, w)| bad(&k, w))?;
+        let (time, jitter_tolerance) =
+            time_base(&raw.time, raw.source.format, ros2, &signals).map_err(|(k, w)| bad(k, w))?;
+        let policy = timing_policy(raw.timing.as_ref()).map_err(|(k, w)| bad(k, w))?;
+        check_experiment(&raw.experiment).map_err(|(k, w)| bad(k, w))?;
         Ok(Self {
             file: file.to_string(),
             text: text.to_string(),
@@ -649,6 +432,263 @@ impl Mapping {
     pub fn truth_start(&self) -> usize {
         3 + usize::from(self.has_command)
     }
+}
+
+/// A mapping error of `file` at `key`.
+fn invalid(file: &str, key: &str, what: String) -> MappingError {
+    MappingError::Invalid {
+        file: file.to_string(),
+        key: key.to_string(),
+        what,
+    }
+}
+
+/// What is wrong with a mapping, before it is named with its file: the key and what.
+type KeyError<K> = (K, String);
+
+/// `[source]`'s CSV field separator (default `,`, never empty) and comment character
+/// (default `#`; empty: none).
+fn separators(source: &SourceSpec) -> Result<(u8, Option<u8>), KeyError<&'static str>> {
+    let one_char = |key: &'static str, s: &Option<String>, default: Option<u8>| match s.as_deref() {
+        None => Ok(default),
+        Some("") => Ok(None),
+        Some(s) if s.len() == 1 && s.is_ascii() => Ok(Some(s.as_bytes()[0])),
+        Some(s) => Err((key, format!("`{s}` is not one ASCII character"))),
+    };
+    let delimiter = one_char("source.delimiter", &source.delimiter, Some(b','))?
+        .ok_or(("source.delimiter", "must not be empty".to_string()))?;
+    let comment = one_char("source.comment", &source.comment, Some(b'#'))?;
+    Ok((delimiter, comment))
+}
+
+/// The signals of `[signals]` in the order every source yields them ([`Mapping::signals`]):
+/// current, position and velocity (each required), the command if mapped, the truth in
+/// order; each checked ([`check_signal`]; `ros2`: the log is a ROS 2 bag).
+fn signals(spec: SignalsSpec, ros2: bool) -> Result<Vec<Signal>, KeyError<String>> {
+    let mut signals = Vec::new();
+    let mut add = |key: String, s: SignalSpec| -> Result<(), KeyError<String>> {
+        check_signal(&key, &s, ros2)?;
+        signals.push(Signal { key, spec: s });
+        Ok(())
+    };
+    for (name, s) in [
+        ("current", spec.current),
+        ("position", spec.position),
+        ("velocity", spec.velocity),
+    ] {
+        let key = format!("signals.{name}");
+        let Some(s) = s else {
+            return Err((key, "missing: replay needs it".into()));
+        };
+        add(key, s)?;
+    }
+    if let Some(c) = spec.command {
+        add("signals.command".into(), c)?;
+    }
+    for (j, t) in spec.truth.into_iter().enumerate() {
+        add(format!("signals.truth[{j}]"), t)?;
+    }
+    Ok(signals)
+}
+
+/// One signal `s` at `key`: a finite non-zero scale, a finite offset, a sign of ±1, and
+/// one source — a non-empty column, or a topic with its field (a ROS 2 bag's signals,
+/// `ros2`, name topics).
+fn check_signal(key: &str, s: &SignalSpec, ros2: bool) -> Result<(), KeyError<String>> {
+    if !s.scale.is_finite() || s.scale == 0.0 {
+        return Err((
+            format!("{key}.scale"),
+            format!("{} is not a finite, non-zero factor", s.scale),
+        ));
+    }
+    if !s.offset.is_finite() {
+        return Err((
+            format!("{key}.offset"),
+            format!("{} is not finite", s.offset),
+        ));
+    }
+    if s.sign != 1 && s.sign != -1 {
+        return Err((
+            format!("{key}.sign"),
+            format!("{} is neither 1 nor -1", s.sign),
+        ));
+    }
+    let whole = |what: &str| Err((key.to_string(), what.to_string()));
+    match (&s.column, &s.topic) {
+        (Some(_), Some(_)) => {
+            return whole("names both a `column` and a `topic`: one source per signal")
+        }
+        (None, None) => {
+            return whole("names no `column` (CSV, Parquet) nor `topic` + `field` (ROS 2)")
+        }
+        (Some(c), None) if c.is_empty() => return Err((format!("{key}.column"), "empty".into())),
+        (None, Some(_)) if s.field.as_deref().unwrap_or("").is_empty() => {
+            return Err((
+                format!("{key}.field"),
+                "missing: a topic signal names the message field (`data`, `position[0]`, …)".into(),
+            ))
+        }
+        (Some(_), None) if s.field.is_some() || s.joint.is_some() => {
+            return whole("`field` and `joint` belong to ROS 2 topics, not to columns")
+        }
+        _ => {}
+    }
+    if ros2 && s.topic.is_none() {
+        return whole("a ROS 2 bag's signal names a `topic`");
+    }
+    Ok(())
+}
+
+/// `[time]`: exactly one time base (a time column, a sample counter, a ROS 2 stamp — of
+/// `time.topic`, else the first signal's topic — or a rate alone), the keys that go with
+/// it only, and the jitter tolerance (default 0.1 of the period, in (0, 0.5)). `format`
+/// is `[source]`'s; `ros2`: the log is a ROS 2 bag, whose time base is a stamp.
+fn time_base(
+    t: &TimeSpec,
+    format: Option<Format>,
+    ros2: bool,
+    signals: &[Signal],
+) -> Result<(TimeBase, f64), KeyError<&'static str>> {
+    let rate_ok = |r: f64| {
+        if r.is_finite() && r > 0.0 && r <= 1e7 {
+            Ok(r)
+        } else {
+            Err(("time.rate_hz", format!("{r} is not a rate in (0, 1e7] Hz")))
+        }
+    };
+    let chosen = [
+        t.column.is_some(),
+        t.index_column.is_some(),
+        t.stamp.is_some(),
+    ]
+    .iter()
+    .filter(|x| **x)
+    .count();
+    if chosen > 1 {
+        return Err((
+            "time",
+            "names more than one of `column`, `index_column`, `stamp`: one time base".into(),
+        ));
+    }
+    let time = if let Some(c) = &t.column {
+        if t.rate_hz.is_some() {
+            return Err((
+                "time.rate_hz",
+                "a time column gives the times; `rate_hz` goes with `index_column` or alone".into(),
+            ));
+        }
+        TimeBase::Column {
+            column: c.clone(),
+            unit_ns: t.unit.unwrap_or(TimeUnit::Seconds).ns(),
+        }
+    } else if let Some(c) = &t.index_column {
+        TimeBase::Index {
+            column: c.clone(),
+            rate_hz: t.rate_hz.map(rate_ok).transpose()?,
+        }
+    } else if let Some(stamp) = t.stamp {
+        let topic = t
+            .topic
+            .clone()
+            .or_else(|| signals.first().and_then(|s| s.spec.topic.clone()))
+            .ok_or(("time.topic", "missing".to_string()))?;
+        TimeBase::Stamp { stamp, topic }
+    } else if let Some(r) = t.rate_hz {
+        TimeBase::Rate {
+            rate_hz: rate_ok(r)?,
+        }
+    } else {
+        return Err((
+            "time",
+            "no time base: set `column` (a time column), `index_column` (a sample \
+             counter), `rate_hz` (a sample rate) or, for a ROS 2 bag, `stamp`"
+                .into(),
+        ));
+    };
+    if t.unit.is_some() && t.column.is_none() {
+        return Err(("time.unit", "goes with `time.column`".into()));
+    }
+    if t.topic.is_some() && t.stamp.is_none() {
+        return Err(("time.topic", "goes with `time.stamp` (ROS 2)".into()));
+    }
+    if ros2 && !matches!(time, TimeBase::Stamp { .. }) {
+        return Err((
+            "time.stamp",
+            "missing: a ROS 2 bag's time base is a stamp (`log_time`, `publish_time`, \
+             `header`)"
+                .into(),
+        ));
+    }
+    if !ros2 && matches!(time, TimeBase::Stamp { .. }) && format.is_some() {
+        return Err(("time.stamp", "belongs to ROS 2 bags".into()));
+    }
+    let jitter_tolerance = t.jitter_tolerance.unwrap_or(0.1);
+    if !(jitter_tolerance.is_finite() && jitter_tolerance > 0.0 && jitter_tolerance < 0.5) {
+        return Err((
+            "time.jitter_tolerance",
+            format!("{jitter_tolerance} is not a fraction of the period in (0, 0.5)"),
+        ));
+    }
+    Ok((time, jitter_tolerance))
+}
+
+/// `[timing]`: the policy is required (never a silent default), and a method goes with
+/// `resample` only, which needs one.
+fn timing_policy(timing: Option<&TimingSpec>) -> Result<TimingPolicy, KeyError<&'static str>> {
+    let timing = timing.ok_or((
+        "timing.policy",
+        "missing: say what to do with timing defects: `reject`, `keep` or `resample` (with \
+         `method = \"linear\"` or `\"hold\"`)"
+            .to_string(),
+    ))?;
+    Ok(match (timing.policy, timing.method) {
+        (None, _) => {
+            return Err((
+                "timing.policy",
+                "missing: `reject`, `keep` or `resample`".into(),
+            ))
+        }
+        (Some(Policy::Resample), Some(m)) => TimingPolicy::Resample(m),
+        (Some(Policy::Resample), None) => {
+            return Err((
+                "timing.method",
+                "missing: resampling names its method, `linear` or `hold`".into(),
+            ))
+        }
+        (Some(_), Some(_)) => {
+            return Err((
+                "timing.method",
+                "goes with `policy = \"resample\"` only".into(),
+            ))
+        }
+        (Some(Policy::Reject), None) => TimingPolicy::Reject,
+        (Some(Policy::Keep), None) => TimingPolicy::Keep,
+    })
+}
+
+/// `[experiment]`: a calibration mass in [0, 100] kg, a set-point in [−10, 10] m, a kind
+/// flexlab can name files with ([`check_kind`]).
+fn check_experiment(e: &ExperimentSpec) -> Result<(), KeyError<&'static str>> {
+    if let Some(m) = e.calibration_mass {
+        if !(m.is_finite() && (0.0..=100.0).contains(&m)) {
+            return Err((
+                "experiment.calibration_mass",
+                format!("{m} is not a mass in [0, 100] kg"),
+            ));
+        }
+    }
+    if let Some(r) = e.target {
+        if !(r.is_finite() && r.abs() <= 10.0) {
+            return Err((
+                "experiment.target",
+                format!("{r} is not a set-point in [-10, 10] m"),
+            ));
+        }
+    }
+    if let Some(k) = &e.kind {
+        check_kind(k).map_err(|what| ("experiment.kind", what))?;
+    }
+    Ok(())
 }
 
 /// An experiment name flexlab can use in file names and tables.
