@@ -400,7 +400,9 @@ fn event(
     crate::net::put_event(&out.events, index, time_ns, kind, detail)
 }
 
-/// Run the rig node on `session` until `opts.samples` are published or `stop` is set.
+/// Run the rig node on `session` until `opts.samples` are published or `stop` is set:
+/// declare its outputs, presence and command input, wait for its peers, publish the
+/// `start` event and the samples, then the `stop` event, and drain the recorders.
 pub fn run_rig_node(
     session: &Session,
     cfg: &RigConfig,
@@ -408,128 +410,46 @@ pub fn run_rig_node(
     stop: &AtomicBool,
 ) -> Result<RigNodeReport, NodeError> {
     validate_rig_id(&opts.rig_id).map_err(|e| NodeError::Invalid(e.to_string()))?;
-    let ts = cfg.ts;
-    let tl = Timeline::new(ts, opts.start_index, opts.samples)?;
-    let ts_ns = tl.ts_ns;
+    let tl = Timeline::new(cfg.ts, opts.start_index, opts.samples)?;
     let mut rig = Rig::new(cfg, opts.setup)?;
-    let setup = RigSetup::from(opts.setup);
     let id = opts.rig_id.as_str();
-
-    let out = Outputs {
-        current: publisher(session, Topic::ActuatorCurrent.key(id))?,
-        encoder: publisher(session, Topic::ActuatorEncoder.key(id))?,
-        aux: publisher(session, Topic::AuxEncoders.key(id))?,
-        command: match opts.excite {
-            Some(_) => Some(publisher(session, Topic::CommandCurrent.key(id))?),
-            None => None,
-        },
-        events: publisher(session, Topic::Events.key(id))?,
-    };
-
+    let out = Outputs::declare(session, id, opts.excite.is_some())?;
     // Presence and configuration, for as long as the node runs.
+    let setup = RigSetup::from(opts.setup);
+    let announcement = RigAnnouncement::declare(session, id, cfg.to_toml(), &setup)?;
+    // Commands are stamped on arrival, in zenoh's callback, for the latency figures.
+    let (command_tx, command_rx) = std::sync::mpsc::channel::<Arrived>();
+    let _commands = match opts.excite {
+        None => Some(subscribe_commands(session, id, command_tx)?),
+        Some(_) => None,
+    };
+    let mut input = opts
+        .excite
+        .is_none()
+        .then(|| CommandInput::new(&command_rx, cfg, opts, tl.ts_ns));
     let handshake = Handshake {
         subscribers: opts.wait_subscribers,
         recorders: opts.wait_recorders,
         participants: opts.wait_for.clone(),
     };
-    let announcement = RigAnnouncement::declare(session, id, cfg.to_toml(), &setup)?;
-
-    // Commands are stamped on arrival, in zenoh's callback, for the latency figures.
-    let (command_tx, command_rx) = std::sync::mpsc::channel::<Arrived>();
-    let _commands = match opts.excite {
-        None => Some(
-            session
-                .declare_subscriber(Topic::CommandCurrent.key(id))
-                .callback(move |sample| {
-                    // Fails only after the loop has ended.
-                    let _ = command_tx.send((Instant::now(), sample));
-                })
-                .wait()
-                .map_err(|e| NodeError::zenoh("subscribing to the command", e))?,
-        ),
-        Some(_) => None,
-    };
-    let mut input = opts.excite.is_none().then(|| CommandInput {
-        rx: &command_rx,
-        gate: CommandGate::new(
-            cfg.current_limit,
-            late_window(opts.command_watchdog, ts_ns),
-            opts.start_index,
-        ),
-        watchdog: CommandWatchdog::new(opts.command_watchdog),
-        held: 0.0,
-        first_conflict: None,
-        pending: Vec::new(),
-    });
-
     announcement.handshake(&[&out.current, &out.encoder], &handshake, stop)?;
     announcement.publish_config(session)?;
 
+    let node = Node {
+        out,
+        cfg,
+        opts,
+        tl,
+        stop,
+    };
     let mut report = RigNodeReport {
         first_index: opts.start_index,
         ..RigNodeReport::default()
     };
-    // Validated above: sample 0 and the one after the last fit.
-    let first = tl.at(0).unwrap_or((u64::MAX, u64::MAX));
-    event(
-        &out,
-        first,
-        "start",
-        rig_start_detail(
-            &cfg.name,
-            opts.pace.name(),
-            opts.excite
-                .as_ref()
-                .map(|e| e.name())
-                .unwrap_or("command/current"),
-            opts.start_index,
-            &opts.setup,
-        ),
-    )?;
-
+    node.publish_start()?;
     let t0 = Instant::now();
-    let mut lat = LatencyTracker::new(t0, ts_ns);
-    let mut k: u64 = 0;
-    loop {
-        if stop.load(Ordering::Relaxed) || opts.samples.is_some_and(|n| k >= n) {
-            break;
-        }
-        // This sample and the one after it (the stop event's) must have a time.
-        let (Some((index, time_ns)), Some(_)) = (tl.at(k), k.checked_add(1).and_then(|n| tl.at(n)))
-        else {
-            tracing::warn!(k, "the next sample time would overflow u64: stopping");
-            break;
-        };
-        if opts.pace == Pace::Realtime {
-            pace_realtime(t0, k, ts_ns, &mut report);
-        }
-        lat.published(index, k);
-        publish_frame(&out, rig.frame(), index, time_ns, &mut report)?;
-
-        let command = match (&opts.excite, input.as_mut()) {
-            (Some(excite), _) => {
-                let u = excite.command(k, ts);
-                if let Some(p) = &out.command {
-                    put(
-                        p,
-                        CurrentCommand::new(index, time_ns, u, u.abs() > cfg.current_limit)
-                            .encode_to_vec(),
-                    )?;
-                }
-                u
-            }
-            (None, Some(input)) => {
-                let at = (index, time_ns);
-                match received_command(input, opts.pace, at, stop, &out, &mut lat, &mut report)? {
-                    Some(applied) => applied,
-                    None => break,
-                }
-            }
-            (None, None) => 0.0,
-        };
-        rig.step(command);
-        k += 1;
-    }
+    let mut lat = LatencyTracker::new(t0, tl.ts_ns);
+    let k = node.run_samples(&mut rig, input.as_mut(), t0, &mut lat, &mut report)?;
     report.elapsed_s = t0.elapsed().as_secs_f64();
     report.final_command = if report.samples > 0 {
         rig.applied_current()
@@ -540,27 +460,12 @@ pub fn run_rig_node(
     // Validated: the index after the last sample has a time.
     let end = tl.at(k).unwrap_or((u64::MAX, u64::MAX));
     if let Some(input) = input.as_mut() {
-        // Commands still queued are judged against the last sample.
-        input.poll(report.last_index.unwrap_or(opts.start_index), &mut lat);
-        input.pending.clear();
-        fill_command_counts(&mut report, input);
-        if let Some((index, kept, refused)) = input.first_conflict {
-            event(
-                &out,
-                end,
-                "conflicting-command",
-                format!(
-                    "count={} first for sample {index}: kept {kept} A, refused {refused} A \
-                     (another publisher on the command key)",
-                    report.conflicting_commands
-                ),
-            )?;
-        }
+        node.close_commands(input, end, &mut lat, &mut report)?;
     }
     let last_word = report
         .last_index
         .map_or_else(|| "none".to_string(), |l| l.to_string());
-    event(&out, end, "stop", stop_detail(&report, &last_word))?;
+    event(&node.out, end, "stop", stop_detail(&report, &last_word))?;
     let stopped_at = Instant::now();
 
     // Drain: every recorder present confirms the last sample, or the timeout.
@@ -575,19 +480,188 @@ pub fn run_rig_node(
     if let Some(rest) = opts.linger.checked_sub(stopped_at.elapsed()) {
         std::thread::sleep(rest);
     }
-
-    // Commands that arrived while draining still count for the latency figures; the
-    // counts stay those of the `stop` event (the run's), the late ones counted apart.
     if let Some(input) = input.as_mut() {
-        input.poll(report.last_index.unwrap_or(opts.start_index), &mut lat);
-        report.commands_after_stop = input
-            .gate
-            .counts()
-            .received
-            .saturating_sub(report.commands_received);
-        report.latency = lat.finish(report.samples);
+        commands_after_stop(input, opts, lat, &mut report);
     }
     Ok(report)
+}
+
+impl<'a> Outputs<'a> {
+    /// The rig's publishers on `session` for rig `id`: the samples, the command too when
+    /// the input is `built_in`, and the events.
+    fn declare(session: &'a Session, id: &str, built_in: bool) -> Result<Self, NodeError> {
+        Ok(Outputs {
+            current: publisher(session, Topic::ActuatorCurrent.key(id))?,
+            encoder: publisher(session, Topic::ActuatorEncoder.key(id))?,
+            aux: publisher(session, Topic::AuxEncoders.key(id))?,
+            command: if built_in {
+                Some(publisher(session, Topic::CommandCurrent.key(id))?)
+            } else {
+                None
+            },
+            events: publisher(session, Topic::Events.key(id))?,
+        })
+    }
+}
+
+/// Subscribe to rig `id`'s commands, each sent to `tx` with the instant it arrived (in
+/// zenoh's callback).
+fn subscribe_commands(
+    session: &Session,
+    id: &str,
+    tx: std::sync::mpsc::Sender<Arrived>,
+) -> Result<zenoh::pubsub::Subscriber<()>, NodeError> {
+    session
+        .declare_subscriber(Topic::CommandCurrent.key(id))
+        .callback(move |sample| {
+            // Fails only after the loop has ended.
+            let _ = tx.send((Instant::now(), sample));
+        })
+        .wait()
+        .map_err(|e| NodeError::zenoh("subscribing to the command", e))
+}
+
+/// A running rig node: its outputs, configuration, options, timeline and stop flag.
+struct Node<'a> {
+    out: Outputs<'a>,
+    cfg: &'a RigConfig,
+    opts: &'a RigNodeOptions,
+    tl: Timeline,
+    stop: &'a AtomicBool,
+}
+
+impl Node<'_> {
+    /// The `start` event at sample 0: the rig, the pace, the input, the first index and
+    /// the set-up.
+    fn publish_start(&self) -> Result<(), NodeError> {
+        let opts = self.opts;
+        // Validated: sample 0 and the one after the last fit.
+        let first = self.tl.at(0).unwrap_or((u64::MAX, u64::MAX));
+        event(
+            &self.out,
+            first,
+            "start",
+            rig_start_detail(
+                &self.cfg.name,
+                opts.pace.name(),
+                opts.excite
+                    .as_ref()
+                    .map(|e| e.name())
+                    .unwrap_or("command/current"),
+                opts.start_index,
+                &opts.setup,
+            ),
+        )
+    }
+
+    /// The sample loop from `t0`: pace, publish the frame, take the command (the built-in
+    /// input's, or the controller's from `input`) and step the rig, until the sample count,
+    /// `stop`, or a sample time that would overflow. The samples run.
+    fn run_samples(
+        &self,
+        rig: &mut Rig,
+        mut input: Option<&mut CommandInput<'_>>,
+        t0: Instant,
+        lat: &mut LatencyTracker,
+        report: &mut RigNodeReport,
+    ) -> Result<u64, NodeError> {
+        let (opts, tl) = (self.opts, self.tl);
+        let mut k: u64 = 0;
+        loop {
+            if self.stop.load(Ordering::Relaxed) || opts.samples.is_some_and(|n| k >= n) {
+                break;
+            }
+            // This sample and the one after it (the stop event's) must have a time.
+            let (Some(at), Some(_)) = (tl.at(k), k.checked_add(1).and_then(|n| tl.at(n))) else {
+                tracing::warn!(k, "the next sample time would overflow u64: stopping");
+                break;
+            };
+            if opts.pace == Pace::Realtime {
+                pace_realtime(t0, k, tl.ts_ns, report);
+            }
+            lat.published(at.0, k);
+            publish_frame(&self.out, rig.frame(), at.0, at.1, report)?;
+            let command = match (&opts.excite, input.as_deref_mut()) {
+                (Some(excite), _) => self.built_in_command(excite, k, at)?,
+                (None, Some(input)) => {
+                    match received_command(input, opts.pace, at, self.stop, &self.out, lat, report)?
+                    {
+                        Some(applied) => applied,
+                        None => break,
+                    }
+                }
+                (None, None) => 0.0,
+            };
+            rig.step(command);
+            k += 1;
+        }
+        Ok(k)
+    }
+
+    /// The built-in input's command for loop count `k`, published as sample `at`'s command
+    /// (marked saturated beyond the current limit).
+    fn built_in_command(
+        &self,
+        excite: &Excitation,
+        k: u64,
+        (index, time_ns): (u64, u64),
+    ) -> Result<f64, NodeError> {
+        let u = excite.command(k, self.cfg.ts);
+        if let Some(p) = &self.out.command {
+            put(
+                p,
+                CurrentCommand::new(index, time_ns, u, u.abs() > self.cfg.current_limit)
+                    .encode_to_vec(),
+            )?;
+        }
+        Ok(u)
+    }
+
+    /// At the end of the samples: the commands still queued judged against the last
+    /// sample, the run's command counts into the report, and the first conflict (another
+    /// publisher on the command key) announced at `end`.
+    fn close_commands(
+        &self,
+        input: &mut CommandInput<'_>,
+        end: (u64, u64),
+        lat: &mut LatencyTracker,
+        report: &mut RigNodeReport,
+    ) -> Result<(), NodeError> {
+        input.poll(report.last_index.unwrap_or(self.opts.start_index), lat);
+        input.pending.clear();
+        fill_command_counts(report, input);
+        if let Some((index, kept, refused)) = input.first_conflict {
+            event(
+                &self.out,
+                end,
+                "conflicting-command",
+                format!(
+                    "count={} first for sample {index}: kept {kept} A, refused {refused} A \
+                     (another publisher on the command key)",
+                    report.conflicting_commands
+                ),
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// After the drain: commands that arrived while draining still count for the latency
+/// figures; the counts stay those of the `stop` event (the run's), the late ones counted
+/// apart.
+fn commands_after_stop(
+    input: &mut CommandInput<'_>,
+    opts: &RigNodeOptions,
+    mut lat: LatencyTracker,
+    report: &mut RigNodeReport,
+) {
+    input.poll(report.last_index.unwrap_or(opts.start_index), &mut lat);
+    report.commands_after_stop = input
+        .gate
+        .counts()
+        .received
+        .saturating_sub(report.commands_received);
+    report.latency = lat.finish(report.samples);
 }
 
 /// After the `stop` event: every recorder present confirms the last sample on every
@@ -757,8 +831,8 @@ fn stop_detail(report: &RigNodeReport, last_word: &str) -> String {
 
 /// How many samples late a command may be: the watchdog's length in periods (an older
 /// command is one the watchdog would already have cut), at least 1; 1000 without a
-/// watchdog.
-fn late_window(watchdog: Option<Duration>, ts_ns: u64) -> u64 {
+/// watchdog. The rig node's and the UDP bridge's command gates both use it.
+pub(crate) fn late_window(watchdog: Option<Duration>, ts_ns: u64) -> u64 {
     match watchdog {
         None => 1000,
         Some(w) => u64::try_from(w.as_nanos().div_ceil(u128::from(ts_ns.max(1))))
@@ -839,7 +913,25 @@ struct CommandInput<'r> {
     pending: Vec<(&'static str, String)>,
 }
 
-impl CommandInput<'_> {
+impl<'r> CommandInput<'r> {
+    /// The input of a rig `cfg` run with `opts` (sample period `ts_ns`): commands from
+    /// `rx` judged by a gate ([`CommandGate`]: the current limit, how late a command may
+    /// be) and watched by the command watchdog, 0 A held until the first.
+    fn new(rx: &'r Receiver<Arrived>, cfg: &RigConfig, opts: &RigNodeOptions, ts_ns: u64) -> Self {
+        CommandInput {
+            rx,
+            gate: CommandGate::new(
+                cfg.current_limit,
+                late_window(opts.command_watchdog, ts_ns),
+                opts.start_index,
+            ),
+            watchdog: CommandWatchdog::new(opts.command_watchdog),
+            held: 0.0,
+            first_conflict: None,
+            pending: Vec::new(),
+        }
+    }
+
     /// The current to apply now: the held command, or zero after a watchdog trip.
     fn applied(&self) -> f64 {
         if self.watchdog.tripped() {
