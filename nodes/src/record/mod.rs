@@ -46,7 +46,7 @@ pub mod run;
 
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{sync_channel, Receiver, TryRecvError};
+use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TryRecvError};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -973,144 +973,28 @@ where
     validate_rig_id(&opts.rig_id).map_err(|e| NodeError::Invalid(e.to_string()))?;
     let rig_id = opts.rig_id.as_str();
     let (tx, rx) = sync_channel::<Item>(opts.queue.max(1));
-    let tx_query = tx.clone();
-    let tx_alive = tx.clone();
     let clock = Arc::new(clock);
-    let cb_clock = clock.clone();
-    let wildcard = rig_wildcard(rig_id);
-    let subscriber = session
-        .declare_subscriber(wildcard.clone())
-        .callback(move |sample| {
-            let log_time_ns = cb_clock();
-            let msg = Received {
-                log_time_ns,
-                sample,
-            };
-            // Blocks when the queue is full: back-pressure, not loss. Fails only after the
-            // loop has ended.
-            let _ = tx.send(Item::Message(msg));
-        })
-        .wait()
-        .map_err(|e| NodeError::zenoh(format!("subscribing to {wildcard}"), e))?;
-
-    // The rig's liveliness (history: a rig already running is reported at once), in the
-    // same queue as the samples, so "vanished" comes after what it sent before.
-    let rig_key = rig_token(rig_id);
-    let alive = session
-        .liveliness()
-        .declare_subscriber(rig_key.clone())
-        .history(true)
-        .callback(move |sample| {
-            let _ = tx_alive.send(Item::Rig(sample.kind() == SampleKind::Put));
-        })
-        .wait()
-        .map_err(|e| NodeError::zenoh(format!("following the liveliness of {rig_key}"), e))?;
-
+    let subscriber = subscribe_rig(session, rig_id, tx.clone(), clock.clone())?;
+    let alive = follow_rig(session, rig_id, tx.clone())?;
     let name = session.zid().to_string();
     let drain = Arc::new(DrainState::default());
-    let presence = match opts.presence {
-        true => Some(declare_presence(session, rig_id, &name, &drain)?),
-        false => None,
+    let presence = if opts.presence {
+        Some(declare_presence(session, rig_id, &name, &drain)?)
+    } else {
+        None
     };
 
     let start = Instant::now();
-    let mut rec = Recorder {
-        sink,
-        opts,
-        stats: RecordStats {
-            recorder_name: name,
-            ..RecordStats::default()
-        },
-        last_config: None,
-        gates: std::array::from_fn(|_| SampleGate::new(GateLimits::default())),
-        decoders: Decoders::default(),
-        drain,
-        run_start: None,
-        run_highest: None,
-        command_highest: None,
-        rig_publishes_command: false,
-        run_stopped: false,
-        held: None,
-        stop_end: None,
-        vanish_end: None,
-        warned_late: false,
-        warned_runs_on: false,
+    let mut rec = Recorder::new(sink, opts, name, drain);
+    let config = ConfigQuery {
+        session,
+        key: Topic::Config.key(rig_id),
+        timeout: opts.config_timeout,
+        tx,
+        clock,
     };
-
-    // The configuration: asked for at start and again every `CONFIG_REQUERY` (a rig that
-    // starts later, or restarts, answers; its own `put` may have gone out before this
-    // recorder was connected). Replies go through the same queue as the samples.
-    let config_key = Topic::Config.key(rig_id);
-    let query_config = || -> Result<(), NodeError> {
-        let tx = tx_query.clone();
-        let clock = clock.clone();
-        session
-            .get(config_key.clone())
-            .timeout(opts.config_timeout)
-            .callback(move |reply| {
-                if let Ok(sample) = reply.result() {
-                    let _ = tx.send(Item::Message(Received {
-                        log_time_ns: clock(),
-                        sample: sample.clone(),
-                    }));
-                }
-            })
-            .wait()
-            .map_err(|e| NodeError::zenoh(format!("querying {config_key}"), e))
-    };
-    query_config()?;
-    let mut next_query = Instant::now() + CONFIG_REQUERY;
-
-    let end = opts.duration.map(|d| start + d);
-    let give_up = opts.wait_rig.map(|d| start + d);
-    let mut next_status = Instant::now() + opts.status_interval;
-    let mut next_tick = Instant::now() + TICK;
-    let ending = loop {
-        let now = Instant::now();
-        if let Some(ending) = rec.ending(now, stop, end, give_up, start) {
-            break ending;
-        }
-        if now >= next_tick {
-            rec.sink.tick(clock()).map_err(NodeError::Log)?;
-            next_tick = now + TICK;
-        }
-        if now >= next_query {
-            query_config()?;
-            next_query = now + CONFIG_REQUERY;
-        }
-        let mut wait = next_status.min(next_tick).saturating_duration_since(now);
-        for e in [end, rec.stop_end, rec.vanish_end].into_iter().flatten() {
-            wait = wait.min(e.saturating_duration_since(now));
-        }
-        // Drain what is queued; when the queue is empty, sleep instead of blocking on it:
-        // a blocked receiver costs zenoh's receive thread a wake-up per message, which at
-        // a few thousand messages a second is most of the recorder's CPU.
-        let mut drained = 0;
-        loop {
-            match rx.try_recv() {
-                Ok(item) => {
-                    rec.item(item)?;
-                    drained += 1;
-                    if drained == 8192 {
-                        break;
-                    }
-                }
-                Err(TryRecvError::Empty) => break,
-                Err(TryRecvError::Disconnected) => break,
-            }
-        }
-        if drained == 0 {
-            std::thread::sleep(wait.clamp(Duration::from_micros(100), POLL));
-        }
-        if Instant::now() >= next_status {
-            rec.stats.elapsed_s = start.elapsed().as_secs_f64();
-            on_status(&rec.stats);
-            next_status += opts.status_interval;
-            if next_status < Instant::now() {
-                next_status = Instant::now() + opts.status_interval;
-            }
-        }
-    };
+    config.ask()?;
+    let ending = rec.run(&rx, &config, stop, start, &mut on_status)?;
     // Stop receiving, then write what already arrived.
     drain_after_undeclaring(&mut rec, &rx, alive, subscriber)?;
     rec.finish_gates()?;
@@ -1120,6 +1004,183 @@ where
     rec.stats.elapsed_s = start.elapsed().as_secs_f64();
     rec.stats.ending = ending;
     Ok(rec.stats)
+}
+
+/// Subscribe to everything rig `rig_id` publishes: each message into `tx` with its receive
+/// time by `clock`, read in the callback. The send blocks when the queue is full:
+/// back-pressure, not loss.
+fn subscribe_rig<C: Fn() -> u64 + Send + Sync + 'static>(
+    session: &Session,
+    rig_id: &str,
+    tx: SyncSender<Item>,
+    clock: Arc<C>,
+) -> Result<zenoh::pubsub::Subscriber<()>, NodeError> {
+    let wildcard = rig_wildcard(rig_id);
+    session
+        .declare_subscriber(wildcard.clone())
+        .callback(move |sample| {
+            let log_time_ns = clock();
+            let msg = Received {
+                log_time_ns,
+                sample,
+            };
+            // Blocks when the queue is full: back-pressure, not loss. Fails only after the
+            // loop has ended.
+            let _ = tx.send(Item::Message(msg));
+        })
+        .wait()
+        .map_err(|e| NodeError::zenoh(format!("subscribing to {wildcard}"), e))
+}
+
+/// Follow the rig's liveliness (history: a rig already running is reported at once), in
+/// the same queue `tx` as the samples, so "vanished" comes after what it sent before.
+fn follow_rig(
+    session: &Session,
+    rig_id: &str,
+    tx: SyncSender<Item>,
+) -> Result<zenoh::pubsub::Subscriber<()>, NodeError> {
+    let rig_key = rig_token(rig_id);
+    session
+        .liveliness()
+        .declare_subscriber(rig_key.clone())
+        .history(true)
+        .callback(move |sample| {
+            let _ = tx.send(Item::Rig(sample.kind() == SampleKind::Put));
+        })
+        .wait()
+        .map_err(|e| NodeError::zenoh(format!("following the liveliness of {rig_key}"), e))
+}
+
+/// The query for the rig's configuration, asked at start and again every
+/// [`CONFIG_REQUERY`] (a rig that starts later, or restarts, answers; its own `put` may
+/// have gone out before this recorder was connected). Replies go through the same queue
+/// as the samples, stamped by the same clock.
+struct ConfigQuery<'s, C> {
+    session: &'s Session,
+    key: String,
+    timeout: Duration,
+    tx: SyncSender<Item>,
+    clock: Arc<C>,
+}
+
+impl<C: Fn() -> u64 + Send + Sync + 'static> ConfigQuery<'_, C> {
+    /// Send the query (its replies come later, through the queue).
+    fn ask(&self) -> Result<(), NodeError> {
+        let tx = self.tx.clone();
+        let clock = self.clock.clone();
+        self.session
+            .get(self.key.clone())
+            .timeout(self.timeout)
+            .callback(move |reply| {
+                if let Ok(sample) = reply.result() {
+                    let _ = tx.send(Item::Message(Received {
+                        log_time_ns: clock(),
+                        sample: sample.clone(),
+                    }));
+                }
+            })
+            .wait()
+            .map_err(|e| NodeError::zenoh(format!("querying {}", self.key), e))
+    }
+}
+
+impl<'a, S: RecordSink + ?Sized> Recorder<'a, S> {
+    /// A recorder named `name` writing into `sink`, answering drain queries from `drain`,
+    /// before anything was received.
+    fn new(sink: &'a mut S, opts: &'a RecordOptions, name: String, drain: Arc<DrainState>) -> Self {
+        Recorder {
+            sink,
+            opts,
+            stats: RecordStats {
+                recorder_name: name,
+                ..RecordStats::default()
+            },
+            last_config: None,
+            gates: std::array::from_fn(|_| SampleGate::new(GateLimits::default())),
+            decoders: Decoders::default(),
+            drain,
+            run_start: None,
+            run_highest: None,
+            command_highest: None,
+            rig_publishes_command: false,
+            run_stopped: false,
+            held: None,
+            stop_end: None,
+            vanish_end: None,
+            warned_late: false,
+            warned_runs_on: false,
+        }
+    }
+
+    /// The recording loop from `start` until its [`Ending`]: what is queued on `rx`
+    /// handled, the sink ticked every [`TICK`], the configuration asked again every
+    /// [`CONFIG_REQUERY`], the status reported every `status_interval`.
+    fn run<C, F>(
+        &mut self,
+        rx: &Receiver<Item>,
+        config: &ConfigQuery<'_, C>,
+        stop: &AtomicBool,
+        start: Instant,
+        on_status: &mut F,
+    ) -> Result<Ending, NodeError>
+    where
+        C: Fn() -> u64 + Send + Sync + 'static,
+        F: FnMut(&RecordStats),
+    {
+        let opts = self.opts;
+        let mut next_query = Instant::now() + CONFIG_REQUERY;
+        let end = opts.duration.map(|d| start + d);
+        let give_up = opts.wait_rig.map(|d| start + d);
+        let mut next_status = Instant::now() + opts.status_interval;
+        let mut next_tick = Instant::now() + TICK;
+        loop {
+            let now = Instant::now();
+            if let Some(ending) = self.ending(now, stop, end, give_up, start) {
+                return Ok(ending);
+            }
+            if now >= next_tick {
+                self.sink.tick((config.clock)()).map_err(NodeError::Log)?;
+                next_tick = now + TICK;
+            }
+            if now >= next_query {
+                config.ask()?;
+                next_query = now + CONFIG_REQUERY;
+            }
+            let mut wait = next_status.min(next_tick).saturating_duration_since(now);
+            for e in [end, self.stop_end, self.vanish_end].into_iter().flatten() {
+                wait = wait.min(e.saturating_duration_since(now));
+            }
+            if self.take_queued(rx)? == 0 {
+                std::thread::sleep(wait.clamp(Duration::from_micros(100), POLL));
+            }
+            if Instant::now() >= next_status {
+                self.stats.elapsed_s = start.elapsed().as_secs_f64();
+                on_status(&self.stats);
+                next_status += opts.status_interval;
+                if next_status < Instant::now() {
+                    next_status = Instant::now() + opts.status_interval;
+                }
+            }
+        }
+    }
+
+    /// Handle what is queued on `rx`, at most 8192 items; how many. When the queue is
+    /// empty the caller sleeps instead of blocking on it: a blocked receiver costs zenoh's
+    /// receive thread a wake-up per message, which at a few thousand messages a second is
+    /// most of the recorder's CPU.
+    fn take_queued(&mut self, rx: &Receiver<Item>) -> Result<usize, NodeError> {
+        let mut taken = 0;
+        while taken < 8192 {
+            match rx.try_recv() {
+                Ok(item) => {
+                    self.item(item)?;
+                    taken += 1;
+                }
+                Err(TryRecvError::Empty | TryRecvError::Disconnected) => break,
+            }
+        }
+        Ok(taken)
+    }
 }
 
 /// Undeclare the subscribers while writing what is still queued, then the rest: the
