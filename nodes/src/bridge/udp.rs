@@ -53,7 +53,7 @@ use crate::node::announce::{Handshake, RigAnnouncement};
 use crate::node::commands::{CommandCounts, CommandGate, CommandWatchdog, Verdict};
 use crate::node::drain;
 use crate::node::handshake::Participant;
-use crate::node::{RigSetup, DEFAULT_COMMAND_WATCHDOG, DEFAULT_DRAIN_TIMEOUT};
+use crate::node::{late_window, RigSetup, DEFAULT_COMMAND_WATCHDOG, DEFAULT_DRAIN_TIMEOUT};
 use flexlab_pipeline::gate::digest;
 use flexlab_pipeline::sequence::{Judgement, TargetSequence};
 
@@ -699,44 +699,17 @@ struct Run<'a> {
 /// The sample loop: receive, judge, publish, until the run ends (`report.end`); returns
 /// when the first sample was accepted.
 fn run_samples(r: &Run<'_>, report: &mut UdpBridgeReport) -> Result<Option<Instant>, NodeError> {
-    let Run {
-        socket,
-        cfg,
-        layout,
-        opts,
-        stop,
-        out,
-        link,
-        sender,
-    } = *r;
-    let ts_ns = ts_ns(cfg);
-    let mut sequence = TargetSequence::new(ts_ns, opts.max_jump);
-    // The source port of the target's first accepted sample: later samples come from it.
-    let mut source: Option<SocketAddr> = None;
+    let ts_ns = ts_ns(r.cfg);
+    let mut stream = Stream::new(ts_ns, r.opts.max_jump);
     let waiting_since = Instant::now();
-    let mut last_rx = Instant::now();
-    let mut t0: Option<Instant> = None;
     let mut buf = vec![0u8; 65_536];
     loop {
-        let (decided, pending) = {
-            let mut c = lock(link);
-            (c.decided, std::mem::take(&mut c.pending))
-        };
-        for (kind, detail) in pending {
-            out.event(decided, decided.saturating_mul(ts_ns), kind, detail)?;
-        }
-        if stop.load(Ordering::Relaxed) {
-            report.end = BridgeEnd::Interrupted;
+        r.publish_pending(ts_ns)?;
+        if let Some(end) = r.ended(report) {
+            report.end = end;
             break;
         }
-        if opts
-            .samples
-            .is_some_and(|n| report.datagrams.published >= n)
-        {
-            report.end = BridgeEnd::Completed;
-            break;
-        }
-        let (n, from) = match socket.recv_from(&mut buf) {
+        let (n, from) = match r.socket.recv_from(&mut buf) {
             Ok(x) => x,
             Err(e)
                 if matches!(
@@ -744,25 +717,14 @@ fn run_samples(r: &Run<'_>, report: &mut UdpBridgeReport) -> Result<Option<Insta
                     std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
                 ) =>
             {
-                if t0.is_some() && last_rx.elapsed() > opts.target_timeout {
-                    report.end = match opts.samples {
-                        Some(_) => BridgeEnd::TargetSilent,
-                        None => BridgeEnd::TargetEnded,
-                    };
+                if let Some(end) = r.silent(&stream, waiting_since)? {
+                    report.end = end;
                     tracing::info!(
                         "the target sent nothing for {:?}: ending the run ({})",
-                        opts.target_timeout,
+                        r.opts.target_timeout,
                         report.end.word()
                     );
                     break;
-                }
-                if t0.is_none() && waiting_since.elapsed() > opts.wait_target {
-                    return Err(NodeError::Invalid(format!(
-                        "no sample datagram on UDP {} within {:.1} s (target {})",
-                        opts.listen,
-                        opts.wait_target.as_secs_f64(),
-                        opts.target
-                    )));
                 }
                 continue;
             }
@@ -774,30 +736,82 @@ fn run_samples(r: &Run<'_>, report: &mut UdpBridgeReport) -> Result<Option<Insta
             }
         };
         let at = Instant::now();
+        let first = stream.t0.is_none();
+        let Some((s, time_ns)) = stream.accept(r, &buf[..n], from, at, report) else {
+            continue;
+        };
+        if first {
+            r.begin(&s, time_ns, from, report)?;
+        }
+        r.publish(&s, time_ns, at, report)?;
+    }
+    Ok(stream.t0)
+}
+
+/// The target's stream of sample datagrams as the bridge follows it.
+struct Stream {
+    /// The target's own sequence of indexes ([`TargetSequence`]).
+    sequence: TargetSequence,
+    /// The source port of the target's first accepted sample: later samples come from it.
+    source: Option<SocketAddr>,
+    /// When the last sample was accepted.
+    last_rx: Instant,
+    /// When the first sample was accepted: the run's start.
+    t0: Option<Instant>,
+    /// The sample period (ns): a sample's time is its index times it.
+    ts_ns: u64,
+}
+
+impl Stream {
+    fn new(ts_ns: u64, max_jump: u64) -> Self {
+        Stream {
+            sequence: TargetSequence::new(ts_ns, max_jump),
+            source: None,
+            last_rx: Instant::now(),
+            t0: None,
+            ts_ns,
+        }
+    }
+
+    /// Judge one datagram `bytes` from `from`, received `at`: the sample and its time when
+    /// it comes from the target, decodes by the layout, has a time and continues the
+    /// target's sequence; otherwise `None`, counted by reason in the report (a skip in the
+    /// sequence is a gap, the first 100 kept).
+    fn accept(
+        &mut self,
+        r: &Run<'_>,
+        bytes: &[u8],
+        from: SocketAddr,
+        at: Instant,
+        report: &mut UdpBridgeReport,
+    ) -> Option<(SampleDatagram, u64)> {
+        let opts = r.opts;
+        let ts_ns = self.ts_ns;
         let d = &mut report.datagrams;
         d.received = d.received.saturating_add(1);
-        let from_target = from.ip() == opts.target.ip() && source.is_none_or(|s| s == from);
+        let from_target = from.ip() == opts.target.ip() && self.source.is_none_or(|s| s == from);
         if !from_target {
             if d.foreign == 0 {
                 tracing::warn!(
                     "a datagram from {from}, not the target {} ({}): refused",
                     opts.target,
-                    source.map_or_else(|| "any port".into(), |s| format!("sending from {s}"))
+                    self.source
+                        .map_or_else(|| "any port".into(), |s| format!("sending from {s}"))
                 );
             }
             d.foreign = d.foreign.saturating_add(1);
-            continue;
+            return None;
         }
-        let s = match layout.decode_sample(&buf[..n]) {
+        let s = match r.layout.decode_sample(bytes) {
             Ok(s) => s,
-            Err(r) => {
-                let n = match r {
+            Err(refusal) => {
+                let n = match refusal {
                     Refusal::WrongLength { .. } => &mut d.wrong_length,
                     Refusal::NonFinite => &mut d.non_finite,
                     Refusal::BadIndex => &mut d.bad_index,
                 };
                 *n = n.saturating_add(1);
-                continue;
+                return None;
             }
         };
         let Some(time_ns) = s
@@ -806,60 +820,129 @@ fn run_samples(r: &Run<'_>, report: &mut UdpBridgeReport) -> Result<Option<Insta
             .filter(|t| t.checked_add(ts_ns).is_some())
         else {
             d.bad_index = d.bad_index.saturating_add(1);
-            continue;
+            return None;
         };
         // Only the target's own sequence keeps the run alive.
-        let previous = sequence.last();
-        let judgement = sequence.judge(s.index, digest(&buf[..n]), at);
+        let previous = self.sequence.last();
+        let judgement = self.sequence.judge(s.index, digest(bytes), at);
         d.count(judgement);
         let Judgement::Accept { gap } = judgement else {
-            continue;
+            return None;
         };
-        last_rx = at;
+        self.last_rx = at;
         if let (Some(l), true) = (previous, gap > 0) {
             if report.gaps.len() < 100 {
                 report.gaps.push((l + 1, s.index - 1));
             }
         }
-        if t0.is_none() {
+        if self.t0.is_none() {
             // The run starts at the target's first accepted index.
-            source = Some(from);
-            t0 = Some(at);
-            lock(link).gate = Some(CommandGate::new(
-                cfg.current_limit,
-                late_window(opts.command_watchdog, ts_ns),
-                s.index,
-            ));
-            out.event(
-                s.index,
-                time_ns,
-                "start",
-                start_detail(cfg, layout, opts, s.index, from),
-            )?;
-            report.first_index = Some(s.index);
+            self.source = Some(from);
+            self.t0 = Some(at);
         }
-        // Record the arrival before publishing, so a command that comes back at once finds it.
-        lock(link).arrived(s.index, at);
-        out.sample(&s, time_ns)?;
-        report.last_index = Some(s.index);
-        report.datagrams.published = report.datagrams.published.saturating_add(1);
-        // The sample being decided is this one; a tripped watchdog answers it with 0 A.
-        let mut c = lock(link);
-        c.decided = s.index;
-        if c.watchdog.tripped() {
-            sender.zero(&mut c, s.index);
-        }
+        Some((s, time_ns))
     }
-    Ok(t0)
 }
 
-/// How old a command may be (in samples) and still be applied: the watchdog's length.
-fn late_window(watchdog: Option<Duration>, ts_ns: u64) -> u64 {
-    match watchdog {
-        None => 1000,
-        Some(w) => u64::try_from(w.as_nanos().div_ceil(u128::from(ts_ns.max(1))))
-            .unwrap_or(u64::MAX)
-            .max(1),
+impl Run<'_> {
+    /// Publish the events the command side left for the sample loop, at the sample being
+    /// decided.
+    fn publish_pending(&self, ts_ns: u64) -> Result<(), NodeError> {
+        let (decided, pending) = {
+            let mut c = lock(self.link);
+            (c.decided, std::mem::take(&mut c.pending))
+        };
+        for (kind, detail) in pending {
+            self.out
+                .event(decided, decided.saturating_mul(ts_ns), kind, detail)?;
+        }
+        Ok(())
+    }
+
+    /// How the run ends before the next datagram, if it does: `stop` was set, or the sample
+    /// count was published.
+    fn ended(&self, report: &UdpBridgeReport) -> Option<BridgeEnd> {
+        if self.stop.load(Ordering::Relaxed) {
+            return Some(BridgeEnd::Interrupted);
+        }
+        self.opts
+            .samples
+            .is_some_and(|n| report.datagrams.published >= n)
+            .then_some(BridgeEnd::Completed)
+    }
+
+    /// No datagram came for the socket's timeout: once the run started, it ends when the
+    /// target was silent for `target_timeout` (before the sample count: silent; without
+    /// one: ended); before, no sample within `wait_target` (from `waiting_since`) is an
+    /// error.
+    fn silent(
+        &self,
+        stream: &Stream,
+        waiting_since: Instant,
+    ) -> Result<Option<BridgeEnd>, NodeError> {
+        let opts = self.opts;
+        if stream.t0.is_some() && stream.last_rx.elapsed() > opts.target_timeout {
+            return Ok(Some(match opts.samples {
+                Some(_) => BridgeEnd::TargetSilent,
+                None => BridgeEnd::TargetEnded,
+            }));
+        }
+        if stream.t0.is_none() && waiting_since.elapsed() > opts.wait_target {
+            return Err(NodeError::Invalid(format!(
+                "no sample datagram on UDP {} within {:.1} s (target {})",
+                opts.listen,
+                opts.wait_target.as_secs_f64(),
+                opts.target
+            )));
+        }
+        Ok(None)
+    }
+
+    /// The run starts at the target's first accepted sample `s` (from `from`): the command
+    /// gate opens from its index, and the `start` event goes out.
+    fn begin(
+        &self,
+        s: &SampleDatagram,
+        time_ns: u64,
+        from: SocketAddr,
+        report: &mut UdpBridgeReport,
+    ) -> Result<(), NodeError> {
+        let (cfg, opts) = (self.cfg, self.opts);
+        lock(self.link).gate = Some(CommandGate::new(
+            cfg.current_limit,
+            late_window(opts.command_watchdog, ts_ns(cfg)),
+            s.index,
+        ));
+        self.out.event(
+            s.index,
+            time_ns,
+            "start",
+            start_detail(cfg, self.layout, opts, s.index, from),
+        )?;
+        report.first_index = Some(s.index);
+        Ok(())
+    }
+
+    /// Publish the accepted sample `s` (received `at`) and make it the one being decided;
+    /// a tripped watchdog answers it with 0 A.
+    fn publish(
+        &self,
+        s: &SampleDatagram,
+        time_ns: u64,
+        at: Instant,
+        report: &mut UdpBridgeReport,
+    ) -> Result<(), NodeError> {
+        // Record the arrival before publishing, so a command that comes back at once finds it.
+        lock(self.link).arrived(s.index, at);
+        self.out.sample(s, time_ns)?;
+        report.last_index = Some(s.index);
+        report.datagrams.published = report.datagrams.published.saturating_add(1);
+        let mut c = lock(self.link);
+        c.decided = s.index;
+        if c.watchdog.tripped() {
+            self.sender.zero(&mut c, s.index);
+        }
+        Ok(())
     }
 }
 
