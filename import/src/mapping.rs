@@ -325,7 +325,6 @@ pub struct Mapping {
     pub truth: usize,
 }
 
-/// Index of the current, position and velocity in [`Mapping::signals`].
 /// Largest mapping (or rig) file read, in bytes: a configuration file is a few kB
 /// (docs/import.md, "What holds on hostile input").
 pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
@@ -346,6 +345,7 @@ pub fn read_bounded(path: &Path) -> Result<String, String> {
     String::from_utf8(bytes).map_err(|e| format!("not UTF-8 text: {e}"))
 }
 
+/// Index of the current, position and velocity in [`Mapping::signals`].
 pub const CURRENT: usize = 0;
 pub const POSITION: usize = 1;
 pub const VELOCITY: usize = 2;
