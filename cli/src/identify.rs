@@ -12,7 +12,9 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::Args;
-use flexlab_replay::identify::{identify_sessions, params_toml, SessionIdentifyError};
+use flexlab_estimators::axis_id::{FrictionChoice, FrictionEstimate};
+use flexlab_pipeline::identify::{AxisOptions, Identification};
+use flexlab_replay::identify::{identify_and_validate, params_toml, SessionIdentifyError};
 
 #[derive(Debug, Args)]
 pub struct IdentifyCmd {
@@ -33,14 +35,93 @@ pub struct IdentifyCmd {
     /// there (docs/method.md §7.1).
     #[arg(long)]
     no_tune_noise: bool,
+    /// Sessions of the same rig NOT used to identify: the identified actuator's predicted
+    /// force is judged on each, `100·‖F − F̂‖/‖F‖` (docs/method.md §4.1). One of the
+    /// identification sessions is refused.
+    #[arg(long, num_args = 1.., value_name = "SESSION")]
+    validate: Vec<PathBuf>,
+    /// With a known force constant (the rig file's `kf_sigma`): the friction law, chosen
+    /// by a Wald test at 1 % (`auto`) or forced.
+    #[arg(long, default_value = "auto", value_parser = ["auto", "symmetric", "asymmetric"])]
+    friction: String,
+    /// With a known force constant: the zero-phase low-pass corner (Hz) of the inverse
+    /// dynamics (default: five times the rig's `g_dist`, at most a fifth of Nyquist).
+    #[arg(long, value_name = "HZ")]
+    cutoff: Option<f64>,
+}
+
+/// The known-`kf` identification's settings from the flags.
+fn axis_options(cmd: &IdentifyCmd) -> anyhow::Result<AxisOptions> {
+    let friction = match cmd.friction.as_str() {
+        "symmetric" => FrictionChoice::Symmetric,
+        "asymmetric" => FrictionChoice::Asymmetric,
+        _ => FrictionChoice::Auto,
+    };
+    if let Some(c) = cmd.cutoff {
+        if !(c.is_finite() && c > 0.0) {
+            anyhow::bail!("--cutoff {c}: a corner frequency must be finite and > 0 Hz");
+        }
+    }
+    Ok(AxisOptions {
+        friction,
+        cutoff_hz: cmd.cutoff,
+    })
+}
+
+/// The known-`kf` actuator fit's figures, each with its σ.
+fn print_axis(id: &Identification) {
+    let Some(a) = &id.axis else { return };
+    let e =
+        |x: &flexlab_estimators::axis_id::Estimate| format!("{:.6e} ± {:.2e}", x.value, x.sigma);
+    match &a.friction {
+        FrictionEstimate::Symmetric { coulomb, viscous } => {
+            println!(
+                "friction (symmetric): coulomb {} N, viscous {} N·s/m",
+                e(coulomb),
+                e(viscous)
+            );
+        }
+        FrictionEstimate::Asymmetric {
+            coulomb_pos,
+            coulomb_neg,
+            viscous_pos,
+            viscous_neg,
+            level_pos,
+            level_neg,
+        } => {
+            println!(
+                "friction (asymmetric): coulomb_pos {} N, coulomb_neg {} N, viscous_pos {} \
+                 N·s/m, viscous_neg {} N·s/m; levels F_c+ + c = {} N, F_c− − c = {} N",
+                e(coulomb_pos),
+                e(coulomb_neg),
+                e(viscous_pos),
+                e(viscous_neg),
+                e(level_pos),
+                e(level_neg)
+            );
+        }
+    }
+    println!(
+        "offset {} N; relative residual {:.2} % over {} rows ({}, {:.1} Hz)",
+        e(&a.offset),
+        a.residual_pct,
+        a.samples,
+        a.method,
+        a.cutoff_hz
+    );
 }
 
 pub fn run(cmd: IdentifyCmd) -> anyhow::Result<ExitCode> {
     crate::files::check_output(&cmd.out, cmd.force, "-o")?;
     let files = crate::files::expand(&cmd.files)?;
-    let found = match identify_sessions(&files) {
+    let validate = crate::files::expand(&cmd.validate)?;
+    let found = match identify_and_validate(&files, &validate, &axis_options(&cmd)?) {
         Ok(f) => f,
-        Err(e @ (SessionIdentifyError::NoRuns | SessionIdentifyError::Undetermined(_))) => {
+        Err(
+            e @ (SessionIdentifyError::NoRuns
+            | SessionIdentifyError::Undetermined(_)
+            | SessionIdentifyError::ValidatedInSample { .. }),
+        ) => {
             eprintln!("error: {e}");
             return Ok(ExitCode::from(2));
         }
@@ -71,6 +152,13 @@ pub fn run(cmd: IdentifyCmd) -> anyhow::Result<ExitCode> {
             "actuator: mass {:.6e} ± {:.2e} kg, kf {:.6e} ± {:.2e} N/A (condition number {:.1})",
             id.mass.value, id.mass.sigma, id.kf.value, id.kf.sigma, id.actuator_condition_number
         );
+        print_axis(&id);
+        for v in &id.validation {
+            println!(
+                "validation on {}: predicted force error {:.2} % over {} rows",
+                v.run, v.force_error_pct, v.rows
+            );
+        }
         // Links numbered as docs/method.md §1 and the report number them: link j (k_j,
         // b_j) joins mass j to mass j+1, mass 0 the mover.
         for (j, (k, b)) in id.stiffness.iter().zip(&id.damping).enumerate() {

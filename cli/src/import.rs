@@ -207,6 +207,9 @@ pub fn text(r: &ImportReport) -> String {
             r.truth_missing
         );
     }
+    for d in &r.derived {
+        let _ = writeln!(s, "derived: {d}");
+    }
     for n in &r.notes {
         let _ = writeln!(s, "{n}");
     }

@@ -27,6 +27,32 @@ pub struct ActuatorParams {
     pub pitch: f64,
     /// Smoothing velocity `v_s` of the Coulomb sign (m/s).
     pub sign_velocity: f64,
+    /// Constant force offset `c` (N) the drive supplies besides friction and inertia
+    /// (docs/method.md §4.1); absent from the file when zero.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub offset: f64,
+    /// Friction per direction of motion, where the identification chose the asymmetric
+    /// law (docs/method.md §4.1); it then replaces `coulomb` and `viscous` in the model.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub directional: Option<DirectionalFriction>,
+}
+
+/// Coulomb and viscous friction per direction of motion (an asymmetric axis,
+/// docs/method.md §4.1): `F_c+·σ(v) + b_v+·v` moving forward, `F_c−·σ(v) + b_v−·v` backward.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DirectionalFriction {
+    /// Coulomb level moving forward (N).
+    pub coulomb_pos: f64,
+    /// Coulomb level moving backward (N).
+    pub coulomb_neg: f64,
+    /// Viscous coefficient moving forward (N·s/m).
+    pub viscous_pos: f64,
+    /// Viscous coefficient moving backward (N·s/m).
+    pub viscous_neg: f64,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 impl ActuatorParams {
@@ -41,6 +67,8 @@ impl ActuatorParams {
             cogging_cos: 0.0,
             pitch,
             sign_velocity: DEFAULT_SIGN_VELOCITY,
+            offset: 0.0,
+            directional: None,
         }
     }
 
@@ -66,6 +94,8 @@ impl ActuatorParams {
             cogging_cos: t.ripple_amplitude * t.ripple_phase.sin(),
             pitch: t.ripple_pitch,
             sign_velocity: t.coulomb_velocity,
+            offset: 0.0,
+            directional: None,
         }
     }
 
@@ -76,10 +106,20 @@ impl ActuatorParams {
         smoothed_sign(v, self.sign_velocity)
     }
 
-    /// Friction force `F_c·σ(v) + b_v·v` opposing the motion (N).
+    /// Friction force `F_c·σ(v) + b_v·v` opposing the motion (N), per direction where
+    /// [`ActuatorParams::directional`] is given, plus the offset where it is not zero.
     #[inline]
     pub fn friction(&self, v: f64) -> f64 {
-        self.coulomb * self.sign(v) + self.viscous * v
+        let f = match &self.directional {
+            None => self.coulomb * self.sign(v) + self.viscous * v,
+            Some(d) if v >= 0.0 => d.coulomb_pos * self.sign(v) + d.viscous_pos * v,
+            Some(d) => d.coulomb_neg * self.sign(v) + d.viscous_neg * v,
+        };
+        if self.offset == 0.0 {
+            f
+        } else {
+            f + self.offset
+        }
     }
 
     /// Cogging force at position `x` (N).

@@ -432,6 +432,8 @@ pub fn identify_two_runs(
             cogging_cos: t[5],
             pitch: cfg.pitch,
             sign_velocity: cfg.sign_velocity,
+            offset: 0.0,
+            directional: None,
         },
         sigma: [
             sigma(0),

@@ -144,6 +144,10 @@ pub struct ImportReport {
     pub timing: TimingReport,
     /// Samples written without ground truth (a truth value missing).
     pub truth_missing: u64,
+    /// The signals the log did not have and the session derives, each with how (the
+    /// velocity, the current of a drive that logs only its command).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub derived: Vec<String>,
     /// Messages written to the session.
     pub messages: u64,
     /// Per-source notes (ROS 2: messages per topic, values held over).
@@ -301,7 +305,6 @@ pub fn import(
     info.rig_config_toml = Some(opts.rig.toml.clone());
     info.extra
         .insert("imported_from".into(), input.display().to_string());
-    let truth = mapping.truth_start()..mapping.truth_start() + mapping.truth;
     // From here on the output exists (or may): every way out but success removes it — an
     // error return, and a panic unwinding through here too (docs/import.md, "What holds on
     // hostile input").
@@ -313,13 +316,13 @@ pub fn import(
         output,
         &name,
         &parameters.to_string(),
-        mapping.command_index(),
-        truth,
+        mapping.layout.clone(),
         info,
     )?;
     let input_name = input.display().to_string();
     let timing = run(source.as_mut(), mapping, period_ns, &mut out, &input_name)?;
     let truth_missing = out.truth_missing;
+    let derived = out.derivations();
     let mut md = BTreeMap::new();
     md.insert("source".into(), input.display().to_string());
     md.insert("format".into(), format_name(format).into());
@@ -328,6 +331,12 @@ pub fn import(
         "timing".into(),
         serde_json::to_string(&timing).unwrap_or_default(),
     );
+    if !derived.is_empty() {
+        md.insert(
+            "derived".into(),
+            serde_json::to_string(&derived).unwrap_or_default(),
+        );
+    }
     let summary = out.finish(md)?;
     output_guard.armed = false;
     Ok(ImportReport {
@@ -340,6 +349,7 @@ pub fn import(
         parameters,
         timing,
         truth_missing,
+        derived,
         messages: summary.messages,
         notes: source.notes(),
     })
@@ -367,7 +377,7 @@ fn run(
     out: &mut SessionOut,
     file: &str,
 ) -> Result<TimingReport, ImportError> {
-    let required = 3 + usize::from(mapping.has_command);
+    let required = mapping.layout.required();
     let names = mapping
         .signals
         .iter()

@@ -319,10 +319,51 @@ pub struct Mapping {
     pub jitter_tolerance: f64,
     pub policy: TimingPolicy,
     pub experiment: ExperimentSpec,
-    /// `current, position, velocity`, then `command` if mapped, then `truth` in order.
+    /// The mapped signals: `current` (if mapped), `position`, `velocity` (if mapped),
+    /// `command` (if mapped), then `truth` in order ([`Mapping::layout`] says where each is).
     pub signals: Vec<Signal>,
     pub has_command: bool,
     pub truth: usize,
+    /// Where each signal is in [`Mapping::signals`].
+    pub layout: Layout,
+}
+
+/// Where each signal is in [`Mapping::signals`] (and so in a sample's values). The ones
+/// before [`Layout::required`] must have a value in every row.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Layout {
+    /// The measured current; `None`: the drive logs only its command, and the session's
+    /// interval current of sample `k` is the command of sample `k − 1` (docs/import.md).
+    pub current: Option<usize>,
+    pub position: usize,
+    /// The drive velocity; `None`: not logged, derived by replay and identification from
+    /// the encoder as the drive would (docs/method.md §2).
+    pub velocity: Option<usize>,
+    pub command: Option<usize>,
+    pub truth: std::ops::Range<usize>,
+}
+
+impl Layout {
+    /// The signals every row must have: all but the truth.
+    pub fn required(&self) -> usize {
+        self.truth.start
+    }
+
+    fn of(current: bool, velocity: bool, command: bool, truth: usize) -> Self {
+        let current_at = current.then_some(0);
+        let position = usize::from(current);
+        let velocity_at = velocity.then_some(position + 1);
+        let next = position + 1 + usize::from(velocity);
+        let command_at = command.then_some(next);
+        let start = next + usize::from(command);
+        Layout {
+            current: current_at,
+            position,
+            velocity: velocity_at,
+            command: command_at,
+            truth: start..start + truth,
+        }
+    }
 }
 
 /// Largest mapping (or rig) file read, in bytes: a configuration file is a few kB
@@ -344,11 +385,6 @@ pub fn read_bounded(path: &Path) -> Result<String, String> {
     }
     String::from_utf8(bytes).map_err(|e| format!("not UTF-8 text: {e}"))
 }
-
-/// Index of the current, position and velocity in [`Mapping::signals`].
-pub const CURRENT: usize = 0;
-pub const POSITION: usize = 1;
-pub const VELOCITY: usize = 2;
 
 impl Mapping {
     /// Read and validate a mapping file.
@@ -395,6 +431,12 @@ impl Mapping {
             || (raw.source.format.is_none() && raw.time.stamp.is_some());
         let has_command = signals_spec.command.is_some();
         let truth = signals_spec.truth.len();
+        let layout = Layout::of(
+            signals_spec.current.is_some(),
+            signals_spec.velocity.is_some(),
+            has_command,
+            truth,
+        );
         let signals = signals(signals_spec, ros2).map_err(|(k, w)| bad(&k, w))?;
         let (time, jitter_tolerance) =
             time_base(&raw.time, raw.source.format, ros2, &signals).map_err(|(k, w)| bad(k, w))?;
@@ -415,6 +457,7 @@ impl Mapping {
             signals,
             has_command,
             truth,
+            layout,
         })
     }
 
@@ -425,12 +468,12 @@ impl Mapping {
 
     /// Index of the command in [`Mapping::signals`], if mapped.
     pub fn command_index(&self) -> Option<usize> {
-        self.has_command.then_some(3)
+        self.layout.command
     }
 
     /// First index of the truth in [`Mapping::signals`].
     pub fn truth_start(&self) -> usize {
-        3 + usize::from(self.has_command)
+        self.layout.truth.start
     }
 }
 
@@ -462,8 +505,9 @@ fn separators(source: &SourceSpec) -> Result<(u8, Option<u8>), KeyError<&'static
 }
 
 /// The signals of `[signals]` in the order every source yields them ([`Mapping::signals`]):
-/// current, position and velocity (each required), the command if mapped, the truth in
-/// order; each checked ([`check_signal`]; `ros2`: the log is a ROS 2 bag).
+/// the current (or, unmapped, the command in its place), the position (required), the
+/// velocity if mapped, the command if mapped, the truth in order; each checked
+/// ([`check_signal`]; `ros2`: the log is a ROS 2 bag).
 fn signals(spec: SignalsSpec, ros2: bool) -> Result<Vec<Signal>, KeyError<String>> {
     let mut signals = Vec::new();
     let mut add = |key: String, s: SignalSpec| -> Result<(), KeyError<String>> {
@@ -471,16 +515,27 @@ fn signals(spec: SignalsSpec, ros2: bool) -> Result<Vec<Signal>, KeyError<String
         signals.push(Signal { key, spec: s });
         Ok(())
     };
-    for (name, s) in [
-        ("current", spec.current),
-        ("position", spec.position),
-        ("velocity", spec.velocity),
-    ] {
-        let key = format!("signals.{name}");
-        let Some(s) = s else {
-            return Err((key, "missing: replay needs it".into()));
-        };
-        add(key, s)?;
+    if spec.current.is_none() && spec.command.is_none() {
+        return Err((
+            "signals.current".into(),
+            "missing: replay needs the current, or — a drive in current or force mode that \
+             logs only its command — `signals.command` (the applied current is then the \
+             command)"
+                .into(),
+        ));
+    }
+    if let Some(c) = spec.current {
+        add("signals.current".into(), c)?;
+    }
+    let Some(position) = spec.position else {
+        return Err((
+            "signals.position".into(),
+            "missing: replay needs the actuator encoder".into(),
+        ));
+    };
+    add("signals.position".into(), position)?;
+    if let Some(v) = spec.velocity {
+        add("signals.velocity".into(), v)?;
     }
     if let Some(c) = spec.command {
         add("signals.command".into(), c)?;

@@ -15,7 +15,9 @@
 //! | `current_limit` | `(0, 1000]` A |
 //! | `actuator.coulomb` | `[0, 1e4]` N |
 //! | `actuator.viscous` | `[0, 1e4]` N·s/m |
-//! | `actuator.cogging_sin`, `actuator.cogging_cos` | `[-1e4, 1e4]` N |
+//! | `actuator.cogging_sin`, `actuator.cogging_cos`, `actuator.offset` | `[-1e4, 1e4]` N |
+//! | `actuator.directional.coulomb_pos`, `…coulomb_neg` | `[-1e4, 1e4]` N |
+//! | `actuator.directional.viscous_pos`, `…viscous_neg` | `[0, 1e4]` N·s/m |
 //! | `actuator.pitch` | `(0, 1]` m |
 //! | `actuator.sign_velocity` | `(0, 10]` m/s |
 //! | `chain` | `1..=100` masses, as many stiffness and damping values |
@@ -195,7 +197,34 @@ impl PipelineParams {
             a.sign_velocity,
             ranges::SIGN_VELOCITY,
         );
-        self.chain.check("chain", c);
+        c.real("actuator.offset", a.offset, ranges::SIGNED_FORCE);
+        if let Some(d) = &a.directional {
+            c.real(
+                "actuator.directional.coulomb_pos",
+                d.coulomb_pos,
+                ranges::FORCE,
+            );
+            c.real(
+                "actuator.directional.coulomb_neg",
+                d.coulomb_neg,
+                ranges::FORCE,
+            );
+            c.real(
+                "actuator.directional.viscous_pos",
+                d.viscous_pos,
+                ranges::VISCOUS,
+            );
+            c.real(
+                "actuator.directional.viscous_neg",
+                d.viscous_neg,
+                ranges::VISCOUS,
+            );
+        }
+        // No chain: a rigid axis's identified actuator (design refuses it, the observers and
+        // the LQR need a chain).
+        if !self.chain.is_empty() {
+            self.chain.check("chain", c);
+        }
         let w = &self.weights;
         c.real("weights.energy_scale", w.energy_scale, WEIGHT);
         c.real("weights.tip_weight", w.tip_weight, WEIGHT);
@@ -434,7 +463,6 @@ mod tests {
                 "0.0",
                 "actuator.sign_velocity = 0",
             ),
-            (Some("chain"), "masses", "[]", "chain.masses is empty"),
             (
                 Some("chain"),
                 "masses",

@@ -5,7 +5,10 @@
 
 use std::path::Path;
 
-use flexlab_pipeline::identify::{identify, Identification, IdentifyError, RunKind, RunRecord};
+use flexlab_pipeline::identify::known_kf::validate_run;
+use flexlab_pipeline::identify::{
+    identify_with, AxisOptions, Identification, IdentifyError, RunKind, RunRecord,
+};
 
 use crate::session::{read_run, RecordedRun, ReplayError};
 
@@ -21,6 +24,15 @@ pub enum SessionIdentifyError {
     Undetermined(String),
     #[error("{0}")]
     Identify(IdentifyError),
+    /// A validation session that is one of the identification sessions.
+    #[error(
+        "--validate {validation}: the same run as {identified}, used for identification; a \
+         validation session must be another record"
+    )]
+    ValidatedInSample {
+        validation: String,
+        identified: String,
+    },
 }
 
 /// The kind of identification run an experiment name is, if any.
@@ -53,6 +65,68 @@ pub struct SessionIdentification {
 pub fn identify_sessions<P: AsRef<Path>>(
     files: &[P],
 ) -> Result<SessionIdentification, SessionIdentifyError> {
+    identify_and_validate(files, &[] as &[P], &AxisOptions::default())
+}
+
+/// [`identify_sessions`] set up as `opts` say, then the identified actuator's predicted
+/// force on each of `validate` (docs/method.md §4.1), refusing one that is the same run as
+/// an identification session (the same file, or the same encoder samples bit for bit).
+pub fn identify_and_validate<P: AsRef<Path>, Q: AsRef<Path>>(
+    files: &[P],
+    validate: &[Q],
+    opts: &AxisOptions,
+) -> Result<SessionIdentification, SessionIdentifyError> {
+    let mut found = identify_runs(files, opts)?;
+    if validate.is_empty() {
+        return Ok(found);
+    }
+    let identified: Vec<RecordedRun> = files
+        .iter()
+        .map(|f| read_run(f.as_ref()))
+        .collect::<Result<_, _>>()?;
+    for v in validate {
+        let run = read_run(v.as_ref())?;
+        if let Some(same) = identified.iter().find(|r| same_run(r, &run, v.as_ref())) {
+            return Err(SessionIdentifyError::ValidatedInSample {
+                validation: run.file.clone(),
+                identified: same.file.clone(),
+            });
+        }
+        let id = &mut found.identification;
+        let nominal = &run.rig;
+        let record = RunRecord {
+            name: &run.file,
+            kind: RunKind::Actuator,
+            calibration_mass: 0.0,
+            current: &run.current,
+            command: run.commands(),
+            position: &run.position,
+            velocity: &run.velocity,
+        };
+        let figure = validate_run(&id.params.actuator, nominal, &record, opts)
+            .map_err(SessionIdentifyError::Identify)?;
+        id.validation.push(figure);
+    }
+    Ok(found)
+}
+
+/// Whether `v` (read from `path`) is the run `r`: the same file, or the same encoder
+/// samples bit for bit.
+fn same_run(r: &RecordedRun, v: &RecordedRun, path: &Path) -> bool {
+    let canonical = |p: &Path| std::fs::canonicalize(p).ok();
+    let same_file = canonical(Path::new(&r.file)).is_some_and(|a| Some(a) == canonical(path));
+    let same_data = r.position.len() == v.position.len()
+        && r.position
+            .iter()
+            .zip(&v.position)
+            .all(|(a, b)| a.to_bits() == b.to_bits());
+    same_file || same_data
+}
+
+fn identify_runs<P: AsRef<Path>>(
+    files: &[P],
+    opts: &AxisOptions,
+) -> Result<SessionIdentification, SessionIdentifyError> {
     let mut runs = Vec::new();
     let mut skipped = Vec::new();
     let mut notes = Vec::new();
@@ -83,7 +157,7 @@ pub fn identify_sessions<P: AsRef<Path>>(
             velocity: &r.velocity,
         })
         .collect();
-    let result = identify(&nominal, &records);
+    let result = identify_with(&nominal, &records, opts);
     drop(records);
     let excite = runs
         .into_iter()

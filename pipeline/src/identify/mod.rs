@@ -1,6 +1,10 @@
 //! Identification from recorded runs (docs/method.md §4, §6): what `flexlab identify`
-//! turns into `params.toml`. It refuses what the data cannot determine: a single unloaded
-//! run gives only ratios, no excitation run gives no chain.
+//! turns into `params.toml`. It refuses what the data cannot determine: without a known
+//! force constant a single unloaded run gives only ratios; no excitation run gives no
+//! chain. With a known force constant ([`known_kf`], docs/method.md §4.1) one unloaded run
+//! gives the actuator, and a rig without a chain (a rigid axis) needs nothing more.
+
+pub mod known_kf;
 
 use flexlab_estimators::actuator_id::{
     identify_ratios, identify_two_runs, ActuatorIdConfig, ActuatorIdError, ActuatorRun,
@@ -13,6 +17,7 @@ use flexlab_model::{ChainParams, RigConfig};
 use serde::{Deserialize, Serialize};
 
 use crate::params::PipelineParams;
+pub use known_kf::AxisOptions;
 
 /// The kind of a recorded run, from its experiment metadata.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -94,6 +99,26 @@ pub struct Identification {
     /// `--no-tune-noise`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub observer_tuning: Option<crate::tuning::TuningReport>,
+    /// With a known force constant: the actuator fit in full (friction law and its test,
+    /// offset, every estimate's σ by part, conditioning, residual; docs/method.md §4.1).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub axis: Option<flexlab_estimators::axis_id::AxisIdentification>,
+    /// The predicted force's error on each validation run (never one identified on).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub validation: Vec<ForceValidation>,
+}
+
+/// The identified actuator's predicted force on a run it was not identified on
+/// (docs/method.md §4.1): `100·‖F − F̂‖/‖F‖`, `F = kf·u` from the run's drive signal and
+/// `F̂` from the model on the run's measured motion.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ForceValidation {
+    /// The run (its file).
+    pub run: String,
+    /// Relative force error (%).
+    pub force_error_pct: f64,
+    /// Rows compared (after the filters' edges and decimation).
+    pub rows: usize,
 }
 
 /// One note per actuator run (named by its file name, without the directory, so the notes
@@ -120,6 +145,19 @@ pub fn identify<'a>(
     nominal: &RigConfig,
     runs: &[RunRecord<'a>],
 ) -> Result<Identification, IdentifyError> {
+    identify_with(nominal, runs, &AxisOptions::default())
+}
+
+/// [`identify`], with the known-`kf` identification set up as `opts` say (used only when
+/// the rig states `kf_sigma`).
+pub fn identify_with<'a>(
+    nominal: &RigConfig,
+    runs: &[RunRecord<'a>],
+    opts: &AxisOptions,
+) -> Result<Identification, IdentifyError> {
+    if let Some(kf_sigma) = nominal.kf_sigma {
+        return identify_known_kf(nominal, runs, kf_sigma, opts);
+    }
     let act: Vec<_> = runs
         .iter()
         .filter(|r| r.kind == RunKind::Actuator)
@@ -137,8 +175,10 @@ pub fn identify<'a>(
     let mut id_cfg = ActuatorIdConfig::for_rig(nominal);
     id_cfg.pitch = nominal.pitch().ok_or_else(|| {
         IdentifyError::Undetermined(format!(
-            "rig `{}` states no magnet pitch: the cogging regressors (docs/method.md §4) need \
-             the motor's `magnet_pitch` (m, from its data sheet) in the rig file",
+            "rig `{}` states no magnet pitch: the calibration-mass protocol's cogging \
+             regressors (docs/method.md §4) need the motor's `magnet_pitch` (m, from its data \
+             sheet) in the rig file; an axis without cogging whose force constant is known \
+             states `kf_sigma` instead (docs/method.md §4.1)",
             nominal.name
         ))
     })?;
@@ -161,30 +201,16 @@ pub fn identify<'a>(
     };
     let id = identify_two_runs(&as_run(a), &as_run(b), &id_cfg)?;
     notes.extend(current_notes(&[a.name, b.name], &id.current));
-    let Some(excite) = runs.iter().find(|r| r.kind == RunKind::Excite) else {
-        return Err(IdentifyError::Undetermined(
-            "no excitation run (experiment `excite`): the chain's k_j, b_j are not determined"
-                .into(),
-        ));
-    };
-    let ts = nominal.ts;
-    let rec = |r: &RunRecord<'a>| ActuatorRecord {
-        ts,
-        current: r.current,
-        position: r.position,
-        velocity: r.velocity,
-    };
-    let masses = &nominal.chain.masses;
-    let fit = output_error_fit(
-        &rec(excite),
-        &id.params,
-        masses,
-        &OutputErrorOptions::default(),
-    )?;
-    notes.extend(fit.notes.iter().map(|n| n.to_string()));
+    let (chain, stiffness, damping) = identify_chain(nominal, runs, &id.params, &mut notes)?;
     let paper_estimate = match runs.iter().find(|r| r.kind == RunKind::RigidMove) {
         Some(r) => {
-            let p = paper_rigid_estimate(&rec(r), &id.params, masses, nominal.g_reac)?;
+            let rec = ActuatorRecord {
+                ts: nominal.ts,
+                current: r.current,
+                position: r.position,
+                velocity: r.velocity,
+            };
+            let p = paper_rigid_estimate(&rec, &id.params, &chain.masses, nominal.g_reac)?;
             notes.push(format!(
                 "the paper's rigid-move estimate k = {:.4} N/m is the centre-of-mass \
                  compliance (×{:.4} of a uniform k even on perfect signals); not used",
@@ -193,17 +219,6 @@ pub fn identify<'a>(
             Some((p.k, p.b, p.condition_number))
         }
         None => None,
-    };
-    let chain = ChainParams {
-        masses: masses.clone(),
-        stiffness: fit.stiffness.clone(),
-        damping: fit.damping.clone(),
-    };
-    let est = |v: &[f64], s: &[f64]| -> Vec<Estimate> {
-        v.iter()
-            .zip(s)
-            .map(|(&value, &sigma)| Estimate { value, sigma })
-            .collect()
     };
     Ok(Identification {
         params: PipelineParams::with_models(nominal, id.params, chain),
@@ -217,10 +232,100 @@ pub fn identify<'a>(
         },
         actuator_condition_number: id.condition_number,
         actuator_current: id.current.clone(),
-        stiffness: est(&fit.stiffness, &fit.stiffness_sigma),
-        damping: est(&fit.damping, &fit.damping_sigma),
+        stiffness,
+        damping,
         paper_estimate,
         notes,
         observer_tuning: None,
+        axis: None,
+        validation: Vec::new(),
+    })
+}
+
+/// The chain from the `excite` run on actuator `actuator` (docs/method.md §6): links with σ.
+fn identify_chain(
+    nominal: &RigConfig,
+    runs: &[RunRecord<'_>],
+    actuator: &flexlab_estimators::actuator::ActuatorParams,
+    notes: &mut Vec<String>,
+) -> Result<(ChainParams, Vec<Estimate>, Vec<Estimate>), IdentifyError> {
+    let Some(excite) = runs.iter().find(|r| r.kind == RunKind::Excite) else {
+        return Err(IdentifyError::Undetermined(
+            "no excitation run (experiment `excite`): the chain's k_j, b_j are not determined"
+                .into(),
+        ));
+    };
+    let rec = ActuatorRecord {
+        ts: nominal.ts,
+        current: excite.current,
+        position: excite.position,
+        velocity: excite.velocity,
+    };
+    let masses = &nominal.chain.masses;
+    let fit = output_error_fit(&rec, actuator, masses, &OutputErrorOptions::default())?;
+    notes.extend(fit.notes.iter().map(|n| n.to_string()));
+    let est = |v: &[f64], s: &[f64]| -> Vec<Estimate> {
+        v.iter()
+            .zip(s)
+            .map(|(&value, &sigma)| Estimate { value, sigma })
+            .collect()
+    };
+    let chain = ChainParams {
+        masses: masses.clone(),
+        stiffness: fit.stiffness.clone(),
+        damping: fit.damping.clone(),
+    };
+    Ok((
+        chain,
+        est(&fit.stiffness, &fit.stiffness_sigma),
+        est(&fit.damping, &fit.damping_sigma),
+    ))
+}
+
+/// With `kf` known to `kf_sigma` (docs/method.md §4.1): the actuator from one unloaded
+/// run, the chain (where the rig has one) from the `excite` run.
+fn identify_known_kf(
+    nominal: &RigConfig,
+    runs: &[RunRecord<'_>],
+    kf_sigma: f64,
+    opts: &AxisOptions,
+) -> Result<Identification, IdentifyError> {
+    let (axis, mut notes) = known_kf::identify_actuator(nominal, runs, kf_sigma, opts)?;
+    let actuator = known_kf::actuator_params(&axis, nominal);
+    let (chain, stiffness, damping) = if nominal.chain.is_empty() {
+        notes.push(format!(
+            "rig `{}` has no chain (a rigid axis): the actuator is all there is to identify; \
+             the observers and the LQR, which act on a chain, do not apply",
+            nominal.name
+        ));
+        let none = ChainParams {
+            masses: Vec::new(),
+            stiffness: Vec::new(),
+            damping: Vec::new(),
+        };
+        (none, Vec::new(), Vec::new())
+    } else {
+        identify_chain(nominal, runs, &actuator, &mut notes)?
+    };
+    let est = |e: &flexlab_estimators::axis_id::Estimate| Estimate {
+        value: e.value,
+        sigma: e.sigma,
+    };
+    Ok(Identification {
+        params: PipelineParams::with_models(nominal, actuator, chain),
+        mass: est(&axis.mass),
+        kf: Estimate {
+            value: nominal.kf_nominal,
+            sigma: kf_sigma,
+        },
+        actuator_condition_number: axis.condition_number,
+        actuator_current: Vec::new(),
+        stiffness,
+        damping,
+        paper_estimate: None,
+        notes,
+        observer_tuning: None,
+        axis: Some(axis),
+        validation: Vec::new(),
     })
 }
