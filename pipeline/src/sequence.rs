@@ -17,6 +17,14 @@
 //!   nothing either: only accepted datagrams advance the window.
 //! - **Skipped indexes are remembered.** One that arrives later is [`Judgement::Late`]
 //!   (refused: the samples after it were published already) and is not counted as lost.
+//! - **A stream that keeps coming is followed.** The receiver's clock is its own: a stall
+//!   (a loaded machine, a queue) delivers late records in a burst, and when records were
+//!   also lost in it, the genuine ones after the gap can look further ahead than the
+//!   elapsed time allows. A run of [`FOLLOW_RUN`] consecutive indexes, each refused as
+//!   ahead with no record accepted in between, over at least [`FOLLOW_PERIODS`] sample
+//!   periods of arrival time, is the sender's stream: it is accepted from there on
+//!   (still within `max_jump`). A forged record, or a flood of them beside the genuine
+//!   stream, never forms such a run: every genuine record accepted in between breaks it.
 //! - **Repeats are told apart from conflicts.** A recent index that arrives again with the
 //!   same bytes is a [`Judgement::Duplicate`]; with other bytes, a [`Judgement::Conflict`]
 //!   (a forger or a second sender: the first one is kept).
@@ -29,6 +37,13 @@ use std::collections::VecDeque;
 /// How many indexes beyond what the elapsed time allows are still plausible (a target's
 /// send jitter, a reordered pair).
 pub const SLACK: u64 = 4;
+
+/// Consecutive indexes refused as ahead, with none accepted in between, after which the
+/// run is followed as the sender's stream.
+pub const FOLLOW_RUN: u64 = 16;
+
+/// The least arrival-time span of such a run, in sample periods.
+pub const FOLLOW_PERIODS: u64 = 8;
 
 /// How many recent indexes are remembered (skipped ones, and the digests of published ones).
 const RECENT: usize = 4096;
@@ -59,6 +74,9 @@ pub struct TargetSequence {
     skipped: VecDeque<u64>,
     /// `(index, digest)` of recently accepted datagrams, by `index % RECENT`.
     digests: Vec<Option<(u64, u64)>>,
+    /// The run of consecutive indexes refused as ahead since the last accepted one:
+    /// `(last index, records, arrival of the first)`.
+    ahead_run: Option<(u64, u64, u64)>,
 }
 
 impl TargetSequence {
@@ -70,6 +88,7 @@ impl TargetSequence {
             last: None,
             skipped: VecDeque::with_capacity(RECENT),
             digests: vec![None; RECENT],
+            ahead_run: None,
         }
     }
 
@@ -111,7 +130,7 @@ impl TargetSequence {
             };
         }
         let ahead = index - last;
-        if ahead > self.allowed_ahead(at) {
+        if ahead > self.allowed_ahead(at) && !self.follows_run(index, ahead, at) {
             return Judgement::Ahead;
         }
         let gap = ahead - 1;
@@ -127,7 +146,24 @@ impl TargetSequence {
         Judgement::Accept { gap }
     }
 
+    /// Whether `index`, further ahead than the elapsed time allows, completes a run of
+    /// consecutive refused indexes long enough to be the sender's stream (the module doc);
+    /// otherwise it extends or starts that run.
+    fn follows_run(&mut self, index: u64, ahead: u64, at: u64) -> bool {
+        if ahead > self.max_jump.max(1) {
+            return false;
+        }
+        let run = match self.ahead_run {
+            Some((i, n, first)) if i.checked_add(1) == Some(index) => (index, n + 1, first),
+            _ => (index, 1, at),
+        };
+        self.ahead_run = Some(run);
+        let span = at.saturating_sub(run.2);
+        run.1 >= FOLLOW_RUN && span >= FOLLOW_PERIODS.saturating_mul(self.ts_ns)
+    }
+
     fn accept(&mut self, index: u64, digest: u64, at: u64) {
+        self.ahead_run = None;
         self.digests[slot(index)] = Some((index, digest));
         self.last = Some((index, at));
     }
@@ -165,6 +201,28 @@ mod tests {
             assert_eq!(s.judge(k + 1000, 7, t0 + ms(k)), Judgement::Ahead);
         }
         assert_eq!(s.last(), Some(999));
+    }
+
+    #[test]
+    fn a_stream_after_a_stall_with_losses_is_followed() {
+        let t0 = 7_000_000_000u64;
+        let mut s = TargetSequence::new(TS, 1000);
+        for k in 0..10 {
+            s.judge(k, k, t0 + ms(k));
+        }
+        // 200 samples lost in a stall, then the stream arrives in a burst right after
+        // sample 9 and goes on at its rate: refused until it has kept coming for
+        // FOLLOW_RUN records and FOLLOW_PERIODS periods, then followed.
+        let mut first_accepted = None;
+        for (n, k) in (210..260u64).enumerate() {
+            let at = t0 + ms(9) + 10_000 + if n < 5 { 0 } else { ms(n as u64 - 4) };
+            if let Judgement::Accept { .. } = s.judge(k, k, at) {
+                first_accepted.get_or_insert(k);
+            }
+        }
+        let k = first_accepted.expect("the stream is followed");
+        assert!(k >= 210 + FOLLOW_RUN - 1 && k < 240, "followed from {k}");
+        assert_eq!(s.last(), Some(259));
     }
 
     #[test]
