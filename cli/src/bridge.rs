@@ -9,8 +9,9 @@ use anyhow::Context;
 use clap::{Args, Subcommand};
 use flexlab_nodes::bridge::layout::Layout;
 use flexlab_nodes::bridge::udp::{run_udp_bridge, BridgeEnd, UdpBridgeOptions, UdpBridgeReport};
-use flexlab_nodes::{Participant, RigSetup, Role};
+use flexlab_nodes::Role;
 
+use crate::args::{Report, RigId, RigSide, RunLength};
 use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 
 /// Put a real rig on the flexlab key space.
@@ -48,10 +49,9 @@ enum BridgeKind {
 )]
 pub struct UdpCmd {
     #[command(flatten)]
-    rig: crate::RigArgs,
-    /// Rig id: the key prefix is flexlab/<rig-id>/.
-    #[arg(long, default_value = "lab1", value_name = "ID")]
-    rig_id: String,
+    rig: crate::args::RigArgs,
+    #[command(flatten)]
+    id: RigId,
     /// Datagram layout file (TOML; default: little-endian doubles [index, current,
     /// position, velocity, aux_1…aux_n] in, [index, current] out; --print-layout shows it).
     #[arg(long, value_name = "FILE")]
@@ -65,25 +65,13 @@ pub struct UdpCmd {
     /// UDP address of the target: command datagrams go there; sample datagrams from
     /// another IP address are refused.
     #[arg(long, value_name = "ADDR", default_value = "127.0.0.1:25001")]
-    target: SocketAddr,
-    /// Stop after this many published samples.
-    #[arg(long, value_name = "N")]
-    samples: Option<u64>,
-    /// Stop after this much sample time (e.g. 30s).
-    #[arg(long, conflicts_with = "samples", value_parser = parse_duration,
-          value_name = "DURATION")]
-    duration: Option<Duration>,
-    /// Before the first sample, wait until a subscriber matches the actuator keys (at most
-    /// TIMEOUT, default 30s).
-    #[arg(long, value_name = "TIMEOUT", num_args = 0..=1, default_missing_value = "30s",
-          value_parser = parse_duration)]
-    wait_subscribers: Option<Duration>,
-    /// Before the first sample, wait until these participants are present by their
-    /// liveliness tokens (recorder/<NAME>, controller/<NAME>, or a role alone for any one),
-    /// at most the --wait-subscribers timeout (30s without it).
-    #[arg(long, value_name = "ROLE[/NAME]", value_delimiter = ',',
-          value_parser = Participant::parse)]
-    wait_for: Vec<Participant>,
+    target_addr: SocketAddr,
+    /// Not this command's: everywhere else --target is a set-point in metres (refused,
+    /// naming --target-addr).
+    #[arg(long, hide = true, value_name = "ADDR")]
+    target: Option<String>,
+    #[command(flatten)]
+    length: RunLength,
     /// How long to wait for the target's first datagram after the handshake.
     #[arg(long, default_value = "30s", value_parser = parse_duration, value_name = "DURATION")]
     wait_target: Duration,
@@ -95,26 +83,10 @@ pub struct UdpCmd {
     /// allows).
     #[arg(long, default_value_t = 1000, value_name = "N")]
     max_jump: u64,
-    /// Send 0 A datagrams when no valid command went to the target for this long (armed by
-    /// the first valid command; `off`: never).
-    #[arg(long, default_value = "20ms", value_parser = crate::rig::parse_watchdog_arg,
-          value_name = "DURATION")]
-    command_watchdog: crate::rig::Watchdog,
-    /// How long the end-of-run drain waits for the recorders.
-    #[arg(long, default_value = "10s", value_parser = parse_duration, value_name = "DURATION")]
-    drain_timeout: Duration,
-    /// Announce the chain as detached (actuator experiments).
-    #[arg(long)]
-    detached: bool,
-    /// Announce a calibration mass (kg) on the mover.
-    #[arg(long, value_name = "KG", default_value_t = 0.0)]
-    cal_mass: f64,
-    /// Print the final report as JSON on stdout.
-    #[arg(long)]
-    json: bool,
-    /// No report at the end.
-    #[arg(long)]
-    quiet: bool,
+    #[command(flatten)]
+    side: RigSide,
+    #[command(flatten)]
+    report: Report,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -144,29 +116,23 @@ fn udp(args: UdpCmd) -> anyhow::Result<ExitCode> {
         print!("{}", layout.to_toml());
         return Ok(ExitCode::SUCCESS);
     }
-    crate::experiment::check_cal_mass(args.cal_mass)?;
-    let mut opts = UdpBridgeOptions::new(args.rig_id.clone(), args.listen_udp, args.target);
-    opts.samples = match (args.samples, args.duration) {
-        (Some(n), _) => Some(n),
-        (None, Some(d)) => Some((d.as_secs_f64() / cfg.ts).round() as u64),
-        (None, None) => None,
-    };
-    opts.wait_subscribers = args.wait_subscribers;
-    opts.wait_for = (!args.wait_for.is_empty()).then(|| {
-        (
-            args.wait_for.clone(),
-            args.wait_subscribers.unwrap_or(Duration::from_secs(30)),
-        )
-    });
+    if let Some(t) = &args.target {
+        anyhow::bail!(
+            "--target {t}: the target's UDP address is --target-addr (--target is a \
+             set-point in metres in every other command)"
+        );
+    }
+    let side = &args.side;
+    let mut opts = UdpBridgeOptions::new(args.id.rig_id.clone(), args.listen_udp, args.target_addr);
+    opts.samples = args.length.samples(cfg.ts);
+    opts.wait_subscribers = side.wait_subscribers;
+    opts.wait_for = side.wait_for(None);
     opts.wait_target = args.wait_target;
     opts.target_timeout = args.target_timeout;
     opts.max_jump = args.max_jump;
-    opts.command_watchdog = args.command_watchdog.0;
-    opts.drain_timeout = args.drain_timeout;
-    opts.setup = RigSetup {
-        chain_attached: !args.detached,
-        calibration_mass: args.cal_mass,
-    };
+    opts.command_watchdog = side.command_watchdog.0;
+    opts.drain_timeout = side.drain_timeout;
+    opts.setup = side.setup()?;
 
     let stop = stop_flag()?;
     let session = args
@@ -175,13 +141,13 @@ fn udp(args: UdpCmd) -> anyhow::Result<ExitCode> {
         .open(Role::Listen)
         .context("starting the UDP bridge")?;
     let report = run_udp_bridge(&session, &cfg, &layout, &opts, &stop)
-        .with_context(|| format!("UDP bridge `{}`", args.rig_id))?;
+        .with_context(|| format!("UDP bridge `{}`", args.id.rig_id))?;
     if let Err(e) = zenoh::Wait::wait(session.close()) {
         tracing::warn!("closing the zenoh session: {e}");
     }
-    if args.json {
+    if args.report.json {
         print_json(&args, &report)?;
-    } else if !args.quiet {
+    } else if !args.report.quiet {
         print_text(&args, &report);
     }
     let d = &report.datagrams;
@@ -203,7 +169,7 @@ fn print_json(args: &UdpCmd, report: &UdpBridgeReport) -> anyhow::Result<()> {
     let d = &report.datagrams;
     let c = &report.commands;
     let v = serde_json::json!({
-        "rig_id": args.rig_id,
+        "rig_id": args.id.rig_id,
         "end": report.end.word(),
         "first_index": report.first_index,
         "last_index": report.last_index,
@@ -266,7 +232,7 @@ fn print_text(args: &UdpCmd, report: &UdpBridgeReport) {
          {} skipped ({} late, {} lost), {} refused ({} wrong length, {} non-finite, {} bad \
          index, {} ahead, {} duplicates, {} conflicts, {} behind, {} foreign), {} before \
          start",
-        args.rig_id,
+        args.id.rig_id,
         report.end.word(),
         args.listen_udp,
         d.published,
@@ -294,7 +260,7 @@ fn print_text(args: &UdpCmd, report: &UdpBridgeReport) {
          bridge p50 {:.0} µs, p99 {:.0} µs",
         report.commands.received,
         report.command_datagrams,
-        args.target,
+        args.target_addr,
         report.commands.rejected.total(),
         report.watchdog_trips,
         report.watchdog_zero_datagrams,

@@ -36,6 +36,7 @@ use flexlab_recorder::SessionInfo;
 use flexlab_replay::log::SessionLog;
 use flexlab_replay::sink::SessionLogSink;
 
+use crate::args::{Force, LawArgs, Report, RigId, WaitRig};
 use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 
 /// Run the sensorless controller on a rig over zenoh.
@@ -46,23 +47,16 @@ use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 /// first change on (replay runs at the logged start target).
 #[derive(Debug, Args)]
 pub struct ControlCmd {
-    /// Rig id: the key prefix is flexlab/<rig-id>/.
-    #[arg(long, default_value = "lab1", value_name = "ID")]
-    rig_id: String,
-    /// Pipeline parameters (TOML, as written by `flexlab identify`). Without it the design
-    /// uses the rig's published configuration — a simulated rig's true values (warned).
-    #[arg(long, value_name = "FILE")]
-    params: Option<PathBuf>,
+    #[command(flatten)]
+    id: RigId,
     /// The rig's description (TOML: what a lab knows of its rig; no simulator section
-    /// needed, `docs/session-format.md`) instead of the configuration the rig publishes.
+    /// needed, `flexlab design --print-rig`) instead of the configuration the rig publishes.
     /// Read and checked before anything waits; its `ts` and chain size must match the
     /// rig's when the rig publishes one.
-    #[arg(long, value_name = "FILE")]
+    #[arg(long = "rig", alias = "rig-file", value_name = "FILE")]
     rig_file: Option<PathBuf>,
-    /// Set-point of the last mass (m); default: the rig configuration's target. With
-    /// --trajectory: the set-point before the file's first row.
-    #[arg(long, value_name = "M")]
-    target: Option<f64>,
+    #[command(flatten)]
+    law_args: LawArgs,
     /// Set-point sequence / trajectory: CSV rows `time_s,target` (a header allowed); each
     /// target holds from its time on.
     #[arg(long, value_name = "FILE")]
@@ -70,18 +64,14 @@ pub struct ControlCmd {
     /// Control law.
     #[arg(long, default_value = "lqr", value_parser = ["lqr", "lqr-finite", "pid"])]
     controller: String,
-    /// State observer variant (overrides the parameters').
-    #[arg(long, value_parser = ["arso", "encoder", "arso-exact"])]
-    observer: Option<String>,
     /// Stop (completed, exit 0) after this much sample time; default: until stopped.
     #[arg(long, value_parser = parse_duration, value_name = "DURATION")]
     duration: Option<Duration>,
     /// Write the session (MCAP) here: bit-exactly replayable with `flexlab replay --verify`.
-    #[arg(long, value_name = "FILE")]
+    #[arg(long, short = 'o', alias = "out", value_name = "FILE")]
     record: Option<PathBuf>,
-    /// Replace the --record file if it exists (otherwise refused, exit 2).
-    #[arg(long)]
-    force: bool,
+    #[command(flatten)]
+    force: Force,
     /// Watchdog: no actuator sample for this long → command 0 A and stop (exit 3). In real
     /// time it bounds the sample period's jitter; in lockstep the rig waits for each
     /// command, so it measures the rig's silence (a debug build or a loaded machine may need
@@ -93,9 +83,8 @@ pub struct ControlCmd {
     /// machine with a core to spare for the loop.
     #[arg(long)]
     busy_poll: bool,
-    /// How long to wait for the rig (its configuration and first sample) at start.
-    #[arg(long, default_value = "30s", value_parser = parse_duration, value_name = "DURATION")]
-    wait_rig: Duration,
+    #[command(flatten)]
+    wait: WaitRig,
     /// Divergence: largest |estimated position| of any mass (m).
     #[arg(long, default_value_t = 0.5, value_name = "M")]
     max_position: f64,
@@ -105,12 +94,8 @@ pub struct ControlCmd {
     /// Divergence: largest encoder innovation |x̂0 − x0| (m).
     #[arg(long, default_value_t = 5e-3, value_name = "M")]
     max_innovation: f64,
-    /// Print the report as JSON on stdout.
-    #[arg(long)]
-    json: bool,
-    /// No report at the end (errors and warnings only).
-    #[arg(long)]
-    quiet: bool,
+    #[command(flatten)]
+    report: Report,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -137,7 +122,7 @@ pub(crate) fn load_params(path: &Path) -> anyhow::Result<PipelineParams> {
     Ok(params)
 }
 
-/// `--rig-file`: the rig's description, read and checked (a real rig's needs no simulator
+/// `--rig FILE`: the rig's description, read and checked (a real rig's needs no simulator
 /// section).
 pub(crate) fn load_rig_file(path: &Path) -> anyhow::Result<(String, RigConfig)> {
     let text = std::fs::read_to_string(path)
@@ -267,9 +252,14 @@ struct Checked {
 
 /// Every file and option, checked before anything waits for the rig.
 fn check(args: &ControlCmd) -> anyhow::Result<Checked> {
-    let params = args.params.as_deref().map(load_params).transpose()?;
+    let params = args
+        .law_args
+        .params
+        .as_deref()
+        .map(load_params)
+        .transpose()?;
     let rig_file = args.rig_file.as_deref().map(load_rig_file).transpose()?;
-    let schedule = targets(args.target, args.trajectory.as_deref())?;
+    let schedule = targets(args.law_args.target, args.trajectory.as_deref())?;
     let law = law_kind(&args.controller)?;
     check_bounds(&[
         ("max-position", args.max_position),
@@ -277,7 +267,7 @@ fn check(args: &ControlCmd) -> anyhow::Result<Checked> {
         ("max-innovation", args.max_innovation),
     ])?;
     if let Some(path) = &args.record {
-        crate::files::check_output(path, args.force, "--record")?;
+        crate::files::check_output(path, args.force.force, "--record")?;
     }
     Ok(Checked {
         params,
@@ -287,23 +277,23 @@ fn check(args: &ControlCmd) -> anyhow::Result<Checked> {
     })
 }
 
-/// The rig's configuration (the one it publishes, or `--rig-file` when it agrees on the
+/// The rig's configuration (the one it publishes, or `--rig FILE` when it agrees on the
 /// period and the chain size) and its set-up, which must have the chain attached.
 fn connect_rig(
     args: &ControlCmd,
     session: &zenoh::Session,
     rig_file: Option<(String, RigConfig)>,
 ) -> anyhow::Result<(String, RigConfig)> {
-    let (toml, cfg, setup) = rig_config(session, &args.rig_id, args.wait_rig)?;
+    let (toml, cfg, setup) = rig_config(session, &args.id.rig_id, args.wait.wait_rig)?;
     let (toml, cfg) = match rig_file {
         Some((text, file)) => {
             if file.ts.to_bits() != cfg.ts.to_bits() || file.n() != cfg.n() {
                 bail!(
-                    "--rig-file: ts = {} s with {} chain masses, but rig `{}` publishes ts = {} \
+                    "--rig: ts = {} s with {} chain masses, but rig `{}` publishes ts = {} \
                      s with {}",
                     file.ts,
                     file.n(),
-                    args.rig_id,
+                    args.id.rig_id,
                     cfg.ts,
                     cfg.n()
                 );
@@ -316,12 +306,12 @@ fn connect_rig(
         Some(s) if !s.chain_attached || s.calibration_mass != 0.0 => bail!(
             "rig `{}` is set up for an actuator experiment ({s}); the controller needs the \
              chain attached and no calibration mass",
-            args.rig_id
+            args.id.rig_id
         ),
         Some(_) => {}
         None => eprintln!(
             "warning: rig `{}` does not announce its set-up; assuming the chain is attached",
-            args.rig_id
+            args.id.rig_id
         ),
     }
     Ok((toml, cfg))
@@ -338,10 +328,10 @@ struct Planned {
 /// Design the pipeline and set the limits, the options and the logged parameters.
 fn plan(args: &ControlCmd, checked: Checked, cfg: &RigConfig) -> anyhow::Result<Planned> {
     let (params, source) = pipeline_params(
-        args.params.as_deref().zip(checked.params.as_ref()),
+        args.law_args.params.as_deref().zip(checked.params.as_ref()),
         cfg,
-        &args.rig_id,
-        args.observer.as_deref(),
+        &args.id.rig_id,
+        args.law_args.observer.observer.as_deref(),
     )?;
     let schedule = checked
         .schedule
@@ -365,10 +355,10 @@ fn plan(args: &ControlCmd, checked: Checked, cfg: &RigConfig) -> anyhow::Result<
     if schedule.max_abs() >= limits.max_position {
         limits.max_position = 2.0 * schedule.max_abs();
     }
-    let mut opts = LabOptions::controller(args.rig_id.clone(), args.controller.clone());
+    let mut opts = LabOptions::controller(args.id.rig_id.clone(), args.controller.clone());
     opts.limits = limits;
     opts.samples = samples;
-    opts.wait_rig = args.wait_rig;
+    opts.wait_rig = args.wait.wait_rig;
     opts.busy_poll = args.busy_poll;
     opts.current_limit = cfg.current_limit;
     let mut parameters = closed_loop_parameters(&args.controller, observer, &schedule, source);
@@ -412,7 +402,7 @@ fn run_loop(
             let info = SessionInfo::new(host_name(), unix_time_ns());
             let log = SessionLog::create(
                 path,
-                &args.rig_id,
+                &args.id.rig_id,
                 toml,
                 "control",
                 &parameters.to_string(),
@@ -465,9 +455,9 @@ pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
 /// The report (JSON or a line), the warnings, and the exit status of the stop.
 fn print_report(args: &ControlCmd, report: &LabReport) -> anyhow::Result<ExitCode> {
     let code = report.stop.exit_code();
-    if args.json {
+    if args.report.json {
         let v = serde_json::json!({
-            "rig_id": args.rig_id,
+            "rig_id": args.id.rig_id,
             "controller": args.controller,
             "stop": report.stop.to_string(),
             "exit_code": code,
@@ -486,11 +476,11 @@ fn print_report(args: &ControlCmd, report: &LabReport) -> anyhow::Result<ExitCod
             "record": args.record.as_ref().map(|p| p.display().to_string()),
         });
         println!("{}", serde_json::to_string_pretty(&v)?);
-    } else if !args.quiet {
+    } else if !args.report.quiet {
         eprintln!(
             "control {} ({}): {}; {} samples stepped [{}, {}], peak {:.3} A, {} saturated, \
              exit {code}",
-            args.rig_id,
+            args.id.rig_id,
             args.controller,
             report.stop,
             report.samples,

@@ -16,8 +16,8 @@ use flexlab_replay::session::{ReplayOptions, ReplayReport};
 use flexlab_report::error::BoxError;
 use flexlab_report::{run_demo, DemoOptions, Progress, Replayer};
 
+use crate::args::{Report, RigArgs};
 use crate::outputs::replay_with_samples;
-use crate::RigArgs;
 
 /// Run the whole method on a simulated rig over loopback zenoh and write a report.
 #[derive(Debug, Args)]
@@ -25,17 +25,13 @@ pub struct DemoCmd {
     #[command(flatten)]
     rig: RigArgs,
     /// Output folder (sessions, parameters, replays, plots, report).
-    #[arg(long, default_value = "flexlab-demo", value_name = "DIR")]
+    #[arg(long, short = 'o', default_value = "flexlab-demo", value_name = "DIR")]
     out: PathBuf,
     /// zenoh endpoint the simulated rigs listen on (default: a free loopback port).
     #[arg(long, value_name = "ENDPOINT")]
     listen: Option<String>,
-    /// Print the report's figures as JSON on stdout instead of the summary.
-    #[arg(long)]
-    json: bool,
-    /// No progress bar.
-    #[arg(long)]
-    quiet: bool,
+    #[command(flatten)]
+    report: Report,
     /// Keep the default observer noise, and drive the controller with the variant best on
     /// validation, instead of tuning the noise of every variant on the `excite` log and
     /// using the variant chosen there (docs/method.md §7.1), as `flexlab identify` does.
@@ -101,10 +97,10 @@ pub fn run(cmd: DemoCmd) -> anyhow::Result<ExitCode> {
         listen: cmd.listen.clone(),
         tune_noise: !cmd.no_tune_noise,
     };
-    let bar = Bar::new(8, cmd.quiet || cmd.json);
+    let bar = Bar::new(8, cmd.report.quiet || cmd.report.json);
     let demo = run_demo(&opts, &mut CliReplay, &bar)?;
     bar.0.finish_and_clear();
-    if cmd.json {
+    if cmd.report.json {
         println!("{}", serde_json::to_string_pretty(&demo.report)?);
     } else {
         print!("{}", flexlab_report::page::summary(&demo.report));

@@ -39,6 +39,7 @@ use flexlab_recorder::SessionInfo;
 use flexlab_replay::compare::{control_checks, session_metrics};
 use flexlab_replay::sink::PlanLog;
 
+use crate::args::{check_cal_mass, LawArgs, OutFile, Report, RigId, WaitRig};
 use crate::control::{host_name, load_params, pipeline_params, rig_config, targets};
 use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 
@@ -100,49 +101,20 @@ enum Kind {
 
 #[derive(Debug, Args)]
 struct Common {
-    /// Rig id: the key prefix is flexlab/<rig-id>/.
-    #[arg(long, default_value = "lab1", value_name = "ID")]
-    rig_id: String,
-    /// The session file to write (MCAP).
-    #[arg(long, value_name = "FILE")]
-    out: PathBuf,
-    /// Replace --out if it exists (otherwise refused, exit 2).
-    #[arg(long)]
-    force: bool,
+    #[command(flatten)]
+    id: RigId,
+    #[command(flatten)]
+    out: OutFile,
     /// Sample time to drive; default: the experiment's (actuator 8 s, rigid-move 6 s,
     /// excite 12 s, regulate/pid/track 3 s).
     #[arg(long, value_parser = parse_duration, value_name = "DURATION")]
     duration: Option<Duration>,
-    /// How long to wait for the rig (configuration and first sample).
-    #[arg(long, default_value = "30s", value_parser = parse_duration, value_name = "DURATION")]
-    wait_rig: Duration,
-    /// Print the report as JSON on stdout.
-    #[arg(long)]
-    json: bool,
+    #[command(flatten)]
+    wait: WaitRig,
+    #[command(flatten)]
+    report: Report,
     #[command(flatten)]
     zenoh: ZenohArgs,
-}
-
-#[derive(Debug, Args)]
-struct LawArgs {
-    /// Pipeline parameters (TOML from `flexlab identify`); default: the rig's configuration
-    /// (a simulated rig's truth, warned).
-    #[arg(long, value_name = "FILE")]
-    params: Option<PathBuf>,
-    /// Set-point of the last mass (m); default: the rig configuration's target.
-    #[arg(long, value_name = "M")]
-    target: Option<f64>,
-    /// State observer variant (overrides the parameters').
-    #[arg(long, value_parser = ["arso", "encoder", "arso-exact"])]
-    observer: Option<String>,
-}
-
-/// `--cal-mass`: a finite mass in `[0, 1e4]` kg.
-pub(crate) fn check_cal_mass(kg: f64) -> anyhow::Result<()> {
-    if !(kg.is_finite() && (0.0..=1e4).contains(&kg)) {
-        bail!("--cal-mass {kg} must be a finite mass in [0, 1e4] kg");
-    }
-    Ok(())
 }
 
 fn rig_flags(setup: RigOptions) -> String {
@@ -210,8 +182,8 @@ fn plan(
             let (params, source) = pipeline_params(
                 law.params.as_deref().zip(params),
                 cfg,
-                &common.rig_id,
-                law.observer.as_deref(),
+                &common.id.rig_id,
+                law.observer.observer.as_deref(),
             )?;
             let schedule = match (trajectory, schedule) {
                 (Some(_), Some(s)) => s,
@@ -234,15 +206,15 @@ fn check_setup(
         Some(s) if RigOptions::from(s) != needed => bail!(
             "rig `{}` is set up with {s}; experiment `{name_arg}` needs {} — restart it as \
              `{} --rig-id {}`",
-            common.rig_id,
+            common.id.rig_id,
             RigSetup::from(needed),
             rig_flags(needed),
-            common.rig_id
+            common.id.rig_id
         ),
         Some(_) => {}
         None => eprintln!(
             "warning: rig `{}` does not announce its set-up; make sure it is {}",
-            common.rig_id,
+            common.id.rig_id,
             RigSetup::from(needed)
         ),
     }
@@ -259,11 +231,11 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
         Kind::Track { common, .. } => (common, "track"),
     };
     let early = check(&cmd)?;
-    crate::files::check_output(&common.out, common.force, "--out")?;
+    common.out.check()?;
     let session = common
         .zenoh
         .open(Role::Connect, "starting the experiment")?;
-    let (toml, cfg, setup) = rig_config(&session, &common.rig_id, common.wait_rig)?;
+    let (toml, cfg, setup) = rig_config(&session, &common.id.rig_id, common.wait.wait_rig)?;
     // From here on a signal is the loop's to handle (safe stop, exit 130); while waiting
     // for the rig above, it ends the command at once.
     let stop = stop_flag()?;
@@ -275,20 +247,20 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
     let samples = plan.samples;
     let mut sink = plan
         .create_log(
-            &common.out,
-            &common.rig_id,
+            &common.out.out,
+            &common.id.rig_id,
             &toml,
             SessionInfo::new(host_name(), unix_time_ns()),
         )
-        .with_context(|| format!("creating {}", common.out.display()))?;
-    let opts = plan.options(&common.rig_id, &cfg, common.wait_rig);
+        .with_context(|| format!("creating {}", common.out.out.display()))?;
+    let opts = plan.options(&common.id.rig_id, &cfg, common.wait.wait_rig);
     let law = plan.law;
     eprintln!(
         "experiment {name}: {samples} samples on rig `{}` (start it as `{} --rig-id {} \
          --samples {samples} --wait-subscribers`)",
-        common.rig_id,
+        common.id.rig_id,
         rig_flags(needed),
-        common.rig_id
+        common.id.rig_id
     );
     let t0 = std::time::Instant::now();
     let clock = move || t0.elapsed().as_nanos() as u64;
@@ -313,7 +285,7 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
             return Ok(ExitCode::from(1));
         }
     };
-    summary.with_context(|| format!("closing {}", common.out.display()))?;
+    summary.with_context(|| format!("closing {}", common.out.out.display()))?;
     let code = report.stop.exit_code();
     print_report(common, &name, &report, code)
 }
@@ -325,10 +297,10 @@ fn print_report(
     report: &LabReport,
     code: u8,
 ) -> anyhow::Result<ExitCode> {
-    if common.json {
+    if common.report.json {
         let v = serde_json::json!({
             "experiment": name,
-            "out": common.out.display().to_string(),
+            "out": common.out.out.display().to_string(),
             "samples": report.samples,
             "first_index": report.first_index,
             "last_index": report.last_index,
@@ -345,7 +317,7 @@ fn print_report(
             "elapsed_s": report.elapsed_s,
         });
         println!("{}", serde_json::to_string_pretty(&v)?);
-    } else {
+    } else if !common.report.quiet {
         eprintln!(
             "experiment {name}: {} samples in {:.2} s, {} frames logged ({} with aux encoders), \
              peak {:.3} A, {} saturated → {}",
@@ -355,7 +327,7 @@ fn print_report(
             report.frames_with_aux,
             report.peak_command,
             report.saturated,
-            common.out.display()
+            common.out.out.display()
         );
     }
     if report.refused() > 0 {
@@ -386,7 +358,7 @@ fn print_report(
              {} is closed and holds the run up to the stop",
             report.samples,
             report.stop,
-            common.out.display()
+            common.out.out.display()
         );
     }
     Ok(ExitCode::from(code))

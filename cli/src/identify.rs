@@ -12,6 +12,8 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::Args;
+
+use crate::args::{Force, Json};
 use flexlab_estimators::axis_id::{FrictionChoice, FrictionEstimate};
 use flexlab_pipeline::identify::{AxisOptions, Identification};
 use flexlab_replay::identify::{identify_and_validate, params_toml, SessionIdentifyError};
@@ -24,12 +26,10 @@ pub struct IdentifyCmd {
     /// Where to write the parameters.
     #[arg(long, short, default_value = "params.toml", value_name = "FILE")]
     out: PathBuf,
-    /// Replace --out if it exists (otherwise refused, exit 2).
-    #[arg(long)]
-    force: bool,
-    /// Print the identification as JSON too.
-    #[arg(long)]
-    json: bool,
+    #[command(flatten)]
+    force: Force,
+    #[command(flatten)]
+    json: Json,
     /// Keep the default observer noise and variant instead of tuning the noise of every
     /// variant on the `excite` session and using the variant that predicts the encoder best
     /// there (docs/method.md §7.1).
@@ -112,7 +112,7 @@ fn print_axis(id: &Identification) {
 }
 
 pub fn run(cmd: IdentifyCmd) -> anyhow::Result<ExitCode> {
-    crate::files::check_output(&cmd.out, cmd.force, "-o")?;
+    crate::files::check_output(&cmd.out, cmd.force.force, "--out")?;
     let files = crate::files::expand(&cmd.files)?;
     let validate = crate::files::expand(&cmd.validate)?;
     let found = match identify_and_validate(&files, &validate, &axis_options(&cmd)?) {
@@ -145,7 +145,7 @@ pub fn run(cmd: IdentifyCmd) -> anyhow::Result<ExitCode> {
     let names: Vec<String> = files.iter().map(|f| f.display().to_string()).collect();
     let text = params_toml(&id, &names).context("serialising the parameters")?;
     crate::files::write_whole(&cmd.out, text.as_bytes())?;
-    if cmd.json {
+    if cmd.json.json {
         println!("{}", serde_json::to_string_pretty(&id)?);
     } else {
         println!(

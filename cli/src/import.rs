@@ -7,6 +7,8 @@ use std::process::ExitCode;
 
 use anyhow::{bail, Context};
 use clap::Args;
+
+use crate::args::{Json, OutFile};
 use flexlab_import::mapping::{ExperimentSpec, Mapping, Method, TimingPolicy};
 use flexlab_import::{import, ImportOptions, ImportReport, Rig};
 
@@ -18,15 +20,11 @@ pub struct ImportCmd {
     /// timing policy, experiment (docs/import.md).
     #[arg(long, short, value_name = "FILE")]
     mapping: PathBuf,
-    /// The session file to write.
-    #[arg(long, short, value_name = "SESSION.mcap")]
-    out: PathBuf,
-    /// Replace the output if it exists.
-    #[arg(long)]
-    force: bool,
+    #[command(flatten)]
+    out: OutFile,
     /// The rig the log was taken on: its configuration file (TOML); else the mapping's
     /// `rig`, else `--preset`.
-    #[arg(long = "rig", visible_alias = "rig-file", value_name = "FILE")]
+    #[arg(long = "rig", alias = "rig-file", value_name = "FILE")]
     rig: Option<PathBuf>,
     /// The rig as a preset (`lab`, `sim`).
     #[arg(long, value_parser = ["lab", "sim"], conflicts_with = "rig")]
@@ -57,9 +55,8 @@ pub struct ImportCmd {
     /// Override the mapping's timing policy.
     #[arg(long, value_parser = ["reject", "keep", "resample-linear", "resample-hold"])]
     timing: Option<String>,
-    /// Print the report as JSON.
-    #[arg(long)]
-    json: bool,
+    #[command(flatten)]
+    json: Json,
 }
 
 fn rig(cmd: &ImportCmd, mapping: &Mapping) -> anyhow::Result<Rig> {
@@ -100,10 +97,10 @@ pub fn run(cmd: ImportCmd) -> anyhow::Result<ExitCode> {
     if !cmd.input.is_file() {
         bail!("{}: no such file", cmd.input.display());
     }
-    crate::files::check_output(&cmd.out, cmd.force, "--out")?;
-    let same = std::fs::canonicalize(&cmd.out).ok() == std::fs::canonicalize(&cmd.input).ok();
+    cmd.out.check()?;
+    let same = std::fs::canonicalize(&cmd.out.out).ok() == std::fs::canonicalize(&cmd.input).ok();
     if same {
-        bail!("{}: the output is the input", cmd.out.display());
+        bail!("{}: the output is the input", cmd.out.out.display());
     }
     let opts = ImportOptions {
         rig,
@@ -124,13 +121,13 @@ pub fn run(cmd: ImportCmd) -> anyhow::Result<ExitCode> {
     };
     // Written under a temporary name and moved into place when whole: a refused or
     // interrupted import leaves no session behind (nor replaces an existing one).
-    let tmp = crate::files::temporary(&cmd.out);
+    let tmp = crate::files::temporary(&cmd.out.out);
     crate::interrupt::register(&tmp);
     let report = import(&cmd.input, &mapping, &opts, &tmp)
         .map_err(anyhow::Error::from)
         .and_then(|r| {
-            std::fs::rename(&tmp, &cmd.out).with_context(|| {
-                format!("moving the session into place as {}", cmd.out.display())
+            std::fs::rename(&tmp, &cmd.out.out).with_context(|| {
+                format!("moving the session into place as {}", cmd.out.out.display())
             })?;
             Ok(r)
         });
@@ -139,8 +136,8 @@ pub fn run(cmd: ImportCmd) -> anyhow::Result<ExitCode> {
     }
     crate::interrupt::unregister(&tmp);
     let mut report = report?;
-    report.output = cmd.out.display().to_string();
-    if cmd.json {
+    report.output = cmd.out.out.display().to_string();
+    if cmd.json.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         print!("{}", text(&report));

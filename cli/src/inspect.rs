@@ -12,6 +12,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Args;
+
+use crate::args::Json;
 use flexlab_recorder::{
     metadata, ChannelGaps, GapTracker, ReadError, RecordedMessage, SessionReader, Topic,
 };
@@ -24,9 +26,8 @@ use serde::Serialize;
 pub struct InspectCmd {
     /// The session file (MCAP).
     file: PathBuf,
-    /// Print as JSON.
-    #[arg(long)]
-    json: bool,
+    #[command(flatten)]
+    json: Json,
 }
 
 #[derive(Debug, Default, Serialize)]
@@ -223,7 +224,7 @@ pub fn run(cmd: InspectCmd) -> anyhow::Result<ExitCode> {
         foreign_channels: reader.foreign_channels().to_vec(),
         metadata,
     };
-    if cmd.json {
+    if cmd.json.json {
         println!("{}", serde_json::to_string_pretty(&info)?);
     } else {
         print!("{}", text(&info));

@@ -5,13 +5,13 @@
 //! errors —, 3 damaged input used in part, 130 interrupted); SIGINT/SIGTERM in
 //! [`interrupt`]; outputs refused when they exist unless `--force`, in [`files`].
 
-use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::Context;
+use args::{Json, RigArgs};
 use clap::{Args, Parser, Subcommand};
-use flexlab_model::RigConfig;
 
+mod args;
 mod bridge;
 mod completions;
 mod control;
@@ -91,37 +91,12 @@ enum Command {
     Bridge(bridge::BridgeCmd),
 }
 
-/// Which rig: a preset or a TOML file.
-#[derive(Debug, Args)]
-pub(crate) struct RigArgs {
-    /// Rig preset.
-    #[arg(long, default_value = "lab", value_parser = ["lab", "sim"], conflicts_with = "rig")]
-    preset: String,
-    /// Rig configuration file (TOML, the fields of `flexlab design --print-rig`).
-    #[arg(long, value_name = "FILE")]
-    rig: Option<PathBuf>,
-}
-
-impl RigArgs {
-    pub(crate) fn load(&self) -> anyhow::Result<RigConfig> {
-        match &self.rig {
-            Some(path) => {
-                let text = std::fs::read_to_string(path)
-                    .with_context(|| format!("reading rig configuration {}", path.display()))?;
-                Ok(RigConfig::from_toml(&text, &path.display().to_string())?)
-            }
-            None => Ok(RigConfig::preset(&self.preset)?),
-        }
-    }
-}
-
 #[derive(Debug, Args)]
 struct SimArgs {
     #[command(flatten)]
     rig: RigArgs,
-    /// Print the figures as JSON instead of a table.
-    #[arg(long)]
-    json: bool,
+    #[command(flatten)]
+    json: Json,
     /// Exit with status 1 if any figure misses its target (with --seeds: on any seed).
     #[arg(long)]
     check: bool,
@@ -183,12 +158,16 @@ impl SimArgs {
 struct DesignArgs {
     #[command(flatten)]
     rig: RigArgs,
-    /// Print as JSON (the only format with every matrix).
-    #[arg(long)]
-    json: bool,
-    /// Print the rig configuration as TOML (a starting point for `--rig FILE`) and exit.
-    #[arg(long)]
+    #[command(flatten)]
+    json: Json,
+    /// Print a real rig's description as commented TOML (a lab's starting point for
+    /// `--rig FILE`: no simulator section) and exit.
+    #[arg(long, conflicts_with = "simulator")]
     print_rig: bool,
+    /// Print the rig's whole configuration as TOML, the simulator's section included (the
+    /// file of `flexlab rig --rig FILE`), and exit.
+    #[arg(long)]
+    simulator: bool,
 }
 
 fn main() -> ExitCode {
@@ -266,7 +245,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let seeds: Vec<u64> = (0..n).map(|i| args.first_seed.saturating_add(i)).collect();
             let study = flexlab_pipeline::seeds::over_seeds_with(&cfg, &seeds, &args.overrides())
                 .with_context(|| format!("simulating rig `{}` over {n} seeds", cfg.name))?;
-            if args.json {
+            if args.json.json {
                 println!("{}", serde_json::to_string_pretty(&study)?);
             } else {
                 print!("{}", study.markdown());
@@ -286,7 +265,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             let cfg = args.rig.load()?;
             let report = flexlab_pipeline::sim::run_sim_with(&cfg, &args.overrides())
                 .with_context(|| format!("simulating rig `{}`", cfg.name))?;
-            if args.json {
+            if args.json.json {
                 println!("{}", serde_json::to_string_pretty(&report)?);
             } else {
                 print!("{}", flexlab_report::sim_table::sim_report(&report));
@@ -306,7 +285,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             }
             let d = flexlab_pipeline::design::design_from_truth(&cfg)
                 .with_context(|| format!("designing for rig `{}`", cfg.name))?;
-            if args.json {
+            if args.json.json {
                 println!("{}", serde_json::to_string_pretty(&d)?);
             } else {
                 print!("{}", flexlab_report::sim_table::design_summary(&d));

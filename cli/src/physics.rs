@@ -21,7 +21,7 @@ pub(crate) fn run(args: SimArgs) -> anyhow::Result<ExitCode> {
     let study = flexlab_pipeline::physics::physics_study(&cfg, &seeds, |option, level| {
         eprintln!("[{:>6.1} s] {option}: {level}", t0.elapsed().as_secs_f64());
     });
-    if args.json {
+    if args.json.json {
         println!(
             "{}",
             serde_json::to_string_pretty(&study).context("the study as JSON")?

@@ -12,6 +12,7 @@ use flexlab_nodes::record::{record, unix_time_ns, Ending, RecordOptions, RecordS
 use flexlab_nodes::{NodeError, Role};
 use flexlab_recorder::{SessionInfo, SessionSummary, SessionWriter};
 
+use crate::args::{OutFile, Report, RigId, WaitRig};
 use crate::exit::Status;
 use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 
@@ -29,17 +30,15 @@ use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 ///
 /// Exit status: 0 nothing lost; 1 samples missing or quarantined (each counted), or the
 /// file could not be written; 2 bad input (no rig within --wait-rig, an output that exists
-/// without --force, a missing folder); 3 the rig vanished before its stop event; 130
+/// without --force, a missing folder; `--wait-rig 0` waits for ever); 3 the rig vanished before its stop event; 130
 /// stopped by SIGINT/SIGTERM (the file is closed and complete; use --duration or
 /// --until-stop for an end with status 0).
 #[derive(Debug, Args)]
 pub struct RecordCmd {
-    /// Rig id to record (flexlab/<rig-id>/**).
-    #[arg(long, default_value = "lab1", value_name = "ID")]
-    rig_id: String,
-    /// Output MCAP file.
-    #[arg(long, short = 'o', value_name = "FILE")]
-    out: PathBuf,
+    #[command(flatten)]
+    id: RigId,
+    #[command(flatten)]
+    out: OutFile,
     /// Stop after this long (e.g. 30s, 5m); default: until SIGINT/SIGTERM.
     #[arg(long, value_parser = parse_duration, value_name = "DURATION")]
     duration: Option<Duration>,
@@ -48,10 +47,8 @@ pub struct RecordCmd {
     /// when the rig vanishes without one (exit status 3).
     #[arg(long)]
     until_stop: bool,
-    /// Give up (exit status 2) when neither the rig's liveliness token nor any message of the
-    /// rig appeared within this long; 0: wait for ever.
-    #[arg(long, value_parser = parse_duration, value_name = "DURATION", default_value = "30s")]
-    wait_rig: Duration,
+    #[command(flatten)]
+    wait: WaitRig,
     /// Where a channel's first sample of a run may be: within this many indices of the
     /// run's announced start (or of the rig's other channels). After it, a sample that does
     /// not continue its channel's stream is held and decided as a unit: quarantined when the
@@ -59,15 +56,8 @@ pub struct RecordCmd {
     #[arg(long, value_name = "SAMPLES", default_value_t = flexlab_nodes::record::DEFAULT_MAX_JUMP,
           value_parser = clap::value_parser!(u64).range(1..))]
     max_jump: u64,
-    /// Overwrite the output file if it exists.
-    #[arg(long)]
-    force: bool,
-    /// No live status line on stderr.
-    #[arg(long)]
-    quiet: bool,
-    /// Print the final summary (counts, gaps) as JSON on stdout.
-    #[arg(long)]
-    json: bool,
+    #[command(flatten)]
+    report: Report,
     /// zstd level of the chunks: negative = zstd's fast levels, up to 22. The default, the
     /// fast level 1, writes ≈ 3 % more than level 3 and decompresses about twice as fast.
     #[arg(long, default_value_t = flexlab_recorder::DEFAULT_ZSTD_LEVEL, value_name = "LEVEL",
@@ -92,14 +82,14 @@ fn host_name() -> String {
 }
 
 pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
-    flexlab_schemas::validate_rig_id(&args.rig_id)?;
-    crate::files::check_output(&args.out, args.force, "--out")?;
+    flexlab_schemas::validate_rig_id(&args.id.rig_id)?;
+    args.out.check()?;
     let stop = stop_flag()?;
     let zopts = args.zenoh.options();
     let session = args.zenoh.open(Role::Connect, "starting the recorder")?;
 
     let mut info = SessionInfo::new(host_name(), unix_time_ns());
-    info.rig_id = Some(args.rig_id.clone());
+    info.rig_id = Some(args.id.rig_id.clone());
     let mut extra = BTreeMap::new();
     extra.insert(
         "command".to_string(),
@@ -117,7 +107,7 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
     info.options.chunk_max_span_ns = u64::try_from(args.chunk_span.as_nanos())
         .unwrap_or(u64::MAX)
         .max(1);
-    let mut writer = match SessionWriter::create(&args.out, info) {
+    let mut writer = match SessionWriter::create(&args.out.out, info) {
         Ok(w) => w,
         Err(e) => {
             eprintln!("error: {e}");
@@ -125,11 +115,11 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
         }
     };
 
-    let mut opts = RecordOptions::new(args.rig_id.clone());
+    let mut opts = RecordOptions::new(args.id.rig_id.clone());
     opts.duration = args.duration;
     opts.until_stop = args.until_stop;
     opts.max_jump = args.max_jump;
-    opts.wait_rig = (!args.wait_rig.is_zero()).then_some(args.wait_rig);
+    opts.wait_rig = (!args.wait.wait_rig.is_zero()).then_some(args.wait.wait_rig);
     let where_ = if let Some(f) = &zopts.config_file {
         format!("the endpoints of {}", f.display())
     } else {
@@ -141,10 +131,10 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
             .join(", ")
     };
     let mut status = StatusLine::new(
-        &args.out,
-        &args.rig_id,
-        !args.quiet,
-        format!("waiting for rig {} on {where_}", args.rig_id),
+        &args.out.out,
+        &args.id.rig_id,
+        !args.report.quiet,
+        format!("waiting for rig {} on {where_}", args.id.rig_id),
     );
     let result = record(&session, &opts, &mut writer, &stop, unix_time_ns, |s| {
         status.show(s)
@@ -156,7 +146,7 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
     let stats = match result {
         Ok(s) => s,
         Err(NodeError::Log(e)) => {
-            eprintln!("error: writing {}: {e}", args.out.display());
+            eprintln!("error: writing {}: {e}", args.out.out.display());
             return Ok(ExitCode::from(1));
         }
         Err(e) => {
@@ -168,26 +158,26 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
     let summary = match writer.finish() {
         Ok(s) => s,
         Err(e) => {
-            eprintln!("error: closing {}: {e}", args.out.display());
+            eprintln!("error: closing {}: {e}", args.out.out.display());
             return Ok(ExitCode::from(1));
         }
     };
     if let Ending::NoRig { waited_s } = stats.ending {
         // Nothing was recorded: leave no file behind, as for any other bad input.
-        let _ = std::fs::remove_file(&args.out);
+        let _ = std::fs::remove_file(&args.out.out);
         eprintln!(
             "error: no rig `{}` within {waited_s:.1} s on {where_}: no liveliness token {} and no message on flexlab/{}/** (is the rig running, on this endpoint, with this rig id?)",
-            args.rig_id,
-            flexlab_schemas::presence::rig_token(&args.rig_id),
-            args.rig_id
+            args.id.rig_id,
+            flexlab_schemas::presence::rig_token(&args.id.rig_id),
+            args.id.rig_id
         );
         return Ok(ExitCode::from(2));
     }
     let lost = lost_samples(&summary);
     let quarantined = stats.quarantined_total();
-    if args.json {
+    if args.report.json {
         let v = serde_json::json!({
-            "file": args.out.display().to_string(),
+            "file": args.out.out.display().to_string(),
             "elapsed_s": stats.elapsed_s,
             "configs": stats.configs,
             "unknown_keys": stats.unknown_keys,
@@ -205,8 +195,8 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
             "summary": summary,
         });
         println!("{}", serde_json::to_string_pretty(&v)?);
-    } else {
-        print!("{}", report(&args.out, &stats, &summary));
+    } else if !args.report.quiet {
+        print!("{}", report(&args.out.out, &stats, &summary));
     }
     let vanished =
         matches!(stats.ending, Ending::RigVanished { .. }) || stats.rig_gone_without_stop;
@@ -218,7 +208,7 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
             });
         eprintln!(
             "error: rig {} vanished {after} without a stop event; samples after it were not received",
-            args.rig_id
+            args.id.rig_id
         );
         return Ok(ExitCode::from(3));
     }
@@ -231,7 +221,7 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
         eprintln!(
             "record: interrupted after {:.1} s; {} closed and complete",
             stats.elapsed_s,
-            args.out.display()
+            args.out.out.display()
         );
         return Ok(Status::Interrupted.into());
     }

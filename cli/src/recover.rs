@@ -5,6 +5,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Args;
+
+use crate::args::{Force, Json};
 use flexlab_recorder::RecoveryReport;
 
 /// Rebuild an MCAP session file without summary (e.g. after `kill -9` of the recorder):
@@ -18,16 +20,14 @@ pub struct RecoverCmd {
     /// Where to write the rebuilt file.
     #[arg(value_name = "OUT")]
     output: PathBuf,
-    /// Overwrite OUT if it exists.
-    #[arg(long)]
-    force: bool,
-    /// Print the report as JSON on stdout.
-    #[arg(long)]
-    json: bool,
+    #[command(flatten)]
+    force: Force,
+    #[command(flatten)]
+    json: Json,
 }
 
 pub fn run(args: RecoverCmd) -> anyhow::Result<ExitCode> {
-    crate::files::check_output(&args.output, args.force, "OUT")?;
+    crate::files::check_output(&args.output, args.force.force, "OUT")?;
     // Written under a temporary name and renamed when complete: an interrupted or failed
     // recovery leaves no half-written OUT.
     let tmp = crate::files::temporary(&args.output);
@@ -50,7 +50,7 @@ pub fn run(args: RecoverCmd) -> anyhow::Result<ExitCode> {
     };
     placed.map_err(|e| anyhow::anyhow!("writing {}: {e}", args.output.display()))?;
     report.output = args.output.display().to_string();
-    if args.json {
+    if args.json.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         print!("{}", text(&report));

@@ -16,6 +16,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::time::Duration;
 
 use anyhow::{bail, Context};
 use clap::Args;
@@ -27,8 +28,10 @@ use flexlab_replay::session::{ParamsSource, ReplayOptions, ReplayReport};
 use rayon::prelude::*;
 use serde::Serialize;
 
+use crate::args::{Force, ObserverArg, Report};
 use crate::control::load_params;
 use crate::exit::{status_of, Status};
+use crate::netargs::parse_duration;
 use crate::outputs::{existing_outputs, expected_samples, replay_with_progress, FINISH_STEPS};
 
 #[derive(Debug, Args)]
@@ -49,16 +52,14 @@ pub struct ReplayCmd {
     /// the coefficients or rig configuration stored in the file.
     #[arg(long, value_name = "FILE")]
     params: Option<PathBuf>,
-    /// State observer variant (a redesign: not bit-comparable with the log).
-    #[arg(long, value_parser = ["arso", "encoder", "arso-exact"])]
-    observer: Option<String>,
+    #[command(flatten)]
+    observer: ObserverArg,
     /// Output folder (created if missing, in an existing folder): metrics JSON, estimates
     /// MCAP, Parquet, CSV, .rrd and PNG plots, each moved into place once complete.
-    #[arg(long, value_name = "DIR")]
+    #[arg(long, short = 'o', value_name = "DIR")]
     out: Option<PathBuf>,
-    /// Replace outputs that exist in --out (otherwise refused, exit 2).
-    #[arg(long)]
-    force: bool,
+    #[command(flatten)]
+    force: Force,
     /// Compare every recomputed estimate and command with the logged ones as f64 bits;
     /// exit 1 on the first difference.
     #[arg(long)]
@@ -67,15 +68,11 @@ pub struct ReplayCmd {
     /// `--sweep noise.process_force_std=1e-4,5e-4,2e-3` (a path into params.toml).
     #[arg(long, value_name = "PATH=V1,V2,…")]
     sweep: Option<String>,
-    /// Seconds after the start (and after each gap) before errors are judged.
-    #[arg(long, default_value_t = 1.0)]
-    convergence: f64,
-    /// Print the results as JSON.
-    #[arg(long)]
-    json: bool,
-    /// No progress bar or table (errors and warnings only).
-    #[arg(long)]
-    quiet: bool,
+    /// Time after the start (and after each gap) before errors are judged (e.g. 1s, 500ms).
+    #[arg(long, default_value = "1s", value_parser = parse_duration, value_name = "DURATION")]
+    convergence: Duration,
+    #[command(flatten)]
+    report: Report,
 }
 
 /// One replay to run: file, swept value, parameters.
@@ -153,7 +150,7 @@ fn parse_sweep(s: &str) -> anyhow::Result<(String, Vec<f64>)> {
 
 pub fn run(cmd: ReplayCmd) -> anyhow::Result<ExitCode> {
     crate::interrupt::cooperate();
-    let observer: Option<ObserverVariant> = match &cmd.observer {
+    let observer: Option<ObserverVariant> = match &cmd.observer.observer {
         Some(s) => Some(s.parse().map_err(|e| anyhow::anyhow!("{e}"))?),
         None => None,
     };
@@ -162,19 +159,13 @@ pub fn run(cmd: ReplayCmd) -> anyhow::Result<ExitCode> {
     if sweep.is_some() && params.is_none() {
         bail!("--sweep needs --params (the parameters to vary)");
     }
-    if !(cmd.convergence.is_finite() && cmd.convergence >= 0.0) {
-        bail!(
-            "--convergence {} must be a finite time ≥ 0 s",
-            cmd.convergence
-        );
-    }
     let files = crate::files::expand(&cmd.files)?;
     if let (Some(p), Some(path)) = (&params, &cmd.params) {
         check_params_rig(p, path, &files)?;
     }
     let jobs = jobs(&files, sweep.as_ref(), params.as_ref())?;
     if let Some(dir) = &cmd.out {
-        check_out(dir, &jobs, cmd.force)?;
+        check_out(dir, &jobs, cmd.force.force)?;
     }
     let results = run_jobs(&cmd, &jobs, observer);
     let Outcomes {
@@ -187,7 +178,7 @@ pub fn run(cmd: ReplayCmd) -> anyhow::Result<ExitCode> {
         return Ok(Status::Interrupted.into());
     }
     report_results(&cmd, &ok)?;
-    if cmd.verify && !verify(&ok, cmd.quiet) {
+    if cmd.verify && !verify(&ok, cmd.report.quiet) {
         return Ok(ExitCode::from(1));
     }
     Ok(exit_status(&ok, failed))
@@ -252,7 +243,7 @@ fn run_jobs(
     observer: Option<ObserverVariant>,
 ) -> Vec<anyhow::Result<JobResult>> {
     let bars = indicatif::MultiProgress::new();
-    if cmd.quiet || cmd.json {
+    if cmd.report.quiet || cmd.report.json {
         bars.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
     jobs.par_iter()
@@ -260,7 +251,7 @@ fn run_jobs(
             let opts = ReplayOptions {
                 params: p.clone(),
                 observer,
-                convergence_time: cmd.convergence,
+                convergence_time: cmd.convergence.as_secs_f64(),
                 window: 64,
             };
             let bar = bars.add(samples_bar(file));
@@ -360,9 +351,9 @@ fn report_results(cmd: &ReplayCmd, ok: &[JobResult]) -> anyhow::Result<()> {
             eprintln!("warning: {e}");
         }
     }
-    if cmd.json {
+    if cmd.report.json {
         println!("{}", serde_json::to_string_pretty(&ok)?);
-    } else if !cmd.quiet && !ok.is_empty() {
+    } else if !cmd.report.quiet && !ok.is_empty() {
         print!("{}", table(ok));
     }
     if let Some(dir) = &cmd.out {

@@ -9,6 +9,7 @@ use flexlab_nodes::{
     run_rig_node, Excitation, Pace, Participant, RigNodeOptions, RigNodeReport, Role,
 };
 
+use crate::args::{Report, RigId, RigSide, RunLength};
 use crate::exit::Status;
 use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 
@@ -41,10 +42,9 @@ use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 )]
 pub struct RigCmd {
     #[command(flatten)]
-    rig: crate::RigArgs,
-    /// Rig id: the key prefix is flexlab/<rig-id>/.
-    #[arg(long, default_value = "lab1", value_name = "ID")]
-    rig_id: String,
+    rig: crate::args::RigArgs,
+    #[command(flatten)]
+    id: RigId,
     /// One sample per Ts on the wall clock, drift-free (the default).
     #[arg(long)]
     realtime: bool,
@@ -68,80 +68,27 @@ pub struct RigCmd {
     /// the rig applies the commands it receives.
     #[arg(long, value_name = "INPUT", value_parser = Excitation::NAMES)]
     excite: Option<String>,
-    /// Stop after this many samples.
-    #[arg(long, conflicts_with = "duration", value_name = "N")]
-    samples: Option<u64>,
-    /// Stop after this much sample time (e.g. 30s; the same as wall time with --realtime).
-    #[arg(long, value_parser = parse_duration, value_name = "DURATION")]
-    duration: Option<Duration>,
+    #[command(flatten)]
+    length: RunLength,
     /// Number the published samples from this index (the simulator still starts at rest).
     #[arg(long, default_value_t = 0, value_name = "INDEX")]
     start_index: u64,
-    /// Before the first sample, wait until a subscriber matches every sample key (at most
-    /// TIMEOUT, default 30s), so no early sample is lost.
-    #[arg(long, value_name = "TIMEOUT", num_args = 0..=1, default_missing_value = "30s",
-          value_parser = parse_duration)]
-    wait_subscribers: Option<Duration>,
     /// Before the first sample, wait until N recorders are present (their liveliness
     /// tokens), at most the --wait-subscribers timeout (30s without it).
     #[arg(long, value_name = "N")]
     wait_recorders: Option<usize>,
-    /// Before the first sample, wait until these participants are present by their
-    /// liveliness tokens: recorder/<NAME>, controller/<NAME> (the name in the token: a
-    /// flexlab recorder's or controller's zenoh session id, a bridge's own), or a role alone
-    /// for any one of it; comma-separated or repeated; at most the --wait-subscribers
-    /// timeout (30s without it).
-    #[arg(long, value_name = "ROLE[/NAME]", value_delimiter = ',',
-          value_parser = Participant::parse)]
-    wait_for: Vec<Participant>,
     /// The same as --wait-for controller: start once a controller is present.
     #[arg(long)]
     wait_controller: bool,
-    /// Without --excite: apply zero current when no valid command arrived for this long
-    /// (armed by the first valid command; `off` holds the last command forever).
-    #[arg(long, default_value = "20ms", value_parser = parse_watchdog, value_name = "DURATION")]
-    command_watchdog: Watchdog,
-    /// How long the end-of-run drain waits for the recorders to confirm the last sample.
-    #[arg(long, default_value = "10s", value_parser = parse_duration, value_name = "DURATION")]
-    drain_timeout: Duration,
-    /// Detach the chain from the mover (the unloaded actuator of `flexlab experiment
-    /// actuator`).
-    #[arg(long)]
-    detached: bool,
-    /// Clamp a calibration mass (kg) on the mover (`flexlab experiment actuator --cal-mass`).
-    #[arg(long, value_name = "KG", default_value_t = 0.0)]
-    cal_mass: f64,
+    #[command(flatten)]
+    side: RigSide,
     /// Override the rig configuration's noise seed.
     #[arg(long)]
     seed: Option<u64>,
-    /// Print the final report as JSON on stdout.
-    #[arg(long)]
-    json: bool,
-    /// No report at the end.
-    #[arg(long)]
-    quiet: bool,
+    #[command(flatten)]
+    report: Report,
     #[command(flatten)]
     zenoh: ZenohArgs,
-}
-
-/// `--command-watchdog`: a duration > 0, or `off`.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Watchdog(pub Option<Duration>);
-
-/// `--command-watchdog` of the other rig-side commands (`flexlab bridge`).
-pub(crate) fn parse_watchdog_arg(s: &str) -> Result<Watchdog, String> {
-    parse_watchdog(s)
-}
-
-fn parse_watchdog(s: &str) -> Result<Watchdog, String> {
-    if s.trim() == "off" {
-        return Ok(Watchdog(None));
-    }
-    let d = parse_duration(s)?;
-    if d.is_zero() {
-        return Err("the command watchdog must be longer than 0 (or `off`)".into());
-    }
-    Ok(Watchdog(Some(d)))
 }
 
 pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
@@ -149,23 +96,23 @@ pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
     let opts = node_options(&args, &cfg)?;
     let stop = stop_flag()?;
     let session = args.zenoh.open(Role::Listen, "starting the rig node")?;
-    tracing::info!(rig_id = %args.rig_id, pace = opts.pace.name(), "rig node running");
+    tracing::info!(rig_id = %args.id.rig_id, pace = opts.pace.name(), "rig node running");
     let report = run_rig_node(&session, &cfg, &opts, &stop)
-        .with_context(|| format!("rig node `{}`", args.rig_id))?;
+        .with_context(|| format!("rig node `{}`", args.id.rig_id))?;
     if let Err(e) = zenoh::Wait::wait(session.close()) {
         tracing::warn!("closing the zenoh session: {e}");
     }
-    if args.json {
-        let v = json_report(&args.rig_id, &opts, &report);
+    if args.report.json {
+        let v = json_report(&args.id.rig_id, &opts, &report);
         println!("{}", serde_json::to_string_pretty(&v)?);
-    } else if !args.quiet {
-        print_report(&args.rig_id, &opts, &report);
+    } else if !args.report.quiet {
+        print_report(&args.id.rig_id, &opts, &report);
     }
     warn_failures(&args, &report);
     if stop.load(std::sync::atomic::Ordering::SeqCst) {
         eprintln!(
             "rig {}: interrupted after {} samples; stop event published, recorders drained",
-            args.rig_id, report.samples
+            args.id.rig_id, report.samples
         );
         return Ok(Status::Interrupted.into());
     }
@@ -209,34 +156,27 @@ fn node_options(args: &RigCmd, cfg: &flexlab_model::RigConfig) -> anyhow::Result
         Some(name) => Some(name.parse::<Excitation>().map_err(anyhow::Error::msg)?),
         None => None,
     };
-    let samples = match (args.samples, args.duration) {
-        (Some(n), _) => Some(n),
-        (None, Some(d)) => Some((d.as_secs_f64() / cfg.ts).round() as u64),
-        (None, None) => None,
-    };
-    let mut opts = RigNodeOptions::new(args.rig_id.clone());
+    let samples = args.length.samples(cfg.ts);
+    let mut opts = RigNodeOptions::new(args.id.rig_id.clone());
     opts.pace = pace;
     opts.excite = excite;
     opts.samples = samples;
     opts.start_index = args.start_index;
-    opts.wait_subscribers = args.wait_subscribers;
-    let wait = args.wait_subscribers.unwrap_or(Duration::from_secs(30));
+    let side = &args.side;
+    opts.wait_subscribers = side.wait_subscribers;
+    let wait = side.wait_subscribers.unwrap_or(Duration::from_secs(30));
     opts.wait_recorders = args.wait_recorders.map(|n| (n, wait));
-    let mut wanted = args.wait_for.clone();
-    if args.wait_controller {
-        wanted.push(Participant::parse("controller").map_err(anyhow::Error::msg)?);
-    }
-    opts.wait_for = (!wanted.is_empty()).then_some((wanted, wait));
-    opts.command_watchdog = args.command_watchdog.0;
-    opts.drain_timeout = args.drain_timeout;
+    let controller = match args.wait_controller {
+        true => Some(Participant::parse("controller").map_err(anyhow::Error::msg)?),
+        false => None,
+    };
+    opts.wait_for = side.wait_for(controller);
+    opts.command_watchdog = side.command_watchdog.0;
+    opts.drain_timeout = side.drain_timeout;
     // Every sample's time (index × Ts in ns) must fit u64.
     cfg.check_index_span(args.start_index, samples)
         .map_err(|e| anyhow::anyhow!("--start-index: {e}"))?;
-    crate::experiment::check_cal_mass(args.cal_mass)?;
-    opts.setup = flexlab_nodes::RigOptions {
-        chain_attached: !args.detached,
-        calibration_mass: args.cal_mass,
-    };
+    opts.setup = side.setup()?.into();
     Ok(opts)
 }
 
@@ -363,16 +303,16 @@ fn warn_failures(args: &RigCmd, report: &RigNodeReport) {
         eprintln!(
             "rig {}: recorder {name} did not confirm sample {} on every channel within {:.1} \
              s (it had: {had})",
-            args.rig_id,
+            args.id.rig_id,
             last_index(report),
-            args.drain_timeout.as_secs_f64()
+            args.side.drain_timeout.as_secs_f64()
         );
     }
     if report.lockstep_timeouts > 0 {
         eprintln!(
             "rig {}: {} lockstep timeouts: no command within {:.3} s for those samples (the \
              last command was held); exit status 1",
-            args.rig_id,
+            args.id.rig_id,
             report.lockstep_timeouts,
             args.lockstep_timeout.as_secs_f64()
         );
@@ -381,7 +321,7 @@ fn warn_failures(args: &RigCmd, report: &RigNodeReport) {
         eprintln!(
             "rig {}: recorder {name} left during the run before confirming its end (killed, \
              or its disk full?): its file may lack the tail; exit status 1",
-            args.rig_id
+            args.id.rig_id
         );
     }
 }
