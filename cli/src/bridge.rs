@@ -8,7 +8,7 @@ use std::time::Duration;
 use anyhow::Context;
 use clap::{Args, Subcommand};
 use flexlab_nodes::bridge::layout::Layout;
-use flexlab_nodes::bridge::udp::{run_udp_bridge, BridgeEnd, UdpBridgeOptions, UdpBridgeReport};
+use flexlab_nodes::bridge::udp::{run_udp_bridge, BridgeEnd, UdpBridgeOptions};
 use flexlab_nodes::Role;
 
 use crate::args::{Report, RigId, RigSide, RunLength};
@@ -146,9 +146,14 @@ fn udp(args: UdpCmd) -> anyhow::Result<ExitCode> {
         tracing::warn!("closing the zenoh session: {e}");
     }
     if args.report.json {
-        print_json(&args, &report)?;
+        let v = flexlab_report::runs::bridge_json(&args.id.rig_id, &report);
+        println!("{}", serde_json::to_string_pretty(&v)?);
     } else if !args.report.quiet {
-        print_text(&args, &report);
+        let (id, listen, target) = (&args.id.rig_id, args.listen_udp, args.target_addr);
+        eprint!(
+            "{}",
+            flexlab_report::runs::bridge_text(id, listen, target, &report)
+        );
     }
     let d = &report.datagrams;
     Ok(ExitCode::from(if report.end == BridgeEnd::TargetSilent {
@@ -162,111 +167,4 @@ fn udp(args: UdpCmd) -> anyhow::Result<ExitCode> {
     } else {
         0
     }))
-}
-
-/// The report as JSON on stdout.
-fn print_json(args: &UdpCmd, report: &UdpBridgeReport) -> anyhow::Result<()> {
-    let d = &report.datagrams;
-    let c = &report.commands;
-    let v = serde_json::json!({
-        "rig_id": args.id.rig_id,
-        "end": report.end.word(),
-        "first_index": report.first_index,
-        "last_index": report.last_index,
-        "datagrams": {
-            "received": d.received,
-            "published": d.published,
-            "before_start": d.before_start,
-            "wrong_length": d.wrong_length,
-            "non_finite": d.non_finite,
-            "bad_index": d.bad_index,
-            "ahead": d.ahead,
-            "duplicates": d.duplicates,
-            "conflicts": d.conflicts,
-            "behind": d.behind,
-            "late": d.late,
-            "foreign": d.foreign,
-            "skipped": d.skipped,
-            "lost": d.lost(),
-        },
-        "gaps": report.gaps.iter().map(|(a, b)| [a, b]).collect::<Vec<_>>(),
-        "commands": {
-            "received": c.received,
-            "applied": c.applied,
-            "saturated": c.saturated,
-            "stale": c.stale,
-            "duplicate": c.duplicate,
-            "conflicting": c.conflicting,
-            "rejected": c.rejected.total(),
-            "before_start": report.commands_before_start,
-        },
-        "command_datagrams": report.command_datagrams,
-        "watchdog_trips": report.watchdog_trips,
-        "watchdog_zero_datagrams": report.watchdog_zero_datagrams,
-        "longest_command_gap_ms": report.longest_command_gap_ms,
-        "unfit_commands": report.unfit_commands,
-        "send_errors": report.send_errors,
-        "final_command": report.final_command,
-        "round_trip": {
-            "count": report.round_trip.count,
-            "p50_us": report.round_trip.p50_us,
-            "p99_us": report.round_trip.p99_us,
-            "max_us": report.round_trip.max_us,
-        },
-        "drained": report.drained,
-        "undrained": report.undrained.iter().map(|(n, had)| {
-            serde_json::json!({"recorder": n, "had": had})
-        }).collect::<Vec<_>>(),
-        "elapsed_s": report.elapsed_s,
-    });
-    println!("{}", serde_json::to_string_pretty(&v)?);
-    Ok(())
-}
-
-/// The report as text on stderr.
-fn print_text(args: &UdpCmd, report: &UdpBridgeReport) {
-    let d = &report.datagrams;
-    let idx = |i: Option<u64>| i.map_or_else(|| "-".to_string(), |i| i.to_string());
-    eprintln!(
-        "bridge udp {}: {} ({}), {} samples [{}, {}] in {:.2} s; datagrams: {} received, \
-         {} skipped ({} late, {} lost), {} refused ({} wrong length, {} non-finite, {} bad \
-         index, {} ahead, {} duplicates, {} conflicts, {} behind, {} foreign), {} before \
-         start",
-        args.id.rig_id,
-        report.end.word(),
-        args.listen_udp,
-        d.published,
-        idx(report.first_index),
-        idx(report.last_index),
-        report.elapsed_s,
-        d.received,
-        d.skipped,
-        d.late,
-        d.lost(),
-        d.refused(),
-        d.wrong_length,
-        d.non_finite,
-        d.bad_index,
-        d.ahead,
-        d.duplicates,
-        d.conflicts,
-        d.behind,
-        d.foreign,
-        d.before_start,
-    );
-    eprintln!(
-        "  commands: {} received, {} sent to {} ({} rejected), {} watchdog trips ({} zero \
-         datagrams, longest {:.1} ms without a command), final {} A; round trip in the \
-         bridge p50 {:.0} µs, p99 {:.0} µs",
-        report.commands.received,
-        report.command_datagrams,
-        args.target_addr,
-        report.commands.rejected.total(),
-        report.watchdog_trips,
-        report.watchdog_zero_datagrams,
-        report.longest_command_gap_ms,
-        report.final_command,
-        report.round_trip.p50_us,
-        report.round_trip.p99_us,
-    );
 }

@@ -39,7 +39,7 @@ use flexlab_recorder::SessionInfo;
 use flexlab_replay::compare::{control_checks, session_metrics};
 use flexlab_replay::sink::PlanLog;
 
-use crate::args::{check_cal_mass, LawArgs, OutFile, Report, RigId, WaitRig};
+use crate::args::{check_cal_mass, Json, LawArgs, OutFile, Report, RigId, WaitRig};
 use crate::control::{host_name, load_params, pipeline_params, rig_config, targets};
 use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 
@@ -372,19 +372,21 @@ fn print_report(
 /// commands. The final chain energy uses the measured positions (actuator encoder and
 /// auxiliary encoders) at the end, velocities differenced over the last 10 samples, on the
 /// chain model of the logged parameters (the rig configuration's when the file has none).
-/// Exit status 1 with `--check` when a figure misses its target (LQR: settling ≤ 0.6 s,
-/// overshoot ≤ 2 %, residual RMS ≤ 5 µm, no saturation; the other sessions' residual RMS
-/// ≥ 10× the first's).
+/// With `--check` the figures are judged and each target printed (when the first session is
+/// an LQR run: settling ≤ 0.6 s, overshoot ≤ 2 %, residual RMS ≤ 5 µm, no saturation; and
+/// for each other session its residual vibration ≥ 10× the first's), exit status 1 when one
+/// fails; without it no target is printed and the status is 0. Each law is named as logged.
 #[derive(Debug, Args)]
 pub struct CompareCmd {
-    /// Sessions, at least two (quoted glob patterns are expanded, sorted); the first is the
+    /// Sessions, one or more (quoted glob patterns are expanded, sorted); the first is the
     /// reference (the sensorless LQR), e.g. regulate.mcap pid.mcap.
     #[arg(required = true, num_args = 1.., value_name = "SESSION")]
     files: Vec<PathBuf>,
-    /// Print as JSON.
-    #[arg(long)]
-    json: bool,
-    /// Exit with status 1 when a figure misses its target.
+    #[command(flatten)]
+    json: Json,
+    /// Judge the figures against their targets: print each target with pass or FAIL (in
+    /// JSON, `checks`) and exit with status 1 when one fails. Without it no target is
+    /// judged and the status is 0.
     #[arg(long)]
     check: bool,
 }
@@ -394,13 +396,6 @@ const CONTROL_LAWS: [&str; 3] = ["lqr", "lqr-finite", "pid"];
 
 pub fn compare(cmd: CompareCmd) -> anyhow::Result<ExitCode> {
     let files = crate::files::expand(&cmd.files)?;
-    if files.len() < 2 {
-        anyhow::bail!(
-            "compare needs at least two sessions (the LQR run first, then what it is compared \
-             with), got {}",
-            files.len()
-        );
-    }
     let rows = files
         .iter()
         .map(|f| session_metrics(f))
@@ -422,71 +417,17 @@ pub fn compare(cmd: CompareCmd) -> anyhow::Result<ExitCode> {
     for n in rows.iter().flat_map(|r| &r.notes) {
         eprintln!("note: {n}");
     }
-    let lqr = &rows[0].metrics;
     let checks = control_checks(&rows);
-    if cmd.json {
-        let v = serde_json::json!({ "sessions": rows, "checks": checks });
+    // The targets are judged, printed and followed by the exit status only with --check.
+    let shown = cmd.check.then_some(checks.as_slice());
+    if cmd.json.json {
+        let v = match shown {
+            Some(c) => serde_json::json!({ "sessions": rows, "checks": c }),
+            None => serde_json::json!({ "sessions": rows }),
+        };
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
-        let mut o = String::new();
-        let _ = writeln!(
-            o,
-            "Control, last mass to {} mm (figures from the recorded auxiliary encoders)",
-            1e3 * lqr.target
-        );
-        let _ = writeln!(
-            o,
-            "  {:<11} {:>10} {:>11} {:>13} {:>10} {:>11} {:>13} {:>12} {:>10} {:>6}  session",
-            "law",
-            "settle s",
-            "overshoot %",
-            "resid RMS µm",
-            "offset µm",
-            "vib RMS µm",
-            "resid p2p µm",
-            "energy J",
-            "peak A",
-            "sat"
-        );
-        for r in &rows {
-            let m = &r.metrics;
-            let settle = m
-                .settling_time
-                .map_or("never".to_string(), |s| format!("{s:.3}"));
-            let _ = writeln!(
-                o,
-                "  {:<11} {:>10} {:>11.3} {:>13.3} {:>10.3} {:>11.3} {:>13.3} {:>12.3e} {:>10.3} {:>6}  {}",
-                r.controller,
-                settle,
-                m.overshoot_pct,
-                1e6 * m.residual_rms,
-                1e6 * m.residual_mean,
-                1e6 * m.vibration_rms,
-                1e6 * m.residual_p2p,
-                m.final_energy,
-                m.peak_current,
-                m.saturated_samples,
-                r.file
-            );
-        }
-        let _ = writeln!(
-            o,
-            "  (energy: measured positions, velocities differenced over 10 samples, on the \
-             chain model of the {})",
-            rows[0].energy_model
-        );
-        let _ = writeln!(o, "\nTargets");
-        for c in &checks {
-            let _ = writeln!(
-                o,
-                "  [{}] {:<45} {:>12} (target {})",
-                if c.pass { "pass" } else { "FAIL" },
-                c.name,
-                flexlab_report::text::fmt(c.value),
-                c.target
-            );
-        }
-        print!("{o}");
+        print!("{}", flexlab_report::runs::compare_table(&rows, shown));
     }
     let failed = checks.iter().filter(|c| !c.pass).count();
     if cmd.check && failed > 0 {

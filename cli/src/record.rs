@@ -10,7 +10,7 @@ use anyhow::Context;
 use clap::Args;
 use flexlab_nodes::record::{record, unix_time_ns, Ending, RecordOptions, RecordStats};
 use flexlab_nodes::{NodeError, Role};
-use flexlab_recorder::{SessionInfo, SessionSummary, SessionWriter};
+use flexlab_recorder::{SessionInfo, SessionWriter};
 
 use crate::args::{OutFile, Report, RigId, WaitRig};
 use crate::exit::Status;
@@ -173,7 +173,7 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
         );
         return Ok(ExitCode::from(2));
     }
-    let lost = lost_samples(&summary);
+    let lost = flexlab_report::runs::lost_samples(&summary);
     let quarantined = stats.quarantined_total();
     if args.report.json {
         let v = serde_json::json!({
@@ -190,13 +190,16 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
             "rig_last_index": stats.rig_last_index,
             "joined_late": stats.joined_late,
             "recorder_name": stats.recorder_name,
-            "ending": ending_word(&stats.ending),
+            "ending": flexlab_report::runs::ending_word(&stats.ending),
             "lost": lost,
             "summary": summary,
         });
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else if !args.report.quiet {
-        print!("{}", report(&args.out.out, &stats, &summary));
+        print!(
+            "{}",
+            flexlab_report::runs::record_text(&args.out.out, &stats, &summary)
+        );
     }
     let vanished =
         matches!(stats.ending, Ending::RigVanished { .. }) || stats.rig_gone_without_stop;
@@ -229,94 +232,6 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
         return Ok(Status::CheckFailed.into());
     }
     Ok(ExitCode::SUCCESS)
-}
-
-/// Missing sample indices over the per-sample channels.
-fn lost_samples(s: &SessionSummary) -> u64 {
-    s.channels
-        .iter()
-        .filter(|c| c.topic != "events")
-        .fold(0, |a, c| a.saturating_add(c.gaps.missing))
-}
-
-fn ending_word(e: &Ending) -> &'static str {
-    match e {
-        Ending::Stopped => "signal",
-        Ending::Duration => "duration",
-        Ending::RunStop => "stop-event",
-        Ending::RigVanished { .. } => "rig-vanished",
-        Ending::NoRig { .. } => "no-rig",
-    }
-}
-
-/// The end-of-recording report: per-channel counts and the gap report.
-fn report(out: &std::path::Path, stats: &RecordStats, s: &SessionSummary) -> String {
-    let mut t = String::new();
-    t += &format!(
-        "{}: {} messages in {} chunks, {:.1} KiB, {:.1} s{}\n",
-        out.display(),
-        s.messages,
-        s.chunks,
-        s.bytes as f64 / 1024.0,
-        stats.elapsed_s,
-        if stats.configs == 0 {
-            " (no rig configuration received)"
-        } else {
-            ""
-        }
-    );
-    t += &format!(
-        "{:<34} {:>9} {:>9} {:>8} {:>6} {:>8} {:>11}\n",
-        "channel", "messages", "received", "missing", "dup", "restarts", "quarantined"
-    );
-    for c in &s.channels {
-        let g = &c.gaps;
-        t += &format!(
-            "{:<34} {:>9} {:>9} {:>8} {:>6} {:>8} {:>11}\n",
-            c.key, c.messages, g.received, g.missing, g.duplicates, g.restarts, g.quarantined
-        );
-        for (reason, n) in &c.quarantined {
-            t += &format!("  quarantined {n}: {reason}\n");
-        }
-        if c.topic == "events" {
-            continue;
-        }
-        for (i, seg) in g.segments.iter().enumerate() {
-            if g.segments.len() > 1 || !seg.missing.is_empty() {
-                let missing: Vec<String> = seg.missing.iter().map(|r| r.to_string()).collect();
-                t += &format!(
-                    "  segment {i}: indices [{}, {}], {} received{}\n",
-                    seg.first_index,
-                    seg.last_index,
-                    seg.received,
-                    if missing.is_empty() {
-                        String::new()
-                    } else {
-                        format!(", missing {}", missing.join(" "))
-                    }
-                );
-            }
-        }
-    }
-    if stats.unknown_keys > 0 || stats.undecodable > 0 {
-        t += &format!(
-            "quarantined {} messages on unknown keys; {} that could not be read or decoded\n",
-            stats.unknown_keys, stats.undecodable
-        );
-    }
-    if let Some(n) = stats.rig_last_index {
-        t += &format!("the rig's stop event names its last index {n}\n");
-    }
-    if stats.stops_ignored > 0 || stats.stops_revoked > 0 {
-        t += &format!(
-            "stop events ignored: {} implausible, {} contradicted by later samples\n",
-            stats.stops_ignored, stats.stops_revoked
-        );
-    }
-    if stats.joined_late {
-        t += "joined after the start of the run: samples before the first one received are not counted\n";
-    }
-    t
 }
 
 /// The live status line on stderr: rate per channel, missing / repeated indices, file size.

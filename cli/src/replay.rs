@@ -24,9 +24,9 @@ use flexlab_estimators::state_observer::ObserverVariant;
 use flexlab_model::RigConfig;
 use flexlab_pipeline::PipelineParams;
 use flexlab_recorder::{metadata, SessionReader};
-use flexlab_replay::session::{ParamsSource, ReplayOptions, ReplayReport};
+use flexlab_replay::session::{ParamsSource, ReplayOptions};
+use flexlab_report::runs::ReplayJob as JobResult;
 use rayon::prelude::*;
-use serde::Serialize;
 
 use crate::args::{Force, ObserverArg, Report};
 use crate::control::load_params;
@@ -77,14 +77,6 @@ pub struct ReplayCmd {
 
 /// One replay to run: file, swept value, parameters.
 type Job = (PathBuf, Option<(String, f64)>, Option<PipelineParams>);
-
-/// One replay job: a file, optionally with a swept parameter value.
-#[derive(Debug, Clone, Serialize)]
-struct JobResult {
-    file: String,
-    sweep: Option<(String, f64)>,
-    report: ReplayReport,
-}
 
 /// How many messages [`session_rig`] reads at most looking for the rig configuration.
 const RIG_SEARCH_MESSAGES: usize = 200_000;
@@ -354,7 +346,7 @@ fn report_results(cmd: &ReplayCmd, ok: &[JobResult]) -> anyhow::Result<()> {
     if cmd.report.json {
         println!("{}", serde_json::to_string_pretty(&ok)?);
     } else if !cmd.report.quiet && !ok.is_empty() {
-        print!("{}", table(ok));
+        print!("{}", flexlab_report::runs::replay_table(ok));
     }
     if let Some(dir) = &cmd.out {
         let path = dir.join("summary.json");
@@ -457,80 +449,4 @@ fn output_stem(file: &Path, sweep: Option<&(String, f64)>) -> String {
         Some((p, v)) => format!("{stem}.{p}={v}"),
         None => stem,
     }
-}
-
-/// The session column of one row: the file, with the swept value.
-fn row_name(j: &JobResult) -> String {
-    match &j.sweep {
-        Some((p, v)) => format!("{} [{p}={v}]", j.file),
-        None => j.file.clone(),
-    }
-}
-
-fn table(jobs: &[JobResult]) -> String {
-    use std::fmt::Write;
-    // The session column as wide as its longest name (a sweep's names are long).
-    let w = jobs
-        .iter()
-        .map(|j| row_name(j).chars().count())
-        .chain([40])
-        .max()
-        .unwrap_or(40);
-    let mut o = String::new();
-    let _ = writeln!(
-        o,
-        "{:<w$} {:>8} {:>5} {:>5} {:>8} {:>9} {:>5} {:>10} {:>10} {:>10}",
-        "session",
-        "samples",
-        "gaps",
-        "segs",
-        "restarts",
-        "params",
-        "mass",
-        "max x %",
-        "rms x %",
-        "max x µm"
-    );
-    for j in jobs {
-        let name = row_name(j);
-        let src = match j.report.params_source {
-            ParamsSource::Logged => "logged",
-            ParamsSource::Designed => "designed",
-            ParamsSource::RigConfiguration => "rig",
-        };
-        if j.report.summary.masses.iter().all(|m| m.samples == 0) {
-            let why = if j.report.chain_detached {
-                "the chain was detached in this session"
-            } else {
-                "no auxiliary encoders, or shorter than --convergence"
-            };
-            let _ = writeln!(
-                o,
-                "{:<w$} {:>8} {:>5} {:>5} {:>8} {:>9}   (nothing judged: {why})",
-                name,
-                j.report.summary.frames,
-                j.report.gaps.len(),
-                j.report.summary.segments,
-                j.report.summary.restarts,
-                src
-            );
-        }
-        for m in j.report.summary.masses.iter().filter(|m| m.samples > 0) {
-            let _ = writeln!(
-                o,
-                "{:<w$} {:>8} {:>5} {:>5} {:>8} {:>9} {:>5} {:>10.3} {:>10.3} {:>10.1}",
-                name,
-                j.report.summary.frames,
-                j.report.gaps.len(),
-                j.report.summary.segments,
-                j.report.summary.restarts,
-                src,
-                m.mass,
-                m.max_position_pct,
-                m.rms_position_pct,
-                1e6 * m.max_position
-            );
-        }
-    }
-    o
 }

@@ -103,10 +103,13 @@ pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
         tracing::warn!("closing the zenoh session: {e}");
     }
     if args.report.json {
-        let v = json_report(&args.id.rig_id, &opts, &report);
+        let v = flexlab_report::runs::rig_node_json(&args.id.rig_id, &opts, &report);
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else if !args.report.quiet {
-        print_report(&args.id.rig_id, &opts, &report);
+        eprint!(
+            "{}",
+            flexlab_report::runs::rig_node_text(&args.id.rig_id, &opts, &report)
+        );
     }
     warn_failures(&args, &report);
     if stop.load(std::sync::atomic::Ordering::SeqCst) {
@@ -180,122 +183,6 @@ fn node_options(args: &RigCmd, cfg: &flexlab_model::RigConfig) -> anyhow::Result
     Ok(opts)
 }
 
-/// The node's report as the JSON of `--json`.
-fn json_report(rig_id: &str, opts: &RigNodeOptions, report: &RigNodeReport) -> serde_json::Value {
-    serde_json::json!({
-        "rig_id": rig_id,
-        "pace": opts.pace.name(),
-        "samples": report.samples,
-        "first_index": report.first_index,
-        "last_index": report.last_index,
-        "overruns": report.overruns,
-        "max_late_us": report.max_late_us,
-        "lockstep_timeouts": report.lockstep_timeouts,
-        "commands_received": report.commands_received,
-        "commands_applied": report.commands_applied,
-        "stale_commands": report.stale_commands,
-        "duplicate_commands": report.duplicate_commands,
-        "conflicting_commands": report.conflicting_commands,
-        "saturated_commands": report.saturated_commands,
-        "rejected_commands": {
-            "total": report.rejected_commands.total(),
-            "undecodable": report.rejected_commands.undecodable,
-            "non_finite": report.rejected_commands.non_finite,
-            "out_of_range": report.rejected_commands.out_of_range,
-            "future": report.rejected_commands.future,
-            "past": report.rejected_commands.past,
-        },
-        "watchdog_trips": report.watchdog_trips,
-        "final_command": report.final_command,
-        "drained": report.drained,
-        "undrained": report.undrained.iter().map(|(n, had)| {
-            serde_json::json!({"recorder": n, "had": had})
-        }).collect::<Vec<_>>(),
-        "departed_recorders": report.departed_recorders,
-        "commands_after_stop": report.commands_after_stop,
-        "drain_s": report.drain_s,
-        "elapsed_s": report.elapsed_s,
-        "unmatched": report.unmatched.iter().map(|(a, b)| [a, b]).collect::<Vec<_>>(),
-        "aux_matched_samples": report.aux_matched_samples,
-        "setup": flexlab_nodes::RigSetup::from(opts.setup),
-        "command_latency": {
-            "count": report.latency.count,
-            "p50_us": report.latency.p50_us,
-            "p99_us": report.latency.p99_us,
-            "p999_us": report.latency.p999_us,
-            "max_us": report.latency.max_us,
-            "missed_deadlines": report.latency.missed_deadlines,
-        },
-    })
-}
-
-/// The node's report for a reader, on stderr: the samples and their pace, the commands
-/// by fate (without `--excite`), the drain, late commands and samples no subscriber saw.
-fn print_report(rig_id: &str, opts: &RigNodeOptions, report: &RigNodeReport) {
-    eprintln!(
-        "rig {}: {} samples [{}, {}] in {:.2} s ({}), {} overruns (max late {:.0} µs), \
-         {} commands received, {} lockstep timeouts",
-        rig_id,
-        report.samples,
-        report.first_index,
-        last_index(report),
-        report.elapsed_s,
-        opts.pace.name(),
-        report.overruns,
-        report.max_late_us,
-        report.commands_received,
-        report.lockstep_timeouts,
-    );
-    if opts.excite.is_none() {
-        let r = &report.rejected_commands;
-        eprintln!(
-            "  commands: {} applied ({} beyond the limit, applied saturated), {} refused \
-             ({} undecodable, {} non-finite, {} absurd, {} future, {} too old), {} \
-             conflicting, {} duplicate, {} stale; watchdog zeroed the current {} times; \
-             final current {} A",
-            report.commands_applied,
-            report.saturated_commands,
-            r.total(),
-            r.undecodable,
-            r.non_finite,
-            r.out_of_range,
-            r.future,
-            r.past,
-            report.conflicting_commands,
-            report.duplicate_commands,
-            report.stale_commands,
-            report.watchdog_trips,
-            report.final_command,
-        );
-    }
-    if !report.drained.is_empty() {
-        eprintln!(
-            "  drained in {:.2} s: {}",
-            report.drain_s,
-            report.drained.join(" ")
-        );
-    }
-    if report.commands_after_stop > 0 {
-        eprintln!(
-            "  {} commands arrived after the stop event (not applied)",
-            report.commands_after_stop
-        );
-    }
-    if !report.unmatched.is_empty() {
-        let ranges: Vec<String> = report
-            .unmatched
-            .iter()
-            .map(|(a, b)| format!("[{a}, {b}]"))
-            .collect();
-        eprintln!(
-            "  {} samples published while no subscriber matched (zenoh's view, to a few \
-             samples when one joins): {}",
-            report.unmatched_samples(),
-            ranges.join(" ")
-        );
-    }
-}
-
 /// What fails the run (exit status 1), on stderr even with `--quiet` or `--json`: a
 /// recorder missing the tail, lockstep timeouts, a recorder that left during the run.
 fn warn_failures(args: &RigCmd, report: &RigNodeReport) {
@@ -304,7 +191,7 @@ fn warn_failures(args: &RigCmd, report: &RigNodeReport) {
             "rig {}: recorder {name} did not confirm sample {} on every channel within {:.1} \
              s (it had: {had})",
             args.id.rig_id,
-            last_index(report),
+            flexlab_report::runs::last_index(report),
             args.side.drain_timeout.as_secs_f64()
         );
     }
@@ -324,11 +211,4 @@ fn warn_failures(args: &RigCmd, report: &RigNodeReport) {
             args.id.rig_id
         );
     }
-}
-
-/// The last sample's index as printed (`-` when none was published).
-fn last_index(report: &RigNodeReport) -> String {
-    report
-        .last_index
-        .map_or_else(|| "-".to_string(), |l| l.to_string())
 }

@@ -52,6 +52,23 @@ pub struct SessionControl {
     pub resolution_rms: f64,
 }
 
+impl SessionControl {
+    /// The law as the session logs it: its experiment's name (`regulate`, `pid`,
+    /// `pid-untuned`, …), or its controller's (`lqr`, `pid`) when the experiment is the
+    /// generic `control` of `flexlab control` or unnamed.
+    pub fn law(&self) -> &str {
+        match self.experiment.as_str() {
+            "" | "control" => &self.controller,
+            e => e,
+        }
+    }
+
+    /// Whether the session ran the sensorless LQR (`lqr`, `lqr-finite`).
+    pub fn is_lqr(&self) -> bool {
+        self.controller.starts_with("lqr")
+    }
+}
+
 /// A figure against its target (the same record `flexlab sim` reports).
 pub use flexlab_pipeline::targets::Check;
 
@@ -330,30 +347,30 @@ fn resolution_note(file: &str, metrics: &ControlMetrics, q: f64) -> Option<Strin
     })
 }
 
-/// The targets ([`TARGETS`]), the first session being the sensorless LQR: settling time,
-/// overshoot, residual RMS and saturated samples against the LQR's targets; every other
-/// session's residual vibration over the first's against the baseline ratio.
+/// The targets ([`TARGETS`]) where they apply: they are the sensorless LQR's, so none
+/// unless the first session ran it; then its settling time, overshoot, residual RMS and
+/// saturated samples against the LQR's targets, and every other session's residual
+/// vibration over the first's against the baseline ratio. Each law is named as logged
+/// ([`SessionControl::law`]).
 pub fn control_checks(rows: &[SessionControl]) -> Vec<Check> {
-    let Some(first) = rows.first() else {
+    let Some(first) = rows.first().filter(|f| f.is_lqr()) else {
         return Vec::new();
     };
     let lqr = &first.metrics;
     let t = &TARGETS;
     let mut checks = vec![
         t.lqr_settling_time.judge(
-            format!("{} settling time (2 %) s", first.controller),
+            format!("{} settling time (2 %) s", first.law()),
             lqr.settling_time.unwrap_or(f64::INFINITY),
         ),
-        t.lqr_overshoot_pct.judge(
-            format!("{} overshoot %", first.controller),
-            lqr.overshoot_pct,
-        ),
+        t.lqr_overshoot_pct
+            .judge(format!("{} overshoot %", first.law()), lqr.overshoot_pct),
         t.lqr_residual_rms.judge(
-            format!("{} residual RMS, last second, µm", first.controller),
+            format!("{} residual RMS, last second, µm", first.law()),
             lqr.residual_rms,
         ),
         t.lqr_saturated_samples.judge(
-            format!("{} saturated samples", first.controller),
+            format!("{} saturated samples", first.law()),
             lqr.saturated_samples as f64,
         ),
     ];
@@ -367,10 +384,12 @@ pub fn control_checks(rows: &[SessionControl]) -> Vec<Check> {
         let name = if floored {
             format!(
                 "{} / {} residual vibration ({}'s below the encoders' q/√12, taken as it)",
-                r.controller, first.controller, first.controller
+                r.law(),
+                first.law(),
+                first.law()
             )
         } else {
-            format!("{} / {} residual vibration", r.controller, first.controller)
+            format!("{} / {} residual vibration", r.law(), first.law())
         };
         checks.push(t.baseline_vibration_ratio.judge(name, ratio));
     }

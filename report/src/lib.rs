@@ -7,7 +7,10 @@
 //! - [`page`]: the report's pages (`report.json`, `report.md`, `report.html`) and the
 //!   summary the command prints; [`content`] is what they hold, [`tables`] their tables;
 //! - [`sim_table`]: the terminal tables of `flexlab sim` and `flexlab design`;
-//! - [`identify`]: the observer-noise tuning that follows identification.
+//! - [`identify`]: the observer-noise tuning that follows identification;
+//! - [`inspect`]: what a session file holds (`flexlab inspect`);
+//! - [`runs`]: the tables and end-of-run reports of the other commands (`compare`,
+//!   `replay`, `rig`, `bridge udp`, `record`, `control`, `experiment`).
 //!
 //! Errors are [`Error`]; logs go through `tracing`.
 
@@ -16,7 +19,9 @@ pub mod demo;
 pub mod error;
 pub mod figures;
 pub mod identify;
+pub mod inspect;
 pub mod page;
+pub mod runs;
 pub mod sim_table;
 pub mod tables;
 pub mod text;
