@@ -7,6 +7,7 @@ pub mod engine;
 pub mod frames;
 pub mod identify;
 pub mod log;
+pub mod outputs;
 pub mod session;
 pub mod simulated;
 pub mod sink;
