@@ -220,3 +220,12 @@ impl RunLength {
         }
     }
 }
+
+/// A run's report: its JSON on stdout (`--json`), its text (lines, warnings) on stderr.
+pub(crate) fn print_report(json: Option<serde_json::Value>, text: &str) -> anyhow::Result<()> {
+    if let Some(v) = json {
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    }
+    eprint!("{text}");
+    Ok(())
+}

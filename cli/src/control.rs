@@ -100,10 +100,14 @@ pub struct ControlCmd {
     zenoh: ZenohArgs,
 }
 
+/// This machine's name, for a session's metadata.
 pub(crate) fn host_name() -> String {
     std::fs::read_to_string("/proc/sys/kernel/hostname")
         .map(|s| s.trim().to_string())
-        .unwrap_or_else(|_| "unknown".into())
+        .ok()
+        .filter(|s| !s.is_empty())
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .unwrap_or_else(|| "unknown".to_string())
 }
 
 /// Read and check a `params.toml` from `flexlab identify` (unknown keys and values out of
@@ -449,72 +453,13 @@ pub fn run(args: ControlCmd) -> anyhow::Result<ExitCode> {
     if let Err(e) = zenoh::Wait::wait(session.close()) {
         tracing::warn!("closing the zenoh session: {e}");
     }
-    print_report(&args, &report)
-}
-
-/// The report (JSON or a line), the warnings, and the exit status of the stop.
-fn print_report(args: &ControlCmd, report: &LabReport) -> anyhow::Result<ExitCode> {
-    let code = report.stop.exit_code();
-    if args.report.json {
-        let v = serde_json::json!({
-            "rig_id": args.id.rig_id,
-            "controller": args.controller,
-            "stop": report.stop.to_string(),
-            "exit_code": code,
-            "steps": report.samples,
-            "first_index": report.first_index,
-            "last_index": report.last_index,
-            "received": report.received,
-            "dropped": report.dropped,
-            "undecodable": report.undecodable,
-            "rejected": report.rejected,
-            "peak_command": report.peak_command,
-            "saturated": report.saturated,
-            "target_changes": report.target_changes,
-            "input_fallbacks": report.input_fallbacks,
-            "safe_command": report.safe_command.map(|(k, c)| serde_json::json!({"index": k, "current": c})),
-            "record": args.record.as_ref().map(|p| p.display().to_string()),
-        });
-        println!("{}", serde_json::to_string_pretty(&v)?);
-    } else if !args.report.quiet {
-        eprintln!(
-            "control {} ({}): {}; {} samples stepped [{}, {}], peak {:.3} A, {} saturated, \
-             exit {code}",
-            args.id.rig_id,
-            args.controller,
-            report.stop,
-            report.samples,
-            report.first_index.map_or("-".into(), |k| k.to_string()),
-            report.last_index.map_or("-".into(), |k| k.to_string()),
-            report.peak_command,
-            report.saturated,
-        );
-    }
-    let refused = report.rejected.total() + report.undecodable;
-    if refused > 0 {
-        let r = report.rejected;
-        eprintln!(
-            "warning: {refused} actuator records refused (none reached the pipeline): {} \
-             undecodable, {} stale, {} with an implausible index, {} non-finite, {} \
-             conflicting (a second publisher on the key?), {} duplicated",
-            report.undecodable,
-            r.stale,
-            r.implausible_index,
-            r.non_finite,
-            r.conflicting,
-            r.duplicate
-        );
-    }
-    if report.input_fallbacks > 0 {
-        eprintln!(
-            "warning: on {} of {} samples the measured current differed from the command by \
-             more than the tolerance: the observer took the measurement there (a drive limiting \
-             below the law, or a lost command; docs/method.md §7)",
-            report.input_fallbacks, report.samples
-        );
-    }
-    if code != 0 {
-        eprintln!("stopped: {}", report.stop);
-    }
-    Ok(ExitCode::from(code))
+    let run = flexlab_report::runs::ControlRun {
+        rig_id: &args.id.rig_id,
+        controller: &args.controller,
+        record: args.record.as_deref(),
+    };
+    let (json, text) =
+        flexlab_report::runs::control_report(&run, &report, args.report.json, args.report.quiet);
+    crate::args::print_report(json, &text)?;
+    Ok(ExitCode::from(report.stop.exit_code()))
 }

@@ -30,7 +30,7 @@ use anyhow::{bail, Context};
 use clap::{Args, Subcommand};
 use flexlab_model::RigConfig;
 use flexlab_nodes::record::unix_time_ns;
-use flexlab_nodes::{run_lab, LabOptions, LabReport, RigOptions, RigSetup, Role};
+use flexlab_nodes::{run_lab, LabOptions, RigOptions, RigSetup, Role};
 use flexlab_pipeline::experiment::plan::{ClosedLoop, ExperimentPlan};
 use flexlab_pipeline::experiment::schedule::TargetSchedule;
 use flexlab_pipeline::experiment::Experiment;
@@ -287,80 +287,10 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
     };
     summary.with_context(|| format!("closing {}", common.out.out.display()))?;
     let code = report.stop.exit_code();
-    print_report(common, &name, &report, code)
-}
-
-/// The report (JSON or a line), the warnings, and the exit status of the stop.
-fn print_report(
-    common: &Common,
-    name: &str,
-    report: &LabReport,
-    code: u8,
-) -> anyhow::Result<ExitCode> {
-    if common.report.json {
-        let v = serde_json::json!({
-            "experiment": name,
-            "out": common.out.out.display().to_string(),
-            "samples": report.samples,
-            "first_index": report.first_index,
-            "last_index": report.last_index,
-            "frames_logged": report.frames_logged,
-            "frames_with_aux": report.frames_with_aux,
-            "received": report.received,
-            "peak_command": report.peak_command,
-            "saturated": report.saturated,
-            "undecodable": report.undecodable,
-            "rejected": report.rejected,
-            "aux_rejected": report.aux_rejected,
-            "stop": report.stop.to_string(),
-            "exit_code": code,
-            "elapsed_s": report.elapsed_s,
-        });
-        println!("{}", serde_json::to_string_pretty(&v)?);
-    } else if !common.report.quiet {
-        eprintln!(
-            "experiment {name}: {} samples in {:.2} s, {} frames logged ({} with aux encoders), \
-             peak {:.3} A, {} saturated → {}",
-            report.samples,
-            report.elapsed_s,
-            report.frames_logged,
-            report.frames_with_aux,
-            report.peak_command,
-            report.saturated,
-            common.out.out.display()
-        );
-    }
-    if report.refused() > 0 {
-        let r = report.rejected;
-        eprintln!(
-            "warning: {} records refused and not driven: {} undecodable, {} stale, {} with an \
-             implausible index, {} non-finite, {} conflicting (a second publisher on the \
-             key?), {} duplicated, {} auxiliary-encoder records not of a sample still to log",
-            report.refused(),
-            report.undecodable,
-            r.stale,
-            r.implausible_index,
-            r.non_finite,
-            r.conflicting,
-            r.duplicate,
-            report.aux_rejected
-        );
-    }
-    if report.frames_logged < report.samples {
-        eprintln!(
-            "warning: {} driven samples were not logged",
-            report.samples - report.frames_logged
-        );
-    }
-    if code != 0 {
-        eprintln!(
-            "experiment {name}: stopped after {} samples: {} (0 A commanded, stop announced); \
-             {} is closed and holds the run up to the stop",
-            report.samples,
-            report.stop,
-            common.out.out.display()
-        );
-    }
+    let (r, out) = (&common.report, &common.out.out);
+    let (json, text) =
+        flexlab_report::runs::experiment_report(&name, out, &report, r.json, r.quiet);
+    crate::args::print_report(json, &text)?;
     Ok(ExitCode::from(code))
 }
 

@@ -279,8 +279,16 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         }
         Command::Design(args) => {
             let cfg = args.rig.load()?;
-            if args.print_rig {
+            if args.simulator {
                 print!("{}", cfg.to_toml());
+                return Ok(ExitCode::SUCCESS);
+            }
+            if args.print_rig {
+                let real = flexlab_model::RigConfig {
+                    simulator: None,
+                    ..cfg
+                };
+                print!("{}", real.to_toml());
                 return Ok(ExitCode::SUCCESS);
             }
             let d = flexlab_pipeline::design::design_from_truth(&cfg)

@@ -49,7 +49,7 @@ impl ZenohArgs {
             if role == Role::Connect || !self.connect.is_empty() {
                 on.push(format!("connecting to {}", connect.join(", ")));
             }
-            let text = clean_zenoh_message(&e.to_string());
+            let text = flexlab_nodes::net::clean_zenoh_message(&e.to_string());
             let hint = if text.contains("in use") {
                 " (another process already listens there, e.g. a rig started before: stop \
                  it or pick another --listen endpoint)"
@@ -64,42 +64,6 @@ impl ZenohArgs {
             )
         })
     }
-}
-
-/// zenoh's error text without the source locations it carries (`at
-/// /…/zenoh-…/src/….rs:123.` or a bare `…/src/….rs:123`), and without the repeated
-/// `zenoh:` prefix of the transport error.
-pub fn clean_zenoh_message(text: &str) -> String {
-    let is_location = |w: &str| {
-        let w = w.trim_matches(|c: char| matches!(c, '.' | ',' | ')' | '(' | '[' | ']' | ';'));
-        w.contains(".rs:") || (w.contains(".rs") && w.contains('/'))
-    };
-    let words: Vec<&str> = text.split_whitespace().collect();
-    let mut kept: Vec<String> = Vec::with_capacity(words.len());
-    for (i, w) in words.iter().enumerate() {
-        if is_location(w) {
-            // Keep the brackets it closes (`…/tcp.rs:61.]`).
-            let closing: String = w
-                .trim_end_matches('.')
-                .chars()
-                .rev()
-                .take_while(|c| matches!(c, ')' | ']'))
-                .collect();
-            if let Some(last) = kept.last_mut() {
-                last.push_str(&closing);
-            }
-            continue;
-        }
-        // "at <location>": the `at` goes with it.
-        if *w == "at" && words.get(i + 1).is_some_and(|n| is_location(n)) {
-            continue;
-        }
-        kept.push((*w).to_string());
-    }
-    let s = kept.join(" ");
-    let s = s.strip_prefix("zenoh: ").unwrap_or(&s);
-    let s = s.strip_prefix("opening the zenoh session: ").unwrap_or(s);
-    s.trim_end_matches([' ', '.', ':']).to_string()
 }
 
 /// A humantime duration (`30s`, `1m 30s`, `500ms`); a bare number is seconds.
@@ -133,22 +97,5 @@ mod tests {
         assert_eq!(parse_duration("250ms").unwrap(), Duration::from_millis(250));
         assert!(parse_duration("soon").is_err());
         assert!(parse_duration("-1").is_err());
-    }
-
-    #[test]
-    fn zenoh_messages_lose_their_source_locations() {
-        // zenoh 1.10's text for a port another process listens on.
-        let raw = "zenoh: opening the zenoh session: Can not create a new TCP listener bound \
-                   to tcp/127.0.0.1:47123: [127.0.0.1:47123: Address already in use (os error \
-                   98) at /root/.cargo/registry/src/index.crates.io-1949cf8c6b5b557f/\
-                   zenoh-link-commons-1.10.2/src/tcp.rs:61.] at /root/.cargo/registry/src/\
-                   index.crates.io-1949cf8c6b5b557f/zenoh-link-tcp-1.10.2/src/unicast.rs:338.";
-        let clean = clean_zenoh_message(raw);
-        assert_eq!(
-            clean,
-            "Can not create a new TCP listener bound to tcp/127.0.0.1:47123: \
-             [127.0.0.1:47123: Address already in use (os error 98)]"
-        );
-        assert_eq!(clean_zenoh_message("plain text."), "plain text");
     }
 }

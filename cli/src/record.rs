@@ -1,14 +1,12 @@
 //! `flexlab record`: a rig's zenoh messages into an MCAP session file.
 
 use std::collections::BTreeMap;
-use std::io::{IsTerminal, Write};
-use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::Context;
 use clap::Args;
-use flexlab_nodes::record::{record, unix_time_ns, Ending, RecordOptions, RecordStats};
+use flexlab_nodes::record::{record, unix_time_ns, Ending, RecordOptions};
 use flexlab_nodes::{NodeError, Role};
 use flexlab_recorder::{SessionInfo, SessionWriter};
 
@@ -72,15 +70,6 @@ pub struct RecordCmd {
     zenoh: ZenohArgs,
 }
 
-fn host_name() -> String {
-    std::fs::read_to_string("/proc/sys/kernel/hostname")
-        .map(|s| s.trim().to_string())
-        .ok()
-        .filter(|s| !s.is_empty())
-        .or_else(|| std::env::var("HOSTNAME").ok())
-        .unwrap_or_else(|| "unknown".to_string())
-}
-
 pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
     flexlab_schemas::validate_rig_id(&args.id.rig_id)?;
     args.out.check()?;
@@ -88,7 +77,7 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
     let zopts = args.zenoh.options();
     let session = args.zenoh.open(Role::Connect, "starting the recorder")?;
 
-    let mut info = SessionInfo::new(host_name(), unix_time_ns());
+    let mut info = SessionInfo::new(crate::control::host_name(), unix_time_ns());
     info.rig_id = Some(args.id.rig_id.clone());
     let mut extra = BTreeMap::new();
     extra.insert(
@@ -130,7 +119,7 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
             .collect::<Vec<_>>()
             .join(", ")
     };
-    let mut status = StatusLine::new(
+    let mut status = flexlab_report::runs::RecordStatus::new(
         &args.out.out,
         &args.id.rig_id,
         !args.report.quiet,
@@ -176,24 +165,7 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
     let lost = flexlab_report::runs::lost_samples(&summary);
     let quarantined = stats.quarantined_total();
     if args.report.json {
-        let v = serde_json::json!({
-            "file": args.out.out.display().to_string(),
-            "elapsed_s": stats.elapsed_s,
-            "configs": stats.configs,
-            "unknown_keys": stats.unknown_keys,
-            "undecodable": stats.undecodable,
-            "quarantined": stats.quarantined,
-            "stops_ignored": stats.stops_ignored,
-            "stops_revoked": stats.stops_revoked,
-            "rig_vanished": stats.rig_vanished,
-            "rig_gone_without_stop": stats.rig_gone_without_stop,
-            "rig_last_index": stats.rig_last_index,
-            "joined_late": stats.joined_late,
-            "recorder_name": stats.recorder_name,
-            "ending": flexlab_report::runs::ending_word(&stats.ending),
-            "lost": lost,
-            "summary": summary,
-        });
+        let v = flexlab_report::runs::record_json(&args.out.out, &stats, &summary, lost);
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else if !args.report.quiet {
         print!(
@@ -232,98 +204,4 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
         return Ok(Status::CheckFailed.into());
     }
     Ok(ExitCode::SUCCESS)
-}
-
-/// The live status line on stderr: rate per channel, missing / repeated indices, file size.
-struct StatusLine {
-    path: PathBuf,
-    rig_id: String,
-    enabled: bool,
-    waiting: String,
-    tty: bool,
-    last: Option<(Instant, BTreeMap<flexlab_schemas::Topic, u64>)>,
-    last_print: Option<Instant>,
-    shown: bool,
-}
-
-impl StatusLine {
-    fn new(path: &std::path::Path, rig_id: &str, enabled: bool, waiting: String) -> Self {
-        Self {
-            path: path.to_path_buf(),
-            rig_id: rig_id.to_string(),
-            enabled,
-            waiting,
-            tty: std::io::stderr().is_terminal(),
-            last: None,
-            last_print: None,
-            shown: false,
-        }
-    }
-
-    fn show(&mut self, s: &RecordStats) {
-        if !self.enabled {
-            return;
-        }
-        let now = Instant::now();
-        // Not a terminal: one line every 5 s instead of a line redrawn twice a second.
-        if !self.tty
-            && self
-                .last_print
-                .is_some_and(|t| now.duration_since(t).as_secs() < 5)
-        {
-            return;
-        }
-        self.last_print = Some(now);
-        let counts: BTreeMap<_, _> = s.channels.iter().map(|(t, c)| (*t, c.messages)).collect();
-        // Rates over the time since the last line shown (the first line: since the start).
-        let (t0, prev) = match &self.last {
-            Some((t0, prev)) => (now.duration_since(*t0).as_secs_f64(), Some(prev)),
-            None => (s.elapsed_s, None),
-        };
-        let dt = t0.max(1e-3);
-        let parts: Vec<String> = counts
-            .iter()
-            .map(|(topic, n)| {
-                let before = prev.and_then(|p| p.get(topic).copied()).unwrap_or(0);
-                format!("{topic} {:.0}/s", n.saturating_sub(before) as f64 / dt)
-            })
-            .collect();
-        self.last = Some((now, counts));
-        let size = std::fs::metadata(&self.path).map(|m| m.len()).unwrap_or(0);
-        let repeated = s
-            .channels
-            .values()
-            .fold(0u64, |a, c| a.saturating_add(c.repeated));
-        let line = format!(
-            "rec {:.1}s | {} | {} msgs, missing {}, repeated {}, quarantined {} | {:.1} MiB",
-            s.elapsed_s,
-            // Waiting only while nothing has come: the rates as soon as data arrives.
-            if s.messages() == 0 && !s.rig_seen {
-                self.waiting.clone()
-            } else if parts.is_empty() {
-                format!("rig {} present, no sample yet", self.rig_id)
-            } else {
-                parts.join("  ")
-            },
-            s.messages(),
-            s.missing(),
-            repeated,
-            s.quarantined_total(),
-            size as f64 / (1024.0 * 1024.0)
-        );
-        let mut err = std::io::stderr().lock();
-        if self.tty {
-            let _ = write!(err, "\r\x1b[2K{line}");
-        } else {
-            let _ = writeln!(err, "{line}");
-        }
-        let _ = err.flush();
-        self.shown = true;
-    }
-
-    fn clear(&mut self) {
-        if self.enabled && self.tty && self.shown {
-            let _ = write!(std::io::stderr(), "\r\x1b[2K");
-        }
-    }
 }

@@ -5,9 +5,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::{ArgGroup, Args};
-use flexlab_nodes::{
-    run_rig_node, Excitation, Pace, Participant, RigNodeOptions, RigNodeReport, Role,
-};
+use flexlab_nodes::{run_rig_node, Excitation, Pace, Participant, RigNodeOptions, Role};
 
 use crate::args::{Report, RigId, RigSide, RunLength};
 use crate::exit::Status;
@@ -111,7 +109,16 @@ pub fn run(args: RigCmd) -> anyhow::Result<ExitCode> {
             flexlab_report::runs::rig_node_text(&args.id.rig_id, &opts, &report)
         );
     }
-    warn_failures(&args, &report);
+    let (id, side) = (&args.id.rig_id, &args.side);
+    eprint!(
+        "{}",
+        flexlab_report::runs::rig_node_failures(
+            id,
+            side.drain_timeout,
+            args.lockstep_timeout,
+            &report
+        )
+    );
     if stop.load(std::sync::atomic::Ordering::SeqCst) {
         eprintln!(
             "rig {}: interrupted after {} samples; stop event published, recorders drained",
@@ -181,34 +188,4 @@ fn node_options(args: &RigCmd, cfg: &flexlab_model::RigConfig) -> anyhow::Result
         .map_err(|e| anyhow::anyhow!("--start-index: {e}"))?;
     opts.setup = side.setup()?.into();
     Ok(opts)
-}
-
-/// What fails the run (exit status 1), on stderr even with `--quiet` or `--json`: a
-/// recorder missing the tail, lockstep timeouts, a recorder that left during the run.
-fn warn_failures(args: &RigCmd, report: &RigNodeReport) {
-    for (name, had) in &report.undrained {
-        eprintln!(
-            "rig {}: recorder {name} did not confirm sample {} on every channel within {:.1} \
-             s (it had: {had})",
-            args.id.rig_id,
-            flexlab_report::runs::last_index(report),
-            args.side.drain_timeout.as_secs_f64()
-        );
-    }
-    if report.lockstep_timeouts > 0 {
-        eprintln!(
-            "rig {}: {} lockstep timeouts: no command within {:.3} s for those samples (the \
-             last command was held); exit status 1",
-            args.id.rig_id,
-            report.lockstep_timeouts,
-            args.lockstep_timeout.as_secs_f64()
-        );
-    }
-    for name in &report.departed_recorders {
-        eprintln!(
-            "rig {}: recorder {name} left during the run before confirming its end (killed, \
-             or its disk full?): its file may lack the tail; exit status 1",
-            args.id.rig_id
-        );
-    }
 }

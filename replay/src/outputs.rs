@@ -10,15 +10,15 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::engine::ReplayedSample;
+use crate::log::SessionLog;
+use crate::session::{replay_session, ReplayOptions, ReplayReport};
 use anyhow::Context;
 use flexlab_export::{
     csv_writer, parquet_writer, plot_writer, rrd_writer, ColumnSet, PlotOptions, Row, RowSink,
 };
 use flexlab_model::{ActuatorSample, SensorFrame};
 use flexlab_recorder::{metadata, SessionInfo, SessionReader};
-use crate::engine::ReplayedSample;
-use crate::log::SessionLog;
-use crate::session::{replay_session, ReplayOptions, ReplayReport};
 
 /// How a replay hears of SIGINT/SIGTERM and tells the command which temporary outputs to
 /// remove if the process is ended by one.

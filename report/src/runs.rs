@@ -1,12 +1,16 @@
 //! The tables and end-of-run reports of the lab commands, as text or JSON: what
 //! `flexlab compare`, `replay`, `rig`, `bridge udp` and `record` print.
 
+use std::collections::BTreeMap;
 use std::fmt::Write as _;
+use std::io::{IsTerminal, Write as _};
 use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
 use flexlab_nodes::bridge::udp::UdpBridgeReport;
 use flexlab_nodes::record::{Ending, RecordStats};
-use flexlab_nodes::{RigNodeOptions, RigNodeReport};
+use flexlab_nodes::{LabReport, RigNodeOptions, RigNodeReport};
 use flexlab_recorder::SessionSummary;
 use flexlab_replay::compare::{Check, SessionControl};
 use flexlab_replay::session::{ParamsSource, ReplayReport};
@@ -502,6 +506,342 @@ pub fn compare_table(rows: &[SessionControl], checks: Option<&[Check]>) -> Strin
             c.name,
             crate::text::fmt(c.value),
             c.target
+        );
+    }
+    o
+}
+
+/// What `flexlab control` ran: the rig, the law and the session it recorded.
+pub struct ControlRun<'a> {
+    /// The rig id.
+    pub rig_id: &'a str,
+    /// The control law (`lqr`, `lqr-finite`, `pid`).
+    pub controller: &'a str,
+    /// The session written (`--record`), if any.
+    pub record: Option<&'a Path>,
+}
+
+/// The controller's report for `flexlab control`: the JSON of `--json` (`json`), else the
+/// line (unless `quiet`: then nothing); then, always, the warnings and the stop.
+pub fn control_report(
+    run: &ControlRun<'_>,
+    report: &LabReport,
+    json: bool,
+    quiet: bool,
+) -> (Option<serde_json::Value>, String) {
+    let code = report.stop.exit_code();
+    let mut o = String::new();
+    let mut v = None;
+    if json {
+        v = Some(serde_json::json!({
+            "rig_id": run.rig_id,
+            "controller": run.controller,
+            "stop": report.stop.to_string(),
+            "exit_code": code,
+            "steps": report.samples,
+            "first_index": report.first_index,
+            "last_index": report.last_index,
+            "received": report.received,
+            "dropped": report.dropped,
+            "undecodable": report.undecodable,
+            "rejected": report.rejected,
+            "peak_command": report.peak_command,
+            "saturated": report.saturated,
+            "target_changes": report.target_changes,
+            "input_fallbacks": report.input_fallbacks,
+            "safe_command": report.safe_command.map(|(k, c)| serde_json::json!({"index": k, "current": c})),
+            "record": run.record.map(|p| p.display().to_string()),
+        }));
+    } else if !quiet {
+        let _ = writeln!(
+            o,
+            "control {} ({}): {}; {} samples stepped [{}, {}], peak {:.3} A, {} saturated, \
+             exit {code}",
+            run.rig_id,
+            run.controller,
+            report.stop,
+            report.samples,
+            report.first_index.map_or("-".into(), |k| k.to_string()),
+            report.last_index.map_or("-".into(), |k| k.to_string()),
+            report.peak_command,
+            report.saturated,
+        );
+    }
+    let refused = report.rejected.total() + report.undecodable;
+    if refused > 0 {
+        let r = report.rejected;
+        let _ = writeln!(
+            o,
+            "warning: {refused} actuator records refused (none reached the pipeline): {} \
+             undecodable, {} stale, {} with an implausible index, {} non-finite, {} \
+             conflicting (a second publisher on the key?), {} duplicated",
+            report.undecodable,
+            r.stale,
+            r.implausible_index,
+            r.non_finite,
+            r.conflicting,
+            r.duplicate
+        );
+    }
+    if report.input_fallbacks > 0 {
+        let _ = writeln!(
+            o,
+            "warning: on {} of {} samples the measured current differed from the command by \
+             more than the tolerance: the observer took the measurement there (a drive limiting \
+             below the law, or a lost command; docs/method.md §7)",
+            report.input_fallbacks, report.samples
+        );
+    }
+    if code != 0 {
+        let _ = writeln!(o, "stopped: {}", report.stop);
+    }
+    (v, o)
+}
+
+/// The experiment's report for `flexlab experiment`: experiment `name` written to `out`,
+/// the JSON of `--json` (`json`), else the line (unless `quiet`: then nothing); then,
+/// always, the warnings and the stop.
+pub fn experiment_report(
+    name: &str,
+    out: &Path,
+    report: &LabReport,
+    json: bool,
+    quiet: bool,
+) -> (Option<serde_json::Value>, String) {
+    let code = report.stop.exit_code();
+    let mut o = String::new();
+    let mut v = None;
+    if json {
+        v = Some(serde_json::json!({
+            "experiment": name,
+            "out": out.display().to_string(),
+            "samples": report.samples,
+            "first_index": report.first_index,
+            "last_index": report.last_index,
+            "frames_logged": report.frames_logged,
+            "frames_with_aux": report.frames_with_aux,
+            "received": report.received,
+            "peak_command": report.peak_command,
+            "saturated": report.saturated,
+            "undecodable": report.undecodable,
+            "rejected": report.rejected,
+            "aux_rejected": report.aux_rejected,
+            "stop": report.stop.to_string(),
+            "exit_code": code,
+            "elapsed_s": report.elapsed_s,
+        }));
+    } else if !quiet {
+        let _ = writeln!(
+            o,
+            "experiment {name}: {} samples in {:.2} s, {} frames logged ({} with aux encoders), \
+             peak {:.3} A, {} saturated → {}",
+            report.samples,
+            report.elapsed_s,
+            report.frames_logged,
+            report.frames_with_aux,
+            report.peak_command,
+            report.saturated,
+            out.display()
+        );
+    }
+    if report.refused() > 0 {
+        let r = report.rejected;
+        let _ = writeln!(
+            o,
+            "warning: {} records refused and not driven: {} undecodable, {} stale, {} with an \
+             implausible index, {} non-finite, {} conflicting (a second publisher on the \
+             key?), {} duplicated, {} auxiliary-encoder records not of a sample still to log",
+            report.refused(),
+            report.undecodable,
+            r.stale,
+            r.implausible_index,
+            r.non_finite,
+            r.conflicting,
+            r.duplicate,
+            report.aux_rejected
+        );
+    }
+    if report.frames_logged < report.samples {
+        let _ = writeln!(
+            o,
+            "warning: {} driven samples were not logged",
+            report.samples - report.frames_logged
+        );
+    }
+    if code != 0 {
+        let _ = writeln!(
+            o,
+            "experiment {name}: stopped after {} samples: {} (0 A commanded, stop announced); \
+             {} is closed and holds the run up to the stop",
+            report.samples,
+            report.stop,
+            out.display()
+        );
+    }
+    (v, o)
+}
+
+/// The recording's report as the JSON of `flexlab record --json`: `lost` samples missing.
+pub fn record_json(
+    out: &Path,
+    stats: &RecordStats,
+    summary: &SessionSummary,
+    lost: u64,
+) -> serde_json::Value {
+    serde_json::json!({
+        "file": out.display().to_string(),
+        "elapsed_s": stats.elapsed_s,
+        "configs": stats.configs,
+        "unknown_keys": stats.unknown_keys,
+        "undecodable": stats.undecodable,
+        "quarantined": stats.quarantined,
+        "stops_ignored": stats.stops_ignored,
+        "stops_revoked": stats.stops_revoked,
+        "rig_vanished": stats.rig_vanished,
+        "rig_gone_without_stop": stats.rig_gone_without_stop,
+        "rig_last_index": stats.rig_last_index,
+        "joined_late": stats.joined_late,
+        "recorder_name": stats.recorder_name,
+        "ending": ending_word(&stats.ending),
+        "lost": lost,
+        "summary": summary,
+    })
+}
+
+/// The live status line of `flexlab record` on stderr: rate per channel, missing / repeated indices, file size.
+pub struct RecordStatus {
+    path: PathBuf,
+    rig_id: String,
+    enabled: bool,
+    waiting: String,
+    tty: bool,
+    last: Option<(Instant, BTreeMap<flexlab_schemas::Topic, u64>)>,
+    last_print: Option<Instant>,
+    shown: bool,
+}
+
+impl RecordStatus {
+    /// The line of recording into `path` from `rig_id` (none unless `enabled`), saying
+    /// `waiting` until anything arrives.
+    pub fn new(path: &Path, rig_id: &str, enabled: bool, waiting: String) -> Self {
+        Self {
+            path: path.to_path_buf(),
+            rig_id: rig_id.to_string(),
+            enabled,
+            waiting,
+            tty: std::io::stderr().is_terminal(),
+            last: None,
+            last_print: None,
+            shown: false,
+        }
+    }
+
+    /// Show the line for the counts `s` (at most twice a second on a terminal, every 5 s
+    /// elsewhere).
+    pub fn show(&mut self, s: &RecordStats) {
+        if !self.enabled {
+            return;
+        }
+        let now = Instant::now();
+        // Not a terminal: one line every 5 s instead of a line redrawn twice a second.
+        if !self.tty
+            && self
+                .last_print
+                .is_some_and(|t| now.duration_since(t).as_secs() < 5)
+        {
+            return;
+        }
+        self.last_print = Some(now);
+        let counts: BTreeMap<_, _> = s.channels.iter().map(|(t, c)| (*t, c.messages)).collect();
+        // Rates over the time since the last line shown (the first line: since the start).
+        let (t0, prev) = match &self.last {
+            Some((t0, prev)) => (now.duration_since(*t0).as_secs_f64(), Some(prev)),
+            None => (s.elapsed_s, None),
+        };
+        let dt = t0.max(1e-3);
+        let parts: Vec<String> = counts
+            .iter()
+            .map(|(topic, n)| {
+                let before = prev.and_then(|p| p.get(topic).copied()).unwrap_or(0);
+                format!("{topic} {:.0}/s", n.saturating_sub(before) as f64 / dt)
+            })
+            .collect();
+        self.last = Some((now, counts));
+        let size = std::fs::metadata(&self.path).map(|m| m.len()).unwrap_or(0);
+        let repeated = s
+            .channels
+            .values()
+            .fold(0u64, |a, c| a.saturating_add(c.repeated));
+        let line = format!(
+            "rec {:.1}s | {} | {} msgs, missing {}, repeated {}, quarantined {} | {:.1} MiB",
+            s.elapsed_s,
+            // Waiting only while nothing has come: the rates as soon as data arrives.
+            if s.messages() == 0 && !s.rig_seen {
+                self.waiting.clone()
+            } else if parts.is_empty() {
+                format!("rig {} present, no sample yet", self.rig_id)
+            } else {
+                parts.join("  ")
+            },
+            s.messages(),
+            s.missing(),
+            repeated,
+            s.quarantined_total(),
+            size as f64 / (1024.0 * 1024.0)
+        );
+        let mut err = std::io::stderr().lock();
+        if self.tty {
+            let _ = write!(err, "\r\x1b[2K{line}");
+        } else {
+            let _ = writeln!(err, "{line}");
+        }
+        let _ = err.flush();
+        self.shown = true;
+    }
+
+    /// Clear the line (on a terminal).
+    pub fn clear(&mut self) {
+        if self.enabled && self.tty && self.shown {
+            let _ = write!(std::io::stderr(), "\r\x1b[2K");
+        }
+    }
+}
+
+/// What fails a rig node's run (exit status 1), printed even with `--quiet` or `--json`: a
+/// recorder missing the tail, lockstep timeouts, a recorder that left during the run.
+pub fn rig_node_failures(
+    rig_id: &str,
+    drain_timeout: Duration,
+    lockstep_timeout: Duration,
+    report: &RigNodeReport,
+) -> String {
+    let mut o = String::new();
+    for (name, had) in &report.undrained {
+        let _ = writeln!(
+            o,
+            "rig {}: recorder {name} did not confirm sample {} on every channel within {:.1} \
+             s (it had: {had})",
+            rig_id,
+            last_index(report),
+            drain_timeout.as_secs_f64()
+        );
+    }
+    if report.lockstep_timeouts > 0 {
+        let _ = writeln!(
+            o,
+            "rig {}: {} lockstep timeouts: no command within {:.3} s for those samples (the \
+             last command was held); exit status 1",
+            rig_id,
+            report.lockstep_timeouts,
+            lockstep_timeout.as_secs_f64()
+        );
+    }
+    for name in &report.departed_recorders {
+        let _ = writeln!(
+            o,
+            "rig {}: recorder {name} left during the run before confirming its end (killed, \
+             or its disk full?): its file may lack the tail; exit status 1",
+            rig_id
         );
     }
     o
