@@ -38,7 +38,7 @@ fn refused(mut cmd: Command, want: &[&str], what: &str) {
 /// or at the top) replaced by `line`.
 fn lab_rig(section: Option<&str>, key: &str, line: &str) -> String {
     let out = flexlab()
-        .args(["design", "--preset", "lab", "--print-rig"])
+        .args(["design", "--preset", "lab", "--simulator"])
         .output()
         .expect("print-rig");
     assert!(out.status.success());

@@ -143,7 +143,7 @@ fn a_udp_target_through_the_bridge_is_controlled_and_recorded() {
         &ep,
         "--listen-udp",
         &bridge_s,
-        "--target",
+        "--target-addr",
         &target_s,
         "--samples",
         "2000",

@@ -56,7 +56,7 @@ fn design_json_has_every_matrix_with_consistent_shapes() {
 /// The `lab` preset as a rig file (`flexlab design --print-rig`).
 fn printed_lab_rig() -> String {
     let out = flexlab()
-        .args(["design", "--preset", "lab", "--print-rig"])
+        .args(["design", "--preset", "lab", "--simulator"])
         .output()
         .unwrap();
     assert!(out.status.success());
@@ -118,7 +118,7 @@ fn a_rig_file_with_a_physics_table_runs_prints_back_and_refuses_bad_values() {
     let rig = dir.join("delayed.toml");
     std::fs::write(&rig, format!("{lab}\n[physics]\ndelay_samples = 1\n")).unwrap();
     let out = flexlab()
-        .args(["design", "--print-rig", "--rig"])
+        .args(["design", "--simulator", "--rig"])
         .arg(&rig)
         .output()
         .unwrap();

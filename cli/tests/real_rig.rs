@@ -369,7 +369,7 @@ fn control_runs_with_a_real_rig_description() {
     let c = wait_output(ctl, Duration::from_secs(60), "flexlab control");
     let e = text(&c.stderr);
     assert_eq!(c.status.code(), Some(2), "{e}");
-    assert!(e.contains("--rig-file: ts = 0.002 s"), "{e}");
+    assert!(e.contains("--rig: ts = 0.002 s"), "{e}");
     // The rig would wait for a controller: this test's own child, ended by its id.
     let _ = rig.kill();
     let _ = rig.wait();
