@@ -26,11 +26,10 @@ pub struct CompletionsCmd {
 pub struct ManCmd {
     /// The folder to write them into (it must exist); without it, `flexlab.1` is printed on
     /// stdout.
-    #[arg(long, value_name = "DIR")]
+    #[arg(long, short = 'o', value_name = "DIR")]
     out: Option<PathBuf>,
-    /// Replace pages that exist in --out (otherwise refused, exit 2).
-    #[arg(long)]
-    force: bool,
+    #[command(flatten)]
+    force: crate::args::Force,
 }
 
 pub fn completions(cmd: CompletionsCmd) -> anyhow::Result<ExitCode> {
@@ -74,7 +73,7 @@ pub fn man(cmd: ManCmd) -> anyhow::Result<ExitCode> {
     let mut all = Vec::new();
     pages(&root, "flexlab".into(), &mut all);
     let files: Vec<PathBuf> = all.iter().map(|(n, _)| page_path(&dir, n)).collect();
-    crate::files::check_outputs(&files, cmd.force)?;
+    crate::files::check_outputs(&files, cmd.force.force)?;
     for ((_, page), path) in all.into_iter().zip(&files) {
         crate::files::write_whole(path, &render(page)?)?;
     }

@@ -31,7 +31,7 @@ pub struct ImportCmd {
     preset: Option<String>,
     /// The rig id the session's channels are named with (default: the mapping's, else the
     /// rig's name).
-    #[arg(long)]
+    #[arg(long, value_name = "ID")]
     rig_id: Option<String>,
     /// Experiment kind (actuator, rigid-move, excite, regulate, pid, track, …); overrides
     /// the mapping's `experiment.kind`.

@@ -480,3 +480,198 @@ fn completions_and_man_pages_come_from_the_command_definition() {
     assert!(d.join("flexlab-experiment-regulate.1").exists());
     assert_no_temporaries(&d);
 }
+
+/// Every subcommand (and `experiment` / `datasets` / `bridge` kind) as `flexlab` lists it.
+const SUBCOMMANDS: &[&[&str]] = &[
+    &["demo"],
+    &["sim"],
+    &["design"],
+    &["rig"],
+    &["record"],
+    &["recover"],
+    &["replay"],
+    &["inspect"],
+    &["identify"],
+    &["control"],
+    &["experiment", "actuator"],
+    &["experiment", "rigid-move"],
+    &["experiment", "excite"],
+    &["experiment", "regulate"],
+    &["experiment", "pid"],
+    &["experiment", "track"],
+    &["compare"],
+    &["datasets", "regenerate"],
+    &["datasets", "check"],
+    &["completions"],
+    &["man"],
+    &["import"],
+    &["bridge", "udp"],
+];
+
+fn help(cmd: &[&str]) -> String {
+    let out = flexlab().args(cmd).arg("-h").output().expect("flexlab");
+    assert_eq!(code(&out), Some(0), "{cmd:?} --help: {}", stderr(&out));
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// The help line of `flag` in `text` (`      --quiet  No progress bar…`), if any.
+fn flag_line<'a>(text: &'a str, flag: &str) -> Option<&'a str> {
+    text.lines().find(|l| {
+        let l = l.trim_start();
+        l.starts_with(&format!("{flag} ")) || l.starts_with(&format!("{flag},")) || l == flag
+    })
+}
+
+#[test]
+fn every_command_speaks_one_grammar() {
+    let mut quiet = Vec::new();
+    for cmd in SUBCOMMANDS {
+        let h = help(cmd);
+        // An output is -o/--out everywhere (control's -o is its --record).
+        if let Some(l) = h
+            .lines()
+            .filter(|l| !l.starts_with("Usage:"))
+            .find(|l| l.contains("--out "))
+        {
+            assert!(l.contains("-o, --out"), "{cmd:?}: {l}");
+        }
+        // The rig file is --rig FILE; the old spelling is hidden.
+        assert!(!h.contains("--rig-file"), "{cmd:?} shows --rig-file");
+        if let Some(l) = flag_line(&h, "--rig-id") {
+            assert!(l.contains("<ID>"), "{cmd:?}: {l}");
+        }
+        // --target is a set-point in metres wherever it appears.
+        if let Some(l) = flag_line(&h, "--target") {
+            assert!(l.contains("<M>"), "{cmd:?}: {l}");
+        }
+        for l in h.lines().filter(|l| l.contains("<DURATION>")) {
+            assert!(
+                !l.contains("[default: ") || l.contains("s]"),
+                "{cmd:?}: {l}"
+            );
+        }
+        if let Some(l) = flag_line(&h, "--quiet") {
+            quiet.push(l.split_whitespace().collect::<Vec<_>>().join(" "));
+        }
+    }
+    // --quiet has one meaning.
+    quiet.sort();
+    quiet.dedup();
+    assert_eq!(quiet.len(), 1, "{quiet:?}");
+    let control = help(&["control"]);
+    assert!(flag_line(&control, "--rig").is_some(), "{control}");
+    assert!(control.contains("-o, --record"), "{control}");
+    let bridge = help(&["bridge", "udp"]);
+    assert!(flag_line(&bridge, "--target-addr").is_some(), "{bridge}");
+    assert!(flag_line(&bridge, "--target").is_none(), "{bridge}");
+    for cmd in [&["replay"][..], &["experiment", "regulate"], &["record"]] {
+        assert!(help(cmd).contains("-o, --out"), "{cmd:?}");
+    }
+}
+
+#[test]
+fn the_old_spellings_parse_and_bridge_target_names_the_new_one() {
+    let out = flexlab()
+        .args([
+            "bridge",
+            "udp",
+            "--target",
+            "127.0.0.1:25001",
+            "--samples",
+            "1",
+        ])
+        .output()
+        .expect("flexlab");
+    assert_eq!(code(&out), Some(2), "{}", stderr(&out));
+    assert!(stderr(&out).contains("--target-addr"), "{}", stderr(&out));
+    // control --rig-file still parses (the file is read and refused as missing: exit 2).
+    let out = flexlab()
+        .args(["control", "--rig-file", "/nonexistent/rig.toml"])
+        .output()
+        .expect("flexlab");
+    assert_eq!(code(&out), Some(2), "{}", stderr(&out));
+    assert!(stderr(&out).contains("rig.toml"), "{}", stderr(&out));
+}
+
+#[test]
+fn durations_take_units_and_quiet_silences_the_report() {
+    let f = lab("regulate.mcap");
+    for conv in ["1s", "500ms", "1"] {
+        let out = flexlab()
+            .args(["replay", "--convergence", conv])
+            .arg(&f)
+            .output()
+            .expect("flexlab");
+        assert_eq!(
+            code(&out),
+            Some(0),
+            "--convergence {conv}: {}",
+            stderr(&out)
+        );
+        assert!(!out.stdout.is_empty(), "the table");
+    }
+    let out = flexlab()
+        .args(["replay", "--convergence", "soon"])
+        .arg(&f)
+        .output()
+        .expect("flexlab");
+    assert_eq!(code(&out), Some(2));
+    for args in [
+        &["control", "--wait-rig", "soon"][..],
+        &["rig", "--drain-timeout", "x"],
+    ] {
+        let out = flexlab().args(args).output().expect("flexlab");
+        assert_eq!(code(&out), Some(2), "{args:?}");
+    }
+    let out = flexlab()
+        .args(["replay", "--quiet", "--convergence", "1s"])
+        .arg(&f)
+        .output()
+        .expect("flexlab");
+    assert_eq!(code(&out), Some(0), "{}", stderr(&out));
+    assert!(
+        out.stdout.is_empty(),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+}
+
+#[test]
+fn compare_prints_targets_and_fails_only_with_check() {
+    let (lqr, pid) = (lab("regulate.mcap"), lab("pid.mcap"));
+    let out = flexlab()
+        .arg("compare")
+        .arg(&lqr)
+        .arg(&pid)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert_eq!(code(&out), Some(0), "{}", stderr(&out));
+    assert!(
+        !text.contains("Targets") && !text.contains("FAIL"),
+        "{text}"
+    );
+    // The laws as logged.
+    assert!(text.contains("lqr") && text.contains("pid"), "{text}");
+    let out = flexlab()
+        .args(["compare", "--check"])
+        .arg(&lqr)
+        .arg(&pid)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(text.contains("Targets"), "{text}");
+    let failed = text.contains("[FAIL]");
+    assert_eq!(code(&out), Some(if failed { 1 } else { 0 }), "{text}");
+    // One session: one table, no ratio target.
+    let out = flexlab()
+        .args(["compare", "--check"])
+        .arg(&lqr)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        text.contains("Targets") && !text.contains("residual vibration"),
+        "{text}"
+    );
+}

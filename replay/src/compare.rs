@@ -53,12 +53,12 @@ pub struct SessionControl {
 }
 
 impl SessionControl {
-    /// The law as the session logs it: its experiment's name (`regulate`, `pid`,
-    /// `pid-untuned`, …), or its controller's (`lqr`, `pid`) when the experiment is the
-    /// generic `control` of `flexlab control` or unnamed.
+    /// The law as the session logs it: its experiment's name when that names the law
+    /// (`pid`, `pid-untuned`, …), else its controller's (`lqr`, `pid`) — for the generic
+    /// names `control` (`flexlab control`), `regulate` and `track`, or none.
     pub fn law(&self) -> &str {
         match self.experiment.as_str() {
-            "" | "control" => &self.controller,
+            "" | "control" | "regulate" | "track" => &self.controller,
             e => e,
         }
     }

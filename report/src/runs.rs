@@ -475,7 +475,7 @@ pub fn compare_table(rows: &[SessionControl], checks: Option<&[Check]>) -> Strin
         let _ = writeln!(
             o,
             "  {:<11} {:>10} {:>11.3} {:>13.3} {:>10.3} {:>11.3} {:>13.3} {:>12.3e} {:>10.3} {:>6}  {}",
-            r.controller,
+            r.law(),
             settle,
             m.overshoot_pct,
             1e6 * m.residual_rms,
