@@ -30,7 +30,7 @@ use anyhow::{bail, Context};
 use clap::{Args, Subcommand};
 use flexlab_model::RigConfig;
 use flexlab_nodes::record::unix_time_ns;
-use flexlab_nodes::{run_lab, LabOptions, LabReport, RigOptions, RigSetup, Role};
+use flexlab_nodes::{run_lab, LabOptions, RigOptions, RigSetup, Role};
 use flexlab_pipeline::experiment::plan::{ClosedLoop, ExperimentPlan};
 use flexlab_pipeline::experiment::schedule::TargetSchedule;
 use flexlab_pipeline::experiment::Experiment;
@@ -39,6 +39,7 @@ use flexlab_recorder::SessionInfo;
 use flexlab_replay::compare::{control_checks, session_metrics};
 use flexlab_replay::sink::PlanLog;
 
+use crate::args::{check_cal_mass, Json, LawArgs, OutFile, Report, RigId, WaitRig};
 use crate::control::{host_name, load_params, pipeline_params, rig_config, targets};
 use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 
@@ -100,49 +101,20 @@ enum Kind {
 
 #[derive(Debug, Args)]
 struct Common {
-    /// Rig id: the key prefix is flexlab/<rig-id>/.
-    #[arg(long, default_value = "lab1", value_name = "ID")]
-    rig_id: String,
-    /// The session file to write (MCAP).
-    #[arg(long, value_name = "FILE")]
-    out: PathBuf,
-    /// Replace --out if it exists (otherwise refused, exit 2).
-    #[arg(long)]
-    force: bool,
+    #[command(flatten)]
+    id: RigId,
+    #[command(flatten)]
+    out: OutFile,
     /// Sample time to drive; default: the experiment's (actuator 8 s, rigid-move 6 s,
     /// excite 12 s, regulate/pid/track 3 s).
     #[arg(long, value_parser = parse_duration, value_name = "DURATION")]
     duration: Option<Duration>,
-    /// How long to wait for the rig (configuration and first sample).
-    #[arg(long, default_value = "30s", value_parser = parse_duration, value_name = "DURATION")]
-    wait_rig: Duration,
-    /// Print the report as JSON on stdout.
-    #[arg(long)]
-    json: bool,
+    #[command(flatten)]
+    wait: WaitRig,
+    #[command(flatten)]
+    report: Report,
     #[command(flatten)]
     zenoh: ZenohArgs,
-}
-
-#[derive(Debug, Args)]
-struct LawArgs {
-    /// Pipeline parameters (TOML from `flexlab identify`); default: the rig's configuration
-    /// (a simulated rig's truth, warned).
-    #[arg(long, value_name = "FILE")]
-    params: Option<PathBuf>,
-    /// Set-point of the last mass (m); default: the rig configuration's target.
-    #[arg(long, value_name = "M")]
-    target: Option<f64>,
-    /// State observer variant (overrides the parameters').
-    #[arg(long, value_parser = ["arso", "encoder", "arso-exact"])]
-    observer: Option<String>,
-}
-
-/// `--cal-mass`: a finite mass in `[0, 1e4]` kg.
-pub(crate) fn check_cal_mass(kg: f64) -> anyhow::Result<()> {
-    if !(kg.is_finite() && (0.0..=1e4).contains(&kg)) {
-        bail!("--cal-mass {kg} must be a finite mass in [0, 1e4] kg");
-    }
-    Ok(())
 }
 
 fn rig_flags(setup: RigOptions) -> String {
@@ -210,8 +182,8 @@ fn plan(
             let (params, source) = pipeline_params(
                 law.params.as_deref().zip(params),
                 cfg,
-                &common.rig_id,
-                law.observer.as_deref(),
+                &common.id.rig_id,
+                law.observer.observer.as_deref(),
             )?;
             let schedule = match (trajectory, schedule) {
                 (Some(_), Some(s)) => s,
@@ -234,15 +206,15 @@ fn check_setup(
         Some(s) if RigOptions::from(s) != needed => bail!(
             "rig `{}` is set up with {s}; experiment `{name_arg}` needs {} — restart it as \
              `{} --rig-id {}`",
-            common.rig_id,
+            common.id.rig_id,
             RigSetup::from(needed),
             rig_flags(needed),
-            common.rig_id
+            common.id.rig_id
         ),
         Some(_) => {}
         None => eprintln!(
             "warning: rig `{}` does not announce its set-up; make sure it is {}",
-            common.rig_id,
+            common.id.rig_id,
             RigSetup::from(needed)
         ),
     }
@@ -259,11 +231,11 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
         Kind::Track { common, .. } => (common, "track"),
     };
     let early = check(&cmd)?;
-    crate::files::check_output(&common.out, common.force, "--out")?;
+    common.out.check()?;
     let session = common
         .zenoh
         .open(Role::Connect, "starting the experiment")?;
-    let (toml, cfg, setup) = rig_config(&session, &common.rig_id, common.wait_rig)?;
+    let (toml, cfg, setup) = rig_config(&session, &common.id.rig_id, common.wait.wait_rig)?;
     // From here on a signal is the loop's to handle (safe stop, exit 130); while waiting
     // for the rig above, it ends the command at once.
     let stop = stop_flag()?;
@@ -275,20 +247,20 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
     let samples = plan.samples;
     let mut sink = plan
         .create_log(
-            &common.out,
-            &common.rig_id,
+            &common.out.out,
+            &common.id.rig_id,
             &toml,
             SessionInfo::new(host_name(), unix_time_ns()),
         )
-        .with_context(|| format!("creating {}", common.out.display()))?;
-    let opts = plan.options(&common.rig_id, &cfg, common.wait_rig);
+        .with_context(|| format!("creating {}", common.out.out.display()))?;
+    let opts = plan.options(&common.id.rig_id, &cfg, common.wait.wait_rig);
     let law = plan.law;
     eprintln!(
         "experiment {name}: {samples} samples on rig `{}` (start it as `{} --rig-id {} \
          --samples {samples} --wait-subscribers`)",
-        common.rig_id,
+        common.id.rig_id,
         rig_flags(needed),
-        common.rig_id
+        common.id.rig_id
     );
     let t0 = std::time::Instant::now();
     let clock = move || t0.elapsed().as_nanos() as u64;
@@ -313,82 +285,12 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
             return Ok(ExitCode::from(1));
         }
     };
-    summary.with_context(|| format!("closing {}", common.out.display()))?;
+    summary.with_context(|| format!("closing {}", common.out.out.display()))?;
     let code = report.stop.exit_code();
-    print_report(common, &name, &report, code)
-}
-
-/// The report (JSON or a line), the warnings, and the exit status of the stop.
-fn print_report(
-    common: &Common,
-    name: &str,
-    report: &LabReport,
-    code: u8,
-) -> anyhow::Result<ExitCode> {
-    if common.json {
-        let v = serde_json::json!({
-            "experiment": name,
-            "out": common.out.display().to_string(),
-            "samples": report.samples,
-            "first_index": report.first_index,
-            "last_index": report.last_index,
-            "frames_logged": report.frames_logged,
-            "frames_with_aux": report.frames_with_aux,
-            "received": report.received,
-            "peak_command": report.peak_command,
-            "saturated": report.saturated,
-            "undecodable": report.undecodable,
-            "rejected": report.rejected,
-            "aux_rejected": report.aux_rejected,
-            "stop": report.stop.to_string(),
-            "exit_code": code,
-            "elapsed_s": report.elapsed_s,
-        });
-        println!("{}", serde_json::to_string_pretty(&v)?);
-    } else {
-        eprintln!(
-            "experiment {name}: {} samples in {:.2} s, {} frames logged ({} with aux encoders), \
-             peak {:.3} A, {} saturated → {}",
-            report.samples,
-            report.elapsed_s,
-            report.frames_logged,
-            report.frames_with_aux,
-            report.peak_command,
-            report.saturated,
-            common.out.display()
-        );
-    }
-    if report.refused() > 0 {
-        let r = report.rejected;
-        eprintln!(
-            "warning: {} records refused and not driven: {} undecodable, {} stale, {} with an \
-             implausible index, {} non-finite, {} conflicting (a second publisher on the \
-             key?), {} duplicated, {} auxiliary-encoder records not of a sample still to log",
-            report.refused(),
-            report.undecodable,
-            r.stale,
-            r.implausible_index,
-            r.non_finite,
-            r.conflicting,
-            r.duplicate,
-            report.aux_rejected
-        );
-    }
-    if report.frames_logged < report.samples {
-        eprintln!(
-            "warning: {} driven samples were not logged",
-            report.samples - report.frames_logged
-        );
-    }
-    if code != 0 {
-        eprintln!(
-            "experiment {name}: stopped after {} samples: {} (0 A commanded, stop announced); \
-             {} is closed and holds the run up to the stop",
-            report.samples,
-            report.stop,
-            common.out.display()
-        );
-    }
+    let (r, out) = (&common.report, &common.out.out);
+    let (json, text) =
+        flexlab_report::runs::experiment_report(&name, out, &report, r.json, r.quiet);
+    crate::args::print_report(json, &text)?;
     Ok(ExitCode::from(code))
 }
 
@@ -400,19 +302,21 @@ fn print_report(
 /// commands. The final chain energy uses the measured positions (actuator encoder and
 /// auxiliary encoders) at the end, velocities differenced over the last 10 samples, on the
 /// chain model of the logged parameters (the rig configuration's when the file has none).
-/// Exit status 1 with `--check` when a figure misses its target (LQR: settling ≤ 0.6 s,
-/// overshoot ≤ 2 %, residual RMS ≤ 5 µm, no saturation; the other sessions' residual RMS
-/// ≥ 10× the first's).
+/// With `--check` the figures are judged and each target printed (when the first session is
+/// an LQR run: settling ≤ 0.6 s, overshoot ≤ 2 %, residual RMS ≤ 5 µm, no saturation; and
+/// for each other session its residual vibration ≥ 10× the first's), exit status 1 when one
+/// fails; without it no target is printed and the status is 0. Each law is named as logged.
 #[derive(Debug, Args)]
 pub struct CompareCmd {
-    /// Sessions, at least two (quoted glob patterns are expanded, sorted); the first is the
+    /// Sessions, one or more (quoted glob patterns are expanded, sorted); the first is the
     /// reference (the sensorless LQR), e.g. regulate.mcap pid.mcap.
     #[arg(required = true, num_args = 1.., value_name = "SESSION")]
     files: Vec<PathBuf>,
-    /// Print as JSON.
-    #[arg(long)]
-    json: bool,
-    /// Exit with status 1 when a figure misses its target.
+    #[command(flatten)]
+    json: Json,
+    /// Judge the figures against their targets: print each target with pass or FAIL (in
+    /// JSON, `checks`) and exit with status 1 when one fails. Without it no target is
+    /// judged and the status is 0.
     #[arg(long)]
     check: bool,
 }
@@ -422,13 +326,6 @@ const CONTROL_LAWS: [&str; 3] = ["lqr", "lqr-finite", "pid"];
 
 pub fn compare(cmd: CompareCmd) -> anyhow::Result<ExitCode> {
     let files = crate::files::expand(&cmd.files)?;
-    if files.len() < 2 {
-        anyhow::bail!(
-            "compare needs at least two sessions (the LQR run first, then what it is compared \
-             with), got {}",
-            files.len()
-        );
-    }
     let rows = files
         .iter()
         .map(|f| session_metrics(f))
@@ -450,71 +347,17 @@ pub fn compare(cmd: CompareCmd) -> anyhow::Result<ExitCode> {
     for n in rows.iter().flat_map(|r| &r.notes) {
         eprintln!("note: {n}");
     }
-    let lqr = &rows[0].metrics;
     let checks = control_checks(&rows);
-    if cmd.json {
-        let v = serde_json::json!({ "sessions": rows, "checks": checks });
+    // The targets are judged, printed and followed by the exit status only with --check.
+    let shown = cmd.check.then_some(checks.as_slice());
+    if cmd.json.json {
+        let v = match shown {
+            Some(c) => serde_json::json!({ "sessions": rows, "checks": c }),
+            None => serde_json::json!({ "sessions": rows }),
+        };
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
-        let mut o = String::new();
-        let _ = writeln!(
-            o,
-            "Control, last mass to {} mm (figures from the recorded auxiliary encoders)",
-            1e3 * lqr.target
-        );
-        let _ = writeln!(
-            o,
-            "  {:<11} {:>10} {:>11} {:>13} {:>10} {:>11} {:>13} {:>12} {:>10} {:>6}  session",
-            "law",
-            "settle s",
-            "overshoot %",
-            "resid RMS µm",
-            "offset µm",
-            "vib RMS µm",
-            "resid p2p µm",
-            "energy J",
-            "peak A",
-            "sat"
-        );
-        for r in &rows {
-            let m = &r.metrics;
-            let settle = m
-                .settling_time
-                .map_or("never".to_string(), |s| format!("{s:.3}"));
-            let _ = writeln!(
-                o,
-                "  {:<11} {:>10} {:>11.3} {:>13.3} {:>10.3} {:>11.3} {:>13.3} {:>12.3e} {:>10.3} {:>6}  {}",
-                r.controller,
-                settle,
-                m.overshoot_pct,
-                1e6 * m.residual_rms,
-                1e6 * m.residual_mean,
-                1e6 * m.vibration_rms,
-                1e6 * m.residual_p2p,
-                m.final_energy,
-                m.peak_current,
-                m.saturated_samples,
-                r.file
-            );
-        }
-        let _ = writeln!(
-            o,
-            "  (energy: measured positions, velocities differenced over 10 samples, on the \
-             chain model of the {})",
-            rows[0].energy_model
-        );
-        let _ = writeln!(o, "\nTargets");
-        for c in &checks {
-            let _ = writeln!(
-                o,
-                "  [{}] {:<45} {:>12} (target {})",
-                if c.pass { "pass" } else { "FAIL" },
-                c.name,
-                flexlab_report::text::fmt(c.value),
-                c.target
-            );
-        }
-        print!("{o}");
+        print!("{}", flexlab_report::runs::compare_table(&rows, shown));
     }
     let failed = checks.iter().filter(|c| !c.pass).count();
     if cmd.check && failed > 0 {

@@ -1,17 +1,16 @@
 //! `flexlab record`: a rig's zenoh messages into an MCAP session file.
 
 use std::collections::BTreeMap;
-use std::io::{IsTerminal, Write};
-use std::path::PathBuf;
 use std::process::ExitCode;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::Context;
 use clap::Args;
-use flexlab_nodes::record::{record, unix_time_ns, Ending, RecordOptions, RecordStats};
+use flexlab_nodes::record::{record, unix_time_ns, Ending, RecordOptions};
 use flexlab_nodes::{NodeError, Role};
-use flexlab_recorder::{SessionInfo, SessionSummary, SessionWriter};
+use flexlab_recorder::{SessionInfo, SessionWriter};
 
+use crate::args::{OutFile, Report, RigId, WaitRig};
 use crate::exit::Status;
 use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 
@@ -29,17 +28,15 @@ use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 ///
 /// Exit status: 0 nothing lost; 1 samples missing or quarantined (each counted), or the
 /// file could not be written; 2 bad input (no rig within --wait-rig, an output that exists
-/// without --force, a missing folder); 3 the rig vanished before its stop event; 130
+/// without --force, a missing folder; `--wait-rig 0` waits for ever); 3 the rig vanished before its stop event; 130
 /// stopped by SIGINT/SIGTERM (the file is closed and complete; use --duration or
 /// --until-stop for an end with status 0).
 #[derive(Debug, Args)]
 pub struct RecordCmd {
-    /// Rig id to record (flexlab/<rig-id>/**).
-    #[arg(long, default_value = "lab1", value_name = "ID")]
-    rig_id: String,
-    /// Output MCAP file.
-    #[arg(long, short = 'o', value_name = "FILE")]
-    out: PathBuf,
+    #[command(flatten)]
+    id: RigId,
+    #[command(flatten)]
+    out: OutFile,
     /// Stop after this long (e.g. 30s, 5m); default: until SIGINT/SIGTERM.
     #[arg(long, value_parser = parse_duration, value_name = "DURATION")]
     duration: Option<Duration>,
@@ -48,10 +45,8 @@ pub struct RecordCmd {
     /// when the rig vanishes without one (exit status 3).
     #[arg(long)]
     until_stop: bool,
-    /// Give up (exit status 2) when neither the rig's liveliness token nor any message of the
-    /// rig appeared within this long; 0: wait for ever.
-    #[arg(long, value_parser = parse_duration, value_name = "DURATION", default_value = "30s")]
-    wait_rig: Duration,
+    #[command(flatten)]
+    wait: WaitRig,
     /// Where a channel's first sample of a run may be: within this many indices of the
     /// run's announced start (or of the rig's other channels). After it, a sample that does
     /// not continue its channel's stream is held and decided as a unit: quarantined when the
@@ -59,15 +54,8 @@ pub struct RecordCmd {
     #[arg(long, value_name = "SAMPLES", default_value_t = flexlab_nodes::record::DEFAULT_MAX_JUMP,
           value_parser = clap::value_parser!(u64).range(1..))]
     max_jump: u64,
-    /// Overwrite the output file if it exists.
-    #[arg(long)]
-    force: bool,
-    /// No live status line on stderr.
-    #[arg(long)]
-    quiet: bool,
-    /// Print the final summary (counts, gaps) as JSON on stdout.
-    #[arg(long)]
-    json: bool,
+    #[command(flatten)]
+    report: Report,
     /// zstd level of the chunks: negative = zstd's fast levels, up to 22. The default, the
     /// fast level 1, writes ≈ 3 % more than level 3 and decompresses about twice as fast.
     #[arg(long, default_value_t = flexlab_recorder::DEFAULT_ZSTD_LEVEL, value_name = "LEVEL",
@@ -82,24 +70,15 @@ pub struct RecordCmd {
     zenoh: ZenohArgs,
 }
 
-fn host_name() -> String {
-    std::fs::read_to_string("/proc/sys/kernel/hostname")
-        .map(|s| s.trim().to_string())
-        .ok()
-        .filter(|s| !s.is_empty())
-        .or_else(|| std::env::var("HOSTNAME").ok())
-        .unwrap_or_else(|| "unknown".to_string())
-}
-
 pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
-    flexlab_schemas::validate_rig_id(&args.rig_id)?;
-    crate::files::check_output(&args.out, args.force, "--out")?;
+    flexlab_schemas::validate_rig_id(&args.id.rig_id)?;
+    args.out.check()?;
     let stop = stop_flag()?;
     let zopts = args.zenoh.options();
     let session = args.zenoh.open(Role::Connect, "starting the recorder")?;
 
-    let mut info = SessionInfo::new(host_name(), unix_time_ns());
-    info.rig_id = Some(args.rig_id.clone());
+    let mut info = SessionInfo::new(crate::control::host_name(), unix_time_ns());
+    info.rig_id = Some(args.id.rig_id.clone());
     let mut extra = BTreeMap::new();
     extra.insert(
         "command".to_string(),
@@ -117,7 +96,7 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
     info.options.chunk_max_span_ns = u64::try_from(args.chunk_span.as_nanos())
         .unwrap_or(u64::MAX)
         .max(1);
-    let mut writer = match SessionWriter::create(&args.out, info) {
+    let mut writer = match SessionWriter::create(&args.out.out, info) {
         Ok(w) => w,
         Err(e) => {
             eprintln!("error: {e}");
@@ -125,11 +104,11 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
         }
     };
 
-    let mut opts = RecordOptions::new(args.rig_id.clone());
+    let mut opts = RecordOptions::new(args.id.rig_id.clone());
     opts.duration = args.duration;
     opts.until_stop = args.until_stop;
     opts.max_jump = args.max_jump;
-    opts.wait_rig = (!args.wait_rig.is_zero()).then_some(args.wait_rig);
+    opts.wait_rig = (!args.wait.wait_rig.is_zero()).then_some(args.wait.wait_rig);
     let where_ = if let Some(f) = &zopts.config_file {
         format!("the endpoints of {}", f.display())
     } else {
@@ -140,11 +119,11 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
             .collect::<Vec<_>>()
             .join(", ")
     };
-    let mut status = StatusLine::new(
-        &args.out,
-        &args.rig_id,
-        !args.quiet,
-        format!("waiting for rig {} on {where_}", args.rig_id),
+    let mut status = flexlab_report::runs::RecordStatus::new(
+        &args.out.out,
+        &args.id.rig_id,
+        !args.report.quiet,
+        format!("waiting for rig {} on {where_}", args.id.rig_id),
     );
     let result = record(&session, &opts, &mut writer, &stop, unix_time_ns, |s| {
         status.show(s)
@@ -156,7 +135,7 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
     let stats = match result {
         Ok(s) => s,
         Err(NodeError::Log(e)) => {
-            eprintln!("error: writing {}: {e}", args.out.display());
+            eprintln!("error: writing {}: {e}", args.out.out.display());
             return Ok(ExitCode::from(1));
         }
         Err(e) => {
@@ -168,45 +147,31 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
     let summary = match writer.finish() {
         Ok(s) => s,
         Err(e) => {
-            eprintln!("error: closing {}: {e}", args.out.display());
+            eprintln!("error: closing {}: {e}", args.out.out.display());
             return Ok(ExitCode::from(1));
         }
     };
     if let Ending::NoRig { waited_s } = stats.ending {
         // Nothing was recorded: leave no file behind, as for any other bad input.
-        let _ = std::fs::remove_file(&args.out);
+        let _ = std::fs::remove_file(&args.out.out);
         eprintln!(
             "error: no rig `{}` within {waited_s:.1} s on {where_}: no liveliness token {} and no message on flexlab/{}/** (is the rig running, on this endpoint, with this rig id?)",
-            args.rig_id,
-            flexlab_schemas::presence::rig_token(&args.rig_id),
-            args.rig_id
+            args.id.rig_id,
+            flexlab_schemas::presence::rig_token(&args.id.rig_id),
+            args.id.rig_id
         );
         return Ok(ExitCode::from(2));
     }
-    let lost = lost_samples(&summary);
+    let lost = flexlab_report::runs::lost_samples(&summary);
     let quarantined = stats.quarantined_total();
-    if args.json {
-        let v = serde_json::json!({
-            "file": args.out.display().to_string(),
-            "elapsed_s": stats.elapsed_s,
-            "configs": stats.configs,
-            "unknown_keys": stats.unknown_keys,
-            "undecodable": stats.undecodable,
-            "quarantined": stats.quarantined,
-            "stops_ignored": stats.stops_ignored,
-            "stops_revoked": stats.stops_revoked,
-            "rig_vanished": stats.rig_vanished,
-            "rig_gone_without_stop": stats.rig_gone_without_stop,
-            "rig_last_index": stats.rig_last_index,
-            "joined_late": stats.joined_late,
-            "recorder_name": stats.recorder_name,
-            "ending": ending_word(&stats.ending),
-            "lost": lost,
-            "summary": summary,
-        });
+    if args.report.json {
+        let v = flexlab_report::runs::record_json(&args.out.out, &stats, &summary, lost);
         println!("{}", serde_json::to_string_pretty(&v)?);
-    } else {
-        print!("{}", report(&args.out, &stats, &summary));
+    } else if !args.report.quiet {
+        print!(
+            "{}",
+            flexlab_report::runs::record_text(&args.out.out, &stats, &summary)
+        );
     }
     let vanished =
         matches!(stats.ending, Ending::RigVanished { .. }) || stats.rig_gone_without_stop;
@@ -218,7 +183,7 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
             });
         eprintln!(
             "error: rig {} vanished {after} without a stop event; samples after it were not received",
-            args.rig_id
+            args.id.rig_id
         );
         return Ok(ExitCode::from(3));
     }
@@ -231,7 +196,7 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
         eprintln!(
             "record: interrupted after {:.1} s; {} closed and complete",
             stats.elapsed_s,
-            args.out.display()
+            args.out.out.display()
         );
         return Ok(Status::Interrupted.into());
     }
@@ -239,186 +204,4 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
         return Ok(Status::CheckFailed.into());
     }
     Ok(ExitCode::SUCCESS)
-}
-
-/// Missing sample indices over the per-sample channels.
-fn lost_samples(s: &SessionSummary) -> u64 {
-    s.channels
-        .iter()
-        .filter(|c| c.topic != "events")
-        .fold(0, |a, c| a.saturating_add(c.gaps.missing))
-}
-
-fn ending_word(e: &Ending) -> &'static str {
-    match e {
-        Ending::Stopped => "signal",
-        Ending::Duration => "duration",
-        Ending::RunStop => "stop-event",
-        Ending::RigVanished { .. } => "rig-vanished",
-        Ending::NoRig { .. } => "no-rig",
-    }
-}
-
-/// The end-of-recording report: per-channel counts and the gap report.
-fn report(out: &std::path::Path, stats: &RecordStats, s: &SessionSummary) -> String {
-    let mut t = String::new();
-    t += &format!(
-        "{}: {} messages in {} chunks, {:.1} KiB, {:.1} s{}\n",
-        out.display(),
-        s.messages,
-        s.chunks,
-        s.bytes as f64 / 1024.0,
-        stats.elapsed_s,
-        if stats.configs == 0 {
-            " (no rig configuration received)"
-        } else {
-            ""
-        }
-    );
-    t += &format!(
-        "{:<34} {:>9} {:>9} {:>8} {:>6} {:>8} {:>11}\n",
-        "channel", "messages", "received", "missing", "dup", "restarts", "quarantined"
-    );
-    for c in &s.channels {
-        let g = &c.gaps;
-        t += &format!(
-            "{:<34} {:>9} {:>9} {:>8} {:>6} {:>8} {:>11}\n",
-            c.key, c.messages, g.received, g.missing, g.duplicates, g.restarts, g.quarantined
-        );
-        for (reason, n) in &c.quarantined {
-            t += &format!("  quarantined {n}: {reason}\n");
-        }
-        if c.topic == "events" {
-            continue;
-        }
-        for (i, seg) in g.segments.iter().enumerate() {
-            if g.segments.len() > 1 || !seg.missing.is_empty() {
-                let missing: Vec<String> = seg.missing.iter().map(|r| r.to_string()).collect();
-                t += &format!(
-                    "  segment {i}: indices [{}, {}], {} received{}\n",
-                    seg.first_index,
-                    seg.last_index,
-                    seg.received,
-                    if missing.is_empty() {
-                        String::new()
-                    } else {
-                        format!(", missing {}", missing.join(" "))
-                    }
-                );
-            }
-        }
-    }
-    if stats.unknown_keys > 0 || stats.undecodable > 0 {
-        t += &format!(
-            "quarantined {} messages on unknown keys; {} that could not be read or decoded\n",
-            stats.unknown_keys, stats.undecodable
-        );
-    }
-    if let Some(n) = stats.rig_last_index {
-        t += &format!("the rig's stop event names its last index {n}\n");
-    }
-    if stats.stops_ignored > 0 || stats.stops_revoked > 0 {
-        t += &format!(
-            "stop events ignored: {} implausible, {} contradicted by later samples\n",
-            stats.stops_ignored, stats.stops_revoked
-        );
-    }
-    if stats.joined_late {
-        t += "joined after the start of the run: samples before the first one received are not counted\n";
-    }
-    t
-}
-
-/// The live status line on stderr: rate per channel, missing / repeated indices, file size.
-struct StatusLine {
-    path: PathBuf,
-    rig_id: String,
-    enabled: bool,
-    waiting: String,
-    tty: bool,
-    last: Option<(Instant, BTreeMap<flexlab_schemas::Topic, u64>)>,
-    last_print: Option<Instant>,
-    shown: bool,
-}
-
-impl StatusLine {
-    fn new(path: &std::path::Path, rig_id: &str, enabled: bool, waiting: String) -> Self {
-        Self {
-            path: path.to_path_buf(),
-            rig_id: rig_id.to_string(),
-            enabled,
-            waiting,
-            tty: std::io::stderr().is_terminal(),
-            last: None,
-            last_print: None,
-            shown: false,
-        }
-    }
-
-    fn show(&mut self, s: &RecordStats) {
-        if !self.enabled {
-            return;
-        }
-        let now = Instant::now();
-        // Not a terminal: one line every 5 s instead of a line redrawn twice a second.
-        if !self.tty
-            && self
-                .last_print
-                .is_some_and(|t| now.duration_since(t).as_secs() < 5)
-        {
-            return;
-        }
-        self.last_print = Some(now);
-        let counts: BTreeMap<_, _> = s.channels.iter().map(|(t, c)| (*t, c.messages)).collect();
-        // Rates over the time since the last line shown (the first line: since the start).
-        let (t0, prev) = match &self.last {
-            Some((t0, prev)) => (now.duration_since(*t0).as_secs_f64(), Some(prev)),
-            None => (s.elapsed_s, None),
-        };
-        let dt = t0.max(1e-3);
-        let parts: Vec<String> = counts
-            .iter()
-            .map(|(topic, n)| {
-                let before = prev.and_then(|p| p.get(topic).copied()).unwrap_or(0);
-                format!("{topic} {:.0}/s", n.saturating_sub(before) as f64 / dt)
-            })
-            .collect();
-        self.last = Some((now, counts));
-        let size = std::fs::metadata(&self.path).map(|m| m.len()).unwrap_or(0);
-        let repeated = s
-            .channels
-            .values()
-            .fold(0u64, |a, c| a.saturating_add(c.repeated));
-        let line = format!(
-            "rec {:.1}s | {} | {} msgs, missing {}, repeated {}, quarantined {} | {:.1} MiB",
-            s.elapsed_s,
-            // Waiting only while nothing has come: the rates as soon as data arrives.
-            if s.messages() == 0 && !s.rig_seen {
-                self.waiting.clone()
-            } else if parts.is_empty() {
-                format!("rig {} present, no sample yet", self.rig_id)
-            } else {
-                parts.join("  ")
-            },
-            s.messages(),
-            s.missing(),
-            repeated,
-            s.quarantined_total(),
-            size as f64 / (1024.0 * 1024.0)
-        );
-        let mut err = std::io::stderr().lock();
-        if self.tty {
-            let _ = write!(err, "\r\x1b[2K{line}");
-        } else {
-            let _ = writeln!(err, "{line}");
-        }
-        let _ = err.flush();
-        self.shown = true;
-    }
-
-    fn clear(&mut self) {
-        if self.enabled && self.tty && self.shown {
-            let _ = write!(std::io::stderr(), "\r\x1b[2K");
-        }
-    }
 }
