@@ -16,10 +16,70 @@ pub struct MassError {
     pub max_position_pct: f64,
     /// RMS position error as % of the step.
     pub rms_position_pct: f64,
-    /// Max velocity error as % of the peak velocity of that mass.
+    /// Max velocity error as % of the peak speed of that mass over the whole run, the
+    /// motion before the convergence time included (docs/method.md §9).
     pub max_velocity_pct: f64,
-    /// RMS velocity error as % of the peak velocity of that mass.
+    /// RMS velocity error as % of the same peak speed.
     pub rms_velocity_pct: f64,
+}
+
+/// One reaction-force estimate against its reference after a convergence time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ForceError {
+    /// Max `|f − f̂|` (N).
+    pub max_error: f64,
+    /// RMS of `f − f̂` (N).
+    pub rms_error: f64,
+    /// RMS of the reference `f` (N).
+    pub rms_reference: f64,
+    /// RMS error, % of the reference's RMS.
+    pub rms_error_pct: f64,
+}
+
+/// `estimate` against `reference`, one value per sample, from sample `first` on.
+pub fn force_error(reference: &[f64], estimate: &[f64], first: usize) -> ForceError {
+    let samples = reference.len().min(estimate.len());
+    let first = first.min(samples);
+    let (mut max, mut sum_e, mut sum_f) = (0.0f64, 0.0, 0.0);
+    for (f, e) in reference[first..samples]
+        .iter()
+        .zip(&estimate[first..samples])
+    {
+        let d = f - e;
+        max = max.max(d.abs());
+        sum_e += d * d;
+        sum_f += f * f;
+    }
+    let count = (samples - first).max(1) as f64;
+    let rms_error = (sum_e / count).sqrt();
+    let rms_reference = (sum_f / count).sqrt();
+    ForceError {
+        max_error: max,
+        rms_error,
+        rms_reference,
+        rms_error_pct: if rms_reference > 0.0 {
+            100.0 * rms_error / rms_reference
+        } else {
+            0.0
+        },
+    }
+}
+
+/// The two reaction-force estimates of a validation run against the rig's true reaction
+/// force (docs/method.md §9), after a convergence time.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReactionForceErrors {
+    /// Samples before this time (s) are not judged.
+    pub convergence_time: f64,
+    /// The identified first link `(k̂0, b̂0)` the state observer's force is formed with.
+    pub identified_link: (f64, f64),
+    /// The state observer's `k̂0·(x̂0 − x̂1) + b̂0·(v̂0 − v̂1)`: judged
+    /// (`TARGETS.observer_reaction_force_error_pct`).
+    pub state_observer: ForceError,
+    /// The reaction-force observer's `f̂` (docs/method.md §5): context, no target. It is the
+    /// low-frequency force (DOB-style, low-passed at `g_reac`): the chain's modes are
+    /// missing from it by design.
+    pub rfob: ForceError,
 }
 
 /// Estimation errors of every chain mass after a convergence time.
@@ -67,6 +127,10 @@ pub fn estimation_errors(
         .map(|j| {
             let (mut max_p, mut sum_p, mut max_v, mut sum_v, mut peak_v) =
                 (0.0f64, 0.0, 0.0f64, 0.0, 0.0f64);
+            // The peak speed of the whole run, the motion before convergence included.
+            for k in 0..samples {
+                peak_v = peak_v.max(truth[k * dim + n + 1 + j].abs());
+            }
             for k in first..samples {
                 let ep = truth[k * dim + j] - estimate[k * dim + j];
                 let ev = truth[k * dim + n + 1 + j] - estimate[k * dim + n + 1 + j];
@@ -74,7 +138,6 @@ pub fn estimation_errors(
                 sum_p += ep * ep;
                 max_v = max_v.max(ev.abs());
                 sum_v += ev * ev;
-                peak_v = peak_v.max(truth[k * dim + n + 1 + j].abs());
             }
             let count = (samples - first).max(1) as f64;
             let rms_p = (sum_p / count).sqrt();

@@ -222,7 +222,7 @@ impl PipelineParams {
         }
         // No chain at all — no masses, stiffness or damping — is a rigid axis's identified
         // actuator (design refuses it: the observers and the LQR need a chain).
-        if !(self.chain.is_empty() && !self.chain.links_known()) {
+        if !self.chain.is_empty() || self.chain.links_known() {
             self.chain.check("chain", c);
         }
         let w = &self.weights;

@@ -24,7 +24,8 @@ use crate::design::{untuned_pid, Design, DesignError, LawKind};
 use crate::experiment::{run as run_driver, run_experiment, Experiment};
 use crate::identify::current_notes;
 use crate::metrics::{
-    control_metrics, estimation_errors, ControlMetrics, EstimationErrors, Identified,
+    control_metrics, estimation_errors, force_error, ControlMetrics, EstimationErrors, Identified,
+    ReactionForceErrors,
 };
 use crate::params::PipelineParams;
 use crate::targets::{Check, CONVERGENCE_TIME, TARGETS};
@@ -119,6 +120,11 @@ pub struct ObserverReport {
     pub spectral_radius: f64,
     /// Slowest error time constant (s).
     pub slowest_time_constant: f64,
+    /// The state observer's reaction force and the reaction-force observer's `f̂` against
+    /// the rig's true reaction force, after the convergence time (docs/method.md §9); `None`
+    /// for a run without the rig's truth.
+    #[serde(default)]
+    pub reaction_force: Option<ReactionForceErrors>,
 }
 
 /// LQR against PID.
@@ -344,10 +350,12 @@ pub fn validate_observers_tuned(
         let design = Design::new(p)?;
         let mut pipe = design.pipeline(LawKind::Off, 0.0)?;
         let mut est = Vec::with_capacity(excite.truth.len());
+        let mut rfob = Vec::with_capacity(excite.len());
         for k in 0..excite.len() {
-            pipe.step(&excite.actuator(k));
+            rfob.push(pipe.step(&excite.actuator(k)).reaction_force);
             est.extend_from_slice(pipe.estimate());
         }
+        let reaction_force = reaction_force_errors(params, excite, &est, &rfob, cfg.ts);
         let errors = estimation_errors(
             &excite.truth,
             &est,
@@ -364,9 +372,42 @@ pub fn validate_observers_tuned(
             errors,
             spectral_radius: rep.spectral_radius,
             slowest_time_constant: rep.slowest_time_constant,
+            reaction_force,
         });
     }
     Ok(out)
+}
+
+/// The reaction force the state estimate `est` implies, `k̂0·(x̂0 − x̂1) + b̂0·(v̂0 − v̂1)`
+/// with the identified first link of `params`, and the reaction-force observer's `rfob`,
+/// each against the rig's true reaction force of `run` after [`CONVERGENCE_TIME`]
+/// (docs/method.md §9). `None` without a chain or the rig's truth.
+fn reaction_force_errors(
+    params: &PipelineParams,
+    run: &Trace,
+    est: &[f64],
+    rfob: &[f64],
+    ts: f64,
+) -> Option<ReactionForceErrors> {
+    let (k0, b0) = (
+        *params.chain.stiffness.first()?,
+        *params.chain.damping.first()?,
+    );
+    if run.n == 0 || run.true_reaction.len() != run.len() {
+        return None;
+    }
+    let w = run.n + 1;
+    let so: Vec<f64> = est
+        .chunks_exact(2 * w)
+        .map(|s| k0 * (s[0] - s[1]) + b0 * (s[w] - s[w + 1]))
+        .collect();
+    let first = (CONVERGENCE_TIME / ts).ceil() as usize;
+    Some(ReactionForceErrors {
+        convergence_time: CONVERGENCE_TIME,
+        identified_link: (k0, b0),
+        state_observer: force_error(&run.true_reaction, &so, first),
+        rfob: force_error(&run.true_reaction, rfob, first),
+    })
 }
 
 /// One closed-loop regulation run and its metrics on true states.
@@ -496,6 +537,16 @@ pub fn run_sim_with(cfg: &RigConfig, overrides: &DesignOverrides) -> Result<SimR
             ),
             o.errors.worst_rms_pct(),
         ));
+        if let Some(f) = &o.reaction_force {
+            checks.push(t.observer_reaction_force_error_pct.judge(
+                format!(
+                    "observer ({best}) reaction force k̂0·(x̂0 − x̂1) + b̂0·(v̂0 − v̂1), RMS error \
+                     % of the true force's RMS, on {}",
+                    o.judged_on
+                ),
+                f.state_observer.rms_error_pct,
+            ));
+        }
     }
     let c = &control.lqr;
     checks.push(t.lqr_settling_time.judge(

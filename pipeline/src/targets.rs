@@ -97,6 +97,11 @@ pub struct Targets {
     pub observer_max_error_pct: AcceptanceTarget,
     /// Worst RMS `|x_j − x̂_j|`, % of the step, likewise (docs/method.md §7, §9).
     pub observer_rms_error_pct: AcceptanceTarget,
+    /// RMS error of the reaction force the online state observer implies,
+    /// `k̂0·(x̂0 − x̂1) + b̂0·(v̂0 − v̂1)`, % of the reference's RMS, on the validation run
+    /// after [`CONVERGENCE_TIME`] (docs/method.md §7, §9). The reaction-force observer's
+    /// `f̂` (§5) is reported beside it as context, against no target.
+    pub observer_reaction_force_error_pct: AcceptanceTarget,
     /// Settling time of the sensorless LQR, ±2 % band (s) (docs/method.md §8, §9).
     pub lqr_settling_time: AcceptanceTarget,
     /// Overshoot of the sensorless LQR, % of the step (docs/method.md §8, §9).
@@ -166,6 +171,13 @@ pub const TARGETS: Targets = Targets {
         0.5,
         "%",
     ),
+    observer_reaction_force_error_pct: target(
+        "observer reaction force RMS error of the reference's RMS",
+        "§9",
+        Comparison::AtMost,
+        5.0,
+        "%",
+    ),
     lqr_settling_time: target(
         "LQR settling time (2 %)",
         "§8",
@@ -194,13 +206,14 @@ pub const TARGETS: Targets = Targets {
 
 impl Targets {
     /// Every target, in the order the checks of `flexlab sim` list them.
-    pub fn all(&self) -> [&AcceptanceTarget; 10] {
+    pub fn all(&self) -> [&AcceptanceTarget; 11] {
         [
             &self.actuator_error_pct,
             &self.chain_stiffness_error_pct,
             &self.chain_damping_error_pct,
             &self.observer_max_error_pct,
             &self.observer_rms_error_pct,
+            &self.observer_reaction_force_error_pct,
             &self.lqr_settling_time,
             &self.lqr_overshoot_pct,
             &self.lqr_residual_rms,
@@ -247,7 +260,8 @@ mod tests {
         assert_eq!(
             texts,
             [
-                "≤ 0.1", "≤ 1", "≤ 10", "≤ 1.5", "≤ 0.5", "≤ 0.6", "≤ 2", "≤ 5", "= 0", "≥ 10"
+                "≤ 0.1", "≤ 1", "≤ 10", "≤ 1.5", "≤ 0.5", "≤ 5", "≤ 0.6", "≤ 2", "≤ 5", "= 0",
+                "≥ 10"
             ]
         );
         for t in t.all() {

@@ -70,7 +70,9 @@ pub struct MassAccumulator {
     /// Σ (v_j − v̂_j)² (m²/s²).
     #[serde(default)]
     pub velocity_sum_sq: f64,
-    /// Peak |v_j| of the reference over the judged samples (m/s).
+    /// Peak |v_j| of the reference over the whole segment, the motion before the
+    /// convergence time included (m/s): the scale of the velocity percentages
+    /// (docs/method.md §9).
     #[serde(default)]
     pub velocity_peak: f64,
 }
@@ -88,6 +90,12 @@ impl MassAccumulator {
         self.velocity_count = self.velocity_count.saturating_add(1);
         self.velocity_max = self.velocity_max.max(e.abs());
         self.velocity_sum_sq += e * e;
+        self.note_speed(v);
+    }
+
+    /// One reference velocity `v_j` (m/s) of the segment, judged or not: the peak speed
+    /// the percentages refer to.
+    fn note_speed(&mut self, v: f64) {
         self.velocity_peak = self.velocity_peak.max(v.abs());
     }
 }
@@ -106,6 +114,28 @@ pub struct ForceAccumulator {
 }
 
 impl ForceAccumulator {
+    /// The errors so far, against a reference formed with `link` (`None` before a sample).
+    fn summary(&self, link: Option<(f64, f64)>) -> Option<ReactionForceSummary> {
+        (self.count > 0).then(|| {
+            let rms = (self.sum_sq / self.count as f64).sqrt();
+            let rms_ref = (self.sum_sq_reference / self.count as f64).sqrt();
+            let (k0, b0) = link.unwrap_or((0.0, 0.0));
+            ReactionForceSummary {
+                samples: self.count,
+                max_error: self.max,
+                rms_error: rms,
+                rms_reference: rms_ref,
+                rms_error_pct: if rms_ref > 0.0 {
+                    100.0 * rms / rms_ref
+                } else {
+                    0.0
+                },
+                k0,
+                b0,
+            }
+        })
+    }
+
     /// One reference force `f` and its error `f − f̂` (N).
     fn add(&mut self, f: f64, e: f64) {
         self.count = self.count.saturating_add(1);
@@ -136,6 +166,10 @@ pub struct ReferenceSample {
     pub reaction_force: Option<f64>,
     /// The reaction-force estimate `f̂` at that sample (N).
     pub reaction_force_estimate: f64,
+    /// The reaction force the state observer's estimate implies, `k̂0·(x̂0 − x̂1) +
+    /// b̂0·(v̂0 − v̂1)` with the identified first link (N, docs/method.md §9), when that link
+    /// is known ([`ChainReference::with_estimate_link`]).
+    pub reaction_force_state_observer: Option<f64>,
 }
 
 /// Reference signals from the encoders, for judging velocity and reaction-force estimates
@@ -153,6 +187,8 @@ pub struct ReferenceSample {
 pub struct ChainReference {
     n: usize,
     link: Option<(f64, f64)>,
+    /// The identified first link `(k̂0, b̂0)` of the state observer's reaction force.
+    estimate_link: Option<(f64, f64)>,
     len: usize,
     last_index: u64,
     index: [u64; SPAN],
@@ -161,6 +197,8 @@ pub struct ChainReference {
     x: Vec<f64>,
     /// `SPAN` rows of `v̂0..v̂n`.
     v_hat: Vec<f64>,
+    /// `SPAN` rows of `x̂0..x̂n`.
+    x_hat: Vec<f64>,
     f_hat: [f64; SPAN],
     out: ReferenceSample,
     ready: bool,
@@ -173,12 +211,14 @@ impl ChainReference {
         Self {
             n,
             link: link.filter(|(k, b)| k.is_finite() && b.is_finite()),
+            estimate_link: None,
             len: 0,
             last_index: 0,
             index: [0; SPAN],
             time_ns: [0; SPAN],
             x: vec![0.0; SPAN * (n + 1)],
             v_hat: vec![0.0; SPAN * (n + 1)],
+            x_hat: vec![0.0; SPAN * (n + 1)],
             f_hat: [0.0; SPAN],
             out: ReferenceSample {
                 velocity: vec![0.0; n + 1],
@@ -192,6 +232,19 @@ impl ChainReference {
     /// The first link's `(k0, b0)` the reaction force is formed with.
     pub fn link(&self) -> Option<(f64, f64)> {
         self.link
+    }
+
+    /// Also form the reaction force the state estimate implies,
+    /// `k̂0·(x̂0 − x̂1) + b̂0·(v̂0 − v̂1)`, with the identified first link `(k̂0, b̂0)` (the
+    /// model the observer was designed on; `None`: not formed).
+    pub fn with_estimate_link(mut self, link: Option<(f64, f64)>) -> Self {
+        self.estimate_link = link.filter(|(k, b)| k.is_finite() && b.is_finite());
+        self
+    }
+
+    /// The identified first link of the state observer's reaction force, if any.
+    pub fn estimate_link(&self) -> Option<(f64, f64)> {
+        self.estimate_link
     }
 
     /// Forget the history (a gap or a restart).
@@ -230,6 +283,7 @@ impl ChainReference {
             self.f_hat.copy_within(1.., 0);
             self.x.copy_within(w.., 0);
             self.v_hat.copy_within(w.., 0);
+            self.x_hat.copy_within(w.., 0);
             self.len -= 1;
         }
         let r = self.len;
@@ -239,6 +293,7 @@ impl ChainReference {
         self.x[r * w] = x0;
         self.x[r * w + 1..(r + 1) * w].copy_from_slice(aux);
         self.v_hat[r * w..(r + 1) * w].copy_from_slice(&estimate[w..]);
+        self.x_hat[r * w..(r + 1) * w].copy_from_slice(&estimate[..w]);
         self.len += 1;
         self.ready = false;
         if self.len < SPAN {
@@ -263,6 +318,14 @@ impl ChainReference {
             Some((k0, b0)) if self.n >= 1 => {
                 let x = &self.x[c * w..];
                 let v = &self.out.velocity;
+                Some(k0 * (x[0] - x[1]) + b0 * (v[0] - v[1]))
+            }
+            _ => None,
+        };
+        self.out.reaction_force_state_observer = match self.estimate_link {
+            Some((k0, b0)) if self.n >= 1 => {
+                let x = &self.x_hat[c * w..];
+                let v = &self.v_hat[c * w..];
                 Some(k0 * (x[0] - x[1]) + b0 * (v[0] - v[1]))
             }
             _ => None,
@@ -325,6 +388,8 @@ pub struct ReplayEngine {
     earlier_fallbacks: u64,
     reference: ChainReference,
     force: ForceAccumulator,
+    /// The state observer's reaction force against the same reference.
+    force_state_observer: ForceAccumulator,
 }
 
 /// The name of a law, as the `mode` of samples that logged none.
@@ -407,8 +472,9 @@ impl ReplayEngine {
             .as_ref()
             .and_then(|p| Some((*p.chain.stiffness.first()?, *p.chain.damping.first()?)));
         Ok(Self {
-            reference: ChainReference::new(n, link),
+            reference: ChainReference::new(n, link).with_estimate_link(link),
             force: ForceAccumulator::default(),
+            force_state_observer: ForceAccumulator::default(),
             coefficients,
             pipeline,
             n,
@@ -455,6 +521,7 @@ impl ReplayEngine {
         if !judge {
             self.masses.fill(MassAccumulator::default());
             self.force = ForceAccumulator::default();
+            self.force_state_observer = ForceAccumulator::default();
             self.reference.reset();
         }
     }
@@ -464,7 +531,8 @@ impl ReplayEngine {
     /// identified model; a simulated rig's true values are better when known). `None`:
     /// no reference reaction force.
     pub fn set_reference_link(&mut self, link: Option<(f64, f64)>) {
-        self.reference = ChainReference::new(self.n, link);
+        let estimate_link = self.reference.estimate_link();
+        self.reference = ChainReference::new(self.n, link).with_estimate_link(estimate_link);
     }
 
     /// The first link's `(k0, b0)` of the reference reaction force, if any.
@@ -659,18 +727,27 @@ impl ReplayEngine {
         let settled = self
             .convergence_samples
             .saturating_add(REFERENCE_HALF_SPAN as u64);
-        if judged && self.since_start >= settled {
-            if let Some(r) = self.reference.current() {
-                for (j, acc) in self.masses.iter_mut().enumerate() {
-                    let v = r.velocity[j + 1];
-                    acc.add_velocity(v, v - r.velocity_estimate[j + 1]);
-                }
-                if let Some(f) = r.reaction_force {
-                    self.force.add(f, f - r.reaction_force_estimate);
+        let Some(r) = self.reference.current().filter(|_| judged) else {
+            return false;
+        };
+        if self.since_start >= settled {
+            for (j, acc) in self.masses.iter_mut().enumerate() {
+                let v = r.velocity[j + 1];
+                acc.add_velocity(v, v - r.velocity_estimate[j + 1]);
+            }
+            if let Some(f) = r.reaction_force {
+                self.force.add(f, f - r.reaction_force_estimate);
+                if let Some(f_so) = r.reaction_force_state_observer {
+                    self.force_state_observer.add(f, f - f_so);
                 }
             }
+        } else {
+            // The motion before convergence sets the peak speed the percentages refer to.
+            for (j, acc) in self.masses.iter_mut().enumerate() {
+                acc.note_speed(r.velocity[j + 1]);
+            }
         }
-        judged
+        true
     }
 
     /// Summary of the replay so far.
@@ -681,25 +758,8 @@ impl ReplayEngine {
             restarts: self.restarts,
             verified_samples: self.verified,
             first_difference: self.first_difference.clone(),
-            reaction_force: (self.force.count > 0).then(|| {
-                let a = &self.force;
-                let rms = (a.sum_sq / a.count as f64).sqrt();
-                let rms_ref = (a.sum_sq_reference / a.count as f64).sqrt();
-                let (k0, b0) = self.reference.link().unwrap_or((0.0, 0.0));
-                ReactionForceSummary {
-                    samples: a.count,
-                    max_error: a.max,
-                    rms_error: rms,
-                    rms_reference: rms_ref,
-                    rms_error_pct: if rms_ref > 0.0 {
-                        100.0 * rms / rms_ref
-                    } else {
-                        0.0
-                    },
-                    k0,
-                    b0,
-                }
-            }),
+            reaction_force: self.force.summary(self.reference.link()),
+            reaction_force_state_observer: self.force_state_observer.summary(self.reference.link()),
             velocity_derived: self.velocity_derived,
             input_fallbacks: self
                 .earlier_fallbacks
@@ -774,7 +834,8 @@ pub struct MassSummary {
     /// Peak |v_j| of the reference (m/s).
     #[serde(default)]
     pub peak_velocity: f64,
-    /// Max velocity error, % of the peak velocity (docs/method.md §9).
+    /// Max velocity error, % of the peak velocity of the segment during motion
+    /// ([`MassAccumulator::velocity_peak`], docs/method.md §9).
     #[serde(default)]
     pub max_velocity_pct: f64,
     /// RMS velocity error, % of the peak velocity.
@@ -826,10 +887,17 @@ pub struct ReplaySummary {
     pub input_fallbacks: u64,
     /// Errors per chain mass.
     pub masses: Vec<MassSummary>,
-    /// The reaction-force estimate against its reference, when the first link is known
-    /// and the chain was judged.
+    /// The reaction-force observer's `f̂` (docs/method.md §5) against its reference, when
+    /// the first link is known and the chain was judged. Context, judged against no target:
+    /// `f̂` is the low-frequency force a DOB-style compensation uses, low-passed at `g_reac`
+    /// by design, so the chain's modes are missing from it.
     #[serde(default)]
     pub reaction_force: Option<ReactionForceSummary>,
+    /// The reaction force the state observer's estimate implies, `k̂0·(x̂0 − x̂1) +
+    /// b̂0·(v̂0 − v̂1)` with the identified first link, against the same reference
+    /// (docs/method.md §9).
+    #[serde(default)]
+    pub reaction_force_state_observer: Option<ReactionForceSummary>,
 }
 
 #[cfg(test)]
@@ -891,6 +959,32 @@ mod tests {
             err_f < f_bound,
             "force error {err_f} N, bound {f_bound} (peak {peak_f})"
         );
+    }
+
+    /// The state observer's reaction force is the identified first link on the estimate of
+    /// the sample the reference is for (the centre of the span), not the latest one.
+    #[test]
+    fn the_state_observers_force_is_the_identified_link_on_the_centre_estimate() {
+        let (k0, b0) = (250.0, 0.2);
+        let mut r = ChainReference::new(1, Some((1.0, 0.0))).with_estimate_link(Some((k0, b0)));
+        assert_eq!(r.estimate_link(), Some((k0, b0)));
+        for k in 0..6u64 {
+            // Estimate [x̂0, x̂1, v̂0, v̂1] of sample k.
+            let x = k as f64;
+            let est = [1e-3 * x, 0.5e-3 * x, 0.1 * x, 0.02 * x];
+            if let Some(s) = r.push(k, k * 1_000_000, 0.0, Some(&[0.0]), &est, 0.0) {
+                let c = (k - REFERENCE_HALF_SPAN as u64) as f64;
+                let want = k0 * (1e-3 * c - 0.5e-3 * c) + b0 * (0.1 * c - 0.02 * c);
+                let got = s.reaction_force_state_observer.expect("the link is known");
+                assert!((got - want).abs() < 1e-12, "{got} {want}");
+            }
+        }
+        let mut none = ChainReference::new(1, Some((1.0, 0.0)));
+        for k in 0..5u64 {
+            if let Some(s) = none.push(k, k * 1_000_000, 0.0, Some(&[0.0]), &[0.0; 4], 0.0) {
+                assert_eq!(s.reaction_force_state_observer, None);
+            }
+        }
     }
 
     #[test]

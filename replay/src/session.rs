@@ -475,6 +475,7 @@ impl ReplayReport {
                 input_fallbacks: 0,
                 masses: Vec::new(),
                 reaction_force: None,
+                reaction_force_state_observer: None,
             },
             issues: Vec::new(),
             issue_count: 0,

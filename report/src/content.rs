@@ -204,10 +204,15 @@ pub struct EstimationTruth {
     pub observer: String,
     /// `(k0, b0)` the reference reaction force uses (the rig's true values).
     pub link: (f64, f64),
-    /// Per mass: `(j, max |v − v̂| mm/s, RMS mm/s, peak |v| mm/s, RMS % of peak)`.
+    /// Per mass: `(j, max |v − v̂| mm/s, RMS mm/s, peak |v| mm/s, RMS % of peak)`, the peak
+    /// over the whole run (the motion before convergence included).
     pub velocity: Vec<(usize, f64, f64, f64, f64)>,
-    /// `(max |f − f̂| N, RMS N, RMS of f N, RMS % of f's RMS)`.
+    /// The reaction-force observer's `f̂` (docs/method.md §5): `(max |f − f̂| N, RMS N, RMS of
+    /// f N, RMS % of f's RMS)`. Context, judged against no target.
     pub reaction_force: Option<(f64, f64, f64, f64)>,
+    /// The state observer's `k̂₀(x̂₀ − x̂₁) + b̂₀(v̂₀ − v̂₁)`, likewise: judged
+    /// (`TARGETS.observer_reaction_force_error_pct`, docs/method.md §9).
+    pub reaction_force_state_observer: Option<(f64, f64, f64, f64)>,
 }
 
 /// Everything the demo measured.

@@ -110,7 +110,7 @@ fn observers(o: &mut String, r: &SimReport) {
     let _ = writeln!(
         o,
         "  {:<11} {:>4} {:>9} {:>9} {:>10} {:>10} {:>8} {:>9}",
-        "variant", "mass", "max x %", "rms x %", "max v %", "rms v %", "ρ", "τ_slow s"
+        "variant", "mass", "max x %", "rms x %", "max v %*", "rms v %*", "ρ", "τ_slow s"
     );
     for ob in &r.observers {
         for m in &ob.errors.masses {
@@ -128,6 +128,10 @@ fn observers(o: &mut String, r: &SimReport) {
             );
         }
     }
+    let _ = writeln!(
+        o,
+        "  * velocity errors: % of the mass's peak speed over the whole run (during the motion)"
+    );
     // Every variant against the observer targets (the checks judge only the one used).
     for ob in &r.observers {
         let (max, rms) = (ob.errors.worst_max_pct(), ob.errors.worst_rms_pct());
@@ -146,6 +150,36 @@ fn observers(o: &mut String, r: &SimReport) {
             if meets { "meets" } else { "MISSES" },
             max_target.text(),
             rms_target.text()
+        );
+    }
+    // The reaction force: the state observer's, judged; the reaction-force observer's, as
+    // context (docs/method.md §9).
+    let force_target = &TARGETS.observer_reaction_force_error_pct;
+    for ob in &r.observers {
+        let Some(f) = &ob.reaction_force else {
+            continue;
+        };
+        let (so, rfob) = (&f.state_observer, &f.rfob);
+        let _ = writeln!(
+            o,
+            "  {:<11} reaction force on {} against the rig's true force (RMS {:.2} mN), after {} \
+             s: state observer k̂0·(x̂0 − x̂1) + b̂0·(v̂0 − v̂1) RMS error {:.2} mN = {:.2} % — {} \
+             {} %; RFOB f̂ {:.2} mN = {:.1} % (context: the low-frequency force, DOB-style, no \
+             target)",
+            ob.variant.to_string(),
+            ob.judged_on,
+            1e3 * so.rms_reference,
+            f.convergence_time,
+            1e3 * so.rms_error,
+            so.rms_error_pct,
+            if force_target.met(so.rms_error_pct) {
+                "meets"
+            } else {
+                "MISSES"
+            },
+            force_target.text(),
+            1e3 * rfob.rms_error,
+            rfob.rms_error_pct
         );
     }
     for ob in &r.observers_default_noise {

@@ -1,5 +1,7 @@
 //! The report's tables, one function per table, and what each section says before them.
 
+use flexlab_pipeline::targets::TARGETS;
+
 use crate::content::{DemoReport, Section};
 use crate::text::{fmt, strings, subscript, Table};
 
@@ -78,22 +80,40 @@ pub(crate) fn observer_tables(d: &DemoReport) -> Vec<Table> {
                     format!("{:.3} mm/s", v.2),
                     format!("{:.2} mm/s", v.3),
                     format!("{:.3} % of peak", v.4),
+                    "—".into(),
                 ]
             })
             .collect();
-        if let Some(f) = e.reaction_force {
+        let target = &TARGETS.observer_reaction_force_error_pct;
+        if let Some(f) = e.reaction_force_state_observer {
             rows.push(vec![
-                "reaction force f̂".into(),
+                "reaction force, state observer k̂₀(x̂₀ − x̂₁) + b̂₀(v̂₀ − v̂₁)".into(),
                 format!("{:.2} mN", 1e3 * f.0),
                 format!("{:.2} mN", 1e3 * f.1),
                 format!("{:.2} mN RMS", 1e3 * f.2),
                 format!("{:.2} % of RMS", f.3),
+                format!(
+                    "{} ({} %)",
+                    if target.met(f.3) { "pass" } else { "FAIL" },
+                    target.text()
+                ),
+            ]);
+        }
+        if let Some(f) = e.reaction_force {
+            rows.push(vec![
+                "reaction force, RFOB f̂ (§5)".into(),
+                format!("{:.2} mN", 1e3 * f.0),
+                format!("{:.2} mN", 1e3 * f.1),
+                format!("{:.2} mN RMS", 1e3 * f.2),
+                format!("{:.2} % of RMS", f.3),
+                "context: the low-frequency force (DOB-style); no target".into(),
             ]);
         }
         t.push((
             format!(
                 "Velocity and reaction-force estimates ({} observer) against references from the \
-                 encoders, after {} s",
+                 encoders and the rig's first link, after {} s (velocities: % of the peak speed \
+                 over the whole run)",
                 e.observer, d.convergence_s
             ),
             strings([
@@ -102,6 +122,7 @@ pub(crate) fn observer_tables(d: &DemoReport) -> Vec<Table> {
                 "RMS error",
                 "size",
                 "RMS error, relative",
+                "verdict",
             ]),
             rows,
         ));

@@ -27,7 +27,7 @@ use flexlab_datasets::{identification_experiments, validation_experiments};
 use flexlab_model::RigConfig;
 use flexlab_pipeline::experiment::plan::ExperimentPlan;
 use flexlab_pipeline::experiment::Experiment;
-use flexlab_pipeline::targets::CONVERGENCE_TIME;
+use flexlab_pipeline::targets::{CONVERGENCE_TIME, TARGETS};
 use flexlab_replay::engine::ReplayedSample;
 use flexlab_replay::session::{ReplayOptions, ReplayReport};
 
@@ -229,6 +229,18 @@ pub fn run_demo(
     progress.done();
     let mut checks = identified.checks.clone();
     checks.extend(validated.checks.iter().cloned());
+    // The state observer's reaction force on the validation log (docs/method.md §9); the
+    // RFOB's is context, in the table only.
+    if let Some(f) = estimation.reaction_force_state_observer {
+        checks.push(TARGETS.observer_reaction_force_error_pct.judge(
+            format!(
+                "observer ({}) reaction force k̂₀(x̂₀ − x̂₁) + b̂₀(v̂₀ − v̂₁), RMS error % of the \
+                 reference's RMS, on {}",
+                estimation.observer, validation.stem
+            ),
+            f.3,
+        ));
+    }
     checks.extend(verify_checks);
     checks.extend(control_checks);
     let report = DemoReport {

@@ -43,6 +43,13 @@ pub fn validate(
 ) -> Result<Validated> {
     let mut observers = Vec::new();
     let mut rows = Vec::new();
+    // The identified first link, for the state observer's reaction force (docs/method.md §9).
+    let identified = params
+        .chain
+        .stiffness
+        .first()
+        .zip(params.chain.damping.first())
+        .map(|(k, b)| (*k, *b));
     for variant in ObserverVariant::ALL {
         let mut p = params.clone();
         p.observer = variant;
@@ -56,7 +63,7 @@ pub fn validate(
             window: 64,
         };
         let out_stem = format!("{stem}-{variant}");
-        let mut gathered = EstimationRows::new(cfg);
+        let mut gathered = EstimationRows::new(cfg, identified);
         let r = replay(
             replayer,
             validation,
@@ -91,7 +98,7 @@ pub fn validate(
     let rows = rows
         .into_iter()
         .find(|(v, _)| *v == best)
-        .map_or_else(|| EstimationRows::new(cfg), |(_, r)| r);
+        .map_or_else(|| EstimationRows::new(cfg, identified), |(_, r)| r);
     Ok(Validated {
         observers,
         best,

@@ -19,8 +19,9 @@ use crate::text::subscript;
 
 /// One reference sample of the validation replay: index, segment, time (s), the chain's
 /// velocities v₁..vₙ from the encoders and their estimates, the reaction force from the
-/// encoders and its estimate.
-pub type ReferenceRow = (u64, u64, f64, Vec<f64>, Vec<f64>, f64, f64);
+/// encoders, the reaction-force observer's estimate `f̂` and the state observer's
+/// `k̂₀(x̂₀ − x̂₁) + b̂₀(v̂₀ − v̂₁)` (NaN without an identified first link).
+pub type ReferenceRow = (u64, u64, f64, Vec<f64>, Vec<f64>, f64, f64, f64);
 
 /// The reference rows of one replay, gathered sample by sample.
 #[derive(Debug, Clone)]
@@ -33,11 +34,13 @@ pub struct EstimationRows {
 }
 
 impl EstimationRows {
-    /// No rows yet, for a replay of a log of rig `cfg` (its true first link).
-    pub fn new(cfg: &RigConfig) -> Self {
+    /// No rows yet, for a replay of a log of rig `cfg` (its true first link is the
+    /// reference's); `identified`: the identified first link `(k̂₀, b̂₀)` the state
+    /// observer's reaction force is formed with.
+    pub fn new(cfg: &RigConfig, identified: Option<(f64, f64)>) -> Self {
         let link = (cfg.chain.stiffness[0], cfg.chain.damping[0]);
         Self {
-            reference: ChainReference::new(cfg.n(), Some(link)),
+            reference: ChainReference::new(cfg.n(), Some(link)).with_estimate_link(identified),
             link,
             segment: 0,
             rows: Vec::new(),
@@ -66,6 +69,7 @@ impl EstimationRows {
                 r.velocity_estimate[1..].to_vec(),
                 r.reaction_force.unwrap_or(f64::NAN),
                 r.reaction_force_estimate,
+                r.reaction_force_state_observer.unwrap_or(f64::NAN),
             ));
         }
     }
@@ -110,15 +114,14 @@ fn judge(
         .iter()
         .filter(|r| r.2 >= t_first + convergence)
         .collect();
+    // The percentages' scale: each mass's peak speed over the whole run, during the motion
+    // before the convergence time included (docs/method.md §9).
     let velocity = (0..n)
         .map(|j| {
             let e = judged.iter().map(|r| 1e3 * (r.3[j] - r.4[j]));
             let max = e.clone().fold(0.0, |m: f64, x| m.max(x.abs()));
             let rms_e = rms(e);
-            let peak = judged
-                .iter()
-                .map(|r| 1e3 * r.3[j].abs())
-                .fold(0.0, f64::max);
+            let peak = rows.iter().map(|r| 1e3 * r.3[j].abs()).fold(0.0, f64::max);
             (
                 j + 1,
                 max,
@@ -128,22 +131,27 @@ fn judge(
             )
         })
         .collect();
-    let f_err = judged.iter().map(|r| r.5 - r.6);
-    let reaction_force = (!judged.is_empty()).then(|| {
-        let rms_f = rms(judged.iter().map(|r| r.5));
-        let rms_e = rms(f_err.clone());
-        (
-            f_err.fold(0.0, |m: f64, x| m.max(x.abs())),
-            rms_e,
-            rms_f,
-            100.0 * rms_e / rms_f.max(f64::MIN_POSITIVE),
-        )
-    });
+    let force = |estimate: &dyn Fn(&ReferenceRow) -> f64| {
+        let f_err = judged.iter().map(|r| r.5 - estimate(r));
+        (!judged.is_empty() && f_err.clone().all(f64::is_finite)).then(|| {
+            let rms_f = rms(judged.iter().map(|r| r.5));
+            let rms_e = rms(f_err.clone());
+            (
+                f_err.fold(0.0, |m: f64, x| m.max(x.abs())),
+                rms_e,
+                rms_f,
+                100.0 * rms_e / rms_f.max(f64::MIN_POSITIVE),
+            )
+        })
+    };
+    let reaction_force = force(&|r| r.6);
+    let reaction_force_state_observer = force(&|r| r.7);
     EstimationTruth {
         observer: observer.to_string(),
         link,
         velocity,
         reaction_force,
+        reaction_force_state_observer,
     }
 }
 
@@ -226,17 +234,21 @@ fn reaction_force_figure(
                     )
                     .as_band(),
                     Series::from_samples("reaction-force estimate f̂ (§5)", 0, &series(&|r| r.6)),
+                    Series::from_samples(
+                        "state observer k̂₀(x̂₀ − x̂₁) + b̂₀(v̂₀ − v̂₁) (§9)",
+                        3,
+                        &series(&|r| r.7),
+                    ),
                 ],
             ),
             Panel::new(
                 "reaction-force error (reference − estimate)",
                 "time (s)",
                 "error (mN)",
-                vec![Series::from_samples(
-                    "error",
-                    2,
-                    &series(&|r| 1e3 * (r.5 - r.6)),
-                )],
+                vec![
+                    Series::from_samples("RFOB f̂", 2, &series(&|r| 1e3 * (r.5 - r.6))),
+                    Series::from_samples("state observer", 3, &series(&|r| 1e3 * (r.5 - r.7))),
+                ],
             ),
         ],
     )
@@ -248,8 +260,10 @@ fn reaction_force_figure(
         caption: format!(
             "The reaction-force observer's estimate f̂ (docs/method.md §5) against the first \
              link's force formed from the encoders with the rig's true k₀ = {:.4} N/m and \
-             b₀ = {:.4} N·s/m (§1). f̂ is by design the force low-passed by the observer and the \
-             drive filter: most of the error is that lag at the chain's modes.",
+             b₀ = {:.4} N·s/m (§1), and the force the state observer's estimate implies with the \
+             identified first link, k̂₀(x̂₀ − x̂₁) + b̂₀(v̂₀ − v̂₁) (§9, judged). f̂ is by design the \
+             force low-passed by the observer and the drive filter, the low-frequency force a \
+             DOB-style compensation uses: most of its error is that lag at the chain's modes.",
             link.0, link.1
         ),
     })
