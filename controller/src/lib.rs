@@ -8,6 +8,7 @@
 //! - [`feedback`] — the online law `u_k = sat(−K_k(ŝ_k − s_ref))`.
 //! - [`pid`] — PID on the actuator position with anti-windup (Fig. 4 baseline).
 //! - [`pid_tuning`] — the PID's gains from the identified model by pole placement.
+//! - [`shaper`] — ZV and ZVD input shapers on the set-point, from the model's lowest mode.
 //! - [`command`] — the saturated current command the online laws return.
 //! - [`error`] — [`ControllerError`].
 
@@ -19,6 +20,7 @@ pub mod lqr;
 pub mod pid;
 pub mod pid_tuning;
 pub mod schedule;
+pub mod shaper;
 pub mod weights;
 
 pub use command::Command;
@@ -29,6 +31,7 @@ pub use lqr::LqrDesign;
 pub use pid::{Pid, PidGains};
 pub use pid_tuning::{PidTuning, RigidBodyLoop};
 pub use schedule::GainSchedule;
+pub use shaper::{InputShaper, Mode, ShaperDesign, ShaperKind};
 pub use weights::{EnergyWeights, TerminalWeight};
 
 pub use flexlab_model::{

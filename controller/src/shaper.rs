@@ -1,0 +1,262 @@
+//! Zero-vibration input shapers on the set-point (docs/method.md §8, "Input shapers").
+//!
+//! A lightly damped mode `ω_n`, `ζ` (damped frequency `ω_d = ω_n·√(1 − ζ²)`, half period
+//! `T_d/2 = π/ω_d`) answers a set-point step with a decaying oscillation. Splitting the step
+//! into impulses whose oscillations cancel leaves none, at the cost of a delay:
+//!
+//! - **ZV**: amplitudes `[1, K]/(1 + K)` at `[0, T_d/2]`, `K = exp(−ζπ/√(1 − ζ²))`: no
+//!   residual vibration at the design mode, a delay of half a period.
+//! - **ZVD**: amplitudes `[1, 2K, K²]/(1 + K)²` at `[0, T_d/2, T_d]`: also zero derivative
+//!   of the residual vibration with respect to the frequency, so a modelling error of the
+//!   mode costs far less, at a delay of a full period.
+//!
+//! The mode comes from the identified model's eigenvalues ([`lowest_mode`]); the impulse
+//! times are rounded to whole samples (the shaper runs once per sample; the rounding is at
+//! most `Ts/2`, 0.25 % of the `lab` rig's 4.5 Hz half period at 1 kHz).
+
+use flexlab_model::{discrete_eigenvalues, LinalgError};
+use nalgebra::DMatrix;
+use serde::{Deserialize, Serialize};
+
+/// One lightly damped mode of a continuous system.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Mode {
+    /// Natural frequency `ω_n = |λ|` (rad/s).
+    pub omega_n: f64,
+    /// Damping ratio `ζ = −Re λ / |λ|`.
+    pub zeta: f64,
+}
+
+impl Mode {
+    /// The mode of the continuous eigenvalue `re + j·im` (`im ≠ 0`).
+    pub fn from_eigenvalue(re: f64, im: f64) -> Self {
+        let omega_n = re.hypot(im);
+        Self {
+            omega_n,
+            zeta: -re / omega_n,
+        }
+    }
+
+    /// Damped frequency `ω_d = ω_n·√(1 − ζ²)` (rad/s).
+    pub fn omega_d(&self) -> f64 {
+        self.omega_n * (1.0 - self.zeta * self.zeta).max(0.0).sqrt()
+    }
+}
+
+/// The oscillatory modes of the continuous system matrix `a`, lowest natural frequency
+/// first: one per complex pair (the eigenvalue with `Im λ > 0`), real eigenvalues (the
+/// rigid-body and friction poles) left out.
+pub fn oscillatory_modes(a: &DMatrix<f64>) -> Result<Vec<Mode>, LinalgError> {
+    let mut modes: Vec<Mode> = discrete_eigenvalues(a)?
+        .into_iter()
+        .filter(|l| l.im > 1e-9 * l.norm().max(1.0))
+        .map(|l| Mode::from_eigenvalue(l.re, l.im))
+        .filter(|m| m.zeta < 1.0)
+        .collect();
+    modes.sort_by(|x, y| x.omega_n.total_cmp(&y.omega_n));
+    Ok(modes)
+}
+
+/// The lowest oscillatory mode of `a` ([`oscillatory_modes`]), if it has one.
+pub fn lowest_mode(a: &DMatrix<f64>) -> Result<Option<Mode>, LinalgError> {
+    Ok(oscillatory_modes(a)?.first().copied())
+}
+
+/// Which shaper.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ShaperKind {
+    /// Zero vibration: two impulses over half a period.
+    Zv,
+    /// Zero vibration and derivative: three impulses over a period.
+    Zvd,
+}
+
+/// A shaper's impulses: amplitudes (summing to 1) and delays in samples.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ShaperDesign {
+    /// Which shaper.
+    pub kind: ShaperKind,
+    /// The mode it was designed for.
+    pub mode: Mode,
+    /// Impulse amplitudes, summing to 1.
+    pub amplitudes: Vec<f64>,
+    /// Impulse delays (samples), increasing from 0.
+    pub delays: Vec<usize>,
+}
+
+impl ShaperDesign {
+    /// The `kind` shaper for `mode` at the sampling period `ts` (s).
+    pub fn new(kind: ShaperKind, mode: Mode, ts: f64) -> Self {
+        let z = mode.zeta.clamp(0.0, 0.999);
+        let k = (-z * std::f64::consts::PI / (1.0 - z * z).sqrt()).exp();
+        let half = std::f64::consts::PI / mode.omega_d() / ts;
+        let (amplitudes, times) = match kind {
+            ShaperKind::Zv => (vec![1.0 / (1.0 + k), k / (1.0 + k)], vec![0.0, half]),
+            ShaperKind::Zvd => {
+                let d = (1.0 + k) * (1.0 + k);
+                (
+                    vec![1.0 / d, 2.0 * k / d, k * k / d],
+                    vec![0.0, half, 2.0 * half],
+                )
+            }
+        };
+        Self {
+            kind,
+            mode,
+            amplitudes,
+            delays: times.iter().map(|t| t.round() as usize).collect(),
+        }
+    }
+
+    /// The shaper's delay: its last impulse (samples).
+    pub fn duration(&self) -> usize {
+        self.delays.last().copied().unwrap_or(0)
+    }
+
+    /// Residual vibration of a mode `ω_n`, `ζ` after the shaped step, relative to the
+    /// unshaped step's (1: no reduction), with the impulses at `delays·ts`.
+    pub fn residual_vibration(&self, mode: Mode, ts: f64) -> f64 {
+        let (wn, wd) = (mode.omega_n, mode.omega_d());
+        let t_end = self.duration() as f64 * ts;
+        let (mut c, mut s) = (0.0, 0.0);
+        for (a, d) in self.amplitudes.iter().zip(&self.delays) {
+            let t = *d as f64 * ts;
+            let e = a * (-mode.zeta * wn * (t_end - t)).exp();
+            c += e * (wd * t).cos();
+            s += e * (wd * t).sin();
+        }
+        c.hypot(s)
+    }
+}
+
+/// The shaper running on the set-point, one sample at a time: `r̃_k = Σ A_i·r_{k−d_i}`, the
+/// set-points before the first sample taken as `initial`. Its history is allocated once.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InputShaper {
+    design: ShaperDesign,
+    initial: f64,
+    /// The last `duration + 1` set-points, a ring.
+    history: Vec<f64>,
+    next: usize,
+}
+
+impl InputShaper {
+    /// A shaper at rest at `initial` (m).
+    pub fn new(design: ShaperDesign, initial: f64) -> Self {
+        let len = design.duration() + 1;
+        Self {
+            design,
+            initial,
+            history: vec![initial; len],
+            next: 0,
+        }
+    }
+
+    /// Back to rest at the initial set-point.
+    pub fn reset(&mut self) {
+        self.history.fill(self.initial);
+        self.next = 0;
+    }
+
+    /// The design.
+    pub fn design(&self) -> &ShaperDesign {
+        &self.design
+    }
+
+    /// One sample: the set-point `r_k` in, the shaped set-point out.
+    pub fn step(&mut self, target: f64) -> f64 {
+        let len = self.history.len();
+        self.history[self.next] = target;
+        let mut out = 0.0;
+        for (a, d) in self.design.amplitudes.iter().zip(&self.design.delays) {
+            out += a * self.history[(self.next + len - d) % len];
+        }
+        self.next = (self.next + 1) % len;
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lab_like() -> Mode {
+        Mode {
+            omega_n: std::f64::consts::TAU * 4.5,
+            zeta: 0.01,
+        }
+    }
+
+    #[test]
+    fn amplitudes_sum_to_one_and_the_delays_are_half_periods() {
+        let ts = 1e-3;
+        for kind in [ShaperKind::Zv, ShaperKind::Zvd] {
+            let d = ShaperDesign::new(kind, lab_like(), ts);
+            assert!((d.amplitudes.iter().sum::<f64>() - 1.0).abs() < 1e-15);
+            let half = (std::f64::consts::PI / lab_like().omega_d() / ts).round() as usize;
+            assert_eq!(d.delays[1], half);
+            assert_eq!(
+                d.duration(),
+                if kind == ShaperKind::Zv {
+                    half
+                } else {
+                    2 * half
+                }
+            );
+        }
+    }
+
+    /// No vibration left at the design mode (up to the sample rounding); ZVD is the more
+    /// robust to a 10 % frequency error.
+    #[test]
+    fn the_design_mode_is_cancelled_and_zvd_is_robust() {
+        let (ts, m) = (1e-4, lab_like());
+        let zv = ShaperDesign::new(ShaperKind::Zv, m, ts);
+        let zvd = ShaperDesign::new(ShaperKind::Zvd, m, ts);
+        assert!(zv.residual_vibration(m, ts) < 2e-3);
+        assert!(zvd.residual_vibration(m, ts) < 2e-3);
+        let off = Mode {
+            omega_n: 1.1 * m.omega_n,
+            ..m
+        };
+        let (v_zv, v_zvd) = (
+            zv.residual_vibration(off, ts),
+            zvd.residual_vibration(off, ts),
+        );
+        assert!(v_zvd < 0.5 * v_zv && v_zv < 0.2, "ZV {v_zv}, ZVD {v_zvd}");
+    }
+
+    #[test]
+    fn the_running_shaper_gives_the_staircase() {
+        let d = ShaperDesign {
+            kind: ShaperKind::Zvd,
+            mode: lab_like(),
+            amplitudes: vec![0.25, 0.5, 0.25],
+            delays: vec![0, 2, 4],
+        };
+        let mut s = InputShaper::new(d, 0.0);
+        let out: Vec<f64> = (0..7).map(|_| s.step(1.0)).collect();
+        assert_eq!(out, [0.25, 0.25, 0.75, 0.75, 1.0, 1.0, 1.0]);
+        s.reset();
+        assert_eq!(s.step(2.0), 0.5);
+    }
+
+    #[test]
+    fn modes_come_from_the_complex_pairs_lowest_first() {
+        // A rigid body (double pole at 0) and two oscillators.
+        let mut a = DMatrix::zeros(6, 6);
+        a[(0, 1)] = 1.0;
+        for (i, (wn, z)) in [(80.0, 0.02), (30.0, 0.05)].iter().enumerate() {
+            let r = 2 + 2 * i;
+            a[(r, r + 1)] = 1.0;
+            a[(r + 1, r)] = -wn * wn;
+            a[(r + 1, r + 1)] = -2.0 * z * wn;
+        }
+        let modes = oscillatory_modes(&a).expect("eigenvalues");
+        assert_eq!(modes.len(), 2);
+        assert!((modes[0].omega_n - 30.0).abs() < 1e-9 && (modes[0].zeta - 0.05).abs() < 1e-12);
+        assert!((modes[1].omega_n - 80.0).abs() < 1e-9);
+        assert_eq!(lowest_mode(&a).expect("eigenvalues"), Some(modes[0]));
+    }
+}
