@@ -1,7 +1,8 @@
 //! The files one replay writes into `--out DIR`: `<stem>.estimates.mcap` (the replayed
 //! estimates and commands with the measured and ground-truth signals, same schemas, for
-//! Foxglove), `<stem>.metrics.json`, and the exports of `flexlab-export` (Parquet, CSV,
-//! Rerun `.rrd`, PNG plots).
+//! Foxglove; where the replayed law is off, the logged command), `<stem>.metrics.json`,
+//! and the exports of `flexlab-export` (Parquet, CSV, Rerun `.rrd`, PNG plots, and with
+//! `--mat` a MAT-file), every row given the references of its own sample.
 //!
 //! Every file is written into a temporary folder beside them (`DIR/.<stem>.partial-<pid>`)
 //! and renamed into `DIR` only when all are complete: an interrupted or failed replay
@@ -12,11 +13,12 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use flexlab_export::{
-    csv_writer, parquet_writer, plot_writer, rrd_writer, ColumnSet, PlotOptions, Row, RowSink,
+    align_references, csv_writer, mat_writer, parquet_writer, plot_writer, rrd_writer,
+    ColumnSet, PlotOptions, Row, RowSink,
 };
 use flexlab_model::{ActuatorSample, SensorFrame};
 use flexlab_recorder::{metadata, SessionInfo, SessionReader};
-use flexlab_replay::engine::ReplayedSample;
+use flexlab_replay::engine::{ReplayedSample, REFERENCE_HALF_SPAN};
 use flexlab_replay::log::SessionLog;
 use flexlab_replay::session::{replay_session, ReplayOptions, ReplayReport};
 
@@ -29,17 +31,25 @@ pub struct Outputs {
     stem: String,
     log: Option<SessionLog>,
     frame: SensorFrame,
+    formats: Formats,
     exports: Option<Vec<(&'static str, Box<dyn RowSink>)>>,
+}
+
+/// The optional outputs of a replay (the others are always written).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Formats {
+    /// `<stem>.mat` (MAT-file Level 5, `flexlab_export::mat_writer`).
+    pub mat: bool,
 }
 
 /// The files of one replay that are open while it runs (`<stem>.<ext>`); the PNG plots and
 /// the metrics are written only at the end.
-const STREAMED: [&str; 4] = [ESTIMATES, "parquet", "csv", "rrd"];
+const STREAMED: [&str; 5] = [ESTIMATES, "parquet", "csv", "rrd", "mat"];
 const ESTIMATES: &str = "estimates.mcap";
 const METRICS: &str = "metrics.json";
 
 /// The steps of writing one replay's outputs at its end (one per output, the plots as
-/// one): what a progress bar counts.
+/// one; the `.mat` when asked for is one more): what a progress bar counts.
 pub const FINISH_STEPS: u64 = 6;
 
 fn output(dir: &Path, stem: &str, ext: &str) -> PathBuf {
@@ -90,7 +100,12 @@ pub fn expected_samples(file: &Path) -> Option<u64> {
 
 impl Outputs {
     /// Create the outputs of replaying `source` under `dir` with file names `stem.*`.
-    pub fn create(dir: &Path, stem: &str, source: &Path) -> anyhow::Result<Self> {
+    pub fn create(
+        dir: &Path,
+        stem: &str,
+        source: &Path,
+        formats: Formats,
+    ) -> anyhow::Result<Self> {
         let work = crate::files::temporary(&dir.join(stem));
         let _ = std::fs::remove_dir_all(&work);
         interrupt::register(&work);
@@ -113,6 +128,7 @@ impl Outputs {
             stem: stem.to_string(),
             log: Some(log),
             frame: SensorFrame::default(),
+            formats,
             exports: None,
         })
     }
@@ -124,7 +140,7 @@ impl Outputs {
     ) -> anyhow::Result<Vec<(&'static str, Box<dyn RowSink>)>> {
         let cols = ColumnSet { n, has_aux };
         let with = |ext: &str| output(&self.work, &self.stem, ext);
-        Ok(vec![
+        let mut sinks = vec![
             ("Parquet", parquet_writer(with("parquet"), &cols)?),
             ("CSV", csv_writer(with("csv"), &cols)?),
             (
@@ -143,7 +159,15 @@ impl Outputs {
                     },
                 )?,
             ),
-        ])
+        ];
+        if self.formats.mat {
+            sinks.insert(2, ("MAT-file", mat_writer(with("mat"), &cols)?));
+        }
+        // The engine forms a sample's reference `REFERENCE_HALF_SPAN` samples later.
+        Ok(sinks
+            .into_iter()
+            .map(|(name, sink)| (name, align_references(sink, REFERENCE_HALF_SPAN)))
+            .collect())
     }
 
     /// One replayed sample.
@@ -164,6 +188,7 @@ impl Outputs {
                 reaction_force: s.output.reaction_force,
                 command: s.output.command.current,
                 saturated: s.output.command.saturated,
+                command_logged: f.command,
                 estimate: s.estimate,
                 aux: f.aux.as_deref(),
                 segment: s.segment,
@@ -193,12 +218,19 @@ impl Outputs {
         if let Some(aux) = &f.aux {
             self.frame.aux.extend_from_slice(aux);
         }
+        // With the law off (no set-point) the replay commands nothing: the command the
+        // session logged (an identification run's excitation) is what drove the rig.
+        let replayed = (s.output.command.current, s.output.command.saturated);
+        let command = match (s.target, f.command) {
+            (None, Some(logged)) => logged,
+            _ => replayed,
+        };
         if let Some(log) = self.log.as_mut() {
             log.sample(
                 &self.frame,
                 f.time_ns,
                 Some((&s.output, s.estimate, "replay")),
-                Some((s.output.command.current, s.output.command.saturated)),
+                Some(command),
             )
             .context("writing the estimates MCAP")?;
         }
@@ -271,17 +303,20 @@ impl Outputs {
 /// writing the outputs at the end. A file cut short still gives its report (with
 /// `read_error` set). On SIGINT/SIGTERM (when the command [`interrupt::cooperate`]s) the replay stops
 /// writing, removes its temporary outputs and returns an interrupted [`crate::exit::Exit`].
+/// `formats` adds the optional outputs.
 pub fn replay_with_progress(
     file: &Path,
     opts: &ReplayOptions,
     outputs: Option<(&Path, &str)>,
+    formats: Formats,
     mut on_sample: impl FnMut(),
     on_stage: &mut dyn FnMut(&str),
 ) -> anyhow::Result<ReplayReport> {
-    replay_with_samples(file, opts, outputs, &mut |_| on_sample(), on_stage)
+    replay_to(file, opts, outputs, formats, &mut |_| on_sample(), on_stage)
 }
 
-/// [`replay_with_progress`], with `on_sample` given every replayed sample.
+/// [`replay_with_progress`] without the optional outputs, with `on_sample` given every
+/// replayed sample.
 pub fn replay_with_samples(
     file: &Path,
     opts: &ReplayOptions,
@@ -289,10 +324,28 @@ pub fn replay_with_samples(
     on_sample: &mut dyn FnMut(&ReplayedSample<'_>),
     on_stage: &mut dyn FnMut(&str),
 ) -> anyhow::Result<ReplayReport> {
+    replay_to(
+        file,
+        opts,
+        outputs,
+        Formats::default(),
+        on_sample,
+        on_stage,
+    )
+}
+
+fn replay_to(
+    file: &Path,
+    opts: &ReplayOptions,
+    outputs: Option<(&Path, &str)>,
+    formats: Formats,
+    on_sample: &mut dyn FnMut(&ReplayedSample<'_>),
+    on_stage: &mut dyn FnMut(&str),
+) -> anyhow::Result<ReplayReport> {
     // A file that cannot be opened gets no outputs at all.
     let reader = SessionReader::open(file)?;
     let mut out = match outputs {
-        Some((dir, stem)) => Some(Outputs::create(dir, stem, file)?),
+        Some((dir, stem)) => Some(Outputs::create(dir, stem, file, formats)?),
         None => None,
     };
     let mut err: Option<anyhow::Error> = None;

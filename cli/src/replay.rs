@@ -29,7 +29,9 @@ use serde::Serialize;
 
 use crate::control::load_params;
 use crate::exit::{status_of, Status};
-use crate::outputs::{existing_outputs, expected_samples, replay_with_progress, FINISH_STEPS};
+use crate::outputs::{
+    existing_outputs, expected_samples, replay_with_progress, Formats, FINISH_STEPS,
+};
 
 #[derive(Debug, Args)]
 #[command(
@@ -59,6 +61,10 @@ pub struct ReplayCmd {
     /// Replace outputs that exist in --out (otherwise refused, exit 2).
     #[arg(long)]
     force: bool,
+    /// Also write `<stem>.mat` into --out: a MAT-file (Level 5) with every column as a
+    /// double column vector and a struct `units`.
+    #[arg(long, requires = "out")]
+    mat: bool,
     /// Compare every recomputed estimate and command with the logged ones as f64 bits;
     /// exit 1 on the first difference.
     #[arg(long)]
@@ -269,6 +275,7 @@ fn run_jobs(
                 file,
                 &opts,
                 cmd.out.as_deref().map(|d| (d, stem.as_str())),
+                Formats { mat: cmd.mat },
                 || bar.inc(1),
                 &mut stage_progress(&bar, file),
             );

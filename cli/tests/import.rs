@@ -61,7 +61,7 @@ fn replay_out(session: &Path, params: &Path, out: &Path) {
 /// The mapping of `flexlab replay --out`'s columns back to a session.
 const REPLAY_COLUMNS: &str = r#"
 [time]
-column = "time_s"
+column = "time"
 [timing]
 policy = "reject"
 [experiment]
@@ -273,7 +273,7 @@ with open(dst, "wb") as f:
         for seq, row in enumerate(csv.DictReader(c)):
             # flexlab's CSV names each column with its unit: `current [A]` → `current`.
             row = {k.split(" [")[0]: v for k, v in row.items()}
-            t = epoch + round(float(row["time_s"]) * 1e9)
+            t = epoch + round(float(row["time"]) * 1e9)
             stamp = {"sec": t // 10**9, "nanosec": t % 10**9}
             w.write_message("/joint_states", js, {
                 "header": {"stamp": stamp, "frame_id": "rig"},
@@ -530,4 +530,120 @@ fn a_bag_with_a_changed_message_length_is_refused_with_exit_2_and_nothing_left()
     );
     let left = left_in(&dir, &[&mapping, &dir.join("good.mcap"), &bag]);
     assert!(left.is_empty(), "left behind: {left:?}");
+}
+
+/// The mapping of a replay's CSV back to an identification session: the logged command
+/// (not the replayed law's, which is off) as the command, the chain's positions as truth
+/// (the excitation run's). `EXPERIMENT` is the run's `[experiment]` table.
+fn identification_mapping(experiment: &str, n: usize) -> String {
+    let truth: String = (1..=n)
+        .map(|j| format!("[[signals.truth]]\ncolumn = \"x{j}_true\"\n"))
+        .collect();
+    format!(
+        "[time]\ncolumn = \"time\"\n[timing]\npolicy = \"reject\"\n[experiment]\n{experiment}\n\
+         [signals.current]\ncolumn = \"current\"\n[signals.position]\ncolumn = \"position\"\n\
+         [signals.velocity]\ncolumn = \"velocity\"\n[signals.command]\ncolumn = \"command_logged\"\n\
+         {truth}"
+    )
+}
+
+/// `flexlab identify --json` on `files`: the actuator's mass and force constant.
+fn identified(files: &[PathBuf], out: &Path) -> (f64, f64) {
+    let o = flexlab()
+        .arg("identify")
+        .args(files)
+        .arg("--json")
+        .arg("--force")
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "identify: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_str(&text).expect("identify --json");
+    (
+        v["mass"]["value"].as_f64().expect("mass"),
+        v["kf"]["value"].as_f64().expect("kf"),
+    )
+}
+
+#[test]
+fn identification_runs_replayed_to_csv_and_imported_back_identify_the_same() {
+    let dir = temp_dir("identify-roundtrip");
+    let lab = Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets/lab");
+    let runs = [
+        ("actuator", "kind = \"actuator\"\nchain_attached = false"),
+        (
+            "actuator-cal",
+            "kind = \"actuator\"\ncalibration_mass = 0.1\nchain_attached = false",
+        ),
+        ("excite", "kind = \"excite\""),
+    ];
+    let originals: Vec<PathBuf> = runs
+        .iter()
+        .map(|(name, _)| lab.join(format!("{name}.mcap")))
+        .collect();
+    let out = dir.join("out");
+    let o = flexlab()
+        .args(["replay", "--quiet", "--out"])
+        .arg(&out)
+        .args(&originals)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = flexlab_recorder::read_session(&originals[0]).unwrap();
+    let rig_text = s.rig_config().unwrap();
+    let rig = dir.join("rig.toml");
+    std::fs::write(&rig, &rig_text).unwrap();
+    let n = RigConfig::from_toml(&rig_text, "rig.toml")
+        .unwrap()
+        .masses
+        .len();
+
+    // The logged excitation is in the CSV beside the replayed law's (off: zero) command.
+    let csv = std::fs::read_to_string(out.join("actuator.csv")).unwrap();
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| h.split(" [").next() == Some(name))
+            .unwrap_or_else(|| panic!("{name} not in {header:?}"))
+    };
+    let (logged, replayed, sat) = (
+        col("command_logged"),
+        col("command_replayed"),
+        col("command_saturated_logged"),
+    );
+    let (mut peak, mut saturated) = (0.0f64, 0);
+    for line in csv.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        peak = peak.max(f[logged].parse::<f64>().unwrap().abs());
+        assert_eq!(f[replayed].parse::<f64>().unwrap(), 0.0);
+        saturated += usize::from(f[sat] == "true");
+    }
+    assert!(peak > 1.0 && saturated > 0, "peak {peak} A, {saturated} saturated");
+
+    let mut imported = Vec::new();
+    for (name, experiment) in runs {
+        let mapping = dir.join(format!("{name}.toml"));
+        std::fs::write(&mapping, identification_mapping(experiment, n)).unwrap();
+        let session = dir.join(format!("{name}.mcap"));
+        let o = import(&out.join(format!("{name}.csv")), &mapping, &rig, &session, &[]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        imported.push(session);
+    }
+    let (m0, k0) = identified(&originals, &dir.join("orig.toml"));
+    let (m1, k1) = identified(&imported, &dir.join("imported.toml"));
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * a.abs().max(b.abs());
+    assert!(close(m0, m1), "mass {m0} vs {m1} kg");
+    assert!(close(k0, k1), "kf {k0} vs {k1} N/A");
+    eprintln!(
+        "mass {m0} / {m1} kg, kf {k0} / {k1} N/A (bit for bit: {})",
+        m0.to_bits() == m1.to_bits() && k0.to_bits() == k1.to_bits()
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }

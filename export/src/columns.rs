@@ -17,17 +17,21 @@ pub(crate) struct ColumnBuffer {
     modes: Vec<String>,
     target: Vec<Option<f64>>,
     saturated: Vec<bool>,
-    /// `time_s`, then `current, position, velocity, disturbance, reaction_force, command`.
+    /// `time`, then `current, position, velocity, disturbance, reaction_force,
+    /// command_replayed`.
     measured: Vec<Vec<f64>>,
-    /// The estimate, then (with aux) truth and error.
+    /// The logged command (NaN without one) and its saturation flag.
+    command_logged: Vec<f64>,
+    saturated_logged: Vec<Option<bool>>,
+    /// The estimate.
     floats: Vec<Vec<f64>>,
-    /// Per row: whether the truth was known (only kept with aux).
-    aux_valid: Vec<bool>,
-    any_missing_aux: bool,
+    /// With aux: truth, error, reference velocities, reference reaction force (null where
+    /// not known).
+    aux: Vec<Vec<Option<f64>>>,
     capacity: usize,
 }
 
-/// `time_s` and the six measured/estimated actuator columns.
+/// `time` and the six measured/estimated actuator columns.
 const MEASURED: usize = 7;
 
 /// Data types in [`ColumnSet::column_names`] order.
@@ -35,9 +39,15 @@ fn dtype(name: &str) -> DataType {
     match name {
         "index" | "segment" => DataType::UInt64,
         "mode" => DataType::String,
-        "saturated" => DataType::Boolean,
+        "command_saturated_replayed" | "command_saturated_logged" => DataType::Boolean,
         _ => DataType::Float64,
     }
+}
+
+/// The `*_ref` values of `row` (`v0_ref..vn_ref, reaction_force_ref`): its reference
+/// when that is of the row's own sample.
+pub(crate) fn own_reference<'a>(row: &'a Row<'_>) -> Option<&'a crate::Reference<'a>> {
+    row.reference.as_ref().filter(|r| r.index == row.index)
 }
 
 impl ColumnBuffer {
@@ -45,7 +55,12 @@ impl ColumnBuffer {
     /// its order).
     pub(crate) fn new(columns: ColumnSet, capacity: usize, names: Vec<String>) -> Self {
         let names = names.into_iter().map(PlSmallStr::from).collect();
-        let n_float = columns.estimate_len() + if columns.has_aux { 2 * columns.n } else { 0 };
+        let n_float = columns.estimate_len();
+        let n_aux = if columns.has_aux {
+            3 * columns.n + 2
+        } else {
+            0
+        };
         Self {
             columns,
             names,
@@ -58,9 +73,10 @@ impl ColumnBuffer {
             measured: (0..MEASURED)
                 .map(|_| Vec::with_capacity(capacity))
                 .collect(),
+            command_logged: Vec::with_capacity(capacity),
+            saturated_logged: Vec::with_capacity(capacity),
             floats: (0..n_float).map(|_| Vec::with_capacity(capacity)).collect(),
-            aux_valid: Vec::with_capacity(if columns.has_aux { capacity } else { 0 }),
-            any_missing_aux: false,
+            aux: (0..n_aux).map(|_| Vec::with_capacity(capacity)).collect(),
             capacity,
         }
     }
@@ -108,29 +124,28 @@ impl ColumnBuffer {
         for (col, v) in self.measured.iter_mut().zip(measured) {
             col.push(v);
         }
-        let (est, aux_cols) = self.floats.split_at_mut(self.columns.estimate_len());
-        for (col, v) in est.iter_mut().zip(row.estimate) {
+        self.command_logged
+            .push(row.command_logged.map_or(f64::NAN, |(c, _)| c));
+        self.saturated_logged
+            .push(row.command_logged.map(|(_, s)| s));
+        for (col, v) in self.floats.iter_mut().zip(row.estimate) {
             col.push(*v);
         }
         if self.columns.has_aux {
             let n = self.columns.n;
-            let (truth, err) = aux_cols.split_at_mut(n);
-            match row.aux {
-                Some(aux) => {
-                    self.aux_valid.push(true);
-                    for j in 0..n {
-                        truth[j].push(aux[j]);
-                        err[j].push(aux[j] - row.estimate[j + 1]);
-                    }
-                }
-                None => {
-                    self.aux_valid.push(false);
-                    self.any_missing_aux = true;
-                    for j in 0..n {
-                        truth[j].push(f64::NAN);
-                        err[j].push(f64::NAN);
-                    }
-                }
+            let (truth, rest) = self.aux.split_at_mut(n);
+            let (err, refs) = rest.split_at_mut(n);
+            for j in 0..n {
+                let t = row.aux.map(|aux| aux[j]);
+                truth[j].push(t);
+                err[j].push(t.map(|t| t - row.estimate[j + 1]));
+            }
+            let reference = own_reference(row);
+            for (j, col) in refs.iter_mut().enumerate() {
+                col.push(reference.and_then(|r| match r.velocity.get(j) {
+                    Some(v) => Some(*v),
+                    None => r.reaction_force,
+                }));
             }
         }
     }
@@ -174,25 +189,20 @@ impl ColumnBuffer {
             next_name(),
             std::mem::replace(&mut self.saturated, Vec::with_capacity(cap)),
         ));
-        let aux_start = self.columns.estimate_len();
-        for (i, col) in self.floats.iter_mut().enumerate() {
-            let name = next_name();
-            let values = take_f64(col);
-            if i >= aux_start && self.any_missing_aux {
-                let ca = Float64Chunked::from_iter_options(
-                    name,
-                    values
-                        .into_iter()
-                        .zip(&self.aux_valid)
-                        .map(|(v, ok)| ok.then_some(v)),
-                );
-                out.push(ca.into_column());
-            } else {
-                out.push(Column::new(name, values));
-            }
+        out.push(Column::new(next_name(), take_f64(&mut self.command_logged)));
+        out.push(Column::new(
+            next_name(),
+            std::mem::replace(&mut self.saturated_logged, Vec::with_capacity(cap)),
+        ));
+        for col in self.floats.iter_mut() {
+            out.push(Column::new(next_name(), take_f64(col)));
         }
-        self.aux_valid.clear();
-        self.any_missing_aux = false;
+        for col in self.aux.iter_mut() {
+            out.push(Column::new(
+                next_name(),
+                std::mem::replace(col, Vec::with_capacity(cap)),
+            ));
+        }
         DataFrame::new(height, out)
     }
 }

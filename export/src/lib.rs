@@ -1,5 +1,5 @@
 //! Streaming export of a replay's per-sample results: Parquet and CSV through
-//! polars, a Rerun `.rrd` recording, and PNG plots of estimate against ground truth in the
+//! polars, a MAT-file (Level 5, written here), a Rerun `.rrd` recording, and PNG plots of estimate against ground truth in the
 //! spirit of the paper's Figs. 6–9.
 //!
 //! Every writer is a [`RowSink`]: rows are pushed one at a time and buffered in bounded
@@ -27,6 +27,7 @@
 //!     reaction_force: 0.0,
 //!     command: 0.0,
 //!     saturated: false,
+//!     command_logged: Some((0.5, false)),
 //!     estimate: &estimate,
 //!     aux: Some(&aux),
 //!     segment: 1,
@@ -41,10 +42,15 @@
 
 use std::path::{Path, PathBuf};
 
+mod align;
 mod columns;
+mod mat;
 mod plot;
 mod rrd;
 mod table;
+
+pub use align::align_references;
+pub use mat::mat_writer;
 
 pub use plot::{
     chart_png, decimate_per_column, plot_files, plot_writer, split_at_gaps, Look, Panel,
@@ -69,10 +75,13 @@ impl ColumnSet {
         2 * (self.n + 1)
     }
 
-    /// Column names of the Parquet and CSV files, in order: `index, time_s, segment, mode,
-    /// target, current, position, velocity, disturbance, reaction_force, command, saturated,
-    /// x0_hat..xn_hat, v0_hat..vn_hat` and, with `has_aux`, `x1_true..xn_true,
-    /// x1_err..xn_err` (error = truth − estimate). Units: [`ColumnSet::columns`].
+    /// Column names of the Parquet, CSV and `.mat` files, in order (documented in
+    /// docs/replay.md, "Outputs"): `index, time, segment, mode, target, current, position,
+    /// velocity, disturbance, reaction_force, command_replayed, command_saturated_replayed,
+    /// command_logged, command_saturated_logged, x0_hat..xn_hat, v0_hat..vn_hat` and, with
+    /// `has_aux`, `x1_true..xn_true, x1_err..xn_err` (error = truth − estimate),
+    /// `v0_ref..vn_ref, reaction_force_ref` (the references the replay's metrics and plots
+    /// judge the estimates against). Units: [`ColumnSet::columns`].
     pub fn column_names(&self) -> Vec<String> {
         self.columns().into_iter().map(|(name, _)| name).collect()
     }
@@ -83,7 +92,7 @@ impl ColumnSet {
     pub fn columns(&self) -> Vec<(String, &'static str)> {
         let mut cols: Vec<(String, &'static str)> = [
             ("index", ""),
-            ("time_s", "s"),
+            ("time", "s"),
             ("segment", ""),
             ("mode", ""),
             ("target", "m"),
@@ -92,8 +101,10 @@ impl ColumnSet {
             ("velocity", "m/s"),
             ("disturbance", "N"),
             ("reaction_force", "N"),
-            ("command", "A"),
-            ("saturated", ""),
+            ("command_replayed", "A"),
+            ("command_saturated_replayed", ""),
+            ("command_logged", "A"),
+            ("command_saturated_logged", ""),
         ]
         .iter()
         .map(|(s, u)| ((*s).to_string(), *u))
@@ -103,12 +114,14 @@ impl ColumnSet {
         if self.has_aux {
             cols.extend((1..=self.n).map(|j| (format!("x{j}_true"), "m")));
             cols.extend((1..=self.n).map(|j| (format!("x{j}_err"), "m")));
+            cols.extend((0..=self.n).map(|j| (format!("v{j}_ref"), "m/s")));
+            cols.push(("reaction_force_ref".to_string(), "N"));
         }
         cols
     }
 
     /// The CSV header: `name [unit]`, or the bare name for a column without a unit
-    /// (`index`, `segment`, `mode`, `saturated`).
+    /// (`index`, `segment`, `mode`, the saturation flags). No name carries its unit.
     pub fn csv_header(&self) -> Vec<String> {
         self.columns()
             .into_iter()
@@ -123,8 +136,9 @@ impl ColumnSet {
     }
 }
 
-/// Key of the Parquet file metadata holding the units: a JSON object from column name to
-/// unit (`{"index": "", "time_s": "s", …, "x3_err": "m"}`).
+/// Key of the Parquet metadata holding the units, in the file's key-value metadata and in
+/// the Arrow schema stored there: a JSON object from column name to unit
+/// (`{"index": "", "time": "s", …, "reaction_force_ref": "N"}`).
 pub const UNITS_METADATA: &str = "flexlab.units";
 
 /// The reference velocities and reaction force of one sample (formed by the replay from
@@ -163,10 +177,14 @@ pub struct Row<'a> {
     pub disturbance: f64,
     /// Reaction-force estimate (N).
     pub reaction_force: f64,
-    /// Current command for the next interval (A).
+    /// The replayed law's current command for the next interval (A; 0 with the law off).
     pub command: f64,
-    /// Whether the command saturated.
+    /// Whether the replayed command saturated.
     pub saturated: bool,
+    /// The logged command and whether it saturated, when the session logged one (an
+    /// identification run's excitation, a closed-loop run's law): `command_logged`,
+    /// `command_saturated_logged`, NaN / null without one.
+    pub command_logged: Option<(f64, bool)>,
     /// State estimate `[x0..xn, v0..vn]` (m, m/s), `2(n + 1)` entries.
     pub estimate: &'a [f64],
     /// Ground truth `x1..xn` (m) from the auxiliary encoders, when logged for this sample.
@@ -180,8 +198,10 @@ pub struct Row<'a> {
     pub mode: &'a str,
     /// Set-point the law used (m); `None` (null) without a control law.
     pub target: Option<f64>,
-    /// Reference velocities and reaction force of an earlier sample, when formed (plots
-    /// only).
+    /// Reference velocities and reaction force, when formed. The replay forms a sample's
+    /// reference a few samples after it, so it comes with a later row: the plots take it as
+    /// it comes; the `*_ref` columns (Parquet, CSV, `.mat`, `.rrd`) take it only when its
+    /// index is the row's own, which [`align_references`] arranges.
     pub reference: Option<Reference<'a>>,
 }
 
@@ -330,7 +350,7 @@ mod tests {
             names,
             [
                 "index",
-                "time_s",
+                "time",
                 "segment",
                 "mode",
                 "target",
@@ -339,8 +359,10 @@ mod tests {
                 "velocity",
                 "disturbance",
                 "reaction_force",
-                "command",
-                "saturated",
+                "command_replayed",
+                "command_saturated_replayed",
+                "command_logged",
+                "command_saturated_logged",
                 "x0_hat",
                 "x1_hat",
                 "x2_hat",
@@ -350,7 +372,11 @@ mod tests {
                 "x1_true",
                 "x2_true",
                 "x1_err",
-                "x2_err"
+                "x2_err",
+                "v0_ref",
+                "v1_ref",
+                "v2_ref",
+                "reaction_force_ref"
             ]
         );
         assert_eq!(
@@ -360,7 +386,7 @@ mod tests {
             }
             .column_names()
             .len(),
-            12 + 8
+            14 + 8
         );
     }
 
@@ -372,20 +398,32 @@ mod tests {
         };
         let header = c.csv_header();
         assert_eq!(header.len(), c.column_names().len());
+        for h in &header {
+            let (name, unit) = h.split_once(" [").unwrap_or((h, ""));
+            let unit = unit.trim_end_matches(']');
+            assert!(
+                unit.is_empty() || !name.ends_with(&format!("_{unit}")),
+                "{h}: the unit twice"
+            );
+            assert!(!name.ends_with("_s"), "{h}: the unit twice");
+        }
         for want in [
             "index",
-            "time_s [s]",
+            "time [s]",
             "segment",
             "mode",
             "target [m]",
             "current [A]",
             "velocity [m/s]",
             "reaction_force [N]",
-            "saturated",
+            "command_saturated_logged",
+            "command_logged [A]",
             "x3_hat [m]",
             "v0_hat [m/s]",
             "x3_true [m]",
             "x3_err [m]",
+            "v3_ref [m/s]",
+            "reaction_force_ref [N]",
         ] {
             assert!(header.iter().any(|h| h == want), "{want} not in {header:?}");
         }

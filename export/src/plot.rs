@@ -17,11 +17,16 @@
 //! line on top, so both stay visible where they agree; the legend shows both. Errors are
 //! in µm (positions), mm/s (velocities) and mN (forces).
 //!
+//! Every text drawn is in glyphs the embedded font has (`x0_hat`, `f_hat`: no combining
+//! accents, no subscripts); each panel's legend has its own strip between the title and
+//! the plotting area, so it never covers a trace.
+//!
 //! Files, in `dir`: `{prefix}_mass{j}.png` for `j = 1..=n` (position estimate against the
-//! truth in mm, and the error truth − estimate in µm), `{prefix}_velocity{j}.png` (velocity
+//! truth in mm with the set-point when the replay had a control law, and the error
+//! truth − estimate in µm), `{prefix}_velocity{j}.png` (velocity
 //! estimate against the reference velocity from the encoders, and the error, mm/s),
-//! `{prefix}_actuator.png` (current and command in A; encoder position and its estimate
-//! in mm) and `{prefix}_force.png` (reaction-force estimate against the reference from the
+//! `{prefix}_actuator.png` (current, logged and replayed command in A; encoder position
+//! and its estimate in mm) and `{prefix}_force.png` (reaction-force estimate against the reference from the
 //! encoders and the first link, its error in mN, and the disturbance estimate). See
 //! [`plot_files`].
 
@@ -348,7 +353,9 @@ const POSITION: usize = 2;
 const X0_HAT: usize = 3;
 const REACTION: usize = 4;
 const DISTURBANCE: usize = 5;
-const FIXED: usize = 6;
+const TARGET: usize = 6;
+const COMMAND_LOGGED: usize = 7;
+const FIXED: usize = 8;
 /// Per chain mass `j ≥ 1`: position estimate, truth, error; velocity estimate.
 fn mass_series(j: usize) -> [usize; 4] {
     let b = FIXED + 4 * (j - 1);
@@ -381,6 +388,9 @@ struct PlotSink {
     /// Segment of the last row (the reference follows the rows' segments).
     segment: u64,
     any_force_reference: bool,
+    /// Some row had a set-point (a control law), some a logged command.
+    any_target: bool,
+    any_command_logged: bool,
 }
 
 const FONT: &str = "sans-serif";
@@ -493,7 +503,8 @@ const BAND: [(i32, i32); 9] = [
     (2, 0),
 ];
 
-/// Draw the curves in pixel space (bands first), and a legend in the upper right corner.
+/// Draw the curves in pixel space (bands first); the legend is drawn apart
+/// ([`draw_legend`]).
 fn draw_curves<DB: DrawingBackend>(
     screen: &DrawingArea<DB, Shift>,
     (xr, yr): (std::ops::Range<i32>, std::ops::Range<i32>),
@@ -553,64 +564,118 @@ fn draw_curves<DB: DrawingBackend>(
             }
         }
     }
-    // The legend.
+    Ok(())
+}
+
+/// Legend rows' height (px), swatch length and the gaps of a legend entry.
+const LEGEND_ROW: i32 = 24;
+const SWATCH: i32 = 32;
+const LEGEND_GAP: i32 = 28;
+/// Left edge of the plotting area within a panel (margin + y label area).
+const PLOT_LEFT: i32 = 12 + 90;
+
+/// Where each legend entry of `curves` goes in a strip `width` px wide (left to right,
+/// wrapping), as `(x, row)`, and how many rows that takes.
+fn legend_layout<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    curves: &[Curve<'_>],
+    width: i32,
+) -> (Vec<(i32, i32)>, i32) {
     let font: TextStyle = (FONT, 18).into();
-    let row_h = 24;
-    let text_w = curves
-        .iter()
-        .map(|c| {
-            screen
-                .estimate_text_size(c.label, &font)
-                .map_or(10 * c.label.len() as u32, |s| s.0)
-        })
-        .max()
-        .unwrap_or(0) as i32;
-    let w = text_w + 56;
-    let h = row_h * curves.len() as i32 + 10;
-    let x1 = xr.end - 10;
-    let x0 = x1 - w;
-    let y0 = yr.start + 10;
-    if curves.is_empty() {
-        return Ok(());
+    let (mut x, mut row) = (PLOT_LEFT, 0);
+    let mut at = Vec::with_capacity(curves.len());
+    for c in curves {
+        let text_w = area
+            .estimate_text_size(c.label, &font)
+            .map_or(10 * c.label.len() as u32, |s| s.0) as i32;
+        let w = SWATCH + 8 + text_w;
+        if x > PLOT_LEFT && x + w > width - 12 {
+            x = PLOT_LEFT;
+            row += 1;
+        }
+        at.push((x, row));
+        x += w + LEGEND_GAP;
     }
-    screen
-        .draw(&Rectangle::new(
-            [(x0, y0), (x1, y0 + h)],
-            WHITE.mix(0.85).filled(),
-        ))
-        .map_err(|e| e.to_string())?;
-    screen
-        .draw(&Rectangle::new(
-            [(x0, y0), (x1, y0 + h)],
-            BLACK.stroke_width(1),
-        ))
-        .map_err(|e| e.to_string())?;
-    for (i, c) in curves.iter().enumerate() {
-        let y = y0 + 5 + row_h * i as i32 + row_h / 2;
-        let (lx0, lx1) = (x0 + 8, x0 + 40);
+    let rows = if curves.is_empty() { 0 } else { row + 1 };
+    (at, rows)
+}
+
+/// The legend in its own strip above the plotting area (never over a trace).
+fn draw_legend<DB: DrawingBackend>(
+    strip: &DrawingArea<DB, Shift>,
+    curves: &[Curve<'_>],
+    at: &[(i32, i32)],
+) -> Result<(), String> {
+    let font: TextStyle = (FONT, 18).into();
+    for (c, &(x, row)) in curves.iter().zip(at) {
+        let y = 2 + row * LEGEND_ROW + LEGEND_ROW / 2;
+        let (lx0, lx1) = (x, x + SWATCH);
         match c.look {
-            Look::Line => screen
+            Look::Line => strip
                 .draw(&PathElement::new(
                     vec![(lx0, y), (lx1, y)],
                     c.color.stroke_width(2),
                 ))
                 .map_err(|e| e.to_string())?,
-            Look::Band => screen
+            Look::Band => strip
                 .draw(&Rectangle::new(
                     [(lx0, y - 3), (lx1, y + 3)],
                     tint(c.color).filled(),
                 ))
                 .map_err(|e| e.to_string())?,
         }
-        screen
-            .draw(&Text::new(
-                c.label.to_string(),
-                (x0 + 48, y - 10),
-                font.clone(),
-            ))
+        let label = drawable(c.label);
+        note_drawn(&label);
+        strip
+            .draw(&Text::new(label, (lx1 + 8, y - 10), font.clone()))
             .map_err(|e| e.to_string())?;
     }
     Ok(())
+}
+
+/// `text` with what the embedded font cannot draw spelled out: a letter with a combining
+/// circumflex (and a subscript index) as `x0_hat`, subscript digits as digits. The labels
+/// are written that way already; this keeps a caller's label (the report's) drawable.
+fn drawable(text: &str) -> String {
+    let sub = |c: char| match c {
+        '\u{2080}'..='\u{2089}' => char::from_digit(c as u32 - 0x2080, 10),
+        _ => None,
+    };
+    let chars: Vec<char> = text.chars().collect();
+    let mut out = String::with_capacity(text.len());
+    let mut i = 0;
+    while i < chars.len() {
+        let c = chars[i];
+        if chars.get(i + 1) == Some(&'\u{302}') {
+            out.push(c);
+            i += 2;
+            while let Some(d) = chars.get(i).copied().and_then(sub) {
+                out.push(d);
+                i += 1;
+            }
+            out.push_str("_hat");
+            continue;
+        }
+        match sub(c) {
+            Some(d) => out.push(d),
+            None if c == '\u{302}' => {}
+            None => out.push(c),
+        }
+        i += 1;
+    }
+    out
+}
+
+#[cfg(test)]
+thread_local! {
+    /// Every text the plots of this thread drew (the glyph test reads it).
+    static DRAWN: std::cell::RefCell<Vec<String>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// Note a text drawn (tests only).
+fn note_drawn(_text: &str) {
+    #[cfg(test)]
+    DRAWN.with(|d| d.borrow_mut().push(_text.to_string()));
 }
 
 fn draw_panel(
@@ -626,10 +691,20 @@ fn draw_panel(
     } else {
         title.to_string()
     };
-    let mut builder = ChartBuilder::on(area);
+    let title = drawable(&title);
+    note_drawn(&title);
+    note_drawn(x_desc);
+    note_drawn(y_desc);
+    let (x_desc, y_desc) = (drawable(x_desc), drawable(y_desc));
+    let area = area.titled(&title, (FONT, 26)).map_err(|e| e.to_string())?;
+    let width = i32::try_from(area.dim_in_pixel().0).unwrap_or(i32::MAX);
+    let (at, rows) = legend_layout(&area, curves, width);
+    let (strip, area) = area.split_vertically(rows * LEGEND_ROW + 4);
+    draw_legend(&strip, curves, &at)?;
+    let mut builder = ChartBuilder::on(&area);
     builder
-        .caption(title, (FONT, 26))
         .margin(12)
+        .margin_top(4)
         .x_label_area_size(50)
         .y_label_area_size(90);
     // The mesh, then the curves through the chart's own mapping to pixels.
@@ -638,8 +713,8 @@ fn draw_panel(
             let mut chart = $chart;
             chart
                 .configure_mesh()
-                .x_desc(x_desc)
-                .y_desc(y_desc)
+                .x_desc(x_desc.as_str())
+                .y_desc(y_desc.as_str())
                 .x_label_formatter(&|v| tick_label(*v))
                 .y_label_formatter(&|v| tick_label(*v))
                 .label_style((FONT, 18))
@@ -746,6 +821,26 @@ impl PlotSink {
         Self::curve_of(&self.reference, label, color, look, series)
     }
 
+    /// The set-point line of a mass plot (mm), when the replay had a control law.
+    fn set_point(&self) -> Option<Curve<'static>> {
+        self.any_target
+            .then(|| self.curve("set-point", GREEN, TARGET))
+    }
+
+    /// The actuator's current panel: the measured current, the logged command (an
+    /// identification run's excitation, the logged law's command) when there is one, and
+    /// the replayed law's command when there is a law or nothing was logged.
+    fn command_curves(&self) -> Vec<Curve<'static>> {
+        let mut curves = vec![self.band("measured current", BLACK_TRUTH, CURRENT)];
+        if self.any_command_logged {
+            curves.push(self.curve("command (logged)", GREEN, COMMAND_LOGGED));
+        }
+        if self.any_target || !self.any_command_logged {
+            curves.push(self.curve("command (replayed law)", ORANGE, COMMAND));
+        }
+        curves
+    }
+
     /// Draw one file with one panel per entry of `panels`.
     fn draw_file(&self, path: &Path, panels: &[PanelSpec<'_>]) -> Result<(), ExportError> {
         let err = |message: String| ExportError::Plot {
@@ -775,6 +870,10 @@ impl RowSink for PlotSink {
         v[X0_HAT] = MM * row.estimate[0];
         v[REACTION] = row.reaction_force;
         v[DISTURBANCE] = row.disturbance;
+        v[TARGET] = row.target.map_or(f64::NAN, |t| MM * t);
+        v[COMMAND_LOGGED] = row.command_logged.map_or(f64::NAN, |(c, _)| c);
+        self.any_target |= row.target.is_some();
+        self.any_command_logged |= row.command_logged.is_some();
         for j in 1..=n {
             let [e, t, r, ve] = mass_series(j);
             let est = row.estimate[j];
@@ -829,13 +928,15 @@ impl RowSink for PlotSink {
             let [e, t, r, _] = mass_series(j);
             let mut panels = Vec::new();
             if self.columns.has_aux {
+                let mut curves = vec![
+                    self.band("truth (auxiliary encoder)", BLACK_TRUTH, t),
+                    self.curve("estimate", BLUE_EST, e),
+                ];
+                curves.extend(self.set_point());
                 panels.push((
                     self.title(&format!("mass {j}: position, estimate vs truth")),
                     "position (mm)",
-                    vec![
-                        self.band("truth (auxiliary encoder)", BLACK_TRUTH, t),
-                        self.curve("estimate", BLUE_EST, e),
-                    ],
+                    curves,
                 ));
                 panels.push((
                     self.title(&format!("mass {j}: position error (truth − estimate)")),
@@ -843,10 +944,12 @@ impl RowSink for PlotSink {
                     vec![self.curve("error", RED_ERR, r)],
                 ));
             } else {
+                let mut curves = vec![self.curve("estimate", BLUE_EST, e)];
+                curves.extend(self.set_point());
                 panels.push((
                     self.title(&format!("mass {j}: position estimate")),
                     "position (mm)",
-                    vec![self.curve("estimate", BLUE_EST, e)],
+                    curves,
                 ));
             }
             self.draw_file(&files[j - 1], &panels)?;
@@ -882,17 +985,14 @@ impl RowSink for PlotSink {
             (
                 self.title("actuator: current and command"),
                 "current (A)",
-                vec![
-                    self.band("measured current", BLACK_TRUTH, CURRENT),
-                    self.curve("command", ORANGE, COMMAND),
-                ],
+                self.command_curves(),
             ),
             (
                 self.title("actuator: position"),
                 "position (mm)",
                 vec![
                     self.band("encoder", BLACK_TRUTH, POSITION),
-                    self.curve("estimate x̂₀", BLUE_EST, X0_HAT),
+                    self.curve("estimate x0_hat", BLUE_EST, X0_HAT),
                 ],
             ),
         ];
@@ -904,13 +1004,13 @@ impl RowSink for PlotSink {
                     "force (N)",
                     vec![
                         self.reference_curve(
-                            "reference k₀(x₀ − x₁) + b₀(v₀ − v₁) (encoders)",
+                            "reference k0 (x0 − x1) + b0 (v0 − v1) (encoders)",
                             BLACK_TRUTH,
                             Look::Band,
                             F_REF,
                         ),
                         self.reference_curve(
-                            "reaction-force estimate f̂",
+                            "reaction-force estimate f_hat",
                             BLUE_EST,
                             Look::Line,
                             F_HAT,
@@ -925,7 +1025,7 @@ impl RowSink for PlotSink {
                 (
                     self.title("disturbance estimate"),
                     "force (N)",
-                    vec![self.curve("disturbance estimate d̂", GREEN, DISTURBANCE)],
+                    vec![self.curve("disturbance estimate d_hat", GREEN, DISTURBANCE)],
                 ),
             ]
         } else {
@@ -933,8 +1033,8 @@ impl RowSink for PlotSink {
                 self.title("reaction-force and disturbance estimates"),
                 "force (N)",
                 vec![
-                    self.curve("reaction force estimate f̂", BLUE_EST, REACTION),
-                    self.curve("disturbance estimate d̂", GREEN, DISTURBANCE),
+                    self.curve("reaction-force estimate f_hat", BLUE_EST, REACTION),
+                    self.curve("disturbance estimate d_hat", GREEN, DISTURBANCE),
                 ],
             )]
         };
@@ -1146,12 +1246,73 @@ pub fn plot_writer(
         reference_values: vec![0.0; reference_series],
         segment: 0,
         any_force_reference: false,
+        any_target: false,
+        any_command_logged: false,
     }))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn labels_are_spelled_in_glyphs_the_font_has() {
+        assert_eq!(drawable("estimate x̂₀"), "estimate x0_hat");
+        assert_eq!(drawable("f̂ and d̂"), "f_hat and d_hat");
+        assert_eq!(drawable("k₀(x₀ − x₁)"), "k0(x0 − x1)");
+    }
+
+    #[test]
+    fn every_drawn_glyph_is_in_the_embedded_font() {
+        use ab_glyph::Font;
+        let font = ab_glyph::FontRef::try_from_slice(epaint_default_fonts::UBUNTU_LIGHT).unwrap();
+        let dir = std::env::temp_dir().join(format!("flexlab-glyphs-{}", std::process::id()));
+        let columns = ColumnSet {
+            n: 1,
+            has_aux: true,
+        };
+        let mut sink = plot_writer(&dir, "g", &columns, PlotOptions::default()).unwrap();
+        let (estimate, aux, velocity) = ([0.0; 4], [0.0; 1], [0.0; 2]);
+        for k in 0..50u64 {
+            let t = k as f64 * 1e-3;
+            sink.push(&Row {
+                index: k,
+                time_s: t,
+                current: t.sin(),
+                position: t,
+                velocity: 1.0,
+                disturbance: 0.1,
+                reaction_force: 0.2,
+                command: 0.0,
+                saturated: false,
+                command_logged: Some((t.cos(), false)),
+                estimate: &estimate,
+                aux: Some(&aux),
+                segment: 1,
+                mode: "lqr",
+                target: Some(0.01),
+                reference: Some(crate::Reference {
+                    index: k,
+                    time_s: t,
+                    velocity: &velocity,
+                    velocity_estimate: &velocity,
+                    reaction_force: Some(0.2),
+                    reaction_force_estimate: 0.2,
+                }),
+            })
+            .unwrap();
+        }
+        sink.finish().unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
+        let drawn = DRAWN.with(|d| d.borrow().clone());
+        assert!(drawn.iter().any(|t| t == "set-point"), "{drawn:?}");
+        assert!(drawn.iter().any(|t| t == "command (logged)"), "{drawn:?}");
+        for text in &drawn {
+            for c in text.chars().filter(|c| !c.is_whitespace()) {
+                assert_ne!(font.glyph_id(c).0, 0, "{c:?} (U+{:04X}) in {text:?}", c as u32);
+            }
+        }
+    }
 
     #[test]
     fn decimation_is_bounded_and_keeps_the_extremes() {

@@ -4,11 +4,16 @@
 //!
 //! Entities (one scalar series each; the units are in the series names):
 //! - `/actuator/{current,command,saturated,position,velocity}`: measured current, the
-//!   command, saturation as 0/1, encoder position and drive velocity;
+//!   replayed law's command, its saturation as 0/1, encoder position and drive velocity;
+//! - `/actuator/{command_logged,saturated_logged}`: the logged command and its saturation
+//!   (NaN, drawn as a gap, at samples that logged none);
 //! - `/observer/{disturbance,reaction_force}`: the force estimates;
 //! - `/mass{j}/position/estimate`, `/mass{j}/velocity/estimate` for `j = 0..=n`;
 //! - with aux, `/mass{j}/position/{truth,error}` for `j = 1..=n` (error = truth −
-//!   estimate), only at the samples whose truth was logged.
+//!   estimate), only at the samples whose truth was logged;
+//! - with aux, `/mass{j}/velocity/reference` for `j = 0..=n` and
+//!   `/observer/reaction_force_reference`: the references the replay judges the estimates
+//!   against, only at the samples where they were formed.
 
 use std::path::{Path, PathBuf};
 
@@ -42,6 +47,10 @@ struct RrdSink {
     aux_time: Vec<f64>,
     /// `truth_j`, then `error_j`, for `j = 1..=n`.
     aux_series: Vec<Series>,
+    /// Samples with a reference (own time columns): `v_j` for `j = 0..=n`, reaction force.
+    ref_index: Vec<i64>,
+    ref_time: Vec<f64>,
+    ref_series: Vec<Series>,
     batches: usize,
     poisoned: bool,
 }
@@ -49,12 +58,14 @@ struct RrdSink {
 /// Entity paths with their series names.
 type Entities = Vec<(String, String)>;
 
-/// The every-sample entities and the truth/error ones.
-fn entity_names(columns: &ColumnSet) -> (Entities, Entities) {
+/// The every-sample entities, the truth/error ones and the reference ones.
+fn entity_names(columns: &ColumnSet) -> (Entities, Entities, Entities) {
     let mut every: Entities = [
         ("/actuator/current", "current (A)"),
-        ("/actuator/command", "command (A)"),
-        ("/actuator/saturated", "saturated (0/1)"),
+        ("/actuator/command", "command, replayed law (A)"),
+        ("/actuator/saturated", "saturated, replayed law (0/1)"),
+        ("/actuator/command_logged", "command, logged (A)"),
+        ("/actuator/saturated_logged", "saturated, logged (0/1)"),
         ("/actuator/position", "encoder position (m)"),
         ("/actuator/velocity", "drive velocity (m/s)"),
         ("/observer/disturbance", "disturbance estimate (N)"),
@@ -90,7 +101,20 @@ fn entity_names(columns: &ColumnSet) -> (Entities, Entities) {
             ));
         }
     }
-    (every, aux)
+    let mut refs = Vec::new();
+    if columns.has_aux {
+        for j in 0..=columns.n {
+            refs.push((
+                format!("/mass{j}/velocity/reference"),
+                format!("v{j} reference (m/s)"),
+            ));
+        }
+        refs.push((
+            "/observer/reaction_force_reference".to_string(),
+            "reaction force reference (N)".to_string(),
+        ));
+    }
+    (every, aux, refs)
 }
 
 impl RrdSink {
@@ -129,11 +153,14 @@ impl RrdSink {
             Ok(())
         };
         let result = send(rec, &self.index, &self.time, &mut self.series)
-            .and_then(|()| send(rec, &self.aux_index, &self.aux_time, &mut self.aux_series));
+            .and_then(|()| send(rec, &self.aux_index, &self.aux_time, &mut self.aux_series))
+            .and_then(|()| send(rec, &self.ref_index, &self.ref_time, &mut self.ref_series));
         self.index.clear();
         self.time.clear();
         self.aux_index.clear();
         self.aux_time.clear();
+        self.ref_index.clear();
+        self.ref_time.clear();
         if let Err(e) = result {
             self.poisoned = true;
             return Err(self.rerun_err(e));
@@ -164,6 +191,9 @@ impl RowSink for RrdSink {
             row.current,
             row.command,
             if row.saturated { 1.0 } else { 0.0 },
+            row.command_logged.map_or(f64::NAN, |(c, _)| c),
+            row.command_logged
+                .map_or(f64::NAN, |(_, s)| if s { 1.0 } else { 0.0 }),
             row.position,
             row.velocity,
             row.disturbance,
@@ -181,6 +211,18 @@ impl RowSink for RrdSink {
                 for j in 0..n {
                     truth[j].values.push(aux[j]);
                     err[j].values.push(aux[j] - row.estimate[j + 1]);
+                }
+            }
+            if let Some(r) = crate::columns::own_reference(row) {
+                self.ref_index.push(index);
+                self.ref_time.push(row.time_s);
+                let values = r
+                    .velocity
+                    .iter()
+                    .copied()
+                    .chain([r.reaction_force.unwrap_or(f64::NAN)]);
+                for (s, v) in self.ref_series.iter_mut().zip(values) {
+                    s.values.push(v);
                 }
             }
         }
@@ -235,8 +277,8 @@ pub fn rrd_writer(
         .enabled(true)
         .save(&path)
         .map_err(|e| err(e.to_string()))?;
-    let (every, aux) = entity_names(columns);
-    for (entity, label) in every.iter().chain(&aux) {
+    let (every, aux, refs) = entity_names(columns);
+    for (entity, label) in every.iter().chain(&aux).chain(&refs) {
         rec.log_static(
             entity.as_str(),
             &SeriesLines::new().with_names([label.as_str()]),
@@ -261,6 +303,9 @@ pub fn rrd_writer(
         aux_index: Vec::with_capacity(RRD_BATCH_ROWS),
         aux_time: Vec::with_capacity(RRD_BATCH_ROWS),
         aux_series: make(aux),
+        ref_index: Vec::with_capacity(RRD_BATCH_ROWS),
+        ref_time: Vec::with_capacity(RRD_BATCH_ROWS),
+        ref_series: make(refs),
         batches: 0,
         poisoned: false,
         path,

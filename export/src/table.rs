@@ -176,22 +176,49 @@ pub(crate) fn units_json(columns: &ColumnSet) -> String {
     format!("{{{}}}", body.join(", "))
 }
 
+/// The Arrow schema of `schema` with `metadata` as its custom metadata, encoded as the
+/// Parquet key `ARROW:schema` holds it (length-prefixed IPC schema message, base64): what
+/// polars writes there itself, plus the metadata, so that Arrow readers (pyarrow's
+/// `pq.read_schema(f).metadata`) find it in the schema.
+fn arrow_schema_key(schema: &Schema, metadata: &[(&str, String)]) -> String {
+    use base64::Engine;
+    use polars_arrow::datatypes::Metadata;
+    use polars_arrow::io::ipc::write::{default_ipc_fields, schema_to_bytes};
+    let arrow = schema.to_arrow(CompatLevel::newest());
+    let md: Metadata = metadata
+        .iter()
+        .map(|(k, v)| (PlSmallStr::from(*k), PlSmallStr::from(v.as_str())))
+        .collect();
+    let bytes = schema_to_bytes(&arrow, &default_ipc_fields(arrow.iter_values()), Some(&md));
+    let mut prefixed = Vec::with_capacity(bytes.len() + 8);
+    prefixed.extend_from_slice(&[255u8, 255, 255, 255]);
+    prefixed.extend_from_slice(&u32::try_from(bytes.len()).unwrap_or(u32::MAX).to_le_bytes());
+    prefixed.extend_from_slice(&bytes);
+    base64::engine::general_purpose::STANDARD.encode(&prefixed)
+}
+
 /// A Parquet file (zstd, statistics, one row group of [`CHUNK_ROWS`] rows per chunk) with
 /// the columns of [`ColumnSet::column_names`]: `index` and `segment` u64, `mode` string,
-/// `saturated` boolean, the rest f64 (`target` null without a control law; truth and
-/// error null where a row had no aux). The file metadata [`UNITS_METADATA`] holds every
-/// column's unit (pyarrow: `pq.read_schema(f).metadata[b"flexlab.units"]`).
+/// the saturation flags boolean (`command_saturated_logged` null without a logged command),
+/// the rest f64 (`target` null without a control law; `command_logged` NaN without a logged
+/// command; truth, error and references null where not known). [`UNITS_METADATA`] holds
+/// every column's unit, both in the file's key-value metadata and in the Arrow schema's
+/// metadata (pyarrow: `pq.read_schema(f).metadata[b"flexlab.units"]`).
 pub fn parquet_writer(
     path: impl AsRef<Path>,
     columns: &ColumnSet,
 ) -> Result<Box<dyn RowSink>, ExportError> {
-    let units =
-        KeyValueMetadata::from_static(vec![(UNITS_METADATA.to_string(), units_json(columns))]);
     table_sink(
         path.as_ref(),
         columns,
         columns.column_names(),
         |file, schema| {
+            let units = units_json(columns);
+            let arrow = arrow_schema_key(schema, &[(UNITS_METADATA, units.clone())]);
+            let units = KeyValueMetadata::from_static(vec![
+                ("ARROW:schema".to_string(), arrow),
+                (UNITS_METADATA.to_string(), units),
+            ]);
             ParquetWriter::new(file)
                 .with_row_group_size(Some(CHUNK_ROWS))
                 .with_key_value_metadata(Some(units))
@@ -202,9 +229,10 @@ pub fn parquet_writer(
 }
 
 /// A CSV file: one header line with the units in it ([`ColumnSet::csv_header`]:
-/// `time_s [s]`, `x3_hat [m]`, bare `index`, `segment`, `mode`, `saturated`), then
+/// `time [s]`, `x3_hat [m]`, bare `index`, `segment`, `mode` and the saturation flags), then
 /// comma-separated rows: floats in the shortest form that reads back to the same `f64`,
-/// `saturated` as `true`/`false`, a missing target or truth as an empty field. pandas and
+/// the flags as `true`/`false`, `command_logged` without a logged command as `NaN`, a
+/// missing target, flag, truth or reference as an empty field. pandas and
 /// polars read it as it is (`pd.read_csv(f)["x3_hat [m]"]`).
 pub fn csv_writer(
     path: impl AsRef<Path>,

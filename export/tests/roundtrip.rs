@@ -1,7 +1,9 @@
 //! Each writer on a synthetic 100k-row replay: Parquet read back with polars and CSV parsed
 //! back bit for bit, the `.rrd` written (verified with `rerun rrd verify` when
 //! `FLEXLAB_RERUN_BIN` names the Rerun CLI, and read back with `tools/verify_rrd.py` when
-//! `FLEXLAB_RERUN_PYTHON` names a Python with `rerun-sdk==0.36.3`), the PNG plots written.
+//! `FLEXLAB_RERUN_PYTHON` names a Python with `rerun-sdk==0.36.3`), the PNG plots written,
+//! the MAT-file, CSV and Parquet read back by scipy, pandas and pyarrow
+//! (`tests/interop/check_exports.py`, in the interop venv).
 //!
 //! `FLEXLAB_EXPORT_KEEP_DIR=DIR` keeps the outputs in `DIR` (for looking at the plots or
 //! checking the `.rrd` with other tools).
@@ -12,8 +14,8 @@ use std::path::{Path, PathBuf};
 
 use common::{expected, Cell, Synthetic};
 use flexlab_export::{
-    csv_writer, parquet_writer, plot_writer, rrd_writer, ColumnSet, ExportError, Fanout,
-    PlotOptions, Row, RowSink,
+    csv_writer, mat_writer, parquet_writer, plot_writer, rrd_writer, ColumnSet, ExportError,
+    Fanout, PlotOptions, Row, RowSink,
 };
 use polars::prelude::*;
 
@@ -80,7 +82,7 @@ fn parquet_reads_back_bit_exactly() {
             match w {
                 Cell::U(u) => assert_eq!(col.u64().unwrap().get(i), Some(*u), "{name} at {k}"),
                 Cell::S(m) => assert_eq!(col.str().unwrap().get(i), Some(m.as_str()), "{name}"),
-                Cell::B(b) => assert_eq!(col.bool().unwrap().get(i), Some(*b), "{name} at {k}"),
+                Cell::B(b) => assert_eq!(col.bool().unwrap().get(i), *b, "{name} at {k}"),
                 Cell::F(w) => {
                     assert_eq!(bits(col.f64().unwrap().get(i)), bits(*w), "{name} at {k}");
                     nulls += usize::from(w.is_none());
@@ -121,7 +123,17 @@ fn parquet_carries_the_units_and_the_new_columns() {
         .finish()
         .unwrap();
     for name in [
-        "index", "time_s", "current", "position", "x3_hat", "x3_true", "x3_err",
+        "index",
+        "time",
+        "current",
+        "position",
+        "command_replayed",
+        "command_logged",
+        "x3_hat",
+        "x3_true",
+        "x3_err",
+        "v0_ref",
+        "reaction_force_ref",
     ] {
         assert!(df.column(name).is_ok(), "{name}");
     }
@@ -205,7 +217,8 @@ fn csv_parses_back_to_the_same_f64s() {
                     continue;
                 }
                 Cell::B(b) => {
-                    assert_eq!(*f, if *b { "true" } else { "false" }, "column {i} at {k}");
+                    let want = b.map_or("", |b| if b { "true" } else { "false" });
+                    assert_eq!(*f, want, "column {i} at {k}");
                     continue;
                 }
                 Cell::F(w) => w,
@@ -383,6 +396,7 @@ fn errors_name_the_file() {
         reaction_force: 0.0,
         command: 0.0,
         saturated: false,
+        command_logged: None,
         estimate: &estimate,
         aux: None,
         segment: 1,
@@ -412,5 +426,68 @@ fn errors_name_the_file() {
         .err()
         .expect("an rrd error");
     assert!(e.to_string().contains("no-such-folder/x.rrd"), "{e}");
+    cleanup(&dir);
+}
+
+/// A Python for the interop readers: `FLEXLAB_INTEROP_PYTHON` or `FLEXLAB_RERUN_PYTHON`
+/// (`.ci/run` sets it to its venv), else the venv CI creates, `target/interop-venv`. `None`
+/// only when `FLEXLAB_NO_INTEROP_VENV` says there is none; otherwise a missing reader is a
+/// failure, not a silent pass.
+fn interop_python() -> Option<std::path::PathBuf> {
+    let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/interop-venv/bin/python");
+    let found = std::env::var_os("FLEXLAB_INTEROP_PYTHON")
+        .or_else(|| std::env::var_os("FLEXLAB_RERUN_PYTHON"))
+        .map(std::path::PathBuf::from)
+        .or_else(|| venv.exists().then_some(venv));
+    if found.is_none() && std::env::var_os("FLEXLAB_NO_INTEROP_VENV").is_some() {
+        eprintln!("FLEXLAB_NO_INTEROP_VENV set: the exports are not read back with scipy/pandas/pyarrow");
+        return None;
+    }
+    Some(found.expect(
+        "no Python with scipy, pandas and pyarrow: run .ci/run (it creates target/interop-venv \
+         from tests/interop/requirements.txt), set FLEXLAB_INTEROP_PYTHON, or set \
+         FLEXLAB_NO_INTEROP_VENV=1 to skip this check",
+    ))
+}
+
+#[test]
+fn mat_csv_and_parquet_read_back_with_scipy_pandas_and_pyarrow() {
+    let dir = out_dir("mat");
+    let (mat, csv, parquet) = (
+        dir.join("replay.mat"),
+        dir.join("replay.csv"),
+        dir.join("replay.parquet"),
+    );
+    let sink = Fanout::new(vec![
+        mat_writer(&mat, &COLUMNS).unwrap(),
+        csv_writer(&csv, &COLUMNS).unwrap(),
+        parquet_writer(&parquet, &COLUMNS).unwrap(),
+    ]);
+    write_rows(Box::new(sink), COLUMNS, 3000);
+    assert!(!dir.join("replay.mat.columns").exists(), "spool left behind");
+    let bytes = std::fs::read(&mat).unwrap();
+    assert!(bytes.starts_with(b"MATLAB 5.0 MAT-file"));
+    assert_eq!(&bytes[124..128], &[0x00, 0x01, b'I', b'M']);
+    let Some(python) = interop_python() else {
+        cleanup(&dir);
+        return;
+    };
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/interop/check_exports.py");
+    let o = std::process::Command::new(&python)
+        .arg(script)
+        .arg("--csv")
+        .arg(&csv)
+        .arg("--mat")
+        .arg(&mat)
+        .arg("--parquet")
+        .arg(&parquet)
+        .output()
+        .unwrap_or_else(|e| panic!("running {}: {e}", python.display()));
+    assert!(
+        o.status.success(),
+        "check_exports.py: {}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
     cleanup(&dir);
 }

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use crate::content::{DemoReport, Section};
 use crate::error::{Context, Result};
 use crate::tables::{section_intro, section_tables, targets_table};
-use crate::text::{backticks, esc, fmt, Table};
+use crate::text::{backticks, esc, fmt, prose_html, Table};
 
 /// The first line: `code` marks the names of files and rigs (backticks in the terminal and
 /// in Markdown, `<code>` in HTML).
@@ -142,7 +142,7 @@ fn page_html(d: &DemoReport, targets: &Table) -> String {
             "<section id=\"{}\">\n<h2>{}</h2>\n<p>{}</p>",
             s.key(),
             esc(s.heading()),
-            esc(&section_intro(d, s))
+            prose_html(&section_intro(d, s))
         );
         for t in section_tables(d, s) {
             if !t.2.is_empty() {
@@ -156,7 +156,7 @@ fn page_html(d: &DemoReport, targets: &Table) -> String {
                  <figcaption>{}</figcaption>\n</figure>",
                 esc(&f.title),
                 esc(&f.title),
-                esc(&f.caption),
+                prose_html(&f.caption),
                 f1 = esc(&f.file)
             );
         }

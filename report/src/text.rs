@@ -31,6 +31,27 @@ pub(crate) fn esc(s: &str) -> String {
         .replace('"', "&quot;")
 }
 
+/// Prose for the HTML page: escaped, each `` `code` `` span as `<code>code</code>` (an
+/// unpaired backtick stays as it is).
+pub(crate) fn prose_html(s: &str) -> String {
+    let parts: Vec<&str> = s.split('`').collect();
+    let mut out = String::with_capacity(s.len() + 16);
+    let paired = parts.len() - (1 - parts.len() % 2);
+    for (i, part) in parts.iter().enumerate() {
+        if i % 2 == 1 && i < paired {
+            out.push_str("<code>");
+            out.push_str(&esc(part));
+            out.push_str("</code>");
+        } else {
+            if i % 2 == 1 {
+                out.push('`');
+            }
+            out.push_str(&esc(part));
+        }
+    }
+    out
+}
+
 pub(crate) fn backticks(s: &str) -> String {
     format!("`{s}`")
 }
@@ -38,6 +59,16 @@ pub(crate) fn backticks(s: &str) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn prose_renders_code_spans_and_no_backticks() {
+        assert_eq!(
+            prose_html("run `flexlab replay` on a<b"),
+            "run <code>flexlab replay</code> on a&lt;b"
+        );
+        assert_eq!(prose_html("a `b` c `d"), "a <code>b</code> c `d");
+        assert_eq!(prose_html("plain"), "plain");
+    }
 
     #[test]
     fn counts_print_without_decimals_and_subscripts_are_unicode() {

@@ -119,6 +119,7 @@ impl Synthetic {
             reaction_force: f[4],
             command: f[5],
             saturated: f[5].abs() >= 0.8,
+            command_logged: (k % 5 != 3).then_some((0.9 * f[5], f[5].abs() >= 0.7)),
             estimate: &self.estimate,
             aux,
             segment: segment(k),
@@ -136,8 +137,8 @@ pub enum Cell {
     U(u64),
     /// `mode`.
     S(String),
-    /// `saturated`.
-    B(bool),
+    /// The saturation flags (`None`: null).
+    B(Option<bool>),
     /// Every other column (`None`: null).
     F(Option<f64>),
 }
@@ -157,7 +158,9 @@ pub fn expected(columns: &ColumnSet, row: &Row<'_>) -> Vec<Cell> {
         f(row.disturbance),
         f(row.reaction_force),
         f(row.command),
-        Cell::B(row.saturated),
+        Cell::B(Some(row.saturated)),
+        f(row.command_logged.map_or(f64::NAN, |(c, _)| c)),
+        Cell::B(row.command_logged.map(|(_, s)| s)),
     ];
     v.extend(row.estimate.iter().map(|x| f(*x)));
     if columns.has_aux {
@@ -168,6 +171,13 @@ pub fn expected(columns: &ColumnSet, row: &Row<'_>) -> Vec<Cell> {
                 v.extend((0..n).map(|j| f(aux[j] - row.estimate[j + 1])));
             }
             None => v.extend((0..2 * n).map(|_| Cell::F(None))),
+        }
+        match row.reference.filter(|r| r.index == row.index) {
+            Some(r) => {
+                v.extend(r.velocity.iter().map(|x| f(*x)));
+                v.push(Cell::F(r.reaction_force));
+            }
+            None => v.extend((0..n + 2).map(|_| Cell::F(None))),
         }
     }
     v
