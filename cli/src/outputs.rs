@@ -13,8 +13,8 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use flexlab_export::{
-    align_references, csv_writer, mat_writer, parquet_writer, plot_writer, rrd_writer,
-    ColumnSet, PlotOptions, Row, RowSink,
+    align_references, csv_writer, mat_writer, parquet_writer, plot_writer, rrd_writer, ColumnSet,
+    PlotOptions, Row, RowSink,
 };
 use flexlab_model::{ActuatorSample, SensorFrame};
 use flexlab_recorder::{metadata, SessionInfo, SessionReader};
@@ -100,12 +100,7 @@ pub fn expected_samples(file: &Path) -> Option<u64> {
 
 impl Outputs {
     /// Create the outputs of replaying `source` under `dir` with file names `stem.*`.
-    pub fn create(
-        dir: &Path,
-        stem: &str,
-        source: &Path,
-        formats: Formats,
-    ) -> anyhow::Result<Self> {
+    pub fn create(dir: &Path, stem: &str, source: &Path, formats: Formats) -> anyhow::Result<Self> {
         let work = crate::files::temporary(&dir.join(stem));
         let _ = std::fs::remove_dir_all(&work);
         interrupt::register(&work);
@@ -324,14 +319,7 @@ pub fn replay_with_samples(
     on_sample: &mut dyn FnMut(&ReplayedSample<'_>),
     on_stage: &mut dyn FnMut(&str),
 ) -> anyhow::Result<ReplayReport> {
-    replay_to(
-        file,
-        opts,
-        outputs,
-        Formats::default(),
-        on_sample,
-        on_stage,
-    )
+    replay_to(file, opts, outputs, Formats::default(), on_sample, on_stage)
 }
 
 fn replay_to(

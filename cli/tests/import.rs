@@ -625,14 +625,23 @@ fn identification_runs_replayed_to_csv_and_imported_back_identify_the_same() {
         assert_eq!(f[replayed].parse::<f64>().unwrap(), 0.0);
         saturated += usize::from(f[sat] == "true");
     }
-    assert!(peak > 1.0 && saturated > 0, "peak {peak} A, {saturated} saturated");
+    assert!(
+        peak > 1.0 && saturated > 0,
+        "peak {peak} A, {saturated} saturated"
+    );
 
     let mut imported = Vec::new();
     for (name, experiment) in runs {
         let mapping = dir.join(format!("{name}.toml"));
         std::fs::write(&mapping, identification_mapping(experiment, n)).unwrap();
         let session = dir.join(format!("{name}.mcap"));
-        let o = import(&out.join(format!("{name}.csv")), &mapping, &rig, &session, &[]);
+        let o = import(
+            &out.join(format!("{name}.csv")),
+            &mapping,
+            &rig,
+            &session,
+            &[],
+        );
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         imported.push(session);
     }

@@ -120,7 +120,18 @@ fn two_replays_write_identical_outputs_and_several_files_run_together() {
     // The CSV has one row per sample and the expected columns.
     let csv = std::fs::read_to_string(o1.join("b.csv")).unwrap();
     let header = csv.lines().next().unwrap();
-    for c in ["index", "time", "current", "command_replayed", "command_logged", "x3_hat", "x3_true", "x3_err", "v3_ref", "reaction_force_ref"] {
+    for c in [
+        "index",
+        "time",
+        "current",
+        "command_replayed",
+        "command_logged",
+        "x3_hat",
+        "x3_true",
+        "x3_err",
+        "v3_ref",
+        "reaction_force_ref",
+    ] {
         // Each column named with its unit, `name [unit]`, where it has one.
         assert!(
             header

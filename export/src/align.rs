@@ -42,7 +42,8 @@ impl HeldReference {
         self.velocity.clear();
         self.velocity.extend_from_slice(r.velocity);
         self.velocity_estimate.clear();
-        self.velocity_estimate.extend_from_slice(r.velocity_estimate);
+        self.velocity_estimate
+            .extend_from_slice(r.velocity_estimate);
         self.reaction_force = r.reaction_force;
         self.reaction_force_estimate = r.reaction_force_estimate;
     }

@@ -156,8 +156,8 @@ fn units_struct(cols: &[(String, &'static str)]) -> Result<Vec<u8>, String> {
 
 /// The 128-byte file header: text, no subsystem data, version 0x0100, little-endian.
 fn header() -> Vec<u8> {
-    let mut text = b"MATLAB 5.0 MAT-file, Platform: any, Created by: flexlab-export (flexlab replay)"
-        .to_vec();
+    let mut text =
+        b"MATLAB 5.0 MAT-file, Platform: any, Created by: flexlab-export (flexlab replay)".to_vec();
     text.resize(116, b' ');
     text.extend_from_slice(&[0u8; 8]);
     text.extend_from_slice(&0x0100u16.to_le_bytes());

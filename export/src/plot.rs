@@ -1309,7 +1309,12 @@ mod tests {
         assert!(drawn.iter().any(|t| t == "command (logged)"), "{drawn:?}");
         for text in &drawn {
             for c in text.chars().filter(|c| !c.is_whitespace()) {
-                assert_ne!(font.glyph_id(c).0, 0, "{c:?} (U+{:04X}) in {text:?}", c as u32);
+                assert_ne!(
+                    font.glyph_id(c).0,
+                    0,
+                    "{c:?} (U+{:04X}) in {text:?}",
+                    c as u32
+                );
             }
         }
     }

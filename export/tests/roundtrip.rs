@@ -440,7 +440,9 @@ fn interop_python() -> Option<std::path::PathBuf> {
         .map(std::path::PathBuf::from)
         .or_else(|| venv.exists().then_some(venv));
     if found.is_none() && std::env::var_os("FLEXLAB_NO_INTEROP_VENV").is_some() {
-        eprintln!("FLEXLAB_NO_INTEROP_VENV set: the exports are not read back with scipy/pandas/pyarrow");
+        eprintln!(
+            "FLEXLAB_NO_INTEROP_VENV set: the exports are not read back with scipy/pandas/pyarrow"
+        );
         return None;
     }
     Some(found.expect(
@@ -464,7 +466,10 @@ fn mat_csv_and_parquet_read_back_with_scipy_pandas_and_pyarrow() {
         parquet_writer(&parquet, &COLUMNS).unwrap(),
     ]);
     write_rows(Box::new(sink), COLUMNS, 3000);
-    assert!(!dir.join("replay.mat.columns").exists(), "spool left behind");
+    assert!(
+        !dir.join("replay.mat.columns").exists(),
+        "spool left behind"
+    );
     let bytes = std::fs::read(&mat).unwrap();
     assert!(bytes.starts_with(b"MATLAB 5.0 MAT-file"));
     assert_eq!(&bytes[124..128], &[0x00, 0x01, b'I', b'M']);
