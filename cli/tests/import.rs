@@ -73,6 +73,8 @@ column = "current"
 column = "position"
 [signals.velocity]
 column = "velocity"
+[signals.command]
+column = "command_logged"
 [[signals.truth]]
 column = "x1_true"
 [[signals.truth]]
@@ -601,6 +603,7 @@ fn identification_runs_replayed_to_csv_and_imported_back_identify_the_same() {
     std::fs::write(&rig, &rig_text).unwrap();
     let n = RigConfig::from_toml(&rig_text, "rig.toml")
         .unwrap()
+        .chain
         .masses
         .len();
 
