@@ -600,8 +600,8 @@ fn identification_runs_replayed_to_csv_and_imported_back_identify_the_same() {
     let s = flexlab_recorder::read_session(&originals[0]).unwrap();
     let rig_text = s.rig_config().unwrap();
     let rig = dir.join("rig.toml");
-    std::fs::write(&rig, &rig_text).unwrap();
-    let n = RigConfig::from_toml(&rig_text, "rig.toml")
+    std::fs::write(&rig, rig_text).unwrap();
+    let n = RigConfig::from_toml(rig_text, "rig.toml")
         .unwrap()
         .chain
         .masses
