@@ -8,7 +8,7 @@ use flexlab_replay::engine::ReplayedSample;
 use flexlab_replay::outputs::{self, Interrupted, Interrupts};
 use flexlab_replay::session::{ReplayOptions, ReplayReport};
 
-pub use flexlab_replay::outputs::{existing_outputs, expected_samples, FINISH_STEPS};
+pub use flexlab_replay::outputs::{existing_outputs, expected_samples, Formats, FINISH_STEPS};
 
 /// This process's SIGINT/SIGTERM ([`crate::interrupt`]).
 struct Signals;
@@ -38,10 +38,12 @@ pub fn replay_with_progress(
     file: &Path,
     opts: &ReplayOptions,
     out: Option<(&Path, &str)>,
+    formats: Formats,
     on_sample: impl FnMut(),
     on_stage: &mut dyn FnMut(&str),
 ) -> anyhow::Result<ReplayReport> {
-    outputs::replay_with_progress(file, opts, out, &Signals, on_sample, on_stage).map_err(exit)
+    outputs::replay_with_progress(file, opts, out, formats, &Signals, on_sample, on_stage)
+        .map_err(exit)
 }
 
 /// [`outputs::replay_with_samples`] under this process's signals.

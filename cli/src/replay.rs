@@ -32,7 +32,9 @@ use crate::args::{Force, ObserverArg, Report};
 use crate::control::load_params;
 use crate::exit::{status_of, Status};
 use crate::netargs::parse_duration;
-use crate::outputs::{existing_outputs, expected_samples, replay_with_progress, FINISH_STEPS};
+use crate::outputs::{
+    existing_outputs, expected_samples, replay_with_progress, Formats, FINISH_STEPS,
+};
 
 #[derive(Debug, Args)]
 #[command(
@@ -60,6 +62,10 @@ pub struct ReplayCmd {
     out: Option<PathBuf>,
     #[command(flatten)]
     force: Force,
+    /// Also write `<stem>.mat` into --out: a MAT-file (Level 5) with every column as a
+    /// double column vector and a struct `units`.
+    #[arg(long, requires = "out")]
+    mat: bool,
     /// Compare every recomputed estimate and command with the logged ones as f64 bits;
     /// exit 1 on the first difference.
     #[arg(long)]
@@ -252,6 +258,7 @@ fn run_jobs(
                 file,
                 &opts,
                 cmd.out.as_deref().map(|d| (d, stem.as_str())),
+                Formats { mat: cmd.mat },
                 || bar.inc(1),
                 &mut stage_progress(&bar, file),
             );

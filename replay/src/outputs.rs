@@ -1,7 +1,8 @@
 //! The files one replay writes into `--out DIR`: `<stem>.estimates.mcap` (the replayed
 //! estimates and commands with the measured and ground-truth signals, same schemas, for
-//! Foxglove), `<stem>.metrics.json`, and the exports of `flexlab-export` (Parquet, CSV,
-//! Rerun `.rrd`, PNG plots).
+//! Foxglove; where the replayed law is off, the logged command), `<stem>.metrics.json`,
+//! and the exports of `flexlab-export` (Parquet, CSV, Rerun `.rrd`, PNG plots, and with
+//! `--mat` a MAT-file), every row given the references of its own sample.
 //!
 //! Every file is written into a temporary folder beside them (`DIR/.<stem>.partial-<pid>`)
 //! and renamed into `DIR` only when all are complete: an interrupted or failed replay
@@ -10,12 +11,13 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::engine::ReplayedSample;
+use crate::engine::{ReplayedSample, REFERENCE_HALF_SPAN};
 use crate::log::SessionLog;
 use crate::session::{replay_session, ReplayOptions, ReplayReport};
 use anyhow::Context;
 use flexlab_export::{
-    csv_writer, parquet_writer, plot_writer, rrd_writer, ColumnSet, PlotOptions, Row, RowSink,
+    align_references, csv_writer, mat_writer, parquet_writer, plot_writer, rrd_writer, ColumnSet,
+    PlotOptions, Row, RowSink,
 };
 use flexlab_model::{ActuatorSample, SensorFrame};
 use flexlab_recorder::{metadata, SessionInfo, SessionReader};
@@ -62,18 +64,26 @@ pub struct Outputs {
     stem: String,
     log: Option<SessionLog>,
     frame: SensorFrame,
+    formats: Formats,
     exports: Option<Vec<(&'static str, Box<dyn RowSink>)>>,
     signals: &'static dyn Interrupts,
 }
 
+/// The optional outputs of a replay (the others are always written).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Formats {
+    /// `<stem>.mat` (MAT-file Level 5, `flexlab_export::mat_writer`).
+    pub mat: bool,
+}
+
 /// The files of one replay that are open while it runs (`<stem>.<ext>`); the PNG plots and
 /// the metrics are written only at the end.
-const STREAMED: [&str; 4] = [ESTIMATES, "parquet", "csv", "rrd"];
+const STREAMED: [&str; 5] = [ESTIMATES, "parquet", "csv", "rrd", "mat"];
 const ESTIMATES: &str = "estimates.mcap";
 const METRICS: &str = "metrics.json";
 
 /// The steps of writing one replay's outputs at its end (one per output, the plots as
-/// one): what a progress bar counts.
+/// one; the `.mat` when asked for is one more): what a progress bar counts.
 pub const FINISH_STEPS: u64 = 6;
 
 fn output(dir: &Path, stem: &str, ext: &str) -> PathBuf {
@@ -129,6 +139,7 @@ impl Outputs {
         stem: &str,
         source: &Path,
         signals: &'static dyn Interrupts,
+        formats: Formats,
     ) -> anyhow::Result<Self> {
         let work = temporary(&dir.join(stem));
         let _ = std::fs::remove_dir_all(&work);
@@ -152,6 +163,7 @@ impl Outputs {
             stem: stem.to_string(),
             log: Some(log),
             frame: SensorFrame::default(),
+            formats,
             exports: None,
             signals,
         })
@@ -164,7 +176,7 @@ impl Outputs {
     ) -> anyhow::Result<Vec<(&'static str, Box<dyn RowSink>)>> {
         let cols = ColumnSet { n, has_aux };
         let with = |ext: &str| output(&self.work, &self.stem, ext);
-        Ok(vec![
+        let mut sinks = vec![
             ("Parquet", parquet_writer(with("parquet"), &cols)?),
             ("CSV", csv_writer(with("csv"), &cols)?),
             (
@@ -183,7 +195,15 @@ impl Outputs {
                     },
                 )?,
             ),
-        ])
+        ];
+        if self.formats.mat {
+            sinks.insert(2, ("MAT-file", mat_writer(with("mat"), &cols)?));
+        }
+        // The engine forms a sample's reference `REFERENCE_HALF_SPAN` samples later.
+        Ok(sinks
+            .into_iter()
+            .map(|(name, sink)| (name, align_references(sink, REFERENCE_HALF_SPAN)))
+            .collect())
     }
 
     /// One replayed sample.
@@ -204,6 +224,7 @@ impl Outputs {
                 reaction_force: s.output.reaction_force,
                 command: s.output.command.current,
                 saturated: s.output.command.saturated,
+                command_logged: f.command,
                 estimate: s.estimate,
                 aux: f.aux.as_deref(),
                 segment: s.segment,
@@ -233,12 +254,19 @@ impl Outputs {
         if let Some(aux) = &f.aux {
             self.frame.aux.extend_from_slice(aux);
         }
+        // With the law off (no set-point) the replay commands nothing: the command the
+        // session logged (an identification run's excitation) is what drove the rig.
+        let replayed = (s.output.command.current, s.output.command.saturated);
+        let command = match (s.target, f.command) {
+            (None, Some(logged)) => logged,
+            _ => replayed,
+        };
         if let Some(log) = self.log.as_mut() {
             log.sample(
                 &self.frame,
                 f.time_ns,
                 Some((&s.output, s.estimate, "replay")),
-                Some((s.output.command.current, s.output.command.saturated)),
+                Some(command),
             )
             .context("writing the estimates MCAP")?;
         }
@@ -310,19 +338,30 @@ impl Outputs {
 /// `on_sample` hears every replayed sample (a progress bar), `on_stage` each step of
 /// writing the outputs at the end. A file cut short still gives its report (with
 /// `read_error` set). On an interrupt (`signals`) the replay stops writing, removes its
-/// temporary outputs and returns an [`Interrupted`] error.
+/// temporary outputs and returns an [`Interrupted`] error. `formats` adds the optional
+/// outputs.
 pub fn replay_with_progress(
     file: &Path,
     opts: &ReplayOptions,
     outputs: Option<(&Path, &str)>,
+    formats: Formats,
     signals: &'static dyn Interrupts,
     mut on_sample: impl FnMut(),
     on_stage: &mut dyn FnMut(&str),
 ) -> anyhow::Result<ReplayReport> {
-    replay_with_samples(file, opts, outputs, signals, &mut |_| on_sample(), on_stage)
+    replay_to(
+        file,
+        opts,
+        outputs,
+        formats,
+        signals,
+        &mut |_| on_sample(),
+        on_stage,
+    )
 }
 
-/// [`replay_with_progress`], with `on_sample` given every replayed sample.
+/// [`replay_with_progress`] without the optional outputs, with `on_sample` given every
+/// replayed sample.
 pub fn replay_with_samples(
     file: &Path,
     opts: &ReplayOptions,
@@ -331,10 +370,30 @@ pub fn replay_with_samples(
     on_sample: &mut dyn FnMut(&ReplayedSample<'_>),
     on_stage: &mut dyn FnMut(&str),
 ) -> anyhow::Result<ReplayReport> {
+    replay_to(
+        file,
+        opts,
+        outputs,
+        Formats::default(),
+        signals,
+        on_sample,
+        on_stage,
+    )
+}
+
+fn replay_to(
+    file: &Path,
+    opts: &ReplayOptions,
+    outputs: Option<(&Path, &str)>,
+    formats: Formats,
+    signals: &'static dyn Interrupts,
+    on_sample: &mut dyn FnMut(&ReplayedSample<'_>),
+    on_stage: &mut dyn FnMut(&str),
+) -> anyhow::Result<ReplayReport> {
     // A file that cannot be opened gets no outputs at all.
     let reader = SessionReader::open(file)?;
     let mut out = match outputs {
-        Some((dir, stem)) => Some(Outputs::create(dir, stem, file, signals)?),
+        Some((dir, stem)) => Some(Outputs::create(dir, stem, file, signals, formats)?),
         None => None,
     };
     let mut err: Option<anyhow::Error> = None;
