@@ -221,7 +221,10 @@ mod tests {
             }
         }
         let k = first_accepted.expect("the stream is followed");
-        assert!(k >= 210 + FOLLOW_RUN - 1 && k < 240, "followed from {k}");
+        assert!(
+            (210 + FOLLOW_RUN - 1..240).contains(&k),
+            "followed from {k}"
+        );
         assert_eq!(s.last(), Some(259));
     }
 
