@@ -201,7 +201,7 @@ class Participants:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--rig-toml", required=True, help="rig file (flexlab design --print-rig)")
+    ap.add_argument("--rig-toml", required=True, help="simulated rig file (flexlab design --simulator)")
     ap.add_argument("--rig-id", default="lab1")
     ap.add_argument("--listen", default="tcp/127.0.0.1:7447")
     ap.add_argument("--samples", type=int, required=True)

@@ -110,7 +110,7 @@ fn python_rig_bridge_with_flexlab_control_and_record() {
     let ep = endpoint();
     let rig_toml = dir.join("rig.toml");
     let printed = flexlab()
-        .args(["design", "--preset", "lab", "--print-rig"])
+        .args(["design", "--preset", "lab", "--simulator"])
         .output()
         .unwrap();
     std::fs::write(&rig_toml, &printed.stdout).unwrap();
