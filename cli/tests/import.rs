@@ -106,15 +106,28 @@ fn import(
 
 /// The CSV `text` with the column named `name` removed from every row.
 fn without_column(text: &str, name: &str) -> Vec<Vec<String>> {
+    without_columns(text, &[name])
+}
+
+/// The CSV's cells without the columns `names`.
+fn without_columns(text: &str, names: &[&str]) -> Vec<Vec<String>> {
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
-    let drop = header.iter().position(|h| *h == name).expect("the column");
+    let drop: Vec<usize> = names
+        .iter()
+        .map(|n| {
+            header
+                .iter()
+                .position(|h| h == n || h.starts_with(&format!("{n} [")))
+                .expect("the column")
+        })
+        .collect();
     std::iter::once(header.join(","))
         .chain(lines.map(str::to_string))
         .map(|l| {
             l.split(',')
                 .enumerate()
-                .filter(|(i, _)| *i != drop)
+                .filter(|(i, _)| !drop.contains(i))
                 .map(|(_, f)| f.to_string())
                 .collect()
         })
@@ -363,15 +376,18 @@ fn a_bag_from_the_python_ros2_writer_imports_and_replays() {
     let got = metrics(&out.join("from-bag.metrics.json"));
     let want = metrics(&s.out.join("orig.metrics.json"));
     assert_eq!(got["summary"], want["summary"]);
-    // Every column bit for bit but the controller's `mode` (see above).
+    // Every column bit for bit but the controller's `mode` (see above) and the logged
+    // command, which the bag does not carry (its messages are the current, the encoder
+    // and the chain positions).
+    let skip = ["mode", "command_logged", "command_saturated_logged"];
     assert_eq!(
-        without_column(
+        without_columns(
             &std::fs::read_to_string(out.join("from-bag.csv")).unwrap(),
-            "mode"
+            &skip
         ),
-        without_column(
+        without_columns(
             &std::fs::read_to_string(s.out.join("orig.csv")).unwrap(),
-            "mode"
+            &skip
         )
     );
 }
