@@ -5,7 +5,7 @@
 
 Checks that the file reads, has one recording, every expected entity (for N chain
 masses) with ROWS rows on the `sample` and `time` timelines (AUX_ROWS for the truth
-and error series; default ROWS), a contiguous `sample` index 0..ROWS-1 on
+and error series and the references; default ROWS), a contiguous `sample` index 0..ROWS-1 on
 /actuator/current, and 0/1 values on /actuator/saturated. Exit status 1 on failure.
 """
 
@@ -28,6 +28,8 @@ def main() -> int:
         "/actuator/current",
         "/actuator/command",
         "/actuator/saturated",
+        "/actuator/command_logged",
+        "/actuator/saturated_logged",
         "/actuator/position",
         "/actuator/velocity",
         "/observer/disturbance",
@@ -36,6 +38,9 @@ def main() -> int:
     every += [f"/mass{j}/position/estimate" for j in range(n + 1)]
     every += [f"/mass{j}/velocity/estimate" for j in range(n + 1)]
     aux = [f"/mass{j}/position/{w}" for j in range(1, n + 1) for w in ("truth", "error")]
+    # The references are formed where the ground truth is (the replay judges against them).
+    aux += [f"/mass{j}/velocity/reference" for j in range(n + 1)]
+    aux += ["/observer/reaction_force_reference"]
     expected = {e: rows for e in every}
     expected.update({e: aux_rows for e in aux})
 
