@@ -76,17 +76,11 @@ pub fn identify_and_validate<P: AsRef<Path>, Q: AsRef<Path>>(
     validate: &[Q],
     opts: &AxisOptions,
 ) -> Result<SessionIdentification, SessionIdentifyError> {
-    let mut found = identify_runs(files, opts)?;
-    if validate.is_empty() {
-        return Ok(found);
-    }
-    let identified: Vec<RecordedRun> = files
-        .iter()
-        .map(|f| read_run(f.as_ref()))
-        .collect::<Result<_, _>>()?;
+    let (mut found, identified) = identify_runs(files, opts)?;
     for v in validate {
         let run = read_run(v.as_ref())?;
-        if let Some(same) = identified.iter().find(|r| same_run(r, &run, v.as_ref())) {
+        let mark = RunMark::of(&run);
+        if let Some(same) = identified.iter().find(|r| r.same_run(&mark, v.as_ref())) {
             return Err(SessionIdentifyError::ValidatedInSample {
                 validation: run.file.clone(),
                 identified: same.file.clone(),
@@ -110,28 +104,47 @@ pub fn identify_and_validate<P: AsRef<Path>, Q: AsRef<Path>>(
     Ok(found)
 }
 
-/// Whether `v` (read from `path`) is the run `r`: the same file, or the same encoder
-/// samples bit for bit.
-fn same_run(r: &RecordedRun, v: &RecordedRun, path: &Path) -> bool {
-    let canonical = |p: &Path| std::fs::canonicalize(p).ok();
-    let same_file = canonical(Path::new(&r.file)).is_some_and(|a| Some(a) == canonical(path));
-    let same_data = r.position.len() == v.position.len()
-        && r.position
-            .iter()
-            .zip(&v.position)
-            .all(|(a, b)| a.to_bits() == b.to_bits());
-    same_file || same_data
+/// What tells a run apart from another: its file and the digest of its encoder samples'
+/// bits (taken as the run is read, so a validation session is checked without reading
+/// the identification sessions again).
+struct RunMark {
+    file: String,
+    samples: usize,
+    digest: u64,
 }
 
+impl RunMark {
+    fn of(r: &RecordedRun) -> Self {
+        let bytes: Vec<u8> = r.position.iter().flat_map(|x| x.to_le_bytes()).collect();
+        Self {
+            file: r.file.clone(),
+            samples: r.position.len(),
+            digest: flexlab_pipeline::gate::digest(&bytes),
+        }
+    }
+
+    /// Whether `v` (read from `path`) is this run: the same file, or the same encoder
+    /// samples.
+    fn same_run(&self, v: &RunMark, path: &Path) -> bool {
+        let canonical = |p: &Path| std::fs::canonicalize(p).ok();
+        let same_file =
+            canonical(Path::new(&self.file)).is_some_and(|a| Some(a) == canonical(path));
+        same_file || (self.samples == v.samples && self.digest == v.digest)
+    }
+}
+
+/// Identify from `files`; also the marks of every file read (for the validation check).
 fn identify_runs<P: AsRef<Path>>(
     files: &[P],
     opts: &AxisOptions,
-) -> Result<SessionIdentification, SessionIdentifyError> {
+) -> Result<(SessionIdentification, Vec<RunMark>), SessionIdentifyError> {
     let mut runs = Vec::new();
     let mut skipped = Vec::new();
     let mut notes = Vec::new();
+    let mut marks = Vec::with_capacity(files.len());
     for f in files {
         let r = read_run(f.as_ref())?;
+        marks.push(RunMark::of(&r));
         notes.extend(r.notes.iter().cloned());
         let name = r.experiment.clone().unwrap_or_default();
         let Some(kind) = run_kind(&name) else {
@@ -169,11 +182,14 @@ fn identify_runs<P: AsRef<Path>>(
             // first among the notes.
             notes.append(&mut identification.notes);
             identification.notes = notes;
-            Ok(SessionIdentification {
-                identification,
-                skipped,
-                excite,
-            })
+            Ok((
+                SessionIdentification {
+                    identification,
+                    skipped,
+                    excite,
+                },
+                marks,
+            ))
         }
         Err(IdentifyError::Undetermined(why)) => Err(SessionIdentifyError::Undetermined(why)),
         Err(e) => Err(SessionIdentifyError::Identify(e)),
