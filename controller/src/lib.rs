@@ -7,7 +7,7 @@
 //! - [`hamiltonian`] — the paper's continuous Hamiltonian-transition form (cross-check).
 //! - [`feedback`] — the online law `u_k = sat(−K_k(ŝ_k − s_ref))`.
 //! - [`pid`] — PID on the actuator position with anti-windup (Fig. 4 baseline).
-//! - [`pid_tuning`] — the PID's gains from the identified model by pole placement.
+//! - [`pid_tuning`] — the PID baseline's pole-placement family on the identified model.
 //! - [`shaper`] — ZV and ZVD input shapers on the set-point, from the model's lowest mode.
 //! - [`command`] — the saturated current command the online laws return.
 //! - [`error`] — [`ControllerError`].

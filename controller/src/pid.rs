@@ -5,8 +5,18 @@
 //! I_k = I_{k−1} + e_k·Ts            (only if it does not deepen a saturation)
 //! u_k = sat(kp·(b·r − x0_k) + ki·I_k − kd·v0_k)
 //! ```
-//! The derivative acts on the measured drive velocity `v0` (no derivative kick on a
-//! set-point step). `b` is the set-point weight of the proportional term: `b = 1` is the
+//! The derivative acts on a velocity of the actuator (no derivative kick on a set-point
+//! step): the drive's velocity `v0` as measured, or, where the gains give a
+//! `derivative_corner` `g_d`, the law's own filtered difference of the encoder,
+//!
+//! ```text
+//! w_k = a·w_{k−1} + (1 − a)·(x0_k − x0_{k−1})/Ts,   a = exp(−g_d·Ts),   w_0 = 0
+//! ```
+//!
+//! the drive's velocity filter `g_f` then no longer bounds the loop's speed
+//! ([`crate::pid_tuning`]). With an [`InputShaper`] the law follows the shaped set-point
+//! `r̃_k` in place of `r` (docs/method.md §8, "Input shapers"); before the first sample the
+//! set-point is taken to be where the actuator is. `b` is the set-point weight of the proportional term: `b = 1` is the
 //! textbook PID (the hand-set gains); `b = 0` (I-PD) lets the set-point in through the
 //! integrator alone, so a step meets no zero of the law and the tuned loop's real poles
 //! give no overshoot ([`crate::pid_tuning`]). Anti-windup by conditional integration (clamping): the integral is
@@ -22,6 +32,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::command::Command;
 use crate::error::{non_negative, positive, ControllerError};
+use crate::shaper::{InputShaper, ShaperDesign};
 
 /// PID gains (A/m, A/(m·s), A·s/m).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -36,6 +47,11 @@ pub struct PidGains {
     /// file does not give it (the gains written before it existed).
     #[serde(default = "unit_weight")]
     pub setpoint_weight: f64,
+    /// Corner `g_d` (rad/s) of the law's own filtered difference of the encoder the
+    /// derivative acts on (module docs); `None`: the drive's measured velocity (the gains
+    /// written before it existed).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub derivative_corner: Option<f64>,
 }
 
 fn unit_weight() -> f64 {
@@ -50,6 +66,7 @@ impl PidGains {
             ki: 5.0,
             kd: 20.0,
             setpoint_weight: 1.0,
+            derivative_corner: None,
         }
     }
 
@@ -60,6 +77,7 @@ impl PidGains {
             ki: 5.0,
             kd: 2.0,
             setpoint_weight: 1.0,
+            derivative_corner: None,
         }
     }
 }
@@ -71,6 +89,11 @@ pub struct Pid {
     limit: f64,
     ts: f64,
     integral: f64,
+    /// `a = exp(−g_d·Ts)` of the own derivative filter, `None`: the drive's velocity.
+    derivative_pole: Option<f64>,
+    /// `(x0_{k−1}, w_{k−1})` of the own derivative filter; `None` before the first sample.
+    derivative: Option<(f64, f64)>,
+    shaper: Option<InputShaper>,
 }
 
 impl Pid {
@@ -87,12 +110,35 @@ impl Pid {
         }
         positive("current_limit", current_limit)?;
         positive("ts", ts)?;
+        let derivative_pole = match gains.derivative_corner {
+            Some(g) => {
+                positive("derivative_corner", g)?;
+                Some((-g * ts).exp())
+            }
+            None => None,
+        };
         Ok(Self {
             gains,
             limit: current_limit,
             ts,
             integral: 0.0,
+            derivative_pole,
+            derivative: None,
+            shaper: None,
         })
+    }
+
+    /// The same law following the set-point through the shaper `design` (module docs);
+    /// refused if the design is not one ([`ShaperDesign::check`]).
+    pub fn with_shaper(mut self, design: ShaperDesign) -> Result<Self, ControllerError> {
+        design.check(self.ts)?;
+        self.shaper = Some(InputShaper::new(design, 0.0));
+        Ok(self)
+    }
+
+    /// The set-point shaper's design, if the law has one.
+    pub fn shaper(&self) -> Option<&ShaperDesign> {
+        self.shaper.as_ref().map(InputShaper::design)
     }
 
     /// Current limit (A).
@@ -115,9 +161,14 @@ impl Pid {
         self.integral
     }
 
-    /// Clear the integrator.
+    /// Back to rest: the integrator cleared, the derivative filter and the shaper as before
+    /// the first sample.
     pub fn reset(&mut self) {
         self.integral = 0.0;
+        self.derivative = None;
+        if let Some(s) = &mut self.shaper {
+            s.reset();
+        }
     }
 
     /// One sample (module docs). Errors, leaving the integrator unchanged, on a
@@ -139,7 +190,28 @@ impl Pid {
             ki,
             kd,
             setpoint_weight: b,
+            ..
         } = self.gains;
+        let velocity = match self.derivative_pole {
+            None => velocity,
+            Some(a) => {
+                let w = match self.derivative {
+                    None => 0.0,
+                    Some((last, w)) => a * w + (1.0 - a) * ((position - last) / self.ts),
+                };
+                self.derivative = Some((position, w));
+                w
+            }
+        };
+        let target = match &mut self.shaper {
+            None => target,
+            Some(s) => {
+                if !s.started() {
+                    s.start_at(position);
+                }
+                s.step(target)
+            }
+        };
         let e = target - position;
         // b·r is r itself for b = 1 (bit for bit): the textbook law's arithmetic.
         let pd = kp * (b * target - position) - kd * velocity;
@@ -193,6 +265,7 @@ mod tests {
             ki: 0.0,
             kd: 10.0,
             setpoint_weight: 1.0,
+            derivative_corner: None,
         }; // ω = 10 rad/s, ζ = 0.5
         let err = |ts: f64| {
             let (xs, _) = simulate(g, ts, 2.0, 1.0, 0.0);
@@ -215,6 +288,7 @@ mod tests {
             ki: 50.0,
             kd: 10.0,
             setpoint_weight: 1.0,
+            derivative_corner: None,
         };
         let (xs, integral) = simulate(g, 1e-3, 30.0, 0.5, 3.0);
         let x_end = xs.last().copied().unwrap_or(f64::NAN);
@@ -231,6 +305,7 @@ mod tests {
             ki: 50.0,
             kd: 10.0,
             setpoint_weight: 0.0,
+            derivative_corner: None,
         };
         let mut pid = Pid::new(g, 1e9, 1e-3).unwrap();
         let c = pid.step(0.0, 0.0, 0.5);
@@ -281,5 +356,102 @@ mod tests {
         assert_eq!(pid.step(f64::NAN, 0.0, 0.0), Command::default());
         assert!(Pid::new(PidGains::lab(), 2.0, 0.0).is_err());
         assert_eq!(PidGains::lab().kd, 2.0);
+    }
+
+    #[test]
+    fn the_own_derivative_is_the_filtered_difference_of_the_encoder() {
+        // On a ramp x_k = c·k·Ts the filter gives w_k = c·(1 − a^k), a = exp(−g_d·Ts), and
+        // the drive's velocity input is ignored; kd alone makes the command −kd·w_k.
+        let (ts, g, c) = (1e-3, 200.0, 0.05);
+        let gains = PidGains {
+            kp: 0.0,
+            ki: 0.0,
+            kd: 3.0,
+            setpoint_weight: 0.0,
+            derivative_corner: Some(g),
+        };
+        let mut pid = Pid::new(gains, 1e9, ts).unwrap();
+        let a = (-g * ts).exp();
+        for k in 0..400 {
+            let x = c * k as f64 * ts;
+            let u = pid.step(x, 1e6, 0.0).current;
+            let want = -3.0 * c * (1.0 - a.powi(k));
+            assert!((u - want).abs() <= 1e-12, "k {k}: {u} vs {want}");
+        }
+        // Reset: the filter starts again from the next position, with w = 0.
+        pid.reset();
+        assert_eq!(pid.step(0.7, 0.0, 0.0).current, 0.0);
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            let g = PidGains {
+                derivative_corner: Some(bad),
+                ..gains
+            };
+            assert!(Pid::new(g, 2.0, ts).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn a_shaped_law_follows_the_staircase_from_where_the_actuator_starts() {
+        use crate::shaper::{Mode, ShaperKind};
+        // P only (b = 1): u = kp·(r̃ − x). The actuator rests at 0.2 when the law starts,
+        // so the set-points before the start are 0.2, and a step to 1 comes as two halves.
+        let gains = PidGains {
+            kp: 10.0,
+            ki: 0.0,
+            kd: 0.0,
+            setpoint_weight: 1.0,
+            derivative_corner: None,
+        };
+        let design = ShaperDesign {
+            kind: ShaperKind::Zv,
+            mode: Mode {
+                omega_n: 1.0,
+                zeta: 0.0,
+            },
+            amplitudes: vec![0.5, 0.5],
+            delays: vec![0, 2],
+        };
+        let mut pid = Pid::new(gains, 1e9, 1e-3)
+            .unwrap()
+            .with_shaper(design.clone())
+            .unwrap();
+        assert_eq!(pid.shaper(), Some(&design));
+        let u: Vec<f64> = (0..4).map(|_| pid.step(0.2, 0.0, 1.0).current).collect();
+        let r = [0.6, 0.6, 1.0, 1.0];
+        for (got, r) in u.iter().zip(r) {
+            assert!((got - 10.0 * (r - 0.2)).abs() < 1e-12, "{u:?}");
+        }
+        // A design that is no shaper is refused.
+        for bad in [
+            ShaperDesign {
+                amplitudes: vec![0.5, 0.6],
+                ..design.clone()
+            },
+            ShaperDesign {
+                delays: vec![0, 0],
+                ..design.clone()
+            },
+            ShaperDesign {
+                amplitudes: vec![f64::NAN, 1.0],
+                ..design.clone()
+            },
+            ShaperDesign {
+                delays: vec![0, 20_000_000],
+                ..design.clone()
+            },
+            ShaperDesign {
+                amplitudes: vec![],
+                delays: vec![],
+                ..design.clone()
+            },
+        ] {
+            assert!(
+                Pid::new(gains, 2.0, 1e-3)
+                    .unwrap()
+                    .with_shaper(bad.clone())
+                    .is_err(),
+                "{bad:?}"
+            );
+        }
     }
 }

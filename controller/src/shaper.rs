@@ -15,8 +15,16 @@
 //! most `Ts/2`, 0.25 % of the `lab` rig's 4.5 Hz half period at 1 kHz).
 
 use flexlab_model::{discrete_eigenvalues, LinalgError};
+
+use crate::error::ControllerError;
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
+
+/// Most impulses a shaper may have (a ZVD has 3).
+pub const MAX_IMPULSES: usize = 8;
+
+/// Latest last impulse a shaper may have (s): ten seconds of delay is no set-point filter.
+pub const MAX_SHAPER_TIME: f64 = 10.0;
 
 /// One lightly damped mode of a continuous system.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -109,6 +117,36 @@ impl ShaperDesign {
         }
     }
 
+    /// Whether the impulses make a shaper one can run at `ts` (s): 1 to [`MAX_IMPULSES`]
+    /// finite, non-negative amplitudes summing to 1 (within 1e-9), delays strictly
+    /// increasing from 0, the last within [`MAX_SHAPER_TIME`]. A design read from a file or
+    /// a log is held to this before it runs.
+    pub fn check(&self, ts: f64) -> Result<(), ControllerError> {
+        let bad = |why: &'static str| {
+            Err(ControllerError::Invalid {
+                what: "input shaper",
+                why,
+            })
+        };
+        let n = self.amplitudes.len();
+        if n == 0 || n > MAX_IMPULSES || self.delays.len() != n {
+            return bad("needs 1 to 8 impulses, as many delays as amplitudes");
+        }
+        if self.amplitudes.iter().any(|a| !a.is_finite() || *a < 0.0) {
+            return bad("amplitudes must be finite and ≥ 0");
+        }
+        if (self.amplitudes.iter().sum::<f64>() - 1.0).abs() > 1e-9 {
+            return bad("amplitudes must sum to 1");
+        }
+        if self.delays[0] != 0 || self.delays.windows(2).any(|w| w[1] <= w[0]) {
+            return bad("delays must start at 0 and increase");
+        }
+        if !(ts.is_finite() && ts > 0.0) || self.duration() as f64 * ts > MAX_SHAPER_TIME {
+            return bad("the last impulse must come within 10 s");
+        }
+        Ok(())
+    }
+
     /// The shaper's delay: its last impulse (samples).
     pub fn duration(&self) -> usize {
         self.delays.last().copied().unwrap_or(0)
@@ -136,6 +174,7 @@ impl ShaperDesign {
 pub struct InputShaper {
     design: ShaperDesign,
     initial: f64,
+    started: bool,
     /// The last `duration + 1` set-points, a ring.
     history: Vec<f64>,
     next: usize,
@@ -148,15 +187,30 @@ impl InputShaper {
         Self {
             design,
             initial,
+            started: false,
             history: vec![initial; len],
             next: 0,
         }
     }
 
-    /// Back to rest at the initial set-point.
+    /// Back to rest at the initial set-point, as before the first sample.
     pub fn reset(&mut self) {
         self.history.fill(self.initial);
         self.next = 0;
+        self.started = false;
+    }
+
+    /// Whether a sample has been shaped since construction or [`reset`](Self::reset).
+    pub fn started(&self) -> bool {
+        self.started
+    }
+
+    /// Take the set-points before the first sample to be `rest` (m): where the actuator is
+    /// when the law starts. Only before the first sample; afterwards the history stands.
+    pub fn start_at(&mut self, rest: f64) {
+        if !self.started {
+            self.history.fill(rest);
+        }
     }
 
     /// The design.
@@ -166,6 +220,7 @@ impl InputShaper {
 
     /// One sample: the set-point `r_k` in, the shaped set-point out.
     pub fn step(&mut self, target: f64) -> f64 {
+        self.started = true;
         let len = self.history.len();
         self.history[self.next] = target;
         let mut out = 0.0;
