@@ -62,7 +62,7 @@ pub struct ControlCmd {
     #[arg(long, value_name = "FILE")]
     trajectory: Option<PathBuf>,
     /// Control law.
-    #[arg(long, default_value = "lqr", value_parser = ["lqr", "lqr-finite", "pid"])]
+    #[arg(long, default_value = "lqr", value_parser = ["lqr", "lqr-finite", "pid", "pid-zv", "pid-zvd"])]
     controller: String,
     /// Stop (completed, exit 0) after this much sample time; default: until stopped.
     #[arg(long, value_parser = parse_duration, value_name = "DURATION")]
@@ -230,6 +230,8 @@ pub(crate) fn law_kind(name: &str) -> anyhow::Result<LawKind> {
         "lqr" => LawKind::Lqr,
         "lqr-finite" => LawKind::LqrFinite,
         "pid" => LawKind::Pid,
+        "pid-zv" => LawKind::PidZv,
+        "pid-zvd" => LawKind::PidZvd,
         other => bail!("unknown controller `{other}`"),
     })
 }

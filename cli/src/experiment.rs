@@ -79,12 +79,17 @@ enum Kind {
         #[command(flatten)]
         law: LawArgs,
     },
-    /// The PID baseline on the same target.
+    /// The PID baseline on the same target (tuned on the identified model, docs/method.md
+    /// §8); with --shaper, behind its ZV or ZVD set-point shaper (experiment `pid-zv`,
+    /// `pid-zvd`).
     Pid {
         #[command(flatten)]
         common: Common,
         #[command(flatten)]
         law: LawArgs,
+        /// The set-point shaper of the parameters' `pid_zv` or `pid_zvd`.
+        #[arg(long, value_parser = ["zv", "zvd"])]
+        shaper: Option<String>,
     },
     /// Sensorless LQR through a set-point sequence (--trajectory CSV `time_s,target`;
     /// default: the target, then half of it from 1.5 s).
@@ -171,7 +176,14 @@ fn plan(
         Kind::Excite { .. } => ExperimentPlan::driven(&Experiment::Excite, cfg, seconds),
         Kind::Regulate { law, .. } | Kind::Pid { law, .. } | Kind::Track { law, .. } => {
             let (kind, trajectory) = match &cmd.kind {
-                Kind::Pid { .. } => (ClosedLoop::Pid, None),
+                Kind::Pid { shaper, .. } => (
+                    match shaper.as_deref() {
+                        Some("zv") => ClosedLoop::PidZv,
+                        Some(_) => ClosedLoop::PidZvd,
+                        None => ClosedLoop::Pid,
+                    },
+                    None,
+                ),
                 Kind::Track { trajectory, .. } => (ClosedLoop::Track, trajectory.as_deref()),
                 _ => (ClosedLoop::Regulate, None),
             };
@@ -227,7 +239,14 @@ pub fn run(cmd: ExperimentCmd) -> anyhow::Result<ExitCode> {
         Kind::RigidMove { common } => (common, "rigid-move"),
         Kind::Excite { common } => (common, "excite"),
         Kind::Regulate { common, .. } => (common, "regulate"),
-        Kind::Pid { common, .. } => (common, "pid"),
+        Kind::Pid { common, shaper, .. } => (
+            common,
+            match shaper.as_deref() {
+                Some("zv") => "pid-zv",
+                Some(_) => "pid-zvd",
+                None => "pid",
+            },
+        ),
         Kind::Track { common, .. } => (common, "track"),
     };
     let early = check(&cmd)?;
@@ -322,7 +341,7 @@ pub struct CompareCmd {
 }
 
 /// The controllers a session judged by `compare` may name.
-const CONTROL_LAWS: [&str; 3] = ["lqr", "lqr-finite", "pid"];
+const CONTROL_LAWS: [&str; 5] = ["lqr", "lqr-finite", "pid", "pid-zv", "pid-zvd"];
 
 pub fn compare(cmd: CompareCmd) -> anyhow::Result<ExitCode> {
     let files = crate::files::expand(&cmd.files)?;

@@ -5,7 +5,7 @@
 //! Serialised as JSON: `serde_json` writes the shortest decimal that parses back to the
 //! same `f64`, so the text is exact.
 
-use flexlab_controller::{GainSchedule, Gains, Pid, PidGains, StateFeedback};
+use flexlab_controller::{GainSchedule, Gains, Pid, PidGains, ShaperDesign, StateFeedback};
 use flexlab_estimators::state_observer::{ObserverCoefficients, StateObserver};
 use flexlab_estimators::{ActuatorParams, DisturbanceObserver, ReactionForceObserver};
 use serde::{Deserialize, Serialize};
@@ -28,13 +28,17 @@ pub enum LawCoefficients {
         limit: f64,
     },
     /// PID gains; `feedforward`: the friction and cogging feedforward added to its
-    /// command (false in logs written before it existed, whose PID had none).
+    /// command (false in logs written before it existed, whose PID had none); `shaper`: its
+    /// set-point shaper.
     Pid {
         gains: PidGains,
         limit: f64,
         ts: f64,
         #[serde(default)]
         feedforward: bool,
+        /// The set-point shaper (`None`: the plain PID, as in logs before shapers existed).
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        shaper: Option<ShaperDesign>,
     },
     /// No control.
     Off,
@@ -117,10 +121,17 @@ impl Pipeline {
                 limit,
                 ts,
                 feedforward,
-            } => ControlLaw::Pid {
-                law: Pid::new(*gains, *limit, *ts)?,
-                feedforward: *feedforward,
-            },
+                shaper,
+            } => {
+                let mut law = Pid::new(*gains, *limit, *ts)?;
+                if let Some(s) = shaper {
+                    law = law.with_shaper(s.clone())?;
+                }
+                ControlLaw::Pid {
+                    law,
+                    feedforward: *feedforward,
+                }
+            }
             LawCoefficients::Off => ControlLaw::Off,
         };
         let mut p = Pipeline::new(
@@ -161,6 +172,7 @@ impl Pipeline {
                 limit: law.limit(),
                 ts: law.ts(),
                 feedforward: *feedforward,
+                shaper: law.shaper().cloned(),
             },
             ControlLaw::Off => LawCoefficients::Off,
         };

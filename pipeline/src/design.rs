@@ -4,7 +4,7 @@
 
 use flexlab_controller::{
     zoh, ControllerError, Discrete, EnergyWeights, GainSchedule, LqrDesign, Pid, PidGains,
-    PidTuning, RigidBodyLoop, StateFeedback, TerminalWeight,
+    StateFeedback, TerminalWeight,
 };
 use flexlab_estimators::state_observer::{
     ObserverError, ObserverNoise, ObserverSpec, ObserverVariant, StateObserver,
@@ -14,6 +14,7 @@ use flexlab_model::{ChainModel, ChainParams, LinalgError, RigConfig};
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
+use crate::baseline::{tune_baselines, BaselineSpec};
 use crate::disturbance::ActuatorDisturbance;
 use crate::online::{ControlLaw, Pipeline};
 use crate::params::PipelineParams;
@@ -41,6 +42,10 @@ pub enum LawKind {
     LqrFinite,
     /// PID baseline on the actuator.
     Pid,
+    /// The PID baseline behind its ZV set-point shaper (`pid_zv` of the parameters).
+    PidZv,
+    /// The PID baseline behind its ZVD set-point shaper (`pid_zvd`).
+    PidZvd,
     /// No control.
     Off,
 }
@@ -49,6 +54,7 @@ impl PipelineParams {
     /// Parameters with the given actuator and chain models on a rig's filters and limits.
     pub fn with_models(cfg: &RigConfig, actuator: ActuatorParams, chain: ChainParams) -> Self {
         let lab = cfg.name != "sim";
+        let baselines = tune_baselines(&actuator, &chain, &baseline_spec(cfg)).ok();
         Self {
             ts: cfg.ts,
             kf_nominal: cfg.kf_nominal,
@@ -71,8 +77,14 @@ impl PipelineParams {
                 ..ObserverNoise::for_rig(cfg)
             },
             compensate: true,
-            pid: tuned_pid(&actuator, &chain, cfg.g_f)
-                .map_or_else(|_| untuned_pid(cfg), |t| t.gains),
+            pid: baselines
+                .as_ref()
+                .map_or_else(|| untuned_pid(cfg), |b| b.pid.law.gains),
+            pid_zv: baselines
+                .as_ref()
+                .and_then(|b| b.zv.as_ref())
+                .map(|t| t.law.clone()),
+            pid_zvd: baselines.and_then(|b| b.zvd).map(|t| t.law),
             pid_feedforward: true,
             command_input_tolerance: Some(COMMAND_INPUT_TOLERANCE * cfg.current_limit),
             disturbance_bandwidth: Some(disturbance_bandwidth(&actuator, &chain, cfg.g_reac)),
@@ -166,18 +178,6 @@ pub fn disturbance_bandwidth(actuator: &ActuatorParams, chain: &ChainParams, g_r
 /// the estimate up to.
 pub const DISTURBANCE_BOUND: f64 = 0.25;
 
-/// The model the rule of [`flexlab_controller::pid_tuning`] tunes the PID on: the rigid
-/// body `m̂ + Σ m_j` pushed by `k̂f`, seen through the drive's velocity filter, below the
-/// chain's lowest clamped mode (the antiresonance of the actuator's response).
-fn rigid_body_loop(actuator: &ActuatorParams, chain: &ChainParams, g_f: f64) -> RigidBodyLoop {
-    RigidBodyLoop {
-        total_mass: actuator.mass + chain.masses.iter().sum::<f64>(),
-        kf: actuator.kf,
-        g_f,
-        first_mode: lowest_clamped_mode(actuator, chain).unwrap_or(f64::INFINITY),
-    }
-}
-
 /// The lowest mode of the chain with the actuator clamped (rad/s, undamped; the
 /// antiresonance of the actuator's response), of the model `actuator` and `chain`.
 fn lowest_clamped_mode(actuator: &ActuatorParams, chain: &ChainParams) -> Option<f64> {
@@ -188,15 +188,16 @@ fn lowest_clamped_mode(actuator: &ActuatorParams, chain: &ChainParams) -> Option
         .map(|hz| 2.0 * std::f64::consts::PI * hz)
 }
 
-/// The PID gains tuned on the identified actuator and chain by the rule of
-/// [`flexlab_controller::pid_tuning`] (docs/method.md §8): what `flexlab identify` writes and
-/// the baseline `flexlab sim` and `flexlab demo` judge the LQR against.
-pub fn tuned_pid(
-    actuator: &ActuatorParams,
-    chain: &ChainParams,
-    g_f: f64,
-) -> Result<PidTuning, ControllerError> {
-    rigid_body_loop(actuator, chain, g_f).tune()
+/// What the baselines are tuned for on rig `cfg` ([`crate::baseline`]): its set-point step
+/// and current limit, over a regulation run.
+pub fn baseline_spec(cfg: &RigConfig) -> BaselineSpec {
+    BaselineSpec {
+        ts: cfg.ts,
+        current_limit: cfg.current_limit,
+        step: cfg.target,
+        horizon: crate::sim::REGULATION_TIME,
+        encoder_resolution: cfg.encoder_resolution,
+    }
 }
 
 /// The hand-set gains the PID baseline had before it was tuned on the model ("untuned"):
@@ -299,6 +300,27 @@ impl Design {
                 law: Pid::new(p.pid, p.current_limit, p.ts)?,
                 feedforward: p.pid_feedforward,
             },
+            LawKind::PidZv | LawKind::PidZvd => {
+                let (name, shaped) = if law == LawKind::PidZv {
+                    ("pid_zv", &p.pid_zv)
+                } else {
+                    ("pid_zvd", &p.pid_zvd)
+                };
+                let shaped = shaped.as_ref().ok_or_else(|| {
+                    DesignError::Params(format!(
+                        "the parameters have no `{name}` (the shaped PID baseline): `flexlab \
+                         identify` writes it"
+                    ))
+                })?;
+                let mut pid = Pid::new(shaped.gains, p.current_limit, p.ts)?;
+                if let Some(s) = &shaped.shaper {
+                    pid = pid.with_shaper(s.clone())?;
+                }
+                ControlLaw::Pid {
+                    law: pid,
+                    feedforward: p.pid_feedforward,
+                }
+            }
             LawKind::Off => ControlLaw::Off,
         };
         // The reported RFOB; the disturbance compensation reads a copy of it at rest.

@@ -3,8 +3,10 @@
 //! the simulated rig), the [`sink`]s runs log into, the judged [`metrics`]
 //! (docs/method.md §9), the in-process [`sim`] run behind `flexlab sim` (over [`seeds`],
 //! and on rigs with [`physics`] the model does not have) and the [`params`] file
-//! (`params.toml`: parsing, ranges, agreement with a rig).
+//! (`params.toml`: parsing, ranges, agreement with a rig); the [`baseline`]s the LQR is
+//! judged against.
 
+pub mod baseline;
 pub mod chain;
 pub mod coefficients;
 pub mod control;

@@ -34,11 +34,16 @@
 //! | `noise.reaction_std` | `[0, 1e4]` N, `> 0` for the `arso` observer |
 //! | `pid.kp`, `pid.ki`, `pid.kd` | `[0, 1e9]` |
 //! | `pid.setpoint_weight` | `[0, 1]` (1 when absent) |
+//! | `pid.derivative_corner` | `(0, π/Ts]` rad/s, or absent (the drive's velocity) |
+//! | `pid_zv.gains.*`, `pid_zvd.gains.*` | as `pid.*` |
+//! | `pid_zv.shaper`, `pid_zvd.shaper` | 1 to 8 impulses, amplitudes ≥ 0 summing to 1, delays increasing from 0 within 10 s |
 //! | `command_input_tolerance` | `(0, current_limit]` A, or absent (measured current) |
 //! | `disturbance_bandwidth` | `(0, g_reac]` rad/s, or absent (not compensated) |
 //! | `disturbance_gate` | `(0, 100]` m/s, or absent (the identified `actuator.sign_velocity`) |
 
 use flexlab_controller::{EnergyWeights, PidGains, TerminalWeight};
+
+use crate::baseline::ShapedPid;
 use flexlab_estimators::state_observer::{ObserverNoise, ObserverVariant};
 use flexlab_estimators::ActuatorParams;
 use flexlab_model::validate::{from_toml_listing_unknown, number, ranges, Checker, Range};
@@ -85,8 +90,16 @@ pub struct PipelineParams {
     pub noise: ObserverNoise,
     /// Compensate identified friction and cogging in the RFOB and the observer.
     pub compensate: bool,
-    /// PID baseline gains: tuned on the model by [`tuned_pid`](crate::design::tuned_pid) unless set by hand.
+    /// PID baseline gains: tuned on the model by [`crate::baseline`]'s rule unless set by
+    /// hand.
     pub pid: PidGains,
+    /// The PID baseline behind a ZV set-point shaper ([`crate::baseline`]); absent in files
+    /// written before it existed (then there is no `pid-zv` law).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pid_zv: Option<ShapedPid>,
+    /// The same behind a ZVD shaper.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pid_zvd: Option<ShapedPid>,
     /// Add the identified friction and cogging feedforward to the PID's command, as the
     /// LQR's (with `compensate`); false where a file does not say (the untuned baseline).
     #[serde(default)]
@@ -106,6 +119,25 @@ pub struct PipelineParams {
     /// above any velocity of the rig (10 m/s, say) learns on every sample.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub disturbance_gate: Option<f64>,
+}
+
+/// The ranges of a PID's gains under `prefix` (`pid`, `pid_zv.gains`, …).
+fn check_pid(c: &mut Checker, prefix: &str, g: &PidGains, ts: f64) {
+    c.real(&format!("{prefix}.kp"), g.kp, PID_GAIN);
+    c.real(&format!("{prefix}.ki"), g.ki, PID_GAIN);
+    c.real(&format!("{prefix}.kd"), g.kd, PID_GAIN);
+    c.real(
+        &format!("{prefix}.setpoint_weight"),
+        g.setpoint_weight,
+        SETPOINT_WEIGHT,
+    );
+    if let Some(corner) = g.derivative_corner {
+        c.real(
+            &format!("{prefix}.derivative_corner"),
+            corner,
+            ranges::corner(ts),
+        );
+    }
 }
 
 /// Longest finite horizon (samples): the schedule holds one gain row per sample.
@@ -271,14 +303,17 @@ impl PipelineParams {
             NOISE_FORCE_OR_ZERO
         };
         c.real("noise.reaction_std", n.reaction_std, reaction);
-        c.real("pid.kp", self.pid.kp, PID_GAIN);
-        c.real("pid.ki", self.pid.ki, PID_GAIN);
-        c.real("pid.kd", self.pid.kd, PID_GAIN);
-        c.real(
-            "pid.setpoint_weight",
-            self.pid.setpoint_weight,
-            SETPOINT_WEIGHT,
-        );
+        check_pid(c, "pid", &self.pid, self.ts);
+        for (name, law) in [("pid_zv", &self.pid_zv), ("pid_zvd", &self.pid_zvd)] {
+            if let Some(law) = law {
+                check_pid(c, &format!("{name}.gains"), &law.gains, self.ts);
+                if let Some(s) = &law.shaper {
+                    if let Err(e) = s.check(self.ts) {
+                        c.fail(format!("{name}.shaper: {e}"));
+                    }
+                }
+            }
+        }
         if let Some(t) = self.command_input_tolerance {
             c.real(
                 "command_input_tolerance",

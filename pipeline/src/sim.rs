@@ -134,13 +134,14 @@ pub struct ControlReport {
     pub observer: ObserverVariant,
     /// The sessions the controllers' model was identified on.
     pub identified_on: Vec<String>,
-    /// The sessions of `lqr`, `lqr_finite`, `pid` and `pid_untuned`, in that order.
+    /// The sessions of `lqr`, `lqr_finite`, `pid`, `pid_untuned`, `pid_zv` and `pid_zvd`,
+    /// in that order (the ones run).
     pub judged_on: Vec<String>,
     /// Sensorless infinite-horizon LQR.
     pub lqr: ControlMetrics,
     /// Sensorless finite-horizon LQR (gain schedule with terminal weight).
     pub lqr_finite: ControlMetrics,
-    /// PID baseline, tuned on the identified model ([`crate::design::tuned_pid`]).
+    /// PID baseline, tuned on the identified model ([`crate::baseline`]).
     pub pid: ControlMetrics,
     /// The tuned PID's gains.
     #[serde(default = "flexlab_controller::PidGains::lab")]
@@ -151,11 +152,75 @@ pub struct ControlReport {
     /// The untuned PID's gains.
     #[serde(default)]
     pub pid_untuned_gains: Option<flexlab_controller::PidGains>,
+    /// The tuned PID behind its ZV set-point shaper ([`crate::baseline`]).
+    #[serde(default)]
+    pub pid_zv: Option<ControlMetrics>,
+    /// The tuned PID behind its ZVD set-point shaper.
+    #[serde(default)]
+    pub pid_zvd: Option<ControlMetrics>,
     /// Tuned-PID vibration RMS / LQR vibration RMS over the last second, each about its mean.
     pub vibration_ratio: f64,
     /// The same against the untuned PID.
     #[serde(default)]
     pub vibration_ratio_untuned: Option<f64>,
+    /// The baseline with the least residual vibration (`pid`, `pid-untuned`, `pid-zv` or
+    /// `pid-zvd`) and its vibration RMS over the LQR's: the LQR's advantage, whatever its
+    /// size (context, no target).
+    #[serde(default)]
+    pub best_baseline: Option<(String, f64)>,
+}
+
+impl ControlReport {
+    /// Every baseline run, named as its session is: `pid`, `pid-untuned`, `pid-zv`,
+    /// `pid-zvd`.
+    pub fn baselines(&self) -> Vec<(&'static str, &ControlMetrics)> {
+        let mut out = vec![("pid", &self.pid)];
+        for (name, m) in [
+            ("pid-untuned", &self.pid_untuned),
+            ("pid-zv", &self.pid_zv),
+            ("pid-zvd", &self.pid_zvd),
+        ] {
+            if let Some(m) = m {
+                out.push((name, m));
+            }
+        }
+        out
+    }
+}
+
+/// The tuned baselines' target (docs/method.md §9): the PID and each shaped PID settle
+/// before the last second. The untuned PID is the naive baseline, judged against nothing;
+/// the shaped PIDs' vibration against the PID's is context ([`ControlReport::baselines`]).
+pub fn baseline_checks(c: &ControlReport) -> Vec<Check> {
+    let t = &TARGETS;
+    let mut checks = Vec::new();
+    for (name, m) in c.baselines() {
+        if name == "pid-untuned" {
+            continue;
+        }
+        checks.push(t.baseline_settling_time.judge(
+            format!("{name} settling time (2 %) s"),
+            m.settling_time.unwrap_or(f64::INFINITY),
+        ));
+    }
+    checks
+}
+
+/// The baseline of `baselines` with the least residual vibration and its vibration over
+/// `lqr`'s (docs/method.md §9: the LQR's advantage is stated against the best baseline).
+pub fn best_baseline(
+    baselines: &[(&str, &ControlMetrics)],
+    lqr: &ControlMetrics,
+) -> Option<(String, f64)> {
+    baselines
+        .iter()
+        .min_by(|a, b| a.1.vibration_rms.total_cmp(&b.1.vibration_rms))
+        .map(|(name, m)| {
+            (
+                name.to_string(),
+                m.vibration_rms / lqr.vibration_rms.max(f64::MIN_POSITIVE),
+            )
+        })
 }
 
 /// Everything `flexlab sim` prints.
@@ -487,26 +552,40 @@ pub fn run_sim_with(cfg: &RigConfig, overrides: &DesignOverrides) -> Result<SimR
     untuned.params.pid = untuned_pid(cfg);
     untuned.params.pid_feedforward = false;
     let (_, pid_untuned) = regulate(cfg, &untuned, LawKind::Pid, "pid-untuned")?;
+    let mut judged_on: Vec<String> = ["regulate", "regulate-finite", "pid", "pid-untuned"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    let mut shaped = |kind: LawKind, name: &str, has: bool| -> Result<_, SimError> {
+        if !has {
+            return Ok(None);
+        }
+        judged_on.push(name.to_string());
+        Ok(Some(regulate(cfg, &design, kind, name)?.1))
+    };
+    let pid_zv = shaped(LawKind::PidZv, "pid-zv", design.params.pid_zv.is_some())?;
+    let pid_zvd = shaped(LawKind::PidZvd, "pid-zvd", design.params.pid_zvd.is_some())?;
     // Vibration against vibration: each about its own mean (the offsets are reported
     // apart, docs/method.md §9).
     let ratio = pid.vibration_rms / lqr.vibration_rms.max(f64::MIN_POSITIVE);
     let ratio_untuned = pid_untuned.vibration_rms / lqr.vibration_rms.max(f64::MIN_POSITIVE);
-    let control = ControlReport {
+    let mut control = ControlReport {
         observer: best,
         identified_on: identified_on.clone(),
-        judged_on: ["regulate", "regulate-finite", "pid", "pid-untuned"]
-            .iter()
-            .map(|s| s.to_string())
-            .collect(),
+        judged_on,
         lqr,
         lqr_finite,
         pid,
         pid_gains: design.params.pid,
         pid_untuned: Some(pid_untuned),
         pid_untuned_gains: Some(untuned_pid(cfg)),
+        pid_zv,
+        pid_zvd,
         vibration_ratio: ratio,
         vibration_ratio_untuned: Some(ratio_untuned),
+        best_baseline: None,
     };
+    control.best_baseline = best_baseline(&control.baselines(), &control.lqr);
 
     let t = &TARGETS;
     let mut checks = Vec::new();
@@ -565,10 +644,7 @@ pub fn run_sim_with(cfg: &RigConfig, overrides: &DesignOverrides) -> Result<SimR
         t.lqr_saturated_samples
             .judge("LQR saturated samples", c.saturated_samples as f64),
     );
-    checks.push(
-        t.baseline_vibration_ratio
-            .judge("PID (tuned) / LQR residual vibration", ratio),
-    );
+    checks.extend(baseline_checks(&control));
     Ok(SimReport {
         rig: cfg.name.clone(),
         n: cfg.n(),

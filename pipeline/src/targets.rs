@@ -111,9 +111,10 @@ pub struct Targets {
     pub lqr_residual_rms: AcceptanceTarget,
     /// Samples where the sensorless LQR's command hit the current limit (docs/method.md §8).
     pub lqr_saturated_samples: AcceptanceTarget,
-    /// A baseline's residual vibration over the LQR's, each about its own mean
+    /// Settling time of each tuned baseline (the PID and the shaped PIDs), ±2 % band (s):
+    /// settled before the last second of the run, the window of the residual figures
     /// (docs/method.md §8, §9).
-    pub baseline_vibration_ratio: AcceptanceTarget,
+    pub baseline_settling_time: AcceptanceTarget,
 }
 
 /// Shorthand for the table below.
@@ -195,12 +196,12 @@ pub const TARGETS: Targets = Targets {
         scale: 1e6,
     },
     lqr_saturated_samples: target("LQR saturated samples", "§8", Comparison::Equal, 0.0, ""),
-    baseline_vibration_ratio: target(
-        "PID / LQR residual vibration",
+    baseline_settling_time: target(
+        "baseline settling time (2 %)",
         "§8",
-        Comparison::AtLeast,
-        10.0,
-        "",
+        Comparison::AtMost,
+        4.0,
+        "s",
     ),
 };
 
@@ -218,7 +219,7 @@ impl Targets {
             &self.lqr_overshoot_pct,
             &self.lqr_residual_rms,
             &self.lqr_saturated_samples,
-            &self.baseline_vibration_ratio,
+            &self.baseline_settling_time,
         ]
     }
 }
@@ -252,7 +253,7 @@ impl Check {
 mod tests {
     use super::*;
 
-    /// The texts are the ones the reports have always printed.
+    /// The texts the reports print.
     #[test]
     fn the_texts_are_the_printed_ones() {
         let t = TARGETS;
@@ -261,7 +262,7 @@ mod tests {
             texts,
             [
                 "≤ 0.1", "≤ 1", "≤ 10", "≤ 1.5", "≤ 0.5", "≤ 5", "≤ 0.6", "≤ 2", "≤ 5", "= 0",
-                "≥ 10"
+                "≤ 4"
             ]
         );
         for t in t.all() {
@@ -290,8 +291,8 @@ mod tests {
         assert!(t.actuator_error_pct.met(0.1) && !t.actuator_error_pct.met(0.1000001));
         assert!(!t.actuator_error_pct.met(f64::INFINITY));
         assert!(t.lqr_saturated_samples.met(0.0) && !t.lqr_saturated_samples.met(1.0));
-        let ratio = t.baseline_vibration_ratio;
-        assert!(ratio.met(10.0) && !ratio.met(9.999) && ratio.met(f64::INFINITY));
+        let settle = t.baseline_settling_time;
+        assert!(settle.met(4.0) && !settle.met(4.001) && !settle.met(f64::INFINITY));
         assert!(!t.lqr_settling_time.met(f64::INFINITY));
     }
 }

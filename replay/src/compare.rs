@@ -347,53 +347,92 @@ fn resolution_note(file: &str, metrics: &ControlMetrics, q: f64) -> Option<Strin
     })
 }
 
-/// The targets ([`TARGETS`]) where they apply: they are the sensorless LQR's, so none
-/// unless the first session ran it; then its settling time, overshoot, residual RMS and
-/// saturated samples against the LQR's targets, and every other session's residual
-/// vibration over the first's against the baseline ratio. Each law is named as logged
-/// ([`SessionControl::law`]).
+/// The targets ([`TARGETS`]) where they apply, each law named as logged
+/// ([`SessionControl::law`]): the sensorless LQR's (settling time, overshoot, residual RMS,
+/// saturated samples) when the first session ran it; every tuned baseline's (`pid`,
+/// `pid-zv`, `pid-zvd`) settling time. The untuned PID is judged against nothing; the LQR's
+/// advantage over the best baseline is context ([`lqr_advantage`]), and so is every
+/// vibration ratio.
 pub fn control_checks(rows: &[SessionControl]) -> Vec<Check> {
-    let Some(first) = rows.first().filter(|f| f.is_lqr()) else {
-        return Vec::new();
-    };
-    let lqr = &first.metrics;
     let t = &TARGETS;
-    let mut checks = vec![
-        t.lqr_settling_time.judge(
-            format!("{} settling time (2 %) s", first.law()),
-            lqr.settling_time.unwrap_or(f64::INFINITY),
-        ),
-        t.lqr_overshoot_pct
-            .judge(format!("{} overshoot %", first.law()), lqr.overshoot_pct),
-        t.lqr_residual_rms.judge(
-            format!("{} residual RMS, last second, µm", first.law()),
-            lqr.residual_rms,
-        ),
-        t.lqr_saturated_samples.judge(
-            format!("{} saturated samples", first.law()),
-            lqr.saturated_samples as f64,
-        ),
-    ];
-    // Vibration against vibration, each about its own mean (docs/method.md §9); a
-    // vibration the encoders do not resolve counts as their resolution, so the ratio is
-    // one the measurement supports.
-    let floor = first.resolution_rms.max(f64::MIN_POSITIVE);
-    let floored = lqr.vibration_rms < floor;
-    for r in &rows[1..] {
-        let ratio = r.metrics.vibration_rms / lqr.vibration_rms.max(floor);
-        let name = if floored {
-            format!(
-                "{} / {} residual vibration ({}'s below the encoders' q/√12, taken as it)",
-                r.law(),
-                first.law(),
-                first.law()
-            )
-        } else {
-            format!("{} / {} residual vibration", r.law(), first.law())
-        };
-        checks.push(t.baseline_vibration_ratio.judge(name, ratio));
+    let mut checks = Vec::new();
+    if let Some(first) = rows.first().filter(|f| f.is_lqr()) {
+        let lqr = &first.metrics;
+        checks.extend([
+            t.lqr_settling_time.judge(
+                format!("{} settling time (2 %) s", first.law()),
+                lqr.settling_time.unwrap_or(f64::INFINITY),
+            ),
+            t.lqr_overshoot_pct
+                .judge(format!("{} overshoot %", first.law()), lqr.overshoot_pct),
+            t.lqr_residual_rms.judge(
+                format!("{} residual RMS, last second, µm", first.law()),
+                lqr.residual_rms,
+            ),
+            t.lqr_saturated_samples.judge(
+                format!("{} saturated samples", first.law()),
+                lqr.saturated_samples as f64,
+            ),
+        ]);
+    }
+    for r in rows.iter().filter(|r| TUNED_BASELINES.contains(&r.law())) {
+        checks.push(t.baseline_settling_time.judge(
+            format!("{} settling time (2 %) s", r.law()),
+            r.metrics.settling_time.unwrap_or(f64::INFINITY),
+        ));
     }
     checks
+}
+
+/// The tuned baselines, named as their sessions are (docs/method.md §8, "Baselines").
+pub const TUNED_BASELINES: [&str; 3] = ["pid", "pid-zv", "pid-zvd"];
+
+/// `a`'s residual vibration over `b`'s, each about its own mean (docs/method.md §9); a
+/// vibration of `b` the encoders do not resolve counts as their resolution, so the ratio is
+/// one the measurement supports (`true`: it did).
+fn vibration_ratio(a: &SessionControl, b: &SessionControl) -> (f64, bool) {
+    let floor = b.resolution_rms.max(f64::MIN_POSITIVE);
+    let floored = b.metrics.vibration_rms < floor;
+    (
+        a.metrics.vibration_rms / b.metrics.vibration_rms.max(floor),
+        floored,
+    )
+}
+
+fn ratio_name(a: &str, b: &str, floored: bool) -> String {
+    if floored {
+        format!("{a} / {b} residual vibration ({b}'s below the encoders' q/√12, taken as it)")
+    } else {
+        format!("{a} / {b} residual vibration")
+    }
+}
+
+/// The LQR's advantage, stated against the best baseline whatever its size (docs/method.md
+/// §9): the session (not the first) with the least residual vibration, and its vibration
+/// over the first session's, the LQR's.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Advantage {
+    /// The best baseline, named as logged.
+    pub best: String,
+    /// Its residual vibration over the LQR's.
+    pub ratio: f64,
+    /// How the ratio reads (`pid-zvd / lqr residual vibration`, with the resolution note).
+    pub name: String,
+}
+
+/// [`Advantage`] when the first session ran the LQR and another session is given.
+pub fn lqr_advantage(rows: &[SessionControl]) -> Option<Advantage> {
+    let first = rows.first().filter(|f| f.is_lqr())?;
+    let best = rows[1..]
+        .iter()
+        .filter(|r| !r.is_lqr())
+        .min_by(|a, b| a.metrics.vibration_rms.total_cmp(&b.metrics.vibration_rms))?;
+    let (ratio, floored) = vibration_ratio(best, first);
+    Some(Advantage {
+        best: best.law().to_string(),
+        ratio,
+        name: ratio_name(best.law(), first.law(), floored),
+    })
 }
 
 #[cfg(test)]
@@ -429,18 +468,35 @@ mod tests {
     #[test]
     fn a_vibration_below_the_encoders_resolution_counts_as_the_resolution() {
         // The LQR's tip inside one encoder bin: a vibration of 0 as measured.
-        let checks = control_checks(&[session("lqr", 0.0), session("pid", 40e-6)]);
-        let ratio = checks.last().expect("the ratio check");
+        let rows = [session("lqr", 0.0), session("pid", 40e-6)];
+        let a = lqr_advantage(&rows).expect("an advantage");
         // 40 µm against q/√12 = 2.887 µm, not against 0.
         assert!(
-            (ratio.value - 40.0 / (10.0 / 12f64.sqrt())).abs() < 1e-9,
-            "{ratio:?}"
+            (a.ratio - 40.0 / (10.0 / 12f64.sqrt())).abs() < 1e-9,
+            "{a:?}"
         );
-        assert!(ratio.name.contains("q/√12"), "{}", ratio.name);
+        assert!(a.name.contains("q/√12"), "{}", a.name);
         // Resolved vibrations are compared as measured.
-        let checks = control_checks(&[session("lqr", 4e-6), session("pid", 40e-6)]);
-        let ratio = checks.last().expect("the ratio check");
-        assert!((ratio.value - 10.0).abs() < 1e-9 && ratio.pass);
-        assert_eq!(ratio.name, "pid / lqr residual vibration");
+        let a = lqr_advantage(&[session("lqr", 4e-6), session("pid", 40e-6)]).expect("advantage");
+        assert!((a.ratio - 10.0).abs() < 1e-9);
+        assert_eq!(a.name, "pid / lqr residual vibration");
+    }
+
+    #[test]
+    fn the_best_baseline_is_the_least_vibrating_and_the_shapers_are_held_to_the_pid() {
+        let mut zvd = session("pid", 2e-6);
+        zvd.experiment = "pid-zvd".into();
+        let mut untuned = session("pid", 30e-6);
+        untuned.experiment = "pid-untuned".into();
+        let rows = [session("lqr", 4e-6), session("pid", 40e-6), untuned, zvd];
+        let a = lqr_advantage(&rows).expect("advantage");
+        assert_eq!(a.best, "pid-zvd");
+        assert!((a.ratio - 0.5).abs() < 1e-12, "{a:?}");
+        let checks = control_checks(&rows);
+        let names: Vec<&str> = checks.iter().map(|c| c.name.as_str()).collect();
+        // The LQR's four, pid's and pid-zvd's settling; nothing on the untuned PID.
+        assert_eq!(checks.len(), 6, "{names:?}");
+        assert_eq!(names[5], "pid-zvd settling time (2 %) s");
+        assert!(!names.iter().any(|n| n.contains("untuned")));
     }
 }

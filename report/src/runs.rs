@@ -494,6 +494,13 @@ pub fn compare_table(rows: &[SessionControl], checks: Option<&[Check]>) -> Strin
          chain model of the {})",
         first.energy_model
     );
+    if let Some(a) = flexlab_replay::compare::lqr_advantage(rows) {
+        let _ = writeln!(
+            o,
+            "  LQR against the best baseline ({}): {} = {:.2} (context, no target)",
+            a.best, a.name, a.ratio
+        );
+    }
     let Some(checks) = checks else {
         return o;
     };

@@ -272,8 +272,14 @@ fn control(o: &mut String, r: &SimReport) {
         ("LQR-finite", &c.lqr_finite),
         ("PID tuned", &c.pid),
     ];
-    if let Some(u) = &c.pid_untuned {
-        rows.push(("PID untuned", u));
+    for (name, m) in [
+        ("PID untuned", &c.pid_untuned),
+        ("PID + ZV", &c.pid_zv),
+        ("PID + ZVD", &c.pid_zvd),
+    ] {
+        if let Some(m) = m {
+            rows.push((name, m));
+        }
     }
     for (name, m) in rows {
         let settle = m
@@ -295,8 +301,12 @@ fn control(o: &mut String, r: &SimReport) {
     let g = &c.pid_gains;
     let _ = writeln!(
         o,
-        "  PID tuned on the identified model (method §8): kp {:.4}, ki {:.4}, kd {:.4}",
-        g.kp, g.ki, g.kd
+        "  PID tuned on the identified model (method §8, \"Baselines\"): kp {:.4}, ki {:.4}, kd {:.4}{}",
+        g.kp,
+        g.ki,
+        g.kd,
+        g.derivative_corner
+            .map_or(String::new(), |c| format!(", derivative filter {c} rad/s"))
     );
     if let Some(g) = &c.pid_untuned_gains {
         let _ = writeln!(
@@ -312,6 +322,13 @@ fn control(o: &mut String, r: &SimReport) {
         c.vibration_ratio_untuned
             .map_or(String::new(), |r| format!(", {r:.1}× untuned"))
     );
+    if let Some((name, ratio)) = &c.best_baseline {
+        let _ = writeln!(
+            o,
+            "  best baseline by residual vibration: {name}, {ratio:.2}× the LQR's (context, no \
+             target)"
+        );
+    }
 }
 
 /// Every check against its target.

@@ -104,6 +104,10 @@ pub enum ClosedLoop {
     Pid,
     /// Sensorless LQR through a set-point sequence (`track`).
     Track,
+    /// The PID baseline behind its ZV set-point shaper (`pid-zv`, docs/method.md §8).
+    PidZv,
+    /// The PID baseline behind its ZVD set-point shaper (`pid-zvd`).
+    PidZvd,
 }
 
 impl ClosedLoop {
@@ -113,14 +117,27 @@ impl ClosedLoop {
             ClosedLoop::Regulate => "regulate",
             ClosedLoop::Pid => "pid",
             ClosedLoop::Track => "track",
+            ClosedLoop::PidZv => "pid-zv",
+            ClosedLoop::PidZvd => "pid-zvd",
+        }
+    }
+
+    /// The law the pipeline ends with.
+    pub fn law(self) -> crate::LawKind {
+        use crate::LawKind;
+        match self {
+            ClosedLoop::Pid => LawKind::Pid,
+            ClosedLoop::PidZv => LawKind::PidZv,
+            ClosedLoop::PidZvd => LawKind::PidZvd,
+            ClosedLoop::Regulate | ClosedLoop::Track => LawKind::Lqr,
         }
     }
 
     /// The controller name logged in the parameters.
     pub fn controller(self) -> &'static str {
         match self {
-            ClosedLoop::Pid => "pid",
-            _ => "lqr",
+            ClosedLoop::Pid | ClosedLoop::PidZv | ClosedLoop::PidZvd => "pid",
+            ClosedLoop::Regulate | ClosedLoop::Track => "lqr",
         }
     }
 
@@ -180,15 +197,11 @@ impl ExperimentPlan {
         ts: f64,
         seconds: Option<f64>,
     ) -> Result<Self, PlanError> {
-        use crate::{Design, LawKind};
+        use crate::Design;
         let observer = params.observer;
         let design = Design::new(params).map_err(PlanError::Design)?;
-        let law = match kind {
-            ClosedLoop::Pid => LawKind::Pid,
-            _ => LawKind::Lqr,
-        };
         let pipeline = design
-            .pipeline(law, schedule.start())
+            .pipeline(kind.law(), schedule.start())
             .map_err(PlanError::Build)?;
         let coefficients = pipeline.coefficients();
         let mut parameters = closed_loop_parameters(kind.controller(), observer, &schedule, source);

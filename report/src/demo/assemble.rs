@@ -117,10 +117,17 @@ pub(super) fn draw(
         &dirs.out,
     )?;
     figures.extend(more);
+    let baselines = runs
+        .control
+        .iter()
+        .filter(|r| r.stem.starts_with("pid"))
+        .map(|r| (r.stem.as_str(), r.path.as_path()))
+        .collect();
     let logs = ControlLogs {
         lqr: runs.control(ClosedLoop::Regulate)?,
         pid: runs.control(ClosedLoop::Pid)?,
         track: runs.control(ClosedLoop::Track)?,
+        baselines,
     };
     figures.extend(control_figures(cfg, &logs, &dirs.plots, &dirs.out)?);
     Ok((figures, truth))

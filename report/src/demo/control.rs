@@ -1,6 +1,6 @@
-//! The demo's closed-loop step: sensorless LQR, the PID baseline (tuned on the model, and
-//! with its hand-set gains) and a set-point sequence planned with the identified parameters
-//! (docs/method.md §8); their logs replayed with the logged coefficients and verified bit
+//! The demo's closed-loop step: sensorless LQR, the baselines (the PID tuned on the model,
+//! alone and behind its ZV and ZVD set-point shapers, and the PID with its hand-set gains)
+//! and a set-point sequence planned with the identified parameters (docs/method.md §8); their logs replayed with the logged coefficients and verified bit
 //! for bit; LQR and PID judged on the auxiliary encoders.
 
 use std::path::Path;
@@ -55,6 +55,24 @@ pub fn plans(cfg: &RigConfig, params: &PipelineParams) -> Result<Vec<(String, Ex
     .map_err(other)?;
     untuned_plan.name = PID_UNTUNED.to_string();
     plans.push((PID_UNTUNED.to_string(), untuned_plan));
+    // The tuned PID behind its ZV and ZVD set-point shapers, where the parameters have them.
+    for (kind, has) in [
+        (ClosedLoop::PidZv, params.pid_zv.is_some()),
+        (ClosedLoop::PidZvd, params.pid_zvd.is_some()),
+    ] {
+        if has {
+            let plan = ExperimentPlan::closed_loop(
+                kind,
+                params.clone(),
+                "params",
+                kind.default_schedule(cfg.target),
+                cfg.ts,
+                None,
+            )
+            .map_err(other)?;
+            plans.push((kind.name().to_string(), plan));
+        }
+    }
     Ok(plans)
 }
 
@@ -98,14 +116,14 @@ pub fn verify(
     Ok((verified, checks))
 }
 
-/// Every closed-loop session judged on its auxiliary encoders, and the LQR-vs-PID checks
-/// on the first two (regulate, pid).
+/// Every closed-loop session judged on its auxiliary encoders, and the checks of
+/// [`control_checks`] on them all (the LQR's on regulate, the tuned baselines' settling).
 pub fn judge(runs: &[LabRun]) -> Result<(Vec<SessionControl>, Vec<Check>)> {
     let control: Vec<_> = runs
         .iter()
         .map(|r| session_metrics(&r.path))
         .collect::<Result<_, _>>()
         .map_err(other)?;
-    let checks = control_checks(&control[..2.min(control.len())]);
+    let checks = control_checks(&control);
     Ok((control, checks))
 }

@@ -17,12 +17,15 @@ use crate::error::{other, Context, Result};
 use crate::text::subscript;
 
 /// The closed-loop sessions the figures show, by path.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct ControlLogs<'a> {
     /// Regulation under sensorless LQR.
     pub lqr: &'a Path,
     /// Regulation under the tuned PID baseline.
     pub pid: &'a Path,
+    /// Every baseline's regulation, named as its session (`pid` first), for the
+    /// comparison figure.
+    pub baselines: Vec<(&'a str, &'a Path)>,
     /// The set-point sequence under sensorless LQR.
     pub track: &'a Path,
 }
@@ -76,18 +79,24 @@ pub fn control_figures(
     let lqr = response(logs.lqr, cfg.ts)?;
     let pid = response(logs.pid, cfg.ts)?;
     let track = response(logs.track, cfg.ts)?;
+    let baselines = logs
+        .baselines
+        .iter()
+        .map(|(name, path)| Ok((*name, response(path, cfg.ts)?)))
+        .collect::<Result<Vec<_>>>()?;
     Ok(vec![
-        lqr_vs_pid(cfg, &lqr, &pid, plots, out)?,
+        lqr_vs_pid(cfg, &lqr, &baselines, plots, out)?,
         residual(cfg, &lqr, &pid, plots, out)?,
         set_points(cfg, &track, plots, out)?,
     ])
 }
 
-/// The last mass under LQR and PID, and their commands.
+/// The last mass under LQR and every baseline, and their commands (the paper's Fig. 4,
+/// with every baseline on the same axes).
 fn lqr_vs_pid(
     cfg: &RigConfig,
     lqr: &Response,
-    pid: &Response,
+    baselines: &[(&str, Response)],
     plots: &Path,
     out: &Path,
 ) -> Result<Figure> {
@@ -100,37 +109,51 @@ fn lqr_vs_pid(
         &[
             Panel::new(
                 format!(
-                    "last mass x{} to {} mm: sensorless LQR vs PID (auxiliary encoder)",
+                    "last mass x{} to {} mm: sensorless LQR vs the baselines (auxiliary encoder)",
                     subscript(last),
                     1e3 * r
                 ),
                 "time (s)",
                 "position (mm)",
-                vec![
-                    Series::from_samples("target", 1, &mm(&lqr.target)).as_band(),
-                    Series::from_samples("sensorless LQR", 0, &mm(&lqr.tip)),
-                    Series::from_samples("PID (actuator encoder)", 3, &mm(&pid.tip)),
-                ],
+                std::iter::once(Series::from_samples("target", 1, &mm(&lqr.target)).as_band())
+                    .chain(std::iter::once(Series::from_samples(
+                        "sensorless LQR",
+                        0,
+                        &mm(&lqr.tip),
+                    )))
+                    .chain(
+                        baselines
+                            .iter()
+                            .enumerate()
+                            .map(|(i, (name, b))| Series::from_samples(*name, 3 + i, &mm(&b.tip))),
+                    )
+                    .collect(),
             ),
             Panel::new(
                 "motor current commands",
                 "time (s)",
                 "current (A)",
-                vec![
-                    Series::from_samples("sensorless LQR", 0, &lqr.command),
-                    Series::from_samples("PID", 3, &pid.command),
-                ],
+                std::iter::once(Series::from_samples("sensorless LQR", 0, &lqr.command))
+                    .chain(
+                        baselines
+                            .iter()
+                            .enumerate()
+                            .map(|(i, (name, b))| Series::from_samples(*name, 3 + i, &b.command)),
+                    )
+                    .collect(),
             ),
         ],
     )
     .map_err(other)?;
     Ok(figure(
         Section::Control,
-        "LQR vs PID responses",
+        "LQR vs the baselines",
         &path,
         out,
         "The last mass, measured by its auxiliary encoder (ground truth the controllers never \
-         read), and the commanded currents."
+         read), and the commanded currents: sensorless LQR and every baseline (the PID tuned on \
+         the identified model, alone and behind its ZV and ZVD set-point shapers, and the PID's \
+         hand-set gains), on the same axes."
             .into(),
     ))
 }
