@@ -284,11 +284,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 return Ok(ExitCode::SUCCESS);
             }
             if args.print_rig {
-                let real = flexlab_model::RigConfig {
-                    simulator: None,
-                    ..cfg
-                };
-                print!("{}", real.to_toml());
+                print!("{}", cfg.to_commented_toml());
                 return Ok(ExitCode::SUCCESS);
             }
             let d = flexlab_pipeline::design::design_from_truth(&cfg)

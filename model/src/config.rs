@@ -439,6 +439,53 @@ impl RigConfig {
         toml::to_string(self).unwrap_or_default()
     }
 
+    /// A real rig's description as TOML with a comment above every field (its meaning,
+    /// unit and range, and where a lab finds the value), the optional fields it does not set
+    /// shown commented out: a lab's starting point for `--rig FILE`. The simulator's section
+    /// is left out; the text parses back to this rig without it.
+    pub fn to_commented_toml(&self) -> String {
+        let real = RigConfig {
+            simulator: None,
+            ..self.clone()
+        };
+        let plain = real.to_toml();
+        let mut out = String::from(
+            "# A real rig's description for flexlab (`--rig FILE`): the controller's side of the\n\
+             # rig, no simulator. Every value is SI; ranges in brackets.\n",
+        );
+        let mut section = String::new();
+        for line in plain.lines() {
+            if let Some(name) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+                section = name.to_string();
+                if !out.ends_with("\n\n") {
+                    out.push('\n');
+                }
+                if let Some(c) = rig_comment(&section) {
+                    out.push_str(&format!("# {c}\n"));
+                }
+                out.push_str(line);
+                out.push('\n');
+                continue;
+            }
+            let key = line.split('=').next().unwrap_or("").trim();
+            let path = if section.is_empty() {
+                key.to_string()
+            } else {
+                format!("{section}.{key}")
+            };
+            if key == "target" && section.is_empty() {
+                // The optional fields after the last required one, commented out when absent.
+                out.push_str(&commented_optional(&real));
+            }
+            if let Some(c) = rig_comment(&path) {
+                out.push_str(&format!("# {c}\n"));
+            }
+            out.push_str(line);
+            out.push('\n');
+        }
+        out
+    }
+
     /// True mover mass `m_m = m_mn + Δm` of a simulated rig; on a real rig, whose truth
     /// nobody knows, the nominal `m_mn`.
     pub fn true_mass(&self) -> f64 {
@@ -726,6 +773,71 @@ impl RigConfig {
         }
     }
 }
+
+/// The comment of a rig file's field (dotted path) in [`RigConfig::to_commented_toml`].
+fn rig_comment(path: &str) -> Option<&'static str> {
+    Some(match path {
+        "name" => "Name of the rig: 1 to 64 characters.",
+        "ts" => "Sampling period Ts (s) of the real-time target; [1e-6, 1].",
+        "kf_nominal" => {
+            "Nominal force constant kf_n (N/A): the drive's data sheet; (0, 1000]. The disturbance \
+             observer uses it; identification refines it (or keeps it, with kf_sigma)."
+        }
+        "mass_nominal" => {
+            "Nominal mover mass m_mn (kg): the motor's data sheet plus what is bolted to it; \
+             (0, 1e4]."
+        }
+        "g_dist" => "Disturbance-observer corner g_dist (rad/s); (0, pi/Ts].",
+        "g_reac" => "Reaction-force-observer corner g_reac (rad/s); (0, pi/Ts].",
+        "g_f" => {
+            "Corner g_f (rad/s) of the drive's velocity: the pseudo-differentiator the drive (or \
+             flexlab, for a log without velocity) applies to the encoder; (0, pi/Ts]."
+        }
+        "current_limit" => "Current limit (A) of the drive, symmetric; (0, 1000].",
+        "encoder_resolution" => {
+            "Encoder resolution (m), actuator and auxiliary encoders: the data sheet's count; \
+             (0, 0.01]."
+        }
+        "target" => "Set-point of the regulation experiments (m); [-10, 10].",
+        "magnet_pitch" => {
+            "Magnet pitch p (m) of the motor's cogging, from its data sheet; (0, 1]. Absent: no \
+             cogging terms (a ball screw, a voice coil)."
+        }
+        "kf_sigma" => {
+            "One sigma (N/A) of kf_nominal when the force constant is known (data sheet, separate \
+             test); [0, kf_nominal]. Then one actuator run identifies mass, friction and \
+             offset; absent: the calibration-mass protocol identifies kf too."
+        }
+        "chain" => {
+            "The chain of masses the actuator drives, joined by springs: as many stiffness and \
+             damping values as masses; masses = [] for a rigid axis (the actuator alone)."
+        }
+        "chain.masses" => "Masses m_1..m_n (kg), weighed; each (0, 1e4].",
+        "chain.stiffness" => {
+            "Link stiffnesses k_0..k_{n-1} (N/m), actuator to last mass: a first guess \
+             (identification fits them); each (0, 1e9]."
+        }
+        "chain.damping" => "Link dampings b_0..b_{n-1} (N*s/m): a first guess; each [0, 1e6].",
+        _ => return None,
+    })
+}
+
+/// The optional top-level fields `rig` does not set, commented out with an example value.
+fn commented_optional(rig: &RigConfig) -> String {
+    let mut out = String::new();
+    for (key, set, example) in [
+        ("magnet_pitch", rig.magnet_pitch.is_some(), "0.03"),
+        ("kf_sigma", rig.kf_sigma.is_some(), "0.05"),
+    ] {
+        if !set {
+            if let Some(c) = rig_comment(key) {
+                out.push_str(&format!("# {c}\n# {key} = {example}\n"));
+            }
+        }
+    }
+    out
+}
+
 
 #[cfg(test)]
 mod tests {
@@ -1233,5 +1345,26 @@ damping = [0.2, 0.2, 0.2]
             !text.contains("magnet_pitch") && !text.contains("simulator"),
             "{text}"
         );
+    }
+
+    #[test]
+    fn the_commented_rig_file_parses_back_to_the_real_rig() {
+        for cfg in [RigConfig::lab(), RigConfig::sim()] {
+            let text = cfg.to_commented_toml();
+            let back = RigConfig::from_toml(&text, "the commented file").expect("parses");
+            let real = RigConfig {
+                simulator: None,
+                ..cfg.clone()
+            };
+            assert_eq!(back, real, "{text}");
+            // Every field has its comment, the optional ones are shown commented out.
+            for key in ["ts", "kf_nominal", "g_f", "current_limit", "masses", "stiffness"] {
+                let at = text.find(&format!("\n{key} = ")).expect(key);
+                let above = text[..at].lines().last().unwrap_or("");
+                assert!(above.starts_with("# "), "{key}: {above}");
+            }
+            assert!(text.contains("# magnet_pitch = 0.03") && text.contains("# kf_sigma = "));
+            assert!(!text.contains("truth") && !text.contains("seed"));
+        }
     }
 }

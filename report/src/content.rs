@@ -173,7 +173,7 @@ impl Section {
             Self::Observers => {
                 "2. Estimation: the validation log replayed against the encoders (out of sample)"
             }
-            Self::Control => "3. Regulation: sensorless LQR against PID",
+            Self::Control => "3. Regulation: sensorless LQR against the baselines",
             Self::Track => "4. Set-point sequence (sensorless LQR)",
         }
     }
@@ -183,7 +183,7 @@ impl Section {
         match self {
             Self::Identification => &["actuator", "actuator-cal", "rigid-move", "excite"],
             Self::Observers => &["validate"],
-            Self::Control => &["regulate", "pid", PID_UNTUNED],
+            Self::Control => &["regulate", "pid", PID_UNTUNED, "pid-zv", "pid-zvd"],
             Self::Track => &["track"],
         }
     }

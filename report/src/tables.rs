@@ -270,10 +270,34 @@ pub(crate) fn section_intro(d: &DemoReport, s: Section) -> String {
              the controller never reads; the {} observer drives the controllers.",
             d.chosen_observer
         ),
-        Section::Control => "Sensorless LQR (docs/method.md §8) and the PID baseline on the \
-             actuator encoder, run online over zenoh with the identified parameters, then \
-             replayed bit for bit from their logs."
-            .to_string(),
+        Section::Control => {
+            let rows: Vec<_> = d
+                .control
+                .iter()
+                .filter(|c| s.experiments().contains(&c.experiment.as_str()))
+                .cloned()
+                .collect();
+            let advantage = flexlab_replay::compare::lqr_advantage(&rows).map_or(
+                String::new(),
+                |a| {
+                    format!(
+                        " Against the best baseline, `{}`: {} = {:.2}.",
+                        a.best, a.name, a.ratio
+                    )
+                },
+            );
+            format!(
+                "Sensorless LQR (docs/method.md §8) against every baseline, each designed on the \
+                 identified model by the rule of docs/method.md §8 (\"Baselines\"): the PID on \
+                 the actuator encoder (`pid`), the same behind its ZV and ZVD set-point shapers \
+                 (`pid-zv`, `pid-zvd`), and the PID's hand-set gains (`pid-untuned`, the naive \
+                 baseline). All run online over zenoh with the identified parameters, then \
+                 replayed bit for bit from their logs. The residual vibration is the RMS about \
+                 the mean over the last second, the offset reported apart; the LQR's advantage \
+                 is stated against the best baseline, whatever it shows (context, no \
+                 target).{advantage}"
+            )
+        }
         Section::Track => "The sensorless LQR following a sequence of set-points.".to_string(),
     }
 }

@@ -70,18 +70,22 @@ impl Lab {
         plans: Vec<(String, ExperimentPlan)>,
         dir: &Path,
     ) -> Result<Vec<LabRun>> {
+        // One stop flag per run: its experiment raises it when it ends, however it ends, so a
+        // lockstep rig whose controller has gone stops waiting for commands.
+        let stops: Vec<AtomicBool> = plans.iter().map(|_| AtomicBool::new(false)).collect();
         std::thread::scope(|scope| {
             let mut handles = Vec::new();
-            for (stem, plan) in plans {
+            for ((stem, plan), stop) in plans.into_iter().zip(&stops) {
                 let rig_cfg = flexlab_pipeline::experiment::experiment_config(cfg, &plan.name);
                 let path = dir.join(format!("{stem}.mcap"));
                 let rig_id = format!("demo-{stem}");
                 let node = rig_node(&rig_id, &plan);
-                let rig = scope.spawn(move || {
-                    let stop = AtomicBool::new(false);
-                    run_rig_node(&self.rig, &rig_cfg, &node, &stop)
+                let rig = scope.spawn(move || run_rig_node(&self.rig, &rig_cfg, &node, stop));
+                let exp = scope.spawn(move || {
+                    let run = self.experiment(cfg, stem, plan, path, rig_id);
+                    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+                    run
                 });
-                let exp = scope.spawn(move || self.experiment(cfg, stem, plan, path, rig_id));
                 handles.push((rig, exp));
             }
             let mut out = Vec::new();
