@@ -976,6 +976,49 @@ impl StateObserver {
         &self.z[..self.chain_dim]
     }
 
+    /// A time update without a measurement update (docs/method.md §7.2), for a sample
+    /// whose measurement is missing: `ẑ_k = ẑ_k⁻ = Φ_z·ẑ_{k−1} + Γ_z·u_k`,
+    /// `u_k = current + compensation_force/k̂f`, the current assumed to have flowed over
+    /// `[t_{k−1}, t_k)` (a logged or held command). The model carries the estimate one
+    /// sample on; the output-model states of `arso` and `arso-exact` are carried by the
+    /// same `Φ_z`. Returns the chain estimate. Allocation-free, no I/O; the arithmetic of
+    /// the prediction in [`StateObserver::step`].
+    pub fn predict(&mut self, current: f64, compensation_force: f64) -> &[f64] {
+        let u = current + compensation_force / self.kf;
+        predict(&self.phi_cols, &self.gamma, &self.z, u, &mut self.prior);
+        self.z.copy_from_slice(&self.prior);
+        &self.z[..self.chain_dim]
+    }
+
+    /// Initialise with every mass at `position` moving at `velocity` (the chain at rest
+    /// relative to the mover: no deflection, so the low-passed reaction force of `arso` is
+    /// 0); for `arso-exact` the previous encoder reading is `position` and the drive
+    /// velocity `velocity`. [`StateObserver::reset_to`] is `velocity = 0`. The restart of
+    /// replay after a long gap (docs/method.md §7.2).
+    pub fn reset_to_motion(&mut self, position: f64, velocity: f64) {
+        self.reset_to(position);
+        let p = self.n + 1;
+        self.z[p..2 * p].iter_mut().for_each(|v| *v = velocity);
+        if self.variant == ObserverVariant::ArsoExact {
+            self.z[self.chain_dim + EXACT_DRIVE_VELOCITY] = velocity;
+        }
+    }
+
+    /// The smallest `|s|` (rad/s) over the oscillatory eigenvalues of the chain model `Φ`
+    /// (`λ = e^{s·Ts}`, `Im λ ≠ 0`): the chain's lowest free mode, which bounds how far the
+    /// model may predict without a measurement (docs/method.md §7.2). `None` without an
+    /// oscillatory mode or when the eigenvalues cannot be computed.
+    pub fn lowest_mode(&self) -> Option<f64> {
+        let (d, m) = (self.dim, self.chain_dim);
+        let block = DMatrix::from_fn(m, m, |i, j| self.phi[i * d + j]);
+        let eig = discrete_eigenvalues(&block).ok()?;
+        eig.iter()
+            .filter(|l| l.im != 0.0 && l.norm() > 0.0)
+            .map(|l| l.ln().norm() / self.ts)
+            .filter(|w| w.is_finite() && *w > 0.0)
+            .min_by(f64::total_cmp)
+    }
+
     /// The current chain estimate `[x̂0..x̂n, v̂0..v̂n]`.
     pub fn estimate(&self) -> &[f64] {
         &self.z[..self.chain_dim]

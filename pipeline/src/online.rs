@@ -281,6 +281,33 @@ impl Pipeline {
         self.observer.reset_to(position);
     }
 
+    /// A sample whose measurement is missing (replay across a short gap, docs/method.md
+    /// §7.2): the state observer predicts one sample on with `current` as the current of
+    /// `[t_{k−1}, t_k)` and the last compensation force, without a measurement update
+    /// ([`StateObserver::predict`]). The disturbance and reaction-force observers, the
+    /// estimated unmodelled force and the law are held (not stepped): the next
+    /// [`Pipeline::step`] filters its sample as if it followed the last one measured.
+    /// Returns the chain estimate. Allocation-free; online control never calls it.
+    pub fn predict(&mut self, current: f64) -> &[f64] {
+        self.observer.predict(current, self.out.compensation_force)
+    }
+
+    /// Restart the state observer with every mass at `position` moving at `velocity` (the
+    /// chain at rest relative to the mover; replay after a long gap, docs/method.md §7.2).
+    pub fn restart_moving(&mut self, position: f64, velocity: f64) {
+        self.observer.reset_to_motion(position, velocity);
+    }
+
+    /// The chain model's lowest oscillatory mode `|s|` (rad/s, [`StateObserver::lowest_mode`]).
+    pub fn lowest_mode(&self) -> Option<f64> {
+        self.observer.lowest_mode()
+    }
+
+    /// The slowest time constant of the state observer's error dynamics (s, §7).
+    pub fn observer_time_constant(&self) -> f64 {
+        self.observer.report().slowest_time_constant
+    }
+
     /// The state estimate `ŝ_k` of the last step.
     pub fn estimate(&self) -> &[f64] {
         self.observer.estimate()

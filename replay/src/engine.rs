@@ -3,10 +3,14 @@
 //! `f64` bits, `--verify`) and with the auxiliary encoders (docs/method.md §9).
 //!
 //! Frames must come in index order (the [`crate::frames::FrameAssembler`] guarantees it).
-//! A gap is never bridged: the pipeline is rebuilt from its logged coefficients and
-//! restarted at rest at the next frame's encoder position, and the segment is counted.
-//! A rig restart ([`ReplayEngine::start_run`]) does the same even when the new run's
-//! indexes go on from the old one's: two runs are never spliced into one segment.
+//! A short gap is bridged: the state observer predicts through it with the model and the
+//! held input, the predicted samples counted ([`crate::gaps`], docs/method.md §7.2). A long
+//! gap begins a new segment: the pipeline is rebuilt from its coefficients and restarted
+//! from the measured state at the next frame, and the observer's convergence from there
+//! is excluded from the figures, counted. A rig restart ([`ReplayEngine::start_run`])
+//! rebuilds it as at the start of a session, even when the new run's indexes go on from
+//! the old one's: two runs are never spliced into one segment. Figures are kept per
+//! segment and for the session.
 
 use flexlab_estimators::VelocityEstimate;
 use flexlab_model::ActuatorSample;
@@ -14,6 +18,10 @@ use flexlab_pipeline::{Pipeline, PipelineCoefficients, PipelineOutput};
 use serde::{Deserialize, Serialize};
 
 use crate::frames::Frame;
+use crate::gaps::{
+    BridgedGap, GapInput, GapRule, InputSource, SegmentStart, SegmentSummary, KEPT_BRIDGES,
+    KEPT_SEGMENTS,
+};
 
 /// Errors of the replay engine.
 #[derive(Debug, thiserror::Error)]
@@ -390,6 +398,114 @@ pub struct ReplayEngine {
     force: ForceAccumulator,
     /// The state observer's reaction force against the same reference.
     force_state_observer: ForceAccumulator,
+    /// What a gap does ([`crate::gaps`]).
+    gap_rule: GapRule,
+    /// The input at the start of a gap after the last frame ([`GapInput::before`]), where
+    /// it came from, and that frame's encoder position (for the drive velocity across a
+    /// bridged gap).
+    held: (f64, InputSource),
+    last_position: f64,
+    /// The convergence window of the current segment (samples).
+    window: u64,
+    predicted: u64,
+    bridged: u64,
+    gap_restarts: u64,
+    excluded: u64,
+    /// The current segment's figures, and the finished segments' (the first
+    /// [`KEPT_SEGMENTS`]).
+    segment: SegmentAccumulator,
+    finished: Vec<SegmentAccumulator>,
+}
+
+/// The figures of the segment under way.
+#[derive(Debug, Clone)]
+struct SegmentAccumulator {
+    number: u64,
+    window: u64,
+    start: SegmentStart,
+    first_index: u64,
+    last_index: u64,
+    frames: u64,
+    predicted: u64,
+    bridged_gaps: u64,
+    bridged: Vec<BridgedGap>,
+    excluded: u64,
+    masses: Vec<MassAccumulator>,
+}
+
+impl SegmentAccumulator {
+    fn new(number: u64, window: u64, start: SegmentStart, first_index: u64, n: usize) -> Self {
+        Self {
+            number,
+            window,
+            start,
+            first_index,
+            last_index: first_index,
+            frames: 0,
+            predicted: 0,
+            bridged_gaps: 0,
+            bridged: Vec::new(),
+            excluded: 0,
+            masses: vec![MassAccumulator::default(); n],
+        }
+    }
+
+    fn summary(&self, step: f64) -> SegmentSummary {
+        SegmentSummary {
+            segment: self.number,
+            start: self.start,
+            first_index: self.first_index,
+            last_index: self.last_index,
+            frames: self.frames,
+            predicted_samples: self.predicted,
+            bridged_gaps: self.bridged_gaps,
+            bridged: self.bridged.clone(),
+            convergence_window: self.window,
+            excluded_samples: self.excluded,
+            masses: mass_summaries(&self.masses, step),
+        }
+    }
+}
+
+/// The per-mass figures of `masses` (% of `step`, velocities % of each mass's peak).
+fn mass_summaries(masses: &[MassAccumulator], step: f64) -> Vec<MassSummary> {
+    masses
+        .iter()
+        .enumerate()
+        .map(|(j, a)| {
+            let rms = if a.count > 0 {
+                (a.sum_sq / a.count as f64).sqrt()
+            } else {
+                0.0
+            };
+            let rms_v = if a.velocity_count > 0 {
+                (a.velocity_sum_sq / a.velocity_count as f64).sqrt()
+            } else {
+                0.0
+            };
+            let of_peak = |v: f64| {
+                if a.velocity_peak > 0.0 {
+                    100.0 * v / a.velocity_peak
+                } else {
+                    0.0
+                }
+            };
+            MassSummary {
+                mass: j + 1,
+                samples: a.count,
+                max_position: a.max,
+                rms_position: rms,
+                max_position_pct: 100.0 * a.max / step,
+                rms_position_pct: 100.0 * rms / step,
+                velocity_samples: a.velocity_count,
+                max_velocity: a.velocity_max,
+                rms_velocity: rms_v,
+                peak_velocity: a.velocity_peak,
+                max_velocity_pct: of_peak(a.velocity_max),
+                rms_velocity_pct: of_peak(rms_v),
+            }
+        })
+        .collect()
 }
 
 /// The name of a law, as the `mode` of samples that logged none.
@@ -471,7 +587,23 @@ impl ReplayEngine {
             .params
             .as_ref()
             .and_then(|p| Some((*p.chain.stiffness.first()?, *p.chain.damping.first()?)));
+        let gap_rule = GapRule::new(
+            coefficients.ts,
+            pipeline.lowest_mode(),
+            pipeline.observer_time_constant(),
+            convergence_samples,
+        );
         Ok(Self {
+            gap_rule,
+            held: (0.0, InputSource::MeasuredCurrent),
+            last_position: 0.0,
+            window: convergence_samples,
+            predicted: 0,
+            bridged: 0,
+            gap_restarts: 0,
+            excluded: 0,
+            segment: SegmentAccumulator::new(0, convergence_samples, SegmentStart::Start, 0, n),
+            finished: Vec::new(),
             reference: ChainReference::new(n, link).with_estimate_link(link),
             force: ForceAccumulator::default(),
             force_state_observer: ForceAccumulator::default(),
@@ -520,6 +652,10 @@ impl ReplayEngine {
         self.judge_chain = judge;
         if !judge {
             self.masses.fill(MassAccumulator::default());
+            self.segment.masses.fill(MassAccumulator::default());
+            for s in &mut self.finished {
+                s.masses.fill(MassAccumulator::default());
+            }
             self.force = ForceAccumulator::default();
             self.force_state_observer = ForceAccumulator::default();
             self.reference.reset();
@@ -538,6 +674,17 @@ impl ReplayEngine {
     /// The first link's `(k0, b0)` of the reference reaction force, if any.
     pub fn reference_link(&self) -> Option<(f64, f64)> {
         self.reference.link()
+    }
+
+    /// What a gap does ([`crate::gaps`], docs/method.md §7.2).
+    pub fn gap_rule(&self) -> GapRule {
+        self.gap_rule
+    }
+
+    /// Replace the gap rule (a study of bridging against restarting; the default is
+    /// [`GapRule::new`] on the pipeline's model and observer).
+    pub fn set_gap_rule(&mut self, rule: GapRule) {
+        self.gap_rule = rule;
     }
 
     /// Chain masses `n`.
@@ -574,6 +721,7 @@ impl ReplayEngine {
         self.judge_positions(frame);
         let judged = self.judge_reference(frame, &output);
         self.since_start = self.since_start.saturating_add(1);
+        self.hold_input(frame, &output);
         let target = match self.coefficients.law {
             flexlab_pipeline::LawCoefficients::Off => None,
             _ => Some(self.pipeline.target()),
@@ -607,7 +755,14 @@ impl ReplayEngine {
             && self
                 .last_index
                 .is_some_and(|k| k.checked_add(1) == Some(frame.index));
-        if !contiguous {
+        // Samples missing since the last frame of this run (a gap), if any.
+        let missing = match self.last_index {
+            Some(k) if !contiguous && !self.new_run && frame.index > k => Some(frame.index - k - 1),
+            _ => None,
+        };
+        if let Some(g) = missing.filter(|&g| g <= self.gap_rule.short_max) {
+            self.bridge(frame, g);
+        } else if !contiguous {
             if self.last_index.is_some() {
                 // A gap, a restart (or the first frame after one): restart, never bridge.
                 self.earlier_fallbacks = self
@@ -615,11 +770,34 @@ impl ReplayEngine {
                     .saturating_add(self.pipeline.input_fallbacks());
                 self.pipeline = Pipeline::from_coefficients(&self.coefficients)?;
             }
-            if (self.last_index.is_some() && !self.new_run) || frame.index != 0 {
-                self.pipeline.restart_at(frame.position);
-            }
+            let start = match missing {
+                Some(g) => {
+                    // A long gap: restart from the measured state (§7.2), its convergence
+                    // excluded from the figures.
+                    let v = if frame.velocity.is_finite() {
+                        frame.velocity
+                    } else {
+                        0.0
+                    };
+                    self.pipeline.restart_moving(frame.position, v);
+                    self.gap_restarts = self.gap_restarts.saturating_add(1);
+                    self.window = self.gap_rule.restart_window;
+                    SegmentStart::Gap { missing: g }
+                }
+                None => {
+                    if (self.last_index.is_some() && !self.new_run) || frame.index != 0 {
+                        self.pipeline.restart_at(frame.position);
+                    }
+                    self.window = self.convergence_samples;
+                    if self.last_index.is_some() {
+                        SegmentStart::RigRestart
+                    } else {
+                        SegmentStart::Start
+                    }
+                }
+            };
             self.new_run = false;
-            self.segments = self.segments.saturating_add(1);
+            self.begin_segment(start, frame.index);
             self.since_start = 0;
             self.reference.reset();
             if let Some(v) = self.velocity.as_mut() {
@@ -627,7 +805,74 @@ impl ReplayEngine {
             }
         }
         self.last_index = Some(frame.index);
+        self.last_position = frame.position;
+        self.segment.last_index = frame.index;
+        self.segment.frames = self.segment.frames.saturating_add(1);
         Ok(())
+    }
+
+    /// Close the segment under way (kept among the first [`KEPT_SEGMENTS`]) and begin the
+    /// next at `first_index`.
+    fn begin_segment(&mut self, start: SegmentStart, first_index: u64) {
+        self.segments = self.segments.saturating_add(1);
+        let next = SegmentAccumulator::new(self.segments, self.window, start, first_index, self.n);
+        let previous = std::mem::replace(&mut self.segment, next);
+        if previous.number > 0 && self.finished.len() < KEPT_SEGMENTS {
+            self.finished.push(previous);
+        }
+    }
+
+    /// Predict through the `g` samples missing before `frame` (a short gap, §7.2): the
+    /// state observer's time update with the gap's input ([`GapInput`]), the drive's
+    /// velocity estimate (where it is derived) stepped on the encoder positions
+    /// interpolated linearly across the gap, the convergence clock run on; the predicted
+    /// samples counted and the gap named in the segment.
+    fn bridge(&mut self, frame: &Frame, g: u64) {
+        let input = GapInput {
+            before: self.held.0,
+            source: self.held.1,
+            after: frame.current,
+        };
+        for m in 1..=g {
+            self.pipeline.predict(input.at(m, g));
+        }
+        if let Some(v) = self.velocity.as_mut() {
+            let (x_a, x_b) = (self.last_position, frame.position);
+            for m in 1..=g {
+                let w = m as f64 / (g as f64 + 1.0);
+                v.step(x_a + (x_b - x_a) * w);
+            }
+        }
+        self.since_start = self.since_start.saturating_add(g);
+        self.predicted = self.predicted.saturating_add(g);
+        self.bridged = self.bridged.saturating_add(1);
+        let s = &mut self.segment;
+        s.predicted = s.predicted.saturating_add(g);
+        s.bridged_gaps = s.bridged_gaps.saturating_add(1);
+        if s.bridged.len() < KEPT_BRIDGES {
+            s.bridged.push(BridgedGap {
+                first: frame.index - g,
+                last: frame.index - 1,
+                input,
+            });
+        }
+    }
+
+    /// The input at the start of a gap after `frame` ([`GapInput::before`]): its logged
+    /// command (the current of the next interval, §2), else the replayed law's command,
+    /// else its measured current.
+    fn hold_input(&mut self, frame: &Frame, output: &PipelineOutput) {
+        self.held = match frame.command {
+            Some((c, _)) if c.is_finite() => (c, InputSource::LoggedCommand),
+            _ if !matches!(
+                self.coefficients.law,
+                flexlab_pipeline::LawCoefficients::Off
+            ) =>
+            {
+                (output.command.current, InputSource::LawCommand)
+            }
+            _ => (frame.current, InputSource::MeasuredCurrent),
+        };
     }
 
     /// The pipeline's input of `frame`: its velocity, or where the record had none (NaN)
@@ -699,11 +944,21 @@ impl ReplayEngine {
         let Some(aux) = &frame.aux else {
             return;
         };
-        if self.judge_chain && aux.len() == self.n && self.since_start >= self.convergence_samples {
+        if !self.judge_chain || aux.len() != self.n {
+            return;
+        }
+        if self.since_start >= self.window {
             let est = self.pipeline.estimate();
-            for (j, acc) in self.masses.iter_mut().enumerate() {
-                acc.add_position(aux[j] - est[j + 1]);
+            let both = self.masses.iter_mut().zip(self.segment.masses.iter_mut());
+            for (j, (acc, seg)) in both.enumerate() {
+                let e = aux[j] - est[j + 1];
+                acc.add_position(e);
+                seg.add_position(e);
             }
+        } else {
+            // Inside the segment's convergence window: excluded, counted.
+            self.excluded = self.excluded.saturating_add(1);
+            self.segment.excluded = self.segment.excluded.saturating_add(1);
         }
     }
 
@@ -724,16 +979,16 @@ impl ReplayEngine {
                     output.reaction_force,
                 )
                 .is_some();
-        let settled = self
-            .convergence_samples
-            .saturating_add(REFERENCE_HALF_SPAN as u64);
+        let settled = self.window.saturating_add(REFERENCE_HALF_SPAN as u64);
         let Some(r) = self.reference.current().filter(|_| judged) else {
             return false;
         };
         if self.since_start >= settled {
-            for (j, acc) in self.masses.iter_mut().enumerate() {
+            let both = self.masses.iter_mut().zip(self.segment.masses.iter_mut());
+            for (j, (acc, seg)) in both.enumerate() {
                 let v = r.velocity[j + 1];
                 acc.add_velocity(v, v - r.velocity_estimate[j + 1]);
+                seg.add_velocity(v, v - r.velocity_estimate[j + 1]);
             }
             if let Some(f) = r.reaction_force {
                 self.force.add(f, f - r.reaction_force_estimate);
@@ -743,8 +998,10 @@ impl ReplayEngine {
             }
         } else {
             // The motion before convergence sets the peak speed the percentages refer to.
-            for (j, acc) in self.masses.iter_mut().enumerate() {
+            let both = self.masses.iter_mut().zip(self.segment.masses.iter_mut());
+            for (j, (acc, seg)) in both.enumerate() {
                 acc.note_speed(r.velocity[j + 1]);
+                seg.note_speed(r.velocity[j + 1]);
             }
         }
         true
@@ -752,6 +1009,12 @@ impl ReplayEngine {
 
     /// Summary of the replay so far.
     pub fn summary(&self, step: f64) -> ReplaySummary {
+        let segment_figures = self
+            .finished
+            .iter()
+            .chain((self.segment.number > 0).then_some(&self.segment))
+            .map(|s| s.summary(step))
+            .collect();
         ReplaySummary {
             frames: self.frames,
             segments: self.segments,
@@ -764,44 +1027,13 @@ impl ReplayEngine {
             input_fallbacks: self
                 .earlier_fallbacks
                 .saturating_add(self.pipeline.input_fallbacks()),
-            masses: self
-                .masses
-                .iter()
-                .enumerate()
-                .map(|(j, a)| {
-                    let rms = if a.count > 0 {
-                        (a.sum_sq / a.count as f64).sqrt()
-                    } else {
-                        0.0
-                    };
-                    let rms_v = if a.velocity_count > 0 {
-                        (a.velocity_sum_sq / a.velocity_count as f64).sqrt()
-                    } else {
-                        0.0
-                    };
-                    let of_peak = |v: f64| {
-                        if a.velocity_peak > 0.0 {
-                            100.0 * v / a.velocity_peak
-                        } else {
-                            0.0
-                        }
-                    };
-                    MassSummary {
-                        mass: j + 1,
-                        samples: a.count,
-                        max_position: a.max,
-                        rms_position: rms,
-                        max_position_pct: 100.0 * a.max / step,
-                        rms_position_pct: 100.0 * rms / step,
-                        velocity_samples: a.velocity_count,
-                        max_velocity: a.velocity_max,
-                        rms_velocity: rms_v,
-                        peak_velocity: a.velocity_peak,
-                        max_velocity_pct: of_peak(a.velocity_max),
-                        rms_velocity_pct: of_peak(rms_v),
-                    }
-                })
-                .collect(),
+            masses: mass_summaries(&self.masses, step),
+            gap_rule: Some(self.gap_rule),
+            predicted_samples: self.predicted,
+            bridged_gaps: self.bridged,
+            gap_restarts: self.gap_restarts,
+            excluded_samples: self.excluded,
+            segment_figures,
         }
     }
 }
@@ -898,6 +1130,26 @@ pub struct ReplaySummary {
     /// (docs/method.md §9).
     #[serde(default)]
     pub reaction_force_state_observer: Option<ReactionForceSummary>,
+    /// What a gap did ([`crate::gaps`], docs/method.md §7.2).
+    #[serde(default)]
+    pub gap_rule: Option<GapRule>,
+    /// Samples predicted through short gaps (no measurement, no output rows).
+    #[serde(default)]
+    pub predicted_samples: u64,
+    /// Short gaps predicted through.
+    #[serde(default)]
+    pub bridged_gaps: u64,
+    /// Long gaps after which the observer restarted from the measured state.
+    #[serde(default)]
+    pub gap_restarts: u64,
+    /// Frames with ground truth inside a segment's convergence window, excluded from the
+    /// figures (every segment's, the session's first included).
+    #[serde(default)]
+    pub excluded_samples: u64,
+    /// The figures of each segment (the first [`KEPT_SEGMENTS`]); `masses` above are the
+    /// session's, every segment together.
+    #[serde(default)]
+    pub segment_figures: Vec<SegmentSummary>,
 }
 
 #[cfg(test)]

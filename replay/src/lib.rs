@@ -5,6 +5,7 @@
 pub mod compare;
 pub mod engine;
 pub mod frames;
+pub mod gaps;
 pub mod identify;
 pub mod log;
 pub mod outputs;

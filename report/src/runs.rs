@@ -405,10 +405,13 @@ pub fn replay_table(jobs: &[ReplayJob]) -> String {
             ParamsSource::RigConfiguration => "rig",
         };
         if j.report.summary.masses.iter().all(|m| m.samples == 0) {
+            let excluded = j.report.summary.excluded_samples;
             let why = if j.report.chain_detached {
-                "the chain was detached in this session"
+                "the chain was detached in this session".to_string()
+            } else if excluded > 0 && j.report.summary.gap_restarts > 0 {
+                format!("all {excluded} samples with ground truth in convergence windows")
             } else {
-                "no auxiliary encoders, or shorter than --convergence"
+                "no auxiliary encoders, or shorter than --convergence".to_string()
             };
             let _ = writeln!(
                 o,
@@ -437,8 +440,68 @@ pub fn replay_table(jobs: &[ReplayJob]) -> String {
                 1e6 * m.max_position
             );
         }
+        segment_rows(&mut o, &j.report.summary);
     }
     o
+}
+
+/// The gap accounting and the figures per segment of one replay, below its rows, when it
+/// had a gap or a restart (docs/method.md §7.2, docs/replay.md).
+fn segment_rows(o: &mut String, s: &flexlab_replay::engine::ReplaySummary) {
+    use flexlab_replay::gaps::SegmentStart;
+    if s.segment_figures.len() <= 1 && s.bridged_gaps == 0 {
+        return;
+    }
+    let _ = writeln!(
+        o,
+        "  gaps: {} short ones predicted through ({} samples predicted), {} long ones \
+         restarted; {} samples excluded in convergence windows",
+        s.bridged_gaps, s.predicted_samples, s.gap_restarts, s.excluded_samples
+    );
+    if let Some(r) = &s.gap_rule {
+        let _ = writeln!(
+            o,
+            "  (short: ≤ {} samples, a radian of the lowest mode {:.1} rad/s; after a long \
+             one {} samples excluded, 3 τ of the observer, τ = {:.2} s)",
+            r.short_max, r.lowest_mode, r.restart_window, r.observer_time_constant
+        );
+    }
+    for g in &s.segment_figures {
+        let start = match g.start {
+            SegmentStart::Start => "start".to_string(),
+            SegmentStart::Gap { missing } => format!("after a {missing}-sample gap, restarted"),
+            SegmentStart::RigRestart => "rig restart".to_string(),
+        };
+        let _ = write!(
+            o,
+            "  segment {} ({start}; samples {}..={}, {} frames, {} predicted, {} excluded): ",
+            g.segment,
+            g.first_index,
+            g.last_index,
+            g.frames,
+            g.predicted_samples,
+            g.excluded_samples
+        );
+        let judged: Vec<String> = g
+            .masses
+            .iter()
+            .filter(|m| m.samples > 0)
+            .map(|m| {
+                format!(
+                    "mass {} max {:.3} % rms {:.3} % max {:.1} µm",
+                    m.mass,
+                    m.max_position_pct,
+                    m.rms_position_pct,
+                    1e6 * m.max_position
+                )
+            })
+            .collect();
+        if judged.is_empty() {
+            let _ = writeln!(o, "nothing judged");
+        } else {
+            let _ = writeln!(o, "{}", judged.join("; "));
+        }
+    }
 }
 
 /// The table of `flexlab compare`: a row per session, each law named as logged; the
