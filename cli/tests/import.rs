@@ -675,3 +675,177 @@ fn identification_runs_replayed_to_csv_and_imported_back_identify_the_same() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The mapping of a validation run's replay CSV back to a session, missing samples kept
+/// as gaps (as a lab log with dropped samples would be imported).
+const KEEP_VALIDATE: &str = r#"
+[time]
+column = "time"
+[timing]
+policy = "keep"
+[experiment]
+kind = "validate"
+[signals.current]
+column = "current"
+[signals.position]
+column = "position"
+[signals.velocity]
+column = "velocity"
+[signals.command]
+column = "command_logged"
+[[signals.truth]]
+column = "x1_true"
+[[signals.truth]]
+column = "x2_true"
+[[signals.truth]]
+column = "x3_true"
+"#;
+
+/// A lab log with 3, 30 and 300 samples missing mid-move (from sample 350, 0.15 s into the
+/// step, the mover at 61 mm/s), imported with `keep` and replayed on the identified
+/// parameters (docs/method.md §7.2): figures per segment and for the session; the 3-sample
+/// gap predicted through, within 2× the gap-free figures (max and RMS of the chain's
+/// position errors against the auxiliary encoders); a gap the rule calls long restarted,
+/// its convergence window excluded and counted.
+#[test]
+fn an_imported_log_with_missing_samples_mid_move_is_judged_per_segment() {
+    let dir = temp_dir("gaps");
+    let lab = Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets/lab");
+    let params = lab.join("params.toml");
+    let reference = dir.join("reference");
+    replay_out(&lab.join("validate.mcap"), &params, &reference);
+    let csv = std::fs::read_to_string(reference.join("validate.csv")).unwrap();
+    let mapping = dir.join("keep.toml");
+    std::fs::write(&mapping, KEEP_VALIDATE).unwrap();
+    let start = 350usize;
+    let mut figures = Vec::new();
+    for missing in [0usize, 3, 30, 300] {
+        // Line 1 is the header, line i + 1 sample i.
+        let kept: Vec<&str> = csv
+            .lines()
+            .enumerate()
+            .filter(|(i, _)| !(start + 1..=start + missing).contains(i))
+            .map(|(_, l)| l)
+            .collect();
+        let input = dir.join(format!("gap{missing}.csv"));
+        std::fs::write(&input, kept.join("\n")).unwrap();
+        let session = dir.join(format!("gap{missing}.mcap"));
+        let o = flexlab()
+            .arg("import")
+            .arg(&input)
+            .args(["--mapping"])
+            .arg(&mapping)
+            .args(["--preset", "lab", "--out"])
+            .arg(&session)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let text = String::from_utf8_lossy(&o.stdout);
+        assert!(
+            text.contains(&format!("{missing} missing samples")),
+            "{text}"
+        );
+        let run = |json: bool| {
+            let mut c = flexlab();
+            c.args(["replay", "--params"]).arg(&params).arg(&session);
+            if json {
+                c.arg("--json");
+            }
+            let o = c.output().unwrap();
+            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+            o.stdout
+        };
+        let table = String::from_utf8(run(false)).unwrap();
+        println!("{missing} samples missing from sample {start}:\n{table}");
+        let jobs: serde_json::Value = serde_json::from_slice(&run(true)).unwrap();
+        let s = jobs[0]["report"]["summary"].clone();
+        figures.push((missing, s, table));
+    }
+    let count = |s: &serde_json::Value, k: &str| s[k].as_u64().unwrap();
+    let masses = |s: &serde_json::Value| {
+        s["masses"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|m| {
+                (
+                    m["samples"].as_u64().unwrap(),
+                    m["max_position"].as_f64().unwrap(),
+                    m["rms_position"].as_f64().unwrap(),
+                )
+            })
+            .collect::<Vec<_>>()
+    };
+    let (_, free, _) = &figures[0];
+    assert_eq!(
+        (count(free, "segments"), count(free, "predicted_samples")),
+        (1, 0)
+    );
+    let short_max = free["gap_rule"]["short_max"].as_u64().unwrap();
+    assert!((3..300).contains(&short_max), "{short_max}");
+    let free_masses = masses(free);
+    assert!(free_masses.iter().all(|m| m.0 > 0));
+    for (missing, s, table) in &figures[1..] {
+        let missing = *missing as u64;
+        let segs = s["segment_figures"].as_array().unwrap();
+        assert_eq!(segs.len() as u64, count(s, "segments"));
+        let excluded: u64 = segs.iter().map(|g| count(g, "excluded_samples")).sum();
+        assert_eq!(count(s, "excluded_samples"), excluded);
+        assert!(table.contains("segment 1 (start;"), "{table}");
+        if missing <= short_max {
+            // Predicted through: one segment, the samples counted and the gap named.
+            assert_eq!(count(s, "segments"), 1);
+            assert_eq!(count(s, "predicted_samples"), missing);
+            assert_eq!(count(s, "gap_restarts"), 0);
+            let b = &segs[0]["bridged"][0];
+            assert_eq!(
+                (b["first"].as_u64(), b["last"].as_u64()),
+                (Some(350), Some(349 + missing))
+            );
+            assert_eq!(b["input"]["source"], "logged-command");
+            assert!(
+                table.contains(&format!("through: 1 ({missing} samples)")),
+                "{table}"
+            );
+        } else {
+            // Restarted: a second segment, its convergence window excluded.
+            assert_eq!(count(s, "segments"), 2);
+            assert_eq!(
+                (count(s, "gap_restarts"), count(s, "predicted_samples")),
+                (1, 0)
+            );
+            let second = &segs[1];
+            assert_eq!(second["start"]["gap"]["missing"].as_u64(), Some(missing));
+            let window = s["gap_rule"]["restart_window"].as_u64().unwrap();
+            assert_eq!(count(second, "convergence_window"), window);
+            let frames = count(second, "frames");
+            assert_eq!(count(second, "excluded_samples"), window.min(frames));
+            assert!(
+                table.contains(&format!(
+                    "segment 2 (after a {missing}-sample gap, restarted;"
+                )),
+                "{table}"
+            );
+        }
+    }
+    let (_, three, _) = &figures[1];
+    for (j, (m, f)) in masses(three).iter().zip(&free_masses).enumerate() {
+        // The gap lies inside the first second's convergence window, whose clock counts
+        // the predicted samples: the same samples are judged.
+        assert_eq!(m.0, f.0, "mass {}", j + 1);
+        assert!(
+            m.1 <= 2.0 * f.1,
+            "mass {}: max {} µm vs {} µm",
+            j + 1,
+            1e6 * m.1,
+            1e6 * f.1
+        );
+        assert!(
+            m.2 <= 2.0 * f.2,
+            "mass {}: RMS {} µm vs {} µm",
+            j + 1,
+            1e6 * m.2,
+            1e6 * f.2
+        );
+    }
+}

@@ -1135,6 +1135,79 @@ mod tests {
         assert!(StateObserver::design(&model, &spec).is_ok());
     }
 
+    /// The time update alone carries the chain as Newton says: from rest at `p` under a
+    /// held force `F = k̂f·i + f_comp` for `g` samples (`t = g·Ts`), internal spring and
+    /// damper forces cancel, so the momentum is `Σ m_j·v̂_j = F·t` and the centre of mass
+    /// `Σ m_j·x̂_j / M = p + F·t²/(2M)`, exactly for the ZOH model, whatever the variant.
+    #[test]
+    fn prediction_alone_conserves_momentum_under_a_held_force() {
+        let (cfg, model) = lab_model();
+        let p = 0.012;
+        let (i, f_comp, g) = (0.3, -0.02, 40u32);
+        let masses: Vec<f64> = std::iter::once(model.actuator_mass)
+            .chain(model.chain.masses.iter().copied())
+            .collect();
+        let total: f64 = masses.iter().sum();
+        let force = model.kf * i + f_comp;
+        let t = f64::from(g) * cfg.ts;
+        for variant in ObserverVariant::ALL {
+            let mut obs =
+                StateObserver::design(&model, &ObserverSpec::for_rig(&cfg, variant)).unwrap();
+            obs.reset_to(p);
+            for _ in 0..g {
+                obs.predict(i, f_comp);
+            }
+            let est = obs.estimate();
+            let w = masses.len();
+            let momentum: f64 = masses.iter().zip(&est[w..]).map(|(m, v)| m * v).sum();
+            let centre: f64 = masses
+                .iter()
+                .zip(&est[..w])
+                .map(|(m, x)| m * x)
+                .sum::<f64>()
+                / total;
+            let (mom_want, centre_want) = (force * t, p + force * t * t / (2.0 * total));
+            assert!(
+                (momentum - mom_want).abs() <= 1e-9 * mom_want.abs(),
+                "{variant}: momentum {momentum} vs {mom_want}"
+            );
+            assert!(
+                (centre - centre_want).abs() <= 1e-12 + 1e-9 * (centre_want - p).abs(),
+                "{variant}: centre {centre} vs {centre_want}"
+            );
+            // The chain was not at rest relative to the mover: the held force deflects it.
+            assert!((est[0] - est[w - 1]).abs() > 1e-9, "{est:?}");
+        }
+    }
+
+    /// A restart in motion: every mass at the position, moving at the velocity.
+    #[test]
+    fn a_restart_in_motion_puts_the_chain_at_rest_relative_to_the_mover() {
+        let (cfg, model) = lab_model();
+        for variant in ObserverVariant::ALL {
+            let mut obs =
+                StateObserver::design(&model, &ObserverSpec::for_rig(&cfg, variant)).unwrap();
+            obs.reset_to_motion(0.004, 0.05);
+            let w = model.n() + 1;
+            assert!(obs.estimate()[..w].iter().all(|&x| x == 0.004));
+            assert!(obs.estimate()[w..].iter().all(|&v| v == 0.05));
+        }
+    }
+
+    /// The lowest mode from `Φ` is the chain's lowest free mode: on `lab` the damping is
+    /// proportional to the stiffness (`b_j/k_j` the same on every link), so each pair is
+    /// `s = ω_n·(−ζ ± j√(1 − ζ²))` and `|s|` is the undamped frequency of the free modes.
+    #[test]
+    fn the_lowest_mode_is_the_chains_lowest_free_mode() {
+        let (cfg, model) = lab_model();
+        let obs =
+            StateObserver::design(&model, &ObserverSpec::for_rig(&cfg, ObserverVariant::Arso))
+                .unwrap();
+        let want = 2.0 * std::f64::consts::PI * model.free_modes_hz()[0];
+        let got = obs.lowest_mode().expect("an oscillatory mode");
+        assert!((got - want).abs() <= 1e-6 * want, "{got} vs {want} rad/s");
+    }
+
     #[test]
     fn variant_names_round_trip() {
         for v in ObserverVariant::ALL {

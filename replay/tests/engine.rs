@@ -90,7 +90,7 @@ fn verify_passes_bit_for_bit_and_names_a_flipped_bit() {
 }
 
 #[test]
-fn a_gap_restarts_the_pipeline_instead_of_bridging() {
+fn a_long_gap_restarts_the_pipeline_instead_of_bridging() {
     let cfg = RigConfig::lab();
     let (frames, coeff) = online_session(&cfg, 1500);
     let mut engine = ReplayEngine::new(coeff, 0.2).unwrap();
@@ -143,4 +143,87 @@ fn input_fallbacks_are_counted_as_online_across_a_gap() {
         10 + after.summary(cfg.target).input_fallbacks,
         "the first segment's 10 are kept"
     );
+}
+
+/// A short gap mid-move is predicted through (docs/method.md §7.2): one segment, the
+/// missing samples predicted with the logged command before the gap, counted and named,
+/// and the figures within 2× the gap-free replay's; a long one restarts from the measured
+/// state and its convergence window is excluded, counted exactly.
+#[test]
+fn a_short_gap_is_predicted_through_and_a_long_one_restarts_with_its_window_excluded() {
+    use flexlab_replay::gaps::{InputSource, SegmentStart};
+    let cfg = RigConfig::lab();
+    let (frames, coeff) = online_session(&cfg, 3000);
+    let replay = |skip: std::ops::Range<u64>| {
+        let mut engine = ReplayEngine::new(coeff.clone(), 0.2).unwrap();
+        for f in frames.iter().filter(|f| !skip.contains(&f.index)) {
+            engine.step(f).unwrap();
+        }
+        (engine.gap_rule(), engine.summary(cfg.target))
+    };
+    let (rule, whole) = replay(0..0);
+    assert_eq!((whole.segments, whole.predicted_samples), (1, 0));
+    assert_eq!(whole.segment_figures.len(), 1);
+    assert_eq!(whole.segment_figures[0].masses, whole.masses);
+    // The rule of §7.2 on the lab chain: a radian of its 4.5 Hz mode, 3 τ of the observer.
+    assert_eq!(
+        rule.short_max,
+        (1.0 / (rule.lowest_mode * cfg.ts)).floor() as u64
+    );
+    assert!((30..40).contains(&rule.short_max), "{rule:?}");
+    assert_eq!(
+        rule.restart_window,
+        (3.0 * rule.observer_time_constant / cfg.ts).ceil() as u64
+    );
+
+    let (_, short) = replay(300..303);
+    assert_eq!((short.segments, short.gap_restarts), (1, 0));
+    assert_eq!((short.predicted_samples, short.bridged_gaps), (3, 1));
+    let seg = &short.segment_figures[0];
+    assert_eq!(
+        (seg.first_index, seg.last_index, seg.frames),
+        (0, 2999, 2997)
+    );
+    let b = seg.bridged[0];
+    assert_eq!((b.first, b.last), (300, 302));
+    assert_eq!(b.input.source, InputSource::LoggedCommand);
+    assert_eq!(b.input.before, frames[299].command.unwrap().0);
+    assert_eq!(b.input.after, frames[303].current);
+    // The predicted samples have no measurement to compare: the figures judge the
+    // measured ones, as many as in the gap-free replay but the 3.
+    for (m, w) in short.masses.iter().zip(&whole.masses) {
+        assert_eq!(m.samples, w.samples - 3);
+        assert!(m.max_position <= 2.0 * w.max_position, "{m:?} vs {w:?}");
+        assert!(m.rms_position <= 2.0 * w.rms_position, "{m:?} vs {w:?}");
+    }
+
+    let (_, long) = replay(300..600);
+    assert_eq!(
+        (long.segments, long.gap_restarts, long.predicted_samples),
+        (2, 1, 0)
+    );
+    let [first, second] = &long.segment_figures[..] else {
+        panic!("two segments: {:?}", long.segment_figures);
+    };
+    assert_eq!(first.start, SegmentStart::Start);
+    assert_eq!(second.start, SegmentStart::Gap { missing: 300 });
+    assert_eq!((second.first_index, second.frames), (600, 2400));
+    assert_eq!(second.convergence_window, rule.restart_window);
+    // Every frame has auxiliary encoders: the excluded ones are exactly each segment's
+    // frames inside its window (200 samples at the start, the restart window after).
+    assert_eq!(first.excluded_samples, 200);
+    assert_eq!(second.excluded_samples, rule.restart_window.min(2400));
+    assert_eq!(
+        long.excluded_samples,
+        first.excluded_samples + second.excluded_samples
+    );
+    for (j, m) in long.masses.iter().enumerate() {
+        let per_segment: u64 = long
+            .segment_figures
+            .iter()
+            .map(|s| s.masses[j].samples)
+            .sum();
+        assert_eq!(m.samples, per_segment);
+        assert_eq!(m.samples, 300 - 200 + 2400 - second.excluded_samples);
+    }
 }

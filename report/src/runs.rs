@@ -454,8 +454,8 @@ fn segment_rows(o: &mut String, s: &flexlab_replay::engine::ReplaySummary) {
     }
     let _ = writeln!(
         o,
-        "  gaps: {} short ones predicted through ({} samples predicted), {} long ones \
-         restarted; {} samples excluded in convergence windows",
+        "  short gaps predicted through: {} ({} samples); long gaps restarted: {}; \
+         samples excluded in convergence windows: {}",
         s.bridged_gaps, s.predicted_samples, s.gap_restarts, s.excluded_samples
     );
     if let Some(r) = &s.gap_rule {
