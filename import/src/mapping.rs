@@ -148,7 +148,8 @@ pub enum Policy {
     /// missing value) fails the import, naming its row.
     Reject,
     /// Every sample at its slot with its measured time; missing samples stay gaps in the
-    /// session (replay reports them and never bridges them); defects are counted.
+    /// session (replay reports them, predicts through a short one and restarts after a
+    /// long one, docs/method.md §7.2); defects are counted.
     Keep,
     /// Resample onto the rig's regular grid with `method`; how many samples were
     /// interpolated or filled is reported.

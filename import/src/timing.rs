@@ -6,8 +6,9 @@
 //!
 //! * `reject`: the first defect fails the import, naming its row;
 //! * `keep`: each row becomes the sample of its slot with its measured time; missing
-//!   samples stay gaps (the session's gap report lists them and replay never bridges
-//!   them), defective rows are dropped and counted;
+//!   samples stay gaps (the session's gap report lists them; replay predicts through a
+//!   short one and restarts after a long one, docs/method.md §7.2), defective rows are
+//!   dropped and counted;
 //! * `resample` (`linear` or `hold`): the session gets one sample per grid time
 //!   `k · Ts` from the first row to the last, computed from the input rows either side,
 //!   and the report says how many were interpolated (not at an input time) and how many

@@ -5,7 +5,8 @@
 //! on separate channels and may interleave arbitrarily within a bounded window. A frame is
 //! released once a record `window` samples later has been seen (or at [`FrameAssembler::finish`]).
 //! A sample without both actuator signals is a **gap** and is reported as an exact index
-//! range, never bridged; duplicates, conflicts, non-finite values and time going backwards
+//! range, and no frame is made up for it (what the engine does across it:
+//! [`crate::gaps`]); duplicates, conflicts, non-finite values and time going backwards
 //! are reported with the channel and record number. Memory is bounded by the window.
 //!
 //! The samples live in a ring of slots, one per index from the first unreleased one (no
