@@ -655,7 +655,10 @@ impl ReplayEngine {
             self.segment.masses.fill(MassAccumulator::default());
             for s in &mut self.finished {
                 s.masses.fill(MassAccumulator::default());
+                s.excluded = 0;
             }
+            self.segment.excluded = 0;
+            self.excluded = 0;
             self.force = ForceAccumulator::default();
             self.force_state_observer = ForceAccumulator::default();
             self.reference.reset();
@@ -772,8 +775,8 @@ impl ReplayEngine {
             }
             let start = match missing {
                 Some(g) => {
-                    // A long gap: restart from the measured state (§7.2), its convergence
-                    // excluded from the figures.
+                    // A long gap: restart from the measured state (§7.2; the drive velocity,
+                    // 0 where the record has none), its convergence excluded from the figures.
                     let v = if frame.velocity.is_finite() {
                         frame.velocity
                     } else {

@@ -25,6 +25,11 @@ pub const KEPT_BRIDGES: usize = 100;
 /// short when `g·Ts·ω_1 ≤ SHORT_GAP_PHASE` (docs/method.md §7.2).
 pub const SHORT_GAP_PHASE: f64 = 1.0;
 
+/// The longest gap ever predicted through, whatever the model (samples): the frame
+/// assembler's dense limit, [`crate::frames::DENSE_LIMIT`] (a model with a very slow mode
+/// must not make a hostile index jump cost a billion predictions).
+pub const MAX_PREDICTED_GAP: u64 = crate::frames::DENSE_LIMIT;
+
 /// The restart's convergence window in the observer's slowest error time constants
 /// (docs/method.md §7.2).
 pub const RESTART_TIME_CONSTANTS: f64 = 3.0;
@@ -48,7 +53,8 @@ impl GapRule {
     /// `lowest_mode` (`ω_1`, rad/s) and whose observer's slowest error time constant is
     /// `tau` (s): `short_max = ⌊SHORT_GAP_PHASE/(ω_1·Ts)⌋` (a gap over which the chain's
     /// slowest mode turns at most a radian), `restart_window = max(convergence,
-    /// ⌈RESTART_TIME_CONSTANTS·τ/Ts⌉)` samples. An unknown mode bridges nothing; an
+    /// ⌈RESTART_TIME_CONSTANTS·τ/Ts⌉)` samples; `short_max` at most [`MAX_PREDICTED_GAP`].
+    /// An unknown mode bridges nothing; an
     /// unknown or infinite `τ` keeps the ordinary convergence window.
     pub fn new(ts: f64, lowest_mode: Option<f64>, tau: f64, convergence: u64) -> Self {
         let w = lowest_mode.filter(|w| w.is_finite() && *w > 0.0);
@@ -56,7 +62,7 @@ impl GapRule {
             Some(w) if ts > 0.0 => {
                 let g = (SHORT_GAP_PHASE / (w * ts)).floor();
                 if g.is_finite() && g >= 0.0 {
-                    g.min(1e9) as u64
+                    (g.min(1e12) as u64).min(MAX_PREDICTED_GAP)
                 } else {
                     0
                 }
@@ -165,4 +171,51 @@ pub struct SegmentSummary {
     pub excluded_samples: u64,
     /// Errors per chain mass over the segment after its window.
     pub masses: Vec<MassSummary>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The rule's arithmetic: a radian of the lowest mode, three time constants, the caps.
+    #[test]
+    fn the_rule_is_a_radian_of_the_lowest_mode_and_three_time_constants() {
+        let r = GapRule::new(1e-3, Some(28.0), 2.5, 1000);
+        assert_eq!((r.short_max, r.restart_window), (35, 7500));
+        // A fast observer keeps the ordinary convergence window.
+        assert_eq!(
+            GapRule::new(1e-3, Some(28.0), 0.1, 1000).restart_window,
+            1000
+        );
+        // No oscillatory mode: nothing is predicted; an unstable or unknown τ: the window.
+        let r = GapRule::new(1e-3, None, f64::INFINITY, 1000);
+        assert_eq!((r.short_max, r.restart_window), (0, 1000));
+        assert!(r.lowest_mode.is_nan());
+        // A pathologically slow mode cannot make a gap of billions of samples "short".
+        assert_eq!(
+            GapRule::new(1e-3, Some(1e-12), 1.0, 0).short_max,
+            MAX_PREDICTED_GAP
+        );
+        assert_eq!(GapRule::new(1e-3, Some(f64::NAN), 1.0, 0).short_max, 0);
+    }
+
+    /// The input of the missing samples: the logged value at the gap's start, linear to
+    /// the current measured after it (which the sample after the gap itself takes).
+    #[test]
+    fn the_gap_input_runs_from_the_logged_command_to_the_measured_current() {
+        let i = GapInput {
+            before: 0.2,
+            source: InputSource::LoggedCommand,
+            after: 0.5,
+        };
+        for (m, want) in [(1, 0.2), (2, 0.3), (3, 0.4)] {
+            assert!((i.at(m, 3) - want).abs() < 1e-15, "{m}: {}", i.at(m, 3));
+        }
+        assert_eq!(i.at(1, 1), 0.2);
+        let held = GapInput {
+            after: f64::NAN,
+            ..i
+        };
+        assert!((1..=3).all(|m| held.at(m, 3) == 0.2));
+    }
 }
