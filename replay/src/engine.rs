@@ -748,11 +748,14 @@ impl ReplayEngine {
         })
     }
 
-    /// Take `frame` as the next one: where it does not continue the previous frame's index
-    /// (a gap, a rig restart, or the first frame), begin a new segment — the pipeline
-    /// rebuilt from its coefficients after a first segment and restarted at rest at the
-    /// frame's encoder position (a run that starts at sample 0 starts where the pipeline
-    /// does), the convergence time, reference and velocity estimate started afresh.
+    /// Take `frame` as the next one (docs/method.md §7.2). After a short gap, predict
+    /// through it ([`ReplayEngine::bridge`]) and go on. After a long gap, a rig restart,
+    /// or at the first frame, begin a new segment — the pipeline rebuilt from its
+    /// coefficients after a first segment; after a long gap restarted from the measured
+    /// state (every mass at the encoder position, moving at the drive velocity) with the
+    /// restart's convergence window, otherwise at rest at the frame's encoder position (a
+    /// run that starts at sample 0 starts where the pipeline does) with the ordinary one;
+    /// the reference and velocity estimate started afresh.
     fn continue_or_begin_segment(&mut self, frame: &Frame) -> Result<(), EngineError> {
         let contiguous = !self.new_run
             && self
@@ -767,7 +770,7 @@ impl ReplayEngine {
             self.bridge(frame, g);
         } else if !contiguous {
             if self.last_index.is_some() {
-                // A gap, a restart (or the first frame after one): restart, never bridge.
+                // A long gap or a rig restart: the pipeline rebuilt from its coefficients.
                 self.earlier_fallbacks = self
                     .earlier_fallbacks
                     .saturating_add(self.pipeline.input_fallbacks());
