@@ -976,6 +976,49 @@ impl StateObserver {
         &self.z[..self.chain_dim]
     }
 
+    /// A time update without a measurement update (docs/method.md §7.2), for a sample
+    /// whose measurement is missing: `ẑ_k = ẑ_k⁻ = Φ_z·ẑ_{k−1} + Γ_z·u_k`,
+    /// `u_k = current + compensation_force/k̂f`, the current assumed to have flowed over
+    /// `[t_{k−1}, t_k)` (a logged or held command). The model carries the estimate one
+    /// sample on; the output-model states of `arso` and `arso-exact` are carried by the
+    /// same `Φ_z`. Returns the chain estimate. Allocation-free, no I/O; the arithmetic of
+    /// the prediction in [`StateObserver::step`].
+    pub fn predict(&mut self, current: f64, compensation_force: f64) -> &[f64] {
+        let u = current + compensation_force / self.kf;
+        predict(&self.phi_cols, &self.gamma, &self.z, u, &mut self.prior);
+        self.z.copy_from_slice(&self.prior);
+        &self.z[..self.chain_dim]
+    }
+
+    /// Initialise with every mass at `position` moving at `velocity` (the chain at rest
+    /// relative to the mover: no deflection, so the low-passed reaction force of `arso` is
+    /// 0); for `arso-exact` the previous encoder reading is `position` and the drive
+    /// velocity `velocity`. [`StateObserver::reset_to`] is `velocity = 0`. The restart of
+    /// replay after a long gap (docs/method.md §7.2).
+    pub fn reset_to_motion(&mut self, position: f64, velocity: f64) {
+        self.reset_to(position);
+        let p = self.n + 1;
+        self.z[p..2 * p].iter_mut().for_each(|v| *v = velocity);
+        if self.variant == ObserverVariant::ArsoExact {
+            self.z[self.chain_dim + EXACT_DRIVE_VELOCITY] = velocity;
+        }
+    }
+
+    /// The smallest `|s|` (rad/s) over the oscillatory eigenvalues of the chain model `Φ`
+    /// (`λ = e^{s·Ts}`, `Im λ ≠ 0`): the chain's lowest free mode, which bounds how far the
+    /// model may predict without a measurement (docs/method.md §7.2). `None` without an
+    /// oscillatory mode or when the eigenvalues cannot be computed.
+    pub fn lowest_mode(&self) -> Option<f64> {
+        let (d, m) = (self.dim, self.chain_dim);
+        let block = DMatrix::from_fn(m, m, |i, j| self.phi[i * d + j]);
+        let eig = discrete_eigenvalues(&block).ok()?;
+        eig.iter()
+            .filter(|l| l.im != 0.0 && l.norm() > 0.0)
+            .map(|l| l.ln().norm() / self.ts)
+            .filter(|w| w.is_finite() && *w > 0.0)
+            .min_by(f64::total_cmp)
+    }
+
     /// The current chain estimate `[x̂0..x̂n, v̂0..v̂n]`.
     pub fn estimate(&self) -> &[f64] {
         &self.z[..self.chain_dim]
@@ -1090,6 +1133,79 @@ mod tests {
         assert!(steps < 200_000, "the recursion did not settle");
         assert!(err <= 1e-6, "{err}");
         assert!(StateObserver::design(&model, &spec).is_ok());
+    }
+
+    /// The time update alone carries the chain as Newton says: from rest at `p` under a
+    /// held force `F = k̂f·i + f_comp` for `g` samples (`t = g·Ts`), internal spring and
+    /// damper forces cancel, so the momentum is `Σ m_j·v̂_j = F·t` and the centre of mass
+    /// `Σ m_j·x̂_j / M = p + F·t²/(2M)`, exactly for the ZOH model, whatever the variant.
+    #[test]
+    fn prediction_alone_conserves_momentum_under_a_held_force() {
+        let (cfg, model) = lab_model();
+        let p = 0.012;
+        let (i, f_comp, g) = (0.3, -0.02, 40u32);
+        let masses: Vec<f64> = std::iter::once(model.actuator_mass)
+            .chain(model.chain.masses.iter().copied())
+            .collect();
+        let total: f64 = masses.iter().sum();
+        let force = model.kf * i + f_comp;
+        let t = f64::from(g) * cfg.ts;
+        for variant in ObserverVariant::ALL {
+            let mut obs =
+                StateObserver::design(&model, &ObserverSpec::for_rig(&cfg, variant)).unwrap();
+            obs.reset_to(p);
+            for _ in 0..g {
+                obs.predict(i, f_comp);
+            }
+            let est = obs.estimate();
+            let w = masses.len();
+            let momentum: f64 = masses.iter().zip(&est[w..]).map(|(m, v)| m * v).sum();
+            let centre: f64 = masses
+                .iter()
+                .zip(&est[..w])
+                .map(|(m, x)| m * x)
+                .sum::<f64>()
+                / total;
+            let (mom_want, centre_want) = (force * t, p + force * t * t / (2.0 * total));
+            assert!(
+                (momentum - mom_want).abs() <= 1e-9 * mom_want.abs(),
+                "{variant}: momentum {momentum} vs {mom_want}"
+            );
+            assert!(
+                (centre - centre_want).abs() <= 1e-12 + 1e-9 * (centre_want - p).abs(),
+                "{variant}: centre {centre} vs {centre_want}"
+            );
+            // The chain was not at rest relative to the mover: the held force deflects it.
+            assert!((est[0] - est[w - 1]).abs() > 1e-9, "{est:?}");
+        }
+    }
+
+    /// A restart in motion: every mass at the position, moving at the velocity.
+    #[test]
+    fn a_restart_in_motion_puts_the_chain_at_rest_relative_to_the_mover() {
+        let (cfg, model) = lab_model();
+        for variant in ObserverVariant::ALL {
+            let mut obs =
+                StateObserver::design(&model, &ObserverSpec::for_rig(&cfg, variant)).unwrap();
+            obs.reset_to_motion(0.004, 0.05);
+            let w = model.n() + 1;
+            assert!(obs.estimate()[..w].iter().all(|&x| x == 0.004));
+            assert!(obs.estimate()[w..].iter().all(|&v| v == 0.05));
+        }
+    }
+
+    /// The lowest mode from `Φ` is the chain's lowest free mode: on `lab` the damping is
+    /// proportional to the stiffness (`b_j/k_j` the same on every link), so each pair is
+    /// `s = ω_n·(−ζ ± j√(1 − ζ²))` and `|s|` is the undamped frequency of the free modes.
+    #[test]
+    fn the_lowest_mode_is_the_chains_lowest_free_mode() {
+        let (cfg, model) = lab_model();
+        let obs =
+            StateObserver::design(&model, &ObserverSpec::for_rig(&cfg, ObserverVariant::Arso))
+                .unwrap();
+        let want = 2.0 * std::f64::consts::PI * model.free_modes_hz()[0];
+        let got = obs.lowest_mode().expect("an oscillatory mode");
+        assert!((got - want).abs() <= 1e-6 * want, "{got} vs {want} rad/s");
     }
 
     #[test]
