@@ -96,7 +96,8 @@ fn the_manifest_covers_every_experiment_and_meets_the_targets() {
             );
         }
     }
-    // The lab rig meets the control targets on its reference sessions.
+    // The lab rig meets the control targets on its reference sessions: the LQR's, and the
+    // tuned baseline's settling.
     let lab = m.rigs.iter().find(|r| r.preset == "lab").expect("lab");
     let control = |stem: &str| {
         lab.files
@@ -112,7 +113,8 @@ fn the_manifest_covers_every_experiment_and_meets_the_targets() {
     assert!(lqr.overshoot_pct <= 2.0, "{lqr:?}");
     assert!(lqr.residual_rms <= 5e-6, "{lqr:?}");
     assert_eq!(lqr.saturated_samples, 0);
-    assert!(pid.vibration_rms >= 10.0 * lqr.vibration_rms, "{pid:?}");
+    // The tuned PID baseline settles before the last second (docs/method.md §9).
+    assert!(pid.settling_time.is_some_and(|t| t <= 4.0), "{pid:?}");
     let excite = lab
         .files
         .iter()

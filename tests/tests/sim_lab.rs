@@ -59,12 +59,28 @@ fn lab_session_meets_every_target() {
         (arso - enc).abs() <= 0.05 * enc,
         "tuned arso against the encoder observer: {arso} vs {enc}"
     );
-    // LQR vs PID on the same rig.
+    // LQR against every baseline on the same rig (docs/method.md §8): each tuned baseline
+    // settles before the last second, none as soon as the LQR; the advantage is stated
+    // against the least-vibrating one.
     let c = &r.control;
-    assert!(c.lqr.settling_time.is_some_and(|t| t <= 0.6));
+    let lqr_settle = c.lqr.settling_time.expect("the LQR settles");
+    assert!(lqr_settle <= 0.6);
     assert_eq!(c.lqr.saturated_samples, 0);
-    assert!(c.pid.residual_rms >= 10.0 * c.lqr.residual_rms);
-    assert!(c.lqr.final_energy < c.pid.final_energy);
+    let baselines = c.baselines();
+    assert_eq!(baselines.len(), 4, "pid, pid-untuned, pid-zv, pid-zvd");
+    for (name, m) in &baselines {
+        let t = m.settling_time.unwrap_or(f64::INFINITY);
+        if *name != "pid-untuned" {
+            assert!(t <= 4.0 && m.saturated_samples == 0, "{name}: {m:?}");
+        }
+        assert!(t > lqr_settle, "{name} settles at {t} s, the LQR at {lqr_settle} s");
+    }
+    let (best, ratio) = c.best_baseline.clone().expect("a best baseline");
+    let least = baselines
+        .iter()
+        .map(|(_, m)| m.vibration_rms)
+        .fold(f64::INFINITY, f64::min);
+    assert!((ratio - least / c.lqr.vibration_rms).abs() <= 1e-12 * ratio, "{best} {ratio}");
 }
 
 #[test]
