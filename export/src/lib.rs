@@ -7,6 +7,9 @@
 //! [`RRD_BATCH_ROWS`] rows per `send_columns` batch; plots: min/max decimation into a fixed
 //! number of buckets), so memory does not grow with the length of the replay.
 //!
+//! [`live`] is the one stream that is not a file: a Rerun recording stream to a viewer as
+//! the samples come (with an `.rrd` beside it if asked), fed column-wise by its caller.
+//!
 //! ```no_run
 //! use flexlab_export::{csv_writer, parquet_writer, ColumnSet, Fanout, Row, RowSink};
 //! # fn main() -> Result<(), flexlab_export::ExportError> {
@@ -44,6 +47,7 @@ use std::path::{Path, PathBuf};
 
 mod align;
 mod columns;
+pub mod live;
 mod mat;
 mod plot;
 mod rrd;

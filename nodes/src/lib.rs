@@ -2,8 +2,9 @@
 //! simulated rig as a zenoh node ([`node`]) with its built-in open-loop inputs
 //! ([`excite`]), the recorder node that writes a rig's messages into a session file
 //! ([`record`]), the lab node — the one closed loop, for the controller and the
-//! experiments ([`lab`]) — and live bridges that put a real rig's own interface on the
-//! same key space ([`bridge`]).
+//! experiments ([`lab`]) — live bridges that put a real rig's own interface on the
+//! same key space ([`bridge`]), and the live view that shows what is recorded to a viewer
+//! as it arrives ([`view`]).
 //!
 //! Key space (from `flexlab-schemas`): `flexlab/<rig-id>/actuator/current`,
 //! `…/actuator/encoder`, `…/aux/encoders`, `…/command/current`, `…/controller/estimate`,
@@ -23,6 +24,7 @@ pub mod net;
 pub mod node;
 pub mod record;
 mod safe_stop;
+pub mod view;
 
 pub use error::NodeError;
 pub use excite::Excitation;
