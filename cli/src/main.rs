@@ -31,6 +31,7 @@ mod record;
 mod recover;
 mod replay;
 mod rig;
+mod view;
 
 /// Sensorless motion control of flexible systems: simulate, design, identify, validate.
 #[derive(Debug, Parser)]
@@ -61,8 +62,10 @@ enum Command {
     Design(DesignArgs),
     /// Run the simulated rig as a zenoh node (publishes every sample, applies commands).
     Rig(rig::RigCmd),
-    /// Record a rig's zenoh messages into an MCAP session file.
+    /// Record a rig's zenoh messages into an MCAP session file (--view: live in Rerun too).
     Record(record::RecordCmd),
+    /// Show rigs' signals live in a Rerun viewer as they arrive, recording nothing.
+    View(view::ViewCmd),
     /// Rebuild an MCAP session cut short (e.g. a killed recorder): summary, indexes, report.
     Recover(recover::RecoverCmd),
     /// Rerun the pipeline on logged sessions: verify bit-exactness, judge the estimates
@@ -225,6 +228,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Demo(args) => demo::run(args),
         Command::Rig(args) => rig::run(args),
         Command::Record(args) => record::run(args),
+        Command::View(args) => view::run(args),
         Command::Recover(args) => recover::run(args),
         Command::Replay(args) => replay::run(args),
         Command::Inspect(args) => inspect::run(args),

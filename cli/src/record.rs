@@ -8,6 +8,7 @@ use anyhow::Context;
 use clap::Args;
 use flexlab_nodes::record::{record, unix_time_ns, Ending, RecordOptions};
 use flexlab_nodes::{NodeError, Role};
+use flexlab_nodes::view::{LiveView, ViewTee};
 use flexlab_recorder::{SessionInfo, SessionWriter};
 
 use crate::args::{OutFile, Report, RigId, WaitRig};
@@ -31,6 +32,10 @@ use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 /// without --force, a missing folder; `--wait-rig 0` waits for ever); 3 the rig vanished before its stop event; 130
 /// stopped by SIGINT/SIGTERM (the file is closed and complete; use --duration or
 /// --until-stop for an end with status 0).
+///
+/// With --view (or --view-url, --view-rrd) the signals are shown live in a Rerun viewer
+/// as they are written, decimated to --view-rate, from a queue of their own: the recording
+/// never waits for the viewer, and what the viewer could not take is counted in the report.
 #[derive(Debug, Args)]
 pub struct RecordCmd {
     #[command(flatten)]
@@ -67,6 +72,8 @@ pub struct RecordCmd {
     #[arg(long, value_parser = parse_duration, value_name = "DURATION", default_value = "100ms")]
     chunk_span: Duration,
     #[command(flatten)]
+    view: crate::view::ViewArgs,
+    #[command(flatten)]
     zenoh: ZenohArgs,
 }
 
@@ -76,6 +83,9 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
     let stop = stop_flag()?;
     let zopts = args.zenoh.options();
     let session = args.zenoh.open(Role::Connect, "starting the recorder")?;
+    let view = args
+        .view
+        .start(std::slice::from_ref(&args.id.rig_id), args.out.force.force)?;
 
     let mut info = SessionInfo::new(crate::control::host_name(), unix_time_ns());
     info.rig_id = Some(args.id.rig_id.clone());
@@ -125,10 +135,19 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
         !args.report.quiet,
         format!("waiting for rig {} on {where_}", args.id.rig_id),
     );
-    let result = record(&session, &opts, &mut writer, &stop, unix_time_ns, |s| {
-        status.show(s)
-    });
+    let result = match view.as_ref().and_then(|v| v.feed(0)) {
+        Some(feed) => {
+            let mut tee = ViewTee::new(&mut writer, feed);
+            record(&session, &opts, &mut tee, &stop, unix_time_ns, |s| {
+                status.show(s)
+            })
+        }
+        None => record(&session, &opts, &mut writer, &stop, unix_time_ns, |s| {
+            status.show(s)
+        }),
+    };
     status.clear();
+    let view = view.map(LiveView::finish);
     if let Err(e) = zenoh::Wait::wait(session.close()) {
         tracing::warn!("closing the zenoh session: {e}");
     }
@@ -165,13 +184,22 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
     let lost = flexlab_report::runs::lost_samples(&summary);
     let quarantined = stats.quarantined_total();
     if args.report.json {
-        let v = flexlab_report::runs::record_json(&args.out.out, &stats, &summary, lost);
+        let mut v = flexlab_report::runs::record_json(&args.out.out, &stats, &summary, lost);
+        if let Some(r) = &view {
+            v["view"] = serde_json::to_value(r)?;
+        }
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else if !args.report.quiet {
         print!(
             "{}",
             flexlab_report::runs::record_text(&args.out.out, &stats, &summary)
         );
+        if let Some(r) = &view {
+            print!("{}", crate::view::view_text(r));
+        }
+    }
+    if let Some(r) = &view {
+        crate::view::warn_view(r);
     }
     let vanished =
         matches!(stats.ending, Ending::RigVanished { .. }) || stats.rig_gone_without_stop;

@@ -393,6 +393,13 @@ impl LiveView {
     }
 }
 
+impl Drop for LiveView {
+    /// Unfinished (an error path): the thread sends what is queued and ends on its own.
+    fn drop(&mut self) {
+        self.closing.store(true, Ordering::Relaxed);
+    }
+}
+
 /// One rig's channel gathered into columns.
 struct Columns {
     layout: Option<Layout>,
