@@ -7,8 +7,8 @@ use std::time::Duration;
 use anyhow::Context;
 use clap::Args;
 use flexlab_nodes::record::{record, unix_time_ns, Ending, RecordOptions};
+use flexlab_nodes::view::ViewTee;
 use flexlab_nodes::{NodeError, Role};
-use flexlab_nodes::view::{LiveView, ViewTee};
 use flexlab_recorder::{SessionInfo, SessionWriter};
 
 use crate::args::{OutFile, Report, RigId, WaitRig};
@@ -147,7 +147,7 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
         }),
     };
     status.clear();
-    let view = view.map(LiveView::finish);
+    let view = view.map(|v| v.finish(crate::view::VIEW_FINISH_TIMEOUT));
     if let Err(e) = zenoh::Wait::wait(session.close()) {
         tracing::warn!("closing the zenoh session: {e}");
     }

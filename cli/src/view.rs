@@ -26,6 +26,10 @@ use crate::netargs::{parse_duration, stop_flag, ZenohArgs};
 /// How long the end of a view may wait for the viewer to take what was sent.
 pub const VIEW_FLUSH_TIMEOUT: Duration = Duration::from_secs(10);
 
+/// How long the end of a view waits for the view thread (its flush included) before it
+/// leaves it behind and reports so.
+pub const VIEW_FINISH_TIMEOUT: Duration = Duration::from_secs(15);
+
 /// Rerun's default port for a spawned viewer.
 const DEFAULT_VIEWER_PORT: u16 = 9876;
 
@@ -274,7 +278,7 @@ pub fn run(mut args: ViewCmd) -> anyhow::Result<ExitCode> {
     if let Err(e) = zenoh::Wait::wait(session.close()) {
         tracing::warn!("closing the zenoh session: {e}");
     }
-    let report = view.finish();
+    let report = view.finish(VIEW_FINISH_TIMEOUT);
     if args.report.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else if !args.report.quiet {

@@ -376,14 +376,29 @@ impl LiveView {
         out
     }
 
-    /// Send what is still queued, finish the output, and report. Feeds still alive after
-    /// this find the view gone (their offers count as dropped).
-    pub fn finish(mut self) -> ViewReport {
+    /// Send what is still queued, finish the output, and report, waiting at most
+    /// `timeout` for the thread: an output that blocks (a viewer that never connected, the
+    /// SDK's queue full) is left behind with an error in the report, and the caller goes on.
+    /// Feeds still alive after this find the view gone (their offers count as dropped).
+    pub fn finish(mut self, timeout: Duration) -> ViewReport {
         self.tx = None;
         self.closing.store(true, Ordering::Relaxed);
-        let error = match self.thread.take().map(|t| t.join()) {
-            Some(Ok(e)) => e,
-            Some(Err(_)) => Some("the view thread panicked".to_string()),
+        let deadline = Instant::now() + timeout;
+        let error = match self.thread.take() {
+            Some(t) => {
+                while !t.is_finished() && Instant::now() < deadline {
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+                if t.is_finished() {
+                    t.join()
+                        .unwrap_or_else(|_| Some("the view thread panicked".to_string()))
+                } else {
+                    Some(format!(
+                        "the viewer did not take the view's data within {:.0} s (not connected, or too slow); the view's last samples may be missing",
+                        timeout.as_secs_f64()
+                    ))
+                }
+            }
             None => None,
         };
         ViewReport {

@@ -146,7 +146,7 @@ fn every_channel_reaches_the_output_in_columns_with_its_values() {
         .unwrap();
     drop(tee);
     assert_eq!(inner.messages, 4 * n + 1, "the recording got every message");
-    let report = view.finish();
+    let report = view.finish(Duration::from_secs(600));
     assert_eq!(report.error, None);
 
     let r = out.0.lock().unwrap();
@@ -258,7 +258,7 @@ fn a_viewer_that_cannot_keep_up_costs_view_samples_never_recorded_ones() {
     // Every one recorded, without waiting for the viewer (still stuck).
     assert_eq!(inner.messages, n);
     release.send(()).unwrap();
-    let report = view.finish();
+    let report = view.finish(Duration::from_secs(600));
     assert_eq!(report.error, None);
     let c = &report.channels[0];
     // Sample 0 taken, four queued, the rest dropped and counted.
@@ -283,7 +283,7 @@ fn undecodable_messages_are_counted_and_rigs_stay_apart() {
     a.offer(Topic::ActuatorCurrent, 0, 0, &[0xff, 0xff]);
     a.offer(Topic::ActuatorCurrent, 1, MS, &current(1));
     b.offer(Topic::ActuatorCurrent, 7, 7 * MS, &current(7));
-    let report = view.finish();
+    let report = view.finish(Duration::from_secs(600));
     a.offer(Topic::ActuatorCurrent, 2, 2 * MS, &current(2));
     let ca = &report.channels[0];
     assert_eq!((ca.rig.as_str(), ca.undecodable, ca.sent), ("a", 1, 1));
@@ -292,4 +292,24 @@ fn undecodable_messages_are_counted_and_rigs_stay_apart() {
     let r = out.0.lock().unwrap();
     assert_eq!(r.rows["/a/actuator/current"], [(1, MS, 0.5)]);
     assert_eq!(r.rows["/b/actuator/current"], [(7, 7 * MS, 3.5)]);
+}
+
+#[test]
+fn a_viewer_that_never_takes_anything_does_not_hold_up_the_end() {
+    let (entered_tx, entered) = channel();
+    let (_never, release_rx) = channel();
+    let stuck = Stuck {
+        entered: entered_tx,
+        release: release_rx,
+        inner: Memory::default(),
+    };
+    let view = LiveView::start(stuck, &ViewOptions::new(vec!["r".into()])).unwrap();
+    let mut feed = view.feed(0).unwrap();
+    feed.offer(Topic::ActuatorCurrent, 0, 0, &current(0));
+    entered.recv().unwrap();
+    drop(feed);
+    let report = view.finish(Duration::from_millis(100));
+    let e = report.error.expect("reported");
+    assert!(e.contains("did not take"), "{e}");
+    assert_eq!(report.channels[0].sent, 0);
 }

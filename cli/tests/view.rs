@@ -1,0 +1,240 @@
+//! `flexlab record --view` over loopback: a rig (`--fast`, so the recorder is loaded),
+//! the recorder streaming to a Rerun gRPC server on a free port, and what each end got.
+//!
+//! - With the Rerun CLI of the matching version (`FLEXLAB_RERUN_BIN`, set by CI): the
+//!   server saves what it receives (`rerun --save`); Rerun's own `rerun rrd print` counts
+//!   the rows of every entity of that file and of the `.rrd` written beside the stream, and
+//!   each equals what the recorder reports it sent for that channel; the decimation is
+//!   exact (a 3000-sample run at 1 kHz shown at 250 Hz: 750 per channel, minus any the
+//!   viewer could not take, counted as dropped); and the session file has every sample.
+//! - Always: against a port where nothing listens, the recording still has every sample,
+//!   and the report says the viewer did not take the data.
+
+mod common;
+use common::*;
+
+use std::collections::BTreeMap;
+use std::net::TcpStream;
+use std::os::unix::process::CommandExt;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use flexlab_nodes::net::free_loopback_port;
+use flexlab_recorder::read_session;
+use flexlab_schemas::Topic;
+
+const N: u64 = 3000;
+
+/// The rig's sample channels and the entities each is shown as.
+const CHANNELS: [(Topic, &[&str]); 4] = [
+    (Topic::ActuatorCurrent, &["actuator/current"]),
+    (
+        Topic::ActuatorEncoder,
+        &["actuator/position", "actuator/velocity"],
+    ),
+    (
+        Topic::AuxEncoders,
+        &[
+            "mass1/position/truth",
+            "mass2/position/truth",
+            "mass3/position/truth",
+        ],
+    ),
+    (
+        Topic::CommandCurrent,
+        &["actuator/command", "actuator/saturated"],
+    ),
+];
+
+/// Record rig `rig` (N samples, `--fast`) with `view_args`; the recorder's JSON report.
+fn record_with_view(rig: &str, dir: &Path, view_args: &[&str]) -> serde_json::Value {
+    let ep = endpoint();
+    let out = dir.join("session.mcap");
+    let rec = flexlab()
+        .args([
+            "record",
+            "--rig-id",
+            rig,
+            "--json",
+            "--quiet",
+            "--until-stop",
+        ])
+        .args(["--connect", &ep, "--out"])
+        .arg(&out)
+        .args(view_args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawning flexlab record");
+    let rig_out = flexlab()
+        .args(["rig", "--preset", "lab", "--rig-id", rig, "--listen", &ep])
+        .args(["--fast", "--excite", "multisine", "--quiet"])
+        .args(["--samples", &N.to_string(), "--wait-subscribers", "30s"])
+        .output()
+        .expect("running flexlab rig");
+    assert!(
+        rig_out.status.success(),
+        "rig: {}",
+        String::from_utf8_lossy(&rig_out.stderr)
+    );
+    let o = wait_output(rec, Duration::from_secs(120), "recorder");
+    assert!(
+        o.status.success(),
+        "recorder ({:?}):\n{}",
+        o.status,
+        String::from_utf8_lossy(&o.stderr)
+    );
+    // The recording lost nothing, view or not.
+    let s = read_session(&out).expect("reading the session");
+    assert!(s.finished);
+    for (topic, _) in CHANNELS {
+        let ix: Vec<u64> = s.messages_on(topic).map(|m| m.index).collect();
+        assert_eq!(ix, (0..N).collect::<Vec<_>>(), "{topic}: every sample");
+    }
+    serde_json::from_slice(&o.stdout).expect("the report is JSON")
+}
+
+/// The view report's entry of `rig`'s `topic`.
+fn channel<'a>(report: &'a serde_json::Value, rig: &str, topic: Topic) -> &'a serde_json::Value {
+    let key = topic.key(rig);
+    report["view"]["channels"]
+        .as_array()
+        .expect("view channels")
+        .iter()
+        .find(|c| c["key"] == key.as_str())
+        .unwrap_or_else(|| panic!("no view channel {key}: {}", report["view"]))
+}
+
+/// Rows per entity of the data chunks (scalars and text) of an `.rrd`, by `rerun rrd print`.
+fn rrd_rows(rerun: &Path, rrd: &Path) -> BTreeMap<String, u64> {
+    let o = Command::new(rerun)
+        .args(["rrd", "print"])
+        .arg(rrd)
+        .output()
+        .expect("running rerun rrd print");
+    assert!(
+        o.status.success(),
+        "rerun rrd print {}: {}",
+        rrd.display(),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let mut rows = BTreeMap::new();
+    // `Chunk(…) with 12 rows (1.4 KiB) - /v1/actuator/current - data columns: [/…@Scalars:scalars]`
+    for line in String::from_utf8_lossy(&o.stdout).lines() {
+        if !line.starts_with("Chunk(")
+            || !(line.contains("Scalars:scalars") || line.contains("TextLog:text"))
+        {
+            continue;
+        }
+        let n: u64 = line
+            .split(" with ")
+            .nth(1)
+            .and_then(|r| r.split(' ').next())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("no row count in {line:?}"));
+        let entity = line
+            .split(" - ")
+            .nth(1)
+            .unwrap_or_else(|| panic!("no entity in {line:?}"))
+            .to_string();
+        *rows.entry(entity).or_insert(0) += n;
+    }
+    rows
+}
+
+#[test]
+fn the_viewer_gets_every_channel_and_the_recording_every_sample() {
+    let Some(rerun) = std::env::var_os("FLEXLAB_RERUN_BIN") else {
+        eprintln!("FLEXLAB_RERUN_BIN not set: the live view is not checked against a Rerun server");
+        return;
+    };
+    let rerun = Path::new(&rerun).to_path_buf();
+    let dir = temp_dir("viewer");
+    let port = free_loopback_port().expect("a free port");
+    let got = dir.join("received.rrd");
+    // The Rerun gRPC server, on loopback only, saving what it receives; in its own process
+    // group (the `rerun` of the Python package is a wrapper around the real binary).
+    let mut server = Command::new(&rerun)
+        .args(["--bind", "127.0.0.1", "--port", &port.to_string(), "--save"])
+        .arg(&got)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .process_group(0)
+        .spawn()
+        .expect("spawning the Rerun server");
+    let t0 = Instant::now();
+    while TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "the Rerun server did not listen on {port}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let url = format!("rerun+http://127.0.0.1:{port}/proxy");
+    let beside = dir.join("beside.rrd");
+    let beside_arg = beside.display().to_string();
+    let report = record_with_view("v1", &dir, &["--view-url", &url, "--view-rrd", &beside_arg]);
+    // The server has all the recorder flushed; SIGTERM makes it close its file.
+    let st = Command::new("kill")
+        .args(["-TERM", "--", &format!("-{}", server.id())])
+        .status()
+        .expect("kill");
+    assert!(st.success());
+    let _ = server.wait();
+
+    assert!(
+        report["view"]["error"].is_null(),
+        "view error: {}",
+        report["view"]["error"]
+    );
+    let shown = N.div_ceil(4);
+    let received = rrd_rows(&rerun, &got);
+    let saved = rrd_rows(&rerun, &beside);
+    for (topic, entities) in CHANNELS {
+        let c = channel(&report, "v1", topic);
+        let (offered, decimated, dropped, sent) = (
+            c["offered"].as_u64().unwrap(),
+            c["decimated"].as_u64().unwrap(),
+            c["dropped"].as_u64().unwrap(),
+            c["sent"].as_u64().unwrap(),
+        );
+        assert_eq!(offered, N, "{topic}");
+        assert_eq!(decimated, N - shown, "{topic}: every 4th sample shown");
+        assert_eq!(
+            sent + dropped,
+            shown,
+            "{topic}: every shown sample accounted for"
+        );
+        assert!(sent > 0, "{topic}");
+        for e in entities {
+            let path = format!("/v1/{e}");
+            assert_eq!(received.get(&path), Some(&sent), "{path} at the viewer");
+            assert_eq!(saved.get(&path), Some(&sent), "{path} in the .rrd beside");
+        }
+    }
+    let events = channel(&report, "v1", Topic::Events);
+    assert_eq!(received.get("/v1/events").copied(), events["sent"].as_u64());
+    assert_eq!(received.len(), 9, "{received:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_viewer_that_is_not_there_costs_the_recording_nothing() {
+    let dir = temp_dir("absent");
+    // A port nobody listens on.
+    let port = free_loopback_port().expect("a free port");
+    let url = format!("rerun+http://127.0.0.1:{port}/proxy");
+    let report = record_with_view("v2", &dir, &["--view-url", &url]);
+    let e = report["view"]["error"].as_str().unwrap_or_default();
+    assert!(
+        !e.is_empty(),
+        "the missing viewer is reported: {}",
+        report["view"]
+    );
+    for (topic, _) in CHANNELS {
+        let c = channel(&report, "v2", topic);
+        assert_eq!(c["offered"], N, "{topic}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
