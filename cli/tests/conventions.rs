@@ -488,6 +488,7 @@ const SUBCOMMANDS: &[&[&str]] = &[
     &["design"],
     &["rig"],
     &["record"],
+    &["view"],
     &["recover"],
     &["replay"],
     &["inspect"],
