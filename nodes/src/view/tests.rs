@@ -89,7 +89,7 @@ fn command(k: u64) -> Vec<u8> {
         index: k,
         time_ns: k * MS,
         current: Some(1.0 / (k as f64 + 1.0)),
-        saturated: k % 3 == 0,
+        saturated: k.is_multiple_of(3),
     }
     .encode_to_vec()
 }
