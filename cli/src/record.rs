@@ -80,12 +80,11 @@ pub struct RecordCmd {
 pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
     flexlab_schemas::validate_rig_id(&args.id.rig_id)?;
     args.out.check()?;
+    args.view.check(args.out.force.force)?;
     let stop = stop_flag()?;
     let zopts = args.zenoh.options();
     let session = args.zenoh.open(Role::Connect, "starting the recorder")?;
-    let view = args
-        .view
-        .start(std::slice::from_ref(&args.id.rig_id), args.out.force.force)?;
+    let view = args.view.start(std::slice::from_ref(&args.id.rig_id))?;
 
     let mut info = SessionInfo::new(crate::control::host_name(), unix_time_ns());
     info.rig_id = Some(args.id.rig_id.clone());

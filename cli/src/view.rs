@@ -77,13 +77,19 @@ impl ViewArgs {
         self.view || self.view_url.is_some() || self.view_rrd.is_some()
     }
 
+    /// Refuse a --view-rrd that exists without `force`, or whose folder is missing (before
+    /// any zenoh session opens).
+    pub fn check(&self, force: bool) -> anyhow::Result<()> {
+        match &self.view_rrd {
+            Some(p) => crate::files::check_output(p, force, "--view-rrd"),
+            None => Ok(()),
+        }
+    }
+
     /// Start the view of `rigs` (`None` when none was asked for).
-    pub fn start(&self, rigs: &[String], force: bool) -> anyhow::Result<Option<LiveView>> {
+    pub fn start(&self, rigs: &[String]) -> anyhow::Result<Option<LiveView>> {
         if !self.enabled() {
             return Ok(None);
-        }
-        if let Some(p) = &self.view_rrd {
-            crate::files::check_output(p, force, "--view-rrd")?;
         }
         let target = match &self.view_url {
             Some(url) => LiveTarget::Connect { url: url.clone() },
@@ -237,12 +243,10 @@ pub fn run(mut args: ViewCmd) -> anyhow::Result<ExitCode> {
         anyhow::bail!("--rig-id {d} given twice");
     }
     args.view.view = true;
+    args.view.check(args.force)?;
     let stop = stop_flag()?;
     let session = args.zenoh.open(Role::Connect, "starting the view")?;
-    let view = args
-        .view
-        .start(&args.rig_ids, args.force)?
-        .context("the view")?;
+    let view = args.view.start(&args.rig_ids)?.context("the view")?;
     let feeds: Vec<_> = (0..args.rig_ids.len())
         .map(|i| view.feed(i).context("a rig's feed"))
         .collect::<anyhow::Result<_>>()?;

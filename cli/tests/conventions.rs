@@ -112,6 +112,25 @@ fn every_writing_command_refuses_an_existing_output_without_force() {
     assert!(written.contains("kf"), "not the parameters: {written}");
     std::fs::write(&old, b"precious").unwrap();
 
+    // record / view --view-rrd: the live view's .rrd likewise, before any zenoh session.
+    let dead_viewer = format!(
+        "rerun+http://127.0.0.1:{}/proxy",
+        flexlab_nodes::net::free_loopback_port().expect("a port")
+    );
+    let fresh = d.join("fresh.mcap");
+    for cmd in [
+        vec![os("record"), os("--out"), fresh.as_os_str()],
+        vec![os("view"), os("--rig-id"), os("lab1")],
+    ] {
+        let mut a = cmd.clone();
+        a.extend([os("--view-url"), os(&dead_viewer), os("--view-rrd"), o]);
+        a.extend(no_rig.iter().map(|s| os(s)));
+        let t0 = Instant::now();
+        refused(&a, "--force", Some(&old));
+        assert!(t0.elapsed() < Duration::from_secs(5), "{a:?} waited");
+        assert!(!fresh.exists(), "{a:?} started recording");
+    }
+
     // record / experiment / control --record: refused before any zenoh session; with
     // --force they get past it (and then find no rig: a different error).
     for cmd in [

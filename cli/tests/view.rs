@@ -7,6 +7,7 @@
 //!   each equals what the recorder reports it sent for that channel; the decimation is
 //!   exact (a 3000-sample run at 1 kHz shown at 250 Hz: 750 per channel, minus any the
 //!   viewer could not take, counted as dropped); and the session file has every sample.
+//! - `flexlab view` of another rig into the same server: the same accounting, nothing recorded.
 //! - Always: against a port where nothing listens, the recording still has every sample,
 //!   and the report says the viewer did not take the data.
 
@@ -175,6 +176,38 @@ fn the_viewer_gets_every_channel_and_the_recording_every_sample() {
     let beside = dir.join("beside.rrd");
     let beside_arg = beside.display().to_string();
     let report = record_with_view("v1", &dir, &["--view-url", &url, "--view-rrd", &beside_arg]);
+    // `flexlab view` (nothing recorded) of another rig into the same server.
+    let ep = endpoint();
+    let viewer = flexlab()
+        .args([
+            "view",
+            "--rig-id",
+            "v3",
+            "--json",
+            "--until-stop",
+            "--connect",
+            &ep,
+        ])
+        .args(["--view-url", &url])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawning flexlab view");
+    let rig_out = flexlab()
+        .args(["rig", "--preset", "lab", "--rig-id", "v3", "--listen", &ep])
+        .args(["--fast", "--excite", "multisine", "--quiet"])
+        .args(["--samples", &N.to_string(), "--wait-subscribers", "30s"])
+        .output()
+        .expect("running flexlab rig");
+    assert!(rig_out.status.success(), "rig v3");
+    let o = wait_output(viewer, Duration::from_secs(120), "flexlab view");
+    assert!(
+        o.status.success(),
+        "flexlab view ({:?}):\n{}",
+        o.status,
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let only_view: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
     // The server has all the recorder flushed; SIGTERM makes it close its file.
     let st = Command::new("kill")
         .args(["-TERM", "--", &format!("-{}", server.id())])
@@ -213,9 +246,28 @@ fn the_viewer_gets_every_channel_and_the_recording_every_sample() {
             assert_eq!(saved.get(&path), Some(&sent), "{path} in the .rrd beside");
         }
     }
+    // The view alone: every sample offered, every shown one accounted for and received.
+    let wrapped = serde_json::json!({ "view": only_view });
+    assert!(wrapped["view"]["error"].is_null(), "{}", wrapped["view"]);
+    for (topic, entities) in CHANNELS {
+        let c = channel(&wrapped, "v3", topic);
+        assert_eq!(c["offered"], N, "{topic}");
+        let (dropped, sent) = (c["dropped"].as_u64().unwrap(), c["sent"].as_u64().unwrap());
+        assert_eq!(sent + dropped, shown, "{topic}");
+        for e in entities {
+            let path = format!("/v3/{e}");
+            assert_eq!(received.get(&path), Some(&sent), "{path} at the viewer");
+        }
+    }
     let events = channel(&report, "v1", Topic::Events);
     assert_eq!(received.get("/v1/events").copied(), events["sent"].as_u64());
-    assert_eq!(received.len(), 9, "{received:?}");
+    let of = |rig: &str| {
+        received
+            .keys()
+            .filter(|k| k.starts_with(&format!("/{rig}/")))
+            .count()
+    };
+    assert_eq!((of("v1"), of("v3")), (9, 9), "{received:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -261,7 +261,8 @@ pub struct ViewChannel {
     pub dropped: u64,
     /// Not decodable as the channel's message.
     pub undecodable: u64,
-    /// Sent to the viewer.
+    /// Handed to the output (the viewer's stream); a stream that failed or did not take
+    /// them in time says so in [`ViewReport::error`].
     pub sent: u64,
 }
 
