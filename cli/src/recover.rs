@@ -17,9 +17,13 @@ pub struct RecoverCmd {
     /// The damaged or unfinished session file.
     #[arg(value_name = "IN")]
     input: PathBuf,
+    /// Where to write the rebuilt file (or give it with -o/--out, as every command's
+    /// output).
+    #[arg(value_name = "OUT", required_unless_present = "out", conflicts_with = "out")]
+    output: Option<PathBuf>,
     /// Where to write the rebuilt file.
-    #[arg(value_name = "OUT")]
-    output: PathBuf,
+    #[arg(short = 'o', long = "out", value_name = "FILE")]
+    out: Option<PathBuf>,
     #[command(flatten)]
     force: Force,
     #[command(flatten)]
@@ -27,14 +31,17 @@ pub struct RecoverCmd {
 }
 
 pub fn run(args: RecoverCmd) -> anyhow::Result<ExitCode> {
-    crate::files::check_output(&args.output, args.force.force, "OUT")?;
+    let Some(output) = args.output.clone().or_else(|| args.out.clone()) else {
+        anyhow::bail!("recover needs the output file: OUT or -o FILE");
+    };
+    crate::files::check_output(&output, args.force.force, "OUT")?;
     // Written under a temporary name and renamed when complete: an interrupted or failed
     // recovery leaves no half-written OUT.
-    let tmp = crate::files::temporary(&args.output);
+    let tmp = crate::files::temporary(&output);
     crate::interrupt::register(&tmp);
     let recovered = flexlab_recorder::recover(&args.input, &tmp);
     let placed = match &recovered {
-        Ok(_) => std::fs::rename(&tmp, &args.output),
+        Ok(_) => std::fs::rename(&tmp, &output),
         Err(_) => Ok(()),
     };
     if recovered.is_err() || placed.is_err() {
@@ -48,8 +55,8 @@ pub fn run(args: RecoverCmd) -> anyhow::Result<ExitCode> {
             return Ok(ExitCode::from(1));
         }
     };
-    placed.map_err(|e| anyhow::anyhow!("writing {}: {e}", args.output.display()))?;
-    report.output = args.output.display().to_string();
+    placed.map_err(|e| anyhow::anyhow!("writing {}: {e}", output.display()))?;
+    report.output = output.display().to_string();
     if args.json.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {

@@ -217,15 +217,13 @@ fn experiments_identify_regulate_and_compare_on_logs_only() {
         lqr["overshoot_pct"].as_f64().is_some_and(|o| o <= 2.0),
         "{lqr}"
     );
-    // The LQR's residual (offset included) within 5 µm; PID's vibration about its mean at
-    // least 10× the LQR's (docs/method.md §9).
+    // The LQR's residual (offset included) within 5 µm; the PID tuned on the logs'
+    // identification settles before the last second, later than the LQR (docs/method.md §9).
     let f = |m: &serde_json::Value, k: &str| m[k].as_f64().unwrap_or(f64::NAN);
     let rl = f(lqr, "residual_rms");
-    let (vl, vp) = (f(lqr, "vibration_rms"), f(pid, "vibration_rms"));
-    assert!(
-        rl <= 5e-6 && vp >= 10.0 * vl,
-        "LQR {rl} (vibration {vl}), PID vibration {vp}"
-    );
+    assert!(rl <= 5e-6, "LQR residual {rl}");
+    let (tl, tp) = (f(lqr, "settling_time"), f(pid, "settling_time"));
+    assert!(tp <= 4.0 && tp > tl, "PID settles at {tp} s, the LQR at {tl} s");
     assert_eq!(lqr["saturated_samples"], 0);
     eprintln!(
         "chain on logs: identification experiments {:.1} s, total {:.1} s",
