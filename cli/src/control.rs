@@ -116,13 +116,6 @@ pub(crate) fn load_params(path: &Path) -> anyhow::Result<PipelineParams> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("reading parameters {}", path.display()))?;
     let params = PipelineParams::from_toml(&text, &path.display().to_string())?;
-    if params.chain.is_empty() {
-        bail!(
-            "parameters {}: chain.masses is empty: a rigid axis's identified actuator, with no \
-             chain for the observers and the LQR to act on (nothing to control with them)",
-            path.display()
-        );
-    }
     Ok(params)
 }
 

@@ -354,6 +354,7 @@ fn report_results(cmd: &ReplayCmd, ok: &[JobResult]) -> anyhow::Result<()> {
         println!("{}", serde_json::to_string_pretty(&ok)?);
     } else if !cmd.report.quiet && !ok.is_empty() {
         print!("{}", flexlab_report::runs::replay_table(ok));
+        print!("{}", flexlab_report::runs::rigid_axis_table(ok));
     }
     if let Some(dir) = &cmd.out {
         let path = dir.join("summary.json");

@@ -498,11 +498,22 @@ fn check_spec(model: &ChainModel, spec: &ObserverSpec) -> Result<(), ObserverErr
         _ => {}
     }
     let n = model.n();
-    if n == 0 || model.chain.stiffness.len() != n || model.chain.damping.len() != n {
+    if n == 0 && spec.variant != ObserverVariant::Encoder {
+        // A rigid axis (docs/method.md §7): no link, so no reaction force to observe.
+        return Err(invalid(
+            "variant",
+            format!(
+                "`{}` observes the reaction force of a chain; a rigid axis (no chain masses) \
+                 has none: use `encoder`",
+                spec.variant.name()
+            ),
+        ));
+    }
+    if model.chain.stiffness.len() != n || model.chain.damping.len() != n {
         return Err(invalid(
             "model.chain",
             format!(
-                "{n} masses, {} stiffness, {} damping values (need n ≥ 1 of each)",
+                "{n} masses, {} stiffness, {} damping values (need n of each)",
                 model.chain.stiffness.len(),
                 model.chain.damping.len()
             ),
@@ -787,7 +798,9 @@ impl StateObserver {
     pub fn from_coefficients(c: &ObserverCoefficients) -> Result<Self, ObserverError> {
         let bad = |why: String| ObserverError::Coefficients(why);
         let chain_dim = 2 * (c.n + 1);
-        if c.n == 0 || c.dim != chain_dim + c.variant.augmented_states() {
+        // n = 0 (a rigid axis) only for `encoder`: the other variants observe a reaction force.
+        let rigid_ok = c.n > 0 || c.variant == ObserverVariant::Encoder;
+        if !rigid_ok || c.dim != chain_dim + c.variant.augmented_states() {
             return Err(bad(format!(
                 "{} with n = {} needs dim {}, got {}",
                 c.variant,

@@ -36,8 +36,8 @@ pub enum ConfigError {
 /// The flexible chain: masses `m_1..m_n`, link `j` (`j = 0..n-1`) joins mass `j`
 /// (mass 0 is the actuator) to mass `j+1` with stiffness `k_j` and damping `b_j`.
 ///
-/// Valid ([`ChainParams::check`]): `1 ≤ n ≤ 100` masses and exactly `n` stiffness and `n`
-/// damping values; every mass in `(0, 1e4]` kg, every stiffness in `(0, 1e9]` N/m, every
+/// Valid ([`ChainParams::check`]): `0 ≤ n ≤ 100` masses (`n = 0`: a rigid axis, the actuator
+/// alone) and exactly `n` stiffness and `n` damping values; every mass in `(0, 1e4]` kg, every stiffness in `(0, 1e9]` N/m, every
 /// damping in `[0, 1e6]` N·s/m. A real rig's description may leave the links out (both
 /// empty: not known before identification, [`ChainParams::links_known`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -68,9 +68,8 @@ impl ChainParams {
         self.masses.len()
     }
 
-    /// True when the chain has no mass: a rigid axis (the actuator alone), valid for a real
-    /// rig's description, never for a simulated rig or a pipeline (their observers and
-    /// LQR need a chain).
+    /// True when the chain has no mass: a rigid axis, the actuator alone (docs/method.md
+    /// §1: the `n = 0` case of the chain model, state `[x0, v0]`).
     pub fn is_empty(&self) -> bool {
         self.masses.is_empty()
     }
@@ -90,11 +89,16 @@ impl ChainParams {
     /// fields under `prefix` (`chain` gives `chain.stiffness[2]`).
     pub fn check(&self, prefix: &str, c: &mut Checker) {
         let n = self.masses.len();
-        if n == 0 {
+        if n == 0 && (!self.stiffness.is_empty() || !self.damping.is_empty()) {
+            // No mass and no link is a rigid axis (the actuator alone, docs/method.md §1);
+            // links without masses are a chain that lost its masses.
             c.fail(format!(
-                "{prefix}.masses is empty: the observers and the LQR need a chain of n ≥ 1 \
-                 masses (a rigid axis has none: `flexlab identify` gives its actuator model)"
+                "{prefix}.masses is empty but {} stiffness and {} damping values are given \
+                 (a rigid axis, the actuator alone, has none of either)",
+                self.stiffness.len(),
+                self.damping.len()
             ));
+            return;
         } else if n > ranges::MAX_CHAIN_MASSES {
             c.fail(format!(
                 "{prefix}.masses has {n} masses: at most {} are supported",

@@ -236,14 +236,9 @@ impl Design {
         let mut check = flexlab_model::validate::Checker::new();
         params.check(&mut check);
         check.finish().map_err(DesignError::Params)?;
-        if params.chain.is_empty() {
-            return Err(DesignError::Params(
-                "chain.masses is empty: a rigid axis (the actuator alone) has no chain for the \
-                 reaction-force and state observers and the vibration-suppressing LQR to act on; \
-                 its identified actuator is in [actuator]"
-                    .into(),
-            ));
-        }
+        // An empty chain is a rigid axis, the n = 0 case of the chain model
+        // (docs/method.md §1, §10): state [x0, v0], the `encoder` observer, the LQR of the
+        // actuator's position.
         let model = params.model();
         let discrete = zoh(&model.a_matrix(), &model.b_matrix(), params.ts)?;
         params.weights.validate()?;

@@ -220,8 +220,8 @@ impl PipelineParams {
                 ranges::VISCOUS,
             );
         }
-        // No chain at all — no masses, stiffness or damping — is a rigid axis's identified
-        // actuator (design refuses it: the observers and the LQR need a chain).
+        // No chain at all — no masses, stiffness or damping — is a rigid axis, the actuator
+        // alone (docs/method.md §10).
         if !self.chain.is_empty() || self.chain.links_known() {
             self.chain.check("chain", c);
         }

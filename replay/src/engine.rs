@@ -14,6 +14,7 @@ use flexlab_pipeline::{Pipeline, PipelineCoefficients, PipelineOutput};
 use serde::{Deserialize, Serialize};
 
 use crate::frames::Frame;
+use crate::rigid::{RigidAxisJudge, RigidAxisSummary};
 
 /// Errors of the replay engine.
 #[derive(Debug, thiserror::Error)]
@@ -390,6 +391,8 @@ pub struct ReplayEngine {
     force: ForceAccumulator,
     /// The state observer's reaction force against the same reference.
     force_state_observer: ForceAccumulator,
+    /// A rigid axis (`n = 0`): the actuator's figures ([`crate::rigid`]); `None` with a chain.
+    rigid: Option<RigidAxisJudge>,
 }
 
 /// The name of a law, as the `mode` of samples that logged none.
@@ -471,7 +474,13 @@ impl ReplayEngine {
             .params
             .as_ref()
             .and_then(|p| Some((*p.chain.stiffness.first()?, *p.chain.damping.first()?)));
+        // A rigid axis's observer is `encoder`: one output, `L0` its gain on `x0`.
+        let rigid = (n == 0).then(|| {
+            let gain = coefficients.observer.l.first().copied().unwrap_or(0.0);
+            RigidAxisJudge::new(gain, convergence_samples)
+        });
         Ok(Self {
+            rigid,
             reference: ChainReference::new(n, link).with_estimate_link(link),
             force: ForceAccumulator::default(),
             force_state_observer: ForceAccumulator::default(),
@@ -573,6 +582,10 @@ impl ReplayEngine {
         }
         self.judge_positions(frame);
         let judged = self.judge_reference(frame, &output);
+        let rigid_judged = match self.rigid.as_mut() {
+            Some(r) => r.push(self.since_start, frame, self.pipeline.estimate(), &output),
+            None => false,
+        };
         self.since_start = self.since_start.saturating_add(1);
         let target = match self.coefficients.law {
             flexlab_pipeline::LawCoefficients::Off => None,
@@ -589,10 +602,10 @@ impl ReplayEngine {
                 .as_ref()
                 .map_or(law_name(&this.coefficients.law), |e| e.mode.as_str()),
             segment: this.segments,
-            reference: if judged {
-                this.reference.current()
-            } else {
-                None
+            reference: match (&this.rigid, judged, rigid_judged) {
+                (_, true, _) => this.reference.current(),
+                (Some(r), _, true) => r.reference().current(),
+                _ => None,
             },
         })
     }
@@ -622,6 +635,9 @@ impl ReplayEngine {
             self.segments = self.segments.saturating_add(1);
             self.since_start = 0;
             self.reference.reset();
+            if let Some(r) = self.rigid.as_mut() {
+                r.reset();
+            }
             if let Some(v) = self.velocity.as_mut() {
                 v.restart();
             }
@@ -760,6 +776,7 @@ impl ReplayEngine {
             first_difference: self.first_difference.clone(),
             reaction_force: self.force.summary(self.reference.link()),
             reaction_force_state_observer: self.force_state_observer.summary(self.reference.link()),
+            rigid_axis: self.rigid.as_ref().map(RigidAxisJudge::summary),
             velocity_derived: self.velocity_derived,
             input_fallbacks: self
                 .earlier_fallbacks
@@ -898,6 +915,10 @@ pub struct ReplaySummary {
     /// (docs/method.md §9).
     #[serde(default)]
     pub reaction_force_state_observer: Option<ReactionForceSummary>,
+    /// A rigid axis (no chain masses): the state observer's and the disturbance observer's
+    /// figures against the actuator encoder (docs/method.md §10); absent with a chain.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rigid_axis: Option<RigidAxisSummary>,
 }
 
 #[cfg(test)]

@@ -476,6 +476,7 @@ impl ReplayReport {
                 masses: Vec::new(),
                 reaction_force: None,
                 reaction_force_state_observer: None,
+                rigid_axis: None,
             },
             issues: Vec::new(),
             issue_count: 0,
@@ -569,7 +570,8 @@ impl<F: FnMut(&ReplayedSample<'_>)> Replay<F> {
             e.derive_missing_velocity(VelocityEstimate::new(g_f, ts));
             self.decoder.derive_velocity = true;
         }
-        if plan_says_detached(md) {
+        // A rigid axis has no chain to detach: its actuator is judged whatever the plan says.
+        if plan_says_detached(md) && e.n() > 0 {
             chain_detached(
                 report,
                 &mut e,

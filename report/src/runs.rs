@@ -404,7 +404,19 @@ pub fn replay_table(jobs: &[ReplayJob]) -> String {
             ParamsSource::Designed => "designed",
             ParamsSource::RigConfiguration => "rig",
         };
-        if j.report.summary.masses.iter().all(|m| m.samples == 0) {
+        if j.report.summary.rigid_axis.is_some() {
+            let _ = writeln!(
+                o,
+                "{:<w$} {:>8} {:>5} {:>5} {:>8} {:>9}   (a rigid axis: no chain; the actuator's \
+                 figures below)",
+                name,
+                j.report.summary.frames,
+                j.report.gaps.len(),
+                j.report.summary.segments,
+                j.report.summary.restarts,
+                src
+            );
+        } else if j.report.summary.masses.iter().all(|m| m.samples == 0) {
             let why = if j.report.chain_detached {
                 "the chain was detached in this session"
             } else {
@@ -436,6 +448,60 @@ pub fn replay_table(jobs: &[ReplayJob]) -> String {
                 m.rms_position_pct,
                 1e6 * m.max_position
             );
+        }
+    }
+    o
+}
+
+/// The figures of every rigid axis among `jobs` (docs/method.md §10): the state observer's
+/// position and velocity against the actuator encoder, the disturbance estimate, and what
+/// does not apply. Empty when no job is a rigid axis.
+pub fn rigid_axis_table(jobs: &[ReplayJob]) -> String {
+    let mut o = String::new();
+    for j in jobs {
+        let Some(r) = &j.report.summary.rigid_axis else {
+            continue;
+        };
+        let _ = writeln!(
+            o,
+            "rigid axis {}: {} samples judged after the convergence time",
+            row_name(j),
+            r.samples
+        );
+        let _ = writeln!(
+            o,
+            "  state observer x̂0 − x0: max {:.4} µm, RMS {:.4} µm; one-step prediction of the \
+             encoder (innovation, L0 = {:.4}): max {:.3} µm, RMS {:.3} µm",
+            1e6 * r.max_position,
+            1e6 * r.rms_position,
+            r.observer_gain,
+            1e6 * r.max_innovation,
+            1e6 * r.rms_innovation
+        );
+        let _ = writeln!(
+            o,
+            "  state observer v̂0 − v (central difference ±2 samples): max {:.3} mm/s, RMS {:.3} \
+             mm/s ({:.3} % / {:.3} % of the peak {:.4} m/s, {} samples)",
+            1e3 * r.max_velocity,
+            1e3 * r.rms_velocity,
+            r.max_velocity_pct,
+            r.rms_velocity_pct,
+            r.peak_velocity,
+            r.velocity_samples
+        );
+        let _ = writeln!(
+            o,
+            "  disturbance observer d̂ (nominal actuator): mean {:.3} N, RMS {:.3} N, max |d̂| {:.3} N",
+            r.disturbance_mean, r.disturbance_rms, r.disturbance_max
+        );
+        let _ = writeln!(
+            o,
+            "  unexplained force (RFOB f̂ on the identified actuator, friction and offset \
+             compensated): mean {:.3} N, RMS {:.3} N, max |f̂| {:.3} N",
+            r.unexplained_mean, r.unexplained_rms, r.unexplained_max
+        );
+        for what in &r.not_applicable {
+            let _ = writeln!(o, "  does not apply: {what}");
         }
     }
     o

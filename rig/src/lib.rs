@@ -409,7 +409,8 @@ fn link_force(k: f64, b: f64, hardening: Option<f64>, dx: f64, dv: f64) -> f64 {
 }
 
 fn reaction(cfg: &RigConfig, opts: RigOptions, n: usize, hardening: Option<f64>, s: &[f64]) -> f64 {
-    if !opts.chain_attached {
+    if !opts.chain_attached || n == 0 {
+        // Detached, or a rigid axis (no chain: the mover alone, docs/method.md §10).
         return 0.0;
     }
     let p = n + 1;
