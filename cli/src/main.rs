@@ -168,6 +168,11 @@ struct DesignArgs {
     /// file of `flexlab rig --rig FILE`), and exit.
     #[arg(long)]
     simulator: bool,
+    /// Design from these pipeline parameters (TOML, as written by `flexlab identify`)
+    /// instead of the rig's truth; a rigid axis's (`masses = []`) gives the LQR of the
+    /// actuator's position (docs/method.md §10).
+    #[arg(long, value_name = "FILE", conflicts_with_all = ["print_rig", "simulator", "preset", "rig"])]
+    params: Option<std::path::PathBuf>,
 }
 
 fn main() -> ExitCode {
@@ -261,6 +266,30 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
+        Command::Sim(args) if args.rig.load()?.chain.is_empty() => {
+            // A rigid axis (docs/method.md §10): the actuator's method, without a chain.
+            let cfg = args.rig.load()?;
+            if args.disturbance_bandwidth.is_some() || args.disturbance_gate.is_some() {
+                anyhow::bail!(
+                    "rig `{}` is a rigid axis (no chain masses): --disturbance-bandwidth and \
+                     --disturbance-gate study the chain design and do not apply",
+                    cfg.name
+                );
+            }
+            let report = flexlab_pipeline::rigid::run_rigid(&cfg)
+                .with_context(|| format!("simulating rig `{}`", cfg.name))?;
+            if args.json.json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                print!("{}", flexlab_report::rigid_table::rigid_sim_report(&report));
+            }
+            let failed = report.checks.iter().filter(|c| !c.pass).count();
+            if args.check && failed > 0 {
+                eprintln!("{failed} figure(s) missed their target");
+                return Ok(ExitCode::from(1));
+            }
+            Ok(ExitCode::SUCCESS)
+        }
         Command::Sim(args) => {
             let cfg = args.rig.load()?;
             let report = flexlab_pipeline::sim::run_sim_with(&cfg, &args.overrides())
@@ -291,8 +320,16 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
                 print!("{}", real.to_toml());
                 return Ok(ExitCode::SUCCESS);
             }
-            let d = flexlab_pipeline::design::design_from_truth(&cfg)
-                .with_context(|| format!("designing for rig `{}`", cfg.name))?;
+            let d = match &args.params {
+                Some(path) => {
+                    let params = control::load_params(path)?;
+                    flexlab_pipeline::design::Design::new(params)
+                        .with_context(|| format!("designing from {}", path.display()))?
+                        .report()
+                }
+                None => flexlab_pipeline::design::design_from_truth(&cfg)
+                    .with_context(|| format!("designing for rig `{}`", cfg.name))?,
+            };
             if args.json.json {
                 println!("{}", serde_json::to_string_pretty(&d)?);
             } else {

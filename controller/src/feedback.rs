@@ -53,14 +53,15 @@ pub struct StateFeedback {
 
 impl StateFeedback {
     /// A law with the given gains and current limit (A). The state dimension must be
-    /// even, `2(n+1)` with `n ≥ 1`, and every gain finite.
+    /// even, `2(n+1)` with `n ≥ 0` (`n = 0`: a rigid axis, `[x0, v0]`), and every gain
+    /// finite.
     pub fn new(gains: Gains, current_limit: f64) -> Result<Self, ControllerError> {
         positive("current_limit", current_limit)?;
         let dim = gains.dim();
-        if dim < 4 || !dim.is_multiple_of(2) {
+        if dim < 2 || !dim.is_multiple_of(2) {
             return Err(ControllerError::Dimension {
-                what: "gain length (2(n+1), n ≥ 1)",
-                expected: 4,
+                what: "gain length (2(n+1), n ≥ 0)",
+                expected: 2,
                 got: dim,
             });
         }

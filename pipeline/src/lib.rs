@@ -17,6 +17,7 @@ pub mod metrics;
 pub mod online;
 pub mod params;
 pub mod physics;
+pub mod rigid;
 pub mod seeds;
 pub mod sequence;
 pub mod sim;

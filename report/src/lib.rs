@@ -21,6 +21,7 @@ pub mod figures;
 pub mod identify;
 pub mod inspect;
 pub mod page;
+pub mod rigid_table;
 pub mod runs;
 pub mod sim_table;
 pub mod tables;

@@ -8,7 +8,7 @@ use flexlab_pipeline::metrics::Identified;
 use flexlab_pipeline::sim::SimReport;
 use flexlab_pipeline::targets::TARGETS;
 
-fn ident_row(out: &mut String, v: &Identified) {
+pub(crate) fn ident_row(out: &mut String, v: &Identified) {
     // A zero truth has no relative error: the absolute one, marked.
     let error = if v.absolute {
         format!("{:+.3e} abs", v.error)
@@ -347,9 +347,55 @@ pub fn design_summary(d: &DesignReport) -> String {
         d.observer_spectral_radius,
         d.observer_slowest_time_constant
     );
+    if d.state.len() == 2 {
+        rigid_axis_lines(&mut o, d);
+    }
     let _ = writeln!(
         o,
         "(use --json for Φ, Γ, Q, R, H, K, L and every eigenvalue)"
     );
     o
+}
+
+/// A rigid axis's design (docs/method.md §10): the law as forces, its closed-loop poles as
+/// continuous rates `ln(z)/Ts`, and what does not apply.
+fn rigid_axis_lines(o: &mut String, d: &DesignReport) {
+    let kf = d.params.actuator.kf;
+    let _ = writeln!(
+        o,
+        "rigid axis (no chain): u = −K·([x0, v0] − [r, 0]) on mass {:.6e} kg, kf {:.6e}; as \
+         forces kf·K = [{:.6e} N/m, {:.6e} N·s/m]",
+        d.params.actuator.mass,
+        kf,
+        kf * d.lqr_gain.first().copied().unwrap_or(f64::NAN),
+        kf * d.lqr_gain.get(1).copied().unwrap_or(f64::NAN)
+    );
+    let ts = d.params.ts;
+    let poles: Vec<String> = d
+        .lqr_closed_loop_eigenvalues
+        .iter()
+        .map(|[re, im]| {
+            let z = num_complex_ln(*re, *im);
+            if z.1.abs() < 1e-12 {
+                format!("{:.4}", z.0 / ts)
+            } else {
+                format!("{:.4} ± {:.4}j", z.0 / ts, (z.1 / ts).abs())
+            }
+        })
+        .collect();
+    let _ = writeln!(
+        o,
+        "closed-loop poles ln(z)/Ts: [{}] rad/s",
+        poles.join(", ")
+    );
+    let _ = writeln!(
+        o,
+        "does not apply: the reaction-force observer's link force, the chain estimates and the \
+         vibration figures (no chain); the observer is `encoder` on [x0, v0]"
+    );
+}
+
+/// `ln z` of `z = re + j·im` as `(ln|z|, arg z)`.
+fn num_complex_ln(re: f64, im: f64) -> (f64, f64) {
+    (re.hypot(im).ln(), im.atan2(re))
 }
