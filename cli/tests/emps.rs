@@ -9,7 +9,13 @@
 //! - identified on one half of the record and validated on the other, each way, the
 //!   symmetric law's estimates agree within their σ and the predicted force error on the
 //!   half not identified on stays near the in-sample residual;
-//! - a validation session that was identified on is refused (exit 2).
+//! - a validation session that was identified on is refused (exit 2);
+//! - the rigid axis's pipeline (docs/method.md §10) runs on the identified parameters:
+//!   `flexlab replay --params` judges the state observer against the encoder (its position
+//!   residual and one-step prediction, its velocity against the encoder's central
+//!   difference), the DOB and the unexplained force, and says what does not apply;
+//!   `flexlab design --params` gives the LQR of the actuator's position, which equals an
+//!   independent Riccati iteration on the identified mass and the continuous closed form.
 
 mod common;
 use common::*;
@@ -195,4 +201,188 @@ fn the_emps_record_imports_identifies_and_validates_as_the_example_says() {
     assert_eq!(out.status.code(), Some(2));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("used for identification"), "{err}");
+}
+
+/// The discrete LQR gain of the double integrator `ẍ = (kf/m)·u` sampled at `ts` (ZOH),
+/// `Q = diag(q1, q2)`, `R = r`, by the Riccati recursion from `P = Q` to its fixed point:
+/// written here, independent of the design's solver (docs/method.md §10).
+fn double_integrator_lqr(m: f64, kf: f64, ts: f64, q1: f64, q2: f64, r: f64) -> [f64; 2] {
+    let b = kf / m;
+    let phi = [[1.0, ts], [0.0, 1.0]];
+    let g = [b * ts * ts / 2.0, b * ts];
+    let mut p = [[q1, 0.0], [0.0, q2]];
+    let mut k = [0.0; 2];
+    for _ in 0..1_000_000 {
+        // PΓ, ΓᵀPΓ, ΓᵀPΦ
+        let pg = [
+            p[0][0] * g[0] + p[0][1] * g[1],
+            p[1][0] * g[0] + p[1][1] * g[1],
+        ];
+        let gpg = g[0] * pg[0] + g[1] * pg[1];
+        // (ΓᵀP)Φ: row vector
+        let gp = [pg[0], pg[1]]; // P symmetric: ΓᵀP = (PΓ)ᵀ
+        let gpf = [
+            gp[0] * phi[0][0] + gp[1] * phi[1][0],
+            gp[0] * phi[0][1] + gp[1] * phi[1][1],
+        ];
+        let next_k = [gpf[0] / (r + gpg), gpf[1] / (r + gpg)];
+        // P' = Q + ΦᵀPΦ − (ΦᵀPΓ)·K
+        let mut pf = [[0.0; 2]; 2];
+        for i in 0..2 {
+            for j in 0..2 {
+                pf[i][j] = p[i][0] * phi[0][j] + p[i][1] * phi[1][j];
+            }
+        }
+        let mut next = [[0.0; 2]; 2];
+        for i in 0..2 {
+            for j in 0..2 {
+                let ftpf = phi[0][i] * pf[0][j] + phi[1][i] * pf[1][j];
+                next[i][j] = ftpf - gpf[i] * next_k[j];
+            }
+        }
+        next[0][0] += q1;
+        next[1][1] += q2;
+        next[0][1] = 0.5 * (next[0][1] + next[1][0]);
+        next[1][0] = next[0][1];
+        let change = (next_k[0] - k[0]).abs() / next_k[0].abs() + (next_k[1] - k[1]).abs() / next_k[1].abs();
+        p = next;
+        k = next_k;
+        if change < 1e-15 {
+            break;
+        }
+    }
+    k
+}
+
+#[test]
+fn the_emps_rigid_axis_replays_and_designs_on_its_identified_parameters() {
+    let Some(csv) = record() else { return };
+    let dir = temp_dir("emps-rigid");
+    let session = dir.join("emps.mcap");
+    import(&csv, &session);
+    let params = dir.join("emps-params.toml");
+    ok(&[
+        "identify",
+        session.to_str().unwrap(),
+        "-o",
+        params.to_str().unwrap(),
+    ]);
+
+    // Replay: the figures a rigid axis has, and what does not apply, said.
+    let text = ok(&[
+        "replay",
+        session.to_str().unwrap(),
+        "--params",
+        params.to_str().unwrap(),
+    ]);
+    assert!(text.contains("a rigid axis: no chain"), "{text}");
+    assert!(text.contains("does not apply: reaction force of a link"), "{text}");
+    let json = ok(&[
+        "replay",
+        session.to_str().unwrap(),
+        "--params",
+        params.to_str().unwrap(),
+        "--json",
+        "--quiet",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&json).expect("replay --json");
+    let r = &v[0]["report"]["summary"]["rigid_axis"];
+    let f = |key: &str| {
+        r[key]
+            .as_f64()
+            .unwrap_or_else(|| panic!("rigid_axis.{key}: {r}"))
+    };
+    // 24 840 frames, 1 s of convergence: every later sample judged.
+    assert_eq!(r["samples"].as_u64(), Some(24_840 - 1_000), "{r}");
+    // The encoder's step is 5e-8 m: the filter's residual stays within it, its one-step
+    // prediction of the encoder within a few steps (above the step's own √12 noise).
+    let (l0, max_x, rms_x, max_nu, rms_nu) = (
+        f("observer_gain"),
+        f("max_position"),
+        f("rms_position"),
+        f("max_innovation"),
+        f("rms_innovation"),
+    );
+    assert!(l0 > 0.0 && l0 < 1.0, "L0 = {l0}");
+    assert!(max_x.is_finite() && max_x > 0.0 && max_x < 1e-7, "max |x0 − x̂0| {max_x} m");
+    assert!(rms_x > 0.0 && rms_x < 2.5e-8, "RMS |x0 − x̂0| {rms_x} m");
+    assert!(max_nu >= max_x && max_nu < 1e-6, "max innovation {max_nu} m");
+    assert!(rms_nu > 5e-8 / 12f64.sqrt() && rms_nu < 2e-7, "RMS innovation {rms_nu} m");
+    // The velocity against the encoder's central difference: within 0.5 % of the peak RMS.
+    let (rms_v, peak) = (f("rms_velocity"), f("peak_velocity"));
+    assert!(peak > 0.1 && peak < 0.2, "peak {peak} m/s");
+    assert!(rms_v > 0.0 && f("rms_velocity_pct") < 0.5, "RMS v error {rms_v} m/s");
+    // The identified model explains the force: what it leaves is a small part of what the
+    // nominal actuator (the DOB) leaves, and has no mean to speak of.
+    let (d_rms, u_rms, u_mean) = (
+        f("disturbance_rms"),
+        f("unexplained_rms"),
+        f("unexplained_mean"),
+    );
+    assert!(d_rms > 10.0, "DOB RMS {d_rms} N");
+    assert!(u_rms < 0.1 * d_rms, "unexplained {u_rms} N against the DOB's {d_rms} N");
+    assert!(u_mean.abs() < 0.2 * u_rms, "unexplained mean {u_mean} N");
+    assert_eq!(r["not_applicable"].as_array().map(Vec::len), Some(3), "{r}");
+
+    // Design: the LQR of the actuator's position on the identified mass.
+    let text = ok(&["design", "--params", params.to_str().unwrap()]);
+    assert!(text.contains("state: [x0, v0]"), "{text}");
+    assert!(text.contains("rigid axis (no chain)"), "{text}");
+    assert!(text.contains("does not apply"), "{text}");
+    let json = ok(&["design", "--params", params.to_str().unwrap(), "--json"]);
+    let d: serde_json::Value = serde_json::from_str(&json).expect("design --json");
+    let p: toml::Value =
+        toml::from_str(&std::fs::read_to_string(&params).expect("params")).expect("toml");
+    let num = |v: &toml::Value| v.as_float().expect("a number");
+    let (m, kf, ts) = (
+        num(&p["actuator"]["mass"]),
+        num(&p["actuator"]["kf"]),
+        num(&p["ts"]),
+    );
+    let w = &p["weights"];
+    let (q1, q2, r) = (
+        num(&w["tip_weight"]),
+        num(&w["energy_scale"]) * m,
+        num(&w["r"]),
+    );
+    let k: Vec<f64> = d["lqr_gain"]
+        .as_array()
+        .expect("lqr_gain")
+        .iter()
+        .map(|x| x.as_f64().expect("a gain"))
+        .collect();
+    assert_eq!(k.len(), 2, "{k:?}");
+    let expected = double_integrator_lqr(m, kf, ts, q1, q2, r);
+    for (got, want) in k.iter().zip(expected) {
+        assert!(
+            (got - want).abs() <= 1e-9 * want.abs(),
+            "K {k:?} against the Riccati iteration {expected:?}"
+        );
+    }
+    // The continuous closed form, K = [√(q1/r), √((q2 + 2√(q1·r)/b)/r)]: O(Ts) away.
+    let b = kf / m;
+    let continuous = [(q1 / r).sqrt(), ((q2 + 2.0 * (q1 * r).sqrt() / b) / r).sqrt()];
+    for (got, want) in k.iter().zip(continuous) {
+        assert!(
+            (got - want).abs() <= 0.01 * want,
+            "K {k:?} against the continuous {continuous:?}"
+        );
+    }
+    // The closed loop is stable, and an `arso` observer is refused on a rigid axis.
+    let rho = d["lqr_spectral_radius"].as_f64().expect("spectral radius");
+    assert!(rho < 1.0, "{rho}");
+    let out = flexlab()
+        .args([
+            "replay",
+            session.to_str().unwrap(),
+            "--params",
+            params.to_str().unwrap(),
+            "--observer",
+            "arso",
+        ])
+        .output()
+        .expect("flexlab runs");
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("rigid axis"), "{err}");
 }

@@ -295,7 +295,9 @@ fn identify_known_kf(
     let (chain, stiffness, damping) = if nominal.chain.is_empty() {
         notes.push(format!(
             "rig `{}` has no chain (a rigid axis): the actuator is all there is to identify; \
-             the observers and the LQR, which act on a chain, do not apply",
+             its pipeline is the n = 0 case (the `encoder` observer on [x0, v0], the LQR of \
+             the actuator's position; no reaction force, chain estimates or vibration \
+             figures, docs/method.md §10)",
             nominal.name
         ));
         let none = ChainParams {
