@@ -354,6 +354,15 @@ mod tests {
         assert_eq!(law.step(&[0.0; 3], r), Command::default());
         assert_eq!(law.index(), idx);
         assert!(StateFeedback::fixed(&[1.0; 5], 2.0).is_err());
+        assert!(StateFeedback::fixed(&[1.0], 2.0).is_err());
+        // A rigid axis, [x0, v0] (docs/method.md §10): u = −(k_x·(x0 − r) + k_v·v0).
+        let rigid = StateFeedback::fixed(&[50.0, 3.0], 2.0)
+            .unwrap()
+            .step(&[0.01, -0.02], r);
+        assert_eq!(
+            rigid.current.to_bits(),
+            (-(50.0 * (0.01 - r) + 3.0 * -0.02)).to_bits()
+        );
         assert!(StateFeedback::fixed(&k, 0.0).is_err());
     }
 

@@ -1105,6 +1105,77 @@ mod tests {
         assert!(StateObserver::design(&model, &spec).is_ok());
     }
 
+    /// A rigid axis (no chain masses, docs/method.md §10): the `encoder` filter of the double
+    /// integrator `[x0, v0]` has the gain of the Kalman covariance recursion, follows an exact
+    /// trajectory under a known current to rounding, forgets a wrong start, rebuilds from its
+    /// coefficients bit for bit; the variants with a force output are refused.
+    #[test]
+    fn a_rigid_axis_has_the_double_integrators_encoder_filter() {
+        let mut cfg = RigConfig::lab();
+        cfg.chain = ChainParams::uniform(0, 0.0, 0.0, 0.0);
+        let model = ChainModel::true_model(&cfg);
+        assert_eq!(model.dim(), 2);
+        let spec = ObserverSpec::for_rig(&cfg, ObserverVariant::Encoder);
+        let dm = design_model(&model, &spec).unwrap();
+        let (l, _, _) = balanced_kalman(&dm.phi, &dm.c, &dm.w, &dm.v).unwrap();
+        let mut p = dm.w.clone();
+        let mut l_old = DMatrix::zeros(2, 1);
+        let l_rec = loop {
+            let s = &dm.c * &p * dm.c.transpose() + &dm.v;
+            let l_k = &p * dm.c.transpose() * s.clone().try_inverse().unwrap();
+            let next = &dm.phi * (&p - &l_k * &dm.c * &p) * dm.phi.transpose() + &dm.w;
+            p = (&next + next.transpose()) * 0.5;
+            if (&l_k - &l_old).amax() <= 1e-15 * l_k.amax() {
+                break l_k;
+            }
+            l_old = l_k;
+        };
+        assert!((&l - &l_rec).amax() <= 1e-9 * l_rec.amax(), "{l} vs {l_rec}");
+
+        let mut obs = StateObserver::design(&model, &spec).unwrap();
+        let mut rebuilt = StateObserver::from_coefficients(&obs.coefficients()).unwrap();
+        let (m, kf, ts) = (model.actuator_mass, model.kf, cfg.ts);
+        let (mut x, mut v) = (0.0f64, 0.0f64);
+        for k in 0..2000 {
+            // The current of the interval just ended, held over it: exact ZOH motion.
+            let i = 0.2 * ((k / 200) as f64 * 1.3).sin();
+            let a = kf * i / m;
+            x += v * ts + a * ts * ts / 2.0;
+            v += a * ts;
+            let input = ObserverInput {
+                current: i,
+                position: x,
+                velocity: v,
+                reaction_force: 0.0,
+                compensation_force: 0.0,
+            };
+            let est = obs.step(&input).to_vec();
+            let again = rebuilt.step(&input);
+            assert_eq!(est[0].to_bits(), again[0].to_bits());
+            assert_eq!(est[1].to_bits(), again[1].to_bits());
+            assert!((est[0] - x).abs() < 1e-12 && (est[1] - v).abs() < 1e-9, "k={k}");
+        }
+        // A wrong start is forgotten at the filter's rate.
+        obs.reset_to(x + 1e-3);
+        for _ in 0..1000 {
+            x += v * ts;
+            obs.step(&ObserverInput {
+                current: 0.0,
+                position: x,
+                velocity: v,
+                reaction_force: 0.0,
+                compensation_force: 0.0,
+            });
+        }
+        assert!((obs.estimate()[0] - x).abs() < 1e-9);
+        for variant in [ObserverVariant::Arso, ObserverVariant::ArsoExact] {
+            let e = StateObserver::design(&model, &ObserverSpec::for_rig(&cfg, variant))
+                .expect_err("refused")
+                .to_string();
+            assert!(e.contains("rigid axis"), "{e}");
+        }
+    }
+
     #[test]
     fn variant_names_round_trip() {
         for v in ObserverVariant::ALL {

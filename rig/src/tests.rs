@@ -228,3 +228,28 @@ fn each_experiment_draws_its_own_noise_by_a_stable_rule() {
     real.simulator = None;
     assert_eq!(experiment_config(&real, "excite"), real);
 }
+
+/// A rigid axis (no chain masses, docs/method.md §10) is the mover alone: under a constant
+/// current and no friction, cogging or noise it follows `x0 = kf·i·t²/(2m)` (RK4 is exact on
+/// a quadratic), with no reaction force and no auxiliary encoder.
+#[test]
+fn a_chainless_rig_is_the_free_mover() {
+    let mut cfg = ideal(RigConfig::lab());
+    cfg.chain = flexlab_model::ChainParams::uniform(0, 0.0, 0.0, 0.0);
+    let current = 0.3;
+    let mut rig = Rig::new(&cfg, RigOptions::default()).unwrap();
+    assert!(rig.frame().aux.is_empty());
+    let steps = 500;
+    for _ in 0..steps {
+        rig.step(current);
+        assert_eq!(rig.true_reaction_force(), 0.0);
+    }
+    let t = steps as f64 * cfg.ts;
+    let a = cfg.true_kf() * current / cfg.true_mass();
+    let s = rig.true_state();
+    assert_eq!(s.len(), 2);
+    assert!((s[0] - a * t * t / 2.0).abs() < 1e-12, "{} vs {}", s[0], a * t * t / 2.0);
+    assert!((s[1] - a * t).abs() < 1e-12, "{} vs {}", s[1], a * t);
+    // The encoder reads it to its resolution.
+    assert!((rig.frame().actuator.position - s[0]).abs() <= cfg.encoder_resolution);
+}
