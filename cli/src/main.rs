@@ -242,6 +242,16 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Man(args) => completions::man(args),
         Command::Import(args) => import::run(args),
         Command::Bridge(args) => bridge::run(args),
+        Command::Sim(args)
+            if (args.physics_study || args.seeds.is_some()) && args.rig.load()?.chain.is_empty() =>
+        {
+            anyhow::bail!(
+                "rig `{}` is a rigid axis (no chain masses): --seeds and --physics-study run \
+                 the chain's method; `flexlab sim` without them runs the rigid axis's \
+                 (docs/method.md §10)",
+                args.rig.load()?.name
+            )
+        }
         Command::Sim(args) if args.physics_study => physics::run(args),
         Command::Sim(args) if args.seeds.is_some() => {
             let cfg = args.rig.load()?;
