@@ -153,7 +153,8 @@ pub(crate) fn pipeline_params(
             p.check_rig(&path.display().to_string(), cfg, &format!("rig `{rig_id}`"))?;
             (p.clone(), "params")
         }
-        None if !cfg.chain.links_known() => bail!(
+        // A rigid axis (no chain at all) has no links to know (docs/method.md §10).
+        None if !cfg.chain.links_known() && !cfg.chain.is_empty() => bail!(
             "rig `{rig_id}`'s description states no chain stiffness and damping to design from: \
              pass --params from `flexlab identify`"
         ),

@@ -372,7 +372,8 @@ fn coefficients(
                     file: file.to_string(),
                     what: e.to_string(),
                 })?;
-            if !cfg.chain.links_known() {
+            // A rigid axis (no chain at all) has no links to know (docs/method.md §10).
+            if !cfg.chain.links_known() && !cfg.chain.is_empty() {
                 return Err(ReplayError::Params {
                     file: file.to_string(),
                     what: format!(

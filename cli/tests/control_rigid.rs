@@ -1,0 +1,109 @@
+//! LQR position control of a rigid axis (docs/method.md §10) over loopback zenoh: `flexlab
+//! rig` simulates `config/rigs/lab-rigid.toml` (`lab`'s mover without its chain) in
+//! lockstep, `flexlab control` runs the `n = 0` pipeline on it (the `encoder` observer on
+//! `[x0, v0]`, the LQR of the mover's position) and records; the mover ends at the target
+//! within the encoder's resolution and a few µm, the record replays bit for bit, and replay
+//! judges the rigid axis's observer against the encoder.
+
+mod common;
+use common::*;
+
+use std::path::Path;
+use std::process::Stdio;
+use std::time::Duration;
+
+use flexlab_recorder::read_session;
+use flexlab_schemas::ActuatorEncoder;
+
+#[test]
+fn a_rigid_axis_is_controlled_to_its_target_and_replays_bit_for_bit() {
+    let dir = temp_dir("control-rigid");
+    let rec = dir.join("rigid.mcap");
+    let rig_file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/rigs/lab-rigid.toml");
+    let ep = endpoint();
+    let rig = flexlab()
+        .args(["rig", "--rig"])
+        .arg(&rig_file)
+        .args([
+            "--rig-id",
+            "rigid1",
+            "--listen",
+            &ep,
+            "--json",
+            "--lockstep",
+            "--wait-subscribers",
+            "--samples",
+            "2500",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawning flexlab rig");
+    let ctl = flexlab()
+        .args([
+            "control",
+            "--rig-id",
+            "rigid1",
+            "--connect",
+            &ep,
+            "--json",
+            "--duration",
+            "2.5s",
+            "--watchdog",
+            "2s",
+            "--record",
+        ])
+        .arg(&rec)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawning flexlab control");
+    let c = wait_output(ctl, Duration::from_secs(120), "flexlab control");
+    let r = wait_output(rig, Duration::from_secs(30), "flexlab rig");
+    assert!(
+        c.status.success(),
+        "control: {}",
+        String::from_utf8_lossy(&c.stderr)
+    );
+    assert!(r.status.success(), "rig: {}", String::from_utf8_lossy(&r.stderr));
+    let cj: serde_json::Value = serde_json::from_slice(&c.stdout).expect("control --json");
+    assert_eq!(cj["steps"], 2500);
+    assert_eq!(cj["saturated"], 0);
+    let peak = cj["peak_command"].as_f64().expect("peak command");
+    assert!(peak > 0.1 && peak < 2.0, "peak {peak} A");
+
+    // The mover at the target (15 mm): the encoder over the last second.
+    let s = read_session(&rec).expect("the record");
+    let enc: Vec<ActuatorEncoder> = s.decode_all().expect("encoder records");
+    let tail: Vec<f64> = enc
+        .iter()
+        .filter(|e| e.index >= 1500)
+        .filter_map(|e| e.position)
+        .collect();
+    assert_eq!(tail.len(), 1000);
+    let mean = tail.iter().sum::<f64>() / tail.len() as f64;
+    assert!((mean - 0.015).abs() < 3e-6, "mean position {mean} m");
+    let worst = tail.iter().map(|x| (x - 0.015).abs()).fold(0.0, f64::max);
+    assert!(worst <= 5e-6, "largest |x0 − r| over the last second {worst} m");
+
+    // Bit-exact replay, and the rigid axis's figures against the encoder.
+    let v = flexlab()
+        .args(["replay", "--verify", "--json"])
+        .arg(&rec)
+        .output()
+        .expect("flexlab replay");
+    assert!(
+        v.status.success(),
+        "replay --verify: {}",
+        String::from_utf8_lossy(&v.stderr)
+    );
+    let err = String::from_utf8_lossy(&v.stderr);
+    assert!(err.contains("2500 samples identical to the log, bit for bit"), "{err}");
+    let j: serde_json::Value = serde_json::from_slice(&v.stdout).expect("replay --json");
+    let a = &j[0]["report"]["summary"]["rigid_axis"];
+    assert_eq!(a["samples"].as_u64(), Some(1500), "{a}");
+    let rms_nu = a["rms_innovation"].as_f64().expect("innovation");
+    // The encoder's 1 µm step: quantisation alone is 0.29 µm RMS on a moving mover; at rest
+    // the reading sits on one step, so the prediction error is below it.
+    assert!(rms_nu > 0.0 && rms_nu < 1e-6, "RMS innovation {rms_nu} m");
+}
