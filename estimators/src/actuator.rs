@@ -85,17 +85,35 @@ impl ActuatorParams {
             );
         };
         let t = &sim.truth;
+        // With per-direction friction, `coulomb` and `viscous` are the means of the two
+        // directions, as identification writes them (docs/method.md §4.1).
+        let (coulomb, viscous) = match (t.coulomb_neg, t.viscous_neg) {
+            (None, None) => (t.coulomb, t.viscous),
+            _ => {
+                let (c_neg, b_neg) = t.friction_at(-1.0);
+                (0.5 * (t.coulomb + c_neg), 0.5 * (t.viscous + b_neg))
+            }
+        };
         ActuatorParams {
             mass: cfg.true_mass(),
             kf: cfg.true_kf(),
-            coulomb: t.coulomb,
-            viscous: t.viscous,
+            coulomb,
+            viscous,
             cogging_sin: t.ripple_amplitude * t.ripple_phase.cos(),
             cogging_cos: t.ripple_amplitude * t.ripple_phase.sin(),
             pitch: t.ripple_pitch,
             sign_velocity: t.coulomb_velocity,
-            offset: 0.0,
-            directional: None,
+            offset: t.offset,
+            // The rig's per-direction friction, where it has one (docs/method.md §4.1).
+            directional: (t.coulomb_neg.is_some() || t.viscous_neg.is_some()).then(|| {
+                let (coulomb_neg, viscous_neg) = t.friction_at(-1.0);
+                DirectionalFriction {
+                    coulomb_pos: t.coulomb,
+                    coulomb_neg,
+                    viscous_pos: t.viscous,
+                    viscous_neg,
+                }
+            }),
         }
     }
 

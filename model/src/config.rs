@@ -145,6 +145,46 @@ pub struct ActuatorTruth {
     pub ripple_pitch: f64,
     /// Phase of the cogging force (rad): `f_ripple = A·sin(2π·x0/p + φ)`; `[-2π, 2π]`.
     pub ripple_phase: f64,
+    /// A constant force `c` against the mover (N; an incline's weight, a cable's pull; the
+    /// offset of docs/method.md §4.1): `m·a0 = … − c`; `[-1e4, 1e4]`, absent (0) by default.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub offset: f64,
+    /// The Coulomb level moving backward (N), where it is not [`ActuatorTruth::coulomb`]
+    /// (then the forward level); `[0, 1e4]`, absent: symmetric.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coulomb_neg: Option<f64>,
+    /// The viscous coefficient moving backward (N·s/m), where it is not
+    /// [`ActuatorTruth::viscous`] (then the forward one); `[0, 1e4]`, absent: symmetric.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub viscous_neg: Option<f64>,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
+}
+
+impl ActuatorTruth {
+    /// The Coulomb level and viscous coefficient at velocity `v` (the backward ones for
+    /// `v < 0` where given).
+    #[inline]
+    pub fn friction_at(&self, v: f64) -> (f64, f64) {
+        if v < 0.0 {
+            (
+                self.coulomb_neg.unwrap_or(self.coulomb),
+                self.viscous_neg.unwrap_or(self.viscous),
+            )
+        } else {
+            (self.coulomb, self.viscous)
+        }
+    }
+
+    /// The larger Coulomb level and viscous coefficient of the two directions.
+    pub fn friction_max(&self) -> (f64, f64) {
+        (
+            self.coulomb.max(self.coulomb_neg.unwrap_or(self.coulomb)),
+            self.viscous.max(self.viscous_neg.unwrap_or(self.viscous)),
+        )
+    }
 }
 
 /// The simulated rig's own section: what only a simulator has (the true actuator and its
@@ -363,6 +403,9 @@ impl RigConfig {
                     ripple_amplitude: 0.03,
                     ripple_pitch: 0.030,
                     ripple_phase: 0.3,
+                    offset: 0.0,
+                    coulomb_neg: None,
+                    viscous_neg: None,
                 },
                 current_noise_rms: 2e-3,
                 substeps: 10,
@@ -400,6 +443,9 @@ impl RigConfig {
                     ripple_amplitude: 0.03 / 8.0,
                     ripple_pitch: 0.030,
                     ripple_phase: 0.3,
+                    offset: 0.0,
+                    coulomb_neg: None,
+                    viscous_neg: None,
                 },
                 current_noise_rms: 2e-3,
                 substeps: 10,
@@ -623,6 +669,13 @@ impl RigConfig {
             ranges::SIGN_VELOCITY,
         );
         c.real("truth.viscous", t.viscous, ranges::VISCOUS);
+        c.real("truth.offset", t.offset, ranges::SIGNED_FORCE);
+        if let Some(f) = t.coulomb_neg {
+            c.real("truth.coulomb_neg", f, ranges::FORCE);
+        }
+        if let Some(b) = t.viscous_neg {
+            c.real("truth.viscous_neg", b, ranges::VISCOUS);
+        }
         c.real(
             "truth.ripple_amplitude",
             t.ripple_amplitude,
@@ -682,7 +735,10 @@ impl RigConfig {
             .map(|&k| k * phys.hardening_factor(phys.deflection(k, 2.0 * max_force)))
             .collect();
         let link = |v: &[f64], j: usize| if j < n { v[j] } else { 0.0 };
-        let slope = phys.friction_slope(sim.truth.coulomb, sim.truth.coulomb_velocity);
+        // The direction with the larger friction bounds the step (the same values where
+        // the friction is symmetric).
+        let (coulomb, viscous) = sim.truth.friction_max();
+        let slope = phys.friction_slope(coulomb, sim.truth.coulomb_velocity);
         let mount = phys.mount();
         let (mut rho_k, mut rho_d) = (0.0f64, 0.0f64);
         for (i, &m) in masses.iter().enumerate() {
@@ -695,8 +751,8 @@ impl RigConfig {
             let mut d = 2.0 * (b_left + link(&self.chain.damping, i));
             if i == 0 {
                 d += match mount {
-                    None => sim.truth.viscous + slope,
-                    Some(_) => 2.0 * (sim.truth.viscous + slope),
+                    None => viscous + slope,
+                    Some(_) => 2.0 * (viscous + slope),
                 };
             }
             rho_k = rho_k.max(k / m);
@@ -704,7 +760,7 @@ impl RigConfig {
         }
         if let Some(s) = mount {
             rho_k = rho_k.max(s.stiffness / s.mass);
-            rho_d = rho_d.max((s.damping + 2.0 * (sim.truth.viscous + slope)) / s.mass);
+            rho_d = rho_d.max((s.damping + 2.0 * (viscous + slope)) / s.mass);
         }
         let lambda = rho_d.max(rho_k.sqrt()).max(phys.fastest_rate());
         let h = self.ts / sim.substeps as f64;

@@ -4,7 +4,9 @@
 //! ```text
 //! (m_m + m_cal)·a0 = kf·i − f_reac − f_fric(v0) + f_ripple(x0)
 //! f_reac   = k0·(x0 − x1) + b0·(v0 − v1)                 (0 when the chain is detached)
-//! f_fric   = F_c·tanh(v0/v_c) + b_v·v0                    (smoothed Coulomb + viscous)
+//! f_fric   = F_c·tanh(v0/v_c) + b_v·v0 + c                (smoothed Coulomb + viscous; per
+//!                                                          direction and an offset c where
+//!                                                          the truth gives them)
 //! f_ripple = A·sin(2π·x0/p + φ)                           (cogging)
 //! m_j·a_j  = k_{j−1}(x_{j−1} − x_j) + b_{j−1}(v_{j−1} − v_j) − k_j(x_j − x_{j+1}) − b_j(v_j − v_{j+1})
 //! ```
@@ -449,12 +451,15 @@ impl Params<'_> {
     /// The mover's friction at (relative) velocity `v`.
     fn friction(&self, v: f64) -> f64 {
         let t = self.truth;
+        // Per direction where the truth gives the backward levels (the same values where
+        // it does not: a symmetric rig's bits are those it always had).
+        let (coulomb, viscous) = t.friction_at(v);
         match self.physics.stribeck {
-            None => t.coulomb * (v / t.coulomb_velocity).tanh() + t.viscous * v,
+            None => coulomb * (v / t.coulomb_velocity).tanh() + viscous * v,
             Some(s) => {
                 let r = v / s.velocity;
-                (t.coulomb + s.force * (-r * r).exp()) * (v / t.coulomb_velocity).tanh()
-                    + t.viscous * v
+                (coulomb + s.force * (-r * r).exp()) * (v / t.coulomb_velocity).tanh()
+                    + viscous * v
             }
         }
     }
@@ -474,7 +479,14 @@ impl Params<'_> {
         let f_reac = reaction(self.cfg, self.opts, n, self.physics.hardening, s);
         let force = self.kf * self.current_at(tau);
         ds[..p].copy_from_slice(&s[p..2 * p]);
-        ds[p] = (force - f_reac - fric + ripple) / self.mover_mass;
+        let mover_force = force - f_reac - fric + ripple;
+        // The constant force against the mover, where the truth has one.
+        let mover_force = if t.offset == 0.0 {
+            mover_force
+        } else {
+            mover_force - t.offset
+        };
+        ds[p] = mover_force / self.mover_mass;
         if let Some(m) = self.physics.mount {
             let (xs, vs) = (s[2 * p], s[2 * p + 1]);
             ds[2 * p] = vs;

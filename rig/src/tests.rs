@@ -253,3 +253,39 @@ fn a_chainless_rig_is_the_free_mover() {
     // The encoder reads it to its resolution.
     assert!((rig.frame().actuator.position - s[0]).abs() <= cfg.encoder_resolution);
 }
+
+/// The truth's constant force and per-direction viscous friction (docs/method.md §1, the
+/// offset `c` of §4.1): a chainless mover under a constant current `i` and the offset `c`
+/// reaches `v∞ = (kf·i − c)/b` forward and `(kf·i − c)/b−` backward along
+/// `v∞·(1 − e^{−t·b/m})` (no Coulomb force, no cogging); without the keys the rig file is
+/// the one it always was.
+#[test]
+fn the_truths_offset_and_backward_friction_act_on_the_mover() {
+    let mut base = ideal(RigConfig::lab());
+    base.chain = flexlab_model::ChainParams::uniform(0, 0.0, 0.0, 0.0);
+    let (b_pos, b_neg, c) = (10.0, 25.0, 0.1);
+    {
+        let t = &mut sim(&mut base).truth;
+        t.viscous = b_pos;
+        t.viscous_neg = Some(b_neg);
+        t.offset = c;
+    }
+    let text = base.to_toml();
+    assert!(text.contains("viscous_neg = 25.0") && text.contains("offset = 0.1"), "{text}");
+    assert_eq!(RigConfig::from_toml(&text, "test").unwrap(), base);
+    let lab = RigConfig::lab().to_toml();
+    assert!(!lab.contains("offset") && !lab.contains("_neg"), "{lab}");
+    let (m, kf) = (base.true_mass(), base.true_kf());
+    for (current, b) in [(0.5, b_pos), (-0.5, b_neg)] {
+        let mut rig = Rig::new(&base, RigOptions::default()).unwrap();
+        let steps = 300;
+        for _ in 0..steps {
+            rig.step(current);
+        }
+        let t = steps as f64 * base.ts;
+        let v_inf = (kf * current - c) / b;
+        let v = v_inf * (1.0 - (-t * b / m).exp());
+        let got = rig.true_state()[1];
+        assert!((got - v).abs() < 1e-9 * v.abs(), "i = {current}: {got} vs {v}");
+    }
+}
