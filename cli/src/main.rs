@@ -243,7 +243,8 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Import(args) => import::run(args),
         Command::Bridge(args) => bridge::run(args),
         Command::Sim(args)
-            if (args.physics_study || args.seeds.is_some()) && args.rig.load()?.chain.is_empty() =>
+            if (args.physics_study || args.seeds.is_some())
+                && args.rig.load()?.chain.is_empty() =>
         {
             anyhow::bail!(
                 "rig `{}` is a rigid axis (no chain masses): --seeds and --physics-study run \

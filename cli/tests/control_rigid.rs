@@ -65,7 +65,11 @@ fn a_rigid_axis_is_controlled_to_its_target_and_replays_bit_for_bit() {
         "control: {}",
         String::from_utf8_lossy(&c.stderr)
     );
-    assert!(r.status.success(), "rig: {}", String::from_utf8_lossy(&r.stderr));
+    assert!(
+        r.status.success(),
+        "rig: {}",
+        String::from_utf8_lossy(&r.stderr)
+    );
     let cj: serde_json::Value = serde_json::from_slice(&c.stdout).expect("control --json");
     assert_eq!(cj["steps"], 2500);
     assert_eq!(cj["saturated"], 0);
@@ -84,7 +88,10 @@ fn a_rigid_axis_is_controlled_to_its_target_and_replays_bit_for_bit() {
     let mean = tail.iter().sum::<f64>() / tail.len() as f64;
     assert!((mean - 0.015).abs() < 3e-6, "mean position {mean} m");
     let worst = tail.iter().map(|x| (x - 0.015).abs()).fold(0.0, f64::max);
-    assert!(worst <= 5e-6, "largest |x0 − r| over the last second {worst} m");
+    assert!(
+        worst <= 5e-6,
+        "largest |x0 − r| over the last second {worst} m"
+    );
 
     // Bit-exact replay, and the rigid axis's figures against the encoder.
     let v = flexlab()
@@ -98,7 +105,10 @@ fn a_rigid_axis_is_controlled_to_its_target_and_replays_bit_for_bit() {
         String::from_utf8_lossy(&v.stderr)
     );
     let err = String::from_utf8_lossy(&v.stderr);
-    assert!(err.contains("2500 samples identical to the log, bit for bit"), "{err}");
+    assert!(
+        err.contains("2500 samples identical to the log, bit for bit"),
+        "{err}"
+    );
     let j: serde_json::Value = serde_json::from_slice(&v.stdout).expect("replay --json");
     let a = &j[0]["report"]["summary"]["rigid_axis"];
     assert_eq!(a["samples"].as_u64(), Some(1500), "{a}");

@@ -244,7 +244,8 @@ fn double_integrator_lqr(m: f64, kf: f64, ts: f64, q1: f64, q2: f64, r: f64) -> 
         next[1][1] += q2;
         next[0][1] = 0.5 * (next[0][1] + next[1][0]);
         next[1][0] = next[0][1];
-        let change = (next_k[0] - k[0]).abs() / next_k[0].abs() + (next_k[1] - k[1]).abs() / next_k[1].abs();
+        let change =
+            (next_k[0] - k[0]).abs() / next_k[0].abs() + (next_k[1] - k[1]).abs() / next_k[1].abs();
         p = next;
         k = next_k;
         if change < 1e-15 {
@@ -276,7 +277,10 @@ fn the_emps_rigid_axis_replays_and_designs_on_its_identified_parameters() {
         params.to_str().unwrap(),
     ]);
     assert!(text.contains("a rigid axis: no chain"), "{text}");
-    assert!(text.contains("does not apply: reaction force of a link"), "{text}");
+    assert!(
+        text.contains("does not apply: reaction force of a link"),
+        "{text}"
+    );
     let json = ok(&[
         "replay",
         session.to_str().unwrap(),
@@ -304,14 +308,26 @@ fn the_emps_rigid_axis_replays_and_designs_on_its_identified_parameters() {
         f("rms_innovation"),
     );
     assert!(l0 > 0.0 && l0 < 1.0, "L0 = {l0}");
-    assert!(max_x.is_finite() && max_x > 0.0 && max_x < 1e-7, "max |x0 − x̂0| {max_x} m");
+    assert!(
+        max_x.is_finite() && max_x > 0.0 && max_x < 1e-7,
+        "max |x0 − x̂0| {max_x} m"
+    );
     assert!(rms_x > 0.0 && rms_x < 2.5e-8, "RMS |x0 − x̂0| {rms_x} m");
-    assert!(max_nu >= max_x && max_nu < 1e-6, "max innovation {max_nu} m");
-    assert!(rms_nu > 5e-8 / 12f64.sqrt() && rms_nu < 2e-7, "RMS innovation {rms_nu} m");
+    assert!(
+        max_nu >= max_x && max_nu < 1e-6,
+        "max innovation {max_nu} m"
+    );
+    assert!(
+        rms_nu > 5e-8 / 12f64.sqrt() && rms_nu < 2e-7,
+        "RMS innovation {rms_nu} m"
+    );
     // The velocity against the encoder's central difference: within 0.5 % of the peak RMS.
     let (rms_v, peak) = (f("rms_velocity"), f("peak_velocity"));
     assert!(peak > 0.1 && peak < 0.2, "peak {peak} m/s");
-    assert!(rms_v > 0.0 && f("rms_velocity_pct") < 0.5, "RMS v error {rms_v} m/s");
+    assert!(
+        rms_v > 0.0 && f("rms_velocity_pct") < 0.5,
+        "RMS v error {rms_v} m/s"
+    );
     // The identified model explains the force: what it leaves is a small part of what the
     // nominal actuator (the DOB) leaves, and has no mean to speak of.
     let (d_rms, u_rms, u_mean) = (
@@ -320,7 +336,10 @@ fn the_emps_rigid_axis_replays_and_designs_on_its_identified_parameters() {
         f("unexplained_mean"),
     );
     assert!(d_rms > 10.0, "DOB RMS {d_rms} N");
-    assert!(u_rms < 0.1 * d_rms, "unexplained {u_rms} N against the DOB's {d_rms} N");
+    assert!(
+        u_rms < 0.1 * d_rms,
+        "unexplained {u_rms} N against the DOB's {d_rms} N"
+    );
     assert!(u_mean.abs() < 0.2 * u_rms, "unexplained mean {u_mean} N");
     assert_eq!(r["not_applicable"].as_array().map(Vec::len), Some(3), "{r}");
 
@@ -361,7 +380,10 @@ fn the_emps_rigid_axis_replays_and_designs_on_its_identified_parameters() {
     }
     // The continuous closed form, K = [√(q1/r), √((q2 + 2√(q1·r)/b)/r)]: O(Ts) away.
     let b = kf / m;
-    let continuous = [(q1 / r).sqrt(), ((q2 + 2.0 * (q1 * r).sqrt() / b) / r).sqrt()];
+    let continuous = [
+        (q1 / r).sqrt(),
+        ((q2 + 2.0 * (q1 * r).sqrt() / b) / r).sqrt(),
+    ];
     for (got, want) in k.iter().zip(continuous) {
         assert!(
             (got - want).abs() <= 0.01 * want,

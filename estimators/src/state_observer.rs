@@ -1130,7 +1130,10 @@ mod tests {
             }
             l_old = l_k;
         };
-        assert!((&l - &l_rec).amax() <= 1e-9 * l_rec.amax(), "{l} vs {l_rec}");
+        assert!(
+            (&l - &l_rec).amax() <= 1e-9 * l_rec.amax(),
+            "{l} vs {l_rec}"
+        );
 
         let mut obs = StateObserver::design(&model, &spec).unwrap();
         let mut rebuilt = StateObserver::from_coefficients(&obs.coefficients()).unwrap();
@@ -1153,7 +1156,10 @@ mod tests {
             let again = rebuilt.step(&input);
             assert_eq!(est[0].to_bits(), again[0].to_bits());
             assert_eq!(est[1].to_bits(), again[1].to_bits());
-            assert!((est[0] - x).abs() < 1e-12 && (est[1] - v).abs() < 1e-9, "k={k}");
+            assert!(
+                (est[0] - x).abs() < 1e-12 && (est[1] - v).abs() < 1e-9,
+                "k={k}"
+            );
         }
         // A wrong start is forgotten at the filter's rate.
         obs.reset_to(x + 1e-3);

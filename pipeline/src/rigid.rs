@@ -124,7 +124,8 @@ pub fn run_rigid(cfg: &RigConfig) -> Result<RigidSimReport, SimError> {
     cfg.simulator("the in-process simulation (`flexlab sim`)")
         .map_err(|e| SimError::Rig(e.into()))?;
     let actuator = identify_actuator(cfg)?;
-    let params = PipelineParams::with_models(cfg, actuator.params, ChainParams::uniform(0, 0.0, 0.0, 0.0));
+    let params =
+        PipelineParams::with_models(cfg, actuator.params, ChainParams::uniform(0, 0.0, 0.0, 0.0));
     let design = Design::new(params)?;
     let (trace, lqr) = regulate(cfg, &design, LawKind::Lqr, "regulate")?;
     let (_, lqr_finite) = regulate(cfg, &design, LawKind::LqrFinite, "regulate-finite")?;

@@ -59,7 +59,11 @@ fn the_rigid_axis_is_identified_and_moved_to_its_target_by_the_lqr() {
     // Identification (§4) within its target.
     let mass = &r.actuator.two_runs[0];
     assert_eq!(mass.name, "mass");
-    assert!(mass.error_pct.abs() < 0.1, "mass error {} %", mass.error_pct);
+    assert!(
+        mass.error_pct.abs() < 0.1,
+        "mass error {} %",
+        mass.error_pct
+    );
     // Control to the target on the true mover: the targets of §9.
     for m in [&r.lqr, &r.lqr_finite] {
         let settle = m.settling_time.expect("settles");
@@ -113,7 +117,9 @@ fn a_rigid_axis_refuses_the_force_output_observers() {
         flexlab_estimators::state_observer::ObserverVariant::ArsoExact,
     ] {
         params.observer = v;
-        let e = Design::new(params.clone()).expect_err("refused").to_string();
+        let e = Design::new(params.clone())
+            .expect_err("refused")
+            .to_string();
         assert!(e.contains("rigid axis"), "{e}");
     }
 }

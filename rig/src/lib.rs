@@ -458,8 +458,7 @@ impl Params<'_> {
             None => coulomb * (v / t.coulomb_velocity).tanh() + viscous * v,
             Some(s) => {
                 let r = v / s.velocity;
-                (coulomb + s.force * (-r * r).exp()) * (v / t.coulomb_velocity).tanh()
-                    + viscous * v
+                (coulomb + s.force * (-r * r).exp()) * (v / t.coulomb_velocity).tanh() + viscous * v
             }
         }
     }

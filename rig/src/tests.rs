@@ -248,7 +248,12 @@ fn a_chainless_rig_is_the_free_mover() {
     let a = cfg.true_kf() * current / cfg.true_mass();
     let s = rig.true_state();
     assert_eq!(s.len(), 2);
-    assert!((s[0] - a * t * t / 2.0).abs() < 1e-12, "{} vs {}", s[0], a * t * t / 2.0);
+    assert!(
+        (s[0] - a * t * t / 2.0).abs() < 1e-12,
+        "{} vs {}",
+        s[0],
+        a * t * t / 2.0
+    );
     assert!((s[1] - a * t).abs() < 1e-12, "{} vs {}", s[1], a * t);
     // The encoder reads it to its resolution.
     assert!((rig.frame().actuator.position - s[0]).abs() <= cfg.encoder_resolution);
@@ -271,7 +276,10 @@ fn the_truths_offset_and_backward_friction_act_on_the_mover() {
         t.offset = c;
     }
     let text = base.to_toml();
-    assert!(text.contains("viscous_neg = 25.0") && text.contains("offset = 0.1"), "{text}");
+    assert!(
+        text.contains("viscous_neg = 25.0") && text.contains("offset = 0.1"),
+        "{text}"
+    );
     assert_eq!(RigConfig::from_toml(&text, "test").unwrap(), base);
     let lab = RigConfig::lab().to_toml();
     assert!(!lab.contains("offset") && !lab.contains("_neg"), "{lab}");
@@ -286,6 +294,9 @@ fn the_truths_offset_and_backward_friction_act_on_the_mover() {
         let v_inf = (kf * current - c) / b;
         let v = v_inf * (1.0 - (-t * b / m).exp());
         let got = rig.true_state()[1];
-        assert!((got - v).abs() < 1e-9 * v.abs(), "i = {current}: {got} vs {v}");
+        assert!(
+            (got - v).abs() < 1e-9 * v.abs(),
+            "i = {current}: {got} vs {v}"
+        );
     }
 }
