@@ -1311,8 +1311,32 @@ mod tests {
         let mut arso = ObserverSpec::for_rig(&cfg, ObserverVariant::Arso);
         arso.noise.reaction_std = 0.0;
         assert!(StateObserver::design(&model, &arso).is_err());
+        // No chain is a rigid axis (docs/method.md §10): `encoder` only; links without masses
+        // are refused.
         let empty = ChainModel::new(0.2, 4.0, ChainParams::uniform(0, 0.1, 1.0, 0.0));
-        assert!(StateObserver::design(&empty, &spec).is_err());
+        assert!(StateObserver::design(
+            &empty,
+            &ObserverSpec::for_rig(&cfg, ObserverVariant::Encoder)
+        )
+        .is_ok());
+        assert!(
+            StateObserver::design(&empty, &ObserverSpec::for_rig(&cfg, ObserverVariant::Arso))
+                .is_err()
+        );
+        let lost = ChainModel::new(
+            0.2,
+            4.0,
+            ChainParams {
+                masses: vec![],
+                stiffness: vec![250.0],
+                damping: vec![0.2],
+            },
+        );
+        assert!(StateObserver::design(
+            &lost,
+            &ObserverSpec::for_rig(&cfg, ObserverVariant::Encoder)
+        )
+        .is_err());
     }
 
     #[test]
