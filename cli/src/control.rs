@@ -116,13 +116,6 @@ pub(crate) fn load_params(path: &Path) -> anyhow::Result<PipelineParams> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("reading parameters {}", path.display()))?;
     let params = PipelineParams::from_toml(&text, &path.display().to_string())?;
-    if params.chain.is_empty() {
-        bail!(
-            "parameters {}: chain.masses is empty: a rigid axis's identified actuator, with no \
-             chain for the observers and the LQR to act on (nothing to control with them)",
-            path.display()
-        );
-    }
     Ok(params)
 }
 
@@ -160,7 +153,8 @@ pub(crate) fn pipeline_params(
             p.check_rig(&path.display().to_string(), cfg, &format!("rig `{rig_id}`"))?;
             (p.clone(), "params")
         }
-        None if !cfg.chain.links_known() => bail!(
+        // A rigid axis (no chain at all) has no links to know (docs/method.md §10).
+        None if !cfg.chain.links_known() && !cfg.chain.is_empty() => bail!(
             "rig `{rig_id}`'s description states no chain stiffness and damping to design from: \
              pass --params from `flexlab identify`"
         ),

@@ -53,14 +53,15 @@ pub struct StateFeedback {
 
 impl StateFeedback {
     /// A law with the given gains and current limit (A). The state dimension must be
-    /// even, `2(n+1)` with `n ≥ 1`, and every gain finite.
+    /// even, `2(n+1)` with `n ≥ 0` (`n = 0`: a rigid axis, `[x0, v0]`), and every gain
+    /// finite.
     pub fn new(gains: Gains, current_limit: f64) -> Result<Self, ControllerError> {
         positive("current_limit", current_limit)?;
         let dim = gains.dim();
-        if dim < 4 || !dim.is_multiple_of(2) {
+        if dim < 2 || !dim.is_multiple_of(2) {
             return Err(ControllerError::Dimension {
-                what: "gain length (2(n+1), n ≥ 1)",
-                expected: 4,
+                what: "gain length (2(n+1), n ≥ 0)",
+                expected: 2,
                 got: dim,
             });
         }
@@ -353,6 +354,15 @@ mod tests {
         assert_eq!(law.step(&[0.0; 3], r), Command::default());
         assert_eq!(law.index(), idx);
         assert!(StateFeedback::fixed(&[1.0; 5], 2.0).is_err());
+        assert!(StateFeedback::fixed(&[1.0], 2.0).is_err());
+        // A rigid axis, [x0, v0] (docs/method.md §10): u = −(k_x·(x0 − r) + k_v·v0).
+        let rigid = StateFeedback::fixed(&[50.0, 3.0], 2.0)
+            .unwrap()
+            .step(&[0.01, -0.02], r);
+        assert_eq!(
+            rigid.current.to_bits(),
+            (-(50.0 * (0.01 - r) + 3.0 * -0.02)).to_bits()
+        );
         assert!(StateFeedback::fixed(&k, 0.0).is_err());
     }
 

@@ -22,6 +22,7 @@ use crate::gaps::{
     BridgedGap, GapInput, GapRule, InputSource, SegmentStart, SegmentSummary, KEPT_BRIDGES,
     KEPT_SEGMENTS,
 };
+use crate::rigid::{RigidAxisJudge, RigidAxisSummary};
 
 /// Errors of the replay engine.
 #[derive(Debug, thiserror::Error)]
@@ -415,6 +416,8 @@ pub struct ReplayEngine {
     /// [`KEPT_SEGMENTS`]).
     segment: SegmentAccumulator,
     finished: Vec<SegmentAccumulator>,
+    /// A rigid axis (`n = 0`): the actuator's figures ([`crate::rigid`]); `None` with a chain.
+    rigid: Option<RigidAxisJudge>,
 }
 
 /// The figures of the segment under way.
@@ -587,6 +590,11 @@ impl ReplayEngine {
             .params
             .as_ref()
             .and_then(|p| Some((*p.chain.stiffness.first()?, *p.chain.damping.first()?)));
+        // A rigid axis's observer is `encoder`: one output, `L0` its gain on `x0`.
+        let rigid = (n == 0).then(|| {
+            let gain = coefficients.observer.l.first().copied().unwrap_or(0.0);
+            RigidAxisJudge::new(gain, convergence_samples)
+        });
         let gap_rule = GapRule::new(
             coefficients.ts,
             pipeline.lowest_mode(),
@@ -594,6 +602,7 @@ impl ReplayEngine {
             convergence_samples,
         );
         Ok(Self {
+            rigid,
             gap_rule,
             held: (0.0, InputSource::MeasuredCurrent),
             last_position: 0.0,
@@ -723,6 +732,10 @@ impl ReplayEngine {
         }
         self.judge_positions(frame);
         let judged = self.judge_reference(frame, &output);
+        let rigid_judged = match self.rigid.as_mut() {
+            Some(r) => r.push(self.since_start, frame, self.pipeline.estimate(), &output),
+            None => false,
+        };
         self.since_start = self.since_start.saturating_add(1);
         self.hold_input(frame, &output);
         let target = match self.coefficients.law {
@@ -740,10 +753,10 @@ impl ReplayEngine {
                 .as_ref()
                 .map_or(law_name(&this.coefficients.law), |e| e.mode.as_str()),
             segment: this.segments,
-            reference: if judged {
-                this.reference.current()
-            } else {
-                None
+            reference: match (&this.rigid, judged, rigid_judged) {
+                (_, true, _) => this.reference.current(),
+                (Some(r), _, true) => r.reference().current(),
+                _ => None,
             },
         })
     }
@@ -806,6 +819,9 @@ impl ReplayEngine {
             self.begin_segment(start, frame.index);
             self.since_start = 0;
             self.reference.reset();
+            if let Some(r) = self.rigid.as_mut() {
+                r.reset();
+            }
             if let Some(v) = self.velocity.as_mut() {
                 v.restart();
             }
@@ -1029,6 +1045,7 @@ impl ReplayEngine {
             first_difference: self.first_difference.clone(),
             reaction_force: self.force.summary(self.reference.link()),
             reaction_force_state_observer: self.force_state_observer.summary(self.reference.link()),
+            rigid_axis: self.rigid.as_ref().map(RigidAxisJudge::summary),
             velocity_derived: self.velocity_derived,
             input_fallbacks: self
                 .earlier_fallbacks
@@ -1156,6 +1173,10 @@ pub struct ReplaySummary {
     /// session's, every segment together.
     #[serde(default)]
     pub segment_figures: Vec<SegmentSummary>,
+    /// A rigid axis (no chain masses): the state observer's and the disturbance observer's
+    /// figures against the actuator encoder (docs/method.md §10); absent with a chain.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rigid_axis: Option<RigidAxisSummary>,
 }
 
 #[cfg(test)]

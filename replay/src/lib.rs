@@ -9,6 +9,7 @@ pub mod gaps;
 pub mod identify;
 pub mod log;
 pub mod outputs;
+pub mod rigid;
 pub mod session;
 pub mod simulated;
 pub mod sink;

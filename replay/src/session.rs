@@ -372,7 +372,8 @@ fn coefficients(
                     file: file.to_string(),
                     what: e.to_string(),
                 })?;
-            if !cfg.chain.links_known() {
+            // A rigid axis (no chain at all) has no links to know (docs/method.md §10).
+            if !cfg.chain.links_known() && !cfg.chain.is_empty() {
                 return Err(ReplayError::Params {
                     file: file.to_string(),
                     what: format!(
@@ -482,6 +483,7 @@ impl ReplayReport {
                 gap_restarts: 0,
                 excluded_samples: 0,
                 segment_figures: Vec::new(),
+                rigid_axis: None,
             },
             issues: Vec::new(),
             issue_count: 0,
@@ -575,7 +577,8 @@ impl<F: FnMut(&ReplayedSample<'_>)> Replay<F> {
             e.derive_missing_velocity(VelocityEstimate::new(g_f, ts));
             self.decoder.derive_velocity = true;
         }
-        if plan_says_detached(md) {
+        // A rigid axis has no chain to detach: its actuator is judged whatever the plan says.
+        if plan_says_detached(md) && e.n() > 0 {
             chain_detached(
                 report,
                 &mut e,

@@ -228,3 +228,75 @@ fn each_experiment_draws_its_own_noise_by_a_stable_rule() {
     real.simulator = None;
     assert_eq!(experiment_config(&real, "excite"), real);
 }
+
+/// A rigid axis (no chain masses, docs/method.md §10) is the mover alone: under a constant
+/// current and no friction, cogging or noise it follows `x0 = kf·i·t²/(2m)` (RK4 is exact on
+/// a quadratic), with no reaction force and no auxiliary encoder.
+#[test]
+fn a_chainless_rig_is_the_free_mover() {
+    let mut cfg = ideal(RigConfig::lab());
+    cfg.chain = flexlab_model::ChainParams::uniform(0, 0.0, 0.0, 0.0);
+    let current = 0.3;
+    let mut rig = Rig::new(&cfg, RigOptions::default()).unwrap();
+    assert!(rig.frame().aux.is_empty());
+    let steps = 500;
+    for _ in 0..steps {
+        rig.step(current);
+        assert_eq!(rig.true_reaction_force(), 0.0);
+    }
+    let t = steps as f64 * cfg.ts;
+    let a = cfg.true_kf() * current / cfg.true_mass();
+    let s = rig.true_state();
+    assert_eq!(s.len(), 2);
+    assert!(
+        (s[0] - a * t * t / 2.0).abs() < 1e-12,
+        "{} vs {}",
+        s[0],
+        a * t * t / 2.0
+    );
+    assert!((s[1] - a * t).abs() < 1e-12, "{} vs {}", s[1], a * t);
+    // The encoder reads it to its resolution.
+    assert!((rig.frame().actuator.position - s[0]).abs() <= cfg.encoder_resolution);
+}
+
+/// The truth's constant force and per-direction viscous friction (docs/method.md §1, the
+/// offset `c` of §4.1): a chainless mover under a constant current `i` and the offset `c`
+/// reaches `v∞ = (kf·i − c)/b` forward and `(kf·i − c)/b−` backward along
+/// `v∞·(1 − e^{−t·b/m})` (no Coulomb force, no cogging); without the keys the rig file is
+/// the one it always was.
+#[test]
+fn the_truths_offset_and_backward_friction_act_on_the_mover() {
+    let mut base = ideal(RigConfig::lab());
+    base.chain = flexlab_model::ChainParams::uniform(0, 0.0, 0.0, 0.0);
+    let (b_pos, b_neg, c) = (10.0, 25.0, 0.1);
+    {
+        let t = &mut sim(&mut base).truth;
+        t.viscous = b_pos;
+        t.viscous_neg = Some(b_neg);
+        t.offset = c;
+    }
+    let text = base.to_toml();
+    assert!(
+        text.contains("viscous_neg = 25.0") && text.contains("offset = 0.1"),
+        "{text}"
+    );
+    assert_eq!(RigConfig::from_toml(&text, "test").unwrap(), base);
+    let lab = RigConfig::lab().to_toml();
+    assert!(!lab.contains("offset") && !lab.contains("_neg"), "{lab}");
+    let (m, kf) = (base.true_mass(), base.true_kf());
+    for (current, b) in [(0.5, b_pos), (-0.5, b_neg)] {
+        let mut rig = Rig::new(&base, RigOptions::default()).unwrap();
+        let steps = 300;
+        for _ in 0..steps {
+            rig.step(current);
+        }
+        let t = steps as f64 * base.ts;
+        let v_inf = (kf * current - c) / b;
+        let v = v_inf * (1.0 - (-t * b / m).exp());
+        let got = rig.true_state()[1];
+        assert!(
+            (got - v).abs() < 1e-9 * v.abs(),
+            "i = {current}: {got} vs {v}"
+        );
+    }
+}
