@@ -110,21 +110,7 @@ pub(crate) fn host_name() -> String {
         .unwrap_or_else(|| "unknown".to_string())
 }
 
-/// Read and check a `params.toml` from `flexlab identify` (unknown keys and values out of
-/// range refused, `flexlab_pipeline::params`): done before anything waits for a rig.
-pub(crate) fn load_params(path: &Path) -> anyhow::Result<PipelineParams> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("reading parameters {}", path.display()))?;
-    let params = PipelineParams::from_toml(&text, &path.display().to_string())?;
-    if params.chain.is_empty() {
-        bail!(
-            "parameters {}: chain.masses is empty: a rigid axis's identified actuator, with no \
-             chain for the observers and the LQR to act on (nothing to control with them)",
-            path.display()
-        );
-    }
-    Ok(params)
-}
+pub(crate) use flexlab_replay::params::load_params;
 
 /// `--rig FILE`: the rig's description, read and checked (a real rig's needs no simulator
 /// section).

@@ -16,7 +16,8 @@ use clap::Args;
 use crate::args::{Force, Json};
 use flexlab_estimators::axis_id::{FrictionChoice, FrictionEstimate};
 use flexlab_pipeline::identify::{AxisOptions, Identification};
-use flexlab_replay::identify::{identify_and_validate, params_toml, SessionIdentifyError};
+use flexlab_replay::identify::{params_toml, SessionIdentifyError};
+use flexlab_report::identify::{identify_and_tune, IdentifyError};
 
 #[derive(Debug, Args)]
 pub struct IdentifyCmd {
@@ -115,33 +116,25 @@ pub fn run(cmd: IdentifyCmd) -> anyhow::Result<ExitCode> {
     crate::files::check_output(&cmd.out, cmd.force.force, "--out")?;
     let files = crate::files::expand(&cmd.files)?;
     let validate = crate::files::expand(&cmd.validate)?;
-    let found = match identify_and_validate(&files, &validate, &axis_options(&cmd)?) {
+    let tune = !cmd.no_tune_noise;
+    let (id, skipped) = match identify_and_tune(&files, &validate, &axis_options(&cmd)?, tune) {
         Ok(f) => f,
-        Err(
+        Err(IdentifyError::Sessions(
             e @ (SessionIdentifyError::NoRuns
             | SessionIdentifyError::Undetermined(_)
             | SessionIdentifyError::ValidatedInSample { .. }),
-        ) => {
+        )) => {
             eprintln!("error: {e}");
             return Ok(ExitCode::from(2));
         }
         Err(e) => return Err(e.into()),
     };
-    for (file, name) in &found.skipped {
+    for (file, name) in &skipped {
         eprintln!(
             "warning: {file}: experiment `{name}` is not an identification experiment; skipped"
         );
     }
-    let mut id = found.identification;
-    let tuning = if cmd.no_tune_noise {
-        None
-    } else {
-        flexlab_report::identify::tune_noise(found.excite.as_ref(), &id.params)?
-    };
-    if let Some(t) = &tuning {
-        id.params = t.apply(&id.params);
-    }
-    id.observer_tuning = tuning.clone();
+    let tuning = &id.observer_tuning;
     let names: Vec<String> = files.iter().map(|f| f.display().to_string()).collect();
     let text = params_toml(&id, &names).context("serialising the parameters")?;
     crate::files::write_whole(&cmd.out, text.as_bytes())?;
@@ -173,7 +166,7 @@ pub fn run(cmd: IdentifyCmd) -> anyhow::Result<ExitCode> {
         for n in &id.notes {
             println!("note: {n}");
         }
-        match &tuning {
+        match tuning {
             Some(t) => {
                 for v in &t.variants {
                     let n = &v.noise;

@@ -21,15 +21,14 @@ use std::time::Duration;
 use anyhow::{bail, Context};
 use clap::Args;
 use flexlab_estimators::state_observer::ObserverVariant;
-use flexlab_model::RigConfig;
 use flexlab_pipeline::PipelineParams;
-use flexlab_recorder::{metadata, SessionReader};
+
+use flexlab_replay::params::{check_params_rig, load_params};
 use flexlab_replay::session::{ParamsSource, ReplayOptions};
 use flexlab_report::runs::ReplayJob as JobResult;
 use rayon::prelude::*;
 
 use crate::args::{Force, ObserverArg, Report};
-use crate::control::load_params;
 use crate::exit::{status_of, Status};
 use crate::netargs::parse_duration;
 use crate::outputs::{
@@ -83,31 +82,6 @@ pub struct ReplayCmd {
 
 /// One replay to run: file, swept value, parameters.
 type Job = (PathBuf, Option<(String, f64)>, Option<PipelineParams>);
-
-/// How many messages [`session_rig`] reads at most looking for the rig configuration.
-const RIG_SEARCH_MESSAGES: usize = 200_000;
-
-/// The rig configuration a session file carries (its last `flexlab.rig` metadata record
-/// among the first [`RIG_SEARCH_MESSAGES`] messages), if any and valid: what `--params` is
-/// checked against before any replay starts. A file that cannot be read or carries no
-/// configuration is left to the replay itself to report.
-fn session_rig(path: &Path) -> Option<RigConfig> {
-    let mut reader = SessionReader::open(path).ok()?;
-    let mut text: Option<String> = None;
-    for _ in 0..RIG_SEARCH_MESSAGES {
-        let more = matches!(reader.next_view(), Some(Ok(_)));
-        text = reader
-            .metadata()
-            .iter()
-            .rev()
-            .find(|m| m.name == metadata::RIG)
-            .and_then(|m| m.metadata.get("toml").cloned());
-        if text.is_some() || !more {
-            break;
-        }
-    }
-    RigConfig::from_toml(&text?, &path.display().to_string()).ok()
-}
 
 /// Set `path` (dot-separated) in the parameters to `value`.
 fn with_value(p: &PipelineParams, path: &str, value: f64) -> anyhow::Result<PipelineParams> {
@@ -180,21 +154,6 @@ pub fn run(cmd: ReplayCmd) -> anyhow::Result<ExitCode> {
         return Ok(ExitCode::from(1));
     }
     Ok(exit_status(&ok, failed))
-}
-
-/// Refuse parameters `p` (read from `path`) for another rig than any of the sessions
-/// `files` carry, before anything is replayed.
-fn check_params_rig(p: &PipelineParams, path: &Path, files: &[PathBuf]) -> anyhow::Result<()> {
-    for f in files {
-        if let Some(cfg) = session_rig(f) {
-            p.check_rig(
-                &path.display().to_string(),
-                &cfg,
-                &format!("the rig of session {}", f.display()),
-            )?;
-        }
-    }
-    Ok(())
 }
 
 /// The replays to run: each file once with `params`, or once per swept value.

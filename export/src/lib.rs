@@ -43,6 +43,7 @@
 use std::path::{Path, PathBuf};
 
 mod align;
+mod arrow;
 mod columns;
 mod mat;
 mod plot;
@@ -50,6 +51,7 @@ mod rrd;
 mod table;
 
 pub use align::align_references;
+pub use arrow::{arrow_writer, ArrowHandle, ArrowTable};
 pub use mat::mat_writer;
 
 pub use plot::{

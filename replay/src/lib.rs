@@ -8,6 +8,7 @@ pub mod frames;
 pub mod identify;
 pub mod log;
 pub mod outputs;
+pub mod params;
 pub mod session;
 pub mod simulated;
 pub mod sink;

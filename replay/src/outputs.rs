@@ -16,8 +16,8 @@ use crate::log::SessionLog;
 use crate::session::{replay_session, ReplayOptions, ReplayReport};
 use anyhow::Context;
 use flexlab_export::{
-    align_references, csv_writer, mat_writer, parquet_writer, plot_writer, rrd_writer, ColumnSet,
-    PlotOptions, Row, RowSink,
+    align_references, arrow_writer, csv_writer, mat_writer, parquet_writer, plot_writer,
+    rrd_writer, ArrowHandle, ArrowTable, ColumnSet, PlotOptions, Row, RowSink,
 };
 use flexlab_model::{ActuatorSample, SensorFrame};
 use flexlab_recorder::{metadata, SessionInfo, SessionReader};
@@ -132,6 +132,37 @@ pub fn expected_samples(file: &Path) -> Option<u64> {
         .max()
 }
 
+/// The export row of one replayed sample: what every table output (Parquet, CSV, `.mat`,
+/// `.rrd`, plots, the in-memory Arrow table of [`replay_to_arrow`]) is given.
+pub fn export_row<'a>(s: &'a ReplayedSample<'a>) -> Row<'a> {
+    let f = s.frame;
+    Row {
+        index: f.index,
+        time_s: f.time_ns as f64 * 1e-9,
+        current: f.current,
+        position: f.position,
+        velocity: f.velocity,
+        disturbance: s.output.disturbance,
+        reaction_force: s.output.reaction_force,
+        command: s.output.command.current,
+        saturated: s.output.command.saturated,
+        command_logged: f.command,
+        estimate: s.estimate,
+        aux: f.aux.as_deref(),
+        segment: s.segment,
+        mode: s.mode,
+        target: s.target,
+        reference: s.reference.map(|r| flexlab_export::Reference {
+            index: r.index,
+            time_s: r.time_ns as f64 * 1e-9,
+            velocity: &r.velocity,
+            velocity_estimate: &r.velocity_estimate,
+            reaction_force: r.reaction_force,
+            reaction_force_estimate: r.reaction_force_estimate,
+        }),
+    }
+}
+
 impl Outputs {
     /// Create the outputs of replaying `source` under `dir` with file names `stem.*`.
     pub fn create(
@@ -214,31 +245,7 @@ impl Outputs {
             self.exports = Some(self.open_exports(n, f.aux.is_some())?);
         }
         if let Some(sinks) = self.exports.as_mut() {
-            let row = Row {
-                index: f.index,
-                time_s: f.time_ns as f64 * 1e-9,
-                current: f.current,
-                position: f.position,
-                velocity: f.velocity,
-                disturbance: s.output.disturbance,
-                reaction_force: s.output.reaction_force,
-                command: s.output.command.current,
-                saturated: s.output.command.saturated,
-                command_logged: f.command,
-                estimate: s.estimate,
-                aux: f.aux.as_deref(),
-                segment: s.segment,
-                mode: s.mode,
-                target: s.target,
-                reference: s.reference.map(|r| flexlab_export::Reference {
-                    index: r.index,
-                    time_s: r.time_ns as f64 * 1e-9,
-                    velocity: &r.velocity,
-                    velocity_estimate: &r.velocity_estimate,
-                    reaction_force: r.reaction_force,
-                    reaction_force_estimate: r.reaction_force_estimate,
-                }),
-            };
+            let row = export_row(s);
             for (_, sink) in sinks.iter_mut() {
                 sink.push(&row)?;
             }
@@ -440,4 +447,62 @@ fn replay_to(
         o.finish(&report, on_stage)?;
     }
     Ok(report)
+}
+
+/// No interrupts: a replay whose caller stops it otherwise (the Python package).
+struct NoInterrupts;
+
+impl Interrupts for NoInterrupts {
+    fn requested(&self) -> bool {
+        false
+    }
+    fn register(&self, _: &Path) {}
+    fn unregister(&self, _: &Path) {}
+}
+
+/// Replay `file` and keep the rows in memory as an Arrow table: the columns, types and
+/// units of the Parquet file `flexlab replay --out` writes, every row given the references
+/// of its own sample ([`align_references`], as the files are). The report is the one
+/// [`replay_with_progress`] returns; the table is `None` when no sample was replayed.
+pub fn replay_to_arrow(
+    file: &Path,
+    opts: &ReplayOptions,
+) -> anyhow::Result<(ReplayReport, Option<ArrowTable>)> {
+    let mut sink: Option<(Box<dyn RowSink>, ArrowHandle)> = None;
+    let mut err: Option<anyhow::Error> = None;
+    let report = replay_to(
+        file,
+        opts,
+        None,
+        Formats::default(),
+        &NoInterrupts,
+        &mut |s| {
+            if err.is_some() {
+                return;
+            }
+            let (sink, _) = sink.get_or_insert_with(|| {
+                let n = (s.estimate.len() / 2).saturating_sub(1);
+                let (inner, handle) = arrow_writer(&ColumnSet {
+                    n,
+                    has_aux: s.frame.aux.is_some(),
+                });
+                (align_references(inner, REFERENCE_HALF_SPAN), handle)
+            });
+            if let Err(e) = sink.push(&export_row(s)) {
+                err = Some(e.into());
+            }
+        },
+        &mut |_| {},
+    )?;
+    if let Some(e) = err {
+        return Err(e);
+    }
+    let table = match sink {
+        Some((sink, handle)) => {
+            sink.finish()?;
+            handle.take()
+        }
+        None => None,
+    };
+    Ok((report, table))
 }
