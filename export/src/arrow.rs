@@ -169,10 +169,10 @@ mod tests {
             disturbance: 0.1,
             reaction_force: 0.2,
             command: 0.3,
-            saturated: i % 2 == 0,
-            command_logged: (i % 3 != 0).then_some((0.4, false)),
+            saturated: i.is_multiple_of(2),
+            command_logged: (!i.is_multiple_of(3)).then_some((0.4, false)),
             estimate,
-            aux: (i % 5 != 0).then_some(aux),
+            aux: (!i.is_multiple_of(5)).then_some(aux),
             segment: 1,
             mode: if i < 3 { "lqr" } else { "pid" },
             target: Some(0.015),
@@ -213,8 +213,8 @@ mod tests {
             Some(units_json(&columns).as_str())
         );
 
-        let mut stream = Box::new(table.to_c_stream());
-        let mut reader = unsafe { ArrowArrayStreamReader::try_new(&mut stream) }.unwrap();
+        let stream = Box::new(table.to_c_stream());
+        let mut reader = unsafe { ArrowArrayStreamReader::try_new(stream) }.unwrap();
         let ArrowDataType::Struct(fields) = reader.field().dtype().clone() else {
             panic!("not a struct schema");
         };
