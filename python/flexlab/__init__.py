@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import warnings
 from typing import Iterable, Optional, Union
 
 import pyarrow as pa
@@ -16,10 +17,16 @@ import pyarrow as pa
 from . import _native
 from ._native import FlexlabError
 
-__all__ = ["FlexlabError", "read_session", "replay", "identify", "inspect", "UNITS_METADATA"]
+__all__ = ["FlexlabError", "FlexlabWarning", "read_session", "replay", "identify", "inspect", "UNITS_METADATA"]
 
 #: Key of the schema metadata holding the units: a JSON object from column name to unit.
 UNITS_METADATA = b"flexlab.units"
+
+
+class FlexlabWarning(UserWarning):
+    """What the ``flexlab`` command prints as ``warning: …`` (a replay's warnings, issues and
+    read error; an identification's skipped files)."""
+
 
 PathLike = Union[str, "os.PathLike[str]"]
 
@@ -50,6 +57,10 @@ def replay(
         float(convergence),
     )
     metrics = json.loads(report)
+    # What `flexlab replay` prints as `warning: …` on stderr.
+    r = metrics["report"]
+    for text in [*r.get("warnings", []), *r.get("issues", []), *([r["read_error"]] if r.get("read_error") else [])]:
+        warnings.warn(str(text), FlexlabWarning, stacklevel=2)
     if stream is None:
         raise FlexlabError(
             f"{os.fspath(path)}: no sample to replay"
@@ -88,13 +99,12 @@ def identify(
         None if out is None else os.fspath(out),
     )
     result = json.loads(text)
-    if skipped:
-        import warnings
-
-        for file, name in skipped:
-            warnings.warn(
-                f"{file}: experiment `{name}` is not an identification experiment; skipped"
-            )
+    for file, name in skipped:
+        warnings.warn(
+            f"{file}: experiment `{name}` is not an identification experiment; skipped",
+            FlexlabWarning,
+            stacklevel=2,
+        )
     return result
 
 

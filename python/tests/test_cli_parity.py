@@ -111,6 +111,15 @@ def test_identify_gives_the_clis_parameters_with_sigma(tmp_path):
     assert (tmp_path / "py.toml").read_bytes() == (tmp_path / "cli.toml").read_bytes()
 
 
+def test_the_replays_warnings_are_the_clis():
+    r = cli("replay", LAB / "excite.mcap", "--quiet")
+    printed = [line[len("warning: "):] for line in r.stderr.splitlines() if line.startswith("warning: ")]
+    assert printed, r.stderr
+    with pytest.warns(flexlab.FlexlabWarning) as caught:
+        flexlab.replay(LAB / "excite.mcap")
+    assert [str(w.message) for w in caught] == printed
+
+
 def test_inspect_gives_the_clis_summary():
     r = cli("inspect", LAB / "excite.mcap", "--json")
     assert flexlab.inspect(LAB / "excite.mcap") == json.loads(r.stdout)
