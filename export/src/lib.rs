@@ -46,6 +46,7 @@
 use std::path::{Path, PathBuf};
 
 mod align;
+mod arrow;
 mod columns;
 pub mod live;
 mod mat;
@@ -54,6 +55,7 @@ mod rrd;
 mod table;
 
 pub use align::align_references;
+pub use arrow::{arrow_writer, ArrowHandle, ArrowTable};
 pub use mat::mat_writer;
 
 pub use plot::{
