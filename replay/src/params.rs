@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{bail, Context};
+use anyhow::Context;
 use flexlab_model::RigConfig;
 use flexlab_pipeline::PipelineParams;
 use flexlab_recorder::{metadata, SessionReader};
@@ -15,13 +15,6 @@ pub fn load_params(path: &Path) -> anyhow::Result<PipelineParams> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("reading parameters {}", path.display()))?;
     let params = PipelineParams::from_toml(&text, &path.display().to_string())?;
-    if params.chain.is_empty() {
-        bail!(
-            "parameters {}: chain.masses is empty: a rigid axis's identified actuator, with no \
-             chain for the observers and the LQR to act on (nothing to control with them)",
-            path.display()
-        );
-    }
     Ok(params)
 }
 
