@@ -42,9 +42,10 @@ pub struct IdentifyCmd {
     #[arg(long, num_args = 1.., value_name = "SESSION")]
     validate: Vec<PathBuf>,
     /// With a known force constant (the rig file's `kf_sigma`): the friction law, chosen
-    /// by a Wald test at 1 % (`auto`) or forced.
-    #[arg(long, default_value = "auto", value_parser = ["auto", "symmetric", "asymmetric"])]
-    friction: String,
+    /// by a Wald test at 1 % (`auto`) or forced; overrides the rig file's `friction`
+    /// (default: the rig file's, else `auto`).
+    #[arg(long, value_parser = ["auto", "symmetric", "asymmetric"])]
+    friction: Option<String>,
     /// With a known force constant: the zero-phase low-pass corner (Hz) of the inverse
     /// dynamics (default: five times the rig's `g_dist`, at most a fifth of Nyquist).
     #[arg(long, value_name = "HZ")]
@@ -53,11 +54,11 @@ pub struct IdentifyCmd {
 
 /// The known-`kf` identification's settings from the flags.
 fn axis_options(cmd: &IdentifyCmd) -> anyhow::Result<AxisOptions> {
-    let friction = match cmd.friction.as_str() {
+    let friction = cmd.friction.as_deref().map(|f| match f {
         "symmetric" => FrictionChoice::Symmetric,
         "asymmetric" => FrictionChoice::Asymmetric,
         _ => FrictionChoice::Auto,
-    };
+    });
     if let Some(c) = cmd.cutoff {
         if !(c.is_finite() && c > 0.0) {
             anyhow::bail!("--cutoff {c}: a corner frequency must be finite and > 0 Hz");

@@ -203,6 +203,86 @@ fn the_emps_record_imports_identifies_and_validates_as_the_example_says() {
     assert!(err.contains("used for identification"), "{err}");
 }
 
+/// The rig file may fix the friction law a lab knows its axis has; `--friction` overrides it.
+#[test]
+fn the_rig_files_friction_law_is_used_and_the_flag_overrides_it() {
+    let Some(csv) = record() else { return };
+    let dir = temp_dir("emps-friction");
+    let rig = std::fs::read_to_string(example("emps-rig.toml")).expect("the example's rig");
+    let rig = rig.replace(
+        "kf_sigma = 0.0\n",
+        "kf_sigma = 0.0\nfriction = \"symmetric\"\n",
+    );
+    std::fs::write(dir.join("emps-rig.toml"), rig).expect("rig file written");
+    std::fs::copy(example("emps.toml"), dir.join("emps.toml")).expect("mapping copied");
+    let session = dir.join("emps.mcap");
+    ok(&[
+        "import",
+        csv.to_str().unwrap(),
+        "--mapping",
+        dir.join("emps.toml").to_str().unwrap(),
+        "--out",
+        session.to_str().unwrap(),
+    ]);
+    let identify = |extra: &[&str], out: &str| -> (String, serde_json::Value) {
+        let out = dir.join(out);
+        let mut args = vec![
+            "identify",
+            session.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        let printed = ok(&args);
+        let json = ok(&[&args[..], &["--json", "--force"]].concat());
+        let start = json.find("\n{").map_or(0, |i| i + 1);
+        (
+            printed,
+            serde_json::from_str(&json[start..]).expect("identify --json"),
+        )
+    };
+    // The whole record rejects symmetry (W = 273): the file's law is used all the same.
+    let (printed, v) = identify(&[], "file.toml");
+    assert!(
+        v["axis"]["friction"].get("Symmetric").is_some(),
+        "{}",
+        v["axis"]
+    );
+    assert!(
+        printed.contains("friction law `symmetric` as the rig file states"),
+        "{printed}"
+    );
+    let (printed, v) = identify(&["--friction", "auto"], "flag.toml");
+    assert!(
+        v["axis"]["friction"].get("Asymmetric").is_some(),
+        "{}",
+        v["axis"]
+    );
+    assert!(
+        printed.contains("from the caller's override (--friction)"),
+        "{printed}"
+    );
+
+    // The per-direction law needs a known force constant.
+    let rig = std::fs::read_to_string(dir.join("emps-rig.toml")).expect("rig file");
+    let bad = rig
+        .replace("kf_sigma = 0.0\n", "")
+        .replace("\"symmetric\"", "\"asymmetric\"");
+    let bad_path = dir.join("bad-rig.toml");
+    std::fs::write(&bad_path, bad).expect("rig file written");
+    let out = flexlab()
+        .args(["design", "--rig", bad_path.to_str().unwrap()])
+        .output()
+        .expect("flexlab runs");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("friction = \"asymmetric\" needs a known force constant"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// The discrete LQR gain of the double integrator `ẍ = (kf/m)·u` sampled at `ts` (ZOH),
 /// `Q = diag(q1, q2)`, `R = r`, by the Riccati recursion from `P = Q` to its fixed point:
 /// written here, independent of the design's solver (docs/method.md §10).

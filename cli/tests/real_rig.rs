@@ -180,6 +180,55 @@ fn identify_replay_and_compare_run_on_a_real_rigs_sessions() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A motor without cogging states no magnet pitch: the calibration-mass protocol fits no
+/// cogging terms and says so. The `lab` rig's sessions have 0.03 N of cogging, which such a
+/// fit leaves unexplained: the mass and kf still land near the truth the simulator used.
+#[test]
+fn a_rig_without_a_magnet_pitch_is_identified_without_cogging_terms() {
+    let no_pitch = REAL_RIG.replace("magnet_pitch = 0.03\n", "");
+    let dir = temp_dir("no-pitch");
+    let mut runs = Vec::new();
+    for name in ["actuator", "actuator-cal", "excite"] {
+        let dst = dir.join(format!("{name}.mcap"));
+        as_recorded(&datasets(&format!("{name}.mcap")), &dst, &no_pitch, false);
+        runs.push(dst);
+    }
+    let params = dir.join("params.toml");
+    let out = run(
+        &["identify", "--json", "-o", params.to_str().expect("utf-8")],
+        &[&runs[0], &runs[1], &runs[2]],
+    );
+    let (o, e) = (text(&out.stdout), text(&out.stderr));
+    assert_eq!(out.status.code(), Some(0), "identify:\n{o}\n{e}");
+    assert!(
+        o.contains("states no magnet pitch: no cogging terms are identified"),
+        "{o}"
+    );
+    let got = std::fs::read_to_string(&params).expect("params");
+    let p: toml::Value = toml::from_str(&got).expect("params.toml parses");
+    let a = &p["actuator"];
+    let (mass, kf) = (
+        a["mass"].as_float().expect("mass"),
+        a["kf"].as_float().expect("kf"),
+    );
+    // The simulator's truth on `lab` (docs/method.md §1): m = 0.222·1.08, kf = 4.3·0.96.
+    let (m_true, kf_true) = (0.222 * 1.08, 4.3 * 0.96);
+    eprintln!(
+        "no cogging terms: mass {mass} ({:+.4} %), kf {kf} ({:+.4} %)",
+        100.0 * (mass / m_true - 1.0),
+        100.0 * (kf / kf_true - 1.0)
+    );
+    assert!((mass / m_true - 1.0).abs() < 0.01, "mass {mass}");
+    assert!((kf / kf_true - 1.0).abs() < 0.01, "kf {kf}");
+    for key in ["cogging_sin", "cogging_cos"] {
+        assert!(
+            a.get(key).is_none_or(|v| v.as_float() == Some(0.0)),
+            "{key}: {got}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn a_rig_known_by_its_chain_masses_only_is_identified() {
     let masses_only = REAL_RIG

@@ -86,6 +86,10 @@ pub struct ActuatorIdConfig {
     pub g: f64,
     /// Magnet pitch (m).
     pub pitch: f64,
+    /// Whether the regression has the cogging columns (docs/method.md §4): a motor with a
+    /// stated magnet pitch. Without them `cogging_sin` and `cogging_cos` are 0, σ 0.
+    #[serde(default = "with_cogging")]
+    pub cogging: bool,
     /// Coulomb smoothing velocity (m/s).
     pub sign_velocity: f64,
     /// Samples skipped at the start (filter transients).
@@ -99,9 +103,13 @@ fn unlimited() -> f64 {
     f64::INFINITY
 }
 
+fn with_cogging() -> bool {
+    true
+}
+
 impl ActuatorIdConfig {
-    /// Settings for a rig's filters and pitch ([`RigConfig::pitch`]; NaN, which no
-    /// regression accepts, when the rig states none: set [`ActuatorIdConfig::pitch`]).
+    /// Settings for a rig's filters and pitch ([`RigConfig::pitch`]); a rig that states
+    /// none has no cogging columns.
     ///
     /// [`RigConfig::pitch`]: flexlab_model::RigConfig::pitch
     pub fn for_rig(cfg: &flexlab_model::RigConfig) -> Self {
@@ -109,7 +117,8 @@ impl ActuatorIdConfig {
             ts: cfg.ts,
             g_f: cfg.g_f,
             g: cfg.g_dist,
-            pitch: cfg.pitch().unwrap_or(f64::NAN),
+            pitch: cfg.pitch().unwrap_or(crate::actuator::NO_PITCH),
+            cogging: cfg.pitch().is_some(),
             sign_velocity: DEFAULT_SIGN_VELOCITY,
             warmup: 200,
             current_limit: cfg.current_limit,
@@ -294,6 +303,19 @@ struct LsResult {
     rows: usize,
 }
 
+impl LsResult {
+    /// The result with the unknowns not regressed on (the cogging terms of a motor without
+    /// a stated pitch, the last ones) as 0 with σ 0, up to `width` unknowns.
+    fn padded(mut self, width: usize) -> Self {
+        let n = self.theta.len();
+        if n < width {
+            self.theta = self.theta.resize_vertically(width, 0.0);
+            self.sigma.resize(width, 0.0);
+        }
+        self
+    }
+}
+
 /// Samples per block of the batch-means σ ([`least_squares`]): ten time constants of the
 /// slowest filter on the regressor path (`1/min(g_f, g)`), at least 50.
 fn sigma_block(cfg: &ActuatorIdConfig) -> usize {
@@ -344,9 +366,10 @@ pub fn identify_ratios(
     let n = run.current.len() - cfg.warmup;
     // â = (kf/m)·T(i) − (F_c/m)·T(σ) − (b_v/m)·T(w) + (c_s/m)·T(sin) + (c_c/m)·T(cos)
     let signs = [1.0, -1.0, -1.0, 1.0, 1.0];
-    let a = DMatrix::from_fn(n, 5, |r, col| signs[col] * c.cols[col][r + cfg.warmup]);
+    let width = if cfg.cogging { 5 } else { 3 };
+    let a = DMatrix::from_fn(n, width, |r, col| signs[col] * c.cols[col][r + cfg.warmup]);
     let b = DVector::from_fn(n, |r, _| c.acc[r + cfg.warmup]);
-    let ls = least_squares(a, b, &UNKNOWNS[1..], &[n], sigma_block(cfg))?;
+    let ls = least_squares(a, b, &UNKNOWNS[1..], &[n], sigma_block(cfg))?.padded(5);
     let m_total = run.calibration_mass;
     Ok(RatioEstimate {
         kf_over_mass: ls.theta[0],
@@ -456,7 +479,8 @@ fn two_run_least_squares(
     cfg: &ActuatorIdConfig,
 ) -> Result<LsResult, ActuatorIdError> {
     let rows: usize = runs.iter().map(|(r, _)| r.current.len() - cfg.warmup).sum();
-    let mut mat = DMatrix::zeros(rows, 6);
+    let width = if cfg.cogging { 6 } else { 4 };
+    let mut mat = DMatrix::zeros(rows, width);
     let mut rhs = DVector::zeros(rows);
     let mut row = 0;
     // m·â − kf·T(i) + F_c·T(σ) + b_v·T(w) − c_s·T(sin) − c_c·T(cos) = −m_cal·â
@@ -464,7 +488,7 @@ fn two_run_least_squares(
     for (run, c) in &runs {
         for k in cfg.warmup..run.current.len() {
             mat[(row, 0)] = c.acc[k];
-            for col in 0..5 {
+            for col in 0..width - 1 {
                 mat[(row, col + 1)] = signs[col] * c.cols[col][k];
             }
             rhs[row] = -run.calibration_mass * c.acc[k];
@@ -475,7 +499,7 @@ fn two_run_least_squares(
         .iter()
         .map(|(r, _)| r.current.len() - cfg.warmup)
         .collect();
-    least_squares(mat, rhs, &UNKNOWNS, &segments, sigma_block(cfg))
+    Ok(least_squares(mat, rhs, &UNKNOWNS, &segments, sigma_block(cfg))?.padded(6))
 }
 
 /// Both sides of the identified equation on one run, sample by sample after the warm-up,

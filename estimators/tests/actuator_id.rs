@@ -106,6 +106,55 @@ fn two_runs_identify_mass_and_force_constant_within_a_tenth_of_a_percent() {
 /// Five times `lab`'s current noise: regressing on the measured current spreads `m̂`, `k̂f`
 /// by about its σ (0.1 %), regressing on the current the command predicts does not — the
 /// command carries no sensor noise. Judged over four seeds against the rig's truth.
+/// A motor without cogging states no magnet pitch: the regression has no cogging columns,
+/// reports them as 0 with σ 0, and meets the same 0.1 % on mass and kf; the same data with
+/// the columns give the same mass within its σ.
+#[test]
+fn a_motor_without_cogging_is_identified_without_the_cogging_columns() {
+    let mut cfg = RigConfig::lab();
+    cfg.simulator
+        .as_mut()
+        .expect("simulated")
+        .truth
+        .ripple_amplitude = 0.0;
+    let a = unloaded_run(&cfg, 0.0, 8.0);
+    let b = unloaded_run(&cfg, 0.1, 8.0);
+    let mut id_cfg = ActuatorIdConfig::for_rig(&cfg);
+    id_cfg.cogging = false;
+    let id = identify_two_runs(&run("a", &a, 0.0), &run("b", &b, 0.1), &id_cfg).unwrap();
+    let em = id.params.mass / cfg.true_mass() - 1.0;
+    let ek = id.params.kf / cfg.true_kf() - 1.0;
+    eprintln!(
+        "no cogging columns: mass {:+.4} %, kf {:+.4} %",
+        100.0 * em,
+        100.0 * ek
+    );
+    assert!(em.abs() < 1e-3, "mass error {em}");
+    assert!(ek.abs() < 1e-3, "kf error {ek}");
+    assert_eq!((id.params.cogging_sin, id.params.cogging_cos), (0.0, 0.0));
+    assert_eq!((id.sigma[4], id.sigma[5]), (0.0, 0.0));
+    assert!(id.sigma[0] > 0.0 && id.sigma[1] > 0.0);
+    let with = identify_two_runs(
+        &run("a", &a, 0.0),
+        &run("b", &b, 0.1),
+        &ActuatorIdConfig::for_rig(&cfg),
+    )
+    .unwrap();
+    let both = id.sigma[0].hypot(with.sigma[0]);
+    assert!(
+        (with.params.mass - id.params.mass).abs() < 3.0 * both,
+        "with the columns {} ± {}, without {} ± {}",
+        with.params.mass,
+        with.sigma[0],
+        id.params.mass,
+        id.sigma[0]
+    );
+    let ratios = identify_ratios(&run("a", &a, 0.0), &id_cfg).unwrap();
+    assert_eq!(ratios.cogging_sin_over_mass, 0.0);
+    let kf_over_m = cfg.true_kf() / cfg.true_mass();
+    assert!((ratios.kf_over_mass / kf_over_m - 1.0).abs() < 1e-3);
+}
+
 #[test]
 fn the_command_keeps_the_current_sensors_noise_out_of_the_regression() {
     let mut worst = [0.0f64; 2];

@@ -256,8 +256,24 @@ pub struct RigConfig {
     /// actuator run identifies the mass, friction and offset (docs/method.md §4); without
     /// it, the calibration-mass protocol identifies `kf` too.
     pub kf_sigma: Option<f64>,
+    /// The friction law the lab knows its axis has, when it knows it; `None`: chosen by a
+    /// significance test against the symmetric law (docs/method.md §4.1). Per direction
+    /// needs a known force constant (`kf_sigma`): the calibration-mass protocol identifies
+    /// symmetric friction.
+    pub friction: Option<FrictionLaw>,
     /// The simulator's own section; `None` for a real rig.
     pub simulator: Option<SimulatorConfig>,
+}
+
+/// A friction law a rig file may fix (docs/method.md §4.1): Coulomb and viscous friction
+/// the same in both directions of motion, or per direction.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FrictionLaw {
+    /// One Coulomb level and one viscous coefficient.
+    Symmetric,
+    /// Coulomb and viscous friction per direction of motion.
+    Asymmetric,
 }
 
 /// The TOML layout of a rig file (and of the `flexlab.rig` metadata): the simulator's
@@ -288,6 +304,8 @@ struct RigFile {
     magnet_pitch: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     kf_sigma: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    friction: Option<FrictionLaw>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     physics: Option<PhysicsConfig>,
 }
@@ -352,6 +370,7 @@ impl TryFrom<RigFile> for RigConfig {
             target: f.target,
             magnet_pitch: f.magnet_pitch,
             kf_sigma: f.kf_sigma,
+            friction: f.friction,
             simulator,
         })
     }
@@ -378,6 +397,7 @@ impl From<RigConfig> for RigFile {
             target: c.target,
             magnet_pitch: c.magnet_pitch,
             kf_sigma: c.kf_sigma,
+            friction: c.friction,
             physics: sim.and_then(|s| s.physics),
         }
     }
@@ -414,6 +434,7 @@ impl RigConfig {
             }),
             magnet_pitch: None,
             kf_sigma: None,
+            friction: None,
             chain: ChainParams::uniform(3, 0.15, 250.0, 0.2),
             g_dist: 50.0,
             g_reac: 50.0,
@@ -454,6 +475,7 @@ impl RigConfig {
             }),
             magnet_pitch: None,
             kf_sigma: None,
+            friction: None,
             chain: ChainParams::uniform(3, 0.019, 30.0, 0.03),
             g_dist: 100.0,
             g_reac: 100.0,
@@ -674,6 +696,13 @@ impl RigConfig {
                 ));
             }
         }
+        if self.friction == Some(FrictionLaw::Asymmetric) && self.kf_sigma.is_none() {
+            c.fail(
+                "friction = \"asymmetric\" needs a known force constant (kf_sigma): the \
+                 calibration-mass protocol (docs/method.md §4) identifies symmetric friction"
+                    .to_string(),
+            );
+        }
         if let Some(sim) = &self.simulator {
             self.check_simulator(sim, c);
             if c.is_clean() {
@@ -868,6 +897,11 @@ fn rig_comment(path: &str) -> Option<&'static str> {
              test); [0, kf_nominal]. Then one actuator run identifies mass, friction and \
              offset; absent: the calibration-mass protocol identifies kf too."
         }
+        "friction" => {
+            "The friction law, when the lab knows it: \"symmetric\" or \"asymmetric\" (Coulomb \
+             and viscous per direction of motion; needs kf_sigma). Absent: chosen by a Wald \
+             test at 1 % (flexlab identify --friction overrides either)."
+        }
         "chain" => {
             "The chain of masses the actuator drives, joined by springs: as many stiffness and \
              damping values as masses; masses = [] for a rigid axis (the actuator alone)."
@@ -888,6 +922,7 @@ fn commented_optional(rig: &RigConfig) -> String {
     for (key, set, example) in [
         ("magnet_pitch", rig.magnet_pitch.is_some(), "0.03"),
         ("kf_sigma", rig.kf_sigma.is_some(), "0.05"),
+        ("friction", rig.friction.is_some(), "\"asymmetric\""),
     ] {
         if !set {
             if let Some(c) = rig_comment(key) {
@@ -897,7 +932,6 @@ fn commented_optional(rig: &RigConfig) -> String {
     }
     out
 }
-
 
 #[cfg(test)]
 mod tests {
@@ -1382,6 +1416,32 @@ damping = [0.2, 0.2, 0.2]
     }
 
     #[test]
+    fn a_rig_files_friction_law_reads_back_and_asymmetric_needs_a_known_kf() {
+        let mut rig = RigConfig::lab();
+        rig.simulator = None;
+        rig.kf_sigma = Some(0.01);
+        rig.friction = Some(FrictionLaw::Asymmetric);
+        let text = rig.to_toml();
+        assert!(text.contains("friction = \"asymmetric\""), "{text}");
+        assert_eq!(RigConfig::from_toml(&text, "a.toml").expect("reads"), rig);
+        let without = text.replace("kf_sigma = 0.01\n", "");
+        let err = RigConfig::from_toml(&without, "b.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("b.toml") && err.contains("needs a known force constant (kf_sigma)"),
+            "{err}"
+        );
+        let symmetric = without.replace("\"asymmetric\"", "\"symmetric\"");
+        let read = RigConfig::from_toml(&symmetric, "c.toml").expect("symmetric needs no kf");
+        assert_eq!(read.friction, Some(FrictionLaw::Symmetric));
+        let err = RigConfig::from_toml(&without.replace("\"asymmetric\"", "\"both\""), "d.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("d.toml") && err.contains("both"), "{err}");
+    }
+
+    #[test]
     fn unknown_physics_keys_are_refused_by_name() {
         let err = RigConfig::from_toml(&lab_with_physics("delay = 1"), "x.toml")
             .unwrap_err()
@@ -1418,7 +1478,14 @@ damping = [0.2, 0.2, 0.2]
             };
             assert_eq!(back, real, "{text}");
             // Every field has its comment, the optional ones are shown commented out.
-            for key in ["ts", "kf_nominal", "g_f", "current_limit", "masses", "stiffness"] {
+            for key in [
+                "ts",
+                "kf_nominal",
+                "g_f",
+                "current_limit",
+                "masses",
+                "stiffness",
+            ] {
                 let at = text.find(&format!("\n{key} = ")).expect(key);
                 let above = text[..at].lines().last().unwrap_or("");
                 assert!(above.starts_with("# "), "{key}: {above}");

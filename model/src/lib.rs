@@ -27,7 +27,9 @@ pub mod validate;
 pub mod zoh;
 
 pub use chain::ChainModel;
-pub use config::{ActuatorTruth, ChainParams, ConfigError, RigConfig, SimulatorConfig};
+pub use config::{
+    ActuatorTruth, ChainParams, ConfigError, FrictionLaw, RigConfig, SimulatorConfig,
+};
 pub use error::LinalgError;
 pub use expm::expm;
 pub use physics::PhysicsConfig;

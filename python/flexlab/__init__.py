@@ -82,13 +82,14 @@ def read_session(path: PathLike, **options) -> pa.Table:
 def identify(
     paths: Iterable[PathLike],
     validate: Iterable[PathLike] = (),
-    friction: str = "auto",
+    friction: Optional[str] = None,
     cutoff: Optional[float] = None,
     tune_noise: bool = True,
     out: Optional[PathLike] = None,
 ) -> dict:
     """``flexlab identify PATHS… [--validate …] [--friction F] [--cutoff HZ]
-    [--no-tune-noise]``: the dict ``--json`` prints (every parameter with its σ). With
+    [--no-tune-noise]``: the dict ``--json`` prints (every parameter with its σ);
+    ``friction`` ``None`` takes the rig file's ``friction``, else ``"auto"``. With
     ``out``, ``params.toml`` is written there (for :func:`replay`'s ``params``)."""
     text, skipped = _native.identify(
         [os.fspath(p) for p in paths],

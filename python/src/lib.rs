@@ -143,6 +143,7 @@ fn replay(
             file: path.display().to_string(),
             sweep: None,
             report,
+            view: None,
         };
         Ok((table.map(|table| ArrowStream { table }), json(&job)?))
     })
@@ -153,21 +154,23 @@ fn replay(
 /// [--no-tune-noise] [-o OUT]`: the identification as JSON text (`--json`'s), and the
 /// skipped files (file, experiment); `params.toml` written to `out` when given.
 #[pyfunction]
-#[pyo3(signature = (paths, validate=Vec::new(), friction="auto", cutoff=None, tune_noise=true, out=None))]
+#[pyo3(signature = (paths, validate=Vec::new(), friction=None, cutoff=None, tune_noise=true, out=None))]
 fn identify(
     py: Python<'_>,
     paths: Vec<PathBuf>,
     validate: Vec<PathBuf>,
-    friction: &str,
+    friction: Option<&str>,
     cutoff: Option<f64>,
     tune_noise: bool,
     out: Option<PathBuf>,
 ) -> PyResult<(String, Vec<(String, String)>)> {
+    // None: the rig file's `friction`, else the Wald test's choice (as the CLI).
     let friction = match friction {
-        "auto" => FrictionChoice::Auto,
-        "symmetric" => FrictionChoice::Symmetric,
-        "asymmetric" => FrictionChoice::Asymmetric,
-        other => {
+        None => None,
+        Some("auto") => Some(FrictionChoice::Auto),
+        Some("symmetric") => Some(FrictionChoice::Symmetric),
+        Some("asymmetric") => Some(FrictionChoice::Asymmetric),
+        Some(other) => {
             return Err(FlexlabError::new_err(format!(
                 "friction `{other}`: one of auto, symmetric, asymmetric"
             )))

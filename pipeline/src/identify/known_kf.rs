@@ -10,7 +10,7 @@ use flexlab_estimators::axis_id::{
     force_error, identify_axis, AxisIdConfig, AxisIdentification, AxisModel, AxisRun, DriveTiming,
     FrictionChoice, FrictionEstimate, FrictionModel,
 };
-use flexlab_model::RigConfig;
+use flexlab_model::{FrictionLaw, RigConfig};
 use serde::{Deserialize, Serialize};
 
 use super::{IdentifyError, RunKind, RunRecord};
@@ -18,8 +18,9 @@ use super::{IdentifyError, RunKind, RunRecord};
 /// How the known-`kf` identification is set up.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct AxisOptions {
-    /// Which friction law to report.
-    pub friction: FrictionChoice,
+    /// Which friction law to report; `None`: the rig file's `friction`, where it states
+    /// one, else chosen by the Wald test ([`FrictionChoice::Auto`]).
+    pub friction: Option<FrictionChoice>,
     /// Zero-phase low-pass corner (Hz); `None`: five times the rig's disturbance-observer
     /// corner `g_dist` (the bandwidth the lab tuned its drive's observer for), at most a
     /// fifth of the Nyquist frequency.
@@ -29,7 +30,7 @@ pub struct AxisOptions {
 impl Default for AxisOptions {
     fn default() -> Self {
         Self {
-            friction: FrictionChoice::Auto,
+            friction: None,
             cutoff_hz: None,
         }
     }
@@ -44,8 +45,40 @@ impl AxisOptions {
             .unwrap_or_else(|| (5.0 * cfg.g_dist / std::f64::consts::TAU).min(0.2 * nyquist));
         let mut c = AxisIdConfig::for_bandwidth(1.0);
         c.cutoff_hz = cutoff;
-        c.friction = self.friction;
+        c.friction = self.friction_choice(cfg);
         c
+    }
+
+    /// The friction law to report on rig `cfg`: the override, else the rig file's, else
+    /// the Wald test's choice.
+    pub fn friction_choice(&self, cfg: &RigConfig) -> FrictionChoice {
+        self.friction.unwrap_or(match cfg.friction {
+            Some(FrictionLaw::Symmetric) => FrictionChoice::Symmetric,
+            Some(FrictionLaw::Asymmetric) => FrictionChoice::Asymmetric,
+            None => FrictionChoice::Auto,
+        })
+    }
+
+    /// Who fixed the friction law, when it is not the test's choice.
+    fn friction_source(&self, cfg: &RigConfig) -> Option<String> {
+        let law = |c: FrictionChoice| match c {
+            FrictionChoice::Symmetric => "symmetric",
+            FrictionChoice::Asymmetric => "asymmetric",
+            FrictionChoice::Auto => "auto",
+        };
+        match (self.friction, cfg.friction) {
+            (Some(FrictionChoice::Auto), None) | (None, None) => None,
+            (Some(c), Some(_)) => Some(format!(
+                "friction law `{}` from the caller's override (--friction), not the rig \
+                 file's `friction`",
+                law(c)
+            )),
+            (Some(c), None) => Some(format!("friction law `{}` as the caller forced it", law(c))),
+            (None, Some(_)) => Some(format!(
+                "friction law `{}` as the rig file states (`friction`)",
+                law(self.friction_choice(cfg))
+            )),
+        }
     }
 }
 
@@ -169,6 +202,7 @@ pub(super) fn identify_actuator(
     }
     let cfg = opts.config(nominal);
     let id = identify_axis(&used, &cfg).map_err(|e| IdentifyError::Undetermined(e.to_string()))?;
+    notes.extend(opts.friction_source(nominal));
     notes.push(describe(&id));
     if id.rest_rows < 20 && id.model.friction == FrictionModel::Asymmetric {
         notes.push(format!(

@@ -9,6 +9,7 @@ pub mod known_kf;
 use flexlab_estimators::actuator_id::{
     identify_ratios, identify_two_runs, ActuatorIdConfig, ActuatorIdError, ActuatorRun,
 };
+use flexlab_estimators::axis_id::FrictionChoice;
 use flexlab_estimators::chain_id::{
     output_error_fit, paper_rigid_estimate, ActuatorRecord, ChainIdError, OutputErrorOptions,
 };
@@ -158,6 +159,14 @@ pub fn identify_with<'a>(
     if let Some(kf_sigma) = nominal.kf_sigma {
         return identify_known_kf(nominal, runs, kf_sigma, opts);
     }
+    if opts.friction == Some(FrictionChoice::Asymmetric) {
+        return Err(IdentifyError::Undetermined(format!(
+            "rig `{}` states no known force constant (kf_sigma): the calibration-mass \
+             protocol (docs/method.md §4) identifies symmetric friction only, so the \
+             per-direction law cannot be forced",
+            nominal.name
+        )));
+    }
     let act: Vec<_> = runs
         .iter()
         .filter(|r| r.kind == RunKind::Actuator)
@@ -172,17 +181,15 @@ pub fn identify_with<'a>(
             calibration_mass: r.calibration_mass,
         }
     }
-    let mut id_cfg = ActuatorIdConfig::for_rig(nominal);
-    id_cfg.pitch = nominal.pitch().ok_or_else(|| {
-        IdentifyError::Undetermined(format!(
-            "rig `{}` states no magnet pitch: the calibration-mass protocol's cogging \
-             regressors (docs/method.md §4) need the motor's `magnet_pitch` (m, from its data \
-             sheet) in the rig file; an axis without cogging whose force constant is known \
-             states `kf_sigma` instead (docs/method.md §4.1)",
-            nominal.name
-        ))
-    })?;
+    let id_cfg = ActuatorIdConfig::for_rig(nominal);
     let mut notes = Vec::new();
+    if !id_cfg.cogging {
+        notes.push(format!(
+            "rig `{}` states no magnet pitch: no cogging terms are identified (docs/method.md \
+             §4); a motor with cogging states its `magnet_pitch`",
+            nominal.name
+        ));
+    }
     let plain = act.iter().find(|r| r.calibration_mass == 0.0);
     let loaded = act.iter().find(|r| r.calibration_mass > 0.0);
     let (Some(a), Some(b)) = (plain, loaded) else {
