@@ -17,7 +17,7 @@ use flexlab_report::error::BoxError;
 use flexlab_report::{run_demo, DemoOptions, Progress, Replayer};
 
 use crate::args::{Report, RigArgs};
-use crate::outputs::replay_with_samples;
+use crate::outputs::{replay_with_samples, Formats};
 
 /// Run the whole method on a simulated rig over loopback zenoh and write a report.
 #[derive(Debug, Args)]
@@ -84,6 +84,7 @@ impl Replayer for CliReplay {
             file,
             opts,
             outputs,
+            Formats::default(),
             on_sample,
             &mut |_| {},
         )?)

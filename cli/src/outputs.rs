@@ -33,26 +33,15 @@ fn exit(e: anyhow::Error) -> anyhow::Error {
     }
 }
 
-/// [`outputs::replay_with_progress`] under this process's signals.
-pub fn replay_with_progress(
-    file: &Path,
-    opts: &ReplayOptions,
-    out: Option<(&Path, &str)>,
-    formats: Formats,
-    on_sample: impl FnMut(),
-    on_stage: &mut dyn FnMut(&str),
-) -> anyhow::Result<ReplayReport> {
-    outputs::replay_with_progress(file, opts, out, formats, &Signals, on_sample, on_stage)
-        .map_err(exit)
-}
-
 /// [`outputs::replay_with_samples`] under this process's signals.
 pub fn replay_with_samples(
     file: &Path,
     opts: &ReplayOptions,
     out: Option<(&Path, &str)>,
+    formats: Formats,
     on_sample: &mut dyn FnMut(&ReplayedSample<'_>),
     on_stage: &mut dyn FnMut(&str),
 ) -> anyhow::Result<ReplayReport> {
-    outputs::replay_with_samples(file, opts, out, &Signals, on_sample, on_stage).map_err(exit)
+    outputs::replay_with_samples(file, opts, out, formats, &Signals, on_sample, on_stage)
+        .map_err(exit)
 }

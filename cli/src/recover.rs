@@ -19,7 +19,11 @@ pub struct RecoverCmd {
     input: PathBuf,
     /// Where to write the rebuilt file (or give it with -o/--out, as every command's
     /// output).
-    #[arg(value_name = "OUT", required_unless_present = "out", conflicts_with = "out")]
+    #[arg(
+        value_name = "OUT",
+        required_unless_present = "out",
+        conflicts_with = "out"
+    )]
     output: Option<PathBuf>,
     /// Where to write the rebuilt file.
     #[arg(short = 'o', long = "out", value_name = "FILE")]

@@ -32,8 +32,9 @@ use crate::args::{Force, ObserverArg, Report};
 use crate::exit::{status_of, Status};
 use crate::netargs::parse_duration;
 use crate::outputs::{
-    existing_outputs, expected_samples, replay_with_progress, Formats, FINISH_STEPS,
+    existing_outputs, expected_samples, replay_with_samples, Formats, FINISH_STEPS,
 };
+use flexlab_replay::outputs::ReplayView;
 
 #[derive(Debug, Args)]
 #[command(
@@ -76,6 +77,17 @@ pub struct ReplayCmd {
     /// Time after the start (and after each gap) before errors are judged (e.g. 1s, 500ms).
     #[arg(long, default_value = "1s", value_parser = parse_duration, value_name = "DURATION")]
     convergence: Duration,
+    /// Show every replayed sample live in a Rerun viewer as the replay runs (the `.rrd`'s
+    /// series: signals, estimates, ground truth, errors, references; one recording per
+    /// session): one already listening on Rerun's default port (9876), or else one started
+    /// from `rerun` on PATH. A viewer that cannot keep up costs the view rows (counted),
+    /// never the replay.
+    #[arg(long)]
+    view: bool,
+    /// Show it in the Rerun viewer or gRPC server at this URL instead (implies --view).
+    #[arg(long, value_name = "URL", num_args = 0..=1,
+          default_missing_value = flexlab_export::live::DEFAULT_VIEWER_URL)]
+    view_url: Option<String>,
     #[command(flatten)]
     report: Report,
 }
@@ -139,7 +151,8 @@ pub fn run(cmd: ReplayCmd) -> anyhow::Result<ExitCode> {
     if let Some(dir) = &cmd.out {
         check_out(dir, &jobs, cmd.force.force)?;
     }
-    let results = run_jobs(&cmd, &jobs, observer);
+    let view = view_url(&cmd)?;
+    let results = run_jobs(&cmd, &jobs, observer, view.as_deref());
     let Outcomes {
         ok,
         failed,
@@ -192,12 +205,30 @@ fn check_out(dir: &Path, jobs: &[Job], force: bool) -> anyhow::Result<()> {
     crate::files::check_outputs(&existing, force)
 }
 
+/// The viewer `--view`/`--view-url` name, resolved once for every job (a viewer started
+/// if none listens on the default port); `None` without a view.
+fn view_url(cmd: &ReplayCmd) -> anyhow::Result<Option<String>> {
+    use flexlab_export::live::{viewer_url, LiveTarget};
+    let target = match (&cmd.view_url, cmd.view) {
+        (Some(url), _) => LiveTarget::Connect { url: url.clone() },
+        (None, true) => LiveTarget::Spawn {
+            port: 9876,
+            executable: None,
+        },
+        (None, false) => return Ok(None),
+    };
+    let url = viewer_url(&target).context("--view")?;
+    tracing::info!("live view: streaming to {url}");
+    Ok(Some(url))
+}
+
 /// Run the `jobs` in parallel, each with its progress bar (hidden with `--quiet` or
-/// `--json`), its outputs written to `--out`.
+/// `--json`), its outputs written to `--out`, its samples shown in the viewer at `view`.
 fn run_jobs(
     cmd: &ReplayCmd,
     jobs: &[Job],
     observer: Option<ObserverVariant>,
+    view: Option<&str>,
 ) -> Vec<anyhow::Result<JobResult>> {
     let bars = indicatif::MultiProgress::new();
     if cmd.report.quiet || cmd.report.json {
@@ -213,19 +244,27 @@ fn run_jobs(
             };
             let bar = bars.add(samples_bar(file));
             let stem = output_stem(file, sw.as_ref());
-            let report = replay_with_progress(
+            let mut live = view.map(|url| ReplayView::new(url, &stem));
+            let report = replay_with_samples(
                 file,
                 &opts,
                 cmd.out.as_deref().map(|d| (d, stem.as_str())),
                 Formats { mat: cmd.mat },
-                || bar.inc(1),
+                &mut |s| {
+                    bar.inc(1);
+                    if let Some(v) = live.as_mut() {
+                        v.push(s);
+                    }
+                },
                 &mut stage_progress(&bar, file),
             );
+            let view = live.map(ReplayView::finish);
             bar.finish_and_clear();
             Ok(JobResult {
                 file: file.display().to_string(),
                 sweep: sw.clone(),
                 report: report?,
+                view,
             })
         })
         .collect()
@@ -308,6 +347,9 @@ fn report_results(cmd: &ReplayCmd, ok: &[JobResult]) -> anyhow::Result<()> {
         if let Some(e) = &j.report.read_error {
             eprintln!("warning: {e}");
         }
+        if let Some(v) = &j.view {
+            report_view(&j.file, v, cmd.report.quiet);
+        }
     }
     if cmd.report.json {
         println!("{}", serde_json::to_string_pretty(&ok)?);
@@ -320,6 +362,22 @@ fn report_results(cmd: &ReplayCmd, ok: &[JobResult]) -> anyhow::Result<()> {
         crate::files::write_whole(&path, serde_json::to_string_pretty(&ok)?.as_bytes())?;
     }
     Ok(())
+}
+
+/// What a replay's live view showed, on stderr: a warning when it left rows out.
+fn report_view(file: &str, v: &flexlab_replay::outputs::ViewSummary, quiet: bool) {
+    if v.dropped > 0 || v.error.is_some() {
+        eprintln!(
+            "warning: {file}: the live view at {} was handed {} of {} rows ({} left out){}",
+            v.url,
+            v.sent,
+            v.rows,
+            v.dropped,
+            v.error.as_ref().map_or(String::new(), |e| format!(": {e}"))
+        );
+    } else if !quiet {
+        eprintln!("{file}: live view: {} rows sent to {}", v.sent, v.url);
+    }
 }
 
 /// `--verify`: whether every replay ran on logged coefficients and matched the log bit

@@ -223,7 +223,10 @@ fn experiments_identify_regulate_and_compare_on_logs_only() {
     let rl = f(lqr, "residual_rms");
     assert!(rl <= 5e-6, "LQR residual {rl}");
     let (tl, tp) = (f(lqr, "settling_time"), f(pid, "settling_time"));
-    assert!(tp <= 4.0 && tp > tl, "PID settles at {tp} s, the LQR at {tl} s");
+    assert!(
+        tp <= 4.0 && tp > tl,
+        "PID settles at {tp} s, the LQR at {tl} s"
+    );
     assert_eq!(lqr["saturated_samples"], 0);
     eprintln!(
         "chain on logs: identification experiments {:.1} s, total {:.1} s",

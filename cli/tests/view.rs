@@ -10,6 +10,9 @@
 //! - `flexlab view` of another rig into the same server: the same accounting, nothing recorded.
 //! - Always: against a port where nothing listens, the recording still has every sample,
 //!   and the report says the viewer did not take the data.
+//! - `flexlab replay --view-url`: the server receives exactly the rows of the `.rrd` the
+//!   replay writes; without a server the replay's figures are the same, the rows counted
+//!   as left out.
 
 mod common;
 use common::*;
@@ -144,21 +147,14 @@ fn rrd_rows(rerun: &Path, rrd: &Path) -> BTreeMap<String, u64> {
     rows
 }
 
-#[test]
-fn the_viewer_gets_every_channel_and_the_recording_every_sample() {
-    let Some(rerun) = std::env::var_os("FLEXLAB_RERUN_BIN") else {
-        eprintln!("FLEXLAB_RERUN_BIN not set: the live view is not checked against a Rerun server");
-        return;
-    };
-    let rerun = Path::new(&rerun).to_path_buf();
-    let dir = temp_dir("viewer");
+/// A Rerun gRPC server on a free loopback port, saving what it receives to `save`, in its
+/// own process group (the `rerun` of the Python package is a wrapper around the real
+/// binary); its URL once it listens.
+fn rerun_server(rerun: &Path, save: &Path) -> (std::process::Child, String) {
     let port = free_loopback_port().expect("a free port");
-    let got = dir.join("received.rrd");
-    // The Rerun gRPC server, on loopback only, saving what it receives; in its own process
-    // group (the `rerun` of the Python package is a wrapper around the real binary).
-    let mut server = Command::new(&rerun)
+    let server = Command::new(rerun)
         .args(["--bind", "127.0.0.1", "--port", &port.to_string(), "--save"])
-        .arg(&got)
+        .arg(save)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .process_group(0)
@@ -172,7 +168,115 @@ fn the_viewer_gets_every_channel_and_the_recording_every_sample() {
         );
         std::thread::sleep(Duration::from_millis(50));
     }
+    (server, format!("rerun+http://127.0.0.1:{port}/proxy"))
+}
+
+/// The server has all that was flushed to it; SIGTERM makes it close its file.
+fn stop_server(server: &mut std::process::Child) {
+    let st = Command::new("kill")
+        .args(["-TERM", "--", &format!("-{}", server.id())])
+        .status()
+        .expect("kill");
+    assert!(st.success());
+    let _ = server.wait();
+}
+
+fn dataset(name: &str) -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../datasets/lab")
+        .join(name)
+}
+
+/// `flexlab replay --view-url`: the viewer receives, entity by entity, exactly the rows of
+/// the `.rrd` the same replay writes into `--out`, and the figures are the replay's
+/// without the view.
+#[test]
+fn replay_shows_every_replayed_row_in_the_viewer() {
+    let Some(rerun) = std::env::var_os("FLEXLAB_RERUN_BIN") else {
+        eprintln!("FLEXLAB_RERUN_BIN not set: replay --view is not checked against a Rerun server");
+        return;
+    };
+    let rerun = Path::new(&rerun).to_path_buf();
+    let dir = temp_dir("replay-view");
+    let got = dir.join("received.rrd");
+    let (mut server, url) = rerun_server(&rerun, &got);
+    let session = dataset("validate.mcap");
+    let out = dir.join("out");
+    let o = flexlab()
+        .args(["replay", "--json", "--view-url", &url, "--out"])
+        .arg(&out)
+        .arg(&session)
+        .output()
+        .expect("flexlab replay");
+    stop_server(&mut server);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    let view = &v[0]["view"];
+    assert!(view["error"].is_null(), "{view}");
+    assert_eq!(view["rows"], 8000, "{view}");
+    assert_eq!(view["sent"], 8000, "{view}");
+    assert_eq!(view["dropped"], 0, "{view}");
+    let received = rrd_rows(&rerun, &got);
+    let written = rrd_rows(&rerun, &out.join("validate.rrd"));
+    assert_eq!(received, written, "the viewer's rows against the .rrd's");
+    assert_eq!(received.get("/actuator/current"), Some(&8000));
+    assert_eq!(received.get("/mass3/position/error"), Some(&8000));
+    // The same figures without the view.
+    let plain = flexlab()
+        .args(["replay", "--json"])
+        .arg(&session)
+        .output()
+        .expect("flexlab replay");
+    let p: serde_json::Value = serde_json::from_slice(&plain.stdout).expect("JSON");
+    assert_eq!(p[0]["report"], v[0]["report"]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A viewer that is not there costs a replay nothing but its view, counted.
+#[test]
+fn a_replay_without_its_viewer_still_replays_and_counts_the_rows() {
+    let port = free_loopback_port().expect("a free port");
     let url = format!("rerun+http://127.0.0.1:{port}/proxy");
+    let session = dataset("validate.mcap");
+    let o = flexlab()
+        .args(["replay", "--json", "--view-url", &url])
+        .arg(&session)
+        .output()
+        .expect("flexlab replay");
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{e}");
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    let view = &v[0]["view"];
+    assert_eq!(view["rows"], 8000, "{view}");
+    let (sent, dropped) = (
+        view["sent"].as_u64().unwrap(),
+        view["dropped"].as_u64().unwrap(),
+    );
+    assert_eq!(sent + dropped, 8000, "{view}");
+    assert!(!view["error"].is_null(), "{view}");
+    assert!(
+        e.contains("warning:") && e.contains("the live view at"),
+        "{e}"
+    );
+    let plain = flexlab()
+        .args(["replay", "--json"])
+        .arg(&session)
+        .output()
+        .expect("flexlab replay");
+    let p: serde_json::Value = serde_json::from_slice(&plain.stdout).expect("JSON");
+    assert_eq!(p[0]["report"], v[0]["report"]);
+}
+
+#[test]
+fn the_viewer_gets_every_channel_and_the_recording_every_sample() {
+    let Some(rerun) = std::env::var_os("FLEXLAB_RERUN_BIN") else {
+        eprintln!("FLEXLAB_RERUN_BIN not set: the live view is not checked against a Rerun server");
+        return;
+    };
+    let rerun = Path::new(&rerun).to_path_buf();
+    let dir = temp_dir("viewer");
+    let got = dir.join("received.rrd");
+    let (mut server, url) = rerun_server(&rerun, &got);
     let beside = dir.join("beside.rrd");
     let beside_arg = beside.display().to_string();
     let report = record_with_view("v1", &dir, &["--view-url", &url, "--view-rrd", &beside_arg]);
@@ -208,13 +312,7 @@ fn the_viewer_gets_every_channel_and_the_recording_every_sample() {
         String::from_utf8_lossy(&o.stderr)
     );
     let only_view: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
-    // The server has all the recorder flushed; SIGTERM makes it close its file.
-    let st = Command::new("kill")
-        .args(["-TERM", "--", &format!("-{}", server.id())])
-        .status()
-        .expect("kill");
-    assert!(st.success());
-    let _ = server.wait();
+    stop_server(&mut server);
 
     assert!(
         report["view"]["error"].is_null(),

@@ -7,16 +7,25 @@
 //! `sample` (sequence, the sample index) and `time` (duration, the sample time). What is
 //! sent, how often and how much, is the caller's: this type only forwards.
 //!
+//! [`live_rows`] is a replay's live view: the rows of the replay's `.rrd`, sent to a viewer
+//! from a thread of its own as the replay produces them.
+//!
 //! The SDK's gRPC client blocks a send while its own queue is full (a viewer that cannot
 //! keep up slows the caller of [`LiveStream::send_scalars`]); callers that must never wait
 //! feed it from their own thread behind a bounded queue.
 
-use std::path::PathBuf;
-use std::time::Duration;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TrySendError};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 use rerun::external::re_uri;
 use rerun::sink::{FileSink, GrpcSink};
 use rerun::{RecordingStream, RecordingStreamBuilder, Scalars, SeriesLines, TextLog, TimeColumn};
+
+use crate::rrd::{Group, RowColumns};
+use crate::{check_row, ColumnSet, ExportError, Row, RowSink};
 
 /// Rerun's default gRPC address of a viewer (`rerun` with no arguments listens there).
 pub const DEFAULT_VIEWER_URL: &str = "rerun+http://127.0.0.1:9876/proxy";
@@ -107,18 +116,7 @@ impl LiveStream {
         if let Some(id) = &opts.recording_id {
             builder = builder.recording_id(id.as_str());
         }
-        let url = match &opts.target {
-            LiveTarget::Connect { url } => url.clone(),
-            LiveTarget::Spawn { port, executable } => {
-                let spawn = rerun::SpawnOptions {
-                    port: *port,
-                    executable_path: executable.as_ref().map(|p| p.display().to_string()),
-                    ..Default::default()
-                };
-                let info = rerun::spawn(&spawn).map_err(|e| LiveError::Spawn(e.to_string()))?;
-                format!("rerun+http://127.0.0.1:{}/proxy", info.port)
-            }
-        };
+        let url = viewer_url(&opts.target)?;
         let grpc = GrpcSink::new(proxy_uri(&url)?);
         let rec = match &opts.save {
             None => builder.set_sinks((grpc,)),
@@ -136,6 +134,13 @@ impl LiveStream {
             target: url,
             save: opts.save.clone(),
         })
+    }
+
+    /// Name the recording (shown in the viewer's list of recordings).
+    pub fn name_recording(&self, name: &str) -> Result<(), LiveError> {
+        self.rec
+            .send_recording_name(name)
+            .map_err(|e| LiveError::Stream(format!("recording name {name:?}: {e}")))
     }
 
     /// Name the series of `entity` (static, shown in the viewer's legend).
@@ -223,6 +228,185 @@ impl LiveStream {
             }
         }
         flushed
+    }
+}
+
+/// Rows per column batch of a replay's live view ([`live_rows`]): the viewer's plots grow
+/// every second of replayed data at 1 kHz.
+pub const LIVE_BATCH_ROWS: usize = 1000;
+
+/// Batches the live view of a replay may hold while the viewer is busy.
+pub const LIVE_QUEUE_BATCHES: usize = 32;
+
+/// How long a batch waits for room in that queue before it is left out of the view
+/// (counted): a viewer that stops taking data slows a replay by at most this per batch,
+/// and never holds it.
+pub const LIVE_SEND_PATIENCE: Duration = Duration::from_secs(2);
+
+/// What the live view of a replay did with its rows, read while and after it runs.
+#[derive(Debug, Default)]
+pub struct LiveRowCounts {
+    /// Rows given to the view.
+    pub rows: AtomicU64,
+    /// Rows sent on to the viewer.
+    pub sent: AtomicU64,
+    /// Rows left out: the viewer did not take them in time, or the stream failed.
+    pub dropped: AtomicU64,
+    /// The stream's first error, if any (the rows after it are dropped).
+    pub error: Mutex<Option<String>>,
+}
+
+impl LiveRowCounts {
+    fn fail(&self, e: String) {
+        if let Ok(mut g) = self.error.lock() {
+            g.get_or_insert(e);
+        }
+    }
+}
+
+/// The live view of a replay: a [`RowSink`] sending its rows, as the `.rrd` of
+/// [`crate::rrd_writer`] holds them (same entities and timelines), to `stream` from a
+/// thread of its own. Rows go in batches of [`LIVE_BATCH_ROWS`] through a queue of
+/// [`LIVE_QUEUE_BATCHES`]; a batch that finds no room within [`LIVE_SEND_PATIENCE`] is
+/// left out and counted, as is everything after a stream error, so a viewer can slow the
+/// replay but never stop it. `finish` waits at most `finish_timeout` for the viewer to take
+/// what was sent, then leaves the thread behind (and says so).
+pub fn live_rows(
+    stream: LiveStream,
+    columns: &ColumnSet,
+    finish_timeout: Duration,
+) -> Result<(Box<dyn RowSink>, Arc<LiveRowCounts>), LiveError> {
+    RowColumns::declare(columns, &stream.rec).map_err(LiveError::Stream)?;
+    let counts = Arc::new(LiveRowCounts::default());
+    let (tx, rx) = sync_channel::<([Group; 3], u64)>(LIVE_QUEUE_BATCHES);
+    let (done_tx, done_rx) = sync_channel::<()>(1);
+    let worker_counts = Arc::clone(&counts);
+    let label = stream.target.clone();
+    let worker = std::thread::Builder::new()
+        .name("flexlab-live-rows".into())
+        .spawn(move || {
+            let c = worker_counts;
+            let mut failed = false;
+            for (groups, rows) in rx {
+                if !failed {
+                    match groups.iter().try_for_each(|g| g.send(&stream.rec)) {
+                        Ok(()) => {
+                            c.sent.fetch_add(rows, Ordering::Relaxed);
+                            continue;
+                        }
+                        Err(e) => {
+                            failed = true;
+                            c.fail(e);
+                        }
+                    }
+                }
+                c.dropped.fetch_add(rows, Ordering::Relaxed);
+            }
+            if let Err(e) = stream.finish(finish_timeout) {
+                c.fail(e.to_string());
+            }
+            let _ = done_tx.send(());
+        })
+        .map_err(|e| LiveError::Stream(format!("starting the view thread: {e}")))?;
+    drop(worker);
+    Ok((
+        Box::new(LiveRows {
+            columns: *columns,
+            label,
+            rows: RowColumns::new(columns, LIVE_BATCH_ROWS),
+            tx: Some(tx),
+            done: done_rx,
+            finish_timeout,
+            counts: Arc::clone(&counts),
+        }),
+        counts,
+    ))
+}
+
+struct LiveRows {
+    columns: ColumnSet,
+    label: String,
+    rows: RowColumns,
+    tx: Option<SyncSender<([Group; 3], u64)>>,
+    done: Receiver<()>,
+    finish_timeout: Duration,
+    counts: Arc<LiveRowCounts>,
+}
+
+impl LiveRows {
+    /// Hand the buffered rows to the view thread, or count them left out.
+    fn send(&mut self) {
+        let rows = self.rows.len() as u64;
+        if rows == 0 {
+            return;
+        }
+        let mut batch = (self.rows.take(), rows);
+        let deadline = Instant::now() + LIVE_SEND_PATIENCE;
+        while let Some(tx) = &self.tx {
+            match tx.try_send(batch) {
+                Ok(()) => return,
+                Err(TrySendError::Full(b)) if Instant::now() < deadline => {
+                    batch = b;
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+                Err(TrySendError::Full(_)) => break,
+                Err(TrySendError::Disconnected(_)) => {
+                    self.tx = None;
+                    break;
+                }
+            }
+        }
+        self.counts.dropped.fetch_add(rows, Ordering::Relaxed);
+    }
+}
+
+impl RowSink for LiveRows {
+    fn push(&mut self, row: &Row<'_>) -> Result<(), ExportError> {
+        check_row(Path::new(&self.label), &self.columns, row)?;
+        self.counts.rows.fetch_add(1, Ordering::Relaxed);
+        self.rows.push(row);
+        if self.rows.len() >= LIVE_BATCH_ROWS {
+            self.send();
+        }
+        Ok(())
+    }
+
+    fn finish(mut self: Box<Self>) -> Result<(), ExportError> {
+        self.send();
+        drop(self.tx.take());
+        // The view thread flushes for at most `finish_timeout`; a little more for its end.
+        if self
+            .done
+            .recv_timeout(self.finish_timeout + Duration::from_secs(5))
+            .is_err()
+        {
+            self.counts.fail(format!(
+                "the viewer at {} did not take what was sent within {} s: left behind",
+                self.label,
+                self.finish_timeout.as_secs()
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// The URL of the viewer `target` names: one started (or found already listening) for
+/// [`LiveTarget::Spawn`], so several streams can connect to the same viewer.
+pub fn viewer_url(target: &LiveTarget) -> Result<String, LiveError> {
+    match target {
+        LiveTarget::Connect { url } => {
+            proxy_uri(url)?;
+            Ok(url.clone())
+        }
+        LiveTarget::Spawn { port, executable } => {
+            let spawn = rerun::SpawnOptions {
+                port: *port,
+                executable_path: executable.as_ref().map(|p| p.display().to_string()),
+                ..Default::default()
+            };
+            let info = rerun::spawn(&spawn).map_err(|e| LiveError::Spawn(e.to_string()))?;
+            Ok(format!("rerun+http://127.0.0.1:{}/proxy", info.port))
+        }
     }
 }
 

@@ -28,29 +28,171 @@ pub const RRD_BATCH_ROWS: usize = 1 << 14;
 /// SDK's batcher and the file-writer thread (the SDK's own queues allow far more).
 const FLUSH_EVERY_BATCHES: usize = 2;
 
-/// One scalar entity and its buffered values.
-struct Series {
-    entity: String,
-    values: Vec<f64>,
+/// One group of series sharing their time columns: the every-sample series, the truth and
+/// error series (samples with truth), the references (samples with a reference).
+#[derive(Debug, Default)]
+pub(crate) struct Group {
+    /// Sample indexes.
+    pub index: Vec<i64>,
+    /// Sample times (s).
+    pub time: Vec<f64>,
+    /// Each series' entity and its values at those samples.
+    pub series: Vec<(String, Vec<f64>)>,
+}
+
+impl Group {
+    fn new(names: Entities, capacity: usize) -> Self {
+        Self {
+            index: Vec::with_capacity(capacity),
+            time: Vec::with_capacity(capacity),
+            series: names
+                .into_iter()
+                .map(|(entity, _)| (entity, Vec::with_capacity(capacity)))
+                .collect(),
+        }
+    }
+
+    /// This group's rows so far, the buffers left empty with `capacity` reserved.
+    fn take(&mut self, capacity: usize) -> Group {
+        Group {
+            index: std::mem::replace(&mut self.index, Vec::with_capacity(capacity)),
+            time: std::mem::replace(&mut self.time, Vec::with_capacity(capacity)),
+            series: self
+                .series
+                .iter_mut()
+                .map(|(e, v)| {
+                    (
+                        e.clone(),
+                        std::mem::replace(v, Vec::with_capacity(capacity)),
+                    )
+                })
+                .collect(),
+        }
+    }
+
+    /// Send every series of the group on the `sample` and `time` timelines.
+    pub(crate) fn send(&self, rec: &RecordingStream) -> Result<(), String> {
+        if self.index.is_empty() {
+            return Ok(());
+        }
+        let sample = TimeColumn::new_sequence("sample", self.index.iter().copied());
+        let seconds = TimeColumn::new_duration_secs("time", self.time.iter().copied());
+        for (entity, values) in &self.series {
+            let cols = Scalars::new(values.iter().copied())
+                .columns_of_unit_batches()
+                .map_err(|e| format!("{entity}: {e}"))?;
+            rec.send_columns(entity.as_str(), [sample.clone(), seconds.clone()], cols)
+                .map_err(|e| format!("{entity}: {e}"))?;
+        }
+        Ok(())
+    }
+}
+
+/// A replay's rows as Rerun columns (the entities of the module's documentation), buffered
+/// until taken: what the `.rrd` writer and the live view of a replay send.
+pub(crate) struct RowColumns {
+    columns: ColumnSet,
+    capacity: usize,
+    every: Group,
+    aux: Group,
+    refs: Group,
+}
+
+impl RowColumns {
+    /// Buffers for rows of `columns`, `capacity` rows reserved per batch.
+    pub(crate) fn new(columns: &ColumnSet, capacity: usize) -> Self {
+        let (every, aux, refs) = entity_names(columns);
+        Self {
+            columns: *columns,
+            capacity,
+            every: Group::new(every, capacity),
+            aux: Group::new(aux, capacity),
+            refs: Group::new(refs, capacity),
+        }
+    }
+
+    /// Name every series (static, shown in the viewer's legend).
+    pub(crate) fn declare(columns: &ColumnSet, rec: &RecordingStream) -> Result<(), String> {
+        let (every, aux, refs) = entity_names(columns);
+        for (entity, label) in every.iter().chain(&aux).chain(&refs) {
+            rec.log_static(
+                entity.as_str(),
+                &SeriesLines::new().with_names([label.as_str()]),
+            )
+            .map_err(|e| format!("{entity}: {e}"))?;
+        }
+        Ok(())
+    }
+
+    /// Rows buffered.
+    pub(crate) fn len(&self) -> usize {
+        self.every.index.len()
+    }
+
+    /// The rows buffered, as the three groups; the buffers left empty.
+    pub(crate) fn take(&mut self) -> [Group; 3] {
+        let c = self.capacity;
+        [self.every.take(c), self.aux.take(c), self.refs.take(c)]
+    }
+
+    /// Buffer one row (checked against the columns by the caller).
+    pub(crate) fn push(&mut self, row: &Row<'_>) {
+        let index = i64::try_from(row.index).unwrap_or(i64::MAX);
+        self.every.index.push(index);
+        self.every.time.push(row.time_s);
+        let fixed = [
+            row.current,
+            row.command,
+            if row.saturated { 1.0 } else { 0.0 },
+            row.command_logged.map_or(f64::NAN, |(c, _)| c),
+            row.command_logged
+                .map_or(f64::NAN, |(_, s)| if s { 1.0 } else { 0.0 }),
+            row.position,
+            row.velocity,
+            row.disturbance,
+            row.reaction_force,
+        ];
+        for ((_, s), v) in self
+            .every
+            .series
+            .iter_mut()
+            .zip(fixed.iter().chain(row.estimate))
+        {
+            s.push(*v);
+        }
+        if !self.columns.has_aux {
+            return;
+        }
+        if let Some(aux) = row.aux {
+            let n = self.columns.n;
+            self.aux.index.push(index);
+            self.aux.time.push(row.time_s);
+            let (truth, err) = self.aux.series.split_at_mut(n);
+            for j in 0..n {
+                truth[j].1.push(aux[j]);
+                err[j].1.push(aux[j] - row.estimate[j + 1]);
+            }
+        }
+        if let Some(r) = crate::columns::own_reference(row) {
+            self.refs.index.push(index);
+            self.refs.time.push(row.time_s);
+            let values = r
+                .velocity
+                .iter()
+                .copied()
+                .chain([r.reaction_force.unwrap_or(f64::NAN)]);
+            for ((_, s), v) in self.refs.series.iter_mut().zip(values) {
+                s.push(v);
+            }
+        }
+    }
 }
 
 struct RrdSink {
     path: PathBuf,
     columns: ColumnSet,
     rec: Option<RecordingStream>,
-    index: Vec<i64>,
-    time: Vec<f64>,
-    /// Every-sample series: actuator, observer, estimates.
-    series: Vec<Series>,
-    /// Samples with truth (own time columns).
-    aux_index: Vec<i64>,
-    aux_time: Vec<f64>,
-    /// `truth_j`, then `error_j`, for `j = 1..=n`.
-    aux_series: Vec<Series>,
-    /// Samples with a reference (own time columns): `v_j` for `j = 0..=n`, reaction force.
-    ref_index: Vec<i64>,
-    ref_time: Vec<f64>,
-    ref_series: Vec<Series>,
+    rows: RowColumns,
     batches: usize,
     poisoned: bool,
 }
@@ -131,37 +273,8 @@ impl RrdSink {
                 path: self.path.clone(),
             });
         };
-        let send = |rec: &RecordingStream,
-                    index: &[i64],
-                    time: &[f64],
-                    series: &mut [Series]|
-         -> Result<(), String> {
-            if index.is_empty() {
-                return Ok(());
-            }
-            let sample = TimeColumn::new_sequence("sample", index.iter().copied());
-            let seconds = TimeColumn::new_duration_secs("time", time.iter().copied());
-            for s in series.iter_mut() {
-                let values = std::mem::take(&mut s.values);
-                let cols = Scalars::new(values)
-                    .columns_of_unit_batches()
-                    .map_err(|e| format!("{}: {e}", s.entity))?;
-                rec.send_columns(s.entity.as_str(), [sample.clone(), seconds.clone()], cols)
-                    .map_err(|e| format!("{}: {e}", s.entity))?;
-                s.values.reserve(RRD_BATCH_ROWS);
-            }
-            Ok(())
-        };
-        let result = send(rec, &self.index, &self.time, &mut self.series)
-            .and_then(|()| send(rec, &self.aux_index, &self.aux_time, &mut self.aux_series))
-            .and_then(|()| send(rec, &self.ref_index, &self.ref_time, &mut self.ref_series));
-        self.index.clear();
-        self.time.clear();
-        self.aux_index.clear();
-        self.aux_time.clear();
-        self.ref_index.clear();
-        self.ref_time.clear();
-        if let Err(e) = result {
+        let groups = self.rows.take();
+        if let Err(e) = groups.iter().try_for_each(|g| g.send(rec)) {
             self.poisoned = true;
             return Err(self.rerun_err(e));
         }
@@ -184,49 +297,8 @@ impl RowSink for RrdSink {
             });
         }
         check_row(&self.path, &self.columns, row)?;
-        let index = i64::try_from(row.index).unwrap_or(i64::MAX);
-        self.index.push(index);
-        self.time.push(row.time_s);
-        let fixed = [
-            row.current,
-            row.command,
-            if row.saturated { 1.0 } else { 0.0 },
-            row.command_logged.map_or(f64::NAN, |(c, _)| c),
-            row.command_logged
-                .map_or(f64::NAN, |(_, s)| if s { 1.0 } else { 0.0 }),
-            row.position,
-            row.velocity,
-            row.disturbance,
-            row.reaction_force,
-        ];
-        for (s, v) in self.series.iter_mut().zip(fixed.iter().chain(row.estimate)) {
-            s.values.push(*v);
-        }
-        if self.columns.has_aux {
-            if let Some(aux) = row.aux {
-                let n = self.columns.n;
-                self.aux_index.push(index);
-                self.aux_time.push(row.time_s);
-                let (truth, err) = self.aux_series.split_at_mut(n);
-                for j in 0..n {
-                    truth[j].values.push(aux[j]);
-                    err[j].values.push(aux[j] - row.estimate[j + 1]);
-                }
-            }
-            if let Some(r) = crate::columns::own_reference(row) {
-                self.ref_index.push(index);
-                self.ref_time.push(row.time_s);
-                let values = r
-                    .velocity
-                    .iter()
-                    .copied()
-                    .chain([r.reaction_force.unwrap_or(f64::NAN)]);
-                for (s, v) in self.ref_series.iter_mut().zip(values) {
-                    s.values.push(v);
-                }
-            }
-        }
-        if self.index.len() >= RRD_BATCH_ROWS {
+        self.rows.push(row);
+        if self.rows.len() >= RRD_BATCH_ROWS {
             self.send_batch()?;
         }
         Ok(())
@@ -277,35 +349,11 @@ pub fn rrd_writer(
         .enabled(true)
         .save(&path)
         .map_err(|e| err(e.to_string()))?;
-    let (every, aux, refs) = entity_names(columns);
-    for (entity, label) in every.iter().chain(&aux).chain(&refs) {
-        rec.log_static(
-            entity.as_str(),
-            &SeriesLines::new().with_names([label.as_str()]),
-        )
-        .map_err(|e| err(format!("{entity}: {e}")))?;
-    }
-    let make = |names: Entities| {
-        names
-            .into_iter()
-            .map(|(entity, _)| Series {
-                entity,
-                values: Vec::with_capacity(RRD_BATCH_ROWS),
-            })
-            .collect::<Vec<_>>()
-    };
+    RowColumns::declare(columns, &rec).map_err(err)?;
     Ok(Box::new(RrdSink {
         columns: *columns,
         rec: Some(rec),
-        index: Vec::with_capacity(RRD_BATCH_ROWS),
-        time: Vec::with_capacity(RRD_BATCH_ROWS),
-        series: make(every),
-        aux_index: Vec::with_capacity(RRD_BATCH_ROWS),
-        aux_time: Vec::with_capacity(RRD_BATCH_ROWS),
-        aux_series: make(aux),
-        ref_index: Vec::with_capacity(RRD_BATCH_ROWS),
-        ref_time: Vec::with_capacity(RRD_BATCH_ROWS),
-        ref_series: make(refs),
+        rows: RowColumns::new(columns, RRD_BATCH_ROWS),
         batches: 0,
         poisoned: false,
         path,

@@ -367,25 +367,149 @@ pub fn replay_with_progress(
     )
 }
 
-/// [`replay_with_progress`] without the optional outputs, with `on_sample` given every
-/// replayed sample.
+/// [`replay_with_progress`] with `on_sample` given every replayed sample.
 pub fn replay_with_samples(
     file: &Path,
     opts: &ReplayOptions,
     outputs: Option<(&Path, &str)>,
+    formats: Formats,
     signals: &'static dyn Interrupts,
     on_sample: &mut dyn FnMut(&ReplayedSample<'_>),
     on_stage: &mut dyn FnMut(&str),
 ) -> anyhow::Result<ReplayReport> {
-    replay_to(
-        file,
-        opts,
-        outputs,
-        Formats::default(),
-        signals,
-        on_sample,
-        on_stage,
-    )
+    replay_to(file, opts, outputs, formats, signals, on_sample, on_stage)
+}
+
+/// How long the end of a replay's live view waits for the viewer to take what was sent.
+pub const VIEW_FLUSH_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// What the live view of one replay showed ([`ReplayView`]).
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
+pub struct ViewSummary {
+    /// The viewer's URL.
+    pub url: String,
+    /// Rows the replay produced for the view.
+    pub rows: u64,
+    /// Rows handed to the viewer's stream (reached the viewer unless `error` says the
+    /// viewer did not confirm them).
+    pub sent: u64,
+    /// Rows left out (the viewer did not take them in time, or the stream failed).
+    pub dropped: u64,
+    /// What went wrong, if anything (a viewer that never took the data, for one).
+    pub error: Option<String>,
+}
+
+/// The live view of one replay in a Rerun viewer (`flexlab replay --view`): every replayed
+/// sample's row, the same entities as the `.rrd` (`flexlab_export::live::live_rows`), the
+/// stream opened at the first sample (when the chain's size is known). A viewer that fails
+/// costs the view its rows, counted, never the replay.
+pub struct ReplayView {
+    url: String,
+    name: String,
+    sink: Option<Box<dyn RowSink>>,
+    counts: Option<std::sync::Arc<flexlab_export::live::LiveRowCounts>>,
+    error: Option<String>,
+    unsent: u64,
+}
+
+impl ReplayView {
+    /// The view of the replay named `name` in the viewer at `url`.
+    pub fn new(url: &str, name: &str) -> Self {
+        Self {
+            url: url.to_string(),
+            name: name.to_string(),
+            sink: None,
+            counts: None,
+            error: None,
+            unsent: 0,
+        }
+    }
+
+    fn open(
+        &self,
+        n: usize,
+        has_aux: bool,
+    ) -> Result<
+        (
+            Box<dyn RowSink>,
+            std::sync::Arc<flexlab_export::live::LiveRowCounts>,
+        ),
+        String,
+    > {
+        use flexlab_export::live::{live_rows, LiveOptions, LiveStream, LiveTarget};
+        let stream = LiveStream::open(&LiveOptions {
+            app_id: "flexlab_replay".to_string(),
+            recording_id: None,
+            target: LiveTarget::Connect {
+                url: self.url.clone(),
+            },
+            save: None,
+        })
+        .map_err(|e| e.to_string())?;
+        stream
+            .name_recording(&self.name)
+            .map_err(|e| e.to_string())?;
+        let (sink, counts) = live_rows(stream, &ColumnSet { n, has_aux }, VIEW_FLUSH_TIMEOUT)
+            .map_err(|e| e.to_string())?;
+        Ok((align_references(sink, REFERENCE_HALF_SPAN), counts))
+    }
+
+    /// One replayed sample.
+    pub fn push(&mut self, s: &ReplayedSample<'_>) {
+        if self.error.is_some() {
+            self.unsent += 1;
+            return;
+        }
+        if self.sink.is_none() {
+            let n = (s.estimate.len() / 2).saturating_sub(1);
+            match self.open(n, s.frame.aux.is_some()) {
+                Ok((sink, counts)) => {
+                    self.sink = Some(sink);
+                    self.counts = Some(counts);
+                }
+                Err(e) => {
+                    self.error = Some(e);
+                    self.unsent += 1;
+                    return;
+                }
+            }
+        }
+        if let Some(sink) = self.sink.as_mut() {
+            if let Err(e) = sink.push(&export_row(s)) {
+                self.error = Some(e.to_string());
+                self.sink = None;
+            }
+        }
+    }
+
+    /// End the view (waiting at most [`VIEW_FLUSH_TIMEOUT`] for the viewer) and say what it
+    /// showed.
+    pub fn finish(mut self) -> ViewSummary {
+        use std::sync::atomic::Ordering;
+        if let Some(sink) = self.sink.take() {
+            if let Err(e) = sink.finish() {
+                self.error.get_or_insert(e.to_string());
+            }
+        }
+        let (mut rows, mut sent, mut dropped) = (self.unsent, 0, self.unsent);
+        if let Some(c) = &self.counts {
+            rows += c.rows.load(Ordering::Relaxed);
+            sent = c.sent.load(Ordering::Relaxed);
+            dropped += c.dropped.load(Ordering::Relaxed);
+            if let Ok(mut e) = c.error.lock() {
+                if let Some(e) = e.take() {
+                    self.error.get_or_insert(e);
+                }
+            }
+        }
+        ViewSummary {
+            url: self.url,
+            rows,
+            sent,
+            dropped,
+            error: self.error,
+        }
+    }
 }
 
 fn replay_to(

@@ -363,6 +363,9 @@ pub struct ReplayJob {
     pub sweep: Option<(String, f64)>,
     /// What the replay found.
     pub report: ReplayReport,
+    /// What its live view showed (`--view`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub view: Option<flexlab_replay::outputs::ViewSummary>,
 }
 
 /// The session column of one row: the file, with the swept value.

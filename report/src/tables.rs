@@ -277,15 +277,13 @@ pub(crate) fn section_intro(d: &DemoReport, s: Section) -> String {
                 .filter(|c| s.experiments().contains(&c.experiment.as_str()))
                 .cloned()
                 .collect();
-            let advantage = flexlab_replay::compare::lqr_advantage(&rows).map_or(
-                String::new(),
-                |a| {
+            let advantage =
+                flexlab_replay::compare::lqr_advantage(&rows).map_or(String::new(), |a| {
                     format!(
                         " Against the best baseline, `{}`: {} = {:.2}.",
                         a.best, a.name, a.ratio
                     )
-                },
-            );
+                });
             format!(
                 "Sensorless LQR (docs/method.md §8) against every baseline, each designed on the \
                  identified model by the rule of docs/method.md §8 (\"Baselines\"): the PID on \

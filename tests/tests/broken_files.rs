@@ -106,7 +106,10 @@ fn damaged_files_replay_what_is_readable_and_say_where() {
     );
     // 20 missing samples are a short gap on this rig (docs/method.md §7.2): predicted
     // through, counted, one segment.
-    assert_eq!(r.summary.segments, 1, "the pipeline predicts through the gap");
+    assert_eq!(
+        r.summary.segments, 1,
+        "the pipeline predicts through the gap"
+    );
     assert_eq!(r.summary.bridged_gaps, 1);
     assert_eq!(r.summary.predicted_samples, 20);
     assert_eq!(r.summary.frames, 380);

@@ -73,14 +73,20 @@ fn lab_session_meets_every_target() {
         if *name != "pid-untuned" {
             assert!(t <= 4.0 && m.saturated_samples == 0, "{name}: {m:?}");
         }
-        assert!(t > lqr_settle, "{name} settles at {t} s, the LQR at {lqr_settle} s");
+        assert!(
+            t > lqr_settle,
+            "{name} settles at {t} s, the LQR at {lqr_settle} s"
+        );
     }
     let (best, ratio) = c.best_baseline.clone().expect("a best baseline");
     let least = baselines
         .iter()
         .map(|(_, m)| m.vibration_rms)
         .fold(f64::INFINITY, f64::min);
-    assert!((ratio - least / c.lqr.vibration_rms).abs() <= 1e-12 * ratio, "{best} {ratio}");
+    assert!(
+        (ratio - least / c.lqr.vibration_rms).abs() <= 1e-12 * ratio,
+        "{best} {ratio}"
+    );
 }
 
 #[test]
