@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 use super::{IdentifyError, RunKind, RunRecord};
 
 /// How the known-`kf` identification is set up.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct AxisOptions {
     /// Which friction law to report; `None`: the rig file's `friction`, where it states
     /// one, else chosen by the Wald test ([`FrictionChoice::Auto`]).
@@ -25,15 +25,6 @@ pub struct AxisOptions {
     /// corner `g_dist` (the bandwidth the lab tuned its drive's observer for), at most a
     /// fifth of the Nyquist frequency.
     pub cutoff_hz: Option<f64>,
-}
-
-impl Default for AxisOptions {
-    fn default() -> Self {
-        Self {
-            friction: None,
-            cutoff_hz: None,
-        }
-    }
 }
 
 impl AxisOptions {
