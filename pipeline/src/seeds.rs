@@ -61,6 +61,98 @@ pub struct SeedStudy {
     pub figures: Vec<FigureOverSeeds>,
     /// Every identified parameter with an uncertainty.
     pub coverage: Vec<CoverageOverSeeds>,
+    /// Every control law run, side by side (context: the targets are in `figures`).
+    #[serde(default)]
+    pub laws: Vec<LawOverSeeds>,
+    /// The LQR's advantage over the best baseline on each seed: that baseline's residual
+    /// vibration over the LQR's (context, no target: whatever its size), with its name.
+    #[serde(default)]
+    pub advantage: Vec<(String, f64)>,
+}
+
+/// One control law over the seeds: its figures' mean and worst (context, docs/method.md
+/// §9): settling, overshoot, offset, vibration about the mean, peak current, saturation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LawOverSeeds {
+    /// The law, named as its session is (`lqr`, `pid`, `pid-zv`, …).
+    pub law: String,
+    /// Seeds on which the last mass settled (2 % band) within the run.
+    pub settled: usize,
+    /// Mean and worst (largest) settling time over the seeds that settled (s).
+    pub settling_time: (f64, f64),
+    /// Mean and worst overshoot (%).
+    pub overshoot_pct: (f64, f64),
+    /// Mean and worst |mean offset| over the last second (m).
+    pub offset: (f64, f64),
+    /// Mean and worst vibration RMS about the mean over the last second (m).
+    pub vibration_rms: (f64, f64),
+    /// Mean and worst peak current (A).
+    pub peak_current: (f64, f64),
+    /// Saturated samples, worst seed.
+    pub saturated_worst: usize,
+    /// Seeds on which this law's vibration was below the tuned PID's (a shaped PID's
+    /// claim; `None` for the PID itself and the LQR).
+    pub below_pid: Option<usize>,
+}
+
+/// Mean and largest of `v` (`(NaN, NaN)` when empty).
+fn mean_max(v: &[f64]) -> (f64, f64) {
+    if v.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    (
+        v.iter().sum::<f64>() / v.len() as f64,
+        v.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+    )
+}
+
+/// The control laws of `reports` side by side.
+fn laws(reports: &[SimReport]) -> Vec<LawOverSeeds> {
+    let Some(first) = reports.first() else {
+        return Vec::new();
+    };
+    let names: Vec<&str> = std::iter::once("lqr")
+        .chain(first.control.baselines().iter().map(|(n, _)| *n))
+        .collect();
+    names
+        .iter()
+        .map(|&name| {
+            let of = |r: &'_ SimReport| -> Option<crate::metrics::ControlMetrics> {
+                if name == "lqr" {
+                    return Some(r.control.lqr.clone());
+                }
+                r.control
+                    .baselines()
+                    .into_iter()
+                    .find(|(n, _)| *n == name)
+                    .map(|(_, m)| m.clone())
+            };
+            let runs: Vec<_> = reports.iter().filter_map(of).collect();
+            let settled: Vec<f64> = runs.iter().filter_map(|m| m.settling_time).collect();
+            let pick = |f: &dyn Fn(&crate::metrics::ControlMetrics) -> f64| {
+                mean_max(&runs.iter().map(f).collect::<Vec<_>>())
+            };
+            let below_pid = (name != "lqr" && name != "pid").then(|| {
+                reports
+                    .iter()
+                    .filter(|r| {
+                        of(r).is_some_and(|m| m.vibration_rms < r.control.pid.vibration_rms)
+                    })
+                    .count()
+            });
+            LawOverSeeds {
+                law: name.to_string(),
+                settled: settled.len(),
+                settling_time: mean_max(&settled),
+                overshoot_pct: pick(&|m| m.overshoot_pct),
+                offset: pick(&|m| m.residual_mean.abs()),
+                vibration_rms: pick(&|m| m.vibration_rms),
+                peak_current: pick(&|m| m.peak_current),
+                saturated_worst: runs.iter().map(|m| m.saturated_samples).max().unwrap_or(0),
+                below_pid,
+            }
+        })
+        .collect()
 }
 
 /// The identified parameters with a reported σ, in a fixed order.
@@ -163,6 +255,11 @@ pub fn summarise(rig: &str, seeds: &[u64], reports: &[SimReport]) -> SeedStudy {
         seeds: seeds.to_vec(),
         figures,
         coverage,
+        laws: laws(reports),
+        advantage: reports
+            .iter()
+            .filter_map(|r| r.control.best_baseline.clone())
+            .collect(),
     }
 }
 
@@ -195,6 +292,7 @@ impl SeedStudy {
                 self.seeds.len()
             );
         }
+        self.laws_markdown(&mut o);
         let _ = writeln!(
             o,
             "\n| parameter | mean error % | worst \\|error\\| % | mean σ % | RMS error / RMS σ | within 1σ | within 2σ |"
@@ -214,6 +312,73 @@ impl SeedStudy {
             );
         }
         o
+    }
+}
+
+impl SeedStudy {
+    /// The laws side by side, and the LQR's advantage (context).
+    fn laws_markdown(&self, o: &mut String) {
+        use std::fmt::Write;
+        if self.laws.is_empty() {
+            return;
+        }
+        let n = self.seeds.len();
+        let _ = writeln!(
+            o,
+            "\nEvery law, last mass, 5 s runs, last second (context; mean / worst over the \
+             seeds, the settling time over those that settled):\n"
+        );
+        let _ = writeln!(
+            o,
+            "| law | settled | settling s | overshoot % | \\|offset\\| µm | vibration RMS µm | \
+             peak A | saturated (worst) | vibration below the PID's |"
+        );
+        let _ = writeln!(o, "|---|---:|---:|---:|---:|---:|---:|---:|---:|");
+        let pair = |(m, w): (f64, f64), scale: f64, digits: usize| {
+            if m.is_nan() {
+                "—".to_string()
+            } else {
+                format!("{:.digits$} / {:.digits$}", m * scale, w * scale)
+            }
+        };
+        for l in &self.laws {
+            let _ = writeln!(
+                o,
+                "| {} | {}/{n} | {} | {} | {} | {} | {} | {} | {} |",
+                l.law,
+                l.settled,
+                pair(l.settling_time, 1.0, 3),
+                pair(l.overshoot_pct, 1.0, 2),
+                pair(l.offset, 1e6, 3),
+                pair(l.vibration_rms, 1e6, 3),
+                pair(l.peak_current, 1.0, 3),
+                l.saturated_worst,
+                l.below_pid.map_or("—".to_string(), |k| format!("{k}/{n}")),
+            );
+        }
+        if !self.advantage.is_empty() {
+            let ratios: Vec<f64> = self.advantage.iter().map(|a| a.1).collect();
+            let (mean, _) = mean_max(&ratios);
+            let least = ratios.iter().copied().fold(f64::INFINITY, f64::min);
+            let most = ratios.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let mut best: Vec<&str> = self.advantage.iter().map(|a| a.0.as_str()).collect();
+            best.sort_unstable();
+            best.dedup();
+            let counts: Vec<String> = best
+                .iter()
+                .map(|b| {
+                    let k = self.advantage.iter().filter(|a| a.0 == *b).count();
+                    format!("{b} on {k}")
+                })
+                .collect();
+            let _ = writeln!(
+                o,
+                "\nThe LQR's advantage over the best baseline (its vibration RMS over the LQR's; \
+                 context, no target): mean {mean:.2}, from {least:.2} to {most:.2}; the best \
+                 baseline was {}.",
+                counts.join(", ")
+            );
+        }
     }
 }
 
