@@ -294,7 +294,8 @@ fn a_udp_target_through_the_bridge_is_controlled_and_recorded() {
     let recorded = file.messages_on(Topic::CommandCurrent).count() as u64;
     assert!(
         recorded >= applied,
-        "{recorded} commands recorded, {applied} applied"
+        "{recorded} commands recorded, {applied} applied: {}",
+        stderr(&recorder)
     );
     let replay = flexlab()
         .args(["replay", &rec_s, "--quiet"])

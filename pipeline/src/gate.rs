@@ -26,6 +26,10 @@
 //!   continues from it. A candidate that is broken off by another one, or outgrows
 //!   `hold_limit`, is refuted, with the reason of its first sample.
 //!
+//! At the end of the input a pending candidate of `confirm_run` samples is adopted (a
+//! stream's tail after a loss has had no time to keep coming); a shorter one only where
+//! the rig's own `stop` names its last index as the candidate's ([`SampleGate::finish_at`]).
+//!
 //! So a far-ahead sample, a flood of them, or a burst of in-sequence forged samples costs no
 //! genuine sample: each is held until the genuine stream's next sample refutes it. A rig
 //! that really jumped (a link that dropped more than `continuity` samples, a restart
@@ -291,6 +295,25 @@ impl<T> SampleGate<T> {
         }
     }
 
+    /// [`SampleGate::finish`] for a stream whose source named `end` as its last index (the
+    /// rig's own `stop` event, which the reader believes): a pending candidate ahead of the
+    /// stream, in sequence and ending exactly at `end`, is the stream's tail after a loss
+    /// shortly before its end, adopted however short. A forged burst would have to end at
+    /// the very index the stop names and fill only what the genuine stream lost (had the
+    /// stream gone on, it would have refuted it). Anything else as [`SampleGate::finish`].
+    pub fn finish_at(&mut self, end: Option<u64>) -> Option<Settled<T>> {
+        if self.settled.is_none() {
+            if let (Some(end), Some(c), Some(last)) = (end, self.candidate.as_ref(), self.last) {
+                let span = c.last.checked_sub(c.first).and_then(|d| d.checked_add(1));
+                let in_sequence = span == u64::try_from(c.held.len()).ok();
+                if c.why == Refusal::Ahead && c.first > last && c.last == end && in_sequence {
+                    return self.adopt();
+                }
+            }
+        }
+        self.finish()
+    }
+
     fn adopt(&mut self) -> Option<Settled<T>> {
         let c = self.candidate.take()?;
         self.adopted = self.adopted.saturating_add(1);
@@ -384,6 +407,51 @@ mod tests {
             }
         }
         (passed, quarantined)
+    }
+
+    /// The tail after a sample lost just before the end: shorter than `confirm_run`, it is
+    /// adopted only where the rig's stop names its last index as the tail's.
+    #[test]
+    fn a_short_tail_after_a_loss_is_adopted_where_the_stop_names_its_end() {
+        let stream = |g: &mut SampleGate<u64>, tail: &[u64]| {
+            let mut items: Vec<(u64, u64, u64)> = (0..=10).map(|k| (k, 0, k * MS)).collect();
+            items.extend(tail.iter().map(|&k| (k, 0, k * MS)));
+            feed(g, &items)
+        };
+        let tail: Vec<u64> = (12..=19).collect();
+        for (end, adopted) in [
+            (Some(19), true),
+            (Some(25), false),
+            (Some(18), false),
+            (None, false),
+        ] {
+            let mut g = SampleGate::new(GateLimits::default());
+            let (passed, quarantined) = stream(&mut g, &tail);
+            assert_eq!(passed, (0..=10).collect::<Vec<_>>());
+            assert!(quarantined.is_empty());
+            match (g.finish_at(end), adopted) {
+                (Some(Settled::Adopted(v)), true) => {
+                    assert_eq!(v.iter().map(|x| x.0).collect::<Vec<_>>(), tail);
+                    assert_eq!(g.last(), Some(19));
+                }
+                (Some(Settled::Refuted(v, why)), false) => {
+                    assert_eq!((v.len(), why), (8, Refusal::Ahead), "{end:?}");
+                }
+                (other, _) => panic!(
+                    "{end:?}: {:?}",
+                    other.map(|s| matches!(s, Settled::Adopted(_)))
+                ),
+            }
+        }
+        // A tail with a gap of its own is not the stream's: refuted, whatever the stop says.
+        let mut g = SampleGate::new(GateLimits::default());
+        stream(&mut g, &[12, 13, 15, 16, 17, 18, 19]);
+        assert!(matches!(g.finish_at(Some(19)), Some(Settled::Refuted(..))));
+        // A candidate behind the stream (repeats) is never adopted by the stop.
+        let mut g = SampleGate::new(GateLimits::default());
+        let (_, q) = stream(&mut g, &[5, 6, 7]);
+        assert!(q.is_empty());
+        assert!(!matches!(g.finish_at(Some(7)), Some(Settled::Adopted(_))));
     }
 
     #[test]

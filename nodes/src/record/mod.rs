@@ -748,9 +748,19 @@ impl<S: RecordSink + ?Sized> Recorder<'_, S> {
     }
 
     /// The end of the input: every gate's pending candidate decided.
+    /// The rig's sample channels end where its held `stop` says ([`SampleGate::finish_at`]):
+    /// a short tail after a loss just before it is the rig's.
     fn finish_gates(&mut self) -> Result<(), NodeError> {
+        let end = self.held.as_ref().and_then(|h| h.rig.flatten());
+        let command = self.rig_publishes_command.then_some(Topic::CommandCurrent);
         for topic in Topic::ALL {
-            let settled = self.gates[slot(topic)].finish();
+            let named = RIG_SAMPLE_TOPICS.contains(&topic) || Some(topic) == command;
+            let gate = &mut self.gates[slot(topic)];
+            let settled = if named {
+                gate.finish_at(end)
+            } else {
+                gate.finish()
+            };
             self.apply(topic, settled)?;
         }
         Ok(())
