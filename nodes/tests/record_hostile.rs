@@ -624,3 +624,61 @@ fn a_controllers_stop_does_not_cut_off_a_rig_that_runs_on() {
     }
     let _ = std::fs::remove_file(&path);
 }
+
+/// A sample lost just before the end: the few that follow it are the rig's when its stop
+/// names their last index (they are kept, the lost one counted missing), and a controller's
+/// commands after a lost one likewise when its stop names their end. A tail that does not
+/// end where the stop says stays quarantined, counted.
+#[test]
+fn a_short_tail_after_a_loss_is_kept_where_the_stop_names_its_end() {
+    let command = |rig: &FakeRig, k: u64| {
+        rig.put(
+            Topic::CommandCurrent,
+            flexlab_schemas::CurrentCommand::new(k, k * 1_000_000, 0.1, false).encode_to_vec(),
+        );
+    };
+    for (rig_id, last_named, kept) in [("short-tail", 499, true), ("short-tail-far", 505, false)] {
+        let mut opts = RecordOptions::new(rig_id);
+        opts.until_stop = true;
+        let rec = start_recorder(&format!("{rig_id}.mcap"), opts);
+        let rig = FakeRig::connect(&rec.endpoint, rig_id, true);
+        rig.start(0);
+        for k in (0..500).filter(|&k| k != 495) {
+            rig.sample(k);
+            if k != 395 && k < 400 {
+                command(&rig, k);
+            }
+        }
+        // The controller's stop names its last command, 399; the rig's stop its last sample.
+        rig.event(399, "stop", "reason=completed steps=399");
+        rig.event(
+            last_named + 1,
+            "stop",
+            &format!("samples={} last_index={last_named}", last_named + 1),
+        );
+        let (stats, summary, path) = rec.join_within(Duration::from_secs(20));
+        rig.close();
+        assert_eq!(stats.ending, Ending::RunStop);
+        let tail: Vec<u64> = (496..500).collect();
+        for t in SAMPLE_TOPICS {
+            let got = indices(&path, t);
+            assert_eq!(
+                got.ends_with(&tail),
+                kept,
+                "{rig_id} {t}: {:?}",
+                &got[got.len() - 6..]
+            );
+            assert!(!got.contains(&495));
+            let q = quarantined(&summary, &t.key(rig_id), "index-ahead");
+            assert_eq!(q, if kept { 0 } else { 4 }, "{rig_id} {t}");
+        }
+        // The commands' tail after the lost 395: 396..=399, kept by the controller's stop.
+        let commands = indices(&path, Topic::CommandCurrent);
+        assert!(
+            commands.ends_with(&[396, 397, 398, 399]),
+            "{rig_id}: {commands:?}"
+        );
+        assert_eq!(stats.stops_ignored, 0, "{rig_id}");
+        let _ = std::fs::remove_file(&path);
+    }
+}

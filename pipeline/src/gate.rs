@@ -189,6 +189,13 @@ impl<T> SampleGate<T> {
         self.refuted
     }
 
+    /// The last index of a pending candidate ahead of the stream (a tail after a loss,
+    /// or a forgery: undecided), if any.
+    pub fn pending_ahead(&self) -> Option<u64> {
+        let c = self.candidate.as_ref()?;
+        (c.why == Refusal::Ahead && self.last.is_some_and(|l| c.first > l)).then_some(c.last)
+    }
+
     /// Samples held in a pending candidate.
     pub fn holding(&self) -> usize {
         self.candidate.as_ref().map_or(0, |c| c.held.len())
@@ -295,18 +302,21 @@ impl<T> SampleGate<T> {
         }
     }
 
-    /// [`SampleGate::finish`] for a stream whose source named `end` as its last index (the
-    /// rig's own `stop` event, which the reader believes): a pending candidate ahead of the
-    /// stream, in sequence and ending exactly at `end`, is the stream's tail after a loss
-    /// shortly before its end, adopted however short. A forged burst would have to end at
-    /// the very index the stop names and fill only what the genuine stream lost (had the
-    /// stream gone on, it would have refuted it). Anything else as [`SampleGate::finish`].
-    pub fn finish_at(&mut self, end: Option<u64>) -> Option<Settled<T>> {
+    /// [`SampleGate::finish`] for a stream whose source named its last index (the rig's
+    /// own `stop` event, or a participant's, which the reader believes): `end` is the range
+    /// that index allows for this channel (one index for the rig's samples; a controller's
+    /// estimate and command differ by one). A pending candidate ahead of the stream, in
+    /// sequence and ending inside `end`, is the stream's tail after a loss shortly before
+    /// its end, adopted however short. A forged burst would have to end where the stop
+    /// says and fill only what the genuine stream lost (had the stream gone on, it would
+    /// have refuted it). Anything else as [`SampleGate::finish`].
+    pub fn finish_at(&mut self, end: Option<std::ops::RangeInclusive<u64>>) -> Option<Settled<T>> {
         if self.settled.is_none() {
             if let (Some(end), Some(c), Some(last)) = (end, self.candidate.as_ref(), self.last) {
                 let span = c.last.checked_sub(c.first).and_then(|d| d.checked_add(1));
                 let in_sequence = span == u64::try_from(c.held.len()).ok();
-                if c.why == Refusal::Ahead && c.first > last && c.last == end && in_sequence {
+                let ends = end.contains(&c.last);
+                if c.why == Refusal::Ahead && c.first > last && ends && in_sequence {
                     return self.adopt();
                 }
             }
@@ -420,16 +430,18 @@ mod tests {
         };
         let tail: Vec<u64> = (12..=19).collect();
         for (end, adopted) in [
-            (Some(19), true),
-            (Some(25), false),
-            (Some(18), false),
+            (Some(19..=19), true),
+            (Some(18..=19), true),
+            (Some(25..=25), false),
+            (Some(18..=18), false),
             (None, false),
         ] {
             let mut g = SampleGate::new(GateLimits::default());
             let (passed, quarantined) = stream(&mut g, &tail);
+            assert_eq!(g.pending_ahead(), Some(19));
             assert_eq!(passed, (0..=10).collect::<Vec<_>>());
             assert!(quarantined.is_empty());
-            match (g.finish_at(end), adopted) {
+            match (g.finish_at(end.clone()), adopted) {
                 (Some(Settled::Adopted(v)), true) => {
                     assert_eq!(v.iter().map(|x| x.0).collect::<Vec<_>>(), tail);
                     assert_eq!(g.last(), Some(19));
@@ -446,12 +458,19 @@ mod tests {
         // A tail with a gap of its own is not the stream's: refuted, whatever the stop says.
         let mut g = SampleGate::new(GateLimits::default());
         stream(&mut g, &[12, 13, 15, 16, 17, 18, 19]);
-        assert!(matches!(g.finish_at(Some(19)), Some(Settled::Refuted(..))));
+        assert!(matches!(
+            g.finish_at(Some(19..=19)),
+            Some(Settled::Refuted(..))
+        ));
         // A candidate behind the stream (repeats) is never adopted by the stop.
         let mut g = SampleGate::new(GateLimits::default());
         let (_, q) = stream(&mut g, &[5, 6, 7]);
         assert!(q.is_empty());
-        assert!(!matches!(g.finish_at(Some(7)), Some(Settled::Adopted(_))));
+        assert_eq!(g.pending_ahead(), None);
+        assert!(!matches!(
+            g.finish_at(Some(7..=7)),
+            Some(Settled::Adopted(_))
+        ));
     }
 
     #[test]

@@ -453,6 +453,9 @@ struct Recorder<'a, S: RecordSink + ?Sized> {
     /// A rig `stop` was believed in this run.
     run_stopped: bool,
     held: Option<HeldStop>,
+    /// The index of the last participant `stop` believed in this run (a controller's: its
+    /// last command).
+    participant_stop: Option<u64>,
     /// When a believed stop ends the recording (`until_stop`).
     stop_end: Option<Instant>,
     /// When a vanished rig ends the recording (`until_stop`).
@@ -747,20 +750,24 @@ impl<S: RecordSink + ?Sized> Recorder<'_, S> {
         }
     }
 
-    /// The end of the input: every gate's pending candidate decided.
-    /// The rig's sample channels end where its held `stop` says ([`SampleGate::finish_at`]):
-    /// a short tail after a loss just before it is the rig's.
+    /// The end of the input: every gate's pending candidate decided. Each channel ends
+    /// where a believed `stop` says ([`SampleGate::finish_at`]): the rig's sample channels
+    /// (and its commands, when it publishes them) at the rig's last index, a controller's
+    /// command and estimate channels at its stop's index (the estimate one behind the
+    /// command): a short tail after a loss just before it is the stream's.
     fn finish_gates(&mut self) -> Result<(), NodeError> {
-        let end = self.held.as_ref().and_then(|h| h.rig.flatten());
+        let rig_end = self.held.as_ref().and_then(|h| h.rig.flatten());
+        let participant_end = self.participant_stop;
         let command = self.rig_publishes_command.then_some(Topic::CommandCurrent);
         for topic in Topic::ALL {
-            let named = RIG_SAMPLE_TOPICS.contains(&topic) || Some(topic) == command;
-            let gate = &mut self.gates[slot(topic)];
-            let settled = if named {
-                gate.finish_at(end)
+            let end = if RIG_SAMPLE_TOPICS.contains(&topic) || Some(topic) == command {
+                rig_end.map(|e| e..=e)
+            } else if topic == Topic::CommandCurrent || topic == Topic::ControllerEstimate {
+                participant_end.map(|e| e.saturating_sub(1)..=e)
             } else {
-                gate.finish()
+                None
             };
+            let settled = self.gates[slot(topic)].finish_at(end);
             self.apply(topic, settled)?;
         }
         Ok(())
@@ -792,6 +799,7 @@ impl<S: RecordSink + ?Sized> Recorder<'_, S> {
                 self.run_start = Some(start_index);
                 self.run_highest = None;
                 self.command_highest = None;
+                self.participant_stop = None;
                 self.stats.rig_highest = None;
                 self.run_stopped = false;
                 self.rig_publishes_command = publishes_command;
@@ -837,7 +845,13 @@ impl<S: RecordSink + ?Sized> Recorder<'_, S> {
                 Ok(())
             }
             RunEvent::ParticipantStop { index } => {
-                if !participant_stop_plausible(index, self.command_highest, self.run_highest) {
+                // Commands held as a tail after a loss count: the stop may name their end.
+                let pending = self.gates[slot(Topic::CommandCurrent)].pending_ahead();
+                let newest = match (self.command_highest, pending) {
+                    (Some(c), Some(p)) => Some(c.max(p)),
+                    (c, p) => c.or(p),
+                };
+                if !participant_stop_plausible(index, newest, self.run_highest) {
                     tracing::warn!(
                         "ignoring a stop event at {index} that does not fit the commands received (newest {:?})",
                         self.command_highest
@@ -846,6 +860,7 @@ impl<S: RecordSink + ?Sized> Recorder<'_, S> {
                     self.quarantine(key, events, "stop-implausible", log_time_ns, payload);
                     return Ok(());
                 }
+                self.participant_stop = Some(index);
                 if self.held.as_ref().is_some_and(|h| h.rig.is_some()) {
                     // The rig's own stop is held: this one ends nothing more.
                     return self.write(Topic::Events, log_time_ns, stamp, payload);
@@ -1115,6 +1130,7 @@ impl<'a, S: RecordSink + ?Sized> Recorder<'a, S> {
             rig_publishes_command: false,
             run_stopped: false,
             held: None,
+            participant_stop: None,
             stop_end: None,
             vanish_end: None,
             warned_late: false,
