@@ -256,7 +256,7 @@ fn run_jobs(
                         v.push(s);
                     }
                 },
-                &mut stage_progress(&bar, file),
+                &mut stage_progress(&bar, file, FINISH_STEPS + u64::from(cmd.mat)),
             );
             let view = live.map(ReplayView::finish);
             bar.finish_and_clear();
@@ -270,15 +270,19 @@ fn run_jobs(
         .collect()
 }
 
-/// The progress of writing `file`'s outputs on its `bar`: the first stage turns the bar
+/// The progress of writing `file`'s outputs (`steps` of them) on its `bar`: the first stage turns the bar
 /// from samples into output steps, each stage after it is one step.
-fn stage_progress<'a>(bar: &'a indicatif::ProgressBar, file: &'a Path) -> impl FnMut(&str) + 'a {
+fn stage_progress<'a>(
+    bar: &'a indicatif::ProgressBar,
+    file: &'a Path,
+    steps: u64,
+) -> impl FnMut(&str) + 'a {
     let mut staged = false;
     move |name: &str| {
         if !staged {
             staged = true;
             bar.set_style(stage_style());
-            bar.set_length(FINISH_STEPS);
+            bar.set_length(steps);
             bar.set_position(0);
             bar.reset_eta();
         } else {

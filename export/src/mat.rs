@@ -2,11 +2,14 @@
 //! MathWorks' "MAT-File Format" document), written here: no crate needed for a handful of
 //! real double arrays and one struct of strings.
 //!
-//! Contents: one `N×1` double column vector per column of [`ColumnSet::column_names`]
-//! except `mode` (a label), named as the column — the counts `index` and `segment` as
-//! exact doubles, the saturation flags as 0/1, NaN where the Parquet file has a null or
-//! the log had no command — and a 1×1 struct `units` with one char field per column: its
-//! unit (`units.time` is `'s'`; empty for a count or a flag).
+//! Contents: one `N×1` double column vector per column of [`ColumnSet::column_names`],
+//! named as the column — the counts `index` and `segment` as exact doubles, the saturation
+//! flags as 0/1, NaN where the Parquet file has a null or the log had no command; `mode`
+//! (a label) as its 1-based row in `mode_names`, a `K×L` char matrix of the distinct
+//! labels in order of appearance, padded with spaces (MATLAB: `strtrim(mode_names(mode,
+//! :))`; at most [`MAX_MODES`] labels, a later new one is NaN) — and a 1×1 struct `units`
+//! with one char field per column: its unit (`units.time` is `'s'`; empty for a count, a
+//! flag or `mode`).
 //!
 //! The rows are spooled column by column into a folder beside the file
 //! (`<file>.columns/`, removed at [`RowSink::finish`]), so memory stays flat; the file is
@@ -31,23 +34,24 @@ const MX_DOUBLE: u32 = 6;
 /// Bytes per field name in the `units` struct (names up to 63 characters, MATLAB's limit).
 const FIELD_NAME_LEN: usize = 64;
 
-/// The columns of the file: every column but `mode`, with its unit.
+/// Distinct `mode` labels `mode_names` holds (a replay has a handful; a hostile log no
+/// more than this many).
+pub const MAX_MODES: usize = 256;
+
+/// The columns of the file, with their units.
 fn mat_columns(columns: &ColumnSet) -> Vec<(String, &'static str)> {
-    columns
-        .columns()
-        .into_iter()
-        .filter(|(name, _)| name != "mode")
-        .collect()
+    columns.columns()
 }
 
-/// The values of `row` in [`mat_columns`] order, into `out`.
-fn row_values(columns: &ColumnSet, row: &Row<'_>, out: &mut Vec<f64>) {
+/// The values of `row` in [`mat_columns`] order, into `out`; `mode` is the code given.
+fn row_values(columns: &ColumnSet, row: &Row<'_>, mode: f64, out: &mut Vec<f64>) {
     let flag = |b: bool| if b { 1.0 } else { 0.0 };
     out.clear();
     out.extend([
         row.index as f64,
         row.time_s,
         row.segment as f64,
+        mode,
         row.target.unwrap_or(f64::NAN),
         row.current,
         row.position,
@@ -130,6 +134,26 @@ fn char_array(name: &str, text: &str) -> Result<Vec<u8>, String> {
     Ok(out)
 }
 
+/// A complete `K×L` char matrix element: one row per label, padded with spaces (0×0 when
+/// there is none).
+fn char_matrix(name: &str, rows: &[String]) -> Result<Vec<u8>, String> {
+    let units: Vec<Vec<u16>> = rows.iter().map(|r| r.encode_utf16().collect()).collect();
+    let width = units.iter().map(Vec::len).max().unwrap_or(0);
+    let mut body = array_head(MX_CHAR, &[units.len(), width], name)?;
+    tag(&mut body, MI_UINT16, 2 * units.len() * width)?;
+    // Column-major: every label's first character, then every label's second, …
+    for c in 0..width {
+        for r in &units {
+            body.extend_from_slice(&r.get(c).copied().unwrap_or(u16::from(b' ')).to_le_bytes());
+        }
+    }
+    pad8(&mut body);
+    let mut out = Vec::with_capacity(body.len() + 8);
+    tag(&mut out, MI_MATRIX, body.len())?;
+    out.extend_from_slice(&body);
+    Ok(out)
+}
+
 /// The 1×1 struct `units`: one char field per column.
 fn units_struct(cols: &[(String, &'static str)]) -> Result<Vec<u8>, String> {
     let mut body = array_head(MX_STRUCT, &[1, 1], "units")?;
@@ -172,6 +196,8 @@ struct MatSink {
     names: Vec<(String, &'static str)>,
     spools: Vec<BufWriter<File>>,
     values: Vec<f64>,
+    /// The distinct `mode` labels so far, in order of appearance.
+    modes: Vec<String>,
     rows: usize,
     poisoned: bool,
 }
@@ -220,6 +246,8 @@ impl MatSink {
                 )));
             }
         }
+        let modes = char_matrix("mode_names", &self.modes).map_err(format_err)?;
+        out.write_all(&modes).map_err(|e| self.io(e))?;
         let units = units_struct(&self.names).map_err(format_err)?;
         out.write_all(&units).map_err(|e| self.io(e))?;
         out.flush().map_err(|e| self.io(e))?;
@@ -235,8 +263,16 @@ impl RowSink for MatSink {
             });
         }
         check_row(&self.path, &self.columns, row)?;
+        let code = match self.modes.iter().position(|m| m == row.mode) {
+            Some(i) => (i + 1) as f64,
+            None if self.modes.len() < MAX_MODES => {
+                self.modes.push(row.mode.to_string());
+                self.modes.len() as f64
+            }
+            None => f64::NAN,
+        };
         let mut values = std::mem::take(&mut self.values);
-        row_values(&self.columns, row, &mut values);
+        row_values(&self.columns, row, code, &mut values);
         let written = self
             .spools
             .iter_mut()
@@ -266,8 +302,8 @@ impl RowSink for MatSink {
     }
 }
 
-/// A MAT-file (Level 5) at `path`: every column but `mode` as a double column vector of
-/// its name, and the struct `units` (see the module documentation; scipy:
+/// A MAT-file (Level 5) at `path`: every column as a double column vector of its name
+/// (`mode` coded into `mode_names`), and the struct `units` (see the module documentation; scipy:
 /// `loadmat(f, simplify_cells=True)`, MATLAB/Octave: `load(f)`).
 pub fn mat_writer(
     path: impl AsRef<Path>,
@@ -292,6 +328,7 @@ pub fn mat_writer(
         spool_dir,
         columns: *columns,
         values: Vec::with_capacity(names.len()),
+        modes: Vec::new(),
         names,
         spools,
         rows: 0,
@@ -329,7 +366,7 @@ mod tests {
             reference: None,
         };
         let mut v = Vec::new();
-        row_values(&columns, &row, &mut v);
+        row_values(&columns, &row, 1.0, &mut v);
         assert_eq!(v.len(), mat_columns(&columns).len());
         assert_eq!(header().len(), 128);
     }

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Read one replay's exports with independent readers and check they agree:
-the MAT-file with scipy.io.loadmat (every column but `mode` a double column vector, the
-struct `units`), the CSV with pandas (header `name [unit]`), the Parquet file with pyarrow
+the MAT-file with scipy.io.loadmat (every column a double column vector, `mode` coded as
+its row in the char matrix `mode_names`; the struct `units`), the CSV with pandas (header `name [unit]`), the Parquet file with pyarrow
 (the units in the Arrow schema's metadata). Usage:
 check_exports.py --csv F.csv [--mat F.mat] [--parquet F.parquet]"""
 import argparse
@@ -44,10 +44,15 @@ if a.mat:
     from scipy.io import loadmat
 
     m = loadmat(a.mat)
-    want = [n for n in names if n != "mode"]
+    want = names
     got = [k for k in m if not k.startswith("__")]
-    assert got == want + ["units"], got
-    for n in want:
+    assert got == want + ["mode_names", "units"], got
+    labels = [str(x).rstrip() for x in m["mode_names"]]
+    modes = csv["mode"].fillna("")
+    for i in range(rows):
+        label = labels[int(m["mode"][i, 0]) - 1]
+        assert label == modes.iloc[i], (i, label, modes.iloc[i])
+    for n in [n for n in want if n != "mode"]:
         v = m[n]
         assert v.dtype == "float64" and v.shape == (rows, 1), (n, v.dtype, v.shape)
         col = csv[n]
@@ -62,5 +67,6 @@ if a.mat:
     for n in want:
         s = u[n] if isinstance(u[n], str) else ""
         assert s == units[n], (n, u[n], units[n])
-    print(f"mat: {len(want)} double columns of {rows} rows equal to the CSV, units {u['time']!r} …")
+    print(f"mat: {len(want)} double columns of {rows} rows equal to the CSV (mode as one of "
+          f"{labels}), units {u['time']!r} …")
 print("exports: ok")
