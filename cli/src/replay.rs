@@ -270,8 +270,8 @@ fn run_jobs(
         .collect()
 }
 
-/// The progress of writing `file`'s outputs (`steps` of them) on its `bar`: the first stage turns the bar
-/// from samples into output steps, each stage after it is one step.
+/// The progress of writing `file`'s outputs (`steps` of them) on its `bar`: the first
+/// stage turns the bar from samples into output steps, each stage after it is one step.
 fn stage_progress<'a>(
     bar: &'a indicatif::ProgressBar,
     file: &'a Path,
