@@ -28,7 +28,7 @@ pub const NOT_APPLICABLE: [&str; 4] = [
     "chain identification (§6): no chain masses",
     "reaction force (RFOB f̂, the state observer's f̂_SO) and the arso variants: no link",
     "chain estimates and their validation run (§9): no chain masses",
-    "residual vibration of a chain and the baselines' vibration ratio: no chain to vibrate",
+    "residual vibration of a chain, the baselines and the LQR's advantage over them: no chain to vibrate",
 ];
 
 /// The state observer's errors against the true mover, after the convergence time.
