@@ -194,7 +194,7 @@ fn main() -> ExitCode {
         .with_writer(std::io::stderr)
         .init();
     if let Err(e) = interrupt::install() {
-        eprintln!("error: {}", error_chain(&e));
+        eprintln!("error: {}", flexlab_replay::error_chain(&e));
         return exit::Status::BadInput.into();
     }
     match run(cli) {
@@ -205,27 +205,10 @@ fn main() -> ExitCode {
                 exit::Status::Interrupted => "interrupted",
                 _ => "error",
             };
-            eprintln!("{word}: {}", error_chain(&e));
+            eprintln!("{word}: {}", flexlab_replay::error_chain(&e));
             status.into()
         }
     }
-}
-
-/// The error and its causes, `: `-separated, leaving out a cause whose text the message
-/// already carries (the libraries' errors name their source in their own message).
-pub(crate) fn error_chain(e: &anyhow::Error) -> String {
-    let mut out = String::new();
-    for cause in e.chain() {
-        let text = cause.to_string();
-        if out.contains(&text) {
-            continue;
-        }
-        if !out.is_empty() {
-            out.push_str(": ");
-        }
-        out.push_str(&text);
-    }
-    out
 }
 
 fn run(cli: Cli) -> anyhow::Result<ExitCode> {

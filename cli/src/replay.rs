@@ -311,11 +311,11 @@ impl Outcomes {
             match r {
                 Ok(j) => o.ok.push(j),
                 Err(e) if status_of(&e) == Status::Interrupted => {
-                    o.interrupted.push(crate::error_chain(&e));
+                    o.interrupted.push(flexlab_replay::error_chain(&e));
                 }
                 Err(e) => {
                     o.failed += 1;
-                    eprintln!("error: {}", crate::error_chain(&e));
+                    eprintln!("error: {}", flexlab_replay::error_chain(&e));
                 }
             }
         }

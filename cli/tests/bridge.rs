@@ -218,8 +218,12 @@ fn a_udp_target_through_the_bridge_is_controlled_and_recorded() {
     assert_eq!(d["lost"].as_u64(), Some(skipped + extra - late), "{b}");
     let skipped = skipped + extra;
     assert!(skipped >= 14, "the run covers the injections: {b}");
+    // A run that starts at a swapped pair's second datagram (index 201 mod 250) receives the
+    // first one after it: older than the first accepted index, never published, refused
+    // as behind.
+    assert_eq!(d["duplicates"], 0, "{b}");
     assert_eq!(
-        d["duplicates"].as_u64(),
+        d["behind"].as_u64(),
         Some(u64::from(first % 250 == 201)),
         "{b}"
     );

@@ -19,8 +19,10 @@ use serde::{Deserialize, Serialize};
 use crate::design::{Design, LawKind};
 use crate::metrics::ControlMetrics;
 use crate::params::PipelineParams;
-use crate::sim::{identify_actuator, regulate, ActuatorReport, SimError};
-use crate::targets::{Check, CONVERGENCE_TIME, TARGETS};
+use crate::sim::{
+    actuator_checks, identify_actuator, lqr_checks, regulate, ActuatorReport, SimError,
+};
+use crate::targets::{Check, CONVERGENCE_TIME};
 use crate::trace::Trace;
 
 /// What `flexlab sim` cannot judge on a rigid axis, and why.
@@ -131,33 +133,8 @@ pub fn run_rigid(cfg: &RigConfig) -> Result<RigidSimReport, SimError> {
     let (_, lqr_finite) = regulate(cfg, &design, LawKind::LqrFinite, "regulate-finite")?;
     let observer_errors = observer_errors(&trace);
 
-    let t = &TARGETS;
-    let mut checks = Vec::new();
-    for v in actuator.two_runs.iter().take(2) {
-        let e = v.relative_error_pct().map_or(f64::INFINITY, f64::abs);
-        checks.push(Check::new(
-            format!("actuator {} error %", v.name),
-            if v.absolute { v.error.abs() } else { e },
-            t.actuator_error_pct.text(),
-            t.actuator_error_pct.met(e),
-        ));
-    }
-    checks.push(t.lqr_settling_time.judge(
-        "LQR settling time (2 %) s",
-        lqr.settling_time.unwrap_or(f64::INFINITY),
-    ));
-    checks.push(
-        t.lqr_overshoot_pct
-            .judge("LQR overshoot %", lqr.overshoot_pct),
-    );
-    checks.push(
-        t.lqr_residual_rms
-            .judge("LQR residual RMS, last second, µm", lqr.residual_rms),
-    );
-    checks.push(
-        t.lqr_saturated_samples
-            .judge("LQR saturated samples", lqr.saturated_samples as f64),
-    );
+    let mut checks = actuator_checks(&actuator);
+    checks.extend(lqr_checks(&lqr));
     let report = design.report();
     Ok(RigidSimReport {
         rig: cfg.name.clone(),

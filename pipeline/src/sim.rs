@@ -188,6 +188,45 @@ impl ControlReport {
     }
 }
 
+/// The actuator's targets (docs/method.md §9): mass and kf against the rig's truth. Mass
+/// and kf of a rig are never 0 (the configuration refuses it); a zero truth would give an
+/// absolute error, judged as a miss.
+pub fn actuator_checks(actuator: &ActuatorReport) -> Vec<Check> {
+    let t = &TARGETS;
+    actuator
+        .two_runs
+        .iter()
+        .take(2)
+        .map(|v| {
+            let e = v.relative_error_pct().map_or(f64::INFINITY, f64::abs);
+            Check::new(
+                format!("actuator {} error %", v.name),
+                if v.absolute { v.error.abs() } else { e },
+                t.actuator_error_pct.text(),
+                t.actuator_error_pct.met(e),
+            )
+        })
+        .collect()
+}
+
+/// The sensorless LQR's targets (docs/method.md §9) on its control figures `c`: settling,
+/// overshoot, residual, saturation.
+pub fn lqr_checks(c: &ControlMetrics) -> Vec<Check> {
+    let t = &TARGETS;
+    vec![
+        t.lqr_settling_time.judge(
+            "LQR settling time (2 %) s",
+            c.settling_time.unwrap_or(f64::INFINITY),
+        ),
+        t.lqr_overshoot_pct
+            .judge("LQR overshoot %", c.overshoot_pct),
+        t.lqr_residual_rms
+            .judge("LQR residual RMS, last second, µm", c.residual_rms),
+        t.lqr_saturated_samples
+            .judge("LQR saturated samples", c.saturated_samples as f64),
+    ]
+}
+
 /// The tuned baselines' target (docs/method.md §9): the PID and each shaped PID settle
 /// before the last second. The untuned PID is the naive baseline, judged against nothing;
 /// the shaped PIDs' vibration against the PID's is context ([`ControlReport::baselines`]).
@@ -588,18 +627,7 @@ pub fn run_sim_with(cfg: &RigConfig, overrides: &DesignOverrides) -> Result<SimR
     control.best_baseline = best_baseline(&control.baselines(), &control.lqr);
 
     let t = &TARGETS;
-    let mut checks = Vec::new();
-    for v in actuator.two_runs.iter().take(2) {
-        // Mass and kf of a rig are never 0 (the configuration refuses it); a zero truth
-        // would give an absolute error, judged as a miss.
-        let e = v.relative_error_pct().map_or(f64::INFINITY, f64::abs);
-        checks.push(Check::new(
-            format!("actuator {} error %", v.name),
-            if v.absolute { v.error.abs() } else { e },
-            t.actuator_error_pct.text(),
-            t.actuator_error_pct.met(e),
-        ));
-    }
+    let mut checks = actuator_checks(&actuator);
     checks.extend(chain.checks.iter().cloned());
     if let Some(o) = observers.iter().find(|o| o.variant == best) {
         checks.push(t.observer_max_error_pct.judge(
@@ -627,23 +655,7 @@ pub fn run_sim_with(cfg: &RigConfig, overrides: &DesignOverrides) -> Result<SimR
             ));
         }
     }
-    let c = &control.lqr;
-    checks.push(t.lqr_settling_time.judge(
-        "LQR settling time (2 %) s",
-        c.settling_time.unwrap_or(f64::INFINITY),
-    ));
-    checks.push(
-        t.lqr_overshoot_pct
-            .judge("LQR overshoot %", c.overshoot_pct),
-    );
-    checks.push(
-        t.lqr_residual_rms
-            .judge("LQR residual RMS, last second, µm", c.residual_rms),
-    );
-    checks.push(
-        t.lqr_saturated_samples
-            .judge("LQR saturated samples", c.saturated_samples as f64),
-    );
+    checks.extend(lqr_checks(&control.lqr));
     checks.extend(baseline_checks(&control));
     Ok(SimReport {
         rig: cfg.name.clone(),

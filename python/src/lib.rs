@@ -34,22 +34,7 @@ create_exception!(
     "An error of flexlab, with the message the `flexlab` command prints."
 );
 
-/// The message `flexlab` prints for `e` (after `error: `): the causes joined by `: `, a
-/// cause whose text is already there left out.
-fn error_chain(e: &anyhow::Error) -> String {
-    let mut out = String::new();
-    for cause in e.chain() {
-        let text = cause.to_string();
-        if out.contains(&text) {
-            continue;
-        }
-        if !out.is_empty() {
-            out.push_str(": ");
-        }
-        out.push_str(&text);
-    }
-    out
-}
+use flexlab_replay::error_chain;
 
 fn py_err(e: anyhow::Error) -> PyErr {
     FlexlabError::new_err(error_chain(&e))
