@@ -167,12 +167,17 @@ pub fn view_text(report: &ViewReport) -> String {
     let mut s = String::from("view:\n");
     for c in &report.channels {
         s.push_str(&format!(
-            "  {:<36} {:>9} offered {:>9} sent {:>9} decimated {:>7} dropped{}\n",
+            "  {:<36} {:>9} offered {:>9} sent {:>9} decimated {:>7} dropped{}{}\n",
             c.key,
             c.offered,
             c.sent,
             c.decimated,
             c.dropped,
+            if c.missed > 0 {
+                format!(" {} never received", c.missed)
+            } else {
+                String::new()
+            },
             if c.undecodable > 0 {
                 format!(" {} undecodable", c.undecodable)
             } else {
@@ -192,6 +197,13 @@ pub fn warn_view(report: &ViewReport) {
         eprintln!(
             "warning: the viewer could not keep up: {} view samples left out of the view (none of the recording)",
             report.dropped()
+        );
+    }
+    let missed: u64 = report.channels.iter().map(|c| c.missed).sum();
+    if missed > 0 {
+        eprintln!(
+            "warning: {missed} samples published by the rigs never reached the view (the \
+             network or this machine could not keep up; gaps per channel in the report)"
         );
     }
     if let Some(e) = &report.error {
@@ -282,7 +294,17 @@ pub fn run(mut args: ViewCmd) -> anyhow::Result<ExitCode> {
     if let Err(e) = zenoh::Wait::wait(session.close()) {
         tracing::warn!("closing the zenoh session: {e}");
     }
-    let report = view.finish(VIEW_FINISH_TIMEOUT);
+    let mut report = view.finish(VIEW_FINISH_TIMEOUT);
+    // What never reached this process, from each rig's gaps in the indexes received.
+    for (rig, r) in args.rig_ids.iter().zip(&results) {
+        let Ok(stats) = r else { continue };
+        for (topic, counters) in &stats.channels {
+            let key = topic.key(rig);
+            if let Some(c) = report.channels.iter_mut().find(|c| c.key == key) {
+                c.missed = stats.never_received(*topic).unwrap_or(counters.missing);
+            }
+        }
+    }
     if args.report.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else if !args.report.quiet {

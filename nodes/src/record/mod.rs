@@ -292,6 +292,8 @@ pub struct RecordStats {
     pub rig_highest: Option<u64>,
     /// The last index of the run, from the rig's believed `stop` event.
     pub rig_last_index: Option<u64>,
+    /// The first index of the current run, from the rig's `start` event.
+    pub run_start: Option<u64>,
     /// The first sample came without a `start` event: the head of the run is unknown.
     pub joined_late: bool,
     /// The recorder's name in its liveliness token and drain key (the zenoh session id).
@@ -301,6 +303,21 @@ pub struct RecordStats {
 }
 
 impl RecordStats {
+    /// Samples of the rig's run that never arrived on `topic`, one of the rig's own sample
+    /// channels: before the first received (from the run's announced start), in the gaps,
+    /// after the last received (to the last index its `stop` names). `None` on another
+    /// channel or one that received nothing.
+    pub fn never_received(&self, topic: Topic) -> Option<u64> {
+        if !RIG_SAMPLE_TOPICS.contains(&topic) {
+            return None;
+        }
+        let c = self.channels.get(&topic)?;
+        let (first, last) = (c.first_index?, c.last_index?);
+        let head = self.run_start.map_or(0, |s| first.saturating_sub(s));
+        let tail = self.rig_last_index.map_or(0, |l| l.saturating_sub(last));
+        Some(c.missing.saturating_add(head).saturating_add(tail))
+    }
+
     /// Messages over every channel.
     pub fn messages(&self) -> u64 {
         self.channels
@@ -797,6 +814,7 @@ impl<S: RecordSink + ?Sized> Recorder<'_, S> {
                 self.release_held()?;
                 self.stats.runs = self.stats.runs.saturating_add(1);
                 self.run_start = Some(start_index);
+                self.stats.run_start = Some(start_index);
                 self.run_highest = None;
                 self.command_highest = None;
                 self.participant_stop = None;

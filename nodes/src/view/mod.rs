@@ -264,6 +264,11 @@ pub struct ViewChannel {
     /// Handed to the output (the viewer's stream); a stream that failed or did not take
     /// them in time says so in [`ViewReport::error`].
     pub sent: u64,
+    /// Samples the rig published on the channel that never reached this process (before
+    /// the first received, in the gaps, after the last: `RecordStats::never_received`), as
+    /// the caller counted them: `flexlab view` sets it; under `record --view` the
+    /// recording's own report counts them.
+    pub missed: u64,
 }
 
 /// What the view did, at its end.
@@ -371,6 +376,7 @@ impl LiveView {
                     dropped: get(&c.dropped),
                     undecodable: get(&c.undecodable),
                     sent: get(&c.sent),
+                    missed: 0,
                 });
             }
         }
