@@ -229,13 +229,10 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Man(args) => completions::man(args),
         Command::Import(args) => import::run(args),
         Command::Bridge(args) => bridge::run(args),
-        Command::Sim(args)
-            if (args.physics_study || args.seeds.is_some())
-                && args.rig.load()?.chain.is_empty() =>
-        {
+        Command::Sim(args) if args.physics_study && args.rig.load()?.chain.is_empty() => {
             anyhow::bail!(
-                "rig `{}` is a rigid axis (no chain masses): --seeds and --physics-study run \
-                 the chain's method; `flexlab sim` without them runs the rigid axis's \
+                "rig `{}` is a rigid axis (no chain masses): --physics-study varies the chain's \
+                 physics; `flexlab sim` and `--seeds` run the rigid axis's method \
                  (docs/method.md §10)",
                 args.rig.load()?.name
             )
@@ -246,8 +243,19 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             cfg.simulator("flexlab sim --seeds")?;
             let n = args.seeds.unwrap_or(1);
             let seeds: Vec<u64> = (0..n).map(|i| args.first_seed.saturating_add(i)).collect();
-            let study = flexlab_pipeline::seeds::over_seeds_with(&cfg, &seeds, &args.overrides())
-                .with_context(|| format!("simulating rig `{}` over {n} seeds", cfg.name))?;
+            let study = if cfg.chain.is_empty() {
+                if args.disturbance_bandwidth.is_some() || args.disturbance_gate.is_some() {
+                    anyhow::bail!(
+                        "rig `{}` is a rigid axis (no chain masses): --disturbance-bandwidth and \
+                         --disturbance-gate study the chain design and do not apply",
+                        cfg.name
+                    );
+                }
+                flexlab_pipeline::seeds::over_seeds_rigid(&cfg, &seeds)
+            } else {
+                flexlab_pipeline::seeds::over_seeds_with(&cfg, &seeds, &args.overrides())
+            }
+            .with_context(|| format!("simulating rig `{}` over {n} seeds", cfg.name))?;
             if args.json.json {
                 println!("{}", serde_json::to_string_pretty(&study)?);
             } else {

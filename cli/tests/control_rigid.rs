@@ -117,3 +117,48 @@ fn a_rigid_axis_is_controlled_to_its_target_and_replays_bit_for_bit() {
     // the reading sits on one step, so the prediction error is below it.
     assert!(rms_nu > 0.0 && rms_nu < 1e-6, "RMS innovation {rms_nu} m");
 }
+
+/// `flexlab sim --seeds` on a rigid axis: the rigid axis's method on each seed, every
+/// figure judged on every seed (`--check`), the actuator's coverage; the physics study,
+/// which varies the chain's physics, is refused with a reason.
+#[test]
+fn seeds_run_the_rigid_axis_method_and_the_physics_study_is_refused() {
+    let rig = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/rigs/lab-rigid.toml");
+    let rig = rig.to_str().expect("utf-8");
+    let out = flexlab()
+        .args(["sim", "--rig", rig, "--seeds", "3", "--check"])
+        .output()
+        .expect("flexlab sim");
+    let o = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{o}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for figure in [
+        "| actuator mass error % | ≤ 0.1 |",
+        "| LQR settling time (2 %) s | ≤ 0.6 |",
+        "| LQR residual RMS, last second, µm | ≤ 5 |",
+    ] {
+        let line = o
+            .lines()
+            .find(|l| l.starts_with(figure))
+            .unwrap_or_else(|| panic!("{figure}: {o}"));
+        assert!(line.ends_with("| 3/3 |"), "{line}");
+    }
+    assert!(
+        o.contains("| lqr | 3/3 |") && o.contains("| mass | +"),
+        "{o}"
+    );
+    let out = flexlab()
+        .args(["sim", "--rig", rig, "--physics-study"])
+        .output()
+        .expect("flexlab sim");
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{e}");
+    assert!(
+        e.contains("is a rigid axis") && e.contains("--physics-study"),
+        "{e}"
+    );
+}

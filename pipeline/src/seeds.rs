@@ -11,8 +11,9 @@ use flexlab_model::RigConfig;
 use serde::{Deserialize, Serialize};
 
 use crate::metrics::format_figure;
-use crate::metrics::Identified;
+use crate::metrics::{ControlMetrics, Identified};
 use crate::sim::{run_sim_with, DesignOverrides, SimError, SimReport};
+use crate::targets::Check;
 
 /// One judged figure over the seeds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -106,6 +107,24 @@ fn mean_max(v: &[f64]) -> (f64, f64) {
     )
 }
 
+/// One law's figures over its runs (one per seed).
+fn law_over(name: &str, runs: &[ControlMetrics], below_pid: Option<usize>) -> LawOverSeeds {
+    let settled: Vec<f64> = runs.iter().filter_map(|m| m.settling_time).collect();
+    let pick =
+        |f: &dyn Fn(&ControlMetrics) -> f64| mean_max(&runs.iter().map(f).collect::<Vec<_>>());
+    LawOverSeeds {
+        law: name.to_string(),
+        settled: settled.len(),
+        settling_time: mean_max(&settled),
+        overshoot_pct: pick(&|m| m.overshoot_pct),
+        offset: pick(&|m| m.residual_mean.abs()),
+        vibration_rms: pick(&|m| m.vibration_rms),
+        peak_current: pick(&|m| m.peak_current),
+        saturated_worst: runs.iter().map(|m| m.saturated_samples).max().unwrap_or(0),
+        below_pid,
+    }
+}
+
 /// The control laws of `reports` side by side.
 fn laws(reports: &[SimReport]) -> Vec<LawOverSeeds> {
     let Some(first) = reports.first() else {
@@ -117,7 +136,7 @@ fn laws(reports: &[SimReport]) -> Vec<LawOverSeeds> {
     names
         .iter()
         .map(|&name| {
-            let of = |r: &'_ SimReport| -> Option<crate::metrics::ControlMetrics> {
+            let of = |r: &'_ SimReport| -> Option<ControlMetrics> {
                 if name == "lqr" {
                     return Some(r.control.lqr.clone());
                 }
@@ -128,10 +147,6 @@ fn laws(reports: &[SimReport]) -> Vec<LawOverSeeds> {
                     .map(|(_, m)| m.clone())
             };
             let runs: Vec<_> = reports.iter().filter_map(of).collect();
-            let settled: Vec<f64> = runs.iter().filter_map(|m| m.settling_time).collect();
-            let pick = |f: &dyn Fn(&crate::metrics::ControlMetrics) -> f64| {
-                mean_max(&runs.iter().map(f).collect::<Vec<_>>())
-            };
             let below_pid = (name != "lqr" && name != "pid").then(|| {
                 reports
                     .iter()
@@ -140,17 +155,7 @@ fn laws(reports: &[SimReport]) -> Vec<LawOverSeeds> {
                     })
                     .count()
             });
-            LawOverSeeds {
-                law: name.to_string(),
-                settled: settled.len(),
-                settling_time: mean_max(&settled),
-                overshoot_pct: pick(&|m| m.overshoot_pct),
-                offset: pick(&|m| m.residual_mean.abs()),
-                vibration_rms: pick(&|m| m.vibration_rms),
-                peak_current: pick(&|m| m.peak_current),
-                saturated_worst: runs.iter().map(|m| m.saturated_samples).max().unwrap_or(0),
-                below_pid,
-            }
+            law_over(name, &runs, below_pid)
         })
         .collect()
 }
@@ -195,12 +200,63 @@ pub fn over_seeds_with(
 
 /// The study of `reports` (one per seed, same rig).
 pub fn summarise(rig: &str, seeds: &[u64], reports: &[SimReport]) -> SeedStudy {
-    let mut figures = Vec::new();
-    if let Some(first) = reports.first() {
-        for (i, c) in first.checks.iter().enumerate() {
-            let values: Vec<(f64, bool)> = reports
+    let checks: Vec<&[Check]> = reports.iter().map(|r| r.checks.as_slice()).collect();
+    let identified: Vec<Vec<&Identified>> = reports.iter().map(with_sigma).collect();
+    SeedStudy {
+        rig: rig.to_string(),
+        seeds: seeds.to_vec(),
+        figures: figures(&checks),
+        coverage: coverage(&identified),
+        laws: laws(reports),
+        advantage: reports
+            .iter()
+            .filter_map(|r| r.control.best_baseline.clone())
+            .collect(),
+    }
+}
+
+/// [`over_seeds`] on a rigid axis (no chain masses, docs/method.md §10): its own method on
+/// each seed ([`crate::rigid::run_rigid`]), every judged figure, the actuator's coverage,
+/// and the LQR as the one law.
+pub fn over_seeds_rigid(cfg: &RigConfig, seeds: &[u64]) -> Result<SeedStudy, SimError> {
+    let mut reports = Vec::with_capacity(seeds.len());
+    for &s in seeds {
+        reports.push(crate::rigid::run_rigid(&seeded(cfg, s))?);
+    }
+    let checks: Vec<&[Check]> = reports.iter().map(|r| r.checks.as_slice()).collect();
+    let identified: Vec<Vec<&Identified>> = reports
+        .iter()
+        .map(|r| {
+            r.actuator
+                .two_runs
                 .iter()
-                .filter_map(|r| r.checks.get(i).filter(|x| x.name == c.name))
+                .filter(|p| p.sigma > 0.0 && p.truth != 0.0)
+                .collect()
+        })
+        .collect();
+    let lqr: Vec<ControlMetrics> = reports.iter().map(|r| r.lqr.clone()).collect();
+    Ok(SeedStudy {
+        rig: cfg.name.clone(),
+        seeds: seeds.to_vec(),
+        figures: figures(&checks),
+        coverage: coverage(&identified),
+        laws: vec![law_over("lqr", &lqr, None)],
+        advantage: Vec::new(),
+    })
+}
+
+/// Every judged figure over the seeds' `checks` (the first seed's order).
+fn figures(checks: &[&[Check]]) -> Vec<FigureOverSeeds> {
+    let Some(first) = checks.first() else {
+        return Vec::new();
+    };
+    first
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            let values: Vec<(f64, bool)> = checks
+                .iter()
+                .filter_map(|r| r.get(i).filter(|x| x.name == c.name))
                 .map(|x| (x.value, x.pass))
                 .collect();
             let lower_bound = c.target.trim_start().starts_with('≥');
@@ -212,19 +268,26 @@ pub fn summarise(rig: &str, seeds: &[u64], reports: &[SimReport]) -> SeedStudy {
                 },
                 |w, v| if lower_bound { w.min(v) } else { w.max(v) },
             );
-            figures.push(FigureOverSeeds {
+            FigureOverSeeds {
                 name: c.name.clone(),
                 target: c.target.clone(),
                 mean: values.iter().map(|v| v.0).sum::<f64>() / values.len().max(1) as f64,
                 worst,
                 passed: values.iter().filter(|v| v.1).count(),
-            });
-        }
-    }
-    let mut coverage = Vec::new();
-    let per_report: Vec<Vec<&Identified>> = reports.iter().map(with_sigma).collect();
-    if let Some(first) = per_report.first() {
-        for (i, p) in first.iter().enumerate() {
+            }
+        })
+        .collect()
+}
+
+/// The coverage of every identified parameter over the seeds (the first seed's order).
+fn coverage(per_report: &[Vec<&Identified>]) -> Vec<CoverageOverSeeds> {
+    let Some(first) = per_report.first() else {
+        return Vec::new();
+    };
+    first
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
             let all: Vec<&Identified> = per_report
                 .iter()
                 .filter_map(|ps| ps.get(i).copied().filter(|q| q.name == p.name))
@@ -235,7 +298,7 @@ pub fn summarise(rig: &str, seeds: &[u64], reports: &[SimReport]) -> SeedStudy {
                 |m: f64| all.iter().filter(|q| err(q).abs() <= m * q.sigma).count() as f64 / k;
             let rms_err = (all.iter().map(|q| err(q).powi(2)).sum::<f64>() / k).sqrt();
             let rms_sigma = (all.iter().map(|q| q.sigma.powi(2)).sum::<f64>() / k).sqrt();
-            coverage.push(CoverageOverSeeds {
+            CoverageOverSeeds {
                 name: p.name.clone(),
                 mean_error_pct: all.iter().map(|q| q.error_pct).sum::<f64>() / k,
                 worst_error_pct: all.iter().map(|q| q.error_pct.abs()).fold(0.0, f64::max),
@@ -247,20 +310,9 @@ pub fn summarise(rig: &str, seeds: &[u64], reports: &[SimReport]) -> SeedStudy {
                 error_over_sigma: rms_err / rms_sigma.max(f64::MIN_POSITIVE),
                 within_1_sigma: within(1.0),
                 within_2_sigma: within(2.0),
-            });
-        }
-    }
-    SeedStudy {
-        rig: rig.to_string(),
-        seeds: seeds.to_vec(),
-        figures,
-        coverage,
-        laws: laws(reports),
-        advantage: reports
-            .iter()
-            .filter_map(|r| r.control.best_baseline.clone())
-            .collect(),
-    }
+            }
+        })
+        .collect()
 }
 
 impl SeedStudy {
