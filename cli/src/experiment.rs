@@ -150,16 +150,6 @@ fn check(cmd: &ExperimentCmd) -> anyhow::Result<LawInputs> {
                 _ => None,
             };
             let params = law.params.as_deref().map(load_params).transpose()?;
-            if let (Some(p), Some(path)) = (&params, &law.params) {
-                if p.chain.is_empty() {
-                    anyhow::bail!(
-                        "parameters {}: a rigid axis (no chain masses): the experiments run \
-                         the chain's pipeline; a rigid axis's position control is `flexlab \
-                         control --params` (docs/method.md §10)",
-                        path.display()
-                    );
-                }
-            }
             Some((params, targets(law.target, trajectory)?))
         }
         _ => None,

@@ -162,3 +162,124 @@ fn seeds_run_the_rigid_axis_method_and_the_physics_study_is_refused() {
         "{e}"
     );
 }
+
+/// One experiment on the lockstep rigid rig `rig_id` (its `rig_args`), logged to `out`.
+fn rigid_experiment(rig_id: &str, rig_args: &[&str], experiment: &[&str], out: &Path) {
+    let rig_file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/rigs/lab-rigid.toml");
+    let ep = endpoint();
+    let rig = flexlab()
+        .args(["rig", "--rig"])
+        .arg(&rig_file)
+        .args([
+            "--rig-id",
+            rig_id,
+            "--listen",
+            &ep,
+            "--lockstep",
+            "--wait-subscribers",
+        ])
+        .args(["--quiet"])
+        .args(rig_args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawning flexlab rig");
+    let exp = flexlab()
+        .arg("experiment")
+        .args(experiment)
+        .args(["--rig-id", rig_id, "--connect", &ep, "--out"])
+        .arg(out)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawning flexlab experiment");
+    let e = wait_output(exp, Duration::from_secs(120), "flexlab experiment");
+    let r = wait_output(rig, Duration::from_secs(30), "flexlab rig");
+    assert!(
+        e.status.success(),
+        "{experiment:?}: {}",
+        String::from_utf8_lossy(&e.stderr)
+    );
+    assert!(
+        r.status.success(),
+        "rig: {}",
+        String::from_utf8_lossy(&r.stderr)
+    );
+}
+
+/// The calibration-mass protocol on a rigid axis, as a lab runs it over zenoh: two
+/// actuator experiments, `identify` (no chain to identify, no `excite` run needed, said in
+/// the notes), `experiment regulate --params` with what it identified, the log replayed bit
+/// for bit, and `compare --check` judging the LQR on the mover (its own encoder).
+#[test]
+fn a_rigid_axis_is_identified_and_regulated_from_its_own_experiments() {
+    let dir = temp_dir("rigid-experiments");
+    let (a, b, reg) = (
+        dir.join("actuator.mcap"),
+        dir.join("actuator-cal.mcap"),
+        dir.join("regulate.mcap"),
+    );
+    rigid_experiment(
+        "re1",
+        &["--detached", "--samples", "8000"],
+        &["actuator"],
+        &a,
+    );
+    rigid_experiment(
+        "re2",
+        &["--detached", "--cal-mass", "0.1", "--samples", "8000"],
+        &["actuator", "--cal-mass", "0.1"],
+        &b,
+    );
+    let params = dir.join("params.toml");
+    let out = flexlab()
+        .arg("identify")
+        .args([&a, &b])
+        .arg("-o")
+        .arg(&params)
+        .output()
+        .expect("flexlab identify");
+    let o = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "identify: {o}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(o.contains("has no chain (a rigid axis)"), "{o}");
+    let p = params.to_str().expect("utf-8");
+    rigid_experiment(
+        "re3",
+        &["--samples", "5000"],
+        &["regulate", "--params", p],
+        &reg,
+    );
+    let v = flexlab()
+        .args(["replay", "--verify"])
+        .arg(&reg)
+        .output()
+        .expect("flexlab replay");
+    let e = String::from_utf8_lossy(&v.stderr);
+    assert!(v.status.success(), "{e}");
+    assert!(
+        e.contains("5000 samples identical to the log, bit for bit"),
+        "{e}"
+    );
+    let c = flexlab()
+        .args(["compare", "--check"])
+        .arg(&reg)
+        .output()
+        .expect("flexlab compare");
+    let co = String::from_utf8_lossy(&c.stdout);
+    assert_eq!(
+        c.status.code(),
+        Some(0),
+        "{co}{}",
+        String::from_utf8_lossy(&c.stderr)
+    );
+    assert!(co.contains("[pass] lqr settling time (2 %) s"), "{co}");
+    assert!(
+        co.contains("[pass] lqr residual RMS, last second, µm"),
+        "{co}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -293,7 +293,8 @@ impl Judged {
                     a.len()
                 )));
             }
-            judged.tip.push(a[n - 1]);
+            // The last mass; on a rigid axis (no chain masses) the mover itself.
+            judged.tip.push(a.last().copied().unwrap_or(p));
             let mut x = Vec::with_capacity(n + 1);
             x.push(p);
             x.extend_from_slice(a);

@@ -249,13 +249,29 @@ pub fn identify_with<'a>(
     })
 }
 
-/// The chain from the `excite` run on actuator `actuator` (docs/method.md §6): links with σ.
+/// The chain from the `excite` run on actuator `actuator` (docs/method.md §6): links with σ;
+/// none for a rig without chain masses (a rigid axis, §10), said in the notes.
 fn identify_chain(
     nominal: &RigConfig,
     runs: &[RunRecord<'_>],
     actuator: &flexlab_estimators::actuator::ActuatorParams,
     notes: &mut Vec<String>,
 ) -> Result<(ChainParams, Vec<Estimate>, Vec<Estimate>), IdentifyError> {
+    if nominal.chain.is_empty() {
+        notes.push(format!(
+            "rig `{}` has no chain (a rigid axis): the actuator is all there is to identify; \
+             its pipeline is the n = 0 case (the `encoder` observer on [x0, v0], the LQR of \
+             the actuator's position; no reaction force, chain estimates or vibration \
+             figures, docs/method.md §10)",
+            nominal.name
+        ));
+        let none = ChainParams {
+            masses: Vec::new(),
+            stiffness: Vec::new(),
+            damping: Vec::new(),
+        };
+        return Ok((none, Vec::new(), Vec::new()));
+    }
     let Some(excite) = runs.iter().find(|r| r.kind == RunKind::Excite) else {
         return Err(IdentifyError::Undetermined(
             "no excitation run (experiment `excite`): the chain's k_j, b_j are not determined"
@@ -299,23 +315,7 @@ fn identify_known_kf(
 ) -> Result<Identification, IdentifyError> {
     let (axis, mut notes) = known_kf::identify_actuator(nominal, runs, kf_sigma, opts)?;
     let actuator = known_kf::actuator_params(&axis, nominal);
-    let (chain, stiffness, damping) = if nominal.chain.is_empty() {
-        notes.push(format!(
-            "rig `{}` has no chain (a rigid axis): the actuator is all there is to identify; \
-             its pipeline is the n = 0 case (the `encoder` observer on [x0, v0], the LQR of \
-             the actuator's position; no reaction force, chain estimates or vibration \
-             figures, docs/method.md §10)",
-            nominal.name
-        ));
-        let none = ChainParams {
-            masses: Vec::new(),
-            stiffness: Vec::new(),
-            damping: Vec::new(),
-        };
-        (none, Vec::new(), Vec::new())
-    } else {
-        identify_chain(nominal, runs, &actuator, &mut notes)?
-    };
+    let (chain, stiffness, damping) = identify_chain(nominal, runs, &actuator, &mut notes)?;
     let est = |e: &flexlab_estimators::axis_id::Estimate| Estimate {
         value: e.value,
         sigma: e.sigma,
