@@ -276,6 +276,10 @@ fn a_rigid_axis_is_identified_and_regulated_from_its_own_experiments() {
         "{co}{}",
         String::from_utf8_lossy(&c.stderr)
     );
+    assert!(
+        co.contains("the mover (a rigid axis) to 15 mm (figures from its own encoder)"),
+        "{co}"
+    );
     assert!(co.contains("[pass] lqr settling time (2 %) s"), "{co}");
     assert!(
         co.contains("[pass] lqr residual RMS, last second, µm"),

@@ -50,6 +50,10 @@ pub struct SessionControl {
     /// residual or vibration below it is "below `q/√12`", not its value.
     #[serde(default)]
     pub resolution_rms: f64,
+    /// The rig has no chain masses (a rigid axis, docs/method.md §10): the figures are the
+    /// mover's, from its own encoder.
+    #[serde(default)]
+    pub rigid_axis: bool,
 }
 
 impl SessionControl {
@@ -127,6 +131,7 @@ pub fn session_metrics(path: &Path) -> Result<SessionControl, CompareError> {
         step,
         notes,
         resolution_rms,
+        rigid_axis: cfg.n() == 0,
     })
 }
 
@@ -463,6 +468,7 @@ mod tests {
             notes: Vec::new(),
             // A 10 µm encoder.
             resolution_rms: 10e-6 / 12f64.sqrt(),
+            rigid_axis: false,
         }
     }
 

@@ -580,9 +580,20 @@ pub fn compare_table(rows: &[SessionControl], checks: Option<&[Check]>) -> Strin
     let Some(first) = rows.first() else {
         return o;
     };
+    let (who, from) = match (
+        rows.iter().all(|r| r.rigid_axis),
+        rows.iter().any(|r| r.rigid_axis),
+    ) {
+        (true, _) => ("the mover (a rigid axis)", "figures from its own encoder"),
+        (false, true) => (
+            "last mass",
+            "figures from the recorded auxiliary encoders; a rigid axis's from its own encoder",
+        ),
+        _ => ("last mass", "figures from the recorded auxiliary encoders"),
+    };
     let _ = writeln!(
         o,
-        "Control, last mass to {} mm (figures from the recorded auxiliary encoders)",
+        "Control, {who} to {} mm ({from})",
         1e3 * first.metrics.target
     );
     let _ = writeln!(
