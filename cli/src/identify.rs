@@ -54,11 +54,12 @@ pub struct IdentifyCmd {
 
 /// The known-`kf` identification's settings from the flags.
 fn axis_options(cmd: &IdentifyCmd) -> anyhow::Result<AxisOptions> {
-    let friction = cmd.friction.as_deref().map(|f| match f {
-        "symmetric" => FrictionChoice::Symmetric,
-        "asymmetric" => FrictionChoice::Asymmetric,
-        _ => FrictionChoice::Auto,
-    });
+    let friction = cmd
+        .friction
+        .as_deref()
+        .map(str::parse::<FrictionChoice>)
+        .transpose()
+        .map_err(|e| anyhow::anyhow!("--{e}"))?;
     if let Some(c) = cmd.cutoff {
         if !(c.is_finite() && c > 0.0) {
             anyhow::bail!("--cutoff {c}: a corner frequency must be finite and > 0 Hz");

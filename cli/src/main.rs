@@ -178,6 +178,82 @@ struct DesignArgs {
     params: Option<std::path::PathBuf>,
 }
 
+/// `flexlab sim`: the method in process on the rig (read once): over seeds, a physics
+/// study, or one run; a rigid axis (no chain masses, docs/method.md §10) runs its own
+/// method, and the options that study the chain are refused for it.
+fn sim(args: SimArgs) -> anyhow::Result<ExitCode> {
+    let cfg = args.rig.load()?;
+    let rigid = cfg.chain.is_empty();
+    if rigid && args.physics_study {
+        anyhow::bail!(
+            "rig `{}` is a rigid axis (no chain masses): --physics-study varies the chain's \
+             physics; `flexlab sim` and `--seeds` run the rigid axis's method \
+             (docs/method.md §10)",
+            cfg.name
+        );
+    }
+    if rigid && (args.disturbance_bandwidth.is_some() || args.disturbance_gate.is_some()) {
+        anyhow::bail!(
+            "rig `{}` is a rigid axis (no chain masses): --disturbance-bandwidth and \
+             --disturbance-gate study the chain design and do not apply",
+            cfg.name
+        );
+    }
+    if args.physics_study {
+        return physics::run(args);
+    }
+    let failed = if let Some(n) = args.seeds {
+        cfg.simulator("flexlab sim --seeds")?;
+        let seeds: Vec<u64> = (0..n).map(|i| args.first_seed.saturating_add(i)).collect();
+        let study = if rigid {
+            flexlab_pipeline::seeds::over_seeds_rigid(&cfg, &seeds)
+        } else {
+            flexlab_pipeline::seeds::over_seeds_with(&cfg, &seeds, &args.overrides())
+        }
+        .with_context(|| format!("simulating rig `{}` over {n} seeds", cfg.name))?;
+        if args.json.json {
+            println!("{}", serde_json::to_string_pretty(&study)?);
+        } else {
+            print!("{}", study.markdown());
+        }
+        let missed = study
+            .figures
+            .iter()
+            .filter(|f| f.passed < seeds.len())
+            .count();
+        (missed > 0).then(|| format!("{missed} figure(s) missed their target on some seed"))
+    } else {
+        let checks = if rigid {
+            let report = flexlab_pipeline::rigid::run_rigid(&cfg)
+                .with_context(|| format!("simulating rig `{}`", cfg.name))?;
+            if args.json.json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                print!("{}", flexlab_report::rigid_table::rigid_sim_report(&report));
+            }
+            report.checks
+        } else {
+            let report = flexlab_pipeline::sim::run_sim_with(&cfg, &args.overrides())
+                .with_context(|| format!("simulating rig `{}`", cfg.name))?;
+            if args.json.json {
+                println!("{}", serde_json::to_string_pretty(&report)?);
+            } else {
+                print!("{}", flexlab_report::sim_table::sim_report(&report));
+            }
+            report.checks
+        };
+        let failed = checks.iter().filter(|c| !c.pass).count();
+        (failed > 0).then(|| format!("{failed} figure(s) missed their target"))
+    };
+    match failed {
+        Some(what) if args.check => {
+            eprintln!("{what}");
+            Ok(ExitCode::from(1))
+        }
+        _ => Ok(ExitCode::SUCCESS),
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     // zenoh's own warning for an endpoint it cannot listen on carries its source paths;
@@ -229,89 +305,7 @@ fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Man(args) => completions::man(args),
         Command::Import(args) => import::run(args),
         Command::Bridge(args) => bridge::run(args),
-        Command::Sim(args) if args.physics_study && args.rig.load()?.chain.is_empty() => {
-            anyhow::bail!(
-                "rig `{}` is a rigid axis (no chain masses): --physics-study varies the chain's \
-                 physics; `flexlab sim` and `--seeds` run the rigid axis's method \
-                 (docs/method.md §10)",
-                args.rig.load()?.name
-            )
-        }
-        Command::Sim(args) if args.physics_study => physics::run(args),
-        Command::Sim(args) if args.seeds.is_some() => {
-            let cfg = args.rig.load()?;
-            cfg.simulator("flexlab sim --seeds")?;
-            let n = args.seeds.unwrap_or(1);
-            let seeds: Vec<u64> = (0..n).map(|i| args.first_seed.saturating_add(i)).collect();
-            let study = if cfg.chain.is_empty() {
-                if args.disturbance_bandwidth.is_some() || args.disturbance_gate.is_some() {
-                    anyhow::bail!(
-                        "rig `{}` is a rigid axis (no chain masses): --disturbance-bandwidth and \
-                         --disturbance-gate study the chain design and do not apply",
-                        cfg.name
-                    );
-                }
-                flexlab_pipeline::seeds::over_seeds_rigid(&cfg, &seeds)
-            } else {
-                flexlab_pipeline::seeds::over_seeds_with(&cfg, &seeds, &args.overrides())
-            }
-            .with_context(|| format!("simulating rig `{}` over {n} seeds", cfg.name))?;
-            if args.json.json {
-                println!("{}", serde_json::to_string_pretty(&study)?);
-            } else {
-                print!("{}", study.markdown());
-            }
-            let missed = study
-                .figures
-                .iter()
-                .filter(|f| f.passed < seeds.len())
-                .count();
-            if args.check && missed > 0 {
-                eprintln!("{missed} figure(s) missed their target on some seed");
-                return Ok(ExitCode::from(1));
-            }
-            Ok(ExitCode::SUCCESS)
-        }
-        Command::Sim(args) if args.rig.load()?.chain.is_empty() => {
-            // A rigid axis (docs/method.md §10): the actuator's method, without a chain.
-            let cfg = args.rig.load()?;
-            if args.disturbance_bandwidth.is_some() || args.disturbance_gate.is_some() {
-                anyhow::bail!(
-                    "rig `{}` is a rigid axis (no chain masses): --disturbance-bandwidth and \
-                     --disturbance-gate study the chain design and do not apply",
-                    cfg.name
-                );
-            }
-            let report = flexlab_pipeline::rigid::run_rigid(&cfg)
-                .with_context(|| format!("simulating rig `{}`", cfg.name))?;
-            if args.json.json {
-                println!("{}", serde_json::to_string_pretty(&report)?);
-            } else {
-                print!("{}", flexlab_report::rigid_table::rigid_sim_report(&report));
-            }
-            let failed = report.checks.iter().filter(|c| !c.pass).count();
-            if args.check && failed > 0 {
-                eprintln!("{failed} figure(s) missed their target");
-                return Ok(ExitCode::from(1));
-            }
-            Ok(ExitCode::SUCCESS)
-        }
-        Command::Sim(args) => {
-            let cfg = args.rig.load()?;
-            let report = flexlab_pipeline::sim::run_sim_with(&cfg, &args.overrides())
-                .with_context(|| format!("simulating rig `{}`", cfg.name))?;
-            if args.json.json {
-                println!("{}", serde_json::to_string_pretty(&report)?);
-            } else {
-                print!("{}", flexlab_report::sim_table::sim_report(&report));
-            }
-            let failed = report.checks.iter().filter(|c| !c.pass).count();
-            if args.check && failed > 0 {
-                eprintln!("{failed} figure(s) missed their target");
-                return Ok(ExitCode::from(1));
-            }
-            Ok(ExitCode::SUCCESS)
-        }
+        Command::Sim(args) => sim(args),
         Command::Design(args) => {
             let cfg = args.rig.load()?;
             if args.simulator {

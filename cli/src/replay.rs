@@ -208,16 +208,11 @@ fn check_out(dir: &Path, jobs: &[Job], force: bool) -> anyhow::Result<()> {
 /// The viewer `--view`/`--view-url` name, resolved once for every job (a viewer started
 /// if none listens on the default port); `None` without a view.
 fn view_url(cmd: &ReplayCmd) -> anyhow::Result<Option<String>> {
-    use flexlab_export::live::{viewer_url, LiveTarget};
-    let target = match (&cmd.view_url, cmd.view) {
-        (Some(url), _) => LiveTarget::Connect { url: url.clone() },
-        (None, true) => LiveTarget::Spawn {
-            port: 9876,
-            executable: None,
-        },
-        (None, false) => return Ok(None),
-    };
-    let url = viewer_url(&target).context("--view")?;
+    if !cmd.view && cmd.view_url.is_none() {
+        return Ok(None);
+    }
+    let target = crate::view::viewer_target(cmd.view_url.as_deref());
+    let url = flexlab_export::live::viewer_url(&target).context("--view")?;
     tracing::info!("live view: streaming to {url}");
     Ok(Some(url))
 }

@@ -33,6 +33,20 @@ pub const VIEW_FINISH_TIMEOUT: Duration = Duration::from_secs(15);
 /// Rerun's default port for a spawned viewer.
 const DEFAULT_VIEWER_PORT: u16 = 9876;
 
+/// The viewer a `--view-url` names, else one listening on Rerun's default port (or started
+/// from `rerun` on PATH): `record`, `view` and `replay` alike.
+pub fn viewer_target(url: Option<&str>) -> LiveTarget {
+    match url {
+        Some(url) => LiveTarget::Connect {
+            url: url.to_string(),
+        },
+        None => LiveTarget::Spawn {
+            port: DEFAULT_VIEWER_PORT,
+            executable: None,
+        },
+    }
+}
+
 /// The live view's options (shared by `record` and `view`).
 #[derive(Debug, Clone, Args)]
 pub struct ViewArgs {
@@ -91,13 +105,7 @@ impl ViewArgs {
         if !self.enabled() {
             return Ok(None);
         }
-        let target = match &self.view_url {
-            Some(url) => LiveTarget::Connect { url: url.clone() },
-            None => LiveTarget::Spawn {
-                port: DEFAULT_VIEWER_PORT,
-                executable: None,
-            },
-        };
+        let target = viewer_target(self.view_url.as_deref());
         let stream = LiveStream::open(&LiveOptions {
             app_id: "flexlab_live".to_string(),
             recording_id: self.view_recording_id.clone(),

@@ -80,6 +80,22 @@ pub enum FrictionChoice {
     Asymmetric,
 }
 
+impl std::str::FromStr for FrictionChoice {
+    type Err = String;
+
+    /// `auto`, `symmetric` or `asymmetric` (the spelling of `flexlab identify --friction`).
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "auto" => Ok(Self::Auto),
+            "symmetric" => Ok(Self::Symmetric),
+            "asymmetric" => Ok(Self::Asymmetric),
+            other => Err(format!(
+                "friction `{other}`: one of auto, symmetric, asymmetric"
+            )),
+        }
+    }
+}
+
 /// The friction law that was identified.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum FrictionModel {

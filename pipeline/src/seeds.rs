@@ -365,9 +365,7 @@ impl SeedStudy {
         }
         o
     }
-}
 
-impl SeedStudy {
     /// The laws side by side, and the LQR's advantage (context).
     fn laws_markdown(&self, o: &mut String) {
         use std::fmt::Write;

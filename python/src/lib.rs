@@ -150,17 +150,10 @@ fn identify(
     out: Option<PathBuf>,
 ) -> PyResult<(String, Vec<(String, String)>)> {
     // None: the rig file's `friction`, else the Wald test's choice (as the CLI).
-    let friction = match friction {
-        None => None,
-        Some("auto") => Some(FrictionChoice::Auto),
-        Some("symmetric") => Some(FrictionChoice::Symmetric),
-        Some("asymmetric") => Some(FrictionChoice::Asymmetric),
-        Some(other) => {
-            return Err(FlexlabError::new_err(format!(
-                "friction `{other}`: one of auto, symmetric, asymmetric"
-            )))
-        }
-    };
+    let friction = friction
+        .map(str::parse::<FrictionChoice>)
+        .transpose()
+        .map_err(FlexlabError::new_err)?;
     py.detach(|| -> anyhow::Result<_> {
         if let Some(c) = cutoff {
             if !(c.is_finite() && c > 0.0) {

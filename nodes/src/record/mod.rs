@@ -865,10 +865,7 @@ impl<S: RecordSink + ?Sized> Recorder<'_, S> {
             RunEvent::ParticipantStop { index } => {
                 // Commands held as a tail after a loss count: the stop may name their end.
                 let pending = self.gates[slot(Topic::CommandCurrent)].pending_ahead();
-                let newest = match (self.command_highest, pending) {
-                    (Some(c), Some(p)) => Some(c.max(p)),
-                    (c, p) => c.or(p),
-                };
+                let newest = self.command_highest.max(pending);
                 if !participant_stop_plausible(index, newest, self.run_highest) {
                     tracing::warn!(
                         "ignoring a stop event at {index} that does not fit the commands received (newest {:?})",
