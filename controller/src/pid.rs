@@ -404,10 +404,10 @@ mod tests {
         };
         let design = ShaperDesign {
             kind: ShaperKind::Zv,
-            mode: Mode {
+            modes: vec![Mode {
                 omega_n: 1.0,
                 zeta: 0.0,
-            },
+            }],
             amplitudes: vec![0.5, 0.5],
             delays: vec![0, 2],
         };

@@ -10,9 +10,13 @@
 //!   of the residual vibration with respect to the frequency, so a modelling error of the
 //!   mode costs far less, at a delay of a full period.
 //!
-//! The mode comes from the identified model's eigenvalues ([`lowest_mode`]); the impulse
-//! times are rounded to whole samples (the shaper runs once per sample; the rounding is at
-//! most `Ts/2`, 0.25 % of the `lab` rig's 4.5 Hz half period at 1 kHz).
+//! A loop with several lightly damped modes gets one shaper per mode, convolved
+//! ([`ShaperDesign::for_modes`]): the impulse trains' times add and their amplitudes
+//! multiply, so the product cancels every design mode, at the sum of the delays.
+//!
+//! The modes come from the identified model's eigenvalues; the impulse times are rounded to
+//! whole samples (the shaper runs once per sample; the rounding is at most `Ts/2`, 0.25 %
+//! of the `lab` rig's 4.5 Hz half period at 1 kHz), impulses that fall on one sample added.
 
 use flexlab_model::{discrete_eigenvalues, LinalgError};
 
@@ -20,8 +24,9 @@ use crate::error::ControllerError;
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
 
-/// Most impulses a shaper may have (a ZVD has 3).
-pub const MAX_IMPULSES: usize = 8;
+/// Most impulses a shaper may have: a ZVD on one mode has 3, on `m` modes up to `3^m`
+/// (four modes: 81). The bound keeps the per-sample sum short.
+pub const MAX_IMPULSES: usize = 256;
 
 /// Latest last impulse a shaper may have (s): ten seconds of delay is no set-point filter.
 pub const MAX_SHAPER_TIME: f64 = 10.0;
@@ -85,35 +90,88 @@ pub enum ShaperKind {
 pub struct ShaperDesign {
     /// Which shaper.
     pub kind: ShaperKind,
-    /// The mode it was designed for.
-    pub mode: Mode,
+    /// The modes it was designed for, one convolved shaper each (`mode`, a single table, in
+    /// files written when a shaper had one mode).
+    #[serde(alias = "mode", deserialize_with = "one_or_more_modes")]
+    pub modes: Vec<Mode>,
     /// Impulse amplitudes, summing to 1.
     pub amplitudes: Vec<f64>,
     /// Impulse delays (samples), increasing from 0.
     pub delays: Vec<usize>,
 }
 
+/// A `modes` value: one mode (a table, as files with one design mode have it) or a list.
+fn one_or_more_modes<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<Mode>, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum OneOrMore {
+        One(Mode),
+        More(Vec<Mode>),
+    }
+    Ok(match OneOrMore::deserialize(d)? {
+        OneOrMore::One(m) => vec![m],
+        OneOrMore::More(v) => v,
+    })
+}
+
+/// The impulses (amplitudes, times in samples, not rounded) of the `kind` shaper of one
+/// `mode` at the sampling period `ts` (s).
+fn impulses(kind: ShaperKind, mode: Mode, ts: f64) -> Vec<(f64, f64)> {
+    let z = mode.zeta.clamp(0.0, 0.999);
+    let k = (-z * std::f64::consts::PI / (1.0 - z * z).sqrt()).exp();
+    let half = std::f64::consts::PI / mode.omega_d() / ts;
+    match kind {
+        ShaperKind::Zv => vec![(1.0 / (1.0 + k), 0.0), (k / (1.0 + k), half)],
+        ShaperKind::Zvd => {
+            let d = (1.0 + k) * (1.0 + k);
+            vec![(1.0 / d, 0.0), (2.0 * k / d, half), (k * k / d, 2.0 * half)]
+        }
+    }
+}
+
 impl ShaperDesign {
     /// The `kind` shaper for `mode` at the sampling period `ts` (s).
     pub fn new(kind: ShaperKind, mode: Mode, ts: f64) -> Self {
-        let z = mode.zeta.clamp(0.0, 0.999);
-        let k = (-z * std::f64::consts::PI / (1.0 - z * z).sqrt()).exp();
-        let half = std::f64::consts::PI / mode.omega_d() / ts;
-        let (amplitudes, times) = match kind {
-            ShaperKind::Zv => (vec![1.0 / (1.0 + k), k / (1.0 + k)], vec![0.0, half]),
-            ShaperKind::Zvd => {
-                let d = (1.0 + k) * (1.0 + k);
-                (
-                    vec![1.0 / d, 2.0 * k / d, k * k / d],
-                    vec![0.0, half, 2.0 * half],
-                )
+        Self::for_modes(kind, &[mode], ts)
+    }
+
+    /// The convolution of one `kind` shaper per mode of `modes` at the sampling period `ts`
+    /// (s): amplitudes multiplied, times added, then rounded to whole samples once, the
+    /// impulses on one sample added (module docs). No modes: the identity (one impulse).
+    pub fn for_modes(kind: ShaperKind, modes: &[Mode], ts: f64) -> Self {
+        let mut train = vec![(1.0, 0.0)];
+        for &mode in modes {
+            let one = impulses(kind, mode, ts);
+            train = train
+                .iter()
+                .flat_map(|&(a, t)| one.iter().map(move |&(b, u)| (a * b, t + u)))
+                .collect();
+        }
+        let mut rounded: Vec<(usize, f64)> = train
+            .into_iter()
+            .map(|(a, t)| (t.round() as usize, a))
+            .collect();
+        rounded.sort_by_key(|&(d, _)| d);
+        let mut amplitudes: Vec<f64> = Vec::with_capacity(rounded.len());
+        let mut delays: Vec<usize> = Vec::with_capacity(rounded.len());
+        for (d, a) in rounded {
+            match delays.last() {
+                Some(&last) if last == d => {
+                    if let Some(sum) = amplitudes.last_mut() {
+                        *sum += a;
+                    }
+                }
+                _ => {
+                    delays.push(d);
+                    amplitudes.push(a);
+                }
             }
-        };
+        }
         Self {
             kind,
-            mode,
+            modes: modes.to_vec(),
             amplitudes,
-            delays: times.iter().map(|t| t.round() as usize).collect(),
+            delays,
         }
     }
 
@@ -130,7 +188,7 @@ impl ShaperDesign {
         };
         let n = self.amplitudes.len();
         if n == 0 || n > MAX_IMPULSES || self.delays.len() != n {
-            return bad("needs 1 to 8 impulses, as many delays as amplitudes");
+            return bad("needs 1 to 256 impulses, as many delays as amplitudes");
         }
         if self.amplitudes.iter().any(|a| !a.is_finite() || *a < 0.0) {
             return bad("amplitudes must be finite and ≥ 0");
@@ -282,11 +340,64 @@ mod tests {
         assert!(v_zvd < 0.5 * v_zv && v_zv < 0.2, "ZV {v_zv}, ZVD {v_zvd}");
     }
 
+    /// A shaper on two modes cancels both, and at any other mode leaves the product of its
+    /// factors' residuals (the transfer of a convolution is the product of the transfers).
+    #[test]
+    fn a_convolved_shaper_cancels_every_design_mode() {
+        let ts = 1e-6;
+        let (a, b) = (
+            lab_like(),
+            Mode {
+                omega_n: 73.7,
+                zeta: 0.04,
+            },
+        );
+        let other = Mode {
+            omega_n: 50.0,
+            zeta: 0.03,
+        };
+        for kind in [ShaperKind::Zv, ShaperKind::Zvd] {
+            let both = ShaperDesign::for_modes(kind, &[a, b], ts);
+            assert!(both.check(ts).is_ok());
+            assert_eq!(
+                both.amplitudes.len(),
+                if kind == ShaperKind::Zv { 4 } else { 9 }
+            );
+            assert!((both.amplitudes.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+            let (one_a, one_b) = (
+                ShaperDesign::new(kind, a, ts),
+                ShaperDesign::new(kind, b, ts),
+            );
+            assert_eq!(both.duration(), one_a.duration() + one_b.duration());
+            for m in [a, b] {
+                assert!(both.residual_vibration(m, ts) < 1e-4, "{kind:?} {m:?}");
+            }
+            let product = one_a.residual_vibration(other, ts) * one_b.residual_vibration(other, ts);
+            let v = both.residual_vibration(other, ts);
+            assert!((v / product - 1.0).abs() < 1e-3, "{v} against {product}");
+        }
+        // No mode: the set-point passes unchanged.
+        let none = ShaperDesign::for_modes(ShaperKind::Zv, &[], ts);
+        assert_eq!((none.amplitudes, none.delays), (vec![1.0], vec![0]));
+    }
+
+    /// A design written when a shaper had one mode (`mode`, a table) reads as one mode.
+    #[test]
+    fn a_one_mode_design_reads_as_before() {
+        let text = r#"{"kind":"zv","mode":{"omega_n":73.7,"zeta":0.04},"amplitudes":[0.5,0.5],"delays":[0,43]}"#;
+        let d: ShaperDesign = serde_json::from_str(text).expect("reads");
+        assert_eq!(d.modes.len(), 1);
+        assert_eq!(d.modes[0].omega_n, 73.7);
+        let again: ShaperDesign =
+            serde_json::from_str(&serde_json::to_string(&d).expect("writes")).expect("reads");
+        assert_eq!(again, d);
+    }
+
     #[test]
     fn the_running_shaper_gives_the_staircase() {
         let d = ShaperDesign {
             kind: ShaperKind::Zvd,
-            mode: lab_like(),
+            modes: vec![lab_like()],
             amplitudes: vec![0.25, 0.5, 0.25],
             delays: vec![0, 2, 4],
         };

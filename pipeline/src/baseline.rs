@@ -25,14 +25,14 @@
 //!   ([`control_metrics`], the figure the runs are judged by), ties to the smaller residual
 //!   vibration, then to the smaller `α`.
 //!
-//! For the shaped baselines every oscillatory mode of the PID's closed loop on the model
-//! (the eigenvalues of the sampled loop, mapped by `s = ln z / Ts`) is a candidate design
-//! mode at every `α`; the (`α`, mode) pair is chosen by the same criterion, with the shaper
-//! in the simulated loop, among the candidates that leave no more residual vibration (RMS
-//! about the mean over the last second) on the model than the chosen PID does: a shaper is
-//! there to remove vibration, so it may speed the loop up only as far as that holds. The
-//! shaper is designed on the closed loop's mode, not the chain's open-loop one: a set-point
-//! shaper in front of a loop cancels the loop's own ringing.
+//! The shaped baselines are the chosen PID's own loop (its `α`, its gains) behind one
+//! set-point shaper per oscillatory mode of that loop on the model with `ζ < 1/√2` (the
+//! eigenvalues of the sampled loop, mapped by `s = ln z / Ts`), convolved into one
+//! ([`ShaperDesign::for_modes`]): a set-point shaper in front of a loop cancels the ringing
+//! the set-point excites in the loop's own modes, not the open chain's. A shaped loop is
+//! kept only if it leaves no more residual vibration (RMS about the mean over the last
+//! second) than the PID on the model without the encoder's quantisation — whose limit
+//! cycles would otherwise decide between two quiet loops.
 //!
 //! Friction and cogging are not in the design model: the baselines run with the identified
 //! friction and cogging feedforward (`pid_feedforward`), and the integrator takes the rest.
@@ -100,10 +100,6 @@ pub struct TunedBaseline {
     /// Candidates refused for an unstable or under-damped closed loop on the model (every
     /// `α` whose loop is refused counts once).
     pub unstable: usize,
-    /// Shaped candidates refused for leaving more residual vibration on the model than the
-    /// PID (0 for the PID).
-    #[serde(default)]
-    pub vibrating: usize,
 }
 
 /// The three tuned baselines.
@@ -309,19 +305,14 @@ pub fn tune_baselines(
         derivative_corner: derivative_corner(spec.ts),
     };
     let mut pid = Search::new("");
-    let mut zv = Search::new(" with a ZV shaper");
-    let mut zvd = Search::new(" with a ZVD shaper");
-    let mut loops = Vec::new();
     for alpha in alpha_grid(&family) {
         let PidTuning { gains, .. } = family.place(alpha)?;
         let (radius, modes) = plant.closed_loop(&gains, spec.ts)?;
         if radius >= 1.0 || modes.iter().any(|m| m.zeta < plant.zeta_floor) {
             // Unstable, or a mode less damped than the clamped chain's: a shaper would only
             // hide it from the set-point, and the rig's friction and noise would ring it.
-            for search in [&mut pid, &mut zv, &mut zvd] {
-                search.candidates += 1;
-                search.unstable += 1;
-            }
+            pid.candidates += 1;
+            pid.unstable += 1;
             continue;
         }
         pid.consider(
@@ -332,37 +323,43 @@ pub fn tune_baselines(
                 gains,
                 shaper: None,
             },
-            f64::INFINITY,
         )?;
-        loops.push((alpha, gains, modes));
     }
     let pid = pid.finish()?;
-    // A shaper is there to leave less vibration: no more than the PID's, on the model.
-    let cap = pid.predicted.vibration_rms;
-    for (alpha, gains, modes) in loops {
-        for mode in modes {
-            for (search, kind) in [(&mut zv, ShaperKind::Zv), (&mut zvd, ShaperKind::Zvd)] {
-                if mode.zeta >= std::f64::consts::FRAC_1_SQRT_2 {
-                    // No resonance to cancel: the response of such a mode has no peak.
-                    continue;
-                }
-                let shaper = ShaperDesign::new(kind, mode, spec.ts);
-                if shaper.check(spec.ts).is_err() {
-                    continue;
-                }
-                let law = ShapedPid {
-                    gains,
-                    shaper: Some(shaper),
-                };
-                search.consider(&plant, spec, alpha, law, cap)?;
-            }
+    // The shaped baselines: the PID's own loop behind one shaper per lightly damped mode of
+    // that loop on the model, kept only if it leaves no more vibration there than the PID —
+    // on the model without the encoder's quantisation, whose limit cycles would decide a
+    // comparison between two quiet loops by the floor, not by the set-point's ringing.
+    let exact = BaselineSpec {
+        encoder_resolution: 0.0,
+        ..*spec
+    };
+    let cap = plant.respond(&pid.law, &exact)?.vibration_rms;
+    let (_, modes) = plant.closed_loop(&pid.law.gains, spec.ts)?;
+    let ringing: Vec<Mode> = modes
+        .into_iter()
+        .filter(|m| m.zeta < std::f64::consts::FRAC_1_SQRT_2)
+        .collect();
+    let shaped = |kind: ShaperKind, what: &'static str| -> Result<_, BaselineError> {
+        let shaper = ShaperDesign::for_modes(kind, &ringing, spec.ts);
+        if ringing.is_empty() || shaper.check(spec.ts).is_err() {
+            return Ok(None);
         }
-    }
-    Ok(Baselines {
-        pid,
-        zv: zv.finish().ok(),
-        zvd: zvd.finish().ok(),
-    })
+        let mut search = Search::new(what);
+        search.unstable = pid.unstable;
+        let law = ShapedPid {
+            gains: pid.law.gains,
+            shaper: Some(shaper),
+        };
+        if plant.respond(&law, &exact)?.vibration_rms > cap {
+            return Ok(None);
+        }
+        search.consider(&plant, spec, pid.alpha, law)?;
+        Ok(search.finish().ok())
+    };
+    let zv = shaped(ShaperKind::Zv, " with a ZV shaper")?;
+    let zvd = shaped(ShaperKind::Zvd, " with a ZVD shaper")?;
+    Ok(Baselines { pid, zv, zvd })
 }
 
 /// The running best of one baseline's candidates.
@@ -372,7 +369,6 @@ struct Search {
     candidates: usize,
     saturating: usize,
     unstable: usize,
-    vibrating: usize,
 }
 
 impl Search {
@@ -383,7 +379,6 @@ impl Search {
             candidates: 0,
             saturating: 0,
             unstable: 0,
-            vibrating: 0,
         }
     }
 
@@ -393,16 +388,11 @@ impl Search {
         spec: &BaselineSpec,
         alpha: f64,
         law: ShapedPid,
-        vibration_cap: f64,
     ) -> Result<(), BaselineError> {
         self.candidates += 1;
         let m = plant.respond(&law, spec)?;
         if m.saturated_samples > 0 || m.peak_current > HEADROOM * spec.current_limit {
             self.saturating += 1;
-            return Ok(());
-        }
-        if m.vibration_rms > vibration_cap {
-            self.vibrating += 1;
             return Ok(());
         }
         if self.best.as_ref().is_none_or(|(_, _, b)| better(&m, b)) {
@@ -423,7 +413,6 @@ impl Search {
             candidates: self.candidates,
             saturating: self.saturating,
             unstable: self.unstable,
-            vibrating: self.vibrating,
         })
     }
 }

@@ -36,7 +36,7 @@
 //! | `pid.setpoint_weight` | `[0, 1]` (1 when absent) |
 //! | `pid.derivative_corner` | `(0, π/Ts]` rad/s, or absent (the drive's velocity) |
 //! | `pid_zv.gains.*`, `pid_zvd.gains.*` | as `pid.*` |
-//! | `pid_zv.shaper`, `pid_zvd.shaper` | 1 to 8 impulses, amplitudes ≥ 0 summing to 1, delays increasing from 0 within 10 s |
+//! | `pid_zv.shaper`, `pid_zvd.shaper` | 1 to 256 impulses, amplitudes ≥ 0 summing to 1, delays increasing from 0 within 10 s |
 //! | `command_input_tolerance` | `(0, current_limit]` A, or absent (measured current) |
 //! | `disturbance_bandwidth` | `(0, g_reac]` rad/s, or absent (not compensated) |
 //! | `disturbance_gate` | `(0, 100]` m/s, or absent (the identified `actuator.sign_velocity`) |

@@ -168,6 +168,59 @@ pub struct ControlReport {
     /// size (context, no target).
     #[serde(default)]
     pub best_baseline: Option<(String, f64)>,
+    /// The tuned PID and its shaped variants on the rig's noise-free twin ([`quiet_twin`]):
+    /// the shapers' claim judged above the sensors' floor (docs/method.md §9). `None` where
+    /// no shaper was designed.
+    #[serde(default)]
+    pub quiet: Option<QuietTwin>,
+}
+
+/// The tuned baselines re-run, with the same design, on the rig's noise-free twin
+/// ([`quiet_twin`]): what is left is the response to the set-point through the rig's true
+/// physics — the vibration a set-point shaper is designed to remove — with no sensor floor
+/// under it (docs/method.md §9).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct QuietTwin {
+    /// The encoder resolution the twin measures with (m).
+    pub encoder_resolution: f64,
+    /// The tuned PID.
+    pub pid: ControlMetrics,
+    /// The PID behind its ZV shaper.
+    pub pid_zv: Option<ControlMetrics>,
+    /// The PID behind its ZVD shaper.
+    pub pid_zvd: Option<ControlMetrics>,
+}
+
+impl QuietTwin {
+    /// Each shaped PID's vibration over the PID's, both on the twin.
+    pub fn ratios(&self) -> Vec<(&'static str, f64)> {
+        [("pid-zv", &self.pid_zv), ("pid-zvd", &self.pid_zvd)]
+            .into_iter()
+            .filter_map(|(name, m)| {
+                m.as_ref().map(|m| {
+                    (
+                        name,
+                        m.vibration_rms / self.pid.vibration_rms.max(f64::MIN_POSITIVE),
+                    )
+                })
+            })
+            .collect()
+    }
+}
+
+/// Encoder resolution of the noise-free twin (m): far below any vibration a loop leaves.
+pub const QUIET_ENCODER_RESOLUTION: f64 = 1e-12;
+
+/// The rig's noise-free twin: the same physics (chain, friction, cogging, the `[physics]`
+/// table), sensors without a floor — no current noise, encoder resolution
+/// [`QUIET_ENCODER_RESOLUTION`]. Only a simulator has one.
+pub fn quiet_twin(cfg: &RigConfig) -> RigConfig {
+    let mut c = cfg.clone();
+    c.encoder_resolution = QUIET_ENCODER_RESOLUTION;
+    if let Some(sim) = c.simulator.as_mut() {
+        sim.current_noise_rms = 0.0;
+    }
+    c
 }
 
 impl ControlReport {
@@ -227,9 +280,9 @@ pub fn lqr_checks(c: &ControlMetrics) -> Vec<Check> {
     ]
 }
 
-/// The tuned baselines' target (docs/method.md §9): the PID and each shaped PID settle
-/// before the last second. The untuned PID is the naive baseline, judged against nothing;
-/// the shaped PIDs' vibration against the PID's is context ([`ControlReport::baselines`]).
+/// The tuned baselines' targets (docs/method.md §9): the PID and each shaped PID settle
+/// before the last second, and each shaped PID leaves less residual vibration than the PID.
+/// The untuned PID is the naive baseline, judged against nothing.
 pub fn baseline_checks(c: &ControlReport) -> Vec<Check> {
     let t = &TARGETS;
     let mut checks = Vec::new();
@@ -241,6 +294,14 @@ pub fn baseline_checks(c: &ControlReport) -> Vec<Check> {
             format!("{name} settling time (2 %) s"),
             m.settling_time.unwrap_or(f64::INFINITY),
         ));
+    }
+    for (name, m) in c.baselines() {
+        if name.starts_with("pid-z") {
+            checks.push(t.shaper_vibration_ratio.judge(
+                format!("{name} / pid residual vibration"),
+                m.vibration_rms / c.pid.vibration_rms.max(f64::MIN_POSITIVE),
+            ));
+        }
     }
     checks
 }
@@ -604,6 +665,23 @@ pub fn run_sim_with(cfg: &RigConfig, overrides: &DesignOverrides) -> Result<SimR
     };
     let pid_zv = shaped(LawKind::PidZv, "pid-zv", design.params.pid_zv.is_some())?;
     let pid_zvd = shaped(LawKind::PidZvd, "pid-zvd", design.params.pid_zvd.is_some())?;
+    let quiet = if pid_zv.is_some() || pid_zvd.is_some() {
+        let twin = quiet_twin(cfg);
+        let on_twin = |kind: LawKind, name: &str, has: bool| -> Result<_, SimError> {
+            Ok(match has {
+                true => Some(regulate(&twin, &design, kind, name)?.1),
+                false => None,
+            })
+        };
+        Some(QuietTwin {
+            encoder_resolution: twin.encoder_resolution,
+            pid: regulate(&twin, &design, LawKind::Pid, "pid-quiet")?.1,
+            pid_zv: on_twin(LawKind::PidZv, "pid-zv-quiet", pid_zv.is_some())?,
+            pid_zvd: on_twin(LawKind::PidZvd, "pid-zvd-quiet", pid_zvd.is_some())?,
+        })
+    } else {
+        None
+    };
     // Vibration against vibration: each about its own mean (the offsets are reported
     // apart, docs/method.md §9).
     let ratio = pid.vibration_rms / lqr.vibration_rms.max(f64::MIN_POSITIVE);
@@ -623,6 +701,7 @@ pub fn run_sim_with(cfg: &RigConfig, overrides: &DesignOverrides) -> Result<SimR
         vibration_ratio: ratio,
         vibration_ratio_untuned: Some(ratio_untuned),
         best_baseline: None,
+        quiet,
     };
     control.best_baseline = best_baseline(&control.baselines(), &control.lqr);
 

@@ -115,6 +115,10 @@ pub struct Targets {
     /// settled before the last second of the run, the window of the residual figures
     /// (docs/method.md §8, §9).
     pub baseline_settling_time: AcceptanceTarget,
+    /// Each shaped PID's residual vibration (about its mean, last second) over the tuned
+    /// PID's on the same rig: the shaper removes the set-point's ringing of the PID's own
+    /// loop (docs/method.md §8, §9).
+    pub shaper_vibration_ratio: AcceptanceTarget,
 }
 
 /// Shorthand for the table below.
@@ -203,11 +207,18 @@ pub const TARGETS: Targets = Targets {
         4.0,
         "s",
     ),
+    shaper_vibration_ratio: target(
+        "shaped PID / PID residual vibration",
+        "§8",
+        Comparison::AtMost,
+        1.0,
+        "",
+    ),
 };
 
 impl Targets {
     /// Every target, in the order the checks of `flexlab sim` list them.
-    pub fn all(&self) -> [&AcceptanceTarget; 11] {
+    pub fn all(&self) -> [&AcceptanceTarget; 12] {
         [
             &self.actuator_error_pct,
             &self.chain_stiffness_error_pct,
@@ -220,6 +231,7 @@ impl Targets {
             &self.lqr_residual_rms,
             &self.lqr_saturated_samples,
             &self.baseline_settling_time,
+            &self.shaper_vibration_ratio,
         ]
     }
 }
@@ -262,7 +274,7 @@ mod tests {
             texts,
             [
                 "≤ 0.1", "≤ 1", "≤ 10", "≤ 1.5", "≤ 0.5", "≤ 5", "≤ 0.6", "≤ 2", "≤ 5", "= 0",
-                "≤ 4"
+                "≤ 4", "≤ 1"
             ]
         );
         for t in t.all() {

@@ -132,41 +132,105 @@ fn no_alpha_of_the_grid_settles_the_continuous_loop_clearly_sooner() {
     }
 }
 
-/// Each shaper cancels a mode of its loop: the design mode is an eigenvalue of the
-/// continuous closed loop (within 1 % in frequency and 0.01 in damping ratio).
+/// The last mass's vibration (RMS about its mean over the last second) of the continuous
+/// loop driven by the set-point `r(t)`, RK4 at `h` (the set-point held over each step).
+fn continuous_vibration(
+    m: &DMatrix<f64>,
+    br: &DVector<f64>,
+    tip: usize,
+    r: &dyn Fn(f64) -> f64,
+    h: f64,
+    horizon: f64,
+) -> f64 {
+    let mut z = DVector::zeros(m.nrows());
+    let steps = (horizon / h).round() as usize;
+    let tail = (1.0 / h).round() as usize;
+    let mut last = Vec::with_capacity(tail);
+    for k in 0..steps {
+        let rk = r(k as f64 * h);
+        let f = |z: &DVector<f64>| m * z + br * rk;
+        let k1 = f(&z);
+        let k2 = f(&(&z + &k1 * (h / 2.0)));
+        let k3 = f(&(&z + &k2 * (h / 2.0)));
+        let k4 = f(&(&z + &k3 * h));
+        z += (k1 + k2 * 2.0 + k3 * 2.0 + k4) * (h / 6.0);
+        if k + tail >= steps {
+            last.push(z[tip]);
+        }
+    }
+    let mean = last.iter().sum::<f64>() / last.len() as f64;
+    (last.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / last.len() as f64).sqrt()
+}
+
+/// Each shaped baseline is the PID's own loop behind one shaper per lightly damped mode of
+/// that loop: the design modes are the continuous closed loop's modes with `ζ < 1/√2`
+/// (within 1 % in frequency and 0.01 in damping ratio), the shaper leaves each of them
+/// less than 5 % of its unshaped residual, and on the continuous loop the shaped step
+/// leaves less than half the PID's vibration in the last second.
 #[test]
-fn each_shaper_is_designed_on_a_mode_of_its_own_loop() {
+fn each_shaper_cancels_every_lightly_damped_mode_of_the_pids_own_loop() {
     let cfg = RigConfig::lab();
     let (act, chain) = truth(&cfg);
-    let b: Baselines = tune_baselines(&act, &chain, &baseline_spec(&cfg)).expect("baselines");
+    let spec = baseline_spec(&cfg);
+    let b: Baselines = tune_baselines(&act, &chain, &spec).expect("baselines");
+    let (m, br) = continuous_loop(&act, &chain, &b.pid.law.gains);
+    let mut ringing: Vec<(f64, f64)> = m
+        .complex_eigenvalues()
+        .iter()
+        .filter(|l| l.im > 0.0)
+        .map(|l| (l.norm(), -l.re / l.norm()))
+        .filter(|(_, z)| *z < std::f64::consts::FRAC_1_SQRT_2)
+        .collect();
+    ringing.sort_by(|x, y| x.0.total_cmp(&y.0));
+    let step = spec.step;
+    let h = 1e-4;
+    let unshaped = continuous_vibration(&m, &br, chain.masses.len(), &|_| step, h, spec.horizon);
     for t in [&b.zv, &b.zvd] {
         let t = t.as_ref().expect("a shaped baseline");
+        assert_eq!(t.law.gains, b.pid.law.gains, "the PID's own loop");
+        assert_eq!(t.alpha.to_bits(), b.pid.alpha.to_bits());
         let s = t.law.shaper.as_ref().expect("a shaper");
-        let (m, _) = continuous_loop(&act, &chain, &t.law.gains);
-        let eig = m.complex_eigenvalues();
-        let nearest = eig
-            .iter()
-            .filter(|l| l.im > 0.0)
-            .map(|l| (l.norm(), -l.re / l.norm()))
-            .min_by(|a, b| {
-                (a.0 - s.mode.omega_n)
-                    .abs()
-                    .total_cmp(&(b.0 - s.mode.omega_n).abs())
-            })
-            .expect("an oscillatory mode");
+        assert_eq!(
+            s.modes.len(),
+            ringing.len(),
+            "{:?} against {ringing:?}",
+            s.modes
+        );
+        for (mode, (wn, zeta)) in s.modes.iter().zip(&ringing) {
+            assert!(
+                (wn - mode.omega_n).abs() <= 0.01 * wn,
+                "{mode:?} against {wn}"
+            );
+            assert!((zeta - mode.zeta).abs() <= 0.01, "{mode:?} against {zeta}");
+            let left = s.residual_vibration(
+                flexlab_controller::Mode {
+                    omega_n: *wn,
+                    zeta: *zeta,
+                },
+                spec.ts,
+            );
+            assert!(left < 0.05, "{:?} leaves {left} of mode {wn} rad/s", s.kind);
+        }
+        // The shaped set-point, impulse by impulse, on the continuous loop.
+        let shaped = |time: f64| -> f64 {
+            s.amplitudes
+                .iter()
+                .zip(&s.delays)
+                .filter(|(_, d)| **d as f64 * spec.ts <= time + 1e-12)
+                .map(|(a, _)| a * step)
+                .sum()
+        };
+        let v = continuous_vibration(&m, &br, chain.masses.len(), &shaped, h, spec.horizon);
         println!(
-            "{:?}: α {:.3}, design mode ω {:.4} ζ {:.4}, continuous ω {:.4} ζ {:.4}; predicted settling {:?}, vibration {:.3e} m (PID {:.3e})",
-            s.kind, t.alpha, s.mode.omega_n, s.mode.zeta, nearest.0, nearest.1,
-            t.predicted.settling_time, t.predicted.vibration_rms, b.pid.predicted.vibration_rms
+            "{:?}: {} modes, {} impulses over {} samples; continuous vibration {v:.3e} m \
+             against the PID's {unshaped:.3e} m; predicted settling {:?}",
+            s.kind,
+            s.modes.len(),
+            s.amplitudes.len(),
+            s.duration(),
+            t.predicted.settling_time
         );
-        assert!(
-            (nearest.0 - s.mode.omega_n).abs() <= 0.01 * s.mode.omega_n,
-            "{nearest:?}"
-        );
-        assert!((nearest.1 - s.mode.zeta).abs() <= 0.01, "{nearest:?}");
-        assert!(s.mode.zeta < std::f64::consts::FRAC_1_SQRT_2);
-        // The rule's cap: no more vibration on the model than the PID.
-        assert!(t.predicted.vibration_rms <= b.pid.predicted.vibration_rms);
+        assert!(v < 0.5 * unshaped, "{v} against {unshaped}");
     }
 }
 

@@ -356,9 +356,13 @@ fn resolution_note(file: &str, metrics: &ControlMetrics, q: f64) -> Option<Strin
 /// The targets ([`TARGETS`]) where they apply, each law named as logged
 /// ([`SessionControl::law`]): the sensorless LQR's (settling time, overshoot, residual RMS,
 /// saturated samples) when the first session ran it; every tuned baseline's (`pid`,
-/// `pid-zv`, `pid-zvd`) settling time. The untuned PID is judged against nothing; the LQR's
-/// advantage over the best baseline is context ([`lqr_advantage`]), and so is every
-/// vibration ratio.
+/// `pid-zv`, `pid-zvd`) settling time; and, beside a `pid` session whose vibration is at
+/// least twice the encoders' `q/√12` (below that the quantisation's own RMS is most of what
+/// is measured, and no reduction by a shaper could be told from it), each shaped PID's
+/// vibration over the PID's, the shaped one's taken as at least `q/√12` (no session is
+/// credited with less than the encoders resolve). The
+/// untuned PID is judged against nothing; the LQR's advantage over the best baseline is
+/// context ([`lqr_advantage`]), and so is every other vibration ratio.
 pub fn control_checks(rows: &[SessionControl]) -> Vec<Check> {
     let t = &TARGETS;
     let mut checks = Vec::new();
@@ -387,8 +391,24 @@ pub fn control_checks(rows: &[SessionControl]) -> Vec<Check> {
             r.metrics.settling_time.unwrap_or(f64::INFINITY),
         ));
     }
+    let pid = rows
+        .iter()
+        .find(|r| r.law() == "pid")
+        .filter(|p| p.metrics.vibration_rms >= SHAPER_JUDGED_ABOVE * p.resolution_rms);
+    if let Some(pid) = pid {
+        for r in rows.iter().filter(|r| r.law().starts_with("pid-z")) {
+            checks.push(t.shaper_vibration_ratio.judge(
+                format!("{} / pid residual vibration", r.law()),
+                r.metrics.vibration_rms.max(r.resolution_rms) / pid.metrics.vibration_rms,
+            ));
+        }
+    }
     checks
 }
+
+/// How far above the encoders' `q/√12` the PID's vibration must be for the shapers' claim
+/// against it to be judged ([`control_checks`]).
+pub const SHAPER_JUDGED_ABOVE: f64 = 2.0;
 
 /// The tuned baselines, named as their sessions are (docs/method.md §8, "Baselines").
 pub const TUNED_BASELINES: [&str; 3] = ["pid", "pid-zv", "pid-zvd"];
@@ -501,9 +521,33 @@ mod tests {
         assert!((a.ratio - 0.5).abs() < 1e-12, "{a:?}");
         let checks = control_checks(&rows);
         let names: Vec<&str> = checks.iter().map(|c| c.name.as_str()).collect();
-        // The LQR's four, pid's and pid-zvd's settling; nothing on the untuned PID.
-        assert_eq!(checks.len(), 6, "{names:?}");
+        // The LQR's four, pid's and pid-zvd's settling, pid-zvd against pid; nothing on the
+        // untuned PID.
+        assert_eq!(checks.len(), 7, "{names:?}");
         assert_eq!(names[5], "pid-zvd settling time (2 %) s");
+        assert_eq!(names[6], "pid-zvd / pid residual vibration");
+        // 2 µm is below q/√12 = 2.887 µm: credited with the floor, not with 2 µm.
+        assert!((checks[6].value - (10e-6 / 12f64.sqrt()) / 40e-6).abs() < 1e-12);
+        assert!(checks[6].pass);
         assert!(!names.iter().any(|n| n.contains("untuned")));
+        // A shaped PID that vibrates more than the PID fails its target.
+        let mut loud = session("pid", 50e-6);
+        loud.experiment = "pid-zv".into();
+        let checks = control_checks(&[session("pid", 40e-6), loud]);
+        let c = checks.last().expect("a check");
+        assert_eq!(c.name, "pid-zv / pid residual vibration");
+        assert!(!c.pass && (c.value - 1.25).abs() < 1e-12, "{c:?}");
+        // A PID within twice what the encoders resolve (q/√12 = 2.887 µm here): the
+        // shapers' claim is not judged; just above, it is.
+        for (pid, judged) in [(1e-6, false), (5.7e-6, false), (5.8e-6, true)] {
+            let mut zv = session("pid", 1e-6);
+            zv.experiment = "pid-zv".into();
+            let checks = control_checks(&[session("pid", pid), zv]);
+            assert_eq!(
+                checks.iter().any(|c| c.name.contains("/ pid")),
+                judged,
+                "{pid}: {checks:?}"
+            );
+        }
     }
 }

@@ -329,6 +329,22 @@ fn control(o: &mut String, r: &SimReport) {
              target)"
         );
     }
+    if let Some(q) = &c.quiet {
+        let shaped: Vec<String> = q
+            .ratios()
+            .iter()
+            .map(|(name, r)| format!(", {name} {r:.2}× the PID's"))
+            .collect();
+        let _ = writeln!(
+            o,
+            "  on the rig's noise-free twin (no current noise, encoder q = {:.0e} m; method §9): \
+             PID vibration {:.4} µm{} (context: the set-point's ringing without the sensors' \
+             floor)",
+            q.encoder_resolution,
+            1e6 * q.pid.vibration_rms,
+            shaped.concat()
+        );
+    }
 }
 
 /// Every check against its target.
