@@ -182,7 +182,12 @@ pub fn view_text(report: &ViewReport) -> String {
             c.decimated,
             c.dropped,
             if c.missed > 0 {
-                format!(" {} never received", c.missed)
+                let bound = if c.missed_to_planned_end {
+                    " (at most: counted to the run's planned end, the rig vanished before its stop)"
+                } else {
+                    ""
+                };
+                format!(" {} never received{bound}", c.missed)
             } else {
                 String::new()
             },
@@ -209,9 +214,16 @@ pub fn warn_view(report: &ViewReport) {
     }
     let missed: u64 = report.channels.iter().map(|c| c.missed).sum();
     if missed > 0 {
+        let planned = report.channels.iter().any(|c| c.missed_to_planned_end);
         eprintln!(
-            "warning: {missed} samples published by the rigs never reached the view (the \
-             network or this machine could not keep up; gaps per channel in the report)"
+            "warning: {}{missed} samples published by the rigs never reached the view (the \
+             network or this machine could not keep up; gaps per channel in the report{})",
+            if planned { "up to " } else { "" },
+            if planned {
+                "; where a rig vanished before its stop, counted to the run's planned end"
+            } else {
+                ""
+            }
         );
     }
     if let Some(e) = &report.error {
@@ -309,7 +321,11 @@ pub fn run(mut args: ViewCmd) -> anyhow::Result<ExitCode> {
         for (topic, counters) in &stats.channels {
             let key = topic.key(rig);
             if let Some(c) = report.channels.iter_mut().find(|c| c.key == key) {
-                c.missed = stats.never_received(*topic).unwrap_or(counters.missing);
+                let (missed, planned) = stats
+                    .never_received_to_end(*topic)
+                    .unwrap_or((counters.missing, false));
+                c.missed = missed;
+                c.missed_to_planned_end = planned;
             }
         }
     }

@@ -719,6 +719,7 @@ fn an_imported_log_with_missing_samples_mid_move_is_judged_per_segment() {
     std::fs::write(&mapping, KEEP_VALIDATE).unwrap();
     let start = 350usize;
     let mut figures = Vec::new();
+    let mut exports = Vec::new();
     for missing in [0usize, 3, 30, 300] {
         // Line 1 is the header, line i + 1 sample i.
         let kept: Vec<&str> = csv
@@ -759,7 +760,80 @@ fn an_imported_log_with_missing_samples_mid_move_is_judged_per_segment() {
         println!("{missing} samples missing from sample {start}:\n{table}");
         let jobs: serde_json::Value = serde_json::from_slice(&run(true)).unwrap();
         let s = jobs[0]["report"]["summary"].clone();
+        let out = dir.join(format!("out{missing}"));
+        replay_out(&session, &params, &out);
+        let exported = std::fs::read_to_string(out.join(format!("gap{missing}.csv"))).unwrap();
+        exports.push(exported);
         figures.push((missing, s, table));
+    }
+    // The exported rows: a predicted one for every sample predicted through, flagged, with
+    // the observer's estimate and no measurement; none where the observer restarted.
+    let cells = |text: &str| -> (Vec<String>, Vec<Vec<String>>) {
+        let mut lines = text.lines();
+        let header = lines
+            .next()
+            .unwrap()
+            .split(',')
+            .map(str::to_string)
+            .collect();
+        let rows = lines
+            .map(|l| l.split(',').map(str::to_string).collect())
+            .collect();
+        (header, rows)
+    };
+    let (header, free_rows) = cells(&exports[0]);
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| h == name || h.starts_with(&format!("{name} [")))
+            .unwrap_or_else(|| panic!("no column {name} in {header:?}"))
+    };
+    let (index, predicted, current, x3) = (
+        col("index"),
+        col("predicted"),
+        col("current"),
+        col("x3_hat"),
+    );
+    assert!(free_rows.iter().all(|r| r[predicted] == "false"));
+    for (k, missing) in [0usize, 3, 30, 300].into_iter().enumerate().skip(1) {
+        let (h, rows) = cells(&exports[k]);
+        assert_eq!(h, header);
+        let flagged: Vec<&Vec<String>> = rows.iter().filter(|r| r[predicted] == "true").collect();
+        let bridged = missing as u64 <= figures[k].1["gap_rule"]["short_max"].as_u64().unwrap();
+        if !bridged {
+            assert!(flagged.is_empty());
+            assert_eq!(rows.len(), free_rows.len() - missing);
+            continue;
+        }
+        assert_eq!(
+            rows.len(),
+            free_rows.len(),
+            "{missing}: a row for every sample"
+        );
+        let at: Vec<u64> = flagged.iter().map(|r| r[index].parse().unwrap()).collect();
+        assert_eq!(
+            at,
+            (start as u64..(start + missing) as u64).collect::<Vec<_>>()
+        );
+        let mut worst = 0f64;
+        for r in &flagged {
+            assert!(
+                r[current].is_empty() || r[current] == "NaN",
+                "{:?}",
+                r[current]
+            );
+            let i: usize = r[index].parse().unwrap();
+            let x: f64 = r[x3].parse().unwrap();
+            let gap_free: f64 = free_rows[i][x3].parse().unwrap();
+            worst = worst.max((x - gap_free).abs());
+        }
+        println!(
+            "{missing} predicted rows: x̂3 within {:.3} µm of the gap-free replay's",
+            1e6 * worst
+        );
+        // The prediction stays near the gap-free estimate (the chain's motion over a few
+        // milliseconds of the model, driven by the logged commands).
+        assert!(worst < 5e-6 * missing as f64, "{missing}: {worst} m");
     }
     let count = |s: &serde_json::Value, k: &str| s[k].as_u64().unwrap();
     let masses = |s: &serde_json::Value| {

@@ -20,6 +20,7 @@ struct Held {
     estimate: Vec<f64>,
     aux: Option<Vec<f64>>,
     segment: u64,
+    predicted: bool,
     mode: String,
     target: Option<f64>,
     reference: Option<HeldReference>,
@@ -72,6 +73,7 @@ impl Held {
             (None, slot) => *slot = None,
         }
         self.segment = row.segment;
+        self.predicted = row.predicted;
         self.mode.clear();
         self.mode.push_str(row.mode);
         self.target = row.target;
@@ -93,6 +95,7 @@ impl Held {
             estimate: &self.estimate,
             aux: self.aux.as_deref(),
             segment: self.segment,
+            predicted: self.predicted,
             mode: &self.mode,
             target: self.target,
             reference: self.reference.as_ref().map(|r| Reference {

@@ -174,6 +174,7 @@ mod tests {
             estimate,
             aux: (!i.is_multiple_of(5)).then_some(aux),
             segment: 1,
+            predicted: false,
             mode: if i < 3 { "lqr" } else { "pid" },
             target: Some(0.015),
             reference: None,

@@ -11,6 +11,7 @@ pub(crate) struct ColumnBuffer {
     names: Vec<PlSmallStr>,
     index: Vec<u64>,
     segment: Vec<u64>,
+    predicted: Vec<bool>,
     /// Per row, an index into `modes`.
     mode: Vec<u32>,
     /// The distinct modes seen (a handful per replay).
@@ -39,7 +40,9 @@ fn dtype(name: &str) -> DataType {
     match name {
         "index" | "segment" => DataType::UInt64,
         "mode" => DataType::String,
-        "command_saturated_replayed" | "command_saturated_logged" => DataType::Boolean,
+        "predicted" | "command_saturated_replayed" | "command_saturated_logged" => {
+            DataType::Boolean
+        }
         _ => DataType::Float64,
     }
 }
@@ -66,6 +69,7 @@ impl ColumnBuffer {
             names,
             index: Vec::with_capacity(capacity),
             segment: Vec::with_capacity(capacity),
+            predicted: Vec::with_capacity(capacity),
             mode: Vec::with_capacity(capacity),
             modes: Vec::new(),
             target: Vec::with_capacity(capacity),
@@ -102,6 +106,7 @@ impl ColumnBuffer {
     pub(crate) fn push(&mut self, row: &Row<'_>) {
         self.index.push(row.index);
         self.segment.push(row.segment);
+        self.predicted.push(row.predicted);
         let mode = match self.modes.iter().position(|m| m == row.mode) {
             Some(i) => i,
             None => {
@@ -170,6 +175,10 @@ impl ColumnBuffer {
         out.push(Column::new(
             next_name(),
             std::mem::replace(&mut self.segment, Vec::with_capacity(cap)),
+        ));
+        out.push(Column::new(
+            next_name(),
+            std::mem::replace(&mut self.predicted, Vec::with_capacity(cap)),
         ));
         let modes: Vec<&str> = self
             .mode

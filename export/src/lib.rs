@@ -34,6 +34,7 @@
 //!     estimate: &estimate,
 //!     aux: Some(&aux),
 //!     segment: 1,
+//!     predicted: false,
 //!     mode: "lqr",
 //!     target: Some(0.015),
 //!     reference: None,
@@ -82,9 +83,10 @@ impl ColumnSet {
     }
 
     /// Column names of the Parquet, CSV and `.mat` files, in order (documented in
-    /// docs/replay.md, "Outputs"): `index, time, segment, mode, target, current, position,
-    /// velocity, disturbance, reaction_force, command_replayed, command_saturated_replayed,
-    /// command_logged, command_saturated_logged, x0_hat..xn_hat, v0_hat..vn_hat` and, with
+    /// docs/replay.md, "Outputs"): `index, time, segment, predicted, mode, target, current,
+    /// position, velocity, disturbance, reaction_force, command_replayed,
+    /// command_saturated_replayed, command_logged, command_saturated_logged,
+    /// x0_hat..xn_hat, v0_hat..vn_hat` and, with
     /// `has_aux`, `x1_true..xn_true, x1_err..xn_err` (error = truth − estimate),
     /// `v0_ref..vn_ref, reaction_force_ref` (the references the replay's metrics and plots
     /// judge the estimates against). Units: [`ColumnSet::columns`].
@@ -100,6 +102,7 @@ impl ColumnSet {
             ("index", ""),
             ("time", "s"),
             ("segment", ""),
+            ("predicted", ""),
             ("mode", ""),
             ("target", "m"),
             ("current", "A"),
@@ -200,6 +203,11 @@ pub struct Row<'a> {
     /// Contiguous segment (1-based): a gap or a rig restart begins the next one. The
     /// plots never draw a line across two segments or an index jump.
     pub segment: u64,
+    /// The sample was not measured: a short gap the observer predicted through
+    /// (docs/method.md §7.2). Its measured columns (`current`, `position`, `velocity`,
+    /// the force estimates, the commands) are NaN and it has no truth or reference; its
+    /// estimate is the observer's prediction.
+    pub predicted: bool,
     /// Controller mode (the logged one, else the replayed law; may be empty).
     pub mode: &'a str,
     /// Set-point the law used (m); `None` (null) without a control law.
@@ -358,6 +366,7 @@ mod tests {
                 "index",
                 "time",
                 "segment",
+                "predicted",
                 "mode",
                 "target",
                 "current",
@@ -392,7 +401,7 @@ mod tests {
             }
             .column_names()
             .len(),
-            14 + 8
+            15 + 8
         );
     }
 
@@ -417,6 +426,7 @@ mod tests {
             "index",
             "time [s]",
             "segment",
+            "predicted",
             "mode",
             "target [m]",
             "current [A]",

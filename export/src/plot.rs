@@ -1289,6 +1289,7 @@ mod tests {
                 estimate: &estimate,
                 aux: Some(&aux),
                 segment: 1,
+                predicted: false,
                 mode: "lqr",
                 target: Some(0.01),
                 reference: Some(crate::Reference {

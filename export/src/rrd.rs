@@ -8,6 +8,8 @@
 //! - `/actuator/{command_logged,saturated_logged}`: the logged command and its saturation
 //!   (NaN, drawn as a gap, at samples that logged none);
 //! - `/observer/{disturbance,reaction_force}`: the force estimates;
+//! - `/observer/predicted`: 1 at a sample the observer predicted through a short gap (no
+//!   measurement: the measured series are NaN there, drawn as a gap), else 0;
 //! - `/mass{j}/position/estimate`, `/mass{j}/velocity/estimate` for `j = 0..=n`;
 //! - with aux, `/mass{j}/position/{truth,error}` for `j = 1..=n` (error = truth −
 //!   estimate), only at the samples whose truth was logged;
@@ -151,6 +153,7 @@ impl RowColumns {
             row.velocity,
             row.disturbance,
             row.reaction_force,
+            if row.predicted { 1.0 } else { 0.0 },
         ];
         for ((_, s), v) in self
             .every
@@ -212,6 +215,10 @@ fn entity_names(columns: &ColumnSet) -> (Entities, Entities, Entities) {
         ("/actuator/velocity", "drive velocity (m/s)"),
         ("/observer/disturbance", "disturbance estimate (N)"),
         ("/observer/reaction_force", "reaction force estimate (N)"),
+        (
+            "/observer/predicted",
+            "predicted through a gap, not measured (0/1)",
+        ),
     ]
     .iter()
     .map(|(e, l)| ((*e).to_string(), (*l).to_string()))

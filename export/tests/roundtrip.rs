@@ -400,6 +400,7 @@ fn errors_name_the_file() {
         estimate: &estimate,
         aux: None,
         segment: 1,
+        predicted: false,
         mode: "",
         target: None,
         reference: None,

@@ -34,6 +34,7 @@ def main() -> int:
         "/actuator/velocity",
         "/observer/disturbance",
         "/observer/reaction_force",
+        "/observer/predicted",
     ]
     every += [f"/mass{j}/position/estimate" for j in range(n + 1)]
     every += [f"/mass{j}/velocity/estimate" for j in range(n + 1)]

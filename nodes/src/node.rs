@@ -550,6 +550,7 @@ impl Node<'_> {
                     .unwrap_or("command/current"),
                 opts.start_index,
                 &opts.setup,
+                opts.samples,
             ),
         )
     }

@@ -368,6 +368,38 @@ pub struct ReplayedSample<'a> {
     /// The reference velocities and reaction force of an earlier sample, once known
     /// ([`ChainReference`]; not formed while the chain is not judged).
     pub reference: Option<&'a ReferenceSample>,
+    /// The samples of a short gap just before this frame that the observer predicted
+    /// through (docs/method.md §7.2), oldest first; empty without one.
+    pub predicted: Predicted<'a>,
+}
+
+/// The samples predicted through a short gap: their indexes and times and the observer's
+/// state estimate after each prediction (no measurement, no output of the law).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Predicted<'a> {
+    /// The first predicted sample's index (the others follow it).
+    pub first: u64,
+    /// Each predicted sample's time (ns), interpolated between the frames around the gap.
+    pub time_ns: &'a [u64],
+    /// The state estimates, `2(n + 1)` per sample, concatenated.
+    pub estimates: &'a [f64],
+}
+
+impl<'a> Predicted<'a> {
+    /// The predicted samples: `(index, time_ns, estimate)`, oldest first.
+    pub fn samples(&self) -> impl Iterator<Item = (u64, u64, &'a [f64])> + 'a {
+        let dim = self
+            .estimates
+            .len()
+            .checked_div(self.time_ns.len())
+            .unwrap_or(0);
+        let first = self.first;
+        self.time_ns
+            .iter()
+            .zip(self.estimates.chunks_exact(dim.max(1)))
+            .enumerate()
+            .map(move |(m, (t, e))| (first.saturating_add(m as u64), *t, e))
+    }
 }
 
 /// The engine.
@@ -406,6 +438,13 @@ pub struct ReplayEngine {
     /// bridged gap).
     held: (f64, InputSource),
     last_position: f64,
+    /// The sample time of the last frame (ns).
+    last_time_ns: u64,
+    /// The samples predicted just before the current frame ([`Predicted`]): first index,
+    /// times, estimates (reserved for the longest short gap).
+    predicted_first: u64,
+    predicted_times: Vec<u64>,
+    predicted_estimates: Vec<f64>,
     /// The convergence window of the current segment (samples).
     window: u64,
     predicted: u64,
@@ -605,6 +644,12 @@ impl ReplayEngine {
             rigid,
             gap_rule,
             held: (0.0, InputSource::MeasuredCurrent),
+            last_time_ns: 0,
+            predicted_first: 0,
+            predicted_times: Vec::with_capacity(gap_rule.short_max as usize),
+            predicted_estimates: Vec::with_capacity(
+                (gap_rule.short_max as usize).saturating_mul(2 * (n + 1)),
+            ),
             last_position: 0.0,
             window: convergence_samples,
             predicted: 0,
@@ -697,6 +742,10 @@ impl ReplayEngine {
     /// [`GapRule::new`] on the pipeline's model and observer).
     pub fn set_gap_rule(&mut self, rule: GapRule) {
         self.gap_rule = rule;
+        let g = rule.short_max as usize;
+        self.predicted_times.reserve(g);
+        self.predicted_estimates
+            .reserve(g.saturating_mul(2 * (self.n + 1)));
     }
 
     /// Chain masses `n`.
@@ -719,6 +768,8 @@ impl ReplayEngine {
     /// actuator sample, step the pipeline, verify it against the log, judge the chain and
     /// hand back what was computed. Allocates nothing unless a first difference is found.
     pub fn step<'a>(&'a mut self, frame: &'a Frame) -> Result<ReplayedSample<'a>, EngineError> {
+        self.predicted_times.clear();
+        self.predicted_estimates.clear();
         self.continue_or_begin_segment(frame)?;
         self.frames = self.frames.saturating_add(1);
         let sample = self.actuator_sample(frame);
@@ -757,6 +808,11 @@ impl ReplayEngine {
                 (_, true, _) => this.reference.current(),
                 (Some(r), _, true) => r.reference().current(),
                 _ => None,
+            },
+            predicted: Predicted {
+                first: this.predicted_first,
+                time_ns: &this.predicted_times,
+                estimates: &this.predicted_estimates,
             },
         })
     }
@@ -828,6 +884,7 @@ impl ReplayEngine {
         }
         self.last_index = Some(frame.index);
         self.last_position = frame.position;
+        self.last_time_ns = frame.time_ns;
         self.segment.last_index = frame.index;
         self.segment.frames = self.segment.frames.saturating_add(1);
         Ok(())
@@ -855,13 +912,19 @@ impl ReplayEngine {
             source: self.held.1,
             after: frame.current,
         };
+        self.predicted_first = frame.index - g;
+        let (t_a, t_b) = (self.last_time_ns, frame.time_ns.max(self.last_time_ns));
+        let (x_a, x_b) = (self.last_position, frame.position);
         for m in 1..=g {
-            self.pipeline.predict(input.at(m, g));
-        }
-        if let Some(v) = self.velocity.as_mut() {
-            let (x_a, x_b) = (self.last_position, frame.position);
-            for m in 1..=g {
-                let w = m as f64 / (g as f64 + 1.0);
+            let estimate = self.pipeline.predict(input.at(m, g));
+            self.predicted_estimates.extend_from_slice(estimate);
+            // The sample times between the frames around the gap, in proportion; the
+            // drive's velocity estimate (where the record derives it) on the encoder
+            // positions interpolated likewise.
+            let w = m as f64 / (g as f64 + 1.0);
+            self.predicted_times
+                .push(t_a.saturating_add(((t_b - t_a) as f64 * w) as u64));
+            if let Some(v) = self.velocity.as_mut() {
                 v.step(x_a + (x_b - x_a) * w);
             }
         }

@@ -150,6 +150,7 @@ pub fn export_row<'a>(s: &'a ReplayedSample<'a>) -> Row<'a> {
         estimate: s.estimate,
         aux: f.aux.as_deref(),
         segment: s.segment,
+        predicted: false,
         mode: s.mode,
         target: s.target,
         reference: s.reference.map(|r| flexlab_export::Reference {
@@ -161,6 +162,38 @@ pub fn export_row<'a>(s: &'a ReplayedSample<'a>) -> Row<'a> {
             reaction_force_estimate: r.reaction_force_estimate,
         }),
     }
+}
+
+/// The export rows of the samples `s` was predicted through (a short gap before it,
+/// docs/method.md §7.2; none without one), oldest first, then `s`'s own row ([`export_row`]):
+/// a predicted row has the observer's estimate, `predicted` set, and NaN where a measurement
+/// or the law's output would be.
+pub fn export_rows<E>(
+    s: &ReplayedSample<'_>,
+    mut push: impl FnMut(&Row<'_>) -> Result<(), E>,
+) -> Result<(), E> {
+    for (index, time_ns, estimate) in s.predicted.samples() {
+        push(&Row {
+            index,
+            time_s: time_ns as f64 * 1e-9,
+            current: f64::NAN,
+            position: f64::NAN,
+            velocity: f64::NAN,
+            disturbance: f64::NAN,
+            reaction_force: f64::NAN,
+            command: f64::NAN,
+            saturated: false,
+            command_logged: None,
+            estimate,
+            aux: None,
+            segment: s.segment,
+            predicted: true,
+            mode: s.mode,
+            target: s.target,
+            reference: None,
+        })?;
+    }
+    push(&export_row(s))
 }
 
 impl Outputs {
@@ -245,10 +278,12 @@ impl Outputs {
             self.exports = Some(self.open_exports(n, f.aux.is_some())?);
         }
         if let Some(sinks) = self.exports.as_mut() {
-            let row = export_row(s);
-            for (_, sink) in sinks.iter_mut() {
-                sink.push(&row)?;
-            }
+            export_rows(s, |row| {
+                for (_, sink) in sinks.iter_mut() {
+                    sink.push(row)?;
+                }
+                Ok::<_, flexlab_export::ExportError>(())
+            })?;
         }
         self.frame.actuator = ActuatorSample {
             index: f.index,
@@ -475,7 +510,7 @@ impl ReplayView {
             }
         }
         if let Some(sink) = self.sink.as_mut() {
-            if let Err(e) = sink.push(&export_row(s)) {
+            if let Err(e) = export_rows(s, |row| sink.push(row)) {
                 self.error = Some(e.to_string());
                 self.sink = None;
             }
@@ -612,7 +647,7 @@ pub fn replay_to_arrow(
                 });
                 (align_references(inner, REFERENCE_HALF_SPAN), handle)
             });
-            if let Err(e) = sink.push(&export_row(s)) {
+            if let Err(e) = export_rows(s, |row| sink.push(row)) {
                 err = Some(e.into());
             }
         },

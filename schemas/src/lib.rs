@@ -265,6 +265,15 @@ impl SessionEvent {
         self.kind == "start" && self.detail_word("start_index").is_some()
     }
 
+    /// The samples a rig's `start` event plans for its run (`samples=<n>`; `None` for a run
+    /// until stopped, any other event, or a count that is not a u64).
+    pub fn rig_planned_samples(&self) -> Option<u64> {
+        if !self.is_rig_start() {
+            return None;
+        }
+        self.detail_word("samples")?.parse().ok()
+    }
+
     /// The first sample index of the run a rig's `start` event begins (`None` for any
     /// other event, or a `start_index` that is not a u64).
     pub fn rig_start_index(&self) -> Option<u64> {

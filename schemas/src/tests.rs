@@ -629,3 +629,29 @@ fn varints_of_every_length_read_back() {
         assert!(crate::read_varint(&buf, &mut 0).is_err(), "{len}");
     }
 }
+
+/// A rig's `start` announces its planned length; other events and bad counts give none.
+#[test]
+fn a_rig_start_names_its_planned_samples() {
+    let ev = |kind: &str, detail: &str| SessionEvent {
+        kind: kind.into(),
+        detail: detail.into(),
+        ..SessionEvent::default()
+    };
+    let start =
+        "rig=lab pace=realtime input=multisine start_index=7 chain=attached calibration_mass=0";
+    assert_eq!(
+        ev("start", &format!("{start} samples=10000")).rig_planned_samples(),
+        Some(10000)
+    );
+    assert_eq!(ev("start", start).rig_planned_samples(), None);
+    assert_eq!(
+        ev("start", &format!("{start} samples=-3")).rig_planned_samples(),
+        None
+    );
+    assert_eq!(ev("stop", "samples=10").rig_planned_samples(), None);
+    assert_eq!(
+        ev("start", "experiment=pid samples=10").rig_planned_samples(),
+        None
+    );
+}

@@ -294,6 +294,9 @@ pub struct RecordStats {
     pub rig_last_index: Option<u64>,
     /// The first index of the current run, from the rig's `start` event.
     pub run_start: Option<u64>,
+    /// The samples the current run plans, from the rig's `start` event (`None`: a run
+    /// until stopped, or a rig that does not say).
+    pub run_planned: Option<u64>,
     /// The first sample came without a `start` event: the head of the run is unknown.
     pub joined_late: bool,
     /// The recorder's name in its liveliness token and drain key (the zenoh session id).
@@ -316,6 +319,30 @@ impl RecordStats {
         let head = self.run_start.map_or(0, |s| first.saturating_sub(s));
         let tail = self.rig_last_index.map_or(0, |l| l.saturating_sub(last));
         Some(c.missing.saturating_add(head).saturating_add(tail))
+    }
+
+    /// The last index of the run as far as this recorder knows it: the one the rig's `stop`
+    /// named, else the last its `start` planned (`start_index + samples − 1`; the run may
+    /// have ended sooner, so a tail counted to it is an upper bound), and whether it is
+    /// the planned one.
+    pub fn run_last_index(&self) -> Option<(u64, bool)> {
+        if let Some(l) = self.rig_last_index {
+            return Some((l, false));
+        }
+        let (start, n) = (self.run_start?, self.run_planned?);
+        Some((start.checked_add(n.checked_sub(1)?)?, true))
+    }
+
+    /// [`never_received`](Self::never_received) with the tail counted to
+    /// [`run_last_index`](Self::run_last_index) — the planned end where no `stop` came —
+    /// and whether it was the planned end.
+    pub fn never_received_to_end(&self, topic: Topic) -> Option<(u64, bool)> {
+        let known = self.never_received(topic)?;
+        let Some((end, planned)) = self.run_last_index().filter(|(_, p)| *p) else {
+            return Some((known, false));
+        };
+        let last = self.channels.get(&topic)?.last_index?;
+        Some((known.saturating_add(end.saturating_sub(last)), planned))
     }
 
     /// Messages over every channel.
@@ -815,6 +842,7 @@ impl<S: RecordSink + ?Sized> Recorder<'_, S> {
                 self.stats.runs = self.stats.runs.saturating_add(1);
                 self.run_start = Some(start_index);
                 self.stats.run_start = Some(start_index);
+                self.stats.run_planned = ev.rig_planned_samples();
                 self.run_highest = None;
                 self.command_highest = None;
                 self.participant_stop = None;
@@ -1258,4 +1286,42 @@ fn drain_after_undeclaring<S: RecordSink + ?Sized>(
         rec.item(item)?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// What never arrived, counted to the `stop`'s last index where one came, else to the
+    /// last index the `start` planned (and said to be so), else not past the last received.
+    #[test]
+    fn the_tail_is_counted_to_the_stop_else_to_the_planned_end() {
+        let topic = Topic::ActuatorCurrent;
+        let mut s = RecordStats {
+            run_start: Some(100),
+            run_planned: Some(1000),
+            ..RecordStats::default()
+        };
+        let c = s.channels.entry(topic).or_default();
+        for i in (100..=399).filter(|&i| i != 200) {
+            c.observe(i, 8, true);
+        }
+        // The gap alone; then to the planned last index 1099.
+        assert_eq!(s.never_received(topic), Some(1));
+        assert_eq!(s.run_last_index(), Some((1099, true)));
+        assert_eq!(s.never_received_to_end(topic), Some((1 + 700, true)));
+        // A stop naming 499 wins over the plan.
+        s.rig_last_index = Some(499);
+        assert_eq!(s.never_received_to_end(topic), Some((1 + 100, false)));
+        // No stop and no plan: nothing counted past the last received.
+        s.rig_last_index = None;
+        s.run_planned = None;
+        assert_eq!(s.never_received_to_end(topic), Some((1, false)));
+        // A plan that overflows the index space, or of no samples: no planned end.
+        for planned in [u64::MAX, 0] {
+            s.run_planned = Some(planned);
+            assert_eq!(s.run_last_index(), None, "{planned}");
+            assert_eq!(s.never_received_to_end(topic), Some((1, false)));
+        }
+    }
 }

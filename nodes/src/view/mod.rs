@@ -269,6 +269,11 @@ pub struct ViewChannel {
     /// the caller counted them: `flexlab view` sets it; under `record --view` the
     /// recording's own report counts them.
     pub missed: u64,
+    /// `missed` counts the tail to the last index the rig's `start` planned, because the
+    /// rig vanished before a `stop` named its last one: an upper bound (the run may have
+    /// ended sooner).
+    #[serde(default)]
+    pub missed_to_planned_end: bool,
 }
 
 /// What the view did, at its end.
@@ -377,6 +382,7 @@ impl LiveView {
                     undecodable: get(&c.undecodable),
                     sent: get(&c.sent),
                     missed: 0,
+                    missed_to_planned_end: false,
                 });
             }
         }

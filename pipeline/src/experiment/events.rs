@@ -10,16 +10,20 @@ use crate::control::StopReason;
 
 /// The rig's `start` event detail: rig `rig` (its preset name) paced by `pace`, driven by
 /// `input` (`command/current`, or a built-in excitation), numbering its samples from
-/// `start_index`, set up as `setup`.
+/// `start_index`, set up as `setup`, and — where the run has a length — the `samples` it
+/// plans to publish (`samples=<n>`), so that a subscriber that loses the rig before its
+/// `stop` can still count what never reached it.
 pub fn rig_start_detail(
     rig: &str,
     pace: &str,
     input: &str,
     start_index: u64,
     setup: &RigOptions,
+    samples: Option<u64>,
 ) -> String {
+    let planned = samples.map_or(String::new(), |n| format!(" samples={n}"));
     format!(
-        "rig={rig} pace={pace} input={input} start_index={start_index} {} calibration_mass={}",
+        "rig={rig} pace={pace} input={input} start_index={start_index} {} calibration_mass={}{planned}",
         SessionEvent::chain_word(setup.chain_attached),
         setup.calibration_mass
     )

@@ -66,7 +66,8 @@ pub fn run_local<S: ExperimentSink + ?Sized>(
     let mut report = RunSummary::default();
     if let Some((name, setup)) = &run.rig_start {
         let t = time_of(first);
-        let detail = rig_start_detail(name, IN_PROCESS_PACE, IN_PROCESS_INPUT, first, setup);
+        // In process nothing is lost on the way: no planned length is announced.
+        let detail = rig_start_detail(name, IN_PROCESS_PACE, IN_PROCESS_INPUT, first, setup, None);
         sink.event(log_of(t), first, t, "start", &detail)
             .map_err(LogError)?;
     }
