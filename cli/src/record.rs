@@ -208,8 +208,18 @@ pub fn run(args: RecordCmd) -> anyhow::Result<ExitCode> {
             .map_or("before any sample".to_string(), |k| {
                 format!("after sample {k}")
             });
+        // The run's planned end, where its `start` announced one: how many never came.
+        let planned = match (stats.run_last_index(), stats.rig_highest) {
+            (Some((end, true)), Some(k)) if end > k => {
+                format!(
+                    " (its start planned samples to {end}: up to {} more)",
+                    end - k
+                )
+            }
+            _ => String::new(),
+        };
         eprintln!(
-            "error: rig {} vanished {after} without a stop event; samples after it were not received",
+            "error: rig {} vanished {after} without a stop event; samples after it were not received{planned}",
             args.id.rig_id
         );
         return Ok(ExitCode::from(3));

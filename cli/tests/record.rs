@@ -757,6 +757,11 @@ fn a_rig_killed_mid_run_ends_the_recording_with_status_3() {
     let stderr = String::from_utf8_lossy(&rec.stderr);
     assert_eq!(rec.status.code(), Some(3), "{stderr}");
     assert!(stderr.contains("vanished"), "{stderr}");
+    // The rig's start announced 60 s at 1 kHz: what never came is bounded by that plan.
+    assert!(
+        stderr.contains("its start planned samples to 59999: up to"),
+        "{stderr}"
+    );
     // Noticed from the link, not from a time-out of its own.
     assert!(t_kill.elapsed() < Duration::from_secs(20));
     let s = read_session(&out).expect("the recorded session is readable");
