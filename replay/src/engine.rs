@@ -445,6 +445,10 @@ pub struct ReplayEngine {
     predicted_first: u64,
     predicted_times: Vec<u64>,
     predicted_estimates: Vec<f64>,
+    /// The logged commands of the missing samples before the next frame, `(index,
+    /// current)`, in index order ([`ReplayEngine::gap_command`]; at most the longest short
+    /// gap's).
+    gap_commands: Vec<(u64, f64)>,
     /// The convergence window of the current segment (samples).
     window: u64,
     predicted: u64,
@@ -650,6 +654,7 @@ impl ReplayEngine {
             predicted_estimates: Vec::with_capacity(
                 (gap_rule.short_max as usize).saturating_mul(2 * (n + 1)),
             ),
+            gap_commands: Vec::with_capacity(gap_rule.short_max as usize),
             last_position: 0.0,
             window: convergence_samples,
             predicted: 0,
@@ -744,6 +749,7 @@ impl ReplayEngine {
         self.gap_rule = rule;
         let g = rule.short_max as usize;
         self.predicted_times.reserve(g);
+        self.gap_commands.reserve(g);
         self.predicted_estimates
             .reserve(g.saturating_mul(2 * (self.n + 1)));
     }
@@ -764,6 +770,17 @@ impl ReplayEngine {
         self.new_run = self.last_index.is_some();
     }
 
+    /// The logged command `current` (A) of sample `index`, which has no frame (its sensors
+    /// are missing): the current over the interval after it, taken when the gap it is in
+    /// is predicted through (docs/method.md §7.2). Kept until the next frame, at most as
+    /// many as the longest short gap has samples (a longer gap restarts: its commands are
+    /// of no use).
+    pub fn gap_command(&mut self, index: u64, current: f64) {
+        if current.is_finite() && (self.gap_commands.len() as u64) < self.gap_rule.short_max {
+            self.gap_commands.push((index, current));
+        }
+    }
+
     /// Replay one frame: begin a segment where the frames are not contiguous, form the
     /// actuator sample, step the pipeline, verify it against the log, judge the chain and
     /// hand back what was computed. Allocates nothing unless a first difference is found.
@@ -771,6 +788,7 @@ impl ReplayEngine {
         self.predicted_times.clear();
         self.predicted_estimates.clear();
         self.continue_or_begin_segment(frame)?;
+        self.gap_commands.clear();
         self.frames = self.frames.saturating_add(1);
         let sample = self.actuator_sample(frame);
         if let Some(t) = frame.estimate.as_ref().and_then(|e| e.target) {
@@ -915,8 +933,19 @@ impl ReplayEngine {
         self.predicted_first = frame.index - g;
         let (t_a, t_b) = (self.last_time_ns, frame.time_ns.max(self.last_time_ns));
         let (x_a, x_b) = (self.last_position, frame.position);
+        let mut logged_commands = 0u64;
         for m in 1..=g {
-            let estimate = self.pipeline.predict(input.at(m, g));
+            // The interval into predicted sample `a + m` follows sample `a + m − 1`: for
+            // m ≥ 2 a missing sample, whose command may be logged.
+            let before = frame.index - g + m - 2;
+            let logged = (m >= 2)
+                .then(|| self.gap_commands.iter().find(|(i, _)| *i == before))
+                .flatten()
+                .map(|(_, c)| *c);
+            logged_commands += u64::from(logged.is_some());
+            let estimate = self
+                .pipeline
+                .predict(logged.unwrap_or_else(|| input.at(m, g)));
             self.predicted_estimates.extend_from_slice(estimate);
             // The sample times between the frames around the gap, in proportion; the
             // drive's velocity estimate (where the record derives it) on the encoder
@@ -939,6 +968,7 @@ impl ReplayEngine {
                 first: frame.index - g,
                 last: frame.index - 1,
                 input,
+                logged_commands,
             });
         }
     }

@@ -173,6 +173,10 @@ pub enum Issue {
     /// The rig restarted (its `start` event): what came before was released, and the next
     /// frame begins a new run and a new segment.
     Restart { at: RecordRef },
+    /// Sample `index`, a gap, still has its logged command: the current of the interval
+    /// after it (A), for the prediction across the gap (docs/method.md §7.2). It follows
+    /// the sample's `Gap`; it is an input, not a problem (replay reports no line for it).
+    CommandInGap { index: u64, current: f64 },
 }
 
 impl std::fmt::Display for Issue {
@@ -184,6 +188,12 @@ impl std::fmt::Display for Issue {
                     f,
                     "gap: samples {first}..={last} missing ({} samples)",
                     last.saturating_sub(*first).saturating_add(1)
+                )
+            }
+            Self::CommandInGap { index, current } => {
+                write!(
+                    f,
+                    "sample {index} missing, its logged command ({current} A) kept"
                 )
             }
             Self::Duplicate { index, at } => write!(f, "duplicate sample {index} ({at})"),
@@ -1269,6 +1279,13 @@ impl FrameAssembler {
                 first: index,
                 last: index,
             });
+            if let Some((current, _)) = self.ring[p]
+                .frame
+                .command
+                .filter(|_| flags & has::COMMAND != 0)
+            {
+                self.issue(Issue::CommandInGap { index, current });
+            }
             self.release_front(false);
             return;
         }
@@ -1412,6 +1429,42 @@ mod tests {
             assert_eq!(gaps_of(&ev), want, "tail {tail}");
             assert_eq!(a.counts().incomplete, 1, "tail {tail}");
         }
+    }
+
+    /// A gap sample whose command was logged hands that command on, after its `Gap`; one
+    /// with nothing logged hands on nothing.
+    #[test]
+    fn a_command_logged_in_a_gap_follows_the_gap() {
+        let mut a = FrameAssembler::new(2);
+        for k in (0..10u64).chain(12..14) {
+            push_both(&mut a, k);
+        }
+        let cmd = Signal::Command {
+            current: 0.25,
+            saturated: false,
+        };
+        a.push(10, 10, cmd, at("cmd", 50));
+        a.finish();
+        let ev = drain(&mut a);
+        assert_eq!(gaps_of(&ev), vec![(10, 10), (11, 11)]);
+        let handed: Vec<(usize, u64, f64)> = ev
+            .iter()
+            .enumerate()
+            .filter_map(|(i, e)| match e {
+                Event::Issue(Issue::CommandInGap { index, current }) => Some((i, *index, *current)),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(handed.len(), 1, "{ev:?}");
+        let (i, index, current) = handed[0];
+        assert_eq!((index, current), (10, 0.25));
+        assert!(matches!(
+            ev[i - 1],
+            Event::Issue(Issue::Gap {
+                first: 10,
+                last: 10
+            })
+        ));
     }
 
     #[test]

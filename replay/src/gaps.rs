@@ -146,6 +146,10 @@ pub struct BridgedGap {
     pub last: u64,
     /// The input the predictions took.
     pub input: GapInput,
+    /// Missing intervals whose current was the logged command of the sample before them
+    /// (a sample whose sensors are missing but not its command), not the line of `input`.
+    #[serde(default)]
+    pub logged_commands: u64,
 }
 
 /// The figures of one segment.

@@ -658,6 +658,9 @@ impl<F: FnMut(&ReplayedSample<'_>)> Replay<F> {
                     })?;
                     (self.sink)(&s);
                 }
+                EventRef::Issue(Issue::CommandInGap { index, current }) => {
+                    engine.gap_command(index, current);
+                }
                 EventRef::Issue(i) => {
                     match i {
                         Issue::Gap { first, last } => self.report.gaps.push((first, last)),

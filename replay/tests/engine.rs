@@ -227,3 +227,59 @@ fn a_short_gap_is_predicted_through_and_a_long_one_restarts_with_its_window_excl
         assert_eq!(m.samples, 300 - 200 + 2400 - second.excluded_samples);
     }
 }
+
+/// A gap in the sensors whose commands were logged (docs/method.md §7.2): the prediction
+/// takes each missing interval's logged current instead of the line between the gap's
+/// ends, says how many, and ends nearer to what the online observer estimated with its
+/// measurements than the line does.
+#[test]
+fn commands_logged_inside_a_gap_drive_its_prediction() {
+    let cfg = RigConfig::lab();
+    let (frames, coeff) = online_session(&cfg, 3000);
+    let gap = 300..330u64;
+    let replay = |with_commands: bool| {
+        let mut engine = ReplayEngine::new(coeff.clone(), 0.2).unwrap();
+        let mut end_error = f64::NAN;
+        for f in &frames {
+            if gap.contains(&f.index) {
+                if with_commands {
+                    engine.gap_command(f.index, f.command.unwrap().0);
+                }
+                continue;
+            }
+            let s = engine.step(f).unwrap();
+            if let Some((index, _, estimate)) = s.predicted.samples().last() {
+                // The last predicted sample against the online observer's estimate there.
+                let online = &frames[index as usize].estimate.as_ref().unwrap().state;
+                end_error = estimate
+                    .iter()
+                    .zip(online)
+                    .take(cfg.n() + 1)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0, f64::max);
+            }
+        }
+        (engine.summary(cfg.target), end_error)
+    };
+    let (line, line_error) = replay(false);
+    let (logged, logged_error) = replay(true);
+    let bridged = |s: &flexlab_replay::engine::ReplaySummary| s.segment_figures[0].bridged[0];
+    assert_eq!((bridged(&line).first, bridged(&line).last), (300, 329));
+    assert_eq!(bridged(&line).logged_commands, 0);
+    assert_eq!(bridged(&logged).logged_commands, 29);
+    println!(
+        "30-sample gap mid-move: last predicted positions within {:.3} µm of the online \
+         estimate with the logged commands, {:.3} µm with the line between the gap's ends",
+        1e6 * logged_error,
+        1e6 * line_error
+    );
+    assert!(logged_error < line_error, "{logged_error} vs {line_error}");
+    for (a, b) in logged.masses.iter().zip(&line.masses) {
+        println!(
+            "max |x − x̂| after: {:.3} µm with the logged commands, {:.3} µm with the line",
+            1e6 * a.max_position,
+            1e6 * b.max_position
+        );
+        assert!(a.max_position < b.max_position, "{a:?} vs {b:?}");
+    }
+}
