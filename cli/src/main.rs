@@ -180,18 +180,11 @@ struct DesignArgs {
 
 /// `flexlab sim`: the method in process on the rig (read once): over seeds, a physics
 /// study, or one run; a rigid axis (no chain masses, docs/method.md §10) runs its own
-/// method, and the options that study the chain are refused for it.
+/// method (in the physics study too, without the links' option), and the options that
+/// study the chain design are refused for it.
 fn sim(args: SimArgs) -> anyhow::Result<ExitCode> {
     let cfg = args.rig.load()?;
     let rigid = cfg.chain.is_empty();
-    if rigid && args.physics_study {
-        anyhow::bail!(
-            "rig `{}` is a rigid axis (no chain masses): --physics-study varies the chain's \
-             physics; `flexlab sim` and `--seeds` run the rigid axis's method \
-             (docs/method.md §10)",
-            cfg.name
-        );
-    }
     if rigid && (args.disturbance_bandwidth.is_some() || args.disturbance_gate.is_some()) {
         anyhow::bail!(
             "rig `{}` is a rigid axis (no chain masses): --disturbance-bandwidth and \

@@ -119,10 +119,10 @@ fn a_rigid_axis_is_controlled_to_its_target_and_replays_bit_for_bit() {
 }
 
 /// `flexlab sim --seeds` on a rigid axis: the rigid axis's method on each seed, every
-/// figure judged on every seed (`--check`), the actuator's coverage; the physics study,
-/// which varies the chain's physics, is refused with a reason.
+/// figure judged on every seed (`--check`), the actuator's coverage; the physics study runs
+/// the same method under every option that applies to an axis without links.
 #[test]
-fn seeds_run_the_rigid_axis_method_and_the_physics_study_is_refused() {
+fn seeds_and_the_physics_study_run_the_rigid_axis_method() {
     let rig = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/rigs/lab-rigid.toml");
     let rig = rig.to_str().expect("utf-8");
     let out = flexlab()
@@ -152,15 +152,35 @@ fn seeds_run_the_rigid_axis_method_and_the_physics_study_is_refused() {
         "{o}"
     );
     let out = flexlab()
-        .args(["sim", "--rig", rig, "--physics-study"])
+        .args(["sim", "--rig", rig, "--physics-study", "--seeds", "2"])
         .output()
         .expect("flexlab sim");
-    let e = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{e}");
-    assert!(
-        e.contains("is a rigid axis") && e.contains("--physics-study"),
-        "{e}"
+    let o = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
     );
+    for option in [
+        "## Stribeck friction",
+        "## Current loop of finite bandwidth",
+        "## Transport delay of the command",
+        "## Compliant motor mount",
+    ] {
+        assert!(o.contains(option), "{option}: {o}");
+    }
+    // No links, no hardening springs; no chain figures.
+    assert!(
+        !o.contains("Hardening springs") && !o.contains("chain fit"),
+        "{o}"
+    );
+    // The baseline rig meets the rigid axis's targets on both seeds.
+    let baseline = o
+        .lines()
+        .find(|l| l.starts_with("| LQR residual RMS, last second, µm | ≤ 5 |"))
+        .expect("the residual row");
+    assert!(baseline.contains("(2/2)"), "{baseline}");
 }
 
 /// One experiment on the lockstep rigid rig `rig_id` (its `rig_args`), logged to `out`.

@@ -17,7 +17,8 @@ use flexlab_model::{PhysicsConfig, RigConfig};
 use serde::{Deserialize, Serialize};
 
 use crate::metrics::format_figure;
-use crate::seeds::{seeded, summarise, FigureOverSeeds};
+use crate::rigid::run_rigid;
+use crate::seeds::{figures_over, seeded, FigureOverSeeds};
 use crate::sim::{run, SimReport};
 use crate::targets::TARGETS;
 
@@ -132,6 +133,7 @@ pub fn levels(cfg: &RigConfig) -> Vec<OptionLevels> {
             levels: vec![delay(1), delay(3), delay(8)],
         },
         OptionLevels {
+            // A rigid axis has no link: this option has no level there.
             option: "Hardening springs".into(),
             about: "every link's spring force k_j·δ·(1 + h·δ²)".into(),
             levels: vec![hardening(1e2), hardening(1e3)],
@@ -144,6 +146,9 @@ pub fn levels(cfg: &RigConfig) -> Vec<OptionLevels> {
             levels: vec![mount(80.0), mount(25.0)],
         },
     ]
+    .into_iter()
+    .filter(|o| !(cfg.chain.is_empty() && o.option == "Hardening springs"))
+    .collect()
 }
 
 /// One level's figures over the seeds.
@@ -215,34 +220,47 @@ fn study_checks(r: &SimReport) -> SimReport {
 /// Run the method on `cfg` with `physics` on each seed.
 fn run_level(cfg: &RigConfig, level: &Level, seeds: &[u64]) -> LevelResult {
     let mut reports = Vec::with_capacity(seeds.len());
-    let mut ran = Vec::with_capacity(seeds.len());
+    let mut online = Vec::with_capacity(seeds.len());
     let mut failures = Vec::new();
     for &s in seeds {
         let mut c = seeded(cfg, s);
         if let Some(sim) = c.simulator.as_mut() {
             sim.physics = level.physics.clone();
         }
+        // A rigid axis runs its own method (docs/method.md §10): the actuator and the LQR of
+        // the mover, with the encoder observer.
         let result = c
             .validate(&c.name)
             .map_err(|e| e.to_string())
-            .and_then(|()| run(&c).map_err(|e| e.to_string()));
+            .and_then(|()| {
+                if c.chain.is_empty() {
+                    run_rigid(&c)
+                        .map(|r| (r.checks, r.observer.to_string()))
+                        .map_err(|e| e.to_string())
+                } else {
+                    run(&c)
+                        .map(|r| {
+                            let r = study_checks(&r);
+                            (r.checks, r.best_observer.to_string())
+                        })
+                        .map_err(|e| e.to_string())
+                }
+            });
         match result {
-            Ok(r) => {
-                reports.push(study_checks(&r));
-                ran.push(s);
+            Ok((checks, variant)) => {
+                reports.push(checks);
+                online.push(variant);
             }
             Err(e) => failures.push(format!("seed {s}: {e}")),
         }
     }
     // A seed whose run failed is absent from mean and worst, and counts as a miss of every
     // figure: the pass counts are out of all the seeds.
-    let figures = summarise(&cfg.name, &ran, &reports).figures;
+    let checks: Vec<&[crate::targets::Check]> = reports.iter().map(Vec::as_slice).collect();
+    let figures = figures_over(&checks);
     LevelResult {
         level: level.clone(),
-        online_variants: reports
-            .iter()
-            .map(|r| r.best_observer.to_string())
-            .collect(),
+        online_variants: online,
         figures,
         failures,
     }

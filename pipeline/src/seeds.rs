@@ -205,7 +205,7 @@ pub fn summarise(rig: &str, seeds: &[u64], reports: &[SimReport]) -> SeedStudy {
     SeedStudy {
         rig: rig.to_string(),
         seeds: seeds.to_vec(),
-        figures: figures(&checks),
+        figures: figures_over(&checks),
         coverage: coverage(&identified),
         laws: laws(reports),
         advantage: reports
@@ -238,7 +238,7 @@ pub fn over_seeds_rigid(cfg: &RigConfig, seeds: &[u64]) -> Result<SeedStudy, Sim
     Ok(SeedStudy {
         rig: cfg.name.clone(),
         seeds: seeds.to_vec(),
-        figures: figures(&checks),
+        figures: figures_over(&checks),
         coverage: coverage(&identified),
         laws: vec![law_over("lqr", &lqr, None)],
         advantage: Vec::new(),
@@ -246,7 +246,7 @@ pub fn over_seeds_rigid(cfg: &RigConfig, seeds: &[u64]) -> Result<SeedStudy, Sim
 }
 
 /// Every judged figure over the seeds' `checks` (the first seed's order).
-fn figures(checks: &[&[Check]]) -> Vec<FigureOverSeeds> {
+pub(crate) fn figures_over(checks: &[&[Check]]) -> Vec<FigureOverSeeds> {
     let Some(first) = checks.first() else {
         return Vec::new();
     };
