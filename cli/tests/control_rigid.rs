@@ -307,3 +307,27 @@ fn a_rigid_axis_is_identified_and_regulated_from_its_own_experiments() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `flexlab demo` on a rigid axis is refused with a sentence that names where a rigid
+/// axis's method runs, before any file is written (exit 2).
+#[test]
+fn the_demo_refuses_a_rigid_axis_and_says_where_it_runs() {
+    let rig = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/rigs/lab-rigid.toml");
+    let out = std::env::temp_dir().join(format!("flexlab-rigid-demo-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let o = flexlab()
+        .arg("demo")
+        .arg("--rig")
+        .arg(&rig)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .expect("flexlab demo");
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{e}");
+    assert!(
+        e.contains("is a rigid axis") && e.contains("flexlab sim --rig"),
+        "{e}"
+    );
+    assert!(!out.exists(), "nothing written");
+}

@@ -165,6 +165,17 @@ pub fn run_demo(
     let t0 = Instant::now();
     let cfg = &opts.cfg;
     cfg.simulator("`flexlab demo`").map_err(other)?;
+    if cfg.chain.is_empty() {
+        // Refused before anything is written: the demo's sequence is a chain's.
+        return Err(Error::Run(format!(
+            "rig `{}` is a rigid axis (no chain masses): the demo runs a chain's method (the \
+             chain's identification, the observers judged on its encoders, the LQR of its \
+             last mass); a rigid axis's runs in `flexlab sim --rig FILE` (also `--seeds`, \
+             `--physics-study`) and over zenoh with `flexlab experiment actuator`, `flexlab \
+             identify` and `flexlab experiment regulate` (docs/cli.md)",
+            cfg.name
+        )));
+    }
     let dirs = Folders::create(&opts.out)?;
     progress.step("opening zenoh on loopback");
     let lab = Lab::open(opts.listen.as_deref())?;
