@@ -178,6 +178,20 @@ struct DesignArgs {
     params: Option<std::path::PathBuf>,
 }
 
+/// A report on stdout: as JSON with `json`, else as its `table`.
+fn show_report<R: serde::Serialize>(
+    report: &R,
+    json: bool,
+    table: fn(&R) -> String,
+) -> anyhow::Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(report)?);
+    } else {
+        print!("{}", table(report));
+    }
+    Ok(())
+}
+
 /// `flexlab sim`: the method in process on the rig (read once): over seeds, a physics
 /// study, or one run; a rigid axis (no chain masses, docs/method.md §10) runs its own
 /// method (in the physics study too, without the links' option), and the options that
@@ -204,11 +218,11 @@ fn sim(args: SimArgs) -> anyhow::Result<ExitCode> {
             flexlab_pipeline::seeds::over_seeds_with(&cfg, &seeds, &args.overrides())
         }
         .with_context(|| format!("simulating rig `{}` over {n} seeds", cfg.name))?;
-        if args.json.json {
-            println!("{}", serde_json::to_string_pretty(&study)?);
-        } else {
-            print!("{}", study.markdown());
-        }
+        show_report(
+            &study,
+            args.json.json,
+            flexlab_pipeline::seeds::SeedStudy::markdown,
+        )?;
         let missed = study
             .figures
             .iter()
@@ -216,23 +230,23 @@ fn sim(args: SimArgs) -> anyhow::Result<ExitCode> {
             .count();
         (missed > 0).then(|| format!("{missed} figure(s) missed their target on some seed"))
     } else {
+        let simulating = || format!("simulating rig `{}`", cfg.name);
         let checks = if rigid {
-            let report = flexlab_pipeline::rigid::run_rigid(&cfg)
-                .with_context(|| format!("simulating rig `{}`", cfg.name))?;
-            if args.json.json {
-                println!("{}", serde_json::to_string_pretty(&report)?);
-            } else {
-                print!("{}", flexlab_report::rigid_table::rigid_sim_report(&report));
-            }
+            let report = flexlab_pipeline::rigid::run_rigid(&cfg).with_context(simulating)?;
+            show_report(
+                &report,
+                args.json.json,
+                flexlab_report::rigid_table::rigid_sim_report,
+            )?;
             report.checks
         } else {
             let report = flexlab_pipeline::sim::run_sim_with(&cfg, &args.overrides())
-                .with_context(|| format!("simulating rig `{}`", cfg.name))?;
-            if args.json.json {
-                println!("{}", serde_json::to_string_pretty(&report)?);
-            } else {
-                print!("{}", flexlab_report::sim_table::sim_report(&report));
-            }
+                .with_context(simulating)?;
+            show_report(
+                &report,
+                args.json.json,
+                flexlab_report::sim_table::sim_report,
+            )?;
             report.checks
         };
         let failed = checks.iter().filter(|c| !c.pass).count();

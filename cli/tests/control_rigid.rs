@@ -15,30 +15,38 @@ use std::time::Duration;
 use flexlab_recorder::read_session;
 use flexlab_schemas::ActuatorEncoder;
 
+/// `config/rigs/lab-rigid.toml`: `lab`'s mover without its chain.
+fn lab_rigid() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/rigs/lab-rigid.toml")
+}
+
+/// `flexlab rig` simulating [`lab_rigid`] in lockstep as `rig_id`, listening on `ep`, with
+/// `args` (its output piped).
+fn lockstep_rigid_rig(rig_id: &str, ep: &str, args: &[&str]) -> std::process::Child {
+    flexlab()
+        .args(["rig", "--rig"])
+        .arg(lab_rigid())
+        .args([
+            "--rig-id",
+            rig_id,
+            "--listen",
+            ep,
+            "--lockstep",
+            "--wait-subscribers",
+        ])
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawning flexlab rig")
+}
+
 #[test]
 fn a_rigid_axis_is_controlled_to_its_target_and_replays_bit_for_bit() {
     let dir = temp_dir("control-rigid");
     let rec = dir.join("rigid.mcap");
-    let rig_file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/rigs/lab-rigid.toml");
     let ep = endpoint();
-    let rig = flexlab()
-        .args(["rig", "--rig"])
-        .arg(&rig_file)
-        .args([
-            "--rig-id",
-            "rigid1",
-            "--listen",
-            &ep,
-            "--json",
-            "--lockstep",
-            "--wait-subscribers",
-            "--samples",
-            "2500",
-        ])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawning flexlab rig");
+    let rig = lockstep_rigid_rig("rigid1", &ep, &["--json", "--samples", "2500"]);
     let ctl = flexlab()
         .args([
             "control",
@@ -123,7 +131,7 @@ fn a_rigid_axis_is_controlled_to_its_target_and_replays_bit_for_bit() {
 /// the same method under every option that applies to an axis without links.
 #[test]
 fn seeds_and_the_physics_study_run_the_rigid_axis_method() {
-    let rig = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/rigs/lab-rigid.toml");
+    let rig = lab_rigid();
     let rig = rig.to_str().expect("utf-8");
     let out = flexlab()
         .args(["sim", "--rig", rig, "--seeds", "3", "--check"])
@@ -185,25 +193,8 @@ fn seeds_and_the_physics_study_run_the_rigid_axis_method() {
 
 /// One experiment on the lockstep rigid rig `rig_id` (its `rig_args`), logged to `out`.
 fn rigid_experiment(rig_id: &str, rig_args: &[&str], experiment: &[&str], out: &Path) {
-    let rig_file = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/rigs/lab-rigid.toml");
     let ep = endpoint();
-    let rig = flexlab()
-        .args(["rig", "--rig"])
-        .arg(&rig_file)
-        .args([
-            "--rig-id",
-            rig_id,
-            "--listen",
-            &ep,
-            "--lockstep",
-            "--wait-subscribers",
-        ])
-        .args(["--quiet"])
-        .args(rig_args)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawning flexlab rig");
+    let rig = lockstep_rigid_rig(rig_id, &ep, &[&["--quiet"][..], rig_args].concat());
     let exp = flexlab()
         .arg("experiment")
         .args(experiment)
@@ -312,7 +303,7 @@ fn a_rigid_axis_is_identified_and_regulated_from_its_own_experiments() {
 /// axis's method runs, before any file is written (exit 2).
 #[test]
 fn the_demo_refuses_a_rigid_axis_and_says_where_it_runs() {
-    let rig = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/rigs/lab-rigid.toml");
+    let rig = lab_rigid();
     let out = std::env::temp_dir().join(format!("flexlab-rigid-demo-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
     let o = flexlab()

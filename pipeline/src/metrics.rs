@@ -192,6 +192,15 @@ pub struct ControlMetrics {
     pub saturated_samples: usize,
 }
 
+impl ControlMetrics {
+    /// This run's residual vibration over `other`'s, each about its own mean over the last
+    /// second (docs/method.md §9: offsets are reported apart); `other`'s taken as at least
+    /// the smallest positive `f64`, so a vibration of 0 gives a finite ratio.
+    pub fn vibration_over(&self, other: &ControlMetrics) -> f64 {
+        self.vibration_rms / other.vibration_rms.max(f64::MIN_POSITIVE)
+    }
+}
+
 /// Control metrics from the true last-mass position, the commands and the final energy.
 pub fn control_metrics(
     tip: &[f64],

@@ -196,14 +196,7 @@ impl QuietTwin {
     pub fn ratios(&self) -> Vec<(&'static str, f64)> {
         [("pid-zv", &self.pid_zv), ("pid-zvd", &self.pid_zvd)]
             .into_iter()
-            .filter_map(|(name, m)| {
-                m.as_ref().map(|m| {
-                    (
-                        name,
-                        m.vibration_rms / self.pid.vibration_rms.max(f64::MIN_POSITIVE),
-                    )
-                })
-            })
+            .filter_map(|(name, m)| m.as_ref().map(|m| (name, m.vibration_over(&self.pid))))
             .collect()
     }
 }
@@ -299,7 +292,7 @@ pub fn baseline_checks(c: &ControlReport) -> Vec<Check> {
         if name.starts_with("pid-z") {
             checks.push(t.shaper_vibration_ratio.judge(
                 format!("{name} / pid residual vibration"),
-                m.vibration_rms / c.pid.vibration_rms.max(f64::MIN_POSITIVE),
+                m.vibration_over(&c.pid),
             ));
         }
     }
@@ -315,12 +308,7 @@ pub fn best_baseline(
     baselines
         .iter()
         .min_by(|a, b| a.1.vibration_rms.total_cmp(&b.1.vibration_rms))
-        .map(|(name, m)| {
-            (
-                name.to_string(),
-                m.vibration_rms / lqr.vibration_rms.max(f64::MIN_POSITIVE),
-            )
-        })
+        .map(|(name, m)| (name.to_string(), m.vibration_over(lqr)))
 }
 
 /// Everything `flexlab sim` prints.
@@ -668,10 +656,8 @@ pub fn run_sim_with(cfg: &RigConfig, overrides: &DesignOverrides) -> Result<SimR
     let quiet = if pid_zv.is_some() || pid_zvd.is_some() {
         let twin = quiet_twin(cfg);
         let on_twin = |kind: LawKind, name: &str, has: bool| -> Result<_, SimError> {
-            Ok(match has {
-                true => Some(regulate(&twin, &design, kind, name)?.1),
-                false => None,
-            })
+            has.then(|| Ok(regulate(&twin, &design, kind, name)?.1))
+                .transpose()
         };
         Some(QuietTwin {
             encoder_resolution: twin.encoder_resolution,
@@ -684,8 +670,8 @@ pub fn run_sim_with(cfg: &RigConfig, overrides: &DesignOverrides) -> Result<SimR
     };
     // Vibration against vibration: each about its own mean (the offsets are reported
     // apart, docs/method.md §9).
-    let ratio = pid.vibration_rms / lqr.vibration_rms.max(f64::MIN_POSITIVE);
-    let ratio_untuned = pid_untuned.vibration_rms / lqr.vibration_rms.max(f64::MIN_POSITIVE);
+    let ratio = pid.vibration_over(&lqr);
+    let ratio_untuned = pid_untuned.vibration_over(&lqr);
     let mut control = ControlReport {
         observer: best,
         identified_on: identified_on.clone(),
